@@ -1,0 +1,29 @@
+"""skfem-update: finite element model updating from measured modal data.
+
+The sensitivity-based element-by-element (SB-EBE) method of Farhat & Hemez (AIAA J. 1993)
+on scikit-fem models, skeletal structures and FE matrices from other codes.
+
+>>> import skfem_update as su
+>>> sorted(n for n in ("ParametricModel", "ModalData", "update", "truss2d") if n in su.__all__)
+['ModalData', 'ParametricModel', 'truss2d', 'update']
+"""
+from .data import ModalData
+from .model import (DOF_NAMES, ElementGroup, FormGroup, MatrixGroup, ModesNotConverged, ParametricModel,
+                    Term, TermGroup)
+from .skeletal import frame2d, frame3d, mass_group, spring_group, truss2d, unit_member_matrices
+from .meshio_io import read_skeletal, write_skeletal
+from .correlation import mac, auto_mac, comac, pair_modes, frequency_errors
+from .update import UpdateResult, UpdateNotConverged, update
+from .sensors import place_sensors
+from .discover import discover, DiscoveryReport, Effect
+from .report import report
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "ParametricModel", "ElementGroup", "TermGroup", "Term", "FormGroup", "MatrixGroup", "ModesNotConverged",
+    "DOF_NAMES", "truss2d", "frame2d", "frame3d", "spring_group", "mass_group", "unit_member_matrices",
+    "read_skeletal", "write_skeletal", "ModalData", "mac", "auto_mac", "comac", "pair_modes",
+    "frequency_errors", "update", "UpdateResult", "UpdateNotConverged", "place_sensors", "discover",
+    "DiscoveryReport", "Effect", "report",
+]

@@ -1,0 +1,236 @@
+"""Measured modal data: frequencies and mode shapes at a few sensors.
+
+Measured shapes have arbitrary scale and sign; nothing here normalizes them
+beyond what is asked. Sensors are named by model DOF, either as integer indices
+into a model's free DOF or, preferably, as ``(node, dof_name)`` labels that are
+resolved against whichever model is being updated (so that a truth model and an
+analytical model with different support conditions can share one data set).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Any, Sequence
+
+import numpy as np
+
+__all__ = ["ModalData", "DofLabel"]
+
+DofLabel = tuple  # (node: int, dof_name: str)
+
+
+def _as_dof_list(dofs) -> tuple:
+    out = []
+    for d in dofs:
+        if isinstance(d, (tuple, list)):
+            if len(d) != 2:
+                raise ValueError(f"a DOF label must be (node, dof_name), got {d!r}")
+            out.append((int(d[0]), str(d[1])))
+        elif isinstance(d, (int, np.integer)):
+            out.append(int(d))
+        else:
+            raise ValueError(f"a measured DOF must be an int index or (node, dof_name), got {d!r}")
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class ModalData:
+    """Measured natural frequencies and mode shapes at measured DOF.
+
+    Parameters
+    ----------
+    frequencies_hz : array_like, shape (r,)
+        Measured natural frequencies in Hz (rigid-body modes: 0).
+    shapes : array_like, shape (n_measured, r)
+        Mode shapes at the measured DOF; column ``i`` belongs to
+        ``frequencies_hz[i]``, row ``j`` to ``dofs[j]``. Any scale and sign.
+    dofs : sequence
+        One entry per row of ``shapes``: an int (index into the model's free
+        DOF) or a ``(node, dof_name)`` label such as ``(3, "uy")``.
+    shape_std : array_like, shape (n_measured, r), optional
+        Standard deviations of the shape entries (same scaling as ``shapes``).
+    frequency_std : array_like, shape (r,), optional
+        Standard deviations of the frequencies in Hz.
+    names : sequence of str, optional
+        A label per mode (default ``"mode 1"``, ...).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> d = ModalData(frequencies_hz=[1.0, 2.5], shapes=np.eye(2), dofs=[(0, "uy"), (1, "uy")])
+    >>> d.n_modes, d.n_measured
+    (2, 2)
+    >>> round(float(d.eigenvalues[1]), 3)   # (2 pi f)^2
+    246.74
+    """
+
+    frequencies_hz: np.ndarray
+    shapes: np.ndarray
+    dofs: tuple
+    shape_std: np.ndarray | None = None
+    frequency_std: np.ndarray | None = None
+    names: tuple = field(default=())
+
+    def __post_init__(self):
+        f = np.asarray(self.frequencies_hz, dtype=float)
+        if f.ndim != 1 or f.size == 0:
+            raise ValueError(f"frequencies_hz must be a non-empty 1-D array, got shape {f.shape}")
+        if not np.all(np.isfinite(f)):
+            raise ValueError(f"frequencies_hz contains NaN or inf at modes {np.flatnonzero(~np.isfinite(f)).tolist()}")
+        if np.any(f < 0):
+            raise ValueError(f"frequencies_hz must be >= 0, got {f[f < 0].tolist()}")
+        s = np.asarray(self.shapes)
+        if np.iscomplexobj(s):
+            raise ValueError("shapes must be real normal modes; convert complex shapes first "
+                             "(ModalData.from_uff does this, see skfem_update.io.complex_to_real)")
+        s = s.astype(float)
+        if s.ndim == 1 and f.size == 1:
+            s = s[:, None]
+        if s.ndim != 2:
+            raise ValueError(f"shapes must be 2-D (n_measured, r), got shape {s.shape}")
+        if s.shape[1] != f.size:
+            raise ValueError(f"shapes has {s.shape[1]} columns but there are {f.size} frequencies "
+                             "(shapes must be (n_measured, r))")
+        if not np.all(np.isfinite(s)):
+            bad = np.argwhere(~np.isfinite(s))
+            raise ValueError(f"shapes contains NaN or inf at (row, mode) {bad[:5].tolist()}")
+        dofs = _as_dof_list(self.dofs)
+        if len(dofs) != s.shape[0]:
+            raise ValueError(f"shapes has {s.shape[0]} rows but {len(dofs)} measured DOF were given")
+        if len(set(dofs)) != len(dofs):
+            seen, dup = set(), []
+            for d in dofs:
+                (dup.append(d) if d in seen else seen.add(d))
+            raise ValueError(f"duplicate measured DOF: {dup}")
+        zero = np.flatnonzero(np.all(s == 0.0, axis=0))
+        if zero.size:
+            raise ValueError(f"measured shapes of modes {zero.tolist()} are identically zero")
+        object.__setattr__(self, "frequencies_hz", f)
+        object.__setattr__(self, "shapes", s)
+        object.__setattr__(self, "dofs", dofs)
+        for name, shape in (("shape_std", s.shape), ("frequency_std", f.shape)):
+            v = getattr(self, name)
+            if v is not None:
+                v = np.asarray(v, dtype=float)
+                if v.shape != shape:
+                    raise ValueError(f"{name} must have shape {shape}, got {v.shape}")
+                if not np.all(np.isfinite(v)) or np.any(v < 0):
+                    raise ValueError(f"{name} must be finite and >= 0")
+                object.__setattr__(self, name, v)
+        names = tuple(self.names) if self.names else tuple(f"mode {i + 1}" for i in range(f.size))
+        if len(names) != f.size:
+            raise ValueError(f"names has {len(names)} entries for {f.size} modes")
+        object.__setattr__(self, "names", names)
+
+    # ------------------------------------------------------------------ views
+    @property
+    def n_modes(self) -> int:
+        return int(self.frequencies_hz.size)
+
+    @property
+    def n_measured(self) -> int:
+        return int(self.shapes.shape[0])
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        """Measured eigenvalues omega^2 in (rad/s)^2."""
+        return (2.0 * np.pi * self.frequencies_hz) ** 2
+
+    def resolve(self, model) -> np.ndarray:
+        """Indices of the measured DOF in ``model``'s free DOF (raises on unknown DOF)."""
+        out = np.empty(len(self.dofs), dtype=np.int64)
+        n = model.ndofs
+        for j, d in enumerate(self.dofs):
+            if isinstance(d, tuple):
+                out[j] = model.dof(*d)
+            else:
+                if not 0 <= d < n:
+                    raise ValueError(f"measured DOF index {d} is outside the model's {n} free DOF")
+                out[j] = d
+        return out
+
+    def select(self, modes: Sequence[int]) -> "ModalData":
+        """A new data set holding only the given modes (by position)."""
+        idx = np.asarray(list(modes), dtype=int)
+        if idx.size == 0:
+            raise ValueError("select needs at least one mode")
+        return replace(
+            self,
+            frequencies_hz=self.frequencies_hz[idx],
+            shapes=self.shapes[:, idx],
+            shape_std=None if self.shape_std is None else self.shape_std[:, idx],
+            frequency_std=None if self.frequency_std is None else self.frequency_std[idx],
+            names=tuple(self.names[i] for i in idx),
+        )
+
+    def select_dofs(self, rows: Sequence[int]) -> "ModalData":
+        """A new data set holding only the given sensors (rows)."""
+        idx = np.asarray(list(rows), dtype=int)
+        return replace(
+            self,
+            shapes=self.shapes[idx],
+            dofs=tuple(self.dofs[i] for i in idx),
+            shape_std=None if self.shape_std is None else self.shape_std[idx],
+        )
+
+    # ---------------------------------------------------------- constructors
+    @classmethod
+    def from_model(cls, truth_model, modes: Sequence[int], dofs: Sequence[Any], noise: float = 0.0,
+                   seed: int | None = None, frequency_noise: float = 0.0) -> "ModalData":
+        """Synthetic measurements: the trace of a truth model's modes at ``dofs``.
+
+        Parameters
+        ----------
+        truth_model : ParametricModel
+            The structure as it "really" is. Only its modes at the sensors leave this function.
+        modes : sequence of int
+            0-based positions in the truth model's ascending spectrum (rigid-body modes count).
+        dofs : sequence
+            Sensors, as ``(node, dof_name)`` labels (recommended) or free-DOF indices of the truth model.
+        noise : float
+            Standard deviation of Gaussian shape noise relative to each mode's largest measured entry.
+        frequency_noise : float
+            Relative standard deviation of Gaussian frequency noise.
+        seed : int, optional
+            Seed of the noise generator.
+        """
+        modes = [int(m) for m in modes]
+        if not modes:
+            raise ValueError("from_model needs at least one mode")
+        if min(modes) < 0:
+            raise ValueError(f"mode positions must be >= 0, got {modes}")
+        f, V = truth_model.modes(max(modes) + 1)
+        probe = cls(frequencies_hz=np.ones(1), shapes=np.ones((len(dofs), 1)), dofs=dofs)
+        rows = probe.resolve(truth_model)
+        f = np.where(np.abs(f) < 1e-6 * max(1.0, float(np.max(np.abs(f)))), 0.0, f)[modes]
+        S = V[rows][:, modes]
+        rng = np.random.default_rng(seed)
+        std = None
+        if noise:
+            scale = np.max(np.abs(S), axis=0)
+            std = np.broadcast_to(noise * scale, S.shape).copy()
+            S = S + rng.standard_normal(S.shape) * std
+        fstd = None
+        if frequency_noise:
+            fstd = frequency_noise * f
+            f = f * (1.0 + frequency_noise * rng.standard_normal(f.shape))
+            f = np.abs(f)
+        return cls(frequencies_hz=np.abs(f), shapes=S, dofs=probe.dofs, shape_std=std, frequency_std=fstd,
+                   names=tuple(f"mode {m + 1}" for m in modes))
+
+    @classmethod
+    def from_uff(cls, path, **kwargs) -> "ModalData":
+        """Read a UFF file (datasets 15/2411 and 55); see :func:`skfem_update.io.read_uff`."""
+        from .io import read_uff
+        return read_uff(path, **kwargs)
+
+    @classmethod
+    def from_mat(cls, path, **kwargs) -> "ModalData":
+        """Read a MATLAB .mat file; see :func:`skfem_update.io.read_mat`."""
+        from .io import read_mat
+        return read_mat(path, **kwargs)
+
+    @classmethod
+    def from_csv(cls, path, **kwargs) -> "ModalData":
+        """Read a CSV file; see :func:`skfem_update.io.read_csv`."""
+        from .io import read_csv
+        return read_csv(path, **kwargs)
