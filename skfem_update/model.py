@@ -597,7 +597,7 @@ class ParametricModel:
         if k < 1:
             raise ValueError(f"modes(k) needs k >= 1, got {k}")
         K, M = self.K(), self.M()
-        ck = ("modes", k)
+        ck = ("modes", k, sigma, int(dense_limit))
         if ck in self._cache:
             f, V = self._cache[ck]
             return f.copy(), V.copy()
@@ -611,16 +611,20 @@ class ParametricModel:
         lam = V = None
         if n <= dense_limit:
             Kd, Md = K.toarray(), M.toarray()
+            # Shift-invert, dense: eigen-decompose (K - shift M)^-1 M, a symmetric-definite
+            # problem whose largest mu = 1 / (lam - shift) are the lowest modes. Works with a
+            # singular M and keeps the lowest eigenvalues accurate to round-off relative to
+            # themselves (eigh(K, M) via a Cholesky of M loses digits on them in proportion to
+            # the condition number: ~1e-7 relative on an 80-element cantilever).
             try:
-                lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
-            except (np.linalg.LinAlgError, ValueError):
-                # M singular: eigen-decompose (K - shift M)^-1 M, a standard symmetric-definite
-                # problem in the M-inner product (shift-invert, dense)
-                A = Kd - shift * Md
-                mu, W = sla.eigh(Md, A, subset_by_index=(n - k, n - 1))
+                if shift >= 0:
+                    raise np.linalg.LinAlgError("K - shift M is not positive definite for shift >= 0")
+                mu, W = sla.eigh(Md, Kd - shift * Md, subset_by_index=(n - k, n - 1))
                 mu, W = mu[::-1], W[:, ::-1]
                 lam = shift + 1.0 / mu
                 V = W
+            except (np.linalg.LinAlgError, ValueError):
+                lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
             try:
                 lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM")

@@ -35,7 +35,7 @@ def unit_member_matrices(L: np.ndarray) -> dict:
     >>> mats["p1_k"][0]
     array([[ 0.5, -0.5],
            [-0.5,  0.5]])
-    >>> float(mats["h_k"][0, 0, 0])     # 12 EI / L^3
+    >>> round(float(mats["h_k"][0, 0, 0]), 12)     # 12 EI / L^3
     1.5
     """
     from skfem import Basis, BilinearForm, ElementLineHermite, ElementLineP1, MeshLine1
@@ -206,8 +206,8 @@ def frame2d(nodes, members, E, A, I, rho, mass: str = "lumped", fixed=None) -> P
     >>> x = np.linspace(0, 1, 11)
     >>> nodes = np.c_[x, 0 * x]
     >>> members = np.c_[np.arange(10), np.arange(1, 11)]
-    >>> m = su.frame2d(nodes, members, E=1.0, A=1.0, I=1.0, rho=1.0, mass="consistent", fixed=[0])
-    >>> f, _ = m.modes(1)
+    >>> m = su.frame2d(nodes, members, E=100.0, A=1.0, I=0.01, rho=1.0, mass="consistent", fixed=[0])
+    >>> f, _ = m.modes(1)           # first bending mode (the axial one is at 2 pi f = 15.7)
     >>> round(float(2 * np.pi * f[0]), 3)      # 1.875^2 sqrt(EI / (rho A L^4))
     3.516
     """
@@ -268,6 +268,8 @@ def frame3d(nodes, members, E, A, Iy, Iz, nu, rho, mass: str = "lumped", fixed=N
     (default global z, or global y for members along z). Bending about local z uses Iz
     (deflection v, rotation rz = dv/dx); about local y uses Iy (deflection w, ry = -dw/dx).
     Consistent mass adds the torsional inertia rho (Iy + Iz) L / 3 (P1).
+    ``model.meta["orientation"]`` holds each member's local z axis (a valid ``orientation``
+    argument that rebuilds the same model).
     """
     X, e, d, L = _check_geometry(nodes, members, 3)
     ne = e.shape[0]
@@ -310,7 +312,7 @@ def frame3d(nodes, members, E, A, Iy, Iz, nu, rho, mass: str = "lumped", fixed=N
                         dcoef={"rho": lambda p: p["Iy"] + p["Iz"], "Iy": lambda p: p["rho"],
                                "Iz": lambda p: p["rho"]}, base=Mt)]
     return _model("members", X, e, DOF_NAMES, K_terms, M_terms, params, fixed,
-                  {"kind": "frame3d", "mass": mass, "lengths": L})
+                  {"kind": "frame3d", "mass": mass, "lengths": L, "orientation": R[:, 2].copy()})
 
 
 def spring_group(name: str, full_dofs: Sequence[int], k, param: str | None = None,
