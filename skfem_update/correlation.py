@@ -1,4 +1,648 @@
-"""Correlation metrics (placeholder)."""
-__all__ = ["mac", "auto_mac", "comac", "pair_modes", "frequency_errors"]
-def mac(*a, **k): raise NotImplementedError("mac: not implemented yet")
-auto_mac = comac = pair_modes = frequency_errors = mac
+"""Test-analysis correlation: MAC, COMAC, frequency errors, mode pairing and weights.
+
+All shape arguments are column matrices: ``A`` of shape ``(n, r)`` holds ``r`` mode
+shapes sampled at the same ``n`` DOF (in practice the measured DOF; analytical shapes
+are restricted to them with ``V[data.resolve(model)]``). Shapes may have any scale and
+sign, and may be complex (the Hermitian inner product is used throughout).
+
+Conventions
+-----------
+* Relative frequency error of a pair: ``(f_analytical - f_measured) / f_measured``.
+* A mode is *rigid* when its frequency is at most ``rigid_tol`` (Hz). Default:
+  ``1e-4`` times the largest frequency involved (numerical rigid-body frequencies of a
+  free-free model are of order ``1e-5`` of the highest computed one or smaller).
+* Analytical modes whose frequencies agree within ``repeated_tol`` (relative) form a
+  *cluster* (repeated eigenvalue, e.g. a symmetric beam with ``Iy = Iz``). The
+  eigensolver's basis of a cluster is arbitrary, so a measured mode is compared with
+  the whole cluster subspace (subspace MAC, the squared cosine of the angle between the
+  measured vector and the subspace) instead of with single vectors. All rigid analytical
+  modes form one cluster, and rigid measured modes pair only with rigid analytical modes
+  (elastic only with elastic).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["mac", "auto_mac", "comac", "frequency_errors", "pair_modes", "Pairing", "mode_weights",
+           "ModeWeights", "subspace_mac"]
+
+
+def _columns(A, name: str) -> np.ndarray:
+    A = np.asarray(A)
+    if A.ndim == 1:
+        A = A[:, None]
+    if A.ndim != 2:
+        raise ValueError(f"{name} must be a 1-D vector or a 2-D array (n_dof, n_modes), got shape {A.shape}")
+    if A.shape[0] == 0 or A.shape[1] == 0:
+        raise ValueError(f"{name} is empty (shape {A.shape})")
+    if not np.all(np.isfinite(A)):
+        bad = np.argwhere(~np.isfinite(A))
+        raise ValueError(f"{name} contains NaN or inf at (row, column) {bad[:5].tolist()}")
+    if not np.iscomplexobj(A):
+        A = A.astype(float)
+    zero = np.flatnonzero(np.all(A == 0, axis=0))
+    if zero.size:
+        raise ValueError(f"{name} has identically zero columns {zero.tolist()}; MAC is undefined for them")
+    return A
+
+
+def mac(A, B) -> np.ndarray:
+    """Modal Assurance Criterion between the columns of ``A`` and ``B``.
+
+    ``MAC[i, j] = |a_i^H b_j|^2 / ((a_i^H a_i) (b_j^H b_j))``: 1 for parallel vectors
+    (any scale, sign or complex phase), 0 for orthogonal ones.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, ra) or (n,)
+    B : array_like, shape (n, rb) or (n,)
+        Real or complex shapes at the same ``n`` DOF.
+
+    Returns
+    -------
+    ndarray, shape (ra, rb)
+
+    Raises
+    ------
+    ValueError
+        Different row counts, NaN/inf, or an identically zero column.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> A = np.array([[1.0, 0.0], [0.0, 1.0]])
+    >>> mac(A, -3 * A)
+    array([[1., 0.],
+           [0., 1.]])
+    >>> float(mac([1.0, 1.0], [1.0, 0.0])[0, 0])
+    0.5
+    """
+    A = _columns(A, "A")
+    B = _columns(B, "B")
+    if A.shape[0] != B.shape[0]:
+        raise ValueError(f"A and B must have the same number of rows (DOF), got {A.shape[0]} and {B.shape[0]}")
+    num = np.abs(A.conj().T @ B) ** 2
+    na = np.real(np.einsum("ij,ij->j", A.conj(), A))
+    nb = np.real(np.einsum("ij,ij->j", B.conj(), B))
+    return np.clip(num / np.outer(na, nb), 0.0, 1.0)
+
+
+def auto_mac(A) -> np.ndarray:
+    """MAC of the columns of ``A`` with each other (``mac(A, A)``; off-diagonal terms
+    show how distinguishable the modes are with these sensors).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> np.round(auto_mac(np.array([[1.0, 1.0], [0.0, 1.0]])), 3)
+    array([[1. , 0.5],
+           [0.5, 1. ]])
+    """
+    return mac(A, A)
+
+
+def comac(A, B) -> np.ndarray:
+    """Coordinate MAC per DOF for paired columns (column ``k`` of ``A`` with column ``k`` of ``B``).
+
+    Each pair is first brought to a common scale and sign (phase): both columns are
+    normalized to unit length and ``b_k`` is multiplied by the phase of ``b_k^H a_k``.
+    Then, for DOF (row) ``j``::
+
+        COMAC_j = |sum_k a_jk conj(b_jk)|^2 / (sum_k |a_jk|^2 * sum_k |b_jk|^2)
+
+    Values near 1 mean the DOF agrees in all pairs; low values point at DOF where the
+    shapes disagree. Signs count (unlike the absolute-value variant): a DOF that agrees
+    in some modes and has the opposite sign in others is marked. A row
+    that is zero in every column of both ``A`` and ``B`` has no defined COMAC and is
+    reported as NaN.
+
+    Parameters
+    ----------
+    A, B : array_like, shape (n, r)
+        Paired shapes (same number of columns).
+
+    Returns
+    -------
+    ndarray, shape (n,)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> A = np.array([[1.0, 0.5], [2.0, -1.0], [0.5, 1.0], [1.0, 1.0]])
+    >>> B = A.copy(); B[2, 1] *= -1          # DOF 2 wrongly signed in the second mode
+    >>> np.round(comac(A, -2 * B), 2)
+    array([1.  , 1.  , 0.59, 1.  ])
+    """
+    A = _columns(A, "A")
+    B = _columns(B, "B")
+    if A.shape != B.shape:
+        raise ValueError(f"comac needs paired columns: A and B must have the same shape, got {A.shape} and {B.shape}")
+    A = A / np.linalg.norm(A, axis=0)
+    B = B / np.linalg.norm(B, axis=0)
+    ip = np.einsum("ij,ij->j", B.conj(), A)              # b_k^H a_k
+    phase = np.where(np.abs(ip) > 0, ip / np.where(np.abs(ip) > 0, np.abs(ip), 1.0), 1.0)
+    B = B * phase
+    num = np.abs(np.sum(A * B.conj(), axis=1)) ** 2
+    den = np.sum(np.abs(A) ** 2, axis=1) * np.sum(np.abs(B) ** 2, axis=1)
+    out = np.full(A.shape[0], np.nan)
+    ok = den > 0
+    out[ok] = np.clip(num[ok] / den[ok], 0.0, 1.0)
+    return out
+
+
+def _default_rigid_tol(*freqs) -> float:
+    m = max((float(np.max(np.abs(f))) for f in freqs if np.size(f)), default=0.0)
+    return 1e-4 * m
+
+
+def frequency_errors(f_analytical, f_measured, rigid_tol: float | None = None, absolute: bool = False):
+    """Relative frequency errors ``(f_a - f_m) / f_m`` of paired modes.
+
+    Rigid-body modes are handled without division warnings: where the measured
+    frequency is rigid (``f_m <= rigid_tol``) the relative error is **0** if the
+    analytical frequency is rigid too, and **NaN** otherwise (an elastic analytical
+    mode paired with a rigid measured one has no meaningful relative error; use the
+    absolute error, which is always defined).
+
+    Parameters
+    ----------
+    f_analytical, f_measured : array_like, shape (r,)
+        Paired frequencies in Hz (element ``i`` of one belongs to element ``i`` of the other).
+    rigid_tol : float, optional
+        Frequencies at or below this (Hz) are rigid-body modes. Default ``1e-4`` times the
+        largest frequency given.
+    absolute : bool
+        Also return the absolute errors ``f_a - f_m`` in Hz.
+
+    Returns
+    -------
+    relative : ndarray (r,)
+    absolute : ndarray (r,), only if ``absolute=True``
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> frequency_errors([0.0, 11.0, 19.0], [0.0, 10.0, 20.0])
+    array([ 0.  ,  0.1 , -0.05])
+    >>> rel, ab = frequency_errors([0.5, 10.0], [0.0, 10.0], rigid_tol=1e-3, absolute=True)
+    >>> rel, ab
+    (array([nan,  0.]), array([0.5, 0. ]))
+    """
+    fa = np.asarray(f_analytical, dtype=float).ravel()
+    fm = np.asarray(f_measured, dtype=float).ravel()
+    if fa.shape != fm.shape:
+        raise ValueError(f"f_analytical and f_measured must be paired (same length), got {fa.size} and {fm.size}")
+    for nm, f in (("f_analytical", fa), ("f_measured", fm)):
+        if not np.all(np.isfinite(f)):
+            raise ValueError(f"{nm} contains NaN or inf")
+        if np.any(f < 0):
+            raise ValueError(f"{nm} must be >= 0 Hz, got {f[f < 0].tolist()}")
+    tol = _default_rigid_tol(fa, fm) if rigid_tol is None else float(rigid_tol)
+    ab = fa - fm
+    rigid_m = fm <= tol
+    rel = np.zeros_like(fa)
+    el = ~rigid_m
+    rel[el] = ab[el] / fm[el]
+    rel[rigid_m & (fa > tol)] = np.nan
+    return (rel, ab) if absolute else rel
+
+
+def subspace_mac(V, v) -> np.ndarray:
+    """Squared cosine of the angle between each column of ``v`` and the span of ``V``'s columns.
+
+    ``||Q^H v||^2 / ||v||^2`` with ``Q`` an orthonormal basis of ``range(V)`` (numerical
+    rank). Equals ``mac(V, v)`` when ``V`` has one column.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> V = np.array([[1.0, 0.0], [0.0, 1.0], [0.0, 0.0]])
+    >>> np.round(subspace_mac(V, np.array([[1.0], [1.0], [0.0]])), 6)
+    array([1.])
+    """
+    V = _columns(V, "V")
+    v = _columns(v, "v")
+    if V.shape[0] != v.shape[0]:
+        raise ValueError(f"V and v must have the same number of rows, got {V.shape[0]} and {v.shape[0]}")
+    Q = _orth(V)
+    p = np.sum(np.abs(Q.conj().T @ v) ** 2, axis=0)
+    return np.clip(p / np.real(np.einsum("ij,ij->j", v.conj(), v)), 0.0, 1.0)
+
+
+def _orth(V) -> np.ndarray:
+    U, s, _ = np.linalg.svd(V, full_matrices=False)
+    if s.size == 0 or s[0] == 0:
+        return U[:, :0]
+    rank = int(np.sum(s > max(V.shape) * np.finfo(float).eps * s[0] * 10))
+    return U[:, :max(rank, 1)]
+
+
+def _clusters(f, rigid, repeated_tol):
+    """Groups of analytical mode indices: all rigid modes together, elastic modes chained
+    when consecutive (sorted) frequencies differ by at most repeated_tol (relative)."""
+    f = np.asarray(f, dtype=float)
+    groups = []
+    rig = np.flatnonzero(rigid)
+    if rig.size:
+        groups.append(tuple(int(i) for i in rig))
+    el = np.flatnonzero(~rigid)
+    el = el[np.argsort(f[el], kind="stable")]
+    cur = []
+    for i in el:
+        if cur and abs(f[i] - f[cur[-1]]) > repeated_tol * max(f[i], f[cur[-1]]):
+            groups.append(tuple(sorted(cur)))
+            cur = []
+        cur.append(int(i))
+    if cur:
+        groups.append(tuple(sorted(cur)))
+    return groups
+
+
+@dataclass(frozen=True, eq=False)
+class Pairing:
+    """Measured-analytical mode pairs found by :func:`pair_modes`.
+
+    Attributes
+    ----------
+    pairs : list of (int, int)
+        ``(measured index, analytical index)``, sorted by measured index.
+    mac : ndarray (n_pairs,)
+        Correlation of each pair: the MAC, or the subspace MAC when the analytical mode
+        belongs to a cluster of repeated (or rigid-body) modes.
+    freq_error : ndarray (n_pairs,)
+        Relative frequency errors ``(f_a - f_m) / f_m`` (rigid modes: see
+        :func:`frequency_errors`).
+    freq_error_hz : ndarray (n_pairs,)
+        Absolute errors ``f_a - f_m``.
+    unpaired_measured, unpaired_analytical : list of int
+        Modes with no partner (no candidate reached ``mac_min``, frequency gate, or simply
+        more modes on one side).
+    swapped : list of (int, int)
+        Pairs whose order differs from index order (another pair has measured and
+        analytical indices in the opposite order), e.g. ``[(0, 1), (1, 0)]``.
+    groups : list of tuple of int
+        Per pair, the analytical modes spanning the subspace it was compared with (one
+        index unless the analytical mode is repeated or rigid).
+    coefficients : list of ndarray
+        Per pair, least-squares coefficients ``c`` (unit 2-norm) such that
+        ``V_a[:, groups[k]] @ c`` is the vector of that subspace closest to the measured
+        shape (sign/phase aligned with it). See :meth:`analytical_shapes`.
+    f_measured, f_analytical : ndarray
+        All frequencies passed to :func:`pair_modes` (Hz).
+    mac_matrix : ndarray (r_measured, r_analytical)
+        Plain MAC of every measured with every analytical shape.
+    rigid_tol : float
+        The rigid-body threshold used (Hz).
+    """
+
+    pairs: list
+    mac: np.ndarray
+    freq_error: np.ndarray
+    freq_error_hz: np.ndarray
+    unpaired_measured: list
+    unpaired_analytical: list
+    swapped: list
+    groups: list
+    coefficients: list
+    f_measured: np.ndarray
+    f_analytical: np.ndarray
+    mac_matrix: np.ndarray
+    rigid_tol: float = 0.0
+    mac_min: float = 0.5
+
+    @property
+    def measured(self) -> np.ndarray:
+        """Measured indices of the pairs."""
+        return np.array([j for j, _ in self.pairs], dtype=int)
+
+    @property
+    def analytical(self) -> np.ndarray:
+        """Analytical indices of the pairs."""
+        return np.array([i for _, i in self.pairs], dtype=int)
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self.pairs)
+
+    def table(self) -> list:
+        """Rows (dicts of plain Python values, JSON-ready) for reports.
+
+        One row per measured mode in measured order: paired rows carry the analytical
+        index and frequency, the relative error, the MAC and flags ``swapped`` and
+        ``subspace`` (compared with a cluster of repeated/rigid modes); unpaired rows
+        have ``status = "unpaired"`` and ``None`` in the analytical fields. Unpaired
+        analytical modes follow with ``measured = None``.
+        """
+        rows = []
+        by_m = {j: k for k, (j, _) in enumerate(self.pairs)}
+        sw = set(self.swapped)
+        for j in range(self.f_measured.size):
+            if j in by_m:
+                k = by_m[j]
+                i = self.pairs[k][1]
+                fe = float(self.freq_error[k])
+                rows.append({"status": "paired", "measured": j, "analytical": i,
+                             "f_measured_hz": float(self.f_measured[j]),
+                             "f_analytical_hz": float(self.f_analytical[i]),
+                             "freq_error": None if np.isnan(fe) else fe,
+                             "freq_error_hz": float(self.freq_error_hz[k]),
+                             "mac": float(self.mac[k]), "swapped": (j, i) in sw,
+                             "subspace": len(self.groups[k]) > 1,
+                             "group": [int(g) for g in self.groups[k]]})
+            else:
+                best = int(np.argmax(self.mac_matrix[j])) if self.mac_matrix.shape[1] else None
+                rows.append({"status": "unpaired", "measured": j, "analytical": None,
+                             "f_measured_hz": float(self.f_measured[j]), "f_analytical_hz": None,
+                             "freq_error": None, "freq_error_hz": None,
+                             "mac": None if best is None else float(self.mac_matrix[j, best]),
+                             "swapped": False, "subspace": False, "group": [],
+                             "best_analytical": best})
+        for i in self.unpaired_analytical:
+            rows.append({"status": "unpaired", "measured": None, "analytical": int(i), "f_measured_hz": None,
+                         "f_analytical_hz": float(self.f_analytical[i]), "freq_error": None,
+                         "freq_error_hz": None, "mac": None, "swapped": False, "subspace": False,
+                         "group": []})
+        return rows
+
+    def raise_unpaired(self) -> "Pairing":
+        """Raise ``ValueError`` naming every measured mode (and its frequency) left unpaired.
+
+        Returns the pairing itself when every measured mode is paired (so it chains:
+        ``pair_modes(...).raise_unpaired()``).
+        """
+        if self.unpaired_measured:
+            desc = []
+            for j in self.unpaired_measured:
+                row = self.mac_matrix[j]
+                best = int(np.argmax(row)) if row.size else None
+                extra = "" if best is None else (f" (best MAC {row[best]:.3f} with analytical mode {best} at "
+                                                 f"{self.f_analytical[best]:.4g} Hz)")
+                desc.append(f"measured mode {j} at {self.f_measured[j]:.4g} Hz{extra}")
+            raise ValueError(f"no analytical partner with MAC >= {self.mac_min} for: " + "; ".join(desc))
+        return self
+
+    def analytical_shapes(self, V) -> np.ndarray:
+        """Analytical shapes matching each pair, from any row-extension of ``V_a``.
+
+        ``V`` has the analytical modes as columns (same column order as the ``V_a`` given
+        to :func:`pair_modes`, any number of rows, e.g. all free DOF). Returns
+        ``(n_rows, n_pairs)``: column ``k`` is ``V[:, groups[k]] @ coefficients[k]``. For
+        an isolated mode this is that mode (sign aligned with the measured shape); for a
+        repeated or rigid cluster it is the member of the subspace closest to the measured
+        shape. Coefficients have unit norm, so M-orthonormal inputs give M-normalized
+        columns.
+        """
+        V = np.asarray(V)
+        if V.ndim != 2 or V.shape[1] != self.f_analytical.size:
+            raise ValueError(f"V must have {self.f_analytical.size} columns (the analytical modes), got shape "
+                             f"{V.shape}")
+        dtype = np.result_type(V.dtype, *(c.dtype for c in self.coefficients)) if self.coefficients else V.dtype
+        out = np.zeros((V.shape[0], self.n_pairs), dtype=dtype)
+        for k, (g, c) in enumerate(zip(self.groups, self.coefficients)):
+            out[:, k] = V[:, list(g)] @ c
+        return out
+
+
+def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | None = None,
+               repeated_tol: float = 1e-3, max_freq_error: float | None = None,
+               require_all: bool = False) -> Pairing:
+    """Pair measured with analytical modes by MAC (one-to-one, maximal total correlation).
+
+    Parameters
+    ----------
+    f_a : array_like (ra,)
+        Analytical frequencies (Hz).
+    V_a : array_like (n_measured, ra)
+        Analytical shapes **at the measured DOF** (rows in the order of ``V_m``).
+    f_m : array_like (rm,)
+        Measured frequencies (Hz; rigid-body modes 0).
+    V_m : array_like (n_measured, rm)
+        Measured shapes (any scale and sign; complex allowed).
+    mac_min : float
+        Candidate pairs below this correlation are not paired; the modes are reported in
+        ``unpaired_measured`` / ``unpaired_analytical``.
+    rigid_tol : float, optional
+        Rigid-body threshold (Hz); default ``1e-4`` times the largest frequency.
+    repeated_tol : float
+        Relative frequency tolerance that groups analytical modes into a repeated-frequency
+        cluster compared by subspace MAC. Raise it (e.g. ``0.01``) for close modes whose
+        analytical basis is ill-determined.
+    max_freq_error : float, optional
+        Also reject candidate pairs whose relative frequency error exceeds this.
+    require_all : bool
+        Raise ``ValueError`` (see :meth:`Pairing.raise_unpaired`) if a measured mode is
+        left unpaired.
+
+    Returns
+    -------
+    Pairing
+
+    Notes
+    -----
+    The score of measured mode ``j`` with analytical mode ``i`` is ``MAC(j, i)``, or the
+    subspace MAC of ``j`` with ``i``'s cluster (rigid-body modes, repeated frequencies;
+    see the module notes). Scores below ``mac_min`` (or failing the frequency gate, or
+    mixing rigid and elastic modes) are excluded; the assignment maximizing the total
+    score is found with :func:`scipy.optimize.linear_sum_assignment`. Within a cluster
+    the measured modes take the cluster's analytical indices in frequency order.
+    Frequencies play no role in the choice except through ``max_freq_error``, so
+    swapped modes (index order differs) are found by shape.
+
+    Examples
+    --------
+    The first two modes of the analytical model are in the opposite order:
+
+    >>> import numpy as np
+    >>> Vm = np.array([[1.0, 0.0, 0.2], [0.0, 1.0, 0.1], [0.3, 0.2, 1.0]])
+    >>> Va = Vm[:, [1, 0, 2]] * [2.0, -1.0, 0.5]
+    >>> p = pair_modes([4.66, 4.88, 7.1], Va, [4.063, 4.550, 6.823], Vm)
+    >>> p.pairs, p.swapped
+    ([(0, 1), (1, 0), (2, 2)], [(0, 1), (1, 0)])
+    >>> np.round(p.freq_error, 3)
+    array([0.201, 0.024, 0.041])
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    fa = np.asarray(f_a, dtype=float).ravel()
+    fm = np.asarray(f_m, dtype=float).ravel()
+    Va = _columns(V_a, "V_a")
+    Vm = _columns(V_m, "V_m")
+    if Va.shape[0] != Vm.shape[0]:
+        raise ValueError(f"V_a must be given at the measured DOF: V_a has {Va.shape[0]} rows, V_m has "
+                         f"{Vm.shape[0]} (restrict analytical shapes with V[data.resolve(model)])")
+    if Va.shape[1] != fa.size:
+        raise ValueError(f"V_a has {Va.shape[1]} columns but {fa.size} analytical frequencies were given")
+    if Vm.shape[1] != fm.size:
+        raise ValueError(f"V_m has {Vm.shape[1]} columns but {fm.size} measured frequencies were given")
+    for nm, f in (("f_a", fa), ("f_m", fm)):
+        if not np.all(np.isfinite(f)) or np.any(f < 0):
+            raise ValueError(f"{nm} must be finite and >= 0 Hz")
+    if not 0.0 <= mac_min <= 1.0:
+        raise ValueError(f"mac_min must be in [0, 1], got {mac_min}")
+    if repeated_tol < 0:
+        raise ValueError(f"repeated_tol must be >= 0, got {repeated_tol}")
+    tol = _default_rigid_tol(fa, fm) if rigid_tol is None else float(rigid_tol)
+    rig_a, rig_m = fa <= tol, fm <= tol
+
+    M = mac(Vm, Va)                                           # (rm, ra)
+    groups = _clusters(fa, rig_a, repeated_tol)
+    group_of = {}
+    S = M.copy()
+    for g in groups:
+        for i in g:
+            group_of[i] = g
+        if len(g) > 1:
+            S[:, list(g)] = subspace_mac(Va[:, list(g)], Vm)[:, None]
+    ok = S >= mac_min
+    ok &= rig_m[:, None] == rig_a[None, :]
+    if max_freq_error is not None:
+        rel = np.abs(fa[None, :] - fm[:, None]) / np.where(rig_m, 1.0, fm)[:, None]
+        ok &= np.where(rig_m[:, None], True, rel <= max_freq_error)
+    W = np.where(ok, S, 0.0)
+    # maximize sum of admissible scores; a tiny bonus keeps admissible zero-score pairs out of ties
+    rows, cols = linear_sum_assignment(-(W + ok * 1e-12))
+    chosen = [(int(j), int(i)) for j, i in zip(rows, cols) if ok[j, i]]
+
+    # inside a cluster: measured modes (by frequency, then index) take the cluster's indices in order
+    by_group: dict = {}
+    for j, i in chosen:
+        by_group.setdefault(group_of[i], []).append(j)
+    final = []
+    for g, js in by_group.items():
+        assigned = sorted(i for j, i in chosen if group_of[i] == g)
+        js = sorted(js, key=lambda j: (fm[j], j))
+        final.extend(zip(js, assigned))
+    final.sort()
+
+    macs, coefs, grps = [], [], []
+    for j, i in final:
+        g = group_of[i]
+        A = Va[:, list(g)]
+        c, *_ = np.linalg.lstsq(A, Vm[:, j], rcond=None)
+        nc = np.linalg.norm(c)
+        c = c / nc if nc > 0 else np.eye(len(g))[g.index(i)]
+        macs.append(float(S[j, i]))
+        coefs.append(c)
+        grps.append(g)
+    fa_p = fa[[i for _, i in final]] if final else np.zeros(0)
+    fm_p = fm[[j for j, _ in final]] if final else np.zeros(0)
+    rel, ab = frequency_errors(fa_p, fm_p, rigid_tol=tol, absolute=True) if final else (np.zeros(0), np.zeros(0))
+    swapped = [(j, i) for (j, i) in final if any((j - j2) * (i - i2) < 0 for (j2, i2) in final)]
+    paired_m = {j for j, _ in final}
+    paired_a = {i for _, i in final}
+    p = Pairing(pairs=final, mac=np.array(macs), freq_error=rel, freq_error_hz=ab,
+                unpaired_measured=[j for j in range(fm.size) if j not in paired_m],
+                unpaired_analytical=[i for i in range(fa.size) if i not in paired_a],
+                swapped=swapped, groups=grps, coefficients=coefs, f_measured=fm, f_analytical=fa,
+                mac_matrix=M, rigid_tol=tol, mac_min=float(mac_min))
+    if require_all:
+        p.raise_unpaired()
+    return p
+
+
+# ------------------------------------------------------------------------------- weights
+@dataclass(frozen=True, eq=False)
+class ModeWeights:
+    """Weights for updating residuals, from measured standard deviations (see :func:`mode_weights`).
+
+    Attributes
+    ----------
+    frequency : ndarray (r,)
+        Weight of each mode's relative frequency residual (mean 1).
+    shape : ndarray (n_measured, r)
+        Weight of each shape entry (mean 1 over all entries).
+    mode : ndarray (r,)
+        Weight of each mode's shape residual as a whole (mean 1).
+    from_frequency_std, from_shape_std : bool
+        Whether the weights come from data (False: no std given, weights are ones).
+    """
+
+    frequency: np.ndarray
+    shape: np.ndarray
+    mode: np.ndarray
+    from_frequency_std: bool = False
+    from_shape_std: bool = False
+
+
+def _floored(std, floor):
+    pos = std[std > 0]
+    if pos.size == 0:
+        return None
+    return np.maximum(std, floor * float(np.median(pos)))
+
+
+def mode_weights(data, floor: float = 0.1) -> ModeWeights:
+    """Inverse-variance weights from ``data.frequency_std`` and ``data.shape_std``.
+
+    Convention
+    ----------
+    * Frequencies: the residual of mode ``i`` is taken relative, ``(f_a - f_m) / f_m``,
+      so its variance is ``(sigma_f,i / f_i)^2`` and the weight is its inverse,
+      normalized to mean 1 over the elastic modes. Rigid-body modes (``f = 0``) get
+      weight 1 (the mean).
+    * Shapes: entry ``(j, i)`` has relative standard deviation
+      ``sigma_ji / max_j |phi_ji|`` (scale-free, as measured shapes have arbitrary
+      scale); weights are the inverse variances normalized to mean 1 over all entries.
+      The per-mode weight ``mode[i]`` is the inverse of the mode's mean relative
+      variance, normalized to mean 1.
+    * A standard deviation below ``floor`` times the median of the positive ones (over
+      modes for frequencies, over all entries for shapes) is raised to that value, so a
+      normalization reference entry (std exactly 0, as in SMU's data) does not get an
+      infinite weight.
+    * Without standard deviations the corresponding weights are all ones.
+
+    Parameters
+    ----------
+    data : ModalData
+    floor : float
+        Relative floor of the standard deviations (see above), in (0, 1].
+
+    Returns
+    -------
+    ModeWeights
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skfem_update import ModalData
+    >>> d = ModalData(frequencies_hz=[10.0, 20.0], shapes=np.eye(2) + 0.1, dofs=[0, 1],
+    ...               frequency_std=[0.1, 0.4])
+    >>> w = mode_weights(d)
+    >>> np.round(w.frequency, 3)             # relative std 1 % and 2 %: weights 4 : 1
+    array([1.6, 0.4])
+    >>> w.shape.tolist()
+    [[1.0, 1.0], [1.0, 1.0]]
+    """
+    if not 0.0 < floor <= 1.0:
+        raise ValueError(f"floor must be in (0, 1], got {floor}")
+    f = np.asarray(data.frequencies_hz, dtype=float)
+    S = np.asarray(data.shapes, dtype=float)
+    r = f.size
+    wf = np.ones(r)
+    from_f = False
+    if data.frequency_std is not None:
+        el = f > 0
+        sd = np.asarray(data.frequency_std, dtype=float)
+        rel = np.zeros(r)
+        rel[el] = sd[el] / f[el]
+        fl = _floored(rel[el], floor) if np.any(el) else None
+        if fl is not None:
+            w = 1.0 / fl ** 2
+            wf[el] = w / np.mean(w)
+            from_f = True
+    ws = np.ones_like(S)
+    wm = np.ones(r)
+    from_s = False
+    if data.shape_std is not None:
+        scale = np.max(np.abs(S), axis=0)
+        rel = np.asarray(data.shape_std, dtype=float) / scale[None, :]
+        fl = _floored(rel, floor)
+        if fl is not None:
+            w = 1.0 / fl ** 2
+            ws = w / np.mean(w)
+            m = 1.0 / np.mean(fl ** 2, axis=0)
+            wm = m / np.mean(m)
+            from_s = True
+    return ModeWeights(frequency=wf, shape=ws, mode=wm, from_frequency_std=from_f, from_shape_std=from_s)
