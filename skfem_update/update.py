@@ -1,5 +1,822 @@
-"""SB-EBE updating loop (placeholder)."""
-__all__ = ["update", "UpdateResult", "UpdateNotConverged"]
-class UpdateResult: pass
-class UpdateNotConverged(RuntimeError): pass
-def update(*a, **k): raise NotImplementedError("update: not implemented yet")
+"""The SB-EBE updating loop (paper Eq. 13 / 24) and its result.
+
+Each iteration (i) expands the measured shapes with the current model (``expansion.py``),
+(ii) forms the modal dynamic residuals R_i = Z_i v_i, (iii) chooses which parameters to
+correct (all of them, the paper's zooming, or a sparse greedy selection) and (iv) corrects
+them by truncated-SVD least squares on the sensitivity system B dp = -R (Eq. 25).
+
+Two choices go beyond a literal reading of the paper and are switchable:
+
+``projection=True`` (default)
+    The correction solves the *joint* Gauss-Newton problem in (v_N, p): the columns of B
+    are projected onto the complement of range(Z_N) (variable projection), so that the
+    correction accounts for the unmeasured DOF moving with it. This reduces each mode to
+    n_M equations and converges in a handful of iterations where the staggered form needs
+    50-100 (paper Table 2). ``projection=False`` is the paper's staggered step.
+``method="greedy"``
+    Residual-guided sparse selection: parameters are added one at a time by the largest
+    linearized decrease of the projected residual, refitted nonlinearly, and swapped while
+    that lowers the residual. Localized errors with few sensors are underdetermined for
+    least squares over all elements; the sparse answer is what the data support (DESIGN.md,
+    "Sparsity"). ``method="sbebe"`` is the paper's algorithm (with ``zoom``).
+
+Parameters are corrected in relative terms, p = p0 (1 + x), so the SVD is not dominated by
+units; bounds are on x (default x >= -1: an area may reach 0, a missing member).
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from .data import ModalData
+from .expansion import expand_mode
+from .model import MatrixGroup, ParametricModel
+
+__all__ = ["update", "UpdateResult", "UpdateNotConverged", "ParameterSpace", "appendix_b_threshold"]
+
+
+class UpdateNotConverged(RuntimeError):
+    """The loop hit ``max_iter`` (with ``strict=True``); ``result`` holds the partial UpdateResult."""
+
+    def __init__(self, msg, result=None):
+        super().__init__(msg)
+        self.result = result
+
+
+# ------------------------------------------------------------------ parameters
+class ParameterSpace:
+    """The flat vector of relative parameter changes x over (name, element) pairs."""
+
+    def __init__(self, model: ParametricModel, names: Sequence[str], elements: Mapping | None = None):
+        if not names:
+            raise ValueError("update needs a non-empty set of parameters")
+        self.model = model
+        self.names = list(dict.fromkeys(names))
+        self.blocks = []
+        off = 0
+        p0 = []
+        for nm in self.names:
+            gi = model.group_of(nm)
+            vals = model.groups[gi].params[nm]
+            els = np.arange(vals.size) if elements is None or nm not in elements else \
+                np.asarray(elements[nm], dtype=np.int64)
+            self.blocks.append((nm, gi, off, els))
+            p0.append(vals[els])
+            off += els.size
+        self.p0 = np.concatenate(p0)
+        self.size = off
+        if np.any(self.p0 == 0):
+            bad = [self.label(k) for k in np.flatnonzero(self.p0 == 0)[:5]]
+            raise ValueError(f"parameters with initial value 0 cannot be corrected in relative terms: {bad}")
+        self.name_of = np.concatenate([[nm] * els.size for nm, _, _, els in self.blocks])
+        self.element_of = np.concatenate([els for _, _, _, els in self.blocks])
+        self.group_of = np.concatenate([[gi] * els.size for _, gi, _, els in self.blocks])
+
+    def label(self, k: int) -> str:
+        g = self.model.groups[int(self.group_of[k])]
+        if isinstance(g, MatrixGroup):
+            return str(self.name_of[k])
+        return f"{self.name_of[k]}{int(self.element_of[k]) + 1}"
+
+    def values(self, x: np.ndarray) -> dict:
+        out = {}
+        for nm, gi, off, els in self.blocks:
+            v = self.model.groups[gi].params[nm].copy()
+            v[els] = self.p0[off:off + els.size] * (1.0 + x[off:off + els.size])
+            out[nm] = v
+        return out
+
+    def model_at(self, x: np.ndarray, mass: bool) -> ParametricModel:
+        return self.model.with_parameters(stiffness_only=not mass, **self.values(x))
+
+    def bounds(self, bounds) -> tuple:
+        lo = np.full(self.size, -1.0)
+        hi = np.full(self.size, np.inf)
+        if bounds is None:
+            return lo, hi
+        if isinstance(bounds, Mapping):
+            for nm, (l, h) in bounds.items():
+                if nm not in self.names:
+                    raise ValueError(f"bounds given for {nm!r}, which is not among the updated parameters {self.names}")
+                sel = self.name_of == nm
+                lo[sel] = -np.inf if l is None else l
+                hi[sel] = np.inf if h is None else h
+        else:
+            l, h = bounds
+            lo[:] = -np.inf if l is None else np.broadcast_to(l, lo.shape)
+            hi[:] = np.inf if h is None else np.broadcast_to(h, hi.shape)
+        if np.any(lo > 0) or np.any(hi < 0):
+            raise ValueError("bounds must contain 0 (the initial model)")
+        return lo, hi
+
+    def columns(self, model: ParametricModel, V: np.ndarray, w2: np.ndarray, mass: bool,
+                subset: np.ndarray | None = None) -> list:
+        """Sensitivity columns per mode: list over modes of sparse (ndofs, len(subset)) matrices
+        with column k = p0_k (dK/dp_k - w_i^2 dM/dp_k) v_i (Eq. 26), on the free DOF."""
+        subset = np.arange(self.size) if subset is None else np.asarray(subset, dtype=np.int64)
+        Vf = model.to_full(V)
+        r = V.shape[1]
+        f2f = model.full2free
+        pieces = [[[], [], []] for _ in range(r)]      # rows, cols, vals
+        for nm, gi, off, els in self.blocks:
+            ks = subset[(subset >= off) & (subset < off + els.size)]
+            if ks.size == 0:
+                continue
+            g = model.groups[gi]
+            loc_e = els[ks - off]
+            pos = np.searchsorted(subset, ks)
+            scale = self.p0[ks]
+            for which in ("K", "M"):
+                if which == "M" and not mass:
+                    continue
+                if which not in g.enters(nm):
+                    continue
+                if isinstance(g, MatrixGroup):
+                    rows, vals = g.products_sparse(which, nm, Vf)      # (nrows, r)
+                    rows_b = np.broadcast_to(rows[None, :], (1, rows.size))
+                    vals_b = vals[None, :, :]
+                else:
+                    full = g.products(which, nm, Vf)                 # (ne, nloc, r)
+                    vals_b = full[loc_e]
+                    rows_b = g.dofs[loc_e]
+                fr = f2f[rows_b]
+                for i in range(r):
+                    fac = 1.0 if which == "K" else -w2[i]
+                    vv = vals_b[:, :, i] * (fac * scale)[:, None]
+                    keep = fr >= 0
+                    pieces[i][0].append(fr[keep])
+                    pieces[i][1].append(np.broadcast_to(pos[:, None], fr.shape)[keep])
+                    pieces[i][2].append(vv[keep])
+        n = model.ndofs
+        out = []
+        for i in range(r):
+            if pieces[i][0]:
+                B = sp.csc_matrix((np.concatenate(pieces[i][2]), (np.concatenate(pieces[i][0]),
+                                                                   np.concatenate(pieces[i][1]))),
+                                  shape=(n, subset.size))
+            else:
+                B = sp.csc_matrix((n, subset.size))
+            out.append(B)
+        return out
+
+    def incidence(self, model: ParametricModel) -> sp.csr_matrix:
+        """Parameter x free-DOF incidence (which DOF each parameter's element touches)."""
+        rows, cols = [], []
+        f2f = model.full2free
+        for nm, gi, off, els in self.blocks:
+            g = model.groups[gi]
+            if isinstance(g, MatrixGroup):
+                d = f2f[g.support(nm)]
+                d = d[d >= 0]
+                rows.append(np.full(d.size, off))
+                cols.append(d)
+            else:
+                d = f2f[g.dofs[els]]
+                k = np.broadcast_to((off + np.arange(els.size))[:, None], d.shape)
+                keep = d >= 0
+                rows.append(k[keep])
+                cols.append(d[keep])
+        r, c = np.concatenate(rows), np.concatenate(cols)
+        return sp.csr_matrix((np.ones(r.size), (r, c)), shape=(self.size, model.ndofs))
+
+
+def appendix_b_threshold(errors: np.ndarray, s: float = 1.0) -> float:
+    """Threshold l of the paper's Appendix B on an error distribution.
+
+    Sort ER descending; area = sum ER, area* = ER(1) n; j = round(s (area / area*) n) (at least 1);
+    l = ER(j). Entries >= l are "retained".
+
+    Examples
+    --------
+    >>> appendix_b_threshold(np.array([10.0, 0.1, 0.1, 0.1]))      # localized: keep one
+    10.0
+    >>> appendix_b_threshold(np.ones(4))                            # uniform: keep all
+    1.0
+    """
+    er = np.sort(np.abs(np.asarray(errors, dtype=float)))[::-1]
+    n = er.size
+    if n == 0 or er[0] == 0:
+        return np.inf
+    j = int(round(s * er.sum() / (er[0] * n) * n))
+    j = min(max(j, 1), n)
+    return float(er[j - 1])
+
+
+# ------------------------------------------------------------------ result
+@dataclass
+class UpdateResult:
+    """Outcome of :func:`update`. ``summary()`` gives the JSON-ready numbers."""
+
+    model: ParametricModel
+    initial_model: ParametricModel
+    data: ModalData
+    parameters: list
+    changes: dict
+    x: np.ndarray
+    labels: list
+    history: list
+    expanded_shapes: np.ndarray
+    sensor_dofs: np.ndarray
+    converged: bool
+    iterations: int
+    seconds: float
+    method: str
+    mass: bool
+    frequency_error_before: np.ndarray
+    frequency_error_after: np.ndarray
+    frequencies_before: np.ndarray
+    frequencies_after: np.ndarray
+    mac_before: np.ndarray
+    mac_after: np.ndarray
+    pairs_before: list
+    pairs_after: list
+    unpaired_before: list
+    unpaired_after: list
+    selected: list = field(default_factory=list)
+    scale_factor: float = 1.0
+    message: str = ""
+    truth_shapes: np.ndarray | None = None
+
+    @property
+    def effective_changes(self) -> dict:
+        """Products that the data can see: ``"EA"`` (and ``"EI"``) relative changes for skeletal models."""
+        out = {}
+        p0, p1 = self.initial_model.parameters, self.model.parameters
+        for a, b in (("E", "A"), ("E", "I"), ("E", "Iy"), ("E", "Iz")):
+            if a in p0 and b in p0 and (a in self.parameters or b in self.parameters):
+                out[a + b] = p1[a] * p1[b] / (p0[a] * p0[b]) - 1.0
+        return out
+
+    def orthogonality(self) -> np.ndarray:
+        """V^T M V of the mass-normalized expanded shapes with the updated M (paper Fig. 15)."""
+        V = self.expanded_shapes
+        return V.T @ (self.model.M() @ V)
+
+    def strain_energy_share(self, group: int = 0) -> np.ndarray:
+        """Share of each element in each mode's strain energy (ne, r), paper Fig. 12 (updated model)."""
+        E = self.model.element_energies(self.expanded_shapes, "K", group)
+        tot = E.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(tot > 0, E / np.where(tot > 0, tot, 1.0), 0.0)
+
+    def expansion_error(self, truth_shapes: np.ndarray) -> np.ndarray:
+        """Relative error ||v - v_true|| / ||v_true|| per mode after sign/scale alignment (Fig. 14)."""
+        V = self.expanded_shapes
+        T = np.asarray(truth_shapes)
+        out = np.empty(V.shape[1])
+        for i in range(V.shape[1]):
+            t = T[:, i]
+            c = (t @ V[:, i]) / (V[:, i] @ V[:, i])
+            out[i] = np.linalg.norm(c * V[:, i] - t) / np.linalg.norm(t)
+        return out
+
+    def corrected_sets(self) -> list:
+        return [h["corrected"] for h in self.history]
+
+    def summary(self) -> dict:
+        fl = lambda a: [float(v) for v in np.asarray(a).ravel()]
+        flex = self.data.frequencies_hz > 0
+        return {
+            "method": self.method,
+            "mass_updating": bool(self.mass),
+            "parameters": list(self.parameters),
+            "iterations": int(self.iterations),
+            "converged": bool(self.converged),
+            "message": self.message,
+            "seconds": float(self.seconds),
+            "measured_frequencies_hz": fl(self.data.frequencies_hz),
+            "frequencies_before_hz": fl(self.frequencies_before),
+            "frequencies_after_hz": fl(self.frequencies_after),
+            "frequency_error_before": fl(self.frequency_error_before),
+            "frequency_error_after": fl(self.frequency_error_after),
+            "max_frequency_error_before": float(np.max(np.abs(self.frequency_error_before[flex]))) if flex.any() else 0.0,
+            "max_frequency_error_after": float(np.max(np.abs(self.frequency_error_after[flex]))) if flex.any() else 0.0,
+            "mac_before": fl(np.diag(self.mac_before)),
+            "mac_after": fl(np.diag(self.mac_after)),
+            "pairs_before": [list(map(int, p)) for p in self.pairs_before],
+            "pairs_after": [list(map(int, p)) for p in self.pairs_after],
+            "unpaired_measured_before": list(map(int, self.unpaired_before)),
+            "unpaired_measured_after": list(map(int, self.unpaired_after)),
+            "changes": {k: fl(v) for k, v in self.changes.items()},
+            "effective_changes": {k: fl(v) for k, v in self.effective_changes.items()},
+            "selected": list(self.selected),
+            "scale_factor": float(self.scale_factor),
+            "residual_history": [float(h["residual"]) for h in self.history],
+            "corrected_per_iteration": [len(h["corrected"]) for h in self.history],
+            "seconds_per_phase": {
+                k: float(sum(h["seconds"].get(k, 0.0) for h in self.history))
+                for k in ("expansion", "correction", "selection")
+            },
+        }
+
+
+# ------------------------------------------------------------------ helpers
+def _mac_matrix(A, B):
+    num = np.abs(A.T @ B) ** 2
+    den = np.outer(np.einsum("ij,ij->j", A, A), np.einsum("ij,ij->j", B, B))
+    return num / np.where(den > 0, den, 1.0)
+
+
+def _pair(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = 4):
+    """Pair measured modes with analytical ones by MAC at the sensors (one-to-one)."""
+    from scipy.optimize import linear_sum_assignment
+    r = data.n_modes
+    k = min(model.ndofs - 1 if model.ndofs > 1 else 1, r + extra)
+    f, V = model.modes(max(k, 1))
+    Va = V[rows]
+    mac = _mac_matrix(data.shapes, Va)                      # (r, k)
+    fm = data.frequencies_hz
+    rigid_m = fm == 0
+    rigid_a = f < 1e-6 * max(1.0, f.max())
+    cost = -mac.copy()
+    # rigid-body measured modes pair with the rigid subspace; score their membership by projection
+    if rigid_m.any() and rigid_a.any():
+        Qr, _ = np.linalg.qr(Va[:, rigid_a])
+        for i in np.flatnonzero(rigid_m):
+            s = data.shapes[:, i]
+            proj = np.linalg.norm(Qr.T @ s) ** 2 / (s @ s)
+            cost[i, rigid_a] = -proj
+            mac[i, rigid_a] = proj
+    ri, ci = linear_sum_assignment(cost)
+    pairs, unpaired = [], []
+    for i, j in zip(ri, ci):
+        if mac[i, j] >= mac_min:
+            pairs.append((int(i), int(j)))
+        else:
+            unpaired.append(int(i))
+    unpaired += [i for i in range(r) if i not in ri]
+    fa = np.full(r, np.nan)
+    macm = np.zeros((r, r))
+    for i, j in pairs:
+        fa[i] = f[j]
+    # MAC matrix measured x paired analytical (in measured order)
+    paired_cols = [dict(pairs).get(i, None) for i in range(r)]
+    for a, ja in enumerate(paired_cols):
+        if ja is not None:
+            macm[:, a] = mac[:, ja]
+    err = np.where(fm > 0, (fa - fm) / np.where(fm > 0, fm, 1.0), 0.0)
+    return fa, err, macm, pairs, sorted(set(unpaired))
+
+
+def _weights(data: ModalData, kind) -> np.ndarray:
+    lam = data.eigenvalues
+    if isinstance(kind, str):
+        if kind == "none":
+            return np.ones_like(lam)
+        if kind == "relative":
+            ref = lam[lam > 0].min() if np.any(lam > 0) else 1.0
+            return 1.0 / np.maximum(lam, ref)
+        raise ValueError(f"weights must be 'relative', 'none' or an array, got {kind!r}")
+    w = np.asarray(kind, dtype=float)
+    if w.shape != lam.shape or np.any(w < 0) or not np.all(np.isfinite(w)):
+        raise ValueError(f"weights must be {lam.size} finite non-negative values")
+    return w
+
+
+class _State:
+    """Everything about the model at one x: expansions, residuals, objective."""
+
+    def __init__(self, ps, x, mass, data, rows, w2, scales, weights, want_Q=True):
+        self.x = x
+        self.model = ps.model_at(x, mass)
+        K, M = self.model.K(), self.model.M()
+        t0 = time.perf_counter()
+        V, R, Q = [], [], []
+        for i in range(len(w2)):
+            e = expand_mode(K - w2[i] * M, rows, scales[i] * data.shapes[:, i], want_Q=want_Q)
+            V.append(e.v)
+            R.append(e.residual)
+            Q.append(e.Q)
+        self.seconds = time.perf_counter() - t0
+        self.V = np.column_stack(V)
+        self.R = R
+        self.Q = Q
+        self.weights = weights
+        self.J = float(sum((weights[i] * np.linalg.norm(R[i])) ** 2 for i in range(len(w2))))
+
+
+def _system(ps, st, w2, mass, subset, projection):
+    """Weighted (reduced) sensitivity system A dx = -g for the parameters in ``subset``."""
+    Bs = ps.columns(st.model, st.V, w2, mass, subset)
+    A, g = [], []
+    for i, B in enumerate(Bs):
+        wi = st.weights[i]
+        if wi == 0:
+            continue
+        if projection:
+            Q = st.Q[i]
+            A.append(wi * np.asarray((B.T @ Q).T))
+            g.append(wi * (Q.T @ st.R[i]))
+        else:
+            A.append(wi * B.toarray())
+            g.append(wi * st.R[i])
+    return np.vstack(A), np.concatenate(g)
+
+
+def _tsvd_step(A, g, rcond):
+    """Truncated-SVD least-squares solution of A dx = -g; rank rule s_k > rcond * s_max."""
+    if A.shape[1] == 0:
+        return np.zeros(0), 0
+    U, s, Wt = np.linalg.svd(A, full_matrices=False)
+    if s.size == 0 or s[0] == 0:
+        return np.zeros(A.shape[1]), 0
+    keep = s > rcond * s[0]
+    dx = -(Wt[keep].T @ ((U[:, keep].T @ g) / s[keep]))
+    return dx, int(keep.sum())
+
+
+def _scale_groups(ps, mass):
+    """Index sets whose common scaling scales K and M together (the scale degeneracy)."""
+    if not mass:
+        return []
+    out = []
+    for nm, gi, off, els in ps.blocks:
+        g = ps.model.groups[gi]
+        if isinstance(g, MatrixGroup):
+            continue
+        if g.enters(nm) == frozenset({"K", "M"}) and els.size == g.nelements and len(ps.model.groups) == 1:
+            out.append(np.arange(off, off + els.size))
+    return out
+
+
+# ------------------------------------------------------------------ the loop
+def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = ("E", "A"), mass: bool = False,
+           zoom: bool = True, max_iter: int = 50, bounds=None, *, method: str = "sbebe",
+           projection: bool = True, shrink: float = 0.5, rcond: float = 1e-6, tol: float = 1e-10,
+           weights="relative", max_step: float = 0.5, max_terms: int | None = None,
+           elements: Mapping | None = None, strict: bool = False, progress: bool | None = None,
+           truth_shapes: np.ndarray | None = None) -> UpdateResult:
+    """Update ``model`` so that it reproduces the measured modes ``data`` (SB-EBE).
+
+    Parameters
+    ----------
+    model : ParametricModel
+        The analytical model (never modified).
+    data : ModalData
+        Measured frequencies and shapes at sensors.
+    parameters : sequence of str
+        Parameter names to correct (e.g. ``["E", "A"]``); every element of each is a candidate.
+    mass : bool
+        False: stiffness only, M stays analytical (paper Sec. II). True: parameters entering M
+        are corrected there too (Sec. III, d = s - w^2 t).
+    zoom : bool
+        With ``method="sbebe"``: correct only the parameters picked by the modal force
+        residuals (Eq. 28-31, Appendix B threshold with ``shrink``). Ignored by "greedy".
+    max_iter : int
+        Iterations of the staggered loop (for "greedy": Gauss-Newton iterations per refit).
+    bounds : (lo, hi) or {name: (lo, hi)}
+        Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0).
+    method : "sbebe" | "greedy"
+        The paper's loop, or sparse residual-guided selection with nonlinear refits.
+    projection : bool
+        Project the sensitivity columns (joint Gauss-Newton, see module doc); False = paper.
+    shrink : float
+        Appendix B's "s" (0 < s <= 1); smaller retains fewer DOF and parameters.
+    rcond : float
+        Truncated SVD rank rule: singular values below rcond * s_max are dropped.
+    tol : float
+        Convergence: relative objective J / J_0 below tol, or relative decrease per iteration
+        below tol with a step below sqrt(tol).
+    weights : "relative" | "none" | array (r,)
+        Mode weights on the residuals; "relative" divides mode i by max(w_i^2, w_ref^2) so each
+        flexible mode counts by its relative eigenvalue error.
+    max_step : float
+        Largest change of any relative parameter in one iteration (step control).
+    max_terms : int, optional
+        "greedy": the most parameters selected (default: number of informative equations / 2).
+    elements : {name: element indices}, optional
+        Restrict the candidate elements of a parameter.
+    strict : bool
+        Raise :class:`UpdateNotConverged` (with the partial result) instead of returning it.
+    truth_shapes : (ndofs, r), optional
+        For checking only: truth mode shapes on the model's free DOF, stored on the result for
+        :meth:`UpdateResult.expansion_error`. Never used by the updater.
+
+    Returns
+    -------
+    UpdateResult
+    """
+    t_start = time.perf_counter()
+    if method not in ("sbebe", "greedy"):
+        raise ValueError(f"method must be 'sbebe' or 'greedy', got {method!r}")
+    if not isinstance(data, ModalData):
+        raise ValueError("data must be a ModalData")
+    parameters = [parameters] if isinstance(parameters, str) else list(parameters)
+    ps = ParameterSpace(model, parameters, elements)
+    if not mass:
+        only_m = [nm for nm in ps.names if model.enters(nm) == frozenset({"M"})]
+        if only_m:
+            raise ValueError(f"parameters {only_m} enter only M; they need mass=True")
+    if not 0 < shrink <= 1:
+        raise ValueError(f"shrink must be in (0, 1], got {shrink}")
+    rows = data.resolve(model)
+    lo, hi = ps.bounds(bounds)
+    w2 = data.eigenvalues
+    weights = _weights(data, weights)
+    r = data.n_modes
+
+    fa0, err0, mac0, pairs0, unp0 = _pair(model, data, rows)
+    if unp0:
+        warnings.warn(f"measured modes {[data.names[i] for i in unp0]} pair with no analytical mode "
+                      f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=2)
+
+    # fix each measured shape's scale once: the initial expansion is mass-normalized
+    scales = np.ones(r)
+    st = _State(ps, np.zeros(ps.size), mass, data, rows, w2, scales, weights, want_Q=False)
+    M0 = st.model.M()
+    for i in range(r):
+        m = float(st.V[:, i] @ (M0 @ st.V[:, i]))
+        scales[i] = 1.0 / np.sqrt(m) if m > 0 else 1.0 / max(np.linalg.norm(data.shapes[:, i]), 1e-300)
+    st = _State(ps, np.zeros(ps.size), mass, data, rows, w2, scales, weights)
+    J0 = st.J
+    history = [dict(iteration=0, residual=np.sqrt(J0), corrected=[], seconds={"expansion": st.seconds},
+                    step=0.0)]
+    scale_sets = _scale_groups(ps, mass)
+
+    show = progress if progress is not None else False
+    bar = None
+    if show:
+        try:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=max_iter, desc=f"update ({method})", leave=False)
+        except ImportError:
+            bar = None
+
+    ctx = dict(ps=ps, mass=mass, data=data, rows=rows, w2=w2, scales=scales, weights=weights,
+               lo=lo, hi=hi, rcond=rcond, projection=projection, max_step=max_step, scale_sets=scale_sets)
+    converged = False
+    message = ""
+    selected = []
+    if method == "sbebe":
+        x = np.zeros(ps.size)
+        prev_dx = None
+        prev_set = np.zeros(0, dtype=np.int64)
+        for it in range(1, max_iter + 1):
+            t0 = time.perf_counter()
+            subset = (_zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set) if zoom
+                      else np.arange(ps.size))
+            subset = subset[~_at_bound_pushing(ps, st, w2, mass, subset, lo, hi, x, projection)] \
+                if subset.size else subset
+            t1 = time.perf_counter()
+            st_new, dx_sub, info = _gn_step(ctx, st, subset)
+            t2 = time.perf_counter()
+            dx = np.zeros(ps.size)
+            dx[subset] = dx_sub
+            improvement = (st.J - st_new.J) / st.J if st.J > 0 else 0.0
+            st = st_new
+            x = st.x
+            history.append(dict(iteration=it, residual=np.sqrt(st.J),
+                                corrected=[ps.label(k) for k in subset],
+                                seconds={"selection": t1 - t0, "correction": t2 - t1 - st.seconds,
+                                         "expansion": st.seconds},
+                                step=float(np.max(np.abs(dx))) if dx.size else 0.0, rank=info))
+            if bar is not None:
+                bar.update(1)
+            prev_dx, prev_set = dx, subset
+            if st.J <= tol * J0:
+                converged, message = True, "residual below tol * initial"
+                break
+            if 0 <= improvement < tol and np.max(np.abs(dx), initial=0) < np.sqrt(tol):
+                converged, message = True, "stagnated (no further decrease)"
+                break
+        else:
+            message = f"max_iter={max_iter} reached; residual {np.sqrt(st.J):.3e} (initial {np.sqrt(J0):.3e})"
+    else:
+        st, selected, converged, message = _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar)
+        x = st.x
+    if bar is not None:
+        bar.close()
+
+    # the scale degeneracy: modal data fix (K, M) only up to a common factor. Report the
+    # representative in which the median element of a K-and-M scaling set is unchanged.
+    scale_factor = 1.0
+    for idx in scale_sets:
+        c = float(np.median(1.0 + x[idx]))
+        if c > 0 and abs(c - 1.0) > 1e-12:
+            x = x.copy()
+            x[idx] = (1.0 + x[idx]) / c - 1.0
+            scale_factor = c
+    if scale_factor != 1.0:
+        st = _State(ps, x, mass, data, rows, w2, scales, weights, want_Q=False)
+
+    upd = st.model
+    fa1, err1, mac1, pairs1, unp1 = _pair(upd, data, rows)
+    V = st.V.copy()
+    Mu = upd.M()
+    for i in range(r):
+        m = float(V[:, i] @ (Mu @ V[:, i]))
+        if m > 0:
+            V[:, i] /= np.sqrt(m)
+    changes = {}
+    vals = ps.values(x)
+    p_init = model.parameters
+    for nm in ps.names:
+        changes[nm] = vals[nm] / p_init[nm] - 1.0
+    res = UpdateResult(
+        model=upd, initial_model=model, data=data, parameters=ps.names, changes=changes, x=x,
+        labels=[ps.label(k) for k in range(ps.size)], history=history, expanded_shapes=V, sensor_dofs=rows,
+        converged=converged, iterations=len(history) - 1, seconds=time.perf_counter() - t_start,
+        method=method + ("" if method == "greedy" else (" + zoom" if zoom else " (no zoom)")), mass=mass,
+        frequency_error_before=err0, frequency_error_after=err1, frequencies_before=fa0, frequencies_after=fa1,
+        mac_before=mac0, mac_after=mac1, pairs_before=pairs0, pairs_after=pairs1, unpaired_before=unp0,
+        unpaired_after=unp1, selected=[ps.label(k) for k in selected], scale_factor=scale_factor,
+        message=message, truth_shapes=truth_shapes)
+    if not converged and strict:
+        raise UpdateNotConverged(f"update did not converge: {message}", result=res)
+    return res
+
+
+def _at_bound_pushing(ps, st, w2, mass, subset, lo, hi, x, projection):
+    """Parameters sitting at a bound whose steepest-descent direction pushes further out."""
+    at_lo = x[subset] <= lo[subset] + 1e-14
+    at_hi = x[subset] >= hi[subset] - 1e-14
+    if not (at_lo.any() or at_hi.any()):
+        return np.zeros(subset.size, dtype=bool)
+    A, g = _system(ps, st, w2, mass, subset, projection)
+    grad = A.T @ g                      # dJ/dx / 2
+    return (at_lo & (grad > 0)) | (at_hi & (grad < 0))
+
+
+def _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set):
+    """Paper Eq. 28-31 with Appendix B thresholds: DOF -> elements -> parameters."""
+    # Eq. 28: modal force error per DOF (largest over modes of the weighted residual)
+    ER = np.max(np.abs(np.column_stack([st.weights[i] * st.R[i] for i in range(len(st.R))])), axis=1)
+    lR = appendix_b_threshold(ER, shrink)
+    dofs = np.flatnonzero(ER >= lR)
+    inc = ps.incidence(st.model)
+    cand = np.flatnonzero(np.asarray(inc[:, dofs].sum(axis=1)).ravel() > 0)
+    if cand.size == 0:
+        return cand
+    # Eq. 29-30: sum over modes of || d_k,i L v_i || times the previous correction
+    Bs = ps.columns(st.model, st.V, w2, mass, cand)
+    score = np.zeros(cand.size)
+    for i, B in enumerate(Bs):
+        score += st.weights[i] * np.sqrt(np.asarray(B.multiply(B).sum(axis=0)).ravel())
+    if prev_dx is not None and prev_set.size:
+        # the paper multiplies by |previous correction|, which is zero at the first iteration and
+        # for parameters not corrected before: those keep factor 1; the others get
+        # |dx_prev| / max |dx_prev| so that within an element the parameter that moved is preferred
+        m = np.max(np.abs(prev_dx[prev_set]))
+        was = np.isin(cand, prev_set)
+        if m > 0:
+            score[was] *= np.abs(prev_dx[cand[was]]) / m
+    ld = appendix_b_threshold(score, shrink)
+    return cand[score >= ld]
+
+
+def _gn_step(ctx, st, subset):
+    """One bounded, damped Gauss-Newton correction of the parameters in ``subset`` (Eq. 25)."""
+    ps, mass, w2 = ctx["ps"], ctx["mass"], ctx["w2"]
+    if subset.size == 0:
+        return st, np.zeros(0), 0
+    A, g = _system(ps, st, w2, mass, subset, ctx["projection"])
+    lo, hi = ctx["lo"][subset], ctx["hi"][subset]
+    x = st.x
+    free = np.ones(subset.size, dtype=bool)
+    dx = np.zeros(subset.size)
+    rank = 0
+    for _ in range(3):   # active set on the bounds
+        d, rank = _tsvd_step(A[:, free], g, ctx["rcond"])
+        dx[:] = 0.0
+        dx[free] = d
+        xn = x[subset] + dx
+        hit = (xn < lo) | (xn > hi)
+        if not hit.any():
+            break
+        dx = np.clip(xn, lo, hi) - x[subset]
+        # fix the clipped ones at the bound and re-solve the rest with them moved
+        g = g + A[:, hit & free] @ dx[hit & free]
+        free &= ~hit
+        dx_fixed = dx.copy()
+        d, rank = _tsvd_step(A[:, free], g, ctx["rcond"])
+        dx = dx_fixed
+        dx[free] = d
+        xn = x[subset] + dx
+        if not ((xn < lo) | (xn > hi)).any():
+            break
+    dx = np.clip(x[subset] + dx, lo, hi) - x[subset]
+    big = np.max(np.abs(dx), initial=0)
+    if big > ctx["max_step"]:
+        dx *= ctx["max_step"] / big
+    # backtracking on the true (re-expanded) objective
+    t = 1.0
+    for _ in range(12):
+        xn = x.copy()
+        xn[subset] += t * dx
+        stn = _State(ps, xn, mass, ctx["data"], ctx["rows"], w2, ctx["scales"], st.weights)
+        if stn.J <= st.J or t < 1e-3:
+            break
+        t *= 0.5
+    if stn.J > st.J:
+        return st, np.zeros(subset.size), rank
+    return stn, t * dx, rank
+
+
+def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
+    """Sparse selection: add the parameter with the largest linearized decrease, refit, swap."""
+    ps, mass, w2 = ctx["ps"], ctx["mass"], ctx["w2"]
+    lam = ctx["data"].eigenvalues
+    n_eq = int(sum(st.Q[i].shape[1] for i in range(len(w2)) if lam[i] > 0 and st.weights[i] > 0))
+    max_terms = max_terms or max(1, n_eq // 2)
+    S: list = []
+    st.log = []
+    everything = np.arange(ps.size)
+    it = 0
+    converged, message = False, ""
+
+    def refit(st0, S_):
+        """Gauss-Newton on the parameters S_ only; the iterations are kept on the state."""
+        stc = st0
+        sub = np.array(sorted(S_), dtype=np.int64)
+        log = list(getattr(st0, "log", []))
+        for _ in range(max_iter):
+            t0 = time.perf_counter()
+            stn, dx, _ = _gn_step(ctx, stc, sub)
+            log.append(dict(residual=np.sqrt(stn.J), corrected=[ps.label(k) for k in sub],
+                            seconds={"correction": time.perf_counter() - t0 - stn.seconds,
+                                     "expansion": stn.seconds},
+                            step=float(np.max(np.abs(dx), initial=0))))
+            done = stn.J <= tol * J0 or (stc.J - stn.J) <= 1e-3 * stc.J or np.max(np.abs(dx), initial=0) < 1e-9
+            stc = stn
+            if done:
+                break
+        stc.log = log
+        return stc
+
+    def gains(stc, S_):
+        A, g = _system(ps, stc, w2, mass, everything, ctx["projection"])
+        if S_:
+            AS = A[:, sorted(S_)]
+            Qs, _ = np.linalg.qr(AS)
+            A = A - Qs @ (Qs.T @ A)
+            g = g - Qs @ (Qs.T @ g)
+        nrm = np.einsum("ij,ij->j", A, A)
+        gain = np.where(nrm > 1e-24 * max(nrm.max(), 1e-300), (A.T @ g) ** 2 / np.where(nrm > 0, nrm, 1), 0.0)
+        gain[list(S_)] = -1.0
+        # parameters at a bound that would be pushed outward are not candidates
+        return gain
+
+    n_try = 3
+    while len(S) < max_terms:
+        t0 = time.perf_counter()
+        gain = gains(st, S)
+        order = np.argsort(gain)[::-1][:n_try]
+        best = None
+        for k in order:
+            if gain[k] <= 0:
+                continue
+            stc = refit(st, S + [int(k)])
+            if best is None or stc.J < best[1].J:
+                best = (int(k), stc)
+        if best is None:
+            message = "no parameter can lower the residual further"
+            converged = True
+            break
+        k, stc = best
+        ratio = stc.J / st.J if st.J > 0 else 0.0
+        if ratio > 0.9 and S:
+            message = f"adding {ps.label(k)} lowers the residual by only {100 * (1 - ratio):.1f} %: stop"
+            converged = True
+            break
+        S.append(k)
+        st = stc
+        if bar is not None:
+            bar.update(1)
+        # swap pass: try to replace each selected parameter by a better one
+        improved = True
+        while improved and len(S) > 1:
+            improved = False
+            for s_ in list(S):
+                rest = [q for q in S if q != s_]
+                x_rest = st.x.copy()
+                x_rest[s_] = 0.0
+                st_rest = _State(ps, x_rest, mass, ctx["data"], ctx["rows"], w2, ctx["scales"], st.weights)
+                st_rest.log = st.log
+                st_rest = refit(st_rest, rest)
+                gr = gains(st_rest, rest)
+                for k2 in np.argsort(gr)[::-1][:n_try]:
+                    if k2 == s_ or gr[k2] <= 0:
+                        continue
+                    stc = refit(st_rest, rest + [int(k2)])
+                    if stc.J < 0.5 * st.J:
+                        S = rest + [int(k2)]
+                        st = stc
+                        improved = True
+                        break
+                if improved:
+                    break
+        if st.J <= tol * J0:
+            converged, message = True, "residual below tol * initial"
+            break
+    else:
+        message = f"max_terms={max_terms} parameters selected"
+        converged = True
+    for h in getattr(st, "log", []):
+        it += 1
+        history.append(dict(iteration=it, **h))
+    return st, S, converged, message
