@@ -1,10 +1,375 @@
-"""Reading and writing skeletal structures with meshio (placeholder until implemented)."""
-__all__ = ["read_skeletal", "write_skeletal"]
+"""Reading and writing skeletal structures (trusses, frames) as meshio meshes.
+
+File layout (any format meshio reads and writes with point and cell data; use VTK XML
+``.vtu``, which meshio writes base64-binary by default, so every float64 round-trips
+bit for bit and ParaView opens the file):
+
+- points: node coordinates, always 3-D (z = 0 for planar structures);
+- one ``"line"`` cell block: the members, row e = element e;
+- cell data, one value per member: every parameter of the kind (``E``, ``A``, ``rho``;
+  ``I`` for frame2d; ``Iy``, ``Iz``, ``nu`` for frame3d); ``orientation`` (frame3d: each
+  member's local z axis, 3 components); ``mass_<name>`` when the value used for M
+  differs from the one used for K (after a stiffness-only update); ``skeletal_kind``
+  (1 truss2d, 2 frame2d, 3 frame3d) and ``consistent_mass`` (0 lumped, 1 consistent),
+  constant over the members;
+- point data ``fixed_<dof>`` (int8, 1 = fixed) for every DOF name of the kind.
+
+Kind and mass type are cell data rather than field data because meshio's VTU writer
+drops field data; :func:`read_skeletal` also accepts them as field data (other
+formats). A plain meshio file with line cells and property cell data can be read too,
+with ``kind`` (and any missing property) given by the caller.
+
+The paper's structures (Sec. V) are in the repository's ``meshes/`` folder and load with
+:func:`paper_truss`, :func:`paper_cantilever2d`, :func:`paper_cantilever3d`.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .model import DOF_NAMES, ParametricModel
+
+__all__ = ["read_skeletal", "write_skeletal", "paper_truss", "paper_cantilever2d", "paper_cantilever3d",
+           "MESHES_DIR", "SKELETAL_KINDS"]
+
+#: kind -> (parameter names, DOF names)
+SKELETAL_KINDS = {
+    "truss2d": (("E", "A", "rho"), ("ux", "uy")),
+    "frame2d": (("E", "A", "I", "rho"), ("ux", "uy", "rz")),
+    "frame3d": (("E", "A", "Iy", "Iz", "nu", "rho"), DOF_NAMES),
+}
+_KIND_CODE = {"truss2d": 1, "frame2d": 2, "frame3d": 3}
+_CODE_KIND = {v: k for k, v in _KIND_CODE.items()}
+_MASS_CODE = {"lumped": 0, "consistent": 1}
+_CODE_MASS = {v: k for k, v in _MASS_CODE.items()}
+
+#: the repository's ``meshes/`` folder (sibling of the package folder); may not exist
+MESHES_DIR = Path(__file__).resolve().parent.parent / "meshes"
 
 
-def read_skeletal(path, **kwargs):
-    raise NotImplementedError("read_skeletal is not implemented yet")
+def _meshio():
+    try:
+        import meshio
+    except ImportError as e:  # pragma: no cover - meshio is a core dependency
+        raise ImportError("meshio is required for reading and writing meshes; pip install skfem-update") from e
+    return meshio
 
 
-def write_skeletal(path, model, **kwargs):
-    raise NotImplementedError("write_skeletal is not implemented yet")
+def _constructor(kind):
+    from . import skeletal
+    return {"truss2d": skeletal.truss2d, "frame2d": skeletal.frame2d, "frame3d": skeletal.frame3d}[kind]
+
+
+def write_skeletal(path, model: ParametricModel, file_format: str | None = None) -> Path:
+    """Write a skeletal model (truss2d, frame2d, frame3d) as a meshio mesh.
+
+    Parameters
+    ----------
+    path : str or Path
+        Output file; the format follows the suffix (``.vtu`` recommended: lossless binary).
+    model : ParametricModel
+        Built by :func:`~skfem_update.truss2d`, :func:`~skfem_update.frame2d` or
+        :func:`~skfem_update.frame3d` (``model.meta["kind"]``), possibly with changed
+        parameters and supports, but with no extra element groups.
+    file_format : str, optional
+        meshio format name, when the suffix does not tell.
+
+    Returns
+    -------
+    Path of the written file.
+
+    Examples
+    --------
+    >>> import tempfile, os, numpy as np, skfem_update as su
+    >>> m = su.truss2d([[0, 0], [1, 0], [0, 1]], [[0, 1], [1, 2], [2, 0]], E=[1., 2., 3.], A=1., rho=1.,
+    ...                fixed=[0, (1, "uy")])
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     p = su.write_skeletal(os.path.join(d, "t.vtu"), m)
+    ...     m2 = su.read_skeletal(p)
+    >>> bool(abs(m2.K() - m.K()).max() == 0), m2.ndofs
+    (True, 3)
+    """
+    meshio = _meshio()
+    kind = (model.meta or {}).get("kind")
+    if kind not in SKELETAL_KINDS:
+        raise ValueError(f"write_skeletal needs a skeletal model (meta['kind'] in {list(SKELETAL_KINDS)}), "
+                         f"got kind {kind!r}")
+    if len(model.groups) != 1:
+        raise ValueError(f"write_skeletal stores the member group only; the model has {len(model.groups)} "
+                         f"groups ({[g.name for g in model.groups]})")
+    names, dof_names = SKELETAL_KINDS[kind]
+    g = model.groups[0]
+    if set(g.params) != set(names):
+        raise ValueError(f"a {kind} model has parameters {list(names)}, this one has {list(g.params)}")
+    mass = model.meta.get("mass", "lumped")
+    if mass not in _MASS_CODE:
+        raise ValueError(f"unknown mass type {mass!r} in model.meta")
+    X = np.asarray(model.points, dtype=float)
+    pts = np.zeros((X.shape[0], 3))
+    pts[:, :X.shape[1]] = X
+    cells = np.asarray(model.cells, dtype=np.int64)
+    ne = cells.shape[0]
+    cd = {n: [np.asarray(g.params[n], dtype=float).copy()] for n in names}
+    for n in names:
+        if not np.array_equal(g.mass_params[n], g.params[n]):
+            cd[f"mass_{n}"] = [np.asarray(g.mass_params[n], dtype=float).copy()]
+    if kind == "frame3d":
+        ori = model.meta.get("orientation")
+        if ori is None:
+            raise ValueError("frame3d model without meta['orientation'] (member axes); rebuild it with frame3d")
+        cd["orientation"] = [np.asarray(ori, dtype=float).reshape(ne, 3).copy()]
+    cd["skeletal_kind"] = [np.full(ne, _KIND_CODE[kind], dtype=np.int32)]
+    cd["consistent_mass"] = [np.full(ne, _MASS_CODE[mass], dtype=np.int32)]
+    if tuple(model.dof_names) != tuple(dof_names):
+        raise ValueError(f"a {kind} model has DOF {list(dof_names)}, this one has {list(model.dof_names)}")
+    fixed = model.fixed[model.dof_table]            # (nnodes, ndpn)
+    pd = {f"fixed_{d}": fixed[:, k].astype(np.int8) for k, d in enumerate(dof_names)}
+    mesh = meshio.Mesh(pts, [("line", cells)], point_data=pd, cell_data=cd)
+    path = Path(path)
+    meshio.write(path, mesh, file_format=file_format)
+    return path
+
+
+def _as_per_member(name, v, ne):
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 2 and a.shape[1] == 1:
+        a = a[:, 0]
+    if a.ndim not in (0, 1) or (a.ndim == 1 and a.size != ne):
+        raise ValueError(f"cell data {name!r} must hold one value per member ({ne}), got shape {a.shape}")
+    return a
+
+
+def read_skeletal(path, kind: str | None = None, mass: str | None = None, **overrides) -> ParametricModel:
+    """Read a skeletal model written by :func:`write_skeletal`, or any meshio line mesh.
+
+    Parameters
+    ----------
+    path : str or Path
+        A file meshio reads, with ``"line"`` cells (the members, in order).
+    kind : {"truss2d", "frame2d", "frame3d"}, optional
+        Needed when the file does not record it; must agree with the file when it does.
+    mass : {"lumped", "consistent"}, optional
+        Overrides the file's mass type (default: the file's, else ``"lumped"``).
+    **overrides
+        Member properties (``E=..., A=...``: scalar or one per member) replacing or
+        completing the file's cell data, ``fixed=`` (as in the constructors) replacing the
+        file's supports, ``orientation=`` for frame3d.
+
+    Returns
+    -------
+    ParametricModel
+        Same K and M as the model that was written (bit for bit with ``.vtu``).
+
+    Examples
+    --------
+    >>> import tempfile, os, meshio, numpy as np, skfem_update as su
+    >>> mesh = meshio.Mesh(np.array([[0., 0.], [1., 0.], [1., 1.]]), [("line", np.array([[0, 1], [1, 2], [0, 2]]))],
+    ...                    cell_data={"E": [np.array([1., 1., 2.])]})
+    >>> with tempfile.TemporaryDirectory() as d:
+    ...     meshio.write(os.path.join(d, "plain.vtu"), mesh)
+    ...     m = su.read_skeletal(os.path.join(d, "plain.vtu"), kind="truss2d", A=1.0, rho=1.0, fixed=[0])
+    >>> m.ndofs, m.parameters["E"].tolist()
+    (4, [1.0, 1.0, 2.0])
+    """
+    meshio = _meshio()
+    mesh = meshio.read(path)
+    blocks = [i for i, c in enumerate(mesh.cells) if c.type == "line"]
+    if not blocks:
+        raise ValueError(f"{path}: no 'line' cells (members) in the mesh; found {[c.type for c in mesh.cells]}")
+    members = np.concatenate([mesh.cells[i].data for i in blocks]).astype(np.int64)
+    ne = members.shape[0]
+    cdata = {}
+    for name, arrs in mesh.cell_data.items():
+        parts = [np.asarray(arrs[i]) for i in blocks]
+        cdata[name] = np.concatenate(parts)
+    fdata = {k: np.asarray(v).ravel() for k, v in (mesh.field_data or {}).items()}
+
+    def meta_code(key):
+        if key in fdata and fdata[key].size:
+            return int(fdata[key][0])
+        if key in cdata:
+            vals = np.unique(np.asarray(cdata[key]).ravel())
+            if vals.size != 1:
+                raise ValueError(f"{path}: cell data {key!r} must be constant over the members, got {vals.tolist()}")
+            return int(vals[0])
+        return None
+
+    code = meta_code("skeletal_kind")
+    file_kind = None
+    if code is not None:
+        if code not in _CODE_KIND:
+            raise ValueError(f"{path}: unknown skeletal_kind code {code} (known: {_CODE_KIND})")
+        file_kind = _CODE_KIND[code]
+    if kind is None:
+        if file_kind is None:
+            raise ValueError(f"{path} does not record the structure kind; pass kind= one of {list(SKELETAL_KINDS)}")
+        kind = file_kind
+    elif kind not in SKELETAL_KINDS:
+        raise ValueError(f"unknown kind {kind!r}; known: {list(SKELETAL_KINDS)}")
+    elif file_kind is not None and file_kind != kind:
+        raise ValueError(f"{path} holds a {file_kind} model, but kind={kind!r} was asked for")
+    if mass is None:
+        mcode = meta_code("consistent_mass")
+        if mcode is not None and mcode not in _CODE_MASS:
+            raise ValueError(f"{path}: unknown consistent_mass code {mcode}")
+        mass = "lumped" if mcode is None else _CODE_MASS[mcode]
+    names, dof_names = SKELETAL_KINDS[kind]
+    allowed = set(names) | {"fixed", "orientation"}
+    unknown = set(overrides) - allowed
+    if unknown:
+        raise ValueError(f"unknown arguments {sorted(unknown)} for a {kind} model; allowed: {sorted(allowed)}")
+
+    pts = np.asarray(mesh.points, dtype=float)
+    dim = 2 if kind in ("truss2d", "frame2d") else 3
+    if pts.shape[1] < dim:
+        raise ValueError(f"{path}: a {kind} model needs {dim}-D points, the file has {pts.shape[1]}-D")
+    if np.any(pts[:, dim:] != 0):
+        raise ValueError(f"{path}: a planar {kind} model needs z = 0 at every node")
+    nodes = pts[:, :dim]
+
+    props, mprops = {}, {}
+    for n in names:
+        if n in overrides:
+            props[n] = overrides[n]
+        elif n in cdata:
+            props[n] = _as_per_member(n, cdata[n], ne)
+        else:
+            raise ValueError(f"{path}: member property {n!r} is neither in the file's cell data "
+                             f"(has {sorted(cdata)}) nor given as an argument")
+        if n not in overrides and f"mass_{n}" in cdata:
+            mprops[n] = _as_per_member(f"mass_{n}", cdata[f"mass_{n}"], ne)
+    if "fixed" in overrides:
+        fixed = overrides["fixed"]
+    else:
+        fixed = []
+        for k, d in enumerate(dof_names):
+            key = f"fixed_{d}"
+            if key in mesh.point_data:
+                col = np.asarray(mesh.point_data[key]).ravel()
+                if col.size != nodes.shape[0]:
+                    raise ValueError(f"{path}: point data {key!r} has {col.size} values for {nodes.shape[0]} nodes")
+                fixed += [(int(i), d) for i in np.flatnonzero(col)]
+    extra = {}
+    if kind == "frame3d":
+        ori = overrides.get("orientation", cdata.get("orientation"))
+        if ori is not None:
+            ori = np.asarray(ori, dtype=float)
+            if ori.ndim == 2 and ori.shape != (ne, 3):
+                raise ValueError(f"orientation must be a 3-vector or one per member ({ne}, 3), got {ori.shape}")
+        extra["orientation"] = ori
+    elif "orientation" in overrides:
+        raise ValueError(f"orientation applies to frame3d models only, not {kind}")
+    ctor = _constructor(kind)
+    if mprops:
+        vals = {n: mprops.get(n, props[n]) for n in names}
+        model = ctor(nodes, members, **vals, mass=mass, fixed=fixed, **extra)
+        return model.with_parameters(stiffness_only=True, **{n: props[n] for n in names})
+    return ctor(nodes, members, **props, mass=mass, fixed=fixed, **extra)
+
+
+# ------------------------------------------------------------------ the paper's structures
+def _paper_truss_geometry():
+    """Nodes and members of the 10-bay truss (V.A, V.D), members numbered as DESIGN.md."""
+    x = 10.0 * np.arange(11)
+    nodes = np.vstack([np.c_[x, 0 * x], np.c_[x, 0 * x + 10.0]])
+    members = []
+    for k in range(1, 11):
+        members += [[k - 1, k],          # 5k-4 bottom chord
+                    [10 + k, 11 + k],    # 5k-3 top chord
+                    [k - 1, 10 + k],     # 5k-2 left vertical
+                    [k - 1, 11 + k],     # 5k-1 rising diagonal
+                    [10 + k, k]]         # 5k   falling diagonal
+    members.append([10, 21])             # 51 right end vertical
+    return nodes, np.array(members, dtype=np.int64)
+
+
+def _build_paper_truss(mass="lumped", E=4.0e7, A=1.0, rho=2.588e-4, fixed=None):
+    from .skeletal import truss2d
+    nodes, members = _paper_truss_geometry()
+    return truss2d(nodes, members, E=E, A=A, rho=rho, mass=mass, fixed=fixed)
+
+
+def _beam_line(n, L, dim):
+    x = np.linspace(0.0, L, n + 1)
+    nodes = np.zeros((n + 1, dim))
+    nodes[:, 0] = x
+    return nodes, np.c_[np.arange(n), np.arange(1, n + 1)]
+
+
+def _build_paper_cantilever2d(mass="lumped", E=1.0e5, A=2.5, I=2.5 ** 2 / 12, rho=2.588e-4, fixed=(0,)):
+    from .skeletal import frame2d
+    nodes, members = _beam_line(20, 100.0, 2)
+    return frame2d(nodes, members, E=E, A=A, I=I, rho=rho, mass=mass, fixed=None if fixed is None else list(fixed))
+
+
+def _build_paper_cantilever3d(mass="lumped", E=1.0e5, A=2.5, Iy=2.5 ** 2 / 12, Iz=2.5 ** 2 / 12, nu=0.3,
+                              rho=2.588e-4, fixed=(0,), orientation=None):
+    from .skeletal import frame3d
+    nodes, members = _beam_line(20, 100.0, 3)
+    return frame3d(nodes, members, E=E, A=A, Iy=Iy, Iz=Iz, nu=nu, rho=rho, mass=mass,
+                   fixed=None if fixed is None else list(fixed), orientation=orientation)
+
+
+def _paper(fname, builder, kind, mass, overrides):
+    names = SKELETAL_KINDS[kind][0]
+    allowed = set(names) | {"fixed"} | ({"orientation"} if kind == "frame3d" else set())
+    unknown = set(overrides) - allowed
+    if unknown:
+        raise ValueError(f"unknown arguments {sorted(unknown)} for the paper's {kind} model; "
+                         f"allowed: {sorted(allowed)}")
+    path = MESHES_DIR / fname
+    if path.is_file():
+        return read_skeletal(path, mass=mass, **overrides)
+    return builder(mass=mass or "lumped", **overrides)
+
+
+def paper_truss(mass: str | None = None, **overrides) -> ParametricModel:
+    """The paper's free-free 10-bay planar truss (Sec. V.A, V.D), from ``meshes/truss_10bay.vtu``.
+
+    Nodes 0-10 bottom (x = 0..100, y = 0), 11-21 top (y = 10); 51 members (element e is
+    paper member e + 1): bay k holds 5k-4 bottom chord, 5k-3 top chord, 5k-2 left
+    vertical, 5k-1 rising diagonal, 5k falling diagonal; 51 is the right end vertical.
+    E = 4.0e7, A = 1.0, rho = 2.588e-4 (inch, lbf, s), lumped mass, no supports (44 DOF).
+    ``mass`` and ``overrides`` (``E=``, ``A=``, ``rho=``, ``fixed=``) as in :func:`read_skeletal`.
+    Built in code when the meshes folder is absent.
+
+    Examples
+    --------
+    >>> import skfem_update as su
+    >>> m = su.meshio_io.paper_truss()
+    >>> m.ndofs, m.nelements, m.cells[23].tolist()     # member 24: rising diagonal of bay 5
+    (44, 51, [4, 16])
+    """
+    return _paper("truss_10bay.vtu", _build_paper_truss, "truss2d", mass, overrides)
+
+
+def paper_cantilever2d(mass: str | None = None, **overrides) -> ParametricModel:
+    """The paper's 2D cantilever (Sec. V.B), from ``meshes/cantilever2d_20.vtu``.
+
+    20 Euler-Bernoulli elements along x, length 100, A = 2.5, I = A^2/12, E = 1.0e5,
+    rho = 2.588e-4, clamped at node 0 (60 DOF), lumped mass (Eq. A4) unless ``mass`` says
+    otherwise. Overrides as in :func:`read_skeletal`.
+
+    Examples
+    --------
+    >>> import skfem_update as su
+    >>> su.meshio_io.paper_cantilever2d().ndofs
+    60
+    """
+    return _paper("cantilever2d_20.vtu", _build_paper_cantilever2d, "frame2d", mass, overrides)
+
+
+def paper_cantilever3d(mass: str | None = None, **overrides) -> ParametricModel:
+    """The paper's 3D cantilever (Sec. V.C), from ``meshes/cantilever3d_20.vtu``.
+
+    The beam of :func:`paper_cantilever2d` as 20 3D elements: nu = 0.3, Iy = Iz = A^2/12,
+    torsion gamma = E A^2 / (4 pi L (1 + nu)), clamped at node 0 (120 DOF), lumped mass.
+
+    Examples
+    --------
+    >>> import skfem_update as su
+    >>> su.meshio_io.paper_cantilever3d().ndofs
+    120
+    """
+    return _paper("cantilever3d_20.vtu", _build_paper_cantilever3d, "frame3d", mass, overrides)
