@@ -526,20 +526,32 @@ class ParametricModel:
             raise ValueError(f"no group named {name!r}")
         return replace(self, groups=keep)
 
+    def _full_index(self, d) -> int:
+        """Full-DOF index of a (node, name) pair or of a full index (range-checked)."""
+        if isinstance(d, (tuple, list)):
+            if len(d) != 2:
+                raise ValueError(f"a DOF must be (node, dof_name) or a full index, got {d!r}")
+            return self.full_dof(*d)
+        j = int(d)
+        if not 0 <= j < self.ndofs_full:
+            raise ValueError(f"full DOF index {j} outside 0..{self.ndofs_full - 1}")
+        return j
+
     def with_released(self, dofs: Sequence) -> "ParametricModel":
         """A new model in which the given fixed DOF ((node, name) pairs or full indices) are free."""
         fixed = self.fixed.copy()
         for d in dofs:
-            j = self.full_dof(*d) if isinstance(d, tuple) else int(d)
+            j = self._full_index(d)
             if not fixed[j]:
                 raise ValueError(f"DOF {d} is not fixed, cannot release it")
             fixed[j] = False
         return replace(self, fixed=fixed)
 
     def with_fixed(self, dofs: Sequence) -> "ParametricModel":
+        """A new model in which the given DOF ((node, name) pairs or full indices) are fixed."""
         fixed = self.fixed.copy()
         for d in dofs:
-            fixed[self.full_dof(*d) if isinstance(d, tuple) else int(d)] = True
+            fixed[self._full_index(d)] = True
         return replace(self, fixed=fixed)
 
     # ------------------------------------------------------------- matrices
@@ -770,6 +782,10 @@ class ParametricModel:
                       [str(s) for s in mass_names])
         if len(mass_names) != len(mparts):
             raise ValueError(f"{len(mparts)} mass parts but {len(mass_names)} mass names")
+        for kind, nms in (("stiffness", names), ("mass", mass_names)):
+            dup = sorted({x for x in nms if nms.count(x) > 1})
+            if dup:
+                raise ValueError(f"{kind} part names must be unique; repeated: {dup}")
         for X, nm in list(zip(parts, names)) + list(zip(mparts, mass_names)):
             if X.shape != (n, n):
                 raise ValueError(f"matrix part {nm!r} has shape {X.shape}, expected ({n}, {n})")

@@ -96,6 +96,8 @@ def _check_geometry(nodes, members, dim):
     e = np.asarray(members)
     if e.ndim != 2 or e.shape[1] != 2 or e.shape[0] == 0:
         raise ValueError(f"members must have shape (nmembers, 2), got {e.shape}")
+    if not (np.issubdtype(e.dtype, np.integer) or np.issubdtype(e.dtype, np.floating)):
+        raise ValueError(f"members must hold integer node indices, got dtype {e.dtype}")
     if not np.issubdtype(e.dtype, np.integer):
         if not np.all(e == np.round(e)):
             raise ValueError("members must hold integer node indices")
@@ -111,19 +113,30 @@ def _check_geometry(nodes, members, dim):
     return X, e.astype(np.int64), d, L
 
 
+def _node_index(v, what="fixed"):
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer, float, np.floating)) \
+            or float(v) != int(v):
+        raise ValueError(f"{what} entries must be node indices or (node, dof_name) pairs, got {v!r}")
+    return int(v)
+
+
 def _fixed_mask(fixed, nnodes, names):
     ndpn = len(names)
     mask = np.zeros(nnodes * ndpn, dtype=bool)
+    if fixed is not None and (isinstance(fixed, (str, int, float, np.number))
+                              or (isinstance(fixed, np.ndarray) and fixed.ndim == 0)):
+        raise ValueError(f"fixed must be a list of node indices or (node, dof_name) pairs, got {fixed!r}")
     for f in ([] if fixed is None else fixed):
         if isinstance(f, (tuple, list)):
-            node, nm = int(f[0]), str(f[1])
+            if len(f) != 2:
+                raise ValueError(f"a fixed DOF must be (node, dof_name), got {f!r}")
+            node, nm = _node_index(f[0]), f[1]
             if nm not in names:
                 raise ValueError(f"unknown DOF name {nm!r} in fixed; this model has {list(names)}")
-            nodes = [node]
             ks = [names.index(nm)]
         else:
-            node = int(f)
-            nodes, ks = [node], range(ndpn)
+            node = _node_index(f)
+            ks = range(ndpn)
         if not 0 <= node < nnodes:
             raise ValueError(f"fixed refers to unknown node {node} (nodes are 0..{nnodes - 1})")
         for k in ks:
@@ -248,7 +261,12 @@ def _frame3d_axes(d, L, orientation):
         vert = np.abs(x[:, 2]) > 0.99
         ref[vert] = [0.0, 1.0, 0.0]
     else:
-        ref = np.broadcast_to(np.asarray(orientation, dtype=float), (ne, 3)).copy()
+        ref = np.asarray(orientation, dtype=float)
+        if ref.shape not in ((3,), (ne, 3)):
+            raise ValueError(f"orientation must be a 3-vector or one per member ({ne}, 3), got shape {ref.shape}")
+        if not np.all(np.isfinite(ref)):
+            raise ValueError("orientation contains NaN or inf")
+        ref = np.broadcast_to(ref, (ne, 3)).copy()
     z = ref - np.einsum("ei,ei->e", ref, x)[:, None] * x
     nz = np.linalg.norm(z, axis=1)
     if np.any(nz < 1e-8):

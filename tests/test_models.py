@@ -1,0 +1,492 @@
+"""Core models: closed-form frequencies, rigid-body modes, invariance, exact sensitivities, bad input."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import skfem
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+from skfem.helpers import ddot, dot, sym_grad, trace
+
+import skfem_update as su
+from skfem_update import meshio_io
+
+# Euler-Bernoulli clamped-free: beta_n L
+BETA_L = np.array([1.87510407, 4.69409113, 7.85475744, 10.99554073, 14.13716839])
+L_BEAM, A_BEAM, E_BEAM, RHO_BEAM = 100.0, 2.5, 1.0e5, 2.588e-4
+I_BEAM = A_BEAM ** 2 / 12
+
+
+def cantilever2d(n, mass):
+    x = np.linspace(0.0, L_BEAM, n + 1)
+    return su.frame2d(np.c_[x, 0 * x], np.c_[np.arange(n), np.arange(1, n + 1)], E=E_BEAM, A=A_BEAM,
+                      I=I_BEAM, rho=RHO_BEAM, mass=mass, fixed=[0])
+
+
+def euler_bernoulli_hz():
+    return BETA_L ** 2 * np.sqrt(E_BEAM * I_BEAM / (RHO_BEAM * A_BEAM * L_BEAM ** 4)) / (2 * np.pi)
+
+
+def split_modes(model, nmodes=14):
+    """Frequencies of bending modes (kinetic energy in uy, rz) and of axial ones (in ux)."""
+    f, V = model.modes(nmodes)
+    M = model.M()
+    ux = np.array([name == "ux" for _, name in model.dof_labels()])
+    Vx = np.where(ux[:, None], V, 0.0)
+    axial_share = np.einsum("ij,ij->j", Vx, M @ Vx)        # V is M-normalized: total = 1
+    assert np.all((axial_share < 1e-8) | (axial_share > 1 - 1e-8)), "modes mix axial and bending"
+    return f[axial_share < 0.5], f[axial_share >= 0.5]
+
+
+def bending_frequencies(model, nb=5, nmodes=14):
+    """The nb lowest modes whose kinetic energy is transverse, picked by shape, not by index."""
+    fb, _ = split_modes(model, nmodes)
+    assert fb.size >= nb
+    return fb[:nb]
+
+
+# ------------------------------------------------------------------ 1. cantilever
+def test_cantilever_consistent_mass_matches_euler_bernoulli():
+    m = cantilever2d(20, "consistent")
+    assert m.ndofs == 60
+    f = bending_frequencies(m)
+    rel = f / euler_bernoulli_hz() - 1
+    assert np.all(np.abs(rel) < 5e-4), rel
+    # the first axial mode sits among the bending ones (between bending modes 6 and 7 here):
+    # a clamped-free bar, f = sqrt(E / rho) / (4 L)
+    fb, fa = split_modes(m, 8)
+    assert fa.size == 1 and fb[5] < fa[0] < m.modes(8)[0][7] + 1e-9
+    assert abs(fa[0] / (np.sqrt(E_BEAM / RHO_BEAM) / (4 * L_BEAM)) - 1) < 5e-4
+
+
+def test_cantilever_lumped_mass_converges():
+    exact = euler_bernoulli_hz()
+    errs = np.array([bending_frequencies(cantilever2d(n, "lumped")) / exact - 1 for n in (10, 20, 40, 80)])
+    assert np.all(np.diff(np.abs(errs), axis=0) < 0), errs       # decreases under refinement
+    # second-order convergence of the lumped (Eq. A4) element once past the coarsest mesh
+    ratio = np.abs(errs[1:-1]) / np.abs(errs[2:])
+    assert np.all((ratio > 3.5) & (ratio < 4.5)), ratio
+    assert np.all(np.abs(errs[-1]) < 2.5e-3)
+
+
+def test_paper_cantilever_file_is_the_same_beam():
+    m = meshio_io.paper_cantilever2d(mass="consistent")
+    np.testing.assert_allclose(bending_frequencies(m), bending_frequencies(cantilever2d(20, "consistent")),
+                               rtol=1e-12)
+
+
+def test_dense_path_keeps_low_modes_accurate():
+    # 80 elements: K has condition number ~1e10; the dense path must agree with sparse shift-invert
+    m = cantilever2d(80, "consistent")
+    fd, Vd = m.modes(5)
+    fs, Vs = m.modes(5, dense_limit=0)
+    np.testing.assert_allclose(fd, fs, rtol=1e-8)
+    np.testing.assert_allclose(np.abs(np.einsum("ij,ij->j", Vd, m.M() @ Vs)), 1.0, atol=1e-8)
+
+
+def test_modes_cache_depends_on_solver_path(monkeypatch):
+    import skfem_update.model as model_mod
+    calls = []
+    real = model_mod.spla.eigsh
+    monkeypatch.setattr(model_mod.spla, "eigsh", lambda *a, **k: calls.append(1) or real(*a, **k))
+    m = cantilever2d(10, "lumped")
+    m.modes(4)
+    m.modes(4, dense_limit=0)
+    m.modes(4, dense_limit=0)          # now cached
+    assert len(calls) == 1
+
+
+# ------------------------------------------------------------------ 2. rigid-body modes, invariance
+def n_rigid(f, nmodes):
+    """Count modes with f below 1e-6 of the first clearly flexible one; check the gap."""
+    tol = 1e-6 * f[-1]
+    n = int(np.sum(f < tol))
+    assert n < nmodes
+    return n
+
+
+def space_frame():
+    """A non-planar frame: a 2 x 3 x 4 box with two braces."""
+    nodes = np.array([[0, 0, 0], [2, 0, 0], [2, 3, 0], [0, 3, 0], [0, 0, 4], [2, 0, 4], [2, 3, 4], [0, 3, 4.]])
+    members = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7], [7, 4], [0, 4], [1, 5],
+                        [2, 6], [3, 7], [0, 6], [1, 7]])
+    return nodes, members
+
+
+@pytest.mark.parametrize("mass", ["lumped", "consistent"])
+def test_rigid_body_modes(mass):
+    t = meshio_io.paper_truss(mass=mass)
+    f, _ = t.modes(6)
+    assert n_rigid(f, 6) == 3
+    nodes, members = meshio_io._paper_truss_geometry()
+    fr = su.frame2d(nodes, members, E=4e7, A=1.0, I=0.1, rho=2.588e-4, mass=mass)
+    assert n_rigid(fr.modes(6)[0], 6) == 3
+    nodes, members = space_frame()
+    sf = su.frame3d(nodes, members, E=2e5, A=1.0, Iy=0.1, Iz=0.2, nu=0.3, rho=1e-3, mass=mass)
+    f, V = sf.modes(9)
+    assert n_rigid(f, 9) == 6
+    # the rigid subspace spans the six rigid motions: K V_rigid = 0
+    assert np.abs(sf.K() @ V[:, :6]).max() < 1e-8 * abs(sf.K()).max()
+
+
+def _rotation3d(seed):
+    q = np.random.default_rng(seed).normal(size=4)
+    a, b, c, d = q / np.linalg.norm(q)
+    return np.array([[a * a + b * b - c * c - d * d, 2 * (b * c - a * d), 2 * (b * d + a * c)],
+                     [2 * (b * c + a * d), a * a - b * b + c * c - d * d, 2 * (c * d - a * b)],
+                     [2 * (b * d - a * c), 2 * (c * d + a * b), a * a - b * b - c * c + d * d]])
+
+
+@pytest.mark.parametrize("mass", ["lumped", "consistent"])
+def test_rotated_copy_has_same_frequencies(mass):
+    th = 0.7371
+    R2 = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    nodes, members = meshio_io._paper_truss_geometry()
+    ne = len(members)
+    E = np.linspace(3e7, 5e7, ne)
+    for ctor, kw in ((su.truss2d, dict(E=E, A=1.0, rho=2.588e-4)),
+                     (su.frame2d, dict(E=E, A=1.0, I=np.linspace(0.05, 0.2, ne), rho=2.588e-4))):
+        fixed = [0, 10]           # whole nodes: a roller along a global axis would not rotate
+        f0, _ = ctor(nodes, members, mass=mass, fixed=fixed, **kw).modes(10)
+        f1, _ = ctor(nodes @ R2.T + [3.0, -7.0], members, mass=mass, fixed=fixed, **kw).modes(10)
+        np.testing.assert_allclose(f1, f0, rtol=1e-10)
+    R = _rotation3d(3)
+    assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+    nodes, members = space_frame()
+    ne = len(members)
+    kw = dict(E=2e5, A=np.linspace(1, 2, ne), Iy=np.linspace(0.1, 0.15, ne), Iz=np.linspace(0.2, 0.3, ne),
+              nu=0.3, rho=1e-3, mass=mass, fixed=[0])
+    m0 = su.frame3d(nodes, members, **kw)
+    f0, _ = m0.modes(12)
+    # Iy != Iz: the member axes must rotate with the structure
+    m1 = su.frame3d(nodes @ R.T, members, orientation=m0.meta["orientation"] @ R.T, **kw)
+    np.testing.assert_allclose(m1.modes(12)[0], f0, rtol=1e-10)
+    # Iy == Iz: default orientation gives the same frequencies after any rotation
+    kw.update(Iy=0.2, Iz=0.2)
+    g0 = su.frame3d(nodes, members, **kw).modes(12)[0]
+    g1 = su.frame3d(nodes @ R.T, members, **kw).modes(12)[0]
+    np.testing.assert_allclose(g1, g0, rtol=1e-10)
+
+
+def test_frame3d_cantilever_bends_like_2d_and_twists():
+    """3D cantilever along x, Iy = Iz: each 2D bending frequency appears twice; torsion per Appendix A."""
+    c3 = meshio_io.paper_cantilever3d(mass="consistent")
+    f3, _ = c3.modes(10)
+    fb = bending_frequencies(cantilever2d(20, "consistent"), nb=3)
+    for fk in fb:
+        assert np.sum(np.isclose(f3, fk, rtol=1e-9)) == 2
+    # torsion of a clamped-free shaft (P1, consistent polar inertia): GJ with J = A^2 / (2 pi)
+    G = E_BEAM / (2 * 1.3)
+    J = A_BEAM ** 2 / (2 * np.pi)
+    ft_exact = (np.pi / 2) * np.sqrt(G * J / (RHO_BEAM * 2 * I_BEAM)) / L_BEAM / (2 * np.pi)
+    ft, _ = c3.modes(40)
+    assert np.min(np.abs(ft / ft_exact - 1)) < 1e-3
+
+
+# ------------------------------------------------------------------ 3. sensitivities
+def fd_element_matrices(model, name, which, rel=1e-5):
+    p = model.parameters[name]
+    pm = model.mass_parameters[name]
+    assert np.array_equal(p, pm)
+    h = rel * np.where(p == 0, 1.0, p)
+    up = model.with_parameters(**{name: p + h}).element_matrices(which)
+    dn = model.with_parameters(**{name: p - h}).element_matrices(which)
+    return (up - dn) / (2 * h)[:, None, None]
+
+
+def assert_sensitivities_match_fd(model, names, rtol=1e-6):
+    for which in ("K", "M"):
+        for n in names:
+            S = model.sensitivities(n, which)
+            fd = fd_element_matrices(model, n, which)
+            scale = np.abs(fd).max(axis=(1, 2))
+            if which in model.enters(n):
+                assert np.all(scale > 0), (n, which)
+                err = np.abs(S - fd).max(axis=(1, 2)) / scale
+                assert np.all(err < rtol), (n, which, err.max())
+            else:
+                assert np.all(S == 0) and np.all(fd == 0), (n, which)
+
+
+def random_skeletal(kind, mass, seed=0):
+    rng = np.random.default_rng(seed)
+    u = lambda n: rng.uniform(0.5, 2.0, n)  # noqa: E731
+    if kind == "frame3d":
+        nodes, members = space_frame()
+        nodes = nodes + rng.normal(scale=0.2, size=nodes.shape)
+        ne = len(members)
+        return su.frame3d(nodes, members, E=u(ne), A=u(ne), Iy=u(ne), Iz=u(ne), nu=rng.uniform(0.1, 0.45, ne),
+                          rho=u(ne), mass=mass, orientation=rng.normal(size=(ne, 3)))
+    nodes, members = meshio_io._paper_truss_geometry()
+    nodes = nodes + rng.normal(scale=1.0, size=nodes.shape)
+    ne = len(members)
+    if kind == "truss2d":
+        return su.truss2d(nodes, members, E=u(ne), A=u(ne), rho=u(ne), mass=mass)
+    return su.frame2d(nodes, members, E=u(ne), A=u(ne), I=u(ne), rho=u(ne), mass=mass)
+
+
+EXPECTED_ENTERS = {
+    "truss2d": {"E": {"K"}, "A": {"K", "M"}, "rho": {"M"}},
+    "frame2d": {"E": {"K"}, "A": {"K", "M"}, "I": {"K"}, "rho": {"M"}},
+    "frame3d": {"E": {"K"}, "A": {"K", "M"}, "Iy": {"K"}, "Iz": {"K"}, "nu": {"K"}, "rho": {"M"}},
+}
+
+
+@pytest.mark.parametrize("mass", ["lumped", "consistent"])
+@pytest.mark.parametrize("kind", ["truss2d", "frame2d", "frame3d"])
+def test_skeletal_sensitivities_match_finite_differences(kind, mass):
+    m = random_skeletal(kind, mass)
+    expected = dict(EXPECTED_ENTERS[kind])
+    if kind == "frame3d" and mass == "consistent":       # torsional inertia rho (Iy + Iz) L / 3
+        expected.update(Iy={"K", "M"}, Iz={"K", "M"})
+    assert {n: set(m.enters(n)) for n in m.parameters} == expected
+    assert_sensitivities_match_fd(m, list(m.parameters))
+
+
+def test_torsion_sensitivity_is_nonlinear_in_A():
+    """dK/dA of a 3D frame holds the torsion term 2 E A / (4 pi L (1 + nu)) (Table A1)."""
+    nodes = np.array([[0.0, 0, 0], [3.0, 0, 0]])
+    m = su.frame3d(nodes, [[0, 1]], E=7.0, A=2.0, Iy=0.0, Iz=0.0, nu=0.25, rho=1.0)
+    S = m.sensitivities("A", "K")[0]
+    L = 3.0
+    alpha_A = 7.0 / L                                           # d(EA/L)/dA
+    gamma_A = 2 * 7.0 * 2.0 / (4 * np.pi * L * 1.25)           # d(E A^2 / (4 pi L (1 + nu)))/dA
+    np.testing.assert_allclose(S[0, 0], alpha_A, rtol=1e-14)    # ux1 ux1
+    np.testing.assert_allclose(S[3, 3], gamma_A, rtol=1e-14)    # rx1 rx1
+    np.testing.assert_allclose(S[3, 9], -gamma_A, rtol=1e-14)
+    gamma = 7.0 * 2.0 ** 2 / (4 * np.pi * L * 1.25)
+    np.testing.assert_allclose(m.K().toarray()[3, 3], gamma, rtol=1e-14)
+    np.testing.assert_allclose(m.sensitivities("nu", "K")[0][3, 3], -gamma / 1.25, rtol=1e-14)
+    # lumped mass Eq. (A4): m_v = rho A L / 2, m_theta = rho A L^3 / 24 on every rotation
+    np.testing.assert_allclose(np.diag(m.element_matrices("M")[0]),
+                               [3.0] * 3 + [2 * 27 / 24] * 3 + [3.0] * 3 + [2 * 27 / 24] * 3, rtol=1e-14)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 2 ** 31 - 1), mass=st.sampled_from(["lumped", "consistent"]))
+def test_frame3d_sensitivities_random_geometry(seed, mass):
+    rng = np.random.default_rng(seed)
+    nn = 5
+    nodes = rng.uniform(-5, 5, size=(nn, 3))
+    members = np.array([[0, 1], [1, 2], [2, 3], [3, 4], [4, 0], [0, 2]])
+    d = nodes[members[:, 1]] - nodes[members[:, 0]]
+    assume(np.min(np.linalg.norm(d, axis=1)) > 0.5)
+    ne = len(members)
+    ori = rng.normal(size=(ne, 3))
+    x = d / np.linalg.norm(d, axis=1)[:, None]
+    assume(np.min(np.linalg.norm(np.cross(ori, x), axis=1) / np.linalg.norm(ori, axis=1)) > 0.1)
+    m = su.frame3d(nodes, members, E=rng.uniform(1, 3, ne), A=rng.uniform(0.1, 2, ne),
+                   Iy=rng.uniform(0.1, 1, ne), Iz=rng.uniform(0.1, 1, ne), nu=rng.uniform(0, 0.49, ne),
+                   rho=rng.uniform(0.1, 2, ne), mass=mass, orientation=ori)
+    assert_sensitivities_match_fd(m, list(m.parameters))
+    # products() = dlocal @ V[dofs]
+    g = m.groups[0]
+    V = rng.normal(size=(m.ndofs_full, 3))
+    for n in ("A", "nu"):
+        np.testing.assert_allclose(g.products("K", n, V), np.einsum("eab,ebr->ear", g.dlocal("K", n), V[g.dofs]),
+                                   rtol=1e-13, atol=1e-13 * np.abs(g.dlocal("K", n)).max())
+
+
+def plane_stress_model(seed=0, quad=False):
+    rng = np.random.default_rng(seed)
+    x, y = np.linspace(0, 2, 7), np.linspace(0, 1, 4)
+    mesh = skfem.MeshQuad.init_tensor(x, y) if quad else skfem.MeshTri.init_tensor(x, y)
+    mesh = mesh.translated([0.0, 0.0])
+    el = skfem.ElementQuad1() if quad else skfem.ElementTriP1()
+    basis = skfem.Basis(mesh, skfem.ElementVector(el))
+
+    @skfem.BilinearForm
+    def k(u, v, w):
+        lam = w.E * w.nu / (1 - w.nu ** 2)          # plane stress
+        mu = w.E / (2 * (1 + w.nu))
+        return w.t * (2 * mu * ddot(sym_grad(u), sym_grad(v)) + lam * trace(sym_grad(u)) * trace(sym_grad(v)))
+
+    @skfem.BilinearForm
+    def m(u, v, w):
+        return w.rho * w.t * dot(u, v)
+
+    ne = mesh.nelements
+    P = dict(E=rng.uniform(1, 2, ne), nu=rng.uniform(0.1, 0.45, ne), t=rng.uniform(0.5, 1, ne),
+             rho=rng.uniform(1, 2, ne))
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=P,
+                                          fixed_dofs=basis.get_dofs(lambda p: p[0] < 1e-12).all())
+    return model, basis, k, m, P
+
+
+@pytest.mark.parametrize("quad", [False, True])
+def test_from_forms_sensitivities_and_assembly(quad):
+    model, basis, k, m, P = plane_stress_model(quad=quad)
+    assert {n: set(model.enters(n)) for n in P} == {"E": {"K"}, "nu": {"K"}, "t": {"K", "M"}, "rho": {"M"}}
+    assert_sensitivities_match_fd(model, list(P))
+    # scattering the element matrices reproduces BilinearForm.assemble
+    P0 = skfem.ElementQuad0() if quad else skfem.ElementTriP0()
+    fields = {n: basis.with_element(P0).interpolate(v) for n, v in P.items()}
+    g = model.groups[0]
+    for which, form in (("K", k), ("M", m)):
+        ref = form.assemble(basis, **fields)
+        r, c, d = g.coo(which)
+        X = sp.coo_matrix((d, (r, c)), shape=ref.shape).tocsr()
+        assert abs(X - ref).max() <= 1e-14 * abs(ref).max()
+        free = model.free
+        X_free = model.K() if which == "K" else model.M()
+        assert abs(X_free - ref[free][:, free]).max() <= 1e-14 * abs(ref).max()
+    # products() = dlocal @ V; element energies add up to V^T K V
+    rng = np.random.default_rng(1)
+    V = rng.normal(size=(model.ndofs_full, 2))
+    for n in P:
+        for which in ("K", "M"):
+            ref = np.einsum("eab,ebr->ear", model.sensitivities(n, which), V[g.dofs])
+            np.testing.assert_allclose(g.products(which, n, V), ref, rtol=1e-13, atol=1e-15)
+    Vf = V[model.free]
+    np.testing.assert_allclose(model.element_energies(Vf, "K").sum(axis=0),
+                               np.einsum("ir,ir->r", Vf, model.K() @ Vf), rtol=1e-12)
+
+
+def test_from_forms_sensitivity_of_nonsymmetric_orientation():
+    """The (row, col) = (test, trial) convention of element matrices matches assemble()."""
+    mesh = skfem.MeshTri().refined(1)
+    basis = skfem.Basis(mesh, skfem.ElementTriP1())
+    form = skfem.BilinearForm(lambda u, v, w: w.c * u.grad[0] * v)
+    model = su.ParametricModel.from_forms(basis, stiffness=form, parameters={"c": np.arange(1.0, 9.0)})
+    ref = form.assemble(basis, c=basis.with_element(skfem.ElementTriP0()).interpolate(np.arange(1.0, 9.0)))
+    assert abs(model.K() - ref).max() < 1e-15 and abs(ref - ref.T).max() > 0.1
+
+
+def test_matrix_parts_sensitivities():
+    rng = np.random.default_rng(2)
+    n = 8
+    parts = []
+    for _ in range(3):
+        B = sp.random(n, n, density=0.3, random_state=rng)
+        parts.append(sp.csr_matrix(B @ B.T + sp.identity(n)))
+    Mp = sp.diags(rng.uniform(1, 2, n))
+    m = su.ParametricModel.from_matrices(parts, mass=sp.identity(n), mass_parts=[Mp], names=["k0", "k1", "k2"],
+                                         mass_names=["m0"])
+    f = {"k0": 1.3, "k1": 0.7, "k2": 1.1, "m0": 0.9}
+    m = m.with_parameters(**f)
+    np.testing.assert_allclose(m.K().toarray(), sum(f[nm] * P.toarray() for nm, P in zip(["k0", "k1", "k2"], parts)))
+    np.testing.assert_allclose(m.M().toarray(), np.eye(n) + 0.9 * Mp.toarray())
+    g = m.groups[0]
+    V = rng.normal(size=(n, 2))
+    for which, names in (("K", ["k0", "k1", "k2"]), ("M", ["m0"])):
+        for nm in names:
+            h = 1e-6
+            X = m.K if which == "K" else m.M
+            fd = (m.with_parameters(**{nm: f[nm] + h}).K() - m.with_parameters(**{nm: f[nm] - h}).K()) / (2 * h) \
+                if which == "K" else \
+                (m.with_parameters(**{nm: f[nm] + h}).M() - m.with_parameters(**{nm: f[nm] - h}).M()) / (2 * h)
+            part = (g.K_parts if which == "K" else g.M_parts)[nm]
+            assert abs(fd - part).max() < 1e-6 * abs(part).max()
+            rows, vals = g.products_sparse(which, nm, V)
+            np.testing.assert_allclose(vals, (part @ V)[rows], rtol=1e-14)
+            assert X().shape == (n, n)
+    assert m.enters("k1") == {"K"} and m.enters("m0") == {"M"}
+    with pytest.raises(ValueError, match="matrix parts"):
+        m.sensitivities("k0")
+
+
+# ------------------------------------------------------------------ 6. bad input
+TRI_NODES = [[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
+TRI_MEMBERS = [[0, 1], [1, 2], [2, 0]]
+
+
+def truss(**kw):
+    args = dict(nodes=TRI_NODES, members=TRI_MEMBERS, E=1.0, A=1.0, rho=1.0)
+    args.update(kw)
+    return su.truss2d(**args)
+
+
+@pytest.mark.parametrize("kw, match", [
+    (dict(E=[1.0, 2.0]), r"'E' needs a scalar or 3 values"),
+    (dict(A=np.ones((3, 2))), r"'A' needs a scalar or 3 values"),
+    (dict(rho=-1.0), r"'rho' must be >= 0"),
+    (dict(E=[1.0, np.nan, 1.0]), r"'E' has NaN or inf at elements \[1\]"),
+    (dict(A=[1.0, np.inf, 1.0]), r"'A' has NaN or inf"),
+    (dict(nodes=[[0, 0, 0], [1, 0, 0], [0, 1, 0]]), r"nodes must have shape \(nnodes, 2\)"),
+    (dict(nodes=[[0, 0], [1, 0], [0, np.nan]]), "NaN"),
+    (dict(members=[[0, 1], [1, 3]]), r"members \[1\] refer to missing nodes"),
+    (dict(members=[[0, 1], [1, -1]]), "missing nodes"),
+    (dict(members=[[0, 1, 2]]), r"members must have shape \(nmembers, 2\)"),
+    (dict(members=[[0, 0.5]]), "integer node indices"),
+    (dict(members=[["a", "b"]]), "integer node indices"),
+    (dict(members=[[0, 1], [2, 2]]), r"members \[1\] have zero length"),
+    (dict(nodes=[[0, 0], [1, 0], [0, 0]], members=[[0, 1], [0, 2]]), "zero length"),
+    (dict(fixed=[7]), "unknown node 7"),
+    (dict(fixed=[(0, "uz")]), "unknown DOF name 'uz'"),
+    (dict(fixed=[(0, "rz")]), "unknown DOF name 'rz'"),
+    (dict(fixed=["ux"]), "node indices or"),
+    (dict(fixed=[1.5]), "node indices or"),
+    (dict(fixed=[(0,)]), r"must be \(node, dof_name\)"),
+    (dict(fixed=0), "must be a list"),
+    (dict(mass="lumpy"), "mass must be 'lumped' or 'consistent'"),
+])
+def test_bad_truss_input(kw, match):
+    with pytest.raises(ValueError, match=match):
+        truss(**kw)
+
+
+def test_bad_input_other_constructors_and_methods():
+    with pytest.raises(ValueError, match="'I' must be >= 0"):
+        su.frame2d(TRI_NODES, TRI_MEMBERS, E=1.0, A=1.0, I=-0.1, rho=1.0)
+    n3 = [[0, 0, 0], [1, 0, 0]]
+    with pytest.raises(ValueError, match="'nu' has NaN"):
+        su.frame3d(n3, [[0, 1]], E=1.0, A=1.0, Iy=1.0, Iz=1.0, nu=np.nan, rho=1.0)
+    with pytest.raises(ValueError, match="parallel to members"):
+        su.frame3d(n3, [[0, 1]], E=1.0, A=1.0, Iy=1.0, Iz=1.0, nu=0.3, rho=1.0, orientation=[2, 0, 0])
+    with pytest.raises(ValueError, match=r"orientation must be a 3-vector"):
+        su.frame3d(n3, [[0, 1]], E=1.0, A=1.0, Iy=1.0, Iz=1.0, nu=0.3, rho=1.0, orientation=[1, 0])
+    m = truss(fixed=[0])
+    with pytest.raises(ValueError, match="unknown node 3"):
+        m.dof(3, "ux")
+    with pytest.raises(ValueError, match="unknown node -1"):
+        m.dof(-1, "ux")
+    with pytest.raises(ValueError, match="unknown DOF name 'rz'"):
+        m.dof(1, "rz")
+    with pytest.raises(ValueError, match="fixed"):
+        m.dof(0, "ux")
+    with pytest.raises(ValueError, match="unknown parameter 'I'"):
+        m.with_parameters(I=1.0)
+    with pytest.raises(ValueError, match="'E' needs a scalar or 3 values"):
+        m.with_parameters(E=[1.0, 2.0])
+    with pytest.raises(ValueError, match="outside"):
+        m.with_fixed([70])
+    with pytest.raises(ValueError, match="not fixed"):
+        m.with_released([(1, "ux")])
+    with pytest.raises(ValueError, match="outside"):
+        m.with_group(su.spring_group("s", [99], 1.0))
+    with pytest.raises(ValueError, match="k >= 1"):
+        m.modes(0)
+    with pytest.raises(ValueError, match="carry mass"):
+        m.modes(5)
+    with pytest.raises(ValueError, match="no group named"):
+        m.without_group("springs")
+
+
+def test_bad_matrix_and_form_input():
+    I2 = sp.identity(2)
+    with pytest.raises(ValueError, match=r"part 'k1' has shape \(3, 3\), expected \(2, 2\)"):
+        su.ParametricModel.from_matrices([I2, sp.identity(3)], mass=I2, names=["k0", "k1"])
+    with pytest.raises(ValueError, match=r"part 'a0' has shape \(2, 3\)"):
+        su.ParametricModel.from_matrices([np.ones((2, 3))], mass=I2)
+    with pytest.raises(ValueError, match=r"mass has shape \(3, 3\)"):
+        su.ParametricModel.from_matrices([I2], mass=sp.identity(3))
+    with pytest.raises(ValueError, match=r"part 'b0' has shape \(3, 3\)"):
+        su.ParametricModel.from_matrices([I2], mass_parts=[sp.identity(3)])
+    with pytest.raises(ValueError, match="2 stiffness parts but 1 names"):
+        su.ParametricModel.from_matrices([I2, I2], mass=I2, names=["k"])
+    with pytest.raises(ValueError, match="NaN"):
+        su.ParametricModel.from_matrices([np.array([[1.0, np.nan], [np.nan, 1.0]])], mass=I2)
+    with pytest.raises(ValueError, match="needs a mass"):
+        su.ParametricModel.from_matrices([I2])
+    with pytest.raises(ValueError, match="at least one stiffness part"):
+        su.ParametricModel.from_matrices([], mass=I2)
+    with pytest.raises(ValueError, match="fixed_dofs refer to DOF outside"):
+        su.ParametricModel.from_matrices([I2], mass=I2, fixed_dofs=[2])
+    with pytest.raises(ValueError, match="stiffness part names must be unique"):
+        su.ParametricModel.from_matrices([I2, I2], mass=I2, names=["k", "k"])
+    model, basis, k, m, P = plane_stress_model()
+    with pytest.raises(ValueError, match=f"'E' needs a scalar or {basis.mesh.nelements} values"):
+        su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=dict(P, E=np.ones(3)))
+    with pytest.raises(ValueError, match="'rho' must be >= 0"):
+        su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=dict(P, rho=-1.0))
+    with pytest.raises(ValueError, match="fixed_dofs refer to DOF outside"):
+        su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=P, fixed_dofs=[basis.N])
