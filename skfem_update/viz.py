@@ -1,0 +1,620 @@
+"""Off-screen PyVista pictures of parameter changes and mode shapes.
+
+Pure functions on arrays (points, cells, values): nothing here knows about the updater.
+Every function renders off-screen through VTK and writes a PNG. On a machine without a
+display VTK's EGL render window is used (Mesa ``llvmpipe`` is enough); the environment
+variable ``VTK_DEFAULT_OPENGL_WINDOW`` is set to ``vtkEGLRenderWindow`` only if it is not
+set already, and only when a function renders (importing this module has no side effects).
+
+Conventions
+-----------
+* ``values`` are *relative* changes (fractions); pictures show them in percent on a
+  diverging colour map centred on zero (blue: decrease, red: increase).
+* Elements are numbered from 1 in pictures, like the paper's members:
+  paper member ``k`` is element (row) ``k - 1``.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["render_parameter_map", "render_mode_shape", "CELL_TYPES"]
+
+#: Supported ``cell_type`` names and their number of vertices.
+CELL_TYPES = {"line": 2, "triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8}
+
+#: skfem ``MeshHex1`` vertex order -> VTK hexahedron order (as in ``skfem.io.meshio``).
+_SKFEM_TO_VTK_HEX = [0, 3, 6, 2, 1, 5, 7, 4]
+
+_CMAP = "coolwarm"           # diverging, light grey (not white) at zero: visible on white
+_TRUTH_COLOR = "black"
+_SENSOR_COLOR = "#1a9641"    # green: not part of the blue-grey-red colour map
+_BACKGROUND = "white"
+
+
+# --------------------------------------------------------------------------- helpers
+def _pyvista():
+    """Import pyvista configured for off-screen rendering (EGL unless told otherwise)."""
+    os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    return pv
+
+
+def _points3(points) -> np.ndarray:
+    P = np.asarray(points, dtype=float)
+    if P.ndim != 2 or P.shape[1] not in (1, 2, 3):
+        raise ValueError(f"points must be (nnodes, 1, 2 or 3), got shape {P.shape}")
+    if P.shape[1] < 3:
+        P = np.hstack([P, np.zeros((P.shape[0], 3 - P.shape[1]))])
+    return P
+
+
+def _is_planar(P: np.ndarray) -> bool:
+    span = np.ptp(P, axis=0)
+    return bool(span[2] <= 1e-9 * max(float(span.max()), 1e-300))
+
+
+def _check_cells(cells, cell_type, npoints, hex_order="auto", P=None) -> np.ndarray:
+    if cell_type not in CELL_TYPES:
+        raise ValueError(f"cell_type must be one of {sorted(CELL_TYPES)}, got {cell_type!r}")
+    C = np.asarray(cells, dtype=np.int64)
+    nv = CELL_TYPES[cell_type]
+    if C.ndim != 2 or C.shape[1] != nv:
+        raise ValueError(f"cells for {cell_type!r} must be (ne, {nv}), got shape {C.shape}")
+    if C.size and (C.min() < 0 or C.max() >= npoints):
+        raise ValueError(f"cells refer to points outside 0..{npoints - 1}")
+    if cell_type == "hexahedron" and C.shape[0]:
+        if hex_order == "skfem" or (hex_order == "auto" and not _looks_like_vtk_hex(P[C[0]])):
+            C = C[:, _SKFEM_TO_VTK_HEX]
+    return C
+
+
+_HEX_REF = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]],
+                    dtype=float)
+
+
+def _looks_like_vtk_hex(X: np.ndarray) -> bool:
+    """True if the 8 vertices X, read in VTK order, give a hexahedron with a regular trilinear map.
+
+    The Jacobian determinant at 2x2x2 points inside the cell must have one sign.
+    """
+    g = 0.5 + np.array([-1.0, 1.0]) * 0.5 / np.sqrt(3.0)
+    dets = []
+    for xi in g:
+        for eta in g:
+            for zeta in g:
+                q = np.array([xi, eta, zeta])
+                f = np.where(_HEX_REF == 1, q, 1 - q)                # (8, 3) factors per vertex
+                sgn = np.where(_HEX_REF == 1, 1.0, -1.0)
+                dN = np.stack([sgn[:, 0] * f[:, 1] * f[:, 2], f[:, 0] * sgn[:, 1] * f[:, 2],
+                               f[:, 0] * f[:, 1] * sgn[:, 2]], axis=1)  # (8, 3)
+                dets.append(np.linalg.det(X.T @ dN))
+    dets = np.array(dets)
+    tol = 1e-9 * float(np.ptp(X, axis=0).max()) ** 3
+    return bool(np.all(dets > tol) or np.all(dets < -tol))
+
+
+def _grid(pv, P, C, cell_type):
+    """A PyVista dataset with one cell per row of C."""
+    if cell_type == "line":
+        lines = np.hstack([np.full((C.shape[0], 1), 2), C]).ravel()
+        return pv.PolyData(P, lines=lines)
+    vtk_type = {"triangle": pv.CellType.TRIANGLE, "quad": pv.CellType.QUAD,
+                "tetra": pv.CellType.TETRA, "hexahedron": pv.CellType.HEXAHEDRON}[cell_type]
+    conn = np.hstack([np.full((C.shape[0], 1), C.shape[1]), C]).ravel()
+    return pv.UnstructuredGrid(conn, np.full(C.shape[0], vtk_type, dtype=np.uint8), P)
+
+
+def _element_size(P, C, cell_type) -> float:
+    """Median element size (member length or cell diameter)."""
+    if C.shape[0] == 0:
+        return 1.0
+    X = P[C]                                             # (ne, nv, 3)
+    if cell_type == "line":
+        h = np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
+    else:
+        h = np.linalg.norm(X.max(axis=1) - X.min(axis=1), axis=1)
+    h = h[h > 0]
+    return float(np.median(h)) if h.size else 1.0
+
+
+def _label_positions(P, C, cell_type) -> np.ndarray:
+    """Where to print element numbers: member midpoints (spread where they coincide), centroids."""
+    X = P[C]
+    if cell_type != "line":
+        return X.mean(axis=1)
+    mid = X.mean(axis=1)
+    scale = max(float(np.ptp(P, axis=0).max()), 1e-300)
+    keys = np.round(mid / (1e-6 * scale)).astype(np.int64)
+    out = mid.copy()
+    groups: dict = {}
+    for e, k in enumerate(map(tuple, keys)):
+        groups.setdefault(k, []).append(e)
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        # crossing diagonals share a midpoint: move the labels along each member
+        for j, e in enumerate(members):
+            t = (0.3, 0.7)[j % 2] if j < 2 else 0.5 + (0.35 if j % 2 else -0.35) * (1 - 1.0 / (j + 1))
+            out[e] = X[e, 0] + t * (X[e, 1] - X[e, 0])
+    return out
+
+
+def _fmt_pct(v: float) -> str:
+    p = 100.0 * float(v)
+    if abs(p) >= 99.95:
+        return f"{p:+.0f} %"
+    if abs(p) >= 9.995:
+        return f"{p:+.1f} %"
+    return f"{p:+.2f} %"
+
+
+def _dashes(a: np.ndarray, b: np.ndarray, n: int = 6) -> list:
+    """Segments of a dashed line from a to b: n dashes separated by n - 1 gaps."""
+    t = np.linspace(0.0, 1.0, 2 * n)
+    return [(a + t[2 * i] * (b - a), a + t[2 * i + 1] * (b - a)) for i in range(n)]
+
+
+def _sensor_glyphs(pv, sensors, P, length):
+    """Arrow glyphs for (xyz, direction) pairs; arrows point away from the structure centre."""
+    if not sensors:
+        return None
+    centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
+    origins, dirs = [], []
+    for xyz, d in sensors:
+        x = _points3(np.atleast_2d(np.asarray(xyz, dtype=float)))[0]
+        u = _points3(np.atleast_2d(np.asarray(d, dtype=float)))[0]
+        nrm = np.linalg.norm(u)
+        if nrm == 0:
+            raise ValueError(f"sensor at {x.tolist()} has a zero direction vector")
+        u = u / nrm
+        if np.dot(u, x - centre) < 0:                     # a measured DOF has no sign: point outward
+            u = -u
+        origins.append(x)
+        dirs.append(u)
+    pts = pv.PolyData(np.array(origins))
+    pts["dir"] = np.array(dirs)
+    arrow = pv.Arrow(tip_length=0.35, tip_radius=0.16, shaft_radius=0.06)
+    return pts.glyph(orient="dir", scale=False, factor=length, geom=arrow)
+
+
+def _view(P, window_size, planar, top=0.09, bottom=0.30, side=0.04, extra=0.0) -> dict:
+    """A parallel-projection camera: from +z for planar structures, isometric otherwise.
+
+    The structure (points ``P`` grown by ``extra``) fills the band between ``top`` and
+    ``bottom`` (fractions of the image height). Returns the camera and the view basis:
+    "right", "up", "back" (towards the camera) unit vectors, "scale" (pixels per unit
+    length), "focal", "parallel_scale", "depth", and "xy" (the points in view coordinates).
+    """
+    w, h = window_size
+    if planar:
+        right, up, back = np.eye(3)
+    else:
+        # axonometric: isometric for a cube; a long structure is seen from the side, a flat
+        # one nearly face-on, always tilted enough to show depth; z up, x to the right
+        ex, ey, ez = np.ptp(P, axis=0) + 1e-12
+        az = np.radians(20.0 + 50.0 * ey / (ex + ey))              # 45 deg when ex == ey
+        el = np.radians(np.clip(35.0 + 25.0 * (1.0 - 2.0 * ez / (ex + ey)), 15.0, 60.0))
+        back = np.array([np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)])
+        up = np.array([0.0, 0.0, 1.0]) - back[2] * back
+        up /= np.linalg.norm(up)
+        right = np.cross(up, back)
+    c0 = 0.5 * (P.min(axis=0) + P.max(axis=0))
+    xy = np.c_[(P - c0) @ right, (P - c0) @ up]
+    lo, hi = xy.min(axis=0) - extra, xy.max(axis=0) + extra
+    W, H = max(hi[0] - lo[0], 1e-12), max(hi[1] - lo[1], 1e-12)
+    s = min(w * (1 - 2 * side) / W, h * (1 - top - bottom) / H)      # pixels per unit length
+    cx, cy = 0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])
+    y_px = h * (bottom + 0.5 * (1 - top - bottom))                  # wanted height of the centre
+    fx, fy = cx, cy - (y_px - 0.5 * h) / s
+    focal = c0 + fx * right + fy * up
+    depth = 10.0 * max(W, H, float(np.ptp(P, axis=0).max()))
+    return {"scale": s, "focal": focal, "parallel_scale": 0.5 * h / s, "depth": depth, "right": right,
+            "up": up, "back": back, "origin": c0, "xy": xy, "view_xy0": (fx - 0.5 * w / s, fy - 0.5 * h / s)}
+
+
+def _to_px(view, X) -> np.ndarray:
+    """Pixel coordinates (from the bottom left) of world points X."""
+    X = np.atleast_2d(X) - view["origin"]
+    x0, y0 = view["view_xy0"]
+    return np.c_[(X @ view["right"] - x0), (X @ view["up"] - y0)] * view["scale"]
+
+
+def _from_px(view, px, depth=0.0) -> np.ndarray:
+    """World points on the plane through the structure centre at the given pixel coordinates."""
+    px = np.atleast_2d(px) / view["scale"]
+    x0, y0 = view["view_xy0"]
+    return (view["origin"] + np.outer(px[:, 0] + x0, view["right"]) + np.outer(px[:, 1] + y0, view["up"])
+            + depth * view["back"])
+
+
+def _apply_view(pl, view):
+    cam = pl.camera
+    pl.enable_parallel_projection()
+    f = np.asarray(view["focal"], dtype=float)
+    d = view["depth"]
+    cam.focal_point = tuple(f)
+    cam.position = tuple(f + d * view["back"])
+    cam.up = tuple(view["up"])
+    cam.parallel_scale = view["parallel_scale"]
+    cam.clipping_range = (1e-3 * d, 3.0 * d)
+
+
+def _truth_summary(t, idx, maxlen=90) -> str:
+    """"-40.0 % at 22, 23, 26 (+5 more); +20 % at 41" for the elements idx with true changes t."""
+    groups: dict = {}
+    for e in idx:
+        groups.setdefault(_fmt_pct(t[e]), []).append(int(e) + 1)
+    parts = []
+    for val, els in groups.items():
+        shown, n = [], len(val) + 24
+        for k in els:
+            if n + len(str(k)) + 2 > maxlen // max(1, min(len(groups), 3)) and shown:
+                break
+            shown.append(str(k))
+            n += len(str(k)) + 2
+        more = f" (+{len(els) - len(shown)} more)" if len(els) > len(shown) else ""
+        parts.append(f"{val} at {'element' if len(els) == 1 else 'elements'} {', '.join(shown)}{more}")
+    return "; ".join(parts)
+
+
+def _layout_callouts(xs, halfs, width, max_rows, gap=10.0, margin=None):
+    """Horizontal label placement in rows: returns per label (x_centre_px, row) or None if dropped.
+
+    Labels are given most important first; ``xs`` are the preferred centres (pixels), ``halfs``
+    half widths. Rows fill left to right in x order; labels that do not fit are dropped, least
+    important first.
+    """
+    margin = 0.01 * width if margin is None else margin
+    active = list(range(len(xs)))
+    while active:
+        for nrows in range(1, max_rows + 1):
+            order = sorted(active, key=lambda i: xs[i])
+            rows = [order[r::nrows] for r in range(nrows)]
+            placed = {}
+            ok = True
+            for r, row in enumerate(rows):
+                cx = [min(max(xs[i], margin + halfs[i]), width - margin - halfs[i]) for i in row]
+                for k in range(1, len(row)):                       # push right
+                    cx[k] = max(cx[k], cx[k - 1] + halfs[row[k - 1]] + gap + halfs[row[k]])
+                for k in range(len(row) - 1, -1, -1):              # then back inside from the right
+                    lim = width - margin - halfs[row[k]] if k == len(row) - 1 else \
+                        cx[k + 1] - halfs[row[k + 1]] - gap - halfs[row[k]]
+                    cx[k] = min(cx[k], lim)
+                if row and cx[0] - halfs[row[0]] < margin - 0.5:
+                    ok = False
+                    break
+                placed.update({i: (c, r) for i, c in zip(row, cx)})
+            if ok:
+                return [placed.get(i) for i in range(len(xs))]
+        active = active[:-1]
+    return [None] * len(xs)
+
+
+def _scalar_bar_args(label, window_size, n_labels=5):
+    w, h = window_size
+    return dict(title=label, vertical=False, position_x=0.25, position_y=0.04, width=0.5, height=0.09,
+                n_labels=n_labels, fmt="%.0f %%", title_font_size=max(14, h // 36),
+                label_font_size=max(12, h // 44), color="black", bold=False, shadow=False,
+                font_family="arial")
+
+
+# --------------------------------------------------------------------------- public
+def render_parameter_map(points, cells, cell_type: str, values, path, *, title: str = "",
+                         label: str = "relative change [%]", truth=None, sensors=None,
+                         element_labels="auto", window_size=(1400, 800), clim=None,
+                         truth_label: str = "true change", hex_order: str = "auto") -> Path:
+    """Draw a structure with each element coloured by a relative parameter change.
+
+    Parameters
+    ----------
+    points : array_like, shape (nnodes, 2) or (nnodes, 3)
+        Node coordinates.
+    cells : array_like of int, shape (ne, nvert)
+        Element connectivity; row ``e`` is element ``e`` (paper member ``e + 1``).
+    cell_type : {"line", "triangle", "quad", "tetra", "hexahedron"}
+        ``"line"``: members drawn as tubes (radius from the member lengths); otherwise
+        continuum cells coloured.
+    values : array_like, shape (ne,)
+        Relative changes (fractions; shown in percent).
+    path : str or Path
+        PNG file to write (folders are created).
+    title : str, optional
+        Text at the top left.
+    label : str, optional
+        Title of the colour scale.
+    truth : array_like, shape (ne,), optional
+        True relative changes. Elements with a nonzero true change get a dashed black
+        outline, and their true values are printed next to the recovered ones.
+    sensors : sequence of (xyz, direction), optional
+        Measured DOF drawn as green arrows at ``xyz`` along ``direction`` (the sign is
+        irrelevant: arrows point away from the centre of the structure).
+    element_labels : "auto" or bool, optional
+        Print element numbers (1-based); "auto": when there are at most 60 elements.
+    window_size : (int, int), optional
+        Image size in pixels (width, height).
+    clim : (float, float), optional
+        Colour range in percent; default symmetric about zero, ``+-max|values|``.
+    truth_label : str, optional
+        How the true values are introduced in the picture's text.
+    hex_order : {"auto", "vtk", "skfem"}, optional
+        Vertex order of hexahedra; "auto" recognises scikit-fem's ``MeshHex1`` order.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path``.
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> pts = [[0, 0], [1, 0], [0, 1]]
+    >>> out = render_parameter_map(pts, [[0, 1], [1, 2], [2, 0]], "line", [0.0, -0.2, 0.1],
+    ...     os.path.join(tempfile.mkdtemp(), "map.png"), truth=[0, -0.2, 0], window_size=(400, 300))
+    >>> out.name
+    'map.png'
+    """
+    pv = _pyvista()
+    P = _points3(points)
+    C = _check_cells(cells, cell_type, P.shape[0], hex_order, P)
+    ne = C.shape[0]
+    v = np.asarray(values, dtype=float).ravel()
+    if v.shape != (ne,):
+        raise ValueError(f"values must have one entry per element ({ne}), got shape {v.shape}")
+    t = None
+    if truth is not None:
+        t = np.asarray(truth, dtype=float).ravel()
+        if t.shape != (ne,):
+            raise ValueError(f"truth must have one entry per element ({ne}), got shape {t.shape}")
+    pct = 100.0 * np.where(np.isfinite(v), v, 0.0)
+    amax = float(np.max(np.abs(pct))) if ne else 0.0
+    if clim is None:
+        vmax = max(amax, float(np.max(np.abs(100 * t))) if t is not None and ne else 0.0)
+        vmax = vmax if vmax > 1e-12 else 1.0
+        clim = (-vmax, vmax)
+    clim = (float(clim[0]), float(clim[1]))
+    planar = _is_planar(P)
+    show_labels = (ne <= 60) if element_labels == "auto" else bool(element_labels)
+    is_line = cell_type == "line"
+    size = _element_size(P, C, cell_type)
+    diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
+    w, h = (int(window_size[0]), int(window_size[1]))
+    font = max(10, h // 50)
+    cfont = int(font * 1.2)
+    radius = min(0.035 * size, 0.01 * diag)            # member tube radius
+    truth_idx = np.flatnonzero(np.abs(t) > 1e-12) if t is not None else np.array([], dtype=int)
+
+    # elements with a value callout, most important first: true errors, then the largest changes
+    big = np.array([], dtype=int)
+    if amax > 1e-9:
+        order = np.argsort(-np.abs(pct), kind="stable")
+        big = np.array([e for e in order[:8 if is_line else 3] if abs(pct[e]) >= 0.25 * amax], dtype=int)
+    if is_line:
+        tsorted = truth_idx[np.argsort(-np.abs(pct[truth_idx]), kind="stable")]
+        callout = list(dict.fromkeys([int(e) for e in tsorted] + [int(e) for e in big]))[:12]
+    else:
+        callout = [int(e) for e in big]
+    callout = np.array(callout, dtype=int)
+    texts = []
+    for e in callout:
+        s = f"{e + 1}: {_fmt_pct(v[e])}"
+        if t is not None and e in truth_idx:
+            s += f"\n({truth_label} {_fmt_pct(t[e])})"
+        texts.append(s)
+
+    # legend lines (bottom left)
+    lines_txt = []
+    if ne:
+        e_max = int(np.argmax(np.abs(pct)))
+        lines_txt.append(f"largest change: element {e_max + 1} {_fmt_pct(v[e_max])}"
+                         f"   (range {_fmt_pct(np.min(v))} .. {_fmt_pct(np.max(v))})")
+    if truth_idx.size:
+        mark = "dashed black" if is_line else "black outline"
+        prefix = f"{mark} = {truth_label}: "
+        budget = int(0.97 * w / (0.85 * int(0.8 * font))) - len(prefix) - 14   # characters that fit
+        lines_txt.append(prefix + _truth_summary(t, truth_idx, maxlen=max(30, budget)))
+    if sensors:
+        lines_txt.append(f"green arrows = {len(sensors)} sensors (measured DOF)")
+    if show_labels:
+        lines_txt.append("element numbers k = paper member k (array row k-1)")
+
+    # camera: structure between the title (+ callout band) and the legend + colour bar
+    arrow_len = (max(0.45 * size, 0.04 * diag) if is_line else 0.07 * diag) if sensors else 0.0
+    extra = max(4 * radius if is_line else 0.0, arrow_len)
+    band = 0.2 if callout.size else 0.0
+    bottom = 0.16 + 0.035 * len(lines_txt)
+    view = _view(P, (w, h), planar, top=0.085 + band, bottom=bottom, extra=extra)
+    s_px = view["scale"]
+    back = view["back"]
+    lift = (6 * radius if is_line else 2e-3 * diag) * back if planar else diag * back   # labels in front
+
+    def centred(X, strings, fs):
+        """Move label anchors (VTK puts a label's bottom left there) to centre the text on X."""
+        px = _to_px(view, X)
+        for i, st in enumerate(strings):
+            ls = st.split("\n")
+            px[i, 0] -= 0.5 * max(map(len, ls)) * 0.6 * fs
+            px[i, 1] -= 0.5 * len(ls) * 1.2 * fs
+        return _from_px(view, px) + lift
+
+    pl = pv.Plotter(off_screen=True, window_size=(w, h))
+    pl.set_background(_BACKGROUND)
+    grid = _grid(pv, P, C, cell_type)
+    grid.cell_data["change [%]"] = pct
+    sbar = _scalar_bar_args(label, (w, h))
+    sphere = pv.Sphere(theta_resolution=16, phi_resolution=16)
+
+    if is_line:
+        tubes = grid.tube(radius=radius, n_sides=16, capping=True)
+        pl.add_mesh(tubes, scalars="change [%]", cmap=_CMAP, clim=clim, scalar_bar_args=sbar,
+                    smooth_shading=True, ambient=0.35, diffuse=0.75, specular=0.1)
+        joints = pv.PolyData(P[np.unique(C)]).glyph(scale=False, factor=2.4 * radius, geom=sphere, orient=False)
+        pl.add_mesh(joints, color="#555555", smooth_shading=True)
+        if truth_idx.size:
+            segs = []
+            off = -2.0 * radius * back if planar else 0.0 * back
+            for e in truth_idx:
+                a, b = P[C[e, 0]], P[C[e, 1]]
+                segs += _dashes(a + off, b + off, n=max(3, int(round(6 * np.linalg.norm(b - a) / size))))
+            seg_pts = np.array([q for sg in segs for q in sg])
+            lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
+            # 2D: a dashed black band behind the member; 3D: black dashes on the member
+            dash = pv.PolyData(seg_pts, lines=lines).tube(radius=(2.4 if planar else 1.4) * radius, n_sides=16,
+                                                           capping=True)
+            pl.add_mesh(dash, color=_TRUTH_COLOR)
+    elif planar or amax <= 1e-9:
+        pl.add_mesh(grid, scalars="change [%]", cmap=_CMAP, clim=clim, scalar_bar_args=sbar,
+                    show_edges=ne <= 5000, edge_color="#666666", line_width=1, ambient=0.3)
+    else:
+        # solids: large changes are often inside; draw the skin translucent and those cells opaque
+        skin = grid.extract_surface(algorithm="dataset_surface")
+        pl.add_mesh(skin, scalars="change [%]", cmap=_CMAP, clim=clim, opacity=0.18, show_scalar_bar=False,
+                    show_edges=ne <= 5000, edge_color="#999999")
+        strong = np.flatnonzero(np.abs(pct) >= 0.2 * amax)
+        pl.add_mesh(grid.extract_cells(strong), scalars="change [%]", cmap=_CMAP, clim=clim,
+                    scalar_bar_args=sbar, show_edges=strong.size <= 5000, edge_color="#444444", ambient=0.3)
+    if not is_line and truth_idx.size:
+        edges = grid.extract_cells(truth_idx).extract_all_edges()
+        if planar:
+            edges.points = edges.points + 1e-3 * diag * back
+        pl.add_mesh(edges, color=_TRUTH_COLOR, line_width=max(3, h // 200), render_lines_as_tubes=True)
+
+    if sensors:
+        glyphs = _sensor_glyphs(pv, sensors, P, arrow_len)
+        dots = pv.PolyData(_points3(np.array([np.ravel(x) for x, _ in sensors], dtype=float)))
+        if planar:
+            glyphs.points = glyphs.points + 3 * radius * back
+            dots.points = dots.points + 3 * radius * back
+        rdot = 1.8 * radius if is_line else 0.008 * diag
+        pl.add_mesh(glyphs, color=_SENSOR_COLOR, smooth_shading=True)
+        pl.add_mesh(dots.glyph(scale=False, factor=2 * rdot, orient=False, geom=sphere),
+                    color=_SENSOR_COLOR, smooth_shading=True)
+
+    pos = _label_positions(P, C, cell_type)
+    if show_labels and ne:
+        rest = np.setdiff1d(np.arange(ne), callout)
+        if rest.size:
+            strs = [str(e + 1) for e in rest]
+            pl.add_point_labels(centred(pos[rest], strs, font), strs, font_size=font,
+                                text_color="#222222", shape="rounded_rect", shape_color="white",
+                                shape_opacity=0.8, show_points=False, always_visible=True, margin=1, bold=False)
+
+    if callout.size:
+        # callouts in the band above the structure, leader lines down to the elements
+        nlines = 2 if t is not None and np.isin(callout, truth_idx).any() else 1
+        row_px = nlines * 1.25 * cfont + 14
+        halfs = [0.5 * max(map(len, st.split("\n"))) * 0.6 * cfont + 6 for st in texts]
+        tgt_px = _to_px(view, pos[callout])
+        place = _layout_callouts(list(tgt_px[:, 0]), halfs, w, max(1, int((band * h - 18) // row_px)))
+        y0 = float(_to_px(view, P)[:, 1].max()) + extra * s_px + 18
+        keep = [i for i, q in enumerate(place) if q is not None]
+        lab = _from_px(view, np.array([[place[i][0], y0 + place[i][1] * row_px] for i in keep])) + lift
+        tgt = pos[callout[keep]] + (lift if planar else 0.0)
+        n = len(keep)
+        leaders = pv.PolyData(np.vstack([lab, tgt]),
+                              lines=np.hstack([np.full((n, 1), 2), np.c_[np.arange(n), n + np.arange(n)]]).ravel())
+        pl.add_mesh(leaders, color="#333333", line_width=2)
+        dot_r = 1.2 * radius if is_line else 0.004 * diag
+        pl.add_mesh(pv.PolyData(tgt).glyph(scale=False, factor=2 * dot_r, geom=sphere, orient=False), color="#333333")
+        strs = [texts[i] for i in keep]
+        px = _to_px(view, lab)
+        px[:, 0] -= [max(map(len, st.split("\n"))) * 0.3 * cfont for st in strs]   # centre horizontally
+        pl.add_point_labels(_from_px(view, px) + 2 * lift, strs, font_size=cfont, text_color="black", bold=True,
+                            shape="rounded_rect", shape_color="#fff7bc", shape_opacity=0.95, show_points=False,
+                            always_visible=True, margin=4)
+
+    if title:
+        pl.add_text(title, position=(int(0.015 * w), int(h - 0.07 * h)), font_size=cfont, color="black")
+    if lines_txt:
+        pl.add_text("\n".join(lines_txt), position=(int(0.015 * w), int(0.155 * h)), font_size=int(0.8 * font),
+                    color="#222222")
+    _apply_view(pl, view)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pl.screenshot(str(out))
+    pl.close()
+    return out
+
+
+def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str = "", scale=None,
+                      sensors=None, window_size=(1400, 800), hex_order: str = "auto") -> Path:
+    """Draw a mode shape: undeformed structure in grey, deformed one coloured by |u|.
+
+    Parameters
+    ----------
+    points : array_like, shape (nnodes, 2) or (nnodes, 3)
+    cells : array_like of int, shape (ne, nvert)
+    cell_type : {"line", "triangle", "quad", "tetra", "hexahedron"}
+    shape : array_like, shape (nnodes, dim)
+        Nodal translations of the mode (any scale).
+    path : str or Path
+        PNG file to write.
+    title : str, optional
+    scale : float, optional
+        Displacement magnification; default: largest displacement = 10 % of the size.
+    sensors : sequence of (xyz, direction), optional
+        Measured DOF, drawn as green arrows on the undeformed structure.
+    window_size : (int, int), optional
+    hex_order : {"auto", "vtk", "skfem"}, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> out = render_mode_shape([[0, 0], [1, 0]], [[0, 1]], "line", [[0, 0], [0, 1]],
+    ...     os.path.join(tempfile.mkdtemp(), "mode.png"), window_size=(300, 200))
+    >>> out.suffix
+    '.png'
+    """
+    pv = _pyvista()
+    P = _points3(points)
+    C = _check_cells(cells, cell_type, P.shape[0], hex_order, P)
+    U = _points3(np.asarray(shape, dtype=float).reshape(P.shape[0], -1))
+    diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
+    umax = float(np.max(np.linalg.norm(U, axis=1))) if U.size else 0.0
+    if scale is None:
+        scale = 0.1 * diag / umax if umax > 0 else 1.0
+    w, h = (int(window_size[0]), int(window_size[1]))
+    font = max(10, h // 50)
+    planar = _is_planar(P) and _is_planar(P + U)
+    size = _element_size(P, C, cell_type)
+
+    pl = pv.Plotter(off_screen=True, window_size=(w, h))
+    pl.set_background(_BACKGROUND)
+    base = _grid(pv, P, C, cell_type)
+    deformed = _grid(pv, P + scale * U, C, cell_type)
+    deformed.point_data["u"] = np.linalg.norm(U, axis=1) / (umax if umax > 0 else 1.0)
+    sbar = dict(title="displacement / largest", vertical=False, position_x=0.3, position_y=0.04, width=0.4,
+                height=0.08, n_labels=3, fmt="%.1f", color="black", title_font_size=max(14, h // 36),
+                label_font_size=max(12, h // 44))
+    if cell_type == "line":
+        r = min(0.03 * size, 0.01 * diag)
+        pl.add_mesh(base.tube(radius=0.5 * r), color="#bbbbbb")
+        pl.add_mesh(deformed.tube(radius=r, n_sides=12), scalars="u", cmap="viridis", clim=(0, 1),
+                    scalar_bar_args=sbar, smooth_shading=True)
+    else:
+        pl.add_mesh(base.extract_all_edges(), color="#bbbbbb", line_width=1)
+        pl.add_mesh(deformed, scalars="u", cmap="viridis", clim=(0, 1), scalar_bar_args=sbar,
+                    show_edges=C.shape[0] <= 5000, edge_color="#444444")
+    if sensors:
+        glyphs = _sensor_glyphs(pv, sensors, P, max(0.45 * size, 0.04 * diag))
+        pl.add_mesh(glyphs, color=_SENSOR_COLOR)
+    if title:
+        pl.add_text(title, position=(int(0.015 * w), int(h - 0.075 * h)), font_size=int(font * 1.35),
+                    color="black")
+    pl.add_text(f"displacements x {scale:.3g}", position=(int(0.015 * w), int(0.15 * h)), font_size=font,
+                color="#222222")
+    _apply_view(pl, _view(np.vstack([P, P + scale * U]), (w, h), planar, top=0.09, bottom=0.2))
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pl.screenshot(str(out))
+    pl.close()
+    return out

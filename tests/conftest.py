@@ -1,0 +1,46 @@
+"""Test configuration: off-screen VTK, matplotlib Agg, VTK errors fail the test (pyvista's own style).
+
+Rendering tests draw real PNGs through VTK (EGL + Mesa on a machine without a display).
+"""
+import os
+
+os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("agg")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+
+@pytest.fixture(autouse=True)
+def _vtk_errors_fail_tests():
+    """Observe VTK's output window; any VTK error message during a test fails it."""
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    catcher = pv.VtkErrorCatcher(raise_errors=False, send_to_logging=False)
+    with catcher:
+        yield
+    if catcher.error_events:
+        pytest.fail("VTK reported errors:\n" + "\n".join(str(e) for e in catcher.error_events), pytrace=False)
+
+
+def _png_check(path, size=None, min_std=5.0):
+    """Read a PNG; check it exists, has ``size`` (width, height) and is not blank. Returns RGB array."""
+    from PIL import Image
+
+    assert os.path.isfile(path), f"{path} was not written"
+    with Image.open(path) as im:
+        rgb = np.asarray(im.convert("RGB"), dtype=float)
+        if size is not None:
+            assert im.size == tuple(size), f"{path}: size {im.size}, expected {tuple(size)}"
+    assert rgb.std() > min_std, f"{path} looks blank (pixel std {rgb.std():.2f})"
+    return rgb
+
+
+@pytest.fixture
+def png_check():
+    """``png_check(path, size=None)`` -> (h, w, 3) float array; asserts the image is not blank."""
+    return _png_check
