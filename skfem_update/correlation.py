@@ -21,7 +21,7 @@ Conventions
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -29,7 +29,7 @@ __all__ = ["mac", "auto_mac", "comac", "frequency_errors", "pair_modes", "Pairin
            "ModeWeights", "subspace_mac"]
 
 
-def _columns(A, name: str) -> np.ndarray:
+def _columns(A, name: str, allow_zero: bool = False) -> np.ndarray:
     A = np.asarray(A)
     if A.ndim == 1:
         A = A[:, None]
@@ -43,7 +43,7 @@ def _columns(A, name: str) -> np.ndarray:
     if not np.iscomplexobj(A):
         A = A.astype(float)
     zero = np.flatnonzero(np.all(A == 0, axis=0))
-    if zero.size:
+    if zero.size and not allow_zero:
         raise ValueError(f"{name} has identically zero columns {zero.tolist()}; MAC is undefined for them")
     return A
 
@@ -83,10 +83,27 @@ def mac(A, B) -> np.ndarray:
     B = _columns(B, "B")
     if A.shape[0] != B.shape[0]:
         raise ValueError(f"A and B must have the same number of rows (DOF), got {A.shape[0]} and {B.shape[0]}")
+    return _mac(A, B)
+
+
+def _unit(A) -> np.ndarray:
+    """Columns scaled to unit 2-norm (max-abs scaling first: no under/overflow); zero columns stay zero."""
+    A = _maxscaled(A)
+    n = np.sqrt(np.real(np.einsum("ij,ij->j", A.conj(), A)))
+    return A / np.where(n > 0, n, 1.0)
+
+
+def _maxscaled(A):
+    s = np.max(np.abs(A), axis=0)
+    return A / np.where(s > 0, s, 1.0)
+
+
+def _mac(A, B) -> np.ndarray:
+    """MAC without validation; a zero column has MAC 0 with everything."""
+    A, B = _maxscaled(A), _maxscaled(B)
     num = np.abs(A.conj().T @ B) ** 2
-    na = np.real(np.einsum("ij,ij->j", A.conj(), A))
-    nb = np.real(np.einsum("ij,ij->j", B.conj(), B))
-    return np.clip(num / np.outer(na, nb), 0.0, 1.0)
+    den = np.outer(np.real(np.einsum("ij,ij->j", A.conj(), A)), np.real(np.einsum("ij,ij->j", B.conj(), B)))
+    return np.clip(num / np.where(den > 0, den, 1.0), 0.0, 1.0)
 
 
 def auto_mac(A) -> np.ndarray:
@@ -139,8 +156,8 @@ def comac(A, B) -> np.ndarray:
     B = _columns(B, "B")
     if A.shape != B.shape:
         raise ValueError(f"comac needs paired columns: A and B must have the same shape, got {A.shape} and {B.shape}")
-    A = A / np.linalg.norm(A, axis=0)
-    B = B / np.linalg.norm(B, axis=0)
+    A = _unit(A)
+    B = _unit(B)
     ip = np.einsum("ij,ij->j", B.conj(), A)              # b_k^H a_k
     phase = np.where(np.abs(ip) > 0, ip / np.where(np.abs(ip) > 0, np.abs(ip), 1.0), 1.0)
     B = B * phase
@@ -226,17 +243,21 @@ def subspace_mac(V, v) -> np.ndarray:
     v = _columns(v, "v")
     if V.shape[0] != v.shape[0]:
         raise ValueError(f"V and v must have the same number of rows, got {V.shape[0]} and {v.shape[0]}")
+    return _subspace_mac(V, v)
+
+
+def _subspace_mac(V, v) -> np.ndarray:
     Q = _orth(V)
-    p = np.sum(np.abs(Q.conj().T @ v) ** 2, axis=0)
-    return np.clip(p / np.real(np.einsum("ij,ij->j", v.conj(), v)), 0.0, 1.0)
+    return np.clip(np.sum(np.abs(Q.conj().T @ _unit(v)) ** 2, axis=0), 0.0, 1.0)
 
 
-def _orth(V) -> np.ndarray:
-    U, s, _ = np.linalg.svd(V, full_matrices=False)
-    if s.size == 0 or s[0] == 0:
-        return U[:, :0]
-    rank = int(np.sum(s > max(V.shape) * np.finfo(float).eps * s[0] * 10))
-    return U[:, :max(rank, 1)]
+def _orth(V, rtol: float = 1e-8) -> np.ndarray:
+    """Orthonormal basis of range(V); directions weaker than rtol * the strongest are dropped."""
+    m = float(np.max(np.abs(V))) if V.size else 0.0
+    if m == 0:
+        return np.zeros((V.shape[0], 0), dtype=V.dtype)
+    U, s, _ = np.linalg.svd(V / m, full_matrices=False)
+    return U[:, :int(np.sum(s > rtol * s[0]))]
 
 
 def _clusters(f, rigid, repeated_tol):
@@ -447,7 +468,9 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
     mixing rigid and elastic modes) are excluded; the assignment maximizing the total
     score is found with :func:`scipy.optimize.linear_sum_assignment`. Within a cluster
     the measured modes take the cluster's analytical indices in frequency order.
-    Frequencies play no role in the choice except through ``max_freq_error``, so
+    Analytical modes whose largest entry at the sensors is below ``1e-8`` times that of
+    the most visible mode (e.g. torsion seen by translation sensors only) are never
+    paired. Frequencies play no role in the choice except through ``max_freq_error``, so
     swapped modes (index order differs) are found by shape.
 
     Examples
@@ -467,8 +490,11 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
 
     fa = np.asarray(f_a, dtype=float).ravel()
     fm = np.asarray(f_m, dtype=float).ravel()
-    Va = _columns(V_a, "V_a")
+    Va = _columns(V_a, "V_a", allow_zero=True)
     Vm = _columns(V_m, "V_m")
+    # analytical modes (practically) invisible at the sensors are never paired
+    na = np.max(np.abs(Va), axis=0)
+    invisible = na <= 1e-8 * float(np.max(na))
     if Va.shape[0] != Vm.shape[0]:
         raise ValueError(f"V_a must be given at the measured DOF: V_a has {Va.shape[0]} rows, V_m has "
                          f"{Vm.shape[0]} (restrict analytical shapes with V[data.resolve(model)])")
@@ -486,7 +512,7 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
     tol = _default_rigid_tol(fa, fm) if rigid_tol is None else float(rigid_tol)
     rig_a, rig_m = fa <= tol, fm <= tol
 
-    M = mac(Vm, Va)                                           # (rm, ra)
+    M = _mac(Vm, Va)                                          # (rm, ra)
     groups = _clusters(fa, rig_a, repeated_tol)
     group_of = {}
     S = M.copy()
@@ -494,9 +520,10 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
         for i in g:
             group_of[i] = g
         if len(g) > 1:
-            S[:, list(g)] = subspace_mac(Va[:, list(g)], Vm)[:, None]
+            S[:, list(g)] = _subspace_mac(Va[:, list(g)], Vm)[:, None]
     ok = S >= mac_min
     ok &= rig_m[:, None] == rig_a[None, :]
+    ok &= ~invisible[None, :]
     if max_freq_error is not None:
         rel = np.abs(fa[None, :] - fm[:, None]) / np.where(rig_m, 1.0, fm)[:, None]
         ok &= np.where(rig_m[:, None], True, rel <= max_freq_error)

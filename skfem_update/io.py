@@ -213,7 +213,9 @@ def read_uff(path, dof_map: Mapping | None = None, model=None, tol: float = 1e-6
         Also return a :class:`UffInfo`.
 
     Without ``dof_map`` and ``model`` the DOF labels are ``(uff_node, "ux")`` ... with the
-    file's node labels unchanged.
+    file's node labels unchanged. Mode names are taken from ID line 1 of the records when
+    these are distinct and not "NONE" (as :func:`write_uff` writes them), else
+    ``"mode <number>"``.
 
     Returns
     -------
@@ -369,7 +371,13 @@ def read_uff(path, dof_map: Mapping | None = None, model=None, tol: float = 1e-6
             keep.append(i)
     if not keep:
         raise ValueError(f"{path}: no measured DOF left after mapping (all components skipped: {skipped})")
-    names = tuple(f"mode {n}" for n in numbers) if len(set(numbers)) == len(numbers) else ()
+    ids = [str(ds.get("id1", "")).strip() for ds in recs]
+    if all(i and i.upper() != "NONE" for i in ids) and len(set(ids)) == len(ids):
+        names = tuple(ids)                 # write_uff stores the mode names in ID line 1
+    elif len(set(numbers)) == len(numbers):
+        names = tuple(f"mode {n}" for n in numbers)
+    else:
+        names = ()
     data = ModalData(frequencies_hz=freqs, shapes=S[keep], dofs=labels, names=names)
     if return_info:
         return data, UffInfo(node_coordinates=coords, node_map=node_map, rows=[order[i] for i in keep],

@@ -1,7 +1,6 @@
 """Readers/writers of modal test data: UFF (pyuff), MATLAB .mat, CSV."""
 import json
 import os
-import warnings
 
 import numpy as np
 import pytest
@@ -154,7 +153,7 @@ def test_uff_writer_round_trip(tmp_path, truss_data):
     sub = r.select_dofs([r.dofs.index(x) for x in d.dofs])
     np.testing.assert_allclose(r.frequencies_hz, d.frequencies_hz, rtol=UFF_RTOL)
     np.testing.assert_allclose(normalized(sub.shapes), normalized(d.shapes), atol=1e-5)
-    assert r.names == d.names or r.n_modes == d.n_modes
+    assert r.names == d.names
     # double-precision nodes
     write_uff(p, d, model=m, node_dataset=2411)
     assert pyuff.UFF(os.fspath(p)).get_set_types().tolist()[0] == 2411
@@ -166,6 +165,9 @@ def test_uff_writer_free_dof_indices_need_model(tmp_path, truss_data):
     di = ModalData(frequencies_hz=d.frequencies_hz, shapes=d.shapes, dofs=d.resolve(m).tolist())
     with pytest.raises(ValueError, match="pass model="):
         write_uff(tmp_path / "x.unv", di)
+    du = ModalData(frequencies_hz=[1.0], shapes=[[1.0]], dofs=[(0, "u")])
+    with pytest.raises(ValueError, match="UFF stores only"):
+        write_uff(tmp_path / "x.unv", du)
     write_uff(tmp_path / "x.unv", di, model=m)
     r = read_uff(tmp_path / "x.unv", model=m)
     assert set(r.dofs) >= set(d.dofs)
