@@ -700,6 +700,8 @@ def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = Non
     elif dofs is None:
         raise ValueError("read_mat needs dofs: a variable name or the measured DOF indices")
     else:
+        if dofs_file is not None:
+            raise ValueError("dofs_file= names the file of a dofs variable; with dofs given as an array omit it")
         dof_src = np.asarray(dofs)
     vals = sio.loadmat(path, variable_names=list(dict.fromkeys(want)))
     if dof_src is None:
