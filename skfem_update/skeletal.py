@@ -43,8 +43,11 @@ def unit_member_matrices(L: np.ndarray) -> dict:
 
     L = np.asarray(L, dtype=float)
     ne = L.size
-    # disjoint segments [s_e, s_e + L_e] separated by gaps so that no two members share a node
-    starts = np.concatenate([[0.0], np.cumsum(2.0 * L)[:-1]])
+    # one segment [0, L_e] per member with its own two nodes (coincident points are fine for
+    # element-level integration), so that no two members share a node. All segments start at
+    # the origin: Hermite matrices of segments placed far from it lose digits (~1e-8 relative
+    # at x ~ 1e3, L ~ 10).
+    starts = np.zeros(ne)
     p = np.empty(2 * ne)
     p[0::2] = starts
     p[1::2] = starts + L

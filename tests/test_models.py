@@ -187,7 +187,8 @@ def fd_element_matrices(model, name, which, rel=1e-5):
     p = model.parameters[name]
     pm = model.mass_parameters[name]
     assert np.array_equal(p, pm)
-    h = rel * np.where(p == 0, 1.0, p)
+    # step relative to the parameter's scale over the model (a nu close to 0 must not get a tiny step)
+    h = np.full(p.shape, rel * max(float(np.abs(p).max()), 1e-300))
     up = model.with_parameters(**{name: p + h}).element_matrices(which)
     dn = model.with_parameters(**{name: p - h}).element_matrices(which)
     return (up - dn) / (2 * h)[:, None, None]
