@@ -491,3 +491,19 @@ def test_bad_matrix_and_form_input():
         su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=dict(P, rho=-1.0))
     with pytest.raises(ValueError, match="fixed_dofs refer to DOF outside"):
         su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=P, fixed_dofs=[basis.N])
+
+
+def test_unit_member_matrices_match_closed_form_for_many_members():
+    """Hermite and P1 matrices equal the textbook beam/bar matrices for every member, however many."""
+    L = np.random.default_rng(5).uniform(0.5, 30.0, 300)
+    u = su.unit_member_matrices(L)
+    for e in (0, 150, 299):
+        x = L[e]
+        Kb = np.array([[12, 6 * x, -12, 6 * x], [6 * x, 4 * x * x, -6 * x, 2 * x * x],
+                       [-12, -6 * x, 12, -6 * x], [6 * x, 2 * x * x, -6 * x, 4 * x * x]]) / x ** 3
+        Mb = x / 420 * np.array([[156, 22 * x, 54, -13 * x], [22 * x, 4 * x * x, 13 * x, -3 * x * x],
+                                 [54, 13 * x, 156, -22 * x], [-13 * x, -3 * x * x, -22 * x, 4 * x * x]])
+        np.testing.assert_allclose(u["h_k"][e], Kb, rtol=0, atol=1e-13 * np.abs(Kb).max())
+        np.testing.assert_allclose(u["h_m"][e], Mb, rtol=0, atol=1e-13 * np.abs(Mb).max())
+        np.testing.assert_allclose(u["p1_k"][e], np.array([[1, -1], [-1, 1]]) / x, rtol=1e-13)
+        np.testing.assert_allclose(u["p1_m"][e], x / 6 * np.array([[2, 1], [1, 2]]), rtol=1e-13)
