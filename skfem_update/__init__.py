@@ -13,7 +13,7 @@ from .model import (DOF_NAMES, ElementGroup, FormGroup, MatrixGroup, ModesNotCon
 from .skeletal import frame2d, frame3d, mass_group, spring_group, truss2d, unit_member_matrices
 from .meshio_io import read_skeletal, write_skeletal
 from .correlation import mac, auto_mac, comac, pair_modes, frequency_errors
-from .update import UpdateResult, UpdateNotConverged, update
+from .updating import UpdateResult, UpdateNotConverged, update
 from .sensors import place_sensors
 from .discover import discover, DiscoveryReport, Effect
 from .report import report

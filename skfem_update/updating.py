@@ -327,7 +327,12 @@ def _pair(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: fl
     from scipy.optimize import linear_sum_assignment
     r = data.n_modes
     k = min(model.ndofs - 1 if model.ndofs > 1 else 1, r + extra)
-    f, V = model.modes(max(k, 1))
+    try:
+        f, V = model.modes(max(k, 1))
+    except (np.linalg.LinAlgError, ValueError, RuntimeError) as e:
+        warnings.warn(f"eigen-solution of the model failed ({e}); frequencies reported as NaN", stacklevel=3)
+        nan = np.full(r, np.nan)
+        return nan, nan, np.zeros((r, r)), [], list(range(r))
     Va = V[rows]
     mac = _mac_matrix(data.shapes, Va)                      # (r, k)
     fm = data.frequencies_hz
@@ -677,6 +682,16 @@ def _gn_step(ctx, st, subset):
     A, g = _system(ps, st, w2, mass, subset, ctx["projection"])
     lo, hi = ctx["lo"][subset], ctx["hi"][subset]
     x = st.x
+    # scale degeneracy: when the subset holds a whole set of parameters that scale K and M
+    # together, (1 + x) -> c (1 + x) leaves the modes unchanged and lets the residual shrink to
+    # zero with everything (the collapse). Remove that direction from the step: A u = 0, so the
+    # minimum-norm solution is orthogonal to u.
+    for idx in ctx["scale_sets"]:
+        pos = np.searchsorted(subset, idx)
+        if pos.size and np.all(pos < subset.size) and np.array_equal(subset[np.minimum(pos, subset.size - 1)], idx):
+            u = np.zeros(subset.size)
+            u[pos] = 1.0 + x[idx]
+            A = A - np.outer(A @ u, u) / (u @ u)
     free = np.ones(subset.size, dtype=bool)
     dx = np.zeros(subset.size)
     rank = 0
@@ -762,6 +777,7 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
         return gain
 
     n_try = 3
+    n_probe = 12
     while len(S) < max_terms:
         t0 = time.perf_counter()
         gain = gains(st, S)
@@ -777,13 +793,25 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
             message = "no parameter can lower the residual further"
             converged = True
             break
+        # bound probing: a member that is missing (x at its lower bound, e.g. an area of 0) can be
+        # invisible to the linearization at x = 0 (the residual drops only near the bound, where a
+        # mechanism appears). Evaluate "these parameters at their lower bound" directly for the
+        # best-ranked candidates and for pairs of them that share DOF, and refit from the best.
+        probe = _probe_bounds(ctx, st, S, gain, n_probe)
+        if probe is not None and (best is None or probe[1].J < best[1].J):
+            extra, stp = probe
+            stp = refit(stp, S + list(extra))
+            if stp.J < best[1].J:
+                best = (list(extra), stp)
         k, stc = best
+        ks = k if isinstance(k, list) else [k]
         ratio = stc.J / st.J if st.J > 0 else 0.0
         if ratio > 0.9 and S:
-            message = f"adding {ps.label(k)} lowers the residual by only {100 * (1 - ratio):.1f} %: stop"
+            message = (f"adding {', '.join(ps.label(q) for q in ks)} lowers the residual by only "
+                       f"{100 * (1 - ratio):.1f} %: stop")
             converged = True
             break
-        S.append(k)
+        S.extend(int(q) for q in ks)
         st = stc
         if bar is not None:
             bar.update(1)
@@ -820,3 +848,30 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
         it += 1
         history.append(dict(iteration=it, **h))
     return st, S, converged, message
+
+
+def _probe_bounds(ctx, st, S, gain, n_probe):
+    """Best state among 'candidate (or adjacent candidate pair) at its lower bound'; None if none."""
+    ps = ctx["ps"]
+    lo = ctx["lo"]
+    order = [int(k) for k in np.argsort(gain)[::-1][:n_probe] if gain[k] > 0 and np.isfinite(lo[k])
+             and lo[k] < 0 and k not in S]
+    if not order:
+        return None
+    inc = ps.incidence(st.model).tocsr()
+    shared = (inc[order] @ inc[order].T).toarray() > 0
+    trials = [(k,) for k in order] + [(order[a], order[b]) for a in range(len(order))
+                                       for b in range(a + 1, len(order)) if shared[a, b]]
+    best = None
+    for t in trials:
+        x = st.x.copy()
+        x[list(t)] = lo[list(t)]
+        try:
+            stt = _State(ps, x, ctx["mass"], ctx["data"], ctx["rows"], ctx["w2"], ctx["scales"], st.weights)
+        except (ValueError, RuntimeError):
+            continue
+        if best is None or stt.J < best[1].J:
+            best = (t, stt)
+    if best is None or best[1].J >= st.J:
+        return None
+    return best
