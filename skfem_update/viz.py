@@ -339,7 +339,8 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     window_size : (int, int), optional
         Image size in pixels (width, height).
     clim : (float, float), optional
-        Colour range in percent; default symmetric about zero, ``+-max|values|``.
+        Colour range in percent; default symmetric about zero, ``+-max|values|`` (the truth
+        does not widen it: it is drawn in black).
     truth_label : str, optional
         How the true values are introduced in the picture's text.
     hex_order : {"auto", "vtk", "skfem"}, optional
@@ -373,8 +374,8 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
             raise ValueError(f"truth must have one entry per element ({ne}), got shape {t.shape}")
     pct = 100.0 * np.where(np.isfinite(v), v, 0.0)
     amax = float(np.max(np.abs(pct))) if ne else 0.0
-    if clim is None:
-        vmax = max(amax, float(np.max(np.abs(100 * t))) if t is not None and ne else 0.0)
+    if clim is None:        # the recovered values set the scale (the truth is drawn in black, not coloured)
+        vmax = amax if amax > 1e-12 else (float(np.max(np.abs(100 * t))) if t is not None and ne else 0.0)
         vmax = vmax if vmax > 1e-12 else 1.0
         clim = (-vmax, vmax)
     clim = (float(clim[0]), float(clim[1]))

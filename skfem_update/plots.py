@@ -1,0 +1,568 @@
+"""Matplotlib figures of an updating run (the paper's Fig. 2, 12, 15 and Table 1, and more).
+
+Every function draws on its own :class:`matplotlib.figure.Figure` with the Agg canvas (no
+pyplot, no global state, no display), writes a PNG and returns its path. Inputs are plain
+arrays and lists, so the functions work without the updater.
+
+Element numbers are printed 1-based like the paper's members: element (array row) ``e``
+is member ``e + 1``.
+"""
+from __future__ import annotations
+
+import re
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+__all__ = ["plot_frequency_errors", "plot_mac", "plot_history", "plot_parameter_sets", "plot_orthogonality",
+           "plot_strain_energy", "plot_expansion_errors", "plot_parameter_changes", "parse_label"]
+
+_BEFORE = "#b2182b"   # red-ish: the model before updating
+_AFTER = "#2166ac"    # blue-ish: after
+_DPI = 110
+
+
+def _figure(w, h):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w, h), dpi=_DPI, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _save(fig, path) -> Path:
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=_DPI, facecolor="white")
+    return out
+
+
+def _mode_labels(n, labels):
+    if labels is None:
+        return [f"mode {i + 1}" for i in range(n)]
+    labels = [str(x) for x in labels]
+    if len(labels) != n:
+        raise ValueError(f"{len(labels)} labels for {n} modes")
+    return labels
+
+
+def _pct(x: float) -> str:
+    a = abs(x)
+    if a == 0:
+        return "0"
+    if a >= 10:
+        return f"{x:.0f}"
+    if a >= 1:
+        return f"{x:.1f}"
+    if a >= 0.01:
+        return f"{x:.2f}"
+    return f"{x:.0e}"
+
+
+def parse_label(label: str) -> tuple:
+    """Split a parameter label such as ``"A24"`` into ``("A", 24)``; ``(label, None)`` if no number.
+
+    Examples
+    --------
+    >>> parse_label("A24"), parse_label("rho7"), parse_label("K_spring")
+    (('A', 24), ('rho', 7), ('K_spring', None))
+    """
+    m = re.fullmatch(r"(.*?[^\d])(\d+)", str(label))
+    if not m:
+        return str(label), None
+    return m.group(1), int(m.group(2))
+
+
+# --------------------------------------------------------------------------- Fig. 2
+def plot_frequency_errors(before, after, path, labels=None, title="Relative frequency errors") -> Path:
+    """Bars of the relative frequency errors (in %) of each mode before and after updating (paper Fig. 2).
+
+    Parameters
+    ----------
+    before, after : array_like, shape (r,)
+        Relative errors (fractions), analytical vs measured, per measured mode. NaN (e.g. an
+        unpaired mode) is drawn as a grey "n/a"; rigid-body modes can be passed as NaN or 0.
+    path : str or Path
+        PNG to write.
+    labels : sequence of str, optional
+        One label per mode (default "mode 1", ...).
+    title : str, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> p = plot_frequency_errors([0.07, -0.02, 0.0], [0.005, 0.001, 0.0],
+    ...                           os.path.join(tempfile.mkdtemp(), "f.png"))
+    >>> p.suffix
+    '.png'
+    """
+    b = 100 * np.asarray(before, dtype=float).ravel()
+    a = 100 * np.asarray(after, dtype=float).ravel()
+    if a.shape != b.shape:
+        raise ValueError(f"before has {b.size} modes, after {a.size}")
+    r = b.size
+    names = _mode_labels(r, labels)
+    fig = _figure(max(6.0, 0.75 * r + 2.5), 4.2)
+    ax = fig.add_subplot(111)
+    x = np.arange(r)
+    wd = 0.38
+    for off, vals, col, lab in ((-wd / 2, b, _BEFORE, "before"), (wd / 2, a, _AFTER, "after")):
+        ok = np.isfinite(vals)
+        ax.bar(x[ok] + off, vals[ok], wd, color=col, label=lab, edgecolor="black", linewidth=0.4)
+        for xi, vi, good in zip(x + off, vals, ok):
+            if not good:
+                continue
+            ax.annotate(_pct(vi), (xi, vi), xytext=(0, 2 if vi >= 0 else -2), textcoords="offset points",
+                        ha="center", va="bottom" if vi >= 0 else "top", fontsize=7, color=col)
+    for xi in x[~np.isfinite(b) & ~np.isfinite(a)]:
+        ax.text(xi, 0, "n/a", ha="center", va="bottom", fontsize=8, color="grey")
+    ax.axhline(0, color="black", linewidth=0.8)
+    ax.set_xticks(x)
+    tilt = r * max(map(len, names)) > 70
+    ax.set_xticklabels(names, rotation=30 if tilt else 0, ha="right" if tilt else "center",
+                       rotation_mode="anchor", fontsize=8 if tilt else 9)
+    ax.set_ylabel("relative frequency error [%]")
+    fin_b, fin_a = np.abs(b[np.isfinite(b)]), np.abs(a[np.isfinite(a)])
+    mb = fin_b.max() if fin_b.size else float("nan")
+    ma = fin_a.max() if fin_a.size else float("nan")
+    ax.set_title(f"{title}: max |error| {mb:.3g} % before, {ma:.3g} % after", fontsize=10)
+    lim = np.nanmax(np.abs(np.r_[b, a, 1e-12])) if np.isfinite(np.r_[b, a]).any() else 1.0
+    ax.set_ylim(min(-0.08 * lim, np.nanmin(np.r_[b, a, 0.0]) * 1.2), max(0.08 * lim, np.nanmax(np.r_[b, a, 0.0]) * 1.2))
+    ax.legend(frameon=False, fontsize=9)
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- MAC
+def plot_mac(mac_before, mac_after, path, labels=None) -> Path:
+    """Two heat maps of the MAC matrix (measured x analytical modes) before and after updating.
+
+    Parameters
+    ----------
+    mac_before, mac_after : array_like, shape (r, r) or (r, q)
+        MAC values in [0, 1]; rows: measured modes, columns: paired analytical modes.
+    path : str or Path
+    labels : sequence of str, optional
+        Measured mode labels (rows and, for square matrices, columns).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> p = plot_mac(np.eye(3) * 0.9, np.eye(3), os.path.join(tempfile.mkdtemp(), "mac.png"))
+    >>> p.name
+    'mac.png'
+    """
+    mats = [np.atleast_2d(np.asarray(m, dtype=float)) for m in (mac_before, mac_after)]
+    r = mats[0].shape[0]
+    names = _mode_labels(r, labels)
+    n = max(max(m.shape) for m in mats)
+    side = min(max(3.2, 0.42 * n + 1.6), 8.0)
+    fig = _figure(2 * side + 1.2, side + 0.6)
+    axes = [fig.add_subplot(1, 2, i + 1) for i in range(2)]
+    im = None
+    for ax, M, what in zip(axes, mats, ("before", "after")):
+        im = ax.imshow(M, cmap="viridis", vmin=0.0, vmax=1.0, interpolation="nearest")
+        d = np.diag(M) if M.shape[0] == M.shape[1] else np.array([np.nan])
+        ax.set_title(f"MAC {what} (mean diagonal {np.nanmean(d):.3f})", fontsize=10)
+        ax.set_xlabel("analytical mode (paired)")
+        if what == "before":
+            ax.set_ylabel("measured mode")
+        ax.set_yticks(range(M.shape[0]))
+        ax.set_yticklabels(names, fontsize=8)
+        ax.set_xticks(range(M.shape[1]))
+        ax.set_xticklabels([str(j + 1) for j in range(M.shape[1])], fontsize=8)
+        if max(M.shape) <= 14:
+            for (i, j), val in np.ndenumerate(M):
+                ax.text(j, i, f"{val:.2f}", ha="center", va="center", fontsize=7 if n > 8 else 8,
+                        color="black" if val > 0.6 else "white")
+    fig.colorbar(im, ax=axes, shrink=0.8, label="MAC")
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- history
+def plot_history(history: Sequence[dict], path) -> Path:
+    """Residual norm and largest |frequency error| per iteration, log scales.
+
+    Parameters
+    ----------
+    history : list of dict
+        One dict per iteration with "residual" (float) and optionally "iteration",
+        "frequency_error" (relative errors of the modes, NaN ignored) and "step" (largest
+        relative parameter change of the iteration, drawn when there are no frequency errors).
+    path : str or Path
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> h = [{"iteration": i, "residual": 10.0 ** -i, "frequency_error": [0.1 / (i + 1)]} for i in range(4)]
+    >>> plot_history(h, os.path.join(tempfile.mkdtemp(), "h.png")).name
+    'h.png'
+    """
+    if not history:
+        raise ValueError("history is empty")
+    it = np.array([h.get("iteration", k) for k, h in enumerate(history)], dtype=float)
+    res = np.array([float(h.get("residual", np.nan)) for h in history])
+    ferr = np.full(len(history), np.nan)
+    for k, h in enumerate(history):
+        fe = h.get("frequency_error")
+        if fe is not None:
+            fe = np.abs(np.asarray(fe, dtype=float))
+            fe = fe[np.isfinite(fe)]
+            if fe.size:
+                ferr[k] = 100 * fe.max()
+    has_f = np.isfinite(ferr).any()
+    step = np.array([float(h["step"]) if h.get("step") is not None else np.nan for h in history])
+    has_s = not has_f and bool(np.any(np.isfinite(step) & (step > 0)))
+    two = has_f or has_s
+    fig = _figure(7.0, 5.2 if two else 3.2)
+    ax1 = fig.add_subplot(2 if two else 1, 1, 1)
+    pos = np.isfinite(res) & (res > 0)
+    ax1.semilogy(it[pos], res[pos], "o-", color="black", markersize=3)
+    ax1.set_ylabel("residual norm")
+    ok = res[pos]
+    if ok.size:
+        ax1.set_title(f"Convergence: residual {ok[0]:.3g} -> {ok[-1]:.3g} in {int(it[pos][-1])} iterations",
+                      fontsize=10)
+    ax1.grid(True, which="both", alpha=0.3)
+    if has_f:
+        ax2 = fig.add_subplot(2, 1, 2, sharex=ax1)
+        okf = np.isfinite(ferr) & (ferr > 0)
+        ax2.semilogy(it[okf], ferr[okf], "s-", color=_AFTER, markersize=3)
+        ax2.set_ylabel("max |frequency error| [%]")
+        ax2.grid(True, which="both", alpha=0.3)
+        ax2.set_xlabel("iteration")
+    elif has_s:
+        ax2 = fig.add_subplot(2, 1, 2, sharex=ax1)
+        oks = np.isfinite(step) & (step > 0)
+        ax2.semilogy(it[oks], 100 * step[oks], "s-", color="#555555", markersize=3)
+        ax2.set_ylabel("largest parameter step [%]")
+        ax2.grid(True, which="both", alpha=0.3)
+        ax2.set_xlabel("iteration")
+    else:
+        ax1.set_xlabel("iteration")
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- Table 1
+def plot_parameter_sets(sets: Sequence[Sequence[str]], path, highlight=None, iterations=None) -> Path:
+    """Which parameters were corrected at each iteration (paper Table 1), and how many.
+
+    Parameters
+    ----------
+    sets : list of list of str
+        Labels of the corrected parameters per iteration, e.g. ``[["A24", "E24"], ["A46"]]``
+        (name + 1-based element number).
+    path : str or Path
+    highlight : iterable of int, optional
+        0-based indices of truly perturbed elements: their columns are shaded and their
+        labels drawn bold red (the paper's boldface).
+    iterations : sequence of int, optional
+        Iteration numbers of the rows (default 1, 2, ...).
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> p = plot_parameter_sets([["A24", "E24", "A25"], ["A24"], []], os.path.join(tempfile.mkdtemp(), "t.png"),
+    ...                         highlight=[23])
+    >>> p.exists()
+    True
+    """
+    sets = [list(map(str, s)) for s in sets]
+    if not sets:
+        raise ValueError("no iterations")
+    its = list(range(1, len(sets) + 1)) if iterations is None else [int(i) for i in iterations]
+    labels = sorted({lab for s in sets for lab in s},
+                    key=lambda s: (parse_label(s)[1] is None, parse_label(s)[1] or 0, parse_label(s)[0], s))
+    hl = {int(e) + 1 for e in (highlight if highlight is not None else [])}
+    col = {lab: j for j, lab in enumerate(labels)}
+    n_it, n_p = len(sets), max(len(labels), 1)
+    G = np.zeros((n_it, n_p))
+    for i, s in enumerate(sets):
+        for lab in s:
+            G[i, col[lab]] = 1.0
+    fig = _figure(min(max(6.0, 0.22 * n_p + 3.0), 22.0), min(max(3.0, 0.2 * n_it + 1.8), 24.0))
+    gs = fig.add_gridspec(1, 2, width_ratios=[max(n_p, 4), 3])
+    ax = fig.add_subplot(gs[0])
+    axc = fig.add_subplot(gs[1], sharey=ax)
+    for lab in labels:
+        if parse_label(lab)[1] in hl:
+            ax.axvspan(col[lab] - 0.5, col[lab] + 0.5, color="#fddbc7", zorder=0)
+    ii, jj = np.nonzero(G)
+    ax.scatter(jj, ii, marker="s", s=max(8.0, min(60.0, 2500.0 / max(n_p, n_it))),
+               c=["#b2182b" if parse_label(labels[j])[1] in hl else "#333333" for j in jj], zorder=2)
+    ax.set_xlim(-0.5, n_p - 0.5)
+    ax.set_ylim(n_it - 0.5, -0.5)
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels(labels, rotation=90, fontsize=7 if n_p > 30 else 8)
+    for tick, lab in zip(ax.get_xticklabels(), labels):
+        if parse_label(lab)[1] in hl:
+            tick.set_color("#b2182b")
+            tick.set_fontweight("bold")
+    step = max(1, n_it // 25)
+    ax.set_yticks(range(0, n_it, step))
+    ax.set_yticklabels([str(its[i]) for i in range(0, n_it, step)], fontsize=8)
+    ax.set_ylabel("iteration")
+    ax.set_xlabel("corrected parameter" + ("  (red: truly perturbed elements)" if hl else ""))
+    ax.grid(True, alpha=0.2)
+    counts = G.sum(axis=1)
+    axc.barh(range(n_it), counts, color="#777777")
+    for i, c in enumerate(counts):
+        if n_it <= 40:
+            axc.text(c, i, f" {int(c)}", va="center", fontsize=7)
+    axc.set_xlabel("size")
+    axc.tick_params(labelleft=False)
+    axc.set_xlim(0, max(counts.max(), 1) * 1.3)
+    ax.set_title("Corrected parameters per iteration (paper Table 1)", fontsize=10, loc="left")
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- Fig. 15
+def plot_orthogonality(VtMV, path, labels=None) -> Path:
+    """Mass orthonormality of the expanded shapes: V^T M V and its distance from the identity (Fig. 15).
+
+    Parameters
+    ----------
+    VtMV : array_like, shape (r, r)
+    path : str or Path
+    labels : sequence of str, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> plot_orthogonality(np.eye(4) + 1e-4, os.path.join(tempfile.mkdtemp(), "o.png")).suffix
+    '.png'
+    """
+    M = np.atleast_2d(np.asarray(VtMV, dtype=float))
+    if M.shape[0] != M.shape[1]:
+        raise ValueError(f"V^T M V must be square, got {M.shape}")
+    r = M.shape[0]
+    names = _mode_labels(r, labels)
+    D = np.abs(M - np.eye(r))
+    off = D[~np.eye(r, dtype=bool)]
+    side = min(max(3.2, 0.42 * r + 1.6), 8.0)
+    fig = _figure(2 * side + 1.6, side + 0.7)
+    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    vmax = max(1.0, float(np.abs(M).max()))
+    im1 = ax1.imshow(M, cmap="RdBu_r", vmin=-vmax, vmax=vmax, interpolation="nearest")
+    ax1.set_title("V$^T$ M V (expanded shapes)", fontsize=10)
+    from matplotlib.colors import LogNorm
+
+    floor = 1e-12
+    im2 = ax2.imshow(np.maximum(D, floor), cmap="magma_r", norm=LogNorm(vmin=max(floor, min(D.max(), 1e-6) / 10),
+                                                                        vmax=max(D.max(), 1e-5)),
+                     interpolation="nearest")
+    ax2.set_title(f"|V$^T$ M V - I|: diag max {np.abs(np.diag(M) - 1).max():.1e}, "
+                  f"off-diag max {off.max() if off.size else 0:.1e}", fontsize=9)
+    for ax in (ax1, ax2):
+        ax.set_xticks(range(r))
+        ax.set_yticks(range(r))
+        ax.set_xticklabels([str(i + 1) for i in range(r)], fontsize=8)
+        ax.set_yticklabels(names, fontsize=8)
+    if r <= 12:
+        for (i, j), val in np.ndenumerate(M):
+            ax1.text(j, i, f"{0.0 if abs(val) < 0.005 else val:.2f}", ha="center", va="center", fontsize=7,
+                     color="white" if abs(val) > 0.6 * vmax else "black")
+            ax2.text(j, i, f"{D[i, j]:.0e}", ha="center", va="center", fontsize=6,
+                     color="white" if D[i, j] > np.sqrt(max(D.max(), 1e-300) * 1e-6) else "black")
+    fig.colorbar(im1, ax=ax1, shrink=0.8)
+    fig.colorbar(im2, ax=ax2, shrink=0.8)
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- Fig. 12
+def plot_strain_energy(share, path, highlight=None, mode_labels=None) -> Path:
+    """Share of each element in each mode's strain energy, one panel per mode (paper Fig. 12).
+
+    Parameters
+    ----------
+    share : array_like, shape (ne, r)
+        Fractions; each column sums to 1.
+    path : str or Path
+    highlight : iterable of int, optional
+        0-based indices of elements to mark (bars in red, labelled "D" as the paper's damaged members).
+    mode_labels : sequence of str, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> S = np.full((10, 2), 0.1)
+    >>> plot_strain_energy(S, os.path.join(tempfile.mkdtemp(), "se.png"), highlight=[3]).exists()
+    True
+    """
+    S = np.asarray(share, dtype=float)
+    if S.ndim == 1:
+        S = S[:, None]
+    ne, r = S.shape
+    names = _mode_labels(r, mode_labels)
+    hl = sorted({int(e) for e in (highlight if highlight is not None else [])})
+    fig = _figure(min(max(6.0, 0.12 * ne + 2.0), 18.0), 1.35 * r + 1.0)
+    x = np.arange(1, ne + 1)
+    colors = np.array(["#777777"] * ne, dtype=object)
+    colors[hl] = "#b2182b"
+    axes = []
+    for k in range(r):
+        ax = fig.add_subplot(r, 1, k + 1, sharex=axes[0] if axes else None)
+        axes.append(ax)
+        pct = 100 * S[:, k]
+        ax.bar(x, pct, width=0.8, color=list(colors))
+        top = max(pct.max(), 1e-9)
+        ax.set_ylim(0, top * 1.35)
+        for e in hl:
+            ax.text(e + 1, pct[e] + 0.04 * top, "D", ha="center", va="bottom", fontsize=8, fontweight="bold",
+                    color="#b2182b")
+        share_hl = pct[hl].sum() if hl else None
+        txt = names[k] + (f"  (D: {share_hl:.1f} %)" if share_hl is not None else "")
+        ax.text(0.005, 0.93, txt, transform=ax.transAxes, va="top", fontsize=8)
+        ax.set_ylabel("%", fontsize=8)
+        ax.tick_params(labelsize=7)
+        if k < r - 1:
+            ax.tick_params(labelbottom=False)
+    axes[-1].set_xlabel("element (paper member number)")
+    axes[-1].set_xticks(x if ne <= 30 else np.r_[1, np.arange(5, ne + 1, 5 if ne <= 120 else 10)])
+    axes[0].set_title("Strain energy share per element and mode" + (" (D: marked elements)" if hl else ""),
+                      fontsize=10)
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- Fig. 14
+def plot_expansion_errors(errors, path, labels=None) -> Path:
+    """Relative expansion error of each expanded mode shape in % (paper Fig. 14).
+
+    Parameters
+    ----------
+    errors : array_like, shape (r,)
+        ||v - v_true|| / ||v_true|| per mode (fractions).
+    path : str or Path
+    labels : sequence of str, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> plot_expansion_errors([0.001, 0.004], os.path.join(tempfile.mkdtemp(), "x.png")).suffix
+    '.png'
+    """
+    e = 100 * np.asarray(errors, dtype=float).ravel()
+    names = _mode_labels(e.size, labels)
+    fig = _figure(max(5.0, 0.5 * e.size + 2.0), 3.4)
+    ax = fig.add_subplot(111)
+    ax.bar(range(e.size), e, color=_AFTER)
+    for i, v in enumerate(e):
+        ax.text(i, v, _pct(v), ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(e.size))
+    ax.set_xticklabels(names, rotation=30 if e.size > 8 else 0, fontsize=8)
+    ax.set_ylabel("expansion error [%]")
+    ax.set_title(f"Relative expansion errors (max {np.nanmax(e) if e.size else 0:.3g} %)", fontsize=10)
+    ax.grid(axis="y", alpha=0.3)
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- Fig. 3, 5, 7
+def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted parameters") -> Path:
+    """Relative change of each parameter per element as bars in % (paper Fig. 3, 5, 7, 8, 10).
+
+    Parameters
+    ----------
+    changes : dict of str -> array_like (ne,)
+        Relative changes (fractions) per parameter name; one panel each.
+    path : str or Path
+    truth : dict of str -> array_like (ne,) or array_like (ne,), optional
+        True relative changes, drawn as black outlined bars (a plain array applies to all panels).
+    title : str, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> dA = np.zeros(51); dA[23], dA[45] = -0.33, 1.0
+    >>> plot_parameter_changes({"A": dA, "E": 0 * dA}, os.path.join(tempfile.mkdtemp(), "c.png"),
+    ...                        truth={"A": dA}).exists()
+    True
+    """
+    from matplotlib import colormaps
+    from matplotlib.colors import Normalize
+
+    names = list(changes)
+    if not names:
+        raise ValueError("no parameters to plot")
+    vals = {k: 100 * np.asarray(changes[k], dtype=float).ravel() for k in names}
+
+    def truth_for(k):
+        if truth is None:
+            return None
+        if isinstance(truth, dict):
+            return None if k not in truth else 100 * np.asarray(truth[k], dtype=float).ravel()
+        return 100 * np.asarray(truth, dtype=float).ravel()
+
+    ne_max = max(v.size for v in vals.values())
+    fig = _figure(min(max(6.0, 0.12 * ne_max + 2.5), 18.0), 2.1 * len(names) + 0.8)
+    cmap = colormaps["coolwarm"]
+    # one colour scale for all panels: a parameter that hardly changed stays pale
+    glim = max([np.nanmax(np.abs(v)) if v.size else 0.0 for v in vals.values()] +
+               [np.nanmax(np.abs(truth_for(k))) for k in names if truth_for(k) is not None and truth_for(k).size]
+               + [1e-9])
+    for k, nm in enumerate(names):
+        ax = fig.add_subplot(len(names), 1, k + 1)
+        v = np.where(np.isfinite(vals[nm]), vals[nm], 0.0)
+        t = truth_for(nm)
+        if t is not None and t.size != v.size:
+            t = None
+        lim = max(np.abs(v).max(), np.abs(t).max() if t is not None else 0.0, 1e-9)
+        x = np.arange(1, v.size + 1)
+        ax.bar(x, v, width=0.8, color=cmap(Normalize(-glim, glim)(v)), edgecolor="#555555", linewidth=0.3)
+        if t is not None and np.any(t != 0):
+            nz = np.flatnonzero(t != 0)
+            ax.bar(x[nz], t[nz], width=0.95, fill=False, edgecolor="black", linewidth=1.2, linestyle="--",
+                   label="true change")
+            ax.legend(frameon=False, fontsize=8, loc="upper left")
+        ax.set_title(f"{nm}: max |change| {np.abs(v).max():.3g} %", loc="left", fontsize=9)
+        order = np.argsort(-np.abs(v))[:4]
+        for e in order:
+            if abs(v[e]) >= 0.25 * glim and abs(v[e]) > 0:
+                tip = max(v[e], t[e] if t is not None else v[e]) if v[e] >= 0 else \
+                    min(v[e], t[e] if t is not None else v[e])
+                ax.annotate(f"{e + 1}: {v[e]:+.3g} %", (e + 1, tip), xytext=(0, 3 if v[e] >= 0 else -3),
+                            textcoords="offset points", ha="center", va="bottom" if v[e] >= 0 else "top",
+                            fontsize=8, fontweight="bold")
+        ax.axhline(0, color="black", linewidth=0.6)
+        ax.set_ylim(-1.45 * lim, 1.45 * lim)
+        ax.set_ylabel(f"{nm} change [%]", fontsize=9)
+        ax.set_xlim(0.3, v.size + 0.7)
+        ax.set_xticks(x if v.size <= 30 else np.r_[1, np.arange(5, v.size + 1, 5 if v.size <= 120 else 10)])
+        ax.tick_params(labelsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    fig.suptitle(title, fontsize=10)
+    ax.set_xlabel("element (paper member number)")
+    return _save(fig, path)
