@@ -392,9 +392,19 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
 
     # elements with a value callout, most important first: true errors, then the largest changes
     big = np.array([], dtype=int)
-    if amax > 1e-9:
+    if amax > 1e-9 and is_line:
         order = np.argsort(-np.abs(pct), kind="stable")
-        big = np.array([e for e in order[:8 if is_line else 3] if abs(pct[e]) >= 0.25 * amax], dtype=int)
+        big = np.array([e for e in order[:8] if abs(pct[e]) >= 0.25 * amax], dtype=int)
+    elif amax > 1e-9:
+        # cells: the largest change and up to two more peaks well away from it
+        cent = P[C].mean(axis=1)
+        picked: list = []
+        for e in np.argsort(-np.abs(pct), kind="stable")[:5000]:
+            if abs(pct[e]) < 0.25 * amax or len(picked) == 3:
+                break
+            if all(np.linalg.norm(cent[e] - cent[q]) > 0.12 * diag for q in picked):
+                picked.append(int(e))
+        big = np.array(picked, dtype=int)
     if is_line:
         tsorted = truth_idx[np.argsort(-np.abs(pct[truth_idx]), kind="stable")]
         callout = list(dict.fromkeys([int(e) for e in tsorted] + [int(e) for e in big]))[:12]
@@ -415,7 +425,8 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         lines_txt.append(f"largest change: element {e_max + 1} {_fmt_pct(v[e_max])}"
                          f"   (range {_fmt_pct(np.min(v))} .. {_fmt_pct(np.max(v))})")
     if truth_idx.size:
-        mark = "dashed black" if is_line else "black outline"
+        mark = "dashed black" if is_line else ("black outline" if planar or truth_idx.size <= 200 else
+                                               "dark shell")
         prefix = f"{mark} = {truth_label}: "
         budget = int(0.97 * w / (0.85 * int(0.8 * font))) - len(prefix) - 14   # characters that fit
         lines_txt.append(prefix + _truth_summary(t, truth_idx, maxlen=max(30, budget)))
@@ -476,14 +487,24 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         skin = grid.extract_surface(algorithm="dataset_surface")
         pl.add_mesh(skin, scalars="change [%]", cmap=_CMAP, clim=clim, opacity=0.18, show_scalar_bar=False,
                     show_edges=ne <= 5000, edge_color="#999999")
-        strong = np.flatnonzero(np.abs(pct) >= 0.2 * amax)
+        strong = np.flatnonzero(np.abs(pct) >= 0.4 * amax)
         pl.add_mesh(grid.extract_cells(strong), scalars="change [%]", cmap=_CMAP, clim=clim,
-                    scalar_bar_args=sbar, show_edges=strong.size <= 5000, edge_color="#444444", ambient=0.3)
+                    scalar_bar_args=sbar, show_edges=strong.size <= 300, edge_color="#444444", ambient=0.3)
     if not is_line and truth_idx.size:
-        edges = grid.extract_cells(truth_idx).extract_all_edges()
+        # outline of the region of truly changed cells (2D: its boundary; 3D: its corners and ridges)
+        region = grid.extract_cells(truth_idx).extract_surface(algorithm="dataset_surface")
         if planar:
+            edges = region.extract_feature_edges(boundary_edges=True, feature_edges=False, manifold_edges=False,
+                                                 non_manifold_edges=False)
             edges.points = edges.points + 1e-3 * diag * back
-        pl.add_mesh(edges, color=_TRUTH_COLOR, line_width=max(3, h // 200), render_lines_as_tubes=True)
+        elif truth_idx.size <= 200:
+            edges = region.extract_feature_edges(feature_angle=60, boundary_edges=True, manifold_edges=False,
+                                                 non_manifold_edges=False)
+        else:                                    # many small cells: a dark translucent shell instead
+            edges = None
+            pl.add_mesh(region, color=_TRUTH_COLOR, opacity=0.3)
+        if edges is not None:
+            pl.add_mesh(edges, color=_TRUTH_COLOR, line_width=max(3, h // 200), render_lines_as_tubes=True)
 
     if sensors:
         glyphs = _sensor_glyphs(pv, sensors, P, arrow_len)
