@@ -13,7 +13,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["ModalData", "DofLabel"]
+__all__ = ["ModalData", "DofLabel", "rigid_body_shapes"]
 
 DofLabel = tuple  # (node: int, dof_name: str)
 
@@ -234,3 +234,28 @@ class ModalData:
         """Read a CSV file; see :func:`skfem_update.io.read_csv`."""
         from .io import read_csv
         return read_csv(path, **kwargs)
+
+
+def rigid_body_shapes(model, dofs) -> np.ndarray:
+    """Rigid-body motions of ``model`` at the sensor labels ``dofs``: (n_measured, 3) in 2D
+    (x, y translation; rotation about the centroid), (n_measured, 6) in 3D.
+
+    They are modes of any free-free structure at 0 Hz, whatever its stiffness, so synthetic
+    data may use them where a truth model has extra zero-frequency mechanisms.
+    """
+    X = np.asarray(model.points, dtype=float)
+    c = X.mean(axis=0)
+    dim = X.shape[1]
+    out = []
+    for node, name in dofs:
+        p = X[int(node)] - c
+        if dim == 2:
+            t = {"ux": (1.0, 0.0, -p[1]), "uy": (0.0, 1.0, p[0])}
+        else:
+            x, y, z = p
+            t = {"ux": (1, 0, 0, 0, z, -y), "uy": (0, 1, 0, -z, 0, x), "uz": (0, 0, 1, y, -x, 0),
+                 "rx": (0, 0, 0, 1, 0, 0), "ry": (0, 0, 0, 0, 1, 0), "rz": (0, 0, 0, 0, 0, 1)}
+        if name not in t:
+            raise ValueError(f"no rigid-body motion defined for DOF {name!r}")
+        out.append(t[name])
+    return np.asarray(out, dtype=float)

@@ -369,13 +369,18 @@ def _pair(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: fl
 
 
 def _weights(data: ModalData, kind) -> np.ndarray:
+    """Mode weights. Rigid-body modes (0 Hz) get weight 0 in the correction: every element
+    stiffness annihilates a rigid motion (dK_e v = 0) and w = 0 removes the mass term, so their
+    columns of B vanish for exact data; with noisy shapes their residual K v is pure noise that
+    the correction would otherwise "explain" by softening members. They are still expanded."""
     lam = data.eigenvalues
+    rigid = data.frequencies_hz == 0
     if isinstance(kind, str):
         if kind == "none":
-            return np.ones_like(lam)
+            return np.where(rigid, 0.0, 1.0)
         if kind == "relative":
             ref = lam[lam > 0].min() if np.any(lam > 0) else 1.0
-            return 1.0 / np.maximum(lam, ref)
+            return np.where(rigid, 0.0, 1.0 / np.maximum(lam, ref))
         raise ValueError(f"weights must be 'relative', 'none' or an array, got {kind!r}")
     w = np.asarray(kind, dtype=float)
     if w.shape != lam.shape or np.any(w < 0) or not np.all(np.isfinite(w)):
