@@ -7,12 +7,12 @@ on scikit-fem models, skeletal structures and FE matrices from other codes.
 >>> sorted(n for n in ("ParametricModel", "ModalData", "update", "truss2d") if n in su.__all__)
 ['ModalData', 'ParametricModel', 'truss2d', 'update']
 """
-from .data import ModalData
+from .data import ModalData, rigid_body_shapes
 from .model import (DOF_NAMES, ElementGroup, FormGroup, MatrixGroup, ModesNotConverged, ParametricModel,
                     Term, TermGroup)
 from .skeletal import frame2d, frame3d, mass_group, spring_group, truss2d, unit_member_matrices
-from .meshio_io import read_skeletal, write_skeletal
-from .correlation import mac, auto_mac, comac, pair_modes, frequency_errors
+from .meshio_io import paper_cantilever2d, paper_cantilever3d, paper_truss, read_skeletal, write_skeletal
+from .correlation import Pairing, auto_mac, comac, frequency_errors, mac, mode_weights, pair_modes
 from .updating import UpdateResult, UpdateNotConverged, update
 from .sensors import place_sensors
 from .discover import discover, DiscoveryReport, Effect
@@ -23,7 +23,8 @@ __version__ = "0.1.0"
 __all__ = [
     "ParametricModel", "ElementGroup", "TermGroup", "Term", "FormGroup", "MatrixGroup", "ModesNotConverged",
     "DOF_NAMES", "truss2d", "frame2d", "frame3d", "spring_group", "mass_group", "unit_member_matrices",
-    "read_skeletal", "write_skeletal", "ModalData", "mac", "auto_mac", "comac", "pair_modes",
+    "read_skeletal", "write_skeletal", "paper_truss", "paper_cantilever2d", "paper_cantilever3d",
+    "ModalData", "rigid_body_shapes", "Pairing", "mode_weights", "mac", "auto_mac", "comac", "pair_modes",
     "frequency_errors", "update", "UpdateResult", "UpdateNotConverged", "place_sensors", "discover",
     "DiscoveryReport", "Effect", "report",
 ]

@@ -272,7 +272,8 @@ def _clusters(f, rigid, repeated_tol):
     el = el[np.argsort(f[el], kind="stable")]
     cur = []
     for i in el:
-        if cur and abs(f[i] - f[cur[-1]]) > repeated_tol * max(f[i], f[cur[-1]]):
+        # repeated_tol = 0 means "never group", even for bit-identical frequencies
+        if cur and (repeated_tol <= 0 or abs(f[i] - f[cur[-1]]) > repeated_tol * max(f[i], f[cur[-1]])):
             groups.append(tuple(sorted(cur)))
             cur = []
         cur.append(int(i))
