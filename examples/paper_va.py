@@ -71,7 +71,7 @@ def main(out="reports/paper_va", study=True):
     summary = {}
     for name, res in runs.items():
         su.report(res, out / name, truth={"EA": truth_change, "A": truth_change, "E": truth_change},
-                  title=f"V.A floating truss - {res.method}")
+                  title=f"V.A {res.method}")
         ea = res.effective_changes["EA"]
         top = np.argsort(-np.abs(ea))[:4]
         s = res.summary()

@@ -42,7 +42,7 @@ def main(out="reports/paper_vb"):
     out = Path(out)
     res = run()
     su.report(res, out, truth={"E": np.full(20, TRUE_E), "A": np.zeros(20)},
-              title="V.B cantilever, global -1 % error in E")
+              title="V.B cantilever")
     dE = res.changes["E"]
     s = {
         "E_change_percent": (100 * dE).tolist(),
