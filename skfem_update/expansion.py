@@ -17,8 +17,11 @@ route that inverts Z_NN or Z_i breaks down near exactly the situation updating c
 to (Z_i itself is singular once the model reproduces the measured frequency). The
 augmented matrix is nonsingular whenever Z_N has full column rank, i.e. whenever the
 expansion is determined, including rigid-body modes (w = 0) when the sensors fix the
-rigid motion. Measured on the paper's examples (44-120 DOF) the LU costs well under a
-millisecond; at 1e5 DOF its fill is about twice that of K's (benchmarks/).
+rigid motion. The price is fill: at 1e5 DOF (plane stress, benchmarks/bench_expansion.py)
+the augmented LU has 79x the nonzeros of K against 20x for Z_NN alone, and takes about 2x
+the Woodbury route's time (pypardiso on the augmented system: 41x fill, faster than both).
+At a clamped-sensor eigenvalue the same benchmark shows Woodbury off by 5e12 (cond(Z_NN)
+~6e16) while the augmented system agrees with pypardiso to 1e-10: robustness wins here.
 
 The same factorization gives the projector P_i onto the orthogonal complement of
 range(Z_N): P_i y = a r(y). It has rank n_M, and its basis Q_i (n x n_M) reduces the
