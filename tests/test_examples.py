@@ -134,4 +134,4 @@ def test_expansion_exact_on_error_free_model():
 def test_vd_random_draw_study(vd, noise):
     ok = vd.study(noise=noise)
     print(f"V.D random draws noise={noise}: {sum(ok)}/10")
-    assert sum(ok) >= (7 if noise == 0 else 0)  # measured: 7/10 noise-free
+    assert sum(ok) >= (7 if noise == 0 else 6)  # measured: 7/10 noise-free, 6/10 with 1 % noise
