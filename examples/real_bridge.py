@@ -3,15 +3,21 @@
 FE model from ``SteelPedestrianBridgeExp.mat`` (``M0`` and the 17 substructure stiffness matrices
 K_Frame, K_Truss, K_Conc1..11, K_y1, K_z1, K_y2, K_z2), measured modes from ``ExpModeInfo_FEM.mat``
 (5 modes at the 58 ``measDOFs``, 1-based). Updating variables as SMU: K = sum_j (1 + a_j) K_j with
-bounds frame/truss [-0.1, 0.1], concrete [-0.2, 0.4], springs [-1, 10]. All 17 are updated with
-``method="sbebe", zoom=False`` (stiffness only). The nominal model's first two modes are swapped
-relative to the measured ones; frequencies and MAC are reported for the MAC pairing
-(``res.pairs_before`` / ``res.pairs_after``).
+bounds frame/truss [-0.1, 0.1], concrete [-0.2, 0.4], springs [-1, 10]. The nominal model's first
+two modes are swapped relative to the measured ones; frequencies and MAC are reported for the MAC
+pairing (``res.pairs_before`` / ``res.pairs_after``).
+
+Main run: ``method="modal"`` (fit of frequencies and sensor shapes, SMU's formulation) with
+``shape_weight = SHAPE_WEIGHT``: the trade-off is explicit. Relative eigenvalue errors weigh 1 and
+each mode's normalized shape residual (58 entries) weighs 0.05, so frequencies are fitted first and
+MAC pays a little (mean MAC 0.956 -> 0.931). The parameter standard deviations come from the
+measured stds (first-order covariance). For comparison the SB-EBE modal-force-residual run
+(``method="sbebe", zoom=False``), which on these data removes support springs and creates
+mechanisms (see skfem_update/modal_fit.py for why).
 
 The data are read from ``../shared/data/smu/`` (never copied into the repository).
 
-Run: ``python examples/real_bridge.py [out_dir] [weights]`` with weights "relative" (default),
-"none" or "std" (per-mode weights from the measured standard deviations, correlation.mode_weights).
+Run: ``python examples/real_bridge.py [out_dir]``.
 """
 import json
 import sys
@@ -54,12 +60,19 @@ def load():
     return model, data
 
 
-def run(weights="relative"):
+SHAPE_WEIGHT = 0.05
+
+
+def run(weights="relative", method="modal"):
     model, data = load()
-    w = su.mode_weights(data).mode if weights == "std" else weights
+    w = su.mode_weights(data).mode if weights == "std" and method != "modal" else weights
     bnd = bounds_smu()
     t0 = time.perf_counter()
-    res = su.update(model, data, NAMES, mass=False, zoom=False, method="sbebe", bounds=bnd, weights=w)
+    if method == "modal":
+        res = su.update(model, data, NAMES, method="modal", bounds=bnd, shape_weight=SHAPE_WEIGHT,
+                        max_iter=100, tol=1e-6)
+    else:
+        res = su.update(model, data, NAMES, mass=False, zoom=False, method=method, bounds=bnd, weights=w)
     seconds = time.perf_counter() - t0
     return res, seconds, bnd
 
@@ -72,7 +85,7 @@ def digest(res, seconds, bnd, weights):
     inside = all(bnd[k][0] - 1e-12 <= v <= bnd[k][1] + 1e-12 for k, v in ch.items())
     paired_ok = np.isfinite(fe1)
     return {
-        "case": "SMU steel pedestrian bridge, 17 stiffness parts, sbebe (no zoom)",
+        "case": f"SMU steel pedestrian bridge, 17 stiffness parts, {res.method}",
         "weights": weights if isinstance(weights, str) else "array",
         "seconds": seconds,
         "iterations": s["iterations"],
@@ -93,21 +106,26 @@ def digest(res, seconds, bnd, weights):
         "max_abs_frequency_error_after": float(np.nanmax(np.abs(fe1))) if paired_ok.any() else None,
         "changes": ch,
         "inside_bounds": bool(inside),
+        "parameter_std": {k: float(v[0]) for k, v in res.parameter_std.items()},
         "target_met": bool(paired_ok.all() and np.all(np.abs(fe1) < 0.01) and np.mean(mac1) >= 0.92 and inside),
         "residual_history": s["residual_history"],
     }
 
 
-def main(out="reports/real_bridge", weights="relative"):
-    res, seconds, bnd = run(weights)
-    summary = digest(res, seconds, bnd, weights)
-    su.report(res, out)
-    Path(out).mkdir(parents=True, exist_ok=True)
-    (Path(out) / "real_bridge.json").write_text(json.dumps(summary, indent=2, default=str))
+def main(out="reports/real_bridge", compare=True):
+    out = Path(out)
+    res, seconds, bnd = run(method="modal")
+    summary = {"modal": digest(res, seconds, bnd, "unit, shape_weight=%g" % SHAPE_WEIGHT)}
+    su.report(res, out / "modal", title="SMU bridge - modal")
+    if compare:
+        res2, seconds2, _ = run("relative", method="sbebe")
+        summary["sbebe"] = digest(res2, seconds2, bnd, "relative")
+        su.report(res2, out / "sbebe", title="SMU bridge - sbebe")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "real_bridge.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
 
 if __name__ == "__main__":
     out = sys.argv[1] if len(sys.argv) > 1 else "reports/real_bridge"
-    w = sys.argv[2] if len(sys.argv) > 2 else "relative"
-    print(json.dumps(main(out, w), indent=2, default=str))
+    print(json.dumps(main(out), indent=2, default=str))

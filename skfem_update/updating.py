@@ -241,6 +241,21 @@ class UpdateResult:
     scale_factor: float = 1.0
     message: str = ""
     truth_shapes: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+
+    @property
+    def parameter_std(self) -> dict:
+        """First-order standard deviations of the relative changes, {name: (ne,)} (method="modal" with
+        measured standard deviations; empty otherwise)."""
+        if self.covariance is None:
+            return {}
+        sd = np.sqrt(np.clip(np.diag(self.covariance), 0, None))
+        out, off = {}, 0
+        for nm in self.parameters:             # x is laid out block by block, in this order
+            n = self.changes[nm].size
+            out[nm] = sd[off:off + n]
+            off += n
+        return out
 
     @property
     def effective_changes(self) -> dict:
@@ -305,6 +320,7 @@ class UpdateResult:
             "changes": {k: fl(v) for k, v in self.changes.items()},
             "effective_changes": {k: fl(v) for k, v in self.effective_changes.items()},
             "selected": list(self.selected),
+            "parameter_std": {k: fl(v) for k, v in self.parameter_std.items()},
             "scale_factor": float(self.scale_factor),
             "residual_history": [float(h["residual"]) for h in self.history],
             "corrected_per_iteration": [len(h["corrected"]) for h in self.history],
@@ -460,7 +476,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
            projection: bool = True, shrink: float = 0.5, rcond: float = 1e-6, tol: float = 1e-10,
            weights="relative", max_step: float = 0.5, max_terms: int | None = None,
            elements: Mapping | None = None, strict: bool = False, progress: bool | None = None,
-           truth_shapes: np.ndarray | None = None) -> UpdateResult:
+           truth_shapes: np.ndarray | None = None, shape_weight: float = 1.0) -> UpdateResult:
     """Update ``model`` so that it reproduces the measured modes ``data`` (SB-EBE).
 
     Parameters
@@ -481,8 +497,10 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         Iterations of the staggered loop (for "greedy": Gauss-Newton iterations per refit).
     bounds : (lo, hi) or {name: (lo, hi)}
         Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0).
-    method : "sbebe" | "greedy"
-        The paper's loop, or sparse residual-guided selection with nonlinear refits.
+    method : "sbebe" | "greedy" | "modal"
+        The paper's loop, sparse residual-guided selection with nonlinear refits, or a fit of the
+        modal properties themselves (frequencies and sensor shapes, for few global parameters and
+        real data; see :mod:`skfem_update.modal_fit`).
     projection : bool
         Project the sensitivity columns (joint Gauss-Newton, see module doc); False = paper.
     shrink : float
@@ -492,9 +510,10 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     tol : float
         Convergence: relative objective J / J_0 below tol, or relative decrease per iteration
         below tol with a step below sqrt(tol).
-    weights : "relative" | "none" | array (r,)
+    weights : "relative" | "none" | array (r,) | "std"
         Mode weights on the residuals; "relative" divides mode i by max(w_i^2, w_ref^2) so each
-        flexible mode counts by its relative eigenvalue error.
+        flexible mode counts by its relative eigenvalue error. "modal": "std" whitens with the
+        measured standard deviations, anything else uses unit weights and ``shape_weight``.
     max_step : float
         Largest change of any relative parameter in one iteration (step control).
     max_terms : int, optional
@@ -506,14 +525,17 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     truth_shapes : (ndofs, r), optional
         For checking only: truth mode shapes on the model's free DOF, stored on the result for
         :meth:`UpdateResult.expansion_error`. Never used by the updater.
+    shape_weight : float
+        "modal" without measured standard deviations: weight of the shape residuals relative to
+        the relative eigenvalue errors.
 
     Returns
     -------
     UpdateResult
     """
     t_start = time.perf_counter()
-    if method not in ("sbebe", "greedy"):
-        raise ValueError(f"method must be 'sbebe' or 'greedy', got {method!r}")
+    if method not in ("sbebe", "greedy", "modal"):
+        raise ValueError(f"method must be 'sbebe', 'greedy' or 'modal', got {method!r}")
     if not isinstance(data, ModalData):
         raise ValueError("data must be a ModalData")
     parameters = [parameters] if isinstance(parameters, str) else list(parameters)
@@ -527,13 +549,19 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     rows = data.resolve(model)
     lo, hi = ps.bounds(bounds)
     w2 = data.eigenvalues
-    weights = _weights(data, weights)
+    weights_arg = weights
+    weights = _weights(data, "relative" if method == "modal" else weights)
     r = data.n_modes
 
     fa0, err0, mac0, pairs0, unp0 = _pair(model, data, rows)
     if unp0:
         warnings.warn(f"measured modes {[data.names[i] for i in unp0]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=2)
+
+    if method == "modal":
+        return _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, strict,
+                             t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress,
+                             use_std=isinstance(weights_arg, str) and weights_arg == "std")
 
     # fix each measured shape's scale once: the initial expansion is mass-normalized
     scales = np.ones(r)
@@ -638,6 +666,41 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         message=message, truth_shapes=truth_shapes)
     if not converged and strict:
         raise UpdateNotConverged(f"update did not converge: {message}", result=res)
+    return res
+
+
+def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, strict, t_start, before,
+                  truth_shapes, progress, use_std=False):
+    from .modal_fit import fit_modal_properties
+    fa0, err0, mac0, pairs0, unp0 = before
+    bar = None
+    if progress:
+        try:
+            from tqdm.auto import tqdm
+            bar = tqdm(total=max_iter, desc="update (modal)", leave=False)
+        except ImportError:
+            bar = None
+    out = fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=max_iter, tol=tol,
+                               shape_weight=shape_weight, bar=bar, use_std=use_std)
+    if bar is not None:
+        bar.close()
+    x, upd = out["x"], out["model"]
+    fa1, err1, mac1, pairs1, unp1 = _pair(upd, data, rows)
+    V = np.zeros((upd.ndofs, data.n_modes))
+    V[:, data.frequencies_hz > 0] = out["shapes"]
+    vals = ps.values(x)
+    p_init = model.parameters
+    changes = {nm: vals[nm] / p_init[nm] - 1.0 for nm in ps.names}
+    res = UpdateResult(
+        model=upd, initial_model=model, data=data, parameters=ps.names, changes=changes, x=x,
+        labels=[ps.label(k) for k in range(ps.size)], history=out["history"], expanded_shapes=V,
+        sensor_dofs=rows, converged=out["converged"], iterations=len(out["history"]) - 1,
+        seconds=time.perf_counter() - t_start, method="modal", mass=mass,
+        frequency_error_before=err0, frequency_error_after=err1, frequencies_before=fa0, frequencies_after=fa1,
+        mac_before=mac0, mac_after=mac1, pairs_before=pairs0, pairs_after=pairs1, unpaired_before=unp0,
+        unpaired_after=unp1, message=out["message"], truth_shapes=truth_shapes, covariance=out["covariance"])
+    if not res.converged and strict:
+        raise UpdateNotConverged(f"update did not converge: {res.message}", result=res)
     return res
 
 

@@ -88,8 +88,28 @@ def test_bridge_data_and_nominal_pairing(bridge):
 @pytest.fixture(scope="module")
 def bridge_run(bridge):
     rb, _ = bridge
-    res, seconds, bnd = rb.run("relative")
+    res, seconds, bnd = rb.run("relative", method="sbebe")
     return rb.digest(res, seconds, bnd, "relative")
+
+
+@pytest.fixture(scope="module")
+def bridge_modal(bridge):
+    rb, _ = bridge
+    res, seconds, bnd = rb.run(method="modal")
+    return rb.digest(res, seconds, bnd, "modal"), res
+
+
+def test_bridge_issue_target_modal(bridge_modal):
+    """method="modal" (frequencies + shapes, shape_weight 0.05): every paired frequency error < 1 %,
+    mean MAC >= 0.92, all 17 parameters inside SMU's bounds, modes 1-2 swap handled by MAC pairing."""
+    s, res = bridge_modal
+    assert s["pairs_before"] == [[0, 1], [1, 0], [2, 2], [3, 3], [4, 4]]
+    e = np.asarray(s["frequency_error_after"], dtype=float)
+    assert np.all(np.isfinite(e)) and np.all(np.abs(e) < 0.01), e
+    assert s["mean_mac_after"] >= 0.92
+    assert s["inside_bounds"]
+    sd = res.parameter_std
+    assert set(sd) == set(res.parameters) and all(np.all(np.isfinite(v)) and np.all(v >= 0) for v in sd.values())
 
 
 @pytest.mark.slow
@@ -109,8 +129,9 @@ def test_bridge_update_reached(bridge_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue target not reached: sbebe collapses the supports (see test above)")
-def test_bridge_issue_target(bridge_run):
+@pytest.mark.xfail(strict=True, reason="SB-EBE's modal-force objective collapses the supports on these data; "
+                                       "method='modal' reaches the target (test above)")
+def test_bridge_issue_target_sbebe(bridge_run):
     s = bridge_run
     e = np.asarray(s["frequency_error_after"], dtype=float)
     assert np.all(np.isfinite(e)) and np.all(np.abs(e) < 0.01)
