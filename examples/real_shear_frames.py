@@ -5,12 +5,20 @@ story stiffness 10 lbf/in. One stiffness factor per story (``from_matrices``: K 
 K_j the story's 2x2 spring between floors j-1 and j). Measured ``test_frequency`` (Hz) and
 ``test_mode`` (floors 1-4 x modes 1-4) from ``FourStoryStructure.mat``.
 
-Updated on modes 1-2 only (``method="sbebe", zoom=False``, stiffness only); modes 3-4 are
-predicted and compared with the measurement (frequency error and MAC, nominal vs updated).
-Both mode weightings of ``update`` are run and reported (``weights="none"`` and the default
-``"relative"``): with 4 factors and 2 fully measured modes (8 equations) the least-squares
-compromise depends on the weighting, and the two give visibly different answers. The report
-(``su.report``) is written for ``weights="none"``.
+Updated on modes 1-2 only; modes 3-4 are predicted and compared with the measurement (frequency
+error and MAC, nominal vs updated). Main run: ``method="modal"`` (frequencies and shapes, unit
+weights, ``shape_weight=1``). For comparison SB-EBE (``method="sbebe", zoom=False``) with both mode
+weightings (``weights="none"`` and ``"relative"``): with 4 factors and 2 fully measured modes the
+modal-force least-squares compromise depends on the weighting, and neither predicts the frequencies
+of modes 3-4 as well as the modal fit.
+
+Also the eighteen-story one-third-scale steel frame (E-Defense, ``ExpModalInfo_18DOF.mat``): 3 modes
+at floors 3, 6, ..., 18 of SMU's 18-DOF shear model, updated with six stiffness factors (stories
+1-3, 4-6, ..., 16-18; 18 story factors would be more than 3 modes can determine), bounds
+[-0.5, 1.0], shape_weight 0.1. The fit reaches the three frequencies to 0.2 %, but the six factors
+are not determined by 3 modes x 6 sensors: they move by tens of percent when shape_weight changes
+(0.3 vs 0.1), and three groups (1-6, 7-12, 13-18) cannot fit the frequencies better than 1-5 %
+without the top group stiffening 2.6x. Read the 18-story result as a fit, not as an identification.
 
 Data read from ``../shared/data/smu/`` (never copied into the repository).
 Run: ``python examples/real_shear_frames.py [out_dir]``.
@@ -66,16 +74,20 @@ def compare(model, data):
     return fa, (fa - data.frequencies_hz) / data.frequencies_hz, mc
 
 
-def run(weights):
+def run(weights, method="sbebe"):
     model = nominal_model()
     train = load_data([0, 1])
     full = load_data()
     t0 = time.perf_counter()
-    res = su.update(model, train, NAMES, mass=False, zoom=False, method="sbebe", weights=weights)
+    if method == "modal":
+        res = su.update(model, train, NAMES, method="modal", shape_weight=1.0, max_iter=100, tol=1e-9)
+    else:
+        res = su.update(model, train, NAMES, mass=False, zoom=False, method="sbebe", weights=weights)
     seconds = time.perf_counter() - t0
     f0, e0, m0 = compare(model, full)
     f1, e1, m1 = compare(res.model, full)
     summary = {
+        "method": res.method,
         "weights": weights,
         "seconds": seconds, "iterations": res.iterations, "converged": bool(res.converged),
         "message": res.message,
@@ -92,13 +104,65 @@ def run(weights):
     return res, summary
 
 
+DATA18 = DATA.parent / "ExpModalInfo_18DOF.mat"
+STORY_K18 = 100.0 * np.array([1155, 1092, 1073, 1028, 1028, 990, 963, 938, 876, 840, 824, 788, 712, 660, 619,
+                              562, 491, 363], dtype=float)        # kN/m
+FLOOR_W18 = np.array([208.0] * 11 + [206.0] * 6 + [202.0])       # kN; mass = W / 9.8 (t)
+GROUPS18 = [range(3 * g, 3 * g + 3) for g in range(6)]
+
+
+def eighteen_story_model():
+    n = 18
+    parts = []
+    for grp in GROUPS18:
+        A = np.zeros((n, n))
+        for j in grp:
+            k = STORY_K18[j]
+            A[j, j] += k
+            if j > 0:
+                A[j - 1, j - 1] += k
+                A[j - 1, j] -= k
+                A[j, j - 1] -= k
+        parts.append(sp.csr_matrix(A))
+    names = [f"stories {g[0] + 1}-{g[-1] + 1}" for g in GROUPS18]
+    return su.ParametricModel.from_matrices(parts, mass=sp.diags(FLOOR_W18 / 9.8), names=names), names
+
+
+def eighteen_story_data():
+    from scipy.io import loadmat
+    d = loadmat(str(DATA18))
+    f = np.asarray(d["freqExp"], dtype=float).ravel()
+    psi = np.asarray(d["psiExp_m"], dtype=float)
+    dofs = np.asarray(d["measDOFs"]).ravel().astype(int) - 1
+    return su.ModalData(frequencies_hz=f, shapes=psi, dofs=[(int(i), "u") for i in dofs])
+
+
+def run_eighteen():
+    model, names = eighteen_story_model()
+    data = eighteen_story_data()
+    res = su.update(model, data, names, method="modal", shape_weight=0.1, bounds=(-0.5, 1.0), max_iter=100)
+    s = res.summary()
+    return res, {"measured_hz": s["measured_frequencies_hz"], "frequencies_before_hz": s["frequencies_before_hz"],
+                 "frequencies_after_hz": s["frequencies_after_hz"],
+                 "frequency_error_before": s["frequency_error_before"],
+                 "frequency_error_after": s["frequency_error_after"], "mac_before": s["mac_before"],
+                 "mac_after": s["mac_after"], "changes": {k: float(v[0]) for k, v in res.changes.items()},
+                 "iterations": res.iterations, "seconds": res.seconds}
+
+
 def main(out="reports/real_shear_frames"):
-    runs = {w: run(w) for w in ("none", "relative")}
-    su.report(runs["none"][0], out)
+    out = Path(out)
+    runs = {"modal": run(None, method="modal")}
+    runs.update({f"sbebe_{w}": run(w) for w in ("none", "relative")})
+    su.report(runs["modal"][0], out / "four_story", title="4-story frame - modal")
     summary = {"case": "SMU four-story shear frame, 4 story factors, updated on modes 1-2",
                "runs": {w: s for w, (_, s) in runs.items()}}
-    Path(out).mkdir(parents=True, exist_ok=True)
-    (Path(out) / "real_shear_frames.json").write_text(json.dumps(summary, indent=2))
+    if DATA18.exists():
+        res18, s18 = run_eighteen()
+        su.report(res18, out / "eighteen_story", title="18-story frame - modal")
+        summary["eighteen_story"] = s18
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "real_shear_frames.json").write_text(json.dumps(summary, indent=2))
     return summary
 
 

@@ -122,18 +122,21 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
         D = np.diag(np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300)))
         accepted = False
         for _ in range(10):
+            # active set on the bounds: parameters whose step leaves the box are put on the bound
+            # and held there; the others are re-solved with that (coupled) move accounted for
             free = np.ones(ps.size, dtype=bool)
             dx = np.zeros(ps.size)
-            for _ in range(3):
+            for _ in range(ps.size):
                 A = H[np.ix_(free, free)] + mu * D[np.ix_(free, free)]
-                dx[:] = 0.0
                 dx[free] = -np.linalg.solve(A, g[free] + H[np.ix_(free, ~free)] @ dx[~free])
                 xn = np.clip(x + dx, lo, hi)
                 hit = (x + dx != xn) & free
                 if not hit.any():
                     break
+                dx[hit] = xn[hit] - x[hit]
                 free &= ~hit
-                dx[~free] = xn[~free] - x[~free]
+                if not free.any():
+                    break
             xn = np.clip(x + dx, lo, hi)
             rn, mn, Vn = evaluate(xn, V, M)
             cn = float(rn @ rn)

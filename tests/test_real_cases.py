@@ -33,7 +33,34 @@ def _need(*files):
 def frame_runs():
     _need("FourStoryStructure.mat")
     rsf = _example("real_shear_frames")
-    return {w: rsf.run(w)[1] for w in ("none", "relative")}
+    runs = {w: rsf.run(w)[1] for w in ("none", "relative")}
+    runs["modal"] = rsf.run(None, method="modal")[1]
+    return runs
+
+
+def test_frame_modal_fits_modes_1_2_and_predicts_3_4_better(frame_runs):
+    """method="modal" on modes 1-2: trained frequencies to 0.14 %; predicted modes 3 and 4 both
+    closer to the measurement than the nominal model in frequency (1.47 -> -0.55 %, -3.21 -> -2.08 %)
+    and in MAC (0.736/0.703 -> 0.987/0.956)."""
+    s = frame_runs["modal"]
+    e0 = np.abs(s["frequency_error_before"])
+    e1 = np.abs(s["frequency_error_after"])
+    assert e1[0] < 0.002 and e1[1] < 0.002
+    assert e1[2] < e0[2] and e1[3] < e0[3]
+    assert s["mac_after"][2] > s["mac_before"][2] and s["mac_after"][3] > s["mac_before"][3]
+    assert s["predicted_modes_3_4_mean_mac_after"] > 0.97
+
+
+def test_eighteen_story_fit():
+    """18-story frame, six story-group factors: the three measured frequencies are fitted to 0.2 %
+    (nominal: +5.1, -7.5, -16.1 %), MAC of each mode >= 0.95, all factors inside [-0.5, 1]."""
+    _need("ExpModalInfo_18DOF.mat")
+    rsf = _example("real_shear_frames")
+    res, s = rsf.run_eighteen()
+    assert np.max(np.abs(s["frequency_error_before"])) > 0.15
+    assert np.max(np.abs(s["frequency_error_after"])) < 0.002
+    assert min(s["mac_after"]) >= 0.95
+    assert all(-0.5 - 1e-12 <= v <= 1.0 + 1e-12 for v in s["changes"].values())
 
 
 def test_frame_nominal(frame_runs):
