@@ -101,7 +101,7 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
     x = np.zeros(ps.size)
     r0, model, V = evaluate(x)
     cost = float(r0 @ r0)
-    history = [dict(iteration=0, residual=np.sqrt(cost), corrected=[], seconds={}, step=0.0)]
+    history = [dict(iteration=0, residual=np.sqrt(cost), corrected=[], seconds={}, step=0.0, _x=x.copy())]
     mu = 1e-3
     converged, message = False, f"max_iter={max_iter} reached"
     J = None
@@ -150,6 +150,7 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
             x, r, model, V, cost = xn, rn, mn, Vn, cn
             mu = max(mu / 3.0, 1e-12)
         history.append(dict(iteration=it, residual=np.sqrt(cost), corrected=[ps.label(q) for q in range(ps.size)],
+                            _x=x.copy(),
                             seconds={"correction": time.perf_counter() - t1, "jacobian": t1 - t0}, step=step_size))
         if bar is not None:
             bar.update(1)

@@ -572,7 +572,8 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         scales[i] = 1.0 / np.sqrt(m) if m > 0 else 1.0 / max(np.linalg.norm(data.shapes[:, i]), 1e-300)
     st = _State(ps, np.zeros(ps.size), mass, data, rows, w2, scales, weights)
     J0 = st.J
-    history = [dict(iteration=0, residual=np.sqrt(J0), corrected=[], seconds={"expansion": st.seconds},
+    history = [dict(iteration=0, residual=np.sqrt(J0), corrected=[], _x=np.zeros(ps.size),
+                    seconds={"expansion": st.seconds},
                     step=0.0)]
     scale_sets = _scale_groups(ps, mass)
 
@@ -608,7 +609,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
             improvement = (st.J - st_new.J) / st.J if st.J > 0 else 0.0
             st = st_new
             x = st.x
-            history.append(dict(iteration=it, residual=np.sqrt(st.J),
+            history.append(dict(iteration=it, residual=np.sqrt(st.J), _x=st.x.copy(),
                                 corrected=[ps.label(k) for k in subset],
                                 seconds={"selection": t1 - t0, "correction": t2 - t1 - st.seconds,
                                          "expansion": st.seconds},
@@ -644,6 +645,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
 
     upd = st.model
     fa1, err1, mac1, pairs1, unp1 = _pair(upd, data, rows)
+    _track_frequencies(history, ps, mass, data, rows)
     V = st.V.copy()
     Mu = upd.M()
     for i in range(r):
@@ -669,6 +671,21 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     return res
 
 
+def _track_frequencies(history, ps, mass, data, rows, max_dofs: int = 3000):
+    """Paired frequencies and relative errors per iteration ("frequencies_hz", "frequency_error"),
+    from the parameters each iteration stored (small and medium models only: one eigen-solution
+    per iteration). The stored parameter vectors are removed from the history."""
+    track = ps.model.ndofs <= max_dofs
+    for h in history:
+        x = h.pop("_x", None)
+        if track and x is not None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                fa, err, *_ = _pair(ps.model_at(x, mass), data, rows)
+            h["frequencies_hz"] = fa
+            h["frequency_error"] = err
+
+
 def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, strict, t_start, before,
                   truth_shapes, progress, use_std=False):
     from .modal_fit import fit_modal_properties
@@ -686,6 +703,7 @@ def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weig
         bar.close()
     x, upd = out["x"], out["model"]
     fa1, err1, mac1, pairs1, unp1 = _pair(upd, data, rows)
+    _track_frequencies(out["history"], ps, mass, data, rows)
     V = np.zeros((upd.ndofs, data.n_modes))
     V[:, data.frequencies_hz > 0] = out["shapes"]
     vals = ps.values(x)
@@ -820,7 +838,7 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
         for _ in range(max_iter):
             t0 = time.perf_counter()
             stn, dx, _ = _gn_step(ctx, stc, sub)
-            log.append(dict(residual=np.sqrt(stn.J), corrected=[ps.label(k) for k in sub],
+            log.append(dict(residual=np.sqrt(stn.J), corrected=[ps.label(k) for k in sub], _x=stn.x.copy(),
                             seconds={"correction": time.perf_counter() - t0 - stn.seconds,
                                      "expansion": stn.seconds},
                             step=float(np.max(np.abs(dx), initial=0))))
