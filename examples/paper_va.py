@@ -10,7 +10,13 @@ Runs, side by side:
 - ``greedy``: sparse residual-guided selection (our engine; 1-2 parameters per iteration);
 - ``sbebe + zoom``: the paper's algorithm with Appendix B zooming (Table 1 sets);
 - ``sbebe (no zoom)``: all 102 parameters every iteration (Table 2 comparison, timed).
-And the sensor-draw study: 10 seeded draws of the paper's rule with the greedy engine.
+And the sensor-draw studies, 10 seeded draws of the paper's rule each:
+- noise-free, greedy SB-EBE: both members found with EA within 5 % of the truth;
+- 1 % shape noise and 0.1 % frequency noise (stds known to the updater), ``method="modal-greedy"``
+  with ``weights="std"``: both members are the two largest corrections with the right signs, and
+  each estimate lies within 3 standard deviations (first-order covariance) of the truth. SB-EBE
+  itself takes the noisy measured components as exact and explains the noise by spurious members
+  (0/10 in this study), which is why the noisy study uses the modal-property fit.
 
 Run: ``python examples/paper_va.py [out_dir]``.
 """
@@ -40,14 +46,15 @@ def sensors(seed=SEED, nnodes=22):
     return [(int(n), "ux") for n in nodes[:3]] + [(int(n), "uy") for n in nodes[3:]]
 
 
-def data_for(truth, seed=SEED, noise=0.0):
-    return su.ModalData.from_model(truth, modes=range(8), dofs=sensors(seed), noise=noise, seed=seed)
+def data_for(truth, seed=SEED, noise=0.0, frequency_noise=0.0):
+    return su.ModalData.from_model(truth, modes=range(8), dofs=sensors(seed), noise=noise,
+                                   frequency_noise=frequency_noise, seed=seed)
 
 
-def run(method="greedy", zoom=True, seed=SEED, noise=0.0, **kw):
+def run(method="greedy", zoom=True, seed=SEED, noise=0.0, frequency_noise=0.0, **kw):
     truth, analytical = models()
-    return su.update(analytical, data_for(truth, seed, noise), parameters=["A", "E"], mass=False,
-                     method=method, zoom=zoom, **kw)
+    return su.update(analytical, data_for(truth, seed, noise, frequency_noise), parameters=["A", "E"],
+                     mass=False, method=method, zoom=zoom, **kw)
 
 
 def found(res, tol=0.05):
@@ -57,8 +64,32 @@ def found(res, tol=0.05):
     return top == set(TRUE_EA) and all(abs(ea[k] - v) <= tol * abs(v) for k, v in TRUE_EA.items())
 
 
+def located(res):
+    """Members 24 and 46 are the two largest |EA| corrections, with the right signs."""
+    ea = res.effective_changes["EA"]
+    top = set(np.argsort(-np.abs(ea))[:2].tolist())
+    return top == set(TRUE_EA) and all(np.sign(ea[k]) == np.sign(v) for k, v in TRUE_EA.items())
+
+
+def z_scores(res):
+    """(estimate - truth) / std of the EA changes of the two members (std from the covariance)."""
+    sd = res.parameter_std
+    s = np.sqrt(sd["E"] ** 2 + sd["A"] ** 2)
+    ea = res.effective_changes["EA"]
+    return [float((ea[k] - v) / s[k]) if s[k] > 0 else np.inf for k, v in TRUE_EA.items()]
+
+
 def sensor_study(seeds=range(10), noise=0.0):
-    return [bool(found(run("greedy", seed=s, noise=noise))) for s in seeds]
+    """Noise-free: greedy SB-EBE, success = found(). Noisy: modal-greedy with measured std,
+    success = located() and both |z| < 3."""
+    out = []
+    for s in seeds:
+        if noise == 0.0:
+            out.append(bool(found(run("greedy", seed=s))))
+        else:
+            res = run("modal-greedy", seed=s, noise=noise, frequency_noise=0.1 * noise, weights="std", max_iter=30)
+            out.append(bool(located(res) and max(abs(z) for z in z_scores(res)) < 3.0))
+    return out
 
 
 def main(out="reports/paper_va", study=True):

@@ -83,62 +83,72 @@ def _residual(lam_a, Vsel, data, rows, wf, ws):
     return np.concatenate(out)
 
 
-def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, shape_weight=1.0,
-                         h=1e-6, bar=None, use_std=False):
-    """Bounded Levenberg-Marquardt on the modal-property residual. Returns a dict with
-    x, history, converged, message, covariance, model, shapes (free DOF, paired, per measured mode)."""
-    flex = np.flatnonzero(data.frequencies_hz > 0)
-    if flex.size == 0:
-        raise ValueError("method='modal' needs at least one flexible (non-zero frequency) measured mode")
-    wf, ws = modal_residual_weights(data, shape_weight, use_std)
-    k = min(ps.model.ndofs - 1, data.n_modes + 6)
+class _Problem:
+    """The modal-property residual r(x) and its forward-difference Jacobian."""
 
-    def evaluate(x, ref=None, M=None):
-        m = ps.model_at(x, mass)
-        lam, V, _ = _paired_modes(m, data, rows, k, ref, M)
-        return _residual(lam, V, data, rows, wf, ws), m, V
+    def __init__(self, ps, data, rows, mass, shape_weight, use_std, h):
+        self.ps, self.data, self.rows, self.mass, self.h = ps, data, rows, mass, h
+        self.flex = np.flatnonzero(data.frequencies_hz > 0)
+        if self.flex.size == 0:
+            raise ValueError("method='modal' needs at least one flexible (non-zero frequency) measured mode")
+        self.wf, self.ws = modal_residual_weights(data, shape_weight, use_std)
+        self.k = min(ps.model.ndofs - 1, data.n_modes + 6)
 
-    x = np.zeros(ps.size)
-    r0, model, V = evaluate(x)
-    cost = float(r0 @ r0)
-    history = [dict(iteration=0, residual=np.sqrt(cost), corrected=[], seconds={}, step=0.0, _x=x.copy())]
+    def evaluate(self, x, ref=None, M=None):
+        m = self.ps.model_at(x, self.mass)
+        lam, V, _ = _paired_modes(m, self.data, self.rows, self.k, ref, M)
+        return _residual(lam, V, self.data, self.rows, self.wf, self.ws), m, V
+
+    def jacobian(self, x, r, V, M, cols, hi):
+        J = np.empty((r.size, len(cols)))
+        for a, q in enumerate(cols):
+            xp = x.copy()
+            step = self.h if x[q] + self.h <= hi[q] else -self.h
+            xp[q] += step
+            rp, _, _ = self.evaluate(xp, V, M)
+            J[:, a] = (rp - r) / step
+        return J
+
+
+def _lm(prob, x, cols, lo, hi, max_iter, tol, history, bar=None, start=None):
+    """Bounded Levenberg-Marquardt on the parameters ``cols`` from x; returns the final state."""
+    ps = prob.ps
+    r, model, V = start if start is not None else prob.evaluate(x)
+    cost = float(r @ r)
     mu = 1e-3
-    converged, message = False, f"max_iter={max_iter} reached"
     J = None
-    r = r0
+    converged, message = False, f"max_iter={max_iter} reached"
+    cols = np.asarray(cols, dtype=np.int64)
+    lo_c, hi_c = lo[cols], hi[cols]
     for it in range(1, max_iter + 1):
         t0 = time.perf_counter()
         M = model.M()
-        J = np.empty((r.size, ps.size))
-        for q in range(ps.size):
-            xp = x.copy()
-            step = h if x[q] + h <= hi[q] else -h
-            xp[q] += step
-            rp, _, _ = evaluate(xp, V, M)
-            J[:, q] = (rp - r) / step
+        J = prob.jacobian(x, r, V, M, cols, hi)
         t1 = time.perf_counter()
         g = J.T @ r
         H = J.T @ J
         D = np.diag(np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300)))
         accepted = False
+        xc = x[cols]
         for _ in range(10):
             # active set on the bounds: parameters whose step leaves the box are put on the bound
             # and held there; the others are re-solved with that (coupled) move accounted for
-            free = np.ones(ps.size, dtype=bool)
-            dx = np.zeros(ps.size)
-            for _ in range(ps.size):
+            free = np.ones(cols.size, dtype=bool)
+            dx = np.zeros(cols.size)
+            for _ in range(cols.size):
                 A = H[np.ix_(free, free)] + mu * D[np.ix_(free, free)]
                 dx[free] = -np.linalg.solve(A, g[free] + H[np.ix_(free, ~free)] @ dx[~free])
-                xn = np.clip(x + dx, lo, hi)
-                hit = (x + dx != xn) & free
+                xn_c = np.clip(xc + dx, lo_c, hi_c)
+                hit = (xc + dx != xn_c) & free
                 if not hit.any():
                     break
-                dx[hit] = xn[hit] - x[hit]
+                dx[hit] = xn_c[hit] - xc[hit]
                 free &= ~hit
                 if not free.any():
                     break
-            xn = np.clip(x + dx, lo, hi)
-            rn, mn, Vn = evaluate(xn, V, M)
+            xn = x.copy()
+            xn[cols] = np.clip(xc + dx, lo_c, hi_c)
+            rn, mn, Vn = prob.evaluate(xn, V, M)
             cn = float(rn @ rn)
             if cn < cost:
                 accepted = True
@@ -149,9 +159,11 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
             improvement = (cost - cn) / cost
             x, r, model, V, cost = xn, rn, mn, Vn, cn
             mu = max(mu / 3.0, 1e-12)
-        history.append(dict(iteration=it, residual=np.sqrt(cost), corrected=[ps.label(q) for q in range(ps.size)],
-                            _x=x.copy(),
-                            seconds={"correction": time.perf_counter() - t1, "jacobian": t1 - t0}, step=step_size))
+        if history is not None:
+            history.append(dict(iteration=len(history), residual=np.sqrt(cost),
+                                corrected=[ps.label(q) for q in cols], _x=x.copy(),
+                                seconds={"correction": time.perf_counter() - t1, "jacobian": t1 - t0},
+                                step=step_size))
         if bar is not None:
             bar.update(1)
         if not accepted:
@@ -160,6 +172,31 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
         if improvement < tol or step_size < 1e-9:
             converged, message = True, "misfit decrease below tol"
             break
+    return dict(x=x, r=r, model=model, V=V, cost=cost, J=J, cols=cols, converged=converged, message=message)
+
+
+def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, shape_weight=1.0,
+                         h=1e-6, bar=None, use_std=False, sparse=False, max_terms=None):
+    """Bounded Levenberg-Marquardt on the modal-property residual (all parameters, or a sparse
+    greedy selection with ``sparse=True``). Returns a dict with x, history, converged, message,
+    covariance, model, shapes (free DOF, paired, per measured flexible mode), selected."""
+    prob = _Problem(ps, data, rows, mass, shape_weight, use_std, h)
+    flex, wf, ws = prob.flex, prob.wf, prob.ws
+    x = np.zeros(ps.size)
+    history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0, _x=x.copy())]
+    start = prob.evaluate(x)
+    history[0]["residual"] = float(np.linalg.norm(start[0]))
+    selected = []
+    if sparse:
+        out, selected = _greedy_modal(prob, lo, hi, max_iter, tol, history, max_terms, start, use_std)
+    else:
+        out = _lm(prob, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start)
+    x, model, V, J, converged, message = out["x"], out["model"], out["V"], out["J"], out["converged"], \
+        out["message"]
+    if J is not None and out["cols"].size < ps.size:
+        Jf = np.zeros((J.shape[0], ps.size))
+        Jf[:, out["cols"]] = J
+        J = Jf
     cov = None
     if J is not None and data.frequency_std is not None and data.shape_std is not None:
         # whiten the Jacobian with the measured std, whatever weights the fit used
@@ -169,4 +206,57 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
         Jw = J * (w_std / np.where(w_used > 0, w_used, 1.0))[:, None]
         cov = np.linalg.pinv(Jw.T @ Jw)
     return dict(x=x, history=history, converged=converged, message=message, covariance=cov, model=model,
-                shapes=V, weights=(wf, ws))
+                shapes=V, weights=(wf, ws), selected=selected)
+
+
+def _greedy_modal(prob, lo, hi, max_iter, tol, history, max_terms, start, whitened):
+    """Forward selection on the modal-property residual: add the parameter with the largest
+    linearized decrease (projected on the selected ones' columns), refit the set by LM, keep it
+    while the decrease is significant. Whitened residuals (measured std): a decrease must exceed
+    2 ln(N) (BIC, N residuals); otherwise it must be more than 10 % of the misfit."""
+    ps = prob.ps
+    x = np.zeros(ps.size)
+    r, model, V = start
+    cost0 = cost = float(r @ r)
+    N = r.size
+    max_terms = max_terms or max(1, N // 4)
+    S: list = []
+    state = dict(x=x, r=r, model=model, V=V, cost=cost, J=None, cols=np.zeros(0, dtype=np.int64),
+                 converged=True, message="no parameter lowers the misfit significantly")
+    everything = np.arange(ps.size)
+    while len(S) < max_terms:
+        J = prob.jacobian(state["x"], state["r"], state["V"], state["model"].M(), everything, hi)
+        A, g = J.copy(), state["r"].copy()
+        if S:
+            Q, _ = np.linalg.qr(J[:, S])
+            A -= Q @ (Q.T @ A)
+            g -= Q @ (Q.T @ g)
+        nrm = np.einsum("ij,ij->j", A, A)
+        gain = np.where(nrm > 1e-24 * max(nrm.max(), 1e-300), (A.T @ g) ** 2 / np.where(nrm > 0, nrm, 1), 0.0)
+        gain[S] = -1.0
+        best = None
+        for k in np.argsort(gain)[::-1][:3]:
+            if gain[k] <= 0:
+                continue
+            trial = _lm(prob, state["x"].copy(), S + [int(k)], lo, hi, max_iter, tol, None,
+                        start=(state["r"], state["model"], state["V"]))
+            if best is None or trial["cost"] < best[1]["cost"]:
+                best = (int(k), trial)
+        if best is None:
+            break
+        k, trial = best
+        drop = state["cost"] - trial["cost"]
+        significant = drop > 2.0 * np.log(N) if whitened else drop > 0.1 * state["cost"]
+        if not significant:
+            state["message"] = (f"adding {ps.label(k)} lowers the misfit by {drop:.3g} only "
+                                f"({'BIC' if whitened else '10 % rule'}): stop")
+            break
+        S.append(k)
+        state = trial
+        history.append(dict(iteration=len(history), residual=np.sqrt(state["cost"]),
+                            corrected=[ps.label(q) for q in S], _x=state["x"].copy(), seconds={}, step=0.0))
+        if state["cost"] <= tol * cost0:
+            state["message"] = "misfit below tol * initial"
+            break
+    state["converged"] = True
+    return state, S

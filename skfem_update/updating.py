@@ -497,10 +497,11 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         Iterations of the staggered loop (for "greedy": Gauss-Newton iterations per refit).
     bounds : (lo, hi) or {name: (lo, hi)}
         Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0).
-    method : "sbebe" | "greedy" | "modal"
-        The paper's loop, sparse residual-guided selection with nonlinear refits, or a fit of the
+    method : "sbebe" | "greedy" | "modal" | "modal-greedy"
+        The paper's loop, sparse residual-guided selection with nonlinear refits, a fit of the
         modal properties themselves (frequencies and sensor shapes, for few global parameters and
-        real data; see :mod:`skfem_update.modal_fit`).
+        real data; see :mod:`skfem_update.modal_fit`), or that fit with sparse selection (for
+        localized errors in noisy data; small and medium models, n_p eigen-solutions per step).
     projection : bool
         Project the sensitivity columns (joint Gauss-Newton, see module doc); False = paper.
     shrink : float
@@ -534,8 +535,8 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     UpdateResult
     """
     t_start = time.perf_counter()
-    if method not in ("sbebe", "greedy", "modal"):
-        raise ValueError(f"method must be 'sbebe', 'greedy' or 'modal', got {method!r}")
+    if method not in ("sbebe", "greedy", "modal", "modal-greedy"):
+        raise ValueError(f"method must be 'sbebe', 'greedy', 'modal' or 'modal-greedy', got {method!r}")
     if not isinstance(data, ModalData):
         raise ValueError("data must be a ModalData")
     parameters = [parameters] if isinstance(parameters, str) else list(parameters)
@@ -550,7 +551,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     lo, hi = ps.bounds(bounds)
     w2 = data.eigenvalues
     weights_arg = weights
-    weights = _weights(data, "relative" if method == "modal" else weights)
+    weights = _weights(data, "relative" if method in ("modal", "modal-greedy") else weights)
     r = data.n_modes
 
     fa0, err0, mac0, pairs0, unp0 = _pair(model, data, rows)
@@ -558,10 +559,11 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         warnings.warn(f"measured modes {[data.names[i] for i in unp0]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=2)
 
-    if method == "modal":
+    if method in ("modal", "modal-greedy"):
         return _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, strict,
                              t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress,
-                             use_std=isinstance(weights_arg, str) and weights_arg == "std")
+                             use_std=isinstance(weights_arg, str) and weights_arg == "std",
+                             sparse=method == "modal-greedy", max_terms=max_terms)
 
     # fix each measured shape's scale once: the initial expansion is mass-normalized
     scales = np.ones(r)
@@ -687,7 +689,7 @@ def _track_frequencies(history, ps, mass, data, rows, max_dofs: int = 3000):
 
 
 def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, strict, t_start, before,
-                  truth_shapes, progress, use_std=False):
+                  truth_shapes, progress, use_std=False, sparse=False, max_terms=None):
     from .modal_fit import fit_modal_properties
     fa0, err0, mac0, pairs0, unp0 = before
     bar = None
@@ -698,7 +700,8 @@ def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weig
         except ImportError:
             bar = None
     out = fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=max_iter, tol=tol,
-                               shape_weight=shape_weight, bar=bar, use_std=use_std)
+                               shape_weight=shape_weight, bar=bar, use_std=use_std, sparse=sparse,
+                               max_terms=max_terms)
     if bar is not None:
         bar.close()
     x, upd = out["x"], out["model"]
@@ -713,10 +716,11 @@ def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weig
         model=upd, initial_model=model, data=data, parameters=ps.names, changes=changes, x=x,
         labels=[ps.label(k) for k in range(ps.size)], history=out["history"], expanded_shapes=V,
         sensor_dofs=rows, converged=out["converged"], iterations=len(out["history"]) - 1,
-        seconds=time.perf_counter() - t_start, method="modal", mass=mass,
+        seconds=time.perf_counter() - t_start, method="modal" + (" (greedy)" if sparse else ""), mass=mass,
         frequency_error_before=err0, frequency_error_after=err1, frequencies_before=fa0, frequencies_after=fa1,
         mac_before=mac0, mac_after=mac1, pairs_before=pairs0, pairs_after=pairs1, unpaired_before=unp0,
-        unpaired_after=unp1, message=out["message"], truth_shapes=truth_shapes, covariance=out["covariance"])
+        unpaired_after=unp1, message=out["message"], truth_shapes=truth_shapes, covariance=out["covariance"],
+        selected=[ps.label(k) for k in out["selected"]])
     if not res.converged and strict:
         raise UpdateNotConverged(f"update did not converge: {res.message}", result=res)
     return res

@@ -62,7 +62,14 @@ def test_va_orthogonality_of_expanded_shapes(va_runs):
 
 def test_va_sensor_draw_study(va):
     ok = va.sensor_study(seeds=range(10))
-    assert sum(ok) >= 8, ok
+    assert sum(ok) >= 8, ok                     # measured: 10/10
+
+
+def test_va_sensor_draw_study_with_noise(va):
+    """1 % shape and 0.1 % frequency noise, modal-greedy: both members located with the right signs
+    and the estimates within 3 std of the truth (measured: 10/10; |z| <= 2.4)."""
+    ok = va.sensor_study(seeds=range(10), noise=0.01)
+    assert sum(ok) >= 9, ok
 
 
 def test_vb_global_E_error():
