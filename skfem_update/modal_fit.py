@@ -17,8 +17,11 @@ Weights (``weights="std"``): with measured standard deviations the residuals are
 the std of the relative eigenvalue; w_s,ij = ||psi_m,i|| / s_ij with s floored at 0.1 x its median
 because normalization entries have s = 0). Otherwise (default) w_f = 1 and w_s = ``shape_weight``:
 the user states the trade-off between frequencies and shapes.
-The first-order covariance of the relative parameter changes is (J^T J)^-1 of the whitened
-Jacobian at the solution (only meaningful with measured standard deviations).
+The first-order covariance of the relative parameter changes is (J^T J)^+ of the whitened
+Jacobian at the last linearization point (computed when the data carry both frequency and shape
+standard deviations). It ignores the bounds: a parameter resting on a bound reports the spread of
+the unconstrained linearization, and with "modal-greedy" the unselected parameters report 0
+(the covariance is conditional on the selection).
 """
 from __future__ import annotations
 
