@@ -8,7 +8,7 @@ API = ["ParametricModel", "truss2d", "frame2d", "frame3d", "ModalData", "update"
        "discover", "report", "place_sensors", "mac", "pair_modes"]
 
 # functions that belong to later work and still raise NotImplementedError
-NOT_YET = {"discover"}
+NOT_YET: set = set()
 
 
 @pytest.mark.parametrize("name", API)

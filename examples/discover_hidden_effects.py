@@ -1,0 +1,106 @@
+"""Missing-effect discovery on the paper's structures: each effect is hidden from the workflow.
+
+For every case a *truth* model is built from the analytical one with one effect added, its modes
+are traced at sensors chosen on the **analytical** model by effective independence
+(``su.place_sensors``: cantilever 8 transverse DOF for the 5 lowest modes; truss 8 translational
+DOF for the 6 lowest flexible modes), and ``su.discover(analytical, data)`` gets only the
+analytical model and that ``ModalData``. The truth is used afterwards, to print what was hidden.
+
+Cases (inch, lbf, s):
+
+- ``root_spring``: cantilever (``su.paper_cantilever2d``) whose clamp at node 0 is really a
+  rotational spring k = 5e4 lbf in/rad (first frequency -1.9 %).
+- ``root_spring_noisy``: the same with 1 % shape noise and 0.2 % frequency noise.
+- ``added_mass``: cantilever with a 0.005 lbf s^2/in point mass at node 14 (7.7 % of the beam).
+- ``stiffness_loss``: cantilever with E of element 6 at 70 %.
+- ``missing_member``: truss (``su.paper_truss``) without element 23 (paper member 24).
+- ``missing_member_noisy``: the same with 1 % shape noise and 0.2 % frequency noise.
+- ``truss_stiffness_loss``: truss with E of element 30 at 60 %.
+- ``no_effect``: cantilever data from the analytical model itself, 1 % shape and 0.5 % frequency noise.
+
+Run: ``python examples/discover_hidden_effects.py [out_dir]`` (default ``reports/discover``): one
+report folder per case (``su.report``) and ``discover_hidden_effects.json`` with the numbers.
+"""
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import skfem_update as su
+from skfem_update.skeletal import mass_group, spring_group
+
+NOISE = dict(noise=0.01, frequency_noise=0.002, seed=7)
+
+
+def cantilever_sensors(model):
+    return su.place_sensors(model, 8, modes=range(5), candidates=[(i, "uy") for i in range(1, 21)])
+
+
+def truss_sensors(model):
+    return su.place_sensors(model, 8, modes=range(3, 9))
+
+
+def cases():
+    """(name, analytical, truth, modes, sensor rule, noise, what was hidden)."""
+    cant = su.paper_cantilever2d()
+    truss = su.paper_truss()
+    out = []
+    k = 5.0e4
+    spring = cant.with_released([(0, "rz")]).with_group(
+        spring_group("root", [cant.full_dof(0, "rz")], k=k, param="k_root"))
+    hidden = dict(kind="support_spring", location=[0, "rz"], magnitude=k)
+    out.append(("root_spring", cant, spring, range(5), cantilever_sensors, {}, hidden))
+    out.append(("root_spring_noisy", cant, spring, range(5), cantilever_sensors, NOISE, hidden))
+    m = 0.005
+    mass = cant.with_group(mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]], m,
+                                      param="m_pm"))
+    out.append(("added_mass", cant, mass, range(5), cantilever_sensors, {},
+                dict(kind="added_mass", location=[14], magnitude=m)))
+    E = cant.parameters["E"].copy()
+    E[6] *= 0.7
+    out.append(("stiffness_loss", cant, cant.with_parameters(E=E), range(5), cantilever_sensors, {},
+                dict(kind="stiffness_change", location=[6], magnitude=-0.3)))
+    A = truss.parameters["A"].copy()
+    A[23] = 0.0
+    gone = truss.with_parameters(A=A)
+    hidden = dict(kind="missing_member", location=[23], magnitude=-1.0)
+    out.append(("missing_member", truss, gone, range(3, 9), truss_sensors, {}, hidden))
+    out.append(("missing_member_noisy", truss, gone, range(3, 9), truss_sensors, NOISE, hidden))
+    E = truss.parameters["E"].copy()
+    E[30] *= 0.6
+    out.append(("truss_stiffness_loss", truss, truss.with_parameters(E=E), range(3, 9), truss_sensors, {},
+                dict(kind="stiffness_change", location=[30], magnitude=-0.4)))
+    out.append(("no_effect", cant, cant, range(5), cantilever_sensors,
+                dict(noise=0.01, frequency_noise=0.005, seed=3), dict(kind=None)))
+    return out
+
+
+def main(out="reports/discover"):
+    out = Path(out)
+    table = {}
+    for name, analytical, truth, modes, rule, noise, hidden in cases():
+        data = su.ModalData.from_model(truth, modes=modes, dofs=rule(analytical), **noise)
+        t0 = time.perf_counter()
+        rep = su.discover(analytical, data)          # sees only the analytical model and the data
+        sec = time.perf_counter() - t0
+        su.report(rep, out / name, title=f"discovery: {name}")
+        s = rep.summary()
+        row = dict(hidden=hidden, found=None if rep.effect is None else rep.effect.summary(),
+                   effect=s["effect"], seconds=sec, chi2_before=rep.chi2_before, chi2_after=rep.chi2_after,
+                   max_frequency_error_before=s["max_frequency_error_before"],
+                   max_frequency_error_after=s["max_frequency_error_after"],
+                   mac_before=s["mac_before"], mac_after=s["mac_after"], noise=noise)
+        table[name] = row
+        print(f"{name:22s} found: {s['effect']}")
+        print(f"{'':22s} max |freq error| {100 * row['max_frequency_error_before']:.3f} % -> "
+              f"{100 * row['max_frequency_error_after']:.2e} %, min MAC {min(s['mac_before']):.5f} -> "
+              f"{min(s['mac_after']):.5f}, {sec:.1f} s")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "discover_hidden_effects.json").write_text(json.dumps(table, indent=2, default=str))
+    return table
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:2])

@@ -1,0 +1,204 @@
+"""su.discover: find, name and add a missing effect hidden from the workflow.
+
+Every case builds a *truth* model (analytical + one effect), traces its modes at sensors chosen on
+the **analytical** model by effective independence (cantilever: 8 transverse DOF, 5 lowest modes;
+truss: 8 translational DOF, 6 lowest flexible modes), and gives ``discover`` only the analytical
+model and the ModalData. The truth is used only in the assertions.
+"""
+import json
+
+import numpy as np
+import pytest
+
+import skfem_update as su
+from skfem_update.discover import KINDS
+from skfem_update.skeletal import mass_group, spring_group
+
+NOISE = dict(noise=0.01, frequency_noise=0.002)
+
+
+@pytest.fixture(scope="module")
+def cant():
+    return su.paper_cantilever2d()
+
+
+@pytest.fixture(scope="module")
+def truss():
+    return su.paper_truss()
+
+
+def cant_data(analytical, truth, **noise):
+    sensors = su.place_sensors(analytical, 8, modes=range(5), candidates=[(i, "uy") for i in range(1, 21)])
+    return su.ModalData.from_model(truth, modes=range(5), dofs=sensors, **noise)
+
+
+def truss_data(analytical, truth, **noise):
+    sensors = su.place_sensors(analytical, 8, modes=range(3, 9))
+    return su.ModalData.from_model(truth, modes=range(3, 9), dofs=sensors, **noise)
+
+
+def root_spring_truth(model, k):
+    j = model.full_dof(0, "rz")
+    return model.with_released([(0, "rz")]).with_group(spring_group("root", [j], k=k, param="k_root"))
+
+
+def gap(rep):
+    s = rep.summary()
+    return s["max_frequency_error_before"], s["max_frequency_error_after"], s
+
+
+def check_gap_shrinks(rep, factor):
+    before, after, s = gap(rep)
+    assert after <= before / factor, (before, after)
+    assert min(s["mac_after"]) >= min(s["mac_before"])
+    assert rep.chi2_after < rep.chi2_before / factor
+
+
+K_ROOT = 5.0e4      # lbf in/rad: first frequency -1.9 % against the clamp
+
+
+@pytest.fixture(scope="module")
+def spring_rep(cant):
+    truth = root_spring_truth(cant, K_ROOT)
+    f_t, _ = truth.modes(1)
+    f_a, _ = cant.modes(1)
+    assert -0.03 < f_t[0] / f_a[0] - 1 < -0.01          # "a few %" as intended
+    return su.discover(cant, cant_data(cant, truth))
+
+
+def test_root_spring_named_and_added(spring_rep, cant):
+    e = spring_rep.effect
+    assert e.kind == "support_spring" and e.location == (0, "rz")
+    assert abs(e.magnitude / K_ROOT - 1) < 1e-3
+    assert "rotational spring at support node 0" in e.description and "lbf in/rad" in e.description
+    assert e.score > 0.999 and e.runner_up and e.runner_up[0]["kind"] != "support_spring"
+    # the effect is in the updated model as a new parameter, on the released DOF
+    m = spring_rep.updated_model
+    assert m.ndofs == cant.ndofs + 1 and abs(m.parameters[e.parameter][0] / K_ROOT - 1) < 1e-3
+    check_gap_shrinks(spring_rep, 1e3)
+
+
+def test_root_spring_with_noise(cant):
+    data = cant_data(cant, root_spring_truth(cant, K_ROOT), seed=1, **NOISE)
+    rep = su.discover(cant, data)
+    e = rep.effect
+    assert e.kind == "support_spring" and e.location == (0, "rz")
+    assert abs(e.magnitude / K_ROOT - 1) < 0.1           # measured: within 4 % over 4 seeds
+    check_gap_shrinks(rep, 3)
+    assert rep.chi2_after <= rep.chi2_critical          # what is left is consistent with the noise
+
+
+def test_added_mass(cant):
+    m = 0.005                                             # 7.7 % of the beam's mass
+    truth = cant.with_group(mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]], m,
+                                       param="m_pm"))
+    rep = su.discover(cant, cant_data(cant, truth))
+    e = rep.effect
+    assert e.kind == "added_mass" and e.location == (14,)
+    assert abs(e.magnitude / m - 1) < 1e-3 and "lumped mass at node 14" in e.description
+    check_gap_shrinks(rep, 1e3)
+
+
+def test_stiffness_loss_in_one_element(cant):
+    E = cant.parameters["E"].copy()
+    E[6] *= 0.7
+    rep = su.discover(cant, cant_data(cant, cant.with_parameters(E=E)))
+    e = rep.effect
+    assert e.kind == "stiffness_change" and e.location == (6,)
+    assert abs(e.magnitude - (-0.3)) < 1e-3 and "E -30.0 %" in e.description
+    assert rep.update_result.changes["E"][6] == pytest.approx(-0.3, abs=1e-3)
+    assert np.all(np.delete(rep.update_result.changes["E"], 6) == 0)
+    check_gap_shrinks(rep, 1e3)
+
+
+def test_missing_truss_member(truss):
+    A = truss.parameters["A"].copy()
+    A[23] = 0.0                                           # paper member 24
+    rep = su.discover(truss, truss_data(truss, truss.with_parameters(A=A)))
+    e = rep.effect
+    assert e.kind == "missing_member" and e.location == (23,)
+    assert e.magnitude == pytest.approx(-1.0, abs=1e-6)
+    # the zero-parameter hypothesis wins over "stiffness change" at the same element by the penalty
+    top = [(c["kind"], c["location"]) for c in rep.candidates[:2]]
+    assert top[0] == ("missing_member", (23,))
+    check_gap_shrinks(rep, 1e3)
+
+
+def test_missing_truss_member_with_noise(truss):
+    A = truss.parameters["A"].copy()
+    A[23] = 0.0
+    rep = su.discover(truss, truss_data(truss, truss.with_parameters(A=A), seed=3, **NOISE))
+    assert (rep.effect.kind, rep.effect.location) == ("missing_member", (23,))
+    check_gap_shrinks(rep, 5)
+
+
+def test_no_effect_with_noise(cant):
+    data = cant_data(cant, cant, noise=0.01, frequency_noise=0.005, seed=3)
+    rep = su.discover(cant, data)
+    assert rep.effect is None and rep.candidates == ()
+    assert rep.updated_model is cant
+    s = rep.summary()
+    assert s["effect"] == "no missing effect" and "no missing effect" in rep.message
+    assert rep.chi2_before <= rep.chi2_critical
+
+
+def test_report_of_discovery(spring_rep, tmp_path):
+    out = su.report(spring_rep, tmp_path / "d")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["effect"].startswith("rotational spring at support node 0")
+    assert s["effect_details"]["kind"] == "support_spring"
+    assert s["candidates"][0]["kind"] == "support_spring"
+    for k in ("frequency_error_before", "frequency_error_after", "mac_before", "mac_after"):
+        assert k in s
+    # the "before" of the report is the original analytical model (the whole gap)
+    assert s["max_frequency_error_before"] > 0.01 and s["max_frequency_error_after"] < 1e-8
+    page = (out / "index.html").read_text()
+    assert "Discovered effect" in page and "frequency_errors.png" in s["files"]
+
+
+def test_report_of_no_effect(cant, tmp_path):
+    rep = su.discover(cant, cant_data(cant, cant, noise=0.01, frequency_noise=0.005, seed=4))
+    assert rep.effect is None
+    s = json.loads((su.report(rep, tmp_path / "n") / "summary.json").read_text())
+    assert s["effect"] == "no missing effect" and "frequency_errors.png" in s["files"]
+
+
+def test_bad_input(cant):
+    data = cant_data(cant, cant)
+    with pytest.raises(ValueError, match="unknown effect kinds"):
+        su.discover(cant, data, kinds=["gremlin"])
+    with pytest.raises(ValueError, match="ParametricModel"):
+        su.discover(None, data)
+    with pytest.raises(ValueError, match="ModalData"):
+        su.discover(cant, None)
+    with pytest.raises(ValueError, match="flexible"):
+        su.discover(su.paper_truss(), su.ModalData.from_model(su.paper_truss(), modes=[0, 1], dofs=[(0, "ux"),
+                                                                                                  (5, "uy")]))
+    assert set(KINDS) >= {"support_spring", "added_mass", "missing_member", "stiffness_change", "mass_change",
+                          "ground_spring"}
+
+
+def test_restricted_library_names_best_available(cant):
+    """Without support springs in the library, the root spring is explained by the root element."""
+    rep = su.discover(cant, cant_data(cant, root_spring_truth(cant, K_ROOT)),
+                      kinds=["stiffness_change", "added_mass"])
+    assert rep.effect is None or rep.effect.kind != "support_spring"
+    assert all(c["kind"] in ("stiffness_change", "added_mass") for c in rep.candidates)
+
+
+@pytest.mark.slow
+def test_truss_stiffness_loss_noisy(truss):
+    E = truss.parameters["E"].copy()
+    E[30] *= 0.6
+    rep = su.discover(truss, truss_data(truss, truss.with_parameters(E=E), seed=3, **NOISE))
+    assert (rep.effect.kind, rep.effect.location) == ("stiffness_change", (30,))
+    assert abs(rep.effect.magnitude + 0.4) < 0.03
+    check_gap_shrinks(rep, 5)
+
+
+@pytest.mark.slow
+def test_no_false_alarms_over_seeds(cant, truss):
+    """Data from the analytical models with noise: no effect is invented (10 seeds each)."""
+    for seed in range(10):
+        assert su.discover(cant, cant_data(cant, cant, seed=seed, **NOISE)).effect is None
+        assert su.discover(truss, truss_data(truss, truss, seed=seed, **NOISE)).effect is None
