@@ -566,13 +566,16 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
                              sparse=method == "modal-greedy", max_terms=max_terms)
 
     # fix each measured shape's scale once: the initial expansion is mass-normalized
+    # (expansion is linear in the measured values and Q depends on Z only: rescale, do not redo)
     scales = np.ones(r)
-    st = _State(ps, np.zeros(ps.size), mass, data, rows, w2, scales, weights, want_Q=False)
+    st = _State(ps, np.zeros(ps.size), mass, data, rows, w2, scales, weights)
     M0 = st.model.M()
     for i in range(r):
         m = float(st.V[:, i] @ (M0 @ st.V[:, i]))
         scales[i] = 1.0 / np.sqrt(m) if m > 0 else 1.0 / max(np.linalg.norm(data.shapes[:, i]), 1e-300)
-    st = _State(ps, np.zeros(ps.size), mass, data, rows, w2, scales, weights)
+        st.V[:, i] *= scales[i]
+        st.R[i] = st.R[i] * scales[i]
+    st.J = float(sum((weights[i] * np.linalg.norm(st.R[i])) ** 2 for i in range(r)))
     J0 = st.J
     history = [dict(iteration=0, residual=np.sqrt(J0), corrected=[], _x=np.zeros(ps.size),
                     seconds={"expansion": st.seconds},
