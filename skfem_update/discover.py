@@ -30,7 +30,7 @@
    by ``min_evidence`` in BIC, else the report says no effect was found.
 4. **name** the winner in words with location and magnitude, 5. **add** it to the model as a new
    parameter (a spring or mass group, or the element's own parameter) and update it with
-   :func:`skfem_update.update` (``method="sbebe", zoom=False``), 6. report the gap before/after.
+   :func:`skfem_update.update` (``method="modal"``: frequencies + shapes), 6. report the gap before/after.
 
 Units in the descriptions follow the project's convention (inch, lbf, s) unless ``units`` says
 otherwise.
@@ -69,7 +69,9 @@ class Effect:
     kind : str
         One of :data:`KINDS`.
     location : tuple
-        ``(node, dof_name)`` for springs, ``(node,)`` for a mass, ``(element,)`` for element effects.
+        ``(node, dof_name)`` for springs, ``(node,)`` for a mass, ``(element,)`` for element effects
+        (0-based indices, as everywhere in the API; ``description`` numbers elements from 1, as the
+        reports and the paper do: element k is row k-1).
     magnitude : float
         Spring stiffness, point mass, or relative change of the element parameter (-1 = removed).
     units : str
@@ -393,11 +395,11 @@ def _name(kind, loc, value, model, units):
     e = loc[0]
     nodes = "" if model.cells is None else f" (nodes {'-'.join(str(int(n)) for n in np.asarray(model.cells)[e])})"
     if kind == "missing_member":
-        return f"missing member: element {e}{nodes} carries nothing", "relative change of A"
+        return f"missing member: element {e + 1}{nodes} carries nothing", "relative change of A"
     if kind == "stiffness_change":
-        return f"stiffness change of element {e}{nodes}: E {100 * value:+.1f} %", "relative change of E"
+        return f"stiffness change of element {e + 1}{nodes}: E {100 * value:+.1f} %", "relative change of E"
     if kind == "mass_change":
-        return f"mass change of element {e}{nodes}: rho {100 * value:+.1f} %", "relative change of rho"
+        return f"mass change of element {e + 1}{nodes}: rho {100 * value:+.1f} %", "relative change of rho"
     raise ValueError(f"unknown effect kind {kind!r}")
 
 
@@ -407,25 +409,27 @@ def _update_with(model, data, cand, strength, max_iter):
     from .updating import update
 
     params = _main_params(model)
+    # the final update fits the modal properties (frequencies + shapes), the same misfit the
+    # screening used; SB-EBE's modal-force residual is biased by noisy sensor values (measured:
+    # a root spring updated from k = 5e4 ran down to k = 51 on 1 % shape noise)
+    weights = "std" if data.frequency_std is not None and data.shape_std is not None else "relative"
+    common = dict(method="modal", weights=weights, max_iter=max_iter)
     if cand.kind in ("support_spring", "ground_spring", "added_mass"):
         start = cand.build(strength)
         name = "m_discovered" if cand.kind == "added_mass" else "k_discovered"
-        res = update(start, data, parameters=[name], mass=cand.kind == "added_mass", method="sbebe",
-                     zoom=False, max_iter=max_iter, bounds=(-0.999, None))
+        res = update(start, data, parameters=[name], mass=cand.kind == "added_mass", bounds=(-0.999, None),
+                     **common)
         return res, name, float(res.model.parameters[name][0])
     e = cand.location[0]
     if cand.kind == "stiffness_change":
-        res = update(model, data, parameters=["E"], elements={"E": [e]}, mass=False, method="sbebe",
-                     zoom=False, max_iter=max_iter)
+        res = update(model, data, parameters=["E"], elements={"E": [e]}, mass=False, **common)
         return res, "E", float(res.changes["E"][e])
     if cand.kind == "mass_change":
-        res = update(model, data, parameters=["rho"], elements={"rho": [e]}, mass=True, method="sbebe",
-                     zoom=False, max_iter=max_iter)
+        res = update(model, data, parameters=["rho"], elements={"rho": [e]}, mass=True, **common)
         return res, "rho", float(res.changes["rho"][e])
     if cand.kind == "missing_member":
         kw = {p: [e] for p in ("A", "I", "Iy", "Iz") if p in params}
-        res = update(model, data, parameters=list(kw), elements=kw, mass=True, method="sbebe", zoom=False,
-                     max_iter=max_iter)
+        res = update(model, data, parameters=list(kw), elements=kw, mass=True, **common)
         return res, "A", float(res.changes["A"][e])
     raise ValueError(f"unknown effect kind {cand.kind!r}")
 
