@@ -680,6 +680,67 @@ def _add(model, data, cand, s, row_chi2, max_iter, misfit):
     return res, pname, mag, chi1, note
 
 
+def _rebuild(base: ParametricModel, kind: str, location: tuple, suffix: str) -> _Candidate:
+    """The candidate ``kind`` at ``location`` built on ``base`` (to compose several effects)."""
+    if kind == "support_spring":
+        nodes = []
+    elif kind in ("ground_spring", "added_mass"):
+        nodes = [location[0]]
+    else:
+        nodes = [int(n) for n in np.asarray(base.cells)[location[0]]]
+    for c in _library(base, nodes, [kind], suffix=suffix):
+        if c.location == tuple(location):
+            return c
+    raise ValueError(f"cannot rebuild {kind} at {location}")
+
+
+def _compose(model, keys, vals):
+    """``model`` with the effects ``keys`` ((kind, location, suffix)) at search variables ``vals``."""
+    m, cs = model, []
+    for (kind, loc, sfx), v in zip(keys, vals):
+        c = _rebuild(m, kind, loc, sfx)
+        m = c.build(c.value(v))
+        cs.append(c)
+    return m, cs
+
+
+def _joint_fit(model, keys, vals, misfit, maxfev=80):
+    """Refit the strengths of all effects together (bounded Nelder-Mead on the search variables)."""
+    from scipy.optimize import minimize
+    free = [i for i, (k, _, _) in enumerate(keys) if _N_PARAMS[k]]
+    probe = [None] * len(keys)
+    m = model
+    for i, ((kind, loc, sfx), v) in enumerate(zip(keys, vals)):
+        probe[i] = _rebuild(m, kind, loc, sfx)
+        m = probe[i].build(probe[i].value(v))
+
+    def J(x):
+        vv = list(vals)
+        for i, xi in zip(free, x):
+            vv[i] = float(np.clip(xi, probe[i].lo, probe[i].hi))
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return float(misfit(_compose(model, keys, vv)[0]))
+        except (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError):
+            return np.inf
+
+    x0 = np.array([vals[i] for i in free], dtype=float)
+    J0 = J(x0)
+    if not free:
+        return J0, list(vals)
+    step = np.array([0.05 * (probe[i].hi - probe[i].lo) for i in free])
+    simplex = np.vstack([x0] + [x0 + np.eye(len(free))[k] * step[k] for k in range(len(free))])
+    r = minimize(J, x0, method="Nelder-Mead", options=dict(maxfev=maxfev, initial_simplex=simplex,
+                                                            xatol=1e-5, fatol=1e-10 * max(J0, 1.0)))
+    vv = list(vals)
+    if r.fun < J0:
+        for i, xi in zip(free, r.x):
+            vv[i] = float(np.clip(xi, probe[i].lo, probe[i].hi))
+        return float(r.fun), vv
+    return J0, vv
+
+
 def _fixed_sensors(model, data, misfit, zcrit):
     """Sensors on DOF that ``model`` fixes: their largest motion (relative to the mode's largest
     measured entry, and in standard deviations) and whether that motion is beyond the noise."""
@@ -702,7 +763,8 @@ def discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | 
              n_locations: int = 6, frequency_tol: float = 1e-3, shape_tol: float = 1e-2,
              confidence: float = 0.999, min_evidence: float = 10.0, max_iter: int = 30,
              units: tuple = ("lbf", "in"), n_runner_up: int = 3, widen: bool = True,
-             tie_bic: float = 10.0, n_heldout: int = 6, max_effects: int = 2) -> DiscoveryReport:
+             tie_bic: float = 10.0, n_heldout: int = 6, max_effects: int = 2,
+             n_joint: int = 16) -> DiscoveryReport:
     """Find the effect the model is missing, name it, add it and update it.
 
     Parameters
@@ -744,6 +806,10 @@ def discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | 
         After adding an effect, screen again on the updated model and add a further effect when
         the remaining misfit is beyond the noise and the new effect lowers the BIC by
         ``min_evidence`` and the held-out misfit below the current model's misfit (1 = one effect).
+    n_joint : int
+        For a further effect, the best ``n_joint`` candidates of the screening on the updated
+        model are refitted together with the strengths of the effects already found (a first
+        effect fitted alone absorbs part of the second one).
 
     Returns
     -------
@@ -829,7 +895,11 @@ def discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | 
     chosen = [(cand, pname, rows[0])]
     all_rows = list(rows)
 
-    # further effects: screen again on the updated model
+    # further effects: screen again on the model with the effects so far, refit all strengths
+    # jointly for the best few, and add the new one if it is clearly supported (BIC and held-out)
+    v1 = (0.0 if cand.n_params == 0 else _var(cand, mag) if cand.log_ref is not None else _var(cand, 1.0 + mag))
+    keys, vals = [(cand.kind, cand.location, "")], [v1]
+    press = rows[0]["heldout"]
     cur, cur_res = res.model, res
     while len(chosen) < max_effects:
         ok, _, _ = _consistent(misfit, cur, crit, zcrit)
@@ -837,51 +907,72 @@ def discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | 
             break
         sfx = f"_{len(chosen) + 1}"
         try:
-            base_k = _correlate(cur, data)
+            nr = _node_residuals(cur, _correlate(cur, data))
         except (ValueError, RuntimeError, np.linalg.LinAlgError):
             break
-        nr = _node_residuals(cur, base_k)
         first = [f["full_dof"] for f in _fixed_sensors(cur, data, misfit, zcrit) if f["moving"]]
-        taken = {(c.kind, c.location) for c, _, _ in chosen}
+        taken = {(k, l) for k, l, _ in keys}
         r2, f2 = _screen(cur, misfit, nr, kinds, n_locations, widen, crit, zcrit, chi1, min_evidence,
                          suffix=sfx, first=first)
         keep = [i for i in range(len(r2)) if (r2[i]["kind"], r2[i]["location"]) not in taken]
         r2, f2 = [r2[i] for i in keep], [f2[i] for i in keep]
         if not r2:
             break
-        w2 = _choose(r2, f2, misfit, tie_bic, n_heldout)
-        row2 = r2[w2]
-        if not (row2["bic"] <= chi1 - min_evidence and row2["heldout"] < chi1):
-            note += (f"; no second effect (best {row2['kind']} at {row2['location']}: BIC {row2['bic']:.3g}, "
-                     f"held-out chi2 {row2['heldout']:.3g} vs chi2 {chi1:.3g} of the updated model)")
+        ln = math.log(n_obs)
+        for i in range(min(n_joint, len(r2))):       # joint refit of all strengths
+            c2, s2 = f2[i]
+            v2 = 0.0 if c2.n_params == 0 else _var(c2, s2)
+            J, vv = _joint_fit(model, keys + [(c2.kind, c2.location, sfx)], vals + [v2], misfit)
+            r2[i].update(conditional_chi2=r2[i]["chi2"], chi2=J, joint_strengths=vv,
+                         bic=J + c2.n_params * ln,        # against the model so far (its parameters count alike)
+                         explained=1.0 - J / chi0)
+        order = sorted(range(len(r2)), key=lambda i: r2[i]["bic"])
+        r2, f2 = [r2[i] for i in order], [f2[i] for i in order]
+        row2 = r2[0]
+        k2 = (row2["kind"], row2["location"], sfx)
+        vv = row2.get("joint_strengths", vals + [0.0 if f2[0][0].n_params == 0 else _var(f2[0][0], f2[0][1])])
+        m_prev, cs = _compose(model, keys + [k2], vv)
+        prev_model, _ = _compose(model, keys, vv[:-1])
+        c2 = cs[-1]
+        row2.update(_heldout(c2, misfit, c2.value(vv[-1]) if c2.n_params else 0.0))
+        if not (row2["bic"] <= chi1 - min_evidence and row2["heldout"] < press):
+            note += (f"; no further effect (best {row2['kind']} at {row2['location']}: BIC {row2['bic']:.3g} vs "
+                     f"chi2 {chi1:.3g} of the model so far, held-out chi2 {row2['heldout']:.3g} vs {press:.3g})")
             break
-        c2, s2 = f2[w2]
-        res2, p2, _, chi2b, note2 = _add(cur, data, c2, s2, row2["chi2"], max_iter, misfit)
-        # joint update of all added effects, kept if it fits better
-        params, elements, mass, bounds = [], {}, False, {}
-        for c, _, _ in chosen + [(c2, p2, row2)]:
+        chi2b = float(misfit(m_prev))
+        note2 = "strengths refitted jointly"
+        # joint update of all added effects by the modal-property fit, kept if it fits better
+        params, elements, massf, bounds = [], {}, False, {}
+        for c in cs:
             p_, e_, m_, b_ = _spec(c, model)
-            for q in p_:
-                if q not in params:
-                    params.append(q)
+            params += [q for q in p_ if q not in params]
             for q, es in e_.items():
                 elements[q] = sorted(set(elements.get(q, [])) | set(es))
-            mass, bounds = mass or m_, {**bounds, **b_}
+            massf, bounds = massf or m_, {**bounds, **b_}
         weights = "std" if data.frequency_std is not None and data.shape_std is not None else "relative"
+        resj, chij = None, np.inf
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                resj = update(res2.model, _usable(data, res2.model), parameters=params, elements=elements or None,
-                              mass=mass, bounds=bounds or None, method="modal", weights=weights, max_iter=max_iter)
+                resj = update(m_prev, _usable(data, m_prev), parameters=params, elements=elements or None,
+                              mass=massf, bounds=bounds or None, method="modal", weights=weights, max_iter=max_iter)
             chij = float(misfit(resj.model))
         except (ValueError, RuntimeError, np.linalg.LinAlgError):
-            chij = np.inf
+            pass
         if chij < chi2b:
-            res2, chi2b, note2 = resj, chij, note2 + f"; joint update of {params}"
-        chosen.append((c2, p2, row2))
-        all_rows += [dict(r, effect=len(chosen)) for r in r2[:max(1, n_runner_up)]]
+            cur_res, cur, chi1, note2 = resj, resj.model, chij, note2 + f", then updated together ({params})"
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                cur_res = update(m_prev, _usable(data, m_prev), parameters=[_kpar(m_prev)], zoom=False, max_iter=0)
+            cur, chi1 = m_prev, chi2b
+        chosen.append((c2, c2.param or _spec(c2, model)[0][0], row2))
+        keys, vals, press = keys + [k2], list(vv), row2["heldout"]
+        all_rows += [dict(r, effect=len(chosen)) for r in r2[:max(1, n_runner_up + 1)]]
         note += f"; effect {len(chosen)}: {note2}"
-        cur, cur_res, chi1 = res2.model, res2, chi2b
+        cs_final = cs
+    if len(chosen) > 1:
+        chosen = [(c, c.param or _spec(c, model)[0][0], row) for c, (_, _, row) in zip(cs_final, chosen)]
 
     res = _with_before(cur_res, base)
     final = cur

@@ -202,3 +202,65 @@ def test_no_false_alarms_over_seeds(cant, truss):
     for seed in range(10):
         assert su.discover(cant, cant_data(cant, cant, seed=seed, **NOISE)).effect is None
         assert su.discover(truss, truss_data(truss, truss, seed=seed, **NOISE)).effect is None
+
+
+def test_weak_truss_stiffness_loss_named_right(truss):
+    """Element 13 (row 12) at -40 % moves the frequencies by <= 0.55 %: it lies outside the first
+    ring of candidate nodes; the confirming ring screens it, and the held-out modes check of the
+    near-ties (leave one flexible mode out, refit, predict it) is reported per mode."""
+    E = truss.parameters["E"].copy()
+    E[12] *= 0.6
+    rep = su.discover(truss, truss_data(truss, truss.with_parameters(E=E)))
+    e = rep.effect
+    assert (e.kind, e.location) == ("stiffness_change", (12,)) and abs(e.magnitude + 0.4) < 1e-3
+    top = rep.candidates[0]
+    assert len(top["heldout_chi2_per_mode"]) == len(top["heldout_frequency_error"]) == 6
+    assert top["heldout"] < 1e-3
+    tested = [c for c in rep.candidates if c["heldout"] is not None]
+    assert len(tested) > 1 and all(c["heldout"] > 1.0 for c in tested[1:])   # the wrong ones predict worse
+    s = rep.summary()
+    assert s["candidates"][0]["heldout"] == pytest.approx(top["heldout"]) and "held-out modes" in s["discovery_message"]
+    json.dumps(s)
+    check_gap_shrinks(rep, 1e3)
+
+
+def test_sensor_on_fixed_dof_is_support_motion(cant):
+    """The truth's root moves vertically on a spring; a sensor sits on that DOF, which the model fixes."""
+    kv = 2.0e3
+    truth = cant.with_released([(0, "uy")]).with_group(spring_group("v", [cant.full_dof(0, "uy")], k=kv, param="kv"))
+    sensors = su.place_sensors(cant, 8, modes=range(5), candidates=[(i, "uy") for i in range(1, 21)])
+    data = su.ModalData.from_model(truth, modes=range(5), dofs=[(0, "uy")] + list(sensors))
+    rep = su.discover(cant, data)
+    e = rep.effect
+    assert (e.kind, e.location) == ("support_spring", (0, "uy")) and abs(e.magnitude / kv - 1) < 1e-3
+    assert "translational spring at support node 0" in e.description
+    (f,) = rep.fixed_dof_sensors
+    assert f["dof"] == [0, "uy"] and f["moving"] and f["max_relative_motion"] > 0.05
+    assert "(0, 'uy')" in rep.message and "support motion" in rep.message
+    assert rep.summary()["fixed_dof_sensors"][0]["moving"]
+    check_gap_shrinks(rep, 1e3)
+    # a stiff support: the sensor's motion is within the assumed noise -> reported, not acted on
+    stiff = cant.with_released([(0, "uy")]).with_group(spring_group("v", [cant.full_dof(0, "uy")], k=1e4, param="kv"))
+    rep = su.discover(cant, su.ModalData.from_model(stiff, modes=range(5), dofs=[(0, "uy")] + list(sensors)))
+    assert rep.effect is None and not rep.fixed_dof_sensors[0]["moving"] and "(0, 'uy')" in rep.message
+
+
+@pytest.mark.slow
+def test_two_effects_root_spring_and_added_mass(cant):
+    """Root rotational spring and a lumped mass at once: the mass is named first (fitted alone it
+    absorbs part of the spring: m = 7.3e-3), the spring is found on the updated model after the
+    strengths are refitted together, and both end at the truth."""
+    m = 0.005
+    truth = root_spring_truth(cant, K_ROOT).with_group(
+        mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]], m, param="m_pm"))
+    rep = su.discover(cant, cant_data(cant, truth))
+    got = {(e.kind, e.location): e.magnitude for e in rep.effects}
+    assert set(got) == {("added_mass", (14,)), ("support_spring", (0, "rz"))}
+    assert abs(got[("added_mass", (14,))] / m - 1) < 1e-3 and abs(got[("support_spring", (0, "rz"))] / K_ROOT - 1) < 1e-3
+    assert rep.effect == rep.effects[0]
+    assert len(rep.summary()["effects"]) == 2 and " + " in rep.message
+    m2 = rep.updated_model
+    assert abs(m2.parameters["m_discovered"][0] / m - 1) < 1e-3 and abs(m2.parameters["k_discovered_2"][0] / K_ROOT - 1) < 1e-3
+    check_gap_shrinks(rep, 1e3)
+    # one effect only when asked
+    assert len(su.discover(cant, cant_data(cant, truth), max_effects=1).effects) == 1
