@@ -10,6 +10,10 @@
   ``mac.png``, ``history.png``, ``parameter_sets.png`` (Table 1), ``orthogonality.png``
   (Fig. 15), ``strain_energy.png`` (Fig. 12), ``expansion_errors.png`` (Fig. 14), each when
   the result has the data for it (what was skipped, and why, is in ``summary.json``);
+* ``effect.png`` (a :func:`skfem_update.discover` report with an effect): where the effect is,
+  on the analytical model in grey (:func:`skfem_update.viz.render_effect_map`): a spring symbol
+  at its node and DOF, a sphere for a point mass, the changed or missing element highlighted;
+  first on the page, under the effect's description;
 * ``summary.json``: ``result.summary()`` plus ``"files"`` and ``"skipped"``;
 * ``index.html``: everything on one page, with a table of the key numbers.
 
@@ -28,6 +32,7 @@ import numpy as np
 __all__ = ["report"]
 
 _DIR = {"ux": (1.0, 0.0, 0.0), "uy": (0.0, 1.0, 0.0), "uz": (0.0, 0.0, 1.0)}
+_AXIS = {"rx": (1.0, 0.0, 0.0), "ry": (0.0, 1.0, 0.0), "rz": (0.0, 0.0, 1.0)}
 
 
 def _jsonable(x):
@@ -129,6 +134,55 @@ def _effect_text(effect) -> str:
     return str(effect)
 
 
+def _effect_drawing(effect, model) -> dict:
+    """Keyword arguments of :func:`skfem_update.viz.render_effect_map` for a discovered effect.
+
+    ``effect`` has ``kind`` and ``location`` (``(node, dof_name)``, ``(node,)`` or ``(element,)``,
+    0-based) and optionally ``magnitude``, ``units`` and ``parameter``; raises ValueError when
+    it cannot be drawn.
+    """
+    kind, loc = _get(effect, "kind"), _get(effect, "location")
+    if kind is None or loc is None:
+        raise ValueError("the effect has no kind/location to draw")
+    loc = tuple(loc)
+    mag = _get(effect, "magnitude")
+    mag = float(mag) if mag is not None else float("nan")
+    units = str(_get(effect, "units") or "")
+    if kind in ("support_spring", "ground_spring"):
+        node, d = int(loc[0]), str(loc[1])
+        rot = d in _AXIS
+        if not rot and d not in _DIR:
+            raise ValueError(f"no drawing direction for DOF {d!r}")
+        where = f"support node {node} ({d} released)" if kind == "support_spring" else f"node {node} ({d})"
+        return dict(kind="spring", node=node, direction=(_AXIS if rot else _DIR)[d], rotational=rot,
+                    label=f"node {node} {d}: k = {mag:.3g} {units}".rstrip(),
+                    legend=f"orange {'spiral' if rot else 'zig-zag'} + hatch = "
+                           f"{'rotational' if rot else 'translational'} spring to ground at {where}")
+    if kind == "added_mass":
+        node = int(loc[0])
+        frac = None
+        try:
+            frac = mag / float(model.total_mass())
+        except Exception:  # noqa: BLE001 - without the model's mass the sphere gets a medium size
+            pass
+        share = f" ({100 * frac:.2g} % of the structure)" if frac is not None and math.isfinite(frac) else ""
+        return dict(kind="mass", node=node, mass_fraction=frac, label=f"node {node}: m = {mag:.3g} {units}{share}",
+                    legend=f"orange sphere = point mass at node {node} (size grows with the mass)")
+    if kind in ("stiffness_change", "mass_change"):
+        e = int(loc[0])
+        par = _get(effect, "parameter") or ("E" if kind == "stiffness_change" else "rho")
+        word = "stiffer" if kind == "stiffness_change" and mag > 0 else "softer" if kind == "stiffness_change" \
+            else "heavier" if mag > 0 else "lighter"
+        return dict(kind="element", element=e, value=mag, label=f"{e + 1}: {par} {100 * mag:+.1f} %",
+                    legend=f"thick {'red' if mag > 0 else 'blue'} member = element {e + 1}, {word} "
+                           f"({par} {100 * mag:+.1f} %)")
+    if kind == "missing_member":
+        e = int(loc[0])
+        return dict(kind="missing", element=e, label=f"{e + 1}: missing",
+                    legend=f"red dashes = missing member {e + 1} (carries nothing)")
+    raise ValueError(f"no drawing for effect kind {kind!r}")
+
+
 def _mode_names(data, r):
     """Measured mode labels with their frequency ("mode 4 (12.3 Hz)", "mode 1 (rigid)")."""
     names = _get(data, "names")
@@ -175,10 +229,17 @@ def report(result, out_dir, truth=None, title=None) -> Path:
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    effect = None
+    effect = None               # the effect(s) in words
+    effect_objs: list = []
+    no_effect = None            # a discovery report without an effect: its message
     top = result
-    if _get(result, "effect") is not None and _get(result, "update_result") is not None:
-        effect = _effect_text(result.effect)
+    if _get(result, "update_result") is not None:
+        if _get(result, "effect") is not None:
+            many = list(_get(result, "effects") or [])
+            effect_objs = many if many and many[0] is result.effect else [result.effect]
+            effect = " + ".join(_effect_text(e) for e in effect_objs)
+        else:
+            no_effect = str(_get(result, "message") or "no missing effect")
         result = result.update_result
     title = title or "Model updating report"
     files: list = []            # (file name, caption)
@@ -219,6 +280,24 @@ def report(result, out_dir, truth=None, title=None) -> Path:
         attempt(key, lambda: viz.render_parameter_map(
             model.points, model.cells, model.cell_type, vals, out / fname, title=f"{title}: {caption}",
             truth=t, truth_label=tlabel, sensors=sensors), caption)
+
+    # ---------------------------------------------------------------- effect map
+    effect_fig = None
+    if effect_objs:
+        base = _get(result, "initial_model") or model
+        if base is None or _get(base, "points") is None or _get(base, "cells") is None:
+            skipped["effect"] = "the model has no drawing geometry (points/cells)"
+        else:
+            try:
+                drawn = [_effect_drawing(e, base) for e in effect_objs]
+                several = len(drawn) > 1
+                p = viz.render_effect_map(base.points, base.cells, base.cell_type, out / "effect.png", drawn,
+                                          title=f"Discovered effect{'s' if several else ''}: {effect}",
+                                          sensors=sensors)
+                effect_fig = (Path(p).name, f"Where the discovered effect{'s are' if several else ' is'}, "
+                                            "on the analytical model (grey)")
+            except Exception as exc:  # noqa: BLE001 - the other figures are still worth having
+                skipped["effect"] = f"{type(exc).__name__}: {exc}"
 
     # ---------------------------------------------------------------- matplotlib figures
     bars = {p: changes[p] for p in params}
@@ -317,14 +396,15 @@ def report(result, out_dir, truth=None, title=None) -> Path:
             skipped["summary"] = f"{type(exc).__name__}: {exc}"
     if effect is not None:
         summary.setdefault("effect", effect)
-    names_written = [f for f, _ in files] + ["summary.json", "index.html"]
+    names_written = ([effect_fig[0]] if effect_fig else []) + [f for f, _ in files] + ["summary.json",
+                                                                                          "index.html"]
     summary["files"] = names_written
     summary["skipped"] = skipped
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
 
     # ---------------------------------------------------------------- index.html
     (out / "index.html").write_text(_html(title, effect, result, files, skipped, params, changes, eff, truth,
-                                          ne_model))
+                                          ne_model, effect_fig=effect_fig, no_effect=no_effect))
     return out
 
 
@@ -338,7 +418,8 @@ def _fmt(x, pct=False):
     return f"{100 * v:+.3g} %" if pct else f"{v:.4g}"
 
 
-def _html(title, effect, result, files, skipped, params, changes, eff, truth, ne) -> str:
+def _html(title, effect, result, files, skipped, params, changes, eff, truth, ne, effect_fig=None,
+          no_effect=None) -> str:
     esc = html.escape
     rows = []
 
@@ -383,13 +464,24 @@ def _html(title, effect, result, files, skipped, params, changes, eff, truth, ne
                 row(f"true {k} changes".replace("  ", " "),
                     ", ".join(f"<b>{e + 1}</b>: {_fmt(t[e], pct=True)}" for e in nz[:20])
                     + (" ..." if nz.size > 20 else ""))
-    figs = "\n".join(f'<figure><img src="{esc(f)}" alt="{esc(c)}"><figcaption>{esc(c)} '
-                     f'(<a href="{esc(f)}">{esc(f)}</a>)</figcaption></figure>' for f, c in files)
+    def figure(f, c):
+        return (f'<figure><img src="{esc(f)}" alt="{esc(c)}"><figcaption>{esc(c)} '
+                f'(<a href="{esc(f)}">{esc(f)}</a>)</figcaption></figure>')
+
+    figs = "\n".join(figure(f, c) for f, c in files)
     skip = ""
     if skipped:
         skip = "<h2>Not shown</h2><ul>" + "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>"
                                                   for k, v in skipped.items()) + "</ul>"
-    eff_html = (f'<div class="effect"><b>Discovered effect:</b> {esc(effect)}</div>' if effect else "")
+    eff_html = ""
+    if effect:
+        eff_html = f'<div class="effect"><b>Discovered effect:</b> {esc(effect)}</div>'
+        if effect_fig:
+            eff_html += "\n" + figure(*effect_fig)
+    elif no_effect is not None:
+        extra = "" if no_effect.strip() == "no missing effect" else f" ({esc(no_effect)})"
+        eff_html = (f'<div class="effect"><b>Discovered effect:</b> none: no missing effect{extra}; '
+                    f'there is nothing to draw (no effect map).</div>')
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
 <style>

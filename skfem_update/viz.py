@@ -21,7 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["render_parameter_map", "render_mode_shape", "CELL_TYPES"]
+__all__ = ["render_parameter_map", "render_mode_shape", "render_effect_map", "CELL_TYPES", "EFFECT_KINDS"]
 
 #: Supported ``cell_type`` names and their number of vertices.
 CELL_TYPES = {"line": 2, "triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8}
@@ -304,6 +304,83 @@ def _scalar_bar_args(label, window_size, n_labels=5):
                 font_family="arial")
 
 
+def _line_radius(size: float, diag: float) -> float:
+    """Tube radius of line members (from the member length and the structure size)."""
+    return min(0.035 * size, 0.01 * diag)
+
+
+def _centred(view, X, strings, fs, lift):
+    """Label anchors (VTK puts a label's bottom left there) that centre each text on X, moved by ``lift``."""
+    px = _to_px(view, X)
+    for i, st in enumerate(strings):
+        ls = st.split("\n")
+        px[i, 0] -= 0.5 * max(map(len, ls)) * 0.6 * fs
+        px[i, 1] -= 0.5 * len(ls) * 1.2 * fs
+    return _from_px(view, px) + lift
+
+
+def _add_sensors(pl, pv, sensors, P, arrow_len, rdot, offset, sphere):
+    """Green sensor arrows with a dot at each measured point (moved by ``offset``, towards the camera)."""
+    glyphs = _sensor_glyphs(pv, sensors, P, arrow_len)
+    dots = pv.PolyData(_points3(np.array([np.ravel(x) for x, _ in sensors], dtype=float)))
+    glyphs.points = glyphs.points + offset
+    dots.points = dots.points + offset
+    pl.add_mesh(glyphs, color=_SENSOR_COLOR, smooth_shading=True)
+    pl.add_mesh(dots.glyph(scale=False, factor=2 * rdot, orient=False, geom=sphere),
+                color=_SENSOR_COLOR, smooth_shading=True)
+
+
+def _add_element_labels(pl, view, pos, idx, font, lift):
+    """Element numbers (1-based) in small white boxes at ``pos[idx]``."""
+    idx = np.asarray(idx, dtype=int)
+    if not idx.size:
+        return
+    strs = [str(e + 1) for e in idx]
+    pl.add_point_labels(_centred(view, pos[idx], strs, font, lift), strs, font_size=font,
+                        text_color="#222222", shape="rounded_rect", shape_color="white",
+                        shape_opacity=0.8, show_points=False, always_visible=True, margin=1, bold=False)
+
+
+def _add_callouts(pl, pv, view, targets, texts, *, width, rows, y0, cfont, lift, target_lift, dot_r, sphere):
+    """Yellow value boxes in a band above the structure (starting ``y0`` pixels up), leader lines
+    down to ``targets``; the first ones are the most important (kept when space runs out)."""
+    nlines = max(len(t.split("\n")) for t in texts)
+    row_px = nlines * 1.25 * cfont + 14
+    halfs = [0.5 * max(map(len, st.split("\n"))) * 0.6 * cfont + 6 for st in texts]
+    tgt_px = _to_px(view, targets)
+    place = _layout_callouts(list(tgt_px[:, 0]), halfs, width, max(1, int(rows // row_px)))
+    keep = [i for i, q in enumerate(place) if q is not None]
+    lab = _from_px(view, np.array([[place[i][0], y0 + place[i][1] * row_px] for i in keep])) + lift
+    tgt = np.asarray(targets, dtype=float)[keep] + target_lift
+    n = len(keep)
+    leaders = pv.PolyData(np.vstack([lab, tgt]),
+                          lines=np.hstack([np.full((n, 1), 2), np.c_[np.arange(n), n + np.arange(n)]]).ravel())
+    pl.add_mesh(leaders, color="#333333", line_width=2)
+    pl.add_mesh(pv.PolyData(tgt).glyph(scale=False, factor=2 * dot_r, geom=sphere, orient=False), color="#333333")
+    strs = [texts[i] for i in keep]
+    px = _to_px(view, lab)
+    px[:, 0] -= [max(map(len, st.split("\n"))) * 0.3 * cfont for st in strs]   # centre horizontally
+    pl.add_point_labels(_from_px(view, px) + 2 * lift, strs, font_size=cfont, text_color="black", bold=True,
+                        shape="rounded_rect", shape_color="#fff7bc", shape_opacity=0.95, show_points=False,
+                        always_visible=True, margin=4)
+
+
+def _finish(pl, view, path, *, title, lines_txt, title_y, text_y, cfont, font) -> Path:
+    """Title (top left), legend lines (bottom left), camera, screenshot; returns the PNG path."""
+    w, h = pl.window_size
+    if title:
+        pl.add_text(title, position=(int(0.015 * w), int(title_y)), font_size=cfont, color="black")
+    if lines_txt:
+        pl.add_text("\n".join(lines_txt), position=(int(0.015 * w), int(text_y)), font_size=int(0.8 * font),
+                    color="#222222")
+    _apply_view(pl, view)
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    pl.screenshot(str(out))
+    pl.close()
+    return out
+
+
 # --------------------------------------------------------------------------- public
 def render_parameter_map(points, cells, cell_type: str, values, path, *, title: str = "",
                          label: str = "relative change [%]", truth=None, sensors=None,
@@ -387,7 +464,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     w, h = (int(window_size[0]), int(window_size[1]))
     font = max(10, h // 50)
     cfont = int(font * 1.2)
-    radius = min(0.035 * size, 0.01 * diag)            # member tube radius
+    radius = _line_radius(size, diag)                  # member tube radius
     truth_idx = np.flatnonzero(np.abs(t) > 1e-12) if t is not None else np.array([], dtype=int)
 
     # elements with a value callout, most important first: true errors, then the largest changes
@@ -445,15 +522,6 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     back = view["back"]
     lift = (6 * radius if is_line else 2e-3 * diag) * back if planar else diag * back   # labels in front
 
-    def centred(X, strings, fs):
-        """Move label anchors (VTK puts a label's bottom left there) to centre the text on X."""
-        px = _to_px(view, X)
-        for i, st in enumerate(strings):
-            ls = st.split("\n")
-            px[i, 0] -= 0.5 * max(map(len, ls)) * 0.6 * fs
-            px[i, 1] -= 0.5 * len(ls) * 1.2 * fs
-        return _from_px(view, px) + lift
-
     pl = pv.Plotter(off_screen=True, window_size=(w, h))
     pl.set_background(_BACKGROUND)
     grid = _grid(pv, P, C, cell_type)
@@ -507,60 +575,22 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
             pl.add_mesh(edges, color=_TRUTH_COLOR, line_width=max(3, h // 200), render_lines_as_tubes=True)
 
     if sensors:
-        glyphs = _sensor_glyphs(pv, sensors, P, arrow_len)
-        dots = pv.PolyData(_points3(np.array([np.ravel(x) for x, _ in sensors], dtype=float)))
-        if planar:
-            glyphs.points = glyphs.points + 3 * radius * back
-            dots.points = dots.points + 3 * radius * back
-        rdot = 1.8 * radius if is_line else 0.008 * diag
-        pl.add_mesh(glyphs, color=_SENSOR_COLOR, smooth_shading=True)
-        pl.add_mesh(dots.glyph(scale=False, factor=2 * rdot, orient=False, geom=sphere),
-                    color=_SENSOR_COLOR, smooth_shading=True)
+        _add_sensors(pl, pv, sensors, P, arrow_len, 1.8 * radius if is_line else 0.008 * diag,
+                     3 * radius * back if planar else 0.0 * back, sphere)
 
     pos = _label_positions(P, C, cell_type)
     if show_labels and ne:
-        rest = np.setdiff1d(np.arange(ne), callout)
-        if rest.size:
-            strs = [str(e + 1) for e in rest]
-            pl.add_point_labels(centred(pos[rest], strs, font), strs, font_size=font,
-                                text_color="#222222", shape="rounded_rect", shape_color="white",
-                                shape_opacity=0.8, show_points=False, always_visible=True, margin=1, bold=False)
+        _add_element_labels(pl, view, pos, np.setdiff1d(np.arange(ne), callout), font, lift)
 
     if callout.size:
         # callouts in the band above the structure, leader lines down to the elements
-        nlines = 2 if t is not None and np.isin(callout, truth_idx).any() else 1
-        row_px = nlines * 1.25 * cfont + 14
-        halfs = [0.5 * max(map(len, st.split("\n"))) * 0.6 * cfont + 6 for st in texts]
-        tgt_px = _to_px(view, pos[callout])
-        place = _layout_callouts(list(tgt_px[:, 0]), halfs, w, max(1, int((band * h - 18) // row_px)))
-        y0 = float(_to_px(view, P)[:, 1].max()) + extra * s_px + 18
-        keep = [i for i, q in enumerate(place) if q is not None]
-        lab = _from_px(view, np.array([[place[i][0], y0 + place[i][1] * row_px] for i in keep])) + lift
-        tgt = pos[callout[keep]] + (lift if planar else 0.0)
-        n = len(keep)
-        leaders = pv.PolyData(np.vstack([lab, tgt]),
-                              lines=np.hstack([np.full((n, 1), 2), np.c_[np.arange(n), n + np.arange(n)]]).ravel())
-        pl.add_mesh(leaders, color="#333333", line_width=2)
-        dot_r = 1.2 * radius if is_line else 0.004 * diag
-        pl.add_mesh(pv.PolyData(tgt).glyph(scale=False, factor=2 * dot_r, geom=sphere, orient=False), color="#333333")
-        strs = [texts[i] for i in keep]
-        px = _to_px(view, lab)
-        px[:, 0] -= [max(map(len, st.split("\n"))) * 0.3 * cfont for st in strs]   # centre horizontally
-        pl.add_point_labels(_from_px(view, px) + 2 * lift, strs, font_size=cfont, text_color="black", bold=True,
-                            shape="rounded_rect", shape_color="#fff7bc", shape_opacity=0.95, show_points=False,
-                            always_visible=True, margin=4)
+        _add_callouts(pl, pv, view, pos[callout], texts, width=w, rows=band * h - 18,
+                      y0=float(_to_px(view, P)[:, 1].max()) + extra * s_px + 18, cfont=cfont, lift=lift,
+                      target_lift=lift if planar else 0.0, dot_r=1.2 * radius if is_line else 0.004 * diag,
+                      sphere=sphere)
 
-    if title:
-        pl.add_text(title, position=(int(0.015 * w), int(h - 0.07 * h)), font_size=cfont, color="black")
-    if lines_txt:
-        pl.add_text("\n".join(lines_txt), position=(int(0.015 * w), int(0.155 * h)), font_size=int(0.8 * font),
-                    color="#222222")
-    _apply_view(pl, view)
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    pl.screenshot(str(out))
-    pl.close()
-    return out
+    return _finish(pl, view, path, title=title, lines_txt=lines_txt, title_y=h - 0.07 * h, text_y=0.155 * h,
+                   cfont=cfont, font=font)
 
 
 def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str = "", scale=None,
@@ -640,3 +670,303 @@ def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str 
     pl.screenshot(str(out))
     pl.close()
     return out
+
+
+#: What :func:`render_effect_map` can draw.
+EFFECT_KINDS = ("spring", "mass", "element", "missing")
+
+_EFFECT_COLOR = "#e66101"      # orange: springs and masses (not in the grey structure or the green sensors)
+_STRUCTURE_COLOR = "#b4b4b4"
+_GROUND_COLOR = "#333333"
+_INCREASE_COLOR, _DECREASE_COLOR, _MISSING_COLOR = "#c0392b", "#2c5fc0", "#d7191c"
+
+
+def _unit(v) -> np.ndarray:
+    v = _points3(np.atleast_2d(np.asarray(v, dtype=float)))[0]
+    n = float(np.linalg.norm(v))
+    if n == 0:
+        raise ValueError("the effect direction is a zero vector")
+    return v / n
+
+
+def _away(x, centre, candidates) -> np.ndarray:
+    """The candidate unit vector pointing most away from the structure centre (ties: the first)."""
+    d = x - centre
+    scores = [float(np.dot(c, d)) for c in candidates]
+    tol = 1e-9 * max(float(np.linalg.norm(d)), 1e-300)
+    best = int(np.argmax(scores))
+    return candidates[0] if scores[best] <= scores[0] + tol else candidates[best]
+
+
+def _ground(end, u, p, L) -> list:
+    """Ground symbol at ``end``: a bar across the spring axis ``u`` (along ``p``) and hatch strokes beyond it."""
+    a, b = end - 0.32 * L * p, end + 0.32 * L * p
+    polys = [np.array([a, b])]
+    for t in np.linspace(0.0, 1.0, 6):
+        q = a + t * (b - a)
+        polys.append(np.array([q, q + 0.16 * L * u - 0.12 * L * p]))
+    return polys
+
+
+def _spring_polylines(x, u, p, L, rotational, axis=None, r0=0.0) -> tuple:
+    """(spring polylines, ground polylines) of a spring from node ``x`` towards ``u`` over length ``L``.
+
+    Translational: a zig-zag along ``u`` (teeth along ``p``). Rotational: a spiral around ``axis``
+    through ``x`` (from radius ``r0`` out to ``0.42 L``, ending towards ``u``) and a lead to the ground.
+    """
+    if not rotational:
+        n = 7
+        t = np.r_[0.0, 0.22, 0.22 + (np.arange(n) + 0.5) * 0.56 / n, 0.78, 1.0] * L
+        off = np.r_[0.0, 0.0, 0.16 * L * (-1.0) ** np.arange(n), 0.0, 0.0]
+        spring = x + np.outer(t, u) + np.outer(off, p)
+        return [spring], _ground(x + L * u, u, p, L)
+    e1 = u
+    e2 = np.cross(axis, u)
+    turns = 2.25
+    th = np.linspace(0.0, 2 * np.pi * turns, 240)
+    r = r0 + (0.42 * L - r0) * th / th[-1]
+    ang = th - th[-1]                                     # ends at angle 0, i.e. along u
+    spiral = x + np.outer(r * np.cos(ang), e1) + np.outer(r * np.sin(ang), e2)
+    lead = np.array([spiral[-1], x + L * u])
+    return [spiral, lead], _ground(x + L * u, u, p, L)
+
+
+def _polylines(pv, polys):
+    pts = np.vstack(polys)
+    cells, k = [], 0
+    for q in polys:
+        cells += [len(q)] + list(range(k, k + len(q)))
+        k += len(q)
+    return pv.PolyData(pts, lines=np.array(cells))
+
+
+def _effect_spec(e, P, ne) -> dict:
+    """Check one effect mapping of :func:`render_effect_map` and fill in its defaults."""
+    e = dict(e)
+    kind = e.get("kind")
+    if kind not in EFFECT_KINDS:
+        raise ValueError(f"effect kind must be one of {list(EFFECT_KINDS)}, got {kind!r}")
+    unknown = set(e) - {"kind", "node", "direction", "rotational", "element", "value", "label", "mass_fraction",
+                        "legend"}
+    if unknown:
+        raise ValueError(f"unknown effect keys {sorted(unknown)}")
+    if kind in ("spring", "mass"):
+        node = e.get("node")
+        if node is None or not 0 <= int(node) < P.shape[0]:
+            raise ValueError(f"a {kind} needs a node in 0..{P.shape[0] - 1}, got {node!r}")
+        e["node"] = int(node)
+        if kind == "spring" and e.get("direction") is None:
+            raise ValueError("a spring needs a direction (translation or rotation axis)")
+    else:
+        el = e.get("element")
+        if el is None or not 0 <= int(el) < ne:
+            raise ValueError(f"a {kind} effect needs an element in 0..{ne - 1}, got {el!r}")
+        e["element"] = int(el)
+    rot = bool(e.get("rotational", False))
+    e["rotational"] = rot
+    if not e.get("legend"):
+        e["legend"] = {"spring": "orange " + ("spiral" if rot else "zig-zag") + " + hatch = "
+                                 + ("rotational " if rot else "") + "spring to ground",
+                       "mass": "orange sphere = point mass",
+                       "element": "thick member = changed element (red: increase, blue: decrease)",
+                       "missing": "red dashes = missing member"}[kind]
+    e.setdefault("label", "")
+    return e
+
+
+def render_effect_map(points, cells, cell_type: str, path, effects, *, title: str = "", sensors=None,
+                      element_labels="auto", window_size=(1400, 800), hex_order: str = "auto") -> Path:
+    """Draw where (discovered) effects are: the structure in grey, each effect as a symbol.
+
+    Parameters
+    ----------
+    points, cells, cell_type
+        The structure, as in :func:`render_parameter_map`.
+    path : str or Path
+        PNG file to write.
+    effects : mapping or sequence of mappings
+        One effect, or several (drawn together, the first one's callout kept first). Keys:
+
+        ``kind`` : {"spring", "mass", "element", "missing"}
+            ``"spring"``: a grounded spring at ``node`` along ``direction`` (a zig-zag with a
+            ground hatch; with ``rotational=True`` a spiral around the axis ``direction``, in
+            the plane normal to it). ``"mass"``: a sphere at ``node`` (radius growing with
+            ``mass_fraction``). ``"element"``: ``element`` drawn as a thick tube (cells:
+            filled), red for an increase (``value`` > 0), blue for a decrease. ``"missing"``:
+            ``element`` drawn as red dashes instead of the grey member.
+        ``node`` : int -- node (0-based) of a spring or mass.
+        ``direction`` : array_like -- spring direction, or rotation axis of a rotational spring.
+        ``rotational`` : bool, optional.
+        ``element`` : int -- row of ``cells`` (0-based; pictures number it ``element + 1``).
+        ``value`` : float, optional -- relative change of an element effect (its sign sets the colour).
+        ``label`` : str, optional -- yellow callout pointing at the effect (e.g. ``"k = 5e+04 lbf in/rad"``).
+        ``mass_fraction`` : float, optional -- point mass / structure mass (sphere size).
+        ``legend`` : str, optional -- the symbol in words (a legend line; default from ``kind``).
+    title : str, optional
+        Wrapped onto a second line when it is too long for the picture.
+    sensors : sequence of (xyz, direction), optional
+        Measured DOF as green arrows (as in :func:`render_parameter_map`).
+    element_labels : "auto" or bool, optional
+        Print element numbers (1-based); "auto": at most 60 elements.
+    window_size : (int, int), optional
+    hex_order : {"auto", "vtk", "skfem"}, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> out = render_effect_map([[0, 0], [1, 0], [2, 0]], [[0, 1], [1, 2]], "line",
+    ...     os.path.join(tempfile.mkdtemp(), "effect.png"),
+    ...     {"kind": "spring", "node": 2, "direction": (0, 1), "label": "k = 10"}, window_size=(400, 300))
+    >>> out.name
+    'effect.png'
+    """
+    import textwrap
+
+    pv = _pyvista()
+    P = _points3(points)
+    C = _check_cells(cells, cell_type, P.shape[0], hex_order, P)
+    ne = C.shape[0]
+    effects = [effects] if isinstance(effects, dict) else list(effects)
+    if not effects:
+        raise ValueError("effects is empty: nothing to draw")
+    effects = [_effect_spec(e, P, ne) for e in effects]
+    planar = _is_planar(P)
+    is_line = cell_type == "line"
+    size = _element_size(P, C, cell_type)
+    diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
+    w, h = (int(window_size[0]), int(window_size[1]))
+    font = max(10, h // 50)
+    cfont = int(font * 1.2)
+    radius = _line_radius(size, diag)
+    show_labels = (ne <= 60) if element_labels == "auto" else bool(element_labels)
+    centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
+
+    title_lines = textwrap.wrap(title, max(20, int(0.96 * w / (0.95 * cfont))))[:2] if title else []   # add_text: ~0.93 font px/char
+    legend_lines = list(dict.fromkeys(e["legend"] for e in effects))
+    if sensors:
+        legend_lines.append(f"green arrows = {len(sensors)} sensor{'s' if len(sensors) > 1 else ''} (measured DOF)")
+    legend_lines.append("grey = analytical model" + ("; element numbers k = paper member k (array row k-1)"
+                                                    if show_labels and ne else ""))
+    labelled = [e for e in effects if e["label"]]
+    band = 0.16 if labelled else 0.0
+    bottom = 0.05 + 0.035 * len(legend_lines)
+    top = 0.03 + 0.055 * max(1, len(title_lines)) + band
+    arrow_len = (max(0.45 * size, 0.04 * diag) if is_line else 0.07 * diag) if sensors else 0.0
+    margin = max(arrow_len, 4 * radius)
+
+    # symbol sizes are set in pixels: a first camera on the bare structure gives the scale
+    view0 = _view(P, (w, h), planar, top=top, bottom=bottom, extra=margin)
+    s0 = view0["scale"]
+    L = float(np.clip(0.8 * size, 60.0 / s0, 120.0 / s0))          # spring length
+    extent = [P]
+    for e in effects:
+        if e["kind"] == "spring":
+            x = P[e["node"]]
+            d = _unit(e["direction"])
+            if e["rotational"]:
+                # a spiral in the plane normal to the axis, ending towards the outside of the structure
+                b0 = next(v for v in np.eye(3) if abs(np.dot(v, d)) < 0.9)
+                e1 = b0 - np.dot(b0, d) * d
+                e1 /= np.linalg.norm(e1)
+                e2 = np.cross(d, e1)
+                u = _away(x, centre, [-e2, -e1, e1, e2])
+                e["polys"], e["ground"] = _spring_polylines(x, u, np.cross(d, u), L, True, axis=d, r0=4.0 / s0)
+            else:
+                u = _away(x, centre, [-d, d])
+                p = np.cross(view0["back"], u)
+                if np.linalg.norm(p) < 1e-6:                  # seen end-on: teeth along the view's x
+                    p = view0["right"]
+                p /= np.linalg.norm(p)
+                e["polys"], e["ground"] = _spring_polylines(x, u, p, L, False)
+            extent += e["polys"] + e["ground"]
+            e["target"] = x
+        elif e["kind"] == "mass":
+            f = e.get("mass_fraction")
+            f = 0.05 if f is None or not np.isfinite(f) else max(float(f), 0.0)
+            e["r"] = float(np.clip(16.0 * np.cbrt(f / 0.05), 7.0, 40.0)) / s0
+            extent.append(P[e["node"]] + e["r"] * np.vstack([np.eye(3), -np.eye(3)]))
+            e["target"] = P[e["node"]]
+    Pv = np.vstack(extent)
+    view = _view(Pv, (w, h), planar, top=top, bottom=bottom, extra=margin)
+    s_px = view["scale"]
+    back = view["back"]
+    lift = (6 * radius if is_line else 2e-3 * diag) * back if planar else diag * back   # labels in front
+    front = (3 * radius if is_line else 2e-3 * diag) * back if planar else 0.0 * back
+    line_r = 2.6 / s_px                                   # symbol strokes: about 5 px wide
+
+    pl = pv.Plotter(off_screen=True, window_size=(w, h))
+    pl.set_background(_BACKGROUND)
+    sphere = pv.Sphere(theta_resolution=24, phi_resolution=24)
+    gone = [e["element"] for e in effects if e["kind"] == "missing"]
+    grid = _grid(pv, P, C[np.setdiff1d(np.arange(ne), gone)], cell_type)
+    if is_line:
+        pl.add_mesh(grid.tube(radius=radius, n_sides=16, capping=True), color=_STRUCTURE_COLOR,
+                    smooth_shading=True, ambient=0.35, diffuse=0.75, specular=0.1)
+        pl.add_mesh(pv.PolyData(P[np.unique(C)]).glyph(scale=False, factor=2.4 * radius, geom=sphere, orient=False),
+                    color="#777777", smooth_shading=True)
+    elif planar:
+        pl.add_mesh(grid, color="#dddddd", show_edges=ne <= 5000, edge_color="#888888", line_width=1, ambient=0.3)
+    else:
+        pl.add_mesh(grid.extract_surface(algorithm="dataset_surface"), color="#dddddd", opacity=0.25,
+                    show_edges=ne <= 5000, edge_color="#aaaaaa")
+
+    pos = _label_positions(P, C, cell_type) if ne else np.zeros((0, 3))
+    for e in effects:
+        kind = e["kind"]
+        if kind == "spring":
+            pl.add_mesh(_polylines(pv, e["polys"]).translate(front, inplace=False).tube(radius=line_r, n_sides=12),
+                        color=_EFFECT_COLOR, smooth_shading=True, ambient=0.3)
+            pl.add_mesh(_polylines(pv, e["ground"]).translate(front, inplace=False).tube(radius=0.7 * line_r,
+                                                                                        n_sides=8),
+                        color=_GROUND_COLOR)
+            pl.add_mesh(pv.PolyData(P[e["node"]][None] + front).glyph(
+                scale=False, factor=2 * max(2.2 * radius, 1.6 * line_r), geom=sphere, orient=False),
+                color=_EFFECT_COLOR, smooth_shading=True)
+        elif kind == "mass":
+            r = e["r"]
+            pl.add_mesh(pv.Sphere(radius=r, center=P[e["node"]] + (r * back if planar else 0.0),
+                                  theta_resolution=32, phi_resolution=32),
+                        color=_EFFECT_COLOR, smooth_shading=True, ambient=0.25, specular=0.4)
+        elif kind == "element":
+            v = e.get("value")
+            colour = _INCREASE_COLOR if (v is not None and v > 0) else _DECREASE_COLOR
+            one = _grid(pv, P, C[[e["element"]]], cell_type)
+            if is_line:
+                pl.add_mesh(one.tube(radius=max(2.4 * radius, 3.5 / s_px), n_sides=20, capping=True), color=colour,
+                            smooth_shading=True, ambient=0.3, specular=0.2)
+            else:
+                pl.add_mesh(one.translate(front, inplace=False), color=colour, show_edges=True, edge_color="black",
+                            line_width=2)
+            e["target"] = pos[e["element"]]
+        else:                                              # missing member: red dashes where it should be
+            el = e["element"]
+            if is_line:
+                a, b = P[C[el, 0]], P[C[el, 1]]
+                segs = _dashes(a + front, b + front, n=max(4, int(round(7 * np.linalg.norm(b - a) / size))))
+            else:
+                ring = np.vstack([P[C[el]], P[C[el, :1]]]) + front
+                segs = [sg for q0, q1 in zip(ring[:-1], ring[1:]) for sg in _dashes(q0, q1, n=3)]
+            pts = np.array([q for sg in segs for q in sg])
+            lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
+            pl.add_mesh(pv.PolyData(pts, lines=lines).tube(radius=max(1.8 * radius, 2.6 / s_px), n_sides=16,
+                                                            capping=True),
+                        color=_MISSING_COLOR)
+            e["target"] = pos[el]
+
+    if sensors:
+        _add_sensors(pl, pv, sensors, P, arrow_len, 1.8 * radius if is_line else 0.008 * diag, front, sphere)
+    if show_labels and ne:
+        marked = [e["element"] for e in effects if e["kind"] in ("element", "missing") and e["label"]]
+        _add_element_labels(pl, view, pos, np.setdiff1d(np.arange(ne), marked), font, lift)
+    if labelled:
+        y0 = float(_to_px(view, Pv)[:, 1].max()) + margin * s_px + 18
+        _add_callouts(pl, pv, view, np.array([e["target"] for e in labelled]), [e["label"] for e in labelled],
+                      width=w, rows=band * h - 18, y0=y0, cfont=cfont, lift=lift,
+                      target_lift=lift if planar else 0.0, dot_r=1.2 * radius if is_line else 0.004 * diag,
+                      sphere=sphere)
+    return _finish(pl, view, path, title="\n".join(title_lines), lines_txt=legend_lines,
+                   title_y=h - 0.03 * h - 1.5 * cfont * len(title_lines), text_y=0.02 * h, cfont=cfont, font=font)

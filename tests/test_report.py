@@ -128,3 +128,77 @@ def test_plot_input_errors(tmp_path):
         plots.plot_orthogonality(np.ones((2, 3)), tmp_path / "o.png")
     with pytest.raises(ValueError, match="empty"):
         plots.plot_history([], tmp_path / "h.png")
+
+
+# ------------------------------------------------------------------ effect maps of su.discover reports
+@pytest.fixture(scope="module")
+def discovered():
+    """One su.discover run per drawn kind, on the paper cantilever (8 uy sensors, 5 modes)."""
+    from skfem_update.skeletal import mass_group, spring_group
+
+    cant = su.paper_cantilever2d()
+    sensors = su.place_sensors(cant, 8, modes=range(5), candidates=[(i, "uy") for i in range(1, 21)])
+
+    def run(truth):
+        return su.discover(cant, su.ModalData.from_model(truth, modes=range(5), dofs=sensors))
+
+    E = cant.parameters["E"].copy()
+    E[6] *= 0.7
+    j = cant.full_dof(0, "rz")
+    return {"spring": run(cant.with_released([(0, "rz")]).with_group(spring_group("root", [j], k=5e4,
+                                                                                  param="k_root"))),
+            "mass": run(cant.with_group(mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]],
+                                                   0.005, param="m_pm"))),
+            "element": run(cant.with_parameters(E=E))}
+
+
+@pytest.mark.parametrize("kind, expected", [("spring", ("support_spring", (0, "rz"))),
+                                            ("mass", ("added_mass", (14,))),
+                                            ("element", ("stiffness_change", (6,)))])
+def test_report_effect_map(discovered, tmp_path, png_check, kind, expected):
+    rep = discovered[kind]
+    assert (rep.effect.kind, rep.effect.location) == expected
+    out = report(rep, tmp_path / kind)
+    rgb = png_check(out / "effect.png", size=(1400, 800))
+    # the effect symbol is drawn: orange (spring, mass) or blue (a softer element) pixels
+    orange = float(((rgb[..., 0] > 200) & (rgb[..., 1] > 70) & (rgb[..., 1] < 150) & (rgb[..., 2] < 60)).mean())
+    blue = float(((rgb[..., 2] > 150) & (rgb[..., 0] < 100) & (rgb[..., 2] - rgb[..., 0] > 80)).mean())
+    # (one of 20 beam elements, thickened: ~450 blue pixels; nothing else on the picture is blue)
+    assert (blue > 2e-4 and orange == 0) if kind == "element" else (orange > 5e-4 and blue < 1e-5), (orange, blue)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["files"][0] == "effect.png" and "effect" not in s["skipped"]
+    page = (out / "index.html").read_text()
+    # first figure on the page, right under the effect's description
+    assert 'src="effect.png"' in page
+    assert page.index("Discovered effect") < page.index('src="effect.png"') < page.index("<table>")
+    assert page.index('src="effect.png"') < min(page.index(f'src="{f}"') for f in s["files"][1:]
+                                                 if f.endswith(".png"))
+
+
+def test_report_effect_drawing_kinds():
+    from skfem_update.report import _effect_drawing
+
+    model = su.paper_truss()
+    E = types.SimpleNamespace
+    d = _effect_drawing(E(kind="ground_spring", location=(3, "ux"), magnitude=2e3, units="lbf/in"), model)
+    assert d["kind"] == "spring" and d["direction"] == (1.0, 0.0, 0.0) and not d["rotational"]
+    assert "k = 2e+03 lbf/in" in d["label"]
+    d = _effect_drawing(E(kind="missing_member", location=(23,), magnitude=-1.0), model)
+    assert d == {**d, "kind": "missing", "element": 23, "label": "24: missing"}
+    d = _effect_drawing(E(kind="mass_change", location=(5,), magnitude=0.5, parameter="rho"), model)
+    assert d["kind"] == "element" and d["label"] == "6: rho +50.0 %" and "heavier" in d["legend"]
+    with pytest.raises(ValueError, match="kind/location"):
+        _effect_drawing(E(description="words only"), model)
+
+
+def test_report_of_no_effect_says_so(tmp_path):
+    model = su.paper_cantilever2d()
+    data = su.ModalData.from_model(model, modes=range(3), dofs=[(5, "uy"), (12, "uy"), (20, "uy")])
+    rep = su.discover(model, data)
+    assert rep.effect is None
+    out = report(rep, tmp_path)
+    assert not (out / "effect.png").exists()
+    page = (out / "index.html").read_text()
+    assert "Discovered effect:</b> none: no missing effect" in page and "effect.png" not in page
+    s = json.loads((out / "summary.json").read_text())
+    assert s["effect"] == "no missing effect" and "effect.png" not in s["files"] and "effect" not in s["skipped"]

@@ -165,3 +165,27 @@ def test_element_label_positions_split_crossing_diagonals(va_case):
     pos = viz._label_positions(viz._points3(nodes), members, "line")
     d = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
     assert d[np.triu_indices(51, 1)].min() > 1.0            # no two numbers on top of each other
+
+
+def test_effect_map_symbols(tmp_path, png_check, va_case):
+    """Springs (zig-zag, spiral), a mass, a changed and a missing member on one truss picture."""
+    nodes, members, _, sensors = va_case
+    effects = [{"kind": "spring", "node": 21, "direction": (1, 0), "label": "node 21 ux: k = 300"},
+               {"kind": "spring", "node": 5, "direction": (0, 0, 1), "rotational": True, "label": "node 5 rz"},
+               {"kind": "mass", "node": 16, "mass_fraction": 0.1, "label": "node 16: m = 0.1"},
+               {"kind": "element", "element": 45, "value": 0.4, "label": "46: E +40 %"},
+               {"kind": "missing", "element": 23, "label": "24: missing"}]
+    rgb = png_check(viz.render_effect_map(nodes, members, "line", tmp_path / "e.png", effects, sensors=sensors,
+                                          title="a title " * 30, window_size=(900, 500)), size=(900, 500))
+    f = colour_fractions(rgb)
+    orange = float(((rgb[..., 0] > 200) & (rgb[..., 1] > 70) & (rgb[..., 1] < 150) & (rgb[..., 2] < 60)).mean())
+    assert orange > 1e-3 and f["red"] > 1e-4 and f["green"] > 1e-4, (orange, f)
+
+
+def test_effect_map_bad_input(tmp_path, va_case):
+    nodes, members, _, _ = va_case
+    for eff, msg in [({"kind": "gremlin"}, "kind"), ({"kind": "mass", "node": 99}, "node"),
+                     ({"kind": "spring", "node": 1}, "direction"), ({"kind": "missing", "element": 51}, "element"),
+                     ({"kind": "mass", "node": 1, "colour": "red"}, "unknown effect keys"), ([], "empty")]:
+        with pytest.raises(ValueError, match=msg):
+            viz.render_effect_map(nodes, members, "line", tmp_path / "x.png", eff)
