@@ -16,6 +16,10 @@ Cases (inch, lbf, s):
 - ``missing_member``: truss (``su.paper_truss``) without element 23 (paper member 24).
 - ``missing_member_noisy``: the same with 1 % shape noise and 0.2 % frequency noise.
 - ``truss_stiffness_loss``: truss with E of element 30 at 60 %.
+- ``truss_weak_stiffness_loss``: truss with E of element 12 at 60 % (frequencies move <= 0.55 %).
+- ``sensor_on_fixed_dof``: cantilever whose root really sits on a vertical spring k = 2e3 lbf/in,
+  with a sensor on (0, "uy"), a DOF the analytical model fixes.
+- ``root_spring_and_mass``: the root spring and the added mass at once (two effects).
 - ``no_effect``: cantilever data from the analytical model itself, 1 % shape and 0.5 % frequency noise.
 
 Run: ``python examples/discover_hidden_effects.py [out_dir]`` (default ``reports/discover``): one
@@ -72,6 +76,19 @@ def cases():
     E[30] *= 0.6
     out.append(("truss_stiffness_loss", truss, truss.with_parameters(E=E), range(3, 9), truss_sensors, {},
                 dict(kind="stiffness_change", location=[30], magnitude=-0.4)))
+    E = truss.parameters["E"].copy()
+    E[12] *= 0.6
+    out.append(("truss_weak_stiffness_loss", truss, truss.with_parameters(E=E), range(3, 9), truss_sensors, {},
+                dict(kind="stiffness_change", location=[12], magnitude=-0.4)))
+    kv = 2.0e3
+    vert = cant.with_released([(0, "uy")]).with_group(spring_group("v", [cant.full_dof(0, "uy")], k=kv, param="kv"))
+    out.append(("sensor_on_fixed_dof", cant, vert, range(5), lambda m: [(0, "uy")] + list(cantilever_sensors(m)), {},
+                dict(kind="support_spring", location=[0, "uy"], magnitude=kv)))
+    both = spring.with_group(mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]], m,
+                                        param="m_pm"))
+    out.append(("root_spring_and_mass", cant, both, range(5), cantilever_sensors, {},
+                [dict(kind="added_mass", location=[14], magnitude=m),
+                 dict(kind="support_spring", location=[0, "rz"], magnitude=k)]))
     out.append(("no_effect", cant, cant, range(5), cantilever_sensors,
                 dict(noise=0.01, frequency_noise=0.005, seed=3), dict(kind=None)))
     return out
@@ -88,12 +105,13 @@ def main(out="reports/discover"):
         su.report(rep, out / name, title=f"discovery: {name}")
         s = rep.summary()
         row = dict(hidden=hidden, found=None if rep.effect is None else rep.effect.summary(),
-                   effect=s["effect"], seconds=sec, chi2_before=rep.chi2_before, chi2_after=rep.chi2_after,
+                   effect=s["effect"], effects=s["effects"], fixed_dof_sensors=s["fixed_dof_sensors"],
+                   heldout=None if not rep.candidates else rep.candidates[0].get("heldout"), seconds=sec, chi2_before=rep.chi2_before, chi2_after=rep.chi2_after,
                    max_frequency_error_before=s["max_frequency_error_before"],
                    max_frequency_error_after=s["max_frequency_error_after"],
                    mac_before=s["mac_before"], mac_after=s["mac_after"], noise=noise)
         table[name] = row
-        print(f"{name:22s} found: {s['effect']}")
+        print(f"{name:22s} found: {' + '.join(s['effects']) or s['effect']}")
         print(f"{'':22s} max |freq error| {100 * row['max_frequency_error_before']:.3f} % -> "
               f"{100 * row['max_frequency_error_after']:.2e} %, min MAC {min(s['mac_before']):.5f} -> "
               f"{min(s['mac_after']):.5f}, {sec:.1f} s")
