@@ -51,12 +51,125 @@ class ModeExpansion:
     Q: np.ndarray | None     # orthonormal basis of null(Z_N^T), (n, n_M)
 
 
-def _solver(A):
-    return spla.splu(sp.csc_matrix(A), permc_spec="COLAMD").solve
+_PARDISO_HINT = ("pypardiso is required for solver='pardiso' (Intel MKL PARDISO); "
+                 "pip install skfem-update[fast]")
+
+# "auto" keeps splu below this many free DOF: there splu is as fast (<0.1 s) and PARDISO's
+# per-call setup (reordering, threads) is not repaid (measured: 480 DOF 0.04 s vs 0.05 s, 2000 DOF 0.26 s vs 0.12 s).
+AUTO_PARDISO_MIN_DOFS = 2000
+
+
+def _have_pardiso() -> bool:
+    try:
+        import pypardiso  # noqa: F401
+    except (ImportError, OSError):
+        return False
+    return True
+
+
+def _resolve_solver(solver: str, n: int) -> str:
+    if solver == "auto":
+        return "pardiso" if n >= AUTO_PARDISO_MIN_DOFS and _have_pardiso() else "splu"
+    if solver == "splu":
+        return "splu"
+    if solver == "pardiso":
+        if not _have_pardiso():
+            raise ImportError(_PARDISO_HINT)
+        return "pardiso"
+    raise ValueError(f"solver must be 'auto', 'splu' or 'pardiso', got {solver!r}")
+
+
+_PARDISO_PROTO = []
+
+
+def _new_pardiso_solver(mtype: int):
+    """A fresh ``pypardiso.PyPardisoSolver`` (own handle ``pt``, own ``iparm``, nothing factorized).
+
+    Constructing one searches for the MKL library (~0.15 s, a ``find_library`` subprocess); the
+    search is done once and later instances are copies of that untouched prototype with new,
+    zeroed solver state, so no factorization is ever shared between calls."""
+    import copy
+
+    import pypardiso
+
+    if not _PARDISO_PROTO:
+        _PARDISO_PROTO.append(pypardiso.PyPardisoSolver(mtype=mtype))
+    proto = _PARDISO_PROTO[0]
+    try:
+        s = copy.copy(proto)
+        s.pt = np.zeros_like(proto.pt)
+        s.iparm = np.zeros_like(proto.iparm)
+        s.perm = np.zeros(0, dtype=np.int32)
+        s.factorized_A = sp.csr_matrix((0, 0))
+        s.mtype, s.phase, s.msglvl = mtype, 13, False
+        return s
+    except AttributeError:       # a pypardiso whose internals differ: construct normally
+        return pypardiso.PyPardisoSolver(mtype=mtype)
+
+
+class _Singular(RuntimeError):
+    """The factorization met an (exactly or numerically) singular augmented matrix."""
+
+
+def _solve_splu(A, rhs):
+    try:
+        lu = spla.splu(sp.csc_matrix(A), permc_spec="COLAMD")
+    except RuntimeError as e:            # "Factor is exactly singular"
+        raise _Singular(str(e)) from e
+    return lu.solve(rhs)
+
+
+def _solve_pardiso(A, rhs, check_tol: float = 1e-8):
+    """Factor the symmetric augmented matrix once with MKL PARDISO and solve all right-hand sides.
+
+    Symmetric indefinite (mtype -2) on the upper triangle with Bunch-Kaufman pivoting and
+    symmetric weighted matching + scaling (iparm 11, 13): the augmented matrix is a saddle point
+    system with a zero (2,2) block, on which PARDISO's defaults (no matching) perturb ~70 % of
+    the pivots of that block and return garbage. With matching no pivot is perturbed and the
+    factors hold about half the nonzeros of the nonsymmetric (mtype 11) LU. A fresh solver
+    instance per call (pypardiso's module-level solver reuses a factorization keyed by the
+    matrix hash), memory freed afterwards. When PARDISO had to perturb pivots the result is
+    checked against the augmented residual; a failure there is reported as singular.
+    """
+    import pypardiso
+
+    n = A.shape[0]
+    T = sp.triu(A, format="coo")
+    diag = np.arange(n)
+    # the upper triangle must store every diagonal entry, zeros included (pypardiso rejects
+    # empty rows, PARDISO needs the diagonal of symmetric matrices)
+    U = sp.csr_matrix((np.concatenate([T.data, np.zeros(n)]),
+                       (np.concatenate([T.row, diag]), np.concatenate([T.col, diag]))), shape=A.shape)
+    U.sort_indices()
+    solver = _new_pardiso_solver(-2)
+    for k, val in ((1, 1),      # use the iparm given here, not defaults
+                   (2, 2),      # nested dissection (METIS) ordering
+                   (8, 2),      # up to 2 iterative refinement steps
+                   (10, 8),     # pivot perturbation 1e-8
+                   (11, 1),     # symmetric scaling ...
+                   (13, 1),     # ... and weighted matching (saddle point systems)
+                   (18, -1),    # report nnz of the factors in iparm(18)
+                   (21, 1)):    # Bunch-Kaufman 1x1 / 2x2 pivoting
+        solver.set_iparm(k, val)
+    try:
+        solver.factorize(U)
+        sol = solver.solve(U, np.asfortranarray(rhs))
+        perturbed = int(solver.get_iparm(14))
+    except pypardiso.pardiso_wrapper.PyPardisoError as e:
+        raise _Singular(str(e)) from e
+    finally:
+        solver.free_memory(everything=True)
+    if not np.all(np.isfinite(sol)):
+        raise _Singular("PARDISO returned non-finite values")
+    if perturbed:
+        res = np.linalg.norm(A @ sol - rhs) / max(np.linalg.norm(rhs), 1e-300)
+        if not res <= check_tol:
+            raise _Singular(f"PARDISO perturbed {perturbed} pivots; augmented residual {res:.1e}")
+    return sol
 
 
 def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, want_Q: bool = True,
-                regularization: float = 0.0) -> ModeExpansion:
+                regularization: float = 0.0, solver: str = "auto") -> ModeExpansion:
     """Expand one measured shape by minimizing ||Z v|| over the unmeasured DOF.
 
     Parameters
@@ -69,6 +182,14 @@ def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, wa
         Measured values (kept exactly).
     want_Q : bool
         Also return an orthonormal basis of the residual space null(Z_N^T).
+    regularization : float
+        Relative Tikhonov term on v_N (the (2,2) block becomes -regularization * a * I). 0 by
+        default; a singular system is retried once with 1e-12.
+    solver : "auto" | "splu" | "pardiso"
+        Sparse factorization of the augmented matrix. "pardiso" (Intel MKL PARDISO through
+        pypardiso, symmetric indefinite) is ~5-10x faster than "splu" at 1e5 DOF with about half
+        the fill; "auto" uses it when pypardiso is importable and n >= AUTO_PARDISO_MIN_DOFS (2000),
+        else scipy's splu. Both agree to ~1e-10.
 
     Examples
     --------
@@ -81,6 +202,7 @@ def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, wa
     """
     Z = sp.csc_matrix(Z)
     n = Z.shape[0]
+    route = _resolve_solver(solver, n)
     measured = np.asarray(measured, dtype=np.int64)
     mask = np.ones(n, dtype=bool)
     mask[measured] = False
@@ -92,18 +214,17 @@ def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, wa
     I = sp.identity(n, format="csc") * a
     lower = sp.csc_matrix((nN, nN)) if regularization == 0 else -regularization * a * sp.identity(nN, format="csc")
     Aug = sp.bmat([[I, ZN], [ZN.T, lower]], format="csc")
-    try:
-        solve = _solver(Aug)
-    except RuntimeError as e:
-        if regularization == 0:
-            return expand_mode(Z, measured, v_measured, want_Q, regularization=1e-12)
-        raise ExpansionError("the measured DOF do not determine the expansion (Z restricted to the "
-                             "unmeasured DOF is rank deficient); add sensors that fix the rigid-body motion") from e
     rhs = np.zeros((n + nN, 1 + (measured.size if want_Q else 0)))
     rhs[:n, 0] = -(ZM @ v_measured)
     if want_Q:
         rhs[measured, 1 + np.arange(measured.size)] = 1.0
-    sol = solve(rhs)
+    try:
+        sol = _solve_pardiso(Aug, rhs) if route == "pardiso" else _solve_splu(Aug, rhs)
+    except _Singular as e:
+        if regularization == 0:
+            return expand_mode(Z, measured, v_measured, want_Q, regularization=1e-12, solver=route)
+        raise ExpansionError("the measured DOF do not determine the expansion (Z restricted to the "
+                             "unmeasured DOF is rank deficient); add sensors that fix the rigid-body motion") from e
     if not np.all(np.isfinite(sol)):
         raise ExpansionError("expansion produced non-finite values (singular augmented system)")
     v = np.zeros(n)
