@@ -592,7 +592,7 @@ class ParametricModel:
         return float(r @ (self.M() @ r))
 
     # --------------------------------------------------------------- modes
-    def modes(self, k: int, sigma: float | None = None, dense_limit: int = 1500):
+    def modes(self, k: int, sigma: float | None = None, dense_limit: int = 500):
         """The ``k`` lowest natural frequencies (Hz) and mass-normalized mode shapes.
 
         Rigid-body modes are included (frequency ~0). Works when M is singular (massless

@@ -476,7 +476,8 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
            projection: bool = True, shrink: float = 0.5, rcond: float = 1e-6, tol: float = 1e-10,
            weights="relative", max_step: float = 0.5, max_terms: int | None = None,
            elements: Mapping | None = None, strict: bool = False, progress: bool | None = None,
-           truth_shapes: np.ndarray | None = None, shape_weight: float = 1.0) -> UpdateResult:
+           truth_shapes: np.ndarray | None = None, shape_weight: float = 1.0,
+           probe_bounds: bool | None = None) -> UpdateResult:
     """Update ``model`` so that it reproduces the measured modes ``data`` (SB-EBE).
 
     Parameters
@@ -529,6 +530,9 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     shape_weight : float
         "modal" without measured standard deviations: weight of the shape residuals relative to
         the relative eigenvalue errors.
+    probe_bounds : bool, optional
+        "greedy": also test "parameter at its lower bound" hypotheses (missing members). Each probe
+        costs one expansion of every mode; default: on up to 20,000 free DOF, off above.
 
     Returns
     -------
@@ -592,7 +596,9 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
             bar = None
 
     ctx = dict(ps=ps, mass=mass, data=data, rows=rows, w2=w2, scales=scales, weights=weights,
-               lo=lo, hi=hi, rcond=rcond, projection=projection, max_step=max_step, scale_sets=scale_sets)
+               lo=lo, hi=hi, rcond=rcond, projection=projection, max_step=max_step, scale_sets=scale_sets,
+               probe=model.ndofs <= 20000 if probe_bounds is None else bool(probe_bounds),
+               expansion_seconds=0.0)
     converged = False
     message = ""
     selected = []
@@ -616,8 +622,9 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
             x = st.x
             history.append(dict(iteration=it, residual=np.sqrt(st.J), _x=st.x.copy(),
                                 corrected=[ps.label(k) for k in subset],
-                                seconds={"selection": t1 - t0, "correction": t2 - t1 - st.seconds,
-                                         "expansion": st.seconds},
+                                seconds={"selection": t1 - t0,
+                                         "correction": t2 - t1 - ctx["expansion_seconds"],
+                                         "expansion": ctx["expansion_seconds"]},
                                 step=float(np.max(np.abs(dx))) if dx.size else 0.0, rank=info))
             if bar is not None:
                 bar.update(1)
@@ -770,6 +777,7 @@ def _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set):
 def _gn_step(ctx, st, subset):
     """One bounded, damped Gauss-Newton correction of the parameters in ``subset`` (Eq. 25)."""
     ps, mass, w2 = ctx["ps"], ctx["mass"], ctx["w2"]
+    ctx["expansion_seconds"] = 0.0
     if subset.size == 0:
         return st, np.zeros(0), 0
     A, g = _system(ps, st, w2, mass, subset, ctx["projection"])
@@ -811,12 +819,14 @@ def _gn_step(ctx, st, subset):
     big = np.max(np.abs(dx), initial=0)
     if big > ctx["max_step"]:
         dx *= ctx["max_step"] / big
-    # backtracking on the true (re-expanded) objective
+    # backtracking on the true (re-expanded) objective; every trial's expansion time is booked
     t = 1.0
+    ctx["expansion_seconds"] = 0.0
     for _ in range(12):
         xn = x.copy()
         xn[subset] += t * dx
         stn = _State(ps, xn, mass, ctx["data"], ctx["rows"], w2, ctx["scales"], st.weights)
+        ctx["expansion_seconds"] += stn.seconds
         if stn.J <= st.J or t < 1e-3:
             break
         t *= 0.5
@@ -846,8 +856,8 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
             t0 = time.perf_counter()
             stn, dx, _ = _gn_step(ctx, stc, sub)
             log.append(dict(residual=np.sqrt(stn.J), corrected=[ps.label(k) for k in sub], _x=stn.x.copy(),
-                            seconds={"correction": time.perf_counter() - t0 - stn.seconds,
-                                     "expansion": stn.seconds},
+                            seconds={"correction": time.perf_counter() - t0 - ctx["expansion_seconds"],
+                                     "expansion": ctx["expansion_seconds"]},
                             step=float(np.max(np.abs(dx), initial=0))))
             done = stn.J <= tol * J0 or (stc.J - stn.J) <= 1e-3 * stc.J or np.max(np.abs(dx), initial=0) < 1e-9
             stc = stn
@@ -890,7 +900,7 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
         # invisible to the linearization at x = 0 (the residual drops only near the bound, where a
         # mechanism appears). Evaluate "these parameters at their lower bound" directly for the
         # best-ranked candidates and for pairs of them that share DOF, and refit from the best.
-        probe = _probe_bounds(ctx, st, S, gain, n_probe)
+        probe = _probe_bounds(ctx, st, S, gain, n_probe) if ctx["probe"] else None
         if probe is not None and (best is None or probe[1].J < best[1].J):
             extra, stp = probe
             stp = refit(stp, S + list(extra))

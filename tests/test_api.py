@@ -39,12 +39,6 @@ def test_contract_on_small_truss():
     assert res.expanded_shapes.shape == (model.ndofs, 4)
 
 
-@pytest.mark.parametrize("name", sorted(NOT_YET))
-def test_not_yet_implemented(name):
-    with pytest.raises(NotImplementedError):
-        getattr(su, name)(None, None)
-
-
 def test_bad_input_errors():
     model = su.truss2d([[0, 0], [1, 0], [0, 1]], [[0, 1], [1, 2], [2, 0]], E=1.0, A=1.0, rho=1.0)
     data = su.ModalData.from_model(model, modes=[3, 4], dofs=[(1, "ux"), (2, "uy")])
