@@ -7,9 +7,6 @@ import skfem_update as su
 API = ["ParametricModel", "truss2d", "frame2d", "frame3d", "ModalData", "update", "UpdateResult",
        "discover", "report", "place_sensors", "mac", "pair_modes"]
 
-# functions that belong to later work and still raise NotImplementedError
-NOT_YET: set = set()
-
 
 @pytest.mark.parametrize("name", API)
 def test_name_importable(name):
