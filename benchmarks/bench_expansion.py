@@ -28,25 +28,14 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 import skfem
-from skfem.helpers import ddot, dot, sym_grad, trace, eye
 
 import skfem_update as su
+from skfem_update.forms import plane_stress_forms
 from skfem_update.expansion import expand_mode
 from skfem_update.updating import ParameterSpace
 
 NU = 0.3
-
-
-@skfem.BilinearForm
-def stiffness(u, v, w):
-    eps = sym_grad(u)
-    sig = w.E / (1 + NU) * eps + w.E * NU / (1 - NU ** 2) * eye(trace(eps), 2)
-    return ddot(sig, sym_grad(v))
-
-
-@skfem.BilinearForm
-def mass(u, v, w):
-    return w.rho * dot(u, v)
+stiffness, mass = plane_stress_forms(NU)
 
 
 def build(ndofs):

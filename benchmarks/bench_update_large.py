@@ -37,25 +37,14 @@ import time
 
 import numpy as np
 import skfem
-from skfem.helpers import ddot, dot, eye, sym_grad, trace
 
 import skfem_update as su
+from skfem_update.forms import plane_stress_forms
 import skfem_update.updating as upd
 from skfem_update.expansion import _have_pardiso, _resolve_solver, expand_mode
 
 NU = 0.3
-
-
-@skfem.BilinearForm
-def stiffness(u, v, w):
-    eps = sym_grad(u)
-    sig = w.E / (1 + NU) * eps + w.E * NU / (1 - NU ** 2) * eye(trace(eps), 2)
-    return ddot(sig, sym_grad(v))
-
-
-@skfem.BilinearForm
-def mass(u, v, w):
-    return w.rho * dot(u, v)
+stiffness, mass = plane_stress_forms(NU)
 
 
 def tic():

@@ -39,16 +39,20 @@ STORY_K = 10.0                     # lbf / in
 NAMES = [f"k{j}" for j in range(1, 5)]
 
 
-def nominal_model(n=4, k=STORY_K, m=FLOOR_MASS):
-    parts = []
-    for j in range(n):                      # story j+1 connects floor j (0 = base, fixed) and floor j+1
-        A = np.zeros((n, n))
-        A[j, j] += k
+def story_stiffness(n, stories, k):
+    """Stiffness of shear stories (0-based; story j joins floor j-1 and floor j, floor -1 = fixed base)."""
+    A = np.zeros((n, n))
+    for j in stories:
+        A[j, j] += k[j]
         if j > 0:
-            A[j - 1, j - 1] += k
-            A[j - 1, j] -= k
-            A[j, j - 1] -= k
-        parts.append(sp.csr_matrix(A))
+            A[j - 1, j - 1] += k[j]
+            A[j - 1, j] -= k[j]
+            A[j, j - 1] -= k[j]
+    return sp.csr_matrix(A)
+
+
+def nominal_model(n=4, k=STORY_K, m=FLOOR_MASS):
+    parts = [story_stiffness(n, [j], np.full(n, k)) for j in range(n)]
     return su.ParametricModel.from_matrices(parts, mass=sp.identity(n, format="csr") * m, names=NAMES)
 
 
@@ -112,18 +116,7 @@ GROUPS18 = [range(3 * g, 3 * g + 3) for g in range(6)]
 
 
 def eighteen_story_model():
-    n = 18
-    parts = []
-    for grp in GROUPS18:
-        A = np.zeros((n, n))
-        for j in grp:
-            k = STORY_K18[j]
-            A[j, j] += k
-            if j > 0:
-                A[j - 1, j - 1] += k
-                A[j - 1, j] -= k
-                A[j, j - 1] -= k
-        parts.append(sp.csr_matrix(A))
+    parts = [story_stiffness(18, grp, STORY_K18) for grp in GROUPS18]
     names = [f"stories {g[0] + 1}-{g[-1] + 1}" for g in GROUPS18]
     return su.ParametricModel.from_matrices(parts, mass=sp.diags(FLOOR_W18 / 9.8), names=names), names
 

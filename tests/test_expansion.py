@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import skfem
-from skfem.helpers import ddot, dot, eye, sym_grad, trace
 
 import skfem_update as su
+from skfem_update.forms import plane_stress_forms
 import skfem_update.expansion as ex
 from skfem_update.expansion import ExpansionError, expand_mode
 
@@ -15,18 +15,7 @@ HAVE_PARDISO = ex._have_pardiso()
 needs_pardiso = pytest.mark.skipif(not HAVE_PARDISO, reason="pypardiso not importable")
 SOLVERS = ["splu", pytest.param("pardiso", marks=needs_pardiso)]
 NU = 0.3
-
-
-@skfem.BilinearForm
-def _k(u, v, w):
-    eps = sym_grad(u)
-    sig = w.E / (1 + NU) * eps + w.E * NU / (1 - NU ** 2) * eye(trace(eps), 2)
-    return ddot(sig, sym_grad(v))
-
-
-@skfem.BilinearForm
-def _m(u, v, w):
-    return w.rho * dot(u, v)
+_k, _m = plane_stress_forms(NU)
 
 
 @pytest.fixture(scope="module")
