@@ -8,6 +8,7 @@ on scikit-fem models, skeletal structures and FE matrices from other codes.
 ['ModalData', 'ParametricModel', 'truss2d', 'update']
 """
 from .data import ModalData, rigid_body_shapes
+from .forms import plane_stress_forms
 from .model import (DOF_NAMES, ElementGroup, FormGroup, MatrixGroup, ModesNotConverged, ParametricModel,
                     Term, TermGroup)
 from .skeletal import frame2d, frame3d, mass_group, spring_group, truss2d, unit_member_matrices
@@ -24,7 +25,7 @@ __all__ = [
     "ParametricModel", "ElementGroup", "TermGroup", "Term", "FormGroup", "MatrixGroup", "ModesNotConverged",
     "DOF_NAMES", "truss2d", "frame2d", "frame3d", "spring_group", "mass_group", "unit_member_matrices",
     "read_skeletal", "write_skeletal", "paper_truss", "paper_cantilever2d", "paper_cantilever3d",
-    "ModalData", "rigid_body_shapes", "Pairing", "mode_weights", "mac", "auto_mac", "comac", "pair_modes",
+    "ModalData", "rigid_body_shapes", "plane_stress_forms", "Pairing", "mode_weights", "mac", "auto_mac", "comac", "pair_modes",
     "frequency_errors", "update", "UpdateResult", "UpdateNotConverged", "place_sensors", "discover",
     "DiscoveryReport", "Effect", "report",
 ]
