@@ -125,6 +125,9 @@ def _run_child(spec, tmp_path):
     sp_.write_text(json.dumps(spec))
     env = dict(os.environ)
     env["LD_LIBRARY_PATH"] = libdir + os.pathsep + env.get("LD_LIBRARY_PATH", "")
+    # the child imports the package under test from the same checkout (installed or not)
+    pkg_root = os.path.dirname(os.path.dirname(os.path.abspath(su.__file__)))
+    env["PYTHONPATH"] = pkg_root + os.pathsep + env.get("PYTHONPATH", "")
     r = subprocess.run([sys.executable, __file__, str(sp_), str(out)], env=env, capture_output=True, text=True,
                        timeout=300)
     if r.returncode == SKIP_CODE:
