@@ -1,0 +1,279 @@
+"""Exact first derivatives of eigenpairs from the element sensitivities (no re-solves).
+
+For ``K(p) phi_i = lam_i M(p) phi_i`` with mass-normalized shapes (``phi_i^T M phi_i = 1``) and a
+direction ``(dK, dM)`` in parameter space:
+
+* **eigenvalues** (Fox & Kapoor 1968): ``dlam_i = phi_i^T (dK - lam_i dM) phi_i`` -- element
+  products only, no solve;
+* **mode shapes** (Nelson 1976, extended to clusters of repeated and rigid-body modes): the
+  derivative solves the singular system ``Z_i dphi_i = -(dK - lam_i dM) phi_i + dlam_i M phi_i``
+  (``Z_i = K - lam_i M``) with the normalization ``phi_i^T M dphi_i = -phi_i^T dM phi_i / 2``.
+  Removing the ``m`` DOF chosen by a pivoted QR of the cluster's shapes (``m`` = cluster size;
+  Nelson removes the largest entry of a simple mode) makes the rest of ``Z_i`` nonsingular: one
+  sparse factorization per mode. Only the sensor values of ``dphi_i`` are needed, so the
+  factorization is used *adjointly*: ``n_sensors`` solves per mode give a matrix ``W_i`` with
+  ``dphi_i[rows] = -W_i^T (dK - lam_i dM) phi_i - Phi_c[rows] (Phi_c^T dM phi_i) / 2`` for *every*
+  direction at once -- for element parameters that is one element-by-element product per mode,
+  whatever the number of parameters.
+
+Cost per linearization: ``r`` sparse factorizations (one per mode, of the size of K) and
+``r x n_sensors`` triangular solves; then ``O(n_elements x n_loc^2 x n_sensors)`` flops per mode for
+the element products. This is the floor that every sensitivity-based method pays once per
+iteration; finite differences pay an eigen-solution per parameter instead.
+
+Repeated modes: inside a cluster of (numerically) equal eigenvalues the derivative depends on
+which basis of the eigenspace the perturbation selects; here the in-cluster coupling is dropped
+(the derivative is that of the given basis vectors projected off the cluster, with the symmetric
+split ``-phi_j^T dM phi_i / 2`` of the normalization). Pair repeated modes by subspace, not by
+vector, when comparing with data. Pass *all* computed modes, so that the partners of a repeated
+mode are known; derivatives are returned only for ``modes``.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg as sla
+import scipy.sparse as sp
+
+from .expansion import _resolve_solver, _Singular, _solve_pardiso, _solve_splu
+
+__all__ = ["ModalLinearization", "clusters"]
+
+
+def clusters(lam: np.ndarray, rtol: float = 1e-6) -> list:
+    """Index groups of (numerically) equal eigenvalues; rigid-body modes (|lam| tiny) form one.
+
+    Examples
+    --------
+    >>> [c.tolist() for c in clusters(np.array([0.0, 1e-12, 4.0, 4.0 + 1e-9, 9.0]))]
+    [[0, 1], [2, 3], [4]]
+    """
+    lam = np.asarray(lam, dtype=float)
+    scale = max(float(np.max(np.abs(lam))), 1e-300) if lam.size else 1.0
+    order = np.argsort(lam)
+    out, cur = [], [int(order[0])] if lam.size else []
+    for a, b in zip(order[:-1], order[1:]):
+        la, lb = lam[a], lam[b]
+        rigid = abs(la) <= 1e-9 * scale and abs(lb) <= 1e-9 * scale
+        if rigid or abs(lb - la) <= rtol * max(abs(la), abs(lb)):
+            cur.append(int(b))
+        else:
+            out.append(np.array(sorted(cur)))
+            cur = [int(b)]
+    if cur:
+        out.append(np.array(sorted(cur)))
+    return out
+
+
+def _as_list(d, n):
+    if d is None:
+        return []
+    if sp.issparse(d) or (isinstance(d, np.ndarray) and d.ndim == 2):
+        return [d]
+    return list(d)
+
+
+class ModalLinearization:
+    """First derivatives of the eigenpairs of (K, M) at sensor DOF.
+
+    Parameters
+    ----------
+    K, M : sparse (n, n)
+        Stiffness and mass on the free DOF.
+    lam : (k,)
+        Eigenvalues of every computed mode (rad^2/s^2).
+    Phi : (n, k)
+        Their mass-normalized shapes.
+    rows : int array, optional
+        Free-DOF indices of the sensors (-1: a sensor on a fixed DOF, derivative 0 there).
+    modes : int array, optional
+        Columns of ``Phi`` whose derivatives are wanted (default all); outputs follow this order.
+    solver : "auto" | "splu" | "pardiso"
+        Sparse factorization of the reduced impedances (as in :func:`~skfem_update.expansion.expand_mode`).
+    cluster_rtol : float
+        Relative eigenvalue gap below which modes count as repeated.
+
+    Examples
+    --------
+    A spring-mass chain: the eigenvalue derivative of a spring equals the finite difference.
+
+    >>> import numpy as np, scipy.sparse as sp, scipy.linalg as sla
+    >>> K = sp.csc_matrix(np.array([[2., -1, 0], [-1, 2, -1], [0, -1, 1]])); M = sp.identity(3, format="csc")
+    >>> lam, Phi = sla.eigh(K.toarray())
+    >>> dK = sp.csc_matrix(np.array([[1., 0, 0], [0, 0, 0], [0, 0, 0]]))   # spring to ground at DOF 0
+    >>> lin = ModalLinearization(K, M, lam, Phi, rows=[2])
+    >>> h = 1e-6; lam2 = sla.eigh((K + h * dK).toarray(), eigvals_only=True)
+    >>> bool(np.allclose(lin.eigenvalue_derivatives([dK])[:, 0], (lam2 - lam) / h, atol=1e-5))
+    True
+    """
+
+    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto", cluster_rtol: float = 1e-6):
+        self.K = sp.csc_matrix(K)
+        self.M = sp.csc_matrix(M)
+        n = self.K.shape[0]
+        Phi = np.asarray(Phi, dtype=float)
+        lam = np.asarray(lam, dtype=float)
+        if Phi.ndim != 2 or Phi.shape[0] != n or lam.shape != (Phi.shape[1],):
+            raise ValueError(f"Phi must be ({n}, k) and lam (k,), got {Phi.shape} and {lam.shape}")
+        mn = np.sqrt(np.abs(np.einsum("ij,ij->j", Phi, self.M @ Phi)))
+        if np.any(mn == 0):
+            raise ValueError("a mode shape has zero mass norm")
+        self.Phi = Phi / mn
+        self.lam = lam
+        self.modes = np.arange(lam.size) if modes is None else np.asarray(modes, dtype=np.int64)
+        self.rows = np.zeros(0, dtype=np.int64) if rows is None else np.asarray(rows, dtype=np.int64)
+        if self.rows.size and self.rows.max() >= n:
+            raise ValueError(f"sensor rows must be < {n}")
+        self.solver = solver
+        self._cluster = {}
+        for c in clusters(lam, cluster_rtol):
+            for i in c:
+                self._cluster[int(i)] = c
+        self._W = {}
+        self.n_factorizations = 0
+
+    # ------------------------------------------------------------------ eigenvalues
+    def eigenvalue_derivatives(self, dK, dM=None) -> np.ndarray:
+        """Fox's ``phi_i^T (dK - lam_i dM) phi_i`` for each direction: (len(modes), n_dir)."""
+        dKs, dMs = _as_list(dK, 0), _as_list(dM, 0)
+        n_dir = max(len(dKs), len(dMs))
+        P = self.Phi[:, self.modes]
+        lm = self.lam[self.modes]
+        out = np.zeros((self.modes.size, n_dir))
+        for d in range(n_dir):
+            if dKs and dKs[d] is not None:
+                out[:, d] += np.einsum("ij,ij->j", P, dKs[d] @ P)
+            if dMs and dMs[d] is not None:
+                out[:, d] -= lm * np.einsum("ij,ij->j", P, dMs[d] @ P)
+        return out
+
+    # ------------------------------------------------------------------ adjoint
+    def adjoint(self, a: int) -> np.ndarray:
+        """``W`` (n, n_rows) of mode ``modes[a]`` (one factorization, cached): see module doc."""
+        i = int(self.modes[a])
+        if i in self._W:
+            return self._W[i]
+        n = self.K.shape[0]
+        valid = self.rows >= 0
+        if not valid.any():
+            W = np.zeros((n, self.rows.size))
+            self._W[i] = W
+            return W
+        C = self._cluster[i]
+        Pc = self.Phi[:, C]
+        # Nelson: remove the m DOF that determine the cluster's shapes best (pivoted QR)
+        _, _, piv = sla.qr(Pc.T, mode="economic", pivoting=True)
+        drop = np.sort(piv[:C.size])
+        keep = np.setdiff1d(np.arange(n), drop, assume_unique=True)
+        Z = (self.K - self.lam[i] * self.M).tocsc()
+        Zt = Z[keep][:, keep].tocsc()
+        MPc = self.M @ Pc
+        G = -MPc @ Pc[np.maximum(self.rows, 0)].T            # (n, n_rows)
+        G[self.rows[valid], np.flatnonzero(valid)] += 1.0
+        G[:, ~valid] = 0.0
+        route = _resolve_solver(self.solver, Zt.shape[0])
+        try:
+            sol = _solve_pardiso(Zt, G[keep]) if route == "pardiso" else _solve_splu(Zt, G[keep])
+        except _Singular as e:
+            raise np.linalg.LinAlgError(f"Nelson's reduced impedance of mode {i} is singular ({e}); "
+                                        "is a repeated partner of this mode missing from Phi?") from e
+        self.n_factorizations += 1
+        W = np.zeros((n, self.rows.size))
+        W[keep] = sol
+        W -= Pc @ (MPc.T @ W)
+        self._W[i] = W
+        return W
+
+    def shape_derivatives(self, dK, dM=None) -> np.ndarray:
+        """Sensor values of ``dphi_i`` for each direction: (n_rows, len(modes), n_dir)."""
+        dKs, dMs = _as_list(dK, 0), _as_list(dM, 0)
+        n_dir = max(len(dKs), len(dMs))
+        out = np.zeros((self.rows.size, self.modes.size, n_dir))
+        valid = self.rows >= 0
+        for a, i in enumerate(self.modes):
+            W = self.adjoint(a)
+            phi = self.Phi[:, i]
+            C = self._cluster[int(i)]
+            Pc = self.Phi[:, C]
+            for d in range(n_dir):
+                f = np.zeros_like(phi)
+                c = np.zeros(C.size)
+                if dKs and dKs[d] is not None:
+                    f -= dKs[d] @ phi
+                if dMs and dMs[d] is not None:
+                    mphi = dMs[d] @ phi
+                    f += self.lam[i] * mphi
+                    c = -0.5 * (Pc.T @ mphi)
+                out[:, a, d] = W.T @ f
+                out[valid, a, d] += Pc[self.rows[valid]] @ c
+        return out
+
+    # ------------------------------------------------------------------ parameters
+    def parameter_derivatives(self, model, space, mass: bool, subset: Sequence[int] | None = None,
+                              shapes: bool = True, chunk: int = 20000):
+        """Derivatives with respect to the relative parameters ``x`` of a
+        :class:`~skfem_update.updating.ParameterSpace` (``p = p0 (1 + x)``), from the element
+        sensitivities of ``model`` (whose free-DOF K, M this linearization was built from).
+
+        Returns
+        -------
+        dlam : (len(modes), n_x)
+        dphi : (n_rows, len(modes), n_x) or None when ``shapes`` is False
+        """
+        from .model import MatrixGroup
+
+        subset = np.arange(space.size) if subset is None else np.asarray(subset, dtype=np.int64)
+        r = self.modes.size
+        dlam = np.zeros((r, subset.size))
+        dphi = np.zeros((self.rows.size, r, subset.size)) if shapes else None
+        Pall = model.to_full(self.Phi)                                  # (nfull, k)
+        P = Pall[:, self.modes]
+        lm = self.lam[self.modes]
+        Ws = [model.to_full(self.adjoint(a)) for a in range(r)] if shapes else None
+        valid = self.rows >= 0
+        Prow = np.zeros((self.rows.size, self.Phi.shape[1]))
+        Prow[valid] = self.Phi[self.rows[valid]]
+        for nm, gi, off, els in space.blocks:
+            ks = subset[(subset >= off) & (subset < off + els.size)]
+            if ks.size == 0:
+                continue
+            g = model.groups[gi]
+            pos = np.searchsorted(subset, ks)
+            scale = space.p0[ks]
+            enters = g.enters(nm)
+            use_M = mass and "M" in enters
+            if isinstance(g, MatrixGroup):
+                rows_full = g.support(nm)
+                PK = g.products_sparse("K", nm, P)[1] if "K" in enters else np.zeros((rows_full.size, r))
+                PM = g.products_sparse("M", nm, P)[1] if use_M else np.zeros((rows_full.size, r))
+                self._accumulate(dlam, dphi, P[rows_full][None], PK[None], PM[None], lm, Ws,
+                                 rows_full[None], pos, scale, Prow, use_M, Pall)
+                continue
+            loc = els[ks - off]
+            dK_all = g.dlocal("K", nm) if "K" in enters else None
+            dM_all = g.dlocal("M", nm) if use_M else None
+            for s0 in range(0, loc.size, chunk):
+                loc_e, pos_e, sc_e = loc[s0:s0 + chunk], pos[s0:s0 + chunk], scale[s0:s0 + chunk]
+                dofs = g.dofs[loc_e]                                    # (ne, nloc)
+                Pl = P[dofs]                                            # (ne, nloc, r)
+                PK = np.einsum("eab,ebr->ear", dK_all[loc_e], Pl) if dK_all is not None else np.zeros_like(Pl)
+                PM = np.einsum("eab,ebr->ear", dM_all[loc_e], Pl) if dM_all is not None else np.zeros_like(Pl)
+                self._accumulate(dlam, dphi, Pl, PK, PM, lm, Ws, dofs, pos_e, sc_e, Prow, use_M, Pall)
+        return dlam, dphi
+
+    def _accumulate(self, dlam, dphi, Pl, PK, PM, lm, Ws, dofs, pos, scale, Prow, use_M, Pall):
+        """Add one block of elements' columns (products PK = dK_e phi_e, PM = dM_e phi_e)."""
+        F = PK - lm[None, None, :] * PM                                 # (ne, nloc, r)
+        dlam[:, pos] += (np.einsum("ear,ear->re", Pl, F) * scale[None, :])
+        if dphi is None:
+            return
+        dofs = np.asarray(dofs)
+        for a, i in enumerate(self.modes):
+            col = -np.einsum("eas,ea->se", Ws[a][dofs], F[:, :, a])
+            if use_M:
+                # normalization: -Phi_c[rows] (Phi_c^T dM_e phi_i) / 2 over the mode's cluster
+                C = self._cluster[int(i)]
+                mj = np.einsum("eaj,ea->je", Pall[:, C][dofs], PM[:, :, a])    # (m, ne)
+                col -= 0.5 * (Prow[:, C] @ mj)
+            dphi[:, a, pos] += col * scale[None, :]
