@@ -10,8 +10,9 @@ alternative, used by SMU and most commercial updating tools, fits the modal prop
           w_s,i (c_i psi_a,i - psi_m,i) / ||psi_m,i|| ]        (c_i: best scale of psi_a onto psi_m)
 
 over measured modes i paired by MAC (tracked from iteration to iteration), solved by bounded
-Levenberg-Marquardt with a Jacobian by forward differences of the eigen-solution (n_p + 1
-eigen-solves per iteration: meant for tens of parameters, not for element-by-element fields).
+Levenberg-Marquardt with the exact Jacobian from the element sensitivities (Fox eigenvalue and
+Nelson-adjoint shape derivatives, :mod:`skfem_update.sensitivity`): per iteration one
+eigen-solution and one sparse factorization per paired mode, whatever the number of parameters.
 
 Weights (``weights="std"``): with measured standard deviations the residuals are whitened (w_f,i = f_i / (2 s_f,i),
 the std of the relative eigenvalue; w_s,ij = ||psi_m,i|| / s_ij with s floored at 0.1 x its median
@@ -87,7 +88,12 @@ def _residual(lam_a, Vsel, data, rows, wf, ws):
 
 
 class _Problem:
-    """The modal-property residual r(x) and its forward-difference Jacobian."""
+    """The modal-property residual r(x) and its exact Jacobian.
+
+    The Jacobian comes from the element sensitivities (:class:`~skfem_update.sensitivity.ModalLinearization`):
+    Fox's eigenvalue derivatives and Nelson-adjoint sensor-shape derivatives, one factorization
+    per paired mode for all parameters at once (finite differences cost an eigen-solution per
+    parameter; they remain only as the test oracle)."""
 
     def __init__(self, ps, data, rows, mass, shape_weight, use_std, h):
         self.ps, self.data, self.rows, self.mass, self.h = ps, data, rows, mass, h
@@ -96,13 +102,47 @@ class _Problem:
             raise ValueError("method='modal' needs at least one flexible (non-zero frequency) measured mode")
         self.wf, self.ws = modal_residual_weights(data, shape_weight, use_std)
         self.k = min(ps.model.ndofs - 1, data.n_modes + 6)
+        self._eig = {}
+        self.n_eigensolutions = 0
+        self.n_factorizations = 0
 
     def evaluate(self, x, ref=None, M=None):
-        m = self.ps.model_at(x, self.mass)
-        lam, V, _ = _paired_modes(m, self.data, self.rows, self.k, ref, M)
-        return _residual(lam, V, self.data, self.rows, self.wf, self.ws), m, V
+        return self.evaluate_model(self.ps.model_at(x, self.mass), ref, M)
 
-    def jacobian(self, x, r, V, M, cols, hi):
+    def evaluate_model(self, m, ref=None, M=None):
+        f, V = m.modes(self.k, dense_limit=300)
+        self.n_eigensolutions += 1
+        lam_all = (2 * np.pi * f) ** 2
+        lam, Vsel, j = _paired_modes(m, self.data, self.rows, self.k, ref, M)
+        self._eig[id(m)] = (m, lam_all, V, j)          # a few recent models (LM trials, the accepted one)
+        while len(self._eig) > 6:
+            self._eig.pop(next(iter(self._eig)))
+        return _residual(lam, Vsel, self.data, self.rows, self.wf, self.ws), m, Vsel
+
+    def jacobian(self, model, cols):
+        """d r / d x[cols] at ``model`` (the last evaluated one)."""
+        from .sensitivity import ModalLinearization
+
+        if id(model) not in self._eig:
+            self.evaluate_model(model)
+        _, lam_all, V, j = self._eig[id(model)]
+        lin = ModalLinearization(model.K(), model.M(), lam_all, V, self.rows, modes=j)
+        dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
+        self.n_factorizations += lin.n_factorizations
+        lam_m = self.data.eigenvalues[self.flex]
+        blocks = [(self.wf[self.flex] / lam_m)[:, None] * dlam]
+        for a, i in enumerate(self.flex):
+            psi_m = self.data.shapes[:, i]
+            psi_a = V[self.rows, j[a]]
+            d = dphi[:, a, :]                                    # (n_rows, n_cols)
+            aa = psi_a @ psi_a
+            c = (psi_a @ psi_m) / aa
+            dc = (psi_m @ d) / aa - 2.0 * c * (psi_a @ d) / aa
+            blocks.append((self.ws[:, i] / np.linalg.norm(psi_m))[:, None] * (c * d + np.outer(psi_a, dc)))
+        return np.vstack(blocks)
+
+    def jacobian_fd(self, x, r, V, M, cols, hi):
+        """Forward-difference Jacobian (the test oracle, n_cols eigen-solutions)."""
         J = np.empty((r.size, len(cols)))
         for a, q in enumerate(cols):
             xp = x.copy()
@@ -126,7 +166,7 @@ def _lm(prob, x, cols, lo, hi, max_iter, tol, history, bar=None, start=None):
     for it in range(1, max_iter + 1):
         t0 = time.perf_counter()
         M = model.M()
-        J = prob.jacobian(x, r, V, M, cols, hi)
+        J = prob.jacobian(model, cols)
         t1 = time.perf_counter()
         g = J.T @ r
         H = J.T @ J
@@ -228,7 +268,7 @@ def _greedy_modal(prob, lo, hi, max_iter, tol, history, max_terms, start, whiten
                  converged=True, message="no parameter lowers the misfit significantly")
     everything = np.arange(ps.size)
     while len(S) < max_terms:
-        J = prob.jacobian(state["x"], state["r"], state["V"], state["model"].M(), everything, hi)
+        J = prob.jacobian(state["model"], everything)
         A, g = J.copy(), state["r"].copy()
         if S:
             Q, _ = np.linalg.qr(J[:, S])

@@ -235,11 +235,11 @@ class ModalLinearization:
         Prow = np.zeros((self.rows.size, self.Phi.shape[1]))
         Prow[valid] = self.Phi[self.rows[valid]]
         for nm, gi, off, els in space.blocks:
-            ks = subset[(subset >= off) & (subset < off + els.size)]
-            if ks.size == 0:
+            pos = np.flatnonzero((subset >= off) & (subset < off + els.size))   # subset may be unsorted
+            if pos.size == 0:
                 continue
+            ks = subset[pos]
             g = model.groups[gi]
-            pos = np.searchsorted(subset, ks)
             scale = space.p0[ks]
             enters = g.enters(nm)
             use_M = mass and "M" in enters
