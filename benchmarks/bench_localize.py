@@ -1,0 +1,188 @@
+"""Scale benchmark of the default ``su.update`` call (method "auto" -> "regions") on compact damage.
+
+Cases (examples/localize_plate.py and examples/localize_bracket.py): the plane-stress plate at 2e4
+and 1e5 DOF (and 5e5 with ``--large``), the 3D solid block at 2e4 and >= 5e4 DOF. Every case runs in
+a fresh subprocess (so ``ru_maxrss`` is that case's peak) which
+
+1. builds the case (analytical model, truth, data: 6 modes, ~40 sensors, E -40 % in a compact patch);
+2. times the **reference**: one iteration's r factorizations, r = number of measured modes:
+   ``splu((K - lam_i M).tocsc(), permc_spec="COLAMD")`` at the analytical model's r lowest
+   eigenvalues lam_i, and the same r matrices with MKL PARDISO (the library's
+   ``expansion.Factorization(A, "pardiso")``: symmetric indefinite, matching + scaling) if pypardiso
+   imports;
+3. runs the default call ``su.update(case.model, case.data, parameters=["E"])`` (wall and CPU time,
+   phases from ``res.cost``);
+4. times the reference again (the machine is shared: the ratio uses the mean of the two references,
+   both are printed).
+
+Ratios are taken in the same process, minutes apart; absolute seconds depend on the load (``uptime``
+is printed before and after).
+
+Run: ``python benchmarks/bench_localize.py [--cases plate:20400,solid:20280] [--large] [--json PATH]``.
+"""
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "examples"))
+
+DEFAULT_CASES = "plate:20400,plate:100000,solid:20280,solid:55000"
+
+
+def _maxrss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _reference(model, lam, route):
+    """Seconds to factor K - lam_i M for every lam_i (one at a time, freed after)."""
+    import scipy.sparse.linalg as spla
+    from skfem_update.expansion import Factorization
+
+    K, M = model.K(), model.M()
+    t = 0.0
+    for li in lam:
+        A = (K - li * M).tocsc()
+        t0 = time.perf_counter()
+        if route == "splu":
+            lu = spla.splu(A, permc_spec="COLAMD")
+            t += time.perf_counter() - t0
+            del lu
+        else:
+            f = Factorization(A, "pardiso")
+            t += time.perf_counter() - t0
+            f.free()
+    return t
+
+
+def one(spec: str) -> dict:
+    """Run one case (in this process) and return its row."""
+    import skfem_update as su
+
+    kind, n = spec.split(":")
+    mod = __import__("localize_plate" if kind == "plate" else "localize_bracket")
+    t0 = time.perf_counter()
+    case = mod.build_case(int(n))
+    t_build = time.perf_counter() - t0
+    model, data = case.model, case.data
+    r = len(data.frequencies_hz)
+    f_model, _ = model.modes(r)
+    lam = (2 * np.pi * np.asarray(f_model)) ** 2
+    try:
+        import pypardiso  # noqa: F401
+        have_pardiso = True
+    except ImportError:
+        have_pardiso = False
+    rss_build = _maxrss_mb()
+    ref = {"splu": [_reference(model, lam, "splu")]}
+    if have_pardiso:
+        ref["pardiso"] = [_reference(model, lam, "pardiso")]
+    rss_ref = _maxrss_mb()
+    c0, t0 = time.process_time(), time.perf_counter()
+    res = su.update(model, data, parameters=["E"])
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    rss_update = _maxrss_mb()
+    ref["splu"].append(_reference(model, lam, "splu"))
+    if have_pardiso:
+        ref["pardiso"].append(_reference(model, lam, "pardiso"))
+    s = res.summary()
+    cost = dict(res.cost)
+    share = mod.patch_share(model, res.changes["E"], case.patch)
+    cen = model.points[model.cells].mean(axis=1)
+    truth_c = cen[case.patch].mean(axis=0)
+    dim = model.points.shape[1]
+    lo, hi = model.points.min(axis=0), model.points.max(axis=0)
+    unit = np.pi if dim == 2 else 4 * np.pi / 3
+    r_patch = (case.patch.size / model.nelements * np.prod(hi - lo) / unit) ** (1 / dim)
+    reg = res.regions[0] if res.regions else None
+    e0, e1 = s["max_frequency_error_before"], s["max_frequency_error_after"]
+    phases = {k: float(cost.get(k, 0.0)) for k in ("jacobian_seconds", "dictionary_seconds", "screen_seconds")}
+    phases["other_seconds"] = wall - sum(phases.values())
+    row = dict(
+        case=spec, kind=kind, ndofs=int(model.ndofs), nelements=int(model.nelements), patch=int(case.patch.size),
+        n_modes=r, n_sensors=len(data.dofs), method=res.method, status=getattr(res, "status", None),
+        share=share, err_before=e0, err_after=e1, err_factor=(e0 / e1 if e1 > 0 else float("inf")),
+        n_regions=len(res.regions),
+        region_centroid_distance=(float(np.linalg.norm(np.asarray(reg["centroid"]) - truth_c)) if reg else None),
+        patch_radius=float(r_patch), region_mean_change=(float(reg["mean_change"]) if reg else None),
+        wall=wall, cpu=cpu, build=t_build, phases=phases,
+        eigensolutions=int(cost.get("eigensolutions", 0)), jacobians=int(cost.get("jacobians", 0)),
+        factorizations=int(cost.get("factorizations", 0)),
+        ref_splu=ref["splu"], ref_pardiso=ref.get("pardiso"),
+        ratio_splu=wall / float(np.mean(ref["splu"])),
+        ratio_pardiso=(wall / float(np.mean(ref["pardiso"])) if have_pardiso else None),
+        rss_build_mb=rss_build, rss_ref_mb=rss_ref, rss_peak_mb=rss_update,
+        message=s.get("message"),
+    )
+    return row
+
+
+def fmt_table(rows) -> str:
+    h = (f"{'case':<14}{'DOF':>8}{'elems':>8} {'method':<8}{'share':>6} {'err before':>10} {'after':>9} "
+         f"{'factor':>7}{'wall s':>8}{'cpu s':>7}{'jac':>6}{'dict':>6}{'scrn':>6}{'other':>7}{'#eig':>5}{'#jac':>5}"
+         f"{'#fac':>5}{'6 splu':>8}{'x splu':>7}{'6 pard':>8}{'x pard':>7}{'peak MB':>8}{'ctr d/r':>8}")
+    out = [h, "-" * len(h)]
+    for w in rows:
+        if "error" in w:
+            out.append(f"{w['case']:<14} FAILED: {w['error'][-200:]}")
+            continue
+        ph = w["phases"]
+        rs = f"{np.mean(w['ref_splu']):8.2f}"
+        rp = f"{np.mean(w['ref_pardiso']):8.2f}" if w["ref_pardiso"] else f"{'-':>8}"
+        xp = f"{w['ratio_pardiso']:7.1f}" if w["ratio_pardiso"] else f"{'-':>7}"
+        d = (f"{w['region_centroid_distance'] / w['patch_radius']:8.2f}" if w["region_centroid_distance"] is not None
+             else f"{'-':>8}")
+        out.append(f"{w['case']:<14}{w['ndofs']:>8}{w['nelements']:>8} {w['method']:<8}{w['share']:6.2f} "
+                   f"{100 * w['err_before']:9.3f}% {100 * w['err_after']:8.4f}% {w['err_factor']:7.1f}"
+                   f"{w['wall']:8.1f}{w['cpu']:7.1f}{ph['jacobian_seconds']:6.1f}{ph['dictionary_seconds']:6.1f}"
+                   f"{ph['screen_seconds']:6.1f}{ph['other_seconds']:7.1f}{w['eigensolutions']:5d}{w['jacobians']:5d}"
+                   f"{w['factorizations']:5d}{rs}{w['ratio_splu']:7.1f}{rp}{xp}{w['rss_peak_mb']:8.0f}{d}")
+    out.append("share = sum |dE| inside the truth patch + 1 ring / sum |dE|; err = max relative paired frequency "
+               "error; 6 splu / 6 pard = mean of the reference timed before and after the update (r = 6 "
+               "factorizations of K - lam_i M); x = update wall / reference; ctr d/r = distance of the largest "
+               "region's centroid to the truth patch centroid over the patch radius; other = wall - jacobian - "
+               "dictionary - screening (eigen-solutions, refits, pairing, bookkeeping).")
+    return "\n".join(out)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cases", default=DEFAULT_CASES)
+    p.add_argument("--large", action="store_true", help="add the 5e5-DOF plate")
+    p.add_argument("--json", default=str(ROOT / "reports" / "bench_localize.json"))
+    p.add_argument("--one", help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.one:
+        print("ROW " + json.dumps(one(a.one)))
+        return
+    cases = a.cases.split(",") + (["plate:500000"] if a.large else [])
+    up0 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    print("uptime before:", up0, flush=True)
+    rows = []
+    env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
+    for spec in cases:
+        t0 = time.perf_counter()
+        pr = subprocess.run([sys.executable, __file__, "--one", spec], capture_output=True, text=True, env=env)
+        line = [x for x in pr.stdout.splitlines() if x.startswith("ROW ")]
+        row = json.loads(line[-1][4:]) if line else dict(case=spec, error=pr.stderr)
+        row["subprocess_seconds"] = time.perf_counter() - t0
+        rows.append(row)
+        print(f"  {spec}: done in {row['subprocess_seconds']:.0f} s", flush=True)
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(dict(uptime_before=up0, rows=rows), indent=1, default=float))
+    up1 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    print(fmt_table(rows))
+    print("uptime after: ", up1)
+    Path(a.json).write_text(json.dumps(dict(uptime_before=up0, uptime_after=up1, rows=rows), indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
