@@ -4,7 +4,8 @@ Cases (examples/localize_plate.py and examples/localize_bracket.py): the plane-s
 and 1e5 DOF (and 5e5 with ``--large``), the 3D solid block at 2e4 and >= 5e4 DOF. Every case runs in
 a fresh subprocess (so ``ru_maxrss`` is that case's peak) which
 
-1. builds the case (analytical model, truth, data: 6 modes, ~40 sensors, E -40 % in a compact patch);
+1. builds the case (analytical model, truth, data: 6 modes, ~40 sensors, E -40 % in a compact patch of
+   1.5 % of the elements: the plate's patch is scaled with the mesh, 300 elements at 20,400 DOF);
 2. times the **reference**: one iteration's r factorizations, r = number of measured modes:
    ``splu((K - lam_i M).tocsc(), permc_spec="COLAMD")`` at the analytical model's r lowest
    eigenvalues lam_i, and the same r matrices with MKL PARDISO (the library's
@@ -70,7 +71,9 @@ def one(spec: str) -> dict:
     kind, n = spec.split(":")
     mod = __import__("localize_plate" if kind == "plate" else "localize_bracket")
     t0 = time.perf_counter()
-    case = mod.build_case(int(n))
+    # the same physical patch at every size: 1.5 % of the elements (the plate's 300 of 20,160)
+    case = mod.build_case(int(n), patch_elements=max(6, round(300 * int(n) / 20400))) if kind == "plate" \
+        else mod.build_case(int(n))
     t_build = time.perf_counter() - t0
     model, data = case.model, case.data
     r = len(data.frequencies_hz)
