@@ -13,7 +13,8 @@
     Tikhonov-regularized Gauss-Newton on the relative eigenvalue errors, all elements:
     x+ = J^T (J J^T + alpha^2 I)^-1 (J x - r), alpha = 1e-3 ||J||_2, clipped to [-0.9, 1].
 (c) **SMU pedestrian bridge** (real data, 17 substructure factors, SMU bounds): the default call
-    ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" -> "modal") against a plain
+    ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" -> "modal"; also the
+    configuration of examples/real_bridge.py, shape_weight 0.05) against a plain
     ``least_squares`` (trf, 2-point) on MAC-paired relative frequency errors and 1 - MAC from the
     same start (all factors 0) inside the same bounds. Both results are scored by one function here
     (modes(r + 4), pairing by MAC): max |paired frequency error| and mean MAC.
@@ -249,6 +250,17 @@ def bridge_part(budget):
                  err_summary=float(np.nanmax(np.abs(fe))), mac_summary=float(np.mean(s["mac_after"])),
                  evals=None, msg=str(s.get("message")), changes=dict(zip(rb.NAMES, a_def.tolist())))]
     print(f"  bridge default: {t_def:.1f} s, err {e_def[0]:.4%}, MAC {e_def[1]:.4f}", flush=True)
+    # the configuration of examples/real_bridge.py (frequencies first: shape_weight 0.05)
+    t0 = time.perf_counter()
+    res2 = su.update(model, data, rb.NAMES, method="modal", bounds=bnd, shape_weight=rb.SHAPE_WEIGHT, max_iter=100,
+                     tol=1e-6)
+    t_ex = time.perf_counter() - t0
+    a_ex = np.array([res2.changes[n][0] for n in rb.NAMES])
+    e_ex = evaluate(a_ex)
+    rows.append(dict(problem="SMU bridge 946 DOF, 17 factors", peer=f"su.update modal, shape_weight {rb.SHAPE_WEIGHT}",
+                     wall=t_ex, ratio=t_ex / t_def, err_before=e0[0], mac_before=e0[1], err=e_ex[0], mac=e_ex[1],
+                     evals=None, msg=str(res2.summary().get("message")), changes=dict(zip(rb.NAMES, a_ex.tolist()))))
+    print(f"  bridge example config: {t_ex:.1f} s, err {e_ex[0]:.4%}, MAC {e_ex[1]:.4f}", flush=True)
     nev = [0]
 
     def resid(a):
@@ -284,7 +296,7 @@ def fmt(rows):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--parts", default="plate,bridge")
-    p.add_argument("--budget", type=float, default=600.0, help="wall-clock budget per plate peer [s]")
+    p.add_argument("--budget", type=float, default=420.0, help="wall-clock budget per plate peer [s]")
     p.add_argument("--json", default=str(ROOT / "reports" / "bench_peers.json"))
     a = p.parse_args(argv)
     up0 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
