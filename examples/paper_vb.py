@@ -34,7 +34,7 @@ def run(**kw):
     truth, analytical = models()
     data = su.ModalData.from_model(truth, modes=range(5), dofs=sensors(analytical))
     _, Vt = truth.modes(5)
-    return su.update(analytical, data, parameters=["E", "A"], mass=False, zoom=False, max_iter=50,
+    return su.update(analytical, data, parameters=["E", "A"], mass=False, method="sbebe", zoom=False, max_iter=50,
                      truth_shapes=Vt, **kw)
 
 

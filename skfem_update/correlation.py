@@ -427,6 +427,43 @@ class Pairing:
         return out
 
 
+def _assign(S: np.ndarray, ok: np.ndarray) -> list:
+    """One-to-one pairs (row, col) maximizing the total admissible score (the only assignment in
+    the package: pairing, mode tracking and discovery all come through here)."""
+    from scipy.optimize import linear_sum_assignment
+
+    W = np.where(ok, S, 0.0)
+    # maximize sum of admissible scores; a tiny bonus keeps admissible zero-score pairs out of ties
+    rows, cols = linear_sum_assignment(-(W + ok * 1e-12))
+    return [(int(j), int(i)) for j, i in zip(rows, cols) if ok[j, i]]
+
+
+def track_modes(V_ref, V, M) -> np.ndarray:
+    """Column of ``V`` that continues each column of ``V_ref`` (mass-weighted MAC, one-to-one).
+
+    Used between iterations of an update, where the full shapes are known on both sides.
+    Returns an int array (n_ref,); raises ``ValueError`` if a reference mode finds no partner.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.sparse as sp
+    >>> V = np.eye(3); track_modes(V[:, [2, 0]], V, sp.identity(3)).tolist()
+    [2, 0]
+    """
+    V_ref, V = np.asarray(V_ref, dtype=float), np.asarray(V, dtype=float)
+    C = np.abs(V_ref.T @ (M @ V)) ** 2
+    n1 = np.einsum("ij,ij->j", V_ref, M @ V_ref)
+    n2 = np.einsum("ij,ij->j", V, M @ V)
+    S = C / np.where(np.outer(n1, n2) > 0, np.outer(n1, n2), 1.0)
+    pairs = _assign(S, np.ones_like(S, dtype=bool))
+    out = np.full(V_ref.shape[1], -1, dtype=np.int64)
+    for j, i in pairs:
+        out[j] = i
+    if np.any(out < 0):
+        raise ValueError(f"modes {np.flatnonzero(out < 0).tolist()} could not be tracked")
+    return out
+
+
 def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | None = None,
                repeated_tol: float = 1e-3, max_freq_error: float | None = None,
                require_all: bool = False) -> Pairing:
@@ -467,7 +504,7 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
     subspace MAC of ``j`` with ``i``'s cluster (rigid-body modes, repeated frequencies;
     see the module notes). Scores below ``mac_min`` (or failing the frequency gate, or
     mixing rigid and elastic modes) are excluded; the assignment maximizing the total
-    score is found with :func:`scipy.optimize.linear_sum_assignment`. Within a cluster
+    score is found with :func:`scipy.optimize.linear_sum_assignment` (in ``_assign``). Within a cluster
     the measured modes take the cluster's analytical indices in frequency order.
     Analytical modes whose largest entry at the sensors is below ``1e-8`` times that of
     the most visible mode (e.g. torsion seen by translation sensors only) are never
@@ -487,8 +524,6 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
     >>> np.round(p.freq_error, 3)
     array([0.201, 0.024, 0.041])
     """
-    from scipy.optimize import linear_sum_assignment
-
     fa = np.asarray(f_a, dtype=float).ravel()
     fm = np.asarray(f_m, dtype=float).ravel()
     Va = _columns(V_a, "V_a", allow_zero=True)
@@ -528,10 +563,7 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
     if max_freq_error is not None:
         rel = np.abs(fa[None, :] - fm[:, None]) / np.where(rig_m, 1.0, fm)[:, None]
         ok &= np.where(rig_m[:, None], True, rel <= max_freq_error)
-    W = np.where(ok, S, 0.0)
-    # maximize sum of admissible scores; a tiny bonus keeps admissible zero-score pairs out of ties
-    rows, cols = linear_sum_assignment(-(W + ok * 1e-12))
-    chosen = [(int(j), int(i)) for j, i in zip(rows, cols) if ok[j, i]]
+    chosen = _assign(S, ok)
 
     # inside a cluster: measured modes (by frequency, then index) take the cluster's indices in order
     by_group: dict = {}

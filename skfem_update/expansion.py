@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["ModeExpansion", "expand_mode", "ExpansionError"]
+__all__ = ["ModeExpansion", "expand_mode", "ExpansionError", "Factorization"]
 
 
 class ExpansionError(ValueError):
@@ -109,6 +109,59 @@ def _new_pardiso_solver(mtype: int):
 
 class _Singular(RuntimeError):
     """The factorization met an (exactly or numerically) singular augmented matrix."""
+
+
+class Factorization:
+    """A kept sparse factorization of a symmetric matrix: ``solve(rhs)`` many times, then ``free()``.
+
+    ``route`` "splu" (SuperLU, COLAMD) or "pardiso" (MKL PARDISO, symmetric indefinite, as in
+    :func:`_solve_pardiso`). Used by the eigen-solver's shift-invert operator and by Nelson's
+    reduced impedances (:mod:`skfem_update.sensitivity`).
+    """
+
+    def __init__(self, A, route: str = "splu"):
+        A = sp.csc_matrix(A)
+        self.shape = A.shape
+        self.route = route
+        if route == "pardiso":
+            n = A.shape[0]
+            T = sp.triu(A, format="coo")
+            diag = np.arange(n)
+            U = sp.csr_matrix((np.concatenate([T.data, np.zeros(n)]),
+                               (np.concatenate([T.row, diag]), np.concatenate([T.col, diag]))), shape=A.shape)
+            U.sort_indices()
+            self._U = U
+            s = _new_pardiso_solver(-2)
+            for k, val in ((1, 1), (2, 2), (8, 2), (10, 8), (11, 1), (13, 1), (21, 1)):
+                s.set_iparm(k, val)
+            import pypardiso
+            try:
+                s.factorize(U)
+            except pypardiso.pardiso_wrapper.PyPardisoError as e:
+                s.free_memory(everything=True)
+                raise _Singular(str(e)) from e
+            self._solver = s
+        else:
+            try:
+                self._lu = spla.splu(A, permc_spec="COLAMD")
+            except RuntimeError as e:
+                raise _Singular(str(e)) from e
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs, dtype=float)
+        if self.route == "pardiso":
+            out = self._solver.solve(self._U, np.asfortranarray(rhs))
+        else:
+            out = self._lu.solve(rhs)
+        if not np.all(np.isfinite(out)):
+            raise _Singular("the factorization returned non-finite values")
+        return out
+
+    def free(self):
+        if self.route == "pardiso" and getattr(self, "_solver", None) is not None:
+            self._solver.free_memory(everything=True)
+            self._solver = None
+        self._lu = None
 
 
 def _solve_splu(A, rhs):

@@ -29,9 +29,8 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
-__all__ = ["fit_modal_properties", "modal_residual_weights"]
+__all__ = ["fit_modal_properties", "modal_residual_weights", "noise_weights"]
 
 
 def modal_residual_weights(data, shape_weight: float = 1.0, use_std: bool = True):
@@ -56,21 +55,44 @@ def modal_residual_weights(data, shape_weight: float = 1.0, use_std: bool = True
     return wf, ws
 
 
+def noise_weights(data, frequency_tol: float = 1e-3, shape_tol: float = 1e-2):
+    """Whitening weights (w_f (r,), w_s (n_M, r)) from the measured standard deviations, or, where
+    the data carry none, from assumed ones: ``frequency_tol`` relative frequency error (the relative
+    eigenvalue error has twice that std) and ``shape_tol`` x each mode's largest entry (the same
+    assumptions as :func:`skfem_update.discover`). With these the misfit is a chi-square and a new
+    parameter must lower it by the BIC penalty to count."""
+    f = data.frequencies_hz
+    if data.frequency_std is not None:
+        wf, _ = modal_residual_weights(data, use_std=True)
+    else:
+        wf = np.where(f > 0, 1.0 / (2.0 * frequency_tol), 0.0)
+    norms = np.linalg.norm(data.shapes, axis=0)
+    if data.shape_std is not None:
+        _, ws = modal_residual_weights(data, use_std=True)
+    else:
+        big = np.max(np.abs(data.shapes), axis=0)
+        ws = np.broadcast_to(norms / (shape_tol * np.where(big > 0, big, 1.0)), data.shapes.shape).copy()
+        ws = ws * (f > 0)[None, :]
+    return wf, ws
+
+
 def _paired_modes(model, data, rows, k, ref_full=None, M=None):
+    """Analytical partners of the flexible measured modes: by MAC at the sensors
+    (:func:`~skfem_update.correlation.pair_modes`), or, between iterations, by tracking the previous
+    iterate's full shapes ``ref_full`` (:func:`~skfem_update.correlation.track_modes`)."""
+    from .correlation import pair_modes, track_modes
+
     f, V = model.modes(k, dense_limit=300)
     lam = (2 * np.pi * f) ** 2
     flex = np.flatnonzero(data.frequencies_hz > 0)
     if ref_full is None:
-        Va = V[rows]
-        num = np.abs(data.shapes[:, flex].T @ Va) ** 2
-        den = np.outer(np.sum(data.shapes[:, flex] ** 2, 0), np.sum(Va ** 2, 0))
-        mac = num / np.where(den > 0, den, 1)
-        mac[:, lam <= 0] = -1.0
+        p = pair_modes(f, V[rows], data.frequencies_hz[flex], data.shapes[:, flex], mac_min=0.0)
+        if p.unpaired_measured:
+            raise ValueError(f"measured modes {[data.names[flex[j]] for j in p.unpaired_measured]} pair with no "
+                             f"flexible mode among the model's {k} lowest")
+        j = np.array([i for _, i in p.pairs], dtype=np.int64)
     else:
-        mac = np.abs(ref_full.T @ (M @ V)) ** 2            # tracking (mass-normalized shapes)
-    ri, ci = linear_sum_assignment(-mac)
-    j = np.empty(flex.size, dtype=np.int64)
-    j[ri] = ci
+        j = track_modes(ref_full, V, M)
     return lam[j], V[:, j], j
 
 
@@ -110,7 +132,8 @@ class _Problem:
         return self.evaluate_model(self.ps.model_at(x, self.mass), ref, M)
 
     def evaluate_model(self, m, ref=None, M=None):
-        f, V = m.modes(self.k, dense_limit=300)
+        v0 = None if ref is None else np.sum(ref, axis=1)        # warm start from the tracked shapes
+        f, V = m.modes(self.k, dense_limit=300, v0=v0)
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
         lam, Vsel, j = _paired_modes(m, self.data, self.rows, self.k, ref, M)

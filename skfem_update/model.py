@@ -65,6 +65,23 @@ def _check_values(name: str, values, n: int, allow_zero: bool = True) -> np.ndar
     return v
 
 
+def _check_symmetric(X, what: str, rtol: float = 1e-10):
+    """Stiffness and mass matrices of undamped structures are symmetric."""
+    X = sp.csr_matrix(X)
+    d = abs(X - X.T).max() if X.nnz else 0.0
+    scale = abs(X).max() if X.nnz else 0.0
+    if d > rtol * max(scale, 1e-300):
+        raise ValueError(f"{what} is not symmetric (max |X - X^T| = {d:.3g}, {d / scale:.2g} of max |X|)")
+
+
+def _check_mass(X, what: str):
+    """A mass matrix has no negative diagonal entry (a negative mass)."""
+    dg = sp.csr_matrix(X).diagonal()
+    if np.any(dg < 0):
+        bad = np.flatnonzero(dg < 0)
+        raise ValueError(f"{what} has negative diagonal entries (negative mass) at DOF {bad[:10].tolist()}")
+
+
 # --------------------------------------------------------------------------- groups
 class ElementGroup:
     """Common interface of a set of elements that share parameter names.
@@ -221,8 +238,11 @@ class FormGroup(ElementGroup):
     dofs: np.ndarray = None
     k_names: frozenset = frozenset()
     m_names: frozenset = frozenset()
+    linear: frozenset = None          # ("K"|"M", name) pairs in which the matrix is linear in the parameter
+    _cache: dict = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
+        object.__setattr__(self, "_cache", {})
         ne = self.basis.mesh.nelements
         p = {k: _check_values(k, v, ne) for k, v in self.params.items()}
         object.__setattr__(self, "params", p)
@@ -233,6 +253,23 @@ class FormGroup(ElementGroup):
             kn, mn = self._detect()
             object.__setattr__(self, "k_names", kn)
             object.__setattr__(self, "m_names", mn)
+        if self.linear is None:
+            object.__setattr__(self, "linear", self._detect_linear())
+
+    def _detect_linear(self):
+        """Parameters the element matrices are linear (homogeneous of degree 1) in: X_e = p_e dX_e/dp_e,
+        checked once at perturbed values (then dX/dp = X / p, no complex-step evaluation per call)."""
+        out = set()
+        rng = np.random.default_rng(0)
+        for which, names in (("K", self.k_names), ("M", self.m_names)):
+            for k in names:
+                vals = dict(self._vals(which))
+                vals[k] = vals[k] * (1.0 + 0.5 * rng.random(vals[k].size))
+                X = self._eval(which, vals)
+                D = self._eval(which, vals, complex_name=k, h=1e-30).imag / 1e-30
+                if np.allclose(X, vals[k][:, None, None] * D, rtol=1e-12, atol=1e-14 * np.abs(X).max()):
+                    out.add((which, k))
+        return frozenset(out)
 
     def _form(self, which):
         return self.stiffness if which == "K" else self.mass
@@ -283,12 +320,17 @@ class FormGroup(ElementGroup):
         return frozenset(w for w, s in (("K", self.k_names), ("M", self.m_names)) if name in s)
 
     def local(self, which):
-        return self._eval(which, self._vals(which))
+        if which not in self._cache:
+            self._cache[which] = self._eval(which, self._vals(which))
+        return self._cache[which]
 
     def dlocal(self, which, name, _force=False):
         if not _force and which not in self.enters(name):
             ne, nloc = self.dofs.shape
             return np.zeros((ne, nloc, nloc))
+        v = self._vals(which)[name]
+        if not _force and self.linear is not None and (which, name) in self.linear and np.all(v != 0):
+            return self.local(which) / v[:, None, None]
         h = 1e-30
         return self._eval(which, self._vals(which), complex_name=name, h=h).imag / h
 
@@ -592,11 +634,13 @@ class ParametricModel:
         return float(r @ (self.M() @ r))
 
     # --------------------------------------------------------------- modes
-    def modes(self, k: int, sigma: float | None = None, dense_limit: int = 500):
+    def modes(self, k: int, sigma: float | None = None, dense_limit: int = 500, v0: np.ndarray | None = None):
         """The ``k`` lowest natural frequencies (Hz) and mass-normalized mode shapes.
 
         Rigid-body modes are included (frequency ~0). Works when M is singular (massless
         DOF): sparse shift-invert with a shift just below zero, never a Cholesky of M.
+        ``v0`` (sparse path only): ARPACK's starting vector, e.g. the sum of a nearby model's
+        modes (fewer Lanczos steps; the result does not depend on it beyond round-off).
 
         Returns
         -------
@@ -614,7 +658,14 @@ class ParametricModel:
             f, V = self._cache[ck]
             return f.copy(), V.copy()
         diagM = M.diagonal()
-        n_massive = int(np.count_nonzero(np.abs(M).sum(axis=1).A1 > 0))
+        rowK = np.asarray(abs(K).sum(axis=1)).ravel()
+        rowM = np.asarray(abs(M).sum(axis=1)).ravel()
+        orphan = np.flatnonzero((rowK == 0) & (rowM == 0))
+        if orphan.size:
+            labels = [self.dof_label(int(i)) for i in orphan[:5]]
+            raise ValueError(f"free DOF {labels} have neither stiffness nor mass (an orphan node or an unused DOF): "
+                             "fix them or remove the node")
+        n_massive = int(np.count_nonzero(rowM > 0))
         if k > n_massive:
             raise ValueError(f"asked for {k} modes but only {n_massive} DOF carry mass (finite modes)")
         scale = float(np.mean(np.abs(K.diagonal()))) / max(float(np.mean(np.abs(diagM[diagM != 0]))), 1e-300) \
@@ -639,7 +690,8 @@ class ParametricModel:
                 lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
             try:
-                lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM")
+                lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM",
+                                    v0=None if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float))
             except spla.ArpackNoConvergence as e:
                 raise ModesNotConverged(f"eigsh did not converge for {k} modes", partial=(e.eigenvalues,
                                                                                           e.eigenvectors)) from e
@@ -791,6 +843,9 @@ class ParametricModel:
                 raise ValueError(f"matrix part {nm!r} has shape {X.shape}, expected ({n}, {n})")
             if not np.all(np.isfinite(X.data)):
                 raise ValueError(f"matrix part {nm!r} contains NaN or inf")
+            _check_symmetric(X, f"matrix part {nm!r}")
+        for X, nm in zip(mparts, mass_names):
+            _check_mass(X, f"mass part {nm!r}")
         K_parts = dict(zip(names, parts))
         M_parts = {}
         for nm, X in zip(mass_names, mparts):
@@ -801,12 +856,15 @@ class ParametricModel:
             Kc = sp.csr_matrix(K0)
             if Kc.shape != (n, n):
                 raise ValueError(f"K0 has shape {Kc.shape}, expected ({n}, {n})")
+            _check_symmetric(Kc, "K0")
         if mass is not None:
             Mc = sp.csr_matrix(mass)
             if Mc.shape != (n, n):
                 raise ValueError(f"mass has shape {Mc.shape}, expected ({n}, {n})")
             if not np.all(np.isfinite(Mc.data)):
                 raise ValueError("mass contains NaN or inf")
+            _check_symmetric(Mc, "mass")
+            _check_mass(Mc, "mass")
         groups = [MatrixGroup(name="parts", params=params, K_parts=K_parts, M_parts=M_parts,
                               K_const=Kc, M_const=Mc)]
         if Mc is None and not M_parts:

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from .expansion import _resolve_solver, _Singular, _solve_pardiso, _solve_splu
+from .expansion import Factorization, _resolve_solver, _Singular
 
 __all__ = ["ModalLinearization", "clusters"]
 
@@ -174,7 +174,11 @@ class ModalLinearization:
         G[:, ~valid] = 0.0
         route = _resolve_solver(self.solver, Zt.shape[0])
         try:
-            sol = _solve_pardiso(Zt, G[keep]) if route == "pardiso" else _solve_splu(Zt, G[keep])
+            F = Factorization(Zt, route)
+            try:
+                sol = F.solve(G[keep])
+            finally:
+                F.free()
         except _Singular as e:
             raise np.linalg.LinAlgError(f"Nelson's reduced impedance of mode {i} is singular ({e}); "
                                         "is a repeated partner of this mode missing from Phi?") from e

@@ -37,7 +37,48 @@ from .data import ModalData
 from .expansion import expand_mode
 from .model import MatrixGroup, ParametricModel
 
-__all__ = ["update", "UpdateResult", "UpdateNotConverged", "ParameterSpace", "appendix_b_threshold"]
+__all__ = ["update", "UpdateResult", "UpdateNotConverged", "ParameterSpace", "appendix_b_threshold", "METHODS",
+           "choose_method"]
+
+METHODS = ("auto", "regions", "sbebe", "greedy", "modal", "modal-greedy")
+
+#: above this many candidate parameters the candidate-by-candidate refits of "greedy" (one
+#: expansion of every mode per candidate) are replaced by the region search
+REGIONS_MIN_PARAMETERS = 1000
+#: at most this many global parameters (matrix parts, one-element groups): a plain fit of all of
+#: them ("modal") is determined; element-wise parameters get it only up to FEW_LOCAL_PARAMETERS
+#: and a quarter of the measured numbers (else the fit smears a local error over all of them)
+FEW_PARAMETERS = 30
+FEW_LOCAL_PARAMETERS = 6
+
+
+def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpace") -> tuple:
+    """The method ``update(method="auto")`` runs, and why (a sentence for ``res.method_reason``).
+
+    * one parameter per element of a large model (>= 1,000 candidates, element coordinates
+      known): ``"regions"`` -- localization whose cost is a few eigen-solutions and Jacobians;
+    * few global parameters (<= 30 substructure factors of matrices from another code, springs)
+      or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
+      a fit of frequencies and sensor shapes of all of them;
+    * otherwise (skeletal or small models, many local candidates): ``"modal-greedy"`` when the
+      data carry standard deviations (noisy shapes: the modal-property misfit is whitened, BIC
+      stop), else ``"greedy"`` (sparse SB-EBE selection with refits; exact for noise-free data).
+    """
+    n = space.size
+    if n >= REGIONS_MIN_PARAMETERS and len(space.blocks) == 1 and model.cells is not None \
+            and model.points is not None and space.blocks[0][1] == 0 \
+            and space.blocks[0][3].size == model.nelements:
+        return "regions", (f"{n} element parameters (>= {REGIONS_MIN_PARAMETERS}): region localization from "
+                           "one linearization")
+    n_eq = int(np.sum(data.frequencies_hz > 0)) * (1 + data.n_measured)
+    global_only = all(isinstance(model.groups[gi], MatrixGroup) or model.groups[gi].nelements == 1
+                      for _, gi, _, _ in space.blocks)
+    if (global_only and n <= FEW_PARAMETERS) or n <= min(FEW_LOCAL_PARAMETERS, n_eq // 4):
+        return "modal", (f"{n} {'global ' if global_only else ''}parameters for {n_eq} measured numbers: fit of "
+                         "frequencies and shapes of all of them")
+    if data.shape_std is not None and data.frequency_std is not None:
+        return "modal-greedy", f"{n} parameters, data with standard deviations: sparse modal-property fit"
+    return "greedy", f"{n} parameters, noise-free or unweighted data: sparse SB-EBE selection"
 
 
 class UpdateNotConverged(RuntimeError):
@@ -60,22 +101,44 @@ class ParameterSpace:
         self.blocks = []
         off = 0
         p0 = []
+        if elements is not None:
+            unknown = sorted(set(elements) - set(self.names))
+            if unknown:
+                raise ValueError(f"elements given for {unknown}, which are not among the updated parameters "
+                                 f"{self.names}")
         for nm in self.names:
             gi = model.group_of(nm)
             vals = model.groups[gi].params[nm]
             els = np.arange(vals.size) if elements is None or nm not in elements else \
-                np.asarray(elements[nm], dtype=np.int64)
+                self._elements(nm, elements[nm], vals.size)
             self.blocks.append((nm, gi, off, els))
             p0.append(vals[els])
             off += els.size
         self.p0 = np.concatenate(p0)
         self.size = off
-        if np.any(self.p0 == 0):
-            bad = [self.label(k) for k in np.flatnonzero(self.p0 == 0)[:5]]
-            raise ValueError(f"parameters with initial value 0 cannot be corrected in relative terms: {bad}")
         self.name_of = np.concatenate([[nm] * els.size for nm, _, _, els in self.blocks])
         self.element_of = np.concatenate([els for _, _, _, els in self.blocks])
         self.group_of = np.concatenate([[gi] * els.size for _, gi, _, els in self.blocks])
+        if self.size == 0:
+            raise ValueError("update needs a non-empty set of parameters (every element list is empty)")
+        if np.any(self.p0 == 0):
+            bad = [self.label(k) for k in np.flatnonzero(self.p0 == 0)[:5]]
+            raise ValueError(f"parameters with initial value 0 cannot be corrected in relative terms: {bad} "
+                             "(give them a nonzero start or leave them out with elements=...)")
+
+    @staticmethod
+    def _elements(name, given, n) -> np.ndarray:
+        els = np.asarray(given)
+        if els.ndim != 1 or (els.size and not np.issubdtype(els.dtype, np.integer)):
+            raise ValueError(f"elements[{name!r}] must be a 1-D list of element indices (0-based ints), got {given!r}")
+        els = els.astype(np.int64)
+        bad = els[(els < 0) | (els >= n)]
+        if bad.size:
+            raise ValueError(f"elements[{name!r}] has indices {bad[:5].tolist()} outside 0..{n - 1} "
+                             "(element k of the reports is index k-1)")
+        if np.unique(els).size != els.size:
+            raise ValueError(f"elements[{name!r}] lists an element twice")
+        return els
 
     def label(self, k: int) -> str:
         g = self.model.groups[int(self.group_of[k])]
@@ -100,6 +163,9 @@ class ParameterSpace:
         if bounds is None:
             return lo, hi
         if isinstance(bounds, Mapping):
+            for nm, b in bounds.items():
+                if not isinstance(b, (tuple, list)) or len(b) != 2:
+                    raise ValueError(f"bounds[{nm!r}] must be a (lower, upper) pair, got {b!r}")
             for nm, (l, h) in bounds.items():
                 if nm not in self.names:
                     raise ValueError(f"bounds given for {nm!r}, which is not among the updated parameters {self.names}")
@@ -107,9 +173,13 @@ class ParameterSpace:
                 lo[sel] = -np.inf if l is None else l
                 hi[sel] = np.inf if h is None else h
         else:
+            if not isinstance(bounds, (tuple, list)) or len(bounds) != 2:
+                raise ValueError(f"bounds must be (lower, upper) or {{name: (lower, upper)}}, got {bounds!r}")
             l, h = bounds
             lo[:] = -np.inf if l is None else np.broadcast_to(l, lo.shape)
             hi[:] = np.inf if h is None else np.broadcast_to(h, hi.shape)
+        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+            raise ValueError("bounds contain NaN (use None or inf for an open side)")
         if np.any(lo > 0) or np.any(hi < 0):
             raise ValueError("bounds must contain 0 (the initial model)")
         return lo, hi
@@ -242,6 +312,10 @@ class UpdateResult:
     message: str = ""
     truth_shapes: np.ndarray | None = None
     covariance: np.ndarray | None = None
+    regions: list = field(default_factory=list)
+    cost: dict = field(default_factory=dict)
+    method_reason: str = ""
+    status: str = ""
 
     @property
     def parameter_std(self) -> dict:
@@ -298,10 +372,12 @@ class UpdateResult:
         flex = self.data.frequencies_hz > 0
         return {
             "method": self.method,
+            "method_reason": self.method_reason,
             "mass_updating": bool(self.mass),
             "parameters": list(self.parameters),
             "iterations": int(self.iterations),
             "converged": bool(self.converged),
+            "status": self.status,
             "message": self.message,
             "seconds": float(self.seconds),
             "measured_frequencies_hz": fl(self.data.frequencies_hz),
@@ -328,6 +404,10 @@ class UpdateResult:
                 k: float(sum(h["seconds"].get(k, 0.0) for h in self.history))
                 for k in ("expansion", "correction", "selection")
             },
+            "regions": [{"elements": [int(e) for e in g["elements"]], "n_elements": int(len(g["elements"])),
+                         "mean_change": float(g["mean_change"]), "size": float(g["size"]),
+                         "centroid": fl(g["centroid"])} for g in self.regions],
+            "cost": {k: (float(v) if isinstance(v, float) else int(v)) for k, v in self.cost.items()},
         }
 
 
@@ -339,49 +419,43 @@ def _mac_matrix(A, B):
 
 
 def _pair(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = 4):
-    """Pair measured modes with analytical ones by MAC at the sensors (one-to-one)."""
-    from scipy.optimize import linear_sum_assignment
+    """Pair measured modes with analytical ones (:func:`skfem_update.correlation.pair_modes`: MAC at
+    the sensors, one-to-one, rigid and repeated modes by subspace).
+
+    Enough analytical modes are computed for the pairing to be meaningful: ``r + extra`` plus every
+    zero-frequency mode beyond the measured rigid ones (a model with a mechanism, e.g. a truss with
+    members removed, has more zero modes than the data; each would otherwise take the place of a
+    flexible mode). Returns (paired analytical frequencies (r,), relative errors (r,), MAC matrix
+    measured x paired analytical (r, r) whose diagonal is the pair's (subspace) MAC, pairs,
+    unpaired measured modes)."""
+    from .correlation import pair_modes
+
     r = data.n_modes
-    k = min(model.ndofs - 1 if model.ndofs > 1 else 1, r + extra)
+    n_rigid_m = int(np.sum(data.frequencies_hz == 0))
+    k = max(1, min(model.ndofs - 1 if model.ndofs > 1 else 1, r + extra))
     try:
-        f, V = model.modes(max(k, 1))
+        while True:
+            f, V = model.modes(k)
+            n_zero = int(np.sum(f < 1e-6 * max(1.0, float(f.max()))))
+            need = r + extra + max(0, n_zero - n_rigid_m)
+            if need <= k or k >= model.ndofs - 1:
+                break
+            k = min(model.ndofs - 1, need)
     except (np.linalg.LinAlgError, ValueError, RuntimeError) as e:
         warnings.warn(f"eigen-solution of the model failed ({e}); frequencies reported as NaN", stacklevel=3)
         nan = np.full(r, np.nan)
         return nan, nan, np.zeros((r, r)), [], list(range(r))
-    Va = V[rows]
-    mac = _mac_matrix(data.shapes, Va)                      # (r, k)
+    Va = np.where((rows >= 0)[:, None], V[np.maximum(rows, 0)], 0.0)
+    p = pair_modes(f, Va, data.frequencies_hz, data.shapes, mac_min=mac_min)
     fm = data.frequencies_hz
-    rigid_m = fm == 0
-    rigid_a = f < 1e-6 * max(1.0, f.max())
-    cost = -mac.copy()
-    # rigid-body measured modes pair with the rigid subspace; score their membership by projection
-    if rigid_m.any() and rigid_a.any():
-        Qr, _ = np.linalg.qr(Va[:, rigid_a])
-        for i in np.flatnonzero(rigid_m):
-            s = data.shapes[:, i]
-            proj = np.linalg.norm(Qr.T @ s) ** 2 / (s @ s)
-            cost[i, rigid_a] = -proj
-            mac[i, rigid_a] = proj
-    ri, ci = linear_sum_assignment(cost)
-    pairs, unpaired = [], []
-    for i, j in zip(ri, ci):
-        if mac[i, j] >= mac_min:
-            pairs.append((int(i), int(j)))
-        else:
-            unpaired.append(int(i))
-    unpaired += [i for i in range(r) if i not in ri]
     fa = np.full(r, np.nan)
     macm = np.zeros((r, r))
-    for i, j in pairs:
+    for k_, (i, j) in enumerate(p.pairs):
         fa[i] = f[j]
-    # MAC matrix measured x paired analytical (in measured order)
-    paired_cols = [dict(pairs).get(i, None) for i in range(r)]
-    for a, ja in enumerate(paired_cols):
-        if ja is not None:
-            macm[:, a] = mac[:, ja]
+        macm[:, i] = p.mac_matrix[:, j]
+        macm[i, i] = p.mac[k_]                 # subspace MAC for repeated / rigid clusters
     err = np.where(fm > 0, (fa - fm) / np.where(fm > 0, fm, 1.0), 0.0)
-    return fa, err, macm, pairs, sorted(set(unpaired))
+    return fa, err, macm, [tuple(q) for q in p.pairs], sorted(p.unpaired_measured)
 
 
 def _weights(data: ModalData, kind) -> np.ndarray:
@@ -472,7 +546,7 @@ def _scale_groups(ps, mass):
 
 # ------------------------------------------------------------------ the loop
 def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = ("E", "A"), mass: bool = False,
-           zoom: bool = True, max_iter: int = 50, bounds=None, *, method: str = "sbebe",
+           zoom: bool = True, max_iter: int = 50, bounds=None, *, method: str = "auto",
            projection: bool = True, shrink: float = 0.5, rcond: float = 1e-6, tol: float = 1e-10,
            weights="relative", max_step: float = 0.5, max_terms: int | None = None,
            elements: Mapping | None = None, strict: bool = False, progress: bool | None = None,
@@ -498,8 +572,11 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         Iterations of the staggered loop (for "greedy": Gauss-Newton iterations per refit).
     bounds : (lo, hi) or {name: (lo, hi)}
         Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0).
-    method : "sbebe" | "greedy" | "modal" | "modal-greedy"
-        The paper's loop, sparse residual-guided selection with nonlinear refits, a fit of the
+    method : "auto" | "regions" | "sbebe" | "greedy" | "modal" | "modal-greedy"
+        "auto" (default) picks by model size, parameter count and data noise
+        (:func:`choose_method`; ``res.method`` says which ran and why). "regions": multi-resolution
+        localization of compact regions from one linearization (:mod:`skfem_update.localize`), the
+        choice for continua with one parameter per element. The others: the paper's loop, sparse residual-guided selection with nonlinear refits, a fit of the
         modal properties themselves (frequencies and sensor shapes, for few global parameters and
         real data; see :mod:`skfem_update.modal_fit`), or that fit with sparse selection (for
         localized errors in noisy data; small and medium models, n_p eigen-solutions per step).
@@ -539,12 +616,19 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     UpdateResult
     """
     t_start = time.perf_counter()
-    if method not in ("sbebe", "greedy", "modal", "modal-greedy"):
-        raise ValueError(f"method must be 'sbebe', 'greedy', 'modal' or 'modal-greedy', got {method!r}")
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
     if not isinstance(data, ModalData):
         raise ValueError("data must be a ModalData")
+    if not isinstance(model, ParametricModel):
+        raise ValueError(f"model must be a ParametricModel, got {type(model).__name__}")
+    _check_settings(max_iter, rcond, tol, max_step, shrink, shape_weight, max_terms)
     parameters = [parameters] if isinstance(parameters, str) else list(parameters)
     ps = ParameterSpace(model, parameters, elements)
+    if method == "auto":
+        method, why = choose_method(model, data, ps)
+    else:
+        why = "chosen by the caller"
     if not mass:
         only_m = [nm for nm in ps.names if model.enters(nm) == frozenset({"M"})]
         if only_m:
@@ -553,9 +637,11 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         raise ValueError(f"shrink must be in (0, 1], got {shrink}")
     rows = data.resolve(model)
     lo, hi = ps.bounds(bounds)
+    _check_frequency_range(model, data)
     w2 = data.eigenvalues
     weights_arg = weights
-    weights = _weights(data, "relative" if method in ("modal", "modal-greedy") else weights)
+    weights = _weights(data, "relative" if method in ("modal", "modal-greedy", "regions") else weights)
+    _check_data_against(model, data, weights)
     r = data.n_modes
 
     fa0, err0, mac0, pairs0, unp0 = _pair(model, data, rows)
@@ -563,11 +649,22 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         warnings.warn(f"measured modes {[data.names[i] for i in unp0]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=2)
 
+    if method == "regions":
+        return _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start,
+                               (fa0, err0, mac0, pairs0, unp0), truth_shapes, why, max_terms)
     if method in ("modal", "modal-greedy"):
-        return _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, strict,
-                             t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress,
-                             use_std=isinstance(weights_arg, str) and weights_arg == "std",
-                             sparse=method == "modal-greedy", max_terms=max_terms)
+        res = _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, False,
+                            t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress,
+                            use_std=(isinstance(weights_arg, str) and weights_arg == "std")
+                            or (why != "chosen by the caller" and data.shape_std is not None
+                                and data.frequency_std is not None),
+                            sparse=method == "modal-greedy", max_terms=max_terms)
+        res.method_reason = why
+        h = res.history
+        obj0 = float(h[0]["residual"]) ** 2
+        obj1 = float(h[-1]["residual"]) ** 2 if len(h) > 1 else obj0
+        stopped = "max_iter" if "max_iter" in res.message else "stagnated"
+        return _finalize(res, obj0, obj1, res.converged, stopped, strict)
 
     # fix each measured shape's scale once: the initial expansion is mass-normalized
     # (expansion is linear in the measured values and Q depends on Z only: rescale, do not redo)
@@ -678,9 +775,95 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         mac_before=mac0, mac_after=mac1, pairs_before=pairs0, pairs_after=pairs1, unpaired_before=unp0,
         unpaired_after=unp1, selected=[ps.label(k) for k in selected], scale_factor=scale_factor,
         message=message, truth_shapes=truth_shapes)
-    if not converged and strict:
-        raise UpdateNotConverged(f"update did not converge: {message}", result=res)
+    res.method_reason = why
+    stopped = "no_step" if len(history) == 1 else ("stagnated" if message.startswith("stagnated") or
+                                                     message.startswith("no parameter") else "max_iter")
+    if message.startswith("stagnated") and history[-1].get("step", 1.0) == 0.0:
+        converged = False          # no step was accepted: the loop stalled, it did not converge
+    return _finalize(res, J0, st.J, converged, stopped, strict)
+
+
+STATUSES = ("converged", "max_iter", "stagnated", "no_step", "worse_than_start")
+
+
+def _finalize(res: UpdateResult, obj0: float, obj1: float, passed: bool, stopped: str, strict: bool):
+    """Set ``res.status`` and ``res.converged`` from what the numbers show, and raise when ``strict``.
+
+    ``passed``: the method's convergence test passed; ``stopped``: "max_iter" | "stagnated" |
+    "no_step" otherwise. Whatever the method says, the status is "worse_than_start" when its
+    objective rose, or when the independent check got worse: the largest paired flexible frequency
+    error grew by more than 10 % (relative, plus 1e-4 absolute), or more measured modes are left
+    unpaired. ``converged`` is True only for "converged", which also needs a decreased objective."""
+    flex = res.data.frequencies_hz > 0
+    e0 = np.abs(res.frequency_error_before[flex])
+    e1 = np.abs(res.frequency_error_after[flex])
+    m0 = float(np.nanmax(e0)) if e0.size and not np.all(np.isnan(e0)) else 0.0
+    m1 = float(np.nanmax(e1)) if e1.size and not np.all(np.isnan(e1)) else 0.0
+    worse_f = (np.isnan(e1).sum() > np.isnan(e0).sum()) or m1 > 1.1 * m0 + 1e-4
+    worse_pairs = len(res.unpaired_after) > len(res.unpaired_before)
+    if stopped == "no_step" or res.iterations == 0:
+        status = "no_step"
+    elif not np.isfinite(obj1) or obj1 > obj0 * (1 + 1e-12) or worse_f or worse_pairs:
+        status = "worse_than_start"
+        why = ("the objective rose" if not np.isfinite(obj1) or obj1 > obj0 * (1 + 1e-12) else
+               f"the largest paired frequency error rose from {100 * m0:.3g} % to {100 * m1:.3g} %" if worse_f
+               else f"{len(res.unpaired_after)} measured modes are unpaired after, {len(res.unpaired_before)} before")
+        res.message = (res.message + "; " if res.message else "") + f"worse than the start: {why}"
+    elif passed and obj1 < obj0:
+        status = "converged"
+    elif passed:
+        status = "no_step"
+    else:
+        status = stopped
+    res.status = status
+    res.converged = status == "converged"
+    if strict and not res.converged:
+        raise UpdateNotConverged(f"update did not converge ({status}): {res.message}", result=res)
     return res
+
+
+def _check_settings(max_iter, rcond, tol, max_step, shrink, shape_weight, max_terms):
+    """Invalid settings are ValueErrors before any work is done."""
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+        raise ValueError(f"max_iter must be an int >= 0, got {max_iter!r}")
+    for name, v, lo_, hi_ in (("rcond", rcond, 0.0, 1.0), ("tol", tol, 0.0, 1.0), ("shrink", shrink, 0.0, 1.0)):
+        if not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or not lo_ <= v <= hi_:
+            raise ValueError(f"{name} must be a finite number in [{lo_:g}, {hi_:g}], got {v!r}")
+    if not 0 < shrink:
+        raise ValueError(f"shrink must be in (0, 1], got {shrink}")
+    for name, v in (("max_step", max_step), ("shape_weight", shape_weight)):
+        if not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+    if max_terms is not None and (isinstance(max_terms, bool) or not isinstance(max_terms, (int, np.integer))
+                                  or max_terms < 1):
+        raise ValueError(f"max_terms must be an int >= 1 or None, got {max_terms!r}")
+
+
+def _check_data_against(model, data, weights):
+    """Data that cannot be fitted by this model are ValueErrors naming the problem."""
+    if data.n_modes > model.ndofs:
+        raise ValueError(f"{data.n_modes} measured modes but the model has only {model.ndofs} free DOF")
+    if not np.any(data.frequencies_hz > 0):
+        raise ValueError("every measured frequency is 0 Hz: rigid-body modes carry no information on "
+                         "stiffness or mass")
+    if isinstance(weights, np.ndarray) and not np.any(weights > 0):
+        raise ValueError("all mode weights are 0: nothing would be fitted")
+
+
+def _check_frequency_range(model, data, decades: float = 3.0):
+    """A measured frequency three decades above every computed mode of the model pairs with nothing
+    the update could reach: a units error (rad/s for Hz, kHz) or a corrupted value."""
+    k = max(1, min(model.ndofs - 1 if model.ndofs > 1 else 1, data.n_modes + 4))
+    try:
+        f, _ = model.modes(k)
+    except (np.linalg.LinAlgError, ValueError, RuntimeError):
+        return
+    top = float(np.max(f))
+    bad = np.flatnonzero(data.frequencies_hz > 10.0 ** decades * max(top, 1e-300))
+    if top > 0 and bad.size:
+        raise ValueError(f"measured frequencies {data.frequencies_hz[bad].tolist()} Hz ({[data.names[i] for i in bad]}) "
+                         f"are more than {10 ** decades:g} x the model's highest computed mode ({top:.4g} Hz, "
+                         f"mode {k}): they pair with nothing (units? Hz, not rad/s)")
 
 
 def _track_frequencies(history, ps, mass, data, rows, max_dofs: int = 3000):
@@ -734,6 +917,44 @@ def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weig
     if not res.converged and strict:
         raise UpdateNotConverged(f"update did not converge: {res.message}", result=res)
     return res
+
+
+def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before, truth_shapes, why, max_terms):
+    """method="regions": see :mod:`skfem_update.localize`."""
+    from .localize import connected_regions, localize_regions
+    from .modal_fit import _Problem, noise_weights
+
+    fa0, err0, mac0, pairs0, unp0 = before
+    prob = _Problem(ps, data, rows, mass, 1.0, False, 1e-7)
+    prob.k = min(model.ndofs - 1, data.n_modes + 4)       # the pairing's k: its eigen-solutions are reused
+    prob.wf, prob.ws = noise_weights(data)
+    history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
+    out = localize_regions(prob, lo, hi, max_terms=max_terms, whitened=True, history=history)
+    history[0]["residual"] = float(np.sqrt(out["cost0"]))
+    for h in history:
+        h.pop("_x", None)
+    x = out["x"]
+    upd = out["state"][1]
+    fa1, err1, mac1, pairs1, unp1 = _pair(upd, data, rows)
+    V = np.zeros((upd.ndofs, data.n_modes))
+    V[:, data.frequencies_hz > 0] = out["state"][2]
+    vals = ps.values(x)
+    changes = {nm: vals[nm] / model.parameters[nm] - 1.0 for nm in ps.names}
+    nm = ps.names[0]
+    cost = dict(out["counters"], factorizations=prob.n_factorizations,
+                eigensolutions=prob.n_eigensolutions, chi2_before=out["cost0"], chi2_after=out["cost"])
+    res = UpdateResult(
+        model=upd, initial_model=model, data=data, parameters=ps.names, changes=changes, x=x,
+        labels=[ps.label(k) for k in range(ps.size)], history=history, expanded_shapes=V, sensor_dofs=rows,
+        converged=True, iterations=len(history) - 1, seconds=time.perf_counter() - t_start,
+        method="regions", method_reason=why, mass=mass, frequency_error_before=err0, frequency_error_after=err1,
+        frequencies_before=fa0, frequencies_after=fa1, mac_before=mac0, mac_after=mac1, pairs_before=pairs0,
+        pairs_after=pairs1, unpaired_before=unp0, unpaired_after=unp1, message=out["message"],
+        truth_shapes=truth_shapes, selected=[f"region {k} (radius {out['dictionary'].radii[k]:.3g})"
+                                             for k in out["regions"]],
+        regions=connected_regions(model, changes[nm]), cost=cost)
+    stopped = "no_step" if not out["regions"] else "stagnated"
+    return _finalize(res, out["cost0"], out["cost"], bool(out["regions"]), stopped, strict)
 
 
 def _at_bound_pushing(ps, st, w2, mass, subset, lo, hi, x, projection):

@@ -1,0 +1,125 @@
+"""A damaged region in a scikit-fem plane-stress plate, found by the default ``su.update`` call.
+
+The plate (2 x 1, clamped along x = 0, E = 1, nu = 0.3, rho = 1, P1 triangles) has a compact patch
+of elements whose Young's modulus is 40 % lower in the truth ("measured") model than in the
+analytical one. The truth patch is a disk of ``patch_elements`` triangles around a seeded random
+centre; the analytical model knows nothing of it. "Measured": the lowest ``n_modes`` modes of the
+truth at ``n_sensors`` translational DOF (ux and uy at a regular grid of nodes), noise-free or with
+``noise``. The updater sees the analytical model and the data only; one parameter per element (E).
+
+``build_case(ndofs=20400)`` is the 20,400-DOF case of the scale issue (120 x 84 cells, 20,160
+elements, a 300-element patch, 6 modes, 38 sensors).
+
+Run: ``python examples/localize_plate.py [out_dir] [ndofs]``.
+"""
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import skfem
+
+import skfem_update as su
+
+
+@dataclass
+class Case:
+    truth: su.ParametricModel
+    model: su.ParametricModel
+    data: su.ModalData
+    patch: np.ndarray                # truth: damaged element indices (0-based)
+    change: float                    # truth: relative change of E in the patch
+
+
+def plate(nx: int, ny: int, length: float = 2.0, height: float = 1.0):
+    """The analytical plate model: nx x ny rectangles split in two triangles, clamped at x = 0."""
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, length, nx + 1), np.linspace(0, height, ny + 1))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+
+
+def grid_for(ndofs: int, aspect: float = 120 / 84):
+    """(nx, ny) whose free DOF count 2 nx (ny + 1) is closest to ``ndofs`` at the given aspect."""
+    best = None
+    for ny in range(2, 2000):
+        nx = max(2, int(round(ndofs / (2 * (ny + 1)))))
+        err = abs(2 * nx * (ny + 1) - ndofs) / ndofs + 0.2 * abs(np.log(nx / ny / aspect))
+        if best is None or err < best[0]:
+            best = (err, nx, ny)
+    return best[1], best[2]
+
+
+def disk_patch(model, n_elements: int, rng) -> np.ndarray:
+    """The ``n_elements`` elements nearest a random centre at least a patch radius from the edges."""
+    c = model.points[model.cells].mean(axis=1)
+    lo, hi = model.points.min(axis=0), model.points.max(axis=0)
+    r = np.sqrt(n_elements / model.nelements * np.prod(hi - lo) / np.pi)
+    centre = lo + r + rng.random(2) * (hi - lo - 2 * r)
+    return np.sort(np.argsort(np.linalg.norm(c - centre, axis=1))[:n_elements])
+
+
+def sensor_grid(model, n_sensors: int):
+    """ux and uy at a regular grid of free nodes (n_sensors / 2 nodes)."""
+    n_nodes = n_sensors // 2
+    lo, hi = model.points.min(axis=0), model.points.max(axis=0)
+    aspect = (hi - lo)[0] / (hi - lo)[1]
+    ny = max(1, int(round(np.sqrt(n_nodes / aspect))))
+    nx = int(np.ceil(n_nodes / ny))
+    xs = lo[0] + (hi - lo)[0] * (np.arange(nx) + 1) / nx
+    ys = lo[1] + (hi - lo)[1] * (np.arange(ny) + 0.5) / ny
+    targets = np.array([(x, y) for y in ys for x in xs])[:n_nodes]
+    nodes = [int(np.argmin(np.linalg.norm(model.points - t, axis=1))) for t in targets]
+    return [(n, d) for n in dict.fromkeys(nodes) for d in ("ux", "uy")]
+
+
+def build_case(ndofs: int = 20400, patch_elements: int = 300, change: float = -0.4, n_modes: int = 6,
+               n_sensors: int = 38, noise: float = 0.0, seed: int = 0) -> Case:
+    rng = np.random.default_rng(seed)
+    nx, ny = (120, 84) if ndofs == 20400 else grid_for(ndofs)
+    model = plate(nx, ny)
+    patch = disk_patch(model, patch_elements, rng)
+    E = model.parameters["E"].copy()
+    E[patch] *= 1.0 + change
+    truth = model.with_parameters(E=E)
+    data = su.ModalData.from_model(truth, modes=range(n_modes), dofs=sensor_grid(model, n_sensors),
+                                   noise=noise, seed=seed)
+    return Case(truth=truth, model=model, data=data, patch=patch, change=change)
+
+
+def ring(model, elements: np.ndarray, rings: int = 1) -> np.ndarray:
+    """``elements`` grown by ``rings`` layers of node-adjacent elements."""
+    sel = np.zeros(model.nelements, dtype=bool)
+    sel[elements] = True
+    for _ in range(rings):
+        nodes = np.unique(model.cells[sel])
+        sel |= np.isin(model.cells, nodes).any(axis=1)
+    return np.flatnonzero(sel)
+
+
+def patch_share(model, change: np.ndarray, patch: np.ndarray) -> float:
+    """Share of sum |dE| inside the truth patch grown by one ring."""
+    tot = np.abs(change).sum()
+    return float(np.abs(change[ring(model, patch)]).sum() / tot) if tot > 0 else 0.0
+
+
+def run(case: Case, **kw):
+    return su.update(case.model, case.data, parameters=["E"], **kw)
+
+
+def main(out="reports/localize_plate", ndofs=20400):
+    case = build_case(int(ndofs))
+    res = run(case)
+    s = res.summary()
+    share = patch_share(case.model, res.changes["E"], case.patch)
+    print(f"{case.model.ndofs} DOF, {case.model.nelements} elements; method {res.method}: "
+          f"share of |dE| in the patch (+1 ring) {100 * share:.1f} %; max frequency error "
+          f"{100 * s['max_frequency_error_before']:.3f} % -> {100 * s['max_frequency_error_after']:.2e} %; "
+          f"{res.seconds:.1f} s")
+    su.report(res, out)
+    return res
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])

@@ -1,0 +1,338 @@
+"""Sparse localization at scikit-fem scale: multi-resolution regions chosen from one linearization.
+
+``update(method="regions")`` (the ``"auto"`` choice for continua) finds where a model with one
+parameter per element is wrong when there are far more elements (1e4-1e6) than measured numbers
+(frequencies and sensor shapes, ~1e2). The paper's zooming picks DOF, then elements, by the size of
+modal force residuals; here the same idea works on *regions* of the mesh:
+
+1. **Dictionary** -- compact regions of every size: balls of element centroids, radii from ~2
+   elements up to a quarter of the model, centres on a grid of spacing radius / 2 (so every scale
+   covers the mesh with overlapping balls; about n_elements regions in all).
+2. **Screen** -- from *one* linearization of the modal-property residual ``r(x)`` (frequencies and
+   sensor shapes, :mod:`skfem_update.modal_fit`) with the exact Jacobian of every element
+   (:mod:`skfem_update.sensitivity`: one eigen-solution + one factorization per mode), the
+   linearized misfit decrease of every region is ``(a_R^T r)^2 / ||a_R||^2`` with ``a_R = J 1_R``
+   (orthogonal matching pursuit: columns projected off the regions already chosen). The region
+   that best explains the residual wins; by Cauchy-Schwarz it is the one whose response is most
+   parallel to the residual, so regions larger than the damage lose (they dilute it) and smaller
+   ones explain less.
+3. **Refit** -- Levenberg-Marquardt on the factors of the chosen regions only (a handful of
+   unknowns; each iteration one eigen-solution + one factorization per mode, the floor), whose last
+   Jacobian is also the next screening's linearization -- no extra solve per candidate.
+4. **Stop** when a further region lowers the whitened misfit (chi-square: measured standard
+   deviations, or where the data carry none the assumed 0.1 % frequency / 1 % shape noise of
+   :func:`skfem_update.modal_fit.noise_weights`) by less than the BIC penalty ``2 ln N``, or at
+   ``max_terms``. Noise-free synthetic data are thus fitted down to the assumed noise, not to
+   round-off: regions finer than that would fit nothing real.
+
+Why this and not the alternatives (measured on the 20,400-DOF plate of ``examples/localize_plate.py``,
+see ``benchmarks/bench_localize.py``): candidate-by-candidate nonlinear refits (``method="greedy"``)
+cost an expansion per candidate and stop at ~2e3 DOF; element-wise OMP on the same linearization
+selects single elements next to sensors (their shape sensitivities are the largest), smearing a
+patch over scattered elements; SB-EBE's projected system needs one augmented factorization per
+mode per iteration with 4x the fill of the Nelson factorizations and takes noisy sensor values as
+exact. Regions of all sizes from one linearization localize compact damage at a few iterations'
+cost.
+
+Cost per iteration: one eigen-solution of the updated model (shift-invert, one factorization) and
+``r`` factorizations for the Jacobian (Nelson, adjoint on the sensors), plus
+``O(n_elements n_loc^2 n_sensors)`` element products; screening is a dense-sparse product of the
+Jacobian with the region indicators (``O(n_residuals x 10 n_elements)``).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["region_dictionary", "connected_regions", "localize_regions"]
+
+
+@dataclass(frozen=True)
+class RegionDictionary:
+    """Indicator matrix ``B`` (n_elements x n_regions) of candidate regions with centres and radii."""
+
+    B: sp.csc_matrix
+    centres: np.ndarray
+    radii: np.ndarray
+
+    @property
+    def size(self) -> int:
+        return int(self.B.shape[1])
+
+
+def element_centroids(model, group: int = 0) -> np.ndarray:
+    """Centroids of the elements of a group (drawing cells of the main group, else its DOF nodes)."""
+    if group == 0 and model.cells is not None and model.points is not None:
+        return model.points[model.cells].mean(axis=1)
+    raise ValueError("regions need element coordinates (model.points and model.cells)")
+
+
+def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, max_fraction: float = 0.25,
+                      ratio: float = np.sqrt(2.0), spacing: float = 1.0) -> RegionDictionary:
+    """Balls of element centroids at geometric radii (factor ``ratio``), centres on a grid of
+    spacing ``spacing`` x radius (1: neighbouring balls overlap by ~40 % of the radius; every point
+    lies in a ball of each scale). The smallest balls hold ``min_elements`` (default
+    max(6, n / 2000)) elements: below that a region is finer than modal data resolve and only
+    fits round-off; ~n regions in all.
+
+    Examples
+    --------
+    >>> c = np.stack(np.meshgrid(np.arange(20.0), np.arange(10.0)), -1).reshape(-1, 2)
+    >>> d = region_dictionary(c)
+    >>> d.B.shape[0], bool(d.size > 50), bool(d.radii.min() < d.radii.max())
+    (200, True, True)
+    """
+    from scipy.spatial import cKDTree
+
+    c = np.asarray(centroids, dtype=float)
+    n, dim = c.shape
+    min_elements = max(6, n // 2000) if min_elements is None else int(min_elements)
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    ext = np.maximum(hi - lo, 1e-12 * max(float(np.max(hi - lo)), 1.0))
+    vol = float(np.prod(ext[ext > 1e-9 * ext.max()]))
+    d_eff = int(np.sum(ext > 1e-9 * ext.max()))
+    unit = {1: 2.0, 2: np.pi, 3: 4.0 * np.pi / 3.0}[max(1, min(d_eff, 3))]
+    # radius holding ~min_elements elements, up to a ball holding max_fraction of them
+    r0 = (min_elements / n * vol / unit) ** (1.0 / d_eff)
+    r1 = (max_fraction * vol / unit) ** (1.0 / d_eff)
+    tree = cKDTree(c)
+    cols, centres, radii = [], [], []
+    r = r0
+    while r <= r1 * (1 + 1e-9) or not radii:
+        h = spacing * r
+        cell = np.floor((c - lo) / h).astype(np.int64)
+        _, first = np.unique(cell, axis=0, return_index=True)
+        # one centre per grid cell: the element nearest the cell's middle
+        mids = lo + (cell[first] + 0.5) * h
+        _, idx = tree.query(mids)
+        idx = np.unique(idx)
+        members = tree.query_ball_point(c[idx], r)
+        for i, m in zip(idx, members):
+            if len(m) >= 1:
+                cols.append(np.asarray(m, dtype=np.int64))
+                centres.append(c[i])
+                radii.append(r)
+        r *= ratio
+    rows = np.concatenate(cols)
+    colidx = np.repeat(np.arange(len(cols)), [m.size for m in cols])
+    B = sp.csc_matrix((np.ones(rows.size), (rows, colidx)), shape=(n, len(cols)))
+    return RegionDictionary(B=B, centres=np.array(centres), radii=np.array(radii))
+
+
+def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int = 0) -> list:
+    """Connected patches (through shared nodes) of elements whose |change| exceeds ``rtol`` x max.
+
+    Returns a list of dicts (largest total |change| x size first) with keys ``elements`` (0-based),
+    ``mean_change``, ``size`` (area, volume or length: the measure of the cells), ``centroid``.
+    """
+    change = np.asarray(change, dtype=float)
+    big = np.abs(change) > rtol * max(float(np.max(np.abs(change))), 1e-300)
+    if not big.any() or model.cells is None:
+        return []
+    cells = model.cells
+    els = np.flatnonzero(big)
+    # element-element adjacency through shared nodes, restricted to the changed elements
+    nn = model.points.shape[0]
+    rows = np.repeat(els, cells.shape[1])
+    E2N = sp.csr_matrix((np.ones(rows.size), (rows, cells[els].ravel())), shape=(change.size, nn))
+    A = (E2N @ E2N.T).tocsr()
+    ncomp, label = sp.csgraph.connected_components(A[els][:, els], directed=False)
+    meas = _cell_measures(model)
+    cen = model.points[cells].mean(axis=1)
+    out = []
+    for k in range(ncomp):
+        e = els[label == k]
+        w = meas[e]
+        out.append(dict(elements=e, mean_change=float(np.sum(change[e] * w) / np.sum(w)), size=float(w.sum()),
+                        centroid=(cen[e] * w[:, None]).sum(axis=0) / w.sum()))
+    out.sort(key=lambda d: -abs(d["mean_change"]) * d["size"])
+    return out
+
+
+def _cell_measures(model) -> np.ndarray:
+    P = model.points[model.cells]                       # (ne, nv, dim)
+    ct = model.cell_type
+    if ct == "triangle":
+        a, b = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+        if P.shape[2] == 2:
+            return 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+        return 0.5 * np.linalg.norm(np.cross(a, b), axis=1)
+    if ct == "tetra":
+        a, b, d = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0], P[:, 3] - P[:, 0]
+        return np.abs(np.einsum("ij,ij->i", a, np.cross(b, d))) / 6.0
+    if ct == "line":
+        return np.linalg.norm(P[:, 1] - P[:, 0], axis=1)
+    # quads / hexahedra: bounding-box measure of each cell (exact for axis-aligned cells)
+    ext = P.max(axis=1) - P.min(axis=1)
+    ext = ext[:, np.max(ext, axis=0) > 0]
+    return np.prod(ext, axis=1)
+
+
+# ------------------------------------------------------------------ the search
+class _Search:
+    """State of the region search: current factors, residual, model, shapes and Jacobian."""
+
+    def __init__(self, prob, lo, hi, B, counters):
+        self.prob, self.lo, self.hi, self.B, self.counters = prob, lo, hi, B, counters
+        self.S: list = []
+        self.a = np.zeros(0)
+        self.x = np.zeros(prob.ps.size)
+        self.r, self.model, self.V = prob.evaluate(self.x)
+        self.cost = float(self.r @ self.r)
+        self.J = None
+        self.J_at_current = False
+
+    def refresh_jacobian(self):
+        t0 = time.perf_counter()
+        self.J = self.prob.jacobian(self.model, np.arange(self.prob.ps.size))
+        self.counters["jacobian_seconds"] += time.perf_counter() - t0
+        self.counters["jacobians"] += 1
+        self.J_at_current = True
+
+    def _box(self, x0, dx):
+        """Largest t in (0, 1] keeping x0 + t dx inside the element bounds."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            over = np.where(dx < 0, (self.lo - x0) / dx, np.where(dx > 0, (self.hi - x0) / dx, np.inf))
+        return min(1.0, 0.95 * float(np.min(over[np.isfinite(over)], initial=np.inf)))
+
+    def gn_step(self, S, a0):
+        """Gauss-Newton step on the factors of regions S from a0 with the current J, and the
+        misfit decrease the linearization predicts for it (after the bound-keeping shortening)."""
+        BS = self.B[:, S]
+        Ja = np.asarray(self.J @ BS)
+        x0 = np.asarray(BS @ a0).ravel()
+        r0 = self.r + Ja @ (a0 - self._embed(S))          # residual predicted at a0 (new factors start at 0)
+        da = np.linalg.lstsq(Ja, -r0, rcond=1e-10)[0]
+        t = self._box(x0, np.asarray(BS @ da).ravel())
+        pred = self.cost - float(np.sum((r0 + t * (Ja @ da)) ** 2))
+        return da, t, pred
+
+    def gn_trial(self, S, a0, n_halvings: int = 3, step=None):
+        """One Gauss-Newton step on the factors of regions S (from factors a0) with the current J;
+        returns (a, r, model, V, cost) of the best trial (cost may exceed the current one)."""
+        BS = self.B[:, S]
+        da, t, _ = self.gn_step(S, a0) if step is None else step
+        best = None
+        for _ in range(n_halvings + 1):
+            a = a0 + t * da
+            r, m, V = self.prob.evaluate(np.asarray(BS @ a).ravel(), self.V, self.model.M())
+            self.counters["eigensolutions"] += 1
+            c = float(r @ r)
+            if best is None or c < best[4]:
+                best = (a, r, m, V, c)
+            if c < self.cost:
+                break
+            t *= 0.5
+        return best
+
+    def _embed(self, S):
+        """Current factors laid out on S (new regions at 0)."""
+        out = np.zeros(len(S))
+        for j, k in enumerate(S):
+            if k in self.S:
+                out[j] = self.a[self.S.index(k)]
+        return out
+
+    def accept(self, S, trial):
+        self.S = list(S)
+        self.a, self.r, self.model, self.V, self.cost = trial
+        self.x = np.asarray(self.B[:, self.S] @ self.a).ravel()
+        self.J_at_current = False
+
+    def screen(self):
+        """Linearized misfit decrease of every region (OMP: projected off the chosen ones)."""
+        t0 = time.perf_counter()
+        D = np.asarray(self.B.T @ self.J.T).T                 # (N, n_regions): a_R = J 1_R
+        g = self.r.copy()
+        if self.S:
+            Q, _ = np.linalg.qr(D[:, self.S])
+            D = D - Q @ (Q.T @ D)
+            g = g - Q @ (Q.T @ g)
+        nrm = np.einsum("ij,ij->j", D, D)
+        ok = nrm > 1e-20 * max(float(nrm.max()), 1e-300)
+        gain = np.where(ok, (D.T @ g) ** 2 / np.where(ok, nrm, 1.0), 0.0)
+        gain[self.S] = -1.0
+        self.counters["screen_seconds"] += time.perf_counter() - t0
+        return gain
+
+
+def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter: int = 3, polish_tol: float = 0.1,
+                     whitened: bool = False, dictionary: RegionDictionary | None = None, history=None):
+    """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
+
+    ``prob`` is a :class:`skfem_update.modal_fit._Problem` whose parameter space holds one parameter
+    per element of the main group. Per selected region: one screening (on the current Jacobian),
+    one Gauss-Newton step on all selected factors (one eigen-solution, a halving if it fails) and
+    one new Jacobian; then ``polish_iter`` Gauss-Newton steps on the final set (chord: the Jacobian
+    is refreshed only when a step fails). Returns a dict with x, the chosen regions (dictionary
+    columns), their factors, the counters (eigen-solutions, Jacobians) and a message.
+    """
+    ps = prob.ps
+    if len(ps.blocks) != 1:
+        raise ValueError("method='regions' needs one parameter name per element (e.g. parameters=['E'])")
+    nm, gi, off, els = ps.blocks[0]
+    if gi != 0 or els.size != ps.model.nelements:
+        raise ValueError("method='regions' needs every element of the main group as a parameter")
+    t0 = time.perf_counter()
+    if dictionary is None:
+        dictionary = region_dictionary(element_centroids(ps.model))
+    counters = dict(eigensolutions=1, jacobians=0, jacobian_seconds=0.0,
+                    dictionary_seconds=time.perf_counter() - t0, screen_seconds=0.0)
+    st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters)
+    cost0 = st.cost
+    N = st.r.size
+    max_terms = max_terms or max(1, min(4, N // 20))
+    message = f"max_terms={max_terms} regions selected"
+
+    def log(label):
+        if history is not None:
+            history.append(dict(iteration=len(history), residual=np.sqrt(st.cost), corrected=label, seconds={},
+                                step=0.0, _x=st.x.copy()))
+
+    while len(st.S) < max_terms:
+        if not st.J_at_current:
+            st.refresh_jacobian()
+        gain = st.screen()
+        k = int(np.argmax(gain))
+        if gain[k] <= 0:
+            message = "no region lowers the linearized misfit"
+            break
+        S_try = st.S + [k]
+        need = 2.0 * np.log(N) if whitened else 0.1 * st.cost
+        rule = f"BIC: 2 ln N = {need:.3g}" if whitened else "10 % of the misfit"
+        step = st.gn_step(S_try, st._embed(S_try))
+        if step[2] <= need:           # not even the linearization expects enough: no trial solve
+            message = (f"the best further region is predicted to lower the misfit by {step[2]:.3g} "
+                       f"<= {rule}: stop")
+            break
+        trial = st.gn_trial(S_try, st._embed(S_try), step=step)
+        drop = st.cost - trial[4]
+        if drop <= need:
+            message = f"a further region lowers the misfit by {drop:.3g} <= {rule}: stop"
+            break
+        st.accept(S_try, trial)
+        log([f"region {j}" for j in st.S])
+        if st.cost <= 1e-20 * cost0:
+            message = "misfit at round-off"
+            break
+    # polish all factors (chord Gauss-Newton; refresh the Jacobian when a step fails)
+    for _ in range(polish_iter if st.S else 0):
+        step = st.gn_step(st.S, st.a)
+        if step[2] < polish_tol * st.cost:
+            break
+        trial = st.gn_trial(st.S, st.a, n_halvings=1, step=step)
+        if trial[4] >= st.cost:
+            if st.J_at_current:
+                break
+            st.refresh_jacobian()
+            continue
+        dec = (st.cost - trial[4]) / st.cost
+        st.accept(st.S, trial)
+        log([f"region {j}" for j in st.S])
+        if dec < polish_tol:
+            break
+    return dict(x=st.x, regions=st.S, factors=st.a, state=(st.r, st.model, st.V, st.J), counters=counters,
+                message=message, cost=st.cost, cost0=cost0, dictionary=dictionary)
