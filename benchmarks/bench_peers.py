@@ -280,15 +280,15 @@ def bridge_part(budget):
 
 
 def fmt(rows):
-    h = f"{'problem':<36}{'peer':<36}{'wall s':>8}{'x default':>10}{'#evals':>8}{'max err':>10}{'mean MAC':>9}{'share':>7}  note"
+    h = f"{'problem':<38}{'peer':<36}{'wall s':>8}{'x default':>10}{'#evals':>8}{'max err':>10}{'mean MAC':>9}{'share':>7}  note"
     out = [h, "-" * len(h)]
     for r in rows:
         if "wall" not in r:
-            out.append(f"{r['problem']:<36}{r['peer']:<36} {r['msg']}")
+            out.append(f"{r['problem']:<38}{r['peer']:<36} {r['msg']}")
             continue
         sh = f"{r['share']:7.2f}" if r.get("share") is not None else f"{'-':>7}"
         ev = f"{r['evals']:8d}" if r.get("evals") is not None else f"{'-':>8}"
-        out.append(f"{r['problem']:<36}{r['peer']:<36}{r['wall']:8.1f}{r['ratio']:10.2f}{ev}{100 * r['err']:9.4f}%"
+        out.append(f"{r['problem']:<38}{r['peer']:<36}{r['wall']:8.1f}{r['ratio']:10.2f}{ev}{100 * r['err']:9.4f}%"
                    f"{r['mac']:9.4f}{sh}  {r['msg'][:70]}")
     return "\n".join(out)
 
