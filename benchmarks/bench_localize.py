@@ -64,7 +64,7 @@ def _reference(model, lam, route):
     return t
 
 
-def one(spec: str) -> dict:
+def one(spec: str, skip_splu: bool = False) -> dict:
     """Run one case (in this process) and return its row."""
     import skfem_update as su
 
@@ -85,7 +85,7 @@ def one(spec: str) -> dict:
     except ImportError:
         have_pardiso = False
     rss_build = _maxrss_mb()
-    ref = {"splu": [_reference(model, lam, "splu")]}
+    ref = {"splu": [] if skip_splu else [_reference(model, lam, "splu")]}
     if have_pardiso:
         ref["pardiso"] = [_reference(model, lam, "pardiso")]
     rss_ref = _maxrss_mb()
@@ -93,7 +93,8 @@ def one(spec: str) -> dict:
     res = su.update(model, data, parameters=["E"])
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     rss_update = _maxrss_mb()
-    ref["splu"].append(_reference(model, lam, "splu"))
+    if not skip_splu:
+        ref["splu"].append(_reference(model, lam, "splu"))
     if have_pardiso:
         ref["pardiso"].append(_reference(model, lam, "pardiso"))
     s = res.summary()
@@ -120,7 +121,7 @@ def one(spec: str) -> dict:
         eigensolutions=int(cost.get("eigensolutions", 0)), jacobians=int(cost.get("jacobians", 0)),
         factorizations=int(cost.get("factorizations", 0)),
         ref_splu=ref["splu"], ref_pardiso=ref.get("pardiso"),
-        ratio_splu=wall / float(np.mean(ref["splu"])),
+        ratio_splu=(wall / float(np.mean(ref["splu"])) if ref["splu"] else None),
         ratio_pardiso=(wall / float(np.mean(ref["pardiso"])) if have_pardiso else None),
         rss_build_mb=rss_build, rss_ref_mb=rss_ref, rss_peak_mb=rss_update,
         message=s.get("message"),
@@ -138,7 +139,8 @@ def fmt_table(rows) -> str:
             out.append(f"{w['case']:<14} FAILED: {w['error'][-200:]}")
             continue
         ph = w["phases"]
-        rs = f"{np.mean(w['ref_splu']):8.2f}"
+        rs = f"{np.mean(w['ref_splu']):8.2f}" if w["ref_splu"] else f"{'-':>8}"
+        xs = f"{w['ratio_splu']:7.1f}" if w["ratio_splu"] else f"{'-':>7}"
         rp = f"{np.mean(w['ref_pardiso']):8.2f}" if w["ref_pardiso"] else f"{'-':>8}"
         xp = f"{w['ratio_pardiso']:7.1f}" if w["ratio_pardiso"] else f"{'-':>7}"
         d = (f"{w['region_centroid_distance'] / w['patch_radius']:8.2f}" if w["region_centroid_distance"] is not None
@@ -147,7 +149,7 @@ def fmt_table(rows) -> str:
                    f"{100 * w['err_before']:9.3f}% {100 * w['err_after']:8.4f}% {w['err_factor']:7.1f}"
                    f"{w['wall']:8.1f}{w['cpu']:7.1f}{ph['jacobian_seconds']:6.1f}{ph['dictionary_seconds']:6.1f}"
                    f"{ph['screen_seconds']:6.1f}{ph['other_seconds']:7.1f}{w['eigensolutions']:5d}{w['jacobians']:5d}"
-                   f"{w['factorizations']:5d}{rs}{w['ratio_splu']:7.1f}{rp}{xp}{w['rss_peak_mb']:8.0f}{d}")
+                   f"{w['factorizations']:5d}{rs}{xs}{rp}{xp}{w['rss_peak_mb']:8.0f}{d}")
     out.append("share = sum |dE| inside the truth patch + 1 ring / sum |dE|; err = max relative paired frequency "
                "error; 6 splu / 6 pard = mean of the reference timed before and after the update (r = 6 "
                "factorizations of K - lam_i M); x = update wall / reference; ctr d/r = distance of the largest "
@@ -161,10 +163,11 @@ def main(argv=None):
     p.add_argument("--cases", default=DEFAULT_CASES)
     p.add_argument("--large", action="store_true", help="add the 5e5-DOF plate")
     p.add_argument("--json", default=str(ROOT / "reports" / "bench_localize.json"))
+    p.add_argument("--skip-splu", action="store_true", help="PARDISO reference only (3D splu at 5e4 DOF is slow)")
     p.add_argument("--one", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.one:
-        print("ROW " + json.dumps(one(a.one)))
+        print("ROW " + json.dumps(one(a.one, a.skip_splu)))
         return
     cases = a.cases.split(",") + (["plate:500000"] if a.large else [])
     up0 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
@@ -173,7 +176,8 @@ def main(argv=None):
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     for spec in cases:
         t0 = time.perf_counter()
-        pr = subprocess.run([sys.executable, __file__, "--one", spec], capture_output=True, text=True, env=env)
+        pr = subprocess.run([sys.executable, __file__, "--one", spec] + (["--skip-splu"] if a.skip_splu else []),
+                            capture_output=True, text=True, env=env)
         line = [x for x in pr.stdout.splitlines() if x.startswith("ROW ")]
         row = json.loads(line[-1][4:]) if line else dict(case=spec, error=pr.stderr)
         row["subprocess_seconds"] = time.perf_counter() - t0
