@@ -127,6 +127,7 @@ class _Problem:
         self._eig = {}
         self.n_eigensolutions = 0
         self.n_factorizations = 0
+        self.scheduler = None            # dask scheduler for the per-mode factorizations (None: in-process)
 
     def evaluate(self, x, ref=None, M=None):
         return self.evaluate_model(self.ps.model_at(x, self.mass), ref, M)
@@ -149,7 +150,7 @@ class _Problem:
         if id(model) not in self._eig:
             self.evaluate_model(model)
         _, lam_all, V, j = self._eig[id(model)]
-        lin = ModalLinearization(model.K(), model.M(), lam_all, V, self.rows, modes=j)
+        lin = ModalLinearization(model.K(), model.M(), lam_all, V, self.rows, modes=j, scheduler=self.scheduler)
         dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
         self.n_factorizations += lin.n_factorizations
         lam_m = self.data.eigenvalues[self.flex]
@@ -242,11 +243,12 @@ def _lm(prob, x, cols, lo, hi, max_iter, tol, history, bar=None, start=None):
 
 
 def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, shape_weight=1.0,
-                         h=1e-6, bar=None, use_std=False, sparse=False, max_terms=None):
+                         h=1e-6, bar=None, use_std=False, sparse=False, max_terms=None, scheduler=None):
     """Bounded Levenberg-Marquardt on the modal-property residual (all parameters, or a sparse
     greedy selection with ``sparse=True``). Returns a dict with x, history, converged, message,
     covariance, model, shapes (free DOF, paired, per measured flexible mode), selected."""
     prob = _Problem(ps, data, rows, mass, shape_weight, use_std, h)
+    prob.scheduler = scheduler
     flex, wf, ws = prob.flex, prob.wf, prob.ws
     x = np.zeros(ps.size)
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0, _x=x.copy())]

@@ -74,6 +74,44 @@ def _as_list(d, n):
     return list(d)
 
 
+def _nelson_adjoint(item, K, M, rows, solver="auto"):
+    """Adjoint ``W`` (n, n_rows) of one mode (a pure function of its inputs: a task for dask).
+
+    ``item = (index, lam_i, Phi_c)`` with ``Phi_c`` the shapes of the mode's cluster (M-orthonormal).
+    Nelson: remove the ``m`` DOF that determine the cluster's shapes best (pivoted QR), factor the
+    rest of ``Z = K - lam_i M`` once and solve for the sensor rows; ``W`` is projected off the
+    cluster (see the module doc for the formula it serves)."""
+    i, lam_i, Pc = item
+    n = K.shape[0]
+    valid = rows >= 0
+    if not valid.any():
+        return np.zeros((n, rows.size))
+    m = Pc.shape[1]
+    _, _, piv = sla.qr(Pc.T, mode="economic", pivoting=True)
+    drop = np.sort(piv[:m])
+    keep = np.setdiff1d(np.arange(n), drop, assume_unique=True)
+    Z = (K - lam_i * M).tocsc()
+    Zt = Z[keep][:, keep].tocsc()
+    MPc = M @ Pc
+    G = -MPc @ Pc[np.maximum(rows, 0)].T                          # (n, n_rows)
+    G[rows[valid], np.flatnonzero(valid)] += 1.0
+    G[:, ~valid] = 0.0
+    route = _resolve_solver(solver, Zt.shape[0])
+    try:
+        F = Factorization(Zt, route)
+        try:
+            sol = F.solve(G[keep])
+        finally:
+            F.free()
+    except _Singular as e:
+        raise np.linalg.LinAlgError(f"Nelson's reduced impedance of mode {i} is singular ({e}); "
+                                    "is a repeated partner of this mode missing from Phi?") from e
+    W = np.zeros((n, rows.size))
+    W[keep] = sol
+    W -= Pc @ (MPc.T @ W)
+    return W
+
+
 class ModalLinearization:
     """First derivatives of the eigenpairs of (K, M) at sensor DOF.
 
@@ -108,7 +146,8 @@ class ModalLinearization:
     True
     """
 
-    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto", cluster_rtol: float = 1e-6):
+    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto", cluster_rtol: float = 1e-6,
+                 scheduler=None):
         self.K = sp.csc_matrix(K)
         self.M = sp.csc_matrix(M)
         n = self.K.shape[0]
@@ -132,6 +171,7 @@ class ModalLinearization:
                 self._cluster[int(i)] = c
         self._W = {}
         self.n_factorizations = 0
+        self.scheduler = scheduler
 
     # ------------------------------------------------------------------ eigenvalues
     def eigenvalue_derivatives(self, dK, dM=None) -> np.ndarray:
@@ -152,42 +192,28 @@ class ModalLinearization:
     def adjoint(self, a: int) -> np.ndarray:
         """``W`` (n, n_rows) of mode ``modes[a]`` (one factorization, cached): see module doc."""
         i = int(self.modes[a])
-        if i in self._W:
-            return self._W[i]
-        n = self.K.shape[0]
-        valid = self.rows >= 0
-        if not valid.any():
-            W = np.zeros((n, self.rows.size))
+        if i not in self._W:
+            self.adjoints([a])
+        return self._W[i]
+
+    def adjoints(self, which=None, scheduler=None) -> None:
+        """Compute (and cache) the adjoints of ``modes[which]`` (default all): one factorization per
+        mode, independent tasks run through :func:`skfem_update.parallel.map_tasks` (``scheduler``:
+        None = in-process, or a dask scheduler / ``dask.distributed.Client`` / address)."""
+        which = range(self.modes.size) if which is None else which
+        todo = [int(self.modes[a]) for a in which if int(self.modes[a]) not in self._W]
+        if not todo:
+            return
+        items = [(i, float(self.lam[i]), self.Phi[:, self._cluster[i]]) for i in todo]
+        shared = dict(K=self.K, M=self.M, rows=self.rows, solver=self.solver)
+        if scheduler is None:
+            results = [_nelson_adjoint(it, **shared) for it in items]
+        else:
+            from .parallel import map_tasks
+            results = map_tasks(_nelson_adjoint, items, scheduler=scheduler, shared=shared)
+        for i, W in zip(todo, results):
             self._W[i] = W
-            return W
-        C = self._cluster[i]
-        Pc = self.Phi[:, C]
-        # Nelson: remove the m DOF that determine the cluster's shapes best (pivoted QR)
-        _, _, piv = sla.qr(Pc.T, mode="economic", pivoting=True)
-        drop = np.sort(piv[:C.size])
-        keep = np.setdiff1d(np.arange(n), drop, assume_unique=True)
-        Z = (self.K - self.lam[i] * self.M).tocsc()
-        Zt = Z[keep][:, keep].tocsc()
-        MPc = self.M @ Pc
-        G = -MPc @ Pc[np.maximum(self.rows, 0)].T            # (n, n_rows)
-        G[self.rows[valid], np.flatnonzero(valid)] += 1.0
-        G[:, ~valid] = 0.0
-        route = _resolve_solver(self.solver, Zt.shape[0])
-        try:
-            F = Factorization(Zt, route)
-            try:
-                sol = F.solve(G[keep])
-            finally:
-                F.free()
-        except _Singular as e:
-            raise np.linalg.LinAlgError(f"Nelson's reduced impedance of mode {i} is singular ({e}); "
-                                        "is a repeated partner of this mode missing from Phi?") from e
-        self.n_factorizations += 1
-        W = np.zeros((n, self.rows.size))
-        W[keep] = sol
-        W -= Pc @ (MPc.T @ W)
-        self._W[i] = W
-        return W
+        self.n_factorizations += sum(1 for W in results if W is not None and (self.rows >= 0).any())
 
     def shape_derivatives(self, dK, dM=None) -> np.ndarray:
         """Sensor values of ``dphi_i`` for each direction: (n_rows, len(modes), n_dir)."""
@@ -234,6 +260,8 @@ class ModalLinearization:
         Pall = model.to_full(self.Phi)                                  # (nfull, k)
         P = Pall[:, self.modes]
         lm = self.lam[self.modes]
+        if shapes:
+            self.adjoints(scheduler=self.scheduler)
         Ws = [model.to_full(self.adjoint(a)) for a in range(r)] if shapes else None
         valid = self.rows >= 0
         Prow = np.zeros((self.rows.size, self.Phi.shape[1]))

@@ -548,10 +548,10 @@ def _scale_groups(ps, mass):
 def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = ("E", "A"), mass: bool = False,
            zoom: bool = True, max_iter: int = 50, bounds=None, *, method: str = "auto",
            projection: bool = True, shrink: float = 0.5, rcond: float = 1e-6, tol: float = 1e-10,
-           weights="relative", max_step: float = 0.5, max_terms: int | None = None,
+           weights=None, max_step: float = 0.5, max_terms: int | None = None,
            elements: Mapping | None = None, strict: bool = False, progress: bool | None = None,
            truth_shapes: np.ndarray | None = None, shape_weight: float = 1.0,
-           probe_bounds: bool | None = None) -> UpdateResult:
+           probe_bounds: bool | None = None, scheduler=None) -> UpdateResult:
     """Update ``model`` so that it reproduces the measured modes ``data`` (SB-EBE).
 
     Parameters
@@ -589,8 +589,8 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     tol : float
         Convergence: relative objective J / J_0 below tol, or relative decrease per iteration
         below tol with a step below sqrt(tol).
-    weights : "relative" | "none" | array (r,) | "std"
-        Mode weights on the residuals; "relative" divides mode i by max(w_i^2, w_ref^2) so each
+    weights : None | "relative" | "none" | array (r,) | "std"
+        Mode weights on the residuals (None: "none" when "auto" chose "greedy", else "relative"); "relative" divides mode i by max(w_i^2, w_ref^2) so each
         flexible mode counts by its relative eigenvalue error. "modal": "std" whitens with the
         measured standard deviations, anything else uses unit weights and ``shape_weight``.
     max_step : float
@@ -610,6 +610,11 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     probe_bounds : bool, optional
         "greedy": also test "parameter at its lower bound" hypotheses (missing members). Each probe
         costs one expansion of every mode; default: on up to 20,000 free DOF, off above.
+    scheduler : None, str or dask.distributed.Client
+        Where the per-mode factorizations of the exact Jacobians ("regions", "modal",
+        "modal-greedy") run: None in-process; "threads" | "processes" | "sync" dask's local
+        schedulers; a ``dask.distributed.Client`` or its address to run the same call on a cluster
+        (:func:`skfem_update.parallel.map_tasks`).
 
     Returns
     -------
@@ -639,10 +644,15 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     lo, hi = ps.bounds(bounds)
     _check_frequency_range(model, data)
     w2 = data.eigenvalues
+    if weights is None:
+        # the paper's unweighted modal force residuals when "auto" runs the sparse SB-EBE selection:
+        # measured on V.D (missing members strain the high modes 8-9 most) and V.A, random sensor
+        # draws: "none" found the members where "relative" (each mode by its relative eigenvalue
+        # error) missed them; an explicit method keeps the earlier default "relative"
+        weights = "none" if why != "chosen by the caller" and method == "greedy" else "relative"
     weights_arg = weights
     weights = _weights(data, "relative" if method in ("modal", "modal-greedy", "regions") else weights)
     _check_data_against(model, data, weights)
-    r = data.n_modes
 
     fa0, err0, mac0, pairs0, unp0 = _pair(model, data, rows)
     if unp0:
@@ -651,14 +661,14 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
 
     if method == "regions":
         return _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start,
-                               (fa0, err0, mac0, pairs0, unp0), truth_shapes, why, max_terms)
+                               (fa0, err0, mac0, pairs0, unp0), truth_shapes, why, max_terms, scheduler)
     if method in ("modal", "modal-greedy"):
         res = _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, False,
                             t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress,
                             use_std=(isinstance(weights_arg, str) and weights_arg == "std")
                             or (why != "chosen by the caller" and data.shape_std is not None
                                 and data.frequency_std is not None),
-                            sparse=method == "modal-greedy", max_terms=max_terms)
+                            sparse=method == "modal-greedy", max_terms=max_terms, scheduler=scheduler)
         res.method_reason = why
         h = res.history
         obj0 = float(h[0]["residual"]) ** 2
@@ -666,8 +676,55 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         stopped = "max_iter" if "max_iter" in res.message else "stagnated"
         return _finalize(res, obj0, obj1, res.converged, stopped, strict)
 
-    # fix each measured shape's scale once: the initial expansion is mass-normalized
-    # (expansion is linear in the measured values and Q depends on Z only: rescale, do not redo)
+    # the paper's loop (Eq. 13 / 24): expand (Eq. 15), residuals (Eq. 10/28), zoom (Eq. 28-31),
+    # correct (Eq. 25); or the sparse selection on the same residuals
+    st, scales, J0 = _initial_state(ps, mass, data, rows, w2, weights)
+    history = [dict(iteration=0, residual=np.sqrt(J0), corrected=[], _x=np.zeros(ps.size),
+                    seconds={"expansion": st.seconds}, step=0.0)]
+    ctx = dict(ps=ps, mass=mass, data=data, rows=rows, w2=w2, scales=scales, weights=weights,
+               lo=lo, hi=hi, rcond=rcond, projection=projection, max_step=max_step,
+               scale_sets=_scale_groups(ps, mass), expansion_seconds=0.0,
+               probe=model.ndofs <= 20000 if probe_bounds is None else bool(probe_bounds))
+    bar = _progress_bar(progress, max_iter if method == "sbebe" else None, f"update ({method})")
+    selected = []
+    try:
+        if method == "sbebe":
+            st, converged, message = _sbebe_loop(ctx, st, J0, history, max_iter, tol, zoom, shrink, bar)
+        else:
+            st, selected, converged, message = _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    st, x, scale_factor = _fix_scale(ctx, st)
+    label = method + ("" if method == "greedy" else (" + zoom" if zoom else " (no zoom)"))
+    res = _sbebe_result(model, ps, data, rows, st, x, history, (fa0, err0, mac0, pairs0, unp0), label,
+                        mass, selected, scale_factor, message, truth_shapes, t_start)
+    res.method_reason = why
+    stopped = "no_step" if len(history) == 1 else ("stagnated" if message.startswith("stagnated") or
+                                                     message.startswith("no parameter") else "max_iter")
+    if message.startswith("stagnated") and history[-1].get("step", 1.0) == 0.0:
+        converged = False          # no step was accepted: the loop stalled, it did not converge
+    return _finalize(res, J0, st.J, converged, stopped, strict)
+
+
+def _progress_bar(progress, total, desc):
+    """A tqdm bar when ``progress`` (None: only on a terminal); ``total`` None = open-ended."""
+    import sys
+
+    show = progress if progress is not None else bool(getattr(sys.stderr, "isatty", lambda: False)())
+    if not show:
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:
+        return None
+    return tqdm(total=total, desc=desc, leave=False)
+
+
+def _initial_state(ps, mass, data, rows, w2, weights):
+    """Expansion at x = 0 with each measured shape's scale fixed once (mass-normalized expansion;
+    expansion is linear in the measured values and Q depends on Z only: rescale, do not redo)."""
+    r = data.n_modes
     scales = np.ones(r)
     st = _State(ps, np.zeros(ps.size), mass, data, rows, w2, scales, weights)
     M0 = st.model.M()
@@ -677,110 +734,82 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         st.V[:, i] *= scales[i]
         st.R[i] = st.R[i] * scales[i]
     st.J = float(sum((weights[i] * np.linalg.norm(st.R[i])) ** 2 for i in range(r)))
-    J0 = st.J
-    history = [dict(iteration=0, residual=np.sqrt(J0), corrected=[], _x=np.zeros(ps.size),
-                    seconds={"expansion": st.seconds},
-                    step=0.0)]
-    scale_sets = _scale_groups(ps, mass)
+    return st, scales, st.J
 
-    show = progress if progress is not None else False
-    bar = None
-    if show:
-        try:
-            from tqdm.auto import tqdm
-            bar = tqdm(total=max_iter, desc=f"update ({method})", leave=False)
-        except ImportError:
-            bar = None
 
-    ctx = dict(ps=ps, mass=mass, data=data, rows=rows, w2=w2, scales=scales, weights=weights,
-               lo=lo, hi=hi, rcond=rcond, projection=projection, max_step=max_step, scale_sets=scale_sets,
-               probe=model.ndofs <= 20000 if probe_bounds is None else bool(probe_bounds),
-               expansion_seconds=0.0)
-    converged = False
-    message = ""
-    selected = []
-    if method == "sbebe":
-        x = np.zeros(ps.size)
-        prev_dx = None
-        prev_set = np.zeros(0, dtype=np.int64)
-        for it in range(1, max_iter + 1):
-            t0 = time.perf_counter()
-            subset = (_zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set) if zoom
-                      else np.arange(ps.size))
-            subset = subset[~_at_bound_pushing(ps, st, w2, mass, subset, lo, hi, x, projection)] \
-                if subset.size else subset
-            t1 = time.perf_counter()
-            st_new, dx_sub, info = _gn_step(ctx, st, subset)
-            t2 = time.perf_counter()
-            dx = np.zeros(ps.size)
-            dx[subset] = dx_sub
-            improvement = (st.J - st_new.J) / st.J if st.J > 0 else 0.0
-            st = st_new
-            x = st.x
-            history.append(dict(iteration=it, residual=np.sqrt(st.J), _x=st.x.copy(),
-                                corrected=[ps.label(k) for k in subset],
-                                seconds={"selection": t1 - t0,
-                                         "correction": t2 - t1 - ctx["expansion_seconds"],
-                                         "expansion": ctx["expansion_seconds"]},
-                                step=float(np.max(np.abs(dx))) if dx.size else 0.0, rank=info))
-            if bar is not None:
-                bar.update(1)
-            prev_dx, prev_set = dx, subset
-            if st.J <= tol * J0:
-                converged, message = True, "residual below tol * initial"
-                break
-            if 0 <= improvement < tol and np.max(np.abs(dx), initial=0) < np.sqrt(tol):
-                converged, message = True, "stagnated (no further decrease)"
-                break
-        else:
-            message = f"max_iter={max_iter} reached; residual {np.sqrt(st.J):.3e} (initial {np.sqrt(J0):.3e})"
-    else:
-        st, selected, converged, message = _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar)
-        x = st.x
-    if bar is not None:
-        bar.close()
+def _sbebe_loop(ctx, st, J0, history, max_iter, tol, zoom, shrink, bar):
+    """The paper's staggered iterations: zoomed (or all) parameters, one bounded Gauss-Newton
+    correction each (Eq. 25); returns (state, converged, message)."""
+    ps, mass, w2, lo, hi = ctx["ps"], ctx["mass"], ctx["w2"], ctx["lo"], ctx["hi"]
+    prev_dx, prev_set = None, np.zeros(0, dtype=np.int64)
+    for it in range(1, max_iter + 1):
+        t0 = time.perf_counter()
+        subset = _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set) if zoom else np.arange(ps.size)
+        if subset.size:
+            subset = subset[~_at_bound_pushing(ps, st, w2, mass, subset, lo, hi, st.x, ctx["projection"])]
+        t1 = time.perf_counter()
+        st_new, dx_sub, info = _gn_step(ctx, st, subset)
+        t2 = time.perf_counter()
+        dx = np.zeros(ps.size)
+        dx[subset] = dx_sub
+        improvement = (st.J - st_new.J) / st.J if st.J > 0 else 0.0
+        st = st_new
+        history.append(dict(iteration=it, residual=np.sqrt(st.J), _x=st.x.copy(),
+                            corrected=[ps.label(k) for k in subset],
+                            seconds={"selection": t1 - t0, "correction": t2 - t1 - ctx["expansion_seconds"],
+                                     "expansion": ctx["expansion_seconds"]},
+                            step=float(np.max(np.abs(dx))) if dx.size else 0.0, rank=info))
+        if bar is not None:
+            bar.update(1)
+        prev_dx, prev_set = dx, subset
+        if st.J <= tol * J0:
+            return st, True, "residual below tol * initial"
+        if 0 <= improvement < tol and np.max(np.abs(dx), initial=0) < np.sqrt(tol):
+            return st, True, "stagnated (no further decrease)"
+    return st, False, f"max_iter={max_iter} reached; residual {np.sqrt(st.J):.3e} (initial {np.sqrt(J0):.3e})"
 
-    # the scale degeneracy: modal data fix (K, M) only up to a common factor. Report the
-    # representative in which the median element of a K-and-M scaling set is unchanged.
+
+def _fix_scale(ctx, st):
+    """The scale degeneracy: modal data fix (K, M) only up to a common factor. Report the
+    representative in which the median element of a K-and-M scaling set is unchanged."""
+    x = st.x
     scale_factor = 1.0
-    for idx in scale_sets:
+    for idx in ctx["scale_sets"]:
         c = float(np.median(1.0 + x[idx]))
         if c > 0 and abs(c - 1.0) > 1e-12:
             x = x.copy()
             x[idx] = (1.0 + x[idx]) / c - 1.0
             scale_factor = c
     if scale_factor != 1.0:
-        st = _State(ps, x, mass, data, rows, w2, scales, weights, want_Q=False)
+        st = _State(ctx["ps"], x, ctx["mass"], ctx["data"], ctx["rows"], ctx["w2"], ctx["scales"], ctx["weights"],
+                    want_Q=False)
+    return st, x, scale_factor
 
+
+def _sbebe_result(model, ps, data, rows, st, x, history, before, label, mass, selected, scale_factor, message,
+                  truth_shapes, t_start):
+    """The UpdateResult of the SB-EBE loops: pairing after, mass-normalized expanded shapes."""
+    fa0, err0, mac0, pairs0, unp0 = before
     upd = st.model
     fa1, err1, mac1, pairs1, unp1 = _pair(upd, data, rows)
     _track_frequencies(history, ps, mass, data, rows)
     V = st.V.copy()
     Mu = upd.M()
-    for i in range(r):
+    for i in range(data.n_modes):
         m = float(V[:, i] @ (Mu @ V[:, i]))
         if m > 0:
             V[:, i] /= np.sqrt(m)
-    changes = {}
     vals = ps.values(x)
-    p_init = model.parameters
-    for nm in ps.names:
-        changes[nm] = vals[nm] / p_init[nm] - 1.0
-    res = UpdateResult(
+    changes = {nm: vals[nm] / model.parameters[nm] - 1.0 for nm in ps.names}
+    return UpdateResult(
         model=upd, initial_model=model, data=data, parameters=ps.names, changes=changes, x=x,
         labels=[ps.label(k) for k in range(ps.size)], history=history, expanded_shapes=V, sensor_dofs=rows,
-        converged=converged, iterations=len(history) - 1, seconds=time.perf_counter() - t_start,
-        method=method + ("" if method == "greedy" else (" + zoom" if zoom else " (no zoom)")), mass=mass,
+        converged=False, iterations=len(history) - 1, seconds=time.perf_counter() - t_start,
+        method=label, mass=mass,
         frequency_error_before=err0, frequency_error_after=err1, frequencies_before=fa0, frequencies_after=fa1,
         mac_before=mac0, mac_after=mac1, pairs_before=pairs0, pairs_after=pairs1, unpaired_before=unp0,
         unpaired_after=unp1, selected=[ps.label(k) for k in selected], scale_factor=scale_factor,
         message=message, truth_shapes=truth_shapes)
-    res.method_reason = why
-    stopped = "no_step" if len(history) == 1 else ("stagnated" if message.startswith("stagnated") or
-                                                     message.startswith("no parameter") else "max_iter")
-    if message.startswith("stagnated") and history[-1].get("step", 1.0) == 0.0:
-        converged = False          # no step was accepted: the loop stalled, it did not converge
-    return _finalize(res, J0, st.J, converged, stopped, strict)
 
 
 STATUSES = ("converged", "max_iter", "stagnated", "no_step", "worse_than_start")
@@ -882,7 +911,7 @@ def _track_frequencies(history, ps, mass, data, rows, max_dofs: int = 3000):
 
 
 def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, strict, t_start, before,
-                  truth_shapes, progress, use_std=False, sparse=False, max_terms=None):
+                  truth_shapes, progress, use_std=False, sparse=False, max_terms=None, scheduler=None):
     from .modal_fit import fit_modal_properties
     fa0, err0, mac0, pairs0, unp0 = before
     bar = None
@@ -894,7 +923,7 @@ def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weig
             bar = None
     out = fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=max_iter, tol=tol,
                                shape_weight=shape_weight, bar=bar, use_std=use_std, sparse=sparse,
-                               max_terms=max_terms)
+                               max_terms=max_terms, scheduler=scheduler)
     if bar is not None:
         bar.close()
     x, upd = out["x"], out["model"]
@@ -919,7 +948,8 @@ def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weig
     return res
 
 
-def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before, truth_shapes, why, max_terms):
+def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before, truth_shapes, why, max_terms,
+                    scheduler=None):
     """method="regions": see :mod:`skfem_update.localize`."""
     from .localize import connected_regions, localize_regions
     from .modal_fit import _Problem, noise_weights
@@ -928,6 +958,7 @@ def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before
     prob = _Problem(ps, data, rows, mass, 1.0, False, 1e-7)
     prob.k = min(model.ndofs - 1, data.n_modes + 4)       # the pairing's k: its eigen-solutions are reused
     prob.wf, prob.ws = noise_weights(data)
+    prob.scheduler = scheduler
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
     out = localize_regions(prob, lo, hi, max_terms=max_terms, whitened=True, history=history)
     history[0]["residual"] = float(np.sqrt(out["cost0"]))

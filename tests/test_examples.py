@@ -110,6 +110,12 @@ def test_vd_missing_members(vd, moved):
     A = 1 + res.changes["A"]
     assert A[43] < 0.1 and A[44] < 0.1
     assert np.delete(A, [43, 44]).min() > 0.8
+    # the reported gap comes from a pairing with enough modes: the updated truss has 4 zero modes
+    # (3 rigid + the bay-9 mechanism); an exact recovery must read as one (was 65 % -> 63.7 %)
+    s = res.summary()
+    assert not s["unpaired_measured_after"], s["unpaired_measured_after"]
+    assert s["max_frequency_error_after"] <= max(1e-6, 10 * float(np.max(A[[43, 44]]))), s["frequency_error_after"]
+    assert np.mean(s["mac_after"]) >= np.mean(s["mac_before"]) - 1e-9
     if moved:
         bad = set(vd.damaged_nodes(res.initial_model))
         assert not any(n in bad for n, _ in res.data.dofs)
