@@ -425,7 +425,8 @@ def _pair(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: fl
     Enough analytical modes are computed for the pairing to be meaningful: ``r + extra`` plus every
     zero-frequency mode beyond the measured rigid ones (a model with a mechanism, e.g. a truss with
     members removed, has more zero modes than the data; each would otherwise take the place of a
-    flexible mode). Returns (paired analytical frequencies (r,), relative errors (r,), MAC matrix
+    flexible mode), and at least up to 1.1 x the highest measured frequency (measured modes need
+    not be the lowest ones). Returns (paired analytical frequencies (r,), relative errors (r,), MAC matrix
     measured x paired analytical (r, r) whose diagonal is the pair's (subspace) MAC, pairs,
     unpaired measured modes)."""
     from .correlation import pair_modes
@@ -438,6 +439,8 @@ def _pair(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: fl
             f, V = model.modes(k)
             n_zero = int(np.sum(f < 1e-6 * max(1.0, float(f.max()))))
             need = r + extra + max(0, n_zero - n_rigid_m)
+            if f.max() < 1.1 * float(data.frequencies_hz.max()):
+                need = max(need, 2 * k)      # measured modes above the computed ones (e.g. V.D's 8 and 9)
             if need <= k or k >= model.ndofs - 1:
                 break
             k = min(model.ndofs - 1, need)

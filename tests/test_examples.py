@@ -149,3 +149,24 @@ def test_vd_random_draw_study(vd, noise):
     ok = vd.study(noise=noise)
     print(f"V.D random draws noise={noise}: {sum(ok)}/10")
     assert sum(ok) >= (7 if noise == 0 else 6)  # measured: 7/10 noise-free, 6/10 with 1 % noise
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("noise", [0.01, 0.03, 0.05])
+def test_va_default_call_noise_study(va, noise):
+    """V.A with shape noise (and 0.1 % frequency noise, both with their std in the data), the default
+    call: success rate printed; ``converged`` is never True when the fit got worse."""
+    truth, analytical = va.models()
+    ok = []
+    for seed in range(10):
+        data = va.data_for(truth, seed, noise, 0.001)
+        res = su.update(analytical, data, parameters=["A", "E"])
+        s = res.summary()
+        if res.converged:
+            assert s["max_frequency_error_after"] <= 1.1 * s["max_frequency_error_before"] + 1e-4
+            assert len(s["unpaired_measured_after"]) <= len(s["unpaired_measured_before"])
+        ok.append(bool(va.located(res)))
+    print(f"V.A default call, {noise:.0%} shape noise: members 24 and 46 located in {sum(ok)}/10 "
+          f"(method {res.method})")
+    if noise == 0.01:
+        assert sum(ok) >= 9
