@@ -8,14 +8,43 @@ analytical model with different support conditions can share one data set).
 """
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field, replace
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
-__all__ = ["ModalData", "DofLabel", "rigid_body_shapes"]
+__all__ = ["ModalData", "DofLabel", "rigid_body_shapes", "register_reader"]
 
 DofLabel = tuple  # (node: int, dof_name: str)
+
+# File readers behind ModalData.from_<kind>. This module imports none of them: the package
+# skfem_update.io fills the table when it is imported (from_<kind> imports it on first use).
+_READERS: dict = {}
+
+
+def register_reader(kind: str, reader: Callable) -> None:
+    """Make ``ModalData.from_<kind>(path, **kwargs)`` call ``reader(path, **kwargs)``.
+
+    Parameters
+    ----------
+    kind : str
+        ``"uff"``, ``"mat"``, ``"csv"`` (or a new format).
+    reader : callable
+        ``reader(path, **kwargs) -> ModalData``.
+    """
+    if not callable(reader):
+        raise ValueError(f"reader for {kind!r} must be callable, got {type(reader).__name__}")
+    _READERS[str(kind)] = reader
+
+
+def _reader(kind: str) -> Callable:
+    if kind not in _READERS:
+        importlib.import_module("skfem_update.io")     # registers the built-in readers
+    try:
+        return _READERS[kind]
+    except KeyError:
+        raise ValueError(f"no reader registered for {kind!r}; known: {sorted(_READERS)}") from None
 
 
 def _as_dof_list(dofs) -> tuple:
@@ -172,6 +201,54 @@ class ModalData:
             shape_std=None if self.shape_std is None else self.shape_std[idx],
         )
 
+    def labelled(self, model) -> "ModalData":
+        """The same data with integer (free-DOF index) sensors replaced by ``(node, dof_name)`` labels.
+
+        An integer DOF is an index into ``model``'s free DOF, so it points at another DOF as
+        soon as the free DOF are renumbered (``model.with_released(...)``,
+        ``with_fixed(...)``); a label does not. Call this with the model the indices were
+        taken from, before the data meet any other model. Labels already present are
+        kept. Models built with :meth:`ParametricModel.from_matrices` label their DOF
+        ``(full_index, "u")``, which stays valid when DOF are released or fixed.
+
+        Parameters
+        ----------
+        model : ParametricModel
+            The model whose free-DOF numbering the integer DOF use (it must have
+            ``ndofs`` and ``dof_label``).
+
+        Returns
+        -------
+        ModalData
+            ``self`` when no DOF is an int; else a copy with labelled DOF.
+
+        Raises
+        ------
+        ValueError
+            An index outside the model's free DOF, or two sensors that turn out to be the
+            same DOF.
+
+        Examples
+        --------
+        >>> import skfem_update as su
+        >>> m = su.truss2d([[0, 0], [1, 0], [1, 1]], [[0, 1], [1, 2], [0, 2]], E=1.0, A=1.0, rho=1.0, fixed=[0])
+        >>> d = ModalData(frequencies_hz=[1.0], shapes=[[1.0], [0.5]], dofs=[1, (2, "ux")])
+        >>> d.labelled(m).dofs
+        ((1, 'uy'), (2, 'ux'))
+        """
+        if not any(isinstance(d, int) for d in self.dofs):
+            return self
+        n = int(model.ndofs)
+        out = []
+        for d in self.dofs:
+            if isinstance(d, int):
+                if not 0 <= d < n:
+                    raise ValueError(f"measured DOF index {d} is outside the model's {n} free DOF")
+                lab = model.dof_label(d)
+                d = (int(lab[0]), str(lab[1]))
+            out.append(d)
+        return replace(self, dofs=tuple(out))
+
     # ---------------------------------------------------------- constructors
     @classmethod
     def from_model(cls, truth_model, modes: Sequence[int], dofs: Sequence[Any], noise: float = 0.0,
@@ -220,20 +297,17 @@ class ModalData:
     @classmethod
     def from_uff(cls, path, **kwargs) -> "ModalData":
         """Read a UFF file (datasets 15/2411 and 55); see :func:`skfem_update.io.read_uff`."""
-        from .io import read_uff
-        return read_uff(path, **kwargs)
+        return _reader("uff")(path, **kwargs)
 
     @classmethod
     def from_mat(cls, path, **kwargs) -> "ModalData":
         """Read a MATLAB .mat file; see :func:`skfem_update.io.read_mat`."""
-        from .io import read_mat
-        return read_mat(path, **kwargs)
+        return _reader("mat")(path, **kwargs)
 
     @classmethod
     def from_csv(cls, path, **kwargs) -> "ModalData":
         """Read a CSV file; see :func:`skfem_update.io.read_csv`."""
-        from .io import read_csv
-        return read_csv(path, **kwargs)
+        return _reader("csv")(path, **kwargs)
 
 
 def rigid_body_shapes(model, dofs) -> np.ndarray:

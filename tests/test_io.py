@@ -110,17 +110,20 @@ def test_uff_round_trip_truss_by_coordinates(tmp_path, truss_data):
     r, info = read_uff(p, model=m, return_info=True)
     np.testing.assert_allclose(r.frequencies_hz, d.frequencies_hz, rtol=UFF_RTOL)
     # rows come in UFF node order (then direction); compare by label. Unmeasured in-plane components
-    # of measured nodes are zeros in the file and kept as measured zeros (zero_components="keep")
-    assert set(d.dofs) <= set(r.dofs)
-    extra = [k for k, x in enumerate(r.dofs) if x not in d.dofs]
-    assert extra and np.all(r.shapes[extra] == 0)
-    assert set(read_uff(p, model=m, zero_components="drop").dofs) == set(d.dofs)
+    # of measured nodes are zero padding in the file: left out by default, measured zeros with "keep"
+    assert set(r.dofs) == set(d.dofs)
+    rk = read_uff(p, model=m, zero_components="keep")
+    extra = [k for k, x in enumerate(rk.dofs) if x not in d.dofs]
+    assert extra and np.all(rk.shapes[extra] == 0) and set(d.dofs) < set(rk.dofs)
     rows = [r.dofs.index(x) for x in d.dofs]
     S = r.shapes[rows]
     assert np.all(np.diag(mac(S, d.shapes)) > 0.9999)
     np.testing.assert_allclose(normalized(S), normalized(d.shapes), atol=1e-5)
-    # uz of a 2-D model was all zero in the 3-component records: skipped, and reported
-    assert all(c == 3 for _, c in info.skipped) and len(info.skipped) == len({n for n, _ in d.dofs})
+    # uz of a 2-D model (all zero in the 3-component records) and the padding are skipped, and reported
+    nodes = {n for n, _ in d.dofs}
+    assert sorted(info.skipped) == sorted({(n + 1, c) for n in nodes for c in (1, 2, 3)}
+                                          - {(n + 1, ("ux", "uy").index(x) + 1) for n, x in d.dofs})
+    assert sorted(info.rows) == sorted((n + 1, ("ux", "uy").index(x) + 1) for n, x in d.dofs)
     assert info.node_map == {n + 1: n for n, _ in d.dofs}
     assert info.complexity is None
 
@@ -136,11 +139,11 @@ def test_uff_round_trip_frame3d_with_rotations(tmp_path):
     sub = r.select_dofs([r.dofs.index(x) for x in d.dofs])
     assert np.all(np.diag(mac(sub.shapes, d.shapes)) > 0.9999)
     np.testing.assert_allclose(normalized(sub.shapes), normalized(d.shapes), atol=1e-5)
-    # unmeasured components of measured nodes were written as zeros and are kept (zero_components="keep")
-    zero_rows = [k for k, x in enumerate(r.dofs) if x not in d.dofs]
-    assert zero_rows and np.all(r.shapes[zero_rows] == 0)
-    r2 = read_uff(p, model=m, zero_components="drop")
-    assert set(r2.dofs) == set(d.dofs)
+    # unmeasured components of measured nodes were written as zeros: padding, left out unless "keep"
+    assert set(r.dofs) == set(d.dofs)
+    r2 = read_uff(p, model=m, zero_components="keep")
+    zero_rows = [k for k, x in enumerate(r2.dofs) if x not in d.dofs]
+    assert zero_rows and np.all(r2.shapes[zero_rows] == 0)
 
 
 def test_uff_writer_round_trip(tmp_path, truss_data):
@@ -179,13 +182,13 @@ def test_write_uff_shapes_all_nodes(tmp_path, truss_data):
     p = tmp_path / "exp.unv"
     write_uff_shapes(p, m, f, V)
     r = read_uff(p, model=m)
-    assert r.n_measured == 2 * m.nnodes            # every node, ux and uy; fixed DOF written as 0
-    free = [k for k, x in enumerate(r.dofs) if x in set(m.dof_labels())]
-    assert len(free) == m.ndofs
-    rows = [r.dofs.index(x) for x in m.dof_labels()]
-    assert np.all(np.diag(mac(r.shapes[rows], V)) > 0.9999)
-    fixed = [k for k in range(r.n_measured) if k not in rows]
-    assert np.all(r.shapes[fixed] == 0)
+    assert sorted(r.dofs) == sorted(m.dof_labels())   # the free DOF; fixed ones are zero padding
+    assert np.all(np.diag(mac(r.shapes[[r.dofs.index(x) for x in m.dof_labels()]], V)) > 0.9999)
+    rk = read_uff(p, model=m, zero_components="keep")
+    assert rk.n_measured == 2 * m.nnodes            # every node, ux and uy; fixed DOF written as 0
+    rows = [rk.dofs.index(x) for x in m.dof_labels()]
+    fixed = [k for k in range(rk.n_measured) if k not in rows]
+    assert len(fixed) == 2 * m.nnodes - m.ndofs and np.all(rk.shapes[fixed] == 0)
     with pytest.raises(ValueError, match="rows"):
         write_uff_shapes(p, m, f, V[:-1])
 
@@ -238,13 +241,13 @@ def test_uff_coordinate_tolerance_and_length_scale(tmp_path, truss_data):
     m, d = truss_data
     p = tmp_path / "tol.unv"
     uff_from_data(p, m, d, perturb={6: np.array([3e-4, 0.0, 0.0])})
-    with pytest.raises(ValueError, match="UFF node 7 .*nearest is model node 6"):
+    with pytest.raises(ValueError, match="UFF node 7: .*nearest is model node 6"):
         read_uff(p, model=m)
     assert read_uff(p, model=m, tol=1e-3).n_modes == d.n_modes
     uff_from_data(p, m, d, scale=1000.0)           # file in mm, model in m
     with pytest.raises(ValueError, match="matches no model node"):
         read_uff(p, model=m)
-    r = read_uff(p, model=m, length_scale=1e-3, zero_components="drop")
+    r = read_uff(p, model=m, length_scale=1e-3)
     assert set(r.dofs) == set(d.dofs)
 
 
@@ -256,7 +259,7 @@ def test_uff_unknown_node_and_missing_coordinates(tmp_path, truss_data):
     with pytest.raises(ValueError, match="UFF node 99"):
         read_uff(p, model=m)
     write_raw_uff(p, {1: (0.0, 0.0, 0.0)}, [(1.0, {1: np.array([0.0, 1.0, 0.0]), 5: np.array([1.0, 0, 0])})])
-    with pytest.raises(ValueError, match="UFF node 5 has mode shape data but no coordinates"):
+    with pytest.raises(ValueError, match="UFF node 5: has mode shape data but no coordinates"):
         read_uff(p, model=m)
 
 
@@ -279,8 +282,9 @@ def test_uff_dof_map(tmp_path):
     assert (10, 1) in info.skipped and (11, 3) in info.skipped
     with pytest.raises(ValueError, match="UFF node 11 direction 2"):
         read_uff(p, dof_map={(10, 2): (3, "uy"), (11, 1): (4, "ux")})
-    raw = read_uff(p)                               # no map: the file's labels
-    assert raw.dofs[:3] == ((10, "ux"), (10, "uy"), (10, "uz"))
+    raw = read_uff(p)                               # no map: the file's labels, padding left out
+    assert raw.dofs == ((10, "uy"), (11, "ux"), (11, "uy"))
+    assert read_uff(p, zero_components="keep").dofs[:3] == ((10, "ux"), (10, "uy"), (10, "uz"))
 
 
 def test_uff_errors(tmp_path):

@@ -1,0 +1,28 @@
+"""Readers and writers of modal test data: UFF (universal files), MATLAB .mat and CSV.
+
+All readers return :class:`skfem_update.ModalData` (real normal modes; complex shapes
+are converted with :func:`complex_to_real`, which reports how much was discarded) and
+reject a bad file with a :class:`DataFileError` (a ``ValueError``) naming the file, the
+place (line, record, variable) and the problem; nothing is silently dropped or invented.
+
+Modules: :mod:`~skfem_update.io.uff` (datasets 15/2411 and 55; the strict parser is
+:mod:`~skfem_update.io.uff_parse`), :mod:`~skfem_update.io.mat` (scipy.io),
+:mod:`~skfem_update.io.tabular` (CSV), :mod:`~skfem_update.io.complex` (complex modes).
+Importing this package registers the readers behind ``ModalData.from_uff``,
+``from_mat`` and ``from_csv``.
+"""
+from __future__ import annotations
+
+from ..data import register_reader
+from .complex import complex_to_real, mode_complexity
+from .errors import DataFileError
+from .mat import read_mat
+from .tabular import read_csv, write_csv
+from .uff import UffInfo, read_uff, write_uff, write_uff_shapes
+
+__all__ = ["read_uff", "write_uff", "write_uff_shapes", "complex_to_real", "mode_complexity", "UffInfo",
+           "read_mat", "read_csv", "write_csv", "DataFileError"]
+
+register_reader("uff", read_uff)
+register_reader("mat", read_mat)
+register_reader("csv", read_csv)
