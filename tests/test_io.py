@@ -413,3 +413,280 @@ def test_csv_comments(tmp_path):
     p.write_text("# lab export\nnode,dof,m1\nfrequency_hz,,4.5\n# sensor 1\n2,uy,1.0\n")
     d = read_csv(p)
     assert d.dofs == ((2, "uy"),) and json.dumps(d.frequencies_hz.tolist()) == "[4.5]"
+
+
+# ------------------------------------------------------------- readers never invent or drop data
+from skfem_update.io import DataFileError  # noqa: E402
+
+
+def six_digit_data():
+    """ModalData whose values E13.5 stores exactly: 5 sensors on 3 nodes, one measured all-zero row."""
+    S = np.array([[1.0, 0.25, -0.5], [0.5, -1.0, 0.125], [0.0, 0.0, 0.0], [-0.75, 0.375, 1.0], [0.3125, 0.5, -0.25]])
+    return ModalData(frequencies_hz=[1.5, 3.25, 7.125], shapes=S,
+                     dofs=[(0, "uy"), (2, "ux"), (2, "uy"), (5, "uz"), (5, "rx")], names=("bend 1", "torsion", "b2"))
+
+
+def assert_same(r, d):
+    assert r.dofs == d.dofs and r.names == d.names
+    np.testing.assert_array_equal(r.frequencies_hz, d.frequencies_hz)
+    np.testing.assert_array_equal(r.shapes, d.shapes)
+
+
+def test_write_uff_reads_back_exactly(tmp_path):
+    d = six_digit_data()
+    p = write_uff(tmp_path / "own.unv", d)
+    r = read_uff(p)          # was 18 sensors (3 nodes x 6 components, the padding "measured")
+    assert r.n_measured == 5
+    assert_same(r, d)
+    assert_same(ModalData.from_uff(p), d)
+    # the measured zero row is written as -0.0 and kept; the padding (+0) is what "keep" adds back
+    assert read_uff(p, zero_components="keep").n_measured == 18
+    # node labels: the offset write_uff used is recorded; an explicit node_offset overrides it
+    assert read_uff(p, node_offset=0).dofs[0] == (1, "uy")
+    write_uff(p, d, node_offset=10)
+    assert_same(read_uff(p), d)
+
+
+def test_write_uff_on_a_model_reads_back(tmp_path, truss_data):
+    m, d = truss_data
+    p = write_uff(tmp_path / "m.unv", d, model=m)
+    r = read_uff(p, model=m)
+    assert r.n_measured == d.n_measured and set(r.dofs) == set(d.dofs)
+    sub = r.select_dofs([r.dofs.index(x) for x in d.dofs])
+    np.testing.assert_allclose(sub.shapes, d.shapes, rtol=UFF_RTOL, atol=UFF_RTOL * np.abs(d.shapes).max())
+
+
+def test_write_uff_says_what_it_cannot_store(tmp_path):
+    d = six_digit_data()
+    ds = ModalData(frequencies_hz=d.frequencies_hz, shapes=d.shapes, dofs=d.dofs, shape_std=np.abs(d.shapes))
+    with pytest.warns(UserWarning, match="shape_std / frequency_std are not written"):
+        write_uff(tmp_path / "s.unv", ds)
+    for bad in ("x" * 81, " lead", "m\u00e4de"):
+        dn = ModalData(frequencies_hz=[1.0], shapes=[[1.0]], dofs=[(0, "uy")], names=(bad,))
+        with pytest.raises(ValueError, match="cannot be stored in a UFF ID line"):
+            write_uff(tmp_path / "n.unv", dn)
+
+
+def _lines(p):
+    return open(p).read().split("\n")
+
+
+def _write_lines(p, lines):
+    open(p, "w").write("\n".join(lines))
+
+
+def test_uff_missing_final_delimiter(tmp_path):
+    p = write_uff(tmp_path / "t.unv", six_digit_data())
+    L = _lines(p)
+    last = max(i for i, s in enumerate(L) if s.strip() == "-1")
+    _write_lines(p, L[:last])                    # was: 2 modes, the last one silently dropped
+    with pytest.raises(DataFileError, match=r"dataset 55 starting at line \d+: has no closing '    -1' line") as e:
+        read_uff(p)
+    assert e.value.path == os.fspath(p) and "dataset 55" in e.value.where
+
+
+def test_uff_truncated_mid_record(tmp_path):
+    p = write_uff(tmp_path / "t.unv", six_digit_data())
+    text = open(p).read()
+    cut = text.rindex("    -1") - 30            # inside the last value line of the last record
+    open(p, "w").write(text[:cut])
+    with pytest.raises(DataFileError, match="has no closing"):
+        read_uff(p)
+    # a value line deleted inside a record that keeps both delimiters
+    L = _lines(write_uff(p, six_digit_data()))
+    body = [i for i, s in enumerate(L) if s.startswith("  ") and "e" in s and i > 10]
+    _write_lines(p, L[:body[2]] + L[body[2] + 1:])
+    with pytest.raises(DataFileError, match="not a multiple of 2"):
+        read_uff(p)
+
+
+def test_uff_duplicated_record_names_both(tmp_path):
+    p = write_uff(tmp_path / "t.unv", six_digit_data())
+    L = _lines(p)
+    starts = [i for i in range(len(L) - 1) if L[i].strip() == "-1" and L[i + 1].strip() == "55"]
+    a, b = starts[1], starts[2]                   # the second record, lines a .. b-1
+    _write_lines(p, L[:b] + L[a:b] + L[b:])       # was: 4 modes, the second one twice
+    with pytest.raises(DataFileError, match=r"mode records 1 and 2 \(dataset 55 \(lines \d+-\d+\) and dataset 55 "
+                                            r"\(lines \d+-\d+\)\): both hold mode 2 of load case 1"):
+        read_uff(p)
+
+
+def test_uff_records_with_different_nodes(tmp_path):
+    p = tmp_path / "nodes.unv"
+    write_raw_uff(p, {}, [(1.0, {1: np.array([0.0, 1.0, 0.0]), 2: np.array([0.5, 0.0, 0.0])}),
+                          (2.0, {1: np.array([0.0, 1.0, 0.0]), 3: np.array([0.5, 0.0, 0.0])})])
+    with pytest.raises(DataFileError, match=r"mode record 1 .*has nodes \[1, 3\] but mode record 0 .*missing \[2\], "
+                                            r"extra \[3\]"):
+        read_uff(p)                               # was: node 2 zero in mode 2, node 3 zero in mode 1
+
+
+def test_uff_parse_errors_name_the_line(tmp_path):
+    p = write_uff(tmp_path / "t.unv", six_digit_data())
+    L = _lines(p)
+    k = next(i for i, s in enumerate(L) if "2.50000e-01" in s)
+    L[k] = L[k].replace("2.50000e-01", "2.5000xe-01")
+    _write_lines(p, L)                            # pyuff: Exception("Error when reading data-set(s).")
+    with pytest.raises(DataFileError, match=rf"line {k + 1}: values of node \d+: .* not a number") as e:
+        read_uff(p)
+    assert e.value.where == f"line {k + 1}"
+    L[k] = L[k].replace("2.5000xe-01", "        nan")
+    _write_lines(p, L)
+    with pytest.raises(DataFileError, match=rf"line {k + 1}: .*'nan' is not finite"):
+        read_uff(p)
+    open(p, "w").write("just text\n")
+    with pytest.raises(DataFileError, match="line 1: text outside a dataset"):
+        read_uff(p)
+
+
+# ------------------------------------------------------------------------------ .mat errors
+def _good_mat(p):
+    sio.savemat(p, {"freqExp": [[1.0, 2.0]], "psiExp_m": np.array([[1.0, 0.5], [0.2, -1.0], [0.3, 0.1]]),
+                    "measDOFs": [[1, 2, 3]]})
+    return p
+
+
+def test_mat_damaged_files(tmp_path):
+    p = os.fspath(_good_mat(tmp_path / "g.mat"))
+    raw = open(p, "rb").read()
+    for cut in (100, 200, len(raw) - 5):          # IndexError / OSError before
+        open(p, "wb").write(raw[:cut])
+        with pytest.raises(DataFileError, match="damaged|not a readable MATLAB") as e:
+            read_mat(p)
+        assert e.value.path == p
+    q = os.fspath(tmp_path / "z.mat")
+    sio.savemat(q, {"freqExp": [[1.0, 2.0]], "psiExp_m": np.arange(200.0).reshape(100, 2) + 1,
+                    "measDOFs": [list(range(1, 101))]}, do_compression=True)
+    zb = bytearray(open(q, "rb").read())
+    zb[len(zb) // 2: len(zb) // 2 + 8] = b"\x00" * 8  # zlib.error before
+    open(q, "wb").write(bytes(zb))
+    with pytest.raises(DataFileError, match="psiExp_m|damaged|not a readable"):
+        read_mat(q)
+
+
+def test_mat_v73_is_refused_with_advice(tmp_path):
+    p = tmp_path / "v73.mat"
+    head = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, Created on: Wed Dec 16 2026 HDF5 schema 1.00 .".ljust(116)
+    open(p, "wb").write(head + b"\x00" * 8 + b"\x00\x02IM" + b"\x00" * 384 + b"\x89HDF\r\n\x1a\n" + b"\x00" * 64)
+    with pytest.raises(DataFileError, match=r"MATLAB v7.3 \(HDF5\) files are not supported; save with -v7"):
+        read_mat(p)                               # NotImplementedError before
+
+
+@pytest.mark.parametrize("var, value, msg", [
+    ("lambdaExp", np.zeros((1, 0)), r"variable 'lambdaExp': eigenvalues is empty"),      # numpy zero-size before
+    ("psiExp_m", {"a": 1.0}, r"variable 'psiExp_m': mode shapes must be a numeric array"),
+    ("psiExp_m", np.array([["a", "b"]]), r"variable 'psiExp_m': mode shapes must be a numeric array"),
+    ("psiExp_m", np.array([[1.0, np.nan], [1.0, 2.0], [0.0, 1.0]]), r"variable 'psiExp_m': .*NaN or inf at \[\[0, 1\]\]"),
+    ("measDOFs", np.zeros((1, 0)), r"variable 'measDOFs': measured DOF is empty"),
+    ("measDOFs", [[1.5, 2, 3]], r"variable 'measDOFs': measured DOF indices must be integers"),
+])
+def test_mat_bad_variables(tmp_path, var, value, msg):
+    p = tmp_path / "b.mat"
+    vals = {"lambdaExp": [[1.0, 4.0]], "psiExp_m": np.array([[1.0, 0.5], [0.2, -1.0], [0.3, 0.1]]),
+            "measDOFs": [[1, 2, 3]]}
+    vals[var] = value
+    sio.savemat(p, vals)
+    with pytest.raises(DataFileError, match=msg) as e:
+        read_mat(p)
+    assert var in e.value.where
+
+
+# -------------------------------------------------------------------------------- CSV bytes
+def test_csv_bom_and_undecodable_comments(tmp_path):
+    d = ModalData(frequencies_hz=[1.5, 3.0], shapes=[[1.0, 0.2], [0.5, -1.0]], dofs=[(0, "uy"), 7])
+    p = write_csv(tmp_path / "d.csv", d)
+    text = open(p, "rb").read()
+    open(p, "wb").write(b"\xef\xbb\xbf" + text)    # Excel's UTF-8 BOM: was "must start with 'node,dof'"
+    assert_same(read_csv(p), d)
+    open(p, "wb").write(b"# 20\xb0C, lab 3\n" + text + b"# end \xff\xfe\n")   # was UnicodeDecodeError
+    assert_same(read_csv(p), d)
+
+
+def test_csv_undecodable_data_cell_names_the_line(tmp_path):
+    p = tmp_path / "b.csv"
+    p.write_bytes(b"node,dof,m1\nfrequency_hz,,1\n# ok \xb0\n2,u\xb0y,0.5\n")
+    with pytest.raises(DataFileError, match=r"line 4: bytes b'\\xb0' at column 4 are not UTF-8 text") as e:
+        read_csv(p)
+    assert e.value.where == "line 4"
+
+
+@pytest.mark.parametrize("text, msg", [
+    ("node,dof,m1\nfrequency_hz,,1\n1,uy,nan\n", r"line 3: shape value 'nan' is not finite"),
+    ("node,dof,m1\nfrequency_hz,,-1\n1,uy,1\n", r"line 2: frequency_hz '-1' is negative"),
+    ("node,dof,m1\nfrequency_hz,,1\n1,uy,1\n1,uy,2\n", r"line 4: DOF \(1, 'uy'\) is listed twice \(also on line 3\)"),
+    ("node,dof,m1\nfrequency_hz,,1\n1,uy,0\n", r"identically zero"),
+    ("node,dof,m1\nfrequency_hz,,1\n1,uy,\"1\n", r"line 3: not a CSV record"),
+    ("node,dof,m1\nfrequency_hz,,1\n1,uy,1\x00\n", r"line 3: not a CSV record|line 3: shape value"),
+])
+def test_csv_bad_cells(tmp_path, text, msg):
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(DataFileError, match=msg):
+        read_csv(p)
+
+
+# ------------------------------------------------------------------ integer DOF -> labels
+def test_labelled_survives_released_supports():
+    m = truss()                                   # fixed: node 0 (ux, uy) and (4, "uy")
+    labels = [(1, "uy"), (2, "ux"), (3, "uy"), (5, "ux"), (7, "uy")]
+    f, V = m.modes(3)
+    rows = [m.dof(*x) for x in labels]
+    d_int = ModalData(frequencies_hz=f, shapes=V[rows], dofs=rows)
+    d_lab = ModalData(frequencies_hz=f, shapes=V[rows], dofs=labels)
+    assert d_int.labelled(m).dofs == tuple(labels)
+    assert d_lab.labelled(m) is d_lab
+    rel = m.with_released([(4, "uy"), (0, "ux")])
+    np.testing.assert_array_equal(d_int.labelled(m).resolve(rel), d_lab.resolve(rel))
+    np.testing.assert_array_equal(d_int.labelled(m).resolve(m), d_lab.resolve(m))
+    # the trap labelled() removes: the raw ints point at other DOF of the released model
+    assert not np.array_equal(d_int.resolve(rel), d_lab.resolve(rel))
+    with pytest.raises(ValueError, match="outside the model's"):
+        ModalData(frequencies_hz=[1.0], shapes=[[1.0]], dofs=[m.ndofs]).labelled(m)
+    with pytest.raises(ValueError, match="duplicate measured DOF"):
+        ModalData(frequencies_hz=[1.0], shapes=[[1.0], [2.0]], dofs=[rows[0], labels[0]]).labelled(m)
+
+
+def test_labelled_from_matrices_model():
+    import scipy.sparse as sp
+    K = sp.diags([2.0, 3.0, 4.0, 5.0]).tocsr()
+    m = su.ParametricModel.from_matrices(stiffness_parts=[K], mass=sp.identity(4).tocsr(), fixed_dofs=[0])
+    d = ModalData(frequencies_hz=[1.0], shapes=[[1.0], [0.5]], dofs=[0, 2])
+    lab = d.labelled(m)
+    assert lab.dofs == ((1, "u"), (3, "u"))      # full-DOF index labels: stable when DOF are released
+    rel = m.with_released([0])
+    np.testing.assert_array_equal(lab.resolve(rel), [1, 3])
+    assert d.resolve(rel).tolist() == [0, 2]     # raw ints now name other DOF
+
+
+# -------------------------------------------------------------------- package structure
+def test_data_imports_no_reader():
+    import ast
+    import subprocess
+    import sys
+    import skfem_update.data as data_mod
+    tree = ast.parse(open(data_mod.__file__).read())
+    top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    names = [getattr(n, "module", None) or "" for n in top] + [a.name for n in top for a in n.names]
+    assert not any("io" == x.split(".")[-1] or x.startswith(("skfem_update.io", ".io")) for x in names), names
+    code = ("import sys, skfem_update.data as d; assert 'skfem_update.io' not in sys.modules, 'data imported io';"
+            "import skfem_update.io as io; assert set(d._READERS) == {'uff', 'mat', 'csv'}")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+    # from_csv works in a fresh interpreter that never imported skfem_update.io itself
+    code = ("import os, tempfile, skfem_update as su; p = os.path.join(tempfile.mkdtemp(), 'd.csv');"
+            "open(p, 'w').write('node,dof,m\\nfrequency_hz,,1\\n1,uy,1\\n');"
+            "assert su.ModalData.from_csv(p).dofs == ((1, 'uy'),)")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=os.path.dirname(os.path.dirname(__file__)))
+
+
+def test_reader_functions_are_short():
+    import ast
+    import glob
+    import skfem_update.io as pkg
+    long = []
+    for f in glob.glob(os.path.join(os.path.dirname(pkg.__file__), "*.py")):
+        for node in ast.walk(ast.parse(open(f).read())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                body = node.body[1:] if ast.get_docstring(node) else node.body
+                n = body[-1].end_lineno - body[0].lineno + 1
+                if n > 60:
+                    long.append((os.path.basename(f), node.name, n))
+    assert not long, long
