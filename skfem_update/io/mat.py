@@ -9,6 +9,7 @@ from ..data import ModalData
 from ._common import build_modal_data, existing_file
 from .complex import complex_to_real, warn_complexity
 from .errors import DataFileError
+from .mat_check import check_v5
 
 __all__ = ["read_mat"]
 
@@ -28,6 +29,14 @@ def _variables(path: str) -> dict:
 
     if _is_hdf5(path):
         raise DataFileError(path, "", _V73)
+    try:
+        major = sio.matlab.matfile_version(path)[0]
+    except Exception as e:
+        raise DataFileError(path, "header", f"not a MATLAB .mat file ({type(e).__name__}: {e})") from e
+    if major == 2:
+        raise DataFileError(path, "", _V73)
+    if major == 1:
+        check_v5(path)                          # scipy's compiled reader can crash on damaged tags
     try:
         return {w[0]: w[1] for w in sio.whosmat(path)}
     except NotImplementedError as e:            # scipy's own v7.3 detection

@@ -48,10 +48,10 @@ def write_csv(path, data: ModalData) -> str:
     if not isinstance(data, ModalData):
         raise ValueError(f"write_csv needs a ModalData, got {type(data).__name__}")
     for n in data.names:
-        if n.startswith(_STD) or n in ("node", "dof") or "\n" in n or "\r" in n or n != n.strip() or not n:
+        if n.startswith(_STD) or n in ("node", "dof") or any(c in n for c in "\r\n\x00") or n != n.strip() or not n:
             raise ValueError(f"mode name {n!r} cannot be a CSV column name here (it would not read back)")
     for d in data.dofs:
-        if isinstance(d, tuple) and (d[1] != d[1].strip() or not d[1] or any(c in d[1] for c in "\r\n")):
+        if isinstance(d, tuple) and (d[1] != d[1].strip() or not d[1] or any(c in d[1] for c in "\r\n\x00")):
             raise ValueError(f"DOF name {d[1]!r} of {d!r} would not read back from CSV")
     r = data.n_modes
     has_s = data.shape_std is not None

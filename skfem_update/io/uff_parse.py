@@ -47,10 +47,15 @@ def _type_line(path, lines, i):
         raise DataFileError(path, f"line {i + 1}", "a dataset delimiter '    -1' must be followed by the dataset "
                             "number")
     t = lines[i]
+    if _is_delimiter(t):
+        raise DataFileError(path, f"line {i + 1}", "two '    -1' delimiters in a row: an empty dataset, or a "
+                            "delimiter was duplicated")
     try:
         typ = int(t[:6])
     except ValueError as e:
         raise DataFileError(path, f"line {i + 1}", f"dataset number {t[:6].strip()!r} is not an integer") from e
+    if typ <= 0:
+        raise DataFileError(path, f"line {i + 1}", f"dataset number {typ} is not positive")
     rest = t[6:].strip()
     if rest[:1].lower() == "b":
         raise DataFileError(path, f"line {i + 1}", f"dataset {typ} is binary; only ASCII universal files are read")
