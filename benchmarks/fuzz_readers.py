@@ -72,7 +72,7 @@ def random_data(rng, two_d=False):
 
 
 def chain_model(nodes, rng):
-    n = max(nodes) + 1
+    n = max(nodes) + 2
     pts = np.column_stack([np.arange(n, dtype=float), rng.uniform(-1, 1, n).round(3)])
     return su.truss2d(pts, [[i, i + 1] for i in range(n - 1)] or [[0, 0]], E=1.0, A=1.0, rho=1.0)
 
@@ -293,6 +293,8 @@ def main(argv=None):
             else:
                 cls = classify(res, clean, fmt, raw, raw0)
             table[fmt][cls] += 1
+            if cls == "valid: different" and (res.n_modes, res.n_measured) != (clean.n_modes, clean.n_measured):
+                table[fmt]["  of which counts changed"] += 1
             if cls in ("garbage", "wrong exception", "crash", "hang") and len(examples[fmt, cls]) < a.examples:
                 what = (f"{err.name}: {err.message[:100]}" if isinstance(err, Failed) else err if err else
                         f"{res.n_modes} modes x {res.n_measured} sensors (clean {clean.n_modes} x {clean.n_measured})")

@@ -690,3 +690,32 @@ def test_reader_functions_are_short():
                 if n > 60:
                     long.append((os.path.basename(f), node.name, n))
     assert not long, long
+
+
+def test_mat_damaged_tag_is_an_error_not_a_crash(tmp_path):
+    """A data-type code flipped in a tag made scipy.io.loadmat die with a segmentation fault."""
+    import subprocess
+    import sys
+    p = os.fspath(_good_mat(tmp_path / "g.mat"))
+    raw = bytearray(open(p, "rb").read())
+    k = raw.index(b"measDOFs") + 8                  # the real-part tag after the name: miINT64 (12)
+    assert raw[k] == 12
+    raw[k] = 44
+    open(p, "wb").write(bytes(raw))
+    code = ("import sys; from skfem_update.io import read_mat, DataFileError\n"
+            "try:\n    read_mat(sys.argv[1])\nexcept DataFileError as e:\n    print(e)\n")
+    out = subprocess.run([sys.executable, "-c", code, p], capture_output=True, text=True,
+                         cwd=os.path.dirname(os.path.dirname(__file__)))
+    assert out.returncode == 0, out.stderr[-500:]
+    assert "damaged MAT-file: 'measDOFs' real part: data type 44 is not valid here" in out.stdout
+
+
+def test_uff_mode_record_with_a_damaged_number_warns(tmp_path):
+    p = write_uff(tmp_path / "t.unv", six_digit_data())
+    L = _lines(p)
+    k = [i for i in range(1, len(L)) if L[i].strip() == "55" and L[i - 1].strip() == "-1"][1]
+    L[k] = L[k].replace("55", "56", 1)
+    _write_lines(p, L)
+    with pytest.warns(UserWarning, match=r"dataset 56 \(lines \d+-\d+\) has the layout of a dataset 55"):
+        r = read_uff(p)
+    assert r.n_modes == 2

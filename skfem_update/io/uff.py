@@ -25,7 +25,7 @@ from ..data import ModalData
 from ._common import build_modal_data, existing_file
 from .complex import complex_to_real, warn_complexity
 from .errors import DataFileError
-from .uff_parse import parse_nodes, parse_record55, read_blocks
+from .uff_parse import Block, parse_nodes, parse_record55, read_blocks
 
 __all__ = ["read_uff", "write_uff", "write_uff_shapes", "UffInfo"]
 
@@ -135,8 +135,23 @@ def _check_records(path, recs):
         seen[key] = k
 
 
+def _warn_lookalikes(path, blocks):
+    """Warn about skipped datasets that parse as a dataset 55 (a damaged dataset number?)."""
+    for b in blocks:
+        if b.type in (15, 55, 2411):
+            continue
+        try:
+            r = parse_record55(path, Block(55, b.first, b.last, b.lines))
+        except DataFileError:
+            continue
+        if r["analysis_type"] in (2, 3, 7) and r["nodes"].size:
+            warnings.warn(f"{path}: {b.where} has the layout of a dataset 55 (mode shape) but number {b.type}; "
+                          "it is skipped", UserWarning, stacklevel=4)
+
+
 def _mode_records(path, blocks, modes):
     """The parsed dataset 55 records, checked, and the selected ones."""
+    _warn_lookalikes(path, blocks)
     recs = [parse_record55(path, b) for b in blocks if b.type == 55]
     if not recs:
         raise DataFileError(path, "", "no dataset 55 (mode shapes) found; datasets present: "
