@@ -221,15 +221,18 @@ class Failed:
 
 
 def _child(reader, path, wfd):
+    """Read in the forked child, send the result through the pipe; never return to the caller's code."""
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            out = ("ok", reader(path))
-    except BaseException as e:  # noqa: BLE001 - the point is to see every type
-        out = ("err", Failed(e))
-    with os.fdopen(wfd, "wb") as fh:
-        pickle.dump(out, fh)
-    os._exit(0)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                out = ("ok", reader(path))
+        except BaseException as e:  # noqa: BLE001 - the point is to see every type
+            out = ("err", Failed(e))
+        with os.fdopen(wfd, "wb") as fh:
+            pickle.dump(out, fh)
+    finally:
+        os._exit(0)
 
 
 def run_one(reader, path, timeout):
@@ -254,6 +257,96 @@ def run_one(reader, path, timeout):
     return (val, None) if kind == "ok" else (None, val)
 
 
+MAKERS = {"uff": make_uff, "csv": make_csv, "mat": make_mat}
+
+
+def outcome(res, err, clean, fmt, raw, raw0):
+    """The outcome class of one reading."""
+    if isinstance(err, str):
+        return "hang" if err == "hang" else "crash"
+    if err is not None:
+        return ("rejected (DataFileError)" if err.ours else
+                "rejected (plain ValueError)" if err.value_error else "wrong exception")
+    return classify(res, clean, fmt, raw, raw0)
+
+
+def tally(out, fmt, cls, res, err, clean, kind, q, k, n_examples):
+    """Count one outcome (with its breakdown rows) and keep a few examples of the bad ones."""
+    table, examples = out["table"][fmt], out["examples"]
+    table[cls] += 1
+    if cls == "valid: different" and (res.n_modes, res.n_measured) != (clean.n_modes, clean.n_measured):
+        table["  of which counts changed"] += 1
+    if cls == "wrong exception":
+        table["  " + err.name] += 1
+    if cls == "rejected (plain ValueError)" and err.name != "builtins.ValueError":
+        table["  (a ValueError) " + err.name] += 1
+    if cls in ("garbage", "wrong exception", "crash", "hang") and len(examples[fmt, cls]) < n_examples:
+        what = (f"{err.name}: {err.message[:100]}" if isinstance(err, Failed) else err if err else
+                f"{res.n_modes} modes x {res.n_measured} sensors (clean {clean.n_modes} x {clean.n_measured})")
+        examples[fmt, cls].append(f"{kind}: {what}")
+    if cls == "crash":                            # keep the file for a bug report
+        keep = os.path.join(os.path.dirname(q), f"crash{k}.{fmt}")
+        os.replace(q, keep)
+        if len(examples[fmt, "crash files"]) < n_examples:
+            examples[fmt, "crash files"].append(keep)
+    else:
+        os.remove(q)
+
+
+def fuzz(n=1000, seed=0, bases=30, timeout=10.0, n_examples=3):
+    """Mutate ``n`` files (split over UFF, CSV, .mat) and count outcomes.
+
+    Returns
+    -------
+    dict
+        ``table`` ({format: Counter of outcome class}), ``roundtrip`` (Counter of
+        (format, clean base read back equal)), ``examples``, ``seconds``, ``n``, ``seed``,
+        ``bases``.
+    """
+    rng = np.random.default_rng(seed)
+    folder = tempfile.mkdtemp(prefix="fuzz_readers_")
+    out = {"table": {f: collections.Counter() for f in MAKERS}, "examples": collections.defaultdict(list),
+           "roundtrip": collections.Counter(), "n": n, "seed": seed, "bases": bases}
+    t0 = time.perf_counter()
+    for fmt, make in MAKERS.items():
+        pool = []
+        for k in range(bases):
+            p, d, reader = make(rng, folder, k)
+            clean, err = run_one(reader, p, timeout)
+            if clean is None:
+                raise SystemExit(f"{fmt} base file {p} does not read: {getattr(err, 'message', err)!r}")
+            out["roundtrip"][fmt, same(clean, d)] += 1
+            pool.append((open(p, "rb").read(), clean, reader))
+        for k in range(n // len(MAKERS)):
+            raw0, clean, reader = pool[int(rng.integers(len(pool)))]
+            raw, kind = mutate(raw0, rng, binary=fmt == "mat")
+            q = os.path.join(folder, f"mut{k}.{fmt}")
+            open(q, "wb").write(raw)
+            res, err = run_one(reader, q, timeout)
+            cls = outcome(res, err, clean, fmt, raw, raw0)
+            tally(out, fmt, cls, res, err, clean, kind, q, k, n_examples)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
+def print_report(out):
+    table = out["table"]
+    print(f"skfem_update from {os.path.dirname(su.__file__)}; seed {out['seed']}; {out['n'] // 3} mutated files "
+          f"per format; {out['seconds']:.1f} s")
+    print("clean base files that read back to the ModalData written: " +
+          ", ".join(f"{f} {out['roundtrip'][f, True]}/{out['bases']}" for f in MAKERS))
+    w = max(len(c) for c in CLASSES) + 2
+    print(f"\n{'outcome':<{w}}" + "".join(f"{f:>8}" for f in MAKERS) + f"{'all':>8}")
+    extra = sorted({c for t in table.values() for c in t if c.startswith("  ")})
+    for c in CLASSES + extra:
+        row = [table[f][c] for f in MAKERS]
+        print(f"{c:<{w}}" + "".join(f"{x:>8}" for x in row) + f"{sum(row):>8}")
+    for (f, c), ex in sorted(out["examples"].items()):
+        print(f"\n{f} {c}:")
+        for e in ex:
+            print("   ", e)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--n", type=int, default=1000, help="mutated files in all (split over the formats)")
@@ -262,68 +355,7 @@ def main(argv=None):
     ap.add_argument("--timeout", type=float, default=10.0, help="seconds per file before it counts as a hang")
     ap.add_argument("--examples", type=int, default=3, help="examples printed per bad class and format")
     a = ap.parse_args(argv)
-    rng = np.random.default_rng(a.seed)
-    folder = tempfile.mkdtemp(prefix="fuzz_readers_")
-    makers = {"uff": make_uff, "csv": make_csv, "mat": make_mat}
-    table = {f: collections.Counter() for f in makers}
-    examples = collections.defaultdict(list)
-    roundtrip = collections.Counter()
-    t0 = time.perf_counter()
-    for fmt, make in makers.items():
-        bases = []
-        for k in range(a.bases):
-            p, d, reader = make(rng, folder, k)
-            clean, err = run_one(reader, p, a.timeout)
-            err = getattr(err, "message", err)
-            if clean is None:
-                raise SystemExit(f"{fmt} base file {p} does not read: {err!r}")
-            roundtrip[fmt, same(clean, d)] += 1
-            bases.append((p, open(p, "rb").read(), clean, reader))
-        for k in range(a.n // len(makers)):
-            p0, raw0, clean, reader = bases[int(rng.integers(len(bases)))]
-            raw, kind = mutate(raw0, rng, binary=fmt == "mat")
-            q = os.path.join(folder, f"mut{k}.{fmt}")
-            open(q, "wb").write(raw)
-            res, err = run_one(reader, q, a.timeout)
-            if isinstance(err, str):
-                cls = "hang" if err == "hang" else "crash"
-            elif err is not None:
-                cls = ("rejected (DataFileError)" if err.ours else
-                       "rejected (plain ValueError)" if err.value_error else "wrong exception")
-            else:
-                cls = classify(res, clean, fmt, raw, raw0)
-            table[fmt][cls] += 1
-            if cls == "valid: different" and (res.n_modes, res.n_measured) != (clean.n_modes, clean.n_measured):
-                table[fmt]["  of which counts changed"] += 1
-            if cls in ("garbage", "wrong exception", "crash", "hang") and len(examples[fmt, cls]) < a.examples:
-                what = (f"{err.name}: {err.message[:100]}" if isinstance(err, Failed) else err if err else
-                        f"{res.n_modes} modes x {res.n_measured} sensors (clean {clean.n_modes} x {clean.n_measured})")
-                examples[fmt, cls].append(f"{kind}: {what}")
-            if cls == "wrong exception":
-                table[fmt]["  " + err.name] += 1
-            if cls == "rejected (plain ValueError)" and err.name != "builtins.ValueError":
-                table[fmt]["  (a ValueError) " + err.name] += 1
-            if cls == "crash":
-                keep = os.path.join(folder, f"crash{k}.{fmt}")
-                os.replace(q, keep)
-                examples[fmt, "crash files"].append(keep) if len(examples[fmt, "crash files"]) < a.examples else None
-            else:
-                os.remove(q)
-    secs = time.perf_counter() - t0
-    print(f"skfem_update from {os.path.dirname(su.__file__)}; seed {a.seed}; {a.n // 3} mutated files per format; "
-          f"{secs:.1f} s")
-    print("clean base files that read back to the ModalData written: " +
-          ", ".join(f"{f} {roundtrip[f, True]}/{a.bases}" for f in makers))
-    w = max(len(c) for c in CLASSES) + 2
-    print(f"\n{'outcome':<{w}}" + "".join(f"{f:>8}" for f in makers) + f"{'all':>8}")
-    extra = sorted({c for t in table.values() for c in t if c.startswith("  ")})
-    for c in CLASSES + extra:
-        row = [table[f][c] for f in makers]
-        print(f"{c:<{w}}" + "".join(f"{x:>8}" for x in row) + f"{sum(row):>8}")
-    for (f, c), ex in sorted(examples.items()):
-        print(f"\n{f} {c}:")
-        for e in ex:
-            print("   ", e)
+    print_report(fuzz(a.n, a.seed, a.bases, a.timeout, a.examples))
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@ reject a bad file with a :class:`DataFileError` (a ``ValueError``) naming the fi
 place (line, record, variable) and the problem; nothing is silently dropped or invented.
 
 Modules: :mod:`~skfem_update.io.uff` (datasets 15/2411 and 55; the strict parser is
-:mod:`~skfem_update.io.uff_parse`), :mod:`~skfem_update.io.mat` (scipy.io),
+:mod:`~skfem_update.io.uff_parse`), :mod:`~skfem_update.io.mat` (scipy.io, after the structure check of
+:mod:`~skfem_update.io.mat_check`),
 :mod:`~skfem_update.io.tabular` (CSV), :mod:`~skfem_update.io.complex` (complex modes).
 Importing this package registers the readers behind ``ModalData.from_uff``,
 ``from_mat`` and ``from_csv``.

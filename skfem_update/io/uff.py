@@ -459,7 +459,10 @@ def _write_uff(path, labels, freqs, S, names, model, node_offset, node_dataset, 
     path = os.fspath(path)
     if overwrite and os.path.exists(path):
         os.remove(path)
-    pyuff.UFF(path).write_sets(sets, mode="add")
+    try:
+        pyuff.UFF(path).write_sets(sets, mode="add")
+    except Exception as e:                 # pyuff raises bare Exception; the inputs were checked above
+        raise OSError(f"{path}: pyuff could not write the universal file ({type(e).__name__}: {e})") from e
     return path
 
 
