@@ -214,13 +214,15 @@ class ModalData:
         Parameters
         ----------
         model : ParametricModel
-            The model whose free-DOF numbering the integer DOF use (it must have
-            ``ndofs`` and ``dof_label``).
+            The model whose free-DOF numbering the integer DOF use (``ndofs`` and
+            ``dof_label``). An object without ``dof_label`` has no labels to give: the
+            integer DOF are kept as they are (every ParametricModel has labels).
 
         Returns
         -------
         ModalData
-            ``self`` when no DOF is an int; else a copy with labelled DOF.
+            ``self`` when no DOF is an int (or the model has no labels); else a copy with
+            labelled DOF.
 
         Raises
         ------
@@ -236,8 +238,8 @@ class ModalData:
         >>> d.labelled(m).dofs
         ((1, 'uy'), (2, 'ux'))
         """
-        if not any(isinstance(d, int) for d in self.dofs):
-            return self
+        if not any(isinstance(d, int) for d in self.dofs) or getattr(model, "dof_label", None) is None:
+            return self                    # nothing to convert, or a model without DOF labels: ints stay
         n = int(model.ndofs)
         out = []
         for d in self.dofs:

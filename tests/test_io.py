@@ -719,3 +719,10 @@ def test_uff_mode_record_with_a_damaged_number_warns(tmp_path):
     with pytest.warns(UserWarning, match=r"dataset 56 \(lines \d+-\d+\) has the layout of a dataset 55"):
         r = read_uff(p)
     assert r.n_modes == 2
+
+
+def test_labelled_keeps_ints_for_a_model_without_labels():
+    class Bare:                                   # a duck-typed model: free DOF, no labels
+        ndofs = 4
+    d = ModalData(frequencies_hz=[1.0], shapes=[[1.0], [0.5]], dofs=[0, 2])
+    assert d.labelled(Bare()) is d and d.labelled(Bare()).dofs == (0, 2)
