@@ -573,8 +573,8 @@ def test_mat_v73_is_refused_with_advice(tmp_path):
 
 @pytest.mark.parametrize("var, value, msg", [
     ("lambdaExp", np.zeros((1, 0)), r"variable 'lambdaExp': eigenvalues is empty"),      # numpy zero-size before
-    ("psiExp_m", {"a": 1.0}, r"variable 'psiExp_m': mode shapes must be a numeric array"),
-    ("psiExp_m", np.array([["a", "b"]]), r"variable 'psiExp_m': mode shapes must be a numeric array"),
+    ("psiExp_m", {"a": 1.0}, r"variable 'psiExp_m': mode shapes must be a numeric array, got a struct"),
+    ("psiExp_m", np.array([["a", "b"]]), r"variable 'psiExp_m': mode shapes must be a numeric array, got a char array"),
     ("psiExp_m", np.array([[1.0, np.nan], [1.0, 2.0], [0.0, 1.0]]), r"variable 'psiExp_m': .*NaN or inf at \[\[0, 1\]\]"),
     ("measDOFs", np.zeros((1, 0)), r"variable 'measDOFs': measured DOF is empty"),
     ("measDOFs", [[1.5, 2, 3]], r"variable 'measDOFs': measured DOF indices must be integers"),

@@ -32,7 +32,8 @@ def _variables(path: str) -> dict:
     try:
         major = sio.matlab.matfile_version(path)[0]
     except Exception as e:
-        raise DataFileError(path, "header", f"not a MATLAB .mat file ({type(e).__name__}: {e})") from e
+        raise DataFileError(path, "header", f"not a MATLAB .mat file, or truncated in its header "
+                            f"({type(e).__name__}: {e})") from e
     if major == 2:
         raise DataFileError(path, "", _V73)
     if major == 1:
@@ -70,8 +71,9 @@ def _numeric(path: str, vals: dict, name: str, what: str, allow_complex: bool = 
     v = np.asarray(v)
     where = f"variable {name!r}"
     if v.dtype.kind not in "biufc":
-        raise DataFileError(path, where, f"{what} must be a numeric array, got MATLAB {v.dtype} "
-                            "(a struct, cell or char array?)")
+        kind = ("a struct" if v.dtype.names else "a char array" if v.dtype.kind in "US" else
+                "a cell array" if v.dtype.kind == "O" else f"dtype {v.dtype}")
+        raise DataFileError(path, where, f"{what} must be a numeric array, got {kind}")
     if v.size == 0:
         raise DataFileError(path, where, f"{what} is empty (shape {v.shape})")
     if v.dtype.kind == "c" and not allow_complex:
