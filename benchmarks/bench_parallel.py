@@ -1,0 +1,142 @@
+"""Which local scheduler should ``map_tasks(scheduler=None)`` use? Per-mode factorize-and-solve tasks.
+
+Model: plane-stress unit square, ``ElementVector(ElementTriP1())`` on ``MeshTri.init_tensor``,
+``plane_stress_forms(nu=0.3)`` with E = rho = 1, assembled with ``skfem.asm``, clamped on the left
+edge (free DOF only). Task i (r = 6 modes): ``lu = splu(K - lam_i M)`` with lam_i = 0.9 * i-th of
+six shifts spread over the low spectrum (indefinite Z, as in the expansion), then
+``lu.solve(B)`` with B of shape (n, 38) (1 + 37 sensor right-hand sides). The task returns a
+checksum so that every route is checked to compute the same thing.
+
+Routes, all through :func:`skfem_update.parallel.map_tasks` with K, M, B in ``shared``:
+
+* serial: ``scheduler=None`` (in-process loop);
+* dask threads: ``scheduler="threads"`` (dask's thread pool, 2 threads here);
+* dask processes: ``scheduler="processes"`` (fresh spawn pool per call: includes worker start-up);
+* LocalCluster: ``LocalCluster(n_workers=2, threads_per_worker=1, processes=True)``, workers started
+  before the clock (a warm cluster); the time includes scattering K, M, B to both workers.
+
+Also a GIL probe: the time of one task alone vs two tasks in two plain Python threads.
+
+    /work/venv/bin/python benchmarks/bench_parallel.py [--ndofs 20000 100000] [--repeat 2]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import threading
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import numpy as np  # noqa: E402
+
+R_MODES = 6
+N_RHS = 38
+
+
+def build(ndofs: int):
+    import skfem
+    from skfem_update.forms import plane_stress_forms
+
+    n = max(2, int(round(np.sqrt(ndofs / 2.0))))  # (n x n) nodes, 2 DOF each
+    x = np.linspace(0.0, 1.0, n)
+    mesh = skfem.MeshTri.init_tensor(x, x)
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k_form, m_form = plane_stress_forms(nu=0.3)
+    p0 = basis.with_element(skfem.ElementTriP0())
+    ones = p0.interpolate(np.ones(mesh.t.shape[1]))
+    K = skfem.asm(k_form, basis, E=ones)
+    M = skfem.asm(m_form, basis, rho=ones)
+    fixed = basis.get_dofs(lambda X: np.isclose(X[0], 0.0)).all()
+    free = np.setdiff1d(np.arange(basis.N), fixed)
+    K = K[free][:, free].tocsc()
+    M = M[free][:, free].tocsc()
+    return K, M, mesh.t.shape[1]
+
+
+def shifts(K, M):
+    """Six shifts in the low spectrum: 0.9 x the first six eigenvalues' scale (cheap estimate)."""
+    from scipy.sparse.linalg import eigsh
+
+    lam = eigsh(K, k=R_MODES, M=M, sigma=0.0, which="LM", return_eigenvectors=False)
+    return list(0.9 * np.sort(lam))
+
+
+def factor_solve(lam, K=None, M=None, B=None):
+    """The benchmark task: splu(K - lam M), then solve the (n, 38) right-hand side."""
+    from scipy.sparse.linalg import splu
+
+    lu = splu((K - lam * M).tocsc())
+    X = lu.solve(B)
+    return float(np.abs(X).sum())
+
+
+def timed(fn, repeat):
+    best, out = np.inf, None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def gil_probe(K, M, B, lam):
+    t1, _ = timed(lambda: factor_solve(lam, K, M, B), 1)
+    threads = [threading.Thread(target=factor_solve, args=(lam, K, M, B)) for _ in range(2)]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    t2 = time.perf_counter() - t0
+    return t1, t2
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ndofs", type=int, nargs="+", default=[20000, 100000])
+    ap.add_argument("--repeat", type=int, default=2)
+    args = ap.parse_args()
+
+    from distributed import Client, LocalCluster
+
+    from skfem_update.parallel import map_tasks
+
+    print(f"{os.cpu_count()} cores; r = {R_MODES} tasks of splu(K - lam_i M) + lu.solve(n x {N_RHS}); "
+          f"best of {args.repeat}")
+    rows = []
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        for ndofs in args.ndofs:
+            t0 = time.perf_counter()
+            K, M, nel = build(ndofs)
+            lams = shifts(K, M)
+            B = np.random.default_rng(0).standard_normal((K.shape[0], N_RHS))
+            print(f"\n{ndofs}: {K.shape[0]} free DOF, {nel} triangles, K.nnz={K.nnz}, "
+                  f"setup {time.perf_counter() - t0:.1f}s")
+            t1, t2 = gil_probe(K, M, B, lams[0])
+            print(f"  GIL probe: 1 task {t1:.2f}s; 2 tasks in 2 Python threads {t2:.2f}s "
+                  f"(speedup over serial {2 * t1 / t2:.2f}x; 2.0 = GIL released)")
+            shared = {"K": K, "M": M, "B": B}
+            res = {}
+            ref = None
+            for name, sched in [("serial", None), ("dask threads", "threads"),
+                                ("dask processes", "processes"), ("LocalCluster", client)]:
+                t, out = timed(lambda: map_tasks(factor_solve, lams, scheduler=sched, shared=shared),
+                               args.repeat)
+                if ref is None:
+                    ref = out
+                assert np.allclose(out, ref, rtol=1e-10), (name, out, ref)
+                res[name] = t
+                print(f"  {name:15s} {t:8.2f}s  ({res['serial'] / t:.2f}x serial)", flush=True)
+            rows.append((K.shape[0], t1, t2, res))
+
+    print("\nfree DOF | 1 task | 2 thr (GIL) | serial | dask threads | dask processes | LocalCluster  [s]")
+    for n, t1, t2, r in rows:
+        print(f"{n:8d} | {t1:6.2f} | {t2:11.2f} | {r['serial']:6.2f} | {r['dask threads']:12.2f} | "
+              f"{r['dask processes']:14.2f} | {r['LocalCluster']:12.2f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,231 @@
+"""Run independent tasks (per-mode factorizations, candidates, multi-starts) locally or on dask.
+
+One entry point, :func:`map_tasks`. The engine hands it a picklable top-level function, a list of
+items (one per mode, candidate or start) and a dict of large read-only objects (K, M, ...); it gets the
+results back in the order of the items, whichever scheduler ran them:
+
+* ``scheduler=None``: the local default, a plain in-process loop (see :func:`map_tasks` for the
+  measurement that chose it). dask is not imported.
+* ``"sync"``, ``"threads"``, ``"processes"``: dask's local schedulers.
+* a ``dask.distributed.Client``, or an address string such as ``"tcp://10.0.0.5:8786"``: the same call
+  on a cluster.
+
+dask is imported only inside :func:`map_tasks` and only when a dask scheduler is asked for, so
+``import skfem_update`` has no dask import and no side effect.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import threading
+from functools import partial
+
+__all__ = ["map_tasks", "LOCAL_SCHEDULERS"]
+
+#: The dask local scheduler names :func:`map_tasks` accepts.
+LOCAL_SCHEDULERS = ("sync", "threads", "processes")
+
+_ACCEPTED = ("None (in-process loop), 'sync', 'threads', 'processes', a dask.distributed.Client, "
+             "or a scheduler address string such as 'tcp://host:port'")
+
+# Shared objects of the running map_tasks calls, by token. In the calling process (sync / threads)
+# map_tasks fills it; in a "processes" worker the pool initializer does, once per worker process.
+_SHARED: dict = {}
+_SHARED_LOCK = threading.Lock()
+_TOKENS = itertools.count()
+
+
+def _add_note(exc: BaseException, note: str) -> None:
+    """Attach ``note`` to ``exc`` (PEP 678); on Python 3.10 store it in ``__notes__`` by hand."""
+    try:
+        exc.add_note(note)
+    except AttributeError:  # Python < 3.11: no add_note; keep the note where 3.11+ tools look for it
+        try:
+            notes = list(getattr(exc, "__notes__", ()))
+            exc.__notes__ = notes + [note]
+        except Exception:  # an exception type that refuses attributes: the type still propagates
+            pass
+
+
+def _call(fn, index, item, shared):
+    """Run ``fn(item, **shared)``; a failure keeps its type and gains a note naming the item index."""
+    try:
+        return fn(item, **shared)
+    except Exception as exc:
+        _add_note(exc, f"raised by map_tasks task for items[{index}]")
+        raise
+
+
+def _call_token(fn, index, item, token):
+    """Local dask task: look the shared objects up by token (this process or this worker process)."""
+    return _call(fn, index, item, _SHARED[token])
+
+
+def _install_shared(token, shared):
+    """Process-pool initializer: store the shared objects once per worker process."""
+    _SHARED[token] = shared
+
+
+def _call_distributed(index, item, fn=None, shared=None):
+    """Distributed task: ``shared`` arrives with the scattered futures already resolved to data."""
+    return _call(fn, index, item, shared)
+
+
+def _import_dask(scheduler, distributed: bool = False):
+    try:
+        import dask  # noqa: F401
+        if distributed:
+            import distributed as _distributed  # noqa: F401
+    except ImportError as e:
+        raise ImportError(f"dask is required for scheduler={scheduler!r}; "
+                          "pip install skfem-update[distributed]") from e
+
+
+def _is_client(obj) -> bool:
+    """True for a ``dask.distributed.Client``, without importing distributed when it is absent."""
+    if not any(c.__module__.split(".")[0] == "distributed" for c in type(obj).__mro__):
+        return False
+    from distributed import Client
+    return isinstance(obj, Client)
+
+
+def _run_serial(fn, items, shared):
+    return [_call(fn, i, item, shared) for i, item in enumerate(items)]
+
+
+def _run_local_dask(fn, items, shared, scheduler):
+    import dask
+
+    token = (os.getpid(), next(_TOKENS))
+    tasks = [dask.delayed(_call_token, pure=False)(fn, i, item, token) for i, item in enumerate(items)]
+    pool = None
+    try:
+        if scheduler == "processes":
+            from concurrent.futures import ProcessPoolExecutor
+
+            from dask.multiprocessing import get_context, initialize_worker_process
+
+            # dask's own pool would pickle the shared objects into every task; this one receives
+            # them once per worker process through the initializer. (dask re-seeds numpy the same way.)
+            init = partial(initialize_worker_process, user_initializer=partial(_install_shared, token, shared))
+            from dask.system import CPU_COUNT
+
+            pool = ProcessPoolExecutor(max(1, min(CPU_COUNT, len(items))), mp_context=get_context(),
+                                       initializer=init)
+            # chunksize=1: dask's default (6) would batch six heavy tasks onto one worker.
+            return list(dask.compute(*tasks, scheduler="processes", pool=pool, chunksize=1))
+        with _SHARED_LOCK:
+            _SHARED[token] = shared
+        return list(dask.compute(*tasks, scheduler=scheduler))
+    finally:
+        with _SHARED_LOCK:
+            _SHARED.pop(token, None)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_client(fn, items, shared, client):
+    # Each large object goes to every worker once (broadcast); the tasks carry only its future.
+    # Wrapped in a list so that a list/dict value is scattered as one object, not element-wise.
+    shared_futures = {name: client.scatter([value], broadcast=True, hash=False)[0]
+                      for name, value in shared.items()}
+    futures = []
+    try:
+        futures = client.map(_call_distributed, range(len(items)), items, fn=fn, shared=shared_futures,
+                             pure=False)
+        return client.gather(futures)
+    finally:
+        client.cancel(futures + list(shared_futures.values()))
+
+
+def map_tasks(fn, items, scheduler=None, shared=None) -> list:
+    """Apply ``fn(item, **shared)`` to every item, locally or on dask; results in item order.
+
+    Parameters
+    ----------
+    fn : callable
+        A picklable top-level function ``fn(item, **shared) -> result`` (a lambda or a closure works
+        with ``None``, ``"sync"`` and ``"threads"`` only).
+    items : iterable
+        One entry per task (a mode, a candidate, a start point).
+    scheduler : None, str or dask.distributed.Client, optional
+        * ``None`` (default): an in-process loop; dask is not needed.
+        * ``"sync"``, ``"threads"``, ``"processes"``: dask's local schedulers (one thread; a thread
+          pool; a process pool, one worker per core, at most one per item).
+        * a ``dask.distributed.Client``: run on that client's cluster (the client stays open).
+        * an address string containing ``"://"`` (``"tcp://host:port"``): connect a client to that
+          scheduler, run, and close the client afterwards.
+    shared : dict, optional
+        Large read-only objects (sparse K, M, dense arrays) passed to ``fn`` as keyword arguments.
+        They are sent once per worker, not once per task: passed by reference in-process (``None``,
+        ``"sync"``, ``"threads"``; do not modify them in ``fn``), handed to each worker process once by
+        the pool initializer (``"processes"``), and ``client.scatter(..., broadcast=True)`` to every
+        worker of a cluster, the tasks carrying only the futures.
+
+    Returns
+    -------
+    list
+        ``[fn(items[0], **shared), fn(items[1], **shared), ...]``.
+
+    Raises
+    ------
+    ValueError
+        If ``scheduler`` is none of the accepted values.
+    ImportError
+        If a dask scheduler is requested and dask (or, for a cluster, distributed) is not installed.
+    Exception
+        An exception raised by a task propagates with its own type (not a dask wrapper), with a note
+        ``raised by map_tasks task for items[i]`` (PEP 678; stored in ``__notes__`` on Python 3.10).
+
+    Notes
+    -----
+    TODO-BENCHMARK-NUMBERS
+
+    Dependency: dask stays in the ``distributed`` extra (``pip install skfem-update[distributed]``,
+    which installs ``dask[distributed]``) rather than a required dependency, because the default
+    path does not use it; every dask scheduler, local or distributed, needs only that extra.
+
+    Examples
+    --------
+    One factorize-and-solve per shift, K and M shared by all tasks:
+
+    >>> import numpy as np, scipy.sparse as sp
+    >>> from scipy.sparse.linalg import splu
+    >>> def shifted_solve(lam, K, M, b):
+    ...     return splu((K - lam * M).tocsc()).solve(b)
+    >>> K, M = sp.diags([4.0, 5.0, 6.0], format="csc"), sp.identity(3, format="csc")
+    >>> x = map_tasks(shifted_solve, [1.0, 2.0], scheduler="sync", shared={"K": K, "M": M, "b": np.ones(3)})
+    >>> [round(float(v.sum()), 4) for v in x]  # 1/3 + 1/4 + 1/5, 1/2 + 1/3 + 1/4
+    [0.7833, 1.0833]
+    >>> map_tasks(abs, [-1, 2, -3])
+    [1, 2, 3]
+    >>> map_tasks(abs, [1], scheduler="gpu")
+    Traceback (most recent call last):
+    ...
+    ValueError: scheduler must be None (in-process loop), 'sync', 'threads', 'processes', a dask.distributed.Client, or a scheduler address string such as 'tcp://host:port'; got 'gpu'
+    """
+    items = list(items)
+    shared = {} if shared is None else dict(shared)
+
+    if scheduler is None:
+        return _run_serial(fn, items, shared)
+    if isinstance(scheduler, str):
+        if scheduler in LOCAL_SCHEDULERS:
+            _import_dask(scheduler)
+            if not items:
+                return []
+            return _run_local_dask(fn, items, shared, scheduler)
+        if "://" in scheduler:
+            _import_dask(scheduler, distributed=True)
+            if not items:
+                return []
+            from distributed import Client
+
+            with Client(scheduler, set_as_default=False) as client:
+                return _run_client(fn, items, shared, client)
+        raise ValueError(f"scheduler must be {_ACCEPTED}; got {scheduler!r}")
+    if _is_client(scheduler):
+        if not items:
+            return []
+        return _run_client(fn, items, shared, scheduler)
+    raise ValueError(f"scheduler must be {_ACCEPTED}; got {scheduler!r}")

@@ -1,0 +1,187 @@
+"""map_tasks: same results on every scheduler, shared objects reach the workers, errors keep their type.
+
+One LocalCluster on loopback for the module (fixture), used both as a Client and by its address.
+"""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from skfem_update.parallel import map_tasks
+
+pytest.importorskip("dask")
+pytest.importorskip("distributed")
+
+
+# --- task functions: top level, so that they pickle by reference ------------------------------------
+
+def factor_solve(lam, K=None, M=None, B=None):
+    """A miniature per-mode task: factorize K - lam M and solve a block right-hand side."""
+    from scipy.sparse.linalg import splu
+
+    return splu((K - lam * M).tocsc()).solve(B)
+
+
+_SEEN = []  # keeps every object a task saw alive, so that equal ids mean the same object
+
+
+def whoami(item, tag=None):
+    """Which process ran the task and what it saw of the shared objects."""
+    _SEEN.append(tag)
+    return item, os.getpid(), id(tag), float(tag.sum())
+
+
+def _len_payload(item, payload=None):
+    return len(payload)
+
+
+def fail_on_three(item):
+    if item == 3:
+        raise KeyError(f"bad item {item}")
+    return item
+
+
+class CustomError(Exception):
+    pass
+
+
+def raise_custom(item, payload=None):
+    raise CustomError(f"custom {item} {payload}")
+
+
+# --- fixtures ------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def client():
+    from distributed import Client, LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster, Client(cluster, set_as_default=False) as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def problem():
+    n = 300
+    rng = np.random.default_rng(0)
+    main = 2.0 + rng.random(n)
+    K = sp.diags([-np.ones(n - 1), main + 2.0, -np.ones(n - 1)], [-1, 0, 1], format="csc")
+    M = sp.diags(1.0 + rng.random(n), 0, format="csc")
+    B = rng.standard_normal((n, 5))
+    return {"K": K, "M": M, "B": B}, [0.0, 0.3, 0.7, 1.1, 1.9, 2.4]
+
+
+LOCAL = [None, "sync", "threads", "processes"]
+
+
+def _schedulers(client):
+    return LOCAL + [client, client.scheduler.address]
+
+
+# --- tests ---------------------------------------------------------------------------------------------
+
+def test_identical_results_on_every_scheduler(client, problem):
+    shared, lams = problem
+    ref = [factor_solve(lam, **shared) for lam in lams]
+    for sched in _schedulers(client):
+        out = map_tasks(factor_solve, lams, scheduler=sched, shared=shared)
+        assert isinstance(out, list) and len(out) == len(lams), sched
+        for a, b in zip(out, ref):  # same order, bit-identical (same code, same data)
+            np.testing.assert_array_equal(a, b, err_msg=repr(sched))
+
+
+def test_order_kept_with_uneven_tasks(client):
+    items = list(range(12))[::-1]
+    for sched in _schedulers(client):
+        assert map_tasks(abs, items, scheduler=sched) == items, sched
+
+
+def test_empty_items(client):
+    for sched in _schedulers(client):
+        assert map_tasks(abs, [], scheduler=sched) == []
+
+
+def test_shared_reaches_workers_once_per_worker(client):
+    tag = np.arange(1000.0)
+    items = list(range(8))
+    out = map_tasks(whoami, items, scheduler=client, shared={"tag": tag})
+    assert [o[0] for o in out] == items
+    assert all(o[3] == tag.sum() for o in out)
+    # one copy per worker process: all tasks on a worker see the same object
+    ids_per_pid = {}
+    for _, pid, obj_id, _ in out:
+        ids_per_pid.setdefault(pid, set()).add(obj_id)
+    assert os.getpid() not in ids_per_pid
+    assert all(len(v) == 1 for v in ids_per_pid.values()), ids_per_pid
+
+
+def test_shared_once_per_process_pool_worker():
+    tag = np.arange(10.0)
+    out = map_tasks(whoami, list(range(6)), scheduler="processes", shared={"tag": tag})
+    assert all(o[3] == 45.0 for o in out)
+    ids_per_pid = {}
+    for _, pid, obj_id, _ in out:
+        ids_per_pid.setdefault(pid, set()).add(obj_id)
+    assert os.getpid() not in ids_per_pid
+    assert all(len(v) == 1 for v in ids_per_pid.values()), ids_per_pid
+
+
+def test_shared_by_reference_in_process():
+    tag = np.arange(10.0)
+    for sched in (None, "sync", "threads"):
+        out = map_tasks(whoami, [0, 1, 2], scheduler=sched, shared={"tag": tag})
+        assert {o[1] for o in out} == {os.getpid()}
+        assert {o[2] for o in out} == {id(tag)}, sched
+
+
+def test_shared_list_value_stays_one_object(client):
+    out = map_tasks(_len_payload, [0, 1], scheduler=client, shared={"payload": [np.ones(3), np.ones(4)]})
+    assert out == [2, 2]
+
+
+def test_task_error_keeps_type_and_names_index(client):
+    for sched in _schedulers(client):
+        with pytest.raises(KeyError, match="bad item 3") as info:
+            map_tasks(fail_on_three, [0, 1, 2, 3, 4], scheduler=sched)
+        if sys.version_info >= (3, 11):
+            assert any("items[3]" in n for n in info.value.__notes__), (sched, info.value.__notes__)
+        with pytest.raises(CustomError):
+            map_tasks(raise_custom, [0, 1], scheduler=sched, shared={"payload": 1})
+    # the cluster is still usable after failures
+    assert map_tasks(abs, [-1], scheduler=client) == [1]
+
+
+@pytest.mark.parametrize("bad", ["gpu", "thread", "", 4, object(), ["threads"]])
+def test_bad_scheduler_raises_value_error(bad):
+    with pytest.raises(ValueError, match="'threads'.*Client.*tcp://"):
+        map_tasks(abs, [1], scheduler=bad)
+
+
+def test_no_dask_import_at_package_import():
+    code = ("import sys, skfem_update, skfem_update.parallel as p; "
+            "assert p.map_tasks(abs, [-2]) == [2]; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('dask', 'distributed')]; "
+            "assert not bad, bad")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=root)
+
+
+def test_missing_dask_gives_install_hint(monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_dask(name, *args, **kwargs):
+        if name.split(".")[0] in ("dask", "distributed"):
+            raise ImportError(f"No module named {name!r}")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_dask)
+    for sched in ("threads", "tcp://127.0.0.1:1"):
+        with pytest.raises(ImportError, match=r"skfem-update\[distributed\]") as info:
+            map_tasks(abs, [1], scheduler=sched)
+        assert isinstance(info.value.__cause__, ImportError)
+    assert map_tasks(abs, [-1]) == [1]  # the default needs no dask
