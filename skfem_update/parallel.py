@@ -176,6 +176,8 @@ def map_tasks(fn, items, scheduler=None, shared=None) -> list:
     Exception
         An exception raised by a task propagates with its own type (not a dask wrapper), with a note
         ``raised by map_tasks task for items[i]`` (PEP 678; stored in ``__notes__`` on Python 3.10).
+        When several tasks fail, one of their exceptions is raised (in-process: the first in item
+        order); the remaining tasks of a cluster run are cancelled.
 
     Notes
     -----

@@ -18,24 +18,18 @@ pytest.importorskip("distributed")
 
 # --- task functions: top level, so that they pickle by reference ------------------------------------
 
+_SEEN = []  # keeps every shared object a task saw alive, so that equal ids mean the same object
+
+
 def factor_solve(lam, K=None, M=None, B=None):
-    """A miniature per-mode task: factorize K - lam M and solve a block right-hand side."""
+    """A miniature per-mode task: factorize K - lam M and solve a block right-hand side.
+
+    Also reports which process ran it and which K object it saw.
+    """
     from scipy.sparse.linalg import splu
 
-    return splu((K - lam * M).tocsc()).solve(B)
-
-
-_SEEN = []  # keeps every object a task saw alive, so that equal ids mean the same object
-
-
-def whoami(item, tag=None):
-    """Which process ran the task and what it saw of the shared objects."""
-    _SEEN.append(tag)
-    return item, os.getpid(), id(tag), float(tag.sum())
-
-
-def _len_payload(item, payload=None):
-    return len(payload)
+    _SEEN.append(K)
+    return splu((K - lam * M).tocsc()).solve(B), os.getpid(), id(K)
 
 
 def fail_on_three(item):
@@ -50,6 +44,10 @@ class CustomError(Exception):
 
 def raise_custom(item, payload=None):
     raise CustomError(f"custom {item} {payload}")
+
+
+def len_payload(item, payload=None):
+    return len(payload)
 
 
 # --- fixtures ------------------------------------------------------------------------------------------
@@ -71,32 +69,38 @@ def problem():
     K = sp.diags([-np.ones(n - 1), main + 2.0, -np.ones(n - 1)], [-1, 0, 1], format="csc")
     M = sp.diags(1.0 + rng.random(n), 0, format="csc")
     B = rng.standard_normal((n, 5))
-    return {"K": K, "M": M, "B": B}, [0.0, 0.3, 0.7, 1.1, 1.9, 2.4]
+    return {"K": K, "M": M, "B": B}, [0.0, 0.3, 0.7, 1.1, 1.9, 2.4, 3.0, 3.3]
 
 
-LOCAL = [None, "sync", "threads", "processes"]
-
-
-def _schedulers(client):
-    return LOCAL + [client, client.scheduler.address]
+def _schedulers(client, processes=True):
+    # "processes" starts a fresh spawn pool per call (seconds): used once per test that needs it
+    return [None, "sync", "threads"] + (["processes"] if processes else []) + [client, client.scheduler.address]
 
 
 # --- tests ---------------------------------------------------------------------------------------------
 
-def test_identical_results_on_every_scheduler(client, problem):
+def test_identical_results_and_shared_once_per_worker(client, problem):
     shared, lams = problem
-    ref = [factor_solve(lam, **shared) for lam in lams]
+    ref = [splu_x for splu_x, _, _ in (factor_solve(lam, **shared) for lam in lams)]
     for sched in _schedulers(client):
         out = map_tasks(factor_solve, lams, scheduler=sched, shared=shared)
         assert isinstance(out, list) and len(out) == len(lams), sched
-        for a, b in zip(out, ref):  # same order, bit-identical (same code, same data)
-            np.testing.assert_array_equal(a, b, err_msg=repr(sched))
+        for (x, _, _), x_ref in zip(out, ref):  # same order, bit-identical (same code, same data)
+            np.testing.assert_array_equal(x, x_ref, err_msg=repr(sched))
+        pids = {pid for _, pid, _ in out}
+        if sched in (None, "sync", "threads"):  # in process, by reference
+            assert pids == {os.getpid()}, sched
+            assert {k for _, _, k in out} == {id(shared["K"])}, sched
+        else:  # in worker processes, one copy per worker, whatever the number of tasks
+            assert os.getpid() not in pids, sched
+            ids = {pid: {k for _, p, k in out if p == pid} for pid in pids}
+            assert all(len(v) == 1 for v in ids.values()), (sched, ids)
 
 
 def test_order_kept_with_uneven_tasks(client):
-    items = list(range(12))[::-1]
-    for sched in _schedulers(client):
-        assert map_tasks(abs, items, scheduler=sched) == items, sched
+    items = list(range(-12, 12, 3))[::-1]
+    for sched in _schedulers(client, processes=False):
+        assert map_tasks(abs, items, scheduler=sched) == [abs(i) for i in items], sched
 
 
 def test_empty_items(client):
@@ -104,42 +108,10 @@ def test_empty_items(client):
         assert map_tasks(abs, [], scheduler=sched) == []
 
 
-def test_shared_reaches_workers_once_per_worker(client):
-    tag = np.arange(1000.0)
-    items = list(range(8))
-    out = map_tasks(whoami, items, scheduler=client, shared={"tag": tag})
-    assert [o[0] for o in out] == items
-    assert all(o[3] == tag.sum() for o in out)
-    # one copy per worker process: all tasks on a worker see the same object
-    ids_per_pid = {}
-    for _, pid, obj_id, _ in out:
-        ids_per_pid.setdefault(pid, set()).add(obj_id)
-    assert os.getpid() not in ids_per_pid
-    assert all(len(v) == 1 for v in ids_per_pid.values()), ids_per_pid
-
-
-def test_shared_once_per_process_pool_worker():
-    tag = np.arange(10.0)
-    out = map_tasks(whoami, list(range(6)), scheduler="processes", shared={"tag": tag})
-    assert all(o[3] == 45.0 for o in out)
-    ids_per_pid = {}
-    for _, pid, obj_id, _ in out:
-        ids_per_pid.setdefault(pid, set()).add(obj_id)
-    assert os.getpid() not in ids_per_pid
-    assert all(len(v) == 1 for v in ids_per_pid.values()), ids_per_pid
-
-
-def test_shared_by_reference_in_process():
-    tag = np.arange(10.0)
-    for sched in (None, "sync", "threads"):
-        out = map_tasks(whoami, [0, 1, 2], scheduler=sched, shared={"tag": tag})
-        assert {o[1] for o in out} == {os.getpid()}
-        assert {o[2] for o in out} == {id(tag)}, sched
-
-
 def test_shared_list_value_stays_one_object(client):
-    out = map_tasks(_len_payload, [0, 1], scheduler=client, shared={"payload": [np.ones(3), np.ones(4)]})
-    assert out == [2, 2]
+    payload = [np.ones(3), np.ones(4)]
+    for sched in ("sync", client):
+        assert map_tasks(len_payload, [0, 1], scheduler=sched, shared={"payload": payload}) == [2, 2]
 
 
 def test_task_error_keeps_type_and_names_index(client):
@@ -148,7 +120,8 @@ def test_task_error_keeps_type_and_names_index(client):
             map_tasks(fail_on_three, [0, 1, 2, 3, 4], scheduler=sched)
         if sys.version_info >= (3, 11):
             assert any("items[3]" in n for n in info.value.__notes__), (sched, info.value.__notes__)
-        with pytest.raises(CustomError):
+    for sched in _schedulers(client, processes=False):
+        with pytest.raises(CustomError, match=r"custom [01] 1"):
             map_tasks(raise_custom, [0, 1], scheduler=sched, shared={"payload": 1})
     # the cluster is still usable after failures
     assert map_tasks(abs, [-1], scheduler=client) == [1]
