@@ -13,7 +13,12 @@ Routes, all through :func:`skfem_update.parallel.map_tasks` with K, M, B in ``sh
 * dask threads: ``scheduler="threads"`` (dask's thread pool, 2 threads here);
 * dask processes: ``scheduler="processes"`` (fresh spawn pool per call: includes worker start-up);
 * LocalCluster: ``LocalCluster(n_workers=2, threads_per_worker=1, processes=True)``, workers started
-  before the clock (a warm cluster); the time includes scattering K, M, B to both workers.
+  before the clock (a warm cluster); the time includes scattering K, M, B to both workers;
+* control, "serial in 1 worker": the serial loop run inside one warm cluster worker on data already
+  there (tells a process-level effect from parallelism: compare it with "serial").
+
+The routes are interleaved over the repeats (the machine is shared; load drifts hit all of them) and
+the best time is kept; the load average is printed after each repeat.
 
 Also a GIL probe: the time of one task alone vs two tasks in two plain Python threads.
 
@@ -119,23 +124,38 @@ def main():
             print(f"  GIL probe: 1 task {t1:.2f}s; 2 tasks in 2 Python threads {t2:.2f}s "
                   f"(speedup over serial {2 * t1 / t2:.2f}x; 2.0 = GIL released)")
             shared = {"K": K, "M": M, "B": B}
-            res = {}
+            routes = [("serial", None), ("dask threads", "threads"), ("dask processes", "processes"),
+                      ("LocalCluster", client)]
+            # control: the same serial loop inside one (warm) cluster worker process, data already there
+            w0 = sorted(client.scheduler_info()["workers"])[0]
+            on_w0 = {k: client.scatter([v], workers=[w0], hash=False)[0] for k, v in shared.items()}
+            res = {name: np.inf for name, _ in routes + [("serial in 1 worker", None)]}
+            cpu = {}
             ref = None
-            for name, sched in [("serial", None), ("dask threads", "threads"),
-                                ("dask processes", "processes"), ("LocalCluster", client)]:
-                t, out = timed(lambda: map_tasks(factor_solve, lams, scheduler=sched, shared=shared),
-                               args.repeat)
-                if ref is None:
-                    ref = out
-                assert np.allclose(out, ref, rtol=1e-10), (name, out, ref)
-                res[name] = t
-                print(f"  {name:15s} {t:8.2f}s  ({res['serial'] / t:.2f}x serial)", flush=True)
+            for rep in range(args.repeat):  # routes interleaved, so that load drifts hit all of them
+                for name, sched in routes:
+                    c0 = time.process_time()
+                    t, out = timed(lambda: map_tasks(factor_solve, lams, scheduler=sched, shared=shared), 1)
+                    cpu[name] = time.process_time() - c0
+                    ref = out if ref is None else ref
+                    assert np.allclose(out, ref, rtol=1e-10), (name, out, ref)
+                    res[name] = min(res[name], t)
+                t, out = timed(lambda: client.submit(map_tasks, factor_solve, lams, None, on_w0, workers=[w0],
+                                                     pure=False).result(), 1)
+                assert np.allclose(out, ref, rtol=1e-10)
+                res["serial in 1 worker"] = min(res["serial in 1 worker"], t)
+                print(f"  repeat {rep}: load average {os.getloadavg()[0]:.1f}", flush=True)
+            client.cancel(list(on_w0.values()))
+            for name in res:
+                extra = f"  main-process CPU {cpu[name]:.1f}s" if name in cpu else ""
+                print(f"  {name:19s} {res[name]:8.2f}s  ({res['serial'] / res[name]:.2f}x serial){extra}")
             rows.append((K.shape[0], t1, t2, res))
 
-    print("\nfree DOF | 1 task | 2 thr (GIL) | serial | dask threads | dask processes | LocalCluster  [s]")
+    print("\nwall seconds, best of", args.repeat)
+    print("free DOF | 1 task | 2 in 2 thr | serial | dask threads | dask processes | LocalCluster | serial in 1 worker")
     for n, t1, t2, r in rows:
-        print(f"{n:8d} | {t1:6.2f} | {t2:11.2f} | {r['serial']:6.2f} | {r['dask threads']:12.2f} | "
-              f"{r['dask processes']:14.2f} | {r['LocalCluster']:12.2f}")
+        print(f"{n:8d} | {t1:6.2f} | {t2:10.2f} | {r['serial']:6.2f} | {r['dask threads']:12.2f} | "
+              f"{r['dask processes']:14.2f} | {r['LocalCluster']:12.2f} | {r['serial in 1 worker']:18.2f}")
 
 
 if __name__ == "__main__":
