@@ -20,6 +20,11 @@ Routes, all through :func:`skfem_update.parallel.map_tasks` with K, M, B in ``sh
 The routes are interleaved over the repeats (the machine is shared; load drifts hit all of them) and
 the best time is kept; the load average is printed after each repeat.
 
+``--blas-threads 1`` sets OPENBLAS/OMP/MKL_NUM_THREADS=1 before numpy loads (inherited by the
+spawned pools); distributed's workers run with 1 BLAS thread whatever this is. It matters: SuperLU
+calls BLAS on small supernodes, and OpenBLAS with 2 threads made ``splu`` 3-4x slower (CPU time)
+on this machine.
+
 Also a GIL probe: the time of one task alone vs two tasks in two plain Python threads.
 
     /work/venv/bin/python benchmarks/bench_parallel.py [--ndofs 20000 100000] [--repeat 2]
@@ -33,6 +38,11 @@ import threading
 import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+if __name__ == "__main__" and "--blas-threads" in sys.argv:  # before numpy loads OpenBLAS / MKL
+    _n = sys.argv[sys.argv.index("--blas-threads") + 1]
+    for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[_v] = _n
 
 import numpy as np  # noqa: E402
 
@@ -102,12 +112,17 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--ndofs", type=int, nargs="+", default=[20000, 100000])
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--blas-threads", type=int, default=None,
+                    help="BLAS threads for this process and the spawned pools (distributed's workers "
+                         "always use 1: its nanny sets OPENBLAS/OMP/MKL_NUM_THREADS=1)")
     args = ap.parse_args()
 
     from distributed import Client, LocalCluster
 
     from skfem_update.parallel import map_tasks
 
+    print(f"BLAS threads: {os.environ.get('OPENBLAS_NUM_THREADS', 'library default')} "
+          "(cluster workers: 1)")
     print(f"{os.cpu_count()} cores; r = {R_MODES} tasks of splu(K - lam_i M) + lu.solve(n x {N_RHS}); "
           f"best of {args.repeat}")
     rows = []

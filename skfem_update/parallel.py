@@ -103,13 +103,19 @@ def _run_local_dask(fn, items, shared, scheduler):
         if scheduler == "processes":
             from concurrent.futures import ProcessPoolExecutor
 
-            from dask.multiprocessing import get_context, initialize_worker_process
-
-            # dask's own pool would pickle the shared objects into every task; this one receives
-            # them once per worker process through the initializer. (dask re-seeds numpy the same way.)
-            init = partial(initialize_worker_process, user_initializer=partial(_install_shared, token, shared))
+            from dask.multiprocessing import get_context
             from dask.system import CPU_COUNT
 
+            # dask's own pool would pickle the shared objects into every task; this one receives
+            # them once per worker process through the initializer, in dask's multiprocessing
+            # context (spawn unless configured), after dask's own worker set-up where it exists.
+            init = partial(_install_shared, token, shared)
+            try:
+                from dask.multiprocessing import initialize_worker_process
+            except ImportError:  # older dask: no worker set-up hook
+                pass
+            else:
+                init = partial(initialize_worker_process, user_initializer=init)
             pool = ProcessPoolExecutor(max(1, min(CPU_COUNT, len(items))), mp_context=get_context(),
                                        initializer=init)
             # chunksize=1: dask's default (6) would batch six heavy tasks onto one worker.
