@@ -187,7 +187,35 @@ def map_tasks(fn, items, scheduler=None, shared=None) -> list:
 
     Notes
     -----
-    TODO-BENCHMARK-NUMBERS
+    Why the default is an in-process loop. ``benchmarks/bench_parallel.py`` on the reference machine
+    (2 cores, shared with other jobs: load average 2-12 during the runs, so wall times moved by 2x
+    between runs), r = 6 tasks, each ``splu(K - lam_i M)`` of a clamped plane-stress P1 plate
+    (``MeshTri.init_tensor``, ``plane_stress_forms``) and ``lu.solve`` of an (n, 38) right-hand side,
+    all through this function; wall seconds, best of 2 (the LocalCluster is warm: workers started,
+    scattering K, M, B timed)::
+
+        free DOF  BLAS thr  load   serial  "threads"  "processes"  LocalCluster(2 procs x 1 thr)
+        19 800    default   2-5     6.50     9.06       11.72          5.31
+        19 800    default   8-10    9.81     6.06       13.60         12.28
+        19 800    1         12      9.11     9.06       25.57          5.91
+        99 904    default   5       31.0     40.6       11.1           11.0
+        99 904    default   11     155.1    184.4       94.6           92.1
+        TODO-RUN3-1E5
+
+    * Threads give nothing: ``splu`` releases the GIL around SuperLU, but SuperLU's every internal
+      malloc/free takes it back (scipy records the pointers in a Python dict), so two factorizations in
+      two threads ran 0.6-1.0x as fast as one after the other (five probes), and ``"threads"``
+      used the loop's CPU time (2.4 s vs 2.3 s, third row) without a wall-clock gain in 4 runs of 5.
+    * Processes overlap, but each call spawns fresh interpreters that import numpy, scipy and this
+      package (seconds on a loaded machine): a loss at 2e4 DOF, a 1.6-2.8x gain at 1e5 DOF. A warm
+      cluster pays no spawn: 1.2-1.5x at 2e4 DOF in 2 runs of 3, 1.7-2.8x at 1e5 DOF.
+    * BLAS threads matter more than the scheduler: SuperLU calls BLAS on small supernodes, and
+      OpenBLAS with 2 threads made the same serial loop cost 3x the CPU time (7.5 s vs 2.3 s at 2e4
+      DOF). distributed's workers always run with 1 BLAS thread, part of their lead above.
+
+    The default can not tell a 1e5-DOF factorization from a cheap task, so it runs in process,
+    imports nothing and starts no subprocess; ask for ``"processes"`` (large factorizations, one call)
+    or a cluster (many calls: workers stay up, K and M are scattered once per call).
 
     Dependency: dask stays in the ``distributed`` extra (``pip install skfem-update[distributed]``,
     which installs ``dask[distributed]``) rather than a required dependency, because the default

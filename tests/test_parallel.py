@@ -158,3 +158,17 @@ def test_missing_dask_gives_install_hint(monkeypatch):
             map_tasks(abs, [1], scheduler=sched)
         assert isinstance(info.value.__cause__, ImportError)
     assert map_tasks(abs, [-1]) == [1]  # the default needs no dask
+
+
+def test_note_fallback_without_add_note():
+    """Python 3.10 has no BaseException.add_note: the note still lands in __notes__."""
+    from skfem_update.parallel import _add_note
+
+    class OldStyle(ValueError):
+        def add_note(self, note):  # what 3.10 does: the attribute does not exist
+            raise AttributeError("add_note")
+
+    exc = OldStyle("x")
+    _add_note(exc, "raised by map_tasks task for items[2]")
+    _add_note(exc, "second")
+    assert exc.__notes__ == ["raised by map_tasks task for items[2]", "second"]
