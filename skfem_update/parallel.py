@@ -200,18 +200,22 @@ def map_tasks(fn, items, scheduler=None, shared=None) -> list:
         19 800    1         12      9.11     9.06       25.57          5.91
         99 904    default   5       31.0     40.6       11.1           11.0
         99 904    default   11     155.1    184.4       94.6           92.1
-        TODO-RUN3-1E5
+        99 904    1         10-12   52.7     80.1      103.4           80.8
 
     * Threads give nothing: ``splu`` releases the GIL around SuperLU, but SuperLU's every internal
       malloc/free takes it back (scipy records the pointers in a Python dict), so two factorizations in
       two threads ran 0.6-1.0x as fast as one after the other (five probes), and ``"threads"``
       used the loop's CPU time (2.4 s vs 2.3 s, third row) without a wall-clock gain in 4 runs of 5.
     * Processes overlap, but each call spawns fresh interpreters that import numpy, scipy and this
-      package (seconds on a loaded machine): a loss at 2e4 DOF, a 1.6-2.8x gain at 1e5 DOF. A warm
-      cluster pays no spawn: 1.2-1.5x at 2e4 DOF in 2 runs of 3, 1.7-2.8x at 1e5 DOF.
+      package (seconds on a loaded machine): a loss at 2e4 DOF. At 1e5 DOF they gained 1.6-2.8x over
+      a loop slowed by BLAS threads (next point), and lost 0.5x against a loop with 1 BLAS thread at
+      load 10-12. A warm cluster pays no spawn: 1.2-1.5x at 2e4 DOF in 2 runs of 3; at 1e5 DOF
+      1.7-2.8x against the BLAS-threaded loop, 0.65x against the 1-thread loop.
     * BLAS threads matter more than the scheduler: SuperLU calls BLAS on small supernodes, and
       OpenBLAS with 2 threads made the same serial loop cost 3x the CPU time (7.5 s vs 2.3 s at 2e4
-      DOF). distributed's workers always run with 1 BLAS thread, part of their lead above.
+      DOF; 155 s vs 53 s wall at 1e5 DOF, same load). distributed's workers always run with 1 BLAS
+      thread (its nanny sets ``OPENBLAS_NUM_THREADS=1``), which is part of their lead in the rows
+      with the default; the same loop inside one warm worker ran 1.2-2.0x faster than in process.
 
     The default can not tell a 1e5-DOF factorization from a cheap task, so it runs in process,
     imports nothing and starts no subprocess; ask for ``"processes"`` (large factorizations, one call)
