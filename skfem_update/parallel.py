@@ -215,11 +215,14 @@ def map_tasks(fn, items, scheduler=None, shared=None) -> list:
       OpenBLAS with 2 threads made the same serial loop cost 3x the CPU time (7.5 s vs 2.3 s at 2e4
       DOF; 155 s vs 53 s wall at 1e5 DOF, same load). distributed's workers always run with 1 BLAS
       thread (its nanny sets ``OPENBLAS_NUM_THREADS=1``), which is part of their lead in the rows
-      with the default; the same loop inside one warm worker ran 1.2-2.0x faster than in process.
+      with the default; the same loop inside one warm worker ran 1.2-2.1x faster than in process
+      (1.2-1.5x with 1 BLAS thread in both).
 
-    The default can not tell a 1e5-DOF factorization from a cheap task, so it runs in process,
-    imports nothing and starts no subprocess; ask for ``"processes"`` (large factorizations, one call)
-    or a cluster (many calls: workers stay up, K and M are scattered once per call).
+    The default can not tell a 1e5-DOF factorization from a cheap task, and no parallel route won
+    robustly against a 1-BLAS-thread loop on this loaded 2-core machine, so it runs in process,
+    imports nothing and starts no subprocess. Ask for ``"processes"`` or a cluster when cores are idle
+    and the factorizations large (a cluster for repeated calls: workers stay up); for in-process
+    ``splu`` loops, run with ``OPENBLAS_NUM_THREADS=1``.
 
     Dependency: dask stays in the ``distributed`` extra (``pip install skfem-update[distributed]``,
     which installs ``dask[distributed]``) rather than a required dependency, because the default
