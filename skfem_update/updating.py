@@ -631,6 +631,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     if not isinstance(model, ParametricModel):
         raise ValueError(f"model must be a ParametricModel, got {type(model).__name__}")
     _check_settings(max_iter, rcond, tol, max_step, shrink, shape_weight, max_terms)
+    data = data.labelled(model)       # integer sensor DOF -> (node, dof) labels of *this* model, once
     parameters = [parameters] if isinstance(parameters, str) else list(parameters)
     ps = ParameterSpace(model, parameters, elements)
     if method == "auto":

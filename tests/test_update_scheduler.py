@@ -21,7 +21,7 @@ def test_same_result_in_process_threads_and_local_cluster():
     ref = lp.run(case)
     thr = lp.run(case, scheduler="threads")
     np.testing.assert_allclose(thr.changes["E"], ref.changes["E"], rtol=1e-10, atol=1e-12)
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, host="127.0.0.1",
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
         clu = lp.run(case, scheduler=client)
     np.testing.assert_allclose(clu.changes["E"], ref.changes["E"], rtol=1e-10, atol=1e-12)
