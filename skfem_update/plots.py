@@ -76,7 +76,8 @@ def parse_label(label: str) -> tuple:
 
 
 # --------------------------------------------------------------------------- Fig. 2
-def plot_frequency_errors(before, after, path, labels=None, title="Relative frequency errors") -> Path:
+def plot_frequency_errors(before, after, path, labels=None, title="Relative frequency errors",
+                          na_text="n/a") -> Path:
     """Bars of the relative frequency errors (in %) of each mode before and after updating (paper Fig. 2).
 
     Parameters
@@ -89,6 +90,8 @@ def plot_frequency_errors(before, after, path, labels=None, title="Relative freq
     labels : sequence of str, optional
         One label per mode (default "mode 1", ...).
     title : str, optional
+    na_text : str, optional
+        Written where a mode has no error (NaN), e.g. "rigid" for 0 Hz modes.
 
     Returns
     -------
@@ -121,7 +124,7 @@ def plot_frequency_errors(before, after, path, labels=None, title="Relative freq
             ax.annotate(_pct(vi), (xi, vi), xytext=(0, 2 if vi >= 0 else -2), textcoords="offset points",
                         ha="center", va="bottom" if vi >= 0 else "top", fontsize=7, color=col)
     for xi in x[~np.isfinite(b) & ~np.isfinite(a)]:
-        ax.text(xi, 0, "n/a", ha="center", va="bottom", fontsize=8, color="grey")
+        ax.text(xi, 0, na_text, ha="center", va="bottom", fontsize=8, color="grey")
     ax.axhline(0, color="black", linewidth=0.8)
     ax.set_xticks(x)
     tilt = r * max(map(len, names)) > 70
@@ -134,13 +137,13 @@ def plot_frequency_errors(before, after, path, labels=None, title="Relative freq
     ax.set_title(f"{title}: max |error| {mb:.3g} % before, {ma:.3g} % after", fontsize=10)
     lim = np.nanmax(np.abs(np.r_[b, a, 1e-12])) if np.isfinite(np.r_[b, a]).any() else 1.0
     ax.set_ylim(min(-0.08 * lim, np.nanmin(np.r_[b, a, 0.0]) * 1.2), max(0.08 * lim, np.nanmax(np.r_[b, a, 0.0]) * 1.2))
-    ax.legend(frameon=False, fontsize=9)
+    ax.legend(frameon=False, fontsize=9, loc="upper left", bbox_to_anchor=(1.0, 1.0))   # outside the axes
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
 
 
 # --------------------------------------------------------------------------- MAC
-def plot_mac(mac_before, mac_after, path, labels=None) -> Path:
+def plot_mac(mac_before, mac_after, path, labels=None, subspace_before=None, subspace_after=None) -> Path:
     """Two heat maps of the MAC matrix (measured x analytical modes) before and after updating.
 
     Parameters
@@ -150,6 +153,11 @@ def plot_mac(mac_before, mac_after, path, labels=None) -> Path:
     path : str or Path
     labels : sequence of str, optional
         Measured mode labels (rows and, for square matrices, columns).
+    subspace_before, subspace_after : dict of int -> float, optional
+        For measured modes (0-based rows) paired with one mode of a repeated pair (several
+        analytical modes at one frequency): the MAC with the pair's subspace. Printed in the
+        diagonal cell ("pair 1.00") and used for the mean in the title, since the MAC with
+        one mode of such a pair depends on the arbitrary basis of the pair.
 
     Returns
     -------
@@ -163,17 +171,25 @@ def plot_mac(mac_before, mac_after, path, labels=None) -> Path:
     'mac.png'
     """
     mats = [np.atleast_2d(np.asarray(m, dtype=float)) for m in (mac_before, mac_after)]
+    subs = [dict(subspace_before or {}), dict(subspace_after or {})]
     r = mats[0].shape[0]
     names = _mode_labels(r, labels)
     n = max(max(m.shape) for m in mats)
     side = min(max(3.2, 0.42 * n + 1.6), 8.0)
-    fig = _figure(2 * side + 1.2, side + 0.6)
+    anysub = any(subs)
+    fig = _figure(2 * side + 1.2, side + (1.0 if anysub else 0.6))
     axes = [fig.add_subplot(1, 2, i + 1) for i in range(2)]
     im = None
-    for ax, M, what in zip(axes, mats, ("before", "after")):
+    for ax, M, what, sub in zip(axes, mats, ("before", "after"), subs):
         im = ax.imshow(M, cmap="viridis", vmin=0.0, vmax=1.0, interpolation="nearest")
-        d = np.diag(M) if M.shape[0] == M.shape[1] else np.array([np.nan])
-        ax.set_title(f"MAC {what} (mean diagonal {np.nanmean(d):.3f})", fontsize=10)
+        d = np.diag(M).astype(float).copy() if M.shape[0] == M.shape[1] else np.array([np.nan])
+        ttl = f"MAC {what} (mean diagonal {np.nanmean(d):.3f}"
+        if sub and M.shape[0] == M.shape[1]:
+            for i, v in sub.items():
+                if 0 <= int(i) < d.size:
+                    d[int(i)] = v
+            ttl += f"; {np.nanmean(d):.3f} with pairs"
+        ax.set_title(ttl + ")", fontsize=9 if sub else 10)
         ax.set_xlabel("analytical mode (paired)")
         if what == "before":
             ax.set_ylabel("measured mode")
@@ -183,14 +199,22 @@ def plot_mac(mac_before, mac_after, path, labels=None) -> Path:
         ax.set_xticklabels([str(j + 1) for j in range(M.shape[1])], fontsize=8)
         if max(M.shape) <= 14:
             for (i, j), val in np.ndenumerate(M):
-                ax.text(j, i, f"{val:.2f}", ha="center", va="center", fontsize=7 if n > 8 else 8,
+                txt = f"{val:.2f}"
+                if i == j and i in sub:
+                    txt += f"\npair {sub[i]:.2f}"
+                ax.text(j, i, txt, ha="center", va="center", fontsize=(6 if i == j and i in sub else
+                                                                      7 if n > 8 else 8),
                         color="black" if val > 0.6 else "white")
+    if anysub:
+        fig.text(0.01, 0.005, "pair: MAC with the subspace of a repeated pair (analytical modes at one frequency; "
+                 "any combination of them is a mode, so the MAC with one of them is basis-dependent)",
+                 fontsize=7, color="#333333", ha="left", va="bottom", wrap=True)
     fig.colorbar(im, ax=axes, shrink=0.8, label="MAC")
     return _save(fig, path)
 
 
 # --------------------------------------------------------------------------- history
-def plot_history(history: Sequence[dict], path) -> Path:
+def plot_history(history: Sequence[dict], path, events=None) -> Path:
     """Residual norm and largest |frequency error| per iteration, log scales.
 
     Parameters
@@ -200,6 +224,9 @@ def plot_history(history: Sequence[dict], path) -> Path:
         "frequency_error" (relative errors of the modes, NaN ignored) and "step" (largest
         relative parameter change of the iteration, drawn when there are no frequency errors).
     path : str or Path
+    events : sequence of (iteration, str), optional
+        Iterations where something changed (e.g. "+A46", "swap A24 -> E24"): a dashed vertical
+        line with the text, so that a jump of the residual there is explained.
 
     Returns
     -------
@@ -254,11 +281,23 @@ def plot_history(history: Sequence[dict], path) -> Path:
         ax2.set_xlabel("iteration")
     else:
         ax1.set_xlabel("iteration")
+    axes = [a for a in fig.axes]
+    for k, (ev_it, ev_txt) in enumerate(events or []):
+        for a in axes:
+            a.axvline(ev_it, color="#b2182b", linestyle="--", linewidth=0.9, alpha=0.8)
+        ax1.annotate(str(ev_txt), (ev_it, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2 - 9 * (k % 3)),
+                     textcoords="offset points", fontsize=7, color="#b2182b", ha="left", va="top",
+                     bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85))
+    if events:
+        ax1.set_title((ax1.get_title() + "\n" if ax1.get_title() else "")
+                      + "dashed: corrected parameters changed (the fit restarts from the new set)", fontsize=9)
+    ax1.xaxis.get_major_locator().set_params(integer=True)
     return _save(fig, path)
 
 
 # --------------------------------------------------------------------------- Table 1
-def plot_parameter_sets(sets: Sequence[Sequence[str]], path, highlight=None, iterations=None) -> Path:
+def plot_parameter_sets(sets: Sequence[Sequence[str]], path, highlight=None, iterations=None,
+                        max_columns: int = 40) -> Path:
     """Which parameters were corrected at each iteration (paper Table 1), and how many.
 
     Parameters
@@ -272,6 +311,9 @@ def plot_parameter_sets(sets: Sequence[Sequence[str]], path, highlight=None, ite
         labels drawn bold red (the paper's boldface).
     iterations : sequence of int, optional
         Iteration numbers of the rows (default 1, 2, ...).
+    max_columns : int, optional
+        With more distinct parameters than this, one column per element instead (a heat map of
+        how many of the element's parameters were corrected), and the count per iteration.
 
     Returns
     -------
@@ -289,6 +331,8 @@ def plot_parameter_sets(sets: Sequence[Sequence[str]], path, highlight=None, ite
     if not sets:
         raise ValueError("no iterations")
     its = list(range(1, len(sets) + 1)) if iterations is None else [int(i) for i in iterations]
+    if len({lab for s in sets for lab in s}) > max_columns:
+        return _parameter_sets_by_element(sets, path, highlight, its)
     labels = sorted({lab for s in sets for lab in s},
                     key=lambda s: (parse_label(s)[1] is None, parse_label(s)[1] or 0, parse_label(s)[0], s))
     hl = {int(e) + 1 for e in (highlight if highlight is not None else [])}
@@ -331,6 +375,55 @@ def plot_parameter_sets(sets: Sequence[Sequence[str]], path, highlight=None, ite
     axc.tick_params(labelleft=False)
     axc.set_xlim(0, max(counts.max(), 1) * 1.3)
     ax.set_title("Corrected parameters per iteration (paper Table 1)", fontsize=10, loc="left")
+    return _save(fig, path)
+
+
+def _parameter_sets_by_element(sets, path, highlight, its) -> Path:
+    """Table 1 for many parameters: iterations x elements, colour = corrected parameters of the element."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap
+
+    parsed = [[parse_label(lab) for lab in s] for s in sets]
+    kinds = sorted({nm for s in parsed for nm, e in s if e is not None})
+    other = sorted({f"{nm}" for s in parsed for nm, e in s if e is None})
+    ne = max([e for s in parsed for _, e in s if e is not None] + [1])
+    n_it = len(sets)
+    G = np.zeros((n_it, ne + (1 if other else 0)))
+    for i, s in enumerate(parsed):
+        for nm, e in s:
+            G[i, (e - 1) if e is not None else ne] += 1
+    kmax = int(max(G.max(), 1))
+    hl = sorted({int(e) for e in (highlight if highlight is not None else [])})
+    fig = _figure(min(max(7.0, 0.09 * ne + 3.5), 16.0), min(max(3.0, 0.22 * n_it + 2.0), 14.0))
+    gs = fig.add_gridspec(1, 2, width_ratios=[6, 1])
+    ax = fig.add_subplot(gs[0])
+    axc = fig.add_subplot(gs[1], sharey=ax)
+    cmap = ListedColormap(["white"] + [c for c in ("#92c5de", "#2166ac", "#053061", "#000000")][:kmax]
+                          + ["#000000"] * max(0, kmax - 4))
+    im = ax.imshow(G, aspect="auto", interpolation="nearest", cmap=cmap,
+                   norm=BoundaryNorm(np.arange(-0.5, kmax + 1.0), cmap.N), extent=(0.5, G.shape[1] + 0.5,
+                                                                                   n_it - 0.5, -0.5))
+    for e in hl:
+        ax.axvspan(e + 0.5, e + 1.5, ymin=0, ymax=1, fill=False, edgecolor="#b2182b", linewidth=1.2)
+    ticks = [1] + list(range(5, ne + 1, 5 if ne <= 120 else 10))
+    ax.set_xticks(ticks + ([ne + 1] if other else []))
+    ax.set_xticklabels([str(t) for t in ticks] + (["other"] if other else []), fontsize=8)
+    step = max(1, n_it // 25)
+    ax.set_yticks(range(0, n_it, step))
+    ax.set_yticklabels([str(its[i]) for i in range(0, n_it, step)], fontsize=8)
+    ax.set_ylabel("iteration")
+    ax.set_xlabel("element (paper member number)" + ("  (red frames: truly perturbed elements)" if hl else ""))
+    cb = fig.colorbar(im, ax=ax, ticks=range(kmax + 1), shrink=0.9, pad=0.01)
+    cb.set_label(f"corrected parameters of the element (of {', '.join(kinds)})", fontsize=8)
+    counts = G.sum(axis=1)
+    axc.barh(range(n_it), counts, color="#777777")
+    for i, c in enumerate(counts):
+        if n_it <= 40:
+            axc.text(c, i, f" {int(c)}", va="center", fontsize=7)
+    axc.set_xlabel("parameters")
+    axc.tick_params(labelleft=False)
+    axc.set_xlim(0, max(counts.max(), 1) * 1.35)
+    ax.set_title(f"Corrected parameters per iteration (paper Table 1): {int(counts.max())} of them at most, "
+                 f"one column per element", fontsize=10, loc="left")
     return _save(fig, path)
 
 
@@ -473,14 +566,22 @@ def plot_expansion_errors(errors, path, labels=None) -> Path:
     """
     e = 100 * np.asarray(errors, dtype=float).ravel()
     names = _mode_labels(e.size, labels)
-    fig = _figure(max(5.0, 0.5 * e.size + 2.0), 3.4)
+    fig = _figure(max(5.0, 0.75 * e.size + 2.0), 3.8)
     ax = fig.add_subplot(111)
+    pos = e[np.isfinite(e) & (e > 0)]
+    log = pos.size >= 2 and pos.max() / pos.min() > 100          # errors over decades: log scale
     ax.bar(range(e.size), e, color=_AFTER)
+    if log:
+        ax.set_yscale("log")
+        ax.set_ylim(pos.min() / 3, pos.max() * 4)
     for i, v in enumerate(e):
-        ax.text(i, v, _pct(v), ha="center", va="bottom", fontsize=7)
+        if np.isfinite(v):
+            ax.text(i, v if v > 0 or not log else pos.min() / 3, _pct(v), ha="center", va="bottom", fontsize=7)
     ax.set_xticks(range(e.size))
-    ax.set_xticklabels(names, rotation=30 if e.size > 8 else 0, fontsize=8)
-    ax.set_ylabel("expansion error [%]")
+    tilt = e.size * max(map(len, names), default=1) > 45
+    ax.set_xticklabels(names, rotation=30 if tilt else 0, ha="right" if tilt else "center",
+                       rotation_mode="anchor", fontsize=8)
+    ax.set_ylabel("expansion error [%]" + (" (log scale)" if log else ""))
     ax.set_title(f"Relative expansion errors (max {np.nanmax(e) if e.size else 0:.3g} %)", fontsize=10)
     ax.grid(axis="y", alpha=0.3)
     return _save(fig, path)
@@ -533,31 +634,55 @@ def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted para
     glim = max([np.nanmax(np.abs(v)) if v.size else 0.0 for v in vals.values()] +
                [np.nanmax(np.abs(truth_for(k))) for k in names if truth_for(k) is not None and truth_for(k).size]
                + [1e-9])
+    fig_w_px = fig.get_figwidth() * _DPI * 0.85                      # axes width, roughly
     for k, nm in enumerate(names):
         ax = fig.add_subplot(len(names), 1, k + 1)
         v = np.where(np.isfinite(vals[nm]), vals[nm], 0.0)
         t = truth_for(nm)
         if t is not None and t.size != v.size:
             t = None
-        lim = max(np.abs(v).max(), np.abs(t).max() if t is not None else 0.0, 1e-9)
+        vmax = float(np.abs(v).max()) if v.size else 0.0
+        lim = max(vmax, np.abs(t).max() if t is not None else 0.0)
+        zero = lim <= 1e-9
+        lim = 1.0 if zero else lim
         x = np.arange(1, v.size + 1)
         ax.bar(x, v, width=0.8, color=cmap(Normalize(-glim, glim)(v)), edgecolor="#555555", linewidth=0.3)
         if t is not None and np.any(t != 0):
             nz = np.flatnonzero(t != 0)
             ax.bar(x[nz], t[nz], width=0.95, fill=False, edgecolor="black", linewidth=1.2, linestyle="--",
                    label="true change")
-            ax.legend(frameon=False, fontsize=8, loc="upper left")
-        ax.set_title(f"{nm}: max |change| {np.abs(v).max():.3g} %", loc="left", fontsize=9)
-        order = np.argsort(-np.abs(v))[:4]
-        for e in order:
-            if abs(v[e]) >= 0.25 * glim and abs(v[e]) > 0:
-                tip = max(v[e], t[e] if t is not None else v[e]) if v[e] >= 0 else \
-                    min(v[e], t[e] if t is not None else v[e])
-                ax.annotate(f"{e + 1}: {v[e]:+.3g} %", (e + 1, tip), xytext=(0, 3 if v[e] >= 0 else -3),
-                            textcoords="offset points", ha="center", va="bottom" if v[e] >= 0 else "top",
-                            fontsize=8, fontweight="bold")
+            # above the panel, right: never on the bars or their labels
+            ax.legend(frameon=False, fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 1.0), borderaxespad=0.1)
+        uniform = v.size > 1 and vmax > 0 and np.ptp(v) <= 1e-6 * vmax
+        if zero:
+            ax.set_title(f"{nm}: no change (every element 0 %)", loc="left", fontsize=9)
+        elif uniform:
+            ax.set_title(f"{nm}: the same change in all {v.size} elements, {v[0]:+.4g} %", loc="left", fontsize=9)
+        else:
+            ax.set_title(f"{nm}: max |change| {vmax:.3g} %", loc="left", fontsize=9)
+        if not zero and not uniform:
+            # value labels of the largest changes, staggered in rows so that none overlaps another
+            px_per_el = fig_w_px / max(v.size, 1)
+            taken: dict = {}
+            for e in np.argsort(-np.abs(v), kind="stable")[:6]:
+                if abs(v[e]) < 0.25 * glim or v[e] == 0:
+                    continue
+                txt = f"{e + 1}: {v[e]:+.3g} %"
+                half = 0.5 * len(txt) * 8 * 0.62 / px_per_el               # half width in elements
+                up = v[e] >= 0
+                for row in range(3):
+                    spans = taken.setdefault((up, row), [])
+                    if all(abs((e + 1) - c) > half + h2 + 0.3 for c, h2 in spans):
+                        spans.append((e + 1, half))
+                        break
+                else:
+                    continue
+                tip = max(v[e], t[e] if t is not None else v[e]) if up else min(v[e], t[e] if t is not None else v[e])
+                off = (3 + 11 * row) * (1 if up else -1)
+                ax.annotate(txt, (e + 1, tip), xytext=(0, off), textcoords="offset points", ha="center",
+                            va="bottom" if up else "top", fontsize=8, fontweight="bold")
         ax.axhline(0, color="black", linewidth=0.6)
-        ax.set_ylim(-1.45 * lim, 1.45 * lim)
+        ax.set_ylim(-1.7 * lim, 1.7 * lim)
         ax.set_ylabel(f"{nm} change [%]", fontsize=9)
         ax.set_xlim(0.3, v.size + 0.7)
         ax.set_xticks(x if v.size <= 30 else np.r_[1, np.arange(5, v.size + 1, 5 if v.size <= 120 else 10)])

@@ -5,7 +5,9 @@
 
 * ``map_<parameter>.png``: each updated parameter's relative change drawn on the structure
   (PyVista, :func:`skfem_update.viz.render_parameter_map`), one per effective product
-  (``map_effective_EA.png``) too, with the true changes and the sensors marked;
+  (``map_effective_EA.png``; ``map_effective_rhoA.png``, mass per length, when rho is updated)
+  too, with the sensors marked, each quantity's own true change (when known) dashed, and the
+  result's ``regions`` (continua) outlined;
 * ``changes.png`` (bars per element, paper Fig. 3), ``frequency_errors.png`` (Fig. 2),
   ``mac.png``, ``history.png``, ``parameter_sets.png`` (Table 1), ``orthogonality.png``
   (Fig. 15), ``strain_energy.png`` (Fig. 12), ``expansion_errors.png`` (Fig. 14), each when
@@ -14,8 +16,15 @@
   on the analytical model in grey (:func:`skfem_update.viz.render_effect_map`): a spring symbol
   at its node and DOF, a sphere for a point mass, the changed or missing element highlighted;
   first on the page, under the effect's description;
-* ``summary.json``: ``result.summary()`` plus ``"files"`` and ``"skipped"``;
-* ``index.html``: everything on one page, with a table of the key numbers.
+* ``summary.json``: ``result.summary()`` plus ``"files"``, ``"skipped"``, ``"element_numbering"``
+  and, where they apply, ``"truth_changes"``, ``"mac_subspace_before/after"`` (repeated pairs),
+  ``"history_events"`` and ``"regions"``;
+* ``index.html``: everything on one page, with a table of the key numbers;
+* ``.skfem-update-manifest.json``: the files written. A later report into the same folder
+  replaces or removes only files listed there (no stale figures of an earlier run) and refuses
+  to replace other files unless ``overwrite=True``.
+
+:func:`paper_index` writes the page linking the paper examples' reports (``skfem-update paper``).
 
 The result is duck-typed: any object with the attributes documented in :func:`report` works.
 """
@@ -29,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["report"]
+__all__ = ["report", "paper_index", "paper_rows"]
 
 _DIR = {"ux": (1.0, 0.0, 0.0), "uy": (0.0, 1.0, 0.0), "uz": (0.0, 0.0, 1.0)}
 _AXIS = {"rx": (1.0, 0.0, 0.0), "ry": (0.0, 1.0, 0.0), "rz": (0.0, 0.0, 1.0)}
@@ -83,42 +92,156 @@ def _sensors(model, result):
     return out or None
 
 
-def _truth_for(truth, name, ne):
-    """(values, label) of the true relative change to show on the map of ``name``."""
+#: Effective products drawn when both factors are in the models: name -> (factors, words).
+PRODUCTS = {"EA": (("E", "A"), "axial stiffness"), "EI": (("E", "I"), "bending stiffness"),
+            "EIy": (("E", "Iy"), "bending stiffness"), "EIz": (("E", "Iz"), "bending stiffness"),
+            "rhoA": (("rho", "A"), "mass per length")}
+
+#: Said once on every page and in summary.json.
+ELEMENT_NUMBERING = "1-based in figures and tables (element k = paper member k); 0-based in arrays (row k-1)"
+
+MANIFEST = ".skfem-update-manifest.json"
+
+
+def _factors(name):
+    return PRODUCTS[name][0] if name in PRODUCTS else None
+
+
+def _is_model(x) -> bool:
+    return x is not None and not isinstance(x, (dict, np.ndarray, list, tuple)) and \
+        isinstance(_get(x, "parameters"), dict)
+
+
+def _truth_table(truth, initial, names, ne) -> dict:
+    """{name: (ne,) true relative change} for the drawn quantities ``names``; only what is known.
+
+    ``truth`` is the truth model (its parameters are compared with the initial model's, name by
+    name; a product such as EA from its factors), a dict {name: (ne,) relative change} (taken
+    literally: a product gets a truth only from its own key or from all its factors), or one
+    (ne,) array (then it belongs to the only drawn quantity, else to none).
+    """
+    out = {}
     if truth is None:
-        return None, "true change"
+        return out
+    if _is_model(truth):
+        p1 = truth.parameters
+        p0 = _get(initial, "parameters") or {}
+
+        def rel(k):
+            if k not in p1 or k not in p0:
+                return None
+            a, b = (np.asarray(v, dtype=float).ravel() for v in (p1[k], p0[k]))
+            if a.size != ne or b.size != ne:
+                return None
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return np.where(b != 0, a / np.where(b != 0, b, 1.0) - 1.0, 0.0)
+
+        for nm in names:
+            f = _factors(nm)
+            if f is None:
+                t = rel(nm)
+            else:
+                parts = [rel(k) for k in f]
+                t = None if any(q is None for q in parts) else np.prod([1 + q for q in parts], axis=0) - 1.0
+            if t is not None:
+                out[nm] = t
+        return out
     if not isinstance(truth, dict):
         t = np.asarray(truth, dtype=float).ravel()
-        return (t, "true change") if t.size == ne else (None, "true change")
-    if name in truth:
-        t = np.asarray(truth[name], dtype=float).ravel()
-        return (t, "true change") if t.size == ne else (None, "true change")
-    # an effective product such as "EA": combine the factors that are known
-    parts = [p for p in truth if p and name.startswith(p) and name[len(p):] in truth] if len(name) > 1 else []
-    if parts:
-        a = parts[0]
-        b = name[len(a):]
-        ta, tb = (np.asarray(truth[k], dtype=float).ravel() for k in (a, b))
-        if ta.size == ne and tb.size == ne:
-            return (1 + ta) * (1 + tb) - 1, "true change"
-    # otherwise show where the truth is, whatever parameter it was in
-    for k, v in truth.items():
-        t = np.asarray(v, dtype=float).ravel()
-        if t.size == ne and np.any(t != 0):
-            return t, f"true {k} change"
-    return None, "true change"
+        if len(names) == 1 and t.size == ne:
+            out[names[0]] = t
+        return out
+    for nm in names:
+        if nm in truth:
+            t = np.asarray(truth[nm], dtype=float).ravel()
+            if t.size == ne:
+                out[nm] = t
+            continue
+        f = _factors(nm)
+        if f and all(k in truth for k in f):
+            parts = [np.asarray(truth[k], dtype=float).ravel() for k in f]
+            if all(q.size == ne for q in parts):
+                out[nm] = np.prod([1 + q for q in parts], axis=0) - 1.0
+    return out
 
 
-def _truth_elements(truth, ne) -> list:
-    if truth is None:
-        return []
-    vals = truth.values() if isinstance(truth, dict) else [truth]
+def _truth_elements(table: dict, ne) -> list:
     hit = np.zeros(ne, dtype=bool)
-    for v in vals:
-        t = np.asarray(v, dtype=float).ravel()
+    for t in table.values():
         if t.size == ne:
-            hit |= t != 0
+            hit |= np.abs(t) > 1e-12
     return np.flatnonzero(hit).tolist()
+
+
+def _products(result, params) -> dict:
+    """Effective products: the result's own (EA, EI, ...) plus rho*A (mass per length) when rho is updated."""
+    eff = dict(_get(result, "effective_changes") or {})
+    m0, m1 = _get(result, "initial_model"), _get(result, "model")
+    p0, p1 = (_get(m, "parameters") or {} for m in (m0, m1))
+    if "rhoA" not in eff and "rho" in params and all(k in p0 and k in p1 for k in ("rho", "A")):
+        try:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                eff["rhoA"] = (np.asarray(p1["rho"], dtype=float) * np.asarray(p1["A"], dtype=float)
+                               / (np.asarray(p0["rho"], dtype=float) * np.asarray(p0["A"], dtype=float)) - 1.0)
+        except (TypeError, ValueError):
+            pass
+    return eff
+
+
+def _product_caption(k):
+    if k in PRODUCTS:
+        (a, b), words = PRODUCTS[k]
+        return f"Effective {a}*{b} ({words})"
+    return f"Effective {k} (product)"
+
+
+# ------------------------------------------------------------------ output folder
+def _prepare_folder(out: Path, planned, overwrite: bool) -> list:
+    """Check ``out`` before anything is drawn; returns the files of the previous report (manifest).
+
+    Raises NotADirectoryError (a file), PermissionError (not writable) or FileExistsError (files
+    the report would replace that an earlier report did not write, unless ``overwrite``).
+    """
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"report folder {out} is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise PermissionError(f"cannot create the report folder {out}: {e}") from e
+    import tempfile
+    try:
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".skfem-update-write-test-"):
+            pass
+    except OSError as e:
+        raise PermissionError(f"report folder {out} is not writable: {e}") from e
+    previous = []
+    mf = out / MANIFEST
+    if mf.is_file():
+        try:
+            previous = [str(f) for f in json.loads(mf.read_text()).get("files", [])]
+        except (ValueError, AttributeError, OSError):
+            previous = []
+    if not overwrite:
+        foreign = sorted(f for f in planned if f not in previous and (out / f).exists())
+        if foreign:
+            raise FileExistsError(
+                f"{out} holds {', '.join(foreign[:5])}{' ...' if len(foreign) > 5 else ''} that this report "
+                f"would replace and that no earlier report wrote (no {MANIFEST} lists them); "
+                "pass overwrite=True or choose an empty folder")
+    return previous
+
+
+def _finish_folder(out: Path, written, previous):
+    """Remove files of the previous report that this one did not write; write the manifest."""
+    keep = set(written)
+    for f in previous:
+        p = out / f
+        if f not in keep and Path(f).name == f and p.is_file():
+            try:
+                p.unlink()
+            except OSError:
+                pass
+    (out / MANIFEST).write_text(json.dumps({"tool": "skfem-update report", "files": list(written)}, indent=1))
 
 
 def _effect_text(effect) -> str:
@@ -194,7 +317,120 @@ def _mode_names(data, r):
     return names
 
 
-def report(result, out_dir, truth=None, title=None) -> Path:
+def _rigid_mask(data, r):
+    f = _get(data, "frequencies_hz")
+    if f is None or len(f) != r:
+        return np.zeros(r, dtype=bool)
+    f = np.asarray(f, dtype=float)
+    return f <= 1e-6 * max(1.0, float(np.nanmax(f)) if f.size else 1.0)
+
+
+def _repeated_pairs(model, data, rows, pairs, rel_tol=1e-4, max_dofs=20000) -> dict:
+    """Measured modes paired with one of several analytical modes at one frequency (a repeated pair).
+
+    Returns {measured i: {"modes": [1-based analytical modes of the cluster], "hz": f, "mac":
+    MAC of the measured shape with the cluster's subspace at the sensors}}; the MAC with one mode
+    of such a pair depends on the arbitrary basis the eigen-solver returns for the pair.
+    """
+    if model is None or data is None or rows is None or not pairs:
+        return {}
+    try:
+        if int(model.ndofs) > max_dofs:
+            return {}
+        r = int(data.n_modes)
+        k = min(int(model.ndofs) - 1, r + 6)
+        f, V = model.modes(max(k, 1))
+    except Exception:  # noqa: BLE001 - no repeated-pair check rather than no report
+        return {}
+    f = np.asarray(f, dtype=float)
+    rows = np.asarray(rows).ravel().astype(int)
+    S = np.asarray(data.shapes, dtype=float)
+    fm = np.asarray(data.frequencies_hz, dtype=float)
+    out = {}
+    for i, j in pairs:
+        i, j = int(i), int(j)
+        if j >= f.size or fm[i] <= 0 or f[j] <= 1e-6 * max(1.0, f.max()):
+            continue
+        cl = np.flatnonzero(np.abs(f - f[j]) <= rel_tol * f[j])
+        if cl.size < 2:
+            continue
+        Q, _ = np.linalg.qr(V[rows][:, cl])
+        s = S[:, i]
+        out[i] = {"modes": [int(c) + 1 for c in cl], "hz": float(f[j]),
+                  "mac": float(np.linalg.norm(Q.T @ s) ** 2 / max(float(s @ s), 1e-300))}
+    return out
+
+
+def _history_events(history) -> list:
+    """(iteration, text) where the corrected parameter set changed (parameters added or swapped out).
+
+    The greedy search refits after each change, starting from the new set: the residual can rise
+    there (a parameter swapped out restarts at 0). Empty when the set changes at nearly every
+    iteration (zooming picks a new set each time) or never.
+    """
+    ev = []
+    prev = None
+    for h in history:
+        cur = h.get("corrected")
+        if cur is None:
+            continue
+        cur = list(map(str, cur))
+        if prev is not None and set(cur) != set(prev) and prev:
+            add = [c for c in cur if c not in prev]
+            rem = [c for c in prev if c not in cur]
+            parts = []
+            if add and rem:
+                parts.append(f"swap {', '.join(rem)} -> {', '.join(add)}")
+            elif add:
+                parts.append("+" + ", +".join(add))
+            elif rem:
+                parts.append("-" + ", -".join(rem))
+            ev.append((int(h.get("iteration", 0)), "; ".join(parts), len(add) + len(rem)))
+        prev = cur
+    steps = sum(1 for h in history if h.get("corrected"))
+    if not ev or len(ev) > 8 or len(ev) > 0.5 * max(steps, 1) or any(n > 6 for *_, n in ev):
+        return []
+    return [(it, txt) for it, txt, _ in ev]
+
+
+def _discovery_status(top) -> dict:
+    """How a discovery report is to be worded: explained or not, read defensively.
+
+    ``explained`` is False when the misfit after the update stays above the no-effect threshold
+    (chi2_after > chi2_critical), or the report says so (``explained`` share < 1 with chi2 above
+    threshold, a message saying "not explained").
+    """
+    def num(name):
+        v = _get(top, name)
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            return None
+        return v if math.isfinite(v) else None
+
+    c0, c1, crit = num("chi2_before"), num("chi2_after"), num("chi2_critical")
+    summ = {}
+    fn = _get(top, "summary")
+    if callable(fn):
+        try:
+            summ = dict(fn())
+        except Exception:  # noqa: BLE001
+            summ = {}
+    c0 = c0 if c0 is not None else summ.get("chi2_before")
+    c1 = c1 if c1 is not None else summ.get("chi2_after")
+    crit = crit if crit is not None else summ.get("chi2_critical", summ.get("chi2_threshold"))
+    msg = " ".join(str(x) for x in (_get(top, "message"), summ.get("discovery_message")) if x)
+    word = str(summ.get("effect", "") or "")
+    explained = None
+    if c1 is not None and crit is not None:
+        explained = bool(c1 <= crit)
+    if "not explained" in (msg + " " + word).lower():
+        explained = False
+    return {"chi2_before": c0, "chi2_after": c1, "chi2_critical": crit, "explained": explained,
+            "share": num("explained"), "message": msg.strip()}
+
+
+def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
     """Write the figures, ``summary.json`` and ``index.html`` of an updating run into ``out_dir``.
 
     Parameters
@@ -202,38 +438,60 @@ def report(result, out_dir, truth=None, title=None) -> Path:
     result : UpdateResult or DiscoveryReport
         Used attributes (missing optional ones skip their figure): ``model`` and
         ``initial_model`` (``points``, ``cells``, ``cell_type``, ``dof_label(i)``,
-        ``nelements``), ``parameters``, ``changes`` {name: (ne,) relative}, optional
-        ``effective_changes``, ``data`` (ModalData), ``sensor_dofs``, ``history`` (dicts with
-        "iteration", "residual", "frequency_error", "corrected"), ``frequency_error_before``
-        / ``_after``, ``mac_before`` / ``_after``, ``orthogonality()``,
+        ``nelements``, ``parameters``), ``parameters``, ``changes`` {name: (ne,) relative},
+        optional ``effective_changes``, ``regions`` (list of dicts with "elements",
+        "mean_change", "size", "centroid": outlined on the maps and listed), ``data``
+        (ModalData), ``sensor_dofs``, ``history`` (dicts with "iteration", "residual",
+        "frequency_error", "corrected"), ``frequency_error_before`` / ``_after``,
+        ``mac_before`` / ``_after``, ``pairs_before`` / ``_after``, ``orthogonality()``,
         ``strain_energy_share()``, ``expansion_error(truth_shapes)`` with ``truth_shapes``,
         ``converged``, ``iterations``, ``seconds``, ``summary()``. An object with ``effect``
         and ``update_result`` (a discovery report) is reported through its update result,
-        with the effect described at the top of the page.
+        with the effect described at the top of the page (and whether the data are explained:
+        ``chi2_after`` against ``chi2_critical``).
     out_dir : str or Path
-        Folder to write to (created).
-    truth : dict of str -> (ne,) array or (ne,) array, optional
-        True relative changes per parameter (for synthetic cases): marked on the maps
-        and on the bar charts, listed in the table. A parameter without an entry is shown
-        with the truth of another parameter (e.g. the true E error on the map of A) so that
-        the location can be compared.
+        Folder to write to (created). Checked before anything is drawn: it must be a writable
+        folder, and files this report would replace must have been written by an earlier
+        report (listed in its manifest ``.skfem-update-manifest.json``).
+    truth : truth model, dict of str -> (ne,) array, or (ne,) array, optional
+        For synthetic cases. Best the truth model (a ParametricModel): each drawn quantity's
+        true change is its truth parameter over the initial model's, per name (EA from E and A,
+        rho*A from rho and A). A dict is taken literally, per name (a product from its own key
+        or all its factors); a quantity without a truth gets none (never another parameter's).
+        Marked on the maps and bar charts, listed in the table.
     title : str, optional
         Page title (default "Model updating report").
+    overwrite : bool, optional
+        Replace files in ``out_dir`` that no earlier report wrote (default: refuse).
 
     Returns
     -------
     pathlib.Path
         ``out_dir``.
+
+    Raises
+    ------
+    TypeError
+        ``result`` is None or has nothing to report.
+    NotADirectoryError, PermissionError, FileExistsError
+        ``out_dir`` is a file, not writable, or holds foreign files (see ``overwrite``).
     """
     from . import plots, viz
 
+    if result is None:
+        raise TypeError("report() needs an UpdateResult or a DiscoveryReport, got None")
+    inner = _get(result, "update_result") if _get(result, "update_result") is not None else result
+    if all(_get(inner, k) is None for k in ("changes", "model", "summary", "history")):
+        raise TypeError(f"report() needs an UpdateResult or a DiscoveryReport, got {type(result).__name__} "
+                        "(no changes, model, summary or history)")
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     effect = None               # the effect(s) in words
     effect_objs: list = []
     no_effect = None            # a discovery report without an effect: its message
+    status = None               # a discovery report: explained or not
     top = result
     if _get(result, "update_result") is not None:
+        status = _discovery_status(result)
         if _get(result, "effect") is not None:
             many = list(_get(result, "effects") or [])
             effect_objs = many if many and many[0] is result.effect else [result.effect]
@@ -244,6 +502,7 @@ def report(result, out_dir, truth=None, title=None) -> Path:
     title = title or "Model updating report"
     files: list = []            # (file name, caption)
     skipped: dict = {}
+    notes: dict = {}            # figure key -> explanation shown under the figure
 
     def attempt(key, fn, caption):
         try:
@@ -254,37 +513,56 @@ def report(result, out_dir, truth=None, title=None) -> Path:
         files.append((Path(p).name, caption))
 
     model = _get(result, "model") or _get(result, "initial_model")
+    initial = _get(result, "initial_model") or model
     changes = dict(_get(result, "changes") or {})
     params = [p for p in (_get(result, "parameters") or list(changes)) if p in changes]
-    eff = dict(_get(result, "effective_changes") or {})
+    eff = _products(result, params)
     data = _get(result, "data")
+    regions = list(_get(result, "regions") or [])
+
+    geom = model is not None and _get(model, "points") is not None and _get(model, "cells") is not None
+    ne_draw = int(np.asarray(model.cells).shape[0]) if geom else 0
+    ne_model = int(_get(model, "nelements") or 0) if model is not None else 0
+    ne_truth = ne_draw or ne_model
+    ttable = _truth_table(truth, initial, params + list(eff), ne_truth) if ne_truth else {}
+    hl = _truth_elements(ttable, ne_model) if ne_model and ne_model == ne_truth else []
+
+    maps = [(p, changes[p], f"map_{_safe(p)}.png", f"{p}: relative change per element") for p in params]
+    maps += [(k, v, f"map_effective_{_safe(k)}.png", f"{_product_caption(k)}: relative change per element")
+             for k, v in eff.items()]
+    planned = [f for *_, f, _ in maps] + ["effect.png", "changes.png", "frequency_errors.png", "mac.png",
+                                         "history.png", "parameter_sets.png", "orthogonality.png",
+                                         "strain_energy.png", "expansion_errors.png", "summary.json",
+                                         "index.html"]
+    previous = _prepare_folder(out, planned, overwrite)
 
     # ---------------------------------------------------------------- maps
-    geom = model is not None and _get(model, "points") is not None and _get(model, "cells") is not None
     sensors = _sensors(model, result) if geom else None
-    maps = [(p, changes[p], f"map_{_safe(p)}.png", f"Adjusted {p}: relative change per element")
-            for p in params]
-    maps += [(k, v, f"map_effective_{_safe(k)}.png", f"Effective {k} (product): relative change per element")
-             for k, v in eff.items()]
+    region_sets = []
+    for rg in regions:
+        try:
+            region_sets.append(np.asarray(rg["elements"], dtype=int).ravel())
+        except (KeyError, TypeError, ValueError):
+            continue
     for name, vals, fname, caption in maps:
         key = fname[:-4]
         if not geom:
             skipped[key] = "the model has no drawing geometry (points/cells)"
             continue
         vals = np.asarray(vals, dtype=float).ravel()
-        ne = int(np.asarray(model.cells).shape[0])
-        if vals.size != ne:
-            skipped[key] = f"{vals.size} values for {ne} drawn elements (parameter of another element group)"
+        if vals.size != ne_draw:
+            skipped[key] = f"{vals.size} values for {ne_draw} drawn elements (parameter of another element group)"
             continue
-        t, tlabel = _truth_for(truth, name, ne)
+        t = ttable.get(name)
         attempt(key, lambda: viz.render_parameter_map(
             model.points, model.cells, model.cell_type, vals, out / fname, title=f"{title}: {caption}",
-            truth=t, truth_label=tlabel, sensors=sensors), caption)
+            truth=t, truth_label=f"true {name} change", sensors=sensors,
+            regions=region_sets or None), caption + ("; true change dashed" if t is not None else ""))
 
     # ---------------------------------------------------------------- effect map
     effect_fig = None
     if effect_objs:
-        base = _get(result, "initial_model") or model
+        base = initial
         if base is None or _get(base, "points") is None or _get(base, "cells") is None:
             skipped["effect"] = "the model has no drawing geometry (points/cells)"
         else:
@@ -303,13 +581,7 @@ def report(result, out_dir, truth=None, title=None) -> Path:
     bars = {p: changes[p] for p in params}
     bars.update({k: v for k, v in eff.items()})
     if bars:
-        tb = None
-        if truth is not None:
-            tb = {}
-            for k, v in bars.items():
-                t, lab = _truth_for(truth, k, np.asarray(v).size)
-                if t is not None and lab == "true change":
-                    tb[k] = t
+        tb = {k: ttable[k] for k in bars if k in ttable and np.asarray(bars[k]).size == ttable[k].size} or None
         attempt("changes", lambda: plots.plot_parameter_changes(bars, out / "changes.png", truth=tb,
                                                                 title="Adjusted parameters (relative change)"),
                 "Relative change of every updated parameter per element (paper Fig. 3)")
@@ -319,31 +591,57 @@ def report(result, out_dir, truth=None, title=None) -> Path:
     fb, fa = _get(result, "frequency_error_before"), _get(result, "frequency_error_after")
     r = len(fb) if fb is not None else 0
     names = _mode_names(data, r) if r else None
+    rigid = _rigid_mask(data, r) if r else np.zeros(0, dtype=bool)
     if fb is not None and fa is not None:
-        attempt("frequency_errors", lambda: plots.plot_frequency_errors(fb, fa, out / "frequency_errors.png",
-                                                                        labels=names),
-                "Relative frequency errors before and after updating (paper Fig. 2)")
+        fbp = np.where(rigid, np.nan, np.asarray(fb, dtype=float))
+        fap = np.where(rigid, np.nan, np.asarray(fa, dtype=float))
+        attempt("frequency_errors", lambda: plots.plot_frequency_errors(fbp, fap, out / "frequency_errors.png",
+                                                                        labels=names, na_text="rigid"),
+                "Relative frequency errors before and after updating (paper Fig. 2); rigid-body modes "
+                "(0 Hz) have none")
     else:
         skipped["frequency_errors"] = "no frequency_error_before/after"
 
     mb, ma = _get(result, "mac_before"), _get(result, "mac_after")
+    rows = _get(result, "sensor_dofs")
+    rep_b = _repeated_pairs(initial, data, rows, _get(result, "pairs_before")) if mb is not None else {}
+    rep_a = _repeated_pairs(_get(result, "model"), data, rows, _get(result, "pairs_after")) if ma is not None else {}
     if mb is not None and ma is not None:
         mlab = names if names is not None and np.asarray(mb).shape[0] == len(names) else None
-        attempt("mac", lambda: plots.plot_mac(mb, ma, out / "mac.png", labels=mlab),
+        attempt("mac", lambda: plots.plot_mac(mb, ma, out / "mac.png", labels=mlab,
+                                              subspace_before={i: d["mac"] for i, d in rep_b.items()},
+                                              subspace_after={i: d["mac"] for i, d in rep_a.items()}),
                 "MAC of measured vs paired analytical modes, before and after")
+        if rep_b or rep_a:
+            lines = []
+            for i in sorted(set(rep_b) | set(rep_a)):
+                d = rep_a.get(i) or rep_b.get(i)
+                nm = names[i] if names is not None and i < len(names) else f"mode {i + 1}"
+                b = f"{rep_b[i]['mac']:.3f}" if i in rep_b else "n/a"
+                a = f"{rep_a[i]['mac']:.3f}" if i in rep_a else "n/a"
+                lines.append(f"measured {nm} pairs with analytical modes {', '.join(map(str, d['modes']))}, "
+                             f"which share one frequency ({d['hz']:.4g} Hz): any combination of them is a mode, "
+                             f"so its MAC with the one paired mode depends on the basis the eigen-solver "
+                             f"picked and can drop although the fit is exact. MAC with the pair's subspace: "
+                             f"{b} before, {a} after (\"pair\" in the figure).")
+            notes["mac.png"] = " ".join(lines)
     else:
         skipped["mac"] = "no mac_before/mac_after"
 
     history = list(_get(result, "history") or [])
+    events = _history_events(history)
     if history and any("residual" in h for h in history):
-        attempt("history", lambda: plots.plot_history(history, out / "history.png"),
+        attempt("history", lambda: plots.plot_history(history, out / "history.png", events=events),
                 "Convergence: residual norm and largest frequency error per iteration")
+        if events:
+            notes["history.png"] = ("Dashed lines: the set of corrected parameters changed at that iteration ("
+                                    + "; ".join(f"{it}: {t}" for it, t in events)
+                                    + "). The search then refits from the new set (a parameter swapped out "
+                                      "restarts at zero), so the residual can jump up there before it falls.")
     else:
         skipped["history"] = "no iteration history"
 
     steps = [h for h in history if "corrected" in h and h.get("iteration", 1) != 0]
-    ne_model = int(_get(model, "nelements") or 0) if model is not None else 0
-    hl = _truth_elements(truth, ne_model) if ne_model else []
     if steps and any(h["corrected"] for h in steps):
         attempt("parameter_sets", lambda: plots.plot_parameter_sets(
             [h["corrected"] for h in steps], out / "parameter_sets.png", highlight=hl or None,
@@ -364,15 +662,18 @@ def report(result, out_dir, truth=None, title=None) -> Path:
     if callable(se):
         def _se():
             S = np.asarray(se(), dtype=float)
-            keep = np.flatnonzero(S.sum(axis=0) > 0)          # rigid-body modes have no strain energy
+            flexible = S.sum(axis=0) > 0                     # rigid-body modes have no strain energy
+            if rigid.size == S.shape[1]:
+                flexible &= ~rigid                           # ... and 0 Hz modes only round-off
+            keep = np.flatnonzero(flexible)
             if keep.size == 0:
-                raise ValueError("no mode with strain energy")
+                raise ValueError("no flexible mode (all measured modes are rigid-body modes)")
             lab = [names[i] for i in keep] if names is not None and len(names) == S.shape[1] else \
                 [f"mode {i + 1}" for i in keep]
             return plots.plot_strain_energy(S[:, keep], out / "strain_energy.png", highlight=hl or None,
                                             mode_labels=lab)
-        attempt("strain_energy", _se, "Strain energy share per element and mode (paper Fig. 12)"
-                + ("; D: truly perturbed elements" if hl else ""))
+        attempt("strain_energy", _se, "Strain energy share per element and flexible mode (paper Fig. 12; "
+                "rigid-body modes left out)" + ("; D: truly perturbed elements" if hl else ""))
     else:
         skipped["strain_energy"] = "result has no strain_energy_share()"
 
@@ -396,15 +697,34 @@ def report(result, out_dir, truth=None, title=None) -> Path:
             skipped["summary"] = f"{type(exc).__name__}: {exc}"
     if effect is not None:
         summary.setdefault("effect", effect)
-    names_written = ([effect_fig[0]] if effect_fig else []) + [f for f, _ in files] + ["summary.json",
-                                                                                          "index.html"]
-    summary["files"] = names_written
+    if status is not None:
+        summary["explained"] = status["explained"]
+        if status["explained"] is False and effect is None:
+            summary["effect"] = "not explained: no candidate effect explains the gap"
+    summary["element_numbering"] = ELEMENT_NUMBERING
+    if "rhoA" in eff:
+        summary.setdefault("effective_changes", {})
+        if isinstance(summary["effective_changes"], dict):
+            summary["effective_changes"]["rhoA"] = eff["rhoA"]
+    if ttable:
+        summary["truth_changes"] = {k: v for k, v in ttable.items()}
+    if rep_b or rep_a:
+        summary["mac_subspace_before"] = {str(i + 1): d["mac"] for i, d in rep_b.items()}
+        summary["mac_subspace_after"] = {str(i + 1): d["mac"] for i, d in rep_a.items()}
+    if events:
+        summary["history_events"] = [{"iteration": it, "change": t} for it, t in events]
+    if regions:
+        summary["regions"] = regions
+    written = ([effect_fig[0]] if effect_fig else []) + [f for f, _ in files] + ["summary.json", "index.html"]
+    summary["files"] = written
     summary["skipped"] = skipped
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
 
     # ---------------------------------------------------------------- index.html
-    (out / "index.html").write_text(_html(title, effect, result, files, skipped, params, changes, eff, truth,
-                                          ne_model, effect_fig=effect_fig, no_effect=no_effect))
+    (out / "index.html").write_text(_html(title, effect, result, files, skipped, params, changes, eff, ttable,
+                                          ne_model, effect_fig=effect_fig, no_effect=no_effect, status=status,
+                                          notes=notes, regions=regions, rep=(rep_b, rep_a)))
+    _finish_folder(out, written, previous)
     return out
 
 
@@ -418,9 +738,24 @@ def _fmt(x, pct=False):
     return f"{100 * v:+.3g} %" if pct else f"{v:.4g}"
 
 
-def _html(title, effect, result, files, skipped, params, changes, eff, truth, ne, effect_fig=None,
-          no_effect=None) -> str:
+def _largest(v, tel, n=5) -> str:
+    """"<b>46</b>: +100 % (true element), ..." without negligible entries; a uniform field in one item."""
+    fin = np.where(np.isfinite(v), v, 0.0)
+    amax = float(np.max(np.abs(fin))) if fin.size else 0.0
+    if amax <= 1e-9:
+        return f"none: every element {_fmt(0.0, pct=True).replace('+', '')}"
+    if np.ptp(fin) <= 1e-6 * amax and fin.size > 1:
+        return f"all {fin.size} elements: {_fmt(float(np.mean(fin)), pct=True)}"
+    order = [int(e) for e in np.argsort(-np.abs(fin), kind="stable")[:n] if abs(fin[e]) >= 1e-4 * amax]
+    items = [f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}" + (" (true element)" if e in tel else "") for e in order]
+    rest = int(np.sum(np.abs(fin) >= 1e-4 * amax)) - len(order)
+    return ", ".join(items) + (f" (+{rest} more)" if rest > 0 else "")
+
+
+def _html(title, effect, result, files, skipped, params, changes, eff, ttable, ne, effect_fig=None,
+          no_effect=None, status=None, notes=None, regions=(), rep=({}, {})) -> str:
     esc = html.escape
+    notes = notes or {}
     rows = []
 
     def row(k, v):
@@ -433,40 +768,62 @@ def _html(title, effect, result, files, skipped, params, changes, eff, truth, ne
     sec = _get(result, "seconds")
     if sec is not None:
         row("time", f"{float(sec):.3g} s")
+    data = _get(result, "data")
     for k, lab in (("frequency_error_before", "max |frequency error| before"),
                    ("frequency_error_after", "max |frequency error| after")):
         v = _get(result, k)
         if v is not None:
             a = np.abs(np.asarray(v, dtype=float))
-            a = a[np.isfinite(a)]
-            row(lab, f"{100 * a.max():.3g} %" if a.size else "n/a")
+            a = a[np.isfinite(a) & ~_rigid_mask(data, a.size)] if a.size else a
+            row(lab, f"{100 * a.max():.3g} % (flexible modes)" if a.size else "n/a")
     mb, ma = _get(result, "mac_before"), _get(result, "mac_after")
     if mb is not None and ma is not None and np.ndim(mb) == 2 and np.shape(mb)[0] == np.shape(mb)[1]:
-        row("mean MAC diagonal before / after", f"{np.mean(np.diag(mb)):.4f} / {np.mean(np.diag(ma)):.4f}")
+        txt = f"{np.mean(np.diag(mb)):.4f} / {np.mean(np.diag(ma)):.4f}"
+        rb, ra = rep
+        if rb or ra:
+            db, da = np.diag(mb).astype(float).copy(), np.diag(ma).astype(float).copy()
+            for i, d in rb.items():
+                db[i] = d["mac"]
+            for i, d in ra.items():
+                da[i] = d["mac"]
+            txt += (f"; {np.mean(db):.4f} / {np.mean(da):.4f} with repeated pairs compared as subspaces "
+                    "(see the MAC figure)")
+        row("mean MAC diagonal before / after", txt)
     msg = _get(result, "message")
     if msg:
         row("message", esc(str(msg)))
-    tel = set(_truth_elements(truth, ne)) if ne else set()
+    tel = set(_truth_elements(ttable, ne)) if ne else set()
     for name, vals in [(p, changes[p]) for p in params] + list(eff.items()):
         v = np.asarray(vals, dtype=float).ravel()
         if not v.size:
             continue
-        order = np.argsort(-np.abs(np.where(np.isfinite(v), v, 0)))[:5]
-        items = ", ".join(f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}" + (" (true element)" if e in tel else "")
-                          for e in order)
-        row(f"largest {name} changes (element: change)", items)
-    if truth is not None:
-        td = truth if isinstance(truth, dict) else {"": truth}
-        for k, t in td.items():
-            t = np.asarray(t, dtype=float).ravel()
-            nz = np.flatnonzero(t != 0)
-            if nz.size:
-                row(f"true {k} changes".replace("  ", " "),
-                    ", ".join(f"<b>{e + 1}</b>: {_fmt(t[e], pct=True)}" for e in nz[:20])
-                    + (" ..." if nz.size > 20 else ""))
+        row(f"largest {name} changes (element: change)", _largest(v, tel))
+    for k, t in ttable.items():
+        nz = np.flatnonzero(np.abs(t) > 1e-12)
+        if not nz.size:
+            row(f"true {k} changes", "none")
+        elif np.ptp(t) <= 1e-9 * np.max(np.abs(t)):
+            row(f"true {k} changes", f"all {t.size} elements: {_fmt(t[0], pct=True)}")
+        else:
+            row(f"true {k} changes", ", ".join(f"<b>{e + 1}</b>: {_fmt(t[e], pct=True)}" for e in nz[:20])
+                + (" ..." if nz.size > 20 else ""))
+    for k, rg in enumerate(regions):
+        try:
+            els = np.asarray(rg.get("elements", []), dtype=int).ravel()
+            shown = ", ".join(str(e + 1) for e in els[:12]) + (" ..." if els.size > 12 else "")
+            cen = rg.get("centroid")
+            cen = "(" + ", ".join(f"{float(c):.3g}" for c in np.ravel(cen)) + ")" if cen is not None else "n/a"
+            row(f"region {k + 1} (outlined on the maps)",
+                f"{els.size} elements ({esc(shown)}); mean change {_fmt(rg.get('mean_change'), pct=True)}; "
+                f"size {_fmt(rg.get('size'))}; centroid {esc(cen)}")
+        except (TypeError, ValueError, AttributeError):
+            continue
+
     def figure(f, c):
+        note = notes.get(f)
         return (f'<figure><img src="{esc(f)}" alt="{esc(c)}"><figcaption>{esc(c)} '
-                f'(<a href="{esc(f)}">{esc(f)}</a>)</figcaption></figure>')
+                f'(<a href="{esc(f)}">{esc(f)}</a>)'
+                + (f'<br><span class="note">{esc(note)}</span>' if note else "") + "</figcaption></figure>")
 
     figs = "\n".join(figure(f, c) for f, c in files)
     skip = ""
@@ -474,31 +831,137 @@ def _html(title, effect, result, files, skipped, params, changes, eff, truth, ne
         skip = "<h2>Not shown</h2><ul>" + "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>"
                                                   for k, v in skipped.items()) + "</ul>"
     eff_html = ""
+    chi = ""
+    if status is not None and status.get("chi2_after") is not None and status.get("chi2_critical") is not None:
+        before = f"{status['chi2_before']:.4g} before, " if status.get("chi2_before") is not None else ""
+        chi = (f" Misfit chi2: {before}{status['chi2_after']:.4g} after; no-effect threshold "
+               f"{status['chi2_critical']:.4g}.")
+    unexplained = status is not None and status.get("explained") is False
     if effect:
-        eff_html = f'<div class="effect"><b>Discovered effect:</b> {esc(effect)}</div>'
+        eff_html = f'<div class="effect"><b>Discovered effect:</b> {esc(effect)}.'
+        if unexplained:
+            eff_html += (" <b>The data are still not explained</b>: with this effect added the misfit stays "
+                         "above the noise threshold, so something else is missing too.")
+        eff_html += f"{esc(chi)}</div>"
         if effect_fig:
             eff_html += "\n" + figure(*effect_fig)
     elif no_effect is not None:
-        extra = "" if no_effect.strip() == "no missing effect" else f" ({esc(no_effect)})"
-        eff_html = (f'<div class="effect"><b>Discovered effect:</b> none: no missing effect{extra}; '
-                    f'there is nothing to draw (no effect map).</div>')
+        if unexplained:
+            extra = "" if "not explained" in no_effect.lower() or no_effect.strip() == "no missing effect" \
+                else f" ({esc(no_effect)})"
+            eff_html = (f'<div class="effect"><b>Discovered effect:</b> none found, and the data are <b>not '
+                        f'explained</b>: the model misfits them beyond the noise, but no candidate effect '
+                        f'explains the gap{extra}.{esc(chi)} There is nothing to draw (no effect map).</div>')
+        else:
+            extra = "" if no_effect.strip() == "no missing effect" else f" ({esc(no_effect)})"
+            eff_html = (f'<div class="effect"><b>Discovered effect:</b> none: no missing effect{extra}; '
+                        f'the model agrees with the data within the noise.{esc(chi)} There is nothing to draw '
+                        f'(no effect map).</div>')
     return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
+<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
+<title>{esc(title)}</title>
 <style>
-body {{ font-family: sans-serif; margin: 1.5em auto; max-width: 1450px; color: #222; }}
-table {{ border-collapse: collapse; margin: 1em 0; }}
-th, td {{ border: 1px solid #ccc; padding: 4px 10px; text-align: left; vertical-align: top; }}
+*, *::before, *::after {{ box-sizing: border-box; }}
+body {{ font-family: sans-serif; margin: 1.5em auto; padding: 0 1em; max-width: 1200px; color: #222; }}
+table {{ border-collapse: collapse; margin: 1em 0; max-width: 100%; }}
+th, td {{ border: 1px solid #ccc; padding: 4px 10px; text-align: left; vertical-align: top;
+          overflow-wrap: anywhere; }}
 th {{ background: #f4f4f4; font-weight: normal; }}
-figure {{ margin: 1.5em 0; }} img {{ max-width: 100%; border: 1px solid #ddd; }}
-figcaption {{ color: #555; font-size: 0.9em; }}
+figure {{ margin: 1.5em 0; }} img {{ max-width: 100%; height: auto; border: 1px solid #ddd; }}
+figcaption {{ color: #555; font-size: 0.9em; }} .note {{ color: #333; }}
 .effect {{ background: #fff7bc; border: 1px solid #e0c050; padding: 0.6em 1em; margin: 1em 0; }}
 </style></head><body>
 <h1>{esc(title)}</h1>
 {eff_html}
-<p>Element numbers are 1-based like the paper's members (element k is array row k-1).
+<p>Element numbering: {esc(ELEMENT_NUMBERING)}.
 Relative changes are (updated - initial) / initial. Numbers: <a href="summary.json">summary.json</a>.</p>
 <table>{''.join(rows)}</table>
 {figs}
 {skip}
 </body></html>
 """
+
+
+# ------------------------------------------------------------------ paper examples: one page for all
+_PAPER_TITLES = {"va": "V.A truss, stiffness (EA24 -33.3 %, EA46 +100 %)",
+                 "vb": "V.B cantilever 2D, uniform E +1.0101 %",
+                 "vc": "V.C cantilever 3D, A7 -1 % / -70 % (rho*A at element 7)",
+                 "vd": "V.D truss, members 44 and 45 missing (mass updating)"}
+
+
+def _runs(name, summ):
+    """[(run, numbers)] of one example's summary: nested {run: {...}} or one flat dict."""
+    if isinstance(summ, dict) and summ and all(isinstance(v, dict) for v in summ.values()) and \
+            not any(k.startswith(("max_freq", "iterations")) for k in summ):
+        return list(summ.items())
+    return [("", summ if isinstance(summ, dict) else {})]
+
+
+def _result_words(d) -> str:
+    found = [(k[len("found_"):].replace("_", " and "), v) for k, v in d.items() if k.startswith("found_")]
+    if found:
+        return "; ".join(f"members {w} {'found' if v else 'NOT found'}" for w, v in found)
+    if "E_mean_percent" in d:
+        return f"E {float(d['E_mean_percent']):+.4f} % (mean)"
+    for k in d:
+        if k.startswith("true_") and k[len("true_"):] in d:
+            q = k[len("true_"):]
+            return f"{q} {100 * float(d[q]):+.4g} % (true {100 * float(d[k]):+.4g} %)"
+    return ""
+
+
+def paper_rows(out_dir, summaries) -> list:
+    """One row per report of the paper examples: example, run, result, frequency error, link."""
+    out = Path(out_dir)
+    rows = []
+    for name, summ in summaries.items():
+        for run, d in _runs(name, summ):
+            folder = Path(f"paper_{name}") / run if run else Path(f"paper_{name}")
+            fb, fa = d.get("max_freq_error_before"), d.get("max_freq_error_after")
+            fe = f"{100 * float(fb):.3g} % -> {100 * float(fa):.2g} %" if fb is not None and fa is not None else ""
+            sec = d.get("seconds", d.get("seconds_total"))
+            rows.append({"example": name, "run": run or "-", "result": _result_words(d), "frequency_error": fe,
+                         "iterations": str(d.get("iterations", "")),
+                         "seconds": f"{float(sec):.2g} s" if sec is not None else "",
+                         "link": (folder / "index.html").as_posix() if (out / folder / "index.html").is_file()
+                         else None})
+    return rows
+
+
+def paper_index(out_dir, summaries) -> Path:
+    """``out_dir/index.html``: the paper examples' reports with their key numbers."""
+    esc = html.escape
+    out = Path(out_dir)
+    body = []
+    rows = paper_rows(out, summaries)
+    for name in summaries:
+        body.append(f"<h2>{esc(_PAPER_TITLES.get(name, name))}</h2><table><tr><th>run</th><th>result</th>"
+                    "<th>max |frequency error| before -> after</th><th>iterations</th><th>time</th></tr>")
+        for r in rows:
+            if r["example"] != name:
+                continue
+            link = f'<a href="{esc(r["link"])}">{esc(r["run"] if r["run"] != "-" else "report")}</a>' \
+                if r["link"] else esc(r["run"])
+            body.append(f"<tr><td>{link}</td><td>{esc(r['result'])}</td><td>{esc(r['frequency_error'])}</td>"
+                        f"<td>{esc(r['iterations'])}</td><td>{esc(r['seconds'])}</td></tr>")
+        body.append(f'</table><p>Numbers: <a href="paper_{esc(name)}/paper_{esc(name)}.json">'
+                    f'paper_{esc(name)}.json</a></p>')
+    page = f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
+<title>Farhat &amp; Hemez 1993, Sec. V: the paper's examples</title>
+<style>
+*, *::before, *::after {{ box-sizing: border-box; }}
+body {{ font-family: sans-serif; margin: 1.5em auto; padding: 0 1em; max-width: 1200px; color: #222; }}
+table {{ border-collapse: collapse; margin: 0.5em 0; max-width: 100%; }}
+th, td {{ border: 1px solid #ccc; padding: 4px 10px; text-align: left; overflow-wrap: anywhere; }}
+th {{ background: #f4f4f4; font-weight: normal; }}
+</style></head><body>
+<h1>The paper's examples (Farhat &amp; Hemez 1993, Sec. V)</h1>
+<p>One report per run (click the run). Element numbering: {esc(ELEMENT_NUMBERING)}. All summaries:
+<a href="paper_summary.json">paper_summary.json</a>.</p>
+{''.join(body)}
+</body></html>
+"""
+    p = out / "index.html"
+    p.write_text(page)
+    return p

@@ -296,10 +296,25 @@ def _layout_callouts(xs, halfs, width, max_rows, gap=10.0, margin=None):
     return [None] * len(xs)
 
 
-def _scalar_bar_args(label, window_size, n_labels=5):
+def _tick_format(clim, n_labels=5) -> str:
+    """printf format of the colour-bar ticks: the fewest decimals that keep the ticks distinct and
+    within 1 % of a tick step of their value (no "-1 %, -1 %, 0 %" for +-1.01, no "-0 %")."""
+    ticks = np.linspace(float(clim[0]), float(clim[1]), n_labels)
+    step = abs(ticks[1] - ticks[0]) if n_labels > 1 else max(abs(ticks[0]), 1.0)
+    for d in range(0, 7):
+        q = np.round(ticks, d)
+        txt = [f"{x:.{d}f}" for x in q]
+        if len(set(txt)) == len(txt) and np.all(np.abs(q - ticks) <= 0.01 * step) and \
+                not any(s.startswith("-") and float(s) == 0 for s in txt):
+            return f"%.{d}f %%"
+    return "%.3g %%"
+
+
+def _scalar_bar_args(label, window_size, n_labels=5, clim=None):
     w, h = window_size
     return dict(title=label, vertical=False, position_x=0.25, position_y=0.04, width=0.5, height=0.09,
-                n_labels=n_labels, fmt="%.0f %%", title_font_size=max(14, h // 36),
+                n_labels=n_labels, fmt=_tick_format(clim, n_labels) if clim is not None else "%.0f %%",
+                title_font_size=max(14, h // 36),
                 label_font_size=max(12, h // 44), color="black", bold=False, shadow=False,
                 font_family="arial")
 
@@ -365,6 +380,67 @@ def _add_callouts(pl, pv, view, targets, texts, *, width, rows, y0, cfont, lift,
                         always_visible=True, margin=4)
 
 
+def _clear_of_arrows(pos, P, C, sensors, arrow_len, view) -> np.ndarray:
+    """Move member labels that a sensor arrow would cover along their member (to 25 % or 75 %)."""
+    centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
+    segs = []
+    for xyz, d in sensors:
+        x = _points3(np.atleast_2d(np.asarray(xyz, dtype=float)))[0]
+        u = _points3(np.atleast_2d(np.asarray(d, dtype=float)))[0]
+        n = np.linalg.norm(u)
+        if n == 0:
+            continue
+        u = u / n
+        if np.dot(u, x - centre) < 0:
+            u = -u
+        segs.append(_to_px(view, np.array([x, x + arrow_len * u])))
+    if not segs:
+        return pos
+    segs = np.array(segs)                                       # (ns, 2, 2) pixels
+
+    def clearance(q):
+        a, b = segs[:, 0], segs[:, 1]
+        ab = b - a
+        tt = np.clip(np.einsum("ij,ij->i", q - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1)
+        return float(np.min(np.linalg.norm(a + tt[:, None] * ab - q, axis=1)))
+
+    out = pos.copy()
+    need = 18.0                                                 # pixels: a small number's half size + margin
+    for e in range(C.shape[0]):
+        q = _to_px(view, pos[e])[0]
+        if clearance(q) >= need:
+            continue
+        a, b = P[C[e, 0]], P[C[e, 1]]
+        best = max((a + s * (b - a) for s in (0.25, 0.75, 0.35, 0.65)),
+                   key=lambda X: clearance(_to_px(view, X)[0]))
+        out[e] = best
+    return out
+
+
+def _add_regions(pl, pv, grid, P, C, regions, is_line, planar, radius, diag, back, h):
+    """Black outlines of element patches (boundary edges in 2D, outer edges of the boundary faces in 3D)."""
+    for r_ in regions:
+        if is_line:
+            segs = [(P[C[e, 0]], P[C[e, 1]]) for e in r_]
+            pts = np.array([q for sg in segs for q in sg])
+            lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
+            off = -3.0 * radius * back if planar else 0.0 * back
+            halo = pv.PolyData(pts + off, lines=lines).tube(radius=3.2 * radius, n_sides=12, capping=True)
+            pl.add_mesh(halo, color="black", opacity=0.35 if not planar else 1.0)
+            continue
+        patch = grid.extract_cells(r_).extract_surface(algorithm="dataset_surface")
+        if planar:
+            edges = patch.extract_feature_edges(boundary_edges=True, feature_edges=False, manifold_edges=False,
+                                                non_manifold_edges=False)
+            edges.points = edges.points + 2e-3 * diag * back
+        else:
+            edges = patch.extract_feature_edges(feature_angle=30, boundary_edges=True, manifold_edges=False,
+                                                non_manifold_edges=False)
+        if edges.n_points:
+            pl.add_mesh(edges, color="black", line_width=max(3, h // 160), render_lines_as_tubes=True)
+
+
+
 def _finish(pl, view, path, *, title, lines_txt, title_y, text_y, cfont, font) -> Path:
     """Title (top left), legend lines (bottom left), camera, screenshot; returns the PNG path."""
     w, h = pl.window_size
@@ -385,7 +461,7 @@ def _finish(pl, view, path, *, title, lines_txt, title_y, text_y, cfont, font) -
 def render_parameter_map(points, cells, cell_type: str, values, path, *, title: str = "",
                          label: str = "relative change [%]", truth=None, sensors=None,
                          element_labels="auto", window_size=(1400, 800), clim=None,
-                         truth_label: str = "true change", hex_order: str = "auto") -> Path:
+                         truth_label: str = "true change", hex_order: str = "auto", regions=None) -> Path:
     """Draw a structure with each element coloured by a relative parameter change.
 
     Parameters
@@ -422,6 +498,14 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         How the true values are introduced in the picture's text.
     hex_order : {"auto", "vtk", "skfem"}, optional
         Vertex order of hexahedra; "auto" recognises scikit-fem's ``MeshHex1`` order.
+    regions : sequence of sequences of int, optional
+        Patches of elements (0-based rows of ``cells``), e.g. connected regions of changed cells:
+        each is outlined in black (2D cells: the patch's boundary edges; solids: its boundary
+        faces' outer edges; members: a black halo) and numbered "R1", "R2", ... .
+
+    Title and legend lines too long for the picture are wrapped. A change that is the same in
+    every element gets one callout ("all 20 elements: +1.01 %"). The colour-bar ticks carry as
+    many decimals as they need to differ.
 
     Returns
     -------
@@ -482,7 +566,13 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
             if all(np.linalg.norm(cent[e] - cent[q]) > 0.12 * diag for q in picked):
                 picked.append(int(e))
         big = np.array(picked, dtype=int)
-    if is_line:
+    uniform = ne > 1 and amax > 1e-9 and float(np.ptp(pct)) <= 1e-6 * amax
+    t_uniform = t is not None and truth_idx.size == ne and ne > 1 and \
+        float(np.ptp(t)) <= 1e-9 * max(float(np.max(np.abs(t))), 1e-300)
+    if uniform:
+        # one value everywhere: one callout, at the middle element, instead of one per element
+        callout = [int(np.argsort(np.linalg.norm(P[C].mean(axis=1) - P[C].mean(axis=(0, 1)), axis=1))[0])]
+    elif is_line:
         tsorted = truth_idx[np.argsort(-np.abs(pct[truth_idx]), kind="stable")]
         callout = list(dict.fromkeys([int(e) for e in tsorted] + [int(e) for e in big]))[:12]
     else:
@@ -490,14 +580,18 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     callout = np.array(callout, dtype=int)
     texts = []
     for e in callout:
-        s = f"{e + 1}: {_fmt_pct(v[e])}"
+        s = f"all {ne} elements: {_fmt_pct(v[e])}" if uniform else f"{e + 1}: {_fmt_pct(v[e])}"
         if t is not None and e in truth_idx:
             s += f"\n({truth_label} {_fmt_pct(t[e])})"
         texts.append(s)
 
     # legend lines (bottom left)
     lines_txt = []
-    if ne:
+    if ne and amax <= 1e-9:
+        lines_txt.append(f"no change: every element {_fmt_pct(0.0).lstrip('+')}")
+    elif uniform:
+        lines_txt.append(f"uniform change: all {ne} elements {_fmt_pct(v[0])}")
+    elif ne:
         e_max = int(np.argmax(np.abs(pct)))
         lines_txt.append(f"largest change: element {e_max + 1} {_fmt_pct(v[e_max])}"
                          f"   (range {_fmt_pct(np.min(v))} .. {_fmt_pct(np.max(v))})")
@@ -506,18 +600,34 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
                                                "dark shell")
         prefix = f"{mark} = {truth_label}: "
         budget = int(0.97 * w / (0.85 * int(0.8 * font))) - len(prefix) - 14   # characters that fit
-        lines_txt.append(prefix + _truth_summary(t, truth_idx, maxlen=max(30, budget)))
+        lines_txt.append(prefix + (f"{_fmt_pct(t[0])} at all {ne} elements" if t_uniform else
+                                   _truth_summary(t, truth_idx, maxlen=max(30, budget))))
+    reg = []
+    for k, r_ in enumerate(regions or []):
+        r_ = np.unique(np.asarray(r_, dtype=np.int64).ravel())
+        if r_.size and (r_.min() < 0 or r_.max() >= ne):
+            raise ValueError(f"region {k + 1} refers to elements outside 0..{ne - 1}")
+        if r_.size:
+            reg.append(r_)
+    if reg:
+        lines_txt.append(f"black frame = region (patch of changed elements), R1 .. R{len(reg)} largest first"
+                         if len(reg) > 1 else "black frame = region R1 (patch of changed elements)")
     if sensors:
         lines_txt.append(f"green arrows = {len(sensors)} sensors (measured DOF)")
-    if show_labels:
-        lines_txt.append("element numbers k = paper member k (array row k-1)")
+    if show_labels or callout.size or truth_idx.size:
+        lines_txt.append("element numbers: 1-based, element k = paper member k = array row k-1")
+    wrap_at = max(30, int(0.97 * w / (0.62 * int(0.8 * font) * 1.35)))
+    import textwrap
+    lines_txt = [q for ln in lines_txt for q in (textwrap.wrap(ln, wrap_at) or [""])]
+    title_lines = textwrap.wrap(title, max(20, int(0.96 * w / (1.02 * cfont))))[:3] if title else []
 
     # camera: structure between the title (+ callout band) and the legend + colour bar
     arrow_len = (max(0.45 * size, 0.04 * diag) if is_line else 0.07 * diag) if sensors else 0.0
     extra = max(4 * radius if is_line else 0.0, arrow_len)
     band = 0.2 if callout.size else 0.0
     bottom = 0.16 + 0.035 * len(lines_txt)
-    view = _view(P, (w, h), planar, top=0.085 + band, bottom=bottom, extra=extra)
+    top = 0.03 + 0.055 * max(1, len(title_lines)) + band
+    view = _view(P, (w, h), planar, top=top, bottom=bottom, extra=extra)
     s_px = view["scale"]
     back = view["back"]
     lift = (6 * radius if is_line else 2e-3 * diag) * back if planar else diag * back   # labels in front
@@ -526,7 +636,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     pl.set_background(_BACKGROUND)
     grid = _grid(pv, P, C, cell_type)
     grid.cell_data["change [%]"] = pct
-    sbar = _scalar_bar_args(label, (w, h))
+    sbar = _scalar_bar_args(label, (w, h), clim=clim)
     sphere = pv.Sphere(theta_resolution=16, phi_resolution=16)
 
     if is_line:
@@ -574,11 +684,23 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         if edges is not None:
             pl.add_mesh(edges, color=_TRUTH_COLOR, line_width=max(3, h // 200), render_lines_as_tubes=True)
 
+    if reg:
+        _add_regions(pl, pv, grid, P, C, reg, is_line, planar, radius, diag, back, h)
+
     if sensors:
         _add_sensors(pl, pv, sensors, P, arrow_len, 1.8 * radius if is_line else 0.008 * diag,
                      3 * radius * back if planar else 0.0 * back, sphere)
 
     pos = _label_positions(P, C, cell_type)
+    if sensors and is_line:
+        pos = _clear_of_arrows(pos, P, C, sensors, arrow_len, view)
+    if reg:
+        cen = P[C].mean(axis=1)
+        rpos = np.array([cen[r_].mean(axis=0) for r_ in reg])
+        strs = [f"R{k + 1}" for k in range(len(reg))]
+        pl.add_point_labels(_centred(view, rpos, strs, cfont, lift), strs, font_size=cfont, text_color="black",
+                            bold=True, shape="rounded_rect", shape_color="white", shape_opacity=0.85,
+                            show_points=False, always_visible=True, margin=2)
     if show_labels and ne:
         _add_element_labels(pl, view, pos, np.setdiff1d(np.arange(ne), callout), font, lift)
 
@@ -589,7 +711,8 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
                       target_lift=lift if planar else 0.0, dot_r=1.2 * radius if is_line else 0.004 * diag,
                       sphere=sphere)
 
-    return _finish(pl, view, path, title=title, lines_txt=lines_txt, title_y=h - 0.07 * h, text_y=0.155 * h,
+    return _finish(pl, view, path, title="\n".join(title_lines), lines_txt=lines_txt,
+                   title_y=h - 0.03 * h - 1.5 * cfont * max(1, len(title_lines)), text_y=0.155 * h,
                    cfont=cfont, font=font)
 
 

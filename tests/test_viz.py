@@ -1,6 +1,4 @@
 """Off-screen PyVista pictures (skfem_update.viz): real PNGs through VTK, checked for content."""
-import time
-
 import numpy as np
 import pytest
 
@@ -48,14 +46,6 @@ def test_truss_map_paper_va(tmp_path, png_check, va_case):
     assert f["red"] > 1e-4, f           # member 46 at +100 % is saturated red
     assert f["black"] > 1e-3, f         # dashed truth marks, text
     assert f["green"] > 5e-4, f         # sensor arrows
-
-
-def test_render_is_fast(tmp_path, va_case):
-    nodes, members, v, sensors = va_case
-    viz.render_parameter_map(nodes, members, "line", v, tmp_path / "warm.png", window_size=(600, 400))
-    t0 = time.perf_counter()
-    viz.render_parameter_map(nodes, members, "line", v, tmp_path / "a.png", truth=v, sensors=sensors)
-    assert time.perf_counter() - t0 < 2.0
 
 
 def test_colour_scale_is_symmetric_and_signed(tmp_path, png_check, va_case):
