@@ -426,11 +426,24 @@ def load_data(table: dict, base: Path, model):
         raise BadInput(f"[data] {kind}: {e}") from e
     if kind == "uff" and not match:
         from dataclasses import replace
+        import numpy as np
         dofs = tuple((int(d[0]) - offset, d[1]) if isinstance(d, tuple) else d for d in data.dofs)
         if any(isinstance(d, tuple) and d[0] < 0 for d in dofs):
             raise BadInput(f"[data] node_offset: {offset} makes a node negative (smallest UFF label "
                            f"{min(d[0] for d in data.dofs if isinstance(d, tuple))})")
         data = replace(data, dofs=dofs)
+        # UFF pads unmeasured directions with zeros (uz of a planar model): drop those the model lacks
+        try:
+            names = {lab[1] for lab in model.dof_labels() if isinstance(lab, tuple)}
+        except Exception:  # noqa: BLE001 - a model without labels: keep every row
+            names = set()
+        if names:
+            extra = [j for j, d in enumerate(data.dofs) if isinstance(d, tuple) and d[1] not in names]
+            bad = [data.dofs[j] for j in extra if np.any(data.shapes[j] != 0)]
+            if bad:
+                raise BadInput(f"[data] uff: nonzero data for DOF the model does not have: {bad[:3]}")
+            if extra:
+                data = data.select_dofs([j for j in range(len(data.dofs)) if j not in set(extra)])
     if modes is not None:
         bad = [m for m in modes if m >= data.n_modes]
         if bad:

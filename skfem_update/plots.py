@@ -183,13 +183,13 @@ def plot_mac(mac_before, mac_after, path, labels=None, subspace_before=None, sub
     for ax, M, what, sub in zip(axes, mats, ("before", "after"), subs):
         im = ax.imshow(M, cmap="viridis", vmin=0.0, vmax=1.0, interpolation="nearest")
         d = np.diag(M).astype(float).copy() if M.shape[0] == M.shape[1] else np.array([np.nan])
-        ttl = f"MAC {what} (mean diagonal {np.nanmean(d):.3f}"
+        ttl = f"MAC {what} (mean diagonal {np.nanmean(d):.3f})"
         if sub and M.shape[0] == M.shape[1]:
             for i, v in sub.items():
                 if 0 <= int(i) < d.size:
                     d[int(i)] = v
-            ttl += f"; {np.nanmean(d):.3f} with pairs"
-        ax.set_title(ttl + ")", fontsize=9 if sub else 10)
+            ttl += f"\nrepeated pairs as subspaces: mean {np.nanmean(d):.3f}"
+        ax.set_title(ttl, fontsize=9 if sub else 10)
         ax.set_xlabel("analytical mode (paired)")
         if what == "before":
             ax.set_ylabel("measured mode")
@@ -200,10 +200,10 @@ def plot_mac(mac_before, mac_after, path, labels=None, subspace_before=None, sub
         if max(M.shape) <= 14:
             for (i, j), val in np.ndenumerate(M):
                 txt = f"{val:.2f}"
-                if i == j and i in sub:
+                shown = i == j and i in sub and abs(sub[i] - val) >= 0.005      # only where it differs
+                if shown:
                     txt += f"\npair {sub[i]:.2f}"
-                ax.text(j, i, txt, ha="center", va="center", fontsize=(6 if i == j and i in sub else
-                                                                      7 if n > 8 else 8),
+                ax.text(j, i, txt, ha="center", va="center", fontsize=(6.5 if shown else 7 if n > 8 else 8),
                         color="black" if val > 0.6 else "white")
     if anysub:
         fig.text(0.01, 0.005, "pair: MAC with the subspace of a repeated pair (analytical modes at one frequency; "
@@ -413,7 +413,7 @@ def _parameter_sets_by_element(sets, path, highlight, its) -> Path:
     ax.set_ylabel("iteration")
     ax.set_xlabel("element (paper member number)" + ("  (red frames: truly perturbed elements)" if hl else ""))
     cb = fig.colorbar(im, ax=ax, ticks=range(kmax + 1), shrink=0.9, pad=0.01)
-    cb.set_label(f"corrected parameters of the element (of {', '.join(kinds)})", fontsize=8)
+    cb.set_label(f"parameters corrected\n(of {', '.join(kinds)})", fontsize=8)
     counts = G.sum(axis=1)
     axc.barh(range(n_it), counts, color="#777777")
     for i, c in enumerate(counts):
@@ -653,11 +653,11 @@ def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted para
                    label="true change")
             # above the panel, right: never on the bars or their labels
             ax.legend(frameon=False, fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 1.0), borderaxespad=0.1)
-        uniform = v.size > 1 and vmax > 0 and np.ptp(v) <= 1e-6 * vmax
+        uniform = v.size > 1 and vmax > 0 and np.ptp(v) <= 1e-4 * vmax
         if zero:
             ax.set_title(f"{nm}: no change (every element 0 %)", loc="left", fontsize=9)
         elif uniform:
-            ax.set_title(f"{nm}: the same change in all {v.size} elements, {v[0]:+.4g} %", loc="left", fontsize=9)
+            ax.set_title(f"{nm}: the same change in all {v.size} elements, {np.mean(v):+.4g} %", loc="left", fontsize=9)
         else:
             ax.set_title(f"{nm}: max |change| {vmax:.3g} %", loc="left", fontsize=9)
         if not zero and not uniform:
@@ -668,7 +668,7 @@ def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted para
                 if abs(v[e]) < 0.25 * glim or v[e] == 0:
                     continue
                 txt = f"{e + 1}: {v[e]:+.3g} %"
-                half = 0.5 * len(txt) * 8 * 0.62 / px_per_el               # half width in elements
+                half = 0.5 * len(txt) * 0.62 * 8 * _DPI / 72 / px_per_el     # half width in elements (8 pt)
                 up = v[e] >= 0
                 for row in range(3):
                     spans = taken.setdefault((up, row), [])
@@ -677,12 +677,14 @@ def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted para
                         break
                 else:
                     continue
-                tip = max(v[e], t[e] if t is not None else v[e]) if up else min(v[e], t[e] if t is not None else v[e])
-                off = (3 + 11 * row) * (1 if up else -1)
-                ax.annotate(txt, (e + 1, tip), xytext=(0, off), textcoords="offset points", ha="center",
-                            va="bottom" if up else "top", fontsize=8, fontweight="bold")
+                # fixed rows beyond the longest bar (or true change): labels never overlap bars or each other
+                y = (1.04 + 0.2 * row) * lim * (1 if up else -1)
+                ha = "right" if e + 1 + half > v.size + 0.7 else "left" if e + 1 - half < 0.3 else "center"
+                ax.annotate(txt, (e + 1, y), ha=ha, va="bottom" if up else "top", fontsize=8, fontweight="bold")
+                if row:
+                    ax.plot([e + 1, e + 1], [v[e], y], color="#999999", linewidth=0.6, zorder=1)
         ax.axhline(0, color="black", linewidth=0.6)
-        ax.set_ylim(-1.7 * lim, 1.7 * lim)
+        ax.set_ylim(-1.8 * lim, 1.8 * lim)
         ax.set_ylabel(f"{nm} change [%]", fontsize=9)
         ax.set_xlim(0.3, v.size + 0.7)
         ax.set_xticks(x if v.size <= 30 else np.r_[1, np.arange(5, v.size + 1, 5 if v.size <= 120 else 10)])

@@ -744,7 +744,7 @@ def _largest(v, tel, n=5) -> str:
     amax = float(np.max(np.abs(fin))) if fin.size else 0.0
     if amax <= 1e-9:
         return f"none: every element {_fmt(0.0, pct=True).replace('+', '')}"
-    if np.ptp(fin) <= 1e-6 * amax and fin.size > 1:
+    if np.ptp(fin) <= 1e-4 * amax and fin.size > 1:
         return f"all {fin.size} elements: {_fmt(float(np.mean(fin)), pct=True)}"
     order = [int(e) for e in np.argsort(-np.abs(fin), kind="stable")[:n] if abs(fin[e]) >= 1e-4 * amax]
     items = [f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}" + (" (true element)" if e in tel else "") for e in order]

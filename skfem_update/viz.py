@@ -566,9 +566,9 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
             if all(np.linalg.norm(cent[e] - cent[q]) > 0.12 * diag for q in picked):
                 picked.append(int(e))
         big = np.array(picked, dtype=int)
-    uniform = ne > 1 and amax > 1e-9 and float(np.ptp(pct)) <= 1e-6 * amax
+    uniform = ne > 1 and amax > 1e-9 and float(np.ptp(pct)) <= 1e-4 * amax
     t_uniform = t is not None and truth_idx.size == ne and ne > 1 and \
-        float(np.ptp(t)) <= 1e-9 * max(float(np.max(np.abs(t))), 1e-300)
+        float(np.ptp(t)) <= 1e-4 * max(float(np.max(np.abs(t))), 1e-300)
     if uniform:
         # one value everywhere: one callout, at the middle element, instead of one per element
         callout = [int(np.argsort(np.linalg.norm(P[C].mean(axis=1) - P[C].mean(axis=(0, 1)), axis=1))[0])]
@@ -580,7 +580,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     callout = np.array(callout, dtype=int)
     texts = []
     for e in callout:
-        s = f"all {ne} elements: {_fmt_pct(v[e])}" if uniform else f"{e + 1}: {_fmt_pct(v[e])}"
+        s = f"all {ne} elements: {_fmt_pct(np.mean(v))}" if uniform else f"{e + 1}: {_fmt_pct(v[e])}"
         if t is not None and e in truth_idx:
             s += f"\n({truth_label} {_fmt_pct(t[e])})"
         texts.append(s)
@@ -590,7 +590,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     if ne and amax <= 1e-9:
         lines_txt.append(f"no change: every element {_fmt_pct(0.0).lstrip('+')}")
     elif uniform:
-        lines_txt.append(f"uniform change: all {ne} elements {_fmt_pct(v[0])}")
+        lines_txt.append(f"uniform change: all {ne} elements {_fmt_pct(np.mean(v))}")
     elif ne:
         e_max = int(np.argmax(np.abs(pct)))
         lines_txt.append(f"largest change: element {e_max + 1} {_fmt_pct(v[e_max])}"
@@ -702,7 +702,8 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
                             bold=True, shape="rounded_rect", shape_color="white", shape_opacity=0.85,
                             show_points=False, always_visible=True, margin=2)
     if show_labels and ne:
-        _add_element_labels(pl, view, pos, np.setdiff1d(np.arange(ne), callout), font, lift)
+        _add_element_labels(pl, view, pos, np.arange(ne) if uniform else np.setdiff1d(np.arange(ne), callout),
+                            font, lift)
 
     if callout.size:
         # callouts in the band above the structure, leader lines down to the elements

@@ -102,3 +102,110 @@ def test_paper_vb(tmp_path, capsys):
     d = tmp_path / "paper_vb"
     assert (d / "summary.json").is_file() and (d / "paper_vb.json").is_file() and (d / "index.html").is_file()
     assert not (tmp_path / "paper_va").exists()
+    # one page linking the examples' reports, with their key numbers
+    top = (tmp_path / "index.html").read_text()
+    assert 'href="paper_vb/index.html"' in top and "E +1.01" in top and "1-based" in top
+
+
+def test_paper_prints_a_table_not_json(tmp_path, capsys):
+    assert main(["paper", "--out", str(tmp_path), "--only", "vb"]) == 0
+    out = capsys.readouterr().out
+    assert "{" not in out                                      # no JSON dumps (they stay in the files)
+    lines = out.strip().splitlines()
+    assert lines[0].split()[:3] == ["example", "run", "result"] and lines[2].startswith("vb")
+    assert "E +1.01" in lines[2] and "->" in lines[2]
+
+
+# ------------------------------------------------------------------ case-file schema (issue 11 item 7)
+@pytest.mark.parametrize("text, needle", [
+    # a string where a boolean belongs used to turn mass updating on (exit 0)
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nmass = "false"'), "[update] mass"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nmax_iter = 8.5'), "[update] max_iter"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nmax_iter = 0'), "[update] max_iter"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nbounds = {E = 0.5}'), "[update] bounds"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nbounds = [1.0, -0.5]'), "[update] bounds"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nbounds = {A = [-0.5, 1]}'), "[update] bounds"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nshrink = 2.0'), "[update] shrink"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nweights = [1, 2]'), "[update] weights"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nzoom = 1'), "[update] zoom"),
+    (GOOD.replace('parameters = ["E"]', 'parameters = [3]'), "[update] parameters"),
+    (GOOD.replace('[update]', 'modes = [99]\n[update]'), "[data] modes"),
+    (GOOD.replace('[update]', 'modes = [1.5]\n[update]'), "[data] modes"),
+    (GOOD.replace('[update]', 'speed = 3\n[update]'), "[data] speed"),
+    (GOOD.replace('kind = "truss2d"', 'kind = "truss"'), "[model] kind"),
+    (GOOD.replace('kind = "truss2d"', 'kind = "truss2d"\nfixed = ["zero"]'), "[model] fixed"),
+    ("title = 3\n" + GOOD, "title"),
+])
+def test_schema_errors_exit_2_naming_the_key(tmp_path, capsys, text, needle):
+    case = _case(tmp_path, text)
+    assert main(["run", str(case), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err, err
+    assert len(err.splitlines()) == 1, err                        # one line, no traceback
+    assert "TypeError" not in err and not (tmp_path / "o").exists()
+
+
+def test_out_pointing_at_a_file_exits_2(tmp_path, capsys):
+    f = tmp_path / "report.txt"
+    f.write_text("mine")
+    assert main(["run", str(_case(tmp_path, GOOD)), "--out", str(f), "--quiet"]) == 2
+    assert "--out" in capsys.readouterr().err and f.read_text() == "mine"
+
+
+def test_run_refuses_to_replace_foreign_files(tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "index.html").write_text("my page")
+    assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 2
+    assert "index.html" in capsys.readouterr().err and (out / "index.html").read_text() == "my page"
+
+
+@pytest.fixture(scope="module")
+def uff_file(tmp_path_factory):
+    """The shipped case's data written as UFF (labels = model node + 1, as write_uff writes them)."""
+    from skfem_update.io import write_uff
+    m = su.read_skeletal(ROOT / "meshes" / "truss_10bay.vtu", kind="truss2d")
+    p = tmp_path_factory.mktemp("uff") / "data.uff"
+    write_uff(p, truss_case_data(), m)
+    return p
+
+
+def _uff_case(tmp_path, uff, extra=""):
+    return _case(tmp_path, GOOD.replace('csv = "@ROOT@/examples/case_truss_data.csv"',
+                                        f'uff = "{uff.as_posix()}"\n{extra}'))
+
+
+@pytest.mark.parametrize("extra", ["", "match_model = true", "match_model = false\nnode_offset = 1"])
+def test_uff_nodes_map_to_the_right_model_nodes(tmp_path, uff_file, extra):
+    """Without match_model the UFF labels (1-based) were read as model nodes: every sensor one node off.
+    Now nodes are matched by coordinates by default, or shifted by an explicit node_offset."""
+    from skfem_update.cli import _load_case
+    _, _, data, _, _ = _load_case(_uff_case(tmp_path, uff_file, extra), need_update=True)
+    measured = {d for d, row in zip(data.dofs, data.shapes) if np.any(row != 0)}   # UFF pads with zeros
+    assert measured == set(truss_case_data().dofs)
+
+
+@pytest.mark.parametrize("extra, needle", [("match_model = false", "[data] match_model"),
+                                           ("match_model = true\nnode_offset = 1", "[data] node_offset"),
+                                           ('match_model = "yes"', "[data] match_model"),
+                                           ("node_offset = 5", "[data] node_offset")])
+def test_uff_node_rule_errors(tmp_path, capsys, uff_file, extra, needle):
+    assert main(["run", str(_uff_case(tmp_path, uff_file, extra)), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_discover_command(tmp_path, capsys):
+    out = tmp_path / "d"
+    text = GOOD.replace('[update]\nparameters = ["E"]\nmethod = "greedy"\n', '[discover]\nmax_effects = 1\n')
+    assert "[update]" not in text
+    assert main(["discover", str(_case(tmp_path, text)), "--out", str(out), "--quiet"]) == 0
+    import json
+    s = json.loads((out / "summary.json").read_text())
+    assert "effect" in s and (out / "index.html").is_file()
+    assert "Discovered effect" in (out / "index.html").read_text()
+
+
+def test_discover_command_bad_option(tmp_path, capsys):
+    text = GOOD + "[discover]\nconfidence = 2.0\n"
+    assert main(["discover", str(_case(tmp_path, text)), "--out", str(tmp_path / "d"), "--quiet"]) == 2
+    assert "[discover] confidence" in capsys.readouterr().err
