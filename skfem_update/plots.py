@@ -126,6 +126,7 @@ def plot_frequency_errors(before, after, path, labels=None, title="Relative freq
     for xi in x[~np.isfinite(b) & ~np.isfinite(a)]:
         ax.text(xi, 0, na_text, ha="center", va="bottom", fontsize=8, color="grey")
     ax.axhline(0, color="black", linewidth=0.8)
+    ax.set_xlim(-0.6, r - 0.4)                  # modes without bars (rigid, n/a) keep their place
     ax.set_xticks(x)
     tilt = r * max(map(len, names)) > 70
     ax.set_xticklabels(names, rotation=30 if tilt else 0, ha="right" if tilt else "center",
@@ -670,21 +671,24 @@ def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted para
                 txt = f"{e + 1}: {v[e]:+.3g} %"
                 half = 0.5 * len(txt) * 0.62 * 8 * _DPI / 72 / px_per_el     # half width in elements (8 pt)
                 up = v[e] >= 0
+                xe = e + 1
+                ha = "right" if xe + half > v.size + 0.7 else "left" if xe - half < 0.3 else "center"
+                span = {"center": (xe - half, xe + half), "right": (xe - 2 * half, xe),
+                        "left": (xe, xe + 2 * half)}[ha]
                 for row in range(3):
                     spans = taken.setdefault((up, row), [])
-                    if all(abs((e + 1) - c) > half + h2 + 0.3 for c, h2 in spans):
-                        spans.append((e + 1, half))
+                    if all(span[1] + 0.4 < s0 or span[0] - 0.4 > s1 for s0, s1 in spans):
+                        spans.append(span)
                         break
                 else:
                     continue
                 # fixed rows beyond the longest bar (or true change): labels never overlap bars or each other
-                y = (1.04 + 0.2 * row) * lim * (1 if up else -1)
-                ha = "right" if e + 1 + half > v.size + 0.7 else "left" if e + 1 - half < 0.3 else "center"
-                ax.annotate(txt, (e + 1, y), ha=ha, va="bottom" if up else "top", fontsize=8, fontweight="bold")
+                y = (1.04 + 0.3 * row) * lim * (1 if up else -1)
+                ax.annotate(txt, (xe, y), ha=ha, va="bottom" if up else "top", fontsize=8, fontweight="bold")
                 if row:
                     ax.plot([e + 1, e + 1], [v[e], y], color="#999999", linewidth=0.6, zorder=1)
         ax.axhline(0, color="black", linewidth=0.6)
-        ax.set_ylim(-1.8 * lim, 1.8 * lim)
+        ax.set_ylim(-2.0 * lim, 2.0 * lim)
         ax.set_ylabel(f"{nm} change [%]", fontsize=9)
         ax.set_xlim(0.3, v.size + 0.7)
         ax.set_xticks(x if v.size <= 30 else np.r_[1, np.arange(5, v.size + 1, 5 if v.size <= 120 else 10)])

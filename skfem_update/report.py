@@ -619,11 +619,13 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
                 nm = names[i] if names is not None and i < len(names) else f"mode {i + 1}"
                 b = f"{rep_b[i]['mac']:.3f}" if i in rep_b else "n/a"
                 a = f"{rep_a[i]['mac']:.3f}" if i in rep_a else "n/a"
-                lines.append(f"measured {nm} pairs with analytical modes {', '.join(map(str, d['modes']))}, "
-                             f"which share one frequency ({d['hz']:.4g} Hz): any combination of them is a mode, "
-                             f"so its MAC with the one paired mode depends on the basis the eigen-solver "
-                             f"picked and can drop although the fit is exact. MAC with the pair's subspace: "
-                             f"{b} before, {a} after (\"pair\" in the figure).")
+                lines.append(f"measured {nm} with analytical modes {', '.join(map(str, d['modes']))}: {b} before, "
+                             f"{a} after")
+            lines = ["Repeated pairs: some measured modes pair with one of several analytical modes that share "
+                     "one frequency. Any combination of those is a mode, so the MAC with the one paired mode "
+                     "depends on the basis the eigen-solver picked and can drop although the fit is exact. "
+                     "MAC with the pair's subspace (\"pair\" in the figure where it differs): "
+                     + "; ".join(lines) + "."]
             notes["mac.png"] = " ".join(lines)
     else:
         skipped["mac"] = "no mac_before/mac_after"

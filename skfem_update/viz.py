@@ -613,7 +613,11 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         lines_txt.append(f"black frame = region (patch of changed elements), R1 .. R{len(reg)} largest first"
                          if len(reg) > 1 else "black frame = region R1 (patch of changed elements)")
     if sensors:
-        lines_txt.append(f"green arrows = {len(sensors)} sensors (measured DOF)")
+        end_on = planar and any(abs(_points3(np.atleast_2d(np.asarray(d, dtype=float)))[0][2])
+                                > 0.9 * max(float(np.linalg.norm(d)), 1e-300) for _, d in sensors)
+        lines_txt.append(f"green arrows = {len(sensors)} sensors (measured DOF)"
+                         + ("; green dots = sensors along the viewing direction (out of the picture)"
+                            if end_on else ""))
     if show_labels or callout.size or truth_idx.size:
         lines_txt.append("element numbers: 1-based, element k = paper member k = array row k-1")
     wrap_at = max(30, int(0.97 * w / (0.62 * int(0.8 * font) * 1.35)))
