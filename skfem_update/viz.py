@@ -566,6 +566,13 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
             if all(np.linalg.norm(cent[e] - cent[q]) > 0.12 * diag for q in picked):
                 picked.append(int(e))
         big = np.array(picked, dtype=int)
+    reg = []
+    for k, r_ in enumerate(regions or []):
+        r_ = np.unique(np.asarray(r_, dtype=np.int64).ravel())
+        if r_.size and (r_.min() < 0 or r_.max() >= ne):
+            raise ValueError(f"region {k + 1} refers to elements outside 0..{ne - 1}")
+        if r_.size:
+            reg.append(r_)
     uniform = ne > 1 and amax > 1e-9 and float(np.ptp(pct)) <= 1e-4 * amax
     t_uniform = t is not None and truth_idx.size == ne and ne > 1 and \
         float(np.ptp(t)) <= 1e-4 * max(float(np.max(np.abs(t))), 1e-300)
@@ -577,9 +584,16 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         callout = list(dict.fromkeys([int(e) for e in tsorted] + [int(e) for e in big]))[:12]
     else:
         callout = [int(e) for e in big]
+    region_callouts = bool(reg) and not is_line and not uniform
+    if region_callouts:
+        # continua with regions: one callout per region (its mean change), at the cell nearest its centroid
+        cen = P[C].mean(axis=1)
+        callout = [int(r_[np.argmin(np.linalg.norm(cen[r_] - cen[r_].mean(axis=0), axis=1))]) for r_ in reg[:6]]
     callout = np.array(callout, dtype=int)
     texts = []
-    for e in callout:
+    for k, e in enumerate(callout if region_callouts else []):
+        texts.append(f"R{k + 1}: mean {_fmt_pct(float(np.mean(v[reg[k]])))} ({reg[k].size} elements)")
+    for e in ([] if region_callouts else callout):
         s = f"all {ne} elements: {_fmt_pct(np.mean(v))}" if uniform else f"{e + 1}: {_fmt_pct(v[e])}"
         if t is not None and e in truth_idx:
             s += f"\n({truth_label} {_fmt_pct(t[e])})"
@@ -602,24 +616,18 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         budget = int(0.97 * w / (0.85 * int(0.8 * font))) - len(prefix) - 14   # characters that fit
         lines_txt.append(prefix + (f"{_fmt_pct(t[0])} at all {ne} elements" if t_uniform else
                                    _truth_summary(t, truth_idx, maxlen=max(30, budget))))
-    reg = []
-    for k, r_ in enumerate(regions or []):
-        r_ = np.unique(np.asarray(r_, dtype=np.int64).ravel())
-        if r_.size and (r_.min() < 0 or r_.max() >= ne):
-            raise ValueError(f"region {k + 1} refers to elements outside 0..{ne - 1}")
-        if r_.size:
-            reg.append(r_)
     if reg:
         lines_txt.append(f"black frame = region (patch of changed elements), R1 .. R{len(reg)} largest first"
                          if len(reg) > 1 else "black frame = region R1 (patch of changed elements)")
     if sensors:
         end_on = planar and any(abs(_points3(np.atleast_2d(np.asarray(d, dtype=float)))[0][2])
                                 > 0.9 * max(float(np.linalg.norm(d)), 1e-300) for _, d in sensors)
-        lines_txt.append(f"green arrows = {len(sensors)} sensors (measured DOF)"
+        lines_txt.append(f"green arrows = {len(sensors)} sensor{'s' if len(sensors) > 1 else ''} (measured DOF)"
                          + ("; green dots = sensors along the viewing direction (out of the picture)"
                             if end_on else ""))
     if show_labels or callout.size or truth_idx.size:
-        lines_txt.append("element numbers: 1-based, element k = paper member k = array row k-1")
+        lines_txt.append("element numbers: 1-based, element k = paper member k = array row k-1" if is_line
+                         else "element numbers: 1-based, element k = array row k-1")
     wrap_at = max(30, int(0.97 * w / (0.62 * int(0.8 * font) * 1.35)))
     import textwrap
     lines_txt = [q for ln in lines_txt for q in (textwrap.wrap(ln, wrap_at) or [""])]
@@ -698,7 +706,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     pos = _label_positions(P, C, cell_type)
     if sensors and is_line:
         pos = _clear_of_arrows(pos, P, C, sensors, arrow_len, view)
-    if reg:
+    if reg and not region_callouts:
         cen = P[C].mean(axis=1)
         rpos = np.array([cen[r_].mean(axis=0) for r_ in reg])
         strs = [f"R{k + 1}" for k in range(len(reg))]
@@ -973,7 +981,7 @@ def render_effect_map(points, cells, cell_type: str, path, effects, *, title: st
     show_labels = (ne <= 60) if element_labels == "auto" else bool(element_labels)
     centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
 
-    title_lines = textwrap.wrap(title, max(20, int(0.96 * w / (0.95 * cfont))))[:2] if title else []   # add_text: ~0.93 font px/char
+    title_lines = textwrap.wrap(title, max(20, int(0.96 * w / (1.02 * cfont))))[:3] if title else []   # add_text: ~1 font px/char
     legend_lines = list(dict.fromkeys(e["legend"] for e in effects))
     if sensors:
         legend_lines.append(f"green arrows = {len(sensors)} sensor{'s' if len(sensors) > 1 else ''} (measured DOF)")
