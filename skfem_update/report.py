@@ -388,7 +388,7 @@ def _history_events(history) -> list:
             ev.append((int(h.get("iteration", 0)), "; ".join(parts), len(add) + len(rem)))
         prev = cur
     steps = sum(1 for h in history if h.get("corrected"))
-    if not ev or len(ev) > 8 or len(ev) > 0.5 * max(steps, 1) or any(n > 6 for *_, n in ev):
+    if not ev or len(ev) > 12 or len(ev) > 0.5 * max(steps, 1) or any(n > 6 for *_, n in ev):
         return []
     return [(it, txt) for it, txt, _ in ev]
 

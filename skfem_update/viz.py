@@ -272,7 +272,9 @@ def _layout_callouts(xs, halfs, width, max_rows, gap=10.0, margin=None):
     """
     margin = 0.01 * width if margin is None else margin
     active = list(range(len(xs)))
+    max_shift = 0.1 * width                  # a callout far from its element needs a long, crossing leader
     while active:
+        best = None
         for nrows in range(1, max_rows + 1):
             order = sorted(active, key=lambda i: xs[i])
             rows = [order[r::nrows] for r in range(nrows)]
@@ -291,7 +293,13 @@ def _layout_callouts(xs, halfs, width, max_rows, gap=10.0, margin=None):
                     break
                 placed.update({i: (c, r) for i, c in zip(row, cx)})
             if ok:
-                return [placed.get(i) for i in range(len(xs))]
+                shift = max(abs(placed[i][0] - xs[i]) for i in placed)
+                if shift <= max_shift:
+                    return [placed.get(i) for i in range(len(xs))]
+                if best is None or shift < best[0]:
+                    best = (shift, [placed.get(i) for i in range(len(xs))])
+        if best is not None:
+            return best[1]
         active = active[:-1]
     return [None] * len(xs)
 
