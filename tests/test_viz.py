@@ -179,3 +179,38 @@ def test_effect_map_bad_input(tmp_path, va_case):
                      ({"kind": "mass", "node": 1, "colour": "red"}, "unknown effect keys"), ([], "empty")]:
         with pytest.raises(ValueError, match=msg):
             viz.render_effect_map(nodes, members, "line", tmp_path / "x.png", eff)
+
+
+def test_member_labels_move_clear_of_sensor_arrows(va_case):
+    """V.A: the arrow of the ux sensor at node 1 points left over the middle of member 1 and hid its number."""
+    nodes, members, _, _ = va_case
+    P = viz._points3(nodes)
+    sensors = [(nodes[1], (1, 0))]
+    view = viz._view(P, (1400, 800), True, extra=4.5)
+    pos = viz._label_positions(P, members, "line")
+    arrow = 0.45 * 10.0
+    seg = viz._to_px(view, np.array([P[1], P[1] - [arrow, 0, 0]]))
+
+    def gap(X):                                                  # pixels from the label to the arrow
+        q = viz._to_px(view, X)[0]
+        a, b = seg
+        t = np.clip((q - a) @ (b - a) / ((b - a) @ (b - a)), 0, 1)
+        return float(np.linalg.norm(a + t * (b - a) - q))
+    assert gap(pos[0]) < 18                                      # the number touches the arrow
+    moved = viz._clear_of_arrows(pos, P, members, sensors, arrow, view)
+    assert gap(moved[0]) > gap(pos[0]) + 10 and moved[0][1] == 0  # moved along member 1, away from it
+    np.testing.assert_allclose(moved[1:], pos[1:])               # the others stay
+
+
+def test_continuum_region_callouts_give_the_mean(tmp_path, monkeypatch):
+    import skfem
+
+    texts = []
+    real = viz._add_callouts
+    monkeypatch.setattr(viz, "_add_callouts", lambda *a, **k: texts.append(list(a[4])) or real(*a, **k))
+    m = skfem.MeshQuad.init_tensor(np.linspace(0, 4, 9), np.linspace(0, 1, 3))
+    P, C = m.p.T, m.t.T
+    v = np.zeros(len(C))
+    v[[0, 1]] = [-0.2, -0.4]
+    viz.render_parameter_map(P, C, "quad", v, tmp_path / "q.png", regions=[[0, 1]], window_size=(600, 360))
+    assert texts == [["R1: mean -30.0 % (2 elements)"]]
