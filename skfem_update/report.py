@@ -741,7 +741,7 @@ def _fmt(x, pct=False):
 
 
 def _largest(v, tel, n=5) -> str:
-    """"<b>46</b>: +100 % (true element), ..." without negligible entries; a uniform field in one item."""
+    """"<b>46</b>: +100 % (truly changed), ..." without negligible entries; a uniform field in one item."""
     fin = np.where(np.isfinite(v), v, 0.0)
     amax = float(np.max(np.abs(fin))) if fin.size else 0.0
     if amax <= 1e-9:
@@ -749,7 +749,7 @@ def _largest(v, tel, n=5) -> str:
     if np.ptp(fin) <= 1e-4 * amax and fin.size > 1:
         return f"all {fin.size} elements: {_fmt(float(np.mean(fin)), pct=True)}"
     order = [int(e) for e in np.argsort(-np.abs(fin), kind="stable")[:n] if abs(fin[e]) >= 1e-4 * amax]
-    items = [f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}" + (" (true element)" if e in tel else "") for e in order]
+    items = [f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}" + (" (truly changed)" if e in tel else "") for e in order]
     rest = int(np.sum(np.abs(fin) >= 1e-4 * amax)) - len(order)
     return ", ".join(items) + (f" (+{rest} more)" if rest > 0 else "")
 
@@ -794,11 +794,11 @@ def _html(title, effect, result, files, skipped, params, changes, eff, ttable, n
     msg = _get(result, "message")
     if msg:
         row("message", esc(str(msg)))
-    tel = set(_truth_elements(ttable, ne)) if ne else set()
     for name, vals in [(p, changes[p]) for p in params] + list(eff.items()):
         v = np.asarray(vals, dtype=float).ravel()
         if not v.size:
             continue
+        tel = set(np.flatnonzero(np.abs(ttable[name]) > 1e-12).tolist()) if name in ttable else set()
         row(f"largest {name} changes (element: change)", _largest(v, tel))
     for k, t in ttable.items():
         nz = np.flatnonzero(np.abs(t) > 1e-12)

@@ -310,3 +310,12 @@ def test_region_outline_on_each_cell_type(tmp_path, png_check, kind):
                                        window_size=(600, 360)), size=(600, 360))
     with pytest.raises(ValueError, match="region 1"):
         viz.render_parameter_map(P, C, kind, v, tmp_path / "x.png", regions=[[len(C)]])
+
+
+def test_truly_changed_tag_belongs_to_the_quantity(tmp_path):
+    truth, analytical, res = va_truth_and_result()
+    page = (report(res, tmp_path, truth=truth) / "index.html").read_text()
+    a_row = page.split("largest A changes")[1].split("</tr>")[0]
+    e_row = page.split("largest E changes")[1].split("</tr>")[0]
+    assert "<b>24</b>: -33.3 %" in a_row and "truly changed" not in a_row      # A24 was not perturbed
+    assert "<b>46</b>: +100 % (truly changed)" in e_row
