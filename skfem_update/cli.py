@@ -10,11 +10,12 @@ Commands
     checkout. Without ``--studies`` the sensor-draw studies of V.A and the robustness study of
     V.D are skipped (the whole run takes a minute or two).
 
-``skfem-update run CASE.toml --out DIR``
+``skfem-update run CASE.toml --out DIR [--overwrite]``
     Update the model of a case file with its measured data and write the report
-    (:func:`skfem_update.report`) into ``DIR``.
+    (:func:`skfem_update.report`) into ``DIR``. Files in ``DIR`` that no earlier report wrote
+    are not replaced without ``--overwrite``.
 
-``skfem-update discover CASE.toml --out DIR``
+``skfem-update discover CASE.toml --out DIR [--overwrite]``
     Find the effect the case's model is missing (:func:`skfem_update.discover`) and write its
     report into ``DIR``. Same case-file format; ``[update]`` is optional (checked, not used),
     discover's options go in an optional ``[discover]`` table.
@@ -531,8 +532,8 @@ def _check_out(out) -> Path:
     return out
 
 
-def run_case(case: Path, out: Path, progress: bool = False) -> Path:
-    """Run a TOML case file; returns the report folder."""
+def run_case(case: Path, out: Path, progress: bool = False, overwrite: bool = False) -> Path:
+    """Run a TOML case file; returns the report folder (``overwrite``: see :func:`skfem_update.report`)."""
     import skfem_update as su
     out = _check_out(out)
     cfg, model, data, opts, _ = _load_case(case, need_update=True)
@@ -543,10 +544,10 @@ def run_case(case: Path, out: Path, progress: bool = False) -> Path:
         raise BadInput(f"[update]: {e}") from e
     log.info("update: %s after %d iterations (%.1f s)", "converged" if result.converged else "not converged",
              result.iterations, time.perf_counter() - t)
-    return su.report(result, out, title=cfg.get("title"))
+    return su.report(result, out, title=cfg.get("title"), overwrite=overwrite)
 
 
-def discover_case(case: Path, out: Path, progress: bool = False) -> Path:
+def discover_case(case: Path, out: Path, progress: bool = False, overwrite: bool = False) -> Path:
     """Find the effect the model of a TOML case file misses (:func:`skfem_update.discover`) and
     write its report; the ``[discover]`` table (optional) holds discover's options. An
     ``[update]`` table is checked but not used."""
@@ -561,7 +562,7 @@ def discover_case(case: Path, out: Path, progress: bool = False) -> Path:
     except ValueError as e:
         raise BadInput(f"[discover]: {e}") from e
     log.info("discover: %s (%.1f s)", rep.summary().get("effect"), time.perf_counter() - t)
-    return su.report(rep, out, title=cfg.get("title") or "Missing-effect discovery")
+    return su.report(rep, out, title=cfg.get("title") or "Missing-effect discovery", overwrite=overwrite)
 
 
 def _examples_dir() -> Path:
@@ -667,9 +668,11 @@ def _parser() -> argparse.ArgumentParser:
     pr = sub.add_parser("run", parents=[common], help="run a TOML case file")
     pr.add_argument("case", type=Path, help="case file (.toml)")
     pr.add_argument("--out", required=True, type=Path, help="report folder")
+    pr.add_argument("--overwrite", action="store_true", help="replace files in --out that no earlier report wrote")
     pd = sub.add_parser("discover", parents=[common], help="find a missing effect for a TOML case file")
     pd.add_argument("case", type=Path, help="case file (.toml), same format as for run")
     pd.add_argument("--out", required=True, type=Path, help="report folder")
+    pd.add_argument("--overwrite", action="store_true", help="replace files in --out that no earlier report wrote")
     return p
 
 
@@ -691,7 +694,7 @@ def main(argv=None) -> int:
     try:
         if args.command in ("run", "discover"):
             fn = run_case if args.command == "run" else discover_case
-            where = fn(args.case, args.out, progress=progress)
+            where = fn(args.case, args.out, progress=progress, overwrite=args.overwrite)
             log.info("report: %s", Path(where) / "index.html")
         else:
             run_paper(args.out, _parse_only(args.only), studies=args.studies, progress=progress, quiet=quiet)
@@ -700,7 +703,10 @@ def main(argv=None) -> int:
         return 0
     except (BadInput, ValueError, FileNotFoundError, NotADirectoryError, PermissionError,
             FileExistsError) as e:
-        print(f"skfem-update: error: {str(e).splitlines()[0] if str(e) else type(e).__name__}", file=sys.stderr)
+        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
+        if isinstance(e, FileExistsError):
+            msg = msg.replace("pass overwrite=True", "pass --overwrite (run, discover)")
+        print(f"skfem-update: error: {msg}", file=sys.stderr)
         return 2
     except Exception as e:  # noqa: BLE001 - any failure of the run
         if verbose:

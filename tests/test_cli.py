@@ -157,7 +157,10 @@ def test_run_refuses_to_replace_foreign_files(tmp_path, capsys):
     out.mkdir()
     (out / "index.html").write_text("my page")
     assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 2
-    assert "index.html" in capsys.readouterr().err and (out / "index.html").read_text() == "my page"
+    err = capsys.readouterr().err
+    assert "index.html" in err and "--overwrite" in err and (out / "index.html").read_text() == "my page"
+    assert main(["run", str(CASE), "--out", str(out), "--quiet", "--overwrite"]) == 0
+    assert (out / "index.html").read_text() != "my page"
 
 
 @pytest.fixture(scope="module")
