@@ -151,6 +151,7 @@ def _truth_table(truth, initial, names, ne) -> dict:
         if len(names) == 1 and t.size == ne:
             out[names[0]] = t
         return out
+    truth, _ = _untangle(truth, ne)
     for nm in names:
         if nm in truth:
             t = np.asarray(truth[nm], dtype=float).ravel()
@@ -163,6 +164,31 @@ def _truth_table(truth, initial, names, ne) -> dict:
             if all(q.size == ne for q in parts):
                 out[nm] = np.prod([1 + q for q in parts], axis=0) - 1.0
     return out
+
+
+def _untangle(truth: dict, ne):
+    """A truth dict whose factor entries were copied from a product (V.A passed the EA truth as "E" and
+    "A" too; V.C the rho*A truth as "A" and "rho"): the factors' changes do not multiply to the
+    product's, or both factors carry the same nonzero change. Then only the product's truth is kept.
+    Returns (dict, note or None)."""
+    d = {k: np.asarray(v, dtype=float).ravel() for k, v in truth.items()}
+    notes = []
+    for prod, (fac, _) in PRODUCTS.items():
+        if not all(f in d and d[f].size == ne for f in fac):
+            continue
+        tf = [d[f] for f in fac]
+        same = all(np.allclose(tf[0], x) for x in tf[1:]) and bool(np.any(tf[0] != 0))
+        if prod in d and d[prod].size == ne:
+            copied = not np.allclose(np.prod([1 + x for x in tf], axis=0) - 1, d[prod], atol=1e-9)
+        else:
+            copied = same
+        if copied:
+            d.setdefault(prod, tf[0])
+            for f in fac:
+                d.pop(f, None)
+            notes.append(f"the true changes given for {' and '.join(fac)} do not combine to one of {prod} "
+                         f"(one change copied to both): shown as the true {prod} change only")
+    return d, ("; ".join(notes) or None)
 
 
 def _truth_elements(table: dict, ne) -> list:
@@ -710,6 +736,10 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
             summary["effective_changes"]["rhoA"] = eff["rhoA"]
     if ttable:
         summary["truth_changes"] = {k: v for k, v in ttable.items()}
+    if isinstance(truth, dict) and ne_truth:
+        note = _untangle(truth, ne_truth)[1]
+        if note:
+            summary["truth_note"] = note
     if rep_b or rep_a:
         summary["mac_subspace_before"] = {str(i + 1): d["mac"] for i, d in rep_b.items()}
         summary["mac_subspace_after"] = {str(i + 1): d["mac"] for i, d in rep_a.items()}

@@ -319,3 +319,18 @@ def test_truly_changed_tag_belongs_to_the_quantity(tmp_path):
     e_row = page.split("largest E changes")[1].split("</tr>")[0]
     assert "<b>24</b>: -33.3 %" in a_row and "truly changed" not in a_row      # A24 was not perturbed
     assert "<b>46</b>: +100 % (truly changed)" in e_row
+
+
+def test_truth_dict_copied_across_factors_is_untangled():
+    """What the paper examples passed: V.A the EA truth as "E", "A" and "EA"; V.C the rho*A truth as
+    "A" and "rho". Such a dict is self-contradictory; only the product keeps a truth."""
+    t = np.zeros(51)
+    t[23], t[45] = -1 / 3, 1.0
+    va = R._truth_table({"EA": t, "A": t, "E": t}, None, ["A", "E", "EA"], 51)
+    assert set(va) == {"EA"}
+    t7 = np.zeros(20)
+    t7[6] = 2.5 / 0.75 - 1
+    vc = R._truth_table({"A": t7, "rho": t7}, None, ["A", "E", "rho", "Iy", "EA", "rhoA"], 20)
+    assert set(vc) == {"rhoA"}
+    ok = R._truth_table({"E": t, "A": 0 * t}, None, ["A", "E", "EA"], 51)   # consistent: kept
+    assert set(ok) == {"A", "E", "EA"}
