@@ -482,8 +482,9 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
     truth : truth model, dict of str -> (ne,) array, or (ne,) array, optional
         For synthetic cases. Best the truth model (a ParametricModel): each drawn quantity's
         true change is its truth parameter over the initial model's, per name (EA from E and A,
-        rho*A from rho and A). A dict is taken literally, per name (a product from its own key
-        or all its factors); a quantity without a truth gets none (never another parameter's).
+        rho*A from rho and A). A dict is taken per name (a product from its own key or all its
+        factors; one change copied to both factors of a product counts as the product's only);
+        a quantity without a truth gets none (never another parameter's).
         Marked on the maps and bar charts, listed in the table.
     title : str, optional
         Page title (default "Model updating report").
