@@ -939,7 +939,9 @@ def _result_words(d) -> str:
     for k in d:
         if k.startswith("true_") and k[len("true_"):] in d:
             q = k[len("true_"):]
-            return f"{q} {100 * float(d[q]):+.4g} % (true {100 * float(d[k]):+.4g} %)"
+            m = re.fullmatch(r"(.+)_change_(\d+)", q)
+            what = f"{m.group(1).replace('rhoA', 'rho*A')} at element {m.group(2)}" if m else q
+            return f"{what} {100 * float(d[q]):+.4g} % (true {100 * float(d[k]):+.4g} %)"
     return ""
 
 
