@@ -741,6 +741,7 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
         note = _untangle(truth, ne_truth)[1]
         if note:
             summary["truth_note"] = note
+            notes["__truth__"] = note
     if rep_b or rep_a:
         summary["mac_subspace_before"] = {str(i + 1): d["mac"] for i, d in rep_b.items()}
         summary["mac_subspace_after"] = {str(i + 1): d["mac"] for i, d in rep_a.items()}
@@ -840,6 +841,8 @@ def _html(title, effect, result, files, skipped, params, changes, eff, ttable, n
         else:
             row(f"true {k} changes", ", ".join(f"<b>{e + 1}</b>: {_fmt(t[e], pct=True)}" for e in nz[:20])
                 + (" ..." if nz.size > 20 else ""))
+    if notes.get("__truth__"):
+        row("truth", esc(notes["__truth__"]))
     for k, rg in enumerate(regions):
         try:
             els = np.asarray(rg.get("elements", []), dtype=int).ravel()
