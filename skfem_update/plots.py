@@ -286,8 +286,10 @@ def plot_history(history: Sequence[dict], path, events=None) -> Path:
     for k, (ev_it, ev_txt) in enumerate(events or []):
         for a in axes:
             a.axvline(ev_it, color="#b2182b", linestyle="--", linewidth=0.9, alpha=0.8)
-        ax1.annotate(str(ev_txt), (ev_it, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2 - 9 * (k % 3)),
-                     textcoords="offset points", fontsize=7, color="#b2182b", ha="left", va="top",
+        near_end = ev_it > np.nanmax(it) - 0.12 * max(np.nanmax(it) - np.nanmin(it), 1)
+        ax1.annotate(str(ev_txt), (ev_it, 1.0), xycoords=("data", "axes fraction"),
+                     xytext=(-2 if near_end else 2, -2 - 9 * (k % 3)), textcoords="offset points", fontsize=7,
+                     color="#b2182b", ha="right" if near_end else "left", va="top",
                      bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85))
     if events:
         ax1.set_title((ax1.get_title() + "\n" if ax1.get_title() else "")
