@@ -956,6 +956,12 @@ def paper_rows(out_dir, summaries) -> list:
         for run, d in _runs(name, summ):
             folder = Path(f"paper_{name}") / run if run else Path(f"paper_{name}")
             fb, fa = d.get("max_freq_error_before"), d.get("max_freq_error_after")
+            if fb is None or fa is None:                  # from the run's own summary.json
+                try:
+                    rs = json.loads((out / folder / "summary.json").read_text())
+                    fb, fa = rs.get("max_frequency_error_before"), rs.get("max_frequency_error_after")
+                except (OSError, ValueError):
+                    pass
             fe = f"{100 * float(fb):.3g} % -> {100 * float(fa):.2g} %" if fb is not None and fa is not None else ""
             sec = d.get("seconds", d.get("seconds_total"))
             rows.append({"example": name, "run": run or "-", "result": _result_words(d), "frequency_error": fe,
