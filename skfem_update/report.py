@@ -962,7 +962,8 @@ def paper_rows(out_dir, summaries) -> list:
                     fb, fa = rs.get("max_frequency_error_before"), rs.get("max_frequency_error_after")
                 except (OSError, ValueError):
                     pass
-            fe = f"{100 * float(fb):.3g} % -> {100 * float(fa):.2g} %" if fb is not None and fa is not None else ""
+            pc = lambda x, d: "n/a" if x is None else f"{100 * float(x):.{d}g} %"
+            fe = f"{pc(fb, 3)} -> {pc(fa, 2)}" if fb is not None or fa is not None else ""
             sec = d.get("seconds", d.get("seconds_total"))
             rows.append({"example": name, "run": run or "-", "result": _result_words(d), "frequency_error": fe,
                          "iterations": str(d.get("iterations", "")),
