@@ -101,7 +101,7 @@ def main(out="reports/paper_va", study=True):
             "sbebe_nozoom": run("sbebe", zoom=False, max_iter=100)}
     summary = {}
     for name, res in runs.items():
-        su.report(res, out / name, truth={"EA": truth_change, "A": truth_change, "E": truth_change},
+        su.report(res, out / name, truth=models()[0],      # the truth model: each quantity gets its own truth
                   title=f"V.A {res.method}")
         ea = res.effective_changes["EA"]
         top = np.argsort(-np.abs(ea))[:4]

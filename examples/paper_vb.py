@@ -41,7 +41,7 @@ def run(**kw):
 def main(out="reports/paper_vb"):
     out = Path(out)
     res = run()
-    su.report(res, out, truth={"E": np.full(20, TRUE_E), "A": np.zeros(20)},
+    su.report(res, out, truth=models()[0],
               title="V.B cantilever")
     dE = res.changes["E"]
     s = {

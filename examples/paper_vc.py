@@ -57,7 +57,7 @@ def main(out="reports/paper_vc"):
         res = run(A7)
         truth_rA = np.zeros(20)
         truth_rA[6] = 2.5 / A7 - 1.0
-        su.report(res, out / name, truth={"A": truth_rA, "rho": truth_rA},
+        su.report(res, out / name, truth=models(A7)[0],
                   title=f"V.C A7={A7}")
         rA = mass_per_length_change(res)
         k = int(np.argmax(np.abs(rA)))

@@ -80,7 +80,7 @@ def main(out="reports/paper_vd", robustness=False):
             "nozoom_sbebe": run(method="sbebe", zoom=False, max_iter=30)}
     summary = {}
     for name, res in runs.items():
-        su.report(res, out / name, truth={"A": truth_change}, title=f"V.D {name}")
+        su.report(res, out / name, truth={"A": truth_change, "EA": truth_change}, title=f"V.D {name}")
         c = res.changes["A"]
         low = np.argsort(c)[:4]
         summary[name] = {

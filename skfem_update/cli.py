@@ -418,6 +418,8 @@ def load_data(table: dict, base: Path, model):
             if getattr(model, "points", None) is None:
                 raise BadInput("[data] match_model: the model has no node coordinates; give node_offset instead")
             t["model"] = model
+        else:
+            t["node_offset"] = offset          # the reader applies it (model node = UFF label - N)
     if "dofs_file" in t:
         t["dofs_file"] = _path(base, t["dofs_file"], "[data] dofs_file")
     reader = {"csv": ModalData.from_csv, "uff": ModalData.from_uff, "mat": ModalData.from_mat}[kind]
@@ -428,11 +430,9 @@ def load_data(table: dict, base: Path, model):
     if kind == "uff" and not match:
         from dataclasses import replace
         import numpy as np
-        dofs = tuple((int(d[0]) - offset, d[1]) if isinstance(d, tuple) else d for d in data.dofs)
-        if any(isinstance(d, tuple) and d[0] < 0 for d in dofs):
-            raise BadInput(f"[data] node_offset: {offset} makes a node negative (smallest UFF label "
+        if any(isinstance(d, tuple) and d[0] < 0 for d in data.dofs):
+            raise BadInput(f"[data] node_offset: {offset} makes a node negative (smallest model node "
                            f"{min(d[0] for d in data.dofs if isinstance(d, tuple))})")
-        data = replace(data, dofs=dofs)
         # UFF pads unmeasured directions with zeros (uz of a planar model): drop those the model lacks
         try:
             names = {lab[1] for lab in model.dof_labels() if isinstance(lab, tuple)}

@@ -124,7 +124,7 @@ def test_report_draws_truth_only_where_it_belongs(tmp_path, monkeypatch):
 
 def test_rho_a_map_and_repeated_pair_mac_of_vc(tmp_path):
     """V.C -70 %: the mass-per-length map is drawn, rho gets no truth, mode 5 (half of a repeated pair)
-    has a pair MAC of 1 although its plain MAC is ~0.83."""
+    has a pair MAC of 1 (its plain MAC with one vector of the pair is ~0.83)."""
     truth = su.paper_cantilever3d()
     A = truth.parameters["A"].copy()
     A[6] = 0.75
@@ -138,7 +138,10 @@ def test_rho_a_map_and_repeated_pair_mac_of_vc(tmp_path):
     assert "map_effective_rhoA.png" in s["files"]
     assert s["effective_changes"]["rhoA"][6] == pytest.approx(2.5 / 0.75 - 1, rel=1e-4)
     assert not any(s["truth_changes"]["rho"]) and s["truth_changes"]["rhoA"][6] == pytest.approx(2.5 / 0.75 - 1)
-    assert s["mac_subspace_after"]["5"] > 0.999 > s["mac_after"][4]
+    # the pairing itself compares a repeated pair by subspace, so the reported MAC after is ~1 too
+    # (it was the plain MAC ~0.83, below the MAC before, for an exact fit)
+    assert s["mac_subspace_after"]["5"] > 0.999 and s["mac_after"][4] > 0.999
+    assert np.mean(s["mac_after"]) >= np.mean(s["mac_before"]) - 1e-9
     page = (out / "index.html").read_text()
     assert "repeated pairs compared as subspaces" in page and "share one frequency" in page
 
