@@ -260,6 +260,7 @@ class _Search:
 
 
 def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter: int = 3, polish_tol: float = 0.1,
+                     refit_iter: int = 3,
                      whitened: bool = False, dictionary: RegionDictionary | None = None, history=None):
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
@@ -315,6 +316,22 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
             break
         st.accept(S_try, trial)
         log([f"region {j}" for j in st.S])
+        # strongly nonlinear changes (large regions, large shifts): further Gauss-Newton steps on
+        # the chosen factors while each still removes more than half of the misfit; every step's
+        # Jacobian is also the next screening's linearization
+        for _ in range(refit_iter):
+            if drop <= 0.5 * (st.cost + drop):
+                break
+            st.refresh_jacobian()
+            step = st.gn_step(st.S, st.a)
+            if step[2] <= need:
+                break
+            trial = st.gn_trial(st.S, st.a, n_halvings=1, step=step)
+            drop = st.cost - trial[4]
+            if drop <= 0:
+                break
+            st.accept(st.S, trial)
+            log([f"region {j}" for j in st.S])
         if st.cost <= 1e-20 * cost0:
             message = "misfit at round-off"
             break

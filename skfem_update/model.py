@@ -755,9 +755,22 @@ class ParametricModel:
         basis : skfem.Basis (CellBasis)
         stiffness, mass : skfem.BilinearForm
             Forms reading parameters as ``w.<name>`` (piecewise constant per element).
+            The forms must accept complex values: a parameter that is not linear in the matrices
+            is differentiated by complex step (``w.<name>`` becomes ``p + i h``), so write them with
+            ``skfem.helpers`` / numpy operations (no ``float()``, ``abs()`` or ``np.real`` on the
+            fields). Parameters the matrices are linear in (E, rho, t) are detected once and then
+            differentiated as ``X_e / p_e`` without complex evaluation.
         parameters : dict name -> scalar or (nelements,) values
         fixed_dofs : array of int (basis DOF indices), optional
             E.g. ``basis.get_dofs("left").all()``.
+
+        Notes
+        -----
+        DOF names: a scalar basis has one DOF per node named ``"ux"``; a vector basis
+        (``ElementVector``) has ``"ux", "uy"`` (and ``"uz"`` in 3D), so measured data address
+        ``(node, "uy")`` with ``node`` a column of ``mesh.p`` (nodal DOF only: P1/Q1 vertices;
+        edge or facet DOF of higher-order elements have no name). ``model.dof(node, "uy")`` gives
+        the free-DOF index; ``model.points`` / ``model.cells`` are ``mesh.p.T`` / ``mesh.t.T``.
 
         Examples
         --------

@@ -603,7 +603,12 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     elements : {name: element indices}, optional
         Restrict the candidate elements of a parameter.
     strict : bool
-        Raise :class:`UpdateNotConverged` (with the partial result) instead of returning it.
+        Raise :class:`UpdateNotConverged` (with the partial result) when ``res.status`` is not
+        "converged" instead of returning it.
+    progress : bool, optional
+        Show a tqdm progress bar (None: only when stderr is a terminal). Its total is the
+        number of iterations for "sbebe" and open-ended for the selections ("greedy": one step per
+        selected parameter).
     truth_shapes : (ndofs, r), optional
         For checking only: truth mode shapes on the model's free DOF, stored on the result for
         :meth:`UpdateResult.expansion_error`. Never used by the updater.
@@ -988,8 +993,19 @@ def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before
         truth_shapes=truth_shapes, selected=[f"region {k} (radius {out['dictionary'].radii[k]:.3g})"
                                              for k in out["regions"]],
         regions=connected_regions(model, changes[nm]), cost=cost)
-    stopped = "no_step" if not out["regions"] else "stagnated"
-    return _finalize(res, out["cost0"], out["cost"], bool(out["regions"]), stopped, strict)
+    # converged only when the data are explained: the whitened misfit within its 99.9 % chi-square
+    # quantile (measured std, or the assumed 0.1 % / 1 % noise); else the search stopped short
+    from scipy.stats import chi2 as _chi2
+    n_res = int(prob.flex.size * (1 + data.n_measured))
+    crit = float(_chi2.ppf(0.999, n_res))
+    explained = out["cost"] <= crit
+    cost["chi2_critical"] = crit
+    if not explained:
+        res.message += (f"; the misfit chi2 = {out['cost']:.4g} stays above its noise level {crit:.4g} "
+                         f"({n_res} residuals): the regions found do not explain the data")
+    stopped = "no_step" if not out["regions"] else ("max_iter" if out["message"].startswith("max_terms")
+                                                    else "stagnated")
+    return _finalize(res, out["cost0"], out["cost"], bool(out["regions"]) and explained, stopped, strict)
 
 
 def _at_bound_pushing(ps, st, w2, mass, subset, lo, hi, x, projection):
