@@ -425,6 +425,9 @@ def _clear_of_arrows(pos, P, C, sensors, arrow_len, view) -> np.ndarray:
     return out
 
 
+_REGION_COLOR = "#d4007a"
+
+
 def _add_regions(pl, pv, grid, P, C, regions, is_line, planar, radius, diag, back, h):
     """Black outlines of element patches (boundary edges in 2D, outer edges of the boundary faces in 3D)."""
     for r_ in regions:
@@ -445,7 +448,8 @@ def _add_regions(pl, pv, grid, P, C, regions, is_line, planar, radius, diag, bac
             edges = patch.extract_feature_edges(feature_angle=30, boundary_edges=True, manifold_edges=False,
                                                 non_manifold_edges=False)
         if edges.n_points:
-            pl.add_mesh(edges, color="black", line_width=max(3, h // 160), render_lines_as_tubes=True)
+            # magenta: the truth outline is black, and the two must be told apart where they overlap
+            pl.add_mesh(edges, color=_REGION_COLOR, line_width=max(3, h // 160), render_lines_as_tubes=True)
 
 
 
@@ -625,8 +629,9 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         lines_txt.append(prefix + (f"{_fmt_pct(t[0])} at all {ne} elements" if t_uniform else
                                    _truth_summary(t, truth_idx, maxlen=max(30, budget))))
     if reg:
-        lines_txt.append(f"black frame = region (patch of changed elements), R1 .. R{len(reg)} largest first"
-                         if len(reg) > 1 else "black frame = region R1 (patch of changed elements)")
+        frame = "black frame" if is_line else "magenta frame"
+        lines_txt.append(f"{frame} = region (patch of changed elements), R1 .. R{len(reg)} largest first"
+                         if len(reg) > 1 else f"{frame} = region R1 (patch of changed elements)")
     if sensors:
         end_on = planar and any(abs(_points3(np.atleast_2d(np.asarray(d, dtype=float)))[0][2])
                                 > 0.9 * max(float(np.linalg.norm(d)), 1e-300) for _, d in sensors)
