@@ -647,20 +647,11 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         only_m = [nm for nm in ps.names if model.enters(nm) == frozenset({"M"})]
         if only_m:
             raise ValueError(f"parameters {only_m} enter only M; they need mass=True")
-    if not 0 < shrink <= 1:
-        raise ValueError(f"shrink must be in (0, 1], got {shrink}")
     rows = data.resolve(model)
     lo, hi = ps.bounds(bounds)
     _check_frequency_range(model, data)
     w2 = data.eigenvalues
-    if weights is None:
-        # the paper's unweighted modal force residuals when "auto" runs the sparse SB-EBE selection:
-        # measured on V.D (missing members strain the high modes 8-9 most) and V.A, random sensor
-        # draws: "none" found the members where "relative" (each mode by its relative eigenvalue
-        # error) missed them; an explicit method keeps the earlier default "relative"
-        weights = "none" if why != "chosen by the caller" and method == "greedy" else "relative"
-    weights_arg = weights
-    weights = _weights(data, "relative" if method in ("modal", "modal-greedy", "regions") else weights)
+    weights_arg, weights = _resolve_weights(data, weights, method, why)
     _check_data_against(model, data, weights)
 
     fa0, err0, mac0, pairs0, unp0 = _pair(model, data, rows)
@@ -672,18 +663,12 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         return _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start,
                                (fa0, err0, mac0, pairs0, unp0), truth_shapes, why, max_terms, scheduler)
     if method in ("modal", "modal-greedy"):
+        use_std = (isinstance(weights_arg, str) and weights_arg == "std") or (
+            why != "chosen by the caller" and data.shape_std is not None and data.frequency_std is not None)
         res = _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, False,
-                            t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress,
-                            use_std=(isinstance(weights_arg, str) and weights_arg == "std")
-                            or (why != "chosen by the caller" and data.shape_std is not None
-                                and data.frequency_std is not None),
+                            t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress, use_std=use_std,
                             sparse=method == "modal-greedy", max_terms=max_terms, scheduler=scheduler)
-        res.method_reason = why
-        h = res.history
-        obj0 = float(h[0]["residual"]) ** 2
-        obj1 = float(h[-1]["residual"]) ** 2 if len(h) > 1 else obj0
-        stopped = "max_iter" if "max_iter" in res.message else "stagnated"
-        return _finalize(res, obj0, obj1, res.converged, stopped, strict)
+        return _finalize_modal(res, why, strict)
 
     # the paper's loop (Eq. 13 / 24): expand (Eq. 15), residuals (Eq. 10/28), zoom (Eq. 28-31),
     # correct (Eq. 25); or the sparse selection on the same residuals
@@ -714,6 +699,27 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     if message.startswith("stagnated") and history[-1].get("step", 1.0) == 0.0:
         converged = False          # no step was accepted: the loop stalled, it did not converge
     return _finalize(res, J0, st.J, converged, stopped, strict)
+
+
+def _resolve_weights(data, weights, method, why):
+    """(the weights argument as given or defaulted, mode weights (r,)). Default (None): the paper's
+    unweighted modal force residuals when "auto" runs the sparse SB-EBE selection -- measured on V.D
+    (missing members strain the high modes 8-9 most) and V.A random sensor draws, "none" found the
+    members where "relative" (each mode by its relative eigenvalue error) missed them; an explicit
+    method keeps the earlier default "relative"."""
+    if weights is None:
+        weights = "none" if why != "chosen by the caller" and method == "greedy" else "relative"
+    return weights, _weights(data, "relative" if method in ("modal", "modal-greedy", "regions") else weights)
+
+
+def _finalize_modal(res, why, strict):
+    """Status of a modal-property fit from its history (objective = squared residual norm)."""
+    res.method_reason = why
+    h = res.history
+    obj0 = float(h[0]["residual"]) ** 2
+    obj1 = float(h[-1]["residual"]) ** 2 if len(h) > 1 else obj0
+    stopped = "max_iter" if "max_iter" in res.message else "stagnated"
+    return _finalize(res, obj0, obj1, res.converged, stopped, strict)
 
 
 def _progress_bar(progress, total, desc):
