@@ -184,6 +184,16 @@ class _Search:
         self.cost = float(self.r @ self.r)
         self.J = None
         self.J_at_current = False
+        # admissible factor range of each region (bounds of its elements) and its current mean change
+        Bc = sp.csc_matrix(B)
+        cnt = np.maximum(np.diff(Bc.indptr), 1)
+        lo_f = np.where(np.isfinite(lo), lo, -1e30)
+        hi_f = np.where(np.isfinite(hi), hi, 1e30)
+        starts = Bc.indptr[:-1]                                   # every region holds >= 1 element
+        self.lo_region = np.maximum.reduceat(lo_f[Bc.indices], starts)
+        self.hi_region = np.minimum.reduceat(hi_f[Bc.indices], starts)
+        self._cnt = cnt
+        self.base = np.zeros(Bc.shape[1])
 
     def refresh_jacobian(self):
         t0 = time.perf_counter()
@@ -205,7 +215,15 @@ class _Search:
         Ja = np.asarray(self.J @ BS)
         x0 = np.asarray(BS @ a0).ravel()
         r0 = self.r + Ja @ (a0 - self._embed(S))          # residual predicted at a0 (new factors start at 0)
-        da = np.linalg.lstsq(Ja, -r0, rcond=1e-10)[0]
+        # bounded linear least squares on the factors (each within its region's admissible range),
+        # then the whole step shortened where overlapping regions would still leave an element's bounds
+        from scipy.optimize import lsq_linear
+        lo_a = np.maximum(self.lo_region[S], -1e30)
+        hi_a = np.minimum(self.hi_region[S], 1e30)
+        a_start = np.clip(a0, lo_a, hi_a)
+        sol = lsq_linear(Ja, Ja @ a_start - (r0 + Ja @ (a_start - a0)), bounds=(lo_a, hi_a), lsmr_tol="auto",
+                         method="bvls" if len(S) <= 50 else "trf")
+        da = sol.x - a0
         t = self._box(x0, np.asarray(BS @ da).ravel())
         pred = self.cost - float(np.sum((r0 + t * (Ja @ da)) ** 2))
         return da, t, pred
@@ -241,6 +259,7 @@ class _Search:
         self.a, self.r, self.model, self.V, self.cost = trial
         self.x = np.asarray(self.B[:, self.S] @ self.a).ravel()
         self.J_at_current = False
+        self.base = np.asarray(self.B.T @ self.x).ravel() / self._cnt      # mean current change per region
 
     def screen(self):
         """Linearized misfit decrease of every region (OMP: projected off the chosen ones)."""
@@ -253,10 +272,45 @@ class _Search:
             g = g - Q @ (Q.T @ g)
         nrm = np.einsum("ij,ij->j", D, D)
         ok = nrm > 1e-20 * max(float(nrm.max()), 1e-300)
-        gain = np.where(ok, (D.T @ g) ** 2 / np.where(ok, nrm, 1.0), 0.0)
+        dg = D.T @ g
+        # the decrease a region can give *within the bounds*: its least-squares factor clipped to
+        # the admissible range (a ball smaller than the damage wants a factor below -1, i.e. more
+        # than removing the material; unclipped, it wins the screening and then explains little)
+        alpha = np.where(ok, -dg / np.where(ok, nrm, 1.0), 0.0)
+        alpha = np.clip(alpha, self.lo_region - self.base, self.hi_region - self.base)
+        gain = np.where(ok, -(2.0 * alpha * dg + alpha ** 2 * nrm), 0.0)
         gain[self.S] = -1.0
         self.counters["screen_seconds"] += time.perf_counter() - t0
         return gain
+
+
+def _exchange(st, need_fn, log):
+    """Replace each chosen region by the best alternative when that lowers the misfit enough."""
+    for j in list(range(len(st.S))):
+        if not st.J_at_current:
+            st.refresh_jacobian()
+        keep = [k for i, k in enumerate(st.S) if i != j]
+        a_keep = np.array([a for i, a in enumerate(st.a) if i != j])
+        saved = (list(st.S), st.a.copy())
+        # screen as if region j were not there: linearized residual with its factor removed
+        BS_j = st.B[:, [st.S[j]]]
+        r_saved = st.r
+        st.r = st.r - np.asarray(st.J @ BS_j).ravel() * st.a[j]
+        st.S, st.a = keep, a_keep
+        gain = st.screen()
+        gain[saved[0][j]] = -1.0
+        k = int(np.argmax(gain))
+        st.r, (st.S, st.a) = r_saved, saved
+        if gain[k] <= 0:
+            continue
+        S_new = keep + [k]
+        a0 = np.append(a_keep, 0.0)
+        # the GN step is taken from the current point: express the start in the new layout
+        step = st.gn_step(S_new, a0)
+        trial = st.gn_trial(S_new, a0, n_halvings=1, step=step)
+        if st.cost - trial[4] > need_fn():
+            st.accept(S_new, trial)
+            log([f"region {q}" for q in st.S])
 
 
 def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter: int = 3, polish_tol: float = 0.1,
@@ -285,6 +339,8 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
     st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters)
     cost0 = st.cost
     N = st.r.size
+    from scipy.stats import chi2 as _chi2
+    crit_chi2 = float(_chi2.ppf(0.999, N)) if whitened else 0.0
     max_terms = max_terms or max(1, min(4, N // 20))
     message = f"max_terms={max_terms} regions selected"
 
@@ -335,6 +391,11 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
         if st.cost <= 1e-20 * cost0:
             message = "misfit at round-off"
             break
+    # exchange: when the data are still not explained, a region chosen early may be a local
+    # minimum (a ball of the wrong size or place); try replacing each by the best region screened
+    # with the others kept (one trial eigen-solution each, on the current Jacobian)
+    if st.S and st.cost > crit_chi2:
+        _exchange(st, need_fn=lambda: 2.0 * np.log(N) if whitened else 0.1 * st.cost, log=log)
     # polish all factors (chord Gauss-Newton; refresh the Jacobian when a step fails)
     for _ in range(polish_iter if st.S else 0):
         step = st.gn_step(st.S, st.a)
