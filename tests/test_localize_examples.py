@@ -71,11 +71,9 @@ def test_default_call_localizes_the_patch(which, request):
 
 
 _SOLID_10X = pytest.mark.xfail(strict=False, reason=(
-    "measured 2026-12-16: 0.585 % -> 0.513 % (1.1x). The screening picks a ball smaller than the patch whose "
-    "unconstrained factor is below -1; the bound-shortened step (-0.95) explains little and the next region "
-    "falls under the BIC. Screening with the factor clipped to the bounds gives 0.585 % -> 0.10 % (5.8x, "
-    "share 0.89); 10x would fit below the 0.1 % frequency noise the stop rule assumes "
-    "(benchmarks/README.md, bench_localize)"))
+    "measured 2026-12-16 at main dd725e5 (bound-clipped screening): 0.585 % -> 0.101 % (5.8x, share 0.89; "
+    "before dd725e5 1.1x). 10x from a 0.6 % initial error means fitting below the 0.1 % frequency noise "
+    "the BIC stop rule assumes for noise-free data (benchmarks/README.md, bench_localize)"))
 
 
 @pytest.mark.parametrize("which", ["plate", pytest.param("solid", marks=_SOLID_10X)])
