@@ -16,7 +16,7 @@ from .meshio_io import paper_cantilever2d, paper_cantilever3d, paper_truss, read
 from .correlation import Pairing, auto_mac, comac, frequency_errors, mac, mode_weights, pair_modes
 from .updating import UpdateResult, UpdateNotConverged, update
 from .sensors import place_sensors
-from .discover import discover, DiscoveryReport, Effect
+from .discover import discover, DiscoveryReport, Effect, KINDS, EFFECT_KINDS
 from .report import report
 
 __version__ = "0.1.0"
@@ -27,5 +27,5 @@ __all__ = [
     "read_skeletal", "write_skeletal", "paper_truss", "paper_cantilever2d", "paper_cantilever3d",
     "ModalData", "rigid_body_shapes", "plane_stress_forms", "Pairing", "mode_weights", "mac", "auto_mac", "comac", "pair_modes",
     "frequency_errors", "update", "UpdateResult", "UpdateNotConverged", "place_sensors", "discover",
-    "DiscoveryReport", "Effect", "report",
+    "DiscoveryReport", "Effect", "KINDS", "EFFECT_KINDS", "report",
 ]

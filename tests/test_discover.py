@@ -15,6 +15,7 @@ from skfem_update.discover import KINDS
 from skfem_update.skeletal import mass_group, spring_group
 
 NOISE = dict(noise=0.01, frequency_noise=0.002)
+UNITS = ("lbf", "in")          # the paper's units, passed explicitly (discover names none by default)
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +64,7 @@ def spring_rep(cant):
     f_t, _ = truth.modes(1)
     f_a, _ = cant.modes(1)
     assert -0.03 < f_t[0] / f_a[0] - 1 < -0.01          # "a few %" as intended
-    return su.discover(cant, cant_data(cant, truth))
+    return su.discover(cant, cant_data(cant, truth), units=UNITS)
 
 
 def test_root_spring_named_and_added(spring_rep, cant):

@@ -1,0 +1,185 @@
+"""Nonlinear strength fits: Gauss-Newton on the residual vector, safeguarded.
+
+A 1-D fit starts from the linearized prediction and from the best points of a coarse grid, and
+runs Gauss-Newton on the residual vector (finite-difference Jacobian, backtracking, bounds), so a
+narrow chi2 minimum (a residual that crosses zero quickly in log k) is found from any start that
+the residual's slope points at it. Joint fits of several strengths use the same iteration.
+"""
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
+
+
+class Evaluator:
+    """Cached ``misfit.evaluate(build(x))`` on search variables ``x`` (tuples)."""
+
+    def __init__(self, misfit, make):
+        self.misfit, self.make, self.cache, self.n = misfit, make, {}, 0
+
+    def __call__(self, x):
+        key = tuple(round(float(v), 12) for v in np.atleast_1d(x))
+        if key not in self.cache:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    self.cache[key] = self.misfit.evaluate(self.make(np.array(key)))
+            except ERRORS:
+                self.cache[key] = None
+            self.n += 1
+        return self.cache[key]
+
+
+def _chi(e):
+    return np.inf if e is None else e["chi2"]
+
+
+def gauss_newton(F, x0, lo, hi, max_iter=12, tol=1e-10):
+    """Minimize ``|r(x)|^2`` over the box [lo, hi] from ``x0``; ``F(x)`` -> evaluate dict or None.
+
+    Returns (x, e, J) with J the last finite-difference Jacobian (n_res, n) at x (or None)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    x = np.clip(np.asarray(x0, float), lo, hi)
+    e = F(x)
+    if e is None:
+        return x, None, None
+    span = hi - lo
+    J = None
+    prev = None
+    for _ in range(max_iter):
+        r = e["res"]
+        if x.size == 1 and prev is not None and abs(prev[0][0] - x[0]) > 1e-7 * span[0]:
+            # 1-D: secant slope between the last two accepted iterates (one evaluation per step)
+            J = ((prev[1]["res"] - r) / (prev[0][0] - x[0]))[:, None]
+        else:
+            cols = []
+            for k in range(x.size):
+                h = 1e-5 * span[k]
+                xs = x.copy()
+                xs[k] = x[k] + h if x[k] + h <= hi[k] else x[k] - h
+                es = F(xs)
+                if es is None:
+                    return x, e, J
+                cols.append((es["res"] - r) / (xs[k] - x[k]))
+            J = np.column_stack(cols)
+        # bounded least-squares step (active bounds removed)
+        free = np.ones(x.size, bool)
+        for _k in range(x.size + 1):
+            dx = np.zeros(x.size)
+            if free.any():
+                dx[free] = np.linalg.lstsq(J[:, free], -r, rcond=1e-12)[0]
+            hit = free & (((x + dx) < lo) & (dx < 0) & (x <= lo + 1e-12 * span) |
+                          ((x + dx) > hi) & (dx > 0) & (x >= hi - 1e-12 * span))
+            if not hit.any():
+                break
+            free &= ~hit
+        dx = np.clip(dx, -0.25 * span, 0.25 * span)
+        step, improved = 1.0, False
+        for _b in range(6):
+            xn = np.clip(x + step * dx, lo, hi)
+            en = F(xn)
+            if en is not None and en["chi2"] < e["chi2"]:
+                improved = True
+                break
+            step *= 0.5
+        if not improved:
+            break
+        dec = e["chi2"] - en["chi2"]
+        moved = np.max(np.abs(xn - x) / span)
+        prev = (x, e)
+        x, e = xn, en
+        if dec <= tol * max(e["chi2"], 1e-300) + 1e-14 or moved < 1e-9:
+            break
+    return x, e, J
+
+
+def fit1d(cand, misfit, s_lin=None, n_grid=5):
+    """Best strength of a candidate: dict(s, value, chi2, e, J, evaluations)."""
+    F = Evaluator(misfit, lambda x: cand.build(cand.value(float(x[0]))))
+    if cand.n_params == 0:
+        e = F([0.0])
+        return dict(s=0.0, value=0.0, chi2=_chi(e), e=e, J=None, evaluations=F.n)
+    lo, hi = cand.lo, cand.hi
+    grid = list(np.linspace(lo, hi, n_grid))
+    if s_lin is not None and np.isfinite(s_lin):
+        grid.append(float(np.clip(s_lin, lo, hi)))
+    grid = sorted(set(round(g, 12) for g in grid))
+    vals = np.array([_chi(F([g])) for g in grid])
+    if not np.any(np.isfinite(vals)):
+        return dict(s=np.nan, value=np.nan, chi2=np.inf, e=None, J=None, evaluations=F.n)
+    order = np.argsort(vals)
+    starts = []
+    if s_lin is not None and np.isfinite(s_lin):
+        starts.append(float(np.clip(s_lin, lo, hi)))
+    # local minima of the grid, best first
+    for i in order:
+        left = vals[i - 1] if i > 0 else np.inf
+        right = vals[i + 1] if i + 1 < len(vals) else np.inf
+        if vals[i] <= left and vals[i] <= right and np.isfinite(vals[i]):
+            if all(abs(grid[i] - s) > 1e-3 * (hi - lo) for s in starts):
+                starts.append(float(grid[i]))
+        if len(starts) >= 3:
+            break
+    best = None
+    for s0 in starts[:2]:
+        x, e, J = gauss_newton(F, [s0], [lo], [hi])
+        if e is not None and (best is None or e["chi2"] < best[1]["chi2"]):
+            best = (float(x[0]), e, J)
+        if best is not None and best[1]["chi2"] <= np.nanmin(vals):
+            break                        # the start from the linear prediction beat the whole grid
+    ib = int(np.nanargmin(np.where(np.isfinite(vals), vals, np.nan)))
+    if best is None or vals[ib] < best[1]["chi2"]:
+        best = (float(grid[ib]), F([grid[ib]]), None)
+    s, e, J = best
+    return dict(s=s, value=cand.value(s), chi2=e["chi2"], e=e, J=J, evaluations=F.n)
+
+
+def heldout(cand, misfit, fit):
+    """Leave-one-mode-out check: per flexible mode, the strength refitted without it (one linearized
+    Gauss-Newton step from the full fit, then verified by one evaluation) and the predicted chi2 of the
+    held-out mode. ``heldout`` sums those (PRESS in chi2 units)."""
+    r = misfit.r
+    e0 = fit["e"]
+    if e0 is None:
+        return dict(heldout=np.inf, heldout_chi2_per_mode=[np.inf] * r, heldout_frequency_error=[np.nan] * r,
+                    heldout_strength=[np.nan] * r, heldout_refit=False)
+    if cand.n_params == 0 or r < 2:
+        return dict(heldout=float(np.sum(e0["chi"])), heldout_chi2_per_mode=[float(x) for x in e0["chi"]],
+                    heldout_frequency_error=[float(x) for x in e0["ferr"]],
+                    heldout_strength=[float(fit["value"])] * r, heldout_refit=False)
+    F = Evaluator(misfit, lambda x: cand.build(cand.value(float(x[0]))))
+    J = fit["J"]
+    s0 = fit["s"]
+    if J is None:
+        h = 1e-5 * (cand.hi - cand.lo)
+        sh = s0 + h if s0 + h <= cand.hi else s0 - h
+        eh = F([sh])
+        J = None if eh is None else ((eh["res"] - e0["res"]) / (sh - s0))[:, None]
+    chis, ferrs, strengths = [], [], []
+    for i in range(r):
+        keep = np.ones(e0["res"].size, bool)
+        keep[misfit.block(i)] = False
+        s = s0
+        if J is not None:
+            Jk, rk = J[keep, 0], e0["res"][keep]
+            den = float(Jk @ Jk)
+            if den > 0:
+                s = float(np.clip(s0 - float(Jk @ rk) / den, cand.lo, cand.hi))
+        e = F([s]) if s != s0 else e0
+        if e is None:
+            chis.append(np.inf), ferrs.append(np.nan), strengths.append(np.nan)
+            continue
+        # one more Gauss-Newton step on the kept modes (the linearized refit can be off for large steps)
+        if J is not None and abs(s - s0) > 1e-6 * (cand.hi - cand.lo):
+            Jk = J[keep, 0]
+            den = float(Jk @ Jk)
+            s2 = float(np.clip(s - float(Jk @ e["res"][keep]) / den, cand.lo, cand.hi))
+            e2 = F([s2])
+            if e2 is not None and float(np.sum(e2["res"][keep] ** 2)) < float(np.sum(e["res"][keep] ** 2)):
+                s, e = s2, e2
+        chis.append(float(e["chi"][i])), ferrs.append(float(e["ferr"][i])), strengths.append(cand.value(s))
+    return dict(heldout=float(np.sum(chis)), heldout_chi2_per_mode=chis, heldout_frequency_error=ferrs,
+                heldout_strength=strengths, heldout_refit=True)

@@ -1,0 +1,93 @@
+"""An effect in plain words, with location and magnitude."""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _fmt(x):
+    return f"{x:.3g}"
+
+
+def _pct(x):
+    """Relative change in percent with enough digits to never print a non-zero change as 0.0 %."""
+    p = 100.0 * x
+    if p == 0 or abs(p) >= 0.1:
+        return f"{p:+.1f} %"
+    return f"{p:+.2g} %"
+
+
+def unit_names(units):
+    """(stiffness, rotational stiffness, mass, per-length suffix) unit strings ('' without units)."""
+    if not units:
+        return "", "", "", ""
+    force, length = units
+    return f" {force}/{length}", f" {force} {length}/rad", f" {force} s^2/{length}", f"/{length}"
+
+
+def describe(kind, loc, value, model, units, meta=None, elements=()):
+    """(description, units) of an effect."""
+    meta = meta or {}
+    ku, kru, mu, per = unit_names(units)
+    if kind in ("support_spring", "ground_spring"):
+        node, d = loc
+        rot = d.startswith("r")
+        u = kru if rot else ku
+        what = "rotational" if rot else "translational"
+        where = (f"at support node {node} ({d} released)" if kind == "support_spring"
+                 else f"to ground at node {node} ({d})")
+        return f"{what} spring {where}, k = {_fmt(value)}{u}", u.strip()
+    if kind == "added_mass":
+        xy = ", ".join(_fmt(c) for c in np.asarray(model.points)[loc[0]]) if model.points is not None else ""
+        return f"lumped mass at node {loc[0]}{f' ({xy})' if xy else ''}, m = {_fmt(value)}{mu}", mu.strip()
+    if kind == "elastic_support":
+        where, dirs = loc
+        u = (ku + per) if ku else ""
+        state = "released from its fixed support onto" if meta.get("fixed") else "held by"
+        nodes = meta.get("nodes", ())
+        return (f"elastic support along the boundary {where} ({len(nodes)} nodes, {state} a distributed "
+                f"spring in {dirs.replace('+', ', ')}), k = {_fmt(value)}{u} per unit "
+                f"{'length' if model.points is None or np.asarray(model.points).shape[1] == 2 else 'area'}"), u.strip()
+    if kind in ("global_stiffness_change", "global_mass_change"):
+        par = "E" if kind == "global_stiffness_change" else "rho"
+        other = "rho" if par == "E" else "E"
+        return (f"global {'stiffness' if par == 'E' else 'mass'} change: all {par} {_pct(value)} (modal data "
+                f"cannot tell it from all {other} {_pct(1.0 / (1.0 + value) - 1.0)})"), f"relative change of {par}"
+    if kind in ("regional_stiffness_change", "regional_mass_change"):
+        par = "E" if kind == "regional_stiffness_change" else "rho"
+        els = np.asarray(elements if len(elements) else loc)
+        from .library import element_sizes
+        sz = element_sizes(model)
+        share = float(sz[els].sum() / max(sz.sum(), 1e-300))
+        cen = ""
+        if model.points is not None and model.cells is not None:
+            P = np.asarray(model.points)
+            C = np.asarray(model.cells)[els]
+            c = (P[C].mean(axis=1) * sz[els][:, None]).sum(axis=0) / max(sz[els].sum(), 1e-300)
+            cen = f", centred at ({', '.join(_fmt(x) for x in c)})"
+        word = "stiffness" if par == "E" else "mass"
+        return (f"regional {word} change: {par} {_pct(value)} over {els.size} elements "
+                f"({100 * share:.2g} % of the {'length' if model.cell_type == 'line' else 'area' if model.cell_type in ('triangle', 'quad') else 'volume'}"
+                f"{cen})"), f"relative change of {par}"
+    e = loc[0]
+    if meta.get("part"):
+        par = meta["part"]
+        if kind == "stiffness_change":
+            return f"stiffness change of matrix part {par!r}: factor {_pct(value)}", f"relative change of {par}"
+        return f"mass change of matrix part {par!r}: factor {_pct(value)}", f"relative change of {par}"
+    nodes = "" if model.cells is None else f" (nodes {'-'.join(str(int(n)) for n in np.asarray(model.cells)[e])})"
+    if kind == "missing_member":
+        return f"missing member: element {e + 1}{nodes} carries nothing", "relative change of A"
+    if kind == "stiffness_change":
+        return f"stiffness change of element {e + 1}{nodes}: E {_pct(value)}", "relative change of E"
+    if kind == "mass_change":
+        return f"mass change of element {e + 1}{nodes}: rho {_pct(value)}", "relative change of rho"
+    raise ValueError(f"unknown effect kind {kind!r}")
+
+
+def short(kind, loc):
+    """Compact label of a candidate for lists of runners-up."""
+    if kind.startswith("regional"):
+        return f"{kind} over {len(loc)} elements"
+    if kind.startswith("global"):
+        return kind
+    return f"{kind} at {tuple(loc)}"
