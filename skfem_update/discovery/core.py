@@ -43,6 +43,7 @@ from scipy.stats import norm as _norm
 
 from ..data import ModalData
 from ..model import MatrixGroup, ParametricModel
+from ._threads import single_thread_blas
 from .fitting import Evaluator, fit1d, gauss_newton, heldout
 from .library import EQUIVALENT, KINDS, N_PARAMS, library, regional_candidate
 from .misfit import Misfit, labelled
@@ -485,7 +486,7 @@ def _model_units(model, units):
 
 
 # ------------------------------------------------------------------ main
-def discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | None = None,
+def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | None = None,
              n_locations: int = 6, frequency_tol: float = 1e-3, shape_tol: float = 1e-2,
              confidence: float = 0.999, min_evidence: float = 10.0, max_iter: int = 30,
              units: tuple | None = None, n_runner_up: int = 3, widen: bool = True,
@@ -802,4 +803,11 @@ def _rebuild_probe(model, key):
     return cs[0] if cs else regional_candidate(model, "regional_stiffness_change", els or (0,), sfx)
 
 
+def discover(model: ParametricModel, data: ModalData, **options) -> DiscoveryReport:
+    with single_thread_blas():
+        return _discover(model, data, **options)
+
+
+discover.__doc__ = _discover.__doc__
+discover.__wrapped__ = _discover
 discover.KINDS = KINDS

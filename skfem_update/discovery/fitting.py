@@ -98,7 +98,7 @@ def gauss_newton(F, x0, lo, hi, max_iter=12, tol=1e-10):
 
 def fit1d(cand, misfit, s_lin=None, n_grid=5):
     """Best strength of a candidate: dict(s, value, chi2, e, J, evaluations)."""
-    F = Evaluator(misfit, lambda x: cand.build(cand.value(float(x[0]))))
+    F = Evaluator(misfit, lambda x: cand.evaluand(cand.value(float(x[0]))))
     if cand.n_params == 0:
         e = F([0.0])
         return dict(s=0.0, value=0.0, chi2=_chi(e), e=e, J=None, evaluations=F.n)
@@ -150,7 +150,7 @@ def heldout(cand, misfit, fit):
         return dict(heldout=float(np.sum(e0["chi"])), heldout_chi2_per_mode=[float(x) for x in e0["chi"]],
                     heldout_frequency_error=[float(x) for x in e0["ferr"]],
                     heldout_strength=[float(fit["value"])] * r, heldout_refit=False)
-    F = Evaluator(misfit, lambda x: cand.build(cand.value(float(x[0]))))
+    F = Evaluator(misfit, lambda x: cand.evaluand(cand.value(float(x[0]))))
     J = fit["J"]
     s0 = fit["s"]
     if J is None:

@@ -60,6 +60,20 @@ class Candidate:
     elements: tuple = ()
     dofs: tuple = ()                 # full DOF (springs, masses)
     meta: dict = field(default_factory=dict)
+    base: object = None              # the model the candidate changes
+    exact: bool = False              # K(t) = K + t dK, M(t) = M + t dM exactly (no model build needed)
+
+    def evaluand(self, value):
+        """What :meth:`Misfit.evaluate` takes: ``(K, M, base)`` for exact-linear candidates, else the model."""
+        if self.exact and self.base is not None and (self.dK is not None or self.dM is not None):
+            t = -1.0 if self.n_params == 0 else float(value)
+            K, M = self.base.K(), self.base.M()
+            if self.dK is not None:
+                K = K + t * self.dK
+            if self.dM is not None:
+                M = M + t * self.dM
+            return (K, M, self.base)
+        return self.build(value)
 
     @property
     def n_params(self):
@@ -333,7 +347,32 @@ def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bo
     # elastic supports along boundary facet sets (continua)
     if "elastic_support" in kinds:
         out += _elastic(model, want, kname, sname, with_directions)
+    lin_ok = _linear_in_parameters(g)
+    for c in out:
+        c.base = model
+        c.exact = with_directions and not c.compliance and (
+            c.kind in ("ground_spring", "added_mass", "elastic_support") or lin_ok)
     return out
+
+
+def _linear_in_parameters(g) -> bool:
+    """Whether K is linear in E and M linear in rho for the main group (then an element's change is
+    exactly ``t`` times its direction). Skeletal members and matrix parts are; forms are checked."""
+    if not isinstance(g, FormGroup):
+        return True
+    key = "_linear_E_rho"
+    if key in g.__dict__:
+        return g.__dict__[key]
+    ok = True
+    for which, name in (("K", "E"), ("M", "rho")):
+        if name in g.params and which in g.enters(name):
+            L1 = g.local(which)
+            vals = dict(g._vals(which))
+            vals[name] = 2.0 * vals[name]
+            L2 = g._eval(which, vals)
+            ok &= bool(np.allclose(L2, 2.0 * L1, rtol=1e-10, atol=1e-14 * np.max(np.abs(L1))))
+    g.__dict__[key] = ok                   # cached on the (frozen) group
+    return ok
 
 
 def _matrix_parts(model, g, kinds, want, with_directions):
@@ -409,8 +448,8 @@ def _elements(model, g, kinds, want, with_directions):
                         v[e] = 0.0
                         kw[p] = v
                 return model.with_parameters(**kw)
-            dK = -_local_free(model, dofs[e], LKall[e]) if needK else None
-            dM = -_local_free(model, dofs[e], LMall[e]) if needK else None
+            dK = _local_free(model, dofs[e], LKall[e]) if needK else None      # at t = -1: removed
+            dM = _local_free(model, dofs[e], LMall[e]) if needK else None
             out.append(Candidate("missing_member", (e,), build, 0.0, 0.0, None, "A", False, dK, dM, elements=(e,)))
     if "global_stiffness_change" in kinds and "E" in params and want("global_stiffness_change", ()):
         def build(t):
@@ -446,13 +485,15 @@ def regional_candidate(model, kind, elements, suffix=""):
             E = g.params["E"].copy()
             E[el] *= 1.0 + t
             return model.with_parameters(E=E, stiffness_only=True)
-        return Candidate(kind, tuple(int(e) for e in el), build, -0.99, 2.0, None, "E", False, elements=tuple(el))
+        return Candidate(kind, tuple(int(e) for e in el), build, -0.99, 2.0, None, "E", False,
+                         elements=tuple(el), base=model)
 
     def build(t):
         rho = g.mass_params["rho"].copy()
         rho[el] *= 1.0 + t
         return model.with_parameters(rho=rho)
-    return Candidate(kind, tuple(int(e) for e in el), build, -0.99, 4.0, None, "rho", False, elements=tuple(el))
+    return Candidate(kind, tuple(int(e) for e in el), build, -0.99, 4.0, None, "rho", False,
+                     elements=tuple(el), base=model)
 
 
 def _edge_group(name, dofs, weights, k, param):

@@ -15,13 +15,14 @@ import scipy.sparse.linalg as spla
 __all__ = ["linearization"]
 
 
-def linearization(K, M, lam, Phi, rows):
-    """``ModalLinearization(K, M, lam, Phi, rows)`` (free-DOF sparse K, M; mass-normalized Phi)."""
-    try:                                      # the one-line swap: the lead's implementation if present
+def linearization(K, M, lam, Phi, rows, modes):
+    """``ModalLinearization(K, M, lam, Phi, rows, modes)``: all computed modes (lam, Phi), derivatives of
+    ``modes`` at the sensor rows (free-DOF sparse K, M; mass-normalized Phi)."""
+    try:                                      # the lead's implementation (skfem_update.sensitivity)
         from ..sensitivity import ModalLinearization
-    except ImportError:                       # pragma: no cover - until sensitivity.py is merged
-        ModalLinearization = _StandIn
-    return ModalLinearization(K, M, lam, Phi, rows)
+    except ImportError:                       # pragma: no cover - stand-in for a checkout without it
+        return _StandIn(K, M, np.asarray(lam)[modes], np.asarray(Phi)[:, modes], rows)
+    return ModalLinearization(K, M, lam, Phi, rows, modes)
 
 
 class _StandIn:

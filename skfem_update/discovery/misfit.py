@@ -39,6 +39,38 @@ def labelled(data: ModalData, model: ParametricModel) -> ModalData:
     return dataclasses.replace(data, dofs=tuple(out))
 
 
+def modes_of(K, M, k, sigma):
+    """The ``k`` lowest (frequencies_hz, mass-normalized shapes) of (K, M), as
+    :meth:`ParametricModel.modes` returns them (dense up to 500 DOF, else shift-invert Lanczos at
+    ``sigma``, a shift at the scale of the lowest measured eigenvalue)."""
+    import scipy.linalg as sla
+    import scipy.sparse.linalg as spla
+    n = K.shape[0]
+    k = min(int(k), n)
+    if n <= 500:
+        Kd, Md = K.toarray(), M.toarray()
+        diagM = np.diag(Md)
+        scale = float(np.mean(np.abs(np.diag(Kd)))) / max(float(np.mean(np.abs(diagM[diagM != 0]))), 1e-300) \
+            if np.any(diagM != 0) else 1.0
+        shift = -1e-6 * scale
+        try:
+            mu, W = sla.eigh(Md, Kd - shift * Md, subset_by_index=(n - k, n - 1))
+            lam, V = shift + 1.0 / mu[::-1], W[:, ::-1]
+        except (np.linalg.LinAlgError, ValueError):
+            lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
+    else:
+        lam, V = spla.eigsh(K.tocsc(), k=k, M=M.tocsc(), sigma=sigma, which="LM")
+    order = np.argsort(lam)
+    lam, V = lam[order], V[:, order]
+    mn = np.sqrt(np.abs(np.einsum("ij,ij->j", V, M @ V)))
+    V = V / mn
+    big = np.argmax(np.abs(V), axis=0)
+    V = V * np.sign(V[big, np.arange(V.shape[1])])
+    tiny = np.abs(lam) < 1e-9 * max(1.0, float(np.max(np.abs(lam))))
+    lam = np.where(tiny, 0.0, lam)
+    return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), V
+
+
 class Misfit:
     """Frequency + shape misfit against the flexible measured modes (sensors labelled)."""
 
@@ -65,6 +97,9 @@ class Misfit:
         self.n_rigid_data = int(fm.size - self.flex.size)
         self.ns = S.shape[0]
         self.r = self.flex.size
+        # shift-invert point of the sparse eigen-solutions: below the rigid-body modes, at the
+        # scale of the lowest measured eigenvalue (fast convergence of the wanted modes)
+        self.sigma = -0.25 * float((2 * np.pi * self.fm.min()) ** 2)
 
     def block(self, i):
         """Slice of mode i's entries in the residual vector."""
@@ -83,13 +118,24 @@ class Misfit:
         return out
 
     def n_modes(self, model):
-        return min(model.ndofs, self.r + self.n_rigid_data + 9)
+        return min(model.ndofs, self.r + self.n_rigid_data + 6)
 
-    def evaluate(self, model: ParametricModel) -> dict:
-        """Residual vector and per-mode quantities of ``model`` (pairing by MAC)."""
-        rows = self.rows(model)
+    def evaluate(self, model) -> dict:
+        """Residual vector and per-mode quantities of ``model`` (pairing by MAC).
+
+        ``model`` is a ParametricModel or a triple ``(K, M, base)``: free-DOF matrices on the DOF of
+        ``base`` (a candidate linear in its strength, evaluated without building a model)."""
+        if isinstance(model, tuple):
+            K, M, base = model
+            rows = self.rows(base)
+            f, V = modes_of(K, M, self.n_modes(base), self.sigma)
+        else:
+            rows = self.rows(model)
+            if model.ndofs <= 500:
+                f, V = model.modes(self.n_modes(model))
+            else:
+                f, V = modes_of(model.K(), model.M(), self.n_modes(model), self.sigma)
         r = self.r
-        f, V = model.modes(self.n_modes(model))
         el = np.flatnonzero(f > 1e-6 * max(1.0, float(f.max())))
         Va = np.where((rows >= 0)[:, None], V[np.maximum(rows, 0)][:, el], 0.0)
         num = (self.S.T @ Va) ** 2

@@ -27,14 +27,14 @@ def jacobians(model, misfit: Misfit, ev: dict, cands: list) -> np.ndarray:
     if ok.size == 0 or nd == 0:
         return np.zeros((misfit.r * (1 + misfit.ns), nd))
     V = ev["V"]
-    lam = (2 * np.pi * ev["f"][pair[ok]]) ** 2
+    lam_all = (2 * np.pi * ev["f"]) ** 2
+    lam = lam_all[pair[ok]]
     Phi = V[:, pair[ok]]
     rows = ev["rows"]
     frows = np.flatnonzero(rows >= 0)
-    zero = sp.csr_matrix((n, n))
-    dK = [c.dK if c.dK is not None else zero for c in cands]
-    dM = [c.dM if c.dM is not None else zero for c in cands]
-    lin = linearization(model.K(), model.M(), lam, Phi, rows[frows])
+    dK = [c.dK for c in cands]
+    dM = [c.dM for c in cands]
+    lin = linearization(model.K(), model.M(), lam_all, V, rows[frows], pair[ok])
     dl = lin.eigenvalue_derivatives(dK, dM)
     ds = lin.shape_derivatives(dK, dM) if frows.size else np.zeros((0, ok.size, nd))
     dlam = np.zeros((misfit.r, nd))
@@ -130,6 +130,7 @@ def screen(model, misfit: Misfit, cands: list, kinds, ev=None, regional=True, su
             for i in idx:
                 J_el[:, cands[i].elements[0]] = J[:, i]
             lo, hi = cands[idx[0]].t_bounds()
+            by_el = {cands[i].elements[0]: cands[i] for i in idx}
             single = np.array([out[i]["chi_lin"] for i in idx])
             seeds = [cands[idx[k]].elements[0] for k in np.argsort(single)[:n_seeds]]
             max_size = max(2, min(ne // 4, 128))
@@ -138,6 +139,11 @@ def screen(model, misfit: Misfit, cands: list, kinds, ev=None, regional=True, su
             for (seed, size), (els, tt, cc) in grow_patches(model, J_el, r0, lo, hi, seeds, max_size,
                                                             set(sizes)).items():
                 c = regional_candidate(model, kind, els, suffix)
+                src = [by_el[e] for e in els]
+                if all(x.dK is not None or x.dM is not None for x in src):
+                    c.dK = None if src[0].dK is None else sum((x.dK for x in src[1:]), src[0].dK)
+                    c.dM = None if src[0].dM is None else sum((x.dM for x in src[1:]), src[0].dM)
+                    c.base, c.exact = model, all(x.exact for x in src)
                 out.append(dict(cand=c, t=tt, s_lin=c.s_of_t(tt), chi_lin=cc, bic_lin=cc + patch_penalty(size, ln),
                                 seed=seed))
     out.sort(key=lambda d: d["bic_lin"])
