@@ -48,7 +48,7 @@ from .fitting import Evaluator, fit1d, gauss_newton, heldout
 from .library import EQUIVALENT, KINDS, N_PARAMS, library, regional_candidate
 from .misfit import Misfit, labelled
 from .naming import describe, short
-from .screening import patch_penalty, screen
+from .screening import patch_penalty, refine_patch, screen
 
 __all__ = ["discover", "DiscoveryReport", "Effect", "KINDS"]
 
@@ -291,14 +291,20 @@ def _row(cand, fit, chi0, ln, lin):
                 null=bool(_is_null(cand, fit["s"], fit["value"])), evaluations=int(fit["evaluations"]))
 
 
-def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regional=3, others=None):
+def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regional=3, others=None,
+             node_res=None):
     """Screen the library on ``model`` from one linearization, fit the best ``n_fit`` nonlinearly.
 
     Returns (rows, fits, n_screened) sorted by BIC; ``fits[i]`` = (candidate, fit dict); each row
     keeps its linear rank (``linear_rank``)."""
     ln = math.log(misfit.n_obs)
     cands = library(model, kinds, suffix=suffix)
-    ranked, ev = screen(model, misfit, cands, kinds, suffix=suffix, others=others)
+    seeds = ()
+    if node_res is not None and model.cells is not None and len(node_res) == model.nnodes:
+        cells = np.asarray(model.cells)
+        top = [int(n) for n in np.argsort(node_res)[::-1][:2]]
+        seeds = [int(e) for n in top for e in np.flatnonzero((cells == n).any(axis=1))[:2]]
+    ranked, ev = screen(model, misfit, cands, kinds, suffix=suffix, others=others, seed_elements=seeds)
     seen, uniq = set(exclude), []
     for r in ranked:                                # patches grown from different seeds can coincide
         if r["cand"].key not in seen:
@@ -354,6 +360,21 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
             continue
         rows.append(dict(_row(c, f, chi0, ln, r), linear_rank=k))
         fits.append((c, f))
+    order = sorted(range(len(rows)), key=lambda i: (rows[i]["null"], rows[i]["bic"]))
+    rows, fits = [rows[i] for i in order], [fits[i] for i in order]
+    # the best patches (among the leading candidates) are refined by a linearized local search
+    done = set()
+    for i in range(min(3, len(rows))):
+        c, f = fits[i]
+        if c.kind.startswith("regional") and c.kind not in done and not rows[i]["null"]:
+            done.add(c.kind)
+            try:
+                c2, f2 = refine_patch(model, misfit, c, f, kinds, fit1d)
+            except (ValueError, RuntimeError, np.linalg.LinAlgError):
+                continue
+            if c2 is not c:
+                rows.append(dict(_row(c2, f2, chi0, ln, dict(chi_lin=np.nan)), linear_rank=len(rows), refined=True))
+                fits.append((c2, f2))
     order = sorted(range(len(rows)), key=lambda i: (rows[i]["null"], rows[i]["bic"]))
     return [rows[i] for i in order], [fits[i] for i in order], len(ranked)
 
@@ -613,7 +634,7 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
                            f"{zmax:.2g} sigma <= {zcrit:.2g}: the noise explains the gap", agrees=True)
 
     # (3) explain: one linearization screens the library, the best few are fitted
-    rows, fits, n_screened = _explain(model, misfit, kinds, chi0, n_fit)
+    rows, fits, n_screened = _explain(model, misfit, kinds, chi0, n_fit, node_res=node_res)
     if not rows:
         return none_report(f"not explained: no candidate effect of kinds {list(kinds)} applies to this model "
                            f"or could be evaluated.")
@@ -692,9 +713,9 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
         keys, values, chi1, chosen_rows, xnote = _exchange(model, misfit, kinds, chi0, n_fit, n_joint, keys, values,
                                                            chi1, min_evidence, ln, chosen_rows)
         note += xnote
-    final = cur
-    if len(keys) > 1:
-        final, cands_final = _compose(model, keys, values)
+        keys, values, chi1, chosen_rows, bnote = _eliminate(model, misfit, keys, values, chi1, chosen_rows, ln)
+        note += bnote
+    final, cands_final = _compose(model, keys, values)
     res = _correlate(final, data)
     params, changes = _changes(model, final, cands_final)
     res = dataclasses.replace(res, initial_model=model, parameters=params or list(res.parameters),
@@ -728,10 +749,10 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
                    f"threshold {crit:.3g}); the residual still concentrates at {_top_nodes(final, nodes_after)}"
                    + (f"; next-best candidates: {nxt}" if nxt else ""))
     heldtxt = ""
-    if rows[0].get("heldout") is not None:
-        hf = np.abs(np.asarray(rows[0]["heldout_frequency_error"], dtype=float))
+    if chosen_rows[0].get("heldout") is not None and len(keys) == 1:
+        hf = np.abs(np.asarray(chosen_rows[0]["heldout_frequency_error"], dtype=float))
         if np.any(np.isfinite(hf)):
-            heldtxt = (f"; held-out modes: chi2 {rows[0]['heldout']:.3g}, largest predicted frequency error "
+            heldtxt = (f"; held-out modes: chi2 {chosen_rows[0]['heldout']:.3g}, largest predicted frequency error "
                        f"{100 * np.nanmax(hf):.3g} %")
     msg = (verdict + f". Chosen by {how} among {n_screened} screened candidates; chi2 {chi0:.3g} -> {chi1:.3g} "
            f"(no-effect threshold {crit:.3g}), {note}{heldtxt}; runner-up: "
@@ -793,6 +814,30 @@ def _exchange(model, misfit, kinds, chi0, n_fit, n_joint, keys, values, chi1, mi
         if not changed:
             break
     return keys, values, chi1, rows, ("; exchange pass: " + ", ".join(notes)) if notes else ""
+
+
+def _eliminate(model, misfit, keys, values, chi1, rows, ln):
+    """Backward elimination: drop an effect when the others, refitted without it, have a lower BIC."""
+    note = []
+    while len(keys) > 1:
+        pen = [_penalty(_rebuild_probe(model, k), ln) for k in keys]
+        best = None
+        for i in range(len(keys)):
+            kk, vv = keys[:i] + keys[i + 1:], values[:i] + values[i + 1:]
+            kk = [(k, l, "" if j == 0 else f"_{j + 1}", e) for j, (k, l, _, e) in enumerate(kk)]
+            try:
+                J, v2, _ = _joint_fit(model, kk, vv, misfit)
+            except (ValueError, RuntimeError, np.linalg.LinAlgError):
+                continue
+            tot = J + sum(pen) - pen[i]
+            if best is None or tot < best[0]:
+                best = (tot, J, i, kk, v2)
+        if best is None or best[0] >= chi1 + sum(pen):
+            break
+        _, chi1, i, keys, values = best
+        note.append(f"effect {i + 1} ({short(rows[i]['kind'], rows[i]['location'])}) dropped")
+        rows = rows[:i] + rows[i + 1:]
+    return keys, values, chi1, rows, ("; backward elimination: " + ", ".join(note)) if note else ""
 
 
 def _rebuild_probe(model, key):

@@ -96,7 +96,8 @@ def grow_patches(model, J_el, r0, tlo, thi, seeds, max_size, sizes):
     return out
 
 
-def screen(model, misfit: Misfit, cands: list, kinds, ev=None, regional=True, suffix="", n_seeds=4, others=None):
+def screen(model, misfit: Misfit, cands: list, kinds, ev=None, regional=True, suffix="", n_seeds=4, others=None,
+           seed_elements=()):
     """Linearized ranking: list of dict(cand, t, s_lin, chi_lin, bic_lin), best first.
 
     ``others`` (n_res, m): residual derivatives of the strengths of effects already in the model;
@@ -133,6 +134,9 @@ def screen(model, misfit: Misfit, cands: list, kinds, ev=None, regional=True, su
             by_el = {cands[i].elements[0]: cands[i] for i in idx}
             single = np.array([out[i]["chi_lin"] for i in idx])
             seeds = [cands[idx[k]].elements[0] for k in np.argsort(single)[:n_seeds]]
+            # and the elements at the largest modal force residuals (independent of the linearization,
+            # which close modes that mix can mislead)
+            seeds += [int(e) for e in seed_elements if int(e) in by_el and int(e) not in seeds]
             max_size = max(2, min(ne // 4, 128))
             sizes = sorted({int(round(2 ** (k / 2))) for k in range(2, 2 * int(math.log2(max_size)) + 1)} | {2})
             sizes = [s for s in sizes if 2 <= s <= max_size]
@@ -154,3 +158,87 @@ def patch_penalty(size, ln):
     """BIC penalty of a patch of ``size`` elements: one strength plus half a parameter per doubling
     of the patch (its shape is chosen from the data too)."""
     return ln * (1.0 + 0.5 * math.log2(max(size, 1)))
+
+
+def refine_patch(base, misfit, cand, fit, kinds, fit1d, rounds=5, max_toggles=None):
+    """Linearized local search on a fitted patch: at the model with the patch at its fitted
+    change, every boundary element is tried in (added at the patch's change) or out (back to its
+    analytical value) with the patch's change refitted in the same linearization; the best toggles
+    are applied and the change refitted nonlinearly; repeated while the BIC drops.
+
+    Returns (candidate, fit) of the best patch found (the input when nothing is better)."""
+    from .library import element_adjacency, library, regional_candidate
+    base_kind = "stiffness_change" if cand.kind == "regional_stiffness_change" else "mass_change"
+    adj = element_adjacency(base)
+    ln = math.log(misfit.n_obs)
+    el_base = {c.elements[0]: c for c in library(base, [base_kind]) if c.elements}
+    best_c, best_f = cand, fit
+    best_bic = fit["chi2"] + patch_penalty(len(cand.elements), ln)
+    for _ in range(rounds):
+        P = set(best_c.elements)
+        t = float(best_f["value"])
+        if abs(t) < 1e-6 or 1.0 + t <= 0:
+            break
+        front = sorted({a for e in P for a in adj[e]} - P)
+        inner = sorted(e for e in P if any(a not in P for a in adj[e]))
+        cur = best_c.build(t)
+        ev = misfit.evaluate(cur)
+        els = front + inner
+        cands = [el_base[e] for e in els]
+        # directions at the current model: in = t dK_e (analytical element), out = -t dK_e
+        probe = [_scaled(c, t if e in set(front) else -t, cur) for c, e in zip(cands, els)]
+        own = _scaled(best_c, 1.0, cur)
+        J = jacobians(cur, misfit, ev, probe + [own])
+        Jp = J[:, -1]
+        r = ev["res"].copy()
+        patch = set(P)
+        nmax = max_toggles or max(2, len(P) // 4)
+        used = set()
+        for _k in range(nmax):
+            best = None
+            cur_chi = _proj_chi(r, Jp)
+            for j, e in enumerate(els):
+                if e in used:
+                    continue
+                if e in front and not any(a in patch for a in adj[e]):
+                    continue
+                chi = _proj_chi(r + J[:, j], Jp)
+                size = len(patch) + (1 if e in front else -1)
+                if size < 2:
+                    continue
+                gain = (cur_chi + patch_penalty(len(patch), ln)) - (chi + patch_penalty(size, ln))
+                if gain > 0 and (best is None or gain > best[0]):
+                    best = (gain, j, e)
+            if best is None:
+                break
+            _, j, e = best
+            r = r + J[:, j]
+            used.add(e)
+            patch = patch | {e} if e in front else patch - {e}
+        if patch == P:
+            break
+        c2 = regional_candidate(base, cand.kind, sorted(patch))
+        srcs = [el_base[e] for e in sorted(patch)]
+        c2.dK = None if srcs[0].dK is None else sum((x.dK for x in srcs[1:]), srcs[0].dK)
+        c2.dM = None if srcs[0].dM is None else sum((x.dM for x in srcs[1:]), srcs[0].dM)
+        c2.exact = all(x.exact for x in srcs)
+        f2 = fit1d(c2, misfit, c2.var(t))
+        bic = f2["chi2"] + patch_penalty(len(patch), ln)
+        if not bic < best_bic - 1e-9:
+            break
+        best_c, best_f, best_bic = c2, f2, bic
+    return best_c, best_f
+
+
+def _proj_chi(r, Jp):
+    d = float(Jp @ Jp)
+    if d <= 0:
+        return float(r @ r)
+    rr = r - Jp * (float(Jp @ r) / d)
+    return float(rr @ rr)
+
+
+def _scaled(c, s, model):
+    """A direction-only candidate: ``s`` times ``c``'s direction, on ``model``'s DOF."""
+    return Candidate(c.kind, c.location, c.build, dK=None if c.dK is None else s * c.dK,
+                     dM=None if c.dM is None else s * c.dM)
