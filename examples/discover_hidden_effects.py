@@ -6,7 +6,7 @@ are traced at sensors chosen on the **analytical** model by effective independen
 DOF for the 6 lowest flexible modes), and ``su.discover(analytical, data)`` gets only the
 analytical model and that ``ModalData``. The truth is used afterwards, to print what was hidden.
 
-Cases (inch, lbf, s):
+Cases (inch, lbf, s for the paper's structures, passed as ``units=("lbf", "in")``; SI for the plate):
 
 - ``root_spring``: cantilever (``su.paper_cantilever2d``) whose clamp at node 0 is really a
   rotational spring k = 5e4 lbf in/rad (first frequency -1.9 %).
@@ -21,6 +21,9 @@ Cases (inch, lbf, s):
   with a sensor on (0, "uy"), a DOF the analytical model fixes.
 - ``root_spring_and_mass``: the root spring and the added mass at once (two effects).
 - ``no_effect``: cantilever data from the analytical model itself, 1 % shape and 0.5 % frequency noise.
+- ``plate_elastic_edge``: a plane-stress plate (scikit-fem MeshTri, 40 x 10 squares, clamped at x = 0)
+  whose clamp is really a distributed spring in ux and uy, k = 5e10 N/m per m.
+- ``plate_regional_loss``: the same plate with E -40 % over 2 % of the area (x in [1.2, 1.4], top edge).
 
 Run: ``python examples/discover_hidden_effects.py [out_dir]`` (default ``reports/discover``): one
 report folder per case (``su.report``) and ``discover_hidden_effects.json`` with the numbers.
@@ -46,8 +49,34 @@ def truss_sensors(model):
     return su.place_sensors(model, 8, modes=range(3, 9))
 
 
+def plate():
+    import skfem
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2.0, 41), np.linspace(0, 0.5, 11))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    fixed = basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all()
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 7e10, "rho": 2700.0},
+                                         fixed_dofs=fixed)
+
+
+def plate_cases():
+    from skfem_update.discovery.library import library
+    p = plate()
+    rule = lambda m: su.place_sensors(m, 12, modes=range(6))          # noqa: E731
+    edge = [c for c in library(p, ["elastic_support"], with_directions=False)
+            if c.key == ("elastic_support", ("x = 0", "ux+uy"))][0]
+    c = np.asarray(p.points)[np.asarray(p.cells)].mean(axis=1)
+    els = np.flatnonzero((np.abs(c[:, 0] - 1.3) < 0.1) & (c[:, 1] > 0.4))
+    E = p.parameters["E"].copy()
+    E[els] *= 0.6
+    return [("plate_elastic_edge", p, edge.build(5e10), range(6), rule, {},
+             dict(kind="elastic_support", location=["x = 0", "ux+uy"], magnitude=5e10), ("N", "m")),
+            ("plate_regional_loss", p, p.with_parameters(E=E), range(6), rule, {},
+             dict(kind="regional_stiffness_change", location=els.tolist(), magnitude=-0.4), ("N", "m"))]
+
+
 def cases():
-    """(name, analytical, truth, modes, sensor rule, noise, what was hidden)."""
+    """(name, analytical, truth, modes, sensor rule, noise, what was hidden[, units])."""
     cant = su.paper_cantilever2d()
     truss = su.paper_truss()
     out = []
@@ -91,16 +120,17 @@ def cases():
                  dict(kind="support_spring", location=[0, "rz"], magnitude=k)]))
     out.append(("no_effect", cant, cant, range(5), cantilever_sensors,
                 dict(noise=0.01, frequency_noise=0.005, seed=3), dict(kind=None)))
-    return out
+    return out + plate_cases()
 
 
 def main(out="reports/discover"):
     out = Path(out)
     table = {}
-    for name, analytical, truth, modes, rule, noise, hidden in cases():
+    for name, analytical, truth, modes, rule, noise, hidden, *units in cases():
         data = su.ModalData.from_model(truth, modes=modes, dofs=rule(analytical), **noise)
         t0 = time.perf_counter()
-        rep = su.discover(analytical, data)          # sees only the analytical model and the data
+        # sees only the analytical model and the data
+        rep = su.discover(analytical, data, units=units[0] if units else ("lbf", "in"))
         sec = time.perf_counter() - t0
         su.report(rep, out / name, title=f"discovery: {name}")
         s = rep.summary()
@@ -109,7 +139,8 @@ def main(out="reports/discover"):
                    heldout=None if not rep.candidates else rep.candidates[0].get("heldout"), seconds=sec, chi2_before=rep.chi2_before, chi2_after=rep.chi2_after,
                    max_frequency_error_before=s["max_frequency_error_before"],
                    max_frequency_error_after=s["max_frequency_error_after"],
-                   mac_before=s["mac_before"], mac_after=s["mac_after"], noise=noise)
+                   mac_before=s["mac_before"], mac_after=s["mac_after"], noise=noise,
+                   explained=rep.explained, verdict=rep.verdict)
         table[name] = row
         print(f"{name:22s} found: {' + '.join(s['effects']) or s['effect']}")
         print(f"{'':22s} max |freq error| {100 * row['max_frequency_error_before']:.3f} % -> "

@@ -265,3 +265,147 @@ def test_two_effects_root_spring_and_added_mass(cant):
     check_gap_shrinks(rep, 1e3)
     # one effect only when asked
     assert len(su.discover(cant, cant_data(cant, truth), max_effects=1).effects) == 1
+
+
+# ------------------------------------------------------------------ issue #10 / #11 / #12 items
+def test_integer_dofs_give_the_same_answer_as_labels(cant, truss):
+    """Integer sensor DOF (free-DOF indices of the analytical model) are resolved to labels once:
+    releasing a support renumbers the free DOF, the integers would read other sensors."""
+    truth = root_spring_truth(cant, K_ROOT)
+    labels = cant_data(cant, truth)
+    ints = su.ModalData(frequencies_hz=labels.frequencies_hz, shapes=labels.shapes,
+                        dofs=[cant.dof(*d) for d in labels.dofs])
+    A = truss.parameters["A"].copy()
+    A[23] = 0.0
+    tl = truss_data(truss, truss.with_parameters(A=A))
+    ti = su.ModalData(frequencies_hz=tl.frequencies_hz, shapes=tl.shapes, dofs=[truss.dof(*d) for d in tl.dofs])
+    for model, a, b in ((cant, labels, ints), (truss, tl, ti)):
+        ra, rb = su.discover(model, a), su.discover(model, b)
+        assert (ra.effect.kind, ra.effect.location) == (rb.effect.kind, rb.effect.location)
+        assert ra.effect.magnitude == pytest.approx(rb.effect.magnitude, rel=1e-9)
+        assert ra.chi2_after == pytest.approx(rb.chi2_after, abs=1e-9)
+    assert ra.effect.kind == "missing_member"
+
+
+def test_screening_jacobian_matches_finite_differences(cant):
+    """The one-linearization screening: each candidate's residual derivative (eigenvalue and
+    sensor-shape derivatives, sensors on fixed DOF included) equals a finite difference."""
+    from skfem_update.discovery.library import library
+    from skfem_update.discovery.misfit import Misfit
+    from skfem_update.discovery.screening import jacobians
+    E = cant.parameters["E"].copy()
+    E[6] *= 0.7
+    truth = cant.with_parameters(E=E).with_released([(0, "uy")]).with_group(
+        spring_group("v", [cant.full_dof(0, "uy")], k=2e3, param="kv"))
+    sensors = su.place_sensors(cant, 8, modes=range(5), candidates=[(i, "uy") for i in range(1, 21)])
+    data = su.ModalData.from_model(truth, modes=range(5), dofs=[(0, "uy")] + list(sensors))
+    m = Misfit(data, 1e-3, 1e-2)
+    cands = {c.key: c for c in library(cant, KINDS)}
+    keys = [("stiffness_change", (6,)), ("added_mass", (10,)), ("ground_spring", (5, "uy")),
+            ("support_spring", (0, "uy")), ("support_spring", (0, "rz")), ("mass_change", (3,)),
+            ("global_stiffness_change", ())]
+    ev = m.evaluate(cant)
+    J = jacobians(cant, m, ev, [cands[k] for k in keys])
+    for i, k in enumerate(keys):
+        c = cands[k]
+        if c.compliance:
+            t = 1e-6 / c.log_ref
+            v = 1.0 / t
+        else:
+            t = 1e-6 * (c.log_ref or 1.0)
+            v = t
+        fd = (m.evaluate(c.build(v))["res"] - ev["res"]) / t
+        assert np.linalg.norm(fd - J[:, i]) < 2e-3 * np.linalg.norm(fd), k
+
+
+def test_narrow_minimum_of_a_roller_spring_is_found():
+    """A soft roller of a continuous beam: chi2 is zero at the truth and steep on either side (a
+    fraction of a decade in k); the Gauss-Newton fit from the linear prediction finds it, and no
+    zero-strength candidate is named."""
+    x = np.linspace(0.0, 300.0, 31)
+    beam = su.frame2d(np.c_[x, 0 * x], np.c_[np.arange(30), np.arange(1, 31)], E=3.0e7, A=4.0, I=2.0, rho=7.3e-4,
+                      fixed=[(0, "ux"), (0, "uy"), (10, "uy"), (20, "uy"), (30, "uy")])
+    k = 5.0e3
+    truth = beam.with_released([(10, "uy")]).with_group(spring_group("r", [beam.full_dof(10, "uy")], k=k,
+                                                                     param="kr"))
+    sensors = su.place_sensors(beam, 8, modes=range(5), candidates=[(i, "uy") for i in range(31) if i % 10])
+    rep = su.discover(beam, su.ModalData.from_model(truth, modes=range(5), dofs=sensors))
+    e = rep.effect
+    assert (e.kind, e.location) == ("support_spring", (10, "uy")) and abs(e.magnitude / k - 1) < 1e-3
+    assert rep.explained > 0.999 and not any(c["null"] for c in rep.candidates[:1])
+    assert "+0.0 %" not in rep.message
+
+
+def test_units_default_and_kinds_reachable(cant):
+    """No unit names unless given (or stated by the model); the effect kinds are reachable."""
+    rep = su.discover(cant, cant_data(cant, root_spring_truth(cant, K_ROOT)))
+    assert "lbf" not in rep.effect.description and rep.effect.units == ""
+    assert "k = 5e+04" in rep.effect.description
+    assert su.discover.KINDS == su.KINDS == su.EFFECT_KINDS == KINDS
+    assert {"regional_stiffness_change", "regional_mass_change", "elastic_support", "global_stiffness_change",
+            "global_mass_change"} <= set(KINDS)
+    s = rep.summary()
+    assert s["explained"] == pytest.approx(rep.explained) and rep.explained > 0.999
+
+
+def test_from_matrices_model():
+    """A from_matrices model (a spring chain, one stiffness part per spring): the part is named."""
+    import scipy.sparse as sp
+    n = 10
+    parts = []
+    for k in range(n):
+        K = sp.lil_matrix((n, n))
+        if k == 0:
+            K[0, 0] = 1.0
+        else:
+            K[k - 1, k - 1] += 1
+            K[k, k] += 1
+            K[k - 1, k] -= 1
+            K[k, k - 1] -= 1
+        parts.append(K.tocsr() * 1000.0)
+    model = su.ParametricModel.from_matrices(parts, mass=sp.identity(n), names=[f"k{i}" for i in range(n)])
+    data = su.ModalData.from_model(model.with_parameters(k3=0.6), modes=range(4), dofs=[1, 3, 5, 7, 9])
+    rep = su.discover(model, data)
+    e = rep.effect
+    assert (e.kind, e.location) == ("stiffness_change", (3,)) and e.magnitude == pytest.approx(-0.4, abs=1e-6)
+    assert "'k3'" in e.description and rep.chi2_after < rep.chi2_critical
+
+
+@pytest.fixture(scope="module")
+def plate_model():
+    import skfem
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2.0, 21), np.linspace(0, 0.5, 6))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 7e10, "rho": 2700.0},
+                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+
+
+def test_plate_elastic_edge_support(plate_model):
+    """A plate whose clamped edge is really elastic (distributed spring in ux and uy): named as an
+    elastic support along that boundary, k per unit length to 0.1 %."""
+    from skfem_update.discovery.library import library
+    cand = [c for c in library(plate_model, ["elastic_support"], with_directions=False)
+            if c.key == ("elastic_support", ("x = 0", "ux+uy"))][0]
+    truth = cand.build(2e11)
+    sensors = su.place_sensors(plate_model, 10, modes=range(6))
+    rep = su.discover(plate_model, su.ModalData.from_model(truth, modes=range(6), dofs=sensors))
+    e = rep.effect
+    assert e.kind == "elastic_support" and e.location == ("x = 0", "ux+uy") and abs(e.magnitude / 2e11 - 1) < 1e-3
+    assert "elastic support along the boundary x = 0" in e.description
+    check_gap_shrinks(rep, 1e3)
+
+
+def test_restricted_continuum_library_says_not_explained(plate_model):
+    """Issue 12 item 3: a restricted library that cannot explain a continuum's gap must not be
+    summarized as "no missing effect"."""
+    from skfem_update.discovery.library import library
+    cand = [c for c in library(plate_model, ["elastic_support"], with_directions=False)
+            if c.key == ("elastic_support", ("x = 0", "ux+uy"))][0]
+    sensors = su.place_sensors(plate_model, 10, modes=range(6))
+    data = su.ModalData.from_model(cand.build(2e9), modes=range(6), dofs=sensors)
+    rep = su.discover(plate_model, data, kinds=["added_mass"])
+    s = rep.summary()
+    assert rep.chi2_after > rep.chi2_critical
+    assert s["effect"] != "no missing effect" and "no missing effect" not in rep.message
+    assert "not explained" in (s["effect"] + rep.message) and "residual" in rep.message

@@ -329,6 +329,12 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
     # the best candidate of every kind is fitted too (the linearization ranks kinds unevenly: a
     # support release is linear in the compliance only near the clamp)
     extra = [r for r in best_of_kind.values() if r not in ranked[:n_fit]]
+    # supports are always fitted: every released boundary set, the best point releases (strong
+    # support effects are far outside the compliance linearization)
+    extra += [r for r in ranked if r["cand"].kind == "elastic_support" and r["cand"].compliance
+              and r not in extra and r not in ranked[:n_fit]]
+    extra += [r for r in ranked if r["cand"].kind == "support_spring" and r not in extra
+              and r not in ranked[:n_fit]][:2]
     n_total = n_fit + len(extra)
     order = ranked[:n_fit] + extra + ranked[n_fit:]
     for r in order:
@@ -375,6 +381,23 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
             if c2 is not c:
                 rows.append(dict(_row(c2, f2, chi0, ln, dict(chi_lin=np.nan)), linear_rank=len(rows), refined=True))
                 fits.append((c2, f2))
+    # small leading patches: their single elements too (a patch of one is the element kind)
+    have = {c.key for c, _ in fits}
+    by_key = {r["cand"].key: r for r in ranked}
+    order = sorted(range(len(rows)), key=lambda i: (rows[i]["null"], rows[i]["bic"]))
+    for i in order[:3]:
+        c, _f = fits[i]
+        if c.kind.startswith("regional") and len(c.elements) <= 4:
+            single = "stiffness_change" if c.kind == "regional_stiffness_change" else "mass_change"
+            for e in c.elements:
+                r = by_key.get((single, (int(e),)))
+                if r is None or r["cand"].key in have:
+                    continue
+                have.add(r["cand"].key)
+                f = fit1d(r["cand"], misfit, r["s_lin"])
+                if np.isfinite(f["chi2"]):
+                    rows.append(dict(_row(r["cand"], f, chi0, ln, r), linear_rank=len(rows)))
+                    fits.append((r["cand"], f))
     order = sorted(range(len(rows)), key=lambda i: (rows[i]["null"], rows[i]["bic"]))
     return [rows[i] for i in order], [fits[i] for i in order], len(ranked)
 
