@@ -449,6 +449,22 @@ def _joint_fit(model, keys, values, misfit):
         return v
     F = Evaluator(misfit, lambda x: _compose(model, keys, vals_of(x))[0])
     x0 = [probe[i].var(values[i]) for i in free]
+    lin = _additive(model, keys)
+    if lin is not None:
+        # all effects exact-linear on the model's own DOF: K = K0 + sum t_k dK_k (no model builds)
+        K0, M0 = model.K(), model.M()
+
+        def make(x):
+            v = vals_of(x)
+            K, M = K0, M0
+            for c, t in zip(lin, v):
+                t = -1.0 if c.n_params == 0 else t
+                if c.dK is not None:
+                    K = K + t * c.dK
+                if c.dM is not None:
+                    M = M + t * c.dM
+            return (K, M, model)
+        F = Evaluator(misfit, make)
     if not free:
         e = F([0.0])
         return (np.inf if e is None else e["chi2"]), list(values), e
@@ -480,6 +496,32 @@ def _effect_jacobian(model, keys, values, misfit):
             continue
         cols.append((e["res"] - e0["res"]) / (xh - x))
     return np.column_stack(cols) if cols else None
+
+
+def _additive(model, keys):
+    """Candidates of ``keys`` with directions on ``model`` when every effect is exact-linear there and
+    no two act on the same element (their changes then add up); else None."""
+    out, used = [], set()
+    for kind, loc, sfx, els in keys:
+        if kind.startswith("regional"):
+            single = "stiffness_change" if kind == "regional_stiffness_change" else "mass_change"
+            parts = library(model, [single], with_directions=True, only={(single, (int(e),)) for e in els})
+            if len(parts) != len(els) or not all(p.exact for p in parts):
+                return None
+            c = regional_candidate(model, kind, els, sfx)
+            c.dK = None if parts[0].dK is None else sum((p.dK for p in parts[1:]), parts[0].dK)
+            c.dM = None if parts[0].dM is None else sum((p.dM for p in parts[1:]), parts[0].dM)
+        else:
+            cs = library(model, [kind], suffix=sfx, with_directions=True, only={(kind, tuple(loc))})
+            if not cs or not cs[0].exact:
+                return None
+            c = cs[0]
+        e = set(c.elements)
+        if e & used:
+            return None
+        used |= e
+        out.append(c)
+    return out
 
 
 def _changes(model, final, effects):
@@ -795,7 +837,7 @@ def _exchange(model, misfit, kinds, chi0, n_fit, n_joint, keys, values, chi1, mi
     the joint BIC is lower by ``min_evidence``; until no effect changes (at most 2 passes).
     Returns (keys, values, chi2, rows, note)."""
     notes = []
-    for _pass in range(2):
+    for _pass in range(2 if model.ndofs <= 500 else 1):     # large models: one pass (time)
         changed = False
         for i in range(len(keys)):
             rest_keys = keys[:i] + keys[i + 1:]

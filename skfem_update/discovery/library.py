@@ -295,9 +295,10 @@ def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bo
 
     names = model.dof_names
     trans = [d for d in names if d.startswith("u")]
-    Kf = full_matrix(model, "K")
-    Kd = Kf.diagonal()
     g = _main(model)
+    need_kd = any(k in kinds for k in ("support_spring", "ground_spring")) and (
+        only is None or any(k in ("support_spring", "ground_spring") for k, _ in only))
+    Kd = full_matrix(model, "K").diagonal() if need_kd else np.zeros(model.ndofs_full)
     kscale = float(np.mean(np.abs(Kd[Kd != 0]))) if np.any(Kd != 0) else 1.0
 
     # supports: each fixed DOF (point spring)
@@ -315,9 +316,11 @@ def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bo
             out.append(Candidate("support_spring", lab, build, -4.0, 4.0, ref, kname, True, dK, dM,
                                  released=((int(j), 1.0),), dofs=(int(j),)))
     # free nodes: ground springs and point masses
-    total = model.total_mass()
-    mref = total / max(model.nnodes, 1)
-    for node in range(model.nnodes):
+    want_mass = "added_mass" in kinds and (only is None or any(k == "added_mass" for k, _ in only))
+    mref = model.total_mass() / max(model.nnodes, 1) if want_mass else 1.0
+    nodes_of = range(model.nnodes) if only is None else sorted(
+        {int(l[0]) for k, l in only if k in ("added_mass", "ground_spring")})
+    for node in nodes_of:
         if "added_mass" in kinds and want("added_mass", (node,)):
             dofs = [int(model.dof_table[node, names.index(d)]) for d in trans]
             dofs = [j for j in dofs if j >= 0 and not model.fixed[j]]
@@ -347,7 +350,7 @@ def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bo
     # elastic supports along boundary facet sets (continua)
     if "elastic_support" in kinds:
         out += _elastic(model, want, kname, sname, with_directions)
-    lin_ok = _linear_in_parameters(g)
+    lin_ok = _linear_in_parameters(g) if with_directions else False
     for c in out:
         c.base = model
         c.exact = with_directions and not c.compliance and (
@@ -508,7 +511,7 @@ def _edge_group(name, dofs, weights, k, param):
 def _elastic(model, want, kname, sname, with_directions):
     out = []
     trans = [d for d in model.dof_names if d.startswith("u")]
-    Kd = full_matrix(model, "K").diagonal()
+    Kd = full_matrix(model, "K").diagonal()           # (reference stiffness of the supports)
     for bs in boundary_sets(model):
         nodes, w = bs["nodes"], bs["weights"]
         for dset in [[d] for d in trans] + ([trans] if len(trans) > 1 else []):
