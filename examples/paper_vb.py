@@ -34,14 +34,14 @@ def run(**kw):
     truth, analytical = models()
     data = su.ModalData.from_model(truth, modes=range(5), dofs=sensors(analytical))
     _, Vt = truth.modes(5)
-    return su.update(analytical, data, parameters=["E", "A"], mass=False, zoom=False, max_iter=50,
+    return su.update(analytical, data, parameters=["E", "A"], mass=False, method="sbebe", zoom=False, max_iter=50,
                      truth_shapes=Vt, **kw)
 
 
 def main(out="reports/paper_vb"):
     out = Path(out)
     res = run()
-    su.report(res, out, truth={"E": np.full(20, TRUE_E), "A": np.zeros(20)},
+    su.report(res, out, truth=models()[0],
               title="V.B cantilever")
     dE = res.changes["E"]
     s = {
