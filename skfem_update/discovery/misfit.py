@@ -9,8 +9,8 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
+from ..correlation import _assign
 from ..data import ModalData
 from ..model import ParametricModel
 
@@ -141,7 +141,8 @@ class Misfit:
         num = (self.S.T @ Va) ** 2
         den = np.outer(np.einsum("ij,ij->j", self.S, self.S), np.einsum("ij,ij->j", Va, Va))
         mac = num / np.where(den > 0, den, 1.0)
-        ri, ci = linear_sum_assignment(-mac)
+        pairs = _assign(mac, np.ones_like(mac, dtype=bool))     # the package's one assignment
+        ri, ci = [p[0] for p in pairs], [p[1] for p in pairs]
         res = np.zeros(r * (1 + self.ns))
         ferr = np.full(r, np.nan)
         macs = np.zeros(r)
