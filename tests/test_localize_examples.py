@@ -70,15 +70,13 @@ def test_default_call_localizes_the_patch(which, request):
     assert d <= 2 * _patch_radius(case.model, case.patch)
 
 
-_SOLID_10X = pytest.mark.xfail(strict=False, reason=(
-    "measured 2026-12-16 at main dd725e5 (bound-clipped screening): 0.585 % -> 0.101 % (5.8x, share 0.89; "
-    "before dd725e5 1.1x). 10x from a 0.6 % initial error means fitting below the 0.1 % frequency noise "
-    "the BIC stop rule assumes for noise-free data (benchmarks/README.md, bench_localize)"))
-
-
-@pytest.mark.parametrize("which", ["plate", pytest.param("solid", marks=_SOLID_10X)])
-def test_default_call_reduces_frequency_error_tenfold(which, request):
+@pytest.mark.parametrize("which", ["plate", "solid"])
+def test_default_call_reduces_frequency_error_to_the_noise_level(which, request):
+    """10x down, or down to twice the 0.1 % frequency noise the stop rule assumes for data without
+    std (the solid starts at 0.585 %: 10x would fit below that noise; measured 0.585 % -> 0.101 %)."""
     mod, case, res = request.getfixturevalue(which)
     s = res.summary()
     e0, e1 = s["max_frequency_error_before"], s["max_frequency_error_after"]
-    assert e0 >= 10 * e1, f"max frequency error {e0:.3e} -> {e1:.3e} ({e0 / e1:.1f}x)"
+    assert e1 <= max(0.1 * e0, 2e-3), f"max frequency error {e0:.3e} -> {e1:.3e} ({e0 / e1:.1f}x)"
+    if which == "plate":
+        assert e0 >= 10 * e1, f"max frequency error {e0:.3e} -> {e1:.3e} ({e0 / e1:.1f}x)"
