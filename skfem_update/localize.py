@@ -5,9 +5,10 @@ parameter per element is wrong when there are far more elements (1e4-1e6) than m
 (frequencies and sensor shapes, ~1e2). The paper's zooming picks DOF, then elements, by the size of
 modal force residuals; here the same idea works on *regions* of the mesh:
 
-1. **Dictionary** -- compact regions of every size: balls of element centroids, radii from ~2
-   elements up to a quarter of the model, centres on a grid of spacing radius / 2 (so every scale
-   covers the mesh with overlapping balls; about n_elements regions in all).
+1. **Dictionary** -- compact regions of every size: balls of element centroids, radii growing by
+   sqrt(2) from a ball of max(6, n/2000) elements up to a quarter of the model, centres on a grid of
+   spacing equal to the radius (every scale covers the mesh with overlapping balls; about
+   n_elements regions in all).
 2. **Screen** -- from *one* linearization of the modal-property residual ``r(x)`` (frequencies and
    sensor shapes, :mod:`skfem_update.modal_fit`) with the exact Jacobian of every element
    (:mod:`skfem_update.sensitivity`: one eigen-solution + one factorization per mode), the
@@ -16,28 +17,32 @@ modal force residuals; here the same idea works on *regions* of the mesh:
    that best explains the residual wins; by Cauchy-Schwarz it is the one whose response is most
    parallel to the residual, so regions larger than the damage lose (they dilute it) and smaller
    ones explain less.
-3. **Refit** -- Levenberg-Marquardt on the factors of the chosen regions only (a handful of
-   unknowns; each iteration one eigen-solution + one factorization per mode, the floor), whose last
-   Jacobian is also the next screening's linearization -- no extra solve per candidate.
+3. **Refit** -- one bounded Gauss-Newton step on the factors of the chosen regions (a handful of
+   unknowns, each kept in its admissible range; one eigen-solution, a halving if it fails), more
+   steps while a step still removes more than half the misfit; the new Jacobian is also the next
+   screening's linearization -- no solve per candidate. Screening ranks a region by the decrease it
+   can give *within the bounds* (its least-squares factor clipped): a ball smaller than the damage
+   would otherwise win with a factor below -1 and then explain little.
 4. **Stop** when a further region lowers the whitened misfit (chi-square: measured standard
    deviations, or where the data carry none the assumed 0.1 % frequency / 1 % shape noise of
    :func:`skfem_update.modal_fit.noise_weights`) by less than the BIC penalty ``2 ln N``, or at
    ``max_terms``. Noise-free synthetic data are thus fitted down to the assumed noise, not to
-   round-off: regions finer than that would fit nothing real.
+   round-off. If the data are still not explained, an exchange pass tries to replace each chosen
+   region by the best alternative (a region chosen early can be a local minimum).
 
-Why this and not the alternatives (measured on the 20,400-DOF plate of ``examples/localize_plate.py``,
-see ``benchmarks/bench_localize.py``): candidate-by-candidate nonlinear refits (``method="greedy"``)
-cost an expansion per candidate and stop at ~2e3 DOF; element-wise OMP on the same linearization
-selects single elements next to sensors (their shape sensitivities are the largest), smearing a
-patch over scattered elements; SB-EBE's projected system needs one augmented factorization per
-mode per iteration with 4x the fill of the Nelson factorizations and takes noisy sensor values as
-exact. Regions of all sizes from one linearization localize compact damage at a few iterations'
-cost.
+Why this (measured in ``benchmarks/bench_peers.py`` on the plates of ``examples/localize_plate.py``):
+least squares with finite-difference Jacobians over the element parameters (what a user would
+write) cannot take one step in 420 s at 2e3 DOF (1,924 parameters), nor at 2e4 DOF with the
+elements grouped in 50 blocks; a Tikhonov-regularized Gauss-Newton on all elements with exact
+eigenvalue derivatives matches the frequencies in one step but spreads the change (6-10 % of
+sum |dE| in the damaged patch, against 92-100 % here). Not measured here, reasons only:
+candidate-by-candidate nonlinear refits (``method="greedy"``) cost an expansion per candidate; a
+sparse selection of single elements has no notion of a compact patch.
 
 Cost per iteration: one eigen-solution of the updated model (shift-invert, one factorization) and
 ``r`` factorizations for the Jacobian (Nelson, adjoint on the sensors), plus
 ``O(n_elements n_loc^2 n_sensors)`` element products; screening is a dense-sparse product of the
-Jacobian with the region indicators (``O(n_residuals x 10 n_elements)``).
+Jacobian with the region indicators (``O(n_residuals x nnz(B))``).
 """
 from __future__ import annotations
 
