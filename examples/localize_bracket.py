@@ -23,6 +23,7 @@ import numpy as np
 import skfem
 
 import skfem_update as su
+from skfem_update.localize import grow, share_inside
 
 SIZE = (4.0, 1.0, 0.6)
 
@@ -128,18 +129,12 @@ def build_case(ndofs: int = 20280, patch_fraction: float = 0.015, change: float 
 
 def ring(model, elements: np.ndarray, rings: int = 1) -> np.ndarray:
     """``elements`` grown by ``rings`` layers of node-adjacent elements."""
-    sel = np.zeros(model.nelements, dtype=bool)
-    sel[elements] = True
-    for _ in range(rings):
-        nodes = np.unique(model.cells[sel])
-        sel |= np.isin(model.cells, nodes).any(axis=1)
-    return np.flatnonzero(sel)
+    return grow(model, elements, rings)
 
 
 def patch_share(model, change: np.ndarray, patch: np.ndarray) -> float:
     """Share of sum |dE| inside the truth patch grown by one ring."""
-    tot = np.abs(change).sum()
-    return float(np.abs(change[ring(model, patch)]).sum() / tot) if tot > 0 else 0.0
+    return share_inside(model, change, patch, rings=1)
 
 
 def patch_centre_and_radius(model, patch: np.ndarray):

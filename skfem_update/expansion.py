@@ -111,12 +111,43 @@ class _Singular(RuntimeError):
     """The factorization met an (exactly or numerically) singular augmented matrix."""
 
 
+def _upper_with_diagonal(A) -> sp.csr_matrix:
+    """Upper triangle of symmetric ``A`` with every diagonal entry stored, zeros included
+    (pypardiso rejects empty rows, PARDISO needs the diagonal of symmetric matrices)."""
+    n = A.shape[0]
+    T = sp.triu(A, format="coo")
+    diag = np.arange(n)
+    U = sp.csr_matrix((np.concatenate([T.data, np.zeros(n)]),
+                       (np.concatenate([T.row, diag]), np.concatenate([T.col, diag]))), shape=A.shape)
+    U.sort_indices()
+    return U
+
+
+#: PARDISO settings for symmetric indefinite (saddle point) systems, (iparm index, value)
+_PARDISO_IPARM = ((1, 1),      # use the iparm given here, not defaults
+                  (2, 2),      # nested dissection (METIS) ordering
+                  (8, 2),      # up to 2 iterative refinement steps
+                  (10, 8),     # pivot perturbation 1e-8
+                  (11, 1),     # symmetric scaling ...
+                  (13, 1),     # ... and weighted matching (saddle point systems)
+                  (18, -1),    # report nnz of the factors in iparm(18)
+                  (21, 1))     # Bunch-Kaufman 1x1 / 2x2 pivoting
+
+
+def _configured_pardiso_solver():
+    """A fresh symmetric-indefinite (mtype -2) PARDISO solver with :data:`_PARDISO_IPARM`."""
+    solver = _new_pardiso_solver(-2)
+    for k, val in _PARDISO_IPARM:
+        solver.set_iparm(k, val)
+    return solver
+
+
 class Factorization:
     """A kept sparse factorization of a symmetric matrix: ``solve(rhs)`` many times, then ``free()``.
 
     ``route`` "splu" (SuperLU, COLAMD) or "pardiso" (MKL PARDISO, symmetric indefinite, as in
-    :func:`_solve_pardiso`). Used by the eigen-solver's shift-invert operator and by Nelson's
-    reduced impedances (:mod:`skfem_update.sensitivity`).
+    :func:`_solve_pardiso`). Used for Nelson's reduced impedances (:mod:`skfem_update.sensitivity`),
+    whose adjoint solves all sensor right-hand sides on one factorization.
     """
 
     def __init__(self, A, route: str = "splu"):
@@ -124,16 +155,9 @@ class Factorization:
         self.shape = A.shape
         self.route = route
         if route == "pardiso":
-            n = A.shape[0]
-            T = sp.triu(A, format="coo")
-            diag = np.arange(n)
-            U = sp.csr_matrix((np.concatenate([T.data, np.zeros(n)]),
-                               (np.concatenate([T.row, diag]), np.concatenate([T.col, diag]))), shape=A.shape)
-            U.sort_indices()
+            U = _upper_with_diagonal(A)
             self._U = U
-            s = _new_pardiso_solver(-2)
-            for k, val in ((1, 1), (2, 2), (8, 2), (10, 8), (11, 1), (13, 1), (21, 1)):
-                s.set_iparm(k, val)
+            s = _configured_pardiso_solver()
             import pypardiso
             try:
                 s.factorize(U)
@@ -186,24 +210,8 @@ def _solve_pardiso(A, rhs, check_tol: float = 1e-8):
     """
     import pypardiso
 
-    n = A.shape[0]
-    T = sp.triu(A, format="coo")
-    diag = np.arange(n)
-    # the upper triangle must store every diagonal entry, zeros included (pypardiso rejects
-    # empty rows, PARDISO needs the diagonal of symmetric matrices)
-    U = sp.csr_matrix((np.concatenate([T.data, np.zeros(n)]),
-                       (np.concatenate([T.row, diag]), np.concatenate([T.col, diag]))), shape=A.shape)
-    U.sort_indices()
-    solver = _new_pardiso_solver(-2)
-    for k, val in ((1, 1),      # use the iparm given here, not defaults
-                   (2, 2),      # nested dissection (METIS) ordering
-                   (8, 2),      # up to 2 iterative refinement steps
-                   (10, 8),     # pivot perturbation 1e-8
-                   (11, 1),     # symmetric scaling ...
-                   (13, 1),     # ... and weighted matching (saddle point systems)
-                   (18, -1),    # report nnz of the factors in iparm(18)
-                   (21, 1)):    # Bunch-Kaufman 1x1 / 2x2 pivoting
-        solver.set_iparm(k, val)
+    U = _upper_with_diagonal(A)
+    solver = _configured_pardiso_solver()
     try:
         solver.factorize(U)
         sol = solver.solve(U, np.asfortranarray(rhs))

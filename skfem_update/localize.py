@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["region_dictionary", "connected_regions", "localize_regions"]
+__all__ = ["region_dictionary", "connected_regions", "localize_regions", "grow", "share_inside"]
 
 
 @dataclass(frozen=True)
@@ -155,6 +155,22 @@ def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int 
                         centroid=(cen[e] * w[:, None]).sum(axis=0) / w.sum()))
     out.sort(key=lambda d: -abs(d["mean_change"]) * d["size"])
     return out
+
+
+def grow(model, elements, rings: int = 1) -> np.ndarray:
+    """``elements`` grown by ``rings`` layers of node-adjacent elements (sorted indices)."""
+    sel = np.zeros(model.nelements, dtype=bool)
+    sel[np.asarray(elements, dtype=np.int64)] = True
+    for _ in range(rings):
+        sel |= np.isin(model.cells, np.unique(model.cells[sel])).any(axis=1)
+    return np.flatnonzero(sel)
+
+
+def share_inside(model, change, elements, rings: int = 1) -> float:
+    """Share of sum |change| inside ``elements`` grown by ``rings`` (0 for no change at all)."""
+    change = np.abs(np.asarray(change, dtype=float))
+    tot = change.sum()
+    return float(change[grow(model, elements, rings)].sum() / tot) if tot > 0 else 0.0
 
 
 def _cell_measures(model) -> np.ndarray:

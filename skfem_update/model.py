@@ -65,6 +65,19 @@ def _check_values(name: str, values, n: int, allow_zero: bool = True) -> np.ndar
     return v
 
 
+def normalized_modes(lam, V, M):
+    """(frequencies_hz, shapes) from eigenpairs: sorted ascending, mass-normalized, the largest entry
+    of each shape positive, round-off eigenvalues (|lam| < 1e-9 max) set to 0."""
+    order = np.argsort(lam)
+    lam, V = lam[order], V[:, order]
+    V = V / np.sqrt(np.abs(np.einsum("ij,ij->j", V, M @ V)))
+    big = np.argmax(np.abs(V), axis=0)
+    V = V * np.sign(V[big, np.arange(V.shape[1])])
+    tiny = np.abs(lam) < 1e-9 * max(1.0, float(np.max(np.abs(lam))))
+    lam = np.where(tiny, 0.0, lam)
+    return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), V
+
+
 def _check_symmetric(X, what: str, rtol: float = 1e-10):
     """Stiffness and mass matrices of undamped structures are symmetric."""
     X = sp.csr_matrix(X)
@@ -695,15 +708,7 @@ class ParametricModel:
             except spla.ArpackNoConvergence as e:
                 raise ModesNotConverged(f"eigsh did not converge for {k} modes", partial=(e.eigenvalues,
                                                                                           e.eigenvectors)) from e
-        order = np.argsort(lam)
-        lam, V = lam[order], V[:, order]
-        mn = np.sqrt(np.abs(np.einsum("ij,ij->j", V, M @ V)))
-        V = V / mn
-        big = np.argmax(np.abs(V), axis=0)
-        V = V * np.sign(V[big, np.arange(V.shape[1])])
-        tiny = np.abs(lam) < 1e-9 * max(1.0, float(np.max(np.abs(lam))))
-        lam = np.where(tiny, 0.0, lam)
-        f = np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi)
+        f, V = normalized_modes(lam, V, M)
         self._cache[ck] = (f, V)
         return f.copy(), V.copy()
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..correlation import _assign
 from ..data import ModalData
-from ..model import ParametricModel
+from ..model import ParametricModel, normalized_modes
 
 UNPAIRED = 1e6          # residual of a measured mode that no model mode pairs with (chi2 1e12)
 
@@ -60,15 +60,7 @@ def modes_of(K, M, k, sigma):
             lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
     else:
         lam, V = spla.eigsh(K.tocsc(), k=k, M=M.tocsc(), sigma=sigma, which="LM")
-    order = np.argsort(lam)
-    lam, V = lam[order], V[:, order]
-    mn = np.sqrt(np.abs(np.einsum("ij,ij->j", V, M @ V)))
-    V = V / mn
-    big = np.argmax(np.abs(V), axis=0)
-    V = V * np.sign(V[big, np.arange(V.shape[1])])
-    tiny = np.abs(lam) < 1e-9 * max(1.0, float(np.max(np.abs(lam))))
-    lam = np.where(tiny, 0.0, lam)
-    return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), V
+    return normalized_modes(lam, V, M)
 
 
 class Misfit:
