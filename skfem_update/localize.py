@@ -52,6 +52,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from .solvers import projected_gains
+
 __all__ = ["region_dictionary", "connected_regions", "localize_regions", "grow", "share_inside"]
 
 
@@ -201,8 +203,8 @@ class _Search:
         self.S: list = []
         self.a = np.zeros(0)
         self.x = np.zeros(prob.ps.size)
-        self.r, self.model, self.V = prob.evaluate(self.x)
-        self.cost = float(self.r @ self.r)
+        self.p = prob.at(self.x)
+        self.r, self.model, self.V, self.cost = self.p.r, self.p.model, self.p.shapes, self.p.cost
         self.J = None
         self.J_at_current = False
         # admissible factor range of each region (bounds of its elements) and its current mean change
@@ -218,7 +220,7 @@ class _Search:
 
     def refresh_jacobian(self):
         t0 = time.perf_counter()
-        self.J = self.prob.jacobian(self.model, np.arange(self.prob.ps.size))
+        self.J = self.prob.jacobian_at(self.p)
         self.counters["jacobian_seconds"] += time.perf_counter() - t0
         self.counters["jacobians"] += 1
         self.J_at_current = True
@@ -251,18 +253,17 @@ class _Search:
 
     def gn_trial(self, S, a0, n_halvings: int = 3, step=None):
         """One Gauss-Newton step on the factors of regions S (from factors a0) with the current J;
-        returns (a, r, model, V, cost) of the best trial (cost may exceed the current one)."""
+        returns (a, r, model, V, cost, point) of the best trial (cost may exceed the current one)."""
         BS = self.B[:, S]
         da, t, _ = self.gn_step(S, a0) if step is None else step
         best = None
         for _ in range(n_halvings + 1):
             a = a0 + t * da
-            r, m, V = self.prob.evaluate(np.asarray(BS @ a).ravel(), self.V, self.model.M())
+            pt = self.prob.at(np.asarray(BS @ a).ravel(), near=self.p)
             self.counters["eigensolutions"] += 1
-            c = float(r @ r)
-            if best is None or c < best[4]:
-                best = (a, r, m, V, c)
-            if c < self.cost:
+            if best is None or pt.cost < best[4]:
+                best = (a, pt.r, pt.model, pt.shapes, pt.cost, pt)
+            if pt.cost < self.cost:
                 break
             t *= 0.5
         return best
@@ -277,7 +278,7 @@ class _Search:
 
     def accept(self, S, trial):
         self.S = list(S)
-        self.a, self.r, self.model, self.V, self.cost = trial
+        self.a, self.r, self.model, self.V, self.cost, self.p = trial
         self.x = np.asarray(self.B[:, self.S] @ self.a).ravel()
         self.J_at_current = False
         self.base = np.asarray(self.B.T @ self.x).ravel() / self._cnt      # mean current change per region
@@ -286,21 +287,10 @@ class _Search:
         """Linearized misfit decrease of every region (OMP: projected off the chosen ones)."""
         t0 = time.perf_counter()
         D = np.asarray(self.B.T @ self.J.T).T                 # (N, n_regions): a_R = J 1_R
-        g = self.r.copy()
-        if self.S:
-            Q, _ = np.linalg.qr(D[:, self.S])
-            D = D - Q @ (Q.T @ D)
-            g = g - Q @ (Q.T @ g)
-        nrm = np.einsum("ij,ij->j", D, D)
-        ok = nrm > 1e-20 * max(float(nrm.max()), 1e-300)
-        dg = D.T @ g
         # the decrease a region can give *within the bounds*: its least-squares factor clipped to
         # the admissible range (a ball smaller than the damage wants a factor below -1, i.e. more
         # than removing the material; unclipped, it wins the screening and then explains little)
-        alpha = np.where(ok, -dg / np.where(ok, nrm, 1.0), 0.0)
-        alpha = np.clip(alpha, self.lo_region - self.base, self.hi_region - self.base)
-        gain = np.where(ok, -(2.0 * alpha * dg + alpha ** 2 * nrm), 0.0)
-        gain[self.S] = -1.0
+        gain = projected_gains(D, self.r, self.S, self.lo_region - self.base, self.hi_region - self.base)
         self.counters["screen_seconds"] += time.perf_counter() - t0
         return gain
 
@@ -339,7 +329,7 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
                      whitened: bool = False, dictionary: RegionDictionary | None = None, history=None):
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
-    ``prob`` is a :class:`skfem_update.modal_fit._Problem` whose parameter space holds one parameter
+    ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
     per element of the main group. Per selected region: one screening (on the current Jacobian),
     one Gauss-Newton step on all selected factors (one eigen-solution, a halving if it fails) and
     one new Jacobian; then ``polish_iter`` Gauss-Newton steps on the final set (chord: the Jacobian
@@ -363,75 +353,88 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
     from scipy.stats import chi2 as _chi2
     crit_chi2 = float(_chi2.ppf(0.999, N)) if whitened else 0.0
     max_terms = max_terms or max(1, min(4, N // 20))
-    message = f"max_terms={max_terms} regions selected"
+
+    def need():
+        """The decrease a further region must bring: BIC's 2 ln N (whitened) or 10 % of the misfit."""
+        return 2.0 * np.log(N) if whitened else 0.1 * st.cost
 
     def log(label):
         if history is not None:
             history.append(dict(iteration=len(history), residual=np.sqrt(st.cost), corrected=label, seconds={},
                                 step=0.0, _x=st.x.copy()))
 
+    rule = "BIC: 2 ln N" if whitened else "10 % of the misfit"
+    message = _select(st, max_terms, need, rule, refit_iter, cost0, log)
+    # exchange: when the data are still not explained, a region chosen early may be a local
+    # minimum (a ball of the wrong size or place); try replacing each by the best region screened
+    # with the others kept (one trial eigen-solution each, on the current Jacobian)
+    if st.S and st.cost > crit_chi2:
+        _exchange(st, need_fn=need, log=log)
+    _polish(st, polish_iter, polish_tol, log)
+    return dict(x=st.x, regions=st.S, factors=st.a, state=(st.r, st.model, st.V, st.J), counters=counters,
+                message=message, cost=st.cost, cost0=cost0, dictionary=dictionary)
+
+
+def _select(st, max_terms, need, rule, refit_iter, cost0, log) -> str:
+    """Forward selection: screen every region on the current Jacobian, take the best while its
+    (predicted, then actual) decrease exceeds ``need()``; returns the stop message."""
     while len(st.S) < max_terms:
         if not st.J_at_current:
             st.refresh_jacobian()
         gain = st.screen()
         k = int(np.argmax(gain))
         if gain[k] <= 0:
-            message = "no region lowers the linearized misfit"
-            break
+            return "no region lowers the linearized misfit"
         S_try = st.S + [k]
-        need = 2.0 * np.log(N) if whitened else 0.1 * st.cost
-        rule = f"BIC: 2 ln N = {need:.3g}" if whitened else "10 % of the misfit"
         step = st.gn_step(S_try, st._embed(S_try))
-        if step[2] <= need:           # not even the linearization expects enough: no trial solve
-            message = (f"the best further region is predicted to lower the misfit by {step[2]:.3g} "
-                       f"<= {rule}: stop")
-            break
+        if step[2] <= need():           # not even the linearization expects enough: no trial solve
+            return (f"the best further region is predicted to lower the misfit by {step[2]:.3g} "
+                    f"<= {rule} = {need():.3g}: stop")
         trial = st.gn_trial(S_try, st._embed(S_try), step=step)
         drop = st.cost - trial[4]
-        if drop <= need:
-            message = f"a further region lowers the misfit by {drop:.3g} <= {rule}: stop"
-            break
+        if drop <= need():
+            return f"a further region lowers the misfit by {drop:.3g} <= {rule} = {need():.3g}: stop"
         st.accept(S_try, trial)
         log([f"region {j}" for j in st.S])
-        # strongly nonlinear changes (large regions, large shifts): further Gauss-Newton steps on
-        # the chosen factors while each still removes more than half of the misfit; every step's
-        # Jacobian is also the next screening's linearization
-        for _ in range(refit_iter):
-            if drop <= 0.5 * (st.cost + drop):
-                break
-            st.refresh_jacobian()
-            step = st.gn_step(st.S, st.a)
-            if step[2] <= need:
-                break
-            trial = st.gn_trial(st.S, st.a, n_halvings=1, step=step)
-            drop = st.cost - trial[4]
-            if drop <= 0:
-                break
-            st.accept(st.S, trial)
-            log([f"region {j}" for j in st.S])
+        _refit(st, drop, need, refit_iter, log)
         if st.cost <= 1e-20 * cost0:
-            message = "misfit at round-off"
-            break
-    # exchange: when the data are still not explained, a region chosen early may be a local
-    # minimum (a ball of the wrong size or place); try replacing each by the best region screened
-    # with the others kept (one trial eigen-solution each, on the current Jacobian)
-    if st.S and st.cost > crit_chi2:
-        _exchange(st, need_fn=lambda: 2.0 * np.log(N) if whitened else 0.1 * st.cost, log=log)
-    # polish all factors (chord Gauss-Newton; refresh the Jacobian when a step fails)
+            return "misfit at round-off"
+    return f"max_terms={max_terms} regions selected"
+
+
+def _refit(st, drop, need, refit_iter, log):
+    """Strongly nonlinear changes (large regions, large shifts): further Gauss-Newton steps on the
+    chosen factors while each still removes more than half of the misfit; every step's Jacobian is
+    also the next screening's linearization."""
+    for _ in range(refit_iter):
+        if drop <= 0.5 * (st.cost + drop):
+            return
+        st.refresh_jacobian()
+        step = st.gn_step(st.S, st.a)
+        if step[2] <= need():
+            return
+        trial = st.gn_trial(st.S, st.a, n_halvings=1, step=step)
+        drop = st.cost - trial[4]
+        if drop <= 0:
+            return
+        st.accept(st.S, trial)
+        log([f"region {j}" for j in st.S])
+
+
+def _polish(st, polish_iter, polish_tol, log):
+    """Chord Gauss-Newton on all chosen factors; the Jacobian is refreshed only when a step fails."""
     for _ in range(polish_iter if st.S else 0):
         step = st.gn_step(st.S, st.a)
         if step[2] < polish_tol * st.cost:
-            break
+            return
         trial = st.gn_trial(st.S, st.a, n_halvings=1, step=step)
         if trial[4] >= st.cost:
             if st.J_at_current:
-                break
+                return
             st.refresh_jacobian()
             continue
         dec = (st.cost - trial[4]) / st.cost
         st.accept(st.S, trial)
         log([f"region {j}" for j in st.S])
         if dec < polish_tol:
-            break
-    return dict(x=st.x, regions=st.S, factors=st.a, state=(st.r, st.model, st.V, st.J), counters=counters,
-                message=message, cost=st.cost, cost0=cost0, dictionary=dictionary)
+            return

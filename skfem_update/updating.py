@@ -34,8 +34,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from .data import ModalData
-from .expansion import expand_mode
 from .model import MatrixGroup, ParametricModel
+from .objective import ModalForceResidual, ModalPropertyResidual
+from .objective import modal_force_system as _system
+from .solvers import projected_gains, tsvd_solve
 
 __all__ = ["update", "UpdateResult", "UpdateNotConverged", "ParameterSpace", "appendix_b_threshold", "METHODS",
            "choose_method"]
@@ -412,12 +414,6 @@ class UpdateResult:
 
 
 # ------------------------------------------------------------------ helpers
-def _mac_matrix(A, B):
-    num = np.abs(A.T @ B) ** 2
-    den = np.outer(np.einsum("ij,ij->j", A, A), np.einsum("ij,ij->j", B, B))
-    return num / np.where(den > 0, den, 1.0)
-
-
 def _pair(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = 4):
     """Pair measured modes with analytical ones (:func:`skfem_update.correlation.pair_modes`: MAC at
     the sensors, one-to-one, rigid and repeated modes by subspace).
@@ -479,58 +475,6 @@ def _weights(data: ModalData, kind) -> np.ndarray:
     if w.shape != lam.shape or np.any(w < 0) or not np.all(np.isfinite(w)):
         raise ValueError(f"weights must be {lam.size} finite non-negative values")
     return w
-
-
-class _State:
-    """Everything about the model at one x: expansions, residuals, objective."""
-
-    def __init__(self, ps, x, mass, data, rows, w2, scales, weights, want_Q=True):
-        self.x = x
-        self.model = ps.model_at(x, mass)
-        K, M = self.model.K(), self.model.M()
-        t0 = time.perf_counter()
-        V, R, Q = [], [], []
-        for i in range(len(w2)):
-            e = expand_mode(K - w2[i] * M, rows, scales[i] * data.shapes[:, i], want_Q=want_Q)
-            V.append(e.v)
-            R.append(e.residual)
-            Q.append(e.Q)
-        self.seconds = time.perf_counter() - t0
-        self.V = np.column_stack(V)
-        self.R = R
-        self.Q = Q
-        self.weights = weights
-        self.J = float(sum((weights[i] * np.linalg.norm(R[i])) ** 2 for i in range(len(w2))))
-
-
-def _system(ps, st, w2, mass, subset, projection):
-    """Weighted (reduced) sensitivity system A dx = -g for the parameters in ``subset``."""
-    Bs = ps.columns(st.model, st.V, w2, mass, subset)
-    A, g = [], []
-    for i, B in enumerate(Bs):
-        wi = st.weights[i]
-        if wi == 0:
-            continue
-        if projection:
-            Q = st.Q[i]
-            A.append(wi * np.asarray((B.T @ Q).T))
-            g.append(wi * (Q.T @ st.R[i]))
-        else:
-            A.append(wi * B.toarray())
-            g.append(wi * st.R[i])
-    return np.vstack(A), np.concatenate(g)
-
-
-def _tsvd_step(A, g, rcond):
-    """Truncated-SVD least-squares solution of A dx = -g; rank rule s_k > rcond * s_max."""
-    if A.shape[1] == 0:
-        return np.zeros(0), 0
-    U, s, Wt = np.linalg.svd(A, full_matrices=False)
-    if s.size == 0 or s[0] == 0:
-        return np.zeros(A.shape[1]), 0
-    keep = s > rcond * s[0]
-    dx = -(Wt[keep].T @ ((U[:, keep].T @ g) / s[keep]))
-    return dx, int(keep.sum())
 
 
 def _scale_groups(ps, mass):
@@ -629,13 +573,43 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     UpdateResult
     """
     t_start = time.perf_counter()
+    _check_settings(max_iter, rcond, tol, max_step, shrink, shape_weight, max_terms)
+    data, ps, method, why = _prepare(model, data, parameters, elements, method, mass)
+    rows = data.resolve(model)
+    lo, hi = ps.bounds(bounds)
+    _check_frequency_range(model, data)
+    weights_arg, weights = _resolve_weights(data, weights, method, why)
+    _check_data_against(model, data, weights)
+    before = _pair(model, data, rows)
+    if before[4]:
+        warnings.warn(f"measured modes {[data.names[i] for i in before[4]]} pair with no analytical mode "
+                      f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=2)
+    if method == "regions":
+        return _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before, truth_shapes, why,
+                               max_terms, scheduler)
+    if method in ("modal", "modal-greedy"):
+        use_std = (isinstance(weights_arg, str) and weights_arg == "std") or (
+            why != "chosen by the caller" and data.shape_std is not None and data.frequency_std is not None)
+        res = _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, False,
+                            t_start, before, truth_shapes, progress, use_std=use_std,
+                            sparse=method == "modal-greedy", max_terms=max_terms, scheduler=scheduler)
+        return _finalize_modal(res, why, strict)
+    ctx = dict(ps=ps, mass=mass, data=data, rows=rows, w2=data.eigenvalues, weights=weights, lo=lo, hi=hi,
+               rcond=rcond, projection=projection, max_step=max_step, scale_sets=_scale_groups(ps, mass),
+               expansion_seconds=0.0, probe=model.ndofs <= 20000 if probe_bounds is None else bool(probe_bounds))
+    return _update_sbebe(model, ctx, method, why, before, dict(max_iter=max_iter, tol=tol, zoom=zoom, shrink=shrink,
+                                                               max_terms=max_terms), progress, strict, truth_shapes,
+                         t_start)
+
+
+def _prepare(model, data, parameters, elements, method, mass):
+    """Checked inputs: (data with labelled sensors, the parameter space, the method, why it was chosen)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {list(METHODS)}, got {method!r}")
     if not isinstance(data, ModalData):
         raise ValueError("data must be a ModalData")
     if not isinstance(model, ParametricModel):
         raise ValueError(f"model must be a ParametricModel, got {type(model).__name__}")
-    _check_settings(max_iter, rcond, tol, max_step, shrink, shape_weight, max_terms)
     data = data.labelled(model)       # integer sensor DOF -> (node, dof) labels of *this* model, once
     parameters = [parameters] if isinstance(parameters, str) else list(parameters)
     ps = ParameterSpace(model, parameters, elements)
@@ -647,53 +621,36 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         only_m = [nm for nm in ps.names if model.enters(nm) == frozenset({"M"})]
         if only_m:
             raise ValueError(f"parameters {only_m} enter only M; they need mass=True")
-    rows = data.resolve(model)
-    lo, hi = ps.bounds(bounds)
-    _check_frequency_range(model, data)
-    w2 = data.eigenvalues
-    weights_arg, weights = _resolve_weights(data, weights, method, why)
-    _check_data_against(model, data, weights)
+    return data, ps, method, why
 
-    fa0, err0, mac0, pairs0, unp0 = _pair(model, data, rows)
-    if unp0:
-        warnings.warn(f"measured modes {[data.names[i] for i in unp0]} pair with no analytical mode "
-                      f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=2)
 
-    if method == "regions":
-        return _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start,
-                               (fa0, err0, mac0, pairs0, unp0), truth_shapes, why, max_terms, scheduler)
-    if method in ("modal", "modal-greedy"):
-        use_std = (isinstance(weights_arg, str) and weights_arg == "std") or (
-            why != "chosen by the caller" and data.shape_std is not None and data.frequency_std is not None)
-        res = _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, False,
-                            t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress, use_std=use_std,
-                            sparse=method == "modal-greedy", max_terms=max_terms, scheduler=scheduler)
-        return _finalize_modal(res, why, strict)
-
-    # the paper's loop (Eq. 13 / 24): expand (Eq. 15), residuals (Eq. 10/28), zoom (Eq. 28-31),
-    # correct (Eq. 25); or the sparse selection on the same residuals
-    st, scales, J0 = _initial_state(ps, mass, data, rows, w2, weights)
+def _update_sbebe(model, ctx, method, why, before, opts, progress, strict, truth_shapes, t_start):
+    """The paper's loop (Eq. 13 / 24): expand (Eq. 15), residuals (Eq. 10/28), zoom (Eq. 28-31),
+    correct (Eq. 25) -- or the sparse selection ("greedy") on the same modal force residuals."""
+    ps, data, rows = ctx["ps"], ctx["data"], ctx["rows"]
+    objective, st, scales, J0 = _initial_state(ps, ctx["mass"], data, rows, ctx["w2"], ctx["weights"],
+                                               ctx["projection"])
+    ctx.update(objective=objective, scales=scales)
     history = [dict(iteration=0, residual=np.sqrt(J0), corrected=[], _x=np.zeros(ps.size),
                     seconds={"expansion": st.seconds}, step=0.0)]
-    ctx = dict(ps=ps, mass=mass, data=data, rows=rows, w2=w2, scales=scales, weights=weights,
-               lo=lo, hi=hi, rcond=rcond, projection=projection, max_step=max_step,
-               scale_sets=_scale_groups(ps, mass), expansion_seconds=0.0,
-               probe=model.ndofs <= 20000 if probe_bounds is None else bool(probe_bounds))
+    max_iter, tol = opts["max_iter"], opts["tol"]
     bar = _progress_bar(progress, max_iter if method == "sbebe" else None, f"update ({method})")
     selected = []
     try:
         if method == "sbebe":
-            st, converged, message = _sbebe_loop(ctx, st, J0, history, max_iter, tol, zoom, shrink, bar)
+            st, converged, message = _sbebe_loop(ctx, st, J0, history, max_iter, tol, opts["zoom"], opts["shrink"],
+                                                 bar)
         else:
-            st, selected, converged, message = _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar)
+            st, selected, converged, message = _greedy(ctx, st, J0, history, max_iter, tol, opts["max_terms"], bar)
     finally:
         if bar is not None:
             bar.close()
     st, x, scale_factor = _fix_scale(ctx, st)
-    label = method + ("" if method == "greedy" else (" + zoom" if zoom else " (no zoom)"))
-    res = _sbebe_result(model, ps, data, rows, st, x, history, (fa0, err0, mac0, pairs0, unp0), label,
-                        mass, selected, scale_factor, message, truth_shapes, t_start)
+    label = method + ("" if method == "greedy" else (" + zoom" if opts["zoom"] else " (no zoom)"))
+    res = _sbebe_result(model, ps, data, rows, st, x, history, before, label, ctx["mass"], selected, scale_factor,
+                        message, truth_shapes, t_start)
     res.method_reason = why
+    res.cost = _cost(objective, res.iterations)
     stopped = "no_step" if len(history) == 1 else ("stagnated" if message.startswith("stagnated") or
                                                      message.startswith("no parameter") else "max_iter")
     if message.startswith("stagnated") and history[-1].get("step", 1.0) == 0.0:
@@ -736,12 +693,14 @@ def _progress_bar(progress, total, desc):
     return tqdm(total=total, desc=desc, leave=False)
 
 
-def _initial_state(ps, mass, data, rows, w2, weights):
-    """Expansion at x = 0 with each measured shape's scale fixed once (mass-normalized expansion;
-    expansion is linear in the measured values and Q depends on Z only: rescale, do not redo)."""
+def _initial_state(ps, mass, data, rows, w2, weights, projection):
+    """SB-EBE's objective and its state at x = 0, with each measured shape's scale fixed once
+    (mass-normalized expansion; expansion is linear in the measured values and Q depends on Z
+    only: rescale, do not redo). Returns (objective, state, scales, J0)."""
     r = data.n_modes
-    scales = np.ones(r)
-    st = _State(ps, np.zeros(ps.size), mass, data, rows, w2, scales, weights)
+    obj = ModalForceResidual(ps, data, rows, mass, weights, scales=np.ones(r), projection=projection)
+    st = obj.state(np.zeros(ps.size))
+    scales = obj.scales
     M0 = st.model.M()
     for i in range(r):
         m = float(st.V[:, i] @ (M0 @ st.V[:, i]))
@@ -749,7 +708,7 @@ def _initial_state(ps, mass, data, rows, w2, weights):
         st.V[:, i] *= scales[i]
         st.R[i] = st.R[i] * scales[i]
     st.J = float(sum((weights[i] * np.linalg.norm(st.R[i])) ** 2 for i in range(r)))
-    return st, scales, st.J
+    return obj, st, scales, st.J
 
 
 def _sbebe_loop(ctx, st, J0, history, max_iter, tol, zoom, shrink, bar):
@@ -796,8 +755,7 @@ def _fix_scale(ctx, st):
             x[idx] = (1.0 + x[idx]) / c - 1.0
             scale_factor = c
     if scale_factor != 1.0:
-        st = _State(ctx["ps"], x, ctx["mass"], ctx["data"], ctx["rows"], ctx["w2"], ctx["scales"], ctx["weights"],
-                    want_Q=False)
+        st = ctx["objective"].state(x, want_Q=False)
     return st, x, scale_factor
 
 
@@ -958,22 +916,33 @@ def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weig
         mac_before=mac0, mac_after=mac1, pairs_before=pairs0, pairs_after=pairs1, unpaired_before=unp0,
         unpaired_after=unp1, message=out["message"], truth_shapes=truth_shapes, covariance=out["covariance"],
         selected=[ps.label(k) for k in out["selected"]])
+    res.cost = _cost(out["objective"], res.iterations)
     if not res.converged and strict:
         raise UpdateNotConverged(f"update did not converge: {res.message}", result=res)
     return res
+
+
+def _cost(objective, iterations: int) -> dict:
+    """What the objective's evaluations and Jacobians cost: sparse factorizations (expansions,
+    Nelson adjoints) and eigen-solutions, in total and per iteration (the pairings before and after
+    the update add two eigen-solutions)."""
+    it = max(int(iterations), 1)
+    return dict(iterations=int(iterations), factorizations=int(objective.n_factorizations),
+                eigensolutions=int(objective.n_eigensolutions),
+                factorizations_per_iteration=objective.n_factorizations / it,
+                eigensolutions_per_iteration=objective.n_eigensolutions / it)
 
 
 def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before, truth_shapes, why, max_terms,
                     scheduler=None):
     """method="regions": see :mod:`skfem_update.localize`."""
     from .localize import connected_regions, localize_regions
-    from .modal_fit import _Problem, noise_weights
+    from .modal_fit import noise_weights
 
     fa0, err0, mac0, pairs0, unp0 = before
-    prob = _Problem(ps, data, rows, mass, 1.0, False, 1e-7)
-    prob.k = min(model.ndofs - 1, data.n_modes + 4)       # the pairing's k: its eigen-solutions are reused
-    prob.wf, prob.ws = noise_weights(data)
-    prob.scheduler = scheduler
+    # k: the pairing's number of modes, so that its eigen-solutions are reused
+    prob = ModalPropertyResidual(ps, data, rows, mass, *noise_weights(data), k=min(model.ndofs - 1, data.n_modes + 4),
+                                 scheduler=scheduler)
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
     out = localize_regions(prob, lo, hi, max_terms=max_terms, whitened=True, history=history)
     history[0]["residual"] = float(np.sqrt(out["cost0"]))
@@ -1075,7 +1044,7 @@ def _gn_step(ctx, st, subset):
     dx = np.zeros(subset.size)
     rank = 0
     for _ in range(3):   # active set on the bounds
-        d, rank = _tsvd_step(A[:, free], g, ctx["rcond"])
+        d, rank = tsvd_solve(A[:, free], g, ctx["rcond"])
         dx[:] = 0.0
         dx[free] = d
         xn = x[subset] + dx
@@ -1087,7 +1056,7 @@ def _gn_step(ctx, st, subset):
         g = g + A[:, hit & free] @ dx[hit & free]
         free &= ~hit
         dx_fixed = dx.copy()
-        d, rank = _tsvd_step(A[:, free], g, ctx["rcond"])
+        d, rank = tsvd_solve(A[:, free], g, ctx["rcond"])
         dx = dx_fixed
         dx[free] = d
         xn = x[subset] + dx
@@ -1103,7 +1072,7 @@ def _gn_step(ctx, st, subset):
     for _ in range(12):
         xn = x.copy()
         xn[subset] += t * dx
-        stn = _State(ps, xn, mass, ctx["data"], ctx["rows"], w2, ctx["scales"], st.weights)
+        stn = ctx["objective"].state(xn)
         ctx["expansion_seconds"] += stn.seconds
         if stn.J <= st.J or t < 1e-3:
             break
@@ -1146,16 +1115,7 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
 
     def gains(stc, S_):
         A, g = _system(ps, stc, w2, mass, everything, ctx["projection"])
-        if S_:
-            AS = A[:, sorted(S_)]
-            Qs, _ = np.linalg.qr(AS)
-            A = A - Qs @ (Qs.T @ A)
-            g = g - Qs @ (Qs.T @ g)
-        nrm = np.einsum("ij,ij->j", A, A)
-        gain = np.where(nrm > 1e-24 * max(nrm.max(), 1e-300), (A.T @ g) ** 2 / np.where(nrm > 0, nrm, 1), 0.0)
-        gain[list(S_)] = -1.0
-        # parameters at a bound that would be pushed outward are not candidates
-        return gain
+        return projected_gains(A, g, sorted(S_))
 
     n_try = 3
     n_probe = 12
@@ -1204,7 +1164,7 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
                 rest = [q for q in S if q != s_]
                 x_rest = st.x.copy()
                 x_rest[s_] = 0.0
-                st_rest = _State(ps, x_rest, mass, ctx["data"], ctx["rows"], w2, ctx["scales"], st.weights)
+                st_rest = ctx["objective"].state(x_rest)
                 st_rest.log = st.log
                 st_rest = refit(st_rest, rest)
                 gr = gains(st_rest, rest)
@@ -1248,7 +1208,7 @@ def _probe_bounds(ctx, st, S, gain, n_probe):
         x = st.x.copy()
         x[list(t)] = lo[list(t)]
         try:
-            stt = _State(ps, x, ctx["mass"], ctx["data"], ctx["rows"], ctx["w2"], ctx["scales"], st.weights)
+            stt = ctx["objective"].state(x)
         except (ValueError, RuntimeError):
             continue
         if best is None or stt.J < best[1].J:

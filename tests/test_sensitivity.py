@@ -121,22 +121,23 @@ def test_bad_input():
 def test_modal_fit_jacobian_matches_forward_differences():
     """The modal-property residual's exact Jacobian (used by method="modal") against the
     forward-difference oracle it replaced."""
-    from skfem_update.modal_fit import _Problem
+    from skfem_update.modal_fit import modal_residual_weights
+    from skfem_update.objective import ModalPropertyResidual
 
     truth = su.paper_cantilever2d()
     model = truth.with_parameters(E=truth.parameters["E"] * 0.97)
     data = su.ModalData.from_model(truth, modes=range(4), dofs=[(i, "uy") for i in (4, 8, 12, 16, 20)])
     ps = ParameterSpace(model, ["E", "rho"])
     rows = data.resolve(model)
-    prob = _Problem(ps, data, rows, True, 1.0, False, 1e-7)
+    prob = ModalPropertyResidual(ps, data, rows, True, *modal_residual_weights(data, 1.0, False))
     x = np.random.default_rng(3).normal(0, 0.02, ps.size)
-    r, m, V = prob.evaluate(x)
+    p = prob.at(x)
     cols = np.array([0, 5, 19, 20, 33])
-    J = prob.jacobian(m, cols)
+    J = prob.jacobian_at(p, cols)
     h = 1e-5                  # central differences (forward ones with h = 1e-7 are round-off at 1e-4)
     Jfd = np.empty_like(J)
     for a, q in enumerate(cols):
         e = np.zeros(ps.size)
         e[q] = h
-        Jfd[:, a] = (prob.evaluate(x + e, V, m.M())[0] - prob.evaluate(x - e, V, m.M())[0]) / (2 * h)
+        Jfd[:, a] = (prob.at(x + e, near=p).r - prob.at(x - e, near=p).r) / (2 * h)
     np.testing.assert_allclose(J, Jfd, rtol=1e-4, atol=1e-5 * np.abs(Jfd).max())
