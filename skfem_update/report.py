@@ -34,6 +34,7 @@ import html
 import json
 import math
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -456,6 +457,133 @@ def _discovery_status(top) -> dict:
             "share": num("explained"), "message": msg.strip()}
 
 
+# ------------------------------------------------------------------ what one report collects
+@dataclass
+class _Discovery:
+    """A discovery report's words: the effect(s), or why there is none, and whether the data are explained."""
+
+    top: object                                   # the object handed to report() (its summary() wins)
+    effect: str | None = None                     # the effect(s) in words
+    effect_objs: list = field(default_factory=list)
+    no_effect: str | None = None                  # a discovery report without an effect: its message
+    status: dict | None = None                    # explained or not (:func:`_discovery_status`)
+
+
+@dataclass
+class _Run:
+    """The update result's quantities the figures, summary and page are drawn from."""
+
+    result: object
+    model: object
+    initial: object
+    changes: dict
+    params: list
+    eff: dict                                     # effective products (EA, rhoA, ...)
+    data: object
+    regions: list
+    truth: object
+    geom: bool                                    # the model has points and cells to draw
+    ne_draw: int
+    ne_model: int
+    ne_truth: int
+    ttable: dict                                  # {quantity: (ne,) true relative change}
+    hl: list                                      # truly changed elements
+    maps: list                                    # (quantity, values, file, caption)
+    sensors: list | None = None
+    region_sets: list = field(default_factory=list)
+    names: list | None = None                     # measured mode labels
+    rigid: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    rep_b: dict = field(default_factory=dict)     # repeated pairs before / after
+    rep_a: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)
+    events: list = field(default_factory=list)    # (iteration, text) where the corrected set changed
+
+
+class _Page:
+    """The folder being written: figures drawn (file, caption), figures skipped (key: why), notes."""
+
+    def __init__(self, out: Path, title: str):
+        self.out, self.title = out, title
+        self.files: list = []
+        self.skipped: dict = {}
+        self.notes: dict = {}                     # figure key -> explanation shown under the figure
+        self.effect_fig = None                    # (file, caption) of the effect map
+
+    def attempt(self, key, fn, caption):
+        """Draw one figure with ``fn()``; a failure is recorded under ``key`` and loses no other figure."""
+        try:
+            p = fn()
+        except Exception as exc:  # noqa: BLE001 - one bad figure must not lose the others
+            self.skipped[key] = f"{type(exc).__name__}: {exc}"
+            return
+        self.files.append((Path(p).name, caption))
+
+
+def _unwrap(result):
+    """(discovery words, update result) of ``result``: a discovery report is reported through its update."""
+    if result is None:
+        raise TypeError("report() needs an UpdateResult or a DiscoveryReport, got None")
+    inner = _get(result, "update_result") if _get(result, "update_result") is not None else result
+    if all(_get(inner, k) is None for k in ("changes", "model", "summary", "history")):
+        raise TypeError(f"report() needs an UpdateResult or a DiscoveryReport, got {type(result).__name__} "
+                        "(no changes, model, summary or history)")
+    disc = _Discovery(top=result)
+    if _get(result, "update_result") is None:
+        return disc, result
+    disc.status = _discovery_status(result)
+    if _get(result, "effect") is not None:
+        many = list(_get(result, "effects") or [])
+        disc.effect_objs = many if many and many[0] is result.effect else [result.effect]
+        disc.effect = " + ".join(_effect_text(e) for e in disc.effect_objs)
+    else:
+        disc.no_effect = str(_get(result, "message") or "no missing effect")
+    return disc, result.update_result
+
+
+def _collect(result, truth) -> _Run:
+    """Model, changes, products, truth table and the planned maps of an update result."""
+    model = _get(result, "model") or _get(result, "initial_model")
+    initial = _get(result, "initial_model") or model
+    changes = dict(_get(result, "changes") or {})
+    params = [p for p in (_get(result, "parameters") or list(changes)) if p in changes]
+    eff = _products(result, params)
+    geom = model is not None and _get(model, "points") is not None and _get(model, "cells") is not None
+    ne_draw = int(np.asarray(model.cells).shape[0]) if geom else 0
+    ne_model = int(_get(model, "nelements") or 0) if model is not None else 0
+    ne_truth = ne_draw or ne_model
+    ttable = _truth_table(truth, initial, params + list(eff), ne_truth) if ne_truth else {}
+    hl = _truth_elements(ttable, ne_model) if ne_model and ne_model == ne_truth else []
+    maps = [(p, changes[p], f"map_{_safe(p)}.png", f"{p}: relative change per element") for p in params]
+    maps += [(k, v, f"map_effective_{_safe(k)}.png", f"{_product_caption(k)}: relative change per element")
+             for k, v in eff.items()]
+    return _Run(result=result, model=model, initial=initial, changes=changes, params=params, eff=eff,
+                data=_get(result, "data"), regions=list(_get(result, "regions") or []), truth=truth,
+                geom=geom, ne_draw=ne_draw, ne_model=ne_model, ne_truth=ne_truth, ttable=ttable, hl=hl,
+                maps=maps)
+
+
+#: Every file name a report may write besides the maps (checked against the folder before drawing).
+_FIXED_FILES = ("effect.png", "changes.png", "frequency_errors.png", "mac.png", "history.png",
+                "parameter_sets.png", "orthogonality.png", "strain_energy.png", "expansion_errors.png",
+                "summary.json", "index.html")
+
+
+def _mode_info(run: _Run):
+    """Mode labels, rigid-body modes, repeated pairs and history events (shared by several figures)."""
+    result = run.result
+    fb = _get(result, "frequency_error_before")
+    r = len(fb) if fb is not None else 0
+    run.names = _mode_names(run.data, r) if r else None
+    run.rigid = _rigid_mask(run.data, r) if r else np.zeros(0, dtype=bool)
+    rows = _get(result, "sensor_dofs")
+    if _get(result, "mac_before") is not None:
+        run.rep_b = _repeated_pairs(run.initial, run.data, rows, _get(result, "pairs_before"))
+    if _get(result, "mac_after") is not None:
+        run.rep_a = _repeated_pairs(_get(result, "model"), run.data, rows, _get(result, "pairs_after"))
+    run.history = list(_get(result, "history") or [])
+    run.events = _history_events(run.history)
+
+
 def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
     """Write the figures, ``summary.json`` and ``index.html`` of an updating run into ``out_dir``.
 
@@ -505,262 +633,247 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
     """
     from . import plots, viz
 
-    if result is None:
-        raise TypeError("report() needs an UpdateResult or a DiscoveryReport, got None")
-    inner = _get(result, "update_result") if _get(result, "update_result") is not None else result
-    if all(_get(inner, k) is None for k in ("changes", "model", "summary", "history")):
-        raise TypeError(f"report() needs an UpdateResult or a DiscoveryReport, got {type(result).__name__} "
-                        "(no changes, model, summary or history)")
-    out = Path(out_dir)
-    effect = None               # the effect(s) in words
-    effect_objs: list = []
-    no_effect = None            # a discovery report without an effect: its message
-    status = None               # a discovery report: explained or not
-    top = result
-    if _get(result, "update_result") is not None:
-        status = _discovery_status(result)
-        if _get(result, "effect") is not None:
-            many = list(_get(result, "effects") or [])
-            effect_objs = many if many and many[0] is result.effect else [result.effect]
-            effect = " + ".join(_effect_text(e) for e in effect_objs)
-        else:
-            no_effect = str(_get(result, "message") or "no missing effect")
-        result = result.update_result
-    title = title or "Model updating report"
-    files: list = []            # (file name, caption)
-    skipped: dict = {}
-    notes: dict = {}            # figure key -> explanation shown under the figure
+    disc, result = _unwrap(result)
+    run = _collect(result, truth)
+    page = _Page(Path(out_dir), title or "Model updating report")
+    previous = _prepare_folder(page.out, [f for *_, f, _ in run.maps] + list(_FIXED_FILES), overwrite)
+    _draw_maps(page, run, viz)
+    _draw_effect(page, run, disc, viz)
+    _mode_info(run)
+    for figure in _FIGURES:
+        figure(page, run, plots)
+    summary = _summary(page, run, disc)
+    written = ([page.effect_fig[0]] if page.effect_fig else []) + [f for f, _ in page.files] + \
+        ["summary.json", "index.html"]
+    summary["files"] = written
+    summary["skipped"] = page.skipped
+    (page.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
+    (page.out / "index.html").write_text(_html(page, run, disc))
+    _finish_folder(page.out, written, previous)
+    return page.out
 
-    def attempt(key, fn, caption):
+
+# ------------------------------------------------------------------ figures
+def _draw_maps(page: _Page, run: _Run, viz):
+    """``map_<quantity>.png``: each updated parameter's and product's change on the structure (PyVista)."""
+    run.sensors = _sensors(run.model, run.result) if run.geom else None
+    for rg in run.regions:
         try:
-            p = fn()
-        except Exception as exc:  # noqa: BLE001 - one bad figure must not lose the others
-            skipped[key] = f"{type(exc).__name__}: {exc}"
-            return
-        files.append((Path(p).name, caption))
-
-    model = _get(result, "model") or _get(result, "initial_model")
-    initial = _get(result, "initial_model") or model
-    changes = dict(_get(result, "changes") or {})
-    params = [p for p in (_get(result, "parameters") or list(changes)) if p in changes]
-    eff = _products(result, params)
-    data = _get(result, "data")
-    regions = list(_get(result, "regions") or [])
-
-    geom = model is not None and _get(model, "points") is not None and _get(model, "cells") is not None
-    ne_draw = int(np.asarray(model.cells).shape[0]) if geom else 0
-    ne_model = int(_get(model, "nelements") or 0) if model is not None else 0
-    ne_truth = ne_draw or ne_model
-    ttable = _truth_table(truth, initial, params + list(eff), ne_truth) if ne_truth else {}
-    hl = _truth_elements(ttable, ne_model) if ne_model and ne_model == ne_truth else []
-
-    maps = [(p, changes[p], f"map_{_safe(p)}.png", f"{p}: relative change per element") for p in params]
-    maps += [(k, v, f"map_effective_{_safe(k)}.png", f"{_product_caption(k)}: relative change per element")
-             for k, v in eff.items()]
-    planned = [f for *_, f, _ in maps] + ["effect.png", "changes.png", "frequency_errors.png", "mac.png",
-                                         "history.png", "parameter_sets.png", "orthogonality.png",
-                                         "strain_energy.png", "expansion_errors.png", "summary.json",
-                                         "index.html"]
-    previous = _prepare_folder(out, planned, overwrite)
-
-    # ---------------------------------------------------------------- maps
-    sensors = _sensors(model, result) if geom else None
-    region_sets = []
-    for rg in regions:
-        try:
-            region_sets.append(np.asarray(rg["elements"], dtype=int).ravel())
+            run.region_sets.append(np.asarray(rg["elements"], dtype=int).ravel())
         except (KeyError, TypeError, ValueError):
             continue
-    for name, vals, fname, caption in maps:
+    for name, vals, fname, caption in run.maps:
         key = fname[:-4]
-        if not geom:
-            skipped[key] = "the model has no drawing geometry (points/cells)"
+        if not run.geom:
+            page.skipped[key] = "the model has no drawing geometry (points/cells)"
             continue
         vals = np.asarray(vals, dtype=float).ravel()
-        if vals.size != ne_draw:
-            skipped[key] = f"{vals.size} values for {ne_draw} drawn elements (parameter of another element group)"
+        if vals.size != run.ne_draw:
+            page.skipped[key] = (f"{vals.size} values for {run.ne_draw} drawn elements (parameter of another "
+                                 "element group)")
             continue
-        t = ttable.get(name)
-        attempt(key, lambda: viz.render_parameter_map(
-            model.points, model.cells, model.cell_type, vals, out / fname, title=f"{title}: {caption}",
-            truth=t, truth_label=f"true {name} change", sensors=sensors,
-            regions=region_sets or None), caption + ("; true change dashed" if t is not None else ""))
+        t = run.ttable.get(name)
+        page.attempt(key, lambda: viz.render_parameter_map(
+            run.model.points, run.model.cells, run.model.cell_type, vals, page.out / fname,
+            title=f"{page.title}: {caption}", truth=t, truth_label=f"true {name} change", sensors=run.sensors,
+            regions=run.region_sets or None), caption + ("; true change dashed" if t is not None else ""))
 
-    # ---------------------------------------------------------------- effect map
-    effect_fig = None
-    if effect_objs:
-        base = initial
-        if base is None or _get(base, "points") is None or _get(base, "cells") is None:
-            skipped["effect"] = "the model has no drawing geometry (points/cells)"
-        else:
-            try:
-                drawn = [_effect_drawing(e, base) for e in effect_objs]
-                several = len(drawn) > 1
-                p = viz.render_effect_map(base.points, base.cells, base.cell_type, out / "effect.png", drawn,
-                                          title=f"Discovered effect{'s' if several else ''}: {effect}",
-                                          sensors=sensors)
-                effect_fig = (Path(p).name, f"Where the discovered effect{'s are' if several else ' is'}, "
-                                            "on the analytical model (grey)")
-            except Exception as exc:  # noqa: BLE001 - the other figures are still worth having
-                skipped["effect"] = f"{type(exc).__name__}: {exc}"
 
-    # ---------------------------------------------------------------- matplotlib figures
-    bars = {p: changes[p] for p in params}
-    bars.update({k: v for k, v in eff.items()})
-    if bars:
-        tb = {k: ttable[k] for k in bars if k in ttable and np.asarray(bars[k]).size == ttable[k].size} or None
-        attempt("changes", lambda: plots.plot_parameter_changes(bars, out / "changes.png", truth=tb,
-                                                                title="Adjusted parameters (relative change)"),
-                "Relative change of every updated parameter per element (paper Fig. 3)")
-    else:
-        skipped["changes"] = "no parameter changes in the result"
+def _draw_effect(page: _Page, run: _Run, disc: _Discovery, viz):
+    """``effect.png``: where the discovered effect(s) are, on the analytical model."""
+    if not disc.effect_objs:
+        return
+    base = run.initial
+    if base is None or _get(base, "points") is None or _get(base, "cells") is None:
+        page.skipped["effect"] = "the model has no drawing geometry (points/cells)"
+        return
+    try:
+        drawn = [_effect_drawing(e, base) for e in disc.effect_objs]
+        several = len(drawn) > 1
+        p = viz.render_effect_map(base.points, base.cells, base.cell_type, page.out / "effect.png", drawn,
+                                  title=f"Discovered effect{'s' if several else ''}: {disc.effect}",
+                                  sensors=run.sensors)
+        page.effect_fig = (Path(p).name, f"Where the discovered effect{'s are' if several else ' is'}, "
+                                          "on the analytical model (grey)")
+    except Exception as exc:  # noqa: BLE001 - the other figures are still worth having
+        page.skipped["effect"] = f"{type(exc).__name__}: {exc}"
 
-    fb, fa = _get(result, "frequency_error_before"), _get(result, "frequency_error_after")
-    r = len(fb) if fb is not None else 0
-    names = _mode_names(data, r) if r else None
-    rigid = _rigid_mask(data, r) if r else np.zeros(0, dtype=bool)
-    if fb is not None and fa is not None:
-        fbp = np.where(rigid, np.nan, np.asarray(fb, dtype=float))
-        fap = np.where(rigid, np.nan, np.asarray(fa, dtype=float))
-        attempt("frequency_errors", lambda: plots.plot_frequency_errors(fbp, fap, out / "frequency_errors.png",
-                                                                        labels=names, na_text="rigid"),
-                "Relative frequency errors before and after updating (paper Fig. 2); rigid-body modes "
-                "(0 Hz) have none")
-    else:
-        skipped["frequency_errors"] = "no frequency_error_before/after"
 
-    mb, ma = _get(result, "mac_before"), _get(result, "mac_after")
-    rows = _get(result, "sensor_dofs")
-    rep_b = _repeated_pairs(initial, data, rows, _get(result, "pairs_before")) if mb is not None else {}
-    rep_a = _repeated_pairs(_get(result, "model"), data, rows, _get(result, "pairs_after")) if ma is not None else {}
-    if mb is not None and ma is not None:
-        mlab = names if names is not None and np.asarray(mb).shape[0] == len(names) else None
-        attempt("mac", lambda: plots.plot_mac(mb, ma, out / "mac.png", labels=mlab,
-                                              subspace_before={i: d["mac"] for i, d in rep_b.items()},
-                                              subspace_after={i: d["mac"] for i, d in rep_a.items()}),
-                "MAC of measured vs paired analytical modes, before and after")
-        if rep_b or rep_a:
-            lines = []
-            for i in sorted(set(rep_b) | set(rep_a)):
-                d = rep_a.get(i) or rep_b.get(i)
-                nm = names[i] if names is not None and i < len(names) else f"mode {i + 1}"
-                b = f"{rep_b[i]['mac']:.3f}" if i in rep_b else "n/a"
-                a = f"{rep_a[i]['mac']:.3f}" if i in rep_a else "n/a"
-                lines.append(f"measured {nm} with analytical modes {', '.join(map(str, d['modes']))}: {b} before, "
-                             f"{a} after")
-            lines = ["Repeated pairs: some measured modes pair with one of several analytical modes that share "
-                     "one frequency. Any combination of those is a mode, so the MAC with the one paired mode "
-                     "depends on the basis the eigen-solver picked and can drop although the fit is exact. "
-                     "MAC with the pair's subspace (\"pair\" in the figure where it differs): "
-                     + "; ".join(lines) + "."]
-            notes["mac.png"] = " ".join(lines)
-    else:
-        skipped["mac"] = "no mac_before/mac_after"
+def _fig_changes(page: _Page, run: _Run, plots):
+    """``changes.png``: bars per element (paper Fig. 3)."""
+    bars = {p: run.changes[p] for p in run.params}
+    bars.update({k: v for k, v in run.eff.items()})
+    if not bars:
+        page.skipped["changes"] = "no parameter changes in the result"
+        return
+    tt = run.ttable
+    tb = {k: tt[k] for k in bars if k in tt and np.asarray(bars[k]).size == tt[k].size} or None
+    page.attempt("changes", lambda: plots.plot_parameter_changes(bars, page.out / "changes.png", truth=tb,
+                                                                 title="Adjusted parameters (relative change)"),
+                 "Relative change of every updated parameter per element (paper Fig. 3)")
 
-    history = list(_get(result, "history") or [])
-    events = _history_events(history)
-    if history and any("residual" in h for h in history):
-        attempt("history", lambda: plots.plot_history(history, out / "history.png", events=events),
-                "Convergence: residual norm and largest frequency error per iteration")
-        if events:
-            notes["history.png"] = ("Dashed lines: the set of corrected parameters changed at that iteration ("
-                                    + "; ".join(f"{it}: {t}" for it, t in events)
-                                    + "). The search then refits from the new set (a parameter swapped out "
-                                      "restarts at zero), so the residual can jump up there before it falls.")
-    else:
-        skipped["history"] = "no iteration history"
 
-    steps = [h for h in history if "corrected" in h and h.get("iteration", 1) != 0]
-    if steps and any(h["corrected"] for h in steps):
-        attempt("parameter_sets", lambda: plots.plot_parameter_sets(
-            [h["corrected"] for h in steps], out / "parameter_sets.png", highlight=hl or None,
-            iterations=[h.get("iteration", k + 1) for k, h in enumerate(steps)]),
-            "Parameters corrected at each iteration (paper Table 1)")
-    else:
-        skipped["parameter_sets"] = "no corrected-parameter sets in the history"
+def _fig_frequency_errors(page: _Page, run: _Run, plots):
+    """``frequency_errors.png``: relative frequency errors before and after (paper Fig. 2)."""
+    fb, fa = _get(run.result, "frequency_error_before"), _get(run.result, "frequency_error_after")
+    if fb is None or fa is None:
+        page.skipped["frequency_errors"] = "no frequency_error_before/after"
+        return
+    fbp = np.where(run.rigid, np.nan, np.asarray(fb, dtype=float))
+    fap = np.where(run.rigid, np.nan, np.asarray(fa, dtype=float))
+    page.attempt("frequency_errors", lambda: plots.plot_frequency_errors(
+        fbp, fap, page.out / "frequency_errors.png", labels=run.names, na_text="rigid"),
+        "Relative frequency errors before and after updating (paper Fig. 2); rigid-body modes (0 Hz) have none")
 
-    orth = _get(result, "orthogonality")
-    if callable(orth):
-        attempt("orthogonality", lambda: plots.plot_orthogonality(orth(), out / "orthogonality.png",
-                                                                  labels=names),
-                "Mass orthonormality of the expanded shapes, V^T M V (paper Fig. 15)")
-    else:
-        skipped["orthogonality"] = "result has no orthogonality()"
 
-    se = _get(result, "strain_energy_share")
-    if callable(se):
-        def _se():
-            S = np.asarray(se(), dtype=float)
-            flexible = S.sum(axis=0) > 0                     # rigid-body modes have no strain energy
-            if rigid.size == S.shape[1]:
-                flexible &= ~rigid                           # ... and 0 Hz modes only round-off
-            keep = np.flatnonzero(flexible)
-            if keep.size == 0:
-                raise ValueError("no flexible mode (all measured modes are rigid-body modes)")
-            lab = [names[i] for i in keep] if names is not None and len(names) == S.shape[1] else \
-                [f"mode {i + 1}" for i in keep]
-            return plots.plot_strain_energy(S[:, keep], out / "strain_energy.png", highlight=hl or None,
-                                            mode_labels=lab)
-        attempt("strain_energy", _se, "Strain energy share per element and flexible mode (paper Fig. 12; "
-                "rigid-body modes left out)" + ("; D: truly perturbed elements" if hl else ""))
-    else:
-        skipped["strain_energy"] = "result has no strain_energy_share()"
+def _fig_mac(page: _Page, run: _Run, plots):
+    """``mac.png``: MAC of the paired modes before and after, with a note on repeated pairs."""
+    mb, ma = _get(run.result, "mac_before"), _get(run.result, "mac_after")
+    if mb is None or ma is None:
+        page.skipped["mac"] = "no mac_before/mac_after"
+        return
+    names, rep_b, rep_a = run.names, run.rep_b, run.rep_a
+    mlab = names if names is not None and np.asarray(mb).shape[0] == len(names) else None
+    page.attempt("mac", lambda: plots.plot_mac(mb, ma, page.out / "mac.png", labels=mlab,
+                                               subspace_before={i: d["mac"] for i, d in rep_b.items()},
+                                               subspace_after={i: d["mac"] for i, d in rep_a.items()}),
+                 "MAC of measured vs paired analytical modes, before and after")
+    if not (rep_b or rep_a):
+        return
+    lines = []
+    for i in sorted(set(rep_b) | set(rep_a)):
+        d = rep_a.get(i) or rep_b.get(i)
+        nm = names[i] if names is not None and i < len(names) else f"mode {i + 1}"
+        b = f"{rep_b[i]['mac']:.3f}" if i in rep_b else "n/a"
+        a = f"{rep_a[i]['mac']:.3f}" if i in rep_a else "n/a"
+        lines.append(f"measured {nm} with analytical modes {', '.join(map(str, d['modes']))}: {b} before, "
+                     f"{a} after")
+    page.notes["mac.png"] = (
+        "Repeated pairs: some measured modes pair with one of several analytical modes that share "
+        "one frequency. Any combination of those is a mode, so the MAC with the one paired mode "
+        "depends on the basis the eigen-solver picked and can drop although the fit is exact. "
+        "MAC with the pair's subspace (\"pair\" in the figure where it differs): " + "; ".join(lines) + ".")
 
-    ts, ee = _get(result, "truth_shapes"), _get(result, "expansion_error")
-    if ts is not None and callable(ee):
-        attempt("expansion_errors", lambda: plots.plot_expansion_errors(ee(ts), out / "expansion_errors.png",
-                                                                        labels=names),
-                "Relative expansion errors of the expanded mode shapes (paper Fig. 14)")
-    else:
-        skipped["expansion_errors"] = "no truth_shapes to compare the expanded shapes with"
 
-    # ---------------------------------------------------------------- summary.json
-    summ = _get(top, "summary")
+def _fig_history(page: _Page, run: _Run, plots):
+    """``history.png``: residual and largest frequency error per iteration, parameter-set changes marked."""
+    history, events = run.history, run.events
+    if not (history and any("residual" in h for h in history)):
+        page.skipped["history"] = "no iteration history"
+        return
+    page.attempt("history", lambda: plots.plot_history(history, page.out / "history.png", events=events),
+                 "Convergence: residual norm and largest frequency error per iteration")
+    if events:
+        page.notes["history.png"] = ("Dashed lines: the set of corrected parameters changed at that iteration ("
+                                     + "; ".join(f"{it}: {t}" for it, t in events)
+                                     + "). The search then refits from the new set (a parameter swapped out "
+                                       "restarts at zero), so the residual can jump up there before it falls.")
+
+
+def _fig_parameter_sets(page: _Page, run: _Run, plots):
+    """``parameter_sets.png``: the parameters corrected at each iteration (paper Table 1)."""
+    steps = [h for h in run.history if "corrected" in h and h.get("iteration", 1) != 0]
+    if not (steps and any(h["corrected"] for h in steps)):
+        page.skipped["parameter_sets"] = "no corrected-parameter sets in the history"
+        return
+    page.attempt("parameter_sets", lambda: plots.plot_parameter_sets(
+        [h["corrected"] for h in steps], page.out / "parameter_sets.png", highlight=run.hl or None,
+        iterations=[h.get("iteration", k + 1) for k, h in enumerate(steps)]),
+        "Parameters corrected at each iteration (paper Table 1)")
+
+
+def _fig_orthogonality(page: _Page, run: _Run, plots):
+    """``orthogonality.png``: V^T M V of the expanded shapes (paper Fig. 15)."""
+    orth = _get(run.result, "orthogonality")
+    if not callable(orth):
+        page.skipped["orthogonality"] = "result has no orthogonality()"
+        return
+    page.attempt("orthogonality", lambda: plots.plot_orthogonality(orth(), page.out / "orthogonality.png",
+                                                                   labels=run.names),
+                 "Mass orthonormality of the expanded shapes, V^T M V (paper Fig. 15)")
+
+
+def _fig_strain_energy(page: _Page, run: _Run, plots):
+    """``strain_energy.png``: strain energy share per element and flexible mode (paper Fig. 12)."""
+    se = _get(run.result, "strain_energy_share")
+    if not callable(se):
+        page.skipped["strain_energy"] = "result has no strain_energy_share()"
+        return
+    names, rigid, hl = run.names, run.rigid, run.hl
+
+    def draw():
+        S = np.asarray(se(), dtype=float)
+        flexible = S.sum(axis=0) > 0                     # rigid-body modes have no strain energy
+        if rigid.size == S.shape[1]:
+            flexible &= ~rigid                           # ... and 0 Hz modes only round-off
+        keep = np.flatnonzero(flexible)
+        if keep.size == 0:
+            raise ValueError("no flexible mode (all measured modes are rigid-body modes)")
+        lab = [names[i] for i in keep] if names is not None and len(names) == S.shape[1] else \
+            [f"mode {i + 1}" for i in keep]
+        return plots.plot_strain_energy(S[:, keep], page.out / "strain_energy.png", highlight=hl or None,
+                                        mode_labels=lab)
+    page.attempt("strain_energy", draw, "Strain energy share per element and flexible mode (paper Fig. 12; "
+                 "rigid-body modes left out)" + ("; D: truly perturbed elements" if hl else ""))
+
+
+def _fig_expansion_errors(page: _Page, run: _Run, plots):
+    """``expansion_errors.png``: errors of the expanded shapes against known true shapes (paper Fig. 14)."""
+    ts, ee = _get(run.result, "truth_shapes"), _get(run.result, "expansion_error")
+    if ts is None or not callable(ee):
+        page.skipped["expansion_errors"] = "no truth_shapes to compare the expanded shapes with"
+        return
+    page.attempt("expansion_errors", lambda: plots.plot_expansion_errors(
+        ee(ts), page.out / "expansion_errors.png", labels=run.names),
+        "Relative expansion errors of the expanded mode shapes (paper Fig. 14)")
+
+
+#: The matplotlib figures, in page order.
+_FIGURES = (_fig_changes, _fig_frequency_errors, _fig_mac, _fig_history, _fig_parameter_sets,
+            _fig_orthogonality, _fig_strain_energy, _fig_expansion_errors)
+
+
+# ------------------------------------------------------------------ summary.json
+def _summary(page: _Page, run: _Run, disc: _Discovery) -> dict:
+    """``result.summary()`` (the discovery report's when it has one) plus what the report adds."""
+    summ = _get(disc.top, "summary")
     if not callable(summ):
-        summ = _get(result, "summary")
+        summ = _get(run.result, "summary")
     summary = {}
     if callable(summ):
         try:
             summary = dict(summ())
         except Exception as exc:  # noqa: BLE001
-            skipped["summary"] = f"{type(exc).__name__}: {exc}"
-    if effect is not None:
-        summary.setdefault("effect", effect)
-    if status is not None:
-        summary["explained"] = status["explained"]
-        if status["explained"] is False and effect is None:
+            page.skipped["summary"] = f"{type(exc).__name__}: {exc}"
+    if disc.effect is not None:
+        summary.setdefault("effect", disc.effect)
+    if disc.status is not None:
+        summary["explained"] = disc.status["explained"]
+        if disc.status["explained"] is False and disc.effect is None:
             summary["effect"] = "not explained: no candidate effect explains the gap"
     summary["element_numbering"] = ELEMENT_NUMBERING
-    if "rhoA" in eff:
+    if "rhoA" in run.eff:
         summary.setdefault("effective_changes", {})
         if isinstance(summary["effective_changes"], dict):
-            summary["effective_changes"]["rhoA"] = eff["rhoA"]
-    if ttable:
-        summary["truth_changes"] = {k: v for k, v in ttable.items()}
-    if isinstance(truth, dict) and ne_truth:
-        note = _untangle(truth, ne_truth)[1]
+            summary["effective_changes"]["rhoA"] = run.eff["rhoA"]
+    if run.ttable:
+        summary["truth_changes"] = {k: v for k, v in run.ttable.items()}
+    if isinstance(run.truth, dict) and run.ne_truth:
+        note = _untangle(run.truth, run.ne_truth)[1]
         if note:
             summary["truth_note"] = note
-            notes["__truth__"] = note
-    if rep_b or rep_a:
-        summary["mac_subspace_before"] = {str(i + 1): d["mac"] for i, d in rep_b.items()}
-        summary["mac_subspace_after"] = {str(i + 1): d["mac"] for i, d in rep_a.items()}
-    if events:
-        summary["history_events"] = [{"iteration": it, "change": t} for it, t in events]
-    if regions:
-        summary["regions"] = regions
-    written = ([effect_fig[0]] if effect_fig else []) + [f for f, _ in files] + ["summary.json", "index.html"]
-    summary["files"] = written
-    summary["skipped"] = skipped
-    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
+            page.notes["__truth__"] = note
+    if run.rep_b or run.rep_a:
+        summary["mac_subspace_before"] = {str(i + 1): d["mac"] for i, d in run.rep_b.items()}
+        summary["mac_subspace_after"] = {str(i + 1): d["mac"] for i, d in run.rep_a.items()}
+    if run.events:
+        summary["history_events"] = [{"iteration": it, "change": t} for it, t in run.events]
+    if run.regions:
+        summary["regions"] = run.regions
+    return summary
 
-    # ---------------------------------------------------------------- index.html
-    (out / "index.html").write_text(_html(title, effect, result, files, skipped, params, changes, eff, ttable,
-                                          ne_model, effect_fig=effect_fig, no_effect=no_effect, status=status,
-                                          notes=notes, regions=regions, rep=(rep_b, rep_a)))
-    _finish_folder(out, written, previous)
-    return out
 
+# ------------------------------------------------------------------ index.html
 
 def _fmt(x, pct=False):
     try:
@@ -786,116 +899,144 @@ def _largest(v, tel, n=5) -> str:
     return ", ".join(items) + (f" (+{rest} more)" if rest > 0 else "")
 
 
-def _html(title, effect, result, files, skipped, params, changes, eff, ttable, ne, effect_fig=None,
-          no_effect=None, status=None, notes=None, regions=(), rep=({}, {})) -> str:
-    esc = html.escape
-    notes = notes or {}
-    rows = []
+def _row(k, v) -> str:
+    return f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>"
 
-    def row(k, v):
-        rows.append(f"<tr><th>{esc(k)}</th><td>{v}</td></tr>")
 
+def _mac_text(result, rep) -> str | None:
+    """"mean MAC before / after", with repeated pairs compared as subspaces when there are some."""
+    mb, ma = _get(result, "mac_before"), _get(result, "mac_after")
+    if mb is None or ma is None or np.ndim(mb) != 2 or np.shape(mb)[0] != np.shape(mb)[1]:
+        return None
+    txt = f"{np.mean(np.diag(mb)):.4f} / {np.mean(np.diag(ma)):.4f}"
+    rb, ra = rep
+    if rb or ra:
+        db, da = np.diag(mb).astype(float).copy(), np.diag(ma).astype(float).copy()
+        for i, d in rb.items():
+            db[i] = d["mac"]
+        for i, d in ra.items():
+            da[i] = d["mac"]
+        txt += (f"; {np.mean(db):.4f} / {np.mean(da):.4f} with repeated pairs compared as subspaces "
+                "(see the MAC figure)")
+    return txt
+
+
+def _run_rows(run: _Run) -> list:
+    """Table rows of the run itself: status, time, frequency errors, MAC, message."""
+    esc, result, rows = html.escape, run.result, []
     for k, lab in (("converged", "converged"), ("iterations", "iterations"), ("method", "method")):
         v = _get(result, k)
         if v is not None:
-            row(lab, esc(str(v)))
+            rows.append(_row(lab, esc(str(v))))
     sec = _get(result, "seconds")
     if sec is not None:
-        row("time", f"{float(sec):.3g} s")
-    data = _get(result, "data")
+        rows.append(_row("time", f"{float(sec):.3g} s"))
     for k, lab in (("frequency_error_before", "max |frequency error| before"),
                    ("frequency_error_after", "max |frequency error| after")):
         v = _get(result, k)
         if v is not None:
             a = np.abs(np.asarray(v, dtype=float))
-            a = a[np.isfinite(a) & ~_rigid_mask(data, a.size)] if a.size else a
-            row(lab, f"{100 * a.max():.3g} % (flexible modes)" if a.size else "n/a")
-    mb, ma = _get(result, "mac_before"), _get(result, "mac_after")
-    if mb is not None and ma is not None and np.ndim(mb) == 2 and np.shape(mb)[0] == np.shape(mb)[1]:
-        txt = f"{np.mean(np.diag(mb)):.4f} / {np.mean(np.diag(ma)):.4f}"
-        rb, ra = rep
-        if rb or ra:
-            db, da = np.diag(mb).astype(float).copy(), np.diag(ma).astype(float).copy()
-            for i, d in rb.items():
-                db[i] = d["mac"]
-            for i, d in ra.items():
-                da[i] = d["mac"]
-            txt += (f"; {np.mean(db):.4f} / {np.mean(da):.4f} with repeated pairs compared as subspaces "
-                    "(see the MAC figure)")
-        row("mean MAC diagonal before / after", txt)
+            a = a[np.isfinite(a) & ~_rigid_mask(run.data, a.size)] if a.size else a
+            rows.append(_row(lab, f"{100 * a.max():.3g} % (flexible modes)" if a.size else "n/a"))
+    mac = _mac_text(result, (run.rep_b, run.rep_a))
+    if mac is not None:
+        rows.append(_row("mean MAC diagonal before / after", mac))
     msg = _get(result, "message")
     if msg:
-        row("message", esc(str(msg)))
-    for name, vals in [(p, changes[p]) for p in params] + list(eff.items()):
+        rows.append(_row("message", esc(str(msg))))
+    return rows
+
+
+def _change_rows(run: _Run, notes: dict) -> list:
+    """Table rows of the changes: largest per quantity, the true changes, the regions."""
+    esc, tt, rows = html.escape, run.ttable, []
+    for name, vals in [(p, run.changes[p]) for p in run.params] + list(run.eff.items()):
         v = np.asarray(vals, dtype=float).ravel()
         if not v.size:
             continue
-        tel = set(np.flatnonzero(np.abs(ttable[name]) > 1e-12).tolist()) if name in ttable else set()
-        row(f"largest {name} changes (element: change)", _largest(v, tel))
-    for k, t in ttable.items():
+        tel = set(np.flatnonzero(np.abs(tt[name]) > 1e-12).tolist()) if name in tt else set()
+        rows.append(_row(f"largest {name} changes (element: change)", _largest(v, tel)))
+    for k, t in tt.items():
         nz = np.flatnonzero(np.abs(t) > 1e-12)
         if not nz.size:
-            row(f"true {k} changes", "none")
+            rows.append(_row(f"true {k} changes", "none"))
         elif np.ptp(t) <= 1e-9 * np.max(np.abs(t)):
-            row(f"true {k} changes", f"all {t.size} elements: {_fmt(t[0], pct=True)}")
+            rows.append(_row(f"true {k} changes", f"all {t.size} elements: {_fmt(t[0], pct=True)}"))
         else:
-            row(f"true {k} changes", ", ".join(f"<b>{e + 1}</b>: {_fmt(t[e], pct=True)}" for e in nz[:20])
-                + (" ..." if nz.size > 20 else ""))
+            rows.append(_row(f"true {k} changes", ", ".join(f"<b>{e + 1}</b>: {_fmt(t[e], pct=True)}"
+                                                            for e in nz[:20]) + (" ..." if nz.size > 20 else "")))
     if notes.get("__truth__"):
-        row("truth", esc(notes["__truth__"]))
-    for k, rg in enumerate(regions):
+        rows.append(_row("truth", esc(notes["__truth__"])))
+    for k, rg in enumerate(run.regions):
         try:
             els = np.asarray(rg.get("elements", []), dtype=int).ravel()
             shown = ", ".join(str(e + 1) for e in els[:12]) + (" ..." if els.size > 12 else "")
             cen = rg.get("centroid")
             cen = "(" + ", ".join(f"{float(c):.3g}" for c in np.ravel(cen)) + ")" if cen is not None else "n/a"
-            row(f"region {k + 1} (outlined on the maps)",
-                f"{els.size} elements ({esc(shown)}); mean change {_fmt(rg.get('mean_change'), pct=True)}; "
-                f"size {_fmt(rg.get('size'))}; centroid {esc(cen)}")
+            mean = _fmt(rg.get("mean_change"), pct=True)
+            rows.append(_row(f"region {k + 1} (outlined on the maps)",
+                             f"{els.size} elements ({esc(shown)}); mean change {mean}; "
+                             f"size {_fmt(rg.get('size'))}; centroid {esc(cen)}"))
         except (TypeError, ValueError, AttributeError):
             continue
+    return rows
 
-    def figure(f, c):
-        note = notes.get(f)
-        return (f'<figure><img src="{esc(f)}" alt="{esc(c)}"><figcaption>{esc(c)} '
-                f'(<a href="{esc(f)}">{esc(f)}</a>)'
-                + (f'<br><span class="note">{esc(note)}</span>' if note else "") + "</figcaption></figure>")
 
-    figs = "\n".join(figure(f, c) for f, c in files)
-    skip = ""
-    if skipped:
-        skip = "<h2>Not shown</h2><ul>" + "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>"
-                                                  for k, v in skipped.items()) + "</ul>"
-    eff_html = ""
+def _figure_html(f, c, notes) -> str:
+    esc = html.escape
+    note = notes.get(f)
+    return (f'<figure><img src="{esc(f)}" alt="{esc(c)}"><figcaption>{esc(c)} '
+            f'(<a href="{esc(f)}">{esc(f)}</a>)'
+            + (f'<br><span class="note">{esc(note)}</span>' if note else "") + "</figcaption></figure>")
+
+
+def _effect_html(page: _Page, disc: _Discovery) -> str:
+    """The yellow box of a discovery report: the effect, or why there is none; explained or not."""
+    esc, status, no_effect = html.escape, disc.status, disc.no_effect
     chi = ""
     if status is not None and status.get("chi2_after") is not None and status.get("chi2_critical") is not None:
         before = f"{status['chi2_before']:.4g} before, " if status.get("chi2_before") is not None else ""
         chi = (f" Misfit chi2: {before}{status['chi2_after']:.4g} after; no-effect threshold "
                f"{status['chi2_critical']:.4g}.")
     unexplained = status is not None and status.get("explained") is False
-    if effect:
-        eff_html = f'<div class="effect"><b>Discovered effect:</b> {esc(effect)}.'
+    if disc.effect:
+        out = f'<div class="effect"><b>Discovered effect:</b> {esc(disc.effect)}.'
         if unexplained:
-            eff_html += (" <b>The data are still not explained</b>: with this effect added the misfit stays "
-                         "above the noise threshold, so something else is missing too.")
-        eff_html += f"{esc(chi)}</div>"
-        if effect_fig:
-            eff_html += "\n" + figure(*effect_fig)
-    elif no_effect is not None:
-        if unexplained:
-            extra = "" if "not explained" in no_effect.lower() or no_effect.strip() == "no missing effect" \
-                else f" ({esc(no_effect)})"
-            eff_html = (f'<div class="effect"><b>Discovered effect:</b> none found, and the data are <b>not '
-                        f'explained</b>: the model misfits them beyond the noise, but no candidate effect '
-                        f'explains the gap{extra}.{esc(chi)} There is nothing to draw (no effect map).</div>')
-        else:
-            extra = "" if no_effect.strip() == "no missing effect" else f" ({esc(no_effect)})"
-            eff_html = (f'<div class="effect"><b>Discovered effect:</b> none: no missing effect{extra}; '
-                        f'the model agrees with the data within the noise.{esc(chi)} There is nothing to draw '
-                        f'(no effect map).</div>')
-    return f"""<!DOCTYPE html>
+            out += (" <b>The data are still not explained</b>: with this effect added the misfit stays "
+                    "above the noise threshold, so something else is missing too.")
+        out += f"{esc(chi)}</div>"
+        if page.effect_fig:
+            out += "\n" + _figure_html(*page.effect_fig, page.notes)
+        return out
+    if no_effect is None:
+        return ""
+    if unexplained:
+        extra = "" if "not explained" in no_effect.lower() or no_effect.strip() == "no missing effect" \
+            else f" ({esc(no_effect)})"
+        return (f'<div class="effect"><b>Discovered effect:</b> none found, and the data are <b>not '
+                f'explained</b>: the model misfits them beyond the noise, but no candidate effect '
+                f'explains the gap{extra}.{esc(chi)} There is nothing to draw (no effect map).</div>')
+    extra = "" if no_effect.strip() == "no missing effect" else f" ({esc(no_effect)})"
+    return (f'<div class="effect"><b>Discovered effect:</b> none: no missing effect{extra}; '
+            f'the model agrees with the data within the noise.{esc(chi)} There is nothing to draw '
+            f'(no effect map).</div>')
+
+
+def _html(page: _Page, run: _Run, disc: _Discovery) -> str:
+    """``index.html``: the effect (discovery), the key numbers, the figures, what was not shown."""
+    esc = html.escape
+    skip = ""
+    if page.skipped:
+        skip = "<h2>Not shown</h2><ul>" + "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>"
+                                                  for k, v in page.skipped.items()) + "</ul>"
+    return _PAGE.format(title=esc(page.title), effect=_effect_html(page, disc), numbering=esc(ELEMENT_NUMBERING),
+                        rows="".join(_run_rows(run) + _change_rows(run, page.notes)),
+                        figs="\n".join(_figure_html(f, c, page.notes) for f, c in page.files), skip=skip)
+
+
+_PAGE = """<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
-<title>{esc(title)}</title>
+<title>{title}</title>
 <style>
 *, *::before, *::after {{ box-sizing: border-box; }}
 body {{ font-family: sans-serif; margin: 1.5em auto; padding: 0 1em; max-width: 1200px; color: #222; }}
@@ -907,11 +1048,11 @@ figure {{ margin: 1.5em 0; }} img {{ max-width: 100%; height: auto; border: 1px 
 figcaption {{ color: #555; font-size: 0.9em; }} .note {{ color: #333; }}
 .effect {{ background: #fff7bc; border: 1px solid #e0c050; padding: 0.6em 1em; margin: 1em 0; }}
 </style></head><body>
-<h1>{esc(title)}</h1>
-{eff_html}
-<p>Element numbering: {esc(ELEMENT_NUMBERING)}.
+<h1>{title}</h1>
+{effect}
+<p>Element numbering: {numbering}.
 Relative changes are (updated - initial) / initial. Numbers: <a href="summary.json">summary.json</a>.</p>
-<table>{''.join(rows)}</table>
+<table>{rows}</table>
 {figs}
 {skip}
 </body></html>
