@@ -172,30 +172,58 @@ def read_skeletal(path, kind: str | None = None, mass: str | None = None, **over
     >>> m.ndofs, m.parameters["E"].tolist()
     (4, [1.0, 1.0, 2.0])
     """
+    mesh, members, cdata, fdata = _read_members(path)
+    ne = members.shape[0]
+    kind = _file_kind(path, fdata, cdata, kind)
+    mass = _file_mass(path, fdata, cdata) if mass is None else mass
+    names, dof_names = SKELETAL_KINDS[kind]
+    allowed = set(names) | {"fixed", "orientation"}
+    unknown = set(overrides) - allowed
+    if unknown:
+        raise ValueError(f"unknown arguments {sorted(unknown)} for a {kind} model; allowed: {sorted(allowed)}")
+    nodes = _nodes(path, mesh, kind)
+    props, mprops = _member_properties(path, names, cdata, overrides, ne)
+    fixed = overrides["fixed"] if "fixed" in overrides else _supports(path, mesh, dof_names, nodes.shape[0])
+    extra = _orientation(kind, cdata, overrides, ne)
+    ctor = _constructor(kind)
+    if mprops:
+        vals = {n: mprops.get(n, props[n]) for n in names}
+        model = ctor(nodes, members, **vals, mass=mass, fixed=fixed, **extra)
+        return model.with_parameters(stiffness_only=True, **{n: props[n] for n in names})
+    return ctor(nodes, members, **props, mass=mass, fixed=fixed, **extra)
+
+
+def _read_members(path):
+    """(mesh, members (ne, 2), cell data, field data) of the file's ``"line"`` cells, in order."""
     meshio = _meshio()
     mesh = meshio.read(path)
     blocks = [i for i, c in enumerate(mesh.cells) if c.type == "line"]
     if not blocks:
         raise ValueError(f"{path}: no 'line' cells (members) in the mesh; found {[c.type for c in mesh.cells]}")
     members = np.concatenate([mesh.cells[i].data for i in blocks]).astype(np.int64)
-    ne = members.shape[0]
     cdata = {}
     for name, arrs in mesh.cell_data.items():
         parts = [np.asarray(arrs[i]) for i in blocks]
         cdata[name] = np.concatenate(parts)
     fdata = {k: np.asarray(v).ravel() for k, v in (mesh.field_data or {}).items()}
+    return mesh, members, cdata, fdata
 
-    def meta_code(key):
-        if key in fdata and fdata[key].size:
-            return int(fdata[key][0])
-        if key in cdata:
-            vals = np.unique(np.asarray(cdata[key]).ravel())
-            if vals.size != 1:
-                raise ValueError(f"{path}: cell data {key!r} must be constant over the members, got {vals.tolist()}")
-            return int(vals[0])
-        return None
 
-    code = meta_code("skeletal_kind")
+def _meta_code(path, fdata, cdata, key):
+    """An integer the writer recorded (field data, or cell data constant over the members), else None."""
+    if key in fdata and fdata[key].size:
+        return int(fdata[key][0])
+    if key in cdata:
+        vals = np.unique(np.asarray(cdata[key]).ravel())
+        if vals.size != 1:
+            raise ValueError(f"{path}: cell data {key!r} must be constant over the members, got {vals.tolist()}")
+        return int(vals[0])
+    return None
+
+
+def _file_kind(path, fdata, cdata, kind):
+    """The structure kind: the one asked for, checked against the file's, else the file's."""
+    code = _meta_code(path, fdata, cdata, "skeletal_kind")
     file_kind = None
     if code is not None:
         if code not in _CODE_KIND:
@@ -204,30 +232,35 @@ def read_skeletal(path, kind: str | None = None, mass: str | None = None, **over
     if kind is None:
         if file_kind is None:
             raise ValueError(f"{path} does not record the structure kind; pass kind= one of {list(SKELETAL_KINDS)}")
-        kind = file_kind
-    elif kind not in SKELETAL_KINDS:
+        return file_kind
+    if kind not in SKELETAL_KINDS:
         raise ValueError(f"unknown kind {kind!r}; known: {list(SKELETAL_KINDS)}")
-    elif file_kind is not None and file_kind != kind:
+    if file_kind is not None and file_kind != kind:
         raise ValueError(f"{path} holds a {file_kind} model, but kind={kind!r} was asked for")
-    if mass is None:
-        mcode = meta_code("consistent_mass")
-        if mcode is not None and mcode not in _CODE_MASS:
-            raise ValueError(f"{path}: unknown consistent_mass code {mcode}")
-        mass = "lumped" if mcode is None else _CODE_MASS[mcode]
-    names, dof_names = SKELETAL_KINDS[kind]
-    allowed = set(names) | {"fixed", "orientation"}
-    unknown = set(overrides) - allowed
-    if unknown:
-        raise ValueError(f"unknown arguments {sorted(unknown)} for a {kind} model; allowed: {sorted(allowed)}")
+    return kind
 
+
+def _file_mass(path, fdata, cdata):
+    """The file's mass type ("lumped" when it records none)."""
+    mcode = _meta_code(path, fdata, cdata, "consistent_mass")
+    if mcode is not None and mcode not in _CODE_MASS:
+        raise ValueError(f"{path}: unknown consistent_mass code {mcode}")
+    return "lumped" if mcode is None else _CODE_MASS[mcode]
+
+
+def _nodes(path, mesh, kind):
+    """Node coordinates in the model's dimension (a planar model needs z = 0)."""
     pts = np.asarray(mesh.points, dtype=float)
     dim = 2 if kind in ("truss2d", "frame2d") else 3
     if pts.shape[1] < dim:
         raise ValueError(f"{path}: a {kind} model needs {dim}-D points, the file has {pts.shape[1]}-D")
     if np.any(pts[:, dim:] != 0):
         raise ValueError(f"{path}: a planar {kind} model needs z = 0 at every node")
-    nodes = pts[:, :dim]
+    return pts[:, :dim]
 
+
+def _member_properties(path, names, cdata, overrides, ne):
+    """(properties, mass-only properties ``mass_<name>``) per member: arguments first, then cell data."""
     props, mprops = {}, {}
     for n in names:
         if n in overrides:
@@ -239,33 +272,34 @@ def read_skeletal(path, kind: str | None = None, mass: str | None = None, **over
                              f"(has {sorted(cdata)}) nor given as an argument")
         if n not in overrides and f"mass_{n}" in cdata:
             mprops[n] = _as_per_member(f"mass_{n}", cdata[f"mass_{n}"], ne)
-    if "fixed" in overrides:
-        fixed = overrides["fixed"]
-    else:
-        fixed = []
-        for k, d in enumerate(dof_names):
-            key = f"fixed_{d}"
-            if key in mesh.point_data:
-                col = np.asarray(mesh.point_data[key]).ravel()
-                if col.size != nodes.shape[0]:
-                    raise ValueError(f"{path}: point data {key!r} has {col.size} values for {nodes.shape[0]} nodes")
-                fixed += [(int(i), d) for i in np.flatnonzero(col)]
-    extra = {}
-    if kind == "frame3d":
-        ori = overrides.get("orientation", cdata.get("orientation"))
-        if ori is not None:
-            ori = np.asarray(ori, dtype=float)
-            if ori.ndim == 2 and ori.shape != (ne, 3):
-                raise ValueError(f"orientation must be a 3-vector or one per member ({ne}, 3), got {ori.shape}")
-        extra["orientation"] = ori
-    elif "orientation" in overrides:
-        raise ValueError(f"orientation applies to frame3d models only, not {kind}")
-    ctor = _constructor(kind)
-    if mprops:
-        vals = {n: mprops.get(n, props[n]) for n in names}
-        model = ctor(nodes, members, **vals, mass=mass, fixed=fixed, **extra)
-        return model.with_parameters(stiffness_only=True, **{n: props[n] for n in names})
-    return ctor(nodes, members, **props, mass=mass, fixed=fixed, **extra)
+    return props, mprops
+
+
+def _supports(path, mesh, dof_names, n_nodes):
+    """The file's supports: (node, dof) for every nonzero ``fixed_<dof>`` point value."""
+    fixed = []
+    for d in dof_names:
+        key = f"fixed_{d}"
+        if key in mesh.point_data:
+            col = np.asarray(mesh.point_data[key]).ravel()
+            if col.size != n_nodes:
+                raise ValueError(f"{path}: point data {key!r} has {col.size} values for {n_nodes} nodes")
+            fixed += [(int(i), d) for i in np.flatnonzero(col)]
+    return fixed
+
+
+def _orientation(kind, cdata, overrides, ne) -> dict:
+    """``{"orientation": ...}`` for a frame3d (argument, else cell data); nothing for other kinds."""
+    if kind != "frame3d":
+        if "orientation" in overrides:
+            raise ValueError(f"orientation applies to frame3d models only, not {kind}")
+        return {}
+    ori = overrides.get("orientation", cdata.get("orientation"))
+    if ori is not None:
+        ori = np.asarray(ori, dtype=float)
+        if ori.ndim == 2 and ori.shape != (ne, 3):
+            raise ValueError(f"orientation must be a 3-vector or one per member ({ne}, 3), got {ori.shape}")
+    return {"orientation": ori}
 
 
 # ------------------------------------------------------------------ the paper's structures
