@@ -531,60 +531,25 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
     # analytical modes (practically) invisible at the sensors are never paired
     na = np.max(np.abs(Va), axis=0)
     invisible = na <= 1e-8 * float(np.max(na))
-    if Va.shape[0] != Vm.shape[0]:
-        raise ValueError(f"V_a must be given at the measured DOF: V_a has {Va.shape[0]} rows, V_m has "
-                         f"{Vm.shape[0]} (restrict analytical shapes with V[data.resolve(model)])")
-    if Va.shape[1] != fa.size:
-        raise ValueError(f"V_a has {Va.shape[1]} columns but {fa.size} analytical frequencies were given")
-    if Vm.shape[1] != fm.size:
-        raise ValueError(f"V_m has {Vm.shape[1]} columns but {fm.size} measured frequencies were given")
-    for nm, f in (("f_a", fa), ("f_m", fm)):
-        if not np.all(np.isfinite(f)) or np.any(f < 0):
-            raise ValueError(f"{nm} must be finite and >= 0 Hz")
-    if not 0.0 <= mac_min <= 1.0:
-        raise ValueError(f"mac_min must be in [0, 1], got {mac_min}")
-    if repeated_tol < 0:
-        raise ValueError(f"repeated_tol must be >= 0, got {repeated_tol}")
+    _check_pairing_input(fa, fm, Va, Vm, mac_min, repeated_tol)
     tol = _default_rigid_tol(fa, fm) if rigid_tol is None else float(rigid_tol)
     rig_a, rig_m = fa <= tol, fm <= tol
-
     M = _mac(Vm, Va)                                          # (rm, ra)
-    groups = _clusters(fa, rig_a, repeated_tol)
-    group_of = {}
-    S = M.copy()
-    for g in groups:
-        for i in g:
-            group_of[i] = g
-        if len(g) > 1:
-            S[:, list(g)] = _subspace_mac(Va[:, list(g)], Vm)[:, None]
+    S, group_of = _cluster_scores(M, Va, Vm, _clusters(fa, rig_a, repeated_tol))
     ok = S >= mac_min
     ok &= rig_m[:, None] == rig_a[None, :]
     ok &= ~invisible[None, :]
     if max_freq_error is not None:
         rel = np.abs(fa[None, :] - fm[:, None]) / np.where(rig_m, 1.0, fm)[:, None]
         ok &= np.where(rig_m[:, None], True, rel <= max_freq_error)
-    chosen = _assign(S, ok)
-
-    # inside a cluster: measured modes (by frequency, then index) take the cluster's indices in order
-    by_group: dict = {}
-    for j, i in chosen:
-        by_group.setdefault(group_of[i], []).append(j)
-    final = []
-    for g, js in by_group.items():
-        assigned = sorted(i for j, i in chosen if group_of[i] == g)
-        js = sorted(js, key=lambda j: (fm[j], j))
-        final.extend(zip(js, assigned))
-    final.sort()
-
+    final = _order_in_clusters(_assign(S, ok), group_of, fm)
     macs, coefs, grps = [], [], []
     for j, i in final:
         g = group_of[i]
-        A = Va[:, list(g)]
-        c, *_ = np.linalg.lstsq(A, Vm[:, j], rcond=None)
+        c, *_ = np.linalg.lstsq(Va[:, list(g)], Vm[:, j], rcond=None)
         nc = np.linalg.norm(c)
-        c = c / nc if nc > 0 else np.eye(len(g))[g.index(i)]
+        coefs.append(c / nc if nc > 0 else np.eye(len(g))[g.index(i)])
         macs.append(float(S[j, i]))
-        coefs.append(c)
         grps.append(g)
     fa_p = fa[[i for _, i in final]] if final else np.zeros(0)
     fm_p = fm[[j for j, _ in final]] if final else np.zeros(0)
@@ -600,6 +565,50 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
     if require_all:
         p.raise_unpaired()
     return p
+
+
+def _check_pairing_input(fa, fm, Va, Vm, mac_min, repeated_tol):
+    """ValueError naming the first inconsistent argument of :func:`pair_modes`."""
+    if Va.shape[0] != Vm.shape[0]:
+        raise ValueError(f"V_a must be given at the measured DOF: V_a has {Va.shape[0]} rows, V_m has "
+                         f"{Vm.shape[0]} (restrict analytical shapes with V[data.resolve(model)])")
+    if Va.shape[1] != fa.size:
+        raise ValueError(f"V_a has {Va.shape[1]} columns but {fa.size} analytical frequencies were given")
+    if Vm.shape[1] != fm.size:
+        raise ValueError(f"V_m has {Vm.shape[1]} columns but {fm.size} measured frequencies were given")
+    for nm, f in (("f_a", fa), ("f_m", fm)):
+        if not np.all(np.isfinite(f)) or np.any(f < 0):
+            raise ValueError(f"{nm} must be finite and >= 0 Hz")
+    if not 0.0 <= mac_min <= 1.0:
+        raise ValueError(f"mac_min must be in [0, 1], got {mac_min}")
+    if repeated_tol < 0:
+        raise ValueError(f"repeated_tol must be >= 0, got {repeated_tol}")
+
+
+def _cluster_scores(M, Va, Vm, groups):
+    """(scores (rm, ra), {analytical mode: its cluster}): the MAC, or a cluster's subspace MAC."""
+    group_of = {}
+    S = M.copy()
+    for g in groups:
+        for i in g:
+            group_of[i] = g
+        if len(g) > 1:
+            S[:, list(g)] = _subspace_mac(Va[:, list(g)], Vm)[:, None]
+    return S, group_of
+
+
+def _order_in_clusters(chosen, group_of, fm) -> list:
+    """Inside a cluster the measured modes (by frequency, then index) take its analytical indices in order."""
+    by_group: dict = {}
+    for j, i in chosen:
+        by_group.setdefault(group_of[i], []).append(j)
+    final = []
+    for g, js in by_group.items():
+        assigned = sorted(i for j, i in chosen if group_of[i] == g)
+        js = sorted(js, key=lambda j: (fm[j], j))
+        final.extend(zip(js, assigned))
+    final.sort()
+    return final
 
 
 # ------------------------------------------------------------------------------- weights
