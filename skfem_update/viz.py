@@ -15,6 +15,7 @@ Conventions
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 import os
 from pathlib import Path
 from typing import Sequence
@@ -536,7 +537,82 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     pv = _pyvista()
     P = _points3(points)
     C = _check_cells(cells, cell_type, P.shape[0], hex_order, P)
-    ne = C.shape[0]
+    fr = _frame(P, C, cell_type, window_size)
+    ne = fr.ne
+    v, t = _checked_values(values, truth, ne)
+    pct = 100.0 * np.where(np.isfinite(v), v, 0.0)
+    amax = float(np.max(np.abs(pct))) if ne else 0.0
+    clim = _colour_range(clim, amax, t, ne)
+    show_labels = (ne <= 60) if element_labels == "auto" else bool(element_labels)
+    truth_idx = np.flatnonzero(np.abs(t) > 1e-12) if t is not None else np.array([], dtype=int)
+    reg = _checked_regions(regions, ne)
+    uniform = ne > 1 and amax > 1e-9 and float(np.ptp(pct)) <= 1e-4 * amax
+    callout, region_callouts = _callout_elements(fr, pct, amax, truth_idx, reg, uniform)
+    texts = _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label)
+    lines_txt = _legend_lines(fr, v, t, pct, amax, truth_idx, reg, sensors, uniform, truth_label,
+                              labelled=bool(show_labels or callout.size or truth_idx.size))
+    lines_txt, title_lines = _wrapped(fr, lines_txt, title)
+    lay = _layout(fr, sensors, callout.size > 0, len(lines_txt), len(title_lines))
+
+    pl = pv.Plotter(off_screen=True, window_size=(fr.w, fr.h))
+    pl.set_background(_BACKGROUND)
+    grid = _grid(pv, P, C, cell_type)
+    grid.cell_data["change [%]"] = pct
+    sbar = _scalar_bar_args(label, (fr.w, fr.h), clim=clim)
+    sphere = pv.Sphere(theta_resolution=16, phi_resolution=16)
+    _draw_changes(pl, pv, fr, grid, pct, amax, clim, sbar, sphere)
+    _draw_truth(pl, pv, fr, grid, truth_idx, lay["back"])
+    if reg:
+        _add_regions(pl, pv, grid, P, C, reg, fr.is_line, fr.planar, fr.radius, fr.diag, lay["back"], fr.h)
+    if sensors:
+        _add_sensors(pl, pv, sensors, P, lay["arrow_len"], 1.8 * fr.radius if fr.is_line else 0.008 * fr.diag,
+                     3 * fr.radius * lay["back"] if fr.planar else 0.0 * lay["back"], sphere)
+    pos = _label_positions(P, C, cell_type)
+    if sensors and fr.is_line:
+        pos = _clear_of_arrows(pos, P, C, sensors, lay["arrow_len"], lay["view"])
+    _draw_labels(pl, fr, lay, reg, region_callouts, show_labels, uniform, callout, pos)
+    if callout.size:
+        # callouts in the band above the structure, leader lines down to the elements
+        view, lift = lay["view"], lay["lift"]
+        _add_callouts(pl, pv, view, pos[callout], texts, width=fr.w, rows=lay["band"] * fr.h - 18,
+                      y0=float(_to_px(view, P)[:, 1].max()) + lay["extra"] * view["scale"] + 18, cfont=fr.cfont,
+                      lift=lift, target_lift=lift if fr.planar else 0.0,
+                      dot_r=1.2 * fr.radius if fr.is_line else 0.004 * fr.diag, sphere=sphere)
+    return _finish(pl, lay["view"], path, title="\n".join(title_lines), lines_txt=lines_txt,
+                   title_y=fr.h - 0.03 * fr.h - 1.5 * fr.cfont * max(1, len(title_lines)), text_y=0.155 * fr.h,
+                   cfont=fr.cfont, font=fr.font)
+
+
+# ------------------------------------------------------------------ render_parameter_map's steps
+@dataclass(frozen=True)
+class _Frame:
+    """Geometry and picture sizes shared by the steps of :func:`render_parameter_map`."""
+
+    P: np.ndarray
+    C: np.ndarray
+    ne: int
+    is_line: bool
+    planar: bool
+    size: float                  # typical element size
+    diag: float                  # diagonal of the bounding box
+    w: int
+    h: int
+    font: int
+    cfont: int                   # callout and title font
+    radius: float                # member tube radius
+
+
+def _frame(P, C, cell_type, window_size) -> _Frame:
+    size = _element_size(P, C, cell_type)
+    diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
+    w, h = (int(window_size[0]), int(window_size[1]))
+    font = max(10, h // 50)
+    return _Frame(P=P, C=C, ne=C.shape[0], is_line=cell_type == "line", planar=_is_planar(P), size=size,
+                  diag=diag, w=w, h=h, font=font, cfont=int(font * 1.2), radius=_line_radius(size, diag))
+
+
+def _checked_values(values, truth, ne):
+    """(values, truth or None) as float arrays of one entry per element; ValueError otherwise."""
     v = np.asarray(values, dtype=float).ravel()
     if v.shape != (ne,):
         raise ValueError(f"values must have one entry per element ({ne}), got shape {v.shape}")
@@ -545,39 +621,20 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         t = np.asarray(truth, dtype=float).ravel()
         if t.shape != (ne,):
             raise ValueError(f"truth must have one entry per element ({ne}), got shape {t.shape}")
-    pct = 100.0 * np.where(np.isfinite(v), v, 0.0)
-    amax = float(np.max(np.abs(pct))) if ne else 0.0
+    return v, t
+
+
+def _colour_range(clim, amax, t, ne):
+    """The colour range in percent: given, else symmetric about zero from the recovered values."""
     if clim is None:        # the recovered values set the scale (the truth is drawn in black, not coloured)
         vmax = amax if amax > 1e-12 else (float(np.max(np.abs(100 * t))) if t is not None and ne else 0.0)
         vmax = vmax if vmax > 1e-12 else 1.0
         clim = (-vmax, vmax)
-    clim = (float(clim[0]), float(clim[1]))
-    planar = _is_planar(P)
-    show_labels = (ne <= 60) if element_labels == "auto" else bool(element_labels)
-    is_line = cell_type == "line"
-    size = _element_size(P, C, cell_type)
-    diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
-    w, h = (int(window_size[0]), int(window_size[1]))
-    font = max(10, h // 50)
-    cfont = int(font * 1.2)
-    radius = _line_radius(size, diag)                  # member tube radius
-    truth_idx = np.flatnonzero(np.abs(t) > 1e-12) if t is not None else np.array([], dtype=int)
+    return (float(clim[0]), float(clim[1]))
 
-    # elements with a value callout, most important first: true errors, then the largest changes
-    big = np.array([], dtype=int)
-    if amax > 1e-9 and is_line:
-        order = np.argsort(-np.abs(pct), kind="stable")
-        big = np.array([e for e in order[:8] if abs(pct[e]) >= 0.25 * amax], dtype=int)
-    elif amax > 1e-9:
-        # cells: the largest change and up to two more peaks well away from it
-        cent = P[C].mean(axis=1)
-        picked: list = []
-        for e in np.argsort(-np.abs(pct), kind="stable")[:5000]:
-            if abs(pct[e]) < 0.25 * amax or len(picked) == 3:
-                break
-            if all(np.linalg.norm(cent[e] - cent[q]) > 0.12 * diag for q in picked):
-                picked.append(int(e))
-        big = np.array(picked, dtype=int)
+
+def _checked_regions(regions, ne) -> list:
+    """The non-empty regions as sorted unique element arrays; ValueError for an element outside the mesh."""
     reg = []
     for k, r_ in enumerate(regions or []):
         r_ = np.unique(np.asarray(r_, dtype=np.int64).ravel())
@@ -585,34 +642,64 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
             raise ValueError(f"region {k + 1} refers to elements outside 0..{ne - 1}")
         if r_.size:
             reg.append(r_)
-    uniform = ne > 1 and amax > 1e-9 and float(np.ptp(pct)) <= 1e-4 * amax
-    t_uniform = t is not None and truth_idx.size == ne and ne > 1 and \
-        float(np.ptp(t)) <= 1e-4 * max(float(np.max(np.abs(t))), 1e-300)
+    return reg
+
+
+def _largest_elements(fr: _Frame, pct, amax) -> np.ndarray:
+    """Elements worth a value callout: the largest changes (members), or up to three separate peaks (cells)."""
+    if amax <= 1e-9:
+        return np.array([], dtype=int)
+    if fr.is_line:
+        order = np.argsort(-np.abs(pct), kind="stable")
+        return np.array([e for e in order[:8] if abs(pct[e]) >= 0.25 * amax], dtype=int)
+    # cells: the largest change and up to two more peaks well away from it
+    cent = fr.P[fr.C].mean(axis=1)
+    picked: list = []
+    for e in np.argsort(-np.abs(pct), kind="stable")[:5000]:
+        if abs(pct[e]) < 0.25 * amax or len(picked) == 3:
+            break
+        if all(np.linalg.norm(cent[e] - cent[q]) > 0.12 * fr.diag for q in picked):
+            picked.append(int(e))
+    return np.array(picked, dtype=int)
+
+
+def _callout_elements(fr: _Frame, pct, amax, truth_idx, reg, uniform):
+    """(elements with a callout, most important first; whether the callouts are per region)."""
+    P, C = fr.P, fr.C
+    big = _largest_elements(fr, pct, amax)
     if uniform:
         # one value everywhere: one callout, at the middle element, instead of one per element
         callout = [int(np.argsort(np.linalg.norm(P[C].mean(axis=1) - P[C].mean(axis=(0, 1)), axis=1))[0])]
-    elif is_line:
+    elif fr.is_line:
         tsorted = truth_idx[np.argsort(-np.abs(pct[truth_idx]), kind="stable")]
         callout = list(dict.fromkeys([int(e) for e in tsorted] + [int(e) for e in big]))[:12]
     else:
         callout = [int(e) for e in big]
-    region_callouts = bool(reg) and not is_line and not uniform
+    region_callouts = bool(reg) and not fr.is_line and not uniform
     if region_callouts:
         # continua with regions: one callout per region (its mean change), at the cell nearest its centroid
         cen = P[C].mean(axis=1)
         callout = [int(r_[np.argmin(np.linalg.norm(cen[r_] - cen[r_].mean(axis=0), axis=1))]) for r_ in reg[:6]]
-    callout = np.array(callout, dtype=int)
+    return np.array(callout, dtype=int), region_callouts
+
+
+def _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label) -> list:
+    """The callouts' words: a region's mean change, or an element's change (and its true change)."""
+    if region_callouts:
+        return [f"R{k + 1}: mean {_fmt_pct(float(np.mean(v[reg[k]])))} ({reg[k].size} elements)"
+                for k in range(len(callout))]
     texts = []
-    for k, e in enumerate(callout if region_callouts else []):
-        texts.append(f"R{k + 1}: mean {_fmt_pct(float(np.mean(v[reg[k]])))} ({reg[k].size} elements)")
-    for e in ([] if region_callouts else callout):
-        s = f"all {ne} elements: {_fmt_pct(np.mean(v))}" if uniform else f"{e + 1}: {_fmt_pct(v[e])}"
+    for e in callout:
+        s = f"all {v.size} elements: {_fmt_pct(np.mean(v))}" if uniform else f"{e + 1}: {_fmt_pct(v[e])}"
         if t is not None and e in truth_idx:
             s += f"\n({truth_label} {_fmt_pct(t[e])})"
         texts.append(s)
+    return texts
 
-    # legend lines (bottom left)
-    lines_txt = []
+
+def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform, truth_label, labelled) -> list:
+    """The legend (bottom left): the change, the truth, the regions, the sensors, the numbering."""
+    ne, is_line, lines_txt = fr.ne, fr.is_line, []
     if ne and amax <= 1e-9:
         lines_txt.append(f"no change: every element {_fmt_pct(0.0).lstrip('+')}")
     elif uniform:
@@ -622,10 +709,12 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         lines_txt.append(f"largest change: element {e_max + 1} {_fmt_pct(v[e_max])}"
                          f"   (range {_fmt_pct(np.min(v))} .. {_fmt_pct(np.max(v))})")
     if truth_idx.size:
-        mark = "dashed black" if is_line else ("black outline" if planar or truth_idx.size <= 200 else
+        t_uniform = truth_idx.size == ne and ne > 1 and \
+            float(np.ptp(t)) <= 1e-4 * max(float(np.max(np.abs(t))), 1e-300)
+        mark = "dashed black" if is_line else ("black outline" if fr.planar or truth_idx.size <= 200 else
                                                "dark shell")
         prefix = f"{mark} = {truth_label}: "
-        budget = int(0.97 * w / (0.85 * int(0.8 * font))) - len(prefix) - 14   # characters that fit
+        budget = int(0.97 * fr.w / (0.85 * int(0.8 * fr.font))) - len(prefix) - 14   # characters that fit
         lines_txt.append(prefix + (f"{_fmt_pct(t[0])} at all {ne} elements" if t_uniform else
                                    _truth_summary(t, truth_idx, maxlen=max(30, budget))))
     if reg:
@@ -633,113 +722,110 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         lines_txt.append(f"{frame} = region (patch of changed elements), R1 .. R{len(reg)} largest first"
                          if len(reg) > 1 else f"{frame} = region R1 (patch of changed elements)")
     if sensors:
-        end_on = planar and any(abs(_points3(np.atleast_2d(np.asarray(d, dtype=float)))[0][2])
-                                > 0.9 * max(float(np.linalg.norm(d)), 1e-300) for _, d in sensors)
+        end_on = fr.planar and any(abs(_points3(np.atleast_2d(np.asarray(d, dtype=float)))[0][2])
+                                   > 0.9 * max(float(np.linalg.norm(d)), 1e-300) for _, d in sensors)
         lines_txt.append(f"green arrows = {len(sensors)} sensor{'s' if len(sensors) > 1 else ''} (measured DOF)"
                          + ("; green dots = sensors along the viewing direction (out of the picture)"
                             if end_on else ""))
-    if show_labels or callout.size or truth_idx.size:
+    if labelled:
         lines_txt.append("element numbers: 1-based, element k = paper member k = array row k-1" if is_line
                          else "element numbers: 1-based, element k = array row k-1")
-    wrap_at = max(30, int(0.97 * w / (0.62 * int(0.8 * font) * 1.35)))
+    return lines_txt
+
+
+def _wrapped(fr: _Frame, lines_txt, title):
+    """(legend lines, title lines) wrapped to the picture's width (the title to at most 3 lines)."""
     import textwrap
+
+    wrap_at = max(30, int(0.97 * fr.w / (0.62 * int(0.8 * fr.font) * 1.35)))
     lines_txt = [q for ln in lines_txt for q in (textwrap.wrap(ln, wrap_at) or [""])]
-    title_lines = textwrap.wrap(title, max(20, int(0.96 * w / (1.02 * cfont))))[:3] if title else []
+    title_lines = textwrap.wrap(title, max(20, int(0.96 * fr.w / (1.02 * fr.cfont))))[:3] if title else []
+    return lines_txt, title_lines
 
-    # camera: structure between the title (+ callout band) and the legend + colour bar
-    arrow_len = (max(0.45 * size, 0.04 * diag) if is_line else 0.07 * diag) if sensors else 0.0
+
+def _layout(fr: _Frame, sensors, has_callouts, n_lines, n_title) -> dict:
+    """Camera and margins: the structure between the title (+ callout band) and the legend + colour bar."""
+    is_line, radius, diag = fr.is_line, fr.radius, fr.diag
+    arrow_len = (max(0.45 * fr.size, 0.04 * diag) if is_line else 0.07 * diag) if sensors else 0.0
     extra = max(4 * radius if is_line else 0.0, arrow_len)
-    band = 0.2 if callout.size else 0.0
-    bottom = 0.16 + 0.035 * len(lines_txt)
-    top = 0.03 + 0.055 * max(1, len(title_lines)) + band
-    view = _view(P, (w, h), planar, top=top, bottom=bottom, extra=extra)
-    s_px = view["scale"]
+    band = 0.2 if has_callouts else 0.0
+    bottom = 0.16 + 0.035 * n_lines
+    top = 0.03 + 0.055 * max(1, n_title) + band
+    view = _view(fr.P, (fr.w, fr.h), fr.planar, top=top, bottom=bottom, extra=extra)
     back = view["back"]
-    lift = (6 * radius if is_line else 2e-3 * diag) * back if planar else diag * back   # labels in front
+    lift = (6 * radius if is_line else 2e-3 * diag) * back if fr.planar else diag * back   # labels in front
+    return {"view": view, "back": back, "lift": lift, "arrow_len": arrow_len, "extra": extra, "band": band}
 
-    pl = pv.Plotter(off_screen=True, window_size=(w, h))
-    pl.set_background(_BACKGROUND)
-    grid = _grid(pv, P, C, cell_type)
-    grid.cell_data["change [%]"] = pct
-    sbar = _scalar_bar_args(label, (w, h), clim=clim)
-    sphere = pv.Sphere(theta_resolution=16, phi_resolution=16)
 
-    if is_line:
-        tubes = grid.tube(radius=radius, n_sides=16, capping=True)
+def _draw_changes(pl, pv, fr: _Frame, grid, pct, amax, clim, sbar, sphere):
+    """The structure coloured by the change: member tubes and joints, planar cells, or a translucent solid."""
+    if fr.is_line:
+        tubes = grid.tube(radius=fr.radius, n_sides=16, capping=True)
         pl.add_mesh(tubes, scalars="change [%]", cmap=_CMAP, clim=clim, scalar_bar_args=sbar,
                     smooth_shading=True, ambient=0.35, diffuse=0.75, specular=0.1)
-        joints = pv.PolyData(P[np.unique(C)]).glyph(scale=False, factor=2.4 * radius, geom=sphere, orient=False)
+        joints = pv.PolyData(fr.P[np.unique(fr.C)]).glyph(scale=False, factor=2.4 * fr.radius, geom=sphere,
+                                                          orient=False)
         pl.add_mesh(joints, color="#555555", smooth_shading=True)
-        if truth_idx.size:
-            segs = []
-            off = -2.0 * radius * back if planar else 0.0 * back
-            for e in truth_idx:
-                a, b = P[C[e, 0]], P[C[e, 1]]
-                segs += _dashes(a + off, b + off, n=max(3, int(round(6 * np.linalg.norm(b - a) / size))))
-            seg_pts = np.array([q for sg in segs for q in sg])
-            lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
-            # 2D: a dashed black band behind the member; 3D: black dashes on the member
-            dash = pv.PolyData(seg_pts, lines=lines).tube(radius=(2.4 if planar else 1.4) * radius, n_sides=16,
-                                                           capping=True)
-            pl.add_mesh(dash, color=_TRUTH_COLOR)
-    elif planar or amax <= 1e-9:
+    elif fr.planar or amax <= 1e-9:
         pl.add_mesh(grid, scalars="change [%]", cmap=_CMAP, clim=clim, scalar_bar_args=sbar,
-                    show_edges=ne <= 5000, edge_color="#666666", line_width=1, ambient=0.3)
+                    show_edges=fr.ne <= 5000, edge_color="#666666", line_width=1, ambient=0.3)
     else:
         # solids: large changes are often inside; draw the skin translucent and those cells opaque
         skin = grid.extract_surface(algorithm="dataset_surface")
         pl.add_mesh(skin, scalars="change [%]", cmap=_CMAP, clim=clim, opacity=0.18, show_scalar_bar=False,
-                    show_edges=ne <= 5000, edge_color="#999999")
+                    show_edges=fr.ne <= 5000, edge_color="#999999")
         strong = np.flatnonzero(np.abs(pct) >= 0.4 * amax)
         pl.add_mesh(grid.extract_cells(strong), scalars="change [%]", cmap=_CMAP, clim=clim,
                     scalar_bar_args=sbar, show_edges=strong.size <= 300, edge_color="#444444", ambient=0.3)
-    if not is_line and truth_idx.size:
-        # outline of the region of truly changed cells (2D: its boundary; 3D: its corners and ridges)
-        region = grid.extract_cells(truth_idx).extract_surface(algorithm="dataset_surface")
-        if planar:
-            edges = region.extract_feature_edges(boundary_edges=True, feature_edges=False, manifold_edges=False,
-                                                 non_manifold_edges=False)
-            edges.points = edges.points + 1e-3 * diag * back
-        elif truth_idx.size <= 200:
-            edges = region.extract_feature_edges(feature_angle=60, boundary_edges=True, manifold_edges=False,
-                                                 non_manifold_edges=False)
-        else:                                    # many small cells: a dark translucent shell instead
-            edges = None
-            pl.add_mesh(region, color=_TRUTH_COLOR, opacity=0.3)
-        if edges is not None:
-            pl.add_mesh(edges, color=_TRUTH_COLOR, line_width=max(3, h // 200), render_lines_as_tubes=True)
 
-    if reg:
-        _add_regions(pl, pv, grid, P, C, reg, is_line, planar, radius, diag, back, h)
 
-    if sensors:
-        _add_sensors(pl, pv, sensors, P, arrow_len, 1.8 * radius if is_line else 0.008 * diag,
-                     3 * radius * back if planar else 0.0 * back, sphere)
+def _draw_truth(pl, pv, fr: _Frame, grid, truth_idx, back):
+    """The truly changed elements: dashed black members, or the outline of the changed cells."""
+    if not truth_idx.size:
+        return
+    P, C, radius = fr.P, fr.C, fr.radius
+    if fr.is_line:
+        segs = []
+        off = -2.0 * radius * back if fr.planar else 0.0 * back
+        for e in truth_idx:
+            a, b = P[C[e, 0]], P[C[e, 1]]
+            segs += _dashes(a + off, b + off, n=max(3, int(round(6 * np.linalg.norm(b - a) / fr.size))))
+        seg_pts = np.array([q for sg in segs for q in sg])
+        lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
+        # 2D: a dashed black band behind the member; 3D: black dashes on the member
+        dash = pv.PolyData(seg_pts, lines=lines).tube(radius=(2.4 if fr.planar else 1.4) * radius, n_sides=16,
+                                                       capping=True)
+        pl.add_mesh(dash, color=_TRUTH_COLOR)
+        return
+    # outline of the region of truly changed cells (2D: its boundary; 3D: its corners and ridges)
+    region = grid.extract_cells(truth_idx).extract_surface(algorithm="dataset_surface")
+    if fr.planar:
+        edges = region.extract_feature_edges(boundary_edges=True, feature_edges=False, manifold_edges=False,
+                                             non_manifold_edges=False)
+        edges.points = edges.points + 1e-3 * fr.diag * back
+    elif truth_idx.size <= 200:
+        edges = region.extract_feature_edges(feature_angle=60, boundary_edges=True, manifold_edges=False,
+                                             non_manifold_edges=False)
+    else:                                    # many small cells: a dark translucent shell instead
+        edges = None
+        pl.add_mesh(region, color=_TRUTH_COLOR, opacity=0.3)
+    if edges is not None:
+        pl.add_mesh(edges, color=_TRUTH_COLOR, line_width=max(3, fr.h // 200), render_lines_as_tubes=True)
 
-    pos = _label_positions(P, C, cell_type)
-    if sensors and is_line:
-        pos = _clear_of_arrows(pos, P, C, sensors, arrow_len, view)
+
+def _draw_labels(pl, fr: _Frame, lay, reg, region_callouts, show_labels, uniform, callout, pos):
+    """Region names ("R1", ...) where the callouts do not name them, and the element numbers."""
+    P, C, ne = fr.P, fr.C, fr.ne
     if reg and not region_callouts:
         cen = P[C].mean(axis=1)
         rpos = np.array([cen[r_].mean(axis=0) for r_ in reg])
         strs = [f"R{k + 1}" for k in range(len(reg))]
-        pl.add_point_labels(_centred(view, rpos, strs, cfont, lift), strs, font_size=cfont, text_color="black",
-                            bold=True, shape="rounded_rect", shape_color="white", shape_opacity=0.85,
-                            show_points=False, always_visible=True, margin=2)
+        pl.add_point_labels(_centred(lay["view"], rpos, strs, fr.cfont, lay["lift"]), strs, font_size=fr.cfont,
+                            text_color="black", bold=True, shape="rounded_rect", shape_color="white",
+                            shape_opacity=0.85, show_points=False, always_visible=True, margin=2)
     if show_labels and ne:
-        _add_element_labels(pl, view, pos, np.arange(ne) if uniform else np.setdiff1d(np.arange(ne), callout),
-                            font, lift)
-
-    if callout.size:
-        # callouts in the band above the structure, leader lines down to the elements
-        _add_callouts(pl, pv, view, pos[callout], texts, width=w, rows=band * h - 18,
-                      y0=float(_to_px(view, P)[:, 1].max()) + extra * s_px + 18, cfont=cfont, lift=lift,
-                      target_lift=lift if planar else 0.0, dot_r=1.2 * radius if is_line else 0.004 * diag,
-                      sphere=sphere)
-
-    return _finish(pl, view, path, title="\n".join(title_lines), lines_txt=lines_txt,
-                   title_y=h - 0.03 * h - 1.5 * cfont * max(1, len(title_lines)), text_y=0.155 * h,
-                   cfont=cfont, font=font)
+        _add_element_labels(pl, lay["view"], pos, np.arange(ne) if uniform else np.setdiff1d(np.arange(ne), callout),
+                            fr.font, lay["lift"])
 
 
 def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str = "", scale=None,
