@@ -616,7 +616,6 @@ def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted para
     True
     """
     from matplotlib import colormaps
-    from matplotlib.colors import Normalize
 
     names = list(changes)
     if not names:
@@ -640,62 +639,72 @@ def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted para
     fig_w_px = fig.get_figwidth() * _DPI * 0.85                      # axes width, roughly
     for k, nm in enumerate(names):
         ax = fig.add_subplot(len(names), 1, k + 1)
-        v = np.where(np.isfinite(vals[nm]), vals[nm], 0.0)
-        t = truth_for(nm)
-        if t is not None and t.size != v.size:
-            t = None
-        vmax = float(np.abs(v).max()) if v.size else 0.0
-        lim = max(vmax, np.abs(t).max() if t is not None else 0.0)
-        zero = lim <= 1e-9
-        lim = 1.0 if zero else lim
-        x = np.arange(1, v.size + 1)
-        ax.bar(x, v, width=0.8, color=cmap(Normalize(-glim, glim)(v)), edgecolor="#555555", linewidth=0.3)
-        if t is not None and np.any(t != 0):
-            nz = np.flatnonzero(t != 0)
-            ax.bar(x[nz], t[nz], width=0.95, fill=False, edgecolor="black", linewidth=1.2, linestyle="--",
-                   label="true change")
-            # above the panel, right: never on the bars or their labels
-            ax.legend(frameon=False, fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 1.0), borderaxespad=0.1)
-        uniform = v.size > 1 and vmax > 0 and np.ptp(v) <= 1e-4 * vmax
-        if zero:
-            ax.set_title(f"{nm}: no change (every element 0 %)", loc="left", fontsize=9)
-        elif uniform:
-            ax.set_title(f"{nm}: the same change in all {v.size} elements, {np.mean(v):+.4g} %", loc="left", fontsize=9)
-        else:
-            ax.set_title(f"{nm}: max |change| {vmax:.3g} %", loc="left", fontsize=9)
-        if not zero and not uniform:
-            # value labels of the largest changes, staggered in rows so that none overlaps another
-            px_per_el = fig_w_px / max(v.size, 1)
-            taken: dict = {}
-            for e in np.argsort(-np.abs(v), kind="stable")[:6]:
-                if abs(v[e]) < 0.25 * glim or v[e] == 0:
-                    continue
-                txt = f"{e + 1}: {v[e]:+.3g} %"
-                half = 0.5 * len(txt) * 0.62 * 8 * _DPI / 72 / px_per_el     # half width in elements (8 pt)
-                up = v[e] >= 0
-                xe = e + 1
-                ha = "right" if xe + half > v.size + 0.7 else "left" if xe - half < 0.3 else "center"
-                span = {"center": (xe - half, xe + half), "right": (xe - 2 * half, xe),
-                        "left": (xe, xe + 2 * half)}[ha]
-                for row in range(3):
-                    spans = taken.setdefault((up, row), [])
-                    if all(span[1] + 0.4 < s0 or span[0] - 0.4 > s1 for s0, s1 in spans):
-                        spans.append(span)
-                        break
-                else:
-                    continue
-                # fixed rows beyond the longest bar (or true change): labels never overlap bars or each other
-                y = (1.04 + 0.3 * row) * lim * (1 if up else -1)
-                ax.annotate(txt, (xe, y), ha=ha, va="bottom" if up else "top", fontsize=8, fontweight="bold")
-                if row:
-                    ax.plot([e + 1, e + 1], [v[e], y], color="#999999", linewidth=0.6, zorder=1)
-        ax.axhline(0, color="black", linewidth=0.6)
-        ax.set_ylim(-2.0 * lim, 2.0 * lim)
-        ax.set_ylabel(f"{nm} change [%]", fontsize=9)
-        ax.set_xlim(0.3, v.size + 0.7)
-        ax.set_xticks(x if v.size <= 30 else np.r_[1, np.arange(5, v.size + 1, 5 if v.size <= 120 else 10)])
-        ax.tick_params(labelsize=8)
-        ax.grid(axis="y", alpha=0.3)
+        _change_panel(ax, nm, vals[nm], truth_for(nm), cmap, glim, fig_w_px)
     fig.suptitle(title, fontsize=10)
     ax.set_xlabel("element (paper member number)")
     return _save(fig, path)
+
+
+def _change_panel(ax, nm, v, t, cmap, glim, fig_w_px):
+    """One parameter's bars (percent), its true changes outlined, a title and the largest values labelled."""
+    from matplotlib.colors import Normalize
+
+    v = np.where(np.isfinite(v), v, 0.0)
+    if t is not None and t.size != v.size:
+        t = None
+    vmax = float(np.abs(v).max()) if v.size else 0.0
+    lim = max(vmax, np.abs(t).max() if t is not None else 0.0)
+    zero = lim <= 1e-9
+    lim = 1.0 if zero else lim
+    x = np.arange(1, v.size + 1)
+    ax.bar(x, v, width=0.8, color=cmap(Normalize(-glim, glim)(v)), edgecolor="#555555", linewidth=0.3)
+    if t is not None and np.any(t != 0):
+        nz = np.flatnonzero(t != 0)
+        ax.bar(x[nz], t[nz], width=0.95, fill=False, edgecolor="black", linewidth=1.2, linestyle="--",
+               label="true change")
+        # above the panel, right: never on the bars or their labels
+        ax.legend(frameon=False, fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 1.0), borderaxespad=0.1)
+    uniform = v.size > 1 and vmax > 0 and np.ptp(v) <= 1e-4 * vmax
+    if zero:
+        ax.set_title(f"{nm}: no change (every element 0 %)", loc="left", fontsize=9)
+    elif uniform:
+        ax.set_title(f"{nm}: the same change in all {v.size} elements, {np.mean(v):+.4g} %", loc="left", fontsize=9)
+    else:
+        ax.set_title(f"{nm}: max |change| {vmax:.3g} %", loc="left", fontsize=9)
+    if not zero and not uniform:
+        _label_largest(ax, v, glim, lim, fig_w_px)
+    ax.axhline(0, color="black", linewidth=0.6)
+    ax.set_ylim(-2.0 * lim, 2.0 * lim)
+    ax.set_ylabel(f"{nm} change [%]", fontsize=9)
+    ax.set_xlim(0.3, v.size + 0.7)
+    ax.set_xticks(x if v.size <= 30 else np.r_[1, np.arange(5, v.size + 1, 5 if v.size <= 120 else 10)])
+    ax.tick_params(labelsize=8)
+    ax.grid(axis="y", alpha=0.3)
+
+
+def _label_largest(ax, v, glim, lim, fig_w_px):
+    """Value labels of the largest changes, staggered in rows so that none overlaps another."""
+    px_per_el = fig_w_px / max(v.size, 1)
+    taken: dict = {}
+    for e in np.argsort(-np.abs(v), kind="stable")[:6]:
+        if abs(v[e]) < 0.25 * glim or v[e] == 0:
+            continue
+        txt = f"{e + 1}: {v[e]:+.3g} %"
+        half = 0.5 * len(txt) * 0.62 * 8 * _DPI / 72 / px_per_el     # half width in elements (8 pt)
+        up = v[e] >= 0
+        xe = e + 1
+        ha = "right" if xe + half > v.size + 0.7 else "left" if xe - half < 0.3 else "center"
+        span = {"center": (xe - half, xe + half), "right": (xe - 2 * half, xe),
+                "left": (xe, xe + 2 * half)}[ha]
+        for row in range(3):
+            spans = taken.setdefault((up, row), [])
+            if all(span[1] + 0.4 < s0 or span[0] - 0.4 > s1 for s0, s1 in spans):
+                spans.append(span)
+                break
+        else:
+            continue
+        # fixed rows beyond the longest bar (or true change): labels never overlap bars or each other
+        y = (1.04 + 0.3 * row) * lim * (1 if up else -1)
+        ax.annotate(txt, (xe, y), ha=ha, va="bottom" if up else "top", fontsize=8, fontweight="bold")
+        if row:
+            ax.plot([e + 1, e + 1], [v[e], y], color="#999999", linewidth=0.6, zorder=1)
