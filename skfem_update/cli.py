@@ -94,6 +94,9 @@ import sys
 import time
 from pathlib import Path
 
+__all__ = ["main", "run_case", "discover_case", "run_paper", "load_model", "load_data", "update_options",
+           "BadInput", "PAPER"]
+
 log = logging.getLogger("skfem_update.cli")
 
 PAPER = ("va", "vb", "vc", "vd")
