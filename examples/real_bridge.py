@@ -30,7 +30,16 @@ import scipy.sparse as sp
 import skfem_update as su
 from skfem_update.io import read_mat
 
-DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "smu"
+def _smu_folder():
+    """``shared/data/smu`` next to the checkout, or next to a parent folder (git worktrees)."""
+    here = Path(__file__).resolve().parent.parent
+    for d in [here.parent] + list(here.parents)[1:]:
+        if (d / "shared" / "data" / "smu").is_dir():
+            return d / "shared" / "data" / "smu"
+    return here.parent / "shared" / "data" / "smu"
+
+
+DATA = _smu_folder()
 MODEL_FILE = DATA / "SteelPedestrianBridgeExp.mat"
 MODES_FILE = DATA / "ExpModeInfo_FEM.mat"
 NAMES = ["K_Frame", "K_Truss"] + [f"K_Conc{i}" for i in range(1, 12)] + ["K_y1", "K_z1", "K_y2", "K_z2"]

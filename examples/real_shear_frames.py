@@ -33,7 +33,16 @@ import scipy.sparse as sp
 
 import skfem_update as su
 
-DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "smu" / "FourStoryStructure.mat"
+def _smu_folder():
+    """``shared/data/smu`` next to the checkout, or next to a parent folder (git worktrees)."""
+    here = Path(__file__).resolve().parent.parent
+    for d in [here.parent] + list(here.parents)[1:]:
+        if (d / "shared" / "data" / "smu").is_dir():
+            return d / "shared" / "data" / "smu"
+    return here.parent / "shared" / "data" / "smu"
+
+
+DATA = _smu_folder() / "FourStoryStructure.mat"
 FLOOR_MASS = 12.060 / 386.088      # lbf s^2 / in
 STORY_K = 10.0                     # lbf / in
 NAMES = [f"k{j}" for j in range(1, 5)]

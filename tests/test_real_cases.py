@@ -12,7 +12,8 @@ import pytest
 import skfem_update as su
 
 ROOT = Path(__file__).resolve().parent.parent
-SMU = ROOT.parent / "shared" / "data" / "smu"
+SMU = next((d / "shared" / "data" / "smu" for d in ROOT.parents if (d / "shared" / "data" / "smu").is_dir()),
+           ROOT.parent / "shared" / "data" / "smu")          # next to the checkout or a parent (worktrees)
 
 
 def _example(name):
