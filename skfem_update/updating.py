@@ -1231,28 +1231,47 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
     return st, S, converged, message
 
 
-def _probe_bounds(ctx, st, S, gain, n_probe):
-    """Best state among 'candidate (or adjacent candidate pair) at its lower bound'; None if none."""
+def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int = 10):
+    """Best state among 'candidate (or pair of candidates) at its lower bound'; None if none.
+
+    A member whose loss creates a mechanism (V.D: both diagonals of a bay) is invisible to the
+    linearization at the intact state: measured on V.D random 6-DOF draws, the linearized gain
+    ranked members 44/45 10th-35th of 51, while the *evaluated* single removals ranked them in the
+    top 5 in every draw. So: with at most ``exhaustive`` candidates every single removal is
+    evaluated (one expansion of each mode per candidate), else the ``n_probe`` best by gain; then
+    every pair among the ``n_pair`` best singles (by the evaluated objective; a mechanism needs
+    two members of one panel, which need not share a node) and the pairs sharing DOF among the
+    best by gain."""
     ps = ctx["ps"]
     lo = ctx["lo"]
-    order = [int(k) for k in np.argsort(gain)[::-1][:n_probe] if gain[k] > 0 and np.isfinite(lo[k])
-             and lo[k] < 0 and k not in S]
-    if not order:
+    ok = [k for k in range(ps.size) if np.isfinite(lo[k]) and lo[k] < 0 and k not in S]
+    by_gain = [int(k) for k in np.argsort(gain)[::-1] if gain[k] > 0 and int(k) in set(ok)][:n_probe]
+    singles = ok if len(ok) <= exhaustive else by_gain
+    if not singles:
         return None
-    inc = ps.incidence(st.model).tocsr()
-    shared = (inc[order] @ inc[order].T).toarray() > 0
-    trials = [(k,) for k in order] + [(order[a], order[b]) for a in range(len(order))
-                                       for b in range(a + 1, len(order)) if shared[a, b]]
-    best = None
-    for t in trials:
+
+    def at_lower(t):
         x = st.x.copy()
         x[list(t)] = lo[list(t)]
         try:
-            stt = _State(ps, x, ctx["mass"], ctx["data"], ctx["rows"], ctx["w2"], ctx["scales"], st.weights)
+            return _State(ps, x, ctx["mass"], ctx["data"], ctx["rows"], ctx["w2"], ctx["scales"], st.weights)
         except (ValueError, RuntimeError):
-            continue
-        if best is None or stt.J < best[1].J:
-            best = (t, stt)
+            return None
+
+    done = {}
+    for k in singles:
+        done[(k,)] = at_lower((k,))
+    ranked = sorted((J.J, t[0]) for t, J in done.items() if J is not None)
+    top = [k for _, k in ranked[:n_pair]]
+    pairs = {tuple(sorted((a, b))) for i, a in enumerate(top) for b in top[i + 1:]}
+    if by_gain:
+        inc = ps.incidence(st.model).tocsr()
+        shared = (inc[by_gain] @ inc[by_gain].T).toarray() > 0
+        pairs |= {tuple(sorted((by_gain[a], by_gain[b]))) for a in range(len(by_gain))
+                  for b in range(a + 1, len(by_gain)) if shared[a, b]}
+    for t in sorted(pairs):
+        done[t] = at_lower(t)
+    best = min(((t, s_) for t, s_ in done.items() if s_ is not None), key=lambda q: q[1].J, default=None)
     if best is None or best[1].J >= st.J:
         return None
     return best
