@@ -3,8 +3,10 @@
 Truth: the 10-bay truss without members 44 and 45 (bay 9's diagonals; bay 9 becomes a
 mechanism, an extra zero mode). Analytical: the intact truss. Data: 3 rigid-body modes +
 flexible modes 1, 2, 8, 9 of the truth at 6 DOF. Parameter A (enters K and M), mass updating.
-Residuals unweighted (``weights="none"``) as in the paper, so that the high modes 8 and 9,
-which strain the damaged bay most (paper Fig. 12), count by their modal force.
+Every run is the default call ``su.update(analytical, data, parameters=["A"], mass=True)``
+("auto" -> the sparse SB-EBE selection with unweighted modal force residuals, as in the paper, so
+that the high modes 8 and 9, which strain the damaged bay most (paper Fig. 12), count by their
+modal force; missing-member hypotheses are evaluated directly, see ``updating._probe_bounds``).
 
 Sensors: effective independence on the analytical model's target modes (documented rule);
 "moved": the same rule with the damaged members' nodes (8, 9, 19, 20) excluded; and the
@@ -55,12 +57,13 @@ def data_for(truth, dofs, flexible, noise=0.0, seed=0):
                         shapes=np.c_[rigid_body_shapes(truth, flex.dofs), flex.shapes], dofs=flex.dofs)
 
 
-def run(flexible=(1, 2, 8, 9), moved=False, seed=None, noise=0.0, method="greedy", **kw):
+def run(flexible=(1, 2, 8, 9), moved=False, seed=None, noise=0.0, **kw):
+    """The default call on one sensor set (``kw``: e.g. ``method="sbebe", zoom=False`` for the
+    paper's algorithm by name)."""
     truth, analytical = models()
     dofs = sensors(analytical, list(flexible), moved, seed)
     data = data_for(truth, dofs, list(flexible), noise, seed or 0)
-    kw.setdefault("weights", "none")
-    return su.update(analytical, data, parameters=["A"], mass=True, method=method, **kw)
+    return su.update(analytical, data, parameters=["A"], mass=True, **kw)
 
 
 def found(res):
@@ -69,6 +72,7 @@ def found(res):
 
 
 def study(seeds=range(10), noise=0.0):
+    """Both members found by the default call, per random 6-DOF draw (seeds)."""
     return [found(run(seed=s, noise=noise)) for s in seeds]
 
 
@@ -77,7 +81,7 @@ def main(out="reports/paper_vd", robustness=False):
     truth_change = np.zeros(51)
     truth_change[list(DAMAGED)] = -1.0
     runs = {"efi": run(), "efi_moved": run(moved=True), "modes_1_4": run(flexible=(1, 2, 3, 4), moved=True),
-            "nozoom_sbebe": run(method="sbebe", zoom=False, max_iter=30)}
+            "nozoom_sbebe": run(method="sbebe", zoom=False, max_iter=30, weights="none")}
     summary = {}
     for name, res in runs.items():
         su.report(res, out / name, truth={"A": truth_change, "EA": truth_change}, title=f"V.D {name}")

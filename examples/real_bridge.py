@@ -7,13 +7,15 @@ bounds frame/truss [-0.1, 0.1], concrete [-0.2, 0.4], springs [-1, 10]. The nomi
 two modes are swapped relative to the measured ones; frequencies and MAC are reported for the MAC
 pairing (``res.pairs_before`` / ``res.pairs_after``).
 
-Main run: ``method="modal"`` (fit of frequencies and sensor shapes, SMU's formulation) with
-``shape_weight = SHAPE_WEIGHT``: the trade-off is explicit. Relative eigenvalue errors weigh 1 and
-each mode's normalized shape residual (58 entries) weighs 0.05, so frequencies are fitted first and
-MAC pays a little (mean MAC 0.956 -> 0.931). The parameter standard deviations come from the
-measured stds (first-order covariance). For comparison the SB-EBE modal-force-residual run
-(``method="sbebe", zoom=False``), which on these data removes support springs and creates
-mechanisms (see skfem_update/modal_fit.py for why).
+Main run: the default call ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" ->
+``"modal"``, a fit of frequencies and sensor shapes, SMU's formulation, with the "frequencies first"
+weighting of :func:`skfem_update.modal_fit.default_modal_weighting`: each relative eigenvalue error
+weighs 1, each mode's normalized shape residual 0.01, so the shapes only decide between parameter
+sets that fit the frequencies equally; mean MAC pays a little, 0.956 -> 0.931). The parameter
+standard deviations come from the measured stds (first-order covariance). For comparison
+``method="modal"`` with ``shape_weight = SHAPE_WEIGHT`` (0.05, the earlier configuration) and the
+SB-EBE modal-force-residual run (``method="sbebe", zoom=False``), which on these data removes
+support springs and creates mechanisms (see skfem_update/modal_fit.py for why).
 
 The data are read from ``../shared/data/smu/`` (never copied into the repository).
 
@@ -72,12 +74,16 @@ def load():
 SHAPE_WEIGHT = 0.05
 
 
-def run(weights="relative", method="modal"):
+def run(weights="relative", method="auto"):
+    """(result, seconds, bounds): the default call (``method="auto"``), ``"modal"`` with
+    ``SHAPE_WEIGHT``, or SB-EBE (``method="sbebe"``, no zoom, mode ``weights``)."""
     model, data = load()
     w = su.mode_weights(data).mode if weights == "std" and method != "modal" else weights
     bnd = bounds_smu()
     t0 = time.perf_counter()
-    if method == "modal":
+    if method == "auto":
+        res = su.update(model, data, NAMES, bounds=bnd)
+    elif method == "modal":
         res = su.update(model, data, NAMES, method="modal", bounds=bnd, shape_weight=SHAPE_WEIGHT,
                         max_iter=100, tol=1e-6)
     else:
@@ -123,10 +129,13 @@ def digest(res, seconds, bnd, weights):
 
 def main(out="reports/real_bridge", compare=True):
     out = Path(out)
-    res, seconds, bnd = run(method="modal")
-    summary = {"modal": digest(res, seconds, bnd, "unit, shape_weight=%g" % SHAPE_WEIGHT)}
-    su.report(res, out / "modal", title="SMU bridge - modal")
+    res, seconds, bnd = run(method="auto")
+    summary = {"default": digest(res, seconds, bnd, "default call (auto: frequencies first)")}
+    su.report(res, out / "default", title="SMU bridge - default call")
     if compare:
+        res1, seconds1, _ = run(method="modal")
+        summary["modal"] = digest(res1, seconds1, bnd, "unit, shape_weight=%g" % SHAPE_WEIGHT)
+        su.report(res1, out / "modal", title="SMU bridge - modal, shape_weight %g" % SHAPE_WEIGHT)
         res2, seconds2, _ = run("relative", method="sbebe")
         summary["sbebe"] = digest(res2, seconds2, bnd, "relative")
         su.report(res2, out / "sbebe", title="SMU bridge - sbebe")

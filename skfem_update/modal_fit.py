@@ -30,7 +30,55 @@ import time
 
 import numpy as np
 
-__all__ = ["fit_modal_properties", "modal_residual_weights", "noise_weights"]
+__all__ = ["fit_modal_properties", "modal_residual_weights", "noise_weights", "default_modal_weighting",
+           "FREQUENCIES_FIRST_SHAPE_WEIGHT"]
+
+#: shape weight of the "frequencies first" default (see :func:`default_modal_weighting`)
+FREQUENCIES_FIRST_SHAPE_WEIGHT = 0.01
+#: up to this many DOF the fit runs with single-threaded BLAS (see :func:`_blas_limited`)
+SMALL_MODEL_DOFS = 5000
+
+
+def default_modal_weighting(data) -> float:
+    """Shape weight of ``update(method="auto")`` when it chose "modal" (few global parameters):
+    frequencies first, shapes only to decide between parameter sets that fit them equally.
+
+    Every paired mode's relative eigenvalue error weighs 1 and its normalized shape residual
+    (squared norm = 1 - MAC) weighs ``FREQUENCIES_FIRST_SHAPE_WEIGHT`` = 0.01. Why, measured on
+    the SMU bridge (real data, 17 substructure factors, 5 modes at 58 sensors, SMU bounds):
+
+    * a model with model-form error cannot reach the measured shapes, only the frequencies
+      (17 factors, 5 frequencies); whitening by the measured std (each of 58 shape entries by its
+      std) lets the shapes swamp the frequencies: 14.8 % max frequency error, 13/17 factors on
+      a bound, for a mean MAC 0.953 (nominal 0.956);
+    * unit frequency weights and shape weight w trace a front: w = 0.005 and 0.01 give the
+      same fit (0.262 % max error, mean MAC 0.931: the limit "frequencies only, shapes break the
+      ties"), 0.05: 0.373 % / 0.932, 0.1: 0.447 % / 0.933, 0.2: 0.97 % / 0.934; 20 random starts
+      at w = 0.1 found no better basin, and a constrained search (SLSQP, max error <= 0.25 %)
+      found at most MAC 0.933;
+    * std-whitened frequencies with small shape weights let the mode with the widest std drift
+      (mode 5, 2 % std: 0.61 % error).
+
+    The frequency std of these data is the test-to-test scatter (0.5-2 %), not the error of the
+    identified mean, so it does not say how closely the model may follow the frequencies.
+    """
+    return FREQUENCIES_FIRST_SHAPE_WEIGHT
+
+
+def _blas_limited(ndofs: int):
+    """A context that runs the fit with single-threaded BLAS on small models (``threadpoolctl``
+    when installed, else a no-op). Measured on the 946-DOF bridge (2 cores, load 1.6): the
+    Nelson adjoint solves (SuperLU, 59 right-hand sides) took 0.24 s each with OpenBLAS threads
+    and 0.007 s single-threaded; the whole fit 30.5 s -> 3.8 s."""
+    from contextlib import nullcontext
+
+    if ndofs > SMALL_MODEL_DOFS:
+        return nullcontext()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:
+        return nullcontext()
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def modal_residual_weights(data, shape_weight: float = 1.0, use_std: bool = True):
@@ -252,13 +300,14 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
     flex, wf, ws = prob.flex, prob.wf, prob.ws
     x = np.zeros(ps.size)
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0, _x=x.copy())]
-    start = prob.evaluate(x)
-    history[0]["residual"] = float(np.linalg.norm(start[0]))
     selected = []
-    if sparse:
-        out, selected = _greedy_modal(prob, lo, hi, max_iter, tol, history, max_terms, start, use_std)
-    else:
-        out = _lm(prob, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start)
+    with _blas_limited(ps.model.ndofs):
+        start = prob.evaluate(x)
+        history[0]["residual"] = float(np.linalg.norm(start[0]))
+        if sparse:
+            out, selected = _greedy_modal(prob, lo, hi, max_iter, tol, history, max_terms, start, use_std)
+        else:
+            out = _lm(prob, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start)
     x, model, V, J, converged, message = out["x"], out["model"], out["V"], out["J"], out["converged"], \
         out["message"]
     if J is not None and out["cols"].size < ps.size:

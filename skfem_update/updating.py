@@ -553,7 +553,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
            projection: bool = True, shrink: float = 0.5, rcond: float = 1e-6, tol: float = 1e-10,
            weights=None, max_step: float = 0.5, max_terms: int | None = None,
            elements: Mapping | None = None, strict: bool = False, progress: bool | None = None,
-           truth_shapes: np.ndarray | None = None, shape_weight: float = 1.0,
+           truth_shapes: np.ndarray | None = None, shape_weight: float | None = None,
            probe_bounds: bool | None = None, scheduler=None) -> UpdateResult:
     """Update ``model`` so that it reproduces the measured modes ``data`` (SB-EBE).
 
@@ -612,9 +612,10 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     truth_shapes : (ndofs, r), optional
         For checking only: truth mode shapes on the model's free DOF, stored on the result for
         :meth:`UpdateResult.expansion_error`. Never used by the updater.
-    shape_weight : float
-        "modal" without measured standard deviations: weight of the shape residuals relative to
-        the relative eigenvalue errors.
+    shape_weight : float, optional
+        "modal" without ``weights="std"``: weight of the shape residuals relative to the relative
+        eigenvalue errors (None: 1 for an explicit ``method="modal"``; the "frequencies first" rule
+        of :func:`skfem_update.modal_fit.default_modal_weighting` when "auto" chose "modal").
     probe_bounds : bool, optional
         "greedy": also test "parameter at its lower bound" hypotheses (missing members). Each probe
         costs one expansion of every mode; default: on up to 20,000 free DOF, off above.
@@ -663,8 +664,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         return _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start,
                                (fa0, err0, mac0, pairs0, unp0), truth_shapes, why, max_terms, scheduler)
     if method in ("modal", "modal-greedy"):
-        use_std = (isinstance(weights_arg, str) and weights_arg == "std") or (
-            why != "chosen by the caller" and data.shape_std is not None and data.frequency_std is not None)
+        use_std, shape_weight = _modal_weighting(data, weights_arg, method, why, shape_weight)
         res = _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, False,
                             t_start, (fa0, err0, mac0, pairs0, unp0), truth_shapes, progress, use_std=use_std,
                             sparse=method == "modal-greedy", max_terms=max_terms, scheduler=scheduler)
@@ -710,6 +710,24 @@ def _resolve_weights(data, weights, method, why):
     if weights is None:
         weights = "none" if why != "chosen by the caller" and method == "greedy" else "relative"
     return weights, _weights(data, "relative" if method in ("modal", "modal-greedy", "regions") else weights)
+
+
+def _modal_weighting(data, weights_arg, method, why, shape_weight):
+    """(use_std, shape_weight) of a modal-property fit. ``weights="std"`` whitens; "auto" ->
+    "modal-greedy" with measured std whitens too (its BIC stop needs a chi-square); "auto" ->
+    "modal" without a ``shape_weight`` uses :func:`~skfem_update.modal_fit.default_modal_weighting`
+    (frequencies first); otherwise unit frequency weights and ``shape_weight`` (default 1)."""
+    from .modal_fit import default_modal_weighting
+
+    auto = why != "chosen by the caller"
+    has_std = data.shape_std is not None and data.frequency_std is not None
+    if isinstance(weights_arg, str) and weights_arg == "std":
+        return True, 1.0 if shape_weight is None else shape_weight
+    if auto and method == "modal" and shape_weight is None:
+        return False, default_modal_weighting(data)
+    if auto and has_std and (method == "modal-greedy" or shape_weight is None):
+        return True, 1.0
+    return False, 1.0 if shape_weight is None else shape_weight
 
 
 def _finalize_modal(res, why, strict):
@@ -875,7 +893,7 @@ def _check_settings(max_iter, rcond, tol, max_step, shrink, shape_weight, max_te
             raise ValueError(f"{name} must be a finite number in [{lo_:g}, {hi_:g}], got {v!r}")
     if not 0 < shrink:
         raise ValueError(f"shrink must be in (0, 1], got {shrink}")
-    for name, v in (("max_step", max_step), ("shape_weight", shape_weight)):
+    for name, v in (("max_step", max_step), ("shape_weight", 1.0 if shape_weight is None else shape_weight)):
         if not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or v <= 0:
             raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
     if max_terms is not None and (isinstance(max_terms, bool) or not isinstance(max_terms, (int, np.integer))

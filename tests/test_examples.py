@@ -127,7 +127,7 @@ def test_vd_modes_1_4_variant_runs(vd):
 
 
 def test_vd_no_zoom_mass_and_stiffness_does_not_collapse(vd):
-    res = vd.run(method="sbebe", zoom=False, max_iter=30)
+    res = vd.run(method="sbebe", zoom=False, max_iter=30, weights="none")
     A = 1 + res.changes["A"]
     assert np.median(A) > 0.9
     assert np.mean(A < 0.1) < 0.2

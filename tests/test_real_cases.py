@@ -140,6 +140,22 @@ def test_bridge_issue_target_modal(bridge_modal):
     assert set(sd) == set(res.parameters) and all(np.all(np.isfinite(v)) and np.all(v >= 0) for v in sd.values())
 
 
+def test_bridge_default_call_frequencies_first(bridge):
+    """The default call with SMU's bounds (auto -> "modal", frequencies first): measured max paired
+    frequency error 0.262 % (nominal 20.0 %; the least-squares limit of a frequencies-only fit in
+    these bounds), mean MAC 0.931 (nominal 0.956), every factor inside its bounds. Issue #8's
+    0.25 % / 0.935 is not reached (see modal_fit.default_modal_weighting for the measured front)."""
+    rb, _ = bridge
+    res, seconds, bnd = rb.run(method="auto")
+    s = rb.digest(res, seconds, bnd, "default")
+    assert res.method == "modal"
+    assert s["pairs_before"] == [[0, 1], [1, 0], [2, 2], [3, 3], [4, 4]]
+    e = np.asarray(s["frequency_error_after"], dtype=float)
+    assert np.all(np.isfinite(e)) and np.max(np.abs(e)) < 0.003, e
+    assert s["mean_mac_after"] >= 0.93
+    assert s["inside_bounds"]
+
+
 @pytest.mark.slow
 def test_bridge_update_reached(bridge_run):
     """What sbebe (no zoom, 17 parts, SMU bounds) reaches (~100 s): it collapses. Frame, truss and
