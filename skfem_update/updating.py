@@ -1255,8 +1255,10 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     A member whose loss creates a mechanism (V.D: both diagonals of a bay) is invisible to the
     linearization at the intact state: measured on V.D random 6-DOF draws, the linearized gain
     ranked members 44/45 10th-35th of 51, while the *evaluated* single removals ranked them in the
-    top 5 in every draw. So: with at most ``exhaustive`` candidates every single removal is
-    evaluated (one expansion of each mode per candidate), else the ``n_probe`` best by gain; then
+    top 5 in every draw. So: at the first selection (nothing selected yet) and with at most
+    ``exhaustive`` candidates every single removal is evaluated (one expansion of each mode per
+    candidate), else the ``n_probe`` best by gain (later rounds: the removals' cost dominated
+    V.A's greedy, 2x its time, for nothing found); then
     every pair among the ``n_pair`` best singles (by the evaluated objective; a mechanism needs
     two members of one panel, which need not share a node) and the pairs sharing DOF among the
     best by gain."""
@@ -1264,15 +1266,16 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     lo = ctx["lo"]
     ok = [k for k in range(ps.size) if np.isfinite(lo[k]) and lo[k] < 0 and k not in S]
     by_gain = [int(k) for k in np.argsort(gain)[::-1] if gain[k] > 0 and int(k) in set(ok)][:n_probe]
-    singles = ok if len(ok) <= exhaustive else by_gain
+    singles = ok if len(ok) <= exhaustive and not S else by_gain
     if not singles:
         return None
 
-    def at_lower(t):
+    def at_lower(t, want_Q=False):            # the objective only; Q for the chosen one
         x = st.x.copy()
         x[list(t)] = lo[list(t)]
         try:
-            return _State(ps, x, ctx["mass"], ctx["data"], ctx["rows"], ctx["w2"], ctx["scales"], st.weights)
+            return _State(ps, x, ctx["mass"], ctx["data"], ctx["rows"], ctx["w2"], ctx["scales"], st.weights,
+                          want_Q=want_Q)
         except (ValueError, RuntimeError):
             return None
 
@@ -1292,4 +1295,4 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     best = min(((t, s_) for t, s_ in done.items() if s_ is not None), key=lambda q: q[1].J, default=None)
     if best is None or best[1].J >= st.J:
         return None
-    return best
+    return best[0], at_lower(best[0], want_Q=True)
