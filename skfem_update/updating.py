@@ -59,7 +59,8 @@ def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpac
       known): ``"regions"`` -- localization whose cost is a few eigen-solutions and Jacobians;
     * few global parameters (<= 30 substructure factors of matrices from another code, springs)
       or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
-      a fit of frequencies and sensor shapes of all of them;
+      a fit of frequencies and sensor shapes of all of them, weighted "frequencies first"
+      (:func:`skfem_update.modal_fit.default_modal_weighting`) unless weights are given;
     * otherwise (skeletal or small models, many local candidates): ``"modal-greedy"`` when the
       data carry standard deviations (noisy shapes: the modal-property misfit is whitened, BIC
       stop), else ``"greedy"`` (sparse SB-EBE selection with refits; exact for noise-free data).

@@ -146,9 +146,30 @@ def test_expansion_exact_on_error_free_model():
 @pytest.mark.slow
 @pytest.mark.parametrize("noise", [0.0, 0.01])
 def test_vd_random_draw_study(vd, noise):
+    """The default call ``su.update(analytical, data, parameters=["A"], mass=True)`` on 10 random
+    6-DOF draws: both missing members (A44, A45 < 0.1) and no other below 0.8."""
     ok = vd.study(noise=noise)
     print(f"V.D random draws noise={noise}: {sum(ok)}/10")
-    assert sum(ok) >= (7 if noise == 0 else 6)  # measured: 7/10 noise-free, 6/10 with 1 % noise
+    assert sum(ok) >= 9  # measured: 10/10 noise-free and with 1 % noise (was 7/10, 6/10 before the probes)
+
+
+@pytest.mark.slow
+def test_vc_default_call_random_draws():
+    """V.C, A7 -70 %, the default call (parameters A, E, rho, Iy; mass=True) on 10 random draws of
+    12 transverse DOF: rho*A of element 7 is the largest change and within 5 % of the truth."""
+    vc = load("paper_vc")
+    truth, analytical = vc.models(vc.CASES["minus70"])
+    cands = [(i, c) for i in range(1, 21) for c in ("uy", "uz")]
+    ok = []
+    for seed in range(10):
+        pick = np.random.default_rng(seed).choice(len(cands), 12, replace=False)
+        data = su.ModalData.from_model(truth, modes=range(5), dofs=[cands[k] for k in sorted(pick)])
+        res = su.update(analytical, data, parameters=["A", "E", "rho", "Iy"], mass=True)
+        rA = vc.mass_per_length_change(res)
+        true = 2.5 / 0.75 - 1.0
+        ok.append(int(np.argmax(np.abs(rA))) == 6 and abs(rA[6] - true) <= 0.05 * true)
+    print(f"V.C default call, random draws: {sum(ok)}/10 (method {res.method})")
+    assert sum(ok) >= 9
 
 
 @pytest.mark.slow
