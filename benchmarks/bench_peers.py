@@ -13,8 +13,8 @@
     Tikhonov-regularized Gauss-Newton on the relative eigenvalue errors, all elements:
     x+ = J^T (J J^T + alpha^2 I)^-1 (J x - r), alpha = 1e-3 ||J||_2, clipped to [-0.9, 1].
 (c) **SMU pedestrian bridge** (real data, 17 substructure factors, SMU bounds): the default call
-    ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" -> "modal"; also the
-    configuration of examples/real_bridge.py, shape_weight 0.05) against a plain
+    ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" -> "modal", frequencies first:
+    ``modal_fit.default_modal_weighting``; also ``method="modal", shape_weight=0.05``) against a plain
     ``least_squares`` (trf, 2-point) on MAC-paired relative frequency errors and 1 - MAC from the
     same start (all factors 0) inside the same bounds. Both results are scored by one function here
     (modes(r + 4), pairing by MAC): max |paired frequency error| and mean MAC.
@@ -250,7 +250,7 @@ def bridge_part(budget):
                  err_summary=float(np.nanmax(np.abs(fe))), mac_summary=float(np.mean(s["mac_after"])),
                  evals=None, msg=str(s.get("message")), changes=dict(zip(rb.NAMES, a_def.tolist())))]
     print(f"  bridge default: {t_def:.1f} s, err {e_def[0]:.4%}, MAC {e_def[1]:.4f}", flush=True)
-    # the configuration of examples/real_bridge.py (frequencies first: shape_weight 0.05)
+    # the earlier configuration of examples/real_bridge.py (explicit shape_weight 0.05)
     t0 = time.perf_counter()
     res2 = su.update(model, data, rb.NAMES, method="modal", bounds=bnd, shape_weight=rb.SHAPE_WEIGHT, max_iter=100,
                      tol=1e-6)
