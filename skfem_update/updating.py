@@ -61,7 +61,8 @@ def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpac
       known): ``"regions"`` -- localization whose cost is a few eigen-solutions and Jacobians;
     * few global parameters (<= 30 substructure factors of matrices from another code, springs)
       or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
-      a fit of frequencies and sensor shapes of all of them;
+      a fit of frequencies and sensor shapes of all of them, weighted "frequencies first"
+      (:func:`skfem_update.modal_fit.default_modal_weighting`) unless weights are given;
     * otherwise (skeletal or small models, many local candidates): ``"modal-greedy"`` when the
       data carry standard deviations (noisy shapes: the modal-property misfit is whitened, BIC
       stop), else ``"greedy"`` (sparse SB-EBE selection with refits; exact for noise-free data).
@@ -497,7 +498,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
            projection: bool = True, shrink: float = 0.5, rcond: float = 1e-6, tol: float = 1e-10,
            weights=None, max_step: float = 0.5, max_terms: int | None = None,
            elements: Mapping | None = None, strict: bool = False, progress: bool | None = None,
-           truth_shapes: np.ndarray | None = None, shape_weight: float = 1.0,
+           truth_shapes: np.ndarray | None = None, shape_weight: float | None = None,
            probe_bounds: bool | None = None, scheduler=None) -> UpdateResult:
     """Update ``model`` so that it reproduces the measured modes ``data`` (SB-EBE).
 
@@ -556,9 +557,10 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     truth_shapes : (ndofs, r), optional
         For checking only: truth mode shapes on the model's free DOF, stored on the result for
         :meth:`UpdateResult.expansion_error`. Never used by the updater.
-    shape_weight : float
-        "modal" without measured standard deviations: weight of the shape residuals relative to
-        the relative eigenvalue errors.
+    shape_weight : float, optional
+        "modal" without ``weights="std"``: weight of the shape residuals relative to the relative
+        eigenvalue errors (None: 1 for an explicit ``method="modal"``; the "frequencies first" rule
+        of :func:`skfem_update.modal_fit.default_modal_weighting` when "auto" chose "modal").
     probe_bounds : bool, optional
         "greedy": also test "parameter at its lower bound" hypotheses (missing members). Each probe
         costs one expansion of every mode; default: on up to 20,000 free DOF, off above.
@@ -588,8 +590,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         return _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before, truth_shapes, why,
                                max_terms, scheduler)
     if method in ("modal", "modal-greedy"):
-        use_std = (isinstance(weights_arg, str) and weights_arg == "std") or (
-            why != "chosen by the caller" and data.shape_std is not None and data.frequency_std is not None)
+        use_std, shape_weight = _modal_weighting(data, weights_arg, method, why, shape_weight)
         res = _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weight, False,
                             t_start, before, truth_shapes, progress, use_std=use_std,
                             sparse=method == "modal-greedy", max_terms=max_terms, scheduler=scheduler)
@@ -667,6 +668,24 @@ def _resolve_weights(data, weights, method, why):
     if weights is None:
         weights = "none" if why != "chosen by the caller" and method == "greedy" else "relative"
     return weights, _weights(data, "relative" if method in ("modal", "modal-greedy", "regions") else weights)
+
+
+def _modal_weighting(data, weights_arg, method, why, shape_weight):
+    """(use_std, shape_weight) of a modal-property fit. ``weights="std"`` whitens; "auto" ->
+    "modal-greedy" with measured std whitens too (its BIC stop needs a chi-square); "auto" ->
+    "modal" without a ``shape_weight`` uses :func:`~skfem_update.modal_fit.default_modal_weighting`
+    (frequencies first); otherwise unit frequency weights and ``shape_weight`` (default 1)."""
+    from .modal_fit import default_modal_weighting
+
+    auto = why != "chosen by the caller"
+    has_std = data.shape_std is not None and data.frequency_std is not None
+    if isinstance(weights_arg, str) and weights_arg == "std":
+        return True, 1.0 if shape_weight is None else shape_weight
+    if auto and method == "modal" and shape_weight is None:
+        return False, default_modal_weighting(data)
+    if auto and has_std and (method == "modal-greedy" or shape_weight is None):
+        return True, 1.0
+    return False, 1.0 if shape_weight is None else shape_weight
 
 
 def _finalize_modal(res, why, strict):
@@ -833,7 +852,7 @@ def _check_settings(max_iter, rcond, tol, max_step, shrink, shape_weight, max_te
             raise ValueError(f"{name} must be a finite number in [{lo_:g}, {hi_:g}], got {v!r}")
     if not 0 < shrink:
         raise ValueError(f"shrink must be in (0, 1], got {shrink}")
-    for name, v in (("max_step", max_step), ("shape_weight", shape_weight)):
+    for name, v in (("max_step", max_step), ("shape_weight", 1.0 if shape_weight is None else shape_weight)):
         if not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or v <= 0:
             raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
     if max_terms is not None and (isinstance(max_terms, bool) or not isinstance(max_terms, (int, np.integer))
@@ -1191,28 +1210,49 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
     return st, S, converged, message
 
 
-def _probe_bounds(ctx, st, S, gain, n_probe):
-    """Best state among 'candidate (or adjacent candidate pair) at its lower bound'; None if none."""
+def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int = 10):
+    """Best state among 'candidate (or pair of candidates) at its lower bound'; None if none.
+
+    A member whose loss creates a mechanism (V.D: both diagonals of a bay) is invisible to the
+    linearization at the intact state: measured on V.D random 6-DOF draws, the linearized gain
+    ranked members 44/45 10th-35th of 51, while the *evaluated* single removals ranked them in the
+    top 5 in every draw. So: at the first selection (nothing selected yet) and with at most
+    ``exhaustive`` candidates every single removal is evaluated (one expansion of each mode per
+    candidate), else the ``n_probe`` best by gain (later rounds: the removals' cost dominated
+    V.A's greedy, 2x its time, for nothing found); then
+    every pair among the ``n_pair`` best singles (by the evaluated objective; a mechanism needs
+    two members of one panel, which need not share a node) and the pairs sharing DOF among the
+    best by gain."""
     ps = ctx["ps"]
     lo = ctx["lo"]
-    order = [int(k) for k in np.argsort(gain)[::-1][:n_probe] if gain[k] > 0 and np.isfinite(lo[k])
-             and lo[k] < 0 and k not in S]
-    if not order:
+    ok = [k for k in range(ps.size) if np.isfinite(lo[k]) and lo[k] < 0 and k not in S]
+    by_gain = [int(k) for k in np.argsort(gain)[::-1] if gain[k] > 0 and int(k) in set(ok)][:n_probe]
+    singles = ok if len(ok) <= exhaustive and not S else by_gain
+    if not singles:
         return None
-    inc = ps.incidence(st.model).tocsr()
-    shared = (inc[order] @ inc[order].T).toarray() > 0
-    trials = [(k,) for k in order] + [(order[a], order[b]) for a in range(len(order))
-                                       for b in range(a + 1, len(order)) if shared[a, b]]
-    best = None
-    for t in trials:
+
+    def at_lower(t, want_Q=False):            # the objective only; Q for the chosen one
         x = st.x.copy()
         x[list(t)] = lo[list(t)]
         try:
-            stt = ctx["objective"].state(x)
+            return ctx["objective"].state(x, want_Q=want_Q)
         except (ValueError, RuntimeError):
-            continue
-        if best is None or stt.J < best[1].J:
-            best = (t, stt)
+            return None
+
+    done = {}
+    for k in singles:
+        done[(k,)] = at_lower((k,))
+    ranked = sorted((J.J, t[0]) for t, J in done.items() if J is not None)
+    top = [k for _, k in ranked[:n_pair]]
+    pairs = {tuple(sorted((a, b))) for i, a in enumerate(top) for b in top[i + 1:]}
+    if by_gain:
+        inc = ps.incidence(st.model).tocsr()
+        shared = (inc[by_gain] @ inc[by_gain].T).toarray() > 0
+        pairs |= {tuple(sorted((by_gain[a], by_gain[b]))) for a in range(len(by_gain))
+                  for b in range(a + 1, len(by_gain)) if shared[a, b]}
+    for t in sorted(pairs):
+        done[t] = at_lower(t)
+    best = min(((t, s_) for t, s_ in done.items() if s_ is not None), key=lambda q: q[1].J, default=None)
     if best is None or best[1].J >= st.J:
         return None
-    return best
+    return best[0], at_lower(best[0], want_Q=True)
