@@ -1102,112 +1102,119 @@ def _gn_step(ctx, st, subset):
 
 
 def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
-    """Sparse selection: add the parameter with the largest linearized decrease, refit, swap."""
-    ps, mass, w2 = ctx["ps"], ctx["mass"], ctx["w2"]
+    """Sparse selection on the modal force residuals: add the parameter with the largest
+    linearized decrease (or a probed "member at its lower bound"), refit, swap; returns (state,
+    selected parameters, converged, message)."""
+    ps = ctx["ps"]
     lam = ctx["data"].eigenvalues
-    n_eq = int(sum(st.Q[i].shape[1] for i in range(len(w2)) if lam[i] > 0 and st.weights[i] > 0))
+    n_eq = int(sum(st.Q[i].shape[1] for i in range(len(lam)) if lam[i] > 0 and st.weights[i] > 0))
     max_terms = max_terms or max(1, n_eq // 2)
+    fit = dict(J0=J0, max_iter=max_iter, tol=tol)
     S: list = []
     st.log = []
-    everything = np.arange(ps.size)
-    it = 0
-    converged, message = False, ""
-
-    def refit(st0, S_):
-        """Gauss-Newton on the parameters S_ only; the iterations are kept on the state."""
-        stc = st0
-        sub = np.array(sorted(S_), dtype=np.int64)
-        log = list(getattr(st0, "log", []))
-        for _ in range(max_iter):
-            t0 = time.perf_counter()
-            stn, dx, _ = _gn_step(ctx, stc, sub)
-            log.append(dict(residual=np.sqrt(stn.J), corrected=[ps.label(k) for k in sub], _x=stn.x.copy(),
-                            seconds={"correction": time.perf_counter() - t0 - ctx["expansion_seconds"],
-                                     "expansion": ctx["expansion_seconds"]},
-                            step=float(np.max(np.abs(dx), initial=0))))
-            done = stn.J <= tol * J0 or (stc.J - stn.J) <= 1e-3 * stc.J or np.max(np.abs(dx), initial=0) < 1e-9
-            stc = stn
-            if done:
-                break
-        stc.log = log
-        return stc
-
-    def gains(stc, S_):
-        A, g = _system(ps, stc, w2, mass, everything, ctx["projection"])
-        return projected_gains(A, g, sorted(S_))
-
-    n_try = 3
-    n_probe = 12
+    message = f"max_terms={max_terms} parameters selected"
     while len(S) < max_terms:
-        t0 = time.perf_counter()
-        gain = gains(st, S)
-        order = np.argsort(gain)[::-1][:n_try]
-        best = None
-        for k in order:
-            if gain[k] <= 0:
-                continue
-            stc = refit(st, S + [int(k)])
-            if best is None or stc.J < best[1].J:
-                best = (int(k), stc)
+        best = _best_addition(ctx, st, S, fit)
         if best is None:
             message = "no parameter can lower the residual further"
-            converged = True
             break
-        # bound probing: a member that is missing (x at its lower bound, e.g. an area of 0) can be
-        # invisible to the linearization at x = 0 (the residual drops only near the bound, where a
-        # mechanism appears). Evaluate "these parameters at their lower bound" directly for the
-        # best-ranked candidates and for pairs of them that share DOF, and refit from the best.
-        probe = _probe_bounds(ctx, st, S, gain, n_probe) if ctx["probe"] else None
-        if probe is not None and (best is None or probe[1].J < best[1].J):
-            extra, stp = probe
-            stp = refit(stp, S + list(extra))
-            if stp.J < best[1].J:
-                best = (list(extra), stp)
-        k, stc = best
-        ks = k if isinstance(k, list) else [k]
+        ks, stc = best
         ratio = stc.J / st.J if st.J > 0 else 0.0
         if ratio > 0.9 and S:
             message = (f"adding {', '.join(ps.label(q) for q in ks)} lowers the residual by only "
                        f"{100 * (1 - ratio):.1f} %: stop")
-            converged = True
             break
-        S.extend(int(q) for q in ks)
-        st = stc
+        S, st = S + ks, stc
         if bar is not None:
             bar.update(1)
-        # swap pass: try to replace each selected parameter by a better one
-        improved = True
-        while improved and len(S) > 1:
-            improved = False
-            for s_ in list(S):
-                rest = [q for q in S if q != s_]
-                x_rest = st.x.copy()
-                x_rest[s_] = 0.0
-                st_rest = ctx["objective"].state(x_rest)
-                st_rest.log = st.log
-                st_rest = refit(st_rest, rest)
-                gr = gains(st_rest, rest)
-                for k2 in np.argsort(gr)[::-1][:n_try]:
-                    if k2 == s_ or gr[k2] <= 0:
-                        continue
-                    stc = refit(st_rest, rest + [int(k2)])
-                    if stc.J < 0.5 * st.J:
-                        S = rest + [int(k2)]
-                        st = stc
-                        improved = True
-                        break
-                if improved:
-                    break
+        S, st = _swap_pass(ctx, S, st, fit)
         if st.J <= tol * J0:
-            converged, message = True, "residual below tol * initial"
+            message = "residual below tol * initial"
             break
-    else:
-        message = f"max_terms={max_terms} parameters selected"
-        converged = True
-    for h in getattr(st, "log", []):
-        it += 1
+    for it, h in enumerate(getattr(st, "log", []), start=1):
         history.append(dict(iteration=it, **h))
-    return st, S, converged, message
+    return st, S, True, message
+
+
+def _refit(ctx, st0, S_, fit):
+    """Gauss-Newton on the parameters ``S_`` only (at most ``max_iter`` steps, until the decrease
+    is below 0.1 %); the iterations are logged on the state."""
+    ps = ctx["ps"]
+    stc = st0
+    sub = np.array(sorted(S_), dtype=np.int64)
+    log = list(getattr(st0, "log", []))
+    for _ in range(fit["max_iter"]):
+        t0 = time.perf_counter()
+        stn, dx, _ = _gn_step(ctx, stc, sub)
+        log.append(dict(residual=np.sqrt(stn.J), corrected=[ps.label(k) for k in sub], _x=stn.x.copy(),
+                        seconds={"correction": time.perf_counter() - t0 - ctx["expansion_seconds"],
+                                 "expansion": ctx["expansion_seconds"]},
+                        step=float(np.max(np.abs(dx), initial=0))))
+        done = stn.J <= fit["tol"] * fit["J0"] or (stc.J - stn.J) <= 1e-3 * stc.J or \
+            np.max(np.abs(dx), initial=0) < 1e-9
+        stc = stn
+        if done:
+            break
+    stc.log = log
+    return stc
+
+
+def _gains(ctx, st, S_):
+    """Linearized decrease of the modal force misfit by each parameter, projected off ``S_``."""
+    A, g = ctx["objective"].system(st, np.arange(ctx["ps"].size))
+    return projected_gains(A, g, sorted(S_))
+
+
+def _best_addition(ctx, st, S, fit, n_try: int = 3, n_probe: int = 12):
+    """(parameters to add, refitted state) of the best of: the ``n_try`` best by linearized gain,
+    each refitted; a probed "member(s) at the lower bound", refitted (:func:`_probe_bounds`). None
+    when no parameter has a positive gain."""
+    gain = _gains(ctx, st, S)
+    best = None
+    for k in np.argsort(gain)[::-1][:n_try]:
+        if gain[k] <= 0:
+            continue
+        stc = _refit(ctx, st, S + [int(k)], fit)
+        if best is None or stc.J < best[1].J:
+            best = ([int(k)], stc)
+    if best is None:
+        return None
+    # bound probing: a member that is missing (x at its lower bound, e.g. an area of 0) can be
+    # invisible to the linearization at x = 0 (the residual drops only near the bound, where a
+    # mechanism appears). Evaluate "these parameters at their lower bound" directly and refit
+    # from the best.
+    probe = _probe_bounds(ctx, st, S, gain, n_probe) if ctx["probe"] else None
+    if probe is not None and probe[1].J < best[1].J:
+        extra, stp = probe
+        stp = _refit(ctx, stp, S + list(extra), fit)
+        if stp.J < best[1].J:
+            best = ([int(q) for q in extra], stp)
+    return best
+
+
+def _swap_pass(ctx, S, st, fit, n_try: int = 3):
+    """Replace a selected parameter by a better one while that halves the misfit."""
+    improved = True
+    while improved and len(S) > 1:
+        improved = False
+        for s_ in list(S):
+            rest = [q for q in S if q != s_]
+            x_rest = st.x.copy()
+            x_rest[s_] = 0.0
+            st_rest = ctx["objective"].state(x_rest)
+            st_rest.log = st.log
+            st_rest = _refit(ctx, st_rest, rest, fit)
+            gr = _gains(ctx, st_rest, rest)
+            for k2 in np.argsort(gr)[::-1][:n_try]:
+                if k2 == s_ or gr[k2] <= 0:
+                    continue
+                stc = _refit(ctx, st_rest, rest + [int(k2)], fit)
+                if stc.J < 0.5 * st.J:
+                    S, st, improved = rest + [int(k2)], stc, True
+                    break
+            if improved:
+                break
+    return S, st
 
 
 def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int = 10):
