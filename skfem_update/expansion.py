@@ -142,39 +142,93 @@ def _configured_pardiso_solver():
     return solver
 
 
+def _pardiso_phase(solver, phase: int, U, ia, ja, b):
+    """One direct call of MKL PARDISO (through pypardiso's ctypes handle) with prepared arrays.
+
+    pypardiso's ``solve`` re-checks the matrix, compares it with (or hashes) the factorized one and
+    copies its index arrays to 1-based int32 on *every* call; for the many single right-hand sides
+    of a shift-invert eigen-solution that overhead is larger than the triangular solves at 2e4 DOF.
+    Here ``ia``, ``ja`` (1-based int32) are made once; ``b`` is Fortran-ordered float64."""
+    import ctypes
+
+    import pypardiso
+
+    x = np.zeros_like(b)
+    err = ctypes.c_int32(0)
+    i32 = ctypes.POINTER(ctypes.c_int32)
+    f64 = ctypes.POINTER(ctypes.c_double)
+    solver._mkl_pardiso(solver.pt.ctypes.data_as(ctypes.POINTER(solver._pt_type[0])),
+                        ctypes.byref(ctypes.c_int32(1)), ctypes.byref(ctypes.c_int32(1)),
+                        ctypes.byref(ctypes.c_int32(solver.mtype)), ctypes.byref(ctypes.c_int32(phase)),
+                        ctypes.byref(ctypes.c_int32(U.shape[0])), U.data.ctypes.data_as(f64),
+                        ia.ctypes.data_as(i32), ja.ctypes.data_as(i32), solver.perm.ctypes.data_as(i32),
+                        ctypes.byref(ctypes.c_int32(1 if b.ndim == 1 else b.shape[1])),
+                        solver.iparm.ctypes.data_as(i32), ctypes.byref(ctypes.c_int32(0)),
+                        b.ctypes.data_as(f64), x.ctypes.data_as(f64), ctypes.byref(err))
+    if err.value != 0:
+        raise pypardiso.pardiso_wrapper.PyPardisoError(err.value)
+    return x
+
+
 class Factorization:
     """A kept sparse factorization of a symmetric matrix: ``solve(rhs)`` many times, then ``free()``.
 
     ``route`` "splu" (SuperLU, COLAMD) or "pardiso" (MKL PARDISO, symmetric indefinite, as in
     :func:`_solve_pardiso`). Used for Nelson's reduced impedances (:mod:`skfem_update.sensitivity`),
-    whose adjoint solves all sensor right-hand sides on one factorization.
+    whose adjoint solves all sensor right-hand sides on one factorization, and for the shift-invert
+    operator of :meth:`skfem_update.model.ParametricModel.modes`.
+
+    ``spd=True`` (pardiso only) asks for a Cholesky factorization (mtype 2: about half the time and
+    memory of the indefinite one); a matrix that is not positive definite raises ``_Singular`` (the
+    caller falls back to ``spd=False``). ``refine``: PARDISO's iterative refinement steps per solve
+    (default 2, as :data:`_PARDISO_IPARM`). Solves go straight to PARDISO's phase 33 with index
+    arrays prepared once (see :func:`_pardiso_phase`), so the factorization is never re-analysed.
     """
 
-    def __init__(self, A, route: str = "splu"):
+    def __init__(self, A, route: str = "splu", spd: bool = False, refine: int | None = None):
         A = sp.csc_matrix(A)
         self.shape = A.shape
         self.route = route
+        self.n_solves = 0
         if route == "pardiso":
-            U = _upper_with_diagonal(A)
-            self._U = U
-            s = _configured_pardiso_solver()
-            import pypardiso
-            try:
-                s.factorize(U)
-            except pypardiso.pardiso_wrapper.PyPardisoError as e:
-                s.free_memory(everything=True)
-                raise _Singular(str(e)) from e
-            self._solver = s
+            self._factor_pardiso(A, spd, refine)
         else:
             try:
                 self._lu = spla.splu(A, permc_spec="COLAMD")
             except RuntimeError as e:
                 raise _Singular(str(e)) from e
 
+    def _factor_pardiso(self, A, spd, refine):
+        import pypardiso
+
+        U = _upper_with_diagonal(A)
+        self._U = U
+        self._ia = (U.indptr + 1).astype(np.int32)
+        self._ja = (U.indices + 1).astype(np.int32)
+        s = _configured_pardiso_solver()
+        if spd:
+            s.mtype = 2
+            for k in (11, 13, 21):          # scaling / matching / Bunch-Kaufman: indefinite only
+                s.set_iparm(k, 0)
+        if refine is not None:
+            s.set_iparm(8, int(refine))
+        s.set_iparm(12, 0)                  # CSR input, no transpose
+        self._solver = s
+        try:
+            _pardiso_phase(s, 12, U, self._ia, self._ja, np.zeros((A.shape[0], 1), order="F"))
+        except pypardiso.pardiso_wrapper.PyPardisoError as e:
+            self.free()
+            raise _Singular(str(e)) from e
+        if spd and int(s.get_iparm(30)) != 0:    # Cholesky met a non-positive pivot
+            self.free()
+            raise _Singular("the matrix is not positive definite")
+
     def solve(self, rhs):
         rhs = np.asarray(rhs, dtype=float)
+        self.n_solves += 1 if rhs.ndim == 1 else rhs.shape[1]
         if self.route == "pardiso":
-            out = self._solver.solve(self._U, np.asfortranarray(rhs))
+            out = _pardiso_phase(self._solver, 33, self._U, self._ia, self._ja, np.asfortranarray(rhs))
+            out = np.ascontiguousarray(out)
         else:
             out = self._lu.solve(rhs)
         if not np.all(np.isfinite(out)):

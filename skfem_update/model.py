@@ -78,6 +78,52 @@ def normalized_modes(lam, V, M):
     return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), V
 
 
+def _shift_invert_factor(K, M, shift: float):
+    """Kept factorization of ``K - shift M`` for shift-invert (see :func:`_shift_invert_eigsh`).
+
+    MKL PARDISO when pypardiso imports and n >= ``expansion.AUTO_PARDISO_MIN_DOFS``: a Cholesky
+    (mtype 2, no iterative refinement) when ``shift < 0`` (K - shift M is then positive definite for
+    any positive semi-definite K whose rigid motions carry mass), the symmetric indefinite
+    factorization otherwise or when the Cholesky meets a non-positive pivot; else SciPy's SuperLU
+    (COLAMD), which is what ``eigsh(sigma=...)`` uses by itself."""
+    from .expansion import Factorization, _resolve_solver, _Singular
+
+    A = (K - shift * M).tocsc()
+    route = _resolve_solver("auto", A.shape[0])
+    if route == "pardiso" and shift < 0:
+        try:
+            return Factorization(A, "pardiso", spd=True, refine=0)
+        except _Singular:
+            pass
+    try:
+        return Factorization(A, route)
+    except _Singular as e:
+        raise RuntimeError(f"K - sigma M is singular at sigma = {shift:g} ({e}); choose another sigma") from e
+
+
+def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None):
+    """The ``k`` eigenpairs of (K, M) nearest ``shift``: ARPACK (``eigsh`` mode 3) on a kept
+    factorization of ``K - shift M`` (:func:`_shift_invert_factor`), with one BLAS thread.
+
+    Measured on 2 shared cores (benchmarks/README.md, plate 20,400 DOF, 12 modes, 49 solves):
+    ARPACK's dense vector work on OpenBLAS's default threads took 5.2 s, 1.2 s with one thread
+    (the threads spin for tiny kernels); PARDISO's Cholesky solves (0.11 s factorization instead
+    of SuperLU's 0.35 s) bring it to 0.8 s. PARDISO's own (MKL) threads are not affected."""
+    from .discovery._threads import single_thread_blas
+
+    F = _shift_invert_factor(K, M, shift)
+    try:
+        op = spla.LinearOperator(K.shape, matvec=F.solve, dtype=float)
+        with single_thread_blas():
+            lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM", OPinv=op, v0=v0)
+    except spla.ArpackNoConvergence as e:
+        raise ModesNotConverged(f"eigsh did not converge for {k} modes",
+                                partial=(e.eigenvalues, e.eigenvectors)) from e
+    finally:
+        F.free()
+    return lam, V
+
+
 def _check_symmetric(X, what: str, rtol: float = 1e-10):
     """Stiffness and mass matrices of undamped structures are symmetric."""
     X = sp.csr_matrix(X)
@@ -702,12 +748,8 @@ class ParametricModel:
             except (np.linalg.LinAlgError, ValueError):
                 lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
-            try:
-                lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM",
-                                    v0=None if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float))
-            except spla.ArpackNoConvergence as e:
-                raise ModesNotConverged(f"eigsh did not converge for {k} modes", partial=(e.eigenvalues,
-                                                                                          e.eigenvectors)) from e
+            lam, V = _shift_invert_eigsh(K, M, k, shift, None if v0 is None or np.shape(v0) != (n,)
+                                         else np.asarray(v0, float))
         f, V = normalized_modes(lam, V, M)
         self._cache[ck] = (f, V)
         return f.copy(), V.copy()
