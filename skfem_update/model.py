@@ -712,10 +712,12 @@ class ParametricModel:
         if k < 1:
             raise ValueError(f"modes(k) needs k >= 1, got {k}")
         K, M = self.K(), self.M()
-        ck = ("modes", k, sigma, int(dense_limit))
-        if ck in self._cache:
-            f, V = self._cache[ck]
-            return f.copy(), V.copy()
+        # one cache entry per (sigma, dense or sparse path): a request for k modes is served from
+        # an earlier solution with >= k modes (its k lowest: the same eigenpairs to round-off)
+        ck = ("modes", sigma, "dense" if n <= dense_limit else "sparse")
+        hit = self._cache.get(ck)
+        if hit is not None and hit[0].size >= k:
+            return hit[0][:k].copy(), hit[1][:, :k].copy()
         diagM = M.diagonal()
         rowK = np.asarray(abs(K).sum(axis=1)).ravel()
         rowM = np.asarray(abs(M).sum(axis=1)).ravel()

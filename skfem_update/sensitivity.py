@@ -98,7 +98,10 @@ def _nelson_adjoint(item, K, M, rows, solver="auto"):
     G[:, ~valid] = 0.0
     route = _resolve_solver(solver, Zt.shape[0])
     try:
-        F = Factorization(Zt, route)
+        # no iterative refinement: on K - lam_i M it changed W by ~1e-12 relative (residual 7e-14
+        # against 4e-14) and made the 38-right-hand-side solve 3x dearer than the factorization
+        # (plate, 20,400 DOF); PARDISO still refines by itself when it had to perturb pivots
+        F = Factorization(Zt, route, refine=0) if route == "pardiso" else Factorization(Zt, route)
         try:
             sol = F.solve(G[keep])
         finally:
