@@ -64,10 +64,56 @@ def _reference(model, lam, route):
     return t
 
 
-def one(spec: str, skip_splu: bool = False) -> dict:
+class _Progress:
+    """Timestamped lines (wall since start, peak RSS) appended to a file as the case runs, so a case
+    that is stopped before it ends still says how far it got and what each phase cost; also the
+    time spent inside ``ParametricModel.modes`` (eigen-solutions) and in the Jacobians."""
+
+    def __init__(self, path):
+        self.path, self.t0 = path, time.perf_counter()
+        self.eig_seconds, self.eig_calls = 0.0, 0
+
+    def __call__(self, msg):
+        if self.path:
+            with open(self.path, "a") as fh:
+                fh.write(f"{time.perf_counter() - self.t0:9.1f} s  {_maxrss_mb():8.0f} MB  {msg}\n")
+
+    def wrap(self):
+        """Time every eigen-solution and Jacobian of the update (monkeypatch, this process only)."""
+        from skfem_update import model as model_mod
+        from skfem_update import sensitivity
+
+        orig_modes = model_mod.ParametricModel.modes
+        orig_pd = sensitivity.ModalLinearization.parameter_derivatives
+        prog = self
+
+        def modes(self_, k, *a, **kw):
+            t = time.perf_counter()
+            out = orig_modes(self_, k, *a, **kw)
+            dt = time.perf_counter() - t
+            if dt > 1e-2:                      # a cache hit takes microseconds
+                prog.eig_seconds += dt
+                prog.eig_calls += 1
+                prog(f"eigen-solution {prog.eig_calls} ({k} modes): {dt:.1f} s")
+            return out
+
+        def pd(self_, *a, **kw):
+            t = time.perf_counter()
+            out = orig_pd(self_, *a, **kw)
+            prog(f"jacobian ({self_.modes.size} modes, {self_.n_factorizations} factorizations): "
+                 f"{time.perf_counter() - t:.1f} s")
+            return out
+
+        model_mod.ParametricModel.modes = modes
+        sensitivity.ModalLinearization.parameter_derivatives = pd
+
+
+def one(spec: str, skip_splu: bool = False, progress: str | None = None) -> dict:
     """Run one case (in this process) and return its row."""
     import skfem_update as su
 
+    prog = _Progress(progress)
+    prog(f"start {spec}")
     kind, n = spec.split(":")
     mod = __import__("localize_plate" if kind == "plate" else "localize_bracket")
     t0 = time.perf_counter()
@@ -75,6 +121,7 @@ def one(spec: str, skip_splu: bool = False) -> dict:
     case = mod.build_case(int(n), patch_elements=max(6, round(300 * int(n) / 20400))) if kind == "plate" \
         else mod.build_case(int(n))
     t_build = time.perf_counter() - t0
+    prog(f"built ({t_build:.1f} s)")
     model, data = case.model, case.data
     r = len(data.frequencies_hz)
     f_model, _ = model.modes(r)
@@ -89,9 +136,12 @@ def one(spec: str, skip_splu: bool = False) -> dict:
     if have_pardiso:
         ref["pardiso"] = [_reference(model, lam, "pardiso")]
     rss_ref = _maxrss_mb()
+    prog(f"reference done: splu {ref['splu']}, pardiso {ref.get('pardiso')}")
+    prog.wrap()
     c0, t0 = time.process_time(), time.perf_counter()
     res = su.update(model, data, parameters=["E"])
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    prog(f"update done: {wall:.1f} s wall, {cpu:.1f} s cpu, {prog.eig_calls} eigen-solutions {prog.eig_seconds:.1f} s")
     rss_update = _maxrss_mb()
     if not skip_splu:
         ref["splu"].append(_reference(model, lam, "splu"))
@@ -109,6 +159,7 @@ def one(spec: str, skip_splu: bool = False) -> dict:
     reg = res.regions[0] if res.regions else None
     e0, e1 = s["max_frequency_error_before"], s["max_frequency_error_after"]
     phases = {k: float(cost.get(k, 0.0)) for k in ("jacobian_seconds", "dictionary_seconds", "screen_seconds")}
+    phases["eigen_seconds"] = prog.eig_seconds            # inside ParametricModel.modes (not cache hits)
     phases["other_seconds"] = wall - sum(phases.values())
     row = dict(
         case=spec, kind=kind, ndofs=int(model.ndofs), nelements=int(model.nelements), patch=int(case.patch.size),
@@ -118,7 +169,7 @@ def one(spec: str, skip_splu: bool = False) -> dict:
         region_centroid_distance=(float(np.linalg.norm(np.asarray(reg["centroid"]) - truth_c)) if reg else None),
         patch_radius=float(r_patch), region_mean_change=(float(reg["mean_change"]) if reg else None),
         wall=wall, cpu=cpu, build=t_build, phases=phases,
-        eigensolutions=int(cost.get("eigensolutions", 0)), jacobians=int(cost.get("jacobians", 0)),
+        eigensolutions=int(cost.get("eigensolutions", 0)), eigen_calls=prog.eig_calls, jacobians=int(cost.get("jacobians", 0)),
         factorizations=int(cost.get("factorizations", 0)),
         ref_splu=ref["splu"], ref_pardiso=ref.get("pardiso"),
         ratio_splu=(wall / float(np.mean(ref["splu"])) if ref["splu"] else None),
@@ -131,7 +182,7 @@ def one(spec: str, skip_splu: bool = False) -> dict:
 
 def fmt_table(rows) -> str:
     h = (f"{'case':<14}{'DOF':>8}{'elems':>8} {'method':<8}{'share':>6} {'err before':>10} {'after':>9} "
-         f"{'factor':>7}{'wall s':>8}{'cpu s':>7}{'jac':>6}{'dict':>6}{'scrn':>6}{'other':>7}{'#eig':>5}{'#jac':>5}"
+         f"{'factor':>7}{'wall s':>8}{'cpu s':>7}{'jac':>6}{'dict':>6}{'scrn':>6}{'eig':>6}{'other':>7}{'#eig':>5}{'#jac':>5}"
          f"{'#fac':>5}{'6 splu':>8}{'x splu':>7}{'6 pard':>8}{'x pard':>7}{'peak MB':>8}{'ctr d/r':>8}")
     out = [h, "-" * len(h)]
     for w in rows:
@@ -148,13 +199,15 @@ def fmt_table(rows) -> str:
         out.append(f"{w['case']:<14}{w['ndofs']:>8}{w['nelements']:>8} {w['method']:<8}{w['share']:6.2f} "
                    f"{100 * w['err_before']:9.3f}% {100 * w['err_after']:8.4f}% {w['err_factor']:7.1f}"
                    f"{w['wall']:8.1f}{w['cpu']:7.1f}{ph['jacobian_seconds']:6.1f}{ph['dictionary_seconds']:6.1f}"
-                   f"{ph['screen_seconds']:6.1f}{ph['other_seconds']:7.1f}{w['eigensolutions']:5d}{w['jacobians']:5d}"
+                   f"{ph['screen_seconds']:6.1f}{ph.get('eigen_seconds', float('nan')):6.1f}{ph['other_seconds']:7.1f}"
+                   f"{w.get('eigen_calls', w['eigensolutions']):5d}{w['jacobians']:5d}"
                    f"{w['factorizations']:5d}{rs}{xs}{rp}{xp}{w['rss_peak_mb']:8.0f}{d}")
     out.append("share = sum |dE| inside the truth patch + 1 ring / sum |dE|; err = max relative paired frequency "
                "error; 6 splu / 6 pard = mean of the reference timed before and after the update (r = 6 "
                "factorizations of K - lam_i M); x = update wall / reference; ctr d/r = distance of the largest "
-               "region's centroid to the truth patch centroid over the patch radius; other = wall - jacobian - "
-               "dictionary - screening (eigen-solutions, refits, pairing, bookkeeping).")
+               "region's centroid to the truth patch centroid over the patch radius; eig = time inside "
+               "model.modes (eigen-solutions of the update, pairing included; #eig counts them); other = wall - "
+               "jacobian - dictionary - screening - eig (assembly, refits, bookkeeping).")
     return "\n".join(out)
 
 
@@ -164,10 +217,11 @@ def main(argv=None):
     p.add_argument("--large", action="store_true", help="add the 5e5-DOF plate")
     p.add_argument("--json", default=str(ROOT / "reports" / "bench_localize.json"))
     p.add_argument("--skip-splu", action="store_true", help="PARDISO reference only (3D splu at 5e4 DOF is slow)")
+    p.add_argument("--progress", help="append timestamped progress lines of each case to this file")
     p.add_argument("--one", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.one:
-        print("ROW " + json.dumps(one(a.one, a.skip_splu)))
+        print("ROW " + json.dumps(one(a.one, a.skip_splu, a.progress)))
         return
     cases = a.cases.split(",") + (["plate:500000"] if a.large else [])
     up0 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
@@ -176,7 +230,8 @@ def main(argv=None):
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     for spec in cases:
         t0 = time.perf_counter()
-        pr = subprocess.run([sys.executable, __file__, "--one", spec] + (["--skip-splu"] if a.skip_splu else []),
+        extra = (["--skip-splu"] if a.skip_splu else []) + (["--progress", a.progress] if a.progress else [])
+        pr = subprocess.run([sys.executable, __file__, "--one", spec] + extra,
                             capture_output=True, text=True, env=env)
         line = [x for x in pr.stdout.splitlines() if x.startswith("ROW ")]
         row = json.loads(line[-1][4:]) if line else dict(case=spec, error=pr.stderr)
