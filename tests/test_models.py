@@ -95,6 +95,93 @@ def test_modes_cache_depends_on_solver_path(monkeypatch):
     assert len(calls) == 1
 
 
+def _plate(nx, ny, free=False):
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, nx + 1), np.linspace(0, 1, ny + 1))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    rng = np.random.default_rng(3)
+    fixed = None if free else basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all()
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, fixed_dofs=fixed,
+                                         parameters={"E": 1.0 + 0.5 * rng.random(mesh.t.shape[1]), "rho": 1.0})
+
+
+def _eigsh_reference(model, k, sigma):
+    """Plain SciPy: eigsh shift-invert with its own SuperLU (the path before the kept factorization)."""
+    import scipy.sparse.linalg as spla
+    lam, V = spla.eigsh(model.K(), k=k, M=model.M(), sigma=sigma, which="LM")
+    return su.model.normalized_modes(lam, V, model.M())
+
+
+@pytest.mark.parametrize("route", ["pardiso", "splu"])
+@pytest.mark.parametrize("free", [False, True])
+def test_fast_shift_invert_agrees_with_eigsh(monkeypatch, route, free):
+    """model.modes' kept factorization (PARDISO Cholesky, or SuperLU) gives eigsh's eigenpairs:
+    eigenvalues to 1e-8 relative, MAC > 1 - 1e-8; on a free plate the 3 rigid modes are kept."""
+    import skfem_update.expansion as ex
+    if route == "pardiso":
+        pytest.importorskip("pypardiso")
+    else:
+        monkeypatch.setattr(ex, "AUTO_PARDISO_MIN_DOFS", 10 ** 9)
+    m = _plate(40, 28, free)                                    # 2,296 / 2,378 DOF: above the PARDISO size
+    assert m.ndofs >= ex.AUTO_PARDISO_MIN_DOFS or route == "splu"
+    K, M = m.K(), m.M()
+    shift = -1e-6 * float(np.mean(K.diagonal())) / float(np.mean(M.diagonal()))
+    f, V = m.modes(10)
+    fr, Vr = _eigsh_reference(m, 10, shift)
+    lam, lr = (2 * np.pi * f) ** 2, (2 * np.pi * fr) ** 2
+    flex = lr > 1e-6 * lr.max()
+    assert int(np.sum(~flex)) == (3 if free else 0) and np.all(lam[~flex] == 0)
+    np.testing.assert_allclose(lam[flex], lr[flex], rtol=1e-8)
+    mac = np.einsum("ij,ij->j", V, M @ Vr) ** 2           # both mass-normalized
+    assert np.all(mac[flex] > 1 - 1e-8)
+    # a rigid cluster is a subspace: compare projectors
+    Pr = Vr[:, ~flex]
+    assert np.allclose(np.linalg.svd(Pr.T @ (M @ V[:, ~flex]), compute_uv=False), 1.0, atol=1e-8) if free else True
+
+
+def test_fast_shift_invert_indefinite_shift():
+    """A shift between eigenvalues makes K - sigma M indefinite: the symmetric indefinite route
+    (no Cholesky) finds the modes nearest the shift, as eigsh does."""
+    pytest.importorskip("pypardiso")
+    m = _plate(40, 28)
+    f0, _ = m.modes(8)
+    lam0 = (2 * np.pi * f0) ** 2
+    sigma = 0.5 * (lam0[4] + lam0[5])
+    f, V = m.modes(4, sigma=sigma)
+    fr, Vr = _eigsh_reference(m, 4, sigma)
+    np.testing.assert_allclose(f, fr, rtol=1e-8)
+    np.testing.assert_allclose(np.sort(f), np.sort(f0[3:7]), rtol=1e-8)
+    assert np.all(np.einsum("ij,ij->j", V, m.M() @ Vr) ** 2 > 1 - 1e-8)
+
+
+def test_pardiso_cholesky_refuses_indefinite():
+    """spd=True on an indefinite matrix is reported (the caller then factors it as indefinite)."""
+    pytest.importorskip("pypardiso")
+    from skfem_update.expansion import Factorization, _Singular
+    A = sp.diags(np.r_[np.ones(50), -np.ones(50)]).tocsc() + sp.eye(100, k=1) * 0.1 + sp.eye(100, k=-1) * 0.1
+    with pytest.raises(_Singular):
+        Factorization(A, "pardiso", spd=True)
+    F = Factorization(A, "pardiso")
+    x = F.solve(np.ones(100))
+    F.free()
+    np.testing.assert_allclose(A @ x, np.ones(100), atol=1e-10)
+
+
+def test_modes_served_from_a_larger_cached_solution(monkeypatch):
+    import skfem_update.model as model_mod
+    calls = []
+    real = model_mod._shift_invert_eigsh
+    monkeypatch.setattr(model_mod, "_shift_invert_eigsh", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    m = cantilever2d(30, "lumped")
+    f12, V12 = m.modes(12, dense_limit=0)
+    f8, V8 = m.modes(8, dense_limit=10)               # also sparse: served from the 12
+    assert calls == [12]
+    np.testing.assert_array_equal(f8, f12[:8])
+    np.testing.assert_array_equal(V8, V12[:, :8])
+    m.modes(14, dense_limit=0)
+    assert calls == [12, 14]
+
+
 # ------------------------------------------------------------------ 2. rigid-body modes, invariance
 def n_rigid(f, nmodes):
     """Count modes with f below 1e-6 of the first clearly flexible one; check the gap."""
