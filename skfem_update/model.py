@@ -333,6 +333,32 @@ class FormGroup(ElementGroup):
     def _form(self, which):
         return self.stiffness if which == "K" else self.mass
 
+    def with_values(self, values, stiffness_only: bool = False):
+        """As :meth:`ElementGroup.with_values`; element matrices already evaluated are carried over
+        when that is exact: unchanged if no parameter they depend on changed (M after an update of E),
+        rescaled element by element for parameters they are linear in (K after E -> E'). An update
+        loop then evaluates the forms once instead of once per trial model."""
+        new = super().with_values(values, stiffness_only)
+        for which in ("K", "M"):
+            if which in self._cache:
+                L = self._carried(which, self._cache[which], new)
+                if L is not None:
+                    new._cache[which] = L
+        return new
+
+    def _carried(self, which, L, new):
+        names = self.k_names if which == "K" else self.m_names
+        old_v, new_v = self._vals(which), new._vals(which)
+        factor = None
+        for k in names:
+            if old_v[k] is new_v[k] or np.array_equal(old_v[k], new_v[k]):
+                continue
+            if self.linear is None or (which, k) not in self.linear or np.any(old_v[k] == 0):
+                return None
+            r = new_v[k] / old_v[k]
+            factor = r if factor is None else factor * r
+        return L if factor is None else L * factor[:, None, None]
+
     def _fields(self, vals, complex_name=None, h=0.0):
         from skfem import ElementTriP0, ElementQuad0, ElementTetP0, ElementHex0, ElementLineP0
         p0 = {"tri": ElementTriP0, "quad": ElementQuad0, "tet": ElementTetP0, "hex": ElementHex0,

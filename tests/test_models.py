@@ -167,6 +167,34 @@ def test_pardiso_cholesky_refuses_indefinite():
     np.testing.assert_allclose(A @ x, np.ones(100), atol=1e-10)
 
 
+def test_with_parameters_carries_element_matrices_exactly():
+    """Element matrices are carried to a new model (unchanged, or rescaled for a linear parameter)
+    only where that is exact: the result equals a fresh evaluation; a nonlinear one is re-evaluated."""
+    m = _plate(12, 8)
+    K0, M0 = m.K(), m.M()
+    E = m.parameters["E"] * (1 + 0.3 * np.random.default_rng(1).random(m.nelements))
+    m2 = m.with_parameters(E=E)
+    assert {"K", "M"} <= set(m2.groups[0]._cache)
+    fresh = su.ParametricModel.from_forms(m.groups[0].basis, stiffness=m.groups[0].stiffness, mass=m.groups[0].mass,
+                                          parameters={"E": E, "rho": 1.0},
+                                          fixed_dofs=np.flatnonzero(m.fixed))
+    assert abs(m2.K() - fresh.K()).max() <= 1e-14 * abs(fresh.K()).max()
+    assert abs(m2.M() - fresh.M()).max() == 0
+    assert abs(m.K() - K0).max() == 0 and abs(m.M() - M0).max() == 0          # the original is unchanged
+
+    @skfem.BilinearForm
+    def k2(u, v, w):
+        return w.E ** 2 * dot(u, v)
+
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 1, 5), np.linspace(0, 1, 4))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    q = su.ParametricModel.from_forms(basis, stiffness=k2, mass=k2, parameters={"E": 1.0})
+    q.K()
+    q2 = q.with_parameters(E=2.0)
+    assert "K" not in q2.groups[0]._cache
+    np.testing.assert_allclose(q2.K().toarray(), 4 * q.K().toarray(), rtol=1e-13)
+
+
 def test_modes_served_from_a_larger_cached_solution(monkeypatch):
     import skfem_update.model as model_mod
     calls = []
