@@ -43,24 +43,31 @@ def _maxrss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+_REF_CPU = {"splu": [], "pardiso": []}       # CPU seconds of each reference (process_time, all threads)
+
+
 def _reference(model, lam, route):
-    """Seconds to factor K - lam_i M for every lam_i (one at a time, freed after)."""
+    """Seconds to factor K - lam_i M for every lam_i (one at a time, freed after); the CPU seconds
+    are appended to ``_REF_CPU[route]``."""
     import scipy.sparse.linalg as spla
     from skfem_update.expansion import Factorization
 
     K, M = model.K(), model.M()
-    t = 0.0
+    t = c = 0.0
     for li in lam:
         A = (K - li * M).tocsc()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if route == "splu":
             lu = spla.splu(A, permc_spec="COLAMD")
             t += time.perf_counter() - t0
+            c += time.process_time() - c0
             del lu
         else:
             f = Factorization(A, "pardiso")
             t += time.perf_counter() - t0
+            c += time.process_time() - c0
             f.free()
+    _REF_CPU[route].append(c)
     return t
 
 
@@ -172,6 +179,8 @@ def one(spec: str, skip_splu: bool = False, progress: str | None = None) -> dict
         eigensolutions=int(cost.get("eigensolutions", 0)), eigen_calls=prog.eig_calls, jacobians=int(cost.get("jacobians", 0)),
         factorizations=int(cost.get("factorizations", 0)),
         ref_splu=ref["splu"], ref_pardiso=ref.get("pardiso"),
+        ref_splu_cpu=list(_REF_CPU["splu"]), ref_pardiso_cpu=list(_REF_CPU["pardiso"]),
+        cpu_ratio_splu=(cpu / float(np.mean(_REF_CPU["splu"])) if _REF_CPU["splu"] else None),
         ratio_splu=(wall / float(np.mean(ref["splu"])) if ref["splu"] else None),
         ratio_pardiso=(wall / float(np.mean(ref["pardiso"])) if have_pardiso else None),
         rss_build_mb=rss_build, rss_ref_mb=rss_ref, rss_peak_mb=rss_update,
@@ -183,7 +192,7 @@ def one(spec: str, skip_splu: bool = False, progress: str | None = None) -> dict
 def fmt_table(rows) -> str:
     h = (f"{'case':<14}{'DOF':>8}{'elems':>8} {'method':<8}{'share':>6} {'err before':>10} {'after':>9} "
          f"{'factor':>7}{'wall s':>8}{'cpu s':>7}{'jac':>6}{'dict':>6}{'scrn':>6}{'eig':>6}{'other':>7}{'#eig':>5}{'#jac':>5}"
-         f"{'#fac':>5}{'6 splu':>8}{'x splu':>7}{'6 pard':>8}{'x pard':>7}{'peak MB':>8}{'ctr d/r':>8}")
+         f"{'#fac':>5}{'6 splu':>8}{'x splu':>7}{'cpu x':>6}{'6 pard':>8}{'x pard':>7}{'peak MB':>8}{'ctr d/r':>8}")
     out = [h, "-" * len(h)]
     for w in rows:
         if "error" in w:
@@ -192,6 +201,7 @@ def fmt_table(rows) -> str:
         ph = w["phases"]
         rs = f"{np.mean(w['ref_splu']):8.2f}" if w["ref_splu"] else f"{'-':>8}"
         xs = f"{w['ratio_splu']:7.1f}" if w["ratio_splu"] else f"{'-':>7}"
+        xs += f"{w['cpu_ratio_splu']:6.1f}" if w.get("cpu_ratio_splu") else f"{'-':>6}"
         rp = f"{np.mean(w['ref_pardiso']):8.2f}" if w["ref_pardiso"] else f"{'-':>8}"
         xp = f"{w['ratio_pardiso']:7.1f}" if w["ratio_pardiso"] else f"{'-':>7}"
         d = (f"{w['region_centroid_distance'] / w['patch_radius']:8.2f}" if w["region_centroid_distance"] is not None
@@ -204,7 +214,8 @@ def fmt_table(rows) -> str:
                    f"{w['factorizations']:5d}{rs}{xs}{rp}{xp}{w['rss_peak_mb']:8.0f}{d}")
     out.append("share = sum |dE| inside the truth patch + 1 ring / sum |dE|; err = max relative paired frequency "
                "error; 6 splu / 6 pard = mean of the reference timed before and after the update (r = 6 "
-               "factorizations of K - lam_i M); x = update wall / reference; ctr d/r = distance of the largest "
+               "factorizations of K - lam_i M); x = update wall / reference; cpu x = update CPU / reference CPU "
+               "(process_time, all threads: less sensitive to the load); ctr d/r = distance of the largest "
                "region's centroid to the truth patch centroid over the patch radius; eig = time inside "
                "model.modes (eigen-solutions of the update, pairing included; #eig counts them); other = wall - "
                "jacobian - dictionary - screening - eig (assembly, refits, bookkeeping).")
