@@ -223,6 +223,38 @@ class Factorization:
             self.free()
             raise _Singular("the matrix is not positive definite")
 
+    def refactor(self, A) -> bool:
+        """Factor ``A`` in place of the current matrix. With PARDISO and the same sparsity pattern
+        (stored entries, zeros included) only the numeric phase runs: the ordering and symbolic
+        analysis -- about half of a factorization (plate, 2e4 and 1e5 DOF) -- are kept. If that
+        numeric factorization had to perturb pivots (the kept matching/ordering no longer suits
+        the values), or the pattern differs, or the route is splu, ``A`` is factored from scratch.
+        Returns True when the analysis was reused."""
+        A = sp.csc_matrix(A)
+        if self.route == "pardiso" and getattr(self, "_solver", None) is not None:
+            import pypardiso
+
+            U = _upper_with_diagonal(A)
+            if np.array_equal(U.indptr, self._U.indptr) and np.array_equal(U.indices, self._U.indices):
+                self._U = U
+                try:
+                    _pardiso_phase(self._solver, 22, U, self._ia, self._ja, np.zeros((A.shape[0], 1), order="F"))
+                    if int(self._solver.get_iparm(14)) == 0:
+                        return True
+                except pypardiso.pardiso_wrapper.PyPardisoError:
+                    pass
+            spd = self._solver.mtype == 2
+            refine = int(self._solver.get_iparm(8))
+            self.free()
+            self._factor_pardiso(A, spd, refine)
+            return False
+        self.free()
+        try:
+            self._lu = spla.splu(A, permc_spec="COLAMD")
+        except RuntimeError as e:
+            raise _Singular(str(e)) from e
+        return False
+
     def solve(self, rhs):
         rhs = np.asarray(rhs, dtype=float)
         self.n_solves += 1 if rhs.ndim == 1 else rhs.shape[1]

@@ -74,13 +74,49 @@ def _as_list(d, n):
     return list(d)
 
 
-def _nelson_adjoint(item, K, M, rows, solver="auto"):
+class _Pencil:
+    """K and M stored on one sparsity pattern (the union of theirs, CSR), so that ``K - lam M`` with
+    the rows and columns of some DOF replaced by the identity has the same pattern for every
+    ``lam`` and every choice of DOF: a factorization's analysis can then be reused
+    (:meth:`~skfem_update.expansion.Factorization.refactor`)."""
+
+    def __init__(self, K, M):
+        K, M = sp.coo_matrix(K), sp.coo_matrix(M)
+        rows, cols = np.concatenate([K.row, M.row]), np.concatenate([K.col, M.col])
+        zk, zm = np.zeros(K.nnz), np.zeros(M.nnz)
+        shape = K.shape
+        self.K = sp.csr_matrix((np.concatenate([K.data, zm]), (rows, cols)), shape=shape)
+        self.M = sp.csr_matrix((np.concatenate([zk, M.data]), (rows, cols)), shape=shape)
+        for X in (self.K, self.M):
+            X.sum_duplicates()          # coo -> csr keeps explicit zeros: both get the same pattern
+        if not (np.array_equal(self.K.indptr, self.M.indptr) and np.array_equal(self.K.indices, self.M.indices)):
+            raise AssertionError("K and M patterns differ after the union")  # pragma: no cover
+        self.row = np.repeat(np.arange(shape[0]), np.diff(self.K.indptr))
+        self.col = self.K.indices
+        d = np.abs(K.tocsr().diagonal())
+        self.unit = float(np.mean(d[d > 0])) if np.any(d > 0) else 1.0
+
+    def impedance(self, lam, drop):
+        """``K - lam M`` with the rows and columns of ``drop`` zeroed and ``unit`` on their diagonal."""
+        data = self.K.data - lam * self.M.data
+        out = np.zeros(self.K.shape[0], dtype=bool)
+        out[drop] = True
+        data[out[self.row] | out[self.col]] = 0.0
+        data[out[self.row] & (self.row == self.col)] = self.unit
+        return sp.csr_matrix((data, self.K.indices, self.K.indptr), shape=self.K.shape)
+
+
+def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     """Adjoint ``W`` (n, n_rows) of one mode (a pure function of its inputs: a task for dask).
 
     ``item = (index, lam_i, Phi_c)`` with ``Phi_c`` the shapes of the mode's cluster (M-orthonormal).
-    Nelson: remove the ``m`` DOF that determine the cluster's shapes best (pivoted QR), factor the
-    rest of ``Z = K - lam_i M`` once and solve for the sensor rows; ``W`` is projected off the
-    cluster (see the module doc for the formula it serves)."""
+    Nelson: remove the ``m`` DOF that determine the cluster's shapes best (pivoted QR; here they
+    become identity rows and columns, so every mode's matrix has one pattern), factor the rest of
+    ``Z = K - lam_i M`` once and solve for the sensor rows; ``W`` is projected off the cluster (see
+    the module doc for the formula it serves). ``pencil``: a :class:`_Pencil` of (K, M) (made here
+    if None); ``holder``: a dict in which the factorization is kept for the next mode (sequential
+    use only: its analysis is reused, :meth:`~skfem_update.expansion.Factorization.refactor`); the
+    caller frees ``holder["F"]``."""
     i, lam_i, Pc = item
     n = K.shape[0]
     valid = rows >= 0
@@ -89,28 +125,34 @@ def _nelson_adjoint(item, K, M, rows, solver="auto"):
     m = Pc.shape[1]
     _, _, piv = sla.qr(Pc.T, mode="economic", pivoting=True)
     drop = np.sort(piv[:m])
-    keep = np.setdiff1d(np.arange(n), drop, assume_unique=True)
-    Z = (K - lam_i * M).tocsc()
-    Zt = Z[keep][:, keep].tocsc()
+    pencil = _Pencil(K, M) if pencil is None else pencil
+    Z = pencil.impedance(lam_i, drop)
     MPc = M @ Pc
     G = -MPc @ Pc[np.maximum(rows, 0)].T                          # (n, n_rows)
     G[rows[valid], np.flatnonzero(valid)] += 1.0
     G[:, ~valid] = 0.0
-    route = _resolve_solver(solver, Zt.shape[0])
+    G[drop] = 0.0
+    route = _resolve_solver(solver, n)
     try:
-        # no iterative refinement: on K - lam_i M it changed W by ~1e-12 relative (residual 7e-14
-        # against 4e-14) and made the 38-right-hand-side solve 3x dearer than the factorization
-        # (plate, 20,400 DOF); PARDISO still refines by itself when it had to perturb pivots
-        F = Factorization(Zt, route, refine=0) if route == "pardiso" else Factorization(Zt, route)
+        F = None if holder is None else holder.get("F")
+        if F is not None and F.route == route:
+            F.refactor(Z)
+        else:
+            # no iterative refinement: on K - lam_i M it changed W by ~1e-12 relative (residual 7e-14
+            # against 4e-14) and made the 38-right-hand-side solve 3x dearer than the factorization
+            # (plate, 20,400 DOF); PARDISO still refines by itself when it had to perturb pivots
+            F = Factorization(Z, route, refine=0) if route == "pardiso" else Factorization(Z, route)
         try:
-            sol = F.solve(G[keep])
+            W = F.solve(G)
         finally:
-            F.free()
+            if holder is None:
+                F.free()
+            else:
+                holder["F"] = F
     except _Singular as e:
         raise np.linalg.LinAlgError(f"Nelson's reduced impedance of mode {i} is singular ({e}); "
                                     "is a repeated partner of this mode missing from Phi?") from e
-    W = np.zeros((n, rows.size))
-    W[keep] = sol
+    W[drop] = 0.0
     W -= Pc @ (MPc.T @ W)
     return W
 
@@ -210,7 +252,14 @@ class ModalLinearization:
         items = [(i, float(self.lam[i]), self.Phi[:, self._cluster[i]]) for i in todo]
         shared = dict(K=self.K, M=self.M, rows=self.rows, solver=self.solver)
         if scheduler is None:
-            results = [_nelson_adjoint(it, **shared) for it in items]
+            # in-process: one pencil, one factorization whose analysis serves every mode
+            holder = {}
+            pencil = _Pencil(self.K, self.M)
+            try:
+                results = [_nelson_adjoint(it, **shared, pencil=pencil, holder=holder) for it in items]
+            finally:
+                if holder.get("F") is not None:
+                    holder["F"].free()
         else:
             from .parallel import map_tasks
             results = map_tasks(_nelson_adjoint, items, scheduler=scheduler, shared=shared)
