@@ -123,6 +123,12 @@ def _upper_with_diagonal(A) -> sp.csr_matrix:
     return U
 
 
+def _full_from_upper(U) -> sp.csc_matrix:
+    """The symmetric matrix whose upper triangle (diagonal included) is ``U``."""
+    U = sp.csr_matrix(U)
+    return (U + sp.triu(U, k=1).T).tocsc()
+
+
 #: PARDISO settings for symmetric indefinite (saddle point) systems, (iparm index, value)
 _PARDISO_IPARM = ((1, 1),      # use the iparm given here, not defaults
                   (2, 2),      # nested dissection (METIS) ordering
@@ -153,7 +159,7 @@ def _pardiso_phase(solver, phase: int, U, ia, ja, b):
 
     import pypardiso
 
-    x = np.zeros_like(b)
+    x = np.empty_like(b, order="F")          # PARDISO writes every entry (phase 33); unused otherwise
     err = ctypes.c_int32(0)
     i32 = ctypes.POINTER(ctypes.c_int32)
     f64 = ctypes.POINTER(ctypes.c_double)
@@ -178,6 +184,10 @@ class Factorization:
     whose adjoint solves all sensor right-hand sides on one factorization, and for the shift-invert
     operator of :meth:`skfem_update.model.ParametricModel.modes`.
 
+    ``upper=True``: ``A`` is already the CSR upper triangle with every diagonal entry stored
+    (:func:`_upper_with_diagonal`), e.g. from a fixed-pattern pencil; solutions come back in
+    Fortran order for PARDISO (no copy; numpy treats both orders alike).
+
     ``spd=True`` (pardiso only) asks for a Cholesky factorization (mtype 2: about half the time and
     memory of the indefinite one); a matrix that is not positive definite raises ``_Singular`` (the
     caller falls back to ``spd=False``). ``refine``: PARDISO's iterative refinement steps per solve
@@ -185,23 +195,24 @@ class Factorization:
     arrays prepared once (see :func:`_pardiso_phase`), so the factorization is never re-analysed.
     """
 
-    def __init__(self, A, route: str = "splu", spd: bool = False, refine: int | None = None):
-        A = sp.csc_matrix(A)
+    def __init__(self, A, route: str = "splu", spd: bool = False, refine: int | None = None, upper: bool = False):
         self.shape = A.shape
         self.route = route
         self.n_solves = 0
         if route == "pardiso":
-            self._factor_pardiso(A, spd, refine)
+            self._factor_pardiso(A if upper else _upper_with_diagonal(sp.csc_matrix(A)), spd, refine)
         else:
-            try:
-                self._lu = spla.splu(A, permc_spec="COLAMD")
-            except RuntimeError as e:
-                raise _Singular(str(e)) from e
+            self._factor_splu(_full_from_upper(A) if upper else A)
 
-    def _factor_pardiso(self, A, spd, refine):
+    def _factor_splu(self, A):
+        try:
+            self._lu = spla.splu(sp.csc_matrix(A), permc_spec="COLAMD")
+        except RuntimeError as e:
+            raise _Singular(str(e)) from e
+
+    def _factor_pardiso(self, U, spd, refine):
         import pypardiso
 
-        U = _upper_with_diagonal(A)
         self._U = U
         self._ia = (U.indptr + 1).astype(np.int32)
         self._ja = (U.indices + 1).astype(np.int32)
@@ -215,7 +226,7 @@ class Factorization:
         s.set_iparm(12, 0)                  # CSR input, no transpose
         self._solver = s
         try:
-            _pardiso_phase(s, 12, U, self._ia, self._ja, np.zeros((A.shape[0], 1), order="F"))
+            _pardiso_phase(s, 12, U, self._ia, self._ja, np.zeros((U.shape[0], 1), order="F"))
         except pypardiso.pardiso_wrapper.PyPardisoError as e:
             self.free()
             raise _Singular(str(e)) from e
@@ -223,18 +234,17 @@ class Factorization:
             self.free()
             raise _Singular("the matrix is not positive definite")
 
-    def refactor(self, A) -> bool:
+    def refactor(self, A, upper: bool = False) -> bool:
         """Factor ``A`` in place of the current matrix. With PARDISO and the same sparsity pattern
         (stored entries, zeros included) only the numeric phase runs: the ordering and symbolic
         analysis -- about half of a factorization (plate, 2e4 and 1e5 DOF) -- are kept. If that
         numeric factorization had to perturb pivots (the kept matching/ordering no longer suits
         the values), or the pattern differs, or the route is splu, ``A`` is factored from scratch.
         Returns True when the analysis was reused."""
-        A = sp.csc_matrix(A)
         if self.route == "pardiso" and getattr(self, "_solver", None) is not None:
             import pypardiso
 
-            U = _upper_with_diagonal(A)
+            U = A if upper else _upper_with_diagonal(sp.csc_matrix(A))
             if np.array_equal(U.indptr, self._U.indptr) and np.array_equal(U.indices, self._U.indices):
                 self._U = U
                 try:
@@ -246,13 +256,10 @@ class Factorization:
             spd = self._solver.mtype == 2
             refine = int(self._solver.get_iparm(8))
             self.free()
-            self._factor_pardiso(A, spd, refine)
+            self._factor_pardiso(U, spd, refine)
             return False
         self.free()
-        try:
-            self._lu = spla.splu(A, permc_spec="COLAMD")
-        except RuntimeError as e:
-            raise _Singular(str(e)) from e
+        self._factor_splu(_full_from_upper(A) if upper else A)
         return False
 
     def solve(self, rhs):
@@ -260,7 +267,6 @@ class Factorization:
         self.n_solves += 1 if rhs.ndim == 1 else rhs.shape[1]
         if self.route == "pardiso":
             out = _pardiso_phase(self._solver, 33, self._U, self._ia, self._ja, np.asfortranarray(rhs))
-            out = np.ascontiguousarray(out)
         else:
             out = self._lu.solve(rhs)
         if not np.all(np.isfinite(out)):

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from .expansion import Factorization, _resolve_solver, _Singular
+from .expansion import Factorization, _resolve_solver, _Singular, _upper_with_diagonal
 
 __all__ = ["ModalLinearization", "clusters"]
 
@@ -75,35 +75,39 @@ def _as_list(d, n):
 
 
 class _Pencil:
-    """K and M stored on one sparsity pattern (the union of theirs, CSR), so that ``K - lam M`` with
-    the rows and columns of some DOF replaced by the identity has the same pattern for every
-    ``lam`` and every choice of DOF: a factorization's analysis can then be reused
-    (:meth:`~skfem_update.expansion.Factorization.refactor`)."""
+    """K and M stored on one sparsity pattern: the upper triangle (every diagonal entry stored) of
+    the union of their patterns, CSR. ``K - lam M`` with the rows and columns of some DOF replaced
+    by the identity then has the same pattern for every ``lam`` and every choice of DOF, so a
+    factorization's analysis can be reused
+    (:meth:`~skfem_update.expansion.Factorization.refactor`), and no matrix is re-assembled."""
 
     def __init__(self, K, M):
         K, M = sp.coo_matrix(K), sp.coo_matrix(M)
         rows, cols = np.concatenate([K.row, M.row]), np.concatenate([K.col, M.col])
         zk, zm = np.zeros(K.nnz), np.zeros(M.nnz)
-        shape = K.shape
-        self.K = sp.csr_matrix((np.concatenate([K.data, zm]), (rows, cols)), shape=shape)
-        self.M = sp.csr_matrix((np.concatenate([zk, M.data]), (rows, cols)), shape=shape)
-        for X in (self.K, self.M):
-            X.sum_duplicates()          # coo -> csr keeps explicit zeros: both get the same pattern
-        if not (np.array_equal(self.K.indptr, self.M.indptr) and np.array_equal(self.K.indices, self.M.indices)):
+        # coo -> csr sums duplicates and keeps explicit zeros: both get the union pattern
+        Kp = sp.csr_matrix((np.concatenate([K.data, zm]), (rows, cols)), shape=K.shape)
+        Mp = sp.csr_matrix((np.concatenate([zk, M.data]), (rows, cols)), shape=K.shape)
+        self.UK, self.UM = _upper_with_diagonal(Kp), _upper_with_diagonal(Mp)
+        if not (np.array_equal(self.UK.indptr, self.UM.indptr) and np.array_equal(self.UK.indices, self.UM.indices)):
             raise AssertionError("K and M patterns differ after the union")  # pragma: no cover
-        self.row = np.repeat(np.arange(shape[0]), np.diff(self.K.indptr))
-        self.col = self.K.indices
-        d = np.abs(K.tocsr().diagonal())
+        self.row = np.repeat(np.arange(K.shape[0]), np.diff(self.UK.indptr))
+        self.col = self.UK.indices
+        d = np.abs(Kp.diagonal())
         self.unit = float(np.mean(d[d > 0])) if np.any(d > 0) else 1.0
 
     def impedance(self, lam, drop):
-        """``K - lam M`` with the rows and columns of ``drop`` zeroed and ``unit`` on their diagonal."""
-        data = self.K.data - lam * self.M.data
-        out = np.zeros(self.K.shape[0], dtype=bool)
+        """Upper triangle of ``K - lam M`` with the rows and columns of ``drop`` zeroed and ``unit``
+        on their diagonal (CSR sharing the pencil's index arrays)."""
+        data = self.UK.data - lam * self.UM.data
+        out = np.zeros(self.UK.shape[0], dtype=bool)
         out[drop] = True
-        data[out[self.row] | out[self.col]] = 0.0
-        data[out[self.row] & (self.row == self.col)] = self.unit
-        return sp.csr_matrix((data, self.K.indices, self.K.indptr), shape=self.K.shape)
+        hit = out[self.row] | out[self.col]
+        data[hit] = 0.0
+        data[hit & (self.row == self.col)] = self.unit
+        U = sp.csr_matrix(self.UK.shape)
+        U.data, U.indices, U.indptr = data, self.UK.indices, self.UK.indptr
+        return U
 
 
 def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
@@ -128,7 +132,7 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     pencil = _Pencil(K, M) if pencil is None else pencil
     Z = pencil.impedance(lam_i, drop)
     MPc = M @ Pc
-    G = -MPc @ Pc[np.maximum(rows, 0)].T                          # (n, n_rows)
+    G = (-(Pc[np.maximum(rows, 0)] @ MPc.T)).T                    # (n, n_rows), Fortran order
     G[rows[valid], np.flatnonzero(valid)] += 1.0
     G[:, ~valid] = 0.0
     G[drop] = 0.0
@@ -136,12 +140,13 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     try:
         F = None if holder is None else holder.get("F")
         if F is not None and F.route == route:
-            F.refactor(Z)
+            F.refactor(Z, upper=True)
         else:
             # no iterative refinement: on K - lam_i M it changed W by ~1e-12 relative (residual 7e-14
             # against 4e-14) and made the 38-right-hand-side solve 3x dearer than the factorization
             # (plate, 20,400 DOF); PARDISO still refines by itself when it had to perturb pivots
-            F = Factorization(Z, route, refine=0) if route == "pardiso" else Factorization(Z, route)
+            F = Factorization(Z, route, refine=0, upper=True) if route == "pardiso" \
+                else Factorization(Z, route, upper=True)
         try:
             W = F.solve(G)
         finally:
