@@ -140,3 +140,31 @@ def test_modal_fit_jacobian_matches_forward_differences():
         e[q] = h
         Jfd[:, a] = (prob.evaluate(x + e, V, m.M())[0] - prob.evaluate(x - e, V, m.M())[0]) / (2 * h)
     np.testing.assert_allclose(J, Jfd, rtol=1e-4, atol=1e-5 * np.abs(Jfd).max())
+
+
+def test_pardiso_kept_analysis_matches_splu(monkeypatch):
+    """Above the PARDISO size the adjoints share one analysis (dropped DOF as identity rows,
+    Factorization.refactor); the shape derivatives equal the SuperLU route's to round-off."""
+    pytest.importorskip("pypardiso")
+    import skfem_update.expansion as ex
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 41), np.linspace(0, 1, 29))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms()
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: x[0] == 0).all())
+    assert model.ndofs >= ex.AUTO_PARDISO_MIN_DOFS
+    f, V = model.modes(8)
+    lam = (2 * np.pi * f) ** 2
+    rows = np.random.default_rng(0).choice(model.ndofs, 12, replace=False)
+    ps = ParameterSpace(model, ["E"])
+    reused = []
+    real = ex.Factorization.refactor
+    monkeypatch.setattr(ex.Factorization, "refactor", lambda self, A, upper=False: reused.append(real(self, A, upper))
+                        or reused[-1])
+    lin = ModalLinearization(model.K(), model.M(), lam, V, rows, modes=np.arange(5), solver="pardiso")
+    dl_p, dphi_p = lin.parameter_derivatives(model, ps, mass=False)
+    assert reused == [True] * 4                                        # 5 modes, one analysis
+    lin_s = ModalLinearization(model.K(), model.M(), lam, V, rows, modes=np.arange(5), solver="splu")
+    dl_s, dphi_s = lin_s.parameter_derivatives(model, ps, mass=False)
+    np.testing.assert_allclose(dl_p, dl_s, rtol=1e-12, atol=1e-12 * np.abs(dl_s).max())
+    assert np.abs(dphi_p - dphi_s).max() <= 1e-9 * np.abs(dphi_s).max()
