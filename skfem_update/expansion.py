@@ -29,6 +29,7 @@ correction step to n_M equations per mode (variable projection, see ``correction
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -105,6 +106,31 @@ def _new_pardiso_solver(mtype: int):
         return s
     except AttributeError:       # a pypardiso whose internals differ: construct normally
         return pypardiso.PyPardisoSolver(mtype=mtype)
+
+
+@contextlib.contextmanager
+def single_thread_mkl():
+    """MKL (PARDISO) on one thread in the calling thread (``mkl_set_num_threads_local``), restored
+    on exit; nothing happens without pypardiso. For the single right-hand-side solves of a
+    shift-invert eigen-solution: measured on the shared 2-core machine (plate, 20,400 DOF, 48
+    solves), 0.52-0.82 s on one MKL thread against 0.68-5.45 s on two (a triangular solve of one
+    vector gains little from threads and stalls when one of them is descheduled)."""
+    prev = None
+    fn = None
+    try:
+        import ctypes
+
+        _new_pardiso_solver(-2)                     # makes sure the MKL library handle exists
+        fn = _PARDISO_PROTO[0].libmkl.MKL_Set_Num_Threads_Local
+        fn.restype, fn.argtypes = ctypes.c_int, [ctypes.c_int]
+        prev = fn(1)
+    except Exception:  # noqa: BLE001 - an optimization only (no pypardiso, another MKL)
+        fn = None
+    try:
+        yield
+    finally:
+        if fn is not None and prev is not None:
+            fn(prev)
 
 
 class _Singular(RuntimeError):

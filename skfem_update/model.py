@@ -108,13 +108,15 @@ def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None):
     Measured on 2 shared cores (benchmarks/README.md, plate 20,400 DOF, 12 modes, 49 solves):
     ARPACK's dense vector work on OpenBLAS's default threads took 5.2 s, 1.2 s with one thread
     (the threads spin for tiny kernels); PARDISO's Cholesky solves (0.11 s factorization instead
-    of SuperLU's 0.35 s) bring it to 0.8 s. PARDISO's own (MKL) threads are not affected."""
+    of SuperLU's 0.35 s) bring it to 0.8 s. The factorization keeps MKL's threads; the solves run
+    on one (:func:`~skfem_update.expansion.single_thread_mkl`)."""
     from .discovery._threads import single_thread_blas
+    from .expansion import single_thread_mkl
 
     F = _shift_invert_factor(K, M, shift)
     try:
         op = spla.LinearOperator(K.shape, matvec=F.solve, dtype=float)
-        with single_thread_blas():
+        with single_thread_blas(), single_thread_mkl():
             lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM", OPinv=op, v0=v0)
     except spla.ArpackNoConvergence as e:
         raise ModesNotConverged(f"eigsh did not converge for {k} modes",
