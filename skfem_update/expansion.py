@@ -29,6 +29,7 @@ correction step to n_M equations per mode (variable projection, see ``correction
 """
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -107,6 +108,31 @@ def _new_pardiso_solver(mtype: int):
         return pypardiso.PyPardisoSolver(mtype=mtype)
 
 
+@contextlib.contextmanager
+def single_thread_mkl():
+    """MKL (PARDISO) on one thread in the calling thread (``mkl_set_num_threads_local``), restored
+    on exit; nothing happens without pypardiso. For the single right-hand-side solves of a
+    shift-invert eigen-solution: measured on the shared 2-core machine (plate, 20,400 DOF, 48
+    solves), 0.52-0.82 s on one MKL thread against 0.68-5.45 s on two (a triangular solve of one
+    vector gains little from threads and stalls when one of them is descheduled)."""
+    prev = None
+    fn = None
+    try:
+        import ctypes
+
+        _new_pardiso_solver(-2)                     # makes sure the MKL library handle exists
+        fn = _PARDISO_PROTO[0].libmkl.MKL_Set_Num_Threads_Local
+        fn.restype, fn.argtypes = ctypes.c_int, [ctypes.c_int]
+        prev = fn(1)
+    except Exception:  # noqa: BLE001 - an optimization only (no pypardiso, another MKL)
+        fn = None
+    try:
+        yield
+    finally:
+        if fn is not None and prev is not None:
+            fn(prev)
+
+
 class _Singular(RuntimeError):
     """The factorization met an (exactly or numerically) singular augmented matrix."""
 
@@ -121,6 +147,12 @@ def _upper_with_diagonal(A) -> sp.csr_matrix:
                        (np.concatenate([T.row, diag]), np.concatenate([T.col, diag]))), shape=A.shape)
     U.sort_indices()
     return U
+
+
+def _full_from_upper(U) -> sp.csc_matrix:
+    """The symmetric matrix whose upper triangle (diagonal included) is ``U``."""
+    U = sp.csr_matrix(U)
+    return (U + sp.triu(U, k=1).T).tocsc()
 
 
 #: PARDISO settings for symmetric indefinite (saddle point) systems, (iparm index, value)
@@ -142,39 +174,125 @@ def _configured_pardiso_solver():
     return solver
 
 
+def _pardiso_phase(solver, phase: int, U, ia, ja, b):
+    """One direct call of MKL PARDISO (through pypardiso's ctypes handle) with prepared arrays.
+
+    pypardiso's ``solve`` re-checks the matrix, compares it with (or hashes) the factorized one and
+    copies its index arrays to 1-based int32 on *every* call; for the many single right-hand sides
+    of a shift-invert eigen-solution that overhead is larger than the triangular solves at 2e4 DOF.
+    Here ``ia``, ``ja`` (1-based int32) are made once; ``b`` is Fortran-ordered float64."""
+    import ctypes
+
+    import pypardiso
+
+    x = np.empty_like(b, order="F")          # PARDISO writes every entry (phase 33); unused otherwise
+    err = ctypes.c_int32(0)
+    i32 = ctypes.POINTER(ctypes.c_int32)
+    f64 = ctypes.POINTER(ctypes.c_double)
+    solver._mkl_pardiso(solver.pt.ctypes.data_as(ctypes.POINTER(solver._pt_type[0])),
+                        ctypes.byref(ctypes.c_int32(1)), ctypes.byref(ctypes.c_int32(1)),
+                        ctypes.byref(ctypes.c_int32(solver.mtype)), ctypes.byref(ctypes.c_int32(phase)),
+                        ctypes.byref(ctypes.c_int32(U.shape[0])), U.data.ctypes.data_as(f64),
+                        ia.ctypes.data_as(i32), ja.ctypes.data_as(i32), solver.perm.ctypes.data_as(i32),
+                        ctypes.byref(ctypes.c_int32(1 if b.ndim == 1 else b.shape[1])),
+                        solver.iparm.ctypes.data_as(i32), ctypes.byref(ctypes.c_int32(0)),
+                        b.ctypes.data_as(f64), x.ctypes.data_as(f64), ctypes.byref(err))
+    if err.value != 0:
+        raise pypardiso.pardiso_wrapper.PyPardisoError(err.value)
+    return x
+
+
 class Factorization:
     """A kept sparse factorization of a symmetric matrix: ``solve(rhs)`` many times, then ``free()``.
 
     ``route`` "splu" (SuperLU, COLAMD) or "pardiso" (MKL PARDISO, symmetric indefinite, as in
     :func:`_solve_pardiso`). Used for Nelson's reduced impedances (:mod:`skfem_update.sensitivity`),
-    whose adjoint solves all sensor right-hand sides on one factorization.
+    whose adjoint solves all sensor right-hand sides on one factorization, and for the shift-invert
+    operator of :meth:`skfem_update.model.ParametricModel.modes`.
+
+    ``upper=True``: ``A`` is already the CSR upper triangle with every diagonal entry stored
+    (:func:`_upper_with_diagonal`), e.g. from a fixed-pattern pencil; solutions come back in
+    Fortran order for PARDISO (no copy; numpy treats both orders alike).
+
+    ``spd=True`` (pardiso only) asks for a Cholesky factorization (mtype 2: about half the time and
+    memory of the indefinite one); a matrix that is not positive definite raises ``_Singular`` (the
+    caller falls back to ``spd=False``). ``refine``: PARDISO's iterative refinement steps per solve
+    (default 2, as :data:`_PARDISO_IPARM`). Solves go straight to PARDISO's phase 33 with index
+    arrays prepared once (see :func:`_pardiso_phase`), so the factorization is never re-analysed.
     """
 
-    def __init__(self, A, route: str = "splu"):
-        A = sp.csc_matrix(A)
+    def __init__(self, A, route: str = "splu", spd: bool = False, refine: int | None = None, upper: bool = False):
         self.shape = A.shape
         self.route = route
+        self.n_solves = 0
         if route == "pardiso":
-            U = _upper_with_diagonal(A)
-            self._U = U
-            s = _configured_pardiso_solver()
-            import pypardiso
-            try:
-                s.factorize(U)
-            except pypardiso.pardiso_wrapper.PyPardisoError as e:
-                s.free_memory(everything=True)
-                raise _Singular(str(e)) from e
-            self._solver = s
+            self._factor_pardiso(A if upper else _upper_with_diagonal(sp.csc_matrix(A)), spd, refine)
         else:
-            try:
-                self._lu = spla.splu(A, permc_spec="COLAMD")
-            except RuntimeError as e:
-                raise _Singular(str(e)) from e
+            self._factor_splu(_full_from_upper(A) if upper else A)
+
+    def _factor_splu(self, A):
+        try:
+            self._lu = spla.splu(sp.csc_matrix(A), permc_spec="COLAMD")
+        except RuntimeError as e:
+            raise _Singular(str(e)) from e
+
+    def _factor_pardiso(self, U, spd, refine):
+        import pypardiso
+
+        self._U = U
+        self._ia = (U.indptr + 1).astype(np.int32)
+        self._ja = (U.indices + 1).astype(np.int32)
+        s = _configured_pardiso_solver()
+        if spd:
+            s.mtype = 2
+            for k in (11, 13, 21):          # scaling / matching / Bunch-Kaufman: indefinite only
+                s.set_iparm(k, 0)
+        if refine is not None:
+            s.set_iparm(8, int(refine))
+        s.set_iparm(12, 0)                  # CSR input, no transpose
+        self._solver = s
+        try:
+            _pardiso_phase(s, 12, U, self._ia, self._ja, np.zeros((U.shape[0], 1), order="F"))
+        except pypardiso.pardiso_wrapper.PyPardisoError as e:
+            self.free()
+            raise _Singular(str(e)) from e
+        if spd and int(s.get_iparm(30)) != 0:    # Cholesky met a non-positive pivot
+            self.free()
+            raise _Singular("the matrix is not positive definite")
+
+    def refactor(self, A, upper: bool = False) -> bool:
+        """Factor ``A`` in place of the current matrix. With PARDISO and the same sparsity pattern
+        (stored entries, zeros included) only the numeric phase runs: the ordering and symbolic
+        analysis -- about half of a factorization (plate, 2e4 and 1e5 DOF) -- are kept. If that
+        numeric factorization had to perturb pivots (the kept matching/ordering no longer suits
+        the values), or the pattern differs, or the route is splu, ``A`` is factored from scratch.
+        Returns True when the analysis was reused."""
+        if self.route == "pardiso" and getattr(self, "_solver", None) is not None:
+            import pypardiso
+
+            U = A if upper else _upper_with_diagonal(sp.csc_matrix(A))
+            if np.array_equal(U.indptr, self._U.indptr) and np.array_equal(U.indices, self._U.indices):
+                self._U = U
+                try:
+                    _pardiso_phase(self._solver, 22, U, self._ia, self._ja, np.zeros((A.shape[0], 1), order="F"))
+                    if int(self._solver.get_iparm(14)) == 0:
+                        return True
+                except pypardiso.pardiso_wrapper.PyPardisoError:
+                    pass
+            spd = self._solver.mtype == 2
+            refine = int(self._solver.get_iparm(8))
+            self.free()
+            self._factor_pardiso(U, spd, refine)
+            return False
+        self.free()
+        self._factor_splu(_full_from_upper(A) if upper else A)
+        return False
 
     def solve(self, rhs):
         rhs = np.asarray(rhs, dtype=float)
+        self.n_solves += 1 if rhs.ndim == 1 else rhs.shape[1]
         if self.route == "pardiso":
-            out = self._solver.solve(self._U, np.asfortranarray(rhs))
+            out = _pardiso_phase(self._solver, 33, self._U, self._ia, self._ja, np.asfortranarray(rhs))
         else:
             out = self._lu.solve(rhs)
         if not np.all(np.isfinite(out)):

@@ -78,6 +78,54 @@ def normalized_modes(lam, V, M):
     return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), V
 
 
+def _shift_invert_factor(K, M, shift: float):
+    """Kept factorization of ``K - shift M`` for shift-invert (see :func:`_shift_invert_eigsh`).
+
+    MKL PARDISO when pypardiso imports and n >= ``expansion.AUTO_PARDISO_MIN_DOFS``: a Cholesky
+    (mtype 2, no iterative refinement) when ``shift < 0`` (K - shift M is then positive definite for
+    any positive semi-definite K whose rigid motions carry mass), the symmetric indefinite
+    factorization otherwise or when the Cholesky meets a non-positive pivot; else SciPy's SuperLU
+    (COLAMD), which is what ``eigsh(sigma=...)`` uses by itself."""
+    from .expansion import Factorization, _resolve_solver, _Singular
+
+    A = (K - shift * M).tocsc()
+    route = _resolve_solver("auto", A.shape[0])
+    if route == "pardiso" and shift < 0:
+        try:
+            return Factorization(A, "pardiso", spd=True, refine=0)
+        except _Singular:
+            pass
+    try:
+        return Factorization(A, route)
+    except _Singular as e:
+        raise RuntimeError(f"K - sigma M is singular at sigma = {shift:g} ({e}); choose another sigma") from e
+
+
+def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None):
+    """The ``k`` eigenpairs of (K, M) nearest ``shift``: ARPACK (``eigsh`` mode 3) on a kept
+    factorization of ``K - shift M`` (:func:`_shift_invert_factor`), with one BLAS thread.
+
+    Measured on 2 shared cores (benchmarks/README.md, plate 20,400 DOF, 12 modes, 49 solves):
+    ARPACK's dense vector work on OpenBLAS's default threads took 5.2 s, 1.2 s with one thread
+    (the threads spin for tiny kernels); PARDISO's Cholesky solves (0.11 s factorization instead
+    of SuperLU's 0.35 s) bring it to 0.8 s. The factorization keeps MKL's threads; the solves run
+    on one (:func:`~skfem_update.expansion.single_thread_mkl`)."""
+    from .discovery._threads import single_thread_blas
+    from .expansion import single_thread_mkl
+
+    F = _shift_invert_factor(K, M, shift)
+    try:
+        op = spla.LinearOperator(K.shape, matvec=F.solve, dtype=float)
+        with single_thread_blas(), single_thread_mkl():
+            lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM", OPinv=op, v0=v0)
+    except spla.ArpackNoConvergence as e:
+        raise ModesNotConverged(f"eigsh did not converge for {k} modes",
+                                partial=(e.eigenvalues, e.eigenvectors)) from e
+    finally:
+        F.free()
+    return lam, V
+
+
 def _check_symmetric(X, what: str, rtol: float = 1e-10):
     """Stiffness and mass matrices of undamped structures are symmetric."""
     X = sp.csr_matrix(X)
@@ -286,6 +334,32 @@ class FormGroup(ElementGroup):
 
     def _form(self, which):
         return self.stiffness if which == "K" else self.mass
+
+    def with_values(self, values, stiffness_only: bool = False):
+        """As :meth:`ElementGroup.with_values`; element matrices already evaluated are carried over
+        when that is exact: unchanged if no parameter they depend on changed (M after an update of E),
+        rescaled element by element for parameters they are linear in (K after E -> E'). An update
+        loop then evaluates the forms once instead of once per trial model."""
+        new = super().with_values(values, stiffness_only)
+        for which in ("K", "M"):
+            if which in self._cache:
+                L = self._carried(which, self._cache[which], new)
+                if L is not None:
+                    new._cache[which] = L
+        return new
+
+    def _carried(self, which, L, new):
+        names = self.k_names if which == "K" else self.m_names
+        old_v, new_v = self._vals(which), new._vals(which)
+        factor = None
+        for k in names:
+            if old_v[k] is new_v[k] or np.array_equal(old_v[k], new_v[k]):
+                continue
+            if self.linear is None or (which, k) not in self.linear or np.any(old_v[k] == 0):
+                return None
+            r = new_v[k] / old_v[k]
+            factor = r if factor is None else factor * r
+        return L if factor is None else L * factor[:, None, None]
 
     def _fields(self, vals, complex_name=None, h=0.0):
         from skfem import ElementTriP0, ElementQuad0, ElementTetP0, ElementHex0, ElementLineP0
@@ -666,10 +740,12 @@ class ParametricModel:
         if k < 1:
             raise ValueError(f"modes(k) needs k >= 1, got {k}")
         K, M = self.K(), self.M()
-        ck = ("modes", k, sigma, int(dense_limit))
-        if ck in self._cache:
-            f, V = self._cache[ck]
-            return f.copy(), V.copy()
+        # one cache entry per (sigma, dense or sparse path): a request for k modes is served from
+        # an earlier solution with >= k modes (its k lowest: the same eigenpairs to round-off)
+        ck = ("modes", sigma, "dense" if n <= dense_limit else "sparse")
+        hit = self._cache.get(ck)
+        if hit is not None and hit[0].size >= k:
+            return hit[0][:k].copy(), hit[1][:, :k].copy()
         diagM = M.diagonal()
         rowK = np.asarray(abs(K).sum(axis=1)).ravel()
         rowM = np.asarray(abs(M).sum(axis=1)).ravel()
@@ -702,12 +778,8 @@ class ParametricModel:
             except (np.linalg.LinAlgError, ValueError):
                 lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
-            try:
-                lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM",
-                                    v0=None if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float))
-            except spla.ArpackNoConvergence as e:
-                raise ModesNotConverged(f"eigsh did not converge for {k} modes", partial=(e.eigenvalues,
-                                                                                          e.eigenvectors)) from e
+            lam, V = _shift_invert_eigsh(K, M, k, shift, None if v0 is None or np.shape(v0) != (n,)
+                                         else np.asarray(v0, float))
         f, V = normalized_modes(lam, V, M)
         self._cache[ck] = (f, V)
         return f.copy(), V.copy()
