@@ -25,7 +25,7 @@ What runs, in one process (peak RSS is the process peak so far, ``ru_maxrss``):
    ``--update-solver splu`` (or ``--methods`` with ``:splu``, e.g. ``greedy:splu``) runs an
    update on splu for a side-by-side ratio (slow at 1e5 DOF).
 
-The solver is switched for ``su.update`` by wrapping ``skfem_update.updating.expand_mode``
+The solver is switched for ``su.update`` by wrapping ``skfem_update.objective.expand_mode``
 (the library calls it without a ``solver`` argument).
 """
 from __future__ import annotations
@@ -40,6 +40,7 @@ import skfem
 
 import skfem_update as su
 from skfem_update.forms import plane_stress_forms
+import skfem_update.objective as obj_mod
 import skfem_update.updating as upd
 from skfem_update.expansion import _have_pardiso, _resolve_solver, expand_mode
 
@@ -68,7 +69,7 @@ def build(ndofs):
 
 
 class Counter:
-    """Wraps updating.expand_mode: fixes the solver, counts calls and their time."""
+    """Wraps objective.expand_mode (the SB-EBE state's expansions): fixes the solver, counts calls and their time."""
 
     def __init__(self, solver):
         self.solver, self.calls, self.seconds = solver, 0, 0.0
@@ -188,14 +189,14 @@ def main():
             _, m_, p_, _, d_, _ = case(args, args.greedy_ndofs)
         counter = Counter(solver)
         pair = Timed(upd._pair)
-        upd.expand_mode, upd._pair = counter, pair
+        obj_mod.expand_mode, upd._pair = counter, pair
         kw = dict(method="greedy", max_iter=args.greedy_iter, max_terms=args.max_terms) if meth == "greedy" else \
             dict(method="sbebe", zoom=True, max_iter=args.sbebe_iter)
         t0 = tic()
         try:
             res = su.update(m_, d_, parameters=["E"], mass=False, **kw)
         finally:
-            upd.expand_mode, upd._pair = expand_mode, pair.fn
+            obj_mod.expand_mode, upd._pair = expand_mode, pair.fn
         wall = tic() - t0
         s = res.summary()
         ph = s["seconds_per_phase"]
