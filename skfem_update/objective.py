@@ -293,9 +293,12 @@ class ModalPropertyResidual(Objective):
 
     def _chain(self, dlam, dphi, V, j):
         """Residual derivatives from eigenvalue and sensor-shape derivatives (chain rule through
-        the relative eigenvalue error and the best-scale shape residual)."""
+        the relative eigenvalue error and the best-scale shape residual), written in place into
+        one preallocated array (at 1e5 DOF the stacked copies cost seconds)."""
         lam_m = self.data.eigenvalues[self.flex]
-        blocks = [(self.wf[self.flex] / lam_m)[:, None] * dlam]
+        r, n_s, n = self.flex.size, self.rows.size, dlam.shape[1]
+        J = np.empty((r + r * n_s, n))
+        np.multiply((self.wf[self.flex] / lam_m)[:, None], dlam, out=J[:r])
         for a, i in enumerate(self.flex):
             psi_m = self.data.shapes[:, i]
             psi_a = V[self.rows, j[a]]
@@ -303,8 +306,11 @@ class ModalPropertyResidual(Objective):
             aa = psi_a @ psi_a
             c = (psi_a @ psi_m) / aa
             dc = (psi_m @ d) / aa - 2.0 * c * (psi_a @ d) / aa
-            blocks.append((self.ws[:, i] / np.linalg.norm(psi_m))[:, None] * (c * d + np.outer(psi_a, dc)))
-        return np.vstack(blocks)
+            blk = J[r + a * n_s:r + (a + 1) * n_s]
+            np.multiply(d, c, out=blk)
+            blk += np.outer(psi_a, dc)
+            blk *= (self.ws[:, i] / np.linalg.norm(psi_m))[:, None]
+        return J
 
 
 # ------------------------------------------------------------------ discovery

@@ -410,7 +410,8 @@ class UpdateResult:
             "regions": [{"elements": [int(e) for e in g["elements"]], "n_elements": int(len(g["elements"])),
                          "mean_change": float(g["mean_change"]), "size": float(g["size"]),
                          "centroid": fl(g["centroid"])} for g in self.regions],
-            "cost": {k: (float(v) if isinstance(v, float) else int(v)) for k, v in self.cost.items()},
+            "cost": {k: (v if isinstance(v, str) else float(v) if isinstance(v, float) else int(v))
+                     for k, v in self.cost.items()},
         }
 
 
@@ -994,12 +995,25 @@ def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before
     crit = float(_chi2.ppf(0.999, n_res))
     explained = out["cost"] <= crit
     cost["chi2_critical"] = crit
+    cost["noise"] = _noise_basis(data)
     if not explained:
         res.message += (f"; the misfit chi2 = {out['cost']:.4g} stays above its noise level {crit:.4g} "
                          f"({n_res} residuals): the regions found do not explain the data")
+    elif cost["noise"] != "measured":
+        # the stop and "explained" rest on an assumed noise level: say so (with exact data the
+        # search could go further; with noisier data than assumed it may have fitted noise)
+        res.message += (f"; explained within the {cost['noise']}: give frequency_std / shape_std of the "
+                        "measurement for a stop at its real noise level")
     stopped = "no_step" if not out["regions"] else ("max_iter" if out["message"].startswith("max_terms")
                                                     else "stagnated")
     return _finalize(res, out["cost0"], out["cost"], bool(out["regions"]) and explained, stopped, strict)
+
+
+def _noise_basis(data) -> str:
+    """What the whitening of "regions" rests on: "measured" (both standard deviations given) or the
+    assumed levels of :func:`skfem_update.modal_fit.noise_weights` for what is missing."""
+    missing = [w for w, v in (("0.1 % frequency", data.frequency_std), ("1 % shape", data.shape_std)) if v is None]
+    return "measured" if not missing else "assumed noise (" + ", ".join(missing) + ")"
 
 
 def _at_bound_pushing(ps, st, w2, mass, subset, lo, hi, x, projection):
