@@ -13,13 +13,15 @@ Node i, DOF name d has full index ``i * ndpn + k(d)``.
 from __future__ import annotations
 
 from functools import lru_cache
+from dataclasses import replace
 from typing import Sequence
 
 import numpy as np
 
 from .model import DOF_NAMES, ParametricModel, Term, TermGroup, _check_values
 
-__all__ = ["truss2d", "frame2d", "frame3d", "unit_member_matrices", "spring_group", "mass_group"]
+__all__ = ["truss2d", "frame2d", "frame3d", "unit_member_matrices", "spring_group", "mass_group",
+           "with_joint_release"]
 
 
 def unit_member_matrices(L: np.ndarray) -> dict:
@@ -362,3 +364,70 @@ def mass_group(name: str, full_dofs: Sequence[Sequence[int]], m, param: str | No
     return TermGroup(name=name, dofs=dofs, params={param: m},
                      M_terms=(Term(coef=lambda p: p[param], dcoef={param: lambda p: np.ones_like(p[param])},
                                    base=base),))
+
+
+def with_joint_release(model: ParametricModel, node: int, element: int, k, param: str | None = None,
+                       name: str = "joint") -> ParametricModel:
+    """A new model in which member ``element`` is joined to ``node`` by rotational springs.
+
+    The rotations of ``element``'s end at ``node`` become DOF of their own (a new node at the
+    same place, with rotations only), connected to the node's rotations by springs of stiffness
+    ``k`` (one parameter, default name ``"k_" + name``; ``k`` -> infinity gives the rigid joint,
+    ``k`` = 0 a hinge). Translations stay continuous. The new DOF come after all existing ones,
+    so every existing (node, dof) label keeps its full index.
+
+    Parameters
+    ----------
+    model : ParametricModel
+        A frame (:func:`frame2d` or :func:`frame3d`): main group of members with rotational DOF.
+    node : int
+        A node of ``element`` whose rotations are free in ``model``.
+    element : int
+        Row of the main group (0-based).
+    k : float
+        Rotational stiffness of each spring (moment per radian), > 0.
+    param, name : str, optional
+
+    Returns
+    -------
+    ParametricModel
+
+    Examples
+    --------
+    >>> import numpy as np, skfem_update as su
+    >>> x = np.linspace(0, 2, 3)
+    >>> m = su.frame2d(np.c_[x, 0 * x], [[0, 1], [1, 2]], E=1.0, A=1.0, I=1.0, rho=1.0, fixed=[0])
+    >>> h = with_joint_release(m, 1, 1, k=1e3)
+    >>> h.ndofs - m.ndofs, h.nnodes - m.nnodes
+    (1, 1)
+    """
+    rot = [i for i, d in enumerate(model.dof_names) if d.startswith("r")]
+    if not rot:
+        raise ValueError("a joint release needs rotational DOF (a frame model); this model has "
+                         f"{list(model.dof_names)}")
+    g = model.groups[0]
+    if not 0 <= int(element) < g.nelements:
+        raise ValueError(f"unknown element {element}: the main group has elements 0..{g.nelements - 1}")
+    if not 0 <= int(node) < model.nnodes:
+        raise ValueError(f"unknown node {node}: the model has nodes 0..{model.nnodes - 1}")
+    old = model.dof_table[int(node), rot]
+    if np.any(old < 0) or np.any(model.fixed[old]):
+        raise ValueError(f"node {node} has fixed or missing rotations: nothing to release there")
+    dofs = np.asarray(g.dofs).copy()
+    where = [int(np.flatnonzero(dofs[int(element)] == j)[0]) if np.any(dofs[int(element)] == j) else -1
+             for j in old]
+    if min(where) < 0:
+        raise ValueError(f"element {element} does not connect to node {node}")
+    new = model.ndofs_full + np.arange(len(rot))
+    dofs[int(element), where] = new
+    table = np.vstack([model.dof_table, -np.ones((1, model.dof_table.shape[1]), dtype=np.int64)])
+    table[-1, rot] = new
+    pts = None if model.points is None else np.vstack([model.points, np.asarray(model.points)[int(node)]])
+    meta = dict(model.meta or {})
+    meta["joint_releases"] = tuple(meta.get("joint_releases", ())) + ((int(node), int(element), model.nnodes),)
+    springs = spring_group(name, (), k=np.full(len(rot), float(k)) if np.ndim(k) == 0 else k,
+                           param=param, pairs=list(zip(old.tolist(), new.tolist())))
+    out = replace(model, groups=(replace(g, dofs=dofs),) + tuple(model.groups[1:]),
+                  ndofs_full=model.ndofs_full + len(rot), fixed=np.r_[model.fixed, np.zeros(len(rot), bool)],
+                  dof_table=table, points=pts, meta=meta)
+    return out.with_group(springs)

@@ -19,6 +19,10 @@ a linear strength variable ``t`` (exactly so for all but the support releases):
                        (t = 1/k), on a free one springs are added (t = k)
 ``global_stiffness_change``, ``global_mass_change``
                        all E (all rho) times (1 + t)
+``joint_flexibility``  frames: one member's end rotations at an interior node released from the
+                       node and held by rotational springs k (a semi-rigid joint); t = 1/k
+                       (compliance: dK = -sum g g^T with g the member's stiffness column of the
+                       released rotation, first order in 1/k)
 
 The nonlinear fits use a search variable ``s``: ``log10(value / ref)`` for springs and masses,
 the relative change itself for the others.
@@ -32,14 +36,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model import FormGroup, MatrixGroup, ParametricModel, Term, TermGroup
-from ..skeletal import mass_group, spring_group
+from ..skeletal import mass_group, spring_group, with_joint_release
 
 KINDS = ("support_spring", "ground_spring", "added_mass", "stiffness_change", "mass_change", "missing_member",
          "regional_stiffness_change", "regional_mass_change", "elastic_support", "global_stiffness_change",
-         "global_mass_change")
+         "global_mass_change", "joint_flexibility")
 N_PARAMS = {k: 1 for k in KINDS}
 N_PARAMS["missing_member"] = 0
-LOG_KINDS = ("support_spring", "ground_spring", "added_mass", "elastic_support")
+LOG_KINDS = ("support_spring", "ground_spring", "added_mass", "elastic_support", "joint_flexibility")
 #: kinds that modal data cannot tell apart (K and M scaled together give the same modes)
 EQUIVALENT = {"global_stiffness_change": "global_mass_change", "global_mass_change": "global_stiffness_change"}
 
@@ -350,6 +354,8 @@ def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bo
     # elastic supports along boundary facet sets (continua)
     if "elastic_support" in kinds:
         out += _elastic(model, want, kname, sname, with_directions)
+    if "joint_flexibility" in kinds:
+        out += _joints(model, want, kname, "discovered_joint" + suffix, with_directions)
     lin_ok = _linear_in_parameters(g) if with_directions else False
     for c in out:
         c.base = model
@@ -545,4 +551,64 @@ def _elastic(model, want, kname, sname, with_directions):
                 out.append(Candidate("elastic_support", lab, build, -5.0, 1.0, ref, kname, False, dK, None,
                                      dofs=tuple(map(int, dofs)),
                                      meta=dict(nodes=nodes, fixed=False, directions=dset, where=bs["where"])))
+    return out
+
+
+def joint_sites(model) -> list:
+    """(node, element) of every joint a frame's members can be released at: nodes with free
+    rotations where two or more members of the main group meet (one site per member; at a node of
+    exactly two members releasing either is the same effect, so only the first is listed)."""
+    rot = [i for i, d in enumerate(model.dof_names) if d.startswith("r")]
+    g = _main(model)
+    if not rot or model.cells is None or model.cell_type != "line" or not isinstance(g, TermGroup):
+        return []
+    cells = np.asarray(model.cells)
+    out = []
+    for n in range(model.nnodes):
+        js = model.dof_table[n, rot]
+        if np.any(js < 0) or np.any(model.fixed[js]):
+            continue
+        els = [int(e) for e in np.flatnonzero((cells == n).any(axis=1))
+               if np.isin(js, g.dofs[e]).all()]          # (a member released there already is not)
+        if len(els) >= 2:
+            out += [(n, e) for e in (els[:1] if len(els) == 2 else els)]
+    return out
+
+
+def _joint_direction(model, node, element):
+    """(dK, dM, reference stiffness) of releasing ``element``'s end rotations at ``node`` (first order
+    in the compliance 1/k)."""
+    g = _main(model)
+    rot = [i for i, d in enumerate(model.dof_names) if d.startswith("r")]
+    dofs = np.asarray(g.dofs[element])
+    LK, LM = g.local("K")[element], g.local("M")[element]
+    f = model.full2free[dofs]
+    keep = f >= 0
+    n = model.ndofs
+    dK, dM = sp.csr_matrix((n, n)), sp.csr_matrix((n, n))
+    ref = []
+    for j in model.dof_table[node, rot]:
+        i = int(np.flatnonzero(dofs == j)[0])
+        gk = sp.csr_matrix((LK[i][keep], (f[keep], np.zeros(keep.sum(), int))), shape=(n, 1))
+        gm = sp.csr_matrix((LM[i][keep], (f[keep], np.zeros(keep.sum(), int))), shape=(n, 1))
+        dK = dK - gk @ gk.T
+        if gm.nnz:
+            dM = dM - (gk @ gm.T + gm @ gk.T)
+        ref.append(abs(LK[i, i]))
+    return dK.tocsr(), (dM.tocsr() if dM.nnz else None), float(np.mean(ref)) or 1.0
+
+
+def _joints(model, want, kname, gname, with_directions):
+    out = []
+    for node, e in joint_sites(model):
+        if not want("joint_flexibility", (node, e)):
+            continue
+        dK, dM, ref = _joint_direction(model, node, e)
+        if not with_directions:
+            dK = dM = None
+
+        def build(kval, node=node, e=e):
+            return with_joint_release(model, node, e, kval, param=kname, name=gname)
+        out.append(Candidate("joint_flexibility", (node, e), build, -4.0, 4.0, ref, kname, True, dK, dM,
+                             elements=(e,), meta=dict(node=node, element=e)))
     return out

@@ -47,6 +47,11 @@ def describe(kind, loc, value, model, units, meta=None, elements=()):
         return (f"elastic support along the boundary {where} ({len(nodes)} nodes, {state} a distributed "
                 f"spring in {dirs.replace('+', ', ')}), k = {_fmt(value)}{u} per unit "
                 f"{'length' if model.points is None or np.asarray(model.points).shape[1] == 2 else 'area'}"), u.strip()
+    if kind == "joint_flexibility":
+        node, e = loc
+        nodes = "" if model.cells is None else f" (nodes {'-'.join(str(int(n)) for n in np.asarray(model.cells)[e])})"
+        return (f"flexible joint at node {node}: element {e + 1}{nodes} held to the node by a rotational spring "
+                f"(semi-rigid connection), k = {_fmt(value)}{kru}"), kru.strip()
     if kind in ("global_stiffness_change", "global_mass_change"):
         par = "E" if kind == "global_stiffness_change" else "rho"
         other = "rho" if par == "E" else "E"
