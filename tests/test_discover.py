@@ -303,13 +303,15 @@ def test_screening_jacobian_matches_finite_differences(cant):
     cands = {c.key: c for c in library(cant, KINDS)}
     keys = [("stiffness_change", (6,)), ("added_mass", (10,)), ("ground_spring", (5, "uy")),
             ("support_spring", (0, "uy")), ("support_spring", (0, "rz")), ("mass_change", (3,)),
-            ("global_stiffness_change", ())]
+            ("global_stiffness_change", ()), ("joint_flexibility", (5, 4))]
     ev = m.evaluate(cant)
     J = jacobians(cant, m, ev, [cands[k] for k in keys])
     for i, k in enumerate(keys):
         c = cands[k]
         if c.compliance:
-            t = 1e-6 / c.log_ref
+            # (a joint spring couples two DOF: at 1e6 x its reference the built model's eigen-solution
+            # is round-off limited, so its finite difference is taken at 1e4 x)
+            t = (1e-4 if k[0] == "joint_flexibility" else 1e-6) / c.log_ref
             v = 1.0 / t
         else:
             t = 1e-6 * (c.log_ref or 1.0)
@@ -409,3 +411,53 @@ def test_restricted_continuum_library_says_not_explained(plate_model):
     assert rep.chi2_after > rep.chi2_critical
     assert s["effect"] != "no missing effect" and "no missing effect" not in rep.message
     assert "not explained" in (s["effect"] + rep.message) and "residual" in rep.message
+
+
+# ------------------------------------------------------------------ issue #10: joints, global, words
+def continuous_beam():
+    x = np.linspace(0.0, 300.0, 31)
+    return su.frame2d(np.c_[x, 0 * x], np.c_[np.arange(30), np.arange(1, 31)], E=3.0e7, A=4.0, I=2.0, rho=7.3e-4,
+                      fixed=[(0, "ux"), (0, "uy"), (10, "uy"), (20, "uy"), (30, "uy")])
+
+
+def test_semi_rigid_joint_named():
+    """A semi-rigid joint in a continuous beam (element 15's end rotation at node 15 held by a
+    rotational spring of 0.3 x the member's 4EI/L): named as a flexible joint, k to 0.1 %."""
+    from skfem_update.skeletal import with_joint_release
+    beam = continuous_beam()
+    k = 0.3 * 4 * 3.0e7 * 2.0 / 10.0
+    truth = with_joint_release(beam, 15, 14, k=k)
+    sensors = su.place_sensors(beam, 8, modes=range(5), candidates=[(i, "uy") for i in range(31) if i % 10])
+    rep = su.discover(beam, su.ModalData.from_model(truth, modes=range(5), dofs=sensors))
+    e = rep.effect
+    assert (e.kind, e.location) == ("joint_flexibility", (15, 14)) and abs(e.magnitude / k - 1) < 1e-3
+    assert "flexible joint at node 15" in e.description and rep.explained > 0.999
+    check_gap_shrinks(rep, 1e3)
+
+
+def test_global_stiffness_change_named(cant):
+    """All E -5 %: a global change (or its modal twin, all rho), named with the equivalence in words."""
+    rep = su.discover(cant, cant_data(cant, cant.with_parameters(E=0.95 * cant.parameters["E"])))
+    e = rep.effect
+    assert e.kind in ("global_stiffness_change", "global_mass_change") and e.location == ()
+    true = -0.05 if e.kind == "global_stiffness_change" else 1 / 0.95 - 1
+    assert e.magnitude == pytest.approx(true, abs=1e-6)
+    assert "cannot tell it from all" in e.description and rep.explained > 0.999
+
+
+def test_words_when_one_effect_does_not_explain_the_data(cant):
+    """Two hidden effects (root spring + point mass), one allowed: the verdict says that one effect of
+    the library does not explain the data, where the residual still concentrates, the next-best
+    candidates, and the share of the gap explained (rep.explained, in the summary)."""
+    j = cant.full_dof(0, "rz")
+    truth = root_spring_truth(cant, K_ROOT).with_group(
+        mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]], 0.005, param="m_pm"))
+    rep = su.discover(cant, cant_data(cant, truth), max_effects=1)
+    assert j >= 0 and rep.effect is not None and rep.chi2_after > rep.chi2_critical
+    s = rep.summary()
+    assert 0.5 < s["explained"] < 0.999 and s["explained"] == pytest.approx(rep.explained)
+    v = rep.verdict
+    assert f"explains {100 * rep.explained:.0f} % of the gap" in v
+    assert "The data are not explained by one effect of the library" in v
+    assert "the residual still concentrates at node" in v and "next-best candidates:" in v
+    assert v in rep.message
