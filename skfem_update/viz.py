@@ -822,7 +822,7 @@ def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str 
 
 
 #: What :func:`render_effect_map` can draw.
-EFFECT_KINDS = ("spring", "mass", "element", "missing")
+EFFECT_KINDS = ("spring", "mass", "element", "missing", "region", "boundary_spring", "joint", "global")
 
 _EFFECT_COLOR = "#e66101"      # orange: springs and masses (not in the grey structure or the green sensors)
 _STRUCTURE_COLOR = "#b4b4b4"
@@ -889,38 +889,254 @@ def _polylines(pv, polys):
     return pv.PolyData(pts, lines=np.array(cells))
 
 
+_EFFECT_KEYS = {"kind", "node", "direction", "rotational", "element", "elements", "nodes", "value", "label",
+                "mass_fraction", "legend"}
+_EFFECT_LEGENDS = {"spring": "orange {shape} + hatch = {rot}spring to ground",
+                   "mass": "orange sphere = point mass",
+                   "element": "thick member = changed element (red: increase, blue: decrease)",
+                   "missing": "red dashes = missing member",
+                   "region": "filled patch + black outline = region of changed elements (red: increase, blue: "
+                             "decrease)",
+                   "boundary_spring": "orange boundary + zig-zags + hatch = elastic support (distributed spring "
+                                      "to ground)",
+                   "joint": "orange spiral = rotational spring between a member and its joint (semi-rigid)",
+                   "global": "every element tinted = global change (red: increase, blue: decrease)"}
+
+
+def _index_list(v, n, what, kind) -> list:
+    vals = [] if v is None else [int(x) for x in np.atleast_1d(np.asarray(v)).ravel()]
+    if not vals or min(vals) < 0 or max(vals) >= n:
+        raise ValueError(f"a {kind} effect needs {what} in 0..{n - 1}, got {v!r}")
+    return vals
+
+
 def _effect_spec(e, P, ne) -> dict:
     """Check one effect mapping of :func:`render_effect_map` and fill in its defaults."""
     e = dict(e)
     kind = e.get("kind")
     if kind not in EFFECT_KINDS:
         raise ValueError(f"effect kind must be one of {list(EFFECT_KINDS)}, got {kind!r}")
-    unknown = set(e) - {"kind", "node", "direction", "rotational", "element", "value", "label", "mass_fraction",
-                        "legend"}
+    unknown = set(e) - _EFFECT_KEYS
     if unknown:
         raise ValueError(f"unknown effect keys {sorted(unknown)}")
-    if kind in ("spring", "mass"):
-        node = e.get("node")
-        if node is None or not 0 <= int(node) < P.shape[0]:
-            raise ValueError(f"a {kind} needs a node in 0..{P.shape[0] - 1}, got {node!r}")
-        e["node"] = int(node)
+    if kind in ("spring", "mass", "joint"):
+        e["node"] = _index_list(e.get("node"), P.shape[0], "a node", kind)[0]
         if kind == "spring" and e.get("direction") is None:
             raise ValueError("a spring needs a direction (translation or rotation axis)")
-    else:
-        el = e.get("element")
-        if el is None or not 0 <= int(el) < ne:
-            raise ValueError(f"a {kind} effect needs an element in 0..{ne - 1}, got {el!r}")
-        e["element"] = int(el)
-    rot = bool(e.get("rotational", False))
+    if kind in ("element", "missing", "joint"):
+        e["element"] = _index_list(e.get("element"), ne, "an element", kind)[0]
+    if kind == "region":
+        e["elements"] = _index_list(e.get("elements"), ne, "elements", kind)
+    if kind == "boundary_spring":
+        e["nodes"] = _index_list(e.get("nodes"), P.shape[0], "nodes", kind)
+        if e.get("direction") is None:
+            raise ValueError("a boundary_spring needs a direction (of the springs, e.g. the boundary's normal)")
+    rot = bool(e.get("rotational", False)) or kind == "joint"
     e["rotational"] = rot
     if not e.get("legend"):
-        e["legend"] = {"spring": "orange " + ("spiral" if rot else "zig-zag") + " + hatch = "
-                                 + ("rotational " if rot else "") + "spring to ground",
-                       "mass": "orange sphere = point mass",
-                       "element": "thick member = changed element (red: increase, blue: decrease)",
-                       "missing": "red dashes = missing member"}[kind]
+        e["legend"] = _EFFECT_LEGENDS[kind].format(shape="spiral" if rot else "zig-zag",
+                                                   rot="rotational " if rot else "")
     e.setdefault("label", "")
     return e
+
+
+def _effect_frame(P, C, cell_type, effects, title, sensors, element_labels, window_size):
+    """Sizes, fonts, title and legend lines and a first camera (symbol scale) of an effect map."""
+    import textwrap
+    ne = C.shape[0]
+    f = dict(P=P, C=C, cell_type=cell_type, ne=ne, planar=_is_planar(P), is_line=cell_type == "line",
+             size=_element_size(P, C, cell_type), diag=float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0,
+             w=int(window_size[0]), h=int(window_size[1]), centre=0.5 * (P.min(axis=0) + P.max(axis=0)))
+    f["font"] = max(10, f["h"] // 50)
+    f["cfont"] = int(f["font"] * 1.2)
+    f["radius"] = _line_radius(f["size"], f["diag"])
+    f["show_labels"] = (ne <= 60) if element_labels == "auto" else bool(element_labels)
+    f["title_lines"] = textwrap.wrap(title, max(20, int(0.96 * f["w"] / (1.02 * f["cfont"]))))[:3] if title else []
+    legend = list(dict.fromkeys(e["legend"] for e in effects))
+    if sensors:
+        legend.append(f"green arrows = {len(sensors)} sensor{'s' if len(sensors) > 1 else ''} (measured DOF)")
+    legend.append("grey = analytical model" + ("; element numbers k = paper member k (array row k-1)"
+                                               if f["show_labels"] and ne else ""))
+    f["legend"] = legend
+    f["labelled"] = [e for e in effects if e["label"]]
+    f["band"] = 0.16 if f["labelled"] else 0.0
+    f["bottom"] = 0.05 + 0.035 * len(legend)
+    f["top"] = 0.03 + 0.055 * max(1, len(f["title_lines"])) + f["band"]
+    f["arrow_len"] = ((max(0.45 * f["size"], 0.04 * f["diag"]) if f["is_line"] else 0.07 * f["diag"])
+                      if sensors else 0.0)
+    f["margin"] = max(f["arrow_len"], 4 * f["radius"])
+    f["view0"] = _view(P, (f["w"], f["h"]), f["planar"], top=f["top"], bottom=f["bottom"], extra=f["margin"])
+    s0 = f["view0"]["scale"]
+    f["L"] = float(np.clip(0.8 * f["size"], 60.0 / s0, 120.0 / s0))          # spring length
+    f["pos"] = _label_positions(P, C, cell_type) if ne else np.zeros((0, 3))
+    return f
+
+
+def _spiral_at(f, x, axis, ground=True):
+    """(spring polylines, ground polylines) of a rotational spring at ``x`` around ``axis``."""
+    d = _unit(axis)
+    b0 = next(v for v in np.eye(3) if abs(np.dot(v, d)) < 0.9)
+    e1 = b0 - np.dot(b0, d) * d
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    u = _away(x, f["centre"], [-e2, -e1, e1, e2])
+    polys, gr = _spring_polylines(x, u, np.cross(d, u), f["L"], True, axis=d, r0=4.0 / f["view0"]["scale"])
+    return (polys, gr) if ground else (polys[:1], [])
+
+
+def _zigzag_at(f, x, direction, scale=1.0):
+    """(spring polylines, ground polylines) of a translational spring from ``x`` along ``direction``."""
+    d = _unit(direction)
+    u = _away(x, f["centre"], [-d, d])
+    p = np.cross(f["view0"]["back"], u)
+    if np.linalg.norm(p) < 1e-6:                  # seen end-on: teeth along the view's x
+        p = f["view0"]["right"]
+    return _spring_polylines(x, u, p / np.linalg.norm(p), scale * f["L"], False)
+
+
+def _place_effect(f, e):
+    """Symbol geometry (``polys``, ``ground``), callout target and extent points of one effect."""
+    P, kind = f["P"], e["kind"]
+    if kind == "spring":
+        x = P[e["node"]]
+        e["polys"], e["ground"] = (_spiral_at(f, x, e["direction"]) if e["rotational"]
+                                   else _zigzag_at(f, x, e["direction"]))
+        e["target"] = x
+        return e["polys"] + e["ground"]
+    if kind == "joint":
+        x = P[e["node"]]
+        axis = e.get("direction")
+        e["polys"], e["ground"] = _spiral_at(f, x, (0, 0, 1) if axis is None else axis, ground=False)
+        e["target"] = x
+        return e["polys"]
+    if kind == "mass":
+        m = e.get("mass_fraction")
+        m = 0.05 if m is None or not np.isfinite(m) else max(float(m), 0.0)
+        e["r"] = float(np.clip(16.0 * np.cbrt(m / 0.05), 7.0, 40.0)) / f["view0"]["scale"]
+        e["target"] = P[e["node"]]
+        return [P[e["node"]] + e["r"] * np.vstack([np.eye(3), -np.eye(3)])]
+    if kind == "boundary_spring":
+        nodes = np.asarray(e["nodes"])
+        order = nodes[np.lexsort(P[nodes].T[::-1])]          # along the boundary (sorted coordinates)
+        pick = order[np.unique(np.linspace(0, order.size - 1, min(order.size, 7)).round().astype(int))]
+        polys, ground = [], []
+        for n in pick:
+            a, b = _zigzag_at(f, P[n], e["direction"], scale=0.6)
+            polys += a
+            ground += b
+        e["polys"], e["ground"], e["line"] = polys, ground, P[order]
+        e["target"] = P[order[order.size // 2]]
+        return polys + ground
+    if kind in ("element", "missing"):
+        e["target"] = f["pos"][e["element"]]
+    elif kind in ("region", "global"):
+        els = np.asarray(e["elements"]) if kind == "region" else np.arange(f["ne"])
+        c = f["pos"][els]
+        e["target"] = c[int(np.argmin(np.linalg.norm(c - c.mean(axis=0), axis=1)))]
+    return []
+
+
+def _effect_view(f, effects, sensors):
+    """Camera on the structure and the symbols; stroke sizes from its scale."""
+    extent = [f["P"]] + [q for e in effects for q in _place_effect(f, e)]
+    f["Pv"] = np.vstack(extent)
+    view = _view(f["Pv"], (f["w"], f["h"]), f["planar"], top=f["top"], bottom=f["bottom"], extra=f["margin"])
+    f["view"], f["s_px"], back = view, view["scale"], view["back"]
+    r, diag = f["radius"], f["diag"]
+    f["lift"] = (6 * r if f["is_line"] else 2e-3 * diag) * back if f["planar"] else diag * back
+    f["front"] = (3 * r if f["is_line"] else 2e-3 * diag) * back if f["planar"] else 0.0 * back
+    f["line_r"] = 2.6 / f["s_px"]                       # symbol strokes: about 5 px wide
+    return view
+
+
+def _draw_structure(pl, pv, f, gone, sphere):
+    P, C, ne = f["P"], f["C"], f["ne"]
+    grid = _grid(pv, P, C[np.setdiff1d(np.arange(ne), gone)], f["cell_type"])
+    if f["is_line"]:
+        pl.add_mesh(grid.tube(radius=f["radius"], n_sides=16, capping=True), color=_STRUCTURE_COLOR,
+                    smooth_shading=True, ambient=0.35, diffuse=0.75, specular=0.1)
+        pl.add_mesh(pv.PolyData(P[np.unique(C)]).glyph(scale=False, factor=2.4 * f["radius"], geom=sphere,
+                                                       orient=False), color="#777777", smooth_shading=True)
+    elif f["planar"]:
+        pl.add_mesh(grid, color="#dddddd", show_edges=ne <= 5000, edge_color="#888888", line_width=1, ambient=0.3)
+    else:
+        pl.add_mesh(grid.extract_surface(algorithm="dataset_surface"), color="#dddddd", opacity=0.25,
+                    show_edges=ne <= 5000, edge_color="#aaaaaa")
+
+
+def _draw_strokes(pl, pv, f, e, sphere, dot=True):
+    """The polylines of a spring-like symbol (orange), its ground hatch (dark) and a dot at its node."""
+    front, lr = f["front"], f["line_r"]
+    if e.get("polys"):
+        pl.add_mesh(_polylines(pv, e["polys"]).translate(front, inplace=False).tube(radius=lr, n_sides=12),
+                    color=_EFFECT_COLOR, smooth_shading=True, ambient=0.3)
+    if e.get("ground"):
+        pl.add_mesh(_polylines(pv, e["ground"]).translate(front, inplace=False).tube(radius=0.7 * lr, n_sides=8),
+                    color=_GROUND_COLOR)
+    if dot:
+        pl.add_mesh(pv.PolyData(f["P"][e["node"]][None] + front).glyph(
+            scale=False, factor=2 * max(2.2 * f["radius"], 1.6 * lr), geom=sphere, orient=False),
+            color=_EFFECT_COLOR, smooth_shading=True)
+
+
+def _draw_cells(pl, pv, f, els, colour, outline):
+    """Elements ``els`` filled (lines: thick tubes) in ``colour``, with a black outline of the patch."""
+    one = _grid(pv, f["P"], f["C"][np.asarray(els)], f["cell_type"])
+    if f["is_line"]:
+        pl.add_mesh(one.tube(radius=max(2.4 * f["radius"], 3.5 / f["s_px"]), n_sides=20, capping=True),
+                    color=colour, smooth_shading=True, ambient=0.3, specular=0.2)
+        return
+    pl.add_mesh(one.translate(f["front"], inplace=False), color=colour, show_edges=len(els) <= 2000,
+                edge_color="#333333" if outline else "black", line_width=1 if outline else 2)
+    if outline:
+        patch = one.extract_surface(algorithm="dataset_surface")
+        edges = patch.extract_feature_edges(boundary_edges=True, feature_edges=not f["planar"], feature_angle=30,
+                                            manifold_edges=False, non_manifold_edges=False)
+        if edges.n_points:
+            edges.points = edges.points + 2.0 * f["front"]
+            pl.add_mesh(edges, color="black", line_width=max(3, f["h"] // 160), render_lines_as_tubes=True)
+
+
+def _draw_missing(pl, pv, f, el):
+    P, C, front, radius, size = f["P"], f["C"], f["front"], f["radius"], f["size"]
+    if f["is_line"]:
+        a, b = P[C[el, 0]], P[C[el, 1]]
+        segs = _dashes(a + front, b + front, n=max(4, int(round(7 * np.linalg.norm(b - a) / size))))
+    else:
+        ring = np.vstack([P[C[el]], P[C[el, :1]]]) + front
+        segs = [sg for q0, q1 in zip(ring[:-1], ring[1:]) for sg in _dashes(q0, q1, n=3)]
+    pts = np.array([q for sg in segs for q in sg])
+    lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
+    pl.add_mesh(pv.PolyData(pts, lines=lines).tube(radius=max(1.8 * radius, 2.6 / f["s_px"]), n_sides=16,
+                                                    capping=True), color=_MISSING_COLOR)
+
+
+def _draw_effect(pl, pv, f, e, sphere):
+    """One effect's symbol on the plotter."""
+    kind = e["kind"]
+    v = e.get("value")
+    colour = _INCREASE_COLOR if (v is not None and v > 0) else _DECREASE_COLOR
+    if kind in ("spring", "joint"):
+        if kind == "joint":
+            _draw_cells(pl, pv, f, [e["element"]], _EFFECT_COLOR, outline=False)
+        _draw_strokes(pl, pv, f, e, sphere)
+    elif kind == "boundary_spring":
+        pl.add_mesh(pv.lines_from_points(e["line"] + f["front"]).tube(radius=1.6 * f["line_r"], n_sides=12),
+                    color=_EFFECT_COLOR, smooth_shading=True)
+        _draw_strokes(pl, pv, f, e, sphere, dot=False)
+    elif kind == "mass":
+        r = e["r"]
+        pl.add_mesh(pv.Sphere(radius=r, center=f["P"][e["node"]] + (r * f["view"]["back"] if f["planar"] else 0.0),
+                              theta_resolution=32, phi_resolution=32),
+                    color=_EFFECT_COLOR, smooth_shading=True, ambient=0.25, specular=0.4)
+    elif kind == "element":
+        _draw_cells(pl, pv, f, [e["element"]], colour, outline=False)
+    elif kind == "region":
+        _draw_cells(pl, pv, f, e["elements"], colour, outline=True)
+    elif kind == "global":
+        _draw_cells(pl, pv, f, np.arange(f["ne"]), colour, outline=False)
+    else:
+        _draw_missing(pl, pv, f, e["element"])
 
 
 def render_effect_map(points, cells, cell_type: str, path, effects, *, title: str = "", sensors=None,
@@ -936,17 +1152,25 @@ def render_effect_map(points, cells, cell_type: str, path, effects, *, title: st
     effects : mapping or sequence of mappings
         One effect, or several (drawn together, the first one's callout kept first). Keys:
 
-        ``kind`` : {"spring", "mass", "element", "missing"}
+        ``kind`` : one of :data:`EFFECT_KINDS`
             ``"spring"``: a grounded spring at ``node`` along ``direction`` (a zig-zag with a
             ground hatch; with ``rotational=True`` a spiral around the axis ``direction``, in
             the plane normal to it). ``"mass"``: a sphere at ``node`` (radius growing with
             ``mass_fraction``). ``"element"``: ``element`` drawn as a thick tube (cells:
             filled), red for an increase (``value`` > 0), blue for a decrease. ``"missing"``:
-            ``element`` drawn as red dashes instead of the grey member.
-        ``node`` : int -- node (0-based) of a spring or mass.
+            ``element`` drawn as red dashes instead of the grey member. ``"region"``: the cells
+            ``elements`` filled red / blue with a black outline of the patch. ``"boundary_spring"``:
+            a distributed spring to ground along the boundary ``nodes`` (the boundary in orange,
+            zig-zags with ground hatches along ``direction`` at a few of its nodes).
+            ``"joint"``: a spiral at ``node`` around ``direction`` (default the z axis) and the
+            member ``element`` in orange (a rotational spring between that member and its joint).
+            ``"global"``: every element tinted red / blue by the sign of ``value``.
+        ``node`` : int -- node (0-based) of a spring, mass or joint.
+        ``nodes`` : sequence of int -- boundary nodes of a boundary spring.
         ``direction`` : array_like -- spring direction, or rotation axis of a rotational spring.
         ``rotational`` : bool, optional.
         ``element`` : int -- row of ``cells`` (0-based; pictures number it ``element + 1``).
+        ``elements`` : sequence of int -- the rows of a region.
         ``value`` : float, optional -- relative change of an element effect (its sign sets the colour).
         ``label`` : str, optional -- yellow callout pointing at the effect (e.g. ``"k = 5e+04 lbf in/rad"``).
         ``mass_fraction`` : float, optional -- point mass / structure mass (sphere size).
@@ -973,149 +1197,35 @@ def render_effect_map(points, cells, cell_type: str, path, effects, *, title: st
     >>> out.name
     'effect.png'
     """
-    import textwrap
-
     pv = _pyvista()
     P = _points3(points)
     C = _check_cells(cells, cell_type, P.shape[0], hex_order, P)
-    ne = C.shape[0]
     effects = [effects] if isinstance(effects, dict) else list(effects)
     if not effects:
         raise ValueError("effects is empty: nothing to draw")
-    effects = [_effect_spec(e, P, ne) for e in effects]
-    planar = _is_planar(P)
-    is_line = cell_type == "line"
-    size = _element_size(P, C, cell_type)
-    diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
-    w, h = (int(window_size[0]), int(window_size[1]))
-    font = max(10, h // 50)
-    cfont = int(font * 1.2)
-    radius = _line_radius(size, diag)
-    show_labels = (ne <= 60) if element_labels == "auto" else bool(element_labels)
-    centre = 0.5 * (P.min(axis=0) + P.max(axis=0))
-
-    title_lines = textwrap.wrap(title, max(20, int(0.96 * w / (1.02 * cfont))))[:3] if title else []   # add_text: ~1 font px/char
-    legend_lines = list(dict.fromkeys(e["legend"] for e in effects))
-    if sensors:
-        legend_lines.append(f"green arrows = {len(sensors)} sensor{'s' if len(sensors) > 1 else ''} (measured DOF)")
-    legend_lines.append("grey = analytical model" + ("; element numbers k = paper member k (array row k-1)"
-                                                    if show_labels and ne else ""))
-    labelled = [e for e in effects if e["label"]]
-    band = 0.16 if labelled else 0.0
-    bottom = 0.05 + 0.035 * len(legend_lines)
-    top = 0.03 + 0.055 * max(1, len(title_lines)) + band
-    arrow_len = (max(0.45 * size, 0.04 * diag) if is_line else 0.07 * diag) if sensors else 0.0
-    margin = max(arrow_len, 4 * radius)
-
-    # symbol sizes are set in pixels: a first camera on the bare structure gives the scale
-    view0 = _view(P, (w, h), planar, top=top, bottom=bottom, extra=margin)
-    s0 = view0["scale"]
-    L = float(np.clip(0.8 * size, 60.0 / s0, 120.0 / s0))          # spring length
-    extent = [P]
-    for e in effects:
-        if e["kind"] == "spring":
-            x = P[e["node"]]
-            d = _unit(e["direction"])
-            if e["rotational"]:
-                # a spiral in the plane normal to the axis, ending towards the outside of the structure
-                b0 = next(v for v in np.eye(3) if abs(np.dot(v, d)) < 0.9)
-                e1 = b0 - np.dot(b0, d) * d
-                e1 /= np.linalg.norm(e1)
-                e2 = np.cross(d, e1)
-                u = _away(x, centre, [-e2, -e1, e1, e2])
-                e["polys"], e["ground"] = _spring_polylines(x, u, np.cross(d, u), L, True, axis=d, r0=4.0 / s0)
-            else:
-                u = _away(x, centre, [-d, d])
-                p = np.cross(view0["back"], u)
-                if np.linalg.norm(p) < 1e-6:                  # seen end-on: teeth along the view's x
-                    p = view0["right"]
-                p /= np.linalg.norm(p)
-                e["polys"], e["ground"] = _spring_polylines(x, u, p, L, False)
-            extent += e["polys"] + e["ground"]
-            e["target"] = x
-        elif e["kind"] == "mass":
-            f = e.get("mass_fraction")
-            f = 0.05 if f is None or not np.isfinite(f) else max(float(f), 0.0)
-            e["r"] = float(np.clip(16.0 * np.cbrt(f / 0.05), 7.0, 40.0)) / s0
-            extent.append(P[e["node"]] + e["r"] * np.vstack([np.eye(3), -np.eye(3)]))
-            e["target"] = P[e["node"]]
-    Pv = np.vstack(extent)
-    view = _view(Pv, (w, h), planar, top=top, bottom=bottom, extra=margin)
-    s_px = view["scale"]
-    back = view["back"]
-    lift = (6 * radius if is_line else 2e-3 * diag) * back if planar else diag * back   # labels in front
-    front = (3 * radius if is_line else 2e-3 * diag) * back if planar else 0.0 * back
-    line_r = 2.6 / s_px                                   # symbol strokes: about 5 px wide
-
-    pl = pv.Plotter(off_screen=True, window_size=(w, h))
+    effects = [_effect_spec(e, P, C.shape[0]) for e in effects]
+    f = _effect_frame(P, C, cell_type, effects, title, sensors, element_labels, window_size)
+    view = _effect_view(f, effects, sensors)
+    pl = pv.Plotter(off_screen=True, window_size=(f["w"], f["h"]))
     pl.set_background(_BACKGROUND)
     sphere = pv.Sphere(theta_resolution=24, phi_resolution=24)
-    gone = [e["element"] for e in effects if e["kind"] == "missing"]
-    grid = _grid(pv, P, C[np.setdiff1d(np.arange(ne), gone)], cell_type)
-    if is_line:
-        pl.add_mesh(grid.tube(radius=radius, n_sides=16, capping=True), color=_STRUCTURE_COLOR,
-                    smooth_shading=True, ambient=0.35, diffuse=0.75, specular=0.1)
-        pl.add_mesh(pv.PolyData(P[np.unique(C)]).glyph(scale=False, factor=2.4 * radius, geom=sphere, orient=False),
-                    color="#777777", smooth_shading=True)
-    elif planar:
-        pl.add_mesh(grid, color="#dddddd", show_edges=ne <= 5000, edge_color="#888888", line_width=1, ambient=0.3)
-    else:
-        pl.add_mesh(grid.extract_surface(algorithm="dataset_surface"), color="#dddddd", opacity=0.25,
-                    show_edges=ne <= 5000, edge_color="#aaaaaa")
-
-    pos = _label_positions(P, C, cell_type) if ne else np.zeros((0, 3))
+    _draw_structure(pl, pv, f, [e["element"] for e in effects if e["kind"] == "missing"], sphere)
     for e in effects:
-        kind = e["kind"]
-        if kind == "spring":
-            pl.add_mesh(_polylines(pv, e["polys"]).translate(front, inplace=False).tube(radius=line_r, n_sides=12),
-                        color=_EFFECT_COLOR, smooth_shading=True, ambient=0.3)
-            pl.add_mesh(_polylines(pv, e["ground"]).translate(front, inplace=False).tube(radius=0.7 * line_r,
-                                                                                        n_sides=8),
-                        color=_GROUND_COLOR)
-            pl.add_mesh(pv.PolyData(P[e["node"]][None] + front).glyph(
-                scale=False, factor=2 * max(2.2 * radius, 1.6 * line_r), geom=sphere, orient=False),
-                color=_EFFECT_COLOR, smooth_shading=True)
-        elif kind == "mass":
-            r = e["r"]
-            pl.add_mesh(pv.Sphere(radius=r, center=P[e["node"]] + (r * back if planar else 0.0),
-                                  theta_resolution=32, phi_resolution=32),
-                        color=_EFFECT_COLOR, smooth_shading=True, ambient=0.25, specular=0.4)
-        elif kind == "element":
-            v = e.get("value")
-            colour = _INCREASE_COLOR if (v is not None and v > 0) else _DECREASE_COLOR
-            one = _grid(pv, P, C[[e["element"]]], cell_type)
-            if is_line:
-                pl.add_mesh(one.tube(radius=max(2.4 * radius, 3.5 / s_px), n_sides=20, capping=True), color=colour,
-                            smooth_shading=True, ambient=0.3, specular=0.2)
-            else:
-                pl.add_mesh(one.translate(front, inplace=False), color=colour, show_edges=True, edge_color="black",
-                            line_width=2)
-            e["target"] = pos[e["element"]]
-        else:                                              # missing member: red dashes where it should be
-            el = e["element"]
-            if is_line:
-                a, b = P[C[el, 0]], P[C[el, 1]]
-                segs = _dashes(a + front, b + front, n=max(4, int(round(7 * np.linalg.norm(b - a) / size))))
-            else:
-                ring = np.vstack([P[C[el]], P[C[el, :1]]]) + front
-                segs = [sg for q0, q1 in zip(ring[:-1], ring[1:]) for sg in _dashes(q0, q1, n=3)]
-            pts = np.array([q for sg in segs for q in sg])
-            lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
-            pl.add_mesh(pv.PolyData(pts, lines=lines).tube(radius=max(1.8 * radius, 2.6 / s_px), n_sides=16,
-                                                            capping=True),
-                        color=_MISSING_COLOR)
-            e["target"] = pos[el]
-
+        _draw_effect(pl, pv, f, e, sphere)
+    is_line, radius, diag = f["is_line"], f["radius"], f["diag"]
     if sensors:
-        _add_sensors(pl, pv, sensors, P, arrow_len, 1.8 * radius if is_line else 0.008 * diag, front, sphere)
-    if show_labels and ne:
+        _add_sensors(pl, pv, sensors, P, f["arrow_len"], 1.8 * radius if is_line else 0.008 * diag, f["front"],
+                     sphere)
+    if f["show_labels"] and f["ne"]:
         marked = [e["element"] for e in effects if e["kind"] in ("element", "missing") and e["label"]]
-        _add_element_labels(pl, view, pos, np.setdiff1d(np.arange(ne), marked), font, lift)
-    if labelled:
-        y0 = float(_to_px(view, Pv)[:, 1].max()) + margin * s_px + 18
-        _add_callouts(pl, pv, view, np.array([e["target"] for e in labelled]), [e["label"] for e in labelled],
-                      width=w, rows=band * h - 18, y0=y0, cfont=cfont, lift=lift,
-                      target_lift=lift if planar else 0.0, dot_r=1.2 * radius if is_line else 0.004 * diag,
-                      sphere=sphere)
-    return _finish(pl, view, path, title="\n".join(title_lines), lines_txt=legend_lines,
-                   title_y=h - 0.03 * h - 1.5 * cfont * len(title_lines), text_y=0.02 * h, cfont=cfont, font=font)
+        _add_element_labels(pl, view, f["pos"], np.setdiff1d(np.arange(f["ne"]), marked), f["font"], f["lift"])
+    lab = f["labelled"]
+    if lab:
+        y0 = float(_to_px(view, f["Pv"])[:, 1].max()) + f["margin"] * f["s_px"] + 18
+        _add_callouts(pl, pv, view, np.array([e["target"] for e in lab]), [e["label"] for e in lab],
+                      width=f["w"], rows=f["band"] * f["h"] - 18, y0=y0, cfont=f["cfont"], lift=f["lift"],
+                      target_lift=f["lift"] if f["planar"] else 0.0,
+                      dot_r=1.2 * radius if is_line else 0.004 * diag, sphere=sphere)
+    return _finish(pl, view, path, title="\n".join(f["title_lines"]), lines_txt=f["legend"],
+                   title_y=f["h"] - 0.03 * f["h"] - 1.5 * f["cfont"] * len(f["title_lines"]), text_y=0.02 * f["h"],
+                   cfont=f["cfont"], font=f["font"])
