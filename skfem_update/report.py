@@ -329,7 +329,8 @@ def _effect_drawing(effect, model) -> dict:
         e = int(loc[0])
         return dict(kind="missing", element=e, label=f"{e + 1}: missing",
                     legend=f"red dashes = missing member {e + 1} (carries nothing)")
-    raise ValueError(f"no drawing for effect kind {kind!r}")
+    from .discovery.naming import drawing           # continuum, joint and global kinds
+    return drawing(kind, loc, mag, units, model)
 
 
 def _mode_names(data, r):

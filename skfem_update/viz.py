@@ -1021,7 +1021,7 @@ def _place_effect(f, e):
         pick = order[np.unique(np.linspace(0, order.size - 1, min(order.size, 7)).round().astype(int))]
         polys, ground = [], []
         for n in pick:
-            a, b = _zigzag_at(f, P[n], e["direction"], scale=0.6)
+            a, b = _zigzag_at(f, P[n], e["direction"])
             polys += a
             ground += b
         e["polys"], e["ground"], e["line"] = polys, ground, P[order]
@@ -1087,7 +1087,8 @@ def _draw_cells(pl, pv, f, els, colour, outline):
                     color=colour, smooth_shading=True, ambient=0.3, specular=0.2)
         return
     pl.add_mesh(one.translate(f["front"], inplace=False), color=colour, show_edges=len(els) <= 2000,
-                edge_color="#333333" if outline else "black", line_width=1 if outline else 2)
+                edge_color="#333333" if outline else "black", line_width=1 if outline else 2, ambient=0.5,
+                diffuse=0.6)
     if outline:
         patch = one.extract_surface(algorithm="dataset_surface")
         edges = patch.extract_feature_edges(boundary_edges=True, feature_edges=not f["planar"], feature_angle=30,
@@ -1121,7 +1122,7 @@ def _draw_effect(pl, pv, f, e, sphere):
             _draw_cells(pl, pv, f, [e["element"]], _EFFECT_COLOR, outline=False)
         _draw_strokes(pl, pv, f, e, sphere)
     elif kind == "boundary_spring":
-        pl.add_mesh(pv.lines_from_points(e["line"] + f["front"]).tube(radius=1.6 * f["line_r"], n_sides=12),
+        pl.add_mesh(pv.lines_from_points(e["line"] + f["front"]).tube(radius=2.2 * f["line_r"], n_sides=12),
                     color=_EFFECT_COLOR, smooth_shading=True)
         _draw_strokes(pl, pv, f, e, sphere, dot=False)
     elif kind == "mass":

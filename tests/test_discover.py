@@ -383,15 +383,20 @@ def plate_model():
                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
 
 
-def test_plate_elastic_edge_support(plate_model):
-    """A plate whose clamped edge is really elastic (distributed spring in ux and uy): named as an
-    elastic support along that boundary, k per unit length to 0.1 %."""
+@pytest.fixture(scope="module")
+def plate_edge_rep(plate_model):
     from skfem_update.discovery.library import library
     cand = [c for c in library(plate_model, ["elastic_support"], with_directions=False)
             if c.key == ("elastic_support", ("x = 0", "ux+uy"))][0]
     truth = cand.build(2e11)
     sensors = su.place_sensors(plate_model, 10, modes=range(6))
-    rep = su.discover(plate_model, su.ModalData.from_model(truth, modes=range(6), dofs=sensors))
+    return su.discover(plate_model, su.ModalData.from_model(truth, modes=range(6), dofs=sensors))
+
+
+def test_plate_elastic_edge_support(plate_edge_rep):
+    """A plate whose clamped edge is really elastic (distributed spring in ux and uy): named as an
+    elastic support along that boundary, k per unit length to 0.1 %."""
+    rep = plate_edge_rep
     e = rep.effect
     assert e.kind == "elastic_support" and e.location == ("x = 0", "ux+uy") and abs(e.magnitude / 2e11 - 1) < 1e-3
     assert "elastic support along the boundary x = 0" in e.description
@@ -461,3 +466,40 @@ def test_words_when_one_effect_does_not_explain_the_data(cant):
     assert "The data are not explained by one effect of the library" in v
     assert "the residual still concentrates at node" in v and "next-best candidates:" in v
     assert v in rep.message
+
+
+def _orange(rgb):
+    return float(((rgb[..., 0] > 200) & (rgb[..., 1] > 70) & (rgb[..., 1] < 150) & (rgb[..., 2] < 60)).mean())
+
+
+def _blue(rgb):
+    return float(((rgb[..., 2] > 150) & (rgb[..., 0] < 100) & (rgb[..., 2] - rgb[..., 0] > 80)).mean())
+
+
+def test_report_effect_map_of_continuum_kinds(plate_edge_rep, plate_model, cant, tmp_path, png_check):
+    """The report's effect map draws the continuum kinds: an elastic edge support (orange boundary and
+    springs, end to end through su.report), a regional patch (blue cells with a black outline), a
+    joint (orange spiral and member) and a global change (every element tinted)."""
+    import types
+    from skfem_update import viz
+    from skfem_update.report import _effect_drawing
+    out = su.report(plate_edge_rep, tmp_path / "edge")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["files"][0] == "effect.png" and "effect" not in s["skipped"]
+    assert _orange(png_check(out / "effect.png")) > 5e-4
+    E = types.SimpleNamespace
+    m = plate_model
+    c = np.asarray(m.points)[np.asarray(m.cells)].mean(axis=1)
+    els = np.flatnonzero((np.abs(c[:, 0] - 1.0) < 0.2) & (c[:, 1] < 0.2))
+    d = _effect_drawing(E(kind="regional_stiffness_change", location=tuple(els), magnitude=-0.4), m)
+    assert d["kind"] == "region" and d["elements"] == list(els) and "-40.0 %" in d["label"]
+    rgb = png_check(viz.render_effect_map(m.points, m.cells, m.cell_type, tmp_path / "r.png", d))
+    black = float((rgb.max(axis=2) < 40).mean())
+    assert _blue(rgb) > 2e-3 and black > 2e-4 and _orange(rgb) == 0, (_blue(rgb), black)
+    beam = continuous_beam()
+    d = _effect_drawing(E(kind="joint_flexibility", location=(15, 14), magnitude=7.2e6), beam)
+    assert d["kind"] == "joint" and d["node"] == 15 and d["element"] == 14
+    assert _orange(png_check(viz.render_effect_map(beam.points, beam.cells, "line", tmp_path / "j.png", d))) > 5e-4
+    d = _effect_drawing(E(kind="global_stiffness_change", location=(), magnitude=-0.05), cant)
+    rgb = png_check(viz.render_effect_map(cant.points, cant.cells, "line", tmp_path / "g.png", d))
+    assert d["kind"] == "global" and _blue(rgb) > 2e-3 and _orange(rgb) == 0

@@ -10,6 +10,8 @@ from __future__ import annotations
 import contextlib
 import ctypes
 
+__all__ = ["single_thread_blas"]
+
 _NAMES = (("openblas_set_num_threads", "openblas_get_num_threads"),
           ("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
           ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"))

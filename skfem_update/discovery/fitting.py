@@ -11,6 +11,8 @@ import warnings
 
 import numpy as np
 
+__all__ = ["Evaluator", "gauss_newton", "fit1d", "heldout"]
+
 ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
 

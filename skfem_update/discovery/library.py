@@ -38,6 +38,9 @@ import scipy.sparse as sp
 from ..model import FormGroup, MatrixGroup, ParametricModel, Term, TermGroup
 from ..skeletal import mass_group, spring_group, with_joint_release
 
+__all__ = ["Candidate", "KINDS", "N_PARAMS", "LOG_KINDS", "EQUIVALENT", "library", "regional_candidate",
+           "full_matrix", "element_adjacency", "element_sizes", "boundary_sets", "joint_sites"]
+
 KINDS = ("support_spring", "ground_spring", "added_mass", "stiffness_change", "mass_change", "missing_member",
          "regional_stiffness_change", "regional_mass_change", "elastic_support", "global_stiffness_change",
          "global_mass_change", "joint_flexibility")

@@ -14,6 +14,8 @@ from ..correlation import _assign
 from ..data import ModalData
 from ..model import ParametricModel, normalized_modes
 
+__all__ = ["Misfit", "labelled", "modes_of", "UNPAIRED"]
+
 UNPAIRED = 1e6          # residual of a measured mode that no model mode pairs with (chi2 1e12)
 
 

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["describe", "short", "unit_names", "drawing"]
+
 
 def _fmt(x):
     return f"{x:.3g}"
@@ -96,3 +98,39 @@ def short(kind, loc):
     if kind.startswith("global"):
         return kind
     return f"{kind} at {tuple(loc)}"
+
+
+def drawing(kind, loc, value, units, model) -> dict:
+    """Keyword arguments of :func:`skfem_update.viz.render_effect_map` for the continuum, joint and
+    global kinds (region patch, boundary spring, joint spiral, global tint); ValueError otherwise."""
+    loc = tuple(loc)
+    u = f" {units}" if units else ""
+    if kind in ("regional_stiffness_change", "regional_mass_change"):
+        par = "E" if kind == "regional_stiffness_change" else "rho"
+        word = ("stiffer" if value > 0 else "softer") if par == "E" else ("heavier" if value > 0 else "lighter")
+        return dict(kind="region", elements=[int(e) for e in loc], value=float(value),
+                    label=f"{len(loc)} elements: {par} {_pct(value)}",
+                    legend=f"filled {'red' if value > 0 else 'blue'} patch + black outline = region of "
+                           f"{len(loc)} elements, {word} ({par} {_pct(value)})")
+    if kind == "elastic_support":
+        from .library import boundary_sets
+        where, dirs = loc
+        bs = next((b for b in boundary_sets(model) if b["where"] == where), None)
+        if bs is None:
+            raise ValueError(f"no straight boundary {where!r} on this model")
+        return dict(kind="boundary_spring", nodes=[int(n) for n in bs["nodes"]], direction=tuple(bs["normal"]),
+                    label=f"{where}: k = {_fmt(value)}{u} ({dirs.replace('+', ', ')})",
+                    legend=f"orange boundary + zig-zags + hatch = elastic support along {where} "
+                           f"(distributed spring in {dirs.replace('+', ', ')})")
+    if kind == "joint_flexibility":
+        node, e = (int(x) for x in loc)
+        return dict(kind="joint", node=node, element=e, direction=(0.0, 0.0, 1.0),
+                    label=f"joint {node}, element {e + 1}: k = {_fmt(value)}{u}",
+                    legend=f"orange spiral + orange member = element {e + 1} held to node {node} by a rotational "
+                           f"spring (semi-rigid joint)")
+    if kind in ("global_stiffness_change", "global_mass_change"):
+        par = "E" if kind == "global_stiffness_change" else "rho"
+        return dict(kind="global", value=float(value), label=f"all elements: {par} {_pct(value)}",
+                    legend=f"every element tinted {'red' if value > 0 else 'blue'} = global change, all {par} "
+                           f"{_pct(value)}")
+    raise ValueError(f"no drawing for effect kind {kind!r}")

@@ -17,6 +17,8 @@ from .library import Candidate, element_adjacency, regional_candidate
 from .linearize import linearization
 from .misfit import Misfit
 
+__all__ = ["jacobians", "predict", "grow_patches", "screen", "patch_penalty", "refine_patch"]
+
 
 def jacobians(model, misfit: Misfit, ev: dict, cands: list) -> np.ndarray:
     """Linearized residual derivative J (n_res, n_cand) of every candidate at ``model``."""
