@@ -213,7 +213,9 @@ def _correlate(model, data):
     from ..updating import update
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        return update(model, _usable(data, model), parameters=[_kpar(model)], zoom=False, max_iter=0)
+        # (method="sbebe" with no iteration: the expansion only; "auto" may pick a method that probes)
+        return update(model, _usable(data, model), parameters=[_kpar(model)], zoom=False, max_iter=0,
+                      method="sbebe")
 
 
 def _node_residuals(model: ParametricModel, res) -> np.ndarray:
