@@ -48,7 +48,7 @@ from .fitting import Evaluator, fit1d, gauss_newton, heldout
 from .library import EQUIVALENT, KINDS, N_PARAMS, library, regional_candidate
 from .misfit import Misfit, labelled
 from .naming import describe, short
-from .screening import patch_penalty, refine_patch, screen
+from .screening import is_compact, patch_penalty, refine_patch, screen
 
 __all__ = ["discover", "DiscoveryReport", "Effect", "KINDS"]
 
@@ -282,7 +282,9 @@ def _is_null(cand, s, value):
 
 def _penalty(cand, ln):
     if cand.kind.startswith("regional"):
-        return patch_penalty(len(cand.elements), ln)
+        if "penalty" in cand.meta:                     # a refined patch (see screening.refine_patch)
+            return float(cand.meta["penalty"])
+        return patch_penalty(len(cand.elements), ln, is_compact(cand.base, cand.elements))
     return cand.n_params * ln
 
 
@@ -293,7 +295,7 @@ def _row(cand, fit, chi0, ln, lin):
                 null=bool(_is_null(cand, fit["s"], fit["value"])), evaluations=int(fit["evaluations"]))
 
 
-def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regional=3, others=None,
+def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regional=4, others=None,
              node_res=None):
     """Screen the library on ``model`` from one linearization, fit the best ``n_fit`` nonlinearly.
 
@@ -337,6 +339,14 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
               and r not in extra and r not in ranked[:n_fit]]
     extra += [r for r in ranked if r["cand"].kind == "support_spring" and r not in extra
               and r not in ranked[:n_fit]][:2]
+    # the best patches of each regional kind too (their linear ranking is rough: a -40 % change of a
+    # patch is far outside the linearization)
+    # (the compact and the grown families separately: greedy growth finds where the linearization
+    # is most optimistic, so grown patches lead the linear ranking)
+    for kind in ("regional_stiffness_change", "regional_mass_change"):
+        for compact in (True, False):
+            extra += [r for r in ranked if r["cand"].kind == kind and r["cand"].meta.get("compact", False) == compact
+                      and r not in extra and r not in ranked[:n_fit]][:max_regional // 2]
     n_total = n_fit + len(extra)
     order = ranked[:n_fit] + extra + ranked[n_fit:]
     for r in order:
@@ -344,9 +354,10 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
         if c.key in picked:
             continue
         if c.kind.startswith("regional"):
-            if nreg.get(c.kind, 0) >= max_regional:
+            fam = (c.kind, c.meta.get("compact", False))
+            if nreg.get(fam, 0) >= max_regional // 2:
                 continue
-            nreg[c.kind] = nreg.get(c.kind, 0) + 1
+            nreg[fam] = nreg.get(fam, 0) + 1
         if c.kind == "missing_member" and mechanism(c):
             continue
         chosen.append(r)

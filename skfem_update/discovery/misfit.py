@@ -3,6 +3,14 @@
 ``chi2 = sum_i (df_i / (f_i s_f))^2 + sum_i sum_j ((s_ji - c_i v_ji) / s_ji^std)^2`` over the
 flexible measured modes (frequency term plus the weighted least-squares shape residual after the
 best scale ``c_i``). The residual vector is laid out mode by mode: ``[frequency_i, shape_i (n_s)]``.
+
+Close modes: analytical modes paired with measured ones whose frequencies lie within
+``cluster_tol`` (relative) of each other form a cluster. A small change of the model rotates the
+shapes of a cluster into each other (the shape derivatives grow as 1 / frequency gap), so the
+MAC pairing and a one-shape residual jump and the linearization fails. Within a cluster the
+modes are therefore paired by frequency order, and each measured shape is compared with the
+cluster's *subspace* (least-squares fit by all its shapes, ``s_i - V_C c_i``), which changes
+smoothly with the model.
 """
 from __future__ import annotations
 
@@ -68,8 +76,9 @@ def modes_of(K, M, k, sigma):
 class Misfit:
     """Frequency + shape misfit against the flexible measured modes (sensors labelled)."""
 
-    def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float):
+    def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float, cluster_tol: float = 0.02):
         self.data = data
+        self.cluster_tol = float(cluster_tol)
         fm = data.frequencies_hz
         self.flex = np.flatnonzero(fm > 1e-6 * max(1.0, float(fm.max())))
         if self.flex.size == 0:
@@ -136,30 +145,62 @@ class Misfit:
         den = np.outer(np.einsum("ij,ij->j", self.S, self.S), np.einsum("ij,ij->j", Va, Va))
         mac = num / np.where(den > 0, den, 1.0)
         pairs = _assign(mac, np.ones_like(mac, dtype=bool))     # the package's one assignment
-        ri, ci = [p[0] for p in pairs], [p[1] for p in pairs]
         res = np.zeros(r * (1 + self.ns))
         ferr = np.full(r, np.nan)
         macs = np.zeros(r)
         pair = np.full(r, -1)
-        scale = np.zeros(r)
         for i in range(r):
             res[self.block(i).start] = UNPAIRED
-        for i, j in zip(ri, ci):
-            fa = f[el[j]]
-            ferr[i] = (fa - self.fm[i]) / self.fm[i]
-            w = 1.0 / self.ss[:, i] ** 2
-            v = Va[:, j]
-            s = self.S[:, i]
-            c = float(np.sum(w * s * v) / max(np.sum(w * v * v), 1e-300))
-            b = self.block(i)
-            res[b.start] = ferr[i] / self.sf[i]
-            res[b.start + 1:b.stop] = np.sqrt(w) * (s - c * v)
-            macs[i] = mac[i, j]
-            pair[i] = el[j]
-            scale[i] = c
+        for i, j in pairs:
+            pair[i] = j                                             # (index into el for now)
+        groups = self._clusters(f[el], pair)
+        coef = [np.zeros(0)] * r
+        for G in groups:
+            A = Va[:, pair[G]]
+            for i in G:
+                b = self.block(i)
+                sw = 1.0 / self.ss[:, i]
+                c, ri = _subspace_fit(sw[:, None] * A, sw * self.S[:, i])
+                fa = f[el[pair[i]]]
+                ferr[i] = (fa - self.fm[i]) / self.fm[i]
+                res[b.start] = ferr[i] / self.sf[i]
+                res[b.start + 1:b.stop] = ri
+                macs[i] = mac[i, pair[i]]
+                coef[i] = c
+        pair = np.where(pair >= 0, el[np.maximum(pair, 0)], -1)
+        scale = np.array([c[list(g).index(i)] if c.size else 0.0 for i, (c, g) in
+                          enumerate(zip(coef, self._group_of(groups, r)))])
         chi = np.array([float(np.sum(res[self.block(i)] ** 2)) for i in range(r)])
         return dict(res=res, chi=chi, chi2=float(np.sum(chi)), ferr=ferr, mac=macs, pair=pair, f=f, V=V,
-                    rows=rows, scale=scale)
+                    rows=rows, scale=scale, coef=coef, groups=self._group_of(groups, r))
+
+    @staticmethod
+    def _group_of(groups, r):
+        out = [np.array([i]) for i in range(r)]
+        for G in groups:
+            for i in G:
+                out[i] = np.asarray(G)
+        return out
+
+    def _clusters(self, fel, pair):
+        """Measured modes grouped by close paired analytical frequencies (relative gap <= cluster_tol);
+        within a group the pairs are re-assigned by frequency order (``pair`` is changed in place)."""
+        paired = [i for i in range(pair.size) if pair[i] >= 0]
+        paired.sort(key=lambda i: fel[pair[i]])
+        groups, cur = [], []
+        for i in paired:
+            if cur and fel[pair[i]] - fel[pair[cur[-1]]] > self.cluster_tol * abs(fel[pair[cur[-1]]]):
+                groups.append(cur)
+                cur = []
+            cur.append(i)
+        if cur:
+            groups.append(cur)
+        for G in groups:
+            if len(G) > 1:
+                js = sorted(pair[G], key=lambda j: fel[j])
+                for i, j in zip(sorted(G, key=lambda i: self.fm[i]), js):
+                    pair[i] = j
+        return [sorted(G) for G in groups]
 
     def per_mode(self, model):
         e = self.evaluate(model)
@@ -185,12 +226,24 @@ class Misfit:
             fa = ev["f"][j]
             lam = (2 * np.pi * fa) ** 2
             J[b.start] = (fa / self.fm[i]) * dlam[i] / (2.0 * lam) / self.sf[i]
-            w = 1.0 / self.ss[:, i] ** 2
-            v = np.where(rows >= 0, ev["V"][np.maximum(rows, 0), j], 0.0)
-            s = self.S[:, i]
-            B = max(float(np.sum(w * v * v)), 1e-300)
-            c = ev["scale"][i]
-            D = dv[:, i, :]                                              # (n_s, nd)
-            dc = (w * s) @ D / B - 2.0 * c * ((w * v) @ D) / B
-            J[b.start + 1:b.stop] = -np.sqrt(w)[:, None] * (np.outer(v, dc) + c * D)
+            G = ev["groups"][i]
+            sw = 1.0 / self.ss[:, i]
+            V = np.where((rows >= 0)[:, None], ev["V"][np.maximum(rows, 0)][:, ev["pair"][G]], 0.0)
+            A = sw[:, None] * V                                          # (n_s, m)
+            dA = sw[:, None, None] * dv[:, G, :]                         # (n_s, m, nd)
+            c = ev["coef"][i]
+            rho = ev["res"][b.start + 1:b.stop]
+            dAc = np.einsum("skd,k->sd", dA, c)
+            dc = np.linalg.pinv(A.T @ A) @ (np.einsum("skd,s->kd", dA, rho) - A.T @ dAc)
+            J[b.start + 1:b.stop] = -dAc - A @ dc
         return J
+
+
+def _subspace_fit(A, b):
+    """(c, b - A c) of the least-squares fit of ``b`` by the columns of ``A``."""
+    if A.shape[1] == 1:
+        a = A[:, 0]
+        c = np.array([float(a @ b) / max(float(a @ a), 1e-300)])
+    else:
+        c = np.linalg.lstsq(A, b, rcond=1e-10)[0]
+    return c, b - A @ c

@@ -17,7 +17,8 @@ from .library import Candidate, element_adjacency, regional_candidate
 from .linearize import linearization
 from .misfit import Misfit
 
-__all__ = ["jacobians", "predict", "grow_patches", "screen", "patch_penalty", "refine_patch"]
+__all__ = ["jacobians", "predict", "grow_patches", "compact_patches", "screen", "patch_penalty", "is_compact",
+           "refine_patch"]
 
 
 def jacobians(model, misfit: Misfit, ev: dict, cands: list) -> np.ndarray:
@@ -123,50 +124,117 @@ def screen(model, misfit: Misfit, cands: list, kinds, ev=None, regional=True, su
     # regional patches (stiffness from the element stiffness directions, mass from the mass ones)
     if regional and model.cells is not None:
         for kind, base in (("regional_stiffness_change", "stiffness_change"), ("regional_mass_change", "mass_change")):
-            if kind not in kinds:
-                continue
-            idx = [i for i, c in enumerate(cands) if c.kind == base and len(c.location) == 1 and c.elements]
-            if len(idx) < 3:
-                continue
-            ne = model.groups[0].nelements
-            J_el = np.zeros((J.shape[0], ne))
-            for i in idx:
-                J_el[:, cands[i].elements[0]] = J[:, i]
-            lo, hi = cands[idx[0]].t_bounds()
-            by_el = {cands[i].elements[0]: cands[i] for i in idx}
-            single = np.array([out[i]["chi_lin"] for i in idx])
-            seeds = [cands[idx[k]].elements[0] for k in np.argsort(single)[:n_seeds]]
-            # and the elements at the largest modal force residuals (independent of the linearization,
-            # which close modes that mix can mislead)
-            seeds += [int(e) for e in seed_elements if int(e) in by_el and int(e) not in seeds]
-            max_size = max(2, min(ne // 4, 128))
-            sizes = sorted({int(round(2 ** (k / 2))) for k in range(2, 2 * int(math.log2(max_size)) + 1)} | {2})
-            sizes = [s for s in sizes if 2 <= s <= max_size]
-            for (seed, size), (els, tt, cc) in grow_patches(model, J_el, r0, lo, hi, seeds, max_size,
-                                                            set(sizes)).items():
-                c = regional_candidate(model, kind, els, suffix)
-                src = [by_el[e] for e in els]
-                if all(x.dK is not None or x.dM is not None for x in src):
-                    c.dK = None if src[0].dK is None else sum((x.dK for x in src[1:]), src[0].dK)
-                    c.dM = None if src[0].dM is None else sum((x.dM for x in src[1:]), src[0].dM)
-                    c.base, c.exact = model, all(x.exact for x in src)
-                out.append(dict(cand=c, t=tt, s_lin=c.s_of_t(tt), chi_lin=cc, bic_lin=cc + patch_penalty(size, ln),
-                                seed=seed))
+            if kind in kinds:
+                out += _patches(model, cands, J, r0, out, kind, base, n_seeds, seed_elements, suffix, ln)
     out.sort(key=lambda d: d["bic_lin"])
     return out, ev
 
 
-def patch_penalty(size, ln):
-    """BIC penalty of a patch of ``size`` elements: one strength plus half a parameter per doubling
-    of the patch (its shape is chosen from the data too)."""
-    return ln * (1.0 + 0.5 * math.log2(max(size, 1)))
+def _patches(model, cands, J, r0, rows, kind, base, n_seeds, seed_elements, suffix, ln):
+    """Linearized patch candidates of ``kind`` from the element candidates of kind ``base``.
+
+    Seeds: the best single elements by the bounded and by the unbounded linear misfit decrease
+    (the latter is the correlation of the element's direction with the residual: it points at
+    the region even when one element alone cannot reach the change) and the elements at the
+    largest modal force residuals. From each seed two families: patches grown greedily on the
+    adjacency graph, and compact ones (the elements nearest to the seed). Sizes 2 .. ne / 4 on a
+    half-octave ladder."""
+    idx = [i for i, c in enumerate(cands) if c.kind == base and len(c.location) == 1 and c.elements]
+    if len(idx) < 3:
+        return []
+    ne = model.groups[0].nelements
+    J_el = np.zeros((J.shape[0], ne))
+    for i in idx:
+        J_el[:, cands[i].elements[0]] = J[:, i]
+    lo, hi = cands[idx[0]].t_bounds()
+    by_el = {cands[i].elements[0]: cands[i] for i in idx}
+    single = np.array([rows[i]["chi_lin"] for i in idx])
+    Ji = J[:, idx]
+    JJ = np.einsum("ij,ij->j", Ji, Ji)
+    corr = -np.where(JJ > 0, (Ji.T @ r0) ** 2 / np.where(JJ > 0, JJ, 1.0), 0.0)
+    seeds = []
+    for order in (np.argsort(single), np.argsort(corr)):
+        seeds += [cands[idx[k]].elements[0] for k in order[:n_seeds] if cands[idx[k]].elements[0] not in seeds]
+    seeds += [int(e) for e in seed_elements if int(e) in by_el and int(e) not in seeds]
+    max_size = max(2, min(ne // 4, 128))
+    sizes = sorted({int(round(2 ** (k / 2))) for k in range(2, 2 * int(math.log2(max_size)) + 1)} | {2})
+    sizes = [q for q in sizes if 2 <= q <= max_size]
+    found = {(k[0], k[1], False): v for k, v in grow_patches(model, J_el, r0, lo, hi, seeds, max_size,
+                                                             set(sizes)).items()}
+    found.update({(k[0], k[1], True): v for k, v in compact_patches(model, J_el, r0, lo, hi, seeds, sizes).items()})
+    out = []
+    for key, (els, tt, cc) in found.items():
+        if any(e not in by_el for e in els):
+            continue
+        c = regional_candidate(model, kind, els, suffix)
+        src = [by_el[e] for e in els]
+        if all(x.dK is not None or x.dM is not None for x in src):
+            c.dK = None if src[0].dK is None else sum((x.dK for x in src[1:]), src[0].dK)
+            c.dM = None if src[0].dM is None else sum((x.dM for x in src[1:]), src[0].dM)
+            c.base, c.exact = model, all(x.exact for x in src)
+        c.meta["compact"] = bool(key[2] or is_compact(model, els))
+        pen = patch_penalty(len(els), ln, c.meta["compact"])
+        out.append(dict(cand=c, t=tt, s_lin=c.s_of_t(tt), chi_lin=cc, bic_lin=cc + pen, seed=key[0]))
+    return out
+
+
+def compact_patches(model, J_el, r0, tlo, thi, seeds, sizes):
+    """The ``size`` elements nearest (by centroid) to each seed, for every size: {(seed, size): (elements,
+    t, chi)} with the linearized best change and misfit."""
+    P, C = np.asarray(model.points, float), np.asarray(model.cells)
+    cen = P[C].mean(axis=1)
+    out = {}
+    for s in seeds:
+        order = np.argsort(np.linalg.norm(cen - cen[s], axis=1), kind="stable")
+        csum = np.cumsum(J_el[:, order[:max(sizes)]], axis=1)
+        t, chi = predict(r0, csum[:, [q - 1 for q in sizes]], tlo, thi)
+        for k, q in enumerate(sizes):
+            out[(int(s), q)] = (sorted(int(e) for e in order[:q]), float(t[k]), float(chi[k]))
+    return out
+
+
+def patch_penalty(size, ln, compact=False):
+    """BIC penalty of a patch of ``size`` elements. A compact patch (the elements nearest to one
+    element, :func:`is_compact`) pays two parameters: its strength and its size (one shape per seed
+    and size, like a point candidate's location). A patch whose shape was chosen from the data
+    element by element (greedy growth, local toggles) pays one strength plus one parameter per
+    doubling of its size: at 1 % noise such shapes otherwise fit the noise (measured on the
+    generator's plate: a greedy 8-element patch at chi2 46 against the true patch's 51)."""
+    if compact:
+        return 2.0 * ln
+    return ln * (1.0 + math.log2(max(size, 1)))
+
+
+def is_compact(model, elements) -> bool:
+    """True when ``elements`` are exactly the ``len(elements)`` elements nearest (by centroid, stable
+    order) to one of them: the patches of :func:`compact_patches`."""
+    els = np.asarray(sorted(int(e) for e in elements))
+    if els.size < 2 or model.points is None or model.cells is None:
+        return False
+    key = ("compact", tuple(els.tolist()))
+    if key in model._cache:
+        return model._cache[key]
+    cen = model._cache.get("centroids")
+    if cen is None:
+        cen = np.asarray(model.points, float)[np.asarray(model.cells)].mean(axis=1)
+        model._cache["centroids"] = cen
+    ok = False
+    for s in els:
+        near = np.argsort(np.linalg.norm(cen - cen[s], axis=1), kind="stable")[:els.size]
+        if np.array_equal(np.sort(near), els):
+            ok = True
+            break
+    model._cache[key] = ok
+    return ok
 
 
 def refine_patch(base, misfit, cand, fit, kinds, fit1d, rounds=5, max_toggles=None):
     """Linearized local search on a fitted patch: at the model with the patch at its fitted
     change, every boundary element is tried in (added at the patch's change) or out (back to its
     analytical value) with the patch's change refitted in the same linearization; the best toggles
-    are applied and the change refitted nonlinearly; repeated while the BIC drops.
+    are applied and the change refitted nonlinearly; repeated while the BIC drops. The refined
+    patch pays its origin's penalty plus half a parameter per toggle (``meta["penalty"]``): its
+    size is not penalized, its departures from the screened shape are.
 
     Returns (candidate, fit) of the best patch found (the input when nothing is better)."""
     from .library import element_adjacency, library, regional_candidate
@@ -175,7 +243,9 @@ def refine_patch(base, misfit, cand, fit, kinds, fit1d, rounds=5, max_toggles=No
     ln = math.log(misfit.n_obs)
     el_base = {c.elements[0]: c for c in library(base, [base_kind]) if c.elements}
     best_c, best_f = cand, fit
-    best_bic = fit["chi2"] + patch_penalty(len(cand.elements), ln)
+    pen0 = cand.meta.get("penalty", patch_penalty(len(cand.elements), ln, is_compact(base, cand.elements)))
+    best_bic = fit["chi2"] + pen0
+    n_tog = 0
     for _ in range(rounds):
         P = set(best_c.elements)
         t = float(best_f["value"])
@@ -208,7 +278,7 @@ def refine_patch(base, misfit, cand, fit, kinds, fit1d, rounds=5, max_toggles=No
                 size = len(patch) + (1 if e in front else -1)
                 if size < 2:
                     continue
-                gain = (cur_chi + patch_penalty(len(patch), ln)) - (chi + patch_penalty(size, ln))
+                gain = cur_chi - chi - 0.5 * ln                  # half a parameter per toggle
                 if gain > 0 and (best is None or gain > best[0]):
                     best = (gain, j, e)
             if best is None:
@@ -225,10 +295,12 @@ def refine_patch(base, misfit, cand, fit, kinds, fit1d, rounds=5, max_toggles=No
         c2.dM = None if srcs[0].dM is None else sum((x.dM for x in srcs[1:]), srcs[0].dM)
         c2.exact = all(x.exact for x in srcs)
         f2 = fit1d(c2, misfit, c2.var(t))
-        bic = f2["chi2"] + patch_penalty(len(patch), ln)
+        n2 = n_tog + len(used)
+        bic = f2["chi2"] + pen0 + 0.5 * ln * n2
+        c2.meta["penalty"] = pen0 + 0.5 * ln * n2
         if not bic < best_bic - 1e-9:
             break
-        best_c, best_f, best_bic = c2, f2, bic
+        best_c, best_f, best_bic, n_tog = c2, f2, bic, n2
     return best_c, best_f
 
 
