@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import warnings
 from dataclasses import dataclass
 from typing import Sequence
@@ -302,54 +303,78 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
     Returns (rows, fits, n_screened) sorted by BIC; ``fits[i]`` = (candidate, fit dict); each row
     keeps its linear rank (``linear_rank``)."""
     ln = math.log(misfit.n_obs)
+    ranked = _screened(model, misfit, kinds, suffix, exclude, others, node_res)
+    chosen = _to_fit(model, ranked, n_fit, max_regional)
+    rows, fits = [], []
+    for k, r in enumerate(chosen):
+        _add_fit(rows, fits, r["cand"], misfit, chi0, ln, r, k)
+    rows, fits = _by_bic(rows, fits)
+    _refine_leading_patches(model, misfit, kinds, rows, fits, chi0, ln)
+    rows, fits = _by_bic(rows, fits)
+    _singles_of_small_patches(rows, fits, ranked, misfit, chi0, ln)
+    rows, fits = _by_bic(rows, fits)
+    return rows, fits, len(ranked)
+
+
+def _screened(model, misfit, kinds, suffix, exclude, others, node_res):
+    """The library ranked by its linearized BIC (one linearization), keys in ``exclude`` and
+    repeated patches left out; patch seeds include the elements at the largest modal force residuals."""
     cands = library(model, kinds, suffix=suffix)
     seeds = ()
     if node_res is not None and model.cells is not None and len(node_res) == model.nnodes:
         cells = np.asarray(model.cells)
         top = [int(n) for n in np.argsort(node_res)[::-1][:2]]
         seeds = [int(e) for n in top for e in np.flatnonzero((cells == n).any(axis=1))[:2]]
-    ranked, ev = screen(model, misfit, cands, kinds, suffix=suffix, others=others, seed_elements=seeds)
+    ranked, _ev = screen(model, misfit, cands, kinds, suffix=suffix, others=others, seed_elements=seeds)
     seen, uniq = set(exclude), []
     for r in ranked:                                # patches grown from different seeds can coincide
         if r["cand"].key not in seen:
             seen.add(r["cand"].key)
             uniq.append(r)
-    ranked = uniq
-    missing = {r["cand"].location: r for r in ranked if r["cand"].kind == "missing_member"}
-    chosen, nreg, nz0, picked = [], {}, None, set()
+    return uniq
 
-    def mechanism(c):
-        nonlocal nz0
-        try:
-            nz0 = _n_zero(model) if nz0 is None else nz0
-            return _n_zero(c.build(0.0)) > nz0      # a mechanism: not a plausible missing member
-        except (ValueError, RuntimeError, np.linalg.LinAlgError):
-            return True
 
+def _must_fit(ranked, n_fit, max_regional):
+    """Screened rows fitted besides the best ``n_fit``: the best of every kind (the linearization ranks
+    kinds unevenly: a support release is linear in the compliance only near the clamp), every
+    released boundary set and the best two point releases (strong support effects are far outside
+    the compliance linearization), and the best patches of each regional kind and family (compact
+    and grown separately: greedy growth finds where the linearization is most optimistic)."""
+    head = ranked[:n_fit]
     best_of_kind = {}
     for r in ranked:
         best_of_kind.setdefault(r["cand"].kind, r)
-    order = ranked[:]
-    # the best candidate of every kind is fitted too (the linearization ranks kinds unevenly: a
-    # support release is linear in the compliance only near the clamp)
-    extra = [r for r in best_of_kind.values() if r not in ranked[:n_fit]]
-    # supports are always fitted: every released boundary set, the best point releases (strong
-    # support effects are far outside the compliance linearization)
-    extra += [r for r in ranked if r["cand"].kind == "elastic_support" and r["cand"].compliance
-              and r not in extra and r not in ranked[:n_fit]]
-    extra += [r for r in ranked if r["cand"].kind == "support_spring" and r not in extra
-              and r not in ranked[:n_fit]][:2]
-    # the best patches of each regional kind too (their linear ranking is rough: a -40 % change of a
-    # patch is far outside the linearization)
-    # (the compact and the grown families separately: greedy growth finds where the linearization
-    # is most optimistic, so grown patches lead the linear ranking)
+    extra = [r for r in best_of_kind.values() if r not in head]
+
+    def more(test, k=None):
+        rs = [r for r in ranked if test(r["cand"]) and r not in extra and r not in head]
+        extra.extend(rs if k is None else rs[:k])
+    more(lambda c: c.kind == "elastic_support" and c.compliance)
+    more(lambda c: c.kind == "support_spring", 2)
     for kind in ("regional_stiffness_change", "regional_mass_change"):
         for compact in (True, False):
-            extra += [r for r in ranked if r["cand"].kind == kind and r["cand"].meta.get("compact", False) == compact
-                      and r not in extra and r not in ranked[:n_fit]][:max_regional // 2]
+            more(lambda c: c.kind == kind and c.meta.get("compact", False) == compact, max_regional // 2)
+    return extra
+
+
+def _to_fit(model, ranked, n_fit, max_regional):
+    """The screened rows to fit nonlinearly, in order: the best ``n_fit`` and :func:`_must_fit`; at
+    most ``max_regional // 2`` patches per kind and family; a missing member that makes a mechanism
+    is skipped; an element whose stiffness change is chosen is also tried removed (a removal is far
+    outside the linearization)."""
+    missing = {r["cand"].location: r for r in ranked if r["cand"].kind == "missing_member"}
+    extra = _must_fit(ranked, n_fit, max_regional)
     n_total = n_fit + len(extra)
-    order = ranked[:n_fit] + extra + ranked[n_fit:]
-    for r in order:
+    chosen, nreg, picked, nz0 = [], {}, set(), []
+
+    def mechanism(c):
+        try:
+            if not nz0:
+                nz0.append(_n_zero(model))
+            return _n_zero(c.build(0.0)) > nz0[0]      # a mechanism: not a plausible missing member
+        except (ValueError, RuntimeError, np.linalg.LinAlgError):
+            return True
+    for r in ranked[:n_fit] + extra + ranked[n_fit:]:
         c = r["cand"]
         if c.key in picked:
             continue
@@ -362,26 +387,33 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
             continue
         chosen.append(r)
         picked.add(c.key)
-        # removing a member is far outside the linearization: an element whose stiffness change ranks
-        # high is also tried removed
         m = missing.get(c.location) if c.kind == "stiffness_change" else None
         if m is not None and m["cand"].key not in picked and not mechanism(m["cand"]):
             chosen.append(m)
             picked.add(m["cand"].key)
         if len(chosen) >= n_total:
             break
-    # the regional patch sizes around the best one of each seed (the linear ranking of sizes is rough)
-    rows, fits = [], []
-    for k, r in enumerate(chosen):
-        c = r["cand"]
-        f = fit1d(c, misfit, r["s_lin"])
-        if not np.isfinite(f["chi2"]):
-            continue
-        rows.append(dict(_row(c, f, chi0, ln, r), linear_rank=k))
-        fits.append((c, f))
+    return chosen
+
+
+def _add_fit(rows, fits, cand, misfit, chi0, ln, lin, rank, s_lin=None, **extra):
+    """Fit ``cand``'s strength (from the linear prediction) and append its row and fit."""
+    f = fit1d(cand, misfit, lin["s_lin"] if s_lin is None else s_lin)
+    if np.isfinite(f["chi2"]):
+        rows.append(dict(_row(cand, f, chi0, ln, lin), linear_rank=rank, **extra))
+        fits.append((cand, f))
+        return f
+    return None
+
+
+def _by_bic(rows, fits):
     order = sorted(range(len(rows)), key=lambda i: (rows[i]["null"], rows[i]["bic"]))
-    rows, fits = [rows[i] for i in order], [fits[i] for i in order]
-    # the best patches (among the leading candidates) are refined by a linearized local search
+    return [rows[i] for i in order], [fits[i] for i in order]
+
+
+def _refine_leading_patches(model, misfit, kinds, rows, fits, chi0, ln):
+    """The best patch of each regional kind among the leading three candidates is refined by a
+    linearized local search (:func:`.screening.refine_patch`); the refined patch is appended."""
     done = set()
     for i in range(min(3, len(rows))):
         c, f = fits[i]
@@ -394,11 +426,14 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
             if c2 is not c:
                 rows.append(dict(_row(c2, f2, chi0, ln, dict(chi_lin=np.nan)), linear_rank=len(rows), refined=True))
                 fits.append((c2, f2))
-    # small leading patches: their single elements too (a patch of one is the element kind)
+
+
+def _singles_of_small_patches(rows, fits, ranked, misfit, chi0, ln):
+    """Small leading patches (<= 4 elements): their single elements are fitted too (a patch of one is
+    the element kind)."""
     have = {c.key for c, _ in fits}
     by_key = {r["cand"].key: r for r in ranked}
-    order = sorted(range(len(rows)), key=lambda i: (rows[i]["null"], rows[i]["bic"]))
-    for i in order[:3]:
+    for i in range(min(3, len(rows))):
         c, _f = fits[i]
         if c.kind.startswith("regional") and len(c.elements) <= 4:
             single = "stiffness_change" if c.kind == "regional_stiffness_change" else "mass_change"
@@ -407,12 +442,7 @@ def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regio
                 if r is None or r["cand"].key in have:
                     continue
                 have.add(r["cand"].key)
-                f = fit1d(r["cand"], misfit, r["s_lin"])
-                if np.isfinite(f["chi2"]):
-                    rows.append(dict(_row(r["cand"], f, chi0, ln, r), linear_rank=len(rows)))
-                    fits.append((r["cand"], f))
-    order = sorted(range(len(rows)), key=lambda i: (rows[i]["null"], rows[i]["bic"]))
-    return [rows[i] for i in order], [fits[i] for i in order], len(ranked)
+                _add_fit(rows, fits, r["cand"], misfit, chi0, ln, r, len(rows))
 
 
 def _choose(rows, fits, misfit, tie_bic, n_heldout):
@@ -651,6 +681,54 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
     >>> rep.effect is None, rep.summary()["effect"]
     (True, 'no missing effect')
     """
+    kinds = _check_options(model, data, kinds, n_locations, confidence, max_effects, n_fit)
+    cx = _context(model, data, kinds, frequency_tol, shape_tol, confidence, _model_units(model, units))
+    cx.opt = dict(n_fit=n_fit, n_joint=n_joint, min_evidence=min_evidence, n_runner_up=n_runner_up,
+                  tie_bic=tie_bic, n_heldout=n_heldout, max_effects=max_effects)
+    ok, _, zmax = _consistent(cx.misfit, model, cx.crit, cx.zcrit)
+    if ok:
+        return _none_report(cx, f"no missing effect: chi2 = {cx.chi0:.3g} <= {cx.crit:.3g} (the "
+                                f"{100 * confidence:g} % quantile for {cx.n_obs} observations) and the largest "
+                                f"frequency error is {zmax:.2g} sigma <= {cx.zcrit:.2g}: the noise explains the gap",
+                            agrees=True)
+    # (3) explain: one linearization screens the library, the best few are fitted
+    rows, fits, n_screened = _explain(model, cx.misfit, kinds, cx.chi0, n_fit, node_res=cx.node_res)
+    if not rows:
+        return _none_report(cx, f"not explained: no candidate effect of kinds {list(kinds)} applies to this model "
+                                f"or could be evaluated.")
+    w = _choose(rows, fits, cx.misfit, tie_bic, n_heldout)
+    if w is None or rows[w]["bic"] > cx.chi0 - min_evidence:
+        b = rows[0]
+        return _none_report(cx, f"not explained: the best candidate ({short(b['kind'], b['location'])}) lowers "
+                                f"chi2 from {cx.chi0:.3g} to {b['chi2']:.3g} only"
+                                f"{' (with no change of the model)' if b['null'] else ''}.", rows)
+    rows.insert(0, rows.pop(w))
+    fits.insert(0, fits.pop(w))
+    how = ("lowest BIC" if w == 0 else
+           f"held-out modes check among near-ties (BIC {rows[0]['bic']:.3g} vs best {rows[1]['bic']:.3g}, held-out "
+           f"chi2 {rows[0]['heldout']:.3g} vs {rows[1]['heldout']:.3g})")
+    # (4) name, (5) add at the fitted strength (that fit is the update of its one parameter)
+    cand, fit = fits[0]
+    st = types.SimpleNamespace(keys=[(cand.kind, tuple(cand.location), "", tuple(cand.elements))],
+                               values=[fit["value"] if cand.n_params else -1.0], chi1=float(fit["chi2"]),
+                               press=rows[0]["heldout"], chosen=[rows[0]], all_rows=list(rows),
+                               note=f"strength fitted by Gauss-Newton on the misfit ({fit['evaluations']} "
+                                    f"eigen-solutions)")
+    st.cur = cand.build(st.values[0])
+    _further_effects(cx, st)
+    if len(st.keys) > 1:
+        # exchange passes (with the later effects in place, is there a better first one?), elimination
+        st.keys, st.values, st.chi1, st.chosen, xnote = _exchange(
+            model, cx.misfit, kinds, cx.chi0, n_fit, n_joint, st.keys, st.values, st.chi1, min_evidence, cx.ln,
+            st.chosen)
+        st.keys, st.values, st.chi1, st.chosen, bnote = _eliminate(model, cx.misfit, st.keys, st.values, st.chi1,
+                                                                   st.chosen, cx.ln)
+        st.note += xnote + bnote
+    return _effect_report(cx, st, rows, how, n_screened)
+
+
+def _check_options(model, data, kinds, n_locations, confidence, max_effects, n_fit):
+    """Validated effect kinds (ValueError naming the bad argument)."""
     if not isinstance(model, ParametricModel):
         raise ValueError(f"discover needs a ParametricModel, got {type(model).__name__}")
     if not isinstance(data, ModalData):
@@ -667,12 +745,15 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
         raise ValueError(f"max_effects must be >= 1, got {max_effects}")
     if n_fit < 1:
         raise ValueError(f"n_fit must be >= 1, got {n_fit}")
-    units = _model_units(model, units)
+    return kinds
+
+
+def _context(model, data, kinds, frequency_tol, shape_tol, confidence, units):
+    """Steps (1) correlate and (2) localize: labels, misfit, thresholds, sensors on fixed DOF, the
+    expansion on the analytical model and the node residuals (a namespace shared by the steps)."""
     data = labelled(data, model)                 # integer DOF -> labels, once, against the input model
     misfit = Misfit(data, frequency_tol, shape_tol)
     n_obs = misfit.n_obs
-    ln = math.log(n_obs)
-    crit = float(_chi2.ppf(confidence, n_obs))
     zcrit = float(_norm.ppf(1.0 - (1.0 - confidence) / (2.0 * n_obs)))     # Bonferroni over observations
     on_fixed = _fixed_sensors(model, data, misfit, zcrit)
     if len(on_fixed) == len(data.dofs):
@@ -684,164 +765,154 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
                          f"{tuple(f['dof'])} moves {100 * f['max_relative_motion']:.3g} % of the mode's largest "
                          f"entry ({f['max_sigma']:.3g} sigma{', beyond the noise: support motion' if f['moving'] else ''})"
                          for f in on_fixed) + "."
-
-    # (1) correlate and (2) localize: expansion on the analytical model, no correction
     base = _correlate(model, data)
     chi0 = float(misfit(model))
-    node_res = _node_residuals(model, base)
-    gap = max(chi0 - n_obs, 1e-300)
+    return types.SimpleNamespace(model=model, data=data, kinds=kinds, misfit=misfit, n_obs=n_obs,
+                                 ln=math.log(n_obs), crit=float(_chi2.ppf(confidence, n_obs)), zcrit=zcrit,
+                                 on_fixed=on_fixed, fixed_note=fixed_note, base=base, chi0=chi0,
+                                 node_res=_node_residuals(model, base), gap=max(chi0 - n_obs, 1e-300), units=units)
 
-    def none_report(msg, cands=(), agrees=False):
-        if agrees:
-            verdict = "no missing effect"
-        else:
-            nxt = "; ".join(f"{short(c['kind'], c['location'])} would explain {100 * max(0.0, c['explained']):.0f} %"
-                            for c in list(cands)[:n_runner_up] if not c.get("null"))
-            verdict = (f"the data are not explained by one effect of the library (chi2 {chi0:.3g} > threshold "
-                       f"{crit:.3g}); the residual concentrates at {_top_nodes(model, node_res)}"
-                       + (f"; best candidates: {nxt}" if nxt else ""))
-        return DiscoveryReport(effect=None, updated_model=model, update_result=base, candidates=tuple(cands),
-                               node_residuals=node_res, chi2_before=chi0, chi2_after=chi0, chi2_critical=crit,
-                               n_observations=n_obs, message=msg + ("" if agrees else " " + verdict + ".") + fixed_note,
-                               fixed_dof_sensors=on_fixed, explained=0.0, verdict=verdict, agrees=agrees)
 
-    ok, _, zmax = _consistent(misfit, model, crit, zcrit)
-    if ok:
-        return none_report(f"no missing effect: chi2 = {chi0:.3g} <= {crit:.3g} (the {100 * confidence:g} % "
-                           f"quantile for {n_obs} observations) and the largest frequency error is "
-                           f"{zmax:.2g} sigma <= {zcrit:.2g}: the noise explains the gap", agrees=True)
+def _none_report(cx, msg, cands=(), agrees=False):
+    """The report without an effect: "no missing effect", or not explained (where the residual is)."""
+    if agrees:
+        verdict = "no missing effect"
+    else:
+        nxt = "; ".join(f"{short(c['kind'], c['location'])} would explain {100 * max(0.0, c['explained']):.0f} %"
+                        for c in list(cands)[:cx.opt["n_runner_up"]] if not c.get("null"))
+        verdict = (f"the data are not explained by one effect of the library ({_above(cx, cx.model)}); the "
+                   f"residual concentrates at {_top_nodes(cx.model, cx.node_res)}"
+                   + (f"; best candidates: {nxt}" if nxt else ""))
+    return DiscoveryReport(effect=None, updated_model=cx.model, update_result=cx.base, candidates=tuple(cands),
+                           node_residuals=cx.node_res, chi2_before=cx.chi0, chi2_after=cx.chi0,
+                           chi2_critical=cx.crit, n_observations=cx.n_obs,
+                           message=msg + ("" if agrees else " " + verdict + ".") + cx.fixed_note,
+                           fixed_dof_sensors=cx.on_fixed, explained=0.0, verdict=verdict, agrees=agrees)
 
-    # (3) explain: one linearization screens the library, the best few are fitted
-    rows, fits, n_screened = _explain(model, misfit, kinds, chi0, n_fit, node_res=node_res)
-    if not rows:
-        return none_report(f"not explained: no candidate effect of kinds {list(kinds)} applies to this model "
-                           f"or could be evaluated.")
-    w = _choose(rows, fits, misfit, tie_bic, n_heldout)
-    if w is None or rows[w]["bic"] > chi0 - min_evidence:
-        b = rows[0]
-        return none_report(f"not explained: the best candidate ({short(b['kind'], b['location'])}) lowers chi2 from "
-                           f"{chi0:.3g} to {b['chi2']:.3g} only{' (with no change of the model)' if b['null'] else ''}.",
-                           rows)
-    rows.insert(0, rows.pop(w))
-    fits.insert(0, fits.pop(w))
-    how = ("lowest BIC" if w == 0 else
-           f"held-out modes check among near-ties (BIC {rows[0]['bic']:.3g} vs best {rows[1]['bic']:.3g}, held-out "
-           f"chi2 {rows[0]['heldout']:.3g} vs {rows[1]['heldout']:.3g})")
 
-    # (4) name, (5) add at the fitted strength (that fit is the update of its one parameter)
-    cand, fit = fits[0]
-    keys = [(cand.kind, tuple(cand.location), "", tuple(cand.elements))]
-    values = [fit["value"] if cand.n_params else -1.0]
-    cur = cand.build(values[0])
-    chi1 = float(fit["chi2"])
-    press = rows[0]["heldout"]
-    chosen_rows, cands_final = [rows[0]], [cand]
-    all_rows = list(rows)
-    note = f"strength fitted by Gauss-Newton on the misfit ({fit['evaluations']} eigen-solutions)"
+def _above(cx, model):
+    """Why ``model`` is not consistent with the data, in words (chi2 or a frequency beyond the noise)."""
+    J, _, z = _consistent(cx.misfit, model, cx.crit, cx.zcrit)
+    if J > cx.crit:
+        return f"chi2 {J:.3g} > threshold {cx.crit:.3g}"
+    return (f"chi2 {J:.3g} <= threshold {cx.crit:.3g}, but the largest frequency error is {z:.2g} sigma > "
+            f"{cx.zcrit:.2g}")
 
-    # further effects: screen again on the model with the effects so far, refit all strengths jointly
-    while len(keys) < max_effects:
-        ok, _, _ = _consistent(misfit, cur, crit, zcrit)
-        if ok:
-            break
-        sfx = f"_{len(keys) + 1}"
-        taken = [(k, l) for k, l, _, _ in keys]
+
+def _further_effects(cx, st):
+    """Further effects: screen again on the model with the effects so far (``st``, changed in place),
+    refit all strengths jointly; add one when it lowers the BIC by ``min_evidence`` and its held-out
+    misfit is below the current one."""
+    model, misfit, ln, o = cx.model, cx.misfit, cx.ln, cx.opt
+    while len(st.keys) < o["max_effects"] and not _consistent(misfit, st.cur, cx.crit, cx.zcrit)[0]:
+        sfx = f"_{len(st.keys) + 1}"
         try:
-            r2, f2, _ = _explain(cur, misfit, kinds, chi0, n_fit, suffix=sfx, exclude=taken,
-                                 others=_effect_jacobian(model, keys, values, misfit))
+            r2, f2, _ = _explain(st.cur, misfit, cx.kinds, cx.chi0, o["n_fit"], suffix=sfx,
+                                 exclude=[(k, l) for k, l, _, _ in st.keys],
+                                 others=_effect_jacobian(model, st.keys, st.values, misfit))
         except (ValueError, RuntimeError, np.linalg.LinAlgError):
-            break
+            return
         pairs = [(r, f) for r, f in zip(r2, f2) if not r["null"]]
         if not pairs:
-            break
-        # joint refits: the best by the joint linear screening and the best conditional fits
-        lin_first = sorted(range(len(pairs)), key=lambda i: pairs[i][0]["linear_rank"])[:n_joint]
-        joint = list(dict.fromkeys(lin_first + list(range(min(n_joint, len(pairs))))))
-        best = None
-        for r, (c2, fit2) in [pairs[i] for i in joint]:
-            k2 = (c2.kind, tuple(c2.location), sfx, tuple(c2.elements))
-            v2 = fit2["value"] if c2.n_params else -1.0
-            J, vv, e = _joint_fit(model, keys + [k2], values + [v2], misfit)
-            r.update(conditional_chi2=r["chi2"], chi2=J, joint_strengths=vv, bic=J + _penalty(c2, ln),
-                     explained=1.0 - J / chi0)
-            if best is None or r["bic"] < best[0]["bic"]:
-                best = (r, c2, k2, vv)
-        r, c2, k2, vv = best
-        prev_model, _ = _compose(model, keys, vv[:-1])
+            return
+        r, c2, k2, vv = _best_joint(cx, st, pairs, sfx)
+        prev_model, _ = _compose(model, st.keys, vv[:-1])
         c2b = _rebuild(prev_model, c2.kind, c2.location, sfx, c2.elements)
         e2 = misfit.evaluate(c2b.build(vv[-1]))
         r.update(heldout(c2b, misfit, dict(s=c2b.var(vv[-1]) if c2b.n_params else 0.0, value=vv[-1], e=e2,
                                            J=None, chi2=e2["chi2"])))
-        if not (r["bic"] <= chi1 - min_evidence and r["heldout"] < press):
-            note += (f"; no further effect (best {short(r['kind'], r['location'])}: BIC {r['bic']:.3g} vs "
-                     f"chi2 {chi1:.3g} of the model so far, held-out chi2 {r['heldout']:.3g} vs {press:.3g})")
-            break
-        keys.append(k2)
-        values = list(vv)
-        cur, cs = _compose(model, keys, values)
-        cands_final = cs
-        chi1 = float(r["chi2"])
-        press = r["heldout"]
-        chosen_rows.append(r)
-        all_rows += [dict(x, effect=len(keys)) for x, _ in pairs[:max(1, n_runner_up + 1)]]
-        note += f"; effect {len(keys)}: strengths refitted jointly"
+        if not (r["bic"] <= st.chi1 - o["min_evidence"] and r["heldout"] < st.press):
+            st.note += (f"; no further effect (best {short(r['kind'], r['location'])}: BIC {r['bic']:.3g} vs "
+                        f"chi2 {st.chi1:.3g} of the model so far, held-out chi2 {r['heldout']:.3g} vs "
+                        f"{st.press:.3g})")
+            return
+        st.keys.append(k2)
+        st.values = list(vv)
+        st.cur, _ = _compose(model, st.keys, st.values)
+        st.chi1, st.press = float(r["chi2"]), r["heldout"]
+        st.chosen.append(r)
+        st.all_rows += [dict(x, effect=len(st.keys)) for x, _ in pairs[:max(1, o["n_runner_up"] + 1)]]
+        st.note += f"; effect {len(st.keys)}: strengths refitted jointly"
 
-    if len(keys) > 1:
-        # one exchange pass: with the later effects in place, is there a better first one?
-        keys, values, chi1, chosen_rows, xnote = _exchange(model, misfit, kinds, chi0, n_fit, n_joint, keys, values,
-                                                           chi1, min_evidence, ln, chosen_rows)
-        note += xnote
-        keys, values, chi1, chosen_rows, bnote = _eliminate(model, misfit, keys, values, chi1, chosen_rows, ln)
-        note += bnote
-    final, cands_final = _compose(model, keys, values)
-    res = _correlate(final, data)
-    params, changes = _changes(model, final, cands_final)
-    res = dataclasses.replace(res, initial_model=model, parameters=params or list(res.parameters),
-                              changes=changes, method="discover",
-                              message=f"discover: {note}")
-    res = _with_before(res, base)
-    explained = float(np.clip((chi0 - chi1) / gap, 0.0, 1.0))
-    effects = []
-    for k, (c, v, row) in enumerate(zip(cands_final, values, chosen_rows)):
+
+def _best_joint(cx, st, pairs, sfx):
+    """Joint refits of the best candidates by the joint linear screening and by their conditional
+    fits; returns (row, candidate, key, strengths) of the lowest joint BIC."""
+    n_joint = cx.opt["n_joint"]
+    lin_first = sorted(range(len(pairs)), key=lambda i: pairs[i][0]["linear_rank"])[:n_joint]
+    best = None
+    for i in dict.fromkeys(lin_first + list(range(min(n_joint, len(pairs))))):
+        r, (c2, fit2) = pairs[i]
+        k2 = (c2.kind, tuple(c2.location), sfx, tuple(c2.elements))
+        v2 = fit2["value"] if c2.n_params else -1.0
+        J, vv, _e = _joint_fit(cx.model, st.keys + [k2], st.values + [v2], cx.misfit)
+        r.update(conditional_chi2=r["chi2"], chi2=J, joint_strengths=vv, bic=J + _penalty(c2, cx.ln),
+                 explained=1.0 - J / cx.chi0)
+        if best is None or r["bic"] < best[0]["bic"]:
+            best = (r, c2, k2, vv)
+    return best
+
+
+def _effects_of(cx, cands, values, chi1, rows, all_rows):
+    """The Effect objects (words, magnitude, runners-up) of the chosen candidates."""
+    n = cx.opt["n_runner_up"]
+    out = []
+    for k, (c, v) in enumerate(zip(cands, values)):
         mag = _magnitude(c, v)
-        desc, unit = describe(c.kind, c.location, mag, model, units, c.meta, c.elements)
-        srcrows = rows if k == 0 else [x for x in all_rows if x.get("effect") == k + 1]
+        desc, unit = describe(c.kind, c.location, mag, cx.model, cx.units, c.meta, c.elements)
+        src = rows if k == 0 else [x for x in all_rows if x.get("effect") == k + 1]
         runners = tuple(dict(kind=x["kind"], location=list(x["location"]), bic=float(x["bic"]),
                              explained=float(x["explained"]),
                              heldout=None if x.get("heldout") is None else float(x["heldout"]))
-                        for x in srcrows[1:1 + n_runner_up])
-        effects.append(Effect(kind=c.kind, location=tuple(c.location), magnitude=mag, units=unit, description=desc,
-                              score=float(max(0.0, 1.0 - chi1 / chi0)), parameter=c.param, runner_up=runners))
-    effect = effects[0]
-    words = " + ".join(e.description for e in effects)
-    eq = [EQUIVALENT[e.kind] for e in effects if e.kind in EQUIVALENT]
-    done, _, _ = _consistent(misfit, final, crit, zcrit)
-    if done:
-        verdict = f"{words}; explains {_share(explained)} of the gap (what is left is within the noise)"
-    else:
-        nodes_after = _node_residuals(final, res)
-        nxt = "; ".join(f"{short(x['kind'], x['location'])} ({100 * max(0.0, x['explained']):.0f} %)"
-                        for x in rows[1:1 + n_runner_up] if not x.get("null"))
-        verdict = (f"{words}; explains {_share(explained)} of the gap. The data are not explained by "
-                   f"{'one effect' if len(effects) == 1 else 'these effects'} of the library (chi2 {chi1:.3g} > "
-                   f"threshold {crit:.3g}); the residual still concentrates at {_top_nodes(final, nodes_after)}"
-                   + (f"; next-best candidates: {nxt}" if nxt else ""))
+                        for x in src[1:1 + n])
+        out.append(Effect(kind=c.kind, location=tuple(c.location), magnitude=mag, units=unit, description=desc,
+                          score=float(max(0.0, 1.0 - chi1 / cx.chi0)), parameter=c.param, runner_up=runners))
+    return out
+
+
+def _effect_report(cx, st, rows, how, n_screened):
+    """(6) The updated model, its correlation, the effects in words and the gap before / after."""
+    model = cx.model
+    final, cands = _compose(model, st.keys, st.values)
+    res = _correlate(final, cx.data)
+    params, changes = _changes(model, final, cands)
+    res = dataclasses.replace(res, initial_model=model, parameters=params or list(res.parameters),
+                              changes=changes, method="discover", message=f"discover: {st.note}")
+    res = _with_before(res, cx.base)
+    explained = float(np.clip((cx.chi0 - st.chi1) / cx.gap, 0.0, 1.0))
+    effects = _effects_of(cx, cands, st.values, st.chi1, rows, st.all_rows)
+    verdict = _verdict(cx, effects, final, res, explained, rows)
     heldtxt = ""
-    if chosen_rows[0].get("heldout") is not None and len(keys) == 1:
-        hf = np.abs(np.asarray(chosen_rows[0]["heldout_frequency_error"], dtype=float))
+    if st.chosen[0].get("heldout") is not None and len(st.keys) == 1:
+        hf = np.abs(np.asarray(st.chosen[0]["heldout_frequency_error"], dtype=float))
         if np.any(np.isfinite(hf)):
-            heldtxt = (f"; held-out modes: chi2 {chosen_rows[0]['heldout']:.3g}, largest predicted frequency error "
+            heldtxt = (f"; held-out modes: chi2 {st.chosen[0]['heldout']:.3g}, largest predicted frequency error "
                        f"{100 * np.nanmax(hf):.3g} %")
-    msg = (verdict + f". Chosen by {how} among {n_screened} screened candidates; chi2 {chi0:.3g} -> {chi1:.3g} "
-           f"(no-effect threshold {crit:.3g}), {note}{heldtxt}; runner-up: "
+    eq = [EQUIVALENT[e.kind] for e in effects if e.kind in EQUIVALENT]
+    msg = (verdict + f". Chosen by {how} among {n_screened} screened candidates; chi2 {cx.chi0:.3g} -> "
+           f"{st.chi1:.3g} (no-effect threshold {cx.crit:.3g}), {st.note}{heldtxt}; runner-up: "
            + (f"{short(rows[1]['kind'], rows[1]['location'])} (BIC {rows[1]['bic']:.3g} vs {rows[0]['bic']:.3g})"
               if len(rows) > 1 else "none")
            + (f"; equivalently (modal data cannot tell them apart): {', '.join(eq)}" if eq else "")
-           + "." + fixed_note)
-    return DiscoveryReport(effect=effect, updated_model=final, update_result=res, candidates=tuple(all_rows),
-                           node_residuals=node_res, chi2_before=chi0, chi2_after=chi1, chi2_critical=crit,
-                           n_observations=n_obs, message=msg, effects=tuple(effects), fixed_dof_sensors=on_fixed,
-                           explained=explained, verdict=verdict, agrees=False)
+           + "." + cx.fixed_note)
+    return DiscoveryReport(effect=effects[0], updated_model=final, update_result=res, candidates=tuple(st.all_rows),
+                           node_residuals=cx.node_res, chi2_before=cx.chi0, chi2_after=st.chi1,
+                           chi2_critical=cx.crit, n_observations=cx.n_obs, message=msg, effects=tuple(effects),
+                           fixed_dof_sensors=cx.on_fixed, explained=explained, verdict=verdict, agrees=False)
+
+
+def _verdict(cx, effects, final, res, explained, rows):
+    """The outcome in words: the effect(s), the share of the gap, and what is still missing."""
+    words = " + ".join(e.description for e in effects)
+    if _consistent(cx.misfit, final, cx.crit, cx.zcrit)[0]:
+        return f"{words}; explains {_share(explained)} of the gap (what is left is within the noise)"
+    n = cx.opt["n_runner_up"]
+    nxt = "; ".join(f"{short(x['kind'], x['location'])} ({100 * max(0.0, x['explained']):.0f} %)"
+                    for x in rows[1:1 + n] if not x.get("null"))
+    return (f"{words}; explains {_share(explained)} of the gap. The data are not explained by "
+            f"{'one effect' if len(effects) == 1 else 'these effects'} of the library ({_above(cx, final)}); "
+            f"the residual still concentrates at {_top_nodes(final, _node_residuals(final, res))}"
+            + (f"; next-best candidates: {nxt}" if nxt else ""))
 
 
 def _exchange(model, misfit, kinds, chi0, n_fit, n_joint, keys, values, chi1, min_evidence, ln, rows):

@@ -290,43 +290,70 @@ def boundary_sets(model):
 # ------------------------------------------------------------------ the library
 def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bool = True,
             only: set | None = None) -> list:
-    """Every candidate of ``kinds`` on ``model`` (all supports, all free nodes, all elements).
+    """Every candidate of ``kinds`` on ``model`` (all supports, all free nodes, all elements,
+    boundary facet sets and frame joints).
 
     ``only`` restricts to candidate keys ``(kind, location)`` (rebuilding chosen effects)."""
-    kname, mname = "k_discovered" + suffix, "m_discovered" + suffix
-    sname, gname = "discovered_spring" + suffix, "discovered_mass" + suffix
-    out = []
+    kname = "k_discovered" + suffix
+    sname = "discovered_spring" + suffix
 
     def want(kind, loc):
         return kind in kinds and (only is None or (kind, tuple(loc)) in only)
 
-    names = model.dof_names
-    trans = [d for d in names if d.startswith("u")]
-    g = _main(model)
     need_kd = any(k in kinds for k in ("support_spring", "ground_spring")) and (
         only is None or any(k in ("support_spring", "ground_spring") for k, _ in only))
     Kd = full_matrix(model, "K").diagonal() if need_kd else np.zeros(model.ndofs_full)
     kscale = float(np.mean(np.abs(Kd[Kd != 0]))) if np.any(Kd != 0) else 1.0
-
-    # supports: each fixed DOF (point spring)
+    g = _main(model)
+    out = []
     if "support_spring" in kinds:
-        for j in np.flatnonzero(model.fixed):
-            node, k = np.argwhere(model.dof_table == j)[0]
-            lab = (int(node), names[int(k)])
-            if not want("support_spring", lab):
-                continue
-            ref = Kd[j] if Kd[j] > 0 else kscale
-            dK, dM = _release_direction(model, [j], [1.0]) if with_directions else (None, None)
+        out += _supports(model, want, Kd, kscale, kname, sname, with_directions)
+    out += _node_candidates(model, kinds, want, only, Kd, kscale, suffix, with_directions)
+    if isinstance(g, MatrixGroup):
+        out += _matrix_parts(model, g, kinds, want, with_directions)
+    else:
+        out += _elements(model, g, kinds, want, with_directions)
+    if "elastic_support" in kinds:
+        out += _elastic(model, want, kname, sname, with_directions)
+    if "joint_flexibility" in kinds:
+        out += _joints(model, want, kname, "discovered_joint" + suffix, with_directions)
+    lin_ok = _linear_in_parameters(g) if with_directions else False
+    for c in out:
+        c.base = model
+        c.exact = with_directions and not c.compliance and (
+            c.kind in ("ground_spring", "added_mass", "elastic_support") or lin_ok)
+    return out
 
-            def build(kval, lab=lab, j=int(j)):
-                return model.with_released([lab]).with_group(spring_group(sname, [j], k=kval, param=kname))
-            out.append(Candidate("support_spring", lab, build, -4.0, 4.0, ref, kname, True, dK, dM,
-                                 released=((int(j), 1.0),), dofs=(int(j),)))
-    # free nodes: ground springs and point masses
+
+def _supports(model, want, Kd, kscale, kname, sname, with_directions):
+    """A point spring at each fixed DOF (the DOF released, t = 1/k)."""
+    out = []
+    for j in np.flatnonzero(model.fixed):
+        node, k = np.argwhere(model.dof_table == j)[0]
+        lab = (int(node), model.dof_names[int(k)])
+        if not want("support_spring", lab):
+            continue
+        ref = Kd[j] if Kd[j] > 0 else kscale
+        dK, dM = _release_direction(model, [j], [1.0]) if with_directions else (None, None)
+
+        def build(kval, lab=lab, j=int(j)):
+            return model.with_released([lab]).with_group(spring_group(sname, [j], k=kval, param=kname))
+        out.append(Candidate("support_spring", lab, build, -4.0, 4.0, ref, kname, True, dK, dM,
+                             released=((int(j), 1.0),), dofs=(int(j),)))
+    return out
+
+
+def _node_candidates(model, kinds, want, only, Kd, kscale, suffix, with_directions):
+    """Point masses (all translations) and grounded springs (per DOF) at the free nodes."""
+    kname, mname = "k_discovered" + suffix, "m_discovered" + suffix
+    sname, gname = "discovered_spring" + suffix, "discovered_mass" + suffix
+    names = model.dof_names
+    trans = [d for d in names if d.startswith("u")]
     want_mass = "added_mass" in kinds and (only is None or any(k == "added_mass" for k, _ in only))
     mref = model.total_mass() / max(model.nnodes, 1) if want_mass else 1.0
     nodes_of = range(model.nnodes) if only is None else sorted(
         {int(l[0]) for k, l in only if k in ("added_mass", "ground_spring")})
+    out = []
     for node in nodes_of:
         if "added_mass" in kinds and want("added_mass", (node,)):
             dofs = [int(model.dof_table[node, names.index(d)]) for d in trans]
@@ -337,33 +364,19 @@ def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bo
                 dM = _diag_free(model, dofs, np.ones(len(dofs))) if with_directions else None
                 out.append(Candidate("added_mass", (node,), build, -3.0, 1.5, mref, mname, False, None, dM,
                                      dofs=tuple(dofs)))
-        if "ground_spring" in kinds:
-            for d in names:
-                j = int(model.dof_table[node, names.index(d)])
-                if j < 0 or model.fixed[j] or not want("ground_spring", (node, d)):
-                    continue
-                ref = Kd[j] if Kd[j] > 0 else kscale
+        if "ground_spring" not in kinds:
+            continue
+        for d in names:
+            j = int(model.dof_table[node, names.index(d)])
+            if j < 0 or model.fixed[j] or not want("ground_spring", (node, d)):
+                continue
+            ref = Kd[j] if Kd[j] > 0 else kscale
 
-                def build(kval, j=j):
-                    return model.with_group(spring_group(sname, [j], k=kval, param=kname))
-                dK = _diag_free(model, [j], [1.0]) if with_directions else None
-                out.append(Candidate("ground_spring", (node, d), build, -4.0, 0.5, ref, kname, False, dK, None,
-                                     dofs=(j,)))
-    # elements / matrix parts
-    if isinstance(g, MatrixGroup):
-        out += _matrix_parts(model, g, kinds, want, with_directions)
-    else:
-        out += _elements(model, g, kinds, want, with_directions)
-    # elastic supports along boundary facet sets (continua)
-    if "elastic_support" in kinds:
-        out += _elastic(model, want, kname, sname, with_directions)
-    if "joint_flexibility" in kinds:
-        out += _joints(model, want, kname, "discovered_joint" + suffix, with_directions)
-    lin_ok = _linear_in_parameters(g) if with_directions else False
-    for c in out:
-        c.base = model
-        c.exact = with_directions and not c.compliance and (
-            c.kind in ("ground_spring", "added_mass", "elastic_support") or lin_ok)
+            def build(kval, j=j):
+                return model.with_group(spring_group(sname, [j], k=kval, param=kname))
+            dK = _diag_free(model, [j], [1.0]) if with_directions else None
+            out.append(Candidate("ground_spring", (node, d), build, -4.0, 0.5, ref, kname, False, dK, None,
+                                 dofs=(j,)))
     return out
 
 

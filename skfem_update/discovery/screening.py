@@ -237,7 +237,7 @@ def refine_patch(base, misfit, cand, fit, kinds, fit1d, rounds=5, max_toggles=No
     size is not penalized, its departures from the screened shape are.
 
     Returns (candidate, fit) of the best patch found (the input when nothing is better)."""
-    from .library import element_adjacency, library, regional_candidate
+    from .library import element_adjacency, library
     base_kind = "stiffness_change" if cand.kind == "regional_stiffness_change" else "mass_change"
     adj = element_adjacency(base)
     ln = math.log(misfit.n_obs)
@@ -251,57 +251,65 @@ def refine_patch(base, misfit, cand, fit, kinds, fit1d, rounds=5, max_toggles=No
         t = float(best_f["value"])
         if abs(t) < 1e-6 or 1.0 + t <= 0:
             break
-        front = sorted({a for e in P for a in adj[e]} - P)
-        inner = sorted(e for e in P if any(a not in P for a in adj[e]))
-        cur = best_c.build(t)
-        ev = misfit.evaluate(cur)
-        els = front + inner
-        cands = [el_base[e] for e in els]
-        # directions at the current model: in = t dK_e (analytical element), out = -t dK_e
-        probe = [_scaled(c, t if e in set(front) else -t, cur) for c, e in zip(cands, els)]
-        own = _scaled(best_c, 1.0, cur)
-        J = jacobians(cur, misfit, ev, probe + [own])
-        Jp = J[:, -1]
-        r = ev["res"].copy()
-        patch = set(P)
-        nmax = max_toggles or max(2, len(P) // 4)
-        used = set()
-        for _k in range(nmax):
-            best = None
-            cur_chi = _proj_chi(r, Jp)
-            for j, e in enumerate(els):
-                if e in used:
-                    continue
-                if e in front and not any(a in patch for a in adj[e]):
-                    continue
-                chi = _proj_chi(r + J[:, j], Jp)
-                size = len(patch) + (1 if e in front else -1)
-                if size < 2:
-                    continue
-                gain = cur_chi - chi - 0.5 * ln                  # half a parameter per toggle
-                if gain > 0 and (best is None or gain > best[0]):
-                    best = (gain, j, e)
-            if best is None:
-                break
-            _, j, e = best
-            r = r + J[:, j]
-            used.add(e)
-            patch = patch | {e} if e in front else patch - {e}
+        patch, n_used = _toggles(misfit, best_c, t, P, adj, el_base, ln, max_toggles)
         if patch == P:
             break
-        c2 = regional_candidate(base, cand.kind, sorted(patch))
-        srcs = [el_base[e] for e in sorted(patch)]
-        c2.dK = None if srcs[0].dK is None else sum((x.dK for x in srcs[1:]), srcs[0].dK)
-        c2.dM = None if srcs[0].dM is None else sum((x.dM for x in srcs[1:]), srcs[0].dM)
-        c2.exact = all(x.exact for x in srcs)
+        c2 = _patch_candidate(base, cand.kind, patch, el_base)
         f2 = fit1d(c2, misfit, c2.var(t))
-        n2 = n_tog + len(used)
+        n2 = n_tog + n_used
         bic = f2["chi2"] + pen0 + 0.5 * ln * n2
         c2.meta["penalty"] = pen0 + 0.5 * ln * n2
         if not bic < best_bic - 1e-9:
             break
         best_c, best_f, best_bic, n_tog = c2, f2, bic, n2
     return best_c, best_f
+
+
+def _patch_candidate(base, kind, patch, el_base):
+    """A regional candidate on ``patch`` with the sum of its elements' directions."""
+    from .library import regional_candidate
+    c2 = regional_candidate(base, kind, sorted(patch))
+    srcs = [el_base[e] for e in sorted(patch)]
+    c2.dK = None if srcs[0].dK is None else sum((x.dK for x in srcs[1:]), srcs[0].dK)
+    c2.dM = None if srcs[0].dM is None else sum((x.dM for x in srcs[1:]), srcs[0].dM)
+    c2.exact = all(x.exact for x in srcs)
+    return c2
+
+
+def _toggles(misfit, cand, t, P, adj, el_base, ln, max_toggles):
+    """One round of linearized toggles of the boundary elements of patch ``P`` (at change ``t``):
+    returns (new patch, number of toggles); a toggle must lower the projected linear chi2 by half a
+    parameter (0.5 ln n)."""
+    front = sorted({a for e in P for a in adj[e]} - P)
+    inner = sorted(e for e in P if any(a not in P for a in adj[e]))
+    cur = cand.build(t)
+    ev = misfit.evaluate(cur)
+    els = front + inner
+    fset = set(front)
+    # directions at the current model: in = t dK_e (analytical element), out = -t dK_e
+    probe = [_scaled(el_base[e], t if e in fset else -t, cur) for e in els]
+    J = jacobians(cur, misfit, ev, probe + [_scaled(cand, 1.0, cur)])
+    Jp = J[:, -1]
+    r = ev["res"].copy()
+    patch, used = set(P), set()
+    for _k in range(max_toggles or max(2, len(P) // 4)):
+        best = None
+        cur_chi = _proj_chi(r, Jp)
+        for j, e in enumerate(els):
+            if e in used or (e in fset and not any(a in patch for a in adj[e])):
+                continue
+            if len(patch) + (1 if e in fset else -1) < 2:
+                continue
+            gain = cur_chi - _proj_chi(r + J[:, j], Jp) - 0.5 * ln          # half a parameter per toggle
+            if gain > 0 and (best is None or gain > best[0]):
+                best = (gain, j, e)
+        if best is None:
+            break
+        _, j, e = best
+        r = r + J[:, j]
+        used.add(e)
+        patch = patch | {e} if e in fset else patch - {e}
+    return patch, len(used)
 
 
 def _proj_chi(r, Jp):
