@@ -10,6 +10,7 @@ vs named kind) and the rates; the fast test runs a few drawn cases.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -18,9 +19,10 @@ import skfem
 
 import skfem_update as su
 from skfem_update.discovery.library import element_sizes, library
-from skfem_update.skeletal import mass_group, spring_group
+from skfem_update.discovery.library import joint_sites
+from skfem_update.skeletal import mass_group, spring_group, with_joint_release
 
-EQUIVALENT = {"global_stiffness_change": "global_mass_change"}
+EQUIVALENT = {"global_stiffness_change": "global_mass_change", "global_mass_change": "global_stiffness_change"}
 
 
 # ------------------------------------------------------------------ structures
@@ -128,6 +130,16 @@ def hide(model, kind, rng):
         cand = [c for c in cs if c.meta.get("fixed")][int(rng.integers(2)) * 0 - 1]     # the clamped edge, all translations
         kval = float(cand.log_ref * 10 ** rng.uniform(-1.5, -0.5))
         return cand.build(kval), dict(kind=kind, location=cand.location, magnitude=kval)
+    if kind == "joint_flexibility":
+        node, e = joint_sites(model)[int(rng.integers(len(joint_sites(model))))]
+        ref = library(model, ["joint_flexibility"], with_directions=False,
+                      only={("joint_flexibility", (node, e))})[0].log_ref
+        kval = float(ref * 10 ** rng.uniform(-1.3, -0.3))
+        return with_joint_release(model, node, e, kval), dict(kind=kind, location=(node, e), magnitude=kval)
+    if kind in ("global_stiffness_change", "global_mass_change"):
+        p = "E" if kind == "global_stiffness_change" else "rho"
+        c = float(rng.choice([-1, 1]) * rng.uniform(0.03, 0.08))
+        return model.with_parameters(**{p: P[p] * (1 + c)}), dict(kind=kind, location=(), magnitude=c)
     if kind is None:
         return model, dict(kind=None)
     raise ValueError(kind)
@@ -140,11 +152,24 @@ KINDS_OF = {"cantilever": ["support_spring", "added_mass", "stiffness_change", "
             "plate": ["regional_stiffness_change", "elastic_support", None]}
 
 
-def cases(seed=2026):
-    """The drawn cases: (structure, kind, noise, n_sensors, case seed)."""
+#: kinds added for issue 10 (joints, global factors): drawn from their own seed, so the cases of
+#: KINDS_OF stay the ones measured before
+EXTRA_KINDS_OF = {"continuous_beam": ["joint_flexibility", "global_stiffness_change"],
+                  "frame3d": ["joint_flexibility"],
+                  "cantilever": ["global_mass_change"]}
+
+
+def cases(seed=2026, extra_seed=2027):
+    """The drawn cases: (structure, kind, noise, n_sensors, case seed); ``extra_seed=None``: the
+    original kinds only."""
+    out = _draw(KINDS_OF, seed)
+    return out if extra_seed is None else out + _draw(EXTRA_KINDS_OF, extra_seed)
+
+
+def _draw(kinds_of, seed):
     rng = np.random.default_rng(seed)
     out = []
-    for name, kinds in KINDS_OF.items():
+    for name, kinds in kinds_of.items():
         for kind in kinds:
             for noise in (0.0, 0.01):
                 ns = [8, 12] if name in ("truss", "frame3d", "plate") else [6, 8]
@@ -176,7 +201,16 @@ def run_case(name, kind, noise, n_sensors, seed):
     t0 = time.perf_counter()
     rep = su.discover(model, data)
     sec = time.perf_counter() - t0
-    return score(model, hidden, rep, noise, sec, name)
+    row = score(model, hidden, rep, noise, sec, name)
+    # the gap to the truth model itself (noise-free frequencies, scoring only): with 1 % noise the
+    # frequencies measured carry 0.2 % noise, so the error against them cannot fall below that
+    ft = np.sort(truth.modes(max(modes) + 1)[0][modes])
+    fb = np.sort(model.modes(max(modes) + 1)[0][modes])
+    fu = np.sort(rep.updated_model.modes(max(modes) + 1)[0][modes])
+    b, a = float(np.max(np.abs(fb / ft - 1))), float(np.max(np.abs(fu / ft - 1)))
+    row.update(true_before=b, true_after=a, true_gap_ok=True if hidden["kind"] is None else
+               bool(a <= b / 10 or a < 0.002))
+    return row
 
 
 def score(model, hidden, rep, noise, sec, name):
@@ -188,6 +222,8 @@ def score(model, hidden, rep, noise, sec, name):
     if hidden["kind"] is None:
         row.update(kind_ok=e is None, loc_ok=e is None, mag_ok=True, gap_ok=True, overlap=None)
         return row
+    if named is not None and named == EQUIVALENT.get(hidden["kind"]):
+        e = dataclasses.replace(e, kind=hidden["kind"], magnitude=1.0 / (1.0 + e.magnitude) - 1.0)   # the twin
     kind_ok = named == hidden["kind"] or EQUIVALENT.get(named) == hidden["kind"]
     overlap = None
     if hidden["kind"].startswith("regional") and kind_ok:
@@ -202,7 +238,8 @@ def score(model, hidden, rep, noise, sec, name):
         m, t = e.magnitude, hidden["magnitude"]
         tol = 0.1 if noise == 0 else 0.3
         mag_ok = abs(m / t - 1) <= tol if hidden["kind"] in ("support_spring", "added_mass", "ground_spring",
-                                                              "elastic_support", "missing_member") \
+                                                              "elastic_support", "missing_member",
+                                                              "joint_flexibility") \
             else abs(m - t) <= tol * abs(t)
     b, a = row["fe_before"], row["fe_after"]
     row.update(kind_ok=kind_ok, loc_ok=loc_ok, mag_ok=mag_ok, gap_ok=bool(a <= b / 10 or a < 0.002), overlap=overlap)
@@ -230,6 +267,7 @@ def table(rows):
               f"magnitude within 30 % (1 % noise): {rate(nn, 'mag_ok')}",
               f"no missing effect on null cases: {rate(null, 'kind_ok')}",
               f"max frequency error shrinks >= 10x or below 0.2 %: {rate(eff, 'gap_ok')}",
+              f"  same, against the truth model's noise-free frequencies: {rate(eff, 'true_gap_ok')}",
               f"seconds: median {np.median(sec):.2f}, max {sec.max():.1f}"]
     for st in sorted({r["structure"] for r in rows}):
         ss = [r["seconds"] for r in rows if r["structure"] == st]
@@ -245,14 +283,17 @@ def test_generator_study(capsys):
     all_cases = cases()
     assert len(all_cases) >= 40 and sum(c[1] is None for c in all_cases) >= 12
     rows = [run_case(*c) for c in all_cases]
+    n0 = len(cases(extra_seed=None))
     txt = table(rows)
     with capsys.disabled():
-        print("\n" + txt)
+        print(f"\nthe {n0} cases of the original kinds:\n" + table(rows[:n0]))
+        print(f"\nall {len(rows)} cases (+ joints and global factors):\n" + txt)
         for r in rows:
             if not (r["kind_ok"] and r["loc_ok"] and r["mag_ok"] and r["gap_ok"]):
                 print("  miss:", r["structure"], r["true"], "->", r["named"], f"noise {r['noise']}",
                       f"location {'ok' if r['loc_ok'] else 'wrong'}, magnitude {'ok' if r['mag_ok'] else 'off'}, "
-                      f"max frequency error {100 * r['fe_before']:.3g} % -> {100 * r['fe_after']:.3g} %")
+                      f"max frequency error {100 * r['fe_before']:.3g} % -> {100 * r['fe_after']:.3g} % "
+                      f"(against the truth model {100 * r['true_before']:.3g} % -> {100 * r['true_after']:.3g} %)")
     eff = [r for r in rows if r["true"] is not None]
     null = [r for r in rows if r["true"] is None]
     # floors well below the measured rates (printed above): the study must stay meaningful
@@ -262,7 +303,8 @@ def test_generator_study(capsys):
 
 
 @pytest.mark.parametrize("name, kind", [("continuous_beam", "support_spring"), ("truss", "missing_member"),
-                                        ("frame3d", "stiffness_change")])
+                                        ("frame3d", "stiffness_change"), ("frame3d", "joint_flexibility"),
+                                        ("continuous_beam", "global_stiffness_change")])
 def test_generated_cases_fast(name, kind):
     """A few drawn cases, noise-free: kind, location and magnitude right, gap closed."""
     rng = np.random.default_rng(7)

@@ -337,8 +337,8 @@ def _screened(model, misfit, kinds, suffix, exclude, others, node_res):
 def _must_fit(ranked, n_fit, max_regional):
     """Screened rows fitted besides the best ``n_fit``: the best of every kind (the linearization ranks
     kinds unevenly: a support release is linear in the compliance only near the clamp), every
-    released boundary set and the best two point releases (strong support effects are far outside
-    the compliance linearization), and the best patches of each regional kind and family (compact
+    released boundary set, the best two point releases and the best 16 joint releases (strong
+    releases are far outside the compliance linearization), and the best patches of each regional kind and family (compact
     and grown separately: greedy growth finds where the linearization is most optimistic)."""
     head = ranked[:n_fit]
     best_of_kind = {}
@@ -351,6 +351,7 @@ def _must_fit(ranked, n_fit, max_regional):
         extra.extend(rs if k is None else rs[:k])
     more(lambda c: c.kind == "elastic_support" and c.compliance)
     more(lambda c: c.kind == "support_spring", 2)
+    more(lambda c: c.kind == "joint_flexibility", 16)   # (frames: few sites, releases far from linear)
     for kind in ("regional_stiffness_change", "regional_mass_change"):
         for compact in (True, False):
             more(lambda c: c.kind == kind and c.meta.get("compact", False) == compact, max_regional // 2)
@@ -792,7 +793,7 @@ def _none_report(cx, msg, cands=(), agrees=False):
 
 def _above(cx, model):
     """Why ``model`` is not consistent with the data, in words (chi2 or a frequency beyond the noise)."""
-    J, _, z = _consistent(cx.misfit, model, cx.crit, cx.zcrit)
+    _, J, z = _consistent(cx.misfit, model, cx.crit, cx.zcrit)
     if J > cx.crit:
         return f"chi2 {J:.3g} > threshold {cx.crit:.3g}"
     return (f"chi2 {J:.3g} <= threshold {cx.crit:.3g}, but the largest frequency error is {z:.2g} sigma > "
