@@ -20,6 +20,10 @@ Cases (inch, lbf, s for the paper's structures, passed as ``units=("lbf", "in")`
 - ``sensor_on_fixed_dof``: cantilever whose root really sits on a vertical spring k = 2e3 lbf/in,
   with a sensor on (0, "uy"), a DOF the analytical model fixes.
 - ``root_spring_and_mass``: the root spring and the added mass at once (two effects).
+- ``semi_rigid_joint``: a three-span continuous beam on rollers whose element 15 (row 14) is held
+  at node 15 by a rotational spring of 0.3 x its 4EI/L (a semi-rigid joint, ``with_joint_release``).
+- ``global_stiffness_loss``: the same beam with every E at 95 % (a global change; modal data cannot
+  tell it from every rho +5.3 %).
 - ``no_effect``: cantilever data from the analytical model itself, 1 % shape and 0.5 % frequency noise.
 - ``plate_elastic_edge``: a plane-stress plate (scikit-fem MeshTri, 40 x 10 squares, clamped at x = 0)
   whose clamp is really a distributed spring in ux and uy, k = 5e10 N/m per m.
@@ -36,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 import skfem_update as su
-from skfem_update.skeletal import mass_group, spring_group
+from skfem_update.skeletal import mass_group, spring_group, with_joint_release
 
 NOISE = dict(noise=0.01, frequency_noise=0.002, seed=7)
 
@@ -120,7 +124,28 @@ def cases():
                  dict(kind="support_spring", location=[0, "rz"], magnitude=k)]))
     out.append(("no_effect", cant, cant, range(5), cantilever_sensors,
                 dict(noise=0.01, frequency_noise=0.005, seed=3), dict(kind=None)))
+    x = np.linspace(0.0, 300.0, 31)
+    beam = su.frame2d(np.c_[x, 0 * x], np.c_[np.arange(30), np.arange(1, 31)], E=3.0e7, A=4.0, I=2.0, rho=7.3e-4,
+                      fixed=[(0, "ux"), (0, "uy"), (10, "uy"), (20, "uy"), (30, "uy")])
+    beam_sensors = lambda m: su.place_sensors(m, 8, modes=range(5), candidates=[(i, "uy") for i in range(31)  # noqa: E731
+                                                                              if i % 10])
+    kj = 0.3 * 4 * 3.0e7 * 2.0 / 10.0
+    out.append(("semi_rigid_joint", beam, with_joint_release(beam, 15, 14, k=kj), range(5), beam_sensors, {},
+                dict(kind="joint_flexibility", location=[15, 14], magnitude=kj)))
+    out.append(("global_stiffness_loss", beam, beam.with_parameters(E=0.95 * beam.parameters["E"]), range(5),
+                beam_sensors, {}, dict(kind="global_stiffness_change", location=[], magnitude=-0.05)))
     return out + plate_cases()
+
+
+def _overlap(rep, hidden, model):
+    """Area overlap (IoU) of a named region with the hidden one (None when not both regional)."""
+    if rep.effect is None or not isinstance(hidden, dict) or not str(hidden.get("kind")).startswith("regional") \
+            or not rep.effect.kind.startswith("regional"):
+        return None
+    from skfem_update.discovery.library import element_sizes
+    a, b = set(rep.effect.location), set(hidden["location"])
+    sz = element_sizes(model)
+    return float(sz[list(a & b)].sum() / sz[list(a | b)].sum())
 
 
 def main(out="reports/discover"):
@@ -140,12 +165,13 @@ def main(out="reports/discover"):
                    max_frequency_error_before=s["max_frequency_error_before"],
                    max_frequency_error_after=s["max_frequency_error_after"],
                    mac_before=s["mac_before"], mac_after=s["mac_after"], noise=noise,
-                   explained=rep.explained, verdict=rep.verdict)
+                   explained=rep.explained, verdict=rep.verdict, region_overlap=_overlap(rep, hidden, analytical))
         table[name] = row
         print(f"{name:22s} found: {' + '.join(s['effects']) or s['effect']}")
         print(f"{'':22s} max |freq error| {100 * row['max_frequency_error_before']:.3f} % -> "
               f"{100 * row['max_frequency_error_after']:.2e} %, min MAC {min(s['mac_before']):.5f} -> "
-              f"{min(s['mac_after']):.5f}, {sec:.1f} s")
+              f"{min(s['mac_after']):.5f}, {sec:.1f} s"
+              + ("" if row["region_overlap"] is None else f", region overlap with the truth {row['region_overlap']:.2f}"))
     out.mkdir(parents=True, exist_ok=True)
     (out / "discover_hidden_effects.json").write_text(json.dumps(table, indent=2, default=str))
     return table

@@ -337,7 +337,8 @@ def _screened(model, misfit, kinds, suffix, exclude, others, node_res):
 def _must_fit(ranked, n_fit, max_regional):
     """Screened rows fitted besides the best ``n_fit``: the best of every kind (the linearization ranks
     kinds unevenly: a support release is linear in the compliance only near the clamp), every
-    released boundary set, the best two point releases and the best 16 joint releases (strong
+    released boundary set, the best two point releases (16 on models up to 500 DOF, where a fit is
+    cheap) and the best 16 joint releases (strong
     releases are far outside the compliance linearization), and the best patches of each regional kind and family (compact
     and grown separately: greedy growth finds where the linearization is most optimistic)."""
     head = ranked[:n_fit]
@@ -350,7 +351,8 @@ def _must_fit(ranked, n_fit, max_regional):
         rs = [r for r in ranked if test(r["cand"]) and r not in extra and r not in head]
         extra.extend(rs if k is None else rs[:k])
     more(lambda c: c.kind == "elastic_support" and c.compliance)
-    more(lambda c: c.kind == "support_spring", 2)
+    small = ranked[0]["cand"].base is None or ranked[0]["cand"].base.ndofs <= 500
+    more(lambda c: c.kind == "support_spring", 16 if small else 2)     # (small models: dense solves, cheap)
     more(lambda c: c.kind == "joint_flexibility", 16)   # (frames: few sites, releases far from linear)
     for kind in ("regional_stiffness_change", "regional_mass_change"):
         for compact in (True, False):
