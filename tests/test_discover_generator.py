@@ -296,10 +296,13 @@ def test_generator_study(capsys):
                       f"(against the truth model {100 * r['true_before']:.3g} % -> {100 * r['true_after']:.3g} %)")
     eff = [r for r in rows if r["true"] is not None]
     null = [r for r in rows if r["true"] is None]
-    # floors well below the measured rates (printed above): the study must stay meaningful
-    assert sum(r["loc_ok"] for r in eff) >= 0.75 * len(eff)
-    assert sum(r["kind_ok"] for r in null) >= 0.9 * len(null)
-    assert sum(r["gap_ok"] for r in eff) >= 0.6 * len(eff)
+    # floors below the measured rates (printed above; 2026-12-16: 41/42, 20/20, 41/42, overlaps 0.69 and
+    # 0.62): the study must stay meaningful
+    assert sum(r["loc_ok"] for r in eff) >= 0.9 * len(eff)
+    assert sum(r["kind_ok"] for r in null) >= 0.95 * len(null)
+    assert sum(r["gap_ok"] for r in eff) >= 0.7 * len(eff)
+    assert sum(r["true_gap_ok"] for r in eff) >= 0.9 * len(eff)
+    assert all(r["overlap"] >= 0.6 for r in eff if r["overlap"] is not None)
 
 
 @pytest.mark.parametrize("name, kind", [("continuous_beam", "support_spring"), ("truss", "missing_member"),
