@@ -393,6 +393,24 @@ def plate_edge_rep(plate_model):
     return su.discover(plate_model, su.ModalData.from_model(truth, modes=range(6), dofs=sensors))
 
 
+def test_integer_dofs_on_a_released_plate_edge(plate_edge_rep, plate_model):
+    """Issue 10 item 2 on a continuum: the named effect releases a whole clamped edge (the free DOF
+    are renumbered); integer sensor DOF of the analytical model give the same answer as labels."""
+    from skfem_update.discovery.library import library
+    cand = [c for c in library(plate_model, ["elastic_support"], with_directions=False)
+            if c.key == ("elastic_support", ("x = 0", "ux+uy"))][0]
+    sensors = su.place_sensors(plate_model, 10, modes=range(6))
+    lab = su.ModalData.from_model(cand.build(2e11), modes=range(6), dofs=sensors)
+    ints = su.ModalData(frequencies_hz=lab.frequencies_hz, shapes=lab.shapes,
+                        dofs=[plate_model.dof(*x) for x in lab.dofs])
+    rb = su.discover(plate_model, ints)
+    ra = plate_edge_rep
+    assert all(isinstance(x, int) for x in ints.dofs) and ra.effect.kind == "elastic_support"
+    assert (ra.effect.kind, ra.effect.location) == (rb.effect.kind, rb.effect.location)
+    assert rb.effect.magnitude == pytest.approx(ra.effect.magnitude, rel=1e-9)
+    assert rb.chi2_after == pytest.approx(ra.chi2_after, abs=1e-9)
+
+
 def test_plate_elastic_edge_support(plate_edge_rep):
     """A plate whose clamped edge is really elastic (distributed spring in ux and uy): named as an
     elastic support along that boundary, k per unit length to 0.1 %."""
