@@ -43,10 +43,10 @@ from scipy.stats import chi2 as _chi2
 from scipy.stats import norm as _norm
 
 from ..data import ModalData
-from ..model import MatrixGroup, ParametricModel
+from ..model import ParametricModel
 from ._threads import single_thread_blas
 from .fitting import Evaluator, fit1d, gauss_newton, heldout
-from .library import EQUIVALENT, KINDS, N_PARAMS, library, regional_candidate
+from .library import EQUIVALENT, KINDS, library, regional_candidate
 from .misfit import Misfit, labelled
 from .naming import describe, short
 from .screening import is_compact, patch_penalty, refine_patch, screen
@@ -806,7 +806,7 @@ def _further_effects(cx, st):
     """Further effects: screen again on the model with the effects so far (``st``, changed in place),
     refit all strengths jointly; add one when it lowers the BIC by ``min_evidence`` and its held-out
     misfit is below the current one."""
-    model, misfit, ln, o = cx.model, cx.misfit, cx.ln, cx.opt
+    model, misfit, o = cx.model, cx.misfit, cx.opt
     while len(st.keys) < o["max_effects"] and not _consistent(misfit, st.cur, cx.crit, cx.zcrit)[0]:
         sfx = f"_{len(st.keys) + 1}"
         try:

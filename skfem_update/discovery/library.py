@@ -189,7 +189,6 @@ def _main(model):
 def element_adjacency(model) -> list:
     """Elements sharing a node with each element (main group's cells)."""
     cells = np.asarray(model.cells)
-    ne = cells.shape[0]
     by_node: dict = {}
     for e, row in enumerate(cells):
         for n in row:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.sparse as sp
 
 from .library import Candidate, element_adjacency, regional_candidate
 from .linearize import linearization
@@ -23,7 +22,6 @@ __all__ = ["jacobians", "predict", "grow_patches", "compact_patches", "screen", 
 
 def jacobians(model, misfit: Misfit, ev: dict, cands: list) -> np.ndarray:
     """Linearized residual derivative J (n_res, n_cand) of every candidate at ``model``."""
-    n = model.ndofs
     pair = ev["pair"]
     ok = np.flatnonzero(pair >= 0)
     nd = len(cands)
