@@ -303,13 +303,15 @@ def test_screening_jacobian_matches_finite_differences(cant):
     cands = {c.key: c for c in library(cant, KINDS)}
     keys = [("stiffness_change", (6,)), ("added_mass", (10,)), ("ground_spring", (5, "uy")),
             ("support_spring", (0, "uy")), ("support_spring", (0, "rz")), ("mass_change", (3,)),
-            ("global_stiffness_change", ())]
+            ("global_stiffness_change", ()), ("joint_flexibility", (5, 4))]
     ev = m.evaluate(cant)
     J = jacobians(cant, m, ev, [cands[k] for k in keys])
     for i, k in enumerate(keys):
         c = cands[k]
         if c.compliance:
-            t = 1e-6 / c.log_ref
+            # (a joint spring couples two DOF: at 1e6 x its reference the built model's eigen-solution
+            # is round-off limited, so its finite difference is taken at 1e4 x)
+            t = (1e-4 if k[0] == "joint_flexibility" else 1e-6) / c.log_ref
             v = 1.0 / t
         else:
             t = 1e-6 * (c.log_ref or 1.0)
@@ -381,15 +383,38 @@ def plate_model():
                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
 
 
-def test_plate_elastic_edge_support(plate_model):
-    """A plate whose clamped edge is really elastic (distributed spring in ux and uy): named as an
-    elastic support along that boundary, k per unit length to 0.1 %."""
+@pytest.fixture(scope="module")
+def plate_edge_rep(plate_model):
     from skfem_update.discovery.library import library
     cand = [c for c in library(plate_model, ["elastic_support"], with_directions=False)
             if c.key == ("elastic_support", ("x = 0", "ux+uy"))][0]
     truth = cand.build(2e11)
     sensors = su.place_sensors(plate_model, 10, modes=range(6))
-    rep = su.discover(plate_model, su.ModalData.from_model(truth, modes=range(6), dofs=sensors))
+    return su.discover(plate_model, su.ModalData.from_model(truth, modes=range(6), dofs=sensors))
+
+
+def test_integer_dofs_on_a_released_plate_edge(plate_edge_rep, plate_model):
+    """Issue 10 item 2 on a continuum: the named effect releases a whole clamped edge (the free DOF
+    are renumbered); integer sensor DOF of the analytical model give the same answer as labels."""
+    from skfem_update.discovery.library import library
+    cand = [c for c in library(plate_model, ["elastic_support"], with_directions=False)
+            if c.key == ("elastic_support", ("x = 0", "ux+uy"))][0]
+    sensors = su.place_sensors(plate_model, 10, modes=range(6))
+    lab = su.ModalData.from_model(cand.build(2e11), modes=range(6), dofs=sensors)
+    ints = su.ModalData(frequencies_hz=lab.frequencies_hz, shapes=lab.shapes,
+                        dofs=[plate_model.dof(*x) for x in lab.dofs])
+    rb = su.discover(plate_model, ints)
+    ra = plate_edge_rep
+    assert all(isinstance(x, int) for x in ints.dofs) and ra.effect.kind == "elastic_support"
+    assert (ra.effect.kind, ra.effect.location) == (rb.effect.kind, rb.effect.location)
+    assert rb.effect.magnitude == pytest.approx(ra.effect.magnitude, rel=1e-9)
+    assert rb.chi2_after == pytest.approx(ra.chi2_after, abs=1e-9)
+
+
+def test_plate_elastic_edge_support(plate_edge_rep):
+    """A plate whose clamped edge is really elastic (distributed spring in ux and uy): named as an
+    elastic support along that boundary, k per unit length to 0.1 %."""
+    rep = plate_edge_rep
     e = rep.effect
     assert e.kind == "elastic_support" and e.location == ("x = 0", "ux+uy") and abs(e.magnitude / 2e11 - 1) < 1e-3
     assert "elastic support along the boundary x = 0" in e.description
@@ -409,3 +434,90 @@ def test_restricted_continuum_library_says_not_explained(plate_model):
     assert rep.chi2_after > rep.chi2_critical
     assert s["effect"] != "no missing effect" and "no missing effect" not in rep.message
     assert "not explained" in (s["effect"] + rep.message) and "residual" in rep.message
+
+
+# ------------------------------------------------------------------ issue #10: joints, global, words
+def continuous_beam():
+    x = np.linspace(0.0, 300.0, 31)
+    return su.frame2d(np.c_[x, 0 * x], np.c_[np.arange(30), np.arange(1, 31)], E=3.0e7, A=4.0, I=2.0, rho=7.3e-4,
+                      fixed=[(0, "ux"), (0, "uy"), (10, "uy"), (20, "uy"), (30, "uy")])
+
+
+def test_semi_rigid_joint_named():
+    """A semi-rigid joint in a continuous beam (element 15's end rotation at node 15 held by a
+    rotational spring of 0.3 x the member's 4EI/L): named as a flexible joint, k to 0.1 %."""
+    from skfem_update.skeletal import with_joint_release
+    beam = continuous_beam()
+    k = 0.3 * 4 * 3.0e7 * 2.0 / 10.0
+    truth = with_joint_release(beam, 15, 14, k=k)
+    sensors = su.place_sensors(beam, 8, modes=range(5), candidates=[(i, "uy") for i in range(31) if i % 10])
+    rep = su.discover(beam, su.ModalData.from_model(truth, modes=range(5), dofs=sensors))
+    e = rep.effect
+    assert (e.kind, e.location) == ("joint_flexibility", (15, 14)) and abs(e.magnitude / k - 1) < 1e-3
+    assert "flexible joint at node 15" in e.description and rep.explained > 0.999
+    check_gap_shrinks(rep, 1e3)
+
+
+def test_global_stiffness_change_named(cant):
+    """All E -5 %: a global change (or its modal twin, all rho), named with the equivalence in words."""
+    rep = su.discover(cant, cant_data(cant, cant.with_parameters(E=0.95 * cant.parameters["E"])))
+    e = rep.effect
+    assert e.kind in ("global_stiffness_change", "global_mass_change") and e.location == ()
+    true = -0.05 if e.kind == "global_stiffness_change" else 1 / 0.95 - 1
+    assert e.magnitude == pytest.approx(true, abs=1e-6)
+    assert "cannot tell it from all" in e.description and rep.explained > 0.999
+
+
+def test_words_when_one_effect_does_not_explain_the_data(cant):
+    """Two hidden effects (root spring + point mass), one allowed: the verdict says that one effect of
+    the library does not explain the data, where the residual still concentrates, the next-best
+    candidates, and the share of the gap explained (rep.explained, in the summary)."""
+    j = cant.full_dof(0, "rz")
+    truth = root_spring_truth(cant, K_ROOT).with_group(
+        mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]], 0.005, param="m_pm"))
+    rep = su.discover(cant, cant_data(cant, truth), max_effects=1)
+    assert j >= 0 and rep.effect is not None and rep.chi2_after > rep.chi2_critical
+    s = rep.summary()
+    assert 0.5 < s["explained"] < 0.999 and s["explained"] == pytest.approx(rep.explained)
+    v = rep.verdict
+    assert f"explains {100 * rep.explained:.0f} % of the gap" in v
+    assert "The data are not explained by one effect of the library" in v
+    assert "the residual still concentrates at node" in v and "next-best candidates:" in v
+    assert v in rep.message
+
+
+def _orange(rgb):
+    return float(((rgb[..., 0] > 200) & (rgb[..., 1] > 70) & (rgb[..., 1] < 150) & (rgb[..., 2] < 60)).mean())
+
+
+def _blue(rgb):
+    return float(((rgb[..., 2] > 150) & (rgb[..., 0] < 100) & (rgb[..., 2] - rgb[..., 0] > 80)).mean())
+
+
+def test_report_effect_map_of_continuum_kinds(plate_edge_rep, plate_model, cant, tmp_path, png_check):
+    """The report's effect map draws the continuum kinds: an elastic edge support (orange boundary and
+    springs, end to end through su.report), a regional patch (blue cells with a black outline), a
+    joint (orange spiral and member) and a global change (every element tinted)."""
+    import types
+    from skfem_update import viz
+    from skfem_update.report import _effect_drawing
+    out = su.report(plate_edge_rep, tmp_path / "edge")
+    s = json.loads((out / "summary.json").read_text())
+    assert s["files"][0] == "effect.png" and "effect" not in s["skipped"]
+    assert _orange(png_check(out / "effect.png")) > 5e-4
+    E = types.SimpleNamespace
+    m = plate_model
+    c = np.asarray(m.points)[np.asarray(m.cells)].mean(axis=1)
+    els = np.flatnonzero((np.abs(c[:, 0] - 1.0) < 0.2) & (c[:, 1] < 0.2))
+    d = _effect_drawing(E(kind="regional_stiffness_change", location=tuple(els), magnitude=-0.4), m)
+    assert d["kind"] == "region" and d["elements"] == list(els) and "-40.0 %" in d["label"]
+    rgb = png_check(viz.render_effect_map(m.points, m.cells, m.cell_type, tmp_path / "r.png", d))
+    black = float((rgb.max(axis=2) < 40).mean())
+    assert _blue(rgb) > 2e-3 and black > 2e-4 and _orange(rgb) == 0, (_blue(rgb), black)
+    beam = continuous_beam()
+    d = _effect_drawing(E(kind="joint_flexibility", location=(15, 14), magnitude=7.2e6), beam)
+    assert d["kind"] == "joint" and d["node"] == 15 and d["element"] == 14
+    assert _orange(png_check(viz.render_effect_map(beam.points, beam.cells, "line", tmp_path / "j.png", d))) > 5e-4
+    d = _effect_drawing(E(kind="global_stiffness_change", location=(), magnitude=-0.05), cant)
+    rgb = png_check(viz.render_effect_map(cant.points, cant.cells, "line", tmp_path / "g.png", d))
+    assert d["kind"] == "global" and _blue(rgb) > 2e-3 and _orange(rgb) == 0

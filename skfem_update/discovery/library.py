@@ -19,6 +19,10 @@ a linear strength variable ``t`` (exactly so for all but the support releases):
                        (t = 1/k), on a free one springs are added (t = k)
 ``global_stiffness_change``, ``global_mass_change``
                        all E (all rho) times (1 + t)
+``joint_flexibility``  frames: one member's end rotations at an interior node released from the
+                       node and held by rotational springs k (a semi-rigid joint); t = 1/k
+                       (compliance: dK = -sum g g^T with g the member's stiffness column of the
+                       released rotation, first order in 1/k)
 
 The nonlinear fits use a search variable ``s``: ``log10(value / ref)`` for springs and masses,
 the relative change itself for the others.
@@ -32,14 +36,17 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..model import FormGroup, MatrixGroup, ParametricModel, Term, TermGroup
-from ..skeletal import mass_group, spring_group
+from ..skeletal import mass_group, spring_group, with_joint_release
+
+__all__ = ["Candidate", "KINDS", "N_PARAMS", "LOG_KINDS", "EQUIVALENT", "library", "regional_candidate",
+           "full_matrix", "element_adjacency", "element_sizes", "boundary_sets", "joint_sites"]
 
 KINDS = ("support_spring", "ground_spring", "added_mass", "stiffness_change", "mass_change", "missing_member",
          "regional_stiffness_change", "regional_mass_change", "elastic_support", "global_stiffness_change",
-         "global_mass_change")
+         "global_mass_change", "joint_flexibility")
 N_PARAMS = {k: 1 for k in KINDS}
 N_PARAMS["missing_member"] = 0
-LOG_KINDS = ("support_spring", "ground_spring", "added_mass", "elastic_support")
+LOG_KINDS = ("support_spring", "ground_spring", "added_mass", "elastic_support", "joint_flexibility")
 #: kinds that modal data cannot tell apart (K and M scaled together give the same modes)
 EQUIVALENT = {"global_stiffness_change": "global_mass_change", "global_mass_change": "global_stiffness_change"}
 
@@ -182,7 +189,6 @@ def _main(model):
 def element_adjacency(model) -> list:
     """Elements sharing a node with each element (main group's cells)."""
     cells = np.asarray(model.cells)
-    ne = cells.shape[0]
     by_node: dict = {}
     for e, row in enumerate(cells):
         for n in row:
@@ -283,43 +289,70 @@ def boundary_sets(model):
 # ------------------------------------------------------------------ the library
 def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bool = True,
             only: set | None = None) -> list:
-    """Every candidate of ``kinds`` on ``model`` (all supports, all free nodes, all elements).
+    """Every candidate of ``kinds`` on ``model`` (all supports, all free nodes, all elements,
+    boundary facet sets and frame joints).
 
     ``only`` restricts to candidate keys ``(kind, location)`` (rebuilding chosen effects)."""
-    kname, mname = "k_discovered" + suffix, "m_discovered" + suffix
-    sname, gname = "discovered_spring" + suffix, "discovered_mass" + suffix
-    out = []
+    kname = "k_discovered" + suffix
+    sname = "discovered_spring" + suffix
 
     def want(kind, loc):
         return kind in kinds and (only is None or (kind, tuple(loc)) in only)
 
-    names = model.dof_names
-    trans = [d for d in names if d.startswith("u")]
-    g = _main(model)
     need_kd = any(k in kinds for k in ("support_spring", "ground_spring")) and (
         only is None or any(k in ("support_spring", "ground_spring") for k, _ in only))
     Kd = full_matrix(model, "K").diagonal() if need_kd else np.zeros(model.ndofs_full)
     kscale = float(np.mean(np.abs(Kd[Kd != 0]))) if np.any(Kd != 0) else 1.0
-
-    # supports: each fixed DOF (point spring)
+    g = _main(model)
+    out = []
     if "support_spring" in kinds:
-        for j in np.flatnonzero(model.fixed):
-            node, k = np.argwhere(model.dof_table == j)[0]
-            lab = (int(node), names[int(k)])
-            if not want("support_spring", lab):
-                continue
-            ref = Kd[j] if Kd[j] > 0 else kscale
-            dK, dM = _release_direction(model, [j], [1.0]) if with_directions else (None, None)
+        out += _supports(model, want, Kd, kscale, kname, sname, with_directions)
+    out += _node_candidates(model, kinds, want, only, Kd, kscale, suffix, with_directions)
+    if isinstance(g, MatrixGroup):
+        out += _matrix_parts(model, g, kinds, want, with_directions)
+    else:
+        out += _elements(model, g, kinds, want, with_directions)
+    if "elastic_support" in kinds:
+        out += _elastic(model, want, kname, sname, with_directions)
+    if "joint_flexibility" in kinds:
+        out += _joints(model, want, kname, "discovered_joint" + suffix, with_directions)
+    lin_ok = _linear_in_parameters(g) if with_directions else False
+    for c in out:
+        c.base = model
+        c.exact = with_directions and not c.compliance and (
+            c.kind in ("ground_spring", "added_mass", "elastic_support") or lin_ok)
+    return out
 
-            def build(kval, lab=lab, j=int(j)):
-                return model.with_released([lab]).with_group(spring_group(sname, [j], k=kval, param=kname))
-            out.append(Candidate("support_spring", lab, build, -4.0, 4.0, ref, kname, True, dK, dM,
-                                 released=((int(j), 1.0),), dofs=(int(j),)))
-    # free nodes: ground springs and point masses
+
+def _supports(model, want, Kd, kscale, kname, sname, with_directions):
+    """A point spring at each fixed DOF (the DOF released, t = 1/k)."""
+    out = []
+    for j in np.flatnonzero(model.fixed):
+        node, k = np.argwhere(model.dof_table == j)[0]
+        lab = (int(node), model.dof_names[int(k)])
+        if not want("support_spring", lab):
+            continue
+        ref = Kd[j] if Kd[j] > 0 else kscale
+        dK, dM = _release_direction(model, [j], [1.0]) if with_directions else (None, None)
+
+        def build(kval, lab=lab, j=int(j)):
+            return model.with_released([lab]).with_group(spring_group(sname, [j], k=kval, param=kname))
+        out.append(Candidate("support_spring", lab, build, -4.0, 4.0, ref, kname, True, dK, dM,
+                             released=((int(j), 1.0),), dofs=(int(j),)))
+    return out
+
+
+def _node_candidates(model, kinds, want, only, Kd, kscale, suffix, with_directions):
+    """Point masses (all translations) and grounded springs (per DOF) at the free nodes."""
+    kname, mname = "k_discovered" + suffix, "m_discovered" + suffix
+    sname, gname = "discovered_spring" + suffix, "discovered_mass" + suffix
+    names = model.dof_names
+    trans = [d for d in names if d.startswith("u")]
     want_mass = "added_mass" in kinds and (only is None or any(k == "added_mass" for k, _ in only))
     mref = model.total_mass() / max(model.nnodes, 1) if want_mass else 1.0
     nodes_of = range(model.nnodes) if only is None else sorted(
         {int(l[0]) for k, l in only if k in ("added_mass", "ground_spring")})
+    out = []
     for node in nodes_of:
         if "added_mass" in kinds and want("added_mass", (node,)):
             dofs = [int(model.dof_table[node, names.index(d)]) for d in trans]
@@ -330,31 +363,19 @@ def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bo
                 dM = _diag_free(model, dofs, np.ones(len(dofs))) if with_directions else None
                 out.append(Candidate("added_mass", (node,), build, -3.0, 1.5, mref, mname, False, None, dM,
                                      dofs=tuple(dofs)))
-        if "ground_spring" in kinds:
-            for d in names:
-                j = int(model.dof_table[node, names.index(d)])
-                if j < 0 or model.fixed[j] or not want("ground_spring", (node, d)):
-                    continue
-                ref = Kd[j] if Kd[j] > 0 else kscale
+        if "ground_spring" not in kinds:
+            continue
+        for d in names:
+            j = int(model.dof_table[node, names.index(d)])
+            if j < 0 or model.fixed[j] or not want("ground_spring", (node, d)):
+                continue
+            ref = Kd[j] if Kd[j] > 0 else kscale
 
-                def build(kval, j=j):
-                    return model.with_group(spring_group(sname, [j], k=kval, param=kname))
-                dK = _diag_free(model, [j], [1.0]) if with_directions else None
-                out.append(Candidate("ground_spring", (node, d), build, -4.0, 0.5, ref, kname, False, dK, None,
-                                     dofs=(j,)))
-    # elements / matrix parts
-    if isinstance(g, MatrixGroup):
-        out += _matrix_parts(model, g, kinds, want, with_directions)
-    else:
-        out += _elements(model, g, kinds, want, with_directions)
-    # elastic supports along boundary facet sets (continua)
-    if "elastic_support" in kinds:
-        out += _elastic(model, want, kname, sname, with_directions)
-    lin_ok = _linear_in_parameters(g) if with_directions else False
-    for c in out:
-        c.base = model
-        c.exact = with_directions and not c.compliance and (
-            c.kind in ("ground_spring", "added_mass", "elastic_support") or lin_ok)
+            def build(kval, j=j):
+                return model.with_group(spring_group(sname, [j], k=kval, param=kname))
+            dK = _diag_free(model, [j], [1.0]) if with_directions else None
+            out.append(Candidate("ground_spring", (node, d), build, -4.0, 0.5, ref, kname, False, dK, None,
+                                 dofs=(j,)))
     return out
 
 
@@ -545,4 +566,64 @@ def _elastic(model, want, kname, sname, with_directions):
                 out.append(Candidate("elastic_support", lab, build, -5.0, 1.0, ref, kname, False, dK, None,
                                      dofs=tuple(map(int, dofs)),
                                      meta=dict(nodes=nodes, fixed=False, directions=dset, where=bs["where"])))
+    return out
+
+
+def joint_sites(model) -> list:
+    """(node, element) of every joint a frame's members can be released at: nodes with free
+    rotations where two or more members of the main group meet (one site per member; at a node of
+    exactly two members releasing either is the same effect, so only the first is listed)."""
+    rot = [i for i, d in enumerate(model.dof_names) if d.startswith("r")]
+    g = _main(model)
+    if not rot or model.cells is None or model.cell_type != "line" or not isinstance(g, TermGroup):
+        return []
+    cells = np.asarray(model.cells)
+    out = []
+    for n in range(model.nnodes):
+        js = model.dof_table[n, rot]
+        if np.any(js < 0) or np.any(model.fixed[js]):
+            continue
+        els = [int(e) for e in np.flatnonzero((cells == n).any(axis=1))
+               if np.isin(js, g.dofs[e]).all()]          # (a member released there already is not)
+        if len(els) >= 2:
+            out += [(n, e) for e in (els[:1] if len(els) == 2 else els)]
+    return out
+
+
+def _joint_direction(model, node, element):
+    """(dK, dM, reference stiffness) of releasing ``element``'s end rotations at ``node`` (first order
+    in the compliance 1/k)."""
+    g = _main(model)
+    rot = [i for i, d in enumerate(model.dof_names) if d.startswith("r")]
+    dofs = np.asarray(g.dofs[element])
+    LK, LM = g.local("K")[element], g.local("M")[element]
+    f = model.full2free[dofs]
+    keep = f >= 0
+    n = model.ndofs
+    dK, dM = sp.csr_matrix((n, n)), sp.csr_matrix((n, n))
+    ref = []
+    for j in model.dof_table[node, rot]:
+        i = int(np.flatnonzero(dofs == j)[0])
+        gk = sp.csr_matrix((LK[i][keep], (f[keep], np.zeros(keep.sum(), int))), shape=(n, 1))
+        gm = sp.csr_matrix((LM[i][keep], (f[keep], np.zeros(keep.sum(), int))), shape=(n, 1))
+        dK = dK - gk @ gk.T
+        if gm.nnz:
+            dM = dM - (gk @ gm.T + gm @ gk.T)
+        ref.append(abs(LK[i, i]))
+    return dK.tocsr(), (dM.tocsr() if dM.nnz else None), float(np.mean(ref)) or 1.0
+
+
+def _joints(model, want, kname, gname, with_directions):
+    out = []
+    for node, e in joint_sites(model):
+        if not want("joint_flexibility", (node, e)):
+            continue
+        dK, dM, ref = _joint_direction(model, node, e)
+        if not with_directions:
+            dK = dM = None
+
+        def build(kval, node=node, e=e):
+            return with_joint_release(model, node, e, kval, param=kname, name=gname)
+        out.append(Candidate("joint_flexibility", (node, e), build, -4.0, 4.0, ref, kname, True, dK, dM,
+                             elements=(e,), meta=dict(node=node, element=e)))
     return out
