@@ -639,7 +639,9 @@ def _update_sbebe(model, ctx, method, why, before, opts, progress, strict, truth
     bar = _progress_bar(progress, max_iter if method == "sbebe" else None, f"update ({method})")
     selected = []
     try:
-        if method == "sbebe":
+        if max_iter == 0:               # nothing to do (e.g. discover's correlation run): no probing either
+            converged, message = False, "max_iter=0: no iteration"
+        elif method == "sbebe":
             st, converged, message = _sbebe_loop(ctx, st, J0, history, max_iter, tol, opts["zoom"], opts["shrink"],
                                                  bar)
         else:

@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from ..correlation import _assign
+from ..correlation import pair_modes
 from ..data import ModalData
 from ..model import ParametricModel, normalized_modes
 
@@ -141,10 +141,9 @@ class Misfit:
         r = self.r
         el = np.flatnonzero(f > 1e-6 * max(1.0, float(f.max())))
         Va = np.where((rows >= 0)[:, None], V[np.maximum(rows, 0)][:, el], 0.0)
-        num = (self.S.T @ Va) ** 2
-        den = np.outer(np.einsum("ij,ij->j", self.S, self.S), np.einsum("ij,ij->j", Va, Va))
-        mac = num / np.where(den > 0, den, 1.0)
-        pairs = _assign(mac, np.ones_like(mac, dtype=bool))     # the package's one assignment
+        # the package's one pairing (MAC, one-to-one; repeated analytical modes by subspace)
+        pr = pair_modes(f[el], Va, self.fm, self.S, mac_min=0.0)
+        mac, pairs = pr.mac_matrix, pr.pairs
         res = np.zeros(r * (1 + self.ns))
         ferr = np.full(r, np.nan)
         macs = np.zeros(r)
