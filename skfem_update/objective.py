@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import abc
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -327,9 +328,14 @@ class CandidateMisfit(Objective):
     candidate's matrix directions and :func:`skfem_update.discovery.linearize.linearization`);
     without it the Jacobian is a forward difference (the test oracle, ``n`` evaluations)."""
 
-    def __init__(self, misfit, build: Callable, n: int, derivatives: Callable | None = None, h: float = 1e-6):
+    #: evaluation failures of a candidate build (e.g. a singular model at an extreme strength): the
+    #: point gets an infinite cost, so a solver rejects it instead of stopping
+    ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
+
+    def __init__(self, misfit, build: Callable, n: int, derivatives: Callable | None = None, h=1e-6):
         super().__init__(None)
-        self.misfit, self.build, self.n, self.derivatives, self.h = misfit, build, int(n), derivatives, h
+        self.misfit, self.build, self.n, self.derivatives = misfit, build, int(n), derivatives
+        self.h = np.broadcast_to(np.asarray(h, dtype=float), (int(n),))
 
     @property
     def size(self) -> int:
@@ -346,8 +352,14 @@ class CandidateMisfit(Objective):
 
     def at(self, x, near=None) -> Point:
         x = np.atleast_1d(np.asarray(x, dtype=float))
-        ev = self.misfit.evaluate(self.build(x))
         self.n_eigensolutions += 1
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ev = self.misfit.evaluate(self.build(x))
+        except self.ERRORS:
+            n = self.misfit.r * (1 + self.misfit.ns)
+            return Point(x=x, r=np.full(n, np.inf), state=None)
         return Point(x=x, r=ev["res"], state=ev)
 
     def jacobian_at(self, point, cols=None):
@@ -357,10 +369,14 @@ class CandidateMisfit(Objective):
             return self.misfit.jacobian(point.state, dlam[:, cols], dv[:, :, cols])
         J = np.empty((point.r.size, cols.size))
         for a, q in enumerate(cols):
-            xp = point.x.copy()
-            step = self.h * max(1.0, abs(xp[q]))
-            xp[q] += step
-            J[:, a] = (self.at(xp).r - point.r) / step
+            step = self.h[q] * max(1.0, abs(point.x[q]))
+            for s_ in (step, -step):          # backward where the forward build fails
+                xp = point.x.copy()
+                xp[q] += s_
+                rp = self.at(xp).r
+                if np.all(np.isfinite(rp)):
+                    break
+            J[:, a] = (rp - point.r) / s_
         return J
 
 

@@ -45,7 +45,9 @@ from scipy.stats import norm as _norm
 from ..data import ModalData
 from ..model import ParametricModel
 from ._threads import single_thread_blas
-from .fitting import Evaluator, fit1d, gauss_newton, heldout
+from ..objective import CandidateMisfit
+from ..solvers import levenberg_marquardt
+from .fitting import Evaluator, fit1d, heldout
 from .library import EQUIVALENT, KINDS, library, regional_candidate
 from .misfit import Misfit, labelled
 from .naming import describe, short
@@ -514,10 +516,18 @@ def _joint_fit(model, keys, values, misfit):
     if not free:
         e = F([0.0])
         return (np.inf if e is None else e["chi2"]), list(values), e
-    x, e, _ = gauss_newton(F, x0, [probe[i].lo for i in free], [probe[i].hi for i in free], max_iter=10)
-    if e is None:
+    lo = np.array([probe[i].lo for i in free], dtype=float)
+    hi = np.array([probe[i].hi for i in free], dtype=float)
+    # the package's bounded LM on the candidates' objective (finite-difference Jacobian in the
+    # search variables: one evaluation per strength, cheaper than r factorizations for the few
+    # strengths of a joint fit)
+    obj = CandidateMisfit(misfit, F.make, len(free), h=1e-5 * (hi - lo))
+    start = obj.at(np.clip(np.asarray(x0, dtype=float), lo, hi))
+    if not np.isfinite(start.cost):
         return np.inf, list(values), None
-    return e["chi2"], vals_of(x), e
+    out = levenberg_marquardt(obj, start.x, np.arange(len(free)), lo, hi, 10, 1e-10, start=start)
+    p = out["point"]
+    return float(p.state["chi2"]), vals_of(p.x), p.state
 
 
 def _effect_jacobian(model, keys, values, misfit):
