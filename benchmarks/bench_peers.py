@@ -276,6 +276,34 @@ def bridge_part(budget):
                      ratio=t_lsq / t_def, err_before=e0[0], mac_before=e0[1], err=e_l[0], mac=e_l[1], evals=nev[0],
                      msg=out.message, changes=dict(zip(rb.NAMES, out.x.tolist()))))
     print(f"  bridge least_squares: {t_lsq:.1f} s, err {e_l[0]:.4%}, MAC {e_l[1]:.4f}", flush=True)
+    # the classical eigen-sensitivity updater: Fox derivatives d lam_i / d a_j = phi_i^T K_j phi_i
+    # of the MAC-paired modes, Tikhonov Gauss-Newton on the relative eigenvalue errors, clipped to
+    # the bounds, until the default call's max frequency error is reached (or 30 iterations)
+    t0 = time.perf_counter()
+    a, nev_f, msg = np.zeros(len(parts)), 0, "max_iter=30"
+    lam_m = (2 * np.pi * fm) ** 2
+    for it in range(30):
+        f, V = modes(a, r + 4)
+        nev_f += 1
+        A = V[idx]
+        mac = phim.T @ A
+        mac = mac ** 2 / np.outer(np.sum(phim * phim, 0), np.sum(A * A, 0))
+        ri, ci = linear_sum_assignment(-mac)
+        ci = ci[np.argsort(ri)]
+        if np.abs(f[ci] / fm - 1).max() <= e_def[0]:
+            msg = f"reached the default call's accuracy at iteration {it}"
+            break
+        P = V[:, ci] / np.sqrt(np.einsum("ij,ij->j", V[:, ci], M0 @ V[:, ci]))   # mass-normalized
+        J = np.column_stack([np.einsum("ij,ij->j", P, Kj @ P) for Kj in parts]) / lam_m[:, None]
+        res_l = (2 * np.pi * f[ci]) ** 2 / lam_m - 1
+        alpha2 = (1e-3 * np.linalg.norm(J, 2)) ** 2
+        a = np.clip(a + J.T @ np.linalg.solve(J @ J.T + alpha2 * np.eye(r), -res_l), lo, hi)
+    t_fox = time.perf_counter() - t0
+    e_f = evaluate(a)
+    rows.append(dict(problem="SMU bridge 946 DOF, 17 factors", peer="Fox + Tikhonov GN (eigenvalues)", wall=t_fox,
+                     ratio=t_fox / t_def, err_before=e0[0], mac_before=e0[1], err=e_f[0], mac=e_f[1], evals=nev_f,
+                     msg=msg, changes=dict(zip(rb.NAMES, a.tolist()))))
+    print(f"  bridge Fox + Tikhonov: {t_fox:.1f} s, err {e_f[0]:.4%}, MAC {e_f[1]:.4f}", flush=True)
     return rows
 
 
