@@ -154,6 +154,16 @@ def test_vd_random_draw_study(vd, noise):
 
 
 @pytest.mark.slow
+def test_va_default_call_random_draws(va):
+    """V.A, the default call ``su.update(analytical, data, parameters=["A", "E"])`` (no method, no
+    weights) on the paper's 10 random 7-node sensor draws: both members found (measured 10/10)."""
+    truth, analytical = va.models()
+    ok = [va.found(su.update(analytical, va.data_for(truth, s), parameters=["A", "E"])) for s in range(10)]
+    print(f"V.A default call, random draws: {sum(ok)}/10")
+    assert sum(ok) >= 9
+
+
+@pytest.mark.slow
 def test_vc_default_call_random_draws():
     """V.C, A7 -70 %, the default call (parameters A, E, rho, Iy; mass=True) on 10 random draws of
     12 transverse DOF: rho*A of element 7 is the largest change and within 5 % of the truth."""
