@@ -197,12 +197,7 @@ def plate_part(budget):
 def bridge_part(budget):
     import real_bridge as rb
 
-    # the example looks in <checkout>/../shared/data/smu; from a worktree (/work/wt/NAME) look upwards
-    for d in [rb.DATA] + [q / "shared" / "data" / "smu" for q in ROOT.parents]:
-        if (d / rb.MODEL_FILE.name).is_file():
-            rb.MODEL_FILE, rb.MODES_FILE = d / rb.MODEL_FILE.name, d / rb.MODES_FILE.name
-            break
-    if not rb.MODEL_FILE.is_file():
+    if not rb.MODEL_FILE.is_file():          # the example searches the checkout's parents itself
         return [dict(problem="SMU bridge", peer="skipped", msg=f"{rb.MODEL_FILE} absent")]
     model, data = rb.load()
     bnd = rb.bounds_smu()

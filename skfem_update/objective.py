@@ -205,13 +205,14 @@ class ModalForceResidual(Objective):
 
 
 # ------------------------------------------------------------------ modal properties
-def paired_modes(model, data, rows, k, ref_full=None, M=None):
-    """Analytical partners of the flexible measured modes: by MAC at the sensors
-    (:func:`~skfem_update.correlation.pair_modes`), or, between iterations, by tracking the previous
-    iterate's full shapes ``ref_full`` (:func:`~skfem_update.correlation.track_modes`)."""
-    from .correlation import pair_modes, track_modes
+def paired_modes(f, V, data, rows, ref_full=None, M=None):
+    """Analytical partners (among the computed modes ``f``, ``V``) of the flexible measured modes:
+    by MAC at the sensors (:func:`~skfem_update.correlation.pair_modes`), or, between iterations,
+    by tracking the previous iterate's full shapes ``ref_full``
+    (:func:`~skfem_update.correlation.track_modes`)."""
+    from .correlation import track_modes
 
-    f, V = model.modes(k, dense_limit=300)
+    k = f.size
     lam = (2 * np.pi * f) ** 2
     flex = np.flatnonzero(data.frequencies_hz > 0)
     if ref_full is None:
@@ -276,7 +277,7 @@ class ModalPropertyResidual(Objective):
         f, V = m.modes(self.k, dense_limit=300, v0=v0)
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
-        lam, Vsel, j = paired_modes(m, self.data, self.rows, self.k, ref, M)
+        lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M)
         self._eig[id(m)] = (m, lam_all, V, j)          # a few recent models (LM trials, the accepted one)
         while len(self._eig) > 6:
             self._eig.pop(next(iter(self._eig)))

@@ -36,7 +36,6 @@ import scipy.sparse as sp
 from .data import ModalData
 from .model import MatrixGroup, ParametricModel
 from .objective import ModalForceResidual, ModalPropertyResidual
-from .objective import modal_force_system as _system
 from .solvers import projected_gains, tsvd_solve
 
 __all__ = ["update", "UpdateResult", "UpdateNotConverged", "ParameterSpace", "appendix_b_threshold", "METHODS",
@@ -742,7 +741,7 @@ def _sbebe_loop(ctx, st, J0, history, max_iter, tol, zoom, shrink, bar):
         t0 = time.perf_counter()
         subset = _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set) if zoom else np.arange(ps.size)
         if subset.size:
-            subset = subset[~_at_bound_pushing(ps, st, w2, mass, subset, lo, hi, st.x, ctx["projection"])]
+            subset = subset[~_at_bound_pushing(ctx["objective"], st, subset, lo, hi)]
         t1 = time.perf_counter()
         st_new, dx_sub, info = _gn_step(ctx, st, subset)
         t2 = time.perf_counter()
@@ -1018,13 +1017,14 @@ def _noise_basis(data) -> str:
     return "measured" if not missing else "assumed noise (" + ", ".join(missing) + ")"
 
 
-def _at_bound_pushing(ps, st, w2, mass, subset, lo, hi, x, projection):
+def _at_bound_pushing(objective, st, subset, lo, hi):
     """Parameters sitting at a bound whose steepest-descent direction pushes further out."""
+    x = st.x
     at_lo = x[subset] <= lo[subset] + 1e-14
     at_hi = x[subset] >= hi[subset] - 1e-14
     if not (at_lo.any() or at_hi.any()):
         return np.zeros(subset.size, dtype=bool)
-    A, g = _system(ps, st, w2, mass, subset, projection)
+    A, g = objective.system(st, subset)
     grad = A.T @ g                      # dJ/dx / 2
     return (at_lo & (grad > 0)) | (at_hi & (grad < 0))
 
@@ -1058,11 +1058,10 @@ def _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set):
 
 def _gn_step(ctx, st, subset):
     """One bounded, damped Gauss-Newton correction of the parameters in ``subset`` (Eq. 25)."""
-    ps, mass, w2 = ctx["ps"], ctx["mass"], ctx["w2"]
     ctx["expansion_seconds"] = 0.0
     if subset.size == 0:
         return st, np.zeros(0), 0
-    A, g = _system(ps, st, w2, mass, subset, ctx["projection"])
+    A, g = ctx["objective"].system(st, subset)
     lo, hi = ctx["lo"][subset], ctx["hi"][subset]
     x = st.x
     # scale degeneracy: when the subset holds a whole set of parameters that scale K and M
