@@ -347,6 +347,23 @@ def _solve_pardiso(A, rhs, check_tol: float = 1e-8):
     return sol
 
 
+def augmented_matrix(Z: sp.spmatrix, measured: np.ndarray, regularization: float = 0.0):
+    """(Aug, a, unmeasured): the augmented matrix ``[[a I, Z_N], [Z_N^T, -reg a I]]`` of the
+    expansion of a mode with impedance ``Z`` and sensors ``measured`` (free-DOF indices), its
+    scale ``a = max |Z|`` and the unmeasured free-DOF indices (the order of ``v_N``)."""
+    Z = sp.csc_matrix(Z)
+    n = Z.shape[0]
+    mask = np.ones(n, dtype=bool)
+    mask[np.asarray(measured, dtype=np.int64)] = False
+    unmeasured = np.flatnonzero(mask)
+    ZN = Z[:, unmeasured]
+    nN = unmeasured.size
+    a = float(abs(Z).max()) or 1.0
+    I = sp.identity(n, format="csc") * a
+    lower = sp.csc_matrix((nN, nN)) if regularization == 0 else -regularization * a * sp.identity(nN, format="csc")
+    return sp.bmat([[I, ZN], [ZN.T, lower]], format="csc"), a, unmeasured
+
+
 def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, want_Q: bool = True,
                 regularization: float = 0.0, solver: str = "auto") -> ModeExpansion:
     """Expand one measured shape by minimizing ||Z v|| over the unmeasured DOF.
@@ -383,16 +400,9 @@ def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, wa
     n = Z.shape[0]
     route = _resolve_solver(solver, n)
     measured = np.asarray(measured, dtype=np.int64)
-    mask = np.ones(n, dtype=bool)
-    mask[measured] = False
-    unmeasured = np.flatnonzero(mask)
-    ZN = Z[:, unmeasured]
+    Aug, a, unmeasured = augmented_matrix(Z, measured, regularization)
     ZM = Z[:, measured]
     nN = unmeasured.size
-    a = float(abs(Z).max()) or 1.0
-    I = sp.identity(n, format="csc") * a
-    lower = sp.csc_matrix((nN, nN)) if regularization == 0 else -regularization * a * sp.identity(nN, format="csc")
-    Aug = sp.bmat([[I, ZN], [ZN.T, lower]], format="csc")
     rhs = np.zeros((n + nN, 1 + (measured.size if want_Q else 0)))
     rhs[:n, 0] = -(ZM @ v_measured)
     if want_Q:

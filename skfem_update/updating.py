@@ -36,6 +36,7 @@ import scipy.sparse as sp
 from .data import ModalData
 from .model import MatrixGroup, ParametricModel
 from .objective import ModalForceResidual, ModalPropertyResidual
+from .trials import TrialObjectives
 from .solvers import projected_gains, tsvd_solve
 
 __all__ = ["update", "UpdateResult", "UpdateNotConverged", "ParameterSpace", "appendix_b_threshold", "METHODS",
@@ -1061,6 +1062,27 @@ def _gn_step(ctx, st, subset):
     ctx["expansion_seconds"] = 0.0
     if subset.size == 0:
         return st, np.zeros(0), 0
+    dx, rank = _gn_direction(ctx, st, subset)
+    x = st.x
+    # backtracking on the true (re-expanded) objective; every trial's expansion time is booked
+    t = 1.0
+    ctx["expansion_seconds"] = 0.0
+    for _ in range(12):
+        xn = x.copy()
+        xn[subset] += t * dx
+        stn = ctx["objective"].state(xn)
+        ctx["expansion_seconds"] += stn.seconds
+        if stn.J <= st.J or t < 1e-3:
+            break
+        t *= 0.5
+    if stn.J > st.J:
+        return st, np.zeros(subset.size), rank
+    return stn, t * dx, rank
+
+
+def _gn_direction(ctx, st, subset):
+    """(dx, rank): the bounded Gauss-Newton correction of ``subset`` from the state's system
+    (Eq. 25: truncated SVD, an active set on the bounds, at most ``max_step``)."""
     A, g = ctx["objective"].system(st, subset)
     lo, hi = ctx["lo"][subset], ctx["hi"][subset]
     x = st.x
@@ -1100,20 +1122,7 @@ def _gn_step(ctx, st, subset):
     big = np.max(np.abs(dx), initial=0)
     if big > ctx["max_step"]:
         dx *= ctx["max_step"] / big
-    # backtracking on the true (re-expanded) objective; every trial's expansion time is booked
-    t = 1.0
-    ctx["expansion_seconds"] = 0.0
-    for _ in range(12):
-        xn = x.copy()
-        xn[subset] += t * dx
-        stn = ctx["objective"].state(xn)
-        ctx["expansion_seconds"] += stn.seconds
-        if stn.J <= st.J or t < 1e-3:
-            break
-        t *= 0.5
-    if stn.J > st.J:
-        return st, np.zeros(subset.size), rank
-    return stn, t * dx, rank
+    return dx, rank
 
 
 def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
@@ -1185,15 +1194,14 @@ def _best_addition(ctx, st, S, fit, n_try: int = 3, n_probe: int = 12):
     each refitted; a probed "member(s) at the lower bound", refitted (:func:`_probe_bounds`). None
     when no parameter has a positive gain."""
     gain = _gains(ctx, st, S)
-    best = None
-    for k in np.argsort(gain)[::-1][:n_try]:
-        if gain[k] <= 0:
-            continue
-        stc = _refit(ctx, st, S + [int(k)], fit)
-        if best is None or stc.J < best[1].J:
-            best = ([int(k)], stc)
-    if best is None:
+    order = [int(k) for k in np.argsort(gain)[::-1][:n_try] if gain[k] > 0]
+    if not order:
         return None
+    best = None
+    for k in order:
+        stc = _refit(ctx, st, S + [k], fit)
+        if best is None or stc.J < best[1].J:
+            best = ([k], stc)
     # bound probing: a member that is missing (x at its lower bound, e.g. an area of 0) can be
     # invisible to the linearization at x = 0 (the residual drops only near the bound, where a
     # mechanism appears). Evaluate "these parameters at their lower bound" directly and refit
@@ -1212,7 +1220,7 @@ def _swap_pass(ctx, S, st, fit, n_try: int = 3):
     improved = True
     while improved and len(S) > 1:
         improved = False
-        for s_ in list(S):
+        for s_ in _swap_screen(ctx, st, S):
             rest = [q for q in S if q != s_]
             x_rest = st.x.copy()
             x_rest[s_] = 0.0
@@ -1232,6 +1240,34 @@ def _swap_pass(ctx, S, st, fit, n_try: int = 3):
     return S, st
 
 
+def _swap_screen(ctx, st, S, slack: float = 0.75) -> list:
+    """The members ``s`` of ``S`` (in order) worth a swap: on the linearization at ``st`` (no
+    factorization), taking ``s`` back to 0 and refitting the rest plus the best other parameter
+    predicts a misfit below ``slack`` J. Each is then tried on the real objective (a new state and
+    refits: the whole cost of the swap pass, so only promising ones are tried). Measured on V.A,
+    V.B, V.C and V.D (10 random draws each, noise-free and 1 %): the same swaps as trying every
+    member, the accepted ones predicted at <= 0.1-0.4 J."""
+    A, g = ctx["objective"].system(st, np.arange(ctx["ps"].size))
+    J = float(g @ g)
+    n0 = np.einsum("ij,ij->j", A, A)
+    out = []
+    for s_ in S:
+        rest = [q for q in S if q != s_]
+        gs = g - A[:, s_] * st.x[s_]
+        Ap = A
+        if rest:
+            Qr, _ = np.linalg.qr(A[:, rest])
+            gs = gs - Qr @ (Qr.T @ gs)
+            Ap = A - Qr @ (Qr.T @ A)
+        nrm = np.einsum("ij,ij->j", Ap, Ap)
+        ok = nrm > 1e-10 * n0                 # a column (numerically) inside span(rest) explains nothing new
+        ok[S] = False
+        gain = np.where(ok, (Ap.T @ gs) ** 2 / np.where(ok, nrm, 1.0), 0.0)
+        if float(gs @ gs) - float(np.max(gain, initial=0.0)) < slack * J:
+            out.append(s_)
+    return out
+
+
 def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int = 10):
     """Best state among 'candidate (or pair of candidates) at its lower bound'; None if none.
 
@@ -1239,12 +1275,16 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     linearization at the intact state: measured on V.D random 6-DOF draws, the linearized gain
     ranked members 44/45 10th-35th of 51, while the *evaluated* single removals ranked them in the
     top 5 in every draw. So: at the first selection (nothing selected yet) and with at most
-    ``exhaustive`` candidates every single removal is evaluated (one expansion of each mode per
-    candidate), else the ``n_probe`` best by gain (later rounds: the removals' cost dominated
-    V.A's greedy, 2x its time, for nothing found); then
-    every pair among the ``n_pair`` best singles (by the evaluated objective; a mechanism needs
-    two members of one panel, which need not share a node) and the pairs sharing DOF among the
-    best by gain."""
+    ``exhaustive`` candidates every single removal is evaluated, else the ``n_probe`` best by
+    gain; then every pair among the ``n_pair`` best singles (by the evaluated objective; a
+    mechanism needs two members of one panel, which need not share a node) and the pairs sharing
+    DOF among the best by gain.
+
+    The trials are evaluated exactly by low-rank updates of one factorization per mode
+    (:class:`~skfem_update.trials.TrialObjectives`); only those it declines, and the chosen one
+    (whose state, with its residual bases, the refit starts from), are new states. Each used to be
+    a new state: on V.A that was 59 % of the selection's factorizations (6,968 -> 3,224 with the
+    same result; ``benchmarks/bench_cost.py``)."""
     ps = ctx["ps"]
     lo = ctx["lo"]
     ok = [k for k in range(ps.size) if np.isfinite(lo[k]) and lo[k] < 0 and k not in S]
@@ -1253,7 +1293,7 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     if not singles:
         return None
 
-    def at_lower(t, want_Q=False):            # the objective only; Q for the chosen one
+    def at_lower(t, want_Q=False):            # evaluated directly: the chosen trial, or no low-rank route
         x = st.x.copy()
         x[list(t)] = lo[list(t)]
         try:
@@ -1261,10 +1301,20 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
         except (ValueError, RuntimeError):
             return None
 
-    done = {}
-    for k in singles:
-        done[(k,)] = at_lower((k,))
-    ranked = sorted((J.J, t[0]) for t, J in done.items() if J is not None)
+    try:
+        fast = TrialObjectives(ctx["objective"], st)
+    except ValueError:
+        fast = None
+
+    def costs(ts):                            # J of each trial: low-rank updates, else a new state
+        J = fast.costs(ts, np.where(np.isfinite(lo), lo, 0.0)) if fast is not None else np.full(len(ts), np.nan)
+        for j in np.flatnonzero(np.isnan(J)):
+            s_ = at_lower(ts[j])
+            J[j] = np.inf if s_ is None else s_.J
+        return dict(zip(ts, J))
+
+    done = costs([(k,) for k in singles])
+    ranked = sorted((J, t[0]) for t, J in done.items() if np.isfinite(J))
     top = [k for _, k in ranked[:n_pair]]
     pairs = {tuple(sorted((a, b))) for i, a in enumerate(top) for b in top[i + 1:]}
     if by_gain:
@@ -1272,9 +1322,8 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
         shared = (inc[by_gain] @ inc[by_gain].T).toarray() > 0
         pairs |= {tuple(sorted((by_gain[a], by_gain[b]))) for a in range(len(by_gain))
                   for b in range(a + 1, len(by_gain)) if shared[a, b]}
-    for t in sorted(pairs):
-        done[t] = at_lower(t)
-    best = min(((t, s_) for t, s_ in done.items() if s_ is not None), key=lambda q: q[1].J, default=None)
-    if best is None or best[1].J >= st.J:
+    done.update(costs(sorted(pairs)))
+    best = min(((t, J) for t, J in done.items() if np.isfinite(J)), key=lambda q: q[1], default=None)
+    if best is None or best[1] >= st.J:
         return None
     return best[0], at_lower(best[0], want_Q=True)

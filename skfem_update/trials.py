@@ -1,0 +1,216 @@
+"""Exact SB-EBE objective of many trial parameter changes at one state, without re-solving.
+
+The sparse selection of ``method="greedy"`` asks, before it picks a member, what the modal force
+misfit ``J = sum_i (w_i ||R_i||)^2`` becomes when one parameter (or a pair) is moved to a trial
+value, e.g. a member's area to its lower bound (a missing member: V.D). Each answer used to be a
+new state -- one assembly and one expansion (factorization) per mode -- so a probe of 200
+candidates cost 200 r factorizations (``benchmarks/bench_cost.py``: 59 % of V.A's factorizations).
+
+A trial changes the elements of its parameters only, so it changes each impedance
+``Z_i = K - w_i^2 M`` by ``P D_i P^T`` with ``P`` the element DOF (a few columns) and ``D_i`` the
+change of the element matrices. The expansion's augmented matrix (:func:`~skfem_update.expansion.
+augmented_matrix`) then changes by ``W S W^T``,
+
+    S = [[0, D_N], [D_N^T, 0]],   W = [P (first block) | P_N (second block, unmeasured DOF)],
+
+and its right-hand side by ``P c`` with ``c = -D_M v_M`` (the element's measured DOF). Woodbury on
+the kept factorization of the current augmented matrix (one per mode: the floor of one iteration)
+gives the trial's solution exactly,
+
+    y' = y + Y_P c,   x' = y' - Y (I + S W^T Y)^{-1} S W^T y',   Y = Aug^{-1} W,
+
+whose first block is ``-R_i' / a``. Per trial and mode that is one solve per element DOF (cached
+over trials) and a dense system of twice the element's size. The element matrices of every trial
+come from one evaluation of each group's local matrices at the trial values.
+
+A trial that moves two parameters of one element (the element matrix need not be additive in
+them, e.g. E A) gets that element's matrices at both values. Reported as NaN, for the caller to
+evaluate directly: parameters of matrix groups, and a trial whose low-rank solution fails the backward-error check of its own augmented system
+(``1e-9``: the trial makes the expansion undetermined or the update loses precision).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .expansion import Factorization, augmented_matrix, _Singular
+from .model import MatrixGroup
+
+__all__ = ["TrialObjectives"]
+
+
+class _ModeInverse:
+    """Kept factorization of one mode's augmented matrix, with cached columns of its inverse."""
+
+    def __init__(self, Aug, a, unmeasured, R, V):
+        n = R.size
+        self.n, self.a = n, a
+        self.fac = Factorization(Aug, route="splu")
+        self.Aug = Aug
+        self.norm_aug = float(abs(Aug).sum(axis=0).max())     # 1-norm, for the backward error
+        self.posN = np.full(n, -1, dtype=np.int64)
+        self.posN[unmeasured] = np.arange(unmeasured.size)
+        self.y = np.concatenate([-R / a, V[unmeasured]])
+        self.size = n + unmeasured.size
+        self._col = {}
+        self._cols = np.zeros((self.size, 0))
+
+    def columns(self, pos: np.ndarray) -> np.ndarray:
+        need = [int(p) for p in pos if int(p) not in self._col]
+        if need:
+            E = np.zeros((self.size, len(need)))
+            E[need, np.arange(len(need))] = 1.0
+            X = np.asarray(self.fac.solve(E)).reshape(self.size, len(need))
+            base = self._cols.shape[1]
+            self._cols = np.hstack([self._cols, X])
+            for j, p in enumerate(need):
+                self._col[p] = base + j
+        return self._cols[:, [self._col[int(p)] for p in pos]]
+
+
+class TrialObjectives:
+    """``J`` of trial changes of a few parameters at one :class:`~skfem_update.objective.ModalForceState`.
+
+    Parameters
+    ----------
+    objective : ModalForceResidual
+        The SB-EBE objective (its parameter space, data, sensors, mass flag and mode weights).
+    st : ModalForceState
+        The state the trials start from.
+
+    Construction factorizes each mode's augmented matrix once (counted on the objective);
+    :meth:`costs` then evaluates any number of trials by low-rank updates.
+
+    Raises
+    ------
+    ValueError
+        When a mode's augmented matrix is singular (the state's expansion needed regularization):
+        evaluate the trials directly instead.
+    """
+
+    def __init__(self, objective, st):
+        self.obj, self.st = objective, st
+        model = st.model
+        K, M = model.K(), model.M()
+        self.modes = []
+        for i, lam in enumerate(objective.w2):
+            Aug, a, unmeasured = augmented_matrix(K - lam * M, objective.rows)
+            try:
+                self.modes.append(_ModeInverse(Aug, a, unmeasured, st.R[i], st.V[:, i]))
+            except _Singular as e:
+                raise ValueError(f"mode {i + 1}: augmented matrix singular at this state") from e
+        objective.n_factorizations += len(objective.w2)
+        self._delta_cache = {}
+
+    def _element_deltas(self, ks: np.ndarray, values: np.ndarray) -> dict:
+        """{k: (free DOF (m,), dK (m, m), dM (m, m) | None)} for parameters ``ks`` moved to relative
+        changes ``values``, each alone; parameters of matrix groups are left out."""
+        ps, st, mass = self.obj.ps, self.st, self.obj.mass
+        f2f = st.model.full2free
+        out = {}
+        for gi in np.unique(ps.group_of[ks]):
+            g = st.model.groups[int(gi)]
+            if isinstance(g, MatrixGroup):
+                continue
+            sel = ks[ps.group_of[ks] == gi]
+            for nm in np.unique(ps.name_of[sel]):
+                kk = sel[ps.name_of[sel] == nm]
+                els = ps.element_of[kk]
+                if np.unique(els).size != els.size:
+                    raise ValueError("one parameter listed twice")
+                v = g.params[nm].copy()
+                v[els] = ps.p0[kk] * (1.0 + values[np.searchsorted(ks, kk)])
+                gt = g.with_values({nm: v}, stiffness_only=not mass)
+                dK = gt.local("K")[els] - g.local("K")[els]
+                dM = gt.local("M")[els] - g.local("M")[els] if mass and "M" in g.enters(nm) else None
+                for j, k in enumerate(kk):
+                    d = f2f[g.dofs[els[j]]]
+                    keep = d >= 0
+                    out[int(k)] = (d[keep], dK[j][np.ix_(keep, keep)],
+                                   None if dM is None else dM[j][np.ix_(keep, keep)])
+        return out
+
+    def costs(self, trials: Sequence[Sequence[int]], x_new: np.ndarray) -> np.ndarray:
+        """``J`` after moving the parameters of each trial to ``x_new[k]`` (others as at the state);
+        NaN where the low-rank route is not exact (see the module notes)."""
+        trials = [tuple(int(k) for k in t) for t in trials]
+        ks = np.array(sorted({k for t in trials for k in t}), dtype=np.int64)
+        delta = self._element_deltas(ks, np.asarray(x_new, dtype=float)[ks]) if ks.size else {}
+        ps = self.obj.ps
+        out = np.full(len(trials), np.nan)
+        x_new = np.asarray(x_new, dtype=float)
+        for j, t in enumerate(trials):
+            if any(k not in delta for k in t):
+                continue
+            owners = [(int(ps.group_of[k]), int(ps.element_of[k])) for k in t]
+            if len(set(owners)) == len(t):
+                out[j] = self._cost([delta[k] for k in t])
+            else:                            # parameters sharing an element: its matrix at all of them
+                out[j] = self._cost(self._joint_deltas(t, x_new, owners))
+        return out
+
+    def _joint_deltas(self, t, x_new, owners) -> list:
+        """Element-matrix changes of a trial that moves several parameters of one element (the
+        element matrix need not be additive in them, e.g. E A): one per element."""
+        ps, st, mass = self.obj.ps, self.st, self.obj.mass
+        f2f = st.model.full2free
+        parts = []
+        for gi, e in sorted(set(owners)):
+            g = st.model.groups[gi]
+            vals = {}
+            for k, o in zip(t, owners):
+                if o == (gi, e):
+                    v = vals.setdefault(str(ps.name_of[k]), g.params[str(ps.name_of[k])].copy())
+                    v[e] = ps.p0[k] * (1.0 + x_new[k])
+            gt = g.with_values(vals, stiffness_only=not mass)
+            d = f2f[g.dofs[e]]
+            keep = d >= 0
+            dK = (gt.local("K")[e] - g.local("K")[e])[np.ix_(keep, keep)]
+            mass_in = mass and any("M" in g.enters(nm) for nm in vals)
+            dM = (gt.local("M")[e] - g.local("M")[e])[np.ix_(keep, keep)] if mass_in else None
+            parts.append((d[keep], dK, dM))
+        return parts
+
+    def _cost(self, parts) -> float:
+        d = np.unique(np.concatenate([p[0] for p in parts]))
+        m = d.size
+        loc = {int(q): i for i, q in enumerate(d)}
+        J = 0.0
+        w2, wts = self.obj.w2, self.obj.mode_weights
+        for i, mi in enumerate(self.modes):
+            D = np.zeros((m, m))
+            for dofs, dK, dM in parts:
+                ix = [loc[int(q)] for q in dofs]
+                D[np.ix_(ix, ix)] += dK if dM is None else dK - w2[i] * dM
+            Ri = self._trial_residual(mi, d, D, self.st.V[:, i])
+            if Ri is None:
+                return np.nan
+            J += (wts[i] * np.linalg.norm(Ri)) ** 2
+        return float(J)
+
+    @staticmethod
+    def _trial_residual(mi: _ModeInverse, d, D, v):
+        un = mi.posN[d] >= 0
+        DN, DM = D[:, un], D[:, ~un]
+        pos = np.concatenate([d, mi.n + mi.posN[d[un]]])
+        Y = mi.columns(pos)
+        c = -DM @ v[d[~un]]
+        y1 = mi.y + Y[:, :d.size] @ c
+        S = np.zeros((pos.size, pos.size))
+        S[:d.size, d.size:] = DN
+        S[d.size:, :d.size] = DN.T
+        try:
+            x1 = y1 - Y @ np.linalg.solve(np.eye(pos.size) + S @ Y[pos], S @ y1[pos])
+        except np.linalg.LinAlgError:
+            return None
+        # backward error of the trial's own augmented system, Aug' x1 = rhs' (the capacitance
+        # matrix's condition number says little here: it carries the scale of S and of Aug^-1)
+        dx = x1 - mi.y
+        res = mi.Aug @ dx
+        res[pos] += S @ x1[pos]
+        res[d] -= c
+        scale = mi.norm_aug * np.linalg.norm(x1) + np.linalg.norm(S) * np.linalg.norm(x1[pos]) + np.linalg.norm(c)
+        if not np.isfinite(x1).all() or np.linalg.norm(res) > 1e-9 * max(scale, 1e-300):
+            return None
+        return -mi.a * x1[:mi.n]

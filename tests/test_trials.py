@@ -1,0 +1,107 @@
+"""Exact trial objectives by low-rank updates (skfem_update.trials) against direct evaluation.
+
+Every trial is checked against a new ModalForceState at the trial's x (one assembly and one
+expansion per mode): the two must agree to round-off, including removals that leave a member
+with zero stiffness and mass (V.D), 3D beams with mass and several section parameters, and pairs.
+"""
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st_
+
+import skfem_update as su
+from skfem_update.objective import ModalForceResidual
+from skfem_update.trials import TrialObjectives
+from skfem_update.updating import ParameterSpace
+
+
+def _setup(model, truth, dofs, modes, names, mass):
+    data = su.ModalData.from_model(truth, modes=modes, dofs=dofs)
+    ps = ParameterSpace(model, names)
+    obj = ModalForceResidual(ps, data, data.resolve(model), mass, np.linspace(1.0, 0.5, data.n_modes))
+    return ps, obj
+
+
+@pytest.fixture(scope="module")
+def truss():
+    model = su.paper_truss()
+    A = model.parameters["A"].copy()
+    A[[43, 44]] = 1e-3
+    truth = model.with_parameters(A=A)
+    dofs = [(3, "uy"), (7, "ux"), (9, "uy"), (14, "uy"), (18, "ux"), (20, "uy"), (21, "ux")]
+    return _setup(model, truth, dofs, range(3, 9), ["A", "E"], True)
+
+
+@pytest.fixture(scope="module")
+def beam3d():
+    model = su.paper_cantilever3d()
+    A = model.parameters["A"].copy()
+    A[6] *= 0.3
+    truth = model.with_parameters(A=A)
+    dofs = [(i, c) for i in (3, 6, 9, 12, 15, 18, 20) for c in ("uy", "uz")]
+    return _setup(model, truth, dofs, range(5), ["A", "E", "rho", "Iy"], True)
+
+
+def _direct(obj, x0, t, x_new):
+    x = x0.copy()
+    x[list(t)] = x_new[list(t)]
+    return obj.state(x, want_Q=False).J
+
+
+def test_removals_and_pairs_exact_on_the_truss(truss):
+    ps, obj = truss
+    x0 = np.random.default_rng(1).uniform(-0.05, 0.05, ps.size)
+    st = obj.state(x0, want_Q=False)
+    n0 = obj.n_factorizations
+    tr = TrialObjectives(obj, st)
+    assert obj.n_factorizations - n0 == obj.data.n_modes          # one factorization per mode, once
+    x_new = np.full(ps.size, -1.0)                                 # every member removed (A = 0 or E = 0)
+    trials = [(k,) for k in range(ps.size)] + [(43, 44), (23, 45), (0, 50), (44, 96)]
+    J = tr.costs(trials, x_new)
+    assert obj.n_factorizations - n0 == obj.data.n_modes          # the trials cost no factorization
+    assert np.isfinite(J).all()
+    Jd = np.array([_direct(obj, x0, t, x_new) for t in trials])
+    np.testing.assert_allclose(J, Jd, rtol=1e-10)
+    # the missing pair is the best of these trials, by far
+    assert int(np.argmin(J)) == trials.index((43, 44)) and J.min() < 1e-3 * np.median(J)
+
+
+def test_sections_mass_and_same_element_pairs_on_a_3d_beam(beam3d):
+    ps, obj = beam3d
+    x0 = np.zeros(ps.size)
+    st = obj.state(x0, want_Q=False)
+    tr = TrialObjectives(obj, st)
+    x_new = np.full(ps.size, -0.7)
+    A7, E7, Iy7, rho3 = 6, 20 + 6, 60 + 6, 40 + 2
+    trials = [(A7,), (E7,), (Iy7,), (rho3,), (A7, rho3), (A7, E7)]
+    J = tr.costs(trials, x_new)
+    assert np.isfinite(J).all()
+    Jd = np.array([_direct(obj, x0, t, x_new) for t in trials])
+    # A7 -70 % is the truth: J there is round-off (~1e-19), compared on the scale of J at x0.
+    # (A7, E7): one element's matrix at both values (not the sum of the two single changes)
+    np.testing.assert_allclose(J, Jd, rtol=1e-9, atol=1e-12 * st.J)
+
+
+@settings(max_examples=15, deadline=None)
+@given(k=st_.integers(0, 101), j=st_.integers(0, 101), v=st_.floats(-0.95, 2.0), seed=st_.integers(0, 10**6))
+def test_any_single_or_pair_matches_a_new_state(truss, k, j, v, seed):
+    ps, obj = truss
+    x0 = np.random.default_rng(seed).uniform(-0.1, 0.1, ps.size)
+    st = obj.state(x0, want_Q=False)
+    x_new = np.full(ps.size, v)
+    t = (k,) if k == j else (k, j)
+    J = TrialObjectives(obj, st).costs([t], x_new)[0]
+    assert J == pytest.approx(_direct(obj, x0, t, x_new), rel=1e-9)
+
+
+def test_matrix_groups_decline():
+    import scipy.sparse as sp_
+    K1 = sp_.diags([2.0, 2.0, 2.0]) - sp_.diags([1.0, 1.0], 1) - sp_.diags([1.0, 1.0], -1)
+    K2 = sp_.diags([0.0, 0.0, 1.0])
+    model = su.ParametricModel.from_matrices([sp_.csr_matrix(K1), sp_.csr_matrix(K2)], mass=sp_.identity(3).tocsr(),
+                                             names=["k1", "k2"])
+    data = su.ModalData.from_model(model.with_parameters(k2=np.array([1.5])), modes=range(2),
+                                   dofs=[(0, "u"), (2, "u")])
+    ps = ParameterSpace(model, ["k1", "k2"])
+    obj = ModalForceResidual(ps, data, data.resolve(model), False, np.ones(2))
+    st = obj.state(np.zeros(2), want_Q=False)
+    assert np.isnan(TrialObjectives(obj, st).costs([(0,), (1,)], np.array([-0.5, 0.5]))).all()
