@@ -140,6 +140,14 @@ class ModalForceState:
         self.weights = weights
         self.J = float(sum((weights[i] * np.linalg.norm(R[i])) ** 2 for i in range(len(w2))))
 
+    @classmethod
+    def from_parts(cls, x, model, V, R, Q, weights, seconds=0.0) -> "ModalForceState":
+        """A state whose expansions were computed elsewhere (:mod:`skfem_update.trials`)."""
+        st = cls.__new__(cls)
+        st.x, st.model, st.V, st.R, st.Q, st.weights, st.seconds = x, model, V, R, Q, weights, seconds
+        st.J = float(sum((weights[i] * np.linalg.norm(R[i])) ** 2 for i in range(len(R))))
+        return st
+
 
 def modal_force_system(ps, st, w2, mass, subset, projection):
     """Weighted (reduced) sensitivity system ``A dx = -g`` of Eq. 13 / 24 for the parameters in

@@ -30,6 +30,7 @@ evaluate directly: parameters of matrix groups, and a trial whose low-rank solut
 """
 from __future__ import annotations
 
+import time
 from typing import Sequence
 
 import numpy as np
@@ -51,6 +52,7 @@ class _ModeInverse:
         self.norm_aug = float(abs(Aug).sum(axis=0).max())     # 1-norm, for the backward error
         self.posN = np.full(n, -1, dtype=np.int64)
         self.posN[unmeasured] = np.arange(unmeasured.size)
+        self.unmeasured = unmeasured
         self.y = np.concatenate([-R / a, V[unmeasured]])
         self.size = n + unmeasured.size
         self._col = {}
@@ -135,20 +137,64 @@ class TrialObjectives:
         """``J`` after moving the parameters of each trial to ``x_new[k]`` (others as at the state);
         NaN where the low-rank route is not exact (see the module notes)."""
         trials = [tuple(int(k) for k in t) for t in trials]
-        ks = np.array(sorted({k for t in trials for k in t}), dtype=np.int64)
-        delta = self._element_deltas(ks, np.asarray(x_new, dtype=float)[ks]) if ks.size else {}
-        ps = self.obj.ps
-        out = np.full(len(trials), np.nan)
         x_new = np.asarray(x_new, dtype=float)
+        ks = np.array(sorted({k for t in trials for k in t}), dtype=np.int64)
+        delta = self._element_deltas(ks, x_new[ks]) if ks.size else {}
+        out = np.full(len(trials), np.nan)
         for j, t in enumerate(trials):
-            if any(k not in delta for k in t):
-                continue
-            owners = [(int(ps.group_of[k]), int(ps.element_of[k])) for k in t]
-            if len(set(owners)) == len(t):
-                out[j] = self._cost([delta[k] for k in t])
-            else:                            # parameters sharing an element: its matrix at all of them
-                out[j] = self._cost(self._joint_deltas(t, x_new, owners))
+            parts = self._parts(t, x_new, delta)
+            if parts is not None:
+                out[j] = self._cost(parts)
         return out
+
+    def state(self, x: np.ndarray, want_Q: bool = True, max_elements: int = 60):
+        """The :class:`~skfem_update.objective.ModalForceState` at ``x`` (expansions, residuals,
+        residual bases, J) by low-rank updates, when ``x`` differs from the base state in the
+        parameters of at most ``max_elements`` elements; None when it does not apply (then
+        evaluate directly). Costs no factorization."""
+        from .objective import ModalForceState
+
+        x = np.asarray(x, dtype=float)
+        t = tuple(int(k) for k in np.flatnonzero(x != self.st.x))
+        if not t:
+            return self.st
+        ps = self.obj.ps
+        if len({(int(ps.group_of[k]), int(ps.element_of[k])) for k in t}) > max_elements:
+            return None
+        parts = self._parts(t, x)
+        if parts is None:
+            return None
+        t0 = time.perf_counter()
+        d, Ds = self._assemble(parts)
+        model = ps.model_at(x, self.obj.mass)
+        V, R, Q = self.st.V.copy(), [], []
+        rows = self.obj.rows
+        for i, mi in enumerate(self.modes):
+            sol = self._trial_solution(mi, d, Ds[i], self.st.V[:, i], rows if want_Q else None)
+            if sol is None:
+                return None
+            x1, XQ = sol
+            V[mi.unmeasured, i] = x1[mi.n:]
+            R.append(-mi.a * x1[:mi.n])
+            if want_Q:
+                U, sv, _ = np.linalg.svd(mi.a * XQ[:mi.n], full_matrices=False)
+                Q.append(U[:, sv > 1e-10 * (sv[0] if sv.size else 1.0)])
+            else:
+                Q.append(None)
+        return ModalForceState.from_parts(x, model, V, R, Q, self.obj.mode_weights, time.perf_counter() - t0)
+
+    def _parts(self, t, x_new, delta=None):
+        """[(free DOF, dK, dM | None)] per element moved by trial ``t``; None if not applicable."""
+        ps = self.obj.ps
+        owners = [(int(ps.group_of[k]), int(ps.element_of[k])) for k in t]
+        if any(isinstance(self.st.model.groups[gi], MatrixGroup) for gi, _ in owners):
+            return None
+        if len(set(owners)) < len(t):        # parameters sharing an element: its matrix at all of them
+            return self._joint_deltas(t, x_new, owners)
+        if delta is None:
+            ks = np.array(sorted(t), dtype=np.int64)
+            delta = self._element_deltas(ks, x_new[ks])
+        return [delta[k] for k in t]
 
     def _joint_deltas(self, t, x_new, owners) -> list:
         """Element-matrix changes of a trial that moves several parameters of one element (the
@@ -172,25 +218,33 @@ class TrialObjectives:
             parts.append((d[keep], dK, dM))
         return parts
 
-    def _cost(self, parts) -> float:
+    def _assemble(self, parts):
+        """(union of free DOF, [D_i per mode]): the trial's impedance change on those DOF."""
         d = np.unique(np.concatenate([p[0] for p in parts]))
-        m = d.size
         loc = {int(q): i for i, q in enumerate(d)}
+        Kd, Md = np.zeros((d.size, d.size)), np.zeros((d.size, d.size))
+        for dofs, dK, dM in parts:
+            ix = np.array([loc[int(q)] for q in dofs], dtype=np.int64)
+            Kd[np.ix_(ix, ix)] += dK
+            if dM is not None:
+                Md[np.ix_(ix, ix)] += dM
+        return d, [Kd - lam * Md for lam in self.obj.w2]
+
+    def _cost(self, parts) -> float:
+        d, Ds = self._assemble(parts)
         J = 0.0
-        w2, wts = self.obj.w2, self.obj.mode_weights
         for i, mi in enumerate(self.modes):
-            D = np.zeros((m, m))
-            for dofs, dK, dM in parts:
-                ix = [loc[int(q)] for q in dofs]
-                D[np.ix_(ix, ix)] += dK if dM is None else dK - w2[i] * dM
-            Ri = self._trial_residual(mi, d, D, self.st.V[:, i])
-            if Ri is None:
+            sol = self._trial_solution(mi, d, Ds[i], self.st.V[:, i])
+            if sol is None:
                 return np.nan
-            J += (wts[i] * np.linalg.norm(Ri)) ** 2
+            J += (self.obj.mode_weights[i] * mi.a * np.linalg.norm(sol[0][:mi.n])) ** 2
         return float(J)
 
     @staticmethod
-    def _trial_residual(mi: _ModeInverse, d, D, v):
+    def _trial_solution(mi: _ModeInverse, d, D, v, q_rows=None):
+        """(x', X_Q' | None): the trial's augmented solution for the mode (first block -R'/a,
+        second v_N') and, with ``q_rows``, its solutions for the unit right-hand sides at the
+        sensors (the residual basis); None when the backward-error check fails."""
         un = mi.posN[d] >= 0
         DN, DM = D[:, un], D[:, ~un]
         pos = np.concatenate([d, mi.n + mi.posN[d[un]]])
@@ -200,17 +254,20 @@ class TrialObjectives:
         S = np.zeros((pos.size, pos.size))
         S[:d.size, d.size:] = DN
         S[d.size:, :d.size] = DN.T
+        C = np.eye(pos.size) + S @ Y[pos]
         try:
-            x1 = y1 - Y @ np.linalg.solve(np.eye(pos.size) + S @ Y[pos], S @ y1[pos])
+            x1 = y1 - Y @ np.linalg.solve(C, S @ y1[pos])
+            if q_rows is not None:
+                YQ = mi.columns(q_rows)
+                XQ = YQ - Y @ np.linalg.solve(C, S @ YQ[pos])
         except np.linalg.LinAlgError:
             return None
         # backward error of the trial's own augmented system, Aug' x1 = rhs' (the capacitance
         # matrix's condition number says little here: it carries the scale of S and of Aug^-1)
-        dx = x1 - mi.y
-        res = mi.Aug @ dx
+        res = mi.Aug @ (x1 - mi.y)
         res[pos] += S @ x1[pos]
         res[d] -= c
         scale = mi.norm_aug * np.linalg.norm(x1) + np.linalg.norm(S) * np.linalg.norm(x1[pos]) + np.linalg.norm(c)
         if not np.isfinite(x1).all() or np.linalg.norm(res) > 1e-9 * max(scale, 1e-300):
             return None
-        return -mi.a * x1[:mi.n]
+        return x1, (XQ if q_rows is not None else None)

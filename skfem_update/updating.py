@@ -629,6 +629,8 @@ def _prepare(model, data, parameters, elements, method, mass):
 def _update_sbebe(model, ctx, method, why, before, opts, progress, strict, truth_shapes, t_start):
     """The paper's loop (Eq. 13 / 24): expand (Eq. 15), residuals (Eq. 10/28), zoom (Eq. 28-31),
     correct (Eq. 25) -- or the sparse selection ("greedy") on the same modal force residuals."""
+    from .modal_fit import _blas_limited      # (modal_fit imports this module)
+
     ps, data, rows = ctx["ps"], ctx["data"], ctx["rows"]
     objective, st, scales, J0 = _initial_state(ps, ctx["mass"], data, rows, ctx["w2"], ctx["weights"],
                                                ctx["projection"])
@@ -642,10 +644,13 @@ def _update_sbebe(model, ctx, method, why, before, opts, progress, strict, truth
         if max_iter == 0:               # nothing to do (e.g. discover's correlation run): no probing either
             converged, message = False, "max_iter=0: no iteration"
         elif method == "sbebe":
-            st, converged, message = _sbebe_loop(ctx, st, J0, history, max_iter, tol, opts["zoom"], opts["shrink"],
-                                                 bar)
+            with _blas_limited(model.ndofs):
+                st, converged, message = _sbebe_loop(ctx, st, J0, history, max_iter, tol, opts["zoom"],
+                                                     opts["shrink"], bar)
         else:
-            st, selected, converged, message = _greedy(ctx, st, J0, history, max_iter, tol, opts["max_terms"], bar)
+            with _blas_limited(model.ndofs):
+                st, selected, converged, message = _greedy(ctx, st, J0, history, max_iter, tol, opts["max_terms"],
+                                                           bar)
     finally:
         if bar is not None:
             bar.close()
@@ -1057,6 +1062,18 @@ def _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set):
     return cand[score >= ld]
 
 
+def _state(ctx, x):
+    """The SB-EBE state at ``x``: from low-rank updates of the round's base state when the greedy
+    selection has one (``ctx["trials"]``, exact to a backward error of 1e-9, no factorization),
+    else a new expansion of every mode."""
+    fast = ctx.get("trials")
+    if fast is not None:
+        st = fast.state(x)
+        if st is not None:
+            return st
+    return ctx["objective"].state(x)
+
+
 def _gn_step(ctx, st, subset):
     """One bounded, damped Gauss-Newton correction of the parameters in ``subset`` (Eq. 25)."""
     ctx["expansion_seconds"] = 0.0
@@ -1070,7 +1087,7 @@ def _gn_step(ctx, st, subset):
     for _ in range(12):
         xn = x.copy()
         xn[subset] += t * dx
-        stn = ctx["objective"].state(xn)
+        stn = _state(ctx, xn)
         ctx["expansion_seconds"] += stn.seconds
         if stn.J <= st.J or t < 1e-3:
             break
@@ -1155,6 +1172,10 @@ def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
         if st.J <= tol * J0:
             message = "residual below tol * initial"
             break
+    if ctx.pop("trials", None) is not None:      # the result from a fresh expansion, not from updates
+        log = getattr(st, "log", [])
+        st = ctx["objective"].state(st.x)
+        st.log = log
     for it, h in enumerate(getattr(st, "log", []), start=1):
         history.append(dict(iteration=it, **h))
     return st, S, True, message
@@ -1197,6 +1218,12 @@ def _best_addition(ctx, st, S, fit, n_try: int = 3, n_probe: int = 12):
     order = [int(k) for k in np.argsort(gain)[::-1][:n_try] if gain[k] > 0]
     if not order:
         return None
+    # the states of this round (candidate refits, probes, the swap pass after it) differ from st
+    # in a few elements: low-rank updates of st's factorizations, one per mode (see _state)
+    try:
+        ctx["trials"] = TrialObjectives(ctx["objective"], st)
+    except ValueError:
+        ctx["trials"] = None
     best = None
     for k in order:
         stc = _refit(ctx, st, S + [k], fit)
@@ -1224,7 +1251,7 @@ def _swap_pass(ctx, S, st, fit, n_try: int = 3):
             rest = [q for q in S if q != s_]
             x_rest = st.x.copy()
             x_rest[s_] = 0.0
-            st_rest = ctx["objective"].state(x_rest)
+            st_rest = _state(ctx, x_rest)
             st_rest.log = st.log
             st_rest = _refit(ctx, st_rest, rest, fit)
             gr = _gains(ctx, st_rest, rest)
@@ -1301,10 +1328,12 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
         except (ValueError, RuntimeError):
             return None
 
-    try:
-        fast = TrialObjectives(ctx["objective"], st)
-    except ValueError:
-        fast = None
+    fast = ctx.get("trials")
+    if fast is None or fast.st is not st:
+        try:
+            fast = TrialObjectives(ctx["objective"], st)
+        except ValueError:
+            fast = None
 
     def costs(ts):                            # J of each trial: low-rank updates, else a new state
         J = fast.costs(ts, np.where(np.isfinite(lo), lo, 0.0)) if fast is not None else np.full(len(ts), np.nan)
@@ -1326,4 +1355,6 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     best = min(((t, J) for t, J in done.items() if np.isfinite(J)), key=lambda q: q[1], default=None)
     if best is None or best[1] >= st.J:
         return None
-    return best[0], at_lower(best[0], want_Q=True)
+    x = st.x.copy()
+    x[list(best[0])] = lo[list(best[0])]
+    return best[0], _state(ctx, x)

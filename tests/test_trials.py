@@ -105,3 +105,32 @@ def test_matrix_groups_decline():
     obj = ModalForceResidual(ps, data, data.resolve(model), False, np.ones(2))
     st = obj.state(np.zeros(2), want_Q=False)
     assert np.isnan(TrialObjectives(obj, st).costs([(0,), (1,)], np.array([-0.5, 0.5]))).all()
+
+
+def test_low_rank_state_matches_a_new_state(truss):
+    """A whole state (expansions, residuals, residual bases) from low-rank updates, for a move of
+    several elements' parameters: what the greedy refits step through."""
+    ps, obj = truss
+    rng = np.random.default_rng(4)
+    x0 = rng.uniform(-0.05, 0.05, ps.size)
+    st = obj.state(x0)
+    tr = TrialObjectives(obj, st)
+    x = x0.copy()
+    moved = [3, 23, 44, 60, 74, 95]               # includes A45 / E45: one element, both parameters
+    x[moved] = rng.uniform(-0.6, 0.6, len(moved))
+    n0 = obj.n_factorizations
+    fast = tr.state(x)
+    assert obj.n_factorizations == n0
+    ref = obj.state(x)
+    assert fast.J == pytest.approx(ref.J, rel=1e-9)
+    np.testing.assert_allclose(fast.V, ref.V, rtol=0, atol=1e-9 * np.abs(ref.V).max())
+    for i in range(len(ref.R)):
+        np.testing.assert_allclose(fast.R[i], ref.R[i], rtol=0, atol=1e-9 * np.abs(ref.R[i]).max())
+        # same residual space: the projector onto it
+        np.testing.assert_allclose(fast.Q[i] @ fast.Q[i].T, ref.Q[i] @ ref.Q[i].T, atol=1e-8)
+    A1, g1 = obj.system(fast, np.arange(ps.size))
+    A2, g2 = obj.system(ref, np.arange(ps.size))
+    # the correction system, in basis-free form (the bases may differ by a rotation)
+    np.testing.assert_allclose(A1.T @ g1, A2.T @ g2, rtol=0, atol=1e-8 * np.abs(A2.T @ g2).max())
+    np.testing.assert_allclose(A1.T @ A1, A2.T @ A2, rtol=0, atol=1e-8 * np.abs(A2.T @ A2).max())
+    assert tr.state(x0) is st
