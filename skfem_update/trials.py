@@ -19,14 +19,18 @@ gives the trial's solution exactly,
 
     y' = y + Y_P c,   x' = y' - Y (I + S W^T Y)^{-1} S W^T y',   Y = Aug^{-1} W,
 
-whose first block is ``-R_i' / a``. Per trial and mode that is one solve per element DOF (cached
-over trials) and a dense system of twice the element's size. The element matrices of every trial
-come from one evaluation of each group's local matrices at the trial values.
+whose first block is ``-R_i' / a`` and second ``v_N'``; the unit right-hand sides at the sensors
+give the residual basis ``Q_i'`` the same way, so :meth:`TrialObjectives.state` returns a whole
+state (what the greedy refits and line searches step through). Per trial and mode that is one
+solve per element DOF (cached over trials) and a dense system of twice the trial's DOF count. The
+element matrices of every trial come from one evaluation of each group's local matrices at the
+trial values.
 
 A trial that moves two parameters of one element (the element matrix need not be additive in
-them, e.g. E A) gets that element's matrices at both values. Reported as NaN, for the caller to
-evaluate directly: parameters of matrix groups, and a trial whose low-rank solution fails the backward-error check of its own augmented system
-(``1e-9``: the trial makes the expansion undetermined or the update loses precision).
+them, e.g. E A) gets that element's matrices at both values. Reported as NaN (``costs``) or None
+(``state``), for the caller to evaluate directly: parameters of matrix groups, and a trial whose
+low-rank solution fails the backward-error check of its own augmented system (``1e-9``: the trial
+makes the expansion undetermined or the update loses precision).
 """
 from __future__ import annotations
 
@@ -89,6 +93,28 @@ class TrialObjectives:
     ValueError
         When a mode's augmented matrix is singular (the state's expansion needed regularization):
         evaluate the trials directly instead.
+
+    Examples
+    --------
+    Which member's removal explains data from a truss that lost bay 9's diagonals (V.D)?
+
+    >>> import numpy as np, skfem_update as su
+    >>> from skfem_update.updating import ParameterSpace
+    >>> from skfem_update.objective import ModalForceResidual
+    >>> model = su.paper_truss()
+    >>> A = model.parameters["A"].copy(); A[[43, 44]] = 1e-3
+    >>> data = su.ModalData.from_model(model.with_parameters(A=A), modes=range(3, 8),
+    ...                                dofs=[(3, "uy"), (9, "uy"), (14, "uy"), (18, "ux"), (21, "ux")])
+    >>> ps = ParameterSpace(model, ["A"])
+    >>> obj = ModalForceResidual(ps, data, data.resolve(model), True, np.ones(5))
+    >>> st = obj.state(np.zeros(ps.size))
+    >>> trials = [(k,) for k in range(ps.size)] + [(43, 44)]
+    >>> J = TrialObjectives(obj, st).costs(trials, np.full(ps.size, -1.0))
+    >>> trials[int(np.argmin(J))]
+    (43, 44)
+    >>> x = np.zeros(ps.size); x[0] = -1.0                   # the same as a new expansion
+    >>> bool(np.isclose(J[0], obj.state(x).J, rtol=1e-9))
+    True
     """
 
     def __init__(self, objective, st):

@@ -1145,7 +1145,14 @@ def _gn_direction(ctx, st, subset):
 def _greedy(ctx, st, J0, history, max_iter, tol, max_terms, bar):
     """Sparse selection on the modal force residuals: add the parameter with the largest
     linearized decrease (or a probed "member at its lower bound"), refit, swap; returns (state,
-    selected parameters, converged, message)."""
+    selected parameters, converged, message).
+
+    Cost: each round factorizes the augmented matrix of every mode once, at the round's start
+    (:class:`~skfem_update.trials.TrialObjectives`); the states the round steps through (bound
+    trials, candidate refits, line searches, swaps) move the parameters of a few elements and come
+    from low-rank updates of those factorizations, exact to a backward error of 1e-9 (else a new
+    expansion). The result is re-expanded once at the end. ``benchmarks/bench_cost.py``: V.A
+    6,968 factorizations (211 per iteration) before, 64 (1.9) now, with the same selections."""
     ps = ctx["ps"]
     lam = ctx["data"].eigenvalues
     n_eq = int(sum(st.Q[i].shape[1] for i in range(len(lam)) if lam[i] > 0 and st.weights[i] > 0))
@@ -1308,10 +1315,9 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     DOF among the best by gain.
 
     The trials are evaluated exactly by low-rank updates of one factorization per mode
-    (:class:`~skfem_update.trials.TrialObjectives`); only those it declines, and the chosen one
-    (whose state, with its residual bases, the refit starts from), are new states. Each used to be
-    a new state: on V.A that was 59 % of the selection's factorizations (6,968 -> 3,224 with the
-    same result; ``benchmarks/bench_cost.py``)."""
+    (:class:`~skfem_update.trials.TrialObjectives`); only those it declines are new expansions.
+    Each used to be a new expansion of every mode: on V.A that was 59 % of the selection's
+    factorizations (6,968 -> 3,224 with the same result; ``benchmarks/bench_cost.py``)."""
     ps = ctx["ps"]
     lo = ctx["lo"]
     ok = [k for k in range(ps.size) if np.isfinite(lo[k]) and lo[k] < 0 and k not in S]
