@@ -182,8 +182,9 @@ class TrialObjectives:
 
         x = np.asarray(x, dtype=float)
         t = tuple(int(k) for k in np.flatnonzero(x != self.st.x))
-        if not t:
-            return self.st
+        if not t:                           # a copy: callers attach their own logs to states
+            b = self.st
+            return ModalForceState.from_parts(x.copy(), b.model, b.V.copy(), list(b.R), list(b.Q), b.weights, 0.0)
         ps = self.obj.ps
         if len({(int(ps.group_of[k]), int(ps.element_of[k])) for k in t}) > max_elements:
             return None

@@ -1227,10 +1227,12 @@ def _best_addition(ctx, st, S, fit, n_try: int = 3, n_probe: int = 12):
         return None
     # the states of this round (candidate refits, probes, the swap pass after it) differ from st
     # in a few elements: low-rank updates of st's factorizations, one per mode (see _state)
-    try:
-        ctx["trials"] = TrialObjectives(ctx["objective"], st)
-    except ValueError:
-        ctx["trials"] = None
+    ctx["trials"] = None
+    if not all(isinstance(st.model.groups[int(g)], MatrixGroup) for g in np.unique(ctx["ps"].group_of)):
+        try:
+            ctx["trials"] = TrialObjectives(ctx["objective"], st)
+        except ValueError:
+            pass
     best = None
     for k in order:
         stc = _refit(ctx, st, S + [k], fit)

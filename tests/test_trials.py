@@ -133,4 +133,5 @@ def test_low_rank_state_matches_a_new_state(truss):
     # the correction system, in basis-free form (the bases may differ by a rotation)
     np.testing.assert_allclose(A1.T @ g1, A2.T @ g2, rtol=0, atol=1e-8 * np.abs(A2.T @ g2).max())
     np.testing.assert_allclose(A1.T @ A1, A2.T @ A2, rtol=0, atol=1e-8 * np.abs(A2.T @ A2).max())
-    assert tr.state(x0) is st
+    same = tr.state(x0)                            # no move: the base state's values, in a new object
+    assert same is not st and same.J == st.J and np.array_equal(same.V, st.V)
