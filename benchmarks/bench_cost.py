@@ -90,7 +90,7 @@ def main(argv=None):
     parts = set(args.parts.split(","))
     print(f"load average before: {' / '.join(f'{v:.1f}' for v in os.getloadavg())}")
     head = (f"{'case':34s} {'method':16s} {'DOF':>6s} {'r':>2s} {'it':>3s} {'fact':>5s} {'eig':>4s} "
-            f"{'fact/it':>7s} {'eig/it':>6s} {'wall s':>7s} {'floor s':>7s} {'x floor':>7s}")
+            f"{'fact/it':>7s} {'eig/it':>6s} {'lowrk':>6s} {'wall s':>7s} {'floor s':>7s} {'x floor':>7s}")
     print(head)
     print("-" * len(head))
     for label, model, data, kw in cases(parts):
@@ -103,11 +103,13 @@ def main(argv=None):
         fact = c.get("factorizations", 0)
         eig = c.get("eigensolutions", 0)
         print(f"{label:34s} {res.method:16s} {model.ndofs:6d} {data.n_modes:2d} {it:3d} {fact:5d} {eig:4d} "
-              f"{fact / it:7.1f} {eig / it:6.1f} {wall:7.2f} {t_floor:7.3f} {wall / (it * t_floor):7.1f}",
+              f"{fact / it:7.1f} {eig / it:6.1f} {c.get('low_rank', 0):6d} {wall:7.2f} {t_floor:7.3f} "
+              f"{wall / (it * t_floor):7.1f}",
               flush=True)
     print(f"load average after: {' / '.join(f'{v:.1f}' for v in os.getloadavg())}")
     print("floor per iteration = 1 eigen-solution + r factorizations; fact, eig = the objective's counters "
-          "(res.cost; 'regions' counts its trial eigen-solutions and Jacobian factorizations)")
+          "(res.cost; 'regions' counts its trial eigen-solutions and Jacobian factorizations); lowrk = "
+          "evaluations from low-rank updates of kept factorizations instead (greedy's trials and round states)")
     return 0
 
 

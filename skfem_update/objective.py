@@ -79,12 +79,14 @@ class Objective(abc.ABC):
 
     Subclasses implement :meth:`at` and :meth:`jacobian_at`; ``weights`` gives the weight of each
     residual entry (``r = weights * raw residual``). Counters ``n_eigensolutions`` and
-    ``n_factorizations`` state the cost actually paid."""
+    ``n_factorizations`` state the cost actually paid; ``n_low_rank`` counts the evaluations
+    taken from low-rank updates of kept factorizations instead (:mod:`skfem_update.trials`)."""
 
     def __init__(self, space):
         self.ps = space
         self.n_eigensolutions = 0
         self.n_factorizations = 0
+        self.n_low_rank = 0          # evaluations from low-rank updates of kept factorizations
 
     @property
     def size(self) -> int:

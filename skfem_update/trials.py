@@ -171,6 +171,7 @@ class TrialObjectives:
             parts = self._parts(t, x_new, delta)
             if parts is not None:
                 out[j] = self._cost(parts)
+        self.obj.n_low_rank += int(np.isfinite(out).sum())
         return out
 
     def state(self, x: np.ndarray, want_Q: bool = True, max_elements: int = 60):
@@ -208,6 +209,7 @@ class TrialObjectives:
                 Q.append(U[:, sv > 1e-10 * (sv[0] if sv.size else 1.0)])
             else:
                 Q.append(None)
+        self.obj.n_low_rank += 1
         return ModalForceState.from_parts(x, model, V, R, Q, self.obj.mode_weights, time.perf_counter() - t0)
 
     def _parts(self, t, x_new, delta=None):

@@ -952,10 +952,11 @@ def _update_modal(model, data, ps, rows, lo, hi, mass, max_iter, tol, shape_weig
 def _cost(objective, iterations: int) -> dict:
     """What the objective's evaluations and Jacobians cost: sparse factorizations (expansions,
     Nelson adjoints) and eigen-solutions, in total and per iteration (the pairings before and after
-    the update add two eigen-solutions)."""
+    the update add two eigen-solutions), and the evaluations taken from low-rank updates of kept
+    factorizations instead (``low_rank``: the greedy selection's trials and round states)."""
     it = max(int(iterations), 1)
     return dict(iterations=int(iterations), factorizations=int(objective.n_factorizations),
-                eigensolutions=int(objective.n_eigensolutions),
+                eigensolutions=int(objective.n_eigensolutions), low_rank=int(getattr(objective, "n_low_rank", 0)),
                 factorizations_per_iteration=objective.n_factorizations / it,
                 eigensolutions_per_iteration=objective.n_eigensolutions / it)
 

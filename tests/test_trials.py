@@ -135,3 +135,34 @@ def test_low_rank_state_matches_a_new_state(truss):
     np.testing.assert_allclose(A1.T @ A1, A2.T @ A2, rtol=0, atol=1e-8 * np.abs(A2.T @ A2).max())
     same = tr.state(x0)                            # no move: the base state's values, in a new object
     assert same is not st and same.J == st.J and np.array_equal(same.V, st.V)
+
+
+def test_greedy_with_low_rank_rounds_equals_the_direct_path(monkeypatch):
+    """The default call on a truss that lost bay 9's diagonals (V.D-like: 3 rigid + 4 flexible
+    modes at 6 random sensors): the greedy selection with its round states from low-rank updates
+    finds the same members and values as with every state a new expansion, and pays at most the
+    floor's r factorizations per iteration (plus the initial and the final expansion)."""
+    from skfem_update.data import rigid_body_shapes
+
+    model = su.paper_truss()
+    keep = [k for k in range(model.nelements) if k not in (43, 44)]
+    truth = su.truss2d(model.points, model.cells[keep], E=4.0e7, A=1.0, rho=2.588e-4)
+    cands = [(n, c) for n in range(model.nnodes) for c in ("ux", "uy")]
+    pick = np.random.default_rng(2).choice(len(cands), 6, replace=False)
+    flex = su.ModalData.from_model(truth, modes=[4, 5, 11, 12], dofs=[cands[k] for k in sorted(pick)])
+    data = su.ModalData(frequencies_hz=np.r_[0.0, 0.0, 0.0, flex.frequencies_hz],
+                        shapes=np.c_[rigid_body_shapes(truth, flex.dofs), flex.shapes], dofs=flex.dofs)
+    res = su.update(model, data, parameters=["A"], mass=True)
+    assert res.method == "greedy"
+    c = res.changes["A"]
+    assert c[43] < -0.9 and c[44] < -0.9 and np.delete(c, [43, 44]).min() > -0.2
+    assert res.cost["low_rank"] > 0
+    # r per iteration, plus the initial expansion and the final re-expansion
+    assert res.cost["factorizations"] <= data.n_modes * (res.cost["iterations"] + 2)
+    # the same call with the low-rank route switched off: every state a new expansion
+    monkeypatch.setattr(TrialObjectives, "state", lambda self, x, want_Q=True: None)
+    monkeypatch.setattr(TrialObjectives, "costs", lambda self, trials, x_new: np.full(len(trials), np.nan))
+    ref = su.update(model, data, parameters=["A"], mass=True)
+    np.testing.assert_allclose(c, ref.changes["A"], rtol=0, atol=1e-8)
+    assert [h["corrected"] for h in res.history] == [h["corrected"] for h in ref.history]
+    assert ref.cost["low_rank"] == 0 and ref.cost["factorizations"] > 3 * res.cost["factorizations"]
