@@ -44,6 +44,10 @@ from .model import MatrixGroup
 
 __all__ = ["TrialObjectives"]
 
+#: per mode, the cached columns of the inverse augmented matrix hold at most this many numbers
+#: (2.5e6: 20 MB; a 3,000-DOF model's probe touches ~6,000 positions of 6,000 entries each)
+CACHE_ENTRIES = 2_500_000
+
 
 class _ModeInverse:
     """Kept factorization of one mode's augmented matrix, with cached columns of its inverse."""
@@ -60,19 +64,21 @@ class _ModeInverse:
         self.y = np.concatenate([-R / a, V[unmeasured]])
         self.size = n + unmeasured.size
         self._col = {}
-        self._cols = np.zeros((self.size, 0))
 
     def columns(self, pos: np.ndarray) -> np.ndarray:
-        need = [int(p) for p in pos if int(p) not in self._col]
+        """``Aug^-1 e_p`` for the positions ``pos``: (size, len(pos)). Solved in one batch for the
+        positions not cached; the cache holds at most ``CACHE_ENTRIES`` numbers (then it starts over)."""
+        need = [int(p) for p in dict.fromkeys(int(q) for q in pos) if int(p) not in self._col]
         if need:
+            if (len(self._col) + len(need)) * self.size > CACHE_ENTRIES:
+                self._col.clear()
+                need = list(dict.fromkeys(int(q) for q in pos))
             E = np.zeros((self.size, len(need)))
             E[need, np.arange(len(need))] = 1.0
             X = np.asarray(self.fac.solve(E)).reshape(self.size, len(need))
-            base = self._cols.shape[1]
-            self._cols = np.hstack([self._cols, X])
             for j, p in enumerate(need):
-                self._col[p] = base + j
-        return self._cols[:, [self._col[int(p)] for p in pos]]
+                self._col[p] = X[:, j].copy()
+        return np.column_stack([self._col[int(p)] for p in pos])
 
 
 class TrialObjectives:

@@ -166,3 +166,18 @@ def test_greedy_with_low_rank_rounds_equals_the_direct_path(monkeypatch):
     np.testing.assert_allclose(c, ref.changes["A"], rtol=0, atol=1e-8)
     assert [h["corrected"] for h in res.history] == [h["corrected"] for h in ref.history]
     assert ref.cost["low_rank"] == 0 and ref.cost["factorizations"] > 3 * res.cost["factorizations"]
+
+
+def test_small_column_cache_gives_the_same_trials(truss, monkeypatch):
+    """The cache of inverse columns starts over when full: the trials do not change."""
+    import skfem_update.trials as trials_mod
+
+    ps, obj = truss
+    st = obj.state(np.zeros(ps.size), want_Q=False)
+    trials = [(k,) for k in range(0, ps.size, 7)] + [(43, 44)]
+    x_new = np.full(ps.size, -0.5)
+    ref = TrialObjectives(obj, st).costs(trials, x_new)
+    monkeypatch.setattr(trials_mod, "CACHE_ENTRIES", 3 * 100)      # about 3 columns of this truss
+    small = TrialObjectives(obj, st)
+    np.testing.assert_allclose(small.costs(trials, x_new), ref, rtol=1e-12)
+    assert max(len(m._col) for m in small.modes) * small.modes[0].size <= max(300, 16 * small.modes[0].size)
