@@ -1281,7 +1281,7 @@ def _swap_screen(ctx, st, S, slack: float = 0.75) -> list:
     """The members ``s`` of ``S`` (in order) worth a swap: on the linearization at ``st`` (no
     factorization), taking ``s`` back to 0 and refitting the rest plus the best other parameter
     predicts a misfit below ``slack`` J. Each is then tried on the real objective (a new state and
-    refits: the whole cost of the swap pass, so only promising ones are tried). Measured on 42
+    refits: the whole cost of the swap pass, so only promising ones are tried). Measured on 43
     cases (V.A, V.C and V.D 10 random draws each, V.D also at 1 % noise, V.B, V.D's EfI and moved
     sensors): the same swaps and results as trying every member; the accepted swaps were
     predicted at 0.0001-0.38 J."""
