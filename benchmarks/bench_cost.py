@@ -59,6 +59,8 @@ def cases(parts):
         va = _example("paper_va")
         truth, model = va.models()
         yield "V.A truss (default)", model, va.data_for(truth), dict(parameters=["A", "E"])
+        yield ("V.A 1 % noise + std (default)", model, va.data_for(truth, 0, noise=0.01, frequency_noise=0.001),
+               dict(parameters=["A", "E"]))
     if "vb" in parts:
         vb = _example("paper_vb")
         truth, model = vb.models()
