@@ -1063,6 +1063,18 @@ def _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set):
     return cand[score >= ld]
 
 
+def _round_trials(ctx, st):
+    """The low-rank trial evaluator at ``st`` (one factorization per mode), or None when it cannot
+    apply: only matrix-group parameters, or an augmented matrix that needed regularization."""
+    ps = ctx["ps"]
+    if all(isinstance(st.model.groups[int(g)], MatrixGroup) for g in np.unique(ps.group_of)):
+        return None
+    try:
+        return TrialObjectives(ctx["objective"], st)
+    except ValueError:
+        return None
+
+
 def _state(ctx, x):
     """The SB-EBE state at ``x``: from low-rank updates of the round's base state when the greedy
     selection has one (``ctx["trials"]``, exact to a backward error of 1e-9, no factorization),
@@ -1228,12 +1240,7 @@ def _best_addition(ctx, st, S, fit, n_try: int = 3, n_probe: int = 12):
         return None
     # the states of this round (candidate refits, probes, the swap pass after it) differ from st
     # in a few elements: low-rank updates of st's factorizations, one per mode (see _state)
-    ctx["trials"] = None
-    if not all(isinstance(st.model.groups[int(g)], MatrixGroup) for g in np.unique(ctx["ps"].group_of)):
-        try:
-            ctx["trials"] = TrialObjectives(ctx["objective"], st)
-        except ValueError:
-            pass
+    ctx["trials"] = _round_trials(ctx, st)
     best = None
     for k in order:
         stc = _refit(ctx, st, S + [k], fit)
@@ -1330,20 +1337,17 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     if not singles:
         return None
 
-    def at_lower(t, want_Q=False):            # evaluated directly: the chosen trial, or no low-rank route
+    def at_lower(t, fresh=False):             # a new expansion (no low-rank route), or the chosen trial
         x = st.x.copy()
         x[list(t)] = lo[list(t)]
         try:
-            return ctx["objective"].state(x, want_Q=want_Q)
+            return _state(ctx, x) if fresh else ctx["objective"].state(x, want_Q=False)
         except (ValueError, RuntimeError):
             return None
 
     fast = ctx.get("trials")
     if fast is None or fast.st is not st:
-        try:
-            fast = TrialObjectives(ctx["objective"], st)
-        except ValueError:
-            fast = None
+        fast = _round_trials(ctx, st)
 
     def costs(ts):                            # J of each trial: low-rank updates, else a new state
         J = fast.costs(ts, np.where(np.isfinite(lo), lo, 0.0)) if fast is not None else np.full(len(ts), np.nan)
@@ -1365,6 +1369,5 @@ def _probe_bounds(ctx, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int 
     best = min(((t, J) for t, J in done.items() if np.isfinite(J)), key=lambda q: q[1], default=None)
     if best is None or best[1] >= st.J:
         return None
-    x = st.x.copy()
-    x[list(best[0])] = lo[list(best[0])]
-    return best[0], _state(ctx, x)
+    chosen = at_lower(best[0], fresh=True)
+    return None if chosen is None else (best[0], chosen)
