@@ -182,12 +182,14 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
     everything = np.arange(ps.size)
     while len(S) < max_terms:
         p = state["point"]
-        gain = projected_gains(obj.jacobian_at(p, everything), p.r, S)
+        J_all = np.asarray(obj.jacobian_at(p, everything))
+        gain = projected_gains(J_all, p.r, S)
         best = None
         for k in np.argsort(gain)[::-1][:3]:
             if gain[k] <= 0:
                 continue
-            trial = levenberg_marquardt(obj, p.x.copy(), S + [int(k)], lo, hi, max_iter, tol, None, start=p)
+            trial = levenberg_marquardt(obj, p.x.copy(), S + [int(k)], lo, hi, max_iter, tol, None, start=p,
+                                        jacobian=J_all[:, S + [int(k)]])   # its first Jacobian: already taken
             if best is None or trial["cost"] < best[1]["cost"]:
                 best = (int(k), trial)
         if best is None:

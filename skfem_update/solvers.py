@@ -91,22 +91,24 @@ def _bounded_lm_step(H, g, D, mu, xc, lo_c, hi_c):
 
 
 def levenberg_marquardt(obj, x, cols, lo, hi, max_iter, tol, history=None, bar=None, start=None,
-                        max_trials: int = 10):
+                        max_trials: int = 10, jacobian=None):
     """Bounded Levenberg-Marquardt on the parameters ``cols`` of the objective ``obj`` from ``x``.
 
     Each iteration takes the exact Jacobian at the current point and tries damped steps (damping
     x4 per rejection, /3 after an acceptance) until the cost decreases. Stops when no step lowers
     the cost, or the relative decrease is below ``tol``, or the step below 1e-9. Returns a dict:
     ``point`` (the final :class:`~skfem_update.objective.Point`), ``x``, ``cost``, ``J`` (last
-    Jacobian), ``cols``, ``converged``, ``message``."""
+    Jacobian), ``cols``, ``converged``, ``message``. ``jacobian``: the Jacobian at ``start`` for
+    ``cols`` when the caller has it already (the first iteration then takes no new one)."""
     p = start if start is not None else obj.at(x)
     mu, J = 1e-3, None
     converged, message = False, f"max_iter={max_iter} reached"
     cols = np.asarray(cols, dtype=np.int64)
     lo_c, hi_c = lo[cols], hi[cols]
-    for _ in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):
         t0 = time.perf_counter()
-        J = np.asarray(obj.jacobian_at(p, cols))
+        J = np.asarray(jacobian) if it == 1 and jacobian is not None and start is not None else \
+            np.asarray(obj.jacobian_at(p, cols))
         t1 = time.perf_counter()
         g, H = J.T @ p.r, J.T @ J
         D = np.diag(np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300)))
