@@ -135,7 +135,6 @@ class TrialObjectives:
             except _Singular as e:
                 raise ValueError(f"mode {i + 1}: augmented matrix singular at this state") from e
         objective.n_factorizations += len(objective.w2)
-        self._delta_cache = {}
 
     def _element_deltas(self, ks: np.ndarray, values: np.ndarray) -> dict:
         """{k: (free DOF (m,), dK (m, m), dM (m, m) | None)} for parameters ``ks`` moved to relative
