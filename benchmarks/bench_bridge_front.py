@@ -14,8 +14,8 @@ MAC pairing by linear assignment, MAC over the 58 measured DOF. It also prints t
 modal fit traces with its shape weight (``update(method="modal", shape_weight=w)``).
 
 Run: ``PYTHONPATH=.:examples python benchmarks/bench_bridge_front.py [--maxiter 250] [--seed 1]
-[--parts front,mac,err]``; one global search of 250 generations is ~40,000 eigen-solutions,
-~23 min on one core.
+[--parts front,mac,err]``; one global search of 250 generations is ~40,000 eigen-solutions and
+the polish ~25,000 more: 23-31 min on one core.
 """
 from __future__ import annotations
 
