@@ -431,7 +431,6 @@ def load_data(table: dict, base: Path, model):
     except (ValueError, KeyError, IndexError) as e:
         raise BadInput(f"[data] {kind}: {e}") from e
     if kind == "uff" and not match:
-        from dataclasses import replace
         import numpy as np
         if any(isinstance(d, tuple) and d[0] < 0 for d in data.dofs):
             raise BadInput(f"[data] node_offset: {offset} makes a node negative (smallest model node "

@@ -87,7 +87,6 @@ def modal_residual_weights(data, shape_weight: float = 1.0, use_std: bool = True
     """(w_f (r,), w_s (n_M, r)) as described in the module docstring (``use_std=False``: unit
     frequency weights and ``shape_weight`` on the shapes, whatever the data's std)."""
     f = data.frequencies_hz
-    r = data.n_modes
     if use_std and data.frequency_std is not None:
         s = np.asarray(data.frequency_std, dtype=float)
         s = np.maximum(s, 0.1 * np.median(s[s > 0])) if np.any(s > 0) else np.ones_like(s)

@@ -12,7 +12,6 @@ Node i, DOF name d has full index ``i * ndpn + k(d)``.
 """
 from __future__ import annotations
 
-from functools import lru_cache
 from dataclasses import replace
 from typing import Sequence
 

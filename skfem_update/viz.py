@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 import os
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
