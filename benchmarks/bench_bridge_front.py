@@ -11,7 +11,7 @@ polish) over the 17 factors inside SMU's bounds, for the two constrained optima
 If the pair is reachable, ``mac`` ends >= 0.935 and ``err`` <= 0.25 %. The evaluation is the one
 of ``bench_peers.py``: ``eigsh`` shift-invert (sigma = -1) of the 946-DOF model for r + 4 modes,
 MAC pairing by linear assignment, MAC over the 58 measured DOF. It also prints the front the
-modal fit traces with its shape weight (``update(method="modal", shape_weight=w)``).
+modal fit traces with its shape weight (``update(method="modal", options={"shape_weight": w})``).
 
 Run: ``PYTHONPATH=.:examples python benchmarks/bench_bridge_front.py [--maxiter 250] [--seed 1]
 [--parts front,mac,err]``; one global search of 250 generations is ~40,000 eigen-solutions and
@@ -89,7 +89,7 @@ def front(br):
     for w in (0.005, 0.01, 0.05, 0.1, 0.2, 1.0):
         t0 = time.perf_counter()
         res = su.update(br.model, br.data, br.rb.NAMES, method="modal", bounds=br.rb.bounds_smu(),
-                        shape_weight=w, max_iter=100, tol=1e-8)
+                        max_iter=100, options=dict(shape_weight=w, tol=1e-8))
         a = np.array([res.changes[n][0] for n in br.rb.NAMES])
         rows.append((f"modal, shape_weight {w:g}", time.perf_counter() - t0, *br.paired(a)))
     return rows

@@ -30,8 +30,8 @@ import scipy.sparse.linalg as spla
 import skfem
 
 import skfem_update as su
-from skfem_update.forms import plane_stress_forms
-from skfem_update.expansion import expand_mode
+from skfem_update.model.forms import plane_stress_forms
+from skfem_update.linalg.expansion import expand_mode
 from skfem_update.updating import ParameterSpace
 
 NU = 0.3

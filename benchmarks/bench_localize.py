@@ -50,7 +50,7 @@ def _reference(model, lam, route):
     """Seconds to factor K - lam_i M for every lam_i (one at a time, freed after); the CPU seconds
     are appended to ``_REF_CPU[route]``."""
     import scipy.sparse.linalg as spla
-    from skfem_update.expansion import Factorization
+    from skfem_update.linalg.factor import Factorization
 
     K, M = model.K(), model.M()
     t = c = 0.0

@@ -52,7 +52,7 @@ N_RHS = 38
 
 def build(ndofs: int):
     import skfem
-    from skfem_update.forms import plane_stress_forms
+    from skfem_update.model.forms import plane_stress_forms
 
     n = max(2, int(round(np.sqrt(ndofs / 2.0))))  # (n x n) nodes, 2 DOF each
     x = np.linspace(0.0, 1.0, n)

@@ -14,7 +14,7 @@
     x+ = J^T (J J^T + alpha^2 I)^-1 (J x - r), alpha = 1e-3 ||J||_2, clipped to [-0.9, 1].
 (c) **SMU pedestrian bridge** (real data, 17 substructure factors, SMU bounds): the default call
     ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" -> "modal", frequencies first:
-    ``modal_fit.default_modal_weighting``; also ``method="modal", shape_weight=0.05``) against a plain
+    ``modal_fit.default_modal_weighting``; also ``method="modal", options={"shape_weight": 0.05}``) against a plain
     ``least_squares`` (trf, 2-point) on MAC-paired relative frequency errors and 1 - MAC from the
     same start (all factors 0) inside the same bounds. Both results are scored by one function here
     (modes(r + 4), pairing by MAC): max |paired frequency error| and mean MAC.
@@ -247,8 +247,8 @@ def bridge_part(budget):
     print(f"  bridge default: {t_def:.1f} s, err {e_def[0]:.4%}, MAC {e_def[1]:.4f}", flush=True)
     # the earlier configuration of examples/real_bridge.py (explicit shape_weight 0.05)
     t0 = time.perf_counter()
-    res2 = su.update(model, data, rb.NAMES, method="modal", bounds=bnd, shape_weight=rb.SHAPE_WEIGHT, max_iter=100,
-                     tol=1e-6)
+    res2 = su.update(model, data, rb.NAMES, method="modal", bounds=bnd, max_iter=100,
+                     options=dict(shape_weight=rb.SHAPE_WEIGHT, tol=1e-6))
     t_ex = time.perf_counter() - t0
     a_ex = np.array([res2.changes[n][0] for n in rb.NAMES])
     e_ex = evaluate(a_ex)

@@ -14,7 +14,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
-from skfem_update import viz  # noqa: E402
+from skfem_update.reporting import viz  # noqa: E402
 
 
 def truss10():

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 import localize_bracket as lb
-from skfem_update.expansion import _new_pardiso_solver, _upper_with_diagonal
+from skfem_update.linalg.factor import _new_pardiso_solver, upper_with_diagonal as _upper_with_diagonal
 
 
 def analyse(ndofs: int) -> dict:

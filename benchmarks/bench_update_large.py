@@ -39,10 +39,12 @@ import numpy as np
 import skfem
 
 import skfem_update as su
-from skfem_update.forms import plane_stress_forms
+from skfem_update.model.forms import plane_stress_forms
 import skfem_update.objective as obj_mod
+import skfem_update.result as res_mod
 import skfem_update.updating as upd
-from skfem_update.expansion import _have_pardiso, _resolve_solver, expand_mode
+from skfem_update.linalg.expansion import expand_mode
+from skfem_update.linalg.factor import have_pardiso as _have_pardiso, resolve_solver as _resolve_solver
 
 NU = 0.3
 stiffness, mass = plane_stress_forms(NU)
@@ -84,7 +86,7 @@ class Counter:
 
 
 class Timed:
-    """Wraps a function of updating.py to time it (here: _pair, i.e. modes(r + 4) + MAC)."""
+    """Wraps a function of updating.py to time it (here: pair_with_model, i.e. modes(r + 4) + MAC)."""
 
     def __init__(self, fn):
         self.fn, self.calls, self.seconds = fn, 0, 0.0
@@ -188,15 +190,15 @@ def main():
         if meth == "greedy" and 0 < args.greedy_ndofs < args.ndofs:
             _, m_, p_, _, d_, _ = case(args, args.greedy_ndofs)
         counter = Counter(solver)
-        pair = Timed(upd._pair)
-        obj_mod.expand_mode, upd._pair = counter, pair
-        kw = dict(method="greedy", max_iter=args.greedy_iter, max_terms=args.max_terms) if meth == "greedy" else \
+        pair = Timed(res_mod.pair_with_model)
+        obj_mod.expand_mode, upd.pair_with_model, res_mod.pair_with_model = counter, pair, pair
+        kw = dict(method="greedy", max_iter=args.greedy_iter, options={"max_terms": args.max_terms}) if meth == "greedy" else \
             dict(method="sbebe", zoom=True, max_iter=args.sbebe_iter)
         t0 = tic()
         try:
             res = su.update(m_, d_, parameters=["E"], mass=False, **kw)
         finally:
-            obj_mod.expand_mode, upd._pair = expand_mode, pair.fn
+            obj_mod.expand_mode, upd.pair_with_model, res_mod.pair_with_model = expand_mode, pair.fn, pair.fn
         wall = tic() - t0
         s = res.summary()
         ph = s["seconds_per_phase"]
@@ -244,7 +246,7 @@ def main():
         if a and b:
             print(f"{m}: splu/pardiso wall = {a['wall'] / b['wall']:.2f}, all expand_mode calls = "
                   f"{a['exp_all'] / b['exp_all']:.2f}")
-    print("phases from res.summary()['seconds_per_phase']; pairing = _pair (modes(r+4) + MAC) before/after; "
+    print("phases from res.summary()['seconds_per_phase']; pairing = pair_with_model (modes(r+4) + MAC) before/after; "
           "other = wall - the four (setup, initial expansions, ...)")
     print(f"total wall {tic() - t_all:.1f} s, peak RSS {peak_mb():.0f} MB")
 

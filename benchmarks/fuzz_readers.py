@@ -44,7 +44,7 @@ import numpy as np
 
 sys.path.insert(0, os.getcwd())
 import skfem_update as su  # noqa: E402
-import skfem_update.io as sio_  # noqa: E402
+import skfem_update.data.io as sio_  # noqa: E402
 
 OURS = getattr(sio_, "DataFileError", None)
 DIRS = ("ux", "uy", "uz", "rx", "ry", "rz")

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 import skfem_update as su
-from skfem_update.skeletal import mass_group, spring_group, with_joint_release
+from skfem_update.model.skeletal import mass_group, spring_group, with_joint_release
 
 NOISE = dict(noise=0.01, frequency_noise=0.002, seed=7)
 

@@ -23,7 +23,7 @@ import numpy as np
 import skfem
 
 import skfem_update as su
-from skfem_update.localize import grow, share_inside
+from skfem_update.methods.regions import grow, share_inside
 
 SIZE = (4.0, 1.0, 0.6)
 

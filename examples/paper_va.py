@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 import skfem_update as su
-from skfem_update.meshio_io import paper_truss
+from skfem_update.gallery import paper_truss
 
 SEED = 0
 TRUE_EA = {23: -1.0 / 3.0, 45: 1.0}          # element index -> true relative EA correction

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 import skfem_update as su
-from skfem_update.meshio_io import paper_cantilever2d
+from skfem_update.gallery import paper_cantilever2d
 
 TRUE_E = 1.0 / 0.99 - 1.0
 

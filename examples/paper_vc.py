@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import skfem_update as su
-from skfem_update.meshio_io import paper_cantilever3d
+from skfem_update.gallery import paper_cantilever3d
 
 CASES = {"minus1": 2.475, "minus70": 0.75}
 

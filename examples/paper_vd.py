@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 import skfem_update as su
-from skfem_update.data import rigid_body_shapes
-from skfem_update.meshio_io import paper_truss
+from skfem_update.data.modal import rigid_body_shapes
+from skfem_update.gallery import paper_truss
 
 DAMAGED = (43, 44)                       # elements (paper members 44, 45)
 MODES = {"1,2,8,9": [1, 2, 8, 9], "1-4": [1, 2, 3, 4]}

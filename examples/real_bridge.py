@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 
 import skfem_update as su
-from skfem_update.io import read_mat
+from skfem_update.data.io import read_mat
 
 def _smu_folder():
     """``shared/data/smu`` next to the checkout, or next to a parent folder (git worktrees)."""
@@ -84,8 +84,8 @@ def run(weights="relative", method="auto"):
     if method == "auto":
         res = su.update(model, data, NAMES, bounds=bnd)
     elif method == "modal":
-        res = su.update(model, data, NAMES, method="modal", bounds=bnd, shape_weight=SHAPE_WEIGHT,
-                        max_iter=100, tol=1e-6)
+        res = su.update(model, data, NAMES, method="modal", bounds=bnd, max_iter=100,
+                        options=dict(shape_weight=SHAPE_WEIGHT, tol=1e-6))
     else:
         res = su.update(model, data, NAMES, mass=False, zoom=False, method=method, bounds=bnd, weights=w)
     seconds = time.perf_counter() - t0

@@ -93,7 +93,8 @@ def run(weights, method="sbebe"):
     full = load_data()
     t0 = time.perf_counter()
     if method == "modal":
-        res = su.update(model, train, NAMES, method="modal", shape_weight=1.0, max_iter=100, tol=1e-9)
+        res = su.update(model, train, NAMES, method="modal", max_iter=100,
+                        options=dict(shape_weight=1.0, tol=1e-9))
     else:
         res = su.update(model, train, NAMES, mass=False, zoom=False, method="sbebe", weights=weights)
     seconds = time.perf_counter() - t0
@@ -142,7 +143,8 @@ def eighteen_story_data():
 def run_eighteen():
     model, names = eighteen_story_model()
     data = eighteen_story_data()
-    res = su.update(model, data, names, method="modal", shape_weight=0.1, bounds=(-0.5, 1.0), max_iter=100)
+    res = su.update(model, data, names, method="modal", bounds=(-0.5, 1.0), max_iter=100,
+                    options={"shape_weight": 0.1})
     s = res.summary()
     return res, {"measured_hz": s["measured_frequencies_hz"], "frequencies_before_hz": s["frequencies_before_hz"],
                  "frequencies_after_hz": s["frequencies_after_hz"],

@@ -7,17 +7,16 @@ on scikit-fem models, skeletal structures and FE matrices from other codes.
 >>> sorted(n for n in ("ParametricModel", "ModalData", "update", "truss2d") if n in su.__all__)
 ['ModalData', 'ParametricModel', 'truss2d', 'update']
 """
-from .data import ModalData, rigid_body_shapes
-from .forms import plane_stress_forms
-from .model import (DOF_NAMES, ElementGroup, FormGroup, MatrixGroup, ModesNotConverged, ParametricModel,
-                    Term, TermGroup)
-from .skeletal import frame2d, frame3d, mass_group, spring_group, truss2d, unit_member_matrices
-from .meshio_io import paper_cantilever2d, paper_cantilever3d, paper_truss, read_skeletal, write_skeletal
+from . import gallery
 from .correlation import Pairing, auto_mac, comac, frequency_errors, mac, mode_weights, pair_modes
-from .updating import UpdateResult, UpdateNotConverged, update
-from .sensors import place_sensors
-from .discover import discover, DiscoveryReport, Effect, KINDS, EFFECT_KINDS
-from .report import report
+from .data import ModalData, place_sensors, rigid_body_shapes
+from .discovery import EFFECT_KINDS, DiscoveryReport, Effect, discover
+from .gallery import paper_cantilever2d, paper_cantilever3d, paper_truss
+from .model import (DOF_NAMES, ElementGroup, FormGroup, MatrixGroup, ModesNotConverged, ParametricModel, Term,
+                    TermGroup, frame2d, frame3d, mass_group, plane_stress_forms, read_skeletal, spring_group, truss2d,
+                    unit_member_matrices, write_skeletal)
+from .reporting.report import report
+from .updating import UpdateNotConverged, UpdateResult, update
 
 __version__ = "0.1.0"
 
@@ -25,7 +24,7 @@ __version__ = "0.1.0"
 def __getattr__(name):
     # the readers stay unimported until used (``ModalData`` imports none of them)
     if name == "DataFileError":
-        from .io import DataFileError
+        from .data.io import DataFileError
         return DataFileError
     raise AttributeError(f"module 'skfem_update' has no attribute {name!r}")
 
@@ -35,5 +34,5 @@ __all__ = [
     "read_skeletal", "write_skeletal", "paper_truss", "paper_cantilever2d", "paper_cantilever3d",
     "ModalData", "rigid_body_shapes", "plane_stress_forms", "Pairing", "mode_weights", "mac", "auto_mac", "comac", "pair_modes",
     "frequency_errors", "update", "UpdateResult", "UpdateNotConverged", "place_sensors", "discover",
-    "DiscoveryReport", "Effect", "KINDS", "EFFECT_KINDS", "report", "DataFileError",
+    "DiscoveryReport", "Effect", "EFFECT_KINDS", "report", "DataFileError", "gallery",
 ]

@@ -102,7 +102,12 @@ log = logging.getLogger("skfem_update.cli")
 PAPER = ("va", "vb", "vc", "vd")
 
 _DATA_READERS = ("csv", "uff", "mat")
-_METHODS = ("sbebe", "greedy", "modal", "modal-greedy")
+
+
+def _methods() -> tuple:
+    """The update methods a case file may name: :data:`skfem_update.updating.METHODS`."""
+    from .updating import METHODS
+    return METHODS
 
 
 class BadInput(ValueError):
@@ -273,7 +278,7 @@ _DATA = {
             "shape_std": _str, "dofs_file": _path_str, "names": _list(_str, what="mode names"),
             "complexity_warning": _num(lo=0.0)},
 }
-_UPDATE = {"parameters": _str_list, "mass": _bool, "method": _choice(*_METHODS), "zoom": _bool,
+_UPDATE = {"parameters": _str_list, "mass": _bool, "method": _choice(*_methods()), "zoom": _bool,
            "max_iter": _int(lo=1), "bounds": _bounds, "weights": _weights, "projection": _bool,
            "shrink": _num(lo=0.0, hi=1.0, lo_open=True), "rcond": _num(lo=0.0, hi=1.0, lo_open=True),
            "tol": _num(lo=0.0, lo_open=True), "max_step": _num(lo=0.0, lo_open=True), "max_terms": _int(lo=1),
@@ -473,7 +478,15 @@ def _dof_map(value):
 
 def update_options(table: dict) -> dict:
     """The checked keyword arguments of :func:`skfem_update.update` from an ``[update]`` table."""
+    import dataclasses
+
+    from .problem import OPTIONS
+
     opts = _check_table(table, _UPDATE, "[update]", required=("parameters",))
+    method_keys = {f.name for c in OPTIONS.values() for f in dataclasses.fields(c)}
+    given = {k: opts.pop(k) for k in list(opts) if k in method_keys}
+    if given:
+        opts["options"] = given
     w = opts.get("weights")
     if isinstance(w, list):
         import numpy as np
@@ -590,7 +603,7 @@ def run_paper(out: Path, only=PAPER, studies: bool = False, progress: bool = Fal
     import contextlib
     import io
     import threading
-    from .report import paper_index, paper_rows
+    from .reporting.report import paper_index, paper_rows
     out = _check_out(out)
     out.mkdir(parents=True, exist_ok=True)
     bar = None

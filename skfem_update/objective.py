@@ -23,8 +23,8 @@ iterates instead of re-pairing them.
 Examples
 --------
 >>> import numpy as np, skfem_update as su
->>> from skfem_update.updating import ParameterSpace
->>> from skfem_update.modal_fit import modal_residual_weights
+>>> from skfem_update.parameters import ParameterSpace
+>>> from skfem_update.methods.modal import modal_residual_weights
 >>> from skfem_update.objective import ModalPropertyResidual
 >>> model = su.paper_cantilever2d()
 >>> truth = model.with_parameters(E=model.parameters["E"] * 0.9)
@@ -49,9 +49,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from .correlation import pair_modes
-from .expansion import expand_mode
-from .data import ModalData
-from .model import ParametricModel, normalized_modes
+from .linalg.expansion import expand_mode
+from .data.modal import ModalData
+from .model.parametric import ParametricModel, normalized_modes
 
 __all__ = ["Objective", "Point", "ModalForceResidual", "ModalForceState", "ModalPropertyResidual",
            "WhitenedModalMisfit", "CandidateMisfit", "modal_force_system", "modes_of", "UNPAIRED"]
@@ -295,7 +295,7 @@ class ModalPropertyResidual(Objective):
         return Point(x=x, r=r, model=m, shapes=Vsel)
 
     def jacobian_at(self, point, cols=None):
-        from .sensitivity import ModalLinearization
+        from .linalg.sensitivity import ModalLinearization
 
         model = point.model
         cols = np.arange(self.size) if cols is None else np.asarray(cols, dtype=np.int64)

@@ -62,6 +62,7 @@ def test_non_convergence_carries_partial_result():
     truth = model.with_parameters(E=1.1e5)
     data = su.ModalData.from_model(truth, modes=range(3), dofs=[(k, "uy") for k in (5, 10, 15, 20)])
     with pytest.raises(su.UpdateNotConverged) as e:
-        su.update(model, data, parameters=["E"], method="sbebe", zoom=False, max_iter=1, strict=True, max_step=0.01)
+        su.update(model, data, parameters=["E"], method="sbebe", zoom=False, max_iter=1, strict=True,
+                  options={"max_step": 0.01})
     assert e.value.result is not None and e.value.result.iterations == 1
     assert not e.value.result.converged

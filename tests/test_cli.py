@@ -6,7 +6,7 @@ import pytest
 
 import skfem_update as su
 from skfem_update.cli import main
-from skfem_update.io import read_csv, write_csv
+from skfem_update.data.io import read_csv, write_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 CASE = ROOT / "examples" / "case_truss.toml"
@@ -166,7 +166,7 @@ def test_run_refuses_to_replace_foreign_files(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def uff_file(tmp_path_factory):
     """The shipped case's data written as UFF (labels = model node + 1, as write_uff writes them)."""
-    from skfem_update.io import write_uff
+    from skfem_update.data.io import write_uff
     m = su.read_skeletal(ROOT / "meshes" / "truss_10bay.vtu", kind="truss2d")
     p = tmp_path_factory.mktemp("uff") / "data.uff"
     write_uff(p, truss_case_data(), m)

@@ -270,7 +270,7 @@ def test_pair_rigid_body_subspace():
 def test_pair_real_bridge_swapped_first_two_modes():
     import scipy.io as sio
     import scipy.sparse as sp
-    from skfem_update.io import read_mat
+    from skfem_update.data.io import read_mat
 
     raw = sio.loadmat(BRIDGE)
     names = ["K_Frame", "K_Truss"] + [f"K_Conc{i}" for i in range(1, 12)] + ["K_y1", "K_z1", "K_y2", "K_z2"]
@@ -311,7 +311,7 @@ def test_mode_weights_inverse_relative_variance():
 
 @pytest.mark.skipif(not os.path.exists(BRIDGE_MODES), reason="SMU data not found at ../shared/data/smu")
 def test_mode_weights_bridge_data():
-    from skfem_update.io import read_mat
+    from skfem_update.data.io import read_mat
     d = read_mat(BRIDGE_MODES, dofs_file=BRIDGE)
     w = mode_weights(d)
     assert np.all(np.isfinite(w.shape)) and np.all(w.shape > 0)

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import skfem_update as su
-from skfem_update.discover import KINDS
-from skfem_update.skeletal import mass_group, spring_group
+from skfem_update import EFFECT_KINDS as KINDS
+from skfem_update.model.skeletal import mass_group, spring_group
 
 NOISE = dict(noise=0.01, frequency_noise=0.002)
 UNITS = ("lbf", "in")          # the paper's units, passed explicitly (discover names none by default)
@@ -291,7 +291,7 @@ def test_screening_jacobian_matches_finite_differences(cant):
     """The one-linearization screening: each candidate's residual derivative (eigenvalue and
     sensor-shape derivatives, sensors on fixed DOF included) equals a finite difference."""
     from skfem_update.discovery.library import library
-    from skfem_update.discovery.misfit import Misfit
+    from skfem_update.objective import WhitenedModalMisfit as Misfit
     from skfem_update.discovery.screening import jacobians
     E = cant.parameters["E"].copy()
     E[6] *= 0.7
@@ -343,7 +343,7 @@ def test_units_default_and_kinds_reachable(cant):
     rep = su.discover(cant, cant_data(cant, root_spring_truth(cant, K_ROOT)))
     assert "lbf" not in rep.effect.description and rep.effect.units == ""
     assert "k = 5e+04" in rep.effect.description
-    assert su.discover.KINDS == su.KINDS == su.EFFECT_KINDS == KINDS
+    assert su.EFFECT_KINDS == KINDS and not hasattr(su, "KINDS")
     assert {"regional_stiffness_change", "regional_mass_change", "elastic_support", "global_stiffness_change",
             "global_mass_change"} <= set(KINDS)
     s = rep.summary()
@@ -446,7 +446,7 @@ def continuous_beam():
 def test_semi_rigid_joint_named():
     """A semi-rigid joint in a continuous beam (element 15's end rotation at node 15 held by a
     rotational spring of 0.3 x the member's 4EI/L): named as a flexible joint, k to 0.1 %."""
-    from skfem_update.skeletal import with_joint_release
+    from skfem_update.model.skeletal import with_joint_release
     beam = continuous_beam()
     k = 0.3 * 4 * 3.0e7 * 2.0 / 10.0
     truth = with_joint_release(beam, 15, 14, k=k)
@@ -499,8 +499,8 @@ def test_report_effect_map_of_continuum_kinds(plate_edge_rep, plate_model, cant,
     springs, end to end through su.report), a regional patch (blue cells with a black outline), a
     joint (orange spiral and member) and a global change (every element tinted)."""
     import types
-    from skfem_update import viz
-    from skfem_update.report import _effect_drawing
+    from skfem_update.reporting import viz
+    from skfem_update.reporting.report import _effect_drawing
     out = su.report(plate_edge_rep, tmp_path / "edge")
     s = json.loads((out / "summary.json").read_text())
     assert s["files"][0] == "effect.png" and "effect" not in s["skipped"]

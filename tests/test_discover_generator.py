@@ -20,7 +20,7 @@ import skfem
 import skfem_update as su
 from skfem_update.discovery.library import element_sizes, library
 from skfem_update.discovery.library import joint_sites
-from skfem_update.skeletal import mass_group, spring_group, with_joint_release
+from skfem_update.model.skeletal import mass_group, spring_group, with_joint_release
 
 EQUIVALENT = {"global_stiffness_change": "global_mass_change", "global_mass_change": "global_stiffness_change"}
 

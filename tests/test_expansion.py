@@ -7,11 +7,12 @@ import scipy.sparse as sp
 import skfem
 
 import skfem_update as su
-from skfem_update.forms import plane_stress_forms
-import skfem_update.expansion as ex
-from skfem_update.expansion import ExpansionError, expand_mode
+from skfem_update.model.forms import plane_stress_forms
+import skfem_update.linalg.expansion as exp_mod
+import skfem_update.linalg.factor as ex
+from skfem_update.linalg.expansion import ExpansionError, expand_mode
 
-HAVE_PARDISO = ex._have_pardiso()
+HAVE_PARDISO = ex.have_pardiso()
 needs_pardiso = pytest.mark.skipif(not HAVE_PARDISO, reason="pypardiso not importable")
 SOLVERS = ["splu", pytest.param("pardiso", marks=needs_pardiso)]
 NU = 0.3
@@ -117,14 +118,14 @@ def test_regularization_fallback(solver, monkeypatch):
     """An unmeasured DOF that nothing determines (zero row and column of Z)."""
     Z = sp.csc_matrix(np.array([[2., -1, 0, 0], [-1, 2, 0, -1], [0, 0, 0, 0], [0, -1, 0, 1]]))
     calls = []
-    real = ex.expand_mode
+    real = exp_mod.expand_mode
 
     def spy(*a, **k):
         calls.append(k.get("regularization", 0.0))
         return real(*a, **k)
 
-    monkeypatch.setattr(ex, "expand_mode", spy)
-    e = ex.expand_mode(Z, np.array([0]), np.array([1.0]), solver=solver)
+    monkeypatch.setattr(exp_mod, "expand_mode", spy)
+    e = exp_mod.expand_mode(Z, np.array([0]), np.array([1.0]), solver=solver)
     assert np.allclose(e.v, [1.0, 5 / 3, 0.0, 2.0])
     assert np.allclose(e.residual, [1 / 3, 1 / 3, 0.0, 1 / 3])
     if solver == "splu":                  # splu meets the exact singularity and retries regularized
@@ -139,7 +140,7 @@ def test_fallback_retries_with_the_same_solver(solver, monkeypatch):
     def flaky(A, rhs, *a):
         seen.append(A.shape)
         if len(seen) == 1:
-            raise ex._Singular("forced")
+            raise ex.SingularMatrix("forced")
         return real(A, rhs, *a)
 
     monkeypatch.setattr(ex, "_solve_pardiso" if solver == "pardiso" else "_solve_splu", flaky)
@@ -150,7 +151,7 @@ def test_fallback_retries_with_the_same_solver(solver, monkeypatch):
 
 
 def test_unresolvable_raises_expansion_error(monkeypatch):
-    monkeypatch.setattr(ex, "_solve_splu", lambda A, rhs: (_ for _ in ()).throw(ex._Singular("x")))
+    monkeypatch.setattr(ex, "_solve_splu", lambda A, rhs: (_ for _ in ()).throw(ex.SingularMatrix("x")))
     with pytest.raises(ExpansionError, match="do not determine"):
         expand_mode(sp.identity(3, format="csc"), np.array([0]), np.array([1.0]), solver="splu")
 
@@ -158,10 +159,10 @@ def test_unresolvable_raises_expansion_error(monkeypatch):
 def test_solver_choice(monkeypatch):
     with pytest.raises(ValueError, match="solver must be"):
         expand_mode(sp.identity(3, format="csc"), np.array([0]), np.array([1.0]), solver="umfpack")
-    assert ex._resolve_solver("auto", ex.AUTO_PARDISO_MIN_DOFS - 1) == "splu"
-    assert ex._resolve_solver("auto", ex.AUTO_PARDISO_MIN_DOFS) == ("pardiso" if HAVE_PARDISO else "splu")
+    assert ex.resolve_solver("auto", ex.AUTO_PARDISO_MIN_DOFS - 1) == "splu"
+    assert ex.resolve_solver("auto", ex.AUTO_PARDISO_MIN_DOFS) == ("pardiso" if HAVE_PARDISO else "splu")
     monkeypatch.setitem(sys.modules, "pypardiso", None)             # "not installed"
-    assert not ex._have_pardiso()
-    assert ex._resolve_solver("auto", 10 ** 6) == "splu"
+    assert not ex.have_pardiso()
+    assert ex.resolve_solver("auto", 10 ** 6) == "splu"
     with pytest.raises(ImportError, match=r"pip install skfem-update\[fast\]"):
         expand_mode(sp.identity(3, format="csc"), np.array([0]), np.array([1.0]), solver="pardiso")

@@ -9,7 +9,7 @@ import scipy.io as sio
 import skfem_update as su
 from skfem_update import ModalData
 from skfem_update.correlation import mac
-from skfem_update.io import (complex_to_real, mode_complexity, read_csv, read_mat, read_uff, write_csv, write_uff,
+from skfem_update.data.io import (complex_to_real, mode_complexity, read_csv, read_mat, read_uff, write_csv, write_uff,
                              write_uff_shapes)
 
 pyuff = pytest.importorskip("pyuff")
@@ -416,7 +416,7 @@ def test_csv_comments(tmp_path):
 
 
 # ------------------------------------------------------------- readers never invent or drop data
-from skfem_update.io import DataFileError  # noqa: E402
+from skfem_update.data.io import DataFileError  # noqa: E402
 
 
 def six_digit_data():
@@ -662,13 +662,13 @@ def test_data_imports_no_reader():
     import ast
     import subprocess
     import sys
-    import skfem_update.data as data_mod
+    import skfem_update.data.modal as data_mod
     tree = ast.parse(open(data_mod.__file__).read())
     top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
     names = [getattr(n, "module", None) or "" for n in top] + [a.name for n in top for a in n.names]
-    assert not any("io" == x.split(".")[-1] or x.startswith(("skfem_update.io", ".io")) for x in names), names
-    code = ("import sys, skfem_update.data as d; assert 'skfem_update.io' not in sys.modules, 'data imported io';"
-            "import skfem_update.io as io; assert set(d._READERS) == {'uff', 'mat', 'csv'}")
+    assert not any("io" == x.split(".")[-1] or x.startswith(("skfem_update.data.io", ".io")) for x in names), names
+    code = ("import sys, skfem_update.data.modal as d; assert 'skfem_update.data.io' not in sys.modules, 'data imported io';"
+            "import skfem_update.data.io as io; assert set(d._READERS) == {'uff', 'mat', 'csv'}")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=os.path.dirname(os.path.dirname(__file__)))
     # from_csv works in a fresh interpreter that never imported skfem_update.io itself
     code = ("import os, tempfile, skfem_update as su; p = os.path.join(tempfile.mkdtemp(), 'd.csv');"
@@ -680,7 +680,7 @@ def test_data_imports_no_reader():
 def test_reader_functions_are_short():
     import ast
     import glob
-    import skfem_update.io as pkg
+    import skfem_update.data.io as pkg
     long = []
     for f in glob.glob(os.path.join(os.path.dirname(pkg.__file__), "*.py")):
         for node in ast.walk(ast.parse(open(f).read())):
@@ -702,7 +702,7 @@ def test_mat_damaged_tag_is_an_error_not_a_crash(tmp_path):
     assert raw[k] == 12
     raw[k] = 44
     open(p, "wb").write(bytes(raw))
-    code = ("import sys; from skfem_update.io import read_mat, DataFileError\n"
+    code = ("import sys; from skfem_update.data.io import read_mat, DataFileError\n"
             "try:\n    read_mat(sys.argv[1])\nexcept DataFileError as e:\n    print(e)\n")
     out = subprocess.run([sys.executable, "-c", code, p], capture_output=True, text=True,
                          cwd=os.path.dirname(os.path.dirname(__file__)))

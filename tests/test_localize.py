@@ -3,7 +3,7 @@ import numpy as np
 import skfem
 
 import skfem_update as su
-from skfem_update.localize import connected_regions, region_dictionary
+from skfem_update.methods.regions import connected_regions, region_dictionary
 from skfem_update.updating import ParameterSpace, choose_method
 
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import skfem_update as su
-from skfem_update import meshio_io
+from skfem_update.gallery import paper as meshio_io
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -40,7 +40,7 @@ def _random_models(mass):
     rng = np.random.default_rng(7)
     nodes3, mem3 = _space_frame()
     ne3 = len(mem3)
-    nodes2, mem2 = meshio_io._paper_truss_geometry()
+    nodes2, mem2 = meshio_io.paper_truss_geometry()
     ne2 = len(mem2)
     u = lambda n: rng.uniform(0.5, 2.0, n)  # noqa: E731
     yield su.truss2d(nodes2, mem2, E=u(ne2), A=u(ne2), rho=u(ne2), mass=mass, fixed=[0, (10, "uy")])
@@ -85,7 +85,7 @@ def test_file_contents_are_documented_fields(tmp_path):
 
 
 def test_plain_meshio_file_with_kind_from_caller(tmp_path):
-    nodes, members = meshio_io._paper_truss_geometry()
+    nodes, members = meshio_io.paper_truss_geometry()
     E = np.linspace(1e7, 5e7, len(members))
     p = tmp_path / "plain.vtu"
     meshio.write(p, meshio.Mesh(nodes, [("line", members)], cell_data={"E": [E], "A": [np.ones(len(members))]}))
@@ -103,7 +103,7 @@ def test_plain_meshio_file_with_kind_from_caller(tmp_path):
 
 
 def test_read_bad_input(tmp_path):
-    nodes, members = meshio_io._paper_truss_geometry()
+    nodes, members = meshio_io.paper_truss_geometry()
     p = tmp_path / "plain.vtu"
     meshio.write(p, meshio.Mesh(nodes, [("line", members)], cell_data={"E": [np.ones(len(members))]}))
     with pytest.raises(ValueError, match="kind"):
@@ -156,12 +156,12 @@ def _make_meshes_module():
 
 def test_committed_meshes_equal_script_and_fallback():
     built = _make_meshes_module().build()
-    fallback = {"truss_10bay.vtu": meshio_io._build_paper_truss(),
-                "cantilever2d_20.vtu": meshio_io._build_paper_cantilever2d(),
-                "cantilever3d_20.vtu": meshio_io._build_paper_cantilever3d()}
+    fallback = {"truss_10bay.vtu": meshio_io.build_paper_truss(),
+                "cantilever2d_20.vtu": meshio_io.build_paper_cantilever2d(),
+                "cantilever3d_20.vtu": meshio_io.build_paper_cantilever3d()}
     assert set(built) == set(fallback)
     for name, model in built.items():
-        path = meshio_io.MESHES_DIR / name
+        path = Path(__file__).resolve().parents[1] / "meshes" / name
         assert path.is_file(), f"{name} missing: run python meshes/make_meshes.py"
         from_file = su.read_skeletal(path)
         rtol = 1e-14 if model.meta["kind"] == "frame3d" else 0.0
@@ -226,15 +226,15 @@ def test_paper_cantilevers():
 
 
 def test_paper_fallback_without_meshes_folder(monkeypatch, tmp_path):
-    monkeypatch.setattr(meshio_io, "MESHES_DIR", tmp_path / "absent")
+    monkeypatch.setattr(meshio_io, "mesh_path", lambda fname: None)
     files = {"truss_10bay.vtu": meshio_io.paper_truss, "cantilever2d_20.vtu": meshio_io.paper_cantilever2d,
              "cantilever3d_20.vtu": meshio_io.paper_cantilever3d}
     monkeypatch.undo()
     for name, fn in files.items():
         from_file = fn()
-        monkeypatch.setattr(meshio_io, "MESHES_DIR", tmp_path / "absent")
+        monkeypatch.setattr(meshio_io, "mesh_path", lambda fname: None)
         built = fn()
         monkeypatch.undo()
         assert_same_model(from_file, built, rtol=1e-14 if from_file.meta["kind"] == "frame3d" else 0.0)
-    monkeypatch.setattr(meshio_io, "MESHES_DIR", tmp_path / "absent")
+    monkeypatch.setattr(meshio_io, "mesh_path", lambda fname: None)
     assert meshio_io.paper_truss(A=2.0).parameters["A"].tolist() == [2.0] * 51

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from skfem.helpers import ddot, dot, sym_grad, trace
 
 import skfem_update as su
-from skfem_update import meshio_io
+from skfem_update.gallery import paper as meshio_io
 
 # Euler-Bernoulli clamped-free: beta_n L
 BETA_L = np.array([1.87510407, 4.69409113, 7.85475744, 10.99554073, 14.13716839])
@@ -84,7 +84,7 @@ def test_dense_path_keeps_low_modes_accurate():
 
 
 def test_modes_cache_depends_on_solver_path(monkeypatch):
-    import skfem_update.model as model_mod
+    import skfem_update.model.parametric as model_mod
     calls = []
     real = model_mod.spla.eigsh
     monkeypatch.setattr(model_mod.spla, "eigsh", lambda *a, **k: calls.append(1) or real(*a, **k))
@@ -109,7 +109,7 @@ def _eigsh_reference(model, k, sigma):
     """Plain SciPy: eigsh shift-invert with its own SuperLU (the path before the kept factorization)."""
     import scipy.sparse.linalg as spla
     lam, V = spla.eigsh(model.K(), k=k, M=model.M(), sigma=sigma, which="LM")
-    return su.model.normalized_modes(lam, V, model.M())
+    return su.model.parametric.normalized_modes(lam, V, model.M())
 
 
 @pytest.mark.parametrize("route", ["pardiso", "splu"])
@@ -117,7 +117,7 @@ def _eigsh_reference(model, k, sigma):
 def test_fast_shift_invert_agrees_with_eigsh(monkeypatch, route, free):
     """model.modes' kept factorization (PARDISO Cholesky, or SuperLU) gives eigsh's eigenpairs:
     eigenvalues to 1e-8 relative, MAC > 1 - 1e-8; on a free plate the 3 rigid modes are kept."""
-    import skfem_update.expansion as ex
+    import skfem_update.linalg.factor as ex
     if route == "pardiso":
         pytest.importorskip("pypardiso")
     else:
@@ -157,7 +157,7 @@ def test_fast_shift_invert_indefinite_shift():
 def test_pardiso_cholesky_refuses_indefinite():
     """spd=True on an indefinite matrix is reported (the caller then factors it as indefinite)."""
     pytest.importorskip("pypardiso")
-    from skfem_update.expansion import Factorization, _Singular
+    from skfem_update.linalg.factor import Factorization, SingularMatrix as _Singular
     A = sp.diags(np.r_[np.ones(50), -np.ones(50)]).tocsc() + sp.eye(100, k=1) * 0.1 + sp.eye(100, k=-1) * 0.1
     with pytest.raises(_Singular):
         Factorization(A, "pardiso", spd=True)
@@ -196,7 +196,7 @@ def test_with_parameters_carries_element_matrices_exactly():
 
 
 def test_modes_served_from_a_larger_cached_solution(monkeypatch):
-    import skfem_update.model as model_mod
+    import skfem_update.model.parametric as model_mod
     calls = []
     real = model_mod._shift_invert_eigsh
     monkeypatch.setattr(model_mod, "_shift_invert_eigsh", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
@@ -232,7 +232,7 @@ def test_rigid_body_modes(mass):
     t = meshio_io.paper_truss(mass=mass)
     f, _ = t.modes(6)
     assert n_rigid(f, 6) == 3
-    nodes, members = meshio_io._paper_truss_geometry()
+    nodes, members = meshio_io.paper_truss_geometry()
     fr = su.frame2d(nodes, members, E=4e7, A=1.0, I=0.1, rho=2.588e-4, mass=mass)
     assert n_rigid(fr.modes(6)[0], 6) == 3
     nodes, members = space_frame()
@@ -255,7 +255,7 @@ def _rotation3d(seed):
 def test_rotated_copy_has_same_frequencies(mass):
     th = 0.7371
     R2 = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
-    nodes, members = meshio_io._paper_truss_geometry()
+    nodes, members = meshio_io.paper_truss_geometry()
     ne = len(members)
     E = np.linspace(3e7, 5e7, ne)
     for ctor, kw in ((su.truss2d, dict(E=E, A=1.0, rho=2.588e-4)),
@@ -332,7 +332,7 @@ def random_skeletal(kind, mass, seed=0):
         ne = len(members)
         return su.frame3d(nodes, members, E=u(ne), A=u(ne), Iy=u(ne), Iz=u(ne), nu=rng.uniform(0.1, 0.45, ne),
                           rho=u(ne), mass=mass, orientation=rng.normal(size=(ne, 3)))
-    nodes, members = meshio_io._paper_truss_geometry()
+    nodes, members = meshio_io.paper_truss_geometry()
     nodes = nodes + rng.normal(scale=1.0, size=nodes.shape)
     ne = len(members)
     if kind == "truss2d":

@@ -8,11 +8,11 @@ import pytest
 import scipy.sparse as sp
 
 import skfem_update as su
-from skfem_update.discovery.misfit import Misfit, modes_of
-from skfem_update.modal_fit import modal_residual_weights
+from skfem_update.objective import WhitenedModalMisfit as Misfit, modes_of
+from skfem_update.methods.modal import modal_residual_weights
 from skfem_update.objective import CandidateMisfit, ModalForceResidual, ModalPropertyResidual, Objective
-from skfem_update.sensitivity import ModalLinearization
-from skfem_update.solvers import levenberg_marquardt, projected_gains, tsvd_solve
+from skfem_update.linalg.sensitivity import ModalLinearization
+from skfem_update.optimize.solvers import levenberg_marquardt, projected_gains, tsvd_solve
 from skfem_update.updating import ParameterSpace
 
 SENSORS = [(i, "uy") for i in (4, 8, 12, 16, 20)]

@@ -172,7 +172,7 @@ def rng():
 
 
 def _truss_geometry():
-    from skfem_update.meshio_io import _paper_truss_geometry
+    from skfem_update.gallery import paper_truss_geometry as _paper_truss_geometry
     return _paper_truss_geometry()
 
 
@@ -204,7 +204,7 @@ def test_frame2d_matches_opensees(tmp_path, rng, mass):
 
 
 def test_paper_cantilever2d_matches_opensees(tmp_path):
-    from skfem_update.meshio_io import paper_cantilever2d
+    from skfem_update.gallery import paper_cantilever2d
     compare_with_opensees(paper_cantilever2d(mass="lumped"), tmp_path, n_eigen=8)
 
 
@@ -223,7 +223,7 @@ def test_frame3d_matches_opensees(tmp_path, rng, mass):
 
 def test_paper_cantilever3d_matches_opensees(tmp_path):
     """V.C's beam (Iy = Iz = A^2 / 12, lumped) including the torsion term gamma of Appendix A."""
-    from skfem_update.meshio_io import paper_cantilever3d
+    from skfem_update.gallery import paper_cantilever3d
     m = paper_cantilever3d()
     compare_with_opensees(m, tmp_path, n_eigen=12)
     # the free-free space frame: compare the matrices only (OpenSees cannot solve the singular K)

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import skfem_update as su
-from skfem_update import plots
-from skfem_update.report import report
+from skfem_update.reporting import plots
+from skfem_update.reporting.report import report
 
 
 def truss10_model():
@@ -134,7 +134,7 @@ def test_plot_input_errors(tmp_path):
 @pytest.fixture(scope="module")
 def discovered():
     """One su.discover run per drawn kind, on the paper cantilever (8 uy sensors, 5 modes)."""
-    from skfem_update.skeletal import mass_group, spring_group
+    from skfem_update.model.skeletal import mass_group, spring_group
 
     cant = su.paper_cantilever2d()
     sensors = su.place_sensors(cant, 8, modes=range(5), candidates=[(i, "uy") for i in range(1, 21)])
@@ -176,7 +176,7 @@ def test_report_effect_map(discovered, tmp_path, png_check, kind, expected):
 
 
 def test_report_effect_drawing_kinds():
-    from skfem_update.report import _effect_drawing
+    from skfem_update.reporting.report import _effect_drawing
 
     model = su.paper_truss()
     E = types.SimpleNamespace

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import skfem_update as su
-from skfem_update import plots, viz
+from skfem_update.reporting import plots, viz
 import importlib
 
-R = importlib.import_module("skfem_update.report")   # the module (su.report is the function)
-from skfem_update.report import report
+R = importlib.import_module("skfem_update.reporting.report")
+from skfem_update.reporting.report import report
 
 from test_report import fake_result
 
@@ -266,7 +266,7 @@ def test_discovery_effect_that_leaves_a_gap_says_so(tmp_path):
 @pytest.fixture(scope="module")
 def plate():
     import skfem
-    from skfem_update.forms import plane_stress_forms
+    from skfem_update.model.forms import plane_stress_forms
 
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, 4, 13), np.linspace(0, 1, 5))
     basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))

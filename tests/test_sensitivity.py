@@ -6,7 +6,7 @@ import scipy.sparse as sp
 import skfem
 
 import skfem_update as su
-from skfem_update.sensitivity import ModalLinearization, clusters
+from skfem_update.linalg.sensitivity import ModalLinearization, clusters
 from skfem_update.updating import ParameterSpace
 
 
@@ -121,7 +121,7 @@ def test_bad_input():
 def test_modal_fit_jacobian_matches_forward_differences():
     """The modal-property residual's exact Jacobian (used by method="modal") against the
     forward-difference oracle it replaced."""
-    from skfem_update.modal_fit import modal_residual_weights
+    from skfem_update.methods.modal import modal_residual_weights
     from skfem_update.objective import ModalPropertyResidual
 
     truth = su.paper_cantilever2d()
@@ -147,7 +147,7 @@ def test_pardiso_kept_analysis_matches_splu(monkeypatch):
     """Above the PARDISO size the adjoints share one analysis (dropped DOF as identity rows,
     Factorization.refactor); the shape derivatives equal the SuperLU route's to round-off."""
     pytest.importorskip("pypardiso")
-    import skfem_update.expansion as ex
+    import skfem_update.linalg.factor as ex
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 41), np.linspace(0, 1, 29))
     basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
     k, m = su.plane_stress_forms()

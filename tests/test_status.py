@@ -34,8 +34,10 @@ def test_max_iter_zero_is_no_step(cantilever):
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(rcond=float("nan")), "rcond"), (dict(max_step=-1.0), "max_step"), (dict(tol=float("inf")), "tol"),
-    (dict(max_iter=8.5), "max_iter"), (dict(max_iter=-1), "max_iter"), (dict(shrink=0.0), "shrink"),
+    (dict(options=dict(rcond=float("nan"))), "rcond"), (dict(options=dict(max_step=-1.0)), "max_step"),
+    (dict(options=dict(tol=float("inf"))), "tol"), (dict(max_iter=8.5), "max_iter"), (dict(max_iter=-1), "max_iter"),
+    (dict(options=dict(shrink=0.0)), "shrink"), (dict(options=dict(magic=1)), "unknown options"),
+    (dict(options=[1]), "options must be"),
     (dict(weights=np.zeros(4)), "weights are 0"), (dict(bounds=(np.nan, np.nan)), "NaN"),
     (dict(bounds={"E": 0.5}), "pair"), (dict(elements={"E": [50]}), "outside"),
     (dict(elements={"E": [-1]}), "outside"), (dict(elements={"A": [1]}), "not among"),

@@ -10,7 +10,7 @@ from hypothesis import given, settings, strategies as st_
 
 import skfem_update as su
 from skfem_update.objective import ModalForceResidual
-from skfem_update.trials import TrialObjectives
+from skfem_update.linalg.lowrank import TrialObjectives
 from skfem_update.updating import ParameterSpace
 
 
@@ -142,7 +142,7 @@ def test_greedy_with_low_rank_rounds_equals_the_direct_path(monkeypatch):
     modes at 6 random sensors): the greedy selection with its round states from low-rank updates
     finds the same members and values as with every state a new expansion, and pays at most the
     floor's r factorizations per iteration (plus the initial and the final expansion)."""
-    from skfem_update.data import rigid_body_shapes
+    from skfem_update.data.modal import rigid_body_shapes
 
     model = su.paper_truss()
     keep = [k for k in range(model.nelements) if k not in (43, 44)]
@@ -170,7 +170,7 @@ def test_greedy_with_low_rank_rounds_equals_the_direct_path(monkeypatch):
 
 def test_small_column_cache_gives_the_same_trials(truss, monkeypatch):
     """The cache of inverse columns starts over when full: the trials do not change."""
-    import skfem_update.trials as trials_mod
+    import skfem_update.linalg.lowrank as trials_mod
 
     ps, obj = truss
     st = obj.state(np.zeros(ps.size), want_Q=False)

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from skfem_update import viz
+from skfem_update.reporting import viz
 
 
 def truss10():

@@ -42,14 +42,14 @@ import numpy as np
 from scipy.stats import chi2 as _chi2
 from scipy.stats import norm as _norm
 
-from ..data import ModalData
-from ..model import ParametricModel
-from ._threads import single_thread_blas
-from ..objective import CandidateMisfit
-from ..solvers import levenberg_marquardt
+from ..data.modal import ModalData
+from ..model.parametric import ParametricModel
+from ..linalg.threads import single_thread_blas
+from ..objective import CandidateMisfit, WhitenedModalMisfit
+from ..optimize.solvers import levenberg_marquardt
 from .fitting import Evaluator, fit1d, heldout
 from .library import EQUIVALENT, KINDS, library, regional_candidate
-from .misfit import Misfit, labelled
+
 from .naming import describe, short
 from .screening import is_compact, patch_penalty, refine_patch, screen
 
@@ -126,7 +126,7 @@ class DiscoveryReport:
     node_residuals : ndarray (nnodes,)
         Localization: modal force residual per node (largest first gives the candidate nodes).
     chi2_before, chi2_after, chi2_critical : float
-        Misfit of the analytical and the updated model, and the no-effect threshold.
+        Misfit (:class:`~skfem_update.objective.WhitenedModalMisfit`) of the analytical and the updated model, and the no-effect threshold.
     n_observations : int
     message : str
     effects : tuple of Effect
@@ -764,8 +764,8 @@ def _check_options(model, data, kinds, n_locations, confidence, max_effects, n_f
 def _context(model, data, kinds, frequency_tol, shape_tol, confidence, units):
     """Steps (1) correlate and (2) localize: labels, misfit, thresholds, sensors on fixed DOF, the
     expansion on the analytical model and the node residuals (a namespace shared by the steps)."""
-    data = labelled(data, model)                 # integer DOF -> labels, once, against the input model
-    misfit = Misfit(data, frequency_tol, shape_tol)
+    data = data.labelled(model)                  # integer DOF -> labels, once, against the input model
+    misfit = WhitenedModalMisfit(data, frequency_tol, shape_tol)
     n_obs = misfit.n_obs
     zcrit = float(_norm.ppf(1.0 - (1.0 - confidence) / (2.0 * n_obs)))     # Bonferroni over observations
     on_fixed = _fixed_sensors(model, data, misfit, zcrit)
@@ -1017,4 +1017,4 @@ def discover(model: ParametricModel, data: ModalData, **options) -> DiscoveryRep
 
 discover.__doc__ = _discover.__doc__
 discover.__wrapped__ = _discover
-discover.KINDS = KINDS
+

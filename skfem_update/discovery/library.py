@@ -35,8 +35,8 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from ..model import FormGroup, MatrixGroup, ParametricModel, Term, TermGroup
-from ..skeletal import mass_group, spring_group, with_joint_release
+from ..model.parametric import FormGroup, MatrixGroup, ParametricModel, Term, TermGroup
+from ..model.skeletal import mass_group, spring_group, with_joint_release
 
 __all__ = ["Candidate", "KINDS", "N_PARAMS", "LOG_KINDS", "EQUIVALENT", "library", "regional_candidate",
            "full_matrix", "element_adjacency", "element_sizes", "boundary_sets", "joint_sites"]
@@ -71,7 +71,7 @@ class Candidate:
     exact: bool = False              # K(t) = K + t dK, M(t) = M + t dM exactly (no model build needed)
 
     def evaluand(self, value):
-        """What :meth:`Misfit.evaluate` takes: ``(K, M, base)`` for exact-linear candidates, else the model."""
+        """What :meth:`~skfem_update.objective.WhitenedModalMisfit.evaluate` takes: ``(K, M, base)`` for exact-linear candidates, else the model."""
         if self.exact and self.base is not None and (self.dK is not None or self.dM is not None):
             t = -1.0 if self.n_params == 0 else float(value)
             K, M = self.base.K(), self.base.M()

@@ -19,7 +19,7 @@ def linearization(K, M, lam, Phi, rows, modes):
     """``ModalLinearization(K, M, lam, Phi, rows, modes)``: all computed modes (lam, Phi), derivatives of
     ``modes`` at the sensor rows (free-DOF sparse K, M; mass-normalized Phi)."""
     try:                                      # the lead's implementation (skfem_update.sensitivity)
-        from ..sensitivity import ModalLinearization
+        from ..linalg.sensitivity import ModalLinearization
     except ImportError:                       # pragma: no cover - stand-in for a checkout without it
         return _StandIn(K, M, np.asarray(lam)[modes], np.asarray(Phi)[:, modes], rows)
     return ModalLinearization(K, M, lam, Phi, rows, modes)

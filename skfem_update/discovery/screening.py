@@ -14,13 +14,13 @@ import numpy as np
 
 from .library import Candidate, element_adjacency, regional_candidate
 from .linearize import linearization
-from .misfit import Misfit
+from ..objective import WhitenedModalMisfit
 
 __all__ = ["jacobians", "predict", "grow_patches", "compact_patches", "screen", "patch_penalty", "is_compact",
            "refine_patch"]
 
 
-def jacobians(model, misfit: Misfit, ev: dict, cands: list) -> np.ndarray:
+def jacobians(model, misfit: WhitenedModalMisfit, ev: dict, cands: list) -> np.ndarray:
     """Linearized residual derivative J (n_res, n_cand) of every candidate at ``model``."""
     pair = ev["pair"]
     ok = np.flatnonzero(pair >= 0)
@@ -97,7 +97,7 @@ def grow_patches(model, J_el, r0, tlo, thi, seeds, max_size, sizes):
     return out
 
 
-def screen(model, misfit: Misfit, cands: list, kinds, ev=None, regional=True, suffix="", n_seeds=4, others=None,
+def screen(model, misfit: WhitenedModalMisfit, cands: list, kinds, ev=None, regional=True, suffix="", n_seeds=4, others=None,
            seed_elements=()):
     """Linearized ranking: list of dict(cand, t, s_lin, chi_lin, bic_lin), best first.
 

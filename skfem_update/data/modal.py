@@ -40,7 +40,7 @@ def register_reader(kind: str, reader: Callable) -> None:
 
 def _reader(kind: str) -> Callable:
     if kind not in _READERS:
-        importlib.import_module("skfem_update.io")     # registers the built-in readers
+        importlib.import_module("skfem_update.data.io")     # registers the built-in readers
     try:
         return _READERS[kind]
     except KeyError:

@@ -36,7 +36,7 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from .expansion import Factorization, _resolve_solver, _Singular, _upper_with_diagonal
+from .factor import Factorization, SingularMatrix, resolve_solver, upper_with_diagonal
 
 __all__ = ["ModalLinearization", "clusters"]
 
@@ -88,7 +88,7 @@ class _Pencil:
         # coo -> csr sums duplicates and keeps explicit zeros: both get the union pattern
         Kp = sp.csr_matrix((np.concatenate([K.data, zm]), (rows, cols)), shape=K.shape)
         Mp = sp.csr_matrix((np.concatenate([zk, M.data]), (rows, cols)), shape=K.shape)
-        self.UK, self.UM = _upper_with_diagonal(Kp), _upper_with_diagonal(Mp)
+        self.UK, self.UM = upper_with_diagonal(Kp), upper_with_diagonal(Mp)
         if not (np.array_equal(self.UK.indptr, self.UM.indptr) and np.array_equal(self.UK.indices, self.UM.indices)):
             raise AssertionError("K and M patterns differ after the union")  # pragma: no cover
         self.row = np.repeat(np.arange(K.shape[0]), np.diff(self.UK.indptr))
@@ -136,7 +136,7 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     G[rows[valid], np.flatnonzero(valid)] += 1.0
     G[:, ~valid] = 0.0
     G[drop] = 0.0
-    route = _resolve_solver(solver, n)
+    route = resolve_solver(solver, n)
     try:
         F = None if holder is None else holder.get("F")
         if F is not None and F.route == route:
@@ -154,7 +154,7 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
                 F.free()
             else:
                 holder["F"] = F
-    except _Singular as e:
+    except SingularMatrix as e:
         raise np.linalg.LinAlgError(f"Nelson's reduced impedance of mode {i} is singular ({e}); "
                                     "is a repeated partner of this mode missing from Phi?") from e
     W[drop] = 0.0
@@ -266,7 +266,7 @@ class ModalLinearization:
                 if holder.get("F") is not None:
                     holder["F"].free()
         else:
-            from .parallel import map_tasks
+            from ..parallel import map_tasks
             results = map_tasks(_nelson_adjoint, items, scheduler=scheduler, shared=shared)
         for i, W in zip(todo, results):
             self._W[i] = W
@@ -308,7 +308,7 @@ class ModalLinearization:
         dlam : (len(modes), n_x)
         dphi : (n_rows, len(modes), n_x) or None when ``shapes`` is False
         """
-        from .model import MatrixGroup
+        from ..model.parametric import MatrixGroup
 
         subset = np.arange(space.size) if subset is None else np.asarray(subset, dtype=np.int64)
         r = self.modes.size

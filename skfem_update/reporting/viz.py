@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["render_parameter_map", "render_mode_shape", "render_effect_map", "CELL_TYPES", "EFFECT_KINDS"]
+__all__ = ["render_parameter_map", "render_mode_shape", "render_effect_map", "CELL_TYPES", "DRAWING_KINDS"]
 
 #: Supported ``cell_type`` names and their number of vertices.
 CELL_TYPES = {"line": 2, "triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8}
@@ -907,7 +907,7 @@ def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str 
 
 
 #: What :func:`render_effect_map` can draw.
-EFFECT_KINDS = ("spring", "mass", "element", "missing", "region", "boundary_spring", "joint", "global")
+DRAWING_KINDS = ("spring", "mass", "element", "missing", "region", "boundary_spring", "joint", "global")
 
 _EFFECT_COLOR = "#e66101"      # orange: springs and masses (not in the grey structure or the green sensors)
 _STRUCTURE_COLOR = "#b4b4b4"
@@ -999,8 +999,8 @@ def _effect_spec(e, P, ne) -> dict:
     """Check one effect mapping of :func:`render_effect_map` and fill in its defaults."""
     e = dict(e)
     kind = e.get("kind")
-    if kind not in EFFECT_KINDS:
-        raise ValueError(f"effect kind must be one of {list(EFFECT_KINDS)}, got {kind!r}")
+    if kind not in DRAWING_KINDS:
+        raise ValueError(f"effect kind must be one of {list(DRAWING_KINDS)}, got {kind!r}")
     unknown = set(e) - _EFFECT_KEYS
     if unknown:
         raise ValueError(f"unknown effect keys {sorted(unknown)}")
@@ -1238,7 +1238,7 @@ def render_effect_map(points, cells, cell_type: str, path, effects, *, title: st
     effects : mapping or sequence of mappings
         One effect, or several (drawn together, the first one's callout kept first). Keys:
 
-        ``kind`` : one of :data:`EFFECT_KINDS`
+        ``kind`` : one of :data:`DRAWING_KINDS`
             ``"spring"``: a grounded spring at ``node`` along ``direction`` (a zig-zag with a
             ground hatch; with ``rotational=True`` a spiral around the axis ``direction``, in
             the plane normal to it). ``"mass"``: a sphere at ``node`` (radius growing with

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import os
 
-from ..data import ModalData
+from ..modal import ModalData
 from .errors import DataFileError
 
 __all__ = ["existing_file", "build_modal_data"]

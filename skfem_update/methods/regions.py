@@ -52,9 +52,9 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .solvers import projected_gains
+from ..optimize.solvers import projected_gains
 
-__all__ = ["region_dictionary", "connected_regions", "localize_regions", "grow", "share_inside"]
+__all__ = ["run", "region_dictionary", "connected_regions", "localize_regions", "grow", "share_inside"]
 
 
 @dataclass(frozen=True)
@@ -438,3 +438,54 @@ def _polish(st, polish_iter, polish_tol, log):
         log([f"region {j}" for j in st.S])
         if dec < polish_tol:
             return
+
+
+# ------------------------------------------------------------------ the method behind update()
+def run(problem):
+    """``method="regions"``: localization of compact regions from one linearization of the
+    modal-property residual (frequencies and sensor shapes), whitened by the measured standard
+    deviations or the assumed noise of :func:`skfem_update.methods.modal.noise_weights`."""
+    from scipy.stats import chi2 as _chi2
+
+    from ..objective import ModalPropertyResidual
+    from ..result import make_result
+    from ..status import finalize, noise_basis
+    from .modal import noise_weights
+
+    model, data, ps = problem.model, problem.data, problem.space
+    # k: the pairing's number of modes, so that its eigen-solutions are reused
+    prob = ModalPropertyResidual(ps, data, problem.rows, problem.mass, *noise_weights(data),
+                                 k=min(model.ndofs - 1, data.n_modes + 4), scheduler=problem.scheduler)
+    history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
+    out = localize_regions(prob, problem.lo, problem.hi, max_terms=problem.options.max_terms, whitened=True,
+                           history=history)
+    history[0]["residual"] = float(np.sqrt(out["cost0"]))
+    for h in history:
+        h.pop("_x", None)
+    upd = out["state"][1]
+    V = np.zeros((upd.ndofs, data.n_modes))
+    V[:, data.frequencies_hz > 0] = out["state"][2]
+    cost = dict(out["counters"], factorizations=prob.n_factorizations,
+                eigensolutions=prob.n_eigensolutions, chi2_before=out["cost0"], chi2_after=out["cost"])
+    res = make_result(problem, upd, out["x"], history, V, "regions", out["message"], cost=cost,
+                      selected=[f"region {k} (radius {out['dictionary'].radii[k]:.3g})" for k in out["regions"]])
+    res.regions = connected_regions(model, res.changes[ps.names[0]])
+    res.converged = True
+    # converged only when the data are explained: the whitened misfit within its 99.9 % chi-square
+    # quantile (measured std, or the assumed 0.1 % / 1 % noise); else the search stopped short
+    n_res = int(prob.flex.size * (1 + data.n_measured))
+    crit = float(_chi2.ppf(0.999, n_res))
+    explained = out["cost"] <= crit
+    cost["chi2_critical"] = crit
+    cost["noise"] = noise_basis(data)
+    if not explained:
+        res.message += (f"; the misfit chi2 = {out['cost']:.4g} stays above its noise level {crit:.4g} "
+                        f"({n_res} residuals): the regions found do not explain the data")
+    elif cost["noise"] != "measured":
+        # the stop and "explained" rest on an assumed noise level: say so (with exact data the
+        # search could go further; with noisier data than assumed it may have fitted noise)
+        res.message += (f"; explained within the {cost['noise']}: give frequency_std / shape_std of the "
+                        "measurement for a stop at its real noise level")
+    stopped = "no_step" if not out["regions"] else ("max_iter" if out["message"].startswith("max_terms")
+                                                    else "stagnated")
+    return finalize(res, out["cost0"], out["cost"], bool(out["regions"]) and explained, stopped, problem.strict)

@@ -81,23 +81,23 @@ def normalized_modes(lam, V, M):
 def _shift_invert_factor(K, M, shift: float):
     """Kept factorization of ``K - shift M`` for shift-invert (see :func:`_shift_invert_eigsh`).
 
-    MKL PARDISO when pypardiso imports and n >= ``expansion.AUTO_PARDISO_MIN_DOFS``: a Cholesky
+    MKL PARDISO when pypardiso imports and n >= ``linalg.factor.AUTO_PARDISO_MIN_DOFS``: a Cholesky
     (mtype 2, no iterative refinement) when ``shift < 0`` (K - shift M is then positive definite for
     any positive semi-definite K whose rigid motions carry mass), the symmetric indefinite
     factorization otherwise or when the Cholesky meets a non-positive pivot; else SciPy's SuperLU
     (COLAMD), which is what ``eigsh(sigma=...)`` uses by itself."""
-    from .expansion import Factorization, _resolve_solver, _Singular
+    from ..linalg.factor import Factorization, SingularMatrix, resolve_solver
 
     A = (K - shift * M).tocsc()
-    route = _resolve_solver("auto", A.shape[0])
+    route = resolve_solver("auto", A.shape[0])
     if route == "pardiso" and shift < 0:
         try:
             return Factorization(A, "pardiso", spd=True, refine=0)
-        except _Singular:
+        except SingularMatrix:
             pass
     try:
         return Factorization(A, route)
-    except _Singular as e:
+    except SingularMatrix as e:
         raise RuntimeError(f"K - sigma M is singular at sigma = {shift:g} ({e}); choose another sigma") from e
 
 
@@ -109,9 +109,9 @@ def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None):
     ARPACK's dense vector work on OpenBLAS's default threads took 5.2 s, 1.2 s with one thread
     (the threads spin for tiny kernels); PARDISO's Cholesky solves (0.11 s factorization instead
     of SuperLU's 0.35 s) bring it to 0.8 s. The factorization keeps MKL's threads; the solves run
-    on one (:func:`~skfem_update.expansion.single_thread_mkl`)."""
-    from .discovery._threads import single_thread_blas
-    from .expansion import single_thread_mkl
+    on one (:func:`~skfem_update.linalg.threads.single_thread_mkl`)."""
+    from ..linalg.threads import single_thread_blas
+    from ..linalg.threads import single_thread_mkl
 
     F = _shift_invert_factor(K, M, shift)
     try:

@@ -14,7 +14,7 @@ Importing this package registers the readers behind ``ModalData.from_uff``,
 """
 from __future__ import annotations
 
-from ..data import register_reader
+from ..modal import register_reader
 from .complex import complex_to_real, mode_complexity
 from .errors import DataFileError
 from .mat import read_mat

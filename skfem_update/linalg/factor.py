@@ -1,56 +1,18 @@
-"""Step 1 of SB-EBE: expansion of measured mode shapes (paper Eq. 15-16).
+"""Sparse factorizations of symmetric matrices: SciPy's SuperLU or Intel MKL PARDISO.
 
-For each measured mode i the unmeasured components minimize the modal dynamic residual,
-
-    min over v_N  || Z_i [v_M; v_N] ||_2,    Z_i = K - w_i^2 M,
-
-a sparse linear least-squares problem. We solve it through the augmented system
-
-    [ a I    Z_N ] [ r   ]   [ -Z_M v_M ]
-    [ Z_N^T  0   ] [ v_N ] = [    0     ]
-
-(one sparse LU per mode), never forming Z_N^T Z_N. Why not the paper's Woodbury route
-(Eq. 37-42, a Cholesky of Z_NN): Z_i is indefinite above the first frequency, so Cholesky
-does not exist in general; and Z_NN is singular whenever w_i^2 meets an eigenvalue of the
-model with the sensors clamped (with many modes and few sensors that happens), so any
-route that inverts Z_NN or Z_i breaks down near exactly the situation updating converges
-to (Z_i itself is singular once the model reproduces the measured frequency). The
-augmented matrix is nonsingular whenever Z_N has full column rank, i.e. whenever the
-expansion is determined, including rigid-body modes (w = 0) when the sensors fix the
-rigid motion. The price is fill: at 1e5 DOF (plane stress, benchmarks/bench_expansion.py)
-the augmented LU has 79x the nonzeros of K against 20x for Z_NN alone, and takes about 2x
-the Woodbury route's time (pypardiso on the augmented system: 41x fill, faster than both).
-At a clamped-sensor eigenvalue the same benchmark shows Woodbury off by 5e12 (cond(Z_NN)
-~6e16) while the augmented system agrees with pypardiso to 1e-10: robustness wins here.
-
-The same factorization gives the projector P_i onto the orthogonal complement of
-range(Z_N): P_i y = a r(y). It has rank n_M, and its basis Q_i (n x n_M) reduces the
-correction step to n_M equations per mode (variable projection, see ``correction.py``).
+One place for every factorization the package pays for: the augmented systems of the expansion
+(Eq. 15, :mod:`skfem_update.linalg.expansion`), the shift-invert operators of the eigen-solver, the
+reduced impedances of Nelson's mode-shape derivatives (:mod:`skfem_update.linalg.sensitivity`) and
+the kept factorizations that the low-rank updates start from (:mod:`skfem_update.linalg.lowrank`).
 """
 from __future__ import annotations
-
-import contextlib
-from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["ModeExpansion", "expand_mode", "ExpansionError", "Factorization"]
-
-
-class ExpansionError(ValueError):
-    """The measured DOF do not determine the expansion of a mode."""
-
-
-@dataclass
-class ModeExpansion:
-    """Expansion of one measured mode: the full shape, the residual and the projector basis."""
-
-    v: np.ndarray            # expanded shape on the free DOF (measured part = the measured values)
-    residual: np.ndarray     # Z v (free DOF)
-    Q: np.ndarray | None     # orthonormal basis of null(Z_N^T), (n, n_M)
-
+__all__ = ["Factorization", "SingularMatrix", "resolve_solver", "have_pardiso", "upper_with_diagonal",
+           "solve_once", "AUTO_PARDISO_MIN_DOFS", "pardiso_library"]
 
 _PARDISO_HINT = ("pypardiso is required for solver='pardiso' (Intel MKL PARDISO); "
                  "pip install skfem-update[fast]")
@@ -60,7 +22,7 @@ _PARDISO_HINT = ("pypardiso is required for solver='pardiso' (Intel MKL PARDISO)
 AUTO_PARDISO_MIN_DOFS = 2000
 
 
-def _have_pardiso() -> bool:
+def have_pardiso() -> bool:
     try:
         import pypardiso  # noqa: F401
     except (ImportError, OSError):
@@ -68,13 +30,13 @@ def _have_pardiso() -> bool:
     return True
 
 
-def _resolve_solver(solver: str, n: int) -> str:
+def resolve_solver(solver: str, n: int) -> str:
     if solver == "auto":
-        return "pardiso" if n >= AUTO_PARDISO_MIN_DOFS and _have_pardiso() else "splu"
+        return "pardiso" if n >= AUTO_PARDISO_MIN_DOFS and have_pardiso() else "splu"
     if solver == "splu":
         return "splu"
     if solver == "pardiso":
-        if not _have_pardiso():
+        if not have_pardiso():
             raise ImportError(_PARDISO_HINT)
         return "pardiso"
     raise ValueError(f"solver must be 'auto', 'splu' or 'pardiso', got {solver!r}")
@@ -108,36 +70,18 @@ def _new_pardiso_solver(mtype: int):
         return pypardiso.PyPardisoSolver(mtype=mtype)
 
 
-@contextlib.contextmanager
-def single_thread_mkl():
-    """MKL (PARDISO) on one thread in the calling thread (``mkl_set_num_threads_local``), restored
-    on exit; nothing happens without pypardiso. For the single right-hand-side solves of a
-    shift-invert eigen-solution: measured on the shared 2-core machine (plate, 20,400 DOF, 48
-    solves), 0.52-0.82 s on one MKL thread against 0.68-5.45 s on two (a triangular solve of one
-    vector gains little from threads and stalls when one of them is descheduled)."""
-    prev = None
-    fn = None
-    try:
-        import ctypes
-
-        _new_pardiso_solver(-2)                     # makes sure the MKL library handle exists
-        fn = _PARDISO_PROTO[0].libmkl.MKL_Set_Num_Threads_Local
-        fn.restype, fn.argtypes = ctypes.c_int, [ctypes.c_int]
-        prev = fn(1)
-    except Exception:  # noqa: BLE001 - an optimization only (no pypardiso, another MKL)
-        fn = None
-    try:
-        yield
-    finally:
-        if fn is not None and prev is not None:
-            fn(prev)
+def pardiso_library():
+    """The ctypes handle of the MKL library pypardiso loaded (for thread control); raises ImportError
+    or OSError without pypardiso."""
+    _new_pardiso_solver(-2)                     # makes sure the library handle exists
+    return _PARDISO_PROTO[0].libmkl
 
 
-class _Singular(RuntimeError):
+class SingularMatrix(RuntimeError):
     """The factorization met an (exactly or numerically) singular augmented matrix."""
 
 
-def _upper_with_diagonal(A) -> sp.csr_matrix:
+def upper_with_diagonal(A) -> sp.csr_matrix:
     """Upper triangle of symmetric ``A`` with every diagonal entry stored, zeros included
     (pypardiso rejects empty rows, PARDISO needs the diagonal of symmetric matrices)."""
     n = A.shape[0]
@@ -206,16 +150,16 @@ class Factorization:
     """A kept sparse factorization of a symmetric matrix: ``solve(rhs)`` many times, then ``free()``.
 
     ``route`` "splu" (SuperLU, COLAMD) or "pardiso" (MKL PARDISO, symmetric indefinite, as in
-    :func:`_solve_pardiso`). Used for Nelson's reduced impedances (:mod:`skfem_update.sensitivity`),
+    :func:`_solve_pardiso`). Used for Nelson's reduced impedances (:mod:`skfem_update.linalg.sensitivity`),
     whose adjoint solves all sensor right-hand sides on one factorization, and for the shift-invert
     operator of :meth:`skfem_update.model.ParametricModel.modes`.
 
     ``upper=True``: ``A`` is already the CSR upper triangle with every diagonal entry stored
-    (:func:`_upper_with_diagonal`), e.g. from a fixed-pattern pencil; solutions come back in
+    (:func:`upper_with_diagonal`), e.g. from a fixed-pattern pencil; solutions come back in
     Fortran order for PARDISO (no copy; numpy treats both orders alike).
 
     ``spd=True`` (pardiso only) asks for a Cholesky factorization (mtype 2: about half the time and
-    memory of the indefinite one); a matrix that is not positive definite raises ``_Singular`` (the
+    memory of the indefinite one); a matrix that is not positive definite raises ``SingularMatrix`` (the
     caller falls back to ``spd=False``). ``refine``: PARDISO's iterative refinement steps per solve
     (default 2, as :data:`_PARDISO_IPARM`). Solves go straight to PARDISO's phase 33 with index
     arrays prepared once (see :func:`_pardiso_phase`), so the factorization is never re-analysed.
@@ -226,7 +170,7 @@ class Factorization:
         self.route = route
         self.n_solves = 0
         if route == "pardiso":
-            self._factor_pardiso(A if upper else _upper_with_diagonal(sp.csc_matrix(A)), spd, refine)
+            self._factor_pardiso(A if upper else upper_with_diagonal(sp.csc_matrix(A)), spd, refine)
         else:
             self._factor_splu(_full_from_upper(A) if upper else A)
 
@@ -234,7 +178,7 @@ class Factorization:
         try:
             self._lu = spla.splu(sp.csc_matrix(A), permc_spec="COLAMD")
         except RuntimeError as e:
-            raise _Singular(str(e)) from e
+            raise SingularMatrix(str(e)) from e
 
     def _factor_pardiso(self, U, spd, refine):
         import pypardiso
@@ -255,10 +199,10 @@ class Factorization:
             _pardiso_phase(s, 12, U, self._ia, self._ja, np.zeros((U.shape[0], 1), order="F"))
         except pypardiso.pardiso_wrapper.PyPardisoError as e:
             self.free()
-            raise _Singular(str(e)) from e
+            raise SingularMatrix(str(e)) from e
         if spd and int(s.get_iparm(30)) != 0:    # Cholesky met a non-positive pivot
             self.free()
-            raise _Singular("the matrix is not positive definite")
+            raise SingularMatrix("the matrix is not positive definite")
 
     def refactor(self, A, upper: bool = False) -> bool:
         """Factor ``A`` in place of the current matrix. With PARDISO and the same sparsity pattern
@@ -270,7 +214,7 @@ class Factorization:
         if self.route == "pardiso" and getattr(self, "_solver", None) is not None:
             import pypardiso
 
-            U = A if upper else _upper_with_diagonal(sp.csc_matrix(A))
+            U = A if upper else upper_with_diagonal(sp.csc_matrix(A))
             if np.array_equal(U.indptr, self._U.indptr) and np.array_equal(U.indices, self._U.indices):
                 self._U = U
                 try:
@@ -296,7 +240,7 @@ class Factorization:
         else:
             out = self._lu.solve(rhs)
         if not np.all(np.isfinite(out)):
-            raise _Singular("the factorization returned non-finite values")
+            raise SingularMatrix("the factorization returned non-finite values")
         return out
 
     def free(self):
@@ -310,7 +254,7 @@ def _solve_splu(A, rhs):
     try:
         lu = spla.splu(sp.csc_matrix(A), permc_spec="COLAMD")
     except RuntimeError as e:            # "Factor is exactly singular"
-        raise _Singular(str(e)) from e
+        raise SingularMatrix(str(e)) from e
     return lu.solve(rhs)
 
 
@@ -328,102 +272,27 @@ def _solve_pardiso(A, rhs, check_tol: float = 1e-8):
     """
     import pypardiso
 
-    U = _upper_with_diagonal(A)
+    U = upper_with_diagonal(A)
     solver = _configured_pardiso_solver()
     try:
         solver.factorize(U)
         sol = solver.solve(U, np.asfortranarray(rhs))
         perturbed = int(solver.get_iparm(14))
     except pypardiso.pardiso_wrapper.PyPardisoError as e:
-        raise _Singular(str(e)) from e
+        raise SingularMatrix(str(e)) from e
     finally:
         solver.free_memory(everything=True)
     if not np.all(np.isfinite(sol)):
-        raise _Singular("PARDISO returned non-finite values")
+        raise SingularMatrix("PARDISO returned non-finite values")
     if perturbed:
         res = np.linalg.norm(A @ sol - rhs) / max(np.linalg.norm(rhs), 1e-300)
         if not res <= check_tol:
-            raise _Singular(f"PARDISO perturbed {perturbed} pivots; augmented residual {res:.1e}")
+            raise SingularMatrix(f"PARDISO perturbed {perturbed} pivots; augmented residual {res:.1e}")
     return sol
 
 
-def augmented_matrix(Z: sp.spmatrix, measured: np.ndarray, regularization: float = 0.0):
-    """(Aug, a, unmeasured): the augmented matrix ``[[a I, Z_N], [Z_N^T, -reg a I]]`` of the
-    expansion of a mode with impedance ``Z`` and sensors ``measured`` (free-DOF indices), its
-    scale ``a = max |Z|`` and the unmeasured free-DOF indices (the order of ``v_N``)."""
-    Z = sp.csc_matrix(Z)
-    n = Z.shape[0]
-    mask = np.ones(n, dtype=bool)
-    mask[np.asarray(measured, dtype=np.int64)] = False
-    unmeasured = np.flatnonzero(mask)
-    ZN = Z[:, unmeasured]
-    nN = unmeasured.size
-    a = float(abs(Z).max()) or 1.0
-    I = sp.identity(n, format="csc") * a
-    lower = sp.csc_matrix((nN, nN)) if regularization == 0 else -regularization * a * sp.identity(nN, format="csc")
-    return sp.bmat([[I, ZN], [ZN.T, lower]], format="csc"), a, unmeasured
 
 
-def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, want_Q: bool = True,
-                regularization: float = 0.0, solver: str = "auto") -> ModeExpansion:
-    """Expand one measured shape by minimizing ||Z v|| over the unmeasured DOF.
-
-    Parameters
-    ----------
-    Z : sparse (n, n)
-        Impedance K - w^2 M on the free DOF.
-    measured : int array (n_M,)
-        Free-DOF indices of the sensors.
-    v_measured : (n_M,)
-        Measured values (kept exactly).
-    want_Q : bool
-        Also return an orthonormal basis of the residual space null(Z_N^T).
-    regularization : float
-        Relative Tikhonov term on v_N (the (2,2) block becomes -regularization * a * I). 0 by
-        default; a singular system is retried once with 1e-12.
-    solver : "auto" | "splu" | "pardiso"
-        Sparse factorization of the augmented matrix. "pardiso" (Intel MKL PARDISO through
-        pypardiso, symmetric indefinite) is ~5-10x faster than "splu" at 1e5 DOF with about half
-        the fill; "auto" uses it when pypardiso is importable and n >= AUTO_PARDISO_MIN_DOFS (2000),
-        else scipy's splu. Both agree to ~1e-10.
-
-    Examples
-    --------
-    >>> import numpy as np, scipy.sparse as sp
-    >>> K = sp.csc_matrix(np.array([[2., -1, 0], [-1, 2, -1], [0, -1, 1]]))
-    >>> lam, V = np.linalg.eigh(K.toarray())
-    >>> e = expand_mode(K - lam[0] * sp.identity(3), np.array([0]), V[[0], 0])
-    >>> bool(np.allclose(e.v, V[:, 0]))
-    True
-    """
-    Z = sp.csc_matrix(Z)
-    n = Z.shape[0]
-    route = _resolve_solver(solver, n)
-    measured = np.asarray(measured, dtype=np.int64)
-    Aug, a, unmeasured = augmented_matrix(Z, measured, regularization)
-    ZM = Z[:, measured]
-    nN = unmeasured.size
-    rhs = np.zeros((n + nN, 1 + (measured.size if want_Q else 0)))
-    rhs[:n, 0] = -(ZM @ v_measured)
-    if want_Q:
-        rhs[measured, 1 + np.arange(measured.size)] = 1.0
-    try:
-        sol = _solve_pardiso(Aug, rhs) if route == "pardiso" else _solve_splu(Aug, rhs)
-    except _Singular as e:
-        if regularization == 0:
-            return expand_mode(Z, measured, v_measured, want_Q, regularization=1e-12, solver=route)
-        raise ExpansionError("the measured DOF do not determine the expansion (Z restricted to the "
-                             "unmeasured DOF is rank deficient); add sensors that fix the rigid-body motion") from e
-    if not np.all(np.isfinite(sol)):
-        raise ExpansionError("expansion produced non-finite values (singular augmented system)")
-    v = np.zeros(n)
-    v[measured] = v_measured
-    v[unmeasured] = sol[n:, 0]
-    R = Z @ v
-    Q = None
-    if want_Q:
-        PE = a * sol[:n, 1:]
-        Q, s, _ = np.linalg.svd(PE, full_matrices=False)
-        keep = s > 1e-10 * (s[0] if s.size else 1.0)
-        Q = Q[:, keep]
-    return ModeExpansion(v=v, residual=R, Q=Q)
+def solve_once(A, rhs, route: str):
+    """Factor symmetric ``A`` once (``route`` "splu" or "pardiso"), solve every column of ``rhs``, free."""
+    return _solve_pardiso(A, rhs) if route == "pardiso" else _solve_splu(A, rhs)

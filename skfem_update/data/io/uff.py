@@ -21,7 +21,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from ..data import ModalData
+from ..modal import ModalData
 from ._common import build_modal_data, existing_file
 from .complex import complex_to_real, warn_complexity
 from .errors import DataFileError
@@ -511,7 +511,7 @@ def write_uff(path, data_or_shapes, model=None, *, frequencies_hz=None, dofs=Non
     --------
     >>> import os, tempfile
     >>> from skfem_update import ModalData
-    >>> from skfem_update.io import write_uff, read_uff
+    >>> from skfem_update.data.io import write_uff, read_uff
     >>> d = ModalData(frequencies_hz=[1.5, 3.0], shapes=[[1.0, 0.25], [0.5, -1.0]], dofs=[(0, "uy"), (2, "ux")])
     >>> p = write_uff(os.path.join(tempfile.mkdtemp(), "d.unv"), d)
     >>> r = read_uff(p)
@@ -565,7 +565,7 @@ def write_uff_shapes(path, model, frequencies_hz, shapes_full, names=None, *, no
     --------
     >>> import os, tempfile, numpy as np
     >>> import skfem_update as su
-    >>> from skfem_update.io import write_uff_shapes, read_uff
+    >>> from skfem_update.data.io import write_uff_shapes, read_uff
     >>> m = su.truss2d([[0, 0], [1, 0], [2, 0], [1, 1]], [[0, 1], [1, 2], [0, 3], [1, 3], [2, 3]],
     ...                E=1.0, A=1.0, rho=1.0, fixed=[0, (2, "uy")])
     >>> f, V = m.modes(2)

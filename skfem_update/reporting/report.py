@@ -330,7 +330,7 @@ def _effect_drawing(effect, model) -> dict:
         e = int(loc[0])
         return dict(kind="missing", element=e, label=f"{e + 1}: missing",
                     legend=f"red dashes = missing member {e + 1} (carries nothing)")
-    from .discovery.naming import drawing           # continuum, joint and global kinds
+    from ..discovery.naming import drawing           # continuum, joint and global kinds
     return drawing(kind, loc, mag, units, model)
 
 

@@ -17,7 +17,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .model import DOF_NAMES, ParametricModel, Term, TermGroup, _check_values
+from .parametric import DOF_NAMES, ParametricModel, Term, TermGroup, _check_values
 
 __all__ = ["truss2d", "frame2d", "frame3d", "unit_member_matrices", "spring_group", "mass_group",
            "with_joint_release"]

@@ -11,7 +11,7 @@ alternative, used by SMU and most commercial updating tools, fits the modal prop
 
 over measured modes i paired by MAC (tracked from iteration to iteration), solved by bounded
 Levenberg-Marquardt with the exact Jacobian from the element sensitivities (Fox eigenvalue and
-Nelson-adjoint shape derivatives, :mod:`skfem_update.sensitivity`): per iteration one
+Nelson-adjoint shape derivatives, :mod:`skfem_update.linalg.sensitivity`): per iteration one
 eigen-solution and one sparse factorization per paired mode, whatever the number of parameters.
 
 Weights (``weights="std"``): with measured standard deviations the residuals are whitened (w_f,i = f_i / (2 s_f,i),
@@ -26,19 +26,17 @@ the unconstrained linearization, and with "modal-greedy" the unselected paramete
 """
 from __future__ import annotations
 
-
 import numpy as np
 
-from .objective import ModalPropertyResidual
-from .solvers import levenberg_marquardt, projected_gains
+from ..objective import ModalPropertyResidual
+from ..linalg.threads import limited_threads
+from ..optimize.solvers import levenberg_marquardt, projected_gains
 
-__all__ = ["fit_modal_properties", "modal_residual_weights", "noise_weights", "default_modal_weighting",
+__all__ = ["run", "fit_modal_properties", "modal_residual_weights", "noise_weights", "default_modal_weighting",
            "FREQUENCIES_FIRST_SHAPE_WEIGHT"]
 
 #: shape weight of the "frequencies first" default (see :func:`default_modal_weighting`)
 FREQUENCIES_FIRST_SHAPE_WEIGHT = 0.01
-#: up to this many DOF the fit runs with single-threaded BLAS (see :func:`_blas_limited`)
-SMALL_MODEL_DOFS = 5000
 
 
 def default_modal_weighting(data) -> float:
@@ -65,22 +63,6 @@ def default_modal_weighting(data) -> float:
     identified mean, so it does not say how closely the model may follow the frequencies.
     """
     return FREQUENCIES_FIRST_SHAPE_WEIGHT
-
-
-def _blas_limited(ndofs: int):
-    """A context that runs the fit with single-threaded BLAS on small models (``threadpoolctl``
-    when installed, else a no-op). Measured on the 946-DOF bridge (2 cores, load 1.6): the
-    Nelson adjoint solves (SuperLU, 59 right-hand sides) took 0.24 s each with OpenBLAS threads
-    and 0.007 s single-threaded; the whole fit 30.5 s -> 3.8 s."""
-    from contextlib import nullcontext
-
-    if ndofs > SMALL_MODEL_DOFS:
-        return nullcontext()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        return nullcontext()
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def modal_residual_weights(data, shape_weight: float = 1.0, use_std: bool = True):
@@ -136,7 +118,7 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
     x = np.zeros(ps.size)
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0, _x=x.copy())]
     selected = []
-    with _blas_limited(ps.model.ndofs):
+    with limited_threads(ps.model.ndofs):
         start = obj.at(x)
         history[0]["residual"] = float(np.sqrt(start.cost))
         if sparse:
@@ -209,3 +191,53 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
             break
     state["converged"] = True
     return state, S
+
+
+# ------------------------------------------------------------------ the method behind update()
+def modal_weighting(problem) -> tuple:
+    """(use_std, shape_weight) of a modal-property fit. ``weights="std"`` whitens; "auto" ->
+    "modal-greedy" with measured std whitens too (its BIC stop needs a chi-square); "auto" ->
+    "modal" without a ``shape_weight`` uses :func:`default_modal_weighting` (frequencies first);
+    otherwise unit frequency weights and ``shape_weight`` (default 1)."""
+    data, sw = problem.data, problem.options.shape_weight
+    has_std = data.shape_std is not None and data.frequency_std is not None
+    if isinstance(problem.weights_arg, str) and problem.weights_arg == "std":
+        return True, 1.0 if sw is None else sw
+    if problem.auto and problem.method == "modal" and sw is None:
+        return False, default_modal_weighting(data)
+    if problem.auto and has_std and (problem.method == "modal-greedy" or sw is None):
+        return True, 1.0
+    return False, 1.0 if sw is None else sw
+
+
+def run(problem):
+    """``method="modal"`` / ``"modal-greedy"``: the fit of frequencies and sensor shapes (bounded LM,
+    exact Jacobian), with sparse selection and a BIC stop for "modal-greedy"."""
+    from ..progress import progress_bar
+    from ..result import cost_of, make_result
+    from ..status import finalize
+
+    use_std, shape_weight = modal_weighting(problem)
+    sparse = problem.method == "modal-greedy"
+    bar = progress_bar(bool(problem.progress), problem.max_iter, "update (modal)") if problem.progress else None
+    try:
+        out = fit_modal_properties(problem.space, problem.data, problem.rows, problem.lo, problem.hi, problem.mass,
+                                   max_iter=problem.max_iter, tol=problem.options.tol, shape_weight=shape_weight,
+                                   bar=bar, use_std=use_std, sparse=sparse, max_terms=problem.options.max_terms,
+                                   scheduler=problem.scheduler)
+    finally:
+        if bar is not None:
+            bar.close()
+    upd = out["model"]
+    V = np.zeros((upd.ndofs, problem.data.n_modes))
+    V[:, problem.data.frequencies_hz > 0] = out["shapes"]
+    res = make_result(problem, upd, out["x"], out["history"], V, "modal" + (" (greedy)" if sparse else ""),
+                      out["message"], covariance=out["covariance"],
+                      selected=[problem.space.label(k) for k in out["selected"]])
+    res.converged = out["converged"]
+    res.cost = cost_of(out["objective"], res.iterations)
+    h = res.history
+    obj0 = float(h[0]["residual"]) ** 2
+    obj1 = float(h[-1]["residual"]) ** 2 if len(h) > 1 else obj0
+    stopped = "max_iter" if "max_iter" in res.message else "stagnated"
+    return finalize(res, obj0, obj1, res.converged, stopped, problem.strict)

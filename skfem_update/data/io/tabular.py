@@ -7,7 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..data import ModalData
+from ..modal import ModalData
 from ._common import build_modal_data, existing_file
 from .errors import DataFileError
 
@@ -34,7 +34,7 @@ def write_csv(path, data: ModalData) -> str:
     --------
     >>> import os, tempfile, numpy as np
     >>> from skfem_update import ModalData
-    >>> from skfem_update.io import write_csv, read_csv
+    >>> from skfem_update.data.io import write_csv, read_csv
     >>> d = ModalData(frequencies_hz=[1.5, 3.0], shapes=[[1.0, 0.2], [0.5, -1.0]], dofs=[(0, "uy"), 7])
     >>> p = write_csv(os.path.join(tempfile.mkdtemp(), "d.csv"), d)
     >>> print(open(p).read().strip())

@@ -39,8 +39,9 @@ from typing import Sequence
 
 import numpy as np
 
-from .expansion import Factorization, augmented_matrix, _Singular
-from .model import MatrixGroup
+from .expansion import augmented_matrix
+from .factor import Factorization, SingularMatrix
+from ..model.parametric import MatrixGroup
 
 __all__ = ["TrialObjectives"]
 
@@ -105,7 +106,7 @@ class TrialObjectives:
     Which member's removal explains data from a truss that lost bay 9's diagonals (V.D)?
 
     >>> import numpy as np, skfem_update as su
-    >>> from skfem_update.updating import ParameterSpace
+    >>> from skfem_update.parameters import ParameterSpace
     >>> from skfem_update.objective import ModalForceResidual
     >>> model = su.paper_truss()
     >>> A = model.parameters["A"].copy(); A[[43, 44]] = 1e-3
@@ -132,7 +133,7 @@ class TrialObjectives:
             Aug, a, unmeasured = augmented_matrix(K - lam * M, objective.rows)
             try:
                 self.modes.append(_ModeInverse(Aug, a, unmeasured, st.R[i], st.V[:, i]))
-            except _Singular as e:
+            except SingularMatrix as e:
                 raise ValueError(f"mode {i + 1}: augmented matrix singular at this state") from e
         objective.n_factorizations += len(objective.w2)
 
@@ -184,7 +185,7 @@ class TrialObjectives:
         residual bases, J) by low-rank updates, when ``x`` differs from the base state in the
         parameters of at most ``max_elements`` elements; None when it does not apply (then
         evaluate directly). Costs no factorization."""
-        from .objective import ModalForceState
+        from ..objective import ModalForceState
 
         x = np.asarray(x, dtype=float)
         t = tuple(int(k) for k in np.flatnonzero(x != self.st.x))

@@ -5,7 +5,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..data import ModalData
+from ..modal import ModalData
 from ._common import build_modal_data, existing_file
 from .complex import complex_to_real, warn_complexity
 from .errors import DataFileError
@@ -275,7 +275,7 @@ def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = Non
     Examples
     --------
     >>> import os, tempfile, numpy as np, scipy.io
-    >>> from skfem_update.io import read_mat
+    >>> from skfem_update.data.io import read_mat
     >>> p = os.path.join(tempfile.mkdtemp(), "m.mat")
     >>> scipy.io.savemat(p, {"lambdaExp": [[(2 * np.pi * 2.0) ** 2]], "psiExp_m": [[1.0], [0.5]],
     ...                      "measDOFs": [[3, 7]]})

@@ -1,0 +1,235 @@
+"""The modal-force problem that the paper's loop (:mod:`.sbebe`) and the sparse selection
+(:mod:`.greedy`) share: mode weights, the state at x = 0, the bounded Gauss-Newton step of Eq. 25,
+the scale fix, and the result.
+
+The objective is the paper's: the weighted modal dynamic residuals R_i = Z_i v_i of the expanded
+measured shapes (Eq. 10 / 24; :class:`skfem_update.objective.ModalForceResidual`). Each state holds
+the expansions (Eq. 15), the residuals and the projected correction system B dp = -R (Eq. 17 / 25).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..data.modal import ModalData
+from ..model.parametric import MatrixGroup
+from ..objective import ModalForceResidual
+from ..optimize.solvers import tsvd_solve
+from ..problem import UpdateProblem
+from ..result import UpdateResult, cost_of, make_result
+from ..status import finalize
+
+__all__ = ["ForceProblem", "force_weights", "scale_groups", "start", "state_at", "gn_step", "gn_direction", "fix_scale",
+           "finish", "initial_history"]
+
+
+def force_weights(data: ModalData, kind) -> np.ndarray:
+    """Mode weights of the modal force residuals: "none" (1 per flexible mode), "relative" (each
+    flexible mode divided by max(w_i^2, w_ref^2): its relative eigenvalue error) or an array (r,).
+
+    Rigid-body modes (0 Hz) get weight 0: every element stiffness annihilates a rigid motion
+    (dK_e v = 0) and w = 0 removes the mass term, so their columns of B vanish for exact data; with
+    noisy shapes their residual K v is pure noise that the correction would otherwise "explain" by
+    softening members. They are still expanded."""
+    lam = data.eigenvalues
+    rigid = data.frequencies_hz == 0
+    if isinstance(kind, str):
+        if kind == "none":
+            return np.where(rigid, 0.0, 1.0)
+        if kind == "relative":
+            ref = lam[lam > 0].min() if np.any(lam > 0) else 1.0
+            return np.where(rigid, 0.0, 1.0 / np.maximum(lam, ref))
+        raise ValueError(f"weights must be 'relative', 'none', 'std' or an array, got {kind!r}")
+    w = np.asarray(kind, dtype=float)
+    if w.shape != lam.shape or np.any(w < 0) or not np.all(np.isfinite(w)):
+        raise ValueError(f"weights must be {lam.size} finite non-negative values")
+    return w
+
+
+def scale_groups(ps, mass: bool) -> list:
+    """Index sets whose common scaling scales K and M together (the scale degeneracy)."""
+    if not mass:
+        return []
+    out = []
+    for nm, gi, off, els in ps.blocks:
+        g = ps.model.groups[gi]
+        if isinstance(g, MatrixGroup):
+            continue
+        if g.enters(nm) == frozenset({"K", "M"}) and els.size == g.nelements and len(ps.model.groups) == 1:
+            out.append(np.arange(off, off + els.size))
+    return out
+
+
+@dataclass
+class ForceProblem:
+    """An update on the modal force residuals: the checked inputs, the method's options, the
+    objective with each measured shape's scale fixed, and the round's low-rank trial evaluator."""
+
+    problem: UpdateProblem
+    weights: np.ndarray
+    objective: ModalForceResidual
+    scale_sets: list
+    trials: Any = None
+    expansion_seconds: float = 0.0
+
+    @property
+    def ps(self):
+        return self.problem.space
+
+    @property
+    def opts(self):
+        return self.problem.options
+
+    @property
+    def probe(self) -> bool:
+        pb = getattr(self.opts, "probe_bounds", None)
+        return self.problem.model.ndofs <= 20000 if pb is None else bool(pb)
+
+
+def start(problem: UpdateProblem, weights: np.ndarray) -> tuple:
+    """(ForceProblem, state at x = 0, J0). Each measured shape's scale is fixed once (mass-normalized
+    expansion): the expansion is linear in the measured values and Q depends on Z only, so the
+    state is rescaled, not redone."""
+    ps, data, mass = problem.space, problem.data, problem.mass
+    r = data.n_modes
+    obj = ModalForceResidual(ps, data, problem.rows, mass, weights, scales=np.ones(r),
+                             projection=problem.options.projection)
+    st = obj.state(np.zeros(ps.size))
+    scales = obj.scales
+    M0 = st.model.M()
+    for i in range(r):
+        m = float(st.V[:, i] @ (M0 @ st.V[:, i]))
+        scales[i] = 1.0 / np.sqrt(m) if m > 0 else 1.0 / max(np.linalg.norm(data.shapes[:, i]), 1e-300)
+        st.V[:, i] *= scales[i]
+        st.R[i] = st.R[i] * scales[i]
+    st.J = float(sum((weights[i] * np.linalg.norm(st.R[i])) ** 2 for i in range(r)))
+    return ForceProblem(problem, weights, obj, scale_groups(ps, mass)), st, st.J
+
+
+def state_at(fp: ForceProblem, x: np.ndarray):
+    """The state at ``x``: from low-rank updates of the round's base state when the greedy selection
+    has one (``fp.trials``, exact to a backward error of 1e-9, no factorization), else a new
+    expansion of every mode."""
+    if fp.trials is not None:
+        st = fp.trials.state(x)
+        if st is not None:
+            return st
+    return fp.objective.state(x)
+
+
+def gn_step(fp: ForceProblem, st, subset: np.ndarray) -> tuple:
+    """(state, dx, rank): one bounded, damped Gauss-Newton correction of ``subset`` (Eq. 25) with
+    backtracking on the true (re-expanded) objective; every trial's expansion time is booked."""
+    fp.expansion_seconds = 0.0
+    if subset.size == 0:
+        return st, np.zeros(0), 0
+    dx, rank = gn_direction(fp, st, subset)
+    t = 1.0
+    for _ in range(12):
+        xn = st.x.copy()
+        xn[subset] += t * dx
+        stn = state_at(fp, xn)
+        fp.expansion_seconds += stn.seconds
+        if stn.J <= st.J or t < 1e-3:
+            break
+        t *= 0.5
+    if stn.J > st.J:
+        return st, np.zeros(subset.size), rank
+    return stn, t * dx, rank
+
+
+def _remove_scale_direction(fp: ForceProblem, A: np.ndarray, x: np.ndarray, subset: np.ndarray) -> np.ndarray:
+    """Scale degeneracy: when ``subset`` holds a whole set of parameters that scale K and M together,
+    (1 + x) -> c (1 + x) leaves the modes unchanged and lets the residual shrink to zero with
+    everything (the collapse). That direction u is removed from A (A u = 0), so the minimum-norm
+    step is orthogonal to it."""
+    for idx in fp.scale_sets:
+        pos = np.searchsorted(subset, idx)
+        if pos.size and np.all(pos < subset.size) and np.array_equal(subset[np.minimum(pos, subset.size - 1)], idx):
+            u = np.zeros(subset.size)
+            u[pos] = 1.0 + x[idx]
+            A = A - np.outer(A @ u, u) / (u @ u)
+    return A
+
+
+def gn_direction(fp: ForceProblem, st, subset: np.ndarray) -> tuple:
+    """(dx, rank): the bounded Gauss-Newton correction of ``subset`` from the state's system
+    (Eq. 25: truncated SVD, an active set on the bounds, at most ``max_step``)."""
+    A, g = fp.objective.system(st, subset)
+    lo, hi = fp.problem.lo[subset], fp.problem.hi[subset]
+    x = st.x
+    A = _remove_scale_direction(fp, A, x, subset)
+    rcond = fp.opts.rcond
+    free = np.ones(subset.size, dtype=bool)
+    dx = np.zeros(subset.size)
+    rank = 0
+    for _ in range(3):   # active set on the bounds
+        d, rank = tsvd_solve(A[:, free], g, rcond)
+        dx[:] = 0.0
+        dx[free] = d
+        xn = x[subset] + dx
+        hit = (xn < lo) | (xn > hi)
+        if not hit.any():
+            break
+        dx = np.clip(xn, lo, hi) - x[subset]
+        # fix the clipped ones at the bound and re-solve the rest with them moved
+        g = g + A[:, hit & free] @ dx[hit & free]
+        free &= ~hit
+        dx_fixed = dx.copy()
+        d, rank = tsvd_solve(A[:, free], g, rcond)
+        dx = dx_fixed
+        dx[free] = d
+        xn = x[subset] + dx
+        if not ((xn < lo) | (xn > hi)).any():
+            break
+    dx = np.clip(x[subset] + dx, lo, hi) - x[subset]
+    big = np.max(np.abs(dx), initial=0)
+    if big > fp.opts.max_step:
+        dx *= fp.opts.max_step / big
+    return dx, rank
+
+
+def fix_scale(fp: ForceProblem, st) -> tuple:
+    """(state, x, scale factor): modal data fix (K, M) only up to a common factor; report the
+    representative in which the median element of a K-and-M scaling set is unchanged."""
+    x = st.x
+    scale_factor = 1.0
+    for idx in fp.scale_sets:
+        c = float(np.median(1.0 + x[idx]))
+        if c > 0 and abs(c - 1.0) > 1e-12:
+            x = x.copy()
+            x[idx] = (1.0 + x[idx]) / c - 1.0
+            scale_factor = c
+    if scale_factor != 1.0:
+        st = fp.objective.state(x, want_Q=False)
+    return st, x, scale_factor
+
+
+def finish(fp: ForceProblem, st, J0: float, history: list, label: str, selected: list, converged: bool,
+           message: str) -> UpdateResult:
+    """The result and status of a modal-force update: scale fixed, mass-normalized expanded shapes,
+    pairing after, cost."""
+    pr = fp.problem
+    st, x, scale_factor = fix_scale(fp, st)
+    V = st.V.copy()
+    Mu = st.model.M()
+    for i in range(pr.data.n_modes):
+        m = float(V[:, i] @ (Mu @ V[:, i]))
+        if m > 0:
+            V[:, i] /= np.sqrt(m)
+    res = make_result(pr, st.model, x, history, V, label, message, scale_factor=scale_factor,
+                      selected=[fp.ps.label(k) for k in selected])
+    res.cost = cost_of(fp.objective, res.iterations)
+    stopped = "no_step" if len(history) == 1 else ("stagnated" if message.startswith("stagnated") or
+                                                     message.startswith("no parameter") else "max_iter")
+    if message.startswith("stagnated") and history[-1].get("step", 1.0) == 0.0:
+        converged = False          # no step was accepted: the loop stalled, it did not converge
+    return finalize(res, J0, st.J, converged, stopped, pr.strict)
+
+
+def initial_history(st) -> list:
+    """The history's entry 0: the residual at the start."""
+    return [dict(iteration=0, residual=np.sqrt(st.J), corrected=[], _x=np.zeros(st.x.size),
+                 seconds={"expansion": st.seconds}, step=0.0)]

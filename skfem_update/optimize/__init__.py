@@ -1,0 +1,5 @@
+"""Solvers shared by the objectives: truncated SVD (paper Eq. 25), bounded Levenberg-Marquardt and
+the orthogonal-matching-pursuit screening of every sparse selection."""
+from .solvers import levenberg_marquardt, projected_gains, tsvd_solve
+
+__all__ = ["levenberg_marquardt", "tsvd_solve", "projected_gains"]

@@ -1,0 +1,290 @@
+"""The outcome of an update: :class:`UpdateResult`, built by one function, :func:`make_result`.
+
+Every method hands :func:`make_result` what it found (the updated model, the relative changes ``x``,
+its history and shapes); the pairing of the measured modes before and after, the per-element
+changes, labels and timing are filled in here, the same way for every method. The status is set
+afterwards by :func:`skfem_update.status.finish`.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .correlation import pair_modes
+from .data.modal import ModalData
+from .model.parametric import ParametricModel
+
+__all__ = ["UpdateResult", "Comparison", "make_result", "pair_with_model", "track_frequencies", "cost_of"]
+
+
+def _jsonable(v):
+    """Plain JSON values of a nested dict / list / numpy structure."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v)
+    return v
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Measured modes against a model's: paired analytical frequencies (r,), relative errors (r,),
+    MAC matrix (r, r) whose diagonal is each pair's (subspace) MAC, pairs, unpaired measured modes."""
+
+    frequencies: np.ndarray
+    errors: np.ndarray
+    mac: np.ndarray
+    pairs: list
+    unpaired: list
+
+
+@dataclass
+class UpdateResult:
+    """Outcome of :func:`update`. ``summary()`` gives the JSON-ready numbers."""
+
+    model: ParametricModel
+    initial_model: ParametricModel
+    data: ModalData
+    parameters: list
+    changes: dict
+    x: np.ndarray
+    labels: list
+    history: list
+    expanded_shapes: np.ndarray
+    sensor_dofs: np.ndarray
+    converged: bool
+    iterations: int
+    seconds: float
+    method: str
+    mass: bool
+    frequency_error_before: np.ndarray
+    frequency_error_after: np.ndarray
+    frequencies_before: np.ndarray
+    frequencies_after: np.ndarray
+    mac_before: np.ndarray
+    mac_after: np.ndarray
+    pairs_before: list
+    pairs_after: list
+    unpaired_before: list
+    unpaired_after: list
+    selected: list = field(default_factory=list)
+    scale_factor: float = 1.0
+    message: str = ""
+    truth_shapes: np.ndarray | None = None
+    covariance: np.ndarray | None = None
+    regions: list = field(default_factory=list)
+    cost: dict = field(default_factory=dict)
+    method_reason: str = ""
+    status: str = ""
+    status_reason: str = ""
+    identifiability: dict = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        s = self.summary_line()
+        return f"<UpdateResult {s}>"
+
+    def summary_line(self) -> str:
+        """One line: method, status, iterations, the largest paired frequency error before and after."""
+        flex = self.data.frequencies_hz > 0
+        e0 = np.abs(self.frequency_error_before[flex])
+        e1 = np.abs(self.frequency_error_after[flex])
+        f = lambda e: "n/a" if not e.size or np.all(np.isnan(e)) else f"{100 * np.nanmax(e):.3g} %"
+        return (f"method={self.method!r} status={self.status!r} iterations={self.iterations} "
+                f"max frequency error {f(e0)} -> {f(e1)} ({len(self.parameters)} parameter names, "
+                f"{self.x.size} values)")
+
+    @property
+    def parameter_std(self) -> dict:
+        """First-order standard deviations of the relative changes, {name: (ne,)} (method="modal" with
+        measured standard deviations; empty otherwise)."""
+        if self.covariance is None:
+            return {}
+        sd = np.sqrt(np.clip(np.diag(self.covariance), 0, None))
+        out, off = {}, 0
+        for nm in self.parameters:             # x is laid out block by block, in this order
+            n = self.changes[nm].size
+            out[nm] = sd[off:off + n]
+            off += n
+        return out
+
+    @property
+    def effective_changes(self) -> dict:
+        """Products that the data can see: ``"EA"`` (and ``"EI"``) relative changes for skeletal models."""
+        out = {}
+        p0, p1 = self.initial_model.parameters, self.model.parameters
+        for a, b in (("E", "A"), ("E", "I"), ("E", "Iy"), ("E", "Iz")):
+            if a in p0 and b in p0 and (a in self.parameters or b in self.parameters):
+                out[a + b] = p1[a] * p1[b] / (p0[a] * p0[b]) - 1.0
+        return out
+
+    def orthogonality(self) -> np.ndarray:
+        """V^T M V of the mass-normalized expanded shapes with the updated M (paper Fig. 15)."""
+        V = self.expanded_shapes
+        return V.T @ (self.model.M() @ V)
+
+    def strain_energy_share(self, group: int = 0) -> np.ndarray:
+        """Share of each element in each mode's strain energy (ne, r), paper Fig. 12 (updated model)."""
+        E = self.model.element_energies(self.expanded_shapes, "K", group)
+        tot = E.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(tot > 0, E / np.where(tot > 0, tot, 1.0), 0.0)
+
+    def expansion_error(self, truth_shapes: np.ndarray) -> np.ndarray:
+        """Relative error ||v - v_true|| / ||v_true|| per mode after sign/scale alignment (Fig. 14)."""
+        V = self.expanded_shapes
+        T = np.asarray(truth_shapes)
+        out = np.empty(V.shape[1])
+        for i in range(V.shape[1]):
+            t = T[:, i]
+            c = (t @ V[:, i]) / (V[:, i] @ V[:, i])
+            out[i] = np.linalg.norm(c * V[:, i] - t) / np.linalg.norm(t)
+        return out
+
+    def corrected_sets(self) -> list:
+        return [h["corrected"] for h in self.history]
+
+    def summary(self) -> dict:
+        fl = lambda a: [float(v) for v in np.asarray(a).ravel()]
+        flex = self.data.frequencies_hz > 0
+        return {
+            "method": self.method,
+            "method_reason": self.method_reason,
+            "mass_updating": bool(self.mass),
+            "parameters": list(self.parameters),
+            "iterations": int(self.iterations),
+            "converged": bool(self.converged),
+            "status": self.status,
+            "status_reason": self.status_reason,
+            "identifiability": _jsonable(self.identifiability),
+            "message": self.message,
+            "seconds": float(self.seconds),
+            "measured_frequencies_hz": fl(self.data.frequencies_hz),
+            "frequencies_before_hz": fl(self.frequencies_before),
+            "frequencies_after_hz": fl(self.frequencies_after),
+            "frequency_error_before": fl(self.frequency_error_before),
+            "frequency_error_after": fl(self.frequency_error_after),
+            "max_frequency_error_before": float(np.max(np.abs(self.frequency_error_before[flex]))) if flex.any() else 0.0,
+            "max_frequency_error_after": float(np.max(np.abs(self.frequency_error_after[flex]))) if flex.any() else 0.0,
+            "mac_before": fl(np.diag(self.mac_before)),
+            "mac_after": fl(np.diag(self.mac_after)),
+            "pairs_before": [list(map(int, p)) for p in self.pairs_before],
+            "pairs_after": [list(map(int, p)) for p in self.pairs_after],
+            "unpaired_measured_before": list(map(int, self.unpaired_before)),
+            "unpaired_measured_after": list(map(int, self.unpaired_after)),
+            "changes": {k: fl(v) for k, v in self.changes.items()},
+            "effective_changes": {k: fl(v) for k, v in self.effective_changes.items()},
+            "selected": list(self.selected),
+            "parameter_std": {k: fl(v) for k, v in self.parameter_std.items()},
+            "scale_factor": float(self.scale_factor),
+            "residual_history": [float(h["residual"]) for h in self.history],
+            "corrected_per_iteration": [len(h["corrected"]) for h in self.history],
+            "seconds_per_phase": {
+                k: float(sum(h["seconds"].get(k, 0.0) for h in self.history))
+                for k in ("expansion", "correction", "selection")
+            },
+            "regions": [{"elements": [int(e) for e in g["elements"]], "n_elements": int(len(g["elements"])),
+                         "mean_change": float(g["mean_change"]), "size": float(g["size"]),
+                         "centroid": fl(g["centroid"])} for g in self.regions],
+            "cost": {k: (v if isinstance(v, str) else float(v) if isinstance(v, float) else int(v))
+                     for k, v in self.cost.items()},
+        }
+
+
+def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = 4):
+    """Pair measured modes with analytical ones (:func:`skfem_update.correlation.pair_modes`: MAC at
+    the sensors, one-to-one, rigid and repeated modes by subspace).
+
+    Enough analytical modes are computed for the pairing to be meaningful: ``r + extra`` plus every
+    zero-frequency mode beyond the measured rigid ones (a model with a mechanism, e.g. a truss with
+    members removed, has more zero modes than the data; each would otherwise take the place of a
+    flexible mode), and at least up to 1.1 x the highest measured frequency (measured modes need
+    not be the lowest ones). Returns a :class:`Comparison`."""
+    r = data.n_modes
+    n_rigid_m = int(np.sum(data.frequencies_hz == 0))
+    k = max(1, min(model.ndofs - 1 if model.ndofs > 1 else 1, r + extra))
+    try:
+        while True:
+            f, V = model.modes(k)
+            n_zero = int(np.sum(f < 1e-6 * max(1.0, float(f.max()))))
+            need = r + extra + max(0, n_zero - n_rigid_m)
+            if f.max() < 1.1 * float(data.frequencies_hz.max()):
+                need = max(need, 2 * k)      # measured modes above the computed ones (e.g. V.D's 8 and 9)
+            if need <= k or k >= model.ndofs - 1:
+                break
+            k = min(model.ndofs - 1, need)
+    except (np.linalg.LinAlgError, ValueError, RuntimeError) as e:
+        warnings.warn(f"eigen-solution of the model failed ({e}); frequencies reported as NaN", stacklevel=3)
+        nan = np.full(r, np.nan)
+        return Comparison(nan, nan, np.zeros((r, r)), [], list(range(r)))
+    Va = np.where((rows >= 0)[:, None], V[np.maximum(rows, 0)], 0.0)
+    p = pair_modes(f, Va, data.frequencies_hz, data.shapes, mac_min=mac_min)
+    fm = data.frequencies_hz
+    fa = np.full(r, np.nan)
+    macm = np.zeros((r, r))
+    for k_, (i, j) in enumerate(p.pairs):
+        fa[i] = f[j]
+        macm[:, i] = p.mac_matrix[:, j]
+        macm[i, i] = p.mac[k_]                 # subspace MAC for repeated / rigid clusters
+    err = np.where(fm > 0, (fa - fm) / np.where(fm > 0, fm, 1.0), 0.0)
+    return Comparison(fa, err, macm, [tuple(q) for q in p.pairs], sorted(p.unpaired_measured))
+
+
+def track_frequencies(history, ps, mass, data, rows, max_dofs: int = 3000):
+    """Paired frequencies and relative errors per iteration ("frequencies_hz", "frequency_error"),
+    from the parameters each iteration stored (small and medium models only: one eigen-solution
+    per iteration). The stored parameter vectors are removed from the history."""
+    track = ps.model.ndofs <= max_dofs
+    for h in history:
+        x = h.pop("_x", None)
+        if track and x is not None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                c = pair_with_model(ps.model_at(x, mass), data, rows)
+            h["frequencies_hz"] = c.frequencies
+            h["frequency_error"] = c.errors
+
+
+def cost_of(objective, iterations: int) -> dict:
+    """What the objective's evaluations and Jacobians cost: sparse factorizations (expansions,
+    Nelson adjoints) and eigen-solutions, in total and per iteration (the pairings before and after
+    the update add two eigen-solutions), and the evaluations taken from low-rank updates of kept
+    factorizations instead (``low_rank``: the greedy selection's trials and round states)."""
+    it = max(int(iterations), 1)
+    return dict(iterations=int(iterations), factorizations=int(objective.n_factorizations),
+                eigensolutions=int(objective.n_eigensolutions), low_rank=int(getattr(objective, "n_low_rank", 0)),
+                factorizations_per_iteration=objective.n_factorizations / it,
+                eigensolutions_per_iteration=objective.n_eigensolutions / it)
+
+
+def make_result(problem, model: ParametricModel, x: np.ndarray, history: list, shapes: np.ndarray, method: str,
+                message: str, **extra) -> UpdateResult:
+    """The :class:`UpdateResult` of ``problem`` (:class:`skfem_update.problem.UpdateProblem`) at the
+    updated ``model`` with relative changes ``x``: pairs the measured modes with the updated model,
+    tracks the frequencies of each iteration (small models), and fills in changes and labels.
+    ``extra``: the optional fields (``selected``, ``scale_factor``, ``covariance``, ``regions``,
+    ``cost``)."""
+    ps, data = problem.space, problem.data
+    before = problem.before
+    after = pair_with_model(model, data, problem.rows)
+    track_frequencies(history, ps, problem.mass, data, problem.rows)
+    vals = ps.values(x)
+    changes = {nm: vals[nm] / problem.model.parameters[nm] - 1.0 for nm in ps.names}
+    return UpdateResult(
+        model=model, initial_model=problem.model, data=data, parameters=ps.names, changes=changes, x=x,
+        labels=[ps.label(k) for k in range(ps.size)], history=history, expanded_shapes=shapes,
+        sensor_dofs=problem.rows, converged=False, iterations=len(history) - 1,
+        seconds=time.perf_counter() - problem.t_start, method=method, mass=problem.mass,
+        frequency_error_before=before.errors, frequency_error_after=after.errors,
+        frequencies_before=before.frequencies, frequencies_after=after.frequencies, mac_before=before.mac,
+        mac_after=after.mac, pairs_before=before.pairs, pairs_after=after.pairs, unpaired_before=before.unpaired,
+        unpaired_after=after.unpaired, message=message, truth_shapes=problem.truth_shapes,
+        method_reason=problem.why, **extra)
