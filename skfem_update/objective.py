@@ -266,7 +266,7 @@ class ModalPropertyResidual(Objective):
         if self.flex.size == 0:
             raise ValueError("the modal-property fit needs at least one flexible (non-zero frequency) measured mode")
         self.wf, self.ws = wf, ws
-        self.k = min(ps.model.ndofs - 1, data.n_modes + 6) if k is None else int(k)
+        self.k = min(ps.model.ndofs, data.n_modes + 6) if k is None else int(k)
         self.scheduler = scheduler       # dask scheduler for the per-mode factorizations (None: in-process)
         self._eig = {}
 

@@ -37,14 +37,30 @@ def _jsonable(v):
 
 @dataclass(frozen=True)
 class Comparison:
-    """Measured modes against a model's: paired analytical frequencies (r,), relative errors (r,),
-    MAC matrix (r, r) whose diagonal is each pair's (subspace) MAC, pairs, unpaired measured modes."""
+    """Measured modes against a model's.
+
+    frequencies, errors : (r,)
+        Paired analytical frequencies (Hz) and relative errors (NaN where unpaired).
+    mac : (r, r)
+        MAC of each measured mode (rows) with each paired analytical one; the diagonal holds each
+        pair's (subspace) MAC.
+    pairs, unpaired : list
+        (measured, analytical) index pairs; measured modes with no partner.
+    shape_residual : (r,)
+        ||s_i - V_G c|| / ||s_i||: the measured sensor shape against the best combination of its
+        partner's subspace (one mode, or a repeated / rigid cluster), NaN where unpaired. Computed
+        from the residual vector, not from 1 - MAC, so it stays accurate down to round-off.
+    model_frequencies : (k,)
+        Every frequency of the model that was computed for the pairing.
+    """
 
     frequencies: np.ndarray
     errors: np.ndarray
     mac: np.ndarray
     pairs: list
     unpaired: list
+    shape_residual: np.ndarray = None
+    model_frequencies: np.ndarray = None
 
 
 @dataclass
@@ -66,16 +82,8 @@ class UpdateResult:
     seconds: float
     method: str
     mass: bool
-    frequency_error_before: np.ndarray
-    frequency_error_after: np.ndarray
-    frequencies_before: np.ndarray
-    frequencies_after: np.ndarray
-    mac_before: np.ndarray
-    mac_after: np.ndarray
-    pairs_before: list
-    pairs_after: list
-    unpaired_before: list
-    unpaired_after: list
+    before: Comparison
+    after: Comparison
     selected: list = field(default_factory=list)
     scale_factor: float = 1.0
     message: str = ""
@@ -87,6 +95,18 @@ class UpdateResult:
     status: str = ""
     status_reason: str = ""
     identifiability: dict = field(default_factory=dict)
+
+    # the measured modes against the initial (before) and the updated (after) model
+    frequency_error_before = property(lambda self: self.before.errors)
+    frequency_error_after = property(lambda self: self.after.errors)
+    frequencies_before = property(lambda self: self.before.frequencies)
+    frequencies_after = property(lambda self: self.after.frequencies)
+    mac_before = property(lambda self: self.before.mac)
+    mac_after = property(lambda self: self.after.mac)
+    pairs_before = property(lambda self: self.before.pairs)
+    pairs_after = property(lambda self: self.after.pairs)
+    unpaired_before = property(lambda self: self.before.unpaired)
+    unpaired_after = property(lambda self: self.after.unpaired)
 
     def __repr__(self) -> str:
         s = self.summary_line()
@@ -199,7 +219,8 @@ class UpdateResult:
         }
 
 
-def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = 4):
+def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = 4,
+                    strict: bool = False) -> Comparison:
     """Pair measured modes with analytical ones (:func:`skfem_update.correlation.pair_modes`: MAC at
     the sensors, one-to-one, rigid and repeated modes by subspace).
 
@@ -207,10 +228,12 @@ def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, m
     zero-frequency mode beyond the measured rigid ones (a model with a mechanism, e.g. a truss with
     members removed, has more zero modes than the data; each would otherwise take the place of a
     flexible mode), and at least up to 1.1 x the highest measured frequency (measured modes need
-    not be the lowest ones). Returns a :class:`Comparison`."""
+    not be the lowest ones). Returns a :class:`Comparison`; a failed eigen-solution gives NaN frequencies
+    with a warning, or (``strict``) its error."""
     r = data.n_modes
     n_rigid_m = int(np.sum(data.frequencies_hz == 0))
-    k = max(1, min(model.ndofs - 1 if model.ndofs > 1 else 1, r + extra))
+    kmax = model.ndofs if model.ndofs <= 500 else model.ndofs - 1      # (dense: every mode; eigsh: k < n)
+    k = max(1, min(kmax, r + extra))
     try:
         while True:
             f, V = model.modes(k)
@@ -218,13 +241,15 @@ def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, m
             need = r + extra + max(0, n_zero - n_rigid_m)
             if f.max() < 1.1 * float(data.frequencies_hz.max()):
                 need = max(need, 2 * k)      # measured modes above the computed ones (e.g. V.D's 8 and 9)
-            if need <= k or k >= model.ndofs - 1:
+            if need <= k or k >= kmax:
                 break
-            k = min(model.ndofs - 1, need)
+            k = min(kmax, need)
     except (np.linalg.LinAlgError, ValueError, RuntimeError) as e:
+        if strict:
+            raise
         warnings.warn(f"eigen-solution of the model failed ({e}); frequencies reported as NaN", stacklevel=3)
         nan = np.full(r, np.nan)
-        return Comparison(nan, nan, np.zeros((r, r)), [], list(range(r)))
+        return Comparison(nan, nan, np.zeros((r, r)), [], list(range(r)), nan, np.zeros(0))
     Va = np.where((rows >= 0)[:, None], V[np.maximum(rows, 0)], 0.0)
     p = pair_modes(f, Va, data.frequencies_hz, data.shapes, mac_min=mac_min)
     fm = data.frequencies_hz
@@ -235,7 +260,13 @@ def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, m
         macm[:, i] = p.mac_matrix[:, j]
         macm[i, i] = p.mac[k_]                 # subspace MAC for repeated / rigid clusters
     err = np.where(fm > 0, (fa - fm) / np.where(fm > 0, fm, 1.0), 0.0)
-    return Comparison(fa, err, macm, [tuple(q) for q in p.pairs], sorted(p.unpaired_measured))
+    rs = np.full(r, np.nan)
+    for (i, _), g in zip(p.pairs, p.groups):
+        A = Va[:, list(g)]
+        b = data.shapes[:, i]
+        c = np.linalg.lstsq(A, b, rcond=None)[0]
+        rs[i] = float(np.linalg.norm(b - A @ c)) / max(float(np.linalg.norm(b)), 1e-300)
+    return Comparison(fa, err, macm, [tuple(q) for q in p.pairs], sorted(p.unpaired_measured), rs, f)
 
 
 def track_frequencies(history, ps, mass, data, rows, max_dofs: int = 3000):
@@ -283,8 +314,5 @@ def make_result(problem, model: ParametricModel, x: np.ndarray, history: list, s
         labels=[ps.label(k) for k in range(ps.size)], history=history, expanded_shapes=shapes,
         sensor_dofs=problem.rows, converged=False, iterations=len(history) - 1,
         seconds=time.perf_counter() - problem.t_start, method=method, mass=problem.mass,
-        frequency_error_before=before.errors, frequency_error_after=after.errors,
-        frequencies_before=before.frequencies, frequencies_after=after.frequencies, mac_before=before.mac,
-        mac_after=after.mac, pairs_before=before.pairs, pairs_after=after.pairs, unpaired_before=before.unpaired,
-        unpaired_after=after.unpaired, message=message, truth_shapes=problem.truth_shapes,
+        before=before, after=after, message=message, truth_shapes=problem.truth_shapes,
         method_reason=problem.why, **extra)

@@ -1,18 +1,52 @@
-"""The status of an update: one rule, computed here, used by every method.
+"""The status of an update: one meaning of "converged", computed here for every method.
 
-A method reports what it reached (its objective before and after, whether its own convergence test
-passed, and what stopped it otherwise); :func:`finalize` turns that and the independent checks (the
-paired frequency errors before and after) into ``res.status`` and ``res.converged``.
+A method reports how it stopped (:class:`Stop`: its own test passed, it stalled, it ran out of
+iterations or time) and its objective before and after; :func:`finalize` judges the result
+against what the data determine, the same way whatever the method:
+
+``converged``
+    The fit reached what the data determine: with measured standard deviations (both frequency and
+    shape), the whitened misfit chi2 is at or below its critical value (the 99 % quantile of
+    chi-square with n_obs - k degrees of freedom, k the changed parameters); without them, the paired
+    frequency and shape residuals fell to ``FLOOR`` (1e-6) of the start (noise-free data fitted to
+    their floor). And the changed parameters are identifiable (:mod:`skfem_update.identifiability`).
+``not_identifiable``
+    The fit reached that level but the data do not determine the answer: the Jacobian over the
+    changed parameters has a direction the data cannot see, or a selected parameter cannot be told
+    apart from another candidate. ``res.identifiability`` names them.
+``model_cannot_fit``
+    The fit stopped short and the model cannot reach the data: a measured mode pairs with no mode of
+    the updated model, or the model has a mechanism (more zero-frequency modes than the data).
+``worse_than_start``
+    The objective rose, the largest paired flexible frequency error grew (noise-free data: by more than
+    0.1 %; with standard deviations: by more than 10 % plus 1e-4), or more measured modes are left
+    unpaired.
+``stalled``, ``max_iter``, ``time_limit``
+    The method stopped short of what the data determine: no further decrease, the iteration limit,
+    the ``max_seconds`` budget. The remaining error is stated.
+
+``res.status_reason`` says it in words; ``res.converged`` is True only for "converged".
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
 from .result import UpdateResult
 
-__all__ = ["STATUSES", "finalize", "UpdateNotConverged", "noise_basis"]
+__all__ = ["STATUSES", "Stop", "finalize", "UpdateNotConverged", "noise_basis", "FLOOR", "CHI2_QUANTILE",
+           "fit_level", "critical_chi2"]
 
-STATUSES = ("converged", "max_iter", "stagnated", "no_step", "worse_than_start")
+STATUSES = ("converged", "not_identifiable", "model_cannot_fit", "worse_than_start", "stalled", "max_iter",
+            "time_limit")
+
+#: noise-free data: the paired residuals must fall to this fraction of the start
+FLOOR = 1e-6
+#: data with standard deviations: chi2 at or below this quantile of its chi-square distribution
+CHI2_QUANTILE = 0.99
+#: residuals below this (relative frequency error, relative shape residual) are round-off
+ROUNDOFF = 1e-10
 
 
 class UpdateNotConverged(RuntimeError):
@@ -23,44 +57,161 @@ class UpdateNotConverged(RuntimeError):
         self.result = result
 
 
-def finalize(res: UpdateResult, obj0: float, obj1: float, passed: bool, stopped: str, strict: bool):
-    """Set ``res.status`` and ``res.converged`` from what the numbers show, and raise when ``strict``.
+@dataclass(frozen=True)
+class Stop:
+    """How a method stopped: ``reason`` "converged" (its own test passed), "stalled", "max_iter" or
+    "time_limit"; its objective before and after; a sentence."""
 
-    ``passed``: the method's convergence test passed; ``stopped``: "max_iter" | "stagnated" |
-    "no_step" otherwise. Whatever the method says, the status is "worse_than_start" when its
-    objective rose, or when the independent check got worse: the largest paired flexible frequency
-    error grew by more than 10 % (relative, plus 1e-4 absolute), or more measured modes are left
-    unpaired. ``converged`` is True only for "converged", which also needs a decreased objective."""
+    reason: str
+    objective_before: float
+    objective_after: float
+    message: str = ""
+
+    def __post_init__(self):
+        if self.reason not in ("converged", "stalled", "max_iter", "time_limit"):
+            raise ValueError(f"unknown stop reason {self.reason!r}")
+
+
+def critical_chi2(n_obs: int, k: int, q: float = CHI2_QUANTILE) -> float:
+    """The ``q`` quantile of chi-square with ``max(n_obs - k, 1)`` degrees of freedom."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(q, max(int(n_obs) - int(k), 1)))
+
+
+def has_std(data) -> bool:
+    """Both frequency and shape standard deviations are given."""
+    return data.frequency_std is not None and data.shape_std is not None
+
+
+def _paired_residual(cmp, data) -> np.ndarray:
+    """[relative frequency errors, relative shape residuals] of the flexible paired modes; NaN where
+    a measured mode is unpaired."""
+    flex = data.frequencies_hz > 0
+    return np.concatenate([cmp.errors[flex], cmp.shape_residual[flex]])
+
+
+def fit_level(res: UpdateResult, identifiability: dict | None = None) -> dict:
+    """How far the fit got, against what the data determine (see the module docstring).
+
+    Returns ``kind`` ("chi2" or "floor"), the numbers before / after, the threshold, ``reached``. The
+    chi2 degrees of freedom are the observations less the effective parameters (the rank of the
+    changes from ``identifiability``, else their number)."""
+    data = res.data
+    if has_std(data):
+        from .objective import WhitenedModalMisfit
+
+        mis = WhitenedModalMisfit(data, 1e-3, 1e-2)
+        c0, c1 = mis(res.initial_model), mis(res.model)
+        k = int(identifiability["rank"]) if identifiability else int(np.count_nonzero(np.abs(res.x) > 1e-9))
+        crit = critical_chi2(mis.n_obs, k)
+        return dict(kind="chi2", before=c0, after=c1, threshold=crit, n_obs=mis.n_obs, reached=bool(c1 <= crit))
+    r0 = _paired_residual(res.before, data)
+    r1 = _paired_residual(res.after, data)
+    if np.any(np.isnan(r1)):
+        return dict(kind="floor", before=float(np.linalg.norm(np.nan_to_num(r0))), after=np.nan, threshold=np.nan,
+                    reached=False)
+    n0 = float(np.linalg.norm(np.nan_to_num(r0)))
+    n1 = float(np.linalg.norm(r1))
+    thr = max(FLOOR * n0, ROUNDOFF)
+    return dict(kind="floor", before=n0, after=n1, threshold=thr, reached=bool(n1 <= thr))
+
+
+def _worse(res: UpdateResult, obj0: float, obj1: float) -> str:
+    """Why the result is worse than the start, or ""."""
     flex = res.data.frequencies_hz > 0
     e0 = np.abs(res.frequency_error_before[flex])
     e1 = np.abs(res.frequency_error_after[flex])
     m0 = float(np.nanmax(e0)) if e0.size and not np.all(np.isnan(e0)) else 0.0
     m1 = float(np.nanmax(e1)) if e1.size and not np.all(np.isnan(e1)) else 0.0
-    worse_f = (np.isnan(e1).sum() > np.isnan(e0).sum()) or m1 > 1.1 * m0 + 1e-4
-    worse_pairs = len(res.unpaired_after) > len(res.unpaired_before)
-    if stopped == "no_step" or res.iterations == 0:
-        status = "no_step"
-    elif not np.isfinite(obj1) or obj1 > obj0 * (1 + 1e-12) or worse_f or worse_pairs:
-        status = "worse_than_start"
-        why = ("the objective rose" if not np.isfinite(obj1) or obj1 > obj0 * (1 + 1e-12) else
-               f"the largest paired frequency error rose from {100 * m0:.3g} % to {100 * m1:.3g} %" if worse_f
-               else f"{len(res.unpaired_after)} measured modes are unpaired after, {len(res.unpaired_before)} before")
-        res.message = (res.message + "; " if res.message else "") + f"worse than the start: {why}"
-    elif passed and obj1 < obj0:
-        status = "converged"
-    elif passed:
-        status = "no_step"
+    if not np.isfinite(obj1) or obj1 > obj0 * (1 + 1e-12):
+        return "the objective rose"
+    # with standard deviations the largest error may move within its noise; noise-free data may not
+    grew = m1 > 1.1 * m0 + 1e-4 if has_std(res.data) else m1 > (1 + 1e-3) * m0 + 1e-9
+    if (np.isnan(e1).sum() > np.isnan(e0).sum()) or grew:
+        return f"the largest paired frequency error rose from {100 * m0:.3g} % to {100 * m1:.3g} %"
+    if len(res.unpaired_after) > len(res.unpaired_before):
+        return f"{len(res.unpaired_after)} measured modes are unpaired after, {len(res.unpaired_before)} before"
+    return ""
+
+
+def _cannot_fit(res: UpdateResult) -> str:
+    """A structural reason the model cannot reach the data, or ""."""
+    data = res.data
+    if res.unpaired_after:
+        return (f"measured modes {[data.names[i] for i in res.unpaired_after]} pair with no mode of the updated model "
+                "(MAC < 0.3 at the sensors)")
+    n_rigid = int(np.sum(data.frequencies_hz == 0))
+    f = res.after.model_frequencies
+    if f is not None and f.size:
+        n_zero = int(np.sum(f < 1e-6 * max(1.0, float(np.max(f)))))
+        if n_zero > n_rigid:
+            return (f"the model has {n_zero} zero-frequency mode{'s' if n_zero > 1 else ''} and the data {n_rigid}: a mechanism "
+                    "(an unsupported part or missing connection) the parameters do not remove")
+    return ""
+
+
+def _remaining(res: UpdateResult, level: dict) -> str:
+    flex = res.data.frequencies_hz > 0
+    e0 = np.abs(res.frequency_error_before[flex])
+    e1 = np.abs(res.frequency_error_after[flex])
+    f = lambda e: "n/a" if not e.size or np.all(np.isnan(e)) else f"{100 * float(np.nanmax(e)):.3g} %"
+    s = f"max paired frequency error {f(e0)} -> {f(e1)}"
+    if level["kind"] == "chi2":
+        return s + f"; chi2 {level['before']:.4g} -> {level['after']:.4g} (critical {level['threshold']:.4g})"
+    if np.isfinite(level["after"]) and level["before"] > 0:
+        return s + (f"; paired residuals at {level['after'] / level['before']:.2g} of the start "
+                    f"(noise-free floor {FLOOR:g}; no standard deviations given)")
+    return s
+
+
+def finalize(res: UpdateResult, problem, stop: Stop, identifiability: dict | None = None) -> UpdateResult:
+    """Set ``res.status``, ``res.status_reason``, ``res.identifiability`` and ``res.converged`` of the
+    result of ``problem`` (see the module docstring); raise :class:`UpdateNotConverged` with the
+    result when ``problem.strict`` and not converged. ``identifiability``: the method's own analysis
+    (default: :func:`skfem_update.identifiability.analyse` at the solution)."""
+    from .identifiability import analyse
+
+    if not res.message:
+        res.message = stop.message
+    ident = identifiability if identifiability is not None else analyse(problem, res)
+    res.identifiability = ident
+    level = fit_level(res, ident)
+    res.cost = dict(res.cost, fit=level["kind"], fit_before=level["before"], fit_after=level["after"],
+                    fit_threshold=level["threshold"])
+    worse = _worse(res, stop.objective_before, stop.objective_after)
+    cant = "" if level["reached"] else _cannot_fit(res)
+    if cant:
+        status, why = "model_cannot_fit", cant
+    elif worse:
+        status, why = "worse_than_start", f"worse than the start: {worse}"
+    elif level["reached"]:
+        if ident and not ident.get("identifiable", True):
+            status, why = "not_identifiable", ident.get("words", "the data do not determine the changes")
+        else:
+            status = "converged"
+            why = ("the misfit is within the measurement noise" if level["kind"] == "chi2"
+                   else "the paired residuals reached the noise-free floor")
     else:
-        status = stopped
+        status = stop.reason if stop.reason != "converged" else "stalled"
+        why = {"stalled": "no further decrease", "max_iter": "the iteration limit was reached",
+               "time_limit": "the time limit (max_seconds) was reached"}[status]
+        if stop.reason == "converged":
+            why = "the method's own stopping test passed short of what the data determine"
+        if stop.message:
+            why += f" ({stop.message})"
     res.status = status
+    res.status_reason = f"{why}; {_remaining(res, level)}"
+    if ident and ident.get("words") and status != "not_identifiable" and not ident.get("identifiable", True):
+        res.status_reason += f"; {ident['words']}"
     res.converged = status == "converged"
-    if strict and not res.converged:
-        raise UpdateNotConverged(f"update did not converge ({status}): {res.message}", result=res)
+    if problem.strict and not res.converged:
+        raise UpdateNotConverged(f"update did not converge ({status}): {res.status_reason}", result=res)
     return res
 
 
 def noise_basis(data) -> str:
-    """What the whitening of "regions" rests on: "measured" (both standard deviations given) or the
-    assumed levels of :func:`skfem_update.methods.modal.noise_weights` for what is missing."""
+    """What a whitening rests on: "measured" (both standard deviations given) or the assumed levels
+    of :func:`skfem_update.methods.modal.noise_weights` for what is missing."""
     missing = [w for w, v in (("0.1 % frequency", data.frequency_std), ("1 % shape", data.shape_std)) if v is None]
     return "measured" if not missing else "assumed noise (" + ", ".join(missing) + ")"

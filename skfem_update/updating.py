@@ -172,7 +172,8 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
         weights = "none" if auto and method == "greedy" else "relative"
     fweights = force_weights(data, "relative" if method in ("modal", "modal-greedy", "regions") else weights)
     _check_data_against(model, data, fweights)
-    before = pair_with_model(model, data, rows)
+    before = pair_with_model(model, data, rows, strict=True)
+    _warn_mechanism(model, data, before)
     if before.unpaired:
         warnings.warn(f"measured modes {[data.names[i] for i in before.unpaired]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=3)
@@ -181,6 +182,19 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
                             strict=strict, progress=progress, scheduler=scheduler, truth_shapes=truth_shapes,
                             limit=limit)
     return problem, fweights
+
+
+def _warn_mechanism(model, data, before) -> None:
+    """A model with more zero-frequency modes than the data's rigid-body modes has a mechanism the
+    data do not show: said up front (the status says it again if the fit cannot reach the data)."""
+    f = before.model_frequencies
+    if f is None or not f.size:
+        return
+    n_zero = int(np.sum(f < 1e-6 * max(1.0, float(np.max(f)))))
+    n_rigid = int(np.sum(data.frequencies_hz == 0))
+    if n_zero > n_rigid:
+        warnings.warn(f"the model has {n_zero} zero-frequency modes and the data {n_rigid} rigid-body modes: a "
+                      "mechanism (an unsupported part or a missing connection)", stacklevel=4)
 
 
 def _check_data_against(model, data, weights):
@@ -192,6 +206,25 @@ def _check_data_against(model, data, weights):
                          "stiffness or mass")
     if isinstance(weights, np.ndarray) and not np.any(weights > 0):
         raise ValueError("all mode weights are 0: nothing would be fitted")
+    _check_duplicated_modes(data)
+
+
+def _check_duplicated_modes(data, ftol: float = 1e-3, mac_min: float = 0.999):
+    """The same measured mode given twice (frequencies within ``ftol`` relative, shapes with MAC
+    above ``mac_min``) cannot be fitted by two model modes: a ValueError naming the pair."""
+    from .correlation import mac
+
+    f = data.frequencies_hz
+    flex = np.flatnonzero(f > 0)
+    if flex.size < 2 or data.n_measured < 2:
+        return
+    M = mac(data.shapes[:, flex], data.shapes[:, flex])
+    for a in range(flex.size):
+        for b in range(a + 1, flex.size):
+            i, j = flex[a], flex[b]
+            if abs(f[i] - f[j]) <= ftol * max(f[i], f[j]) and M[a, b] >= mac_min:
+                raise ValueError(f"measured modes {data.names[i]!r} and {data.names[j]!r} are the same mode "
+                                 f"({f[i]:.6g} Hz and {f[j]:.6g} Hz, MAC {M[a, b]:.4f}): give each mode once")
 def _check_frequency_range(model, data, decades: float = 3.0):
     """A measured frequency three decades above every computed mode of the model pairs with nothing
     the update could reach: a units error (rad/s for Hz, kHz) or a corrupted value."""

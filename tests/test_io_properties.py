@@ -73,6 +73,11 @@ def modal_data(draw, values=finite, freqs=nonneg, labels_only=False, std=True, n
         kw["shape_std"] = np.abs(np.array(draw(st.lists(st.lists(nonneg, min_size=r, max_size=r),
                                                         min_size=n, max_size=n))))
         kw["frequency_std"] = np.array(draw(st.lists(nonneg, min_size=r, max_size=r)))
+        for j in np.flatnonzero(f > 0):           # ModalData refuses a zero std of a flexible mode
+            if not np.any(kw["shape_std"][:, j]):
+                kw["shape_std"][0, j] = 1.0
+            if kw["frequency_std"][j] == 0:
+                kw["frequency_std"][j] = 1.0
     if names is not None and draw(st.booleans()):
         kw["names"] = tuple(draw(st.lists(names, min_size=r, max_size=r)))
     return ModalData(frequencies_hz=f, shapes=S, dofs=dofs, **kw)

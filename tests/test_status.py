@@ -1,10 +1,11 @@
-"""Honest outcomes: ``status`` / ``converged`` say what the numbers show, bad settings and bad
-models fail up front with errors that name the problem (issue: reliability, items 1 and 6)."""
+"""The status table (README "Status"): every status and what triggers it, one test each; bad settings,
+data and models fail up front with errors that name the problem."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
 import skfem_update as su
+from skfem_update.status import STATUSES
 
 
 @pytest.fixture(scope="module")
@@ -18,19 +19,138 @@ def cantilever():
     return model, data
 
 
-def test_converged_means_decreased_and_test_passed(cantilever):
+def test_status_names():
+    assert set(STATUSES) == {"converged", "not_identifiable", "model_cannot_fit", "worse_than_start", "stalled",
+                             "max_iter", "time_limit"}
+
+
+def test_converged_noise_free_reaches_the_floor(cantilever):
     model, data = cantilever
     res = su.update(model, data, parameters=["E"])
-    assert res.status == "converged" and res.converged
     s = res.summary()
-    assert s["status"] == "converged" and s["max_frequency_error_after"] < s["max_frequency_error_before"]
+    assert res.status == "converged" and res.converged
+    assert s["cost"]["fit"] == "floor" and s["cost"]["fit_after"] <= 1e-6 * s["cost"]["fit_before"]
+    assert "noise-free floor" in res.status_reason and s["identifiability"]["identifiable"]
 
 
-def test_max_iter_zero_is_no_step(cantilever):
+def test_converged_with_std_is_chi2_at_its_critical_value():
+    truth = su.paper_truss()
+    E = truth.parameters["E"].copy()
+    E[[23, 45]] = 6e7, 2e7
+    model = truth.with_parameters(E=E)
+    dofs = [(3, "ux"), (8, "ux"), (15, "ux"), (1, "uy"), (6, "uy"), (12, "uy"), (20, "uy")]
+    d = su.ModalData.from_model(truth, modes=range(8), dofs=dofs, noise=0.01, seed=1)
+    data = su.ModalData(frequencies_hz=d.frequencies_hz, shapes=d.shapes, dofs=d.dofs,
+                        shape_std=0.01 * np.abs(d.shapes).max(axis=0) * np.ones_like(d.shapes),
+                        frequency_std=np.where(d.frequencies_hz > 0, 1e-3 * d.frequencies_hz, 1e-3))
+    res = su.update(model, data, parameters=["A", "E"])
+    c = res.cost
+    assert res.method == "modal (greedy)" and c["fit"] == "chi2"
+    assert res.status == "converged" and c["fit_after"] <= c["fit_threshold"] < c["fit_before"]
+    # E and A of one member enter the data only as EA: said, and not a reason to refuse the answer
+    assert res.identifiability["products"] and res.identifiability["identifiable"]
+
+
+def test_max_iter(cantilever):
     model, data = cantilever
     for method in ("sbebe", "modal", "greedy"):
         res = su.update(model, data, parameters=["E"], method=method, max_iter=0)
-        assert res.status == "no_step" and not res.converged, method
+        assert res.status == "max_iter" and not res.converged, method
+    res = su.update(model, data, parameters=["E"], method="sbebe", max_iter=3)
+    assert res.status == "max_iter" and "iteration limit" in res.status_reason
+
+
+def test_time_limit_returns_the_best_so_far(cantilever):
+    model, data = cantilever
+    for method in ("sbebe", "greedy", "modal"):
+        res = su.update(model, data, parameters=["E"], method=method, max_seconds=1e-9)
+        assert res.status == "time_limit" and not res.converged, method
+        assert res.summary()["max_frequency_error_after"] <= res.summary()["max_frequency_error_before"]
+    with pytest.raises(ValueError, match="max_seconds"):
+        su.update(model, data, parameters=["E"], max_seconds=0.0)
+
+
+def test_stalled_states_the_remaining_error(cantilever):
+    """The error is in element 4; only element 16 may change: the fit stops far above the floor."""
+    model, data = cantilever
+    res = su.update(model, data, parameters=["E"], elements={"E": [15]})
+    assert res.status == "stalled" and not res.converged
+    assert "max paired frequency error" in res.status_reason and "of the start" in res.status_reason
+
+
+def test_not_identifiable_one_mode_one_sensor(cantilever):
+    """One mode at one sensor fixes one number: no element can be told from the others."""
+    model, _ = cantilever
+    truth = model.with_parameters(E=np.where(np.arange(20) == 2, 0.7, 1.0) * model.parameters["E"])
+    data = su.ModalData.from_model(truth, modes=[0], dofs=[(20, "uy")])
+    res = su.update(model, data, parameters=["E"])
+    assert res.status == "not_identifiable" and not res.converged
+    assert "cannot be told apart" in res.status_reason and "1 mode at 1 sensor" in res.status_reason
+    assert len(next(iter(res.identifiability["ties"].values()))) == 19
+
+
+def test_model_cannot_fit_a_mechanism():
+    """The model lacks the truth's roller at node 10: a mechanism no modulus can remove."""
+    nodes, members = su.gallery.paper_truss_geometry()
+    kw = dict(E=4e7, A=1.0, rho=2.588e-4)
+    truth = su.truss2d(nodes, members, fixed=[0, (10, "uy")], **kw)
+    model = su.truss2d(nodes, members, fixed=[0], **kw)
+    data = su.ModalData.from_model(truth, modes=range(5), dofs=[(3, "ux"), (8, "ux"), (15, "ux"), (1, "uy"),
+                                                               (6, "uy"), (12, "uy"), (20, "uy")])
+    with pytest.warns(UserWarning, match="mechanism"):
+        res = su.update(model, data, parameters=["E"])
+    assert res.status == "model_cannot_fit" and "mechanism" in res.status_reason
+
+
+def test_worse_than_start_noise_free(cantilever):
+    """Density cannot explain a stiffness error; the largest frequency error grows: said so."""
+    model, data = cantilever
+    res = su.update(model, data, parameters=["rho"], mass=True)
+    assert res.status == "worse_than_start" and not res.converged
+    assert "rose from" in res.status_reason
+
+
+def test_strict_raises_with_the_result(cantilever):
+    model, data = cantilever
+    with pytest.raises(su.UpdateNotConverged) as e:
+        su.update(model, data, parameters=["E"], elements={"E": [15]}, strict=True)
+    assert e.value.result.status == "stalled"
+
+
+def test_every_mode_of_a_small_model():
+    """A 4-DOF shear frame updated from all 4 of its modes."""
+    parts = []
+    for j in range(4):
+        P = np.zeros((4, 4))
+        if j == 0:
+            P[0, 0] = 1.0
+        else:
+            P[j - 1:j + 1, j - 1:j + 1] = [[1.0, -1.0], [-1.0, 1.0]]
+        parts.append(sp.csr_matrix(1e3 * P))
+    model = su.ParametricModel.from_matrices(parts, mass=sp.identity(4))
+    truth = su.ParametricModel.from_matrices([p * c for p, c in zip(parts, (1.1, 0.9, 1.0, 1.05))],
+                                             mass=sp.identity(4))
+    f, V = truth.modes(4)
+    res = su.update(model, su.ModalData(frequencies_hz=f, shapes=V, dofs=[0, 1, 2, 3]), ["a0", "a1", "a2", "a3"])
+    assert res.status == "converged"
+    np.testing.assert_allclose([res.changes[f"a{j}"][0] for j in range(4)], [0.1, -0.1, 0.0, 0.05], atol=1e-8)
+
+
+def test_adversarial_inputs_are_refused(cantilever):
+    model, data = cantilever
+    twice = su.ModalData(frequencies_hz=np.r_[data.frequencies_hz, data.frequencies_hz[1]],
+                         shapes=np.c_[data.shapes, data.shapes[:, 1]], dofs=data.dofs)
+    with pytest.raises(ValueError, match="'mode 2' and 'mode 5' are the same mode"):
+        su.update(model, twice, ["E"])
+    with pytest.raises(ValueError, match="frequency_std is 0"):
+        su.ModalData(frequencies_hz=data.frequencies_hz, shapes=data.shapes, dofs=data.dofs,
+                     frequency_std=np.zeros(4))
+    with pytest.raises(ValueError, match="node label must be an integer"):
+        su.ModalData(frequencies_hz=[1.0], shapes=np.ones((1, 1)), dofs=[(4.7, "uy")])
+    K = sp.csr_matrix(-np.array([[2.0, -1, 0], [-1, 2, -1], [0, -1, 1]]))
+    neg = su.ParametricModel.from_matrices([K], mass=sp.identity(3))
+    with pytest.raises(ValueError, match="not positive semi-definite"):
+        su.update(neg, su.ModalData(frequencies_hz=[1.0, 2.0], shapes=np.eye(3, 2) + 0.1, dofs=[0, 1, 2]), ["a0"])
 
 
 @pytest.mark.parametrize("kw, match", [
@@ -105,4 +225,4 @@ def test_noisy_shapes_never_claim_convergence_when_worse(seed):
         s = res.summary()
         if res.converged:
             assert s["max_frequency_error_after"] <= 1.1 * s["max_frequency_error_before"] + 1e-4, method
-        assert res.status in ("converged", "max_iter", "stagnated", "no_step", "worse_than_start")
+        assert res.status in STATUSES

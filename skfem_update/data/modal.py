@@ -47,13 +47,21 @@ def _reader(kind: str) -> Callable:
         raise ValueError(f"no reader registered for {kind!r}; known: {sorted(_READERS)}") from None
 
 
+def _node_index(n) -> int:
+    """A node label as an int; a non-integral number (4.7) or a non-number is refused, not truncated."""
+    if isinstance(n, (bool, np.bool_)) or not isinstance(n, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(n) or float(n) != int(n):
+        raise ValueError(f"a node label must be an integer, got {n!r}")
+    return int(n)
+
+
 def _as_dof_list(dofs) -> tuple:
     out = []
     for d in dofs:
         if isinstance(d, (tuple, list)):
             if len(d) != 2:
                 raise ValueError(f"a DOF label must be (node, dof_name), got {d!r}")
-            out.append((int(d[0]), str(d[1])))
+            out.append((_node_index(d[0]), str(d[1])))
         elif isinstance(d, (int, np.integer)):
             out.append(int(d))
         else:
@@ -144,6 +152,11 @@ class ModalData:
                     raise ValueError(f"{name} must have shape {shape}, got {v.shape}")
                 if not np.all(np.isfinite(v)) or np.any(v < 0):
                     raise ValueError(f"{name} must be finite and >= 0")
+                flexible = f > 0
+                zero = np.flatnonzero(flexible & (np.all(v.reshape(-1, f.size) == 0, axis=0)))
+                if zero.size:
+                    raise ValueError(f"{name} is 0 for the flexible modes {[int(i) + 1 for i in zero]}: a standard "
+                                     "deviation must be > 0 (leave it out when unknown)")
                 object.__setattr__(self, name, v)
         names = tuple(self.names) if self.names else tuple(f"mode {i + 1}" for i in range(f.size))
         if len(names) != f.size:

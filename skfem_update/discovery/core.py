@@ -240,9 +240,7 @@ def _node_residuals(model: ParametricModel, res) -> np.ndarray:
 
 def _with_before(res, base):
     """``res`` with its *before* fields taken from ``base`` (the analytical model's correlation)."""
-    return dataclasses.replace(
-        res, frequency_error_before=base.frequency_error_before, frequencies_before=base.frequencies_before,
-        mac_before=base.mac_before, pairs_before=base.pairs_before, unpaired_before=base.unpaired_before)
+    return dataclasses.replace(res, before=base.before)
 
 
 def _consistent(misfit, model, crit, zcrit):

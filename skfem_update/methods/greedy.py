@@ -70,6 +70,9 @@ def greedy_loop(fp: ForceProblem, st, J0: float, history: list, bar) -> tuple:
     st.log = []
     message = f"max_terms={max_terms} parameters selected"
     while len(S) < max_terms:
+        if fp.problem.limit.expired():
+            message = f"time limit {fp.problem.limit.max_seconds:g} s reached with {len(S)} parameters selected"
+            break
         best = _best_addition(fp, st, S, fit)
         if best is None:
             message = "no parameter can lower the residual further"

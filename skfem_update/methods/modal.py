@@ -108,11 +108,12 @@ def noise_weights(data, frequency_tol: float = 1e-3, shape_tol: float = 1e-2):
 
 
 def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, shape_weight=1.0,
-                         bar=None, use_std=False, sparse=False, max_terms=None, scheduler=None):
+                         bar=None, use_std=False, sparse=False, max_terms=None, scheduler=None, expired=None):
     """Bounded Levenberg-Marquardt (:func:`skfem_update.solvers.levenberg_marquardt`) on the
     modal-property residual (:class:`skfem_update.objective.ModalPropertyResidual`): all parameters,
     or a sparse greedy selection with ``sparse=True``. Returns a dict with x, history, converged,
-    message, covariance, model, shapes (free DOF, paired, per measured flexible mode), selected."""
+    message, covariance, model, shapes (free DOF, paired, per measured flexible mode), selected.
+    ``expired``: a callable, True when the time budget is spent."""
     wf, ws = modal_residual_weights(data, shape_weight, use_std)
     obj = ModalPropertyResidual(ps, data, rows, mass, wf, ws, scheduler=scheduler)
     x = np.zeros(ps.size)
@@ -122,9 +123,10 @@ def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, s
         start = obj.at(x)
         history[0]["residual"] = float(np.sqrt(start.cost))
         if sparse:
-            out, selected = _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, use_std)
+            out, selected = _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, use_std, expired)
         else:
-            out = levenberg_marquardt(obj, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start)
+            out = levenberg_marquardt(obj, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start,
+                                      expired=expired)
     p = out["point"]
     return dict(x=p.x, history=history, converged=out["converged"], message=out["message"],
                 covariance=_covariance(data, obj, out["J"], out["cols"]), model=p.model, shapes=p.shapes,
@@ -148,7 +150,7 @@ def _covariance(data, obj, J, cols):
     return np.linalg.pinv(Jw.T @ Jw)
 
 
-def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitened):
+def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitened, expired=None):
     """Forward selection on the modal-property residual: add the parameter with the largest
     linearized decrease (:func:`~skfem_update.solvers.projected_gains`), refit the set by LM, keep
     it while the decrease is significant. Whitened residuals (measured std): a decrease must exceed
@@ -162,6 +164,9 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
                  converged=True, message="no parameter lowers the misfit significantly")
     everything = np.arange(ps.size)
     while len(S) < max_terms:
+        if expired is not None and expired():
+            state["message"] = "time limit reached"
+            break
         p = state["point"]
         J_all = np.asarray(obj.jacobian_at(p, everything))
         gain = projected_gains(J_all, p.r, S)
@@ -170,7 +175,7 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
             if gain[k] <= 0:
                 continue
             trial = levenberg_marquardt(obj, p.x.copy(), S + [int(k)], lo, hi, max_iter, tol, None, start=p,
-                                        jacobian=J_all[:, S + [int(k)]])   # its first Jacobian: already taken
+                                        jacobian=J_all[:, S + [int(k)]], expired=expired)   # its first Jacobian: already taken
             if best is None or trial["cost"] < best[1]["cost"]:
                 best = (int(k), trial)
         if best is None:
@@ -215,7 +220,7 @@ def run(problem):
     exact Jacobian), with sparse selection and a BIC stop for "modal-greedy"."""
     from ..progress import progress_bar
     from ..result import cost_of, make_result
-    from ..status import finalize
+    from ..status import Stop, finalize
 
     use_std, shape_weight = modal_weighting(problem)
     sparse = problem.method == "modal-greedy"
@@ -224,7 +229,7 @@ def run(problem):
         out = fit_modal_properties(problem.space, problem.data, problem.rows, problem.lo, problem.hi, problem.mass,
                                    max_iter=problem.max_iter, tol=problem.options.tol, shape_weight=shape_weight,
                                    bar=bar, use_std=use_std, sparse=sparse, max_terms=problem.options.max_terms,
-                                   scheduler=problem.scheduler)
+                                   scheduler=problem.scheduler, expired=problem.limit.expired)
     finally:
         if bar is not None:
             bar.close()
@@ -234,10 +239,11 @@ def run(problem):
     res = make_result(problem, upd, out["x"], out["history"], V, "modal" + (" (greedy)" if sparse else ""),
                       out["message"], covariance=out["covariance"],
                       selected=[problem.space.label(k) for k in out["selected"]])
-    res.converged = out["converged"]
     res.cost = cost_of(out["objective"], res.iterations)
     h = res.history
     obj0 = float(h[0]["residual"]) ** 2
     obj1 = float(h[-1]["residual"]) ** 2 if len(h) > 1 else obj0
-    stopped = "max_iter" if "max_iter" in res.message else "stagnated"
-    return finalize(res, obj0, obj1, res.converged, stopped, problem.strict)
+    msg = res.message
+    reason = ("max_iter" if problem.max_iter == 0 or "max_iter" in msg else "time_limit" if "time limit" in msg
+              else "converged" if out["converged"] else "stalled")
+    return finalize(res, problem, Stop(reason, obj0, obj1, msg))

@@ -19,7 +19,7 @@ from ..objective import ModalForceResidual
 from ..optimize.solvers import tsvd_solve
 from ..problem import UpdateProblem
 from ..result import UpdateResult, cost_of, make_result
-from ..status import finalize
+from ..status import Stop, finalize
 
 __all__ = ["ForceProblem", "force_weights", "scale_groups", "start", "state_at", "gn_step", "gn_direction", "fix_scale",
            "finish", "initial_history"]
@@ -222,11 +222,17 @@ def finish(fp: ForceProblem, st, J0: float, history: list, label: str, selected:
     res = make_result(pr, st.model, x, history, V, label, message, scale_factor=scale_factor,
                       selected=[fp.ps.label(k) for k in selected])
     res.cost = cost_of(fp.objective, res.iterations)
-    stopped = "no_step" if len(history) == 1 else ("stagnated" if message.startswith("stagnated") or
-                                                     message.startswith("no parameter") else "max_iter")
-    if message.startswith("stagnated") and history[-1].get("step", 1.0) == 0.0:
-        converged = False          # no step was accepted: the loop stalled, it did not converge
-    return finalize(res, J0, st.J, converged, stopped, pr.strict)
+    return finalize(res, pr, Stop(stop_reason(pr, history, converged, message), J0, st.J, message))
+
+
+def stop_reason(problem: UpdateProblem, history: list, converged: bool, message: str) -> str:
+    """How a modal-force loop stopped, for :class:`skfem_update.status.Stop`."""
+    if problem.max_iter == 0 or message.startswith("max_iter"):
+        return "max_iter"
+    if message.startswith("time limit"):
+        return "time_limit"
+    stalled = len(history) == 1 or history[-1].get("step", 1.0) == 0.0 or not converged
+    return "stalled" if stalled or message.startswith("stagnated") else "converged"
 
 
 def initial_history(st) -> list:

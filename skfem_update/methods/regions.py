@@ -449,7 +449,7 @@ def run(problem):
 
     from ..objective import ModalPropertyResidual
     from ..result import make_result
-    from ..status import finalize, noise_basis
+    from ..status import Stop, finalize, noise_basis
     from .modal import noise_weights
 
     model, data, ps = problem.model, problem.data, problem.space
@@ -470,7 +470,6 @@ def run(problem):
     res = make_result(problem, upd, out["x"], history, V, "regions", out["message"], cost=cost,
                       selected=[f"region {k} (radius {out['dictionary'].radii[k]:.3g})" for k in out["regions"]])
     res.regions = connected_regions(model, res.changes[ps.names[0]])
-    res.converged = True
     # converged only when the data are explained: the whitened misfit within its 99.9 % chi-square
     # quantile (measured std, or the assumed 0.1 % / 1 % noise); else the search stopped short
     n_res = int(prob.flex.size * (1 + data.n_measured))
@@ -486,6 +485,7 @@ def run(problem):
         # search could go further; with noisier data than assumed it may have fitted noise)
         res.message += (f"; explained within the {cost['noise']}: give frequency_std / shape_std of the "
                         "measurement for a stop at its real noise level")
-    stopped = "no_step" if not out["regions"] else ("max_iter" if out["message"].startswith("max_terms")
-                                                    else "stagnated")
-    return finalize(res, out["cost0"], out["cost"], bool(out["regions"]) and explained, stopped, problem.strict)
+    reason = "converged" if out["regions"] and explained else (
+        "time_limit" if out["message"].startswith("time limit") else "stalled")
+    return finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]),
+                    identifiability=None)

@@ -49,6 +49,8 @@ def sbebe_loop(fp: ForceProblem, st, J0: float, history: list, zoom: bool, bar) 
     max_iter, tol, shrink = pr.max_iter, fp.opts.tol, fp.opts.shrink
     prev_dx, prev_set = None, np.zeros(0, dtype=np.int64)
     for it in range(1, max_iter + 1):
+        if pr.limit.expired():
+            return st, False, f"time limit {pr.limit.max_seconds:g} s reached after {it - 1} iterations"
         t0 = time.perf_counter()
         subset = zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set) if zoom else np.arange(ps.size)
         if subset.size:

@@ -780,6 +780,10 @@ class ParametricModel:
         else:
             lam, V = _shift_invert_eigsh(K, M, k, shift, None if v0 is None or np.shape(v0) != (n,)
                                          else np.asarray(v0, float))
+        neg = np.flatnonzero(lam < -1e-8 * max(scale, float(np.max(np.abs(lam)))))
+        if neg.size:
+            raise ValueError(f"the stiffness is not positive semi-definite: eigenvalue {float(lam[neg[0]]):.4g} < 0 "
+                             "(a negative stiffness, spring or modulus)")
         f, V = normalized_modes(lam, V, M)
         self._cache[ck] = (f, V)
         return f.copy(), V.copy()

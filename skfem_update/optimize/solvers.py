@@ -91,7 +91,7 @@ def _bounded_lm_step(H, g, D, mu, xc, lo_c, hi_c):
 
 
 def levenberg_marquardt(obj, x, cols, lo, hi, max_iter, tol, history=None, bar=None, start=None,
-                        max_trials: int = 10, jacobian=None):
+                        max_trials: int = 10, jacobian=None, expired=None):
     """Bounded Levenberg-Marquardt on the parameters ``cols`` of the objective ``obj`` from ``x``.
 
     Each iteration takes the exact Jacobian at the current point and tries damped steps (damping
@@ -99,13 +99,17 @@ def levenberg_marquardt(obj, x, cols, lo, hi, max_iter, tol, history=None, bar=N
     the cost, or the relative decrease is below ``tol``, or the step below 1e-9. Returns a dict:
     ``point`` (the final :class:`~skfem_update.objective.Point`), ``x``, ``cost``, ``J`` (last
     Jacobian), ``cols``, ``converged``, ``message``. ``jacobian``: the Jacobian at ``start`` for
-    ``cols`` when the caller has it already (the first iteration then takes no new one)."""
+    ``cols`` when the caller has it already (the first iteration then takes no new one). ``expired``:
+    a callable, True when the caller's time budget is spent (the loop stops with "time limit")."""
     p = start if start is not None else obj.at(x)
     mu, J = 1e-3, None
     converged, message = False, f"max_iter={max_iter} reached"
     cols = np.asarray(cols, dtype=np.int64)
     lo_c, hi_c = lo[cols], hi[cols]
     for it in range(1, max_iter + 1):
+        if expired is not None and expired():
+            message = "time limit reached"
+            break
         t0 = time.perf_counter()
         J = np.asarray(jacobian) if it == 1 and jacobian is not None and start is not None else \
             np.asarray(obj.jacobian_at(p, cols))

@@ -1,0 +1,172 @@
+"""What the data determine at the solution: the rank of the whitened Jacobian over the changes.
+
+At the updated model the Jacobian J of the modal-property residual (relative frequencies and sensor
+shapes of the paired modes; :class:`skfem_update.objective.ModalPropertyResidual`, exact Fox and
+Nelson derivatives: one linearization) is whitened by the measured standard deviations, or by the
+assumed 0.1 % frequency / 1 % shape noise where none is given (only to put frequencies and shapes on
+one scale). Two questions are answered, in numbers and in words:
+
+* **rank over the changes**: the columns of J along the changed parameters (one column per changed
+  parameter; for ``method="regions"`` one per connected region, whose inside the data resolve as one
+  number). A singular value below the threshold -- 1 with standard deviations (one standard deviation
+  of the data for a 100 % change), ``RANK_RTOL`` of the largest without -- is a direction the data
+  cannot see; it is named by its largest components.
+* **ties** (at most ``MAX_TIE_CANDIDATES`` candidates): a changed parameter whose effect another
+  candidate reproduces -- the other candidate's column, after projecting out the other changes, is
+  parallel to it within the noise (with standard deviations: the swap would raise chi2 by less than
+  1; without: 1 - cos^2 < ``TIE_TOL``). Ties inside one element (E and A of a truss member: only their
+  product enters K) are a property of the parameterization, reported as such; the result's
+  ``effective_changes`` carries the product, so they do not make the answer unidentifiable. Ties
+  between different elements do.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["analyse", "RANK_RTOL", "TIE_TOL", "MAX_TIE_CANDIDATES"]
+
+#: without standard deviations: singular values below this fraction of the largest are null directions
+RANK_RTOL = 1e-7
+#: without standard deviations: 1 - cos^2 below this is a tie
+TIE_TOL = 1e-8
+#: above this many candidates the tie test is skipped (its Jacobian has one column per candidate)
+MAX_TIE_CANDIDATES = 3000
+#: relative changes smaller than this count as unchanged
+CHANGED = 1e-9
+
+
+def _jacobian(problem, res, cols):
+    """(whitened J over ``cols`` at the updated model, the objective)."""
+    from .methods.modal import noise_weights
+    from .objective import ModalPropertyResidual
+
+    data = problem.data
+    wf, ws = noise_weights(data)
+    k = min(problem.model.ndofs, data.n_modes + 4)
+    obj = ModalPropertyResidual(problem.space, data, problem.rows, problem.mass, wf, ws, k=k)
+    point = obj.at_model(res.model, res.x)
+    return obj.jacobian_at(point, cols), obj
+
+
+def _directions(problem, res, changed):
+    """(names, matrix D (n_changed_cols, n_dirs) mapping direction amplitudes to changed columns)."""
+    ps = problem.space
+    if res.regions and problem.method == "regions":
+        pos = {int(k): a for a, k in enumerate(changed)}
+        names, cols = [], []
+        el_to_k = {int(ps.element_of[k]): int(k) for k in changed}
+        for g, reg in enumerate(res.regions):
+            d = np.zeros(changed.size)
+            for e in reg["elements"]:
+                k = el_to_k.get(int(e))
+                if k is not None:
+                    d[pos[k]] = res.x[k]
+            if np.any(d):
+                names.append(f"region {g + 1} ({len(reg['elements'])} elements)")
+                cols.append(d / np.linalg.norm(d))
+        if cols:
+            return names, np.column_stack(cols)
+    return [ps.label(int(k)) for k in changed], np.eye(changed.size)
+
+
+def _null_words(names, Vt_row) -> str:
+    order = np.argsort(-np.abs(Vt_row))[:4]
+    return " ".join(f"{'+' if Vt_row[a] >= 0 else '-'}{abs(Vt_row[a]):.2f} {names[a]}" for a in order
+                    if abs(Vt_row[a]) > 0.05)
+
+
+def _ties(problem, J, changed, cand, x, std: bool) -> tuple:
+    """(cross-element ties {changed label: [labels]}, in-element products {label: [labels]})."""
+    ps = problem.space
+    pos = {int(k): a for a, k in enumerate(cand)}
+    ties, products = {}, {}
+    for k in changed:
+        others = [pos[int(q)] for q in changed if q != k]
+        A = J
+        if others:
+            Q, _ = np.linalg.qr(J[:, others])
+            A = J - Q @ (Q.T @ J)
+        ck = A[:, pos[int(k)]]
+        nk = float(ck @ ck)
+        if nk <= 0:
+            continue
+        nrm = np.einsum("ij,ij->j", A, A)
+        cos2 = np.where(nrm > 0, (A.T @ ck) ** 2 / (np.where(nrm > 0, nrm, 1.0) * nk), 0.0)
+        loss = (1.0 - cos2) * nk * x[k] ** 2 if std else 1.0 - cos2
+        hit = [int(cand[a]) for a in np.flatnonzero(loss < (1.0 if std else TIE_TOL))
+               if int(cand[a]) not in set(int(q) for q in changed)]
+        same = [q for q in hit if ps.element_of[q] == ps.element_of[k] and ps.group_of[q] == ps.group_of[k]]
+        other = [q for q in hit if q not in same]
+        if same:
+            products[ps.label(int(k))] = [ps.label(q) for q in same]
+        if other:
+            ties[ps.label(int(k))] = [ps.label(q) for q in other]
+    return ties, products
+
+
+def _data_words(data) -> str:
+    r = int(np.sum(data.frequencies_hz > 0))
+    n = r * data.n_measured
+    return (f"{r} mode{'s' if r > 1 else ''} at {data.n_measured} sensor{'s' if data.n_measured > 1 else ''} "
+            f"({n} number{'s' if n > 1 else ''})")
+
+
+def _short(labels: list, n: int = 6) -> str:
+    return ", ".join(labels[:n]) + (f" and {len(labels) - n} more" if len(labels) > n else "")
+
+
+def analyse(problem, res) -> dict:
+    """Rank, null directions and ties at the solution ``res`` of ``problem`` (see the module docstring).
+
+    Returns a JSON-ready dict: ``n_data`` (independent measured numbers), ``n_changed``, ``rank``,
+    ``singular_values``, ``null_directions`` (words), ``ties``, ``products``, ``identifiable``,
+    ``words``."""
+    from .status import has_std
+
+    data = problem.data
+    ps = problem.space
+    flex = int(np.sum(data.frequencies_hz > 0))
+    n_data = flex * data.n_measured            # r frequencies + r (n_M - 1) shape ratios
+    changed = np.flatnonzero(np.abs(res.x) > CHANGED)
+    out = dict(n_data=int(n_data), n_changed=int(changed.size), rank=0, singular_values=[], null_directions=[],
+               ties={}, products={}, identifiable=True, words="")
+    if changed.size == 0:
+        out["words"] = "no parameter changed"
+        return out
+    std = has_std(data)
+    tie_test = ps.size <= MAX_TIE_CANDIDATES and problem.method != "regions"
+    cand = np.arange(ps.size) if tie_test else changed
+    try:
+        J, _ = _jacobian(problem, res, cand)
+    except (ValueError, RuntimeError, np.linalg.LinAlgError) as e:
+        out["words"] = f"identifiability not assessed ({e})"
+        return out
+    pos = np.searchsorted(cand, changed)
+    names, D = _directions(problem, res, changed)
+    Jc = J[:, pos] @ D
+    s = np.linalg.svd(Jc, compute_uv=False) if Jc.size else np.zeros(0)
+    _, _, Vt = np.linalg.svd(Jc, full_matrices=False)
+    thr = max(1.0, 1e-8 * float(s[0])) if std else RANK_RTOL * float(s[0]) if s.size else 0.0
+    rank = int(np.sum(s > thr))
+    out.update(rank=rank, singular_values=[float(v) for v in s])
+    null = [_null_words(names, Vt[a]) for a in range(rank, len(names)) if a < Vt.shape[0]]
+    if len(names) > Vt.shape[0]:
+        null.append(f"{len(names) - Vt.shape[0]} more directions than measured numbers")
+    out["null_directions"] = null
+    words = []
+    if rank < len(names):
+        words.append(f"{n_data} measured numbers fix {rank} of the {len(names)} changed "
+                     f"{'regions' if names[0].startswith('region') else 'parameters'}"
+                     + (f"; unseen: {'; '.join(null[:3])}" if null else ""))
+    if tie_test:
+        ties, products = _ties(problem, J, changed, cand, res.x, std)
+        out.update(ties=ties, products=products)
+        for k, v in ties.items():
+            words.append(f"{_data_words(data)}: {k} cannot be told apart from {_short(v)}")
+        for k, v in products.items():
+            words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
+    out["identifiable"] = rank == len(names) and not out["ties"]
+    out["words"] = "; ".join(words) if words else (f"{n_data} measured numbers determine the {len(names)} changed "
+                                                   f"{'regions' if names[0].startswith('region') else 'parameters'}"
+                                                   f" (rank {rank})")
+    return out
