@@ -135,7 +135,12 @@ def mutate(raw: bytes, rng, binary: bool):
 
 # ----------------------------------------------------------------------------------- censuses
 def uff_census(raw: bytes):
-    """(modes, nodes with data) held by a UFF text, or None when it breaks the format."""
+    """(modes, nodes with data) held by a UFF text, or None when it breaks the format.
+
+    A mode is a dataset 55 of a modal analysis (type 2, 3 or 7) with real or complex data
+    and 3 or 6 values per node; other datasets 55 (static, frequency response, ...) are
+    skipped by the reader and listed in its notes, so they are not counted.
+    """
     L = [s.rstrip("\r") for s in raw.decode("latin-1").split("\n")]
     delim = [i for i, s in enumerate(L) if s.strip() == "-1"]
     if len(delim) % 2 or any(s.strip() for j, s in enumerate(L) if not any(a <= j <= b for a, b in
@@ -148,6 +153,8 @@ def uff_census(raw: bytes):
         body = L[a + 2:b]
         try:
             r6 = [int(x) for x in body[5].split()]
+            if len(r6) == 6 and (r6[1] not in (2, 3, 7) or r6[4] not in (2, 5) or r6[5] not in (3, 6)):
+                continue                          # not a mode shape: skipped and listed by the reader
             mode = int(body[6].split()[3])
             nv = r6[5] * (2 if r6[4] == 5 else 1)
             if len(r6) != 6 or (len(body) - 8) % 2 or nv > 6:

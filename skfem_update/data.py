@@ -81,6 +81,10 @@ class ModalData:
         Standard deviations of the frequencies in Hz.
     names : sequence of str, optional
         A label per mode (default ``"mode 1"``, ...).
+    notes : sequence of str, optional
+        What a reader found besides the data, in words: the datasets or variables read and
+        the ones skipped (with where and why), unit checks, conversions made (e.g. complex
+        to real shapes). Empty for data built in code.
 
     Examples
     --------
@@ -98,6 +102,7 @@ class ModalData:
     shape_std: np.ndarray | None = None
     frequency_std: np.ndarray | None = None
     names: tuple = field(default=())
+    notes: tuple = field(default=())
 
     def __post_init__(self):
         f = np.asarray(self.frequencies_hz, dtype=float)
@@ -149,6 +154,10 @@ class ModalData:
         if len(names) != f.size:
             raise ValueError(f"names has {len(names)} entries for {f.size} modes")
         object.__setattr__(self, "names", names)
+        notes = (self.notes,) if isinstance(self.notes, str) else tuple(self.notes)
+        if not all(isinstance(n, str) for n in notes):
+            raise ValueError(f"notes must be strings, got {[type(n).__name__ for n in notes]}")
+        object.__setattr__(self, "notes", notes)
 
     # ------------------------------------------------------------------ views
     @property
@@ -298,7 +307,8 @@ class ModalData:
 
     @classmethod
     def from_uff(cls, path, **kwargs) -> "ModalData":
-        """Read a UFF file (datasets 15/2411 and 55); see :func:`skfem_update.io.read_uff`."""
+        """Read a UFF file (mode shapes from datasets 55 or 2414, nodes from 15 / 2411; other datasets
+        skipped and listed in ``notes``); see :func:`skfem_update.io.read_uff`."""
         return _reader("uff")(path, **kwargs)
 
     @classmethod

@@ -297,7 +297,8 @@ def test_uff_errors(tmp_path):
         read_uff(p)
     q = tmp_path / "nodes_only.unv"
     write_raw_uff(q, {1: (0.0, 0.0, 0.0)}, [])
-    with pytest.raises(ValueError, match="no dataset 55"):
+    with pytest.raises(ValueError, match=r"no mode shapes: mode shapes are read from ASCII datasets 55 .* The file "
+                                         r"holds dataset 15 \(nodes\) at lines 1-4$"):
         read_uff(q)
     with pytest.raises(FileNotFoundError):
         read_uff(tmp_path / "nope.unv")

@@ -174,8 +174,17 @@ def read_mutated(reader, raw, suffix):
 
 
 def uff_modes_held(raw: bytes) -> int:
+    """Datasets 55 of mode shapes (a record 6 of another analysis or layout is skipped by the reader)."""
     L = raw.decode("latin-1").split("\n")
-    return sum(1 for i in range(1, len(L)) if L[i].rstrip("\r").strip() == "55" and L[i - 1].strip() == "-1")
+    n = 0
+    for i in range(1, len(L)):
+        if L[i].rstrip("\r").strip() == "55" and L[i - 1].strip() == "-1":
+            try:
+                r6 = [int(x) for x in L[i + 6].split()]
+            except (ValueError, IndexError):
+                r6 = []
+            n += not (len(r6) == 6 and (r6[1] not in (2, 3, 7) or r6[4] not in (2, 5) or r6[5] not in (3, 6)))
+    return n
 
 
 def csv_held(raw: bytes):

@@ -1,9 +1,11 @@
-"""A strict parser of the universal-file datasets the readers use (15, 2411 and 55).
+"""A strict parser of universal files: datasets delimited, and datasets 15, 2411 and 55 parsed.
 
-Every line of a dataset is accounted for: a missing ``    -1`` delimiter, a truncated or
-shortened record, a value that is not a number or not finite, a node line where values
-are expected (or the reverse) ends in a :class:`~skfem_update.io.DataFileError` naming
-the line. Other dataset types are delimited but not parsed (their type is reported).
+Every line of a dataset that is read is accounted for: a missing ``    -1`` delimiter, a
+truncated or shortened record, a value that is not a number or not finite, a node line
+where values are expected (or the reverse) ends in a :class:`~skfem_update.io.DataFileError`
+naming the line. Other dataset types are delimited but not parsed (their type and lines
+are reported); binary datasets (``58b``) are skipped by the byte count of their type
+line. Dataset 2414 is parsed in :mod:`~skfem_update.io.uff_2414`.
 """
 from __future__ import annotations
 
@@ -13,19 +15,24 @@ import numpy as np
 
 from .errors import DataFileError
 
-__all__ = ["Block", "read_blocks", "parse_nodes", "parse_record55"]
+__all__ = ["Block", "float_field", "header55", "ints", "parse_nodes", "parse_record55", "read_blocks", "reals"]
 
 _W = 13          # E13.5 field width of dataset 55 (and record 8)
 
 
 @dataclass(frozen=True)
 class Block:
-    """One dataset: its type, the line numbers of its two delimiters and its body lines."""
+    """One dataset: its type, the line numbers of its two delimiters and its body lines.
+
+    A binary dataset (``58b``: a type line ending in ``b``) keeps only its ASCII header
+    lines in ``lines``; its binary data are skipped by the byte count of its type line.
+    """
 
     type: int
     first: int            # 1-based line of the opening "    -1"
     last: int             # 1-based line of the closing "    -1"
-    lines: tuple          # body lines (after the type line)
+    lines: tuple          # body lines (after the type line); the ASCII header of a binary dataset
+    binary: bool = False
 
     @property
     def body_first(self) -> int:
@@ -41,31 +48,89 @@ def _is_delimiter(line: str) -> bool:
     return line.strip() == "-1" and len(line.rstrip()) <= 6
 
 
-def _type_line(path, lines, i):
-    """The dataset number on line ``i`` (0-based), which follows an opening delimiter."""
-    if i >= len(lines) or not lines[i].strip():
-        raise DataFileError(path, f"line {i + 1}", "a dataset delimiter '    -1' must be followed by the dataset "
-                            "number")
-    t = lines[i]
+def _type_line(path, t: str, ln: int):
+    """(dataset number, binary header fields or None) of the type line ``t`` (line ``ln``)."""
+    if not t.strip():
+        raise DataFileError(path, f"line {ln}", "a dataset delimiter '    -1' must be followed by the dataset number")
     if _is_delimiter(t):
-        raise DataFileError(path, f"line {i + 1}", "two '    -1' delimiters in a row: an empty dataset, or a "
+        raise DataFileError(path, f"line {ln}", "two '    -1' delimiters in a row: an empty dataset, or a "
                             "delimiter was duplicated")
     try:
         typ = int(t[:6])
     except ValueError as e:
-        raise DataFileError(path, f"line {i + 1}", f"dataset number {t[:6].strip()!r} is not an integer") from e
+        raise DataFileError(path, f"line {ln}", f"dataset number {t[:6].strip()!r} is not an integer") from e
     if typ <= 0:
-        raise DataFileError(path, f"line {i + 1}", f"dataset number {typ} is not positive")
+        raise DataFileError(path, f"line {ln}", f"dataset number {typ} is not positive")
     rest = t[6:].strip()
     if rest[:1].lower() == "b":
-        raise DataFileError(path, f"line {i + 1}", f"dataset {typ} is binary; only ASCII universal files are read")
-    if rest and typ in (15, 55, 2411):
-        raise DataFileError(path, f"line {i + 1}", f"unexpected text {rest[:20]!r} after the dataset number {typ}")
-    return typ
+        try:
+            fields = [int(x) for x in rest[1:].split()]
+            if len(fields) < 4 or fields[2] < 0 or fields[3] < 0:
+                raise ValueError("too few fields")
+        except ValueError as e:
+            raise DataFileError(path, f"line {ln}", f"binary dataset {typ}: the type line must give the byte "
+                                "order, number format, number of ASCII header lines and number of bytes "
+                                f"(got {rest[:60]!r})") from e
+        return typ, fields
+    if rest and typ in (15, 55, 2411, 2414):
+        raise DataFileError(path, f"line {ln}", f"unexpected text {rest[:20]!r} after the dataset number {typ}")
+    return typ, None
+
+
+class _Text:
+    """The bytes of a file read line by line, with 1-based line numbers (CR LF or LF endings)."""
+
+    def __init__(self, raw: bytes):
+        self.raw, self.pos, self.ln = raw, 0, 1
+
+    def more(self) -> bool:
+        return self.pos < len(self.raw)
+
+    def line(self) -> str:
+        """The next line (without its ending), decoded; advances past it."""
+        j = self.raw.find(b"\n", self.pos)
+        end = len(self.raw) if j < 0 else j
+        s = self.raw[self.pos:end]
+        self.pos = end + 1 if j >= 0 else end
+        self.ln += 1 if j >= 0 else 0
+        return s[:-1].decode("utf-8", errors="replace") if s.endswith(b"\r") else s.decode("utf-8", errors="replace")
+
+    def skip_bytes(self, n: int) -> None:
+        self.ln += self.raw.count(b"\n", self.pos, self.pos + n)
+        self.pos += n
+
+
+def _binary_block(path, text: _Text, typ: int, fields, first: int) -> Block:
+    """A binary dataset: its ASCII header lines, the binary data skipped by their byte count."""
+    n_lines, n_bytes = fields[2], fields[3]
+    head = []
+    for _ in range(n_lines):
+        if not text.more():
+            break
+        head.append(text.line())
+    if len(head) < n_lines or text.pos + n_bytes > len(text.raw):
+        raise DataFileError(path, f"binary dataset {typ} starting at line {first}", f"its type line announces "
+                            f"{n_lines} header lines and {n_bytes} bytes of data, the file ends before (truncated)")
+    text.skip_bytes(n_bytes)
+    while text.more():
+        ln = text.ln
+        s = text.line()
+        if _is_delimiter(s):
+            return Block(typ, first, ln, tuple(head), binary=True)
+        if s.strip():
+            raise DataFileError(path, f"line {ln}", f"binary dataset {typ} starting at line {first}: after its "
+                                f"{n_bytes} bytes of data comes {s.strip()[:40]!r}, not the closing '    -1' (the "
+                                "byte count of its type line is wrong, or the file is damaged)")
+    raise DataFileError(path, f"binary dataset {typ} starting at line {first}", "has no closing '    -1' line "
+                        "(the file is truncated or the delimiter was deleted)")
 
 
 def read_blocks(path: str) -> list:
     """All datasets of a universal file, in file order.
+
+    ASCII datasets keep all their lines; binary ones (type line ``<n>b ...``, as dataset
+    58b) keep their ASCII header, their data are skipped by the byte count the type
+    line gives.
 
     Parameters
     ----------
@@ -78,31 +143,42 @@ def read_blocks(path: str) -> list:
     Raises
     ------
     DataFileError
-        Text outside a dataset, a dataset without its closing delimiter, a bad dataset number.
+        Text outside a dataset, a dataset without its closing delimiter, a bad dataset
+        number, a binary dataset whose byte count does not end at a delimiter.
     """
     with open(path, "rb") as fh:
-        text = fh.read().decode("utf-8", errors="replace")
-    lines = [s[:-1] if s.endswith("\r") else s for s in text.split("\n")]
-    blocks, i, n = [], 0, len(lines)
-    while i < n:
-        if not lines[i].strip():
-            i += 1
+        text = _Text(fh.read())
+    blocks = []
+    while text.more():
+        ln = text.ln
+        s = text.line()
+        if not s.strip():
             continue
-        if not _is_delimiter(lines[i]):
-            raise DataFileError(path, f"line {i + 1}", f"text outside a dataset: {lines[i][:40]!r} (a dataset "
+        if not _is_delimiter(s):
+            raise DataFileError(path, f"line {ln}", f"text outside a dataset: {s[:40]!r} (a dataset "
                                 "starts with a line '    -1')")
-        typ = _type_line(path, lines, i + 1)
-        j = next((k for k in range(i + 2, n) if _is_delimiter(lines[k])), None)
-        if j is None:
-            raise DataFileError(path, f"dataset {typ} starting at line {i + 1}", "has no closing '    -1' line "
-                                "(the file is truncated or the delimiter was deleted)")
-        blocks.append(Block(typ, i + 1, j + 1, tuple(lines[i + 2:j])))
-        i = j + 1
+        tl = text.ln
+        typ, binary = _type_line(path, text.line() if text.more() else "", tl)
+        if binary is not None:
+            blocks.append(_binary_block(path, text, typ, binary, ln))
+            continue
+        body = []
+        while True:
+            if not text.more():
+                raise DataFileError(path, f"dataset {typ} starting at line {ln}", "has no closing '    -1' line "
+                                    "(the file is truncated or the delimiter was deleted)")
+            k = text.ln
+            s = text.line()
+            if _is_delimiter(s):
+                blocks.append(Block(typ, ln, k, tuple(body)))
+                break
+            body.append(s)
     return blocks
 
 
 # --------------------------------------------------------------------------------- fields
-def _float(s: str) -> float:
+def float_field(s: str) -> float:
+    """A finite real from a text field (Fortran ``D`` exponents accepted); ValueError otherwise."""
     v = float(s.strip().replace("D", "E").replace("d", "e"))
     if not np.isfinite(v):
         raise ValueError(f"{s.strip()!r} is not finite")
@@ -120,7 +196,7 @@ def reals(path, line: str, k: int, ln: int, what: str, width: int | None = _W) -
         fields = [line[width * i:width * (i + 1)] for i in range(k)]
         if line[width * k:].strip() or any(not f.strip() for f in fields):
             raise ValueError("field layout")
-        return [_float(f) for f in fields]
+        return [float_field(f) for f in fields]
     except ValueError:
         pass
     parts = line.split()
@@ -128,7 +204,7 @@ def reals(path, line: str, k: int, ln: int, what: str, width: int | None = _W) -
         raise DataFileError(path, f"line {ln}", f"{what}: expected {k} numbers, found {len(parts)} fields "
                             f"in {line.strip()[:60]!r}")
     try:
-        return [_float(p) for p in parts]
+        return [float_field(p) for p in parts]
     except ValueError as e:
         raise DataFileError(path, f"line {ln}", f"{what}: {e}" if "finite" in str(e) else
                             f"{what}: {line.strip()[:60]!r} holds a field that is not a number") from e
@@ -189,8 +265,9 @@ def parse_nodes(path: str, block: Block) -> list:
 
 
 # ------------------------------------------------------------------------------- dataset 55
-def _header55(path, block: Block) -> tuple:
-    """Records 1-8: ID lines, record 6 and the analysis-specific integers and reals; next line index."""
+def header55(path: str, block: Block) -> tuple:
+    """Records 1-8 of a dataset 55: ID lines, record 6 (6 ints), the analysis-specific integers
+    (record 7 after the counts) and reals (record 8), and the index of the first data line."""
     L, b = block.lines, block.body_first
     if len(L) < 8:
         raise DataFileError(path, block.where, f"the header needs 8 lines (5 ID lines, records 6-8), the dataset "
@@ -219,7 +296,7 @@ def parse_record55(path: str, block: Block) -> dict:
     """A dataset 55 as a dict: ``ids``, ``model_type``, ``analysis_type``, ``data_ch``, ``data_type``,
     ``n_per_node``, ``ints`` (record 7 after the counts), ``reals`` (record 8), ``nodes`` (int
     array) and ``values`` (``(n_nodes, n_per_node)``, complex for data type 5)."""
-    ids, r6, iv, rv, start = _header55(path, block)
+    ids, r6, iv, rv, start = header55(path, block)
     model_type, analysis_type, data_ch, _, data_type, npn = r6
     b = block.body_first
     if data_type not in (2, 5):
