@@ -193,14 +193,76 @@ def read_skeletal(path, kind: str | None = None, mass: str | None = None, **over
     return ctor(nodes, members, **props, mass=mass, fixed=fixed, **extra)
 
 
+def _mesh_formats(p: Path) -> list:
+    """meshio's format names for the file's suffixes (``.vtu``, ``.msh``, ``.xdmf``, ...), as meshio reads them."""
+    meshio = _meshio()
+    formats, ext = [], ""
+    for suffix in reversed(p.suffixes):
+        ext = (suffix + ext).lower()
+        formats += meshio.extension_to_filetypes.get(ext, [])
+    return formats
+
+
+def _why_unreadable(p: Path, fmt: str, said: str) -> str:
+    """What is wrong with a file meshio could not read as ``fmt``, as precisely as can be told."""
+    if p.stat().st_size == 0:
+        return "the file is empty (0 bytes)"
+    if fmt in ("vtu", "xdmf") or p.suffix.lower() in (".vtu", ".xdmf", ".xmf"):
+        import xml.etree.ElementTree as ET
+        try:
+            ET.parse(p)
+        except ET.ParseError as e:
+            line, col = e.position
+            return f"line {line}, column {col}: not well-formed XML ({str(e).split(': line')[0]}): damaged or truncated"
+    return said or "damaged, truncated or not in this format"
+
+
+def _meshio_read(path):
+    """``meshio.read(path)``; a file meshio cannot read ends in a DataFileError naming file, format and problem.
+
+    meshio reports a failed read by printing the reason and raising ``SystemExit(1)``, which
+    ``except Exception`` does not catch; its readers raise many other types on damaged files.
+    """
+    import contextlib
+    import io
+
+    from .io.errors import DataFileError
+    meshio = _meshio()
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"mesh file not found: {p}")
+    if p.is_dir():
+        raise DataFileError(p, "", "is a folder, not a mesh file")
+    formats = _mesh_formats(p)
+    if not formats:
+        what = f"the suffix {p.suffix!r} names" if p.suffix else "a file without a suffix names"
+        raise DataFileError(p, "", f"{what} no mesh format meshio reads; skeletal models are written as .vtu "
+                            "(write_skeletal); meshio also reads .vtk, .msh, .xdmf, .med, .inp, .obj, ...")
+    problems = []
+    for fmt in formats:
+        said = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(said), contextlib.redirect_stderr(io.StringIO()):
+                return meshio.read(p, file_format=fmt)
+        except SystemExit:
+            problems.append(f"as {fmt}: {_why_unreadable(p, fmt, said.getvalue().strip())}")
+        except Exception as e:  # noqa: BLE001 - meshio's readers raise any type on a damaged file
+            problems.append(f"as {fmt}: {_why_unreadable(p, fmt, f'{type(e).__name__}: {e}')}")
+    raise DataFileError(p, "", "meshio cannot read the mesh " + "; ".join(problems))
+
+
 def _read_members(path):
     """(mesh, members (ne, 2), cell data, field data) of the file's ``"line"`` cells, in order."""
-    meshio = _meshio()
-    mesh = meshio.read(path)
+    mesh = _meshio_read(path)
     blocks = [i for i, c in enumerate(mesh.cells) if c.type == "line"]
     if not blocks:
         raise ValueError(f"{path}: no 'line' cells (members) in the mesh; found {[c.type for c in mesh.cells]}")
     members = np.concatenate([mesh.cells[i].data for i in blocks]).astype(np.int64)
+    n = len(mesh.points)
+    bad = np.flatnonzero((members < 0).any(axis=1) | (members >= n).any(axis=1))
+    if bad.size:
+        raise ValueError(f"{path}: members {bad[:10].tolist()} refer to nodes {members[bad[0]].tolist()}, ... outside "
+                         f"the file's {n} points (a damaged connectivity)")
     cdata = {}
     for name, arrs in mesh.cell_data.items():
         parts = [np.asarray(arrs[i]) for i in blocks]
@@ -251,6 +313,9 @@ def _file_mass(path, fdata, cdata):
 def _nodes(path, mesh, kind):
     """Node coordinates in the model's dimension (a planar model needs z = 0)."""
     pts = np.asarray(mesh.points, dtype=float)
+    if not np.all(np.isfinite(pts)):
+        bad = np.flatnonzero(~np.all(np.isfinite(pts), axis=1))
+        raise ValueError(f"{path}: node coordinates are NaN or inf at nodes {bad[:10].tolist()}")
     dim = 2 if kind in ("truss2d", "frame2d") else 3
     if pts.shape[1] < dim:
         raise ValueError(f"{path}: a {kind} model needs {dim}-D points, the file has {pts.shape[1]}-D")

@@ -6,7 +6,7 @@ import os
 from ..data import ModalData
 from .errors import DataFileError
 
-__all__ = ["existing_file", "build_modal_data"]
+__all__ = ["build_modal_data", "existing_file"]
 
 
 def existing_file(path, kind: str) -> str:

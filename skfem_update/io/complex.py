@@ -5,7 +5,7 @@ import warnings
 
 import numpy as np
 
-__all__ = ["mode_complexity", "complex_to_real"]
+__all__ = ["complex_to_real", "mode_complexity"]
 
 
 def mode_complexity(psi) -> dict:

@@ -1,7 +1,8 @@
 """MATLAB .mat reader (v4, v6, v7 via scipy.io; v7.3 HDF5 files are refused with advice)."""
 from __future__ import annotations
 
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 

@@ -69,17 +69,17 @@ def _matrix(buf, pos, end, e, depth=0):
     """Check one miMATRIX element whose data occupy ``buf[pos:end]``; return its name."""
     if depth > 20:
         raise _Bad(pos, "cell/struct nesting deeper than 20")
-    typ, start, n, p = _values(buf, pos, end, e, count=2, types={6}, what="array flags")
+    _, start, _, p = _values(buf, pos, end, e, count=2, types={6}, what="array flags")
     flags = _ints(buf, start, 2, 6, e)
     cls, cplx = flags[0] & 0xFF, bool(flags[0] & 0x800)
-    typ, start, nd, p = _values(buf, p, end, e, types={5}, what="dimensions")
+    _, start, nd, p = _values(buf, p, end, e, types={5}, what="dimensions")
     dims = _ints(buf, start, nd, 5, e)
     if nd < 2 or any(d < 0 for d in dims):
         raise _Bad(p, f"dimensions {dims} are not valid")
     count = 1
     for d in dims:
         count *= d
-    typ, start, nn, p = _values(buf, p, end, e, types={1, 2}, what="array name")
+    _, start, nn, p = _values(buf, p, end, e, types={1, 2}, what="array name")
     name = bytes(buf[start:start + nn]).decode("latin-1")
     if cls in _NUMERIC_CLASSES or cls == _CHAR:
         num = set(_SIZE) - {16, 17, 18} if cls != _CHAR else set(_SIZE)
