@@ -1,6 +1,8 @@
 """Readers/writers of modal test data: UFF (pyuff), MATLAB .mat, CSV."""
 import json
 import os
+import re
+import warnings
 
 import numpy as np
 import pytest
@@ -9,8 +11,16 @@ import scipy.io as sio
 import skfem_update as su
 from skfem_update import ModalData
 from skfem_update.correlation import mac
-from skfem_update.io import (complex_to_real, mode_complexity, read_csv, read_mat, read_uff, write_csv, write_uff,
-                             write_uff_shapes)
+from skfem_update.io import (
+    complex_to_real,
+    mode_complexity,
+    read_csv,
+    read_mat,
+    read_uff,
+    write_csv,
+    write_uff,
+    write_uff_shapes,
+)
 
 pyuff = pytest.importorskip("pyuff")
 
@@ -417,7 +427,7 @@ def test_csv_comments(tmp_path):
 
 
 # ------------------------------------------------------------- readers never invent or drop data
-from skfem_update.io import DataFileError  # noqa: E402
+from skfem_update.io import DataFileError
 
 
 def six_digit_data():
@@ -663,6 +673,7 @@ def test_data_imports_no_reader():
     import ast
     import subprocess
     import sys
+
     import skfem_update.data as data_mod
     tree = ast.parse(open(data_mod.__file__).read())
     top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
@@ -681,6 +692,7 @@ def test_data_imports_no_reader():
 def test_reader_functions_are_short():
     import ast
     import glob
+
     import skfem_update.io as pkg
     long = []
     for f in glob.glob(os.path.join(os.path.dirname(pkg.__file__), "*.py")):
@@ -717,8 +729,12 @@ def test_uff_mode_record_with_a_damaged_number_warns(tmp_path):
     k = [i for i in range(1, len(L)) if L[i].strip() == "55" and L[i - 1].strip() == "-1"][1]
     L[k] = L[k].replace("55", "56", 1)
     _write_lines(p, L)
-    with pytest.warns(UserWarning, match=r"dataset 56 \(lines \d+-\d+\) has the layout of a dataset 55"):
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
         r = read_uff(p)
+    said = [str(x.message) for x in w]
+    assert any(re.search(r"dataset 56 \(lines \d+-\d+\) has the layout of a dataset 55", m) for m in said), said
+    assert any(re.search(r"skipped dataset 56 \(not a dataset read here\) at lines \d+-\d+", m) for m in said), said
     assert r.n_modes == 2
 
 

@@ -17,7 +17,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from skfem_update import ModalData
-from skfem_update.io import DataFileError, read_csv, read_mat, read_uff, write_csv, write_uff
+from skfem_update.io import (
+    DataFileError,
+    read_csv,
+    read_mat,
+    read_uff,
+    write_csv,
+    write_uff,
+)
 
 pytest.importorskip("pyuff")
 

@@ -235,8 +235,8 @@ def test_modal_b_over_a_tells_hz(tmp_path):
 def test_frequency_text_in_id_lines_tells_the_unit(tmp_path):
     p = os.path.join(tmp_path, "txt.uff")
     s_hz = [complex(-0.02, 19.62), complex(-0.1, 33.1)]
-    _complex_file(p, s_hz, lambda s: [s.real, s.imag], lambda k: [f"Mode {k + 1}  {abs(s_hz[k]):.4f} Hz"] + ["NONE"] * 4)
-    with pytest.warns(UserWarning, match=r"look like Hz, not rad/s as read: the frequency in the ID lines equals \|s\|"):
+    _complex_file(p, s_hz, lambda s: [s.real, s.imag], lambda k: [f"Mode {k + 1}  {abs(s_hz[k]):.4f} Hz", *["NONE"] * 4])
+    with pytest.warns(UserWarning, match=r"look like Hz, not rad/s as read: the frequency in the ID lines equals \|s"):
         read_uff(p)
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -10,6 +10,7 @@ from ..data import ModalData
 from ._common import build_modal_data, existing_file
 from .complex import complex_to_real, warn_complexity
 from .errors import DataFileError
+from .labels import parse_dof_label
 from .mat_check import check_v5
 
 __all__ = ["read_mat"]
@@ -47,12 +48,18 @@ def _variables(path: str) -> dict:
         raise DataFileError(path, "", f"not a readable MATLAB .mat file ({type(e).__name__}: {e})") from e
 
 
+def _root(name: str) -> str:
+    """The variable of a reference ``"var"`` or ``"var.field.field"`` (a field of a MATLAB struct)."""
+    return name.split(".")[0]
+
+
 def _load(path: str, names: list) -> dict:
-    """The named variables; any failure of scipy.io.loadmat becomes a DataFileError."""
+    """The named variables (a struct field loads its struct); a failure of scipy.io.loadmat is a DataFileError."""
     import scipy.io as sio
 
+    names = list(dict.fromkeys(_root(n) for n in names))
     try:
-        vals = sio.loadmat(path, variable_names=list(dict.fromkeys(names)))
+        vals = sio.loadmat(path, variable_names=names)
     except Exception as e:
         raise DataFileError(path, f"variables {names}", f"cannot be read, the file is damaged "
                             f"({type(e).__name__}: {e})") from e
@@ -62,17 +69,39 @@ def _load(path: str, names: list) -> dict:
     return vals
 
 
+def _get(path: str, vals: dict, name: str):
+    """The value of a variable or of a field of a struct variable (``"modal.freq"``)."""
+    parts = name.split(".")
+    v = vals[parts[0]]
+    for k, f in enumerate(parts[1:], 1):
+        owner = ".".join(parts[:k])
+        fields = getattr(getattr(v, "dtype", None), "names", None)
+        if not fields:
+            raise DataFileError(path, f"variable {owner!r}", f"is not a struct, so it has no field {f!r}")
+        if f not in fields:
+            raise DataFileError(path, f"variable {owner!r}", f"struct has no field {f!r} (fields: {list(fields)})")
+        if v.size != 1:
+            raise DataFileError(path, f"variable {owner!r}", f"is a struct array of {v.size} elements; fields of a "
+                                "single struct are read")
+        v = v[f].flat[0]
+    return v
+
+
 def _numeric(path: str, vals: dict, name: str, what: str, allow_complex: bool = False) -> np.ndarray:
-    """Variable ``name`` as a finite, non-empty float (or complex) array."""
+    """Variable ``name`` (or struct field ``"var.field"``) as a finite, non-empty float (or complex) array."""
+    return _as_numeric(path, _get(path, vals, name), name, what, allow_complex)
+
+
+def _as_numeric(path: str, v, name: str, what: str, allow_complex: bool = False) -> np.ndarray:
     import scipy.sparse as sp
 
-    v = vals[name]
     if sp.issparse(v):
         v = v.toarray()
     v = np.asarray(v)
     where = f"variable {name!r}"
     if v.dtype.kind not in "biufc":
-        kind = ("a struct" if v.dtype.names else "a char array" if v.dtype.kind in "US" else
+        kind = (f"a struct with fields {list(v.dtype.names)} (name one as '{name}.{v.dtype.names[0]}')"
+                if v.dtype.names else "a char array" if v.dtype.kind in "US" else
                 "a cell array" if v.dtype.kind == "O" else f"dtype {v.dtype}")
         raise DataFileError(path, where, f"{what} must be a numeric array, got {kind}")
     if v.size == 0:
@@ -97,7 +126,7 @@ def _map_dof(path, idx0, dof_map, shown):
 
 
 def _need(name, what, path, table):
-    if name not in table:
+    if _root(name) not in table:
         raise DataFileError(path, "", f"no variable {name!r} for {what}; variables: {sorted(table)}")
     return name
 
@@ -144,7 +173,7 @@ def _dof_source(path, avail, dofs, dofs_file):
             dfile = existing_file(dofs_file, ".mat")
             _need(dofs, "measured DOF", dfile, _variables(dfile))
             return dfile, dofs
-        if dofs not in avail:
+        if _root(dofs) not in avail:
             raise DataFileError(path, "", f"no variable {dofs!r} for the measured DOF (variables: {sorted(avail)}); "
                                 "pass dofs_file= (the file holding it) or the indices as an array")
         return path, dofs
@@ -179,9 +208,56 @@ def _frequencies(path, vals, names):
             fs = _numeric(path, vals, names["fstd"], "frequency std").ravel()
             if fs.shape != f.shape:
                 raise DataFileError(path, f"variable {names['fstd']!r}", f"{fs.size} entries for {f.size} frequencies")
+        if names["unit"] == "rad/s":
+            f, fs = f / (2 * np.pi), None if fs is None else fs / (2 * np.pi)
     if fs is not None and np.any(fs < 0):
         raise DataFileError(path, f"variable {names['fstd'] or names['lstd']!r}", "negative standard deviations")
     return f, fs
+
+
+def _texts(v) -> list | None:
+    """The strings of a char matrix, a cell array of strings or a list of str; None for anything else."""
+    if isinstance(v, (list, tuple)) and v and all(isinstance(x, str) for x in v):
+        return [x.strip() for x in v]
+    a = np.asarray(v) if not isinstance(v, str) else np.asarray([v])
+    if a.dtype.kind in "US":
+        return [str(x).strip() for x in a.ravel()]
+    if a.dtype.kind == "O" and a.size:
+        out = []
+        for x in a.ravel():
+            x = np.asarray(x)
+            if x.dtype.kind not in "US" or x.size != 1:
+                return None
+            out.append(str(x.ravel()[0]).strip())
+        return out
+    return None
+
+
+def _measured(path, raw, name, one_based, dof_map):
+    """DOF labels, row signs and notes of the measured DOF (variable ``name``, None for the ``dofs`` argument):
+    indices (mapped by ``dof_map``) or sensor labels."""
+    where = "dofs argument" if name is None else f"variable {name!r}"
+    texts = _texts(raw)
+    if texts is None:
+        v = raw if name is None else _as_numeric(path, raw, name, "measured DOF")
+        idx0, idx = _dof_indices(path, v, where, one_based)
+        return [_map_dof(path, i0, dof_map, int(i)) for i0, i in zip(idx0, idx)], np.ones(idx.size), []
+    if dof_map is not None:
+        raise ValueError(f"dof_map maps integer DOF indices, but {where} names the measured DOF by text labels "
+                         f"({texts[:3]} ...); omit dof_map")
+    labels, signs = [], []
+    for k, t in enumerate(texts):
+        try:
+            lab, sign = parse_dof_label(t)
+        except ValueError as e:
+            raise DataFileError(path, f"{where}, entry {k + 1}", str(e)) from e
+        labels.append(lab)
+        signs.append(sign)
+    signs = np.asarray(signs, dtype=float)
+    neg = int(np.sum(signs < 0))
+    note = f"measured DOF from the {len(texts)} sensor labels of {where}" + \
+        (f"; {neg} measure along a negative axis: their rows are negated" if neg else "")
+    return labels, signs, [note]
 
 
 def _dof_indices(path, src, where, one_based):
@@ -219,14 +295,15 @@ def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = Non
              dofs: Any = "measDOFs", one_based: bool = True, dof_map: Mapping | Callable | Sequence | None = None,
              *, frequency_std: str | None = _AUTO, eigenvalue_std: str | None = _AUTO, shape_std: str | None = _AUTO,
              dofs_file=None, modes: Sequence[int] | None = None, names: Sequence[str] | None = None,
-             complexity_warning: float | None = 0.05) -> ModalData:
+             complexity_warning: float | None = 0.05, frequency_unit: str = "Hz") -> ModalData:
     """Read modal data from a MATLAB .mat file (variables named by the caller).
 
     Parameters
     ----------
     path : str or path-like
     frequencies : str, optional
-        Variable with natural frequencies in Hz (e.g. ``"freqExp"``).
+        Variable with natural frequencies in ``frequency_unit`` (e.g. ``"freqExp"``). Any
+        variable name may be a field of a MATLAB struct: ``"modal.freq"``.
     eigenvalues : str, optional
         Variable with eigenvalues ``omega^2`` in (rad/s)^2 (e.g. ``"lambdaExp"``),
         converted to Hz by ``sqrt(lambda) / (2 pi)``. Give one of the two; by default
@@ -235,8 +312,12 @@ def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = Non
         Variable with the shapes, ``(n_measured, r)``. Complex shapes are converted with
         :func:`complex_to_real`.
     dofs : str or array_like
-        Variable with the measured DOF indices (in this file, or in ``dofs_file``), or the
-        indices themselves.
+        Variable with the measured DOF (in this file, or in ``dofs_file``), or the DOF
+        themselves: integer indices, or sensor labels as text (a char matrix, a cell array
+        of strings or a list of str) such as ``'12:+X'``, ``'12Z-'``, ``'pt7:-RZ'`` or
+        ``'12:-3'`` (UFF direction codes 1-6). A label becomes ``(node, dof_name)``; a
+        sensor along a negative axis has its shape row negated (``data.notes`` says how
+        many).
     one_based : bool
         The indices are MATLAB 1-based (default); they are converted to 0-based.
     dof_map : dict, callable or sequence, optional
@@ -259,6 +340,9 @@ def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = Non
     names : sequence of str, optional
     complexity_warning : float or None
         Warn when complex-to-real conversion discards more than this fraction of a mode.
+    frequency_unit : {"Hz", "rad/s"}
+        Unit of the ``frequencies`` variable (and its std); rad/s values are divided by
+        2 pi.
 
     Returns
     -------
@@ -271,7 +355,9 @@ def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = Non
     DataFileError
         (a ValueError) naming the file, the variable and the problem: a damaged or
         non-MAT file, a MATLAB v7.3 (HDF5) file (not supported: save with ``-v7``), a
-        missing, empty, non-numeric or non-finite variable, inconsistent sizes.
+        missing, empty, non-numeric or non-finite variable (a struct: the message lists
+        its fields), a struct field that does not exist, a sensor label that is not one of
+        the forms read (the message lists them), inconsistent sizes.
 
     Examples
     --------
@@ -284,20 +370,22 @@ def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = Non
     >>> d.frequencies_hz, d.dofs
     (array([2.]), (2, 6))
     """
+    if frequency_unit not in ("Hz", "rad/s"):
+        raise ValueError(f"frequency_unit must be 'Hz' or 'rad/s', got {frequency_unit!r}")
     path = existing_file(path, ".mat")
     avail = _variables(path)
     vn = _variable_names(path, avail, frequencies, eigenvalues, shapes, frequency_std, eigenvalue_std, shape_std)
+    vn["unit"] = frequency_unit
     dfile, dsrc = _dof_source(path, avail, dofs, dofs_file)
     want = [vn["f"], shapes] + [v for v in (vn["fstd"], vn["lstd"], vn["sstd"]) if v is not None]
     vals = _load(path, want + ([dsrc] if dfile == path else []))
     if dfile is None:
-        idx0, idx = _dof_indices(path, dsrc, "dofs argument", one_based)
+        labels, signs, notes = _measured(path, dsrc, None, one_based, dof_map)
     else:
         dv = vals if dfile == path else _load(dfile, [dsrc])
-        idx0, idx = _dof_indices(dfile, _numeric(dfile, dv, dsrc, "measured DOF"), f"variable {dsrc!r}", one_based)
+        labels, signs, notes = _measured(dfile, _get(dfile, dv, dsrc), dsrc, one_based, dof_map)
     f, fs = _frequencies(path, vals, vn)
-    S = _shapes(path, vals, shapes, f.size, idx.size)
-    labels = [_map_dof(path, i0, dof_map, int(i)) for i0, i in zip(idx0, idx)]
+    S = _shapes(path, vals, shapes, f.size, len(labels)) * signs[:, None]
     sd = None
     if vn["sstd"] is not None:
         sd = _numeric(path, vals, vn["sstd"], "shape std")
@@ -307,8 +395,11 @@ def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = Non
     if np.iscomplexobj(S):
         S, info = complex_to_real(S, return_info=True)
         warn_complexity(info, path, complexity_warning)
+        notes.append("complex shapes converted to real normal modes; MPC per mode " +
+                     ", ".join(f"{x:.3f}" for x in info["mpc"]))
     data = build_modal_data(path, f"variable {shapes!r}", frequencies_hz=f, shapes=S.astype(float), dofs=labels,
-                            shape_std=sd, frequency_std=fs, names=tuple(names) if names is not None else ())
+                            shape_std=sd, frequency_std=fs, names=tuple(names) if names is not None else (),
+                            notes=tuple(notes))
     if modes is not None:
         modes = [int(m) for m in modes]
         bad = [m for m in modes if not 0 <= m < data.n_modes]

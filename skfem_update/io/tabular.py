@@ -10,6 +10,7 @@ import numpy as np
 from ..data import ModalData
 from ._common import build_modal_data, existing_file
 from .errors import DataFileError
+from .labels import parse_direction
 
 __all__ = ["read_csv", "write_csv"]
 
@@ -140,7 +141,11 @@ def _number(path: str, ln: int, cell: str, what: str, nonnegative: bool = False)
 
 
 def _dof(path: str, ln: int, row: list):
-    """The DOF of a data row: ``(node, name)`` or an int index."""
+    """The DOF of a data row, ``(node, name)`` or an int index, and the sign of its direction.
+
+    A dof cell naming a signed axis as test software writes it (``+Z``, ``-Y``, ``RX-``, or an
+    upper-case ``X``) becomes ``ux`` ... ``rz``; a negative one has sign -1 (its row is negated).
+    """
     if row[0] == "":
         try:
             i = int(row[1])
@@ -149,7 +154,7 @@ def _dof(path: str, ln: int, row: list):
                                 f"got {row[1]!r}") from e
         if i < 0:
             raise DataFileError(path, f"line {ln}", f"DOF index {i} is negative")
-        return i
+        return i, 1
     try:
         node = int(row[0])
     except ValueError as e:
@@ -159,7 +164,8 @@ def _dof(path: str, ln: int, row: list):
         raise DataFileError(path, f"line {ln}", f"node {node} is negative")
     if not row[1]:
         raise DataFileError(path, f"line {ln}", f"missing dof name for node {node}")
-    return node, row[1]
+    d = parse_direction(row[1], bare=False)
+    return ((node, row[1]), 1) if d is None else ((node, d[0]), d[1])
 
 
 def _frequency_row(path, ln, row, r, has_s, store):
@@ -176,22 +182,33 @@ def _frequency_row(path, ln, row, r, has_s, store):
 def _body(path: str, rows: list, r: int, has_s: bool, ncol: int):
     """Frequencies, frequency std, DOF, shapes and shape std of the rows after the header."""
     freq_rows: dict = {}
-    dofs, S, SD, seen = [], [], [], {}
+    dofs, S, SD, seen, renamed = [], [], [], {}, []
     for ln, row in rows:
         if len(row) != ncol:
             raise DataFileError(path, f"line {ln}", f"{len(row)} cells, the header has {ncol}")
         if row[0] in ("frequency_hz", "frequency_std"):
             _frequency_row(path, ln, row, r, has_s, freq_rows)
             continue
-        d = _dof(path, ln, row)
+        d, sign = _dof(path, ln, row)
         if d in seen:
             raise DataFileError(path, f"line {ln}", f"DOF {d!r} is listed twice (also on line {seen[d]})")
         seen[d] = ln
         dofs.append(d)
-        S.append([_number(path, ln, c, "shape value") for c in row[2:2 + r]])
+        S.append([sign * _number(path, ln, c, "shape value") + 0.0 for c in row[2:2 + r]])
+        if isinstance(d, tuple) and d[1] != row[1]:
+            renamed.append((row[1], d[1], sign))
         if has_s:
             SD.append([_number(path, ln, c, "shape std", nonnegative=True) for c in row[2 + r:]])
-    return freq_rows, dofs, S, SD
+    return freq_rows, dofs, S, SD, renamed
+
+
+def _rename_note(renamed) -> tuple:
+    if not renamed:
+        return ()
+    shown = ", ".join(dict.fromkeys(f"{a!r} -> {b}" for a, b, _ in renamed))
+    neg = sum(1 for *_, s in renamed if s < 0)
+    return (f"dof names of test software read as model DOF: {shown}" +
+            (f"; {neg} rows measured along a negative axis are negated" if neg else ""),)
 
 
 def read_csv(path, modes: Sequence[int] | None = None) -> ModalData:
@@ -206,7 +223,10 @@ def read_csv(path, modes: Sequence[int] | None = None) -> ModalData:
         ,<free-DOF index>,phi_1,...                   (DOF given as an int index)
 
     The header names the modes; ``std:`` columns (all or none, same order as the modes)
-    hold shape standard deviations. Frequencies are in Hz. Every row must have the
+    hold shape standard deviations. A dof name written as test software writes a
+    direction, with a sign (``+Z``, ``-Y``, ``RX-``) or as an upper-case axis (``X``, ``RZ``),
+    is read as ``ux`` ... ``rz``; the row of a negative direction is negated (``data.notes``
+    lists the renaming). Frequencies are in Hz. Every row must have the
     header's number of cells; ``std:`` cells of the frequency rows are left empty.
     The text is UTF-8, with or without a byte-order mark (Excel writes one); comment
     lines may hold any bytes (they are not decoded).
@@ -236,14 +256,15 @@ def read_csv(path, modes: Sequence[int] | None = None) -> ModalData:
         raise DataFileError(path, "", "empty CSV (no header)")
     ln, head = rows[0]
     mnames, has_s, ncol = _header(path, ln, head)
-    freq_rows, dofs, S, SD = _body(path, rows[1:], len(mnames), has_s, ncol)
+    freq_rows, dofs, S, SD, renamed = _body(path, rows[1:], len(mnames), has_s, ncol)
     if "frequency_hz" not in freq_rows:
         raise DataFileError(path, "", "no frequency_hz row")
     if not S:
         raise DataFileError(path, "", "no measured DOF rows")
     fstd = freq_rows["frequency_std"][1] if "frequency_std" in freq_rows else None
     data = build_modal_data(path, "", frequencies_hz=freq_rows["frequency_hz"][1], shapes=np.array(S), dofs=dofs,
-                            shape_std=np.array(SD) if has_s else None, frequency_std=fstd, names=tuple(mnames))
+                            shape_std=np.array(SD) if has_s else None, frequency_std=fstd, names=tuple(mnames),
+                            notes=_rename_note(renamed))
     if modes is not None:
         data = data.select([int(m) for m in modes])
     return data

@@ -109,7 +109,8 @@ def _normal_mode_notes(path, recs) -> list:
     r = bad[0]
     hint = " (lambda = f^2: the frequency field holds rad/s)" if _close(r["eigenvalue"], r["freq"] ** 2) else ""
     msg = (f"{len(bad)} of {len(both)} mode records have a frequency field that disagrees with their eigenvalue "
-           f"field, e.g. {r['block'].where}: f = {r['freq']:.6g} Hz gives (2 pi f)^2 = {(2 * np.pi * r['freq']) ** 2:.6g}"
+           f"field, e.g. {r['block'].where}: f = {r['freq']:.6g} Hz gives (2 pi f)^2 = "
+           f"{(2 * np.pi * r['freq']) ** 2:.6g}"
            f", the eigenvalue field is {r['eigenvalue']:.6g}{hint}; frequencies are read from the frequency field")
     warnings.warn(f"{path}: {msg}", UserWarning, stacklevel=4)
     return [msg]
