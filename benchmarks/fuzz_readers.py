@@ -3,6 +3,7 @@
 Run from a checkout's root (its ``skfem_update`` is the one tested)::
 
     python benchmarks/fuzz_readers.py --n 1000 --seed 0
+    python benchmarks/fuzz_readers.py --real --n 600 --seed 0    # the real exports of tests/data
 
 Base files: seeded random ModalData written with ``write_uff`` (with and without a model,
 so dataset 15 is exercised too), ``write_csv`` and ``scipy.io.savemat`` in the layout
@@ -33,6 +34,7 @@ import argparse
 import collections
 import os
 import pickle
+import re
 import select
 import signal
 import sys
@@ -134,43 +136,106 @@ def mutate(raw: bytes, rng, binary: bool):
 
 
 # ----------------------------------------------------------------------------------- censuses
+def _nodes_held(body, start, nv):
+    """{node: has data} of the node / value line pairs from ``body[start:]``, or None when they break the format."""
+    if (len(body) - start) % 2:
+        return None
+    rec = {}
+    for k in range(start, len(body), 2):
+        line = body[k + 1].rstrip()
+        f = line.split()
+        if len(f) != nv and len(line) == 13 * nv:  # E13.5 fields that touch: -1.0E-02-2.0E-02
+            f = [line[13 * i:13 * i + 13].strip() for i in range(nv)]
+        if len(f) != nv or len(body[k].split()) != 1:
+            return None
+        v = [float(x.replace("D", "E")) for x in f]
+        if not np.all(np.isfinite(v)):
+            return None
+        rec[int(body[k])] = any(x != 0 or s.startswith("-") for x, s in zip(v, f))
+    return rec
+
+
+def _census55(body):
+    """(mode key, nodes) of a dataset 55 body, "skip" for one that holds no mode shape, None when broken."""
+    r6 = [int(x) for x in body[5].split()]
+    if len(r6) == 6 and (r6[1] not in (2, 3, 7) or r6[4] not in (2, 5) or r6[5] not in (3, 6)):
+        return "skip"                             # not a mode shape: skipped and listed by the reader
+    mode = int(body[6].split()[3])
+    nv = r6[5] * (2 if r6[4] == 5 else 1)
+    if len(r6) != 6 or nv > 6:
+        return None
+    rec = _nodes_held(body, 8, nv)
+    return None if rec is None else (mode, rec)
+
+
+def _census2414(body):
+    """The same for a dataset 2414 body (records 1-13, then node / value line pairs)."""
+    r9 = [int(x) for x in body[8].split()]
+    if len(r9) != 6:
+        return None
+    loc, (at, rt, dt, n) = int(body[2]), (r9[1], r9[3], r9[4], r9[5])
+    if at not in (2, 3, 7) or loc != 1 or rt not in (8, 11, 12, 95, 96) or dt not in (2, 4, 5, 6) or n not in (3, 6):
+        return "skip"
+    nv = n * (2 if dt in (5, 6) else 1)
+    if nv > 6:
+        return None
+    rec = _nodes_held(body, 13, nv)
+    return None if rec is None else (tuple(int(x) for x in body[9].split()[:6]), rec)
+
+
+_BINARY = re.compile(rb"(?m)^ {0,5}\d{1,6}[bB] +(\d+) +(\d+) +(\d+) +(\d+)[^\n]*\n")
+
+
+def _without_binary_data(raw: bytes):
+    """The text with the data bytes of binary datasets (58b: byte count on the type line) cut out, or None."""
+    out, pos = [], 0
+    for m in _BINARY.finditer(raw):
+        if m.start() < pos:
+            return None
+        start = m.end()
+        for _ in range(int(m.group(3))):              # the ASCII header lines
+            j = raw.find(b"\n", start)
+            if j < 0:
+                return None
+            start = j + 1
+        end = start + int(m.group(4))
+        if end > len(raw):
+            return None
+        out += [raw[pos:start], b"\n"]
+        pos = end
+    return b"".join(out) + raw[pos:]
+
+
 def uff_census(raw: bytes):
     """(modes, nodes with data) held by a UFF text, or None when it breaks the format.
 
-    A mode is a dataset 55 of a modal analysis (type 2, 3 or 7) with real or complex data
-    and 3 or 6 values per node; other datasets 55 (static, frequency response, ...) are
-    skipped by the reader and listed in its notes, so they are not counted.
+    A mode is a dataset 55 (or, in a file without such, a dataset 2414 with data at nodes)
+    of a modal analysis (type 2, 3 or 7), with real or complex data and 3 or 6 values per
+    node; other datasets (static or frequency-response results, functions at a DOF,
+    binary ones) are skipped by the reader and listed in its notes, so they are not counted.
     """
+    raw = _without_binary_data(raw)
+    if raw is None:
+        return None
     L = [s.rstrip("\r") for s in raw.decode("latin-1").split("\n")]
     delim = [i for i, s in enumerate(L) if s.strip() == "-1"]
     if len(delim) % 2 or any(s.strip() for j, s in enumerate(L) if not any(a <= j <= b for a, b in
                                                                           zip(delim[::2], delim[1::2]))):
         return None
-    recs = []
+    recs = {"55": [], "2414": []}
     for a, b in zip(delim[::2], delim[1::2]):
-        if L[a + 1].strip() != "55":
+        kind = L[a + 1].strip()
+        if kind not in recs:
             continue
-        body = L[a + 2:b]
         try:
-            r6 = [int(x) for x in body[5].split()]
-            if len(r6) == 6 and (r6[1] not in (2, 3, 7) or r6[4] not in (2, 5) or r6[5] not in (3, 6)):
-                continue                          # not a mode shape: skipped and listed by the reader
-            mode = int(body[6].split()[3])
-            nv = r6[5] * (2 if r6[4] == 5 else 1)
-            if len(r6) != 6 or (len(body) - 8) % 2 or nv > 6:
-                return None
-            rec = {}
-            for k in range(8, len(body), 2):
-                f = body[k + 1].split()
-                if len(f) != nv or len(body[k].split()) != 1:
-                    return None
-                v = [float(x) for x in f]
-                if not np.all(np.isfinite(v)):
-                    return None
-                rec[int(body[k])] = any(x != 0 or s.startswith("-") for x, s in zip(v, f))
+            r = (_census55 if kind == "55" else _census2414)(L[a + 2:b])
         except (ValueError, IndexError):
             return None
-        recs.append((mode, rec))
+        if r is None:
+            return None
+        if r != "skip":
+            recs[kind].append(r)
+    recs = recs["55"] or recs["2414"]
     if not recs or len({m for m, _ in recs}) != len(recs) or len({frozenset(r) for _, r in recs}) != 1:
         return None
     held = {n for _, r in recs for n, has in r.items() if has}
@@ -323,12 +388,14 @@ def fuzz(n=1000, seed=0, bases=30, timeout=10.0, n_examples=3):
             if clean is None:
                 raise SystemExit(f"{fmt} base file {p} does not read: {getattr(err, 'message', err)!r}")
             out["roundtrip"][fmt, same(clean, d)] += 1
-            pool.append((open(p, "rb").read(), clean, reader))
+            with open(p, "rb") as fh:
+                pool.append((fh.read(), clean, reader))
         for k in range(n // len(MAKERS)):
             raw0, clean, reader = pool[int(rng.integers(len(pool)))]
             raw, kind = mutate(raw0, rng, binary=fmt == "mat")
             q = os.path.join(folder, f"mut{k}.{fmt}")
-            open(q, "wb").write(raw)
+            with open(q, "wb") as fh:
+                fh.write(raw)
             res, err = run_one(reader, q, timeout)
             cls = outcome(res, err, clean, fmt, raw, raw0)
             tally(out, fmt, cls, res, err, clean, kind, q, k, n_examples)
@@ -336,17 +403,63 @@ def fuzz(n=1000, seed=0, bases=30, timeout=10.0, n_examples=3):
     return out
 
 
+#: real exports and structure copies of tests/data with mode shapes (see its README)
+REAL_UFF = ("mixed_55_58b_58.uff", "rotor_like_eigenvalues_in_hz.uff", "testlab_like_eigenvalues_in_rad_s.uff",
+            "pyuff_uff55_sample_test_record10.uff", "pyuff_uff55_translation_rotation.uff",
+            "pyuff_uff55_translation.uff", "pyuff_NX_simulation_output.uff.gz", "pyuff_2411_and_2414.uff.gz")
+
+
+def fuzz_real(n=300, seed=0, timeout=10.0, n_examples=3, data_dir=None):
+    """Mutate the real UFF exports of ``tests/data`` (datasets 55, 2414, binary 58b, mixed files) and count outcomes.
+
+    Returns the dict of :func:`fuzz`, with the single format ``"uff"`` and ``bases`` the
+    number of real files.
+    """
+    import gzip
+    data_dir = data_dir or os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tests", "data")
+    rng = np.random.default_rng(seed)
+    folder = tempfile.mkdtemp(prefix="fuzz_readers_real_")
+    out = {"table": {"uff": collections.Counter()}, "examples": collections.defaultdict(list),
+           "roundtrip": collections.Counter(), "n": n, "seed": seed, "bases": len(REAL_UFF)}
+    t0 = time.perf_counter()
+    pool = []
+    for name in REAL_UFF:
+        opener = gzip.open if name.endswith(".gz") else open
+        with opener(os.path.join(data_dir, name), "rb") as fh:
+            raw = fh.read()
+        p = os.path.join(folder, name.removesuffix(".gz"))
+        with open(p, "wb") as fh:
+            fh.write(raw)
+        clean, err = run_one(sio_.read_uff, p, timeout)
+        if clean is None:
+            raise SystemExit(f"real file {name} does not read: {getattr(err, 'message', err)!r}")
+        out["roundtrip"]["uff", counts(clean, "uff") == uff_census(raw)] += 1
+        pool.append((raw, clean))
+    for k in range(n):
+        raw0, clean = pool[int(rng.integers(len(pool)))]
+        raw, kind = mutate(raw0, rng, binary=False)
+        q = os.path.join(folder, f"mut{k}.uff")
+        with open(q, "wb") as fh:
+            fh.write(raw)
+        res, err = run_one(sio_.read_uff, q, timeout)
+        tally(out, "uff", outcome(res, err, clean, "uff", raw, raw0), res, err, clean, kind, q, k, n_examples)
+    out["seconds"] = time.perf_counter() - t0
+    return out
+
+
 def print_report(out):
     table = out["table"]
-    print(f"skfem_update from {os.path.dirname(su.__file__)}; seed {out['seed']}; {out['n'] // 3} mutated files "
-          f"per format; {out['seconds']:.1f} s")
-    print("clean base files that read back to the ModalData written: " +
-          ", ".join(f"{f} {out['roundtrip'][f, True]}/{out['bases']}" for f in MAKERS))
+    fmts = list(table)
+    print(f"skfem_update from {os.path.dirname(su.__file__)}; seed {out['seed']}; {out['n'] // len(fmts)} mutated "
+          f"files per format; {out['seconds']:.1f} s")
+    what = "real files whose reading matches the census" if "real" in out else \
+        "clean base files that read back to the ModalData written"
+    print(f"{what}: " + ", ".join(f"{f} {out['roundtrip'][f, True]}/{out['bases']}" for f in fmts))
     w = max(len(c) for c in CLASSES) + 2
-    print(f"\n{'outcome':<{w}}" + "".join(f"{f:>8}" for f in MAKERS) + f"{'all':>8}")
+    print(f"\n{'outcome':<{w}}" + "".join(f"{f:>8}" for f in fmts) + f"{'all':>8}")
     extra = sorted({c for t in table.values() for c in t if c.startswith("  ")})
     for c in CLASSES + extra:
-        row = [table[f][c] for f in MAKERS]
+        row = [table[f][c] for f in fmts]
         print(f"{c:<{w}}" + "".join(f"{x:>8}" for x in row) + f"{sum(row):>8}")
     for (f, c), ex in sorted(out["examples"].items()):
         print(f"\n{f} {c}:")
@@ -361,8 +474,14 @@ def main(argv=None):
     ap.add_argument("--bases", type=int, default=30, help="base files per format")
     ap.add_argument("--timeout", type=float, default=10.0, help="seconds per file before it counts as a hang")
     ap.add_argument("--examples", type=int, default=3, help="examples printed per bad class and format")
+    ap.add_argument("--real", action="store_true", help="mutate the real UFF exports of tests/data instead")
     a = ap.parse_args(argv)
-    print_report(fuzz(a.n, a.seed, a.bases, a.timeout, a.examples))
+    if a.real:
+        out = fuzz_real(a.n, a.seed, a.timeout, a.examples)
+        out["real"] = True
+        print_report(out)
+    else:
+        print_report(fuzz(a.n, a.seed, a.bases, a.timeout, a.examples))
 
 
 if __name__ == "__main__":

@@ -29,3 +29,13 @@ def test_fuzz_readers_small_run(fuzz_module):
         bad = {c: t[c] for c in ("rejected (plain ValueError)", "garbage", "wrong exception", "crash", "hang")}
         assert not any(bad.values()), (fmt, t, dict(out["examples"]))
         assert out["roundtrip"][fmt, True] == 6                 # the clean files read back exactly
+
+
+def test_fuzz_real_exports_small_run(fuzz_module):
+    """Mutated real exports (datasets 55 and 2414, binary 58b in a mixed file): a DataFileError or a sound reading."""
+    out = fuzz_module.fuzz_real(n=60, seed=3, timeout=20.0)
+    t = out["table"]["uff"]
+    assert sum(t[c] for c in fuzz_module.CLASSES) == 60
+    assert out["roundtrip"]["uff", True] == len(fuzz_module.REAL_UFF)     # each clean file agrees with the census
+    bad = {c: t[c] for c in ("rejected (plain ValueError)", "garbage", "wrong exception", "crash", "hang")}
+    assert not any(bad.values()), (t, dict(out["examples"]))
