@@ -292,3 +292,30 @@ def test_notes_travel_with_the_data():
     assert ModalData(frequencies_hz=[1.0], shapes=[[1.0]], dofs=[(0, "uy")]).notes == ()
     with pytest.raises(ValueError, match="notes must be strings"):
         ModalData(frequencies_hz=[1.0], shapes=[[1.0]], dofs=[(0, "uy")], notes=[1])
+
+
+def test_dataset15_coordinates_in_a_dataset18_system_are_made_global(tmp_path):
+    """LMS Test.Lab writes a coordinate system per node (dataset 18); a node defined in one is transformed."""
+    src = read_text(data_file("pyuff_TestLab_161_164_18_15_82.uff", tmp_path)).split("\n")
+    k = next(i for i, s in enumerate(src) if s.startswith("         1         0         1         8"))
+    src[k] = "         1         1         1         8  1.00000e+00  0.00000e+00  2.00000e+00"   # in SYS1
+    mode = ["    -1", "    55"] + ["NONE"] * 5 + [f"{1:10d}{2:10d}{2:10d}{8:10d}{2:10d}{3:10d}",
+                                               f"{2:10d}{4:10d}{1:10d}{1:10d}", f"{7.5:13.5E}{0:13.5E}{0:13.5E}{0:13.5E}"]
+    for lab in (1, 2):
+        mode += [f"{lab:10d}", f"{0.0:13.5E}{1.0 / lab:13.5E}{0.0:13.5E}"]
+    p = os.path.join(tmp_path, "testlab_local.uff")
+    write_text(p, "\n".join(src + mode + ["    -1", ""]))
+    d, info = read_uff(p, return_info=True)
+    # SYS1: origin (-2.4, -0.95, 0), +x towards -X, +xz plane towards -Z: local (1, 0, 2) is global (-3.4, -0.95, -2)
+    np.testing.assert_allclose(info.node_coordinates[1], (-3.4, -0.95, -2.0), atol=1e-6)
+    assert info.node_coordinates[2] == (-2.6, 2.05, 0.0)                 # definition system 0: as written
+    assert any("coordinate systems [1] (dataset 18) transformed to global" in n for n in d.notes)
+    pts = np.array([info.node_coordinates[1], info.node_coordinates[2], (5.0, 5.0, 5.0)])
+    m = su.frame3d(pts, [[0, 1], [1, 2]], E=1.0, A=1.0, Iy=1.0, Iz=1.0, nu=0.3, rho=1.0, orientation=[0.0, 0.0, 1.0])
+    assert read_uff(p, model=m, tol=1e-5).dofs == ((0, "uy"), (1, "uy"))
+    j = next(i for i, s in enumerate(src) if s.startswith("         1         0         0         8         1"))
+    src[j] = "         1         1         0         8         1"                   # SYS1 made cylindrical
+    write_text(p, "\n".join(src + mode + ["    -1", ""]))
+    with pytest.raises(DataFileError, match=rf"line {j + 1}: coordinate system 1 is cylindrical; node coordinates are "
+                                            r"read in cartesian systems only"):
+        read_uff(p)

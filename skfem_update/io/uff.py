@@ -33,6 +33,7 @@ import numpy as np
 from ._common import build_modal_data, existing_file
 from .complex import complex_to_real, warn_complexity
 from .errors import DataFileError
+from .uff_cs import global_coordinates, parse_systems18
 from .uff_modes import check_records, collect_modes, skipped_notes
 from .uff_parse import Block, parse_nodes, parse_record55, read_blocks
 from .uff_units import eigenvalue_unit_notes, record_frequencies
@@ -51,7 +52,9 @@ class UffInfo:
     Attributes
     ----------
     node_coordinates : dict
-        UFF node label -> (x, y, z) as written in the file (before ``length_scale``).
+        UFF node label -> global (x, y, z) in the file's length unit (before
+        ``length_scale``): as written, except dataset 15 coordinates given in a coordinate
+        system of dataset 18, which are transformed (:mod:`~skfem_update.io.uff_cs`).
     node_map : dict
         UFF node label -> model node (when matched by coordinates or through ``dof_map``).
     rows : list of (int, int)
@@ -90,18 +93,24 @@ def _check_options(dof_map, model, zero_components, eigenvalue_unit):
         raise ValueError("give either dof_map or model, not both")
 
 
-def _node_coordinates(path, blocks) -> dict:
-    """UFF node label -> (x, y, z) from every dataset 15 and 2411."""
-    coords, where = {}, {}
-    for b in blocks:
-        if b.type not in (15, 2411) or b.binary:
-            continue
-        for lab, xyz, ln in parse_nodes(path, b):
+def _node_coordinates(path, blocks) -> tuple:
+    """UFF node label -> global (x, y, z) from every dataset 15 and 2411, and notes on coordinate systems."""
+    coords, where, notes = {}, {}, []
+    parsed = [parse_nodes(path, b, systems=True) for b in blocks if b.type in (15, 2411) and not b.binary]
+    systems = {}
+    if any(cs for nodes in parsed for *_, cs in nodes):       # dataset 18 is read only when a node uses it
+        for b in blocks:
+            if b.type == 18 and not b.binary:
+                systems.update(parse_systems18(path, b))
+    for written in parsed:
+        nodes, said = global_coordinates(path, written, systems)
+        notes += [n for n in said if n not in notes]
+        for lab, xyz, ln in nodes:
             if lab in coords and not np.allclose(coords[lab], xyz, rtol=1e-6, atol=0.0):
                 raise DataFileError(path, f"line {ln}", f"node {lab} is defined twice with different coordinates "
                                     f"{coords[lab]} (line {where[lab]}) and {xyz}")
             coords[lab], where[lab] = xyz, ln
-    return coords
+    return coords, notes
 
 
 def _warn_lookalikes(path, blocks):
@@ -371,8 +380,9 @@ def read_uff(path, dof_map: Mapping | None = None, model=None, tol: float = 1e-6
     _check_options(dof_map, model, zero_components, eigenvalue_unit)
     path = existing_file(path, "UFF")
     blocks = read_blocks(path)
-    coords = _node_coordinates(path, blocks)
+    coords, cs_notes = _node_coordinates(path, blocks)
     every, skipped_sets, used, notes = _mode_records(path, blocks, dataset)
+    notes += cs_notes
     notes += eigenvalue_unit_notes(path, every, eigenvalue_unit)
     recs = _select(every, modes)
     freqs, damping, numbers = record_frequencies(recs, eigenvalue_unit)

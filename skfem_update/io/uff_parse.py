@@ -236,9 +236,9 @@ def _nodes15(path, block: Block) -> list:
         if len(parts) != 7:
             raise DataFileError(path, f"line {ln}", f"a node of dataset 15 needs 7 fields (label, 3 coordinate "
                                 f"systems/colour, x, y, z), found {len(parts)}")
-        lab = ints(path, " ".join(parts[:4]), 4, ln, "node label and systems")[0]
+        lab, cs = ints(path, " ".join(parts[:4]), 4, ln, "node label and systems")[:2]
         xyz = reals(path, " ".join(parts[4:]), 3, ln, "node coordinates", width=None)
-        out.append((lab, tuple(xyz), ln))
+        out.append((lab, tuple(xyz), ln, cs))
     return out
 
 
@@ -251,17 +251,21 @@ def _nodes2411(path, block: Block) -> list:
         ln = block.body_first + k
         lab = ints(path, block.lines[k], 4, ln, "node label and systems")[0]
         xyz = reals(path, block.lines[k + 1], 3, ln + 1, "node coordinates", width=25)
-        out.append((lab, tuple(xyz), ln))
+        out.append((lab, tuple(xyz), ln, 0))
     return out
 
 
-def parse_nodes(path: str, block: Block) -> list:
-    """``[(label, (x, y, z), line), ...]`` of a dataset 15 or 2411."""
+def parse_nodes(path: str, block: Block, systems: bool = False) -> list:
+    """``[(label, (x, y, z), line), ...]`` of a dataset 15 or 2411, as written.
+
+    With ``systems=True`` each tuple also holds the definition coordinate system of a
+    dataset 15 node (field 2; 0 for dataset 2411, whose coordinates are in the part system).
+    """
     out = _nodes15(path, block) if block.type == 15 else _nodes2411(path, block)
-    for lab, _, ln in out:
+    for lab, _, ln, _ in out:
         if lab < 0:
             raise DataFileError(path, f"line {ln}", f"node label {lab} is negative")
-    return out
+    return out if systems else [t[:3] for t in out]
 
 
 # ------------------------------------------------------------------------------- dataset 55
