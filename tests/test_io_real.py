@@ -116,7 +116,7 @@ def test_mixed_file_reads_the_modes_and_names_what_it_skipped(tmp_path):
     alone, _ = quiet_read(data_file("pyuff_uff55_translation.uff", tmp_path))
     p = data_file("mixed_55_58b_58.uff", tmp_path)
     with pytest.warns(UserWarning, match=r"3 mode shapes read from dataset 55; skipped dataset 58b \(function at a "
-                                         r"DOF.*\) at lines 58-71 \(binary; only ASCII datasets are read\); "
+                                         r"DOF.*\) at lines 58-71 \(binary, and it holds no mode shapes\); "
                                          r"dataset 58 .* at lines 72-88"):
         d = read_uff(p, zero_components="keep")
     np.testing.assert_array_equal(d.shapes, alone.shapes)

@@ -86,7 +86,8 @@ def _parse_all(path, blocks):
     recs, skipped = {55: [], 2414: []}, []
     for b in blocks:
         if b.binary:
-            skipped.append((b, "binary; only ASCII datasets are read"))
+            skipped.append((b, "binary; mode shapes are read from ASCII datasets 55 and 2414 only" if b.type in
+                            (55, 2414) else f"binary, and it {_NONE}"))
         elif b.type in (15, 2411):
             continue
         elif b.type in (55, 2414):
