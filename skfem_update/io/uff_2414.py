@@ -100,15 +100,43 @@ def _value_line(path, line: str, ln: int, what: str) -> list:
     raise DataFileError(path, f"line {ln}", f"{what}: {line.strip()[:60]!r} holds a field that is not a number")
 
 
+def _regular(L, nv: int, per: int):
+    """Nodes and values of data lines in which every node takes ``per`` lines (a label line, then values
+    whose blank-separated numbers add up to ``nv``); None when they do not, or hold anything else."""
+    body = L[13:]
+    if per < 2 or not body or len(body) % per:
+        return None
+    try:
+        nodes = np.array([int(s) for s in body[0::per]], dtype=np.int64)
+        rows = [body[q::per] for q in range(1, per)]
+        counts = np.array([[len(s.split()) for s in r] for r in rows]).sum(axis=0)
+        text = " ".join(" ".join(r) for r in zip(*rows))
+        V = np.array(text.replace("D", "E").replace("d", "e").split(), dtype=float)
+    except ValueError:
+        return None
+    if np.any(counts != nv) or V.size != nodes.size * nv or not np.all(np.isfinite(V)):
+        return None
+    if any(_is_label(s) for r in rows for s in r):
+        return None
+    return nodes, V.reshape(nodes.size, nv)
+
+
 def parse_record2414(path: str, block: Block, h: dict) -> dict:
     """Nodes and values of a dataset 2414 of mode shapes at nodes (``not_a_shape2414(h)`` is None).
 
     Returns ``h`` completed with ``nodes`` (int array) and ``values`` (``(n_nodes,
-    n_per_node)``, complex for data types 5 and 6).
+    n_per_node)``, complex for data types 5 and 6). Data in which every node takes the
+    same number of lines are read in one pass; anything else line by line, which names
+    the line of a problem.
     """
     cplx = h["data_type"] in (5, 6)
     nv = h["n_per_node"] * (2 if cplx else 1)
     L, b = block.lines, block.body_first
+    per = next((q for q in range(1, min(len(L) - 13, nv + 2)) if _is_label(L[13 + q])), len(L) - 13)
+    fast = _regular(L, nv, per)
+    if fast is not None:
+        V = fast[1][:, 0::2] + 1j * fast[1][:, 1::2] if cplx else fast[1]
+        return {**h, "nodes": fast[0], "values": V}
     nodes, values, k = [], [], 13
     while k < len(L):
         if not L[k].strip():

@@ -9,6 +9,7 @@ line. Dataset 2414 is parsed in :mod:`~skfem_update.io.uff_2414`.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -179,8 +180,11 @@ def read_blocks(path: str) -> list:
 # --------------------------------------------------------------------------------- fields
 def float_field(s: str) -> float:
     """A finite real from a text field (Fortran ``D`` exponents accepted); ValueError otherwise."""
-    v = float(s.strip().replace("D", "E").replace("d", "e"))
-    if not np.isfinite(v):
+    try:
+        v = float(s)
+    except ValueError:
+        v = float(s.strip().replace("D", "E").replace("d", "e"))
+    if not math.isfinite(v):
         raise ValueError(f"{s.strip()!r} is not finite")
     return v
 
