@@ -2,12 +2,13 @@
 
 Run from a checkout's root (its ``skfem_update`` is the one tested)::
 
-    python benchmarks/read_real_exports.py
+    python benchmarks/read_real_exports.py [--time]
 
 For every universal file of ``tests/data`` (see its README): the modes, nodes and measured
 DOF read; whether frequencies, node labels, coordinates and shape values are identical
 (bit for bit) to pyuff's reading; the warnings and notes; or the error, for files without
-mode shapes. Then the mesh and array errors of ``read_skeletal`` and ``read_arrays``.
+mode shapes. Then the mesh and array errors of ``read_skeletal`` and ``read_arrays``; with
+``--time`` the reading time of the two dataset 2414 files against pyuff, side by side.
 """
 from __future__ import annotations
 
@@ -131,7 +132,30 @@ def report_errors(folder):
             print(f"   {name}: {type(e).__name__}: {e.where + ': ' if e.where else ''}{e.problem}")
 
 
+def report_time(folder, repeat=3):
+    """read_uff against pyuff's read_sets on the two 2414 files, side by side in this process (best of ``repeat``)."""
+    import time
+
+    import pyuff
+    print(f"\n== reading time, best of {repeat} (load average {os.getloadavg()[0]:.1f})")
+    for name in ("pyuff_NX_simulation_output.uff.gz", "pyuff_2411_and_2414.uff.gz"):
+        p = _plain(name, folder)
+        ours, theirs = [], []
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                read_uff(p)
+                ours.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                pyuff.UFF(p).read_sets()
+                theirs.append(time.perf_counter() - t0)
+        print(f"   {name}: read_uff {min(ours):.3f} s, pyuff {min(theirs):.3f} s, ratio {min(ours) / min(theirs):.2f}")
+
+
 if __name__ == "__main__":
     with tempfile.TemporaryDirectory() as tmp:
         report_uff(tmp)
         report_errors(tmp)
+        if "--time" in sys.argv:
+            report_time(tmp)

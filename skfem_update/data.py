@@ -154,7 +154,7 @@ class ModalData:
         if len(names) != f.size:
             raise ValueError(f"names has {len(names)} entries for {f.size} modes")
         object.__setattr__(self, "names", names)
-        notes = (self.notes,) if isinstance(self.notes, str) else tuple(self.notes)
+        notes = () if self.notes is None else (self.notes,) if isinstance(self.notes, str) else tuple(self.notes)
         if not all(isinstance(n, str) for n in notes):
             raise ValueError(f"notes must be strings, got {[type(n).__name__ for n in notes]}")
         object.__setattr__(self, "notes", notes)
