@@ -14,7 +14,7 @@
     x+ = J^T (J J^T + alpha^2 I)^-1 (J x - r), alpha = 1e-3 ||J||_2, clipped to [-0.9, 1].
 (c) **SMU pedestrian bridge** (real data, 17 substructure factors, SMU bounds): the default call
     ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" -> "modal", frequencies first:
-    ``modal_fit.default_modal_weighting``; also ``method="modal", options={"shape_weight": 0.05}``) against a plain
+    ``weights.default_modal_weighting``; also ``method="modal", options={"shape_weight": 0.05}``) against a plain
     ``least_squares`` (trf, 2-point) on MAC-paired relative frequency errors and 1 - MAC from the
     same start (all factors 0) inside the same bounds. Both results are scored by one function here
     (modes(r + 4), pairing by MAC): max |paired frequency error| and mean MAC.

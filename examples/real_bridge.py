@@ -9,7 +9,7 @@ pairing (``res.pairs_before`` / ``res.pairs_after``).
 
 Main run: the default call ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" ->
 ``"modal"``, a fit of frequencies and sensor shapes, SMU's formulation, with the "frequencies first"
-weighting of :func:`skfem_update.modal_fit.default_modal_weighting`: each relative eigenvalue error
+weighting of :func:`skfem_update.weights.default_modal_weighting`: each relative eigenvalue error
 weighs 1, each mode's normalized shape residual 0.01, so the shapes only decide between parameter
 sets that fit the frequencies equally; mean MAC pays a little, 0.956 -> 0.931). The parameter
 standard deviations come from the measured stds (first-order covariance). For comparison

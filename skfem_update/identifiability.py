@@ -37,7 +37,7 @@ CHANGED = 1e-9
 
 def _jacobian(problem, res, cols):
     """(whitened J over ``cols`` at the updated model, the objective)."""
-    from .methods.modal import noise_weights
+    from .weights import noise_weights
     from .objective import ModalPropertyResidual
 
     data = problem.data

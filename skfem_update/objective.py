@@ -14,7 +14,7 @@ sensitivities (never by re-solves; finite differences only in the tests). Three 
   best-fit shape residuals of the paired modes, close modes by cluster subspace), and
   :class:`CandidateMisfit`, the objective of one hidden-effect candidate's strengths ``build(x)``.
 
-The solvers (:mod:`skfem_update.solvers`: bounded Levenberg-Marquardt, truncated-SVD Gauss-Newton,
+The solvers (:mod:`skfem_update.optimize.solvers`: bounded Levenberg-Marquardt, truncated-SVD Gauss-Newton,
 projected forward-selection gains) take any of them. The point-wise protocol avoids repeated
 eigen-solutions: ``at(x, near)`` evaluates once and keeps what the Jacobian needs in a
 :class:`Point`; ``near`` (the current iterate) lets the modal objectives track modes between
@@ -24,7 +24,7 @@ Examples
 --------
 >>> import numpy as np, skfem_update as su
 >>> from skfem_update.parameters import ParameterSpace
->>> from skfem_update.methods.modal import modal_residual_weights
+>>> from skfem_update.weights import modal_residual_weights
 >>> from skfem_update.objective import ModalPropertyResidual
 >>> model = su.paper_cantilever2d()
 >>> truth = model.with_parameters(E=model.parameters["E"] * 0.9)
@@ -75,12 +75,12 @@ class Point:
 
 class Objective(abc.ABC):
     """``J(x) = ||r(x)||^2`` over the relative parameters of a
-    :class:`~skfem_update.updating.ParameterSpace` (``size`` parameters, ``labels``).
+    :class:`~skfem_update.parameters.ParameterSpace` (``size`` parameters, ``labels``).
 
     Subclasses implement :meth:`at` and :meth:`jacobian_at`; ``weights`` gives the weight of each
     residual entry (``r = weights * raw residual``). Counters ``n_eigensolutions`` and
     ``n_factorizations`` state the cost actually paid; ``n_low_rank`` counts the evaluations
-    taken from low-rank updates of kept factorizations instead (:mod:`skfem_update.trials`)."""
+    taken from low-rank updates of kept factorizations instead (:mod:`skfem_update.linalg.lowrank`)."""
 
     def __init__(self, space):
         self.ps = space
@@ -144,7 +144,7 @@ class ModalForceState:
 
     @classmethod
     def from_parts(cls, x, model, V, R, Q, weights, seconds=0.0) -> "ModalForceState":
-        """A state whose expansions were computed elsewhere (:mod:`skfem_update.trials`)."""
+        """A state whose expansions were computed elsewhere (:mod:`skfem_update.linalg.lowrank`)."""
         st = cls.__new__(cls)
         st.x, st.model, st.V, st.R, st.Q, st.weights, st.seconds = x, model, V, R, Q, weights, seconds
         st.J = float(sum((weights[i] * np.linalg.norm(R[i])) ** 2 for i in range(len(R))))
@@ -251,11 +251,11 @@ def modal_property_residual(lam_a, Vsel, data, rows, wf, ws):
 
 
 class ModalPropertyResidual(Objective):
-    """Modal-property residual (see :mod:`skfem_update.modal_fit` for the formula and the weights
+    """Modal-property residual (see :mod:`skfem_update.methods.modal` for the formula and the weights
     ``wf`` (r,), ``ws`` (n_M, r)) of the modes paired by MAC, tracked between iterates.
 
     The Jacobian comes from the element sensitivities
-    (:class:`~skfem_update.sensitivity.ModalLinearization`): Fox's eigenvalue derivatives and
+    (:class:`~skfem_update.linalg.sensitivity.ModalLinearization`): Fox's eigenvalue derivatives and
     Nelson-adjoint sensor-shape derivatives, one factorization per paired mode for all parameters
     at once (finite differences cost an eigen-solution per parameter)."""
 

@@ -212,6 +212,6 @@ def finalize(res: UpdateResult, problem, stop: Stop, identifiability: dict | Non
 
 def noise_basis(data) -> str:
     """What a whitening rests on: "measured" (both standard deviations given) or the assumed levels
-    of :func:`skfem_update.methods.modal.noise_weights` for what is missing."""
+    of :func:`skfem_update.weights.noise_weights` for what is missing."""
     missing = [w for w, v in (("0.1 % frequency", data.frequency_std), ("1 % shape", data.shape_std)) if v is None]
     return "measured" if not missing else "assumed noise (" + ", ".join(missing) + ")"

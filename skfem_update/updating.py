@@ -13,7 +13,7 @@ import numpy as np
 
 from .data.modal import ModalData
 from .methods import greedy, modal, regions, sbebe
-from .methods.modal_force import force_weights
+from .weights import force_weights
 from .model.parametric import MatrixGroup, ParametricModel
 from .parameters import ParameterSpace
 from .problem import TimeLimit, UpdateProblem, method_options
@@ -42,7 +42,7 @@ def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpac
     * few global parameters (<= 30 substructure factors of matrices from another code, springs)
       or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
       a fit of frequencies and sensor shapes of all of them, weighted "frequencies first"
-      (:func:`skfem_update.modal_fit.default_modal_weighting`) unless weights are given;
+      (:func:`skfem_update.weights.default_modal_weighting`) unless weights are given;
     * otherwise (skeletal or small models, many local candidates): ``"modal-greedy"`` when the
       data carry standard deviations (noisy shapes: the modal-property misfit is whitened, BIC
       stop), else ``"greedy"`` (sparse SB-EBE selection with refits; exact for noise-free data).

@@ -1,4 +1,4 @@
-"""The one objective interface (skfem_update.objective) and the shared solvers (skfem_update.solvers).
+"""The one objective interface (skfem_update.objective) and the shared solvers (skfem_update.optimize.solvers).
 
 Each implementation's Jacobian is checked against finite differences of its own definition, and
 one solver (bounded Levenberg-Marquardt) is run on each implementation from a separate truth.
@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 import skfem_update as su
 from skfem_update.objective import WhitenedModalMisfit as Misfit, modes_of
-from skfem_update.methods.modal import modal_residual_weights
+from skfem_update.weights import modal_residual_weights
 from skfem_update.objective import CandidateMisfit, ModalForceResidual, ModalPropertyResidual, Objective
 from skfem_update.linalg.sensitivity import ModalLinearization
 from skfem_update.optimize.solvers import levenberg_marquardt, projected_gains, tsvd_solve

@@ -144,7 +144,7 @@ def test_bridge_default_call_frequencies_first(bridge):
     """The default call with SMU's bounds (auto -> "modal", frequencies first): measured max paired
     frequency error 0.262 % (nominal 20.0 %; the least-squares limit of a frequencies-only fit in
     these bounds), mean MAC 0.931 (nominal 0.956), every factor inside its bounds. Issue #8's
-    0.25 % / 0.935 is not reached (see modal_fit.default_modal_weighting for the measured front)."""
+    0.25 % / 0.935 is not reached (see weights.default_modal_weighting for the measured front)."""
     rb, _ = bridge
     res, seconds, bnd = rb.run(method="auto")
     s = rb.digest(res, seconds, bnd, "default")

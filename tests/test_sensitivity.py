@@ -121,7 +121,7 @@ def test_bad_input():
 def test_modal_fit_jacobian_matches_forward_differences():
     """The modal-property residual's exact Jacobian (used by method="modal") against the
     forward-difference oracle it replaced."""
-    from skfem_update.methods.modal import modal_residual_weights
+    from skfem_update.weights import modal_residual_weights
     from skfem_update.objective import ModalPropertyResidual
 
     truth = su.paper_cantilever2d()

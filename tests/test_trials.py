@@ -1,4 +1,4 @@
-"""Exact trial objectives by low-rank updates (skfem_update.trials) against direct evaluation.
+"""Exact trial objectives by low-rank updates (skfem_update.linalg.lowrank) against direct evaluation.
 
 Every trial is checked against a new ModalForceState at the trial's x (one assembly and one
 expansion per mode): the two must agree to round-off, including removals that leave a member

@@ -1,4 +1,4 @@
-"""Off-screen PyVista pictures (skfem_update.viz): real PNGs through VTK, checked for content."""
+"""Off-screen PyVista pictures (skfem_update.reporting.viz): real PNGs through VTK, checked for content."""
 import numpy as np
 import pytest
 

@@ -123,7 +123,7 @@ class ModalData:
         s = np.asarray(self.shapes)
         if np.iscomplexobj(s):
             raise ValueError("shapes must be real normal modes; convert complex shapes first "
-                             "(ModalData.from_uff does this, see skfem_update.io.complex_to_real)")
+                             "(ModalData.from_uff does this, see skfem_update.data.io.complex_to_real)")
         s = s.astype(float)
         if s.ndim == 1 and f.size == 1:
             s = s[:, None]
@@ -321,17 +321,17 @@ class ModalData:
     @classmethod
     def from_uff(cls, path, **kwargs) -> "ModalData":
         """Read a UFF file (mode shapes from datasets 55 or 2414, nodes from 15 / 2411; other datasets
-        skipped and listed in ``notes``); see :func:`skfem_update.io.read_uff`."""
+        skipped and listed in ``notes``); see :func:`skfem_update.data.io.read_uff`."""
         return _reader("uff")(path, **kwargs)
 
     @classmethod
     def from_mat(cls, path, **kwargs) -> "ModalData":
-        """Read a MATLAB .mat file; see :func:`skfem_update.io.read_mat`."""
+        """Read a MATLAB .mat file; see :func:`skfem_update.data.io.read_mat`."""
         return _reader("mat")(path, **kwargs)
 
     @classmethod
     def from_csv(cls, path, **kwargs) -> "ModalData":
-        """Read a CSV file; see :func:`skfem_update.io.read_csv`."""
+        """Read a CSV file; see :func:`skfem_update.data.io.read_csv`."""
         return _reader("csv")(path, **kwargs)
 
 

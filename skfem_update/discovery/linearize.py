@@ -1,7 +1,7 @@
 """One linearization of the current model for screening every candidate effect at once.
 
 :func:`linearization` returns an object with the interface of
-``skfem_update.sensitivity.ModalLinearization`` (the lead's module): when that module exists it
+``skfem_update.linalg.sensitivity.ModalLinearization`` (the lead's module): when that module exists it
 is used, else the private stand-in :class:`_StandIn` below (Fox's eigenvalue derivatives and
 Nelson-type shape derivatives through one bordered factorization per mode, adjoint solves on the
 sensor rows).
@@ -18,7 +18,7 @@ __all__ = ["linearization"]
 def linearization(K, M, lam, Phi, rows, modes):
     """``ModalLinearization(K, M, lam, Phi, rows, modes)``: all computed modes (lam, Phi), derivatives of
     ``modes`` at the sensor rows (free-DOF sparse K, M; mass-normalized Phi)."""
-    try:                                      # the lead's implementation (skfem_update.sensitivity)
+    try:                                      # the lead's implementation (skfem_update.linalg.sensitivity)
         from ..linalg.sensitivity import ModalLinearization
     except ImportError:                       # pragma: no cover - stand-in for a checkout without it
         return _StandIn(K, M, np.asarray(lam)[modes], np.asarray(Phi)[:, modes], rows)

@@ -101,7 +101,7 @@ def short(kind, loc):
 
 
 def drawing(kind, loc, value, units, model) -> dict:
-    """Keyword arguments of :func:`skfem_update.viz.render_effect_map` for the continuum, joint and
+    """Keyword arguments of :func:`skfem_update.reporting.viz.render_effect_map` for the continuum, joint and
     global kinds (region patch, boundary spring, joint spiral, global tint); ValueError otherwise."""
     loc = tuple(loc)
     u = f" {units}" if units else ""

@@ -152,7 +152,7 @@ class Factorization:
     ``route`` "splu" (SuperLU, COLAMD) or "pardiso" (MKL PARDISO, symmetric indefinite, as in
     :func:`_solve_pardiso`). Used for Nelson's reduced impedances (:mod:`skfem_update.linalg.sensitivity`),
     whose adjoint solves all sensor right-hand sides on one factorization, and for the shift-invert
-    operator of :meth:`skfem_update.model.ParametricModel.modes`.
+    operator of :meth:`skfem_update.model.parametric.ParametricModel.modes`.
 
     ``upper=True``: ``A`` is already the CSR upper triangle with every diagonal entry stored
     (:func:`upper_with_diagonal`), e.g. from a fixed-pattern pencil; solutions come back in

@@ -8,7 +8,7 @@ candidates cost 200 r factorizations (``benchmarks/bench_cost.py``: 59 % of V.A'
 
 A trial changes the elements of its parameters only, so it changes each impedance
 ``Z_i = K - w_i^2 M`` by ``P D_i P^T`` with ``P`` the element DOF (a few columns) and ``D_i`` the
-change of the element matrices. The expansion's augmented matrix (:func:`~skfem_update.expansion.
+change of the element matrices. The expansion's augmented matrix (:func:`~skfem_update.linalg.expansion.
 augmented_matrix`) then changes by ``W S W^T``,
 
     S = [[0, D_N], [D_N^T, 0]],   W = [P (first block) | P_N (second block, unmeasured DOF)],
@@ -184,9 +184,8 @@ class TrialObjectives:
         """The :class:`~skfem_update.objective.ModalForceState` at ``x`` (expansions, residuals,
         residual bases, J) by low-rank updates, when ``x`` differs from the base state in the
         parameters of at most ``max_elements`` elements; None when it does not apply (then
-        evaluate directly). Costs no factorization."""
-        from ..objective import ModalForceState
-
+        evaluate directly). Costs no factorization. (The state class is the base state's own.)"""
+        ModalForceState = type(self.st)
         x = np.asarray(x, dtype=float)
         t = tuple(int(k) for k in np.flatnonzero(x != self.st.x))
         if not t:                           # a copy: callers attach their own logs to states

@@ -79,7 +79,7 @@ class _Pencil:
     the union of their patterns, CSR. ``K - lam M`` with the rows and columns of some DOF replaced
     by the identity then has the same pattern for every ``lam`` and every choice of DOF, so a
     factorization's analysis can be reused
-    (:meth:`~skfem_update.expansion.Factorization.refactor`), and no matrix is re-assembled."""
+    (:meth:`~skfem_update.linalg.factor.Factorization.refactor`), and no matrix is re-assembled."""
 
     def __init__(self, K, M):
         K, M = sp.coo_matrix(K), sp.coo_matrix(M)
@@ -119,7 +119,7 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     ``Z = K - lam_i M`` once and solve for the sensor rows; ``W`` is projected off the cluster (see
     the module doc for the formula it serves). ``pencil``: a :class:`_Pencil` of (K, M) (made here
     if None); ``holder``: a dict in which the factorization is kept for the next mode (sequential
-    use only: its analysis is reused, :meth:`~skfem_update.expansion.Factorization.refactor`); the
+    use only: its analysis is reused, :meth:`~skfem_update.linalg.factor.Factorization.refactor`); the
     caller frees ``holder["F"]``."""
     i, lam_i, Pc = item
     n = K.shape[0]
@@ -178,7 +178,7 @@ class ModalLinearization:
     modes : int array, optional
         Columns of ``Phi`` whose derivatives are wanted (default all); outputs follow this order.
     solver : "auto" | "splu" | "pardiso"
-        Sparse factorization of the reduced impedances (as in :func:`~skfem_update.expansion.expand_mode`).
+        Sparse factorization of the reduced impedances (as in :func:`~skfem_update.linalg.expansion.expand_mode`).
     cluster_rtol : float
         Relative eigenvalue gap below which modes count as repeated.
 
@@ -300,7 +300,7 @@ class ModalLinearization:
     def parameter_derivatives(self, model, space, mass: bool, subset: Sequence[int] | None = None,
                               shapes: bool = True, chunk: int = 20000):
         """Derivatives with respect to the relative parameters ``x`` of a
-        :class:`~skfem_update.updating.ParameterSpace` (``p = p0 (1 + x)``), from the element
+        :class:`~skfem_update.parameters.ParameterSpace` (``p = p0 (1 + x)``), from the element
         sensitivities of ``model`` (whose free-DOF K, M this linearization was built from).
 
         Returns

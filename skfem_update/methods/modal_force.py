@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 
-from ..data.modal import ModalData
 from ..model.parametric import MatrixGroup
 from ..objective import ModalForceResidual
 from ..optimize.solvers import tsvd_solve
@@ -21,31 +20,8 @@ from ..problem import UpdateProblem
 from ..result import UpdateResult, cost_of, make_result
 from ..status import Stop, finalize
 
-__all__ = ["ForceProblem", "force_weights", "scale_groups", "start", "state_at", "gn_step", "gn_direction", "fix_scale",
+__all__ = ["ForceProblem", "scale_groups", "start", "state_at", "gn_step", "gn_direction", "fix_scale",
            "finish", "initial_history"]
-
-
-def force_weights(data: ModalData, kind) -> np.ndarray:
-    """Mode weights of the modal force residuals: "none" (1 per flexible mode), "relative" (each
-    flexible mode divided by max(w_i^2, w_ref^2): its relative eigenvalue error) or an array (r,).
-
-    Rigid-body modes (0 Hz) get weight 0: every element stiffness annihilates a rigid motion
-    (dK_e v = 0) and w = 0 removes the mass term, so their columns of B vanish for exact data; with
-    noisy shapes their residual K v is pure noise that the correction would otherwise "explain" by
-    softening members. They are still expanded."""
-    lam = data.eigenvalues
-    rigid = data.frequencies_hz == 0
-    if isinstance(kind, str):
-        if kind == "none":
-            return np.where(rigid, 0.0, 1.0)
-        if kind == "relative":
-            ref = lam[lam > 0].min() if np.any(lam > 0) else 1.0
-            return np.where(rigid, 0.0, 1.0 / np.maximum(lam, ref))
-        raise ValueError(f"weights must be 'relative', 'none', 'std' or an array, got {kind!r}")
-    w = np.asarray(kind, dtype=float)
-    if w.shape != lam.shape or np.any(w < 0) or not np.all(np.isfinite(w)):
-        raise ValueError(f"weights must be {lam.size} finite non-negative values")
-    return w
 
 
 def scale_groups(ps, mass: bool) -> list:

@@ -10,8 +10,8 @@ modal force residuals; here the same idea works on *regions* of the mesh:
    spacing equal to the radius (every scale covers the mesh with overlapping balls; about
    n_elements regions in all).
 2. **Screen** -- from *one* linearization of the modal-property residual ``r(x)`` (frequencies and
-   sensor shapes, :mod:`skfem_update.modal_fit`) with the exact Jacobian of every element
-   (:mod:`skfem_update.sensitivity`: one eigen-solution + one factorization per mode), the
+   sensor shapes, :mod:`skfem_update.methods.modal`) with the exact Jacobian of every element
+   (:mod:`skfem_update.linalg.sensitivity`: one eigen-solution + one factorization per mode), the
    linearized misfit decrease of every region is ``(a_R^T r)^2 / ||a_R||^2`` with ``a_R = J 1_R``
    (orthogonal matching pursuit: columns projected off the regions already chosen). The region
    that best explains the residual wins; by Cauchy-Schwarz it is the one whose response is most
@@ -25,7 +25,7 @@ modal force residuals; here the same idea works on *regions* of the mesh:
    would otherwise win with a factor below -1 and then explain little.
 4. **Stop** when a further region lowers the whitened misfit (chi-square: measured standard
    deviations, or where the data carry none the assumed 0.1 % frequency / 1 % shape noise of
-   :func:`skfem_update.modal_fit.noise_weights`) by less than the BIC penalty ``2 ln N``, or at
+   :func:`skfem_update.weights.noise_weights`) by less than the BIC penalty ``2 ln N``, or at
    ``max_terms``. Noise-free synthetic data are thus fitted down to the assumed noise, not to
    round-off. If the data are still not explained, an exchange pass tries to replace each chosen
    region by the best alternative (a region chosen early can be a local minimum).
@@ -444,13 +444,13 @@ def _polish(st, polish_iter, polish_tol, log):
 def run(problem):
     """``method="regions"``: localization of compact regions from one linearization of the
     modal-property residual (frequencies and sensor shapes), whitened by the measured standard
-    deviations or the assumed noise of :func:`skfem_update.methods.modal.noise_weights`."""
+    deviations or the assumed noise of :func:`skfem_update.weights.noise_weights`."""
     from scipy.stats import chi2 as _chi2
 
     from ..objective import ModalPropertyResidual
     from ..result import make_result
     from ..status import Stop, finalize, noise_basis
-    from .modal import noise_weights
+    from ..weights import noise_weights
 
     model, data, ps = problem.model, problem.data, problem.space
     # k: the pairing's number of modes, so that its eigen-solutions are reused

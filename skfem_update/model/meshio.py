@@ -220,7 +220,7 @@ def _meshio_read(path):
     import contextlib
     import io
 
-    from ..data.io.errors import DataFileError
+    from ..errors import DataFileError
     meshio = _meshio()
     p = Path(path)
     if not p.exists():

@@ -4,7 +4,7 @@
 :func:`skfem_update.discover`) and writes
 
 * ``map_<parameter>.png``: each updated parameter's relative change drawn on the structure
-  (PyVista, :func:`skfem_update.viz.render_parameter_map`), one per effective product
+  (PyVista, :func:`skfem_update.reporting.viz.render_parameter_map`), one per effective product
   (``map_effective_EA.png``; ``map_effective_rhoA.png``, mass per length, when rho is updated)
   too, with the sensors marked, each quantity's own true change (when known) dashed, and the
   result's ``regions`` (continua) outlined;
@@ -13,7 +13,7 @@
   (Fig. 15), ``strain_energy.png`` (Fig. 12), ``expansion_errors.png`` (Fig. 14), each when
   the result has the data for it (what was skipped, and why, is in ``summary.json``);
 * ``effect.png`` (a :func:`skfem_update.discover` report with an effect): where the effect is,
-  on the analytical model in grey (:func:`skfem_update.viz.render_effect_map`): a spring symbol
+  on the analytical model in grey (:func:`skfem_update.reporting.viz.render_effect_map`): a spring symbol
   at its node and DOF, a sphere for a point mass, the changed or missing element highlighted;
   first on the page, under the effect's description;
 * ``summary.json``: ``result.summary()`` plus ``"files"``, ``"skipped"``, ``"element_numbering"``
@@ -285,7 +285,7 @@ def _effect_text(effect) -> str:
 
 
 def _effect_drawing(effect, model) -> dict:
-    """Keyword arguments of :func:`skfem_update.viz.render_effect_map` for a discovered effect.
+    """Keyword arguments of :func:`skfem_update.reporting.viz.render_effect_map` for a discovered effect.
 
     ``effect`` has ``kind`` and ``location`` (``(node, dof_name)``, ``(node,)`` or ``(element,)``,
     0-based) and optionally ``magnitude``, ``units`` and ``parameter``; raises ValueError when

@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 
 from ..modal import ModalData
-from .errors import DataFileError
+from ...errors import DataFileError
 
 __all__ = ["build_modal_data", "existing_file"]
 

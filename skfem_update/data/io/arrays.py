@@ -8,7 +8,7 @@ import zlib
 import numpy as np
 
 from ._common import existing_file
-from .errors import DataFileError
+from ...errors import DataFileError
 
 __all__ = ["read_arrays"]
 
@@ -87,7 +87,7 @@ def read_arrays(path) -> dict:
         ``.npz``: arrays saved with :func:`numpy.savez` (returned by their names), or one
         sparse matrix saved with :func:`scipy.sparse.save_npz` (returned under the file's
         stem). ``.mat``: MATLAB v4 / v6 / v7 variables (sparse ones as scipy sparse
-        matrices), after the structure check of :mod:`~skfem_update.io.mat_check`.
+        matrices), after the structure check of :mod:`~skfem_update.data.io.mat_check`.
 
     Returns
     -------

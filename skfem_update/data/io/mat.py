@@ -9,7 +9,7 @@ import numpy as np
 from ..modal import ModalData
 from ._common import build_modal_data, existing_file
 from .complex import complex_to_real, warn_complexity
-from .errors import DataFileError
+from ...errors import DataFileError
 from .labels import parse_dof_label
 from .mat_check import check_v5
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import struct
 import zlib
 
-from .errors import DataFileError
+from ...errors import DataFileError
 
 __all__ = ["check_v5"]
 

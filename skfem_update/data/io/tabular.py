@@ -9,7 +9,7 @@ import numpy as np
 
 from ..modal import ModalData
 from ._common import build_modal_data, existing_file
-from .errors import DataFileError
+from ...errors import DataFileError
 from .labels import parse_direction
 
 __all__ = ["read_csv", "write_csv"]

@@ -1,7 +1,7 @@
 """Universal files (UFF): mode shapes from datasets 55 or 2414, node coordinates from 15 / 2411.
 
-Reading uses the strict parsers of :mod:`~skfem_update.io.uff_parse` and
-:mod:`~skfem_update.io.uff_2414` (no dependency). A file may hold any mix of datasets:
+Reading uses the strict parsers of :mod:`~skfem_update.data.io.uff_parse` and
+:mod:`~skfem_update.data.io.uff_2414` (no dependency). A file may hold any mix of datasets:
 the mode shapes are read from the ASCII datasets 55 or 2414 of a modal analysis, every
 other dataset (functions at a DOF 58 / 58b, static or frequency-response results, element
 data, binary datasets, ...) is skipped and listed in ``data.notes`` (and warned about when
@@ -11,14 +11,14 @@ it holds data). UFF components 1..6 of a node are ``ux, uy, uz, rx, ry, rz`` in 
 Measured and unmeasured components. Dataset 55 stores 3 (or 6) components per node, so
 unmeasured directions of a measured node are padded with zeros. :func:`read_uff` leaves
 out (by default) the components that are ``+0`` in every mode: they carry no
-measurement. :func:`write_uff` (in :mod:`~skfem_update.io.uff_write`) writes a measured
+measurement. :func:`write_uff` (in :mod:`~skfem_update.data.io.uff_write`) writes a measured
 component that is zero in every mode as ``-0.0`` so that it reads back as measured, and
 marks its files (ID line 3 ``skfem-update node_offset=<k>``) so that node labels and mode
 names read back exactly.
 
 Units. Frequencies of normal modes are Hz (the formats' unit). Complex eigenvalues are
 read in ``eigenvalue_unit`` (rad/s, the formats' unit, by default) and checked against
-the records' own redundancy (:mod:`~skfem_update.io.uff_units`): a warning names the
+the records' own redundancy (:mod:`~skfem_update.data.io.uff_units`): a warning names the
 likely unit when modal A / B or the ID lines point to the other one.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ import numpy as np
 
 from ._common import build_modal_data, existing_file
 from .complex import complex_to_real, warn_complexity
-from .errors import DataFileError
+from ...errors import DataFileError
 from .uff_cs import global_coordinates, parse_systems18
 from .uff_modes import check_records, collect_modes, skipped_notes
 from .uff_parse import Block, parse_nodes, parse_record55, read_blocks
@@ -54,7 +54,7 @@ class UffInfo:
     node_coordinates : dict
         UFF node label -> global (x, y, z) in the file's length unit (before
         ``length_scale``): as written, except dataset 15 coordinates given in a coordinate
-        system of dataset 18, which are transformed (:mod:`~skfem_update.io.uff_cs`).
+        system of dataset 18, which are transformed (:mod:`~skfem_update.data.io.uff_cs`).
     node_map : dict
         UFF node label -> model node (when matched by coordinates or through ``dof_map``).
     rows : list of (int, int)
@@ -327,7 +327,7 @@ def read_uff(path, dof_map: Mapping | None = None, model=None, tol: float = 1e-6
         Unit of the complex eigenvalue ``s`` of analysis types 3/7 (the formats say
         rad/s); the natural frequency is ``|s| / (2 pi)`` for rad/s and ``|s|`` for Hz. It
         is checked against the records' redundancy (modal A and B, a frequency in the ID
-        lines; see :mod:`~skfem_update.io.uff_units`): a ``UserWarning`` names the likely
+        lines; see :mod:`~skfem_update.data.io.uff_units`): a ``UserWarning`` names the likely
         unit and the frequencies it gives when they point to the other unit.
     complexity_warning : float or None
         Warn when complex-to-real conversion discards more than this fraction of a mode.

@@ -4,15 +4,15 @@ Records 1-13 (label, name, dataset location, 5 ID lines, record 9 with the analy
 and data types, the analysis-specific integers of records 10-11 and reals of records 12-13)
 are read for every dataset 2414; the data at nodes (records 14-15) only for the ones that
 hold mode shapes. Every line of those is accounted for, as in
-:mod:`~skfem_update.io.uff_parse`: a node with too few or too many values, a value that is
-not a finite number, a missing line, end in a :class:`~skfem_update.io.DataFileError`
+:mod:`~skfem_update.data.io.uff_parse`: a node with too few or too many values, a value that is
+not a finite number, a missing line, end in a :class:`~skfem_update.data.io.DataFileError`
 naming the line.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .errors import DataFileError
+from ...errors import DataFileError
 from .uff_parse import Block, float_field, ints, reals
 
 __all__ = ["ANALYSIS_TYPES", "header2414", "not_a_shape2414", "parse_record2414"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import DataFileError
+from ...errors import DataFileError
 from .uff_parse import Block, ints, reals
 
 __all__ = ["global_coordinates", "parse_systems18"]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import DataFileError
+from ...errors import DataFileError
 from .uff_2414 import ANALYSIS_TYPES, header2414, not_a_shape2414, parse_record2414
 from .uff_parse import Block, header55, parse_record55
 

@@ -2,10 +2,10 @@
 
 Every line of a dataset that is read is accounted for: a missing ``    -1`` delimiter, a
 truncated or shortened record, a value that is not a number or not finite, a node line
-where values are expected (or the reverse) ends in a :class:`~skfem_update.io.DataFileError`
+where values are expected (or the reverse) ends in a :class:`~skfem_update.data.io.DataFileError`
 naming the line. Other dataset types are delimited but not parsed (their type and lines
 are reported); binary datasets (``58b``) are skipped by the byte count of their type
-line. Dataset 2414 is parsed in :mod:`~skfem_update.io.uff_2414`.
+line. Dataset 2414 is parsed in :mod:`~skfem_update.data.io.uff_2414`.
 """
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import DataFileError
+from ...errors import DataFileError
 
 __all__ = ["Block", "float_field", "header55", "ints", "parse_nodes", "parse_record55", "read_blocks", "reals"]
 

@@ -123,7 +123,7 @@ def eigenvalue_unit_notes(path: str, recs: list, eigenvalue_unit: str) -> list:
     ----------
     path : str
     recs : list of dict
-        Normalized mode records (:func:`~skfem_update.io.uff_modes.collect_modes`).
+        Normalized mode records (:func:`~skfem_update.data.io.uff_modes.collect_modes`).
     eigenvalue_unit : {"rad/s", "Hz"}
         The unit the complex eigenvalues are read in.
     """

@@ -1,7 +1,7 @@
 """Writing universal files (UFF): mode shapes as dataset 55 with the nodes as dataset 15 or 2411.
 
 Writing uses ``pyuff`` (optional: ``pip install skfem-update[uff]``). A measured component
-that is zero in every mode is written as ``-0.0`` so that :func:`~skfem_update.io.read_uff`
+that is zero in every mode is written as ``-0.0`` so that :func:`~skfem_update.data.io.read_uff`
 reads it back as measured (``+0`` is the padding of unmeasured directions), and ID line 3
 records ``skfem-update node_offset=<k>`` so that node labels and mode names read back exactly.
 """

@@ -1,4 +1,4 @@
-"""The one exception the readers raise for a bad data file."""
+"""The one exception raised for a bad input file (modal data or a mesh), with where and why."""
 from __future__ import annotations
 
 import os

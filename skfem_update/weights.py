@@ -1,0 +1,118 @@
+"""Every weighting of the package's residuals, in one place.
+
+* modal force residuals (the paper's objective, "sbebe" / "greedy"): one weight per mode,
+  :func:`force_weights`;
+* modal-property residuals (relative eigenvalue errors and normalized sensor-shape residuals of the
+  paired modes, "modal", "modal-greedy", "regions", identifiability): :func:`modal_residual_weights`
+  (measured standard deviations, or unit frequency weights and a shape weight),
+  :func:`noise_weights` (measured standard deviations, or the assumed 0.1 % frequency and 1 % shape
+  noise: a chi-square), :func:`default_modal_weighting` ("frequencies first" for few global
+  parameters).
+
+Relative eigenvalue errors have twice the relative standard deviation of the frequency, hence
+``w_f = f / (2 s_f)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .data.modal import ModalData
+
+__all__ = ["force_weights", "modal_residual_weights", "noise_weights", "default_modal_weighting",
+           "FREQUENCIES_FIRST_SHAPE_WEIGHT"]
+
+
+def force_weights(data: ModalData, kind) -> np.ndarray:
+    """Mode weights of the modal force residuals: "none" (1 per flexible mode), "relative" (each
+    flexible mode divided by max(w_i^2, w_ref^2): its relative eigenvalue error) or an array (r,).
+
+    Rigid-body modes (0 Hz) get weight 0: every element stiffness annihilates a rigid motion
+    (dK_e v = 0) and w = 0 removes the mass term, so their columns of B vanish for exact data; with
+    noisy shapes their residual K v is pure noise that the correction would otherwise "explain" by
+    softening members. They are still expanded."""
+    lam = data.eigenvalues
+    rigid = data.frequencies_hz == 0
+    if isinstance(kind, str):
+        if kind == "none":
+            return np.where(rigid, 0.0, 1.0)
+        if kind == "relative":
+            ref = lam[lam > 0].min() if np.any(lam > 0) else 1.0
+            return np.where(rigid, 0.0, 1.0 / np.maximum(lam, ref))
+        raise ValueError(f"weights must be 'relative', 'none', 'std' or an array, got {kind!r}")
+    w = np.asarray(kind, dtype=float)
+    if w.shape != lam.shape or np.any(w < 0) or not np.all(np.isfinite(w)):
+        raise ValueError(f"weights must be {lam.size} finite non-negative values")
+    return w
+
+
+
+#: shape weight of the "frequencies first" default (see :func:`default_modal_weighting`)
+FREQUENCIES_FIRST_SHAPE_WEIGHT = 0.01
+
+
+def default_modal_weighting(data) -> float:
+    """Shape weight of ``update(method="auto")`` when it chose "modal" (few global parameters):
+    frequencies first, shapes only to decide between parameter sets that fit them equally.
+
+    Every paired mode's relative eigenvalue error weighs 1 and its normalized shape residual
+    (squared norm = 1 - MAC) weighs ``FREQUENCIES_FIRST_SHAPE_WEIGHT`` = 0.01. Why, measured on
+    the SMU bridge (real data, 17 substructure factors, 5 modes at 58 sensors, SMU bounds):
+
+    * a model with model-form error cannot reach the measured shapes, only the frequencies
+      (17 factors, 5 frequencies); whitening by the measured std (each of 58 shape entries by its
+      std) lets the shapes swamp the frequencies: 14.8 % max frequency error, 13/17 factors on
+      a bound, for a mean MAC 0.953 (nominal 0.956);
+    * unit frequency weights and shape weight w trace a front: w = 0.005 and 0.01 give the
+      same fit (0.262 % max error, mean MAC 0.931: the limit "frequencies only, shapes break the
+      ties"), 0.05: 0.373 % / 0.932, 0.1: 0.447 % / 0.933, 0.2: 0.97 % / 0.934; 20 random starts
+      at w = 0.1 found no better basin, and a constrained search (SLSQP, max error <= 0.25 %)
+      found at most MAC 0.933;
+    * std-whitened frequencies with small shape weights let the mode with the widest std drift
+      (mode 5, 2 % std: 0.61 % error).
+
+    The frequency std of these data is the test-to-test scatter (0.5-2 %), not the error of the
+    identified mean, so it does not say how closely the model may follow the frequencies.
+    """
+    return FREQUENCIES_FIRST_SHAPE_WEIGHT
+
+
+def modal_residual_weights(data, shape_weight: float = 1.0, use_std: bool = True):
+    """(w_f (r,), w_s (n_M, r)) as described in the module docstring (``use_std=False``: unit
+    frequency weights and ``shape_weight`` on the shapes, whatever the data's std)."""
+    f = data.frequencies_hz
+    if use_std and data.frequency_std is not None:
+        s = np.asarray(data.frequency_std, dtype=float)
+        s = np.maximum(s, 0.1 * np.median(s[s > 0])) if np.any(s > 0) else np.ones_like(s)
+        wf = np.where(f > 0, f / (2.0 * s), 0.0)
+    else:
+        wf = np.where(f > 0, 1.0, 0.0)
+    norms = np.linalg.norm(data.shapes, axis=0)
+    if use_std and data.shape_std is not None:
+        S = np.asarray(data.shape_std, dtype=float)
+        floor = 0.1 * np.median(S[S > 0]) if np.any(S > 0) else 1.0
+        ws = norms[None, :] / np.maximum(S, floor)
+    else:
+        ws = np.full(data.shapes.shape, float(shape_weight))
+    ws = ws * (f > 0)[None, :]
+    return wf, ws
+
+
+def noise_weights(data, frequency_tol: float = 1e-3, shape_tol: float = 1e-2):
+    """Whitening weights (w_f (r,), w_s (n_M, r)) from the measured standard deviations, or, where
+    the data carry none, from assumed ones: ``frequency_tol`` relative frequency error (the relative
+    eigenvalue error has twice that std) and ``shape_tol`` x each mode's largest entry (the same
+    assumptions as :func:`skfem_update.discover`). With these the misfit is a chi-square and a new
+    parameter must lower it by the BIC penalty to count."""
+    f = data.frequencies_hz
+    if data.frequency_std is not None:
+        wf, _ = modal_residual_weights(data, use_std=True)
+    else:
+        wf = np.where(f > 0, 1.0 / (2.0 * frequency_tol), 0.0)
+    norms = np.linalg.norm(data.shapes, axis=0)
+    if data.shape_std is not None:
+        _, ws = modal_residual_weights(data, use_std=True)
+    else:
+        big = np.max(np.abs(data.shapes), axis=0)
+        ws = np.broadcast_to(norms / (shape_tol * np.where(big > 0, big, 1.0)), data.shapes.shape).copy()
+        ws = ws * (f > 0)[None, :]
+    return wf, ws
