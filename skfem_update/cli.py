@@ -20,65 +20,46 @@ Commands
     report into ``DIR``. Same case-file format; ``[update]`` is optional (checked, not used),
     discover's options go in an optional ``[discover]`` table.
 
-Common options: ``--quiet`` (warnings and errors only), ``--verbose`` (debug logging).
+Common options: ``--quiet`` (warnings and errors only), ``--verbose`` (debug logging and tracebacks).
 Progress bars (tqdm) are shown only when stderr is a terminal.
 
-Exit codes: 0 done; 1 the run failed (the exception is printed on stderr); 2 bad input
-(missing file, malformed TOML, unknown key, a value of the wrong type or out of range, ``--out``
-not a folder or holding files the report did not write: one line on stderr naming the key).
+Report folders: a report is written into a temporary folder beside ``DIR`` and replaces ``DIR`` as a
+whole only when complete (:mod:`skfem_update.outdir`); ``DIR`` is locked for the whole run, so a
+second run into it is refused at once (exit 2, naming the running process). An interrupt or a
+full disk leaves the previous report (or none) in ``DIR``, and says which.
+
+Exit codes: 0 done; 1 the run failed (a solver error, a report that could not be written such
+as a full disk; the previous report is kept); 2 bad input (missing file, malformed TOML, unknown
+key, a value of the wrong type or out of range, ``--out`` a file, a mount point or the current
+directory, holding files no report wrote, or being written by another run); 130 interrupted
+(SIGINT, Ctrl-C); 143 terminated (SIGTERM). Every error is one line on stderr,
+``skfem-update: error: ...`` (``--verbose`` adds the traceback).
 
 Case file format
 ----------------
-TOML; relative paths are relative to the case file. Every key is checked (type and range);
-unknown keys are errors. ::
+TOML; relative paths are relative to the case file. The schema (:data:`SCHEMA`, checked as a
+whole by :func:`validate_case` before any file it names is read) is documented key by key in
+``docs/case-files.md``. Every key is checked (type and range); unknown keys and unknown effect
+kinds are errors. In short::
 
     title = "Damaged truss"                  # optional, report title
 
-    [model]                                  # either a skeletal mesh ...
-    mesh = "../meshes/truss_10bay.vtu"       # read with skfem_update.read_skeletal
+    [model]                                  # a skeletal mesh (read_skeletal) ...
+    mesh = "../meshes/truss_10bay.vtu"
     kind = "truss2d"                         # optional: truss2d | frame2d | frame3d
-    mass = "lumped"                          # optional: lumped | consistent
-    # fixed = [0, 1]                         # optional: 0-based nodes or [node, "ux"] pairs
-
-    # ... or matrices (.mat or .npz) for ParametricModel.from_matrices:
-    # matrices = "model.npz"
-    # stiffness = ["K1", "K2"]               # variable names of the stiffness parts (required)
-    # names = ["k1", "k2"]                   # optional parameter names (one per part)
-    # mass_matrix = "M"                      # optional fixed mass matrix
-    # mass_parts = ["M1"]                    # optional mass parts ...
-    # mass_names = ["m1"]                    # ... and their parameter names
-    # K0 = "K0"                              # optional fixed stiffness
-    # fixed_dofs = [0, 1]                    # optional, 0-based
+    # ... or matrices = "model.npz" with stiffness = ["K1", "K2"] (ParametricModel.from_matrices)
 
     [data]                                   # exactly one of csv / uff / mat
     csv = "case_truss_data.csv"
-    # modes = [0, 1, 2]                      # optional, 0-based positions in the file (any reader)
-    # uff = "test.uff"                       # ModalData.from_uff; also tol, length_scale,
-    #                                        # zero_components, eigenvalue_unit, complexity_warning
-    # match_model = true                     # uff: UFF nodes matched to model nodes by coordinates
-    #                                        # (the default). UFF labels are 1-based, model nodes
-    #                                        # 0-based: without coordinates give instead
-    # node_offset = 1                        # uff: model node = UFF label - node_offset
-    #                                        # (match_model = false alone is refused)
-    # mat = "test.mat"                       # ModalData.from_mat; also frequencies, eigenvalues,
-    #                                        # shapes, dofs, one_based, dof_map, *_std, dofs_file, names
 
     [update]                                 # options of skfem_update.update (required for run)
-    parameters = ["E"]                       # required; names of the model's parameters
-    mass = false                             # true | false (booleans, not strings)
-    method = "greedy"                        # sbebe | greedy | modal | modal-greedy
-    zoom = true
-    max_iter = 50                            # integer >= 1
-    bounds = [-0.9, 1.0]                     # [lower, upper] relative changes, lower >= -1,
-                                             # or {E = [-0.9, 1.0]} per updated parameter
-    weights = "relative"                     # relative | none | std | [w_1, ..., w_r] (one per mode)
-    # also: projection (bool), shrink (0 < s <= 1), rcond, tol, max_step (> 0), max_terms (int >= 1),
-    # shape_weight (> 0)
+    parameters = ["E"]
+    method = "greedy"                        # auto | regions | sbebe | greedy | modal | modal-greedy
+    max_seconds = 600                        # optional time limit (best result so far)
 
     [discover]                               # optional options of skfem_update.discover
-    # kinds = ["support_spring", "added_mass"]; n_locations, max_iter, max_effects (int >= 1),
-    # frequency_tol, shape_tol (> 0), confidence (0 < c < 1), min_evidence (>= 0),
-    # n_runner_up (int >= 0), units = ["lbf", "in"]
+    kinds = ["support_spring", "added_mass"]
+    max_seconds = 600
 
 Matrices in a ``.mat`` file are read with :func:`scipy.io.loadmat` (sparse kept), in an
 ``.npz`` with :func:`numpy.load` (dense arrays) or :func:`scipy.sparse.load_npz` (one sparse matrix).
@@ -87,7 +68,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import logging
 import math
 import sys
@@ -95,14 +75,34 @@ import time
 from pathlib import Path
 
 __all__ = ["main", "run_case", "discover_case", "run_paper", "load_model", "load_data", "update_options",
-           "BadInput", "PAPER"]
+           "validate_case", "BadInput", "PAPER", "SCHEMA"]
 
 log = logging.getLogger("skfem_update.cli")
 
 PAPER = ("va", "vb", "vc", "vd")
 
 _DATA_READERS = ("csv", "uff", "mat")
-_METHODS = ("sbebe", "greedy", "modal", "modal-greedy")
+#: The update methods when the package does not list them (``METHODS`` of the update module).
+_FALLBACK_METHODS = ("auto", "regions", "sbebe", "greedy", "modal", "modal-greedy")
+
+
+def _methods() -> tuple:
+    """The method names :func:`skfem_update.update` accepts (its module's ``METHODS``)."""
+    for name in ("skfem_update.updating", "skfem_update.update"):
+        try:
+            mod = importlib.import_module(name)
+        except ImportError:
+            continue
+        methods = getattr(mod, "METHODS", None)
+        if isinstance(methods, (tuple, list)) and methods:
+            return tuple(methods)
+    return _FALLBACK_METHODS
+
+
+def _kinds() -> tuple:
+    """The effect kinds :func:`skfem_update.discover` knows (``skfem_update.discovery.KINDS``)."""
+    from .discovery import KINDS
+    return tuple(KINDS)
 
 
 class BadInput(ValueError):
@@ -251,6 +251,18 @@ def _path_str(v):
     return _str(v)
 
 
+def _method(v):
+    return _choice(*_methods())(v)
+
+
+def _kind(v):
+    v = _str(v)
+    kinds = _kinds()
+    if v not in kinds:
+        raise _Bad(f"unknown effect kind {v!r} (allowed: {', '.join(kinds)})")
+    return v
+
+
 _TOP = {"title": _str, "model": None, "data": None, "update": None, "discover": None}
 _MESH = {"mesh": _path_str, "kind": _choice("truss2d", "frame2d", "frame3d"),
          "mass": _choice("lumped", "consistent"), "fixed": _fixed}
@@ -273,16 +285,21 @@ _DATA = {
             "shape_std": _str, "dofs_file": _path_str, "names": _list(_str, what="mode names"),
             "complexity_warning": _num(lo=0.0)},
 }
-_UPDATE = {"parameters": _str_list, "mass": _bool, "method": _choice(*_METHODS), "zoom": _bool,
+_UPDATE = {"parameters": _str_list, "mass": _bool, "method": _method, "zoom": _bool,
            "max_iter": _int(lo=1), "bounds": _bounds, "weights": _weights, "projection": _bool,
            "shrink": _num(lo=0.0, hi=1.0, lo_open=True), "rcond": _num(lo=0.0, hi=1.0, lo_open=True),
            "tol": _num(lo=0.0, lo_open=True), "max_step": _num(lo=0.0, lo_open=True), "max_terms": _int(lo=1),
-           "shape_weight": _num(lo=0.0, lo_open=True)}
-_DISCOVER = {"kinds": _list(_str, unique=True, what="effect kinds"), "n_locations": _int(lo=1),
+           "shape_weight": _num(lo=0.0, lo_open=True), "max_seconds": _num(lo=0.0, lo_open=True)}
+_DISCOVER = {"kinds": _list(_kind, unique=True, what="effect kinds"), "n_locations": _int(lo=1),
              "frequency_tol": _num(lo=0.0, lo_open=True), "shape_tol": _num(lo=0.0, lo_open=True),
              "confidence": _num(lo=0.0, hi=1.0, lo_open=True, hi_open=True), "min_evidence": _num(lo=0.0),
              "max_iter": _int(lo=1), "max_effects": _int(lo=1), "n_runner_up": _int(lo=0),
-             "units": lambda v: _units(v)}
+             "units": lambda v: _units(v), "max_seconds": _num(lo=0.0, lo_open=True)}
+
+#: The whole case-file schema, one table per entry (``docs/case-files.md`` documents exactly these keys):
+#: "model" is a mesh or a matrix model, "data" one of the readers.
+SCHEMA = {"": _TOP, "model (mesh)": _MESH, "model (matrices)": _MATRICES, "data (csv)": _DATA["csv"],
+          "data (uff)": _DATA["uff"], "data (mat)": _DATA["mat"], "update": _UPDATE, "discover": _DISCOVER}
 
 
 def _check_table(table, schema: dict, where: str, required=()) -> dict:
@@ -349,43 +366,125 @@ def _load_arrays(path: Path) -> dict:
     raise BadInput(f"[model] matrices: must be a .mat or .npz file, got {path.name}")
 
 
-def load_model(table: dict, base: Path):
-    """The model of a case file's ``[model]`` table (checked against the schema first)."""
-    import skfem_update as su
+# ------------------------------------------------------------------ the one validator
+def _model_table(table) -> tuple:
+    """("mesh" | "matrices", checked [model] table)."""
     if not isinstance(table, dict):
         raise BadInput(f"[model] must be a table, got {_show(table)}")
     if "mesh" in table and "matrices" in table:
         raise BadInput("[model] mesh: give mesh or matrices, not both")
     if "mesh" in table:
-        t = _check_table(table, _MESH, "[model]")
-        kw = {k: t[k] for k in ("kind", "mass", "fixed") if k in t}
-        try:
-            return su.read_skeletal(_path(base, t["mesh"], "[model] mesh"), **kw)
-        except (ValueError, KeyError, IndexError) as e:
-            raise BadInput(f"[model] mesh: {e}") from e
+        return "mesh", _check_table(table, _MESH, "[model]")
     if "matrices" in table:
         t = _check_table(table, _MATRICES, "[model]", required=("stiffness",))
-        arrays = _load_arrays(_path(base, t["matrices"], "[model] matrices"))
-
-        def get(name, key):
-            if name not in arrays:
-                raise BadInput(f"[model] {key}: no variable {name!r} in {t['matrices']} "
-                               f"(variables: {', '.join(sorted(arrays))})")
-            return arrays[name]
-
         for key, parts in (("names", "stiffness"), ("mass_names", "mass_parts")):
             if key in t and len(t[key]) != len(t.get(parts, [])):
                 raise BadInput(f"[model] {key}: {len(t[key])} names for {len(t.get(parts, []))} {parts}")
-        try:
-            return su.ParametricModel.from_matrices(
-                [get(n, "stiffness") for n in t["stiffness"]],
-                mass=get(t["mass_matrix"], "mass_matrix") if "mass_matrix" in t else None,
-                mass_parts=[get(n, "mass_parts") for n in t.get("mass_parts", [])] or None,
-                names=t.get("names"), mass_names=t.get("mass_names"),
-                fixed_dofs=t.get("fixed_dofs"), K0=get(t["K0"], "K0") if "K0" in t else None)
-        except (ValueError, IndexError) as e:
-            raise BadInput(f"[model] matrices: {e}") from e
+        return "matrices", t
+    unknown = sorted(set(table) - set(_MESH) - set(_MATRICES))
+    if unknown:
+        raise BadInput(f"[model] {unknown[0]}: unknown key (allowed: {', '.join(sorted(_MESH))} for a mesh; "
+                       f"{', '.join(sorted(_MATRICES))} for matrices)")
     raise BadInput("[model] mesh: required (or matrices = \"...\" for a matrix model)")
+
+
+def _data_table(table) -> tuple:
+    """("csv" | "uff" | "mat", checked [data] table); the UFF node rule checked too."""
+    if not isinstance(table, dict):
+        raise BadInput(f"[data] must be a table, got {_show(table)}")
+    given = [k for k in _DATA_READERS if k in table]
+    if len(given) != 1:
+        unknown = sorted(set(table) - set().union(*_DATA.values()))
+        if unknown and not given:
+            raise BadInput(f"[data] {unknown[0]}: unknown key (give one of {', '.join(_DATA_READERS)} and its "
+                           "options)")
+        raise BadInput(f"[data] {'/'.join(given) if given else 'csv'}: give exactly one of "
+                       f"{', '.join(_DATA_READERS)} (got {', '.join(given) if given else 'none'})")
+    kind = given[0]
+    t = _check_table(table, _DATA[kind], "[data]")
+    if kind == "uff":
+        offset = t.get("node_offset")
+        match = t.get("match_model", offset is None)
+        if match and offset is not None:
+            raise BadInput("[data] node_offset: give match_model = true (nodes matched by coordinates) "
+                           "or node_offset, not both")
+        if not match and offset is None:
+            raise BadInput("[data] match_model: false needs node_offset = N (model node = UFF label - N; "
+                           "write_uff writes N = 1): UFF labels are not model node numbers")
+    return kind, t
+
+
+def update_options(table: dict) -> dict:
+    """The checked keyword arguments of :func:`skfem_update.update` from an ``[update]`` table."""
+    opts = _check_table(table, _UPDATE, "[update]", required=("parameters",))
+    b = opts.get("bounds")
+    if isinstance(b, dict):
+        for k in b:
+            if k not in opts["parameters"]:
+                raise BadInput(f"[update] bounds: {k!r} is not one of the updated parameters "
+                               f"({', '.join(opts['parameters'])})")
+    w = opts.get("weights")
+    if isinstance(w, list):
+        import numpy as np
+        opts["weights"] = np.asarray(w, dtype=float)
+    return opts
+
+
+def validate_case(cfg, name: str = "case file", need_update: bool = True) -> dict:
+    """Check a parsed case file against :data:`SCHEMA` (documented in ``docs/case-files.md``) before
+    any file it names is read.
+
+    Every table and key is checked: unknown keys, wrong types and out-of-range values are
+    :class:`BadInput` errors naming the key and what is allowed. Returns ``{"title", "model":
+    (variant, table), "data": (reader, table), "update": options or None, "discover": options}``.
+    """
+    if not isinstance(cfg, dict):
+        raise BadInput(f"{name}: not a table")
+    unknown = sorted(set(cfg) - set(_TOP))
+    if unknown:
+        raise BadInput(f"{name} {unknown[0]}: unknown key or table (allowed: {', '.join(sorted(_TOP))})")
+    if "title" in cfg:
+        _check_table({"title": cfg["title"]}, {"title": _str}, name)
+    for key in ("model", "data") + (("update",) if need_update else ()):
+        if key not in cfg:
+            raise BadInput(f"[{key}]: missing table in {name}")
+    return {"title": cfg.get("title"), "model": _model_table(cfg["model"]), "data": _data_table(cfg["data"]),
+            "update": update_options(cfg["update"]) if "update" in cfg else None,
+            "discover": _check_table(cfg.get("discover", {}), _DISCOVER, "[discover]")}
+
+
+# ------------------------------------------------------------------ model and data
+def load_model(table: dict, base: Path):
+    """The model of a case file's ``[model]`` table (checked against the schema first)."""
+    import skfem_update as su
+    variant, t = _model_table(table)
+    if variant == "mesh":
+        kw = {k: t[k] for k in ("kind", "mass", "fixed") if k in t}
+        path = _path(base, t["mesh"], "[model] mesh")
+        try:
+            return su.read_skeletal(path, **kw)
+        except (ValueError, KeyError, IndexError) as e:
+            raise BadInput(f"[model] mesh: {e}") from e
+        except SystemExit as e:           # meshio ends with sys.exit on some corrupt files
+            raise BadInput(f"[model] mesh: {path.name} could not be read (the mesh reader exited with "
+                           f"code {e.code})") from None
+    arrays = _load_arrays(_path(base, t["matrices"], "[model] matrices"))
+
+    def get(name, key):
+        if name not in arrays:
+            raise BadInput(f"[model] {key}: no variable {name!r} in {t['matrices']} "
+                           f"(variables: {', '.join(sorted(arrays))})")
+        return arrays[name]
+
+    try:
+        return su.ParametricModel.from_matrices(
+            [get(n, "stiffness") for n in t["stiffness"]],
+            mass=get(t["mass_matrix"], "mass_matrix") if "mass_matrix" in t else None,
+            mass_parts=[get(n, "mass_parts") for n in t.get("mass_parts", [])] or None,
+            names=t.get("names"), mass_names=t.get("mass_names"),
+            fixed_dofs=t.get("fixed_dofs"), K0=get(t["K0"], "K0") if "K0" in t else None)
+    except (ValueError, IndexError) as e:
+        raise BadInput(f"[model] matrices: {e}") from e
 
 
 def load_data(table: dict, base: Path, model):
@@ -398,25 +497,13 @@ def load_data(table: dict, base: Path, model):
     ``match_model = false`` without ``node_offset`` is refused.
     """
     from skfem_update import ModalData
-    if not isinstance(table, dict):
-        raise BadInput(f"[data] must be a table, got {_show(table)}")
-    given = [k for k in _DATA_READERS if k in table]
-    if len(given) != 1:
-        raise BadInput(f"[data] {'/'.join(given) if given else 'csv'}: give exactly one of "
-                       f"{', '.join(_DATA_READERS)} (got {', '.join(given) if given else 'none'})")
-    kind = given[0]
-    t = _check_table(table, _DATA[kind], "[data]")
+    kind, t = _data_table(table)
+    t = dict(t)
     path = _path(base, t.pop(kind), f"[data] {kind}")
     modes = t.pop("modes", None)
+    offset = t.pop("node_offset", None)
+    match = t.pop("match_model", offset is None) if kind == "uff" else False
     if kind == "uff":
-        offset = t.pop("node_offset", None)
-        match = t.pop("match_model", offset is None)
-        if match and offset is not None:
-            raise BadInput("[data] node_offset: give match_model = true (nodes matched by coordinates) "
-                           "or node_offset, not both")
-        if not match and offset is None:
-            raise BadInput("[data] match_model: false needs node_offset = N (model node = UFF label - N; "
-                           "write_uff writes N = 1): UFF labels are not model node numbers")
         if match:
             if getattr(model, "points", None) is None:
                 raise BadInput("[data] match_model: the model has no node coordinates; give node_offset instead")
@@ -431,28 +518,34 @@ def load_data(table: dict, base: Path, model):
     except (ValueError, KeyError, IndexError) as e:
         raise BadInput(f"[data] {kind}: {e}") from e
     if kind == "uff" and not match:
-        import numpy as np
-        if any(isinstance(d, tuple) and d[0] < 0 for d in data.dofs):
-            raise BadInput(f"[data] node_offset: {offset} makes a node negative (smallest model node "
-                           f"{min(d[0] for d in data.dofs if isinstance(d, tuple))})")
-        # UFF pads unmeasured directions with zeros (uz of a planar model): drop those the model lacks
-        try:
-            names = {lab[1] for lab in model.dof_labels() if isinstance(lab, tuple)}
-        except Exception:  # noqa: BLE001 - a model without labels: keep every row
-            names = set()
-        if names:
-            extra = [j for j, d in enumerate(data.dofs) if isinstance(d, tuple) and d[1] not in names]
-            bad = [data.dofs[j] for j in extra if np.any(data.shapes[j] != 0)]
-            if bad:
-                raise BadInput(f"[data] uff: nonzero data for DOF the model does not have: {bad[:3]}")
-            if extra:
-                data = data.select_dofs([j for j in range(len(data.dofs)) if j not in set(extra)])
+        data = _uff_rows(data, model, offset)
     if modes is not None:
         bad = [m for m in modes if m >= data.n_modes]
         if bad:
             raise BadInput(f"[data] modes: {bad} not in the file, which has {data.n_modes} modes "
                            f"(0-based positions 0..{data.n_modes - 1})")
         data = data.select(modes)
+    return data
+
+
+def _uff_rows(data, model, offset):
+    """UFF data read with a node offset: no negative node, zero-padded DOF the model lacks dropped."""
+    import numpy as np
+    if any(isinstance(d, tuple) and d[0] < 0 for d in data.dofs):
+        raise BadInput(f"[data] node_offset: {offset} makes a node negative (smallest model node "
+                       f"{min(d[0] for d in data.dofs if isinstance(d, tuple))})")
+    # UFF pads unmeasured directions with zeros (uz of a planar model): drop those the model lacks
+    try:
+        names = {lab[1] for lab in model.dof_labels() if isinstance(lab, tuple)}
+    except Exception:  # noqa: BLE001 - a model without labels: keep every row
+        names = set()
+    if names:
+        extra = [j for j, d in enumerate(data.dofs) if isinstance(d, tuple) and d[1] not in names]
+        bad = [data.dofs[j] for j in extra if np.any(data.shapes[j] != 0)]
+        if bad:
+            raise BadInput(f"[data] uff: nonzero data for DOF the model does not have: {bad[:3]}")
+        if extra:
+            data = data.select_dofs([j for j in range(len(data.dofs)) if j not in set(extra)])
     return data
 
 
@@ -471,28 +564,12 @@ def _dof_map(value):
     return out
 
 
-def update_options(table: dict) -> dict:
-    """The checked keyword arguments of :func:`skfem_update.update` from an ``[update]`` table."""
-    opts = _check_table(table, _UPDATE, "[update]", required=("parameters",))
-    w = opts.get("weights")
-    if isinstance(w, list):
-        import numpy as np
-        opts["weights"] = np.asarray(w, dtype=float)
-    return opts
-
-
 def _check_against(opts: dict, model, data):
-    """Checks that need the model and data: parameter names, bounds keys, weights per mode."""
+    """Checks that need the model and data: parameter names, weights per mode."""
     names = list(getattr(model, "parameters", {}) or {})
     for p in opts.get("parameters", []):
         if names and p not in names:
             raise BadInput(f"[update] parameters: the model has no parameter {p!r} (it has {', '.join(names)})")
-    b = opts.get("bounds")
-    if isinstance(b, dict):
-        for k in b:
-            if k not in opts["parameters"]:
-                raise BadInput(f"[update] bounds: {k!r} is not one of the updated parameters "
-                               f"({', '.join(opts['parameters'])})")
     w = opts.get("weights")
     if w is not None and not isinstance(w, str) and len(w) != data.n_modes:
         raise BadInput(f"[update] weights: {len(w)} weights for {data.n_modes} measured modes")
@@ -500,53 +577,72 @@ def _check_against(opts: dict, model, data):
 
 def _load_case(case: Path, need_update: bool):
     case = Path(case)
-    cfg = _load_toml(case)
-    if not isinstance(cfg, dict):
-        raise BadInput(f"{case.name}: not a table")
-    unknown = sorted(set(cfg) - set(_TOP))
-    if unknown:
-        raise BadInput(f"{case.name} {unknown[0]}: unknown key or table (allowed: {', '.join(sorted(_TOP))})")
-    if "title" in cfg:
-        _check_table({"title": cfg["title"]}, {"title": _str}, case.name)
-    for key in ("model", "data") + (("update",) if need_update else ()):
-        if key not in cfg:
-            raise BadInput(f"[{key}]: missing table in {case.name}")
+    raw = _load_toml(case)
+    checked = validate_case(raw, case.name, need_update)
+    cfg = {k: v for k, v in (("title", checked["title"]),) if v is not None}
     base = case.resolve().parent
-    opts = update_options(cfg["update"]) if "update" in cfg else None
-    dopts = _check_table(cfg.get("discover", {}), _DISCOVER, "[discover]")
-    model = load_model(cfg["model"], base)
+    model = load_model(raw["model"], base)
     log.info("model: %d DOF, %d elements", model.ndofs, model.nelements)
-    data = load_data(cfg["data"], base, model)
+    data = load_data(raw["data"], base, model)
     log.info("data: %d modes at %d DOF", data.n_modes, len(data.dofs))
     try:
         data.resolve(model)  # sensors not in the model: bad input, before the (long) run
     except (ValueError, KeyError, IndexError) as e:
-        raise BadInput(f"[data] {next(k for k in _DATA_READERS if k in cfg['data'])}: sensors: {e}") from e
+        raise BadInput(f"[data] {checked['data'][0]}: sensors: {e}") from e
+    opts = checked["update"]
     if opts is not None:
         _check_against(opts, model, data)
-    return cfg, model, data, opts, dopts
+    return cfg, model, data, opts, checked["discover"]
 
 
-def _check_out(out) -> Path:
+def _time_limit(fn, opts: dict, table: str) -> dict:
+    """``max_seconds`` passed on only when given, and only to a function that takes it."""
+    import inspect
+    if "max_seconds" not in opts:
+        return opts
+    try:
+        params = inspect.signature(getattr(fn, "__wrapped__", fn)).parameters
+    except (TypeError, ValueError):
+        return opts
+    if "max_seconds" not in params and not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        raise BadInput(f"[{table}] max_seconds: this version of skfem_update.{table} has no time limit "
+                       "(no max_seconds argument); remove the key")
+    return opts
+
+
+def _check_out(out, overwrite: bool = False) -> Path:
+    """The report folder checked before the run (a file, a mount point, foreign files: exit 2)."""
+    from .report import check_out_dir
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise BadInput(f"--out: {out} is a file, not a folder")
+    try:
+        check_out_dir(out, overwrite=overwrite)
+    except ValueError as e:
+        raise BadInput(f"--out: {e}") from e
     return out
 
 
 def run_case(case: Path, out: Path, progress: bool = False, overwrite: bool = False) -> Path:
-    """Run a TOML case file; returns the report folder (``overwrite``: see :func:`skfem_update.report`)."""
+    """Run a TOML case file; returns the report folder (``overwrite``: see :func:`skfem_update.report`).
+
+    The report folder is locked for the whole run (a second run into it is refused at once) and
+    checked before the update starts."""
     import skfem_update as su
-    out = _check_out(out)
-    cfg, model, data, opts, _ = _load_case(case, need_update=True)
-    t = time.perf_counter()
-    try:
-        result = su.update(model, data, progress=progress, **opts)
-    except ValueError as e:
-        raise BadInput(f"[update]: {e}") from e
-    log.info("update: %s after %d iterations (%.1f s)", "converged" if result.converged else "not converged",
-             result.iterations, time.perf_counter() - t)
-    return su.report(result, out, title=cfg.get("title"), overwrite=overwrite)
+    from .outdir import folder_lock
+    out = _check_out(out, overwrite)
+    with folder_lock(out):
+        _check_out(out, overwrite)
+        cfg, model, data, opts, _ = _load_case(case, need_update=True)
+        opts = _time_limit(su.update, opts, "update")
+        t = time.perf_counter()
+        try:
+            result = su.update(model, data, progress=progress, **opts)
+        except ValueError as e:
+            raise BadInput(f"[update]: {e}") from e
+        log.info("update: %s after %d iterations (%.1f s)", getattr(result, "status", "") or
+                 ("converged" if result.converged else "not converged"), result.iterations, time.perf_counter() - t)
+        return su.report(result, out, title=cfg.get("title"), overwrite=overwrite)
 
 
 def discover_case(case: Path, out: Path, progress: bool = False, overwrite: bool = False) -> Path:
@@ -554,17 +650,21 @@ def discover_case(case: Path, out: Path, progress: bool = False, overwrite: bool
     write its report; the ``[discover]`` table (optional) holds discover's options. An
     ``[update]`` table is checked but not used."""
     import skfem_update as su
-    out = _check_out(out)
-    cfg, model, data, opts, dopts = _load_case(case, need_update=False)
-    if opts is not None:
-        log.info("[update] is not used by discover (its options are checked only)")
-    t = time.perf_counter()
-    try:
-        rep = su.discover(model, data, **dopts)
-    except ValueError as e:
-        raise BadInput(f"[discover]: {e}") from e
-    log.info("discover: %s (%.1f s)", rep.summary().get("effect"), time.perf_counter() - t)
-    return su.report(rep, out, title=cfg.get("title") or "Missing-effect discovery", overwrite=overwrite)
+    from .outdir import folder_lock
+    out = _check_out(out, overwrite)
+    with folder_lock(out):
+        _check_out(out, overwrite)
+        cfg, model, data, opts, dopts = _load_case(case, need_update=False)
+        if opts is not None:
+            log.info("[update] is not used by discover (its options are checked only)")
+        dopts = _time_limit(su.discover, dopts, "discover")
+        t = time.perf_counter()
+        try:
+            rep = su.discover(model, data, **dopts)
+        except ValueError as e:
+            raise BadInput(f"[discover]: {e}") from e
+        log.info("discover: %s (%.1f s)", rep.summary().get("effect"), time.perf_counter() - t)
+        return su.report(rep, out, title=cfg.get("title") or "Missing-effect discovery", overwrite=overwrite)
 
 
 def _examples_dir() -> Path:
@@ -586,13 +686,28 @@ def run_paper(out: Path, only=PAPER, studies: bool = False, progress: bool = Fal
     """Run the paper examples into ``out/paper_<name>``; returns {name: summary}, also written to
     ``out/paper_summary.json``, with a page linking the examples' reports and their key numbers in
     ``out/index.html``. The examples' own printing (JSON lines, also in their files) is not shown:
-    a short table of the key numbers is printed instead (unless ``quiet``)."""
+    a short table of the key numbers is printed instead (unless ``quiet``). ``out`` is locked for
+    the run (a second ``paper`` run into it is refused); each example's report is atomic."""
+    from .outdir import folder_lock, write_atomic
+    from .report import paper_index, paper_rows, strict_json
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out: {out} is a file, not a folder")
+    with folder_lock(out):
+        out.mkdir(parents=True, exist_ok=True)
+        summaries = _paper_examples(out, only, studies, progress)
+        write_atomic(out / "paper_summary.json", strict_json(summaries))
+        paper_index(out, summaries)
+    if not quiet:
+        print(_table(paper_rows(out, summaries)))
+    return summaries
+
+
+def _paper_examples(out: Path, only, studies: bool, progress: bool) -> dict:
+    """{name: summary} of the paper examples run into ``out/paper_<name>`` (a progress bar on a terminal)."""
     import contextlib
     import io
     import threading
-    from .report import paper_index, paper_rows
-    out = _check_out(out)
-    out.mkdir(parents=True, exist_ok=True)
     bar = None
     stop = threading.Event()
     if progress:
@@ -610,11 +725,7 @@ def run_paper(out: Path, only=PAPER, studies: bool = False, progress: bool = Fal
     try:
         for name in only:
             mod = _load_example(name)
-            kw = {}
-            if name == "va":
-                kw["study"] = studies
-            elif name == "vd":
-                kw["robustness"] = studies
+            kw = {"study": studies} if name == "va" else {"robustness": studies} if name == "vd" else {}
             t = time.perf_counter()
             if bar is not None:
                 bar.set_postfix_str(f"running {name}")
@@ -630,10 +741,6 @@ def run_paper(out: Path, only=PAPER, studies: bool = False, progress: bool = Fal
         stop.set()
         if bar is not None:
             bar.close()
-    (out / "paper_summary.json").write_text(json.dumps(summaries, indent=2, default=str))
-    paper_index(out, summaries)
-    if not quiet:
-        print(_table(paper_rows(out, summaries)))
     return summaries
 
 
@@ -678,45 +785,102 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like SIGINT (exit code 143)."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def _interrupted(args) -> str:
+    """The one line said on an interrupt: what the report folder holds now."""
+    out = getattr(args, "out", None)
+    if out is None:
+        return "interrupted"
+    from .outdir import verify_report
+    rep = verify_report(out)
+    if args.command == "paper":
+        return f"interrupted; the paper reports written so far are complete (in {out})"
+    if rep["run_id"] is None:
+        return f"interrupted; no report was written ({out} holds none)"
+    if rep["run_id"] == getattr(args, "_previous_run", None):
+        return f"interrupted; {out} still holds the previous complete report (run {rep['run_id']})"
+    return f"interrupted after the report was written: {out} holds this run's complete report (run {rep['run_id']})"
+
+
+#: Exceptions that are the user's input or choice of folder (exit code 2).
+def _input_errors():
+    from .outdir import FolderBusyError
+    return (BadInput, ValueError, FileNotFoundError, NotADirectoryError, IsADirectoryError, PermissionError,
+            FileExistsError, FolderBusyError)
+
+
+def _error_line(e: BaseException) -> str:
+    """The first line of an exception's message (OSError: its message without "[Errno n]")."""
+    msg = e.strerror if isinstance(e, OSError) and e.strerror and len(e.args) >= 2 else str(e)
+    msg = msg.splitlines()[0] if msg else type(e).__name__
+    if isinstance(e, OSError) and len(e.args) >= 2 and e.filename:
+        msg = f"{msg}: {e.filename}"
+    return msg
+
+
+def _execute(args, progress: bool) -> int:
+    if args.command in ("run", "discover"):
+        from .outdir import verify_report
+        args._previous_run = verify_report(args.out)["run_id"]
+        fn = run_case if args.command == "run" else discover_case
+        where = fn(args.case, args.out, progress=progress, overwrite=args.overwrite)
+        log.info("report: %s", Path(where) / "index.html")
+    else:
+        run_paper(args.out, _parse_only(args.only), studies=args.studies, progress=progress, quiet=args.quiet)
+        log.info("reports: %s; summaries: %s", Path(args.out) / "index.html", Path(args.out) / "paper_summary.json")
+    return 0
+
+
 def main(argv=None) -> int:
-    """Entry point; returns the exit code (0 done, 1 failed, 2 bad input)."""
+    """Entry point; returns the exit code: 0 done, 1 the run failed (including a report that could not
+    be written: the previous one is kept), 2 bad input or an unusable ``--out``, 130 interrupted
+    (SIGINT), 143 terminated (SIGTERM). Every error is one line ``skfem-update: error: ...``."""
+    import signal
+    import threading
     try:
         args = _parser().parse_args(argv)
     except SystemExit as e:  # argparse: --help (0) or usage error (2, message already printed)
         return int(e.code or 0)
     quiet, verbose = getattr(args, "quiet", False), getattr(args, "verbose", False)
-    level = logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter("%(levelname)s: %(message)s"))
     root = logging.getLogger("skfem_update")
     root.addHandler(handler)
     old_level = root.level
-    root.setLevel(level)
+    root.setLevel(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
+    main_thread = threading.current_thread() is threading.main_thread()
+    old_term = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
     progress = bool(getattr(sys.stderr, "isatty", lambda: False)()) and not quiet
     try:
-        if args.command in ("run", "discover"):
-            fn = run_case if args.command == "run" else discover_case
-            where = fn(args.case, args.out, progress=progress, overwrite=args.overwrite)
-            log.info("report: %s", Path(where) / "index.html")
-        else:
-            run_paper(args.out, _parse_only(args.only), studies=args.studies, progress=progress, quiet=quiet)
-            log.info("reports: %s; summaries: %s", Path(args.out) / "index.html",
-                     Path(args.out) / "paper_summary.json")
-        return 0
-    except (BadInput, ValueError, FileNotFoundError, NotADirectoryError, PermissionError,
-            FileExistsError) as e:
-        msg = str(e).splitlines()[0] if str(e) else type(e).__name__
-        if isinstance(e, FileExistsError):
-            msg = msg.replace("pass overwrite=True", "pass --overwrite (run, discover)")
-        print(f"skfem-update: error: {msg}", file=sys.stderr)
-        return 2
-    except Exception as e:  # noqa: BLE001 - any failure of the run
+        return _execute(args, progress)
+    except KeyboardInterrupt as e:
+        print(f"skfem-update: {_interrupted(args)}", file=sys.stderr)
+        return 143 if isinstance(e, _Terminated) else 130
+    except BaseException as e:  # noqa: BLE001 - every error becomes one line and an exit code
+        if isinstance(e, SystemExit) and e.code in (None, 0):
+            return 0
         if verbose:
             import traceback
             traceback.print_exc()
-        print(f"skfem-update: failed: {type(e).__name__}: {e}", file=sys.stderr)
-        return 1
+        msg = _error_line(e)
+        if isinstance(e, FileExistsError):
+            msg = msg.replace("pass overwrite=True", "pass --overwrite (run, discover)")
+        bad = isinstance(e, _input_errors())
+        what = "" if bad or isinstance(e, OSError) else f"{type(e).__name__}: "
+        if isinstance(e, SystemExit):
+            what = f"a dependency ended the run (SystemExit {e.code}): "
+        print(f"skfem-update: error: {what}{msg}", file=sys.stderr)
+        return 2 if bad else 1
     finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old_term)
         root.removeHandler(handler)
         root.setLevel(old_level)
 

@@ -34,34 +34,105 @@ import html
 import json
 import math
 import re
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["report", "paper_index", "paper_rows"]
+from .outdir import (MANIFEST, WRITE_ERRNOS, ReportWriteError, Staging, check_folder, folder_lock, new_run_id,
+                     previous_files, write_atomic)
+
+__all__ = ["report", "paper_index", "paper_rows", "check_out_dir", "strict_json", "MANIFEST"]
 
 _DIR = {"ux": (1.0, 0.0, 0.0), "uy": (0.0, 1.0, 0.0), "uz": (0.0, 0.0, 1.0)}
 _AXIS = {"rx": (1.0, 0.0, 0.0), "ry": (0.0, 1.0, 0.0), "rz": (0.0, 0.0, 1.0)}
 
 
-def _jsonable(x):
-    """Plain JSON types; NaN and inf become None (JSON has no NaN)."""
+def _plain(x, path: tuple, nulls: list):
+    """Plain JSON types; a NaN or infinity becomes None and its path is appended to ``nulls``."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return {str(k): _plain(v, path + (str(k),), nulls) for k, v in x.items()}
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        x = x.tolist()
+    if isinstance(x, (list, tuple)):
+        if len(x) > 8 and all(type(v) in (float, int) for v in x):        # long numeric lists: one pass
+            a = np.asarray(x, dtype=float)
+            bad = np.flatnonzero(~np.isfinite(a))
+            out = list(x)
+            for i in bad:
+                out[i] = None
+                nulls.append(path + (int(i),))
+            return out
+        return [_plain(v, path + (i,), nulls) for i, v in enumerate(x)]
     if isinstance(x, (np.bool_, bool)):
         return bool(x)
-    if isinstance(x, (np.integer,)):
+    if isinstance(x, np.integer):
         return int(x)
     if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, Path):
-        return str(x)
-    return x
+        if math.isfinite(float(x)):
+            return float(x)
+        nulls.append(path)
+        return None
+    if x is None or isinstance(x, (str, int)):
+        return x
+    return str(x)                                  # a Path, a complex number, ...: its text
+
+
+def _path_text(path: tuple) -> str:
+    return "".join(f"[{p}]" if isinstance(p, int) else (f".{p}" if k else p) for k, p in enumerate(path))
+
+
+def strict_json(obj, reason=None, indent=2) -> str:
+    """``obj`` as strict JSON text (no NaN, no Infinity): each non-finite number is null, and
+    ``"null_reasons"`` says why, per list: ``{"frequency_error_after": [{"entries": [3], "reason":
+    "..."}]}``. ``reason(path)`` gives the words for one null (``path``: the keys and indices
+    leading to it); default "not a finite number (NaN or infinity) in the result".
+
+    Examples
+    --------
+    >>> print(strict_json({"e": [0.1, float("nan")]}, indent=None))
+    {"e": [0.1, null], "null_reasons": {"e": [{"entries": [1], "reason": "not a finite number (NaN or infinity) in the result"}]}}
+    """
+    nulls: list = []
+    plain = _plain(obj, (), nulls)
+    if nulls and isinstance(plain, dict):
+        groups: dict = {}
+        for path in nulls:
+            where, last = (path[:-1], path[-1]) if path and isinstance(path[-1], int) else (path, None)
+            words = (reason(path) if reason is not None else None) or \
+                "not a finite number (NaN or infinity) in the result"
+            by_reason = groups.setdefault(_path_text(where), {})
+            by_reason.setdefault(words, []).append(last)
+        plain["null_reasons"] = {k: [{"entries": [e for e in v if e is not None], "reason": w}
+                                     for w, v in g.items()] for k, g in groups.items()}
+    return json.dumps(plain, indent=indent, allow_nan=False)
+
+
+#: summary.json keys with one entry per measured mode.
+_PER_MODE = ("frequency_error_before", "frequency_error_after", "frequencies_before_hz", "frequencies_after_hz",
+             "mac_before", "mac_after", "measured_frequencies_hz")
+
+
+def _null_reason(run):
+    """The words for a null in summary.json: rigid-body or unpaired modes, undefined relative changes."""
+    rigid = run.rigid
+    unpaired = {"before": set(map(int, _get(run.result, "unpaired_before") or [])),
+                "after": set(map(int, _get(run.result, "unpaired_after") or []))}
+
+    def reason(path):
+        top, i = path[0] if path else "", path[-1] if path and isinstance(path[-1], int) else None
+        if top in _PER_MODE and i is not None:
+            when = "after" if top.endswith(("after", "after_hz")) else "before"
+            if i < rigid.size and rigid[i]:
+                return "rigid-body mode (0 Hz): it has no relative frequency error"
+            if i in unpaired[when]:
+                return f"measured mode {i + 1} is unpaired {when} updating: no analytical mode pairs with it"
+            return f"mode {i + 1}: the model gave no finite value {when} updating"
+        if top in ("changes", "effective_changes", "truth_changes"):
+            return "relative change undefined: the initial value is 0 or not finite"
+        return None
+    return reason
 
 
 def _safe(name: str) -> str:
@@ -101,7 +172,6 @@ PRODUCTS = {"EA": (("E", "A"), "axial stiffness"), "EI": (("E", "I"), "bending s
 #: Said once on every page and in summary.json.
 ELEMENT_NUMBERING = "1-based in figures and tables (element k = paper member k); 0-based in arrays (row k-1)"
 
-MANIFEST = ".skfem-update-manifest.json"
 
 
 def _factors(name):
@@ -223,32 +293,11 @@ def _product_caption(k):
 
 
 # ------------------------------------------------------------------ output folder
-def _prepare_folder(out: Path, planned, overwrite: bool) -> list:
-    """Check ``out`` before anything is drawn; returns the files of the previous report (manifest).
-
-    Raises NotADirectoryError (a file), PermissionError (not writable) or FileExistsError (files
-    the report would replace that an earlier report did not write, unless ``overwrite``).
-    """
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"report folder {out} is a file, not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise PermissionError(f"cannot create the report folder {out}: {e}") from e
-    import tempfile
-    try:
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".skfem-update-write-test-"):
-            pass
-    except OSError as e:
-        raise PermissionError(f"report folder {out} is not writable: {e}") from e
-    previous = []
-    mf = out / MANIFEST
-    if mf.is_file():
-        try:
-            previous = [str(f) for f in json.loads(mf.read_text()).get("files", [])]
-        except (ValueError, AttributeError, OSError):
-            previous = []
-    if not overwrite:
+def _check_foreign(out: Path, planned, overwrite: bool) -> list:
+    """Files of the previous report (its manifest); FileExistsError for files this report would
+    replace that no earlier report wrote (unless ``overwrite``)."""
+    previous = previous_files(out)
+    if not overwrite and out.is_dir():
         foreign = sorted(f for f in planned if f not in previous and (out / f).exists())
         if foreign:
             raise FileExistsError(
@@ -258,17 +307,18 @@ def _prepare_folder(out: Path, planned, overwrite: bool) -> list:
     return previous
 
 
-def _finish_folder(out: Path, written, previous):
-    """Remove files of the previous report that this one did not write; write the manifest."""
-    keep = set(written)
-    for f in previous:
-        p = out / f
-        if f not in keep and Path(f).name == f and p.is_file():
-            try:
-                p.unlink()
-            except OSError:
-                pass
-    (out / MANIFEST).write_text(json.dumps({"tool": "skfem-update report", "files": list(written)}, indent=1))
+def check_out_dir(out_dir, overwrite: bool = False, planned=None) -> Path:
+    """Check a report folder before a (long) run: the checks :func:`report` makes before drawing.
+
+    ``planned``: the file names the report would write (default: every fixed name and the
+    ``map_*.png`` already in the folder). Raises NotADirectoryError, ValueError (a mount point,
+    the current directory), FileExistsError (foreign files) or FolderBusyError.
+    """
+    out = check_folder(out_dir)
+    if planned is None:
+        planned = list(_FIXED_FILES) + ([p.name for p in out.glob("map_*.png")] if out.is_dir() else [])
+    _check_foreign(out, planned, overwrite)
+    return out
 
 
 def _effect_text(effect) -> str:
@@ -501,23 +551,50 @@ class _Run:
 
 
 class _Page:
-    """The folder being written: figures drawn (file, caption), figures skipped (key: why), notes."""
+    """The folder being written: figures drawn (file, caption), figures skipped (key: why), notes.
 
-    def __init__(self, out: Path, title: str):
-        self.out, self.title = out, title
+    ``out`` is the staging folder (:class:`skfem_update.outdir.Staging`): every figure is drawn
+    there, checked complete and stamped with the run id; nothing reaches the report folder before
+    the whole report is written.
+    """
+
+    def __init__(self, staging: Staging | None, title: str):
+        self.staging, self.title = staging, title
+        self.out = staging.dir if staging is not None else None
+        self.run_id = staging.run_id if staging is not None else ""
         self.files: list = []
         self.skipped: dict = {}
         self.notes: dict = {}                     # figure key -> explanation shown under the figure
         self.effect_fig = None                    # (file, caption) of the effect map
+        self.seconds: dict = {}                   # figure key -> seconds spent drawing it
 
     def attempt(self, key, fn, caption):
-        """Draw one figure with ``fn()``; a failure is recorded under ``key`` and loses no other figure."""
+        """Draw one figure with ``fn()``; a failure is recorded under ``key`` and loses no other figure.
+
+        Write errors (disk full, I/O errors) are not a failure of one figure: they end the report
+        (the previous report stays in place).
+        """
+        t0 = time.perf_counter()
         try:
-            p = fn()
+            p = Path(fn())
+            self.stamp(p.name)
+        except ReportWriteError:
+            raise
+        except OSError as exc:
+            if exc.errno in WRITE_ERRNOS:
+                raise
+            self.skipped[key] = f"{type(exc).__name__}: {exc}"
+            return
         except Exception as exc:  # noqa: BLE001 - one bad figure must not lose the others
             self.skipped[key] = f"{type(exc).__name__}: {exc}"
             return
-        self.files.append((Path(p).name, caption))
+        finally:
+            self.seconds[key] = round(time.perf_counter() - t0, 3)
+        self.files.append((p.name, caption))
+
+    def stamp(self, name):
+        if self.staging is not None:
+            self.staging.stamp(name)
 
 
 def _unwrap(result):
@@ -636,22 +713,35 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
 
     disc, result = _unwrap(result)
     run = _collect(result, truth)
-    page = _Page(Path(out_dir), title or "Model updating report")
-    previous = _prepare_folder(page.out, [f for *_, f, _ in run.maps] + list(_FIXED_FILES), overwrite)
-    _draw_maps(page, run, viz)
-    _draw_effect(page, run, disc, viz)
-    _mode_info(run)
-    for figure in _FIGURES:
-        figure(page, run, plots)
+    t0 = time.perf_counter()
+    run_id = new_run_id()
+    with folder_lock(out_dir, run_id):
+        out = check_folder(out_dir)
+        previous = _check_foreign(out, [f for *_, f, _ in run.maps] + list(_FIXED_FILES), overwrite)
+        with Staging(out, run_id) as staging:
+            page = _Page(staging, title or "Model updating report")
+            _draw_maps(page, run, viz)
+            _draw_effect(page, run, disc, viz)
+            _mode_info(run)
+            for figure in _FIGURES:
+                figure(page, run, plots)
+            written = _write_pages(page, run, disc, t0)
+            staging.commit(written, previous)
+    return Path(out_dir)
+
+
+def _write_pages(page: _Page, run: _Run, disc: _Discovery, t0: float) -> list:
+    """``summary.json`` (strict JSON, with the run id) and ``index.html`` into the staging folder."""
     summary = _summary(page, run, disc)
     written = ([page.effect_fig[0]] if page.effect_fig else []) + [f for f, _ in page.files] + \
         ["summary.json", "index.html"]
+    summary["run_id"] = page.run_id
     summary["files"] = written
     summary["skipped"] = page.skipped
-    (page.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
-    (page.out / "index.html").write_text(_html(page, run, disc))
-    _finish_folder(page.out, written, previous)
-    return page.out
+    summary["report_seconds"] = {**page.seconds, "total": round(time.perf_counter() - t0, 3)}
+    page.staging.write_text("summary.json", strict_json(summary, _null_reason(run)))
+    page.staging.write_text("index.html", _html(page, run, disc))
+    return written
 
 
 # ------------------------------------------------------------------ figures
@@ -688,16 +778,17 @@ def _draw_effect(page: _Page, run: _Run, disc: _Discovery, viz):
     if base is None or _get(base, "points") is None or _get(base, "cells") is None:
         page.skipped["effect"] = "the model has no drawing geometry (points/cells)"
         return
-    try:
+    several = len(disc.effect_objs) > 1
+
+    def draw():
         drawn = [_effect_drawing(e, base) for e in disc.effect_objs]
-        several = len(drawn) > 1
-        p = viz.render_effect_map(base.points, base.cells, base.cell_type, page.out / "effect.png", drawn,
-                                  title=f"Discovered effect{'s' if several else ''}: {disc.effect}",
-                                  sensors=run.sensors)
-        page.effect_fig = (Path(p).name, f"Where the discovered effect{'s are' if several else ' is'}, "
-                                          "on the analytical model (grey)")
-    except Exception as exc:  # noqa: BLE001 - the other figures are still worth having
-        page.skipped["effect"] = f"{type(exc).__name__}: {exc}"
+        return viz.render_effect_map(base.points, base.cells, base.cell_type, page.out / "effect.png", drawn,
+                                     title=f"Discovered effect{'s' if several else ''}: {disc.effect}",
+                                     sensors=run.sensors)
+    page.attempt("effect", draw, f"Where the discovered effect{'s are' if several else ' is'}, "
+                                 "on the analytical model (grey)")
+    if page.files and page.files[-1][0] == "effect.png":
+        page.effect_fig = page.files.pop()
 
 
 def _fig_changes(page: _Page, run: _Run, plots):
@@ -871,6 +962,7 @@ def _summary(page: _Page, run: _Run, disc: _Discovery) -> dict:
         summary["history_events"] = [{"iteration": it, "change": t} for it, t in run.events]
     if run.regions:
         summary["regions"] = run.regions
+    summary["headline"] = _headline(run)
     return summary
 
 
@@ -922,23 +1014,68 @@ def _mac_text(result, rep) -> str | None:
     return txt
 
 
+#: A measured mode counts in the headline frequency error only when paired with at least this MAC.
+MAC_HEADLINE = 0.8
+
+
+def _headline(run: _Run) -> dict:
+    """The headline frequency errors: flexible modes paired with MAC >= :data:`MAC_HEADLINE` only.
+
+    A measured mode paired with a distant analytical mode at a low MAC (V.D's mechanism mode at
+    489 Hz paired with a 2683 Hz mode at MAC 0.63: "+449 %") is a pairing artefact, not an error
+    of the model: it is listed as weakly paired, with its error and MAC, and not counted.
+    Rigid-body modes have no relative error; unpaired modes have none either (listed).
+    """
+    out = {"rule": f"largest |relative frequency error| over the flexible measured modes paired with MAC >= "
+                   f"{MAC_HEADLINE}; rigid-body, unpaired and weakly paired modes are listed, not counted"}
+    for when in ("before", "after"):
+        err = _get(run.result, f"frequency_error_{when}")
+        if err is None:
+            continue
+        e = np.asarray(err, dtype=float).ravel()
+        r = e.size
+        mac = _get(run.result, f"mac_{when}")
+        d = np.diag(np.asarray(mac, dtype=float)) if mac is not None and np.ndim(mac) == 2 and \
+            np.shape(mac)[0] == np.shape(mac)[1] == r else None
+        flex = ~run.rigid if run.rigid.size == r else np.ones(r, dtype=bool)
+        unp = np.isin(np.arange(r), list(map(int, _get(run.result, f"unpaired_{when}") or [])))
+        paired = flex & np.isfinite(e) & ~unp
+        strong = paired & (d >= MAC_HEADLINE) if d is not None else paired
+        weak = np.flatnonzero(paired & ~strong)
+        out[f"max_frequency_error_{when}"] = float(np.max(np.abs(e[strong]))) if strong.any() else None
+        out[f"counted_{when}"] = [int(i) + 1 for i in np.flatnonzero(strong)]
+        out[f"weakly_paired_{when}"] = [{"mode": int(i) + 1, "error": float(e[i]), "mac": float(d[i])} for i in weak]
+        out[f"unpaired_{when}"] = [int(i) + 1 for i in np.flatnonzero(flex & ~paired)]
+    return out
+
+
+def _headline_text(h: dict, when: str, names) -> str:
+    """"18.2 % (3 flexible modes paired with MAC >= 0.8); not counted: mode 4 (489 Hz) +449 % at MAC 0.63"."""
+    name = lambda m: names[m - 1] if names is not None and m - 1 < len(names) else f"mode {m}"
+    v, counted = h.get(f"max_frequency_error_{when}"), h.get(f"counted_{when}", [])
+    txt = (f"{100 * v:.3g} % ({len(counted)} flexible mode{'s' if len(counted) != 1 else ''} paired with MAC >= "
+           f"{MAC_HEADLINE})") if v is not None else f"n/a: no flexible mode is paired with MAC >= {MAC_HEADLINE}"
+    weak = [f"{name(w['mode'])}: {100 * w['error']:+.3g} % at MAC {w['mac']:.2f} (weak pair)"
+            for w in h.get(f"weakly_paired_{when}", [])]
+    weak += [f"{name(m)}: unpaired" for m in h.get(f"unpaired_{when}", [])]
+    return txt + ("; not counted: " + "; ".join(weak) if weak else "")
+
+
 def _run_rows(run: _Run) -> list:
     """Table rows of the run itself: status, time, frequency errors, MAC, message."""
     esc, result, rows = html.escape, run.result, []
-    for k, lab in (("converged", "converged"), ("iterations", "iterations"), ("method", "method")):
+    for k, lab in (("status", "status"), ("status_reason", "status reason"), ("converged", "converged"),
+                   ("iterations", "iterations"), ("method", "method")):
         v = _get(result, k)
-        if v is not None:
+        if v is not None and v != "":
             rows.append(_row(lab, esc(str(v))))
     sec = _get(result, "seconds")
     if sec is not None:
         rows.append(_row("time", f"{float(sec):.3g} s"))
-    for k, lab in (("frequency_error_before", "max |frequency error| before"),
-                   ("frequency_error_after", "max |frequency error| after")):
-        v = _get(result, k)
-        if v is not None:
-            a = np.abs(np.asarray(v, dtype=float))
-            a = a[np.isfinite(a) & ~_rigid_mask(run.data, a.size)] if a.size else a
-            rows.append(_row(lab, f"{100 * a.max():.3g} % (flexible modes)" if a.size else "n/a"))
+    h = _headline(run)
+    for when in ("before", "after"):
+        if f"counted_{when}" in h:
+            rows.append(_row(f"max |frequency error| {when}", esc(_headline_text(h, when, run.names))))
     mac = _mac_text(result, (run.rep_b, run.rep_a))
     if mac is not None:
         rows.append(_row("mean MAC diagonal before / after", mac))
@@ -1030,13 +1167,15 @@ def _html(page: _Page, run: _Run, disc: _Discovery) -> str:
     if page.skipped:
         skip = "<h2>Not shown</h2><ul>" + "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>"
                                                   for k, v in page.skipped.items()) + "</ul>"
-    return _PAGE.format(title=esc(page.title), effect=_effect_html(page, disc), numbering=esc(ELEMENT_NUMBERING),
+    return _PAGE.format(title=esc(page.title), run_id=esc(page.run_id), effect=_effect_html(page, disc),
+                        numbering=esc(ELEMENT_NUMBERING),
                         rows="".join(_run_rows(run) + _change_rows(run, page.notes)),
                         figs="\n".join(_figure_html(f, c, page.notes) for f, c in page.files), skip=skip)
 
 
 _PAGE = """<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
+<meta name="skfem-update-run" content="{run_id}">
 <title>{title}</title>
 <style>
 *, *::before, *::after {{ box-sizing: border-box; }}
@@ -1056,6 +1195,7 @@ Relative changes are (updated - initial) / initial. Numbers: <a href="summary.js
 <table>{rows}</table>
 {figs}
 {skip}
+<p class="note">Run {run_id}: every figure and <a href="summary.json">summary.json</a> carry this run id.</p>
 </body></html>
 """
 
@@ -1090,6 +1230,24 @@ def _result_words(d) -> str:
     return ""
 
 
+def _paper_errors(d: dict, folder: Path) -> str:
+    """"27.3 % -> 7.8e-10 %" of one paper run: the report's headline (paired flexible modes with MAC >=
+    :data:`MAC_HEADLINE`, read back from a complete report), else the example's own numbers."""
+    from .outdir import verify_report
+
+    pc = lambda x, d: "n/a" if x is None else f"{100 * float(x):.{d}g} %"
+    rep = verify_report(folder)
+    h = (rep["summary"] or {}).get("headline") if rep["complete"] else None
+    if h:
+        fe = f"{pc(h.get('max_frequency_error_before'), 3)} -> {pc(h.get('max_frequency_error_after'), 2)}"
+        left = {w["mode"] for k in ("weakly_paired_before", "weakly_paired_after") for w in h.get(k, [])} | \
+            {m for k in ("unpaired_before", "unpaired_after") for m in h.get(k, [])}
+        return fe + (f" (mode{'s' if len(left) > 1 else ''} {', '.join(map(str, sorted(left)))} weakly paired or "
+                     "unpaired: not counted)" if left else "")
+    fb, fa = d.get("max_freq_error_before"), d.get("max_freq_error_after")
+    return f"{pc(fb, 3)} -> {pc(fa, 2)}" if fb is not None or fa is not None else ""
+
+
 def paper_rows(out_dir, summaries) -> list:
     """One row per report of the paper examples: example, run, result, frequency error, link."""
     out = Path(out_dir)
@@ -1097,17 +1255,9 @@ def paper_rows(out_dir, summaries) -> list:
     for name, summ in summaries.items():
         for run, d in _runs(name, summ):
             folder = Path(f"paper_{name}") / run if run else Path(f"paper_{name}")
-            fb, fa = d.get("max_freq_error_before"), d.get("max_freq_error_after")
-            if fb is None or fa is None:                  # from the run's own summary.json
-                try:
-                    rs = json.loads((out / folder / "summary.json").read_text())
-                    fb, fa = rs.get("max_frequency_error_before"), rs.get("max_frequency_error_after")
-                except (OSError, ValueError):
-                    pass
-            pc = lambda x, d: "n/a" if x is None else f"{100 * float(x):.{d}g} %"
-            fe = f"{pc(fb, 3)} -> {pc(fa, 2)}" if fb is not None or fa is not None else ""
             sec = d.get("seconds", d.get("seconds_total"))
-            rows.append({"example": name, "run": run or "-", "result": _result_words(d), "frequency_error": fe,
+            rows.append({"example": name, "run": run or "-", "result": _result_words(d),
+                         "frequency_error": _paper_errors(d, out / folder),
                          "iterations": str(d.get("iterations", "")),
                          "seconds": f"{float(sec):.2g} s" if sec is not None else "",
                          "link": (folder / "index.html").as_posix() if (out / folder / "index.html").is_file()
@@ -1150,5 +1300,5 @@ th {{ background: #f4f4f4; font-weight: normal; }}
 </body></html>
 """
     p = out / "index.html"
-    p.write_text(page)
+    write_atomic(p, page)
     return p

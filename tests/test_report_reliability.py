@@ -62,14 +62,14 @@ def test_unwritable_or_file_folder_found_before_drawing(tmp_path, monkeypatch):
     f.write_text("x")
     with pytest.raises(NotADirectoryError):
         report(fake_result(with_optional=False), f)
-    import tempfile
+    from skfem_update import outdir
 
     def denied(*a, **k):
         raise PermissionError(13, "Permission denied")
-    monkeypatch.setattr(tempfile, "NamedTemporaryFile", denied)
-    with pytest.raises(PermissionError, match="not writable"):
+    monkeypatch.setattr(outdir, "_acquire", denied)
+    with pytest.raises(PermissionError, match="writable folder"):
         report(fake_result(with_optional=False), tmp_path / "ro")
-    assert not drawn
+    assert not drawn and not (tmp_path / "ro").exists()
 
 
 # ------------------------------------------------------------------ truth per quantity (issue 12 item 2)
