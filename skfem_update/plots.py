@@ -16,7 +16,8 @@ from typing import Sequence
 import numpy as np
 
 __all__ = ["plot_frequency_errors", "plot_mac", "plot_history", "plot_parameter_sets", "plot_orthogonality",
-           "plot_strain_energy", "plot_expansion_errors", "plot_parameter_changes", "parse_label"]
+           "plot_strain_energy", "plot_expansion_errors", "plot_parameter_changes", "plot_change_summary",
+           "plot_strain_energy_summary", "parse_label"]
 
 _BEFORE = "#b2182b"   # red-ish: the model before updating
 _AFTER = "#2166ac"    # blue-ish: after
@@ -385,7 +386,7 @@ def _parameter_sets_by_element(sets, path, highlight, its) -> Path:
     """Table 1 for many parameters: iterations x elements, colour = corrected parameters of the element."""
     from matplotlib.colors import BoundaryNorm, ListedColormap
 
-    parsed = [[parse_label(lab) for lab in s] for s in sets]
+    parsed = [[(nm, None) if nm.strip() == "region" else (nm, e) for nm, e in map(parse_label, s)] for s in sets]
     kinds = sorted({nm for s in parsed for nm, e in s if e is not None})
     other = sorted({f"{nm}" for s in parsed for nm, e in s if e is None})
     ne = max([e for s in parsed for _, e in s if e is not None] + [1])
@@ -407,14 +408,15 @@ def _parameter_sets_by_element(sets, path, highlight, its) -> Path:
                                                                                    n_it - 0.5, -0.5))
     for e in hl:
         ax.axvspan(e + 0.5, e + 1.5, ymin=0, ymax=1, fill=False, edgecolor="#b2182b", linewidth=1.2)
-    ticks = [1] + list(range(5, ne + 1, 5 if ne <= 120 else 10))
+    ticks = _element_ticks(ne)
     ax.set_xticks(ticks + ([ne + 1] if other else []))
     ax.set_xticklabels([str(t) for t in ticks] + (["other"] if other else []), fontsize=8)
     step = max(1, n_it // 25)
     ax.set_yticks(range(0, n_it, step))
     ax.set_yticklabels([str(its[i]) for i in range(0, n_it, step)], fontsize=8)
     ax.set_ylabel("iteration")
-    ax.set_xlabel("element (paper member number)" + ("  (red frames: truly perturbed elements)" if hl else ""))
+    ax.set_xlabel(("element (paper member number)" if ne <= BAR_ELEMENTS else "element number")
+                  + ("  (red frames: truly perturbed elements)" if hl else ""))
     cb = fig.colorbar(im, ax=ax, ticks=range(kmax + 1), shrink=0.9, pad=0.01)
     cb.set_label(f"parameters corrected\n(of {', '.join(kinds)})", fontsize=8)
     counts = G.sum(axis=1)
@@ -428,6 +430,21 @@ def _parameter_sets_by_element(sets, path, highlight, its) -> Path:
     ax.set_title(f"Corrected parameters per iteration (paper Table 1): {int(counts.max())} of them at most, "
                  f"one column per element", fontsize=10, loc="left")
     return _save(fig, path)
+
+
+#: Above this many elements a figure does not print one tick label per element or per five.
+BAR_ELEMENTS = 200
+
+
+def _element_ticks(ne: int) -> list:
+    """1-based element numbers to label on an axis of ``ne`` elements: about 10 of them at most."""
+    if ne <= 30:
+        return list(range(1, ne + 1))
+    if ne <= 120:
+        return [1] + list(range(5, ne + 1, 5))
+    from matplotlib.ticker import MaxNLocator
+    ticks = [int(t) for t in MaxNLocator(nbins=10, integer=True).tick_values(1, ne) if 1 <= t <= ne]
+    return sorted(set([1] + ticks))
 
 
 # --------------------------------------------------------------------------- Fig. 15
@@ -540,7 +557,7 @@ def plot_strain_energy(share, path, highlight=None, mode_labels=None) -> Path:
         if k < r - 1:
             ax.tick_params(labelbottom=False)
     axes[-1].set_xlabel("element (paper member number)")
-    axes[-1].set_xticks(x if ne <= 30 else np.r_[1, np.arange(5, ne + 1, 5 if ne <= 120 else 10)])
+    axes[-1].set_xticks(_element_ticks(ne))
     axes[0].set_title("Strain energy share per element and mode" + (" (D: marked elements)" if hl else ""),
                       fontsize=10)
     return _save(fig, path)
@@ -677,7 +694,7 @@ def _change_panel(ax, nm, v, t, cmap, glim, fig_w_px):
     ax.set_ylim(-2.0 * lim, 2.0 * lim)
     ax.set_ylabel(f"{nm} change [%]", fontsize=9)
     ax.set_xlim(0.3, v.size + 0.7)
-    ax.set_xticks(x if v.size <= 30 else np.r_[1, np.arange(5, v.size + 1, 5 if v.size <= 120 else 10)])
+    ax.set_xticks(_element_ticks(v.size))
     ax.tick_params(labelsize=8)
     ax.grid(axis="y", alpha=0.3)
 
@@ -708,3 +725,239 @@ def _label_largest(ax, v, glim, lim, fig_w_px):
         ax.annotate(txt, (xe, y), ha=ha, va="bottom" if up else "top", fontsize=8, fontweight="bold")
         if row:
             ax.plot([e + 1, e + 1], [v[e], y], color="#999999", linewidth=0.6, zorder=1)
+
+
+# --------------------------------------------------------------------------- many elements: summaries
+_REGION_COLORS = ("#d4007a", "#7b3294", "#e66101", "#1b7837", "#5e3c99", "#b35806")
+
+
+def _region_index(ne: int, regions) -> np.ndarray:
+    """Region number (0-based) of every element, -1 outside all regions (the first region wins)."""
+    idx = np.full(ne, -1, dtype=int)
+    for k in range(len(regions) - 1, -1, -1):
+        els = np.asarray(regions[k], dtype=int).ravel()
+        idx[els[(els >= 0) & (els < ne)]] = k
+    return idx
+
+
+def _count_words(n: int, word: str) -> str:
+    return f"{n:,} {word}{'s' if n != 1 else ''}"
+
+
+def _histogram_panel(ax, v, t, reg_idx, word):
+    """Histogram of the changes [%] over the elements (log counts): inside the regions in colour."""
+    fin = v[np.isfinite(v)]
+    lo, hi = (float(fin.min()), float(fin.max())) if fin.size else (0.0, 0.0)
+    if t is not None:
+        lo, hi = min(lo, float(np.min(t))), max(hi, float(np.max(t)))
+    pad = max(1e-9, 0.02 * (hi - lo))
+    bins = np.linspace(lo - pad, hi + pad, 61)
+    inside = reg_idx >= 0
+    parts = [v[~inside & np.isfinite(v)], v[inside & np.isfinite(v)]]
+    ax.hist(parts, bins=bins, stacked=True, color=["#9a9a9a", _REGION_COLORS[0]],
+            label=["outside the located regions", "in the located regions"], log=True)
+    if t is not None:
+        ax.hist(t, bins=bins, histtype="step", color="black", linestyle="--", linewidth=1.0, log=True,
+                label="true changes")
+    ax.set_ylim(bottom=0.7)                     # a single element still shows
+    ax.set_xlabel("relative change [%]")
+    ax.set_ylabel(f"number of {word}s")
+    ax.legend(frameon=False, fontsize=7, loc="best")
+    ax.grid(axis="y", alpha=0.3)
+
+
+def _regions_panel(ax, v, t, regions, reg_idx, sizes, measure, word):
+    """One bar per located region (its mean change), the rest of the model, and the truly changed elements."""
+    labels, vals, colors, notes = [], [], [], []
+    total = float(np.sum(sizes)) if sizes is not None else None
+    for k, els in enumerate(regions):
+        els = np.asarray(els, dtype=int)
+        labels.append(f"R{k + 1}")
+        vals.append(float(np.mean(v[els])) if els.size else 0.0)
+        colors.append(_REGION_COLORS[k % len(_REGION_COLORS)])
+        share = f",\n{100 * float(np.sum(sizes[els])) / total:.2g} % of the {measure}" if total else ""
+        notes.append(f"{_count_words(els.size, word)}{share}")
+    rest = reg_idx < 0
+    if rest.any():
+        labels.append("rest")
+        vals.append(float(np.mean(np.abs(v[rest]))))
+        colors.append("#9a9a9a")
+        notes.append(f"mean |change| of the\nother {_count_words(int(rest.sum()), word)}")
+    if t is not None and np.any(t != 0):
+        tel = np.flatnonzero(t != 0)
+        labels.append("truth")
+        vals.append(float(np.mean(v[tel])))
+        colors.append("white")
+        notes.append(f"recovered mean over the\n{_count_words(tel.size, word)} truly changed "
+                     f"(true {np.mean(t[tel]):+.3g} %)")
+    y = np.arange(len(labels))
+    ax.barh(y, vals, 0.6, color=colors, edgecolor="black", linewidth=0.6)
+    lim = max([abs(x) for x in vals] + [1e-9])
+    for yi, x in zip(y, vals):
+        ax.text(x, yi, f" {x:+.3g} % ", fontsize=8, va="center", ha="left" if x >= 0 else "right")
+    ax.set_yticks(y)
+    ax.set_yticklabels([f"{lab}: {note}" for lab, note in zip(labels, notes)], fontsize=7, wrap=True)
+    ax.set_ylim(len(labels) - 0.5, -0.5)
+    ax.set_xlim(-1.6 * lim, 1.6 * lim)
+    ax.axvline(0, color="black", linewidth=0.6)
+    ax.set_xlabel("mean relative change [%]")
+    if not regions:
+        ax.set_title("no located region", fontsize=8, loc="left")
+
+
+def _top_panel(ax, v, reg_idx, word, n_top=10):
+    """The largest single-element changes, each named with its region (or "outside")."""
+    fin = np.where(np.isfinite(v), v, 0.0)
+    order = [int(e) for e in np.argsort(-np.abs(fin), kind="stable")[:n_top] if fin[e] != 0]
+    y = np.arange(len(order))
+    cols = [_REGION_COLORS[reg_idx[e] % len(_REGION_COLORS)] if reg_idx[e] >= 0 else "#9a9a9a" for e in order]
+    ax.barh(y, [fin[e] for e in order], color=cols, edgecolor="black", linewidth=0.4)
+    ax.set_yticks(y)
+    ax.set_yticklabels([f"{word} {e + 1} " + (f"(R{reg_idx[e] + 1})" if reg_idx[e] >= 0 else "(outside)")
+                        for e in order], fontsize=7)
+    ax.set_ylim(max(len(order), 1) - 0.5, -0.5)
+    ax.axvline(0, color="black", linewidth=0.6)
+    ax.set_xlabel("relative change [%]")
+    if not order:
+        ax.set_title("no element changed", fontsize=8, loc="left")
+
+
+def plot_change_summary(changes: dict, path, regions=None, sizes=None, truth=None, word: str = "element",
+                        measure: str = "area", title: str = "Adjusted parameters") -> Path:
+    """Relative changes of models with many elements, summarized (instead of one bar per element).
+
+    One row per parameter: the distribution of the change over the elements (histogram, log
+    counts; elements in located regions in colour), one bar per located region (its mean change,
+    size and share of the model), the rest of the model and, where known, the truly changed
+    elements, and the ten largest single-element changes named with their region ("outside" marks
+    a change no region explains, e.g. an isolated artefact at a clamp).
+
+    Parameters
+    ----------
+    changes : dict of str -> array_like (ne,)
+        Relative changes (fractions) per parameter name.
+    path : str or Path
+    regions : sequence of sequences of int, optional
+        Located regions (0-based element indices), largest first.
+    sizes : array_like (ne,), optional
+        Element areas, volumes or lengths (for the regions' share of the model).
+    truth : dict of str -> array_like (ne,), optional
+        True relative changes (synthetic cases).
+    word, measure : str, optional
+        What an element and its size are called ("element", "cell", "member"; "area", "volume").
+    title : str, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> dE = np.zeros(5000); dE[100:140] = -0.4; dE[4999] = 0.6
+    >>> plot_change_summary({"E": dE}, os.path.join(tempfile.mkdtemp(), "c.png"),
+    ...                     regions=[np.arange(100, 140)]).suffix
+    '.png'
+    """
+    names = list(changes)
+    if not names:
+        raise ValueError("no parameters to plot")
+    regions = [np.asarray(r, dtype=int).ravel() for r in (regions or [])]
+    fig = _figure(13.0, 3.1 * len(names) + 0.7)
+    gs = fig.add_gridspec(len(names), 3, width_ratios=[1.2, 1.1, 0.9])
+    for k, nm in enumerate(names):
+        v = 100 * np.asarray(changes[nm], dtype=float).ravel()
+        t = truth.get(nm) if isinstance(truth, dict) else None
+        t = 100 * np.asarray(t, dtype=float).ravel() if t is not None else None
+        t = t if t is not None and t.size == v.size else None
+        s = np.asarray(sizes, dtype=float).ravel() if sizes is not None else None
+        s = s if s is not None and s.size == v.size else None
+        reg = [r[(r >= 0) & (r < v.size)] for r in regions]
+        ri = _region_index(v.size, reg)
+        axes = [fig.add_subplot(gs[k, j]) for j in range(3)]
+        _histogram_panel(axes[0], v, t, ri, word)
+        _regions_panel(axes[1], v, t, reg, ri, s, measure, word)
+        _top_panel(axes[2], v, ri, word)
+        axes[0].set_title(f"{nm}: distribution over {_count_words(v.size, word)}", fontsize=9, loc="left")
+        axes[1].set_title(f"{nm}: located regions" + ("" if reg else " (none)"), fontsize=9, loc="left")
+        axes[2].set_title(f"{nm}: largest single {word}s", fontsize=9, loc="left")
+    fig.suptitle(title, fontsize=10)
+    return _save(fig, path)
+
+
+def plot_strain_energy_summary(share, path, groups: dict, sizes=None, mode_labels=None, measure: str = "area",
+                               word: str = "element") -> Path:
+    """Strain energy shares of models with many elements: how much of each mode's energy lies in a group.
+
+    Left: per mode, the share of its strain energy in each group (located regions, the truly
+    changed elements), with the group's share of the model's size as a dashed line (what a
+    uniform energy density would give: a mode sees a group better the more its bar exceeds its
+    line). Right: the energy share of the 1 % and 10 % most strained elements per mode (how
+    concentrated the mode's energy is).
+
+    Parameters
+    ----------
+    share : array_like, shape (ne, r)
+        Fractions of each mode's strain energy per element; each column sums to 1.
+    path : str or Path
+    groups : dict of str -> sequence of int
+        Named element sets (0-based), e.g. ``{"R1": [...], "truly changed": [...]}``.
+    sizes : array_like (ne,), optional
+        Element areas, volumes or lengths.
+    mode_labels : sequence of str, optional
+    measure, word : str, optional
+
+    Returns
+    -------
+    pathlib.Path
+
+    Examples
+    --------
+    >>> import numpy as np, tempfile, os
+    >>> S = np.random.default_rng(0).random((3000, 2)); S /= S.sum(0)
+    >>> plot_strain_energy_summary(S, os.path.join(tempfile.mkdtemp(), "s.png"), {"R1": range(50)}).exists()
+    True
+    """
+    S = np.asarray(share, dtype=float)
+    S = S[:, None] if S.ndim == 1 else S
+    ne, r = S.shape
+    names = _mode_labels(r, mode_labels)
+    sz = np.asarray(sizes, dtype=float).ravel() if sizes is not None else np.ones(ne)
+    sz = sz if sz.size == ne else np.ones(ne)
+    fig = _figure(max(8.0, 1.1 * r + 5.0), 4.2)
+    gs = fig.add_gridspec(1, 2, width_ratios=[2.2, 1])
+    ax, ax2 = fig.add_subplot(gs[0]), fig.add_subplot(gs[1])
+    x = np.arange(r)
+    items = [(g, np.asarray(list(els), dtype=int)) for g, els in groups.items()]
+    w = 0.8 / max(len(items), 1)
+    for k, (g, els) in enumerate(items):
+        col = _REGION_COLORS[k % len(_REGION_COLORS)] if g != "truly changed" else "#333333"
+        vals = 100 * S[els].sum(axis=0) if els.size else np.zeros(r)
+        xs = x - 0.4 + (k + 0.5) * w
+        ax.bar(xs, vals, w, color=col, label=f"{g} ({_count_words(els.size, word)})")
+        ref = 100 * float(sz[els].sum() / sz.sum()) if els.size else 0.0
+        for xi in xs:
+            ax.plot([xi - w / 2, xi + w / 2], [ref, ref], color="black", linestyle="--", linewidth=1.0)
+    if not items:
+        ax.text(0.5, 0.5, "no located region", transform=ax.transAxes, ha="center")
+    ax.set_xticks(x)
+    ax.set_xticklabels(names, fontsize=8, rotation=30 if r * max(map(len, names)) > 60 else 0, ha="right"
+                       if r * max(map(len, names)) > 60 else "center")
+    ax.set_ylabel("share of the mode's strain energy [%]")
+    ax.set_title(f"Strain energy in each group (dashed: the group's share of the {measure})", fontsize=9, loc="left")
+    if items:
+        ax.legend(frameon=False, fontsize=7)
+    ax.grid(axis="y", alpha=0.3)
+    srt = -np.sort(-S, axis=0)
+    for frac, col in ((0.01, "#b2182b"), (0.10, "#2166ac")):
+        n = max(1, int(round(frac * ne)))
+        ax2.plot(x, 100 * srt[:n].sum(axis=0), "o-", color=col, label=f"top {100 * frac:.0f} % ({n:,} {word}s)")
+    ax2.set_xticks(x)
+    ax2.set_xticklabels([str(i + 1) for i in range(r)], fontsize=8)
+    ax2.set_xlabel("mode (in the order of the left panel)")
+    ax2.set_ylabel("share of the strain energy [%]")
+    ax2.set_ylim(0, 100)
+    ax2.set_title("Concentration of each mode's energy", fontsize=9, loc="left")
+    ax2.legend(frameon=False, fontsize=7)
+    ax2.grid(alpha=0.3)
+    return _save(fig, path)

@@ -548,6 +548,10 @@ class _Run:
     rep_a: dict = field(default_factory=dict)
     history: list = field(default_factory=list)
     events: list = field(default_factory=list)    # (iteration, text) where the corrected set changed
+    summarize: bool = False                       # too many elements for one bar each: summaries
+    word: str = "element"                         # what an element is called ("member" for skeletal ones)
+    measure: str = "area"                         # what its size is ("length", "area", "volume")
+    sizes: np.ndarray | None = None               # element lengths / areas / volumes (None: unknown)
 
 
 class _Page:
@@ -634,10 +638,47 @@ def _collect(result, truth) -> _Run:
     maps = [(p, changes[p], f"map_{_safe(p)}.png", f"{p}: relative change per element") for p in params]
     maps += [(k, v, f"map_effective_{_safe(k)}.png", f"{_product_caption(k)}: relative change per element")
              for k, v in eff.items()]
-    return _Run(result=result, model=model, initial=initial, changes=changes, params=params, eff=eff,
-                data=_get(result, "data"), regions=list(_get(result, "regions") or []), truth=truth,
-                geom=geom, ne_draw=ne_draw, ne_model=ne_model, ne_truth=ne_truth, ttable=ttable, hl=hl,
-                maps=maps)
+    run = _Run(result=result, model=model, initial=initial, changes=changes, params=params, eff=eff,
+               data=_get(result, "data"), regions=list(_get(result, "regions") or []), truth=truth,
+               geom=geom, ne_draw=ne_draw, ne_model=ne_model, ne_truth=ne_truth, ttable=ttable, hl=hl,
+               maps=maps)
+    _words(run)
+    return run
+
+
+#: Above this many elements the bar charts per element become summaries (a bar each is unreadable).
+BAR_LIMIT = 200
+
+
+def _words(run: _Run):
+    """How elements are called and measured, their sizes, and whether the figures summarize them."""
+    ne = max([np.asarray(v).size for v in list(run.changes.values()) + list(run.eff.values())] + [run.ne_model])
+    run.summarize = ne > BAR_LIMIT
+    if run.geom:
+        P, C = np.asarray(run.model.points, dtype=float), np.asarray(run.model.cells)
+        ct = str(_get(run.model, "cell_type") or "")
+        run.word = "member" if ct == "line" else "element"
+        flat = P.ndim == 2 and (P.shape[1] < 3 or np.ptp(P[:, 2]) <= 1e-9 * max(np.ptp(P), 1e-300))
+        run.measure = "length" if ct == "line" else "area" if ct in ("triangle", "quad") and flat else "volume"
+        run.sizes = _element_sizes(P, C, ct)
+
+
+def _element_sizes(P, C, cell_type) -> np.ndarray | None:
+    """Length, area or volume of every element (lines, triangles, quads, tetrahedra); None otherwise."""
+    if P.shape[1] < 3:
+        P = np.hstack([P, np.zeros((P.shape[0], 3 - P.shape[1]))])
+    X = P[C]
+    if cell_type == "line":
+        return np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
+    tri = lambda a, b, c: 0.5 * np.linalg.norm(np.cross(X[:, b] - X[:, a], X[:, c] - X[:, a]), axis=1)
+    if cell_type == "triangle":
+        return tri(0, 1, 2)
+    if cell_type == "quad":
+        return tri(0, 1, 2) + tri(0, 2, 3)
+    if cell_type == "tetra":
+        d = X[:, 1:] - X[:, :1]
+        return np.abs(np.einsum("ij,ij->i", d[:, 0], np.cross(d[:, 1], d[:, 2]))) / 6.0
+    return None
 
 
 #: Every file name a report may write besides the maps (checked against the folder before drawing).
@@ -767,7 +808,10 @@ def _draw_maps(page: _Page, run: _Run, viz):
         page.attempt(key, lambda: viz.render_parameter_map(
             run.model.points, run.model.cells, run.model.cell_type, vals, page.out / fname,
             title=f"{page.title}: {caption}", truth=t, truth_label=f"true {name} change", sensors=run.sensors,
-            regions=run.region_sets or None), caption + ("; true change dashed" if t is not None else ""))
+            regions=run.region_sets or None), caption + (("; true change dashed" if run.word == "member" else
+                                                          "; truly changed elements outlined in black")
+                                                         if t is not None else "")
+            + (f"; {_regions_words(run)} (outlined)" if run.region_sets else ""))
 
 
 def _draw_effect(page: _Page, run: _Run, disc: _Discovery, viz):
@@ -792,7 +836,8 @@ def _draw_effect(page: _Page, run: _Run, disc: _Discovery, viz):
 
 
 def _fig_changes(page: _Page, run: _Run, plots):
-    """``changes.png``: bars per element (paper Fig. 3)."""
+    """``changes.png``: bars per element (paper Fig. 3), or for many elements their summary (distribution,
+    located regions, largest single elements)."""
     bars = {p: run.changes[p] for p in run.params}
     bars.update({k: v for k, v in run.eff.items()})
     if not bars:
@@ -800,9 +845,39 @@ def _fig_changes(page: _Page, run: _Run, plots):
         return
     tt = run.ttable
     tb = {k: tt[k] for k in bars if k in tt and np.asarray(bars[k]).size == tt[k].size} or None
-    page.attempt("changes", lambda: plots.plot_parameter_changes(bars, page.out / "changes.png", truth=tb,
-                                                                 title="Adjusted parameters (relative change)"),
-                 "Relative change of every updated parameter per element (paper Fig. 3)")
+    if not run.summarize:
+        page.attempt("changes", lambda: plots.plot_parameter_changes(bars, page.out / "changes.png", truth=tb,
+                                                                     title="Adjusted parameters (relative change)"),
+                     "Relative change of every updated parameter per element (paper Fig. 3)")
+        return
+    ne = max(np.asarray(v).size for v in bars.values())
+    page.attempt("changes", lambda: plots.plot_change_summary(
+        bars, page.out / "changes.png", regions=run.region_sets, sizes=run.sizes, truth=tb, word=run.word,
+        measure=run.measure, title=f"Adjusted parameters (relative change) over {ne:,} {run.word}s"),
+        f"Relative change over the {ne:,} {run.word}s, summarized: distribution, "
+        + (_regions_words(run) if run.region_sets else "no located region")
+        + ", and the largest single changes with the region they lie in (or outside)")
+
+
+def _regions_words(run: _Run, n: int = 3) -> str:
+    """"located region R1: 157 elements, mean -61.2 %, 0.78 % of the area, centroid (0.81, 0.42)"."""
+    parts = []
+    total = float(np.sum(run.sizes)) if run.sizes is not None else None
+    for k, rg in enumerate(run.regions[:n]):
+        try:
+            els = np.asarray(rg.get("elements", []), dtype=int).ravel()
+            txt = f"R{k + 1}: {els.size:,} {run.word}{'s' if els.size != 1 else ''}, mean {_fmt(rg.get('mean_change'), pct=True)}"
+            if total and run.sizes is not None and els.size and els.max() < run.sizes.size:
+                txt += f", {100 * float(np.sum(run.sizes[els])) / total:.2g} % of the {run.measure}"
+            cen = rg.get("centroid")
+            if cen is not None:
+                txt += ", centroid (" + ", ".join(f"{float(c):.3g}" for c in np.ravel(cen)) + ")"
+            parts.append(txt)
+        except (TypeError, ValueError, AttributeError):
+            continue
+    more = len(run.regions) - n
+    return ("located region" + ("s " if len(parts) > 1 else " ") + "; ".join(parts)
+            + (f" (+{more} more)" if more > 0 else ""))
 
 
 def _fig_frequency_errors(page: _Page, run: _Run, plots):
@@ -886,7 +961,8 @@ def _fig_orthogonality(page: _Page, run: _Run, plots):
 
 
 def _fig_strain_energy(page: _Page, run: _Run, plots):
-    """``strain_energy.png``: strain energy share per element and flexible mode (paper Fig. 12)."""
+    """``strain_energy.png``: strain energy share per element and flexible mode (paper Fig. 12); for many
+    elements the share in each located region (and the truly changed elements) per mode."""
     se = _get(run.result, "strain_energy_share")
     if not callable(se):
         page.skipped["strain_energy"] = "result has no strain_energy_share()"
@@ -903,10 +979,23 @@ def _fig_strain_energy(page: _Page, run: _Run, plots):
             raise ValueError("no flexible mode (all measured modes are rigid-body modes)")
         lab = [names[i] for i in keep] if names is not None and len(names) == S.shape[1] else \
             [f"mode {i + 1}" for i in keep]
+        if run.summarize:
+            groups = {f"R{k + 1}": r_ for k, r_ in enumerate(run.region_sets[:4])}
+            if hl:
+                groups["truly changed"] = hl
+            return plots.plot_strain_energy_summary(S[:, keep], page.out / "strain_energy.png", groups,
+                                                    sizes=run.sizes, mode_labels=lab, measure=run.measure,
+                                                    word=run.word)
         return plots.plot_strain_energy(S[:, keep], page.out / "strain_energy.png", highlight=hl or None,
                                         mode_labels=lab)
-    page.attempt("strain_energy", draw, "Strain energy share per element and flexible mode (paper Fig. 12; "
-                 "rigid-body modes left out)" + ("; D: truly perturbed elements" if hl else ""))
+    if run.summarize:
+        caption = ("Share of each flexible mode's strain energy in the located regions"
+                   + (" and the truly changed elements" if hl else "") + f", against their share of the "
+                   f"{run.measure}; and how concentrated each mode's energy is (paper Fig. 12, summarized)")
+    else:
+        caption = ("Strain energy share per element and flexible mode (paper Fig. 12; rigid-body modes left out)"
+                   + ("; D: truly perturbed elements" if hl else ""))
+    page.attempt("strain_energy", draw, caption)
 
 
 def _fig_expansion_errors(page: _Page, run: _Run, plots):
@@ -978,8 +1067,11 @@ def _fmt(x, pct=False):
     return f"{100 * v:+.3g} %" if pct else f"{v:.4g}"
 
 
-def _largest(v, tel, n=5) -> str:
-    """"<b>46</b>: +100 % (truly changed), ..." without negligible entries; a uniform field in one item."""
+def _largest(v, tel, n=5, where=None) -> str:
+    """"<b>46</b>: +100 % (truly changed), ..." without negligible entries; a uniform field in one item.
+
+    ``where``: region index per element (-1 outside): each element is tagged "(in R1)" or
+    "(outside the regions)"."""
     fin = np.where(np.isfinite(v), v, 0.0)
     amax = float(np.max(np.abs(fin))) if fin.size else 0.0
     if amax <= 1e-9:
@@ -987,7 +1079,10 @@ def _largest(v, tel, n=5) -> str:
     if np.ptp(fin) <= 1e-4 * amax and fin.size > 1:
         return f"all {fin.size} elements: {_fmt(float(np.mean(fin)), pct=True)}"
     order = [int(e) for e in np.argsort(-np.abs(fin), kind="stable")[:n] if abs(fin[e]) >= 1e-4 * amax]
-    items = [f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}" + (" (truly changed)" if e in tel else "") for e in order]
+    tag = (lambda e: f" (in R{where[e] + 1})" if where[e] >= 0 else " (outside the regions)") \
+        if where is not None else (lambda e: "")
+    items = [f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}{tag(e)}" + (" (truly changed)" if e in tel else "")
+             for e in order]
     rest = int(np.sum(np.abs(fin) >= 1e-4 * amax)) - len(order)
     return ", ".join(items) + (f" (+{rest} more)" if rest > 0 else "")
 
@@ -1093,6 +1188,14 @@ def _change_rows(run: _Run, notes: dict) -> list:
         if not v.size:
             continue
         tel = set(np.flatnonzero(np.abs(tt[name]) > 1e-12).tolist()) if name in tt else set()
+        if run.region_sets and run.word != "member":
+            from .plots import _region_index
+            where = _region_index(v.size, [r_[r_ < v.size] for r_ in run.region_sets])
+            means = "; ".join(f"R{k + 1}: mean {_fmt(float(np.mean(v[r_[r_ < v.size]])), pct=True)} over "
+                              f"{r_.size:,} {run.word}s" for k, r_ in enumerate(run.region_sets[:6]))
+            rows.append(_row(f"{name} change in the located regions", esc(means)))
+            rows.append(_row(f"largest single {name} changes ({run.word}: change)", _largest(v, tel, where=where)))
+            continue
         rows.append(_row(f"largest {name} changes (element: change)", _largest(v, tel)))
     for k, t in tt.items():
         nz = np.flatnonzero(np.abs(t) > 1e-12)
@@ -1100,6 +1203,11 @@ def _change_rows(run: _Run, notes: dict) -> list:
             rows.append(_row(f"true {k} changes", "none"))
         elif np.ptp(t) <= 1e-9 * np.max(np.abs(t)):
             rows.append(_row(f"true {k} changes", f"all {t.size} elements: {_fmt(t[0], pct=True)}"))
+        elif run.summarize and nz.size > 20:              # many cells: how many and how much, not which
+            vals, counts = np.unique(np.round(t[nz], 9), return_counts=True)
+            rows.append(_row(f"true {k} changes", esc("; ".join(
+                f"{_fmt(x, pct=True)} over {c:,} {run.word}s" for x, c in zip(vals[:6], counts[:6]))
+                + (" ..." if vals.size > 6 else "") + " (outlined in black on the maps)")))
         else:
             rows.append(_row(f"true {k} changes", ", ".join(f"<b>{e + 1}</b>: {_fmt(t[e], pct=True)}"
                                                             for e in nz[:20]) + (" ..." if nz.size > 20 else "")))
@@ -1114,7 +1222,7 @@ def _change_rows(run: _Run, notes: dict) -> list:
             mean = _fmt(rg.get("mean_change"), pct=True)
             rows.append(_row(f"region {k + 1} (outlined on the maps)",
                              f"{els.size} elements ({esc(shown)}); mean change {mean}; "
-                             f"size {_fmt(rg.get('size'))}; centroid {esc(cen)}"))
+                             f"{run.measure} {_fmt(rg.get('size'))}; centroid {esc(cen)}"))
         except (TypeError, ValueError, AttributeError):
             continue
     return rows

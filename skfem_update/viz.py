@@ -703,6 +703,8 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
         lines_txt.append(f"no change: every element {_fmt_pct(0.0).lstrip('+')}")
     elif uniform:
         lines_txt.append(f"uniform change: all {ne} elements {_fmt_pct(np.mean(v))}")
+    elif ne and reg and not is_line:
+        lines_txt.append(_regions_line(v, pct, reg))
     elif ne:
         e_max = int(np.argmax(np.abs(pct)))
         lines_txt.append(f"largest change: element {e_max + 1} {_fmt_pct(v[e_max])}"
@@ -714,8 +716,15 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
                                                "dark shell")
         prefix = f"{mark} = {truth_label}: "
         budget = int(0.97 * fr.w / (0.85 * int(0.8 * fr.font))) - len(prefix) - 14   # characters that fit
-        lines_txt.append(prefix + (f"{_fmt_pct(t[0])} at all {ne} elements" if t_uniform else
-                                   _truth_summary(t, truth_idx, maxlen=max(30, budget))))
+        if t_uniform:
+            words = f"{_fmt_pct(t[0])} at all {ne} elements"
+        elif not is_line and truth_idx.size > 12:          # cells: how many, not which
+            vals, counts = np.unique(np.round(t[truth_idx], 6), return_counts=True)
+            words = "; ".join(f"{_fmt_pct(x)} over {c} elements" for x, c in zip(vals[:4], counts[:4])) + \
+                (" ..." if vals.size > 4 else "")
+        else:
+            words = _truth_summary(t, truth_idx, maxlen=max(30, budget))
+        lines_txt.append(prefix + words)
     if reg:
         frame = "black frame" if is_line else "magenta frame"
         lines_txt.append(f"{frame} = region (patch of changed elements), R1 .. R{len(reg)} largest first"
@@ -730,6 +739,20 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
         lines_txt.append("element numbers: 1-based, element k = paper member k = array row k-1" if is_line
                          else "element numbers: 1-based, element k = array row k-1")
     return lines_txt
+
+
+def _regions_line(v, pct, reg) -> str:
+    """The legend's headline on a continuum with located regions: the regions, not the largest element
+    (a single cell at a clamp corner can carry the largest change and mean nothing); a largest change
+    outside every region is named as such."""
+    parts = [f"R{k + 1}: {r_.size} element{'s' if r_.size != 1 else ''}, mean {_fmt_pct(float(np.mean(v[r_])))}"
+             for k, r_ in enumerate(reg[:3])]
+    txt = ("located region " if len(reg) == 1 else "located regions ") + "; ".join(parts) + \
+        (f" (+{len(reg) - 3} more)" if len(reg) > 3 else "")
+    e_max = int(np.argmax(np.abs(pct)))
+    if not any(np.isin(e_max, r_) for r_ in reg):
+        txt += f"; largest single change {_fmt_pct(v[e_max])} at element {e_max + 1}, outside the regions"
+    return txt
 
 
 def _wrapped(fr: _Frame, lines_txt, title):
