@@ -383,14 +383,17 @@ def check_folder(out_dir) -> Path:
                          "choose a subfolder")
     if out.is_dir():
         for lock in out.glob(f".*{_TAG}.lock"):
-            with contextlib.suppress(OSError):
+            try:
                 fd = os.open(lock, os.O_RDWR)
-                try:
-                    if _flock(fd) is False:
-                        raise FolderBusyError(errno.EBUSY, f"a report into {out / lock.name[1:-len(_TAG + '.lock')]} "
-                                                           f"is being written; {out} cannot be replaced now")
-                finally:
-                    os.close(fd)
+            except OSError:
+                continue
+            try:
+                busy = _flock(fd) is False
+            finally:
+                os.close(fd)
+            if busy:
+                raise FolderBusyError(errno.EBUSY, f"a report into {out / lock.name[1:-len(_TAG + '.lock')]} "
+                                                   f"is being written; {out} cannot be replaced now")
     return out
 
 
@@ -432,16 +435,19 @@ class Staging:
     def __exit__(self, kind, exc, tb):
         if not self.committed:
             shutil.rmtree(self.dir, ignore_errors=True)
-        if isinstance(exc, OSError) and not isinstance(exc, ReportWriteError) and exc.errno in WRITE_ERRNOS:
+        if isinstance(exc, OSError) and exc.errno in WRITE_ERRNOS and not getattr(exc, "said", False):
             raise self._error(exc) from exc
         return False
 
     def _error(self, e: OSError) -> OSError:
+        """A write error as :class:`ReportWriteError` saying what the folder holds now."""
         if e.errno not in WRITE_ERRNOS:
             return e
-        kept = (f"the previous report in {self.out} is intact" if (self.out / MANIFEST).is_file() or
-                self.out.is_dir() else f"no report was written ({self.out} does not exist)")
-        return ReportWriteError(e.errno, f"writing the report failed ({e.strerror or e}); {kept}")
+        kept = (f"the previous report in {self.out} is intact" if self.out.is_dir()
+                else f"no report was written ({self.out} does not exist)")
+        err = ReportWriteError(e.errno, f"writing the report failed ({e.strerror or e}); {kept}")
+        err.said = True
+        return err
 
     def path(self, name: str) -> Path:
         return self.dir / name

@@ -171,6 +171,12 @@ PRODUCTS = {"EA": (("E", "A"), "axial stiffness"), "EI": (("E", "I"), "bending s
 
 #: Said once on every page and in summary.json.
 ELEMENT_NUMBERING = "1-based in figures and tables (element k = paper member k); 0-based in arrays (row k-1)"
+#: The same for continua (cells have no paper member numbers).
+CELL_NUMBERING = "1-based in figures and tables (element k = array row k-1); 0-based in arrays"
+
+
+def _numbering(run) -> str:
+    return ELEMENT_NUMBERING if run.word == "member" or not run.geom else CELL_NUMBERING
 
 
 
@@ -1032,7 +1038,7 @@ def _summary(page: _Page, run: _Run, disc: _Discovery) -> dict:
         summary["explained"] = disc.status["explained"]
         if disc.status["explained"] is False and disc.effect is None:
             summary["effect"] = "not explained: no candidate effect explains the gap"
-    summary["element_numbering"] = ELEMENT_NUMBERING
+    summary["element_numbering"] = _numbering(run)
     if "rhoA" in run.eff:
         summary.setdefault("effective_changes", {})
         if isinstance(summary["effective_changes"], dict):
@@ -1276,7 +1282,7 @@ def _html(page: _Page, run: _Run, disc: _Discovery) -> str:
         skip = "<h2>Not shown</h2><ul>" + "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>"
                                                   for k, v in page.skipped.items()) + "</ul>"
     return _PAGE.format(title=esc(page.title), run_id=esc(page.run_id), effect=_effect_html(page, disc),
-                        numbering=esc(ELEMENT_NUMBERING),
+                        numbering=esc(_numbering(run)),
                         rows="".join(_run_rows(run) + _change_rows(run, page.notes)),
                         figs="\n".join(_figure_html(f, c, page.notes) for f, c in page.files), skip=skip)
 

@@ -212,3 +212,180 @@ def test_discover_command_bad_option(tmp_path, capsys):
     text = GOOD + "[discover]\nconfidence = 2.0\n"
     assert main(["discover", str(_case(tmp_path, text)), "--out", str(tmp_path / "d"), "--quiet"]) == 2
     assert "[discover] confidence" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ one validator, documented (issue 19 item 7)
+def test_case_file_doc_lists_the_schema():
+    """docs/case-files.md documents exactly the keys the validator accepts, table by table."""
+    import re
+    from skfem_update.cli import SCHEMA
+    doc = (ROOT / "docs" / "case-files.md").read_text()
+    sections = {}
+    for head, body in re.findall(r"^## (.+?)\n(.*?)(?=^## |\Z)", doc, flags=re.S | re.M):
+        keys = re.findall(r"^\| `([A-Za-z0-9_]+)` \|", body, flags=re.M)
+        if keys:
+            sections[head.strip()] = set(keys)
+    want = {("Top level" if k == "" else f"[{k.split(' ')[0]}]" + (f" {k.split(' ', 1)[1]}" if " " in k else "")):
+            set(v) for k, v in SCHEMA.items()}
+    assert sections.pop("Exit codes and the report folder", None) is None        # codes are not keys
+    assert sections == want
+
+
+@pytest.mark.parametrize("text, needle", [
+    (GOOD + "[discover]\nkinds = [\"spring\"]\n", "[discover] kinds: entry 1: unknown effect kind 'spring'"),
+    (GOOD + "[discover]\nkinds = [\"added_mass\", \"added_mass\"]\n", "[discover] kinds"),
+    (GOOD + "[discover]\nmagic = 1\n", "[discover] magic: unknown key"),
+    (GOOD + "[discover.support_spring]\nk = 1\n", "[discover] support_spring: unknown key"),
+    (GOOD + "[discover]\nmax_seconds = 0\n", "[discover] max_seconds"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nmax_seconds = -1'), "[update] max_seconds"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\nmax_seconds = "10"'), "[update] max_seconds"),
+    (GOOD.replace('method = "greedy"', 'method = "greedy"\n[update.bounds]\nQ = [-0.5, 1]'), "[update] bounds"),
+    (GOOD.replace("[model]", "[model]\nmatrix = 'x.npz'"), "[model] matrix: unknown key"),
+])
+def test_unknown_kinds_and_keys_exit_2_before_reading_files(tmp_path, capsys, text, needle):
+    """Refused by the validator, before the (missing) mesh is read."""
+    case = _case(tmp_path, text.replace("truss_10bay.vtu", "missing_mesh.vtu"))
+    assert main(["run", str(case), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err and "missing_mesh" not in err, err
+    if "kinds" in needle and "entry 1" in needle:
+        assert "support_spring" in err                             # the allowed kinds are named
+
+
+def test_methods_come_from_update(tmp_path, monkeypatch):
+    from skfem_update.cli import validate_case, _load_toml
+    for m in ("auto", "regions", "sbebe", "greedy", "modal", "modal-greedy"):
+        cfg = _load_toml(_case(tmp_path, GOOD.replace('"greedy"', f'"{m}"')))
+        assert validate_case(cfg)["update"]["method"] == m
+
+
+def _spy_update(monkeypatch, accepts_max_seconds=True):
+    import skfem_update.updating as upd
+    calls = []
+    real = su.update
+
+    if accepts_max_seconds:
+        def fake(model, data, max_seconds=None, **kw):
+            calls.append(dict(kw, max_seconds=max_seconds) if max_seconds is not None else kw)
+            return real(model, data, **kw)
+    else:
+        def fake(model, data, parameters=("E",), mass=False, zoom=True, max_iter=50, bounds=None, *,
+                 method="auto", progress=None):
+            calls.append({})
+            return real(model, data, parameters=parameters, method=method)
+    monkeypatch.setattr(su, "update", fake)
+    assert upd.update is real
+    return calls
+
+
+def test_max_seconds_passed_only_when_given(tmp_path, monkeypatch):
+    calls = _spy_update(monkeypatch)
+    assert main(["run", str(_case(tmp_path, GOOD)), "--out", str(tmp_path / "a"), "--quiet"]) == 0
+    assert "max_seconds" not in calls[-1]
+    text = GOOD.replace('method = "greedy"', 'method = "greedy"\nmax_seconds = 120')
+    assert main(["run", str(_case(tmp_path, text)), "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    assert calls[-1]["max_seconds"] == 120.0
+
+
+def test_max_seconds_refused_by_an_update_without_it(tmp_path, monkeypatch, capsys):
+    _spy_update(monkeypatch, accepts_max_seconds=False)
+    text = GOOD.replace('method = "greedy"', 'method = "greedy"\nmax_seconds = 120')
+    assert main(["run", str(_case(tmp_path, text)), "--out", str(tmp_path / "b"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "[update] max_seconds" in err and "no time limit" in err and len(err.splitlines()) == 1
+
+
+# ------------------------------------------------------------------ every error one line (issue 19 item 4)
+def _raise(exc):
+    def f(*a, **k):
+        raise exc
+    return f
+
+
+def test_interrupt_exits_130_with_one_line(tmp_path, capsys, monkeypatch):
+    from skfem_update.outdir import verify_report
+    out = tmp_path / "o"
+    monkeypatch.setattr(su, "update", _raise(KeyboardInterrupt()))
+    assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 130
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == ["skfem-update: interrupted; no report was written (" + str(out) + " holds none)"]
+    assert not out.exists()
+    monkeypatch.undo()
+    assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 0
+    run = verify_report(out)["run_id"]
+    monkeypatch.setattr(su, "update", _raise(KeyboardInterrupt()))
+    assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 130
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "still holds the previous complete report" in err and run in err
+    assert verify_report(out)["run_id"] == run and verify_report(out)["complete"]
+
+
+@pytest.mark.parametrize("exc, code, needle", [
+    (SystemExit(1), 1, "a dependency ended the run (SystemExit 1)"),
+    (MemoryError("out of memory"), 1, "MemoryError: out of memory"),
+    (RuntimeError("line one\nline two"), 1, "RuntimeError: line one"),
+    (OSError(5, "Input/output error"), 1, "Input/output error"),
+    (FileNotFoundError(2, "No such file or directory", "/x/y.csv"), 2, "No such file or directory: /x/y.csv"),
+])
+def test_every_error_is_one_line(tmp_path, capsys, monkeypatch, exc, code, needle):
+    monkeypatch.setattr(su, "update", _raise(exc))
+    assert main(["run", str(CASE), "--out", str(tmp_path / "o"), "--quiet"]) == code
+    err = capsys.readouterr().err.strip()
+    assert err.splitlines() == [err] and err.startswith("skfem-update: error: ") and needle in err, err
+    assert "Traceback" not in err and "[Errno" not in err
+
+
+def test_mesh_reader_system_exit_is_bad_input(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(su, "read_skeletal", _raise(SystemExit(1)))
+    assert main(["run", str(CASE), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "[model] mesh" in err and "could not be read" in err and len(err.splitlines()) == 1
+
+
+def test_full_disk_exits_1_and_keeps_the_previous_report(tmp_path, capsys, monkeypatch):
+    import errno
+    from skfem_update import outdir
+    out = tmp_path / "o"
+    assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 0
+    before = outdir.verify_report(out)
+    monkeypatch.setattr(outdir, "_write_bytes", _raise(OSError(errno.ENOSPC, "No space left on device")))
+    assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == (f"skfem-update: error: writing the report failed (No space left on device); the previous "
+                   f"report in {out} is intact")
+    after = outdir.verify_report(out)
+    assert after["complete"] and after["run_id"] == before["run_id"]
+    assert not list(tmp_path.glob(".o.skfem-update*"))
+
+
+def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch):
+    import subprocess
+    import sys
+    import time
+    out = tmp_path / "o"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom skfem_update.outdir import folder_lock\n"
+                               f"with folder_lock({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True, cwd=ROOT,
+                              env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        called = []
+        monkeypatch.setattr(su, "update", lambda *a, **k: called.append(1))
+        t0 = time.perf_counter()
+        assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert f"being written by another run: pid {holder.pid}" in err and len(err.splitlines()) == 1
+        assert not called and time.perf_counter() - t0 < 10
+    finally:
+        holder.kill()
+        holder.wait()
+    monkeypatch.undo()
+    assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 0           # the dead holder's lock is taken over
+
+
+def test_out_is_the_current_directory(tmp_path, capsys, monkeypatch):
+    out = tmp_path / "here"
+    out.mkdir()
+    monkeypatch.chdir(out)
+    assert main(["run", str(CASE), "--out", ".", "--quiet"]) == 2
+    assert "current directory" in capsys.readouterr().err
