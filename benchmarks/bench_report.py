@@ -25,8 +25,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "examples"))
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
-import skfem_update as su  # noqa: E402
-import localize_plate as lp  # noqa: E402
+import localize_plate as lp
+
+import skfem_update as su
 
 
 def one(ndofs: int, noise: float, out: Path) -> dict:
@@ -52,7 +53,7 @@ def main():
     ap.add_argument("--noise", type=float, default=0.0)
     ap.add_argument("--keep", type=Path, default=None, help="write the reports there (default: a temp folder)")
     args = ap.parse_args()
-    print("load:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip(), flush=True)
+    print("load:", subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip(), flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         base = args.keep or Path(tmp)
         for n in args.ndofs:

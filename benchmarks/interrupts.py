@@ -37,7 +37,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from skfem_update.outdir import verify_report  # noqa: E402
+from skfem_update.outdir import verify_report
 
 CASE = (ROOT / "examples" / "case_truss.toml").read_text()
 ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
@@ -86,7 +86,7 @@ def start(case, out, simulated_budget=None):
 
 
 def finish(proc, timeout=600):
-    out, err = proc.communicate(timeout=timeout)
+    _out, err = proc.communicate(timeout=timeout)
     lines = [ln for ln in err.strip().splitlines() if ln.strip()]
     return proc.returncode, lines
 
@@ -204,7 +204,8 @@ def full_disk(a, b, work, mount):
     if mount is not None:
         mnt = Path(mount)
         mnt.mkdir(parents=True, exist_ok=True)
-        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True, text=True)
+        r = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)], capture_output=True, text=True,
+                           check=False)
         mounted = r.returncode == 0
         if not mounted:
             print(f"    mount not permitted ({r.stderr.strip()}): the full disk is simulated (ENOSPC past a "
@@ -269,7 +270,7 @@ def main():
     ap.add_argument("--simulate", action="store_true", help="simulate the full disk (ENOSPC past a byte budget)")
     ap.add_argument("--only", default="interrupts,concurrent,stale,disk")
     args = ap.parse_args()
-    r = subprocess.run(["uptime"], capture_output=True, text=True)
+    r = subprocess.run(["uptime"], capture_output=True, text=True, check=False)
     print(f"load: {r.stdout.strip()}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)

@@ -74,8 +74,19 @@ import sys
 import time
 from pathlib import Path
 
-__all__ = ["main", "run_case", "discover_case", "run_paper", "load_model", "load_data", "update_options",
-           "validate_case", "BadInput", "PAPER", "SCHEMA"]
+__all__ = [
+    "PAPER",
+    "SCHEMA",
+    "BadInput",
+    "discover_case",
+    "load_data",
+    "load_model",
+    "main",
+    "run_case",
+    "run_paper",
+    "update_options",
+    "validate_case",
+]
 
 log = logging.getLogger("skfem_update.cli")
 
@@ -629,6 +640,7 @@ def run_case(case: Path, out: Path, progress: bool = False, overwrite: bool = Fa
     The report folder is locked for the whole run (a second run into it is refused at once) and
     checked before the update starts."""
     import skfem_update as su
+
     from .outdir import folder_lock
     out = _check_out(out, overwrite)
     with folder_lock(out):
@@ -650,6 +662,7 @@ def discover_case(case: Path, out: Path, progress: bool = False, overwrite: bool
     write its report; the ``[discover]`` table (optional) holds discover's options. An
     ``[update]`` table is checked but not used."""
     import skfem_update as su
+
     from .outdir import folder_lock
     out = _check_out(out, overwrite)
     with folder_lock(out):

@@ -10,14 +10,24 @@ is member ``e + 1``.
 from __future__ import annotations
 
 import re
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
-__all__ = ["plot_frequency_errors", "plot_mac", "plot_history", "plot_parameter_sets", "plot_orthogonality",
-           "plot_strain_energy", "plot_expansion_errors", "plot_parameter_changes", "plot_change_summary",
-           "plot_strain_energy_summary", "parse_label"]
+__all__ = [
+    "parse_label",
+    "plot_change_summary",
+    "plot_expansion_errors",
+    "plot_frequency_errors",
+    "plot_history",
+    "plot_mac",
+    "plot_orthogonality",
+    "plot_parameter_changes",
+    "plot_parameter_sets",
+    "plot_strain_energy",
+    "plot_strain_energy_summary",
+]
 
 _BEFORE = "#b2182b"   # red-ish: the model before updating
 _AFTER = "#2166ac"    # blue-ish: after
@@ -291,7 +301,7 @@ def plot_history(history: Sequence[dict], path, events=None) -> Path:
         ax1.annotate(str(ev_txt), (ev_it, 1.0), xycoords=("data", "axes fraction"),
                      xytext=(-2 if near_end else 2, -2 - 9 * (k % 3)), textcoords="offset points", fontsize=7,
                      color="#b2182b", ha="right" if near_end else "left", va="top",
-                     bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85))
+                     bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.85})
     if events:
         ax1.set_title((ax1.get_title() + "\n" if ax1.get_title() else "")
                       + "dashed: corrected parameters changed (the fit restarts from the new set)", fontsize=9)
@@ -950,7 +960,7 @@ def plot_strain_energy_summary(share, path, groups: dict, sizes=None, mode_label
     ax.grid(axis="y", alpha=0.3)
     srt = -np.sort(-S, axis=0)
     for frac, col in ((0.01, "#b2182b"), (0.10, "#2166ac")):
-        n = max(1, int(round(frac * ne)))
+        n = max(1, round(frac * ne))
         ax2.plot(x, 100 * srt[:n].sum(axis=0), "o-", color=col, label=f"top {100 * frac:.0f} % ({n:,} {word}s)")
     ax2.set_xticks(x)
     ax2.set_xticklabels([str(i + 1) for i in range(r)], fontsize=8)

@@ -16,13 +16,28 @@
   on the analytical model in grey (:func:`skfem_update.viz.render_effect_map`): a spring symbol
   at its node and DOF, a sphere for a point mass, the changed or missing element highlighted;
   first on the page, under the effect's description;
-* ``summary.json``: ``result.summary()`` plus ``"files"``, ``"skipped"``, ``"element_numbering"``
+* ``summary.json``: ``result.summary()`` plus ``"run_id"``, ``"files"``, ``"skipped"``,
+  ``"element_numbering"``, ``"headline"`` (the frequency errors of the well-paired flexible
+  modes, with the weakly paired and unpaired ones listed), ``"report_seconds"`` (per figure)
   and, where they apply, ``"truth_changes"``, ``"mac_subspace_before/after"`` (repeated pairs),
-  ``"history_events"`` and ``"regions"``;
+  ``"history_events"`` and ``"regions"``. Strict JSON: a NaN or infinity is ``null``, and
+  ``"null_reasons"`` says why (a rigid-body mode, an unpaired mode, ...);
 * ``index.html``: everything on one page, with a table of the key numbers;
-* ``.skfem-update-manifest.json``: the files written. A later report into the same folder
-  replaces or removes only files listed there (no stale figures of an earlier run) and refuses
-  to replace other files unless ``overwrite=True``.
+* ``.skfem-update-manifest.json``: the run id and the files written (with their sizes). A later
+  report into the same folder drops the files listed there (no stale figures of an earlier run),
+  keeps other files, and refuses to replace them unless ``overwrite=True``.
+
+With more than :data:`BAR_LIMIT` elements (continua) the per-element bar charts become
+summaries: the distribution of the change, one bar per located region (``regions``), the largest
+single changes named with their region (or "outside"), and each mode's strain energy share in
+the regions against their share of the area or volume. Captions and map legends name the
+located regions, not the single largest element.
+
+The folder is written atomically (:mod:`skfem_update.outdir`): everything goes into a temporary
+folder beside it, which replaces it as a whole when complete, under an exclusive writer lock.
+An interrupt, a full disk or an error leave the previous report (or no folder); every PNG,
+``summary.json`` and ``index.html`` carry the run id (:func:`skfem_update.outdir.verify_report`
+reads a folder back).
 
 :func:`paper_index` writes the page linking the paper examples' reports (``skfem-update paper``).
 
@@ -40,10 +55,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .outdir import (MANIFEST, WRITE_ERRNOS, ReportWriteError, Staging, check_folder, folder_lock, new_run_id,
-                     previous_files, write_atomic)
+from .outdir import (
+    MANIFEST,
+    WRITE_ERRNOS,
+    ReportWriteError,
+    Staging,
+    check_folder,
+    folder_lock,
+    new_run_id,
+    previous_files,
+    write_atomic,
+)
 
-__all__ = ["report", "paper_index", "paper_rows", "check_out_dir", "strict_json", "MANIFEST"]
+__all__ = ["MANIFEST", "check_out_dir", "paper_index", "paper_rows", "report", "strict_json"]
 
 _DIR = {"ux": (1.0, 0.0, 0.0), "uy": (0.0, 1.0, 0.0), "uz": (0.0, 0.0, 1.0)}
 _AXIS = {"rx": (1.0, 0.0, 0.0), "ry": (0.0, 1.0, 0.0), "rz": (0.0, 0.0, 1.0)}
@@ -91,8 +115,11 @@ def strict_json(obj, reason=None, indent=2) -> str:
 
     Examples
     --------
-    >>> print(strict_json({"e": [0.1, float("nan")]}, indent=None))
-    {"e": [0.1, null], "null_reasons": {"e": [{"entries": [1], "reason": "not a finite number (NaN or infinity) in the result"}]}}
+    >>> s = strict_json({"e": [0.1, float("nan")]}, indent=None)
+    >>> s[:53]
+    '{"e": [0.1, null], "null_reasons": {"e": [{"entries":'
+    >>> json.loads(s)["null_reasons"]["e"][0]["reason"]
+    'not a finite number (NaN or infinity) in the result'
     """
     nulls: list = []
     plain = _plain(obj, (), nulls)
@@ -157,7 +184,7 @@ def _sensors(model, result):
     for i in np.asarray(dofs).ravel():
         try:
             node, name = model.dof_label(int(i))
-        except Exception:  # noqa: BLE001 - a sensor we cannot place is just not drawn
+        except Exception:  # noqa: BLE001, S112 - a sensor we cannot place is just not drawn
             continue
         if name in _DIR:
             out.append((P[int(node)], _DIR[name]))
@@ -360,33 +387,34 @@ def _effect_drawing(effect, model) -> dict:
         if not rot and d not in _DIR:
             raise ValueError(f"no drawing direction for DOF {d!r}")
         where = f"support node {node} ({d} released)" if kind == "support_spring" else f"node {node} ({d})"
-        return dict(kind="spring", node=node, direction=(_AXIS if rot else _DIR)[d], rotational=rot,
-                    label=f"node {node} {d}: k = {mag:.3g} {units}".rstrip(),
-                    legend=f"orange {'spiral' if rot else 'zig-zag'} + hatch = "
-                           f"{'rotational' if rot else 'translational'} spring to ground at {where}")
+        return {"kind": "spring", "node": node, "direction": (_AXIS if rot else _DIR)[d], "rotational": rot,
+                    "label": f"node {node} {d}: k = {mag:.3g} {units}".rstrip(),
+                    "legend": f"orange {'spiral' if rot else 'zig-zag'} + hatch = "
+                           f"{'rotational' if rot else 'translational'} spring to ground at {where}"}
     if kind == "added_mass":
         node = int(loc[0])
         frac = None
         try:
             frac = mag / float(model.total_mass())
-        except Exception:  # noqa: BLE001 - without the model's mass the sphere gets a medium size
+        except Exception:  # noqa: BLE001, S110 - without the model's mass the sphere gets a medium size
             pass
         share = f" ({100 * frac:.2g} % of the structure)" if frac is not None and math.isfinite(frac) else ""
-        return dict(kind="mass", node=node, mass_fraction=frac, label=f"node {node}: m = {mag:.3g} {units}{share}",
-                    legend=f"orange sphere = point mass at node {node} (size grows with the mass)")
+        return {"kind": "mass", "node": node, "mass_fraction": frac,
+                "label": f"node {node}: m = {mag:.3g} {units}{share}",
+                    "legend": f"orange sphere = point mass at node {node} (size grows with the mass)"}
     if kind in ("stiffness_change", "mass_change"):
         e = int(loc[0])
         par = _get(effect, "parameter") or ("E" if kind == "stiffness_change" else "rho")
         word = "stiffer" if kind == "stiffness_change" and mag > 0 else "softer" if kind == "stiffness_change" \
             else "heavier" if mag > 0 else "lighter"
-        return dict(kind="element", element=e, value=mag, label=f"{e + 1}: {par} {100 * mag:+.1f} %",
-                    legend=f"thick {'red' if mag > 0 else 'blue'} member = element {e + 1}, {word} "
-                           f"({par} {100 * mag:+.1f} %)")
+        return {"kind": "element", "element": e, "value": mag, "label": f"{e + 1}: {par} {100 * mag:+.1f} %",
+                    "legend": f"thick {'red' if mag > 0 else 'blue'} member = element {e + 1}, {word} "
+                           f"({par} {100 * mag:+.1f} %)"}
     if kind == "missing_member":
         e = int(loc[0])
-        return dict(kind="missing", element=e, label=f"{e + 1}: missing",
-                    legend=f"red dashes = missing member {e + 1} (carries nothing)")
-    from .discovery.naming import drawing           # continuum, joint and global kinds
+        return {"kind": "missing", "element": e, "label": f"{e + 1}: missing",
+                    "legend": f"red dashes = missing member {e + 1} (carries nothing)"}
+    from .discovery.naming import drawing  # continuum, joint and global kinds
     return drawing(kind, loc, mag, units, model)
 
 
@@ -729,9 +757,12 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
         with the effect described at the top of the page (and whether the data are explained:
         ``chi2_after`` against ``chi2_critical``).
     out_dir : str or Path
-        Folder to write to (created). Checked before anything is drawn: it must be a writable
-        folder, and files this report would replace must have been written by an earlier
-        report (listed in its manifest ``.skfem-update-manifest.json``).
+        Folder to write (created; its parent must be writable). Checked before anything is
+        drawn: not a file, a mount point or the current directory, not being written by
+        another process, and files this report would replace must have been written by an
+        earlier report (listed in its manifest ``.skfem-update-manifest.json``). The report
+        replaces the folder as a whole once complete; files in it that no report wrote are
+        kept (hard links).
     truth : truth model, dict of str -> (ne,) array, or (ne,) array, optional
         For synthetic cases. Best the truth model (a ParametricModel): each drawn quantity's
         true change is its truth parameter over the initial model's, per name (EA from E and A,
@@ -753,8 +784,16 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
     ------
     TypeError
         ``result`` is None or has nothing to report.
-    NotADirectoryError, PermissionError, FileExistsError
-        ``out_dir`` is a file, not writable, or holds foreign files (see ``overwrite``).
+    NotADirectoryError, PermissionError, FileExistsError, ValueError
+        ``out_dir`` is a file, not writable, holds foreign files (see ``overwrite``), or is a
+        mount point or the current directory.
+    skfem_update.outdir.FolderBusyError
+        Another process is writing ``out_dir`` (a ``BlockingIOError``).
+    skfem_update.outdir.ReportWriteError
+        Writing failed (disk full, I/O error): an ``OSError`` saying that the previous report
+        is intact (or that none was written).
+    KeyboardInterrupt
+        Passed on; the folder holds the previous report (or none).
     """
     from . import plots, viz
 
@@ -811,13 +850,15 @@ def _draw_maps(page: _Page, run: _Run, viz):
                                  "element group)")
             continue
         t = run.ttable.get(name)
-        page.attempt(key, lambda: viz.render_parameter_map(
-            run.model.points, run.model.cells, run.model.cell_type, vals, page.out / fname,
-            title=f"{page.title}: {caption}", truth=t, truth_label=f"true {name} change", sensors=run.sensors,
-            regions=run.region_sets or None), caption + (("; true change dashed" if run.word == "member" else
-                                                          "; truly changed elements outlined in black")
-                                                         if t is not None else "")
-            + (f"; {_regions_words(run)} (outlined)" if run.region_sets else ""))
+
+        def draw(vals=vals, fname=fname, caption=caption, t=t, name=name):
+            return viz.render_parameter_map(
+                run.model.points, run.model.cells, run.model.cell_type, vals, page.out / fname,
+                title=f"{page.title}: {caption}", truth=t, truth_label=f"true {name} change", sensors=run.sensors,
+                regions=run.region_sets or None)
+        truth_words = "; true change dashed" if run.word == "member" else "; truly changed elements outlined in black"
+        page.attempt(key, draw, caption + (truth_words if t is not None else "")
+                     + (f"; {_regions_words(run)} (outlined)" if run.region_sets else ""))
 
 
 def _draw_effect(page: _Page, run: _Run, disc: _Discovery, viz):
@@ -872,7 +913,8 @@ def _regions_words(run: _Run, n: int = 3) -> str:
     for k, rg in enumerate(run.regions[:n]):
         try:
             els = np.asarray(rg.get("elements", []), dtype=int).ravel()
-            txt = f"R{k + 1}: {els.size:,} {run.word}{'s' if els.size != 1 else ''}, mean {_fmt(rg.get('mean_change'), pct=True)}"
+            txt = (f"R{k + 1}: {els.size:,} {run.word}{'s' if els.size != 1 else ''}, "
+                   f"mean {_fmt(rg.get('mean_change'), pct=True)}")
             if total and run.sizes is not None and els.size and els.max() < run.sizes.size:
                 txt += f", {100 * float(np.sum(run.sizes[els])) / total:.2g} % of the {run.measure}"
             cen = rg.get("centroid")

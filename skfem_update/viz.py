@@ -15,13 +15,14 @@ Conventions
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import itertools
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["render_parameter_map", "render_mode_shape", "render_effect_map", "CELL_TYPES", "EFFECT_KINDS"]
+__all__ = ["CELL_TYPES", "EFFECT_KINDS", "render_effect_map", "render_mode_shape", "render_parameter_map"]
 
 #: Supported ``cell_type`` names and their number of vertices.
 CELL_TYPES = {"line": 2, "triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8}
@@ -68,9 +69,9 @@ def _check_cells(cells, cell_type, npoints, hex_order="auto", P=None) -> np.ndar
         raise ValueError(f"cells for {cell_type!r} must be (ne, {nv}), got shape {C.shape}")
     if C.size and (C.min() < 0 or C.max() >= npoints):
         raise ValueError(f"cells refer to points outside 0..{npoints - 1}")
-    if cell_type == "hexahedron" and C.shape[0]:
-        if hex_order == "skfem" or (hex_order == "auto" and not _looks_like_vtk_hex(P[C[0]])):
-            C = C[:, _SKFEM_TO_VTK_HEX]
+    if cell_type == "hexahedron" and C.shape[0] and \
+            (hex_order == "skfem" or (hex_order == "auto" and not _looks_like_vtk_hex(P[C[0]]))):
+        C = C[:, _SKFEM_TO_VTK_HEX]
     return C
 
 
@@ -309,7 +310,7 @@ def _tick_format(clim, n_labels=5) -> str:
     within 1 % of a tick step of their value (no "-1 %, -1 %, 0 %" for +-1.01, no "-0 %")."""
     ticks = np.linspace(float(clim[0]), float(clim[1]), n_labels)
     step = abs(ticks[1] - ticks[0]) if n_labels > 1 else max(abs(ticks[0]), 1.0)
-    for d in range(0, 7):
+    for d in range(7):
         q = np.round(ticks, d)
         txt = [f"{x:.{d}f}" for x in q]
         if len(set(txt)) == len(txt) and np.all(np.abs(q - ticks) <= 0.01 * step) and \
@@ -319,12 +320,12 @@ def _tick_format(clim, n_labels=5) -> str:
 
 
 def _scalar_bar_args(label, window_size, n_labels=5, clim=None):
-    w, h = window_size
-    return dict(title=label, vertical=False, position_x=0.25, position_y=0.04, width=0.5, height=0.09,
-                n_labels=n_labels, fmt=_tick_format(clim, n_labels) if clim is not None else "%.0f %%",
-                title_font_size=max(14, h // 36),
-                label_font_size=max(12, h // 44), color="black", bold=False, shadow=False,
-                font_family="arial")
+    _w, h = window_size
+    return {"title": label, "vertical": False, "position_x": 0.25, "position_y": 0.04, "width": 0.5,
+            "height": 0.09, "n_labels": n_labels,
+            "fmt": _tick_format(clim, n_labels) if clim is not None else "%.0f %%",
+            "title_font_size": max(14, h // 36), "label_font_size": max(12, h // 44), "color": "black",
+            "bold": False, "shadow": False, "font_family": "arial"}
 
 
 def _line_radius(size: float, diag: float) -> float:
@@ -455,7 +456,7 @@ def _add_regions(pl, pv, grid, P, C, regions, is_line, planar, radius, diag, bac
 
 def _finish(pl, view, path, *, title, lines_txt, title_y, text_y, cfont, font) -> Path:
     """Title (top left), legend lines (bottom left), camera, screenshot; returns the PNG path."""
-    w, h = pl.window_size
+    w, _h = pl.window_size
     if title:
         pl.add_text(title, position=(int(0.015 * w), int(title_y)), font_size=cfont, color="black")
     if lines_txt:
@@ -811,7 +812,7 @@ def _draw_truth(pl, pv, fr: _Frame, grid, truth_idx, back):
         off = -2.0 * radius * back if fr.planar else 0.0 * back
         for e in truth_idx:
             a, b = P[C[e, 0]], P[C[e, 1]]
-            segs += _dashes(a + off, b + off, n=max(3, int(round(6 * np.linalg.norm(b - a) / fr.size))))
+            segs += _dashes(a + off, b + off, n=max(3, round(6 * np.linalg.norm(b - a) / fr.size)))
         seg_pts = np.array([q for sg in segs for q in sg])
         lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
         # 2D: a dashed black band behind the member; 3D: black dashes on the member
@@ -901,9 +902,9 @@ def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str 
     base = _grid(pv, P, C, cell_type)
     deformed = _grid(pv, P + scale * U, C, cell_type)
     deformed.point_data["u"] = np.linalg.norm(U, axis=1) / (umax if umax > 0 else 1.0)
-    sbar = dict(title="displacement / largest", vertical=False, position_x=0.3, position_y=0.04, width=0.4,
-                height=0.08, n_labels=3, fmt="%.1f", color="black", title_font_size=max(14, h // 36),
-                label_font_size=max(12, h // 44))
+    sbar = {"title": "displacement / largest", "vertical": False, "position_x": 0.3, "position_y": 0.04,
+            "width": 0.4, "height": 0.08, "n_labels": 3, "fmt": "%.1f", "color": "black",
+            "title_font_size": max(14, h // 36), "label_font_size": max(12, h // 44)}
     if cell_type == "line":
         r = min(0.03 * size, 0.01 * diag)
         pl.add_mesh(base.tube(radius=0.5 * r), color="#bbbbbb")
@@ -1052,9 +1053,9 @@ def _effect_frame(P, C, cell_type, effects, title, sensors, element_labels, wind
     """Sizes, fonts, title and legend lines and a first camera (symbol scale) of an effect map."""
     import textwrap
     ne = C.shape[0]
-    f = dict(P=P, C=C, cell_type=cell_type, ne=ne, planar=_is_planar(P), is_line=cell_type == "line",
-             size=_element_size(P, C, cell_type), diag=float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0,
-             w=int(window_size[0]), h=int(window_size[1]), centre=0.5 * (P.min(axis=0) + P.max(axis=0)))
+    f = {"P": P, "C": C, "cell_type": cell_type, "ne": ne, "planar": _is_planar(P), "is_line": cell_type == "line",
+         "size": _element_size(P, C, cell_type), "diag": float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0,
+         "w": int(window_size[0]), "h": int(window_size[1]), "centre": 0.5 * (P.min(axis=0) + P.max(axis=0))}
     f["font"] = max(10, f["h"] // 50)
     f["cfont"] = int(f["font"] * 1.2)
     f["radius"] = _line_radius(f["size"], f["diag"])
@@ -1210,10 +1211,10 @@ def _draw_missing(pl, pv, f, el):
     P, C, front, radius, size = f["P"], f["C"], f["front"], f["radius"], f["size"]
     if f["is_line"]:
         a, b = P[C[el, 0]], P[C[el, 1]]
-        segs = _dashes(a + front, b + front, n=max(4, int(round(7 * np.linalg.norm(b - a) / size))))
+        segs = _dashes(a + front, b + front, n=max(4, round(7 * np.linalg.norm(b - a) / size)))
     else:
         ring = np.vstack([P[C[el]], P[C[el, :1]]]) + front
-        segs = [sg for q0, q1 in zip(ring[:-1], ring[1:]) for sg in _dashes(q0, q1, n=3)]
+        segs = [sg for q0, q1 in itertools.pairwise(ring) for sg in _dashes(q0, q1, n=3)]
     pts = np.array([q for sg in segs for q in sg])
     lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
     pl.add_mesh(pv.PolyData(pts, lines=lines).tube(radius=max(1.8 * radius, 2.6 / f["s_px"]), n_sides=16,

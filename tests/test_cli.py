@@ -218,11 +218,12 @@ def test_discover_command_bad_option(tmp_path, capsys):
 def test_case_file_doc_lists_the_schema():
     """docs/case-files.md documents exactly the keys the validator accepts, table by table."""
     import re
+
     from skfem_update.cli import SCHEMA
     doc = (ROOT / "docs" / "case-files.md").read_text()
     sections = {}
-    for head, body in re.findall(r"^## (.+?)\n(.*?)(?=^## |\Z)", doc, flags=re.S | re.M):
-        keys = re.findall(r"^\| `([A-Za-z0-9_]+)` \|", body, flags=re.M)
+    for head, body in re.findall(r"^## (.+?)\n(.*?)(?=^## |\Z)", doc, flags=re.DOTALL | re.MULTILINE):
+        keys = re.findall(r"^\| `([A-Za-z0-9_]+)` \|", body, flags=re.MULTILINE)
         if keys:
             sections[head.strip()] = set(keys)
     want = {("Top level" if k == "" else f"[{k.split(' ')[0]}]" + (f" {k.split(' ', 1)[1]}" if " " in k else "")):
@@ -253,7 +254,7 @@ def test_unknown_kinds_and_keys_exit_2_before_reading_files(tmp_path, capsys, te
 
 
 def test_methods_come_from_update(tmp_path, monkeypatch):
-    from skfem_update.cli import validate_case, _load_toml
+    from skfem_update.cli import _load_toml, validate_case
     for m in ("auto", "regions", "sbebe", "greedy", "modal", "modal-greedy"):
         cfg = _load_toml(_case(tmp_path, GOOD.replace('"greedy"', f'"{m}"')))
         assert validate_case(cfg)["update"]["method"] == m
@@ -344,6 +345,7 @@ def test_mesh_reader_system_exit_is_bad_input(tmp_path, capsys, monkeypatch):
 
 def test_full_disk_exits_1_and_keeps_the_previous_report(tmp_path, capsys, monkeypatch):
     import errno
+
     from skfem_update import outdir
     out = tmp_path / "o"
     assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 0
@@ -363,8 +365,8 @@ def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch):
     import sys
     import time
     out = tmp_path / "o"
-    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom skfem_update.outdir import folder_lock\n"
-                               f"with folder_lock({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)"],
+    holder = subprocess.Popen([sys.executable, "-c", ("import sys, time\nfrom skfem_update.outdir import folder_lock\n"
+                               f"with folder_lock({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)")],
                               stdout=subprocess.PIPE, text=True, cwd=ROOT,
                               env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
     try:

@@ -31,11 +31,11 @@ def fake_result(with_optional=True):
     rng = np.random.default_rng(0)
     before = np.r_[np.full(3, np.nan), rng.uniform(-0.07, 0.07, r - 3)]
     after = before / 50
-    hist = [dict(iteration=0, residual=1.0, corrected=[], seconds={"expansion": 0.01})]
+    hist = [{"iteration": 0, "residual": 1.0, "corrected": [], "seconds": {"expansion": 0.01}}]
     for i in range(1, 6):
-        hist.append(dict(iteration=i, residual=10.0 ** -i, frequencies_hz=f, frequency_error=after * (6 - i),
-                         corrected=["A24", "E24", "A25"] if i % 2 else ["A46"],
-                         seconds={"expansion": 0.01, "correction": 0.01}))
+        hist.append({"iteration": i, "residual": 10.0 ** -i, "frequencies_hz": f, "frequency_error": after * (6 - i),
+                         "corrected": ["A24", "E24", "A25"] if i % 2 else ["A46"],
+                         "seconds": {"expansion": 0.01, "correction": 0.01}})
     res = types.SimpleNamespace(
         model=model, initial_model=model, parameters=["A", "E"], changes={"A": dA, "E": np.zeros(ne)},
         effective_changes={"EA": dA.copy()}, data=data, sensor_dofs=np.array([5, 8, 17, 20, 31, 34, 40]),

@@ -9,11 +9,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_report import fake_result
 
 from skfem_update import outdir, plots, viz
 from skfem_update.report import report, strict_json
-
-from test_report import fake_result
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -132,8 +131,8 @@ def test_full_disk_on_a_first_report_says_none_was_written(tmp_path, monkeypatch
 
 
 def _hold_lock(out):
-    p = subprocess.Popen([sys.executable, "-c", "import time\nfrom skfem_update.outdir import folder_lock\n"
-                          f"with folder_lock({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)"],
+    p = subprocess.Popen([sys.executable, "-c", ("import time\nfrom skfem_update.outdir import folder_lock\n"
+                          f"with folder_lock({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)")],
                          stdout=subprocess.PIPE, text=True, env={**os.environ, "PYTHONPATH": str(ROOT)})
     assert p.stdout.readline().strip() == "held"
     return p
@@ -253,5 +252,6 @@ def test_headline_leaves_out_a_pairing_artefact(tmp_path, monkeypatch):
     assert h["counted_before"] == [5, 6, 7, 8] and h["unpaired_after"] == [8]
     page = (out / "index.html").read_text()
     row = page.split("max |frequency error| before</th><td>")[1].split("</td>")[0]
-    assert row.startswith("18 % (4 flexible modes paired with MAC &gt;= 0.8)") and "+449 % at MAC 0.63 (weak pair)" in row
+    assert row.startswith("18 % (4 flexible modes paired with MAC &gt;= 0.8)")
+    assert "+449 % at MAC 0.63 (weak pair)" in row
     assert "unpaired" in page.split("max |frequency error| after</th><td>")[1].split("</td>")[0]

@@ -1,20 +1,19 @@
 """report(): the output folder (manifest, foreign files, stale figures, checks before drawing) and
 pages that never mislead (truth per quantity, rigid modes, repeated pairs, history jumps, numbering,
 discovery wording, regions on continuum maps)."""
+import importlib
 import json
 import types
 
 import numpy as np
 import pytest
+from test_report import fake_result
 
 import skfem_update as su
 from skfem_update import plots, viz
-import importlib
-
-R = importlib.import_module("skfem_update.report")   # the module (su.report is the function)
 from skfem_update.report import report
 
-from test_report import fake_result
+R = importlib.import_module("skfem_update.report")   # the module (su.report is the function)
 
 
 # ------------------------------------------------------------------ output folder (issue 11 item 8)
@@ -90,7 +89,7 @@ def va_truth_and_result():
 
 
 def test_truth_model_gives_each_quantity_its_own_truth():
-    truth, analytical, res = va_truth_and_result()
+    truth, analytical, _res = va_truth_and_result()
     t = R._truth_table(truth, analytical, ["A", "E", "EA"], 51)
     assert not np.any(t["A"])                                    # A was not perturbed
     np.testing.assert_allclose(t["E"][[23, 45]], [-1 / 3, 1.0])
@@ -101,7 +100,7 @@ def test_truth_model_gives_each_quantity_its_own_truth():
 
 
 def test_report_draws_truth_only_where_it_belongs(tmp_path, monkeypatch):
-    truth, analytical, res = va_truth_and_result()
+    truth, _analytical, res = va_truth_and_result()
     calls = {}
     real = viz.render_parameter_map
 
@@ -164,19 +163,19 @@ def test_strain_energy_leaves_out_rigid_modes(tmp_path, monkeypatch):
 
 
 def test_history_events_explain_jumps():
-    h = [dict(iteration=0, residual=1.0, corrected=[])]
+    h = [{"iteration": 0, "residual": 1.0, "corrected": []}]
     sets = [["E24"]] * 3 + [["E24", "E46"]] * 3 + [["E46"]] + [["E46", "A24"]] * 3
     for i, s in enumerate(sets, 1):
-        h.append(dict(iteration=i, residual=0.1, corrected=s))
+        h.append({"iteration": i, "residual": 0.1, "corrected": s})
     ev = R._history_events(h)
     assert ev == [(4, "+E46"), (7, "-E24"), (8, "+A24")]
     # zooming: a new set every iteration -> no events (they would explain nothing)
-    z = [dict(iteration=i, residual=1.0, corrected=[f"A{i}", f"A{i + 1}"]) for i in range(10)]
+    z = [{"iteration": i, "residual": 1.0, "corrected": [f"A{i}", f"A{i + 1}"]} for i in range(10)]
     assert R._history_events(z) == []
 
 
 def test_history_figure_marks_events(tmp_path):
-    h = [dict(iteration=i, residual=10.0 ** -i) for i in range(6)]
+    h = [{"iteration": i, "residual": 10.0 ** -i} for i in range(6)]
     p = plots.plot_history(h, tmp_path / "h.png", events=[(3, "swap A24 -> E24")])
     assert p.exists()
 
@@ -266,6 +265,7 @@ def test_discovery_effect_that_leaves_a_gap_says_so(tmp_path):
 @pytest.fixture(scope="module")
 def plate():
     import skfem
+
     from skfem_update.forms import plane_stress_forms
 
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, 4, 13), np.linspace(0, 1, 5))
@@ -316,7 +316,7 @@ def test_region_outline_on_each_cell_type(tmp_path, png_check, kind):
 
 
 def test_truly_changed_tag_belongs_to_the_quantity(tmp_path):
-    truth, analytical, res = va_truth_and_result()
+    truth, _analytical, res = va_truth_and_result()
     page = (report(res, tmp_path, truth=truth) / "index.html").read_text()
     a_row = page.split("largest A changes")[1].split("</tr>")[0]
     e_row = page.split("largest E changes")[1].split("</tr>")[0]

@@ -18,6 +18,7 @@ R = importlib.import_module("skfem_update.report")
 def plate():
     """A 4 x 1 P1 plate clamped at x = 0: 288 triangles (more than the bar-chart limit)."""
     import skfem
+
     from skfem_update.forms import plane_stress_forms
 
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, 4, 25), np.linspace(0, 1, 7))
@@ -47,7 +48,7 @@ def plate_result(plate):
 
 
 def test_bars_become_a_summary_on_a_continuum(tmp_path, plate, monkeypatch, png_check):
-    res, patch, corner = plate_result(plate)
+    res, _patch, _corner = plate_result(plate)
     called = {}
     real_summary, real_se = plots.plot_change_summary, plots.plot_strain_energy_summary
     monkeypatch.setattr(plots, "plot_parameter_changes", lambda *a, **k: called.setdefault("bars", 1) and 1 / 0)
@@ -79,7 +80,7 @@ def test_bars_become_a_summary_on_a_continuum(tmp_path, plate, monkeypatch, png_
 
 
 def test_captions_name_the_region_not_the_artefact(tmp_path, plate, monkeypatch):
-    res, patch, corner = plate_result(plate)
+    res, patch, _corner = plate_result(plate)
     legend = {}
     real = viz._finish
 
@@ -101,7 +102,7 @@ def test_captions_name_the_region_not_the_artefact(tmp_path, plate, monkeypatch)
 
 
 def test_truth_on_a_continuum_is_counted_not_listed(tmp_path, plate, monkeypatch):
-    res, patch, corner = plate_result(plate)
+    res, patch, _corner = plate_result(plate)
     monkeypatch.setattr(viz, "render_parameter_map", lambda *a, **k: 1 / 0)           # not about the map
     E = plate.parameters["E"].copy()
     E[patch] *= 0.7

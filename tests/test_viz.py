@@ -1,4 +1,6 @@
 """Off-screen PyVista pictures (skfem_update.viz): real PNGs through VTK, checked for content."""
+import itertools
+
 import numpy as np
 import pytest
 
@@ -144,7 +146,7 @@ def test_callout_layout_does_not_overlap():
         assert place[0] is not None                        # the most important label is always kept
         for r in (0, 1):
             row = sorted((place[i][0], halfs[i]) for i in range(n) if place[i] is not None and place[i][1] == r)
-            for (x1, h1), (x2, h2) in zip(row, row[1:]):
+            for (x1, h1), (x2, h2) in itertools.pairwise(row):
                 assert x2 - h2 >= x1 + h1 - 1e-9
             for x, hw in row:
                 assert x - hw >= 0 and x + hw <= 1400
