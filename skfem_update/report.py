@@ -803,7 +803,8 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
     run_id = new_run_id()
     with folder_lock(out_dir, run_id):
         out = check_folder(out_dir)
-        previous = _check_foreign(out, [f for *_, f, _ in run.maps] + list(_FIXED_FILES), overwrite)
+        planned = [f for *_, f, _ in run.maps] + [f[:-4] + "_zoom.png" for *_, f, _ in run.maps]
+        previous = _check_foreign(out, planned + list(_FIXED_FILES), overwrite)
         with Staging(out, run_id) as staging:
             page = _Page(staging, title or "Model updating report")
             _draw_maps(page, run, viz)
@@ -859,6 +860,58 @@ def _draw_maps(page: _Page, run: _Run, viz):
         truth_words = "; true change dashed" if run.word == "member" else "; truly changed elements outlined in black"
         page.attempt(key, draw, caption + (truth_words if t is not None else "")
                      + (f"; {_regions_words(run)} (outlined)" if run.region_sets else ""))
+        box = _zoom_box(run)
+        if box is not None:
+            _draw_zoom(page, run, viz, name, vals, fname, t, box)
+
+
+#: A continuum's located regions get an enlarged map when they span less than this share of the model.
+ZOOM_SHARE = 0.2
+
+
+def _zoom_box(run: _Run):
+    """(lo, hi) corners of the enlarged view of the located regions on a continuum, None when they are
+    large enough to be seen on the whole map (or there are none)."""
+    if not (run.geom and run.region_sets and run.word != "member"):
+        return None
+    P = np.asarray(run.model.points, dtype=float)
+    C = np.asarray(run.model.cells)
+    els = np.unique(np.concatenate(run.region_sets))
+    els = els[(els >= 0) & (els < C.shape[0])]
+    if not els.size:
+        return None
+    X = P[C[els]].reshape(-1, P.shape[1])
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    span = float(np.linalg.norm(np.ptp(P, axis=0)))
+    if float(np.linalg.norm(hi - lo)) >= ZOOM_SHARE * span:
+        return None
+    half = np.maximum(1.5 * (hi - lo), 0.04 * span)              # the regions and their surroundings
+    mid = 0.5 * (lo + hi)
+    return np.maximum(mid - half, P.min(axis=0)), np.minimum(mid + half, P.max(axis=0))
+
+
+def _draw_zoom(page: _Page, run: _Run, viz, name, vals, fname, t, box):
+    """``map_<quantity>_zoom.png``: the elements around the located regions, with their own numbers."""
+    P = np.asarray(run.model.points, dtype=float)
+    C = np.asarray(run.model.cells)
+    cen = P[C].mean(axis=1)
+    keep = np.flatnonzero(np.all((cen >= box[0]) & (cen <= box[1]), axis=1))
+    nodes, inv = np.unique(C[keep], return_inverse=True)
+    where = np.full(C.shape[0], -1)
+    where[keep] = np.arange(keep.size)
+    regions = [where[r_[(r_ < C.shape[0])]] for r_ in run.region_sets]
+    regions = [r_[r_ >= 0] for r_ in regions]
+    sensors = [(x, d) for x, d in (run.sensors or [])
+               if np.all(np.ravel(x)[:P.shape[1]] >= box[0]) and np.all(np.ravel(x)[:P.shape[1]] <= box[1])]
+    zname = fname[:-4] + "_zoom.png"
+    corners = "(" + ", ".join(f"{a:.3g}" for a in box[0]) + ") .. (" + ", ".join(f"{b:.3g}" for b in box[1]) + ")"
+    page.attempt(zname[:-4], lambda: viz.render_parameter_map(
+        P[nodes], inv.reshape(keep.size, -1), run.model.cell_type, vals[keep], page.out / zname,
+        title=f"{page.title}: {name} around the located region{'s' if len(regions) > 1 else ''} (enlarged)",
+        truth=t[keep] if t is not None else None, truth_label=f"true {name} change", sensors=sensors or None,
+        regions=regions or None, element_numbers=keep + 1, element_labels=False),
+        f"{name} around the located region{'s' if len(regions) > 1 else ''}, enlarged: the {keep.size:,} "
+        f"{run.word}s with centroids in {corners} (same element numbers as the whole map)")
 
 
 def _draw_effect(page: _Page, run: _Run, disc: _Discovery, viz):

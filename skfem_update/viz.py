@@ -246,11 +246,11 @@ def _apply_view(pl, view):
     cam.clipping_range = (1e-3 * d, 3.0 * d)
 
 
-def _truth_summary(t, idx, maxlen=90) -> str:
+def _truth_summary(t, idx, maxlen=90, numbers=None) -> str:
     """"-40.0 % at 22, 23, 26 (+5 more); +20 % at 41" for the elements idx with true changes t."""
     groups: dict = {}
     for e in idx:
-        groups.setdefault(_fmt_pct(t[e]), []).append(int(e) + 1)
+        groups.setdefault(_fmt_pct(t[e]), []).append(int(e) + 1 if numbers is None else int(numbers[e]))
     parts = []
     for val, els in groups.items():
         shown, n = [], len(val) + 24
@@ -354,12 +354,12 @@ def _add_sensors(pl, pv, sensors, P, arrow_len, rdot, offset, sphere):
                 color=_SENSOR_COLOR, smooth_shading=True)
 
 
-def _add_element_labels(pl, view, pos, idx, font, lift):
-    """Element numbers (1-based) in small white boxes at ``pos[idx]``."""
+def _add_element_labels(pl, view, pos, idx, font, lift, numbers=None):
+    """Element numbers (1-based, or ``numbers[e]``) in small white boxes at ``pos[idx]``."""
     idx = np.asarray(idx, dtype=int)
     if not idx.size:
         return
-    strs = [str(e + 1) for e in idx]
+    strs = [str(e + 1 if numbers is None else int(numbers[e])) for e in idx]
     pl.add_point_labels(_centred(view, pos[idx], strs, font, lift), strs, font_size=font,
                         text_color="#222222", shape="rounded_rect", shape_color="white",
                         shape_opacity=0.8, show_points=False, always_visible=True, margin=1, bold=False)
@@ -474,7 +474,8 @@ def _finish(pl, view, path, *, title, lines_txt, title_y, text_y, cfont, font) -
 def render_parameter_map(points, cells, cell_type: str, values, path, *, title: str = "",
                          label: str = "relative change [%]", truth=None, sensors=None,
                          element_labels="auto", window_size=(1400, 800), clim=None,
-                         truth_label: str = "true change", hex_order: str = "auto", regions=None) -> Path:
+                         truth_label: str = "true change", hex_order: str = "auto", regions=None,
+                         element_numbers=None) -> Path:
     """Draw a structure with each element coloured by a relative parameter change.
 
     Parameters
@@ -515,6 +516,9 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         Patches of elements (0-based rows of ``cells``), e.g. connected regions of changed cells:
         each is outlined in black (2D cells: the patch's boundary edges; solids: its boundary
         faces' outer edges; members: a black halo) and numbered "R1", "R2", ... .
+    element_numbers : array_like of int, shape (ne,), optional
+        The number printed for each row of ``cells`` (default ``row + 1``): for a picture of
+        part of a larger mesh, the elements' numbers in the whole mesh.
 
     Title and legend lines too long for the picture are wrapped. A change that is the same in
     every element gets one callout ("all 20 elements: +1.01 %"). The colour-bar ticks carry as
@@ -537,7 +541,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     pv = _pyvista()
     P = _points3(points)
     C = _check_cells(cells, cell_type, P.shape[0], hex_order, P)
-    fr = _frame(P, C, cell_type, window_size)
+    fr = _frame(P, C, cell_type, window_size, element_numbers)
     ne = fr.ne
     v, t = _checked_values(values, truth, ne)
     pct = 100.0 * np.where(np.isfinite(v), v, 0.0)
@@ -548,7 +552,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     reg = _checked_regions(regions, ne)
     uniform = ne > 1 and amax > 1e-9 and float(np.ptp(pct)) <= 1e-4 * amax
     callout, region_callouts = _callout_elements(fr, pct, amax, truth_idx, reg, uniform)
-    texts = _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label)
+    texts = _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label, fr.numbers)
     lines_txt = _legend_lines(fr, v, t, pct, amax, truth_idx, reg, sensors, uniform, truth_label,
                               labelled=bool(show_labels or callout.size or truth_idx.size))
     lines_txt, title_lines = _wrapped(fr, lines_txt, title)
@@ -600,15 +604,21 @@ class _Frame:
     font: int
     cfont: int                   # callout and title font
     radius: float                # member tube radius
+    numbers: np.ndarray          # the number printed for each element (1-based)
 
 
-def _frame(P, C, cell_type, window_size) -> _Frame:
+def _frame(P, C, cell_type, window_size, element_numbers=None) -> _Frame:
     size = _element_size(P, C, cell_type)
     diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
     w, h = (int(window_size[0]), int(window_size[1]))
     font = max(10, h // 50)
+    numbers = np.arange(1, C.shape[0] + 1) if element_numbers is None else \
+        np.asarray(element_numbers, dtype=np.int64).ravel()
+    if numbers.shape != (C.shape[0],):
+        raise ValueError(f"element_numbers must have one entry per element ({C.shape[0]}), got {numbers.shape}")
     return _Frame(P=P, C=C, ne=C.shape[0], is_line=cell_type == "line", planar=_is_planar(P), size=size,
-                  diag=diag, w=w, h=h, font=font, cfont=int(font * 1.2), radius=_line_radius(size, diag))
+                  diag=diag, w=w, h=h, font=font, cfont=int(font * 1.2), radius=_line_radius(size, diag),
+                  numbers=numbers)
 
 
 def _checked_values(values, truth, ne):
@@ -683,14 +693,14 @@ def _callout_elements(fr: _Frame, pct, amax, truth_idx, reg, uniform):
     return np.array(callout, dtype=int), region_callouts
 
 
-def _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label) -> list:
+def _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label, numbers) -> list:
     """The callouts' words: a region's mean change, or an element's change (and its true change)."""
     if region_callouts:
         return [f"R{k + 1}: mean {_fmt_pct(float(np.mean(v[reg[k]])))} ({reg[k].size} elements)"
                 for k in range(len(callout))]
     texts = []
     for e in callout:
-        s = f"all {v.size} elements: {_fmt_pct(np.mean(v))}" if uniform else f"{e + 1}: {_fmt_pct(v[e])}"
+        s = f"all {v.size} elements: {_fmt_pct(np.mean(v))}" if uniform else f"{numbers[e]}: {_fmt_pct(v[e])}"
         if t is not None and e in truth_idx:
             s += f"\n({truth_label} {_fmt_pct(t[e])})"
         texts.append(s)
@@ -705,10 +715,10 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
     elif uniform:
         lines_txt.append(f"uniform change: all {ne} elements {_fmt_pct(np.mean(v))}")
     elif ne and reg and not is_line:
-        lines_txt.append(_regions_line(v, pct, reg))
+        lines_txt.append(_regions_line(v, pct, reg, fr.numbers))
     elif ne:
         e_max = int(np.argmax(np.abs(pct)))
-        lines_txt.append(f"largest change: element {e_max + 1} {_fmt_pct(v[e_max])}"
+        lines_txt.append(f"largest change: element {fr.numbers[e_max]} {_fmt_pct(v[e_max])}"
                          f"   (range {_fmt_pct(np.min(v))} .. {_fmt_pct(np.max(v))})")
     if truth_idx.size:
         t_uniform = truth_idx.size == ne and ne > 1 and \
@@ -724,7 +734,7 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
             words = "; ".join(f"{_fmt_pct(x)} over {c} elements" for x, c in zip(vals[:4], counts[:4])) + \
                 (" ..." if vals.size > 4 else "")
         else:
-            words = _truth_summary(t, truth_idx, maxlen=max(30, budget))
+            words = _truth_summary(t, truth_idx, maxlen=max(30, budget), numbers=fr.numbers)
         lines_txt.append(prefix + words)
     if reg:
         frame = "black frame" if is_line else "magenta frame"
@@ -742,7 +752,7 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
     return lines_txt
 
 
-def _regions_line(v, pct, reg) -> str:
+def _regions_line(v, pct, reg, numbers) -> str:
     """The legend's headline on a continuum with located regions: the regions, not the largest element
     (a single cell at a clamp corner can carry the largest change and mean nothing); a largest change
     outside every region is named as such."""
@@ -752,7 +762,7 @@ def _regions_line(v, pct, reg) -> str:
         (f" (+{len(reg) - 3} more)" if len(reg) > 3 else "")
     e_max = int(np.argmax(np.abs(pct)))
     if not any(np.isin(e_max, r_) for r_ in reg):
-        txt += f"; largest single change {_fmt_pct(v[e_max])} at element {e_max + 1}, outside the regions"
+        txt += f"; largest single change {_fmt_pct(v[e_max])} at element {numbers[e_max]}, outside the regions"
     return txt
 
 
@@ -848,7 +858,7 @@ def _draw_labels(pl, fr: _Frame, lay, reg, region_callouts, show_labels, uniform
                             shape_opacity=0.85, show_points=False, always_visible=True, margin=2)
     if show_labels and ne:
         _add_element_labels(pl, lay["view"], pos, np.arange(ne) if uniform else np.setdiff1d(np.arange(ne), callout),
-                            fr.font, lay["lift"])
+                            fr.font, lay["lift"], fr.numbers)
 
 
 def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str = "", scale=None,

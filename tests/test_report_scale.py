@@ -134,3 +134,33 @@ def test_element_sizes():
     assert R._element_sizes(Q, np.array([[0, 1, 2, 3]]), "quad")[0] == pytest.approx(2.0)
     assert R._element_sizes(Q, np.array([[0, 1]]), "line")[0] == pytest.approx(2.0)
     assert R._element_sizes(np.zeros((8, 3)), np.arange(8)[None], "hexahedron") is None
+
+
+def test_small_regions_get_an_enlarged_map(tmp_path, plate, monkeypatch, png_check):
+    """A region spanning a few percent of the model is a dot on the whole map: it gets a zoom, whose
+    element numbers are the whole mesh's."""
+    res, patch, corner = plate_result(plate)
+    c = np.asarray(plate.points)[np.asarray(plate.cells)].mean(axis=1)
+    small = np.flatnonzero(np.linalg.norm(c - [2.5, 0.5], axis=1) < 0.2)
+    res.regions = [{"elements": small.tolist(), "mean_change": -0.3, "size": 0.1, "centroid": [2.5, 0.5]}]
+    calls = {}
+    real = viz.render_parameter_map
+
+    def spy(points, cells, ct, values, path, **kw):
+        calls[path.name] = (np.asarray(cells).shape[0], kw)
+        return real(points, cells, ct, values, path, **kw)
+    monkeypatch.setattr(viz, "render_parameter_map", spy)
+    out = report(res, tmp_path)
+    n, kw = calls["map_E_zoom.png"]
+    assert small.size < n < plate.nelements
+    assert sorted(kw["element_numbers"][kw["regions"][0]] - 1) == sorted(small.tolist())
+    png_check(out / "map_E_zoom.png", size=(1400, 800))
+    s = json.loads((out / "summary.json").read_text())
+    assert s["files"].index("map_E_zoom.png") == s["files"].index("map_E.png") + 1
+    cap = (out / "index.html").read_text().split('src="map_E_zoom.png" alt="')[1].split('"')[0]
+    assert cap.startswith("E around the located region, enlarged") and "same element numbers" in cap
+    res.regions = [{"elements": patch.tolist(), "mean_change": -0.3, "size": 0.28, "centroid": [2.5, 0.5]}]
+    res.regions[0]["elements"] = np.flatnonzero(c[:, 0] > 1.0).tolist()          # a large region: no zoom
+    calls.clear()
+    report(res, tmp_path)
+    assert "map_E_zoom.png" not in calls and not (tmp_path / "map_E_zoom.png").exists()
