@@ -139,7 +139,7 @@ def test_element_sizes():
 def test_small_regions_get_an_enlarged_map(tmp_path, plate, monkeypatch, png_check):
     """A region spanning a few percent of the model is a dot on the whole map: it gets a zoom, whose
     element numbers are the whole mesh's."""
-    res, patch, corner = plate_result(plate)
+    res, patch, _corner = plate_result(plate)
     c = np.asarray(plate.points)[np.asarray(plate.cells)].mean(axis=1)
     small = np.flatnonzero(np.linalg.norm(c - [2.5, 0.5], axis=1) < 0.2)
     res.regions = [{"elements": small.tolist(), "mean_change": -0.3, "size": 0.1, "centroid": [2.5, 0.5]}]
