@@ -214,6 +214,13 @@ def test_discover_command_bad_option(tmp_path, capsys):
     assert "[discover] confidence" in capsys.readouterr().err
 
 
+@pytest.fixture
+def quick_report(monkeypatch):
+    """Tiny PNGs instead of the maps and plots: these tests are about the command, not the pictures."""
+    from test_report_atomic import quick
+    quick(monkeypatch)
+
+
 # ------------------------------------------------------------------ one validator, documented (issue 19 item 7)
 def test_case_file_doc_lists_the_schema():
     """docs/case-files.md documents exactly the keys the validator accepts, table by table."""
@@ -279,7 +286,7 @@ def _spy_update(monkeypatch, accepts_max_seconds=True):
     return calls
 
 
-def test_max_seconds_passed_only_when_given(tmp_path, monkeypatch):
+def test_max_seconds_passed_only_when_given(tmp_path, monkeypatch, quick_report):
     calls = _spy_update(monkeypatch)
     assert main(["run", str(_case(tmp_path, GOOD)), "--out", str(tmp_path / "a"), "--quiet"]) == 0
     assert "max_seconds" not in calls[-1]
@@ -288,7 +295,7 @@ def test_max_seconds_passed_only_when_given(tmp_path, monkeypatch):
     assert calls[-1]["max_seconds"] == 120.0
 
 
-def test_max_seconds_refused_by_an_update_without_it(tmp_path, monkeypatch, capsys):
+def test_max_seconds_refused_by_an_update_without_it(tmp_path, monkeypatch, capsys, quick_report):
     _spy_update(monkeypatch, accepts_max_seconds=False)
     text = GOOD.replace('method = "greedy"', 'method = "greedy"\nmax_seconds = 120')
     assert main(["run", str(_case(tmp_path, text)), "--out", str(tmp_path / "b"), "--quiet"]) == 2
@@ -303,15 +310,16 @@ def _raise(exc):
     return f
 
 
-def test_interrupt_exits_130_with_one_line(tmp_path, capsys, monkeypatch):
+def test_interrupt_exits_130_with_one_line(tmp_path, capsys, monkeypatch, quick_report):
     from skfem_update.outdir import verify_report
     out = tmp_path / "o"
+    real_update = su.update
     monkeypatch.setattr(su, "update", _raise(KeyboardInterrupt()))
     assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 130
     err = capsys.readouterr().err.strip()
     assert err.splitlines() == ["skfem-update: interrupted; no report was written (" + str(out) + " holds none)"]
     assert not out.exists()
-    monkeypatch.undo()
+    monkeypatch.setattr(su, "update", real_update)
     assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 0
     run = verify_report(out)["run_id"]
     monkeypatch.setattr(su, "update", _raise(KeyboardInterrupt()))
@@ -343,7 +351,7 @@ def test_mesh_reader_system_exit_is_bad_input(tmp_path, capsys, monkeypatch):
     assert "[model] mesh" in err and "could not be read" in err and len(err.splitlines()) == 1
 
 
-def test_full_disk_exits_1_and_keeps_the_previous_report(tmp_path, capsys, monkeypatch):
+def test_full_disk_exits_1_and_keeps_the_previous_report(tmp_path, capsys, monkeypatch, quick_report):
     import errno
 
     from skfem_update import outdir
@@ -360,7 +368,7 @@ def test_full_disk_exits_1_and_keeps_the_previous_report(tmp_path, capsys, monke
     assert not list(tmp_path.glob(".o.skfem-update*"))
 
 
-def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch):
+def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch, quick_report):
     import subprocess
     import sys
     import time
@@ -372,6 +380,7 @@ def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch):
     try:
         assert holder.stdout.readline().strip() == "held"
         called = []
+        real_update = su.update
         monkeypatch.setattr(su, "update", lambda *a, **k: called.append(1))
         t0 = time.perf_counter()
         assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 2
@@ -381,7 +390,7 @@ def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch):
     finally:
         holder.kill()
         holder.wait()
-    monkeypatch.undo()
+    monkeypatch.setattr(su, "update", real_update)
     assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 0           # the dead holder's lock is taken over
 
 
