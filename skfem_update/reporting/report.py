@@ -4,7 +4,7 @@
 :func:`skfem_update.discover`) and writes
 
 * ``map_<parameter>.png``: each updated parameter's relative change drawn on the structure
-  (PyVista, :func:`skfem_update.reporting.viz.render_parameter_map`), one per effective product
+  (PyVista, :func:`skfem_update.viz.render_parameter_map`), one per effective product
   (``map_effective_EA.png``; ``map_effective_rhoA.png``, mass per length, when rho is updated)
   too, with the sensors marked, each quantity's own true change (when known) dashed, and the
   result's ``regions`` (continua) outlined;
@@ -13,16 +13,31 @@
   (Fig. 15), ``strain_energy.png`` (Fig. 12), ``expansion_errors.png`` (Fig. 14), each when
   the result has the data for it (what was skipped, and why, is in ``summary.json``);
 * ``effect.png`` (a :func:`skfem_update.discover` report with an effect): where the effect is,
-  on the analytical model in grey (:func:`skfem_update.reporting.viz.render_effect_map`): a spring symbol
+  on the analytical model in grey (:func:`skfem_update.viz.render_effect_map`): a spring symbol
   at its node and DOF, a sphere for a point mass, the changed or missing element highlighted;
   first on the page, under the effect's description;
-* ``summary.json``: ``result.summary()`` plus ``"files"``, ``"skipped"``, ``"element_numbering"``
+* ``summary.json``: ``result.summary()`` plus ``"run_id"``, ``"files"``, ``"skipped"``,
+  ``"element_numbering"``, ``"headline"`` (the frequency errors of the well-paired flexible
+  modes, with the weakly paired and unpaired ones listed), ``"report_seconds"`` (per figure)
   and, where they apply, ``"truth_changes"``, ``"mac_subspace_before/after"`` (repeated pairs),
-  ``"history_events"`` and ``"regions"``;
+  ``"history_events"`` and ``"regions"``. Strict JSON: a NaN or infinity is ``null``, and
+  ``"null_reasons"`` says why (a rigid-body mode, an unpaired mode, ...);
 * ``index.html``: everything on one page, with a table of the key numbers;
-* ``.skfem-update-manifest.json``: the files written. A later report into the same folder
-  replaces or removes only files listed there (no stale figures of an earlier run) and refuses
-  to replace other files unless ``overwrite=True``.
+* ``.skfem-update-manifest.json``: the run id and the files written (with their sizes). A later
+  report into the same folder drops the files listed there (no stale figures of an earlier run),
+  keeps other files, and refuses to replace them unless ``overwrite=True``.
+
+With more than :data:`BAR_LIMIT` elements (continua) the per-element bar charts become
+summaries: the distribution of the change, one bar per located region (``regions``), the largest
+single changes named with their region (or "outside"), and each mode's strain energy share in
+the regions against their share of the area or volume. Captions and map legends name the
+located regions, not the single largest element.
+
+The folder is written atomically (:mod:`skfem_update.outdir`): everything goes into a temporary
+folder beside it, which replaces it as a whole when complete, under an exclusive writer lock.
+An interrupt, a full disk or an error leave the previous report (or no folder); every PNG,
+``summary.json`` and ``index.html`` carry the run id (:func:`skfem_update.outdir.verify_report`
+reads a folder back).
 
 :func:`paper_index` writes the page linking the paper examples' reports (``skfem-update paper``).
 
@@ -34,34 +49,117 @@ import html
 import json
 import math
 import re
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["report", "paper_index", "paper_rows"]
+from .outdir import (
+    MANIFEST,
+    WRITE_ERRNOS,
+    ReportWriteError,
+    Staging,
+    check_folder,
+    folder_lock,
+    new_run_id,
+    previous_files,
+    write_atomic,
+)
+
+__all__ = ["MANIFEST", "check_out_dir", "paper_index", "paper_rows", "report", "strict_json"]
 
 _DIR = {"ux": (1.0, 0.0, 0.0), "uy": (0.0, 1.0, 0.0), "uz": (0.0, 0.0, 1.0)}
 _AXIS = {"rx": (1.0, 0.0, 0.0), "ry": (0.0, 1.0, 0.0), "rz": (0.0, 0.0, 1.0)}
 
 
-def _jsonable(x):
-    """Plain JSON types; NaN and inf become None (JSON has no NaN)."""
+def _plain(x, path: tuple, nulls: list):
+    """Plain JSON types; a NaN or infinity becomes None and its path is appended to ``nulls``."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return {str(k): _plain(v, path + (str(k),), nulls) for k, v in x.items()}
     if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
+        x = x.tolist()
+    if isinstance(x, (list, tuple)):
+        if len(x) > 8 and all(type(v) in (float, int) for v in x):        # long numeric lists: one pass
+            a = np.asarray(x, dtype=float)
+            bad = np.flatnonzero(~np.isfinite(a))
+            out = list(x)
+            for i in bad:
+                out[i] = None
+                nulls.append(path + (int(i),))
+            return out
+        return [_plain(v, path + (i,), nulls) for i, v in enumerate(x)]
     if isinstance(x, (np.bool_, bool)):
         return bool(x)
-    if isinstance(x, (np.integer,)):
+    if isinstance(x, np.integer):
         return int(x)
     if isinstance(x, (float, np.floating)):
-        return float(x) if math.isfinite(float(x)) else None
-    if isinstance(x, Path):
-        return str(x)
-    return x
+        if math.isfinite(float(x)):
+            return float(x)
+        nulls.append(path)
+        return None
+    if x is None or isinstance(x, (str, int)):
+        return x
+    return str(x)                                  # a Path, a complex number, ...: its text
+
+
+def _path_text(path: tuple) -> str:
+    return "".join(f"[{p}]" if isinstance(p, int) else (f".{p}" if k else p) for k, p in enumerate(path))
+
+
+def strict_json(obj, reason=None, indent=2) -> str:
+    """``obj`` as strict JSON text (no NaN, no Infinity): each non-finite number is null, and
+    ``"null_reasons"`` says why, per list: ``{"frequency_error_after": [{"entries": [3], "reason":
+    "..."}]}``. ``reason(path)`` gives the words for one null (``path``: the keys and indices
+    leading to it); default "not a finite number (NaN or infinity) in the result".
+
+    Examples
+    --------
+    >>> s = strict_json({"e": [0.1, float("nan")]}, indent=None)
+    >>> s[:53]
+    '{"e": [0.1, null], "null_reasons": {"e": [{"entries":'
+    >>> json.loads(s)["null_reasons"]["e"][0]["reason"]
+    'not a finite number (NaN or infinity) in the result'
+    """
+    nulls: list = []
+    plain = _plain(obj, (), nulls)
+    if nulls and isinstance(plain, dict):
+        groups: dict = {}
+        for path in nulls:
+            where, last = (path[:-1], path[-1]) if path and isinstance(path[-1], int) else (path, None)
+            words = (reason(path) if reason is not None else None) or \
+                "not a finite number (NaN or infinity) in the result"
+            by_reason = groups.setdefault(_path_text(where), {})
+            by_reason.setdefault(words, []).append(last)
+        plain["null_reasons"] = {k: [{"entries": [e for e in v if e is not None], "reason": w}
+                                     for w, v in g.items()] for k, g in groups.items()}
+    return json.dumps(plain, indent=indent, allow_nan=False)
+
+
+#: summary.json keys with one entry per measured mode.
+_PER_MODE = ("frequency_error_before", "frequency_error_after", "frequencies_before_hz", "frequencies_after_hz",
+             "mac_before", "mac_after", "measured_frequencies_hz")
+
+
+def _null_reason(run):
+    """The words for a null in summary.json: rigid-body or unpaired modes, undefined relative changes."""
+    rigid = run.rigid
+    unpaired = {"before": set(map(int, _get(run.result, "unpaired_before") or [])),
+                "after": set(map(int, _get(run.result, "unpaired_after") or []))}
+
+    def reason(path):
+        top, i = path[0] if path else "", path[-1] if path and isinstance(path[-1], int) else None
+        if top in _PER_MODE and i is not None:
+            when = "after" if top.endswith(("after", "after_hz")) else "before"
+            if i < rigid.size and rigid[i]:
+                return "rigid-body mode (0 Hz): it has no relative frequency error"
+            if i in unpaired[when]:
+                return f"measured mode {i + 1} is unpaired {when} updating: no analytical mode pairs with it"
+            return f"mode {i + 1}: the model gave no finite value {when} updating"
+        if top in ("changes", "effective_changes", "truth_changes"):
+            return "relative change undefined: the initial value is 0 or not finite"
+        return None
+    return reason
 
 
 def _safe(name: str) -> str:
@@ -86,7 +184,7 @@ def _sensors(model, result):
     for i in np.asarray(dofs).ravel():
         try:
             node, name = model.dof_label(int(i))
-        except Exception:  # noqa: BLE001 - a sensor we cannot place is just not drawn
+        except Exception:  # noqa: BLE001, S112 - a sensor we cannot place is just not drawn
             continue
         if name in _DIR:
             out.append((P[int(node)], _DIR[name]))
@@ -100,8 +198,13 @@ PRODUCTS = {"EA": (("E", "A"), "axial stiffness"), "EI": (("E", "I"), "bending s
 
 #: Said once on every page and in summary.json.
 ELEMENT_NUMBERING = "1-based in figures and tables (element k = paper member k); 0-based in arrays (row k-1)"
+#: The same for continua (cells have no paper member numbers).
+CELL_NUMBERING = "1-based in figures and tables (element k = array row k-1); 0-based in arrays"
 
-MANIFEST = ".skfem-update-manifest.json"
+
+def _numbering(run) -> str:
+    return ELEMENT_NUMBERING if run.word == "member" or not run.geom else CELL_NUMBERING
+
 
 
 def _factors(name):
@@ -223,32 +326,11 @@ def _product_caption(k):
 
 
 # ------------------------------------------------------------------ output folder
-def _prepare_folder(out: Path, planned, overwrite: bool) -> list:
-    """Check ``out`` before anything is drawn; returns the files of the previous report (manifest).
-
-    Raises NotADirectoryError (a file), PermissionError (not writable) or FileExistsError (files
-    the report would replace that an earlier report did not write, unless ``overwrite``).
-    """
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"report folder {out} is a file, not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise PermissionError(f"cannot create the report folder {out}: {e}") from e
-    import tempfile
-    try:
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".skfem-update-write-test-"):
-            pass
-    except OSError as e:
-        raise PermissionError(f"report folder {out} is not writable: {e}") from e
-    previous = []
-    mf = out / MANIFEST
-    if mf.is_file():
-        try:
-            previous = [str(f) for f in json.loads(mf.read_text()).get("files", [])]
-        except (ValueError, AttributeError, OSError):
-            previous = []
-    if not overwrite:
+def _check_foreign(out: Path, planned, overwrite: bool) -> list:
+    """Files of the previous report (its manifest); FileExistsError for files this report would
+    replace that no earlier report wrote (unless ``overwrite``)."""
+    previous = previous_files(out)
+    if not overwrite and out.is_dir():
         foreign = sorted(f for f in planned if f not in previous and (out / f).exists())
         if foreign:
             raise FileExistsError(
@@ -258,17 +340,18 @@ def _prepare_folder(out: Path, planned, overwrite: bool) -> list:
     return previous
 
 
-def _finish_folder(out: Path, written, previous):
-    """Remove files of the previous report that this one did not write; write the manifest."""
-    keep = set(written)
-    for f in previous:
-        p = out / f
-        if f not in keep and Path(f).name == f and p.is_file():
-            try:
-                p.unlink()
-            except OSError:
-                pass
-    (out / MANIFEST).write_text(json.dumps({"tool": "skfem-update report", "files": list(written)}, indent=1))
+def check_out_dir(out_dir, overwrite: bool = False, planned=None) -> Path:
+    """Check a report folder before a (long) run: the checks :func:`report` makes before drawing.
+
+    ``planned``: the file names the report would write (default: every fixed name and the
+    ``map_*.png`` already in the folder). Raises NotADirectoryError, ValueError (a mount point,
+    the current directory), FileExistsError (foreign files) or FolderBusyError.
+    """
+    out = check_folder(out_dir)
+    if planned is None:
+        planned = list(_FIXED_FILES) + ([p.name for p in out.glob("map_*.png")] if out.is_dir() else [])
+    _check_foreign(out, planned, overwrite)
+    return out
 
 
 def _effect_text(effect) -> str:
@@ -285,7 +368,7 @@ def _effect_text(effect) -> str:
 
 
 def _effect_drawing(effect, model) -> dict:
-    """Keyword arguments of :func:`skfem_update.reporting.viz.render_effect_map` for a discovered effect.
+    """Keyword arguments of :func:`skfem_update.viz.render_effect_map` for a discovered effect.
 
     ``effect`` has ``kind`` and ``location`` (``(node, dof_name)``, ``(node,)`` or ``(element,)``,
     0-based) and optionally ``magnitude``, ``units`` and ``parameter``; raises ValueError when
@@ -304,33 +387,34 @@ def _effect_drawing(effect, model) -> dict:
         if not rot and d not in _DIR:
             raise ValueError(f"no drawing direction for DOF {d!r}")
         where = f"support node {node} ({d} released)" if kind == "support_spring" else f"node {node} ({d})"
-        return dict(kind="spring", node=node, direction=(_AXIS if rot else _DIR)[d], rotational=rot,
-                    label=f"node {node} {d}: k = {mag:.3g} {units}".rstrip(),
-                    legend=f"orange {'spiral' if rot else 'zig-zag'} + hatch = "
-                           f"{'rotational' if rot else 'translational'} spring to ground at {where}")
+        return {"kind": "spring", "node": node, "direction": (_AXIS if rot else _DIR)[d], "rotational": rot,
+                    "label": f"node {node} {d}: k = {mag:.3g} {units}".rstrip(),
+                    "legend": f"orange {'spiral' if rot else 'zig-zag'} + hatch = "
+                           f"{'rotational' if rot else 'translational'} spring to ground at {where}"}
     if kind == "added_mass":
         node = int(loc[0])
         frac = None
         try:
             frac = mag / float(model.total_mass())
-        except Exception:  # noqa: BLE001 - without the model's mass the sphere gets a medium size
+        except Exception:  # noqa: BLE001, S110 - without the model's mass the sphere gets a medium size
             pass
         share = f" ({100 * frac:.2g} % of the structure)" if frac is not None and math.isfinite(frac) else ""
-        return dict(kind="mass", node=node, mass_fraction=frac, label=f"node {node}: m = {mag:.3g} {units}{share}",
-                    legend=f"orange sphere = point mass at node {node} (size grows with the mass)")
+        return {"kind": "mass", "node": node, "mass_fraction": frac,
+                "label": f"node {node}: m = {mag:.3g} {units}{share}",
+                    "legend": f"orange sphere = point mass at node {node} (size grows with the mass)"}
     if kind in ("stiffness_change", "mass_change"):
         e = int(loc[0])
         par = _get(effect, "parameter") or ("E" if kind == "stiffness_change" else "rho")
         word = "stiffer" if kind == "stiffness_change" and mag > 0 else "softer" if kind == "stiffness_change" \
             else "heavier" if mag > 0 else "lighter"
-        return dict(kind="element", element=e, value=mag, label=f"{e + 1}: {par} {100 * mag:+.1f} %",
-                    legend=f"thick {'red' if mag > 0 else 'blue'} member = element {e + 1}, {word} "
-                           f"({par} {100 * mag:+.1f} %)")
+        return {"kind": "element", "element": e, "value": mag, "label": f"{e + 1}: {par} {100 * mag:+.1f} %",
+                    "legend": f"thick {'red' if mag > 0 else 'blue'} member = element {e + 1}, {word} "
+                           f"({par} {100 * mag:+.1f} %)"}
     if kind == "missing_member":
         e = int(loc[0])
-        return dict(kind="missing", element=e, label=f"{e + 1}: missing",
-                    legend=f"red dashes = missing member {e + 1} (carries nothing)")
-    from ..discovery.naming import drawing           # continuum, joint and global kinds
+        return {"kind": "missing", "element": e, "label": f"{e + 1}: missing",
+                    "legend": f"red dashes = missing member {e + 1} (carries nothing)"}
+    from ..discovery.naming import drawing  # continuum, joint and global kinds
     return drawing(kind, loc, mag, units, model)
 
 
@@ -498,26 +582,57 @@ class _Run:
     rep_a: dict = field(default_factory=dict)
     history: list = field(default_factory=list)
     events: list = field(default_factory=list)    # (iteration, text) where the corrected set changed
+    summarize: bool = False                       # too many elements for one bar each: summaries
+    word: str = "element"                         # what an element is called ("member" for skeletal ones)
+    measure: str = "area"                         # what its size is ("length", "area", "volume")
+    sizes: np.ndarray | None = None               # element lengths / areas / volumes (None: unknown)
 
 
 class _Page:
-    """The folder being written: figures drawn (file, caption), figures skipped (key: why), notes."""
+    """The folder being written: figures drawn (file, caption), figures skipped (key: why), notes.
 
-    def __init__(self, out: Path, title: str):
-        self.out, self.title = out, title
+    ``out`` is the staging folder (:class:`skfem_update.outdir.Staging`): every figure is drawn
+    there, checked complete and stamped with the run id; nothing reaches the report folder before
+    the whole report is written.
+    """
+
+    def __init__(self, staging: Staging | None, title: str):
+        self.staging, self.title = staging, title
+        self.out = staging.dir if staging is not None else None
+        self.run_id = staging.run_id if staging is not None else ""
         self.files: list = []
         self.skipped: dict = {}
         self.notes: dict = {}                     # figure key -> explanation shown under the figure
         self.effect_fig = None                    # (file, caption) of the effect map
+        self.seconds: dict = {}                   # figure key -> seconds spent drawing it
 
     def attempt(self, key, fn, caption):
-        """Draw one figure with ``fn()``; a failure is recorded under ``key`` and loses no other figure."""
+        """Draw one figure with ``fn()``; a failure is recorded under ``key`` and loses no other figure.
+
+        Write errors (disk full, I/O errors) are not a failure of one figure: they end the report
+        (the previous report stays in place).
+        """
+        t0 = time.perf_counter()
         try:
-            p = fn()
+            p = Path(fn())
+            self.stamp(p.name)
+        except ReportWriteError:
+            raise
+        except OSError as exc:
+            if exc.errno in WRITE_ERRNOS:
+                raise
+            self.skipped[key] = f"{type(exc).__name__}: {exc}"
+            return
         except Exception as exc:  # noqa: BLE001 - one bad figure must not lose the others
             self.skipped[key] = f"{type(exc).__name__}: {exc}"
             return
-        self.files.append((Path(p).name, caption))
+        finally:
+            self.seconds[key] = round(time.perf_counter() - t0, 3)
+        self.files.append((p.name, caption))
+
+    def stamp(self, name):
+        if self.staging is not None:
+            self.staging.stamp(name)
 
 
 def _unwrap(result):
@@ -557,10 +672,47 @@ def _collect(result, truth) -> _Run:
     maps = [(p, changes[p], f"map_{_safe(p)}.png", f"{p}: relative change per element") for p in params]
     maps += [(k, v, f"map_effective_{_safe(k)}.png", f"{_product_caption(k)}: relative change per element")
              for k, v in eff.items()]
-    return _Run(result=result, model=model, initial=initial, changes=changes, params=params, eff=eff,
-                data=_get(result, "data"), regions=list(_get(result, "regions") or []), truth=truth,
-                geom=geom, ne_draw=ne_draw, ne_model=ne_model, ne_truth=ne_truth, ttable=ttable, hl=hl,
-                maps=maps)
+    run = _Run(result=result, model=model, initial=initial, changes=changes, params=params, eff=eff,
+               data=_get(result, "data"), regions=list(_get(result, "regions") or []), truth=truth,
+               geom=geom, ne_draw=ne_draw, ne_model=ne_model, ne_truth=ne_truth, ttable=ttable, hl=hl,
+               maps=maps)
+    _words(run)
+    return run
+
+
+#: Above this many elements the bar charts per element become summaries (a bar each is unreadable).
+BAR_LIMIT = 200
+
+
+def _words(run: _Run):
+    """How elements are called and measured, their sizes, and whether the figures summarize them."""
+    ne = max([np.asarray(v).size for v in list(run.changes.values()) + list(run.eff.values())] + [run.ne_model])
+    run.summarize = ne > BAR_LIMIT
+    if run.geom:
+        P, C = np.asarray(run.model.points, dtype=float), np.asarray(run.model.cells)
+        ct = str(_get(run.model, "cell_type") or "")
+        run.word = "member" if ct == "line" else "element"
+        flat = P.ndim == 2 and (P.shape[1] < 3 or np.ptp(P[:, 2]) <= 1e-9 * max(np.ptp(P), 1e-300))
+        run.measure = "length" if ct == "line" else "area" if ct in ("triangle", "quad") and flat else "volume"
+        run.sizes = _element_sizes(P, C, ct)
+
+
+def _element_sizes(P, C, cell_type) -> np.ndarray | None:
+    """Length, area or volume of every element (lines, triangles, quads, tetrahedra); None otherwise."""
+    if P.shape[1] < 3:
+        P = np.hstack([P, np.zeros((P.shape[0], 3 - P.shape[1]))])
+    X = P[C]
+    if cell_type == "line":
+        return np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
+    tri = lambda a, b, c: 0.5 * np.linalg.norm(np.cross(X[:, b] - X[:, a], X[:, c] - X[:, a]), axis=1)
+    if cell_type == "triangle":
+        return tri(0, 1, 2)
+    if cell_type == "quad":
+        return tri(0, 1, 2) + tri(0, 2, 3)
+    if cell_type == "tetra":
+        d = X[:, 1:] - X[:, :1]
+        return np.abs(np.einsum("ij,ij->i", d[:, 0], np.cross(d[:, 1], d[:, 2]))) / 6.0
+    return None
 
 
 #: Every file name a report may write besides the maps (checked against the folder before drawing).
@@ -605,9 +757,12 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
         with the effect described at the top of the page (and whether the data are explained:
         ``chi2_after`` against ``chi2_critical``).
     out_dir : str or Path
-        Folder to write to (created). Checked before anything is drawn: it must be a writable
-        folder, and files this report would replace must have been written by an earlier
-        report (listed in its manifest ``.skfem-update-manifest.json``).
+        Folder to write (created; its parent must be writable). Checked before anything is
+        drawn: not a file, a mount point or the current directory, not being written by
+        another process, and files this report would replace must have been written by an
+        earlier report (listed in its manifest ``.skfem-update-manifest.json``). The report
+        replaces the folder as a whole once complete; files in it that no report wrote are
+        kept (hard links).
     truth : truth model, dict of str -> (ne,) array, or (ne,) array, optional
         For synthetic cases. Best the truth model (a ParametricModel): each drawn quantity's
         true change is its truth parameter over the initial model's, per name (EA from E and A,
@@ -629,29 +784,51 @@ def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
     ------
     TypeError
         ``result`` is None or has nothing to report.
-    NotADirectoryError, PermissionError, FileExistsError
-        ``out_dir`` is a file, not writable, or holds foreign files (see ``overwrite``).
+    NotADirectoryError, PermissionError, FileExistsError, ValueError
+        ``out_dir`` is a file, not writable, holds foreign files (see ``overwrite``), or is a
+        mount point or the current directory.
+    skfem_update.outdir.FolderBusyError
+        Another process is writing ``out_dir`` (a ``BlockingIOError``).
+    skfem_update.outdir.ReportWriteError
+        Writing failed (disk full, I/O error): an ``OSError`` saying that the previous report
+        is intact (or that none was written).
+    KeyboardInterrupt
+        Passed on; the folder holds the previous report (or none).
     """
     from . import plots, viz
 
     disc, result = _unwrap(result)
     run = _collect(result, truth)
-    page = _Page(Path(out_dir), title or "Model updating report")
-    previous = _prepare_folder(page.out, [f for *_, f, _ in run.maps] + list(_FIXED_FILES), overwrite)
-    _draw_maps(page, run, viz)
-    _draw_effect(page, run, disc, viz)
-    _mode_info(run)
-    for figure in _FIGURES:
-        figure(page, run, plots)
+    t0 = time.perf_counter()
+    run_id = new_run_id()
+    with folder_lock(out_dir, run_id):
+        out = check_folder(out_dir)
+        planned = [f for *_, f, _ in run.maps] + [f[:-4] + "_zoom.png" for *_, f, _ in run.maps]
+        previous = _check_foreign(out, planned + list(_FIXED_FILES), overwrite)
+        with Staging(out, run_id) as staging:
+            page = _Page(staging, title or "Model updating report")
+            _draw_maps(page, run, viz)
+            _draw_effect(page, run, disc, viz)
+            _mode_info(run)
+            for figure in _FIGURES:
+                figure(page, run, plots)
+            written = _write_pages(page, run, disc, t0)
+            staging.commit(written, previous)
+    return Path(out_dir)
+
+
+def _write_pages(page: _Page, run: _Run, disc: _Discovery, t0: float) -> list:
+    """``summary.json`` (strict JSON, with the run id) and ``index.html`` into the staging folder."""
     summary = _summary(page, run, disc)
     written = ([page.effect_fig[0]] if page.effect_fig else []) + [f for f, _ in page.files] + \
         ["summary.json", "index.html"]
+    summary["run_id"] = page.run_id
     summary["files"] = written
     summary["skipped"] = page.skipped
-    (page.out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2))
-    (page.out / "index.html").write_text(_html(page, run, disc))
-    _finish_folder(page.out, written, previous)
-    return page.out
+    summary["report_seconds"] = {**page.seconds, "total": round(time.perf_counter() - t0, 3)}
+    page.staging.write_text("summary.json", strict_json(summary, _null_reason(run)))
+    page.staging.write_text("index.html", _html(page, run, disc))
+    return written
 
 
 # ------------------------------------------------------------------ figures
@@ -674,10 +851,67 @@ def _draw_maps(page: _Page, run: _Run, viz):
                                  "element group)")
             continue
         t = run.ttable.get(name)
-        page.attempt(key, lambda: viz.render_parameter_map(
-            run.model.points, run.model.cells, run.model.cell_type, vals, page.out / fname,
-            title=f"{page.title}: {caption}", truth=t, truth_label=f"true {name} change", sensors=run.sensors,
-            regions=run.region_sets or None), caption + ("; true change dashed" if t is not None else ""))
+
+        def draw(vals=vals, fname=fname, caption=caption, t=t, name=name):
+            return viz.render_parameter_map(
+                run.model.points, run.model.cells, run.model.cell_type, vals, page.out / fname,
+                title=f"{page.title}: {caption}", truth=t, truth_label=f"true {name} change", sensors=run.sensors,
+                regions=run.region_sets or None)
+        truth_words = "; true change dashed" if run.word == "member" else "; truly changed elements outlined in black"
+        page.attempt(key, draw, caption + (truth_words if t is not None else "")
+                     + (f"; {_regions_words(run)} (outlined)" if run.region_sets else ""))
+        box = _zoom_box(run)
+        if box is not None:
+            _draw_zoom(page, run, viz, name, vals, fname, t, box)
+
+
+#: A continuum's located regions get an enlarged map when they span less than this share of the model.
+ZOOM_SHARE = 0.2
+
+
+def _zoom_box(run: _Run):
+    """(lo, hi) corners of the enlarged view of the located regions on a continuum, None when they are
+    large enough to be seen on the whole map (or there are none)."""
+    if not (run.geom and run.region_sets and run.word != "member"):
+        return None
+    P = np.asarray(run.model.points, dtype=float)
+    C = np.asarray(run.model.cells)
+    els = np.unique(np.concatenate(run.region_sets))
+    els = els[(els >= 0) & (els < C.shape[0])]
+    if not els.size:
+        return None
+    X = P[C[els]].reshape(-1, P.shape[1])
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    span = float(np.linalg.norm(np.ptp(P, axis=0)))
+    if float(np.linalg.norm(hi - lo)) >= ZOOM_SHARE * span:
+        return None
+    half = np.maximum(1.5 * (hi - lo), 0.04 * span)              # the regions and their surroundings
+    mid = 0.5 * (lo + hi)
+    return np.maximum(mid - half, P.min(axis=0)), np.minimum(mid + half, P.max(axis=0))
+
+
+def _draw_zoom(page: _Page, run: _Run, viz, name, vals, fname, t, box):
+    """``map_<quantity>_zoom.png``: the elements around the located regions, with their own numbers."""
+    P = np.asarray(run.model.points, dtype=float)
+    C = np.asarray(run.model.cells)
+    cen = P[C].mean(axis=1)
+    keep = np.flatnonzero(np.all((cen >= box[0]) & (cen <= box[1]), axis=1))
+    nodes, inv = np.unique(C[keep], return_inverse=True)
+    where = np.full(C.shape[0], -1)
+    where[keep] = np.arange(keep.size)
+    regions = [where[r_[(r_ < C.shape[0])]] for r_ in run.region_sets]
+    regions = [r_[r_ >= 0] for r_ in regions]
+    sensors = [(x, d) for x, d in (run.sensors or [])
+               if np.all(np.ravel(x)[:P.shape[1]] >= box[0]) and np.all(np.ravel(x)[:P.shape[1]] <= box[1])]
+    zname = fname[:-4] + "_zoom.png"
+    corners = "(" + ", ".join(f"{a:.3g}" for a in box[0]) + ") .. (" + ", ".join(f"{b:.3g}" for b in box[1]) + ")"
+    page.attempt(zname[:-4], lambda: viz.render_parameter_map(
+        P[nodes], inv.reshape(keep.size, -1), run.model.cell_type, vals[keep], page.out / zname,
+        title=f"{page.title}: {name} around the located region{'s' if len(regions) > 1 else ''} (enlarged)",
+        truth=t[keep] if t is not None else None, truth_label=f"true {name} change", sensors=sensors or None,
+        regions=regions or None, element_numbers=keep + 1, element_labels=False),
+        f"{name} around the located region{'s' if len(regions) > 1 else ''}, enlarged: the {keep.size:,} "
+        f"{run.word}s with centroids in {corners} (same element numbers as the whole map)")
 
 
 def _draw_effect(page: _Page, run: _Run, disc: _Discovery, viz):
@@ -688,20 +922,22 @@ def _draw_effect(page: _Page, run: _Run, disc: _Discovery, viz):
     if base is None or _get(base, "points") is None or _get(base, "cells") is None:
         page.skipped["effect"] = "the model has no drawing geometry (points/cells)"
         return
-    try:
+    several = len(disc.effect_objs) > 1
+
+    def draw():
         drawn = [_effect_drawing(e, base) for e in disc.effect_objs]
-        several = len(drawn) > 1
-        p = viz.render_effect_map(base.points, base.cells, base.cell_type, page.out / "effect.png", drawn,
-                                  title=f"Discovered effect{'s' if several else ''}: {disc.effect}",
-                                  sensors=run.sensors)
-        page.effect_fig = (Path(p).name, f"Where the discovered effect{'s are' if several else ' is'}, "
-                                          "on the analytical model (grey)")
-    except Exception as exc:  # noqa: BLE001 - the other figures are still worth having
-        page.skipped["effect"] = f"{type(exc).__name__}: {exc}"
+        return viz.render_effect_map(base.points, base.cells, base.cell_type, page.out / "effect.png", drawn,
+                                     title=f"Discovered effect{'s' if several else ''}: {disc.effect}",
+                                     sensors=run.sensors)
+    page.attempt("effect", draw, f"Where the discovered effect{'s are' if several else ' is'}, "
+                                 "on the analytical model (grey)")
+    if page.files and page.files[-1][0] == "effect.png":
+        page.effect_fig = page.files.pop()
 
 
 def _fig_changes(page: _Page, run: _Run, plots):
-    """``changes.png``: bars per element (paper Fig. 3)."""
+    """``changes.png``: bars per element (paper Fig. 3), or for many elements their summary (distribution,
+    located regions, largest single elements)."""
     bars = {p: run.changes[p] for p in run.params}
     bars.update({k: v for k, v in run.eff.items()})
     if not bars:
@@ -709,9 +945,40 @@ def _fig_changes(page: _Page, run: _Run, plots):
         return
     tt = run.ttable
     tb = {k: tt[k] for k in bars if k in tt and np.asarray(bars[k]).size == tt[k].size} or None
-    page.attempt("changes", lambda: plots.plot_parameter_changes(bars, page.out / "changes.png", truth=tb,
-                                                                 title="Adjusted parameters (relative change)"),
-                 "Relative change of every updated parameter per element (paper Fig. 3)")
+    if not run.summarize:
+        page.attempt("changes", lambda: plots.plot_parameter_changes(bars, page.out / "changes.png", truth=tb,
+                                                                     title="Adjusted parameters (relative change)"),
+                     "Relative change of every updated parameter per element (paper Fig. 3)")
+        return
+    ne = max(np.asarray(v).size for v in bars.values())
+    page.attempt("changes", lambda: plots.plot_change_summary(
+        bars, page.out / "changes.png", regions=run.region_sets, sizes=run.sizes, truth=tb, word=run.word,
+        measure=run.measure, title=f"Adjusted parameters (relative change) over {ne:,} {run.word}s"),
+        f"Relative change over the {ne:,} {run.word}s, summarized: distribution, "
+        + (_regions_words(run) if run.region_sets else "no located region")
+        + ", and the largest single changes with the region they lie in (or outside)")
+
+
+def _regions_words(run: _Run, n: int = 3) -> str:
+    """"located region R1: 157 elements, mean -61.2 %, 0.78 % of the area, centroid (0.81, 0.42)"."""
+    parts = []
+    total = float(np.sum(run.sizes)) if run.sizes is not None else None
+    for k, rg in enumerate(run.regions[:n]):
+        try:
+            els = np.asarray(rg.get("elements", []), dtype=int).ravel()
+            txt = (f"R{k + 1}: {els.size:,} {run.word}{'s' if els.size != 1 else ''}, "
+                   f"mean {_fmt(rg.get('mean_change'), pct=True)}")
+            if total and run.sizes is not None and els.size and els.max() < run.sizes.size:
+                txt += f", {100 * float(np.sum(run.sizes[els])) / total:.2g} % of the {run.measure}"
+            cen = rg.get("centroid")
+            if cen is not None:
+                txt += ", centroid (" + ", ".join(f"{float(c):.3g}" for c in np.ravel(cen)) + ")"
+            parts.append(txt)
+        except (TypeError, ValueError, AttributeError):
+            continue
+    more = len(run.regions) - n
+    return ("located region" + ("s " if len(parts) > 1 else " ") + "; ".join(parts)
+            + (f" (+{more} more)" if more > 0 else ""))
 
 
 def _fig_frequency_errors(page: _Page, run: _Run, plots):
@@ -795,7 +1062,8 @@ def _fig_orthogonality(page: _Page, run: _Run, plots):
 
 
 def _fig_strain_energy(page: _Page, run: _Run, plots):
-    """``strain_energy.png``: strain energy share per element and flexible mode (paper Fig. 12)."""
+    """``strain_energy.png``: strain energy share per element and flexible mode (paper Fig. 12); for many
+    elements the share in each located region (and the truly changed elements) per mode."""
     se = _get(run.result, "strain_energy_share")
     if not callable(se):
         page.skipped["strain_energy"] = "result has no strain_energy_share()"
@@ -812,10 +1080,23 @@ def _fig_strain_energy(page: _Page, run: _Run, plots):
             raise ValueError("no flexible mode (all measured modes are rigid-body modes)")
         lab = [names[i] for i in keep] if names is not None and len(names) == S.shape[1] else \
             [f"mode {i + 1}" for i in keep]
+        if run.summarize:
+            groups = {f"R{k + 1}": r_ for k, r_ in enumerate(run.region_sets[:4])}
+            if hl:
+                groups["truly changed"] = hl
+            return plots.plot_strain_energy_summary(S[:, keep], page.out / "strain_energy.png", groups,
+                                                    sizes=run.sizes, mode_labels=lab, measure=run.measure,
+                                                    word=run.word)
         return plots.plot_strain_energy(S[:, keep], page.out / "strain_energy.png", highlight=hl or None,
                                         mode_labels=lab)
-    page.attempt("strain_energy", draw, "Strain energy share per element and flexible mode (paper Fig. 12; "
-                 "rigid-body modes left out)" + ("; D: truly perturbed elements" if hl else ""))
+    if run.summarize:
+        caption = ("Share of each flexible mode's strain energy in the located regions"
+                   + (" and the truly changed elements" if hl else "") + f", against their share of the "
+                   f"{run.measure}; and how concentrated each mode's energy is (paper Fig. 12, summarized)")
+    else:
+        caption = ("Strain energy share per element and flexible mode (paper Fig. 12; rigid-body modes left out)"
+                   + ("; D: truly perturbed elements" if hl else ""))
+    page.attempt("strain_energy", draw, caption)
 
 
 def _fig_expansion_errors(page: _Page, run: _Run, plots):
@@ -852,7 +1133,7 @@ def _summary(page: _Page, run: _Run, disc: _Discovery) -> dict:
         summary["explained"] = disc.status["explained"]
         if disc.status["explained"] is False and disc.effect is None:
             summary["effect"] = "not explained: no candidate effect explains the gap"
-    summary["element_numbering"] = ELEMENT_NUMBERING
+    summary["element_numbering"] = _numbering(run)
     if "rhoA" in run.eff:
         summary.setdefault("effective_changes", {})
         if isinstance(summary["effective_changes"], dict):
@@ -871,6 +1152,7 @@ def _summary(page: _Page, run: _Run, disc: _Discovery) -> dict:
         summary["history_events"] = [{"iteration": it, "change": t} for it, t in run.events]
     if run.regions:
         summary["regions"] = run.regions
+    summary["headline"] = _headline(run)
     return summary
 
 
@@ -886,8 +1168,11 @@ def _fmt(x, pct=False):
     return f"{100 * v:+.3g} %" if pct else f"{v:.4g}"
 
 
-def _largest(v, tel, n=5) -> str:
-    """"<b>46</b>: +100 % (truly changed), ..." without negligible entries; a uniform field in one item."""
+def _largest(v, tel, n=5, where=None) -> str:
+    """"<b>46</b>: +100 % (truly changed), ..." without negligible entries; a uniform field in one item.
+
+    ``where``: region index per element (-1 outside): each element is tagged "(in R1)" or
+    "(outside the regions)"."""
     fin = np.where(np.isfinite(v), v, 0.0)
     amax = float(np.max(np.abs(fin))) if fin.size else 0.0
     if amax <= 1e-9:
@@ -895,7 +1180,10 @@ def _largest(v, tel, n=5) -> str:
     if np.ptp(fin) <= 1e-4 * amax and fin.size > 1:
         return f"all {fin.size} elements: {_fmt(float(np.mean(fin)), pct=True)}"
     order = [int(e) for e in np.argsort(-np.abs(fin), kind="stable")[:n] if abs(fin[e]) >= 1e-4 * amax]
-    items = [f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}" + (" (truly changed)" if e in tel else "") for e in order]
+    tag = (lambda e: f" (in R{where[e] + 1})" if where[e] >= 0 else " (outside the regions)") \
+        if where is not None else (lambda e: "")
+    items = [f"<b>{e + 1}</b>: {_fmt(v[e], pct=True)}{tag(e)}" + (" (truly changed)" if e in tel else "")
+             for e in order]
     rest = int(np.sum(np.abs(fin) >= 1e-4 * amax)) - len(order)
     return ", ".join(items) + (f" (+{rest} more)" if rest > 0 else "")
 
@@ -922,23 +1210,68 @@ def _mac_text(result, rep) -> str | None:
     return txt
 
 
+#: A measured mode counts in the headline frequency error only when paired with at least this MAC.
+MAC_HEADLINE = 0.8
+
+
+def _headline(run: _Run) -> dict:
+    """The headline frequency errors: flexible modes paired with MAC >= :data:`MAC_HEADLINE` only.
+
+    A measured mode paired with a distant analytical mode at a low MAC (V.D's mechanism mode at
+    489 Hz paired with a 2683 Hz mode at MAC 0.63: "+449 %") is a pairing artefact, not an error
+    of the model: it is listed as weakly paired, with its error and MAC, and not counted.
+    Rigid-body modes have no relative error; unpaired modes have none either (listed).
+    """
+    out = {"rule": f"largest |relative frequency error| over the flexible measured modes paired with MAC >= "
+                   f"{MAC_HEADLINE}; rigid-body, unpaired and weakly paired modes are listed, not counted"}
+    for when in ("before", "after"):
+        err = _get(run.result, f"frequency_error_{when}")
+        if err is None:
+            continue
+        e = np.asarray(err, dtype=float).ravel()
+        r = e.size
+        mac = _get(run.result, f"mac_{when}")
+        d = np.diag(np.asarray(mac, dtype=float)) if mac is not None and np.ndim(mac) == 2 and \
+            np.shape(mac)[0] == np.shape(mac)[1] == r else None
+        flex = ~run.rigid if run.rigid.size == r else np.ones(r, dtype=bool)
+        unp = np.isin(np.arange(r), list(map(int, _get(run.result, f"unpaired_{when}") or [])))
+        paired = flex & np.isfinite(e) & ~unp
+        strong = paired & (d >= MAC_HEADLINE) if d is not None else paired
+        weak = np.flatnonzero(paired & ~strong)
+        out[f"max_frequency_error_{when}"] = float(np.max(np.abs(e[strong]))) if strong.any() else None
+        out[f"counted_{when}"] = [int(i) + 1 for i in np.flatnonzero(strong)]
+        out[f"weakly_paired_{when}"] = [{"mode": int(i) + 1, "error": float(e[i]), "mac": float(d[i])} for i in weak]
+        out[f"unpaired_{when}"] = [int(i) + 1 for i in np.flatnonzero(flex & ~paired)]
+    return out
+
+
+def _headline_text(h: dict, when: str, names) -> str:
+    """"18.2 % (3 flexible modes paired with MAC >= 0.8); not counted: mode 4 (489 Hz) +449 % at MAC 0.63"."""
+    name = lambda m: names[m - 1] if names is not None and m - 1 < len(names) else f"mode {m}"
+    v, counted = h.get(f"max_frequency_error_{when}"), h.get(f"counted_{when}", [])
+    txt = (f"{100 * v:.3g} % ({len(counted)} flexible mode{'s' if len(counted) != 1 else ''} paired with MAC >= "
+           f"{MAC_HEADLINE})") if v is not None else f"n/a: no flexible mode is paired with MAC >= {MAC_HEADLINE}"
+    weak = [f"{name(w['mode'])}: {100 * w['error']:+.3g} % at MAC {w['mac']:.2f} (weak pair)"
+            for w in h.get(f"weakly_paired_{when}", [])]
+    weak += [f"{name(m)}: unpaired" for m in h.get(f"unpaired_{when}", [])]
+    return txt + ("; not counted: " + "; ".join(weak) if weak else "")
+
+
 def _run_rows(run: _Run) -> list:
     """Table rows of the run itself: status, time, frequency errors, MAC, message."""
     esc, result, rows = html.escape, run.result, []
-    for k, lab in (("converged", "converged"), ("iterations", "iterations"), ("method", "method")):
+    for k, lab in (("status", "status"), ("status_reason", "status reason"), ("converged", "converged"),
+                   ("iterations", "iterations"), ("method", "method")):
         v = _get(result, k)
-        if v is not None:
+        if v is not None and v != "":
             rows.append(_row(lab, esc(str(v))))
     sec = _get(result, "seconds")
     if sec is not None:
         rows.append(_row("time", f"{float(sec):.3g} s"))
-    for k, lab in (("frequency_error_before", "max |frequency error| before"),
-                   ("frequency_error_after", "max |frequency error| after")):
-        v = _get(result, k)
-        if v is not None:
-            a = np.abs(np.asarray(v, dtype=float))
-            a = a[np.isfinite(a) & ~_rigid_mask(run.data, a.size)] if a.size else a
-            rows.append(_row(lab, f"{100 * a.max():.3g} % (flexible modes)" if a.size else "n/a"))
+    h = _headline(run)
+    for when in ("before", "after"):
+        if f"counted_{when}" in h:
+            rows.append(_row(f"max |frequency error| {when}", esc(_headline_text(h, when, run.names))))
     mac = _mac_text(result, (run.rep_b, run.rep_a))
     if mac is not None:
         rows.append(_row("mean MAC diagonal before / after", mac))
@@ -956,6 +1289,14 @@ def _change_rows(run: _Run, notes: dict) -> list:
         if not v.size:
             continue
         tel = set(np.flatnonzero(np.abs(tt[name]) > 1e-12).tolist()) if name in tt else set()
+        if run.region_sets and run.word != "member":
+            from .plots import _region_index
+            where = _region_index(v.size, [r_[r_ < v.size] for r_ in run.region_sets])
+            means = "; ".join(f"R{k + 1}: mean {_fmt(float(np.mean(v[r_[r_ < v.size]])), pct=True)} over "
+                              f"{r_.size:,} {run.word}s" for k, r_ in enumerate(run.region_sets[:6]))
+            rows.append(_row(f"{name} change in the located regions", esc(means)))
+            rows.append(_row(f"largest single {name} changes ({run.word}: change)", _largest(v, tel, where=where)))
+            continue
         rows.append(_row(f"largest {name} changes (element: change)", _largest(v, tel)))
     for k, t in tt.items():
         nz = np.flatnonzero(np.abs(t) > 1e-12)
@@ -963,6 +1304,11 @@ def _change_rows(run: _Run, notes: dict) -> list:
             rows.append(_row(f"true {k} changes", "none"))
         elif np.ptp(t) <= 1e-9 * np.max(np.abs(t)):
             rows.append(_row(f"true {k} changes", f"all {t.size} elements: {_fmt(t[0], pct=True)}"))
+        elif run.summarize and nz.size > 20:              # many cells: how many and how much, not which
+            vals, counts = np.unique(np.round(t[nz], 9), return_counts=True)
+            rows.append(_row(f"true {k} changes", esc("; ".join(
+                f"{_fmt(x, pct=True)} over {c:,} {run.word}s" for x, c in zip(vals[:6], counts[:6]))
+                + (" ..." if vals.size > 6 else "") + " (outlined in black on the maps)")))
         else:
             rows.append(_row(f"true {k} changes", ", ".join(f"<b>{e + 1}</b>: {_fmt(t[e], pct=True)}"
                                                             for e in nz[:20]) + (" ..." if nz.size > 20 else "")))
@@ -977,7 +1323,7 @@ def _change_rows(run: _Run, notes: dict) -> list:
             mean = _fmt(rg.get("mean_change"), pct=True)
             rows.append(_row(f"region {k + 1} (outlined on the maps)",
                              f"{els.size} elements ({esc(shown)}); mean change {mean}; "
-                             f"size {_fmt(rg.get('size'))}; centroid {esc(cen)}"))
+                             f"{run.measure} {_fmt(rg.get('size'))}; centroid {esc(cen)}"))
         except (TypeError, ValueError, AttributeError):
             continue
     return rows
@@ -1030,13 +1376,15 @@ def _html(page: _Page, run: _Run, disc: _Discovery) -> str:
     if page.skipped:
         skip = "<h2>Not shown</h2><ul>" + "".join(f"<li><b>{esc(k)}</b>: {esc(v)}</li>"
                                                   for k, v in page.skipped.items()) + "</ul>"
-    return _PAGE.format(title=esc(page.title), effect=_effect_html(page, disc), numbering=esc(ELEMENT_NUMBERING),
+    return _PAGE.format(title=esc(page.title), run_id=esc(page.run_id), effect=_effect_html(page, disc),
+                        numbering=esc(_numbering(run)),
                         rows="".join(_run_rows(run) + _change_rows(run, page.notes)),
                         figs="\n".join(_figure_html(f, c, page.notes) for f, c in page.files), skip=skip)
 
 
 _PAGE = """<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><meta name="viewport" content="width=device-width, initial-scale=1">
+<meta name="skfem-update-run" content="{run_id}">
 <title>{title}</title>
 <style>
 *, *::before, *::after {{ box-sizing: border-box; }}
@@ -1056,6 +1404,7 @@ Relative changes are (updated - initial) / initial. Numbers: <a href="summary.js
 <table>{rows}</table>
 {figs}
 {skip}
+<p class="note">Run {run_id}: every figure and <a href="summary.json">summary.json</a> carry this run id.</p>
 </body></html>
 """
 
@@ -1090,6 +1439,24 @@ def _result_words(d) -> str:
     return ""
 
 
+def _paper_errors(d: dict, folder: Path) -> str:
+    """"27.3 % -> 7.8e-10 %" of one paper run: the report's headline (paired flexible modes with MAC >=
+    :data:`MAC_HEADLINE`, read back from a complete report), else the example's own numbers."""
+    from .outdir import verify_report
+
+    pc = lambda x, d: "n/a" if x is None else f"{100 * float(x):.{d}g} %"
+    rep = verify_report(folder)
+    h = (rep["summary"] or {}).get("headline") if rep["complete"] else None
+    if h:
+        fe = f"{pc(h.get('max_frequency_error_before'), 3)} -> {pc(h.get('max_frequency_error_after'), 2)}"
+        left = {w["mode"] for k in ("weakly_paired_before", "weakly_paired_after") for w in h.get(k, [])} | \
+            {m for k in ("unpaired_before", "unpaired_after") for m in h.get(k, [])}
+        return fe + (f" (mode{'s' if len(left) > 1 else ''} {', '.join(map(str, sorted(left)))} weakly paired or "
+                     "unpaired: not counted)" if left else "")
+    fb, fa = d.get("max_freq_error_before"), d.get("max_freq_error_after")
+    return f"{pc(fb, 3)} -> {pc(fa, 2)}" if fb is not None or fa is not None else ""
+
+
 def paper_rows(out_dir, summaries) -> list:
     """One row per report of the paper examples: example, run, result, frequency error, link."""
     out = Path(out_dir)
@@ -1097,17 +1464,9 @@ def paper_rows(out_dir, summaries) -> list:
     for name, summ in summaries.items():
         for run, d in _runs(name, summ):
             folder = Path(f"paper_{name}") / run if run else Path(f"paper_{name}")
-            fb, fa = d.get("max_freq_error_before"), d.get("max_freq_error_after")
-            if fb is None or fa is None:                  # from the run's own summary.json
-                try:
-                    rs = json.loads((out / folder / "summary.json").read_text())
-                    fb, fa = rs.get("max_frequency_error_before"), rs.get("max_frequency_error_after")
-                except (OSError, ValueError):
-                    pass
-            pc = lambda x, d: "n/a" if x is None else f"{100 * float(x):.{d}g} %"
-            fe = f"{pc(fb, 3)} -> {pc(fa, 2)}" if fb is not None or fa is not None else ""
             sec = d.get("seconds", d.get("seconds_total"))
-            rows.append({"example": name, "run": run or "-", "result": _result_words(d), "frequency_error": fe,
+            rows.append({"example": name, "run": run or "-", "result": _result_words(d),
+                         "frequency_error": _paper_errors(d, out / folder),
                          "iterations": str(d.get("iterations", "")),
                          "seconds": f"{float(sec):.2g} s" if sec is not None else "",
                          "link": (folder / "index.html").as_posix() if (out / folder / "index.html").is_file()
@@ -1150,5 +1509,5 @@ th {{ background: #f4f4f4; font-weight: normal; }}
 </body></html>
 """
     p = out / "index.html"
-    p.write_text(page)
+    write_atomic(p, page)
     return p

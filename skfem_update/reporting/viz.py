@@ -15,13 +15,14 @@ Conventions
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import itertools
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["render_parameter_map", "render_mode_shape", "render_effect_map", "CELL_TYPES", "DRAWING_KINDS"]
+__all__ = ["CELL_TYPES", "DRAWING_KINDS", "render_effect_map", "render_mode_shape", "render_parameter_map"]
 
 #: Supported ``cell_type`` names and their number of vertices.
 CELL_TYPES = {"line": 2, "triangle": 3, "quad": 4, "tetra": 4, "hexahedron": 8}
@@ -68,9 +69,9 @@ def _check_cells(cells, cell_type, npoints, hex_order="auto", P=None) -> np.ndar
         raise ValueError(f"cells for {cell_type!r} must be (ne, {nv}), got shape {C.shape}")
     if C.size and (C.min() < 0 or C.max() >= npoints):
         raise ValueError(f"cells refer to points outside 0..{npoints - 1}")
-    if cell_type == "hexahedron" and C.shape[0]:
-        if hex_order == "skfem" or (hex_order == "auto" and not _looks_like_vtk_hex(P[C[0]])):
-            C = C[:, _SKFEM_TO_VTK_HEX]
+    if cell_type == "hexahedron" and C.shape[0] and \
+            (hex_order == "skfem" or (hex_order == "auto" and not _looks_like_vtk_hex(P[C[0]]))):
+        C = C[:, _SKFEM_TO_VTK_HEX]
     return C
 
 
@@ -245,11 +246,11 @@ def _apply_view(pl, view):
     cam.clipping_range = (1e-3 * d, 3.0 * d)
 
 
-def _truth_summary(t, idx, maxlen=90) -> str:
+def _truth_summary(t, idx, maxlen=90, numbers=None) -> str:
     """"-40.0 % at 22, 23, 26 (+5 more); +20 % at 41" for the elements idx with true changes t."""
     groups: dict = {}
     for e in idx:
-        groups.setdefault(_fmt_pct(t[e]), []).append(int(e) + 1)
+        groups.setdefault(_fmt_pct(t[e]), []).append(int(e) + 1 if numbers is None else int(numbers[e]))
     parts = []
     for val, els in groups.items():
         shown, n = [], len(val) + 24
@@ -309,7 +310,7 @@ def _tick_format(clim, n_labels=5) -> str:
     within 1 % of a tick step of their value (no "-1 %, -1 %, 0 %" for +-1.01, no "-0 %")."""
     ticks = np.linspace(float(clim[0]), float(clim[1]), n_labels)
     step = abs(ticks[1] - ticks[0]) if n_labels > 1 else max(abs(ticks[0]), 1.0)
-    for d in range(0, 7):
+    for d in range(7):
         q = np.round(ticks, d)
         txt = [f"{x:.{d}f}" for x in q]
         if len(set(txt)) == len(txt) and np.all(np.abs(q - ticks) <= 0.01 * step) and \
@@ -319,12 +320,12 @@ def _tick_format(clim, n_labels=5) -> str:
 
 
 def _scalar_bar_args(label, window_size, n_labels=5, clim=None):
-    w, h = window_size
-    return dict(title=label, vertical=False, position_x=0.25, position_y=0.04, width=0.5, height=0.09,
-                n_labels=n_labels, fmt=_tick_format(clim, n_labels) if clim is not None else "%.0f %%",
-                title_font_size=max(14, h // 36),
-                label_font_size=max(12, h // 44), color="black", bold=False, shadow=False,
-                font_family="arial")
+    _w, h = window_size
+    return {"title": label, "vertical": False, "position_x": 0.25, "position_y": 0.04, "width": 0.5,
+            "height": 0.09, "n_labels": n_labels,
+            "fmt": _tick_format(clim, n_labels) if clim is not None else "%.0f %%",
+            "title_font_size": max(14, h // 36), "label_font_size": max(12, h // 44), "color": "black",
+            "bold": False, "shadow": False, "font_family": "arial"}
 
 
 def _line_radius(size: float, diag: float) -> float:
@@ -353,12 +354,12 @@ def _add_sensors(pl, pv, sensors, P, arrow_len, rdot, offset, sphere):
                 color=_SENSOR_COLOR, smooth_shading=True)
 
 
-def _add_element_labels(pl, view, pos, idx, font, lift):
-    """Element numbers (1-based) in small white boxes at ``pos[idx]``."""
+def _add_element_labels(pl, view, pos, idx, font, lift, numbers=None):
+    """Element numbers (1-based, or ``numbers[e]``) in small white boxes at ``pos[idx]``."""
     idx = np.asarray(idx, dtype=int)
     if not idx.size:
         return
-    strs = [str(e + 1) for e in idx]
+    strs = [str(e + 1 if numbers is None else int(numbers[e])) for e in idx]
     pl.add_point_labels(_centred(view, pos[idx], strs, font, lift), strs, font_size=font,
                         text_color="#222222", shape="rounded_rect", shape_color="white",
                         shape_opacity=0.8, show_points=False, always_visible=True, margin=1, bold=False)
@@ -455,7 +456,7 @@ def _add_regions(pl, pv, grid, P, C, regions, is_line, planar, radius, diag, bac
 
 def _finish(pl, view, path, *, title, lines_txt, title_y, text_y, cfont, font) -> Path:
     """Title (top left), legend lines (bottom left), camera, screenshot; returns the PNG path."""
-    w, h = pl.window_size
+    w, _h = pl.window_size
     if title:
         pl.add_text(title, position=(int(0.015 * w), int(title_y)), font_size=cfont, color="black")
     if lines_txt:
@@ -473,7 +474,8 @@ def _finish(pl, view, path, *, title, lines_txt, title_y, text_y, cfont, font) -
 def render_parameter_map(points, cells, cell_type: str, values, path, *, title: str = "",
                          label: str = "relative change [%]", truth=None, sensors=None,
                          element_labels="auto", window_size=(1400, 800), clim=None,
-                         truth_label: str = "true change", hex_order: str = "auto", regions=None) -> Path:
+                         truth_label: str = "true change", hex_order: str = "auto", regions=None,
+                         element_numbers=None) -> Path:
     """Draw a structure with each element coloured by a relative parameter change.
 
     Parameters
@@ -514,6 +516,9 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
         Patches of elements (0-based rows of ``cells``), e.g. connected regions of changed cells:
         each is outlined in black (2D cells: the patch's boundary edges; solids: its boundary
         faces' outer edges; members: a black halo) and numbered "R1", "R2", ... .
+    element_numbers : array_like of int, shape (ne,), optional
+        The number printed for each row of ``cells`` (default ``row + 1``): for a picture of
+        part of a larger mesh, the elements' numbers in the whole mesh.
 
     Title and legend lines too long for the picture are wrapped. A change that is the same in
     every element gets one callout ("all 20 elements: +1.01 %"). The colour-bar ticks carry as
@@ -536,7 +541,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     pv = _pyvista()
     P = _points3(points)
     C = _check_cells(cells, cell_type, P.shape[0], hex_order, P)
-    fr = _frame(P, C, cell_type, window_size)
+    fr = _frame(P, C, cell_type, window_size, element_numbers)
     ne = fr.ne
     v, t = _checked_values(values, truth, ne)
     pct = 100.0 * np.where(np.isfinite(v), v, 0.0)
@@ -547,7 +552,7 @@ def render_parameter_map(points, cells, cell_type: str, values, path, *, title: 
     reg = _checked_regions(regions, ne)
     uniform = ne > 1 and amax > 1e-9 and float(np.ptp(pct)) <= 1e-4 * amax
     callout, region_callouts = _callout_elements(fr, pct, amax, truth_idx, reg, uniform)
-    texts = _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label)
+    texts = _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label, fr.numbers)
     lines_txt = _legend_lines(fr, v, t, pct, amax, truth_idx, reg, sensors, uniform, truth_label,
                               labelled=bool(show_labels or callout.size or truth_idx.size))
     lines_txt, title_lines = _wrapped(fr, lines_txt, title)
@@ -599,15 +604,21 @@ class _Frame:
     font: int
     cfont: int                   # callout and title font
     radius: float                # member tube radius
+    numbers: np.ndarray          # the number printed for each element (1-based)
 
 
-def _frame(P, C, cell_type, window_size) -> _Frame:
+def _frame(P, C, cell_type, window_size, element_numbers=None) -> _Frame:
     size = _element_size(P, C, cell_type)
     diag = float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0
     w, h = (int(window_size[0]), int(window_size[1]))
     font = max(10, h // 50)
+    numbers = np.arange(1, C.shape[0] + 1) if element_numbers is None else \
+        np.asarray(element_numbers, dtype=np.int64).ravel()
+    if numbers.shape != (C.shape[0],):
+        raise ValueError(f"element_numbers must have one entry per element ({C.shape[0]}), got {numbers.shape}")
     return _Frame(P=P, C=C, ne=C.shape[0], is_line=cell_type == "line", planar=_is_planar(P), size=size,
-                  diag=diag, w=w, h=h, font=font, cfont=int(font * 1.2), radius=_line_radius(size, diag))
+                  diag=diag, w=w, h=h, font=font, cfont=int(font * 1.2), radius=_line_radius(size, diag),
+                  numbers=numbers)
 
 
 def _checked_values(values, truth, ne):
@@ -682,14 +693,14 @@ def _callout_elements(fr: _Frame, pct, amax, truth_idx, reg, uniform):
     return np.array(callout, dtype=int), region_callouts
 
 
-def _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label) -> list:
+def _callout_texts(v, t, truth_idx, reg, callout, region_callouts, uniform, truth_label, numbers) -> list:
     """The callouts' words: a region's mean change, or an element's change (and its true change)."""
     if region_callouts:
         return [f"R{k + 1}: mean {_fmt_pct(float(np.mean(v[reg[k]])))} ({reg[k].size} elements)"
                 for k in range(len(callout))]
     texts = []
     for e in callout:
-        s = f"all {v.size} elements: {_fmt_pct(np.mean(v))}" if uniform else f"{e + 1}: {_fmt_pct(v[e])}"
+        s = f"all {v.size} elements: {_fmt_pct(np.mean(v))}" if uniform else f"{numbers[e]}: {_fmt_pct(v[e])}"
         if t is not None and e in truth_idx:
             s += f"\n({truth_label} {_fmt_pct(t[e])})"
         texts.append(s)
@@ -703,9 +714,11 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
         lines_txt.append(f"no change: every element {_fmt_pct(0.0).lstrip('+')}")
     elif uniform:
         lines_txt.append(f"uniform change: all {ne} elements {_fmt_pct(np.mean(v))}")
+    elif ne and reg and not is_line:
+        lines_txt.append(_regions_line(v, pct, reg, fr.numbers))
     elif ne:
         e_max = int(np.argmax(np.abs(pct)))
-        lines_txt.append(f"largest change: element {e_max + 1} {_fmt_pct(v[e_max])}"
+        lines_txt.append(f"largest change: element {fr.numbers[e_max]} {_fmt_pct(v[e_max])}"
                          f"   (range {_fmt_pct(np.min(v))} .. {_fmt_pct(np.max(v))})")
     if truth_idx.size:
         t_uniform = truth_idx.size == ne and ne > 1 and \
@@ -714,8 +727,15 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
                                                "dark shell")
         prefix = f"{mark} = {truth_label}: "
         budget = int(0.97 * fr.w / (0.85 * int(0.8 * fr.font))) - len(prefix) - 14   # characters that fit
-        lines_txt.append(prefix + (f"{_fmt_pct(t[0])} at all {ne} elements" if t_uniform else
-                                   _truth_summary(t, truth_idx, maxlen=max(30, budget))))
+        if t_uniform:
+            words = f"{_fmt_pct(t[0])} at all {ne} elements"
+        elif not is_line and truth_idx.size > 12:          # cells: how many, not which
+            vals, counts = np.unique(np.round(t[truth_idx], 6), return_counts=True)
+            words = "; ".join(f"{_fmt_pct(x)} over {c} elements" for x, c in zip(vals[:4], counts[:4])) + \
+                (" ..." if vals.size > 4 else "")
+        else:
+            words = _truth_summary(t, truth_idx, maxlen=max(30, budget), numbers=fr.numbers)
+        lines_txt.append(prefix + words)
     if reg:
         frame = "black frame" if is_line else "magenta frame"
         lines_txt.append(f"{frame} = region (patch of changed elements), R1 .. R{len(reg)} largest first"
@@ -730,6 +750,20 @@ def _legend_lines(fr: _Frame, v, t, pct, amax, truth_idx, reg, sensors, uniform,
         lines_txt.append("element numbers: 1-based, element k = paper member k = array row k-1" if is_line
                          else "element numbers: 1-based, element k = array row k-1")
     return lines_txt
+
+
+def _regions_line(v, pct, reg, numbers) -> str:
+    """The legend's headline on a continuum with located regions: the regions, not the largest element
+    (a single cell at a clamp corner can carry the largest change and mean nothing); a largest change
+    outside every region is named as such."""
+    parts = [f"R{k + 1}: {r_.size} element{'s' if r_.size != 1 else ''}, mean {_fmt_pct(float(np.mean(v[r_])))}"
+             for k, r_ in enumerate(reg[:3])]
+    txt = ("located region " if len(reg) == 1 else "located regions ") + "; ".join(parts) + \
+        (f" (+{len(reg) - 3} more)" if len(reg) > 3 else "")
+    e_max = int(np.argmax(np.abs(pct)))
+    if not any(np.isin(e_max, r_) for r_ in reg):
+        txt += f"; largest single change {_fmt_pct(v[e_max])} at element {numbers[e_max]}, outside the regions"
+    return txt
 
 
 def _wrapped(fr: _Frame, lines_txt, title):
@@ -788,7 +822,7 @@ def _draw_truth(pl, pv, fr: _Frame, grid, truth_idx, back):
         off = -2.0 * radius * back if fr.planar else 0.0 * back
         for e in truth_idx:
             a, b = P[C[e, 0]], P[C[e, 1]]
-            segs += _dashes(a + off, b + off, n=max(3, int(round(6 * np.linalg.norm(b - a) / fr.size))))
+            segs += _dashes(a + off, b + off, n=max(3, round(6 * np.linalg.norm(b - a) / fr.size)))
         seg_pts = np.array([q for sg in segs for q in sg])
         lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
         # 2D: a dashed black band behind the member; 3D: black dashes on the member
@@ -824,7 +858,7 @@ def _draw_labels(pl, fr: _Frame, lay, reg, region_callouts, show_labels, uniform
                             shape_opacity=0.85, show_points=False, always_visible=True, margin=2)
     if show_labels and ne:
         _add_element_labels(pl, lay["view"], pos, np.arange(ne) if uniform else np.setdiff1d(np.arange(ne), callout),
-                            fr.font, lay["lift"])
+                            fr.font, lay["lift"], fr.numbers)
 
 
 def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str = "", scale=None,
@@ -878,9 +912,9 @@ def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str 
     base = _grid(pv, P, C, cell_type)
     deformed = _grid(pv, P + scale * U, C, cell_type)
     deformed.point_data["u"] = np.linalg.norm(U, axis=1) / (umax if umax > 0 else 1.0)
-    sbar = dict(title="displacement / largest", vertical=False, position_x=0.3, position_y=0.04, width=0.4,
-                height=0.08, n_labels=3, fmt="%.1f", color="black", title_font_size=max(14, h // 36),
-                label_font_size=max(12, h // 44))
+    sbar = {"title": "displacement / largest", "vertical": False, "position_x": 0.3, "position_y": 0.04,
+            "width": 0.4, "height": 0.08, "n_labels": 3, "fmt": "%.1f", "color": "black",
+            "title_font_size": max(14, h // 36), "label_font_size": max(12, h // 44)}
     if cell_type == "line":
         r = min(0.03 * size, 0.01 * diag)
         pl.add_mesh(base.tube(radius=0.5 * r), color="#bbbbbb")
@@ -1029,9 +1063,9 @@ def _effect_frame(P, C, cell_type, effects, title, sensors, element_labels, wind
     """Sizes, fonts, title and legend lines and a first camera (symbol scale) of an effect map."""
     import textwrap
     ne = C.shape[0]
-    f = dict(P=P, C=C, cell_type=cell_type, ne=ne, planar=_is_planar(P), is_line=cell_type == "line",
-             size=_element_size(P, C, cell_type), diag=float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0,
-             w=int(window_size[0]), h=int(window_size[1]), centre=0.5 * (P.min(axis=0) + P.max(axis=0)))
+    f = {"P": P, "C": C, "cell_type": cell_type, "ne": ne, "planar": _is_planar(P), "is_line": cell_type == "line",
+         "size": _element_size(P, C, cell_type), "diag": float(np.linalg.norm(np.ptp(P, axis=0))) or 1.0,
+         "w": int(window_size[0]), "h": int(window_size[1]), "centre": 0.5 * (P.min(axis=0) + P.max(axis=0))}
     f["font"] = max(10, f["h"] // 50)
     f["cfont"] = int(f["font"] * 1.2)
     f["radius"] = _line_radius(f["size"], f["diag"])
@@ -1187,10 +1221,10 @@ def _draw_missing(pl, pv, f, el):
     P, C, front, radius, size = f["P"], f["C"], f["front"], f["radius"], f["size"]
     if f["is_line"]:
         a, b = P[C[el, 0]], P[C[el, 1]]
-        segs = _dashes(a + front, b + front, n=max(4, int(round(7 * np.linalg.norm(b - a) / size))))
+        segs = _dashes(a + front, b + front, n=max(4, round(7 * np.linalg.norm(b - a) / size)))
     else:
         ring = np.vstack([P[C[el]], P[C[el, :1]]]) + front
-        segs = [sg for q0, q1 in zip(ring[:-1], ring[1:]) for sg in _dashes(q0, q1, n=3)]
+        segs = [sg for q0, q1 in itertools.pairwise(ring) for sg in _dashes(q0, q1, n=3)]
     pts = np.array([q for sg in segs for q in sg])
     lines = np.hstack([np.full((len(segs), 1), 2), np.arange(2 * len(segs)).reshape(-1, 2)]).ravel()
     pl.add_mesh(pv.PolyData(pts, lines=lines).tube(radius=max(1.8 * radius, 2.6 / f["s_px"]), n_sides=16,
