@@ -680,6 +680,16 @@ def discover_case(case: Path, out: Path, progress: bool = False, overwrite: bool
 
 
 def _examples_dir() -> Path:
+    """The example scripts: package data of ``skfem_update.gallery.examples`` (the repository's
+    ``examples/`` folder, installed with the wheel), else the source checkout's folder."""
+    from importlib import resources
+
+    try:
+        p = Path(str(resources.files("skfem_update.gallery.examples")))
+        if (p / "paper_va.py").is_file():
+            return p
+    except ModuleNotFoundError:
+        pass
     import skfem_update
     return Path(skfem_update.__file__).resolve().parents[1] / "examples"
 
@@ -687,7 +697,8 @@ def _examples_dir() -> Path:
 def _load_example(name: str):
     path = _examples_dir() / f"paper_{name}.py"
     if not path.is_file():
-        raise FileNotFoundError(f"{path} not found: the paper examples ship with the source checkout (examples/)")
+        raise FileNotFoundError(f"{path} not found: the paper examples are installed with the package "
+                                "(skfem_update.gallery.examples) or read from the checkout's examples/")
     spec = importlib.util.spec_from_file_location(f"skfem_update_paper_{name}", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

@@ -33,6 +33,8 @@ def test_wheel_holds_meshes_and_license(installed):
     for f in ("truss_10bay.vtu", "cantilever2d_20.vtu", "cantilever3d_20.vtu"):
         assert f"skfem_update/gallery/meshes/{f}" in names
     assert any(n.endswith("licenses/LICENSE") for n in names)
+    for f in ("paper_va.py", "paper_vd.py", "case_truss.toml"):
+        assert f"skfem_update/gallery/examples/{f}" in names
 
 
 def test_installed_package_reads_its_meshes(installed, tmp_path):
@@ -41,7 +43,9 @@ def test_installed_package_reads_its_meshes(installed, tmp_path):
             "p = mesh_path('truss_10bay.vtu'); "
             "assert su.__file__.startswith(sys.argv[1]), su.__file__; "
             "assert p is not None and str(p).startswith(sys.argv[1]), p; "
-            "m = su.paper_truss(); assert m.ndofs == 44 and m.cells[23].tolist() == [4, 16]; print('ok')")
+            "m = su.paper_truss(); assert m.ndofs == 44 and m.cells[23].tolist() == [4, 16]; "
+            "from skfem_update.cli import _examples_dir; assert str(_examples_dir()).startswith(sys.argv[1]); "
+            "print('ok')")
     env = dict(os.environ, PYTHONPATH=str(target))
     r = subprocess.run([sys.executable, "-c", code, str(target)], cwd=tmp_path, env=env, capture_output=True,
                        text=True)
