@@ -740,33 +740,42 @@ def _initial_state(ps, mass, data, rows, w2, weights, projection):
 
 def _sbebe_loop(ctx, st, J0, history, max_iter, tol, zoom, shrink, bar):
     """The paper's staggered iterations: zoomed (or all) parameters, one bounded Gauss-Newton
-    correction each (Eq. 25); returns (state, converged, message)."""
-    ps, mass, w2, lo, hi = ctx["ps"], ctx["mass"], ctx["w2"], ctx["lo"], ctx["hi"]
-    prev_dx, prev_set = None, np.zeros(0, dtype=np.int64)
+    correction each (Eq. 25); returns (state, converged, message).
+
+    Converged means the residual reached its floor, J <= tol J0. Any other stop says where it
+    stopped: "stagnated" when the step no longer lowers the residual (with zooming: not even with
+    Appendix B's s = 1, which retains the most), else max_iter."""
+    ps, lo, hi = ctx["ps"], ctx["lo"], ctx["hi"]
+    ctx["zoom_prev_dx"] = None
     for it in range(1, max_iter + 1):
-        t0 = time.perf_counter()
-        subset = _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set) if zoom else np.arange(ps.size)
-        if subset.size:
-            subset = subset[~_at_bound_pushing(ctx["objective"], st, subset, lo, hi)]
-        t1 = time.perf_counter()
-        st_new, dx_sub, info = _gn_step(ctx, st, subset)
-        t2 = time.perf_counter()
+        t_sel = t_cor = t_exp = 0.0
+        for s_ in ((shrink, 1.0) if zoom and shrink < 1.0 else (shrink,)):
+            t0 = time.perf_counter()
+            subset = _zoom_set(ctx, st, s_) if zoom else np.arange(ps.size)
+            if subset.size:
+                subset = subset[~_at_bound_pushing(ctx["objective"], st, subset, lo, hi)]
+            t1 = time.perf_counter()
+            st_new, dx_sub, info = _zoom_step(ctx, st, subset) if zoom else _gn_step(ctx, st, subset)
+            t_exp += ctx["expansion_seconds"]
+            t_sel, t_cor = t_sel + t1 - t0, t_cor + time.perf_counter() - t1 - ctx["expansion_seconds"]
+            if st_new.J < st.J:
+                break
         dx = np.zeros(ps.size)
         dx[subset] = dx_sub
         improvement = (st.J - st_new.J) / st.J if st.J > 0 else 0.0
         st = st_new
-        history.append(dict(iteration=it, residual=np.sqrt(st.J), _x=st.x.copy(),
-                            corrected=[ps.label(k) for k in subset],
-                            seconds={"selection": t1 - t0, "correction": t2 - t1 - ctx["expansion_seconds"],
-                                     "expansion": ctx["expansion_seconds"]},
-                            step=float(np.max(np.abs(dx))) if dx.size else 0.0, rank=info))
+        history.append({"iteration": it, "residual": np.sqrt(st.J), "_x": st.x.copy(),
+                        "corrected": [ps.label(k) for k in subset],
+                        "seconds": {"selection": t_sel, "correction": t_cor, "expansion": t_exp},
+                        "step": float(np.max(np.abs(dx))) if dx.size else 0.0, "rank": info})
         if bar is not None:
             bar.update(1)
-        prev_dx, prev_set = dx, subset
+        ctx["zoom_prev_dx"] = dx
         if st.J <= tol * J0:
             return st, True, "residual below tol * initial"
         if 0 <= improvement < tol and np.max(np.abs(dx), initial=0) < np.sqrt(tol):
-            return st, True, "stagnated (no further decrease)"
+            return st, False, (f"stagnated (no further decrease): residual {np.sqrt(st.J):.3e} = "
+                               f"{np.sqrt(st.J / J0):.3g} of the initial, above the floor sqrt(tol) = {np.sqrt(tol):.3g}")
     return st, False, f"max_iter={max_iter} reached; residual {np.sqrt(st.J):.3e} (initial {np.sqrt(J0):.3e})"
 
 
@@ -1036,31 +1045,143 @@ def _at_bound_pushing(objective, st, subset, lo, hi):
     return (at_lo & (grad > 0)) | (at_hi & (grad < 0))
 
 
-def _zoom_set(ps, st, w2, mass, shrink, prev_dx, prev_set):
-    """Paper Eq. 28-31 with Appendix B thresholds: DOF -> elements -> parameters."""
-    # Eq. 28: modal force error per DOF (largest over modes of the weighted residual)
-    ER = np.max(np.abs(np.column_stack([st.weights[i] * st.R[i] for i in range(len(st.R))])), axis=1)
-    lR = appendix_b_threshold(ER, shrink)
-    dofs = np.flatnonzero(ER >= lR)
+#: The reading of the paper's zoom (Eq. 28-31) that ``update(method="sbebe", zoom=True)`` uses.
+#: Each entry names one choice where the paper is ambiguous (see :func:`_zoom_set`); the
+#: alternatives stay selectable so that ``benchmarks/bench_zoom.py`` can measure them side by side.
+ZOOM_READING = {"dofs": "rhs", "threshold": "global", "factor": "own_step", "persist": True, "step": "damped"}
+
+
+def _zoom_set(ctx, st, shrink):
+    """The parameters corrected at this iteration: paper Eq. 28-31 with Appendix B thresholds.
+
+    DOF -> elements -> parameters, as in Sec. IV.A:
+
+    1. Eq. 30 score of every parameter k: ``||d_k L v|| x |dp_k|``, the size of the modal force
+       residual that parameter's correction removes. ``dp_k`` is its own least-squares correction
+       of the current residual (Eq. 25 for that parameter alone), restricted to what one step may
+       do (``max_step`` and the bounds), so the score is the square root of the linearized
+       decrease of the objective, sqrt((B_k^T R)^2 / ||B_k||^2) when unrestricted.
+    2. Eq. 28 DOF set: the paper selects the elements "connected to degrees of freedom where the
+       right-hand side B^T R is relatively important, that is, where the modal dynamic residuals
+       are the largest". Both halves agree with complete data; with a few sensors the expanded
+       residual is a combination of the sensors' dynamic flexibility columns (it lies in
+       null(Z_N^T)) and is largest near the sensors, not at the error. We take the first half:
+       the error of DOF j is the largest score of a parameter whose element touches j
+       (``dofs="residual"``: max_i |w_i R_ij|, the second half). Appendix B threshold l_R.
+    3. Elements connected to those DOF; Eq. 31: their parameters whose score is >= l_d, Appendix
+       B over all these parameters (``threshold="element"``: within each element, the literal
+       "in a given element"; for a truss, whose relative A and E have the same column, that keeps
+       every parameter of every element in the set and smears the correction).
+    4. Eq. 30's factor |previous correction| (zero at the first iteration): a parameter that has
+       been corrected stays in the set (``persist``), so the corrections of earlier iterations are
+       refitted with the new parameters (Table 1 of the paper re-selects A24 and A46 in most
+       iterations) instead of frozen. ``factor="sensitivity"`` is the other reading: column norms
+       times |previous increment| / max, factor 1 where there is none; it never looks at the
+       residual and keeps the largest-strain elements, not the erroneous ones.
+
+    Measured alternatives (V.A complete data and 10 random 7-sensor draws, held-out trusses and a
+    frame): ``benchmarks/bench_zoom.py --readings`` and ``docs/notes/zoom.md``.
+    """
+    r = ZOOM_READING
+    ps = ctx["ps"]
+    A, g = ctx["objective"].system(st, np.arange(ps.size))
+    score = _own_step_scores(ctx, st, A, g) if r["factor"] == "own_step" else _sensitivity_scores(ctx, st, A)
     inc = ps.incidence(st.model)
+    if r["dofs"] == "rhs":
+        ER = inc.multiply(score[:, None]).tocsc().max(axis=0).toarray().ravel()
+    else:
+        ER = np.max(np.abs(np.column_stack([st.weights[i] * st.R[i] for i in range(len(st.R))])), axis=1)
+    dofs = np.flatnonzero(ER >= appendix_b_threshold(ER, shrink))
     cand = np.flatnonzero(np.asarray(inc[:, dofs].sum(axis=1)).ravel() > 0)
-    if cand.size == 0:
-        return cand
-    # Eq. 29-30: sum over modes of || d_k,i L v_i || times the previous correction
-    Bs = ps.columns(st.model, st.V, w2, mass, cand)
-    score = np.zeros(cand.size)
-    for i, B in enumerate(Bs):
-        score += st.weights[i] * np.sqrt(np.asarray(B.multiply(B).sum(axis=0)).ravel())
-    if prev_dx is not None and prev_set.size:
-        # the paper multiplies by |previous correction|, which is zero at the first iteration and
-        # for parameters not corrected before: those keep factor 1; the others get
-        # |dx_prev| / max |dx_prev| so that within an element the parameter that moved is preferred
-        m = np.max(np.abs(prev_dx[prev_set]))
-        was = np.isin(cand, prev_set)
-        if m > 0:
-            score[was] *= np.abs(prev_dx[cand[was]]) / m
-    ld = appendix_b_threshold(score, shrink)
-    return cand[score >= ld]
+    if r["threshold"] == "global":
+        new = cand[score[cand] >= appendix_b_threshold(score[cand], shrink)]
+    else:
+        el = ps.group_of[cand] * (ps.element_of.max() + 1) + ps.element_of[cand]
+        new = np.concatenate([cand[el == e][score[cand[el == e]] >= appendix_b_threshold(score[cand[el == e]],
+                                                                                              shrink)]
+                              for e in np.unique(el)]) if cand.size else cand
+    if r["persist"]:
+        new = np.union1d(new, np.flatnonzero(st.x != 0))
+    return np.unique(new)
+
+
+def _own_step_scores(ctx, st, A, g):
+    """Eq. 30 with each parameter's own admissible correction: ||A_k|| |dp_k|, dp_k the
+    least-squares correction of the residual by parameter k alone, clipped to the step limit and
+    the bounds (a parameter whose column is nearly blind to the data would need an absurd change
+    to explain the residual; it explains only what one step may do)."""
+    x = st.x
+    lo = np.maximum(ctx["lo"] - x, -ctx["max_step"])
+    hi = np.minimum(ctx["hi"] - x, ctx["max_step"])
+    return np.sqrt(np.maximum(projected_gains(A, g, [], lo, hi), 0.0))
+
+
+def _sensitivity_scores(ctx, st, A):
+    """The other reading of Eq. 30: sum over modes of ||d_k,i L v_i|| (the projected columns), times
+    |previous increment| / max |previous increment| where the parameter was corrected at the
+    previous iteration and 1 elsewhere."""
+    score = np.linalg.norm(A, axis=0)
+    prev = ctx.get("zoom_prev_dx")
+    if prev is not None and np.any(prev != 0):
+        was = prev != 0
+        score[was] *= np.abs(prev[was]) / np.max(np.abs(prev))
+    return score
+
+
+class _DampedSystem:
+    """The objective with its correction system augmented by ``mu I`` (Levenberg-Marquardt rows)."""
+
+    def __init__(self, objective, mu):
+        self.objective, self.mu = objective, float(mu)
+
+    def system(self, st, subset):
+        A, g = self.objective.system(st, subset)
+        n = A.shape[1]
+        return np.vstack([A, self.mu * np.eye(n)]), np.concatenate([g, np.zeros(n)])
+
+    def state(self, *args, **kw):
+        return self.objective.state(*args, **kw)
+
+
+def _damping(A, g, max_step, rcond):
+    """The smallest Levenberg-Marquardt parameter mu whose step (A^T A + mu^2 I)^-1 A^T g has no
+    component above ``max_step`` (0 when the Gauss-Newton step is within it). Damping shortens
+    the poorly determined directions first; scaling the whole step down (the plain step control)
+    lets a nearly blind parameter's huge component set the length and stalls the others."""
+    if A.shape[1] == 0:
+        return 0.0
+    U_, s, Wt = np.linalg.svd(A, full_matrices=False)
+    if s.size == 0 or s[0] == 0:
+        return 0.0
+    keep = s > rcond * s[0]
+    c, s, W = U_[:, keep].T @ g, s[keep], Wt[keep].T
+
+    def size(mu):
+        return float(np.max(np.abs(W @ (c * s / (s ** 2 + mu ** 2)))))
+
+    if size(0.0) <= max_step:
+        return 0.0
+    lo_, hi_ = 1e-8 * s[-1], 1e4 * s[0]
+    for _ in range(60):
+        mid = np.sqrt(lo_ * hi_)
+        lo_, hi_ = (mid, hi_) if size(mid) > max_step else (lo_, mid)
+    return hi_
+
+
+def _zoom_step(ctx, st, subset):
+    """The bounded Gauss-Newton correction of the zoomed set (Eq. 25), Levenberg-Marquardt damped
+    to the step limit (``ZOOM_READING["step"] == "damped"``), with the backtracking of
+    :func:`_gn_step`."""
+    if subset.size == 0 or ZOOM_READING["step"] != "damped":
+        return _gn_step(ctx, st, subset)
+    A, g = ctx["objective"].system(st, subset)
+    mu = _damping(A, g, ctx["max_step"], ctx["rcond"])
+    if mu == 0.0:
+        return _gn_step(ctx, st, subset)
+    sub = dict(ctx, objective=_DampedSystem(ctx["objective"], mu))
+    out = _gn_step(sub, st, subset)
+    ctx["expansion_seconds"] = sub["expansion_seconds"]
+    return out
 
 
 def _round_trials(ctx, st):
