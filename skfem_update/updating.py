@@ -775,7 +775,8 @@ def _sbebe_loop(ctx, st, J0, history, max_iter, tol, zoom, shrink, bar):
             return st, True, "residual below tol * initial"
         if 0 <= improvement < tol and np.max(np.abs(dx), initial=0) < np.sqrt(tol):
             return st, False, (f"stagnated (no further decrease): residual {np.sqrt(st.J):.3e} = "
-                               f"{np.sqrt(st.J / J0):.3g} of the initial, above the floor sqrt(tol) = {np.sqrt(tol):.3g}")
+                               f"{np.sqrt(st.J / J0):.3g} of the initial, above the floor sqrt(tol) = "
+                               f"{np.sqrt(tol):.3g}")
     return st, False, f"max_iter={max_iter} reached; residual {np.sqrt(st.J):.3e} (initial {np.sqrt(J0):.3e})"
 
 
