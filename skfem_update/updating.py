@@ -752,10 +752,11 @@ def _sbebe_loop(ctx, st, J0, history, max_iter, tol, zoom, shrink, bar):
         for s_ in ((shrink, 1.0) if zoom and shrink < 1.0 else (shrink,)):
             t0 = time.perf_counter()
             subset = _zoom_set(ctx, st, s_) if zoom else np.arange(ps.size)
+            system = ctx["zoom_system"] if zoom else ctx["objective"]
             if subset.size:
-                subset = subset[~_at_bound_pushing(ctx["objective"], st, subset, lo, hi)]
+                subset = subset[~_at_bound_pushing(system, st, subset, lo, hi)]
             t1 = time.perf_counter()
-            st_new, dx_sub, info = _zoom_step(ctx, st, subset) if zoom else _gn_step(ctx, st, subset)
+            st_new, dx_sub, info = _zoom_step(ctx, st, subset, system) if zoom else _gn_step(ctx, st, subset)
             t_exp += ctx["expansion_seconds"]
             t_sel, t_cor = t_sel + t1 - t0, t_cor + time.perf_counter() - t1 - ctx["expansion_seconds"]
             if st_new.J < st.J:
@@ -1081,12 +1082,14 @@ def _zoom_set(ctx, st, shrink):
        residual and keeps the largest-strain elements, not the erroneous ones.
 
     Measured alternatives (V.A complete data and 10 random 7-sensor draws, held-out trusses and a
-    frame): ``benchmarks/bench_zoom.py --readings`` and ``docs/notes/zoom.md``.
+    frame): ``benchmarks/bench_zoom.py --only readings,variants`` and ``docs/notes/zoom.md``.
+    Leaves the correction system at ``st`` (every parameter) in ``ctx["zoom_system"]``.
     """
     r = ZOOM_READING
     ps = ctx["ps"]
     A, g = ctx["objective"].system(st, np.arange(ps.size))
-    score = _own_step_scores(ctx, st, A, g) if r["factor"] == "own_step" else _sensitivity_scores(ctx, st, A)
+    ctx["zoom_system"] = _ZoomSystem(ctx["objective"], st, A, g)
+    score = _own_step_scores(ctx, st, A, g) if r["factor"] == "own_step" else _sensitivity_scores(ctx, st)
     inc = ps.incidence(st.model)
     if r["dofs"] == "rhs":
         ER = inc.multiply(score[:, None]).tocsc().max(axis=0).toarray().ravel()
@@ -1097,13 +1100,20 @@ def _zoom_set(ctx, st, shrink):
     if r["threshold"] == "global":
         new = cand[score[cand] >= appendix_b_threshold(score[cand], shrink)]
     else:
-        el = ps.group_of[cand] * (ps.element_of.max() + 1) + ps.element_of[cand]
-        new = np.concatenate([cand[el == e][score[cand[el == e]] >= appendix_b_threshold(score[cand[el == e]],
-                                                                                              shrink)]
-                              for e in np.unique(el)]) if cand.size else cand
+        new = _within_elements(ps, cand, score, shrink)
     if r["persist"]:
         new = np.union1d(new, np.flatnonzero(st.x != 0))
     return np.unique(new)
+
+
+def _within_elements(ps, cand, score, shrink):
+    """Eq. 31 read "in a given element": Appendix B's threshold over each element's parameters."""
+    el = ps.group_of[cand] * (int(ps.element_of.max()) + 1) + ps.element_of[cand]
+    keep = np.zeros(cand.size, dtype=bool)
+    for e in np.unique(el):
+        sel = el == e
+        keep[sel] = score[cand[sel]] >= appendix_b_threshold(score[cand[sel]], shrink)
+    return cand[keep]
 
 
 def _own_step_scores(ctx, st, A, g):
@@ -1117,11 +1127,12 @@ def _own_step_scores(ctx, st, A, g):
     return np.sqrt(np.maximum(projected_gains(A, g, [], lo, hi), 0.0))
 
 
-def _sensitivity_scores(ctx, st, A):
-    """The other reading of Eq. 30: sum over modes of ||d_k,i L v_i|| (the projected columns), times
+def _sensitivity_scores(ctx, st):
+    """The other reading of Eq. 30, literally: sum over modes of w_i ||d_k,i L v_i||, times
     |previous increment| / max |previous increment| where the parameter was corrected at the
     previous iteration and 1 elsewhere."""
-    score = np.linalg.norm(A, axis=0)
+    Bs = ctx["ps"].columns(st.model, st.V, ctx["w2"], ctx["mass"])
+    score = sum(st.weights[i] * np.sqrt(np.asarray(B.multiply(B).sum(axis=0)).ravel()) for i, B in enumerate(Bs))
     prev = ctx.get("zoom_prev_dx")
     if prev is not None and np.any(prev != 0):
         was = prev != 0
@@ -1129,16 +1140,22 @@ def _sensitivity_scores(ctx, st, A):
     return score
 
 
-class _DampedSystem:
-    """The objective with its correction system augmented by ``mu I`` (Levenberg-Marquardt rows)."""
+class _ZoomSystem:
+    """The objective with the correction system of one state computed once (for every parameter, by
+    :func:`_zoom_set`) and sliced per subset; ``mu > 0`` appends Levenberg-Marquardt rows ``mu I``.
+    Other states go to the objective."""
 
-    def __init__(self, objective, mu):
-        self.objective, self.mu = objective, float(mu)
+    def __init__(self, objective, st, A, g, mu=0.0):
+        self.objective, self.st, self.A, self.g, self.mu = objective, st, A, g, float(mu)
 
     def system(self, st, subset):
-        A, g = self.objective.system(st, subset)
+        if st is not self.st:
+            return self.objective.system(st, subset)
+        A = self.A[:, subset]
+        if self.mu == 0.0:
+            return A, self.g
         n = A.shape[1]
-        return np.vstack([A, self.mu * np.eye(n)]), np.concatenate([g, np.zeros(n)])
+        return np.vstack([A, self.mu * np.eye(n)]), np.concatenate([self.g, np.zeros(n)])
 
     def state(self, *args, **kw):
         return self.objective.state(*args, **kw)
@@ -1169,17 +1186,14 @@ def _damping(A, g, max_step, rcond):
     return hi_
 
 
-def _zoom_step(ctx, st, subset):
-    """The bounded Gauss-Newton correction of the zoomed set (Eq. 25), Levenberg-Marquardt damped
-    to the step limit (``ZOOM_READING["step"] == "damped"``), with the backtracking of
-    :func:`_gn_step`."""
-    if subset.size == 0 or ZOOM_READING["step"] != "damped":
-        return _gn_step(ctx, st, subset)
-    A, g = ctx["objective"].system(st, subset)
-    mu = _damping(A, g, ctx["max_step"], ctx["rcond"])
-    if mu == 0.0:
-        return _gn_step(ctx, st, subset)
-    sub = dict(ctx, objective=_DampedSystem(ctx["objective"], mu))
+def _zoom_step(ctx, st, subset, system):
+    """The bounded Gauss-Newton correction of the zoomed set (Eq. 25) with the backtracking of
+    :func:`_gn_step`, Levenberg-Marquardt damped to the step limit (``ZOOM_READING["step"] ==
+    "damped"``; "scaled": the plain step control). ``system``: the :class:`_ZoomSystem` at ``st``."""
+    mu = 0.0
+    if subset.size and ZOOM_READING["step"] == "damped":
+        mu = _damping(system.A[:, subset], system.g, ctx["max_step"], ctx["rcond"])
+    sub = dict(ctx, objective=_ZoomSystem(ctx["objective"], st, system.A, system.g, mu))
     out = _gn_step(sub, st, subset)
     ctx["expansion_seconds"] = sub["expansion_seconds"]
     return out

@@ -68,7 +68,7 @@ def test_first_zoom_set_with_complete_data_is_the_erroneous_members(va):
     R = np.max(np.abs(np.column_stack(st.R)), axis=1)
     nodes = {model.dof_label(int(j))[0] for j in np.flatnonzero(R > 1e-8 * R.max())}
     assert nodes == set(model.cells[23].tolist()) | set(model.cells[45].tolist())
-    ctx = dict(ps=ps, objective=obj, lo=np.full(ps.size, -1.0), hi=np.full(ps.size, np.inf), max_step=0.5)
+    ctx = {"ps": ps, "objective": obj, "lo": np.full(ps.size, -1.0), "hi": np.full(ps.size, np.inf), "max_step": 0.5}
     chosen = U._zoom_set(ctx, st, 0.5)
     assert {int(ps.element_of[k]) for k in chosen} == {23, 45}
 
@@ -159,7 +159,7 @@ def test_own_step_scores_are_the_linearized_decrease():
     class St:
         x = np.zeros(3)
 
-    ctx = dict(lo=np.full(3, -np.inf), hi=np.full(3, np.inf), max_step=np.inf)
+    ctx = {"lo": np.full(3, -np.inf), "hi": np.full(3, np.inf), "max_step": np.inf}
     free = U._own_step_scores(ctx, St(), A, g)
     np.testing.assert_allclose(free, np.abs(A.T @ g) / np.linalg.norm(A, axis=0))
     assert np.argmax(free) == 2
