@@ -262,7 +262,7 @@ def va_noisy(va, seed):
     return model, va.data_for(truth, seed, noise=0.01, frequency_noise=0.001), dict(va.TRUE_EA), ["A", "E"], "EA"
 
 
-def variants(va, greedy):
+def variants(va, greedy, only=""):
     cases = {
         "truss 10 bays, 2 damaged, 7 sensors": lambda s: truss_variant(10, s),
         "truss 10 bays, 2 damaged, complete": lambda s: truss_variant(10, s, full=True),
@@ -279,6 +279,8 @@ def variants(va, greedy):
     print(f"{'case':<38} {'method':<13} {'loc':>5} {'<1%':>4} {'conv':>4} {'med drop':>9} {'med it':>6} "
           f"{'par/it':>6} {'statuses':<40} {'s':>5}")
     for name, mk in cases.items():
+        if only and not any(w in name for w in only.split(",")):
+            continue
         for method in ("sbebe + zoom",) + (("greedy",) if greedy else ()):
             t0 = time.perf_counter()
             rows, statuses = [], {}
@@ -308,6 +310,7 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--bays", type=int, nargs="+", default=[10, 40])
     ap.add_argument("--greedy", action="store_true", help="variants: also run method='greedy' (reference)")
+    ap.add_argument("--cases", default="", help="variants: only cases whose name contains one of these (comma list)")
     ap.add_argument("--reading", default="", help="run with ZOOM_READING changed, e.g. step=scaled,persist=False")
     a = ap.parse_args(argv)
     over = {}
@@ -329,7 +332,7 @@ def main(argv=None):
     if "readings" in parts:
         readings(va)
     if "variants" in parts:
-        variants(va, a.greedy)
+        variants(va, a.greedy, a.cases)
 
 
 if __name__ == "__main__":
