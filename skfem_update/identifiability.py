@@ -69,6 +69,33 @@ def _directions(problem, res, changed):
     return [ps.label(int(k)) for k in changed], np.eye(changed.size)
 
 
+def _merge_products(ps, Jch, changed, names, D, x) -> tuple:
+    """Changed parameters of one element whose columns are parallel (E and A of a truss member: only
+    E A enters K) merged into one direction, their actual change: (names, D, {label: [labels]})."""
+    if D.shape[1] != changed.size:            # directions are regions already
+        return names, D, {}
+    n = np.linalg.norm(Jch, axis=0)
+    key = [(int(ps.group_of[k]), int(ps.element_of[k])) for k in changed]
+    owner = list(range(changed.size))
+    for a in range(changed.size):
+        for b in range(a):
+            if owner[b] == b and key[a] == key[b] and n[a] > 0 and n[b] > 0:
+                c = float(Jch[:, a] @ Jch[:, b]) / (n[a] * n[b])
+                if c * c > 1.0 - 1e-10:
+                    owner[a] = b
+                    break
+    keep = sorted(set(owner))
+    D2 = np.zeros((changed.size, len(keep)))
+    merged = {}
+    for j, b in enumerate(keep):
+        mem = [a for a in range(changed.size) if owner[a] == b]
+        D2[mem, j] = x[changed[mem]]
+        D2[:, j] /= max(np.linalg.norm(D2[:, j]), 1e-300)
+        if len(mem) > 1:
+            merged[names[b]] = [names[a] for a in mem[1:]]
+    return ["*".join(names[a] for a in range(changed.size) if owner[a] == b) for b in keep], D2, merged
+
+
 def _null_words(names, Vt_row) -> str:
     order = np.argsort(-np.abs(Vt_row))[:4]
     return " ".join(f"{'+' if Vt_row[a] >= 0 else '-'}{abs(Vt_row[a]):.2f} {names[a]}" for a in order
@@ -143,6 +170,7 @@ def analyse(problem, res) -> dict:
         return out
     pos = np.searchsorted(cand, changed)
     names, D = _directions(problem, res, changed)
+    names, D, merged = _merge_products(ps, J[:, pos], changed, names, D, res.x)
     Jc = J[:, pos] @ D
     s = np.linalg.svd(Jc, compute_uv=False) if Jc.size else np.zeros(0)
     _, _, Vt = np.linalg.svd(Jc, full_matrices=False)
@@ -158,13 +186,14 @@ def analyse(problem, res) -> dict:
         words.append(f"{n_data} measured numbers fix {rank} of the {len(names)} changed "
                      f"{'regions' if names[0].startswith('region') else 'parameters'}"
                      + (f"; unseen: {'; '.join(null[:3])}" if null else ""))
-    if tie_test:
-        ties, products = _ties(problem, J, changed, cand, res.x, std)
-        out.update(ties=ties, products=products)
-        for k, v in ties.items():
-            words.append(f"{_data_words(data)}: {k} cannot be told apart from {_short(v)}")
-        for k, v in products.items():
-            words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
+    ties, products = _ties(problem, J, changed, cand, res.x, std) if tie_test else ({}, {})
+    for k, v in merged.items():
+        products[k] = sorted(set(products.get(k, [])) | set(v))
+    out.update(ties=ties, products=products)
+    for k, v in ties.items():
+        words.append(f"{_data_words(data)}: {k} cannot be told apart from {_short(v)}")
+    for k, v in products.items():
+        words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
     out["identifiable"] = rank == len(names) and not out["ties"]
     out["words"] = "; ".join(words) if words else (f"{n_data} measured numbers determine the {len(names)} changed "
                                                    f"{'regions' if names[0].startswith('region') else 'parameters'}"
