@@ -113,18 +113,35 @@ def sensor_grid(model, n_sensors: int):
 
 
 def build_case(ndofs: int = 20280, patch_fraction: float = 0.015, change: float = -0.4, n_modes: int = 6,
-               n_sensors: int = 42, noise: float = 0.0, seed: int = 0, grid=None) -> Case:
-    """The case at about ``ndofs`` free DOF (or at ``grid`` = (nx, ny, nz) cells)."""
+               n_sensors: int = 42, noise: float = 0.0, seed: int = 0, grid=None, size=SIZE,
+               patch_elements: int | None = None, span: float = 0.5, frequency_noise: float | None = None) -> Case:
+    """The case at about ``ndofs`` free DOF (or at ``grid`` = (nx, ny, nz) cells) of a block of
+    ``size``; the patch holds ``patch_elements`` tets (default ``patch_fraction`` of them). With
+    ``noise`` > 0 the data carry standard deviations: ``noise`` on the shapes, ``frequency_noise``
+    (default noise / 10) on the frequencies."""
     rng = np.random.default_rng(seed)
-    nx, ny, nz = grid if grid is not None else grid_for(int(ndofs))
-    model = block(nx, ny, nz)
-    patch = ball_patch(model, max(1, int(round(patch_fraction * model.nelements))), rng)
+    nx, ny, nz = grid if grid is not None else grid_for(int(ndofs), size)
+    model = block(nx, ny, nz, size)
+    n_patch = max(1, int(round(patch_fraction * model.nelements))) if patch_elements is None else int(patch_elements)
+    patch = ball_patch(model, n_patch, rng, span)
     E = model.parameters["E"].copy()
     E[patch] *= 1.0 + change
     truth = model.with_parameters(E=E)
+    fn = (noise / 10 if frequency_noise is None else frequency_noise) if noise else 0.0
     data = su.ModalData.from_model(truth, modes=range(n_modes), dofs=sensor_grid(model, n_sensors),
-                                   noise=noise, seed=seed)
+                                   noise=noise, frequency_noise=fn, seed=seed)
     return Case(truth=truth, model=model, data=data, patch=patch, change=change)
+
+
+def tet_beam(n_elements: int = 576, seed: int = 0, noise: float = 0.0) -> Case:
+    """The slender tet beam of issue #20: 2 x 0.1 x 0.12, 2 x 2 cells across, clamped at x = 0;
+    576 (24 cells along) or 1,080 (45 along) tets; E -40 % in 15 tets near a seeded centre in the
+    clamped half; 8 modes at 30 sensors (ux, uy, uz at 10 top-face nodes)."""
+    nx = int(round(n_elements / 24))
+    if 24 * nx != n_elements:
+        raise ValueError(f"the tet beam has 24 tets per cell along its length: {n_elements} is not a multiple of 24")
+    return build_case(grid=(nx, 2, 2), size=(2.0, 0.1, 0.12), patch_elements=15, n_modes=8, n_sensors=30,
+                      noise=noise, seed=seed)
 
 
 def ring(model, elements: np.ndarray, rings: int = 1) -> np.ndarray:

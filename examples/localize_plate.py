@@ -52,12 +52,39 @@ def grid_for(ndofs: int, aspect: float = 120 / 84):
     return best[1], best[2]
 
 
-def disk_patch(model, n_elements: int, rng) -> np.ndarray:
-    """The ``n_elements`` elements nearest a random centre at least a patch radius from the edges."""
+def disk_patch(model, n_elements: int, rng, where: str = "interior") -> np.ndarray:
+    """The ``n_elements`` elements nearest a seeded random centre.
+
+    ``where``: "interior" (the centre at least a patch radius from the edges), "edge" (the centre
+    on the bottom edge y = 0, a half disk), "corner" (the free-end bottom corner, a quarter disk),
+    "root" (on the bottom edge within the clamped fifth of the length, where the stresses are
+    largest), or "two" (two disjoint disks of half the elements each, in the left and right halves).
+    """
     c = model.points[model.cells].mean(axis=1)
     lo, hi = model.points.min(axis=0), model.points.max(axis=0)
+    if where == "two":
+        half = n_elements // 2
+        left = c[:, 0] < 0.5 * (lo[0] + hi[0])
+        out = []
+        for side, k in ((left, half), (~left, n_elements - half)):
+            sub = model.points[model.cells[side]].mean(axis=1)
+            slo, shi = sub.min(axis=0), sub.max(axis=0)
+            r = np.sqrt(k / side.sum() * np.prod(shi - slo) / np.pi)
+            centre = slo + r + rng.random(2) * np.maximum(shi - slo - 2 * r, 0.0)
+            idx = np.flatnonzero(side)
+            out.append(idx[np.argsort(np.linalg.norm(c[idx] - centre, axis=1))[:k]])
+        return np.sort(np.concatenate(out))
     r = np.sqrt(n_elements / model.nelements * np.prod(hi - lo) / np.pi)
-    centre = lo + r + rng.random(2) * (hi - lo - 2 * r)
+    if where == "interior":
+        centre = lo + r + rng.random(2) * (hi - lo - 2 * r)
+    elif where == "edge":
+        centre = np.array([lo[0] + 2 * r + rng.random() * (hi[0] - lo[0] - 4 * r), lo[1]])
+    elif where == "corner":
+        centre = np.array([hi[0], lo[1]])
+    elif where == "root":
+        centre = np.array([lo[0] + r + rng.random() * 0.2 * (hi[0] - lo[0]), lo[1]])
+    else:
+        raise ValueError(f"where must be 'interior', 'edge', 'corner', 'root' or 'two', got {where!r}")
     return np.sort(np.argsort(np.linalg.norm(c - centre, axis=1))[:n_elements])
 
 
@@ -76,16 +103,26 @@ def sensor_grid(model, n_sensors: int):
 
 
 def build_case(ndofs: int = 20400, patch_elements: int = 300, change: float = -0.4, n_modes: int = 6,
-               n_sensors: int = 38, noise: float = 0.0, seed: int = 0) -> Case:
+               n_sensors: int = 38, noise: float = 0.0, seed: int = 0, where: str = "interior",
+               aspect: float | None = None, frequency_noise: float | None = None) -> Case:
+    """The case at about ``ndofs`` free DOF (``aspect``: length / height of the plate, default 2;
+    the patch placed by ``where``, see :func:`disk_patch`). With ``noise`` > 0 the data carry
+    standard deviations: ``noise`` on the shapes, ``frequency_noise`` (default noise / 10) on the
+    frequencies."""
     rng = np.random.default_rng(seed)
-    nx, ny = (120, 84) if ndofs == 20400 else grid_for(ndofs)
-    model = plate(nx, ny)
-    patch = disk_patch(model, patch_elements, rng)
+    length = 2.0 if aspect is None else 1.0 * aspect
+    if ndofs == 20400 and aspect is None:
+        nx, ny = 120, 84
+    else:
+        nx, ny = grid_for(ndofs, aspect=120 / 84 * length / 2.0)
+    model = plate(nx, ny, length=length)
+    patch = disk_patch(model, patch_elements, rng, where)
     E = model.parameters["E"].copy()
     E[patch] *= 1.0 + change
     truth = model.with_parameters(E=E)
+    fn = (noise / 10 if frequency_noise is None else frequency_noise) if noise else 0.0
     data = su.ModalData.from_model(truth, modes=range(n_modes), dofs=sensor_grid(model, n_sensors),
-                                   noise=noise, seed=seed)
+                                   noise=noise, frequency_noise=fn, seed=seed)
     return Case(truth=truth, model=model, data=data, patch=patch, change=change)
 
 

@@ -6,29 +6,27 @@ parameter per element is wrong when there are far more elements (1e4-1e6) than m
 modal force residuals; here the same idea works on *regions* of the mesh:
 
 1. **Dictionary** -- compact regions of every size: balls of element centroids, radii growing by
-   sqrt(2) from a ball of max(6, n/2000) elements up to a quarter of the model, centres on a grid of
-   spacing equal to the radius (every scale covers the mesh with overlapping balls; about
-   n_elements regions in all).
+   sqrt(2) from a ball of max(6, n/2000) elements (n/20 on meshes under 120 elements) up to a
+   quarter of the model, centres on a grid of spacing equal to the radius (every scale covers the
+   mesh with overlapping balls; about n_elements regions in all).
 2. **Screen** -- from *one* linearization of the modal-property residual ``r(x)`` (frequencies and
    sensor shapes, :mod:`skfem_update.modal_fit`) with the exact Jacobian of every element
    (:mod:`skfem_update.sensitivity`: one eigen-solution + one factorization per mode), the
-   linearized misfit decrease of every region is ``(a_R^T r)^2 / ||a_R||^2`` with ``a_R = J 1_R``
-   (orthogonal matching pursuit: columns projected off the regions already chosen). The region
-   that best explains the residual wins; by Cauchy-Schwarz it is the one whose response is most
-   parallel to the residual, so regions larger than the damage lose (they dilute it) and smaller
-   ones explain less.
-3. **Refit** -- one bounded Gauss-Newton step on the factors of the chosen regions (a handful of
-   unknowns, each kept in its admissible range; one eigen-solution, a halving if it fails), more
-   steps while a step still removes more than half the misfit; the new Jacobian is also the next
-   screening's linearization -- no solve per candidate. Screening ranks a region by the decrease it
-   can give *within the bounds* (its least-squares factor clipped): a ball smaller than the damage
-   would otherwise win with a factor below -1 and then explain little.
-4. **Stop** when a further region lowers the whitened misfit (chi-square: measured standard
-   deviations, or where the data carry none the assumed 0.1 % frequency / 1 % shape noise of
-   :func:`skfem_update.modal_fit.noise_weights`) by less than the BIC penalty ``2 ln N``, or at
-   ``max_terms``. Noise-free synthetic data are thus fitted down to the assumed noise, not to
-   round-off. If the data are still not explained, an exchange pass tries to replace each chosen
-   region by the best alternative (a region chosen early can be a local minimum).
+   linearized misfit decrease of every ball is ``(a_R^T r)^2 / ||a_R||^2`` with ``a_R = J 1_R``
+   over its elements not yet in a region, the present regions' factors projected off. The ball
+   whose response is most parallel to the residual wins (larger balls dilute the damage, smaller
+   ones explain less); its decrease is taken *within the bounds* (the least-squares factor
+   clipped: a ball smaller than the damage would otherwise win with a factor below -1).
+3. **Add** the ball as a new region: one bounded Gauss-Newton step on all factors (in the
+   log-stiffness ln(1 + a), within a trust region; one eigen-solution, halved up to twice).
+4. **Refine** -- the region's boundary moves element by element until the residual reaches its
+   floor or no move pays (:mod:`skfem_update.refine`): a ball is rarely the shape of the damage
+   (an edge, a corner, an ellipse), and a ball larger than the damage dilutes its factor.
+5. **Stop** when a further region does not pay the model-selection price of two parameters (its
+   factor and its place): with measured standard deviations ``2 ln N`` on chi2, without them the
+   noise variance is estimated from the residual (``N ln(RSS/N) + k ln N``, nothing assumed), or
+   when the residual is at its floor (1e-6 of the start), at ``max_terms``, or when the budget of
+   Jacobians and eigen-solutions is spent.
 
 Why this (measured in ``benchmarks/bench_peers.py`` on the plates of ``examples/localize_plate.py``):
 least squares with finite-difference Jacobians over the element parameters (what a user would
@@ -42,7 +40,13 @@ sparse selection of single elements has no notion of a compact patch.
 Cost per iteration: one eigen-solution of the updated model (shift-invert, one factorization) and
 ``r`` factorizations for the Jacobian (Nelson, adjoint on the sensors), plus
 ``O(n_elements n_loc^2 n_sensors)`` element products; screening is a dense-sparse product of the
-Jacobian with the region indicators (``O(n_residuals x nnz(B))``).
+Jacobian with the region indicators (``O(n_residuals x nnz(B))``). The whole search is capped at
+``max_jacobians`` Jacobians and ``max_eigensolutions`` eigen-solutions (defaults measured at 2e4
+DOF to keep it within 10x one iteration, ``benchmarks/bench_regions.py``), whatever the number
+of elements.
+
+``refine=False`` keeps the balls alone (the search before the refinement existed: overlapping
+balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comparison.
 """
 from __future__ import annotations
 
@@ -81,9 +85,10 @@ def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, ma
                       ratio: float = np.sqrt(2.0), spacing: float = 1.0) -> RegionDictionary:
     """Balls of element centroids at geometric radii (factor ``ratio``), centres on a grid of
     spacing ``spacing`` x radius (1: neighbouring balls overlap by ~40 % of the radius; every point
-    lies in a ball of each scale). The smallest balls hold ``min_elements`` (default
-    max(6, n / 2000)) elements: below that a region is finer than modal data resolve and only
-    fits round-off; ~n regions in all.
+    lies in a ball of each scale). The smallest balls hold ``min_elements`` elements (default
+    max(6, n / 2000): below that a region is finer than modal data resolve and only fits
+    round-off; on meshes of fewer than 120 elements n / 20, down to single elements, so that a
+    patch of a few elements is not smaller than every ball); ~n regions in all.
 
     Examples
     --------
@@ -96,7 +101,7 @@ def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, ma
 
     c = np.asarray(centroids, dtype=float)
     n, dim = c.shape
-    min_elements = max(6, n // 2000) if min_elements is None else int(min_elements)
+    min_elements = max(1, min(6, n // 20), n // 2000) if min_elements is None else int(min_elements)
     lo, hi = c.min(axis=0), c.max(axis=0)
     ext = np.maximum(hi - lo, 1e-12 * max(float(np.max(hi - lo)), 1.0))
     vol = float(np.prod(ext[ext > 1e-9 * ext.max()]))
@@ -198,12 +203,12 @@ def _cell_measures(model) -> np.ndarray:
 class _Search:
     """State of the region search: current factors, residual, model, shapes and Jacobian."""
 
-    def __init__(self, prob, lo, hi, B, counters):
+    def __init__(self, prob, lo, hi, B, counters, p0=None):
         self.prob, self.lo, self.hi, self.B, self.counters = prob, lo, hi, B, counters
         self.S: list = []
         self.a = np.zeros(0)
         self.x = np.zeros(prob.ps.size)
-        self.p = prob.at(self.x)
+        self.p = prob.at(self.x) if p0 is None else p0
         self.r, self.model, self.V, self.cost = self.p.r, self.p.model, self.p.shapes, self.p.cost
         self.J = None
         self.J_at_current = False
@@ -276,6 +281,12 @@ class _Search:
                 out[j] = self.a[self.S.index(k)]
         return out
 
+    def set_point(self, point, x):
+        """Move to an evaluated point outside the balls' span (the refined partition)."""
+        self.p, self.r, self.model, self.V, self.cost = point, point.r, point.model, point.shapes, point.cost
+        self.x = np.asarray(x, dtype=float)
+        self.J_at_current = False
+
     def accept(self, S, trial):
         self.S = list(S)
         self.a, self.r, self.model, self.V, self.cost, self.p = trial
@@ -325,17 +336,28 @@ def _exchange(st, need_fn, log):
 
 
 def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter: int = 3, polish_tol: float = 0.1,
-                     refit_iter: int = 3,
-                     whitened: bool = False, dictionary: RegionDictionary | None = None, history=None):
+                     refit_iter: int = 3, whitened: bool = False, dictionary: RegionDictionary | None = None,
+                     history=None, refine: bool = True, refine_iter: int = 12, floor: float = 1e-6,
+                     max_jacobians: int = 6, max_eigensolutions: int = 16) -> dict:
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
     ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
-    per element of the main group. Per selected region: one screening (on the current Jacobian),
-    one Gauss-Newton step on all selected factors (one eigen-solution, a halving if it fails) and
-    one new Jacobian; then ``polish_iter`` Gauss-Newton steps on the final set (chord: the Jacobian
-    is refreshed only when a step fails). Returns a dict with x, the chosen regions (dictionary
-    columns), their factors, the counters (eigen-solutions, Jacobians) and a message.
+    per element of the main group. With ``refine`` (default): per region, one screening of the
+    dictionary on the current Jacobian (the new region takes the chosen ball's elements that are in
+    no region yet), one bounded Gauss-Newton step on all factors, then the boundaries are moved
+    element by element (:func:`skfem_update.refine.refine_partition`, at most ``refine_iter``
+    passes) until the residual reaches ``floor`` of the start or no move pays the stop rule.
+    Without ``refine``: the balls alone, with ``polish_iter`` chord Gauss-Newton steps on their factors.
+
+    ``whitened``: the residual is whitened by measured standard deviations (a further parameter
+    must lower chi2 by ln N); otherwise the noise variance is estimated from the residual (BIC
+    ``N ln(RSS/N) + k ln N``, :class:`skfem_update.refine.StopRule`). Returns a dict with x, the
+    chosen balls (dictionary columns), the factors, the final ``partition``
+    (:class:`skfem_update.refine.Partition`), the counters (eigen-solutions, Jacobians, moves), the
+    stop ``reason``, the ``rule`` and a message.
     """
+    from .refine import StopRule
+
     ps = prob.ps
     if len(ps.blocks) != 1:
         raise ValueError("method='regions' needs one parameter name per element (e.g. parameters=['E'])")
@@ -346,36 +368,127 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
     if dictionary is None:
         dictionary = region_dictionary(element_centroids(ps.model))
     counters = dict(eigensolutions=1, jacobians=0, jacobian_seconds=0.0,
-                    dictionary_seconds=time.perf_counter() - t0, screen_seconds=0.0)
-    st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters)
-    cost0 = st.cost
-    N = st.r.size
-    from scipy.stats import chi2 as _chi2
-    crit_chi2 = float(_chi2.ppf(0.999, N)) if whitened else 0.0
+                    dictionary_seconds=time.perf_counter() - t0, screen_seconds=0.0, moves=0, refine_passes=0)
+    x0 = np.zeros(ps.size)
+    p0 = prob.at(x0)
+    N = p0.r.size
+    rule = StopRule(N, whitened, p0.cost, floor)
     max_terms = max_terms or max(1, min(4, N // 20))
 
-    def need():
-        """The decrease a further region must bring: BIC's 2 ln N (whitened) or 10 % of the misfit."""
-        return 2.0 * np.log(N) if whitened else 0.1 * st.cost
-
-    def log(label):
+    def log(x, cost, label):
         if history is not None:
-            history.append(dict(iteration=len(history), residual=np.sqrt(st.cost), corrected=label, seconds={},
-                                step=0.0, _x=st.x.copy()))
+            history.append(dict(iteration=len(history), residual=np.sqrt(cost), corrected=label, seconds={},
+                                step=0.0, _x=x.copy()))
 
-    rule = "BIC: 2 ln N" if whitened else "10 % of the misfit"
-    message = _select(st, max_terms, need, rule, refit_iter, cost0, log)
+    if refine:
+        from .refine import Budget
+        return _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
+                               Budget(counters, max_jacobians, max_eigensolutions))
+    st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters, p0)
+    need = lambda: rule.need(st.cost, 2.0)                     # noqa: E731  (a region: factor and place)
+    st_log = lambda label: log(st.x, st.cost, label)           # noqa: E731
+    message = _select(st, max_terms, need, rule, refit_iter, st_log)
     # exchange: when the data are still not explained, a region chosen early may be a local
     # minimum (a ball of the wrong size or place); try replacing each by the best region screened
     # with the others kept (one trial eigen-solution each, on the current Jacobian)
-    if st.S and st.cost > crit_chi2:
-        _exchange(st, need_fn=need, log=log)
-    _polish(st, polish_iter, polish_tol, log)
+    if st.S and not rule.explained(st.cost):
+        _exchange(st, need_fn=need, log=st_log)
+    _polish(st, polish_iter, polish_tol, st_log)
+    from .refine import Partition
     return dict(x=st.x, regions=st.S, factors=st.a, state=(st.r, st.model, st.V, st.J), counters=counters,
-                message=message, cost=st.cost, cost0=cost0, dictionary=dictionary)
+                message=message, cost=st.cost, cost0=p0.cost, dictionary=dictionary,
+                partition=Partition.from_x(st.x), reason="balls only", rule=rule)
 
 
-def _select(st, max_terms, need, rule, refit_iter, cost0, log) -> str:
+def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log, budget) -> dict:
+    """Regions one at a time from the dictionary, each followed by the boundary refinement, within
+    ``budget`` (Jacobians, eigen-solutions)."""
+    from .refine import Fit, MeshAdjacency, Partition, refine_partition
+
+    model = prob.ps.model
+    adj = MeshAdjacency(model.cells, model.points.shape[0])
+    B = dictionary.B.tocsc()
+    fit = Fit(point=p0, partition=Partition(labels=np.zeros(model.nelements, dtype=np.int64), factors=np.zeros(0)))
+    chosen, message, reason = [], f"max_terms={max_terms} regions selected", "max_terms"
+    for _ in range(max_terms):
+        if rule.explained(fit.point.cost):
+            message = "the data are explained" if rule.whitened else "the residual is at its floor"
+            break
+        if not budget.allows(jacobians=0 if fit.fresh and fit.cols.size == model.nelements else 1, eigensolutions=3):
+            message, reason = "the budget of Jacobians and eigen-solutions is spent", "budget"
+            break
+        fit = fit.jacobian(prob, adj, counters, full=True)
+        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters)
+        if got is None:
+            break
+        chosen.append(k)
+        fit = got
+        log(fit.partition.x, fit.point.cost, [f"region {k}"])
+        fit, reason = refine_partition(
+            prob, fit, lo, hi, rule, adj, counters, refine_iter,
+            log=lambda f, t: log(f.partition.x, f.point.cost, [f"{t} elements moved"]), budget=budget)
+        message = f"region {len(chosen)} refined: {reason}"
+    pt = fit.point
+    part = fit.partition
+    return dict(x=part.x, regions=chosen, factors=part.factors, state=(pt.r, pt.model, pt.shapes, fit.J),
+                counters=counters, message=message + f" ({counters['moves']} element moves in all)",
+                cost=pt.cost, cost0=p0.cost, dictionary=dictionary, partition=part, reason=reason, rule=rule)
+
+
+def _add_region(prob, fit, B, lo, hi, rule, counters):
+    """The best ball of the dictionary as a new region over the elements in no region yet (screened
+    on ``fit``'s Jacobian with the present factors refitted), one bounded Gauss-Newton step on all
+    factors (halved up to twice when it fails). Returns (Fit or None, ball, message)."""
+    from .refine import Fit, Partition, _factor_range, _Linear, bounded_factors
+
+    t0 = time.perf_counter()
+    part, point = fit.partition, fit.point
+    K = part.n_regions
+    Bf = (sp.diags((part.labels == 0).astype(float)) @ B).tocsc()       # balls minus the regions
+    Bf.eliminate_zeros()
+    lin = _Linear(fit.J, fit.pos, point.r, part)
+    D = np.asarray(Bf.T @ fit.J.T).T                                    # (N, n_balls): J 1_ball (full J)
+    lo_b, hi_b = _column_bounds(Bf, lo, hi)
+    gain = projected_gains(np.hstack([D, lin.factor_columns(part.labels, K)]), point.r,
+                           list(range(D.shape[1], D.shape[1] + K)), np.r_[lo_b, np.zeros(K)],
+                           np.r_[hi_b, np.zeros(K)])[:D.shape[1]]
+    gain[np.diff(Bf.indptr) == 0] = -1.0
+    counters["screen_seconds"] += time.perf_counter() - t0
+    k = int(np.argmax(gain))
+    need = rule.need(point.cost, 2.0)
+    if gain[k] <= need:
+        return None, k, (f"the best further region is predicted to lower the misfit by {max(gain[k], 0):.3g} <= "
+                         f"{need:.3g} ({rule.describe()}): stop")
+    labels = part.labels.copy()
+    labels[Bf[:, k].nonzero()[0]] = K + 1
+    b0 = np.log1p(np.r_[part.factors, 0.0])                   # log-stiffness factors (see refine._Linear)
+    lo_f, hi_f = _factor_range(labels, K + 1, lo, hi)
+    b1 = bounded_factors(lin.factor_columns(labels, K + 1), point.r, b0, np.log1p(lo_f), np.log1p(hi_f))
+    best = None
+    for t in (1.0, 0.5, 0.25):
+        new = Partition(labels=labels, factors=np.expm1(b0 + t * (b1 - b0)))
+        pt = prob.at(new.x, near=point)
+        counters["eigensolutions"] += 1
+        if best is None or pt.cost < best[0].cost:
+            best = (pt, new)
+        if point.cost - pt.cost > need:
+            return Fit(point=pt, partition=new), k, "region added"
+    return None, k, (f"a further region lowers the misfit by {point.cost - best[0].cost:.3g} <= {need:.3g} "
+                     f"({rule.describe()}): stop")
+
+
+def _column_bounds(Bc, lo, hi):
+    """Per column of the 0/1 matrix ``Bc`` (csc): the intersection of its rows' bounds, kept off a
+    bound of -1 (a vanishing modulus makes the model singular); empty columns get (0, 0)."""
+    lo_b, hi_b = np.zeros(Bc.shape[1]), np.zeros(Bc.shape[1])
+    nz = np.flatnonzero(np.diff(Bc.indptr) > 0)
+    if nz.size:           # the columns between two nonempty ones are empty: one reduceat serves all
+        lo_b[nz] = np.maximum.reduceat(np.where(np.isfinite(lo), lo, -1e30)[Bc.indices], Bc.indptr[nz])
+        hi_b[nz] = np.minimum.reduceat(np.where(np.isfinite(hi), hi, 1e30)[Bc.indices], Bc.indptr[nz])
+    return np.maximum(lo_b, -0.98), hi_b
+
+
+def _select(st, max_terms, need, rule, refit_iter, log) -> str:
     """Forward selection: screen every region on the current Jacobian, take the best while its
     (predicted, then actual) decrease exceeds ``need()``; returns the stop message."""
     while len(st.S) < max_terms:
@@ -389,16 +502,16 @@ def _select(st, max_terms, need, rule, refit_iter, cost0, log) -> str:
         step = st.gn_step(S_try, st._embed(S_try))
         if step[2] <= need():           # not even the linearization expects enough: no trial solve
             return (f"the best further region is predicted to lower the misfit by {step[2]:.3g} "
-                    f"<= {rule} = {need():.3g}: stop")
+                    f"<= {need():.3g} ({rule.describe()}): stop")
         trial = st.gn_trial(S_try, st._embed(S_try), step=step)
         drop = st.cost - trial[4]
         if drop <= need():
-            return f"a further region lowers the misfit by {drop:.3g} <= {rule} = {need():.3g}: stop"
+            return f"a further region lowers the misfit by {drop:.3g} <= {need():.3g} ({rule.describe()}): stop"
         st.accept(S_try, trial)
         log([f"region {j}" for j in st.S])
         _refit(st, drop, need, refit_iter, log)
-        if st.cost <= 1e-20 * cost0:
-            return "misfit at round-off"
+        if rule.at_floor(st.cost):
+            return "misfit at its floor"
     return f"max_terms={max_terms} regions selected"
 
 

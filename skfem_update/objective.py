@@ -283,7 +283,9 @@ class ModalPropertyResidual(Objective):
         """Evaluate the model ``m`` (built at ``x``)."""
         ref = None if near is None else near.shapes
         M = None if near is None else near.model.M()
-        v0 = None if ref is None else np.sum(ref, axis=1)        # warm start from the tracked shapes
+        # warm start from the tracked shapes; without them a fixed (seeded) start: ARPACK's own
+        # random start advances within a process, and the same input would not give the same output
+        v0 = np.random.default_rng(0).standard_normal(m.ndofs) if ref is None else np.sum(ref, axis=1)
         f, V = m.modes(self.k, dense_limit=300, v0=v0)
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2

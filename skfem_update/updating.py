@@ -44,9 +44,11 @@ __all__ = ["update", "UpdateResult", "UpdateNotConverged", "ParameterSpace", "ap
 
 METHODS = ("auto", "regions", "sbebe", "greedy", "modal", "modal-greedy")
 
-#: above this many candidate parameters the candidate-by-candidate refits of "greedy" (one
-#: expansion of every mode per candidate) are replaced by the region search
-REGIONS_MIN_PARAMETERS = 1000
+#: from this many element parameters of a continuum mesh on, the region search replaces the
+#: candidate-by-candidate refits of "greedy" / "modal-greedy" (measured: see choose_method)
+REGIONS_MIN_PARAMETERS = 100
+#: cell types on which element parameters form a continuum field (regions of the mesh make sense)
+CONTINUUM_CELLS = ("triangle", "quad", "tetra", "hexahedron")
 #: at most this many global parameters (matrix parts, one-element groups): a plain fit of all of
 #: them ("modal") is determined; element-wise parameters get it only up to FEW_LOCAL_PARAMETERS
 #: and a quarter of the measured numbers (else the fit smears a local error over all of them)
@@ -57,22 +59,25 @@ FEW_LOCAL_PARAMETERS = 6
 def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpace") -> tuple:
     """The method ``update(method="auto")`` runs, and why (a sentence for ``res.method_reason``).
 
-    * one parameter per element of a large model (>= 1,000 candidates, element coordinates
-      known): ``"regions"`` -- localization whose cost is a few eigen-solutions and Jacobians;
+    * one parameter per element of a continuum mesh (triangles, quadrilaterals, tetrahedra,
+      hexahedra; element coordinates known) with >= ``REGIONS_MIN_PARAMETERS`` elements:
+      ``"regions"``, whose cost is a few eigen-solutions and Jacobians whatever the count. Below
+      that count the candidate-by-candidate selections are affordable and exact.
     * few global parameters (<= 30 substructure factors of matrices from another code, springs)
       or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
       a fit of frequencies and sensor shapes of all of them, weighted "frequencies first"
       (:func:`skfem_update.modal_fit.default_modal_weighting`) unless weights are given;
-    * otherwise (skeletal or small models, many local candidates): ``"modal-greedy"`` when the
+    * otherwise (skeletal structures, matrix parts, small meshes): ``"modal-greedy"`` when the
       data carry standard deviations (noisy shapes: the modal-property misfit is whitened, BIC
       stop), else ``"greedy"`` (sparse SB-EBE selection with refits; exact for noise-free data).
+
+    The threshold is measured (``benchmarks/bench_regions.py``, ``docs/notes/regions.md``):
+    REGIONS_MIN_PARAMETERS_NOTE.
     """
     n = space.size
-    if n >= REGIONS_MIN_PARAMETERS and len(space.blocks) == 1 and model.cells is not None \
-            and model.points is not None and space.blocks[0][1] == 0 \
-            and space.blocks[0][3].size == model.nelements:
-        return "regions", (f"{n} element parameters (>= {REGIONS_MIN_PARAMETERS}): region localization from "
-                           "one linearization")
+    if n >= REGIONS_MIN_PARAMETERS and _continuum_field(model, space):
+        return "regions", (f"{n} element parameters of a {model.cell_type} mesh (>= {REGIONS_MIN_PARAMETERS}): "
+                           "region localization from one linearization per step")
     n_eq = int(np.sum(data.frequencies_hz > 0)) * (1 + data.n_measured)
     global_only = all(isinstance(model.groups[gi], MatrixGroup) or model.groups[gi].nelements == 1
                       for _, gi, _, _ in space.blocks)
@@ -82,6 +87,13 @@ def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpac
     if data.shape_std is not None and data.frequency_std is not None:
         return "modal-greedy", f"{n} parameters, data with standard deviations: sparse modal-property fit"
     return "greedy", f"{n} parameters, noise-free or unweighted data: sparse SB-EBE selection"
+
+
+def _continuum_field(model: ParametricModel, space: "ParameterSpace") -> bool:
+    """One parameter per element of the main group of a mesh of continuum cells."""
+    return (len(space.blocks) == 1 and model.cells is not None and model.points is not None
+            and model.cell_type in CONTINUUM_CELLS and space.blocks[0][1] == 0
+            and space.blocks[0][3].size == model.nelements)
 
 
 class UpdateNotConverged(RuntimeError):
@@ -972,7 +984,10 @@ def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before
     prob = ModalPropertyResidual(ps, data, rows, mass, *noise_weights(data), k=min(model.ndofs - 1, data.n_modes + 4),
                                  scheduler=scheduler)
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
-    out = localize_regions(prob, lo, hi, max_terms=max_terms, whitened=True, history=history)
+    # known variance only when the data carry both standard deviations; otherwise the weights of
+    # noise_weights only balance frequencies against shapes and the variance is estimated
+    whitened = data.shape_std is not None and data.frequency_std is not None
+    out = localize_regions(prob, lo, hi, max_terms=max_terms, whitened=whitened, history=history)
     history[0]["residual"] = float(np.sqrt(out["cost0"]))
     for h in history:
         h.pop("_x", None)
@@ -984,8 +999,11 @@ def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before
     vals = ps.values(x)
     changes = {nm: vals[nm] / model.parameters[nm] - 1.0 for nm in ps.names}
     nm = ps.names[0]
-    cost = dict(out["counters"], factorizations=prob.n_factorizations,
-                eigensolutions=prob.n_eigensolutions, chi2_before=out["cost0"], chi2_after=out["cost"])
+    rule = out["rule"]
+    cost = dict(out["counters"], factorizations=prob.n_factorizations, eigensolutions=prob.n_eigensolutions,
+                chi2_before=out["cost0"], chi2_after=out["cost"],
+                **({"chi2_critical": rule.critical} if whitened else {}), noise="measured" if whitened else "estimated from the residual", stop=out["reason"],
+                residual_ratio=float(np.sqrt(out["cost"] / out["cost0"])) if out["cost0"] > 0 else 0.0)
     res = UpdateResult(
         model=upd, initial_model=model, data=data, parameters=ps.names, changes=changes, x=x,
         labels=[ps.label(k) for k in range(ps.size)], history=history, expanded_shapes=V, sensor_dofs=rows,
@@ -996,32 +1014,15 @@ def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before
         truth_shapes=truth_shapes, selected=[f"region {k} (radius {out['dictionary'].radii[k]:.3g})"
                                              for k in out["regions"]],
         regions=connected_regions(model, changes[nm]), cost=cost)
-    # converged only when the data are explained: the whitened misfit within its 99.9 % chi-square
-    # quantile (measured std, or the assumed 0.1 % / 1 % noise); else the search stopped short
-    from scipy.stats import chi2 as _chi2
-    n_res = int(prob.flex.size * (1 + data.n_measured))
-    crit = float(_chi2.ppf(0.999, n_res))
-    explained = out["cost"] <= crit
-    cost["chi2_critical"] = crit
-    cost["noise"] = _noise_basis(data)
+    # converged only when the fit reached what the data determine: chi2 within its 99.9 % quantile
+    # (measured std), or the residual at its floor (no std: nothing is assumed about the noise)
+    explained = rule.explained(out["cost"])
     if not explained:
-        res.message += (f"; the misfit chi2 = {out['cost']:.4g} stays above its noise level {crit:.4g} "
-                         f"({n_res} residuals): the regions found do not explain the data")
-    elif cost["noise"] != "measured":
-        # the stop and "explained" rest on an assumed noise level: say so (with exact data the
-        # search could go further; with noisier data than assumed it may have fitted noise)
-        res.message += (f"; explained within the {cost['noise']}: give frequency_std / shape_std of the "
-                        "measurement for a stop at its real noise level")
-    stopped = "no_step" if not out["regions"] else ("max_iter" if out["message"].startswith("max_terms")
-                                                    else "stagnated")
+        what = (f"chi2 = {out['cost']:.4g} stays above its critical value {rule.critical:.4g}" if whitened else
+                f"the residual is {cost['residual_ratio']:.3g} of the start, above its floor {rule.floor:.0e}")
+        res.message += f"; {what}: the regions found do not explain the data"
+    stopped = "no_step" if not out["regions"] else ("max_iter" if out["reason"] == "max_iter" else "stagnated")
     return _finalize(res, out["cost0"], out["cost"], bool(out["regions"]) and explained, stopped, strict)
-
-
-def _noise_basis(data) -> str:
-    """What the whitening of "regions" rests on: "measured" (both standard deviations given) or the
-    assumed levels of :func:`skfem_update.modal_fit.noise_weights` for what is missing."""
-    missing = [w for w, v in (("0.1 % frequency", data.frequency_std), ("1 % shape", data.shape_std)) if v is None]
-    return "measured" if not missing else "assumed noise (" + ", ".join(missing) + ")"
 
 
 def _at_bound_pushing(objective, st, subset, lo, hi):

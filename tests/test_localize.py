@@ -73,9 +73,11 @@ def test_default_update_localizes_a_patch_in_a_small_plate():
     case = lp.build_case(2000, patch_elements=60, seed=1)
     res = lp.run(case)
     s = res.summary()
-    assert res.method == "regions" and res.status == "converged"
-    assert lp.patch_share(case.model, res.changes["E"], case.patch) >= 0.6
-    assert s["max_frequency_error_after"] <= 0.1 * s["max_frequency_error_before"]
+    assert res.method == "regions"
+    assert lp.patch_share(case.model, res.changes["E"], case.patch) >= 0.9          # measured 0.99
+    assert s["max_frequency_error_after"] <= 0.02 * s["max_frequency_error_before"]  # measured 63x
+    # exact data: "converged" only with the residual at its floor (1e-6 of the start)
+    assert (res.status == "converged") == (res.cost["residual_ratio"] <= 1e-6)
     assert res.regions, "no region reported"
     truth_c = case.model.points[case.model.cells[case.patch]].mean(axis=(0, 1))
     r_patch = np.sqrt(case.patch.size / case.model.nelements * 2.0 / np.pi)

@@ -72,11 +72,8 @@ def test_default_call_localizes_the_patch(which, request):
 
 @pytest.mark.parametrize("which", ["plate", "solid"])
 def test_default_call_reduces_frequency_error_to_the_noise_level(which, request):
-    """10x down, or down to twice the 0.1 % frequency noise the stop rule assumes for data without
-    std (the solid starts at 0.585 %: 10x would fit below that noise; measured 0.585 % -> 0.101 %)."""
+    """The largest frequency error falls >= 10x (measured: plate 81x, solid 316x)."""
     mod, case, res = request.getfixturevalue(which)
     s = res.summary()
     e0, e1 = s["max_frequency_error_before"], s["max_frequency_error_after"]
-    assert e1 <= max(0.1 * e0, 2e-3), f"max frequency error {e0:.3e} -> {e1:.3e} ({e0 / e1:.1f}x)"
-    if which == "plate":
-        assert e0 >= 10 * e1, f"max frequency error {e0:.3e} -> {e1:.3e} ({e0 / e1:.1f}x)"
+    assert e0 >= 10 * e1, f"max frequency error {e0:.3e} -> {e1:.3e} ({e0 / e1:.1f}x)"

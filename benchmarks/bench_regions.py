@@ -1,0 +1,191 @@
+"""Regions that finish (issue #20 items 3-4): the default ``su.update`` call on compact soft patches.
+
+Cases (builders in ``examples/localize_plate.py`` and ``examples/localize_bracket.py``; the updater
+sees the analytical model and the data only, the truth patch is used for scoring after the run):
+
+* ``plate:NDOF:WHERE[:SEED]`` -- plane-stress cantilever plate, E -40 % in a patch of 1.5 % of the
+  elements (300 at 20,400 DOF, 29 at 2,000), 6 modes at 38 sensors; WHERE = interior | edge |
+  corner | root | two (two disjoint patches of half the elements each);
+* ``solid:NDOF[:SEED]`` -- 3D tet block 4 x 1 x 0.6 clamped at x = 0, E -40 % in a ball of 1.5 % of
+  the tets, 6 modes at 42 sensors on the top face;
+* ``beam:NEL[:SEED]`` -- the slender tet beam of issue #20 (576 or 1,080 tets, 15 soft tets, 8 modes
+  at 30 sensors);
+* a ``+noise`` suffix (e.g. ``plate:20400:edge:0+noise``): 1 % shape and 0.1 % frequency noise with
+  the standard deviations in the data.
+
+For each case, in one fresh subprocess (peak memory and timings of that case alone):
+
+1. the **floor reference**: one iteration of any sensitivity method = one eigen-solution of the
+   analytical model (``model.modes(r + 4)``, the count the region search computes) + ``r``
+   factorizations of ``K - lam_i M`` (SuperLU ``splu`` and, when pypardiso imports, PARDISO), timed
+   before and after the update (their mean is used: the machine is shared);
+2. the default call ``su.update(model, data, parameters=["E"])``;
+3. scores: ``share`` = sum |dE| inside the truth patch grown by one ring / sum |dE|; ``patch mean``
+   = area-weighted mean change over the truth patch; ``region`` = elements and mean change of the
+   largest connected region reported (``res.regions[0]``); ``err x`` = max relative paired
+   frequency error before / after; ``resid`` = weighted residual norm after / before; ``x floor``
+   = update seconds / reference seconds (splu and PARDISO references).
+
+Run: ``python benchmarks/bench_regions.py [--cases plate:20400:edge,...] [--json PATH]``
+(``uptime`` is printed before and after: the ratios are measured side by side, the seconds depend
+on the load).
+"""
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "examples"))
+
+DEFAULT_CASES = ("plate:20400:interior,plate:20400:edge,plate:20400:interior+noise,plate:20400:edge+noise,"
+                 "solid:2600,solid:2600+noise,solid:20280,solid:20280+noise,beam:576,beam:1080,beam:576+noise")
+
+
+def build(spec: str):
+    """(case, scoring module) for a case spec (see module doc)."""
+    noisy = spec.endswith("+noise")
+    parts = spec.replace("+noise", "").split(":")
+    kind = parts[0]
+    noise = dict(noise=0.01, frequency_noise=0.001) if noisy else {}
+    if kind == "plate":
+        import localize_plate as mod
+        n, where = int(parts[1]), (parts[2] if len(parts) > 2 else "interior")
+        seed = int(parts[3]) if len(parts) > 3 else 0
+        return mod.build_case(n, patch_elements=max(6, round(300 * n / 20400)), where=where, seed=seed, **noise), mod
+    import localize_bracket as mod
+    seed = int(parts[2]) if len(parts) > 2 else 0
+    if kind == "solid":
+        return mod.build_case(int(parts[1]), seed=seed, **noise), mod
+    if kind == "beam":
+        return mod.tet_beam(int(parts[1]), seed=seed, noise=noise.get("noise", 0.0)), mod
+    raise ValueError(f"unknown case kind {kind!r} in {spec!r}")
+
+
+def reference(model, r: int, k: int, route: str) -> float:
+    """Seconds of one iteration's floor: one eigen-solution of k modes (fresh model, no cache) and
+    r factorizations of K - lam_i M at its r lowest eigenvalues."""
+    import scipy.sparse.linalg as spla
+    from skfem_update.expansion import Factorization
+
+    fresh = model.with_parameters(E=model.parameters["E"])
+    t0 = time.perf_counter()
+    f, _ = fresh.modes(k)
+    t = time.perf_counter() - t0
+    K, M = model.K(), model.M()
+    for li in (2 * np.pi * np.asarray(f[:r])) ** 2:
+        A = (K - li * M).tocsc()
+        t0 = time.perf_counter()
+        if route == "splu":
+            lu = spla.splu(A, permc_spec="COLAMD")
+            del lu
+        else:
+            Factorization(A, "pardiso").free()
+        t += time.perf_counter() - t0
+    return t
+
+
+def score(case, mod, res) -> dict:
+    from skfem_update.localize import _cell_measures
+
+    model = case.model
+    ch = res.changes["E"]
+    meas = _cell_measures(model)
+    s = res.summary()
+    e0, e1 = s["max_frequency_error_before"], s["max_frequency_error_after"]
+    reg = res.regions[0] if res.regions else None
+    return dict(share=mod.patch_share(model, ch, case.patch),
+                patch_mean=float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),
+                region_elements=int(len(reg["elements"])) if reg else 0,
+                region_mean=float(reg["mean_change"]) if reg else 0.0, n_regions=len(res.regions),
+                err_before=e0, err_after=e1, err_factor=e0 / e1 if e1 > 0 else float("inf"),
+                residual_ratio=float(res.cost.get("residual_ratio", np.nan)), status=res.status,
+                stop=res.cost.get("stop"), message=res.message)
+
+
+def one(spec: str) -> dict:
+    import skfem_update as su
+
+    t0 = time.perf_counter()
+    case, mod = build(spec)
+    t_build = time.perf_counter() - t0
+    r, k = len(case.data.frequencies_hz), min(case.model.ndofs - 1, len(case.data.frequencies_hz) + 4)
+    try:
+        import pypardiso  # noqa: F401
+        routes = ["splu", "pardiso"]
+    except ImportError:
+        routes = ["splu"]
+    ref = {rt: [reference(case.model, r, k, rt)] for rt in routes}
+    t0 = time.perf_counter()
+    res = su.update(case.model, case.data, parameters=["E"])
+    wall = time.perf_counter() - t0
+    for rt in routes:
+        ref[rt].append(reference(case.model, r, k, rt))
+    row = dict(case=spec, ndofs=int(case.model.ndofs), nelements=int(case.model.nelements),
+               patch=int(case.patch.size), truth=float(case.change), method=res.method, wall=wall, build=t_build,
+               ref={rt: float(np.mean(v)) for rt, v in ref.items()},
+               ratio={rt: wall / float(np.mean(v)) for rt, v in ref.items()},
+               jacobians=int(res.cost.get("jacobians", 0)), eigensolutions=int(res.cost.get("eigensolutions", 0)),
+               factorizations=int(res.cost.get("factorizations", 0)),
+               peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+    row.update(score(case, mod, res))
+    return row
+
+
+def fmt(rows) -> str:
+    h = (f"{'case':<28}{'DOF':>7}{'elems':>7}{'patch':>6} {'method':<8}{'share':>6}{'p.mean':>7}{'region':>12}"
+         f"{'err x':>8}{'resid':>9}{'sec':>7}{'x splu':>7}{'x pard':>7}{'#jac':>5}{'#eig':>5} status / stop")
+    out = [h, "-" * len(h)]
+    for w in rows:
+        if "error" in w:
+            out.append(f"{w['case']:<28} FAILED: {w['error'][-300:]}")
+            continue
+        reg = f"{w['region_elements']}@{100 * w['region_mean']:+.1f}%"
+        out.append(f"{w['case']:<28}{w['ndofs']:>7}{w['nelements']:>7}{w['patch']:>6} {w['method']:<8}"
+                   f"{w['share']:6.2f}{100 * w['patch_mean']:+6.1f}%{reg:>12}{w['err_factor']:8.0f}"
+                   f"{w['residual_ratio']:9.1e}{w['wall']:7.1f}{w['ratio'].get('splu', np.nan):7.1f}"
+                   f"{w['ratio'].get('pardiso', np.nan):7.1f}{w['jacobians']:5d}{w['eigensolutions']:5d} "
+                   f"{w['status']} / {w['stop']}")
+    out.append("share: sum |dE| in the truth patch + 1 ring / sum |dE|; p.mean: mean change over the truth patch "
+               "(truth -40 %); region: elements@mean change of the largest reported region; err x: max frequency "
+               "error before / after; resid: weighted residual after / before; x splu, x pard: update seconds / "
+               "(1 eigen-solution + r factorizations), measured before and after the update in the same process.")
+    return "\n".join(out)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--cases", default=DEFAULT_CASES)
+    p.add_argument("--json", default=str(ROOT / "reports" / "bench_regions.json"))
+    p.add_argument("--one", help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.one:
+        print("ROW " + json.dumps(one(a.one), default=float))
+        return
+    up0 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    print("uptime before:", up0, flush=True)
+    rows = []
+    env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
+    for spec in a.cases.split(","):
+        pr = subprocess.run([sys.executable, __file__, "--one", spec], capture_output=True, text=True, env=env)
+        line = [x for x in pr.stdout.splitlines() if x.startswith("ROW ")]
+        row = json.loads(line[-1][4:]) if line else dict(case=spec, error=pr.stderr)
+        rows.append(row)
+        print(fmt([row]).splitlines()[-2] if "error" not in row else row["error"][-300:], flush=True)
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(dict(uptime_before=up0, rows=rows), indent=1, default=float))
+    up1 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    print(fmt(rows))
+    print("uptime after: ", up1)
+    Path(a.json).write_text(json.dumps(dict(uptime_before=up0, uptime_after=up1, rows=rows), indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,464 @@
+"""Finishing a region search: piecewise-constant regions whose boundaries move element by element.
+
+The region search of :mod:`skfem_update.localize` explains the data with a few balls of the mesh.
+A ball is the right answer only when the damage is a ball of one of the dictionary's sizes; a
+patch on an edge, in a corner, or two patches leave a misfit the balls cannot remove, and the
+factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issue #20: a region
+3.4x the patch at -18 % for a -40 % patch). This module finishes the answer:
+
+* the change is held as a **partition** of the elements: label 0 (unchanged) or region ``k`` with
+  one relative change ``a_k`` per region (:class:`Partition`);
+* from one Jacobian of the modal-property residual, a **linearized greedy** moves single elements
+  across a boundary (an element of the two rings around region ``k`` joins it, an element of a
+  region leaves it) while every move lowers the linearized misfit with the factors refitted (the
+  factor columns are projected off), and pairs of moves where no single one pays (a boundary
+  element out, its neighbour in: the region slides). A move must pay the model-selection price of
+  one parameter (:class:`StopRule`), so noise is not fitted element by element. The
+  linearization is taken in the log-stiffness ``u = ln(1 + x)`` (see :class:`_Linear`);
+* the batch of moves and the refitted factors are checked on the updated model (one
+  eigen-solution); a batch whose actual decrease falls short of a quarter of the predicted one is
+  halved; the next batch reuses the Jacobian (chord) until a batch fails or finds nothing, then a
+  new Jacobian is taken; the whole search stays within a :class:`Budget` of Jacobians and
+  eigen-solutions.
+
+Each pass costs one Jacobian (one factorization per mode) or one eigen-solution; the moves are
+dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian.
+
+Stop rules (:class:`StopRule`): with measured standard deviations the residual is whitened, and a
+further parameter must lower chi2 by ``ln N`` (BIC); without them the noise variance is not
+assumed but estimated from the residual (model selection with unknown variance:
+``N ln(RSS / N) + k ln N``), so exact data are fitted as far as the moves reach, and the fit is
+finished at ``RSS <= floor^2 RSS_0`` (residuals at ``floor`` = 1e-6 of the start).
+
+What it does not reach (measured, ``docs/notes/regions.md``): below ~1e-3 of the starting
+residual on noise-free data, the single and paired moves change the misfit by 100-1000x more than
+what is left and their linearized effects err by more than that, so the last few boundary
+elements stay where they are; the search then stops short of the floor and says so.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Partition", "StopRule", "refine_partition", "MeshAdjacency"]
+
+
+class StopRule:
+    """What a further parameter must bring, and when the fit is finished.
+
+    ``whitened``: the residual is whitened by measured standard deviations (chi2 with known
+    variance); otherwise the common noise variance is unknown and estimated from the residual.
+
+    Examples
+    --------
+    >>> rule = StopRule(n=100, whitened=False, cost0=1.0)
+    >>> bool(rule.need(1.0, 2) > 0.05), rule.at_floor(1e-13)
+    (True, True)
+    """
+
+    def __init__(self, n: int, whitened: bool, cost0: float, floor: float = 1e-6):
+        from scipy.stats import chi2
+
+        self.n = int(n)
+        self.whitened = bool(whitened)
+        self.cost0 = float(cost0)
+        self.floor = float(floor)
+        self.ln_n = float(np.log(max(self.n, 2)))
+        self.critical = float(chi2.ppf(0.999, self.n)) if self.whitened else None
+
+    def need(self, cost: float, dk: float) -> float:
+        """The misfit decrease that ``dk`` more parameters must bring at misfit ``cost``: ``dk ln N``
+        (chi2, known variance) or ``cost (1 - exp(-dk ln N / N))`` (BIC with the variance estimated
+        from the residual: ``N ln(RSS'/RSS) + dk ln N < 0``)."""
+        if self.whitened:
+            return dk * self.ln_n
+        return float(cost) * -np.expm1(-dk * self.ln_n / self.n)
+
+    def at_floor(self, cost: float) -> bool:
+        """The residual fell to ``floor`` of the start (or, whitened, chi2 is below round-off)."""
+        return float(cost) <= self.floor ** 2 * self.cost0
+
+    def explained(self, cost: float) -> bool:
+        """Known variance: chi2 at or below its 99.9 % quantile. Unknown: the residual at its floor."""
+        if self.whitened:
+            return float(cost) <= self.critical
+        return self.at_floor(cost)
+
+    def describe(self) -> str:
+        if self.whitened:
+            return f"BIC on chi2 with the measured standard deviations ({self.ln_n:.3g} per parameter)"
+        return (f"BIC with the noise variance estimated from the residual (N ln(RSS/N) + k ln N, N = {self.n}); "
+                f"floor: residual {self.floor:.0e} of the start")
+
+
+class MeshAdjacency:
+    """Node-sharing neighbourhoods of the elements of a mesh (``cells``: (n_elements, n_vertices))."""
+
+    def __init__(self, cells: np.ndarray, n_nodes: int | None = None):
+        self.cells = np.asarray(cells, dtype=np.int64)
+        self.n_nodes = int(self.cells.max()) + 1 if n_nodes is None else int(n_nodes)
+
+    @property
+    def n_elements(self) -> int:
+        return int(self.cells.shape[0])
+
+    def grow(self, mask: np.ndarray, rings: int = 1) -> np.ndarray:
+        """Boolean mask of ``mask`` grown by ``rings`` layers of node-adjacent elements."""
+        sel = np.asarray(mask, dtype=bool).copy()
+        for _ in range(int(rings)):
+            node = np.zeros(self.n_nodes, dtype=bool)
+            node[self.cells[sel].ravel()] = True
+            sel |= node[self.cells].any(axis=1)
+        return sel
+
+
+@dataclass
+class Partition:
+    """Piecewise-constant change: ``labels`` (n,) with 0 = unchanged and k = region k (1-based),
+    ``factors`` (K,) the relative change of each region."""
+
+    labels: np.ndarray
+    factors: np.ndarray
+
+    @property
+    def x(self) -> np.ndarray:
+        return np.r_[0.0, self.factors][self.labels]
+
+    @property
+    def n_regions(self) -> int:
+        return int(self.factors.size)
+
+    def members(self, k: int) -> np.ndarray:
+        """Elements of region ``k`` (1-based)."""
+        return np.flatnonzero(self.labels == k)
+
+    @classmethod
+    def from_x(cls, x: np.ndarray) -> "Partition":
+        """Regions = the distinct nonzero values of ``x`` (overlapping balls give one region per
+        overlap pattern), largest sum |change| first."""
+        x = np.asarray(x, dtype=float)
+        nz = np.flatnonzero(x != 0)
+        vals, inv = np.unique(x[nz], return_inverse=True)
+        weight = np.bincount(inv, minlength=vals.size) * np.abs(vals)
+        order = np.argsort(-weight, kind="stable")
+        rank = np.empty_like(order)
+        rank[order] = np.arange(order.size)
+        labels = np.zeros(x.size, dtype=np.int64)
+        labels[nz] = rank[inv] + 1
+        return cls(labels=labels, factors=vals[order].astype(float))
+
+    def compact(self) -> "Partition":
+        """Empty regions removed, labels renumbered (order kept)."""
+        counts = np.bincount(self.labels, minlength=self.n_regions + 1)[1:]
+        keep = np.flatnonzero(counts > 0)
+        new = np.zeros(self.n_regions + 1, dtype=np.int64)
+        new[keep + 1] = np.arange(1, keep.size + 1)
+        return Partition(labels=new[self.labels], factors=self.factors[keep].copy())
+
+
+def _orth(F: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of the range of the columns of F (rank-revealing SVD)."""
+    if F.shape[1] == 0:
+        return np.zeros((F.shape[0], 0))
+    U, s, _ = np.linalg.svd(F, full_matrices=False)
+    return U[:, s > 1e-12 * max(float(s.max(initial=0.0)), 1e-300)]
+
+
+class _Linear:
+    """The linearized residual around the current point in the log-stiffness variables
+    ``u = ln(1 + x)``: ``r + J_U diag(1 + x) (u' - u)`` for a partition u' whose changes lie in U
+    (``pos``: element -> column of ``J_U``, -1 outside).
+
+    Why ln(1 + x): a soft inclusion changes the strain energy about as ``(s - 1) / (1 + (s - 1) / 2)``
+    of its stiffness ratio s = 1 + x (it sheds strain to its surroundings), which ln s follows to
+    second order; on a -40 % patch (2,000-DOF plate, near the solution) the linearized misfit at
+    the truth was 146 in x and 2.6 in u against 0.31 where the linearization was taken."""
+
+    def __init__(self, J_U, pos, r, part):
+        self.J, self.pos, self.r, self.part = J_U, pos, r, part
+        self.x0 = part.x
+        self.u0 = np.log1p(self.x0)
+
+    def columns(self, els):
+        """Columns d r / d u of the elements ``els`` (N x len(els))."""
+        return self.J[:, self.pos[els]] * (1.0 + self.x0[els])[None, :]
+
+    def factor_columns(self, labels, K):
+        """Response of each region's log-factor: the sum of its elements' columns (N x K)."""
+        F = np.zeros((self.J.shape[0], K))
+        for k in range(1, K + 1):
+            els = np.flatnonzero(labels == k)
+            if els.size:
+                F[:, k - 1] = self.columns(els).sum(axis=1)
+        return F
+
+    def residual(self, labels, factors):
+        u = np.log1p(np.r_[0.0, factors])[labels]
+        d = np.flatnonzero(u != self.u0)
+        return self.r + self.columns(d) @ (u[d] - self.u0[d])
+
+    def refit(self, labels, lo_f, hi_f):
+        """Factors refitted by bounded linear least squares at fixed labels and the predicted misfit
+        (:func:`bounded_factors`, in u)."""
+        a0 = self.part.factors
+        rho = self.residual(labels, a0)
+        F = self.factor_columns(labels, a0.size)
+        b0 = np.log1p(a0)
+        b = bounded_factors(F, rho, b0, np.log1p(np.maximum(lo_f, -0.98)), np.log1p(hi_f))
+        rho = rho + F @ (b - b0)
+        return np.expm1(b), float(rho @ rho)
+
+
+#: largest change of a region's log-stiffness ln(1 + a) per linearized step (0.5: a factor 1.65
+#: on the stiffness); a step within this trust region keeps the prediction useful
+TRUST = 0.5
+
+
+def bounded_factors(F, rho, a0, lo_f, hi_f):
+    """Least-squares ``a`` minimizing ``||rho + F (a - a0)||`` within ``[lo_f, hi_f]`` and the
+    trust region ``|a - a0| <= TRUST``."""
+    if a0.size == 0:
+        return a0.copy()
+    from scipy.optimize import lsq_linear
+
+    lo = np.maximum(lo_f, a0 - TRUST)
+    hi = np.minimum(hi_f, a0 + TRUST)
+    start = np.clip(a0, lo, hi)
+    lo, hi = np.minimum(lo, start), np.maximum(hi, start)
+    hi = np.where(hi > lo, hi, lo + 1e-12)
+    sol = lsq_linear(F, -(rho + F @ (start - a0)) + F @ start, bounds=(lo, hi), method="bvls")
+    return sol.x
+
+
+def _candidates(part, adj, U_mask, rings=2):
+    """(element, target label) pairs: elements of the ``rings`` rings around region k (inside U)
+    may join k; every element of a region may leave it (target 0)."""
+    els, tgt = [], []
+    for k in range(1, part.n_regions + 1):
+        inside = part.labels == k
+        ring = adj.grow(inside, rings) & ~inside & U_mask
+        e = np.flatnonzero(ring)
+        els.append(e)
+        tgt.append(np.full(e.size, k))
+    sup = np.flatnonzero(part.labels > 0)
+    els.append(sup)
+    tgt.append(np.zeros(sup.size, dtype=np.int64))
+    return np.concatenate(els).astype(np.int64), np.concatenate(tgt).astype(np.int64)
+
+
+class _MoveModel:
+    """The linearized misfit of single moves (and pairs of moves) with every factor refitted: the
+    factor columns are projected off, ``delta_j = 2 c_j g_j + c_j^2 h_j`` for a move of coefficient
+    ``c_j`` (target log-factor minus present) along the projected column ``P J_j``."""
+
+    def __init__(self, lin, cand_e, cand_k):
+        part = lin.part
+        self.fext = np.log1p(np.r_[0.0, part.factors])
+        self.labels = part.labels.copy()
+        self.cand_e, self.cand_k = cand_e, cand_k
+        self.Jc = lin.columns(cand_e)
+        self.tgt = self.fext[cand_k]
+        self.xc = self.fext[self.labels[cand_e]]
+        self.hn = np.einsum("ij,ij->j", self.Jc, self.Jc)
+        self.rho = lin.r.copy()
+        self.F = lin.factor_columns(self.labels, part.n_regions)
+        self.blocked = np.zeros(cand_e.size, dtype=bool)
+
+    def deltas(self):
+        """(single-move decreases delta (m,), projected residual norm^2, Q)."""
+        Q = _orth(self.F)
+        rp = self.rho - Q @ (Q.T @ self.rho)
+        QJ = Q.T @ self.Jc
+        self._Q, self._QJ = Q, QJ
+        coef = self.tgt - self.xc
+        delta = 2.0 * coef * (self.Jc.T @ rp) + coef ** 2 * (self.hn - np.einsum("ij,ij->j", QJ, QJ))
+        delta[self.blocked | (coef == 0)] = np.inf
+        return delta, float(rp @ rp)
+
+    def best_pair(self, delta, n_best: int = 60):
+        """The best pair of moves of two different elements among the ``n_best`` best single ones:
+        (i, j, delta_pair) or None. A pair can pay where neither move alone does (a boundary
+        element out, its neighbour in: the region slides)."""
+        ok = np.flatnonzero(np.isfinite(delta))
+        if ok.size < 2:
+            return None
+        top = ok[np.argsort(delta[ok])[:n_best]]
+        coef = (self.tgt - self.xc)[top]
+        P = self.Jc[:, top] - self._Q @ self._QJ[:, top]
+        D = delta[top][:, None] + delta[top][None, :] + 2.0 * np.outer(coef, coef) * (P.T @ P)
+        D[self.cand_e[top][:, None] == self.cand_e[top][None, :]] = np.inf
+        i, j = np.unravel_index(int(np.argmin(D)), D.shape)
+        return int(top[i]), int(top[j]), float(D[i, j])
+
+    def apply(self, j):
+        e, k_new = self.cand_e[j], self.cand_k[j]
+        k_old = self.labels[e]
+        col = self.Jc[:, j]
+        self.rho += (self.tgt[j] - self.xc[j]) * col
+        if k_old > 0:
+            self.F[:, k_old - 1] -= col
+        if k_new > 0:
+            self.F[:, k_new - 1] += col
+        self.labels[e] = k_new
+        same = self.cand_e == e
+        self.xc[same] = self.tgt[j]
+        self.blocked |= same
+
+
+def _greedy_moves(lin, cand_e, cand_k, need, max_moves):
+    """Moves (indices into the candidates), best first: each the largest decrease of the linearized
+    misfit with every factor refitted, while it exceeds ``need(cost)`` (a pair of moves: twice
+    that, tried when no single move pays); an element moves at most once per batch."""
+    mm = _MoveModel(lin, cand_e, cand_k)
+    seq = []
+    while len(seq) < int(max_moves):
+        delta, cost = mm.deltas()
+        j = int(np.argmin(delta))
+        if delta[j] < -need(cost):
+            mm.apply(j)
+            seq.append(j)
+            continue
+        pair = mm.best_pair(delta)
+        if pair is None or not pair[2] < -2.0 * need(cost):
+            break
+        for q in pair[:2]:
+            mm.apply(q)
+            seq.append(q)
+    return seq
+
+
+def _labels_after(part, cand_e, cand_k, seq):
+    labels = part.labels.copy()
+    labels[cand_e[seq]] = cand_k[seq]
+    return labels
+
+
+def _factor_range(labels, K, lo, hi):
+    """Admissible factor of each region: the intersection of its elements' bounds, kept off a
+    bound of -1 (a vanishing modulus makes the model singular)."""
+    lo_f, hi_f = np.full(K, -np.inf), np.full(K, np.inf)
+    for k in range(1, K + 1):
+        m = labels == k
+        if m.any():
+            lo_f[k - 1], hi_f[k - 1] = float(np.max(lo[m])), float(np.min(hi[m]))
+    return np.where(lo_f <= -1.0, -0.98, lo_f), hi_f
+
+
+#: above this many elements the refinement's Jacobians cover only the regions and three rings
+#: around them (the element products of the whole mesh would dominate); below, the whole mesh,
+#: so the next region can be screened on the same linearization
+FULL_JACOBIAN_ELEMENTS = 200_000
+
+
+@dataclass
+class Fit:
+    """The search's state: the evaluated ``point``, its ``partition`` and, when taken there, the
+    Jacobian block ``J`` over the elements ``cols`` (``pos``: element -> column, -1 outside);
+    ``fresh``: ``J`` was taken at ``point`` (else it is a chord Jacobian of an earlier point)."""
+
+    point: object
+    partition: Partition
+    J: np.ndarray | None = None
+    cols: np.ndarray | None = None
+    pos: np.ndarray | None = None
+    fresh: bool = False
+
+    def jacobian(self, prob, adj, counters, full: bool = True, rings: int = 3):
+        """The Jacobian at the point (kept): every element (``full``) or the regions and ``rings``
+        rings around them; a kept full Jacobian serves any request."""
+        import time
+
+        if self.J is not None and (self.cols.size == adj.n_elements or not full):
+            return self
+        U = np.ones(adj.n_elements, dtype=bool) if full else adj.grow(self.partition.labels > 0, rings)
+        cols = np.flatnonzero(U)
+        t0 = time.perf_counter()
+        self.J = prob.jacobian_at(self.point, cols=None if full else cols)
+        counters["jacobian_seconds"] = counters.get("jacobian_seconds", 0.0) + time.perf_counter() - t0
+        counters["jacobians"] = counters.get("jacobians", 0) + 1
+        self.cols = cols
+        self.pos = np.full(adj.n_elements, -1, dtype=np.int64)
+        self.pos[cols] = np.arange(cols.size)
+        self.fresh = True
+        return self
+
+
+def _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, tries=3):
+    """Apply the first t moves of ``seq`` (t = all, half, a quarter; none: a factor step) with the
+    factors refitted; accept the first whose actual decrease reaches a quarter of the predicted
+    one. Returns (Fit, n_moves) or None."""
+    part, point = lin.part, fit.point
+    ts = [0] if not seq else sorted({max(1, len(seq) >> s) for s in range(tries)}, reverse=True)
+    for t in ts:
+        labels = _labels_after(part, cand_e, cand_k, seq[:t])
+        lo_f, hi_f = _factor_range(labels, part.n_regions, lo, hi)
+        a, pred = lin.refit(labels, lo_f, hi_f)
+        if point.cost - pred <= (0.0 if t else 1e-3 * point.cost):
+            continue
+        if not budget.allows(eigensolutions=1):
+            return None
+        new = Partition(labels=labels, factors=a).compact()
+        pt = prob.at(new.x, near=point)
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        if pt.cost < point.cost and point.cost - pt.cost >= 0.25 * (point.cost - pred):
+            return Fit(point=pt, partition=new), t
+    return None
+
+
+class Budget:
+    """Caps on the Jacobians (one factorization per mode each) and eigen-solutions a search may
+    spend; ``counters`` holds what was spent."""
+
+    def __init__(self, counters: dict, jacobians: int, eigensolutions: int):
+        self.counters, self.jacobians, self.eigensolutions = counters, int(jacobians), int(eigensolutions)
+
+    def allows(self, jacobians: int = 0, eigensolutions: int = 0) -> bool:
+        c = self.counters
+        return (c.get("jacobians", 0) + jacobians <= self.jacobians
+                and c.get("eigensolutions", 0) + eigensolutions <= self.eigensolutions)
+
+
+def refine_partition(prob, fit: Fit, lo, hi, rule: StopRule, adj: MeshAdjacency, counters: dict,
+                     max_iter: int = 12, log=None, max_moves: int | None = None, budget: Budget | None = None):
+    """Move region boundaries element by element from ``fit`` until the misfit reaches its floor,
+    no move pays ``rule``, ``max_iter`` passes, or the ``budget`` is spent (see module doc).
+
+    ``prob``: an objective with ``at(x, near)`` and ``jacobian_at(point, cols)`` over one parameter
+    per element; ``lo``, ``hi``: element bounds. Returns (Fit, reason) with reason one of
+    "floor", "no significant move", "no decrease", "max_iter", "budget"; the returned Fit keeps
+    its Jacobian when that was taken at its point.
+    """
+    full = adj.n_elements <= FULL_JACOBIAN_ELEMENTS
+    budget = Budget(counters, 10 ** 9, 10 ** 9) if budget is None else budget
+    for _ in range(int(max_iter)):
+        if rule.at_floor(fit.point.cost):
+            return fit, "floor"
+        if fit.J is None and not budget.allows(jacobians=1, eigensolutions=1):
+            return fit, "budget"
+        if not budget.allows(eigensolutions=1):
+            return fit, "budget"
+        fit = fit.jacobian(prob, adj, counters, full=full)
+        part = fit.partition
+        lin = _Linear(fit.J, fit.pos, fit.point.r, part)
+        U = np.zeros(adj.n_elements, dtype=bool)
+        U[fit.cols] = True
+        cand_e, cand_k = _candidates(part, adj, U)
+        n_sup = int(np.count_nonzero(part.labels))
+        seq = _greedy_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0),
+                            max(10, n_sup // 2) if max_moves is None else max_moves)
+        got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget)
+        if got is not None:
+            new, t = got
+            # chord: the next pass reuses this Jacobian at the new point (refreshed when it fails)
+            new.J, new.cols, new.pos = fit.J, fit.cols, fit.pos
+            fit = new
+            counters["moves"] = counters.get("moves", 0) + t
+            counters["refine_passes"] = counters.get("refine_passes", 0) + 1
+            if log is not None:
+                log(fit, t)
+            continue
+        if fit.fresh:
+            return fit, ("no significant move" if not seq else "no decrease")
+        fit = Fit(point=fit.point, partition=fit.partition)
+    return fit, "max_iter"
