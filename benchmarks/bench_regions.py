@@ -3,9 +3,10 @@
 Cases (builders in ``examples/localize_plate.py`` and ``examples/localize_bracket.py``; the updater
 sees the analytical model and the data only, the truth patch is used for scoring after the run):
 
-* ``plate:NDOF:WHERE[:SEED]`` -- plane-stress cantilever plate, E -40 % in a patch of 1.5 % of the
-  elements (300 at 20,400 DOF, 29 at 2,000), 6 modes at 38 sensors; WHERE = interior | edge |
-  corner | root | two (two disjoint patches of half the elements each);
+* ``plate:NDOF:WHERE[:SEED[:ASPECT[:ORDER]]]`` -- plane-stress cantilever plate, E -40 % in a patch
+  of 1.5 % of the elements (300 at 20,400 DOF, 29 at 2,000), 6 modes at 38 sensors; WHERE =
+  interior | edge | corner | root | two (two disjoint patches of half the elements each); ASPECT =
+  length / height (default 2); ORDER 2: P2 triangles;
 * ``solid:NDOF[:SEED]`` -- 3D tet block 4 x 1 x 0.6 clamped at x = 0, E -40 % in a ball of 1.5 % of
   the tets, 6 modes at 42 sensors on the top face;
 * ``beam:NEL[:SEED]`` -- the slender tet beam of issue #20 (576 or 1,080 tets, 15 soft tets, 8 modes
@@ -49,6 +50,10 @@ DEFAULT_CASES = ("plate:20400:interior,plate:20400:edge,plate:20400:interior+noi
                  "solid:2600,solid:2600+noise,solid:20280,solid:20280+noise,beam:576,beam:1080,beam:576+noise")
 
 
+#: extra keywords of the update (``--method``: e.g. the balls alone for comparison)
+UPDATE_KW: dict = {}
+
+
 def build(spec: str):
     """(case, scoring module) for a case spec (see module doc)."""
     noisy = spec.endswith("+noise")
@@ -59,7 +64,12 @@ def build(spec: str):
         import localize_plate as mod
         n, where = int(parts[1]), (parts[2] if len(parts) > 2 else "interior")
         seed = int(parts[3]) if len(parts) > 3 else 0
-        return mod.build_case(n, patch_elements=max(6, round(300 * n / 20400)), where=where, seed=seed, **noise), mod
+        aspect = float(parts[4]) if len(parts) > 4 else None
+        order = int(parts[5]) if len(parts) > 5 else 1
+        # the patch: 1.5 % of the elements (300 of the 20,160 of the 20,400-DOF plate of issue #20)
+        n_el = 20160 * n / 20400 if aspect is None and order == 1 else 2 * np.prod(mod.grid_for(n // order ** 2))
+        return mod.build_case(n, patch_elements=max(6, round(0.015 * n_el * 300 / 302.4)), where=where, seed=seed,
+                              aspect=aspect, order=order, **noise), mod
     import localize_bracket as mod
     seed = int(parts[2]) if len(parts) > 2 else 0
     if kind == "solid":
@@ -76,6 +86,7 @@ def reference(model, r: int, k: int, route: str) -> float:
     from skfem_update.expansion import Factorization
 
     fresh = model.with_parameters(E=model.parameters["E"])
+    fresh.K(), fresh.M()                                 # assembly is not part of the floor
     t0 = time.perf_counter()
     f, _ = fresh.modes(k)
     t = time.perf_counter() - t0
@@ -124,7 +135,7 @@ def one(spec: str) -> dict:
         routes = ["splu"]
     ref = {rt: [reference(case.model, r, k, rt)] for rt in routes}
     t0 = time.perf_counter()
-    res = su.update(case.model, case.data, parameters=["E"])
+    res = su.update(case.model, case.data, parameters=["E"], **UPDATE_KW)
     wall = time.perf_counter() - t0
     for rt in routes:
         ref[rt].append(reference(case.model, r, k, rt))
@@ -141,7 +152,7 @@ def one(spec: str) -> dict:
 
 def fmt(rows) -> str:
     h = (f"{'case':<28}{'DOF':>7}{'elems':>7}{'patch':>6} {'method':<8}{'share':>6}{'p.mean':>7}{'region':>12}"
-         f"{'err x':>8}{'resid':>9}{'sec':>7}{'x splu':>7}{'x pard':>7}{'#jac':>5}{'#eig':>5} status / stop")
+         f"{'err0 %':>7}{'err x':>8}{'resid':>9}{'sec':>7}{'x splu':>7}{'x pard':>7}{'#jac':>5}{'#eig':>5} status / stop")
     out = [h, "-" * len(h)]
     for w in rows:
         if "error" in w:
@@ -149,13 +160,14 @@ def fmt(rows) -> str:
             continue
         reg = f"{w['region_elements']}@{100 * w['region_mean']:+.1f}%"
         out.append(f"{w['case']:<28}{w['ndofs']:>7}{w['nelements']:>7}{w['patch']:>6} {w['method']:<8}"
-                   f"{w['share']:6.2f}{100 * w['patch_mean']:+6.1f}%{reg:>12}{w['err_factor']:8.0f}"
+                   f"{w['share']:6.2f}{100 * w['patch_mean']:+6.1f}%{reg:>12}{100 * w['err_before']:7.3f}"
+                   f"{w['err_factor']:8.0f}"
                    f"{w['residual_ratio']:9.1e}{w['wall']:7.1f}{w['ratio'].get('splu', np.nan):7.1f}"
                    f"{w['ratio'].get('pardiso', np.nan):7.1f}{w['jacobians']:5d}{w['eigensolutions']:5d} "
                    f"{w['status']} / {w['stop']}")
     out.append("share: sum |dE| in the truth patch + 1 ring / sum |dE|; p.mean: mean change over the truth patch "
-               "(truth -40 %); region: elements@mean change of the largest reported region; err x: max frequency "
-               "error before / after; resid: weighted residual after / before; x splu, x pard: update seconds / "
+               "(truth -40 %); region: elements@mean change of the largest reported region; err0: max relative "
+               "frequency error of the analytical model; err x: max frequency error before / after; resid: weighted residual after / before; x splu, x pard: update seconds / "
                "(1 eigen-solution + r factorizations), measured before and after the update in the same process.")
     return "\n".join(out)
 
@@ -164,8 +176,17 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cases", default=DEFAULT_CASES)
     p.add_argument("--json", default=str(ROOT / "reports" / "bench_regions.json"))
+    p.add_argument("--method", default="auto", help="update method (default: the auto choice)")
+    p.add_argument("--balls-only", action="store_true",
+                   help="regions without the boundary refinement (the search before it), for comparison")
     p.add_argument("--one", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    UPDATE_KW.update(method=a.method)
+    if a.balls_only:
+        import functools
+
+        import skfem_update.localize as loc
+        loc.localize_regions = functools.partial(loc.localize_regions, refine=False)
     if a.one:
         print("ROW " + json.dumps(one(a.one), default=float))
         return
@@ -173,8 +194,10 @@ def main(argv=None):
     print("uptime before:", up0, flush=True)
     rows = []
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
+    extra = ["--method", a.method] + (["--balls-only"] if a.balls_only else [])
     for spec in a.cases.split(","):
-        pr = subprocess.run([sys.executable, __file__, "--one", spec], capture_output=True, text=True, env=env)
+        pr = subprocess.run([sys.executable, __file__, "--one", spec] + extra, capture_output=True, text=True,
+                            env=env)
         line = [x for x in pr.stdout.splitlines() if x.startswith("ROW ")]
         row = json.loads(line[-1][4:]) if line else dict(case=spec, error=pr.stderr)
         rows.append(row)

@@ -32,10 +32,12 @@ class Case:
     change: float                    # truth: relative change of E in the patch
 
 
-def plate(nx: int, ny: int, length: float = 2.0, height: float = 1.0):
-    """The analytical plate model: nx x ny rectangles split in two triangles, clamped at x = 0."""
+def plate(nx: int, ny: int, length: float = 2.0, height: float = 1.0, order: int = 1):
+    """The analytical plate model: nx x ny rectangles split in two triangles (P1, or P2 with
+    ``order=2``), clamped at x = 0."""
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, length, nx + 1), np.linspace(0, height, ny + 1))
-    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    elem = {1: skfem.ElementTriP1, 2: skfem.ElementTriP2}[int(order)]()
+    basis = skfem.Basis(mesh, skfem.ElementVector(elem))
     k, m = su.plane_stress_forms(nu=0.3)
     return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
@@ -104,18 +106,18 @@ def sensor_grid(model, n_sensors: int):
 
 def build_case(ndofs: int = 20400, patch_elements: int = 300, change: float = -0.4, n_modes: int = 6,
                n_sensors: int = 38, noise: float = 0.0, seed: int = 0, where: str = "interior",
-               aspect: float | None = None, frequency_noise: float | None = None) -> Case:
+               aspect: float | None = None, frequency_noise: float | None = None, order: int = 1) -> Case:
     """The case at about ``ndofs`` free DOF (``aspect``: length / height of the plate, default 2;
-    the patch placed by ``where``, see :func:`disk_patch`). With ``noise`` > 0 the data carry
-    standard deviations: ``noise`` on the shapes, ``frequency_noise`` (default noise / 10) on the
-    frequencies."""
+    the patch placed by ``where``, see :func:`disk_patch`; ``order`` 2: P2 triangles on the grid
+    of about ``ndofs`` / 4 P1 DOF). With ``noise`` > 0 the data carry standard deviations:
+    ``noise`` on the shapes, ``frequency_noise`` (default noise / 10) on the frequencies."""
     rng = np.random.default_rng(seed)
     length = 2.0 if aspect is None else 1.0 * aspect
-    if ndofs == 20400 and aspect is None:
+    if ndofs == 20400 and aspect is None and order == 1:
         nx, ny = 120, 84
     else:
-        nx, ny = grid_for(ndofs, aspect=120 / 84 * length / 2.0)
-    model = plate(nx, ny, length=length)
+        nx, ny = grid_for(ndofs if order == 1 else ndofs // 4, aspect=120 / 84 * length / 2.0)
+    model = plate(nx, ny, length=length, order=order)
     patch = disk_patch(model, patch_elements, rng, where)
     E = model.parameters["E"].copy()
     E[patch] *= 1.0 + change

@@ -68,10 +68,17 @@ class RegionDictionary:
     B: sp.csc_matrix
     centres: np.ndarray
     radii: np.ndarray
+    min_elements: int = 1
 
     @property
     def size(self) -> int:
         return int(self.B.shape[1])
+
+    @property
+    def resolution(self) -> int:
+        """Elements of the smallest ball inside the mesh (at least 1): finer than this, modal data
+        see no shape (balls cut by the boundary hold fewer)."""
+        return max(1, int(self.min_elements))
 
 
 def element_centroids(model, group: int = 0) -> np.ndarray:
@@ -131,7 +138,7 @@ def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, ma
     rows = np.concatenate(cols)
     colidx = np.repeat(np.arange(len(cols)), [m.size for m in cols])
     B = sp.csc_matrix((np.ones(rows.size), (rows, colidx)), shape=(n, len(cols)))
-    return RegionDictionary(B=B, centres=np.array(centres), radii=np.array(radii))
+    return RegionDictionary(B=B, centres=np.array(centres), radii=np.array(radii), min_elements=min_elements)
 
 
 def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int = 0) -> list:
@@ -338,7 +345,7 @@ def _exchange(st, need_fn, log):
 def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter: int = 3, polish_tol: float = 0.1,
                      refit_iter: int = 3, whitened: bool = False, dictionary: RegionDictionary | None = None,
                      history=None, refine: bool = True, refine_iter: int = 12, floor: float = 1e-6,
-                     max_jacobians: int = 6, max_eigensolutions: int = 16) -> dict:
+                     max_jacobians: int = 5, max_eigensolutions: int = 14) -> dict:
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
     ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
@@ -411,14 +418,17 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
     fit = Fit(point=p0, partition=Partition(labels=np.zeros(model.nelements, dtype=np.int64), factors=np.zeros(0)))
     chosen, message, reason = [], f"max_terms={max_terms} regions selected", "max_terms"
     for _ in range(max_terms):
-        if rule.explained(fit.point.cost):
-            message = "the data are explained" if rule.whitened else "the residual is at its floor"
+        # chi2 within its critical value stops the search once a region was found; before, the first
+        # region must still be screened: a change that shows clearly in a few residuals (the
+        # frequencies) can hide in the chi2 of many (the shapes), and it must pay its BIC price anyway
+        if rule.at_floor(fit.point.cost) or (chosen and rule.explained(fit.point.cost)):
+            message = "the residual is at its floor" if rule.at_floor(fit.point.cost) else "the data are explained"
             break
         if not budget.allows(jacobians=0 if fit.fresh and fit.cols.size == model.nelements else 1, eigensolutions=3):
             message, reason = "the budget of Jacobians and eigen-solutions is spent", "budget"
             break
         fit = fit.jacobian(prob, adj, counters, full=True)
-        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters)
+        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution)
         if got is None:
             break
         chosen.append(k)
@@ -435,7 +445,7 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
                 cost=pt.cost, cost0=p0.cost, dictionary=dictionary, partition=part, reason=reason, rule=rule)
 
 
-def _add_region(prob, fit, B, lo, hi, rule, counters):
+def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
     """The best ball of the dictionary as a new region over the elements in no region yet (screened
     on ``fit``'s Jacobian with the present factors refitted), one bounded Gauss-Newton step on all
     factors (halved up to twice when it fails). Returns (Fit or None, ball, message)."""
@@ -452,7 +462,9 @@ def _add_region(prob, fit, B, lo, hi, rule, counters):
     gain = projected_gains(np.hstack([D, lin.factor_columns(part.labels, K)]), point.r,
                            list(range(D.shape[1], D.shape[1] + K)), np.r_[lo_b, np.zeros(K)],
                            np.r_[hi_b, np.zeros(K)])[:D.shape[1]]
-    gain[np.diff(Bf.indptr) == 0] = -1.0
+    # a new region needs at least the dictionary's resolution of elements in no region yet: a ball
+    # that mostly overlaps a region would add a speck whose factor only fits what is left over
+    gain[np.diff(Bf.indptr) < resolution] = -1.0
     counters["screen_seconds"] += time.perf_counter() - t0
     k = int(np.argmax(gain))
     need = rule.need(point.cost, 2.0)

@@ -1001,9 +1001,11 @@ def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before
     nm = ps.names[0]
     rule = out["rule"]
     cost = dict(out["counters"], factorizations=prob.n_factorizations, eigensolutions=prob.n_eigensolutions,
-                chi2_before=out["cost0"], chi2_after=out["cost"],
-                **({"chi2_critical": rule.critical} if whitened else {}), noise="measured" if whitened else "estimated from the residual", stop=out["reason"],
+                chi2_before=out["cost0"], chi2_after=out["cost"], stop=out["reason"],
+                noise="measured" if whitened else "estimated from the residual",
                 residual_ratio=float(np.sqrt(out["cost"] / out["cost0"])) if out["cost0"] > 0 else 0.0)
+    if whitened:
+        cost["chi2_critical"] = rule.critical
     res = UpdateResult(
         model=upd, initial_model=model, data=data, parameters=ps.names, changes=changes, x=x,
         labels=[ps.label(k) for k in range(ps.size)], history=history, expanded_shapes=V, sensor_dofs=rows,
@@ -1021,7 +1023,10 @@ def _update_regions(model, data, ps, rows, lo, hi, mass, strict, t_start, before
         what = (f"chi2 = {out['cost']:.4g} stays above its critical value {rule.critical:.4g}" if whitened else
                 f"the residual is {cost['residual_ratio']:.3g} of the start, above its floor {rule.floor:.0e}")
         res.message += f"; {what}: the regions found do not explain the data"
-    stopped = "no_step" if not out["regions"] else ("max_iter" if out["reason"] == "max_iter" else "stagnated")
+    # a cap (passes, regions, the budget of Jacobians and eigen-solutions) ends as "max_iter"; a search
+    # that found no further significant move or decrease as "stagnated"
+    stopped = "no_step" if not out["regions"] else (
+        "max_iter" if out["reason"] in ("max_iter", "budget", "max_terms") else "stagnated")
     return _finalize(res, out["cost0"], out["cost"], bool(out["regions"]) and explained, stopped, strict)
 
 
