@@ -44,9 +44,9 @@ def run(case, method: str) -> dict:
     t = time.perf_counter() - t0
     ch, s = res.changes["E"], res.summary()
     meas = _cell_measures(case.model)
-    return dict(seconds=t, status=res.status, share=share_inside(case.model, ch, case.patch, 1),
-                patch_mean=float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),
-                err=s["max_frequency_error_before"] / max(s["max_frequency_error_after"], 1e-300))
+    return {"seconds": t, "status": res.status, "share": share_inside(case.model, ch, case.patch, 1),
+                "patch_mean": float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),
+                "err": s["max_frequency_error_before"] / max(s["max_frequency_error_after"], 1e-300)}
 
 
 def main(argv=None):
@@ -54,7 +54,7 @@ def main(argv=None):
     p.add_argument("--cases", default="30,56,126,280,560,beam576")
     p.add_argument("--skip-greedy-above", type=int, default=10 ** 9, help="elements above which greedy is not run")
     a = p.parse_args(argv)
-    print("uptime before:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip(), flush=True)
+    print("uptime before:", subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip(), flush=True)
     print(f"{'case':<10}{'elements':>9}{'patch':>6}  {'method':<8}{'seconds':>9}{'share':>7}{'p.mean':>8}{'err x':>12}  status")
     for spec in a.cases.split(","):
         case = case_for(spec)
@@ -64,7 +64,7 @@ def main(argv=None):
             w = run(case, method)
             print(f"{spec:<10}{case.model.nelements:>9}{case.patch.size:>6}  {method:<8}{w['seconds']:9.1f}"
                   f"{w['share']:7.2f}{100 * w['patch_mean']:+7.1f}%{w['err']:12.3g}  {w['status']}", flush=True)
-    print("uptime after: ", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
+    print("uptime after: ", subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip())
 
 
 if __name__ == "__main__":

@@ -59,7 +59,7 @@ def build(spec: str):
     noisy = spec.endswith("+noise")
     parts = spec.replace("+noise", "").split(":")
     kind = parts[0]
-    noise = dict(noise=0.01, frequency_noise=0.001) if noisy else {}
+    noise = {"noise": 0.01, "frequency_noise": 0.001} if noisy else {}
     if kind == "plate":
         import localize_plate as mod
         n, where = int(parts[1]), (parts[2] if len(parts) > 2 else "interior")
@@ -83,6 +83,7 @@ def reference(model, r: int, k: int, route: str) -> float:
     """Seconds of one iteration's floor: one eigen-solution of k modes (fresh model, no cache) and
     r factorizations of K - lam_i M at its r lowest eigenvalues."""
     import scipy.sparse.linalg as spla
+
     from skfem_update.expansion import Factorization
 
     fresh = model.with_parameters(E=model.parameters["E"])
@@ -112,13 +113,13 @@ def score(case, mod, res) -> dict:
     s = res.summary()
     e0, e1 = s["max_frequency_error_before"], s["max_frequency_error_after"]
     reg = res.regions[0] if res.regions else None
-    return dict(share=mod.patch_share(model, ch, case.patch),
-                patch_mean=float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),
-                region_elements=int(len(reg["elements"])) if reg else 0,
-                region_mean=float(reg["mean_change"]) if reg else 0.0, n_regions=len(res.regions),
-                err_before=e0, err_after=e1, err_factor=e0 / e1 if e1 > 0 else float("inf"),
-                residual_ratio=float(res.cost.get("residual_ratio", np.nan)), status=res.status,
-                stop=res.cost.get("stop"), message=res.message)
+    return {"share": mod.patch_share(model, ch, case.patch),
+                "patch_mean": float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),
+                "region_elements": len(reg["elements"]) if reg else 0,
+                "region_mean": float(reg["mean_change"]) if reg else 0.0, "n_regions": len(res.regions),
+                "err_before": e0, "err_after": e1, "err_factor": e0 / e1 if e1 > 0 else float("inf"),
+                "residual_ratio": float(res.cost.get("residual_ratio", np.nan)), "status": res.status,
+                "stop": res.cost.get("stop"), "message": res.message}
 
 
 def one(spec: str) -> dict:
@@ -139,20 +140,21 @@ def one(spec: str) -> dict:
     wall = time.perf_counter() - t0
     for rt in routes:
         ref[rt].append(reference(case.model, r, k, rt))
-    row = dict(case=spec, ndofs=int(case.model.ndofs), nelements=int(case.model.nelements),
-               patch=int(case.patch.size), truth=float(case.change), method=res.method, wall=wall, build=t_build,
-               ref={rt: float(np.mean(v)) for rt, v in ref.items()},
-               ratio={rt: wall / float(np.mean(v)) for rt, v in ref.items()},
-               jacobians=int(res.cost.get("jacobians", 0)), eigensolutions=int(res.cost.get("eigensolutions", 0)),
-               factorizations=int(res.cost.get("factorizations", 0)),
-               peak_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)
+    row = {"case": spec, "ndofs": int(case.model.ndofs), "nelements": int(case.model.nelements),
+           "patch": int(case.patch.size), "truth": float(case.change), "method": res.method, "wall": wall,
+           "build": t_build, "ref": {rt: float(np.mean(v)) for rt, v in ref.items()},
+           "ratio": {rt: wall / float(np.mean(v)) for rt, v in ref.items()},
+           "jacobians": int(res.cost.get("jacobians", 0)), "eigensolutions": int(res.cost.get("eigensolutions", 0)),
+           "factorizations": int(res.cost.get("factorizations", 0)),
+           "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
     row.update(score(case, mod, res))
     return row
 
 
 def fmt(rows) -> str:
     h = (f"{'case':<28}{'DOF':>7}{'elems':>7}{'patch':>6} {'method':<8}{'share':>6}{'p.mean':>7}{'region':>12}"
-         f"{'err0 %':>7}{'err x':>8}{'resid':>9}{'sec':>7}{'x splu':>7}{'x pard':>7}{'#jac':>5}{'#eig':>5} status / stop")
+         f"{'err0 %':>7}{'err x':>8}{'resid':>9}{'sec':>7}{'x splu':>7}{'x pard':>7}{'#jac':>5}{'#eig':>5}"
+         " status / stop")
     out = [h, "-" * len(h)]
     for w in rows:
         if "error" in w:
@@ -167,7 +169,8 @@ def fmt(rows) -> str:
                    f"{w['status']} / {w['stop']}")
     out.append("share: sum |dE| in the truth patch + 1 ring / sum |dE|; p.mean: mean change over the truth patch "
                "(truth -40 %); region: elements@mean change of the largest reported region; err0: max relative "
-               "frequency error of the analytical model; err x: max frequency error before / after; resid: weighted residual after / before; x splu, x pard: update seconds / "
+               "frequency error of the analytical model; err x: max frequency error before / after; resid: "
+               "weighted residual after / before; x splu, x pard: update seconds / "
                "(1 eigen-solution + r factorizations), measured before and after the update in the same process.")
     return "\n".join(out)
 
@@ -190,24 +193,25 @@ def main(argv=None):
     if a.one:
         print("ROW " + json.dumps(one(a.one), default=float))
         return
-    up0 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    up0 = subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
     print("uptime before:", up0, flush=True)
     rows = []
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     extra = ["--method", a.method] + (["--balls-only"] if a.balls_only else [])
     for spec in a.cases.split(","):
         pr = subprocess.run([sys.executable, __file__, "--one", spec] + extra, capture_output=True, text=True,
-                            env=env)
+                            env=env, check=False)
         line = [x for x in pr.stdout.splitlines() if x.startswith("ROW ")]
-        row = json.loads(line[-1][4:]) if line else dict(case=spec, error=pr.stderr)
+        row = json.loads(line[-1][4:]) if line else {"case": spec, "error": pr.stderr}
         rows.append(row)
         print(fmt([row]).splitlines()[-2] if "error" not in row else row["error"][-300:], flush=True)
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(dict(uptime_before=up0, rows=rows), indent=1, default=float))
-    up1 = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+        Path(a.json).write_text(json.dumps({"uptime_before": up0, "rows": rows}, indent=1, default=float))
+    up1 = subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip()
     print(fmt(rows))
     print("uptime after: ", up1)
-    Path(a.json).write_text(json.dumps(dict(uptime_before=up0, uptime_after=up1, rows=rows), indent=1, default=float))
+    Path(a.json).write_text(json.dumps({"uptime_before": up0, "uptime_after": up1, "rows": rows}, indent=1,
+                                       default=float))
 
 
 if __name__ == "__main__":

@@ -137,7 +137,7 @@ def tet_beam(n_elements: int = 576, seed: int = 0, noise: float = 0.0) -> Case:
     """The slender tet beam of issue #20: 2 x 0.1 x 0.12, 2 x 2 cells across, clamped at x = 0;
     576 (24 cells along) or 1,080 (45 along) tets; E -40 % in 15 tets near a seeded centre in the
     clamped half; 8 modes at 30 sensors (ux, uy, uz at 10 top-face nodes)."""
-    nx = int(round(n_elements / 24))
+    nx = round(n_elements / 24)
     if 24 * nx != n_elements:
         raise ValueError(f"the tet beam has 24 tets per cell along its length: {n_elements} is not a multiple of 24")
     return build_case(grid=(nx, 2, 2), size=(2.0, 0.1, 0.12), patch_elements=15, n_modes=8, n_sensors=30,

@@ -14,7 +14,6 @@ Run: ``python examples/localize_plate.py [out_dir] [ndofs]``.
 """
 import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import skfem

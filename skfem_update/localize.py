@@ -58,7 +58,7 @@ import scipy.sparse as sp
 
 from .solvers import projected_gains
 
-__all__ = ["region_dictionary", "connected_regions", "localize_regions", "grow", "share_inside"]
+__all__ = ["connected_regions", "grow", "localize_regions", "region_dictionary", "share_inside"]
 
 
 @dataclass(frozen=True)
@@ -107,7 +107,7 @@ def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, ma
     from scipy.spatial import cKDTree
 
     c = np.asarray(centroids, dtype=float)
-    n, dim = c.shape
+    n, _dim = c.shape
     min_elements = max(1, min(6, n // 20), n // 2000) if min_elements is None else int(min_elements)
     lo, hi = c.min(axis=0), c.max(axis=0)
     ext = np.maximum(hi - lo, 1e-12 * max(float(np.max(hi - lo)), 1.0))
@@ -165,8 +165,8 @@ def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int 
     for k in range(ncomp):
         e = els[label == k]
         w = meas[e]
-        out.append(dict(elements=e, mean_change=float(np.sum(change[e] * w) / np.sum(w)), size=float(w.sum()),
-                        centroid=(cen[e] * w[:, None]).sum(axis=0) / w.sum()))
+        out.append({"elements": e, "mean_change": float(np.sum(change[e] * w) / np.sum(w)), "size": float(w.sum()),
+                        "centroid": (cen[e] * w[:, None]).sum(axis=0) / w.sum()})
     out.sort(key=lambda d: -abs(d["mean_change"]) * d["size"])
     return out
 
@@ -368,14 +368,15 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
     ps = prob.ps
     if len(ps.blocks) != 1:
         raise ValueError("method='regions' needs one parameter name per element (e.g. parameters=['E'])")
-    nm, gi, off, els = ps.blocks[0]
+    _nm, gi, _off, els = ps.blocks[0]
     if gi != 0 or els.size != ps.model.nelements:
         raise ValueError("method='regions' needs every element of the main group as a parameter")
     t0 = time.perf_counter()
     if dictionary is None:
         dictionary = region_dictionary(element_centroids(ps.model))
-    counters = dict(eigensolutions=1, jacobians=0, jacobian_seconds=0.0,
-                    dictionary_seconds=time.perf_counter() - t0, screen_seconds=0.0, moves=0, refine_passes=0)
+    counters = {"eigensolutions": 1, "jacobians": 0, "jacobian_seconds": 0.0,
+                "dictionary_seconds": time.perf_counter() - t0, "screen_seconds": 0.0, "moves": 0,
+                "refine_passes": 0}
     x0 = np.zeros(ps.size)
     p0 = prob.at(x0)
     N = p0.r.size
@@ -384,16 +385,16 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
 
     def log(x, cost, label):
         if history is not None:
-            history.append(dict(iteration=len(history), residual=np.sqrt(cost), corrected=label, seconds={},
-                                step=0.0, _x=x.copy()))
+            history.append({"iteration": len(history), "residual": np.sqrt(cost), "corrected": label,
+                            "seconds": {}, "step": 0.0, "_x": x.copy()})
 
     if refine:
         from .refine import Budget
         return _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
                                Budget(counters, max_jacobians, max_eigensolutions))
     st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters, p0)
-    need = lambda: rule.need(st.cost, 2.0)                     # noqa: E731  (a region: factor and place)
-    st_log = lambda label: log(st.x, st.cost, label)           # noqa: E731
+    need = lambda: rule.need(st.cost, 2.0)
+    st_log = lambda label: log(st.x, st.cost, label)
     message = _select(st, max_terms, need, rule, refit_iter, st_log)
     # exchange: when the data are still not explained, a region chosen early may be a local
     # minimum (a ball of the wrong size or place); try replacing each by the best region screened
@@ -402,9 +403,9 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
         _exchange(st, need_fn=need, log=st_log)
     _polish(st, polish_iter, polish_tol, st_log)
     from .refine import Partition
-    return dict(x=st.x, regions=st.S, factors=st.a, state=(st.r, st.model, st.V, st.J), counters=counters,
-                message=message, cost=st.cost, cost0=p0.cost, dictionary=dictionary,
-                partition=Partition.from_x(st.x), reason="balls only", rule=rule)
+    return {"x": st.x, "regions": st.S, "factors": st.a, "state": (st.r, st.model, st.V, st.J),
+            "counters": counters, "message": message, "cost": st.cost, "cost0": p0.cost, "dictionary": dictionary,
+            "partition": Partition.from_x(st.x), "reason": "balls only", "rule": rule}
 
 
 def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log, budget) -> dict:
@@ -440,9 +441,10 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
         message = f"region {len(chosen)} refined: {reason}"
     pt = fit.point
     part = fit.partition
-    return dict(x=part.x, regions=chosen, factors=part.factors, state=(pt.r, pt.model, pt.shapes, fit.J),
-                counters=counters, message=message + f" ({counters['moves']} element moves in all)",
-                cost=pt.cost, cost0=p0.cost, dictionary=dictionary, partition=part, reason=reason, rule=rule)
+    return {"x": part.x, "regions": chosen, "factors": part.factors, "state": (pt.r, pt.model, pt.shapes, fit.J),
+            "counters": counters, "message": message + f" ({counters['moves']} element moves in all)",
+            "cost": pt.cost, "cost0": p0.cost, "dictionary": dictionary, "partition": part, "reason": reason,
+            "rule": rule}
 
 
 def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):

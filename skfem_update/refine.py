@@ -41,7 +41,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Partition", "StopRule", "refine_partition", "MeshAdjacency"]
+__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition"]
 
 
 class StopRule:
@@ -134,7 +134,7 @@ class Partition:
         return np.flatnonzero(self.labels == k)
 
     @classmethod
-    def from_x(cls, x: np.ndarray) -> "Partition":
+    def from_x(cls, x: np.ndarray) -> Partition:
         """Regions = the distinct nonzero values of ``x`` (overlapping balls give one region per
         overlap pattern), largest sum |change| first."""
         x = np.asarray(x, dtype=float)
@@ -148,7 +148,7 @@ class Partition:
         labels[nz] = rank[inv] + 1
         return cls(labels=labels, factors=vals[order].astype(float))
 
-    def compact(self) -> "Partition":
+    def compact(self) -> Partition:
         """Empty regions removed, labels renumbered (order kept)."""
         counts = np.bincount(self.labels, minlength=self.n_regions + 1)[1:]
         keep = np.flatnonzero(counts > 0)

@@ -13,7 +13,13 @@ import skfem
 import skfem_update as su
 from skfem_update.localize import _cell_measures, grow, share_inside
 from skfem_update.objective import Point
-from skfem_update.refine import Fit, MeshAdjacency, Partition, StopRule, refine_partition
+from skfem_update.refine import (
+    Fit,
+    MeshAdjacency,
+    Partition,
+    StopRule,
+    refine_partition,
+)
 from skfem_update.updating import REGIONS_MIN_PARAMETERS, ParameterSpace, choose_method
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -31,10 +37,10 @@ def _scores(case, res):
     s = res.summary()
     meas = _cell_measures(case.model)
     reg = res.regions[0] if res.regions else None
-    return dict(share=share_inside(case.model, ch, case.patch, 1),
-                patch_mean=float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),
-                region_mean=reg["mean_change"] if reg else 0.0,
-                err_factor=s["max_frequency_error_before"] / max(s["max_frequency_error_after"], 1e-300))
+    return {"share": share_inside(case.model, ch, case.patch, 1),
+                "patch_mean": float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),
+                "region_mean": reg["mean_change"] if reg else 0.0,
+                "err_factor": s["max_frequency_error_before"] / max(s["max_frequency_error_after"], 1e-300)}
 
 
 # ------------------------------------------------------------------ stop rules
