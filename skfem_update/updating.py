@@ -71,8 +71,14 @@ def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpac
       data carry standard deviations (noisy shapes: the modal-property misfit is whitened, BIC
       stop), else ``"greedy"`` (sparse SB-EBE selection with refits; exact for noise-free data).
 
-    The threshold is measured (``benchmarks/bench_regions.py``, ``docs/notes/regions.md``):
-    REGIONS_MIN_PARAMETERS_NOTE.
+    Why each branch, measured (``benchmarks/bench_method_choice.py``: P1 plates, 6 exact modes at 38
+    sensors, E -40 % in 2-9 elements; the tet beam of issue #20; 2 cores at load ~5): at 56 elements
+    (3 soft) the region search stops at 1.0e3x on the largest frequency error where greedy is exact
+    (2.6e12x, 2.6 s against 0.6 s); from 126 elements on both reach the truth (-40.0 %, >= 2.5e6x) and
+    the region search is 2.4-23x faster (126: 4.0 s / 9.7 s, 560: 1.0 s / 22.6 s); on the 576-tet
+    beam (15 soft) greedy took 177 s for 3.1x, the region search 4.4 s for 34x. Hence 100. A
+    skeletal structure has no regions of the mesh (members are lines), so its element parameters
+    stay with the selections, which are exact there (V.A, V.D: 10/10 sensor draws).
     """
     n = space.size
     if n >= REGIONS_MIN_PARAMETERS and _continuum_field(model, space):
