@@ -72,7 +72,7 @@ def test_default_call_localizes_the_patch(which, request):
 
 @pytest.mark.parametrize("which", ["plate", "solid"])
 def test_default_call_reduces_frequency_error_to_the_noise_level(which, request):
-    """The largest frequency error falls >= 10x (measured: plate 81x, solid 316x)."""
+    """The largest frequency error falls >= 10x (measured: plate 81x, solid 1,057x)."""
     mod, case, res = request.getfixturevalue(which)
     s = res.summary()
     e0, e1 = s["max_frequency_error_before"], s["max_frequency_error_after"]
