@@ -60,7 +60,7 @@ def test_bracket_case_shape():
 @pytest.mark.parametrize("which", ["plate", "solid"])
 def test_default_call_localizes_the_patch(which, request):
     mod, case, res = request.getfixturevalue(which)
-    s = res.summary()
+    res.summary()                       # the summary of a region result serializes
     assert res.method == "regions"
     share = mod.patch_share(case.model, res.changes["E"], case.patch)
     assert share >= 0.6, f"share of |dE| in the patch + 1 ring {share:.2f}"
