@@ -6,7 +6,7 @@ against what the data determine, the same way whatever the method:
 
 ``converged``
     The fit reached what the data determine: with measured standard deviations (both frequency and
-    shape), the whitened misfit chi2 is at or below its critical value (the 99 % quantile of
+    shape), the whitened misfit chi2 is at or below its critical value (the 99.9 % quantile of
     chi-square with n_obs - k degrees of freedom, k the changed parameters); without them, the paired
     frequency and shape residuals fell to ``FLOOR`` (1e-6) of the start (noise-free data fitted to
     their floor). And the changed parameters are identifiable (:mod:`skfem_update.identifiability`).
@@ -35,7 +35,7 @@ import numpy as np
 
 from .result import UpdateResult
 
-__all__ = ["STATUSES", "Stop", "finalize", "UpdateNotConverged", "noise_basis", "FLOOR", "CHI2_QUANTILE",
+__all__ = ["STATUSES", "Stop", "finalize", "UpdateNotConverged", "FLOOR", "CHI2_QUANTILE",
            "fit_level", "critical_chi2"]
 
 STATUSES = ("converged", "not_identifiable", "model_cannot_fit", "worse_than_start", "stalled", "max_iter",
@@ -44,7 +44,7 @@ STATUSES = ("converged", "not_identifiable", "model_cannot_fit", "worse_than_sta
 #: noise-free data: the paired residuals must fall to this fraction of the start
 FLOOR = 1e-6
 #: data with standard deviations: chi2 at or below this quantile of its chi-square distribution
-CHI2_QUANTILE = 0.99
+CHI2_QUANTILE = 0.999
 #: residuals below this (relative frequency error, relative shape residual) are round-off
 ROUNDOFF = 1e-10
 
@@ -208,10 +208,3 @@ def finalize(res: UpdateResult, problem, stop: Stop, identifiability: dict | Non
     if problem.strict and not res.converged:
         raise UpdateNotConverged(f"update did not converge ({status}): {res.status_reason}", result=res)
     return res
-
-
-def noise_basis(data) -> str:
-    """What a whitening rests on: "measured" (both standard deviations given) or the assumed levels
-    of :func:`skfem_update.weights.noise_weights` for what is missing."""
-    missing = [w for w, v in (("0.1 % frequency", data.frequency_std), ("1 % shape", data.shape_std)) if v is None]
-    return "measured" if not missing else "assumed noise (" + ", ".join(missing) + ")"

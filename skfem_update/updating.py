@@ -24,9 +24,11 @@ __all__ = ["update", "choose_method", "METHODS", "UpdateResult", "UpdateNotConve
 
 METHODS = ("auto", "regions", "sbebe", "greedy", "modal", "modal-greedy")
 
-#: above this many candidate parameters the candidate-by-candidate refits of "greedy" (one
-#: expansion of every mode per candidate) are replaced by the region search
-REGIONS_MIN_PARAMETERS = 1000
+#: from this many element parameters of a continuum mesh on, the region search replaces the
+#: candidate-by-candidate refits of "greedy" / "modal-greedy" (measured: see choose_method)
+REGIONS_MIN_PARAMETERS = 100
+#: cell types on which element parameters form a continuum field (regions of the mesh make sense)
+CONTINUUM_CELLS = ("triangle", "quad", "tetra", "hexahedron")
 #: at most this many global parameters (matrix parts, one-element groups): a plain fit of all of
 #: them ("modal") is determined; element-wise parameters get it only up to FEW_LOCAL_PARAMETERS
 #: and a quarter of the measured numbers (else the fit smears a local error over all of them)
@@ -34,25 +36,35 @@ FEW_PARAMETERS = 30
 FEW_LOCAL_PARAMETERS = 6
 
 
-def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpace") -> tuple:
+def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace) -> tuple:
     """The method ``update(method="auto")`` runs, and why (a sentence for ``res.method_reason``).
 
-    * one parameter per element of a large model (>= 1,000 candidates, element coordinates
-      known): ``"regions"`` -- localization whose cost is a few eigen-solutions and Jacobians;
+    * one parameter per element of a continuum mesh (triangles, quadrilaterals, tetrahedra,
+      hexahedra; element coordinates known) with >= ``REGIONS_MIN_PARAMETERS`` elements:
+      ``"regions"``, whose cost is a few eigen-solutions and Jacobians whatever the count. Below
+      that count the candidate-by-candidate selections are affordable and exact.
     * few global parameters (<= 30 substructure factors of matrices from another code, springs)
       or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
       a fit of frequencies and sensor shapes of all of them, weighted "frequencies first"
       (:func:`skfem_update.weights.default_modal_weighting`) unless weights are given;
-    * otherwise (skeletal or small models, many local candidates): ``"modal-greedy"`` when the
+    * otherwise (skeletal structures, matrix parts, small meshes): ``"modal-greedy"`` when the
       data carry standard deviations (noisy shapes: the modal-property misfit is whitened, BIC
       stop), else ``"greedy"`` (sparse SB-EBE selection with refits; exact for noise-free data).
+
+    Why each branch, measured (``benchmarks/bench_method_choice.py``: P1 plates, 6 exact modes at 38
+    sensors, E -40 % in 2-9 elements; a tet beam of 576 elements; 2 cores at load ~5): at 56 elements
+    (3 soft) the region search stops at 1.0e3x on the largest frequency error where greedy is exact
+    (2.6e12x, 2.6 s against 0.6 s); from 126 elements on both reach the truth (-40.0 %, >= 2.5e6x) and
+    the region search is 2.4-23x faster (126: 4.0 s / 9.7 s, 560: 1.0 s / 22.6 s); on the 576-tet
+    beam (15 soft) greedy took 177 s for 3.1x, the region search 4.4 s for 34x. Hence 100. A
+    skeletal structure has no regions of the mesh (members are lines), so its element parameters
+    stay with the selections, which are exact there (V.A, V.D: 10/10 sensor draws). The "modal"
+    thresholds: the SMU bridge (17 substructure factors, real data) and the shear frames.
     """
     n = space.size
-    if n >= REGIONS_MIN_PARAMETERS and len(space.blocks) == 1 and model.cells is not None \
-            and model.points is not None and space.blocks[0][1] == 0 \
-            and space.blocks[0][3].size == model.nelements:
-        return "regions", (f"{n} element parameters (>= {REGIONS_MIN_PARAMETERS}): region localization from "
-                           "one linearization")
+    if n >= REGIONS_MIN_PARAMETERS and _continuum_field(model, space):
+        return "regions", (f"{n} element parameters of a {model.cell_type} mesh (>= {REGIONS_MIN_PARAMETERS}): "
+                           "region localization from one linearization per step")
     n_eq = int(np.sum(data.frequencies_hz > 0)) * (1 + data.n_measured)
     global_only = all(isinstance(model.groups[gi], MatrixGroup) or model.groups[gi].nelements == 1
                       for _, gi, _, _ in space.blocks)
@@ -62,6 +74,13 @@ def choose_method(model: ParametricModel, data: ModalData, space: "ParameterSpac
     if data.shape_std is not None and data.frequency_std is not None:
         return "modal-greedy", f"{n} parameters, data with standard deviations: sparse modal-property fit"
     return "greedy", f"{n} parameters, noise-free or unweighted data: sparse SB-EBE selection"
+
+
+def _continuum_field(model: ParametricModel, space: ParameterSpace) -> bool:
+    """One parameter per element of the main group of a mesh of continuum cells."""
+    return (len(space.blocks) == 1 and model.cells is not None and model.points is not None
+            and model.cell_type in CONTINUUM_CELLS and space.blocks[0][1] == 0
+            and space.blocks[0][3].size == model.nelements)
 
 
 def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = ("E", "A"), mass: bool = False,
