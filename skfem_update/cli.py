@@ -651,8 +651,8 @@ def run_case(case: Path, out: Path, progress: bool = False, overwrite: bool = Fa
             result = su.update(model, data, progress=progress, **opts)
         except ValueError as e:
             raise BadInput(f"[update]: {e}") from e
-        log.info("update: %s after %d iterations (%.1f s)", getattr(result, "status", "") or
-                 ("converged" if result.converged else "not converged"), result.iterations, time.perf_counter() - t)
+        log.info("update: %s after %d iterations (%.1f s): %s", result.status, result.iterations,
+                 time.perf_counter() - t, result.status_reason)
         return su.report(result, out, title=cfg.get("title"), overwrite=overwrite)
 
 
