@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["mac", "auto_mac", "comac", "frequency_errors", "pair_modes", "Pairing", "mode_weights",
+__all__ = ["mac", "clusters", "modes_needed", "DEGENERATE_RTOL", "REPEATED_RTOL", "CLOSE_RTOL", "RIGID_RTOL",
+           "MODE_MARGIN", "auto_mac", "comac", "frequency_errors", "pair_modes", "Pairing", "mode_weights",
            "ModeWeights", "subspace_mac"]
 
 
@@ -260,26 +261,92 @@ def _orth(V, rtol: float = 1e-8) -> np.ndarray:
     return U[:, :int(np.sum(s > rtol * s[0]))]
 
 
-def _clusters(f, rigid, repeated_tol):
-    """Groups of analytical mode indices: all rigid modes together, elastic modes chained
-    when consecutive (sorted) frequencies differ by at most repeated_tol (relative)."""
-    f = np.asarray(f, dtype=float)
+#: Relative gap under which two computed eigenvalues are one repeated eigenvalue for derivatives:
+#: below it the derivative of a single mode is not defined and the cluster's subspace is used
+#: (:class:`skfem_update.linalg.sensitivity.ModalLinearization`).
+DEGENERATE_RTOL = 1e-6
+#: Relative gap under which analytical modes count as repeated for pairing and for the report's
+#: MAC (a measured mode is then compared with their subspace, whose basis the solver picks freely).
+REPEATED_RTOL = 1e-3
+#: Relative gap under which paired modes of a misfit are close enough to swap order between
+#: parameter points (:class:`skfem_update.objective.WhitenedModalMisfit` re-pairs them by frequency).
+CLOSE_RTOL = 0.02
+#: Eigenvalues below this fraction of the largest one are rigid-body (zero) modes.
+RIGID_RTOL = 1e-9
+
+
+def clusters(values: np.ndarray, rtol: float, rigid: np.ndarray | None = None) -> list[np.ndarray]:
+    """Index groups of (nearly) equal values: the one cluster rule of the package.
+
+    Values sorted ascending are chained into one group while consecutive ones differ by at most
+    ``rtol`` relative to the larger magnitude; ``rtol <= 0`` never groups (not even bit-identical
+    values). Rigid entries (``rigid`` mask, or ``|v| <= RIGID_RTOL * max |v|`` when not given)
+    form one group of their own, first.
+
+    Parameters
+    ----------
+    values : array_like (n,)
+        Eigenvalues or frequencies.
+    rtol : float
+        Relative gap: :data:`DEGENERATE_RTOL`, :data:`REPEATED_RTOL` or :data:`CLOSE_RTOL` by purpose.
+    rigid : array_like of bool (n,), optional
+        Which entries are rigid-body modes.
+
+    Returns
+    -------
+    list of ndarray of int
+        Each group's indices, ascending; groups in ascending order of value.
+
+    Examples
+    --------
+    >>> [c.tolist() for c in clusters(np.array([0.0, 1e-12, 4.0, 4.0 + 1e-9, 9.0]), DEGENERATE_RTOL)]
+    [[0, 1], [2, 3], [4]]
+    >>> [c.tolist() for c in clusters(np.array([10.0, 10.1, 30.0]), CLOSE_RTOL)]
+    [[0, 1], [2]]
+    """
+    v = np.asarray(values, dtype=float).ravel()
+    if v.size == 0:
+        return []
+    if rigid is None:
+        rigid = np.abs(v) <= RIGID_RTOL * max(float(np.max(np.abs(v))), 1e-300)
+    rigid = np.asarray(rigid, dtype=bool).ravel()
     groups = []
     rig = np.flatnonzero(rigid)
     if rig.size:
-        groups.append(tuple(int(i) for i in rig))
+        groups.append(rig.astype(int))
     el = np.flatnonzero(~rigid)
-    el = el[np.argsort(f[el], kind="stable")]
-    cur = []
+    el = el[np.argsort(v[el], kind="stable")]
+    cur: list[int] = []
     for i in el:
-        # repeated_tol = 0 means "never group", even for bit-identical frequencies
-        if cur and (repeated_tol <= 0 or abs(f[i] - f[cur[-1]]) > repeated_tol * max(f[i], f[cur[-1]])):
-            groups.append(tuple(sorted(cur)))
+        if cur and (rtol <= 0 or abs(v[i] - v[cur[-1]]) > rtol * max(abs(v[i]), abs(v[cur[-1]]))):
+            groups.append(np.array(sorted(cur), dtype=int))
             cur = []
         cur.append(int(i))
     if cur:
-        groups.append(tuple(sorted(cur)))
+        groups.append(np.array(sorted(cur), dtype=int))
     return groups
+
+
+#: Analytical modes computed beyond the measured ones: a measured mode may pair with a mode the
+#: model places a few positions later (a mode the test missed, or modes in another order).
+MODE_MARGIN = 6
+
+
+def modes_needed(n_measured: int, ndofs: int, margin: int = MODE_MARGIN, dense_limit: int = 500) -> int:
+    """How many analytical modes to compute to pair ``n_measured`` measured modes: the one rule.
+
+    ``n_measured + margin``, capped by what the eigen-solver can return: every mode of a model
+    solved densely (``ndofs <= dense_limit``), ``ndofs - 1`` for the sparse Lanczos path.
+    Callers that find more zero-frequency modes than the data's rigid ones, or computed modes
+    below the measured band, ask again with a larger ``margin``.
+
+    Examples
+    --------
+    >>> modes_needed(5, 10_000), modes_needed(5, 8), modes_needed(3, 1)
+    (11, 8, 1)
+    """
+    kmax = int(ndofs) if int(ndofs) <= dense_limit else int(ndofs) - 1
+    return max(1, min(kmax, int(n_measured) + int(margin)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -465,7 +532,7 @@ def track_modes(V_ref, V, M) -> np.ndarray:
 
 
 def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | None = None,
-               repeated_tol: float = 1e-3, max_freq_error: float | None = None,
+               repeated_tol: float = REPEATED_RTOL, max_freq_error: float | None = None,
                require_all: bool = False) -> Pairing:
     """Pair measured with analytical modes by MAC (one-to-one, maximal total correlation).
 
@@ -535,7 +602,7 @@ def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | N
     tol = _default_rigid_tol(fa, fm) if rigid_tol is None else float(rigid_tol)
     rig_a, rig_m = fa <= tol, fm <= tol
     M = _mac(Vm, Va)                                          # (rm, ra)
-    S, group_of = _cluster_scores(M, Va, Vm, _clusters(fa, rig_a, repeated_tol))
+    S, group_of = _cluster_scores(M, Va, Vm, [tuple(int(i) for i in g) for g in clusters(fa, repeated_tol, rig_a)])
     ok = S >= mac_min
     ok &= rig_m[:, None] == rig_a[None, :]
     ok &= ~invisible[None, :]

@@ -37,12 +37,13 @@ CHANGED = 1e-9
 
 def _jacobian(problem, res, cols):
     """(whitened J over ``cols`` at the updated model, the objective)."""
+    from .correlation import modes_needed
     from .weights import noise_weights
     from .objective import ModalPropertyResidual
 
     data = problem.data
     wf, ws = noise_weights(data)
-    k = min(problem.model.ndofs, data.n_modes + 4)
+    k = modes_needed(data.n_modes, problem.model.ndofs, dense_limit=300)
     obj = ModalPropertyResidual(problem.space, data, problem.rows, problem.mass, wf, ws, k=k)
     point = obj.at_model(res.model, res.x)
     return obj.jacobian_at(point, cols), obj

@@ -48,7 +48,7 @@ from typing import Any, Callable
 import numpy as np
 import scipy.sparse as sp
 
-from .correlation import pair_modes
+from .correlation import CLOSE_RTOL, clusters, modes_needed, pair_modes
 from .linalg.expansion import expand_mode
 from .data.modal import ModalData
 from .model.parametric import ParametricModel, normalized_modes
@@ -266,7 +266,7 @@ class ModalPropertyResidual(Objective):
         if self.flex.size == 0:
             raise ValueError("the modal-property fit needs at least one flexible (non-zero frequency) measured mode")
         self.wf, self.ws = wf, ws
-        self.k = min(ps.model.ndofs, data.n_modes + 6) if k is None else int(k)
+        self.k = modes_needed(data.n_modes, ps.model.ndofs, dense_limit=300) if k is None else int(k)
         self.scheduler = scheduler       # dask scheduler for the per-mode factorizations (None: in-process)
         self._eig = {}
 
@@ -438,7 +438,7 @@ class WhitenedModalMisfit:
     """Discovery's noise-whitened frequency + shape misfit against the flexible measured modes
     (sensors labelled; see the section comment above for the formula and the close-mode rule)."""
 
-    def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float, cluster_tol: float = 0.02):
+    def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float, cluster_tol: float = CLOSE_RTOL):
         self.data = data
         self.cluster_tol = float(cluster_tol)
         fm = data.frequencies_hz
@@ -483,7 +483,7 @@ class WhitenedModalMisfit:
         return out
 
     def n_modes(self, model):
-        return min(model.ndofs, self.r + self.n_rigid_data + 6)
+        return modes_needed(self.r + self.n_rigid_data, model.ndofs)
 
     def evaluate(self, model) -> dict:
         """Residual vector and per-mode quantities of ``model`` (pairing by MAC).
@@ -544,18 +544,14 @@ class WhitenedModalMisfit:
         return out
 
     def _clusters(self, fel, pair):
-        """Measured modes grouped by close paired analytical frequencies (relative gap <= cluster_tol);
-        within a group the pairs are re-assigned by frequency order (``pair`` is changed in place)."""
-        paired = [i for i in range(pair.size) if pair[i] >= 0]
-        paired.sort(key=lambda i: fel[pair[i]])
-        groups, cur = [], []
-        for i in paired:
-            if cur and fel[pair[i]] - fel[pair[cur[-1]]] > self.cluster_tol * abs(fel[pair[cur[-1]]]):
-                groups.append(cur)
-                cur = []
-            cur.append(i)
-        if cur:
-            groups.append(cur)
+        """Measured modes grouped by close paired analytical frequencies (:func:`~skfem_update.correlation.clusters`
+        at ``cluster_tol``); within a group the pairs are re-assigned by frequency order (``pair`` is changed
+        in place)."""
+        paired = np.array([i for i in range(pair.size) if pair[i] >= 0], dtype=int)
+        if paired.size == 0:
+            return []
+        groups = [paired[g].tolist() for g in clusters(fel[pair[paired]], self.cluster_tol,
+                                                        np.zeros(paired.size, dtype=bool))]
         for G in groups:
             if len(G) > 1:
                 js = sorted(pair[G], key=lambda j: fel[j])

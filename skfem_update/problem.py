@@ -52,7 +52,10 @@ class SbebeOptions:
     rcond : float
         Truncated SVD rank rule of Eq. 25: singular values below ``rcond * s_max`` are dropped.
     tol : float
-        Relative objective floor J / J_0 below which the loop stops.
+        Relative objective floor J / J_0 below which the loop stops. J is a squared norm: the default
+        1e-14 puts the modal force residual at 1e-7 of the start, below the status's noise-free floor
+        (:data:`skfem_update.status.FLOOR`, 1e-6 on the paired residuals), so that a fit the data
+        determine is finished rather than stopped just short of it.
     max_step : float
         Largest change of any relative parameter in one iteration (step control).
     """
@@ -60,7 +63,7 @@ class SbebeOptions:
     projection: bool = True
     shrink: float = 0.5
     rcond: float = 1e-6
-    tol: float = 1e-10
+    tol: float = 1e-14
     max_step: float = 0.5
 
     def __post_init__(self):

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .correlation import pair_modes
+from .correlation import MODE_MARGIN, modes_needed, pair_modes
 from .data.modal import ModalData
 from .model.parametric import ParametricModel
 
@@ -219,7 +219,7 @@ class UpdateResult:
         }
 
 
-def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = 4,
+def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = MODE_MARGIN,
                     strict: bool = False) -> Comparison:
     """Pair measured modes with analytical ones (:func:`skfem_update.correlation.pair_modes`: MAC at
     the sensors, one-to-one, rigid and repeated modes by subspace).
@@ -232,18 +232,18 @@ def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, m
     with a warning, or (``strict``) its error."""
     r = data.n_modes
     n_rigid_m = int(np.sum(data.frequencies_hz == 0))
-    kmax = model.ndofs if model.ndofs <= 500 else model.ndofs - 1      # (dense: every mode; eigsh: k < n)
-    k = max(1, min(kmax, r + extra))
+    kmax = modes_needed(model.ndofs, model.ndofs, 0)      # every mode the solver can give
+    k = modes_needed(r, model.ndofs, extra)
     try:
         while True:
             f, V = model.modes(k)
             n_zero = int(np.sum(f < 1e-6 * max(1.0, float(f.max()))))
-            need = r + extra + max(0, n_zero - n_rigid_m)
+            need = modes_needed(r, model.ndofs, extra + max(0, n_zero - n_rigid_m))
             if f.max() < 1.1 * float(data.frequencies_hz.max()):
-                need = max(need, 2 * k)      # measured modes above the computed ones (e.g. V.D's 8 and 9)
+                need = max(need, min(kmax, 2 * k))      # measured modes above the computed ones (e.g. V.D's 8 and 9)
             if need <= k or k >= kmax:
                 break
-            k = min(kmax, need)
+            k = need
     except (np.linalg.LinAlgError, ValueError, RuntimeError) as e:
         if strict:
             raise

@@ -11,6 +11,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .correlation import modes_needed
 from .data.modal import ModalData
 from .methods import greedy, modal, regions, sbebe
 from .weights import force_weights
@@ -247,7 +248,7 @@ def _check_duplicated_modes(data, ftol: float = 1e-3, mac_min: float = 0.999):
 def _check_frequency_range(model, data, decades: float = 3.0):
     """A measured frequency three decades above every computed mode of the model pairs with nothing
     the update could reach: a units error (rad/s for Hz, kHz) or a corrupted value."""
-    k = max(1, min(model.ndofs - 1 if model.ndofs > 1 else 1, data.n_modes + 4))
+    k = modes_needed(data.n_modes, model.ndofs)
     try:
         f, _ = model.modes(k)
     except (np.linalg.LinAlgError, ValueError, RuntimeError):

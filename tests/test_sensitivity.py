@@ -6,7 +6,8 @@ import scipy.sparse as sp
 import skfem
 
 import skfem_update as su
-from skfem_update.linalg.sensitivity import ModalLinearization, clusters
+from skfem_update.correlation import DEGENERATE_RTOL, clusters
+from skfem_update.linalg.sensitivity import ModalLinearization
 from skfem_update.updating import ParameterSpace
 
 
@@ -92,7 +93,7 @@ def test_repeated_pair_trace():
     model = su.paper_cantilever3d()
     f, V = model.modes(4)
     lam = (2 * np.pi * f) ** 2
-    assert [c.tolist() for c in clusters(lam)] == [[0, 1], [2, 3]]
+    assert [c.tolist() for c in clusters(lam, DEGENERATE_RTOL)] == [[0, 1], [2, 3]]
     ps = ParameterSpace(model, ["Iy"])
     rows = np.array([model.dof(i, "uy") for i in (5, 10, 20)])
     lin = ModalLinearization(model.K(), model.M(), lam, V, rows)

@@ -36,34 +36,10 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
+from ..correlation import DEGENERATE_RTOL, clusters
 from .factor import Factorization, SingularMatrix, resolve_solver, upper_with_diagonal
 
-__all__ = ["ModalLinearization", "clusters"]
-
-
-def clusters(lam: np.ndarray, rtol: float = 1e-6) -> list:
-    """Index groups of (numerically) equal eigenvalues; rigid-body modes (|lam| tiny) form one.
-
-    Examples
-    --------
-    >>> [c.tolist() for c in clusters(np.array([0.0, 1e-12, 4.0, 4.0 + 1e-9, 9.0]))]
-    [[0, 1], [2, 3], [4]]
-    """
-    lam = np.asarray(lam, dtype=float)
-    scale = max(float(np.max(np.abs(lam))), 1e-300) if lam.size else 1.0
-    order = np.argsort(lam)
-    out, cur = [], [int(order[0])] if lam.size else []
-    for a, b in zip(order[:-1], order[1:]):
-        la, lb = lam[a], lam[b]
-        rigid = abs(la) <= 1e-9 * scale and abs(lb) <= 1e-9 * scale
-        if rigid or abs(lb - la) <= rtol * max(abs(la), abs(lb)):
-            cur.append(int(b))
-        else:
-            out.append(np.array(sorted(cur)))
-            cur = [int(b)]
-    if cur:
-        out.append(np.array(sorted(cur)))
-    return out
+__all__ = ["ModalLinearization"]
 
 
 def _as_list(d, n):
@@ -196,7 +172,7 @@ class ModalLinearization:
     True
     """
 
-    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto", cluster_rtol: float = 1e-6,
+    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto", cluster_rtol: float = DEGENERATE_RTOL,
                  scheduler=None):
         self.K = sp.csc_matrix(K)
         self.M = sp.csc_matrix(M)

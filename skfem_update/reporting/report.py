@@ -55,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..correlation import REPEATED_RTOL, clusters, modes_needed
 from .outdir import (
     MANIFEST,
     WRITE_ERRNOS,
@@ -437,7 +438,7 @@ def _rigid_mask(data, r):
     return f <= 1e-6 * max(1.0, float(np.nanmax(f)) if f.size else 1.0)
 
 
-def _repeated_pairs(model, data, rows, pairs, rel_tol=1e-4, max_dofs=20000) -> dict:
+def _repeated_pairs(model, data, rows, pairs, rel_tol=REPEATED_RTOL, max_dofs=20000) -> dict:
     """Measured modes paired with one of several analytical modes at one frequency (a repeated pair).
 
     Returns {measured i: {"modes": [1-based analytical modes of the cluster], "hz": f, "mac":
@@ -450,11 +451,11 @@ def _repeated_pairs(model, data, rows, pairs, rel_tol=1e-4, max_dofs=20000) -> d
         if int(model.ndofs) > max_dofs:
             return {}
         r = int(data.n_modes)
-        k = min(int(model.ndofs) - 1, r + 6)
-        f, V = model.modes(max(k, 1))
+        f, V = model.modes(modes_needed(r, int(model.ndofs)))
     except Exception:  # noqa: BLE001 - no repeated-pair check rather than no report
         return {}
     f = np.asarray(f, dtype=float)
+    rigid = f <= 1e-6 * max(1.0, float(f.max()))
     rows = np.asarray(rows).ravel().astype(int)
     S = np.asarray(data.shapes, dtype=float)
     fm = np.asarray(data.frequencies_hz, dtype=float)
@@ -463,7 +464,7 @@ def _repeated_pairs(model, data, rows, pairs, rel_tol=1e-4, max_dofs=20000) -> d
         i, j = int(i), int(j)
         if j >= f.size or fm[i] <= 0 or f[j] <= 1e-6 * max(1.0, f.max()):
             continue
-        cl = np.flatnonzero(np.abs(f - f[j]) <= rel_tol * f[j])
+        cl = next(g for g in clusters(f, rel_tol, rigid) if j in g)
         if cl.size < 2:
             continue
         Q, _ = np.linalg.qr(V[rows][:, cl])
