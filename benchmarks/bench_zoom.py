@@ -7,7 +7,7 @@ Sections (all printed by default; pick some with ``--only``):
     first 30 iterations, for complete exact data (every free DOF measured) and for the paper's
     7-sensor case (``examples/paper_va.py``: 3 horizontal + 4 vertical DOF at distinct random
     nodes, seed ``SEED``), then the final EA changes, frequency errors and status. The paper's
-    member numbers come from its Fig. 1, which we do not have: our numbering (DESIGN.md) need not
+    member numbers come from its Fig. 1, which we do not have: our numbering (docs/paper-examples.md) need not
     match, so compare the sizes and the way the lists shrink, not the numbers.
 ``table2``
     Paper Table 2: parameters per iteration and time per iteration with and without zooming (and

@@ -1,4 +1,4 @@
-"""The public API of DESIGN.md: every name importable and exercised; later work listed."""
+"""The public API outside scripts rely on: every name importable and exercised; later work listed."""
 import numpy as np
 import pytest
 

@@ -1,4 +1,4 @@
-"""The paper's structures (Farhat & Hemez 1993, Sec. V), as DESIGN.md defines them.
+"""The paper's structures (Farhat & Hemez 1993, Sec. V), as docs/paper-examples.md defines them.
 
 Each loads from its VTU file, package data of :mod:`skfem_update.gallery.meshes` (the repository's
 top-level ``meshes/`` folder, installed with the wheel), and is built in code when the files are
@@ -34,7 +34,7 @@ def mesh_path(fname: str) -> Path | None:
 
 
 def paper_truss_geometry() -> tuple:
-    """Nodes and members of the 10-bay truss (V.A, V.D), members numbered as DESIGN.md."""
+    """Nodes and members of the 10-bay truss (V.A, V.D), members numbered as in docs/paper-examples.md."""
     x = 10.0 * np.arange(11)
     nodes = np.vstack([np.c_[x, 0 * x], np.c_[x, 0 * x + 10.0]])
     members = []
