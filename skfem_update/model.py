@@ -20,8 +20,9 @@ Group kinds
 """
 from __future__ import annotations
 
+import copy
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -29,14 +30,14 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 __all__ = [
-    "ParametricModel",
+    "DOF_NAMES",
     "ElementGroup",
-    "TermGroup",
-    "Term",
     "FormGroup",
     "MatrixGroup",
     "ModesNotConverged",
-    "DOF_NAMES",
+    "ParametricModel",
+    "Term",
+    "TermGroup",
 ]
 
 DOF_NAMES = ("ux", "uy", "uz", "rx", "ry", "rz")
@@ -143,6 +144,16 @@ def _check_mass(X, what: str):
         raise ValueError(f"{what} has negative diagonal entries (negative mass) at DOF {bad[:10].tolist()}")
 
 
+def _cell_type(mesh) -> str:
+    """VTK-style cell name of a scikit-fem mesh ("triangle", "quad", "tetra", "hexahedron", "line")."""
+    kind = type(mesh).__name__.lower()
+    for key, name in (("tri", "triangle"), ("quad", "quad"), ("tet", "tetra"), ("hex", "hexahedron"),
+                      ("wedge", "wedge")):
+        if key in kind:
+            return name
+    return "line"
+
+
 # --------------------------------------------------------------------------- groups
 class ElementGroup:
     """Common interface of a set of elements that share parameter names.
@@ -180,26 +191,34 @@ class ElementGroup:
         raise NotImplementedError
 
     # generic implementations on top of local/dlocal -------------------------------
+    #: K and M entries come in the same order (element matrices): one slot map serves both.
+    shares_index = True
+
+    def coo_index(self, which: str = "K") -> tuple:
+        """(rows, cols) full-DOF indices of the entries of :meth:`coo_data`, as broadcastable
+        arrays (here (ne, nloc, 1) and (ne, 1, nloc): entry (e, a, b) is X_e[a, b])."""
+        return self.dofs[:, :, None], self.dofs[:, None, :]
+
+    def coo_data(self, which: str) -> np.ndarray:
+        """The entries of the group's K or M contribution, 1-D, in :meth:`coo_index`'s order."""
+        return np.ascontiguousarray(self.local(which)).reshape(-1)
+
     def coo(self, which: str):
         """(rows, cols, data) of the group's contribution to the full K or M."""
-        L = self.local(which)
-        d = self.dofs
-        nloc = d.shape[1]
-        rows = np.repeat(d, nloc, axis=1).ravel()
-        cols = np.tile(d, (1, nloc)).ravel()
-        return rows, cols, L.reshape(-1)
+        r, c = np.broadcast_arrays(*self.coo_index(which))
+        return r.reshape(-1), c.reshape(-1), self.coo_data(which)
 
     def products(self, which: str, name: str, V: np.ndarray) -> np.ndarray:
         """dX_e/dp @ V[dofs_e] for every element: (ne, nloc, r); zero array if p does not enter X."""
         Vl = V[self.dofs]                                  # (ne, nloc, r)
         if which not in self.enters(name):
             return np.zeros_like(Vl)
-        return np.einsum("eab,ebr->ear", self.dlocal(which, name), Vl)
+        return np.matmul(self.dlocal(which, name), Vl)
 
     def element_energies(self, which: str, V: np.ndarray) -> np.ndarray:
         """v_e^T X_e v_e per element and column: (ne, r)."""
         Vl = V[self.dofs]
-        return np.einsum("ear,eab,ebr->er", Vl, self.local(which), Vl)
+        return np.einsum("ear,ear->er", Vl, np.matmul(self.local(which), Vl))
 
     def with_values(self, values: Mapping[str, np.ndarray], stiffness_only: bool = False):
         """A new group with some parameter values replaced (M keeps old ones if stiffness_only)."""
@@ -281,13 +300,49 @@ class TermGroup(ElementGroup):
         return out
 
 
+#: Elements the forms are probed on (which parameters enter which matrix, linearity).
+PROBE_ELEMENTS = 16
+#: Scale factor of the probe (an exact binary fraction): p enters X if X(s p) != X(p), and X is linear
+#: (homogeneous of degree one) in p if X(s p) = s X(p) to 1e-12 at every probe element.
+_PROBE_SCALE = 1.03125
+#: Elements per complex-step evaluation (bounds the complex temporaries of a nonlinear derivative).
+COMPLEX_STEP_CHUNK = 100_000
+_H = 1e-30
+
+
+def _probe_elements(ne: int) -> np.ndarray:
+    """A handful of elements spread over the mesh: evenly spaced and seeded random ones."""
+    if ne <= PROBE_ELEMENTS:
+        return np.arange(ne)
+    half = PROBE_ELEMENTS // 2
+    spread = np.linspace(0, ne - 1, half).astype(np.int64)
+    rand = np.random.default_rng(0).choice(ne, half, replace=False)
+    return np.unique(np.concatenate([spread, rand]))
+
+
+def _probe_values(v: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """The values at the probe elements, zeros replaced by a small value (a zero hides the dependence)."""
+    x = np.array(v[S], dtype=float)
+    nz = np.abs(v[v != 0])
+    x[x == 0] = 1e-3 * (float(np.mean(nz)) if nz.size else 1.0)
+    return x
+
+
 @dataclass(frozen=True, eq=False)
 class FormGroup(ElementGroup):
-    """Elements of a scikit-fem basis; matrices from ``BilinearForm.elemental(...).tolocal()``.
+    """Elements of a scikit-fem basis; matrices from ``BilinearForm.elemental``.
 
-    Parameters enter the forms as piecewise-constant fields ``w.<name>``. Derivatives are
-    computed by complex step on a complex copy of the form, exact to round-off for any
-    analytic dependence (linear in E, t; rational in nu; ...).
+    Parameters enter the forms as piecewise-constant fields ``w.<name>``. On construction the forms
+    are probed on a few elements (:data:`PROBE_ELEMENTS`): which parameters enter K and M
+    (``k_names``, ``m_names``) and in which of them the element matrices are linear (homogeneous
+    of degree one, ``linear``: X_e = p_e dX_e/dp_e, as E, rho or a thickness). The forms are
+    evaluated on the whole mesh once, when K or M is first needed, and held in one real array per
+    matrix in scikit-fem's own layout (trial, test, element), so nothing is copied; :meth:`local`
+    is a (element, test, trial) view of it. Derivatives: X_e / p_e for a linear parameter (the form
+    at p_e = 1 where p_e = 0), by complex step on the whole mesh, in chunks, only when asked for
+    otherwise (exact to round-off for any analytic dependence, e.g. Poisson's ratio). The probe
+    assumes that each form is the same expression on every element (a form that switches a
+    parameter on by position would not be seen on the probe elements).
     """
 
     name: str
@@ -297,129 +352,197 @@ class FormGroup(ElementGroup):
     params: Mapping[str, np.ndarray]
     mass_params: Mapping[str, np.ndarray] = None
     dofs: np.ndarray = None
-    k_names: frozenset = frozenset()
-    m_names: frozenset = frozenset()
+    k_names: frozenset = None
+    m_names: frozenset = None
     linear: frozenset = None          # ("K"|"M", name) pairs in which the matrix is linear in the parameter
     _cache: dict = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self):
         object.__setattr__(self, "_cache", {})
-        ne = self.basis.mesh.nelements
+        ne = int(self.basis.nelems)
         p = {k: _check_values(k, v, ne) for k, v in self.params.items()}
         object.__setattr__(self, "params", p)
-        mp = p if self.mass_params is None else {k: _check_values(k, v, ne) for k, v in self.mass_params.items()}
-        object.__setattr__(self, "mass_params", dict(mp))
-        object.__setattr__(self, "dofs", np.ascontiguousarray(self.basis.element_dofs.T, dtype=np.int64))
-        if not self.k_names and not self.m_names:
-            kn, mn = self._detect()
-            object.__setattr__(self, "k_names", kn)
-            object.__setattr__(self, "m_names", mn)
-        if self.linear is None:
-            object.__setattr__(self, "linear", self._detect_linear())
+        extra = sorted(set(self.mass_params or {}) - set(p))
+        if extra:
+            raise ValueError(f"group {self.name!r}: mass_parameters {extra} are not parameters ({sorted(p)})")
+        mp = dict(p, **{k: _check_values(k, v, ne) for k, v in (self.mass_params or {}).items()})
+        object.__setattr__(self, "mass_params", mp)
+        if self.dofs is None:
+            object.__setattr__(self, "dofs", np.ascontiguousarray(self.basis.element_dofs.T, dtype=np.int64))
+        if self.k_names is None or self.m_names is None or self.linear is None:
+            kn, mn, lin = self._probe()
+            for attr, val in (("k_names", kn), ("m_names", mn), ("linear", lin)):
+                if getattr(self, attr) is None:
+                    object.__setattr__(self, attr, val)
 
-    def _detect_linear(self):
-        """Parameters the element matrices are linear (homogeneous of degree 1) in: X_e = p_e dX_e/dp_e,
-        checked once at perturbed values (then dX/dp = X / p, no complex-step evaluation per call)."""
-        out = set()
-        rng = np.random.default_rng(0)
-        for which, names in (("K", self.k_names), ("M", self.m_names)):
-            for k in names:
-                vals = dict(self._vals(which))
-                vals[k] = vals[k] * (1.0 + 0.5 * rng.random(vals[k].size))
-                X = self._eval(which, vals)
-                D = self._eval(which, vals, complex_name=k, h=1e-30).imag / 1e-30
-                if np.allclose(X, vals[k][:, None, None] * D, rtol=1e-12, atol=1e-14 * np.abs(X).max()):
-                    out.add((which, k))
-        return frozenset(out)
+    @property
+    def nloc(self) -> int:
+        return int(self.dofs.shape[1])
 
     def _form(self, which):
         return self.stiffness if which == "K" else self.mass
 
-    def with_values(self, values, stiffness_only: bool = False):
-        """As :meth:`ElementGroup.with_values`; element matrices already evaluated are carried over
-        when that is exact: unchanged if no parameter they depend on changed (M after an update of E),
-        rescaled element by element for parameters they are linear in (K after E -> E'). An update
-        loop then evaluates the forms once instead of once per trial model."""
-        new = super().with_values(values, stiffness_only)
+    # ----------------------------------------------------------- evaluation
+    def _evaluate(self, which, vals, elements=None, complex_name=None, h=0.0) -> np.ndarray:
+        """The form on ``elements`` (None: all) with parameter values ``vals`` given on those
+        elements: (nloc, nloc, n) in scikit-fem's (trial, test, element) layout."""
+        from .bases import element_fields, sub_basis
+
+        form = self._form(which)
+        n = self.nelements if elements is None else len(elements)
+        if form is None:
+            return np.zeros((self.nloc, self.nloc, n))
+        b = self.basis if elements is None else sub_basis(self.basis, elements)
+        if complex_name is not None:
+            form = copy.copy(form)
+            form.dtype = np.complex128
+        coo = form.elemental(b, **element_fields(vals, b.W.size, complex_name, h))
+        return coo.data.reshape(self.nloc, self.nloc, n)
+
+    def _probe(self):
+        """(k_names, m_names, linear) from the forms on :func:`_probe_elements`: one evaluation per
+        form, on the probe elements repeated once per parameter (block 0 at the probe values,
+        block 1 + i with parameter i scaled by :data:`_PROBE_SCALE`)."""
+        S = _probe_elements(self.nelements)
+        names = list(self.params)
+        nb = len(names) + 1
+        found = {"K": set(), "M": set()}
+        lin = set()
         for which in ("K", "M"):
-            if which in self._cache:
-                L = self._carried(which, self._cache[which], new)
-                if L is not None:
-                    new._cache[which] = L
-        return new
-
-    def _carried(self, which, L, new):
-        names = self.k_names if which == "K" else self.m_names
-        old_v, new_v = self._vals(which), new._vals(which)
-        factor = None
-        for k in names:
-            if old_v[k] is new_v[k] or np.array_equal(old_v[k], new_v[k]):
+            if self._form(which) is None:
                 continue
-            if self.linear is None or (which, k) not in self.linear or np.any(old_v[k] == 0):
-                return None
-            r = new_v[k] / old_v[k]
-            factor = r if factor is None else factor * r
-        return L if factor is None else L * factor[:, None, None]
+            base = {k: _probe_values(v, S) for k, v in self._vals(which).items()}
+            stacked = {k: np.concatenate([base[k] * (_PROBE_SCALE if b == i + 1 else 1.0) for b in range(nb)])
+                       for i, k in enumerate(names)}
+            X = self._evaluate(which, stacked, np.tile(S, nb)).reshape(self.nloc, self.nloc, nb, S.size)
+            X0 = X[:, :, 0]
+            tol = 1e-12 * np.max(np.abs(X0), axis=(0, 1)) + 1e-300
+            for i, k in enumerate(names):
+                Xs = X[:, :, i + 1]
+                if np.array_equal(Xs, X0):
+                    continue
+                found[which].add(k)
+                if np.all(np.abs(Xs - _PROBE_SCALE * X0) <= tol):
+                    lin.add((which, k))
+        return frozenset(found["K"]), frozenset(found["M"]), frozenset(lin)
 
-    def _fields(self, vals, complex_name=None, h=0.0):
-        from skfem import ElementTriP0, ElementQuad0, ElementTetP0, ElementHex0, ElementLineP0
-        p0 = {"tri": ElementTriP0, "quad": ElementQuad0, "tet": ElementTetP0, "hex": ElementHex0,
-              "line": ElementLineP0}
-        mesh = self.basis.mesh
-        kind = type(mesh).__name__.lower()
-        key = next((k for k in p0 if k in kind), None)
-        if key is None:
-            raise ValueError(f"no piecewise-constant element known for mesh type {type(mesh).__name__}")
-        b0 = self.basis.with_element(p0[key]())
-        out = {}
-        for k, v in vals.items():
-            v = v.astype(complex) if complex_name is not None else v
-            if k == complex_name:
-                v = v + 1j * h
-            out[k] = b0.interpolate(v)
+    def _native(self, which) -> np.ndarray:
+        """The element matrices of K or M, (trial, test, element), evaluated once."""
+        X = self._cache.get(which)
+        if X is None:
+            X = self._evaluate(which, self._vals(which))
+            _check_finite(X, f"the {'stiffness' if which == 'K' else 'mass'} form")
+            self._cache[which] = X
+        return X
+
+    def _dnative(self, which, name) -> np.ndarray:
+        """dX_e/dp (trial, test, element) for a parameter that enters X."""
+        vals = self._vals(which)
+        v = vals[name]
+        if (which, name) in self.linear:
+            zero = v == 0
+            D = self._native(which) / np.where(zero, 1.0, v)
+            if zero.any():
+                idx = np.flatnonzero(zero)
+                at = {k: a[idx] for k, a in vals.items()}
+                at[name] = np.ones(idx.size)
+                D[:, :, idx] = self._evaluate(which, at, idx)
+            return D
+        ne = self.nelements
+        if ne <= COMPLEX_STEP_CHUNK:
+            return self._evaluate(which, vals, None, complex_name=name, h=_H).imag / _H
+        out = np.empty((self.nloc, self.nloc, ne))
+        for s in range(0, ne, COMPLEX_STEP_CHUNK):
+            idx = np.arange(s, min(s + COMPLEX_STEP_CHUNK, ne))
+            at = {k: a[idx] for k, a in vals.items()}
+            out[:, :, idx] = self._evaluate(which, at, idx, complex_name=name, h=_H).imag / _H
         return out
 
     def _eval(self, which, vals, complex_name=None, h=0.0):
-        from skfem import BilinearForm
-        form = self._form(which)
-        if form is None:
-            ne, nloc = self.dofs.shape
-            return np.zeros((ne, nloc, nloc))
-        if complex_name is not None:
-            form = BilinearForm(form.form, dtype=np.complex128)
-        loc = form.elemental(self.basis, **self._fields(vals, complex_name, h)).tolocal()
-        # tolocal() gives (ne, trial, test); symmetric forms make this irrelevant but keep the
-        # (test, trial) = (row, col) convention of assembled matrices:
-        return np.swapaxes(loc, 1, 2)
+        """The form on every element at ``vals``: (ne, test, trial) (complex with ``complex_name``)."""
+        return self._evaluate(which, vals, None, complex_name, h).transpose(2, 1, 0)
 
-    def _detect(self):
-        kn, mn = set(), set()
-        for which, s in (("K", kn), ("M", mn)):
-            if self._form(which) is None:
-                continue
-            for k in self.params:
-                d = self.dlocal(which, k, _force=True)
-                if np.any(d != 0):
-                    s.add(k)
-        return frozenset(kn), frozenset(mn)
-
+    # ------------------------------------------------------------ interface
     def enters(self, name):
         return frozenset(w for w, s in (("K", self.k_names), ("M", self.m_names)) if name in s)
 
     def local(self, which):
-        if which not in self._cache:
-            self._cache[which] = self._eval(which, self._vals(which))
-        return self._cache[which]
+        return self._native(which).transpose(2, 1, 0)
 
-    def dlocal(self, which, name, _force=False):
-        if not _force and which not in self.enters(name):
-            ne, nloc = self.dofs.shape
-            return np.zeros((ne, nloc, nloc))
+    def dlocal(self, which, name):
+        if which not in self.enters(name):
+            return np.zeros((self.nelements, self.nloc, self.nloc))
+        return self._dnative(which, name).transpose(2, 1, 0)
+
+    def coo_index(self, which="K"):
+        d = self.dofs.T                                   # (nloc, ne); entry (j, i, e): row d[i, e], col d[j, e]
+        return d[None, :, :], d[:, None, :]
+
+    def coo_data(self, which):
+        return self._native(which).reshape(-1)
+
+    def products(self, which, name, V):
+        Vl = V[self.dofs]
+        if which not in self.enters(name):
+            return np.zeros_like(Vl)
         v = self._vals(which)[name]
-        if not _force and self.linear is not None and (which, name) in self.linear and np.all(v != 0):
-            return self.local(which) / v[:, None, None]
-        h = 1e-30
-        return self._eval(which, self._vals(which), complex_name=name, h=h).imag / h
+        if (which, name) in self.linear and np.all(v != 0):
+            out = np.matmul(self.local(which), Vl)
+            out /= v.reshape((-1,) + (1,) * (out.ndim - 1))
+            return out
+        return np.matmul(self.dlocal(which, name), Vl)
+
+    # ------------------------------------------------------------ new values
+    def with_values(self, values, stiffness_only: bool = False):
+        """As :meth:`ElementGroup.with_values`; element matrices already evaluated are carried over
+        where that is exact: unchanged if no parameter they depend on changed (M after an update of
+        E), rescaled element by element for parameters they are linear in (K after E -> E'), and
+        re-evaluated only on the elements whose nonlinear parameters changed. An update loop then
+        evaluates the forms once instead of once per trial model."""
+        new = super().with_values(values, stiffness_only)
+        for which in ("K", "M"):
+            if which in self._cache:
+                X = self._carried(which, self._cache[which], new)
+                if X is not None:
+                    new._cache[which] = X
+        return new
+
+    def _carried(self, which, X, new):
+        names = self.k_names if which == "K" else self.m_names
+        old_v, new_v = self._vals(which), new._vals(which)
+        factor, redo, scaled = np.ones(self.nelements), np.zeros(self.nelements, dtype=bool), False
+        for k in names:
+            if old_v[k] is new_v[k] or np.array_equal(old_v[k], new_v[k]):
+                continue
+            changed = old_v[k] != new_v[k]
+            if (which, k) in self.linear:
+                ok = changed & (old_v[k] != 0)
+                factor[ok] *= new_v[k][ok] / old_v[k][ok]
+                redo |= changed & (old_v[k] == 0)
+                scaled = True
+            else:
+                redo |= changed
+        if not scaled and not redo.any():
+            return X
+        if redo.mean() > 0.5:
+            return None
+        out = X * factor if scaled else X.copy()
+        if redo.any():
+            idx = np.flatnonzero(redo)
+            out[:, :, idx] = new._evaluate(which, {k: a[idx] for k, a in new_v.items()}, idx)
+            _check_finite(out[:, :, idx], f"the {'stiffness' if which == 'K' else 'mass'} form", idx)
+        return out
+
+
+def _check_finite(X: np.ndarray, what: str, elements: np.ndarray | None = None):
+    """Element matrices (trial, test, element) are finite, or the elements are named."""
+    if np.isfinite(X).all():
+        return
+    bad = np.flatnonzero(~np.isfinite(X).all(axis=(0, 1)))
+    if elements is not None:
+        bad = np.asarray(elements)[bad]
+    raise ValueError(f"{what} gives NaN or inf element matrices in {bad.size} elements {bad[:10].tolist()} "
+                     "(degenerate geometry, or parameter values outside the form's domain)")
 
 
 @dataclass(frozen=True, eq=False)
@@ -461,20 +584,26 @@ class MatrixGroup(ElementGroup):
                 rows.append(np.unique(sp.coo_matrix(parts[name]).row))
         return np.unique(np.concatenate(rows)) if rows else np.zeros(0, dtype=np.int64)
 
-    def coo(self, which):
+    #: K and M are sums of different global matrices: one slot map each.
+    shares_index = False
+
+    def _items(self, which):
         parts = self.K_parts if which == "K" else self.M_parts
         vals = self._vals(which)
-        r, c, d = [], [], []
         const = self.K_const if which == "K" else self.M_const
-        items = [(vals[k][0], X) for k, X in parts.items()] + ([] if const is None else [(1.0, const)])
-        for f, X in items:
-            X = sp.coo_matrix(X)
-            r.append(X.row)
-            c.append(X.col)
-            d.append(f * X.data)
-        if not r:
-            return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
-        return np.concatenate(r), np.concatenate(c), np.concatenate(d)
+        return [(vals[k][0], sp.coo_matrix(X)) for k, X in parts.items()] + ([] if const is None else
+                                                                             [(1.0, sp.coo_matrix(const))])
+
+    def coo_index(self, which="K"):
+        items = self._items(which)
+        if not items:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return (np.concatenate([X.row for _, X in items]).astype(np.int64),
+                np.concatenate([X.col for _, X in items]).astype(np.int64))
+
+    def coo_data(self, which):
+        items = self._items(which)
+        return np.concatenate([f * X.data for f, X in items]) if items else np.zeros(0)
 
     def products_sparse(self, which, name, V):
         """(rows, values (len(rows), r)) of dX/df @ V for parameter ``name``."""
@@ -582,18 +711,53 @@ class ParametricModel:
             raise ValueError(f"DOF {name!r} of node {node} is fixed (a support); it has no free index")
         return i
 
+    def _label_index(self):
+        """(node, name index) of every full DOF (-1: not in the DOF table), computed once."""
+        lab = self._cache.get("labels")
+        if lab is None:
+            T = np.asarray(self.dof_table)
+            node_of = -np.ones(self.ndofs_full, dtype=np.int64)
+            name_of = -np.ones(self.ndofs_full, dtype=np.int64)
+            rows, cols = np.nonzero(T >= 0)
+            node_of[T[rows, cols]] = rows
+            name_of[T[rows, cols]] = cols
+            lab = self._cache["labels"] = (node_of, name_of)
+        return lab
+
+    def _unlabelled(self, full):
+        raise ValueError(f"DOF {np.asarray(full)[:10].tolist()} (full numbering) have no (node, name) label: "
+                         "the model's dof_table does not list them")
+
     def dof_label(self, i: int) -> tuple:
         """(node, dof name) of free DOF ``i`` (inverse of :meth:`dof`)."""
         j = int(self.free[int(i)])
-        node, k = np.argwhere(self.dof_table == j)[0]
-        return int(node), self.dof_names[int(k)]
+        node_of, name_of = self._label_index()
+        if node_of[j] < 0:
+            self._unlabelled([j])
+        return int(node_of[j]), self.dof_names[int(name_of[j])]
 
     def dof_labels(self) -> list:
         """(node, dof name) of every free DOF, in order."""
-        inv = {}
-        for node, k in np.argwhere(self.dof_table >= 0):
-            inv[int(self.dof_table[node, k])] = (int(node), self.dof_names[int(k)])
-        return [inv[int(j)] for j in self.free]
+        node_of, name_of = self._label_index()
+        nodes, names = node_of[self.free], name_of[self.free]
+        if np.any(nodes < 0):
+            self._unlabelled(self.free[nodes < 0])
+        dn = self.dof_names
+        return [(n, dn[k]) for n, k in zip(nodes.tolist(), names.tolist())]
+
+    def dof_site(self, node: int) -> tuple:
+        """What a node of the DOF table is: ``("vertex", v)``, ``("edge", k)``, ``("facet", k)`` or
+        ``("element", e)`` for a scikit-fem model (the mesh entity of a higher-order or non-nodal
+        DOF, see :func:`skfem_update.bases.dof_sites`), ``("node", node)`` otherwise."""
+        from .bases import KINDS
+
+        node = int(node)
+        if not 0 <= node < self.nnodes:
+            raise ValueError(f"unknown node {node}: the model has nodes 0..{self.nnodes - 1}")
+        sites = (self.meta or {}).get("dof_sites")
+        if sites is None:
+            return ("node", node)
+        return (KINDS[int(sites["kind"][node])], int(sites["entity"][node]))
 
     # ----------------------------------------------------------- parameters
     @property
@@ -621,7 +785,44 @@ class ParametricModel:
         """Number of elements of the first (main) group."""
         return self.groups[0].nelements
 
-    def with_parameters(self, stiffness_only: bool = False, **values) -> "ParametricModel":
+    @property
+    def units(self) -> dict | None:
+        """Unit names the model's user stated, quantity -> name (``from_forms(units=...)``), or None:
+        no unit is assumed for a model whose user gave none."""
+        m = self.meta or {}
+        if m.get("unit_system"):
+            return dict(m["unit_system"])
+        if m.get("units"):
+            force, length = m["units"]
+            return {"length": str(length), "force": str(force)}
+        return None
+
+    def summary(self) -> dict:
+        """JSON-ready description: kind, element type, DOF and element counts, DOF names, each
+        group's parameters with the matrices they enter, and the units (None when not given)."""
+        m = self.meta or {}
+        return {
+            "kind": str(m.get("kind", "model")),
+            "element": m.get("element"),
+            "ndofs": self.ndofs,
+            "ndofs_full": int(self.ndofs_full),
+            "nnodes": self.nnodes,
+            "nelements": self.nelements,
+            "dof_names": list(self.dof_names),
+            "groups": [{"name": g.name, "nelements": int(g.nelements),
+                        "parameters": {k: sorted(g.enters(k)) for k in g.params}} for g in self.groups],
+            "units": self.units,
+        }
+
+    def __repr__(self) -> str:
+        s = self.summary()
+        pars = ", ".join(f"{k} ({'+'.join(v) or '-'})" for g in s["groups"] for k, v in g["parameters"].items())
+        u = s["units"]
+        us = "" if not u else "; units " + ", ".join(f"{k} {v}" for k, v in u.items())
+        return (f"ParametricModel({s['kind']}: {s['ndofs']} free DOF of {s['ndofs_full']}, {s['nelements']} "
+                f"elements, {len(s['groups'])} group(s); parameters {pars}{us})")
+
+    def with_parameters(self, stiffness_only: bool = False, **values) -> ParametricModel:
         """A new model with parameter values replaced (scalar or one per element).
 
         ``stiffness_only=True`` changes the values used for K and keeps those used for M
@@ -641,15 +842,21 @@ class ParametricModel:
         groups = list(self.groups)
         for i, vals in by_group.items():
             groups[i] = groups[i].with_values(vals, stiffness_only=stiffness_only)
-        return replace(self, groups=tuple(groups))
+        new = replace(self, groups=tuple(groups))
+        if "pattern" in self._cache:                       # same groups' DOF, same supports
+            new._cache["pattern"] = self._cache["pattern"]
+        return new
 
-    def with_group(self, group: ElementGroup) -> "ParametricModel":
+    def with_group(self, group: ElementGroup) -> ParametricModel:
         """A new model with one more element group (spring, lumped mass, new member, ...)."""
         if group.dofs.size and (group.dofs.max() >= self.ndofs_full or group.dofs.min() < 0):
             raise ValueError(f"group {group.name!r} refers to DOF outside 0..{self.ndofs_full - 1}")
-        return replace(self, groups=self.groups + (group,))
+        new = replace(self, groups=self.groups + (group,))
+        if "pattern" in self._cache:                       # extended by the new group's entries only
+            new._cache["pattern_base"] = (self._cache["pattern"], len(self.groups))
+        return new
 
-    def without_group(self, name: str) -> "ParametricModel":
+    def without_group(self, name: str) -> ParametricModel:
         keep = tuple(g for g in self.groups if g.name != name)
         if len(keep) == len(self.groups):
             raise ValueError(f"no group named {name!r}")
@@ -666,7 +873,7 @@ class ParametricModel:
             raise ValueError(f"full DOF index {j} outside 0..{self.ndofs_full - 1}")
         return j
 
-    def with_released(self, dofs: Sequence) -> "ParametricModel":
+    def with_released(self, dofs: Sequence) -> ParametricModel:
         """A new model in which the given fixed DOF ((node, name) pairs or full indices) are free."""
         fixed = self.fixed.copy()
         for d in dofs:
@@ -676,7 +883,7 @@ class ParametricModel:
             fixed[j] = False
         return replace(self, fixed=fixed)
 
-    def with_fixed(self, dofs: Sequence) -> "ParametricModel":
+    def with_fixed(self, dofs: Sequence) -> ParametricModel:
         """A new model in which the given DOF ((node, name) pairs or full indices) are fixed."""
         fixed = self.fixed.copy()
         for d in dofs:
@@ -684,23 +891,48 @@ class ParametricModel:
         return replace(self, fixed=fixed)
 
     # ------------------------------------------------------------- matrices
+    def _pattern(self):
+        """The model's :class:`~skfem_update.pattern.SparsityPattern` (free DOF), computed once and
+        shared with models that differ only in parameter values (:meth:`with_parameters`)."""
+        from .pattern import SparsityPattern
+
+        P = self._cache.get("pattern")
+        if P is not None:
+            return P
+        base = self._cache.get("pattern_base")
+        start = 0 if base is None else base[1]
+        f2f = self.full2free
+        pieces = {}
+        for gi in range(start, len(self.groups)):
+            g = self.groups[gi]
+            for key in (("KM",) if g.shares_index else ("K", "M")):
+                r, c = g.coo_index("K" if key == "KM" else key)
+                if np.size(r):
+                    pieces[(gi, key)] = (f2f[r], f2f[c])
+        if base is not None:
+            P = base[0].extended(pieces) if pieces else base[0]
+        else:
+            P = SparsityPattern.build(self.ndofs, pieces)
+        self._cache["pattern"] = P
+        return P
+
     def _assemble(self, which):
-        key = which
-        if key in self._cache:
-            return self._cache[key]
-        r, c, d = [], [], []
-        for g in self.groups:
-            rr, cc, dd = g.coo(which)
-            r.append(rr)
-            c.append(cc)
-            d.append(dd)
-        n = self.ndofs_full
-        X = sp.coo_matrix((np.concatenate(d), (np.concatenate(r), np.concatenate(c))), shape=(n, n)).tocsr()
-        X.sum_duplicates()
-        free = self.free
-        X = X[free][:, free].tocsc()
-        self._cache[key] = X
+        X = self._cache.get(which)
+        if X is not None:
+            return X
+        P = self._pattern()
+        values = {}
+        for gi, g in enumerate(self.groups):
+            key = (gi, "KM") if g.shares_index else (gi, which)
+            if key in P.slots:
+                values[key] = g.coo_data(which)
+        X = P.assemble(values)
+        self._cache[which] = X
         return X
+
+    def impedance(self, w2: float) -> sp.csc_matrix:
+        """``K - w2 M`` on the free DOF, on the same sparsity pattern (index arrays) as K and M."""
+        return self._pattern().combine(self.K(), self.M(), 1.0, -float(w2))
 
     def K(self) -> sp.csc_matrix:
         """Stiffness matrix on the free DOF (sparse)."""
@@ -789,14 +1021,14 @@ class ParametricModel:
         """Element matrices (ne, nloc, nloc) of a group (full-DOF numbering: ``groups[g].dofs``)."""
         g = self.groups[group]
         if isinstance(g, MatrixGroup):
-            raise ValueError("a MatrixGroup has global parts, not element matrices")
+            raise ValueError("a MatrixGroup has global parts, not element matrices")  # noqa: TRY004
         return g.local(which)
 
     def sensitivities(self, name: str, which: str = "K") -> np.ndarray:
         """dX_e/dp for every element of parameter ``name``'s group: (ne, nloc, nloc)."""
         g = self.groups[self.group_of(name)]
         if isinstance(g, MatrixGroup):
-            raise ValueError("for matrix parts the sensitivity is the part itself (group.K_parts)")
+            raise ValueError("for matrix parts the sensitivity is the part itself (group.K_parts)")  # noqa: TRY004
         if which not in g.enters(name):
             ne, nloc = g.dofs.shape
             return np.zeros((ne, nloc, nloc))
@@ -824,30 +1056,50 @@ class ParametricModel:
     # ----------------------------------------------------------- constructors
     @classmethod
     def from_forms(cls, basis, stiffness=None, mass=None, parameters=None, fixed_dofs=None,
-                   mass_parameters=None, name: str = "cells") -> "ParametricModel":
+                   mass_parameters=None, name: str = "cells", units=None,
+                   dof_names: Mapping[str, str] | None = None) -> ParametricModel:
         """A model from a scikit-fem basis and bilinear forms with per-element parameter fields.
 
         Parameters
         ----------
         basis : skfem.Basis (CellBasis)
+            Any element: Lagrange of any order, vector elements, Hermite, Morley, Argyris, ...
         stiffness, mass : skfem.BilinearForm
             Forms reading parameters as ``w.<name>`` (piecewise constant per element).
-            The forms must accept complex values: a parameter that is not linear in the matrices
-            is differentiated by complex step (``w.<name>`` becomes ``p + i h``), so write them with
-            ``skfem.helpers`` / numpy operations (no ``float()``, ``abs()`` or ``np.real`` on the
-            fields). Parameters the matrices are linear in (E, rho, t) are detected once and then
-            differentiated as ``X_e / p_e`` without complex evaluation.
+            A parameter the matrices are not linear in (Poisson's ratio) is differentiated by complex
+            step (``w.<name>`` becomes ``p + i h``), so write the forms with ``skfem.helpers`` /
+            numpy operations (no ``float()``, ``abs()`` or ``np.real`` on the fields). Which
+            parameters enter which matrix, and linearity, are found on a few elements
+            (:class:`FormGroup`); each form is then evaluated once on the whole mesh.
         parameters : dict name -> scalar or (nelements,) values
         fixed_dofs : array of int (basis DOF indices), optional
             E.g. ``basis.get_dofs("left").all()``.
+        mass_parameters : dict, optional
+            Values used for M where they differ from ``parameters``.
+        units : str or dict, optional
+            What the numbers are in, for summaries and reports: a system name (``"SI"``,
+            ``"mm-N-s"``, ``"in-lbf-s"``) or e.g. ``{"length": "m", "force": "N"}``
+            (:func:`skfem_update.units.unit_system`). Without it no unit is printed anywhere.
+        dof_names : dict, optional
+            scikit-fem value name -> model DOF name, e.g. ``{"u": "w"}``.
+
+        Raises
+        ------
+        ValueError
+            Bad parameter values, DOF outside the basis, elements of zero or folded measure
+            (named by index), a form giving NaN or inf element matrices (named by element).
 
         Notes
         -----
-        DOF names: a scalar basis has one DOF per node named ``"ux"``; a vector basis
-        (``ElementVector``) has ``"ux", "uy"`` (and ``"uz"`` in 3D), so measured data address
-        ``(node, "uy")`` with ``node`` a column of ``mesh.p`` (nodal DOF only: P1/Q1 vertices;
-        edge or facet DOF of higher-order elements have no name). ``model.dof(node, "uy")`` gives
-        the free-DOF index; ``model.points`` / ``model.cells`` are ``mesh.p.T`` / ``mesh.t.T``.
+        DOF labels (:func:`skfem_update.bases.dof_sites`): a vector basis (``ElementVector``) has
+        ``"ux", "uy"`` (and ``"uz"`` in 3D); a scalar basis ``"ux"``, or ``"uz"`` and derivative
+        names such as ``"duz/dn"`` for a plate element (Morley, Argyris, Hermite) on a 2D mesh.
+        Measured data address ``(node, "uy")`` with ``node`` a column of ``mesh.p`` (a vertex);
+        edge, facet and interior DOF (P2 midsides, Morley's edge slopes) are labelled at extra
+        nodes ``nvertices, nvertices + 1, ...`` placed at their DOF locations
+        (``model.dof_site(node)`` names the mesh entity). ``model.dof(node, "uy")`` gives the
+        free-DOF index; ``model.points`` holds every node's coordinates (mesh vertices first),
+        ``model.cells`` the vertex connectivity (``mesh.t.T``).
 
         Examples
         --------
@@ -859,16 +1111,25 @@ class ParametricModel:
         >>> k = skfem.BilinearForm(lambda u, v, w: w.E * dot(grad(u), grad(v)))
         >>> m = skfem.BilinearForm(lambda u, v, w: w.rho * u * v)
         >>> model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m,
-        ...     parameters={"E": 1.0, "rho": 1.0}, fixed_dofs=basis.get_dofs().all())
-        >>> sorted(model.enters("E")), sorted(model.enters("rho"))
-        (['K'], ['M'])
+        ...     parameters={"E": 1.0, "rho": 1.0}, fixed_dofs=basis.get_dofs().all(), units="SI")
+        >>> sorted(model.enters("E")), sorted(model.enters("rho")), model.units["force"]
+        (['K'], ['M'], 'N')
         """
+        from .bases import degenerate_elements, dof_sites
+        from .units import unit_system
+
         if parameters is None or len(parameters) == 0:
             raise ValueError("from_forms needs at least one parameter (e.g. {'E': E0})")
         if stiffness is None:
             raise ValueError("from_forms needs a stiffness form")
-        ne = basis.mesh.nelements
+        ne = int(basis.nelems)
         params = {k: _check_values(k, v, ne) for k, v in parameters.items()}
+        usys = None if units is None else unit_system(units)
+        zero, folded = degenerate_elements(basis)
+        for bad, what in ((zero, "zero measure (collinear or coincident vertices)"),
+                          (folded, "a folded (inverted) shape: the Jacobian changes sign inside")):
+            if bad.size:
+                raise ValueError(f"{bad.size} elements have {what}: elements {bad[:10].tolist()}")
         g = FormGroup(name=name, basis=basis, stiffness=stiffness, mass=mass, params=params,
                       mass_params=mass_parameters)
         n = basis.N
@@ -878,25 +1139,22 @@ class ParametricModel:
             if fd.size and (fd.min() < 0 or fd.max() >= n):
                 raise ValueError(f"fixed_dofs refer to DOF outside 0..{n - 1}")
             fixed[fd] = True
-        # DOF table: nodal DOF of a (vector) H1 basis
-        nd = basis.nodal_dofs
-        ncomp = nd.shape[0]
-        names = tuple(DOF_NAMES[:ncomp]) if ncomp <= 3 else tuple(f"u{i}" for i in range(ncomp))
-        table = np.ascontiguousarray(nd.T, dtype=np.int64)
+        sites = dof_sites(basis, dof_names)
         mesh = basis.mesh
-        kind = type(mesh).__name__.lower()
-        ctype = ("triangle" if "tri" in kind else "quad" if "quad" in kind else "tetra" if "tet" in kind
-                 else "hexahedron" if "hex" in kind else "line")
-        cells = np.ascontiguousarray(mesh.t.T)
-        if ctype == "hexahedron":
-            cells = cells  # skfem hex ordering differs from VTK's; reports reorder
-        return cls(groups=(g,), ndofs_full=n, fixed=fixed, dof_table=table, dof_names=names,
-                   points=np.ascontiguousarray(mesh.p.T), cells=cells, cell_type=ctype,
-                   meta={"kind": "forms"})
+        t = mesh.t if basis.tind is None else mesh.t[:, basis.tind]
+        meta = {"kind": "forms", "element": type(basis.elem).__name__, "mesh": type(mesh).__name__,
+                "dof_sites": {"kind": sites.kind, "entity": sites.entity}}
+        if usys is not None:
+            meta["unit_system"] = usys
+            if "force" in usys and "length" in usys:
+                meta["units"] = (usys["force"], usys["length"])
+        return cls(groups=(g,), ndofs_full=n, fixed=fixed, dof_table=sites.table, dof_names=sites.names,
+                   points=np.ascontiguousarray(sites.points), cells=np.ascontiguousarray(t.T),
+                   cell_type=_cell_type(mesh), meta=meta)
 
     @classmethod
     def from_matrices(cls, stiffness_parts: Sequence, mass=None, mass_parts=None, names=None,
-                      mass_names=None, fixed_dofs=None, K0=None) -> "ParametricModel":
+                      mass_names=None, fixed_dofs=None, K0=None) -> ParametricModel:
         """A model from global matrices: ``K = K0 + sum_j (1 + a_j) K_j``, ``M = mass + sum_j (1 + b_j) M_j``.
 
         Parameters are the factors ``f_j = 1 + a_j`` (initially 1), named by ``names``
