@@ -416,14 +416,16 @@ class FormGroup(ElementGroup):
                        for i, k in enumerate(names)}
             X = self._evaluate(which, stacked, np.tile(S, nb)).reshape(self.nloc, self.nloc, nb, S.size)
             X0 = X[:, :, 0]
+            _check_finite(X0, f"the {'stiffness' if which == 'K' else 'mass'} form", S)
             tol = 1e-12 * np.max(np.abs(X0), axis=(0, 1)) + 1e-300
             for i, k in enumerate(names):
                 Xs = X[:, :, i + 1]
                 if np.array_equal(Xs, X0):
                     continue
                 found[which].add(k)
-                if np.all(np.abs(Xs - _PROBE_SCALE * X0) <= tol):
-                    lin.add((which, k))
+                with np.errstate(invalid="ignore", over="ignore"):
+                    if np.all(np.abs(Xs - _PROBE_SCALE * X0) <= tol):
+                        lin.add((which, k))
         return frozenset(found["K"]), frozenset(found["M"]), frozenset(lin)
 
     def _native(self, which) -> np.ndarray:

@@ -401,6 +401,7 @@ class UpdateResult:
             "selected": list(self.selected),
             "parameter_std": {k: fl(v) for k, v in self.parameter_std.items()},
             "scale_factor": float(self.scale_factor),
+            "units": getattr(self.model, "units", None),          # as the user stated them; None: not given
             "residual_history": [float(h["residual"]) for h in self.history],
             "corrected_per_iteration": [len(h["corrected"]) for h in self.history],
             "seconds_per_phase": {
