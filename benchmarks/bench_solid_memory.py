@@ -1,7 +1,7 @@
 """Peak memory of the 3D solid: model build, synthetic data and the default ``su.update`` call, by size.
 
 For each size, in a fresh process (so that one size's peak does not hide the next): the tetrahedral
-block of ``examples/localize_bracket.py`` (``block(nx, ny, nz)``, clamped at x = 0, E = rho = 1), then
+block of ``examples/localize_bracket.py`` (its mesh, forms and clamp at x = 0, E = rho = 1), then
 
 1. **build**: ``from_forms`` + ``K()`` + ``M()``;
 2. **data**: the truth ``model.with_parameters(E=...)`` with a soft ball patch (E -40 % in 1.5 % of the
@@ -19,7 +19,11 @@ status, share of sum |dE| inside the patch grown by one ring, and seconds.
 ``--analysis`` instead runs the earlier check: MKL PARDISO's analysis of K (Cholesky, mtype 2, what
 ``model.modes`` shift-inverts with): nnz(L), fill and the memory PARDISO reports for factor and solve.
 
-Run: ``PYTHONPATH=.:examples python benchmarks/bench_solid_memory.py 20000 100000 [500000] [--analysis]``.
+``--light`` builds with ``from_forms(..., keep_basis=False)`` (the model holds a ``BasisSpec``, not the
+basis functions; K and M are evaluated inside ``from_forms``); the "model" column says which. Each
+phase's figures are also written to stderr as it ends (a run stopped early still shows them).
+
+Run: ``PYTHONPATH=.:examples python benchmarks/bench_solid_memory.py 20000 100000 [500000] [--light] [--analysis]``.
 """
 import argparse
 import gc
@@ -29,9 +33,9 @@ import subprocess
 import sys
 import time
 
+import localize_bracket as lb
 import numpy as np
 
-import localize_bracket as lb
 import skfem_update as su
 
 GB = 1024.0 ** 3
@@ -66,6 +70,21 @@ def _nbytes(x) -> int:
     return 0
 
 
+def block(ndofs: int, keep_basis: bool = True):
+    """``localize_bracket.block`` at about ``ndofs`` free DOF, with ``from_forms(keep_basis=...)``."""
+    import skfem
+
+    nx, ny, nz = lb.grid_for(ndofs)
+    lx, ly, lz = lb.SIZE
+    mesh = skfem.MeshTet.init_tensor(np.linspace(0, lx, nx + 1), np.linspace(0, ly, ny + 1),
+                                     np.linspace(0, lz, nz + 1))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))
+    k, m = lb.solid_forms(nu=0.3)
+    fixed = basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all()
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                         fixed_dofs=fixed, keep_basis=keep_basis)
+
+
 def held(model) -> dict:
     """GB held by the model, by item."""
     g = model.groups[0]
@@ -73,7 +92,7 @@ def held(model) -> dict:
     P = model._cache.get("pattern")
     K, M = model._cache.get("K"), model._cache.get("M")
     return {
-        "basis functions": (_nbytes(b.basis) + _nbytes(b.dx)) / GB,
+        "basis functions": (_nbytes(getattr(b, "basis", None)) + _nbytes(getattr(b, "dx", None))) / GB,
         "element matrices K": _nbytes(g._cache.get("K")) / GB,
         "element matrices M": _nbytes(g._cache.get("M")) / GB,
         "element DOF + DOF table + points": (g.dofs.nbytes + model.dof_table.nbytes + model.points.nbytes) / GB,
@@ -82,20 +101,25 @@ def held(model) -> dict:
     }
 
 
-def one(ndofs: int) -> dict:
-    out = {}
+def _say(phase, t, peak):
+    print(f"  [{phase}] {t:.1f} s, peak RSS {peak:.2f} GB", file=sys.stderr, flush=True)
+
+
+def one(ndofs: int, keep_basis: bool = True) -> dict:
+    out = {"keep_basis": keep_basis}
     _reset_peak()
     t0 = time.perf_counter()
-    model = lb.block(*lb.grid_for(ndofs))
+    model = block(ndofs, keep_basis)
     model.K(), model.M()
     out["build"] = (time.perf_counter() - t0, _peak_gb())
+    _say("build", *out["build"])
     out["ndofs"], out["nelements"], out["nnz"] = model.ndofs, model.nelements, model.K().nnz
     out["held"] = held(model)
     gc.collect()
     _reset_peak()
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)
-    patch = lb.ball_patch(model, max(1, int(round(0.015 * model.nelements))), rng)
+    patch = lb.ball_patch(model, max(1, round(0.015 * model.nelements)), rng)
     E = model.parameters["E"].copy()
     E[patch] *= 0.6
     truth = model.with_parameters(E=E)
@@ -103,10 +127,12 @@ def one(ndofs: int) -> dict:
     del truth
     gc.collect()
     out["data"] = (time.perf_counter() - t0, _peak_gb())
+    _say("data", *out["data"])
     _reset_peak()
     t0 = time.perf_counter()
     res = su.update(model, data, ["E"])
     out["update"] = (time.perf_counter() - t0, _peak_gb())
+    _say("update", *out["update"])
     out["method"], out["status"] = res.method, res.status
     out["share"] = float(lb.patch_share(model, res.changes["E"], patch))
     return out
@@ -143,7 +169,8 @@ def _print_analysis(sizes):
 
 def _print_run(r):
     ph = " ".join(f"{k} {r[k][0]:7.1f} s / {r[k][1]:5.2f} GB" for k in ("build", "data", "update"))
-    print(f"{r['ndofs']:8d} {r['nelements']:9d} {ph}   {r['method']:>8s} {r['status']:>12s} "
+    print(f"{r['ndofs']:8d} {r['nelements']:9d} {'light' if not r['keep_basis'] else 'basis':>5s} {ph}   "
+          f"{r['method']:>8s} {r['status']:>12s} "
           f"share {100 * r['share']:5.1f} %", flush=True)
     print("         held by the model after the build [GB]: "
           + ", ".join(f"{k} {v:.3f}" for k, v in r["held"].items()), flush=True)
@@ -153,22 +180,24 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("sizes", nargs="*", type=int, default=[20000])
     ap.add_argument("--analysis", action="store_true", help="PARDISO analysis of K only (no update)")
+    ap.add_argument("--light", action="store_true",
+                    help="build with from_forms(keep_basis=False): the model does not hold the basis functions")
     ap.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.one is not None:
-        print(json.dumps(one(a.one)))
+        print(json.dumps(one(a.one, keep_basis=not a.light)))
         return 0
     if a.analysis:
         _print_analysis(a.sizes)
         return 0
-    print(f"{'DOF':>8s} {'elements':>9s} per phase: wall / peak RSS (VmHWM, reset per phase)"
+    print(f"{'DOF':>8s} {'elements':>9s} model per phase: wall / peak RSS (VmHWM, reset per phase)"
           f"{'':40s} method status, share of |dE| in patch + 1 ring")
     for n in a.sizes:
         load = os.getloadavg()[0]
-        p = subprocess.run([sys.executable, __file__, "--one", str(n)], capture_output=True, text=True,
-                           env=os.environ.copy())
+        cmd = [sys.executable, __file__, "--one", str(n)] + (["--light"] if a.light else [])
+        p = subprocess.run(cmd, stdout=subprocess.PIPE, text=True, check=False, env=os.environ.copy())
         if p.returncode != 0:
-            print(f"{n:8d} failed (exit {p.returncode}): {p.stderr.strip().splitlines()[-1:]}", flush=True)
+            print(f"{n:8d} failed (exit {p.returncode}; the phases it finished are above)", flush=True)
             continue
         _print_run(json.loads(p.stdout.strip().splitlines()[-1]))
         print(f"         load before {load:.1f}, after {os.getloadavg()[0]:.1f}", flush=True)

@@ -27,7 +27,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-__all__ = ["DofSites", "degenerate_elements", "dof_sites", "element_fields", "sub_basis"]
+__all__ = ["BasisSpec", "DofSites", "degenerate_elements", "dof_sites", "element_fields", "sub_basis"]
 
 _COMPONENTS = ("ux", "uy", "uz")
 _NAME = re.compile(r"u(?:\^(\d+))?(?:_([a-z]+))?")
@@ -190,6 +190,32 @@ def degenerate_elements(basis, rtol: float = 1e-10) -> tuple:
     except (AttributeError, TypeError, ValueError):
         pass
     return zero, np.setdiff1d(folded, zero)
+
+
+class BasisSpec:
+    """A cell basis without its basis functions: what evaluating forms on chosen elements needs.
+
+    scikit-fem's ``CellBasis`` holds every basis function and its derivatives at every quadrature
+    point (for P1 vector tetrahedra about four times the memory of the element stiffness matrices).
+    A model built with ``from_forms(..., keep_basis=False)`` holds this instead and builds
+    :func:`sub_basis` objects on chunks of elements when it evaluates a form again.
+
+    Attributes: ``mesh``, ``elem``, ``mapping``, ``X``, ``W``, ``dofs``, ``tind``, ``nelems``, ``N``,
+    ``Nbfun``, ``element_dofs``, ``nodal_dofs``, ``facet_dofs``, ``edge_dofs``, ``interior_dofs``
+    (those of the basis it was made from).
+    """
+
+    def __init__(self, basis):
+        for a in ("mesh", "elem", "mapping", "X", "W", "dofs", "tind", "nelems", "N", "Nbfun", "element_dofs",
+                  "nodal_dofs", "facet_dofs", "edge_dofs", "interior_dofs"):
+            setattr(self, a, getattr(basis, a))
+
+    def full(self):
+        """The CellBasis again (basis functions recomputed)."""
+        from skfem import CellBasis
+
+        return CellBasis(self.mesh, self.elem, mapping=self.mapping, quadrature=(self.X, self.W),
+                         elements=self.tind, dofs=self.dofs)
 
 
 def sub_basis(basis, elements: np.ndarray):

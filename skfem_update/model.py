@@ -7,14 +7,20 @@ the groups up, removes fixed DOF and solves the eigenproblem. Groups are immutab
 methods return new objects, so a model can gain contributions later (a spring at a
 released support, a lumped mass) without touching the original.
 
+The model scatters the groups' element matrices into K and M on one sparsity pattern
+(:mod:`skfem_update.pattern`): computed once, shared by K, M, :meth:`ParametricModel.impedance`
+and by the models :meth:`ParametricModel.with_parameters` makes.
+
 Group kinds
 -----------
 :class:`TermGroup`
     element matrices ``K_e = sum_t c_t(p_e) G_t[e]``: fixed base matrices times scalar
     coefficient functions with analytic derivatives (skeletal members, springs, masses).
 :class:`FormGroup`
-    element matrices from scikit-fem ``BilinearForm.elemental(...).tolocal()`` with
-    per-element parameter fields; derivatives by complex step (exact to round-off).
+    element matrices from scikit-fem ``BilinearForm.elemental`` with per-element parameter
+    fields, any scikit-fem element: which parameters enter which matrix and linearity found on a
+    few elements, each form evaluated once on the whole mesh and held in one array; derivatives
+    X_e / p_e for linear parameters, by complex step (exact to round-off) for the others.
 :class:`MatrixGroup`
     one global sparse matrix per parameter, ``K = sum_j f_j K_j`` (matrices from other codes).
 """
@@ -305,8 +311,9 @@ PROBE_ELEMENTS = 16
 #: Scale factor of the probe (an exact binary fraction): p enters X if X(s p) != X(p), and X is linear
 #: (homogeneous of degree one) in p if X(s p) = s X(p) to 1e-12 at every probe element.
 _PROBE_SCALE = 1.03125
-#: Elements per complex-step evaluation (bounds the complex temporaries of a nonlinear derivative).
-COMPLEX_STEP_CHUNK = 100_000
+#: Elements per evaluation on a sub-basis (complex step of a nonlinear derivative, re-evaluation
+#: without the full basis): bounds the temporaries.
+EVALUATION_CHUNK = 100_000
 _H = 1e-30
 
 
@@ -386,12 +393,20 @@ class FormGroup(ElementGroup):
     def _evaluate(self, which, vals, elements=None, complex_name=None, h=0.0) -> np.ndarray:
         """The form on ``elements`` (None: all) with parameter values ``vals`` given on those
         elements: (nloc, nloc, n) in scikit-fem's (trial, test, element) layout."""
-        from .bases import element_fields, sub_basis
+        from .bases import BasisSpec, element_fields, sub_basis
 
         form = self._form(which)
         n = self.nelements if elements is None else len(elements)
         if form is None:
             return np.zeros((self.nloc, self.nloc, n))
+        if elements is None and isinstance(self.basis, BasisSpec):
+            out = None
+            for s in range(0, n, EVALUATION_CHUNK):
+                idx = np.arange(s, min(s + EVALUATION_CHUNK, n))
+                X = self._evaluate(which, {k: v[idx] for k, v in vals.items()}, idx, complex_name, h)
+                out = np.empty(X.shape[:2] + (n,), dtype=X.dtype) if out is None else out
+                out[:, :, idx] = X
+            return out
         b = self.basis if elements is None else sub_basis(self.basis, elements)
         if complex_name is not None:
             form = copy.copy(form)
@@ -451,11 +466,11 @@ class FormGroup(ElementGroup):
                 D[:, :, idx] = self._evaluate(which, at, idx)
             return D
         ne = self.nelements
-        if ne <= COMPLEX_STEP_CHUNK:
+        if ne <= EVALUATION_CHUNK:
             return self._evaluate(which, vals, None, complex_name=name, h=_H).imag / _H
         out = np.empty((self.nloc, self.nloc, ne))
-        for s in range(0, ne, COMPLEX_STEP_CHUNK):
-            idx = np.arange(s, min(s + COMPLEX_STEP_CHUNK, ne))
+        for s in range(0, ne, EVALUATION_CHUNK):
+            idx = np.arange(s, min(s + EVALUATION_CHUNK, ne))
             at = {k: a[idx] for k, a in vals.items()}
             out[:, :, idx] = self._evaluate(which, at, idx, complex_name=name, h=_H).imag / _H
         return out
@@ -1059,7 +1074,7 @@ class ParametricModel:
     @classmethod
     def from_forms(cls, basis, stiffness=None, mass=None, parameters=None, fixed_dofs=None,
                    mass_parameters=None, name: str = "cells", units=None,
-                   dof_names: Mapping[str, str] | None = None) -> ParametricModel:
+                   dof_names: Mapping[str, str] | None = None, keep_basis: bool = True) -> ParametricModel:
         """A model from a scikit-fem basis and bilinear forms with per-element parameter fields.
 
         Parameters
@@ -1084,6 +1099,13 @@ class ParametricModel:
             (:func:`skfem_update.units.unit_system`). Without it no unit is printed anywhere.
         dof_names : dict, optional
             scikit-fem value name -> model DOF name, e.g. ``{"u": "w"}``.
+        keep_basis : bool
+            True (default): the model holds ``basis`` (``model.groups[0].basis``). False: K and M are
+            evaluated now and the model holds a :class:`~skfem_update.bases.BasisSpec` instead (mesh,
+            element, mapping, quadrature, DOF numbering), not the basis functions at every
+            quadrature point, which are the largest item at scale (about 4x the element stiffness
+            matrices for P1 vector tetrahedra); forms evaluated again later (a nonlinear parameter's
+            derivative, changed elements) rebuild them on chunks of elements.
 
         Raises
         ------
@@ -1134,6 +1156,11 @@ class ParametricModel:
                 raise ValueError(f"{bad.size} elements have {what}: elements {bad[:10].tolist()}")
         g = FormGroup(name=name, basis=basis, stiffness=stiffness, mass=mass, params=params,
                       mass_params=mass_parameters)
+        if not keep_basis:
+            from .bases import BasisSpec
+
+            g.local("K"), g.local("M")
+            object.__setattr__(g, "basis", BasisSpec(basis))
         n = basis.N
         fixed = np.zeros(n, dtype=bool)
         if fixed_dofs is not None:

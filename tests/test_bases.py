@@ -143,7 +143,7 @@ def test_matrices_equal_asm_and_sensitivities_central_differences(key):
 
 def test_parameter_zero_on_some_elements_keeps_exact_derivatives():
     """A linear parameter at 0 (a missing element): dX/dp there is the form at p = 1, not 0/0."""
-    model, basis, k, m, P = _model("vector-p2-tet")
+    model, _basis, _k, _m, P = _model("vector-p2-tet")
     E = P["E"].copy()
     E[[0, 5]] = 0.0
     m0 = model.with_parameters(E=E)
@@ -227,7 +227,7 @@ def test_form_giving_nan_names_the_elements():
 def test_units_given_are_shown_none_invented():
     basis = skfem.Basis(skfem.MeshTri().refined(1), skfem.ElementVector(skfem.ElementTriP1()))
     k, m = su.plane_stress_forms()
-    kw = dict(stiffness=k, mass=m, parameters={"E": 210e9, "rho": 7850.0})
+    kw = {"stiffness": k, "mass": m, "parameters": {"E": 210e9, "rho": 7850.0}}
     plain = su.ParametricModel.from_forms(basis, **kw)
     assert plain.units is None and plain.summary()["units"] is None and "units" not in repr(plain)
     si = su.ParametricModel.from_forms(basis, units="SI", **kw)
@@ -248,7 +248,7 @@ def test_units_given_are_shown_none_invented():
 
 # ------------------------------------------------------------------ one sparsity pattern
 def test_k_m_and_impedance_share_one_read_only_pattern():
-    model, basis, k, m, P = _model("vector-p2-tri", fixed_dofs=None)
+    model, _basis, _k, _m, P = _model("vector-p2-tri", fixed_dofs=None)
     K, M = model.K(), model.M()
     Z = model.impedance(2.5)
     for X in (K, M, Z):
@@ -261,7 +261,7 @@ def test_k_m_and_impedance_share_one_read_only_pattern():
 
 
 def test_groups_added_later_extend_the_pattern():
-    model, basis, k, m, P = _model("p2")
+    model, basis, _k, _m, _P = _model("p2")
     model.K()
     spring = su.spring_group("s", [3], k=5.0)                    # a diagonal entry: already in the pattern
     a = model.with_group(spring)
@@ -371,3 +371,25 @@ def test_update_discover_report_on_higher_order_and_non_nodal_bases(case, tmp_pa
         su.report(r, out)
         summary = json.loads((out / "summary.json").read_text())
         assert (out / "index.html").is_file() and "frequency_error_after" in json.dumps(summary)
+
+
+def test_model_without_the_basis_functions_gives_the_same_matrices(monkeypatch):
+    """keep_basis=False: the model holds a BasisSpec; later evaluations (a nonlinear derivative,
+    changed elements, a whole new evaluation) run on sub-bases in chunks and agree to round-off."""
+    import skfem_update.model as model_mod
+    from skfem_update.bases import BasisSpec
+
+    monkeypatch.setattr(model_mod, "EVALUATION_CHUNK", 7)          # several chunks on this small mesh
+    ref, basis, k, m, P = _model("morley")
+    light = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=P, keep_basis=False)
+    g = light.groups[0]
+    assert isinstance(g.basis, BasisSpec) and {"K", "M"} <= set(g._cache)
+    for X, Y in ((light.K(), ref.K()), (light.M(), ref.M())):
+        assert abs(X - Y).max() <= 1e-14 * abs(Y).max()
+    np.testing.assert_allclose(light.sensitivities("nu", "K"), ref.sensitivities("nu", "K"), rtol=1e-12,
+                               atol=1e-14 * np.abs(ref.sensitivities("nu", "K")).max())
+    nu = P["nu"].copy()
+    nu[:] = 0.2                                                   # every element changed: evaluated again
+    a, b = light.with_parameters(nu=nu), ref.with_parameters(nu=nu)
+    assert abs(a.K() - b.K()).max() <= 1e-14 * abs(b.K()).max()
+    assert abs(g.basis.full().dx - basis.dx).max() == 0

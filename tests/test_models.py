@@ -622,3 +622,32 @@ def test_unit_member_matrices_match_closed_form_for_many_members():
         np.testing.assert_allclose(u["h_m"][e], Mb, rtol=0, atol=1e-13 * np.abs(Mb).max())
         np.testing.assert_allclose(u["p1_k"][e], np.array([[1, -1], [-1, 1]]) / x, rtol=1e-13)
         np.testing.assert_allclose(u["p1_m"][e], x / 6 * np.array([[2, 1], [1, 2]]), rtol=1e-13)
+
+
+def test_from_forms_evaluates_each_form_once_on_the_whole_mesh(monkeypatch):
+    """The build probes the forms on a few elements and evaluates each form once on every element;
+    linear parameters' sensitivities reuse those matrices; a nonlinear one (nu) is complex-stepped
+    over the mesh only when its derivative is asked for, and not kept."""
+    calls = []
+    real = skfem.BilinearForm.elemental
+
+    def spy(self, basis, **kw):
+        calls.append((self.dtype, basis.nelems))
+        return real(self, basis, **kw)
+
+    monkeypatch.setattr(skfem.BilinearForm, "elemental", spy)
+    model, basis, k, m, P = plane_stress_model()
+    ne = basis.mesh.nelements
+    nprobe = su.model._probe_elements(ne).size * (len(P) + 1)      # probe elements, once per parameter + base
+    assert calls == [(np.float64, nprobe)] * 2 and su.model._probe_elements(ne).size <= su.model.PROBE_ELEMENTS
+    calls.clear()
+    model.K(), model.M()
+    for name, which in (("E", "K"), ("t", "K"), ("t", "M"), ("rho", "M")):
+        model.sensitivities(name, which)
+    assert calls == [(np.float64, ne), (np.float64, ne)]
+    calls.clear()
+    model.sensitivities("nu", "K")
+    model.sensitivities("nu", "K")
+    assert calls == [(np.complex128, ne)] * 2
+    g = model.groups[0]
+    assert set(g._cache) == {"K", "M"} and all(X.dtype == np.float64 for X in g._cache.values())
