@@ -258,8 +258,8 @@ def test_rotated_copy_has_same_frequencies(mass):
     nodes, members = meshio_io._paper_truss_geometry()
     ne = len(members)
     E = np.linspace(3e7, 5e7, ne)
-    for ctor, kw in ((su.truss2d, dict(E=E, A=1.0, rho=2.588e-4)),
-                     (su.frame2d, dict(E=E, A=1.0, I=np.linspace(0.05, 0.2, ne), rho=2.588e-4))):
+    for ctor, kw in ((su.truss2d, {"E": E, "A": 1.0, "rho": 2.588e-4}),
+                     (su.frame2d, {"E": E, "A": 1.0, "I": np.linspace(0.05, 0.2, ne), "rho": 2.588e-4})):
         fixed = [0, 10]           # whole nodes: a roller along a global axis would not rotate
         f0, _ = ctor(nodes, members, mass=mass, fixed=fixed, **kw).modes(10)
         f1, _ = ctor(nodes @ R2.T + [3.0, -7.0], members, mass=mass, fixed=fixed, **kw).modes(10)
@@ -268,8 +268,8 @@ def test_rotated_copy_has_same_frequencies(mass):
     assert np.allclose(R @ R.T, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
     nodes, members = space_frame()
     ne = len(members)
-    kw = dict(E=2e5, A=np.linspace(1, 2, ne), Iy=np.linspace(0.1, 0.15, ne), Iz=np.linspace(0.2, 0.3, ne),
-              nu=0.3, rho=1e-3, mass=mass, fixed=[0])
+    kw = {"E": 2e5, "A": np.linspace(1, 2, ne), "Iy": np.linspace(0.1, 0.15, ne), "Iz": np.linspace(0.2, 0.3, ne),
+              "nu": 0.3, "rho": 1e-3, "mass": mass, "fixed": [0]}
     m0 = su.frame3d(nodes, members, **kw)
     f0, _ = m0.modes(12)
     # Iy != Iz: the member axes must rotate with the structure
@@ -325,7 +325,7 @@ def assert_sensitivities_match_fd(model, names, rtol=1e-6):
 
 def random_skeletal(kind, mass, seed=0):
     rng = np.random.default_rng(seed)
-    u = lambda n: rng.uniform(0.5, 2.0, n)  # noqa: E731
+    u = lambda n: rng.uniform(0.5, 2.0, n)
     if kind == "frame3d":
         nodes, members = space_frame()
         nodes = nodes + rng.normal(scale=0.2, size=nodes.shape)
@@ -421,8 +421,8 @@ def plane_stress_model(seed=0, quad=False):
         return w.rho * w.t * dot(u, v)
 
     ne = mesh.nelements
-    P = dict(E=rng.uniform(1, 2, ne), nu=rng.uniform(0.1, 0.45, ne), t=rng.uniform(0.5, 1, ne),
-             rho=rng.uniform(1, 2, ne))
+    P = {"E": rng.uniform(1, 2, ne), "nu": rng.uniform(0.1, 0.45, ne), "t": rng.uniform(0.5, 1, ne),
+             "rho": rng.uniform(1, 2, ne)}
     model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=P,
                                           fixed_dofs=basis.get_dofs(lambda p: p[0] < 1e-12).all())
     return model, basis, k, m, P
@@ -506,34 +506,34 @@ TRI_MEMBERS = [[0, 1], [1, 2], [2, 0]]
 
 
 def truss(**kw):
-    args = dict(nodes=TRI_NODES, members=TRI_MEMBERS, E=1.0, A=1.0, rho=1.0)
+    args = {"nodes": TRI_NODES, "members": TRI_MEMBERS, "E": 1.0, "A": 1.0, "rho": 1.0}
     args.update(kw)
     return su.truss2d(**args)
 
 
 @pytest.mark.parametrize("kw, match", [
-    (dict(E=[1.0, 2.0]), r"'E' needs a scalar or 3 values"),
-    (dict(A=np.ones((3, 2))), r"'A' needs a scalar or 3 values"),
-    (dict(rho=-1.0), r"'rho' must be >= 0"),
-    (dict(E=[1.0, np.nan, 1.0]), r"'E' has NaN or inf at elements \[1\]"),
-    (dict(A=[1.0, np.inf, 1.0]), r"'A' has NaN or inf"),
-    (dict(nodes=[[0, 0, 0], [1, 0, 0], [0, 1, 0]]), r"nodes must have shape \(nnodes, 2\)"),
-    (dict(nodes=[[0, 0], [1, 0], [0, np.nan]]), "NaN"),
-    (dict(members=[[0, 1], [1, 3]]), r"members \[1\] refer to missing nodes"),
-    (dict(members=[[0, 1], [1, -1]]), "missing nodes"),
-    (dict(members=[[0, 1, 2]]), r"members must have shape \(nmembers, 2\)"),
-    (dict(members=[[0, 0.5]]), "integer node indices"),
-    (dict(members=[["a", "b"]]), "integer node indices"),
-    (dict(members=[[0, 1], [2, 2]]), r"members \[1\] have zero length"),
-    (dict(nodes=[[0, 0], [1, 0], [0, 0]], members=[[0, 1], [0, 2]]), "zero length"),
-    (dict(fixed=[7]), "unknown node 7"),
-    (dict(fixed=[(0, "uz")]), "unknown DOF name 'uz'"),
-    (dict(fixed=[(0, "rz")]), "unknown DOF name 'rz'"),
-    (dict(fixed=["ux"]), "node indices or"),
-    (dict(fixed=[1.5]), "node indices or"),
-    (dict(fixed=[(0,)]), r"must be \(node, dof_name\)"),
-    (dict(fixed=0), "must be a list"),
-    (dict(mass="lumpy"), "mass must be 'lumped' or 'consistent'"),
+    ({"E": [1.0, 2.0]}, r"'E' needs a scalar or 3 values"),
+    ({"A": np.ones((3, 2))}, r"'A' needs a scalar or 3 values"),
+    ({"rho": -1.0}, r"'rho' must be >= 0"),
+    ({"E": [1.0, np.nan, 1.0]}, r"'E' has NaN or inf at elements \[1\]"),
+    ({"A": [1.0, np.inf, 1.0]}, r"'A' has NaN or inf"),
+    ({"nodes": [[0, 0, 0], [1, 0, 0], [0, 1, 0]]}, r"nodes must have shape \(nnodes, 2\)"),
+    ({"nodes": [[0, 0], [1, 0], [0, np.nan]]}, "NaN"),
+    ({"members": [[0, 1], [1, 3]]}, r"members \[1\] refer to missing nodes"),
+    ({"members": [[0, 1], [1, -1]]}, "missing nodes"),
+    ({"members": [[0, 1, 2]]}, r"members must have shape \(nmembers, 2\)"),
+    ({"members": [[0, 0.5]]}, "integer node indices"),
+    ({"members": [["a", "b"]]}, "integer node indices"),
+    ({"members": [[0, 1], [2, 2]]}, r"members \[1\] have zero length"),
+    ({"nodes": [[0, 0], [1, 0], [0, 0]], "members": [[0, 1], [0, 2]]}, "zero length"),
+    ({"fixed": [7]}, "unknown node 7"),
+    ({"fixed": [(0, "uz")]}, "unknown DOF name 'uz'"),
+    ({"fixed": [(0, "rz")]}, "unknown DOF name 'rz'"),
+    ({"fixed": ["ux"]}, "node indices or"),
+    ({"fixed": [1.5]}, "node indices or"),
+    ({"fixed": [(0,)]}, r"must be \(node, dof_name\)"),
+    ({"fixed": 0}, "must be a list"),
+    ({"mass": "lumpy"}, "mass must be 'lumped' or 'consistent'"),
 ])
 def test_bad_truss_input(kw, match):
     with pytest.raises(ValueError, match=match):
@@ -599,7 +599,7 @@ def test_bad_matrix_and_form_input():
         su.ParametricModel.from_matrices([I2], mass=I2, fixed_dofs=[2])
     with pytest.raises(ValueError, match="stiffness part names must be unique"):
         su.ParametricModel.from_matrices([I2, I2], mass=I2, names=["k", "k"])
-    model, basis, k, m, P = plane_stress_model()
+    _model, basis, k, m, P = plane_stress_model()
     with pytest.raises(ValueError, match=f"'E' needs a scalar or {basis.mesh.nelements} values"):
         su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters=dict(P, E=np.ones(3)))
     with pytest.raises(ValueError, match="'rho' must be >= 0"):
@@ -636,7 +636,7 @@ def test_from_forms_evaluates_each_form_once_on_the_whole_mesh(monkeypatch):
         return real(self, basis, **kw)
 
     monkeypatch.setattr(skfem.BilinearForm, "elemental", spy)
-    model, basis, k, m, P = plane_stress_model()
+    model, basis, _k, _m, P = plane_stress_model()
     ne = basis.mesh.nelements
     nprobe = su.model._probe_elements(ne).size * (len(P) + 1)      # probe elements, once per parameter + base
     assert calls == [(np.float64, nprobe)] * 2 and su.model._probe_elements(ne).size <= su.model.PROBE_ELEMENTS
