@@ -94,8 +94,9 @@ def _shift_invert_factor(K, M, shift: float):
     factorization otherwise or when the Cholesky meets a non-positive pivot; else SciPy's SuperLU
     (COLAMD), which is what ``eigsh(sigma=...)`` uses by itself."""
     from .expansion import Factorization, _resolve_solver, _Singular
+    from .pattern import combine
 
-    A = (K - shift * M).tocsc()
+    A = combine(K, M, 1.0, -shift).tocsc()
     route = _resolve_solver("auto", A.shape[0])
     if route == "pardiso" and shift < 0:
         try:

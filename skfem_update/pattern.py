@@ -15,7 +15,7 @@ from collections.abc import Hashable, Mapping
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["SparsityPattern"]
+__all__ = ["SparsityPattern", "combine"]
 
 
 def _keys(n: int, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -159,3 +159,17 @@ class SparsityPattern:
         if not (self.shares(A) and self.shares(B)):
             raise ValueError("combine needs matrices assembled on this pattern")
         return self.matrix(a * A.data + b * B.data)
+
+
+def combine(A, B, a: float, b: float):
+    """``a A + b B``; on the shared index arrays when A and B are CSC matrices of one pattern (K and M
+    of a model), so that every shifted matrix ``K - s M`` has the same structure (a factorization's
+    analysis can be reused, no pattern is recomputed); else SciPy's sum."""
+    if (sp.issparse(A) and sp.issparse(B) and A.format == B.format == "csc" and A.shape == B.shape
+            and A.indices.size == B.indices.size and np.may_share_memory(A.indices, B.indices)
+            and np.may_share_memory(A.indptr, B.indptr)):
+        X = sp.csc_matrix((a * A.data + b * B.data, A.indices, A.indptr), shape=A.shape, copy=False)
+        X.has_sorted_indices = A.has_sorted_indices
+        X.has_canonical_format = A.has_canonical_format
+        return X
+    return a * A + b * B

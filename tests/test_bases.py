@@ -393,3 +393,14 @@ def test_model_without_the_basis_functions_gives_the_same_matrices(monkeypatch):
     a, b = light.with_parameters(nu=nu), ref.with_parameters(nu=nu)
     assert abs(a.K() - b.K()).max() <= 1e-14 * abs(b.K()).max()
     assert abs(g.basis.full().dx - basis.dx).max() == 0
+
+
+def test_shifted_matrices_keep_the_pattern_and_equal_scipys():
+    from skfem_update.pattern import combine
+
+    model, *_ = _model("vector-p2-tri", fixed_dofs=None)
+    K, M = model.K(), model.M()
+    Z = combine(K, M, 1.0, -3.0)
+    assert np.shares_memory(Z.indices, K.indices) and abs(Z - (K - 3.0 * M)).max() == 0
+    other = sp.csc_matrix(M.toarray())                            # its own pattern: SciPy's sum
+    assert abs(combine(K, other, 1.0, -3.0) - (K - 3.0 * M)).max() < 1e-14 * abs(K).max()
