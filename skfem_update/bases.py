@@ -24,8 +24,12 @@ from __future__ import annotations
 
 import re
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from skfem import CellBasis
 
 __all__ = ["BasisSpec", "DofSites", "degenerate_elements", "dof_sites", "element_fields", "sub_basis"]
 
@@ -210,7 +214,7 @@ class BasisSpec:
                   "nodal_dofs", "facet_dofs", "edge_dofs", "interior_dofs"):
             setattr(self, a, getattr(basis, a))
 
-    def full(self):
+    def full(self) -> CellBasis:
         """The CellBasis again (basis functions recomputed)."""
         from skfem import CellBasis
 
@@ -218,7 +222,7 @@ class BasisSpec:
                          elements=self.tind, dofs=self.dofs)
 
 
-def sub_basis(basis, elements: np.ndarray):
+def sub_basis(basis, elements: np.ndarray) -> CellBasis:
     """A CellBasis on ``elements`` (indices into ``basis``'s elements) with ``basis``'s element,
     mapping, quadrature and DOF numbering: forms evaluated on it give exactly the rows of the
     full evaluation."""

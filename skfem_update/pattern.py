@@ -161,7 +161,7 @@ class SparsityPattern:
         return self.matrix(a * A.data + b * B.data)
 
 
-def combine(A, B, a: float, b: float):
+def combine(A, B, a: float, b: float) -> sp.spmatrix:
     """``a A + b B``; on the shared index arrays when A and B are CSC matrices of one pattern (K and M
     of a model), so that every shifted matrix ``K - s M`` has the same structure (a factorization's
     analysis can be reused, no pattern is recomputed); else SciPy's sum."""
