@@ -139,7 +139,7 @@ def one(ndofs: int, keep_basis: bool = True) -> dict:
 
 
 def analyse(ndofs: int) -> dict:
-    from skfem_update.expansion import _new_pardiso_solver, _upper_with_diagonal
+    from skfem_update.linalg.factor import _new_pardiso_solver, upper_with_diagonal as _upper_with_diagonal
 
     t0 = time.perf_counter()
     model = lb.block(*lb.grid_for(ndofs))
@@ -160,7 +160,8 @@ def analyse(ndofs: int) -> dict:
 
 
 def _print_analysis(sizes):
-    print(f"{'DOF':>8s} {'build s':>8s} {'nnz(K)':>10s} {'nnz(L)':>10s} {'fill':>5s} {'factor GB':>9s} {'peak RSS GB':>11s}")
+    print(f"{'DOF':>8s} {'build s':>8s} {'nnz(K)':>10s} {'nnz(L)':>10s} {'fill':>5s} {'factor GB':>9s} "
+          f"{'peak RSS GB':>11s}")
     for n in sizes:
         r = analyse(n)
         print(f"{r['ndofs']:8d} {r['build']:8.1f} {r['nnz_K']:10.3e} {r['nnz_L']:10.3e} "

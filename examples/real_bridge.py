@@ -9,7 +9,7 @@ pairing (``res.pairs_before`` / ``res.pairs_after``).
 
 Main run: the default call ``su.update(model, data, NAMES, bounds=bounds_smu())`` ("auto" ->
 ``"modal"``, a fit of frequencies and sensor shapes, SMU's formulation, with the "frequencies first"
-weighting of :func:`skfem_update.modal_fit.default_modal_weighting`: each relative eigenvalue error
+weighting of :func:`skfem_update.weights.default_modal_weighting`: each relative eigenvalue error
 weighs 1, each mode's normalized shape residual 0.01, so the shapes only decide between parameter
 sets that fit the frequencies equally; mean MAC pays a little, 0.956 -> 0.931). The parameter
 standard deviations come from the measured stds (first-order covariance). For comparison
@@ -30,7 +30,7 @@ import numpy as np
 import scipy.sparse as sp
 
 import skfem_update as su
-from skfem_update.io import read_mat
+from skfem_update.data.io import read_mat
 
 def _smu_folder():
     """``shared/data/smu`` next to the checkout, or next to a parent folder (git worktrees)."""
@@ -84,8 +84,8 @@ def run(weights="relative", method="auto"):
     if method == "auto":
         res = su.update(model, data, NAMES, bounds=bnd)
     elif method == "modal":
-        res = su.update(model, data, NAMES, method="modal", bounds=bnd, shape_weight=SHAPE_WEIGHT,
-                        max_iter=100, tol=1e-6)
+        res = su.update(model, data, NAMES, method="modal", bounds=bnd, max_iter=100,
+                        options=dict(shape_weight=SHAPE_WEIGHT, tol=1e-6))
     else:
         res = su.update(model, data, NAMES, mass=False, zoom=False, method=method, bounds=bnd, weights=w)
     seconds = time.perf_counter() - t0

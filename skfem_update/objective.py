@@ -14,7 +14,7 @@ sensitivities (never by re-solves; finite differences only in the tests). Three 
   best-fit shape residuals of the paired modes, close modes by cluster subspace), and
   :class:`CandidateMisfit`, the objective of one hidden-effect candidate's strengths ``build(x)``.
 
-The solvers (:mod:`skfem_update.solvers`: bounded Levenberg-Marquardt, truncated-SVD Gauss-Newton,
+The solvers (:mod:`skfem_update.optimize.solvers`: bounded Levenberg-Marquardt, truncated-SVD Gauss-Newton,
 projected forward-selection gains) take any of them. The point-wise protocol avoids repeated
 eigen-solutions: ``at(x, near)`` evaluates once and keeps what the Jacobian needs in a
 :class:`Point`; ``near`` (the current iterate) lets the modal objectives track modes between
@@ -23,8 +23,8 @@ iterates instead of re-pairing them.
 Examples
 --------
 >>> import numpy as np, skfem_update as su
->>> from skfem_update.updating import ParameterSpace
->>> from skfem_update.modal_fit import modal_residual_weights
+>>> from skfem_update.parameters import ParameterSpace
+>>> from skfem_update.weights import modal_residual_weights
 >>> from skfem_update.objective import ModalPropertyResidual
 >>> model = su.paper_cantilever2d()
 >>> truth = model.with_parameters(E=model.parameters["E"] * 0.9)
@@ -49,9 +49,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from .correlation import pair_modes
-from .expansion import expand_mode
-from .data import ModalData
-from .model import ParametricModel, normalized_modes
+from .linalg.expansion import expand_mode
+from .data.modal import ModalData
+from .model.parametric import ParametricModel, normalized_modes
 
 __all__ = ["Objective", "Point", "ModalForceResidual", "ModalForceState", "ModalPropertyResidual",
            "WhitenedModalMisfit", "CandidateMisfit", "modal_force_system", "modes_of", "UNPAIRED"]
@@ -75,12 +75,12 @@ class Point:
 
 class Objective(abc.ABC):
     """``J(x) = ||r(x)||^2`` over the relative parameters of a
-    :class:`~skfem_update.updating.ParameterSpace` (``size`` parameters, ``labels``).
+    :class:`~skfem_update.parameters.ParameterSpace` (``size`` parameters, ``labels``).
 
     Subclasses implement :meth:`at` and :meth:`jacobian_at`; ``weights`` gives the weight of each
     residual entry (``r = weights * raw residual``). Counters ``n_eigensolutions`` and
     ``n_factorizations`` state the cost actually paid; ``n_low_rank`` counts the evaluations
-    taken from low-rank updates of kept factorizations instead (:mod:`skfem_update.trials`)."""
+    taken from low-rank updates of kept factorizations instead (:mod:`skfem_update.linalg.lowrank`)."""
 
     def __init__(self, space):
         self.ps = space
@@ -144,7 +144,7 @@ class ModalForceState:
 
     @classmethod
     def from_parts(cls, x, model, V, R, Q, weights, seconds=0.0) -> "ModalForceState":
-        """A state whose expansions were computed elsewhere (:mod:`skfem_update.trials`)."""
+        """A state whose expansions were computed elsewhere (:mod:`skfem_update.linalg.lowrank`)."""
         st = cls.__new__(cls)
         st.x, st.model, st.V, st.R, st.Q, st.weights, st.seconds = x, model, V, R, Q, weights, seconds
         st.J = float(sum((weights[i] * np.linalg.norm(R[i])) ** 2 for i in range(len(R))))
@@ -251,11 +251,11 @@ def modal_property_residual(lam_a, Vsel, data, rows, wf, ws):
 
 
 class ModalPropertyResidual(Objective):
-    """Modal-property residual (see :mod:`skfem_update.modal_fit` for the formula and the weights
+    """Modal-property residual (see :mod:`skfem_update.methods.modal` for the formula and the weights
     ``wf`` (r,), ``ws`` (n_M, r)) of the modes paired by MAC, tracked between iterates.
 
     The Jacobian comes from the element sensitivities
-    (:class:`~skfem_update.sensitivity.ModalLinearization`): Fox's eigenvalue derivatives and
+    (:class:`~skfem_update.linalg.sensitivity.ModalLinearization`): Fox's eigenvalue derivatives and
     Nelson-adjoint sensor-shape derivatives, one factorization per paired mode for all parameters
     at once (finite differences cost an eigen-solution per parameter)."""
 
@@ -266,7 +266,7 @@ class ModalPropertyResidual(Objective):
         if self.flex.size == 0:
             raise ValueError("the modal-property fit needs at least one flexible (non-zero frequency) measured mode")
         self.wf, self.ws = wf, ws
-        self.k = min(ps.model.ndofs - 1, data.n_modes + 6) if k is None else int(k)
+        self.k = min(ps.model.ndofs, data.n_modes + 6) if k is None else int(k)
         self.scheduler = scheduler       # dask scheduler for the per-mode factorizations (None: in-process)
         self._eig = {}
 
@@ -283,7 +283,9 @@ class ModalPropertyResidual(Objective):
         """Evaluate the model ``m`` (built at ``x``)."""
         ref = None if near is None else near.shapes
         M = None if near is None else near.model.M()
-        v0 = None if ref is None else np.sum(ref, axis=1)        # warm start from the tracked shapes
+        # warm start from the tracked shapes; without them a fixed (seeded) start: ARPACK's own
+        # random start advances within a process, and the same input would not give the same output
+        v0 = np.random.default_rng(0).standard_normal(m.ndofs) if ref is None else np.sum(ref, axis=1)
         f, V = m.modes(self.k, dense_limit=300, v0=v0)
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
@@ -295,7 +297,7 @@ class ModalPropertyResidual(Objective):
         return Point(x=x, r=r, model=m, shapes=Vsel)
 
     def jacobian_at(self, point, cols=None):
-        from .sensitivity import ModalLinearization
+        from .linalg.sensitivity import ModalLinearization
 
         model = point.model
         cols = np.arange(self.size) if cols is None else np.asarray(cols, dtype=np.int64)

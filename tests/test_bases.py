@@ -9,7 +9,7 @@ import skfem
 from skfem.helpers import dd, ddot, dot, eye, grad, sym_grad, trace
 
 import skfem_update as su
-from skfem_update.bases import degenerate_elements, dof_sites
+from skfem_update.model.bases import degenerate_elements, dof_sites
 
 ELEMENTS = {
     "morley": (lambda: skfem.MeshTri().refined(2), skfem.ElementTriMorley),
@@ -376,8 +376,8 @@ def test_update_discover_report_on_higher_order_and_non_nodal_bases(case, tmp_pa
 def test_model_without_the_basis_functions_gives_the_same_matrices(monkeypatch):
     """keep_basis=False: the model holds a BasisSpec; later evaluations (a nonlinear derivative,
     changed elements, a whole new evaluation) run on sub-bases in chunks and agree to round-off."""
-    import skfem_update.model as model_mod
-    from skfem_update.bases import BasisSpec
+    import skfem_update.model.parametric as model_mod
+    from skfem_update.model.bases import BasisSpec
 
     monkeypatch.setattr(model_mod, "EVALUATION_CHUNK", 7)          # several chunks on this small mesh
     ref, basis, k, m, P = _model("morley")
@@ -396,7 +396,7 @@ def test_model_without_the_basis_functions_gives_the_same_matrices(monkeypatch):
 
 
 def test_shifted_matrices_keep_the_pattern_and_equal_scipys():
-    from skfem_update.pattern import combine
+    from skfem_update.linalg.pattern import combine
 
     model, *_ = _model("vector-p2-tri", fixed_dofs=None)
     K, M = model.K(), model.M()

@@ -1,6 +1,8 @@
 """Readers/writers of modal test data: UFF (pyuff), MATLAB .mat, CSV."""
 import json
 import os
+import re
+import warnings
 
 import numpy as np
 import pytest
@@ -9,8 +11,16 @@ import scipy.io as sio
 import skfem_update as su
 from skfem_update import ModalData
 from skfem_update.correlation import mac
-from skfem_update.io import (complex_to_real, mode_complexity, read_csv, read_mat, read_uff, write_csv, write_uff,
-                             write_uff_shapes)
+from skfem_update.data.io import (
+    complex_to_real,
+    mode_complexity,
+    read_csv,
+    read_mat,
+    read_uff,
+    write_csv,
+    write_uff,
+    write_uff_shapes,
+)
 
 pyuff = pytest.importorskip("pyuff")
 
@@ -297,7 +307,8 @@ def test_uff_errors(tmp_path):
         read_uff(p)
     q = tmp_path / "nodes_only.unv"
     write_raw_uff(q, {1: (0.0, 0.0, 0.0)}, [])
-    with pytest.raises(ValueError, match="no dataset 55"):
+    with pytest.raises(ValueError, match=r"no mode shapes: mode shapes are read from ASCII datasets 55 .* The file "
+                                         r"holds dataset 15 \(nodes\) at lines 1-4$"):
         read_uff(q)
     with pytest.raises(FileNotFoundError):
         read_uff(tmp_path / "nope.unv")
@@ -416,7 +427,7 @@ def test_csv_comments(tmp_path):
 
 
 # ------------------------------------------------------------- readers never invent or drop data
-from skfem_update.io import DataFileError  # noqa: E402
+from skfem_update.data.io import DataFileError
 
 
 def six_digit_data():
@@ -662,13 +673,14 @@ def test_data_imports_no_reader():
     import ast
     import subprocess
     import sys
-    import skfem_update.data as data_mod
+
+    import skfem_update.data.modal as data_mod
     tree = ast.parse(open(data_mod.__file__).read())
     top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
     names = [getattr(n, "module", None) or "" for n in top] + [a.name for n in top for a in n.names]
-    assert not any("io" == x.split(".")[-1] or x.startswith(("skfem_update.io", ".io")) for x in names), names
-    code = ("import sys, skfem_update.data as d; assert 'skfem_update.io' not in sys.modules, 'data imported io';"
-            "import skfem_update.io as io; assert set(d._READERS) == {'uff', 'mat', 'csv'}")
+    assert not any("io" == x.split(".")[-1] or x.startswith(("skfem_update.data.io", ".io")) for x in names), names
+    code = ("import sys, skfem_update.data.modal as d; assert 'skfem_update.data.io' not in sys.modules, 'data imported io';"
+            "import skfem_update.data.io as io; assert set(d._READERS) == {'uff', 'mat', 'csv'}")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=os.path.dirname(os.path.dirname(__file__)))
     # from_csv works in a fresh interpreter that never imported skfem_update.io itself
     code = ("import os, tempfile, skfem_update as su; p = os.path.join(tempfile.mkdtemp(), 'd.csv');"
@@ -680,7 +692,8 @@ def test_data_imports_no_reader():
 def test_reader_functions_are_short():
     import ast
     import glob
-    import skfem_update.io as pkg
+
+    import skfem_update.data.io as pkg
     long = []
     for f in glob.glob(os.path.join(os.path.dirname(pkg.__file__), "*.py")):
         for node in ast.walk(ast.parse(open(f).read())):
@@ -702,7 +715,7 @@ def test_mat_damaged_tag_is_an_error_not_a_crash(tmp_path):
     assert raw[k] == 12
     raw[k] = 44
     open(p, "wb").write(bytes(raw))
-    code = ("import sys; from skfem_update.io import read_mat, DataFileError\n"
+    code = ("import sys; from skfem_update.data.io import read_mat, DataFileError\n"
             "try:\n    read_mat(sys.argv[1])\nexcept DataFileError as e:\n    print(e)\n")
     out = subprocess.run([sys.executable, "-c", code, p], capture_output=True, text=True,
                          cwd=os.path.dirname(os.path.dirname(__file__)))
@@ -716,8 +729,12 @@ def test_uff_mode_record_with_a_damaged_number_warns(tmp_path):
     k = [i for i in range(1, len(L)) if L[i].strip() == "55" and L[i - 1].strip() == "-1"][1]
     L[k] = L[k].replace("55", "56", 1)
     _write_lines(p, L)
-    with pytest.warns(UserWarning, match=r"dataset 56 \(lines \d+-\d+\) has the layout of a dataset 55"):
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
         r = read_uff(p)
+    said = [str(x.message) for x in w]
+    assert any(re.search(r"dataset 56 \(lines \d+-\d+\) has the layout of a dataset 55", m) for m in said), said
+    assert any(re.search(r"skipped dataset 56 \(not a dataset read here\) at lines \d+-\d+", m) for m in said), said
     assert r.n_modes == 2
 
 

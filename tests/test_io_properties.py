@@ -17,7 +17,14 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from skfem_update import ModalData
-from skfem_update.io import DataFileError, read_csv, read_mat, read_uff, write_csv, write_uff
+from skfem_update.data.io import (
+    DataFileError,
+    read_csv,
+    read_mat,
+    read_uff,
+    write_csv,
+    write_uff,
+)
 
 pytest.importorskip("pyuff")
 
@@ -73,6 +80,11 @@ def modal_data(draw, values=finite, freqs=nonneg, labels_only=False, std=True, n
         kw["shape_std"] = np.abs(np.array(draw(st.lists(st.lists(nonneg, min_size=r, max_size=r),
                                                         min_size=n, max_size=n))))
         kw["frequency_std"] = np.array(draw(st.lists(nonneg, min_size=r, max_size=r)))
+        for j in np.flatnonzero(f > 0):           # ModalData refuses a zero std of a flexible mode
+            if not np.any(kw["shape_std"][:, j]):
+                kw["shape_std"][0, j] = 1.0
+            if kw["frequency_std"][j] == 0:
+                kw["frequency_std"][j] = 1.0
     if names is not None and draw(st.booleans()):
         kw["names"] = tuple(draw(st.lists(names, min_size=r, max_size=r)))
     return ModalData(frequencies_hz=f, shapes=S, dofs=dofs, **kw)
@@ -174,8 +186,17 @@ def read_mutated(reader, raw, suffix):
 
 
 def uff_modes_held(raw: bytes) -> int:
+    """Datasets 55 of mode shapes (a record 6 of another analysis or layout is skipped by the reader)."""
     L = raw.decode("latin-1").split("\n")
-    return sum(1 for i in range(1, len(L)) if L[i].rstrip("\r").strip() == "55" and L[i - 1].strip() == "-1")
+    n = 0
+    for i in range(1, len(L)):
+        if L[i].rstrip("\r").strip() == "55" and L[i - 1].strip() == "-1":
+            try:
+                r6 = [int(x) for x in L[i + 6].split()]
+            except (ValueError, IndexError):
+                r6 = []
+            n += not (len(r6) == 6 and (r6[1] not in (2, 3, 7) or r6[4] not in (2, 5) or r6[5] not in (3, 6)))
+    return n
 
 
 def csv_held(raw: bytes):

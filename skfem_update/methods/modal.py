@@ -1,0 +1,177 @@
+"""Modal-property updating: fit frequencies and sensor shapes directly (``update(method="modal")``).
+
+SB-EBE minimizes modal *force* residuals ||(K - w^2 M) v||. On real test data with few, global
+parameters (substructure factors, support springs) that objective can prefer a softer model
+(it shrinks with K) and remove supports altogether, creating mechanisms: measured on the SMU
+pedestrian bridge, J fell from 13.4 to 8.6 by softening every part by 20 %. The classical
+alternative, used by SMU and most commercial updating tools, fits the modal properties:
+
+    r = [ w_f,i (lambda_a,i - lambda_m,i) / lambda_m,i ,
+          w_s,i (c_i psi_a,i - psi_m,i) / ||psi_m,i|| ]        (c_i: best scale of psi_a onto psi_m)
+
+over measured modes i paired by MAC (tracked from iteration to iteration), solved by bounded
+Levenberg-Marquardt with the exact Jacobian from the element sensitivities (Fox eigenvalue and
+Nelson-adjoint shape derivatives, :mod:`skfem_update.linalg.sensitivity`): per iteration one
+eigen-solution and one sparse factorization per paired mode, whatever the number of parameters.
+
+Weights (``weights="std"``): with measured standard deviations the residuals are whitened (w_f,i = f_i / (2 s_f,i),
+the std of the relative eigenvalue; w_s,ij = ||psi_m,i|| / s_ij with s floored at 0.1 x its median
+because normalization entries have s = 0). Otherwise (default) w_f = 1 and w_s = ``shape_weight``:
+the user states the trade-off between frequencies and shapes.
+The first-order covariance of the relative parameter changes is (J^T J)^+ of the whitened
+Jacobian at the last linearization point (computed when the data carry both frequency and shape
+standard deviations). It ignores the bounds: a parameter resting on a bound reports the spread of
+the unconstrained linearization, and with "modal-greedy" the unselected parameters report 0
+(the covariance is conditional on the selection).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..objective import ModalPropertyResidual
+from ..linalg.threads import limited_threads
+from ..optimize.solvers import levenberg_marquardt, projected_gains
+from ..weights import default_modal_weighting, modal_residual_weights
+
+__all__ = ["run", "fit_modal_properties"]
+
+def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, shape_weight=1.0,
+                         bar=None, use_std=False, sparse=False, max_terms=None, scheduler=None, expired=None):
+    """Bounded Levenberg-Marquardt (:func:`skfem_update.optimize.solvers.levenberg_marquardt`) on the
+    modal-property residual (:class:`skfem_update.objective.ModalPropertyResidual`): all parameters,
+    or a sparse greedy selection with ``sparse=True``. Returns a dict with x, history, converged,
+    message, covariance, model, shapes (free DOF, paired, per measured flexible mode), selected.
+    ``expired``: a callable, True when the time budget is spent."""
+    wf, ws = modal_residual_weights(data, shape_weight, use_std)
+    obj = ModalPropertyResidual(ps, data, rows, mass, wf, ws, scheduler=scheduler)
+    x = np.zeros(ps.size)
+    history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0, _x=x.copy())]
+    selected = []
+    with limited_threads(ps.model.ndofs):
+        start = obj.at(x)
+        history[0]["residual"] = float(np.sqrt(start.cost))
+        if sparse:
+            out, selected = _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, use_std, expired)
+        else:
+            out = levenberg_marquardt(obj, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start,
+                                      expired=expired)
+    p = out["point"]
+    return dict(x=p.x, history=history, converged=out["converged"], message=out["message"],
+                covariance=_covariance(data, obj, out["J"], out["cols"]), model=p.model, shapes=p.shapes,
+                weights=(wf, ws), selected=selected, objective=obj)
+
+
+def _covariance(data, obj, J, cols):
+    """First-order covariance of the relative changes: (J^T J)^+ of the Jacobian whitened with the
+    measured std (whatever weights the fit used); None without both stds or a Jacobian."""
+    if J is None or data.frequency_std is None or data.shape_std is None:
+        return None
+    if cols.size < obj.size:
+        Jf = np.zeros((J.shape[0], obj.size))
+        Jf[:, cols] = J
+        J = Jf
+    flex = obj.flex
+    wf_s, ws_s = modal_residual_weights(data, use_std=True)
+    w_used = np.concatenate([obj.wf[flex]] + [obj.ws[:, i] for i in flex])
+    w_std = np.concatenate([wf_s[flex]] + [ws_s[:, i] for i in flex])
+    Jw = J * (w_std / np.where(w_used > 0, w_used, 1.0))[:, None]
+    return np.linalg.pinv(Jw.T @ Jw)
+
+
+def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitened, expired=None):
+    """Forward selection on the modal-property residual: add the parameter with the largest
+    linearized decrease (:func:`~skfem_update.optimize.solvers.projected_gains`), refit the set by LM, keep
+    it while the decrease is significant. Whitened residuals (measured std): a decrease must exceed
+    2 ln(N) (BIC, N residuals); otherwise it must be more than 10 % of the misfit."""
+    ps = obj.ps
+    cost0 = start.cost
+    N = start.r.size
+    max_terms = max_terms or max(1, N // 4)
+    S: list = []
+    state = dict(point=start, x=start.x, cost=start.cost, J=None, cols=np.zeros(0, dtype=np.int64),
+                 converged=True, message="no parameter lowers the misfit significantly")
+    everything = np.arange(ps.size)
+    while len(S) < max_terms:
+        if expired is not None and expired():
+            state["message"] = "time limit reached"
+            break
+        p = state["point"]
+        J_all = np.asarray(obj.jacobian_at(p, everything))
+        gain = projected_gains(J_all, p.r, S)
+        best = None
+        for k in np.argsort(gain)[::-1][:3]:
+            if gain[k] <= 0:
+                continue
+            trial = levenberg_marquardt(obj, p.x.copy(), S + [int(k)], lo, hi, max_iter, tol, None, start=p,
+                                        jacobian=J_all[:, S + [int(k)]], expired=expired)   # its first Jacobian: already taken
+            if best is None or trial["cost"] < best[1]["cost"]:
+                best = (int(k), trial)
+        if best is None:
+            break
+        k, trial = best
+        drop = state["cost"] - trial["cost"]
+        significant = drop > 2.0 * np.log(N) if whitened else drop > 0.1 * state["cost"]
+        if not significant:
+            state["message"] = (f"adding {ps.label(k)} lowers the misfit by {drop:.3g} only "
+                                f"({'BIC' if whitened else '10 % rule'}): stop")
+            break
+        S.append(k)
+        state = trial
+        history.append(dict(iteration=len(history), residual=np.sqrt(state["cost"]),
+                            corrected=[ps.label(q) for q in S], _x=state["x"].copy(), seconds={}, step=0.0))
+        if state["cost"] <= tol * cost0:
+            state["message"] = "misfit below tol * initial"
+            break
+    state["converged"] = True
+    return state, S
+
+
+# ------------------------------------------------------------------ the method behind update()
+def modal_weighting(problem) -> tuple:
+    """(use_std, shape_weight) of a modal-property fit. ``weights="std"`` whitens; "auto" ->
+    "modal-greedy" with measured std whitens too (its BIC stop needs a chi-square); "auto" ->
+    "modal" without a ``shape_weight`` uses :func:`default_modal_weighting` (frequencies first);
+    otherwise unit frequency weights and ``shape_weight`` (default 1)."""
+    data, sw = problem.data, problem.options.shape_weight
+    has_std = data.shape_std is not None and data.frequency_std is not None
+    if isinstance(problem.weights_arg, str) and problem.weights_arg == "std":
+        return True, 1.0 if sw is None else sw
+    if problem.auto and problem.method == "modal" and sw is None:
+        return False, default_modal_weighting(data)
+    if problem.auto and has_std and (problem.method == "modal-greedy" or sw is None):
+        return True, 1.0
+    return False, 1.0 if sw is None else sw
+
+
+def run(problem):
+    """``method="modal"`` / ``"modal-greedy"``: the fit of frequencies and sensor shapes (bounded LM,
+    exact Jacobian), with sparse selection and a BIC stop for "modal-greedy"."""
+    from ..progress import progress_bar
+    from ..result import cost_of, make_result
+    from ..status import Stop, finalize
+
+    use_std, shape_weight = modal_weighting(problem)
+    sparse = problem.method == "modal-greedy"
+    bar = progress_bar(bool(problem.progress), problem.max_iter, "update (modal)") if problem.progress else None
+    try:
+        out = fit_modal_properties(problem.space, problem.data, problem.rows, problem.lo, problem.hi, problem.mass,
+                                   max_iter=problem.max_iter, tol=problem.options.tol, shape_weight=shape_weight,
+                                   bar=bar, use_std=use_std, sparse=sparse, max_terms=problem.options.max_terms,
+                                   scheduler=problem.scheduler, expired=problem.limit.expired)
+    finally:
+        if bar is not None:
+            bar.close()
+    upd = out["model"]
+    V = np.zeros((upd.ndofs, problem.data.n_modes))
+    V[:, problem.data.frequencies_hz > 0] = out["shapes"]
+    res = make_result(problem, upd, out["x"], out["history"], V, "modal" + (" (greedy)" if sparse else ""),
+                      out["message"], covariance=out["covariance"],
+                      selected=[problem.space.label(k) for k in out["selected"]])
+    res.cost = cost_of(out["objective"], res.iterations)
+    h = res.history
+    obj0 = float(h[0]["residual"]) ** 2
+    obj1 = float(h[-1]["residual"]) ** 2 if len(h) > 1 else obj0
+    msg = res.message
+    reason = ("max_iter" if problem.max_iter == 0 or "max_iter" in msg else "time_limit" if "time limit" in msg
+              else "converged" if out["converged"] else "stalled")
+    return finalize(res, problem, Stop(reason, obj0, obj1, msg))
