@@ -170,3 +170,22 @@ def test_pardiso_kept_analysis_matches_splu(monkeypatch):
     dl_s, dphi_s = lin_s.parameter_derivatives(model, ps, mass=False)
     np.testing.assert_allclose(dl_p, dl_s, rtol=1e-12, atol=1e-12 * np.abs(dl_s).max())
     assert np.abs(dphi_p - dphi_s).max() <= 1e-9 * np.abs(dphi_s).max()
+
+
+def test_dense_and_sparse_adjoints_agree():
+    """Small models solve Nelson's reduced impedance densely (``DENSE_MAX``); the sparse
+    factorization gives the same shape derivatives, repeated pairs included."""
+    from skfem_update.linalg.sensitivity import DENSE_MAX
+
+    model = su.paper_cantilever3d()
+    assert model.ndofs <= DENSE_MAX
+    f, V = model.modes(6)
+    lam = (2 * np.pi * f) ** 2
+    ps = ParameterSpace(model, ["E", "Iy"])
+    rows = np.array([model.dof(i, "uy") for i in (5, 10, 20)] + [model.dof(15, "uz")])
+    out = []
+    for solver in ("auto", "splu"):
+        lin = ModalLinearization(model.K(), model.M(), lam, V, rows, solver=solver)
+        out.append(lin.parameter_derivatives(model, ps, mass=False))
+    np.testing.assert_allclose(out[0][0], out[1][0], rtol=1e-9, atol=1e-9 * np.abs(out[1][0]).max())
+    np.testing.assert_allclose(out[0][1], out[1][1], rtol=1e-7, atol=1e-9 * np.abs(out[1][1]).max())

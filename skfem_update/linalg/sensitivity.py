@@ -86,6 +86,39 @@ class _Pencil:
         return U
 
 
+#: Models up to this many free DOF solve Nelson's reduced impedance densely (LAPACK's symmetric
+#: indefinite solve): below it the sparse factorization's set-up costs more than the dense solve.
+DENSE_MAX = 400
+
+
+class _DensePencil:
+    """(K, M) of a small model as dense arrays, for Nelson's dense solves (:data:`DENSE_MAX`)."""
+
+    def __init__(self, K, M):
+        self.K = K.toarray() if sp.issparse(K) else np.asarray(K, dtype=float)
+        self.M = M.toarray() if sp.issparse(M) else np.asarray(M, dtype=float)
+        d = np.abs(np.diag(self.K))
+        self.unit = float(np.mean(d[d > 0])) if np.any(d > 0) else 1.0
+
+    def solve(self, lam, drop, G) -> np.ndarray:
+        """Solve ``Z W = G``, ``Z = K - lam M`` with the ``drop`` rows and columns replaced by ``unit``
+        on the diagonal (LAPACK's symmetric indefinite solve)."""
+        Z = self.K - lam * self.M
+        Z[drop, :] = 0.0
+        Z[:, drop] = 0.0
+        Z[drop, drop] = self.unit
+        try:
+            return sla.solve(Z, G, assume_a="sym", check_finite=False)
+        except np.linalg.LinAlgError as e:
+            raise np.linalg.LinAlgError(f"Nelson's reduced impedance is singular ({e}); is a repeated "
+                                        "partner of this mode missing from Phi?") from e
+
+
+def _pencil(K, M, solver):
+    """The pencil of :func:`_nelson_adjoint`: dense for small models with the automatic solver."""
+    return _DensePencil(K, M) if K.shape[0] <= DENSE_MAX and solver == "auto" else _Pencil(K, M)
+
+
 def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     """Adjoint ``W`` (n, n_rows) of one mode (a pure function of its inputs: a task for dask).
 
@@ -105,13 +138,17 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     m = Pc.shape[1]
     _, _, piv = sla.qr(Pc.T, mode="economic", pivoting=True)
     drop = np.sort(piv[:m])
-    pencil = _Pencil(K, M) if pencil is None else pencil
-    Z = pencil.impedance(lam_i, drop)
     MPc = M @ Pc
     G = (-(Pc[np.maximum(rows, 0)] @ MPc.T)).T                    # (n, n_rows), Fortran order
     G[rows[valid], np.flatnonzero(valid)] += 1.0
     G[:, ~valid] = 0.0
     G[drop] = 0.0
+    pencil = _pencil(K, M, solver) if pencil is None else pencil
+    if isinstance(pencil, _DensePencil):
+        W = pencil.solve(lam_i, drop, G)
+        W[drop] = 0.0
+        return W - Pc @ (MPc.T @ W)
+    Z = pencil.impedance(lam_i, drop)
     route = resolve_solver(solver, n)
     try:
         F = None if holder is None else holder.get("F")
@@ -172,8 +209,8 @@ class ModalLinearization:
     True
     """
 
-    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto", cluster_rtol: float = DEGENERATE_RTOL,
-                 scheduler=None):
+    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto",
+                 cluster_rtol: float = DEGENERATE_RTOL, scheduler=None):
         self.K = sp.csc_matrix(K)
         self.M = sp.csc_matrix(M)
         n = self.K.shape[0]
@@ -235,7 +272,7 @@ class ModalLinearization:
         if scheduler is None:
             # in-process: one pencil, one factorization whose analysis serves every mode
             holder = {}
-            pencil = _Pencil(self.K, self.M)
+            pencil = _pencil(self.K, self.M, self.solver)
             try:
                 results = [_nelson_adjoint(it, **shared, pencil=pencil, holder=holder) for it in items]
             finally:
