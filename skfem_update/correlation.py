@@ -22,8 +22,15 @@ Conventions
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
+
+    from .data.modal import ModalData
 
 __all__ = ["mac", "clusters", "modes_needed", "DEGENERATE_RTOL", "REPEATED_RTOL", "CLOSE_RTOL", "RIGID_RTOL",
            "MODE_MARGIN", "auto_mac", "comac", "frequency_errors", "pair_modes", "Pairing", "mode_weights",
@@ -49,7 +56,7 @@ def _columns(A, name: str, allow_zero: bool = False) -> np.ndarray:
     return A
 
 
-def mac(A, B) -> np.ndarray:
+def mac(A: ArrayLike, B: ArrayLike) -> np.ndarray:
     """Modal Assurance Criterion between the columns of ``A`` and ``B``.
 
     ``MAC[i, j] = |a_i^H b_j|^2 / ((a_i^H a_i) (b_j^H b_j))``: 1 for parallel vectors
@@ -107,7 +114,7 @@ def _mac(A, B) -> np.ndarray:
     return np.clip(num / np.where(den > 0, den, 1.0), 0.0, 1.0)
 
 
-def auto_mac(A) -> np.ndarray:
+def auto_mac(A: ArrayLike) -> np.ndarray:
     """MAC of the columns of ``A`` with each other (``mac(A, A)``; off-diagonal terms
     show how distinguishable the modes are with these sensors).
 
@@ -121,7 +128,7 @@ def auto_mac(A) -> np.ndarray:
     return mac(A, A)
 
 
-def comac(A, B) -> np.ndarray:
+def comac(A: ArrayLike, B: ArrayLike) -> np.ndarray:
     """Coordinate MAC per DOF for paired columns (column ``k`` of ``A`` with column ``k`` of ``B``).
 
     Each pair is first brought to a common scale and sign (phase): both columns are
@@ -175,7 +182,8 @@ def _default_rigid_tol(*freqs) -> float:
     return 1e-4 * m
 
 
-def frequency_errors(f_analytical, f_measured, rigid_tol: float | None = None, absolute: bool = False):
+def frequency_errors(f_analytical: ArrayLike, f_measured: ArrayLike, rigid_tol: float | None = None,
+                     absolute: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Relative frequency errors ``(f_a - f_m) / f_m`` of paired modes.
 
     Rigid-body modes are handled without division warnings: where the measured
@@ -227,7 +235,7 @@ def frequency_errors(f_analytical, f_measured, rigid_tol: float | None = None, a
     return (rel, ab) if absolute else rel
 
 
-def subspace_mac(V, v) -> np.ndarray:
+def subspace_mac(V: ArrayLike, v: ArrayLike) -> np.ndarray:
     """Squared cosine of the angle between each column of ``v`` and the span of ``V``'s columns.
 
     ``||Q^H v||^2 / ||v||^2`` with ``Q`` an orthonormal basis of ``range(V)`` (numerical
@@ -472,7 +480,7 @@ class Pairing:
             raise ValueError(f"no analytical partner with MAC >= {self.mac_min} for: " + "; ".join(desc))
         return self
 
-    def analytical_shapes(self, V) -> np.ndarray:
+    def analytical_shapes(self, V: ArrayLike) -> np.ndarray:
         """Analytical shapes matching each pair, from any row-extension of ``V_a``.
 
         ``V`` has the analytical modes as columns (same column order as the ``V_a`` given
@@ -505,7 +513,7 @@ def _assign(S: np.ndarray, ok: np.ndarray) -> list:
     return [(int(j), int(i)) for j, i in zip(rows, cols) if ok[j, i]]
 
 
-def track_modes(V_ref, V, M) -> np.ndarray:
+def track_modes(V_ref: ArrayLike, V: ArrayLike, M: sp.spmatrix | sp.sparray | np.ndarray) -> np.ndarray:
     """Column of ``V`` that continues each column of ``V_ref`` (mass-weighted MAC, one-to-one).
 
     Used between iterations of an update, where the full shapes are known on both sides.
@@ -531,8 +539,8 @@ def track_modes(V_ref, V, M) -> np.ndarray:
     return out
 
 
-def pair_modes(f_a, V_a, f_m, V_m, mac_min: float = 0.5, *, rigid_tol: float | None = None,
-               repeated_tol: float = REPEATED_RTOL, max_freq_error: float | None = None,
+def pair_modes(f_a: ArrayLike, V_a: ArrayLike, f_m: ArrayLike, V_m: ArrayLike, mac_min: float = 0.5, *,
+               rigid_tol: float | None = None, repeated_tol: float = REPEATED_RTOL, max_freq_error: float | None = None,
                require_all: bool = False) -> Pairing:
     """Pair measured with analytical modes by MAC (one-to-one, maximal total correlation).
 
@@ -709,7 +717,7 @@ def _floored(std, floor):
     return np.maximum(std, floor * float(np.median(pos)))
 
 
-def mode_weights(data, floor: float = 0.1) -> ModeWeights:
+def mode_weights(data: ModalData, floor: float = 0.1) -> ModeWeights:
     """Inverse-variance weights from ``data.frequency_std`` and ``data.shape_std``.
 
     Convention

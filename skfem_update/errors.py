@@ -32,7 +32,7 @@ class DataFileError(ValueError):
     (True, 'line 3')
     """
 
-    def __init__(self, path, where: str, problem: str):
+    def __init__(self, path: str | os.PathLike | None, where: str, problem: str):
         self.path = os.fspath(path) if path is not None else ""
         self.where = str(where or "")
         self.problem = str(problem)

@@ -10,9 +10,13 @@ from __future__ import annotations
 
 import importlib
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Sequence
+import os
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
 
 __all__ = ["ModalData", "DofLabel", "rigid_body_shapes", "register_reader"]
 
@@ -186,7 +190,7 @@ class ModalData:
         """Measured eigenvalues omega^2 in (rad/s)^2."""
         return (2.0 * np.pi * self.frequencies_hz) ** 2
 
-    def resolve(self, model) -> np.ndarray:
+    def resolve(self, model: ParametricModel) -> np.ndarray:
         """Indices of the measured DOF in ``model``'s free DOF (raises on unknown DOF)."""
         out = np.empty(len(self.dofs), dtype=np.int64)
         n = model.ndofs
@@ -223,7 +227,7 @@ class ModalData:
             shape_std=None if self.shape_std is None else self.shape_std[idx],
         )
 
-    def labelled(self, model) -> "ModalData":
+    def labelled(self, model: ParametricModel) -> "ModalData":
         """The same data with integer (free-DOF index) sensors replaced by ``(node, dof_name)`` labels.
 
         An integer DOF is an index into ``model``'s free DOF, so it points at another DOF as
@@ -275,7 +279,7 @@ class ModalData:
 
     # ---------------------------------------------------------- constructors
     @classmethod
-    def from_model(cls, truth_model, modes: Sequence[int], dofs: Sequence[Any], noise: float = 0.0,
+    def from_model(cls, truth_model: ParametricModel, modes: Sequence[int], dofs: Sequence[Any], noise: float = 0.0,
                    seed: int | None = None, frequency_noise: float = 0.0) -> "ModalData":
         """Synthetic measurements: the trace of a truth model's modes at ``dofs``.
 
@@ -319,23 +323,23 @@ class ModalData:
                    names=tuple(f"mode {m + 1}" for m in modes))
 
     @classmethod
-    def from_uff(cls, path, **kwargs) -> "ModalData":
+    def from_uff(cls, path: str | os.PathLike, **kwargs: Any) -> "ModalData":
         """Read a UFF file (mode shapes from datasets 55 or 2414, nodes from 15 / 2411; other datasets
         skipped and listed in ``notes``); see :func:`skfem_update.data.io.read_uff`."""
         return _reader("uff")(path, **kwargs)
 
     @classmethod
-    def from_mat(cls, path, **kwargs) -> "ModalData":
+    def from_mat(cls, path: str | os.PathLike, **kwargs: Any) -> "ModalData":
         """Read a MATLAB .mat file; see :func:`skfem_update.data.io.read_mat`."""
         return _reader("mat")(path, **kwargs)
 
     @classmethod
-    def from_csv(cls, path, **kwargs) -> "ModalData":
+    def from_csv(cls, path: str | os.PathLike, **kwargs: Any) -> "ModalData":
         """Read a CSV file; see :func:`skfem_update.data.io.read_csv`."""
         return _reader("csv")(path, **kwargs)
 
 
-def rigid_body_shapes(model, dofs) -> np.ndarray:
+def rigid_body_shapes(model: ParametricModel, dofs: Sequence[tuple[int, str]]) -> np.ndarray:
     """Rigid-body motions of ``model`` at the sensor labels ``dofs``: (n_measured, 3) in 2D
     (x, y translation; rotation about the centroid), (n_measured, 6) in 3D.
 

@@ -6,9 +6,12 @@ analytical model's target modes, never by looking at the result.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
 
 __all__ = ["place_sensors", "effective_independence"]
 
@@ -19,8 +22,9 @@ def effective_independence(Phi: np.ndarray) -> np.ndarray:
     return np.einsum("ij,jk,ik->i", Phi, G, Phi)
 
 
-def place_sensors(model, n: int, modes: Sequence[int], candidates: Sequence | None = None,
-                  distinct_nodes: bool = False) -> list:
+def place_sensors(model: ParametricModel, n: int, modes: Sequence[int],
+                  candidates: Sequence[tuple[int, str]] | None = None,
+                  distinct_nodes: bool = False) -> list[tuple[int, str]]:
     """Choose ``n`` sensor DOF by iterative effective-independence elimination.
 
     Parameters

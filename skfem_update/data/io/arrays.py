@@ -4,11 +4,15 @@ from __future__ import annotations
 import os
 import zipfile
 import zlib
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._common import existing_file
 from ...errors import DataFileError
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 __all__ = ["read_arrays"]
 
@@ -78,7 +82,7 @@ def _read_mat(path: str) -> dict:
     return {k: v for k, v in _load(path, names).items() if not k.startswith("__")}
 
 
-def read_arrays(path) -> dict:
+def read_arrays(path: str | os.PathLike) -> dict[str, np.ndarray | sp.spmatrix | sp.sparray]:
     """All arrays of an ``.npz`` or MATLAB ``.mat`` file, by name.
 
     Parameters
@@ -114,11 +118,12 @@ def read_arrays(path) -> dict:
     ['K1']
     >>> q = os.path.join(tempfile.mkdtemp(), "fake.npz")
     >>> _ = open(q, "wb").write(b"\\x89PNG\\r\\n\\x1a\\n" + bytes(20))
-    >>> try:
+    >>> try:  # doctest: +NORMALIZE_WHITESPACE
     ...     read_arrays(q)
     ... except ValueError as e:
     ...     print(e.problem)
-    not an .npz file: an .npz file is a zip archive of .npy arrays (numpy.savez or scipy.sparse.save_npz); this file is a PNG image
+    not an .npz file: an .npz file is a zip archive of .npy arrays (numpy.savez or scipy.sparse.save_npz);
+    this file is a PNG image
     """
     p = existing_file(path, "array (.npz or .mat)")
     ext = os.path.splitext(p)[1].lower()

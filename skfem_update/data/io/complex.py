@@ -4,11 +4,12 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["complex_to_real", "mode_complexity"]
 
 
-def mode_complexity(psi) -> dict:
+def mode_complexity(psi: ArrayLike) -> dict[str, np.ndarray]:
     """How far complex mode shapes are from real (normal) modes.
 
     For each column, the points ``(Re psi_j, Im psi_j)`` are decomposed along their
@@ -46,7 +47,7 @@ def mode_complexity(psi) -> dict:
     return {"mpc": mpc, "discarded": disc, "phase_rad": phase}
 
 
-def complex_to_real(psi, return_info: bool = False):
+def complex_to_real(psi: ArrayLike, return_info: bool = False) -> np.ndarray | tuple[np.ndarray, dict[str, np.ndarray]]:
     """Real normal modes from complex mode shapes.
 
     Each mode is rotated by the phase that maximizes its real part (the principal

@@ -22,7 +22,7 @@ _SUPPORTED = ("a node number and a direction: '12:+X', '12+X', '12X-', 'pt12:-RZ
               "'12:-3' (1-6: x, y, z, rx, ry, rz)")
 
 
-def parse_direction(text: str, bare: bool = True):
+def parse_direction(text: str, bare: bool = True) -> tuple[str, int] | None:
     """``(dof_name, sign)`` of a direction such as ``+Z``, ``-uy``, ``RX-``; None if ``text`` is not one.
 
     Parameters

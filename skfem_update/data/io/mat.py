@@ -1,6 +1,7 @@
 """MATLAB .mat reader (v4, v6, v7 via scipy.io; v7.3 HDF5 files are refused with advice)."""
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -121,7 +122,8 @@ def _map_dof(path, idx0, dof_map, shown):
     try:
         out = dof_map(int(idx0)) if callable(dof_map) else dof_map[int(idx0)]
     except (KeyError, IndexError) as e:
-        raise DataFileError(path, "measured DOF", f"measured DOF {shown} (0-based index {idx0}) is not in dof_map") from e
+        raise DataFileError(path, "measured DOF",
+                            f"measured DOF {shown} (0-based index {idx0}) is not in dof_map") from e
     return tuple(out) if isinstance(out, (tuple, list)) else int(out)
 
 
@@ -291,11 +293,13 @@ def _shapes(path, vals, name, n_modes, n_dofs):
     return S
 
 
-def read_mat(path, frequencies: str | None = None, eigenvalues: str | None = None, shapes: str = "psiExp_m",
-             dofs: Any = "measDOFs", one_based: bool = True, dof_map: Mapping | Callable | Sequence | None = None,
-             *, frequency_std: str | None = _AUTO, eigenvalue_std: str | None = _AUTO, shape_std: str | None = _AUTO,
-             dofs_file=None, modes: Sequence[int] | None = None, names: Sequence[str] | None = None,
-             complexity_warning: float | None = 0.05, frequency_unit: str = "Hz") -> ModalData:
+def read_mat(path: str | os.PathLike, frequencies: str | None = None, eigenvalues: str | None = None,
+             shapes: str = "psiExp_m", dofs: Any = "measDOFs", one_based: bool = True,
+             dof_map: Mapping | Callable | Sequence | None = None, *, frequency_std: str | None = _AUTO,
+             eigenvalue_std: str | None = _AUTO, shape_std: str | None = _AUTO,
+             dofs_file: str | os.PathLike | None = None, modes: Sequence[int] | None = None,
+             names: Sequence[str] | None = None, complexity_warning: float | None = 0.05,
+             frequency_unit: str = "Hz") -> ModalData:
     """Read modal data from a MATLAB .mat file (variables named by the caller).
 
     Parameters

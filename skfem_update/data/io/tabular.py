@@ -18,7 +18,7 @@ _STD = "std:"
 _BOM = b"\xef\xbb\xbf"
 
 
-def write_csv(path, data: ModalData) -> str:
+def write_csv(path: str | os.PathLike, data: ModalData) -> str:
     """Write modal data as CSV (layout: see :func:`read_csv`); values are written exactly (repr).
 
     Parameters
@@ -211,7 +211,7 @@ def _rename_note(renamed) -> tuple:
             (f"; {neg} rows measured along a negative axis are negated" if neg else ""),)
 
 
-def read_csv(path, modes: Sequence[int] | None = None) -> ModalData:
+def read_csv(path: str | os.PathLike, modes: Sequence[int] | None = None) -> ModalData:
     """Read modal data from CSV.
 
     Layout (comma separated; lines starting with ``#`` are comments)::

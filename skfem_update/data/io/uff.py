@@ -23,10 +23,12 @@ likely unit when modal A / B or the ID lines point to the other one.
 """
 from __future__ import annotations
 
+import os
 import re
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +40,10 @@ from .uff_modes import check_records, collect_modes, skipped_notes
 from .uff_parse import Block, parse_nodes, parse_record55, read_blocks
 from .uff_units import eigenvalue_unit_notes, record_frequencies
 from .uff_write import write_uff, write_uff_shapes
+
+if TYPE_CHECKING:
+    from ..modal import ModalData
+    from ...model.parametric import ParametricModel
 
 __all__ = ["UffInfo", "read_uff", "write_uff", "write_uff_shapes"]
 
@@ -291,10 +297,11 @@ def _rows(path, order, pad, zero, coords, opts, ours):
     return _rows_by_label(order, pad, drop, int(off))
 
 
-def read_uff(path, dof_map: Mapping | None = None, model=None, tol: float = 1e-6, modes: Sequence[int] | None = None,
-             length_scale: float = 1.0, *, zero_components: str = "drop", eigenvalue_unit: str = "rad/s",
-             complexity_warning: float | None = 0.05, node_offset: int | None = None, dataset: int | None = None,
-             return_info: bool = False):
+def read_uff(path: str | os.PathLike, dof_map: Mapping | None = None, model: ParametricModel | None = None,
+             tol: float = 1e-6, modes: Sequence[int] | None = None, length_scale: float = 1.0, *,
+             zero_components: str = "drop", eigenvalue_unit: str = "rad/s", complexity_warning: float | None = 0.05,
+             node_offset: int | None = None, dataset: int | None = None,
+             return_info: bool = False) -> ModalData | tuple[ModalData, UffInfo]:
     """Read mode shapes from a universal file (datasets 55 or 2414; coordinates from 15 / 2411).
 
     Parameters

@@ -189,7 +189,7 @@ def float_field(s: str) -> float:
     return v
 
 
-def reals(path, line: str, k: int, ln: int, what: str, width: int | None = _W) -> list:
+def reals(path: str, line: str, k: int, ln: int, what: str, width: int | None = _W) -> list[float]:
     """``k`` finite reals of a fixed-width (E13.5) line, or exactly ``k`` blank-separated ones.
 
     ``width=None``: blank-separated only.
@@ -214,7 +214,7 @@ def reals(path, line: str, k: int, ln: int, what: str, width: int | None = _W) -
                             f"{what}: {line.strip()[:60]!r} holds a field that is not a number") from e
 
 
-def ints(path, line: str, k: int | None, ln: int, what: str) -> list:
+def ints(path: str, line: str, k: int | None, ln: int, what: str) -> list[int]:
     """Blank-separated integers of a line (exactly ``k`` of them unless None)."""
     parts = line.split()
     if k is not None and len(parts) != k:

@@ -10,9 +10,16 @@ from __future__ import annotations
 import os
 import warnings
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..modal import ModalData
+
+if TYPE_CHECKING:
+    from ...model.parametric import ParametricModel
 
 __all__ = ["write_uff", "write_uff_shapes"]
 
@@ -113,8 +120,10 @@ def _write_uff(path, labels, freqs, S, names, model, node_offset, node_dataset, 
     return path
 
 
-def write_uff(path, data_or_shapes, model=None, *, frequencies_hz=None, dofs=None, names=None,
-              node_offset: int = 1, node_dataset: int = 15, overwrite: bool = True):
+def write_uff(path: str | os.PathLike, data_or_shapes: ModalData | ArrayLike, model: ParametricModel | None = None, *,
+              frequencies_hz: ArrayLike | None = None, dofs: Sequence[tuple[int, str] | int] | None = None,
+              names: Sequence[str] | None = None, node_offset: int = 1, node_dataset: int = 15,
+              overwrite: bool = True) -> str:
     """Write mode shapes at measured DOF as a universal file (nodes + dataset 55).
 
     Parameters
@@ -190,8 +199,9 @@ def write_uff(path, data_or_shapes, model=None, *, frequencies_hz=None, dofs=Non
     return _write_uff(path, labels, freqs, S, names, model, node_offset, node_dataset, overwrite=overwrite)
 
 
-def write_uff_shapes(path, model, frequencies_hz, shapes_full, names=None, *, node_offset: int = 1,
-                     node_dataset: int = 15, overwrite: bool = True):
+def write_uff_shapes(path: str | os.PathLike, model: ParametricModel, frequencies_hz: ArrayLike, shapes_full: ArrayLike,
+                     names: Sequence[str] | None = None, *, node_offset: int = 1, node_dataset: int = 15,
+                     overwrite: bool = True) -> str:
     """Write shapes defined on all model DOF (e.g. expanded or updated modes) as a universal file.
 
     Parameters
