@@ -21,7 +21,13 @@ one scale). Two questions are answered, in numbers and in words:
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from .problem import UpdateProblem
+    from .result import UpdateResult
 
 __all__ = ["analyse", "RANK_RTOL", "TIE_TOL", "MAX_TIE_CANDIDATES"]
 
@@ -143,7 +149,7 @@ def _short(labels: list, n: int = 6) -> str:
     return ", ".join(labels[:n]) + (f" and {len(labels) - n} more" if len(labels) > n else "")
 
 
-def analyse(problem, res) -> dict:
+def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     """Rank, null directions and ties at the solution ``res`` of ``problem`` (see the module docstring).
 
     Returns a JSON-ready dict: ``n_data`` (independent measured numbers), ``n_changed``, ``rank``,

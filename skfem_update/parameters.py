@@ -10,6 +10,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from .model.parametric import MatrixGroup, ParametricModel
 
@@ -72,7 +73,7 @@ class ParameterSpace:
             return str(self.name_of[k])
         return f"{self.name_of[k]}{int(self.element_of[k]) + 1}"
 
-    def values(self, x: np.ndarray) -> dict:
+    def values(self, x: np.ndarray) -> dict[str, np.ndarray]:
         out = {}
         for nm, gi, off, els in self.blocks:
             v = self.model.groups[gi].params[nm].copy()
@@ -83,7 +84,8 @@ class ParameterSpace:
     def model_at(self, x: np.ndarray, mass: bool) -> ParametricModel:
         return self.model.with_parameters(stiffness_only=not mass, **self.values(x))
 
-    def bounds(self, bounds) -> tuple:
+    def bounds(self, bounds: Sequence[ArrayLike | None] | Mapping[str, Sequence[float | None]] | None
+               ) -> tuple[np.ndarray, np.ndarray]:
         lo = np.full(self.size, -1.0)
         hi = np.full(self.size, np.inf)
         if bounds is None:

@@ -2,11 +2,15 @@
 from __future__ import annotations
 
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 __all__ = ["progress_bar"]
 
 
-def progress_bar(progress: bool | None, total: int | None, desc: str):
+def progress_bar(progress: bool | None, total: int | None, desc: str) -> tqdm | None:
     """A tqdm bar when ``progress`` (None: only when stderr is a terminal), else None; ``total``
     None is open-ended."""
     show = progress if progress is not None else bool(getattr(sys.stderr, "isatty", lambda: False)())

@@ -10,12 +10,18 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .correlation import MODE_MARGIN, modes_needed, pair_modes
 from .data.modal import ModalData
 from .model.parametric import ParametricModel
+
+if TYPE_CHECKING:
+    from .objective import Objective
+    from .parameters import ParameterSpace
+    from .problem import UpdateProblem
 
 __all__ = ["UpdateResult", "Comparison", "make_result", "pair_with_model", "track_frequencies", "cost_of"]
 
@@ -192,8 +198,10 @@ class UpdateResult:
             "frequencies_after_hz": fl(self.frequencies_after),
             "frequency_error_before": fl(self.frequency_error_before),
             "frequency_error_after": fl(self.frequency_error_after),
-            "max_frequency_error_before": float(np.max(np.abs(self.frequency_error_before[flex]))) if flex.any() else 0.0,
-            "max_frequency_error_after": float(np.max(np.abs(self.frequency_error_after[flex]))) if flex.any() else 0.0,
+            "max_frequency_error_before": (float(np.max(np.abs(self.frequency_error_before[flex])))
+                                           if flex.any() else 0.0),
+            "max_frequency_error_after": (float(np.max(np.abs(self.frequency_error_after[flex])))
+                                          if flex.any() else 0.0),
             "mac_before": fl(np.diag(self.mac_before)),
             "mac_after": fl(np.diag(self.mac_after)),
             "pairs_before": [list(map(int, p)) for p in self.pairs_before],
@@ -219,8 +227,8 @@ class UpdateResult:
         }
 
 
-def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3, extra: int = MODE_MARGIN,
-                    strict: bool = False) -> Comparison:
+def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3,
+                    extra: int = MODE_MARGIN, strict: bool = False) -> Comparison:
     """Pair measured modes with analytical ones (:func:`skfem_update.correlation.pair_modes`: MAC at
     the sensors, one-to-one, rigid and repeated modes by subspace).
 
@@ -269,7 +277,8 @@ def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, m
     return Comparison(fa, err, macm, [tuple(q) for q in p.pairs], sorted(p.unpaired_measured), rs, f)
 
 
-def track_frequencies(history, ps, mass, data, rows, max_dofs: int = 3000):
+def track_frequencies(history: list[dict], ps: ParameterSpace, mass: bool, data: ModalData, rows: np.ndarray,
+                      max_dofs: int = 3000) -> None:
     """Paired frequencies and relative errors per iteration ("frequencies_hz", "frequency_error"),
     from the parameters each iteration stored (small and medium models only: one eigen-solution
     per iteration). The stored parameter vectors are removed from the history."""
@@ -284,7 +293,7 @@ def track_frequencies(history, ps, mass, data, rows, max_dofs: int = 3000):
             h["frequency_error"] = c.errors
 
 
-def cost_of(objective, iterations: int) -> dict:
+def cost_of(objective: Objective, iterations: int) -> dict[str, float]:
     """What the objective's evaluations and Jacobians cost: sparse factorizations (expansions,
     Nelson adjoints) and eigen-solutions, in total and per iteration (the pairings before and after
     the update add two eigen-solutions), and the evaluations taken from low-rank updates of kept
@@ -296,8 +305,8 @@ def cost_of(objective, iterations: int) -> dict:
                 eigensolutions_per_iteration=objective.n_eigensolutions / it)
 
 
-def make_result(problem, model: ParametricModel, x: np.ndarray, history: list, shapes: np.ndarray, method: str,
-                message: str, **extra) -> UpdateResult:
+def make_result(problem: UpdateProblem, model: ParametricModel, x: np.ndarray, history: list[dict],
+                shapes: np.ndarray, method: str, message: str, **extra: Any) -> UpdateResult:
     """The :class:`UpdateResult` of ``problem`` (:class:`skfem_update.problem.UpdateProblem`) at the
     updated ``model`` with relative changes ``x``: pairs the measured modes with the updated model,
     tracks the frequencies of each iteration (small models), and fills in changes and labels.

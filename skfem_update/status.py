@@ -30,10 +30,15 @@ against what the data determine, the same way whatever the method:
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .result import UpdateResult
+
+if TYPE_CHECKING:
+    from .data.modal import ModalData
+    from .problem import UpdateProblem
 
 __all__ = ["STATUSES", "Stop", "finalize", "UpdateNotConverged", "FLOOR", "CHI2_QUANTILE",
            "fit_level", "critical_chi2"]
@@ -52,7 +57,7 @@ ROUNDOFF = 1e-10
 class UpdateNotConverged(RuntimeError):
     """The update did not converge (with ``strict=True``); ``result`` holds the partial UpdateResult."""
 
-    def __init__(self, msg, result=None):
+    def __init__(self, msg: str, result: UpdateResult | None = None):
         super().__init__(msg)
         self.result = result
 
@@ -79,7 +84,7 @@ def critical_chi2(n_obs: int, k: int, q: float = CHI2_QUANTILE) -> float:
     return float(chi2.ppf(q, max(int(n_obs) - int(k), 1)))
 
 
-def has_std(data) -> bool:
+def has_std(data: ModalData) -> bool:
     """Both frequency and shape standard deviations are given."""
     return data.frequency_std is not None and data.shape_std is not None
 
@@ -146,8 +151,8 @@ def _cannot_fit(res: UpdateResult) -> str:
     if f is not None and f.size:
         n_zero = int(np.sum(f < 1e-6 * max(1.0, float(np.max(f)))))
         if n_zero > n_rigid:
-            return (f"the model has {n_zero} zero-frequency mode{'s' if n_zero > 1 else ''} and the data {n_rigid}: a mechanism "
-                    "(an unsupported part or missing connection) the parameters do not remove")
+            return (f"the model has {n_zero} zero-frequency mode{'s' if n_zero > 1 else ''} and the data {n_rigid}: "
+                    "a mechanism (an unsupported part or missing connection) the parameters do not remove")
     return ""
 
 
@@ -165,7 +170,8 @@ def _remaining(res: UpdateResult, level: dict) -> str:
     return s
 
 
-def finalize(res: UpdateResult, problem, stop: Stop, identifiability: dict | None = None) -> UpdateResult:
+def finalize(res: UpdateResult, problem: UpdateProblem, stop: Stop,
+             identifiability: dict | None = None) -> UpdateResult:
     """Set ``res.status``, ``res.status_reason``, ``res.identifiability`` and ``res.converged`` of the
     result of ``problem`` (see the module docstring); raise :class:`UpdateNotConverged` with the
     result when ``problem.strict`` and not converged. ``identifiability``: the method's own analysis

@@ -15,6 +15,7 @@ Relative eigenvalue errors have twice the relative standard deviation of the fre
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .data.modal import ModalData
 
@@ -22,7 +23,7 @@ __all__ = ["force_weights", "modal_residual_weights", "noise_weights", "default_
            "FREQUENCIES_FIRST_SHAPE_WEIGHT"]
 
 
-def force_weights(data: ModalData, kind) -> np.ndarray:
+def force_weights(data: ModalData, kind: str | ArrayLike) -> np.ndarray:
     """Mode weights of the modal force residuals: "none" (1 per flexible mode), "relative" (each
     flexible mode divided by max(w_i^2, w_ref^2): its relative eigenvalue error) or an array (r,).
 
@@ -50,7 +51,7 @@ def force_weights(data: ModalData, kind) -> np.ndarray:
 FREQUENCIES_FIRST_SHAPE_WEIGHT = 0.01
 
 
-def default_modal_weighting(data) -> float:
+def default_modal_weighting(data: ModalData) -> float:
     """Shape weight of ``update(method="auto")`` when it chose "modal" (few global parameters):
     frequencies first, shapes only to decide between parameter sets that fit them equally.
 
@@ -76,7 +77,8 @@ def default_modal_weighting(data) -> float:
     return FREQUENCIES_FIRST_SHAPE_WEIGHT
 
 
-def modal_residual_weights(data, shape_weight: float = 1.0, use_std: bool = True):
+def modal_residual_weights(data: ModalData, shape_weight: float = 1.0,
+                           use_std: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(w_f (r,), w_s (n_M, r)) as described in the module docstring (``use_std=False``: unit
     frequency weights and ``shape_weight`` on the shapes, whatever the data's std)."""
     f = data.frequencies_hz
@@ -97,7 +99,8 @@ def modal_residual_weights(data, shape_weight: float = 1.0, use_std: bool = True
     return wf, ws
 
 
-def noise_weights(data, frequency_tol: float = 1e-3, shape_tol: float = 1e-2):
+def noise_weights(data: ModalData, frequency_tol: float = 1e-3,
+                  shape_tol: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
     """Whitening weights (w_f (r,), w_s (n_M, r)) from the measured standard deviations, or, where
     the data carry none, from assumed ones: ``frequency_tol`` relative frequency error (the relative
     eigenvalue error has twice that std) and ``shape_tol`` x each mode's largest entry (the same

@@ -7,9 +7,12 @@ not installed (a source checkout on ``PYTHONPATH``): both give the same model
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..model.meshio import SKELETAL_KINDS, read_skeletal
 from ..model.parametric import ParametricModel
@@ -33,7 +36,7 @@ def mesh_path(fname: str) -> Path | None:
     return Path(str(p)) if p.is_file() else None
 
 
-def paper_truss_geometry() -> tuple:
+def paper_truss_geometry() -> tuple[np.ndarray, np.ndarray]:
     """Nodes and members of the 10-bay truss (V.A, V.D), members numbered as DESIGN.md."""
     x = 10.0 * np.arange(11)
     nodes = np.vstack([np.c_[x, 0 * x], np.c_[x, 0 * x + 10.0]])
@@ -48,7 +51,8 @@ def paper_truss_geometry() -> tuple:
     return nodes, np.array(members, dtype=np.int64)
 
 
-def build_paper_truss(mass="lumped", E=4.0e7, A=1.0, rho=2.588e-4, fixed=None):
+def build_paper_truss(mass: str = "lumped", E: ArrayLike = 4.0e7, A: ArrayLike = 1.0, rho: ArrayLike = 2.588e-4,
+                      fixed: Sequence[int | tuple[int, str]] | None = None) -> ParametricModel:
     from ..model.skeletal import truss2d
     nodes, members = paper_truss_geometry()
     return truss2d(nodes, members, E=E, A=A, rho=rho, mass=mass, fixed=fixed)
@@ -61,14 +65,18 @@ def _beam_line(n, L, dim):
     return nodes, np.c_[np.arange(n), np.arange(1, n + 1)]
 
 
-def build_paper_cantilever2d(mass="lumped", E=1.0e5, A=2.5, I=2.5 ** 2 / 12, rho=2.588e-4, fixed=(0,)):
+def build_paper_cantilever2d(mass: str = "lumped", E: ArrayLike = 1.0e5, A: ArrayLike = 2.5,
+                             I: ArrayLike = 2.5 ** 2 / 12, rho: ArrayLike = 2.588e-4,
+                             fixed: Sequence[int | tuple[int, str]] | None = (0,)) -> ParametricModel:
     from ..model.skeletal import frame2d
     nodes, members = _beam_line(20, 100.0, 2)
     return frame2d(nodes, members, E=E, A=A, I=I, rho=rho, mass=mass, fixed=None if fixed is None else list(fixed))
 
 
-def build_paper_cantilever3d(mass="lumped", E=1.0e5, A=2.5, Iy=2.5 ** 2 / 12, Iz=2.5 ** 2 / 12, nu=0.3,
-                              rho=2.588e-4, fixed=(0,), orientation=None):
+def build_paper_cantilever3d(mass: str = "lumped", E: ArrayLike = 1.0e5, A: ArrayLike = 2.5,
+                             Iy: ArrayLike = 2.5 ** 2 / 12, Iz: ArrayLike = 2.5 ** 2 / 12, nu: ArrayLike = 0.3,
+                             rho: ArrayLike = 2.588e-4, fixed: Sequence[int | tuple[int, str]] | None = (0,),
+                             orientation: ArrayLike | None = None) -> ParametricModel:
     from ..model.skeletal import frame3d
     nodes, members = _beam_line(20, 100.0, 3)
     return frame3d(nodes, members, E=E, A=A, Iy=Iy, Iz=Iz, nu=nu, rho=rho, mass=mass,
@@ -88,7 +96,7 @@ def _paper(fname, builder, kind, mass, overrides):
     return builder(mass=mass or "lumped", **overrides)
 
 
-def paper_truss(mass: str | None = None, **overrides) -> ParametricModel:
+def paper_truss(mass: str | None = None, **overrides: Any) -> ParametricModel:
     """The paper's free-free 10-bay planar truss (Sec. V.A, V.D), from ``meshes/truss_10bay.vtu``.
 
     Nodes 0-10 bottom (x = 0..100, y = 0), 11-21 top (y = 10); 51 members (element e is
@@ -108,7 +116,7 @@ def paper_truss(mass: str | None = None, **overrides) -> ParametricModel:
     return _paper("truss_10bay.vtu", build_paper_truss, "truss2d", mass, overrides)
 
 
-def paper_cantilever2d(mass: str | None = None, **overrides) -> ParametricModel:
+def paper_cantilever2d(mass: str | None = None, **overrides: Any) -> ParametricModel:
     """The paper's 2D cantilever (Sec. V.B), from ``meshes/cantilever2d_20.vtu``.
 
     20 Euler-Bernoulli elements along x, length 100, A = 2.5, I = A^2/12, E = 1.0e5,
@@ -124,7 +132,7 @@ def paper_cantilever2d(mass: str | None = None, **overrides) -> ParametricModel:
     return _paper("cantilever2d_20.vtu", build_paper_cantilever2d, "frame2d", mass, overrides)
 
 
-def paper_cantilever3d(mass: str | None = None, **overrides) -> ParametricModel:
+def paper_cantilever3d(mass: str | None = None, **overrides: Any) -> ParametricModel:
     """The paper's 3D cantilever (Sec. V.C), from ``meshes/cantilever3d_20.vtu``.
 
     The beam of :func:`paper_cantilever2d` as 20 3D elements: nu = 0.3, Iy = Iz = A^2/12,

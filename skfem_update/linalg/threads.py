@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+from collections.abc import Iterator
 
 __all__ = ["single_thread_blas", "single_thread_mkl", "limited_threads", "SMALL_MODEL_DOFS"]
 
@@ -45,7 +46,7 @@ def _pools() -> list:
 
 
 @contextlib.contextmanager
-def single_thread_blas():
+def single_thread_blas() -> Iterator[None]:
     """Every loaded OpenBLAS on one thread inside the block."""
     pools = []
     try:
@@ -64,7 +65,7 @@ def single_thread_blas():
 
 
 @contextlib.contextmanager
-def single_thread_mkl():
+def single_thread_mkl() -> Iterator[None]:
     """MKL (PARDISO) on one thread in the calling thread (``MKL_Set_Num_Threads_Local``); nothing
     happens without pypardiso."""
     fn, prev = None, None
@@ -83,7 +84,7 @@ def single_thread_mkl():
             fn(prev)
 
 
-def limited_threads(ndofs: int, small: int = SMALL_MODEL_DOFS):
+def limited_threads(ndofs: int, small: int = SMALL_MODEL_DOFS) -> contextlib.AbstractContextManager[None]:
     """One BLAS thread for models of at most ``small`` free DOF, else no limit (a context manager).
 
     Small dense kernels (the Nelson adjoint's sensor right-hand sides, Gauss-Newton systems) gain

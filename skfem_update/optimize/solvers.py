@@ -24,13 +24,21 @@ Examples
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
+
+    from ..objective import Objective, Point
 
 __all__ = ["levenberg_marquardt", "tsvd_solve", "projected_gains"]
 
 
-def tsvd_solve(A, g, rcond):
+def tsvd_solve(A: np.ndarray, g: np.ndarray, rcond: float) -> tuple[np.ndarray, int]:
     """Truncated-SVD least-squares solution of ``A dx = -g``; rank rule ``s_k > rcond * s_max``.
     Returns ``(dx, rank)``."""
     if A.shape[1] == 0:
@@ -43,7 +51,8 @@ def tsvd_solve(A, g, rcond):
     return dx, int(keep.sum())
 
 
-def projected_gains(A, g, chosen, lo=None, hi=None):
+def projected_gains(A: ArrayLike, g: ArrayLike, chosen: Iterable[int], lo: ArrayLike | None = None,
+                    hi: ArrayLike | None = None) -> np.ndarray:
     """Linearized misfit decrease of each column of ``A`` for the system ``A a = -g``, after the
     columns ``chosen`` are projected off (their gain is -1).
 
@@ -90,8 +99,10 @@ def _bounded_lm_step(H, g, D, mu, xc, lo_c, hi_c):
     return np.clip(xc + dx, lo_c, hi_c)
 
 
-def levenberg_marquardt(obj, x, cols, lo, hi, max_iter, tol, history=None, bar=None, start=None,
-                        max_trials: int = 10, jacobian=None, expired=None):
+def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.ndarray, hi: np.ndarray, max_iter: int,
+                        tol: float, history: list[dict] | None = None, bar: tqdm | None = None,
+                        start: Point | None = None, max_trials: int = 10, jacobian: ArrayLike | None = None,
+                        expired: Callable[[], bool] | None = None) -> dict[str, Any]:
     """Bounded Levenberg-Marquardt on the parameters ``cols`` of the objective ``obj`` from ``x``.
 
     Each iteration takes the exact Jacobian at the current point and tries damped steps (damping
