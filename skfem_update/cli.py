@@ -72,7 +72,13 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from .data.modal import ModalData
+    from .model.parametric import ParametricModel
 
 __all__ = [
     "PAPER",
@@ -440,7 +446,7 @@ def _method_options(opts: dict) -> dict:
     return opts
 
 
-def validate_case(cfg, name: str = "case file", need_update: bool = True) -> dict:
+def validate_case(cfg: dict[str, Any], name: str = "case file", need_update: bool = True) -> dict[str, Any]:
     """Check a parsed case file against :data:`SCHEMA` (documented in ``docs/case-files.md``) before
     any file it names is read.
 
@@ -464,7 +470,7 @@ def validate_case(cfg, name: str = "case file", need_update: bool = True) -> dic
 
 
 # ------------------------------------------------------------------ model and data
-def load_model(table: dict, base: Path):
+def load_model(table: dict[str, Any], base: Path) -> ParametricModel:
     """The model of a case file's ``[model]`` table (checked against the schema first)."""
     import skfem_update as su
     variant, t = _model_table(table)
@@ -497,7 +503,7 @@ def load_model(table: dict, base: Path):
         raise BadInput(f"[model] matrices: {e}") from e
 
 
-def load_data(table: dict, base: Path, model):
+def load_data(table: dict[str, Any], base: Path, model: ParametricModel) -> ModalData:
     """The measured data of a case file's ``[data]`` table.
 
     UFF node labels are usually 1-based (``write_uff`` writes model node + 1), the model's
@@ -705,7 +711,8 @@ def _load_example(name: str):
     return mod
 
 
-def run_paper(out: Path, only=PAPER, studies: bool = False, progress: bool = False, quiet: bool = False) -> dict:
+def run_paper(out: Path, only: Sequence[str] = PAPER, studies: bool = False, progress: bool = False,
+              quiet: bool = False) -> dict[str, dict]:
     """Run the paper examples into ``out/paper_<name>``; returns {name: summary}, also written to
     ``out/paper_summary.json``, with a page linking the examples' reports and their key numbers in
     ``out/index.html``. The examples' own printing (JSON lines, also in their files) is not shown:
@@ -861,7 +868,7 @@ def _execute(args, progress: bool) -> int:
     return 0
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code: 0 done, 1 the run failed (including a report that could not
     be written: the previous one is kept), 2 bad input or an unusable ``--out``, 130 interrupted
     (SIGINT), 143 terminated (SIGTERM). Every error is one line ``skfem-update: error: ...``."""

@@ -36,7 +36,9 @@ import sys
 import threading
 import time
 import zlib
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 __all__ = ["MANIFEST", "PNG_KEY", "WRITE_ERRNOS", "FolderBusyError", "ReportWriteError", "Staging",
            "check_folder", "folder_lock", "holds_lock", "new_run_id", "png_run_id", "previous_files", "stamp_png",
@@ -172,7 +174,7 @@ def _acquire(out: Path, run_id: str):
 
 
 @contextlib.contextmanager
-def folder_lock(out_dir, run_id: str | None = None):
+def folder_lock(out_dir: str | os.PathLike, run_id: str | None = None) -> Iterator[dict[str, Any]]:
     """Hold the exclusive writer lock of the report folder ``out_dir`` (re-entrant in one process).
 
     Yields the lock's information (pid, host, run id, start time). Raises
@@ -216,7 +218,7 @@ def folder_lock(out_dir, run_id: str | None = None):
         os.close(fd)
 
 
-def holds_lock(out_dir) -> bool:
+def holds_lock(out_dir: str | os.PathLike) -> bool:
     """Whether this process holds the lock of ``out_dir``."""
     with _held_guard:
         return _resolved(out_dir) in _held
@@ -250,7 +252,7 @@ def _png_complete(buf: bytes) -> bool:
     return buf.startswith(_PNG_SIG) and len(buf) >= 45 and buf[-12:] == _chunk(b"IEND", b"")
 
 
-def stamp_png(path, run_id: str):
+def stamp_png(path: str | os.PathLike, run_id: str) -> None:
     """Check that ``path`` is a complete PNG and add the text chunk ``PNG_KEY = run_id`` after its header.
 
     Raises :class:`ReportWriteError` for a truncated or empty PNG (a writer that lost data).
@@ -264,7 +266,7 @@ def stamp_png(path, run_id: str):
     _write_bytes(p, buf[:head] + text + buf[head:])
 
 
-def png_run_id(path) -> str | None:
+def png_run_id(path: str | os.PathLike) -> str | None:
     """The run id stamped into a PNG by :func:`stamp_png`; None when it has none or is not a complete PNG."""
     buf = Path(path).read_bytes()
     if not _png_complete(buf):
@@ -297,7 +299,7 @@ def _write_bytes(path: Path, data: bytes):
         os.close(fd)
 
 
-def write_atomic(path, text: str):
+def write_atomic(path: str | os.PathLike, text: str) -> None:
     """Replace one file atomically (temporary file beside it, flushed, renamed over it)."""
     p = Path(path)
     tmp = p.with_name(f".{p.name}{_TAG}-tmp-{secrets.token_hex(4)}")
@@ -364,7 +366,7 @@ def _ours(name: str) -> bool:
     return name.startswith(".") and _TAG in name and name != MANIFEST
 
 
-def check_folder(out_dir) -> Path:
+def check_folder(out_dir: str | os.PathLike) -> Path:
     """The resolved report folder; ValueError / NotADirectoryError for folders a report cannot replace.
 
     A report replaces its folder as a whole, so the folder must not be a file, a mount point,
@@ -397,7 +399,7 @@ def check_folder(out_dir) -> Path:
     return out
 
 
-def previous_files(out_dir) -> list:
+def previous_files(out_dir: str | os.PathLike) -> list[str]:
     """Files listed in the folder's manifest (written by an earlier report); [] without one."""
     mf = Path(out_dir) / MANIFEST
     try:
@@ -416,7 +418,7 @@ class Staging:
     temporary folder and leaves ``out`` as it was; write errors become :class:`ReportWriteError`.
     """
 
-    def __init__(self, out_dir, run_id: str):
+    def __init__(self, out_dir: str | os.PathLike, run_id: str):
         self.out = check_folder(out_dir)
         self.run_id = run_id
         self.dir = self.out.parent / f".{self.out.name}{_TAG}-tmp-{run_id}"
@@ -452,14 +454,14 @@ class Staging:
     def path(self, name: str) -> Path:
         return self.dir / name
 
-    def stamp(self, name: str):
+    def stamp(self, name: str) -> None:
         """Check the complete PNG ``name`` and stamp the run id into it."""
         stamp_png(self.dir / name, self.run_id)
 
-    def write_text(self, name: str, text: str):
+    def write_text(self, name: str, text: str) -> None:
         _write_bytes(self.dir / name, text.encode("utf-8"))
 
-    def commit(self, files, previous=()):
+    def commit(self, files: Sequence[str], previous: Iterable[str] = ()) -> None:
         """Manifest, files the folder held that no report wrote (hard links), flush, exchange."""
         for f in files:
             self.sizes[f] = (self.dir / f).stat().st_size
@@ -500,7 +502,7 @@ class Staging:
 
 
 # ------------------------------------------------------------------ reading back
-def verify_report(out_dir) -> dict:
+def verify_report(out_dir: str | os.PathLike) -> dict[str, Any]:
     """Read a report folder back: is it one complete report, of which run?
 
     Returns ``{"run_id", "complete", "problems", "summary", "files"}``: ``complete`` when the

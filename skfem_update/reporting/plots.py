@@ -9,11 +9,13 @@ is member ``e + 1``.
 """
 from __future__ import annotations
 
+import os
 import re
-from collections.abc import Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "parse_label",
@@ -87,8 +89,9 @@ def parse_label(label: str) -> tuple:
 
 
 # --------------------------------------------------------------------------- Fig. 2
-def plot_frequency_errors(before, after, path, labels=None, title="Relative frequency errors",
-                          na_text="n/a") -> Path:
+def plot_frequency_errors(before: ArrayLike, after: ArrayLike, path: str | os.PathLike,
+                          labels: Sequence[str] | None = None, title: str = "Relative frequency errors",
+                          na_text: str = "n/a") -> Path:
     """Bars of the relative frequency errors (in %) of each mode before and after updating (paper Fig. 2).
 
     Parameters
@@ -155,7 +158,9 @@ def plot_frequency_errors(before, after, path, labels=None, title="Relative freq
 
 
 # --------------------------------------------------------------------------- MAC
-def plot_mac(mac_before, mac_after, path, labels=None, subspace_before=None, subspace_after=None) -> Path:
+def plot_mac(mac_before: ArrayLike, mac_after: ArrayLike, path: str | os.PathLike, labels: Sequence[str] | None = None,
+             subspace_before: Mapping[int, float] | None = None,
+             subspace_after: Mapping[int, float] | None = None) -> Path:
     """Two heat maps of the MAC matrix (measured x analytical modes) before and after updating.
 
     Parameters
@@ -226,7 +231,8 @@ def plot_mac(mac_before, mac_after, path, labels=None, subspace_before=None, sub
 
 
 # --------------------------------------------------------------------------- history
-def plot_history(history: Sequence[dict], path, events=None) -> Path:
+def plot_history(history: Sequence[dict], path: str | os.PathLike,
+                 events: Sequence[tuple[int, str]] | None = None) -> Path:
     """Residual norm and largest |frequency error| per iteration, log scales.
 
     Parameters
@@ -310,8 +316,8 @@ def plot_history(history: Sequence[dict], path, events=None) -> Path:
 
 
 # --------------------------------------------------------------------------- Table 1
-def plot_parameter_sets(sets: Sequence[Sequence[str]], path, highlight=None, iterations=None,
-                        max_columns: int = 40) -> Path:
+def plot_parameter_sets(sets: Sequence[Sequence[str]], path: str | os.PathLike, highlight: Iterable[int] | None = None,
+                        iterations: Sequence[int] | None = None, max_columns: int = 40) -> Path:
     """Which parameters were corrected at each iteration (paper Table 1), and how many.
 
     Parameters
@@ -403,7 +409,7 @@ def _parameter_sets_by_element(sets, path, highlight, its) -> Path:
     n_it = len(sets)
     G = np.zeros((n_it, ne + (1 if other else 0)))
     for i, s in enumerate(parsed):
-        for nm, e in s:
+        for _nm, e in s:
             G[i, (e - 1) if e is not None else ne] += 1
     kmax = int(max(G.max(), 1))
     hl = sorted({int(e) for e in (highlight if highlight is not None else [])})
@@ -458,7 +464,7 @@ def _element_ticks(ne: int) -> list:
 
 
 # --------------------------------------------------------------------------- Fig. 15
-def plot_orthogonality(VtMV, path, labels=None) -> Path:
+def plot_orthogonality(VtMV: ArrayLike, path: str | os.PathLike, labels: Sequence[str] | None = None) -> Path:
     """Mass orthonormality of the expanded shapes: V^T M V and its distance from the identity (Fig. 15).
 
     Parameters
@@ -515,7 +521,8 @@ def plot_orthogonality(VtMV, path, labels=None) -> Path:
 
 
 # --------------------------------------------------------------------------- Fig. 12
-def plot_strain_energy(share, path, highlight=None, mode_labels=None) -> Path:
+def plot_strain_energy(share: ArrayLike, path: str | os.PathLike, highlight: Iterable[int] | None = None,
+                       mode_labels: Sequence[str] | None = None) -> Path:
     """Share of each element in each mode's strain energy, one panel per mode (paper Fig. 12).
 
     Parameters
@@ -574,7 +581,7 @@ def plot_strain_energy(share, path, highlight=None, mode_labels=None) -> Path:
 
 
 # --------------------------------------------------------------------------- Fig. 14
-def plot_expansion_errors(errors, path, labels=None) -> Path:
+def plot_expansion_errors(errors: ArrayLike, path: str | os.PathLike, labels: Sequence[str] | None = None) -> Path:
     """Relative expansion error of each expanded mode shape in % (paper Fig. 14).
 
     Parameters
@@ -618,7 +625,9 @@ def plot_expansion_errors(errors, path, labels=None) -> Path:
 
 
 # --------------------------------------------------------------------------- Fig. 3, 5, 7
-def plot_parameter_changes(changes: dict, path, truth=None, title="Adjusted parameters") -> Path:
+def plot_parameter_changes(changes: Mapping[str, ArrayLike], path: str | os.PathLike,
+                           truth: dict[str, ArrayLike] | ArrayLike | None = None,
+                           title: str = "Adjusted parameters") -> Path:
     """Relative change of each parameter per element as bars in % (paper Fig. 3, 5, 7, 8, 10).
 
     Parameters
@@ -832,8 +841,10 @@ def _top_panel(ax, v, reg_idx, word, n_top=10):
         ax.set_title("no element changed", fontsize=8, loc="left")
 
 
-def plot_change_summary(changes: dict, path, regions=None, sizes=None, truth=None, word: str = "element",
-                        measure: str = "area", title: str = "Adjusted parameters") -> Path:
+def plot_change_summary(changes: Mapping[str, ArrayLike], path: str | os.PathLike,
+                        regions: Sequence[Sequence[int]] | None = None, sizes: ArrayLike | None = None,
+                        truth: dict[str, ArrayLike] | None = None, word: str = "element", measure: str = "area",
+                        title: str = "Adjusted parameters") -> Path:
     """Relative changes of models with many elements, summarized (instead of one bar per element).
 
     One row per parameter: the distribution of the change over the elements (histogram, log
@@ -895,8 +906,9 @@ def plot_change_summary(changes: dict, path, regions=None, sizes=None, truth=Non
     return _save(fig, path)
 
 
-def plot_strain_energy_summary(share, path, groups: dict, sizes=None, mode_labels=None, measure: str = "area",
-                               word: str = "element") -> Path:
+def plot_strain_energy_summary(share: ArrayLike, path: str | os.PathLike, groups: Mapping[str, Sequence[int]],
+                               sizes: ArrayLike | None = None, mode_labels: Sequence[str] | None = None,
+                               measure: str = "area", word: str = "element") -> Path:
     """Strain energy shares of models with many elements: how much of each mode's energy lies in a group.
 
     Left: per mode, the share of its strain energy in each group (located regions, the truly

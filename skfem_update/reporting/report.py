@@ -49,11 +49,15 @@ import html
 import json
 import math
 import re
+import os
 import time
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..correlation import REPEATED_RTOL, clusters, modes_needed
 from .outdir import (
@@ -67,6 +71,11 @@ from .outdir import (
     previous_files,
     write_atomic,
 )
+
+if TYPE_CHECKING:
+    from ..discovery.core import DiscoveryReport
+    from ..model.parametric import ParametricModel
+    from ..result import UpdateResult
 
 __all__ = ["MANIFEST", "check_out_dir", "paper_index", "paper_rows", "report", "strict_json"]
 
@@ -108,7 +117,7 @@ def _path_text(path: tuple) -> str:
     return "".join(f"[{p}]" if isinstance(p, int) else (f".{p}" if k else p) for k, p in enumerate(path))
 
 
-def strict_json(obj, reason=None, indent=2) -> str:
+def strict_json(obj: Any, reason: Callable[[tuple], str] | None = None, indent: int | None = 2) -> str:
     """``obj`` as strict JSON text (no NaN, no Infinity): each non-finite number is null, and
     ``"null_reasons"`` says why, per list: ``{"frequency_error_after": [{"entries": [3], "reason":
     "..."}]}``. ``reason(path)`` gives the words for one null (``path``: the keys and indices
@@ -341,7 +350,7 @@ def _check_foreign(out: Path, planned, overwrite: bool) -> list:
     return previous
 
 
-def check_out_dir(out_dir, overwrite: bool = False, planned=None) -> Path:
+def check_out_dir(out_dir: str | os.PathLike, overwrite: bool = False, planned: Iterable[str] | None = None) -> Path:
     """Check a report folder before a (long) run: the checks :func:`report` makes before drawing.
 
     ``planned``: the file names the report would write (default: every fixed name and the
@@ -738,7 +747,9 @@ def _mode_info(run: _Run):
     run.events = _history_events(run.history)
 
 
-def report(result, out_dir, truth=None, title=None, overwrite=False) -> Path:
+def report(result: UpdateResult | DiscoveryReport, out_dir: str | os.PathLike,
+           truth: ParametricModel | dict[str, ArrayLike] | ArrayLike | None = None, title: str | None = None,
+           overwrite: bool = False) -> Path:
     """Write the figures, ``summary.json`` and ``index.html`` of an updating run into ``out_dir``.
 
     Parameters
@@ -1458,7 +1469,7 @@ def _paper_errors(d: dict, folder: Path) -> str:
     return f"{pc(fb, 3)} -> {pc(fa, 2)}" if fb is not None or fa is not None else ""
 
 
-def paper_rows(out_dir, summaries) -> list:
+def paper_rows(out_dir: str | os.PathLike, summaries: Mapping[str, dict]) -> list[dict[str, str | None]]:
     """One row per report of the paper examples: example, run, result, frequency error, link."""
     out = Path(out_dir)
     rows = []
@@ -1475,7 +1486,7 @@ def paper_rows(out_dir, summaries) -> list:
     return rows
 
 
-def paper_index(out_dir, summaries) -> Path:
+def paper_index(out_dir: str | os.PathLike, summaries: Mapping[str, dict]) -> Path:
     """``out_dir/index.html``: the paper examples' reports with their key numbers."""
     esc = html.escape
     out = Path(out_dir)

@@ -17,10 +17,13 @@ from __future__ import annotations
 
 import itertools
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["CELL_TYPES", "DRAWING_KINDS", "render_effect_map", "render_mode_shape", "render_parameter_map"]
 
@@ -471,11 +474,13 @@ def _finish(pl, view, path, *, title, lines_txt, title_y, text_y, cfont, font) -
 
 
 # --------------------------------------------------------------------------- public
-def render_parameter_map(points, cells, cell_type: str, values, path, *, title: str = "",
-                         label: str = "relative change [%]", truth=None, sensors=None,
-                         element_labels="auto", window_size=(1400, 800), clim=None,
-                         truth_label: str = "true change", hex_order: str = "auto", regions=None,
-                         element_numbers=None) -> Path:
+def render_parameter_map(points: ArrayLike, cells: ArrayLike, cell_type: str, values: ArrayLike,
+                         path: str | os.PathLike, *, title: str = "", label: str = "relative change [%]",
+                         truth: ArrayLike | None = None, sensors: Sequence[tuple[ArrayLike, ArrayLike]] | None = None,
+                         element_labels: bool | Literal["auto"] = "auto", window_size: tuple[int, int] = (1400, 800),
+                         clim: tuple[float, float] | None = None, truth_label: str = "true change",
+                         hex_order: str = "auto", regions: Sequence[Sequence[int]] | None = None,
+                         element_numbers: ArrayLike | None = None) -> Path:
     """Draw a structure with each element coloured by a relative parameter change.
 
     Parameters
@@ -861,8 +866,10 @@ def _draw_labels(pl, fr: _Frame, lay, reg, region_callouts, show_labels, uniform
                             fr.font, lay["lift"], fr.numbers)
 
 
-def render_mode_shape(points, cells, cell_type: str, shape, path, *, title: str = "", scale=None,
-                      sensors=None, window_size=(1400, 800), hex_order: str = "auto") -> Path:
+def render_mode_shape(points: ArrayLike, cells: ArrayLike, cell_type: str, shape: ArrayLike,
+                      path: str | os.PathLike, *, title: str = "", scale: float | None = None,
+                      sensors: Sequence[tuple[ArrayLike, ArrayLike]] | None = None,
+                      window_size: tuple[int, int] = (1400, 800), hex_order: str = "auto") -> Path:
     """Draw a mode shape: undeformed structure in grey, deformed one coloured by |u|.
 
     Parameters
@@ -1259,8 +1266,11 @@ def _draw_effect(pl, pv, f, e, sphere):
         _draw_missing(pl, pv, f, e["element"])
 
 
-def render_effect_map(points, cells, cell_type: str, path, effects, *, title: str = "", sensors=None,
-                      element_labels="auto", window_size=(1400, 800), hex_order: str = "auto") -> Path:
+def render_effect_map(points: ArrayLike, cells: ArrayLike, cell_type: str, path: str | os.PathLike,
+                      effects: dict[str, Any] | Sequence[dict[str, Any]], *, title: str = "",
+                      sensors: Sequence[tuple[ArrayLike, ArrayLike]] | None = None,
+                      element_labels: bool | Literal["auto"] = "auto", window_size: tuple[int, int] = (1400, 800),
+                      hex_order: str = "auto") -> Path:
     """Draw where (discovered) effects are: the structure in grey, each effect as a symbol.
 
     Parameters
