@@ -176,7 +176,8 @@ def one(spec: str, skip_splu: bool = False, progress: str | None = None) -> dict
         region_centroid_distance=(float(np.linalg.norm(np.asarray(reg["centroid"]) - truth_c)) if reg else None),
         patch_radius=float(r_patch), region_mean_change=(float(reg["mean_change"]) if reg else None),
         wall=wall, cpu=cpu, build=t_build, phases=phases,
-        eigensolutions=int(cost.get("eigensolutions", 0)), eigen_calls=prog.eig_calls, jacobians=int(cost.get("jacobians", 0)),
+        eigensolutions=int(cost.get("eigensolutions", 0)), eigen_calls=prog.eig_calls,
+        jacobians=int(cost.get("jacobians", 0)),
         factorizations=int(cost.get("factorizations", 0)),
         ref_splu=ref["splu"], ref_pardiso=ref.get("pardiso"),
         ref_splu_cpu=list(_REF_CPU["splu"]), ref_pardiso_cpu=list(_REF_CPU["pardiso"]),
@@ -191,7 +192,8 @@ def one(spec: str, skip_splu: bool = False, progress: str | None = None) -> dict
 
 def fmt_table(rows) -> str:
     h = (f"{'case':<14}{'DOF':>8}{'elems':>8} {'method':<8}{'share':>6} {'err before':>10} {'after':>9} "
-         f"{'factor':>7}{'wall s':>8}{'cpu s':>7}{'jac':>6}{'dict':>6}{'scrn':>6}{'eig':>6}{'other':>7}{'#eig':>5}{'#jac':>5}"
+         f"{'factor':>7}{'wall s':>8}{'cpu s':>7}{'jac':>6}{'dict':>6}{'scrn':>6}{'eig':>6}{'other':>7}"
+         f"{'#eig':>5}{'#jac':>5}"
          f"{'#fac':>5}{'6 splu':>8}{'x splu':>7}{'cpu x':>6}{'6 pard':>8}{'x pard':>7}{'peak MB':>8}{'ctr d/r':>8}")
     out = [h, "-" * len(h)]
     for w in rows:

@@ -54,8 +54,10 @@ def main(argv=None):
     p.add_argument("--cases", default="30,56,126,280,560,beam576")
     p.add_argument("--skip-greedy-above", type=int, default=10 ** 9, help="elements above which greedy is not run")
     a = p.parse_args(argv)
-    print("uptime before:", subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip(), flush=True)
-    print(f"{'case':<10}{'elements':>9}{'patch':>6}  {'method':<8}{'seconds':>9}{'share':>7}{'p.mean':>8}{'err x':>12}  status")
+    print("uptime before:", subprocess.run(["uptime"], capture_output=True, text=True, check=False).stdout.strip(),
+          flush=True)
+    print(f"{'case':<10}{'elements':>9}{'patch':>6}  {'method':<8}{'seconds':>9}{'share':>7}{'p.mean':>8}{'err x':>12}"
+          "  status")
     for spec in a.cases.split(","):
         case = case_for(spec)
         for method in ("greedy", "regions"):

@@ -303,7 +303,8 @@ def bridge_part(budget):
 
 
 def fmt(rows):
-    h = f"{'problem':<38}{'peer':<36}{'wall s':>8}{'x default':>10}{'#evals':>8}{'max err':>10}{'mean MAC':>9}{'share':>7}  note"
+    h = (f"{'problem':<38}{'peer':<36}{'wall s':>8}{'x default':>10}{'#evals':>8}{'max err':>10}{'mean MAC':>9}"
+         f"{'share':>7}  note")
     out = [h, "-" * len(h)]
     for r in rows:
         if "wall" not in r:

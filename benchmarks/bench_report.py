@@ -30,10 +30,10 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "examples"))
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
-import localize_plate as lp
-import numpy as np
+import localize_plate as lp  # noqa: E402 - after the sys.path lines above
+import numpy as np  # noqa: E402
 
-import skfem_update as su
+import skfem_update as su  # noqa: E402
 
 
 def compare(res, out: Path) -> str:

@@ -42,7 +42,8 @@ def analyse(ndofs: int) -> dict:
 
 def main(argv=None):
     sizes = [int(a) for a in (argv if argv is not None else sys.argv[1:])] or [20280, 54720]
-    print(f"{'DOF':>8s} {'build s':>8s} {'nnz(K)':>10s} {'nnz(L)':>10s} {'fill':>5s} {'factor GB':>9s} {'peak RSS GB':>11s}")
+    print(f"{'DOF':>8s} {'build s':>8s} {'nnz(K)':>10s} {'nnz(L)':>10s} {'fill':>5s} {'factor GB':>9s} "
+          f"{'peak RSS GB':>11s}")
     for n in sizes:
         r = analyse(n)
         print(f"{r['ndofs']:8d} {r['build']:8.1f} {r['nnz_K']:10.3e} {r['nnz_L']:10.3e} "

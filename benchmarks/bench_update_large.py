@@ -31,7 +31,6 @@ The solver is switched for ``su.update`` by wrapping ``skfem_update.objective.ex
 from __future__ import annotations
 
 import argparse
-import functools
 import resource
 import time
 
@@ -157,7 +156,8 @@ def main():
     print(f"plane stress P1, {ne} triangles, {n} free DOF, K.nnz={K.nnz}; truth: E {-100 * args.loss:+.0f} % in "
           f"{args.patch} elements near (0.25, 0.75); data: {args.modes} modes at {args.sensors} sensors "
           f"(seed {args.seed}); pypardiso {'importable' if have_p else 'NOT importable'}; "
-          f"update solver auto -> {_resolve_solver(args.update_solver, n) if args.update_solver == 'auto' else args.update_solver}")
+          "update solver auto -> "
+          f"{_resolve_solver(args.update_solver, n) if args.update_solver == 'auto' else args.update_solver}")
     print(f"frequency shift truth/model - 1: {np.array2string(data.frequencies_hz / f0 - 1, precision=2)}")
     print(f"build model + K + M: {t_build:.1f} s; truth modes({args.modes}) + data: {t_data:.1f} s; "
           f"peak RSS {peak_mb():.0f} MB")
@@ -192,8 +192,8 @@ def main():
         counter = Counter(solver)
         pair = Timed(res_mod.pair_with_model)
         obj_mod.expand_mode, upd.pair_with_model, res_mod.pair_with_model = counter, pair, pair
-        kw = dict(method="greedy", max_iter=args.greedy_iter, options={"max_terms": args.max_terms}) if meth == "greedy" else \
-            dict(method="sbebe", zoom=True, max_iter=args.sbebe_iter)
+        kw = (dict(method="greedy", max_iter=args.greedy_iter, options={"max_terms": args.max_terms})
+              if meth == "greedy" else dict(method="sbebe", zoom=True, max_iter=args.sbebe_iter))
         t0 = tic()
         try:
             res = su.update(m_, d_, parameters=["E"], mass=False, **kw)
@@ -219,7 +219,8 @@ def main():
                   f"projected residual diff = {dq:.1e}")
         print()
     hdr = (f"{'method':<14}{'solver':<8}{'DOF':>8}{'wall':>8}{'expans.':>9}{'correct.':>9}{'select.':>9}{'pairing':>9}"
-           f"{'other':>8}{'#expand':>8}{'iter':>5}{'peak MB':>9}  patch: top-{args.patch} in / share / mean dE / #changed")
+           f"{'other':>8}{'#expand':>8}{'iter':>5}{'peak MB':>9}"
+           f"  patch: top-{args.patch} in / share / mean dE / #changed")
     print(hdr)
     print("-" * len(hdr))
     for meth, solver, r in rows:

@@ -37,7 +37,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from skfem_update.reporting.outdir import verify_report
+from skfem_update.reporting.outdir import verify_report  # noqa: E402 - after the sys.path line above
 
 CASE = (ROOT / "examples" / "case_truss.toml").read_text()
 ENV = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),

@@ -32,7 +32,8 @@ __all__ = [
     "ParametricModel", "ElementGroup", "TermGroup", "Term", "FormGroup", "MatrixGroup", "ModesNotConverged",
     "DOF_NAMES", "truss2d", "frame2d", "frame3d", "spring_group", "mass_group", "unit_member_matrices",
     "read_skeletal", "write_skeletal", "paper_truss", "paper_cantilever2d", "paper_cantilever3d",
-    "ModalData", "rigid_body_shapes", "plane_stress_forms", "Pairing", "mode_weights", "mac", "auto_mac", "comac", "pair_modes",
+    "ModalData", "rigid_body_shapes", "plane_stress_forms", "Pairing", "mode_weights", "mac", "auto_mac", "comac",
+    "pair_modes",
     "frequency_errors", "update", "UpdateResult", "UpdateNotConverged", "place_sensors", "discover",
     "DiscoveryReport", "Effect", "EFFECT_KINDS", "report", "DataFileError", "gallery",
 ]

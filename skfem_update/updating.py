@@ -256,6 +256,7 @@ def _check_frequency_range(model, data, decades: float = 3.0):
     top = float(np.max(f))
     bad = np.flatnonzero(data.frequencies_hz > 10.0 ** decades * max(top, 1e-300))
     if top > 0 and bad.size:
-        raise ValueError(f"measured frequencies {data.frequencies_hz[bad].tolist()} Hz ({[data.names[i] for i in bad]}) "
+        raise ValueError(f"measured frequencies {data.frequencies_hz[bad].tolist()} Hz "
+                         f"({[data.names[i] for i in bad]}) "
                          f"are more than {10 ** decades:g} x the model's highest computed mode ({top:.4g} Hz, "
                          f"mode {k}): they pair with nothing (units? Hz, not rad/s)")

@@ -373,7 +373,8 @@ def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch, quick_report
     import sys
     import time
     out = tmp_path / "o"
-    holder = subprocess.Popen([sys.executable, "-c", ("import sys, time\nfrom skfem_update.reporting.outdir import folder_lock\n"
+    holder = subprocess.Popen([sys.executable, "-c", ("import sys, time\n"
+                                                      "from skfem_update.reporting.outdir import folder_lock\n"
                                f"with folder_lock({str(out)!r}):\n    print('held', flush=True)\n    time.sleep(60)")],
                               stdout=subprocess.PIPE, text=True, cwd=ROOT,
                               env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})

@@ -257,11 +257,13 @@ def test_two_effects_root_spring_and_added_mass(cant):
     rep = su.discover(cant, cant_data(cant, truth))
     got = {(e.kind, e.location): e.magnitude for e in rep.effects}
     assert set(got) == {("added_mass", (14,)), ("support_spring", (0, "rz"))}
-    assert abs(got[("added_mass", (14,))] / m - 1) < 1e-3 and abs(got[("support_spring", (0, "rz"))] / K_ROOT - 1) < 1e-3
+    assert abs(got[("added_mass", (14,))] / m - 1) < 1e-3
+    assert abs(got[("support_spring", (0, "rz"))] / K_ROOT - 1) < 1e-3
     assert rep.effect == rep.effects[0]
     assert len(rep.summary()["effects"]) == 2 and " + " in rep.message
     m2 = rep.updated_model
-    assert abs(m2.parameters["m_discovered"][0] / m - 1) < 1e-3 and abs(m2.parameters["k_discovered_2"][0] / K_ROOT - 1) < 1e-3
+    assert abs(m2.parameters["m_discovered"][0] / m - 1) < 1e-3
+    assert abs(m2.parameters["k_discovered_2"][0] / K_ROOT - 1) < 1e-3
     check_gap_shrinks(rep, 1e3)
     # one effect only when asked
     assert len(su.discover(cant, cant_data(cant, truth), max_effects=1).effects) == 1

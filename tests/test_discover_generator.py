@@ -127,7 +127,8 @@ def hide(model, kind, rng):
         return model.with_parameters(E=E), dict(kind=kind, location=tuple(int(e) for e in els), magnitude=-0.4)
     if kind == "elastic_support":
         cs = library(model, ["elastic_support"], with_directions=False)
-        cand = [c for c in cs if c.meta.get("fixed")][int(rng.integers(2)) * 0 - 1]     # the clamped edge, all translations
+        # the clamped edge, all translations
+        cand = [c for c in cs if c.meta.get("fixed")][int(rng.integers(2)) * 0 - 1]
         kval = float(cand.log_ref * 10 ** rng.uniform(-1.5, -0.5))
         return cand.build(kval), dict(kind=kind, location=cand.location, magnitude=kval)
     if kind == "joint_flexibility":
@@ -259,7 +260,8 @@ def table(rows):
     nn = [r for r in eff if r["noise"] > 0]
 
     def rate(xs, key):
-        return f"{sum(bool(x[key]) for x in xs)}/{len(xs)} = {100 * sum(bool(x[key]) for x in xs) / max(len(xs), 1):.0f} %"
+        n_ok = sum(bool(x[key]) for x in xs)
+        return f"{n_ok}/{len(xs)} = {100 * n_ok / max(len(xs), 1):.0f} %"
     sec = np.array([r["seconds"] for r in rows])
     lines += [f"kind and location right: {rate(eff, 'loc_ok')}",
               f"kind right: {rate(eff, 'kind_ok')}",

@@ -12,6 +12,7 @@ import skfem_update as su
 from skfem_update import ModalData
 from skfem_update.correlation import mac
 from skfem_update.data.io import (
+    DataFileError,
     complex_to_real,
     mode_complexity,
     read_csv,
@@ -427,7 +428,6 @@ def test_csv_comments(tmp_path):
 
 
 # ------------------------------------------------------------- readers never invent or drop data
-from skfem_update.data.io import DataFileError
 
 
 def six_digit_data():
@@ -586,7 +586,8 @@ def test_mat_v73_is_refused_with_advice(tmp_path):
     ("lambdaExp", np.zeros((1, 0)), r"variable 'lambdaExp': eigenvalues is empty"),      # numpy zero-size before
     ("psiExp_m", {"a": 1.0}, r"variable 'psiExp_m': mode shapes must be a numeric array, got a struct"),
     ("psiExp_m", np.array([["a", "b"]]), r"variable 'psiExp_m': mode shapes must be a numeric array, got a char array"),
-    ("psiExp_m", np.array([[1.0, np.nan], [1.0, 2.0], [0.0, 1.0]]), r"variable 'psiExp_m': .*NaN or inf at \[\[0, 1\]\]"),
+    ("psiExp_m", np.array([[1.0, np.nan], [1.0, 2.0], [0.0, 1.0]]),
+     r"variable 'psiExp_m': .*NaN or inf at \[\[0, 1\]\]"),
     ("measDOFs", np.zeros((1, 0)), r"variable 'measDOFs': measured DOF is empty"),
     ("measDOFs", [[1.5, 2, 3]], r"variable 'measDOFs': measured DOF indices must be integers"),
 ])
@@ -679,7 +680,8 @@ def test_data_imports_no_reader():
     top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
     names = [getattr(n, "module", None) or "" for n in top] + [a.name for n in top for a in n.names]
     assert not any("io" == x.split(".")[-1] or x.startswith(("skfem_update.data.io", ".io")) for x in names), names
-    code = ("import sys, skfem_update.data.modal as d; assert 'skfem_update.data.io' not in sys.modules, 'data imported io';"
+    code = ("import sys, skfem_update.data.modal as d; "
+            "assert 'skfem_update.data.io' not in sys.modules, 'data imported io';"
             "import skfem_update.data.io as io; assert set(d._READERS) == {'uff', 'mat', 'csv'}")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=os.path.dirname(os.path.dirname(__file__)))
     # from_csv works in a fresh interpreter that never imported skfem_update.io itself

@@ -235,7 +235,8 @@ def test_modal_b_over_a_tells_hz(tmp_path):
 def test_frequency_text_in_id_lines_tells_the_unit(tmp_path):
     p = os.path.join(tmp_path, "txt.uff")
     s_hz = [complex(-0.02, 19.62), complex(-0.1, 33.1)]
-    _complex_file(p, s_hz, lambda s: [s.real, s.imag], lambda k: [f"Mode {k + 1}  {abs(s_hz[k]):.4f} Hz", *["NONE"] * 4])
+    _complex_file(p, s_hz, lambda s: [s.real, s.imag],
+                  lambda k: [f"Mode {k + 1}  {abs(s_hz[k]):.4f} Hz", *["NONE"] * 4])
     with pytest.warns(UserWarning, match=r"look like Hz, not rad/s as read: the frequency in the ID lines equals \|s"):
         read_uff(p)
     with warnings.catch_warnings():
@@ -300,7 +301,8 @@ def test_dataset15_coordinates_in_a_dataset18_system_are_made_global(tmp_path):
     k = next(i for i, s in enumerate(src) if s.startswith("         1         0         1         8"))
     src[k] = "         1         1         1         8  1.00000e+00  0.00000e+00  2.00000e+00"   # in SYS1
     mode = ["    -1", "    55"] + ["NONE"] * 5 + [f"{1:10d}{2:10d}{2:10d}{8:10d}{2:10d}{3:10d}",
-                                               f"{2:10d}{4:10d}{1:10d}{1:10d}", f"{7.5:13.5E}{0:13.5E}{0:13.5E}{0:13.5E}"]
+                                               f"{2:10d}{4:10d}{1:10d}{1:10d}",
+                                               f"{7.5:13.5E}{0:13.5E}{0:13.5E}{0:13.5E}"]
     for lab in (1, 2):
         mode += [f"{lab:10d}", f"{0.0:13.5E}{1.0 / lab:13.5E}{0.0:13.5E}"]
     p = os.path.join(tmp_path, "testlab_local.uff")

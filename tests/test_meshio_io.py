@@ -98,7 +98,8 @@ def test_plain_meshio_file_with_kind_from_caller(tmp_path):
     # the same data as legacy VTK (another meshio format) with kind from the caller
     q = tmp_path / "plain.vtk"
     meshio.write(q, meshio.Mesh(np.c_[nodes, np.zeros(len(nodes))], [("line", members)],
-                                cell_data={"E": [E], "A": [np.ones(len(members))], "rho": [np.full(len(members), 2.588e-4)]}))
+                                cell_data={"E": [E], "A": [np.ones(len(members))],
+                                           "rho": [np.full(len(members), 2.588e-4)]}))
     assert_same_model(su.truss2d(nodes, members, E=E, A=1.0, rho=2.588e-4), su.read_skeletal(q, kind="truss2d"))
 
 
@@ -230,7 +231,7 @@ def test_paper_fallback_without_meshes_folder(monkeypatch, tmp_path):
     files = {"truss_10bay.vtu": meshio_io.paper_truss, "cantilever2d_20.vtu": meshio_io.paper_cantilever2d,
              "cantilever3d_20.vtu": meshio_io.paper_cantilever3d}
     monkeypatch.undo()
-    for name, fn in files.items():
+    for fn in files.values():
         from_file = fn()
         monkeypatch.setattr(meshio_io, "mesh_path", lambda fname: None)
         built = fn()
