@@ -9,8 +9,8 @@ analytical model with different support conditions can share one data set).
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field, replace
 import os
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
