@@ -148,7 +148,7 @@ class SparsityPattern:
         X.has_canonical_format = True
         return X
 
-    def shares(self, X) -> bool:
+    def shares(self, X: object) -> bool:
         """Whether sparse matrix ``X`` was assembled on this pattern (its index arrays are views of it)."""
         return (sp.issparse(X) and X.format == "csc" and X.shape == (self.n, self.n)
                 and X.indices.size == self.nnz and np.may_share_memory(X.indices, self.indices)
@@ -161,7 +161,7 @@ class SparsityPattern:
         return self.matrix(a * A.data + b * B.data)
 
 
-def combine(A, B, a: float, b: float) -> sp.spmatrix:
+def combine(A: sp.spmatrix | sp.sparray, B: sp.spmatrix | sp.sparray, a: float, b: float) -> sp.spmatrix:
     """``a A + b B``; on the shared index arrays when A and B are CSC matrices of one pattern (K and M
     of a model), so that every shifted matrix ``K - s M`` has the same structure (a factorization's
     analysis can be reused, no pattern is recomputed); else SciPy's sum."""

@@ -54,7 +54,7 @@ class DofSites:
         Vertex, edge, facet or element index of the site in the mesh.
     """
 
-    def __init__(self, table, names, points, kind, entity):
+    def __init__(self, table: np.ndarray, names: tuple, points: np.ndarray, kind: np.ndarray, entity: np.ndarray):
         self.table, self.names, self.points, self.kind, self.entity = table, tuple(names), points, kind, entity
 
     def describe(self, site: int) -> str:
@@ -112,7 +112,7 @@ def _site_points(basis, kind, arr, first, per):
     return P
 
 
-def dof_sites(basis, names: Mapping[str, str] | None = None) -> DofSites:
+def dof_sites(basis: CellBasis, names: Mapping[str, str] | None = None) -> DofSites:
     """Sites and names of every DOF of a scikit-fem cell basis.
 
     Parameters
@@ -166,7 +166,7 @@ def dof_sites(basis, names: Mapping[str, str] | None = None) -> DofSites:
     return DofSites(table, all_names, np.vstack(pts), np.concatenate(kinds), np.concatenate(ents))
 
 
-def degenerate_elements(basis, rtol: float = 1e-10) -> tuple:
+def degenerate_elements(basis: CellBasis, rtol: float = 1e-10) -> tuple:
     """Elements of zero or folded measure: (zero, folded) index arrays (basis element numbering).
 
     ``zero``: measure <= ``rtol`` h^d (h the element's longest vertex distance, d the mesh dimension),
@@ -209,7 +209,7 @@ class BasisSpec:
     (those of the basis it was made from).
     """
 
-    def __init__(self, basis):
+    def __init__(self, basis: CellBasis):
         for a in ("mesh", "elem", "mapping", "X", "W", "dofs", "tind", "nelems", "N", "Nbfun", "element_dofs",
                   "nodal_dofs", "facet_dofs", "edge_dofs", "interior_dofs"):
             setattr(self, a, getattr(basis, a))
@@ -222,7 +222,7 @@ class BasisSpec:
                          elements=self.tind, dofs=self.dofs)
 
 
-def sub_basis(basis, elements: np.ndarray) -> CellBasis:
+def sub_basis(basis: CellBasis, elements: np.ndarray) -> CellBasis:
     """A CellBasis on ``elements`` (indices into ``basis``'s elements) with ``basis``'s element,
     mapping, quadrature and DOF numbering: forms evaluated on it give exactly the rows of the
     full evaluation."""
