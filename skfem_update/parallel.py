@@ -15,12 +15,18 @@ dask is imported only inside :func:`map_tasks` and only when a dask scheduler is
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import itertools
 import os
+import pickle
+import socket
 import threading
+import time
 from functools import partial
+from typing import Any, Callable, Iterator
 
-__all__ = ["map_tasks", "LOCAL_SCHEDULERS"]
+__all__ = ["map_tasks", "LOCAL_SCHEDULERS", "task_cache", "n_workers", "record", "payload_bytes"]
 
 #: The dask local scheduler names :func:`map_tasks` accepts.
 LOCAL_SCHEDULERS = ("sync", "threads", "processes")
@@ -33,6 +39,17 @@ _ACCEPTED = ("None (in-process loop), 'sync', 'threads', 'processes', a dask.dis
 _SHARED: dict = {}
 _SHARED_LOCK = threading.Lock()
 _TOKENS = itertools.count()
+
+# Per-call objects that tasks derive from the shared ones (a pencil, a kept factorization, a trial
+# evaluator), by call token then name: built by the first task of a call on a process, reused by
+# the call's next tasks there. The calling process drops a call's entries when the call returns;
+# a worker keeps those of its last _CACHE_CALLS calls (it is not told when a call ends).
+_TASK_CACHE: dict = {}
+_CACHE_CALLS = 2
+_CURRENT = contextvars.ContextVar("skfem_update_map_tasks_token", default=None)
+
+# Open record() logs: every map_tasks call appends what it moved between processes.
+_RECORDERS: list = []
 
 
 def _add_note(exc: BaseException, note: str) -> None:
@@ -47,18 +64,139 @@ def _add_note(exc: BaseException, note: str) -> None:
             pass
 
 
-def _call(fn, index, item, shared):
-    """Run ``fn(item, **shared)``; a failure keeps its type and gains a note naming the item index."""
+def _call(fn, index, item, shared, token=None):
+    """Run ``fn(item, **shared)`` with ``token`` as the current call (for :func:`task_cache`); a
+    failure keeps its type and gains a note naming the item index."""
+    reset = _CURRENT.set(token)
     try:
         return fn(item, **shared)
     except Exception as exc:
         _add_note(exc, f"raised by map_tasks task for items[{index}]")
         raise
+    finally:
+        _CURRENT.reset(reset)
 
 
 def _call_token(fn, index, item, token):
     """Local dask task: look the shared objects up by token (this process or this worker process)."""
-    return _call(fn, index, item, _SHARED[token])
+    return _call(fn, index, item, _SHARED[token], token)
+
+
+def _release(obj) -> None:
+    """Free what a cached object holds outside Python (a factorization's memory)."""
+    free = getattr(obj, "free", None)
+    if callable(free):
+        free()
+
+
+def _drop_call(token) -> None:
+    with _SHARED_LOCK:
+        entries = _TASK_CACHE.pop(token, {})
+    for obj in entries.values():
+        _release(obj)
+
+
+def task_cache(name: str, build: Callable[[], Any]) -> Any:
+    """Inside a :func:`map_tasks` task: the object ``name`` of the current call on this process,
+    made by ``build()`` the first time a task of the call asks for it here.
+
+    This is how a task derives something once per worker and call from the shared objects (the
+    union pattern of K and M, a factorization whose analysis the worker's next mode reuses, the
+    trial evaluator of a state) instead of once per task. Outside a task it simply calls ``build``.
+    An object with a ``free()`` method is freed when it leaves the cache (in the calling process at
+    the end of the call, on a worker when a newer call replaces it)."""
+    token = _CURRENT.get()
+    if token is None:
+        return build()
+    with _SHARED_LOCK:
+        per = _TASK_CACHE.get(token)
+        if per is None:
+            per = _TASK_CACHE[token] = {}
+            old = list(_TASK_CACHE)[:-_CACHE_CALLS]
+            evicted = [_TASK_CACHE.pop(t) for t in old]
+        else:
+            evicted = []
+        hit = per.get(name)
+    for entries in evicted:
+        for obj in entries.values():
+            _release(obj)
+    if hit is None:
+        hit = build()
+        with _SHARED_LOCK:
+            hit = per.setdefault(name, hit)
+    return hit
+
+
+def _new_token() -> tuple:
+    return (socket.gethostname(), os.getpid(), next(_TOKENS))
+
+
+def payload_bytes(obj) -> int:
+    """Bytes of ``obj`` as pickle protocol 5 sends it (out-of-band buffers counted, not copied;
+    cloudpickle where plain pickle fails, as dask does): the size of what a process pool or a dask
+    cluster moves for it. -1 when it does not pickle."""
+    dumps = [pickle.dumps]
+    try:  # what dask falls back to for functions and closures (it ships with distributed)
+        import cloudpickle
+        dumps.append(cloudpickle.dumps)
+    except ImportError:
+        pass
+    for dump in dumps:
+        bufs: list = []
+        try:
+            head = dump(obj, protocol=5, buffer_callback=bufs.append)
+        except Exception:  # noqa: BLE001 - this pickler cannot: try the next, else "size unknown"
+            continue
+        return len(head) + sum(memoryview(b).nbytes for b in bufs)
+    return -1
+
+
+def n_workers(scheduler) -> int:
+    """How many tasks ``scheduler`` runs at once: 1 in-process and for ``"sync"``, the cores for
+    ``"threads"`` / ``"processes"`` (and an address string), the worker threads of a client's
+    cluster. For splitting a batch into as many chunks as run in parallel."""
+    if scheduler is None or scheduler == "sync":
+        return 1
+    if isinstance(scheduler, str):
+        return max(1, os.cpu_count() or 1)
+    if _is_client(scheduler):
+        return max(1, int(sum(scheduler.nthreads().values())))
+    raise ValueError(f"scheduler must be {_ACCEPTED}; got {scheduler!r}")
+
+
+@contextlib.contextmanager
+def record() -> Iterator[list]:
+    """Log what every :func:`map_tasks` call inside the block moved between processes.
+
+    Yields a list that receives one dict per call: ``fn`` (name), ``scheduler`` ("in-process",
+    "sync", "threads", "processes" or "distributed"), ``tasks``, ``workers`` (copies of the shared
+    objects sent), ``shared_bytes`` (one copy of the shared objects), ``moved_shared_bytes``
+    (``shared_bytes`` x workers; 0 in-process), ``item_bytes`` and ``result_bytes`` (summed over the
+    tasks; 0 in-process) and ``seconds``. Sizes are :func:`payload_bytes`: pickling costs time, so
+    they are measured only inside this block."""
+    log: list = []
+    _RECORDERS.append(log)
+    try:
+        yield log
+    finally:
+        _RECORDERS.remove(log)
+
+
+def _log_call(fn, items, shared, results, scheduler, seconds) -> None:
+    if not _RECORDERS:
+        return
+    kind = ("in-process" if scheduler is None else scheduler if isinstance(scheduler, str) and "://" not in scheduler
+            else "distributed")
+    moves = kind not in ("in-process", "sync", "threads")
+    workers = n_workers(scheduler) if kind == "distributed" else min(len(items), n_workers(scheduler)) if moves else 0
+    one = sum(max(payload_bytes(v), 0) for v in shared.values()) if moves else 0
+    entry = dict(fn=getattr(fn, "__name__", repr(fn)), scheduler=kind, tasks=len(items), workers=workers,
+                 shared_bytes=one, moved_shared_bytes=one * workers,
+                 item_bytes=sum(max(payload_bytes(v), 0) for v in items) if moves else 0,
+                 result_bytes=sum(max(payload_bytes(v), 0) for v in results) if moves else 0,
+                 seconds=seconds)
+    for log in _RECORDERS:
+        log.append(entry)
 
 
 def _install_shared(token, shared):
@@ -66,9 +204,10 @@ def _install_shared(token, shared):
     _SHARED[token] = shared
 
 
-def _call_distributed(index, item, fn=None, shared=None):
-    """Distributed task: ``shared`` arrives with the scattered futures already resolved to data."""
-    return _call(fn, index, item, shared)
+def _call_distributed(index, item, fn=None, shared=None, token=None):
+    """Distributed task: ``shared`` arrives with the scattered futures already resolved to data (the
+    worker's one copy: every task of the call on that worker gets the same objects)."""
+    return _call(fn, index, item, shared, token)
 
 
 def _import_dask(scheduler, distributed: bool = False):
@@ -90,13 +229,17 @@ def _is_client(obj) -> bool:
 
 
 def _run_serial(fn, items, shared):
-    return [_call(fn, i, item, shared) for i, item in enumerate(items)]
+    token = _new_token()
+    try:
+        return [_call(fn, i, item, shared, token) for i, item in enumerate(items)]
+    finally:
+        _drop_call(token)
 
 
 def _run_local_dask(fn, items, shared, scheduler):
     import dask
 
-    token = (os.getpid(), next(_TOKENS))
+    token = _new_token()
     tasks = [dask.delayed(_call_token, pure=False)(fn, i, item, token) for i, item in enumerate(items)]
     pool = None
     try:
@@ -126,6 +269,7 @@ def _run_local_dask(fn, items, shared, scheduler):
     finally:
         with _SHARED_LOCK:
             _SHARED.pop(token, None)
+        _drop_call(token)
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
 
@@ -138,7 +282,7 @@ def _run_client(fn, items, shared, client):
     futures = []
     try:
         futures = client.map(_call_distributed, range(len(items)), items, fn=fn, shared=shared_futures,
-                             pure=False)
+                             token=_new_token(), pure=False)
         return client.gather(futures)
     finally:
         client.cancel(futures + list(shared_futures.values()))
@@ -242,14 +386,21 @@ def map_tasks(fn, items, scheduler=None, shared=None) -> list:
     [0.7833, 1.0833]
     >>> map_tasks(abs, [-1, 2, -3])
     [1, 2, 3]
-    >>> map_tasks(abs, [1], scheduler="gpu")
+    >>> map_tasks(abs, [1], scheduler="gpu")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: scheduler must be None (in-process loop), 'sync', 'threads', 'processes', a dask.distributed.Client, or a scheduler address string such as 'tcp://host:port'; got 'gpu'
+    ValueError: scheduler must be None (in-process loop), 'sync', ..., or a scheduler address ...; got 'gpu'
     """
     items = list(items)
     shared = {} if shared is None else dict(shared)
+    t0 = time.perf_counter()
+    out = _dispatch(fn, items, shared, scheduler)
+    _log_call(fn, items, shared, out, scheduler, time.perf_counter() - t0)
+    return out
 
+
+def _dispatch(fn, items: list, shared: dict, scheduler) -> list:
+    """Run the tasks on the scheduler :func:`map_tasks` was given."""
     if scheduler is None:
         return _run_serial(fn, items, shared)
     if isinstance(scheduler, str):

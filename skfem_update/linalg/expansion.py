@@ -36,7 +36,7 @@ import scipy.sparse as sp
 
 from .factor import SingularMatrix, resolve_solver, solve_once
 
-__all__ = ["ModeExpansion", "expand_mode", "augmented_matrix", "ExpansionError"]
+__all__ = ["ModeExpansion", "expand_mode", "expand_modes", "augmented_matrix", "ExpansionError"]
 
 
 class ExpansionError(ValueError):
@@ -64,9 +64,9 @@ def augmented_matrix(Z: sp.spmatrix, measured: np.ndarray, regularization: float
     ZN = Z[:, unmeasured]
     nN = unmeasured.size
     a = float(abs(Z).max()) or 1.0
-    I = sp.identity(n, format="csc") * a
+    Ia = sp.identity(n, format="csc") * a
     lower = sp.csc_matrix((nN, nN)) if regularization == 0 else -regularization * a * sp.identity(nN, format="csc")
-    return sp.bmat([[I, ZN], [ZN.T, lower]], format="csc"), a, unmeasured
+    return sp.bmat([[Ia, ZN], [ZN.T, lower]], format="csc"), a, unmeasured
 
 
 def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, want_Q: bool = True,
@@ -132,3 +132,48 @@ def expand_mode(Z: sp.spmatrix, measured: np.ndarray, v_measured: np.ndarray, wa
         keep = s > 1e-10 * (s[0] if s.size else 1.0)
         Q = Q[:, keep]
     return ModeExpansion(v=v, residual=R, Q=Q)
+
+
+def _expand_task(item, K, M, measured, want_Q=True, solver="auto"):
+    """One mode's expansion as a :func:`~skfem_update.parallel.map_tasks` task: ``item = (w2_i,
+    v_measured_i)``; ``Z_i = K - w2_i M`` is formed where the task runs (K and M arrive once)."""
+    w2_i, v_meas = item
+    return expand_mode(K - w2_i * M, measured, v_meas, want_Q=want_Q, solver=solver)
+
+
+def expand_modes(K: sp.spmatrix, M: sp.spmatrix, w2: np.ndarray, measured: np.ndarray, V_measured: np.ndarray,
+                 want_Q: bool = True, solver: str = "auto", scheduler=None) -> list:
+    """The expansions of every measured mode (Eq. 15), one independent task per mode.
+
+    Parameters
+    ----------
+    K, M : sparse (n, n)
+        Stiffness and mass on the free DOF.
+    w2 : (r,)
+        Measured eigenvalues (rad^2/s^2).
+    measured : int array (n_M,)
+        Free-DOF indices of the sensors.
+    V_measured : (n_M, r)
+        Measured values of each mode (kept exactly).
+    want_Q, solver
+        As in :func:`expand_mode`.
+    scheduler : None, str or dask.distributed.Client
+        Where the per-mode tasks run (:func:`skfem_update.parallel.map_tasks`). None: this loop in
+        process. On a scheduler K, M and the sensor indices go to each worker once per call; a task
+        carries its eigenvalue and measured values ((n_M,) floats) and returns its
+        :class:`ModeExpansion` (v and residual: 2 n floats; Q: n x n_M floats).
+
+    Returns
+    -------
+    list of ModeExpansion
+        In mode order.
+    """
+    V_measured = np.asarray(V_measured, dtype=float)
+    items = [(float(w2[i]), V_measured[:, i]) for i in range(len(w2))]
+    if scheduler is None:
+        return [_expand_task(it, K, M, measured, want_Q, solver) for it in items]
+    from ..parallel import map_tasks
+
+    shared = dict(K=sp.csc_matrix(K), M=sp.csc_matrix(M), measured=np.asarray(measured, dtype=np.int64),
+                  want_Q=bool(want_Q), solver=solver)
+    return map_tasks(_expand_task, items, scheduler=scheduler, shared=shared)

@@ -53,7 +53,7 @@ def clusters(lam: np.ndarray, rtol: float = 1e-6) -> list:
     scale = max(float(np.max(np.abs(lam))), 1e-300) if lam.size else 1.0
     order = np.argsort(lam)
     out, cur = [], [int(order[0])] if lam.size else []
-    for a, b in zip(order[:-1], order[1:]):
+    for a, b in zip(order[:-1], order[1:], strict=True):
         la, lb = lam[a], lam[b]
         rigid = abs(la) <= 1e-9 * scale and abs(lb) <= 1e-9 * scale
         if rigid or abs(lb - la) <= rtol * max(abs(la), abs(lb)):
@@ -162,6 +162,28 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     return W
 
 
+class _Holder(dict):
+    """A kept factorization (``holder["F"]``) for :func:`_nelson_adjoint`, freed with the cache."""
+
+    def free(self) -> None:
+        F = self.pop("F", None)
+        if F is not None:
+            F.free()
+
+
+def _nelson_adjoint_task(item, K, M, rows, solver="auto"):
+    """:func:`_nelson_adjoint` as a :func:`~skfem_update.parallel.map_tasks` task: the pencil of
+    (K, M) is made once per process and call, and each thread keeps its factorization for its next
+    mode (the analysis is reused), as the in-process loop does."""
+    import threading
+
+    from ..parallel import task_cache
+
+    pencil = task_cache("pencil", lambda: _Pencil(K, M))
+    holder = task_cache(f"holder-{threading.get_ident()}", _Holder)
+    return _nelson_adjoint(item, K, M, rows, solver, pencil=pencil, holder=holder)
+
+
 class ModalLinearization:
     """First derivatives of the eigenpairs of (K, M) at sensor DOF.
 
@@ -249,7 +271,13 @@ class ModalLinearization:
     def adjoints(self, which=None, scheduler=None) -> None:
         """Compute (and cache) the adjoints of ``modes[which]`` (default all): one factorization per
         mode, independent tasks run through :func:`skfem_update.parallel.map_tasks` (``scheduler``:
-        None = in-process, or a dask scheduler / ``dask.distributed.Client`` / address)."""
+        None = in-process, or a dask scheduler / ``dask.distributed.Client`` / address).
+
+        On a scheduler the task of a mode is its factorization and ``n_rows`` solves; K, M and the
+        sensor rows go to each worker once per call (the shared objects), each task carries its
+        mode's eigenvalue and cluster shapes ((n, m) floats) and returns ``W`` ((n, n_rows) floats).
+        A worker makes the union pattern once per call and reuses its factorization's analysis for
+        its next mode, as the in-process loop does."""
         which = range(self.modes.size) if which is None else which
         todo = [int(self.modes[a]) for a in which if int(self.modes[a]) not in self._W]
         if not todo:
@@ -267,8 +295,8 @@ class ModalLinearization:
                     holder["F"].free()
         else:
             from ..parallel import map_tasks
-            results = map_tasks(_nelson_adjoint, items, scheduler=scheduler, shared=shared)
-        for i, W in zip(todo, results):
+            results = map_tasks(_nelson_adjoint_task, items, scheduler=scheduler, shared=shared)
+        for i, W in zip(todo, results, strict=True):
             self._W[i] = W
         self.n_factorizations += sum(1 for W in results if W is not None and (self.rows >= 0).any())
 

@@ -15,6 +15,8 @@ The result is re-expanded once at the end.
 """
 from __future__ import annotations
 
+import copy
+import dataclasses
 import time
 
 import numpy as np
@@ -28,7 +30,10 @@ from ..progress import progress_bar
 from ..result import UpdateResult
 from .modal_force import ForceProblem, finish, gn_step, initial_history, start, state_at
 
-__all__ = ["run", "greedy_loop", "round_trials"]
+__all__ = ["run", "greedy_loop", "round_trials", "COUNTERS"]
+
+#: the objective's cost counters that tasks run elsewhere report back
+COUNTERS = ("n_factorizations", "n_low_rank", "n_eigensolutions")
 
 
 def run(problem: UpdateProblem, weights: np.ndarray) -> UpdateResult:
@@ -141,8 +146,7 @@ def _best_addition(fp, st, S, fit, n_try: int = 3, n_probe: int = 12):
     # in a few elements: low-rank updates of st's factorizations, one per mode (see _state)
     fp.trials = round_trials(fp, st)
     best = None
-    for k in order:
-        stc = _refit(fp, st, S + [k], fit)
+    for k, stc in zip(order, _refits(fp, st, S, order, fit), strict=True):
         if best is None or stc.J < best[1].J:
             best = ([k], stc)
     # bound probing: a member that is missing (x at its lower bound, e.g. an area of 0) can be
@@ -249,11 +253,11 @@ def _probe_bounds(fp, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int =
         fast = round_trials(fp, st)
 
     def costs(ts):                            # J of each trial: low-rank updates, else a new state
-        J = fast.costs(ts, np.where(np.isfinite(lo), lo, 0.0)) if fast is not None else np.full(len(ts), np.nan)
+        J = _trial_costs(fp, st, fast, ts, np.where(np.isfinite(lo), lo, 0.0))
         for j in np.flatnonzero(np.isnan(J)):
             s_ = at_lower(ts[j])
             J[j] = np.inf if s_ is None else s_.J
-        return dict(zip(ts, J))
+        return dict(zip(ts, J, strict=True))
 
     done = costs([(k,) for k in singles])
     ranked = sorted((J, t[0]) for t, J in done.items() if np.isfinite(J))
@@ -284,3 +288,96 @@ def round_trials(fp, st):
         return None
 
 
+
+
+# ------------------------------------------------------------------ the candidates on a scheduler
+def _portable(fp: ForceProblem) -> ForceProblem:
+    """A copy of ``fp`` to send to a worker: no scheduler (a client does not travel and a worker
+    runs its task in place), no progress bar, no kept factorizations (they do not pickle; the
+    worker makes its own once per call, :func:`skfem_update.parallel.task_cache`)."""
+    obj = copy.copy(fp.objective)
+    obj.scheduler = None
+    problem = dataclasses.replace(fp.problem, scheduler=None, progress=None)
+    return dataclasses.replace(fp, problem=problem, objective=obj, trials=None)
+
+
+def _counted(objective, work):
+    """(what ``work()`` returns, the objective's counters it added)."""
+    before = [getattr(objective, c) for c in COUNTERS]
+    out = work()
+    return out, [getattr(objective, c) - b for c, b in zip(COUNTERS, before, strict=True)]
+
+
+def _book(objective, counts) -> None:
+    for c, d in zip(COUNTERS, counts, strict=True):
+        setattr(objective, c, getattr(objective, c) + d)
+
+
+def _refit_task(k, fp=None, st=None, S=None, fit=None):
+    """One candidate's refit on a worker, from the round's trial evaluator made there once per call."""
+    from ..parallel import task_cache
+
+    def work():
+        trials = task_cache("round_trials", lambda: _TrialsBox(round_trials(fp, st)))
+        return _refit(dataclasses.replace(fp, trials=trials.value), st, S + [k], fit)
+
+    return _counted(fp.objective, work)
+
+
+def _costs_task(chunk, objective=None, st=None, x_new=None):
+    """The probe costs of a chunk of trials on a worker (its trial evaluator made once per call)."""
+    from ..parallel import task_cache
+
+    def work():
+        try:
+            fast = task_cache("trials", lambda: _TrialsBox(TrialObjectives(objective, st))).value
+        except ValueError:
+            return np.full(len(chunk), np.nan)
+        return fast.costs(chunk, x_new)
+
+    return _counted(objective, work)
+
+
+class _TrialsBox:
+    """A trial evaluator in the worker cache (it holds factorizations: freed with the cache)."""
+
+    def __init__(self, value):
+        self.value = value
+
+    def free(self) -> None:
+        self.value = None
+
+
+def _refits(fp: ForceProblem, st, S: list, order: list, fit: dict) -> list:
+    """The refitted state of each candidate ``S + [k]`` for ``k`` in ``order``: in this process,
+    or one task per candidate on the problem's scheduler (each worker makes the round's trial
+    evaluator once: one factorization per mode, as this process does)."""
+    sched = fp.problem.scheduler
+    if sched is None or len(order) < 2:
+        return [_refit(fp, st, S + [k], fit) for k in order]
+    from ..parallel import map_tasks
+
+    out = map_tasks(_refit_task, order, scheduler=sched, shared=dict(fp=_portable(fp), st=st, S=list(S), fit=fit))
+    for _, counts in out:
+        _book(fp.objective, counts)
+    return [stc for stc, _ in out]
+
+
+def _trial_costs(fp: ForceProblem, st, fast, ts: list, x_new: np.ndarray) -> np.ndarray:
+    """J of each trial by low-rank updates (NaN where they do not apply): in this process, or in
+    as many chunks as the scheduler runs at once (each worker makes its own trial evaluator)."""
+    sched = fp.problem.scheduler
+    from ..parallel import n_workers
+
+    n_chunks = 1 if sched is None else min(len(ts), n_workers(sched))
+    if n_chunks < 2:
+        return fast.costs(ts, x_new) if fast is not None else np.full(len(ts), np.nan)
+    from ..parallel import map_tasks
+
+    chunks = [list(c) for c in np.array_split(np.arange(len(ts)), n_chunks)]
+    obj = _portable(fp).objective
+    out = map_tasks(_costs_task, [[ts[j] for j in c] for c in chunks], scheduler=sched,
+                    shared=dict(objective=obj, st=st, x_new=x_new))
+    for _, counts in out:
+        _book(fp.objective, counts)
+    return np.concatenate([J for J, _ in out])

@@ -8,19 +8,23 @@ the expansions (Eq. 15), the residuals and the projected correction system B dp 
 """
 from __future__ import annotations
 
+import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from ..linalg.expansion import expand_modes
 from ..model.parametric import MatrixGroup
-from ..objective import ModalForceResidual
+from ..objective import ModalForceResidual, ModalForceState
 from ..optimize.solvers import tsvd_solve
 from ..problem import UpdateProblem
 from ..result import UpdateResult, cost_of, make_result
 from ..status import Stop, finalize
 
-__all__ = ["ForceProblem", "scale_groups", "start", "state_at", "gn_step", "gn_direction", "fix_scale",
+__all__ = ["ForceProblem", "ScheduledForceResidual", "warn_in_process", "scale_groups", "start",
+           "state_at", "gn_step", "gn_direction", "fix_scale",
            "finish", "initial_history"]
 
 
@@ -36,6 +40,36 @@ def scale_groups(ps, mass: bool) -> list:
         if g.enters(nm) == frozenset({"K", "M"}) and els.size == g.nelements and len(ps.model.groups) == 1:
             out.append(np.arange(off, off + els.size))
     return out
+
+
+class ScheduledForceResidual(ModalForceResidual):
+    """:class:`~skfem_update.objective.ModalForceResidual` whose states expand the modes on a
+    scheduler: the expansion of each mode (Eq. 15, one sparse factorization of its augmented
+    matrix) is one task of :func:`~skfem_update.linalg.expansion.expand_modes`. With
+    ``scheduler=None`` it is the plain objective (the same in-process loop)."""
+
+    def __init__(self, *args, scheduler=None, **kw):
+        super().__init__(*args, **kw)
+        self.scheduler = scheduler
+
+    def state(self, x, want_Q=True) -> ModalForceState:
+        if self.scheduler is None:
+            return super().state(x, want_Q=want_Q)
+        x = np.asarray(x, dtype=float)
+        model = self.ps.model_at(x, self.mass)
+        t0 = time.perf_counter()
+        ex = expand_modes(model.K(), model.M(), self.w2, self.rows, self.data.shapes * self.scales[None, :],
+                          want_Q=want_Q, scheduler=self.scheduler)
+        self.n_factorizations += len(self.w2)
+        return ModalForceState.from_parts(x, model, np.column_stack([e.v for e in ex]), [e.residual for e in ex],
+                                          [e.Q for e in ex], self.mode_weights, time.perf_counter() - t0)
+
+
+def warn_in_process(scheduler, method: str, what: str) -> None:
+    """Say (a ``UserWarning``) which part of ``method`` stays in this process although a scheduler
+    was given, and why; nothing when ``scheduler`` is None."""
+    if scheduler is not None:
+        warnings.warn(f"method {method!r} with a scheduler: {what}", UserWarning, stacklevel=3)
 
 
 @dataclass
@@ -70,8 +104,8 @@ def start(problem: UpdateProblem, weights: np.ndarray) -> tuple:
     state is rescaled, not redone."""
     ps, data, mass = problem.space, problem.data, problem.mass
     r = data.n_modes
-    obj = ModalForceResidual(ps, data, problem.rows, mass, weights, scales=np.ones(r),
-                             projection=problem.options.projection)
+    obj = ScheduledForceResidual(ps, data, problem.rows, mass, weights, scales=np.ones(r),
+                                 projection=problem.options.projection, scheduler=problem.scheduler)
     st = obj.state(np.zeros(ps.size))
     scales = obj.scales
     M0 = st.model.M()
