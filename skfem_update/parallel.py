@@ -23,6 +23,7 @@ import pickle
 import socket
 import threading
 import time
+import uuid
 from functools import partial
 from typing import Any, Callable, Iterator
 
@@ -281,8 +282,11 @@ def _run_client(fn, items, shared, client):
                       for name, value in shared.items()}
     futures = []
     try:
+        # keys named by the task function (the dashboard's and the task stream's task prefix)
+        call = uuid.uuid4().hex
+        keys = [f"{getattr(fn, '__name__', 'task')}-{call}-{i}" for i in range(len(items))]
         futures = client.map(_call_distributed, range(len(items)), items, fn=fn, shared=shared_futures,
-                             token=_new_token(), pure=False)
+                             token=_new_token(), key=keys)
         return client.gather(futures)
     finally:
         client.cancel(futures + list(shared_futures.values()))

@@ -99,13 +99,10 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
         J_all = np.asarray(obj.jacobian_at(p, everything))
         gain = projected_gains(J_all, p.r, S)
         best = None
-        for k in np.argsort(gain)[::-1][:3]:
-            if gain[k] <= 0:
-                continue
-            trial = levenberg_marquardt(obj, p.x.copy(), S + [int(k)], lo, hi, max_iter, tol, None, start=p,
-                                        jacobian=J_all[:, S + [int(k)]], expired=expired)   # its first Jacobian: already taken
+        ks = [int(k) for k in np.argsort(gain)[::-1][:3] if gain[k] > 0]
+        for k, trial in zip(ks, _candidate_fits(obj, p, S, ks, lo, hi, max_iter, tol, J_all, expired), strict=True):
             if best is None or trial["cost"] < best[1]["cost"]:
-                best = (int(k), trial)
+                best = (k, trial)
         if best is None:
             break
         k, trial = best
@@ -124,6 +121,43 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
             break
     state["converged"] = True
     return state, S
+
+
+#: the objective's cost counters that candidate fits run on a worker report back
+_COUNTERS = ("n_eigensolutions", "n_factorizations")
+
+
+def _candidate_fit(k, obj=None, p=None, S=None, lo=None, hi=None, max_iter=None, tol=None, J_all=None,
+                   expired=None):
+    """LM refit of ``S + [k]`` from ``p`` (its first Jacobian: the columns of ``J_all``, already
+    taken); returns (the fit, the counters it added to ``obj``)."""
+    before = [getattr(obj, c) for c in _COUNTERS]
+    cols = S + [int(k)]
+    out = levenberg_marquardt(obj, p.x.copy(), cols, lo, hi, max_iter, tol, None, start=p,
+                              jacobian=J_all[:, cols], expired=expired)
+    return out, [getattr(obj, c) - b for c, b in zip(_COUNTERS, before, strict=True)]
+
+
+def _candidate_fits(obj, p, S, ks, lo, hi, max_iter, tol, J_all, expired) -> list:
+    """The LM refit of each candidate ``S + [k]``: in this process, or one task per candidate on
+    the objective's scheduler. A task gets a copy of the objective without scheduler (a worker
+    fits its candidate in place, its Jacobians included) and without the eigen-solution cache,
+    and no time limit: on a scheduler the budget is checked between selection rounds."""
+    sched = obj.scheduler
+    if sched is None or len(ks) < 2:
+        return [_candidate_fit(k, obj, p, S, lo, hi, max_iter, tol, J_all, expired)[0] for k in ks]
+    import copy
+
+    from ..parallel import map_tasks
+
+    remote = copy.copy(obj)
+    remote.scheduler, remote._eig = None, {}
+    out = map_tasks(_candidate_fit, ks, scheduler=sched,
+                    shared=dict(obj=remote, p=p, S=list(S), lo=lo, hi=hi, max_iter=max_iter, tol=tol, J_all=J_all))
+    for _, counts in out:
+        for c, d in zip(_COUNTERS, counts, strict=True):
+            setattr(obj, c, getattr(obj, c) + d)
+    return [fit for fit, _ in out]
 
 
 # ------------------------------------------------------------------ the method behind update()

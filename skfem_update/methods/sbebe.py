@@ -21,13 +21,25 @@ from ..optimize.solvers import projected_gains
 from ..problem import UpdateProblem
 from ..progress import progress_bar
 from ..result import UpdateResult
-from .modal_force import ForceProblem, finish, gn_step, initial_history, start
+from .modal_force import ForceProblem, finish, gn_step, initial_history, start, warn_in_process
 
 __all__ = ["run", "sbebe_loop", "zoom_set", "appendix_b_threshold", "at_bound_pushing", "ZOOM_READING"]
 
 
+#: what "sbebe" keeps in this process when it is given a scheduler, and why (the UserWarning's text)
+IN_PROCESS = ("the expansions of Eq. 15 (one factorization per mode and state) run on it; the sensitivity blocks "
+              "(Eq. 26 columns and the projections Q_i^T B_i), the zoom scores and the SVD of Eq. 25 stay in this "
+              "process: element products and small dense algebra on what the expansions return, which a task "
+              "would have to send back to a worker with the model at x (Q_i alone is n x n_M floats per mode)")
+
+
 def run(problem: UpdateProblem, weights: np.ndarray, zoom: bool) -> UpdateResult:
-    """``method="sbebe"``: the paper's loop, zoomed or on every parameter."""
+    """``method="sbebe"``: the paper's loop, zoomed or on every parameter.
+
+    With ``problem.scheduler`` the expansions of every state (one task per mode,
+    :func:`~skfem_update.linalg.expansion.expand_modes`) run on it; the rest of each iteration stays
+    in this process, as a ``UserWarning`` says (:data:`IN_PROCESS`)."""
+    warn_in_process(problem.scheduler, "sbebe", IN_PROCESS)
     fp, st, J0 = start(problem, weights)
     history = initial_history(st)
     bar = progress_bar(problem.progress, problem.max_iter, "update (sbebe)")
