@@ -97,18 +97,21 @@ def _drop_call(token) -> None:
         _release(obj)
 
 
-def task_cache(name: str, build: Callable[[], Any]) -> Any:
+def task_cache(name: str, build: Callable[[], Any], scope: Any = None) -> Any:
     """Inside a :func:`map_tasks` task: the object ``name`` of the current call on this process,
     made by ``build()`` the first time a task of the call asks for it here.
 
     This is how a task derives something once per worker and call from the shared objects (the
     union pattern of K and M, a factorization whose analysis the worker's next mode reuses, the
     trial evaluator of a state) instead of once per task. Outside a task it simply calls ``build``.
+    ``scope``: a hashable key that outlives one call (e.g. a token of the state several calls start
+    from), so that successive calls on that worker share the object; default: the current call.
     An object with a ``free()`` method is freed when it leaves the cache (in the calling process at
-    the end of the call, on a worker when a newer call replaces it)."""
+    the end of the call, on a worker when newer calls or scopes replace it)."""
     token = _CURRENT.get()
     if token is None:
         return build()
+    token = token if scope is None else ("scope", scope)
     with _SHARED_LOCK:
         per = _TASK_CACHE.get(token)
         if per is None:

@@ -172,3 +172,51 @@ def test_note_fallback_without_add_note():
     _add_note(exc, "raised by map_tasks task for items[2]")
     _add_note(exc, "second")
     assert exc.__notes__ == ["raised by map_tasks task for items[2]", "second"]
+
+
+# --- per-call objects on the workers, and what moves -------------------------------------------------
+
+def cached_owner(item):
+    """Which per-call object this task saw: one per process and call (task_cache)."""
+    from skfem_update.parallel import task_cache
+
+    obj = task_cache("owner", lambda: [os.getpid()])
+    return os.getpid(), id(obj)
+
+
+def test_task_cache_one_object_per_process_and_call(client):
+    from skfem_update import parallel
+
+    for sched in (None, "sync", client):
+        first = map_tasks(cached_owner, range(6), scheduler=sched)
+        second = map_tasks(cached_owner, range(6), scheduler=sched)
+        for out in (first, second):
+            by_pid = {}
+            for pid, oid in out:
+                by_pid.setdefault(pid, set()).add(oid)
+            assert all(len(v) == 1 for v in by_pid.values()), (sched, by_pid)
+        if sched in (None, "sync"):  # in process: dropped when the call returns, a new one next call
+            assert not parallel._TASK_CACHE
+    # outside a task: a plain call of build
+    from skfem_update.parallel import task_cache
+    assert task_cache("x", lambda: [1]) is not task_cache("x", lambda: [1])
+
+
+def test_record_says_what_moves(client, problem):
+    from skfem_update.parallel import n_workers, payload_bytes, record
+
+    shared, lams = problem
+    assert n_workers(None) == 1 and n_workers("sync") == 1 and n_workers(client) == 2
+    with record() as log:
+        map_tasks(factor_solve, lams, scheduler=None, shared=shared)
+        map_tasks(factor_solve, lams, scheduler=client, shared=shared)
+    local, dist = log
+    assert local["scheduler"] == "in-process" and local["moved_shared_bytes"] == 0 and local["item_bytes"] == 0
+    one = sum(payload_bytes(v) for v in shared.values())
+    assert dist["scheduler"] == "distributed" and dist["tasks"] == len(lams) and dist["workers"] == 2
+    assert dist["shared_bytes"] == one and dist["moved_shared_bytes"] == 2 * one
+    assert one > shared["K"].data.nbytes + shared["B"].nbytes        # K, M, B, pickled once
+    assert dist["item_bytes"] < 200 * len(lams)                     # a float per task
+    n, m = shared["B"].shape
+    assert dist["result_bytes"] >= len(lams) * n * m * 8            # each task's solution comes back
+    assert payload_bytes(lambda: 1) > 0                             # cloudpickle where pickle fails

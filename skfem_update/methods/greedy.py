@@ -12,6 +12,15 @@ Cost: each round factorizes the augmented matrix of every mode once, at the roun
 trials, candidate refits, line searches, swaps) move the parameters of a few elements and come from
 low-rank updates of those factorizations, exact to a backward error of 1e-9 (else a new expansion).
 The result is re-expanded once at the end.
+
+With a scheduler (``update(..., scheduler=client)``): every new expansion is one task per mode
+(:func:`~skfem_update.linalg.expansion.expand_modes`); the refits of a round's candidates are one
+task each, and the probed bound trials are split into as many chunks as the scheduler runs at
+once. The factorizations the trials need do not pickle, so each worker makes the round's trial
+evaluator itself, once per round (:func:`skfem_update.parallel.task_cache` keyed by the round's
+state): one factorization per mode per worker, as this process does for its own. The swap pass
+stays in this process: it tries the selected members one after another and stops at the first
+swap that halves the misfit, so its trials are not independent.
 """
 from __future__ import annotations
 
@@ -279,11 +288,15 @@ def _probe_bounds(fp, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int =
 def round_trials(fp, st):
     """The low-rank trial evaluator at ``st`` (one factorization per mode), or None when it cannot
     apply: only matrix-group parameters, or an augmented matrix that needed regularization."""
-    ps = fp.ps
+    return _trials_for(fp.objective, st)
+
+
+def _trials_for(objective, st):
+    ps = objective.ps
     if all(isinstance(st.model.groups[int(g)], MatrixGroup) for g in np.unique(ps.group_of)):
         return None
     try:
-        return TrialObjectives(fp.objective, st)
+        return TrialObjectives(objective, st)
     except ValueError:
         return None
 
@@ -313,26 +326,40 @@ def _book(objective, counts) -> None:
         setattr(objective, c, getattr(objective, c) + d)
 
 
+def _round_token(st) -> str:
+    """A name of the round's base state that survives pickling: the worker-side cache key of the
+    round's trial evaluator (the refits and the probe costs of a round share it)."""
+    tok = getattr(st, "_round_token", None)
+    if tok is None:
+        import uuid
+        tok = st._round_token = uuid.uuid4().hex
+    return tok
+
+
 def _refit_task(k, fp=None, st=None, S=None, fit=None):
-    """One candidate's refit on a worker, from the round's trial evaluator made there once per call."""
+    """One candidate's refit on a worker, from the round's trial evaluator made there once."""
     from ..parallel import task_cache
 
     def work():
-        trials = task_cache("round_trials", lambda: _TrialsBox(round_trials(fp, st)))
-        return _refit(dataclasses.replace(fp, trials=trials.value), st, S + [k], fit)
+        trials = task_cache("round_trials", lambda: _TrialsBox(_trials_for(fp.objective, st)),
+                            scope=_round_token(st)).value
+        if trials is not None:
+            trials.obj = fp.objective    # its counters: this task's copy (the box may come from another call)
+        return _refit(dataclasses.replace(fp, trials=trials), st, S + [k], fit)
 
     return _counted(fp.objective, work)
 
 
 def _costs_task(chunk, objective=None, st=None, x_new=None):
-    """The probe costs of a chunk of trials on a worker (its trial evaluator made once per call)."""
+    """The probe costs of a chunk of trials on a worker (the round's trial evaluator, made there once)."""
     from ..parallel import task_cache
 
     def work():
-        try:
-            fast = task_cache("trials", lambda: _TrialsBox(TrialObjectives(objective, st))).value
-        except ValueError:
+        fast = task_cache("round_trials", lambda: _TrialsBox(_trials_for(objective, st)),
+                          scope=_round_token(st)).value
+        if fast is None:
             return np.full(len(chunk), np.nan)
+        fast.obj = objective            # its counters: this task's copy (the box may come from another call)
         return fast.costs(chunk, x_new)
 
     return _counted(objective, work)
@@ -357,6 +384,7 @@ def _refits(fp: ForceProblem, st, S: list, order: list, fit: dict) -> list:
         return [_refit(fp, st, S + [k], fit) for k in order]
     from ..parallel import map_tasks
 
+    _round_token(st)
     out = map_tasks(_refit_task, order, scheduler=sched, shared=dict(fp=_portable(fp), st=st, S=list(S), fit=fit))
     for _, counts in out:
         _book(fp.objective, counts)
@@ -376,6 +404,7 @@ def _trial_costs(fp: ForceProblem, st, fast, ts: list, x_new: np.ndarray) -> np.
 
     chunks = [list(c) for c in np.array_split(np.arange(len(ts)), n_chunks)]
     obj = _portable(fp).objective
+    _round_token(st)
     out = map_tasks(_costs_task, [[ts[j] for j in c] for c in chunks], scheduler=sched,
                     shared=dict(objective=obj, st=st, x_new=x_new))
     for _, counts in out:
