@@ -12,6 +12,43 @@ results back in the order of the items, whichever scheduler ran them:
 
 dask is imported only inside :func:`map_tasks` and only when a dask scheduler is asked for, so
 ``import skfem_update`` has no dask import and no side effect.
+
+Who sends what to it (``update(..., scheduler=...)``):
+
+==============  ==================================  ==========================================
+method          tasks                               task function
+==============  ==================================  ==========================================
+"sbebe"         one per mode and state: Eq. 15      ``linalg.expansion._expand_task``
+"greedy"        the same; one per candidate refit;  ``_expand_task``, ``methods.greedy.
+                the bound probes in one chunk per   _refit_task``, ``_costs_task``
+                worker
+"modal",        one per paired mode and Jacobian:   ``linalg.sensitivity._nelson_adjoint_task``
+"regions"       the Nelson adjoint
+"modal-greedy"  the same; one per candidate LM fit  ``..., methods.modal._candidate_fit``
+==============  ==================================  ==========================================
+
+What stays in this process is said where a method is given a scheduler ("sbebe": a
+``UserWarning``; the others' docstrings: the eigen-solutions, the greedy swap pass, the region
+line searches, which are sequential).
+
+What moves between processes per call (``record()`` measures it: pickle protocol-5 bytes). The
+shared objects go to each worker once per call (``client.scatter(..., broadcast=True)``; the tasks
+carry only their futures); a task carries its own item and returns its result:
+
+* expansion (``_expand_task``): shared K and M (CSR, about 12 bytes per stored entry of each) and
+  the sensor indices; per task in: the measured eigenvalue and the n_M measured values; per task
+  out: the expanded shape, the residual and Q, ``(2 + n_M) n`` floats. Measured on V.A (44 DOF,
+  8 modes, 7 sensors): 13.0 kB shared per call, 185 B in and 3.4 kB out per task.
+* Nelson adjoint (``_nelson_adjoint_task``): shared K, M and the sensor rows; in: the eigenvalue
+  and the cluster's shapes (``m n`` floats); out: ``W``, ``n n_rows`` floats. V.A: 13.0 kB shared,
+  485 B in, 2.6 kB out.
+* greedy candidates: shared the problem (model, data, options) and the round's state; in: a
+  parameter index or a chunk of trial tuples; out: a refitted state, or one cost per trial. V.A:
+  109 kB shared, 5 B in and 53 kB out per refit; 40-570 B in and 0.2-0.5 kB out per probe chunk.
+
+A worker derives what several of its tasks need once (:func:`task_cache`): the union pattern of
+K and M and a factorization whose analysis its next mode reuses (Nelson), the round's trial
+evaluator (greedy). Figures at 1e5 DOF: ``benchmarks/bench_dask.py``.
 """
 from __future__ import annotations
 
@@ -204,7 +241,11 @@ def _log_call(fn, items, shared, results, scheduler, seconds) -> None:
 
 
 def _install_shared(token, shared):
-    """Process-pool initializer: store the shared objects once per worker process."""
+    """Process-pool initializer: store the shared objects once per worker process (``shared``: the
+    dict, or its cloudpickle bytes: a model may hold closures plain pickle refuses)."""
+    if isinstance(shared, bytes):
+        import cloudpickle
+        shared = cloudpickle.loads(shared)
     _SHARED[token] = shared
 
 
@@ -256,7 +297,12 @@ def _run_local_dask(fn, items, shared, scheduler):
             # dask's own pool would pickle the shared objects into every task; this one receives
             # them once per worker process through the initializer, in dask's multiprocessing
             # context (spawn unless configured), after dask's own worker set-up where it exists.
-            init = partial(_install_shared, token, shared)
+            try:
+                import cloudpickle
+                payload = cloudpickle.dumps(shared)
+            except ImportError:  # dask without cloudpickle: plain pickle through the pool
+                payload = shared
+            init = partial(_install_shared, token, payload)
             try:
                 from dask.multiprocessing import initialize_worker_process
             except ImportError:  # older dask: no worker set-up hook

@@ -336,12 +336,19 @@ def _round_token(st) -> str:
     return tok
 
 
+def _cache_name() -> str:
+    """One trial evaluator per thread: its column cache is not safe for concurrent use."""
+    import threading
+
+    return f"round_trials-{threading.get_ident()}"
+
+
 def _refit_task(k, fp=None, st=None, S=None, fit=None):
     """One candidate's refit on a worker, from the round's trial evaluator made there once."""
     from ..parallel import task_cache
 
     def work():
-        trials = task_cache("round_trials", lambda: _TrialsBox(_trials_for(fp.objective, st)),
+        trials = task_cache(_cache_name(), lambda: _TrialsBox(_trials_for(fp.objective, st)),
                             scope=_round_token(st)).value
         if trials is not None:
             trials.obj = fp.objective    # its counters: this task's copy (the box may come from another call)
@@ -355,7 +362,7 @@ def _costs_task(chunk, objective=None, st=None, x_new=None):
     from ..parallel import task_cache
 
     def work():
-        fast = task_cache("round_trials", lambda: _TrialsBox(_trials_for(objective, st)),
+        fast = task_cache(_cache_name(), lambda: _TrialsBox(_trials_for(objective, st)),
                           scope=_round_token(st)).value
         if fast is None:
             return np.full(len(chunk), np.nan)

@@ -23,6 +23,12 @@ Jacobian at the last linearization point (computed when the data carry both freq
 standard deviations). It ignores the bounds: a parameter resting on a bound reports the spread of
 the unconstrained linearization, and with "modal-greedy" the unselected parameters report 0
 (the covariance is conditional on the selection).
+
+With a scheduler (``update(..., scheduler=client)``) the Nelson adjoint of each paired mode in
+every Jacobian is one task (:meth:`skfem_update.linalg.sensitivity.ModalLinearization.adjoints`),
+and "modal-greedy" fits its (up to 3) candidates of a round as one task each, the worker taking
+their Jacobians in place. The eigen-solution of each evaluation stays in this process: one
+shift-invert Lanczos run gives all modes at once, it is not per-mode work.
 """
 from __future__ import annotations
 
