@@ -36,6 +36,7 @@ import os
 import sys
 import threading
 import time
+from functools import partial
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
@@ -150,13 +151,13 @@ def main():
             for rep in range(args.repeat):  # routes interleaved, so that load drifts hit all of them
                 for name, sched in routes:
                     c0 = time.process_time()
-                    t, out = timed(lambda: map_tasks(factor_solve, lams, scheduler=sched, shared=shared), 1)
+                    t, out = timed(partial(map_tasks, factor_solve, lams, scheduler=sched, shared=shared), 1)
                     cpu[name] = time.process_time() - c0
                     ref = out if ref is None else ref
                     assert np.allclose(out, ref, rtol=1e-10), (name, out, ref)
                     res[name] = min(res[name], t)
-                t, out = timed(lambda: client.submit(map_tasks, factor_solve, lams, None, on_w0, workers=[w0],
-                                                     pure=False).result(), 1)
+                t, out = timed(lambda lams=lams, on_w0=on_w0, w0=w0: client.submit(
+                    map_tasks, factor_solve, lams, None, on_w0, workers=[w0], pure=False).result(), 1)
                 assert np.allclose(out, ref, rtol=1e-10)
                 res["serial in 1 worker"] = min(res["serial in 1 worker"], t)
                 print(f"  repeat {rep}: load average {os.getloadavg()[0]:.1f}", flush=True)

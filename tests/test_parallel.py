@@ -85,7 +85,7 @@ def test_identical_results_and_shared_once_per_worker(client, problem):
     for sched in _schedulers(client):
         out = map_tasks(factor_solve, lams, scheduler=sched, shared=shared)
         assert isinstance(out, list) and len(out) == len(lams), sched
-        for (x, _, _), x_ref in zip(out, ref):  # same order, bit-identical (same code, same data)
+        for (x, _, _), x_ref in zip(out, ref, strict=True):  # same order, bit-identical (same code, same data)
             np.testing.assert_array_equal(x, x_ref, err_msg=repr(sched))
         pids = {pid for _, pid, _ in out}
         if sched in (None, "sync", "threads"):  # in process, by reference

@@ -67,9 +67,10 @@ class ScheduledForceResidual(ModalForceResidual):
 
 def warn_in_process(scheduler, method: str, what: str) -> None:
     """Say (a ``UserWarning``) which part of ``method`` stays in this process although a scheduler
-    was given, and why; nothing when ``scheduler`` is None."""
+    was given, and why; nothing when ``scheduler`` is None. Called from a method's ``run`` (the
+    warning points at the caller of ``update``)."""
     if scheduler is not None:
-        warnings.warn(f"method {method!r} with a scheduler: {what}", UserWarning, stacklevel=3)
+        warnings.warn(f"method {method!r} with a scheduler: {what}", UserWarning, stacklevel=4)
 
 
 @dataclass
