@@ -9,7 +9,7 @@ PKG = Path(__file__).resolve().parents[1] / "skfem_update"
 #: layer of each module or subpackage (longest prefix wins), bottom = 1
 LAYERS = {
     "errors": 0,
-    "linalg.factor": 1, "linalg.threads": 1,
+    "linalg.factor": 1, "linalg.threads": 1, "linalg.pattern": 1, "linalg.eigen": 1,
     "model": 2,
     "data": 3,
     "correlation": 4,

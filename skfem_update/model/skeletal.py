@@ -210,7 +210,7 @@ def truss2d(nodes, members, E, A, rho, mass: str = "lumped", fixed=None) -> Para
                   {"kind": "truss2d", "mass": mass, "lengths": L})
 
 
-def frame2d(nodes, members, E, A, I, rho, mass: str = "lumped", fixed=None) -> ParametricModel:
+def frame2d(nodes, members, E, A, I, rho, mass: str = "lumped", fixed=None) -> ParametricModel:  # noqa: E741
     """A planar frame of Euler-Bernoulli beams; DOF ``ux, uy, rz``.
 
     Parameters ``"E"`` (K), ``"A"`` (K via EA, M via rho A), ``"I"`` (K), ``"rho"`` (M).
@@ -425,7 +425,7 @@ def with_joint_release(model: ParametricModel, node: int, element: int, k, param
     meta = dict(model.meta or {})
     meta["joint_releases"] = tuple(meta.get("joint_releases", ())) + ((int(node), int(element), model.nnodes),)
     springs = spring_group(name, (), k=np.full(len(rot), float(k)) if np.ndim(k) == 0 else k,
-                           param=param, pairs=list(zip(old.tolist(), new.tolist())))
+                           param=param, pairs=list(zip(old.tolist(), new.tolist(), strict=False)))
     out = replace(model, groups=(replace(g, dofs=dofs),) + tuple(model.groups[1:]),
                   ndofs_full=model.ndofs_full + len(rot), fixed=np.r_[model.fixed, np.zeros(len(rot), bool)],
                   dof_table=table, points=pts, meta=meta)
