@@ -194,8 +194,8 @@ class ModalLinearization:
     True
     """
 
-    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto", cluster_rtol: float = DEGENERATE_RTOL,
-                 scheduler=None):
+    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto",
+                 cluster_rtol: float = DEGENERATE_RTOL, scheduler=None):
         self.K = sp.csc_matrix(K)
         self.M = sp.csc_matrix(M)
         n = self.K.shape[0]
