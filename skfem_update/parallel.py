@@ -46,9 +46,16 @@ carry only their futures); a task carries its own item and returns its result:
   parameter index or a chunk of trial tuples; out: a refitted state, or one cost per trial. V.A:
   109 kB shared, 5 B in and 53 kB out per refit; 40-570 B in and 0.2-0.5 kB out per probe chunk.
 
+At 1e5 DOF (``benchmarks/bench_dask.py``): the plate's default update ("regions", 100,016 DOF,
+38 sensors) shares 34.2 MB per Jacobian call (K, M, rows; 68 MB sent with 2 workers), a Nelson task
+carries 800 kB (its mode's shape) and returns 30.4 MB (``W``); the frame's "sbebe" (100,467 DOF,
+40 sensors) shares 36.8 MB per state, an expansion task carries 0.4 kB and returns 33.8 MB. What
+comes back dominates: ``W`` and ``Q`` return whole because the element products that use them
+run in the calling process.
+
 A worker derives what several of its tasks need once (:func:`task_cache`): the union pattern of
 K and M and a factorization whose analysis its next mode reuses (Nelson), the round's trial
-evaluator (greedy). Figures at 1e5 DOF: ``benchmarks/bench_dask.py``.
+evaluator (greedy).
 """
 from __future__ import annotations
 
