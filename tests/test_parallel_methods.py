@@ -3,7 +3,8 @@
 A real 2-worker ``distributed.LocalCluster(processes=True)`` on loopback; the tasks the scheduler ran
 are counted from its task stream (``distributed.get_task_stream``) by the function each task ran.
 Small models (the paper's truss of V.A, a 300-DOF plate for "regions"); the result on the cluster
-is the in-process result (same code on the same data, so to rounding).
+is the in-process result (same code on the same data, so to rounding; on the truss the E A
+products, since A and E of one member tie).
 """
 import sys
 import warnings
@@ -90,7 +91,12 @@ def test_method_work_reaches_the_scheduler(client, method):
         assert fns.get(fn, 0) > 0, (method, fn, fns)
     assert sum(ran.values()) == sum(e["tasks"] for e in log), (ran, log)   # no task outside map_tasks
     assert res.status == ref.status and res.method == ref.method
-    np.testing.assert_allclose(res.x, ref.x, rtol=1e-6, atol=1e-9, err_msg=method)
+    if set(kw["parameters"]) == {"A", "E"}:
+        # a truss sees E A only: A and E of one member tie, and rounding may pick either of them
+        np.testing.assert_allclose(res.effective_changes["EA"], ref.effective_changes["EA"], rtol=1e-6, atol=1e-9,
+                                   err_msg=method)
+    else:
+        np.testing.assert_allclose(res.x, ref.x, rtol=1e-6, atol=1e-9, err_msg=method)
     if method == "sbebe":  # what stays in process is said, once
         assert len(said) == 1 and "sbebe" in said[0] and "in this process" in said[0], said
     else:
