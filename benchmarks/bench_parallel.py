@@ -36,6 +36,7 @@ import os
 import sys
 import threading
 import time
+from functools import partial
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
@@ -150,8 +151,7 @@ def main():
             for rep in range(args.repeat):  # routes interleaved, so that load drifts hit all of them
                 for name, sched in routes:
                     c0 = time.process_time()
-                    t, out = timed(lambda lams=lams, sched=sched, shared=shared:
-                                   map_tasks(factor_solve, lams, scheduler=sched, shared=shared), 1)
+                    t, out = timed(partial(map_tasks, factor_solve, lams, scheduler=sched, shared=shared), 1)
                     cpu[name] = time.process_time() - c0
                     ref = out if ref is None else ref
                     assert np.allclose(out, ref, rtol=1e-10), (name, out, ref)

@@ -12,15 +12,66 @@ results back in the order of the items, whichever scheduler ran them:
 
 dask is imported only inside :func:`map_tasks` and only when a dask scheduler is asked for, so
 ``import skfem_update`` has no dask import and no side effect.
+
+Who sends what to it (``update(..., scheduler=...)``):
+
+==============  ==================================  ==========================================
+method          tasks                               task function
+==============  ==================================  ==========================================
+"sbebe"         one per mode and state: Eq. 15      ``linalg.expansion._expand_task``
+"greedy"        the same; one per candidate refit;  ``_expand_task``, ``methods.greedy.
+                the bound probes in one chunk per   _refit_task``, ``_costs_task``
+                worker
+"modal",        one per paired mode and Jacobian:   ``linalg.sensitivity._nelson_adjoint_task``
+"regions"       the Nelson adjoint
+"modal-greedy"  the same; one per candidate LM fit  ``..., methods.modal._candidate_fit``
+==============  ==================================  ==========================================
+
+What stays in this process is said where a method is given a scheduler ("sbebe": a
+``UserWarning``; the others' docstrings: the eigen-solutions, the greedy swap pass, the region
+line searches, which are sequential).
+
+What moves between processes per call (``record()`` measures it: pickle protocol-5 bytes). The
+shared objects go to each worker once per call (``client.scatter(..., broadcast=True)``; the tasks
+carry only their futures); a task carries its own item and returns its result:
+
+* expansion (``_expand_task``): shared K and M (CSR, about 12 bytes per stored entry of each) and
+  the sensor indices; per task in: the measured eigenvalue and the n_M measured values; per task
+  out: the expanded shape, the residual and Q, ``(2 + n_M) n`` floats. Measured on V.A (44 DOF,
+  8 modes, 7 sensors): 13.0 kB shared per call, 185 B in and 3.4 kB out per task.
+* Nelson adjoint (``_nelson_adjoint_task``): shared K, M and the sensor rows; in: the eigenvalue
+  and the cluster's shapes (``m n`` floats); out: ``W``, ``n n_rows`` floats. V.A: 13.0 kB shared,
+  485 B in, 2.6 kB out.
+* greedy candidates: shared the problem (model, data, options) and the round's state; in: a
+  parameter index or a chunk of trial tuples; out: a refitted state, or one cost per trial. V.A:
+  109 kB shared, 5 B in and 53 kB out per refit; 40-570 B in and 0.2-0.5 kB out per probe chunk.
+
+At 1e5 DOF (``benchmarks/bench_dask.py``): the plate's default update ("regions", 100,016 DOF,
+38 sensors) shares 34.2 MB per Jacobian call (K, M, rows; 68 MB sent with 2 workers), a Nelson task
+carries 800 kB (its mode's shape) and returns 30.4 MB (``W``); the frame's "sbebe" (100,467 DOF,
+40 sensors) shares 36.8 MB per state, an expansion task carries 0.4 kB and returns 33.8 MB. What
+comes back dominates: ``W`` and ``Q`` return whole because the element products that use them
+run in the calling process.
+
+A worker derives what several of its tasks need once (:func:`task_cache`): the union pattern of
+K and M and a factorization whose analysis its next mode reuses (Nelson), the round's trial
+evaluator (greedy).
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import itertools
 import os
+import pickle
+import socket
 import threading
+import time
+import uuid
 from functools import partial
+from typing import Any, Callable, Iterator
 
-__all__ = ["map_tasks", "LOCAL_SCHEDULERS"]
+__all__ = ["map_tasks", "LOCAL_SCHEDULERS", "task_cache", "n_workers", "record", "payload_bytes"]
 
 #: The dask local scheduler names :func:`map_tasks` accepts.
 LOCAL_SCHEDULERS = ("sync", "threads", "processes")
@@ -33,6 +84,17 @@ _ACCEPTED = ("None (in-process loop), 'sync', 'threads', 'processes', a dask.dis
 _SHARED: dict = {}
 _SHARED_LOCK = threading.Lock()
 _TOKENS = itertools.count()
+
+# Per-call objects that tasks derive from the shared ones (a pencil, a kept factorization, a trial
+# evaluator), by call token then name: built by the first task of a call on a process, reused by
+# the call's next tasks there. The calling process drops a call's entries when the call returns;
+# a worker keeps those of its last _CACHE_CALLS calls (it is not told when a call ends).
+_TASK_CACHE: dict = {}
+_CACHE_CALLS = 2
+_CURRENT = contextvars.ContextVar("skfem_update_map_tasks_token", default=None)
+
+# Open record() logs: every map_tasks call appends what it moved between processes.
+_RECORDERS: list = []
 
 
 def _add_note(exc: BaseException, note: str) -> None:
@@ -47,28 +109,157 @@ def _add_note(exc: BaseException, note: str) -> None:
             pass
 
 
-def _call(fn, index, item, shared):
-    """Run ``fn(item, **shared)``; a failure keeps its type and gains a note naming the item index."""
+def _call(fn, index, item, shared, token=None):
+    """Run ``fn(item, **shared)`` with ``token`` as the current call (for :func:`task_cache`); a
+    failure keeps its type and gains a note naming the item index."""
+    reset = _CURRENT.set(token)
     try:
         return fn(item, **shared)
     except Exception as exc:
         _add_note(exc, f"raised by map_tasks task for items[{index}]")
         raise
+    finally:
+        _CURRENT.reset(reset)
 
 
 def _call_token(fn, index, item, token):
     """Local dask task: look the shared objects up by token (this process or this worker process)."""
-    return _call(fn, index, item, _SHARED[token])
+    return _call(fn, index, item, _SHARED[token], token)
+
+
+def _release(obj) -> None:
+    """Free what a cached object holds outside Python (a factorization's memory)."""
+    free = getattr(obj, "free", None)
+    if callable(free):
+        free()
+
+
+def _drop_call(token) -> None:
+    with _SHARED_LOCK:
+        entries = _TASK_CACHE.pop(token, {})
+    for obj in entries.values():
+        _release(obj)
+
+
+def task_cache(name: str, build: Callable[[], Any], scope: Any = None) -> Any:
+    """Inside a :func:`map_tasks` task: the object ``name`` of the current call on this process,
+    made by ``build()`` the first time a task of the call asks for it here.
+
+    This is how a task derives something once per worker and call from the shared objects (the
+    union pattern of K and M, a factorization whose analysis the worker's next mode reuses, the
+    trial evaluator of a state) instead of once per task. Outside a task it simply calls ``build``.
+    ``scope``: a hashable key that outlives one call (e.g. a token of the state several calls start
+    from), so that successive calls on that worker share the object; default: the current call.
+    An object with a ``free()`` method is freed when it leaves the cache (in the calling process at
+    the end of the call, on a worker when newer calls or scopes replace it)."""
+    token = _CURRENT.get()
+    if token is None:
+        return build()
+    token = token if scope is None else ("scope", scope)
+    with _SHARED_LOCK:
+        per = _TASK_CACHE.get(token)
+        if per is None:
+            per = _TASK_CACHE[token] = {}
+            old = list(_TASK_CACHE)[:-_CACHE_CALLS]
+            evicted = [_TASK_CACHE.pop(t) for t in old]
+        else:
+            evicted = []
+        hit = per.get(name)
+    for entries in evicted:
+        for obj in entries.values():
+            _release(obj)
+    if hit is None:
+        hit = build()
+        with _SHARED_LOCK:
+            hit = per.setdefault(name, hit)
+    return hit
+
+
+def _new_token() -> tuple:
+    return (socket.gethostname(), os.getpid(), next(_TOKENS))
+
+
+def payload_bytes(obj) -> int:
+    """Bytes of ``obj`` as pickle protocol 5 sends it (out-of-band buffers counted, not copied;
+    cloudpickle where plain pickle fails, as dask does): the size of what a process pool or a dask
+    cluster moves for it. -1 when it does not pickle."""
+    dumps = [pickle.dumps]
+    try:  # what dask falls back to for functions and closures (it ships with distributed)
+        import cloudpickle
+        dumps.append(cloudpickle.dumps)
+    except ImportError:
+        pass
+    for dump in dumps:
+        bufs: list = []
+        try:
+            head = dump(obj, protocol=5, buffer_callback=bufs.append)
+        except Exception:  # noqa: BLE001 - this pickler cannot: try the next, else "size unknown"
+            continue
+        return len(head) + sum(memoryview(b).nbytes for b in bufs)
+    return -1
+
+
+def n_workers(scheduler) -> int:
+    """How many tasks ``scheduler`` runs at once: 1 in-process and for ``"sync"``, the cores for
+    ``"threads"`` / ``"processes"`` (and an address string), the worker threads of a client's
+    cluster. For splitting a batch into as many chunks as run in parallel."""
+    if scheduler is None or scheduler == "sync":
+        return 1
+    if isinstance(scheduler, str):
+        return max(1, os.cpu_count() or 1)
+    if _is_client(scheduler):
+        return max(1, int(sum(scheduler.nthreads().values())))
+    raise ValueError(f"scheduler must be {_ACCEPTED}; got {scheduler!r}")
+
+
+@contextlib.contextmanager
+def record() -> Iterator[list]:
+    """Log what every :func:`map_tasks` call inside the block moved between processes.
+
+    Yields a list that receives one dict per call: ``fn`` (name), ``scheduler`` ("in-process",
+    "sync", "threads", "processes" or "distributed"), ``tasks``, ``workers`` (copies of the shared
+    objects sent), ``shared_bytes`` (one copy of the shared objects), ``moved_shared_bytes``
+    (``shared_bytes`` x workers; 0 in-process), ``item_bytes`` and ``result_bytes`` (summed over the
+    tasks; 0 in-process) and ``seconds``. Sizes are :func:`payload_bytes`: pickling costs time, so
+    they are measured only inside this block."""
+    log: list = []
+    _RECORDERS.append(log)
+    try:
+        yield log
+    finally:
+        _RECORDERS.remove(log)
+
+
+def _log_call(fn, items, shared, results, scheduler, seconds) -> None:
+    if not _RECORDERS:
+        return
+    kind = ("in-process" if scheduler is None else scheduler if isinstance(scheduler, str) and "://" not in scheduler
+            else "distributed")
+    moves = kind not in ("in-process", "sync", "threads")
+    workers = n_workers(scheduler) if kind == "distributed" else min(len(items), n_workers(scheduler)) if moves else 0
+    one = sum(max(payload_bytes(v), 0) for v in shared.values()) if moves else 0
+    entry = dict(fn=getattr(fn, "__name__", repr(fn)), scheduler=kind, tasks=len(items), workers=workers,
+                 shared_bytes=one, moved_shared_bytes=one * workers,
+                 item_bytes=sum(max(payload_bytes(v), 0) for v in items) if moves else 0,
+                 result_bytes=sum(max(payload_bytes(v), 0) for v in results) if moves else 0,
+                 seconds=seconds)
+    for log in _RECORDERS:
+        log.append(entry)
 
 
 def _install_shared(token, shared):
-    """Process-pool initializer: store the shared objects once per worker process."""
+    """Process-pool initializer: store the shared objects once per worker process (``shared``: the
+    dict, or its cloudpickle bytes: a model may hold closures plain pickle refuses)."""
+    if isinstance(shared, bytes):
+        import cloudpickle
+        shared = cloudpickle.loads(shared)
     _SHARED[token] = shared
 
 
-def _call_distributed(index, item, fn=None, shared=None):
-    """Distributed task: ``shared`` arrives with the scattered futures already resolved to data."""
-    return _call(fn, index, item, shared)
+def _call_distributed(index, item, fn=None, shared=None, token=None):
+    """Distributed task: ``shared`` arrives with the scattered futures already resolved to data (the
+    worker's one copy: every task of the call on that worker gets the same objects)."""
+    return _call(fn, index, item, shared, token)
 
 
 def _import_dask(scheduler, distributed: bool = False):
@@ -90,13 +281,17 @@ def _is_client(obj) -> bool:
 
 
 def _run_serial(fn, items, shared):
-    return [_call(fn, i, item, shared) for i, item in enumerate(items)]
+    token = _new_token()
+    try:
+        return [_call(fn, i, item, shared, token) for i, item in enumerate(items)]
+    finally:
+        _drop_call(token)
 
 
 def _run_local_dask(fn, items, shared, scheduler):
     import dask
 
-    token = (os.getpid(), next(_TOKENS))
+    token = _new_token()
     tasks = [dask.delayed(_call_token, pure=False)(fn, i, item, token) for i, item in enumerate(items)]
     pool = None
     try:
@@ -109,7 +304,12 @@ def _run_local_dask(fn, items, shared, scheduler):
             # dask's own pool would pickle the shared objects into every task; this one receives
             # them once per worker process through the initializer, in dask's multiprocessing
             # context (spawn unless configured), after dask's own worker set-up where it exists.
-            init = partial(_install_shared, token, shared)
+            try:
+                import cloudpickle
+                payload = cloudpickle.dumps(shared)
+            except ImportError:  # dask without cloudpickle: plain pickle through the pool
+                payload = shared
+            init = partial(_install_shared, token, payload)
             try:
                 from dask.multiprocessing import initialize_worker_process
             except ImportError:  # older dask: no worker set-up hook
@@ -126,6 +326,7 @@ def _run_local_dask(fn, items, shared, scheduler):
     finally:
         with _SHARED_LOCK:
             _SHARED.pop(token, None)
+        _drop_call(token)
         if pool is not None:
             pool.shutdown(wait=True, cancel_futures=True)
 
@@ -137,8 +338,11 @@ def _run_client(fn, items, shared, client):
                       for name, value in shared.items()}
     futures = []
     try:
+        # keys named by the task function (the dashboard's and the task stream's task prefix)
+        call = uuid.uuid4().hex
+        keys = [f"{getattr(fn, '__name__', 'task')}-{call}-{i}" for i in range(len(items))]
         futures = client.map(_call_distributed, range(len(items)), items, fn=fn, shared=shared_futures,
-                             pure=False)
+                             token=_new_token(), key=keys)
         return client.gather(futures)
     finally:
         client.cancel(futures + list(shared_futures.values()))
@@ -242,14 +446,21 @@ def map_tasks(fn, items, scheduler=None, shared=None) -> list:
     [0.7833, 1.0833]
     >>> map_tasks(abs, [-1, 2, -3])
     [1, 2, 3]
-    >>> map_tasks(abs, [1], scheduler="gpu")
+    >>> map_tasks(abs, [1], scheduler="gpu")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: scheduler must be None (in-process loop), 'sync', 'threads', 'processes', a dask.distributed.Client, or a scheduler address string such as 'tcp://host:port'; got 'gpu'
+    ValueError: scheduler must be None (in-process loop), 'sync', ..., or a scheduler address ...; got 'gpu'
     """
     items = list(items)
     shared = {} if shared is None else dict(shared)
+    t0 = time.perf_counter()
+    out = _dispatch(fn, items, shared, scheduler)
+    _log_call(fn, items, shared, out, scheduler, time.perf_counter() - t0)
+    return out
 
+
+def _dispatch(fn, items: list, shared: dict, scheduler) -> list:
+    """Run the tasks on the scheduler :func:`map_tasks` was given."""
     if scheduler is None:
         return _run_serial(fn, items, shared)
     if isinstance(scheduler, str):
