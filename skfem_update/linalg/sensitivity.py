@@ -192,7 +192,7 @@ def _nelson_adjoint_task(item, K, M, rows, solver="auto"):
 
     from ..parallel import task_cache
 
-    pencil = task_cache("pencil", lambda: _Pencil(K, M))
+    pencil = task_cache("pencil", lambda: _pencil(K, M, solver))
     holder = task_cache(f"holder-{threading.get_ident()}", _Holder)
     return _nelson_adjoint(item, K, M, rows, solver, pencil=pencil, holder=holder)
 
