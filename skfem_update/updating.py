@@ -134,10 +134,11 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     progress : bool, optional
         Show a tqdm progress bar (None: only when stderr is a terminal).
     scheduler : None, str or dask.distributed.Client
-        Where the per-mode factorizations of the exact Jacobians ("regions", "modal",
-        "modal-greedy") run: None in-process; "threads" | "processes" | "sync" dask's local
-        schedulers; a ``dask.distributed.Client`` or its address
-        (:func:`skfem_update.parallel.map_tasks`).
+        Where the per-mode and per-candidate work of every method runs (the expansions of Eq. 15,
+        the Nelson adjoints of the exact Jacobians, the candidate refits; :mod:`skfem_update.parallel`
+        lists what each method sends and what moves): None in-process; "threads" | "processes" |
+        "sync" dask's local schedulers; a ``dask.distributed.Client`` or its address
+        (:func:`skfem_update.parallel.map_tasks`). What stays in process is said in a warning.
     max_seconds : float, optional
         Wall-clock budget: the best result so far is returned with status "time_limit".
     truth_shapes : (ndofs, r), optional
