@@ -84,6 +84,11 @@ def _covariance(data, obj, J, cols):
     return np.linalg.pinv(Jw.T @ Jw)
 
 
+#: Levenberg-Marquardt iterations of a candidate's screening fit in "modal-greedy": enough to rank
+#: the (up to 3) candidates of a round; the chosen one's fit is then finished.
+TRIAL_ITER = 8
+
+
 def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitened, expired=None):
     """Forward selection on the modal-property residual: add the parameter with the largest
     linearized decrease (:func:`~skfem_update.optimize.solvers.projected_gains`), refit the set by LM, keep
@@ -106,12 +111,16 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
         gain = projected_gains(J_all, p.r, S)
         best = None
         ks = [int(k) for k in np.argsort(gain)[::-1][:3] if gain[k] > 0]
-        for k, trial in zip(ks, _candidate_fits(obj, p, S, ks, lo, hi, max_iter, tol, J_all, expired), strict=True):
+        trials = _candidate_fits(obj, p, S, ks, lo, hi, min(max_iter, TRIAL_ITER), tol, J_all, expired)
+        for k, trial in zip(ks, trials, strict=True):
             if best is None or trial["cost"] < best[1]["cost"]:
                 best = (k, trial)
         if best is None:
             break
         k, trial = best
+        if not trial["converged"] and max_iter > TRIAL_ITER:     # the chosen candidate's fit, finished
+            trial = levenberg_marquardt(obj, trial["x"].copy(), S + [k], lo, hi, max_iter - TRIAL_ITER, tol, None,
+                                        start=trial["point"], expired=expired)
         drop = state["cost"] - trial["cost"]
         significant = drop > 2.0 * np.log(N) if whitened else drop > 0.1 * state["cost"]
         if not significant:
