@@ -411,9 +411,8 @@ UNPAIRED = 1e6          # residual of a measured mode that no model mode pairs w
 def modes_of(K, M, k, sigma):
     """The ``k`` lowest (frequencies_hz, mass-normalized shapes) of (K, M), as
     :meth:`ParametricModel.modes` returns them (dense up to 500 DOF, else shift-invert Lanczos at
-    ``sigma``, a shift at the scale of the lowest measured eigenvalue)."""
+    ``sigma``, a shift at the scale of the lowest measured eigenvalue, on a kept factorization)."""
     import scipy.linalg as sla
-    import scipy.sparse.linalg as spla
     n = K.shape[0]
     k = min(int(k), n)
     if n <= 500:
@@ -428,7 +427,10 @@ def modes_of(K, M, k, sigma):
         except (np.linalg.LinAlgError, ValueError):
             lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
     else:
-        lam, V = spla.eigsh(K.tocsc(), k=k, M=M.tocsc(), sigma=sigma, which="LM")
+        from .model import _shift_invert_eigsh
+        # (a fixed start vector: ARPACK's own random start depends on the calls made before)
+        v0 = 1.0 + 0.37 * np.sin(np.arange(n, dtype=float))
+        lam, V = _shift_invert_eigsh(K.tocsc(), M.tocsc(), k, sigma, v0)
     return normalized_modes(lam, V, M)
 
 
@@ -486,8 +488,12 @@ class WhitenedModalMisfit:
     def evaluate(self, model) -> dict:
         """Residual vector and per-mode quantities of ``model`` (pairing by MAC).
 
-        ``model`` is a ParametricModel or a triple ``(K, M, base)``: free-DOF matrices on the DOF of
-        ``base`` (a candidate linear in its strength, evaluated without building a model)."""
+        ``model`` is a ParametricModel, a triple ``(K, M, base)`` of free-DOF matrices on the DOF of
+        ``base`` (a candidate linear in its strength, evaluated without building a model), or an
+        object with the modes already computed: ``f`` (Hz) and ``Vs`` (their values at the sensors,
+        0 where the sensor's DOF is fixed), e.g. a reduced candidate family's modes."""
+        if hasattr(model, "Vs") and hasattr(model, "f"):
+            return self.evaluate_modes(np.asarray(model.f), np.asarray(model.Vs))
         if isinstance(model, tuple):
             K, M, base = model
             rows = self.rows(base)
@@ -498,12 +504,15 @@ class WhitenedModalMisfit:
                 f, V = model.modes(self.n_modes(model))
             else:
                 f, V = modes_of(model.K(), model.M(), self.n_modes(model), self.sigma)
+        return self.evaluate_modes(f, _sensor_values(V, rows), V=V, rows=rows)
+
+    def evaluate_modes(self, f, Vs, V=None, rows=None) -> dict:
+        """:meth:`evaluate` from computed modes: frequencies ``f`` (Hz, ascending) and their sensor
+        values ``Vs`` (n_sensors, k); ``V`` (full shapes) and ``rows`` are only passed through."""
         r = self.r
         el = np.flatnonzero(f > 1e-6 * max(1.0, float(f.max())))
-        Va = np.where((rows >= 0)[:, None], V[np.maximum(rows, 0)][:, el], 0.0)
-        # the package's one pairing (MAC, one-to-one; repeated analytical modes by subspace)
-        pr = pair_modes(f[el], Va, self.fm, self.S, mac_min=0.0)
-        mac, pairs = pr.mac_matrix, pr.pairs
+        Va = Vs[:, el]
+        mac, pairs = self._pairing(f[el], Va)
         res = np.zeros(r * (1 + self.ns))
         ferr = np.full(r, np.nan)
         macs = np.zeros(r)
@@ -530,8 +539,25 @@ class WhitenedModalMisfit:
         scale = np.array([c[list(g).index(i)] if c.size else 0.0 for i, (c, g) in
                           enumerate(zip(coef, self._group_of(groups, r)))])
         chi = np.array([float(np.sum(res[self.block(i)] ** 2)) for i in range(r)])
-        return dict(res=res, chi=chi, chi2=float(np.sum(chi)), ferr=ferr, mac=macs, pair=pair, f=f, V=V,
+        return dict(res=res, chi=chi, chi2=float(np.sum(chi)), ferr=ferr, mac=macs, pair=pair, f=f, V=V, Vs=Vs,
                     rows=rows, scale=scale, coef=coef, groups=self._group_of(groups, r))
+
+    def _pairing(self, fa, Va):
+        """(MAC matrix, pairs) of the package's one pairing (:func:`~skfem_update.correlation.pair_modes`:
+        MAC, one-to-one by the package's assignment, repeated analytical modes by subspace, modes
+        invisible at the sensors never paired). With no repeated or rigid analytical modes the
+        subspace and cluster steps do nothing, and the assignment is called directly (discovery
+        evaluates thousands of trial models; the general routine's checks cost more than the solve)."""
+        from .correlation import _assign, _default_rigid_tol, _mac
+        if fa.size and np.all(np.isfinite(fa)) and np.all(np.isfinite(Va)):
+            fs = np.sort(fa)
+            if fs[0] > _default_rigid_tol(fa, self.fm) and not np.any(np.diff(fs) <= 1e-3 * np.maximum(fs[1:], fs[:-1])):
+                na = np.max(np.abs(Va), axis=0)
+                M = _mac(self.S, Va)
+                ok = np.broadcast_to(~(na <= 1e-8 * float(np.max(na))), M.shape)
+                return M, sorted(_assign(M, ok))
+        pr = pair_modes(fa, Va, self.fm, self.S, mac_min=0.0)
+        return pr.mac_matrix, pr.pairs
 
     @staticmethod
     def _group_of(groups, r):
@@ -576,7 +602,6 @@ class WhitenedModalMisfit:
         paired model modes and derivatives ``dv`` (n_s, r, n_dir) of their sensor values."""
         nd = dlam.shape[1]
         J = np.zeros((self.r * (1 + self.ns), nd))
-        rows = ev["rows"]
         for i in range(self.r):
             j = ev["pair"][i]
             if j < 0:
@@ -587,7 +612,7 @@ class WhitenedModalMisfit:
             J[b.start] = (fa / self.fm[i]) * dlam[i] / (2.0 * lam) / self.sf[i]
             G = ev["groups"][i]
             sw = 1.0 / self.ss[:, i]
-            V = np.where((rows >= 0)[:, None], ev["V"][np.maximum(rows, 0)][:, ev["pair"][G]], 0.0)
+            V = ev["Vs"][:, ev["pair"][G]]
             A = sw[:, None] * V                                          # (n_s, m)
             dA = sw[:, None, None] * dv[:, G, :]                         # (n_s, m, nd)
             c = ev["coef"][i]
@@ -596,6 +621,11 @@ class WhitenedModalMisfit:
             dc = np.linalg.pinv(A.T @ A) @ (np.einsum("skd,s->kd", dA, rho) - A.T @ dAc)
             J[b.start + 1:b.stop] = -dAc - A @ dc
         return J
+
+
+def _sensor_values(V, rows):
+    """Rows ``rows`` of ``V`` (n_sensors, k), zero where the row is -1 (a sensor on a fixed DOF)."""
+    return np.where((rows >= 0)[:, None], V[np.maximum(rows, 0)], 0.0)
 
 
 def _subspace_fit(A, b):

@@ -481,7 +481,9 @@ def test_words_when_one_effect_does_not_explain_the_data(cant):
     assert 0.5 < s["explained"] < 0.999 and s["explained"] == pytest.approx(rep.explained)
     v = rep.verdict
     assert f"explains {100 * rep.explained:.0f} % of the gap" in v
-    assert "The data are not explained by one effect of the library" in v
+    # the words agree with the numbers: what is left is beyond the noise, one effect alone does not explain it
+    assert "is beyond the noise" in v and "not explained by one effect of the library alone" in v
+    assert "within the noise" not in v
     assert "the residual still concentrates at node" in v and "next-best candidates:" in v
     assert v in rep.message
 

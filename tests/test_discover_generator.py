@@ -127,7 +127,9 @@ def hide(model, kind, rng):
         return model.with_parameters(E=E), dict(kind=kind, location=tuple(int(e) for e in els), magnitude=-0.4)
     if kind == "elastic_support":
         cs = library(model, ["elastic_support"], with_directions=False)
-        cand = [c for c in cs if c.meta.get("fixed")][int(rng.integers(2)) * 0 - 1]     # the clamped edge, all translations
+        # the clamped edge, all translations, lumped (the last lumped one: the same truth as before the
+        # consistent and per-node variants joined the library)
+        cand = [c for c in cs if c.meta.get("fixed") and len(c.location) == 2][int(rng.integers(2)) * 0 - 1]
         kval = float(cand.log_ref * 10 ** rng.uniform(-1.5, -0.5))
         return cand.build(kval), dict(kind=kind, location=cand.location, magnitude=kval)
     if kind == "joint_flexibility":

@@ -5,26 +5,28 @@
 1. **correlate** -- integer sensor DOF are resolved to ``(node, dof_name)`` labels against the
    input model once (supports released later renumber the free DOF); measured and analytical
    modes are paired by MAC and a noise-weighted misfit ``chi2`` (frequencies + shapes after the
-   best scale, see :mod:`.misfit`) is formed over the flexible modes. Within the ``confidence``
-   quantile of chi-square (and no frequency beyond the Bonferroni normal quantile): "no missing
-   effect".
-2. **localize** -- the measured shapes are expanded on the analytical model (paper Eq. 15) and
-   nodes are ranked by their modal force residual (for the words, and where the residual still
-   concentrates when one effect does not explain the data).
-3. **explain** -- every candidate of the library (:mod:`.library`: at every support, every free
-   node, every element, every straight boundary facet set, regional patches, global factors) is
-   ranked by its *linearized* misfit from one eigen-solution of the current model and its
-   eigenvalue and sensor-shape derivatives (:mod:`.screening`); the best ``n_fit`` are fitted
-   nonlinearly (Gauss-Newton on the residual vector from the linear prediction and a coarse grid,
-   :mod:`.fitting`) and ranked by ``BIC = chi2 + n_params ln(n_obs)`` (patches pay for their shape).
-   Near-ties get a held-out modes check. The winner must lower the BIC by ``min_evidence`` and
-   change the model (a fitted strength of zero is never named).
+   best scale, :class:`~skfem_update.objective.WhitenedModalMisfit`) is formed over the flexible
+   modes. Within the ``confidence`` quantile of chi-square (and no frequency beyond the Bonferroni
+   normal quantile): "no missing effect".
+2. **screen** -- at a *base point* (the current model: one factorization of ``K - sigma M`` and
+   its lowest modes, :mod:`.reanalysis`) every candidate of the library (:mod:`.library`: every
+   support, free node, element, plane boundary set, compact ball of elements, global factor) is
+   ranked by its *linearized* misfit from the exact eigenvalue derivatives and the sensor-shape
+   derivatives of that one linearization (:mod:`.screening`).
+3. **explain** -- the best ``n_fit`` (and the best of every kind) are fitted nonlinearly on
+   reduced families (their modes at any strength from a Rayleigh-Ritz projection on a basis built
+   from the base point's modes and factorization) and ranked by ``BIC = chi2 + n_params ln(n_obs)``
+   (patches pay for their shape); the leading patch is refined (its boundary moved, kept
+   connected). Near-ties get a held-out modes check; candidates at different places that the data
+   cannot tell apart are reported as such and none is named (:mod:`.search`). The winner must
+   lower the BIC by ``min_evidence`` and change the model.
 4. **name** the winner in words (:mod:`.naming`), 5. **add** it to the model as a new parameter
-   (spring or mass group) or as the elements' own parameter at the fitted strength (the fit *is*
-   the update of that one parameter), further effects are screened on the updated model and
-   all strengths refitted jointly, 6. report the gap before/after and the share of the gap
-   explained (``rep.explained``); when chi2 stays above the threshold, say so and where the
-   residual still concentrates.
+   (spring or mass group) or as the elements' own parameter at the fitted strength; while chi2
+   stays beyond the noise, further effects are screened on the updated model (a new base point)
+   and all strengths refitted jointly (:mod:`.effects`), 6. **check** the result on the model
+   itself (a full eigen-solution; a Gauss-Newton polish on it when the reduced fit was not exact
+   enough) and report the gap before/after, the share of the gap explained (``rep.explained``)
+   and the status (:mod:`.verdict`).
 
 Magnitudes carry unit names only when ``units`` is given (e.g. ``("lbf", "in")``) or the model
 states them (``model.meta["units"]``).
@@ -33,8 +35,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 import types
-import warnings
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -45,15 +47,18 @@ from scipy.stats import norm as _norm
 from ..data import ModalData
 from ..model import ParametricModel
 from ._threads import single_thread_blas
-from ..objective import CandidateMisfit
-from ..solvers import levenberg_marquardt
-from .fitting import Evaluator, fit1d, heldout
-from .library import EQUIVALENT, KINDS, library, regional_candidate
-from .misfit import Misfit, labelled
+from .correlate import correlation, node_residuals
+from .effects import compose, eliminate, exchange, further_effects, point_at
+from .library import EQUIVALENT, KINDS
+from .correlate import labelled
+from ..objective import WhitenedModalMisfit as Misfit
 from .naming import describe, short
-from .screening import is_compact, patch_penalty, refine_patch, screen
+from .search import choose, explain
+from .verdict import effect_words, status, tie_words, top_nodes
 
 __all__ = ["discover", "DiscoveryReport", "Effect", "KINDS"]
+
+ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
 
 # ------------------------------------------------------------------ results
@@ -68,7 +73,8 @@ class Effect:
     location : tuple
         ``(node, dof_name)`` for springs, ``(node,)`` for a mass, ``(element,)`` for element effects
         (0-based indices, as everywhere in the API; ``description`` numbers elements from 1, as the
-        reports and the paper do: element k is row k-1).
+        reports and the paper do: element k is row k-1); the element indices of a region; ``(where,
+        directions)`` (lumped) or ``(where, directions, "consistent")`` for an elastic support.
     magnitude : float
         Spring stiffness, point mass, or relative change of the element parameter (-1 = removed).
     units : str
@@ -104,17 +110,18 @@ class Effect:
 class DiscoveryReport:
     """Outcome of :func:`discover`.
 
-    ``effect`` is None when the data agree with the model within noise (or no candidate explains
-    the gap); then ``updated_model`` is the analytical model and ``update_result`` its
-    correlation (an update with no iteration). Attributes not found here are looked up on
-    ``update_result`` (so :func:`skfem_update.report` can draw either case).
+    ``effect`` is None when the data agree with the model within noise, when no candidate explains
+    the gap, or when the best candidates tie at different places (``status`` says which); then
+    ``updated_model`` is the analytical model and ``update_result`` its correlation. Attributes not
+    found here are looked up on ``update_result`` (so :func:`skfem_update.report` can draw either
+    case).
 
     Attributes
     ----------
     effect : Effect or None
     updated_model : ParametricModel
     update_result : UpdateResult
-        The update of the model with the effect added. Its ``*_before`` fields describe the
+        The correlation of the model with the effect added. Its ``*_before`` fields describe the
         original analytical model (the whole gap).
     candidates : tuple of dict
         Every scored candidate: kind, location, n_params, strength, chi2, bic, explained, and for
@@ -124,9 +131,12 @@ class DiscoveryReport:
         tested. The winner first, then by BIC; rows of a further effect's screening carry
         ``effect`` = 2, ...
     node_residuals : ndarray (nnodes,)
-        Localization: modal force residual per node (largest first gives the candidate nodes).
+        Localization: where the residual concentrates per node -- the modal force residual of the
+        expanded shapes on small models, the share of the misfit one element's change could remove
+        on large ones (:func:`.correlate.node_residuals`).
     chi2_before, chi2_after, chi2_critical : float
-        Misfit of the analytical and the updated model, and the no-effect threshold.
+        Misfit of the analytical and the updated model (evaluated on the model itself), and the
+        no-effect threshold.
     n_observations : int
     message : str
     effects : tuple of Effect
@@ -137,14 +147,18 @@ class DiscoveryReport:
     agrees : bool
         True when the data agree with the analytical model within the noise ("no missing effect").
     verdict : str
-        The outcome in words: the effect(s), how much of the gap they explain, and, when chi2 stays
-        above the no-effect threshold, that one effect of the library does not explain the data and
-        where the residual still concentrates (with the next-best candidates).
+        The outcome in words.
     fixed_dof_sensors : tuple of dict
-        Sensors on DOF the analytical model fixes: ``dof``, ``max_relative_motion`` (largest
-        |reading| over the modes relative to the mode's largest entry), ``max_sigma`` (in
-        standard deviations) and ``moving`` (beyond the noise: evidence that the support moves).
-        They stay in the misfit (the fixed DOF predicts 0) and are left out of the expansion.
+        Sensors on DOF the analytical model fixes: ``dof``, ``max_relative_motion``, ``max_sigma``
+        and ``moving`` (beyond the noise: evidence that the support moves).
+    status, status_reason : str
+        How far the discovery got (:mod:`.verdict`): ``converged`` only at what the data determine.
+    ties : tuple of dict
+        Candidates at other places that the data cannot tell from the named one (or, with no
+        effect named, from each other).
+    cost : dict
+        Base points (factorizations of ``K - sigma M`` with an eigen-solution each), solves on them,
+        exact eigen-solutions of built models, seconds.
     """
 
     effect: Effect | None
@@ -162,6 +176,14 @@ class DiscoveryReport:
     explained: float = 0.0
     verdict: str = ""
     agrees: bool = False
+    status: str = ""
+    status_reason: str = ""
+    ties: tuple = ()
+    cost: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def converged(self) -> bool:
+        return self.status == "converged"
 
     def __getattr__(self, name):
         # only called when normal lookup fails: delegate to the update result (reports)
@@ -170,85 +192,114 @@ class DiscoveryReport:
         return getattr(object.__getattribute__(self, "update_result"), name)
 
     def summary(self) -> dict:
-        """The update summary plus ``effect`` (words), ``effect_details``, ``candidates`` and the misfits."""
+        """The update summary plus the discovery's own status, ``effect`` (words), ``effect_details``,
+        ``candidates`` and the misfits."""
         s = dict(self.update_result.summary())
         if self.effect is not None:
             s["effect"] = self.effect.description
+        elif self.agrees:
+            s["effect"] = "no missing effect"
+        elif self.status == "not_identifiable":
+            s["effect"] = "not identifiable: " + self.verdict
         else:
-            s["effect"] = "no missing effect" if self.agrees else (
-                "not explained by the effect library" + (f": {self.verdict}" if self.verdict else ""))
+            s["effect"] = "not explained by the effect library" + (f": {self.verdict}" if self.verdict else "")
+        s.update(method="discover", status=self.status, status_reason=self.status_reason,
+                 converged=self.converged, seconds=float(self.cost.get("seconds", s.get("seconds", 0.0))))
         s["effect_details"] = None if self.effect is None else self.effect.summary()
         s["effects"] = [e.description for e in self.effects]
         s["effects_details"] = [e.summary() for e in self.effects]
         s["fixed_dof_sensors"] = [dict(f) for f in self.fixed_dof_sensors]
         s["candidates"] = [_jsonable_row(c) for c in self.candidates]
-        s["chi2_before"] = float(self.chi2_before)
-        s["chi2_after"] = float(self.chi2_after)
-        s["chi2_critical"] = float(self.chi2_critical)
-        s["n_observations"] = int(self.n_observations)
-        s["discovery_message"] = self.message
-        s["explained"] = float(self.explained)
-        s["verdict"] = self.verdict
+        s["ties"] = [_jsonable_row(c) for c in self.ties]
+        s.update(chi2_before=float(self.chi2_before), chi2_after=float(self.chi2_after),
+                 chi2_critical=float(self.chi2_critical), n_observations=int(self.n_observations),
+                 discovery_message=self.message, explained=float(self.explained), verdict=self.verdict,
+                 discovery_cost={k: (float(v) if isinstance(v, float) else v) for k, v in self.cost.items()})
         return s
 
 
 def _jsonable_row(c):
-    return {k: (list(v) if isinstance(v, tuple) else float(v) if isinstance(v, (np.floating, float)) else v)
-            for k, v in c.items()}
+    def conv(v):
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        if isinstance(v, (np.floating, float)):
+            return float(v)
+        if isinstance(v, np.integer):
+            return int(v)
+        return v
+    return {k: conv(v) for k, v in c.items()}
 
 
-# ------------------------------------------------------------------ helpers
-def _kpar(model):
-    kpar = next((p for p in model.parameters if "K" in model.enters(p)), None)
-    if kpar is None:
-        raise ValueError("the model has no parameter entering K (needed for the correlation run)")
-    return kpar
+# ------------------------------------------------------------------ context
+def _check_options(model, data, kinds, n_locations, confidence, max_effects, n_fit, max_seconds):
+    """Validated effect kinds (ValueError naming the bad argument)."""
+    if not isinstance(model, ParametricModel):
+        raise ValueError(f"discover needs a ParametricModel, got {type(model).__name__}")
+    if not isinstance(data, ModalData):
+        raise ValueError(f"discover needs a ModalData, got {type(data).__name__}")
+    kinds = tuple(KINDS) if kinds is None else tuple(kinds)
+    unknown = sorted(set(kinds) - set(KINDS))
+    if unknown:
+        raise ValueError(f"unknown effect kinds {unknown}; known: {list(KINDS)}")
+    if n_locations < 0:
+        raise ValueError(f"n_locations must be >= 0, got {n_locations}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    if max_effects < 1:
+        raise ValueError(f"max_effects must be >= 1, got {max_effects}")
+    if n_fit < 1:
+        raise ValueError(f"n_fit must be >= 1, got {n_fit}")
+    if max_seconds is not None and not (isinstance(max_seconds, (int, float)) and max_seconds > 0):
+        raise ValueError(f"max_seconds must be a positive number of seconds or None, got {max_seconds!r}")
+    return kinds
 
 
-def _usable(data: ModalData, model: ParametricModel) -> ModalData:
-    """``data`` without the sensors on DOF that ``model`` fixes (the expansion cannot place them)."""
-    keep = [j for j, d in enumerate(data.dofs) if not (isinstance(d, tuple) and model.fixed[model.full_dof(*d)])]
-    return data if len(keep) == len(data.dofs) else data.select_dofs(keep)
+class _Context(types.SimpleNamespace):
+    """What every step shares: the data, the misfit, thresholds, the analytical model's base point."""
+
+    def consistent(self, ev) -> bool:
+        return float(ev["chi2"]) <= self.crit and self.zmax(ev) <= self.zcrit
+
+    def zmax(self, ev) -> float:
+        ferr = ev["ferr"]
+        return float(np.nanmax(np.abs(ferr) / self.misfit.sf)) if np.any(np.isfinite(ferr)) else np.inf
+
+    def out_of_time(self) -> bool:
+        return self.deadline is not None and time.perf_counter() > self.deadline
 
 
-def _correlate(model, data):
-    """Expansion of the measured shapes on ``model`` without correction (localization, "before")."""
-    from ..updating import update
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        # (method="sbebe" with no iteration: the expansion only; "auto" may pick a method that probes)
-        return update(model, _usable(data, model), parameters=[_kpar(model)], zoom=False, max_iter=0,
-                      method="sbebe")
+def _context(model, data, kinds, opts):
+    """Steps (1) correlate and the base point of the analytical model (a namespace shared by the steps)."""
+    data = labelled(data, model)                 # integer DOF -> labels, once, against the input model
+    misfit = Misfit(data, opts["frequency_tol"], opts["shape_tol"])
+    n_obs = misfit.n_obs
+    confidence = opts["confidence"]
+    zcrit = float(_norm.ppf(1.0 - (1.0 - confidence) / (2.0 * n_obs)))     # Bonferroni over observations
+    t0 = time.perf_counter()
+    cx = _Context(model=model, data=data, kinds=kinds, misfit=misfit, n_obs=n_obs, ln=math.log(n_obs),
+                  crit=float(_chi2.ppf(confidence, n_obs)), zcrit=zcrit, opt=opts, t0=t0,
+                  deadline=None if opts["max_seconds"] is None else t0 + float(opts["max_seconds"]),
+                  has_std=data.frequency_std is not None and data.shape_std is not None,
+                  ftol=opts["frequency_tol"], stol=opts["shape_tol"], units=opts["units"], all_points=[])
+    cx.on_fixed = _fixed_sensors(model, data, misfit, zcrit)
+    if len(cx.on_fixed) == len(data.dofs):
+        raise ValueError("every sensor sits on a DOF the model fixes; nothing to correlate")
+    cx.fixed_note = _fixed_note(cx.on_fixed)
+    cx.point, cx.ev0 = point_at(cx, model)
+    cx.chi0 = float(cx.ev0["chi2"])
+    cx.gap = max(cx.chi0 - n_obs, 1e-300)
+    cx.base = correlation(model, data, cx.point)
+    cx.node_res = node_residuals(model, res=cx.base)
+    cx.seed_elements = _seed_elements(model, cx.node_res) if model.ndofs <= 500 else ()
+    return cx
 
 
-def _node_residuals(model: ParametricModel, res) -> np.ndarray:
-    """Modal force residual per node, from the expanded shapes of an update result."""
-    K, M = model.K(), model.M()
-    lam = res.data.eigenvalues
-    labels = model.dof_labels()
-    node_of = np.array([n for n, _ in labels])
-    score = np.zeros(model.nnodes)
-    for i in range(lam.size):
-        if lam[i] <= 0:
-            continue
-        R = (K - lam[i] * M) @ res.expanded_shapes[:, i] / lam[i]
-        per = np.zeros(model.nnodes)
-        np.add.at(per, node_of, R ** 2)
-        score += per / max(float(np.sum(R ** 2)), 1e-300)     # each mode's residual pattern counts once
-    return np.sqrt(score)
-
-
-def _with_before(res, base):
-    """``res`` with its *before* fields taken from ``base`` (the analytical model's correlation)."""
-    return dataclasses.replace(
-        res, frequency_error_before=base.frequency_error_before, frequencies_before=base.frequencies_before,
-        mac_before=base.mac_before, pairs_before=base.pairs_before, unpaired_before=base.unpaired_before)
-
-
-def _consistent(misfit, model, crit, zcrit):
-    J, ferr, _ = misfit(model, detail=True)
-    z = float(np.nanmax(np.abs(ferr) / misfit.sf)) if np.any(np.isfinite(ferr)) else np.inf
-    return J <= crit and z <= zcrit, float(J), z
+def _seed_elements(model, node_res):
+    if model.cells is None or len(node_res) != model.nnodes or not np.any(node_res > 0):
+        return ()
+    cells = np.asarray(model.cells)
+    top = [int(n) for n in np.argsort(node_res, kind="stable")[::-1][:2]]
+    return tuple(int(e) for n in top for e in np.flatnonzero((cells == n).any(axis=1))[:2])
 
 
 def _fixed_sensors(model, data, misfit, zcrit):
@@ -268,315 +319,369 @@ def _fixed_sensors(model, data, misfit, zcrit):
     return tuple(out)
 
 
-def _n_zero(model, k=8):
-    f, _ = model.modes(min(k, model.ndofs))
-    return int(np.sum(f < 1e-6 * max(1.0, float(f.max()))))
+def _fixed_note(on_fixed):
+    if not on_fixed:
+        return ""
+    return (" Sensors on DOF the model fixes (predicted motion 0, kept in the misfit, left out of the "
+            "expansion): " + ", ".join(
+                f"{tuple(f['dof'])} moves {100 * f['max_relative_motion']:.3g} % of the mode's largest "
+                f"entry ({f['max_sigma']:.3g} sigma{', beyond the noise: support motion' if f['moving'] else ''})"
+                for f in on_fixed) + ".")
 
 
-def _is_null(cand, s, value):
-    """True when the fitted strength leaves the model (nearly) as it was."""
-    if cand.n_params == 0:
-        return False
-    span = cand.hi - cand.lo
-    if abs(s - cand.s_null()) <= 1e-6 * span:
-        return True
-    return cand.log_ref is None and abs(value) < 5e-4
+def _model_units(model, units):
+    if units is not None:
+        return tuple(units) if units else None
+    u = (model.meta or {}).get("units")
+    return tuple(u) if u else None
 
 
-def _penalty(cand, ln):
-    if cand.kind.startswith("regional"):
-        if "penalty" in cand.meta:                     # a refined patch (see screening.refine_patch)
-            return float(cand.meta["penalty"])
-        return patch_penalty(len(cand.elements), ln, is_compact(cand.base, cand.elements))
-    return cand.n_params * ln
+# ------------------------------------------------------------------ state of the effects found
+class _State:
+    """The effects found so far: keys, strengths, their joint chi2 (reduced fits), the model."""
+
+    def __init__(self, cx, cand, fit, row, rows):
+        self.cx = cx
+        self.keys = [(cand.kind, tuple(cand.location), "", tuple(cand.elements))]
+        self.values = [fit["value"] if cand.n_params else -1.0]
+        self.chi1 = float(fit["chi2"])
+        self.press = row["heldout"]
+        self.chosen, self.all_rows = [row], list(rows)
+        self.note = f"strength fitted by Gauss-Newton on the misfit ({fit['evaluations']} evaluations)"
+        self.cur = cand.build(self.values[0])
+        self.node_scores = None
+        self._point = None
+
+    def current(self, cx):
+        """(base point, evaluation) of the model with the effects so far (built once per change; the
+        previous point's factorization is freed)."""
+        if self._point is None or self._point[0] is not self.cur:
+            if self._point is not None:
+                self._point[1].free_factorization()
+            self._point = (self.cur,) + point_at(cx, self.cur)
+        return self._point[1], self._point[2]
+
+    def add(self, key, values, row, rows):
+        self.keys.append(key)
+        self.values = list(values)
+        self.cur, _ = compose(self.cx.model, self.keys, self.values)
+        self.chi1, self.press = float(row["chi2"]), row["heldout"]
+        self.chosen.append(row)
+        self.all_rows += rows
+
+    def reset_model(self):
+        self.cur, _ = compose(self.cx.model, self.keys, self.values)
 
 
-def _row(cand, fit, chi0, ln, lin):
-    return dict(kind=cand.kind, location=tuple(cand.location), n_params=cand.n_params,
-                strength=float(fit["value"]), chi2=float(fit["chi2"]), bic=float(fit["chi2"]) + _penalty(cand, ln),
-                explained=float(1.0 - fit["chi2"] / chi0), chi2_linear=float(lin["chi_lin"]),
-                null=bool(_is_null(cand, fit["s"], fit["value"])), evaluations=int(fit["evaluations"]))
+# ------------------------------------------------------------------ main
+def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | None = None,
+              n_locations: int = 6, frequency_tol: float = 1e-3, shape_tol: float = 1e-2,
+              confidence: float = 0.999, min_evidence: float = 10.0, max_iter: int = 30,
+              units: tuple | None = None, n_runner_up: int = 3, widen: bool = True,
+              tie_bic: float = 10.0, n_heldout: int = 6, max_effects: int = 2,
+              n_joint: int = 4, n_fit: int = 8, tie_margin: float = 6.0, max_regional: int = 4,
+              max_seconds: float | None = None) -> DiscoveryReport:
+    """Find the effect the model is missing, name it, add it and update it.
+
+    Parameters
+    ----------
+    model : ParametricModel
+        The analytical model (never modified). Nothing about the truth is passed in.
+    data : ModalData
+        Measured modes. Sensors as ``(node, dof_name)`` labels or as integer free-DOF indices of
+        ``model`` (resolved to labels once, here). Rigid-body (0 Hz) modes are ignored. A sensor
+        may sit on a DOF the model fixes: if it moves beyond the noise, that is evidence that the
+        support moves (``report.fixed_dof_sensors`` lists such sensors).
+    kinds : sequence of str, optional
+        Effect kinds to consider (default: all of :data:`KINDS` that apply to the model).
+    n_locations : int
+        Number of nodes of largest residual named in the words when the data are not explained
+        (every node and element is screened regardless).
+    frequency_tol, shape_tol : float
+        Standard deviations assumed when the data carry none: relative frequency error, and
+        shape error relative to each mode's largest measured entry.
+    confidence : float
+        The data agree with the model when ``chi2 <= chi2.ppf(confidence, n_obs)``.
+    min_evidence : float
+        The winner must lower the BIC by at least this much against the analytical model.
+    max_iter, widen :
+        Kept for compatibility (strengths are fitted to convergence; every candidate is screened).
+    units : (force, length), optional
+        Unit names for the descriptions. Default: the model's ``meta["units"]`` if it states
+        them, else magnitudes without unit names. The paper's examples use ``("lbf", "in")``.
+    n_runner_up : int
+        How many runner-up candidates the effect lists.
+    tie_bic : float
+        Candidates within this BIC of the best get the held-out modes check (at most
+        ``n_heldout``); the winner among them is the smallest ``bic + heldout``.
+    max_effects : int
+        After adding an effect, screen again on the updated model and add a further effect when
+        the remaining misfit is beyond the noise, the new effect lowers the BIC by
+        ``min_evidence`` and its held-out misfit is below the current one (1 = one effect).
+    n_joint : int
+        For a further effect, the best ``n_joint`` candidates are refitted together with the
+        strengths of the effects already found.
+    n_fit : int
+        Candidates fitted nonlinearly after the linearized screening (per effect).
+    tie_margin : float
+        Candidates at places that do not meet the winner's, within this BIC and held-out chi2 of
+        it, tie: the data cannot tell where the effect is (see :mod:`.search`).
+    max_regional : int
+        Patches fitted per regional kind.
+    max_seconds : float, optional
+        Stop with the best result so far (status ``time_limit``) after this wall time.
+
+    Returns
+    -------
+    DiscoveryReport
+
+    Examples
+    --------
+    Data from the model itself: nothing is missing.
+
+    >>> import skfem_update as su
+    >>> model = su.paper_cantilever2d()
+    >>> data = su.ModalData.from_model(model, modes=range(3), dofs=[(5, "uy"), (12, "uy"), (20, "uy")])
+    >>> rep = su.discover(model, data)
+    >>> rep.effect is None, rep.summary()["effect"]
+    (True, 'no missing effect')
+    """
+    kinds = _check_options(model, data, kinds, n_locations, confidence, max_effects, n_fit, max_seconds)
+    opts = dict(frequency_tol=frequency_tol, shape_tol=shape_tol, confidence=confidence, n_fit=n_fit,
+                n_joint=n_joint, min_evidence=min_evidence, n_runner_up=n_runner_up, tie_bic=tie_bic,
+                n_heldout=n_heldout, max_effects=max_effects, tie_margin=tie_margin, max_regional=max_regional,
+                max_seconds=max_seconds, units=_model_units(model, units))
+    cx = _context(model, data, kinds, opts)
+    if cx.consistent(cx.ev0):
+        return _agree_report(cx)
+    rows, fits, n_screened, scores = explain(cx, cx.point, cx.ev0)
+    if model.ndofs > 500:
+        cx.node_res = scores
+    if not rows:
+        return _none_report(cx, f"not explained: no candidate effect of kinds {list(kinds)} applies to this model "
+                                f"or could be evaluated.")
+    w, ties, local = choose(cx, rows, fits)
+    if w is None or rows[w]["bic"] > cx.chi0 - min_evidence:
+        b = rows[0]
+        return _none_report(cx, f"not explained: the best candidate ({short(b['kind'], b['location'])}) lowers "
+                                f"chi2 from {cx.chi0:.3g} to {b['chi2']:.3g} only"
+                                f"{' (with no change of the model)' if b['null'] else ''}.", rows)
+    if ties and not local:
+        return _tie_report(cx, rows, fits, w, ties)
+    rows.insert(0, rows.pop(w))
+    fits.insert(0, fits.pop(w))
+    ties = [i + (1 if i < w else 0) for i in ties]
+    other = next((r for r in rows[1:] if r.get("heldout") is not None), None)
+    how = ("lowest BIC" if w == 0 or other is None else
+           f"held-out modes check among near-ties (BIC {rows[0]['bic']:.3g} vs {other['bic']:.3g}, held-out "
+           f"chi2 {rows[0]['heldout']:.3g} vs {other['heldout']:.3g})")
+    st = _State(cx, fits[0][0], fits[0][1], rows[0], rows)
+    st.group = [rows[i] for i in ties]
+    _more_effects(cx, st)
+    return _effect_report(cx, st, rows, how, n_screened)
 
 
-def _explain(model, misfit, kinds, chi0, n_fit, suffix="", exclude=(), max_regional=4, others=None,
-             node_res=None):
-    """Screen the library on ``model`` from one linearization, fit the best ``n_fit`` nonlinearly.
-
-    Returns (rows, fits, n_screened) sorted by BIC; ``fits[i]`` = (candidate, fit dict); each row
-    keeps its linear rank (``linear_rank``)."""
-    ln = math.log(misfit.n_obs)
-    ranked = _screened(model, misfit, kinds, suffix, exclude, others, node_res)
-    chosen = _to_fit(model, ranked, n_fit, max_regional)
-    rows, fits = [], []
-    for k, r in enumerate(chosen):
-        _add_fit(rows, fits, r["cand"], misfit, chi0, ln, r, k)
-    rows, fits = _by_bic(rows, fits)
-    _refine_leading_patches(model, misfit, kinds, rows, fits, chi0, ln)
-    rows, fits = _by_bic(rows, fits)
-    _singles_of_small_patches(rows, fits, ranked, misfit, chi0, ln)
-    rows, fits = _by_bic(rows, fits)
-    return rows, fits, len(ranked)
+def _more_effects(cx, st):
+    """Further effects, then (two or more) exchange and elimination passes."""
+    further_effects(cx, st)
+    if len(st.keys) > 1:
+        xnote = exchange(cx, st)
+        bnote = eliminate(cx, st)
+        st.note += xnote + bnote
+        st.reset_model()
 
 
-def _screened(model, misfit, kinds, suffix, exclude, others, node_res):
-    """The library ranked by its linearized BIC (one linearization), keys in ``exclude`` and
-    repeated patches left out; patch seeds include the elements at the largest modal force residuals."""
-    cands = library(model, kinds, suffix=suffix)
-    seeds = ()
-    if node_res is not None and model.cells is not None and len(node_res) == model.nnodes:
-        cells = np.asarray(model.cells)
-        top = [int(n) for n in np.argsort(node_res)[::-1][:2]]
-        seeds = [int(e) for n in top for e in np.flatnonzero((cells == n).any(axis=1))[:2]]
-    ranked, _ev = screen(model, misfit, cands, kinds, suffix=suffix, others=others, seed_elements=seeds)
-    seen, uniq = set(exclude), []
-    for r in ranked:                                # patches grown from different seeds can coincide
-        if r["cand"].key not in seen:
-            seen.add(r["cand"].key)
-            uniq.append(r)
-    return uniq
+def discover(model: ParametricModel, data: ModalData, **options) -> DiscoveryReport:
+    with single_thread_blas():
+        return _discover(model, data, **options)
 
 
-def _must_fit(ranked, n_fit, max_regional):
-    """Screened rows fitted besides the best ``n_fit``: the best of every kind (the linearization ranks
-    kinds unevenly: a support release is linear in the compliance only near the clamp), every
-    released boundary set, the best two point releases (16 on models up to 500 DOF, where a fit is
-    cheap) and the best 16 joint releases (strong
-    releases are far outside the compliance linearization), and the best patches of each regional kind and family (compact
-    and grown separately: greedy growth finds where the linearization is most optimistic)."""
-    head = ranked[:n_fit]
-    best_of_kind = {}
-    for r in ranked:
-        best_of_kind.setdefault(r["cand"].kind, r)
-    extra = [r for r in best_of_kind.values() if r not in head]
-
-    def more(test, k=None):
-        rs = [r for r in ranked if test(r["cand"]) and r not in extra and r not in head]
-        extra.extend(rs if k is None else rs[:k])
-    more(lambda c: c.kind == "elastic_support" and c.compliance)
-    small = ranked[0]["cand"].base is None or ranked[0]["cand"].base.ndofs <= 500
-    more(lambda c: c.kind == "support_spring", 16 if small else 2)     # (small models: dense solves, cheap)
-    more(lambda c: c.kind == "joint_flexibility", 16)   # (frames: few sites, releases far from linear)
-    for kind in ("regional_stiffness_change", "regional_mass_change"):
-        for compact in (True, False):
-            more(lambda c: c.kind == kind and c.meta.get("compact", False) == compact, max_regional // 2)
-    return extra
+discover.__doc__ = _discover.__doc__
+discover.__wrapped__ = _discover
+discover.KINDS = KINDS
 
 
-def _to_fit(model, ranked, n_fit, max_regional):
-    """The screened rows to fit nonlinearly, in order: the best ``n_fit`` and :func:`_must_fit`; at
-    most ``max_regional // 2`` patches per kind and family; a missing member that makes a mechanism
-    is skipped; an element whose stiffness change is chosen is also tried removed (a removal is far
-    outside the linearization)."""
-    missing = {r["cand"].location: r for r in ranked if r["cand"].kind == "missing_member"}
-    extra = _must_fit(ranked, n_fit, max_regional)
-    n_total = n_fit + len(extra)
-    chosen, nreg, picked, nz0 = [], {}, set(), []
+# ------------------------------------------------------------------ reports
+def _cost(cx, exact=0):
+    return dict(base_points=len(cx.all_points), solves=int(sum(p.n_solves for p in cx.all_points)),
+                exact_evaluations=int(exact), seconds=float(time.perf_counter() - cx.t0))
 
-    def mechanism(c):
+
+def _report(cx, **kw):
+    kw.setdefault("node_residuals", cx.node_res)
+    kw.setdefault("chi2_critical", cx.crit)
+    kw.setdefault("n_observations", cx.n_obs)
+    kw.setdefault("fixed_dof_sensors", cx.on_fixed)
+    kw.setdefault("chi2_before", cx.chi0)
+    return DiscoveryReport(**kw)
+
+
+def _agree_report(cx):
+    z = cx.zmax(cx.ev0)
+    msg = (f"no missing effect: chi2 = {cx.chi0:.3g} <= {cx.crit:.3g} (the {100 * cx.opt['confidence']:g} % quantile "
+           f"for {cx.n_obs} observations) and the largest frequency error is {z:.2g} sigma <= {cx.zcrit:.2g}: "
+           f"the noise explains the gap")
+    st, why = status(cx, cx.ev0)
+    return _report(cx, effect=None, updated_model=cx.model, update_result=cx.base, candidates=(),
+                   chi2_after=cx.chi0, message=msg + cx.fixed_note, verdict="no missing effect", agrees=True,
+                   status=st, status_reason=why, cost=_cost(cx))
+
+
+def _none_report(cx, msg, cands=()):
+    """The report without an effect: not explained (where the residual is, the best candidates)."""
+    nxt = "; ".join(f"{short(c['kind'], c['location'])} would explain {100 * max(0.0, c['explained']):.0f} %"
+                    for c in list(cands)[:cx.opt["n_runner_up"]] if not c.get("null"))
+    from .verdict import above
+    verdict = (f"the data are not explained by one effect of the library ({above(cx, cx.ev0)}); the "
+               f"residual concentrates at {top_nodes(cx.model, cx.node_res)}" + (f"; best candidates: {nxt}" if nxt else ""))
+    st, why = status(cx, cx.ev0, timed_out=cx.out_of_time())
+    return _report(cx, effect=None, updated_model=cx.model, update_result=cx.base, candidates=tuple(cands),
+                   chi2_after=cx.chi0, message=msg + " " + verdict + "." + cx.fixed_note, verdict=verdict,
+                   status=st, status_reason=why, cost=_cost(cx))
+
+
+def _tie_report(cx, rows, fits, w, ties):
+    verdict = tie_words(cx, rows, fits, w, ties)
+    tied = tuple(rows[i] for i in [w] + list(ties))
+    st, why = status(cx, cx.ev0, tie=True)
+    return _report(cx, effect=None, updated_model=cx.model, update_result=cx.base, candidates=tuple(rows),
+                   chi2_after=cx.chi0, message="not identifiable: " + verdict + "." + cx.fixed_note, verdict=verdict,
+                   status=st, status_reason=why + f": {len(tied)} candidates", ties=tied, cost=_cost(cx))
+
+
+def _final_check(cx, st):
+    """The model with the effects, evaluated on itself. On large models (reduced fits) a Gauss-Newton
+    polish follows -- exact residuals of the built model, the joint reduced family's Jacobian --
+    when the reduced fit was off by more than 1 % of chi2 (+ 0.1), or when noise-free data are not
+    yet fitted to their floor."""
+    from .verdict import _at_floor
+    point, ev = st.current(cx)
+    n_exact = 1
+    chi = float(ev["chi2"])
+    off = abs(chi - st.chi1) > 0.01 * st.chi1 + 0.1
+    if not cx.point.dense and (off or (not cx.has_std and not _at_floor(cx, chi))):
         try:
-            if not nz0:
-                nz0.append(_n_zero(model))
-            return _n_zero(c.build(0.0)) > nz0[0]      # a mechanism: not a plausible missing member
-        except (ValueError, RuntimeError, np.linalg.LinAlgError):
-            return True
-    for r in ranked[:n_fit] + extra + ranked[n_fit:]:
-        c = r["cand"]
-        if c.key in picked:
-            continue
-        if c.kind.startswith("regional"):
-            fam = (c.kind, c.meta.get("compact", False))
-            if nreg.get(fam, 0) >= max_regional // 2:
-                continue
-            nreg[fam] = nreg.get(fam, 0) + 1
-        if c.kind == "missing_member" and mechanism(c):
-            continue
-        chosen.append(r)
-        picked.add(c.key)
-        m = missing.get(c.location) if c.kind == "stiffness_change" else None
-        if m is not None and m["cand"].key not in picked and not mechanism(m["cand"]):
-            chosen.append(m)
-            picked.add(m["cand"].key)
-        if len(chosen) >= n_total:
+            k = _polish(cx, st, ev)
+            n_exact += k
+            if k:
+                point, ev = st.current(cx)
+                st.note += f"; strengths polished on the model itself ({k} eigen-solutions)"
+        except ERRORS:
+            pass
+    st.chi1 = float(ev["chi2"])
+    return point, ev, n_exact
+
+
+def _polish(cx, st, ev, n_steps=3):
+    """Gauss-Newton steps in the effects' search variables: exact residual of the built model (a base
+    point each: the last one serves the report), the Jacobian of the joint reduced family (forward
+    differences). Changes ``st`` when a step lowers chi2; returns the number of exact evaluations."""
+    from .effects import _joint_make
+    from .verdict import _at_floor
+    _, probe = compose(cx.model, st.keys, st.values)
+    free = [i for i, c in enumerate(probe) if c.n_params]
+    if not free:
+        return 0
+    make = _joint_make(cx, st.keys)
+    e, k = ev, 0
+    for _ in range(n_steps):
+        vals = list(st.values)
+        x = np.array([probe[i].var(vals[i]) for i in free])
+        r0 = cx.misfit.evaluate(make(vals))["res"]
+        cols = []
+        for a, i in enumerate(free):
+            h = 1e-5 * (probe[i].hi - probe[i].lo)
+            v1 = list(vals)
+            v1[i] = probe[i].value(x[a] + h)
+            cols.append((cx.misfit.evaluate(make(v1))["res"] - r0) / h)
+        dx = np.linalg.lstsq(np.column_stack(cols), -e["res"], rcond=1e-12)[0]
+        xn = np.clip(x + dx, [probe[i].lo for i in free], [probe[i].hi for i in free])
+        for a, i in enumerate(free):
+            st.values[i] = probe[i].value(float(xn[a]))
+        st.reset_model()
+        _, en = st.current(cx)
+        k += 1
+        if en["chi2"] >= e["chi2"]:
+            st.values = vals                      # (back: the step did not help)
+            st.reset_model()
+            k += 1
+            st.current(cx)
             break
-    return chosen
+        slow = en["chi2"] > 0.5 * e["chi2"]        # (a model error, not the reduced fit's: stop)
+        e = en
+        if cx.has_std or slow or _at_floor(cx, float(e["chi2"])):
+            break
+    return k
 
 
-def _add_fit(rows, fits, cand, misfit, chi0, ln, lin, rank, s_lin=None, **extra):
-    """Fit ``cand``'s strength (from the linear prediction) and append its row and fit."""
-    f = fit1d(cand, misfit, lin["s_lin"] if s_lin is None else s_lin)
-    if np.isfinite(f["chi2"]):
-        rows.append(dict(_row(cand, f, chi0, ln, lin), linear_rank=rank, **extra))
-        fits.append((cand, f))
-        return f
-    return None
+def _effect_report(cx, st, rows, how, n_screened):
+    """(6) The updated model, its correlation, the effects in words and the gap before / after."""
+    model = cx.model
+    point, ev, n_exact = _final_check(cx, st)
+    _, cands = compose(model, st.keys, st.values)
+    final = st.cur
+    res = correlation(final, cx.data, point)
+    params, changes = _changes(model, final, cands)
+    res = dataclasses.replace(res, initial_model=model, parameters=params or list(res.parameters),
+                              changes=changes, method="discover", message=f"discover: {st.note}")
+    res = _with_before(res, cx.base)
+    explained = float(np.clip((cx.chi0 - st.chi1) / cx.gap, 0.0, 1.0))
+    effects = _effects_of(cx, cands, st.values, st.chi1, rows, st.all_rows)
+    node_res = st.node_scores if st.node_scores is not None else cx.node_res
+    if final.ndofs <= 500:
+        node_res = node_residuals(final, res=res)
+    verdict = effect_words(cx, effects, ev, explained, rows, node_res, final)
+    if st.group:
+        verdict += ("; the data cannot tell it from " + ", ".join(short(r["kind"], r["location"]) for r in st.group)
+                    + " next to it")
+    capped = len(st.keys) >= cx.opt["max_effects"]
+    code, why = status(cx, ev, capped=capped, timed_out=cx.out_of_time())
+    msg = (verdict + f". Chosen by {how} among {n_screened} screened candidates; chi2 {cx.chi0:.3g} -> "
+           f"{st.chi1:.3g} (no-effect threshold {cx.crit:.3g}), {st.note}{_heldout_text(st)}; runner-up: "
+           + (f"{short(rows[1]['kind'], rows[1]['location'])} (BIC {rows[1]['bic']:.3g} vs {rows[0]['bic']:.3g})"
+              if len(rows) > 1 else "none") + _equivalent_text(effects) + "." + cx.fixed_note)
+    return _report(cx, effect=effects[0], updated_model=final, update_result=res, candidates=tuple(st.all_rows),
+                   node_residuals=node_res, chi2_after=st.chi1, message=msg, effects=tuple(effects),
+                   explained=explained, verdict=verdict, agrees=False, status=code, status_reason=why,
+                   ties=tuple(st.group), cost=_cost(cx, n_exact))
 
 
-def _by_bic(rows, fits):
-    order = sorted(range(len(rows)), key=lambda i: (rows[i]["null"], rows[i]["bic"]))
-    return [rows[i] for i in order], [fits[i] for i in order]
+def _heldout_text(st):
+    if st.chosen[0].get("heldout") is None or len(st.keys) != 1:
+        return ""
+    hf = np.abs(np.asarray(st.chosen[0].get("heldout_frequency_error", [np.nan]), dtype=float))
+    if not np.any(np.isfinite(hf)):
+        return ""
+    return (f"; held-out modes: chi2 {st.chosen[0]['heldout']:.3g}, largest predicted frequency error "
+            f"{100 * np.nanmax(hf):.3g} %")
 
 
-def _refine_leading_patches(model, misfit, kinds, rows, fits, chi0, ln):
-    """The best patch of each regional kind among the leading three candidates is refined by a
-    linearized local search (:func:`.screening.refine_patch`); the refined patch is appended."""
-    done = set()
-    for i in range(min(3, len(rows))):
-        c, f = fits[i]
-        if c.kind.startswith("regional") and c.kind not in done and not rows[i]["null"]:
-            done.add(c.kind)
-            try:
-                c2, f2 = refine_patch(model, misfit, c, f, kinds, fit1d)
-            except (ValueError, RuntimeError, np.linalg.LinAlgError):
-                continue
-            if c2 is not c:
-                rows.append(dict(_row(c2, f2, chi0, ln, dict(chi_lin=np.nan)), linear_rank=len(rows), refined=True))
-                fits.append((c2, f2))
+def _equivalent_text(effects):
+    eq = [EQUIVALENT[e.kind] for e in effects if e.kind in EQUIVALENT]
+    return f"; equivalently (modal data cannot tell them apart): {', '.join(eq)}" if eq else ""
 
 
-def _singles_of_small_patches(rows, fits, ranked, misfit, chi0, ln):
-    """Small leading patches (<= 4 elements): their single elements are fitted too (a patch of one is
-    the element kind)."""
-    have = {c.key for c, _ in fits}
-    by_key = {r["cand"].key: r for r in ranked}
-    for i in range(min(3, len(rows))):
-        c, _f = fits[i]
-        if c.kind.startswith("regional") and len(c.elements) <= 4:
-            single = "stiffness_change" if c.kind == "regional_stiffness_change" else "mass_change"
-            for e in c.elements:
-                r = by_key.get((single, (int(e),)))
-                if r is None or r["cand"].key in have:
-                    continue
-                have.add(r["cand"].key)
-                _add_fit(rows, fits, r["cand"], misfit, chi0, ln, r, len(rows))
+def _with_before(res, base):
+    """``res`` with its *before* fields taken from ``base`` (the analytical model's correlation)."""
+    return dataclasses.replace(
+        res, frequency_error_before=base.frequency_error_before, frequencies_before=base.frequencies_before,
+        mac_before=base.mac_before, pairs_before=base.pairs_before, unpaired_before=base.unpaired_before)
 
 
-def _choose(rows, fits, misfit, tie_bic, n_heldout):
-    """Held-out check of the non-null candidates within ``tie_bic`` of the best BIC; the winner is the
-    smallest ``bic + heldout`` among them. Returns its index (None when every candidate is null)."""
-    ok = [i for i in range(len(rows)) if not rows[i]["null"]]
-    for r in rows:
-        r.setdefault("heldout", None)
-    if not ok:
-        return None
-    best = rows[ok[0]]["bic"]
-    tested = [i for i in ok if rows[i]["bic"] <= best + tie_bic][:max(1, n_heldout)]
-    for i in tested:
-        rows[i].update(heldout(fits[i][0], misfit, fits[i][1]))
-    return min(tested, key=lambda i: rows[i]["bic"] + rows[i]["heldout"])
-
-
-def _rebuild(base, kind, location, suffix, elements=()):
-    if kind.startswith("regional"):
-        return regional_candidate(base, kind, elements, suffix)
-    cs = library(base, [kind], suffix=suffix, with_directions=False, only={(kind, tuple(location))})
-    if not cs:
-        raise ValueError(f"cannot rebuild {kind} at {location}")
-    return cs[0]
-
-
-def _compose(model, keys, values):
-    """``model`` with effects ``keys`` ((kind, location, suffix, elements)) at strengths ``values``."""
-    m, cs = model, []
-    for (kind, loc, sfx, els), v in zip(keys, values):
-        c = _rebuild(m, kind, loc, sfx, els)
-        m = c.build(v)
-        cs.append(c)
-    return m, cs
-
-
-def _joint_fit(model, keys, values, misfit):
-    """Gauss-Newton on all strengths together (search variables of each effect). Returns
-    (chi2, values, evaluate dict)."""
-    _, probe = _compose(model, keys, values)
-    free = [i for i, c in enumerate(probe) if c.n_params]
-
-    def vals_of(x):
-        v = list(values)
-        for i, xi in zip(free, x):
-            v[i] = probe[i].value(float(xi))
-        return v
-    F = Evaluator(misfit, lambda x: _compose(model, keys, vals_of(x))[0])
-    x0 = [probe[i].var(values[i]) for i in free]
-    lin = _additive(model, keys)
-    if lin is not None:
-        # all effects exact-linear on the model's own DOF: K = K0 + sum t_k dK_k (no model builds)
-        K0, M0 = model.K(), model.M()
-
-        def make(x):
-            v = vals_of(x)
-            K, M = K0, M0
-            for c, t in zip(lin, v):
-                t = -1.0 if c.n_params == 0 else t
-                if c.dK is not None:
-                    K = K + t * c.dK
-                if c.dM is not None:
-                    M = M + t * c.dM
-            return (K, M, model)
-        F = Evaluator(misfit, make)
-    if not free:
-        e = F([0.0])
-        return (np.inf if e is None else e["chi2"]), list(values), e
-    lo = np.array([probe[i].lo for i in free], dtype=float)
-    hi = np.array([probe[i].hi for i in free], dtype=float)
-    # the package's bounded LM on the candidates' objective (finite-difference Jacobian in the
-    # search variables: one evaluation per strength, cheaper than r factorizations for the few
-    # strengths of a joint fit)
-    obj = CandidateMisfit(misfit, F.make, len(free), h=1e-5 * (hi - lo))
-    start = obj.at(np.clip(np.asarray(x0, dtype=float), lo, hi))
-    if not np.isfinite(start.cost):
-        return np.inf, list(values), None
-    out = levenberg_marquardt(obj, start.x, np.arange(len(free)), lo, hi, 10, 1e-10, start=start)
-    p = out["point"]
-    return float(p.state["chi2"]), vals_of(p.x), p.state
-
-
-def _effect_jacobian(model, keys, values, misfit):
-    """Residual derivatives (n_res, m) with respect to the search variables of the effects in place
-    (forward differences on the composed model)."""
-    _, probe = _compose(model, keys, values)
-    free = [i for i, c in enumerate(probe) if c.n_params]
-    if not free:
-        return None
-    e0 = misfit.evaluate(_compose(model, keys, values)[0])
-    cols = []
-    for i in free:
-        c = probe[i]
-        x = c.var(values[i])
-        h = 1e-5 * (c.hi - c.lo)
-        xh = x + h if x + h <= c.hi else x - h
-        vv = list(values)
-        vv[i] = c.value(xh)
-        try:
-            e = misfit.evaluate(_compose(model, keys, vv)[0])
-        except (ValueError, RuntimeError, np.linalg.LinAlgError):
-            continue
-        cols.append((e["res"] - e0["res"]) / (xh - x))
-    return np.column_stack(cols) if cols else None
-
-
-def _additive(model, keys):
-    """Candidates of ``keys`` with directions on ``model`` when every effect is exact-linear there and
-    no two act on the same element (their changes then add up); else None."""
-    out, used = [], set()
-    for kind, loc, sfx, els in keys:
-        if kind.startswith("regional"):
-            single = "stiffness_change" if kind == "regional_stiffness_change" else "mass_change"
-            parts = library(model, [single], with_directions=True, only={(single, (int(e),)) for e in els})
-            if len(parts) != len(els) or not all(p.exact for p in parts):
-                return None
-            c = regional_candidate(model, kind, els, sfx)
-            c.dK = None if parts[0].dK is None else sum((p.dK for p in parts[1:]), parts[0].dK)
-            c.dM = None if parts[0].dM is None else sum((p.dM for p in parts[1:]), parts[0].dM)
-        else:
-            cs = library(model, [kind], suffix=sfx, with_directions=True, only={(kind, tuple(loc))})
-            if not cs or not cs[0].exact:
-                return None
-            c = cs[0]
-        e = set(c.elements)
-        if e & used:
-            return None
-        used |= e
-        out.append(c)
+def _effects_of(cx, cands, values, chi1, rows, all_rows):
+    """The Effect objects (words, magnitude, runners-up) of the chosen candidates."""
+    n = cx.opt["n_runner_up"]
+    out = []
+    for k, (c, v) in enumerate(zip(cands, values)):
+        mag = -1.0 if c.kind == "missing_member" else float(v)
+        desc, unit = describe(c.kind, c.location, mag, cx.model, cx.units, c.meta, c.elements)
+        src = rows if k == 0 else [x for x in all_rows if x.get("effect") == k + 1]
+        runners = tuple(dict(kind=x["kind"], location=list(x["location"]), bic=float(x["bic"]),
+                             explained=float(x["explained"]),
+                             heldout=None if x.get("heldout") is None else float(x["heldout"]))
+                        for x in src[1:1 + n])
+        out.append(Effect(kind=c.kind, location=tuple(c.location), magnitude=mag, units=unit, description=desc,
+                          score=float(max(0.0, 1.0 - chi1 / cx.chi0)), parameter=c.param, runner_up=runners))
     return out
 
 
@@ -601,420 +706,3 @@ def _changes(model, final, effects):
             params.append(c.param)
     return params, changes
 
-
-def _magnitude(cand, value):
-    return -1.0 if cand.kind == "missing_member" else float(value)
-
-
-def _share(x):
-    p = 100.0 * x
-    return f"{p:.0f} %" if p < 99 or p == 100 else f"{p:.4g} %"
-
-
-def _top_nodes(model, node_res, k=3):
-    order = [int(n) for n in np.argsort(node_res)[::-1][:k]]
-    out = []
-    for n in order:
-        xy = "" if model.points is None else " (" + ", ".join(f"{c:.3g}" for c in np.asarray(model.points)[n]) + ")"
-        out.append(f"node {n}{xy}")
-    return ", ".join(out)
-
-
-def _model_units(model, units):
-    if units is not None:
-        return tuple(units) if units else None
-    u = (model.meta or {}).get("units")
-    return tuple(u) if u else None
-
-
-# ------------------------------------------------------------------ main
-def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | None = None,
-             n_locations: int = 6, frequency_tol: float = 1e-3, shape_tol: float = 1e-2,
-             confidence: float = 0.999, min_evidence: float = 10.0, max_iter: int = 30,
-             units: tuple | None = None, n_runner_up: int = 3, widen: bool = True,
-             tie_bic: float = 10.0, n_heldout: int = 6, max_effects: int = 2,
-             n_joint: int = 4, n_fit: int = 8) -> DiscoveryReport:
-    """Find the effect the model is missing, name it, add it and update it.
-
-    Parameters
-    ----------
-    model : ParametricModel
-        The analytical model (never modified). Nothing about the truth is passed in.
-    data : ModalData
-        Measured modes. Sensors as ``(node, dof_name)`` labels or as integer free-DOF indices of
-        ``model`` (resolved to labels once, here). Rigid-body (0 Hz) modes are ignored. A sensor
-        may sit on a DOF the model fixes: if it moves beyond the noise, that is evidence that the
-        support moves (``report.fixed_dof_sensors`` lists such sensors).
-    kinds : sequence of str, optional
-        Effect kinds to consider (default: all of :data:`KINDS` that apply to the model).
-    n_locations : int
-        Number of nodes of largest modal force residual named in the words when the data are not
-        explained (every node and element is screened regardless).
-    frequency_tol, shape_tol : float
-        Standard deviations assumed when the data carry none: relative frequency error, and
-        shape error relative to each mode's largest measured entry.
-    confidence : float
-        The data agree with the model when ``chi2 <= chi2.ppf(confidence, n_obs)``.
-    min_evidence : float
-        The winner must lower the BIC by at least this much against the analytical model.
-    max_iter : int
-        Kept for compatibility (the effect's strength is fitted by Gauss-Newton to convergence).
-    units : (force, length), optional
-        Unit names for the descriptions. Default: the model's ``meta["units"]`` if it states
-        them, else magnitudes without unit names. The paper's examples use ``("lbf", "in")``.
-    n_runner_up : int
-        How many runner-up candidates the effect lists.
-    widen : bool
-        Kept for compatibility (every node and element is screened from the linearization).
-    tie_bic : float
-        Candidates within this BIC of the best get the held-out modes check (at most
-        ``n_heldout``); the winner among them is the smallest ``bic + heldout``.
-    max_effects : int
-        After adding an effect, screen again on the updated model and add a further effect when
-        the remaining misfit is beyond the noise, the new effect lowers the BIC by
-        ``min_evidence`` and its held-out misfit is below the current one (1 = one effect).
-    n_joint : int
-        For a further effect, the best ``n_joint`` candidates are refitted together with the
-        strengths of the effects already found.
-    n_fit : int
-        Candidates fitted nonlinearly after the linearized screening (per effect).
-
-    Returns
-    -------
-    DiscoveryReport
-
-    Examples
-    --------
-    Data from the model itself: nothing is missing.
-
-    >>> import skfem_update as su
-    >>> model = su.paper_cantilever2d()
-    >>> data = su.ModalData.from_model(model, modes=range(3), dofs=[(5, "uy"), (12, "uy"), (20, "uy")])
-    >>> rep = su.discover(model, data)
-    >>> rep.effect is None, rep.summary()["effect"]
-    (True, 'no missing effect')
-    """
-    kinds = _check_options(model, data, kinds, n_locations, confidence, max_effects, n_fit)
-    cx = _context(model, data, kinds, frequency_tol, shape_tol, confidence, _model_units(model, units))
-    cx.opt = dict(n_fit=n_fit, n_joint=n_joint, min_evidence=min_evidence, n_runner_up=n_runner_up,
-                  tie_bic=tie_bic, n_heldout=n_heldout, max_effects=max_effects)
-    ok, _, zmax = _consistent(cx.misfit, model, cx.crit, cx.zcrit)
-    if ok:
-        return _none_report(cx, f"no missing effect: chi2 = {cx.chi0:.3g} <= {cx.crit:.3g} (the "
-                                f"{100 * confidence:g} % quantile for {cx.n_obs} observations) and the largest "
-                                f"frequency error is {zmax:.2g} sigma <= {cx.zcrit:.2g}: the noise explains the gap",
-                            agrees=True)
-    # (3) explain: one linearization screens the library, the best few are fitted
-    rows, fits, n_screened = _explain(model, cx.misfit, kinds, cx.chi0, n_fit, node_res=cx.node_res)
-    if not rows:
-        return _none_report(cx, f"not explained: no candidate effect of kinds {list(kinds)} applies to this model "
-                                f"or could be evaluated.")
-    w = _choose(rows, fits, cx.misfit, tie_bic, n_heldout)
-    if w is None or rows[w]["bic"] > cx.chi0 - min_evidence:
-        b = rows[0]
-        return _none_report(cx, f"not explained: the best candidate ({short(b['kind'], b['location'])}) lowers "
-                                f"chi2 from {cx.chi0:.3g} to {b['chi2']:.3g} only"
-                                f"{' (with no change of the model)' if b['null'] else ''}.", rows)
-    rows.insert(0, rows.pop(w))
-    fits.insert(0, fits.pop(w))
-    how = ("lowest BIC" if w == 0 else
-           f"held-out modes check among near-ties (BIC {rows[0]['bic']:.3g} vs best {rows[1]['bic']:.3g}, held-out "
-           f"chi2 {rows[0]['heldout']:.3g} vs {rows[1]['heldout']:.3g})")
-    # (4) name, (5) add at the fitted strength (that fit is the update of its one parameter)
-    cand, fit = fits[0]
-    st = types.SimpleNamespace(keys=[(cand.kind, tuple(cand.location), "", tuple(cand.elements))],
-                               values=[fit["value"] if cand.n_params else -1.0], chi1=float(fit["chi2"]),
-                               press=rows[0]["heldout"], chosen=[rows[0]], all_rows=list(rows),
-                               note=f"strength fitted by Gauss-Newton on the misfit ({fit['evaluations']} "
-                                    f"eigen-solutions)")
-    st.cur = cand.build(st.values[0])
-    _further_effects(cx, st)
-    if len(st.keys) > 1:
-        # exchange passes (with the later effects in place, is there a better first one?), elimination
-        st.keys, st.values, st.chi1, st.chosen, xnote = _exchange(
-            model, cx.misfit, kinds, cx.chi0, n_fit, n_joint, st.keys, st.values, st.chi1, min_evidence, cx.ln,
-            st.chosen)
-        st.keys, st.values, st.chi1, st.chosen, bnote = _eliminate(model, cx.misfit, st.keys, st.values, st.chi1,
-                                                                   st.chosen, cx.ln)
-        st.note += xnote + bnote
-    return _effect_report(cx, st, rows, how, n_screened)
-
-
-def _check_options(model, data, kinds, n_locations, confidence, max_effects, n_fit):
-    """Validated effect kinds (ValueError naming the bad argument)."""
-    if not isinstance(model, ParametricModel):
-        raise ValueError(f"discover needs a ParametricModel, got {type(model).__name__}")
-    if not isinstance(data, ModalData):
-        raise ValueError(f"discover needs a ModalData, got {type(data).__name__}")
-    kinds = tuple(KINDS) if kinds is None else tuple(kinds)
-    unknown = sorted(set(kinds) - set(KINDS))
-    if unknown:
-        raise ValueError(f"unknown effect kinds {unknown}; known: {list(KINDS)}")
-    if n_locations < 0:
-        raise ValueError(f"n_locations must be >= 0, got {n_locations}")
-    if not 0 < confidence < 1:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    if max_effects < 1:
-        raise ValueError(f"max_effects must be >= 1, got {max_effects}")
-    if n_fit < 1:
-        raise ValueError(f"n_fit must be >= 1, got {n_fit}")
-    return kinds
-
-
-def _context(model, data, kinds, frequency_tol, shape_tol, confidence, units):
-    """Steps (1) correlate and (2) localize: labels, misfit, thresholds, sensors on fixed DOF, the
-    expansion on the analytical model and the node residuals (a namespace shared by the steps)."""
-    data = labelled(data, model)                 # integer DOF -> labels, once, against the input model
-    misfit = Misfit(data, frequency_tol, shape_tol)
-    n_obs = misfit.n_obs
-    zcrit = float(_norm.ppf(1.0 - (1.0 - confidence) / (2.0 * n_obs)))     # Bonferroni over observations
-    on_fixed = _fixed_sensors(model, data, misfit, zcrit)
-    if len(on_fixed) == len(data.dofs):
-        raise ValueError("every sensor sits on a DOF the model fixes; nothing to correlate")
-    fixed_note = ""
-    if on_fixed:
-        fixed_note = " Sensors on DOF the model fixes (predicted motion 0, kept in the misfit, left out of the " \
-                     "expansion): " + ", ".join(
-                         f"{tuple(f['dof'])} moves {100 * f['max_relative_motion']:.3g} % of the mode's largest "
-                         f"entry ({f['max_sigma']:.3g} sigma{', beyond the noise: support motion' if f['moving'] else ''})"
-                         for f in on_fixed) + "."
-    base = _correlate(model, data)
-    chi0 = float(misfit(model))
-    return types.SimpleNamespace(model=model, data=data, kinds=kinds, misfit=misfit, n_obs=n_obs,
-                                 ln=math.log(n_obs), crit=float(_chi2.ppf(confidence, n_obs)), zcrit=zcrit,
-                                 on_fixed=on_fixed, fixed_note=fixed_note, base=base, chi0=chi0,
-                                 node_res=_node_residuals(model, base), gap=max(chi0 - n_obs, 1e-300), units=units)
-
-
-def _none_report(cx, msg, cands=(), agrees=False):
-    """The report without an effect: "no missing effect", or not explained (where the residual is)."""
-    if agrees:
-        verdict = "no missing effect"
-    else:
-        nxt = "; ".join(f"{short(c['kind'], c['location'])} would explain {100 * max(0.0, c['explained']):.0f} %"
-                        for c in list(cands)[:cx.opt["n_runner_up"]] if not c.get("null"))
-        verdict = (f"the data are not explained by one effect of the library ({_above(cx, cx.model)}); the "
-                   f"residual concentrates at {_top_nodes(cx.model, cx.node_res)}"
-                   + (f"; best candidates: {nxt}" if nxt else ""))
-    return DiscoveryReport(effect=None, updated_model=cx.model, update_result=cx.base, candidates=tuple(cands),
-                           node_residuals=cx.node_res, chi2_before=cx.chi0, chi2_after=cx.chi0,
-                           chi2_critical=cx.crit, n_observations=cx.n_obs,
-                           message=msg + ("" if agrees else " " + verdict + ".") + cx.fixed_note,
-                           fixed_dof_sensors=cx.on_fixed, explained=0.0, verdict=verdict, agrees=agrees)
-
-
-def _above(cx, model):
-    """Why ``model`` is not consistent with the data, in words (chi2 or a frequency beyond the noise)."""
-    _, J, z = _consistent(cx.misfit, model, cx.crit, cx.zcrit)
-    if J > cx.crit:
-        return f"chi2 {J:.3g} > threshold {cx.crit:.3g}"
-    return (f"chi2 {J:.3g} <= threshold {cx.crit:.3g}, but the largest frequency error is {z:.2g} sigma > "
-            f"{cx.zcrit:.2g}")
-
-
-def _further_effects(cx, st):
-    """Further effects: screen again on the model with the effects so far (``st``, changed in place),
-    refit all strengths jointly; add one when it lowers the BIC by ``min_evidence`` and its held-out
-    misfit is below the current one."""
-    model, misfit, o = cx.model, cx.misfit, cx.opt
-    while len(st.keys) < o["max_effects"] and not _consistent(misfit, st.cur, cx.crit, cx.zcrit)[0]:
-        sfx = f"_{len(st.keys) + 1}"
-        try:
-            r2, f2, _ = _explain(st.cur, misfit, cx.kinds, cx.chi0, o["n_fit"], suffix=sfx,
-                                 exclude=[(k, l) for k, l, _, _ in st.keys],
-                                 others=_effect_jacobian(model, st.keys, st.values, misfit))
-        except (ValueError, RuntimeError, np.linalg.LinAlgError):
-            return
-        pairs = [(r, f) for r, f in zip(r2, f2) if not r["null"]]
-        if not pairs:
-            return
-        r, c2, k2, vv = _best_joint(cx, st, pairs, sfx)
-        prev_model, _ = _compose(model, st.keys, vv[:-1])
-        c2b = _rebuild(prev_model, c2.kind, c2.location, sfx, c2.elements)
-        e2 = misfit.evaluate(c2b.build(vv[-1]))
-        r.update(heldout(c2b, misfit, dict(s=c2b.var(vv[-1]) if c2b.n_params else 0.0, value=vv[-1], e=e2,
-                                           J=None, chi2=e2["chi2"])))
-        if not (r["bic"] <= st.chi1 - o["min_evidence"] and r["heldout"] < st.press):
-            st.note += (f"; no further effect (best {short(r['kind'], r['location'])}: BIC {r['bic']:.3g} vs "
-                        f"chi2 {st.chi1:.3g} of the model so far, held-out chi2 {r['heldout']:.3g} vs "
-                        f"{st.press:.3g})")
-            return
-        st.keys.append(k2)
-        st.values = list(vv)
-        st.cur, _ = _compose(model, st.keys, st.values)
-        st.chi1, st.press = float(r["chi2"]), r["heldout"]
-        st.chosen.append(r)
-        st.all_rows += [dict(x, effect=len(st.keys)) for x, _ in pairs[:max(1, o["n_runner_up"] + 1)]]
-        st.note += f"; effect {len(st.keys)}: strengths refitted jointly"
-
-
-def _best_joint(cx, st, pairs, sfx):
-    """Joint refits of the best candidates by the joint linear screening and by their conditional
-    fits; returns (row, candidate, key, strengths) of the lowest joint BIC."""
-    n_joint = cx.opt["n_joint"]
-    lin_first = sorted(range(len(pairs)), key=lambda i: pairs[i][0]["linear_rank"])[:n_joint]
-    best = None
-    for i in dict.fromkeys(lin_first + list(range(min(n_joint, len(pairs))))):
-        r, (c2, fit2) = pairs[i]
-        k2 = (c2.kind, tuple(c2.location), sfx, tuple(c2.elements))
-        v2 = fit2["value"] if c2.n_params else -1.0
-        J, vv, _e = _joint_fit(cx.model, st.keys + [k2], st.values + [v2], cx.misfit)
-        r.update(conditional_chi2=r["chi2"], chi2=J, joint_strengths=vv, bic=J + _penalty(c2, cx.ln),
-                 explained=1.0 - J / cx.chi0)
-        if best is None or r["bic"] < best[0]["bic"]:
-            best = (r, c2, k2, vv)
-    return best
-
-
-def _effects_of(cx, cands, values, chi1, rows, all_rows):
-    """The Effect objects (words, magnitude, runners-up) of the chosen candidates."""
-    n = cx.opt["n_runner_up"]
-    out = []
-    for k, (c, v) in enumerate(zip(cands, values)):
-        mag = _magnitude(c, v)
-        desc, unit = describe(c.kind, c.location, mag, cx.model, cx.units, c.meta, c.elements)
-        src = rows if k == 0 else [x for x in all_rows if x.get("effect") == k + 1]
-        runners = tuple(dict(kind=x["kind"], location=list(x["location"]), bic=float(x["bic"]),
-                             explained=float(x["explained"]),
-                             heldout=None if x.get("heldout") is None else float(x["heldout"]))
-                        for x in src[1:1 + n])
-        out.append(Effect(kind=c.kind, location=tuple(c.location), magnitude=mag, units=unit, description=desc,
-                          score=float(max(0.0, 1.0 - chi1 / cx.chi0)), parameter=c.param, runner_up=runners))
-    return out
-
-
-def _effect_report(cx, st, rows, how, n_screened):
-    """(6) The updated model, its correlation, the effects in words and the gap before / after."""
-    model = cx.model
-    final, cands = _compose(model, st.keys, st.values)
-    res = _correlate(final, cx.data)
-    params, changes = _changes(model, final, cands)
-    res = dataclasses.replace(res, initial_model=model, parameters=params or list(res.parameters),
-                              changes=changes, method="discover", message=f"discover: {st.note}")
-    res = _with_before(res, cx.base)
-    explained = float(np.clip((cx.chi0 - st.chi1) / cx.gap, 0.0, 1.0))
-    effects = _effects_of(cx, cands, st.values, st.chi1, rows, st.all_rows)
-    verdict = _verdict(cx, effects, final, res, explained, rows)
-    heldtxt = ""
-    if st.chosen[0].get("heldout") is not None and len(st.keys) == 1:
-        hf = np.abs(np.asarray(st.chosen[0]["heldout_frequency_error"], dtype=float))
-        if np.any(np.isfinite(hf)):
-            heldtxt = (f"; held-out modes: chi2 {st.chosen[0]['heldout']:.3g}, largest predicted frequency error "
-                       f"{100 * np.nanmax(hf):.3g} %")
-    eq = [EQUIVALENT[e.kind] for e in effects if e.kind in EQUIVALENT]
-    msg = (verdict + f". Chosen by {how} among {n_screened} screened candidates; chi2 {cx.chi0:.3g} -> "
-           f"{st.chi1:.3g} (no-effect threshold {cx.crit:.3g}), {st.note}{heldtxt}; runner-up: "
-           + (f"{short(rows[1]['kind'], rows[1]['location'])} (BIC {rows[1]['bic']:.3g} vs {rows[0]['bic']:.3g})"
-              if len(rows) > 1 else "none")
-           + (f"; equivalently (modal data cannot tell them apart): {', '.join(eq)}" if eq else "")
-           + "." + cx.fixed_note)
-    return DiscoveryReport(effect=effects[0], updated_model=final, update_result=res, candidates=tuple(st.all_rows),
-                           node_residuals=cx.node_res, chi2_before=cx.chi0, chi2_after=st.chi1,
-                           chi2_critical=cx.crit, n_observations=cx.n_obs, message=msg, effects=tuple(effects),
-                           fixed_dof_sensors=cx.on_fixed, explained=explained, verdict=verdict, agrees=False)
-
-
-def _verdict(cx, effects, final, res, explained, rows):
-    """The outcome in words: the effect(s), the share of the gap, and what is still missing."""
-    words = " + ".join(e.description for e in effects)
-    if _consistent(cx.misfit, final, cx.crit, cx.zcrit)[0]:
-        return f"{words}; explains {_share(explained)} of the gap (what is left is within the noise)"
-    n = cx.opt["n_runner_up"]
-    nxt = "; ".join(f"{short(x['kind'], x['location'])} ({100 * max(0.0, x['explained']):.0f} %)"
-                    for x in rows[1:1 + n] if not x.get("null"))
-    return (f"{words}; explains {_share(explained)} of the gap. The data are not explained by "
-            f"{'one effect' if len(effects) == 1 else 'these effects'} of the library ({_above(cx, final)}); "
-            f"the residual still concentrates at {_top_nodes(final, _node_residuals(final, res))}"
-            + (f"; next-best candidates: {nxt}" if nxt else ""))
-
-
-def _exchange(model, misfit, kinds, chi0, n_fit, n_joint, keys, values, chi1, min_evidence, ln, rows):
-    """Exchange passes: replace each effect by the best candidate screened with the other effects in
-    place (a first effect fitted alone absorbs part of the second one), keep a replacement when
-    the joint BIC is lower by ``min_evidence``; until no effect changes (at most 2 passes).
-    Returns (keys, values, chi2, rows, note)."""
-    notes = []
-    for _pass in range(2 if model.ndofs <= 500 else 1):     # large models: one pass (time)
-        changed = False
-        for i in range(len(keys)):
-            rest_keys = keys[:i] + keys[i + 1:]
-            rest_vals = values[:i] + values[i + 1:]
-            sfx = keys[i][2]
-            try:
-                base, _ = _compose(model, rest_keys, rest_vals)
-                r1, f1, _ = _explain(base, misfit, kinds, chi0, n_fit, suffix=sfx + "_x",
-                                     exclude=[(k, l) for k, l, _, _ in keys],
-                                     others=_effect_jacobian(model, rest_keys, rest_vals, misfit))
-            except (ValueError, RuntimeError, np.linalg.LinAlgError):
-                continue
-            pen_old = sum(_penalty(_rebuild_probe(model, k), ln) for k in keys)
-            pen_i = _penalty(_rebuild_probe(model, keys[i]), ln)
-            pairs = [(r, f) for r, f in zip(r1, f1) if not r["null"]]
-            lin_first = sorted(range(len(pairs)), key=lambda j: pairs[j][0]["linear_rank"])[:n_joint]
-            best = None
-            for j in dict.fromkeys(lin_first + list(range(min(n_joint, len(pairs))))):
-                r, (c, f) = pairs[j]
-                k1 = (c.kind, tuple(c.location), sfx, tuple(c.elements))
-                v1 = f["value"] if c.n_params else -1.0
-                kk = keys[:i] + [k1] + keys[i + 1:]
-                vv0 = values[:i] + [v1] + values[i + 1:]
-                try:
-                    J, vv, _ = _joint_fit(model, kk, vv0, misfit)
-                except (ValueError, RuntimeError, np.linalg.LinAlgError):
-                    continue
-                tot = J + pen_old - pen_i + _penalty(c, ln)
-                if best is None or tot < best[0]:
-                    best = (tot, J, kk, vv, dict(r, chi2=J, bic=J + _penalty(c, ln), joint_strengths=vv,
-                                                 explained=1.0 - J / chi0))
-            if best is not None and best[0] <= chi1 + pen_old - min_evidence:
-                notes.append(f"effect {i + 1} replaced by {short(best[4]['kind'], best[4]['location'])}")
-                keys, values, chi1 = best[2], best[3], best[1]
-                rows = rows[:i] + [best[4]] + rows[i + 1:]
-                changed = True
-                if best[1] <= misfit.n_obs:
-                    return keys, values, chi1, rows, "; exchange pass: " + ", ".join(notes)
-        if not changed:
-            break
-    return keys, values, chi1, rows, ("; exchange pass: " + ", ".join(notes)) if notes else ""
-
-
-def _eliminate(model, misfit, keys, values, chi1, rows, ln):
-    """Backward elimination: drop an effect when the others, refitted without it, have a lower BIC."""
-    note = []
-    while len(keys) > 1:
-        pen = [_penalty(_rebuild_probe(model, k), ln) for k in keys]
-        best = None
-        for i in range(len(keys)):
-            kk, vv = keys[:i] + keys[i + 1:], values[:i] + values[i + 1:]
-            kk = [(k, l, "" if j == 0 else f"_{j + 1}", e) for j, (k, l, _, e) in enumerate(kk)]
-            try:
-                J, v2, _ = _joint_fit(model, kk, vv, misfit)
-            except (ValueError, RuntimeError, np.linalg.LinAlgError):
-                continue
-            tot = J + sum(pen) - pen[i]
-            if best is None or tot < best[0]:
-                best = (tot, J, i, kk, v2)
-        if best is None or best[0] >= chi1 + sum(pen):
-            break
-        _, chi1, i, keys, values = best
-        note.append(f"effect {i + 1} ({short(rows[i]['kind'], rows[i]['location'])}) dropped")
-        rows = rows[:i] + rows[i + 1:]
-    return keys, values, chi1, rows, ("; backward elimination: " + ", ".join(note)) if note else ""
-
-
-def _rebuild_probe(model, key):
-    kind, loc, sfx, els = key
-    if kind.startswith("regional"):
-        return regional_candidate(model, kind, els, sfx)
-    cs = library(model, [kind], suffix=sfx, with_directions=False, only={(kind, tuple(loc))})
-    return cs[0] if cs else regional_candidate(model, "regional_stiffness_change", els or (0,), sfx)
-
-
-def discover(model: ParametricModel, data: ModalData, **options) -> DiscoveryReport:
-    with single_thread_blas():
-        return _discover(model, data, **options)
-
-
-discover.__doc__ = _discover.__doc__
-discover.__wrapped__ = _discover
-discover.KINDS = KINDS

@@ -98,13 +98,18 @@ def gauss_newton(F, x0, lo, hi, max_iter=12, tol=1e-10):
     return x, e, J
 
 
-def fit1d(cand, misfit, s_lin=None, n_grid=5):
-    """Best strength of a candidate: dict(s, value, chi2, e, J, evaluations)."""
-    F = Evaluator(misfit, lambda x: cand.evaluand(cand.value(float(x[0]))))
+def fit1d(cand, misfit, s_lin=None, n_grid=5, quick=False):
+    """Best strength of a candidate: dict(s, value, chi2, e, J, evaluations). ``quick``: Gauss-Newton
+    from the linear prediction only (no grid; to compare many similar candidates, e.g. patches)."""
+    F = Evaluator(misfit, lambda x: cand.evaluand(cand.value(float(x[0])), misfit))
     if cand.n_params == 0:
         e = F([0.0])
         return dict(s=0.0, value=0.0, chi2=_chi(e), e=e, J=None, evaluations=F.n)
     lo, hi = cand.lo, cand.hi
+    if quick and s_lin is not None and np.isfinite(s_lin):
+        x, e, J = gauss_newton(F, [float(np.clip(s_lin, lo, hi))], [lo], [hi], max_iter=6)
+        if e is not None:
+            return dict(s=float(x[0]), value=cand.value(float(x[0])), chi2=e["chi2"], e=e, J=J, evaluations=F.n)
     grid = list(np.linspace(lo, hi, n_grid))
     if s_lin is not None and np.isfinite(s_lin):
         grid.append(float(np.clip(s_lin, lo, hi)))
@@ -152,7 +157,7 @@ def heldout(cand, misfit, fit):
         return dict(heldout=float(np.sum(e0["chi"])), heldout_chi2_per_mode=[float(x) for x in e0["chi"]],
                     heldout_frequency_error=[float(x) for x in e0["ferr"]],
                     heldout_strength=[float(fit["value"])] * r, heldout_refit=False)
-    F = Evaluator(misfit, lambda x: cand.evaluand(cand.value(float(x[0]))))
+    F = Evaluator(misfit, lambda x: cand.evaluand(cand.value(float(x[0])), misfit))
     J = fit["J"]
     s0 = fit["s"]
     if J is None:

@@ -11,12 +11,15 @@ a linear strength variable ``t`` (exactly so for all but the support releases):
 ``mass_change``        one element's rho (or one mass part's factor) times (1 + t)
 ``missing_member``     one element removed (A = 0, and I = 0 for frames): t = -1 fixed
 ``regional_stiffness_change``, ``regional_mass_change``
-                       E (rho) of a connected patch of elements times (1 + t): patches are grown
+                       E (rho) of a connected patch of elements times (1 + t): patches are chosen
                        in the screening (see :mod:`.screening`)
-``elastic_support``    a distributed translational spring (k per unit length or area, lumped to
-                       the nodes by tributary share) along a straight boundary facet set, per
-                       direction or all translations; on a fixed boundary the DOF are released
-                       (t = 1/k), on a free one springs are added (t = k)
+``elastic_support``    a translational spring along a plane boundary facet set, per direction or
+                       all translations: distributed (k per unit length or area) and lumped to the
+                       nodes by tributary share (location ``(where, directions)``), distributed and
+                       consistent (``k int N_i N_j``: ``(where, directions, "consistent")``), or one
+                       equal spring k at each node (``(where, directions, "per node")``); on a
+                       fixed boundary the DOF are released (t = 1/k), on a free one springs are
+                       added (t = k)
 ``global_stiffness_change``, ``global_mass_change``
                        all E (all rho) times (1 + t)
 ``joint_flexibility``  frames: one member's end rotations at an interior node released from the
@@ -24,8 +27,11 @@ a linear strength variable ``t`` (exactly so for all but the support releases):
                        (compliance: dK = -sum g g^T with g the member's stiffness column of the
                        released rotation, first order in 1/k)
 
-The nonlinear fits use a search variable ``s``: ``log10(value / ref)`` for springs and masses,
-the relative change itself for the others.
+Candidates that act on one element or node each (element changes, masses, grounded springs, point
+releases) come in :class:`LocalSet` s: one array of small dense directions for all elements or
+nodes at once, screened in one vectorized pass (:mod:`.screening`); a :class:`Candidate` object is
+made only for the rows that are fitted. The nonlinear fits use a search variable ``s``:
+``log10(value / ref)`` for springs and masses, the relative change itself for the others.
 """
 from __future__ import annotations
 
@@ -37,9 +43,12 @@ import scipy.sparse as sp
 
 from ..model import FormGroup, MatrixGroup, ParametricModel, Term, TermGroup
 from ..skeletal import mass_group, spring_group, with_joint_release
+from .geometry import (boundary_sets, consistent_matrix, element_adjacency, element_sizes, full_matrix,
+                       joint_sites)
 
-__all__ = ["Candidate", "KINDS", "N_PARAMS", "LOG_KINDS", "EQUIVALENT", "library", "regional_candidate",
-           "full_matrix", "element_adjacency", "element_sizes", "boundary_sets", "joint_sites"]
+__all__ = ["Candidate", "LocalSet", "KINDS", "N_PARAMS", "LOG_KINDS", "EQUIVALENT", "library", "candidate_sets",
+           "regional_candidate", "full_matrix", "element_adjacency", "element_sizes", "boundary_sets",
+           "joint_sites"]
 
 KINDS = ("support_spring", "ground_spring", "added_mass", "stiffness_change", "mass_change", "missing_member",
          "regional_stiffness_change", "regional_mass_change", "elastic_support", "global_stiffness_change",
@@ -69,18 +78,10 @@ class Candidate:
     meta: dict = field(default_factory=dict)
     base: object = None              # the model the candidate changes
     exact: bool = False              # K(t) = K + t dK, M(t) = M + t dM exactly (no model build needed)
-
-    def evaluand(self, value):
-        """What :meth:`Misfit.evaluate` takes: ``(K, M, base)`` for exact-linear candidates, else the model."""
-        if self.exact and self.base is not None and (self.dK is not None or self.dM is not None):
-            t = -1.0 if self.n_params == 0 else float(value)
-            K, M = self.base.K(), self.base.M()
-            if self.dK is not None:
-                K = K + t * self.dK
-            if self.dM is not None:
-                M = M + t * self.dM
-            return (K, M, self.base)
-        return self.build(value)
+    local: tuple | None = None       # (free DOF (d,), LK (d, d) | None, LM | None): direction on few DOF
+    spring: object = None            # releases: spring matrix on the released DOF (None: diag of weights)
+    point: object = None             # the BasePoint it is evaluated on (reduced families on large models)
+    _family: object = field(default=None, repr=False)
 
     @property
     def n_params(self):
@@ -89,6 +90,68 @@ class Candidate:
     @property
     def key(self):
         return (self.kind, tuple(self.location))
+
+    @property
+    def reducible(self) -> bool:
+        """Evaluated on a reduced family: exact-linear, or a release onto springs of a continuum."""
+        return self.exact or (self.compliance and bool(self.released) and self.kind != "joint_flexibility")
+
+    def directions(self):
+        """(dK, dM) on the base model's free DOF (sparse; from the local direction when not stored)."""
+        if self.dK is None and self.dM is None and self.local is not None and self.base is not None:
+            D, LK, LM = self.local
+            n = self.base.ndofs
+            self.dK = None if LK is None else _local_sparse(D, LK, n)
+            self.dM = None if LM is None else _local_sparse(D, LM, n)
+        return self.dK, self.dM
+
+    def term(self):
+        """The :class:`~skfem_update.discovery.reanalysis.Term` of this candidate (reduced families)."""
+        from .reanalysis import Term as RTerm
+        if self.compliance:
+            w = np.array([x for _, x in self.released])
+            return RTerm(released=tuple(j for j, _ in self.released),
+                         spring=sp.diags(w) if self.spring is None else self.spring)
+        dK, dM = self.directions()
+        return RTerm(dK=dK, dM=dM, layers=int(self.meta.get("layers", 3)))
+
+    def family(self, misfit):
+        """Reduced family on ``point`` (built once); on a small model a release is solved exactly
+        on its extended DOF (:class:`~.reanalysis.DenseRelease`)."""
+        if self._family is None:
+            from .reanalysis import DenseRelease, family
+            if self.point.dense:
+                self._family = DenseRelease(self.base, self.term(), misfit.data.dofs, misfit.n_modes(self.base),
+                                            misfit.sigma)
+            else:
+                self._family = family(self.point, self.base, [self.term()], misfit.data.dofs,
+                                      misfit.n_modes(self.base))
+        return self._family
+
+    def evaluand(self, value, misfit=None):
+        """What :meth:`Misfit.evaluate` takes: reduced modes (large models), ``(K, M, base)`` for
+        exact-linear candidates of small models, else the built model."""
+        if self.point is not None and misfit is not None and self.reducible and (
+                not self.point.dense or not self.exact):
+            v = -1.0 if self.n_params == 0 else float(value)
+            return self.family(misfit).modes([v])
+        if self.kind == "joint_flexibility" and self.point is not None and self.point.dense and misfit is not None:
+            if self._family is None:
+                from .reanalysis import BuiltLinear
+                self._family = BuiltLinear(self, self.log_ref, misfit.data.dofs, misfit.n_modes(self.base),
+                                           misfit.sigma)
+            return self._family.modes([float(value)])
+        if self.exact and self.base is not None and (self.local is not None or self.dK is not None
+                                                     or self.dM is not None):
+            t = -1.0 if self.n_params == 0 else float(value)
+            dK, dM = self.directions()
+            K, M = self.base.K(), self.base.M()
+            if dK is not None:
+                K = K + t * dK
+            if dM is not None:
+                M = M + t * dM
+            return (K, M, self.base)
+        return self.build(value)
 
     def value(self, s):
         return float(self.log_ref * 10.0 ** s) if self.log_ref is not None else float(s)
@@ -130,366 +193,40 @@ class Candidate:
         return 0.0
 
 
-# ------------------------------------------------------------------ matrices
-def full_matrix(model: ParametricModel, which: str) -> sp.csr_matrix:
-    """K or M on all DOF (fixed ones included)."""
-    key = ("full", which)
-    if key in model._cache:
-        return model._cache[key]
-    r, c, d = [], [], []
-    for g in model.groups:
-        rr, cc, dd = g.coo(which)
-        r.append(rr), c.append(cc), d.append(dd)
-    n = model.ndofs_full
-    X = sp.coo_matrix((np.concatenate(d), (np.concatenate(r), np.concatenate(c))), shape=(n, n)).tocsr()
-    X.sum_duplicates()
-    model._cache[key] = X
-    return X
+@dataclass
+class LocalSet:
+    """Candidates of one kind, one per element / node / DOF, each a direction on a few DOF.
+
+    ``D`` (nc, d): free-DOF indices of each candidate's direction (-1: fixed or padding); ``LK``,
+    ``LM`` (nc, d, d) or None; ``make(i)`` the :class:`Candidate` of row ``i``; ``locations[i]`` its
+    location; ``tlo``, ``thi`` the bounds of the linear strength (scalars or (nc,)) (``fixed_t``: a candidate without a
+    free strength, e.g. a removal at t = -1); ``released`` (nc,) the full DOF a point release frees
+    (sensors on it move), else None."""
+
+    kind: str
+    locations: list
+    D: np.ndarray
+    LK: np.ndarray | None
+    LM: np.ndarray | None
+    make: Callable
+    tlo: object
+    thi: object
+    fixed_t: float | None = None
+    released: np.ndarray | None = None
+    elements: np.ndarray | None = None      # (nc,) element of each row (element kinds)
+
+    @property
+    def size(self) -> int:
+        return len(self.locations)
 
 
-def _local_free(model, dofs, L):
-    """Sparse free-DOF matrix of local matrix ``L`` (nloc, nloc) on full DOF ``dofs``."""
-    f = model.full2free[np.asarray(dofs)]
-    keep = np.flatnonzero(f >= 0)
+def _local_sparse(D, L, n):
+    keep = np.flatnonzero(np.asarray(D) >= 0)
     if keep.size == 0:
-        return sp.csr_matrix((model.ndofs, model.ndofs))
-    ff = f[keep]
-    Ls = L[np.ix_(keep, keep)]
-    rr = np.repeat(ff, ff.size)
-    cc = np.tile(ff, ff.size)
-    return sp.csr_matrix((Ls.ravel(), (rr, cc)), shape=(model.ndofs, model.ndofs))
-
-
-def _diag_free(model, full_dofs, w):
-    f = model.full2free[np.asarray(full_dofs)]
-    keep = f >= 0
-    return sp.csr_matrix((np.asarray(w, float)[keep], (f[keep], f[keep])), shape=(model.ndofs, model.ndofs))
-
-
-def _release_direction(model, full_dofs, weights):
-    """dK, dM (first order in the compliance t = 1/k) of releasing fixed DOF onto springs k * weights."""
-    K, M = full_matrix(model, "K"), full_matrix(model, "M")
-    free = model.free
-    n = model.ndofs
-    dK = sp.csr_matrix((n, n))
-    dM = sp.csr_matrix((n, n))
-    for j, w in zip(full_dofs, weights):
-        b = sp.csr_matrix(K[j][:, free])
-        m = sp.csr_matrix(M[j][:, free])
-        dK = dK - (b.T @ b) / w
-        if m.nnz:
-            dM = dM - (b.T @ m + m.T @ b) / w
-    return dK.tocsr(), (dM.tocsr() if dM.nnz else None)
-
-
-def _main(model):
-    return model.groups[0]
-
-
-def element_adjacency(model) -> list:
-    """Elements sharing a node with each element (main group's cells)."""
-    cells = np.asarray(model.cells)
-    by_node: dict = {}
-    for e, row in enumerate(cells):
-        for n in row:
-            by_node.setdefault(int(n), []).append(e)
-    adj = []
-    for e, row in enumerate(cells):
-        s = set()
-        for n in row:
-            s.update(by_node[int(n)])
-        s.discard(e)
-        adj.append(sorted(s))
-    return adj
-
-
-def element_sizes(model) -> np.ndarray:
-    """Length / area / volume of every element of the main group (1 where unknown)."""
-    if model.points is None or model.cells is None:
-        return np.ones(_main(model).nelements)
-    P, C = np.asarray(model.points, float), np.asarray(model.cells)
-    if model.cell_type == "line":
-        return np.linalg.norm(P[C[:, 1]] - P[C[:, 0]], axis=1)
-    if model.cell_type == "triangle" and P.shape[1] == 2:
-        a, b, c = P[C[:, 0]], P[C[:, 1]], P[C[:, 2]]
-        return 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
-    if model.cell_type == "tetra":
-        a, b, c, d = (P[C[:, k]] for k in range(4))
-        return np.abs(np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a))) / 6.0
-    return np.ones(C.shape[0])
-
-
-# ------------------------------------------------------------------ boundary facet sets
-def boundary_sets(model):
-    """Straight boundary facet sets of a continuum model: list of dict(nodes, weights, normal, where).
-
-    Boundary facets are grouped by outward normal and connectivity; ``weights`` are the nodes'
-    tributary lengths (areas) on the set."""
-    g = _main(model)
-    if not isinstance(g, FormGroup):
-        return []
-    mesh = g.basis.mesh
-    try:
-        bf = np.asarray(mesh.boundary_facets())
-    except Exception:  # noqa: BLE001
-        return []
-    P = np.asarray(mesh.p.T, float)
-    F = np.asarray(mesh.facets)[:, bf]                     # (nvf, nbf)
-    dim = P.shape[1]
-    if dim == 2:
-        d = P[F[1]] - P[F[0]]
-        nrm = np.c_[d[:, 1], -d[:, 0]]
-        size = np.linalg.norm(d, axis=1)
-    elif dim == 3 and F.shape[0] == 3:
-        nrm = np.cross(P[F[1]] - P[F[0]], P[F[2]] - P[F[0]])
-        size = 0.5 * np.linalg.norm(nrm, axis=1)
-    else:
-        return []
-    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
-    nrm = np.round(np.abs(nrm), 6) * np.sign(np.round(nrm, 6) + 1e-12)   # stable key
-    out = []
-    keys = {}
-    for k, n in enumerate(map(tuple, np.round(nrm, 5))):
-        keys.setdefault(n, []).append(k)
-    for n, ks in keys.items():
-        # connected components of facets sharing a node, each on one plane / line
-        ks = list(ks)
-        comp = []
-        left = set(ks)
-        while left:
-            st = [left.pop()]
-            c = set(st)
-            while st:
-                a = st.pop()
-                na = set(F[:, a])
-                for b in list(left):
-                    if na & set(F[:, b]):
-                        left.discard(b)
-                        c.add(b)
-                        st.append(b)
-            comp.append(sorted(c))
-        for c in comp:
-            offs = P[F[0, c]] @ np.asarray(n)
-            if np.ptp(offs) > 1e-6 * max(1.0, float(np.ptp(P))):
-                continue                                    # not on one line / plane
-            w: dict = {}
-            for a in c:
-                for v in F[:, a]:
-                    w[int(v)] = w.get(int(v), 0.0) + size[a] / F.shape[0]
-            nodes = np.array(sorted(w))
-            axis = int(np.argmax(np.abs(n)))
-            xyz = "xyz"[axis]
-            where = f"{xyz} = {float(np.mean(P[nodes, axis])):.4g}" if np.isclose(abs(n[axis]), 1.0) else \
-                f"normal {tuple(float(x) for x in n)}"
-            out.append(dict(nodes=nodes, weights=np.array([w[int(v)] for v in nodes]), normal=n, where=where,
-                            length=float(size[c].sum())))
-    return out
-
-
-# ------------------------------------------------------------------ the library
-def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bool = True,
-            only: set | None = None) -> list:
-    """Every candidate of ``kinds`` on ``model`` (all supports, all free nodes, all elements,
-    boundary facet sets and frame joints).
-
-    ``only`` restricts to candidate keys ``(kind, location)`` (rebuilding chosen effects)."""
-    kname = "k_discovered" + suffix
-    sname = "discovered_spring" + suffix
-
-    def want(kind, loc):
-        return kind in kinds and (only is None or (kind, tuple(loc)) in only)
-
-    need_kd = any(k in kinds for k in ("support_spring", "ground_spring")) and (
-        only is None or any(k in ("support_spring", "ground_spring") for k, _ in only))
-    Kd = full_matrix(model, "K").diagonal() if need_kd else np.zeros(model.ndofs_full)
-    kscale = float(np.mean(np.abs(Kd[Kd != 0]))) if np.any(Kd != 0) else 1.0
-    g = _main(model)
-    out = []
-    if "support_spring" in kinds:
-        out += _supports(model, want, Kd, kscale, kname, sname, with_directions)
-    out += _node_candidates(model, kinds, want, only, Kd, kscale, suffix, with_directions)
-    if isinstance(g, MatrixGroup):
-        out += _matrix_parts(model, g, kinds, want, with_directions)
-    else:
-        out += _elements(model, g, kinds, want, with_directions)
-    if "elastic_support" in kinds:
-        out += _elastic(model, want, kname, sname, with_directions)
-    if "joint_flexibility" in kinds:
-        out += _joints(model, want, kname, "discovered_joint" + suffix, with_directions)
-    lin_ok = _linear_in_parameters(g) if with_directions else False
-    for c in out:
-        c.base = model
-        c.exact = with_directions and not c.compliance and (
-            c.kind in ("ground_spring", "added_mass", "elastic_support") or lin_ok)
-    return out
-
-
-def _supports(model, want, Kd, kscale, kname, sname, with_directions):
-    """A point spring at each fixed DOF (the DOF released, t = 1/k)."""
-    out = []
-    for j in np.flatnonzero(model.fixed):
-        node, k = np.argwhere(model.dof_table == j)[0]
-        lab = (int(node), model.dof_names[int(k)])
-        if not want("support_spring", lab):
-            continue
-        ref = Kd[j] if Kd[j] > 0 else kscale
-        dK, dM = _release_direction(model, [j], [1.0]) if with_directions else (None, None)
-
-        def build(kval, lab=lab, j=int(j)):
-            return model.with_released([lab]).with_group(spring_group(sname, [j], k=kval, param=kname))
-        out.append(Candidate("support_spring", lab, build, -4.0, 4.0, ref, kname, True, dK, dM,
-                             released=((int(j), 1.0),), dofs=(int(j),)))
-    return out
-
-
-def _node_candidates(model, kinds, want, only, Kd, kscale, suffix, with_directions):
-    """Point masses (all translations) and grounded springs (per DOF) at the free nodes."""
-    kname, mname = "k_discovered" + suffix, "m_discovered" + suffix
-    sname, gname = "discovered_spring" + suffix, "discovered_mass" + suffix
-    names = model.dof_names
-    trans = [d for d in names if d.startswith("u")]
-    want_mass = "added_mass" in kinds and (only is None or any(k == "added_mass" for k, _ in only))
-    mref = model.total_mass() / max(model.nnodes, 1) if want_mass else 1.0
-    nodes_of = range(model.nnodes) if only is None else sorted(
-        {int(l[0]) for k, l in only if k in ("added_mass", "ground_spring")})
-    out = []
-    for node in nodes_of:
-        if "added_mass" in kinds and want("added_mass", (node,)):
-            dofs = [int(model.dof_table[node, names.index(d)]) for d in trans]
-            dofs = [j for j in dofs if j >= 0 and not model.fixed[j]]
-            if dofs:
-                def build(m, dofs=dofs):
-                    return model.with_group(mass_group(gname, [dofs], m, param=mname))
-                dM = _diag_free(model, dofs, np.ones(len(dofs))) if with_directions else None
-                out.append(Candidate("added_mass", (node,), build, -3.0, 1.5, mref, mname, False, None, dM,
-                                     dofs=tuple(dofs)))
-        if "ground_spring" not in kinds:
-            continue
-        for d in names:
-            j = int(model.dof_table[node, names.index(d)])
-            if j < 0 or model.fixed[j] or not want("ground_spring", (node, d)):
-                continue
-            ref = Kd[j] if Kd[j] > 0 else kscale
-
-            def build(kval, j=j):
-                return model.with_group(spring_group(sname, [j], k=kval, param=kname))
-            dK = _diag_free(model, [j], [1.0]) if with_directions else None
-            out.append(Candidate("ground_spring", (node, d), build, -4.0, 0.5, ref, kname, False, dK, None,
-                                 dofs=(j,)))
-    return out
-
-
-def _linear_in_parameters(g) -> bool:
-    """Whether K is linear in E and M linear in rho for the main group (then an element's change is
-    exactly ``t`` times its direction). Skeletal members and matrix parts are; forms are checked."""
-    if not isinstance(g, FormGroup):
-        return True
-    key = "_linear_E_rho"
-    if key in g.__dict__:
-        return g.__dict__[key]
-    ok = True
-    for which, name in (("K", "E"), ("M", "rho")):
-        if name in g.params and which in g.enters(name):
-            L1 = g.local(which)
-            vals = dict(g._vals(which))
-            vals[name] = 2.0 * vals[name]
-            L2 = g._eval(which, vals)
-            ok &= bool(np.allclose(L2, 2.0 * L1, rtol=1e-10, atol=1e-14 * np.max(np.abs(L1))))
-    g.__dict__[key] = ok                   # cached on the (frozen) group
-    return ok
-
-
-def _matrix_parts(model, g, kinds, want, with_directions):
-    out = []
-    f2 = model.free
-    for kind, parts in (("stiffness_change", g.K_parts), ("mass_change", g.M_parts)):
-        if kind not in kinds:
-            continue
-        for p, (name, X) in enumerate(parts.items()):
-            if not want(kind, (p,)):
-                continue
-            fac = float((g.params if kind == "stiffness_change" else g.mass_params)[name][0])
-            D = sp.csr_matrix(X)[f2][:, f2] * fac if with_directions else None
-
-            def build(t, name=name, fac=fac):
-                return model.with_parameters(**{name: fac * (1.0 + t)})
-            lo, hi = (-0.99, 2.0) if kind == "stiffness_change" else (-0.99, 4.0)
-            out.append(Candidate(kind, (p,), build, lo, hi, None, name, False,
-                                 D if kind == "stiffness_change" else None,
-                                 D if kind == "mass_change" else None, meta=dict(part=name)))
-    for kind, which in (("global_stiffness_change", "K"), ("global_mass_change", "M")):
-        parts = g.K_parts if which == "K" else g.M_parts
-        if kind in kinds and parts and want(kind, ()):
-            vals = dict(g.params if which == "K" else g.mass_params)
-
-            def build(t, vals=vals, names=tuple(parts)):
-                return model.with_parameters(**{n: vals[n] * (1.0 + t) for n in names})
-            D = model.K() if which == "K" else model.M()
-            out.append(Candidate(kind, (), build, -0.9, 2.0, None, next(iter(parts)), False,
-                                 D if which == "K" else None, D if which == "M" else None))
-    return out
-
-
-def _elements(model, g, kinds, want, with_directions):
-    out = []
-    params = g.params
-    ne = g.nelements
-    ek = [k for k in ("stiffness_change", "missing_member", "global_stiffness_change") if k in kinds]
-    emk = [k for k in ("mass_change", "global_mass_change") if k in kinds]
-    LK = LM = None
-    if with_directions and (ek or emk):
-        if "E" in params and "K" in g.enters("E"):
-            LK = g.dlocal("K", "E") * params["E"][:, None, None]
-        if "rho" in params and "M" in g.enters("rho"):
-            LM = g.dlocal("M", "rho") * g.mass_params["rho"][:, None, None]
-    dofs = g.dofs
-    needK = with_directions and "missing_member" in kinds
-    LKall = g.local("K") if needK else None
-    LMall = g.local("M") if needK else None
-    for e in range(ne):
-        if "stiffness_change" in kinds and "E" in params and want("stiffness_change", (e,)):
-            def build(t, e=e):
-                E = params["E"].copy()
-                E[e] *= 1.0 + t
-                return model.with_parameters(E=E, stiffness_only=True)
-            dK = _local_free(model, dofs[e], LK[e]) if LK is not None else None
-            out.append(Candidate("stiffness_change", (e,), build, -0.99, 2.0, None, "E", False, dK, None,
-                                 elements=(e,)))
-        if "mass_change" in kinds and "rho" in params and want("mass_change", (e,)):
-            def build(t, e=e):
-                rho = g.mass_params["rho"].copy()
-                rho[e] *= 1.0 + t
-                return model.with_parameters(rho=rho)
-            dM = _local_free(model, dofs[e], LM[e]) if LM is not None else None
-            out.append(Candidate("mass_change", (e,), build, -0.99, 4.0, None, "rho", False, None, dM,
-                                 elements=(e,)))
-        if "missing_member" in kinds and "A" in params and want("missing_member", (e,)):
-            def build(_t=None, e=e):
-                kw = {}
-                for p in ("A", "I", "Iy", "Iz"):
-                    if p in params:
-                        v = params[p].copy()
-                        v[e] = 0.0
-                        kw[p] = v
-                return model.with_parameters(**kw)
-            dK = _local_free(model, dofs[e], LKall[e]) if needK else None      # at t = -1: removed
-            dM = _local_free(model, dofs[e], LMall[e]) if needK else None
-            out.append(Candidate("missing_member", (e,), build, 0.0, 0.0, None, "A", False, dK, dM, elements=(e,)))
-    if "global_stiffness_change" in kinds and "E" in params and want("global_stiffness_change", ()):
-        def build(t):
-            return model.with_parameters(E=params["E"] * (1.0 + t), stiffness_only=True)
-        dK = None
-        if LK is not None:
-            dK = _assemble_free(model, dofs, LK)
-        out.append(Candidate("global_stiffness_change", (), build, -0.9, 2.0, None, "E", False, dK, None,
-                             elements=tuple(range(ne))))
-    if "global_mass_change" in kinds and "rho" in params and want("global_mass_change", ()):
-        def build(t):
-            return model.with_parameters(rho=g.mass_params["rho"] * (1.0 + t))
-        dM = _assemble_free(model, dofs, LM) if LM is not None else None
-        out.append(Candidate("global_mass_change", (), build, -0.9, 2.0, None, "rho", False, None, dM,
-                             elements=tuple(range(ne))))
-    return out
+        return sp.csr_matrix((n, n))
+    ff = np.asarray(D)[keep]
+    Ls = np.asarray(L)[np.ix_(keep, keep)]
+    return sp.csr_matrix((Ls.ravel(), (np.repeat(ff, ff.size), np.tile(ff, ff.size))), shape=(n, n))
 
 
 def _assemble_free(model, dofs, L):
@@ -500,100 +237,386 @@ def _assemble_free(model, dofs, L):
     return X[model.free][:, model.free].tocsr()
 
 
-def regional_candidate(model, kind, elements, suffix=""):
-    """E (rho) of ``elements`` times (1 + t) (no direction: the screening sums element directions)."""
-    g = _main(model)
-    el = np.asarray(sorted(elements))
-    if kind == "regional_stiffness_change":
+# ------------------------------------------------------------------ the library
+def candidate_sets(model: ParametricModel, kinds, suffix: str = "", with_directions: bool = True,
+                   only: set | None = None):
+    """(candidates, local sets): every candidate of ``kinds`` on ``model`` (``only``: these keys of
+    boundary sets and joints, the others are not built). Point releases, masses, grounded springs and
+    element changes come as :class:`LocalSet` s; boundary sets, joints, matrix parts and global
+    factors as :class:`Candidate` s."""
+    ctx = _Ctx(model, kinds, suffix, with_directions)
+    ctx.only = only
+    cands, sets = [], []
+    if "support_spring" in kinds:
+        sets += _supports(ctx)
+    sets += _node_sets(ctx)
+    g = model.groups[0]
+    if isinstance(g, MatrixGroup):
+        cands += _matrix_parts(ctx, g)
+    else:
+        sets += _element_sets(ctx, g)
+        cands += _globals(ctx, g)
+    if "elastic_support" in kinds:
+        cands += _elastic(ctx)
+    if "joint_flexibility" in kinds:
+        cands += _joints(ctx)
+    lin_ok = _linear_in_parameters(g)
+    for c in cands:
+        c.base = model
+        c.exact = with_directions and not c.compliance and (c.kind in ("elastic_support",) or lin_ok)
+    return cands, [s for s in sets if s.size]
+
+
+def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bool = True,
+            only: set | None = None) -> list:
+    """Every candidate of ``kinds`` on ``model`` as :class:`Candidate` objects (all supports, free
+    nodes, elements, boundary sets and frame joints); ``only`` restricts to candidate keys
+    ``(kind, location)`` (rebuilding chosen effects)."""
+    cands, sets = candidate_sets(model, kinds, suffix, with_directions, only)
+    out = [c for c in cands if only is None or c.key in only]
+    for s in sets:
+        for i, loc in enumerate(s.locations):
+            if only is None or (s.kind, tuple(loc)) in only:
+                out.append(s.make(i))
+    return out
+
+
+class _Ctx:
+    """What the builders share: names, reference stiffness and mass, DOF labels."""
+
+    def __init__(self, model, kinds, suffix, with_directions):
+        self.model, self.kinds, self.suffix, self.wd = model, kinds, suffix, with_directions
+        self.kname, self.mname = "k_discovered" + suffix, "m_discovered" + suffix
+        self.sname, self.gname = "discovered_spring" + suffix, "discovered_mass" + suffix
+        self.Kd = full_matrix(model, "K").diagonal()
+        nz = self.Kd[self.Kd != 0]
+        self.kscale = float(np.mean(np.abs(nz))) if nz.size else 1.0
+        label = np.full((model.ndofs_full, 2), -1, dtype=np.int64)
+        nodes, ks = np.nonzero(model.dof_table >= 0)
+        label[model.dof_table[nodes, ks]] = np.c_[nodes, ks]
+        self.label = label
+
+    def lab(self, j):
+        n, k = self.label[int(j)]
+        return (int(n), self.model.dof_names[int(k)])
+
+
+def _supports(ctx):
+    """A point spring at each fixed DOF (the DOF released, t = 1/k; first order in 1/k: dK = -b b^T)."""
+    model = ctx.model
+    fixed = np.flatnonzero(model.fixed)
+    if fixed.size == 0:
+        return []
+    K, M = full_matrix(model, "K"), full_matrix(model, "M")
+    free = model.free
+    B, Bm = sp.csr_matrix(K[fixed][:, free]), sp.csr_matrix(M[fixed][:, free])
+    D, LK, LM = _padded_outer(B, Bm) if ctx.wd else (np.full((fixed.size, 1), -1), None, None)
+    labels = [ctx.lab(j) for j in fixed]
+    refs = np.where(ctx.Kd[fixed] > 0, ctx.Kd[fixed], ctx.kscale)
+
+    def make(i):
+        lab, j = labels[i], int(fixed[i])
+
+        def build(kval):
+            return model.with_released([lab]).with_group(spring_group(ctx.sname, [j], k=kval, param=ctx.kname))
+        loc = None if LK is None else (D[i], LK[i], None if LM is None else LM[i])
+        return Candidate("support_spring", lab, build, -4.0, 4.0, float(refs[i]), ctx.kname, True,
+                         released=((j, 1.0),), dofs=(j,), base=model, local=loc)
+    return [LocalSet("support_spring", labels, D, LK, LM, make, 1e-4 / refs, 1e4 / refs, released=fixed)]
+
+
+def _padded_outer(B, Bm):
+    """Local first-order release directions of each row b of B (m the row of Bm): -b b^T and
+    -(b m^T + m b^T) on the union of their nonzero columns, padded with -1."""
+    nc = B.shape[0]
+    cols = [np.union1d(B.indices[B.indptr[i]:B.indptr[i + 1]], Bm.indices[Bm.indptr[i]:Bm.indptr[i + 1]])
+            for i in range(nc)]
+    d = max(1, max((c.size for c in cols), default=1))
+    D = np.full((nc, d), -1, dtype=np.int64)
+    LK = np.zeros((nc, d, d))
+    LM = np.zeros((nc, d, d)) if Bm.nnz else None
+    for i, c in enumerate(cols):
+        D[i, :c.size] = c
+        b = B[i, c].toarray().ravel()
+        LK[i, :c.size, :c.size] = -np.outer(b, b)
+        if LM is not None:
+            m = Bm[i, c].toarray().ravel()
+            LM[i, :c.size, :c.size] = -(np.outer(b, m) + np.outer(m, b))
+    return D, LK, LM
+
+
+def _node_sets(ctx):
+    """Point masses (all translations) and grounded springs (per DOF) at the free nodes."""
+    model, kinds = ctx.model, ctx.kinds
+    names = model.dof_names
+    out = []
+    if "added_mass" in kinds:
+        trans = [names.index(d) for d in names if d.startswith("u")]
+        T = model.dof_table[:, trans]
+        full = np.where(T >= 0, T, 0)
+        ok = (T >= 0) & ~model.fixed[full]
+        nodes = np.flatnonzero(ok.any(axis=1))
+        mref = 0.01 * model.total_mass()            # masses from 1e-5 to 1 x the model's mass
+        D = np.where(ok[nodes], model.full2free[full[nodes]], -1)
+        LM = np.broadcast_to(np.eye(D.shape[1]), (nodes.size,) + (D.shape[1],) * 2) if ctx.wd else None
+
+        def make(i):
+            dofs = [int(j) for j, o in zip(full[nodes[i]], ok[nodes[i]]) if o]
+
+            def build(m, dofs=dofs):
+                return model.with_group(mass_group(ctx.gname, [dofs], m, param=ctx.mname))
+            return Candidate("added_mass", (int(nodes[i]),), build, -3.0, 2.0, mref, ctx.mname, False,
+                             dofs=tuple(dofs), base=model, local=(D[i], None, np.eye(D.shape[1])),
+                             exact=ctx.wd)
+        out.append(LocalSet("added_mass", [(int(n),) for n in nodes], D, None, LM, make, mref * 1e-3, mref * 1e2))
+    if "ground_spring" in kinds:
+        free = model.free
+        refs = np.where(ctx.Kd[free] > 0, ctx.Kd[free], ctx.kscale)
+        labels = [ctx.lab(j) for j in free]
+
+        def make(i):
+            j = int(free[i])
+
+            def build(kval):
+                return model.with_group(spring_group(ctx.sname, [j], k=kval, param=ctx.kname))
+            return Candidate("ground_spring", labels[i], build, -4.0, 0.5, float(refs[i]), ctx.kname, False,
+                             dofs=(j,), base=model, local=(np.array([i]), np.ones((1, 1)), None), exact=ctx.wd)
+        LK = np.ones((free.size, 1, 1)) if ctx.wd else None
+        out.append(LocalSet("ground_spring", labels, np.arange(free.size)[:, None], LK, None, make, refs * 1e-4,
+                            refs * 10 ** 0.5))
+    return out
+
+
+def _linear_in_parameters(g) -> bool:
+    """Whether K is linear in E and M linear in rho for the main group (then an element's change is
+    exactly ``t`` times its direction). Skeletal members and matrix parts are; forms state it
+    (``FormGroup.linear``) or are checked."""
+    if not isinstance(g, FormGroup):
+        return True
+    lin = getattr(g, "linear", None)
+    pairs = [(w, n) for w, n in (("K", "E"), ("M", "rho")) if n in g.params and w in g.enters(n)]
+    if lin is not None:
+        return all(p in lin for p in pairs)
+    key = "_linear_E_rho"
+    if key not in g.__dict__:
+        ok = True
+        for which, name in pairs:
+            L1 = g.local(which)
+            vals = dict(g._vals(which))
+            vals[name] = 2.0 * vals[name]
+            L2 = g._eval(which, vals)
+            ok &= bool(np.allclose(L2, 2.0 * L1, rtol=1e-10, atol=1e-14 * np.max(np.abs(L1))))
+        g.__dict__[key] = ok                   # cached on the (frozen) group
+    return g.__dict__[key]
+
+
+def _element_sets(ctx, g):
+    """Per-element E change, rho change and removal (A = 0) as local sets on the element DOF."""
+    model, kinds = ctx.model, ctx.kinds
+    params, ne = g.params, g.nelements
+    D = model.full2free[g.dofs]
+    lin = _linear_in_parameters(g) and ctx.wd
+    els = np.arange(ne)
+    out = []
+    specs = [("stiffness_change", "E", "K", -0.99, 2.0), ("mass_change", "rho", "M", -0.99, 4.0)]
+    for kind, par, which, lo, hi in specs:
+        if kind not in kinds or par not in params or which not in g.enters(par):
+            continue
+        vals = params if which == "K" else g.mass_params
+        L = g.dlocal(which, par) * vals[par][:, None, None] if ctx.wd else None
+        make = _element_maker(model, g, kind, par, lo, hi, D, L, which, lin)
+        out.append(LocalSet(kind, [(int(e),) for e in els], D, L if which == "K" else None,
+                            L if which == "M" else None, make, lo, hi, elements=els))
+    if "missing_member" in kinds and "A" in params:
+        LK = g.local("K") if ctx.wd else None
+        LM = g.local("M") if ctx.wd else None
+        out.append(LocalSet("missing_member", [(int(e),) for e in els], D, LK, LM,
+                            _removal_maker(model, g, D, LK, LM, lin), -1.0, -1.0, fixed_t=-1.0, elements=els))
+    return out
+
+
+def _element_maker(model, g, kind, par, lo, hi, D, L, which, lin):
+    def make(i):
+        e = int(i)
+
         def build(t):
-            E = g.params["E"].copy()
-            E[el] *= 1.0 + t
-            return model.with_parameters(E=E, stiffness_only=True)
-        return Candidate(kind, tuple(int(e) for e in el), build, -0.99, 2.0, None, "E", False,
-                         elements=tuple(el), base=model)
+            v = (g.params if which == "K" else g.mass_params)[par].copy()
+            v[e] *= 1.0 + t
+            return model.with_parameters(**{par: v}, stiffness_only=which == "K")
+        loc = None if L is None else (D[e], L[e] if which == "K" else None, L[e] if which == "M" else None)
+        return Candidate(kind, (e,), build, lo, hi, None, par, False, elements=(e,), base=model, local=loc,
+                         exact=lin and loc is not None)
+    return make
+
+
+def _removal_maker(model, g, D, LK, LM, lin):
+    def make(i):
+        e = int(i)
+
+        def build(_t=None):
+            kw = {}
+            for p in ("A", "I", "Iy", "Iz"):
+                if p in g.params:
+                    v = g.params[p].copy()
+                    v[e] = 0.0
+                    kw[p] = v
+            return model.with_parameters(**kw)
+        loc = None if LK is None else (D[e], LK[e], LM[e])        # at t = -1: removed
+        return Candidate("missing_member", (e,), build, 0.0, 0.0, None, "A", False, elements=(e,), base=model,
+                         local=loc, exact=lin and loc is not None)
+    return make
+
+
+def _globals(ctx, g):
+    model, kinds, params = ctx.model, ctx.kinds, g.params
+    out = []
+    if "global_stiffness_change" in kinds and "E" in params and "K" in g.enters("E"):
+        def build(t):
+            return model.with_parameters(E=params["E"] * (1.0 + t), stiffness_only=True)
+        dK = model.K() if ctx.wd else None
+        out.append(Candidate("global_stiffness_change", (), build, -0.9, 2.0, None, "E", False, dK, None,
+                             elements=tuple(range(g.nelements))))
+    if "global_mass_change" in kinds and "rho" in params and "M" in g.enters("rho"):
+        def build(t):
+            return model.with_parameters(rho=g.mass_params["rho"] * (1.0 + t))
+        dM = model.M() if ctx.wd else None
+        out.append(Candidate("global_mass_change", (), build, -0.9, 2.0, None, "rho", False, None, dM,
+                             elements=tuple(range(g.nelements))))
+    return out
+
+
+def _matrix_parts(ctx, g):
+    model, kinds = ctx.model, ctx.kinds
+    out = []
+    f2 = model.free
+    for kind, parts in (("stiffness_change", g.K_parts), ("mass_change", g.M_parts)):
+        if kind not in kinds:
+            continue
+        for p, (name, X) in enumerate(parts.items()):
+            fac = float((g.params if kind == "stiffness_change" else g.mass_params)[name][0])
+            D = sp.csr_matrix(X)[f2][:, f2] * fac if ctx.wd else None
+
+            def build(t, name=name, fac=fac):
+                return model.with_parameters(**{name: fac * (1.0 + t)})
+            lo, hi = (-0.99, 2.0) if kind == "stiffness_change" else (-0.99, 4.0)
+            out.append(Candidate(kind, (p,), build, lo, hi, None, name, False,
+                                 D if kind == "stiffness_change" else None,
+                                 D if kind == "mass_change" else None, meta=dict(part=name)))
+    for kind, which in (("global_stiffness_change", "K"), ("global_mass_change", "M")):
+        parts = g.K_parts if which == "K" else g.M_parts
+        if kind in kinds and parts:
+            vals = dict(g.params if which == "K" else g.mass_params)
+
+            def build(t, vals=vals, names=tuple(parts)):
+                return model.with_parameters(**{n: vals[n] * (1.0 + t) for n in names})
+            D = (model.K() if which == "K" else model.M()) if ctx.wd else None
+            out.append(Candidate(kind, (), build, -0.9, 2.0, None, next(iter(parts)), False,
+                                 D if which == "K" else None, D if which == "M" else None))
+    return out
+
+
+def regional_candidate(model, kind, elements, suffix="", point=None):
+    """E (rho) of ``elements`` times (1 + t); its direction is the sum of the elements' directions."""
+    g = model.groups[0]
+    el = np.asarray(sorted(int(e) for e in elements), dtype=np.int64)
+    par, which, hi = ("E", "K", 2.0) if kind == "regional_stiffness_change" else ("rho", "M", 4.0)
 
     def build(t):
-        rho = g.mass_params["rho"].copy()
-        rho[el] *= 1.0 + t
-        return model.with_parameters(rho=rho)
-    return Candidate(kind, tuple(int(e) for e in el), build, -0.99, 4.0, None, "rho", False,
-                     elements=tuple(el), base=model)
+        v = (g.params if which == "K" else g.mass_params)[par].copy()
+        v[el] *= 1.0 + t
+        return model.with_parameters(**{par: v}, stiffness_only=which == "K")
+    c = Candidate(kind, tuple(int(e) for e in el), build, -0.99, hi, None, par, False, elements=tuple(el),
+                  base=model, point=point)
+    if isinstance(g, (FormGroup, TermGroup)) and par in g.params and which in g.enters(par):
+        vals = g.params if which == "K" else g.mass_params
+        L = g.dlocal(which, par)[el] * vals[par][el][:, None, None]
+        X = _assemble_free(model, g.dofs[el], L)
+        c.dK, c.dM = (X, None) if which == "K" else (None, X)
+        c.exact = _linear_in_parameters(g)
+    return c
 
 
-def _edge_group(name, dofs, weights, k, param):
-    """One 'element' over ``dofs`` with stiffness k * diag(weights) (one parameter k)."""
+# ------------------------------------------------------------------ boundary sets
+def _edge_group(name, dofs, S, k, param):
+    """One 'element' over ``dofs`` with stiffness k * S (``S`` a vector of weights: diagonal)."""
     dofs = np.asarray(dofs, dtype=np.int64)[None, :]
-    base = np.diag(np.asarray(weights, float))[None]
+    S = np.asarray(S, float)
+    base = (np.diag(S) if S.ndim == 1 else S)[None]
     return TermGroup(name=name, dofs=dofs, params={param: k},
                      K_terms=(Term(coef=lambda p: p[param], dcoef={param: lambda p: np.ones_like(p[param])},
                                    base=base),))
 
 
-def _elastic(model, want, kname, sname, with_directions):
-    out = []
+def _elastic(ctx):
+    """Distributed springs along every plane boundary set: per translation direction and all, lumped
+    (tributary weights) and consistent; released where the set is fixed, added where it is free."""
+    model = ctx.model
     trans = [d for d in model.dof_names if d.startswith("u")]
-    Kd = full_matrix(model, "K").diagonal()           # (reference stiffness of the supports)
+    out = []
     for bs in boundary_sets(model):
-        nodes, w = bs["nodes"], bs["weights"]
+        Sn = consistent_matrix(bs)
         for dset in [[d] for d in trans] + ([trans] if len(trans) > 1 else []):
-            dofs, ww = [], []
-            for d in dset:
-                js = model.dof_table[nodes, model.dof_names.index(d)]
-                dofs += [int(j) for j in js]
-                ww += list(w)
-            dofs, ww = np.array(dofs), np.array(ww)
+            dofs = np.concatenate([model.dof_table[bs["nodes"], model.dof_names.index(d)] for d in dset])
+            S = np.kron(np.eye(len(dset)), Sn)
             fx = model.fixed[dofs]
             if fx.any() and not fx.all():
-                continue                                   # partly supported: not one kind of support
-            lab = (bs["where"], "+".join(dset))
-            if not want("elastic_support", lab):
-                continue
-            ref = float(np.mean(Kd[dofs] / ww))
-            if fx.all():
-                labels = [tuple(np.argwhere(model.dof_table == j)[0]) for j in dofs]
-                labels = [(int(n), model.dof_names[int(k)]) for n, k in labels]
-
-                def build(kval, labels=labels, dofs=dofs, ww=ww):
-                    return model.with_released(labels).with_group(_edge_group(sname, dofs, ww, kval, kname))
-                dK, dM = _release_direction(model, dofs, ww) if with_directions else (None, None)
-                out.append(Candidate("elastic_support", lab, build, -4.0, 4.0, ref, kname, True, dK, dM,
-                                     released=tuple(zip(map(int, dofs), map(float, ww))), dofs=tuple(map(int, dofs)),
-                                     meta=dict(nodes=nodes, fixed=True, directions=dset, where=bs["where"])))
-            else:
-                def build(kval, dofs=dofs, ww=ww):
-                    return model.with_group(_edge_group(sname, dofs, ww, kval, kname))
-                dK = _diag_free(model, dofs, ww) if with_directions else None
-                out.append(Candidate("elastic_support", lab, build, -5.0, 1.0, ref, kname, False, dK, None,
-                                     dofs=tuple(map(int, dofs)),
-                                     meta=dict(nodes=nodes, fixed=False, directions=dset, where=bs["where"])))
+                if fx.mean() > 0.5:
+                    continue                               # mostly supported: not one kind of support
+                # a free face that touches a support (its edge on a clamped face): springs on its free DOF
+                dofs, S, fx = dofs[~fx], S[np.ix_(~fx, ~fx)], fx[~fx]
+            for variant in ("lumped", "consistent", "per node"):
+                Sv = {"lumped": S.sum(axis=1), "consistent": S, "per node": np.ones(dofs.size)}[variant]
+                lab = (bs["where"], "+".join(dset)) + (() if variant == "lumped" else (variant,))
+                if ctx.only is None or ("elastic_support", lab) in ctx.only:
+                    out.append(_elastic_candidate(ctx, bs, dset, dofs, Sv, bool(fx.all()), lab, variant))
     return out
 
 
-def joint_sites(model) -> list:
-    """(node, element) of every joint a frame's members can be released at: nodes with free
-    rotations where two or more members of the main group meet (one site per member; at a node of
-    exactly two members releasing either is the same effect, so only the first is listed)."""
-    rot = [i for i, d in enumerate(model.dof_names) if d.startswith("r")]
-    g = _main(model)
-    if not rot or model.cells is None or model.cell_type != "line" or not isinstance(g, TermGroup):
-        return []
-    cells = np.asarray(model.cells)
-    out = []
-    for n in range(model.nnodes):
-        js = model.dof_table[n, rot]
-        if np.any(js < 0) or np.any(model.fixed[js]):
-            continue
-        els = [int(e) for e in np.flatnonzero((cells == n).any(axis=1))
-               if np.isin(js, g.dofs[e]).all()]          # (a member released there already is not)
-        if len(els) >= 2:
-            out += [(n, e) for e in (els[:1] if len(els) == 2 else els)]
-    return out
+def _elastic_candidate(ctx, bs, dset, dofs, Sv, fixed, lab, variant):
+    model = ctx.model
+    w = Sv if Sv.ndim == 1 else Sv.sum(axis=1)
+    ref = float(np.mean(ctx.Kd[dofs] / w))
+    meta = dict(nodes=bs["nodes"], fixed=fixed, directions=dset, where=bs["where"], variant=variant,
+                area=bs["length"])
+    S = sp.csr_matrix(np.diag(Sv) if Sv.ndim == 1 else Sv)
+    if fixed:
+        labels = [ctx.lab(j) for j in dofs]
+
+        def build(kval):
+            return model.with_released(labels).with_group(_edge_group(ctx.sname, dofs, Sv, kval, ctx.kname))
+        loc = _release_local(model, dofs, S) if ctx.wd else None
+        return Candidate("elastic_support", lab, build, -4.0, 4.0, ref, ctx.kname, True,
+                         released=tuple(zip(map(int, dofs), map(float, w))), dofs=tuple(map(int, dofs)),
+                         meta=meta, local=loc, spring=S)
+
+    def build(kval):
+        return model.with_group(_edge_group(ctx.sname, dofs, Sv, kval, ctx.kname))
+    D = model.full2free[dofs]
+    return Candidate("elastic_support", lab, build, -5.0, 1.0, ref, ctx.kname, False,
+                     dofs=tuple(map(int, dofs)), meta=meta,
+                     local=(D, S.toarray(), None) if ctx.wd else None, spring=S)
 
 
+def _release_local(model, dofs, S):
+    """Local first-order direction (in the compliance 1/k) of releasing fixed ``dofs`` onto the spring
+    matrix ``k S``: dK = -B^T S^-1 B, dM = -(B^T S^-1 Bm + Bm^T S^-1 B) on the coupled free DOF."""
+    K, M = full_matrix(model, "K"), full_matrix(model, "M")
+    free = model.free
+    B, Bm = sp.csr_matrix(K[dofs][:, free]), sp.csr_matrix(M[dofs][:, free])
+    cols = np.union1d(np.unique(B.indices), np.unique(Bm.indices))
+    Bd, Bmd = B[:, cols].toarray(), Bm[:, cols].toarray()
+    Sd = S.toarray()
+    X, Xm = np.linalg.solve(Sd, Bd), np.linalg.solve(Sd, Bmd)
+    LK = -Bd.T @ X
+    LM = -(Bd.T @ Xm + Bmd.T @ X) if Bm.nnz else None
+    return cols, LK, LM
+
+
+# ------------------------------------------------------------------ joints
 def _joint_direction(model, node, element):
     """(dK, dM, reference stiffness) of releasing ``element``'s end rotations at ``node`` (first order
     in the compliance 1/k)."""
-    g = _main(model)
+    g = model.groups[0]
     rot = [i for i, d in enumerate(model.dof_names) if d.startswith("r")]
     dofs = np.asarray(g.dofs[element])
     LK, LM = g.local("K")[element], g.local("M")[element]
@@ -613,17 +636,18 @@ def _joint_direction(model, node, element):
     return dK.tocsr(), (dM.tocsr() if dM.nnz else None), float(np.mean(ref)) or 1.0
 
 
-def _joints(model, want, kname, gname, with_directions):
+def _joints(ctx):
+    model = ctx.model
     out = []
     for node, e in joint_sites(model):
-        if not want("joint_flexibility", (node, e)):
+        if ctx.only is not None and ("joint_flexibility", (node, e)) not in ctx.only:
             continue
         dK, dM, ref = _joint_direction(model, node, e)
-        if not with_directions:
+        if not ctx.wd:
             dK = dM = None
 
         def build(kval, node=node, e=e):
-            return with_joint_release(model, node, e, kval, param=kname, name=gname)
-        out.append(Candidate("joint_flexibility", (node, e), build, -4.0, 4.0, ref, kname, True, dK, dM,
+            return with_joint_release(model, node, e, kval, param=ctx.kname, name="discovered_joint" + ctx.suffix)
+        out.append(Candidate("joint_flexibility", (node, e), build, -4.0, 4.0, ref, ctx.kname, True, dK, dM,
                              elements=(e,), meta=dict(node=node, element=e)))
     return out

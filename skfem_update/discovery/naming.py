@@ -42,12 +42,17 @@ def describe(kind, loc, value, model, units, meta=None, elements=()):
         xy = ", ".join(_fmt(c) for c in np.asarray(model.points)[loc[0]]) if model.points is not None else ""
         return f"lumped mass at node {loc[0]}{f' ({xy})' if xy else ''}, m = {_fmt(value)}{mu}", mu.strip()
     if kind == "elastic_support":
-        where, dirs = loc
-        u = (ku + per) if ku else ""
+        where, dirs = loc[:2]
+        variant = loc[2] if len(loc) > 2 else "lumped"
         state = "released from its fixed support onto" if meta.get("fixed") else "held by"
         nodes = meta.get("nodes", ())
+        if variant == "per node":
+            return (f"elastic support along the boundary {where} ({len(nodes)} nodes, {state} an equal spring "
+                    f"at each node in {dirs.replace('+', ', ')}), k = {_fmt(value)}{ku} per node"), ku.strip()
+        u = (ku + per) if ku else ""
+        how = "consistent (k int N_i N_j)" if variant == "consistent" else "lumped to the nodes"
         return (f"elastic support along the boundary {where} ({len(nodes)} nodes, {state} a distributed "
-                f"spring in {dirs.replace('+', ', ')}), k = {_fmt(value)}{u} per unit "
+                f"spring in {dirs.replace('+', ', ')}, {how}), k = {_fmt(value)}{u} per unit "
                 f"{'length' if model.points is None or np.asarray(model.points).shape[1] == 2 else 'area'}"), u.strip()
     if kind == "joint_flexibility":
         node, e = loc
@@ -62,15 +67,15 @@ def describe(kind, loc, value, model, units, meta=None, elements=()):
     if kind in ("regional_stiffness_change", "regional_mass_change"):
         par = "E" if kind == "regional_stiffness_change" else "rho"
         els = np.asarray(elements if len(elements) else loc)
-        from .library import element_sizes
+        from .geometry import components, element_sizes, patch_centre
         sz = element_sizes(model)
         share = float(sz[els].sum() / max(sz.sum(), 1e-300))
         cen = ""
         if model.points is not None and model.cells is not None:
-            P = np.asarray(model.points)
-            C = np.asarray(model.cells)[els]
-            c = (P[C].mean(axis=1) * sz[els][:, None]).sum(axis=0) / max(sz[els].sum(), 1e-300)
-            cen = f", centred at ({', '.join(_fmt(x) for x in c)})"
+            c, is_centroid = patch_centre(model, els)
+            parts = len(components(model, els))
+            cen = (f", {'centred at' if is_centroid else 'around'} ({', '.join(_fmt(x) for x in c)})"
+                   + (f", in {parts} separate parts" if parts > 1 else ""))
         word = "stiffness" if par == "E" else "mass"
         return (f"regional {word} change: {par} {_pct(value)} over {els.size} elements "
                 f"({100 * share:.2g} % of the {'length' if model.cell_type == 'line' else 'area' if model.cell_type in ('triangle', 'quad') else 'volume'}"
@@ -113,8 +118,8 @@ def drawing(kind, loc, value, units, model) -> dict:
                     legend=f"filled {'red' if value > 0 else 'blue'} patch + black outline = region of "
                            f"{len(loc)} elements, {word} ({par} {_pct(value)})")
     if kind == "elastic_support":
-        from .library import boundary_sets
-        where, dirs = loc
+        from .geometry import boundary_sets
+        where, dirs = loc[:2]
         bs = next((b for b in boundary_sets(model) if b["where"] == where), None)
         if bs is None:
             raise ValueError(f"no straight boundary {where!r} on this model")

@@ -1,10 +1,12 @@
 """Screening every candidate from one linearization of the current model.
 
-One eigen-solution of the current model and its eigenvalue and sensor-shape derivatives along
-every candidate direction give each candidate's linearized residual ``r0 + t J``; its best
-bounded strength ``t*`` and predicted misfit ``|r0 + t* J|^2`` rank the library without any
-re-solve. Regional patches are grown on the element adjacency graph in the same linear space
-(a patch's J is the sum of its elements' J). Only the best few are then fitted nonlinearly.
+One eigen-solution of the current model (a :class:`~.reanalysis.BasePoint`) and its eigenvalue
+and sensor-shape derivatives along every candidate direction give each candidate's linearized
+residual ``r0 + t J``; its best bounded strength ``t*`` and predicted misfit ``|r0 + t* J|^2``
+rank the library without any re-solve. Candidates that act on one element or node each
+(:class:`~.library.LocalSet`) are screened in one vectorized pass over small dense directions;
+regional patches (compact balls of elements, :mod:`.regions`) are screened from the element
+columns (a patch's J is the sum of its elements' J). Only the best few are then fitted.
 """
 from __future__ import annotations
 
@@ -12,52 +14,176 @@ import math
 
 import numpy as np
 
-from .library import Candidate, element_adjacency, regional_candidate
-from .linearize import linearization
-from .misfit import Misfit
+from ..sensitivity import ModalLinearization, clusters
+from .geometry import full_matrix
+from .reanalysis import SeriesLinearization
 
-__all__ = ["jacobians", "predict", "grow_patches", "compact_patches", "screen", "patch_penalty", "is_compact",
-           "refine_patch"]
+__all__ = ["linearization_at", "jacobians", "local_jacobian", "predict", "screen", "patch_penalty"]
+
+#: rows kept (as candidates) from each local set after the screening
+KEEP_PER_SET = 24
 
 
-def jacobians(model, misfit: Misfit, ev: dict, cands: list) -> np.ndarray:
-    """Linearized residual derivative J (n_res, n_cand) of every candidate at ``model``."""
+def linearization_at(point, ev):
+    """Eigenvalue and sensor-shape derivatives of the paired modes at a base point: exact (Nelson)
+    on dense models, from the base point's one factorization on large ones (:mod:`.reanalysis`)."""
     pair = ev["pair"]
-    ok = np.flatnonzero(pair >= 0)
-    nd = len(cands)
-    if ok.size == 0 or nd == 0:
-        return np.zeros((misfit.r * (1 + misfit.ns), nd))
-    V = ev["V"]
-    lam_all = (2 * np.pi * ev["f"]) ** 2
-    lam = lam_all[pair[ok]]
-    Phi = V[:, pair[ok]]
-    rows = ev["rows"]
-    frows = np.flatnonzero(rows >= 0)
-    dK = [c.dK for c in cands]
-    dM = [c.dM for c in cands]
-    lin = linearization(model.K(), model.M(), lam_all, V, rows[frows], pair[ok])
-    dl = lin.eigenvalue_derivatives(dK, dM)
-    ds = lin.shape_derivatives(dK, dM) if frows.size else np.zeros((0, ok.size, nd))
+    modes = pair[pair >= 0]
+    if point.dense:
+        return ModalLinearization(point.K, point.M, point.lam, point.V, ev["rows"], modes)
+    return SeriesLinearization(point, ev["rows"], modes)
+
+
+def _to_residual(misfit, ev, dl, ds):
+    """Residual derivatives (n_res, nd) from derivatives of the paired modes (r_ok, nd), (ns, r_ok, nd)."""
+    ok = np.flatnonzero(ev["pair"] >= 0)
+    nd = dl.shape[1]
     dlam = np.zeros((misfit.r, nd))
     dlam[ok] = dl
     dv = np.zeros((misfit.ns, misfit.r, nd))
-    dv[np.ix_(frows, ok)] = ds
-    # sensors on fixed DOF: a released DOF moves by u_j = -t r_j / w_j (first order in the compliance)
-    fixed_rows = np.flatnonzero(rows < 0)
-    if fixed_rows.size:
-        from .library import full_matrix
-        Kf, Mf = full_matrix(model, "K"), full_matrix(model, "M")
-        free = model.free
-        fj = {}
-        for jr in fixed_rows:
-            d = misfit.data.dofs[jr]
-            fj[model.full_dof(*d)] = jr
-        for ci, c in enumerate(cands):
-            for j, w in c.released:
-                if j in fj:
-                    b = (Kf[j][:, free] @ Phi).ravel() - lam * (Mf[j][:, free] @ Phi).ravel()
-                    dv[fj[j], ok, ci] = -b / w
-    return misfit.jacobian(ev, dlam, dv)
+    dv[:, ok] = ds
+    return dlam, dv
+
+
+def local_jacobian(lin, misfit, ev, D, LK, LM, released=None, weights=None, chunk: int = 4096):
+    """Residual derivatives J (n_res, nc) of local directions: candidate c changes K by
+    ``LK[c]`` and M by ``LM[c]`` on the free DOF ``D[c]`` (-1: none). ``released`` (nc,): the full
+    DOF each candidate releases (a sensor there moves by ``-t b^T phi / w``), with ``weights``."""
+    nc = D.shape[0]
+    J = np.zeros((misfit.r * (1 + misfit.ns), nc))
+    if nc == 0 or ev["pair"].max() < 0:
+        return J
+    for s in range(0, nc, chunk):
+        sl = slice(s, min(nc, s + chunk))
+        dl, ds = _local_derivatives(lin, D[sl], None if LK is None else LK[sl], None if LM is None else LM[sl])
+        dlam, dv = _to_residual(misfit, ev, dl, ds)
+        if released is not None:
+            _released_sensors(lin.base_model, misfit, ev, dv, released[sl],
+                              np.ones(sl.stop - sl.start) if weights is None else weights[sl])
+        J[:, sl] = misfit.jacobian(ev, dlam, dv)
+    return J
+
+
+def _local_derivatives(lin, D, LK, LM):
+    """(dlam (r, nc), dphi (n_rows, r, nc)) of the linearization's modes along local directions."""
+    n = lin.Phi.shape[0]
+    Dp = np.where(D >= 0, D, n)
+    Phi = np.vstack([lin.Phi, np.zeros((1, lin.Phi.shape[1]))])
+    P = Phi[:, lin.modes]
+    lm = lin.lam[lin.modes]
+    Pl = P[Dp]                                              # (nc, d, r)
+    PK = np.einsum("cab,cbr->car", LK, Pl) if LK is not None else 0.0
+    PM = np.einsum("cab,cbr->car", LM, Pl) if LM is not None else None
+    F = PK - lm[None, None, :] * PM if PM is not None else PK + 0.0 * Pl
+    dlam = np.einsum("car,car->rc", Pl, F)
+    nr = lin.rows.size
+    dphi = np.zeros((nr, lin.modes.size, D.shape[0]))
+    valid = lin.rows >= 0
+    Prow = np.zeros((nr, lin.Phi.shape[1]))
+    Prow[valid] = lin.Phi[lin.rows[valid]]
+    cl = {int(i): c for c in clusters(lin.lam) for i in c}
+    for a, i in enumerate(lin.modes):
+        W = np.vstack([lin.adjoint(a), np.zeros((1, nr))])
+        dphi[:, a, :] = -np.einsum("cas,ca->sc", W[Dp], F[:, :, a])
+        if PM is not None:
+            C = cl[int(i)]
+            mj = np.einsum("caj,ca->jc", Phi[:, C][Dp], PM[:, :, a])
+            dphi[:, a, :] -= 0.5 * (Prow[:, C] @ mj)
+    return dlam, dphi
+
+
+def _released_sensors(model, misfit, ev, dv, released, weights):
+    """Sensors on DOF the model fixes: a released DOF j moves by ``u_j = -t b_j^T phi / w`` (first order
+    in the compliance, ``b_j`` its coupling row of ``K - lam M``)."""
+    fixed_rows = np.flatnonzero(ev["rows"] < 0)
+    if fixed_rows.size == 0:
+        return
+    where = {model.full_dof(*misfit.data.dofs[jr]): jr for jr in fixed_rows}
+    hit = [(c, where[int(j)]) for c, j in enumerate(released) if int(j) in where]
+    if not hit:
+        return
+    Kf, Mf = full_matrix(model, "K"), full_matrix(model, "M")
+    ok = np.flatnonzero(ev["pair"] >= 0)
+    Phi = ev["V"][:, ev["pair"][ok]]
+    lam = (2 * np.pi * ev["f"][ev["pair"][ok]]) ** 2
+    for c, jr in hit:
+        j = int(released[c])
+        b = (Kf[j][:, model.free] @ Phi).ravel() - lam * (Mf[j][:, model.free] @ Phi).ravel()
+        dv[jr, ok, c] = -b / weights[c]
+
+
+def jacobians(model, misfit, ev, cands, lin=None):
+    """Linearized residual derivative J (n_res, n_cand) of :class:`~.library.Candidate` s at ``model``
+    (``ev``: the misfit evaluated at ``model`` with full shapes; ``lin``: its linearization, made
+    from ``ev`` on a dense solve when not given)."""
+    nd = len(cands)
+    J = np.zeros((misfit.r * (1 + misfit.ns), nd))
+    if nd == 0 or ev["pair"].max() < 0:
+        return J
+    if lin is None:
+        from .reanalysis import BasePoint
+        lin = linearization_at(_point_of(model, ev), ev)
+    lin.base_model = model
+    loc = [i for i, c in enumerate(cands) if c.local is not None]
+    sps = [i for i, c in enumerate(cands) if c.local is None]
+    if loc:
+        d = max(len(cands[i].local[0]) for i in loc)
+        D = np.full((len(loc), d), -1, dtype=np.int64)
+        LK, LM = np.zeros((len(loc), d, d)), np.zeros((len(loc), d, d))
+        for a, i in enumerate(loc):
+            Dc, Kc, Mc = cands[i].local
+            m = len(Dc)
+            D[a, :m] = Dc
+            if Kc is not None:
+                LK[a, :m, :m] = Kc
+            if Mc is not None:
+                LM[a, :m, :m] = Mc
+        J[:, loc] = local_jacobian(lin, misfit, ev, D, LK, LM)
+    if sps:
+        dK = [cands[i].directions()[0] for i in sps]
+        dM = [cands[i].directions()[1] for i in sps]
+        dl = lin.eigenvalue_derivatives(dK, dM)
+        ds = lin.shape_derivatives(dK, dM)
+        dlam, dv = _to_residual(misfit, ev, dl, ds)
+        J[:, sps] = misfit.jacobian(ev, dlam, dv)
+    _release_columns(model, misfit, ev, cands, J, lin)
+    return J
+
+
+def _release_columns(model, misfit, ev, cands, J, lin):
+    """Sensors on fixed DOF that a candidate releases: their first-order motion added to J."""
+    fixed_rows = np.flatnonzero(ev["rows"] < 0)
+    if fixed_rows.size == 0:
+        return
+    where = {model.full_dof(*misfit.data.dofs[jr]): jr for jr in fixed_rows}
+    Kf, Mf = full_matrix(model, "K"), full_matrix(model, "M")
+    ok = np.flatnonzero(ev["pair"] >= 0)
+    Phi = ev["V"][:, ev["pair"][ok]]
+    lam = (2 * np.pi * ev["f"][ev["pair"][ok]]) ** 2
+    for ci, c in enumerate(cands):
+        rel = [j for j, _ in c.released]
+        if not any(j in where for j in rel):
+            continue
+        B = (Kf[rel][:, model.free] @ Phi) - (Mf[rel][:, model.free] @ Phi) * lam[None, :]
+        S = np.diag([w for _, w in c.released]) if c.spring is None else c.spring.toarray()
+        U = -np.linalg.solve(S, B)                            # (d_r, r_ok): motion per unit t
+        dv = np.zeros((misfit.ns, misfit.r, 1))
+        for a, j in enumerate(rel):
+            if j in where:
+                dv[where[j], ok, 0] = U[a]
+        J[:, ci] += misfit.jacobian(ev, np.zeros((misfit.r, 1)), dv)[:, 0]
+
+
+def _point_of(model, ev):
+    """A dense stand-in base point from an evaluation with full shapes (tests and small models)."""
+    from .reanalysis import BasePoint
+    p = BasePoint.__new__(BasePoint)
+    p.model, p.K, p.M = model, model.K().tocsc(), model.M().tocsc()
+    p.n, p.dense, p.F = p.K.shape[0], True, None
+    p.f, p.V = ev["f"], ev["V"]
+    p.lam = (2 * np.pi * p.f) ** 2
+    p.k = p.f.size
+    return p
 
 
 def predict(r0, J, tlo, thi, fixed_t=None):
@@ -72,253 +198,56 @@ def predict(r0, J, tlo, thi, fixed_t=None):
     return t, chi
 
 
-def grow_patches(model, J_el, r0, tlo, thi, seeds, max_size, sizes):
-    """Connected patches grown from each seed by adding the neighbour that lowers the linearized
-    chi2 most (patch J = sum of element J). Returns {(seed, size): (elements, t, chi)}."""
-    adj = element_adjacency(model)
-    out = {}
-    for s in seeds:
-        patch = [int(s)]
-        Jp = J_el[:, s].copy()
-        front = set(adj[s])
-        while len(patch) < max_size and front:
-            fr = np.array(sorted(front))
-            Jc = Jp[:, None] + J_el[:, fr]
-            _, chi = predict(r0, Jc, tlo, thi)
-            k = int(np.argmin(chi))
-            e = int(fr[k])
-            patch.append(e)
-            Jp = Jc[:, k]
-            front.discard(e)
-            front.update(a for a in adj[e] if a not in patch)
-            if len(patch) in sizes:
-                t, chi1 = predict(r0, Jp[:, None], tlo, thi)
-                out[(int(s), len(patch))] = (sorted(patch), float(t[0]), float(chi1[0]))
-    return out
-
-
-def screen(model, misfit: Misfit, cands: list, kinds, ev=None, regional=True, suffix="", n_seeds=4, others=None,
-           seed_elements=()):
-    """Linearized ranking: list of dict(cand, t, s_lin, chi_lin, bic_lin), best first.
-
-    ``others`` (n_res, m): residual derivatives of the strengths of effects already in the model;
-    each candidate is then ranked with those strengths free too (the residual and the candidate
-    directions are projected off their span), so a second effect is screened jointly."""
-    ev = misfit.evaluate(model) if ev is None else ev
-    r0 = ev["res"]
-    ln = math.log(misfit.n_obs)
-    J = jacobians(model, misfit, ev, cands)
-    if others is not None and others.size:
-        Q, _ = np.linalg.qr(np.asarray(others, float))
-        r0 = r0 - Q @ (Q.T @ r0)
-        J = J - Q @ (Q.T @ J)
-    tb = np.array([c.t_bounds() for c in cands]).reshape(-1, 2)
-    fixed = np.array([-1.0 if c.n_params == 0 else np.nan for c in cands])
-    t, chi = predict(r0, J, tb[:, 0], tb[:, 1], fixed)
-    out = []
-    for i, c in enumerate(cands):
-        out.append(dict(cand=c, t=float(t[i]), s_lin=c.s_of_t(float(t[i])), chi_lin=float(chi[i]),
-                        bic_lin=float(chi[i]) + c.n_params * ln))
-    # regional patches (stiffness from the element stiffness directions, mass from the mass ones)
-    if regional and model.cells is not None:
-        for kind, base in (("regional_stiffness_change", "stiffness_change"), ("regional_mass_change", "mass_change")):
-            if kind in kinds:
-                out += _patches(model, cands, J, r0, out, kind, base, n_seeds, seed_elements, suffix, ln)
-    out.sort(key=lambda d: d["bic_lin"])
-    return out, ev
-
-
-def _patches(model, cands, J, r0, rows, kind, base, n_seeds, seed_elements, suffix, ln):
-    """Linearized patch candidates of ``kind`` from the element candidates of kind ``base``.
-
-    Seeds: the best single elements by the bounded and by the unbounded linear misfit decrease
-    (the latter is the correlation of the element's direction with the residual: it points at
-    the region even when one element alone cannot reach the change) and the elements at the
-    largest modal force residuals. From each seed two families: patches grown greedily on the
-    adjacency graph, and compact ones (the elements nearest to the seed). Sizes 2 .. ne / 4 on a
-    half-octave ladder."""
-    idx = [i for i, c in enumerate(cands) if c.kind == base and len(c.location) == 1 and c.elements]
-    if len(idx) < 3:
-        return []
-    ne = model.groups[0].nelements
-    J_el = np.zeros((J.shape[0], ne))
-    for i in idx:
-        J_el[:, cands[i].elements[0]] = J[:, i]
-    lo, hi = cands[idx[0]].t_bounds()
-    by_el = {cands[i].elements[0]: cands[i] for i in idx}
-    single = np.array([rows[i]["chi_lin"] for i in idx])
-    Ji = J[:, idx]
-    JJ = np.einsum("ij,ij->j", Ji, Ji)
-    corr = -np.where(JJ > 0, (Ji.T @ r0) ** 2 / np.where(JJ > 0, JJ, 1.0), 0.0)
-    seeds = []
-    for order in (np.argsort(single), np.argsort(corr)):
-        seeds += [cands[idx[k]].elements[0] for k in order[:n_seeds] if cands[idx[k]].elements[0] not in seeds]
-    seeds += [int(e) for e in seed_elements if int(e) in by_el and int(e) not in seeds]
-    max_size = max(2, min(ne // 4, 128))
-    sizes = sorted({int(round(2 ** (k / 2))) for k in range(2, 2 * int(math.log2(max_size)) + 1)} | {2})
-    sizes = [q for q in sizes if 2 <= q <= max_size]
-    found = {(k[0], k[1], False): v for k, v in grow_patches(model, J_el, r0, lo, hi, seeds, max_size,
-                                                             set(sizes)).items()}
-    found.update({(k[0], k[1], True): v for k, v in compact_patches(model, J_el, r0, lo, hi, seeds, sizes).items()})
-    out = []
-    for key, (els, tt, cc) in found.items():
-        if any(e not in by_el for e in els):
-            continue
-        c = regional_candidate(model, kind, els, suffix)
-        src = [by_el[e] for e in els]
-        if all(x.dK is not None or x.dM is not None for x in src):
-            c.dK = None if src[0].dK is None else sum((x.dK for x in src[1:]), src[0].dK)
-            c.dM = None if src[0].dM is None else sum((x.dM for x in src[1:]), src[0].dM)
-            c.base, c.exact = model, all(x.exact for x in src)
-        c.meta["compact"] = bool(key[2] or is_compact(model, els))
-        pen = patch_penalty(len(els), ln, c.meta["compact"])
-        out.append(dict(cand=c, t=tt, s_lin=c.s_of_t(tt), chi_lin=cc, bic_lin=cc + pen, seed=key[0]))
-    return out
-
-
-def compact_patches(model, J_el, r0, tlo, thi, seeds, sizes):
-    """The ``size`` elements nearest (by centroid) to each seed, for every size: {(seed, size): (elements,
-    t, chi)} with the linearized best change and misfit."""
-    P, C = np.asarray(model.points, float), np.asarray(model.cells)
-    cen = P[C].mean(axis=1)
-    out = {}
-    for s in seeds:
-        order = np.argsort(np.linalg.norm(cen - cen[s], axis=1), kind="stable")
-        csum = np.cumsum(J_el[:, order[:max(sizes)]], axis=1)
-        t, chi = predict(r0, csum[:, [q - 1 for q in sizes]], tlo, thi)
-        for k, q in enumerate(sizes):
-            out[(int(s), q)] = (sorted(int(e) for e in order[:q]), float(t[k]), float(chi[k]))
-    return out
-
-
 def patch_penalty(size, ln, compact=False):
-    """BIC penalty of a patch of ``size`` elements. A compact patch (the elements nearest to one
-    element, :func:`is_compact`) pays two parameters: its strength and its size (one shape per seed
-    and size, like a point candidate's location). A patch whose shape was chosen from the data
-    element by element (greedy growth, local toggles) pays one strength plus one parameter per
-    doubling of its size: at 1 % noise such shapes otherwise fit the noise (measured on the
-    generator's plate: a greedy 8-element patch at chi2 46 against the true patch's 51)."""
+    """BIC penalty of a patch of ``size`` elements. A compact patch (a ball of elements, one per
+    centre and size) pays two parameters: its strength and its size (like a point candidate's
+    location, its centre is not counted). A patch whose shape was chosen from the data element by
+    element pays one strength plus one parameter per doubling of its size: at 1 % noise such
+    shapes otherwise fit the noise (measured on the generator's plate: a greedy 8-element patch at
+    chi2 46 against the true patch's 51)."""
     if compact:
         return 2.0 * ln
     return ln * (1.0 + math.log2(max(size, 1)))
 
 
-def is_compact(model, elements) -> bool:
-    """True when ``elements`` are exactly the ``len(elements)`` elements nearest (by centroid, stable
-    order) to one of them: the patches of :func:`compact_patches`."""
-    els = np.asarray(sorted(int(e) for e in elements))
-    if els.size < 2 or model.points is None or model.cells is None:
-        return False
-    key = ("compact", tuple(els.tolist()))
-    if key in model._cache:
-        return model._cache[key]
-    cen = model._cache.get("centroids")
-    if cen is None:
-        cen = np.asarray(model.points, float)[np.asarray(model.cells)].mean(axis=1)
-        model._cache["centroids"] = cen
-    ok = False
-    for s in els:
-        near = np.argsort(np.linalg.norm(cen - cen[s], axis=1), kind="stable")[:els.size]
-        if np.array_equal(np.sort(near), els):
-            ok = True
-            break
-    model._cache[key] = ok
-    return ok
+def screen(point, misfit, cands, sets, ev, lin, others=None, n_keep=KEEP_PER_SET):
+    """Linearized ranking: list of dict(cand, t, s_lin, chi_lin, bic_lin), best first; the element
+    columns ``{kind: (J_el, set)}`` of the element sets (for patches and the words); the residual
+    (projected off ``others``).
 
-
-def refine_patch(base, misfit, cand, fit, kinds, fit1d, rounds=5, max_toggles=None):
-    """Linearized local search on a fitted patch: at the model with the patch at its fitted
-    change, every boundary element is tried in (added at the patch's change) or out (back to its
-    analytical value) with the patch's change refitted in the same linearization; the best toggles
-    are applied and the change refitted nonlinearly; repeated while the BIC drops. The refined
-    patch pays its origin's penalty plus half a parameter per toggle (``meta["penalty"]``): its
-    size is not penalized, its departures from the screened shape are.
-
-    Returns (candidate, fit) of the best patch found (the input when nothing is better)."""
-    from .library import element_adjacency, library
-    base_kind = "stiffness_change" if cand.kind == "regional_stiffness_change" else "mass_change"
-    adj = element_adjacency(base)
+    ``others`` (n_res, m): residual derivatives of the strengths of effects already in the model;
+    each candidate is then ranked with those strengths free too (the residual and the candidate
+    directions are projected off their span), so a further effect is screened jointly."""
+    r0 = ev["res"]
     ln = math.log(misfit.n_obs)
-    el_base = {c.elements[0]: c for c in library(base, [base_kind]) if c.elements}
-    best_c, best_f = cand, fit
-    pen0 = cand.meta.get("penalty", patch_penalty(len(cand.elements), ln, is_compact(base, cand.elements)))
-    best_bic = fit["chi2"] + pen0
-    n_tog = 0
-    for _ in range(rounds):
-        P = set(best_c.elements)
-        t = float(best_f["value"])
-        if abs(t) < 1e-6 or 1.0 + t <= 0:
-            break
-        patch, n_used = _toggles(misfit, best_c, t, P, adj, el_base, ln, max_toggles)
-        if patch == P:
-            break
-        c2 = _patch_candidate(base, cand.kind, patch, el_base)
-        f2 = fit1d(c2, misfit, c2.var(t))
-        n2 = n_tog + n_used
-        bic = f2["chi2"] + pen0 + 0.5 * ln * n2
-        c2.meta["penalty"] = pen0 + 0.5 * ln * n2
-        if not bic < best_bic - 1e-9:
-            break
-        best_c, best_f, best_bic, n_tog = c2, f2, bic, n2
-    return best_c, best_f
+    Q = None
+    if others is not None and others.size:
+        Q, _ = np.linalg.qr(np.asarray(others, float))
+        r0 = r0 - Q @ (Q.T @ r0)
+    out, J_el = [], {}
+    if cands:
+        J = _project(jacobians(point.model, misfit, ev, cands, lin), Q)
+        tb = np.array([c.t_bounds() for c in cands]).reshape(-1, 2)
+        fixed = np.array([-1.0 if c.n_params == 0 else np.nan for c in cands])
+        t, chi = predict(r0, J, tb[:, 0], tb[:, 1], fixed)
+        out += [_row(c, t[i], chi[i], ln) for i, c in enumerate(cands)]
+    for s in sets:
+        J = _project(local_jacobian(lin, misfit, ev, s.D, s.LK, s.LM, s.released), Q)
+        fixed = None if s.fixed_t is None else np.full(s.size, s.fixed_t)
+        t, chi = predict(r0, J, s.tlo, s.thi, fixed)
+        if s.elements is not None:
+            J_el[s.kind] = (J, s)
+        for i in np.argsort(chi, kind="stable")[:n_keep]:
+            out.append(_row(s.make(int(i)), t[i], chi[i], ln))
+    for r in out:
+        r["cand"].point = point
+    out.sort(key=lambda d: d["bic_lin"])
+    return out, J_el, r0
 
 
-def _patch_candidate(base, kind, patch, el_base):
-    """A regional candidate on ``patch`` with the sum of its elements' directions."""
-    from .library import regional_candidate
-    c2 = regional_candidate(base, kind, sorted(patch))
-    srcs = [el_base[e] for e in sorted(patch)]
-    c2.dK = None if srcs[0].dK is None else sum((x.dK for x in srcs[1:]), srcs[0].dK)
-    c2.dM = None if srcs[0].dM is None else sum((x.dM for x in srcs[1:]), srcs[0].dM)
-    c2.exact = all(x.exact for x in srcs)
-    return c2
+def _project(J, Q):
+    return J if Q is None else J - Q @ (Q.T @ J)
 
 
-def _toggles(misfit, cand, t, P, adj, el_base, ln, max_toggles):
-    """One round of linearized toggles of the boundary elements of patch ``P`` (at change ``t``):
-    returns (new patch, number of toggles); a toggle must lower the projected linear chi2 by half a
-    parameter (0.5 ln n)."""
-    front = sorted({a for e in P for a in adj[e]} - P)
-    inner = sorted(e for e in P if any(a not in P for a in adj[e]))
-    cur = cand.build(t)
-    ev = misfit.evaluate(cur)
-    els = front + inner
-    fset = set(front)
-    # directions at the current model: in = t dK_e (analytical element), out = -t dK_e
-    probe = [_scaled(el_base[e], t if e in fset else -t, cur) for e in els]
-    J = jacobians(cur, misfit, ev, probe + [_scaled(cand, 1.0, cur)])
-    Jp = J[:, -1]
-    r = ev["res"].copy()
-    patch, used = set(P), set()
-    for _k in range(max_toggles or max(2, len(P) // 4)):
-        best = None
-        cur_chi = _proj_chi(r, Jp)
-        for j, e in enumerate(els):
-            if e in used or (e in fset and not any(a in patch for a in adj[e])):
-                continue
-            if len(patch) + (1 if e in fset else -1) < 2:
-                continue
-            gain = cur_chi - _proj_chi(r + J[:, j], Jp) - 0.5 * ln          # half a parameter per toggle
-            if gain > 0 and (best is None or gain > best[0]):
-                best = (gain, j, e)
-        if best is None:
-            break
-        _, j, e = best
-        r = r + J[:, j]
-        used.add(e)
-        patch = patch | {e} if e in fset else patch - {e}
-    return patch, len(used)
-
-
-def _proj_chi(r, Jp):
-    d = float(Jp @ Jp)
-    if d <= 0:
-        return float(r @ r)
-    rr = r - Jp * (float(Jp @ r) / d)
-    return float(rr @ rr)
-
-
-def _scaled(c, s, model):
-    """A direction-only candidate: ``s`` times ``c``'s direction, on ``model``'s DOF."""
-    return Candidate(c.kind, c.location, c.build, dK=None if c.dK is None else s * c.dK,
-                     dM=None if c.dM is None else s * c.dM)
+def _row(c, t, chi, ln):
+    return dict(cand=c, t=float(t), s_lin=c.s_of_t(float(t)), chi_lin=float(chi), bic_lin=float(chi) + c.n_params * ln)

@@ -1,0 +1,298 @@
+"""Regional patches for discovery: a dictionary of compact balls of elements screened from the
+element columns of one linearization, and a refinement that moves a fitted patch's boundary while
+keeping it one connected patch.
+
+The dictionary holds, at every size on a sqrt(2) ladder from ``min_elements`` (``max(2, n / 2000)``)
+to a quarter of the model, the balls of element centroids centred on a grid of spacing equal to the
+radius (every point of the model lies in a ball of each size), and the balls of the ``q`` elements
+nearest to each seed element (the elements whose direction best explains the residual). A ball's
+linearized residual is the sum of its elements' columns, so the whole dictionary is screened by one
+sparse product; the best few balls are fitted. (:mod:`skfem_update.localize` builds a similar
+dictionary for ``update``; discovery keeps its own, with seed balls and the discovery's penalties.)
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+
+from .geometry import components, element_centroids, element_graph, element_sizes
+from .library import regional_candidate
+from .screening import patch_penalty, predict
+
+__all__ = ["Balls", "screen_balls", "search_patches", "refine_patch", "overlap"]
+
+
+def _ladder(lo: int, hi: int) -> list:
+    out, q = [], float(lo)
+    while q <= hi * (1 + 1e-9):
+        out.append(int(round(q)))
+        q *= math.sqrt(2.0)
+    return sorted(set(out)) or [lo]
+
+
+class Balls:
+    """Balls of elements: the ``q`` elements whose centroids are nearest to a point, for sizes ``q``
+    on a sqrt(2) ladder from ``max(2, n / 2000)`` to a quarter of the model."""
+
+    def __init__(self, model, max_fraction: float = 0.25):
+        from scipy.spatial import cKDTree
+        self.c = element_centroids(model)
+        self.ne, dim = self.c.shape
+        self.ladder = _ladder(max(2, self.ne // 2000), max(2, int(max_fraction * self.ne)))
+        self.lo, hi = self.c.min(axis=0), self.c.max(axis=0)
+        ext = np.maximum(hi - self.lo, 1e-12 * max(float(np.max(hi - self.lo)), 1.0))
+        live = ext > 1e-9 * ext.max()
+        self.vol, self.d_eff = float(np.prod(ext[live])), int(live.sum())
+        self.unit = {1: 2.0, 2: np.pi, 3: 4.0 * np.pi / 3.0}[max(1, min(self.d_eff, 3))]
+        self.tree = cKDTree(self.c)
+
+    def radius(self, q) -> float:
+        return float((q / self.ne * self.vol / self.unit) ** (1.0 / self.d_eff))
+
+    def members(self, centres, q) -> np.ndarray:
+        """(n_centres, q) element indices of the balls of size ``q`` at ``centres``."""
+        _, idx = self.tree.query(np.atleast_2d(centres), k=min(int(q), self.ne))
+        return np.asarray(idx, dtype=np.int64).reshape(len(np.atleast_2d(centres)), -1)
+
+    def grid(self, q, spacing) -> np.ndarray:
+        """Centres on a grid of spacing ``spacing`` x the radius: the middles of the cells that hold a centroid."""
+        h = spacing * self.radius(q)
+        cell = np.unique(np.floor((self.c - self.lo) / h).astype(np.int64), axis=0)
+        return self.lo + (cell + 0.5) * h
+
+
+def _sums(JT, idx):
+    """Sum of J's columns over each row of ``idx`` (n_res, n_balls), by one sparse product
+    (``JT``: J transposed, C-contiguous)."""
+    nb, q = idx.shape
+    B = sp.csr_matrix((np.ones(idx.size), idx.ravel(), np.arange(0, idx.size + 1, q)), shape=(nb, JT.shape[0]))
+    return np.asarray(B @ JT).T
+
+
+def screen_balls(balls, J, r0, lo, hi, seeds=(), n_top: int = 3):
+    """Linear screening of every ball (centres on a grid at half the radius -- or every element
+    centroid while size x elements <= 5e5 -- and the seed elements' centroids): the ``n_top`` best of
+    each size at distinct places (centres more than 1.5 radii apart) as [(chi_lin, t, centre, q)]."""
+    spacing = 0.5
+    seed_c = balls.c[np.asarray(list(seeds), dtype=np.int64)] if len(seeds) else np.zeros((0, balls.c.shape[1]))
+    JT = np.ascontiguousarray(J.T)
+    out = []
+    for q in balls.ladder:
+        # small balls on small models: every element centroid is a centre (the membership of a ball
+        # of a few elements jumps as its centre moves; a grid would miss most of them)
+        every = q * balls.ne <= 5e5
+        centres = np.vstack([balls.c if every else balls.grid(q, spacing), seed_c])
+        res = []
+        step = max(1, int(2e6 // max(q, 1)))
+        for a in range(0, len(centres), step):
+            t, chi = predict(r0, _sums(JT, balls.members(centres[a:a + step], q)), lo, hi)
+            res += [(float(chi[i]), float(t[i]), centres[a + i], q) for i in range(t.size)]
+        res.sort(key=lambda x: x[0])
+        picked = []
+        for x in res:
+            if all(np.linalg.norm(x[2] - y[2]) > 1.5 * balls.radius(q) for y in picked):
+                picked.append(x)
+            if len(picked) >= n_top:
+                break
+        out += picked
+    return out
+
+
+def _seeds(J, r0, tlo, thi, extra, n_seeds):
+    """Element seeds: best by the bounded single-element misfit and by correlation with the residual."""
+    JJ = np.einsum("ij,ij->j", J, J)
+    corr = -np.where(JJ > 0, (J.T @ r0) ** 2 / np.where(JJ > 0, JJ, 1.0), 0.0)
+    _, chi = predict(r0, J, tlo, thi)
+    out = []
+    for order in (np.argsort(chi, kind="stable"), np.argsort(corr, kind="stable")):
+        out += [int(e) for e in order[:n_seeds] if int(e) not in out]
+    return out + [int(e) for e in extra if int(e) not in out and 0 <= int(e) < J.shape[1]]
+
+
+def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n_seeds=4):
+    """Fitted balls of ``kind`` from the element columns ``Jset = (J_el, element LocalSet)``.
+
+    1. every ball (:func:`screen_balls`) is screened linearly; the three best places of each size
+       are kept;
+    2. from the best places of every size (the three best on models of up to 20,000 elements, the
+       best on larger ones) a local search on the linear prediction moves the ball's centre (by a
+       quarter of its radius along each axis) and its size (one step on the ladder) while that
+       lowers the predicted chi2, and the ball it ends at is fitted (a strong change of a small ball
+       is far outside the linearization, so sizes are compared on fits); the same from the other
+       places of the two best fitted sizes;
+    3. up to three balls that share no element with the two best fitted ones are fitted (the places
+       the data might not tell apart, for the identifiability check).
+
+    Returns [(candidate, fit, chi_lin)] best chi2 first."""
+    J, _ = Jset
+    model = point.model
+    lo, hi = (-0.99, 2.0) if kind == "regional_stiffness_change" else (-0.99, 4.0)
+    if J.shape[1] < 3:
+        return []
+    balls = Balls(model)
+    top = sorted(screen_balls(balls, J, r0, lo, hi, _seeds(J, r0, lo, hi, seed_elements, n_seeds)),
+                 key=lambda x: x[0])
+    per_size: dict = {}
+    for x in top:
+        per_size.setdefault(x[3], []).append(x)
+    found, fitted = {}, {}
+
+    def search_and_fit(x):
+        visited = _local_search(balls, J, r0, x[2], x[3], lo, hi)
+        for els, tj, cj in visited:
+            found.setdefault(els, (tj, cj))
+        els, tj, cj = min(visited, key=lambda v: v[2])
+        _fit_ball(point, misfit, kind, els, (tj, cj), fit1d, fitted)
+    n_start = 3 if balls.ne <= 20000 else 1
+    for q in sorted(per_size):                     # (a) the best places of every size
+        for x in per_size[q][:n_start]:
+            search_and_fit(x)
+    if not fitted:
+        return []
+    by_size = sorted(fitted.values(), key=lambda x: x[1]["chi2"])
+    for q in dict.fromkeys(len(x[0].elements) for x in by_size[:2]):   # (b) other places at the best sizes
+        q0 = min(per_size, key=lambda z: abs(math.log(z / q)))
+        for x in per_size[q0][n_start:]:
+            search_and_fit(x)
+    ranked = sorted(found.items(), key=lambda kv: kv[1][1])
+    for _ in range(3):                             # (c) balls elsewhere: what the data cannot tell apart
+        taken = set().union(*[set(e) for e, _ in sorted(fitted.items(), key=lambda kv: kv[1][1]["chi2"])[:2]])
+        alt = next((k for k, _ in ranked if k not in fitted and not (set(k) & taken)), None)
+        if alt is None:
+            break
+        _fit_ball(point, misfit, kind, alt, found[alt], fit1d, fitted)
+    return sorted(fitted.values(), key=lambda x: x[1]["chi2"])
+
+
+def _fit_ball(point, misfit, kind, els, lin, fit1d, fitted):
+    tj, cj = lin
+    cand = regional_candidate(point.model, kind, els, point=point)
+    cand.meta.update(compact=True, layers=1)           # (a one-layer basis to compare balls; refitted after)
+    f = fit1d(cand, misfit, cand.s_of_t(tj), quick=True)
+    if np.isfinite(f["chi2"]):
+        fitted[els] = (cand, f, cj)
+
+
+def _local_search(balls, J, r0, centre, q, lo, hi, max_steps: int = 40):
+    """Linear-prediction descent over balls: each step tries the centre moved by a quarter of the
+    radius along each axis and the neighbouring sizes on the ladder. Returns the balls visited:
+    [(elements, t, chi_lin)]."""
+    ladder, dim = balls.ladder, balls.c.shape[1]
+    seen = {}
+
+    def evaluate(moves):
+        for qq in dict.fromkeys(m[1] for m in moves):
+            cs = np.array([m[0] for m in moves if m[1] == qq])
+            idx = np.sort(balls.members(cs, qq), axis=1)
+            t, chi = predict(r0, np.stack([J[:, row].sum(axis=1) for row in idx], axis=1), lo, hi)
+            for a, row in enumerate(idx):
+                seen[tuple(row.tolist())] = (tuple(row.tolist()), float(t[a]), float(chi[a]))
+        return [seen[tuple(np.sort(balls.members(m[0], m[1])[0]).tolist())] for m in moves]
+    q = min(ladder, key=lambda x: abs(math.log(x / max(q, 1))))
+    cur, cur_val = (np.asarray(centre, float), q), None
+    cur_val = evaluate([cur])[0][2]
+    for _ in range(max_steps):
+        d = 0.25 * balls.radius(cur[1])
+        k = ladder.index(cur[1])
+        moves = [(cur[0] + s_ * d * np.eye(dim)[a], cur[1]) for a in range(dim) for s_ in (-1.0, 1.0)]
+        moves += [(cur[0], qq) for qq in ladder[max(0, k - 1):k + 2] if qq != cur[1]]
+        vals = evaluate(moves)
+        b = int(np.argmin([v[2] for v in vals]))
+        if vals[b][2] >= cur_val - 1e-12:
+            break
+        cur, cur_val = moves[b], vals[b][2]
+    return list(seen.values())
+
+
+# ------------------------------------------------------------------ refinement
+def refine_patch(point, misfit, cand, fit, Jset, fit1d, ln, score=None, rounds: int = 12, n_try: int = 8):
+    """Move a fitted patch's boundary, one element at a time: the boundary elements (in: the
+    neighbours within 1.25 times the initial patch's radius of its centre, so that it stays
+    compact; out: the patch's own boundary elements, if the rest stays connected) are ranked by
+    the base point's linearization (element columns ``Jset``) applied to the patch's own residual,
+    the best ``n_try`` are fitted (the linearization at the analytical model is only a guide at a
+    strong change), and the best fit is kept when it lowers the BIC (``score(chi2, penalty)``, default
+    their sum); repeated. The refined patch pays its origin's penalty plus half a parameter per
+    toggle (``meta["penalty"]``).
+
+    Returns (candidate, fit) of the best patch found (the input when nothing is better)."""
+    model = point.model
+    A = element_graph(model)
+    J = Jset[0]
+    if point.n > 20000 or point.dense:                  # (large models: fewer fits per round; small ones:
+        rounds, n_try = min(rounds, 6), min(n_try, 4)   # patches of few elements)
+    pen0 = cand.meta.get("penalty", patch_penalty(len(cand.elements), ln, cand.meta.get("compact", False)))
+    score = score or (lambda chi, pen: chi + pen)
+    best_c, best_f, n_tog = cand, fit, 0
+    best_bic = score(fit["chi2"], pen0)
+    cen = element_centroids(model)
+    c0 = cen[list(cand.elements)].mean(axis=0)
+    reach = 1.25 * max(float(np.max(np.linalg.norm(cen[list(cand.elements)] - c0, axis=1))), 1e-300)
+    near = set(np.flatnonzero(np.linalg.norm(cen - c0, axis=1) <= reach).tolist())
+    for _ in range(rounds):
+        t = float(best_f["value"])
+        if abs(t) < 1e-6 or best_f.get("e") is None or 1.0 + t <= 0:
+            break
+        trial = None
+        for patch in _proposals(model, A, set(best_c.elements), t, J, best_f, n_try, near):
+            c2 = regional_candidate(model, cand.kind, sorted(patch), point=point)
+            c2.meta.update(compact=False, penalty=pen0 + 0.5 * ln * (n_tog + 1), layers=1)
+            f2 = fit1d(c2, misfit, c2.var(t), quick=True)
+            if trial is None or f2["chi2"] < trial[1]["chi2"]:
+                trial = (c2, f2)
+        if trial is None or not score(trial[1]["chi2"], trial[0].meta["penalty"]) < best_bic - 1e-9:
+            break
+        best_c, best_f = trial
+        best_bic, n_tog = score(best_f["chi2"], best_c.meta["penalty"]), n_tog + 1
+    if best_c is not cand:                              # refit on the full basis
+        c3 = regional_candidate(model, cand.kind, best_c.elements, point=point)
+        c3.meta.update(compact=False, penalty=best_c.meta["penalty"])
+        best_c, best_f = c3, fit1d(c3, misfit, best_f["s"])
+    return best_c, best_f
+
+
+def _proposals(model, A, P, t, J, fit, n_try, near):
+    """The ``n_try`` single toggles of patch ``P`` that the linearization ranks best (an addition must
+    lie in ``near``, so the patch stays compact; a removal must leave it connected): list of patches."""
+    r = fit["e"]["res"]
+    front = [e for e in _front(A, P) if e in near]
+    inner = [e for e in P if len(P) > 2 and any(a not in P for a in _nbrs(A, e))]
+    E = np.array(front + inner, dtype=np.int64)
+    if E.size == 0:
+        return []
+    sign = np.r_[np.ones(len(front)), -np.ones(len(inner))]
+    Jp = J[:, sorted(P)].sum(axis=1)
+    C = r[:, None] + t * sign[None, :] * J[:, E]
+    # the patch's change refitted with each toggle: the residual projected off the patch direction
+    u = Jp / max(float(np.linalg.norm(Jp)), 1e-300)
+    C = C - np.outer(u, u @ C)
+    out = []
+    for k in np.argsort(np.einsum("ij,ij->j", C, C), kind="stable"):
+        e = int(E[k])
+        if sign[k] > 0:
+            out.append(P | {e})
+        elif len(components(model, P - {e})) == 1:
+            out.append(P - {e})
+        if len(out) >= n_try:
+            break
+    return out
+
+
+def _nbrs(A, e):
+    return A.indices[A.indptr[e]:A.indptr[e + 1]]
+
+
+def _front(A, patch):
+    idx = np.fromiter(patch, dtype=np.int64)
+    nb = np.unique(A[idx].indices)
+    return [int(e) for e in nb if int(e) not in patch]
+
+
+def overlap(model, a, b) -> float:
+    """Volume (area, length) overlap of two element sets: |a & b| / |a | b| by element size."""
+    sz = element_sizes(model)
+    a, b = set(int(x) for x in a), set(int(x) for x in b)
+    u = sz[list(a | b)].sum()
+    return float(sz[list(a & b)].sum() / u) if u > 0 else 0.0

@@ -1,0 +1,291 @@
+"""One search for an effect at a base point: screen the library, fit the best few, refine the
+leading patches, choose the winner -- or find that the data cannot tell the best candidates apart.
+
+Identifiability: a candidate is named only when no candidate at another place (sites -- the nodes
+each one acts on -- sharing less than half of the smaller one's nodes) comes within ``tie_margin``
+of it in BIC and, where the held-out modes check was possible, in held-out chi2 (on the scale of
+:func:`_evidence`). Ties next to it (sites within one element of the winner's) are a located
+effect whose exact place or kind the data leave open: the winner is named and the group stated.
+Ties elsewhere: nothing is named.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .fitting import fit1d, heldout
+from .library import candidate_sets
+from .regions import refine_patch
+from .screening import linearization_at, patch_penalty, screen
+
+__all__ = ["explain", "choose", "penalty", "row_of", "is_null", "sites"]
+
+
+def penalty(cand, ln):
+    if cand.kind.startswith("regional"):
+        if "penalty" in cand.meta:                     # a refined patch (see regions.refine_patch)
+            return float(cand.meta["penalty"])
+        return patch_penalty(len(cand.elements), ln, cand.meta.get("compact", False))
+    return cand.n_params * ln
+
+
+def is_null(cand, s, value):
+    """True when the fitted strength leaves the model (nearly) as it was."""
+    if cand.n_params == 0:
+        return False
+    span = cand.hi - cand.lo
+    if abs(s - cand.s_null()) <= 1e-6 * span:
+        return True
+    return cand.log_ref is None and abs(value) < 5e-4
+
+
+def row_of(cand, fit, chi0, ln, chi_lin=np.nan):
+    return dict(kind=cand.kind, location=tuple(cand.location), n_params=cand.n_params,
+                strength=float(fit["value"]), chi2=float(fit["chi2"]), bic=float(fit["chi2"]) + penalty(cand, ln),
+                explained=float(1.0 - fit["chi2"] / chi0), chi2_linear=float(chi_lin),
+                null=bool(is_null(cand, fit["s"], fit["value"])), evaluations=int(fit["evaluations"]))
+
+
+def explain(cx, point, ev, suffix="", exclude=(), others=None):
+    """Screen the library at ``point`` from one linearization, fit the best ``n_fit`` (and the
+    must-fit rows) on reduced families, refine the leading patches. Returns (rows, fits, n_screened,
+    node scores) sorted by BIC; ``fits[i]`` = (candidate, fit dict)."""
+    model, misfit = point.model, cx.misfit
+    cands, sets = candidate_sets(model, cx.kinds, suffix)
+    for c in cands:
+        c.point = point
+    lin = linearization_at(point, ev)
+    lin.base_model = model
+    ranked, J_el, r0 = screen(point, misfit, cands, sets, ev, lin, others)
+    n_screened = len(cands) + sum(s.size for s in sets)
+    seen, uniq = set(exclude), []
+    for r in ranked:
+        if r["cand"].key not in seen:
+            seen.add(r["cand"].key)
+            uniq.append(r)
+    ln = math.log(misfit.n_obs)
+    rows, fits = [], []
+    for k, r in enumerate(_to_fit(model, uniq, cx.opt["n_fit"], cx.opt["max_regional"])):
+        _add_fit(rows, fits, r["cand"], misfit, cx.chi0, ln, r, k)
+    n_screened += _regional(cx, point, J_el, r0, rows, fits, ln, exclude)
+    rows, fits = by_bic(rows, fits)
+    if "stiffness_change" in J_el or "mass_change" in J_el:
+        _refine_leading_patches(cx, point, rows, fits, ln, J_el)
+        rows, fits = by_bic(rows, fits)
+    from .correlate import node_residuals
+    Jk = J_el.get("stiffness_change", J_el.get("mass_change", (None,)))[0]
+    return rows, fits, n_screened, node_residuals(model, J_el=Jk, r0=ev["res"])
+
+
+def _regional(cx, point, J_el, r0, rows, fits, ln, exclude, n_keep=2):
+    """Patches of each regional kind (:func:`.regions.search_patches`): the best ``n_keep`` balls,
+    refitted on the full basis, join the rows. Returns the number of balls fitted."""
+    from .library import regional_candidate
+    from .regions import search_patches
+    n = 0
+    for kind, base in (("regional_stiffness_change", "stiffness_change"), ("regional_mass_change", "mass_change")):
+        if kind not in cx.kinds or base not in J_el or point.model.cells is None:
+            continue
+        found = search_patches(point, cx.misfit, kind, J_el[base], r0, ln, fit1d,
+                               cx.seed_elements if point is cx.point else ())
+        n += len(found)
+        found = [x for x in found if x[0].key not in exclude]
+        keep = found[:n_keep]
+        taken = set().union(*[set(x[0].elements) for x in keep]) if keep else set()
+        keep += [x for x in found[n_keep:] if not (set(x[0].elements) & taken)][:2]
+        for c1, f1, chi_lin in keep:
+            c = regional_candidate(point.model, kind, c1.elements, point=point)
+            c.meta["compact"] = True
+            _add_fit(rows, fits, c, cx.misfit, cx.chi0, ln, dict(s_lin=f1["s"], chi_lin=chi_lin), len(rows))
+    return n
+
+
+def _add_fit(rows, fits, cand, misfit, chi0, ln, lin, rank):
+    f = fit1d(cand, misfit, lin["s_lin"])
+    if np.isfinite(f["chi2"]):
+        rows.append(dict(row_of(cand, f, chi0, ln, lin["chi_lin"]), linear_rank=rank))
+        fits.append((cand, f))
+
+
+def rank_key(row):
+    """Sort key of a candidate row: null last, then BIC to 10 significant digits, then the key (so that
+    round-off differences between runs do not reorder candidates the data cannot tell apart)."""
+    b = float(row["bic"])
+    b = float(f"{b:.10g}") if np.isfinite(b) else b
+    return (bool(row["null"]), b, row["kind"], str(row["location"]))
+
+
+def by_bic(rows, fits):
+    order = sorted(range(len(rows)), key=lambda i: rank_key(rows[i]))
+    return [rows[i] for i in order], [fits[i] for i in order]
+
+
+def _must_fit(ranked, n_fit, max_regional):
+    """Screened rows fitted besides the best ``n_fit``: the best of every kind (the linearization ranks
+    kinds unevenly: a support release is linear in the compliance only near the clamp), every
+    released boundary set, the best two point releases (16 on models up to 500 DOF, where a fit is
+    cheap) and the best 16 joint releases (strong releases are far outside the compliance
+    linearization). Patches are searched separately (:func:`_regional`)."""
+    head = ranked[:n_fit]
+    best_of_kind = {}
+    for r in ranked:
+        best_of_kind.setdefault(r["cand"].kind, r)
+    extra = [r for r in best_of_kind.values() if r not in head]
+
+    def more(test, k=None):
+        rs = [r for r in ranked if test(r["cand"]) and r not in extra and r not in head]
+        extra.extend(rs if k is None else rs[:k])
+    more(lambda c: c.kind == "elastic_support" and c.compliance)
+    small = ranked[0]["cand"].base is None or ranked[0]["cand"].base.ndofs <= 500
+    more(lambda c: c.kind == "support_spring", 16 if small else 2)     # (small models: dense solves, cheap)
+    more(lambda c: c.kind == "joint_flexibility", 16)   # (frames: few sites, releases far from linear)
+    return extra
+
+
+def _to_fit(model, ranked, n_fit, max_regional):
+    """The screened rows to fit nonlinearly, in order: the best ``n_fit`` and :func:`_must_fit`; at
+    most ``max_regional`` patches per kind; a missing member that makes a mechanism is skipped; an
+    element whose stiffness change is chosen is also tried removed (a removal is far outside the
+    linearization)."""
+    if not ranked:
+        return []
+    missing = {r["cand"].location: r for r in ranked if r["cand"].kind == "missing_member"}
+    extra = _must_fit(ranked, n_fit, max_regional)
+    n_total = n_fit + len(extra)
+    chosen, nreg, picked, nz0 = [], {}, set(), []
+
+    def mechanism(c):
+        try:
+            if not nz0:
+                nz0.append(_n_zero(model))
+            return _n_zero(c.build(0.0)) > nz0[0]      # a mechanism: not a plausible missing member
+        except (ValueError, RuntimeError, np.linalg.LinAlgError):
+            return True
+    for r in ranked[:n_fit] + extra + ranked[n_fit:]:
+        c = r["cand"]
+        if c.key in picked:
+            continue
+        if c.kind.startswith("regional"):
+            if nreg.get(c.kind, 0) >= max_regional:
+                continue
+            nreg[c.kind] = nreg.get(c.kind, 0) + 1
+        if c.kind == "missing_member" and mechanism(c):
+            continue
+        chosen.append(r)
+        picked.add(c.key)
+        m = missing.get(c.location) if c.kind == "stiffness_change" else None
+        if m is not None and m["cand"].key not in picked and not mechanism(m["cand"]):
+            chosen.append(m)
+            picked.add(m["cand"].key)
+        if len(chosen) >= n_total:
+            break
+    return chosen
+
+
+def _n_zero(model, k=8):
+    f, _ = model.modes(min(k, model.ndofs))
+    return int(np.sum(f < 1e-6 * max(1.0, float(f.max()))))
+
+
+def _refine_leading_patches(cx, point, rows, fits, ln, J_el):
+    """The best two separate patches of each regional kind among the leading four candidates are
+    refined by moving their boundaries (:func:`.regions.refine_patch`, on the scale of
+    :func:`_evidence`); the refined patches are appended."""
+    misfit, chi0 = cx.misfit, cx.chi0
+
+    def score(chi, pen):
+        return _evidence(cx, dict(chi2=chi, bic=chi + pen, heldout=chi))[0]
+    done = {}
+    for i in range(min(4, len(rows))):
+        c, f = fits[i]
+        base = "stiffness_change" if c.kind == "regional_stiffness_change" else "mass_change"
+        if (c.kind.startswith("regional") and done.get(c.kind, 0) < 2 and not rows[i]["null"] and base in J_el
+                and not any(set(c.elements) & set(fits[j][0].elements) for j in range(i)
+                            if fits[j][0].kind == c.kind)):
+            done[c.kind] = done.get(c.kind, 0) + 1
+            try:
+                c2, f2 = refine_patch(point, misfit, c, f, J_el[base], fit1d, ln, score)
+            except (ValueError, RuntimeError, np.linalg.LinAlgError):
+                continue
+            if c2 is not c:
+                rows.append(dict(row_of(c2, f2, chi0, ln), linear_rank=len(rows), refined=True))
+                fits.append((c2, f2))
+
+
+# ------------------------------------------------------------------ choice and ties
+def sites(model, cand) -> frozenset:
+    """The nodes a candidate acts on (its place, for telling candidates apart)."""
+    k, loc = cand.kind, tuple(cand.location)
+    if k in ("added_mass", "ground_spring", "support_spring", "joint_flexibility"):
+        return frozenset([int(loc[0])])
+    if k == "elastic_support":
+        return frozenset(int(n) for n in cand.meta.get("nodes", ()))
+    if k.startswith("global"):
+        return frozenset(["global"])
+    els = cand.elements or loc
+    if model.cells is None or cand.meta.get("part"):
+        return frozenset(("part", int(e)) for e in els)
+    C = np.asarray(model.cells)
+    return frozenset(int(n) for n in np.unique(C[np.asarray(els, dtype=np.int64)]))
+
+
+def _near(model, a, b) -> bool:
+    """Whether site ``b`` meets ``a`` grown by one element (nodes sharing an element with ``a``)."""
+    if a & b:
+        return True
+    if model.cells is None or any(not isinstance(x, (int, np.integer)) for x in a):
+        return False
+    C = np.asarray(model.cells)
+    grown = set(a) | set(np.unique(C[np.isin(C, list(a)).any(axis=1)]).tolist())
+    return bool(grown & b)
+
+
+def _evidence(cx, row):
+    """(BIC, held-out) on the scale the data support: chi2 units when they carry standard deviations;
+    without them the noise is unknown and is estimated from the residual (BIC with unknown variance,
+    ``n ln(chi2 / n)`` + penalty, chi2 floored at 1e-12 of the start: noise-free data tell a fit at
+    round-off from one at 1e-3 of the noise, which the assumed noise level would call a tie)."""
+    if cx.has_std:
+        return row["bic"], row["heldout"]
+    if row["heldout"] is None:
+        row = dict(row, heldout=row["chi2"])
+    n = cx.n_obs
+    floor = 1e-12 * max(cx.chi0, n)
+
+    def u(x):
+        return n * math.log(max(float(x), floor) / n)
+    return u(row["chi2"]) + (row["bic"] - row["chi2"]), u(row["heldout"])
+
+
+def choose(cx, rows, fits):
+    """Winner index among the non-null rows (held-out check of the near-ties: smallest
+    ``bic + heldout``, both on the scale of :func:`_evidence`) and the rows tied with it at other places (sites sharing less than half of
+    the smaller one's nodes). Returns (index or None, ties, local) where ``local`` says the ties are
+    all next to the winner."""
+    ok = [i for i in range(len(rows)) if not rows[i]["null"]]
+    for r in rows:
+        r.setdefault("heldout", None)
+    if not ok:
+        return None, [], False
+    o = cx.opt
+    ev = {i: _evidence(cx, rows[i])[0] for i in ok}
+    best = min(ev.values())
+    tested = sorted((i for i in ok if ev[i] <= best + o["tie_bic"]), key=lambda i: (ev[i],) + rank_key(rows[i])[2:])
+    tested = tested[:max(1, o["n_heldout"])]
+    for i in tested:
+        rows[i].update(heldout(fits[i][0], cx.misfit, fits[i][1]))
+    w = min(tested, key=lambda i: (float(f"{sum(_evidence(cx, rows[i])):.10g}"),) + rank_key(rows[i])[2:])
+    model = fits[w][0].base or cx.model
+    sw = sites(model, fits[w][0])
+    ties = []
+    bw, hw = _evidence(cx, rows[w])
+    for i in ok:
+        si = sites(model, fits[i][0])
+        if i == w or len(si & sw) >= 0.5 * min(len(si), len(sw)):
+            continue
+        bi, hi = _evidence(cx, rows[i])
+        if bi - bw < o["tie_margin"] and (rows[i]["heldout"] is None or hi - hw < o["tie_margin"]):
+            ties.append(i)
+    local = all(_near(model, sw, sites(model, fits[i][0])) for i in ties)
+    return w, ties, local

@@ -1,0 +1,99 @@
+"""The outcome of a discovery in words, and its status.
+
+Status (the package's vocabulary, issue 20): ``converged`` only when the model with the named
+effects reaches what the data determine -- chi2 at or below its critical value when the data carry
+standard deviations; without them (noise-free or unweighted data) the whitened residual at the
+noise-free floor, ``|r| <= 1e-6 max(|r_0|, sqrt(n_obs))`` (a fit "within an assumed noise" is not
+converged: the assumed noise is stated). Otherwise ``not_identifiable`` (candidates at different
+places tie within what the data can tell), ``time_limit`` (``max_seconds``), ``max_iter`` (the
+``max_effects`` cap was reached with the misfit still beyond the noise) or ``stalled`` (no further
+effect of the library lowers the misfit enough; the remaining misfit stated).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .naming import short
+
+__all__ = ["status", "share", "top_nodes", "above", "effect_words", "tie_words", "FLOOR"]
+
+#: noise-free floor of the whitened residual, relative to the start
+FLOOR = 1e-6
+
+
+def _at_floor(cx, chi):
+    return np.sqrt(max(chi, 0.0)) <= FLOOR * max(np.sqrt(cx.chi0), np.sqrt(cx.n_obs))
+
+
+def status(cx, ev_after, tie=False, capped=False, timed_out=False) -> tuple:
+    """(status, reason in words) of a discovery whose final model evaluates to ``ev_after``."""
+    chi = float(ev_after["chi2"])
+    if tie:
+        return "not_identifiable", "candidates at different places explain the data equally well (listed)"
+    ok = cx.consistent(ev_after)
+    if timed_out and not ok:
+        return "time_limit", f"stopped at max_seconds = {cx.opt['max_seconds']:g} s with chi2 {chi:.3g}"
+    if cx.has_std and ok:
+        return "converged", f"chi2 {chi:.3g} <= critical {cx.crit:.3g} (measured standard deviations)"
+    if not cx.has_std and _at_floor(cx, chi):
+        return "converged", (f"noise-free fit: whitened residual {np.sqrt(max(chi, 0)):.2g} at the floor "
+                             f"({FLOOR:g} of the start)")
+    if ok:
+        return "stalled", (f"chi2 {chi:.3g} is within the assumed noise ({100 * cx.ftol:g} % frequency, "
+                           f"{100 * cx.stol:g} % shape: the data carry no standard deviations) but not at the "
+                           f"noise-free floor ({FLOOR:g} of the start)")
+    if timed_out:
+        return "time_limit", f"stopped at max_seconds = {cx.opt['max_seconds']:g} s with chi2 {chi:.3g}"
+    if capped:
+        return "max_iter", f"max_effects = {cx.opt['max_effects']} reached and {above(cx, ev_after)}"
+    return "stalled", f"no further effect of the library lowers the misfit enough: {above(cx, ev_after)}"
+
+
+def share(x):
+    p = 100.0 * x
+    return f"{p:.0f} %" if p < 99 or p == 100 else f"{p:.4g} %"
+
+
+def top_nodes(model, node_res, k=3):
+    order = [int(n) for n in np.argsort(node_res, kind="stable")[::-1][:k]]
+    out = []
+    for n in order:
+        xy = "" if model.points is None else " (" + ", ".join(f"{c:.3g}" for c in np.asarray(model.points)[n]) + ")"
+        out.append(f"node {n}{xy}")
+    return ", ".join(out)
+
+
+def above(cx, ev):
+    """Why a model is not consistent with the data, in words (chi2 or a frequency beyond the noise)."""
+    J, z = float(ev["chi2"]), cx.zmax(ev)
+    if J > cx.crit:
+        return f"chi2 {J:.3g} > threshold {cx.crit:.3g}"
+    return (f"chi2 {J:.3g} <= threshold {cx.crit:.3g}, but the largest frequency error is {z:.2g} sigma > "
+            f"{cx.zcrit:.2g}")
+
+
+def effect_words(cx, effects, ev_final, explained, rows, node_res, model):
+    """The outcome in words: the effect(s), the share of the gap, and what is still missing."""
+    words = " + ".join(e.description for e in effects)
+    if cx.consistent(ev_final):
+        return f"{words}; explains {share(explained)} of the gap (what is left is within the noise)"
+    n = cx.opt["n_runner_up"]
+    nxt = "; ".join(f"{short(x['kind'], x['location'])} ({100 * max(0.0, x['explained']):.0f} %)"
+                    for x in rows[1:1 + n] if not x.get("null"))
+    one = "one effect" if len(effects) == 1 else f"these {len(effects)} effects"
+    return (f"{words}; explains {share(explained)} of the gap, but what is left ({above(cx, ev_final)}) is beyond "
+            f"the noise: the data are not explained by {one} of the library alone; the residual still "
+            f"concentrates at {top_nodes(model, node_res)}" + (f"; next-best candidates: {nxt}" if nxt else ""))
+
+
+def tie_words(cx, rows, fits, w, ties):
+    """Words for candidates at different places that the data cannot tell apart."""
+    group = [w] + list(ties)
+    names = ", ".join(short(rows[i]["kind"], rows[i]["location"]) for i in group[:6])
+    more = f" and {len(group) - 6} more" if len(group) > 6 else ""
+    ex = min(rows[i]["explained"] for i in group)
+    return (f"the data cannot tell apart {len(group)} candidates at different places that each explain "
+            f">= {100 * max(ex, 0.0):.0f} % of the misfit ({names}{more}; BIC within {cx.opt['tie_margin']:g}, "
+            f"held-out modes no better): {cx.n_obs} observations ({cx.misfit.r} flexible mode(s) at "
+            f"{cx.misfit.ns} sensor(s)) do not fix where the effect is, so none is named")
+

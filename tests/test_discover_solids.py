@@ -1,0 +1,210 @@
+"""su.discover on 3D continua (scikit-fem tetrahedra), identifiability, status and reproducibility.
+
+The solid is a tet beam 2 x 0.25 x 0.2 m (24 x 2 x 2 hexahedral cells, 6 tets each: 576 tets,
+648 free DOF), steel, clamped at x = 0: large enough for discovery's sparse path (reduced families
+on one factorization). Every case builds a *truth* model independently of the library (scikit-fem's
+own facet assembly for the consistent spring, spring groups at the nodes, element parameters) and
+gives ``discover`` only the analytical model and the data. Sensors: effective independence on the
+analytical model, 24 DOF, the 6 lowest modes.
+"""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import skfem
+
+import skfem_update as su
+from skfem_update.model import Term, TermGroup
+from skfem_update.skeletal import mass_group, spring_group
+
+
+def solid_forms(nu=0.3):
+    from skfem import BilinearForm
+    from skfem.helpers import ddot, dot, eye, sym_grad, trace
+
+    @BilinearForm
+    def stiffness(u, v, w):
+        eps = sym_grad(u)
+        sig = w.E / (1 + nu) * eps + w.E * nu / ((1 + nu) * (1 - 2 * nu)) * eye(trace(eps), 3)
+        return ddot(sig, sym_grad(v))
+
+    @BilinearForm
+    def mass(u, v, w):
+        return w.rho * dot(u, v)
+    return stiffness, mass
+
+
+@pytest.fixture(scope="module")
+def beam():
+    mesh = skfem.MeshTet.init_tensor(np.linspace(0, 2.0, 25), np.linspace(0, 0.25, 3), np.linspace(0, 0.2, 3))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))
+    k, m = solid_forms()
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2.1e11, "rho": 7850.0},
+                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+
+
+@pytest.fixture(scope="module")
+def sensors(beam):
+    return su.place_sensors(beam, 24, modes=range(6))
+
+
+def face_truth(model, k, variant):
+    """The clamped face x = 0 released onto springs: ``"per node"`` (k at each node and direction),
+    ``"lumped"`` or ``"consistent"`` (k per unit area, from scikit-fem's facet assembly)."""
+    basis = model.groups[0].basis
+    mesh = basis.mesh
+    nodes = np.flatnonzero(np.isclose(mesh.p[0], 0.0))
+    labels = [(int(n), d) for n in nodes for d in ("ux", "uy", "uz")]
+    full = [model.full_dof(*lab) for lab in labels]
+    released = model.with_released(labels)
+    if variant == "per node":
+        return released.with_group(spring_group("face", full, k=k, param="k_face"))
+    fb = skfem.FacetBasis(mesh, basis.elem, facets=mesh.facets_satisfying(lambda x: np.isclose(x[0], 0.0)))
+    from skfem import BilinearForm
+    from skfem.helpers import dot
+    Ks = BilinearForm(lambda u, v, w: dot(u, v)).assemble(fb).tocsr()
+    if variant == "lumped":
+        Ks = sp.diags(np.asarray(Ks.sum(axis=1)).ravel()).tocsr()
+    d = np.unique(Ks.nonzero()[0])
+    base = Ks[d][:, d].toarray()[None]
+    group = TermGroup(name="face", dofs=d[None, :], params={"k_face": k},
+                      K_terms=(Term(coef=lambda p: p["k_face"], dcoef={"k_face": lambda p: np.ones_like(p["k_face"])},
+                                    base=base),))
+    return released.with_group(group)
+
+
+@pytest.mark.parametrize("variant, k", [("per node", 3e10), ("lumped", 1.35e13), ("consistent", 1.35e13)])
+def test_elastic_face_support_named(beam, sensors, variant, k):
+    """Issue 20 item 6: the clamped face on springs is named an elastic support on that face, with
+    the distribution of the springs and their stiffness; noise-free data fitted to their floor."""
+    data = su.ModalData.from_model(face_truth(beam, k, variant), modes=range(6), dofs=sensors)
+    rep = su.discover(beam, data)
+    e = rep.effect
+    loc = ("x = 0", "ux+uy+uz") + (() if variant == "lumped" else (variant,))
+    assert (e.kind, e.location) == ("elastic_support", loc), rep.message
+    assert abs(e.magnitude / k - 1) < 1e-3
+    assert len(rep.effects) == 1 and rep.status == "converged" and rep.converged
+    assert "elastic support along the boundary x = 0 (9 nodes" in e.description
+    assert rep.summary()["status"] == "converged" and rep.summary()["converged"] is True
+
+
+def slab(model, x0=0.5, cells=1):
+    """The tets of ``cells`` layers of hexahedral cells from x = x0 (24 tets per layer)."""
+    c = model.points[model.cells].mean(axis=1)
+    return np.flatnonzero((c[:, 0] > x0) & (c[:, 0] < x0 + cells * 2.0 / 24))
+
+
+def test_soft_slab_named_compact(beam, sensors):
+    """E -50 % in the 24 tets of the cell layer x = 0.5 ... 0.583: one connected patch whose stated
+    centre lies inside the truth."""
+    from skfem_update.discovery.geometry import components, inside_patch, patch_centre
+    els = slab(beam)
+    E = beam.parameters["E"].copy()
+    E[els] *= 0.5
+    rep = su.discover(beam, su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors))
+    e = rep.effect
+    assert e.kind == "regional_stiffness_change" and len(rep.effects) == 1, rep.message
+    got = np.asarray(e.location)
+    assert len(components(beam, got)) == 1
+    centre, is_centroid = patch_centre(beam, got)
+    assert inside_patch(beam, got, centre) and inside_patch(beam, els, centre)
+    assert f"centred at ({', '.join(f'{x:.3g}' for x in centre)})" in e.description and is_centroid
+    assert len(set(got) & set(els)) / len(set(got) | set(els)) >= 0.8
+    assert abs(e.magnitude + 0.5) < 0.05
+
+
+def test_lumped_mass_on_a_solid(beam, sensors):
+    node = int(np.argmin(np.linalg.norm(beam.points - np.array([1.5, 0.25, 0.2]), axis=1)))
+    m = 0.05 * beam.total_mass()
+    truth = beam.with_group(mass_group("pm", [[beam.full_dof(node, d) for d in ("ux", "uy", "uz")]], m, param="m"))
+    rep = su.discover(beam, su.ModalData.from_model(truth, modes=range(6), dofs=sensors))
+    e = rep.effect
+    assert (e.kind, e.location) == ("added_mass", (node,)) and abs(e.magnitude / m - 1) < 1e-3, rep.message
+    assert rep.status == "converged"
+
+
+def test_same_input_same_output(beam, sensors):
+    """Issue 20 item 6: the same input gives the same output (no randomness: fixed Lanczos start
+    vectors, candidates ranked on rounded BIC with the key as the tie-break)."""
+    E = beam.parameters["E"].copy()
+    E[slab(beam, 1.0)] *= 0.6
+    data = su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors, noise=0.01,
+                                   frequency_noise=0.002, seed=5)
+    a, b = su.discover(beam, data), su.discover(beam, data)
+    assert a.message == b.message and a.status == b.status
+    assert [(c["kind"], c["location"]) for c in a.candidates] == [(c["kind"], c["location"]) for c in b.candidates]
+    for x, y in zip(a.effects, b.effects):
+        assert (x.kind, x.location) == (y.kind, y.location) and x.magnitude == pytest.approx(y.magnitude, rel=1e-9)
+
+
+def test_boundary_sets_are_whole_faces(beam):
+    """Each plane face is one set (the facets' vertex order does not split it), named by its plane,
+    with tributary weights summing to its area."""
+    from skfem_update.discovery.geometry import boundary_sets, consistent_matrix
+    sets = {b["where"]: b for b in boundary_sets(beam)}
+    assert sorted(sets) == ["x = 0", "x = 2", "y = 0", "y = 0.25", "z = 0", "z = 0.2"]
+    x0 = sets["x = 0"]
+    assert x0["nodes"].size == 9 and np.isclose(x0["weights"].sum(), 0.25 * 0.2)
+    assert np.allclose(x0["normal"], (-1.0, 0.0, 0.0))
+    S = consistent_matrix(x0)
+    assert np.allclose(S.sum(axis=1), x0["weights"]) and np.allclose(S, S.T)
+
+
+def test_reduced_family_matches_the_built_model(beam, sensors):
+    """The reduced families of a large model's candidates give the built model's frequencies
+    (a strong patch change, a heavy mass, a soft face release)."""
+    from skfem_update.discovery.library import library, regional_candidate
+    from skfem_update.discovery.reanalysis import BasePoint
+    from skfem_update.objective import WhitenedModalMisfit
+    data = su.ModalData.from_model(beam, modes=range(6), dofs=sensors)
+    mis = WhitenedModalMisfit(data, 1e-3, 1e-2)
+    point = BasePoint(beam, mis.n_modes(beam), mis.sigma)
+    patch = regional_candidate(beam, "regional_stiffness_change", slab(beam), point=point)
+    face = [c for c in library(beam, ["elastic_support"]) if c.location == ("x = 0", "ux+uy+uz", "consistent")][0]
+    node = int(np.argmin(np.linalg.norm(beam.points - np.array([1.5, 0.25, 0.2]), axis=1)))
+    mass = [c for c in library(beam, ["added_mass"], only={("added_mass", (node,))})][0]
+    for c, v in ((patch, -0.9), (face, 1e-2 * face.log_ref), (mass, 0.5 * beam.total_mass())):
+        c.point = point
+        f_red = c.evaluand(v, mis).f[:6]
+        f_ex = c.build(v).modes(6)[0]
+        assert np.max(np.abs(f_red / f_ex - 1)) < 1e-4, c.kind
+
+
+def test_series_linearization_matches_nelson(beam, sensors):
+    """The one-factorization sensor-shape derivatives equal Nelson's (one factorization per mode)."""
+    from skfem_update.discovery.reanalysis import BasePoint, SeriesLinearization
+    from skfem_update.sensitivity import ModalLinearization
+    from skfem_update.updating import ParameterSpace
+    point = BasePoint(beam, 12, -0.25 * (2 * np.pi * beam.modes(1)[0][0]) ** 2)
+    rows = np.array([beam.dof(*d) for d in sensors])
+    ps = ParameterSpace(beam, ["E", "rho"])
+    d1, p1 = SeriesLinearization(point, rows, np.arange(6)).parameter_derivatives(beam, ps, True)
+    d2, p2 = ModalLinearization(point.K, point.M, point.lam, point.V, rows, np.arange(6)).parameter_derivatives(
+        beam, ps, True)
+    assert np.allclose(d1, d2, rtol=1e-12, atol=0)
+    assert np.linalg.norm(p1 - p2) < 1e-4 * np.linalg.norm(p2)
+
+
+def test_one_mode_one_sensor_is_not_identifiable():
+    """Issue 20 item 5: one mode at one sensor cannot tell where a flexible joint is: the tie is said
+    in words and nothing is named (status not_identifiable)."""
+    from skfem_update.skeletal import with_joint_release
+    x = np.linspace(0.0, 300.0, 31)
+    beam = su.frame2d(np.c_[x, 0 * x], np.c_[np.arange(30), np.arange(1, 31)], E=3.0e7, A=4.0, I=2.0, rho=7.3e-4,
+                      fixed=[(0, "ux"), (0, "uy"), (10, "uy"), (20, "uy"), (30, "uy")])
+    truth = with_joint_release(beam, 15, 14, k=0.3 * 4 * 3.0e7 * 2.0 / 10.0)
+    rep = su.discover(beam, su.ModalData.from_model(truth, modes=[0], dofs=[(5, "uy")]))
+    assert rep.effect is None and rep.status == "not_identifiable" and not rep.converged
+    assert len(rep.ties) >= 10 and rep.updated_model is beam
+    s = rep.summary()
+    assert s["status"] == "not_identifiable" and s["effect"].startswith("not identifiable")
+    assert "cannot tell apart" in rep.verdict and "so none is named" in rep.verdict
+
+
+def test_summary_reports_the_discovery_status(sensors, beam):
+    """summary() of a discovery carries the discovery's own status, not the correlation run's."""
+    rep = su.discover(beam, su.ModalData.from_model(face_truth(beam, 1.35e13, "lumped"), modes=range(6),
+                                                    dofs=sensors), kinds=["added_mass"])
+    s = rep.summary()
+    assert s["method"] == "discover" and s["status"] == rep.status != "no_step"
+    assert s["converged"] is False and s["status_reason"]
+    assert "beyond the noise" in rep.verdict and "within the noise" not in rep.verdict
