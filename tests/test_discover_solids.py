@@ -146,7 +146,7 @@ def test_boundary_sets_are_whole_faces(beam):
     assert x0["nodes"].size == 9 and np.isclose(x0["weights"].sum(), 0.25 * 0.2)
     assert np.allclose(x0["normal"], (-1.0, 0.0, 0.0))
     S = consistent_matrix(x0)
-    assert np.allclose(S.sum(axis=1), x0["weights"]) and np.allclose(S, S.T)
+    assert np.allclose(np.asarray(S.sum(axis=1)).ravel(), x0["weights"]) and abs(S - S.T).max() == 0
 
 
 def test_reduced_family_matches_the_built_model(beam, sensors):

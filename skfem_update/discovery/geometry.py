@@ -206,18 +206,18 @@ def _facet_components(F):
     return [np.flatnonzero(lab == i) for i in range(ncomp)]
 
 
-def consistent_matrix(bs) -> np.ndarray:
-    """Consistent (``int N_i N_j``) matrix of a boundary set over its nodes (P1 facets: segment
-    ``L/6 [[2, 1], [1, 2]]``, triangle ``A/12 (1 + delta_ij)``); its row sums are the lumped weights."""
+def consistent_matrix(bs) -> sp.csr_matrix:
+    """Consistent (``int N_i N_j``) matrix of a boundary set over its nodes, sparse (P1 facets:
+    segment ``L/6 [[2, 1], [1, 2]]``, triangle ``A/12 (1 + delta_ij)``); its row sums are the
+    lumped weights."""
     nodes, Fc, size = bs["nodes"], bs["facets"], bs["facet_sizes"]
     nv = Fc.shape[0]
     loc = (np.ones((nv, nv)) + np.eye(nv)) / (nv * (nv + 1))
     pos = np.searchsorted(nodes, Fc)                        # (nv, nf)
-    S = np.zeros((nodes.size, nodes.size))
-    for a in range(nv):
-        for b in range(nv):
-            np.add.at(S, (pos[a], pos[b]), loc[a, b] * size)
-    return S
+    r = np.concatenate([pos[a] for a in range(nv) for b in range(nv)])
+    c = np.concatenate([pos[b] for a in range(nv) for b in range(nv)])
+    v = np.concatenate([loc[a, b] * size for a in range(nv) for b in range(nv)])
+    return sp.csr_matrix((v, (r, c)), shape=(nodes.size, nodes.size))
 
 
 # ------------------------------------------------------------------ frames

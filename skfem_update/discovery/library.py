@@ -538,9 +538,9 @@ def regional_candidate(model, kind, elements, suffix="", point=None):
 
 # ------------------------------------------------------------------ boundary sets
 def _edge_group(name, dofs, S, k, param):
-    """One 'element' over ``dofs`` with stiffness k * S (``S`` a vector of weights: diagonal)."""
+    """One 'element' over ``dofs`` with stiffness k * S (``S`` sparse or a vector of weights)."""
     dofs = np.asarray(dofs, dtype=np.int64)[None, :]
-    S = np.asarray(S, float)
+    S = S.toarray() if sp.issparse(S) else np.asarray(S, float)
     base = (np.diag(S) if S.ndim == 1 else S)[None]
     return TermGroup(name=name, dofs=dofs, params={param: k},
                      K_terms=(Term(coef=lambda p: p[param], dcoef={param: lambda p: np.ones_like(p[param])},
@@ -557,15 +557,16 @@ def _elastic(ctx):
         Sn = consistent_matrix(bs)
         for dset in [[d] for d in trans] + ([trans] if len(trans) > 1 else []):
             dofs = np.concatenate([model.dof_table[bs["nodes"], model.dof_names.index(d)] for d in dset])
-            S = np.kron(np.eye(len(dset)), Sn)
+            S = sp.kron(sp.identity(len(dset)), Sn, format="csr")
             fx = model.fixed[dofs]
             if fx.any() and not fx.all():
                 if fx.mean() > 0.5:
                     continue                               # mostly supported: not one kind of support
                 # a free face that touches a support (its edge on a clamped face): springs on its free DOF
-                dofs, S, fx = dofs[~fx], S[np.ix_(~fx, ~fx)], fx[~fx]
+                dofs, S, fx = dofs[~fx], S[~fx][:, ~fx].tocsr(), fx[~fx]
             for variant in ("lumped", "consistent", "per node"):
-                Sv = {"lumped": S.sum(axis=1), "consistent": S, "per node": np.ones(dofs.size)}[variant]
+                Sv = {"lumped": np.asarray(S.sum(axis=1)).ravel(), "consistent": S,
+                      "per node": np.ones(dofs.size)}[variant]
                 lab = (bs["where"], "+".join(dset)) + (() if variant == "lumped" else (variant,))
                 if ctx.only is None or ("elastic_support", lab) in ctx.only:
                     out.append(_elastic_candidate(ctx, bs, dset, dofs, Sv, bool(fx.all()), lab, variant))
@@ -573,28 +574,31 @@ def _elastic(ctx):
 
 
 def _elastic_candidate(ctx, bs, dset, dofs, Sv, fixed, lab, variant):
+    """One elastic support candidate; ``Sv`` the spring matrix over ``dofs`` (a vector of weights:
+    diagonal), kept sparse."""
     model = ctx.model
-    w = Sv if Sv.ndim == 1 else Sv.sum(axis=1)
+    S = sp.diags(Sv).tocsr() if isinstance(Sv, np.ndarray) else sp.csr_matrix(Sv)
+    w = np.asarray(S.sum(axis=1)).ravel()
     ref = float(np.mean(ctx.Kd[dofs] / w))
     meta = dict(nodes=bs["nodes"], fixed=fixed, directions=dset, where=bs["where"], variant=variant,
                 area=bs["length"])
-    S = sp.csr_matrix(np.diag(Sv) if Sv.ndim == 1 else Sv)
     if fixed:
         labels = [ctx.lab(j) for j in dofs]
 
         def build(kval):
-            return model.with_released(labels).with_group(_edge_group(ctx.sname, dofs, Sv, kval, ctx.kname))
+            return model.with_released(labels).with_group(_edge_group(ctx.sname, dofs, S, kval, ctx.kname))
         loc = _release_local(model, dofs, S) if ctx.wd else None
         return Candidate("elastic_support", lab, build, -4.0, 4.0, ref, ctx.kname, True,
                          released=tuple(zip(map(int, dofs), map(float, w))), dofs=tuple(map(int, dofs)),
                          meta=meta, local=loc, spring=S)
 
     def build(kval):
-        return model.with_group(_edge_group(ctx.sname, dofs, Sv, kval, ctx.kname))
+        return model.with_group(_edge_group(ctx.sname, dofs, S, kval, ctx.kname))
     D = model.full2free[dofs]
+    n = model.ndofs
+    P = sp.csr_matrix((np.ones(D.size), (D, np.arange(D.size))), shape=(n, D.size))
     return Candidate("elastic_support", lab, build, -5.0, 1.0, ref, ctx.kname, False,
-                     dofs=tuple(map(int, dofs)), meta=meta,
-                     local=(D, S.toarray(), None) if ctx.wd else None, spring=S)
+                     dK=(P @ S @ P.T).tocsr() if ctx.wd else None, dofs=tuple(map(int, dofs)), meta=meta, spring=S)
 
 
 def _release_local(model, dofs, S):

@@ -222,16 +222,10 @@ class ReducedFamily:
     sigma: float
     k: int
     parts: list = field(default_factory=list)     # the term builders (for joint families)
-    X: np.ndarray | None = None                   # the basis on the extended DOF (full shapes)
 
     def modes(self, values) -> ReducedModes:
         f, Y = self._solve(values)
         return ReducedModes(f=f, Vs=self.Ts @ Y)
-
-    def full_modes(self, values, n: int):
-        """(frequencies (Hz), shapes on the first ``n`` extended DOF (the base model's free DOF))."""
-        f, Y = self._solve(values)
-        return f, self.X[:n] @ Y
 
     def _solve(self, values):
         v = np.atleast_1d(np.asarray(values, dtype=float))
@@ -326,19 +320,21 @@ def family(base: BasePoint, model, terms, sensor_dofs, n_modes: int) -> ReducedF
         cols_f.append(Xf)
         cols_r.append(Xr)
         off += len(t.released)
-    T = np.vstack([np.hstack(cols_f), np.hstack(cols_r)])
-    Kx, Mx = _extended(base, model, rel)
-    X = _orthonormal(T, Mx)
-    KX, MX = Kx @ X, Mx @ X
-    Kr0, Mr0 = _sym(X.T @ KX), _sym(X.T @ MX)
+    if d_r == 0:
+        X, Kr0, Mr0 = _projected_basis(base, np.hstack(cols_f[1:]))
+    else:
+        T = np.vstack([np.hstack(cols_f), np.hstack(cols_r)])
+        Kx, Mx = _extended(base, model, rel)
+        X = _orthonormal(T, Mx)
+        Kr0, Mr0 = _sym(X.T @ (Kx @ X)), _sym(X.T @ (Mx @ X))
     out_terms, off = [], 0
     for t in terms:
         out_terms.append(_term_matrices(t, X, n, off))
         off += len(t.released)
     rows = _extended_rows(model, sensor_dofs, rel)
     Ts = np.where((rows >= 0)[:, None], X[np.maximum(rows, 0)], 0.0)
-    return ReducedFamily(Kr0=Kr0, Mr0=Mr0, terms=out_terms, Ts=Ts, sigma=base.sigma, k=n_modes, parts=list(terms),
-                         X=X)
+    # (the basis itself is not kept: a family holds only m x m matrices and the basis at the sensors)
+    return ReducedFamily(Kr0=Kr0, Mr0=Mr0, terms=out_terms, Ts=Ts, sigma=base.sigma, k=n_modes, parts=list(terms))
 
 
 def _term_basis(base, model, t, rel, off):
@@ -414,6 +410,21 @@ def _extended(base, model, rel):
     idx = np.r_[model.free, np.asarray(rel, dtype=np.int64)]
     Kf, Mf = full_matrix(model, "K"), full_matrix(model, "M")
     return sp.csr_matrix(Kf[idx][:, idx]), sp.csr_matrix(Mf[idx][:, idx])
+
+
+def _projected_basis(base, Xn):
+    """(X = [Phi, Xo], Kr0, Mr0) for new columns ``Xn`` that are M-orthogonal to the kept modes (so
+    also K-orthogonal: K Phi = M Phi Lam): the projected matrices are block diagonal, ``diag(Lam)``
+    and ``I`` on the modes, and only the new columns' blocks are computed."""
+    k = base.V.shape[1]
+    if Xn.shape[1] == 0:
+        return np.asarray(base.V), np.diag(base.lam), np.eye(k)
+    Xo = _orthonormal(Xn, base.M)
+    m = Xo.shape[1]
+    Kr0 = np.zeros((k + m, k + m))
+    Kr0[:k, :k] = np.diag(base.lam)
+    Kr0[k:, k:] = _sym(Xo.T @ (base.K @ Xo))
+    return np.hstack([base.V, Xo]), Kr0, np.eye(k + m)
 
 
 def _orthonormal(T, Mx, rtol: float = 1e-10):

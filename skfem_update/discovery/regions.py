@@ -72,10 +72,10 @@ def _sums(JT, idx):
 
 
 def screen_balls(balls, J, r0, lo, hi, seeds=(), n_top: int = 3):
-    """Linear screening of every ball (centres on a grid at half the radius -- or every element
-    centroid while size x elements <= 5e5 -- and the seed elements' centroids): the ``n_top`` best of
+    """Linear screening of every ball (centres on a grid at half the radius -- 0.75 of it above 20,000
+    elements; every element centroid while size x elements <= 5e5 -- and the seed elements' centroids): the ``n_top`` best of
     each size at distinct places (centres more than 1.5 radii apart) as [(chi_lin, t, centre, q)]."""
-    spacing = 0.5
+    spacing = 0.5 if balls.ne <= 20000 else 0.75
     seed_c = balls.c[np.asarray(list(seeds), dtype=np.int64)] if len(seeds) else np.zeros((0, balls.c.shape[1]))
     JT = np.ascontiguousarray(J.T)
     out = []
@@ -116,8 +116,8 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
 
     1. every ball (:func:`screen_balls`) is screened linearly; the three best places of each size
        are kept;
-    2. from the best places of every size (the three best on models of up to 20,000 elements, the
-       best on larger ones) a local search on the linear prediction moves the ball's centre (by a
+    2. from the best places of every size (the three best on models of up to 20,000 elements; on
+       larger ones the best place of the eight sizes the linearization ranks best) a local search on the linear prediction moves the ball's centre (by a
        quarter of its radius along each axis) and its size (one step on the ladder) while that
        lowers the predicted chi2, and the ball it ends at is fitted (a strong change of a small ball
        is far outside the linearization, so sizes are compared on fits); the same from the other
@@ -145,8 +145,10 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
             found.setdefault(els, (tj, cj))
         els, tj, cj = min(visited, key=lambda v: v[2])
         _fit_ball(point, misfit, kind, els, (tj, cj), fit1d, fitted)
-    n_start = 3 if balls.ne <= 20000 else 1
-    for q in sorted(per_size):                     # (a) the best places of every size
+    small = balls.ne <= 20000
+    n_start = 3 if small else 1
+    # (a) the best places of every size (large models: of the eight sizes the linearization ranks best)
+    for q in sorted(per_size) if small else sorted(per_size, key=lambda z: per_size[z][0][0])[:8]:
         for x in per_size[q][:n_start]:
             search_and_fit(x)
     if not fitted:
@@ -157,7 +159,7 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
         for x in per_size[q0][n_start:]:
             search_and_fit(x)
     ranked = sorted(found.items(), key=lambda kv: kv[1][1])
-    for _ in range(3):                             # (c) balls elsewhere: what the data cannot tell apart
+    for _ in range(3 if small else 2):             # (c) balls elsewhere: what the data cannot tell apart
         taken = set().union(*[set(e) for e, _ in sorted(fitted.items(), key=lambda kv: kv[1][1]["chi2"])[:2]])
         alt = next((k for k, _ in ranked if k not in fitted and not (set(k) & taken)), None)
         if alt is None:

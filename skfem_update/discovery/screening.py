@@ -124,8 +124,9 @@ def jacobians(model, misfit, ev, cands, lin=None):
         from .reanalysis import BasePoint
         lin = linearization_at(_point_of(model, ev), ev)
     lin.base_model = model
-    loc = [i for i, c in enumerate(cands) if c.local is not None]
-    sps = [i for i, c in enumerate(cands) if c.local is None]
+    # small local directions are stacked (one vectorized pass); large ones (boundary sets) go sparse
+    loc = [i for i, c in enumerate(cands) if c.local is not None and len(c.local[0]) <= 64]
+    sps = [i for i in range(len(cands)) if i not in set(loc)]
     if loc:
         d = max(len(cands[i].local[0]) for i in loc)
         D = np.full((len(loc), d), -1, dtype=np.int64)

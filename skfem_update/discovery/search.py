@@ -189,8 +189,8 @@ def _n_zero(model, k=8):
 
 
 def _refine_leading_patches(cx, point, rows, fits, ln, J_el):
-    """The best two separate patches of each regional kind among the leading four candidates are
-    refined by moving their boundaries (:func:`.regions.refine_patch`, on the scale of
+    """The best two separate patches (one above 20,000 DOF) of each regional kind among the leading
+    four candidates are refined by moving their boundaries (:func:`.regions.refine_patch`, on the scale of
     :func:`_evidence`); the refined patches are appended."""
     misfit, chi0 = cx.misfit, cx.chi0
 
@@ -200,7 +200,8 @@ def _refine_leading_patches(cx, point, rows, fits, ln, J_el):
     for i in range(min(4, len(rows))):
         c, f = fits[i]
         base = "stiffness_change" if c.kind == "regional_stiffness_change" else "mass_change"
-        if (c.kind.startswith("regional") and done.get(c.kind, 0) < 2 and not rows[i]["null"] and base in J_el
+        if (c.kind.startswith("regional") and done.get(c.kind, 0) < (2 if point.n <= 20000 else 1)
+                and not rows[i]["null"] and base in J_el
                 and not any(set(c.elements) & set(fits[j][0].elements) for j in range(i)
                             if fits[j][0].kind == c.kind)):
             done[c.kind] = done.get(c.kind, 0) + 1
