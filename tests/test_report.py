@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import skfem_update as su
-from skfem_update import plots
-from skfem_update.report import report
+from skfem_update.reporting import plots
+from skfem_update.reporting.report import report
 
 
 def truss10_model():
@@ -31,11 +31,11 @@ def fake_result(with_optional=True):
     rng = np.random.default_rng(0)
     before = np.r_[np.full(3, np.nan), rng.uniform(-0.07, 0.07, r - 3)]
     after = before / 50
-    hist = [dict(iteration=0, residual=1.0, corrected=[], seconds={"expansion": 0.01})]
+    hist = [{"iteration": 0, "residual": 1.0, "corrected": [], "seconds": {"expansion": 0.01}}]
     for i in range(1, 6):
-        hist.append(dict(iteration=i, residual=10.0 ** -i, frequencies_hz=f, frequency_error=after * (6 - i),
-                         corrected=["A24", "E24", "A25"] if i % 2 else ["A46"],
-                         seconds={"expansion": 0.01, "correction": 0.01}))
+        hist.append({"iteration": i, "residual": 10.0 ** -i, "frequencies_hz": f, "frequency_error": after * (6 - i),
+                         "corrected": ["A24", "E24", "A25"] if i % 2 else ["A46"],
+                         "seconds": {"expansion": 0.01, "correction": 0.01}})
     res = types.SimpleNamespace(
         model=model, initial_model=model, parameters=["A", "E"], changes={"A": dA, "E": np.zeros(ne)},
         effective_changes={"EA": dA.copy()}, data=data, sensor_dofs=np.array([5, 8, 17, 20, 31, 34, 40]),
@@ -134,7 +134,7 @@ def test_plot_input_errors(tmp_path):
 @pytest.fixture(scope="module")
 def discovered():
     """One su.discover run per drawn kind, on the paper cantilever (8 uy sensors, 5 modes)."""
-    from skfem_update.skeletal import mass_group, spring_group
+    from skfem_update.model.skeletal import mass_group, spring_group
 
     cant = su.paper_cantilever2d()
     sensors = su.place_sensors(cant, 8, modes=range(5), candidates=[(i, "uy") for i in range(1, 21)])
@@ -176,7 +176,7 @@ def test_report_effect_map(discovered, tmp_path, png_check, kind, expected):
 
 
 def test_report_effect_drawing_kinds():
-    from skfem_update.report import _effect_drawing
+    from skfem_update.reporting.report import _effect_drawing
 
     model = su.paper_truss()
     E = types.SimpleNamespace

@@ -44,9 +44,9 @@ import numpy as np
 from scipy.stats import chi2 as _chi2
 from scipy.stats import norm as _norm
 
-from ..data import ModalData
-from ..model import ParametricModel
-from ._threads import single_thread_blas
+from ..data.modal import ModalData
+from ..model.parametric import ParametricModel
+from ..linalg.threads import single_thread_blas
 from .correlate import correlation, node_residuals
 from .effects import compose, eliminate, exchange, further_effects, point_at
 from .library import EQUIVALENT, KINDS
@@ -56,7 +56,7 @@ from .naming import describe, short
 from .search import choose, explain
 from .verdict import effect_words, status, tie_words, top_nodes
 
-__all__ = ["discover", "DiscoveryReport", "Effect", "KINDS"]
+__all__ = ["discover", "DiscoveryReport", "Effect"]
 
 ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
@@ -498,7 +498,6 @@ def discover(model: ParametricModel, data: ModalData, **options) -> DiscoveryRep
 
 discover.__doc__ = _discover.__doc__
 discover.__wrapped__ = _discover
-discover.KINDS = KINDS
 
 
 # ------------------------------------------------------------------ reports
@@ -663,9 +662,7 @@ def _equivalent_text(effects):
 
 def _with_before(res, base):
     """``res`` with its *before* fields taken from ``base`` (the analytical model's correlation)."""
-    return dataclasses.replace(
-        res, frequency_error_before=base.frequency_error_before, frequencies_before=base.frequencies_before,
-        mac_before=base.mac_before, pairs_before=base.pairs_before, unpaired_before=base.unpaired_before)
+    return dataclasses.replace(res, before=base.before)
 
 
 def _effects_of(cx, cands, values, chi1, rows, all_rows):

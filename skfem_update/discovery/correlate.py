@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 
-from ..data import ModalData
+from ..data.modal import ModalData
 from .reanalysis import DENSE_LIMIT
 
 __all__ = ["labelled", "usable", "correlation", "node_residuals"]
@@ -71,13 +71,14 @@ def correlation(model, data: ModalData, point=None):
 
 
 def _modal_correlation(model, data, point):
-    from ..updating import UpdateResult, _pair
+    from ..result import UpdateResult, pair_with_model
     t0 = time.perf_counter()
     if point is not None and point.model is model:
         # the pairing asks the model for its modes: serve them from the base point
         model._cache[("modes", None, "sparse")] = (point.f.copy(), point.V.copy())
     rows = data.resolve(model)
-    fa, err, mac, pairs, unp = _pair(model, data, rows)
+    cmp = pair_with_model(model, data, rows)
+    pairs = cmp.pairs
     f, V = model.modes(max(1, min(model.ndofs - 1, data.n_modes + 4)))
     E = np.zeros((model.ndofs, data.n_modes))
     for i, j in pairs:
@@ -90,10 +91,7 @@ def _modal_correlation(model, data, point):
         model=model, initial_model=model, data=data, parameters=[kpar], changes={kpar: np.zeros(ne)},
         x=np.zeros(ne), labels=[], history=history, expanded_shapes=E, sensor_dofs=rows, converged=False,
         iterations=0, seconds=time.perf_counter() - t0, method="sbebe (no zoom)", mass=False,
-        frequency_error_before=err, frequency_error_after=err, frequencies_before=fa, frequencies_after=fa,
-        mac_before=mac, mac_after=mac, pairs_before=pairs, pairs_after=pairs, unpaired_before=unp,
-        unpaired_after=unp, message="correlation: the model's paired modes (no expansion on large models)",
-        status="no_step")
+        before=cmp, after=cmp, message="correlation: the model's paired modes (no expansion on large models)")
 
 
 def node_residuals(model, res=None, J_el=None, r0=None) -> np.ndarray:

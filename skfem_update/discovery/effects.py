@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..objective import CandidateMisfit
-from ..solvers import levenberg_marquardt
+from ..optimize.solvers import levenberg_marquardt
 from .fitting import Evaluator, heldout
 from .library import library, regional_candidate
 from .naming import short

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from ..model import FormGroup, TermGroup
+from ..model.parametric import FormGroup, TermGroup
 
 __all__ = ["full_matrix", "element_graph", "element_adjacency", "element_sizes", "element_centroids",
            "boundary_sets", "joint_sites", "connected", "components", "inside_patch", "patch_centre"]

@@ -41,8 +41,8 @@ from typing import Callable
 import numpy as np
 import scipy.sparse as sp
 
-from ..model import FormGroup, MatrixGroup, ParametricModel, Term, TermGroup
-from ..skeletal import mass_group, spring_group, with_joint_release
+from ..model.parametric import FormGroup, MatrixGroup, ParametricModel, Term, TermGroup
+from ..model.skeletal import mass_group, spring_group, with_joint_release
 from .geometry import (boundary_sets, consistent_matrix, element_adjacency, element_sizes, full_matrix,
                        joint_sites)
 

@@ -43,7 +43,7 @@ import scipy.linalg as sla
 import scipy.sparse as sp
 
 from ..objective import modes_of
-from ..sensitivity import ModalLinearization
+from ..linalg.sensitivity import ModalLinearization
 
 __all__ = ["BasePoint", "SeriesLinearization", "ReducedFamily", "ReducedModes", "DenseRelease", "BuiltLinear",
            "DENSE_LIMIT", "deterministic_start", "family"]
@@ -126,17 +126,17 @@ class BasePoint:
 
 def _factor(A):
     """Kept factorization of the positive definite ``A`` (PARDISO Cholesky when available)."""
-    from ..expansion import Factorization, _resolve_solver, _Singular
+    from ..linalg.factor import Factorization, SingularMatrix, resolve_solver
     A = sp.csc_matrix(A)
-    route = _resolve_solver("auto", A.shape[0])
+    route = resolve_solver("auto", A.shape[0])
     if route == "pardiso":
         try:
             return Factorization(A, "pardiso", spd=True, refine=0)
-        except _Singular:
+        except SingularMatrix:
             pass
     try:
         return Factorization(A, route)
-    except _Singular as e:
+    except SingularMatrix as e:
         raise RuntimeError(f"K - sigma M is singular at the discovery shift ({e})") from e
 
 
@@ -145,9 +145,8 @@ def _eigs(K, M, k, sigma, F):
     for its many single solves, a fixed start vector)."""
     import scipy.sparse.linalg as spla
 
-    from ..expansion import single_thread_mkl
-    from ..model import normalized_modes
-    from ._threads import single_thread_blas
+    from ..linalg.threads import single_thread_blas, single_thread_mkl
+    from ..model.parametric import normalized_modes
     op = spla.LinearOperator(K.shape, matvec=F.solve, dtype=float)
     with single_thread_blas(), single_thread_mkl():
         lam, V = spla.eigsh(K, k=k, M=M, sigma=sigma, which="LM", OPinv=op, v0=deterministic_start(K.shape[0]))

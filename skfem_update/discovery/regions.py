@@ -36,9 +36,12 @@ class Balls:
     """Balls of elements: the ``q`` elements whose centroids are nearest to a point, for sizes ``q``
     on a sqrt(2) ladder from ``max(2, n / 2000)`` to a quarter of the model."""
 
-    def __init__(self, model, max_fraction: float = 0.25):
+    def __init__(self, model, max_fraction: float = 0.25, scale=None):
         from scipy.spatial import cKDTree
         self.c = element_centroids(model)
+        self.scale = None if scale is None else np.asarray(scale, dtype=float)
+        if self.scale is not None:                   # flattened balls: distances stretched along an axis
+            self.c = self.c * self.scale[None, :]
         self.ne, dim = self.c.shape
         self.ladder = _ladder(max(2, self.ne // 2000), max(2, int(max_fraction * self.ne)))
         self.lo, hi = self.c.min(axis=0), self.c.max(axis=0)
@@ -111,7 +114,7 @@ def _seeds(J, r0, tlo, thi, extra, n_seeds):
     return out + [int(e) for e in extra if int(e) not in out and 0 <= int(e) < J.shape[1]]
 
 
-def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n_seeds=4):
+def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n_seeds=4, flattened=False):
     """Fitted balls of ``kind`` from the element columns ``Jset = (J_el, element LocalSet)``.
 
     1. every ball (:func:`screen_balls`) is screened linearly; the three best places of each size
@@ -125,41 +128,29 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
     3. up to three balls that share no element with the two best fitted ones are fitted (the places
        the data might not tell apart, for the identifiability check).
 
+    Round balls and (``flattened``) balls flattened along each axis (:func:`_families`) are searched
+    alike; a flattened ball pays one more parameter (its shape) than a round one. (Off by default:
+    a layer across a solid beam is matched by a flattened ball only up to an element or two, and a
+    layer missing one element leaves a stiff path -- the fit is worse than a larger round patch's.)
+
     Returns [(candidate, fit, chi_lin)] best chi2 first."""
     J, _ = Jset
     model = point.model
     lo, hi = (-0.99, 2.0) if kind == "regional_stiffness_change" else (-0.99, 4.0)
     if J.shape[1] < 3:
         return []
-    balls = Balls(model)
-    top = sorted(screen_balls(balls, J, r0, lo, hi, _seeds(J, r0, lo, hi, seed_elements, n_seeds)),
-                 key=lambda x: x[0])
-    per_size: dict = {}
-    for x in top:
-        per_size.setdefault(x[3], []).append(x)
+    seeds = _seeds(J, r0, lo, hi, seed_elements, n_seeds)
     found, fitted = {}, {}
-
-    def search_and_fit(x):
-        visited = _local_search(balls, J, r0, x[2], x[3], lo, hi)
-        for els, tj, cj in visited:
-            found.setdefault(els, (tj, cj))
-        els, tj, cj = min(visited, key=lambda v: v[2])
-        _fit_ball(point, misfit, kind, els, (tj, cj), fit1d, fitted)
-    small = balls.ne <= 20000
-    n_start = 3 if small else 1
-    # (a) the best places of every size (large models: of the eight sizes the linearization ranks best)
-    for q in sorted(per_size) if small else sorted(per_size, key=lambda z: per_size[z][0][0])[:8]:
-        for x in per_size[q][:n_start]:
-            search_and_fit(x)
+    for shape, balls in enumerate(_families(model, flattened)):
+        top = sorted(screen_balls(balls, J, r0, lo, hi, seeds), key=lambda x: x[0])
+        per_size: dict = {}
+        for x in top:
+            per_size.setdefault(x[3], []).append(x)
+        _search_family(point, misfit, kind, balls, J, r0, lo, hi, per_size, fit1d, found, fitted, shape)
     if not fitted:
         return []
-    by_size = sorted(fitted.values(), key=lambda x: x[1]["chi2"])
-    for q in dict.fromkeys(len(x[0].elements) for x in by_size[:2]):   # (b) other places at the best sizes
-        q0 = min(per_size, key=lambda z: abs(math.log(z / q)))
-        for x in per_size[q0][n_start:]:
-            search_and_fit(x)
     ranked = sorted(found.items(), key=lambda kv: kv[1][1])
-    for _ in range(3 if small else 2):             # (c) balls elsewhere: what the data cannot tell apart
+    for _ in range(3 if J.shape[1] <= 20000 else 2):   # (c) balls elsewhere: what the data cannot tell apart
         taken = set().union(*[set(e) for e, _ in sorted(fitted.items(), key=lambda kv: kv[1][1]["chi2"])[:2]])
         alt = next((k for k, _ in ranked if k not in fitted and not (set(k) & taken)), None)
         if alt is None:
@@ -168,10 +159,53 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
     return sorted(fitted.values(), key=lambda x: x[1]["chi2"])
 
 
+def _families(model, flattened: bool = False) -> list:
+    """The ball families screened: round balls and (``flattened``, on models with two or more live
+    dimensions) balls flattened 3:1 along each axis (a layer across a beam or a plate, a band along
+    an edge: a round ball around such a zone holds mostly sound elements)."""
+    out = [Balls(model)]
+    d_eff = out[0].d_eff
+    if flattened and d_eff >= 2:
+        ext = out[0].c.max(axis=0) - out[0].c.min(axis=0)
+        for a in np.flatnonzero(ext > 1e-9 * ext.max()):
+            sc = np.ones(out[0].c.shape[1])
+            sc[a] = 3.0
+            out.append(Balls(model, scale=sc))
+    return out
+
+
+def _search_family(point, misfit, kind, balls, J, r0, lo, hi, per_size, fit1d, found, fitted, shape):
+    """Steps 2 (a) and (b) of :func:`search_patches` in one ball family (``shape`` 0: round balls; the
+    flattened ones start from the best place of each size only)."""
+    def search_and_fit(x):
+        visited = _local_search(balls, J, r0, x[2], x[3], lo, hi)
+        for els, tj, cj in visited:
+            found.setdefault(els, (tj, cj, shape))
+        els, tj, cj = min(visited, key=lambda v: v[2])
+        _fit_ball(point, misfit, kind, els, (tj, cj, shape), fit1d, fitted)
+    small = balls.ne <= 20000
+    n_start = 3 if small else 1
+    # (a) the best places of every size (large models: of the eight sizes the linearization ranks best)
+    for q in sorted(per_size) if small else sorted(per_size, key=lambda z: per_size[z][0][0])[:8]:
+        for x in per_size[q][:n_start]:
+            search_and_fit(x)
+    mine = [x for x in fitted.values() if x[0].meta.get("shape", 0) == shape]
+    if not mine or shape:
+        return
+    by_size = sorted(mine, key=lambda x: x[1]["chi2"])
+    for q in dict.fromkeys(len(x[0].elements) for x in by_size[:2]):   # (b) other places at the best sizes
+        q0 = min(per_size, key=lambda z: abs(math.log(z / q)))
+        for x in per_size[q0][n_start:]:
+            search_and_fit(x)
+
+
 def _fit_ball(point, misfit, kind, els, lin, fit1d, fitted):
-    tj, cj = lin
+    tj, cj, shape = lin
+    if els in fitted:
+        return
     cand = regional_candidate(point.model, kind, els, point=point)
-    cand.meta.update(compact=True, layers=1)           # (a one-layer basis to compare balls; refitted after)
+    # (a one-layer basis to compare balls; refitted after)
+    cand.meta.update(compact=True, layers=1, shape=shape)
     f = fit1d(cand, misfit, cand.s_of_t(tj), quick=True)
     if np.isfinite(f["chi2"]):
         fitted[els] = (cand, f, cj)
@@ -225,7 +259,8 @@ def refine_patch(point, misfit, cand, fit, Jset, fit1d, ln, score=None, rounds: 
     J = Jset[0]
     if point.n > 20000 or point.dense:                  # (large models: fewer fits per round; small ones:
         rounds, n_try = min(rounds, 6), min(n_try, 4)   # patches of few elements)
-    pen0 = cand.meta.get("penalty", patch_penalty(len(cand.elements), ln, cand.meta.get("compact", False)))
+    pen0 = cand.meta.get("penalty", patch_penalty(len(cand.elements), ln, cand.meta.get("compact", False),
+                                                  bool(cand.meta.get("shape"))))
     score = score or (lambda chi, pen: chi + pen)
     best_c, best_f, n_tog = cand, fit, 0
     best_bic = score(fit["chi2"], pen0)
@@ -238,16 +273,19 @@ def refine_patch(point, misfit, cand, fit, Jset, fit1d, ln, score=None, rounds: 
         if abs(t) < 1e-6 or best_f.get("e") is None or 1.0 + t <= 0:
             break
         trial = None
-        for patch in _proposals(model, A, set(best_c.elements), t, J, best_f, n_try, near):
+        P = set(best_c.elements)
+        for patch in _proposals(model, A, P, t, J, best_f, n_try, near):
+            m = len(patch ^ P)
             c2 = regional_candidate(model, cand.kind, sorted(patch), point=point)
-            c2.meta.update(compact=False, penalty=pen0 + 0.5 * ln * (n_tog + 1), layers=1)
+            c2.meta.update(compact=False, penalty=pen0 + 0.5 * ln * (n_tog + m), layers=1, toggles=n_tog + m)
             f2 = fit1d(c2, misfit, c2.var(t), quick=True)
-            if trial is None or f2["chi2"] < trial[1]["chi2"]:
-                trial = (c2, f2)
-        if trial is None or not score(trial[1]["chi2"], trial[0].meta["penalty"]) < best_bic - 1e-9:
+            sc = score(f2["chi2"], c2.meta["penalty"])
+            if trial is None or sc < trial[2]:
+                trial = (c2, f2, sc)
+        if trial is None or not trial[2] < best_bic - 1e-9:
             break
-        best_c, best_f = trial
-        best_bic, n_tog = score(best_f["chi2"], best_c.meta["penalty"]), n_tog + 1
+        best_c, best_f, best_bic = trial
+        n_tog = best_c.meta["toggles"]
     if best_c is not cand:                              # refit on the full basis
         c3 = regional_candidate(model, cand.kind, best_c.elements, point=point)
         c3.meta.update(compact=False, penalty=best_c.meta["penalty"])
@@ -271,7 +309,8 @@ def _proposals(model, A, P, t, J, fit, n_try, near):
     u = Jp / max(float(np.linalg.norm(Jp)), 1e-300)
     C = C - np.outer(u, u @ C)
     out = []
-    for k in np.argsort(np.einsum("ij,ij->j", C, C), kind="stable"):
+    order = np.argsort(np.einsum("ij,ij->j", C, C), kind="stable")
+    for k in order:
         e = int(E[k])
         if sign[k] > 0:
             out.append(P | {e})
@@ -279,6 +318,22 @@ def _proposals(model, A, P, t, J, fit, n_try, near):
             out.append(P - {e})
         if len(out) >= n_try:
             break
+    return out + _batch_proposals(model, P, E, sign, order)
+
+
+def _batch_proposals(model, P, E, sign, order, sizes=(2, 4, 8, 16)):
+    """Patches with the ``m`` best-ranked additions (removals) at once, ``m`` in ``sizes``: a patch
+    far from the truth's size (a ball around a thin layer) reaches it in a few rounds rather than
+    one element per round. Removals that disconnect the patch or empty it are not proposed."""
+    out = []
+    for s_ in (1.0, -1.0):
+        ranked = [int(E[k]) for k in order if sign[k] == s_]
+        for m in sizes:
+            if len(ranked) < m or (s_ < 0 and len(P) - m < 2):
+                break
+            Q = P | set(ranked[:m]) if s_ > 0 else P - set(ranked[:m])
+            if s_ > 0 or len(components(model, Q)) == 1:
+                out.append(Q)
     return out
 
 

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from ..sensitivity import ModalLinearization, clusters
+from ..linalg.sensitivity import ModalLinearization, clusters
 from .geometry import full_matrix
 from .reanalysis import SeriesLinearization
 
@@ -199,15 +199,15 @@ def predict(r0, J, tlo, thi, fixed_t=None):
     return t, chi
 
 
-def patch_penalty(size, ln, compact=False):
+def patch_penalty(size, ln, compact=False, shaped=False):
     """BIC penalty of a patch of ``size`` elements. A compact patch (a ball of elements, one per
     centre and size) pays two parameters: its strength and its size (like a point candidate's
     location, its centre is not counted). A patch whose shape was chosen from the data element by
     element pays one strength plus one parameter per doubling of its size: at 1 % noise such
-    shapes otherwise fit the noise (measured on the generator's plate: a greedy 8-element patch at
-    chi2 46 against the true patch's 51)."""
-    if compact:
-        return 2.0 * ln
+    shapes otherwise fit the noise (a greedy patch at a lower chi2 than the true patch's). ``shaped``:
+    a ball flattened along an axis (one more parameter, the choice of shape)."""
+    if compact:                                  # (a flattened ball also pays for its shape)
+        return (3.0 if shaped else 2.0) * ln
     return ln * (1.0 + math.log2(max(size, 1)))
 
 

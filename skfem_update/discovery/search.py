@@ -26,7 +26,7 @@ def penalty(cand, ln):
     if cand.kind.startswith("regional"):
         if "penalty" in cand.meta:                     # a refined patch (see regions.refine_patch)
             return float(cand.meta["penalty"])
-        return patch_penalty(len(cand.elements), ln, cand.meta.get("compact", False))
+        return patch_penalty(len(cand.elements), ln, cand.meta.get("compact", False), bool(cand.meta.get("shape")))
     return cand.n_params * ln
 
 
@@ -96,7 +96,7 @@ def _regional(cx, point, J_el, r0, rows, fits, ln, exclude, n_keep=2):
         keep += [x for x in found[n_keep:] if not (set(x[0].elements) & taken)][:2]
         for c1, f1, chi_lin in keep:
             c = regional_candidate(point.model, kind, c1.elements, point=point)
-            c.meta["compact"] = True
+            c.meta.update(compact=True, shape=c1.meta.get("shape", 0))
             _add_fit(rows, fits, c, cx.misfit, cx.chi0, ln, dict(s_lin=f1["s"], chi_lin=chi_lin), len(rows))
     return n
 

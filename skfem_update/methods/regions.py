@@ -1,0 +1,615 @@
+"""Sparse localization at scikit-fem scale: multi-resolution regions chosen from one linearization.
+
+``update(method="regions")`` (the ``"auto"`` choice for continua) finds where a model with one
+parameter per element is wrong when there are far more elements (1e4-1e6) than measured numbers
+(frequencies and sensor shapes, ~1e2). The paper's zooming picks DOF, then elements, by the size of
+modal force residuals; here the same idea works on *regions* of the mesh:
+
+1. **Dictionary** -- compact regions of every size: balls of element centroids, radii growing by
+   sqrt(2) from a ball of max(6, n/2000) elements (n/20 on meshes under 120 elements) up to a
+   quarter of the model, centres on a grid of spacing equal to the radius (every scale covers the
+   mesh with overlapping balls; about n_elements regions in all).
+2. **Screen** -- from *one* linearization of the modal-property residual ``r(x)`` (frequencies and
+   sensor shapes, :mod:`skfem_update.methods.modal`) with the exact Jacobian of every element
+   (:mod:`skfem_update.linalg.sensitivity`: one eigen-solution + one factorization per mode), the
+   linearized misfit decrease of every ball is ``(a_R^T r)^2 / ||a_R||^2`` with ``a_R = J 1_R``
+   over its elements not yet in a region, the present regions' factors projected off. The ball
+   whose response is most parallel to the residual wins (larger balls dilute the damage, smaller
+   ones explain less); its decrease is taken *within the bounds* (the least-squares factor
+   clipped: a ball smaller than the damage would otherwise win with a factor below -1).
+3. **Add** the ball as a new region: one bounded Gauss-Newton step on all factors (in the
+   log-stiffness ln(1 + a), within a trust region; one eigen-solution, halved up to twice).
+4. **Refine** -- the region's boundary moves element by element until the residual reaches its
+   floor or no move pays (:mod:`skfem_update.methods.refine`): a ball is rarely the shape of the damage
+   (an edge, a corner, an ellipse), and a ball larger than the damage dilutes its factor.
+5. **Stop** when a further region does not pay the model-selection price of two parameters (its
+   factor and its place): with measured standard deviations ``2 ln N`` on chi2, without them the
+   noise variance is estimated from the residual (``N ln(RSS/N) + k ln N``, nothing assumed), or
+   when the residual is at its floor (1e-6 of the start), at ``max_terms``, or when the budget of
+   Jacobians and eigen-solutions is spent.
+
+Why this (measured in ``benchmarks/bench_peers.py`` on the plates of ``examples/localize_plate.py``):
+least squares with finite-difference Jacobians over the element parameters (what a user would
+write) cannot take one step in 420 s at 2e3 DOF (1,924 parameters), nor at 2e4 DOF with the
+elements grouped in 50 blocks; a Tikhonov-regularized Gauss-Newton on all elements with exact
+eigenvalue derivatives matches the frequencies in one step but spreads the change (6-10 % of
+sum |dE| in the damaged patch, against 92-100 % here). Not measured here, reasons only:
+candidate-by-candidate nonlinear refits (``method="greedy"``) cost an expansion per candidate; a
+sparse selection of single elements has no notion of a compact patch.
+
+Cost per iteration: one eigen-solution of the updated model (shift-invert, one factorization) and
+``r`` factorizations for the Jacobian (Nelson, adjoint on the sensors), plus
+``O(n_elements n_loc^2 n_sensors)`` element products; screening is a dense-sparse product of the
+Jacobian with the region indicators (``O(n_residuals x nnz(B))``). The whole search is capped at
+``max_jacobians`` Jacobians and ``max_eigensolutions`` eigen-solutions (defaults measured at 2e4
+DOF to keep it within 10x one iteration, ``benchmarks/bench_regions.py``), whatever the number
+of elements.
+
+``refine=False`` keeps the balls alone (the search before the refinement existed: overlapping
+balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comparison.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..optimize.solvers import projected_gains
+
+__all__ = ["run", "connected_regions", "grow", "localize_regions", "region_dictionary", "share_inside"]
+
+
+@dataclass(frozen=True)
+class RegionDictionary:
+    """Indicator matrix ``B`` (n_elements x n_regions) of candidate regions with centres and radii."""
+
+    B: sp.csc_matrix
+    centres: np.ndarray
+    radii: np.ndarray
+    min_elements: int = 1
+
+    @property
+    def size(self) -> int:
+        return int(self.B.shape[1])
+
+    @property
+    def resolution(self) -> int:
+        """Elements of the smallest ball inside the mesh (at least 1): finer than this, modal data
+        see no shape (balls cut by the boundary hold fewer)."""
+        return max(1, int(self.min_elements))
+
+
+def element_centroids(model, group: int = 0) -> np.ndarray:
+    """Centroids of the elements of a group (drawing cells of the main group, else its DOF nodes)."""
+    if group == 0 and model.cells is not None and model.points is not None:
+        return model.points[model.cells].mean(axis=1)
+    raise ValueError("regions need element coordinates (model.points and model.cells)")
+
+
+def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, max_fraction: float = 0.25,
+                      ratio: float = np.sqrt(2.0), spacing: float = 1.0) -> RegionDictionary:
+    """Balls of element centroids at geometric radii (factor ``ratio``), centres on a grid of
+    spacing ``spacing`` x radius (1: neighbouring balls overlap by ~40 % of the radius; every point
+    lies in a ball of each scale). The smallest balls hold ``min_elements`` elements (default
+    max(6, n / 2000): below that a region is finer than modal data resolve and only fits
+    round-off; on meshes of fewer than 120 elements n / 20, down to single elements, so that a
+    patch of a few elements is not smaller than every ball); ~n regions in all.
+
+    Examples
+    --------
+    >>> c = np.stack(np.meshgrid(np.arange(20.0), np.arange(10.0)), -1).reshape(-1, 2)
+    >>> d = region_dictionary(c)
+    >>> d.B.shape[0], bool(d.size > 50), bool(d.radii.min() < d.radii.max())
+    (200, True, True)
+    """
+    from scipy.spatial import cKDTree
+
+    c = np.asarray(centroids, dtype=float)
+    n, _dim = c.shape
+    min_elements = max(1, min(6, n // 20), n // 2000) if min_elements is None else int(min_elements)
+    lo, hi = c.min(axis=0), c.max(axis=0)
+    ext = np.maximum(hi - lo, 1e-12 * max(float(np.max(hi - lo)), 1.0))
+    vol = float(np.prod(ext[ext > 1e-9 * ext.max()]))
+    d_eff = int(np.sum(ext > 1e-9 * ext.max()))
+    unit = {1: 2.0, 2: np.pi, 3: 4.0 * np.pi / 3.0}[max(1, min(d_eff, 3))]
+    # radius holding ~min_elements elements, up to a ball holding max_fraction of them
+    r0 = (min_elements / n * vol / unit) ** (1.0 / d_eff)
+    r1 = (max_fraction * vol / unit) ** (1.0 / d_eff)
+    tree = cKDTree(c)
+    cols, centres, radii = [], [], []
+    r = r0
+    while r <= r1 * (1 + 1e-9) or not radii:
+        h = spacing * r
+        cell = np.floor((c - lo) / h).astype(np.int64)
+        _, first = np.unique(cell, axis=0, return_index=True)
+        # one centre per grid cell: the element nearest the cell's middle
+        mids = lo + (cell[first] + 0.5) * h
+        _, idx = tree.query(mids)
+        idx = np.unique(idx)
+        members = tree.query_ball_point(c[idx], r)
+        for i, m in zip(idx, members):
+            if len(m) >= 1:
+                cols.append(np.asarray(m, dtype=np.int64))
+                centres.append(c[i])
+                radii.append(r)
+        r *= ratio
+    rows = np.concatenate(cols)
+    colidx = np.repeat(np.arange(len(cols)), [m.size for m in cols])
+    B = sp.csc_matrix((np.ones(rows.size), (rows, colidx)), shape=(n, len(cols)))
+    return RegionDictionary(B=B, centres=np.array(centres), radii=np.array(radii), min_elements=min_elements)
+
+
+def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int = 0) -> list:
+    """Connected patches (through shared nodes) of elements whose |change| exceeds ``rtol`` x max.
+
+    Returns a list of dicts (largest total |change| x size first) with keys ``elements`` (0-based),
+    ``mean_change``, ``size`` (area, volume or length: the measure of the cells), ``centroid``.
+    """
+    change = np.asarray(change, dtype=float)
+    big = np.abs(change) > rtol * max(float(np.max(np.abs(change))), 1e-300)
+    if not big.any() or model.cells is None:
+        return []
+    cells = model.cells
+    els = np.flatnonzero(big)
+    # element-element adjacency through shared nodes, restricted to the changed elements
+    nn = model.points.shape[0]
+    rows = np.repeat(els, cells.shape[1])
+    E2N = sp.csr_matrix((np.ones(rows.size), (rows, cells[els].ravel())), shape=(change.size, nn))
+    A = (E2N @ E2N.T).tocsr()
+    ncomp, label = sp.csgraph.connected_components(A[els][:, els], directed=False)
+    meas = _cell_measures(model)
+    cen = model.points[cells].mean(axis=1)
+    out = []
+    for k in range(ncomp):
+        e = els[label == k]
+        w = meas[e]
+        out.append({"elements": e, "mean_change": float(np.sum(change[e] * w) / np.sum(w)), "size": float(w.sum()),
+                        "centroid": (cen[e] * w[:, None]).sum(axis=0) / w.sum()})
+    out.sort(key=lambda d: -abs(d["mean_change"]) * d["size"])
+    return out
+
+
+def grow(model, elements, rings: int = 1) -> np.ndarray:
+    """``elements`` grown by ``rings`` layers of node-adjacent elements (sorted indices)."""
+    sel = np.zeros(model.nelements, dtype=bool)
+    sel[np.asarray(elements, dtype=np.int64)] = True
+    for _ in range(rings):
+        sel |= np.isin(model.cells, np.unique(model.cells[sel])).any(axis=1)
+    return np.flatnonzero(sel)
+
+
+def share_inside(model, change, elements, rings: int = 1) -> float:
+    """Share of sum |change| inside ``elements`` grown by ``rings`` (0 for no change at all)."""
+    change = np.abs(np.asarray(change, dtype=float))
+    tot = change.sum()
+    return float(change[grow(model, elements, rings)].sum() / tot) if tot > 0 else 0.0
+
+
+def _cell_measures(model) -> np.ndarray:
+    P = model.points[model.cells]                       # (ne, nv, dim)
+    ct = model.cell_type
+    if ct == "triangle":
+        a, b = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
+        if P.shape[2] == 2:
+            return 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+        return 0.5 * np.linalg.norm(np.cross(a, b), axis=1)
+    if ct == "tetra":
+        a, b, d = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0], P[:, 3] - P[:, 0]
+        return np.abs(np.einsum("ij,ij->i", a, np.cross(b, d))) / 6.0
+    if ct == "line":
+        return np.linalg.norm(P[:, 1] - P[:, 0], axis=1)
+    # quads / hexahedra: bounding-box measure of each cell (exact for axis-aligned cells)
+    ext = P.max(axis=1) - P.min(axis=1)
+    ext = ext[:, np.max(ext, axis=0) > 0]
+    return np.prod(ext, axis=1)
+
+
+# ------------------------------------------------------------------ the search
+class _Search:
+    """State of the region search: current factors, residual, model, shapes and Jacobian."""
+
+    def __init__(self, prob, lo, hi, B, counters, p0=None):
+        self.prob, self.lo, self.hi, self.B, self.counters = prob, lo, hi, B, counters
+        self.S: list = []
+        self.a = np.zeros(0)
+        self.x = np.zeros(prob.ps.size)
+        self.p = prob.at(self.x) if p0 is None else p0
+        self.r, self.model, self.V, self.cost = self.p.r, self.p.model, self.p.shapes, self.p.cost
+        self.J = None
+        self.J_at_current = False
+        # admissible factor range of each region (bounds of its elements) and its current mean change
+        Bc = sp.csc_matrix(B)
+        cnt = np.maximum(np.diff(Bc.indptr), 1)
+        lo_f = np.where(np.isfinite(lo), lo, -1e30)
+        hi_f = np.where(np.isfinite(hi), hi, 1e30)
+        starts = Bc.indptr[:-1]                                   # every region holds >= 1 element
+        self.lo_region = np.maximum.reduceat(lo_f[Bc.indices], starts)
+        self.hi_region = np.minimum.reduceat(hi_f[Bc.indices], starts)
+        self._cnt = cnt
+        self.base = np.zeros(Bc.shape[1])
+
+    def refresh_jacobian(self):
+        t0 = time.perf_counter()
+        self.J = self.prob.jacobian_at(self.p)
+        self.counters["jacobian_seconds"] += time.perf_counter() - t0
+        self.counters["jacobians"] += 1
+        self.J_at_current = True
+
+    def _box(self, x0, dx):
+        """Largest t in (0, 1] keeping x0 + t dx inside the element bounds."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            over = np.where(dx < 0, (self.lo - x0) / dx, np.where(dx > 0, (self.hi - x0) / dx, np.inf))
+        return min(1.0, 0.95 * float(np.min(over[np.isfinite(over)], initial=np.inf)))
+
+    def gn_step(self, S, a0):
+        """Gauss-Newton step on the factors of regions S from a0 with the current J, and the
+        misfit decrease the linearization predicts for it (after the bound-keeping shortening)."""
+        BS = self.B[:, S]
+        Ja = np.asarray(self.J @ BS)
+        x0 = np.asarray(BS @ a0).ravel()
+        r0 = self.r + Ja @ (a0 - self._embed(S))          # residual predicted at a0 (new factors start at 0)
+        # bounded linear least squares on the factors (each within its region's admissible range),
+        # then the whole step shortened where overlapping regions would still leave an element's bounds
+        from scipy.optimize import lsq_linear
+        lo_a = np.maximum(self.lo_region[S], -1e30)
+        hi_a = np.minimum(self.hi_region[S], 1e30)
+        a_start = np.clip(a0, lo_a, hi_a)
+        sol = lsq_linear(Ja, Ja @ a_start - (r0 + Ja @ (a_start - a0)), bounds=(lo_a, hi_a), lsmr_tol="auto",
+                         method="bvls" if len(S) <= 50 else "trf")
+        da = sol.x - a0
+        t = self._box(x0, np.asarray(BS @ da).ravel())
+        pred = self.cost - float(np.sum((r0 + t * (Ja @ da)) ** 2))
+        return da, t, pred
+
+    def gn_trial(self, S, a0, n_halvings: int = 3, step=None):
+        """One Gauss-Newton step on the factors of regions S (from factors a0) with the current J;
+        returns (a, r, model, V, cost, point) of the best trial (cost may exceed the current one)."""
+        BS = self.B[:, S]
+        da, t, _ = self.gn_step(S, a0) if step is None else step
+        best = None
+        for _ in range(n_halvings + 1):
+            a = a0 + t * da
+            pt = self.prob.at(np.asarray(BS @ a).ravel(), near=self.p)
+            self.counters["eigensolutions"] += 1
+            if best is None or pt.cost < best[4]:
+                best = (a, pt.r, pt.model, pt.shapes, pt.cost, pt)
+            if pt.cost < self.cost:
+                break
+            t *= 0.5
+        return best
+
+    def _embed(self, S):
+        """Current factors laid out on S (new regions at 0)."""
+        out = np.zeros(len(S))
+        for j, k in enumerate(S):
+            if k in self.S:
+                out[j] = self.a[self.S.index(k)]
+        return out
+
+    def set_point(self, point, x):
+        """Move to an evaluated point outside the balls' span (the refined partition)."""
+        self.p, self.r, self.model, self.V, self.cost = point, point.r, point.model, point.shapes, point.cost
+        self.x = np.asarray(x, dtype=float)
+        self.J_at_current = False
+
+    def accept(self, S, trial):
+        self.S = list(S)
+        self.a, self.r, self.model, self.V, self.cost, self.p = trial
+        self.x = np.asarray(self.B[:, self.S] @ self.a).ravel()
+        self.J_at_current = False
+        self.base = np.asarray(self.B.T @ self.x).ravel() / self._cnt      # mean current change per region
+
+    def screen(self):
+        """Linearized misfit decrease of every region (OMP: projected off the chosen ones)."""
+        t0 = time.perf_counter()
+        D = np.asarray(self.B.T @ self.J.T).T                 # (N, n_regions): a_R = J 1_R
+        # the decrease a region can give *within the bounds*: its least-squares factor clipped to
+        # the admissible range (a ball smaller than the damage wants a factor below -1, i.e. more
+        # than removing the material; unclipped, it wins the screening and then explains little)
+        gain = projected_gains(D, self.r, self.S, self.lo_region - self.base, self.hi_region - self.base)
+        self.counters["screen_seconds"] += time.perf_counter() - t0
+        return gain
+
+
+def _exchange(st, need_fn, log):
+    """Replace each chosen region by the best alternative when that lowers the misfit enough."""
+    for j in list(range(len(st.S))):
+        if not st.J_at_current:
+            st.refresh_jacobian()
+        keep = [k for i, k in enumerate(st.S) if i != j]
+        a_keep = np.array([a for i, a in enumerate(st.a) if i != j])
+        saved = (list(st.S), st.a.copy())
+        # screen as if region j were not there: linearized residual with its factor removed
+        BS_j = st.B[:, [st.S[j]]]
+        r_saved = st.r
+        st.r = st.r - np.asarray(st.J @ BS_j).ravel() * st.a[j]
+        st.S, st.a = keep, a_keep
+        gain = st.screen()
+        gain[saved[0][j]] = -1.0
+        k = int(np.argmax(gain))
+        st.r, (st.S, st.a) = r_saved, saved
+        if gain[k] <= 0:
+            continue
+        S_new = keep + [k]
+        a0 = np.append(a_keep, 0.0)
+        # the GN step is taken from the current point: express the start in the new layout
+        step = st.gn_step(S_new, a0)
+        trial = st.gn_trial(S_new, a0, n_halvings=1, step=step)
+        if st.cost - trial[4] > need_fn():
+            st.accept(S_new, trial)
+            log([f"region {q}" for q in st.S])
+
+
+def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter: int = 3, polish_tol: float = 0.1,
+                     refit_iter: int = 3, whitened: bool = False, dictionary: RegionDictionary | None = None,
+                     history=None, refine: bool = True, refine_iter: int = 12, floor: float = 1e-6,
+                     max_jacobians: int = 5, max_eigensolutions: int = 14) -> dict:
+    """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
+
+    ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
+    per element of the main group. With ``refine`` (default): per region, one screening of the
+    dictionary on the current Jacobian (the new region takes the chosen ball's elements that are in
+    no region yet), one bounded Gauss-Newton step on all factors, then the boundaries are moved
+    element by element (:func:`skfem_update.methods.refine.refine_partition`, at most ``refine_iter``
+    passes) until the residual reaches ``floor`` of the start or no move pays the stop rule.
+    Without ``refine``: the balls alone, with ``polish_iter`` chord Gauss-Newton steps on their factors.
+
+    ``whitened``: the residual is whitened by measured standard deviations (a further parameter
+    must lower chi2 by ln N); otherwise the noise variance is estimated from the residual (BIC
+    ``N ln(RSS/N) + k ln N``, :class:`skfem_update.methods.refine.StopRule`). Returns a dict with x, the
+    chosen balls (dictionary columns), the factors, the final ``partition``
+    (:class:`skfem_update.methods.refine.Partition`), the counters (eigen-solutions, Jacobians, moves), the
+    stop ``reason``, the ``rule`` and a message.
+    """
+    from .refine import StopRule
+
+    ps = prob.ps
+    if len(ps.blocks) != 1:
+        raise ValueError("method='regions' needs one parameter name per element (e.g. parameters=['E'])")
+    _nm, gi, _off, els = ps.blocks[0]
+    if gi != 0 or els.size != ps.model.nelements:
+        raise ValueError("method='regions' needs every element of the main group as a parameter")
+    t0 = time.perf_counter()
+    if dictionary is None:
+        dictionary = region_dictionary(element_centroids(ps.model))
+    counters = {"eigensolutions": 1, "jacobians": 0, "jacobian_seconds": 0.0,
+                "dictionary_seconds": time.perf_counter() - t0, "screen_seconds": 0.0, "moves": 0,
+                "refine_passes": 0}
+    x0 = np.zeros(ps.size)
+    p0 = prob.at(x0)
+    N = p0.r.size
+    rule = StopRule(N, whitened, p0.cost, floor)
+    max_terms = max_terms or max(1, min(4, N // 20))
+
+    def log(x, cost, label):
+        if history is not None:
+            history.append({"iteration": len(history), "residual": np.sqrt(cost), "corrected": label,
+                            "seconds": {}, "step": 0.0, "_x": x.copy()})
+
+    if refine:
+        from .refine import Budget
+        return _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
+                               Budget(counters, max_jacobians, max_eigensolutions))
+    st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters, p0)
+    need = lambda: rule.need(st.cost, 2.0)
+    st_log = lambda label: log(st.x, st.cost, label)
+    message = _select(st, max_terms, need, rule, refit_iter, st_log)
+    # exchange: when the data are still not explained, a region chosen early may be a local
+    # minimum (a ball of the wrong size or place); try replacing each by the best region screened
+    # with the others kept (one trial eigen-solution each, on the current Jacobian)
+    if st.S and not rule.explained(st.cost):
+        _exchange(st, need_fn=need, log=st_log)
+    _polish(st, polish_iter, polish_tol, st_log)
+    from .refine import Partition
+    return {"x": st.x, "regions": st.S, "factors": st.a, "state": (st.r, st.model, st.V, st.J),
+            "counters": counters, "message": message, "cost": st.cost, "cost0": p0.cost, "dictionary": dictionary,
+            "partition": Partition.from_x(st.x), "reason": "balls only", "rule": rule}
+
+
+def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log, budget) -> dict:
+    """Regions one at a time from the dictionary, each followed by the boundary refinement, within
+    ``budget`` (Jacobians, eigen-solutions)."""
+    from .refine import Fit, MeshAdjacency, Partition, refine_partition
+
+    model = prob.ps.model
+    adj = MeshAdjacency(model.cells, model.points.shape[0])
+    B = dictionary.B.tocsc()
+    fit = Fit(point=p0, partition=Partition(labels=np.zeros(model.nelements, dtype=np.int64), factors=np.zeros(0)))
+    chosen, message, reason = [], f"max_terms={max_terms} regions selected", "max_terms"
+    for _ in range(max_terms):
+        # chi2 within its critical value stops the search once a region was found; before, the first
+        # region must still be screened: a change that shows clearly in a few residuals (the
+        # frequencies) can hide in the chi2 of many (the shapes), and it must pay its BIC price anyway
+        if rule.at_floor(fit.point.cost) or (chosen and rule.explained(fit.point.cost)):
+            message = "the residual is at its floor" if rule.at_floor(fit.point.cost) else "the data are explained"
+            break
+        if not budget.allows(jacobians=0 if fit.fresh and fit.cols.size == model.nelements else 1, eigensolutions=3):
+            message, reason = "the budget of Jacobians and eigen-solutions is spent", "budget"
+            break
+        fit = fit.jacobian(prob, adj, counters, full=True)
+        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution)
+        if got is None:
+            break
+        chosen.append(k)
+        fit = got
+        log(fit.partition.x, fit.point.cost, [f"region {k}"])
+        fit, reason = refine_partition(
+            prob, fit, lo, hi, rule, adj, counters, refine_iter,
+            log=lambda f, t: log(f.partition.x, f.point.cost, [f"{t} elements moved"]), budget=budget)
+        message = f"region {len(chosen)} refined: {reason}"
+    pt = fit.point
+    part = fit.partition
+    return {"x": part.x, "regions": chosen, "factors": part.factors, "state": (pt.r, pt.model, pt.shapes, fit.J),
+            "counters": counters, "message": message + f" ({counters['moves']} element moves in all)",
+            "cost": pt.cost, "cost0": p0.cost, "dictionary": dictionary, "partition": part, "reason": reason,
+            "rule": rule}
+
+
+def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
+    """The best ball of the dictionary as a new region over the elements in no region yet (screened
+    on ``fit``'s Jacobian with the present factors refitted), one bounded Gauss-Newton step on all
+    factors (halved up to twice when it fails). Returns (Fit or None, ball, message)."""
+    from .refine import Fit, Partition, _factor_range, _Linear, bounded_factors
+
+    t0 = time.perf_counter()
+    part, point = fit.partition, fit.point
+    K = part.n_regions
+    Bf = (sp.diags((part.labels == 0).astype(float)) @ B).tocsc()       # balls minus the regions
+    Bf.eliminate_zeros()
+    lin = _Linear(fit.J, fit.pos, point.r, part)
+    D = np.asarray(Bf.T @ fit.J.T).T                                    # (N, n_balls): J 1_ball (full J)
+    lo_b, hi_b = _column_bounds(Bf, lo, hi)
+    gain = projected_gains(np.hstack([D, lin.factor_columns(part.labels, K)]), point.r,
+                           list(range(D.shape[1], D.shape[1] + K)), np.r_[lo_b, np.zeros(K)],
+                           np.r_[hi_b, np.zeros(K)])[:D.shape[1]]
+    # a new region needs at least the dictionary's resolution of elements in no region yet: a ball
+    # that mostly overlaps a region would add a speck whose factor only fits what is left over
+    gain[np.diff(Bf.indptr) < resolution] = -1.0
+    counters["screen_seconds"] += time.perf_counter() - t0
+    k = int(np.argmax(gain))
+    need = rule.need(point.cost, 2.0)
+    if gain[k] <= need:
+        return None, k, (f"the best further region is predicted to lower the misfit by {max(gain[k], 0):.3g} <= "
+                         f"{need:.3g} ({rule.describe()}): stop")
+    labels = part.labels.copy()
+    labels[Bf[:, k].nonzero()[0]] = K + 1
+    b0 = np.log1p(np.r_[part.factors, 0.0])                   # log-stiffness factors (see refine._Linear)
+    lo_f, hi_f = _factor_range(labels, K + 1, lo, hi)
+    b1 = bounded_factors(lin.factor_columns(labels, K + 1), point.r, b0, np.log1p(lo_f), np.log1p(hi_f))
+    best = None
+    for t in (1.0, 0.5, 0.25):
+        new = Partition(labels=labels, factors=np.expm1(b0 + t * (b1 - b0)))
+        pt = prob.at(new.x, near=point)
+        counters["eigensolutions"] += 1
+        if best is None or pt.cost < best[0].cost:
+            best = (pt, new)
+        if point.cost - pt.cost > need:
+            return Fit(point=pt, partition=new), k, "region added"
+    return None, k, (f"a further region lowers the misfit by {point.cost - best[0].cost:.3g} <= {need:.3g} "
+                     f"({rule.describe()}): stop")
+
+
+def _column_bounds(Bc, lo, hi):
+    """Per column of the 0/1 matrix ``Bc`` (csc): the intersection of its rows' bounds, kept off a
+    bound of -1 (a vanishing modulus makes the model singular); empty columns get (0, 0)."""
+    lo_b, hi_b = np.zeros(Bc.shape[1]), np.zeros(Bc.shape[1])
+    nz = np.flatnonzero(np.diff(Bc.indptr) > 0)
+    if nz.size:           # the columns between two nonempty ones are empty: one reduceat serves all
+        lo_b[nz] = np.maximum.reduceat(np.where(np.isfinite(lo), lo, -1e30)[Bc.indices], Bc.indptr[nz])
+        hi_b[nz] = np.minimum.reduceat(np.where(np.isfinite(hi), hi, 1e30)[Bc.indices], Bc.indptr[nz])
+    return np.maximum(lo_b, -0.98), hi_b
+
+
+def _select(st, max_terms, need, rule, refit_iter, log) -> str:
+    """Forward selection: screen every region on the current Jacobian, take the best while its
+    (predicted, then actual) decrease exceeds ``need()``; returns the stop message."""
+    while len(st.S) < max_terms:
+        if not st.J_at_current:
+            st.refresh_jacobian()
+        gain = st.screen()
+        k = int(np.argmax(gain))
+        if gain[k] <= 0:
+            return "no region lowers the linearized misfit"
+        S_try = st.S + [k]
+        step = st.gn_step(S_try, st._embed(S_try))
+        if step[2] <= need():           # not even the linearization expects enough: no trial solve
+            return (f"the best further region is predicted to lower the misfit by {step[2]:.3g} "
+                    f"<= {need():.3g} ({rule.describe()}): stop")
+        trial = st.gn_trial(S_try, st._embed(S_try), step=step)
+        drop = st.cost - trial[4]
+        if drop <= need():
+            return f"a further region lowers the misfit by {drop:.3g} <= {need():.3g} ({rule.describe()}): stop"
+        st.accept(S_try, trial)
+        log([f"region {j}" for j in st.S])
+        _refit(st, drop, need, refit_iter, log)
+        if rule.at_floor(st.cost):
+            return "misfit at its floor"
+    return f"max_terms={max_terms} regions selected"
+
+
+def _refit(st, drop, need, refit_iter, log):
+    """Strongly nonlinear changes (large regions, large shifts): further Gauss-Newton steps on the
+    chosen factors while each still removes more than half of the misfit; every step's Jacobian is
+    also the next screening's linearization."""
+    for _ in range(refit_iter):
+        if drop <= 0.5 * (st.cost + drop):
+            return
+        st.refresh_jacobian()
+        step = st.gn_step(st.S, st.a)
+        if step[2] <= need():
+            return
+        trial = st.gn_trial(st.S, st.a, n_halvings=1, step=step)
+        drop = st.cost - trial[4]
+        if drop <= 0:
+            return
+        st.accept(st.S, trial)
+        log([f"region {j}" for j in st.S])
+
+
+def _polish(st, polish_iter, polish_tol, log):
+    """Chord Gauss-Newton on all chosen factors; the Jacobian is refreshed only when a step fails."""
+    for _ in range(polish_iter if st.S else 0):
+        step = st.gn_step(st.S, st.a)
+        if step[2] < polish_tol * st.cost:
+            return
+        trial = st.gn_trial(st.S, st.a, n_halvings=1, step=step)
+        if trial[4] >= st.cost:
+            if st.J_at_current:
+                return
+            st.refresh_jacobian()
+            continue
+        dec = (st.cost - trial[4]) / st.cost
+        st.accept(st.S, trial)
+        log([f"region {j}" for j in st.S])
+        if dec < polish_tol:
+            return
+
+
+# ------------------------------------------------------------------ the method behind update()
+def run(problem):
+    """``method="regions"``: localization of compact regions from one linearization of the
+    modal-property residual (frequencies and sensor shapes). With both measured standard deviations
+    the misfit is a chi-square (known variance); without them the weights of
+    :func:`skfem_update.weights.noise_weights` only balance frequencies against shapes and the noise
+    variance is estimated from the residual."""
+    from ..objective import ModalPropertyResidual
+    from ..result import make_result
+    from ..status import Stop, finalize
+    from ..weights import noise_weights
+
+    model, data, ps = problem.model, problem.data, problem.space
+    # k: the pairing's number of modes, so that its eigen-solutions are reused
+    prob = ModalPropertyResidual(ps, data, problem.rows, problem.mass, *noise_weights(data),
+                                 k=min(model.ndofs - 1, data.n_modes + 4), scheduler=problem.scheduler)
+    history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
+    whitened = data.shape_std is not None and data.frequency_std is not None
+    out = localize_regions(prob, problem.lo, problem.hi, max_terms=problem.options.max_terms, whitened=whitened,
+                           history=history)
+    history[0]["residual"] = float(np.sqrt(out["cost0"]))
+    for h in history:
+        h.pop("_x", None)
+    upd = out["state"][1]
+    V = np.zeros((upd.ndofs, data.n_modes))
+    V[:, data.frequencies_hz > 0] = out["state"][2]
+    rule = out["rule"]
+    cost = dict(out["counters"], factorizations=prob.n_factorizations, eigensolutions=prob.n_eigensolutions,
+                chi2_before=out["cost0"], chi2_after=out["cost"], stop=out["reason"],
+                noise="measured" if whitened else "estimated from the residual",
+                residual_ratio=float(np.sqrt(out["cost"] / out["cost0"])) if out["cost0"] > 0 else 0.0)
+    if whitened:
+        cost["chi2_critical"] = rule.critical
+    res = make_result(problem, upd, out["x"], history, V, "regions", out["message"], cost=cost,
+                      selected=[f"region {k} (radius {out['dictionary'].radii[k]:.3g})" for k in out["regions"]])
+    res.regions = connected_regions(model, res.changes[ps.names[0]])
+    explained = rule.explained(out["cost"])
+    if not explained:
+        what = (f"chi2 = {out['cost']:.4g} stays above its critical value {rule.critical:.4g}" if whitened else
+                f"the residual is {cost['residual_ratio']:.3g} of the start, above its floor {rule.floor:.0e}")
+        res.message += f"; {what}: the regions found do not explain the data"
+    # a cap (passes, regions, the budget of Jacobians and eigen-solutions) is the iteration limit
+    reason = ("converged" if out["regions"] and explained else
+              "time_limit" if out["reason"] == "time_limit" else
+              "max_iter" if out["reason"] in ("max_iter", "budget", "max_terms") else "stalled")
+    return finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
