@@ -211,3 +211,42 @@ def test_summary_reports_the_discovery_status(sensors, beam):
     assert s["method"] == "discover" and s["status"] == rep.status != "no_step"
     assert s["converged"] is False and s["status_reason"]
     assert "beyond the noise" in rep.verdict and "within the noise" not in rep.verdict
+
+
+def soft_ball(model, centre, radius):
+    """The tets whose centroids lie within ``radius`` of ``centre``."""
+    c = model.points[model.cells].mean(axis=1)
+    return np.flatnonzero(np.linalg.norm(c - np.asarray(centre), axis=1) <= radius)
+
+
+def test_max_seconds_gives_the_best_so_far_as_time_limit(beam, sensors):
+    """Issue 19 item 5: a budget far below what the search needs stops it after the first fits; the
+    report carries the best result so far, the status ``time_limit`` and the reason, and takes a
+    fraction of the full run's time."""
+    import time
+    E = beam.parameters["E"].copy()
+    E[soft_ball(beam, (1.2, 0.125, 0.1), 0.15)] *= 0.5
+    data = su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors)
+    t0 = time.perf_counter()
+    full = su.discover(beam, data)
+    t_full = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rep = su.discover(beam, data, max_seconds=0.2)
+    t_cut = time.perf_counter() - t0
+    assert rep.status == "time_limit" and not rep.converged and "max_seconds = 0.2 s" in rep.status_reason
+    assert rep.summary()["status"] == "time_limit" and rep.chi2_after <= rep.chi2_before
+    assert len(rep.candidates) < len(full.candidates) and t_cut < 0.6 * t_full
+    assert full.status != "time_limit"
+
+
+def test_repr_is_a_few_lines(beam, sensors):
+    """The report's repr says the status, what was named and the misfit in a few short lines."""
+    node = int(np.argmin(np.linalg.norm(beam.points - np.array([1.0, 0.0, 0.2]), axis=1)))
+    m = 0.03 * beam.total_mass()
+    truth = beam.with_group(mass_group("pm", [[beam.full_dof(node, d) for d in ("ux", "uy", "uz")]], m, param="m"))
+    rep = su.discover(beam, su.ModalData.from_model(truth, modes=range(6), dofs=sensors))
+    r = repr(rep)
+    lines = r.splitlines()
+    assert 2 <= len(lines) <= 5 and all(len(x) < 300 for x in lines), r
+    assert r.startswith(f"<DiscoveryReport status={rep.status!r}: lumped mass at node {node} ")
+    assert f"{rep.chi2_before:.4g} -> {rep.chi2_after:.4g}" in r

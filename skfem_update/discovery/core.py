@@ -185,6 +185,26 @@ class DiscoveryReport:
     def converged(self) -> bool:
         return self.status == "converged"
 
+    def __repr__(self) -> str:
+        """A few lines: the status, what was named (or why nothing was), the misfit, ties and cost
+        (the dataclass's own repr would print the models and every candidate)."""
+        if self.effects:
+            what = " + ".join(e.description for e in self.effects)
+        elif self.agrees:
+            what = "no missing effect"
+        elif self.ties:
+            what = f"none named: {len(self.ties)} candidates at different places tie"
+        else:
+            what = "none named: not explained by the effect library"
+        sec = self.cost.get("seconds")
+        lines = [f"<DiscoveryReport status={self.status!r}: {what}",
+                 f"  chi2 {self.chi2_before:.4g} -> {self.chi2_after:.4g} (critical {self.chi2_critical:.4g}, "
+                 f"{self.n_observations} observations); explained {100 * self.explained:.3g} % of the gap",
+                 f"  {self.status_reason}",
+                 f"  {len(self.candidates)} candidates fitted, {len(self.ties)} tied"
+                 + ("" if sec is None else f"; {sec:.3g} s") + ">"]
+        return "\n".join(lines)
+
     def __getattr__(self, name):
         # only called when normal lookup fails: delegate to the update result (reports)
         if name.startswith("__") or name == "update_result":
@@ -634,7 +654,8 @@ def _effect_report(cx, st, rows, how, n_screened):
         verdict += ("; the data cannot tell it from " + ", ".join(short(r["kind"], r["location"]) for r in st.group)
                     + " next to it")
     capped = len(st.keys) >= cx.opt["max_effects"]
-    code, why = status(cx, ev, capped=capped, timed_out=cx.out_of_time())
+    k = sum(1 for c in cands if c.n_params)
+    code, why = status(cx, ev, capped=capped, timed_out=cx.out_of_time(), k=k)
     msg = (verdict + f". Chosen by {how} among {n_screened} screened candidates; chi2 {cx.chi0:.3g} -> "
            f"{st.chi1:.3g} (no-effect threshold {cx.crit:.3g}), {st.note}{_heldout_text(st)}; runner-up: "
            + (f"{short(rows[1]['kind'], rows[1]['location'])} (BIC {rows[1]['bic']:.3g} vs {rows[0]['bic']:.3g})"

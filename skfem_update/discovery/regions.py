@@ -114,7 +114,8 @@ def _seeds(J, r0, tlo, thi, extra, n_seeds):
     return out + [int(e) for e in extra if int(e) not in out and 0 <= int(e) < J.shape[1]]
 
 
-def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n_seeds=4, flattened=False):
+def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n_seeds=4, flattened=False,
+                   stop=None):
     """Fitted balls of ``kind`` from the element columns ``Jset = (J_el, element LocalSet)``.
 
     1. every ball (:func:`screen_balls`) is screened linearly; the three best places of each size
@@ -133,8 +134,10 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
     a layer across a solid beam is matched by a flattened ball only up to an element or two, and a
     layer missing one element leaves a stiff path -- the fit is worse than a larger round patch's.)
 
-    Returns [(candidate, fit, chi_lin)] best chi2 first."""
+    ``stop()`` True (``max_seconds``): no further ball is fitted. Returns [(candidate, fit, chi_lin)]
+    best chi2 first."""
     J, _ = Jset
+    stop = stop or (lambda: False)
     model = point.model
     lo, hi = (-0.99, 2.0) if kind == "regional_stiffness_change" else (-0.99, 4.0)
     if J.shape[1] < 3:
@@ -146,14 +149,14 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
         per_size: dict = {}
         for x in top:
             per_size.setdefault(x[3], []).append(x)
-        _search_family(point, misfit, kind, balls, J, r0, lo, hi, per_size, fit1d, found, fitted, shape)
+        _search_family(point, misfit, kind, balls, J, r0, lo, hi, per_size, fit1d, found, fitted, shape, stop)
     if not fitted:
         return []
     ranked = sorted(found.items(), key=lambda kv: kv[1][1])
     for _ in range(3 if J.shape[1] <= 20000 else 2):   # (c) balls elsewhere: what the data cannot tell apart
         taken = set().union(*[set(e) for e, _ in sorted(fitted.items(), key=lambda kv: kv[1][1]["chi2"])[:2]])
         alt = next((k for k, _ in ranked if k not in fitted and not (set(k) & taken)), None)
-        if alt is None:
+        if alt is None or stop():
             break
         _fit_ball(point, misfit, kind, alt, found[alt], fit1d, fitted)
     return sorted(fitted.values(), key=lambda x: x[1]["chi2"])
@@ -174,10 +177,12 @@ def _families(model, flattened: bool = False) -> list:
     return out
 
 
-def _search_family(point, misfit, kind, balls, J, r0, lo, hi, per_size, fit1d, found, fitted, shape):
+def _search_family(point, misfit, kind, balls, J, r0, lo, hi, per_size, fit1d, found, fitted, shape, stop):
     """Steps 2 (a) and (b) of :func:`search_patches` in one ball family (``shape`` 0: round balls; the
     flattened ones start from the best place of each size only)."""
     def search_and_fit(x):
+        if fitted and stop():
+            return
         visited = _local_search(balls, J, r0, x[2], x[3], lo, hi)
         for els, tj, cj in visited:
             found.setdefault(els, (tj, cj, shape))
@@ -243,7 +248,8 @@ def _local_search(balls, J, r0, centre, q, lo, hi, max_steps: int = 40):
 
 
 # ------------------------------------------------------------------ refinement
-def refine_patch(point, misfit, cand, fit, Jset, fit1d, ln, score=None, rounds: int = 12, n_try: int = 8):
+def refine_patch(point, misfit, cand, fit, Jset, fit1d, ln, score=None, rounds: int = 12, n_try: int = 8,
+                 stop=None):
     """Move a fitted patch's boundary, one element at a time: the boundary elements (in: the
     neighbours within 1.25 times the initial patch's radius of its centre, so that it stays
     compact; out: the patch's own boundary elements, if the rest stays connected) are ranked by
@@ -251,7 +257,8 @@ def refine_patch(point, misfit, cand, fit, Jset, fit1d, ln, score=None, rounds: 
     the best ``n_try`` are fitted (the linearization at the analytical model is only a guide at a
     strong change), and the best fit is kept when it lowers the BIC (``score(chi2, penalty)``, default
     their sum); repeated. The refined patch pays its origin's penalty plus half a parameter per
-    toggle (``meta["penalty"]``).
+    toggle (``meta["penalty"]``). Besides single toggles, the best-ranked 2, 4, 8, 16 additions
+    (removals) at once are tried (:func:`_batch_proposals`). ``stop()`` True: no further round.
 
     Returns (candidate, fit) of the best patch found (the input when nothing is better)."""
     model = point.model
@@ -269,6 +276,8 @@ def refine_patch(point, misfit, cand, fit, Jset, fit1d, ln, score=None, rounds: 
     reach = 1.25 * max(float(np.max(np.linalg.norm(cen[list(cand.elements)] - c0, axis=1))), 1e-300)
     near = set(np.flatnonzero(np.linalg.norm(cen - c0, axis=1) <= reach).tolist())
     for _ in range(rounds):
+        if stop is not None and stop():
+            break
         t = float(best_f["value"])
         if abs(t) < 1e-6 or best_f.get("e") is None or 1.0 + t <= 0:
             break

@@ -67,10 +67,13 @@ def explain(cx, point, ev, suffix="", exclude=(), others=None):
     ln = math.log(misfit.n_obs)
     rows, fits = [], []
     for k, r in enumerate(_to_fit(model, uniq, cx.opt["n_fit"], cx.opt["max_regional"])):
+        if rows and cx.out_of_time():               # max_seconds: the best fitted so far
+            break
         _add_fit(rows, fits, r["cand"], misfit, cx.chi0, ln, r, k)
-    n_screened += _regional(cx, point, J_el, r0, rows, fits, ln, exclude)
+    if not cx.out_of_time():
+        n_screened += _regional(cx, point, J_el, r0, rows, fits, ln, exclude)
     rows, fits = by_bic(rows, fits)
-    if "stiffness_change" in J_el or "mass_change" in J_el:
+    if ("stiffness_change" in J_el or "mass_change" in J_el) and not cx.out_of_time():
         _refine_leading_patches(cx, point, rows, fits, ln, J_el)
         rows, fits = by_bic(rows, fits)
     from .correlate import node_residuals
@@ -85,10 +88,10 @@ def _regional(cx, point, J_el, r0, rows, fits, ln, exclude, n_keep=2):
     from .regions import search_patches
     n = 0
     for kind, base in (("regional_stiffness_change", "stiffness_change"), ("regional_mass_change", "mass_change")):
-        if kind not in cx.kinds or base not in J_el or point.model.cells is None:
+        if kind not in cx.kinds or base not in J_el or point.model.cells is None or cx.out_of_time():
             continue
         found = search_patches(point, cx.misfit, kind, J_el[base], r0, ln, fit1d,
-                               cx.seed_elements if point is cx.point else ())
+                               cx.seed_elements if point is cx.point else (), stop=cx.out_of_time)
         n += len(found)
         found = [x for x in found if x[0].key not in exclude]
         keep = found[:n_keep]
@@ -206,7 +209,7 @@ def _refine_leading_patches(cx, point, rows, fits, ln, J_el):
                             if fits[j][0].kind == c.kind)):
             done[c.kind] = done.get(c.kind, 0) + 1
             try:
-                c2, f2 = refine_patch(point, misfit, c, f, J_el[base], fit1d, ln, score)
+                c2, f2 = refine_patch(point, misfit, c, f, J_el[base], fit1d, ln, score, stop=cx.out_of_time)
             except (ValueError, RuntimeError, np.linalg.LinAlgError):
                 continue
             if c2 is not c:

@@ -13,28 +13,37 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..status import FLOOR, STATUSES, critical_chi2
 from .naming import short
 
 __all__ = ["status", "share", "top_nodes", "above", "effect_words", "tie_words", "FLOOR"]
 
-#: noise-free floor of the whitened residual, relative to the start
-FLOOR = 1e-6
-
 
 def _at_floor(cx, chi):
+    """Noise-free data fitted to their floor: the whitened residual at ``FLOOR`` of the start."""
     return np.sqrt(max(chi, 0.0)) <= FLOOR * max(np.sqrt(cx.chi0), np.sqrt(cx.n_obs))
 
 
-def status(cx, ev_after, tie=False, capped=False, timed_out=False) -> tuple:
-    """(status, reason in words) of a discovery whose final model evaluates to ``ev_after``."""
+def status(cx, ev_after, tie=False, capped=False, timed_out=False, k: int = 0) -> tuple:
+    """(status, reason in words) of a discovery whose final model evaluates to ``ev_after``; ``k``
+    the effect strengths fitted (the critical chi2 has ``n_obs - k`` degrees of freedom, as in
+    :func:`skfem_update.status.critical_chi2`). The status is one of :data:`skfem_update.status.STATUSES`."""
+    code, why = _status(cx, ev_after, tie, capped, timed_out, k)
+    assert code in STATUSES, code
+    return code, why
+
+
+def _status(cx, ev_after, tie, capped, timed_out, k):
     chi = float(ev_after["chi2"])
     if tie:
         return "not_identifiable", "candidates at different places explain the data equally well (listed)"
     ok = cx.consistent(ev_after)
+    crit = critical_chi2(cx.n_obs, k)
     if timed_out and not ok:
         return "time_limit", f"stopped at max_seconds = {cx.opt['max_seconds']:g} s with chi2 {chi:.3g}"
-    if cx.has_std and ok:
-        return "converged", f"chi2 {chi:.3g} <= critical {cx.crit:.3g} (measured standard deviations)"
+    if cx.has_std and ok and chi <= crit:
+        return "converged", (f"chi2 {chi:.3g} <= critical {crit:.3g} ({cx.n_obs} observations, {k} strength(s); "
+                             "measured standard deviations)")
     if not cx.has_std and _at_floor(cx, chi):
         return "converged", (f"noise-free fit: whitened residual {np.sqrt(max(chi, 0)):.2g} at the floor "
                              f"({FLOOR:g} of the start)")
@@ -76,7 +85,14 @@ def effect_words(cx, effects, ev_final, explained, rows, node_res, model):
     """The outcome in words: the effect(s), the share of the gap, and what is still missing."""
     words = " + ".join(e.description for e in effects)
     if cx.consistent(ev_final):
-        return f"{words}; explains {share(explained)} of the gap (what is left is within the noise)"
+        if cx.has_std:
+            left = "what is left is within the noise"
+        elif _at_floor(cx, float(ev_final["chi2"])):
+            left = "the noise-free data are fitted to their floor"
+        else:
+            left = ("what is left is within the assumed noise -- the data carry no standard deviations -- "
+                    "but not at the noise-free floor")
+        return f"{words}; explains {share(explained)} of the gap ({left})"
     n = cx.opt["n_runner_up"]
     nxt = "; ".join(f"{short(x['kind'], x['location'])} ({100 * max(0.0, x['explained']):.0f} %)"
                     for x in rows[1:1 + n] if not x.get("null"))
