@@ -51,6 +51,12 @@ class Balls:
         self.unit = {1: 2.0, 2: np.pi, 3: 4.0 * np.pi / 3.0}[max(1, min(self.d_eff, 3))]
         self.tree = cKDTree(self.c)
 
+    def JT(self, J) -> np.ndarray:
+        """``J`` transposed, C-contiguous (for :func:`_sums`), kept for the last ``J`` seen."""
+        if getattr(self, "_jt", (None,))[0] is not J:
+            self._jt = (J, np.ascontiguousarray(J.T))
+        return self._jt[1]
+
     def radius(self, q) -> float:
         return float((q / self.ne * self.vol / self.unit) ** (1.0 / self.d_eff))
 
@@ -80,7 +86,7 @@ def screen_balls(balls, J, r0, lo, hi, seeds=(), n_top: int = 3):
     each size at distinct places (centres more than 1.5 radii apart) as [(chi_lin, t, centre, q)]."""
     spacing = 0.5 if balls.ne <= 20000 else 0.75
     seed_c = balls.c[np.asarray(list(seeds), dtype=np.int64)] if len(seeds) else np.zeros((0, balls.c.shape[1]))
-    JT = np.ascontiguousarray(J.T)
+    JT = balls.JT(J)
     out = []
     for q in balls.ladder:
         # small balls on small models: every element centroid is a centre (the membership of a ball
@@ -222,15 +228,22 @@ def _local_search(balls, J, r0, centre, q, lo, hi, max_steps: int = 40):
     [(elements, t, chi_lin)]."""
     ladder, dim = balls.ladder, balls.c.shape[1]
     seen = {}
+    JT = balls.JT(J)
 
     def evaluate(moves):
+        out = [None] * len(moves)
         for qq in dict.fromkeys(m[1] for m in moves):
-            cs = np.array([m[0] for m in moves if m[1] == qq])
-            idx = np.sort(balls.members(cs, qq), axis=1)
-            t, chi = predict(r0, np.stack([J[:, row].sum(axis=1) for row in idx], axis=1), lo, hi)
-            for a, row in enumerate(idx):
-                seen[tuple(row.tolist())] = (tuple(row.tolist()), float(t[a]), float(chi[a]))
-        return [seen[tuple(np.sort(balls.members(m[0], m[1])[0]).tolist())] for m in moves]
+            which = [i for i, m in enumerate(moves) if m[1] == qq]
+            idx = np.sort(balls.members(np.array([moves[i][0] for i in which]), qq), axis=1)
+            keys = [tuple(row.tolist()) for row in idx]
+            new = [a for a, k in enumerate(keys) if k not in seen]
+            if new:                                  # (balls already predicted are not summed again)
+                t, chi = predict(r0, _sums(JT, idx[new]), lo, hi)
+                for b, a in enumerate(new):
+                    seen[keys[a]] = (keys[a], float(t[b]), float(chi[b]))
+            for i, k in zip(which, keys):
+                out[i] = seen[k]
+        return out
     q = min(ladder, key=lambda x: abs(math.log(x / max(q, 1))))
     cur, cur_val = (np.asarray(centre, float), q), None
     cur_val = evaluate([cur])[0][2]

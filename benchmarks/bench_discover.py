@@ -1,0 +1,265 @@
+"""Discovery on 3D continua, a plate and the skeletal cases: what is named, where, and how long it takes.
+
+Every case builds a *truth* model independently of discovery's library (springs on a face from
+scikit-fem's own facet assembly, element parameters, spring and mass groups) and gives
+``su.discover`` only the analytical model and the measured modes at sensors chosen on the
+analytical model (effective independence). Printed per case: the kind named (and whether it is the
+hidden one), for regions the overlap (volume IoU) with the truth, whether the patch is one connected
+piece and whether its stated centre lies inside the truth, the status, and the seconds.
+
+Sections (arguments; default ``solid 2000 5000``)::
+
+    python benchmarks/bench_discover.py solid 2000 5000 50000   # tet blocks of about that many DOF
+    python benchmarks/bench_discover.py heldout 5000            # other faces, places, sizes
+    python benchmarks/bench_discover.py plate                   # soft patch + lumped mass on a plate
+    python benchmarks/bench_discover.py skeletal                # examples/discover_hidden_effects.py
+                                                                # cases and the seeded generator
+
+Solid: a steel block ``2 x 0.5 x 0.4`` m (MeshTet.init_tensor, ElementVector(ElementTetP1())),
+clamped at x = 0, the solid forms of :mod:`skfem_update.model.forms`; 6 modes at 24 sensors.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import skfem_update as su  # noqa: E402
+from skfem_update.model.parametric import Term, TermGroup  # noqa: E402
+from skfem_update.model.skeletal import mass_group  # noqa: E402
+
+NOISE = dict(noise=0.01, frequency_noise=0.002, seed=11)
+
+
+def solid_forms(nu=0.3):
+    """The package's solid forms when present (``model.forms.solid_forms``), else the same forms here."""
+    try:
+        from skfem_update.model.forms import solid_forms as sf
+        return sf(nu)
+    except ImportError:
+        pass
+    from skfem import BilinearForm
+    from skfem.helpers import ddot, dot, eye, sym_grad, trace
+
+    @BilinearForm
+    def stiffness(u, v, w):
+        eps = sym_grad(u)
+        sig = w.E / (1 + nu) * eps + w.E * nu / ((1 + nu) * (1 - 2 * nu)) * eye(trace(eps), 3)
+        return ddot(sig, sym_grad(v))
+
+    @BilinearForm
+    def mass(u, v, w):
+        return w.rho * dot(u, v)
+    return stiffness, mass
+
+
+def block(ndof: int, dims=(2.0, 0.5, 0.4)):
+    """A clamped tet block with about ``ndof`` DOF (3 per node)."""
+    import skfem
+    L, W, H = dims
+    h = (L * W * H / (ndof / 3.0)) ** (1.0 / 3.0)
+    n = [max(2, int(round(d / h))) for d in dims]
+    mesh = skfem.MeshTet.init_tensor(*[np.linspace(0, d, k + 1) for d, k in zip(dims, n)])
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))
+    k, m = solid_forms()
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2.1e11, "rho": 7850.0},
+                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+
+
+def face_springs(model, axis: int, value: float, k: float, variant: str, release: bool):
+    """The truth: springs (k per unit area) in every direction on the face ``x[axis] = value`` from
+    scikit-fem's facet assembly (``lumped``: its row sums); ``release``: the face was clamped."""
+    import skfem
+    from skfem import BilinearForm
+    from skfem.helpers import dot
+    basis = model.groups[0].basis
+    mesh = basis.mesh
+    on = lambda x: np.isclose(x[axis], value)  # noqa: E731
+    nodes = np.flatnonzero(on(mesh.p))
+    out = model
+    if release:
+        out = model.with_released([(int(n), d) for n in nodes for d in ("ux", "uy", "uz")])
+    fb = skfem.FacetBasis(mesh, basis.elem, facets=mesh.facets_satisfying(on))
+    Ks = BilinearForm(lambda u, v, w: dot(u, v)).assemble(fb).tocsr()
+    if variant == "lumped":
+        Ks = sp.diags(np.asarray(Ks.sum(axis=1)).ravel()).tocsr()
+    d = np.unique(Ks.nonzero()[0])
+    g = TermGroup(name="face", dofs=d[None, :], params={"k_face": k},
+                  K_terms=(Term(coef=lambda p: p["k_face"], dcoef={"k_face": lambda p: np.ones_like(p["k_face"])},
+                                base=Ks[d][:, d].toarray()[None]),))
+    return out.with_group(g)
+
+
+def ball(model, centre, radius):
+    c = model.points[model.cells].mean(axis=1)
+    return np.flatnonzero(np.linalg.norm(c - np.asarray(centre), axis=1) <= radius)
+
+
+def soft(model, els, factor):
+    E = model.parameters["E"].copy()
+    E[els] *= factor
+    return model.with_parameters(E=E)
+
+
+def point_mass(model, where, share):
+    node = int(np.argmin(np.linalg.norm(model.points - np.asarray(where), axis=1)))
+    dofs = [[model.full_dof(node, d) for d in model.dof_names if d.startswith("u")]]
+    return model.with_group(mass_group("pm", dofs, share * model.total_mass(), param="m_pm")), node
+
+
+def solid_cases(model, heldout=False):
+    """(name, truth, hidden) on a block: hidden = dict(kind, location | elements)."""
+    L, W, H = np.asarray(model.points).max(axis=0)
+    kf = 1.35e13 * (0.5 if heldout else 1.0)
+    out = []
+    if not heldout:
+        for v in ("lumped", "consistent"):
+            loc = ("x = 0", "ux+uy+uz") + (() if v == "lumped" else (v,))
+            out.append((f"face x=0 {v}", face_springs(model, 0, 0.0, kf, v, True), dict(kind="elastic_support",
+                                                                                      location=loc), {}))
+        els = ball(model, (0.9 * L / 2, W / 2, H / 2), 0.15)
+        out.append(("soft ball", soft(model, els, 0.5), dict(kind="regional_stiffness_change", elements=els), {}))
+        out.append(("soft ball 1 %", soft(model, els, 0.5), dict(kind="regional_stiffness_change", elements=els),
+                    NOISE))
+        tr, node = point_mass(model, (0.75 * L, W, H), 0.05)
+        out.append(("lumped mass", tr, dict(kind="added_mass", location=(node,)), {}))
+        return out
+    # held-out variants: a free face on ground springs, other places and sizes, a corner mass
+    out.append(("face x=L consistent (free)", face_springs(model, 0, L, 2e11, "consistent", False),
+                dict(kind="elastic_support", location=(f"x = {L:.3g}", "ux+uy+uz", "consistent")), {}))
+    out.append(("face x=0 lumped, k/2", face_springs(model, 0, 0.0, kf, "lumped", True),
+                dict(kind="elastic_support", location=("x = 0", "ux+uy+uz")), {}))
+    els = ball(model, (0.3 * L, 0.3 * W, 0.7 * H), 0.1)
+    out.append(("small soft ball near root", soft(model, els, 0.4), dict(kind="regional_stiffness_change",
+                                                                        elements=els), {}))
+    els = ball(model, (0.6 * L, W / 2, H / 2), 0.25)
+    out.append(("large soft ball 1 %", soft(model, els, 0.7), dict(kind="regional_stiffness_change", elements=els),
+                NOISE))
+    tr, node = point_mass(model, (L, 0.0, 0.0), 0.03)
+    out.append(("corner mass 1 %", tr, dict(kind="added_mass", location=(node,)), NOISE))
+    return out
+
+
+def region_scores(model, got, truth):
+    """(IoU by volume, one connected piece, stated centre inside the truth)."""
+    from skfem_update.discovery.geometry import components, element_sizes, inside_patch, patch_centre
+    got = np.asarray(got)
+    sz = element_sizes(model)
+    a, b = set(got.tolist()), set(np.asarray(truth).tolist())
+    iou = float(sz[list(a & b)].sum() / sz[list(a | b)].sum())
+    centre, _ = patch_centre(model, got)
+    return iou, len(components(model, got)) == 1, bool(inside_patch(model, np.asarray(truth), centre))
+
+
+def run(model, name, truth, hidden, noise, n_sensors=24, n_modes=6, sensors=None):
+    sensors = sensors if sensors is not None else su.place_sensors(model, n_sensors, modes=range(n_modes))
+    data = su.ModalData.from_model(truth, modes=range(n_modes), dofs=sensors, **noise)
+    t0 = time.perf_counter()
+    rep = su.discover(model, data)
+    sec = time.perf_counter() - t0
+    e = rep.effect
+    named = "none" if e is None else e.kind
+    ok = e is not None and e.kind == hidden["kind"]
+    extra = ""
+    if ok and "elements" in hidden:
+        iou, one, inside = region_scores(model, e.location, hidden["elements"])
+        extra = f"IoU {iou:.2f}, {'one piece' if one else 'SPLIT'}, centre {'inside' if inside else 'OUTSIDE'}"
+    elif ok:
+        ok = tuple(e.location) == tuple(hidden["location"])
+        extra = "location right" if ok else f"location WRONG ({e.location})"
+    mag = "" if e is None else f"{e.magnitude:.3g}"
+    print(f"  {name:30s} {('OK ' if ok else 'MISS'):4s} {named:26s} {mag:>10s} {extra:38s} {rep.status:12s} "
+          f"{sec:7.1f} s", flush=True)
+    return dict(name=name, ok=ok, seconds=sec, status=rep.status)
+
+
+def section_solid(sizes, heldout=False):
+    for n in sizes:
+        model = block(int(n))
+        t0 = time.perf_counter()
+        sensors = su.place_sensors(model, 24, modes=range(6))
+        print(f"\nsolid block, {model.ndofs} free DOF, {model.cells.shape[0]} tets ({'held-out variants' if heldout else 'cases'}; "
+              f"sensors placed in {time.perf_counter() - t0:.1f} s)", flush=True)
+        rows = [run(model, *c, sensors=sensors) for c in solid_cases(model, heldout)]
+        sec = [r["seconds"] for r in rows]
+        print(f"  named right {sum(r['ok'] for r in rows)}/{len(rows)}; seconds median {np.median(sec):.1f}, "
+              f"max {max(sec):.1f}", flush=True)
+
+
+def section_plate():
+    """A plane-stress plate (MeshTri 2 x 0.5 m, 60 x 15 squares, clamped at x = 0) with a soft patch
+    (E -40 % in a disc of radius 0.12 m) and a lumped mass (3 % of the plate) at once."""
+    import skfem
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2.0, 61), np.linspace(0, 0.5, 16))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 7e10, "rho": 2700.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    print(f"\nplate, {model.ndofs} free DOF, {model.cells.shape[0]} triangles: soft patch + lumped mass")
+    sensors = su.place_sensors(model, 16, modes=range(8))
+    for (cx, cy), (mx, my), noise in [((0.7, 0.25), (1.6, 0.5), {}), ((1.2, 0.1), (2.0, 0.25), {}),
+                                      ((0.7, 0.25), (1.6, 0.5), NOISE)]:
+        els = ball(model, (cx, cy), 0.12)
+        truth, node = point_mass(soft(model, els, 0.6), (mx, my), 0.03)
+        data = su.ModalData.from_model(truth, modes=range(8), dofs=sensors, **noise)
+        t0 = time.perf_counter()
+        rep = su.discover(model, data)
+        sec = time.perf_counter() - t0
+        kinds = {e.kind: e for e in rep.effects}
+        ok_m = "added_mass" in kinds and tuple(kinds["added_mass"].location) == (node,)
+        reg = kinds.get("regional_stiffness_change")
+        txt = "no region"
+        if reg is not None:
+            iou, one, inside = region_scores(model, reg.location, els)
+            txt = f"region IoU {iou:.2f}, {'one piece' if one else 'SPLIT'}, centre {'inside' if inside else 'OUTSIDE'}"
+        print(f"  patch at ({cx}, {cy}), mass at node {node}{' 1 %' if noise else ''}: named "
+              f"{[e.kind for e in rep.effects]}; mass {'right' if ok_m else 'WRONG/absent'}; {txt}; "
+              f"{rep.status}; {sec:.1f} s", flush=True)
+
+
+def section_skeletal():
+    """Seconds per case over the example's cases and the seeded generator (and its accuracy rates)."""
+    sys.path.insert(0, str(ROOT / "examples"))
+    sys.path.insert(0, str(ROOT / "tests"))
+    import discover_hidden_effects as ex
+    import test_discover_generator as gen
+    secs = []
+    print("\nskeletal: examples/discover_hidden_effects.py cases", flush=True)
+    for name, analytical, truth, modes, rule, noise, hidden, *units in ex.cases():
+        data = su.ModalData.from_model(truth, modes=modes, dofs=rule(analytical), **noise)
+        t0 = time.perf_counter()
+        rep = su.discover(analytical, data, units=units[0] if units else ("lbf", "in"))
+        secs.append(time.perf_counter() - t0)
+        print(f"  {name:26s} {secs[-1]:6.2f} s  {' + '.join(e.kind for e in rep.effects) or 'none'} ({rep.status})",
+              flush=True)
+    rows = [gen.run_case(*c) for c in gen.cases()]
+    print("\nseeded generator (tests/test_discover_generator.py):\n" + gen.table(rows))
+    allsec = np.array(secs + [r["seconds"] for r in rows])
+    print(f"\nskeletal seconds over {allsec.size} cases: median {np.median(allsec):.2f} (target <= 2), "
+          f"max {allsec.max():.1f} (target <= 30)")
+
+
+def main(argv):
+    argv = argv or ["solid", "2000", "5000"]
+    sec = argv[0]
+    nums = [float(a) for a in argv[1:]]
+    if sec == "solid":
+        section_solid(nums or [2000, 5000])
+    elif sec == "heldout":
+        section_solid(nums or [5000], heldout=True)
+    elif sec == "plate":
+        section_plate()
+    elif sec == "skeletal":
+        section_skeletal()
+    else:
+        raise SystemExit(f"unknown section {sec!r}: solid, heldout, plate or skeletal")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])
