@@ -184,7 +184,8 @@ def section_solid(sizes, heldout=False):
         model = block(int(n))
         t0 = time.perf_counter()
         sensors = su.place_sensors(model, 24, modes=range(6))
-        print(f"\nsolid block, {model.ndofs} free DOF, {model.cells.shape[0]} tets ({'held-out variants' if heldout else 'cases'}; "
+        what = "held-out variants" if heldout else "cases"
+        print(f"\nsolid block, {model.ndofs} free DOF, {model.cells.shape[0]} tets ({what}; "
               f"sensors placed in {time.perf_counter() - t0:.1f} s)", flush=True)
         rows = [run(model, *c, sensors=sensors) for c in solid_cases(model, heldout)]
         sec = [r["seconds"] for r in rows]
@@ -231,7 +232,7 @@ def section_skeletal():
     import test_discover_generator as gen
     secs = []
     print("\nskeletal: examples/discover_hidden_effects.py cases", flush=True)
-    for name, analytical, truth, modes, rule, noise, hidden, *units in ex.cases():
+    for name, analytical, truth, modes, rule, noise, _hidden, *units in ex.cases():
         data = su.ModalData.from_model(truth, modes=modes, dofs=rule(analytical), **noise)
         t0 = time.perf_counter()
         rep = su.discover(analytical, data, units=units[0] if units else ("lbf", "in"))

@@ -161,7 +161,8 @@ def main(out="reports/discover"):
         s = rep.summary()
         row = dict(hidden=hidden, found=None if rep.effect is None else rep.effect.summary(),
                    effect=s["effect"], effects=s["effects"], fixed_dof_sensors=s["fixed_dof_sensors"],
-                   heldout=None if not rep.candidates else rep.candidates[0].get("heldout"), seconds=sec, chi2_before=rep.chi2_before, chi2_after=rep.chi2_after,
+                   heldout=None if not rep.candidates else rep.candidates[0].get("heldout"), seconds=sec,
+                   chi2_before=rep.chi2_before, chi2_after=rep.chi2_after,
                    max_frequency_error_before=s["max_frequency_error_before"],
                    max_frequency_error_after=s["max_frequency_error_after"],
                    mac_before=s["mac_before"], mac_after=s["mac_after"], noise=noise,
@@ -171,7 +172,8 @@ def main(out="reports/discover"):
         print(f"{'':22s} max |freq error| {100 * row['max_frequency_error_before']:.3f} % -> "
               f"{100 * row['max_frequency_error_after']:.2e} %, min MAC {min(s['mac_before']):.5f} -> "
               f"{min(s['mac_after']):.5f}, {sec:.1f} s"
-              + ("" if row["region_overlap"] is None else f", region overlap with the truth {row['region_overlap']:.2f}"))
+              + ("" if row["region_overlap"] is None
+                 else f", region overlap with the truth {row['region_overlap']:.2f}"))
     out.mkdir(parents=True, exist_ok=True)
     (out / "discover_hidden_effects.json").write_text(json.dumps(table, indent=2, default=str))
     return table

@@ -553,7 +553,8 @@ class WhitenedModalMisfit:
         from .correlation import _assign, _default_rigid_tol, _mac
         if fa.size and np.all(np.isfinite(fa)) and np.all(np.isfinite(Va)):
             fs = np.sort(fa)
-            if fs[0] > _default_rigid_tol(fa, self.fm) and not np.any(np.diff(fs) <= 1e-3 * np.maximum(fs[1:], fs[:-1])):
+            close = np.diff(fs) <= 1e-3 * np.maximum(fs[1:], fs[:-1])
+            if fs[0] > _default_rigid_tol(fa, self.fm) and not np.any(close):
                 na = np.max(np.abs(Va), axis=0)
                 M = _mac(self.S, Va)
                 ok = np.broadcast_to(~(na <= 1e-8 * float(np.max(na))), M.shape)

@@ -89,6 +89,16 @@ def test_root_spring_with_noise(cant):
     assert rep.chi2_after <= rep.chi2_critical          # what is left is consistent with the noise
 
 
+def test_same_input_same_output_skeletal(cant):
+    """Two runs on the same noisy data give the same report (words, candidates, strengths, status)."""
+    data = cant_data(cant, root_spring_truth(cant, K_ROOT), seed=4, **NOISE)
+    a, b = su.discover(cant, data), su.discover(cant, data)
+    assert a.message == b.message and a.status == b.status and a.verdict == b.verdict
+    assert [(c["kind"], c["location"], c["chi2"]) for c in a.candidates] == \
+        [(c["kind"], c["location"], c["chi2"]) for c in b.candidates]
+    assert [e.magnitude for e in a.effects] == [e.magnitude for e in b.effects]
+
+
 def test_added_mass(cant):
     m = 0.005                                             # 7.7 % of the beam's mass
     truth = cant.with_group(mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]], m,
@@ -261,11 +271,13 @@ def test_two_effects_root_spring_and_added_mass(cant):
     rep = su.discover(cant, cant_data(cant, truth))
     got = {(e.kind, e.location): e.magnitude for e in rep.effects}
     assert set(got) == {("added_mass", (14,)), ("support_spring", (0, "rz"))}
-    assert abs(got[("added_mass", (14,))] / m - 1) < 1e-3 and abs(got[("support_spring", (0, "rz"))] / K_ROOT - 1) < 1e-3
+    assert abs(got[("added_mass", (14,))] / m - 1) < 1e-3
+    assert abs(got[("support_spring", (0, "rz"))] / K_ROOT - 1) < 1e-3
     assert rep.effect == rep.effects[0]
     assert len(rep.summary()["effects"]) == 2 and " + " in rep.message
     m2 = rep.updated_model
-    assert abs(m2.parameters["m_discovered"][0] / m - 1) < 1e-3 and abs(m2.parameters["k_discovered_2"][0] / K_ROOT - 1) < 1e-3
+    assert abs(m2.parameters["m_discovered"][0] / m - 1) < 1e-3
+    assert abs(m2.parameters["k_discovered_2"][0] / K_ROOT - 1) < 1e-3
     check_gap_shrinks(rep, 1e3)
     # one effect only when asked
     assert len(su.discover(cant, cant_data(cant, truth), max_effects=1).effects) == 1

@@ -261,7 +261,8 @@ def table(rows):
     nn = [r for r in eff if r["noise"] > 0]
 
     def rate(xs, key):
-        return f"{sum(bool(x[key]) for x in xs)}/{len(xs)} = {100 * sum(bool(x[key]) for x in xs) / max(len(xs), 1):.0f} %"
+        k = sum(bool(x[key]) for x in xs)
+        return f"{k}/{len(xs)} = {100 * k / max(len(xs), 1):.0f} %"
     sec = np.array([r["seconds"] for r in rows])
     lines += [f"kind and location right: {rate(eff, 'loc_ok')}",
               f"kind right: {rate(eff, 'kind_ok')}",

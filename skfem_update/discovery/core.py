@@ -552,7 +552,8 @@ def _none_report(cx, msg, cands=()):
                     for c in list(cands)[:cx.opt["n_runner_up"]] if not c.get("null"))
     from .verdict import above
     verdict = (f"the data are not explained by one effect of the library ({above(cx, cx.ev0)}); the "
-               f"residual concentrates at {top_nodes(cx.model, cx.node_res)}" + (f"; best candidates: {nxt}" if nxt else ""))
+               f"residual concentrates at {top_nodes(cx.model, cx.node_res)}"
+               + (f"; best candidates: {nxt}" if nxt else ""))
     st, why = status(cx, cx.ev0, timed_out=cx.out_of_time())
     return _report(cx, effect=None, updated_model=cx.model, update_result=cx.base, candidates=tuple(cands),
                    chi2_after=cx.chi0, message=msg + " " + verdict + "." + cx.fixed_note, verdict=verdict,
@@ -712,7 +713,8 @@ def _changes(model, final, effects):
         if c.param in p0 and c.param not in params:
             src0, src1 = (m0, m1) if c.param == "rho" else (p0, p1)
             with np.errstate(invalid="ignore", divide="ignore"):
-                ch = np.where(src0[c.param] != 0, src1[c.param] / np.where(src0[c.param] != 0, src0[c.param], 1) - 1, 0.0)
+                nz = src0[c.param] != 0
+                ch = np.where(nz, src1[c.param] / np.where(nz, src0[c.param], 1) - 1, 0.0)
             params.append(c.param)
             changes[c.param] = ch
             if c.kind == "missing_member":

@@ -78,7 +78,7 @@ def describe(kind, loc, value, model, units, meta=None, elements=()):
                    + (f", in {parts} separate parts" if parts > 1 else ""))
         word = "stiffness" if par == "E" else "mass"
         return (f"regional {word} change: {par} {_pct(value)} over {els.size} elements "
-                f"({100 * share:.2g} % of the {'length' if model.cell_type == 'line' else 'area' if model.cell_type in ('triangle', 'quad') else 'volume'}"
+                f"({100 * share:.2g} % of the {_measure(model)}"
                 f"{cen})"), f"relative change of {par}"
     e = loc[0]
     if meta.get("part"):
@@ -94,6 +94,13 @@ def describe(kind, loc, value, model, units, meta=None, elements=()):
     if kind == "mass_change":
         return f"mass change of element {e + 1}{nodes}: rho {_pct(value)}", "relative change of rho"
     raise ValueError(f"unknown effect kind {kind!r}")
+
+
+def _measure(model) -> str:
+    """What a patch's share is a share of: the model's length, area or volume."""
+    if model.cell_type == "line":
+        return "length"
+    return "area" if model.cell_type in ("triangle", "quad") else "volume"
 
 
 def short(kind, loc):

@@ -82,8 +82,9 @@ def _sums(JT, idx):
 
 def screen_balls(balls, J, r0, lo, hi, seeds=(), n_top: int = 3):
     """Linear screening of every ball (centres on a grid at half the radius -- 0.75 of it above 20,000
-    elements; every element centroid while size x elements <= 5e5 -- and the seed elements' centroids): the ``n_top`` best of
-    each size at distinct places (centres more than 1.5 radii apart) as [(chi_lin, t, centre, q)]."""
+    elements; every element centroid while size x elements <= 5e5 -- and the seed elements'
+    centroids): the ``n_top`` best of each size at distinct places (centres more than 1.5 radii
+    apart) as [(chi_lin, t, centre, q)]."""
     spacing = 0.5 if balls.ne <= 20000 else 0.75
     seed_c = balls.c[np.asarray(list(seeds), dtype=np.int64)] if len(seeds) else np.zeros((0, balls.c.shape[1]))
     JT = balls.JT(J)
@@ -127,10 +128,10 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
     1. every ball (:func:`screen_balls`) is screened linearly; the three best places of each size
        are kept;
     2. from the best places of every size (the three best on models of up to 20,000 elements; on
-       larger ones the best place of the eight sizes the linearization ranks best) a local search on the linear prediction moves the ball's centre (by a
-       quarter of its radius along each axis) and its size (one step on the ladder) while that
-       lowers the predicted chi2, and the ball it ends at is fitted (a strong change of a small ball
-       is far outside the linearization, so sizes are compared on fits); the same from the other
+       larger ones the best place of the eight sizes the linearization ranks best) a local search
+       on the linear prediction moves the ball's centre (by a quarter of its radius along each
+       axis) and its size (one step on the ladder) while that lowers the predicted chi2, and the
+       ball it ends at is fitted (a strong change of a small ball is far outside the linearization, so sizes are compared on fits); the same from the other
        places of the two best fitted sizes;
     3. up to three balls that share no element with the two best fitted ones are fitted (the places
        the data might not tell apart, for the identifiability check).

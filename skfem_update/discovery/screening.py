@@ -121,12 +121,12 @@ def jacobians(model, misfit, ev, cands, lin=None):
     if nd == 0 or ev["pair"].max() < 0:
         return J
     if lin is None:
-        from .reanalysis import BasePoint
         lin = linearization_at(_point_of(model, ev), ev)
     lin.base_model = model
     # small local directions are stacked (one vectorized pass); large ones (boundary sets) go sparse
     loc = [i for i, c in enumerate(cands) if c.local is not None and len(c.local[0]) <= 64]
-    sps = [i for i in range(len(cands)) if i not in set(loc)]
+    in_loc = set(loc)
+    sps = [i for i in range(len(cands)) if i not in in_loc]
     if loc:
         d = max(len(cands[i].local[0]) for i in loc)
         D = np.full((len(loc), d), -1, dtype=np.int64)

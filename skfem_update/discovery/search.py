@@ -264,7 +264,8 @@ def _evidence(cx, row):
 
 def choose(cx, rows, fits):
     """Winner index among the non-null rows (held-out check of the near-ties: smallest
-    ``bic + heldout``, both on the scale of :func:`_evidence`) and the rows tied with it at other places (sites sharing less than half of
+    ``bic + heldout``, both on the scale of :func:`_evidence`) and the rows tied with it at other
+    places (sites sharing less than half of
     the smaller one's nodes). Returns (index or None, ties, local) where ``local`` says the ties are
     all next to the winner."""
     ok = [i for i in range(len(rows)) if not rows[i]["null"]]
