@@ -131,7 +131,8 @@ def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n
        larger ones the best place of the eight sizes the linearization ranks best) a local search
        on the linear prediction moves the ball's centre (by a quarter of its radius along each
        axis) and its size (one step on the ladder) while that lowers the predicted chi2, and the
-       ball it ends at is fitted (a strong change of a small ball is far outside the linearization, so sizes are compared on fits); the same from the other
+       ball it ends at is fitted (a strong change of a small ball is far outside the
+       linearization, so sizes are compared on fits); the same from the other
        places of the two best fitted sizes;
     3. up to three balls that share no element with the two best fitted ones are fitted (the places
        the data might not tell apart, for the identifiability check).
