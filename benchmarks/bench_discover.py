@@ -160,9 +160,9 @@ def region_scores(model, got, truth):
 def run(model, name, truth, hidden, noise, n_sensors=24, n_modes=6, sensors=None):
     sensors = sensors if sensors is not None else su.place_sensors(model, n_sensors, modes=range(n_modes))
     data = su.ModalData.from_model(truth, modes=range(n_modes), dofs=sensors, **noise)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rep = su.discover(model, data)
-    sec = time.perf_counter() - t0
+    sec, cpu = time.perf_counter() - t0, time.process_time() - c0
     e = rep.effect
     named = "none" if e is None else e.kind
     ok = e is not None and e.kind == hidden["kind"]
@@ -175,8 +175,8 @@ def run(model, name, truth, hidden, noise, n_sensors=24, n_modes=6, sensors=None
         extra = "location right" if ok else f"location WRONG ({e.location})"
     mag = "" if e is None else f"{e.magnitude:.3g}"
     print(f"  {name:30s} {('OK ' if ok else 'MISS'):4s} {named:26s} {mag:>10s} {extra:38s} {rep.status:12s} "
-          f"{sec:7.1f} s", flush=True)
-    return dict(name=name, ok=ok, seconds=sec, status=rep.status)
+          f"{sec:7.1f} s wall {cpu:7.1f} s CPU", flush=True)
+    return dict(name=name, ok=ok, seconds=sec, cpu=cpu, status=rep.status)
 
 
 def section_solid(sizes, heldout=False):
@@ -189,8 +189,9 @@ def section_solid(sizes, heldout=False):
               f"sensors placed in {time.perf_counter() - t0:.1f} s)", flush=True)
         rows = [run(model, *c, sensors=sensors) for c in solid_cases(model, heldout)]
         sec = [r["seconds"] for r in rows]
-        print(f"  named right {sum(r['ok'] for r in rows)}/{len(rows)}; seconds median {np.median(sec):.1f}, "
-              f"max {max(sec):.1f}", flush=True)
+        cpu = [r["cpu"] for r in rows]
+        print(f"  named right {sum(r['ok'] for r in rows)}/{len(rows)}; wall seconds median {np.median(sec):.1f}, "
+              f"max {max(sec):.1f}; CPU seconds median {np.median(cpu):.1f}, max {max(cpu):.1f}", flush=True)
 
 
 def section_plate():
@@ -230,20 +231,24 @@ def section_skeletal():
     sys.path.insert(0, str(ROOT / "tests"))
     import discover_hidden_effects as ex
     import test_discover_generator as gen
-    secs = []
+    secs, cpus = [], []
     print("\nskeletal: examples/discover_hidden_effects.py cases", flush=True)
     for name, analytical, truth, modes, rule, noise, _hidden, *units in ex.cases():
         data = su.ModalData.from_model(truth, modes=modes, dofs=rule(analytical), **noise)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rep = su.discover(analytical, data, units=units[0] if units else ("lbf", "in"))
         secs.append(time.perf_counter() - t0)
-        print(f"  {name:26s} {secs[-1]:6.2f} s  {' + '.join(e.kind for e in rep.effects) or 'none'} ({rep.status})",
-              flush=True)
+        cpus.append(time.process_time() - c0)
+        print(f"  {name:26s} {secs[-1]:6.2f} s wall {cpus[-1]:6.2f} s CPU  "
+              f"{' + '.join(e.kind for e in rep.effects) or 'none'} ({rep.status})", flush=True)
+    c0 = time.process_time()
     rows = [gen.run_case(*c) for c in gen.cases()]
+    cpu_gen = time.process_time() - c0
     print("\nseeded generator (tests/test_discover_generator.py):\n" + gen.table(rows))
     allsec = np.array(secs + [r["seconds"] for r in rows])
-    print(f"\nskeletal seconds over {allsec.size} cases: median {np.median(allsec):.2f} (target <= 2), "
-          f"max {allsec.max():.1f} (target <= 30)")
+    print(f"\nskeletal wall seconds over {allsec.size} cases: median {np.median(allsec):.2f} (target <= 2), "
+          f"max {allsec.max():.1f} (target <= 30); example cases CPU median {np.median(cpus):.2f} s, max "
+          f"{max(cpus):.1f} s; generator CPU {cpu_gen:.0f} s over {len(rows)} cases (with its eigen-solutions)")
 
 
 def main(argv):
