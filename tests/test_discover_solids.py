@@ -221,21 +221,16 @@ def soft_ball(model, centre, radius):
 
 def test_max_seconds_gives_the_best_so_far_as_time_limit(beam, sensors):
     """Issue 19 item 5: a budget far below what the search needs stops it after the first fits; the
-    report carries the best result so far, the status ``time_limit`` and the reason, and takes a
-    fraction of the full run's time."""
-    import time
+    report carries the best result so far, the status ``time_limit`` and the reason, and fewer
+    candidates were fitted than in the full run."""
     E = beam.parameters["E"].copy()
     E[soft_ball(beam, (1.2, 0.125, 0.1), 0.15)] *= 0.5
     data = su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors)
-    t0 = time.perf_counter()
     full = su.discover(beam, data)
-    t_full = time.perf_counter() - t0
-    t0 = time.perf_counter()
     rep = su.discover(beam, data, max_seconds=0.2)
-    t_cut = time.perf_counter() - t0
     assert rep.status == "time_limit" and not rep.converged and "max_seconds = 0.2 s" in rep.status_reason
     assert rep.summary()["status"] == "time_limit" and rep.chi2_after <= rep.chi2_before
-    assert len(rep.candidates) < len(full.candidates) and t_cut < 0.6 * t_full
+    assert 0 < len(rep.candidates) < len(full.candidates) / 2
     assert full.status != "time_limit"
 
 
