@@ -65,21 +65,7 @@ def describe(kind, loc, value, model, units, meta=None, elements=()):
         return (f"global {'stiffness' if par == 'E' else 'mass'} change: all {par} {_pct(value)} (modal data "
                 f"cannot tell it from all {other} {_pct(1.0 / (1.0 + value) - 1.0)})"), f"relative change of {par}"
     if kind in ("regional_stiffness_change", "regional_mass_change"):
-        par = "E" if kind == "regional_stiffness_change" else "rho"
-        els = np.asarray(elements if len(elements) else loc)
-        from .geometry import components, element_sizes, patch_centre
-        sz = element_sizes(model)
-        share = float(sz[els].sum() / max(sz.sum(), 1e-300))
-        cen = ""
-        if model.points is not None and model.cells is not None:
-            c, is_centroid = patch_centre(model, els)
-            parts = len(components(model, els))
-            cen = (f", {'centred at' if is_centroid else 'around'} ({', '.join(_fmt(x) for x in c)})"
-                   + (f", in {parts} separate parts" if parts > 1 else ""))
-        word = "stiffness" if par == "E" else "mass"
-        return (f"regional {word} change: {par} {_pct(value)} over {els.size} elements "
-                f"({100 * share:.2g} % of the {_measure(model)}"
-                f"{cen})"), f"relative change of {par}"
+        return _regional_words(kind, loc, value, model, elements)
     e = loc[0]
     if meta.get("part"):
         par = meta["part"]
@@ -94,6 +80,24 @@ def describe(kind, loc, value, model, units, meta=None, elements=()):
     if kind == "mass_change":
         return f"mass change of element {e + 1}{nodes}: rho {_pct(value)}", "relative change of rho"
     raise ValueError(f"unknown effect kind {kind!r}")
+
+
+def _regional_words(kind, loc, value, model, elements):
+    """(words, units) of a regional change: strength, size, share of the model, where its centre is."""
+    from .geometry import components, element_sizes, patch_centre
+    par = "E" if kind == "regional_stiffness_change" else "rho"
+    els = np.asarray(elements if len(elements) else loc)
+    sz = element_sizes(model)
+    share = float(sz[els].sum() / max(sz.sum(), 1e-300))
+    cen = ""
+    if model.points is not None and model.cells is not None:
+        c, is_centroid = patch_centre(model, els)
+        parts = len(components(model, els))
+        cen = (f", {'centred at' if is_centroid else 'around'} ({', '.join(_fmt(x) for x in c)})"
+               + (f", in {parts} separate parts" if parts > 1 else ""))
+    word = "stiffness" if par == "E" else "mass"
+    return (f"regional {word} change: {par} {_pct(value)} over {els.size} elements "
+            f"({100 * share:.2g} % of the {_measure(model)}{cen})"), f"relative change of {par}"
 
 
 def _measure(model) -> str:
