@@ -89,6 +89,16 @@ def test_root_spring_with_noise(cant):
     assert rep.chi2_after <= rep.chi2_critical          # what is left is consistent with the noise
 
 
+def test_same_input_same_output_skeletal(cant):
+    """Two runs on the same noisy data give the same report (words, candidates, strengths, status)."""
+    data = cant_data(cant, root_spring_truth(cant, K_ROOT), seed=4, **NOISE)
+    a, b = su.discover(cant, data), su.discover(cant, data)
+    assert a.message == b.message and a.status == b.status and a.verdict == b.verdict
+    assert [(c["kind"], c["location"], c["chi2"]) for c in a.candidates] == \
+        [(c["kind"], c["location"], c["chi2"]) for c in b.candidates]
+    assert [e.magnitude for e in a.effects] == [e.magnitude for e in b.effects]
+
+
 def test_added_mass(cant):
     m = 0.005                                             # 7.7 % of the beam's mass
     truth = cant.with_group(mass_group("pm", [[cant.full_dof(14, "ux"), cant.full_dof(14, "uy")]], m,
@@ -217,8 +227,12 @@ def test_weak_truss_stiffness_loss_named_right(truss):
     top = rep.candidates[0]
     assert len(top["heldout_chi2_per_mode"]) == len(top["heldout_frequency_error"]) == 6
     assert top["heldout"] < 1e-3
+    # noise-free data carry no standard deviations: candidates are compared with the noise variance
+    # estimated from the residual, on which the exact fit (chi2 at round-off) has no near-tie; the
+    # ones tested, if any, predict the left-out modes worse
     tested = [c for c in rep.candidates if c["heldout"] is not None]
-    assert len(tested) > 1 and all(c["heldout"] > 1.0 for c in tested[1:])   # the wrong ones predict worse
+    assert tested[0] is top and all(c["heldout"] > 1.0 for c in tested[1:])
+    assert rep.candidates[1]["bic"] > top["bic"] + 5 and rep.status == "converged"
     s = rep.summary()
     assert s["candidates"][0]["heldout"] == pytest.approx(top["heldout"]) and "held-out modes" in s["discovery_message"]
     json.dumps(s)
@@ -483,7 +497,9 @@ def test_words_when_one_effect_does_not_explain_the_data(cant):
     assert 0.5 < s["explained"] < 0.999 and s["explained"] == pytest.approx(rep.explained)
     v = rep.verdict
     assert f"explains {100 * rep.explained:.0f} % of the gap" in v
-    assert "The data are not explained by one effect of the library" in v
+    # the words agree with the numbers: what is left is beyond the noise, one effect alone does not explain it
+    assert "is beyond the noise" in v and "not explained by one effect of the library alone" in v
+    assert "within the noise" not in v
     assert "the residual still concentrates at node" in v and "next-best candidates:" in v
     assert v in rep.message
 
