@@ -11,6 +11,9 @@ sees the analytical model and the data only, the truth patch is used for scoring
   the tets, 6 modes at 42 sensors on the top face;
 * ``beam:NEL[:SEED]`` -- the slender tet beam of issue #20 (576 or 1,080 tets, 15 soft tets, 8 modes
   at 30 sensors);
+* ``quad:NDOF:WHERE[:SEED]`` -- the plate of ``plate`` on bilinear quadrilaterals (E -40 % in 1.5 %
+  of the cells);
+* ``hex:NDOF[:SEED]`` -- the block of ``solid`` on trilinear hexahedra (E -40 % in a ball of 1.5 %);
 * a ``+noise`` suffix (e.g. ``plate:20400:edge:0+noise``): 1 % shape and 0.1 % frequency noise with
   the standard deviations in the data.
 
@@ -70,8 +73,13 @@ def build(spec: str):
         n_el = 20160 * n / 20400 if aspect is None and order == 1 else 2 * np.prod(mod.grid_for(n // order ** 2))
         return mod.build_case(n, patch_elements=max(6, round(0.015 * n_el * 300 / 302.4)), where=where, seed=seed,
                               aspect=aspect, order=order, **noise), mod
+    if kind == "quad":
+        return quad_case(int(parts[1]), parts[2] if len(parts) > 2 else "interior",
+                         int(parts[3]) if len(parts) > 3 else 0, **noise)
     import localize_bracket as mod
     seed = int(parts[2]) if len(parts) > 2 else 0
+    if kind == "hex":
+        return hex_case(int(parts[1]), seed, **noise)
     if kind == "solid":
         return mod.build_case(int(parts[1]), seed=seed, **noise), mod
     if kind == "beam":
@@ -79,12 +87,63 @@ def build(spec: str):
     raise ValueError(f"unknown case kind {kind!r} in {spec!r}")
 
 
+def _data_case(mod, model, patch, seed, n_modes, sensors, noise=0.0, frequency_noise=0.0, change=-0.4):
+    import skfem_update as su
+
+    E = model.parameters["E"].copy()
+    E[patch] *= 1.0 + change
+    truth = model.with_parameters(E=E)
+    data = su.ModalData.from_model(truth, modes=range(n_modes), dofs=sensors, noise=noise,
+                                   frequency_noise=frequency_noise, seed=seed)
+    return mod.Case(truth=truth, model=model, data=data, patch=patch, change=change), mod
+
+
+def quad_case(ndofs: int, where: str = "interior", seed: int = 0, noise=0.0, frequency_noise=0.0):
+    """The plane-stress cantilever of ``localize_plate`` on bilinear quadrilaterals (cells twice
+    the size of the triangle pairs, so the same DOF count), E -40 % in 1.5 % of the cells."""
+    import skfem
+
+    import localize_plate as mod
+    import skfem_update as su
+
+    rng = np.random.default_rng(seed)
+    nx, ny = mod.grid_for(ndofs)
+    mesh = skfem.MeshQuad.init_tensor(np.linspace(0, 2.0, nx + 1), np.linspace(0, 1.0, ny + 1))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementQuad1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    patch = mod.disk_patch(model, max(6, round(0.015 * model.nelements)), rng, where)
+    return _data_case(mod, model, patch, seed, 6, mod.sensor_grid(model, 38), noise, frequency_noise)
+
+
+def hex_case(ndofs: int, seed: int = 0, noise=0.0, frequency_noise=0.0):
+    """The clamped block of ``localize_bracket`` on trilinear hexahedra, E -40 % in a ball of 1.5 %
+    of the cells in its clamped half."""
+    import skfem
+
+    import localize_bracket as mod
+    import skfem_update as su
+
+    rng = np.random.default_rng(seed)
+    nx, ny, nz = mod.grid_for(ndofs)
+    lx, ly, lz = mod.SIZE
+    mesh = skfem.MeshHex.init_tensor(np.linspace(0, lx, nx + 1), np.linspace(0, ly, ny + 1),
+                                     np.linspace(0, lz, nz + 1))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementHex1()))
+    k, m = mod.solid_forms(nu=0.3)
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    patch = mod.ball_patch(model, max(6, round(0.015 * model.nelements)), rng)
+    return _data_case(mod, model, patch, seed, 6, mod.sensor_grid(model, 42), noise, frequency_noise)
+
+
 def reference(model, r: int, k: int, route: str) -> float:
     """Seconds of one iteration's floor: one eigen-solution of k modes (fresh model, no cache) and
     r factorizations of K - lam_i M at its r lowest eigenvalues."""
     import scipy.sparse.linalg as spla
 
-    from skfem_update.expansion import Factorization
+    from skfem_update.linalg.factor import Factorization
 
     fresh = model.with_parameters(E=model.parameters["E"])
     fresh.K(), fresh.M()                                 # assembly is not part of the floor

@@ -21,6 +21,11 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
   new Jacobian is taken; the whole search stays within a :class:`Budget` of Jacobians and
   eigen-solutions.
 
+* finally (:func:`polish_elements`), when the data are still unexplained, one parameter per element
+  inside the regions and one facet ring around them, the regions' values the prior: truncated-SVD
+  steps in the log-stiffness whose rank the BIC chooses (each singular direction one parameter,
+  so noise is not fitted element by element), within a trust region, checked on the model.
+
 Each pass costs one Jacobian (one factorization per mode) or one eigen-solution; the moves are
 dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian.
 
@@ -33,7 +38,9 @@ finished at ``RSS <= floor^2 RSS_0`` (residuals at ``floor`` = 1e-6 of the start
 What it does not reach (measured, ``docs/notes/regions.md``): below ~1e-3 of the starting
 residual on noise-free data, the single and paired moves change the misfit by 100-1000x more than
 what is left and their linearized effects err by more than that, so the last few boundary
-elements stay where they are; the search then stops short of the floor and says so.
+elements stay where they are. The element finish lowers the residual further (its linearization
+holds for a few singular directions at a time), but within the budget not to the floor at 2e4 DOF
+(``docs/notes/regions2.md``); the search then stops short of the floor and says so.
 """
 from __future__ import annotations
 
@@ -41,9 +48,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..optimize.selection import bic, bic_need
 from ..status import FLOOR, critical_chi2
 
-__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition"]
+__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements"]
 
 
 class StopRule:
@@ -67,13 +75,16 @@ class StopRule:
         self.ln_n = float(np.log(max(self.n, 2)))
         self.critical = critical_chi2(self.n, 0) if self.whitened else None
 
+    @property
+    def sigma2(self) -> float | None:
+        """The noise variance of the residual: 1 when whitened, None (estimated) otherwise."""
+        return 1.0 if self.whitened else None
+
     def need(self, cost: float, dk: float) -> float:
         """The misfit decrease that ``dk`` more parameters must bring at misfit ``cost``: ``dk ln N``
         (chi2, known variance) or ``cost (1 - exp(-dk ln N / N))`` (BIC with the variance estimated
         from the residual: ``N ln(RSS'/RSS) + dk ln N < 0``)."""
-        if self.whitened:
-            return dk * self.ln_n
-        return float(cost) * -np.expm1(-dk * self.ln_n / self.n)
+        return bic_need(cost, self.n, dk, self.sigma2)
 
     def at_floor(self, cost: float) -> bool:
         """The residual fell to ``floor`` of the start (or, whitened, chi2 is below round-off)."""
@@ -96,13 +107,40 @@ class StopRule:
 class MeshAdjacency:
     """Node-sharing neighbourhoods of the elements of a mesh (``cells``: (n_elements, n_vertices))."""
 
-    def __init__(self, cells: np.ndarray, n_nodes: int | None = None):
+    #: vertices of a facet (an edge in 2D, a face in 3D) of each cell type
+    FACET_VERTICES = {"triangle": 2, "quad": 2, "tetra": 3, "hexahedron": 4}
+
+    def __init__(self, cells: np.ndarray, n_nodes: int | None = None, cell_type: str | None = None):
         self.cells = np.asarray(cells, dtype=np.int64)
         self.n_nodes = int(self.cells.max()) + 1 if n_nodes is None else int(n_nodes)
+        nv = self.cells.shape[1]
+        self.facet_vertices = self.FACET_VERTICES.get(cell_type, nv - 1 if nv <= 4 else nv // 2)
 
     @property
     def n_elements(self) -> int:
         return int(self.cells.shape[0])
+
+    def grow_facets(self, mask: np.ndarray, rings: int = 1, facet_vertices: int | None = None) -> np.ndarray:
+        """Boolean mask of ``mask`` grown by ``rings`` layers of elements sharing a facet (at least
+        ``facet_vertices`` vertices; default :data:`FACET_VERTICES` of the cell type, else that of a
+        simplex). A thinner shell than :meth:`grow`: in a tet mesh a node ring holds ~10x the
+        elements of a facet ring."""
+        import scipy.sparse as sp
+
+        nv = self.cells.shape[1]
+        fv = self.facet_vertices if facet_vertices is None else int(facet_vertices)
+        if not hasattr(self, "_facet_graph") or self._facet_graph[0] != fv:
+            rows = np.repeat(np.arange(self.n_elements), nv)
+            E2N = sp.csr_matrix((np.ones(rows.size), (rows, self.cells.ravel())), shape=(self.n_elements, self.n_nodes))
+            G = (E2N @ E2N.T).tocsr()
+            G.data = (G.data >= fv).astype(float)
+            G.eliminate_zeros()
+            self._facet_graph = (fv, G)
+        G = self._facet_graph[1]
+        sel = np.asarray(mask, dtype=bool).copy()
+        for _ in range(int(rings)):
+            sel |= np.asarray(G @ sel.astype(float)).ravel() > 0
+        return sel
 
     def grow(self, mask: np.ndarray, rings: int = 1) -> np.ndarray:
         """Boolean mask of ``mask`` grown by ``rings`` layers of node-adjacent elements."""
@@ -463,3 +501,115 @@ def refine_partition(prob, fit: Fit, lo, hi, rule: StopRule, adj: MeshAdjacency,
             return fit, ("no significant move" if not seq else "no decrease")
         fit = Fit(point=fit.point, partition=fit.partition)
     return fit, "max_iter"
+
+
+# ------------------------------------------------------------------ element-level finish
+def _tsvd_step(W, s, Zt, r, u, lo_u, hi_u, rule, k_paid, radius=TRUST):
+    """The truncated-SVD step in the log-stiffness with the rank chosen by the BIC (each singular
+    direction one parameter, ``k_paid`` already paid), shortened into the trust region and the
+    bounds: (du, predicted cost, rank) or None when no rank lowers the BIC."""
+    cost = float(r @ r)
+    ok = s > 1e-12 * max(float(s[0]), 1e-300) if s.size else np.zeros(0, dtype=bool)
+    m = int(np.count_nonzero(ok))
+    if m == 0:
+        return None
+    c = W[:, :m].T @ r
+    D = np.cumsum(Zt[:m].T * (-c / s[:m])[None, :], axis=1)                 # du of rank 1..m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        over = np.where(D < 0, (lo_u - u)[:, None] / D, np.where(D > 0, (hi_u - u)[:, None] / D, np.inf))
+    t = np.minimum(1.0, np.minimum(radius / np.maximum(np.max(np.abs(D), axis=0), 1e-300),
+                                   0.95 * np.min(np.where(over > 0, over, 0.0), axis=0)))
+    pred = cost - (2.0 * t - t ** 2) * np.cumsum(c ** 2)
+    pred = np.maximum(pred, rule.floor ** 2 * rule.cost0)
+    crit = bic(pred, rule.n, k_paid + np.arange(1, m + 1), rule.sigma2)
+    k = int(np.argmin(crit))
+    if not crit[k] < bic(cost, rule.n, k_paid, rule.sigma2) or t[k] <= 0:
+        return None
+    return t[k] * D[:, k], float(pred[k]), k + 1
+
+
+def polish_elements(prob, fit: Fit, lo, hi, rule: StopRule, adj: MeshAdjacency, counters: dict, budget: Budget,
+                    rings: int = 1, max_iter: int = 8, log=None, measure: np.ndarray | None = None,
+                    ring_scale: float = 1.0):
+    """Element-level Gauss-Newton inside the regions and ``rings`` facet rings around them
+    (:meth:`MeshAdjacency.grow_facets`), with the regions' values as the prior.
+
+    Each step is a truncated SVD in the log-stiffness ``u = ln(1 + x)`` (the minimum-norm
+    correction from the partition, the norm weighted by the element ``measure``: the same answer on
+    a finer mesh) whose rank -- every singular direction priced as one parameter -- is chosen by
+    the BIC of ``rule`` (noise is not fitted element by element), shortened into a trust region on
+    max |du| and the bounds, and checked on the model (one eigen-solution): the radius shrinks when
+    the decrease falls short of a quarter of the prediction. Steps reuse one Jacobian (a chord; the
+    first one the boundary moves' last Jacobian when it covers the elements) until one fails.
+
+    Why: the partition fixes the place and the amount of the change, but its size/change split and
+    its last boundary elements lie below what single-element moves resolve. Returns (x, point,
+    reason), reason one of "floor", "explained", "no significant step", "no decrease", "max_iter",
+    "budget", "no region".
+    """
+    support = fit.partition.labels > 0
+    x, point = fit.partition.x.copy(), fit.point
+    if not support.any():
+        return x, point, "no region"
+    U = np.flatnonzero(adj.grow_facets(support, rings))
+    w = np.ones(U.size) if measure is None else np.sqrt(measure[U] / np.mean(measure[U]))
+    w = w / np.where(support[U], 1.0, ring_scale)
+    box = (np.log1p(np.maximum(lo[U], -0.98)) * w, np.log1p(np.minimum(hi[U], 1e30)) * w)
+    svd, fresh, radius = None, False, [TRUST]
+    if fit.J is not None and np.all(fit.pos[U] >= 0):
+        svd, fresh = _scaled_svd(fit.J[:, fit.pos[U]], x[U], w), fit.fresh
+    for _ in range(int(max_iter)):
+        if rule.explained(point.cost):
+            return x, point, "floor" if rule.at_floor(point.cost) else "explained"
+        if svd is None:
+            if not budget.allows(jacobians=1, eigensolutions=1):
+                return x, point, "budget"
+            svd, fresh = _scaled_svd(prob.jacobian_at(point, cols=U), x[U], w), True
+            counters["jacobians"] = counters.get("jacobians", 0) + 1
+        elif not budget.allows(eigensolutions=1):
+            return x, point, "budget"
+        got = _polish_trial(prob, point, x, U, w, svd, box, rule, fit.partition.n_regions, counters, budget, radius)
+        if isinstance(got, tuple):
+            x, point = got
+            fresh = False
+            counters["polish_steps"] = counters.get("polish_steps", 0) + 1
+            if log is not None:
+                log(x, point.cost)
+            continue
+        if fresh or got == "budget":
+            return x, point, got
+        svd = None
+    return x, point, "max_iter"
+
+
+def _scaled_svd(J, x, w):
+    """SVD of the columns d r / d v of ``v = w ln(1 + x)`` (``J``: d r / d x)."""
+    return np.linalg.svd(J * ((1.0 + x) / w)[None, :], full_matrices=False)
+
+
+def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries: int = 3):
+    """One checked truncated-SVD step: (x, point), or the reason there is none ("no significant
+    step", "no decrease", "budget"). ``radius`` (a one-element list, kept between steps) bounds
+    max |dv|: a quarter of the tried step when the decrease falls short of a quarter of the
+    prediction (the BIC then picks the rank that pays within it), doubled (up to :data:`TRUST`)
+    when the prediction held."""
+    W, s, Zt = svd
+    v = np.log1p(x[U]) * w
+    for _ in range(tries):
+        step = _tsvd_step(W, s, Zt, point.r, v, box[0], box[1], rule, k_paid, radius[0])
+        if step is None:
+            return "no significant step"
+        if not budget.allows(eigensolutions=1):
+            return "budget"
+        dv, pred, _k = step
+        xn = x.copy()
+        xn[U] = np.expm1((v + dv) / w)
+        pt = prob.at(xn, near=point)
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
+        if ratio >= 0.25:
+            if ratio >= 0.75:
+                radius[0] = min(TRUST, 2.0 * radius[0])
+            return xn, pt
+        radius[0] = 0.25 * min(radius[0], float(np.abs(dv).max()))
+    return "no decrease"

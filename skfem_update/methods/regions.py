@@ -22,7 +22,12 @@ modal force residuals; here the same idea works on *regions* of the mesh:
 4. **Refine** -- the region's boundary moves element by element until the residual reaches its
    floor or no move pays (:mod:`skfem_update.methods.refine`): a ball is rarely the shape of the damage
    (an edge, a corner, an ellipse), and a ball larger than the damage dilutes its factor.
-5. **Stop** when a further region does not pay the model-selection price of two parameters (its
+5. **Finish** -- when the regions leave the data unexplained, an element-level Gauss-Newton inside
+   the regions and one facet ring around them, with the regions' values as the prior
+   (:func:`skfem_update.methods.refine.polish_elements`: truncated-SVD steps whose rank the BIC
+   chooses, checked on the model): the size/change split and the last boundary elements of a
+   piecewise-constant region lie below what single-element moves resolve.
+6. **Stop** when a further region does not pay the model-selection price of two parameters (its
    factor and its place): with measured standard deviations ``2 ln N`` on chi2, without them the
    noise variance is estimated from the residual (``N ln(RSS/N) + k ln N``, nothing assumed), or
    when the residual is at its floor (1e-6 of the start), at ``max_terms``, or when the budget of
@@ -129,7 +134,7 @@ def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, ma
         _, idx = tree.query(mids)
         idx = np.unique(idx)
         members = tree.query_ball_point(c[idx], r)
-        for i, m in zip(idx, members):
+        for i, m in zip(idx, members, strict=True):
             if len(m) >= 1:
                 cols.append(np.asarray(m, dtype=np.int64))
                 centres.append(c[i])
@@ -345,7 +350,8 @@ def _exchange(st, need_fn, log):
 def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter: int = 3, polish_tol: float = 0.1,
                      refit_iter: int = 3, whitened: bool = False, dictionary: RegionDictionary | None = None,
                      history=None, refine: bool = True, refine_iter: int = 12, floor: float = 1e-6,
-                     max_jacobians: int = 5, max_eigensolutions: int = 14) -> dict:
+                     max_jacobians: int = 5, max_eigensolutions: int = 14, polish_rings: int = 1,
+                     polish_budget: tuple = (0, 4)) -> dict:
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
     ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
@@ -355,6 +361,9 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
     element by element (:func:`skfem_update.methods.refine.refine_partition`, at most ``refine_iter``
     passes) until the residual reaches ``floor`` of the start or no move pays the stop rule.
     Without ``refine``: the balls alone, with ``polish_iter`` chord Gauss-Newton steps on their factors.
+
+    ``polish_rings``: facet rings around the regions the element finish may change (-1: no
+    finish); ``polish_budget``: (Jacobians, eigen-solutions) of the budget kept for it.
 
     ``whitened``: the residual is whitened by measured standard deviations (a further parameter
     must lower chi2 by ln N); otherwise the noise variance is estimated from the residual (BIC
@@ -390,11 +399,20 @@ def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter:
 
     if refine:
         from .refine import Budget
-        return _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
-                               Budget(counters, max_jacobians, max_eigensolutions))
+        out = _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
+                              Budget(counters, max_jacobians - polish_budget[0], max_eigensolutions - polish_budget[1]))
+        if polish_rings >= 0 and out["regions"] and not rule.explained(out["cost"]):
+            _finish(prob, out, lo, hi, rule, counters, Budget(counters, max_jacobians, max_eigensolutions),
+                    polish_rings, log)
+        return out
     st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters, p0)
-    need = lambda: rule.need(st.cost, 2.0)
-    st_log = lambda label: log(st.x, st.cost, label)
+
+    def need():
+        return rule.need(st.cost, 2.0)
+
+    def st_log(label):
+        return log(st.x, st.cost, label)
+
     message = _select(st, max_terms, need, rule, refit_iter, st_log)
     # exchange: when the data are still not explained, a region chosen early may be a local
     # minimum (a ball of the wrong size or place); try replacing each by the best region screened
@@ -444,7 +462,39 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
     return {"x": part.x, "regions": chosen, "factors": part.factors, "state": (pt.r, pt.model, pt.shapes, fit.J),
             "counters": counters, "message": message + f" ({counters['moves']} element moves in all)",
             "cost": pt.cost, "cost0": p0.cost, "dictionary": dictionary, "partition": part, "reason": reason,
-            "rule": rule}
+            "rule": rule, "fit": fit}
+
+
+#: prior standard deviation of a ring element's log-change in the element finish, relative to a
+#: region element's: the ring lies outside what the search selected (measured on the 2e3-DOF edge
+#: plate, the 2,600-DOF tet and hex blocks and the 576-tet beam, 1.0 -> 0.4: share of |dE| in the
+#: patch + 1 ring 0.85 -> 0.90, 0.68 -> 0.75, 0.60 -> 0.63 with the frequency error still 130-1,400x
+#: down; docs/notes/regions2.md)
+RING_SCALE = 0.4
+
+
+def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:
+    """The element-level finish of a refined search (:func:`skfem_update.methods.refine.polish_elements`)
+    written into its output ``out``."""
+    from .refine import Fit, MeshAdjacency, polish_elements
+
+    model = prob.ps.model
+    fit = out["fit"]
+    x, pt, why = polish_elements(prob, fit, lo, hi, rule,
+                                 MeshAdjacency(model.cells, model.points.shape[0], model.cell_type),
+                                 counters, budget, rings=rings, log=lambda x, c: log(x, c, ["element polish"]),
+                                 measure=_cell_measures(model), ring_scale=RING_SCALE)
+    words = {"floor": "the residual reached its floor", "explained": "the data are explained",
+             "no significant step": "no further singular direction pays its BIC price",
+             "no decrease": "no step lowers the misfit", "max_iter": "its step limit", "budget": "the budget",
+             "no region": "no region"}[why]
+    if pt is fit.point:
+        out["message"] += f"; element finish: no step ({words})"
+        return
+    out.update(x=x, cost=pt.cost, state=(pt.r, pt.model, pt.shapes, None), reason="budget" if why == "budget" else
+               "max_iter" if why == "max_iter" else "floor" if why in ("floor", "explained") else "no decrease",
+               fit=Fit(point=pt, partition=fit.partition))
+    out["message"] += f"; element finish in the regions and {rings} facet ring(s), stopped by {words}"
 
 
 def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):

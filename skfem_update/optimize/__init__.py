@@ -1,5 +1,6 @@
-"""Solvers shared by the objectives: truncated SVD (paper Eq. 25), bounded Levenberg-Marquardt and
-the orthogonal-matching-pursuit screening of every sparse selection."""
+"""Solvers shared by the objectives: truncated SVD (paper Eq. 25), bounded Levenberg-Marquardt,
+the orthogonal-matching-pursuit screening of every sparse selection, and the BIC of model selection."""
+from .selection import bic, bic_need
 from .solvers import levenberg_marquardt, projected_gains, tsvd_solve
 
-__all__ = ["levenberg_marquardt", "tsvd_solve", "projected_gains"]
+__all__ = ["levenberg_marquardt", "tsvd_solve", "projected_gains", "bic", "bic_need"]
