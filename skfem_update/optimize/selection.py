@@ -19,7 +19,7 @@ def bic(rss, n: int, k, sigma2: float | None = None):
 
     Examples
     --------
-    >>> float(bic(2.0, 10, 1, sigma2=1.0)) == 2.0 + np.log(10)
+    >>> bool(np.isclose(bic(2.0, 10, 1, sigma2=1.0), 2.0 + np.log(10)))
     True
     >>> bool(bic(1e-3, 100, 3) < bic(1.0, 100, 2))
     True
