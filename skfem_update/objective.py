@@ -286,7 +286,11 @@ class ModalPropertyResidual(Objective):
         # warm start from the tracked shapes; without them a fixed (seeded) start: ARPACK's own
         # random start advances within a process, and the same input would not give the same output
         v0 = np.random.default_rng(0).standard_normal(m.ndofs) if ref is None else np.sum(ref, axis=1)
-        f, V = m.modes(self.k, dense_limit=300, v0=v0)
+        # the block solver (linalg.eigen) starts from the near point's computed modes when they are
+        # at hand, else from the model family's last solution
+        kept = None if near is None else self._eig.get(id(near.model))
+        start = kept[2] if kept is not None and kept[0] is near.model else None
+        f, V = m.modes(self.k, dense_limit=300, v0=v0, start=start)
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
         lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M)

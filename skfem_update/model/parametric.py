@@ -85,8 +85,8 @@ def normalized_modes(lam, V, M):
     return np.sqrt(np.clip(lam, 0.0, None)) / (2 * np.pi), V
 
 
-def _shift_invert_factor(K, M, shift: float):
-    """Kept factorization of ``K - shift M`` for shift-invert (see :func:`_shift_invert_eigsh`).
+def _pencil_factor(A, shift: float):
+    """Kept factorization of the pencil ``A = K - shift M`` for shift-invert.
 
     MKL PARDISO when pypardiso imports and n >= ``linalg.factor.AUTO_PARDISO_MIN_DOFS``: a Cholesky
     (mtype 2, no iterative refinement) when ``shift < 0`` (K - shift M is then positive definite for
@@ -94,9 +94,8 @@ def _shift_invert_factor(K, M, shift: float):
     factorization otherwise or when the Cholesky meets a non-positive pivot; else SciPy's SuperLU
     (COLAMD), which is what ``eigsh(sigma=...)`` uses by itself."""
     from ..linalg.factor import Factorization, SingularMatrix, resolve_solver
-    from ..linalg.pattern import combine
 
-    A = combine(K, M, 1.0, -shift).tocsc()
+    A = A.tocsc()
     route = resolve_solver("auto", A.shape[0])
     if route == "pardiso" and shift < 0:
         try:
@@ -109,29 +108,52 @@ def _shift_invert_factor(K, M, shift: float):
         raise RuntimeError(f"K - sigma M is singular at sigma = {shift:g} ({e}); choose another sigma") from e
 
 
-def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None):
-    """The ``k`` eigenpairs of (K, M) nearest ``shift``: ARPACK (``eigsh`` mode 3) on a kept
-    factorization of ``K - shift M`` (:func:`_shift_invert_factor`), with one BLAS thread.
+def _shift_invert_factor(K, M, shift: float):
+    """:func:`_pencil_factor` of ``K - shift M`` formed on the shared pattern."""
+    from ..linalg.pattern import combine
+
+    return _pencil_factor(combine(K, M, 1.0, -shift), shift)
+
+
+def _arpack(K, M, k: int, shift: float, F, v0=None):
+    """ARPACK (``eigsh`` mode 3) on the factorization ``F`` of ``K - shift M``, with one BLAS thread.
 
     Measured on 2 shared cores (benchmarks/README.md, plate 20,400 DOF, 12 modes, 49 solves):
     ARPACK's dense vector work on OpenBLAS's default threads took 5.2 s, 1.2 s with one thread
     (the threads spin for tiny kernels); PARDISO's Cholesky solves (0.11 s factorization instead
     of SuperLU's 0.35 s) bring it to 0.8 s. The factorization keeps MKL's threads; the solves run
     on one (:func:`~skfem_update.linalg.threads.single_thread_mkl`)."""
-    from ..linalg.threads import single_thread_blas
-    from ..linalg.threads import single_thread_mkl
+    from ..linalg.threads import single_thread_blas, single_thread_mkl
 
-    F = _shift_invert_factor(K, M, shift)
     try:
         op = spla.LinearOperator(K.shape, matvec=F.solve, dtype=float)
         with single_thread_blas(), single_thread_mkl():
-            lam, V = spla.eigsh(K, k=k, M=M, sigma=shift, which="LM", OPinv=op, v0=v0)
+            return spla.eigsh(K, k=k, M=M, sigma=shift, which="LM", OPinv=op, v0=v0)
     except spla.ArpackNoConvergence as e:
         raise ModesNotConverged(f"eigsh did not converge for {k} modes",
                                 partial=(e.eigenvalues, e.eigenvectors)) from e
-    finally:
-        F.free()
-    return lam, V
+
+
+def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None, state=None, start=None):
+    """The ``k`` eigenpairs of (K, M) nearest ``shift`` by shift-invert.
+
+    Without ``state``: ARPACK on a factorization of ``K - shift M`` made and freed here. With an
+    :class:`~skfem_update.linalg.eigen.EigenState` (the lowest modes of a model of an updating
+    family): :func:`skfem_update.linalg.eigen.lowest_modes`, which reuses the state's kept
+    factorization and last modes (block Davidson) and falls back to ARPACK (``v0``) on a
+    factorization renewed at this point."""
+    if state is None:
+        F = _shift_invert_factor(K, M, shift)
+        try:
+            return _arpack(K, M, k, shift, F, v0)
+        finally:
+            F.free()
+    from ..linalg.eigen import lowest_modes
+    from ..linalg.pattern import combine
+
+    return lowest_modes(K, M, k, shift, state, pencil=lambda: combine(K, M, 1.0, -shift),
+                        new_factor=lambda A: _pencil_factor(A, shift),
+                        arpack=lambda F, kk: _arpack(K, M, kk, shift, F, v0), start=start)
 
 
 def _check_symmetric(X, what: str, rtol: float = 1e-10):
@@ -863,6 +885,7 @@ class ParametricModel:
         new = replace(self, groups=tuple(groups))
         if "pattern" in self._cache:                       # same groups' DOF, same supports
             new._cache["pattern"] = self._cache["pattern"]
+        new._cache["eigen"] = self.eigen_state()           # same DOF: the next solution starts from this one
         return new
 
     def with_group(self, group: ElementGroup) -> ParametricModel:
@@ -971,13 +994,29 @@ class ParametricModel:
         return float(r @ (self.M() @ r))
 
     # --------------------------------------------------------------- modes
-    def modes(self, k: int, sigma: float | None = None, dense_limit: int = 500, v0: np.ndarray | None = None):
+    def eigen_state(self):
+        """The :class:`~skfem_update.linalg.eigen.EigenState` of this model's family (shared with the
+        models :meth:`with_parameters` makes): the kept shift-invert factorization and the last
+        modes, which the next eigen-solution of the family starts from. ``release()`` frees it."""
+        from ..linalg.eigen import EigenState
+
+        st = self._cache.get("eigen")
+        if st is None or st.n != self.ndofs:
+            st = self._cache["eigen"] = EigenState(self.ndofs)
+        return st
+
+    def modes(self, k: int, sigma: float | None = None, dense_limit: int = 500, v0: np.ndarray | None = None,
+              start: np.ndarray | None = None):
         """The ``k`` lowest natural frequencies (Hz) and mass-normalized mode shapes.
 
         Rigid-body modes are included (frequency ~0). Works when M is singular (massless
         DOF): sparse shift-invert with a shift just below zero, never a Cholesky of M.
         ``v0`` (sparse path only): ARPACK's starting vector, e.g. the sum of a nearby model's
         modes (fewer Lanczos steps; the result does not depend on it beyond round-off).
+        The lowest modes (``sigma=None``) of a sparse model are solved by
+        :func:`skfem_update.linalg.eigen.lowest_modes` with the family's :meth:`eigen_state`: from
+        ``start`` (a block of nearby modes, ndofs x j) or the family's last modes, preconditioned by
+        its kept factorization (block Davidson), ARPACK when that does not converge.
 
         Returns
         -------
@@ -1028,8 +1067,15 @@ class ParametricModel:
             except (np.linalg.LinAlgError, ValueError):
                 lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
-            lam, V = _shift_invert_eigsh(K, M, k, shift, None if v0 is None or np.shape(v0) != (n,)
-                                         else np.asarray(v0, float))
+            v0 = None if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float)
+            from ..linalg import eigen
+
+            state = None
+            if sigma is None and n >= eigen.BLOCK_MIN_DOFS:    # the lowest modes: the family's solver state
+                state = self.eigen_state()
+                shift = state.shift if state.shift < 0 and 0.1 < shift / state.shift < 10 else shift
+            lam, V = _shift_invert_eigsh(K, M, k, shift, v0, state=state,
+                                         start=None if start is None or np.ndim(start) != 2 else start)
         neg = np.flatnonzero(lam < -1e-8 * max(scale, float(np.max(np.abs(lam)))))
         if neg.size:
             raise ValueError(f"the stiffness is not positive semi-definite: eigenvalue {float(lam[neg[0]]):.4g} < 0 "

@@ -1,0 +1,303 @@
+"""The lowest eigenpairs of (K, M) along an updating path: one solver, one cache.
+
+An updater asks for the lowest modes of many models that differ a little from each other (the
+iterates, line-search and trust-region trials of one update). Solving each from scratch repeats
+two costs: a sparse factorization of ``K - s M`` (the shift-invert operator) and a Krylov
+iteration with one triangular solve per Lanczos step (ARPACK: some hundred single right-hand
+sides for ten modes). :class:`EigenState` keeps what the next solution can reuse:
+
+* the **factorization** of ``K0 - s M0`` at an earlier point. At a nearby point it is an excellent
+  preconditioner for the new pencil; a block Davidson iteration (Rayleigh-Ritz on (K, M) over the
+  start block and the preconditioned residuals, :func:`block_davidson`) converges in a few block
+  solves. When it does not within :data:`REUSE_ITERATIONS`, the factorization is renewed at the
+  new point (numeric phase only: PARDISO keeps the ordering and symbolic analysis on the model's
+  fixed sparsity pattern), and with the exact shift-invert operator the same iteration is a block
+  shift-invert Krylov method;
+* the **modes** of the last solution as the start block (a few seeded random columns are added so
+  that a mode which moves down into the wanted range from above is still found).
+
+A block of right-hand sides costs PARDISO far less per column than single solves, which is the
+other half of the saving. When no earlier solution exists, or the iteration does not converge,
+ARPACK's shift-invert Lanczos runs on the exact factorization (the previous behaviour): the block
+method is an acceleration, never the only route.
+
+The state is shared by the models of one family (``ParametricModel.with_parameters`` carries it)
+and is not pickled (a factorization is process-local).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "REUSE_ITERATIONS", "TOLERANCE", "EigenNotConverged", "EigenState",
+           "block_davidson", "guard", "lowest_modes"]
+
+#: models with at least this many free DOF solve their lowest modes through :func:`lowest_modes`
+#: (smaller ones: ARPACK on a factorization made and freed per solution); see docs/notes/build.md
+BLOCK_MIN_DOFS = 50_000
+#: block Davidson iterations with a factorization from another point before it is renewed
+REUSE_ITERATIONS = 12
+#: block iterations with the exact shift-invert operator before ARPACK takes over
+EXACT_ITERATIONS = 12
+#: relative residual ||K x - lam M x|| / (||K x|| + (|lam| + |s|) ||M x||) of a converged pair
+TOLERANCE = 1e-10
+
+
+class EigenNotConverged(RuntimeError):
+    """The block iteration did not reach the tolerance; ``partial`` holds its last Ritz pairs."""
+
+    def __init__(self, msg, partial=None):
+        super().__init__(msg)
+        self.partial = partial
+
+
+@dataclass
+class EigenState:
+    """What one eigen-solution leaves for the next one of the same family of models.
+
+    ``factor`` (:class:`~skfem_update.linalg.factor.Factorization`) of ``K - shift M`` at the point
+    of the last factorization; ``modes`` the last solution's eigenvectors (ndofs, k) and ``lam`` its
+    eigenvalues; ``counts`` how each solution was obtained (``block_reused``, ``block_exact``,
+    ``arpack``, ``factorizations``, ``refactorizations``, ``block_solves`` = right-hand sides)."""
+
+    n: int
+    factor: object = None
+    shift: float = 0.0
+    modes: np.ndarray | None = None
+    lam: np.ndarray | None = None
+    counts: dict = field(default_factory=dict)
+    refactorable: bool = True
+    seconds: dict = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def budget(self) -> float:
+        """Seconds a preconditioned run with the kept factorization may take before renewing it pays:
+        the renewal (the last factorization's time) plus the exact run (the last one's time)."""
+        return self.seconds.get("factorization", 0.0) + self.seconds.get("exact", 0.0)
+
+    def count(self, key: str, by: int = 1) -> None:
+        self.counts[key] = self.counts.get(key, 0) + by
+
+    def release(self) -> None:
+        """Free the kept factorization (its memory is the state's largest item)."""
+        if self.factor is not None:
+            self.factor.free()
+        self.factor = None
+
+    def __del__(self):
+        try:
+            self.release()
+        except (AttributeError, TypeError, OSError, RuntimeError, ValueError):   # interpreter shutdown
+            pass
+
+    def __getstate__(self):
+        return {"n": self.n, "shift": self.shift, "modes": None, "lam": None, "counts": dict(self.counts)}
+
+    def __setstate__(self, d):
+        self.__init__(**d)
+
+
+class _Basis:
+    """The search space of :func:`block_davidson`: an M-orthonormal Q and the projected Q^T K Q, in
+    preallocated Fortran-ordered arrays (appending copies nothing). K Q and M Q are not kept: a
+    sparse product with a block of columns costs less than the tall dense products that would
+    update them (and a third of the memory)."""
+
+    def __init__(self, K, M, n: int, cap: int):
+        self.K, self.M, self.cap, self.q = K, M, cap, 0
+        self.Q = np.empty((n, cap), order="F")
+        self.A = np.zeros((cap, cap))
+
+    def views(self):
+        return self.Q[:, :self.q], self.A[:self.q, :self.q]
+
+    def append(self, W, drop: float = 1e-10) -> int:
+        """Append the columns of ``W`` made M-orthonormal and M-orthogonal to Q (classical
+        Gram-Schmidt, twice); columns left with less than ``drop`` of their M-norm are dropped.
+        Returns the number appended."""
+        W = np.array(W, dtype=float, order="F")
+        MW = self.M @ W
+        nrm = np.sqrt(np.abs(np.einsum("ij,ij->j", W, MW)))
+        keep = nrm > 0
+        W, MW = W[:, keep] / nrm[keep], MW[:, keep] / nrm[keep]
+        Q, _ = self.views()
+        for _ in range(2 if self.q else 0):
+            W -= Q @ (Q.T @ MW)
+            MW = self.M @ W
+        G = W.T @ MW
+        d, U = np.linalg.eigh(0.5 * (G + G.T))
+        ok = d > drop ** 2
+        b = min(int(np.count_nonzero(ok)), self.cap - self.q)
+        if b == 0:
+            return 0
+        W = W @ (U[:, ok][:, :b] / np.sqrt(d[ok][:b]))
+        KW = self.K @ W
+        q = self.q
+        B = Q.T @ KW
+        self.A[:q, q:q + b], self.A[q:q + b, :q] = B, B.T
+        self.A[q:q + b, q:q + b] = 0.5 * (W.T @ KW + KW.T @ W)
+        self.Q[:, q:q + b] = W
+        self.q = q + b
+        return b
+
+    def restart(self, C, theta) -> None:
+        """Thick restart: the basis becomes the Ritz vectors Q C."""
+        Q, _ = self.views()
+        m = C.shape[1]
+        self.Q[:, :m] = Q @ C
+        self.A[:m, :m] = np.diag(theta)
+        self.q = m
+
+
+def block_davidson(K, M, k: int, start: np.ndarray, precondition, shift: float, max_iter: int,
+                   tol: float = TOLERANCE, max_basis: int | None = None, budget: float | None = None):
+    """The ``k`` lowest eigenpairs of (K, M) by block Davidson from the block ``start``.
+
+    Each iteration: Rayleigh-Ritz on the M-orthonormal basis Q (the projected matrix Q^T K Q is
+    extended by the new columns only); residuals R = K Y - M Y Theta of the ``k`` lowest Ritz
+    pairs, preconditioned, W = T R, by ``precondition`` (a solve with ``K0 - shift M0``). With the
+    exact operator T = (K - shift M)^-1, T r = -(theta - shift) (T M y - y / (theta - shift)):
+    ||W||_M is the relative residual of the shift-inverted problem, the measure ARPACK's tolerance
+    applies to (unlike ||K y - theta M y||, it carries no round-off of the order of the largest
+    eigenvalue). A pair is converged when ||W||_M <= ``tol``; the other columns of W are appended to
+    Q (with T exact the iteration is block shift-invert Krylov). The start's columns beyond ``k``
+    are guard vectors: kept in the Rayleigh-Ritz (they set the rate of the k-th pair) but not
+    expanded. The basis restarts from the Ritz vectors when it would exceed ``max_basis`` (default
+    4 x the start's columns).
+
+    ``budget`` (seconds): give up early when the observed convergence rate projects past it (a
+    preconditioner from a point too far away). Returns (lam (m,), V (n, m), iterations, right-hand
+    sides solved): the ``k`` wanted pairs converged, then the guard pairs as they are; raises
+    :class:`EigenNotConverged` with the last Ritz pairs otherwise."""
+    t0 = time.perf_counter()
+    n, m = start.shape
+    S = _Basis(K, M, n, max(4 * m if max_basis is None else int(max_basis), m + k))
+    S.append(start)
+    nrhs, worst, theta, Y = 0, [], None, None
+    for it in range(max_iter + 1):
+        if S.q < k:
+            break
+        Q, A = S.views()
+        theta, C = np.linalg.eigh(0.5 * (A + A.T))
+        theta, C = theta[:min(m, theta.size)], C[:, :min(m, theta.size)]
+        Y = Q @ C[:, :k]
+        R = K @ Y - (M @ Y) * theta[:k]
+        W = np.asarray(precondition(np.asfortranarray(R)), dtype=float).reshape(R.shape)
+        nrhs += k
+        rel = np.sqrt(np.abs(np.einsum("ij,ij->j", W, M @ W)))
+        worst.append(float(rel.max()))
+        if worst[-1] <= tol:                               # the guard pairs too (the next start)
+            return theta, np.hstack([Y, Q @ C[:, k:]]), it, nrhs
+        if it == max_iter or _hopeless(worst, tol, time.perf_counter() - t0, it + 1, budget):
+            break
+        todo = np.flatnonzero(rel > tol)
+        if S.q + todo.size > S.cap:                        # thick restart on the Ritz vectors
+            S.restart(C, theta)
+        if S.append(W[:, todo]) == 0:
+            break
+    raise EigenNotConverged(f"block Davidson: {k} eigenpairs not converged in {len(worst)} iterations "
+                            f"(residual {worst[-1] if worst else float('nan'):.1e})",
+                            partial=None if Y is None else (theta[:k], Y))
+
+
+def _hopeless(worst: list, tol: float, seconds: float, iters: int, budget: float | None) -> bool:
+    """Whether the residual's observed rate needs more time than ``budget`` (None: never)."""
+    if budget is None or len(worst) < 2:
+        return False
+    rate = worst[-1] / max(worst[-2], 1e-300)
+    if rate >= 0.9:
+        return True
+    need = np.log(tol / worst[-1]) / np.log(max(rate, 1e-12))
+    return seconds + need * seconds / iters > budget
+
+
+def _start_block(state: EigenState, k: int, start, n: int) -> np.ndarray | None:
+    """The start block: the given or the last modes (at least k columns) plus seeded random ones."""
+    X = start if start is not None else state.modes
+    if X is None or X.ndim != 2 or X.shape[0] != n or X.shape[1] < 1:
+        return None
+    X = X[:, :k + guard(k)]
+    missing = k + guard(k) - X.shape[1]
+    if missing <= 0:
+        return X
+    return np.hstack([X, np.random.default_rng(X.shape[1]).standard_normal((n, missing))])
+
+
+def guard(k: int) -> int:
+    """Guard columns carried beside ``k`` wanted pairs (they set the convergence rate of the k-th)."""
+    return max(3, k // 3)
+
+
+def _factor(state: EigenState, A, new_factor):
+    """A factorization of ``A`` in the state: renewed in place when one is kept (PARDISO: the
+    numeric phase only on an unchanged pattern), else a new one from ``new_factor(A)``."""
+    if state.factor is not None and state.refactorable and getattr(state.factor, "route", None) == "pardiso":
+        reused = state.factor.refactor(A)
+        state.count("refactorizations" if reused else "factorizations")
+        return state.factor
+    state.release()
+    state.factor = new_factor(A)
+    state.refactorable = True
+    state.count("factorizations")
+    return state.factor
+
+
+def lowest_modes(K, M, k: int, shift: float, state: EigenState, pencil, new_factor, arpack,
+                 start: np.ndarray | None = None):
+    """The ``k`` lowest eigenpairs (lam, V) of (K, M), reusing and updating ``state``.
+
+    ``pencil()`` returns ``K - shift M`` (on the model's fixed pattern), ``new_factor(A)`` a
+    :class:`~skfem_update.linalg.factor.Factorization` of it, ``arpack(F, k)`` ARPACK's (lam, V) on
+    the factorization ``F`` (the cold route). ``start``: a start block (n, >= 1), e.g. a nearby
+    point's modes; default the state's last modes. Order: (1) block Davidson preconditioned by the
+    kept factorization (another point's), (2) the same with the factorization renewed here, (3)
+    ARPACK on it. The state keeps the factorization and the new modes."""
+    from .threads import single_thread_blas
+
+    n = K.shape[0]
+    # the Rayleigh-Ritz and orthogonalization kernels are tall-skinny products: OpenBLAS's threads
+    # spin on them (several times slower on a shared machine); PARDISO keeps its own threads
+    with state.lock, single_thread_blas():
+        X0 = _start_block(state, k, start, n)
+        if X0 is not None and state.factor is not None and state.shift == shift:
+            try:
+                lam, V, _, nrhs = block_davidson(K, M, k, X0, state.factor.solve, shift, REUSE_ITERATIONS,
+                                                 budget=state.budget())
+                state.count("block_reused")
+                return _keep(state, lam, V, nrhs, k)
+            except (EigenNotConverged, np.linalg.LinAlgError) as e:
+                part = getattr(e, "partial", None)
+                if part is not None:
+                    X0 = np.hstack([part[1], X0[:, k:]])
+        t0 = time.perf_counter()
+        F = _factor(state, pencil(), new_factor)
+        state.shift = shift
+        t1 = time.perf_counter()
+        state.seconds["factorization"] = t1 - t0
+        if X0 is not None:
+            try:
+                lam, V, _, nrhs = block_davidson(K, M, k, X0, F.solve, shift, EXACT_ITERATIONS)
+                state.count("block_exact")
+                state.seconds["exact"] = time.perf_counter() - t1
+                return _keep(state, lam, V, nrhs, k)
+            except (EigenNotConverged, np.linalg.LinAlgError):
+                pass
+        lam, V = arpack(F, max(k, min(k + guard(k), n - 2)))
+        # ARPACK's single right-hand sides run on one MKL thread (MKL_Set_Num_Threads_Local); a
+        # PARDISO numeric refactorization (phase 22) after such solves crashes (MKL 2025, measured),
+        # so this factorization is later replaced by a fresh one, not refactored
+        state.refactorable = False
+        state.count("arpack")
+        return _keep(state, lam, V, 0, k)
+
+
+def _keep(state: EigenState, lam, V, nrhs: int, k: int):
+    """Keep all pairs (wanted and guard) as the next start; return the ``k`` lowest."""
+    state.count("block_solves", nrhs)
+    order = np.argsort(lam)
+    lam, V = np.asarray(lam)[order], np.asarray(V)[:, order]
+    state.modes, state.lam = V, lam
+    return lam[:k], V[:, :k]
