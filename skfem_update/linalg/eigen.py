@@ -114,19 +114,22 @@ class _Basis:
     def views(self):
         return self.Q[:, :self.q], self.A[:self.q, :self.q]
 
-    def append(self, W, drop: float = 1e-10) -> int:
-        """Append the columns of ``W`` made M-orthonormal and M-orthogonal to Q (classical
-        Gram-Schmidt, twice); columns left with less than ``drop`` of their M-norm are dropped.
-        Returns the number appended."""
+    def append(self, W, MW=None, drop: float = 1e-10) -> int:
+        """Append the columns of ``W`` (``MW`` = M W when known) made M-orthonormal and M-orthogonal
+        to Q (classical Gram-Schmidt; a second pass when a column lost more than half its norm in
+        the first: "twice is enough"); columns left with less than ``drop`` of their M-norm are
+        dropped. Returns the number appended."""
         W = np.array(W, dtype=float, order="F")
-        MW = self.M @ W
+        MW = self.M @ W if MW is None else MW
         nrm = np.sqrt(np.abs(np.einsum("ij,ij->j", W, MW)))
         keep = nrm > 0
         W, MW = W[:, keep] / nrm[keep], MW[:, keep] / nrm[keep]
         Q, _ = self.views()
-        for _ in range(2 if self.q else 0):
+        for p in range(2 if self.q else 0):
             W -= Q @ (Q.T @ MW)
             MW = self.M @ W
+            if p == 0 and np.all(np.einsum("ij,ij->j", W, MW) > 0.25):
+                break
         G = W.T @ MW
         d, U = np.linalg.eigh(0.5 * (G + G.T))
         ok = d > drop ** 2
@@ -174,6 +177,7 @@ def block_davidson(K, M, k: int, start: np.ndarray, precondition, shift: float, 
     :class:`EigenNotConverged` with the last Ritz pairs otherwise."""
     t0 = time.perf_counter()
     n, m = start.shape
+    K, M = K.tocsr(), M.tocsr()                    # block products: CSR is ~1.5x faster than CSC here
     S = _Basis(K, M, n, max(4 * m if max_basis is None else int(max_basis), m + k))
     S.append(start)
     nrhs, worst, theta, Y = 0, [], None, None
@@ -187,7 +191,8 @@ def block_davidson(K, M, k: int, start: np.ndarray, precondition, shift: float, 
         R = K @ Y - (M @ Y) * theta[:k]
         W = np.asarray(precondition(np.asfortranarray(R)), dtype=float).reshape(R.shape)
         nrhs += k
-        rel = np.sqrt(np.abs(np.einsum("ij,ij->j", W, M @ W)))
+        MW = M @ W
+        rel = np.sqrt(np.abs(np.einsum("ij,ij->j", W, MW)))
         worst.append(float(rel.max()))
         if worst[-1] <= tol:                               # the guard pairs too (the next start)
             return theta, np.hstack([Y, Q @ C[:, k:]]), it, nrhs
@@ -196,7 +201,7 @@ def block_davidson(K, M, k: int, start: np.ndarray, precondition, shift: float, 
         todo = np.flatnonzero(rel > tol)
         if S.q + todo.size > S.cap:                        # thick restart on the Ritz vectors
             S.restart(C, theta)
-        if S.append(W[:, todo]) == 0:
+        if S.append(W[:, todo], MW[:, todo]) == 0:
             break
     raise EigenNotConverged(f"block Davidson: {k} eigenpairs not converged in {len(worst)} iterations "
                             f"(residual {worst[-1] if worst else float('nan'):.1e})",
