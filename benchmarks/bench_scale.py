@@ -87,6 +87,11 @@ def _peak_gb() -> float:
     return float("nan")
 
 
+def _say(what: str, tp) -> None:
+    print(f"  [{what}] {tp[0]:.1f} s, peak RSS {tp[1]:.2f} GB, load {_load()}, split so far "
+          f"{ {k: round(v, 1) for k, v in T.items()} }", file=sys.stderr, flush=True)
+
+
 def _load() -> str:
     return "/".join(f"{x:.1f}" for x in os.getloadavg())
 
@@ -120,6 +125,7 @@ def run(kind: str, ndofs: int, report: bool) -> dict:
     model, patch, sensors, share_of = case(kind, ndofs, np.random.default_rng(0))
     model.K(), model.M()
     out["build"] = (time.perf_counter() - t0, _peak_gb())
+    _say(f"{kind}:{ndofs} build ({model.ndofs} DOF, {model.nelements} elements)", out["build"])
     _reset_peak()
     t0 = time.perf_counter()
     E = model.parameters["E"].copy()
@@ -128,11 +134,13 @@ def run(kind: str, ndofs: int, report: bool) -> dict:
     data = su.ModalData.from_model(truth, modes=range(6), dofs=sensors)
     del truth
     out["data"] = (time.perf_counter() - t0, _peak_gb())
+    _say("data (truth modes)", out["data"])
     before = dict(T)
     _reset_peak()
     t0 = time.perf_counter()
     res = su.update(model, data, ["E"])
     out["update"] = (time.perf_counter() - t0, _peak_gb())
+    _say("update", out["update"])
     out["split"] = {k: T[k] - before.get(k, 0.0) for k in T}
     out["calls"] = dict(N)
     s = res.summary()

@@ -37,9 +37,11 @@ def block_everywhere(monkeypatch):
     monkeypatch.setattr(eigen, "BLOCK_MIN_DOFS", 0)
 
 
-def test_path_of_models_matches_dense_solver(block_everywhere):
+def test_path_of_models_matches_dense_solver(block_everywhere, monkeypatch):
     """A family of models (cold ARPACK, then warm block solutions, an element's E halved, a region
-    softened to 30 %: modes change order) gives the dense solver's lowest eigenpairs every time."""
+    softened to 30 %: modes change order) gives the dense solver's lowest eigenpairs every time
+    (the time budgets off: at this size they would hand most solutions to ARPACK)."""
+    monkeypatch.setattr(eigen, "_hopeless", lambda *a: False)
     m = _plate()
     k = 8
     f, V = m.modes(k, dense_limit=0)

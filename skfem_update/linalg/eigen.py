@@ -16,10 +16,13 @@ sides for ten modes). :class:`EigenState` keeps what the next solution can reuse
 * the **modes** of the last solution as the start block (a few seeded random columns are added so
   that a mode which moves down into the wanted range from above is still found).
 
-A block of right-hand sides costs PARDISO far less per column than single solves, which is the
-other half of the saving. When no earlier solution exists, or the iteration does not converge,
-ARPACK's shift-invert Lanczos runs on the exact factorization (the previous behaviour): the block
-method is an acceleration, never the only route.
+A block of right-hand sides costs PARDISO less per column than single solves (2-4x at 1e5 DOF).
+When no earlier solution exists, or the iteration does not converge, ARPACK's shift-invert
+Lanczos runs on the exact factorization (the previous behaviour): the block method is an
+acceleration, never the only route. It is not the default (:data:`BLOCK_MIN_DOFS`): from the
+previous point's modes the block iteration needs about 9 iterations (~110 right-hand sides for 12
+modes) where ARPACK needs ~50 single solves, and its tall dense products cost as much as its
+solves on this machine, so it did not pay at 1e5 DOF.
 
 The state is shared by the models of one family (``ParametricModel.with_parameters`` carries it)
 and is not pickled (a factorization is process-local).
@@ -33,17 +36,24 @@ from dataclasses import dataclass, field
 import numpy as np
 
 __all__ = ["BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "REUSE_ITERATIONS", "TOLERANCE", "EigenNotConverged", "EigenState",
-           "block_davidson", "guard", "lowest_modes"]
+           "block_davidson", "block_route", "guard", "lowest_modes"]
 
 #: models with at least this many free DOF solve their lowest modes through :func:`lowest_modes`
-#: (smaller ones: ARPACK on a factorization made and freed per solution); see docs/notes/build.md
-BLOCK_MIN_DOFS = 50_000
+#: (smaller ones: ARPACK on a factorization made and freed per solution). Off by default: in the
+#: default update of a 1e5-DOF plate the block route was slower than ARPACK per solution
+#: (docs/notes/build.md); set it (e.g. to 0) to use the block route
+BLOCK_MIN_DOFS = 2 ** 62
 #: block Davidson iterations with a factorization from another point before it is renewed
 REUSE_ITERATIONS = 12
 #: block iterations with the exact shift-invert operator before ARPACK takes over
 EXACT_ITERATIONS = 12
 #: relative residual ||K x - lam M x|| / (||K x|| + (|lam| + |s|) ||M x||) of a converged pair
 TOLERANCE = 1e-10
+
+
+def block_route(n: int) -> bool:
+    """Whether a model of ``n`` free DOF solves its lowest modes by :func:`lowest_modes`."""
+    return n >= BLOCK_MIN_DOFS
 
 
 class EigenNotConverged(RuntimeError):
@@ -117,8 +127,10 @@ class _Basis:
     def append(self, W, MW=None, drop: float = 1e-10) -> int:
         """Append the columns of ``W`` (``MW`` = M W when known) made M-orthonormal and M-orthogonal
         to Q (classical Gram-Schmidt; a second pass when a column lost more than half its norm in
-        the first: "twice is enough"); columns left with less than ``drop`` of their M-norm are
-        dropped. Returns the number appended."""
+        the first: "twice is enough"); directions whose eigenvalue in the Gram matrix of the
+        normalized columns is below ``drop`` of the largest are dropped (a residual block of a
+        low-rank change spans few directions; the rest is round-off that 1 / sqrt(d) would
+        amplify). Returns the number appended."""
         W = np.array(W, dtype=float, order="F")
         MW = self.M @ W if MW is None else MW
         nrm = np.sqrt(np.abs(np.einsum("ij,ij->j", W, MW)))
@@ -132,7 +144,7 @@ class _Basis:
                 break
         G = W.T @ MW
         d, U = np.linalg.eigh(0.5 * (G + G.T))
-        ok = d > drop ** 2
+        ok = d > drop * max(float(d.max()), 0.0)         # relative: round-off in G is ~1e-16 of its largest
         b = min(int(np.count_nonzero(ok)), self.cap - self.q)
         if b == 0:
             return 0
@@ -284,13 +296,16 @@ def lowest_modes(K, M, k: int, shift: float, state: EigenState, pencil, new_fact
         state.seconds["factorization"] = t1 - t0
         if X0 is not None:
             try:
-                lam, V, _, nrhs = block_davidson(K, M, k, X0, F.solve, shift, EXACT_ITERATIONS)
+                lam, V, _, nrhs = block_davidson(K, M, k, X0, F.solve, shift, EXACT_ITERATIONS,
+                                                 budget=state.seconds.get("arpack"))
                 state.count("block_exact")
                 state.seconds["exact"] = time.perf_counter() - t1
                 return _keep(state, lam, V, nrhs, k)
             except (EigenNotConverged, np.linalg.LinAlgError):
                 pass
+        t2 = time.perf_counter()
         lam, V = arpack(F, max(k, min(k + guard(k), n - 2)))
+        state.seconds["arpack"] = time.perf_counter() - t2
         # ARPACK's single right-hand sides run on one MKL thread (MKL_Set_Num_Threads_Local); a
         # PARDISO numeric refactorization (phase 22) after such solves crashes (MKL 2025, measured),
         # so this factorization is later replaced by a fresh one, not refactored

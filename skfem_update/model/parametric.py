@@ -1013,7 +1013,8 @@ class ParametricModel:
         DOF): sparse shift-invert with a shift just below zero, never a Cholesky of M.
         ``v0`` (sparse path only): ARPACK's starting vector, e.g. the sum of a nearby model's
         modes (fewer Lanczos steps; the result does not depend on it beyond round-off).
-        The lowest modes (``sigma=None``) of a sparse model are solved by
+        With ``linalg.eigen.BLOCK_MIN_DOFS`` <= ndofs (off by default), the lowest modes
+        (``sigma=None``) of a sparse model are solved by
         :func:`skfem_update.linalg.eigen.lowest_modes` with the family's :meth:`eigen_state`: from
         ``start`` (a block of nearby modes, ndofs x j) or the family's last modes, preconditioned by
         its kept factorization (block Davidson), ARPACK when that does not converge.
@@ -1068,10 +1069,10 @@ class ParametricModel:
                 lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
             v0 = None if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float)
-            from ..linalg import eigen
+            from ..linalg.eigen import block_route
 
             state = None
-            if sigma is None and n >= eigen.BLOCK_MIN_DOFS:    # the lowest modes: the family's solver state
+            if sigma is None and block_route(n):          # the lowest modes: the family's solver state
                 state = self.eigen_state()
                 shift = state.shift if state.shift < 0 and 0.1 < shift / state.shift < 10 else shift
             lam, V = _shift_invert_eigsh(K, M, k, shift, v0, state=state,
