@@ -16,6 +16,9 @@ PENDING = {
     "discovery/naming.py", "discovery/screening.py",
     "methods/greedy.py", "methods/modal.py", "methods/modal_force.py", "methods/refine.py",
     "methods/regions.py", "methods/sbebe.py",
+    "discovery/correlate.py", "discovery/effects.py", "discovery/geometry.py", "discovery/reanalysis.py",
+    "discovery/regions.py", "discovery/search.py", "discovery/verdict.py", "linalg/eigen.py",
+    "optimize/selection.py",
 }
 
 

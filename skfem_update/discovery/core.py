@@ -1,4 +1,4 @@
-"""Missing-effect discovery: find, name and add what a model lacks (DESIGN.md, "Missing-effect discovery").
+"""Missing-effect discovery: find, name and add what a model lacks.
 
 :func:`discover` sees only the analytical model and the measured :class:`~skfem_update.ModalData`:
 
@@ -41,8 +41,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy.stats import chi2 as _chi2
-from scipy.stats import norm as _norm
 
 from ..data.modal import ModalData
 from ..model.parametric import ParametricModel
@@ -294,6 +292,9 @@ def _context(model, data, kinds, opts):
     misfit = Misfit(data, opts["frequency_tol"], opts["shape_tol"])
     n_obs = misfit.n_obs
     confidence = opts["confidence"]
+    from scipy.stats import chi2 as _chi2          # scipy.stats costs ~1 s to import: only when used
+    from scipy.stats import norm as _norm
+
     zcrit = float(_norm.ppf(1.0 - (1.0 - confidence) / (2.0 * n_obs)))     # Bonferroni over observations
     t0 = time.perf_counter()
     cx = _Context(model=model, data=data, kinds=kinds, misfit=misfit, n_obs=n_obs, ln=math.log(n_obs),

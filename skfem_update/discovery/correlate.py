@@ -15,6 +15,7 @@ import warnings
 
 import numpy as np
 
+from ..correlation import modes_needed
 from ..data.modal import ModalData
 from .reanalysis import DENSE_LIMIT
 
@@ -79,7 +80,7 @@ def _modal_correlation(model, data, point):
     rows = data.resolve(model)
     cmp = pair_with_model(model, data, rows)
     pairs = cmp.pairs
-    f, V = model.modes(max(1, min(model.ndofs - 1, data.n_modes + 4)))
+    f, V = model.modes(modes_needed(data.n_modes, model.ndofs))
     E = np.zeros((model.ndofs, data.n_modes))
     for i, j in pairs:
         if j < V.shape[1]:

@@ -14,7 +14,8 @@ import math
 
 import numpy as np
 
-from ..linalg.sensitivity import ModalLinearization, clusters
+from ..correlation import DEGENERATE_RTOL, clusters
+from ..linalg.sensitivity import ModalLinearization
 from .geometry import full_matrix
 from .reanalysis import SeriesLinearization
 
@@ -81,7 +82,7 @@ def _local_derivatives(lin, D, LK, LM):
     valid = lin.rows >= 0
     Prow = np.zeros((nr, lin.Phi.shape[1]))
     Prow[valid] = lin.Phi[lin.rows[valid]]
-    cl = {int(i): c for c in clusters(lin.lam) for i in c}
+    cl = {int(i): c for c in clusters(lin.lam, DEGENERATE_RTOL) for i in c}
     for a, i in enumerate(lin.modes):
         W = np.vstack([lin.adjoint(a), np.zeros((1, nr))])
         dphi[:, a, :] = -np.einsum("cas,ca->sc", W[Dp], F[:, :, a])

@@ -633,7 +633,8 @@ def run(problem):
     model, data, ps = problem.model, problem.data, problem.space
     # k: the pairing's number of modes, so that its eigen-solutions are reused
     prob = ModalPropertyResidual(ps, data, problem.rows, problem.mass, *noise_weights(data),
-                                 k=modes_needed(data.n_modes, model.ndofs, dense_limit=300), scheduler=problem.scheduler)
+                                 k=modes_needed(data.n_modes, model.ndofs, dense_limit=300),
+                                 scheduler=problem.scheduler)
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
     whitened = data.shape_std is not None and data.frequency_std is not None
     out = localize_regions(prob, problem.lo, problem.hi, max_terms=problem.options.max_terms, whitened=whitened,
