@@ -37,13 +37,14 @@ def case_for(spec: str):
 
 def run(case, method: str) -> dict:
     import skfem_update as su
-    from skfem_update.methods.regions import _cell_measures, share_inside
+    from skfem_update.methods.regions import share_inside
+    from skfem_update.model.geometry import element_measures
 
     t0 = time.perf_counter()
     res = su.update(case.model, case.data, parameters=["E"], method=method)
     t = time.perf_counter() - t0
     ch, s = res.changes["E"], res.summary()
-    meas = _cell_measures(case.model)
+    meas = element_measures(case.model)
     return {"seconds": t, "status": res.status, "share": share_inside(case.model, ch, case.patch, 1),
                 "patch_mean": float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),
                 "err": s["max_frequency_error_before"] / max(s["max_frequency_error_after"], 1e-300)}

@@ -164,11 +164,11 @@ def reference(model, r: int, k: int, route: str) -> float:
 
 
 def score(case, mod, res) -> dict:
-    from skfem_update.methods.regions import _cell_measures
+    from skfem_update.model.geometry import element_measures
 
     model = case.model
     ch = res.changes["E"]
-    meas = _cell_measures(model)
+    meas = element_measures(model)
     s = res.summary()
     e0, e1 = s["max_frequency_error_before"], s["max_frequency_error_after"]
     reg = res.regions[0] if res.regions else None

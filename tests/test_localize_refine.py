@@ -11,7 +11,8 @@ import pytest
 import skfem
 
 import skfem_update as su
-from skfem_update.methods.regions import _cell_measures, grow, share_inside
+from skfem_update.methods.regions import grow, share_inside
+from skfem_update.model.geometry import element_measures
 from skfem_update.objective import Point
 from skfem_update.methods.refine import (
     Fit,
@@ -35,7 +36,7 @@ def _example(name):
 def _scores(case, res):
     ch = res.changes["E"]
     s = res.summary()
-    meas = _cell_measures(case.model)
+    meas = element_measures(case.model)
     reg = res.regions[0] if res.regions else None
     return {"share": share_inside(case.model, ch, case.patch, 1),
                 "patch_mean": float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum()),

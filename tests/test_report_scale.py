@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import skfem_update as su
+from skfem_update.model.geometry import cell_measures
 from skfem_update.reporting import plots, viz
 from skfem_update.reporting.report import report
 
@@ -128,12 +129,14 @@ def test_parameter_sets_of_regions_are_not_elements(tmp_path):
 
 def test_element_sizes():
     P = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
-    assert R._element_sizes(P, np.array([[0, 1, 2, 3]]), "tetra")[0] == pytest.approx(1 / 6)
-    assert R._element_sizes(P[:, :2], np.array([[0, 1, 2]]), "triangle")[0] == pytest.approx(0.5)
+    assert cell_measures(P, np.array([[0, 1, 2, 3]]), "tetra")[0] == pytest.approx(1 / 6)
+    assert cell_measures(P[:, :2], np.array([[0, 1, 2]]), "triangle")[0] == pytest.approx(0.5)
     Q = np.array([[0.0, 0], [2, 0], [2, 1], [0, 1]])
-    assert R._element_sizes(Q, np.array([[0, 1, 2, 3]]), "quad")[0] == pytest.approx(2.0)
-    assert R._element_sizes(Q, np.array([[0, 1]]), "line")[0] == pytest.approx(2.0)
-    assert R._element_sizes(np.zeros((8, 3)), np.arange(8)[None], "hexahedron") is None
+    assert cell_measures(Q, np.array([[0, 1, 2, 3]]), "quad")[0] == pytest.approx(2.0)
+    assert cell_measures(Q, np.array([[0, 1]]), "line")[0] == pytest.approx(2.0)
+    cube = np.array([[i & 1, (i >> 1) & 1, (i >> 2) & 1] for i in range(8)], dtype=float)
+    assert cell_measures(cube, np.arange(8)[None], "hexahedron")[0] == pytest.approx(1.0)
+    assert cell_measures(cube[:6], np.arange(6)[None], "wedge") is None
 
 
 def test_small_regions_get_an_enlarged_map(tmp_path, plate, monkeypatch, png_check):

@@ -1,14 +1,16 @@
-"""Mesh geometry for discovery: full matrices, element graph and sizes, plane boundary sets,
-frame joints, and patch shape tests (connectivity, whether a point lies inside a patch).
+"""What discovery adds to the model's geometry (:mod:`skfem_update.model.geometry`: centroids,
+measures, the element graph): full matrices, plane boundary sets, frame joints, and patch shape
+tests (connectivity, whether a point lies inside a patch).
 
-Everything here is computed once per model and cached on it (``model._cache``); the element graph
-is a sparse matrix (elements sharing a node), so the helpers scale to 1e5 elements.
+Everything here is computed once per model and cached on it (:meth:`ParametricModel.cached`); the
+element graph is a sparse matrix (elements sharing a node), so the helpers scale to 1e5 elements.
 """
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
 
+from ..model.geometry import element_centroids, element_graph, element_measures
 from ..model.parametric import FormGroup, TermGroup
 
 __all__ = ["full_matrix", "element_graph", "element_adjacency", "element_sizes", "element_centroids",
@@ -16,35 +18,17 @@ __all__ = ["full_matrix", "element_graph", "element_adjacency", "element_sizes",
 
 
 def full_matrix(model, which: str) -> sp.csr_matrix:
-    """K or M on all DOF (fixed ones included)."""
-    key = ("full", which)
-    if key in model._cache:
-        return model._cache[key]
-    r, c, d = [], [], []
-    for g in model.groups:
-        rr, cc, dd = g.coo(which)
-        r.append(rr), c.append(cc), d.append(dd)
-    n = model.ndofs_full
-    X = sp.coo_matrix((np.concatenate(d), (np.concatenate(r), np.concatenate(c))), shape=(n, n)).tocsr()
-    X.sum_duplicates()
-    model._cache[key] = X
-    return X
-
-
-def element_graph(model) -> sp.csr_matrix:
-    """Boolean element adjacency (elements sharing a node, no self loops) of the main group's cells."""
-    key = ("element_graph",)
-    if key not in model._cache:
-        C = np.asarray(model.cells)
-        ne = C.shape[0]
-        inc = sp.csr_matrix((np.ones(C.size), (np.repeat(np.arange(ne), C.shape[1]), C.ravel())),
-                            shape=(ne, int(C.max()) + 1))
-        A = (inc @ inc.T).tocsr()
-        A.setdiag(0)
-        A.eliminate_zeros()
-        A.data[:] = 1.0
-        model._cache[key] = A
-    return model._cache[key]
+    """K or M on all DOF (fixed ones included), cached on the model."""
+    def build():
+        r, c, d = [], [], []
+        for g in model.groups:
+            rr, cc, dd = g.coo(which)
+            r.append(rr), c.append(cc), d.append(dd)
+        n = model.ndofs_full
+        X = sp.coo_matrix((np.concatenate(d), (np.concatenate(r), np.concatenate(c))), shape=(n, n)).tocsr()
+        X.sum_duplicates()
+        return X
+    return model.cached(("full", which), build)
 
 
 def element_adjacency(model) -> list:
@@ -54,27 +38,10 @@ def element_adjacency(model) -> list:
 
 
 def element_sizes(model) -> np.ndarray:
-    """Length / area / volume of every element of the main group (1 where unknown)."""
-    if model.points is None or model.cells is None:
-        return np.ones(model.groups[0].nelements)
-    P, C = np.asarray(model.points, float), np.asarray(model.cells)
-    if model.cell_type == "line":
-        return np.linalg.norm(P[C[:, 1]] - P[C[:, 0]], axis=1)
-    if model.cell_type == "triangle" and P.shape[1] == 2:
-        a, b, c = P[C[:, 0]], P[C[:, 1]], P[C[:, 2]]
-        return 0.5 * np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
-    if model.cell_type == "tetra":
-        a, b, c, d = (P[C[:, k]] for k in range(4))
-        return np.abs(np.einsum("ij,ij->i", b - a, np.cross(c - a, d - a))) / 6.0
-    return np.ones(C.shape[0])
-
-
-def element_centroids(model) -> np.ndarray:
-    """Centroids (vertex means) of the main group's cells (cached)."""
-    key = "centroids"
-    if key not in model._cache:
-        model._cache[key] = np.asarray(model.points, float)[np.asarray(model.cells)].mean(axis=1)
-    return model._cache[key]
+    """Length / area / volume of every element of the main group
+    (:func:`skfem_update.model.geometry.element_measures`; 1 where the mesh gives none)."""
+    m = element_measures(model)
+    return np.ones(model.groups[0].nelements) if m is None else m
 
 
 # ------------------------------------------------------------------ patches
@@ -138,10 +105,7 @@ def boundary_sets(model):
     (areas) on the set, ``length`` its total length (area), ``facets`` (nvf, nf) its facets'
     vertices (for the consistent spring matrix); ``where`` names the plane (``"x = 0"``), with the
     set's centre added when one plane holds several sets. Cached on the model."""
-    key = ("boundary_sets",)
-    if key not in model._cache:
-        model._cache[key] = _boundary_sets(model)
-    return model._cache[key]
+    return model.cached(("geometry", "boundary_sets"), lambda: _boundary_sets(model))
 
 
 def _boundary_sets(model):

@@ -23,6 +23,8 @@ __all__ = ["explain", "choose", "penalty", "row_of", "is_null", "sites"]
 
 
 def penalty(cand, ln):
+    """The BIC price of a candidate (:mod:`skfem_update.optimize.selection`: k ln n on the whitened chi2,
+    ``ln`` = ln n): its number of strengths, or a patch's price (:func:`.screening.patch_penalty`)."""
     if cand.kind.startswith("regional"):
         if "penalty" in cand.meta:                     # a refined patch (see regions.refine_patch)
             return float(cand.meta["penalty"])

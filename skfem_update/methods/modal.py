@@ -36,6 +36,7 @@ import numpy as np
 
 from ..objective import ModalPropertyResidual
 from ..linalg.threads import limited_threads
+from ..optimize.selection import bic_need
 from ..optimize.solvers import levenberg_marquardt, projected_gains
 from ..weights import default_modal_weighting, modal_residual_weights
 
@@ -93,7 +94,8 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
     """Forward selection on the modal-property residual: add the parameter with the largest
     linearized decrease (:func:`~skfem_update.optimize.solvers.projected_gains`), refit the set by LM, keep
     it while the decrease is significant. Whitened residuals (measured std): a decrease must exceed
-    2 ln(N) (BIC, N residuals); otherwise it must be more than 10 % of the misfit."""
+    2 ln(N) (:func:`~skfem_update.optimize.selection.bic_need` for two numbers per selection: value
+    and location; N residuals); otherwise it must be more than 10 % of the misfit."""
     ps = obj.ps
     cost0 = start.cost
     N = start.r.size
@@ -122,7 +124,8 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
             trial = levenberg_marquardt(obj, trial["x"].copy(), S + [k], lo, hi, max_iter - TRIAL_ITER, tol, None,
                                         start=trial["point"], expired=expired)
         drop = state["cost"] - trial["cost"]
-        significant = drop > 2.0 * np.log(N) if whitened else drop > 0.1 * state["cost"]
+        # a selected parameter pays for two numbers, its value and which candidate it is (BIC on chi2)
+        significant = drop > bic_need(state["cost"], N, 2.0, sigma2=1.0) if whitened else drop > 0.1 * state["cost"]
         if not significant:
             state["message"] = (f"adding {ps.label(k)} lowers the misfit by {drop:.3g} only "
                                 f"({'BIC' if whitened else '10 % rule'}): stop")

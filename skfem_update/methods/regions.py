@@ -61,6 +61,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
+from ..model.geometry import element_centroids, element_graph, element_measures
 from ..optimize.solvers import projected_gains
 
 __all__ = ["run", "connected_regions", "grow", "localize_regions", "region_dictionary", "share_inside"]
@@ -84,13 +85,6 @@ class RegionDictionary:
         """Elements of the smallest ball inside the mesh (at least 1): finer than this, modal data
         see no shape (balls cut by the boundary hold fewer)."""
         return max(1, int(self.min_elements))
-
-
-def element_centroids(model, group: int = 0) -> np.ndarray:
-    """Centroids of the elements of a group (drawing cells of the main group, else its DOF nodes)."""
-    if group == 0 and model.cells is not None and model.points is not None:
-        return model.points[model.cells].mean(axis=1)
-    raise ValueError("regions need element coordinates (model.points and model.cells)")
 
 
 def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, max_fraction: float = 0.25,
@@ -146,6 +140,12 @@ def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, ma
     return RegionDictionary(B=B, centres=np.array(centres), radii=np.array(radii), min_elements=min_elements)
 
 
+def _measures(model) -> np.ndarray:
+    """Element measures (:func:`skfem_update.model.geometry.element_measures`), 1 where the mesh gives none."""
+    m = element_measures(model)
+    return np.ones(model.nelements) if m is None else m
+
+
 def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int = 0) -> list:
     """Connected patches (through shared nodes) of elements whose |change| exceeds ``rtol`` x max.
 
@@ -156,16 +156,11 @@ def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int 
     big = np.abs(change) > rtol * max(float(np.max(np.abs(change))), 1e-300)
     if not big.any() or model.cells is None:
         return []
-    cells = model.cells
     els = np.flatnonzero(big)
     # element-element adjacency through shared nodes, restricted to the changed elements
-    nn = model.points.shape[0]
-    rows = np.repeat(els, cells.shape[1])
-    E2N = sp.csr_matrix((np.ones(rows.size), (rows, cells[els].ravel())), shape=(change.size, nn))
-    A = (E2N @ E2N.T).tocsr()
-    ncomp, label = sp.csgraph.connected_components(A[els][:, els], directed=False)
-    meas = _cell_measures(model)
-    cen = model.points[cells].mean(axis=1)
+    ncomp, label = sp.csgraph.connected_components(element_graph(model)[els][:, els], directed=False)
+    meas = _measures(model)
+    cen = element_centroids(model)
     out = []
     for k in range(ncomp):
         e = els[label == k]
@@ -190,25 +185,6 @@ def share_inside(model, change, elements, rings: int = 1) -> float:
     change = np.abs(np.asarray(change, dtype=float))
     tot = change.sum()
     return float(change[grow(model, elements, rings)].sum() / tot) if tot > 0 else 0.0
-
-
-def _cell_measures(model) -> np.ndarray:
-    P = model.points[model.cells]                       # (ne, nv, dim)
-    ct = model.cell_type
-    if ct == "triangle":
-        a, b = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]
-        if P.shape[2] == 2:
-            return 0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
-        return 0.5 * np.linalg.norm(np.cross(a, b), axis=1)
-    if ct == "tetra":
-        a, b, d = P[:, 1] - P[:, 0], P[:, 2] - P[:, 0], P[:, 3] - P[:, 0]
-        return np.abs(np.einsum("ij,ij->i", a, np.cross(b, d))) / 6.0
-    if ct == "line":
-        return np.linalg.norm(P[:, 1] - P[:, 0], axis=1)
-    # quads / hexahedra: bounding-box measure of each cell (exact for axis-aligned cells)
-    ext = P.max(axis=1) - P.min(axis=1)
-    ext = ext[:, np.max(ext, axis=0) > 0]
-    return np.prod(ext, axis=1)
 
 
 # ------------------------------------------------------------------ the search
@@ -483,7 +459,7 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:
     x, pt, why = polish_elements(prob, fit, lo, hi, rule,
                                  MeshAdjacency(model.cells, model.points.shape[0], model.cell_type),
                                  counters, budget, rings=rings, log=lambda x, c: log(x, c, ["element polish"]),
-                                 measure=_cell_measures(model), ring_scale=RING_SCALE)
+                                 measure=_measures(model), ring_scale=RING_SCALE)
     words = {"floor": "the residual reached its floor", "explained": "the data are explained",
              "no significant step": "no further singular direction pays its BIC price",
              "no decrease": "no step lowers the misfit", "max_iter": "its step limit", "budget": "the budget",

@@ -27,7 +27,8 @@ Group kinds
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
+from typing import Any
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -725,6 +726,14 @@ class ParametricModel:
         """Number of free DOF (size of K())."""
         return int(self.free.size)
 
+    def cached(self, key: Hashable, build: Callable[[], Any]) -> Any:
+        """A value derived from this model alone (geometry, element graphs, boundary sets), built
+        once by ``build()`` and kept with the model. Keys ``("geometry", ...)`` depend on the mesh
+        only and are kept by :meth:`with_parameters`; other models start without them."""
+        if key not in self._cache:
+            self._cache[key] = build()
+        return self._cache[key]
+
     @property
     def nnodes(self) -> int:
         return int(self.dof_table.shape[0])
@@ -885,6 +894,9 @@ class ParametricModel:
         new = replace(self, groups=tuple(groups))
         if "pattern" in self._cache:                       # same groups' DOF, same supports
             new._cache["pattern"] = self._cache["pattern"]
+        for key, val in self._cache.items():               # the same mesh: its geometry holds
+            if isinstance(key, tuple) and key[:1] == ("geometry",):
+                new._cache[key] = val
         new._cache["eigen"] = self.eigen_state()           # same DOF: the next solution starts from this one
         return new
 

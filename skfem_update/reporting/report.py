@@ -60,6 +60,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ..correlation import REPEATED_RTOL, clusters, modes_needed
+from ..model.geometry import cell_measures
 from .outdir import (
     MANIFEST,
     WRITE_ERRNOS,
@@ -704,25 +705,7 @@ def _words(run: _Run):
         run.word = "member" if ct == "line" else "element"
         flat = P.ndim == 2 and (P.shape[1] < 3 or np.ptp(P[:, 2]) <= 1e-9 * max(np.ptp(P), 1e-300))
         run.measure = "length" if ct == "line" else "area" if ct in ("triangle", "quad") and flat else "volume"
-        run.sizes = _element_sizes(P, C, ct)
-
-
-def _element_sizes(P, C, cell_type) -> np.ndarray | None:
-    """Length, area or volume of every element (lines, triangles, quads, tetrahedra); None otherwise."""
-    if P.shape[1] < 3:
-        P = np.hstack([P, np.zeros((P.shape[0], 3 - P.shape[1]))])
-    X = P[C]
-    if cell_type == "line":
-        return np.linalg.norm(X[:, 1] - X[:, 0], axis=1)
-    tri = lambda a, b, c: 0.5 * np.linalg.norm(np.cross(X[:, b] - X[:, a], X[:, c] - X[:, a]), axis=1)
-    if cell_type == "triangle":
-        return tri(0, 1, 2)
-    if cell_type == "quad":
-        return tri(0, 1, 2) + tri(0, 2, 3)
-    if cell_type == "tetra":
-        d = X[:, 1:] - X[:, :1]
-        return np.abs(np.einsum("ij,ij->i", d[:, 0], np.cross(d[:, 1], d[:, 2]))) / 6.0
-    return None
+        run.sizes = cell_measures(P, C, ct)
 
 
 #: Every file name a report may write besides the maps (checked against the folder before drawing).
