@@ -155,7 +155,7 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     Returns a JSON-ready dict: ``n_data`` (independent measured numbers), ``n_changed``, ``rank``,
     ``singular_values``, ``null_directions`` (words), ``ties``, ``products``, ``identifiable``,
     ``words``."""
-    from .status import has_std
+    from .weights import has_std
 
     data = problem.data
     ps = problem.space

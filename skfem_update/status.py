@@ -35,9 +35,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .result import UpdateResult
+from .weights import has_std
 
 if TYPE_CHECKING:
-    from .data.modal import ModalData
     from .problem import UpdateProblem
 
 __all__ = ["STATUSES", "Stop", "finalize", "UpdateNotConverged", "FLOOR", "CHI2_QUANTILE",
@@ -82,11 +82,6 @@ def critical_chi2(n_obs: int, k: int, q: float = CHI2_QUANTILE) -> float:
     from scipy.stats import chi2
 
     return float(chi2.ppf(q, max(int(n_obs) - int(k), 1)))
-
-
-def has_std(data: ModalData) -> bool:
-    """Both frequency and shape standard deviations are given."""
-    return data.frequency_std is not None and data.shape_std is not None
 
 
 def _paired_residual(cmp, data) -> np.ndarray:

@@ -20,7 +20,12 @@ from numpy.typing import ArrayLike
 from .data.modal import ModalData
 
 __all__ = ["force_weights", "modal_residual_weights", "noise_weights", "default_modal_weighting",
-           "FREQUENCIES_FIRST_SHAPE_WEIGHT"]
+           "FREQUENCIES_FIRST_SHAPE_WEIGHT", "has_std"]
+
+
+def has_std(data: ModalData) -> bool:
+    """Both frequency and shape standard deviations are given (the residuals can be whitened)."""
+    return data.frequency_std is not None and data.shape_std is not None
 
 
 def force_weights(data: ModalData, kind: str | ArrayLike) -> np.ndarray:

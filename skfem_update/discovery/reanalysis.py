@@ -44,6 +44,7 @@ import scipy.sparse as sp
 
 from ..objective import modes_of
 from ..linalg.sensitivity import ModalLinearization
+from .geometry import full_matrix
 
 __all__ = ["BasePoint", "SeriesLinearization", "ReducedFamily", "ReducedModes", "DenseRelease", "BuiltLinear",
            "DENSE_LIMIT", "deterministic_start", "family"]
@@ -107,7 +108,6 @@ class BasePoint:
 
     def constraint_modes(self, model, full_dofs) -> np.ndarray:
         """``-A^-1 (K_fr - sigma M_fr)`` for fixed full DOF ``full_dofs`` of ``model`` (cached per DOF)."""
-        from .library import full_matrix
         need = [int(j) for j in full_dofs if int(j) not in self._psi]
         if need:
             Kf, Mf = full_matrix(model, "K"), full_matrix(model, "M")
@@ -380,7 +380,6 @@ def _combined_approximations(base, t, layers: int = 3):
 def _inertia_relief(base, model, t, Psi):
     """The inertia-relief layer of a release: ``A^-1 (M_ff Psi + M_fr) R`` for reaction patterns
     ``R`` of the kept modes (all released DOF when they are no more than the kept modes)."""
-    from .library import full_matrix
     Mf = full_matrix(model, "M")
     free = model.free
     Mfr = Mf[free][:, list(t.released)]
@@ -405,7 +404,6 @@ def _extended(base, model, rel):
     (their springs not included)."""
     if not rel:
         return (model.K(), model.M()) if base is None else (base.K, base.M)
-    from .library import full_matrix
     idx = np.r_[model.free, np.asarray(rel, dtype=np.int64)]
     Kf, Mf = full_matrix(model, "K"), full_matrix(model, "M")
     return sp.csr_matrix(Kf[idx][:, idx]), sp.csr_matrix(Mf[idx][:, idx])
