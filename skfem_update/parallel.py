@@ -69,7 +69,10 @@ import threading
 import time
 import uuid
 from functools import partial
-from typing import Any, Callable, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator, Mapping, Sequence
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
 
 __all__ = ["map_tasks", "LOCAL_SCHEDULERS", "task_cache", "n_workers", "record", "payload_bytes"]
 
@@ -179,7 +182,7 @@ def _new_token() -> tuple:
     return (socket.gethostname(), os.getpid(), next(_TOKENS))
 
 
-def payload_bytes(obj) -> int:
+def payload_bytes(obj: object) -> int:
     """Bytes of ``obj`` as pickle protocol 5 sends it (out-of-band buffers counted, not copied;
     cloudpickle where plain pickle fails, as dask does): the size of what a process pool or a dask
     cluster moves for it. -1 when it does not pickle."""
@@ -199,7 +202,7 @@ def payload_bytes(obj) -> int:
     return -1
 
 
-def n_workers(scheduler) -> int:
+def n_workers(scheduler: str | Client | None) -> int:
     """How many tasks ``scheduler`` runs at once: 1 in-process and for ``"sync"``, the cores for
     ``"threads"`` / ``"processes"`` (and an address string), the worker threads of a client's
     cluster. For splitting a batch into as many chunks as run in parallel."""
@@ -348,7 +351,8 @@ def _run_client(fn, items, shared, client):
         client.cancel(futures + list(shared_futures.values()))
 
 
-def map_tasks(fn, items, scheduler=None, shared=None) -> list:
+def map_tasks(fn: Callable[..., Any], items: Sequence[Any], scheduler: str | Client | None = None,
+              shared: Mapping[str, Any] | None = None) -> list:
     """Apply ``fn(item, **shared)`` to every item, locally or on dask; results in item order.
 
     Parameters

@@ -9,16 +9,27 @@ PKG = Path(__file__).resolve().parents[1] / "skfem_update"
 
 #: modules not annotated yet (being edited elsewhere); remove an entry once its module is annotated
 PENDING = {
-    "model/forms.py", "model/meshio.py", "model/parametric.py", "model/skeletal.py",
-    "linalg/factor.py", "linalg/lowrank.py", "linalg/expansion.py", "linalg/sensitivity.py",
-    "objective.py", "parallel.py",
-    "discovery/core.py", "discovery/fitting.py", "discovery/library.py", "discovery/linearize.py",
-    "discovery/naming.py", "discovery/screening.py",
-    "methods/greedy.py", "methods/modal.py", "methods/modal_force.py", "methods/refine.py",
-    "methods/regions.py", "methods/sbebe.py",
-    "discovery/correlate.py", "discovery/effects.py", "discovery/geometry.py", "discovery/reanalysis.py",
-    "discovery/regions.py", "discovery/search.py", "discovery/verdict.py", "linalg/eigen.py",
-    "optimize/selection.py",
+    "model/parametric.py",
+    "objective.py",
+    "discovery/core.py",
+    "discovery/fitting.py",
+    "discovery/library.py",
+    "discovery/linearize.py",
+    "discovery/naming.py",
+    "discovery/screening.py",
+    "methods/greedy.py",
+    "methods/modal.py",
+    "methods/modal_force.py",
+    "methods/refine.py",
+    "methods/regions.py",
+    "methods/sbebe.py",
+    "discovery/correlate.py",
+    "discovery/effects.py",
+    "discovery/geometry.py",
+    "discovery/reanalysis.py",
+    "discovery/regions.py",
+    "discovery/search.py",
+    "discovery/verdict.py",
 }
 
 

@@ -32,8 +32,13 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
+    from .factor import Factorization
 
 __all__ = ["BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "REUSE_ITERATIONS", "TOLERANCE", "EigenNotConverged", "EigenState",
            "block_davidson", "block_route", "guard", "lowest_modes"]
@@ -59,7 +64,7 @@ def block_route(n: int) -> bool:
 class EigenNotConverged(RuntimeError):
     """The block iteration did not reach the tolerance; ``partial`` holds its last Ritz pairs."""
 
-    def __init__(self, msg, partial=None):
+    def __init__(self, msg: str, partial: tuple[np.ndarray, np.ndarray] | None = None):
         super().__init__(msg)
         self.partial = partial
 
@@ -167,8 +172,10 @@ class _Basis:
         self.q = m
 
 
-def block_davidson(K, M, k: int, start: np.ndarray, precondition, shift: float, max_iter: int,
-                   tol: float = TOLERANCE, max_basis: int | None = None, budget: float | None = None):
+def block_davidson(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: int, start: np.ndarray,
+                   precondition: Callable[[np.ndarray], np.ndarray], shift: float, max_iter: int,
+                   tol: float = TOLERANCE, max_basis: int | None = None,
+                   budget: float | None = None) -> tuple[np.ndarray, np.ndarray, int, int]:
     """The ``k`` lowest eigenpairs of (K, M) by block Davidson from the block ``start``.
 
     Each iteration: Rayleigh-Ritz on the M-orthonormal basis Q (the projected matrix Q^T K Q is
@@ -262,8 +269,11 @@ def _factor(state: EigenState, A, new_factor):
     return state.factor
 
 
-def lowest_modes(K, M, k: int, shift: float, state: EigenState, pencil, new_factor, arpack,
-                 start: np.ndarray | None = None):
+def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: int, shift: float, state: EigenState,
+                 pencil: Callable[[], sp.spmatrix | sp.sparray],
+                 new_factor: Callable[[sp.spmatrix | sp.sparray], Factorization],
+                 arpack: Callable[[Factorization, int], tuple[np.ndarray, np.ndarray]],
+                 start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` lowest eigenpairs (lam, V) of (K, M), reusing and updating ``state``.
 
     ``pencil()`` returns ``K - shift M`` (on the model's fixed pattern), ``new_factor(A)`` a

@@ -30,11 +30,15 @@ correction step to n_M equations per mode (variable projection: :func:`skfem_upd
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 
 from .factor import SingularMatrix, resolve_solver, solve_once
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
 
 __all__ = ["ModeExpansion", "expand_mode", "expand_modes", "augmented_matrix", "ExpansionError"]
 
@@ -52,7 +56,8 @@ class ModeExpansion:
     Q: np.ndarray | None     # orthonormal basis of null(Z_N^T), (n, n_M)
 
 
-def augmented_matrix(Z: sp.spmatrix, measured: np.ndarray, regularization: float = 0.0):
+def augmented_matrix(Z: sp.spmatrix, measured: np.ndarray,
+                     regularization: float = 0.0) -> tuple[sp.spmatrix | sp.sparray, float, np.ndarray]:
     """(Aug, a, unmeasured): the augmented matrix ``[[a I, Z_N], [Z_N^T, -reg a I]]`` of the
     expansion of a mode with impedance ``Z`` and sensors ``measured`` (free-DOF indices), its
     scale ``a = max |Z|`` and the unmeasured free-DOF indices (the order of ``v_N``)."""
@@ -142,7 +147,7 @@ def _expand_task(item, K, M, measured, want_Q=True, solver="auto"):
 
 
 def expand_modes(K: sp.spmatrix, M: sp.spmatrix, w2: np.ndarray, measured: np.ndarray, V_measured: np.ndarray,
-                 want_Q: bool = True, solver: str = "auto", scheduler=None) -> list:
+                 want_Q: bool = True, solver: str = "auto", scheduler: str | Client | None = None) -> list:
     """The expansions of every measured mode (Eq. 15), one independent task per mode.
 
     Parameters

@@ -7,9 +7,15 @@ the kept factorizations that the low-rank updates start from (:mod:`skfem_update
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    import ctypes
 
 __all__ = ["Factorization", "SingularMatrix", "resolve_solver", "have_pardiso", "upper_with_diagonal",
            "solve_once", "AUTO_PARDISO_MIN_DOFS", "pardiso_library"]
@@ -70,7 +76,7 @@ def _new_pardiso_solver(mtype: int):
         return pypardiso.PyPardisoSolver(mtype=mtype)
 
 
-def pardiso_library():
+def pardiso_library() -> ctypes.CDLL:
     """The ctypes handle of the MKL library pypardiso loaded (for thread control); raises ImportError
     or OSError without pypardiso."""
     _new_pardiso_solver(-2)                     # makes sure the library handle exists
@@ -81,7 +87,7 @@ class SingularMatrix(RuntimeError):
     """The factorization met an (exactly or numerically) singular augmented matrix."""
 
 
-def upper_with_diagonal(A) -> sp.csr_matrix:
+def upper_with_diagonal(A: sp.spmatrix | sp.sparray) -> sp.csr_matrix:
     """Upper triangle of symmetric ``A`` with every diagonal entry stored, zeros included
     (pypardiso rejects empty rows, PARDISO needs the diagonal of symmetric matrices)."""
     n = A.shape[0]
@@ -165,7 +171,8 @@ class Factorization:
     arrays prepared once (see :func:`_pardiso_phase`), so the factorization is never re-analysed.
     """
 
-    def __init__(self, A, route: str = "splu", spd: bool = False, refine: int | None = None, upper: bool = False):
+    def __init__(self, A: sp.spmatrix | sp.sparray, route: str = "splu", spd: bool = False, refine: int | None = None,
+                 upper: bool = False):
         self.shape = A.shape
         self.route = route
         self.n_solves = 0
@@ -204,7 +211,7 @@ class Factorization:
             self.free()
             raise SingularMatrix("the matrix is not positive definite")
 
-    def refactor(self, A, upper: bool = False) -> bool:
+    def refactor(self, A: sp.spmatrix | sp.sparray, upper: bool = False) -> bool:
         """Factor ``A`` in place of the current matrix. With PARDISO and the same sparsity pattern
         (stored entries, zeros included) only the numeric phase runs: the ordering and symbolic
         analysis -- about half of a factorization (plate, 2e4 and 1e5 DOF) -- are kept. If that
@@ -232,7 +239,7 @@ class Factorization:
         self._factor_splu(_full_from_upper(A) if upper else A)
         return False
 
-    def solve(self, rhs):
+    def solve(self, rhs: ArrayLike) -> np.ndarray:
         rhs = np.asarray(rhs, dtype=float)
         self.n_solves += 1 if rhs.ndim == 1 else rhs.shape[1]
         if self.route == "pardiso":
@@ -243,7 +250,7 @@ class Factorization:
             raise SingularMatrix("the factorization returned non-finite values")
         return out
 
-    def free(self):
+    def free(self) -> None:
         if self.route == "pardiso" and getattr(self, "_solver", None) is not None:
             self._solver.free_memory(everything=True)
             self._solver = None
@@ -293,6 +300,6 @@ def _solve_pardiso(A, rhs, check_tol: float = 1e-8):
 
 
 
-def solve_once(A, rhs, route: str):
+def solve_once(A: sp.spmatrix | sp.sparray, rhs: ArrayLike, route: str) -> np.ndarray:
     """Factor symmetric ``A`` once (``route`` "splu" or "pardiso"), solve every column of ``rhs``, free."""
     return _solve_pardiso(A, rhs) if route == "pardiso" else _solve_splu(A, rhs)

@@ -35,7 +35,7 @@ makes the expansion undetermined or the update loses precision).
 from __future__ import annotations
 
 import time
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -124,7 +124,7 @@ class TrialObjectives:
     True
     """
 
-    def __init__(self, objective, st):
+    def __init__(self, objective: Any, st: Any):
         self.obj, self.st = objective, st
         model = st.model
         K, M = model.K(), model.M()
@@ -180,7 +180,7 @@ class TrialObjectives:
         self.obj.n_low_rank += int(np.isfinite(out).sum())
         return out
 
-    def state(self, x: np.ndarray, want_Q: bool = True, max_elements: int = 60):
+    def state(self, x: np.ndarray, want_Q: bool = True, max_elements: int = 60) -> Any | None:
         """The :class:`~skfem_update.objective.ModalForceState` at ``x`` (expansions, residuals,
         residual bases, J) by low-rank updates, when ``x`` differs from the base state in the
         parameters of at most ``max_elements`` elements; None when it does not apply (then

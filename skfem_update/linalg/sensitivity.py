@@ -30,14 +30,20 @@ mode are known; derivatives are returned only for ``modes``.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from ..correlation import DEGENERATE_RTOL, clusters
 from .factor import Factorization, SingularMatrix, resolve_solver, upper_with_diagonal
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
+    from ..model.parametric import ParametricModel
+    _Directions = sp.spmatrix | sp.sparray | np.ndarray | Sequence[sp.spmatrix | sp.sparray | np.ndarray | None]
 
 __all__ = ["ModalLinearization"]
 
@@ -231,8 +237,9 @@ class ModalLinearization:
     True
     """
 
-    def __init__(self, K, M, lam, Phi, rows=None, modes=None, *, solver: str = "auto",
-                 cluster_rtol: float = DEGENERATE_RTOL, scheduler=None):
+    def __init__(self, K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, lam: ArrayLike, Phi: ArrayLike,
+                 rows: ArrayLike | None = None, modes: ArrayLike | None = None, *, solver: str = "auto",
+                 cluster_rtol: float = DEGENERATE_RTOL, scheduler: str | Client | None = None):
         self.K = sp.csc_matrix(K)
         self.M = sp.csc_matrix(M)
         n = self.K.shape[0]
@@ -259,7 +266,7 @@ class ModalLinearization:
         self.scheduler = scheduler
 
     # ------------------------------------------------------------------ eigenvalues
-    def eigenvalue_derivatives(self, dK, dM=None) -> np.ndarray:
+    def eigenvalue_derivatives(self, dK: _Directions, dM: _Directions | None = None) -> np.ndarray:
         """Fox's ``phi_i^T (dK - lam_i dM) phi_i`` for each direction: (len(modes), n_dir)."""
         dKs, dMs = _as_list(dK, 0), _as_list(dM, 0)
         n_dir = max(len(dKs), len(dMs))
@@ -281,7 +288,7 @@ class ModalLinearization:
             self.adjoints([a])
         return self._W[i]
 
-    def adjoints(self, which=None, scheduler=None) -> None:
+    def adjoints(self, which: ArrayLike | None = None, scheduler: str | Client | None = None) -> None:
         """Compute (and cache) the adjoints of ``modes[which]`` (default all): one factorization per
         mode, independent tasks run through :func:`skfem_update.parallel.map_tasks` (``scheduler``:
         None = in-process, or a dask scheduler / ``dask.distributed.Client`` / address).
@@ -313,7 +320,7 @@ class ModalLinearization:
             self._W[i] = W
         self.n_factorizations += sum(1 for W in results if W is not None and (self.rows >= 0).any())
 
-    def shape_derivatives(self, dK, dM=None) -> np.ndarray:
+    def shape_derivatives(self, dK: _Directions, dM: _Directions | None = None) -> np.ndarray:
         """Sensor values of ``dphi_i`` for each direction: (n_rows, len(modes), n_dir)."""
         dKs, dMs = _as_list(dK, 0), _as_list(dM, 0)
         n_dir = max(len(dKs), len(dMs))
@@ -338,8 +345,9 @@ class ModalLinearization:
         return out
 
     # ------------------------------------------------------------------ parameters
-    def parameter_derivatives(self, model, space, mass: bool, subset: Sequence[int] | None = None,
-                              shapes: bool = True, chunk: int = 20000):
+    def parameter_derivatives(self, model: ParametricModel, space: Any, mass: bool,
+                              subset: Sequence[int] | None = None, shapes: bool = True,
+                              chunk: int = 20000) -> tuple[np.ndarray, np.ndarray | None]:
         """Derivatives with respect to the relative parameters ``x`` of a
         :class:`~skfem_update.parameters.ParameterSpace` (``p = p0 (1 + x)``), from the element
         sensitivities of ``model`` (whose free-DOF K, M this linearization was built from).

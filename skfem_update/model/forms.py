@@ -6,10 +6,15 @@ exact without complex evaluation.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from skfem import BilinearForm
+
 __all__ = ["plane_stress_forms", "plate_forms", "solid_forms"]
 
 
-def plane_stress_forms(nu: float = 0.3, thickness: bool = False):
+def plane_stress_forms(nu: float = 0.3, thickness: bool = False) -> tuple[BilinearForm, BilinearForm]:
     """Plane-stress elasticity: (stiffness, mass) bilinear forms for a vector H1 basis.
 
     sigma = E / (1 + nu) eps + E nu / (1 - nu^2) tr(eps) I; mass rho u.v; both times ``w.t`` when
@@ -47,7 +52,7 @@ def plane_stress_forms(nu: float = 0.3, thickness: bool = False):
     return stiffness, mass
 
 
-def solid_forms(nu: float = 0.3):
+def solid_forms(nu: float = 0.3) -> tuple[BilinearForm, BilinearForm]:
     """3D isotropic elasticity: (stiffness, mass) for a vector H1 basis on a 3D mesh (any order).
 
     sigma = E / (1 + nu) eps + E nu / ((1 + nu)(1 - 2 nu)) tr(eps) I; mass rho u.v.
@@ -80,7 +85,7 @@ def solid_forms(nu: float = 0.3):
     return stiffness, mass
 
 
-def plate_forms(thickness: float, nu: float = 0.3):
+def plate_forms(thickness: float, nu: float = 0.3) -> tuple[BilinearForm, BilinearForm]:
     """Kirchhoff plate bending: (stiffness, mass) for a C1-type scalar basis (``ElementTriMorley``,
     ``ElementTriArgyris``), as in scikit-fem's plate-bending example.
 

@@ -24,6 +24,8 @@ The paper's structures (Sec. V) are files in this format: :mod:`skfem_update.gal
 from __future__ import annotations
 
 from pathlib import Path
+import os
+from typing import Any
 
 import numpy as np
 
@@ -55,7 +57,7 @@ def _constructor(kind):
     return {"truss2d": skeletal.truss2d, "frame2d": skeletal.frame2d, "frame3d": skeletal.frame3d}[kind]
 
 
-def write_skeletal(path, model: ParametricModel, file_format: str | None = None) -> Path:
+def write_skeletal(path: str | os.PathLike, model: ParametricModel, file_format: str | None = None) -> Path:
     """Write a skeletal model (truss2d, frame2d, frame3d) as a meshio mesh.
 
     Parameters
@@ -134,7 +136,8 @@ def _as_per_member(name, v, ne):
     return a
 
 
-def read_skeletal(path, kind: str | None = None, mass: str | None = None, **overrides) -> ParametricModel:
+def read_skeletal(path: str | os.PathLike, kind: str | None = None, mass: str | None = None,
+                  **overrides: Any) -> ParametricModel:
     """Read a skeletal model written by :func:`write_skeletal`, or any meshio line mesh.
 
     Parameters

@@ -13,9 +13,10 @@ Node i, DOF name d has full index ``i * ndpn + k(d)``.
 from __future__ import annotations
 
 from dataclasses import replace
-from typing import Sequence
+from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .parametric import DOF_NAMES, ParametricModel, Term, TermGroup, _check_values
 
@@ -170,7 +171,8 @@ def _mass_kind(mass):
     return mass
 
 
-def truss2d(nodes, members, E, A, rho, mass: str = "lumped", fixed=None) -> ParametricModel:
+def truss2d(nodes: ArrayLike, members: ArrayLike, E: ArrayLike, A: ArrayLike, rho: ArrayLike, mass: str = "lumped",
+            fixed: Iterable[int | tuple[int, str]] | None = None) -> ParametricModel:
     """A planar pin-jointed truss. Parameters ``"E"``, ``"A"`` (K and M), ``"rho"`` (M).
 
     Parameters
@@ -210,7 +212,9 @@ def truss2d(nodes, members, E, A, rho, mass: str = "lumped", fixed=None) -> Para
                   {"kind": "truss2d", "mass": mass, "lengths": L})
 
 
-def frame2d(nodes, members, E, A, I, rho, mass: str = "lumped", fixed=None) -> ParametricModel:  # noqa: E741
+def frame2d(nodes: ArrayLike, members: ArrayLike, E: ArrayLike, A: ArrayLike, I: ArrayLike,  # noqa: E741
+            rho: ArrayLike, mass: str = "lumped",
+            fixed: Iterable[int | tuple[int, str]] | None = None) -> ParametricModel:
     """A planar frame of Euler-Bernoulli beams; DOF ``ux, uy, rz``.
 
     Parameters ``"E"`` (K), ``"A"`` (K via EA, M via rho A), ``"I"`` (K), ``"rho"`` (M).
@@ -280,8 +284,9 @@ def _frame3d_axes(d, L, orientation):
     return np.stack([x, y, z], axis=1)   # rows: local axes in global components
 
 
-def frame3d(nodes, members, E, A, Iy, Iz, nu, rho, mass: str = "lumped", fixed=None,
-            orientation=None) -> ParametricModel:
+def frame3d(nodes: ArrayLike, members: ArrayLike, E: ArrayLike, A: ArrayLike, Iy: ArrayLike, Iz: ArrayLike,
+            nu: ArrayLike, rho: ArrayLike, mass: str = "lumped", fixed: Iterable[int | tuple[int, str]] | None = None,
+            orientation: ArrayLike | None = None) -> ParametricModel:
     """A space frame of Euler-Bernoulli beams; DOF ``ux, uy, uz, rx, ry, rz``.
 
     Torsion per Appendix A: ``gamma = E A^2 / (4 pi L (1 + nu))`` (GJ of a solid circular
@@ -337,7 +342,7 @@ def frame3d(nodes, members, E, A, Iy, Iz, nu, rho, mass: str = "lumped", fixed=N
                   {"kind": "frame3d", "mass": mass, "lengths": L, "orientation": R[:, 2].copy()})
 
 
-def spring_group(name: str, full_dofs: Sequence[int], k, param: str | None = None,
+def spring_group(name: str, full_dofs: Sequence[int], k: ArrayLike, param: str | None = None,
                  pairs: Sequence[tuple] | None = None) -> TermGroup:
     """Grounded springs at full DOF (or two-DOF springs between ``pairs``), parameter ``param``.
 
@@ -355,7 +360,7 @@ def spring_group(name: str, full_dofs: Sequence[int], k, param: str | None = Non
                                    base=base),))
 
 
-def mass_group(name: str, full_dofs: Sequence[Sequence[int]], m, param: str | None = None) -> TermGroup:
+def mass_group(name: str, full_dofs: Sequence[Sequence[int]], m: ArrayLike, param: str | None = None) -> TermGroup:
     """Lumped point masses: each row of ``full_dofs`` lists the translational DOF of one mass."""
     param = param or f"m_{name}"
     dofs = np.atleast_2d(np.asarray(full_dofs, dtype=np.int64))
@@ -365,7 +370,7 @@ def mass_group(name: str, full_dofs: Sequence[Sequence[int]], m, param: str | No
                                    base=base),))
 
 
-def with_joint_release(model: ParametricModel, node: int, element: int, k, param: str | None = None,
+def with_joint_release(model: ParametricModel, node: int, element: int, k: float, param: str | None = None,
                        name: str = "joint") -> ParametricModel:
     """A new model in which member ``element`` is joined to ``node`` by rotational springs.
 

@@ -9,11 +9,12 @@ it pay.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["bic", "bic_need"]
 
 
-def bic(rss, n: int, k, sigma2: float | None = None):
+def bic(rss: ArrayLike, n: int, k: ArrayLike, sigma2: float | None = None) -> float | np.ndarray:
     """The BIC of a fit with residual sum of squares ``rss`` (scalar or array), ``n`` residuals and
     ``k`` parameters; ``sigma2`` the known noise variance (None: estimated from ``rss``).
 
