@@ -27,6 +27,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +39,10 @@ from ..problem import UpdateProblem
 from ..progress import progress_bar
 from ..result import UpdateResult
 from .modal_force import ForceProblem, finish, gn_step, initial_history, start, state_at
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
+    from ..objective import ModalForceState
 
 __all__ = ["run", "greedy_loop", "round_trials", "COUNTERS"]
 
@@ -63,7 +68,7 @@ def run(problem: UpdateProblem, weights: np.ndarray) -> UpdateResult:
     return finish(fp, st, J0, history, "greedy", selected, converged, message)
 
 
-def greedy_loop(fp: ForceProblem, st, J0: float, history: list, bar) -> tuple:
+def greedy_loop(fp: ForceProblem, st: ModalForceState, J0: float, history: list, bar: tqdm | None) -> tuple:
     """Sparse selection on the modal force residuals: add the parameter with the largest
     linearized decrease (or a probed "member at its lower bound"), refit, swap; returns (state,
     selected parameters, converged, message).
@@ -285,7 +290,7 @@ def _probe_bounds(fp, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int =
     return None if chosen is None else (best[0], chosen)
 
 
-def round_trials(fp, st):
+def round_trials(fp: ForceProblem, st: ModalForceState) -> TrialObjectives | None:
     """The low-rank trial evaluator at ``st`` (one factorization per mode), or None when it cannot
     apply: only matrix-group parameters, or an augmented matrix that needed regularization."""
     return _trials_for(fp.objective, st)

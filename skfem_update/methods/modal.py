@@ -32,6 +32,8 @@ shift-invert Lanczos run gives all modes at once, it is not per-mode work.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Callable
+
 import numpy as np
 
 from ..objective import ModalPropertyResidual
@@ -39,10 +41,21 @@ from ..linalg.threads import limited_threads
 from ..optimize.solvers import levenberg_marquardt, projected_gains
 from ..weights import default_modal_weighting, modal_residual_weights
 
+if TYPE_CHECKING:
+    from dask.distributed import Client
+    from tqdm import tqdm
+    from ..data.modal import ModalData
+    from ..parameters import ParameterSpace
+    from ..problem import UpdateProblem
+    from ..result import UpdateResult
+
 __all__ = ["run", "fit_modal_properties"]
 
-def fit_modal_properties(ps, data, rows, lo, hi, mass, max_iter=50, tol=1e-10, shape_weight=1.0,
-                         bar=None, use_std=False, sparse=False, max_terms=None, scheduler=None, expired=None):
+def fit_modal_properties(ps: ParameterSpace, data: ModalData, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                         mass: bool, max_iter: int = 50, tol: float = 1e-10, shape_weight: float = 1.0,
+                         bar: tqdm | None = None, use_std: bool = False, sparse: bool = False,
+                         max_terms: int | None = None, scheduler: str | Client | None = None,
+                         expired: Callable[[], bool] | None = None) -> dict:
     """Bounded Levenberg-Marquardt (:func:`skfem_update.optimize.solvers.levenberg_marquardt`) on the
     modal-property residual (:class:`skfem_update.objective.ModalPropertyResidual`): all parameters,
     or a sparse greedy selection with ``sparse=True``. Returns a dict with x, history, converged,
@@ -192,7 +205,7 @@ def modal_weighting(problem) -> tuple:
     return False, 1.0 if sw is None else sw
 
 
-def run(problem):
+def run(problem: UpdateProblem) -> UpdateResult:
     """``method="modal"`` / ``"modal-greedy"``: the fit of frequencies and sensor shapes (bounded LM,
     exact Jacobian), with sparse selection and a BIC stop for "modal-greedy"."""
     from ..progress import progress_bar

@@ -11,9 +11,10 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..linalg.expansion import expand_modes
 from ..model.parametric import MatrixGroup
@@ -23,12 +24,16 @@ from ..problem import UpdateProblem
 from ..result import UpdateResult, cost_of, make_result
 from ..status import Stop, finalize
 
+if TYPE_CHECKING:
+    from dask.distributed import Client
+    from ..parameters import ParameterSpace
+
 __all__ = ["ForceProblem", "ScheduledForceResidual", "warn_in_process", "scale_groups", "start",
            "state_at", "gn_step", "gn_direction", "fix_scale",
            "finish", "initial_history"]
 
 
-def scale_groups(ps, mass: bool) -> list:
+def scale_groups(ps: ParameterSpace, mass: bool) -> list:
     """Index sets whose common scaling scales K and M together (the scale degeneracy)."""
     if not mass:
         return []
@@ -48,11 +53,11 @@ class ScheduledForceResidual(ModalForceResidual):
     matrix) is one task of :func:`~skfem_update.linalg.expansion.expand_modes`. With
     ``scheduler=None`` it is the plain objective (the same in-process loop)."""
 
-    def __init__(self, *args, scheduler=None, **kw):
+    def __init__(self, *args: Any, scheduler: str | Client | None = None, **kw: Any):
         super().__init__(*args, **kw)
         self.scheduler = scheduler
 
-    def state(self, x, want_Q=True) -> ModalForceState:
+    def state(self, x: ArrayLike, want_Q: bool = True) -> ModalForceState:
         if self.scheduler is None:
             return super().state(x, want_Q=want_Q)
         x = np.asarray(x, dtype=float)
@@ -65,7 +70,7 @@ class ScheduledForceResidual(ModalForceResidual):
                                           [e.Q for e in ex], self.mode_weights, time.perf_counter() - t0)
 
 
-def warn_in_process(scheduler, method: str, what: str) -> None:
+def warn_in_process(scheduler: str | Client | None, method: str, what: str) -> None:
     """Say (a ``UserWarning``) which part of ``method`` stays in this process although a scheduler
     was given, and why; nothing when ``scheduler`` is None. Called from a method's ``run`` (the
     warning points at the caller of ``update``)."""
@@ -86,11 +91,11 @@ class ForceProblem:
     expansion_seconds: float = 0.0
 
     @property
-    def ps(self):
+    def ps(self) -> ParameterSpace:
         return self.problem.space
 
     @property
-    def opts(self):
+    def opts(self) -> Any:
         return self.problem.options
 
     @property
@@ -119,7 +124,7 @@ def start(problem: UpdateProblem, weights: np.ndarray) -> tuple:
     return ForceProblem(problem, weights, obj, scale_groups(ps, mass)), st, st.J
 
 
-def state_at(fp: ForceProblem, x: np.ndarray):
+def state_at(fp: ForceProblem, x: np.ndarray) -> ModalForceState:
     """The state at ``x``: from low-rank updates of the round's base state when the greedy selection
     has one (``fp.trials``, exact to a backward error of 1e-9, no factorization), else a new
     expansion of every mode."""
@@ -130,7 +135,7 @@ def state_at(fp: ForceProblem, x: np.ndarray):
     return fp.objective.state(x)
 
 
-def gn_step(fp: ForceProblem, st, subset: np.ndarray) -> tuple:
+def gn_step(fp: ForceProblem, st: ModalForceState, subset: np.ndarray) -> tuple:
     """(state, dx, rank): one bounded, damped Gauss-Newton correction of ``subset`` (Eq. 25) with
     backtracking on the true (re-expanded) objective; every trial's expansion time is booked."""
     fp.expansion_seconds = 0.0
@@ -165,7 +170,7 @@ def _remove_scale_direction(fp: ForceProblem, A: np.ndarray, x: np.ndarray, subs
     return A
 
 
-def gn_direction(fp: ForceProblem, st, subset: np.ndarray) -> tuple:
+def gn_direction(fp: ForceProblem, st: ModalForceState, subset: np.ndarray) -> tuple:
     """(dx, rank): the bounded Gauss-Newton correction of ``subset`` from the state's system
     (Eq. 25: truncated SVD, an active set on the bounds, at most ``max_step``)."""
     A, g = fp.objective.system(st, subset)
@@ -202,7 +207,7 @@ def gn_direction(fp: ForceProblem, st, subset: np.ndarray) -> tuple:
     return dx, rank
 
 
-def fix_scale(fp: ForceProblem, st) -> tuple:
+def fix_scale(fp: ForceProblem, st: ModalForceState) -> tuple:
     """(state, x, scale factor): modal data fix (K, M) only up to a common factor; report the
     representative in which the median element of a K-and-M scaling set is unchanged."""
     x = st.x
@@ -218,7 +223,7 @@ def fix_scale(fp: ForceProblem, st) -> tuple:
     return st, x, scale_factor
 
 
-def finish(fp: ForceProblem, st, J0: float, history: list, label: str, selected: list, converged: bool,
+def finish(fp: ForceProblem, st: ModalForceState, J0: float, history: list, label: str, selected: list, converged: bool,
            message: str) -> UpdateResult:
     """The result and status of a modal-force update: scale fixed, mass-normalized expanded shapes,
     pairing after, cost."""
@@ -246,7 +251,7 @@ def stop_reason(problem: UpdateProblem, history: list, converged: bool, message:
     return "stalled" if stalled or message.startswith("stagnated") else "converged"
 
 
-def initial_history(st) -> list:
+def initial_history(st: ModalForceState) -> list:
     """The history's entry 0: the residual at the start."""
     return [dict(iteration=0, residual=np.sqrt(st.J), corrected=[], _x=np.zeros(st.x.size),
                  seconds={"expansion": st.seconds}, step=0.0)]

@@ -45,11 +45,15 @@ holds for a few singular directions at a time), but within the budget not to the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from ..optimize.selection import bic, bic_need
 from ..status import FLOOR, critical_chi2
+
+if TYPE_CHECKING:
+    from ..objective import Objective, Point
 
 __all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements"]
 
@@ -458,8 +462,9 @@ class Budget:
                 and c.get("eigensolutions", 0) + eigensolutions <= self.eigensolutions)
 
 
-def refine_partition(prob, fit: Fit, lo, hi, rule: StopRule, adj: MeshAdjacency, counters: dict,
-                     max_iter: int = 12, log=None, max_moves: int | None = None, budget: Budget | None = None):
+def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
+                     counters: dict, max_iter: int = 12, log: Callable[[Fit, int], None] | None = None,
+                     max_moves: int | None = None, budget: Budget | None = None) -> tuple[Fit, str]:
     """Move region boundaries element by element from ``fit`` until the misfit reaches its floor,
     no move pays ``rule``, ``max_iter`` passes, or the ``budget`` is spent (see module doc).
 
@@ -528,9 +533,10 @@ def _tsvd_step(W, s, Zt, r, u, lo_u, hi_u, rule, k_paid, radius=TRUST):
     return t[k] * D[:, k], float(pred[k]), k + 1
 
 
-def polish_elements(prob, fit: Fit, lo, hi, rule: StopRule, adj: MeshAdjacency, counters: dict, budget: Budget,
-                    rings: int = 1, max_iter: int = 8, log=None, measure: np.ndarray | None = None,
-                    ring_scale: float = 1.0):
+def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
+                    counters: dict, budget: Budget, rings: int = 1, max_iter: int = 8,
+                    log: Callable[[np.ndarray, float], None] | None = None, measure: np.ndarray | None = None,
+                    ring_scale: float = 1.0) -> tuple[np.ndarray, Point, str]:
     """Element-level Gauss-Newton inside the regions and ``rings`` facet rings around them
     (:meth:`MeshAdjacency.grow_facets`), with the regions' values as the prior.
 

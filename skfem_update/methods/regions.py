@@ -57,11 +57,19 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from ..optimize.solvers import projected_gains
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
+    from ..objective import ModalPropertyResidual
+    from ..problem import UpdateProblem
+    from ..result import UpdateResult
 
 __all__ = ["run", "connected_regions", "grow", "localize_regions", "region_dictionary", "share_inside"]
 
@@ -146,7 +154,7 @@ def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, ma
     return RegionDictionary(B=B, centres=np.array(centres), radii=np.array(radii), min_elements=min_elements)
 
 
-def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int = 0) -> list:
+def connected_regions(model: ParametricModel, change: np.ndarray, rtol: float = 0.05, group: int = 0) -> list:
     """Connected patches (through shared nodes) of elements whose |change| exceeds ``rtol`` x max.
 
     Returns a list of dicts (largest total |change| x size first) with keys ``elements`` (0-based),
@@ -176,7 +184,7 @@ def connected_regions(model, change: np.ndarray, rtol: float = 0.05, group: int 
     return out
 
 
-def grow(model, elements, rings: int = 1) -> np.ndarray:
+def grow(model: ParametricModel, elements: ArrayLike, rings: int = 1) -> np.ndarray:
     """``elements`` grown by ``rings`` layers of node-adjacent elements (sorted indices)."""
     sel = np.zeros(model.nelements, dtype=bool)
     sel[np.asarray(elements, dtype=np.int64)] = True
@@ -185,7 +193,7 @@ def grow(model, elements, rings: int = 1) -> np.ndarray:
     return np.flatnonzero(sel)
 
 
-def share_inside(model, change, elements, rings: int = 1) -> float:
+def share_inside(model: ParametricModel, change: ArrayLike, elements: ArrayLike, rings: int = 1) -> float:
     """Share of sum |change| inside ``elements`` grown by ``rings`` (0 for no change at all)."""
     change = np.abs(np.asarray(change, dtype=float))
     tot = change.sum()
@@ -347,11 +355,11 @@ def _exchange(st, need_fn, log):
             log([f"region {q}" for q in st.S])
 
 
-def localize_regions(prob, lo, hi, *, max_terms: int | None = None, polish_iter: int = 3, polish_tol: float = 0.1,
-                     refit_iter: int = 3, whitened: bool = False, dictionary: RegionDictionary | None = None,
-                     history=None, refine: bool = True, refine_iter: int = 12, floor: float = 1e-6,
-                     max_jacobians: int = 5, max_eigensolutions: int = 14, polish_rings: int = 1,
-                     polish_budget: tuple = (0, 4)) -> dict:
+def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray, *, max_terms: int | None = None,
+                     polish_iter: int = 3, polish_tol: float = 0.1, refit_iter: int = 3, whitened: bool = False,
+                     dictionary: RegionDictionary | None = None, history: list[dict] | None = None, refine: bool = True,
+                     refine_iter: int = 12, floor: float = 1e-6, max_jacobians: int = 5, max_eigensolutions: int = 14,
+                     polish_rings: int = 1, polish_budget: tuple = (0, 4)) -> dict:
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
     ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
@@ -618,7 +626,7 @@ def _polish(st, polish_iter, polish_tol, log):
 
 
 # ------------------------------------------------------------------ the method behind update()
-def run(problem):
+def run(problem: UpdateProblem) -> UpdateResult:
     """``method="regions"``: localization of compact regions from one linearization of the
     modal-property residual (frequencies and sensor shapes). With both measured standard deviations
     the misfit is a chi-square (known variance); without them the weights of

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,10 @@ from ..problem import UpdateProblem
 from ..progress import progress_bar
 from ..result import UpdateResult
 from .modal_force import ForceProblem, finish, gn_step, initial_history, start, warn_in_process
+
+if TYPE_CHECKING:
+    from tqdm import tqdm
+    from ..objective import ModalForceResidual, ModalForceState
 
 __all__ = ["run", "sbebe_loop", "zoom_set", "appendix_b_threshold", "at_bound_pushing", "ZOOM_READING"]
 
@@ -55,7 +60,7 @@ def run(problem: UpdateProblem, weights: np.ndarray, zoom: bool) -> UpdateResult
     return finish(fp, st, J0, history, "sbebe" + (" + zoom" if zoom else " (no zoom)"), [], converged, message)
 
 
-def sbebe_loop(fp: ForceProblem, st, J0: float, history: list, zoom: bool, bar) -> tuple:
+def sbebe_loop(fp: ForceProblem, st: ModalForceState, J0: float, history: list, zoom: bool, bar: tqdm | None) -> tuple:
     """The paper's staggered iterations: zoomed (or all) parameters, one bounded Gauss-Newton
     correction each (Eq. 25); returns (state, converged, message).
 
@@ -104,7 +109,8 @@ def sbebe_loop(fp: ForceProblem, st, J0: float, history: list, zoom: bool, bar) 
     return st, False, f"max_iter={max_iter} reached; residual {np.sqrt(st.J):.3e} (initial {np.sqrt(J0):.3e})"
 
 
-def at_bound_pushing(objective, st, subset, lo, hi):
+def at_bound_pushing(objective: ModalForceResidual, st: ModalForceState, subset: np.ndarray, lo: np.ndarray,
+                     hi: np.ndarray) -> np.ndarray:
     """Parameters sitting at a bound whose steepest-descent direction pushes further out."""
     x = st.x
     at_lo = x[subset] <= lo[subset] + 1e-14
@@ -122,7 +128,7 @@ def at_bound_pushing(objective, st, subset, lo, hi):
 ZOOM_READING = {"dofs": "rhs", "threshold": "global", "factor": "own_step", "persist": True, "step": "damped"}
 
 
-def zoom_set(fp: ForceProblem, st, shrink: float, prev_dx=None) -> tuple:
+def zoom_set(fp: ForceProblem, st: ModalForceState, shrink: float, prev_dx: np.ndarray | None = None) -> tuple:
     """(the parameters corrected at this iteration, the correction system at ``st``): paper Eq. 28-31
     with Appendix B thresholds.
 
