@@ -43,15 +43,20 @@ import abc
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable, Sequence
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from .correlation import CLOSE_RTOL, clusters, modes_needed, pair_modes
 from .linalg.expansion import expand_mode
 from .data.modal import ModalData
 from .model.parametric import ParametricModel, normalized_modes
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
+    from .parameters import ParameterSpace
 
 __all__ = ["Objective", "Point", "ModalForceResidual", "ModalForceState", "ModalPropertyResidual",
            "WhitenedModalMisfit", "CandidateMisfit", "modal_force_system", "modes_of", "UNPAIRED"]
@@ -82,7 +87,7 @@ class Objective(abc.ABC):
     ``n_factorizations`` state the cost actually paid; ``n_low_rank`` counts the evaluations
     taken from low-rank updates of kept factorizations instead (:mod:`skfem_update.linalg.lowrank`)."""
 
-    def __init__(self, space):
+    def __init__(self, space: ParameterSpace):
         self.ps = space
         self.n_eigensolutions = 0
         self.n_factorizations = 0
@@ -106,13 +111,13 @@ class Objective(abc.ABC):
         """Evaluate at ``x`` (modes tracked from ``near`` when given)."""
 
     @abc.abstractmethod
-    def jacobian_at(self, point: Point, cols=None):
+    def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> np.ndarray | sp.spmatrix | sp.sparray:
         """``d r / d x[cols]`` at an evaluated point (all parameters when ``cols`` is None)."""
 
     def residual(self, x: np.ndarray) -> np.ndarray:
         return self.at(np.asarray(x, dtype=float)).r
 
-    def jacobian(self, x: np.ndarray, cols=None):
+    def jacobian(self, x: np.ndarray, cols: ArrayLike | None = None) -> np.ndarray | sp.spmatrix | sp.sparray:
         return self.jacobian_at(self.at(np.asarray(x, dtype=float)), cols)
 
     def cost(self, x: np.ndarray) -> float:
@@ -124,7 +129,8 @@ class ModalForceState:
     """Everything SB-EBE needs at one x: expansions ``V`` (Eq. 15), modal force residuals ``R``,
     the bases ``Q`` of the correctable residual space, the objective ``J = sum (w_i ||R_i||)^2``."""
 
-    def __init__(self, ps, x, mass, data, rows, w2, scales, weights, want_Q=True):
+    def __init__(self, ps: ParameterSpace, x: np.ndarray, mass: bool, data: ModalData, rows: np.ndarray, w2: np.ndarray,
+                 scales: np.ndarray, weights: np.ndarray, want_Q: bool = True):
         self.x = x
         self.model = ps.model_at(x, mass)
         K, M = self.model.K(), self.model.M()
@@ -143,7 +149,8 @@ class ModalForceState:
         self.J = float(sum((weights[i] * np.linalg.norm(R[i])) ** 2 for i in range(len(w2))))
 
     @classmethod
-    def from_parts(cls, x, model, V, R, Q, weights, seconds=0.0) -> "ModalForceState":
+    def from_parts(cls, x: np.ndarray, model: ParametricModel, V: np.ndarray, R: Sequence[np.ndarray],
+                   Q: Sequence[np.ndarray | None], weights: np.ndarray, seconds: float = 0.0) -> "ModalForceState":
         """A state whose expansions were computed elsewhere (:mod:`skfem_update.linalg.lowrank`)."""
         st = cls.__new__(cls)
         st.x, st.model, st.V, st.R, st.Q, st.weights, st.seconds = x, model, V, R, Q, weights, seconds
@@ -151,7 +158,8 @@ class ModalForceState:
         return st
 
 
-def modal_force_system(ps, st, w2, mass, subset, projection):
+def modal_force_system(ps: ParameterSpace, st: ModalForceState, w2: np.ndarray, mass: bool, subset: np.ndarray,
+                       projection: bool) -> tuple[np.ndarray, np.ndarray]:
     """Weighted (reduced) sensitivity system ``A dx = -g`` of Eq. 13 / 24 for the parameters in
     ``subset``: ``A = [w_i Q_i^T B_i]``, ``g = [w_i Q_i^T R_i]`` (``projection``) or the unprojected
     ``[w_i B_i]``, ``[w_i R_i]`` (the paper)."""
@@ -178,7 +186,8 @@ class ModalForceResidual(Objective):
     :meth:`jacobian_at` is the staggered Jacobian (expansion held fixed), sparse ``[w_i B_i]``;
     :meth:`system` the (projected) correction system the paper's loop solves."""
 
-    def __init__(self, ps, data, rows, mass, weights, scales=None, projection=True):
+    def __init__(self, ps: ParameterSpace, data: ModalData, rows: np.ndarray, mass: bool, weights: ArrayLike,
+                 scales: np.ndarray | None = None, projection: bool = True):
         super().__init__(ps)
         self.data, self.rows, self.mass, self.projection = data, rows, mass, projection
         self.w2 = data.eigenvalues
@@ -190,7 +199,7 @@ class ModalForceResidual(Objective):
         n = self.ps.model.ndofs
         return np.repeat(self.mode_weights, n)
 
-    def state(self, x, want_Q=True) -> ModalForceState:
+    def state(self, x: np.ndarray, want_Q: bool = True) -> ModalForceState:
         """The expansions and residuals at ``x`` (one factorization per mode)."""
         st = ModalForceState(self.ps, x, self.mass, self.data, self.rows, self.w2, self.scales,
                              self.mode_weights, want_Q=want_Q)
@@ -201,21 +210,22 @@ class ModalForceResidual(Objective):
         r = np.concatenate([self.mode_weights[i] * st.R[i] for i in range(len(st.R))])
         return Point(x=st.x, r=r, model=st.model, shapes=st.V, state=st)
 
-    def at(self, x, near=None) -> Point:
+    def at(self, x: ArrayLike, near: Point | None = None) -> Point:
         return self.point(self.state(np.asarray(x, dtype=float)))
 
-    def jacobian_at(self, point, cols=None):
+    def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> sp.csr_matrix:
         cols = np.arange(self.size) if cols is None else np.asarray(cols, dtype=np.int64)
         Bs = self.ps.columns(point.model, point.shapes, self.w2, self.mass, cols)
         return sp.vstack([self.mode_weights[i] * B for i, B in enumerate(Bs)]).tocsr()
 
-    def system(self, st: ModalForceState, subset):
+    def system(self, st: ModalForceState, subset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(A, g)`` of :func:`modal_force_system` for this objective's settings."""
         return modal_force_system(self.ps, st, self.w2, self.mass, subset, self.projection)
 
 
 # ------------------------------------------------------------------ modal properties
-def paired_modes(f, V, data, rows, ref_full=None, M=None):
+def paired_modes(f: np.ndarray, V: np.ndarray, data: ModalData, rows: np.ndarray, ref_full: np.ndarray | None = None,
+                 M: sp.spmatrix | sp.sparray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Analytical partners (among the computed modes ``f``, ``V``) of the flexible measured modes:
     by MAC at the sensors (:func:`~skfem_update.correlation.pair_modes`), or, between iterations,
     by tracking the previous iterate's full shapes ``ref_full``
@@ -236,7 +246,8 @@ def paired_modes(f, V, data, rows, ref_full=None, M=None):
     return lam[j], V[:, j], j
 
 
-def modal_property_residual(lam_a, Vsel, data, rows, wf, ws):
+def modal_property_residual(lam_a: np.ndarray, Vsel: np.ndarray, data: ModalData, rows: np.ndarray, wf: np.ndarray,
+                            ws: np.ndarray) -> np.ndarray:
     """``[w_f (lam_a - lam_m) / lam_m, w_s (c psi_a - psi_m) / ||psi_m||]`` over the flexible modes
     (``c``: the best scale of the analytical sensor shape onto the measured one)."""
     flex = np.flatnonzero(data.frequencies_hz > 0)
@@ -259,7 +270,8 @@ class ModalPropertyResidual(Objective):
     Nelson-adjoint sensor-shape derivatives, one factorization per paired mode for all parameters
     at once (finite differences cost an eigen-solution per parameter)."""
 
-    def __init__(self, ps, data, rows, mass, wf, ws, k: int | None = None, scheduler=None):
+    def __init__(self, ps: ParameterSpace, data: ModalData, rows: np.ndarray, mass: bool, wf: np.ndarray,
+                 ws: np.ndarray, k: int | None = None, scheduler: str | Client | None = None):
         super().__init__(ps)
         self.data, self.rows, self.mass = data, rows, mass
         self.flex = np.flatnonzero(data.frequencies_hz > 0)
@@ -275,11 +287,11 @@ class ModalPropertyResidual(Objective):
         norms = np.linalg.norm(self.data.shapes, axis=0)
         return np.concatenate([self.wf[self.flex]] + [self.ws[:, i] / norms[i] for i in self.flex])
 
-    def at(self, x, near=None) -> Point:
+    def at(self, x: ArrayLike, near: Point | None = None) -> Point:
         x = np.asarray(x, dtype=float)
         return self.at_model(self.ps.model_at(x, self.mass), x, near)
 
-    def at_model(self, m, x, near=None) -> Point:
+    def at_model(self, m: ParametricModel, x: np.ndarray, near: Point | None = None) -> Point:
         """Evaluate the model ``m`` (built at ``x``)."""
         ref = None if near is None else near.shapes
         M = None if near is None else near.model.M()
@@ -300,7 +312,7 @@ class ModalPropertyResidual(Objective):
         r = modal_property_residual(lam, Vsel, self.data, self.rows, self.wf, self.ws)
         return Point(x=x, r=r, model=m, shapes=Vsel)
 
-    def jacobian_at(self, point, cols=None):
+    def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> np.ndarray:
         from .linalg.sensitivity import ModalLinearization
 
         model = point.model
@@ -349,7 +361,8 @@ class CandidateMisfit(Objective):
     #: point gets an infinite cost, so a solver rejects it instead of stopping
     ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
-    def __init__(self, misfit, build: Callable, n: int, derivatives: Callable | None = None, h=1e-6):
+    def __init__(self, misfit: WhitenedModalMisfit, build: Callable, n: int, derivatives: Callable | None = None,
+                 h: ArrayLike = 1e-6):
         super().__init__(None)
         self.misfit, self.build, self.n, self.derivatives = misfit, build, int(n), derivatives
         self.h = np.broadcast_to(np.asarray(h, dtype=float), (int(n),))
@@ -367,7 +380,7 @@ class CandidateMisfit(Objective):
         m = self.misfit
         return np.concatenate([np.r_[1.0 / m.sf[i], 1.0 / m.ss[:, i]] for i in range(m.r)])
 
-    def at(self, x, near=None) -> Point:
+    def at(self, x: ArrayLike, near: Point | None = None) -> Point:
         x = np.atleast_1d(np.asarray(x, dtype=float))
         self.n_eigensolutions += 1
         try:
@@ -379,7 +392,7 @@ class CandidateMisfit(Objective):
             return Point(x=x, r=np.full(n, np.inf), state=None)
         return Point(x=x, r=ev["res"], state=ev)
 
-    def jacobian_at(self, point, cols=None):
+    def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> np.ndarray:
         cols = np.arange(self.n) if cols is None else np.asarray(cols, dtype=np.int64)
         if self.derivatives is not None:
             dlam, dv = self.derivatives(point.x, point.state)
@@ -414,7 +427,8 @@ class CandidateMisfit(Objective):
 UNPAIRED = 1e6          # residual of a measured mode that no model mode pairs with (chi2 1e12)
 
 
-def modes_of(K, M, k, sigma):
+def modes_of(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: int,
+             sigma: float) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` lowest (frequencies_hz, mass-normalized shapes) of (K, M), as
     :meth:`ParametricModel.modes` returns them (dense up to 500 DOF, else shift-invert Lanczos at
     ``sigma``, a shift at the scale of the lowest measured eigenvalue, on a kept factorization)."""
@@ -472,7 +486,7 @@ class WhitenedModalMisfit:
         # scale of the lowest measured eigenvalue (fast convergence of the wanted modes)
         self.sigma = -0.25 * float((2 * np.pi * self.fm.min()) ** 2)
 
-    def block(self, i):
+    def block(self, i: int) -> slice:
         """Slice of mode i's entries in the residual vector."""
         n = 1 + self.ns
         return slice(i * n, (i + 1) * n)
@@ -488,10 +502,10 @@ class WhitenedModalMisfit:
                 out[j] = int(d)
         return out
 
-    def n_modes(self, model):
+    def n_modes(self, model: ParametricModel) -> int:
         return modes_needed(self.r + self.n_rigid_data, model.ndofs)
 
-    def evaluate(self, model) -> dict:
+    def evaluate(self, model: Any) -> dict:
         """Residual vector and per-mode quantities of ``model`` (pairing by MAC).
 
         ``model`` is a ParametricModel, a triple ``(K, M, base)`` of free-DOF matrices on the DOF of
@@ -512,7 +526,8 @@ class WhitenedModalMisfit:
                 f, V = modes_of(model.K(), model.M(), self.n_modes(model), self.sigma)
         return self.evaluate_modes(f, _sensor_values(V, rows), V=V, rows=rows)
 
-    def evaluate_modes(self, f, Vs, V=None, rows=None) -> dict:
+    def evaluate_modes(self, f: np.ndarray, Vs: np.ndarray, V: np.ndarray | None = None,
+                       rows: np.ndarray | None = None) -> dict:
         """:meth:`evaluate` from computed modes: frequencies ``f`` (Hz, ascending) and their sensor
         values ``Vs`` (n_sensors, k); ``V`` (full shapes) and ``rows`` are only passed through."""
         r = self.r
@@ -590,11 +605,11 @@ class WhitenedModalMisfit:
                     pair[i] = j
         return [sorted(G) for G in groups]
 
-    def per_mode(self, model):
+    def per_mode(self, model: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         e = self.evaluate(model)
         return e["chi"], e["ferr"], e["mac"]
 
-    def __call__(self, model: ParametricModel, detail: bool = False):
+    def __call__(self, model: ParametricModel, detail: bool = False) -> float | tuple[float, np.ndarray, np.ndarray]:
         e = self.evaluate(model)
         if detail:
             return e["chi2"], e["ferr"], e["mac"]

@@ -9,8 +9,6 @@ PKG = Path(__file__).resolve().parents[1] / "skfem_update"
 
 #: modules not annotated yet (being edited elsewhere); remove an entry once its module is annotated
 PENDING = {
-    "model/parametric.py",
-    "objective.py",
     "discovery/core.py",
     "discovery/fitting.py",
     "discovery/library.py",

@@ -29,11 +29,17 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from skfem import BilinearForm, CellBasis
+    from ..linalg.eigen import EigenState
 
 __all__ = [
     "DOF_NAMES",
@@ -52,7 +58,7 @@ DOF_NAMES = ("ux", "uy", "uz", "rx", "ry", "rz")
 class ModesNotConverged(RuntimeError):
     """The eigensolver did not converge; ``partial`` holds what it had."""
 
-    def __init__(self, msg, partial=None):
+    def __init__(self, msg: str, partial: tuple[np.ndarray, np.ndarray] | None = None):
         super().__init__(msg)
         self.partial = partial
 
@@ -232,7 +238,7 @@ class ElementGroup:
         """The entries of the group's K or M contribution, 1-D, in :meth:`coo_index`'s order."""
         return np.ascontiguousarray(self.local(which)).reshape(-1)
 
-    def coo(self, which: str):
+    def coo(self, which: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rows, cols, data) of the group's contribution to the full K or M."""
         r, c = np.broadcast_arrays(*self.coo_index(which))
         return r.reshape(-1), c.reshape(-1), self.coo_data(which)
@@ -249,7 +255,7 @@ class ElementGroup:
         Vl = V[self.dofs]
         return np.einsum("ear,ear->er", Vl, np.matmul(self.local(which), Vl))
 
-    def with_values(self, values: Mapping[str, np.ndarray], stiffness_only: bool = False):
+    def with_values(self, values: Mapping[str, np.ndarray], stiffness_only: bool = False) -> ElementGroup:
         """A new group with some parameter values replaced (M keeps old ones if stiffness_only)."""
         p = dict(self.params)
         m = dict(self.mass_params)
@@ -308,10 +314,10 @@ class TermGroup(ElementGroup):
     def _terms(self, which):
         return self.K_terms if which == "K" else self.M_terms
 
-    def enters(self, name):
+    def enters(self, name: str) -> frozenset:
         return frozenset(w for w in ("K", "M") if any(name in t.dcoef for t in self._terms(w)))
 
-    def local(self, which):
+    def local(self, which: str) -> np.ndarray:
         vals = self._vals(which)
         ne, nloc = self.dofs.shape
         out = np.zeros((ne, nloc, nloc))
@@ -319,7 +325,7 @@ class TermGroup(ElementGroup):
             out += np.asarray(t.coef(vals))[:, None, None] * t.base
         return out
 
-    def dlocal(self, which, name):
+    def dlocal(self, which: str, name: str) -> np.ndarray:
         vals = self._vals(which)
         ne, nloc = self.dofs.shape
         out = np.zeros((ne, nloc, nloc))
@@ -503,25 +509,25 @@ class FormGroup(ElementGroup):
         return self._evaluate(which, vals, None, complex_name, h).transpose(2, 1, 0)
 
     # ------------------------------------------------------------ interface
-    def enters(self, name):
+    def enters(self, name: str) -> frozenset:
         return frozenset(w for w, s in (("K", self.k_names), ("M", self.m_names)) if name in s)
 
-    def local(self, which):
+    def local(self, which: str) -> np.ndarray:
         return self._native(which).transpose(2, 1, 0)
 
-    def dlocal(self, which, name):
+    def dlocal(self, which: str, name: str) -> np.ndarray:
         if which not in self.enters(name):
             return np.zeros((self.nelements, self.nloc, self.nloc))
         return self._dnative(which, name).transpose(2, 1, 0)
 
-    def coo_index(self, which="K"):
+    def coo_index(self, which: str = "K") -> tuple[np.ndarray, np.ndarray]:
         d = self.dofs.T                                   # (nloc, ne); entry (j, i, e): row d[i, e], col d[j, e]
         return d[None, :, :], d[:, None, :]
 
-    def coo_data(self, which):
+    def coo_data(self, which: str) -> np.ndarray:
         return self._native(which).reshape(-1)
 
-    def products(self, which, name, V):
+    def products(self, which: str, name: str, V: np.ndarray) -> np.ndarray:
         Vl = V[self.dofs]
         if which not in self.enters(name):
             return np.zeros_like(Vl)
@@ -533,7 +539,7 @@ class FormGroup(ElementGroup):
         return np.matmul(self.dlocal(which, name), Vl)
 
     # ------------------------------------------------------------ new values
-    def with_values(self, values, stiffness_only: bool = False):
+    def with_values(self, values: Mapping[str, np.ndarray], stiffness_only: bool = False) -> FormGroup:
         """As :meth:`ElementGroup.with_values`; element matrices already evaluated are carried over
         where that is exact: unchanged if no parameter they depend on changed (M after an update of
         E), rescaled element by element for parameters they are linear in (K after E -> E'), and
@@ -610,13 +616,13 @@ class MatrixGroup(ElementGroup):
         object.__setattr__(self, "dofs", np.zeros((1, 0), dtype=np.int64))
 
     @property
-    def nelements(self):
+    def nelements(self) -> int:
         return 1
 
-    def enters(self, name):
+    def enters(self, name: str) -> frozenset:
         return frozenset(w for w, parts in (("K", self.K_parts), ("M", self.M_parts)) if name in parts)
 
-    def support(self, name) -> np.ndarray:
+    def support(self, name: str) -> np.ndarray:
         """Full-DOF indices touched by parameter ``name``."""
         rows = []
         for parts in (self.K_parts, self.M_parts):
@@ -634,18 +640,18 @@ class MatrixGroup(ElementGroup):
         return [(vals[k][0], sp.coo_matrix(X)) for k, X in parts.items()] + ([] if const is None else
                                                                              [(1.0, sp.coo_matrix(const))])
 
-    def coo_index(self, which="K"):
+    def coo_index(self, which: str = "K") -> tuple[np.ndarray, np.ndarray]:
         items = self._items(which)
         if not items:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         return (np.concatenate([X.row for _, X in items]).astype(np.int64),
                 np.concatenate([X.col for _, X in items]).astype(np.int64))
 
-    def coo_data(self, which):
+    def coo_data(self, which: str) -> np.ndarray:
         items = self._items(which)
         return np.concatenate([f * X.data for f, X in items]) if items else np.zeros(0)
 
-    def products_sparse(self, which, name, V):
+    def products_sparse(self, which: str, name: str, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(rows, values (len(rows), r)) of dX/df @ V for parameter ``name``."""
         parts = self.K_parts if which == "K" else self.M_parts
         rows = self.support(name)
@@ -653,7 +659,7 @@ class MatrixGroup(ElementGroup):
             return rows, np.zeros((rows.size, V.shape[1]))
         return rows, np.asarray(parts[name] @ V)[rows]
 
-    def element_energies(self, which, V):
+    def element_energies(self, which: str, V: np.ndarray) -> np.ndarray:
         raise NotImplementedError("use ParametricModel.element_energies")
 
 
@@ -862,7 +868,7 @@ class ParametricModel:
         return (f"ParametricModel({s['kind']}: {s['ndofs']} free DOF of {s['ndofs_full']}, {s['nelements']} "
                 f"elements, {len(s['groups'])} group(s); parameters {pars}{us})")
 
-    def with_parameters(self, stiffness_only: bool = False, **values) -> ParametricModel:
+    def with_parameters(self, stiffness_only: bool = False, **values: ArrayLike) -> ParametricModel:
         """A new model with parameter values replaced (scalar or one per element).
 
         ``stiffness_only=True`` changes the values used for K and keeps those used for M
@@ -994,7 +1000,7 @@ class ParametricModel:
         return float(r @ (self.M() @ r))
 
     # --------------------------------------------------------------- modes
-    def eigen_state(self):
+    def eigen_state(self) -> EigenState:
         """The :class:`~skfem_update.linalg.eigen.EigenState` of this model's family (shared with the
         models :meth:`with_parameters` makes): the kept shift-invert factorization and the last
         modes, which the next eigen-solution of the family starts from. ``release()`` frees it."""
@@ -1006,7 +1012,7 @@ class ParametricModel:
         return st
 
     def modes(self, k: int, sigma: float | None = None, dense_limit: int = 500, v0: np.ndarray | None = None,
-              start: np.ndarray | None = None):
+              start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` lowest natural frequencies (Hz) and mass-normalized mode shapes.
 
         Rigid-body modes are included (frequency ~0). Works when M is singular (massless
@@ -1124,9 +1130,11 @@ class ParametricModel:
 
     # ----------------------------------------------------------- constructors
     @classmethod
-    def from_forms(cls, basis, stiffness=None, mass=None, parameters=None, fixed_dofs=None,
-                   mass_parameters=None, name: str = "cells", units=None,
-                   dof_names: Mapping[str, str] | None = None, keep_basis: bool = True) -> ParametricModel:
+    def from_forms(cls, basis: CellBasis, stiffness: BilinearForm | None = None, mass: BilinearForm | None = None,
+                   parameters: Mapping[str, ArrayLike] | None = None, fixed_dofs: ArrayLike | None = None,
+                   mass_parameters: Mapping[str, ArrayLike] | None = None, name: str = "cells",
+                   units: str | Mapping[str, str] | None = None, dof_names: Mapping[str, str] | None = None,
+                   keep_basis: bool = True) -> ParametricModel:
         """A model from a scikit-fem basis and bilinear forms with per-element parameter fields.
 
         Parameters
@@ -1234,8 +1242,10 @@ class ParametricModel:
                    cell_type=_cell_type(mesh), meta=meta)
 
     @classmethod
-    def from_matrices(cls, stiffness_parts: Sequence, mass=None, mass_parts=None, names=None,
-                      mass_names=None, fixed_dofs=None, K0=None) -> ParametricModel:
+    def from_matrices(cls, stiffness_parts: Sequence, mass: sp.spmatrix | sp.sparray | None = None,
+                      mass_parts: Sequence | None = None, names: Sequence[str] | None = None,
+                      mass_names: Sequence[str] | None = None, fixed_dofs: ArrayLike | None = None,
+                      K0: sp.spmatrix | sp.sparray | None = None) -> ParametricModel:
         """A model from global matrices: ``K = K0 + sum_j (1 + a_j) K_j``, ``M = mass + sum_j (1 + b_j) M_j``.
 
         Parameters are the factors ``f_j = 1 + a_j`` (initially 1), named by ``names``
