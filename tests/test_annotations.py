@@ -9,12 +9,6 @@ PKG = Path(__file__).resolve().parents[1] / "skfem_update"
 
 #: modules not annotated yet (being edited elsewhere); remove an entry once its module is annotated
 PENDING = {
-    "discovery/core.py",
-    "discovery/fitting.py",
-    "discovery/library.py",
-    "discovery/linearize.py",
-    "discovery/naming.py",
-    "discovery/screening.py",
     "discovery/correlate.py",
     "discovery/effects.py",
     "discovery/geometry.py",

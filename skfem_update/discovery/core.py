@@ -38,7 +38,7 @@ import math
 import time
 import types
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -512,7 +512,7 @@ def _more_effects(cx, st):
         st.reset_model()
 
 
-def discover(model: ParametricModel, data: ModalData, **options) -> DiscoveryReport:
+def discover(model: ParametricModel, data: ModalData, **options: Any) -> DiscoveryReport:
     with single_thread_blas():
         return _discover(model, data, **options)
 

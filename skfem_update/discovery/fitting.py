@@ -8,8 +8,14 @@ the residual's slope points at it. Joint fits of several strengths use the same 
 from __future__ import annotations
 
 import warnings
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from ..objective import WhitenedModalMisfit
+    from .library import Candidate
 
 __all__ = ["Evaluator", "gauss_newton", "fit1d", "heldout"]
 
@@ -19,10 +25,10 @@ ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 class Evaluator:
     """Cached ``misfit.evaluate(build(x))`` on search variables ``x`` (tuples)."""
 
-    def __init__(self, misfit, make):
+    def __init__(self, misfit: WhitenedModalMisfit, make: Callable[[np.ndarray], Any]):
         self.misfit, self.make, self.cache, self.n = misfit, make, {}, 0
 
-    def __call__(self, x):
+    def __call__(self, x: ArrayLike) -> dict | None:
         key = tuple(round(float(v), 12) for v in np.atleast_1d(x))
         if key not in self.cache:
             try:
@@ -39,7 +45,8 @@ def _chi(e):
     return np.inf if e is None else e["chi2"]
 
 
-def gauss_newton(F, x0, lo, hi, max_iter=12, tol=1e-10):
+def gauss_newton(F: Callable[[np.ndarray], dict | None], x0: ArrayLike, lo: ArrayLike, hi: ArrayLike,
+                 max_iter: int = 12, tol: float = 1e-10) -> tuple[np.ndarray, dict | None, np.ndarray | None]:
     """Minimize ``|r(x)|^2`` over the box [lo, hi] from ``x0``; ``F(x)`` -> evaluate dict or None.
 
     Returns (x, e, J) with J the last finite-difference Jacobian (n_res, n) at x (or None)."""
@@ -98,7 +105,8 @@ def gauss_newton(F, x0, lo, hi, max_iter=12, tol=1e-10):
     return x, e, J
 
 
-def fit1d(cand, misfit, s_lin=None, n_grid=5, quick=False):
+def fit1d(cand: Candidate, misfit: WhitenedModalMisfit, s_lin: float | None = None, n_grid: int = 5,
+          quick: bool = False) -> dict:
     """Best strength of a candidate: dict(s, value, chi2, e, J, evaluations). ``quick``: Gauss-Newton
     from the linear prediction only (no grid; to compare many similar candidates, e.g. patches)."""
     F = Evaluator(misfit, lambda x: cand.evaluand(cand.value(float(x[0])), misfit))
@@ -144,7 +152,7 @@ def fit1d(cand, misfit, s_lin=None, n_grid=5, quick=False):
     return dict(s=s, value=cand.value(s), chi2=e["chi2"], e=e, J=J, evaluations=F.n)
 
 
-def heldout(cand, misfit, fit):
+def heldout(cand: Candidate, misfit: WhitenedModalMisfit, fit: dict) -> dict:
     """Leave-one-mode-out check: per flexible mode, the strength refitted without it (one linearized
     Gauss-Newton step from the full fit, then verified by one evaluation) and the predicted chi2 of the
     held-out mode. ``heldout`` sums those (PRESS in chi2 units)."""

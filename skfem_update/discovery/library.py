@@ -36,7 +36,7 @@ made only for the rows that are fitted. The nonlinear fits use a search variable
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import TYPE_CHECKING, Any, Callable, Iterable
 
 import numpy as np
 import scipy.sparse as sp
@@ -45,6 +45,11 @@ from ..model.parametric import FormGroup, MatrixGroup, ParametricModel, Term, Te
 from ..model.skeletal import mass_group, spring_group, with_joint_release
 from .geometry import (boundary_sets, consistent_matrix, element_adjacency, element_sizes, full_matrix,
                        joint_sites)
+
+if TYPE_CHECKING:
+    from ..objective import WhitenedModalMisfit
+    from .reanalysis import BasePoint, DenseRelease, ReducedFamily
+    from .reanalysis import Term as RTerm
 
 __all__ = ["Candidate", "LocalSet", "KINDS", "N_PARAMS", "LOG_KINDS", "EQUIVALENT", "library", "candidate_sets",
            "regional_candidate", "full_matrix", "element_adjacency", "element_sizes", "boundary_sets",
@@ -84,11 +89,11 @@ class Candidate:
     _family: object = field(default=None, repr=False)
 
     @property
-    def n_params(self):
+    def n_params(self) -> int:
         return N_PARAMS[self.kind]
 
     @property
-    def key(self):
+    def key(self) -> tuple:
         return (self.kind, tuple(self.location))
 
     @property
@@ -96,7 +101,7 @@ class Candidate:
         """Evaluated on a reduced family: exact-linear, or a release onto springs of a continuum."""
         return self.exact or (self.compliance and bool(self.released) and self.kind != "joint_flexibility")
 
-    def directions(self):
+    def directions(self) -> tuple[sp.spmatrix | sp.sparray | None, sp.spmatrix | sp.sparray | None]:
         """(dK, dM) on the base model's free DOF (sparse; from the local direction when not stored)."""
         if self.dK is None and self.dM is None and self.local is not None and self.base is not None:
             D, LK, LM = self.local
@@ -105,7 +110,7 @@ class Candidate:
             self.dM = None if LM is None else _local_sparse(D, LM, n)
         return self.dK, self.dM
 
-    def term(self):
+    def term(self) -> RTerm:
         """The :class:`~skfem_update.discovery.reanalysis.Term` of this candidate (reduced families)."""
         from .reanalysis import Term as RTerm
         if self.compliance:
@@ -115,7 +120,7 @@ class Candidate:
         dK, dM = self.directions()
         return RTerm(dK=dK, dM=dM, layers=int(self.meta.get("layers", 3)))
 
-    def family(self, misfit):
+    def family(self, misfit: WhitenedModalMisfit) -> ReducedFamily | DenseRelease:
         """Reduced family on ``point`` (built once); on a small model a release is solved exactly
         on its extended DOF (:class:`~.reanalysis.DenseRelease`)."""
         if self._family is None:
@@ -128,7 +133,7 @@ class Candidate:
                                       misfit.n_modes(self.base))
         return self._family
 
-    def evaluand(self, value, misfit=None):
+    def evaluand(self, value: float, misfit: WhitenedModalMisfit | None = None) -> Any:
         """What :meth:`Misfit.evaluate` takes: reduced modes (large models), ``(K, M, base)`` for
         exact-linear candidates of small models, else the built model."""
         if self.point is not None and misfit is not None and self.reducible and (
@@ -153,20 +158,20 @@ class Candidate:
             return (K, M, self.base)
         return self.build(value)
 
-    def value(self, s):
+    def value(self, s: float) -> float:
         return float(self.log_ref * 10.0 ** s) if self.log_ref is not None else float(s)
 
-    def var(self, value):
+    def var(self, value: float) -> float:
         """Search variable of a strength value."""
         if self.log_ref is not None:
             return float(np.log10(max(value, 1e-300) / self.log_ref))
         return float(value)
 
-    def t_of_s(self, s):
+    def t_of_s(self, s: float) -> float:
         v = self.value(s)
         return 1.0 / v if self.compliance else v
 
-    def s_of_t(self, t):
+    def s_of_t(self, t: float) -> float:
         """Search variable of a linear strength (clipped to the bounds)."""
         if self.n_params == 0:
             return 0.0
@@ -178,13 +183,13 @@ class Candidate:
             s = t
         return float(np.clip(s, self.lo, self.hi))
 
-    def t_bounds(self):
+    def t_bounds(self) -> tuple[float, float]:
         if self.n_params == 0:
             return -1.0, -1.0
         a, b = self.t_of_s(self.lo), self.t_of_s(self.hi)
         return (min(a, b), max(a, b))
 
-    def s_null(self):
+    def s_null(self) -> float:
         """Search variable at which the effect vanishes (or comes closest to it)."""
         if self.compliance:
             return self.hi
@@ -238,8 +243,8 @@ def _assemble_free(model, dofs, L):
 
 
 # ------------------------------------------------------------------ the library
-def candidate_sets(model: ParametricModel, kinds, suffix: str = "", with_directions: bool = True,
-                   only: set | None = None):
+def candidate_sets(model: ParametricModel, kinds: Iterable[str], suffix: str = "", with_directions: bool = True,
+                   only: set | None = None) -> tuple[list[Candidate], list[LocalSet]]:
     """(candidates, local sets): every candidate of ``kinds`` on ``model`` (``only``: these keys of
     boundary sets and joints, the others are not built). Point releases, masses, grounded springs and
     element changes come as :class:`LocalSet` s; boundary sets, joints, matrix parts and global
@@ -267,7 +272,7 @@ def candidate_sets(model: ParametricModel, kinds, suffix: str = "", with_directi
     return cands, [s for s in sets if s.size]
 
 
-def library(model: ParametricModel, kinds, suffix: str = "", with_directions: bool = True,
+def library(model: ParametricModel, kinds: Iterable[str], suffix: str = "", with_directions: bool = True,
             only: set | None = None) -> list:
     """Every candidate of ``kinds`` on ``model`` as :class:`Candidate` objects (all supports, free
     nodes, elements, boundary sets and frame joints); ``only`` restricts to candidate keys
@@ -515,7 +520,8 @@ def _matrix_parts(ctx, g):
     return out
 
 
-def regional_candidate(model, kind, elements, suffix="", point=None):
+def regional_candidate(model: ParametricModel, kind: str, elements: Iterable[int], suffix: str = "",
+                       point: BasePoint | None = None) -> Candidate:
     """E (rho) of ``elements`` times (1 + t); its direction is the sum of the elements' directions."""
     g = model.groups[0]
     el = np.asarray(sorted(int(e) for e in elements), dtype=np.int64)

@@ -8,14 +8,21 @@ sensor rows).
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from ..linalg.sensitivity import ModalLinearization
 
 __all__ = ["linearization"]
 
 
-def linearization(K, M, lam, Phi, rows, modes):
+def linearization(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, lam: ArrayLike, Phi: ArrayLike,
+                  rows: ArrayLike, modes: ArrayLike) -> ModalLinearization | _StandIn:
     """``ModalLinearization(K, M, lam, Phi, rows, modes)``: all computed modes (lam, Phi), derivatives of
     ``modes`` at the sensor rows (free-DOF sparse K, M; mass-normalized Phi)."""
     try:                                      # the lead's implementation (skfem_update.linalg.sensitivity)

@@ -1,7 +1,12 @@
 """An effect in plain words, with location and magnitude."""
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Sequence
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
 
 __all__ = ["describe", "short", "unit_names", "drawing"]
 
@@ -18,7 +23,7 @@ def _pct(x):
     return f"{p:+.2g} %"
 
 
-def unit_names(units):
+def unit_names(units: tuple[str, str] | None) -> tuple[str, str, str, str]:
     """(stiffness, rotational stiffness, mass, per-length suffix) unit strings ('' without units)."""
     if not units:
         return "", "", "", ""
@@ -26,7 +31,8 @@ def unit_names(units):
     return f" {force}/{length}", f" {force} {length}/rad", f" {force} s^2/{length}", f"/{length}"
 
 
-def describe(kind, loc, value, model, units, meta=None, elements=()):
+def describe(kind: str, loc: Sequence, value: float, model: ParametricModel, units: tuple[str, str] | None,
+             meta: dict | None = None, elements: Sequence[int] = ()) -> tuple[str, str]:
     """(description, units) of an effect."""
     meta = meta or {}
     ku, kru, mu, per = unit_names(units)
@@ -107,7 +113,7 @@ def _measure(model) -> str:
     return "area" if model.cell_type in ("triangle", "quad") else "volume"
 
 
-def short(kind, loc):
+def short(kind: str, loc: Sequence) -> str:
     """Compact label of a candidate for lists of runners-up."""
     if kind.startswith("regional"):
         return f"{kind} over {len(loc)} elements"
@@ -116,7 +122,7 @@ def short(kind, loc):
     return f"{kind} at {tuple(loc)}"
 
 
-def drawing(kind, loc, value, units, model) -> dict:
+def drawing(kind: str, loc: Sequence, value: float, units: tuple[str, str] | None, model: ParametricModel) -> dict:
     """Keyword arguments of :func:`skfem_update.reporting.viz.render_effect_map` for the continuum, joint and
     global kinds (region patch, boundary spring, joint spiral, global tint); ValueError otherwise."""
     loc = tuple(loc)

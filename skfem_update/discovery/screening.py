@@ -11,13 +11,21 @@ columns (a patch's J is the sum of its elements' J). Only the best few are then 
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..correlation import DEGENERATE_RTOL, clusters
 from ..linalg.sensitivity import ModalLinearization
 from .geometry import full_matrix
 from .reanalysis import SeriesLinearization
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
+    from ..objective import WhitenedModalMisfit
+    from .library import Candidate, LocalSet
+    from .reanalysis import BasePoint
 
 __all__ = ["linearization_at", "jacobians", "local_jacobian", "predict", "screen", "patch_penalty"]
 
@@ -25,7 +33,7 @@ __all__ = ["linearization_at", "jacobians", "local_jacobian", "predict", "screen
 KEEP_PER_SET = 24
 
 
-def linearization_at(point, ev):
+def linearization_at(point: BasePoint, ev: dict) -> ModalLinearization:
     """Eigenvalue and sensor-shape derivatives of the paired modes at a base point: exact (Nelson)
     on dense models, from the base point's one factorization on large ones (:mod:`.reanalysis`)."""
     pair = ev["pair"]
@@ -46,7 +54,9 @@ def _to_residual(misfit, ev, dl, ds):
     return dlam, dv
 
 
-def local_jacobian(lin, misfit, ev, D, LK, LM, released=None, weights=None, chunk: int = 4096):
+def local_jacobian(lin: ModalLinearization, misfit: WhitenedModalMisfit, ev: dict, D: np.ndarray, LK: np.ndarray | None,
+                   LM: np.ndarray | None, released: np.ndarray | None = None, weights: np.ndarray | None = None,
+                   chunk: int = 4096) -> np.ndarray:
     """Residual derivatives J (n_res, nc) of local directions: candidate c changes K by
     ``LK[c]`` and M by ``LM[c]`` on the free DOF ``D[c]`` (-1: none). ``released`` (nc,): the full
     DOF each candidate releases (a sensor there moves by ``-t b^T phi / w``), with ``weights``."""
@@ -113,7 +123,8 @@ def _released_sensors(model, misfit, ev, dv, released, weights):
         dv[jr, ok, c] = -b / weights[c]
 
 
-def jacobians(model, misfit, ev, cands, lin=None):
+def jacobians(model: ParametricModel, misfit: WhitenedModalMisfit, ev: dict, cands: Sequence[Candidate],
+              lin: ModalLinearization | None = None) -> np.ndarray:
     """Linearized residual derivative J (n_res, n_cand) of :class:`~.library.Candidate` s at ``model``
     (``ev``: the misfit evaluated at ``model`` with full shapes; ``lin``: its linearization, made
     from ``ev`` on a dense solve when not given)."""
@@ -188,7 +199,8 @@ def _point_of(model, ev):
     return p
 
 
-def predict(r0, J, tlo, thi, fixed_t=None):
+def predict(r0: np.ndarray, J: np.ndarray, tlo: ArrayLike, thi: ArrayLike,
+            fixed_t: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Best bounded t and the linearized chi2 for each column of J."""
     JJ = np.einsum("ij,ij->j", J, J)
     Jr = J.T @ r0
@@ -200,7 +212,7 @@ def predict(r0, J, tlo, thi, fixed_t=None):
     return t, chi
 
 
-def patch_penalty(size, ln, compact=False, shaped=False):
+def patch_penalty(size: int, ln: float, compact: bool = False, shaped: bool = False) -> float:
     """BIC penalty of a patch of ``size`` elements. A compact patch (a ball of elements, one per
     centre and size) pays two parameters: its strength and its size (like a point candidate's
     location, its centre is not counted). A patch whose shape was chosen from the data element by
@@ -212,7 +224,9 @@ def patch_penalty(size, ln, compact=False, shaped=False):
     return ln * (1.0 + math.log2(max(size, 1)))
 
 
-def screen(point, misfit, cands, sets, ev, lin, others=None, n_keep=KEEP_PER_SET):
+def screen(point: BasePoint, misfit: WhitenedModalMisfit, cands: Sequence[Candidate], sets: Sequence[LocalSet],
+           ev: dict, lin: ModalLinearization, others: np.ndarray | None = None,
+           n_keep: int = KEEP_PER_SET) -> tuple[list[dict], dict, np.ndarray]:
     """Linearized ranking: list of dict(cand, t, s_lin, chi_lin, bic_lin), best first; the element
     columns ``{kind: (J_el, set)}`` of the element sets (for patches and the words); the residual
     (projected off ``others``).
