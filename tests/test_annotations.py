@@ -8,15 +8,7 @@ import ast
 PKG = Path(__file__).resolve().parents[1] / "skfem_update"
 
 #: modules not annotated yet (being edited elsewhere); remove an entry once its module is annotated
-PENDING = {
-    "discovery/correlate.py",
-    "discovery/effects.py",
-    "discovery/geometry.py",
-    "discovery/reanalysis.py",
-    "discovery/regions.py",
-    "discovery/search.py",
-    "discovery/verdict.py",
-}
+PENDING: set = set()
 
 
 def _public_all(tree: ast.Module) -> set | None:

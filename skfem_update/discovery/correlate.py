@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 import warnings
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,10 +20,15 @@ from ..correlation import modes_needed
 from ..data.modal import ModalData
 from .reanalysis import DENSE_LIMIT
 
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
+    from ..result import UpdateResult
+    from .reanalysis import BasePoint
+
 __all__ = ["labelled", "usable", "correlation", "node_residuals"]
 
 
-def labelled(data: ModalData, model) -> ModalData:
+def labelled(data: ModalData, model: ParametricModel) -> ModalData:
     """``data`` with integer sensor DOF (free-DOF indices of ``model``) replaced by ``(node, dof)`` labels.
 
     Integer DOF name a free DOF of one particular model: once a support is released the free DOF
@@ -45,7 +51,7 @@ def labelled(data: ModalData, model) -> ModalData:
     return dataclasses.replace(data, dofs=tuple(out))
 
 
-def usable(data: ModalData, model) -> ModalData:
+def usable(data: ModalData, model: ParametricModel) -> ModalData:
     """``data`` without the sensors on DOF that ``model`` fixes (the expansion cannot place them)."""
     keep = [j for j, d in enumerate(data.dofs) if not (isinstance(d, tuple) and model.fixed[model.full_dof(*d)])]
     return data if len(keep) == len(data.dofs) else data.select_dofs(keep)
@@ -58,7 +64,7 @@ def _kpar(model):
     return kpar
 
 
-def correlation(model, data: ModalData, point=None):
+def correlation(model: ParametricModel, data: ModalData, point: BasePoint | None = None) -> UpdateResult:
     """UpdateResult of ``model`` against ``data`` with no change (before = after). ``point``: a base
     point of ``model`` whose modes are reused (large models)."""
     from ..updating import update
@@ -95,7 +101,8 @@ def _modal_correlation(model, data, point):
         before=cmp, after=cmp, message="correlation: the model's paired modes (no expansion on large models)")
 
 
-def node_residuals(model, res=None, J_el=None, r0=None) -> np.ndarray:
+def node_residuals(model: ParametricModel, res: UpdateResult | None = None, J_el: np.ndarray | None = None,
+                   r0: np.ndarray | None = None) -> np.ndarray:
     """Where the residual concentrates, per node. From the expanded shapes of a correlation (the modal
     force residual ``(K - lam M) v / lam`` of each measured mode, each mode's pattern counting
     once) when they are the paper's expansion; else from the element columns ``J_el`` of the

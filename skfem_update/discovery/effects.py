@@ -9,6 +9,8 @@ model itself.
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Sequence
+
 import numpy as np
 
 from ..objective import CandidateMisfit
@@ -20,13 +22,20 @@ from .reanalysis import BasePoint, family
 from .screening import jacobians, linearization_at
 from .search import explain, penalty
 
+if TYPE_CHECKING:
+    from ..linalg.sensitivity import ModalLinearization
+    from ..model.parametric import ParametricModel
+    from .core import _Context, _State
+    from .library import Candidate
+
 __all__ = ["rebuild", "compose", "joint_fit", "effect_columns", "further_effects", "exchange", "eliminate",
            "point_at"]
 
 ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
 
-def rebuild(base, kind, location, suffix, elements=(), point=None, directions=True):
+def rebuild(base: ParametricModel, kind: str, location: Sequence, suffix: str, elements: Sequence[int] = (),
+            point: BasePoint | None = None, directions: bool = True) -> Candidate:
     """The candidate ``(kind, location)`` on ``base`` (with its directions unless ``directions`` is
     False: building the model needs none)."""
     if kind.startswith("regional"):
@@ -38,7 +47,8 @@ def rebuild(base, kind, location, suffix, elements=(), point=None, directions=Tr
     return cs[0]
 
 
-def compose(model, keys, values):
+def compose(model: ParametricModel, keys: Sequence[tuple],
+            values: Sequence[float]) -> tuple[ParametricModel, list[Candidate]]:
     """``model`` with effects ``keys`` ((kind, location, suffix, elements)) at strengths ``values``."""
     m, cs = model, []
     for (kind, loc, sfx, els), v in zip(keys, values):
@@ -48,7 +58,7 @@ def compose(model, keys, values):
     return m, cs
 
 
-def point_at(cx, model):
+def point_at(cx: _Context, model: ParametricModel) -> tuple[BasePoint, dict]:
     """A base point of ``model`` and the misfit evaluated on its modes."""
     p = BasePoint(model, cx.misfit.n_modes(model), cx.misfit.sigma)
     cx.all_points.append(p)
@@ -75,7 +85,8 @@ def _joint_make(cx, keys):
     return lambda values: compose(model, keys, values)[0]
 
 
-def joint_fit(cx, keys, values, max_iter=10):
+def joint_fit(cx: _Context, keys: Sequence[tuple], values: Sequence[float],
+              max_iter: int = 10) -> tuple[float, list, dict | None]:
     """Levenberg-Marquardt on all strengths together (search variables of each effect). Returns
     (chi2, values, evaluate dict)."""
     model, misfit = cx.model, cx.misfit
@@ -104,7 +115,8 @@ def joint_fit(cx, keys, values, max_iter=10):
     return float(p.state["chi2"]), vals_of(p.x), p.state
 
 
-def effect_columns(cx, point, ev, lin, keys, values):
+def effect_columns(cx: _Context, point: BasePoint, ev: dict, lin: ModalLinearization, keys: Sequence[tuple],
+                   values: Sequence[float]) -> np.ndarray | None:
     """Residual derivatives (n_res, m) at ``point`` (the model with the effects ``keys``) along each
     effect's own parameter: the screening of a further effect projects them out (their strengths
     stay free). Directions from the composed model's parameter groups; only their span matters."""
@@ -142,7 +154,7 @@ def _parameter_direction(cur, c):
     return None
 
 
-def further_effects(cx, st):
+def further_effects(cx: _Context, st: _State) -> None:
     """Further effects while the misfit is beyond the noise: screen again on the model with the
     effects so far (``st``, changed in place), refit all strengths jointly; add one when it lowers
     the BIC by ``min_evidence`` and its held-out misfit is below the current one."""
@@ -208,7 +220,7 @@ def _best_joint(cx, st, pairs, sfx):
     return best
 
 
-def exchange(cx, st):
+def exchange(cx: _Context, st: _State) -> str:
     """Exchange passes: replace each effect by the best candidate screened with the other effects in
     place (a first effect fitted alone absorbs part of the second one); a replacement is kept when
     the joint BIC is lower by ``min_evidence``."""
@@ -262,7 +274,7 @@ def _best_replacement(cx, keys, values, i, sfx, pairs, pen_old, pen_i):
     return best
 
 
-def eliminate(cx, st):
+def eliminate(cx: _Context, st: _State) -> str:
     """Backward elimination: drop an effect when the others, refitted without it, have a lower BIC."""
     note = []
     keys, values, chi1, rows = st.keys, st.values, st.chi1, st.chosen

@@ -6,16 +6,22 @@ is a sparse matrix (elements sharing a node), so the helpers scale to 1e5 elemen
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Iterable
+
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from ..model.parametric import FormGroup, TermGroup
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
 
 __all__ = ["full_matrix", "element_graph", "element_adjacency", "element_sizes", "element_centroids",
            "boundary_sets", "joint_sites", "connected", "components", "inside_patch", "patch_centre"]
 
 
-def full_matrix(model, which: str) -> sp.csr_matrix:
+def full_matrix(model: ParametricModel, which: str) -> sp.csr_matrix:
     """K or M on all DOF (fixed ones included)."""
     key = ("full", which)
     if key in model._cache:
@@ -31,7 +37,7 @@ def full_matrix(model, which: str) -> sp.csr_matrix:
     return X
 
 
-def element_graph(model) -> sp.csr_matrix:
+def element_graph(model: ParametricModel) -> sp.csr_matrix:
     """Boolean element adjacency (elements sharing a node, no self loops) of the main group's cells."""
     key = ("element_graph",)
     if key not in model._cache:
@@ -47,13 +53,13 @@ def element_graph(model) -> sp.csr_matrix:
     return model._cache[key]
 
 
-def element_adjacency(model) -> list:
+def element_adjacency(model: ParametricModel) -> list:
     """Elements sharing a node with each element (main group's cells), as sorted lists."""
     A = element_graph(model)
     return [A.indices[A.indptr[e]:A.indptr[e + 1]].tolist() for e in range(A.shape[0])]
 
 
-def element_sizes(model) -> np.ndarray:
+def element_sizes(model: ParametricModel) -> np.ndarray:
     """Length / area / volume of every element of the main group (1 where unknown)."""
     if model.points is None or model.cells is None:
         return np.ones(model.groups[0].nelements)
@@ -69,7 +75,7 @@ def element_sizes(model) -> np.ndarray:
     return np.ones(C.shape[0])
 
 
-def element_centroids(model) -> np.ndarray:
+def element_centroids(model: ParametricModel) -> np.ndarray:
     """Centroids (vertex means) of the main group's cells (cached)."""
     key = "centroids"
     if key not in model._cache:
@@ -78,7 +84,7 @@ def element_centroids(model) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ patches
-def components(model, elements) -> list:
+def components(model: ParametricModel, elements: Iterable[int]) -> list:
     """Connected components (through shared nodes) of a set of elements: list of sorted arrays."""
     from scipy.sparse.csgraph import connected_components
     els = np.asarray(sorted(int(e) for e in elements), dtype=np.int64)
@@ -89,12 +95,12 @@ def components(model, elements) -> list:
     return [els[lab == i] for i in range(n)]
 
 
-def connected(model, elements) -> bool:
+def connected(model: ParametricModel, elements: Iterable[int]) -> bool:
     """Whether the elements form one patch (connected through shared nodes)."""
     return len(components(model, elements)) <= 1
 
 
-def inside_patch(model, elements, point, tol: float = 1e-9) -> bool:
+def inside_patch(model: ParametricModel, elements: ArrayLike, point: ArrayLike, tol: float = 1e-9) -> bool:
     """Whether ``point`` lies in (or on the boundary of) one of the cells ``elements``."""
     P, C = np.asarray(model.points, float), np.asarray(model.cells)[np.asarray(elements, dtype=np.int64)]
     x = np.asarray(point, float)
@@ -115,7 +121,7 @@ def inside_patch(model, elements, point, tol: float = 1e-9) -> bool:
     return bool(np.any(np.all(bary >= -tol, axis=1)))
 
 
-def patch_centre(model, elements):
+def patch_centre(model: ParametricModel, elements: Iterable[int]) -> tuple[np.ndarray, bool]:
     """(centre, is_centroid): the volume-weighted centroid of a patch when it lies inside the patch,
     else the centroid of the patch element nearest to it (a point of the patch)."""
     els = np.asarray(sorted(int(e) for e in elements), dtype=np.int64)
@@ -128,7 +134,7 @@ def patch_centre(model, elements):
 
 
 # ------------------------------------------------------------------ boundary facet sets
-def boundary_sets(model):
+def boundary_sets(model: ParametricModel) -> list[dict]:
     """Plane boundary facet sets of a continuum model: list of dict(nodes, weights, normal, where,
     length, facets).
 
@@ -221,7 +227,7 @@ def consistent_matrix(bs) -> sp.csr_matrix:
 
 
 # ------------------------------------------------------------------ frames
-def joint_sites(model) -> list:
+def joint_sites(model: ParametricModel) -> list:
     """(node, element) of every joint a frame's members can be released at: nodes with free
     rotations where two or more members of the main group meet (one site per member; at a node of
     exactly two members releasing either is the same effect, so only the first is listed)."""

@@ -37,13 +37,20 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Iterable, Sequence
 
 import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from ..objective import modes_of
 from ..linalg.sensitivity import ModalLinearization
+
+if TYPE_CHECKING:
+    from dask.distributed import Client
+    from ..model.parametric import ParametricModel
+    from .library import Candidate
 
 __all__ = ["BasePoint", "SeriesLinearization", "ReducedFamily", "ReducedModes", "DenseRelease", "BuiltLinear",
            "DENSE_LIMIT", "deterministic_start", "family"]
@@ -74,7 +81,7 @@ class BasePoint:
     factorization of ``A = K - sigma M``. ``dense`` models (<= :data:`DENSE_LIMIT` DOF) keep no
     factorization: their candidates are evaluated exactly."""
 
-    def __init__(self, model, k: int, sigma: float):
+    def __init__(self, model: ParametricModel, k: int, sigma: float):
         self.model = model
         self.K, self.M = model.K().tocsc(), model.M().tocsc()
         self.n = self.K.shape[0]
@@ -91,7 +98,7 @@ class BasePoint:
             self.f, self.V = _eigs(self.K, self.M, self.k, self.sigma, self.F)
         self.lam = (2 * np.pi * self.f) ** 2
 
-    def solve(self, B) -> np.ndarray:
+    def solve(self, B: ArrayLike) -> np.ndarray:
         """``A^-1 B`` on the kept factorization (dense ``B``, (n,) or (n, m))."""
         B = np.asarray(B, dtype=float)
         if B.ndim == 2 and B.shape[1] == 0:
@@ -101,11 +108,11 @@ class BasePoint:
             return sla.solve((self.K - self.sigma * self.M).toarray(), B, assume_a="pos")
         return np.asarray(self.F.solve(B)).reshape(B.shape)
 
-    def project(self, X) -> np.ndarray:
+    def project(self, X: np.ndarray) -> np.ndarray:
         """``X`` with its components along the kept modes removed (``(I - Phi Phi^T M) X``)."""
         return X - self.V @ (self.V.T @ (self.M @ X))
 
-    def constraint_modes(self, model, full_dofs) -> np.ndarray:
+    def constraint_modes(self, model: ParametricModel, full_dofs: Sequence[int]) -> np.ndarray:
         """``-A^-1 (K_fr - sigma M_fr)`` for fixed full DOF ``full_dofs`` of ``model`` (cached per DOF)."""
         from .library import full_matrix
         need = [int(j) for j in full_dofs if int(j) not in self._psi]
@@ -118,7 +125,7 @@ class BasePoint:
                 self._psi[j] = X[:, a]
         return np.column_stack([self._psi[int(j)] for j in full_dofs])
 
-    def free_factorization(self):
+    def free_factorization(self) -> None:
         if self.F is not None:
             self.F.free()
             self.F = None
@@ -159,14 +166,14 @@ class SeriesLinearization(ModalLinearization):
     base point's one factorization (module doc): same interface and eigenvalue derivatives, shape
     derivatives to the series' tolerance ``tol`` (relative, of the flexibility of the modes not kept)."""
 
-    def __init__(self, base: BasePoint, rows, modes, tol: float = 1e-4, max_terms: int = 8):
+    def __init__(self, base: BasePoint, rows: ArrayLike, modes: ArrayLike, tol: float = 1e-4, max_terms: int = 8):
         super().__init__(base.K, base.M, base.lam, base.V, rows, modes)
         self.base = base
         self.tol = float(tol)
         self.max_terms = int(max_terms)
         self.n_terms = 0
 
-    def adjoints(self, which=None, scheduler=None) -> None:
+    def adjoints(self, which: Iterable[int] | None = None, scheduler: str | Client | None = None) -> None:
         which = range(self.modes.size) if which is None else which
         todo = [int(self.modes[a]) for a in which if int(self.modes[a]) not in self._W]
         if not todo:
@@ -222,7 +229,7 @@ class ReducedFamily:
     k: int
     parts: list = field(default_factory=list)     # the term builders (for joint families)
 
-    def modes(self, values) -> ReducedModes:
+    def modes(self, values: ArrayLike) -> ReducedModes:
         f, Y = self._solve(values)
         return ReducedModes(f=f, Vs=self.Ts @ Y)
 
@@ -265,7 +272,7 @@ class DenseRelease:
     """A release onto springs ``K_ext(k) = K_ext(0) + k S`` of a small model, solved exactly on the
     extended DOF (free DOF, then the released ones) without building a model per trial stiffness."""
 
-    def __init__(self, model, term, sensor_dofs, n_modes, sigma):
+    def __init__(self, model: ParametricModel, term: Term, sensor_dofs: Sequence, n_modes: int, sigma: float):
         rel = [int(j) for j in term.released]
         self.K0, self.M = _extended(None, model, rel)
         n = model.ndofs
@@ -275,7 +282,7 @@ class DenseRelease:
         self.rows = _extended_rows(model, sensor_dofs, rel)
         self.k, self.sigma = min(int(n_modes), self.K0.shape[0]), float(sigma)
 
-    def modes(self, values) -> ReducedModes:
+    def modes(self, values: ArrayLike) -> ReducedModes:
         f, V = modes_of(self.K0 + float(np.atleast_1d(values)[0]) * self.S, self.M, self.k, self.sigma)
         return ReducedModes(f=f, Vs=np.where((self.rows >= 0)[:, None], V[np.maximum(self.rows, 0)], 0.0))
 
@@ -285,7 +292,7 @@ class BuiltLinear:
     joint's): built once at ``v1``; ``K(v) = K(v1) + (v - v1) dK/dv`` with ``dK/dv`` from the
     parameter's element group, solved exactly (small models) without a build per trial."""
 
-    def __init__(self, cand, v1, sensor_dofs, n_modes, sigma):
+    def __init__(self, cand: Candidate, v1: float, sensor_dofs: Sequence, n_modes: int, sigma: float):
         m1 = cand.build(v1)
         g = next(g for g in m1.groups if cand.param in g.params)
         L = g.dlocal("K", cand.param)
@@ -298,13 +305,14 @@ class BuiltLinear:
                               for dd in sensor_dofs], dtype=np.int64)
         self.k, self.sigma = min(int(n_modes), m1.ndofs), float(sigma)
 
-    def modes(self, values) -> ReducedModes:
+    def modes(self, values: ArrayLike) -> ReducedModes:
         v = float(np.atleast_1d(values)[0])
         f, V = modes_of(self.K1 + (v - self.v1) * self.D, self.M, self.k, self.sigma)
         return ReducedModes(f=f, Vs=np.where((self.rows >= 0)[:, None], V[np.maximum(self.rows, 0)], 0.0))
 
 
-def family(base: BasePoint, model, terms, sensor_dofs, n_modes: int) -> ReducedFamily:
+def family(base: BasePoint, model: ParametricModel, terms: Sequence[Term], sensor_dofs: Sequence,
+           n_modes: int) -> ReducedFamily:
     """The :class:`ReducedFamily` of ``terms`` on ``base`` (``model``: the base model, for the
     full-DOF matrices of releases and the sensor labels)."""
     n = base.n

@@ -13,13 +13,21 @@ dictionary for ``update``; discovery keeps its own, with seed balls and the disc
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Callable, Iterable, Sequence
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from .geometry import components, element_centroids, element_graph, element_sizes
 from .library import regional_candidate
 from .screening import patch_penalty, predict
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
+    from ..objective import WhitenedModalMisfit
+    from .library import Candidate, LocalSet
+    from .reanalysis import BasePoint
 
 __all__ = ["Balls", "screen_balls", "search_patches", "refine_patch", "overlap"]
 
@@ -36,7 +44,7 @@ class Balls:
     """Balls of elements: the ``q`` elements whose centroids are nearest to a point, for sizes ``q``
     on a sqrt(2) ladder from ``max(2, n / 2000)`` to a quarter of the model."""
 
-    def __init__(self, model, max_fraction: float = 0.25, scale=None):
+    def __init__(self, model: ParametricModel, max_fraction: float = 0.25, scale: ArrayLike | None = None):
         from scipy.spatial import cKDTree
         self.c = element_centroids(model)
         self.scale = None if scale is None else np.asarray(scale, dtype=float)
@@ -51,21 +59,21 @@ class Balls:
         self.unit = {1: 2.0, 2: np.pi, 3: 4.0 * np.pi / 3.0}[max(1, min(self.d_eff, 3))]
         self.tree = cKDTree(self.c)
 
-    def JT(self, J) -> np.ndarray:
+    def JT(self, J: np.ndarray) -> np.ndarray:
         """``J`` transposed, C-contiguous (for :func:`_sums`), kept for the last ``J`` seen."""
         if getattr(self, "_jt", (None,))[0] is not J:
             self._jt = (J, np.ascontiguousarray(J.T))
         return self._jt[1]
 
-    def radius(self, q) -> float:
+    def radius(self, q: int) -> float:
         return float((q / self.ne * self.vol / self.unit) ** (1.0 / self.d_eff))
 
-    def members(self, centres, q) -> np.ndarray:
+    def members(self, centres: ArrayLike, q: int) -> np.ndarray:
         """(n_centres, q) element indices of the balls of size ``q`` at ``centres``."""
         _, idx = self.tree.query(np.atleast_2d(centres), k=min(int(q), self.ne))
         return np.asarray(idx, dtype=np.int64).reshape(len(np.atleast_2d(centres)), -1)
 
-    def grid(self, q, spacing) -> np.ndarray:
+    def grid(self, q: int, spacing: float) -> np.ndarray:
         """Centres on a grid of spacing ``spacing`` x the radius: the middles of the cells that hold a centroid."""
         h = spacing * self.radius(q)
         cell = np.unique(np.floor((self.c - self.lo) / h).astype(np.int64), axis=0)
@@ -80,7 +88,8 @@ def _sums(JT, idx):
     return np.asarray(B @ JT).T
 
 
-def screen_balls(balls, J, r0, lo, hi, seeds=(), n_top: int = 3):
+def screen_balls(balls: Balls, J: np.ndarray, r0: np.ndarray, lo: ArrayLike, hi: ArrayLike, seeds: Sequence[int] = (),
+                 n_top: int = 3) -> list[tuple]:
     """Linear screening of every ball (centres on a grid at half the radius -- 0.75 of it above 20,000
     elements; every element centroid while size x elements <= 5e5 -- and the seed elements'
     centroids): the ``n_top`` best of each size at distinct places (centres more than 1.5 radii
@@ -121,8 +130,10 @@ def _seeds(J, r0, tlo, thi, extra, n_seeds):
     return out + [int(e) for e in extra if int(e) not in out and 0 <= int(e) < J.shape[1]]
 
 
-def search_patches(point, misfit, kind, Jset, r0, ln, fit1d, seed_elements=(), n_seeds=4, flattened=False,
-                   stop=None):
+def search_patches(point: BasePoint, misfit: WhitenedModalMisfit, kind: str, Jset: tuple[np.ndarray, LocalSet],
+                   r0: np.ndarray, ln: float, fit1d: Callable[..., dict], seed_elements: Iterable[int] = (),
+                   n_seeds: int = 4, flattened: bool = False,
+                   stop: Callable[[], bool] | None = None) -> list[tuple[Candidate, dict, float]]:
     """Fitted balls of ``kind`` from the element columns ``Jset = (J_el, element LocalSet)``.
 
     1. every ball (:func:`screen_balls`) is screened linearly; the three best places of each size
@@ -263,8 +274,10 @@ def _local_search(balls, J, r0, centre, q, lo, hi, max_steps: int = 40):
 
 
 # ------------------------------------------------------------------ refinement
-def refine_patch(point, misfit, cand, fit, Jset, fit1d, ln, score=None, rounds: int = 12, n_try: int = 8,
-                 stop=None):
+def refine_patch(point: BasePoint, misfit: WhitenedModalMisfit, cand: Candidate, fit: dict,
+                 Jset: tuple[np.ndarray, LocalSet], fit1d: Callable[..., dict], ln: float,
+                 score: Callable[[float, float], float] | None = None, rounds: int = 12, n_try: int = 8,
+                 stop: Callable[[], bool] | None = None) -> tuple[Candidate, dict]:
     """Move a fitted patch's boundary, one element at a time: the boundary elements (in: the
     neighbours within 1.25 times the initial patch's radius of its centre, so that it stays
     compact; out: the patch's own boundary elements, if the rest stays connected) are ranked by
@@ -371,7 +384,7 @@ def _front(A, patch):
     return [int(e) for e in nb if int(e) not in patch]
 
 
-def overlap(model, a, b) -> float:
+def overlap(model: ParametricModel, a: Iterable[int], b: Iterable[int]) -> float:
     """Volume (area, length) overlap of two element sets: |a & b| / |a | b| by element size."""
     sz = element_sizes(model)
     a, b = set(int(x) for x in a), set(int(x) for x in b)

@@ -11,6 +11,7 @@ Ties elsewhere: nothing is named.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Iterable, Sequence
 
 import numpy as np
 
@@ -19,10 +20,16 @@ from .library import candidate_sets
 from .regions import refine_patch
 from .screening import linearization_at, patch_penalty, screen
 
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
+    from .core import _Context
+    from .library import Candidate
+    from .reanalysis import BasePoint
+
 __all__ = ["explain", "choose", "penalty", "row_of", "is_null", "sites"]
 
 
-def penalty(cand, ln):
+def penalty(cand: Candidate, ln: float) -> float:
     if cand.kind.startswith("regional"):
         if "penalty" in cand.meta:                     # a refined patch (see regions.refine_patch)
             return float(cand.meta["penalty"])
@@ -30,7 +37,7 @@ def penalty(cand, ln):
     return cand.n_params * ln
 
 
-def is_null(cand, s, value):
+def is_null(cand: Candidate, s: float, value: float) -> bool:
     """True when the fitted strength leaves the model (nearly) as it was."""
     if cand.n_params == 0:
         return False
@@ -40,14 +47,15 @@ def is_null(cand, s, value):
     return cand.log_ref is None and abs(value) < 5e-4
 
 
-def row_of(cand, fit, chi0, ln, chi_lin=np.nan):
+def row_of(cand: Candidate, fit: dict, chi0: float, ln: float, chi_lin: float = np.nan) -> dict:
     return dict(kind=cand.kind, location=tuple(cand.location), n_params=cand.n_params,
                 strength=float(fit["value"]), chi2=float(fit["chi2"]), bic=float(fit["chi2"]) + penalty(cand, ln),
                 explained=float(1.0 - fit["chi2"] / chi0), chi2_linear=float(chi_lin),
                 null=bool(is_null(cand, fit["s"], fit["value"])), evaluations=int(fit["evaluations"]))
 
 
-def explain(cx, point, ev, suffix="", exclude=(), others=None):
+def explain(cx: _Context, point: BasePoint, ev: dict, suffix: str = "", exclude: Iterable = (),
+            others: np.ndarray | None = None) -> tuple[list[dict], list[tuple], int, np.ndarray]:
     """Screen the library at ``point`` from one linearization, fit the best ``n_fit`` (and the
     must-fit rows) on reduced families, refine the leading patches. Returns (rows, fits, n_screened,
     node scores) sorted by BIC; ``fits[i]`` = (candidate, fit dict)."""
@@ -218,7 +226,7 @@ def _refine_leading_patches(cx, point, rows, fits, ln, J_el):
 
 
 # ------------------------------------------------------------------ choice and ties
-def sites(model, cand) -> frozenset:
+def sites(model: ParametricModel, cand: Candidate) -> frozenset:
     """The nodes a candidate acts on (its place, for telling candidates apart)."""
     k, loc = cand.kind, tuple(cand.location)
     if k in ("added_mass", "ground_spring", "support_spring", "joint_flexibility"):
@@ -262,7 +270,7 @@ def _evidence(cx, row):
     return u(row["chi2"]) + (row["bic"] - row["chi2"]), u(row["heldout"])
 
 
-def choose(cx, rows, fits):
+def choose(cx: _Context, rows: Sequence[dict], fits: Sequence[tuple]) -> tuple[int | None, list[int], bool]:
     """Winner index among the non-null rows (held-out check of the near-ties: smallest
     ``bic + heldout``, both on the scale of :func:`_evidence`) and the rows tied with it at other
     places (sites sharing less than half of

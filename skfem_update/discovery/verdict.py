@@ -11,10 +11,17 @@ effect of the library lowers the misfit enough; the remaining misfit stated).
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Sequence
+
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..status import FLOOR, STATUSES, critical_chi2
 from .naming import short
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
+    from .core import Effect, _Context
 
 __all__ = ["status", "share", "top_nodes", "above", "effect_words", "tie_words", "FLOOR"]
 
@@ -24,7 +31,8 @@ def _at_floor(cx, chi):
     return np.sqrt(max(chi, 0.0)) <= FLOOR * max(np.sqrt(cx.chi0), np.sqrt(cx.n_obs))
 
 
-def status(cx, ev_after, tie=False, capped=False, timed_out=False, k: int = 0) -> tuple:
+def status(cx: _Context, ev_after: dict, tie: bool = False, capped: bool = False, timed_out: bool = False,
+           k: int = 0) -> tuple:
     """(status, reason in words) of a discovery whose final model evaluates to ``ev_after``; ``k``
     the effect strengths fitted (the critical chi2 has ``n_obs - k`` degrees of freedom, as in
     :func:`skfem_update.status.critical_chi2`). The status is one of :data:`skfem_update.status.STATUSES`."""
@@ -58,12 +66,12 @@ def _status(cx, ev_after, tie, capped, timed_out, k):
     return "stalled", f"no further effect of the library lowers the misfit enough: {above(cx, ev_after)}"
 
 
-def share(x):
+def share(x: float) -> str:
     p = 100.0 * x
     return f"{p:.0f} %" if p < 99 or p == 100 else f"{p:.4g} %"
 
 
-def top_nodes(model, node_res, k=3):
+def top_nodes(model: ParametricModel, node_res: ArrayLike, k: int = 3) -> str:
     order = [int(n) for n in np.argsort(node_res, kind="stable")[::-1][:k]]
     out = []
     for n in order:
@@ -72,7 +80,7 @@ def top_nodes(model, node_res, k=3):
     return ", ".join(out)
 
 
-def above(cx, ev):
+def above(cx: _Context, ev: dict) -> str:
     """Why a model is not consistent with the data, in words (chi2 or a frequency beyond the noise)."""
     J, z = float(ev["chi2"]), cx.zmax(ev)
     if J > cx.crit:
@@ -81,7 +89,8 @@ def above(cx, ev):
             f"{cx.zcrit:.2g}")
 
 
-def effect_words(cx, effects, ev_final, explained, rows, node_res, model):
+def effect_words(cx: _Context, effects: Sequence[Effect], ev_final: dict, explained: float, rows: Sequence[dict],
+                 node_res: ArrayLike, model: ParametricModel) -> str:
     """The outcome in words: the effect(s), the share of the gap, and what is still missing."""
     words = " + ".join(e.description for e in effects)
     if cx.consistent(ev_final):
@@ -102,7 +111,7 @@ def effect_words(cx, effects, ev_final, explained, rows, node_res, model):
             f"concentrates at {top_nodes(model, node_res)}" + (f"; next-best candidates: {nxt}" if nxt else ""))
 
 
-def tie_words(cx, rows, fits, w, ties):
+def tie_words(cx: _Context, rows: Sequence[dict], fits: Sequence[tuple], w: int, ties: Sequence[int]) -> str:
     """Words for candidates at different places that the data cannot tell apart."""
     group = [w] + list(ties)
     names = ", ".join(short(rows[i]["kind"], rows[i]["location"]) for i in group[:6])
