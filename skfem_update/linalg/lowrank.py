@@ -2,9 +2,9 @@
 
 The sparse selection of ``method="greedy"`` asks, before it picks a member, what the modal force
 misfit ``J = sum_i (w_i ||R_i||)^2`` becomes when one parameter (or a pair) is moved to a trial
-value, e.g. a member's area to its lower bound (a missing member: V.D). Each answer used to be a
-new state -- one assembly and one expansion (factorization) per mode -- so a probe of 200
-candidates cost 200 r factorizations (``benchmarks/bench_cost.py``: 59 % of V.A's factorizations).
+value, e.g. a member's area to its lower bound (a missing member: V.D). Answered as a new state,
+each would cost one assembly and one expansion (factorization) per mode: a probe of 200 candidates,
+200 r factorizations (the measured counts are in ``benchmarks/README.md``, ``bench_cost.py``).
 
 A trial changes the elements of its parameters only, so it changes each impedance
 ``Z_i = K - w_i^2 M`` by ``P D_i P^T`` with ``P`` the element DOF (a few columns) and ``D_i`` the

@@ -77,8 +77,8 @@ def greedy_loop(fp: ForceProblem, st: ModalForceState, J0: float, history: list,
     (:class:`~skfem_update.linalg.lowrank.TrialObjectives`); the states the round steps through (bound
     trials, candidate refits, line searches, swaps) move the parameters of a few elements and come
     from low-rank updates of those factorizations, exact to a backward error of 1e-9 (else a new
-    expansion). The result is re-expanded once at the end. ``benchmarks/bench_cost.py``: V.A
-    6,968 factorizations (211 per iteration) before, 64 (1.9) now, with the same selections."""
+    expansion). The result is re-expanded once at the end (factorization counts per iteration:
+    ``benchmarks/bench_cost.py``)."""
     ps = fp.ps
     lam = fp.problem.data.eigenvalues
     max_iter, tol, max_terms = fp.problem.max_iter, fp.opts.tol, fp.opts.max_terms
@@ -243,9 +243,8 @@ def _probe_bounds(fp, st, S, gain, n_probe, exhaustive: int = 200, n_pair: int =
     DOF among the best by gain.
 
     The trials are evaluated exactly by low-rank updates of one factorization per mode
-    (:class:`~skfem_update.linalg.lowrank.TrialObjectives`); only those it declines are new expansions.
-    Each used to be a new expansion of every mode: on V.A that was 59 % of the selection's
-    factorizations (6,968 -> 3,224 with the same result; ``benchmarks/bench_cost.py``)."""
+    (:class:`~skfem_update.linalg.lowrank.TrialObjectives`); only those it declines are new expansions
+    (the counts: ``benchmarks/bench_cost.py``)."""
     ps = fp.ps
     lo = fp.problem.lo
     ok = [k for k in range(ps.size) if np.isfinite(lo[k]) and lo[k] < 0 and k not in S]
