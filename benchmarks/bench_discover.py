@@ -33,30 +33,9 @@ sys.path.insert(0, str(ROOT))
 import skfem_update as su  # noqa: E402
 from skfem_update.model.parametric import Term, TermGroup  # noqa: E402
 from skfem_update.model.skeletal import mass_group  # noqa: E402
+from skfem_update.model.forms import solid_forms  # noqa: E402
 
 NOISE = dict(noise=0.01, frequency_noise=0.002, seed=11)
-
-
-def solid_forms(nu=0.3):
-    """The package's solid forms when present (``model.forms.solid_forms``), else the same forms here."""
-    try:
-        from skfem_update.model.forms import solid_forms as sf
-        return sf(nu)
-    except ImportError:
-        pass
-    from skfem import BilinearForm
-    from skfem.helpers import ddot, dot, eye, sym_grad, trace
-
-    @BilinearForm
-    def stiffness(u, v, w):
-        eps = sym_grad(u)
-        sig = w.E / (1 + nu) * eps + w.E * nu / ((1 + nu) * (1 - 2 * nu)) * eye(trace(eps), 3)
-        return ddot(sig, sym_grad(v))
-
-    @BilinearForm
-    def mass(u, v, w):
-        return w.rho * dot(u, v)
-    return stiffness, mass
 
 
 def block(ndof: int, dims=(2.0, 0.5, 0.4)):

@@ -24,6 +24,7 @@ import skfem
 
 import skfem_update as su
 from skfem_update.methods.regions import grow, share_inside
+from skfem_update.model.forms import solid_forms
 
 SIZE = (4.0, 1.0, 0.6)
 
@@ -35,29 +36,6 @@ class Case:
     data: su.ModalData
     patch: np.ndarray                # truth: damaged element indices (0-based)
     change: float                    # truth: relative change of E in the patch
-
-
-def solid_forms(nu: float = 0.3):
-    """3D isotropic linear elasticity with per-element ``w.E`` and ``w.rho`` (vector H1 basis):
-    sigma = 2 mu eps + lambda tr(eps) I with mu = E / (2 (1 + nu)), lambda = E nu / ((1 + nu)(1 - 2 nu));
-    mass rho u.v."""
-    from skfem import BilinearForm
-    from skfem.helpers import ddot, dot, eye, sym_grad, trace
-
-    if not -1.0 < nu < 0.5:
-        raise ValueError(f"Poisson's ratio must be in (-1, 0.5), got {nu}")
-
-    @BilinearForm
-    def stiffness(u, v, w):
-        eps = sym_grad(u)
-        sig = w.E / (1 + nu) * eps + w.E * nu / ((1 + nu) * (1 - 2 * nu)) * eye(trace(eps), 3)
-        return ddot(sig, sym_grad(v))
-
-    @BilinearForm
-    def mass(u, v, w):
-        return w.rho * dot(u, v)
-
-    return stiffness, mass
 
 
 def block(nx: int, ny: int, nz: int, size=SIZE):

@@ -371,7 +371,6 @@ def test_full_disk_exits_1_and_keeps_the_previous_report(tmp_path, capsys, monke
 def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch, quick_report):
     import subprocess
     import sys
-    import time
     out = tmp_path / "o"
     holder = subprocess.Popen([sys.executable, "-c", ("import sys, time\n"
                                                       "from skfem_update.reporting.outdir import folder_lock\n"
@@ -383,11 +382,11 @@ def test_busy_folder_exits_2_at_once(tmp_path, capsys, monkeypatch, quick_report
         called = []
         real_update = su.update
         monkeypatch.setattr(su, "update", lambda *a, **k: called.append(1))
-        t0 = time.perf_counter()
         assert main(["run", str(CASE), "--out", str(out), "--quiet"]) == 2
         err = capsys.readouterr().err.strip()
         assert f"being written by another run: pid {holder.pid}" in err and len(err.splitlines()) == 1
-        assert not called and time.perf_counter() - t0 < 10
+        # refused at once, not after waiting for the lock: the holder (60 s) still holds it
+        assert not called and holder.poll() is None
     finally:
         holder.kill()
         holder.wait()

@@ -15,22 +15,7 @@ import skfem
 import skfem_update as su
 from skfem_update.model.parametric import Term, TermGroup
 from skfem_update.model.skeletal import mass_group, spring_group
-
-
-def solid_forms(nu=0.3):
-    from skfem import BilinearForm
-    from skfem.helpers import ddot, dot, eye, sym_grad, trace
-
-    @BilinearForm
-    def stiffness(u, v, w):
-        eps = sym_grad(u)
-        sig = w.E / (1 + nu) * eps + w.E * nu / ((1 + nu) * (1 - 2 * nu)) * eye(trace(eps), 3)
-        return ddot(sig, sym_grad(v))
-
-    @BilinearForm
-    def mass(u, v, w):
-        return w.rho * dot(u, v)
-    return stiffness, mass
+from skfem_update.model.forms import solid_forms
 
 
 @pytest.fixture(scope="module")
