@@ -182,7 +182,10 @@ def test_one_mode_one_sensor_is_not_identifiable():
     truth = with_joint_release(beam, 15, 14, k=0.3 * 4 * 3.0e7 * 2.0 / 10.0)
     rep = su.discover(beam, su.ModalData.from_model(truth, modes=[0], dofs=[(5, "uy")]))
     assert rep.effect is None and rep.status == "not_identifiable" and not rep.converged
-    assert len(rep.ties) >= 10 and rep.updated_model is beam
+    assert rep.updated_model is beam
+    joints = [t["location"] for t in rep.ties if t["kind"] == "joint_flexibility"]
+    # 29 inner joints; those a fit within the bounds can make explain the one number all tie, the truth among them
+    assert len(joints) >= 20 and (15, 14) in joints
     s = rep.summary()
     assert s["status"] == "not_identifiable" and s["effect"].startswith("not identifiable")
     assert "cannot tell apart" in rep.verdict and "so none is named" in rep.verdict
