@@ -33,8 +33,8 @@ if TYPE_CHECKING:
     from .data.modal import ModalData
 
 __all__ = ["mac", "clusters", "modes_needed", "DEGENERATE_RTOL", "REPEATED_RTOL", "CLOSE_RTOL", "RIGID_RTOL",
-           "MODE_MARGIN", "auto_mac", "comac", "frequency_errors", "pair_modes", "Pairing", "mode_weights",
-           "ModeWeights", "subspace_mac"]
+           "MODE_MARGIN", "FREQUENCY_TIEBREAK", "auto_mac", "comac", "frequency_errors", "pair_modes",
+           "pair_by_frequency", "tiebroken", "Pairing", "mode_weights", "ModeWeights", "subspace_mac"]
 
 
 def _columns(A, name: str, allow_zero: bool = False) -> np.ndarray:
@@ -335,6 +335,13 @@ def clusters(values: np.ndarray, rtol: float, rigid: np.ndarray | None = None) -
     return groups
 
 
+#: Pairing by MAC breaks near-ties by frequency: a pair's score is its MAC minus this much per unit of
+#: ``|ln(f_a / f_m)|`` (a pair a factor e apart in frequency gives up 0.05 of MAC). Where the sensors
+#: tell the modes apart the MACs differ by far more and decide alone (swapped modes are still found by
+#: shape); where a few sensors see two modes alike (MACs within a few hundredths) the closer
+#: frequency wins instead of an arbitrary one.
+FREQUENCY_TIEBREAK = 0.05
+
 #: Analytical modes computed beyond the measured ones: a measured mode may pair with a mode the
 #: model places a few positions later (a mode the test missed, or modes in another order).
 MODE_MARGIN = 6
@@ -502,6 +509,17 @@ class Pairing:
         return out
 
 
+def tiebroken(S: np.ndarray, fa: np.ndarray, fm: np.ndarray, rig_a: np.ndarray | None = None,
+              rig_m: np.ndarray | None = None) -> np.ndarray:
+    """Pairing scores (measured x analytical) less :data:`FREQUENCY_TIEBREAK` per unit of
+    ``|ln(f_a / f_m)|`` between flexible modes (rigid ones: ``rig_a`` / ``rig_m``, default 0 Hz)."""
+    rig_a = fa <= 0 if rig_a is None else rig_a
+    rig_m = fm <= 0 if rig_m is None else rig_m
+    flex = ~rig_m[:, None] & ~rig_a[None, :]
+    ratio = np.where(flex, np.where(rig_a, 1.0, fa)[None, :] / np.where(rig_m, 1.0, fm)[:, None], 1.0)
+    return S - FREQUENCY_TIEBREAK * np.abs(np.log(ratio))
+
+
 def _assign(S: np.ndarray, ok: np.ndarray) -> list:
     """One-to-one pairs (row, col) maximizing the total admissible score (the only assignment in
     the package: pairing, mode tracking and discovery all come through here)."""
@@ -583,8 +601,9 @@ def pair_modes(f_a: ArrayLike, V_a: ArrayLike, f_m: ArrayLike, V_m: ArrayLike, m
     the measured modes take the cluster's analytical indices in frequency order.
     Analytical modes whose largest entry at the sensors is below ``1e-8`` times that of
     the most visible mode (e.g. torsion seen by translation sensors only) are never
-    paired. Frequencies play no role in the choice except through ``max_freq_error``, so
-    swapped modes (index order differs) are found by shape.
+    paired. Frequencies only break near-ties (:data:`FREQUENCY_TIEBREAK`: 0.05 of MAC per unit
+    of ``|ln(f_a / f_m)|``) and gate through ``max_freq_error``, so swapped modes (index order
+    differs) are found by shape.
 
     Examples
     --------
@@ -617,7 +636,7 @@ def pair_modes(f_a: ArrayLike, V_a: ArrayLike, f_m: ArrayLike, V_m: ArrayLike, m
     if max_freq_error is not None:
         rel = np.abs(fa[None, :] - fm[:, None]) / np.where(rig_m, 1.0, fm)[:, None]
         ok &= np.where(rig_m[:, None], True, rel <= max_freq_error)
-    final = _order_in_clusters(_assign(S, ok), group_of, fm)
+    final = _order_in_clusters(_assign(tiebroken(S, fa, fm, rig_a, rig_m), ok), group_of, fm)
     macs, coefs, grps = [], [], []
     for j, i in final:
         g = group_of[i]
@@ -640,6 +659,34 @@ def pair_modes(f_a: ArrayLike, V_a: ArrayLike, f_m: ArrayLike, V_m: ArrayLike, m
     if require_all:
         p.raise_unpaired()
     return p
+
+
+def pair_by_frequency(f_a: ArrayLike, f_m: ArrayLike, usable: ArrayLike | None = None) -> list[tuple[int, int]]:
+    """Pair measured with analytical modes by frequency alone: the one-to-one assignment minimizing
+    the total ``|ln(f_a / f_m)|`` (order-preserving; analytical modes may be skipped).
+
+    The alternative to :func:`pair_modes` where the sensors cannot tell the analytical modes apart
+    (a few sensors on a structure with close modes: their MACs at the sensors are all high, and the
+    assignment of largest total MAC may pair a measured mode with one twice its frequency). Measured
+    modes at 0 Hz and analytical ones not in ``usable`` (default: all with ``f_a > 0``) are left out.
+    Returns ``(measured, analytical)`` index pairs sorted by the measured index.
+
+    Examples
+    --------
+    >>> pair_by_frequency([1.0, 2.0, 2.9, 4.1], [2.1, 4.0])
+    [(0, 1), (1, 3)]
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    fa = np.asarray(f_a, dtype=float).ravel()
+    fm = np.asarray(f_m, dtype=float).ravel()
+    ok_a = (fa > 0) if usable is None else (np.asarray(usable, dtype=bool) & (fa > 0))
+    ia, jm = np.flatnonzero(ok_a), np.flatnonzero(fm > 0)
+    if ia.size == 0 or jm.size == 0:
+        return []
+    C = np.abs(np.log(fa[ia][None, :]) - np.log(fm[jm][:, None]))
+    rj, ci = linear_sum_assignment(C)
+    return sorted((int(jm[a]), int(ia[b])) for a, b in zip(rj, ci, strict=True))
 
 
 def _check_pairing_input(fa, fm, Va, Vm, mac_min, repeated_tol):

@@ -225,17 +225,27 @@ class ModalForceResidual(Objective):
 
 # ------------------------------------------------------------------ modal properties
 def paired_modes(f: np.ndarray, V: np.ndarray, data: ModalData, rows: np.ndarray, ref_full: np.ndarray | None = None,
-                 M: sp.spmatrix | sp.sparray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 M: sp.spmatrix | sp.sparray | None = None,
+                 by: str = "mac") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Analytical partners (among the computed modes ``f``, ``V``) of the flexible measured modes:
-    by MAC at the sensors (:func:`~skfem_update.correlation.pair_modes`), or, between iterations,
-    by tracking the previous iterate's full shapes ``ref_full``
-    (:func:`~skfem_update.correlation.track_modes`)."""
-    from .correlation import track_modes
+    by MAC at the sensors (``by="mac"``, :func:`~skfem_update.correlation.pair_modes`) or by frequency
+    (``by="frequency"``, :func:`~skfem_update.correlation.pair_by_frequency`, among the modes visible
+    at the sensors), or, between iterations, by tracking the previous iterate's full shapes
+    ``ref_full`` (:func:`~skfem_update.correlation.track_modes`)."""
+    from .correlation import pair_by_frequency, track_modes
 
     k = f.size
     lam = (2 * np.pi * f) ** 2
     flex = np.flatnonzero(data.frequencies_hz > 0)
-    if ref_full is None:
+    if ref_full is None and by == "frequency":
+        na = np.max(np.abs(V[rows]), axis=0)
+        usable = (na > 1e-8 * float(np.max(na))) & (f > 1e-4 * float(np.max(f)))
+        pairs = pair_by_frequency(f, data.frequencies_hz[flex], usable)
+        if len(pairs) < flex.size:
+            raise ValueError(f"only {len(pairs)} of the {flex.size} flexible measured modes find a flexible mode "
+                             f"among the model's {k} lowest")
+        j = np.array([i for _, i in pairs], dtype=np.int64)
+    elif ref_full is None:
         p = pair_modes(f, V[rows], data.frequencies_hz[flex], data.shapes[:, flex], mac_min=0.0)
         if p.unpaired_measured:
             raise ValueError(f"measured modes {[data.names[flex[j]] for j in p.unpaired_measured]} pair with no "
@@ -280,6 +290,7 @@ class ModalPropertyResidual(Objective):
         self.wf, self.ws = wf, ws
         self.k = modes_needed(data.n_modes, ps.model.ndofs, dense_limit=300) if k is None else int(k)
         self.scheduler = scheduler       # dask scheduler for the per-mode factorizations (None: in-process)
+        self.start_pairing = "mac"       # how a point without a near one pairs: "mac" or "frequency"
         self._eig = {}
 
     @property
@@ -305,7 +316,7 @@ class ModalPropertyResidual(Objective):
         f, V = m.modes(self.k, dense_limit=300, v0=v0, start=start)
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
-        lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M)
+        lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M, by=self.start_pairing)
         self._eig[id(m)] = (m, lam_all, V, j)          # a few recent models (LM trials, the accepted one)
         while len(self._eig) > 6:
             self._eig.pop(next(iter(self._eig)))
@@ -569,7 +580,7 @@ class WhitenedModalMisfit:
         invisible at the sensors never paired). With no repeated or rigid analytical modes the
         subspace and cluster steps do nothing, and the assignment is called directly (discovery
         evaluates thousands of trial models; the general routine's checks cost more than the solve)."""
-        from .correlation import _assign, _default_rigid_tol, _mac
+        from .correlation import _assign, _default_rigid_tol, _mac, tiebroken
         if fa.size and np.all(np.isfinite(fa)) and np.all(np.isfinite(Va)):
             fs = np.sort(fa)
             close = np.diff(fs) <= 1e-3 * np.maximum(fs[1:], fs[:-1])
@@ -577,7 +588,7 @@ class WhitenedModalMisfit:
                 na = np.max(np.abs(Va), axis=0)
                 M = _mac(self.S, Va)
                 ok = np.broadcast_to(~(na <= 1e-8 * float(np.max(na))), M.shape)
-                return M, sorted(_assign(M, ok))
+                return M, sorted(_assign(tiebroken(M, fa, self.fm), ok))
         pr = pair_modes(fa, Va, self.fm, self.S, mac_min=0.0)
         return pr.mac_matrix, pr.pairs
 

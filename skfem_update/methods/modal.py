@@ -60,25 +60,113 @@ def fit_modal_properties(ps: ParameterSpace, data: ModalData, rows: np.ndarray, 
     """Bounded Levenberg-Marquardt (:func:`skfem_update.optimize.solvers.levenberg_marquardt`) on the
     modal-property residual (:class:`skfem_update.objective.ModalPropertyResidual`): all parameters,
     or a sparse greedy selection with ``sparse=True``. Returns a dict with x, history, converged,
-    message, covariance, model, shapes (free DOF, paired, per measured flexible mode), selected.
-    ``expired``: a callable, True when the time budget is spent."""
+    message, covariance, model, shapes (free DOF, paired, per measured flexible mode), selected,
+    start_pairing. ``expired``: a callable, True when the time budget is spent.
+
+    The measured modes are paired with the start model's by MAC at the sensors and then tracked.
+    When that fit stops short of what the data determine and pairing by frequency
+    (:func:`~skfem_update.correlation.pair_by_frequency`) would pair the start differently, the fit
+    is repeated from the frequency pairing and the smaller misfit kept: a few sensors on a structure
+    with close modes cannot tell its modes apart, and the assignment of largest MAC can then pair a
+    measured mode with a model mode far from its frequency, a start from which the fit does not
+    recover."""
     wf, ws = modal_residual_weights(data, shape_weight, use_std)
-    obj = ModalPropertyResidual(ps, data, rows, mass, wf, ws, scheduler=scheduler)
+    args = (lo, hi, max_iter, tol, bar, sparse, max_terms, use_std, expired)
+    with limited_threads(ps.model.ndofs):
+        obj = ModalPropertyResidual(ps, data, rows, mass, wf, ws, scheduler=scheduler)
+        fit = _fit_from_start(obj, *args)
+        if fit["frequency_pairing_differs"] and not _at_data_level(fit, use_std) and \
+                not (expired is not None and expired()):
+            alt_obj = ModalPropertyResidual(ps, data, rows, mass, wf, ws, scheduler=scheduler)
+            alt_obj.start_pairing = "frequency"
+            alt = _fit_from_start(alt_obj, *args)
+            for c in ("n_eigensolutions", "n_factorizations"):   # the cost of both fits is the cost
+                setattr(alt_obj, c, getattr(alt_obj, c, 0) + getattr(obj, c, 0))
+                setattr(obj, c, getattr(alt_obj, c))
+            if alt["out"]["cost"] < fit["out"]["cost"]:
+                fit, obj = alt, alt_obj
+        _repair(obj, fit, lo, hi, max_iter, tol, expired)
+    out = fit["out"]
+    p = out["point"]
+    return dict(x=p.x, history=fit["history"], converged=out["converged"], message=out["message"],
+                covariance=_covariance(data, obj, out["J"], out["cols"]), model=p.model, shapes=p.shapes,
+                weights=(wf, ws), selected=fit["selected"], objective=obj, start_pairing=obj.start_pairing)
+
+
+def _fit_from_start(obj, lo, hi, max_iter, tol, bar, sparse, max_terms, use_std, expired) -> dict:
+    """One fit of ``obj`` from x = 0: dict(out (the LM / selection state), history, selected, start,
+    frequency_pairing_differs)."""
+    ps = obj.ps
     x = np.zeros(ps.size)
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0, _x=x.copy())]
     selected = []
-    with limited_threads(ps.model.ndofs):
-        start = obj.at(x)
-        history[0]["residual"] = float(np.sqrt(start.cost))
-        if sparse:
-            out, selected = _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, use_std, expired)
-        else:
-            out = levenberg_marquardt(obj, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start,
-                                      expired=expired)
-    p = out["point"]
-    return dict(x=p.x, history=history, converged=out["converged"], message=out["message"],
-                covariance=_covariance(data, obj, out["J"], out["cols"]), model=p.model, shapes=p.shapes,
-                weights=(wf, ws), selected=selected, objective=obj)
+    start = obj.at(x)
+    history[0]["residual"] = float(np.sqrt(start.cost))
+    differs = obj.start_pairing == "mac" and _frequency_pairing_differs(obj, start)
+    if sparse:
+        out, selected = _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, use_std, expired)
+    else:
+        out = levenberg_marquardt(obj, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start,
+                                  expired=expired)
+    return dict(out=out, history=history, selected=selected, start=start, frequency_pairing_differs=differs)
+
+
+def _repair(obj: ModalPropertyResidual, fit: dict, lo: np.ndarray, hi: np.ndarray, max_iter: int, tol: float,
+            expired: Callable[[], bool] | None) -> None:
+    """Pair the fitted model's modes afresh (MAC at the sensors) and, when that pairing explains the
+    data better than the one tracked from the start, refit the same parameters from it (in place).
+
+    Tracking keeps the pairing continuous between iterates, but a pairing that was wrong at the start
+    stays wrong: at the solution the model is near the data and the fresh pairing is the reliable one."""
+    out = fit["out"]
+    cols = np.asarray(out["cols"], dtype=np.int64)
+    for _ in range(3):
+        if cols.size == 0 or (expired is not None and expired()):
+            return
+        kept, obj.start_pairing = obj.start_pairing, "mac"
+        try:
+            fresh = obj.at(out["point"].x)
+        except ValueError:
+            return
+        finally:
+            obj.start_pairing = kept
+        if not fresh.cost < (1.0 - 1e-9) * out["cost"]:
+            return
+        again = levenberg_marquardt(obj, fresh.x.copy(), cols, lo, hi, max_iter, tol, None, start=fresh,
+                                    expired=expired)
+        fit["out"] = out = again if again["cost"] <= fresh.cost else dict(out, point=fresh, x=fresh.x,
+                                                                        cost=fresh.cost, J=None)
+        fit["history"].append(dict(iteration=len(fit["history"]), residual=float(np.sqrt(out["cost"])),
+                                   corrected=[obj.ps.label(q) for q in cols], _x=out["x"].copy(), seconds={},
+                                   step=0.0))
+
+
+def _at_data_level(fit: dict, whitened: bool) -> bool:
+    """Whether a fit reached what the data determine: chi2 at its critical value (whitened), or the
+    residual at the noise-free floor of the start (:mod:`skfem_update.status`)."""
+    from ..status import FLOOR, critical_chi2
+
+    cost, cost0 = fit["out"]["cost"], fit["start"].cost
+    if whitened:
+        k = len(fit["selected"]) if fit["selected"] else fit["start"].x.size
+        return cost <= critical_chi2(fit["start"].r.size, k)
+    return cost <= FLOOR ** 2 * cost0
+
+
+def _frequency_pairing_differs(obj: ModalPropertyResidual, start) -> bool:
+    """Whether pairing the start model's modes by frequency differs from its MAC pairing."""
+    from ..objective import paired_modes
+
+    kept = obj._eig.get(id(start.model))
+    if kept is None:
+        return False
+    m, lam_all, V, j = kept
+    f = np.sqrt(np.maximum(lam_all, 0.0)) / (2 * np.pi)
+    try:
+        j_f = paired_modes(f, V, obj.data, obj.rows, by="frequency")[2]
+    except ValueError:
+        return False
+    return not np.array_equal(j_f, j)
 
 
 def _covariance(data, obj, J, cols):
@@ -229,8 +317,12 @@ def run(problem: UpdateProblem) -> UpdateResult:
     upd = out["model"]
     V = np.zeros((upd.ndofs, problem.data.n_modes))
     V[:, problem.data.frequencies_hz > 0] = out["shapes"]
+    message = out["message"]
+    if out["start_pairing"] == "frequency":
+        message += ("; the measured modes were paired with the start model's by frequency (from the MAC pairing "
+                    "the fit stopped at a larger misfit: the sensors cannot tell the model's close modes apart)")
     res = make_result(problem, upd, out["x"], out["history"], V, "modal" + (" (greedy)" if sparse else ""),
-                      out["message"], covariance=out["covariance"],
+                      message, covariance=out["covariance"],
                       selected=[problem.space.label(k) for k in out["selected"]])
     res.cost = cost_of(out["objective"], res.iterations)
     h = res.history
