@@ -78,10 +78,17 @@ class Stop:
 
 
 def critical_chi2(n_obs: int, k: int, q: float = CHI2_QUANTILE) -> float:
-    """The ``q`` quantile of chi-square with ``max(n_obs - k, 1)`` degrees of freedom."""
-    from scipy.stats import chi2
+    """The ``q`` quantile of chi-square with ``max(n_obs - k, 1)`` degrees of freedom.
 
-    return float(chi2.ppf(q, max(int(n_obs) - int(k), 1)))
+    From the inverse regularized incomplete gamma function (chi2.ppf(q, d) = 2 P^-1(d / 2, q)):
+    ``scipy.special`` instead of ``scipy.stats``, whose import alone costs 1.5-2 s.
+
+    >>> round(critical_chi2(10, 5, 0.999), 3)
+    20.515
+    """
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(0.5 * max(int(n_obs) - int(k), 1), q))
 
 
 def _paired_residual(cmp, data) -> np.ndarray:

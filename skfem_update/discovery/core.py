@@ -292,13 +292,14 @@ def _context(model, data, kinds, opts):
     misfit = Misfit(data, opts["frequency_tol"], opts["shape_tol"])
     n_obs = misfit.n_obs
     confidence = opts["confidence"]
-    from scipy.stats import chi2 as _chi2          # scipy.stats costs ~1 s to import: only when used
-    from scipy.stats import norm as _norm
+    from scipy.special import ndtri                # the normal quantile (scipy.stats costs 1.5-2 s to import)
 
-    zcrit = float(_norm.ppf(1.0 - (1.0 - confidence) / (2.0 * n_obs)))     # Bonferroni over observations
+    from ..status import critical_chi2
+
+    zcrit = float(ndtri(1.0 - (1.0 - confidence) / (2.0 * n_obs)))     # Bonferroni over observations
     t0 = time.perf_counter()
     cx = _Context(model=model, data=data, kinds=kinds, misfit=misfit, n_obs=n_obs, ln=math.log(n_obs),
-                  crit=float(_chi2.ppf(confidence, n_obs)), zcrit=zcrit, opt=opts, t0=t0,
+                  crit=critical_chi2(n_obs, 0, confidence), zcrit=zcrit, opt=opts, t0=t0,
                   deadline=None if opts["max_seconds"] is None else t0 + float(opts["max_seconds"]),
                   has_std=data.frequency_std is not None and data.shape_std is not None,
                   ftol=opts["frequency_tol"], stol=opts["shape_tol"], units=opts["units"], all_points=[])
