@@ -221,7 +221,7 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
         if best is None:
             break
         k, trial = best
-        if not trial["converged"] and max_iter > TRIAL_ITER:     # the chosen candidate's fit, finished
+        if max_iter > TRIAL_ITER:     # the chosen candidate's fit, finished with exact Jacobians
             trial = levenberg_marquardt(obj, trial["x"].copy(), S + [k], lo, hi, max_iter - TRIAL_ITER, tol, None,
                                         start=trial["point"], expired=expired)
         drop = state["cost"] - trial["cost"]
@@ -238,21 +238,66 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
         if state["cost"] <= tol * cost0:
             state["message"] = "misfit below tol * initial"
             break
+    S, state = _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired)
     state["converged"] = True
     return state, S
+
+
+def _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired):
+    """Backward elimination after the forward selection: a parameter chosen early (on the
+    linearization at the start) can be made redundant by later ones. The selected parameters are
+    tried in the order of their |change|; one whose removal, the others refitted, raises the misfit by
+    less than it pays for (the same BIC / 10 % rule as its selection) is dropped; the first that
+    stays ends the pass (larger changes explain more). Returns (S, state)."""
+    N = state["point"].r.size
+    message = state["message"]
+    dropped = []
+    while len(S) > 1 and not (expired is not None and expired()):
+        k = min(S, key=lambda q: abs(state["x"][q]))
+        rest = [q for q in S if q != k]
+        x0 = state["x"].copy()
+        x0[k] = 0.0
+        p0 = obj.at(x0, near=state["point"])
+        fit = levenberg_marquardt(obj, x0, rest, lo, hi, max_iter, tol, None, start=p0, expired=expired)
+        rise = fit["cost"] - state["cost"]
+        need = bic_need(fit["cost"], N, 2.0, sigma2=1.0) if whitened else 0.1 * fit["cost"]
+        if not rise < need:
+            break
+        S, state = rest, fit
+        dropped.append(obj.ps.label(k))
+        history.append(dict(iteration=len(history), residual=np.sqrt(state["cost"]),
+                            corrected=[obj.ps.label(q) for q in S], _x=state["x"].copy(), seconds={}, step=0.0))
+    state["message"] = message + (f"; dropped {', '.join(dropped)} (made redundant by the later choices)"
+                                  if dropped else "")
+    return S, state
 
 
 #: the objective's cost counters that candidate fits run on a worker report back
 _COUNTERS = ("n_eigensolutions", "n_factorizations")
 
 
+class _Chord:
+    """The objective with its Jacobian frozen at the selection round's point (``J_all``): the
+    screening fits of a round's candidates take eigen-solutions only (chord steps); the chosen
+    candidate is then finished with exact Jacobians."""
+
+    def __init__(self, obj, J_all):
+        self.obj, self.J_all, self.ps = obj, J_all, obj.ps
+
+    def at(self, x, near=None):
+        return self.obj.at(x, near)
+
+    def jacobian_at(self, point, cols=None):
+        return self.J_all if cols is None else self.J_all[:, np.asarray(cols, dtype=np.int64)]
+
+
 def _candidate_fit(k, obj=None, p=None, S=None, lo=None, hi=None, max_iter=None, tol=None, J_all=None,
                    expired=None):
-    """LM refit of ``S + [k]`` from ``p`` (its first Jacobian: the columns of ``J_all``, already
-    taken); returns (the fit, the counters it added to ``obj``)."""
+    """Screening LM refit of ``S + [k]`` from ``p`` on the round's Jacobian ``J_all`` (chord steps,
+    :class:`_Chord`); returns (the fit, the counters it added to ``obj``)."""
     before = [getattr(obj, c) for c in _COUNTERS]
     cols = S + [int(k)]
-    out = levenberg_marquardt(obj, p.x.copy(), cols, lo, hi, max_iter, tol, None, start=p,
+    out = levenberg_marquardt(_Chord(obj, J_all), p.x.copy(), cols, lo, hi, max_iter, tol, None, start=p,
                               jacobian=J_all[:, cols], expired=expired)
     return out, [getattr(obj, c) - b for c, b in zip(_COUNTERS, before, strict=True)]
 
