@@ -5,8 +5,9 @@ members at E x 0.5-0.8, 8 random sensors (ux or uy), 6 modes; noise-free or with
 frequency noise (standard deviations given). ``su.update(model, data, parameters=["E"])``; "located":
 the two largest changes are the two truth members; "relerr": their largest relative error.
 
-    python benchmarks/heldout_skeletal.py [frame,truss] [n_seeds] [noise 0|1]
+    python benchmarks/heldout_skeletal.py [frame,truss] [n_seeds] [noise 0|1|2]   (2: noisy without std)
 """
+import dataclasses
 import sys
 import time
 import warnings
@@ -59,6 +60,8 @@ def case(kind, seed, noise):
     dofs = [(int(n), str(rng.choice(dofn))) for n in nodes]
     kw = dict(noise=0.01, frequency_noise=0.001, seed=seed) if noise else {}
     data = su.ModalData.from_model(truth, modes=range(6), dofs=dofs, **kw)
+    if noise == 2:                                   # noisy, but no standard deviations given
+        data = dataclasses.replace(data, shape_std=None, frequency_std=None)
     t = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")

@@ -16,6 +16,7 @@ from .data.modal import ModalData
 from .methods import greedy, modal, regions, sbebe
 from .weights import force_weights
 from .model.parametric import MatrixGroup, ParametricModel
+from .optimize.selection import bic
 from .parameters import ParameterSpace
 from .problem import TimeLimit, UpdateProblem, method_options
 from .result import UpdateResult, pair_with_model
@@ -157,7 +158,46 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         return modal.run(problem)
     if problem.method == "sbebe":
         return sbebe.run(problem, fweights, zoom)
-    return greedy.run(problem, fweights)
+    res = greedy.run(problem, fweights)
+    if problem.auto and res.status in NOT_AT_FLOOR and not problem.limit.expired():
+        res = _noisy_without_std(problem, res)
+    return res
+
+
+#: greedy statuses after which "auto" takes the data for noisy (they were fitted short of the floor)
+NOT_AT_FLOOR = ("stalled", "max_iter", "worse_than_start")
+
+
+def _noisy_without_std(problem, res_greedy):
+    """Data without standard deviations that the sparse SB-EBE selection cannot fit to the noise-free
+    floor carry noise (or the model cannot fit them). The expansion of noisy shapes from a few
+    sensors amplifies the noise, and the modal force residual then chases it; the sparse fit of the
+    modal properties with the noise variance estimated from the residual (BIC N ln(RSS/N) + k ln N)
+    is the method for noisy data. Both results are compared by that BIC on the paired frequency and
+    shape residuals of the updated models (the one yardstick both share); the modal fit is returned
+    when it changed the model, is not worse than the start and has the smaller BIC, its
+    ``method_reason`` saying so. Measured (``benchmarks/heldout_skeletal.py ... 2``: noisy portal
+    frames and trusses, 8 sensors, no std): greedy located 1/10 and 5/10, the modal fit 8/10 and 9/10."""
+    import dataclasses
+
+    from .status import _paired_residual
+
+    why = (f"{problem.why}; greedy ended {res_greedy.status!r} short of the noise-free floor: the data carry "
+           "noise (no standard deviations given) or the model cannot fit them, so the sparse modal-property fit "
+           "ran too, the noise variance estimated from the residual, and had the smaller BIC")
+    opts, _ = method_options("modal-greedy", None)
+    alt = modal.run(dataclasses.replace(problem, method="modal-greedy", why=why, options=opts))
+
+    def bic_of(res):
+        r = _paired_residual(res.after, problem.data)
+        if np.any(np.isnan(r)):
+            return np.inf
+        k = int(np.count_nonzero(np.abs(res.x) > 1e-9))
+        return bic(max(float(r @ r), 1e-300), r.size, k)
+
+    changed = np.count_nonzero(np.abs(alt.x) > 1e-9) > 0
+    better = changed and alt.status != "worse_than_start" and bic_of(alt) < bic_of(res_greedy)
+    return alt if better else res_greedy
 
 
 def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, elements, options, strict, progress,

@@ -103,11 +103,19 @@ def test_model_cannot_fit_a_mechanism():
 
 
 def test_worse_than_start_noise_free(cantilever):
-    """Density cannot explain a stiffness error; the largest frequency error grows: said so."""
+    """Density cannot explain a stiffness error. The SB-EBE selection makes the largest frequency
+    error grow: said so. The default call then also fits the modal properties (the data are not
+    fitted to the floor) and returns that fit only with the remaining error stated, never converged."""
     model, data = cantilever
-    res = su.update(model, data, parameters=["rho"], mass=True)
+    res = su.update(model, data, parameters=["rho"], mass=True, method="greedy")
     assert res.status == "worse_than_start" and not res.converged
     assert "rose from" in res.status_reason
+    auto = su.update(model, data, parameters=["rho"], mass=True)
+    assert auto.status in ("worse_than_start", "stalled") and not auto.converged
+    assert "max paired frequency error" in auto.status_reason
+    assert ("short of" if auto.status == "stalled" else "rose from") in auto.status_reason
+    if auto.method != res.method:
+        assert "cannot fit" in auto.method_reason
 
 
 def test_strict_raises_with_the_result(cantilever):

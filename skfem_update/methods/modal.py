@@ -194,9 +194,10 @@ TRIAL_ITER = 8
 def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitened, expired=None):
     """Forward selection on the modal-property residual: add the parameter with the largest
     linearized decrease (:func:`~skfem_update.optimize.solvers.projected_gains`), refit the set by LM, keep
-    it while the decrease is significant. Whitened residuals (measured std): a decrease must exceed
-    2 ln(N) (:func:`~skfem_update.optimize.selection.bic_need` for two numbers per selection: value
-    and location; N residuals); otherwise it must be more than 10 % of the misfit."""
+    it while the decrease is significant by the BIC (:func:`~skfem_update.optimize.selection.bic_need`,
+    two numbers per selection: value and location; N residuals): with whitened residuals (measured
+    std) a decrease must exceed 2 ln(N); otherwise the noise variance is estimated from the residual
+    (N ln(RSS/N) + k ln N)."""
     ps = obj.ps
     cost0 = start.cost
     N = start.r.size
@@ -226,10 +227,11 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
                                         start=trial["point"], expired=expired)
         drop = state["cost"] - trial["cost"]
         # a selected parameter pays for two numbers, its value and which candidate it is (BIC on chi2)
-        significant = drop > bic_need(state["cost"], N, 2.0, sigma2=1.0) if whitened else drop > 0.1 * state["cost"]
+        # (whitened: chi2, unit variance; otherwise the variance is estimated from the residual)
+        significant = drop > bic_need(state["cost"], N, 2.0, sigma2=1.0 if whitened else None)
         if not significant:
             state["message"] = (f"adding {ps.label(k)} lowers the misfit by {drop:.3g} only "
-                                f"({'BIC' if whitened else '10 % rule'}): stop")
+                                f"(BIC{'' if whitened else ', noise variance estimated from the residual'}): stop")
             break
         S.append(k)
         state = trial
@@ -247,7 +249,7 @@ def _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired):
     """Backward elimination after the forward selection: a parameter chosen early (on the
     linearization at the start) can be made redundant by later ones. The selected parameters are
     tried in the order of their |change|; one whose removal, the others refitted, raises the misfit by
-    less than it pays for (the same BIC / 10 % rule as its selection) is dropped; the first that
+    less than it pays for (the same BIC as its selection) is dropped; the first that
     stays ends the pass (larger changes explain more). Returns (S, state)."""
     N = state["point"].r.size
     message = state["message"]
@@ -260,7 +262,7 @@ def _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired):
         p0 = obj.at(x0, near=state["point"])
         fit = levenberg_marquardt(obj, x0, rest, lo, hi, max_iter, tol, None, start=p0, expired=expired)
         rise = fit["cost"] - state["cost"]
-        need = bic_need(fit["cost"], N, 2.0, sigma2=1.0) if whitened else 0.1 * fit["cost"]
+        need = bic_need(fit["cost"], N, 2.0, sigma2=1.0 if whitened else None)
         if not rise < need:
             break
         S, state = rest, fit
