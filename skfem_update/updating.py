@@ -186,7 +186,17 @@ def _noisy_without_std(problem, res_greedy):
            "noise (no standard deviations given) or the model cannot fit them, so the sparse modal-property fit "
            "ran too, the noise variance estimated from the residual, and had the smaller BIC")
     opts, _ = method_options("modal-greedy", None)
-    alt = modal.run(dataclasses.replace(problem, method="modal-greedy", why=why, options=opts))
+    from scipy.linalg import LinAlgWarning
+
+    try:
+        with warnings.catch_warnings():
+            # an ill-conditioned Nelson solve (a mechanism forming as a member goes to its bound)
+            # gives derivatives that cannot be trusted: the alternative fit is then abandoned
+            warnings.simplefilter("error", LinAlgWarning)
+            alt = modal.run(dataclasses.replace(problem, method="modal-greedy", why=why, options=opts))
+    except (LinAlgWarning, np.linalg.LinAlgError, ValueError, RuntimeError) as e:
+        res_greedy.method_reason += f"; the modal-property fit tried after it failed ({type(e).__name__}: {e})"
+        return res_greedy
 
     def bic_of(res):
         r = _paired_residual(res.after, problem.data)
