@@ -1,6 +1,6 @@
 """The package layout (docs/architecture.md, "Layers"): every import inside ``skfem_update`` -- at
-module level or inside a function -- points to the same layer or below, and no two modules import
-each other at module level."""
+module level or inside a function -- points to the same layer or below, and no modules import each
+other in a circle, at module level or through function-level imports."""
 from pathlib import Path
 import ast
 
@@ -76,11 +76,40 @@ def test_no_upward_import():
     assert not bad, "\n".join(bad)
 
 
-def test_no_module_level_cycle():
+def _dynamic_imports(path: Path):
+    """(target module, line) of every ``importlib.import_module("skfem_update...")`` /
+    ``__import__("skfem_update...")`` with a literal name: an import the ast's Import nodes miss."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+            arg = node.args[0].value
+            if name in ("import_module", "__import__") and isinstance(arg, str) and arg.startswith("skfem_update"):
+                yield arg[len("skfem_update") + 1:], node.lineno
+
+
+def _typing_only(path: Path) -> set:
+    """Lines of the imports under ``if TYPE_CHECKING:`` (annotations only, never executed)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            out |= {n.lineno for b in node.body for n in ast.walk(b) if isinstance(n, (ast.Import, ast.ImportFrom))}
+    return out
+
+
+def _graph(module_level_only: bool) -> dict:
     graph = {}
     for path in sorted(PKG.rglob("*.py")):
         mod = _name(path) if path.parent != PKG or path.name != "__init__.py" else "__init__"
-        graph[mod] = {t for t, _, top in _imports(path) if top and t and t != mod}
+        typing = set() if module_level_only else _typing_only(path)
+        graph[mod] = {t for t, line, top in _imports(path)
+                      if (top or not module_level_only) and t and t != mod and line not in typing}
+        if not module_level_only:
+            graph[mod] |= {t for t, _ in _dynamic_imports(path) if t and t != mod}
+    return graph
+
+
+def _cycles(graph: dict) -> list:
     seen, stack, cycles = set(), [], []
 
     def visit(m):
@@ -99,4 +128,16 @@ def test_no_module_level_cycle():
 
     for m in graph:
         visit(m)
+    return cycles
+
+
+def test_no_module_level_cycle():
+    cycles = _cycles(_graph(module_level_only=True))
+    assert not cycles, cycles
+
+
+def test_no_cycle_through_function_level_imports():
+    """A function-level import (or ``importlib.import_module``) that closes a circle is a circle
+    too: the two modules cannot be understood, tested or moved one without the other."""
+    cycles = _cycles(_graph(module_level_only=False))
     assert not cycles, cycles

@@ -8,7 +8,6 @@ analytical model with different support conditions can share one data set).
 """
 from __future__ import annotations
 
-import importlib
 import os
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Callable, Sequence
@@ -22,8 +21,9 @@ __all__ = ["ModalData", "DofLabel", "rigid_body_shapes", "register_reader"]
 
 DofLabel = tuple  # (node: int, dof_name: str)
 
-# File readers behind ModalData.from_<kind>. This module imports none of them: the package
-# skfem_update.io fills the table when it is imported (from_<kind> imports it on first use).
+# File readers behind ModalData.from_<kind>. This module imports none of them (nor anything of
+# skfem_update.data.io, which imports this module): the io package registers its readers, and the
+# package skfem_update.data imports it, so the table is filled whenever ModalData can be imported.
 _READERS: dict = {}
 
 
@@ -43,8 +43,6 @@ def register_reader(kind: str, reader: Callable) -> None:
 
 
 def _reader(kind: str) -> Callable:
-    if kind not in _READERS:
-        importlib.import_module("skfem_update.data.io")     # registers the built-in readers
     try:
         return _READERS[kind]
     except KeyError:

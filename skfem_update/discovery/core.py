@@ -44,6 +44,7 @@ import numpy as np
 
 from ..data.modal import ModalData
 from ..model.parametric import ParametricModel
+from ..optimize.solvers import bounded_step
 from ..linalg.threads import single_thread_blas
 from .correlate import correlation, node_residuals
 from .effects import compose, eliminate, exchange, further_effects, point_at
@@ -615,8 +616,9 @@ def _polish(cx, st, ev, n_steps=3):
             v1 = list(vals)
             v1[i] = probe[i].value(x[a] + h)
             cols.append((cx.misfit.evaluate(make(v1))["res"] - r0) / h)
-        dx = np.linalg.lstsq(np.column_stack(cols), -e["res"], rcond=1e-12)[0]
-        xn = np.clip(x + dx, [probe[i].lo for i in free], [probe[i].hi for i in free])
+        lo, hi = [probe[i].lo for i in free], [probe[i].hi for i in free]
+        dx, _ = bounded_step(np.column_stack(cols), e["res"], x, lo, hi, rcond=1e-12)
+        xn = np.clip(x + dx, lo, hi)
         for a, i in enumerate(free):
             st.values[i] = probe[i].value(float(xn[a]))
         st.reset_model()

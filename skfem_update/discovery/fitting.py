@@ -1,7 +1,8 @@
 """Nonlinear strength fits: Gauss-Newton on the residual vector, safeguarded.
 
 A 1-D fit starts from the linearized prediction and from the best points of a coarse grid, and
-runs Gauss-Newton on the residual vector (finite-difference Jacobian, backtracking, bounds), so a
+runs Gauss-Newton on the residual vector (discovery's finite-difference Jacobian; the step and the
+backtracking are the shared ones of :mod:`skfem_update.optimize.solvers`), so a
 narrow chi2 minimum (a residual that crosses zero quickly in log k) is found from any start that
 the residual's slope points at it. Joint fits of several strengths use the same iteration.
 """
@@ -12,6 +13,8 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+from ..optimize.solvers import bounded_step, first_decrease
 
 if TYPE_CHECKING:
     from ..objective import WhitenedModalMisfit
@@ -45,10 +48,32 @@ def _chi(e):
     return np.inf if e is None else e["chi2"]
 
 
+def _fd_jacobian(F, x, e, lo, hi, span, prev):
+    """Discovery's own Jacobian of the residual vector: forward differences (h = 1e-5 of the span,
+    backward at the upper bound), or in 1-D the secant slope between the last two accepted iterates
+    (one evaluation per step). None when an evaluation fails."""
+    r = e["res"]
+    if x.size == 1 and prev is not None and abs(prev[0][0] - x[0]) > 1e-7 * span[0]:
+        return ((prev[1]["res"] - r) / (prev[0][0] - x[0]))[:, None]
+    cols = []
+    for k in range(x.size):
+        h = 1e-5 * span[k]
+        xs = x.copy()
+        xs[k] = x[k] + h if x[k] + h <= hi[k] else x[k] - h
+        es = F(xs)
+        if es is None:
+            return None
+        cols.append((es["res"] - r) / (xs[k] - x[k]))
+    return np.column_stack(cols)
+
+
 def gauss_newton(F: Callable[[np.ndarray], dict | None], x0: ArrayLike, lo: ArrayLike, hi: ArrayLike,
                  max_iter: int = 12, tol: float = 1e-10) -> tuple[np.ndarray, dict | None, np.ndarray | None]:
     """Minimize ``|r(x)|^2`` over the box [lo, hi] from ``x0``; ``F(x)`` -> evaluate dict or None.
 
+    The step is the shared bounded step (:func:`~skfem_update.optimize.solvers.bounded_step`) on the
+    finite-difference Jacobian, capped at a quarter of the span per parameter, halved at most five
+    times until chi2 decreases (:func:`~skfem_update.optimize.solvers.first_decrease`).
     Returns (x, e, J) with J the last finite-difference Jacobian (n_res, n) at x (or None)."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     x = np.clip(np.asarray(x0, float), lo, hi)
@@ -56,46 +81,22 @@ def gauss_newton(F: Callable[[np.ndarray], dict | None], x0: ArrayLike, lo: Arra
     if e is None:
         return x, None, None
     span = hi - lo
-    J = None
-    prev = None
+    J, prev = None, None
     for _ in range(max_iter):
-        r = e["res"]
-        if x.size == 1 and prev is not None and abs(prev[0][0] - x[0]) > 1e-7 * span[0]:
-            # 1-D: secant slope between the last two accepted iterates (one evaluation per step)
-            J = ((prev[1]["res"] - r) / (prev[0][0] - x[0]))[:, None]
-        else:
-            cols = []
-            for k in range(x.size):
-                h = 1e-5 * span[k]
-                xs = x.copy()
-                xs[k] = x[k] + h if x[k] + h <= hi[k] else x[k] - h
-                es = F(xs)
-                if es is None:
-                    return x, e, J
-                cols.append((es["res"] - r) / (xs[k] - x[k]))
-            J = np.column_stack(cols)
-        # bounded least-squares step (active bounds removed)
-        free = np.ones(x.size, bool)
-        for _k in range(x.size + 1):
-            dx = np.zeros(x.size)
-            if free.any():
-                dx[free] = np.linalg.lstsq(J[:, free], -r, rcond=1e-12)[0]
-            hit = free & (((x + dx) < lo) & (dx < 0) & (x <= lo + 1e-12 * span) |
-                          ((x + dx) > hi) & (dx > 0) & (x >= hi - 1e-12 * span))
-            if not hit.any():
-                break
-            free &= ~hit
+        Jn = _fd_jacobian(F, x, e, lo, hi, span, prev)
+        if Jn is None:
+            return x, e, J
+        J = Jn
+        dx, _ = bounded_step(J, e["res"], x, lo, hi, rcond=1e-12)
         dx = np.clip(dx, -0.25 * span, 0.25 * span)
-        step, improved = 1.0, False
-        for _b in range(6):
-            xn = np.clip(x + step * dx, lo, hi)
-            en = F(xn)
-            if en is not None and en["chi2"] < e["chi2"]:
-                improved = True
-                break
-            step *= 0.5
-        if not improved:
+
+        def trial(k, x=x, dx=dx):
+            xn = np.clip(x + 0.5 ** k * dx, lo, hi)
+            return xn, F(xn)
+        acc, _, _ = first_decrease(trial, lambda t: _chi(t[1]), e["chi2"], 6)
+        if acc is None:
             break
+        xn, en = acc
         dec = e["chi2"] - en["chi2"]
         moved = np.max(np.abs(xn - x) / span)
         prev = (x, e)

@@ -1,5 +1,6 @@
 """The modal-force problem that the paper's loop (:mod:`.sbebe`) and the sparse selection
-(:mod:`.greedy`) share: mode weights, the state at x = 0, the bounded Gauss-Newton step of Eq. 25,
+(:mod:`.greedy`) share: mode weights, the state at x = 0, the paper's correction system (Eq. 25) with
+the scale direction removed (the step itself is :func:`skfem_update.optimize.solvers.bounded_step`),
 the scale fix, and the result.
 
 The objective is the paper's: the weighted modal dynamic residuals R_i = Z_i v_i of the expanded
@@ -19,7 +20,7 @@ from numpy.typing import ArrayLike
 from ..linalg.expansion import expand_modes
 from ..model.parametric import MatrixGroup
 from ..objective import ModalForceResidual, ModalForceState
-from ..optimize.solvers import tsvd_solve
+from ..optimize.solvers import bounded_step, first_decrease
 from ..problem import UpdateProblem
 from ..result import UpdateResult, cost_of, make_result
 from ..status import Stop, finalize
@@ -136,24 +137,24 @@ def state_at(fp: ForceProblem, x: np.ndarray) -> ModalForceState:
 
 
 def gn_step(fp: ForceProblem, st: ModalForceState, subset: np.ndarray) -> tuple:
-    """(state, dx, rank): one bounded, damped Gauss-Newton correction of ``subset`` (Eq. 25) with
-    backtracking on the true (re-expanded) objective; every trial's expansion time is booked."""
+    """(state, dx, rank): one bounded Gauss-Newton correction of ``subset`` (Eq. 25) with
+    backtracking on the true (re-expanded) objective: the step halved until the residual does not
+    grow, at most 11 trials (t down to 2^-10); every trial's expansion time is booked."""
     fp.expansion_seconds = 0.0
     if subset.size == 0:
         return st, np.zeros(0), 0
     dx, rank = gn_direction(fp, st, subset)
-    t = 1.0
-    for _ in range(12):
+
+    def trial(k):
         xn = st.x.copy()
-        xn[subset] += t * dx
+        xn[subset] += 0.5 ** k * dx
         stn = state_at(fp, xn)
         fp.expansion_seconds += stn.seconds
-        if stn.J <= st.J or t < 1e-3:
-            break
-        t *= 0.5
-    if stn.J > st.J:
+        return stn, 0.5 ** k
+    acc, _, _ = first_decrease(trial, lambda s: s[0].J, st.J, 11, accept_equal=True)
+    if acc is None:
         return st, np.zeros(subset.size), rank
-    return stn, t * dx, rank
+    return acc[0], acc[1] * dx, rank
 
 
 def _remove_scale_direction(fp: ForceProblem, A: np.ndarray, x: np.ndarray, subset: np.ndarray) -> np.ndarray:
@@ -172,35 +173,12 @@ def _remove_scale_direction(fp: ForceProblem, A: np.ndarray, x: np.ndarray, subs
 
 def gn_direction(fp: ForceProblem, st: ModalForceState, subset: np.ndarray) -> tuple:
     """(dx, rank): the bounded Gauss-Newton correction of ``subset`` from the state's system
-    (Eq. 25: truncated SVD, an active set on the bounds, at most ``max_step``)."""
+    B dp = -R (Eq. 25) with the scale direction removed, solved by the shared bounded truncated-SVD
+    step (:func:`~skfem_update.optimize.solvers.bounded_step`, rank rule ``rcond``), at most
+    ``max_step`` in any parameter."""
     A, g = fp.objective.system(st, subset)
-    lo, hi = fp.problem.lo[subset], fp.problem.hi[subset]
-    x = st.x
-    A = _remove_scale_direction(fp, A, x, subset)
-    rcond = fp.opts.rcond
-    free = np.ones(subset.size, dtype=bool)
-    dx = np.zeros(subset.size)
-    rank = 0
-    for _ in range(3):   # active set on the bounds
-        d, rank = tsvd_solve(A[:, free], g, rcond)
-        dx[:] = 0.0
-        dx[free] = d
-        xn = x[subset] + dx
-        hit = (xn < lo) | (xn > hi)
-        if not hit.any():
-            break
-        dx = np.clip(xn, lo, hi) - x[subset]
-        # fix the clipped ones at the bound and re-solve the rest with them moved
-        g = g + A[:, hit & free] @ dx[hit & free]
-        free &= ~hit
-        dx_fixed = dx.copy()
-        d, rank = tsvd_solve(A[:, free], g, rcond)
-        dx = dx_fixed
-        dx[free] = d
-        xn = x[subset] + dx
-        if not ((xn < lo) | (xn > hi)).any():
-            break
-    dx = np.clip(x[subset] + dx, lo, hi) - x[subset]
+    A = _remove_scale_direction(fp, A, st.x, subset)
+    dx, rank = bounded_step(A, g, st.x[subset], fp.problem.lo[subset], fp.problem.hi[subset], rcond=fp.opts.rcond)
     big = np.max(np.abs(dx), initial=0)
     if big > fp.opts.max_step:
         dx *= fp.opts.max_step / big

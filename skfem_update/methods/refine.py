@@ -50,6 +50,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from ..optimize.selection import bic, bic_need
+from ..optimize.solvers import bounded_step
 from ..status import FLOOR, critical_chi2
 
 if TYPE_CHECKING:
@@ -260,18 +261,14 @@ TRUST = 0.5
 
 def bounded_factors(F, rho, a0, lo_f, hi_f):
     """Least-squares ``a`` minimizing ``||rho + F (a - a0)||`` within ``[lo_f, hi_f]`` and the
-    trust region ``|a - a0| <= TRUST``."""
+    trust region ``|a - a0| <= TRUST`` (the shared bounded step,
+    :func:`~skfem_update.optimize.solvers.bounded_step`)."""
     if a0.size == 0:
         return a0.copy()
-    from scipy.optimize import lsq_linear
-
     lo = np.maximum(lo_f, a0 - TRUST)
     hi = np.minimum(hi_f, a0 + TRUST)
-    start = np.clip(a0, lo, hi)
-    lo, hi = np.minimum(lo, start), np.maximum(hi, start)
-    hi = np.where(hi > lo, hi, lo + 1e-12)
-    sol = lsq_linear(F, -(rho + F @ (start - a0)) + F @ start, bounds=(lo, hi), method="bvls")
-    return sol.x
+    da, _ = bounded_step(F, rho, a0, lo, hi)
+    return a0 + da
 
 
 def _candidates(part, adj, U_mask, rings=2):

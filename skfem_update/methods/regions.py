@@ -64,7 +64,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 from ..model.geometry import element_centroids, element_graph, element_measures
-from ..optimize.solvers import projected_gains
+from ..optimize.solvers import bounded_step, first_decrease, projected_gains
 
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
@@ -234,39 +234,36 @@ class _Search:
 
     def gn_step(self, S, a0):
         """Gauss-Newton step on the factors of regions S from a0 with the current J, and the
-        misfit decrease the linearization predicts for it (after the bound-keeping shortening)."""
+        misfit decrease the linearization predicts for it (after the bound-keeping shortening).
+
+        The factor parametrization is this method's own: x = B_S a, each factor bounded by its
+        region's admissible range, the step solved by the shared bounded step
+        (:func:`~skfem_update.optimize.solvers.bounded_step`) and then shortened where overlapping
+        regions would still leave an element's bounds (:meth:`_box`)."""
         BS = self.B[:, S]
         Ja = np.asarray(self.J @ BS)
         x0 = np.asarray(BS @ a0).ravel()
         r0 = self.r + Ja @ (a0 - self._embed(S))          # residual predicted at a0 (new factors start at 0)
-        # bounded linear least squares on the factors (each within its region's admissible range),
-        # then the whole step shortened where overlapping regions would still leave an element's bounds
-        from scipy.optimize import lsq_linear
         lo_a = np.maximum(self.lo_region[S], -1e30)
         hi_a = np.minimum(self.hi_region[S], 1e30)
-        a_start = np.clip(a0, lo_a, hi_a)
-        sol = lsq_linear(Ja, Ja @ a_start - (r0 + Ja @ (a_start - a0)), bounds=(lo_a, hi_a), lsmr_tol="auto",
-                         method="bvls" if len(S) <= 50 else "trf")
-        da = sol.x - a0
+        da, _ = bounded_step(Ja, r0, a0, lo_a, hi_a)
         t = self._box(x0, np.asarray(BS @ da).ravel())
         pred = self.cost - float(np.sum((r0 + t * (Ja @ da)) ** 2))
         return da, t, pred
 
     def gn_trial(self, S, a0, n_halvings: int = 3, step=None):
-        """One Gauss-Newton step on the factors of regions S (from factors a0) with the current J;
-        returns (a, r, model, V, cost, point) of the best trial (cost may exceed the current one)."""
+        """One Gauss-Newton step on the factors of regions S (from factors a0) with the current J,
+        halved at most ``n_halvings`` times until the misfit decreases; returns (a, r, model, V,
+        cost, point) of the best trial (cost may exceed the current one)."""
         BS = self.B[:, S]
         da, t, _ = self.gn_step(S, a0) if step is None else step
-        best = None
-        for _ in range(n_halvings + 1):
-            a = a0 + t * da
+
+        def trial(k):
+            a = a0 + 0.5 ** k * t * da
             pt = self.prob.at(np.asarray(BS @ a).ravel(), near=self.p)
             self.counters["eigensolutions"] += 1
-            if best is None or pt.cost < best[4]:
-                best = (a, pt.r, pt.model, pt.shapes, pt.cost, pt)
-            if pt.cost < self.cost:
-                break
-            t *= 0.5
+            return a, pt.r, pt.model, pt.shapes, pt.cost, pt
+        _, best, _ = first_decrease(trial, lambda b: b[4], self.cost, n_halvings + 1)
         return best
 
     def _embed(self, S):

@@ -1,10 +1,17 @@
 """Solvers shared by every method, written against :class:`skfem_update.objective.Objective`.
 
-* :func:`levenberg_marquardt` -- bounded LM on a subset of the parameters (``method="modal"``, the
-  refits of "modal-greedy", discovery's joint strength fits). Per iteration: one Jacobian (for the
-  modal objectives one factorization per paired mode) and one evaluation (one eigen-solution) per
-  trial step.
-* :func:`tsvd_solve` -- truncated-SVD least squares, the paper's correction (Eq. 25).
+* :func:`bounded_step` -- the one Gauss-Newton step: bounded, optionally damped, rank-truncated
+  linear least squares (active set on the bounds, truncated SVD on the free parameters). Used by the
+  paper's correction (Eq. 25, :mod:`skfem_update.methods.modal_force`), the region search's factor
+  steps (:mod:`skfem_update.methods.regions`, :mod:`skfem_update.methods.refine`), discovery's strength
+  fits (:mod:`skfem_update.discovery.fitting`, ``discovery.core``) and :func:`levenberg_marquardt`.
+* :func:`first_decrease` -- the one acceptance loop: trial steps (halved, or more damped) until one
+  lowers the true objective.
+* :func:`levenberg_marquardt` -- the one LM driver: bounded LM on a subset of the parameters
+  (``method="modal"``, the refits of "modal-greedy", discovery's joint strength fits). Per
+  iteration: one Jacobian (for the modal objectives one factorization per paired mode) and one
+  evaluation (one eigen-solution) per trial step.
+* :func:`tsvd_solve` -- truncated-SVD least squares, the kernel of :func:`bounded_step`.
 * :func:`projected_gains` -- the linearized decrease of the misfit each candidate column would
   give after projecting off the chosen ones (orthogonal matching pursuit screening), optionally
   with the candidate's step clipped to its admissible range. Used by the SB-EBE greedy selection,
@@ -35,7 +42,7 @@ if TYPE_CHECKING:
 
     from ..objective import Objective, Point
 
-__all__ = ["levenberg_marquardt", "tsvd_solve", "projected_gains"]
+__all__ = ["levenberg_marquardt", "bounded_step", "first_decrease", "tsvd_solve", "projected_gains"]
 
 
 def tsvd_solve(A: np.ndarray, g: np.ndarray, rcond: float) -> tuple[np.ndarray, int]:
@@ -79,24 +86,154 @@ def projected_gains(A: ArrayLike, g: ArrayLike, chosen: Iterable[int], lo: Array
     return gain
 
 
-def _bounded_lm_step(H, g, D, mu, xc, lo_c, hi_c):
-    """Damped Gauss-Newton step with an active set on the bounds: parameters whose step leaves the
-    box are put on the bound and held there; the others are re-solved with that (coupled) move."""
-    n = xc.size
-    free = np.ones(n, dtype=bool)
-    dx = np.zeros(n)
-    for _ in range(n):
-        A = H[np.ix_(free, free)] + mu * D[np.ix_(free, free)]
-        dx[free] = -np.linalg.solve(A, g[free] + H[np.ix_(free, ~free)] @ dx[~free])
-        xn_c = np.clip(xc + dx, lo_c, hi_c)
-        hit = (xc + dx != xn_c) & free
-        if not hit.any():
+def _free_solve(A, rhs, free, rcond, sqrt_mu, scale):
+    """TSVD solution of the free columns' system, the damping rows appended when ``sqrt_mu`` > 0."""
+    Af = A[:, free]
+    if sqrt_mu > 0.0 and Af.shape[1]:
+        Af = np.vstack([Af, np.diag(sqrt_mu * scale[free])])
+        rhs = np.concatenate([rhs, np.zeros(Af.shape[1])])
+    return tsvd_solve(Af, rhs, rcond)
+
+
+class _Box:
+    """The linear least-squares problem of :func:`bounded_step` in the step ``dx``: the system, the
+    bounds on ``dx``, the damping; ``solve(free, dx)`` is the TSVD solution of the free parameters
+    with the others held at ``dx``."""
+
+    def __init__(self, A, r, lo_d, hi_d, rcond, damping, scale):
+        self.A, self.r, self.lo, self.hi, self.rcond = A, r, lo_d, hi_d, rcond
+        self.damping, self.scale = damping, scale
+        self.sqrt_mu = float(np.sqrt(damping)) if damping > 0 else 0.0
+
+    def solve(self, free, dx):
+        d, rank = _free_solve(self.A, self.r + self.A[:, ~free] @ dx[~free], free, self.rcond, self.sqrt_mu,
+                              self.scale)
+        z = dx.copy()
+        z[free] = d
+        return z, rank
+
+    def wrong_side(self, free, dx):
+        """Held parameters whose gradient points back into the box (the KKT conditions fail)."""
+        res = self.A @ dx + self.r
+        grad = self.A.T @ res + self.damping * self.scale ** 2 * dx
+        tol = 1e-10 * np.linalg.norm(self.A, axis=0) * max(float(np.linalg.norm(res)), 1e-300)
+        back = ~free & (((dx <= self.lo) & (grad < -tol)) | ((dx >= self.hi) & (grad > tol)))
+        return back, np.abs(grad)
+
+
+def _clip_and_hold(box, n):
+    """First pass: free parameters whose step leaves the box are put on the bound and held there,
+    the others re-solved with that (coupled) move, until none leaves. Returns (dx, free, rank)."""
+    free, dx, rank = np.ones(n, dtype=bool), np.zeros(n), 0
+    for _ in range(n + 1):
+        dx, rank = box.solve(free, dx)
+        out = free & ((dx < box.lo) | (dx > box.hi))
+        if not out.any():
             break
-        dx[hit] = xn_c[hit] - xc[hit]
-        free &= ~hit
-        if not free.any():
+        dx[out] = np.clip(dx[out], box.lo[out], box.hi[out])
+        free &= ~out
+    return dx, free, rank
+
+
+def _release(box, dx, free, rank, n):
+    """Second pass (bounded-variable least squares, Stark and Parker): while a held parameter's
+    gradient points into the box, free it and re-solve, moving from the feasible ``dx`` towards the
+    new solution only as far as the box allows (those reaching a bound are held). Returns (dx, rank)."""
+    for _ in range(3 * n + 3):
+        back, g = box.wrong_side(free, dx)
+        if not back.any():
             break
-    return np.clip(xc + dx, lo_c, hi_c)
+        free[int(np.argmax(np.where(back, g, -1.0)))] = True
+        for _ in range(n + 1):
+            z, rank = box.solve(free, dx)
+            out = free & ((z < box.lo) | (z > box.hi))
+            if not out.any():
+                dx = z
+                break
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lim = np.where(z < box.lo, (box.lo - dx) / (z - dx), (box.hi - dx) / (z - dx))
+            alpha = float(np.clip(np.min(lim[out]), 0.0, 1.0))
+            dx = np.clip(dx + alpha * (z - dx), box.lo, box.hi)
+            hit = out & (lim <= alpha + 1e-14)
+            dx[hit] = np.where(z[hit] < box.lo[hit], box.lo[hit], box.hi[hit])
+            free &= ~hit
+    return dx, rank
+
+
+def bounded_step(A: ArrayLike, r: ArrayLike, x: ArrayLike, lo: ArrayLike, hi: ArrayLike, *, rcond: float = 1e-12,
+                 damping: float = 0.0, scale: ArrayLike | None = None) -> tuple[np.ndarray, int]:
+    """The Gauss-Newton step of every solver: ``dx`` minimizing ``|A dx + r|^2 + damping |diag(scale) dx|^2``
+    with ``lo <= x + dx <= hi``, each free subproblem solved by truncated SVD (:func:`tsvd_solve`,
+    rank rule ``s_k > rcond * s_max``). Returns ``(dx, rank)``, the rank of the last free subproblem.
+
+    Active set on the bounds: the free parameters whose step leaves the box are put on the bound and
+    held there, the others re-solved with that (coupled) move; then, while a held parameter's
+    gradient points back into the box (the Karush-Kuhn-Tucker conditions fail), it is released and
+    the step re-solved within the box (bounded-variable least squares), so that the step is the
+    box-constrained minimizer of the linear model, not only a feasible point. A start ``x`` outside
+    the box is moved onto it. With ``damping`` (Levenberg-Marquardt) the system is full rank and the
+    rank rule need not truncate; ``scale`` defaults to ones (Tikhonov damping).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> A = np.eye(2)
+    >>> dx, rank = bounded_step(A, np.array([-2.0, 1.0]), np.zeros(2), -np.ones(2), np.ones(2))
+    >>> dx.tolist(), rank
+    ([1.0, -1.0], 1)
+    """
+    A, r = np.asarray(A, dtype=float), np.asarray(r, dtype=float)
+    x = np.asarray(x, dtype=float)
+    n = x.size
+    scale = np.ones(n) if scale is None else np.asarray(scale, dtype=float)
+    box = _Box(A, r, np.asarray(lo, dtype=float) - x, np.asarray(hi, dtype=float) - x, rcond, damping, scale)
+    dx, free, rank = _clip_and_hold(box, n)
+    dx, rank = _release(box, dx, free, rank, n)
+    return np.clip(dx, box.lo, box.hi), rank
+
+
+def first_decrease(trial: Callable[[int], Any], cost: Callable[[Any], float], current: float, max_trials: int, *,
+                   accept_equal: bool = False) -> tuple[Any, Any, int]:
+    """The acceptance loop of every solver: evaluate ``trial(0)``, ``trial(1)``, ... (a shorter step,
+    or a more damped one) until one's ``cost`` is below ``current`` (or equal, ``accept_equal``).
+
+    Returns ``(accepted, best, k)``: the accepted trial (None when none of the ``max_trials``
+    lowered the cost), the lowest-cost trial evaluated (the earliest on ties; None when no trial ran)
+    and the number of trials evaluated. A trial whose cost is not a number counts as infinite.
+
+    Examples
+    --------
+    >>> acc, best, k = first_decrease(lambda k: 0.5 ** k, lambda t: (t - 0.3) ** 2, 0.05, 6)
+    >>> acc, k
+    (0.5, 2)
+    """
+    accepted, best, best_cost, k = None, None, np.inf, 0
+    for k in range(1, max_trials + 1):
+        t = trial(k - 1)
+        c = cost(t)
+        c = np.inf if c is None or not np.isfinite(c) else float(c)
+        if best is None or c < best_cost:
+            best, best_cost = t, c
+        if c < current or (accept_equal and c <= current):
+            accepted = t
+            break
+    return accepted, best, k
+
+
+def _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials):
+    """(accepted point or None, trials evaluated): the damped steps mu, 4 mu, 16 mu, ... from ``p``
+    until one lowers the cost; damping scaled by diag(J^T J) (Marquardt)."""
+    h = np.einsum("ij,ij->j", J, J)
+    scale = np.sqrt(np.maximum(h, 1e-12 * max(float(np.max(h, initial=0.0)), 1e-300)))
+    xc = p.x[cols]
+
+    def trial(k):
+        dx, _ = bounded_step(J, p.r, xc, lo_c, hi_c, rcond=0.0, damping=mu * 4.0 ** k, scale=scale)
+        xn = p.x.copy()
+        xn[cols] = np.clip(xc + dx, lo_c, hi_c)
+        return obj.at(xn, near=p)
+    pn, _, k = first_decrease(trial, lambda q: q.cost, p.cost, max_trials)
+    return pn, k
 
 
 def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.ndarray, hi: np.ndarray, max_iter: int,
@@ -125,17 +262,9 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.n
         J = np.asarray(jacobian) if it == 1 and jacobian is not None and start is not None else \
             np.asarray(obj.jacobian_at(p, cols))
         t1 = time.perf_counter()
-        g, H = J.T @ p.r, J.T @ J
-        D = np.diag(np.maximum(np.diag(H), 1e-12 * max(np.max(np.diag(H)), 1e-300)))
-        pn = None
-        for _ in range(max_trials):
-            xn = p.x.copy()
-            xn[cols] = _bounded_lm_step(H, g, D, mu, p.x[cols], lo_c, hi_c)
-            pn = obj.at(xn, near=p)
-            if pn.cost < p.cost:
-                break
-            mu *= 4.0
-        accepted = pn is not None and pn.cost < p.cost
+        pn, k = _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials)
+        accepted = pn is not None
+        mu *= 4.0 ** (k - 1 if accepted else k)
         step_size = float(np.max(np.abs(pn.x - p.x))) if accepted else 0.0
         if accepted:
             improvement = (p.cost - pn.cost) / p.cost
