@@ -22,7 +22,7 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name):
-    # the readers stay unimported until used (``ModalData`` imports none of them)
+    # (the error class of the readers, from skfem_update.data.io)
     if name == "DataFileError":
         from .data.io import DataFileError
         return DataFileError

@@ -10,9 +10,10 @@ sensitivities (never by re-solves; finite differences only in the tests). Three 
 * :class:`ModalPropertyResidual` -- relative eigenvalue errors and scaled sensor-shape residuals of
   the MAC-paired modes (``method="modal"``, ``"modal-greedy"``, ``"regions"``); Jacobian from Fox +
   Nelson-adjoint derivatives.
-* :class:`WhitenedModalMisfit` -- discovery's noise-whitened chi2 of a model (frequency and
-  best-fit shape residuals of the paired modes, close modes by cluster subspace), and
-  :class:`CandidateMisfit`, the objective of one hidden-effect candidate's strengths ``build(x)``.
+* :class:`WhitenedModalMisfit` -- discovery's noise-whitened chi2 (frequency and best-fit shape
+  residuals of the paired modes, close modes by cluster subspace): it scores any model
+  (``evaluate``), and ``misfit.over(build, n)`` is the objective of the strengths ``x`` of the
+  effects it is asked about, the model being ``build(x)``.
 
 The solvers (:mod:`skfem_update.optimize.solvers`: bounded Levenberg-Marquardt, truncated-SVD Gauss-Newton,
 projected forward-selection gains) take any of them. The point-wise protocol avoids repeated
@@ -40,6 +41,7 @@ True
 from __future__ import annotations
 
 import abc
+import copy
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -59,7 +61,7 @@ if TYPE_CHECKING:
     from .parameters import ParameterSpace
 
 __all__ = ["Objective", "Point", "ModalForceResidual", "ModalForceState", "ModalPropertyResidual",
-           "WhitenedModalMisfit", "CandidateMisfit", "modal_force_system", "modes_of", "UNPAIRED"]
+           "WhitenedModalMisfit", "modal_force_system", "modes_of", "UNPAIRED"]
 
 
 @dataclass
@@ -348,68 +350,6 @@ class ModalPropertyResidual(Objective):
 
 
 # ------------------------------------------------------------------ discovery
-class CandidateMisfit(Objective):
-    """Discovery's whitened misfit (:class:`WhitenedModalMisfit`) of the model
-    family ``build(x)`` of one candidate (``x``: its strengths, in the candidate's own variables).
-
-    ``derivatives(x, ev)`` (optional) returns the eigenvalue and sensor-shape derivatives
-    ``(dlam (r, n), dv (n_s, r, n))`` of the paired modes at the evaluation ``ev`` (from the
-    candidate's matrix directions and :func:`skfem_update.discovery.linearize.linearization`);
-    without it the Jacobian is a forward difference (the test oracle, ``n`` evaluations)."""
-
-    #: evaluation failures of a candidate build (e.g. a singular model at an extreme strength): the
-    #: point gets an infinite cost, so a solver rejects it instead of stopping
-    ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
-
-    def __init__(self, misfit: WhitenedModalMisfit, build: Callable, n: int, derivatives: Callable | None = None,
-                 h: ArrayLike = 1e-6):
-        super().__init__(None)
-        self.misfit, self.build, self.n, self.derivatives = misfit, build, int(n), derivatives
-        self.h = np.broadcast_to(np.asarray(h, dtype=float), (int(n),))
-
-    @property
-    def size(self) -> int:
-        return self.n
-
-    @property
-    def labels(self) -> list:
-        return [f"s{k}" for k in range(self.n)]
-
-    @property
-    def weights(self) -> np.ndarray:
-        m = self.misfit
-        return np.concatenate([np.r_[1.0 / m.sf[i], 1.0 / m.ss[:, i]] for i in range(m.r)])
-
-    def at(self, x: ArrayLike, near: Point | None = None) -> Point:
-        x = np.atleast_1d(np.asarray(x, dtype=float))
-        self.n_eigensolutions += 1
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                ev = self.misfit.evaluate(self.build(x))
-        except self.ERRORS:
-            n = self.misfit.r * (1 + self.misfit.ns)
-            return Point(x=x, r=np.full(n, np.inf), state=None)
-        return Point(x=x, r=ev["res"], state=ev)
-
-    def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> np.ndarray:
-        cols = np.arange(self.n) if cols is None else np.asarray(cols, dtype=np.int64)
-        if self.derivatives is not None:
-            dlam, dv = self.derivatives(point.x, point.state)
-            return self.misfit.jacobian(point.state, dlam[:, cols], dv[:, :, cols])
-        J = np.empty((point.r.size, cols.size))
-        for a, q in enumerate(cols):
-            step = self.h[q] * max(1.0, abs(point.x[q]))
-            for s_ in (step, -step):          # backward where the forward build fails
-                xp = point.x.copy()
-                xp[q] += s_
-                rp = self.at(xp).r
-                if np.all(np.isfinite(rp)):
-                    break
-            J[:, a] = (rp - point.r) / s_
-        return J
-
-
 # ------------------------------------------------------------------ discovery's whitened chi2
 # Noise-weighted misfit of a model against measured modes, as a residual vector.
 #
@@ -454,11 +394,26 @@ def modes_of(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: int,
     return normalized_modes(lam, V, M)
 
 
-class WhitenedModalMisfit:
+class WhitenedModalMisfit(Objective):
     """Discovery's noise-whitened frequency + shape misfit against the flexible measured modes
-    (sensors labelled; see the section comment above for the formula and the close-mode rule)."""
+    (sensors labelled; see the section comment above for the formula and the close-mode rule).
+
+    Two uses, one residual: :meth:`evaluate` scores any model (the residual vector and the per-mode
+    quantities), and as an :class:`Objective` its parameters are the strengths of the effects it is
+    asked about. :meth:`over` returns the objective over ``x -> build(x)`` (``n`` strengths): ``at``
+    evaluates the built model, ``jacobian_at`` is exact from ``derivatives(x, ev)`` (the eigenvalue
+    and sensor-shape derivatives ``(dlam (r, n), dv (n_s, r, n))`` of the paired modes, from the
+    candidate's matrix directions) or, without it, a forward difference with steps ``h`` (the test
+    oracle, ``n`` evaluations). The misfit as constructed has no parameters (``size`` 0)."""
+
+    #: evaluation failures of a candidate build (e.g. a singular model at an extreme strength): the
+    #: point gets an infinite cost, so a solver rejects it instead of stopping
+    ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
     def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float, cluster_tol: float = CLOSE_RTOL):
+        super().__init__(None)
+        self.build: Callable | None = None
+        self.n, self.derivatives, self.h = 0, None, np.zeros(0)
         self.data = data
         self.cluster_tol = float(cluster_tol)
         fm = data.frequencies_hz
@@ -485,6 +440,58 @@ class WhitenedModalMisfit:
         # shift-invert point of the sparse eigen-solutions: below the rigid-body modes, at the
         # scale of the lowest measured eigenvalue (fast convergence of the wanted modes)
         self.sigma = -0.25 * float((2 * np.pi * self.fm.min()) ** 2)
+
+    def over(self, build: Callable, n: int, derivatives: Callable | None = None,
+             h: ArrayLike = 1e-6) -> WhitenedModalMisfit:
+        """This misfit as the objective of ``n`` strengths ``x``, the model being ``build(x)`` (see the
+        class doc); the data, tolerances and weights are shared, the cost counters are its own."""
+        out = copy.copy(self)
+        Objective.__init__(out, None)
+        out.build, out.n, out.derivatives = build, int(n), derivatives
+        out.h = np.broadcast_to(np.asarray(h, dtype=float), (int(n),))
+        return out
+
+    @property
+    def size(self) -> int:
+        return self.n
+
+    @property
+    def labels(self) -> list:
+        return [f"s{k}" for k in range(self.n)]
+
+    @property
+    def weights(self) -> np.ndarray:
+        return np.concatenate([np.r_[1.0 / self.sf[i], 1.0 / self.ss[:, i]] for i in range(self.r)])
+
+    def at(self, x: ArrayLike, near: Point | None = None) -> Point:
+        if self.build is None:
+            raise ValueError("WhitenedModalMisfit has no parameters: use over(build, n) for the strengths' objective")
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        self.n_eigensolutions += 1
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ev = self.evaluate(self.build(x))
+        except self.ERRORS:
+            return Point(x=x, r=np.full(self.r * (1 + self.ns), np.inf), state=None)
+        return Point(x=x, r=ev["res"], state=ev)
+
+    def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> np.ndarray:
+        cols = np.arange(self.n) if cols is None else np.asarray(cols, dtype=np.int64)
+        if self.derivatives is not None:
+            dlam, dv = self.derivatives(point.x, point.state)
+            return self.linearized(point.state, dlam[:, cols], dv[:, :, cols])
+        J = np.empty((point.r.size, cols.size))
+        for a, q in enumerate(cols):
+            step = self.h[q] * max(1.0, abs(point.x[q]))
+            for s_ in (step, -step):          # backward where the forward build fails
+                xp = point.x.copy()
+                xp[q] += s_
+                rp = self.at(xp).r
+                if np.all(np.isfinite(rp)):
+                    break
+            J[:, a] = (rp - point.r) / s_
+        return J
 
     def block(self, i: int) -> slice:
         """Slice of mode i's entries in the residual vector."""
@@ -615,7 +622,7 @@ class WhitenedModalMisfit:
             return e["chi2"], e["ferr"], e["mac"]
         return e["chi2"]
 
-    def jacobian(self, ev: dict, dlam: np.ndarray, dv: np.ndarray) -> np.ndarray:
+    def linearized(self, ev: dict, dlam: np.ndarray, dv: np.ndarray) -> np.ndarray:
         """Linearized residual derivatives (n_res, n_dir) from eigenvalue derivatives ``dlam`` (r, n_dir) of the
         paired model modes and derivatives ``dv`` (n_s, r, n_dir) of their sensor values."""
         nd = dlam.shape[1]

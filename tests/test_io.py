@@ -671,20 +671,23 @@ def test_labelled_from_matrices_model():
 
 # -------------------------------------------------------------------- package structure
 def test_data_imports_no_reader():
+    """modal.py imports nothing of the readers, at module level, in a function or by name
+    (``importlib``): the io package imports modal.py and registers its readers, and the package
+    ``skfem_update.data`` imports io, so the readers are there whenever ModalData is."""
     import ast
     import subprocess
     import sys
 
     import skfem_update.data.modal as data_mod
     tree = ast.parse(open(data_mod.__file__).read())
-    top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
-    names = [getattr(n, "module", None) or "" for n in top] + [a.name for n in top for a in n.names]
+    imports = [n for n in ast.walk(tree) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    names = [getattr(n, "module", None) or "" for n in imports] + [a.name for n in imports for a in n.names]
     assert not any("io" == x.split(".")[-1] or x.startswith(("skfem_update.data.io", ".io")) for x in names), names
+    assert "import_module" not in open(data_mod.__file__).read()
     code = ("import sys, skfem_update.data.modal as d; "
-            "assert 'skfem_update.data.io' not in sys.modules, 'data imported io';"
-            "import skfem_update.data.io as io; assert set(d._READERS) == {'uff', 'mat', 'csv'}")
+            "assert set(d._READERS) == {'uff', 'mat', 'csv'}, d._READERS")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=os.path.dirname(os.path.dirname(__file__)))
-    # from_csv works in a fresh interpreter that never imported skfem_update.io itself
+    # from_csv works in a fresh interpreter that never imported skfem_update.data.io itself
     code = ("import os, tempfile, skfem_update as su; p = os.path.join(tempfile.mkdtemp(), 'd.csv');"
             "open(p, 'w').write('node,dof,m\\nfrequency_hz,,1\\n1,uy,1\\n');"
             "assert su.ModalData.from_csv(p).dofs == ((1, 'uy'),)")

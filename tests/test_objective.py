@@ -10,7 +10,7 @@ import scipy.sparse as sp
 import skfem_update as su
 from skfem_update.objective import WhitenedModalMisfit as Misfit, modes_of
 from skfem_update.weights import modal_residual_weights
-from skfem_update.objective import CandidateMisfit, ModalForceResidual, ModalPropertyResidual, Objective
+from skfem_update.objective import ModalForceResidual, ModalPropertyResidual, Objective
 from skfem_update.linalg.sensitivity import ModalLinearization
 from skfem_update.optimize.solvers import levenberg_marquardt, projected_gains, tsvd_solve
 from skfem_update.updating import ParameterSpace
@@ -34,8 +34,7 @@ def test_every_objective_is_an_objective(cantilever):
     rows = data.resolve(model)
     objs = [ModalForceResidual(ps, data, rows, False, np.ones(data.n_modes)),
             ModalPropertyResidual(ps, data, rows, False, *modal_residual_weights(data)),
-            CandidateMisfit(Misfit(data, 1e-3, 1e-2), lambda s: model.with_parameters(E=model.parameters["E"]
-                                                                                       * (1 + s[0])), 1)]
+            Misfit(data, 1e-3, 1e-2).over(lambda s: model.with_parameters(E=model.parameters["E"] * (1 + s[0])), 1)]
     for obj in objs:
         assert isinstance(obj, Objective)
         x = np.zeros(obj.size)
@@ -43,6 +42,20 @@ def test_every_objective_is_an_objective(cantilever):
         assert p.r.shape == obj.weights.shape
         assert p.cost == pytest.approx(float(obj.residual(x) @ obj.residual(x)))
         assert obj.jacobian_at(p).shape == (p.r.size, obj.size)
+
+
+def test_whitened_misfit_scores_models_and_is_the_objective_of_strengths(cantilever):
+    """One class: ``evaluate(model)`` scores a model; ``over(build, n)`` is the Objective of the
+    strengths, its residual at x the evaluation of build(x), its own cost counters."""
+    model, truth, data = cantilever
+    mis = Misfit(data, 1e-3, 1e-2)
+    assert isinstance(mis, Objective) and mis.size == 0
+    with pytest.raises(ValueError, match="over"):
+        mis.at(np.zeros(0))
+    obj = mis.over(lambda s: model.with_parameters(E=model.parameters["E"] * (1 + s[0])), 1)
+    p = obj.at(np.array([-0.1]))
+    np.testing.assert_array_equal(p.r, mis.evaluate(model.with_parameters(E=model.parameters["E"] * 0.9))["res"])
+    assert obj.n_eigensolutions == 1 and mis.n_eigensolutions == 0
 
 
 def test_modal_force_jacobian_is_eq13_with_the_expansion_frozen(cantilever):
@@ -95,8 +108,8 @@ def _spring_candidate(model):
 def test_candidate_misfit_jacobian_from_sensitivities_matches_differences(cantilever):
     model, _, data = cantilever
     build, derivatives, _ = _spring_candidate(model)
-    exact = CandidateMisfit(Misfit(data, 1e-3, 1e-2), build, 1, derivatives=derivatives)
-    fd = CandidateMisfit(Misfit(data, 1e-3, 1e-2), build, 1, h=1e-7)
+    exact = Misfit(data, 1e-3, 1e-2).over(build, 1, derivatives=derivatives)
+    fd = Misfit(data, 1e-3, 1e-2).over(build, 1, h=1e-7)
     p = exact.at([0.02])
     J = exact.jacobian_at(p)
     Jfd = fd.jacobian_at(fd.at([0.02]))
@@ -119,7 +132,7 @@ def test_one_solver_fits_every_objective(cantilever):
     K, M, _ = build([0.05])
     fs, Vs = modes_of(K, M, 6, -1.0)             # data of the spring truth at the same sensors
     sdata = su.ModalData(frequencies_hz=fs[:4], shapes=Vs[rows][:, :4], dofs=data.dofs)
-    obj = CandidateMisfit(Misfit(sdata, 1e-3, 1e-2), build, 1, derivatives=derivatives)
+    obj = Misfit(sdata, 1e-3, 1e-2).over(build, 1, derivatives=derivatives)
     # from a start inside the basin (the misfit of a strength is not convex: discovery brackets
     # the strength on a grid first; from s = 0 LM stops in the local minimum near s = 0.00085)
     out = levenberg_marquardt(obj, np.array([0.03]), np.arange(1), np.array([0.0]), np.array([1.0]), 30, 1e-14)

@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
-from ..objective import CandidateMisfit
 from ..optimize.solvers import levenberg_marquardt
 from .fitting import Evaluator, heldout
 from .library import library, regional_candidate
@@ -105,7 +104,7 @@ def joint_fit(cx: _Context, keys: Sequence[tuple], values: Sequence[float],
         return (np.inf if e is None else e["chi2"]), list(values), e
     lo = np.array([probe[i].lo for i in free], dtype=float)
     hi = np.array([probe[i].hi for i in free], dtype=float)
-    obj = CandidateMisfit(misfit, F.make, len(free), h=1e-5 * (hi - lo))
+    obj = misfit.over(F.make, len(free), h=1e-5 * (hi - lo))
     x0 = np.clip(np.array([probe[i].var(values[i]) for i in free], dtype=float), lo, hi)
     start = obj.at(x0)
     if not np.isfinite(start.cost):

@@ -153,6 +153,13 @@ def fit1d(cand: Candidate, misfit: WhitenedModalMisfit, s_lin: float | None = No
     return dict(s=s, value=cand.value(s), chi2=e["chi2"], e=e, J=J, evaluations=F.n)
 
 
+def _step1d(J, r, s, cand):
+    """The strength after one Gauss-Newton step on the kept modes' residual ``r`` (Jacobian ``J``,
+    one column) from ``s``, within the candidate's range."""
+    ds, _ = bounded_step(J, r, [s], [cand.lo], [cand.hi], rcond=1e-12)
+    return float(np.clip(s + ds[0], cand.lo, cand.hi))
+
+
 def heldout(cand: Candidate, misfit: WhitenedModalMisfit, fit: dict) -> dict:
     """Leave-one-mode-out check: per flexible mode, the strength refitted without it (one linearized
     Gauss-Newton step from the full fit, then verified by one evaluation) and the predicted chi2 of the
@@ -180,19 +187,14 @@ def heldout(cand: Candidate, misfit: WhitenedModalMisfit, fit: dict) -> dict:
         keep[misfit.block(i)] = False
         s = s0
         if J is not None:
-            Jk, rk = J[keep, 0], e0["res"][keep]
-            den = float(Jk @ Jk)
-            if den > 0:
-                s = float(np.clip(s0 - float(Jk @ rk) / den, cand.lo, cand.hi))
+            s = _step1d(J[keep], e0["res"][keep], s0, cand)
         e = F([s]) if s != s0 else e0
         if e is None:
             chis.append(np.inf), ferrs.append(np.nan), strengths.append(np.nan)
             continue
         # one more Gauss-Newton step on the kept modes (the linearized refit can be off for large steps)
         if J is not None and abs(s - s0) > 1e-6 * (cand.hi - cand.lo):
-            Jk = J[keep, 0]
-            den = float(Jk @ Jk)
-            s2 = float(np.clip(s - float(Jk @ e["res"][keep]) / den, cand.lo, cand.hi))
+            s2 = _step1d(J[keep], e["res"][keep], s, cand)
             e2 = F([s2])
             if e2 is not None and float(np.sum(e2["res"][keep] ** 2)) < float(np.sum(e["res"][keep] ** 2)):
                 s, e = s2, e2

@@ -71,7 +71,7 @@ def local_jacobian(lin: ModalLinearization, misfit: WhitenedModalMisfit, ev: dic
         if released is not None:
             _released_sensors(lin.base_model, misfit, ev, dv, released[sl],
                               np.ones(sl.stop - sl.start) if weights is None else weights[sl])
-        J[:, sl] = misfit.jacobian(ev, dlam, dv)
+        J[:, sl] = misfit.linearized(ev, dlam, dv)
     return J
 
 
@@ -158,7 +158,7 @@ def jacobians(model: ParametricModel, misfit: WhitenedModalMisfit, ev: dict, can
         dl = lin.eigenvalue_derivatives(dK, dM)
         ds = lin.shape_derivatives(dK, dM)
         dlam, dv = _to_residual(misfit, ev, dl, ds)
-        J[:, sps] = misfit.jacobian(ev, dlam, dv)
+        J[:, sps] = misfit.linearized(ev, dlam, dv)
     _release_columns(model, misfit, ev, cands, J, lin)
     return J
 
@@ -184,7 +184,7 @@ def _release_columns(model, misfit, ev, cands, J, lin):
         for a, j in enumerate(rel):
             if j in where:
                 dv[where[j], ok, 0] = U[a]
-        J[:, ci] += misfit.jacobian(ev, np.zeros((misfit.r, 1)), dv)[:, 0]
+        J[:, ci] += misfit.linearized(ev, np.zeros((misfit.r, 1)), dv)[:, 0]
 
 
 def _point_of(model, ev):
