@@ -36,7 +36,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-import types
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -47,7 +46,8 @@ from ..model.parametric import ParametricModel
 from ..optimize.solvers import bounded_step
 from ..linalg.threads import single_thread_blas
 from .correlate import correlation, node_residuals
-from .effects import compose, eliminate, exchange, further_effects, point_at
+from .context import Context, Effect
+from .effects import State, compose, eliminate, exchange, further_effects, point_at
 from .library import EQUIVALENT, KINDS
 from .correlate import labelled
 from ..objective import WhitenedModalMisfit as Misfit
@@ -55,56 +55,12 @@ from .naming import describe, short
 from .search import choose, explain
 from .verdict import effect_words, status, tie_words, top_nodes
 
-__all__ = ["discover", "DiscoveryReport", "Effect"]
+__all__ = ["discover", "DiscoveryReport"]
 
 ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
 
 # ------------------------------------------------------------------ results
-@dataclass(frozen=True)
-class Effect:
-    """A named missing effect.
-
-    Attributes
-    ----------
-    kind : str
-        One of :data:`KINDS`.
-    location : tuple
-        ``(node, dof_name)`` for springs, ``(node,)`` for a mass, ``(element,)`` for element effects
-        (0-based indices, as everywhere in the API; ``description`` numbers elements from 1, as the
-        reports and the paper do: element k is row k-1); the element indices of a region; ``(where,
-        directions)`` (lumped) or ``(where, directions, "consistent")`` for an elastic support.
-    magnitude : float
-        Spring stiffness, point mass, or relative change of the element parameter (-1 = removed).
-    units : str
-        Units of ``magnitude`` (e.g. ``"lbf in/rad"``, ``"relative change of E"``).
-    description : str
-        The effect in plain words.
-    score : float
-        Share of the initial misfit (chi2) explained by the updated model, in [0, 1].
-    parameter : str
-        Name of the parameter that carries the effect in ``DiscoveryReport.updated_model``.
-    runner_up : tuple of dict
-        The next candidates (kind, location, bic, explained).
-    """
-
-    kind: str
-    location: tuple
-    magnitude: float
-    units: str
-    description: str
-    score: float
-    parameter: str = ""
-    runner_up: tuple = ()
-
-    def summary(self) -> dict:
-        """JSON-ready dict of the effect."""
-        d = dataclasses.asdict(self)
-        d["location"] = list(self.location)
-        d["runner_up"] = [dict(r) for r in self.runner_up]
-        return d
-
-
 @dataclass(frozen=True)
 class DiscoveryReport:
     """Outcome of :func:`discover`.
@@ -273,20 +229,6 @@ def _check_options(model, data, kinds, n_locations, confidence, max_effects, n_f
     return kinds
 
 
-class _Context(types.SimpleNamespace):
-    """What every step shares: the data, the misfit, thresholds, the analytical model's base point."""
-
-    def consistent(self, ev) -> bool:
-        return float(ev["chi2"]) <= self.crit and self.zmax(ev) <= self.zcrit
-
-    def zmax(self, ev) -> float:
-        ferr = ev["ferr"]
-        return float(np.nanmax(np.abs(ferr) / self.misfit.sf)) if np.any(np.isfinite(ferr)) else np.inf
-
-    def out_of_time(self) -> bool:
-        return self.deadline is not None and time.perf_counter() > self.deadline
-
-
 def _context(model, data, kinds, opts):
     """Steps (1) correlate and the base point of the analytical model (a namespace shared by the steps)."""
     data = labelled(data, model)                 # integer DOF -> labels, once, against the input model
@@ -298,7 +240,7 @@ def _context(model, data, kinds, opts):
 
     zcrit = float(_norm.ppf(1.0 - (1.0 - confidence) / (2.0 * n_obs)))     # Bonferroni over observations
     t0 = time.perf_counter()
-    cx = _Context(model=model, data=data, kinds=kinds, misfit=misfit, n_obs=n_obs, ln=math.log(n_obs),
+    cx = Context(model=model, data=data, kinds=kinds, misfit=misfit, n_obs=n_obs, ln=math.log(n_obs),
                   crit=float(_chi2.ppf(confidence, n_obs)), zcrit=zcrit, opt=opts, t0=t0,
                   deadline=None if opts["max_seconds"] is None else t0 + float(opts["max_seconds"]),
                   has_std=data.frequency_std is not None and data.shape_std is not None,
@@ -356,43 +298,6 @@ def _model_units(model, units):
         return tuple(units) if units else None
     u = (model.meta or {}).get("units")
     return tuple(u) if u else None
-
-
-# ------------------------------------------------------------------ state of the effects found
-class _State:
-    """The effects found so far: keys, strengths, their joint chi2 (reduced fits), the model."""
-
-    def __init__(self, cx, cand, fit, row, rows):
-        self.cx = cx
-        self.keys = [(cand.kind, tuple(cand.location), "", tuple(cand.elements))]
-        self.values = [fit["value"] if cand.n_params else -1.0]
-        self.chi1 = float(fit["chi2"])
-        self.press = row["heldout"]
-        self.chosen, self.all_rows = [row], list(rows)
-        self.note = f"strength fitted by Gauss-Newton on the misfit ({fit['evaluations']} evaluations)"
-        self.cur = cand.build(self.values[0])
-        self.node_scores = None
-        self._point = None
-
-    def current(self, cx):
-        """(base point, evaluation) of the model with the effects so far (built once per change; the
-        previous point's factorization is freed)."""
-        if self._point is None or self._point[0] is not self.cur:
-            if self._point is not None:
-                self._point[1].free_factorization()
-            self._point = (self.cur,) + point_at(cx, self.cur)
-        return self._point[1], self._point[2]
-
-    def add(self, key, values, row, rows):
-        self.keys.append(key)
-        self.values = list(values)
-        self.cur, _ = compose(self.cx.model, self.keys, self.values)
-        self.chi1, self.press = float(row["chi2"]), row["heldout"]
-        self.chosen.append(row)
-        self.all_rows += rows
-
-    def reset_model(self):
-        self.cur, _ = compose(self.cx.model, self.keys, self.values)
 
 
 # ------------------------------------------------------------------ main
@@ -497,7 +402,7 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
     how = ("lowest BIC" if w == 0 or other is None else
            f"held-out modes check among near-ties (BIC {rows[0]['bic']:.3g} vs {other['bic']:.3g}, held-out "
            f"chi2 {rows[0]['heldout']:.3g} vs {other['heldout']:.3g})")
-    st = _State(cx, fits[0][0], fits[0][1], rows[0], rows)
+    st = State(cx, fits[0][0], fits[0][1], rows[0], rows)
     st.group = [rows[i] for i in ties]
     _more_effects(cx, st)
     return _effect_report(cx, st, rows, how, n_screened)

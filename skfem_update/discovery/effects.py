@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 
 from ..optimize.solvers import levenberg_marquardt
+from .context import Context
 from .fitting import Evaluator, heldout
 from .library import library, regional_candidate
 from .naming import short
@@ -24,10 +25,9 @@ from .search import explain, penalty
 if TYPE_CHECKING:
     from ..linalg.sensitivity import ModalLinearization
     from ..model.parametric import ParametricModel
-    from .core import _Context, _State
     from .library import Candidate
 
-__all__ = ["rebuild", "compose", "joint_fit", "effect_columns", "further_effects", "exchange", "eliminate",
+__all__ = ["State", "rebuild", "compose", "joint_fit", "effect_columns", "further_effects", "exchange", "eliminate",
            "point_at"]
 
 ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
@@ -57,7 +57,7 @@ def compose(model: ParametricModel, keys: Sequence[tuple],
     return m, cs
 
 
-def point_at(cx: _Context, model: ParametricModel) -> tuple[BasePoint, dict]:
+def point_at(cx: Context, model: ParametricModel) -> tuple[BasePoint, dict]:
     """A base point of ``model`` and the misfit evaluated on its modes."""
     p = BasePoint(model, cx.misfit.n_modes(model), cx.misfit.sigma)
     cx.all_points.append(p)
@@ -84,7 +84,7 @@ def _joint_make(cx, keys):
     return lambda values: compose(model, keys, values)[0]
 
 
-def joint_fit(cx: _Context, keys: Sequence[tuple], values: Sequence[float],
+def joint_fit(cx: Context, keys: Sequence[tuple], values: Sequence[float],
               max_iter: int = 10) -> tuple[float, list, dict | None]:
     """Levenberg-Marquardt on all strengths together (search variables of each effect). Returns
     (chi2, values, evaluate dict)."""
@@ -114,7 +114,7 @@ def joint_fit(cx: _Context, keys: Sequence[tuple], values: Sequence[float],
     return float(p.state["chi2"]), vals_of(p.x), p.state
 
 
-def effect_columns(cx: _Context, point: BasePoint, ev: dict, lin: ModalLinearization, keys: Sequence[tuple],
+def effect_columns(cx: Context, point: BasePoint, ev: dict, lin: ModalLinearization, keys: Sequence[tuple],
                    values: Sequence[float]) -> np.ndarray | None:
     """Residual derivatives (n_res, m) at ``point`` (the model with the effects ``keys``) along each
     effect's own parameter: the screening of a further effect projects them out (their strengths
@@ -153,7 +153,7 @@ def _parameter_direction(cur, c):
     return None
 
 
-def further_effects(cx: _Context, st: _State) -> None:
+def further_effects(cx: Context, st: State) -> None:
     """Further effects while the misfit is beyond the noise: screen again on the model with the
     effects so far (``st``, changed in place), refit all strengths jointly; add one when it lowers
     the BIC by ``min_evidence`` and its held-out misfit is below the current one."""
@@ -219,7 +219,7 @@ def _best_joint(cx, st, pairs, sfx):
     return best
 
 
-def exchange(cx: _Context, st: _State) -> str:
+def exchange(cx: Context, st: State) -> str:
     """Exchange passes: replace each effect by the best candidate screened with the other effects in
     place (a first effect fitted alone absorbs part of the second one); a replacement is kept when
     the joint BIC is lower by ``min_evidence``."""
@@ -273,7 +273,7 @@ def _best_replacement(cx, keys, values, i, sfx, pairs, pen_old, pen_i):
     return best
 
 
-def eliminate(cx: _Context, st: _State) -> str:
+def eliminate(cx: Context, st: State) -> str:
     """Backward elimination: drop an effect when the others, refitted without it, have a lower BIC."""
     note = []
     keys, values, chi1, rows = st.keys, st.values, st.chi1, st.chosen
@@ -298,3 +298,39 @@ def eliminate(cx: _Context, st: _State) -> str:
     st.keys, st.values, st.chi1, st.chosen = keys, values, chi1, rows
     return ("; backward elimination: " + ", ".join(note)) if note else ""
 
+
+# ------------------------------------------------------------------ state of the effects found
+class State:
+    """The effects found so far: keys, strengths, their joint chi2 (reduced fits), the model."""
+
+    def __init__(self, cx: Context, cand: Candidate, fit: dict, row: dict, rows: Sequence[dict]):
+        self.cx = cx
+        self.keys = [(cand.kind, tuple(cand.location), "", tuple(cand.elements))]
+        self.values = [fit["value"] if cand.n_params else -1.0]
+        self.chi1 = float(fit["chi2"])
+        self.press = row["heldout"]
+        self.chosen, self.all_rows = [row], list(rows)
+        self.note = f"strength fitted by Gauss-Newton on the misfit ({fit['evaluations']} evaluations)"
+        self.cur = cand.build(self.values[0])
+        self.node_scores = None
+        self._point = None
+
+    def current(self, cx: Context) -> tuple[BasePoint, dict]:
+        """(base point, evaluation) of the model with the effects so far (built once per change; the
+        previous point's factorization is freed)."""
+        if self._point is None or self._point[0] is not self.cur:
+            if self._point is not None:
+                self._point[1].free_factorization()
+            self._point = (self.cur,) + point_at(cx, self.cur)
+        return self._point[1], self._point[2]
+
+    def add(self, key: tuple, values: Sequence[float], row: dict, rows: Sequence[dict]) -> None:
+        self.keys.append(key)
+        self.values = list(values)
+        self.cur, _ = compose(self.cx.model, self.keys, self.values)
+        self.chi1, self.press = float(row["chi2"]), row["heldout"]
+        self.chosen.append(row)
+        self.all_rows += rows
+
+    def reset_model(self) -> None:
+        self.cur, _ = compose(self.cx.model, self.keys, self.values)

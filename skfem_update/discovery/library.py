@@ -143,8 +143,8 @@ class Candidate:
         if self.kind == "joint_flexibility" and self.point is not None and self.point.dense and misfit is not None:
             if self._family is None:
                 from .reanalysis import BuiltLinear
-                self._family = BuiltLinear(self, self.log_ref, misfit.data.dofs, misfit.n_modes(self.base),
-                                           misfit.sigma)
+                self._family = BuiltLinear(self.build, self.param, self.log_ref, misfit.data.dofs,
+                                           misfit.n_modes(self.base), misfit.sigma)
             return self._family.modes([float(value)])
         if self.exact and self.base is not None and (self.local is not None or self.dK is not None
                                                      or self.dM is not None):

@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Iterable, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Sequence
 
 import numpy as np
 import scipy.linalg as sla
@@ -51,7 +51,6 @@ from .geometry import full_matrix
 if TYPE_CHECKING:
     from dask.distributed import Client
     from ..model.parametric import ParametricModel
-    from .library import Candidate
 
 __all__ = ["BasePoint", "SeriesLinearization", "ReducedFamily", "ReducedModes", "DenseRelease", "BuiltLinear",
            "DENSE_LIMIT", "deterministic_start", "family"]
@@ -289,13 +288,14 @@ class DenseRelease:
 
 class BuiltLinear:
     """A candidate whose built model is linear in its strength (a spring's stiffness, e.g. a frame
-    joint's): built once at ``v1``; ``K(v) = K(v1) + (v - v1) dK/dv`` with ``dK/dv`` from the
-    parameter's element group, solved exactly (small models) without a build per trial."""
+    joint's): ``build(v1)`` once; ``K(v) = K(v1) + (v - v1) dK/dv`` with ``dK/dv`` from the element
+    group of the parameter ``param``, solved exactly (small models) without a build per trial."""
 
-    def __init__(self, cand: Candidate, v1: float, sensor_dofs: Sequence, n_modes: int, sigma: float):
-        m1 = cand.build(v1)
-        g = next(g for g in m1.groups if cand.param in g.params)
-        L = g.dlocal("K", cand.param)
+    def __init__(self, build: Callable[[float], ParametricModel], param: str, v1: float, sensor_dofs: Sequence,
+                 n_modes: int, sigma: float):
+        m1 = build(v1)
+        g = next(g for g in m1.groups if param in g.params)
+        L = g.dlocal("K", param)
         d = g.dofs
         nl = d.shape[1]
         D = sp.coo_matrix((L.reshape(-1), (np.repeat(d, nl, axis=1).ravel(), np.tile(d, (1, nl)).ravel())),

@@ -22,7 +22,7 @@ from .screening import linearization_at, patch_penalty, screen
 
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
-    from .core import _Context
+    from .context import Context
     from .library import Candidate
     from .reanalysis import BasePoint
 
@@ -56,7 +56,7 @@ def row_of(cand: Candidate, fit: dict, chi0: float, ln: float, chi_lin: float = 
                 null=bool(is_null(cand, fit["s"], fit["value"])), evaluations=int(fit["evaluations"]))
 
 
-def explain(cx: _Context, point: BasePoint, ev: dict, suffix: str = "", exclude: Iterable = (),
+def explain(cx: Context, point: BasePoint, ev: dict, suffix: str = "", exclude: Iterable = (),
             others: np.ndarray | None = None) -> tuple[list[dict], list[tuple], int, np.ndarray]:
     """Screen the library at ``point`` from one linearization, fit the best ``n_fit`` (and the
     must-fit rows) on reduced families, refine the leading patches. Returns (rows, fits, n_screened,
@@ -272,7 +272,7 @@ def _evidence(cx, row):
     return u(row["chi2"]) + (row["bic"] - row["chi2"]), u(row["heldout"])
 
 
-def choose(cx: _Context, rows: Sequence[dict], fits: Sequence[tuple]) -> tuple[int | None, list[int], bool]:
+def choose(cx: Context, rows: Sequence[dict], fits: Sequence[tuple]) -> tuple[int | None, list[int], bool]:
     """Winner index among the non-null rows (held-out check of the near-ties: smallest
     ``bic + heldout``, both on the scale of :func:`_evidence`) and the rows tied with it at other
     places (sites sharing less than half of

@@ -21,7 +21,7 @@ from .naming import short
 
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
-    from .core import Effect, _Context
+    from .context import Context, Effect
 
 __all__ = ["status", "share", "top_nodes", "above", "effect_words", "tie_words", "FLOOR"]
 
@@ -31,7 +31,7 @@ def _at_floor(cx, chi):
     return np.sqrt(max(chi, 0.0)) <= FLOOR * max(np.sqrt(cx.chi0), np.sqrt(cx.n_obs))
 
 
-def status(cx: _Context, ev_after: dict, tie: bool = False, capped: bool = False, timed_out: bool = False,
+def status(cx: Context, ev_after: dict, tie: bool = False, capped: bool = False, timed_out: bool = False,
            k: int = 0) -> tuple:
     """(status, reason in words) of a discovery whose final model evaluates to ``ev_after``; ``k``
     the effect strengths fitted (the critical chi2 has ``n_obs - k`` degrees of freedom, as in
@@ -80,7 +80,7 @@ def top_nodes(model: ParametricModel, node_res: ArrayLike, k: int = 3) -> str:
     return ", ".join(out)
 
 
-def above(cx: _Context, ev: dict) -> str:
+def above(cx: Context, ev: dict) -> str:
     """Why a model is not consistent with the data, in words (chi2 or a frequency beyond the noise)."""
     J, z = float(ev["chi2"]), cx.zmax(ev)
     if J > cx.crit:
@@ -89,7 +89,7 @@ def above(cx: _Context, ev: dict) -> str:
             f"{cx.zcrit:.2g}")
 
 
-def effect_words(cx: _Context, effects: Sequence[Effect], ev_final: dict, explained: float, rows: Sequence[dict],
+def effect_words(cx: Context, effects: Sequence[Effect], ev_final: dict, explained: float, rows: Sequence[dict],
                  node_res: ArrayLike, model: ParametricModel) -> str:
     """The outcome in words: the effect(s), the share of the gap, and what is still missing."""
     words = " + ".join(e.description for e in effects)
@@ -111,7 +111,7 @@ def effect_words(cx: _Context, effects: Sequence[Effect], ev_final: dict, explai
             f"concentrates at {top_nodes(model, node_res)}" + (f"; next-best candidates: {nxt}" if nxt else ""))
 
 
-def tie_words(cx: _Context, rows: Sequence[dict], fits: Sequence[tuple], w: int, ties: Sequence[int]) -> str:
+def tie_words(cx: Context, rows: Sequence[dict], fits: Sequence[tuple], w: int, ties: Sequence[int]) -> str:
     """Words for candidates at different places that the data cannot tell apart."""
     group = [w] + list(ties)
     names = ", ".join(short(rows[i]["kind"], rows[i]["location"]) for i in group[:6])
