@@ -26,7 +26,7 @@ import numpy as np
 import skfem_update as su
 from skfem_update.model.skeletal import mass_group, spring_group
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[1]          # the examples of this checkout
 SKIP = ("seconds", "time", "timing")          # wall-clock entries differ run to run
 
 
@@ -68,6 +68,10 @@ def va_sbebe_zoom():
     return _update_numbers(_load("paper_va").run("sbebe", zoom=True, max_iter=100))
 
 
+def va_sbebe_nozoom():
+    return _update_numbers(_load("paper_va").run("sbebe", zoom=False, max_iter=100))
+
+
 def va_modal_greedy_noisy():
     return _update_numbers(_load("paper_va").run("modal-greedy", noise=0.01, frequency_noise=0.001,
                                                  weights="std"))
@@ -80,6 +84,11 @@ def vb():
 def vc_minus1():
     vc = _load("paper_vc")
     return _update_numbers(vc.run(vc.CASES["minus1"]))
+
+
+def vc_minus70():
+    vc = _load("paper_vc")
+    return _update_numbers(vc.run(vc.CASES["minus70"]))
 
 
 def vc_minus70_sbebe():
@@ -170,7 +179,8 @@ def discover_truss_loss():
     return _clean(su.discover(truss, data).summary())
 
 
-CASES = [va_greedy, va_sbebe_zoom, va_modal_greedy_noisy, vb, vc_minus1, vc_minus70_sbebe, vd, vd_sbebe,
+CASES = [va_greedy, va_sbebe_zoom, va_sbebe_nozoom, va_modal_greedy_noisy, vb, vc_minus1, vc_minus70, vc_minus70_sbebe,
+         vd, vd_sbebe,
          modal_truss, modal_bounded, greedy_bounded, regions_plate_s1, regions_plate_s2_edge,
          regions_plate_noisy, discover_spring, discover_two_effects, discover_truss_loss]
 
@@ -247,6 +257,7 @@ def main(argv=None):
     ap.add_argument("--cases", default=None, help="comma-separated subset of the case names")
     ap.add_argument("--show", type=float, default=1e-8, help="print quantities differing more than this")
     args = ap.parse_args(argv)
+    print("package:", su.__file__)
     print("uptime:", subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip())
     wanted = None if args.cases is None else set(args.cases.split(","))
     out, t_all = {}, time.perf_counter()
