@@ -125,10 +125,55 @@ class BasePoint:
                 self._psi[j] = X[:, a]
         return np.column_stack([self._psi[int(j)] for j in full_dofs])
 
+    def release_gram(self, model: ParametricModel, full_dofs: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """``(T^T M T, T^T K T)`` of the columns ``T = [Phi, constraint modes of full_dofs]`` as vectors
+        of all DOF (a constraint mode is 1 at its own fixed DOF, 0 at the other fixed ones), so the
+        same entries serve every release that contains these DOF. The entries are computed once per
+        DOF pair and kept (a face released per direction and in all directions, lumped, consistent
+        or per node: one set of dense products instead of one per candidate)."""
+        g = self._gram if hasattr(self, "_gram") else None
+        need = [int(j) for j in dict.fromkeys(int(x) for x in full_dofs) if g is None or int(j) not in g["pos"]]
+        if g is None or need:
+            self._gram = g = _grow_gram(self, model, g, need)
+        idx = np.r_[np.arange(self.k), [g["pos"][int(j)] for j in full_dofs]].astype(np.int64)
+        return g["M"][np.ix_(idx, idx)], g["K"][np.ix_(idx, idx)]
+
     def free_factorization(self) -> None:
         if self.F is not None:
             self.F.free()
             self.F = None
+
+
+def _grow_gram(base, model, g, need):
+    """The Gram cache of :meth:`BasePoint.release_gram` with the constraint modes of ``need`` added:
+    only the new columns' products with all columns are computed."""
+    Kf, Mf = full_matrix(model, "K"), full_matrix(model, "M")
+    free = model.free
+    if g is None:
+        V = np.asarray(base.V)
+        g = dict(pos={}, dofs=[], M=np.diag(np.ones(base.k)), K=np.diag(base.lam))
+        g["M"] = _sym(V.T @ (base.M @ V))
+        g["K"] = _sym(V.T @ (base.K @ V))
+    if not need:
+        return g
+    Psi = base.constraint_modes(model, need)
+    nf = model.ndofs_full
+    Pn = np.zeros((nf, len(need)))
+    Pn[free] = Psi
+    Pn[np.asarray(need), np.arange(len(need))] = 1.0
+    MPn, KPn = Mf @ Pn, Kf @ Pn
+    old = np.zeros((nf, base.k + len(g["dofs"])))
+    old[free, :base.k] = base.V
+    if g["dofs"]:
+        old[free, base.k:] = base.constraint_modes(model, g["dofs"])
+        old[np.asarray(g["dofs"]), base.k + np.arange(len(g["dofs"]))] = 1.0
+    out = {}
+    for name, XPn in (("M", MPn), ("K", KPn)):
+        cross = old.T @ XPn
+        G = np.block([[g[name], cross], [cross.T, _sym(Pn.T @ XPn)]])
+        out[name] = G
+    dofs = g["dofs"] + list(need)
+    return dict(pos={j: base.k + a for a, j in enumerate(dofs)}, dofs=dofs, M=out["M"], K=out["K"])
 
 
 def _factor(A):
@@ -320,20 +365,10 @@ def family(base: BasePoint, model: ParametricModel, terms: Sequence[Term], senso
     if len(set(rel)) != len(rel):
         raise ValueError("two effects release the same DOF")
     d_r = len(rel)
-    cols_f, cols_r = [np.asarray(base.V)], [np.zeros((d_r, base.k))]
-    off = 0
-    for t in terms:
-        Xf, Xr = _term_basis(base, model, t, rel, off)
-        cols_f.append(Xf)
-        cols_r.append(Xr)
-        off += len(t.released)
-    if d_r == 0:
-        X, Kr0, Mr0 = _projected_basis(base, np.hstack(cols_f[1:]))
-    else:
-        T = np.vstack([np.hstack(cols_f), np.hstack(cols_r)])
-        Kx, Mx = _extended(base, model, rel)
-        X = _orthonormal(T, Mx)
-        Kr0, Mr0 = _sym(X.T @ (Kx @ X)), _sym(X.T @ (Mx @ X))
+    if d_r:
+        return _release_family(base, model, terms, rel, sensor_dofs, n_modes)
+    cols_f = [np.asarray(base.V)] + [_term_basis(base, model, t, rel, 0)[0] for t in terms]
+    X, Kr0, Mr0 = _projected_basis(base, np.hstack(cols_f[1:]))
     out_terms, off = [], 0
     for t in terms:
         out_terms.append(_term_matrices(t, X, n, off))
@@ -342,6 +377,87 @@ def family(base: BasePoint, model: ParametricModel, terms: Sequence[Term], senso
     Ts = np.where((rows >= 0)[:, None], X[np.maximum(rows, 0)], 0.0)
     # (the basis itself is not kept: a family holds only m x m matrices and the basis at the sensors)
     return ReducedFamily(Kr0=Kr0, Mr0=Mr0, terms=out_terms, Ts=Ts, sigma=base.sigma, k=n_modes, parts=list(terms))
+
+
+def _release_family(base, model, terms, rel, sensor_dofs, n_modes):
+    """:func:`family` of terms that release fixed DOF, in Gram space: the basis ``T`` = [modes, the
+    constraint modes of every released DOF, each term's other columns] as vectors of all DOF, its
+    Gram matrices from :meth:`BasePoint.release_gram` (the modes' and constraint modes' block, kept
+    across candidates) plus the products of the few other columns; the M-orthonormal basis is ``T W``
+    with ``W`` from the Gram matrix, and ``T W`` itself is never formed (each candidate costs
+    products with its few own columns, not the n x m^2 ones of the whole basis)."""
+    n, k = base.n, base.k
+    Psi = base.constraint_modes(model, rel)
+    GM0, GK0 = base.release_gram(model, rel)
+    N = np.hstack([_other_columns(base, model, t, Psi[:, _pos(rel, t.released)]) for t in terms])
+    free = model.free
+    Kf, Mf = (model.cached(("full", w, "free columns"), lambda w=w: full_matrix(model, w)[:, free].tocsr())
+              for w in ("K", "M"))
+    C = np.hstack([np.asarray(base.V), Psi])                   # free rows of the kept columns
+    relv = np.asarray(rel, dtype=np.int64)
+    G = {}
+    for name, F, G0 in (("M", Mf, GM0), ("K", Kf, GK0)):
+        FN = F @ N                                             # (all DOF, p): N is 0 on fixed DOF
+        cross = C.T @ FN[free]
+        cross[k:] += FN[relv]
+        G[name] = np.block([[G0, cross], [cross.T, _sym(N.T @ FN[free])]])
+    W = _gram_orthonormal(G["M"])
+    Kr0, Mr0 = _sym(W.T @ G["K"] @ W), _sym(W.T @ G["M"] @ W)
+    rows = _extended_rows(model, sensor_dofs, rel)
+    Trow = np.zeros((rows.size, W.shape[0]))
+    fr = rows >= 0
+    inside = fr & (rows < n)
+    Trow[inside] = np.hstack([C[rows[inside]], N[rows[inside]]])
+    out = np.flatnonzero(fr & (rows >= n))
+    Trow[out, k + rows[out] - n] = 1.0
+    out_terms, off = [], 0
+    for t in terms:
+        if t.released:
+            dr = len(t.released)
+            Xr = W[k + off:k + off + dr]
+            S = t.spring.toarray() if sp.issparse(t.spring) else np.asarray(t.spring)
+            out_terms.append((_sym(Xr.T @ S @ Xr), None))
+            off += dr
+        else:
+            out_terms.append(_touched_matrices(t, C, N, W))
+    return ReducedFamily(Kr0=Kr0, Mr0=Mr0, terms=out_terms, Ts=Trow @ W, sigma=base.sigma, k=n_modes,
+                         parts=list(terms))
+
+
+def _pos(rel, dofs):
+    at = {int(j): a for a, j in enumerate(rel)}
+    return np.array([at[int(j)] for j in dofs], dtype=np.int64)
+
+
+def _other_columns(base, model, t, Psi):
+    """A term's basis columns besides the modes and the constraint modes (free DOF): the inertia relief
+    of a release, the static / combined-approximations columns of a change."""
+    if t.released:
+        return _inertia_relief(base, model, t, Psi)
+    return _term_basis(base, model, t, [], 0)[0]
+
+
+def _touched_matrices(t, C, N, W):
+    """Projected (Kr_j, Mr_j) of a term that changes K, M on few free DOF, from the basis rows there."""
+    D = _touched(t)
+    TD = np.hstack([C[D], N[D]])
+    out = []
+    for X in (t.dK, t.dM):
+        if X is None:
+            out.append(None)
+            continue
+        XD = sp.csr_matrix(X)[D][:, D]
+        out.append(_sym(W.T @ (TD.T @ (XD @ TD)) @ W))
+    return tuple(out)
+
+
+def _gram_orthonormal(G, rtol: float = 1e-10):
+    """``W`` with ``T W`` M-orthonormal, from ``G = T^T M T`` (as :func:`_orthonormal`: columns
+    scaled to unit norm, directions below ``rtol`` of the largest dropped)."""
+    d = 1.0 / np.maximum(np.sqrt(np.abs(np.diag(G))), 1e-300)
+    s, U = np.linalg.eigh(_sym(G * np.outer(d, d)))
+    keep = s > rtol * s.max()
+    return d[:, None] * (U[:, keep] / np.sqrt(s[keep]))
 
 
 def _term_basis(base, model, t, rel, off):

@@ -76,7 +76,10 @@ class Balls:
     def grid(self, q: int, spacing: float) -> np.ndarray:
         """Centres on a grid of spacing ``spacing`` x the radius: the middles of the cells that hold a centroid."""
         h = spacing * self.radius(q)
-        cell = np.unique(np.floor((self.c - self.lo) / h).astype(np.int64), axis=0)
+        ijk = np.floor((self.c - self.lo) / h).astype(np.int64)          # (>= 0)
+        span = ijk.max(axis=0) + 1
+        key = np.ravel_multi_index(ijk.T, span)                           # (row order: lexicographic)
+        cell = np.stack(np.unravel_index(np.unique(key), span), axis=1)
         return self.lo + (cell + 0.5) * h
 
 
@@ -174,7 +177,7 @@ def search_patches(point: BasePoint, misfit: WhitenedModalMisfit, kind: str, Jse
     ranked = sorted(found.items(), key=lambda kv: kv[1][1])
     for _ in range(3 if J.shape[1] <= 20000 else 2):   # (c) balls elsewhere: what the data cannot tell apart
         taken = set().union(*[set(e) for e, _ in sorted(fitted.items(), key=lambda kv: kv[1][1]["chi2"])[:2]])
-        alt = next((k for k, _ in ranked if k not in fitted and not (set(k) & taken)), None)
+        alt = next((k for k, _ in ranked if k not in fitted and taken.isdisjoint(k)), None)
         if alt is None or stop():
             break
         _fit_ball(point, misfit, kind, alt, found[alt], fit1d, fitted)
