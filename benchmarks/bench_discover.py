@@ -5,7 +5,9 @@ scikit-fem's own facet assembly, element parameters, spring and mass groups) and
 ``su.discover`` only the analytical model and the measured modes at sensors chosen on the
 analytical model (effective independence). Printed per case: the kind named (and whether it is the
 hidden one), for regions the overlap (volume IoU) with the truth, whether the patch is one connected
-piece and whether its stated centre lies inside the truth, the status, and the seconds.
+piece and whether its stated centre lies inside the truth, the status, the seconds (wall and CPU)
+and the cost: base points (one factorization of ``K - sigma M`` and one eigen-solution each) and
+solves on them.
 
 Sections (arguments; default ``solid 2000 5000``)::
 
@@ -153,8 +155,10 @@ def run(model, name, truth, hidden, noise, n_sensors=24, n_modes=6, sensors=None
         ok = tuple(e.location) == tuple(hidden["location"])
         extra = "location right" if ok else f"location WRONG ({e.location})"
     mag = "" if e is None else f"{e.magnitude:.3g}"
+    c = rep.cost
     print(f"  {name:30s} {('OK ' if ok else 'MISS'):4s} {named:26s} {mag:>10s} {extra:38s} {rep.status:12s} "
-          f"{sec:7.1f} s wall {cpu:7.1f} s CPU", flush=True)
+          f"{sec:7.1f} s wall {cpu:7.1f} s CPU  {c.get('base_points', 0)} fact.+eig., {c.get('solves', 0)} solves",
+          flush=True)
     return dict(name=name, ok=ok, seconds=sec, cpu=cpu, status=rep.status)
 
 
