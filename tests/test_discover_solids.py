@@ -157,6 +157,28 @@ def test_reduced_family_matches_the_built_model(beam, sensors):
         assert np.max(np.abs(f_red / f_ex - 1)) < 1e-4, c.kind
 
 
+def test_release_families_share_one_gram_cache(beam, sensors):
+    """Releases of one face in all directions, then one direction, then another variant, on one base
+    point: the Gram entries kept from the first serve the others, and each family still gives the
+    built model's frequencies."""
+    from skfem_update.discovery.library import library
+    from skfem_update.discovery.reanalysis import BasePoint
+    from skfem_update.objective import WhitenedModalMisfit
+    data = su.ModalData.from_model(beam, modes=range(6), dofs=sensors)
+    mis = WhitenedModalMisfit(data, 1e-3, 1e-2)
+    point = BasePoint(beam, mis.n_modes(beam), mis.sigma)
+    by_loc = {c.location: c for c in library(beam, ["elastic_support"]) if c.compliance}
+    order = [("x = 0", "ux+uy+uz"), ("x = 0", "ux"), ("x = 0", "uy", "consistent"), ("x = 0", "uz", "per node")]
+    for loc in order:
+        c = by_loc[loc]
+        c.point = point
+        for v in (1e-2 * c.log_ref, 10 * c.log_ref):
+            f_red = c.evaluand(v, mis).f[:6]
+            f_ex = c.build(v).modes(6)[0]
+            assert np.max(np.abs(f_red / f_ex - 1)) < 1e-4, loc
+    assert len(point._gram["dofs"]) == len(by_loc[order[0]].released)      # (one set of entries for all)
+
+
 def test_series_linearization_matches_nelson(beam, sensors):
     """The one-factorization sensor-shape derivatives equal Nelson's (one factorization per mode)."""
     from skfem_update.discovery.reanalysis import BasePoint, SeriesLinearization

@@ -151,9 +151,7 @@ def _grow_gram(base, model, g, need):
     free = model.free
     if g is None:
         V = np.asarray(base.V)
-        g = dict(pos={}, dofs=[], M=np.diag(np.ones(base.k)), K=np.diag(base.lam))
-        g["M"] = _sym(V.T @ (base.M @ V))
-        g["K"] = _sym(V.T @ (base.K @ V))
+        g = dict(pos={}, dofs=[], M=_sym(V.T @ (base.M @ V)), K=_sym(V.T @ (base.K @ V)))
     if not need:
         return g
     Psi = base.constraint_modes(model, need)
@@ -170,8 +168,7 @@ def _grow_gram(base, model, g, need):
     out = {}
     for name, XPn in (("M", MPn), ("K", KPn)):
         cross = old.T @ XPn
-        G = np.block([[g[name], cross], [cross.T, _sym(Pn.T @ XPn)]])
-        out[name] = G
+        out[name] = np.block([[g[name], cross], [cross.T, _sym(Pn.T @ XPn)]])
     dofs = g["dofs"] + list(need)
     return dict(pos={j: base.k + a for a, j in enumerate(dofs)}, dofs=dofs, M=out["M"], K=out["K"])
 
