@@ -16,11 +16,15 @@ split: build (``from_forms`` + K + M), data (truth modes), update total, of whic
 where they happen), report; the peak RSS of each phase (VmHWM, reset before each phase on Linux),
 the eigen-solver's counts (:class:`skfem_update.linalg.eigen.EigenState`) and the load (``uptime``).
 
+``--adjoints direct|deflated`` forces the Nelson adjoints' route
+(:class:`skfem_update.linalg.sensitivity.ModalLinearization` ``adjoint_route``; default "auto"), for
+A/B runs of the one-factorization route (:mod:`skfem_update.linalg.deflated`) against the per-mode
+factorizations; the update's ``cost`` then shows ``krylov_iterations`` and ``krylov_fallbacks``.
 ``--eigen block`` forces the block solver of :mod:`skfem_update.linalg.eigen` for every size,
 ``--eigen arpack`` ARPACK per solution (the previous behaviour), default: the library's threshold.
 
 Run: ``PYTHONPATH=.:examples python benchmarks/bench_scale.py plate:100000 [plate:1000000 solid:200000]
-[--eigen block|arpack] [--no-report]``.
+[--eigen block|arpack] [--adjoints direct|deflated] [--no-report]``.
 """
 from __future__ import annotations
 
@@ -37,7 +41,7 @@ from collections import defaultdict
 import numpy as np
 
 import skfem_update as su
-from skfem_update.linalg import eigen, factor
+from skfem_update.linalg import eigen, factor, sensitivity
 from skfem_update.model import parametric
 from skfem_update import objective
 
@@ -180,6 +184,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", default=["plate:20000"])
     ap.add_argument("--eigen", choices=["block", "arpack", "default"], default="default")
+    ap.add_argument("--adjoints", choices=["auto", "direct", "deflated"], default="auto")
     ap.add_argument("--no-report", action="store_true")
     a = ap.parse_args(argv)
     if a.eigen == "block":
@@ -187,7 +192,13 @@ def main(argv=None):
     elif a.eigen == "arpack":
         eigen.BLOCK_MIN_DOFS = sys.maxsize
     instrument()
-    print(f"eigen route: {a.eigen} (BLOCK_MIN_DOFS {eigen.BLOCK_MIN_DOFS}); pypardiso "
+    if a.adjoints != "auto":
+        init = sensitivity.ModalLinearization.__init__
+
+        def forced(self, *args, **kw):
+            init(self, *args, **dict(kw, adjoint_route=a.adjoints))
+        sensitivity.ModalLinearization.__init__ = forced
+    print(f"eigen route: {a.eigen} (BLOCK_MIN_DOFS {eigen.BLOCK_MIN_DOFS}); adjoints {a.adjoints}; pypardiso "
           f"{factor.have_pardiso()}", flush=True)
     for c in a.cases:
         kind, n = c.split(":")

@@ -84,7 +84,9 @@ class Objective(abc.ABC):
 
     Subclasses implement :meth:`at` and :meth:`jacobian_at`; ``weights`` gives the weight of each
     residual entry (``r = weights * raw residual``). Counters ``n_eigensolutions`` and
-    ``n_factorizations`` state the cost actually paid; ``n_low_rank`` counts the evaluations
+    ``n_factorizations`` state the cost actually paid (``n_krylov_iterations`` /
+    ``n_krylov_fallbacks``: the Nelson adjoints' one-factorization route,
+    :mod:`skfem_update.linalg.deflated`); ``n_low_rank`` counts the evaluations
     taken from low-rank updates of kept factorizations instead (:mod:`skfem_update.linalg.lowrank`)."""
 
     def __init__(self, space: ParameterSpace):
@@ -92,6 +94,8 @@ class Objective(abc.ABC):
         self.n_eigensolutions = 0
         self.n_factorizations = 0
         self.n_low_rank = 0          # evaluations from low-rank updates of kept factorizations
+        self.n_krylov_iterations = 0  # deflated multi-shift CG iterations of the Nelson adjoints
+        self.n_krylov_fallbacks = 0   # modes whose adjoint went back to a direct factorization
 
     @property
     def size(self) -> int:
@@ -323,6 +327,8 @@ class ModalPropertyResidual(Objective):
         lin = ModalLinearization(model.K(), model.M(), lam_all, V, self.rows, modes=j, scheduler=self.scheduler)
         dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
         self.n_factorizations += lin.n_factorizations
+        self.n_krylov_iterations += lin.n_krylov_iterations
+        self.n_krylov_fallbacks += lin.n_krylov_fallbacks
         return self._chain(dlam, dphi, V, j)
 
     def _chain(self, dlam, dphi, V, j):

@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     import ctypes
 
 __all__ = ["Factorization", "SingularMatrix", "resolve_solver", "have_pardiso", "upper_with_diagonal",
-           "solve_once", "AUTO_PARDISO_MIN_DOFS", "pardiso_library"]
+           "solve_once", "AUTO_PARDISO_MIN_DOFS", "pardiso_library", "factor_cost"]
 
 _PARDISO_HINT = ("pypardiso is required for solver='pardiso' (Intel MKL PARDISO); "
                  "pip install skfem-update[fast]")
@@ -113,6 +113,7 @@ _PARDISO_IPARM = ((1, 1),      # use the iparm given here, not defaults
                   (11, 1),     # symmetric scaling ...
                   (13, 1),     # ... and weighted matching (saddle point systems)
                   (18, -1),    # report nnz of the factors in iparm(18)
+                  (19, -1),    # report the factorization's Mflop in iparm(19)
                   (21, 1))     # Bunch-Kaufman 1x1 / 2x2 pivoting
 
 
@@ -255,6 +256,30 @@ class Factorization:
             self._solver.free_memory(everything=True)
             self._solver = None
         self._lu = None
+
+
+def factor_cost(A: sp.spmatrix | sp.sparray, spd: bool = True) -> tuple[int, float]:
+    """(nonzeros of the factors, Mflop of the numeric factorization) that MKL PARDISO's analysis
+    (ordering and symbolic phase only, no numeric work) predicts for symmetric ``A``; for choosing
+    between routes whose cost is factorizations against solves. Raises ImportError without
+    pypardiso, :class:`SingularMatrix` when the analysis fails."""
+    import pypardiso
+
+    U = upper_with_diagonal(sp.csc_matrix(A))
+    s = _configured_pardiso_solver()
+    if spd:
+        s.mtype = 2
+        for k in (11, 13, 21):
+            s.set_iparm(k, 0)
+    s.set_iparm(12, 0)
+    ia, ja = (U.indptr + 1).astype(np.int32), (U.indices + 1).astype(np.int32)
+    try:
+        _pardiso_phase(s, 11, U, ia, ja, np.zeros((U.shape[0], 1), order="F"))
+        return int(s.get_iparm(18)), float(s.get_iparm(19))
+    except pypardiso.pardiso_wrapper.PyPardisoError as e:
+        raise SingularMatrix(str(e)) from e
+    finally:
+        s.free_memory(everything=True)
 
 
 def _solve_splu(A, rhs):

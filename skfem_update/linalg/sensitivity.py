@@ -181,6 +181,22 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     return W
 
 
+_COSTS: dict = {}
+
+
+def _factor_cost(K, M, sigma):
+    """:func:`~skfem_update.linalg.factor.factor_cost` of ``K - sigma M``, kept per sparsity pattern
+    (the Jacobians of one update share it; its analysis is then paid once)."""
+    from .factor import factor_cost
+
+    key = (K.shape[0], K.nnz, M.nnz, int(K.indices[:: max(1, K.nnz // 4096)].sum()))
+    if key not in _COSTS:
+        while len(_COSTS) >= 8:
+            _COSTS.pop(next(iter(_COSTS)))
+        _COSTS[key] = factor_cost(K - sigma * M)
+    return _COSTS[key]
+
+
 class _Holder(dict):
     """A kept factorization (``holder["F"]``) for :func:`_nelson_adjoint`, freed with the cache."""
 
@@ -220,6 +236,14 @@ class ModalLinearization:
         Columns of ``Phi`` whose derivatives are wanted (default all); outputs follow this order.
     solver : "auto" | "splu" | "pardiso"
         Sparse factorization of the reduced impedances (as in :func:`~skfem_update.linalg.expansion.expand_mode`).
+    adjoint_route : "auto" | "direct" | "deflated"
+        How the in-process adjoints are solved: "direct" factorizes each mode's reduced impedance;
+        "deflated" uses one Cholesky of ``K - sigma M`` for every mode
+        (:func:`~skfem_update.linalg.deflated.deflated_adjoints`, modes it does not solve to its
+        backward-error tolerance fall back to "direct"); "auto" takes "deflated" from
+        :data:`~skfem_update.linalg.deflated.MIN_DOFS` free DOF up when PARDISO's analysis predicts
+        it cheaper (:func:`~skfem_update.linalg.deflated.pays`). Counters: ``route``,
+        ``n_krylov_iterations``, ``n_krylov_fallbacks``, ``krylov_backward_error``.
     cluster_rtol : float
         Relative eigenvalue gap below which modes count as repeated.
 
@@ -239,7 +263,8 @@ class ModalLinearization:
 
     def __init__(self, K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, lam: ArrayLike, Phi: ArrayLike,
                  rows: ArrayLike | None = None, modes: ArrayLike | None = None, *, solver: str = "auto",
-                 cluster_rtol: float = DEGENERATE_RTOL, scheduler: str | Client | None = None):
+                 cluster_rtol: float = DEGENERATE_RTOL, scheduler: str | Client | None = None,
+                 adjoint_route: str = "auto"):
         self.K = sp.csc_matrix(K)
         self.M = sp.csc_matrix(M)
         n = self.K.shape[0]
@@ -264,6 +289,13 @@ class ModalLinearization:
         self._W = {}
         self.n_factorizations = 0
         self.scheduler = scheduler
+        if adjoint_route not in ("auto", "direct", "deflated"):
+            raise ValueError(f"adjoint_route must be 'auto', 'direct' or 'deflated', got {adjoint_route!r}")
+        self.adjoint_route = adjoint_route
+        self.route = "direct"
+        self.n_krylov_iterations = 0
+        self.n_krylov_fallbacks = 0
+        self.krylov_backward_error = 0.0
 
     # ------------------------------------------------------------------ eigenvalues
     def eigenvalue_derivatives(self, dK: _Directions, dM: _Directions | None = None) -> np.ndarray:
@@ -304,6 +336,11 @@ class ModalLinearization:
             return
         items = [(i, float(self.lam[i]), self.Phi[:, self._cluster[i]]) for i in todo]
         shared = dict(K=self.K, M=self.M, rows=self.rows, solver=self.solver)
+        if scheduler is None and (self.rows >= 0).any() and self._deflated_pays(todo):
+            todo = self._deflated(todo)
+            if not todo:
+                return
+            items = [(i, float(self.lam[i]), self.Phi[:, self._cluster[i]]) for i in todo]
         if scheduler is None:
             # in-process: one pencil, one factorization whose analysis serves every mode
             holder = {}
@@ -319,6 +356,37 @@ class ModalLinearization:
         for i, W in zip(todo, results, strict=True):
             self._W[i] = W
         self.n_factorizations += sum(1 for W in results if W is not None and (self.rows >= 0).any())
+
+    def _deflated_pays(self, todo: list[int]) -> bool:
+        """Whether :meth:`adjoints` takes the one-factorization route for ``todo`` (see the class doc)."""
+        from . import deflated
+
+        n = self.K.shape[0]
+        if self.adjoint_route != "auto":
+            return self.adjoint_route == "deflated"
+        if n < deflated.MIN_DOFS or len(todo) < 2 or resolve_solver(self.solver, n) != "pardiso":
+            return False
+        sigma = deflated.shift_below(self.K, self.M, self.lam)
+        its = deflated.estimated_iterations(self.lam, todo, sigma)
+        if not np.isfinite(its):
+            return False
+        nnz, mflop = _factor_cost(self.K, self.M, sigma)
+        return deflated.pays(n, self.rows.size, len(todo), nnz, mflop, its)
+
+    def _deflated(self, todo: list[int]) -> list[int]:
+        """Adjoints of ``todo`` by :func:`~skfem_update.linalg.deflated.deflated_adjoints`; returns
+        the modes left to the direct route."""
+        from .deflated import deflated_adjoints
+
+        res = deflated_adjoints(self.K, self.M, self.lam, self.Phi, todo, self._cluster, self.rows,
+                                solver=self.solver)
+        self._W.update(res.W)
+        self.route = "deflated"
+        self.n_factorizations += 1 if res.W or res.iterations else 0
+        self.n_krylov_iterations += res.iterations
+        self.n_krylov_fallbacks += len(res.failed)
+        self.krylov_backward_error = max([self.krylov_backward_error, *res.backward_error.values()])
+        return [i for i in todo if i in set(res.failed)]
 
     def shape_derivatives(self, dK: _Directions, dM: _Directions | None = None) -> np.ndarray:
         """Sensor values of ``dphi_i`` for each direction: (n_rows, len(modes), n_dir)."""

@@ -631,6 +631,8 @@ def run(problem: UpdateProblem) -> UpdateResult:
     V[:, data.frequencies_hz > 0] = out["state"][2]
     rule = out["rule"]
     cost = dict(out["counters"], factorizations=prob.n_factorizations, eigensolutions=prob.n_eigensolutions,
+                krylov_iterations=getattr(prob, "n_krylov_iterations", 0),
+                krylov_fallbacks=getattr(prob, "n_krylov_fallbacks", 0),
                 chi2_before=out["cost0"], chi2_after=out["cost"], stop=out["reason"],
                 noise="measured" if whitened else "estimated from the residual",
                 residual_ratio=float(np.sqrt(out["cost"] / out["cost0"])) if out["cost0"] > 0 else 0.0)

@@ -1,0 +1,261 @@
+"""Nelson adjoints of many modes from ONE factorization: deflated multi-shift conjugate gradients.
+
+The adjoint of mode ``i`` (:mod:`skfem_update.linalg.sensitivity`) is ``W_i = Q_i S_i Q_i^T E``:
+``E`` the sensor columns of the identity, ``Q_i = I - Phi_c Phi_c^T M`` the M-projector off the
+mode's cluster and ``S_i`` the inverse of ``Z_i = K - lam_i M`` on the M-complement of the cluster.
+With the ``k`` lowest modes ``Phi`` computed (M-orthonormal), split ``W_i`` into
+
+* the computed modes outside the cluster, exactly: ``sum_j phi_j phi_j[rows]^T / (lam_j - lam_i)``;
+* the rest ``y_i``, M-orthogonal to every computed mode, solving ``Z_i y_i = b`` with the *same*
+  right-hand side ``b = E - M Phi Phi[rows]^T`` for every mode.
+
+Let ``A = K - sigma M`` with ``sigma`` below the lowest eigenvalue (positive definite: one sparse
+Cholesky) and ``T = A^-1 (I - M Phi Phi^T) M``, self-adjoint in the A-inner product. Then
+``Z_i y_i = b`` reads ``(I - mu_i T) y_i = A^-1 b`` with ``mu_i = lam_i - sigma``: one operator
+and one right-hand side up to a shift, so one Krylov space serves every mode (multi-shift CG,
+Jegerlehner 1996 / Frommer 2003; one block solve with ``A`` per iteration for all modes at once).
+On the uncomputed modes ``j`` the operator ``I - mu_i T`` has the eigenvalues
+``(lam_j - lam_i) / (lam_j - sigma)``: positive when ``lam_i`` is below every uncomputed eigenvalue,
+clustered near 1, the smallest set by the first uncomputed mode. So CG converges in a number of
+iterations that depends on the gap ``lam_{k+1} / lam_i``, not on the mesh size.
+
+The stopping test is the recurrence's relative residual in the ``A^-1`` norm,
+``||b - Z_i y||_{A^-1} / ||b||_{A^-1}``; each mode's result is then checked by its true normwise
+backward error ``||b - Z_i y|| / (||Z_i||_1 ||y|| + ||b||)`` per column. A mode that does not pass,
+or a curvature that is not positive (a lower mode missing from ``Phi``), is reported as not solved:
+the caller then factorizes that mode's reduced impedance directly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .factor import Factorization, SingularMatrix, resolve_solver
+from .threads import single_thread_blas
+
+__all__ = ["DeflatedAdjoints", "deflated_adjoints", "estimated_iterations", "pays", "shift_below", "RTOL",
+           "BACKWARD_TOL", "MAXITER", "MIN_DOFS"]
+
+#: Relative residual (A^-1 norm) at which the multi-shift CG stops.
+RTOL = 1e-10
+#: Largest accepted normwise backward error of a mode's adjoint (else: direct factorization).
+BACKWARD_TOL = 1e-10
+#: Iterations after which the modes not yet converged go to the direct factorization.
+MAXITER = 200
+#: Below this many free DOF the direct per-mode factorizations are always used.
+MIN_DOFS = 5000
+#: Cost model of :func:`pays` (seconds, measured on the reference machine with MKL PARDISO; only
+#: their ratios decide): numeric factorization per Mflop PARDISO's analysis predicts, triangular
+#: solve per factor nonzero and right-hand side, vector work per n x column x block operation.
+FACTOR_S_PER_MFLOP = 5e-4
+SOLVE_S_PER_NNZ_COLUMN = 1.5e-9
+VECTOR_S_PER_ENTRY = 8e-9
+#: Floats the CG's blocks may hold at once (n x columns x blocks); columns are processed in chunks.
+MEMORY_FLOATS = 150_000_000
+
+
+@dataclass
+class DeflatedAdjoints:
+    """Result of :func:`deflated_adjoints`: ``W[i]`` for the modes solved, the rest in ``failed``."""
+
+    W: dict = field(default_factory=dict)
+    failed: list = field(default_factory=list)
+    iterations: int = 0
+    block_solves: int = 0
+    backward_error: dict = field(default_factory=dict)
+    sigma: float = 0.0
+    reason: str = ""
+
+
+def shift_below(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, lam: np.ndarray) -> float:
+    """A shift below every eigenvalue, the eigen-solver's own rule (-1e-6 of the stiffness-to-mass
+    diagonal scale) or lower when a computed eigenvalue is below it."""
+    dk, dm = np.abs(K.diagonal()), np.abs(M.diagonal())
+    scale = float(np.mean(dk)) / max(float(np.mean(dm[dm > 0])), 1e-300) if np.any(dm > 0) else 1.0
+    return min(-1e-6 * scale, float(np.min(lam)) - 1e-6 * scale)
+
+
+def _factor_spd(A, n, solver="auto"):
+    """Cholesky of the positive definite ``A`` (PARDISO mtype 2, or SuperLU)."""
+    route = resolve_solver(solver, n)
+    if route == "pardiso":
+        return Factorization(A, "pardiso", spd=True, refine=0)
+    return Factorization(A, "splu")
+
+
+def _multishift_cg(A, F, M, MPhi, Phi, c, mus, rtol, maxiter):
+    """Solve ``(I - mu_s T) y_s = c`` for every ``mu_s`` (see module doc), columns of ``c`` at once.
+
+    Returns (y per shift (n, m) or None if that shift did not converge, iterations, block solves,
+    breakdown flag). Base system: the largest ``mu`` (smallest ``1/mu``), ``(1/mu_0 - T) x = c``;
+    the others are shifted by ``s = 1/mu_s - 1/mu_0 >= 0`` and scaled back by ``1/mu_s``."""
+    mus = np.asarray(mus, dtype=float)
+    s0 = 1.0 / mus.max()
+    shifts = 1.0 / mus - s0
+    ns, m = shifts.size, c.shape[1]
+
+    def T(v):
+        Mv = M @ v
+        return F.solve(Mv - MPhi @ (Phi.T @ Mv))
+
+    r, p = c.copy(), c.copy()
+    Ar = np.asarray(A @ r)
+    Ap = Ar.copy()
+    rr = np.einsum("ij,ij->j", r, Ar)
+    c_norm = np.sqrt(np.maximum(rr, 1e-300))
+    x = np.zeros((ns,) + c.shape)
+    ps = np.repeat(c[None], ns, axis=0)
+    z_old, z = np.ones((ns, m)), np.ones((ns, m))
+    a_old, b_old = np.ones(m), np.zeros(m)
+    done = np.zeros(ns, dtype=bool)
+    solves = 0
+    for it in range(1, maxiter + 1):
+        q = s0 * p - T(p)
+        solves += m
+        pq = np.einsum("ij,ij->j", Ap, q)
+        if np.any(pq <= 0):
+            return [None] * ns, it, solves, True
+        a = rr / pq
+        denom = a * b_old * (z_old - z) + z_old * a_old * (1.0 + shifts[:, None] * a)
+        z_new = np.where(denom != 0, z * z_old * a_old / np.where(denom != 0, denom, 1.0), 0.0)
+        ratio = np.where(z != 0, z_new / np.where(z != 0, z, 1.0), 0.0)
+        a_s = a * ratio
+        for k in range(ns):
+            x[k] += a_s[k] * ps[k]
+        r -= a * q
+        Ar = np.asarray(A @ r)
+        rr_new = np.einsum("ij,ij->j", r, Ar)
+        b = rr_new / rr
+        b_s = b * ratio ** 2
+        rel = np.abs(z_new) * np.sqrt(np.maximum(rr_new, 0.0)) / c_norm        # (ns, m)
+        done = np.all(rel <= rtol, axis=1)
+        if done.all():
+            break
+        for k in range(ns):
+            ps[k] *= b_s[k]
+            ps[k] += z_new[k] * r
+        p *= b
+        p += r
+        Ap *= b
+        Ap += Ar
+        z_old, z, a_old, b_old, rr = z, z_new, a, b, rr_new
+    out = [x[s] / mus[s] if done[s] else None for s in range(ns)]
+    return out, it, solves, False
+
+
+def _backward_errors(K, M, lam_i, y, b, knorm, mnorm):
+    """Normwise backward error of ``Z y = b`` per column, ``Z = K - lam_i M``."""
+    R = b - (K @ y - lam_i * (M @ y))
+    zn = knorm + abs(lam_i) * mnorm
+    return np.linalg.norm(R, axis=0) / (zn * np.linalg.norm(y, axis=0) + np.linalg.norm(b, axis=0) + 1e-300)
+
+
+def deflated_adjoints(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, lam: np.ndarray, Phi: np.ndarray,
+                      todo: list[int], cluster_of: dict, rows: np.ndarray, *, rtol: float = RTOL,
+                      backward_tol: float = BACKWARD_TOL, maxiter: int = MAXITER,
+                      solver: str = "auto") -> DeflatedAdjoints:
+    """The Nelson adjoints ``W_i`` (n, n_rows) of the modes ``todo`` (columns of ``Phi``) from one
+    Cholesky of ``K - sigma M`` and one multi-shift CG (module doc).
+
+    ``Phi`` (n, k): the computed modes, M-orthonormal, eigenvalues ``lam``; ``cluster_of[i]``: the
+    columns of ``Phi`` in mode ``i``'s cluster of repeated eigenvalues; ``rows``: sensor rows (-1:
+    none, a zero column). Modes that the iteration does not solve to ``backward_tol`` are listed in
+    ``failed`` (the caller factorizes them directly); nothing is solved when the Cholesky fails."""
+    # the dense work is tall-skinny products and axpys: OpenBLAS threads only spin on them
+    # (measured 60x slower on 2 loaded cores); PARDISO's solves keep MKL's threads
+    with single_thread_blas():
+        return _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_tol, maxiter, solver)
+
+
+def _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_tol, maxiter, solver):
+    n, nr = K.shape[0], rows.size
+    out = DeflatedAdjoints()
+    valid = rows >= 0
+    Prow = np.zeros((nr, Phi.shape[1]))
+    Prow[valid] = Phi[rows[valid]]
+    sigma = shift_below(K, M, lam)
+    out.sigma = sigma
+    A = sp.csc_matrix(K - sigma * M)
+    try:
+        F = _factor_spd(A, n, solver)
+    except SingularMatrix as e:
+        out.failed, out.reason = list(todo), f"K - sigma M not positive definite ({e})"
+        return out
+    MPhi = np.asarray(M @ Phi)
+    mus = np.array([lam[i] - sigma for i in todo])
+    knorm = float(abs(K).sum(axis=0).max())
+    mnorm = float(abs(M).sum(axis=0).max())
+    Y = {i: np.zeros((n, nr)) for i in todo}
+    ok = {i: True for i in todo}
+    chunk = max(1, min(nr, int(MEMORY_FLOATS // (n * (2 * len(todo) + 6)))))
+    try:
+        for c0 in range(0, nr, chunk):
+            cols = np.arange(c0, min(nr, c0 + chunk))
+            cols = cols[valid[cols]]
+            if cols.size == 0:
+                continue
+            b = -(MPhi @ Prow[cols].T)
+            b[rows[cols], np.arange(cols.size)] += 1.0
+            c = F.solve(b)
+            out.block_solves += cols.size
+            ys, it, solves, broke = _multishift_cg(A, F, M, MPhi, Phi, np.asarray(c), mus, rtol, maxiter)
+            out.iterations = max(out.iterations, it)
+            out.block_solves += solves
+            if broke:
+                out.reason = "non-positive curvature (is a lower mode missing from Phi?)"
+            for i, y in zip(todo, ys, strict=True):
+                if y is None or not ok[i]:
+                    ok[i] = False
+                    continue
+                y -= Phi @ (MPhi.T @ y)                  # exactly off every computed mode
+                be = float(np.max(_backward_errors(K, M, lam[i], y, b, knorm, mnorm)))
+                out.backward_error[i] = max(out.backward_error.get(i, 0.0), be)
+                if be > backward_tol:
+                    ok[i] = False
+                else:
+                    Y[i][:, cols] = y
+    finally:
+        F.free()
+    for i in todo:
+        if not ok[i]:
+            out.failed.append(i)
+            continue
+        C = np.asarray(cluster_of[i])
+        rest = np.setdiff1d(np.arange(Phi.shape[1]), C)
+        W = Y.pop(i)
+        W += Phi[:, rest] @ (Prow[:, rest] / (lam[rest] - lam[i])[None, :]).T
+        out.W[i] = W
+    return out
+
+
+def estimated_iterations(lam: np.ndarray, todo: list[int], sigma: float, rtol: float = RTOL) -> float:
+    """CG iterations the multi-shift solve needs for the modes ``todo``: the bound
+    ``ln(2 / rtol) / ln(1 / rho)``, ``rho = (sqrt(kappa) - 1) / (sqrt(kappa) + 1)``, with the condition
+    number ``kappa = (lam_k - sigma) / (lam_k - lam_i)`` that the largest computed eigenvalue
+    ``lam_k`` bounds from above (the first uncomputed one is >= lam_k). ``inf`` when a mode of
+    ``todo`` has the largest computed eigenvalue (its gap to the uncomputed modes is unknown)."""
+    top = float(np.max(lam))
+    gaps = top - np.asarray([lam[i] for i in todo])
+    if np.any(gaps <= 1e-8 * max(abs(top), 1e-300)):
+        return float("inf")
+    kappa = float(np.max((top - sigma) / gaps))
+    rho = (np.sqrt(kappa) - 1.0) / (np.sqrt(kappa) + 1.0)
+    return float(np.log(2.0 / rtol) / -np.log(max(rho, 1e-16)))
+
+
+def pays(n: int, n_rows: int, n_modes: int, nnz_factor: int, mflop: float, iterations: float) -> bool:
+    """True when one factorization + ``iterations`` block solves (:func:`deflated_adjoints`) cost
+    less than ``n_modes`` factorizations + block solves (the direct Nelson route), by the cost
+    model :data:`FACTOR_S_PER_MFLOP`, :data:`SOLVE_S_PER_NNZ_COLUMN`, :data:`VECTOR_S_PER_ENTRY`:
+    on 2D meshes a factorization costs about as much as one 38-column solve and the direct route
+    wins; on 3D meshes the factorization's fill makes it several solves' worth."""
+    if not np.isfinite(iterations) or iterations > MAXITER:
+        return False
+    factor = FACTOR_S_PER_MFLOP * mflop
+    solve = SOLVE_S_PER_NNZ_COLUMN * nnz_factor * n_rows
+    vector = VECTOR_S_PER_ENTRY * n * n_rows * (2 * n_modes + 10)
+    direct = n_modes * (factor + solve)
+    krylov = factor + (iterations + 2) * (solve + vector)
+    return krylov < direct
