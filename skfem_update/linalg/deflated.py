@@ -52,6 +52,9 @@ MIN_DOFS = 5000
 FACTOR_S_PER_MFLOP = 5e-4
 SOLVE_S_PER_NNZ_COLUMN = 1.5e-9
 VECTOR_S_PER_ENTRY = 8e-9
+#: A block solve of c columns costs as c + SOLVE_FIXED_COLUMNS single-column sweeps (measured at
+#: 1e5 DOF: 1, 8 and 38 columns in 0.04, 0.2 and 0.5 s).
+SOLVE_FIXED_COLUMNS = 4
 #: Floats the CG's blocks may hold at once (n x columns x blocks); columns are processed in chunks.
 MEMORY_FLOATS = 150_000_000
 
@@ -145,6 +148,12 @@ def _multishift_cg(A, F, M, MPhi, Phi, c, mus, rtol, maxiter):
     return out, it, solves, False
 
 
+def _chunk(n, n_rows, n_modes):
+    """Sensor columns per multi-shift CG (its 2 n_modes + 6 blocks of n x columns within
+    :data:`MEMORY_FLOATS`)."""
+    return max(1, min(n_rows, int(MEMORY_FLOATS // (n * (2 * n_modes + 6)))))
+
+
 def _backward_errors(K, M, lam_i, y, b, knorm, mnorm):
     """Normwise backward error of ``Z y = b`` per column, ``Z = K - lam_i M``."""
     R = b - (K @ y - lam_i * (M @ y))
@@ -189,7 +198,7 @@ def _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_to
     mnorm = float(abs(M).sum(axis=0).max())
     Y = {i: np.zeros((n, nr)) for i in todo}
     ok = {i: True for i in todo}
-    chunk = max(1, min(nr, int(MEMORY_FLOATS // (n * (2 * len(todo) + 6)))))
+    chunk = _chunk(n, nr, len(todo))
     try:
         for c0 in range(0, nr, chunk):
             cols = np.arange(c0, min(nr, c0 + chunk))
@@ -254,8 +263,10 @@ def pays(n: int, n_rows: int, n_modes: int, nnz_factor: int, mflop: float, itera
     if not np.isfinite(iterations) or iterations > MAXITER:
         return False
     factor = FACTOR_S_PER_MFLOP * mflop
-    solve = SOLVE_S_PER_NNZ_COLUMN * nnz_factor * n_rows
+    chunk = _chunk(n, n_rows, n_modes)
+    n_chunks = -(-n_rows // chunk)
+    direct = n_modes * (factor + SOLVE_S_PER_NNZ_COLUMN * nnz_factor * (n_rows + SOLVE_FIXED_COLUMNS))
+    solves = SOLVE_S_PER_NNZ_COLUMN * nnz_factor * (n_rows + n_chunks * SOLVE_FIXED_COLUMNS)
     vector = VECTOR_S_PER_ENTRY * n * n_rows * (2 * n_modes + 10)
-    direct = n_modes * (factor + solve)
-    krylov = factor + (iterations + 2) * (solve + vector)
+    krylov = factor + (iterations + 2) * (solves + vector)
     return krylov < direct
