@@ -19,7 +19,9 @@ direction ``(dK, dM)`` in parameter space:
 Cost per linearization: ``r`` sparse factorizations (one per mode, of the size of K) and
 ``r x n_sensors`` triangular solves; then ``O(n_elements x n_loc^2 x n_sensors)`` flops per mode for
 the element products. This is the floor that every sensitivity-based method pays once per
-iteration; finite differences pay an eigen-solution per parameter instead.
+iteration; finite differences pay an eigen-solution per parameter instead. Where a factorization
+costs many solves (3D meshes), one Cholesky of ``K - sigma M`` and a deflated multi-shift CG serve
+every mode instead (:mod:`skfem_update.linalg.deflated`, ``adjoint_route``).
 
 Repeated modes: inside a cluster of (numerically) equal eigenvalues the derivative depends on
 which basis of the eigenspace the perturbation selects; here the in-cluster coupling is dropped
@@ -321,8 +323,9 @@ class ModalLinearization:
         return self._W[i]
 
     def adjoints(self, which: ArrayLike | None = None, scheduler: str | Client | None = None) -> None:
-        """Compute (and cache) the adjoints of ``modes[which]`` (default all): one factorization per
-        mode, independent tasks run through :func:`skfem_update.parallel.map_tasks` (``scheduler``:
+        """Compute (and cache) the adjoints of ``modes[which]`` (default all). In-process, by the
+        route of ``adjoint_route`` (the one-Cholesky deflated CG where it pays); otherwise one
+        factorization per mode, independent tasks run through :func:`skfem_update.parallel.map_tasks` (``scheduler``:
         None = in-process, or a dask scheduler / ``dask.distributed.Client`` / address).
 
         On a scheduler the task of a mode is its factorization and ``n_rows`` solves; K, M and the
