@@ -373,7 +373,10 @@ class ModalLinearization:
         its = deflated.estimated_iterations(self.lam, todo, sigma)
         if not np.isfinite(its):
             return False
-        nnz, mflop = _factor_cost(self.K, self.M, sigma)
+        try:
+            nnz, mflop = _factor_cost(self.K, self.M, sigma)
+        except SingularMatrix:
+            return False
         return deflated.pays(n, self.rows.size, len(todo), nnz, mflop, its)
 
     def _deflated(self, todo: list[int]) -> list[int]:
