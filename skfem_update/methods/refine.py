@@ -55,7 +55,7 @@ from ..status import FLOOR, critical_chi2
 if TYPE_CHECKING:
     from ..objective import Objective, Point
 
-__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements"]
+__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements", "relax_and_round"]
 
 
 class StopRule:
@@ -619,3 +619,178 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
             return xn, pt
         radius[0] = 0.25 * min(radius[0], float(np.abs(dv).max()))
     return "no decrease"
+
+
+# ------------------------------------------------------------------ relax and round
+def _facet_components(adj: MeshAdjacency, mask: np.ndarray) -> np.ndarray:
+    """Labels 1..n of the facet-connected components of ``mask`` (0 outside)."""
+    import scipy.sparse as sp
+
+    adj.grow_facets(np.zeros(adj.n_elements, dtype=bool), 0)          # builds the facet graph
+    idx = np.flatnonzero(mask)
+    labels = np.zeros(adj.n_elements, dtype=np.int64)
+    if idx.size:
+        _, lab = sp.csgraph.connected_components(adj._facet_graph[1][idx][:, idx], directed=False)
+        labels[idx] = lab + 1
+    return labels
+
+
+def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
+                    counters: dict, budget: Budget, max_outer: int = 10, steps: int = 2,
+                    log: Callable[[Fit, str], None] | None = None) -> tuple[Fit, str]:
+    """Relax the boundary of the regions of ``fit`` and round it back, until the labels settle.
+
+    Per outer pass: the parameters are one log-factor per region on its core (the elements not on
+    its facet boundary) and one log-change per boundary element (a region's elements next to
+    another label, and the facet ring around the regions); ``steps`` Levenberg-Marquardt steps on
+    them (one Jacobian each, checked on the model); then each boundary element is rounded into the
+    region it borders when its relaxed change passes half the region's, else out
+    (:func:`_round_boundary`). The next pass starts from the rounded partition (whether or not it
+    is better: the relaxed fit drags the boundary towards the data), the best partition is kept,
+    and when the labels repeat the factors are finished by Gauss-Newton (:func:`_factor_steps`).
+    Returns (best Fit, reason): "floor", "explained", "settled", "budget", "no region".
+
+    Why: the single-element moves of :func:`refine_partition` rank their candidates by a
+    linearization whose errors exceed the differences between them; relaxed, the boundary
+    elements take intermediate values whose size says which side of the boundary they belong to,
+    while the core keeps the few parameters the data determine.
+    """
+    best, part, point = fit, fit.partition, fit.point
+    if part.n_regions == 0 or not np.any(part.labels):
+        return best, "no region"
+    seen = []
+    for _ in range(int(max_outer)):
+        if rule.explained(best.point.cost):
+            return best, "floor" if rule.at_floor(best.point.cost) else "explained"
+        if not budget.allows(jacobians=steps, eigensolutions=steps + 2):
+            return best, "budget"
+        B, tgt, core = _boundary(part, adj)
+        v, point = _relax_boundary(prob, part, point, B, core, counters, steps)
+        new = _round_boundary(part, B, tgt, v)
+        pt = prob.at(new.x, near=point)
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        counters["roundings"] = counters.get("roundings", 0) + 1
+        got = Fit(point=pt, partition=new)
+        if log is not None:
+            log(got, f"boundary relaxed and rounded ({new.n_regions} region(s))")
+        if DEBUG:
+            print(f"    relaxed {point.cost / rule.cost0:.2e} rounded {pt.cost / rule.cost0:.2e}",
+                  np.round(new.factors, 4), int(np.count_nonzero(new.labels)))
+        settled = any(np.array_equal(new.labels, q) for q in seen)
+        seen.append(new.labels)
+        if settled:
+            got, _F = _factor_steps(prob, got, lo, hi, rule, counters, budget)
+        if got.point.cost < best.point.cost:
+            best = got
+        if settled and not rule.explained(best.point.cost):
+            return best, "settled"
+        part, point = new, pt
+    return best, "max_iter"
+
+
+def _boundary(part, adj):
+    """(boundary elements B, the region each may join (its own, or the region of a facet neighbour
+    for the ring), core mask: region elements not on their facet boundary)."""
+    lab = part.labels
+    inside = lab > 0
+    edge = np.zeros(lab.size, dtype=bool)
+    for k in range(1, part.n_regions + 1):
+        m = lab == k
+        edge |= m & adj.grow_facets(~m, 1)
+    ring = adj.grow_facets(inside, 1) & ~inside
+    B = np.flatnonzero(edge | ring)
+    G = adj._facet_graph[1]
+    tgt = lab[B].copy()
+    for i in np.flatnonzero(tgt == 0):
+        nb = lab[G.indices[G.indptr[B[i]]:G.indptr[B[i] + 1]]]
+        nb = nb[nb > 0]
+        tgt[i] = int(np.bincount(nb).argmax()) if nb.size else 0
+    return B[tgt > 0], tgt[tgt > 0], inside & ~edge
+
+
+def _relax_boundary(prob, part, point, B, core, counters, steps):
+    """``steps`` Levenberg-Marquardt steps on [one log-factor per region core, the log-change of
+    each boundary element]: (v = [b, u_B], point) at the last accepted step."""
+    K = part.n_regions
+    b = np.log1p(part.factors)
+    u = np.log1p(part.x)
+    cols = np.flatnonzero(core | np.isin(np.arange(part.labels.size), B))
+    pos = np.full(part.labels.size, -1, dtype=np.int64)
+    pos[cols] = np.arange(cols.size)
+    coreK = [np.flatnonzero(core & (part.labels == k)) for k in range(1, K + 1)]
+    for _ in range(int(steps)):
+        Ju = prob.jacobian_at(point, cols=cols) * np.exp(u[cols])[None, :]            # d r / d u
+        counters["jacobians"] = counters.get("jacobians", 0) + 1
+        G = np.column_stack([Ju[:, pos[c]].sum(axis=1) for c in coreK] + [Ju[:, pos[B]]])
+        A = G.T @ G
+        g = G.T @ point.r
+        scale = max(float(np.trace(A)) / A.shape[0], 1e-300)
+        for mu in (1e-8, 1e-5, 1e-2, 1.0):
+            dv = -np.linalg.solve(A + mu * scale * np.eye(A.shape[0]), g)
+            big = float(np.abs(dv).max(initial=0.0))
+            if big > TRUST:
+                dv *= TRUST / big
+            u2 = u.copy()
+            for k, c in enumerate(coreK):
+                u2[c] = b[k] + dv[k]
+            u2[B] = u[B] + dv[K:]
+            pt = prob.at(np.expm1(u2), near=point)
+            counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+            if pt.cost < point.cost:
+                u, point = u2, pt
+                b = b + dv[:K]
+                break
+        else:
+            break
+    return np.r_[b, u[B]], point
+
+
+def _round_boundary(part, B, tgt, v):
+    """The partition with region factors ``expm1(v[:K])`` and each boundary element in its target
+    region when its relaxed log-change passes half the region's, else in no region."""
+    K = part.n_regions
+    b = v[:K]
+    labels = part.labels.copy()
+    labels[B] = 0
+    bt = b[tgt - 1]
+    labels[B[v[K:] * np.sign(bt) > 0.5 * np.abs(bt)]] = tgt[v[K:] * np.sign(bt) > 0.5 * np.abs(bt)]
+    return Partition(labels=labels, factors=np.expm1(b)).compact()
+
+
+DEBUG = False
+
+
+def _factor_steps(prob, fit, lo, hi, rule, counters, budget, max_steps: int = 3, h: float = 1e-4):
+    """Gauss-Newton on the region factors alone (labels fixed) with forward-difference columns in
+    the log-factors (one eigen-solution per region: cheaper than a Jacobian for a few regions),
+    while each step lowers the misfit; returns the last improved Fit and the last difference
+    columns (None when none was taken)."""
+    part = fit.partition
+    K = part.n_regions
+    lo_f, hi_f = _factor_range(part.labels, K, lo, hi)
+    F = None
+    for _ in range(max_steps):
+        if rule.explained(fit.point.cost) or not budget.allows(eigensolutions=K + 1):
+            return fit, F
+        b = np.log1p(fit.partition.factors)
+        F = np.empty((fit.point.r.size, K))
+        for k in range(K):
+            bk = b.copy()
+            bk[k] += h
+            pk = prob.at(Partition(labels=part.labels, factors=np.expm1(bk)).x, near=fit.point)
+            F[:, k] = (pk.r - fit.point.r) / h
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + K
+        b1 = bounded_factors(F, fit.point.r, b, np.log1p(np.maximum(lo_f, -0.98)), np.log1p(hi_f))
+        new = Partition(labels=part.labels, factors=np.expm1(b1))
+        pt = prob.at(new.x, near=fit.point)
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        if DEBUG:
+            print("      factor step", f"{pt.cost / rule.cost0:.2e}", np.round(new.factors, 6))
+        if not pt.cost < fit.point.cost:
+            return fit, F
+        small = pt.cost > 0.9 * fit.point.cost              # the labels, not the factors, limit the fit
+        fit = Fit(point=pt, partition=new)
+        if small:
+            return fit, F
+    return fit, F
+

@@ -335,7 +335,8 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
                      polish_iter: int = 3, polish_tol: float = 0.1, refit_iter: int = 3, whitened: bool = False,
                      dictionary: RegionDictionary | None = None, history: list[dict] | None = None, refine: bool = True,
                      refine_iter: int = 12, floor: float = 1e-6, max_jacobians: int = 5, max_eigensolutions: int = 14,
-                     polish_rings: int = 1, polish_budget: tuple = (0, 4)) -> dict:
+                     polish_rings: int = 1, polish_budget: tuple = (0, 4), relax: bool = True,
+                     relax_budget: tuple = (12, 30)) -> dict:
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
     ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
@@ -346,8 +347,12 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
     passes) until the residual reaches ``floor`` of the start or no move pays the stop rule.
     Without ``refine``: the balls alone, with ``polish_iter`` chord Gauss-Newton steps on their factors.
 
-    ``polish_rings``: facet rings around the regions the element finish may change (-1: no
-    finish); ``polish_budget``: (Jacobians, eigen-solutions) of the budget kept for it.
+    ``relax``: when the regions leave the data unexplained, relax them to one parameter per element
+    on a band around them and round the relaxed field back to regions
+    (:func:`skfem_update.methods.refine.relax_and_round`), within ``relax_budget`` (Jacobians,
+    eigen-solutions) more. ``polish_rings``: facet rings around the regions the element finish (the
+    fallback when the rounded regions still leave the data unexplained) may change (-1: no finish);
+    ``polish_budget``: (Jacobians, eigen-solutions) of the budget kept for it.
 
     ``whitened``: the residual is whitened by measured standard deviations (a further parameter
     must lower chi2 by ln N); otherwise the noise variance is estimated from the residual (BIC
@@ -385,9 +390,13 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
         from .refine import Budget
         out = _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
                               Budget(counters, max_jacobians - polish_budget[0], max_eigensolutions - polish_budget[1]))
+        extra = relax_budget if relax else (0, 0)
+        total = (max_jacobians + extra[0], max_eigensolutions + extra[1])
+        if relax and out["regions"] and not rule.explained(out["cost"]):
+            _relax(prob, out, lo, hi, rule, counters,
+                   Budget(counters, total[0] - polish_budget[0], total[1] - polish_budget[1]), log)
         if polish_rings >= 0 and out["regions"] and not rule.explained(out["cost"]):
-            _finish(prob, out, lo, hi, rule, counters, Budget(counters, max_jacobians, max_eigensolutions),
-                    polish_rings, log)
+            _finish(prob, out, lo, hi, rule, counters, Budget(counters, *total), polish_rings, log)
         return out
     st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters, p0)
 
@@ -455,6 +464,27 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
 #: patch + 1 ring 0.85 -> 0.90, 0.68 -> 0.75, 0.60 -> 0.63 with the frequency error still 130-1,400x
 #: down; docs/notes/regions2.md)
 RING_SCALE = 0.4
+
+
+def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
+    """Relax-and-round of a refined search (:func:`skfem_update.methods.refine.relax_and_round`) written
+    into its output ``out`` when it lowers the misfit."""
+    from .refine import MeshAdjacency, relax_and_round
+
+    model = prob.ps.model
+    fit = out["fit"]
+    adj = MeshAdjacency(model.cells, model.points.shape[0], model.cell_type)
+    got, why = relax_and_round(prob, fit, lo, hi, rule, adj, counters, budget,
+                               log=lambda f, t: log(f.partition.x, f.point.cost, [t]))
+    if not got.point.cost < fit.point.cost:
+        out["message"] += f"; relaxed and rounded regions: no improvement ({why})"
+        return
+    pt, part = got.point, got.partition
+    out.update(x=part.x, cost=pt.cost, state=(pt.r, pt.model, pt.shapes, None), partition=part, fit=got,
+               reason="floor" if why in ("floor", "explained") else "budget" if why == "budget" else
+               "max_iter" if why == "max_iter" else "no decrease")
+    out["message"] += (f"; relaxed to elements and rounded to {part.n_regions} region(s) "
+                       f"(factors {', '.join(f'{100 * a:+.1f} %' for a in part.factors)}), stopped: {why}")
 
 
 def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:

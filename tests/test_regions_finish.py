@@ -1,0 +1,112 @@
+"""Regions that finish (issue #20 item 3): the relaxed field rounded back to regions.
+
+``refine.relax_and_round`` relaxes the regions to one parameter per element on a band, takes
+Levenberg-Marquardt steps and rounds the field back to regions, checked on the model. The unit
+tests use a residual linear in ``u = ln(1 + x)`` (the relaxed problem is then solved exactly); the
+default-call test builds its data from a separate truth model and scores against the truth only."""
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+import skfem
+
+from skfem_update.methods.refine import (
+    Budget,
+    Fit,
+    MeshAdjacency,
+    Partition,
+    StopRule,
+    _facet_components,
+    relax_and_round,
+)
+from skfem_update.methods.regions import share_inside
+from skfem_update.model.geometry import element_measures
+from skfem_update.objective import Point
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+class _LinearInLogStiffness:
+    """``r = A (u - u_true)`` with the interface the refinement uses (``at``, ``jacobian_at``)."""
+
+    def __init__(self, A, u_true):
+        self.A, self.u_true = A, u_true
+
+    def at(self, x, near=None):
+        return Point(x=np.asarray(x, float), r=self.A @ (np.log1p(x) - self.u_true))
+
+    def jacobian_at(self, point, cols=None):
+        cols = np.arange(self.A.shape[1]) if cols is None else np.asarray(cols)
+        return self.A[:, cols] / (1.0 + point.x[cols])[None, :]
+
+
+def _grid(n=12):
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 1, n + 1), np.linspace(0, 1, n + 1))
+    return mesh.t.T, mesh.p[:, mesh.t].mean(axis=1).T
+
+
+def test_facet_components_split_two_patches():
+    cells, cen = _grid()
+    adj = MeshAdjacency(cells, cell_type="triangle")
+    a = np.linalg.norm(cen - [0.2, 0.2], axis=1) < 0.12
+    b = np.linalg.norm(cen - [0.75, 0.7], axis=1) < 0.12
+    lab = _facet_components(adj, a | b)
+    assert lab.max() == 2
+    assert len(set(lab[a])) == 1 and len(set(lab[b])) == 1 and lab[a][0] != lab[b][0]
+    assert np.all(lab[~(a | b)] == 0)
+
+
+def test_relax_and_round_finishes_a_displaced_region_exactly():
+    """From a region displaced from the truth patch, the boundary relaxation and rounding reach
+    the floor with the truth's elements and factor, within the budget."""
+    cells, cen = _grid()
+    n = cells.shape[0]
+    truth = np.argsort(np.linalg.norm(cen - [0.55, 0.4], axis=1))[:14]
+    u_true = np.zeros(n)
+    u_true[truth] = np.log(0.6)
+    prob = _LinearInLogStiffness(np.random.default_rng(3).standard_normal((80, n)), u_true)
+    start = np.argsort(np.linalg.norm(cen - [0.52, 0.41], axis=1))[:10]
+    labels = np.zeros(n, dtype=np.int64)
+    labels[start] = 1
+    part = Partition(labels=labels, factors=np.array([-0.3]))
+    rule = StopRule(n=80, whitened=False, cost0=prob.at(np.zeros(n)).cost)
+    counters = {}
+    fit, why = relax_and_round(prob, Fit(point=prob.at(part.x), partition=part), np.full(n, -1.0),
+                               np.full(n, np.inf), rule, MeshAdjacency(cells, cell_type="triangle"), counters,
+                               Budget(counters, 4, 30))
+    assert why == "floor"
+    np.testing.assert_array_equal(np.flatnonzero(fit.partition.labels), np.sort(truth))
+    np.testing.assert_allclose(fit.partition.factors, [-0.4], atol=1e-5)
+    assert counters["jacobians"] <= 4 and counters["eigensolutions"] <= 30
+
+
+def _example(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def lp():
+    return _example("localize_plate")
+
+
+def test_default_call_reaches_the_floor_on_an_edge_plate(lp):
+    """2,000-DOF plate, 29-element patch on the bottom edge (E -40 %), 6 exact modes at 38 sensors:
+    the default call ends converged (the residual at its floor), one region, its mean change within
+    5 % of the truth, share >= 0.9, the largest frequency error >= 100x down."""
+    case = lp.build_case(2000, patch_elements=29, seed=0, where="edge")
+    res = lp.run(case)
+    ch = res.changes["E"]
+    s = res.summary()
+    meas = element_measures(case.model)
+    p_mean = float(np.sum(ch[case.patch] * meas[case.patch]) / meas[case.patch].sum())
+    assert res.method == "regions"
+    assert res.status == "converged", res.status_reason
+    assert res.cost["residual_ratio"] <= 1e-6
+    assert share_inside(case.model, ch, case.patch, 1) >= 0.9
+    assert abs(p_mean - case.change) <= 0.05 * abs(case.change)
+    assert abs(res.regions[0]["mean_change"] - case.change) <= 0.05 * abs(case.change)
+    assert s["max_frequency_error_before"] / s["max_frequency_error_after"] >= 100
