@@ -15,7 +15,9 @@ sees the analytical model and the data only, the truth patch is used for scoring
   of the cells);
 * ``hex:NDOF[:SEED]`` -- the block of ``solid`` on trilinear hexahedra (E -40 % in a ball of 1.5 %);
 * a ``+noise`` suffix (e.g. ``plate:20400:edge:0+noise``): 1 % shape and 0.1 % frequency noise with
-  the standard deviations in the data.
+  the standard deviations in the data;
+* a ``+grad`` suffix (noise-free cases): the change graded across the patch, -20 % to -60 % along x
+  (no piecewise-constant region fits it: the honest status is short of ``converged``).
 
 For each case, in one fresh subprocess (peak memory and timings of that case alone):
 
@@ -59,6 +61,8 @@ UPDATE_KW: dict = {}
 
 def build(spec: str):
     """(case, scoring module) for a case spec (see module doc)."""
+    if "+grad" in spec:
+        return graded(*build(spec.replace("+grad", "")))
     noisy = spec.endswith("+noise")
     parts = spec.replace("+noise", "").split(":")
     kind = parts[0]
@@ -96,6 +100,22 @@ def _data_case(mod, model, patch, seed, n_modes, sensors, noise=0.0, frequency_n
     data = su.ModalData.from_model(truth, modes=range(n_modes), dofs=sensors, noise=noise,
                                    frequency_noise=frequency_noise, seed=seed)
     return mod.Case(truth=truth, model=model, data=data, patch=patch, change=change), mod
+
+
+def graded(case, mod):
+    """The case with the change graded across its patch (``+grad``): -20 % at its smallest x to
+    -60 % at its largest (mean about -40 %), a field no piecewise-constant region fits exactly."""
+    import skfem_update as su
+
+    model, patch = case.model, case.patch
+    cx = model.points[model.cells[patch]].mean(axis=1)[:, 0]
+    t = (cx - cx.min()) / max(cx.max() - cx.min(), 1e-12)
+    E = model.parameters["E"].copy()
+    E[patch] *= 1.0 - 0.2 - 0.4 * t
+    truth = model.with_parameters(E=E)
+    d = case.data
+    data = su.ModalData.from_model(truth, modes=range(d.n_modes), dofs=d.dofs)
+    return mod.Case(truth=truth, model=model, data=data, patch=patch, change=float(np.mean(-0.2 - 0.4 * t))), mod
 
 
 def quad_case(ndofs: int, where: str = "interior", seed: int = 0, noise=0.0, frequency_noise=0.0):

@@ -122,9 +122,15 @@ def _example(name):
     return mod
 
 
-def test_default_call_with_the_finish_on_an_edge_plate():
-    """2,000-DOF plate, 29-element patch on the bottom edge, exact data: located (share >= 0.9),
-    the largest frequency error >= 100x down; not called converged short of the floor."""
+def test_default_call_with_the_finish_on_an_edge_plate(monkeypatch):
+    """2,000-DOF plate, 29-element patch on the bottom edge, exact data, the boundary relaxation
+    switched off (the element finish is the fallback): located (share >= 0.9), the largest
+    frequency error >= 100x down; not called converged short of the floor."""
+    import functools
+
+    import skfem_update.methods.regions as loc
+
+    monkeypatch.setattr(loc, "localize_regions", functools.partial(loc.localize_regions, relax=False))
     lp = _example("localize_plate")
     case = lp.build_case(2000, patch_elements=29, seed=1, where="edge")
     res = lp.run(case)

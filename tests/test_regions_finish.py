@@ -1,7 +1,8 @@
 """Regions that finish (issue #20 item 3): the relaxed field rounded back to regions.
 
-``refine.relax_and_round`` relaxes the regions to one parameter per element on a band, takes
-Levenberg-Marquardt steps and rounds the field back to regions, checked on the model. The unit
+``refine.relax_and_round`` relaxes the boundary of the regions (one parameter per boundary element,
+one per region core), takes Levenberg-Marquardt steps and rounds the boundary back, checked on the
+model. The unit
 tests use a residual linear in ``u = ln(1 + x)`` (the relaxed problem is then solved exactly); the
 default-call test builds its data from a separate truth model and scores against the truth only."""
 import importlib.util
