@@ -21,7 +21,13 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
   new Jacobian is taken; the whole search stays within a :class:`Budget` of Jacobians and
   eigen-solutions.
 
-* finally (:func:`polish_elements`), when the data are still unexplained, one parameter per element
+* then (:func:`relax_and_round`), when the data are still unexplained, the boundary is relaxed: one
+  parameter per boundary element (a region's elements next to another label and the facet ring
+  around the regions) and one log-factor per region core, Levenberg-Marquardt steps checked on the
+  model, each boundary element rounded into its region when its relaxed change passes half the
+  region's; passes repeat from the rounded partition until the labels settle or the floor is
+  reached;
+* finally (:func:`polish_elements`, the fallback), when the data are still unexplained, one parameter per element
   inside the regions and one facet ring around them, the regions' values the prior: truncated-SVD
   steps in the log-stiffness whose rank the BIC chooses (each singular direction one parameter,
   so noise is not fitted element by element), within a trust region, checked on the model.
@@ -35,12 +41,12 @@ assumed but estimated from the residual (model selection with unknown variance:
 ``N ln(RSS / N) + k ln N``), so exact data are fitted as far as the moves reach, and the fit is
 finished at ``RSS <= floor^2 RSS_0`` (residuals at ``floor`` = 1e-6 of the start).
 
-What it does not reach (measured, ``docs/notes/regions.md``): below ~1e-3 of the starting
+What the moves do not reach (measured, ``docs/notes/regions.md``): below ~1e-3 of the starting
 residual on noise-free data, the single and paired moves change the misfit by 100-1000x more than
 what is left and their linearized effects err by more than that, so the last few boundary
-elements stay where they are. The element finish lowers the residual further (its linearization
-holds for a few singular directions at a time), but within the budget not to the floor at 2e4 DOF
-(``docs/notes/regions2.md``); the search then stops short of the floor and says so.
+elements stay where they are. The boundary relaxation gets there on most single compact patches
+(``docs/notes/regfin.md``); where it does not (the labels settle short of the floor, or the budget
+ends), the search stops short of the floor and says so.
 """
 from __future__ import annotations
 
@@ -648,7 +654,9 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     (:func:`_round_boundary`). The next pass starts from the rounded partition (whether or not it
     is better: the relaxed fit drags the boundary towards the data), the best partition is kept,
     and when the labels repeat the factors are finished by Gauss-Newton (:func:`_factor_steps`).
-    Returns (best Fit, reason): "floor", "explained", "settled", "budget", "no region".
+    Returns (best Fit, reason): "floor", "explained", "settled", "budget", "no region", or
+    "underdetermined" (the boundary holds as many elements as the data have numbers: the data do
+    not place each of them, and the relaxation is not tried).
 
     Why: the single-element moves of :func:`refine_partition` rank their candidates by a
     linearization whose errors exceed the differences between them; relaxed, the boundary
@@ -665,6 +673,8 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         if not budget.allows(jacobians=steps, eigensolutions=steps + 2):
             return best, "budget"
         B, tgt, core = _boundary(part, adj)
+        if B.size + part.n_regions >= rule.n:
+            return best, "underdetermined"
         v, point = _relax_boundary(prob, part, point, B, core, counters, steps)
         new = _round_boundary(part, B, tgt, v)
         pt = prob.at(new.x, near=point)
@@ -673,9 +683,6 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         got = Fit(point=pt, partition=new)
         if log is not None:
             log(got, f"boundary relaxed and rounded ({new.n_regions} region(s))")
-        if DEBUG:
-            print(f"    relaxed {point.cost / rule.cost0:.2e} rounded {pt.cost / rule.cost0:.2e}",
-                  np.round(new.factors, 4), int(np.count_nonzero(new.labels)))
         settled = any(np.array_equal(new.labels, q) for q in seen)
         seen.append(new.labels)
         if settled:
@@ -686,6 +693,12 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
             return best, "settled"
         part, point = new, pt
     return best, "max_iter"
+
+
+#: largest change of a log-stiffness per relaxed boundary step: 1.0 lets a boundary element cross
+#: a -40 % boundary (ln 0.6 = -0.51) in one step (measured on seven 2,000-DOF plates: 5 reach the
+#: floor at 1.0, 2 at 0.5; docs/notes/regfin.md)
+RELAX_STEP = 1.0
 
 
 def _boundary(part, adj):
@@ -728,8 +741,8 @@ def _relax_boundary(prob, part, point, B, core, counters, steps):
         for mu in (1e-8, 1e-5, 1e-2, 1.0):
             dv = -np.linalg.solve(A + mu * scale * np.eye(A.shape[0]), g)
             big = float(np.abs(dv).max(initial=0.0))
-            if big > TRUST:
-                dv *= TRUST / big
+            if big > RELAX_STEP:
+                dv *= RELAX_STEP / big
             u2 = u.copy()
             for k, c in enumerate(coreK):
                 u2[c] = b[k] + dv[k]
@@ -757,9 +770,6 @@ def _round_boundary(part, B, tgt, v):
     return Partition(labels=labels, factors=np.expm1(b)).compact()
 
 
-DEBUG = False
-
-
 def _factor_steps(prob, fit, lo, hi, rule, counters, budget, max_steps: int = 3, h: float = 1e-4):
     """Gauss-Newton on the region factors alone (labels fixed) with forward-difference columns in
     the log-factors (one eigen-solution per region: cheaper than a Jacobian for a few regions),
@@ -784,8 +794,6 @@ def _factor_steps(prob, fit, lo, hi, rule, counters, budget, max_steps: int = 3,
         new = Partition(labels=part.labels, factors=np.expm1(b1))
         pt = prob.at(new.x, near=fit.point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-        if DEBUG:
-            print("      factor step", f"{pt.cost / rule.cost0:.2e}", np.round(new.factors, 6))
         if not pt.cost < fit.point.cost:
             return fit, F
         small = pt.cost > 0.9 * fit.point.cost              # the labels, not the factors, limit the fit

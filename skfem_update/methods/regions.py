@@ -22,12 +22,17 @@ modal force residuals; here the same idea works on *regions* of the mesh:
 4. **Refine** -- the region's boundary moves element by element until the residual reaches its
    floor or no move pays (:mod:`skfem_update.methods.refine`): a ball is rarely the shape of the damage
    (an edge, a corner, an ellipse), and a ball larger than the damage dilutes its factor.
-5. **Finish** -- when the regions leave the data unexplained, an element-level Gauss-Newton inside
-   the regions and one facet ring around them, with the regions' values as the prior
-   (:func:`skfem_update.methods.refine.polish_elements`: truncated-SVD steps whose rank the BIC
-   chooses, checked on the model): the size/change split and the last boundary elements of a
-   piecewise-constant region lie below what single-element moves resolve.
-6. **Stop** when a further region does not pay the model-selection price of two parameters (its
+5. **Relax and round** -- when the regions leave the data unexplained, their boundaries are
+   relaxed (one parameter per boundary element, one per region core), moved by Levenberg-Marquardt
+   steps and rounded back to regions, until the labels settle or the residual reaches its floor
+   (:func:`skfem_update.methods.refine.relax_and_round`): the last boundary elements of a
+   piecewise-constant region lie below what the linearized single-element moves resolve, and the
+   rounded partition keeps the few parameters the data determine.
+6. **Finish** (fallback) -- when the rounded regions still leave the data unexplained, an
+   element-level Gauss-Newton inside the regions and one facet ring around them, with the regions'
+   values as the prior (:func:`skfem_update.methods.refine.polish_elements`: truncated-SVD steps
+   whose rank the BIC chooses, checked on the model).
+7. **Stop** when a further region does not pay the model-selection price of two parameters (its
    factor and its place): with measured standard deviations ``2 ln N`` on chi2, without them the
    noise variance is estimated from the residual (``N ln(RSS/N) + k ln N``, nothing assumed), or
    when the residual is at its floor (1e-6 of the start), at ``max_terms``, or when the budget of
@@ -45,10 +50,11 @@ sparse selection of single elements has no notion of a compact patch.
 Cost per iteration: one eigen-solution of the updated model (shift-invert, one factorization) and
 ``r`` factorizations for the Jacobian (Nelson, adjoint on the sensors), plus
 ``O(n_elements n_loc^2 n_sensors)`` element products; screening is a dense-sparse product of the
-Jacobian with the region indicators (``O(n_residuals x nnz(B))``). The whole search is capped at
+Jacobian with the region indicators (``O(n_residuals x nnz(B))``). The search is capped at
 ``max_jacobians`` Jacobians and ``max_eigensolutions`` eigen-solutions (defaults measured at 2e4
 DOF to keep it within 10x one iteration, ``benchmarks/bench_regions.py``), whatever the number
-of elements.
+of elements; the relaxation may spend ``relax_budget`` more (two Jacobians and three
+eigen-solutions per pass) -- the price of reaching the floor (``docs/notes/regfin.md``).
 
 ``refine=False`` keeps the balls alone (the search before the refinement existed: overlapping
 balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comparison.
@@ -476,15 +482,22 @@ def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
     adj = MeshAdjacency(model.cells, model.points.shape[0], model.cell_type)
     got, why = relax_and_round(prob, fit, lo, hi, rule, adj, counters, budget,
                                log=lambda f, t: log(f.partition.x, f.point.cost, [t]))
+    if why == "underdetermined":
+        out["message"] += ("; region boundaries not relaxed: they hold at least as many elements as the data "
+                           f"have numbers ({rule.n})")
+        return
     if not got.point.cost < fit.point.cost:
-        out["message"] += f"; relaxed and rounded regions: no improvement ({why})"
+        out["message"] += f"; region boundaries relaxed and rounded: no improvement ({why})"
         return
     pt, part = got.point, got.partition
     out.update(x=part.x, cost=pt.cost, state=(pt.r, pt.model, pt.shapes, None), partition=part, fit=got,
                reason="floor" if why in ("floor", "explained") else "budget" if why == "budget" else
                "max_iter" if why == "max_iter" else "no decrease")
-    out["message"] += (f"; relaxed to elements and rounded to {part.n_regions} region(s) "
-                       f"(factors {', '.join(f'{100 * a:+.1f} %' for a in part.factors)}), stopped: {why}")
+    words = {"floor": "the residual reached its floor", "explained": "the data are explained",
+             "settled": "the rounded boundary repeats", "budget": "the budget", "max_iter": "its pass limit",
+             "no region": "no region"}.get(why, why)
+    out["message"] += (f"; region boundaries relaxed and rounded: {part.n_regions} region(s) "
+                       f"(changes {', '.join(f'{100 * a:+.1f} %' for a in part.factors)}), stopped by {words}")
 
 
 def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:
@@ -501,7 +514,7 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:
     words = {"floor": "the residual reached its floor", "explained": "the data are explained",
              "no significant step": "no further singular direction pays its BIC price",
              "no decrease": "no step lowers the misfit", "max_iter": "its step limit", "budget": "the budget",
-             "no region": "no region"}[why]
+             "no region": "no region"}.get(why, why)
     if pt is fit.point:
         out["message"] += f"; element finish: no step ({words})"
         return
