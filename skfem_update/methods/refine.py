@@ -642,7 +642,7 @@ def _facet_components(adj: MeshAdjacency, mask: np.ndarray) -> np.ndarray:
 
 
 def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
-                    counters: dict, budget: Budget, max_outer: int = 10, steps: int = 2,
+                    counters: dict, budget: Budget, max_outer: int = 14, steps: int = 2,
                     log: Callable[[Fit, str], None] | None = None) -> tuple[Fit, str]:
     """Relax the boundary of the regions of ``fit`` and round it back, until the labels settle.
 
@@ -653,7 +653,8 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     region it borders when its relaxed change passes half the region's, else out
     (:func:`_round_boundary`). The next pass starts from the rounded partition (whether or not it
     is better: the relaxed fit drags the boundary towards the data), the best partition is kept,
-    and when the labels repeat the factors are finished by Gauss-Newton (:func:`_factor_steps`).
+    and when the labels repeat the factors are finished by Gauss-Newton (:func:`_factor_steps`)
+    and the passes start once more from the best partition with half the step.
     Returns (best Fit, reason): "floor", "explained", "settled", "budget", "no region", or
     "underdetermined" (the boundary holds as many elements as the data have numbers: the data do
     not place each of them, and the relaxation is not tried).
@@ -666,7 +667,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     best, part, point = fit, fit.partition, fit.point
     if part.n_regions == 0 or not np.any(part.labels):
         return best, "no region"
-    seen = []
+    seen, caps = [], [RELAX_STEP, 0.5 * RELAX_STEP]
     for _ in range(int(max_outer)):
         if rule.explained(best.point.cost):
             return best, "floor" if rule.at_floor(best.point.cost) else "explained"
@@ -675,7 +676,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         B, tgt, core = _boundary(part, adj)
         if B.size + part.n_regions >= rule.n:
             return best, "underdetermined"
-        v, point = _relax_boundary(prob, part, point, B, core, counters, steps)
+        v, point = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0])
         new = _round_boundary(part, B, tgt, v)
         pt = prob.at(new.x, near=point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
@@ -690,14 +691,20 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         if got.point.cost < best.point.cost:
             best = got
         if settled and not rule.explained(best.point.cost):
-            return best, "settled"
+            if len(caps) == 1:
+                return best, "settled"
+            # the fixed point depends on the step: once more from the best partition, shorter steps
+            caps, seen, part, point = caps[1:], [], best.partition, best.point
+            continue
         part, point = new, pt
     return best, "max_iter"
 
 
 #: largest change of a log-stiffness per relaxed boundary step: 1.0 lets a boundary element cross
-#: a -40 % boundary (ln 0.6 = -0.51) in one step (measured on seven 2,000-DOF plates: 5 reach the
-#: floor at 1.0, 2 at 0.5; docs/notes/regfin.md)
+#: a -40 % boundary (ln 0.6 = -0.51) in one step; when the rounded boundary settles short of the
+#: floor the passes are repeated from the best partition with half of it (measured on seven
+#: 2,000-DOF plates: 6 reach the floor at 1.0, 2 at 0.5; the 576-tet beam at 0.5 only;
+#: docs/notes/regfin.md)
 RELAX_STEP = 1.0
 
 
@@ -721,9 +728,9 @@ def _boundary(part, adj):
     return B[tgt > 0], tgt[tgt > 0], inside & ~edge
 
 
-def _relax_boundary(prob, part, point, B, core, counters, steps):
+def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0):
     """``steps`` Levenberg-Marquardt steps on [one log-factor per region core, the log-change of
-    each boundary element]: (v = [b, u_B], point) at the last accepted step."""
+    each boundary element], max |dv| <= ``cap``: (v = [b, u_B], point) at the last accepted step."""
     K = part.n_regions
     b = np.log1p(part.factors)
     u = np.log1p(part.x)
@@ -741,8 +748,8 @@ def _relax_boundary(prob, part, point, B, core, counters, steps):
         for mu in (1e-8, 1e-5, 1e-2, 1.0):
             dv = -np.linalg.solve(A + mu * scale * np.eye(A.shape[0]), g)
             big = float(np.abs(dv).max(initial=0.0))
-            if big > RELAX_STEP:
-                dv *= RELAX_STEP / big
+            if big > cap:
+                dv *= cap / big
             u2 = u.copy()
             for k, c in enumerate(coreK):
                 u2[c] = b[k] + dv[k]

@@ -342,7 +342,7 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
                      dictionary: RegionDictionary | None = None, history: list[dict] | None = None, refine: bool = True,
                      refine_iter: int = 12, floor: float = 1e-6, max_jacobians: int = 5, max_eigensolutions: int = 14,
                      polish_rings: int = 1, polish_budget: tuple = (0, 4), relax: bool = True,
-                     relax_budget: tuple = (12, 30)) -> dict:
+                     relax_budget: tuple = (16, 40)) -> dict:
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
     ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
@@ -396,13 +396,17 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
         from .refine import Budget
         out = _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
                               Budget(counters, max_jacobians - polish_budget[0], max_eigensolutions - polish_budget[1]))
-        extra = relax_budget if relax else (0, 0)
-        total = (max_jacobians + extra[0], max_eigensolutions + extra[1])
+        # the relaxation spends up to relax_budget more; the finish keeps its own reserve on top
+        # of what the relaxation spent
+        used = (counters["jacobians"], counters["eigensolutions"])
         if relax and out["regions"] and not rule.explained(out["cost"]):
             _relax(prob, out, lo, hi, rule, counters,
-                   Budget(counters, total[0] - polish_budget[0], total[1] - polish_budget[1]), log)
+                   Budget(counters, max(used[0], max_jacobians - polish_budget[0]) + relax_budget[0],
+                          max(used[1], max_eigensolutions - polish_budget[1]) + relax_budget[1]), log)
+        spent = (counters["jacobians"] - used[0], counters["eigensolutions"] - used[1])
         if polish_rings >= 0 and out["regions"] and not rule.explained(out["cost"]):
-            _finish(prob, out, lo, hi, rule, counters, Budget(counters, *total), polish_rings, log)
+            _finish(prob, out, lo, hi, rule, counters,
+                    Budget(counters, max_jacobians + spent[0], max_eigensolutions + spent[1]), polish_rings, log)
         return out
     st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters, p0)
 
