@@ -82,4 +82,6 @@ def test_default_update_localizes_a_patch_in_a_small_plate():
     truth_c = case.model.points[case.model.cells[case.patch]].mean(axis=(0, 1))
     r_patch = np.sqrt(case.patch.size / case.model.nelements * 2.0 / np.pi)
     assert np.linalg.norm(res.regions[0]["centroid"] - truth_c) < 2 * r_patch
-    assert s["cost"]["factorizations"] <= 8 * case.data.n_modes      # a few Jacobians, no re-solve per region
+    # a budget of Jacobians, no re-solve per region: the search's 5 and the boundary relaxation's 16
+    # (docs/notes/regfin.md), one factorization per mode each
+    assert s["cost"]["factorizations"] <= 21 * case.data.n_modes
