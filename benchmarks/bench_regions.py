@@ -17,7 +17,8 @@ sees the analytical model and the data only, the truth patch is used for scoring
 * a ``+noise`` suffix (e.g. ``plate:20400:edge:0+noise``): 1 % shape and 0.1 % frequency noise with
   the standard deviations in the data;
 * a ``+grad`` suffix (noise-free cases): the change graded across the patch, -20 % to -60 % along x
-  (no piecewise-constant region fits it: the honest status is short of ``converged``).
+  (no piecewise-constant region fits it: the honest status is short of ``converged``); ``+mixed``: the
+  patch elements right of its mean x at -20 % (with ``two``: two patches of different strength).
 
 For each case, in one fresh subprocess (peak memory and timings of that case alone):
 
@@ -63,6 +64,8 @@ def build(spec: str):
     """(case, scoring module) for a case spec (see module doc)."""
     if "+grad" in spec:
         return graded(*build(spec.replace("+grad", "")))
+    if "+mixed" in spec:
+        return mixed(*build(spec.replace("+mixed", "")))
     noisy = spec.endswith("+noise")
     parts = spec.replace("+noise", "").split(":")
     kind = parts[0]
@@ -116,6 +119,22 @@ def graded(case, mod):
     d = case.data
     data = su.ModalData.from_model(truth, modes=range(d.n_modes), dofs=d.dofs)
     return mod.Case(truth=truth, model=model, data=data, patch=patch, change=float(np.mean(-0.2 - 0.4 * t))), mod
+
+
+def mixed(case, mod):
+    """The case with its patch elements right of the patch's mean x at -20 % instead of -40 %
+    (``+mixed``; with ``where=two``: two patches of different strength)."""
+    import skfem_update as su
+
+    model, patch = case.model, case.patch
+    cx = model.points[model.cells[patch]].mean(axis=1)[:, 0]
+    ch = np.where(cx > cx.mean(), -0.2, -0.4)
+    E = model.parameters["E"].copy()
+    E[patch] *= 1.0 + ch
+    truth = model.with_parameters(E=E)
+    d = case.data
+    data = su.ModalData.from_model(truth, modes=range(d.n_modes), dofs=d.dofs)
+    return mod.Case(truth=truth, model=model, data=data, patch=patch, change=float(np.mean(ch))), mod
 
 
 def quad_case(ndofs: int, where: str = "interior", seed: int = 0, noise=0.0, frequency_noise=0.0):
