@@ -646,7 +646,8 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
                     log: Callable[[Fit, str], None] | None = None) -> tuple[Fit, str]:
     """Relax the boundary of the regions of ``fit`` and round it back, until the labels settle.
 
-    Per outer pass: the parameters are one log-factor per region on its core (the elements not on
+    The regions are first split into their facet-connected components (one factor each). Per outer
+    pass: the parameters are one log-factor per region on its core (the elements not on
     its facet boundary) and one log-change per boundary element (a region's elements next to
     another label, and the facet ring around the regions); ``steps`` Levenberg-Marquardt steps on
     them (one Jacobian each, checked on the model); then each boundary element is rounded into the
@@ -664,7 +665,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     elements take intermediate values whose size says which side of the boundary they belong to,
     while the core keeps the few parameters the data determine.
     """
-    best, part, point = fit, fit.partition, fit.point
+    best, part, point = fit, _split_components(fit.partition, adj), fit.point
     if part.n_regions == 0 or not np.any(part.labels):
         return best, "no region"
     seen, caps = [], [RELAX_STEP, 0.5 * RELAX_STEP]
@@ -706,6 +707,19 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
 #: 2,000-DOF plates: 6 reach the floor at 1.0, 2 at 0.5; the 576-tet beam at 0.5 only;
 #: docs/notes/regfin.md)
 RELAX_STEP = 1.0
+
+
+def _split_components(part, adj):
+    """``part`` with every region split into its facet-connected components, each with the region's
+    factor (a region in two places may need two values: two patches of different strength)."""
+    labels = np.zeros_like(part.labels)
+    factors = []
+    for k in range(1, part.n_regions + 1):
+        comp = _facet_components(adj, part.labels == k)
+        for c in range(1, int(comp.max()) + 1):
+            factors.append(part.factors[k - 1])
+            labels[comp == c] = len(factors)
+    return Partition(labels=labels, factors=np.asarray(factors, dtype=float))
 
 
 def _boundary(part, adj):
