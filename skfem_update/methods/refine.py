@@ -709,16 +709,29 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
 RELAX_STEP = 1.0
 
 
-def _split_components(part, adj):
-    """``part`` with every region split into its facet-connected components, each with the region's
-    factor (a region in two places may need two values: two patches of different strength)."""
+def _split_components(part, adj, min_elements: int = 3):
+    """``part`` with every region split into its facet-connected components of at least
+    ``min_elements`` elements, each with the region's factor (a region in two places may need two
+    values: two patches of different strength); smaller pieces (elements attached by a vertex or an
+    edge) join the component they touch, else the largest (each would add a factor the data barely
+    see)."""
     labels = np.zeros_like(part.labels)
     factors = []
     for k in range(1, part.n_regions + 1):
         comp = _facet_components(adj, part.labels == k)
-        for c in range(1, int(comp.max()) + 1):
-            factors.append(part.factors[k - 1])
-            labels[comp == c] = len(factors)
+        sizes = np.bincount(comp, minlength=2)[1:]
+        big = np.flatnonzero(sizes >= min(min_elements, sizes.max())) + 1
+        new = {int(c): len(factors) + 1 + i for i, c in enumerate(big)}
+        factors += [part.factors[k - 1]] * big.size
+        for c, lab in new.items():
+            labels[comp == c] = lab
+        largest = new[int(big[np.argmax(sizes[big - 1])])]
+        for e in np.flatnonzero((comp > 0) & ~np.isin(comp, big)):
+            one = np.zeros(labels.size, dtype=bool)
+            one[e] = True
+            touch = labels[adj.grow(one, 1)]
+            touch = touch[np.isin(touch, list(new.values()))]
+            labels[e] = int(np.bincount(touch).argmax()) if touch.size else largest
     return Partition(labels=labels, factors=np.asarray(factors, dtype=float))
 
 
