@@ -19,6 +19,7 @@ from skfem_update.methods.refine import (
     Partition,
     StopRule,
     _facet_components,
+    _split_components,
     relax_and_round,
 )
 from skfem_update.methods.regions import share_inside
@@ -56,6 +57,23 @@ def test_facet_components_split_two_patches():
     assert lab.max() == 2
     assert len(set(lab[a])) == 1 and len(set(lab[b])) == 1 and lab[a][0] != lab[b][0]
     assert np.all(lab[~(a | b)] == 0)
+
+
+def test_split_gives_each_patch_its_own_factor_and_keeps_specks_with_their_patch():
+    cells, cen = _grid()
+    adj = MeshAdjacency(cells, cell_type="triangle")
+    a = np.linalg.norm(cen - [0.2, 0.2], axis=1) < 0.12
+    b = np.linalg.norm(cen - [0.75, 0.7], axis=1) < 0.12
+    # an element touching patch a by a vertex only
+    speck = np.flatnonzero(adj.grow(a, 1) & ~adj.grow_facets(a, 1))[0]
+    labels = np.zeros(a.size, dtype=np.int64)
+    labels[a | b] = 1
+    labels[speck] = 1
+    part = _split_components(Partition(labels=labels, factors=np.array([-0.3])), adj)
+    assert part.n_regions == 2
+    np.testing.assert_allclose(part.factors, [-0.3, -0.3])
+    assert len(set(part.labels[a])) == 1 and len(set(part.labels[b])) == 1
+    assert part.labels[speck] == part.labels[a][0] != part.labels[b][0]
 
 
 def test_relax_and_round_finishes_a_displaced_region_exactly():
