@@ -703,8 +703,8 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
 
 #: largest change of a log-stiffness per relaxed boundary step: 1.0 lets a boundary element cross
 #: a -40 % boundary (ln 0.6 = -0.51) in one step; when the rounded boundary settles short of the
-#: floor the passes are repeated from the best partition with half of it (measured on seven
-#: 2,000-DOF plates: 6 reach the floor at 1.0, 2 at 0.5; the 576-tet beam at 0.5 only;
+#: floor the passes are repeated from the best partition with half of it (on seven 2,000-DOF
+#: plates 5 reached the floor with 1.0 alone, 2 with 0.5 alone; the 576-tet beam with 0.5 only;
 #: docs/notes/regfin.md)
 RELAX_STEP = 1.0
 
