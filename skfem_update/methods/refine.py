@@ -21,7 +21,13 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
   new Jacobian is taken; the whole search stays within a :class:`Budget` of Jacobians and
   eigen-solutions.
 
-* finally (:func:`polish_elements`), when the data are still unexplained, one parameter per element
+* then (:func:`relax_and_round`), when the data are still unexplained, the boundary is relaxed: one
+  parameter per boundary element (a region's elements next to another label and the facet ring
+  around the regions) and one log-factor per region core, Levenberg-Marquardt steps checked on the
+  model, each boundary element rounded into its region when its relaxed change passes half the
+  region's; passes repeat from the rounded partition until the labels settle or the floor is
+  reached;
+* finally (:func:`polish_elements`, the fallback), when the data are still unexplained, one parameter per element
   inside the regions and one facet ring around them, the regions' values the prior: truncated-SVD
   steps in the log-stiffness whose rank the BIC chooses (each singular direction one parameter,
   so noise is not fitted element by element), within a trust region, checked on the model.
@@ -35,12 +41,12 @@ assumed but estimated from the residual (model selection with unknown variance:
 ``N ln(RSS / N) + k ln N``), so exact data are fitted as far as the moves reach, and the fit is
 finished at ``RSS <= floor^2 RSS_0`` (residuals at ``floor`` = 1e-6 of the start).
 
-What it does not reach (measured, ``docs/notes/regions.md``): below ~1e-3 of the starting
+What the moves do not reach (measured, ``docs/notes/regions.md``): below ~1e-3 of the starting
 residual on noise-free data, the single and paired moves change the misfit by 100-1000x more than
 what is left and their linearized effects err by more than that, so the last few boundary
-elements stay where they are. The element finish lowers the residual further (its linearization
-holds for a few singular directions at a time), but within the budget not to the floor at 2e4 DOF
-(``docs/notes/regions2.md``); the search then stops short of the floor and says so.
+elements stay where they are. The boundary relaxation gets there on most single compact patches
+(``docs/notes/regfin.md``); where it does not (the labels settle short of the floor, or the budget
+ends), the search stops short of the floor and says so.
 """
 from __future__ import annotations
 
@@ -56,7 +62,7 @@ from ..status import FLOOR, critical_chi2
 if TYPE_CHECKING:
     from ..objective import Objective, Point
 
-__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements"]
+__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements", "relax_and_round"]
 
 
 class StopRule:
@@ -616,3 +622,214 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
             return xn, pt
         radius[0] = 0.25 * min(radius[0], float(np.abs(dv).max()))
     return "no decrease"
+
+
+# ------------------------------------------------------------------ relax and round
+def _facet_components(adj: MeshAdjacency, mask: np.ndarray) -> np.ndarray:
+    """Labels 1..n of the facet-connected components of ``mask`` (0 outside)."""
+    import scipy.sparse as sp
+
+    adj.grow_facets(np.zeros(adj.n_elements, dtype=bool), 0)          # builds the facet graph
+    idx = np.flatnonzero(mask)
+    labels = np.zeros(adj.n_elements, dtype=np.int64)
+    if idx.size:
+        _, lab = sp.csgraph.connected_components(adj._facet_graph[1][idx][:, idx], directed=False)
+        labels[idx] = lab + 1
+    return labels
+
+
+def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
+                    counters: dict, budget: Budget, max_outer: int = 14, steps: int = 2,
+                    log: Callable[[Fit, str], None] | None = None) -> tuple[Fit, str]:
+    """Relax the boundary of the regions of ``fit`` and round it back, until the labels settle.
+
+    The regions are first split into their facet-connected components (one factor each). Per outer
+    pass: the parameters are one log-factor per region on its core (the elements not on
+    its facet boundary) and one log-change per boundary element (a region's elements next to
+    another label, and the facet ring around the regions); ``steps`` Levenberg-Marquardt steps on
+    them (one Jacobian each, checked on the model); then each boundary element is rounded into the
+    region it borders when its relaxed change passes half the region's, else out
+    (:func:`_round_boundary`). The next pass starts from the rounded partition (whether or not it
+    is better: the relaxed fit drags the boundary towards the data), the best partition is kept,
+    and when the labels repeat the factors are finished by Gauss-Newton (:func:`_factor_steps`)
+    and the passes start once more from the best partition with half the step.
+    Returns (best Fit, reason): "floor", "explained", "settled", "budget", "no region", or
+    "underdetermined" (the boundary holds as many elements as the data have numbers: the data do
+    not place each of them, and the relaxation is not tried).
+
+    Why: the single-element moves of :func:`refine_partition` rank their candidates by a
+    linearization whose errors exceed the differences between them; relaxed, the boundary
+    elements take intermediate values whose size says which side of the boundary they belong to,
+    while the core keeps the few parameters the data determine.
+    """
+    best, part, point = fit, _split_components(fit.partition, adj), fit.point
+    if part.n_regions == 0 or not np.any(part.labels):
+        return best, "no region"
+    seen, caps = [], [RELAX_STEP, 0.5 * RELAX_STEP]
+    for _ in range(int(max_outer)):
+        if rule.explained(best.point.cost):
+            return best, "floor" if rule.at_floor(best.point.cost) else "explained"
+        if not budget.allows(jacobians=steps, eigensolutions=steps + 2):
+            return best, "budget"
+        B, tgt, core = _boundary(part, adj)
+        if B.size + part.n_regions >= rule.n:
+            return best, "underdetermined"
+        v, point = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0])
+        new = _round_boundary(part, B, tgt, v)
+        pt = prob.at(new.x, near=point)
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        counters["roundings"] = counters.get("roundings", 0) + 1
+        got = Fit(point=pt, partition=new)
+        if log is not None:
+            log(got, f"boundary relaxed and rounded ({new.n_regions} region(s))")
+        settled = any(np.array_equal(new.labels, q) for q in seen)
+        seen.append(new.labels)
+        if settled:
+            got, _F = _factor_steps(prob, got, lo, hi, rule, counters, budget)
+        if got.point.cost < best.point.cost:
+            best = got
+        if settled and not rule.explained(best.point.cost):
+            if len(caps) == 1:
+                return best, "settled"
+            # the fixed point depends on the step: once more from the best partition, shorter steps
+            caps, seen, part, point = caps[1:], [], best.partition, best.point
+            continue
+        part, point = new, pt
+    return best, "max_iter"
+
+
+#: largest change of a log-stiffness per relaxed boundary step: 1.0 lets a boundary element cross
+#: a -40 % boundary (ln 0.6 = -0.51) in one step; when the rounded boundary settles short of the
+#: floor the passes are repeated from the best partition with half of it (on seven 2,000-DOF
+#: plates 5 reached the floor with 1.0 alone, 2 with 0.5 alone; the 576-tet beam with 0.5 only;
+#: docs/notes/regfin.md)
+RELAX_STEP = 1.0
+
+
+def _split_components(part, adj, min_elements: int = 3):
+    """``part`` with every region split into its facet-connected components of at least
+    ``min_elements`` elements, each with the region's factor (a region in two places may need two
+    values: two patches of different strength); smaller pieces (elements attached by a vertex or an
+    edge) join the component they touch, else the largest (each would add a factor the data barely
+    see)."""
+    labels = np.zeros_like(part.labels)
+    factors = []
+    for k in range(1, part.n_regions + 1):
+        comp = _facet_components(adj, part.labels == k)
+        sizes = np.bincount(comp, minlength=2)[1:]
+        big = np.flatnonzero(sizes >= min(min_elements, sizes.max())) + 1
+        new = {int(c): len(factors) + 1 + i for i, c in enumerate(big)}
+        factors += [part.factors[k - 1]] * big.size
+        for c, lab in new.items():
+            labels[comp == c] = lab
+        largest = new[int(big[np.argmax(sizes[big - 1])])]
+        for e in np.flatnonzero((comp > 0) & ~np.isin(comp, big)):
+            one = np.zeros(labels.size, dtype=bool)
+            one[e] = True
+            touch = labels[adj.grow(one, 1)]
+            touch = touch[np.isin(touch, list(new.values()))]
+            labels[e] = int(np.bincount(touch).argmax()) if touch.size else largest
+    return Partition(labels=labels, factors=np.asarray(factors, dtype=float))
+
+
+def _boundary(part, adj):
+    """(boundary elements B, the region each may join (its own, or the region of a facet neighbour
+    for the ring), core mask: region elements not on their facet boundary)."""
+    lab = part.labels
+    inside = lab > 0
+    edge = np.zeros(lab.size, dtype=bool)
+    for k in range(1, part.n_regions + 1):
+        m = lab == k
+        edge |= m & adj.grow_facets(~m, 1)
+    ring = adj.grow_facets(inside, 1) & ~inside
+    B = np.flatnonzero(edge | ring)
+    G = adj._facet_graph[1]
+    tgt = lab[B].copy()
+    for i in np.flatnonzero(tgt == 0):
+        nb = lab[G.indices[G.indptr[B[i]]:G.indptr[B[i] + 1]]]
+        nb = nb[nb > 0]
+        tgt[i] = int(np.bincount(nb).argmax()) if nb.size else 0
+    return B[tgt > 0], tgt[tgt > 0], inside & ~edge
+
+
+def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0):
+    """``steps`` Levenberg-Marquardt steps on [one log-factor per region core, the log-change of
+    each boundary element], max |dv| <= ``cap``: (v = [b, u_B], point) at the last accepted step."""
+    K = part.n_regions
+    b = np.log1p(part.factors)
+    u = np.log1p(part.x)
+    cols = np.flatnonzero(core | np.isin(np.arange(part.labels.size), B))
+    pos = np.full(part.labels.size, -1, dtype=np.int64)
+    pos[cols] = np.arange(cols.size)
+    coreK = [np.flatnonzero(core & (part.labels == k)) for k in range(1, K + 1)]
+    for _ in range(int(steps)):
+        Ju = prob.jacobian_at(point, cols=cols) * np.exp(u[cols])[None, :]            # d r / d u
+        counters["jacobians"] = counters.get("jacobians", 0) + 1
+        G = np.column_stack([Ju[:, pos[c]].sum(axis=1) for c in coreK] + [Ju[:, pos[B]]])
+        A = G.T @ G
+        g = G.T @ point.r
+        scale = max(float(np.trace(A)) / A.shape[0], 1e-300)
+        for mu in (1e-8, 1e-5, 1e-2, 1.0):
+            dv = -np.linalg.solve(A + mu * scale * np.eye(A.shape[0]), g)
+            big = float(np.abs(dv).max(initial=0.0))
+            if big > cap:
+                dv *= cap / big
+            u2 = u.copy()
+            for k, c in enumerate(coreK):
+                u2[c] = b[k] + dv[k]
+            u2[B] = u[B] + dv[K:]
+            pt = prob.at(np.expm1(u2), near=point)
+            counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+            if pt.cost < point.cost:
+                u, point = u2, pt
+                b = b + dv[:K]
+                break
+        else:
+            break
+    return np.r_[b, u[B]], point
+
+
+def _round_boundary(part, B, tgt, v):
+    """The partition with region factors ``expm1(v[:K])`` and each boundary element in its target
+    region when its relaxed log-change passes half the region's, else in no region."""
+    K = part.n_regions
+    b = v[:K]
+    labels = part.labels.copy()
+    labels[B] = 0
+    bt = b[tgt - 1]
+    labels[B[v[K:] * np.sign(bt) > 0.5 * np.abs(bt)]] = tgt[v[K:] * np.sign(bt) > 0.5 * np.abs(bt)]
+    return Partition(labels=labels, factors=np.expm1(b)).compact()
+
+
+def _factor_steps(prob, fit, lo, hi, rule, counters, budget, max_steps: int = 3, h: float = 1e-4):
+    """Gauss-Newton on the region factors alone (labels fixed) with forward-difference columns in
+    the log-factors (one eigen-solution per region: cheaper than a Jacobian for a few regions),
+    while each step lowers the misfit; returns the last improved Fit and the last difference
+    columns (None when none was taken)."""
+    part = fit.partition
+    K = part.n_regions
+    lo_f, hi_f = _factor_range(part.labels, K, lo, hi)
+    F = None
+    for _ in range(max_steps):
+        if rule.explained(fit.point.cost) or not budget.allows(eigensolutions=K + 1):
+            return fit, F
+        b = np.log1p(fit.partition.factors)
+        F = np.empty((fit.point.r.size, K))
+        for k in range(K):
+            bk = b.copy()
+            bk[k] += h
+            pk = prob.at(Partition(labels=part.labels, factors=np.expm1(bk)).x, near=fit.point)
+            F[:, k] = (pk.r - fit.point.r) / h
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + K
+        b1 = bounded_factors(F, fit.point.r, b, np.log1p(np.maximum(lo_f, -0.98)), np.log1p(hi_f))
+        new = Partition(labels=part.labels, factors=np.expm1(b1))
+        pt = prob.at(new.x, near=fit.point)
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        if not pt.cost < fit.point.cost:
+            return fit, F
+        small = pt.cost > 0.9 * fit.point.cost              # the labels, not the factors, limit the fit
+        fit = Fit(point=pt, partition=new)
+        if small:
+            return fit, F
+    return fit, F
+

@@ -22,12 +22,17 @@ modal force residuals; here the same idea works on *regions* of the mesh:
 4. **Refine** -- the region's boundary moves element by element until the residual reaches its
    floor or no move pays (:mod:`skfem_update.methods.refine`): a ball is rarely the shape of the damage
    (an edge, a corner, an ellipse), and a ball larger than the damage dilutes its factor.
-5. **Finish** -- when the regions leave the data unexplained, an element-level Gauss-Newton inside
-   the regions and one facet ring around them, with the regions' values as the prior
-   (:func:`skfem_update.methods.refine.polish_elements`: truncated-SVD steps whose rank the BIC
-   chooses, checked on the model): the size/change split and the last boundary elements of a
-   piecewise-constant region lie below what single-element moves resolve.
-6. **Stop** when a further region does not pay the model-selection price of two parameters (its
+5. **Relax and round** -- when the regions leave the data unexplained, their boundaries are
+   relaxed (one parameter per boundary element, one per region core), moved by Levenberg-Marquardt
+   steps and rounded back to regions, until the labels settle or the residual reaches its floor
+   (:func:`skfem_update.methods.refine.relax_and_round`): the last boundary elements of a
+   piecewise-constant region lie below what the linearized single-element moves resolve, and the
+   rounded partition keeps the few parameters the data determine.
+6. **Finish** (fallback) -- when the rounded regions still leave the data unexplained, an
+   element-level Gauss-Newton inside the regions and one facet ring around them, with the regions'
+   values as the prior (:func:`skfem_update.methods.refine.polish_elements`: truncated-SVD steps
+   whose rank the BIC chooses, checked on the model).
+7. **Stop** when a further region does not pay the model-selection price of two parameters (its
    factor and its place): with measured standard deviations ``2 ln N`` on chi2, without them the
    noise variance is estimated from the residual (``N ln(RSS/N) + k ln N``, nothing assumed), or
    when the residual is at its floor (1e-6 of the start), at ``max_terms``, or when the budget of
@@ -45,10 +50,11 @@ sparse selection of single elements has no notion of a compact patch.
 Cost per iteration: one eigen-solution of the updated model (shift-invert, one factorization) and
 ``r`` factorizations for the Jacobian (Nelson, adjoint on the sensors), plus
 ``O(n_elements n_loc^2 n_sensors)`` element products; screening is a dense-sparse product of the
-Jacobian with the region indicators (``O(n_residuals x nnz(B))``). The whole search is capped at
+Jacobian with the region indicators (``O(n_residuals x nnz(B))``). The search is capped at
 ``max_jacobians`` Jacobians and ``max_eigensolutions`` eigen-solutions (defaults measured at 2e4
 DOF to keep it within 10x one iteration, ``benchmarks/bench_regions.py``), whatever the number
-of elements.
+of elements; the relaxation may spend ``relax_budget`` more (two Jacobians and three
+eigen-solutions per pass) -- the price of reaching the floor (``docs/notes/regfin.md``).
 
 ``refine=False`` keeps the balls alone (the search before the refinement existed: overlapping
 balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comparison.
@@ -332,7 +338,8 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
                      polish_iter: int = 3, polish_tol: float = 0.1, refit_iter: int = 3, whitened: bool = False,
                      dictionary: RegionDictionary | None = None, history: list[dict] | None = None, refine: bool = True,
                      refine_iter: int = 12, floor: float = 1e-6, max_jacobians: int = 5, max_eigensolutions: int = 14,
-                     polish_rings: int = 1, polish_budget: tuple = (0, 4)) -> dict:
+                     polish_rings: int = 1, polish_budget: tuple = (0, 4), relax: bool = True,
+                     relax_budget: tuple = (16, 40)) -> dict:
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
     ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
@@ -343,8 +350,12 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
     passes) until the residual reaches ``floor`` of the start or no move pays the stop rule.
     Without ``refine``: the balls alone, with ``polish_iter`` chord Gauss-Newton steps on their factors.
 
-    ``polish_rings``: facet rings around the regions the element finish may change (-1: no
-    finish); ``polish_budget``: (Jacobians, eigen-solutions) of the budget kept for it.
+    ``relax``: when the regions leave the data unexplained, relax them to one parameter per element
+    on a band around them and round the relaxed field back to regions
+    (:func:`skfem_update.methods.refine.relax_and_round`), within ``relax_budget`` (Jacobians,
+    eigen-solutions) more. ``polish_rings``: facet rings around the regions the element finish (the
+    fallback when the rounded regions still leave the data unexplained) may change (-1: no finish);
+    ``polish_budget``: (Jacobians, eigen-solutions) of the budget kept for it.
 
     ``whitened``: the residual is whitened by measured standard deviations (a further parameter
     must lower chi2 by ln N); otherwise the noise variance is estimated from the residual (BIC
@@ -382,9 +393,17 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
         from .refine import Budget
         out = _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
                               Budget(counters, max_jacobians - polish_budget[0], max_eigensolutions - polish_budget[1]))
+        # the relaxation spends up to relax_budget more; the finish keeps its own reserve on top
+        # of what the relaxation spent
+        used = (counters["jacobians"], counters["eigensolutions"])
+        if relax and out["regions"] and not rule.explained(out["cost"]):
+            _relax(prob, out, lo, hi, rule, counters,
+                   Budget(counters, max(used[0], max_jacobians - polish_budget[0]) + relax_budget[0],
+                          max(used[1], max_eigensolutions - polish_budget[1]) + relax_budget[1]), log)
+        spent = (counters["jacobians"] - used[0], counters["eigensolutions"] - used[1])
         if polish_rings >= 0 and out["regions"] and not rule.explained(out["cost"]):
-            _finish(prob, out, lo, hi, rule, counters, Budget(counters, max_jacobians, max_eigensolutions),
-                    polish_rings, log)
+            _finish(prob, out, lo, hi, rule, counters,
+                    Budget(counters, max_jacobians + spent[0], max_eigensolutions + spent[1]), polish_rings, log)
         return out
     st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters, p0)
 
@@ -454,6 +473,34 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
 RING_SCALE = 0.4
 
 
+def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
+    """Relax-and-round of a refined search (:func:`skfem_update.methods.refine.relax_and_round`) written
+    into its output ``out`` when it lowers the misfit."""
+    from .refine import MeshAdjacency, relax_and_round
+
+    model = prob.ps.model
+    fit = out["fit"]
+    adj = MeshAdjacency(model.cells, model.points.shape[0], model.cell_type)
+    got, why = relax_and_round(prob, fit, lo, hi, rule, adj, counters, budget,
+                               log=lambda f, t: log(f.partition.x, f.point.cost, [t]))
+    if why == "underdetermined":
+        out["message"] += ("; region boundaries not relaxed: they hold at least as many elements as the data "
+                           f"have numbers ({rule.n})")
+        return
+    if not got.point.cost < fit.point.cost:
+        out["message"] += f"; region boundaries relaxed and rounded: no improvement ({why})"
+        return
+    pt, part = got.point, got.partition
+    out.update(x=part.x, cost=pt.cost, state=(pt.r, pt.model, pt.shapes, None), partition=part, fit=got,
+               reason="floor" if why in ("floor", "explained") else "budget" if why == "budget" else
+               "max_iter" if why == "max_iter" else "no decrease")
+    words = {"floor": "the residual reached its floor", "explained": "the data are explained",
+             "settled": "the rounded boundary repeats", "budget": "the budget", "max_iter": "its pass limit",
+             "no region": "no region"}.get(why, why)
+    out["message"] += (f"; region boundaries relaxed and rounded: {part.n_regions} region(s) "
+                       f"(changes {', '.join(f'{100 * a:+.1f} %' for a in part.factors)}), stopped by {words}")
+
+
 def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:
     """The element-level finish of a refined search (:func:`skfem_update.methods.refine.polish_elements`)
     written into its output ``out``."""
@@ -468,7 +515,7 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:
     words = {"floor": "the residual reached its floor", "explained": "the data are explained",
              "no significant step": "no further singular direction pays its BIC price",
              "no decrease": "no step lowers the misfit", "max_iter": "its step limit", "budget": "the budget",
-             "no region": "no region"}[why]
+             "no region": "no region"}.get(why, why)
     if pt is fit.point:
         out["message"] += f"; element finish: no step ({words})"
         return
