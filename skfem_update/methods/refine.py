@@ -56,7 +56,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from ..optimize.selection import bic, bic_need
-from ..optimize.solvers import bounded_step
+from ..optimize.solvers import bounded_step, first_decrease
 from ..status import FLOOR, critical_chi2
 
 if TYPE_CHECKING:
@@ -766,27 +766,33 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0):
         Ju = prob.jacobian_at(point, cols=cols) * np.exp(u[cols])[None, :]            # d r / d u
         counters["jacobians"] = counters.get("jacobians", 0) + 1
         G = np.column_stack([Ju[:, pos[c]].sum(axis=1) for c in coreK] + [Ju[:, pos[B]]])
-        A = G.T @ G
-        g = G.T @ point.r
-        scale = max(float(np.trace(A)) / A.shape[0], 1e-300)
-        for mu in (1e-8, 1e-5, 1e-2, 1.0):
-            dv = -np.linalg.solve(A + mu * scale * np.eye(A.shape[0]), g)
+        scale = max(float(np.einsum("ij,ij->", G, G)) / G.shape[1], 1e-300)   # mean of diag(G^T G)
+        free = np.full(G.shape[1], np.inf)
+
+        def trial(k, G=G, scale=scale, free=free, point=point, u=u, b=b):
+            dv, _ = bounded_step(G, point.r, np.zeros(G.shape[1]), -free, free,
+                                 damping=RELAX_DAMPING[k] * scale)
             big = float(np.abs(dv).max(initial=0.0))
             if big > cap:
                 dv *= cap / big
             u2 = u.copy()
-            for k, c in enumerate(coreK):
-                u2[c] = b[k] + dv[k]
+            for j, c in enumerate(coreK):
+                u2[c] = b[j] + dv[j]
             u2[B] = u[B] + dv[K:]
-            pt = prob.at(np.expm1(u2), near=point)
             counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-            if pt.cost < point.cost:
-                u, point = u2, pt
-                b = b + dv[:K]
-                break
-        else:
+            return u2, prob.at(np.expm1(u2), near=point), dv
+
+        accepted, _, _ = first_decrease(trial, lambda t: t[1].cost, point.cost, len(RELAX_DAMPING))
+        if accepted is None:
             break
+        u, point, dv = accepted
+        b = b + dv[:K]
     return np.r_[b, u[B]], point
+
+
+#: the damping ladder of a relaxed boundary step (times the mean of diag(G^T G)): near Gauss-Newton
+#: first, then more damped until the misfit decreases
+RELAX_DAMPING = (1e-8, 1e-5, 1e-2, 1.0)
 
 
 def _round_boundary(part, B, tgt, v):
