@@ -24,5 +24,9 @@ def test_same_result_in_process_threads_and_local_cluster():
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster, distributed.Client(cluster) as client:
         clu = lp.run(case, scheduler=client)
-    np.testing.assert_allclose(clu.changes["E"], ref.changes["E"], rtol=1e-10, atol=1e-12)
+    # worker processes sum in another order (their own BLAS): a roundoff of 1e-16 per product,
+    # carried along the 17 Jacobians of the relaxed boundary search, ends at ~4e-9 relative on the
+    # smallest changes (3e-11 with the 4 Jacobians of the search without the relaxation)
+    np.testing.assert_allclose(clu.changes["E"], ref.changes["E"], rtol=1e-7, atol=1e-10)
+    assert clu.status == ref.status
     assert ref.cost["factorizations"] == clu.cost["factorizations"]
