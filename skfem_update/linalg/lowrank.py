@@ -41,7 +41,6 @@ import numpy as np
 
 from .expansion import augmented_matrix
 from .factor import Factorization, SingularMatrix
-from ..model.parametric import MatrixGroup
 
 __all__ = ["TrialObjectives"]
 
@@ -145,7 +144,7 @@ class TrialObjectives:
         out = {}
         for gi in np.unique(ps.group_of[ks]):
             g = st.model.groups[int(gi)]
-            if isinstance(g, MatrixGroup):
+            if g.global_matrices:
                 continue
             sel = ks[ps.group_of[ks] == gi]
             for nm in np.unique(ps.name_of[sel]):
@@ -221,7 +220,7 @@ class TrialObjectives:
         """[(free DOF, dK, dM | None)] per element moved by trial ``t``; None if not applicable."""
         ps = self.obj.ps
         owners = [(int(ps.group_of[k]), int(ps.element_of[k])) for k in t]
-        if any(isinstance(self.st.model.groups[gi], MatrixGroup) for gi, _ in owners):
+        if any(self.st.model.groups[gi].global_matrices for gi, _ in owners):
             return None
         if len(set(owners)) < len(t):        # parameters sharing an element: its matrix at all of them
             return self._joint_deltas(t, x_new, owners)

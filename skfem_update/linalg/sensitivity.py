@@ -431,7 +431,6 @@ class ModalLinearization:
         dlam : (len(modes), n_x)
         dphi : (n_rows, len(modes), n_x) or None when ``shapes`` is False
         """
-        from ..model.parametric import MatrixGroup
 
         subset = np.arange(space.size) if subset is None else np.asarray(subset, dtype=np.int64)
         r = self.modes.size
@@ -455,7 +454,7 @@ class ModalLinearization:
             scale = space.p0[ks]
             enters = g.enters(nm)
             use_M = mass and "M" in enters
-            if isinstance(g, MatrixGroup):
+            if g.global_matrices:
                 rows_full = g.support(nm)
                 PK = g.products_sparse("K", nm, P)[1] if "K" in enters else np.zeros((rows_full.size, r))
                 PM = g.products_sparse("M", nm, P)[1] if use_M else np.zeros((rows_full.size, r))

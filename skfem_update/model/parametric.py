@@ -200,6 +200,11 @@ class ElementGroup:
     ``mass_params`` (dicts name -> (ne,) values used for K and for M).
     """
 
+    #: whether the group's "elements" are global matrices scaled by factors (:class:`MatrixGroup`):
+    #: the lower layers (``linalg``) ask this instead of importing the class
+    global_matrices = False
+
+
     name: str
     dofs: np.ndarray
     params: Mapping[str, np.ndarray]
@@ -599,6 +604,9 @@ class MatrixGroup(ElementGroup):
     ``params`` maps each factor's name to a 1-element array (initially 1). ``K_parts`` and
     ``M_parts`` map a parameter name to its sparse full-size matrix (a name may appear in both).
     """
+
+    global_matrices = True
+
 
     name: str
     params: Mapping[str, np.ndarray]
