@@ -8,7 +8,7 @@ on scikit-fem models, skeletal structures and FE matrices from other codes.
 ['ModalData', 'ParametricModel', 'truss2d', 'update']
 """
 from . import gallery
-from .correlation import Pairing, auto_mac, comac, frequency_errors, mac, mode_weights, pair_modes
+from .correlation import Pairing, auto_mac, comac, frequency_errors, mac, pair_modes
 from .data import ModalData, place_sensors, rigid_body_shapes
 from .discovery import EFFECT_KINDS, DiscoveryReport, Effect, discover
 from .gallery import paper_cantilever2d, paper_cantilever3d, paper_truss
@@ -17,6 +17,7 @@ from .model import (DOF_NAMES, ElementGroup, FormGroup, MatrixGroup, ModesNotCon
                     unit_member_matrices, write_skeletal)
 from .reporting.report import report
 from .updating import UpdateNotConverged, UpdateResult, update
+from .weights import mode_weights
 
 __version__ = "0.1.0"
 

@@ -1,4 +1,4 @@
-"""Test-analysis correlation: MAC, COMAC, frequency errors, mode pairing and weights.
+"""Test-analysis correlation: MAC, COMAC, frequency errors, mode pairing, mode clusters.
 
 All shape arguments are column matrices: ``A`` of shape ``(n, r)`` holds ``r`` mode
 shapes sampled at the same ``n`` DOF (in practice the measured DOF; analytical shapes
@@ -30,11 +30,10 @@ from numpy.typing import ArrayLike
 if TYPE_CHECKING:
     import scipy.sparse as sp
 
-    from .data.modal import ModalData
 
 __all__ = ["mac", "clusters", "modes_needed", "DEGENERATE_RTOL", "REPEATED_RTOL", "CLOSE_RTOL", "RIGID_RTOL",
            "MODE_MARGIN", "FREQUENCY_TIEBREAK", "auto_mac", "comac", "frequency_errors", "pair_modes",
-           "pair_by_frequency", "tiebroken", "Pairing", "mode_weights", "ModeWeights", "subspace_mac"]
+           "pair_by_frequency", "tiebroken", "Pairing", "subspace_mac"]
 
 
 def _columns(A, name: str, allow_zero: bool = False) -> np.ndarray:
@@ -731,109 +730,3 @@ def _order_in_clusters(chosen, group_of, fm) -> list:
         final.extend(zip(js, assigned))
     final.sort()
     return final
-
-
-# ------------------------------------------------------------------------------- weights
-@dataclass(frozen=True, eq=False)
-class ModeWeights:
-    """Weights for updating residuals, from measured standard deviations (see :func:`mode_weights`).
-
-    Attributes
-    ----------
-    frequency : ndarray (r,)
-        Weight of each mode's relative frequency residual (mean 1).
-    shape : ndarray (n_measured, r)
-        Weight of each shape entry (mean 1 over all entries).
-    mode : ndarray (r,)
-        Weight of each mode's shape residual as a whole (mean 1).
-    from_frequency_std, from_shape_std : bool
-        Whether the weights come from data (False: no std given, weights are ones).
-    """
-
-    frequency: np.ndarray
-    shape: np.ndarray
-    mode: np.ndarray
-    from_frequency_std: bool = False
-    from_shape_std: bool = False
-
-
-def _floored(std, floor):
-    pos = std[std > 0]
-    if pos.size == 0:
-        return None
-    return np.maximum(std, floor * float(np.median(pos)))
-
-
-def mode_weights(data: ModalData, floor: float = 0.1) -> ModeWeights:
-    """Inverse-variance weights from ``data.frequency_std`` and ``data.shape_std``.
-
-    Convention
-    ----------
-    * Frequencies: the residual of mode ``i`` is taken relative, ``(f_a - f_m) / f_m``,
-      so its variance is ``(sigma_f,i / f_i)^2`` and the weight is its inverse,
-      normalized to mean 1 over the elastic modes. Rigid-body modes (``f = 0``) get
-      weight 1 (the mean).
-    * Shapes: entry ``(j, i)`` has relative standard deviation
-      ``sigma_ji / max_j |phi_ji|`` (scale-free, as measured shapes have arbitrary
-      scale); weights are the inverse variances normalized to mean 1 over all entries.
-      The per-mode weight ``mode[i]`` is the inverse of the mode's mean relative
-      variance, normalized to mean 1.
-    * A standard deviation below ``floor`` times the median of the positive ones (over
-      modes for frequencies, over all entries for shapes) is raised to that value, so a
-      normalization reference entry (std exactly 0, as in SMU's data) does not get an
-      infinite weight.
-    * Without standard deviations the corresponding weights are all ones.
-
-    Parameters
-    ----------
-    data : ModalData
-    floor : float
-        Relative floor of the standard deviations (see above), in (0, 1].
-
-    Returns
-    -------
-    ModeWeights
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from skfem_update import ModalData
-    >>> d = ModalData(frequencies_hz=[10.0, 20.0], shapes=np.eye(2) + 0.1, dofs=[0, 1],
-    ...               frequency_std=[0.1, 0.4])
-    >>> w = mode_weights(d)
-    >>> np.round(w.frequency, 3)             # relative std 1 % and 2 %: weights 4 : 1
-    array([1.6, 0.4])
-    >>> w.shape.tolist()
-    [[1.0, 1.0], [1.0, 1.0]]
-    """
-    if not 0.0 < floor <= 1.0:
-        raise ValueError(f"floor must be in (0, 1], got {floor}")
-    f = np.asarray(data.frequencies_hz, dtype=float)
-    S = np.asarray(data.shapes, dtype=float)
-    r = f.size
-    wf = np.ones(r)
-    from_f = False
-    if data.frequency_std is not None:
-        el = f > 0
-        sd = np.asarray(data.frequency_std, dtype=float)
-        rel = np.zeros(r)
-        rel[el] = sd[el] / f[el]
-        fl = _floored(rel[el], floor) if np.any(el) else None
-        if fl is not None:
-            w = 1.0 / fl ** 2
-            wf[el] = w / np.mean(w)
-            from_f = True
-    ws = np.ones_like(S)
-    wm = np.ones(r)
-    from_s = False
-    if data.shape_std is not None:
-        scale = np.max(np.abs(S), axis=0)
-        rel = np.asarray(data.shape_std, dtype=float) / scale[None, :]
-        fl = _floored(rel, floor)
-        if fl is not None:
-            w = 1.0 / fl ** 2
-            ws = w / np.mean(w)
-            m = 1.0 / np.mean(fl ** 2, axis=0)
-            wm = m / np.mean(m)
-            from_s = True
-    return ModeWeights(frequency=wf, shape=ws, mode=wm, from_frequency_std=from_f, from_shape_std=from_s)

@@ -11,8 +11,9 @@ from hypothesis.extra.numpy import arrays
 
 import skfem_update as su
 from skfem_update import ModalData
-from skfem_update.correlation import (Pairing, auto_mac, comac, frequency_errors, mac, mode_weights, pair_modes,
+from skfem_update.correlation import (Pairing, auto_mac, comac, frequency_errors, mac, pair_modes,
                                       subspace_mac)
+from skfem_update.weights import mode_weights
 
 SMU = "/work/shared/data/smu"
 BRIDGE = os.path.join(SMU, "SteelPedestrianBridgeExp.mat")

@@ -44,7 +44,6 @@ from .factor import Factorization, SingularMatrix, resolve_solver, upper_with_di
 
 if TYPE_CHECKING:
     from dask.distributed import Client
-    from ..model.parametric import ParametricModel
     _Directions = sp.spmatrix | sp.sparray | np.ndarray | Sequence[sp.spmatrix | sp.sparray | np.ndarray | None]
 
 __all__ = ["ModalLinearization"]
@@ -419,12 +418,14 @@ class ModalLinearization:
         return out
 
     # ------------------------------------------------------------------ parameters
-    def parameter_derivatives(self, model: ParametricModel, space: Any, mass: bool,
+    def parameter_derivatives(self, model: Any, space: Any, mass: bool,
                               subset: Sequence[int] | None = None, shapes: bool = True,
                               chunk: int = 20000) -> tuple[np.ndarray, np.ndarray | None]:
         """Derivatives with respect to the relative parameters ``x`` of a
         :class:`~skfem_update.parameters.ParameterSpace` (``p = p0 (1 + x)``), from the element
-        sensitivities of ``model`` (whose free-DOF K, M this linearization was built from).
+        sensitivities of ``model`` (the :class:`~skfem_update.model.parametric.ParametricModel` whose
+        free-DOF K, M this linearization was built from; typed ``Any`` here because linear algebra
+        sits below the model layer and does not import it).
 
         Returns
         -------
