@@ -43,6 +43,9 @@ def status(cx: Context, ev_after: dict, tie: bool = False, capped: bool = False,
 
 def _status(cx, ev_after, tie, capped, timed_out, k):
     chi = float(ev_after["chi2"])
+    if tie and timed_out:            # a search cut short: a better candidate may not have been fitted yet
+        return "time_limit", (f"stopped at max_seconds = {cx.opt['max_seconds']:g} s with chi2 {chi:.3g}; the "
+                              "candidates fitted so far tie (listed)")
     if tie:
         return "not_identifiable", "candidates at different places explain the data equally well (listed)"
     ok = cx.consistent(ev_after)
