@@ -207,7 +207,13 @@ def _noisy_without_std(problem, res_greedy):
 
     changed = np.count_nonzero(np.abs(alt.x) > 1e-9) > 0
     better = changed and alt.status != "worse_than_start" and bic_of(alt) < bic_of(res_greedy)
-    return alt if better else res_greedy
+    kept, other = (alt, res_greedy) if better else (res_greedy, alt)
+    if isinstance(kept.cost, dict) and isinstance(other.cost, dict):
+        # the user waited for both runs: the other one's factorizations and eigen-solutions are stated
+        for k in ("factorizations", "eigensolutions"):
+            if k in other.cost:
+                kept.cost[f"other_run_{k}"] = int(other.cost[k])
+    return kept
 
 
 def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, elements, options, strict, progress,
