@@ -44,3 +44,21 @@ def _png_check(path, size=None, min_std=5.0):
 def png_check():
     """``png_check(path, size=None)`` -> (h, w, 3) float array; asserts the image is not blank."""
     return _png_check
+
+
+class LinearInLogStiffness:
+    """A residual linear in the log-stiffness, ``r = A (ln(1 + x) - u_true) + e`` (the refinement's
+    linearization is exact), with the interface the refinement uses (``at``, ``jacobian_at``)."""
+
+    def __init__(self, A, u_true, e=None):
+        self.A, self.u_true = A, u_true
+        self.e = np.zeros(A.shape[0]) if e is None else e
+
+    def at(self, x, near=None):
+        from skfem_update.objective import Point
+
+        return Point(x=np.asarray(x, float), r=self.A @ (np.log1p(x) - self.u_true) + self.e)
+
+    def jacobian_at(self, point, cols=None):
+        cols = np.arange(self.A.shape[1]) if cols is None else np.asarray(cols)
+        return self.A[:, cols] / (1.0 + point.x[cols])[None, :]

@@ -13,8 +13,8 @@ import skfem
 
 from skfem_update.methods.refine import Budget, Fit, MeshAdjacency, Partition, StopRule, polish_elements
 from skfem_update.methods.regions import share_inside
-from skfem_update.objective import Point
 from skfem_update.optimize.selection import bic, bic_need
+from conftest import LinearInLogStiffness
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -44,21 +44,6 @@ def test_bic_rejects_bad_input(args, word):
 
 
 # ------------------------------------------------------------------ the finish on a linear problem
-class _LinearInLogStiffness:
-    """``r = A (ln(1 + x) - u_true) + e``: the linearization in the log-stiffness is exact."""
-
-    def __init__(self, A, u_true, e=None):
-        self.A, self.u_true = A, u_true
-        self.e = np.zeros(A.shape[0]) if e is None else e
-
-    def at(self, x, near=None):
-        return Point(x=np.asarray(x, float), r=self.A @ (np.log1p(x) - self.u_true) + self.e)
-
-    def jacobian_at(self, point, cols=None):
-        cols = np.arange(self.A.shape[1]) if cols is None else np.asarray(cols)
-        return self.A[:, cols] / (1.0 + point.x[cols])[None, :]
-
-
 def _setup(noise=0.0, n_rows=80, seed=3):
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, 1, 13), np.linspace(0, 1, 13))
     cells = mesh.t.T
@@ -72,7 +57,7 @@ def _setup(noise=0.0, n_rows=80, seed=3):
     u_true[truth] = np.log(0.6)
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((n_rows, n))
-    prob = _LinearInLogStiffness(A, u_true, noise * rng.standard_normal(n_rows))
+    prob = LinearInLogStiffness(A, u_true, noise * rng.standard_normal(n_rows))
     return cells, n, truth, core, prob
 
 

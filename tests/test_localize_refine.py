@@ -13,7 +13,6 @@ import skfem
 import skfem_update as su
 from skfem_update.methods.regions import grow, share_inside
 from skfem_update.model.geometry import element_measures
-from skfem_update.objective import Point
 from skfem_update.methods.refine import (
     Fit,
     MeshAdjacency,
@@ -22,6 +21,7 @@ from skfem_update.methods.refine import (
     refine_partition,
 )
 from skfem_update.updating import REGIONS_MIN_PARAMETERS, ParameterSpace, choose_method
+from conftest import LinearInLogStiffness
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -91,21 +91,6 @@ def test_mesh_adjacency_grow_matches_localize_grow():
         np.testing.assert_array_equal(np.flatnonzero(adj.grow(seed, rings)), grow(model, [17, 90], rings))
 
 
-class _LinearInLogStiffness:
-    """A residual linear in u = ln(1 + x): ``r = A (u - u_true)`` (the moves' linearization is exact),
-    with the interface the refinement uses (``at``, ``jacobian_at``)."""
-
-    def __init__(self, A, u_true):
-        self.A, self.u_true = A, u_true
-
-    def at(self, x, near=None):
-        return Point(x=np.asarray(x, float), r=self.A @ (np.log1p(x) - self.u_true))
-
-    def jacobian_at(self, point, cols=None):
-        cols = np.arange(self.A.shape[1]) if cols is None else np.asarray(cols)
-        return self.A[:, cols] / (1.0 + point.x[cols])[None, :]
-
-
 def test_boundary_moves_recover_the_patch_of_a_linear_problem():
     """From a region half inside the truth patch, the moves (with pairs and factor refits) reach the
     truth exactly when the linearization is exact; the stop rule ends at the floor."""
@@ -117,7 +102,7 @@ def test_boundary_moves_recover_the_patch_of_a_linear_problem():
     u_true = np.zeros(n)
     u_true[truth] = np.log(0.6)
     A = np.random.default_rng(3).standard_normal((80, n))
-    prob = _LinearInLogStiffness(A, u_true)
+    prob = LinearInLogStiffness(A, u_true)
     start = np.argsort(np.linalg.norm(cen - [0.45, 0.45], axis=1))[:8]
     labels = np.zeros(n, dtype=np.int64)
     labels[start] = 1

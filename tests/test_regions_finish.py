@@ -24,23 +24,9 @@ from skfem_update.methods.refine import (
 )
 from skfem_update.methods.regions import share_inside
 from skfem_update.model.geometry import element_measures
-from skfem_update.objective import Point
+from conftest import LinearInLogStiffness
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-class _LinearInLogStiffness:
-    """``r = A (u - u_true)`` with the interface the refinement uses (``at``, ``jacobian_at``)."""
-
-    def __init__(self, A, u_true):
-        self.A, self.u_true = A, u_true
-
-    def at(self, x, near=None):
-        return Point(x=np.asarray(x, float), r=self.A @ (np.log1p(x) - self.u_true))
-
-    def jacobian_at(self, point, cols=None):
-        cols = np.arange(self.A.shape[1]) if cols is None else np.asarray(cols)
-        return self.A[:, cols] / (1.0 + point.x[cols])[None, :]
 
 
 def _grid(n=12):
@@ -84,7 +70,7 @@ def test_relax_and_round_finishes_a_displaced_region_exactly():
     truth = np.argsort(np.linalg.norm(cen - [0.55, 0.4], axis=1))[:14]
     u_true = np.zeros(n)
     u_true[truth] = np.log(0.6)
-    prob = _LinearInLogStiffness(np.random.default_rng(3).standard_normal((80, n)), u_true)
+    prob = LinearInLogStiffness(np.random.default_rng(3).standard_normal((80, n)), u_true)
     start = np.argsort(np.linalg.norm(cen - [0.52, 0.41], axis=1))[:10]
     labels = np.zeros(n, dtype=np.int64)
     labels[start] = 1
