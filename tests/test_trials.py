@@ -181,3 +181,32 @@ def test_small_column_cache_gives_the_same_trials(truss, monkeypatch):
     small = TrialObjectives(obj, st)
     np.testing.assert_allclose(small.costs(trials, x_new), ref, rtol=1e-12)
     assert max(len(m._col) for m in small.modes) * small.modes[0].size <= max(300, 16 * small.modes[0].size)
+
+
+def test_a_member_between_two_fixed_nodes_changes_nothing_and_the_update_runs():
+    """A member whose DOF are all fixed (here the vertical between the two supports) has no
+    free DOF: its trial is the unchanged state (no low-rank columns), and greedy with stiffness
+    and mass parameters runs through (it raised on an empty column stack) to the exact truth."""
+    X = np.array([[i, 0.0] for i in range(7)] + [[i, 1.0] for i in range(7)])
+    m = np.array([[i, i + 1] for i in range(6)] + [[7 + i, 8 + i] for i in range(6)]
+                 + [[i, 7 + i] for i in range(7)] + [[i, 8 + i] for i in range(6)])
+    mk = lambda E, rho: su.truss2d(X, m, E=E, A=1e-3, rho=rho, fixed=[0, 7])   # noqa: E731
+    E0, r0 = np.full(len(m), 2.1e11), np.full(len(m), 7850.0)
+    Et, rt = E0.copy(), r0.copy()
+    Et[20] *= 0.6
+    rt[15] *= 1.5
+    dofs = [(3, "uy"), (5, "ux"), (9, "uy"), (10, "ux"), (11, "uy"), (12, "uy"), (13, "ux"), (2, "uy"), (6, "uy")]
+    data = su.ModalData.from_model(mk(Et, rt), modes=range(8), dofs=dofs)
+    model = mk(E0, r0)
+    ps = ParameterSpace(model, ["E", "rho"])
+    obj = ModalForceResidual(ps, data, data.resolve(model), True, np.ones(data.n_modes))
+    st = obj.state(np.zeros(ps.size))
+    fast = TrialObjectives(obj, st)
+    k = int(np.flatnonzero((ps.name_of == "E") & (np.arange(ps.size) == 12))[0])   # member 12 = nodes 0-7
+    x = np.zeros(ps.size)
+    x[k] = -0.5
+    assert fast.costs([(k,)], x)[0] == pytest.approx(obj.cost(np.zeros(ps.size)), rel=1e-12)
+    res = su.update(model, data, parameters=["E", "rho"], mass=True)
+    assert res.status == "converged"
+    assert res.changes["E"][20] == pytest.approx(-0.4, abs=1e-6)
+    assert res.changes["rho"][15] == pytest.approx(0.5, abs=1e-6)

@@ -67,7 +67,10 @@ class _ModeInverse:
 
     def columns(self, pos: np.ndarray) -> np.ndarray:
         """``Aug^-1 e_p`` for the positions ``pos``: (size, len(pos)). Solved in one batch for the
-        positions not cached; the cache holds at most ``CACHE_ENTRIES`` numbers (then it starts over)."""
+        positions not cached; the cache holds at most ``CACHE_ENTRIES`` numbers (then it starts over).
+        No positions (a trial on an element whose DOF are all fixed): no columns."""
+        if len(pos) == 0:
+            return np.zeros((self.size, 0))
         need = [int(p) for p in dict.fromkeys(int(q) for q in pos) if int(p) not in self._col]
         if need:
             if (len(self._col) + len(need)) * self.size > CACHE_ENTRIES:
