@@ -70,3 +70,31 @@ def test_noisy_frame_with_few_sensors_is_located(frame_case):
     assert set(np.argsort(-np.abs(dE))[:2]) == {9, 10}
     assert np.allclose(dE[[9, 10]], truth[[9, 10]], atol=0.05)
     assert np.max(np.abs(np.delete(dE, [9, 10]))) < 0.02
+
+
+def test_noise_free_stiffness_and_mass_change_after_a_selection_that_lost_a_mode():
+    """Noise-free data, E -49 % in one member and rho +31 % in another, 10 sensors: the sparse SB-EBE
+    selection picks a wrong member first and ends with a measured mode paired with nothing
+    (``model_cannot_fit``); "auto" then runs the modal-property fit, which reaches the floor with
+    the two truth parameters. (Before, "auto" stopped at the greedy result: max error 44 % -> n/a.)"""
+    X, m, fixed = portal()
+    rng = np.random.default_rng(0)
+    ne = len(m)
+    mk = lambda E, rho: su.frame2d(X, m, E=E, A=0.01, I=8e-5, rho=rho, fixed=fixed)   # noqa: E731
+    E0, r0 = np.full(ne, 2.1e11), np.full(ne, 7850.0)
+    bad = rng.choice(ne, 2, replace=False)
+    Et, rt = E0.copy(), r0.copy()
+    Et[bad[0]] *= rng.uniform(0.5, 0.8)
+    rt[bad[1]] *= rng.uniform(1.3, 2.0)
+    free = [i for i in range(len(X)) if i not in fixed]
+    nodes = rng.choice(free, 10, replace=False)
+    dofs = [(int(n), str(rng.choice(["ux", "uy"]))) for n in nodes]
+    data = su.ModalData.from_model(mk(Et, rt), modes=range(8), dofs=dofs)
+    model = mk(E0, r0)
+    res = su.update(model, data, parameters=["E", "rho"], mass=True)
+    assert res.status == "converged"
+    assert "other_run_factorizations" in res.cost and "model_cannot_fit" in res.method_reason
+    assert res.changes["E"][bad[0]] == pytest.approx(Et[bad[0]] / E0[bad[0]] - 1, abs=1e-6)
+    assert res.changes["rho"][bad[1]] == pytest.approx(rt[bad[1]] / r0[bad[1]] - 1, abs=1e-6)
+    assert np.count_nonzero(np.abs(res.changes["E"]) > 1e-6) == 1
+    assert np.count_nonzero(np.abs(res.changes["rho"]) > 1e-6) == 1
