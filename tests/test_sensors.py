@@ -47,3 +47,11 @@ def test_place_sensors_on_a_frame_matches_definition():
     for n in (3, 6, 12):           # fewer sensors than modes, as many, more
         got = su.place_sensors(m, n, modes=range(6))
         assert got == [cand[k] for k in by_definition(Phi, n)]
+
+
+@pytest.mark.parametrize("N, m, n", [(12, 6, 10), (5, 3, 2), (8, 4, 1)])
+def test_elimination_with_few_rows_from_the_start(N, m, n):
+    """At most 2 m candidate rows: every step is E_D from scratch (the rank-one route never starts);
+    it raised AttributeError on the first removal (a 2 x 2 portal frame, 18 DOF, 6 modes, 10 sensors)."""
+    Phi = np.random.default_rng(N).standard_normal((N, m))
+    np.testing.assert_array_equal(eliminate(Phi, n), by_definition(Phi, n))

@@ -120,6 +120,7 @@ class _Elimination:
         self.P = np.zeros((0, Phi.shape[1]))
         self.bound = np.inf
         self.shared = None
+        self.G = None        # (Phi^T Phi)^+ over the rows in play, once the candidate route has run
 
     def run(self, n):
         self.left = self.N
@@ -182,6 +183,8 @@ class _Elimination:
         self.cand, self.P = self.cand[keep], self.P[keep]
         if self.nodes is not None:
             self.count[self.node_of[i]] -= 1
+        if self.G is None:                       # E_D from scratch so far (a few rows): nothing to update
+            return
         phi = self.Phi[i]
         g = self.G @ phi
         d = 1.0 - float(phi @ g)
