@@ -138,8 +138,9 @@ def _must_fit(ranked, n_fit, max_regional):
     """Screened rows fitted besides the best ``n_fit``: the best of every kind (the linearization ranks
     kinds unevenly: a support release is linear in the compliance only near the clamp), every
     released boundary set, the best two point releases (16 on models up to 500 DOF, where a fit is
-    cheap) and the best 16 joint releases (strong releases are far outside the compliance
-    linearization). Patches are searched separately (:func:`_regional`)."""
+    cheap) and every joint release on those models (16 on larger ones: a strong release is far
+    outside the compliance linearization, which then ranks it low). Patches are searched
+    separately (:func:`_regional`)."""
     head = ranked[:n_fit]
     best_of_kind = {}
     for r in ranked:
@@ -152,7 +153,7 @@ def _must_fit(ranked, n_fit, max_regional):
     more(lambda c: c.kind == "elastic_support" and c.compliance)
     small = ranked[0]["cand"].base is None or ranked[0]["cand"].base.ndofs <= 500
     more(lambda c: c.kind == "support_spring", 16 if small else 2)     # (small models: dense solves, cheap)
-    more(lambda c: c.kind == "joint_flexibility", 16)   # (frames: few sites, releases far from linear)
+    more(lambda c: c.kind == "joint_flexibility", None if small else 16)   # (releases far from linear)
     return extra
 
 
