@@ -254,10 +254,14 @@ def test_sensor_on_fixed_dof_is_support_motion(cant):
     assert "(0, 'uy')" in rep.message and "support motion" in rep.message
     assert rep.summary()["fixed_dof_sensors"][0]["moving"]
     check_gap_shrinks(rep, 1e3)
-    # a stiff support: the sensor's motion is within the assumed noise -> reported, not acted on
+    # a stiff support: the sensor's motion is within the assumed noise (reported, not "moving"); the
+    # data carry no std and are noise-free, so the spring that fits them to the floor is still named
     stiff = cant.with_released([(0, "uy")]).with_group(spring_group("v", [cant.full_dof(0, "uy")], k=1e4, param="kv"))
     rep = su.discover(cant, su.ModalData.from_model(stiff, modes=range(5), dofs=[(0, "uy")] + list(sensors)))
-    assert rep.effect is None and not rep.fixed_dof_sensors[0]["moving"] and "(0, 'uy')" in rep.message
+    assert not rep.fixed_dof_sensors[0]["moving"] and "(0, 'uy')" in rep.message
+    assert rep.chi2_before <= rep.chi2_critical and rep.status == "converged"
+    assert (rep.effect.kind, rep.effect.location) == ("support_spring", (0, "uy"))
+    assert abs(rep.effect.magnitude / 1e4 - 1) < 1e-3
 
 
 @pytest.mark.slow

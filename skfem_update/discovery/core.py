@@ -7,7 +7,10 @@
    modes are paired by MAC and a noise-weighted misfit ``chi2`` (frequencies + shapes after the
    best scale, :class:`~skfem_update.objective.WhitenedModalMisfit`) is formed over the flexible
    modes. Within the ``confidence`` quantile of chi-square (and no frequency beyond the Bonferroni
-   normal quantile): "no missing effect".
+   normal quantile): "no missing effect" -- with measured standard deviations, or when the misfit
+   is at the noise-free floor. Data without them are within an *assumed* noise only: the candidates
+   are still fitted, and one that fits the data to the noise-free floor is named (noise-free data of
+   a small effect); otherwise "no missing effect" stands.
 2. **screen** -- at a *base point* (the current model: one factorization of ``K - sigma M`` and
    its lowest modes, :mod:`.reanalysis`) every candidate of the library (:mod:`.library`: every
    support, free node, element, plane boundary set, compact ball of elements, global factor) is
@@ -53,7 +56,7 @@ from .correlate import labelled
 from ..objective import WhitenedModalMisfit as Misfit
 from .naming import describe, short
 from .search import choose, explain
-from .verdict import effect_words, status, tie_words, top_nodes
+from .verdict import _at_floor, effect_words, status, tie_words, top_nodes
 
 __all__ = ["discover", "DiscoveryReport"]
 
@@ -380,16 +383,23 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
                 n_heldout=n_heldout, max_effects=max_effects, tie_margin=tie_margin, max_regional=max_regional,
                 max_seconds=max_seconds, units=_model_units(model, units))
     cx = _context(model, data, kinds, opts)
-    if cx.consistent(cx.ev0):
+    # data without standard deviations that agree with the model within the *assumed* noise, but not
+    # to the noise-free floor: an effect is still searched for, and named only when it fits the data
+    # exactly (noise-free data of a small effect); otherwise "no missing effect" stands
+    quiet = cx.consistent(cx.ev0)
+    if quiet and (cx.has_std or _at_floor(cx, cx.chi0)):
         return _agree_report(cx)
     rows, fits, n_screened, scores = explain(cx, cx.point, cx.ev0)
+    if quiet and not any(_at_floor(cx, r["chi2"]) for r in rows):
+        return _agree_report(cx, searched=len(rows))
     if model.ndofs > 500:
         cx.node_res = scores
     if not rows:
         return _none_report(cx, f"not explained: no candidate effect of kinds {list(kinds)} applies to this model "
                                 f"or could be evaluated.")
     w, ties, local = choose(cx, rows, fits)
-    if w is None or rows[w]["bic"] > cx.chi0 - min_evidence:
+    exact = quiet and w is not None and _at_floor(cx, rows[w]["chi2"])    # noise-free: evidence without bound
+    if w is None or (rows[w]["bic"] > cx.chi0 - min_evidence and not exact):
         b = rows[0]
         return _none_report(cx, f"not explained: the best candidate ({short(b['kind'], b['location'])}) lowers "
                                 f"chi2 from {cx.chi0:.3g} to {b['chi2']:.3g} only"
@@ -443,11 +453,14 @@ def _report(cx, **kw):
     return DiscoveryReport(**kw)
 
 
-def _agree_report(cx):
+def _agree_report(cx, searched=None):
     z = cx.zmax(cx.ev0)
     msg = (f"no missing effect: chi2 = {cx.chi0:.3g} <= {cx.crit:.3g} (the {100 * cx.opt['confidence']:g} % quantile "
            f"for {cx.n_obs} observations) and the largest frequency error is {z:.2g} sigma <= {cx.zcrit:.2g}: "
            f"the noise explains the gap")
+    if searched is not None:
+        msg += (f"; the data carry no standard deviations, so {searched} candidates were fitted as well: none "
+                "fits them to the noise-free floor")
     st, why = status(cx, cx.ev0)
     return _report(cx, effect=None, updated_model=cx.model, update_result=cx.base, candidates=(),
                    chi2_after=cx.chi0, message=msg + cx.fixed_note, verdict="no missing effect", agrees=True,

@@ -88,8 +88,11 @@ def above(cx: Context, ev: dict) -> str:
     J, z = float(ev["chi2"]), cx.zmax(ev)
     if J > cx.crit:
         return f"chi2 {J:.3g} > threshold {cx.crit:.3g}"
-    return (f"chi2 {J:.3g} <= threshold {cx.crit:.3g}, but the largest frequency error is {z:.2g} sigma > "
-            f"{cx.zcrit:.2g}")
+    if z > cx.zcrit:
+        return (f"chi2 {J:.3g} <= threshold {cx.crit:.3g}, but the largest frequency error is {z:.2g} sigma > "
+                f"{cx.zcrit:.2g}")
+    return (f"chi2 {J:.3g} <= threshold {cx.crit:.3g} and every frequency within {cx.zcrit:.2g} sigma of the "
+            "assumed noise, but not at the noise-free floor")
 
 
 def effect_words(cx: Context, effects: Sequence[Effect], ev_final: dict, explained: float, rows: Sequence[dict],
