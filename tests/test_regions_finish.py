@@ -115,3 +115,68 @@ def test_default_call_reaches_the_floor_on_an_edge_plate(lp):
     assert abs(p_mean - case.change) <= 0.05 * abs(case.change)
     assert abs(res.regions[0]["mean_change"] - case.change) <= 0.05 * abs(case.change)
     assert s["max_frequency_error_before"] / s["max_frequency_error_after"] >= 100
+
+
+def _patch_problem(n_res=80, seed=3):
+    cells, cen = _grid()
+    n = cells.shape[0]
+    truth = np.argsort(np.linalg.norm(cen - [0.55, 0.4], axis=1))[:14]
+    u_true = np.zeros(n)
+    u_true[truth] = np.log(0.6)
+    prob = LinearInLogStiffness(np.random.default_rng(seed).standard_normal((n_res, n)), u_true)
+    return cells, n, truth, prob
+
+
+def test_factor_steps_on_a_chord_take_one_eigensolution_a_step():
+    """The region factors refitted from the columns of a Jacobian taken at another point (the
+    chord of the boundary passes) and their secant update: the floor in at most 3 eigen-solutions,
+    where forward differences spend K + 1 = 2 per step."""
+    from skfem_update.methods.refine import _factor_steps
+
+    cells, n, truth, prob = _patch_problem()
+    labels = np.zeros(n, dtype=np.int64)
+    labels[truth] = 1
+    part = Partition(labels=labels, factors=np.array([-0.25]))
+    rule = StopRule(n=80, whitened=False, cost0=prob.at(np.zeros(n)).cost)
+    lo, hi = np.full(n, -1.0), np.full(n, np.inf)
+    x_chord = Partition(labels=labels, factors=np.array([-0.1])).x      # the chord: another point
+    chord = (prob.jacobian_at(prob.at(x_chord)), np.arange(n))
+    counters = {}
+    fit, _ = _factor_steps(prob, Fit(point=prob.at(part.x), partition=part), lo, hi, rule, counters,
+                           Budget(counters, 0, 10), chord=chord)
+    assert rule.at_floor(fit.point.cost)
+    np.testing.assert_allclose(fit.partition.factors, [-0.4], atol=1e-6)
+    assert counters["eigensolutions"] <= 3
+    # without the chord: difference columns, two eigen-solutions a step
+    counters = {}
+    fit, _ = _factor_steps(prob, Fit(point=prob.at(part.x), partition=part), lo, hi, rule, counters,
+                           Budget(counters, 0, 10))
+    assert rule.at_floor(fit.point.cost) and counters["eigensolutions"] % 2 == 0
+
+
+def test_relax_and_round_reuses_its_last_jacobian_across_passes():
+    """Each pass's first step runs on the previous pass's last Jacobian (it covers the band: the
+    Jacobians span the regions and two facet rings), so a pass of two steps costs one Jacobian, and
+    the passes end with the factors finished (the labels right, the floor reached)."""
+    cells, n, truth, prob = _patch_problem()
+    calls = []
+    jac = prob.jacobian_at
+
+    def counted(point, cols=None):
+        calls.append(None if cols is None else len(cols))
+        return jac(point, cols)
+    prob.jacobian_at = counted
+    cen = _grid()[1]
+    start = np.argsort(np.linalg.norm(cen - [0.52, 0.41], axis=1))[:10]
+    labels = np.zeros(n, dtype=np.int64)
+    labels[start] = 1
+    part = Partition(labels=labels, factors=np.array([-0.3]))
+    rule = StopRule(n=80, whitened=False, cost0=prob.at(np.zeros(n)).cost)
+    counters = {}
+    fit, why = relax_and_round(prob, Fit(point=prob.at(part.x), partition=part), np.full(n, -1.0),
+                               np.full(n, np.inf), rule, MeshAdjacency(cells, cell_type="triangle"), counters,
+                               Budget(counters, 10, 40))
+    assert why == "floor"
+    np.testing.assert_array_equal(np.flatnonzero(fit.partition.labels), np.sort(truth))
+    passes = counters["roundings"]
+    assert counters["jacobians"] == len(calls) <= passes + 1      # 2 steps a pass, one fresh Jacobian

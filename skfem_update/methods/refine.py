@@ -647,13 +647,17 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     pass: the parameters are one log-factor per region on its core (the elements not on
     its facet boundary) and one log-change per boundary element (a region's elements next to
     another label, and the facet ring around the regions); ``steps`` Levenberg-Marquardt steps on
-    them (one Jacobian each, checked on the model); then each boundary element is rounded into the
-    region it borders when its relaxed change passes half the region's, else out
-    (:func:`_round_boundary`). The next pass starts from the rounded partition (whether or not it
-    is better: the relaxed fit drags the boundary towards the data), the best partition is kept,
-    and when the labels repeat the factors are finished by Gauss-Newton (:func:`_factor_steps`)
-    and the passes start once more from the best partition with half the step.
-    Returns (best Fit, reason): "floor", "explained", "settled", "budget", "no region", or
+    them (checked on the model; the first on the previous pass's last Jacobian, a chord, when it
+    covers the band, so that a pass costs one Jacobian: :func:`_relax_boundary`); then each
+    boundary element is rounded into the region it borders when its relaxed change passes half the
+    region's, else out (:func:`_round_boundary`). The next pass starts from the rounded partition
+    (whether or not it is better: the relaxed fit drags the boundary towards the data), the best
+    partition is kept, and when the labels repeat the factors are finished by Gauss-Newton
+    (:func:`_factor_steps`, on the chord's columns) and the passes start once more from the best
+    partition with half the step. When the passes end on the budget or their limit, the best
+    partition's factors are finished on what the budget has left (its labels may be right while its
+    factors are still the relaxed cores').
+    Returns (best Fit, reason): "floor", "explained", "settled", "budget", "max_iter", "no region", or
     "underdetermined" (the boundary holds as many elements as the data have numbers: the data do
     not place each of them, and the relaxation is not tried).
 
@@ -665,16 +669,19 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     best, part, point = fit, _split_components(fit.partition, adj), fit.point
     if part.n_regions == 0 or not np.any(part.labels):
         return best, "no region"
-    seen, caps = [], [RELAX_STEP, 0.5 * RELAX_STEP]
+    seen, caps, chord = [], [RELAX_STEP, 0.5 * RELAX_STEP], None
+    why = "max_iter"
     for _ in range(int(max_outer)):
         if rule.explained(best.point.cost):
             return best, "floor" if rule.at_floor(best.point.cost) else "explained"
-        if not budget.allows(jacobians=steps, eigensolutions=steps + 2):
-            return best, "budget"
+        if not budget.allows(jacobians=steps - (chord is not None), eigensolutions=steps + 2):
+            why = "budget"
+            break
         B, tgt, core = _boundary(part, adj)
         if B.size + part.n_regions >= rule.n:
             return best, "underdetermined"
-        v, point = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0])
+        v, point, chord = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0], chord=chord,
+                                          wide=adj.grow_facets(part.labels > 0, 2))
         new = _round_boundary(part, B, tgt, v)
         pt = prob.at(new.x, near=point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
@@ -685,7 +692,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         settled = any(np.array_equal(new.labels, q) for q in seen)
         seen.append(new.labels)
         if settled:
-            got, _F = _factor_steps(prob, got, lo, hi, rule, counters, budget)
+            got, _F = _factor_steps(prob, got, lo, hi, rule, counters, budget, chord=chord)
         if got.point.cost < best.point.cost:
             best = got
         if settled and not rule.explained(best.point.cost):
@@ -695,7 +702,13 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
             caps, seen, part, point = caps[1:], [], best.partition, best.point
             continue
         part, point = new, pt
-    return best, "max_iter"
+    # the passes ended on the budget or their limit: the best partition's factors finished on what is
+    # left (its labels may be right and its factors not yet: they were the relaxed cores')
+    if not rule.explained(best.point.cost):
+        best, _F = _factor_steps(prob, best, lo, hi, rule, counters, budget, chord=chord)
+        if rule.explained(best.point.cost):
+            return best, "floor" if rule.at_floor(best.point.cost) else "explained"
+    return best, why
 
 
 #: largest change of a log-stiffness per relaxed boundary step: 1.0 lets a boundary element cross
@@ -752,20 +765,39 @@ def _boundary(part, adj):
     return B[tgt > 0], tgt[tgt > 0], inside & ~edge
 
 
-def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0):
+def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=None, wide=None):
     """``steps`` Levenberg-Marquardt steps on [one log-factor per region core, the log-change of
-    each boundary element], max |dv| <= ``cap``: (v = [b, u_B], point) at the last accepted step."""
+    each boundary element], max |dv| <= ``cap``: (v = [b, u_B], point at the last accepted step,
+    chord).
+
+    The Jacobians are taken over the band and ``wide`` (the regions and two facet rings), and the
+    last one is returned as ``chord`` = (d r / d x, element -> column): the next pass's first step
+    reuses it when it covers that pass's band (a pass moves the boundary by a ring at most), and
+    takes a fresh Jacobian only when the chord step fails. Each Jacobian costs one factorization per
+    mode whatever its columns; the chord saves one of the two per pass."""
     K = part.n_regions
     b = np.log1p(part.factors)
     u = np.log1p(part.x)
-    cols = np.flatnonzero(core | np.isin(np.arange(part.labels.size), B))
+    sel = core.copy()
+    sel[B] = True
+    cols = np.flatnonzero(sel | (False if wide is None else wide))
     pos = np.full(part.labels.size, -1, dtype=np.int64)
     pos[cols] = np.arange(cols.size)
     coreK = [np.flatnonzero(core & (part.labels == k)) for k in range(1, K + 1)]
-    for _ in range(int(steps)):
-        Ju = prob.jacobian_at(point, cols=cols) * np.exp(u[cols])[None, :]            # d r / d u
-        counters["jacobians"] = counters.get("jacobians", 0) + 1
-        G = np.column_stack([Ju[:, pos[c]].sum(axis=1) for c in coreK] + [Ju[:, pos[B]]])
+    use_chord = chord is not None and bool(np.all(chord[1][sel] >= 0))
+    step = 0
+    while step < int(steps):
+        if step == 0 and use_chord:
+            Jx, pJ = chord
+        else:
+            Jx, pJ = prob.jacobian_at(point, cols=cols), pos
+            counters["jacobians"] = counters.get("jacobians", 0) + 1
+            chord = (Jx, pJ)
+
+        def du(e, Jx=Jx, pJ=pJ, u=u):
+            return Jx[:, pJ[e]] * np.exp(u[e])[None, :]                             # d r / d u
+
+        G = np.column_stack([du(c).sum(axis=1) for c in coreK] + [du(B)])
         scale = max(float(np.einsum("ij,ij->", G, G)) / G.shape[1], 1e-300)   # mean of diag(G^T G)
         free = np.full(G.shape[1], np.inf)
 
@@ -783,11 +815,15 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0):
             return u2, prob.at(np.expm1(u2), near=point), dv
 
         accepted, _, _ = first_decrease(trial, lambda t: t[1].cost, point.cost, len(RELAX_DAMPING))
+        if accepted is None and step == 0 and use_chord:
+            use_chord = False                      # the chord failed: the same step on a fresh Jacobian
+            continue
+        step += 1
         if accepted is None:
             break
         u, point, dv = accepted
         b = b + dv[:K]
-    return np.r_[b, u[B]], point
+    return np.r_[b, u[B]], point, chord
 
 
 #: the damping ladder of a relaxed boundary step (times the mean of diag(G^T G)): near Gauss-Newton
@@ -807,35 +843,53 @@ def _round_boundary(part, B, tgt, v):
     return Partition(labels=labels, factors=np.expm1(b)).compact()
 
 
-def _factor_steps(prob, fit, lo, hi, rule, counters, budget, max_steps: int = 3, h: float = 1e-4):
-    """Gauss-Newton on the region factors alone (labels fixed) with forward-difference columns in
-    the log-factors (one eigen-solution per region: cheaper than a Jacobian for a few regions),
-    while each step lowers the misfit; returns the last improved Fit and the last difference
-    columns (None when none was taken)."""
+def _factor_steps(prob, fit, lo, hi, rule, counters, budget, max_steps: int = 3, h: float = 1e-4, chord=None):
+    """Gauss-Newton on the region factors alone (labels fixed), while each step lowers the misfit;
+    returns the last improved Fit and the last factor columns (None when none was taken).
+
+    The columns (d r / d ln(1 + a_k)) are the sums of the region's element columns of a ``chord``
+    Jacobian (d r / d x, element -> column; :func:`_relax_boundary`) when it covers every region
+    element, then updated along each step the model took (Broyden's secant): one eigen-solution
+    per step. Without a chord, or when its step does not lower the misfit, forward differences in
+    the log-factors (one eigen-solution per region and step)."""
     part = fit.partition
     K = part.n_regions
     lo_f, hi_f = _factor_range(part.labels, K, lo, hi)
     F = None
-    for _ in range(max_steps):
-        if rule.explained(fit.point.cost) or not budget.allows(eigensolutions=K + 1):
+    secant = chord is not None and K > 0 and bool(np.all(chord[1][part.labels > 0] >= 0))
+    if secant:
+        Jx, pJ = chord
+        x = part.x
+        F = np.column_stack([(Jx[:, pJ[e]] * (1.0 + x[e])[None, :]).sum(axis=1)
+                             for e in (part.members(k) for k in range(1, K + 1))])
+    steps = 0
+    while steps < max_steps:
+        if rule.explained(fit.point.cost) or not budget.allows(eigensolutions=1 if secant else K + 1):
             return fit, F
         b = np.log1p(fit.partition.factors)
-        F = np.empty((fit.point.r.size, K))
-        for k in range(K):
-            bk = b.copy()
-            bk[k] += h
-            pk = prob.at(Partition(labels=part.labels, factors=np.expm1(bk)).x, near=fit.point)
-            F[:, k] = (pk.r - fit.point.r) / h
-        counters["eigensolutions"] = counters.get("eigensolutions", 0) + K
+        if not secant:
+            F = np.empty((fit.point.r.size, K))
+            for k in range(K):
+                bk = b.copy()
+                bk[k] += h
+                pk = prob.at(Partition(labels=part.labels, factors=np.expm1(bk)).x, near=fit.point)
+                F[:, k] = (pk.r - fit.point.r) / h
+            counters["eigensolutions"] = counters.get("eigensolutions", 0) + K
         b1 = bounded_factors(F, fit.point.r, b, np.log1p(np.maximum(lo_f, -0.98)), np.log1p(hi_f))
         new = Partition(labels=part.labels, factors=np.expm1(b1))
         pt = prob.at(new.x, near=fit.point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
         if not pt.cost < fit.point.cost:
+            if secant:                      # the chord's columns failed: difference columns instead
+                secant = False
+                continue
             return fit, F
+        steps += 1
         small = pt.cost > 0.9 * fit.point.cost              # the labels, not the factors, limit the fit
+        if secant:
+            db = b1 - b
+            F = F + np.outer(pt.r - fit.point.r - F @ db, db) / max(float(db @ db), 1e-300)
         fit = Fit(point=pt, partition=new)
         if small:
             return fit, F
     return fit, F
-

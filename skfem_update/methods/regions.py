@@ -53,8 +53,9 @@ Cost per iteration: one eigen-solution of the updated model (shift-invert, one f
 Jacobian with the region indicators (``O(n_residuals x nnz(B))``). The search is capped at
 ``max_jacobians`` Jacobians and ``max_eigensolutions`` eigen-solutions (defaults measured at 2e4
 DOF to keep it within 10x one iteration, ``benchmarks/bench_regions.py``), whatever the number
-of elements; the relaxation may spend ``relax_budget`` more (two Jacobians and three
-eigen-solutions per pass) -- the price of reaching the floor (``docs/notes/regfin.md``).
+of elements; the relaxation may spend ``relax_budget`` more (one Jacobian and three
+eigen-solutions per pass: its first step runs on the previous pass's Jacobian) -- the price of
+reaching the floor (``docs/notes/regfin.md``, ``docs/notes/regcost.md``).
 
 ``refine=False`` keeps the balls alone (the search before the refinement existed: overlapping
 balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comparison.
