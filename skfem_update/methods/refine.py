@@ -670,7 +670,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     if part.n_regions == 0 or not np.any(part.labels):
         return best, "no region"
     seen, caps, chord = [], [RELAX_STEP, 0.5 * RELAX_STEP], None
-    why = "max_iter"
+    why, capped, stage_start = "max_iter", False, part
     for _ in range(int(max_outer)):
         if rule.explained(best.point.cost):
             return best, "floor" if rule.at_floor(best.point.cost) else "explained"
@@ -680,8 +680,9 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         B, tgt, core = _boundary(part, adj)
         if B.size + part.n_regions >= rule.n:
             return best, "underdetermined"
-        v, point, chord = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0], chord=chord,
-                                          wide=adj.grow_facets(part.labels > 0, 2))
+        v, point, chord, cut = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0], chord=chord,
+                                               wide=adj.grow_facets(part.labels > 0, 2))
+        capped = capped or cut
         new = _round_boundary(part, B, tgt, v)
         pt = prob.at(new.x, near=point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
@@ -696,10 +697,13 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         if got.point.cost < best.point.cost:
             best = got
         if settled and not rule.explained(best.point.cost):
-            if len(caps) == 1:
+            # the fixed point depends on the step: once more from the best partition, shorter steps;
+            # not when no step of these passes was cut to the step and they started from the best
+            # partition (the shorter step would repeat them)
+            if len(caps) == 1 or (not capped and _same(best.partition, stage_start)):
                 return best, "settled"
-            # the fixed point depends on the step: once more from the best partition, shorter steps
             caps, seen, part, point = caps[1:], [], best.partition, best.point
+            stage_start, capped = best.partition, False
             continue
         part, point = new, pt
     # the passes ended on the budget or their limit: the best partition's factors finished on what is
@@ -717,6 +721,11 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
 #: plates 5 reached the floor with 1.0 alone, 2 with 0.5 alone; the 576-tet beam with 0.5 only;
 #: docs/notes/regfin.md)
 RELAX_STEP = 1.0
+
+
+def _same(a: Partition, b: Partition) -> bool:
+    """The same labels and factors."""
+    return bool(np.array_equal(a.labels, b.labels) and np.array_equal(a.factors, b.factors))
 
 
 def _split_components(part, adj, min_elements: int = 3):
@@ -768,7 +777,7 @@ def _boundary(part, adj):
 def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=None, wide=None):
     """``steps`` Levenberg-Marquardt steps on [one log-factor per region core, the log-change of
     each boundary element], max |dv| <= ``cap``: (v = [b, u_B], point at the last accepted step,
-    chord).
+    chord, whether an accepted step was cut to ``cap``).
 
     The Jacobians are taken over the band and ``wide`` (the regions and two facet rings), and the
     last one is returned as ``chord`` = (d r / d x, element -> column): the next pass's first step
@@ -785,7 +794,7 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
     pos[cols] = np.arange(cols.size)
     coreK = [np.flatnonzero(core & (part.labels == k)) for k in range(1, K + 1)]
     use_chord = chord is not None and bool(np.all(chord[1][sel] >= 0))
-    step = 0
+    step, capped = 0, False
     while step < int(steps):
         if step == 0 and use_chord:
             Jx, pJ = chord
@@ -812,7 +821,7 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
                 u2[c] = b[j] + dv[j]
             u2[B] = u[B] + dv[K:]
             counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-            return u2, prob.at(np.expm1(u2), near=point), dv
+            return u2, prob.at(np.expm1(u2), near=point), dv, big > cap
 
         accepted, _, _ = first_decrease(trial, lambda t: t[1].cost, point.cost, len(RELAX_DAMPING))
         if accepted is None and step == 0 and use_chord:
@@ -821,9 +830,10 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
         step += 1
         if accepted is None:
             break
-        u, point, dv = accepted
+        u, point, dv, cut = accepted
+        capped = capped or cut
         b = b + dv[:K]
-    return np.r_[b, u[B]], point, chord
+    return np.r_[b, u[B]], point, chord, capped
 
 
 #: the damping ladder of a relaxed boundary step (times the mean of diag(G^T G)): near Gauss-Newton
