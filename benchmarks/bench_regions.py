@@ -33,7 +33,8 @@ For each case, in one fresh subprocess (peak memory and timings of that case alo
    frequency error before / after; ``resid`` = weighted residual norm after / before; ``x floor``
    = update seconds / reference seconds (splu and PARDISO references).
 
-Run: ``python benchmarks/bench_regions.py [--cases plate:20400:edge,...] [--json PATH] [--no-finish]``
+Run: ``python benchmarks/bench_regions.py [--cases plate:20400:edge,...] [--json PATH] [--no-finish]
+[--no-relax]``
 (``uptime`` is printed before and after: the ratios are measured side by side, the seconds depend
 on the load).
 """
@@ -282,6 +283,8 @@ def main(argv=None):
                    help="regions without the boundary refinement (the search before it), for comparison")
     p.add_argument("--no-finish", action="store_true",
                    help="regions and boundary moves without the element-level finish (the whole budget for the moves)")
+    p.add_argument("--no-relax", action="store_true",
+                   help="regions, boundary moves and the element finish without the boundary relaxation")
     p.add_argument("--one", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     UPDATE_KW.update(method=a.method)
@@ -295,6 +298,11 @@ def main(argv=None):
 
         import skfem_update.methods.regions as loc
         loc.localize_regions = functools.partial(loc.localize_regions, polish_rings=-1, polish_budget=(0, 0))
+    if a.no_relax:
+        import functools
+
+        import skfem_update.methods.regions as loc
+        loc.localize_regions = functools.partial(loc.localize_regions, relax=False)
     if a.one:
         print("ROW " + json.dumps(one(a.one), default=float))
         return
@@ -303,7 +311,7 @@ def main(argv=None):
     rows = []
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     extra = (["--method", a.method] + (["--balls-only"] if a.balls_only else [])
-             + (["--no-finish"] if a.no_finish else []))
+             + (["--no-finish"] if a.no_finish else []) + (["--no-relax"] if a.no_relax else []))
     for spec in a.cases.split(","):
         pr = subprocess.run([sys.executable, __file__, "--one", spec] + extra, capture_output=True, text=True,
                             env=env, check=False)
