@@ -671,6 +671,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         return best, "no region"
     seen, caps, chord = [], [RELAX_STEP, 0.5 * RELAX_STEP], None
     why, capped, stage_start = "max_iter", False, part
+    lm_level = [0]
     for _ in range(int(max_outer)):
         if rule.explained(best.point.cost):
             return best, "floor" if rule.at_floor(best.point.cost) else "explained"
@@ -681,7 +682,8 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         if B.size + part.n_regions >= rule.n:
             return best, "underdetermined"
         v, point, chord, cut = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0], chord=chord,
-                                               wide=adj.grow_facets(part.labels > 0, 2))
+                                               wide=adj.grow_facets(part.labels > 0, 2),
+                                               damping=lm_level)
         capped = capped or cut
         new = _round_boundary(part, B, tgt, v)
         pt = prob.at(new.x, near=point)
@@ -774,10 +776,12 @@ def _boundary(part, adj):
     return B[tgt > 0], tgt[tgt > 0], inside & ~edge
 
 
-def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=None, wide=None):
+def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=None, wide=None, damping=None):
     """``steps`` Levenberg-Marquardt steps on [one log-factor per region core, the log-change of
     each boundary element], max |dv| <= ``cap``: (v = [b, u_B], point at the last accepted step,
-    chord, whether an accepted step was cut to ``cap``).
+    chord, whether an accepted step was cut to ``cap``). ``damping``: a one-element list holding
+    the rung of :data:`RELAX_DAMPING` the steps start from, kept between calls (one below the last
+    accepted rung: a failed trial costs an eigen-solution).
 
     The Jacobians are taken over the band and ``wide`` (the regions and two facet rings), and the
     last one is returned as ``chord`` = (d r / d x, element -> column): the next pass's first step
@@ -823,7 +827,12 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
             counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
             return u2, prob.at(np.expm1(u2), near=point), dv, big > cap
 
-        accepted, _, _ = first_decrease(trial, lambda t: t[1].cost, point.cost, len(RELAX_DAMPING))
+        # the ladder starts one rung below the last accepted damping (Levenberg-Marquardt's update)
+        L0 = damping[0] if damping is not None else 0
+        accepted, _, k_acc = first_decrease(lambda k, L0=L0: trial(L0 + k), lambda t: t[1].cost, point.cost,
+                                            len(RELAX_DAMPING) - L0)
+        if damping is not None:
+            damping[0] = max(0, L0 + k_acc - 2) if accepted is not None else 0
         if accepted is None and step == 0 and use_chord:
             use_chord = False                      # the chord failed: the same step on a fresh Jacobian
             continue
