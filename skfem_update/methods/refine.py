@@ -701,7 +701,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
         if settled and not rule.explained(best.point.cost):
             # the fixed point depends on the step: once more from the best partition, shorter steps;
             # not when no step of these passes was cut to the step and they started from the best
-            # partition (the shorter step would repeat them)
+            # partition (the shorter step would repeat them, up to the chord it starts with)
             if len(caps) == 1 or (not capped and _same(best.partition, stage_start)):
                 return best, "settled"
             caps, seen, part, point = caps[1:], [], best.partition, best.point
