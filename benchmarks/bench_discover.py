@@ -13,6 +13,7 @@ Sections (arguments; default ``solid 2000 5000``)::
 
     python benchmarks/bench_discover.py solid 2000 5000 50000   # tet blocks of about that many DOF
     python benchmarks/bench_discover.py heldout 5000            # other faces, places, sizes
+    python benchmarks/bench_discover.py places 5000 50000       # noisy soft balls: right place or a tie
     python benchmarks/bench_discover.py plate                   # soft patch + lumped mass on a plate
     python benchmarks/bench_discover.py skeletal                # examples/discover_hidden_effects.py
                                                                 # cases and the seeded generator
@@ -177,6 +178,66 @@ def section_solid(sizes, heldout=False):
               f"max {max(sec):.1f}; CPU seconds median {np.median(cpu):.1f}, max {max(cpu):.1f}", flush=True)
 
 
+#: (centre as fractions of the block, radius m, E factor, noise seed or None) of the place check
+PLACES = [((0.45, 0.5, 0.5), 0.15, 0.5, 11), ((0.45, 0.5, 0.5), 0.15, 0.5, 3), ((0.45, 0.5, 0.5), 0.15, 0.5, None),
+          ((0.3, 0.3, 0.7), 0.1, 0.4, 5), ((0.7, 0.5, 0.3), 0.2, 0.6, 7), ((0.85, 0.25, 0.75), 0.12, 0.5, 13),
+          ((0.15, 0.7, 0.5), 0.12, 0.5, 17), ((0.7, 0.5, 0.3), 0.2, 0.6, None)]
+
+
+def place_row(model, sensors, centre, radius, factor, seed):
+    """One soft ball: named at the right place (IoU > 0.3, stated centre inside the truth), a tie
+    whose set holds the right place (a tied patch with IoU > 0.3 or its centre inside the truth), or
+    "no missing effect" (the data agree with the model within the noise): honest answers."""
+    from skfem_update.discovery.geometry import inside_patch, patch_centre
+    L, W, H = np.asarray(model.points).max(axis=0)
+    els = ball(model, np.asarray(centre) * [L, W, H], radius)
+    noise = {} if seed is None else dict(NOISE, seed=seed)
+    data = su.ModalData.from_model(soft(model, els, factor), modes=range(6), dofs=sensors, **noise)
+    c0 = time.process_time()
+    rep = su.discover(model, data)
+    cpu = time.process_time() - c0
+    e = rep.effect
+    if e is not None and e.kind == "regional_stiffness_change":
+        iou, one, inside = region_scores(model, e.location, els)
+        ok = iou > 0.3 and inside
+        what = f"named: IoU {iou:.2f}, centre {'inside' if inside else 'OUTSIDE'}, E {100 * e.magnitude:+.1f} %"
+        verdict = "right place" if ok else "WRONG PLACE"
+    elif rep.ties:
+        hits = []
+        for t in rep.ties:
+            if not t["kind"].startswith("regional"):
+                continue
+            loc = np.asarray(t["location"])
+            c, _ = patch_centre(model, loc)
+            iou = region_scores(model, loc, els)[0]
+            hits.append((iou > 0.3 or inside_patch(model, els, c), iou))
+        ok = any(h for h, _ in hits)
+        best = max((i for _, i in hits), default=0.0)
+        what = f"tie of {len(rep.ties)} places (best IoU {best:.2f})"
+        verdict = "tie, truth in the set" if ok else "tie, truth NOT in the set"
+    elif rep.agrees:
+        ok, what, verdict = True, "none: the data agree within the noise", "effect within the noise"
+    else:
+        ok, what, verdict = False, "none named", "MISS"
+    print(f"  {str(centre):18s} r {radius:4.2f} E x{factor:3.1f} {'noise-free' if seed is None else f'seed {seed}':10s}"
+          f" {what:44s} {rep.status:16s} {verdict:26s} chi2 {rep.chi2_before:7.1f} -> {rep.chi2_after:7.1f} "
+          f"(crit {rep.chi2_critical:.1f}) {cpu:6.1f} s CPU", flush=True)
+    return ok, cpu
+
+
+def section_places(sizes):
+    """Noisy (1 % shape, 0.2 % frequency, std given) and noise-free soft balls at several places, radii
+    and noise seeds: the place named must be right, or the status a tie whose set holds the right place."""
+    for n in sizes:
+        model = block(int(n))
+        sensors = su.place_sensors(model, 24, modes=range(6))
+        print(f"\nsolid block, {model.ndofs} free DOF, {model.cells.shape[0]} tets: soft balls", flush=True)
+        res = [place_row(model, sensors, *p) for p in PLACES]
+        cpu = [c for _, c in res]
+        print(f"  right place or honest tie: {sum(ok for ok, _ in res)}/{len(res)}; CPU median {np.median(cpu):.1f} s,"
+              f" max {max(cpu):.1f} s", flush=True)
+
+
 def section_plate():
     """A plane-stress plate (MeshTri 2 x 0.5 m, 60 x 15 squares, clamped at x = 0) with a soft patch
     (E -40 % in a disc of radius 0.12 m) and a lumped mass (3 % of the plate) at once."""
@@ -242,12 +303,14 @@ def main(argv):
         section_solid(nums or [2000, 5000])
     elif sec == "heldout":
         section_solid(nums or [5000], heldout=True)
+    elif sec == "places":
+        section_places(nums or [5000])
     elif sec == "plate":
         section_plate()
     elif sec == "skeletal":
         section_skeletal()
     else:
-        raise SystemExit(f"unknown section {sec!r}: solid, heldout, plate or skeletal")
+        raise SystemExit(f"unknown section {sec!r}: solid, heldout, places, plate or skeletal")
 
 
 if __name__ == "__main__":

@@ -474,7 +474,9 @@ def _tie_report(cx, rows, fits, w, ties):
     st, why = status(cx, cx.ev0, tie=True)
     return _report(cx, effect=None, updated_model=cx.model, update_result=cx.base, candidates=tuple(rows),
                    chi2_after=cx.chi0, message="not identifiable: " + verdict + "." + cx.fixed_note, verdict=verdict,
-                   status=st, status_reason=why + f": {len(tied)} candidates", ties=tied, cost=_cost(cx))
+                   status=st, status_reason=why + f": {len(tied)} candidates, chi2 "
+                   + ", ".join(f"{r['chi2']:.4g}" for r in tied[:6]) + f" (tie margin {cx.opt['tie_margin']:g}"
+                   + (f"; no-effect critical chi2 {cx.crit:.4g})" if cx.has_std else ")"), ties=tied, cost=_cost(cx))
 
 
 def _final_check(cx, st):

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from .library import Candidate, LocalSet
     from .reanalysis import BasePoint
 
-__all__ = ["Balls", "screen_balls", "search_patches", "refine_patch", "overlap"]
+__all__ = ["Balls", "screen_balls", "search_patches", "alternative_places", "refine_patch", "overlap"]
 
 
 def _ladder(lo: int, hi: int) -> list:
@@ -135,7 +135,7 @@ def _seeds(J, r0, tlo, thi, extra, n_seeds):
 
 def search_patches(point: BasePoint, misfit: WhitenedModalMisfit, kind: str, Jset: tuple[np.ndarray, LocalSet],
                    r0: np.ndarray, ln: float, fit1d: Callable[..., dict], seed_elements: Iterable[int] = (),
-                   n_seeds: int = 4, flattened: bool = False,
+                   n_seeds: int = 4, flattened: bool = False, n_alt: int = 4,
                    stop: Callable[[], bool] | None = None) -> list[tuple[Candidate, dict, float]]:
     """Fitted balls of ``kind`` from the element columns ``Jset = (J_el, element LocalSet)``.
 
@@ -148,8 +148,9 @@ def search_patches(point: BasePoint, misfit: WhitenedModalMisfit, kind: str, Jse
        ball it ends at is fitted (a strong change of a small ball is far outside the
        linearization, so sizes are compared on fits); the same from the other
        places of the two best fitted sizes;
-    3. up to three balls that share no element with the two best fitted ones are fitted (the places
-       the data might not tell apart, for the identifiability check).
+    3. up to ``n_alt`` balls elsewhere (sharing no element with the best fitted one) are fitted: the
+       places the data might not tell apart (:func:`alternative_places`), the same number at any
+       model size, for the identifiability check of :func:`.search.choose`.
 
     Round balls and (``flattened``) balls flattened along each axis (:func:`_families`) are searched
     alike; a flattened ball pays one more parameter (its shape) than a round one. (Off by default:
@@ -166,7 +167,8 @@ def search_patches(point: BasePoint, misfit: WhitenedModalMisfit, kind: str, Jse
         return []
     seeds = _seeds(J, r0, lo, hi, seed_elements, n_seeds)
     found, fitted = {}, {}
-    for shape, balls in enumerate(_families(model, flattened)):
+    families = _families(model, flattened)
+    for shape, balls in enumerate(families):
         top = sorted(screen_balls(balls, J, r0, lo, hi, seeds), key=lambda x: x[0])
         per_size: dict = {}
         for x in top:
@@ -174,14 +176,71 @@ def search_patches(point: BasePoint, misfit: WhitenedModalMisfit, kind: str, Jse
         _search_family(point, misfit, kind, balls, J, r0, lo, hi, per_size, fit1d, found, fitted, shape, stop)
     if not fitted:
         return []
-    ranked = sorted(found.items(), key=lambda kv: kv[1][1])
-    for _ in range(3 if J.shape[1] <= 20000 else 2):   # (c) balls elsewhere: what the data cannot tell apart
-        taken = set().union(*[set(e) for e, _ in sorted(fitted.items(), key=lambda kv: kv[1][1]["chi2"])[:2]])
-        alt = next((k for k, _ in ranked if k not in fitted and taken.isdisjoint(k)), None)
-        if alt is None or stop():
+    lead = min(fitted.items(), key=lambda kv: kv[1][1]["chi2"])[0]
+    for els, lin in alternative_places(families[0], J, r0, lo, hi, lead, fitted, n_alt):
+        if stop():                                  # (c) the places the data might not tell apart
             break
-        _fit_ball(point, misfit, kind, alt, found[alt], fit1d, fitted)
+        found.setdefault(els, lin)
+        _fit_ball(point, misfit, kind, els, lin, fit1d, fitted)
     return sorted(fitted.values(), key=lambda x: x[1]["chi2"])
+
+
+def alternative_places(balls: Balls, J: np.ndarray, r0: np.ndarray, lo: float, hi: float, lead: Sequence[int],
+                       fitted: dict, n_alt: int = 4) -> list[tuple[tuple, tuple]]:
+    """Balls centred outside the leading ball ``lead`` that might explain the data as well as it
+    does: the candidates of a likelihood-ratio confidence set over the patch's place
+    (:func:`.search.choose` decides).
+
+    Every ball from two sizes below the leader's to one above it on the ladder, centred on a grid
+    of half a radius, is screened linearly (one sparse product per size, whatever the model's
+    size); the best ones centred outside the leader (the element nearest to the ball's centroid
+    is not the leader's) and outside the balls picked before are picked, cheapest test first. A
+    place already fitted (a fitted ball centred outside the leader sharing half its elements) is
+    not fitted again. From each pick a local search on the linear prediction
+    (:func:`_local_search`) moves the ball, and the best ball it visits that is still centred
+    outside the leader and the places returned before is returned. At most ``n_alt`` places, so the
+    check costs ``n_alt`` ball fits at any model size.
+
+    Returns [(elements, (t, chi_lin, 0))] best linear value first."""
+    ladder = balls.ladder
+    k = ladder.index(min(ladder, key=lambda z: abs(math.log(z / max(len(lead), 1)))))
+    JT = balls.JT(J)
+    in_lead, taken, used = np.zeros(balls.ne, bool), np.zeros(balls.ne, bool), np.zeros(balls.ne, bool)
+    in_lead[np.asarray(list(lead), dtype=np.int64)] = True
+
+    def centre_el(idx):                              # (the element nearest to each ball's centroid)
+        return balls.tree.query(balls.c[idx].mean(axis=1), k=1)[1]
+    rows, members = [], {}
+    for q in ladder[max(0, k - 2):k + 2]:
+        idx = balls.members(balls.grid(q, 0.5), q)
+        ce = centre_el(idx)
+        idx, ce = idx[~in_lead[ce]], ce[~in_lead[ce]]
+        members[q] = (idx, ce)
+        t, chi = predict(r0, _sums(JT, idx), lo, hi)
+        rows += [(float(chi[i]), float(t[i]), q, i) for i in range(t.size)]
+    rows.sort(key=lambda x: x[0])
+    done = [d for d in (np.asarray(e, dtype=np.int64) for e in fitted) if not in_lead[centre_el(d[None, :])[0]]]
+    out, n_picked = [], 0
+    for chi, t, q, i in rows:
+        ids, ce = members[q][0][i], members[q][1][i]
+        if taken[ce]:
+            continue
+        taken[ids] = True
+        n_picked += 1
+        mask = np.zeros(balls.ne, bool)
+        mask[ids] = True
+        if any(mask[d].sum() >= 0.5 * min(len(ids), len(d)) for d in done):
+            continue                                # (that place is fitted already)
+        visited = _local_search(balls, J, r0, balls.c[ids].mean(axis=0), q, lo, hi)
+        vce = balls.tree.query(np.array([balls.c[list(v[0])].mean(axis=0) for v in visited]), k=1)[1]
+        visited = [v for v, c in zip(visited, vce) if not in_lead[c] and not used[c]]
+        els, tj, cj = min(visited, key=lambda v: v[2]) if visited else (tuple(sorted(ids.tolist())), t, chi)
+        if els not in fitted:
+            out.append((els, (tj, cj, 0)))
+            used[list(els)] = True
+        if n_picked >= 4 * n_alt or len(out) >= n_alt:
+            break
+    return out
 
 
 def _families(model, flattened: bool = False) -> list:

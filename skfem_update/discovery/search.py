@@ -4,9 +4,14 @@ leading patches, choose the winner -- or find that the data cannot tell the best
 Identifiability: a candidate is named only when no candidate at another place (sites -- the nodes
 each one acts on -- sharing less than half of the smaller one's nodes) comes within ``tie_margin``
 of it in BIC and, where the held-out modes check was possible, in held-out chi2 (on the scale of
-:func:`_evidence`). Ties next to it (sites within one element of the winner's) are a located
-effect whose exact place or kind the data leave open: the winner is named and the group stated.
-Ties elsewhere: nothing is named.
+:func:`_evidence`). For a patch, the places compared are a likelihood-ratio confidence set: balls
+elsewhere chosen from the screening and fitted (:func:`.regions.alternative_places`, a fixed number
+at any model size), and a patch of the same kind elsewhere within ``tie_margin`` ties on the
+misfit alone (the held-out check does not break a tie between places: it is noisier than the
+misfit it is computed from), when it is centred outside the winner's patch: the data then do not
+fix the effect's place to within the patch named. Ties of other kinds next to the winner (sites
+within one element of the winner's) are a located effect whose exact place or kind the data leave
+open: the winner is named and the group stated. Ties elsewhere: nothing is named.
 """
 from __future__ import annotations
 
@@ -104,14 +109,33 @@ def _regional(cx, point, J_el, r0, rows, fits, ln, exclude, n_keep=2):
                                cx.seed_elements if point is cx.point else (), stop=cx.out_of_time)
         n += len(found)
         found = [x for x in found if x[0].key not in exclude]
-        keep = found[:n_keep]
-        taken = set().union(*[set(x[0].elements) for x in keep]) if keep else set()
-        keep += [x for x in found[n_keep:] if not (set(x[0].elements) & taken)][:2]
+        keep = found[:n_keep] + _elsewhere(cx, found, n_keep)
         for c1, f1, chi_lin in keep:
             c = regional_candidate(point.model, kind, c1.elements, point=point)
             c.meta.update(compact=True, shape=c1.meta.get("shape", 0))
             _add_fit(rows, fits, c, cx.misfit, cx.chi0, ln, dict(s_lin=f1["s"], chi_lin=chi_lin), len(rows))
     return n
+
+
+def _elsewhere(cx, found, n_keep, n_alt=4):
+    """Fitted balls centred outside the best ``n_keep`` and outside each other that come within twice
+    ``tie_margin`` of the best on the scale of :func:`_evidence` (on the one-layer fit): the places
+    that might tie with the leader (:func:`choose`), refitted like the leaders."""
+    if len(found) <= n_keep:
+        return []
+    model = found[0][0].base or cx.model
+
+    def ev(x):
+        return _evidence(cx, dict(chi2=x[1]["chi2"], bic=x[1]["chi2"], heldout=None))[0]
+    best, kept, out = ev(found[0]), list(found[:n_keep]), []
+    for x in found[n_keep:]:
+        if len(out) >= n_alt:
+            break
+        if ev(x) - best > 2.0 * cx.opt["tie_margin"] or not all(_centred_outside(model, k[0], x[0]) for k in kept):
+            continue
+        out.append(x)
+        kept.append(x)
+    return out
 
 
 def _add_fit(rows, fits, cand, misfit, chi0, ln, lin, rank):
@@ -293,14 +317,36 @@ def choose(cx: Context, rows: Sequence[dict], fits: Sequence[tuple]) -> tuple[in
     w = min(tested, key=lambda i: (float(f"{sum(_evidence(cx, rows[i])):.10g}"),) + rank_key(rows[i])[2:])
     model = fits[w][0].base or cx.model
     sw = sites(model, fits[w][0])
-    ties = []
+    ties, places = [], []
     bw, hw = _evidence(cx, rows[w])
     for i in ok:
-        si = sites(model, fits[i][0])
-        if i == w or len(si & sw) >= 0.5 * min(len(si), len(sw)):
+        if i == w:
             continue
         bi, hi = _evidence(cx, rows[i])
+        if _same_patch_kind(rows[w], rows[i]):        # the likelihood-ratio set over a patch's place
+            if bi - bw < o["tie_margin"] and _centred_outside(model, fits[w][0], fits[i][0]):
+                ties.append(i)
+                places.append(i)
+            continue
+        si = sites(model, fits[i][0])
+        if len(si & sw) >= 0.5 * min(len(si), len(sw)):
+            continue
         if bi - bw < o["tie_margin"] and (rows[i]["heldout"] is None or hi - hw < o["tie_margin"]):
             ties.append(i)
-    local = all(_near(model, sw, sites(model, fits[i][0])) for i in ties)
+    local = not places and all(_near(model, sw, sites(model, fits[i][0])) for i in ties)
     return w, ties, local
+
+
+def _same_patch_kind(a, b) -> bool:
+    return a["kind"] == b["kind"] and a["kind"].startswith("regional")
+
+
+def _centred_outside(model, win, cand) -> bool:
+    """Whether patch ``cand`` is centred outside patch ``win`` (then the two are different places: if
+    both explain the data, the data do not fix the effect's place to within the named patch)."""
+    from .geometry import element_centroids, inside_patch, patch_centre
+    if model.cells is None or win.meta.get("part") or cand.meta.get("part"):
+        return not set(win.elements) & set(cand.elements)
+    c = patch_centre(model, cand.elements)[0]
+    nearest = int(np.argmin(np.linalg.norm(element_centroids(model) - c, axis=1)))
+    return not (nearest in set(win.elements) or inside_patch(model, win.elements, c))

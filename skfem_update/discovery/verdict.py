@@ -115,13 +115,33 @@ def effect_words(cx: Context, effects: Sequence[Effect], ev_final: dict, explain
 
 
 def tie_words(cx: Context, rows: Sequence[dict], fits: Sequence[tuple], w: int, ties: Sequence[int]) -> str:
-    """Words for candidates at different places that the data cannot tell apart."""
+    """Words for candidates at different places that the data cannot tell apart: each place with its
+    strength and misfit, the margin that makes it a tie, and (with standard deviations) the
+    no-effect critical chi2."""
     group = [w] + list(ties)
-    names = ", ".join(short(rows[i]["kind"], rows[i]["location"]) for i in group[:6])
-    more = f" and {len(group) - 6} more" if len(group) > 6 else ""
+    names = "; ".join(_place(cx, rows[i], fits[i][0]) for i in group[:6])
+    more = f"; and {len(group) - 6} more" if len(group) > 6 else ""
     ex = min(rows[i]["explained"] for i in group)
+    scale = ("BIC = chi2 + the price of its parameters" if cx.has_std else
+             "BIC with the noise variance estimated from the residual")
+    crit = f"; the no-effect critical chi2 is {cx.crit:.4g}" if cx.has_std else ""
     return (f"the data cannot tell apart {len(group)} candidates at different places that each explain "
-            f">= {100 * max(ex, 0.0):.0f} % of the misfit ({names}{more}; BIC within {cx.opt['tie_margin']:g}, "
-            f"held-out modes no better): {cx.n_obs} observations ({cx.misfit.r} flexible mode(s) at "
-            f"{cx.misfit.ns} sensor(s)) do not fix where the effect is, so none is named")
+            f">= {100 * max(ex, 0.0):.0f} % of the misfit ({names}{more}; a place ties when its {scale} is "
+            f"within the margin {cx.opt['tie_margin']:g} of the best's (a candidate of another kind: and its "
+            f"held-out modes are predicted no worse){crit}): "
+            f"{cx.n_obs} observations ({cx.misfit.r} flexible mode(s) at {cx.misfit.ns} sensor(s)) do not fix "
+            "where the effect is, so none is named")
 
+
+def _place(cx, row, cand):
+    """One tied candidate in words: kind and place (a patch: its size, strength and centre), chi2 and BIC."""
+    fit = f"chi2 {row['chi2']:.4g}, BIC {row['bic']:.4g}"
+    if not row["kind"].startswith("regional") or cand.elements is None:
+        return f"{short(row['kind'], row['location'])}: {fit}"
+    from .geometry import patch_centre
+    model = cand.base or cx.model
+    c, _ = patch_centre(model, cand.elements)
+    par = "E" if row["kind"] == "regional_stiffness_change" else "rho"
+    xyz = ", ".join(f"{v:.3g}" for v in c)
+    return (f"{row['kind'].replace('_', ' ')} {par} {100 * row['strength']:+.3g} % over {len(cand.elements)} "
+            f"elements centred at ({xyz}): {fit}")
