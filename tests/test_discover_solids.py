@@ -255,3 +255,34 @@ def test_repr_is_a_few_lines(beam, sensors):
     assert 2 <= len(lines) <= 5 and all(len(x) < 300 for x in lines), r
     assert r.startswith(f"<DiscoveryReport status={rep.status!r}: lumped mass at node {node} ")
     assert f"{rep.chi2_before:.4g} -> {rep.chi2_after:.4g}" in r
+
+
+def test_noisy_patch_whose_place_is_not_determined_is_a_tie(beam):
+    """Issue 20 item 5: a soft ball (E -25 %) seen by 4 noisy modes at 12 sensors. Patches centred
+    elsewhere explain the data within the likelihood-ratio margin, so the place is not determined:
+    nothing is named, the status is ``not_identifiable``, the tied places (the true one among them)
+    are listed with their chi2, the margin and the critical value. The same data without noise name
+    the right place."""
+    from skfem_update.discovery.geometry import inside_patch, patch_centre
+    from skfem_update.discovery.regions import overlap
+    sensors = su.place_sensors(beam, 12, modes=range(4))
+    els = soft_ball(beam, (0.95, 0.125, 0.1), 0.13)
+    E = beam.parameters["E"].copy()
+    E[els] *= 0.75
+    truth = beam.with_parameters(E=E)
+    rep = su.discover(beam, su.ModalData.from_model(truth, modes=range(4), dofs=sensors, noise=0.01,
+                                                    frequency_noise=0.002, seed=27))
+    assert rep.effect is None and rep.status == "not_identifiable" and not rep.converged
+    places = [t for t in rep.ties if t["kind"] == "regional_stiffness_change"]
+    assert len(places) >= 2 and places[0] is rep.ties[0]
+    assert all(t["bic"] < places[0]["bic"] + 6.0 for t in places)
+    centres = [patch_centre(beam, t["location"])[0] for t in places]
+    assert max(np.linalg.norm(a - b) for a in centres for b in centres) > 0.05        # different places
+    assert any(overlap(beam, t["location"], els) > 0.3 or inside_patch(beam, els, c) for t, c in zip(places, centres))
+    assert "cannot tell apart" in rep.verdict and "within the margin 6" in rep.verdict
+    assert f"no-effect critical chi2 is {rep.chi2_critical:.4g}" in rep.verdict
+    assert f"chi2 {places[0]['chi2']:.4g}" in rep.verdict and f"chi2 {places[0]['chi2']:.4g}" in rep.status_reason
+    exact = su.discover(beam, su.ModalData.from_model(truth, modes=range(4), dofs=sensors))
+    assert exact.status in ("converged", "stalled") and exact.effect.kind == "regional_stiffness_change"
+    loc = exact.effect.location
+    assert overlap(beam, loc, els) > 0.3 and inside_patch(beam, els, patch_centre(beam, loc)[0]) and not exact.ties

@@ -117,10 +117,11 @@ def _regional(cx, point, J_el, r0, rows, fits, ln, exclude, n_keep=2):
     return n
 
 
-def _elsewhere(cx, found, n_keep, n_alt=4):
-    """Fitted balls centred outside the best ``n_keep`` and outside each other that come within twice
-    ``tie_margin`` of the best on the scale of :func:`_evidence` (on the one-layer fit): the places
-    that might tie with the leader (:func:`choose`), refitted like the leaders."""
+def _elsewhere(cx, found, n_keep, n_alt=8, slack=3.0):
+    """Fitted balls centred outside the best ``n_keep`` and outside each other that come within
+    ``tie_margin + slack`` of the best on the scale of :func:`_evidence` (on the one-layer fit, whose
+    chi2 is within about 1 of the full basis's): the places that might tie with the leader
+    (:func:`choose`), refitted like the leaders."""
     if len(found) <= n_keep:
         return []
     model = found[0][0].base or cx.model
@@ -131,7 +132,7 @@ def _elsewhere(cx, found, n_keep, n_alt=4):
     for x in found[n_keep:]:
         if len(out) >= n_alt:
             break
-        if ev(x) - best > 2.0 * cx.opt["tie_margin"] or not all(_centred_outside(model, k[0], x[0]) for k in kept):
+        if ev(x) - best > cx.opt["tie_margin"] + slack or not all(_centred_outside(model, k[0], x[0]) for k in kept):
             continue
         out.append(x)
         kept.append(x)
