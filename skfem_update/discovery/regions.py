@@ -135,7 +135,7 @@ def _seeds(J, r0, tlo, thi, extra, n_seeds):
 
 def search_patches(point: BasePoint, misfit: WhitenedModalMisfit, kind: str, Jset: tuple[np.ndarray, LocalSet],
                    r0: np.ndarray, ln: float, fit1d: Callable[..., dict], seed_elements: Iterable[int] = (),
-                   n_seeds: int = 4, flattened: bool = False, n_alt: int = 4,
+                   n_seeds: int = 4, flattened: bool = False, n_alt: int = 6,
                    stop: Callable[[], bool] | None = None) -> list[tuple[Candidate, dict, float]]:
     """Fitted balls of ``kind`` from the element columns ``Jset = (J_el, element LocalSet)``.
 

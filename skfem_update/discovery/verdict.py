@@ -130,7 +130,8 @@ def tie_words(cx: Context, rows: Sequence[dict], fits: Sequence[tuple], w: int, 
             f"within the margin {cx.opt['tie_margin']:g} of the best's (a candidate of another kind: and its "
             f"held-out modes are predicted no worse){crit}): "
             f"{cx.n_obs} observations ({cx.misfit.r} flexible mode(s) at {cx.misfit.ns} sensor(s)) do not fix "
-            "where the effect is, so none is named")
+            "where the effect is, so none is named (the places listed are those fitted; others may explain the "
+            "data as well)")
 
 
 def _place(cx, row, cand):
