@@ -300,9 +300,11 @@ def _evidence(cx, row):
 def choose(cx: Context, rows: Sequence[dict], fits: Sequence[tuple]) -> tuple[int | None, list[int], bool]:
     """Winner index among the non-null rows (held-out check of the near-ties: smallest
     ``bic + heldout``, both on the scale of :func:`_evidence`) and the rows tied with it at other
-    places (sites sharing less than half of
-    the smaller one's nodes). Returns (index or None, ties, local) where ``local`` says the ties are
-    all next to the winner."""
+    places: candidates of other kinds at sites sharing less than half of the smaller one's nodes,
+    within ``tie_margin`` in BIC and held-out chi2; patches of the winner's kind centred outside the
+    winner's patch within ``tie_margin`` in BIC (the likelihood-ratio set over the place). Returns
+    (index or None, ties, local) where ``local`` says the ties are all next to the winner (never
+    when a patch elsewhere ties)."""
     ok = [i for i in range(len(rows)) if not rows[i]["null"]]
     for r in rows:
         r.setdefault("heldout", None)
