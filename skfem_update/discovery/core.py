@@ -484,7 +484,7 @@ def _none_report(cx, msg, cands=()):
 def _tie_report(cx, rows, fits, w, ties):
     verdict = tie_words(cx, rows, fits, w, ties)
     tied = tuple(rows[i] for i in [w] + list(ties))
-    st, why = status(cx, cx.ev0, tie=True)
+    st, why = status(cx, cx.ev0, tie=True, timed_out=cx.out_of_time())
     return _report(cx, effect=None, updated_model=cx.model, update_result=cx.base, candidates=tuple(rows),
                    chi2_after=cx.chi0, message="not identifiable: " + verdict + "." + cx.fixed_note, verdict=verdict,
                    status=st, status_reason=why + f": {len(tied)} candidates, chi2 "
