@@ -1,20 +1,20 @@
 """One eigen-solution at a nearby point: ARPACK on a new factorization against the block solver of
 :mod:`skfem_update.linalg.eigen` (preconditioned by the previous point's factorization, and by a new one).
 
-The plate of ``examples/localize_plate.py`` at about ``ndofs`` free DOF; point 0: uniform E, its 16
-lowest modes by ARPACK (the start block); point 1: ``--change random`` (E x (1 + a N(0, 1)) per
-element) or ``disk`` (E x (1 - a) in a disk of 1.5 % of the elements), a = ``--amount``. Printed:
+The plate of ``examples/localize_plate.py`` (``plate:ndofs``) or the tet block of
+``examples/localize_bracket.py`` (``solid:ndofs``) at about ``ndofs`` free DOF; point 0: uniform E, its
+16 lowest modes by ARPACK (the start block); point 1: ``--change random`` (E x (1 + a N(0, 1)) per
+element) or ``disk`` (E x (1 - a) in a disk / ball of 1.5 % of the elements), a = ``--amount``. Printed:
 the factorization time, ARPACK's time and solves for 12 modes, and for each block run its time,
 iterations, right-hand sides, time in solves and the largest relative eigenvalue difference to
 ARPACK.
 
-Run: ``PYTHONPATH=.:examples python benchmarks/bench_eigen.py 100000 --change disk --amount 0.4``.
+Run: ``PYTHONPATH=.:examples python benchmarks/bench_eigen.py plate:100000 solid:50000 --change disk --amount 0.4``.
 """
 import argparse
 import os
 import time
 
-import localize_plate as lp
 import numpy as np
 
 from skfem_update.linalg import eigen as eg
@@ -23,27 +23,46 @@ from skfem_update.linalg.threads import single_thread_blas
 from skfem_update.model import parametric as pm
 
 
+def case(spec: str):
+    """(model, patch function) of ``plate:n`` / ``solid:n`` (a bare number is a plate)."""
+    kind, _, n = spec.rpartition(":")
+    if kind in ("", "plate"):
+        import localize_plate as ex
+
+        return ex.plate(*ex.grid_for(int(float(n)))), ex.disk_patch
+    if kind == "solid":
+        import localize_bracket as ex
+
+        return ex.block(*ex.grid_for(int(float(n)))), ex.ball_patch
+    raise ValueError(f"case must be plate:n or solid:n, got {spec!r}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("ndofs", type=int, nargs="?", default=20000)
+    ap.add_argument("cases", nargs="*", default=["plate:20000"])
     ap.add_argument("--change", choices=["random", "disk"], default="disk")
     ap.add_argument("--amount", type=float, default=0.4)
     a = ap.parse_args()
+    for c in a.cases:
+        run(c, a.change, a.amount)
+
+
+def run(spec: str, change: str, amount: float):
     k = 12
-    m = lp.plate(*lp.grid_for(a.ndofs))
+    m, patch_of = case(spec)
     K0, M0 = m.K(), m.M()
     s = -1e-6 * float(np.mean(K0.diagonal())) / float(np.mean(M0.diagonal()))
     F0 = pm._pencil_factor(combine(K0, M0, 1.0, -s), s)
     _, V0 = pm._arpack(K0, M0, k + eg.guard(k), s, F0)
     rng = np.random.default_rng(0)
     E = m.parameters["E"].copy()
-    if a.change == "random":
-        E *= 1 + a.amount * rng.standard_normal(E.size)
+    if change == "random":
+        E *= 1 + amount * rng.standard_normal(E.size)
     else:
-        E[lp.disk_patch(m, max(1, round(0.015 * m.nelements)), rng)] *= 1 - a.amount
+        E[patch_of(m, max(1, round(0.015 * m.nelements)), rng)] *= 1 - amount
     m2 = m.with_parameters(E=E)
     K, M = m2.K(), m2.M()
-    print(f"{m.ndofs} DOF, change {a.change} {a.amount}, load {os.getloadavg()[0]:.1f}")
+    print(f"{spec}: {m.ndofs} DOF, change {change} {amount}, load {os.getloadavg()[0]:.1f}")
     t = time.perf_counter()
     F = pm._pencil_factor(combine(K, M, 1.0, -s), s)
     tf = time.perf_counter() - t

@@ -21,7 +21,9 @@ the eigen-solver's counts (:class:`skfem_update.linalg.eigen.EigenState`) and th
 A/B runs of the one-factorization route (:mod:`skfem_update.linalg.deflated`) against the per-mode
 factorizations; the update's ``cost`` then shows ``krylov_iterations`` and ``krylov_fallbacks``.
 ``--eigen block`` forces the block solver of :mod:`skfem_update.linalg.eigen` for every size,
-``--eigen arpack`` ARPACK per solution (the previous behaviour), default: the library's threshold.
+``--eigen arpack`` ARPACK on a new factorization per solution and no factorization shared with the
+Jacobians (the previous behaviour), default: the library's choice (``linalg.eigen.pencil_route``:
+tet solids reuse, plates do not).
 
 Run: ``PYTHONPATH=.:examples python benchmarks/bench_scale.py plate:100000 [plate:1000000 solid:200000]
 [--eigen block|arpack] [--adjoints direct|deflated] [--no-report]``.
@@ -190,7 +192,7 @@ def main(argv=None):
     if a.eigen == "block":
         eigen.BLOCK_MIN_DOFS = 0
     elif a.eigen == "arpack":
-        eigen.BLOCK_MIN_DOFS = sys.maxsize
+        eigen.BLOCK_MIN_DOFS = eigen.REUSE_MIN_DOFS = sys.maxsize
     instrument()
     if a.adjoints != "auto":
         init = sensitivity.ModalLinearization.__init__

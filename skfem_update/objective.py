@@ -337,12 +337,42 @@ class ModalPropertyResidual(Objective):
         if id(model) not in self._eig:
             self.at_model(model, point.x)
         _, lam_all, V, j = self._eig[id(model)]
-        lin = ModalLinearization(model.K(), model.M(), lam_all, V, self.rows, modes=j, scheduler=self.scheduler)
-        dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
+        K, M = model.K(), model.M()
+        state = model.eigen_state(create=False) if self.scheduler is None else None
+        if state is None:
+            lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, scheduler=self.scheduler)
+            dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
+        else:
+            lin, dlam, dphi = self._linearize_sharing(state, model, lam_all, V, j, cols)
         self.n_factorizations += lin.n_factorizations
         self.n_krylov_iterations += lin.n_krylov_iterations
         self.n_krylov_fallbacks += lin.n_krylov_fallbacks
         return self._chain(dlam, dphi, V, j)
+
+    def _linearize_sharing(self, state, model, lam_all, V, j, cols):
+        """The linearization at ``model`` sharing one Cholesky of ``K - shift M`` with the family's
+        eigen-solver state: its kept factorization when it is this model's (the deflated adjoints
+        then factorize nothing), else the one the deflated adjoints make, handed to the state (it
+        preconditions the next trial points' eigen-solutions). Held under the state's lock: an
+        eigen-solution may not refactor it meanwhile."""
+        from .linalg.sensitivity import ModalLinearization
+
+        K, M = model.K(), model.M()
+        with state.lock:
+            kept = state.factor_for(K, M)
+            lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=kept is None)
+            try:
+                dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
+            except BaseException:
+                if lin.kept_factor is not None:
+                    lin.kept_factor[1].free()
+                raise
+            if kept is not None and lin.route == "deflated":
+                state.count("lent")
+            if lin.kept_factor is not None:
+                sigma, F, seconds = lin.kept_factor
+                state.adopt(K, M, sigma, F, seconds)
+        return lin, dlam, dphi
 
     def _chain(self, dlam, dphi, V, j):
         """Residual derivatives from eigenvalue and sensor-shape derivatives (chain rule through

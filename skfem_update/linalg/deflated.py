@@ -70,6 +70,9 @@ class DeflatedAdjoints:
     backward_error: dict = field(default_factory=dict)
     sigma: float = 0.0
     reason: str = ""
+    factorized: bool = False
+    factor: Factorization | None = None
+    factor_seconds: float = 0.0
 
 
 def shift_below(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, lam: np.ndarray) -> float:
@@ -164,34 +167,50 @@ def _backward_errors(K, M, lam_i, y, b, knorm, mnorm):
 def deflated_adjoints(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, lam: np.ndarray, Phi: np.ndarray,
                       todo: list[int], cluster_of: dict, rows: np.ndarray, *, rtol: float = RTOL,
                       backward_tol: float = BACKWARD_TOL, maxiter: int = MAXITER,
-                      solver: str = "auto") -> DeflatedAdjoints:
+                      solver: str = "auto", factor: tuple[float, Factorization] | None = None,
+                      keep: bool = False) -> DeflatedAdjoints:
     """The Nelson adjoints ``W_i`` (n, n_rows) of the modes ``todo`` (columns of ``Phi``) from one
     Cholesky of ``K - sigma M`` and one multi-shift CG (module doc).
 
     ``Phi`` (n, k): the computed modes, M-orthonormal, eigenvalues ``lam``; ``cluster_of[i]``: the
     columns of ``Phi`` in mode ``i``'s cluster of repeated eigenvalues; ``rows``: sensor rows (-1:
     none, a zero column). Modes that the iteration does not solve to ``backward_tol`` are listed in
-    ``failed`` (the caller factorizes them directly); nothing is solved when the Cholesky fails."""
+    ``failed`` (the caller factorizes them directly); nothing is solved when the Cholesky fails.
+
+    ``factor``: (sigma, a Cholesky of ``K - sigma M``) made elsewhere (the eigen-solver's at this
+    model), sigma below every eigenvalue: used instead of a new factorization, not freed. ``keep``:
+    a factorization made here is returned in ``factor`` (with ``factor_seconds``; the caller frees
+    it) instead of being freed."""
+    if factor is not None and not factor[0] < float(np.min(lam)):
+        factor = None                                    # not below every eigenvalue: not this method's A
     # the dense work is tall-skinny products and axpys: OpenBLAS threads only spin on them
     # (measured 60x slower on 2 loaded cores); PARDISO's solves keep MKL's threads
     with single_thread_blas():
-        return _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_tol, maxiter, solver)
+        return _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_tol, maxiter, solver,
+                                  factor, keep)
 
 
-def _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_tol, maxiter, solver):
+def _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_tol, maxiter, solver, factor, keep):
+    import time
+
     n, nr = K.shape[0], rows.size
     out = DeflatedAdjoints()
     valid = rows >= 0
     Prow = np.zeros((nr, Phi.shape[1]))
     Prow[valid] = Phi[rows[valid]]
-    sigma = shift_below(K, M, lam)
+    sigma = shift_below(K, M, lam) if factor is None else factor[0]
     out.sigma = sigma
     A = sp.csc_matrix(K - sigma * M)
-    try:
-        F = _factor_spd(A, n, solver)
-    except SingularMatrix as e:
-        out.failed, out.reason = list(todo), f"K - sigma M not positive definite ({e})"
-        return out
+    if factor is None:
+        t0 = time.perf_counter()
+        try:
+            F = _factor_spd(A, n, solver)
+        except SingularMatrix as e:
+            out.failed, out.reason = list(todo), f"K - sigma M not positive definite ({e})"
+            return out
+        out.factorized, out.factor_seconds = True, time.perf_counter() - t0
+    else:
+        F = factor[1]
     MPhi = np.asarray(M @ Phi)
     mus = np.array([lam[i] - sigma for i in todo])
     knorm = float(abs(K).sum(axis=0).max())
@@ -226,7 +245,10 @@ def _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_to
                 else:
                     Y[i][:, cols] = y
     finally:
-        F.free()
+        if keep and out.factorized:
+            out.factor = F
+        elif factor is None:
+            F.free()
     for i in todo:
         if not ok[i]:
             out.failed.append(i)
@@ -254,12 +276,14 @@ def estimated_iterations(lam: np.ndarray, todo: list[int], sigma: float, rtol: f
     return float(np.log(2.0 / rtol) / -np.log(max(rho, 1e-16)))
 
 
-def pays(n: int, n_rows: int, n_modes: int, nnz_factor: int, mflop: float, iterations: float) -> bool:
+def pays(n: int, n_rows: int, n_modes: int, nnz_factor: int, mflop: float, iterations: float,
+         factored: bool = False) -> bool:
     """True when one factorization + ``iterations`` block solves (:func:`deflated_adjoints`) cost
     less than ``n_modes`` factorizations + block solves (the direct Nelson route), by the cost
     model :data:`FACTOR_S_PER_MFLOP`, :data:`SOLVE_S_PER_NNZ_COLUMN`, :data:`VECTOR_S_PER_ENTRY`:
     on 2D meshes a factorization costs about as much as one 38-column solve and the direct route
-    wins; on 3D meshes the factorization's fill makes it several solves' worth."""
+    wins; on 3D meshes the factorization's fill makes it several solves' worth. ``factored``: the
+    Cholesky of ``K - sigma M`` is at hand (the eigen-solver's), the deflated route makes none."""
     if not np.isfinite(iterations) or iterations > MAXITER:
         return False
     factor = FACTOR_S_PER_MFLOP * mflop
@@ -268,5 +292,5 @@ def pays(n: int, n_rows: int, n_modes: int, nnz_factor: int, mflop: float, itera
     direct = n_modes * (factor + SOLVE_S_PER_NNZ_COLUMN * nnz_factor * (n_rows + SOLVE_FIXED_COLUMNS))
     solves = SOLVE_S_PER_NNZ_COLUMN * nnz_factor * (n_rows + n_chunks * SOLVE_FIXED_COLUMNS)
     vector = VECTOR_S_PER_ENTRY * n * n_rows * (2 * n_modes + 10)
-    krylov = factor + (iterations + 2) * (solves + vector)
+    krylov = (0.0 if factored else factor) + (iterations + 2) * (solves + vector)
     return krylov < direct

@@ -19,10 +19,17 @@ sides for ten modes). :class:`EigenState` keeps what the next solution can reuse
 A block of right-hand sides costs PARDISO less per column than single solves (2-4x at 1e5 DOF).
 When no earlier solution exists, or the iteration does not converge, ARPACK's shift-invert
 Lanczos runs on the exact factorization (the previous behaviour): the block method is an
-acceleration, never the only route. It is not the default (:data:`BLOCK_MIN_DOFS`): from the
-previous point's modes the block iteration needs about 9 iterations (~110 right-hand sides for 12
-modes) where ARPACK needs ~50 single solves, and its tall dense products cost as much as its
-solves on this machine, so it did not pay at 1e5 DOF.
+acceleration, never the only route. From the previous point's modes the block iteration needs
+about 9 iterations (~110 right-hand sides for 12 modes) where ARPACK needs ~40-50 single solves,
+and its tall dense products cost about as much as its solves: it pays only where a factorization
+costs many solves, i.e. where the factor's fill is large against the model's size (3D meshes).
+:func:`reuse_pays` decides that from what PARDISO's analysis predicts (:func:`block_route`).
+
+The kept factorization is Cholesky of ``K - shift M`` with a shift below the lowest eigenvalue:
+the matrix the deflated Nelson adjoints (:mod:`skfem_update.linalg.deflated`) factorize. So a
+Jacobian at a point whose factorization the state holds (:meth:`EigenState.factor_for`) makes none,
+and a Jacobian that had to make one hands it to the state (:meth:`EigenState.adopt`), where it
+preconditions the next trial points' eigen-solutions (they are near that point).
 
 The state is shared by the models of one family (``ParametricModel.with_parameters`` carries it)
 and is not pickled (a factorization is process-local).
@@ -31,6 +38,7 @@ from __future__ import annotations
 
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable
 
@@ -40,14 +48,30 @@ if TYPE_CHECKING:
     import scipy.sparse as sp
     from .factor import Factorization
 
-__all__ = ["BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "REUSE_ITERATIONS", "TOLERANCE", "EigenNotConverged", "EigenState",
-           "block_davidson", "block_route", "guard", "lowest_modes"]
+__all__ = ["BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "REUSE_ITERATIONS", "REUSE_MIN_DOFS", "TOLERANCE",
+           "EigenNotConverged", "EigenState", "block_davidson", "block_route", "guard", "lowest_modes", "pencil_route",
+           "reuse_pays"]
 
-#: models with at least this many free DOF solve their lowest modes through :func:`lowest_modes`
-#: (smaller ones: ARPACK on a factorization made and freed per solution). Off by default: in the
-#: default update of a 1e5-DOF plate the block route was slower than ARPACK per solution
-#: (docs/notes/build.md); set it (e.g. to 0) to use the block route
+#: models with at least this many free DOF always solve their lowest modes through
+#: :func:`lowest_modes` (set it to 0 to force the block route everywhere); below it the route is
+#: chosen by :func:`reuse_pays` from :data:`REUSE_MIN_DOFS` up
 BLOCK_MIN_DOFS = 2 ** 62
+#: below this many free DOF the lowest modes are always ARPACK's on a factorization made and freed
+#: per solution (a factorization costs milliseconds there)
+REUSE_MIN_DOFS = 5000
+#: cost model of :func:`reuse_pays` (seconds on the reference machine; only the ratios decide): the
+#: numeric factorization per Mflop PARDISO's analysis predicts, a triangular sweep per factor
+#: nonzero and right-hand side (a solve of c columns costs c + :data:`SOLVE_FIXED_COLUMNS` sweeps),
+#: the block iteration's dense work per DOF, basis column and wanted pair. The first three are the
+#: constants of :func:`skfem_update.linalg.deflated.pays`
+FACTOR_S_PER_MFLOP = 5e-4
+SOLVE_S_PER_NNZ_COLUMN = 1.5e-9
+SOLVE_FIXED_COLUMNS = 4
+VECTOR_S_PER_ENTRY = 8e-9
+#: ARPACK's single solves and the block iterations from a nearby point's modes (measured: 40 and
+#: 9 for 12 modes on plates and tet blocks, 2e4-1e5 DOF)
+ARPACK_SOLVES = 40
+BLOCK_ITERATIONS = 10
 #: block Davidson iterations with a factorization from another point before it is renewed
 REUSE_ITERATIONS = 12
 #: block iterations with the exact shift-invert operator before ARPACK takes over
@@ -56,9 +80,44 @@ EXACT_ITERATIONS = 12
 TOLERANCE = 1e-10
 
 
-def block_route(n: int) -> bool:
-    """Whether a model of ``n`` free DOF solves its lowest modes by :func:`lowest_modes`."""
-    return n >= BLOCK_MIN_DOFS
+def block_route(n: int, cost: tuple[int, float] | None = None, k: int = 12) -> bool:
+    """Whether a model of ``n`` free DOF solves its ``k`` lowest modes by :func:`lowest_modes`:
+    always from :data:`BLOCK_MIN_DOFS` up, else from :data:`REUSE_MIN_DOFS` up when ``cost`` (factor
+    nonzeros, Mflop of ``K - shift M`` by PARDISO's analysis) says :func:`reuse_pays`."""
+    if n >= BLOCK_MIN_DOFS:
+        return True
+    return cost is not None and n >= REUSE_MIN_DOFS and reuse_pays(n, k, *cost)
+
+
+def pencil_route(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, shift: float, k: int) -> bool:
+    """:func:`block_route` for the lowest ``k`` modes of (K, M) with the shift-invert shift ``shift``
+    (< 0): the cost comes from PARDISO's analysis of ``K - shift M``, kept per sparsity pattern
+    (:func:`~skfem_update.linalg.factor.pencil_cost`); without PARDISO (no kept Cholesky to reuse)
+    only :data:`BLOCK_MIN_DOFS` decides."""
+    from .factor import SingularMatrix, pencil_cost, resolve_solver
+
+    n = K.shape[0]
+    if n >= BLOCK_MIN_DOFS:
+        return True
+    if n < REUSE_MIN_DOFS or not shift < 0 or resolve_solver("auto", n) != "pardiso":
+        return False
+    try:
+        return block_route(n, pencil_cost(K, M, shift), k)
+    except SingularMatrix:
+        return False
+
+
+def reuse_pays(n: int, k: int, nnz_factor: int, mflop: float) -> bool:
+    """True when a block iteration preconditioned by a kept factorization (no factorization,
+    :data:`BLOCK_ITERATIONS` block solves of ``k`` columns and its dense work over a basis of 4 (k +
+    guard) columns) is predicted cheaper than a factorization and ARPACK's :data:`ARPACK_SOLVES`
+    single solves. 2D meshes: the dense work on n rows outweighs the factorization (no); 3D meshes:
+    the factorization's fill costs many solves (yes)."""
+    sweep = SOLVE_S_PER_NNZ_COLUMN * nnz_factor
+    cold = FACTOR_S_PER_MFLOP * mflop + ARPACK_SOLVES * (1 + SOLVE_FIXED_COLUMNS) * sweep
+    dense = VECTOR_S_PER_ENTRY * n * 4 * (k + guard(k)) * k
+    warm = BLOCK_ITERATIONS * ((k + SOLVE_FIXED_COLUMNS) * sweep + dense)
+    return warm < cold
 
 
 class EigenNotConverged(RuntimeError):
@@ -74,9 +133,13 @@ class EigenState:
     """What one eigen-solution leaves for the next one of the same family of models.
 
     ``factor`` (:class:`~skfem_update.linalg.factor.Factorization`) of ``K - shift M`` at the point
-    of the last factorization; ``modes`` the last solution's eigenvectors (ndofs, k) and ``lam`` its
-    eigenvalues; ``counts`` how each solution was obtained (``block_reused``, ``block_exact``,
-    ``arpack``, ``factorizations``, ``refactorizations``, ``block_solves`` = right-hand sides)."""
+    of the last factorization (``factor_of``: weak references to that point's K and M); ``modes``
+    the last solution's eigenvectors (ndofs, k) and ``lam`` its eigenvalues; ``counts`` how each
+    solution was obtained (``block_reused``, ``block_exact``, ``arpack``, ``factorizations``,
+    ``refactorizations``, ``block_solves`` = right-hand sides; ``adopted``: factorizations a
+    Jacobian made and handed over, ``lent``: Jacobians served by the kept one); ``active``: an
+    eigen-solution of the family went through :func:`lowest_modes` (only then is a factorization
+    worth keeping for the next one)."""
 
     n: int
     factor: object = None
@@ -86,12 +149,39 @@ class EigenState:
     counts: dict = field(default_factory=dict)
     refactorable: bool = True
     seconds: dict = field(default_factory=dict)
+    factor_of: tuple | None = None
+    active: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def budget(self) -> float:
         """Seconds a preconditioned run with the kept factorization may take before renewing it pays:
-        the renewal (the last factorization's time) plus the exact run (the last one's time)."""
-        return self.seconds.get("factorization", 0.0) + self.seconds.get("exact", 0.0)
+        the renewal (the last factorization's time) plus the run on it (the last exact block run's
+        time, else the last ARPACK run's)."""
+        run = self.seconds.get("exact", self.seconds.get("arpack", 0.0))
+        return self.seconds.get("factorization", 0.0) + run
+
+    def factor_for(self, K, M) -> tuple[float, Factorization] | None:
+        """(shift, factorization) when the kept factorization is that of ``K - shift M`` for these
+        very matrices (the same objects) and a Cholesky (shift < 0), else None."""
+        if self.factor is None or self.factor_of is None or not self.shift < 0:
+            return None
+        k, m = (r() for r in self.factor_of)
+        return (self.shift, self.factor) if k is K and m is M else None
+
+    def mark(self, K, M) -> None:
+        """Record that the kept factorization is of ``K - shift M`` for these matrices."""
+        self.factor_of = (weakref.ref(K), weakref.ref(M))
+
+    def adopt(self, K, M, shift: float, F: Factorization, seconds: float) -> None:
+        """Keep ``F``, a Cholesky of ``K - shift M`` made elsewhere (a Jacobian's), in place of the
+        kept factorization: the next eigen-solutions of nearby points are preconditioned by it."""
+        if F is self.factor:
+            return
+        self.release()
+        self.factor, self.shift, self.refactorable = F, float(shift), True
+        self.seconds["factorization"] = float(seconds)
+        self.mark(K, M)
+        self.count("adopted")
 
     def count(self, key: str, by: int = 1) -> None:
         self.counts[key] = self.counts.get(key, 0) + by
@@ -101,11 +191,12 @@ class EigenState:
         if self.factor is not None:
             self.factor.free()
         self.factor = None
+        self.factor_of = None
 
     def __del__(self):
         try:
             self.release()
-        except (AttributeError, TypeError, OSError, RuntimeError, ValueError):   # interpreter shutdown
+        except (AttributeError, TypeError, OSError, RuntimeError, ValueError, ImportError):   # interpreter shutdown
             pass
 
     def __getstate__(self):
@@ -239,11 +330,16 @@ def _hopeless(worst: list, tol: float, seconds: float, iters: int, budget: float
 
 
 def _start_block(state: EigenState, k: int, start, n: int) -> np.ndarray | None:
-    """The start block: the given or the last modes (at least k columns) plus seeded random ones."""
+    """The start block: the given or the last modes (at least k columns), completed to k + guard
+    columns by the state's last modes beyond the given ones (the higher pairs of a nearby point:
+    they converge as guards where random columns stall the k-th pair), then seeded random ones."""
     X = start if start is not None else state.modes
     if X is None or X.ndim != 2 or X.shape[0] != n or X.shape[1] < 1:
         return None
     X = X[:, :k + guard(k)]
+    last = state.modes
+    if X.shape[1] < k + guard(k) and last is not None and last is not X and last.shape[0] == n:
+        X = np.hstack([X, last[:, X.shape[1]:k + guard(k)]])
     missing = k + guard(k) - X.shape[1]
     if missing <= 0:
         return X
@@ -288,6 +384,7 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
     # the Rayleigh-Ritz and orthogonalization kernels are tall-skinny products: OpenBLAS's threads
     # spin on them (several times slower on a shared machine); PARDISO keeps its own threads
     with state.lock, single_thread_blas():
+        state.active = True
         X0 = _start_block(state, k, start, n)
         if X0 is not None and state.factor is not None and state.shift == shift:
             try:
@@ -302,6 +399,7 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
         t0 = time.perf_counter()
         F = _factor(state, pencil(), new_factor)
         state.shift = shift
+        state.mark(K, M)
         t1 = time.perf_counter()
         state.seconds["factorization"] = t1 - t0
         if X0 is not None:

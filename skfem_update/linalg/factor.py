@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     import ctypes
 
 __all__ = ["Factorization", "SingularMatrix", "resolve_solver", "have_pardiso", "upper_with_diagonal",
-           "solve_once", "AUTO_PARDISO_MIN_DOFS", "pardiso_library", "factor_cost"]
+           "solve_once", "AUTO_PARDISO_MIN_DOFS", "pardiso_library", "factor_cost", "pencil_cost"]
 
 _PARDISO_HINT = ("pypardiso is required for solver='pardiso' (Intel MKL PARDISO); "
                  "pip install skfem-update[fast]")
@@ -280,6 +280,20 @@ def factor_cost(A: sp.spmatrix | sp.sparray, spd: bool = True) -> tuple[int, flo
         raise SingularMatrix(str(e)) from e
     finally:
         s.free_memory(everything=True)
+
+
+_COSTS: dict = {}
+
+
+def pencil_cost(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, sigma: float) -> tuple[int, float]:
+    """:func:`factor_cost` of the Cholesky of ``K - sigma M``, kept per sparsity pattern (the
+    eigen-solutions and Jacobians of one update share it: the analysis is paid once)."""
+    key = (K.shape[0], K.nnz, M.nnz, int(K.indices[:: max(1, K.nnz // 4096)].sum()))
+    if key not in _COSTS:
+        while len(_COSTS) >= 8:
+            _COSTS.pop(next(iter(_COSTS)))
+        _COSTS[key] = factor_cost(K - sigma * M)
+    return _COSTS[key]
 
 
 def _solve_splu(A, rhs):

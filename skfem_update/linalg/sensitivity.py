@@ -40,7 +40,7 @@ import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
 from ..correlation import DEGENERATE_RTOL, clusters
-from .factor import Factorization, SingularMatrix, resolve_solver, upper_with_diagonal
+from .factor import Factorization, SingularMatrix, pencil_cost, resolve_solver, upper_with_diagonal
 
 if TYPE_CHECKING:
     from dask.distributed import Client
@@ -182,20 +182,7 @@ def _nelson_adjoint(item, K, M, rows, solver="auto", pencil=None, holder=None):
     return W
 
 
-_COSTS: dict = {}
-
-
-def _factor_cost(K, M, sigma):
-    """:func:`~skfem_update.linalg.factor.factor_cost` of ``K - sigma M``, kept per sparsity pattern
-    (the Jacobians of one update share it; its analysis is then paid once)."""
-    from .factor import factor_cost
-
-    key = (K.shape[0], K.nnz, M.nnz, int(K.indices[:: max(1, K.nnz // 4096)].sum()))
-    if key not in _COSTS:
-        while len(_COSTS) >= 8:
-            _COSTS.pop(next(iter(_COSTS)))
-        _COSTS[key] = factor_cost(K - sigma * M)
-    return _COSTS[key]
+_factor_cost = pencil_cost           # the name the benchmarks import
 
 
 class _Holder(dict):
@@ -245,6 +232,13 @@ class ModalLinearization:
         :data:`~skfem_update.linalg.deflated.MIN_DOFS` free DOF up when PARDISO's analysis predicts
         it cheaper (:func:`~skfem_update.linalg.deflated.pays`). Counters: ``route``,
         ``n_krylov_iterations``, ``n_krylov_fallbacks``, ``krylov_backward_error``.
+    factor : (sigma, Factorization), optional
+        A Cholesky of ``K - sigma M`` (sigma below every eigenvalue) made elsewhere, e.g. the
+        eigen-solver's at this model: the deflated route then makes no factorization (and "auto"
+        prices it so). Not freed here.
+    keep_factor : bool
+        Keep the Cholesky the deflated route makes in ``kept_factor`` ((sigma, Factorization,
+        seconds), the caller frees it) instead of freeing it.
     cluster_rtol : float
         Relative eigenvalue gap below which modes count as repeated.
 
@@ -265,7 +259,8 @@ class ModalLinearization:
     def __init__(self, K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, lam: ArrayLike, Phi: ArrayLike,
                  rows: ArrayLike | None = None, modes: ArrayLike | None = None, *, solver: str = "auto",
                  cluster_rtol: float = DEGENERATE_RTOL, scheduler: str | Client | None = None,
-                 adjoint_route: str = "auto"):
+                 adjoint_route: str = "auto", factor: tuple[float, Factorization] | None = None,
+                 keep_factor: bool = False):
         self.K = sp.csc_matrix(K)
         self.M = sp.csc_matrix(M)
         n = self.K.shape[0]
@@ -297,6 +292,9 @@ class ModalLinearization:
         self.n_krylov_iterations = 0
         self.n_krylov_fallbacks = 0
         self.krylov_backward_error = 0.0
+        self.factor = factor
+        self.keep_factor = keep_factor
+        self.kept_factor = None
 
     # ------------------------------------------------------------------ eigenvalues
     def eigenvalue_derivatives(self, dK: _Directions, dM: _Directions | None = None) -> np.ndarray:
@@ -376,7 +374,8 @@ class ModalLinearization:
             nnz, mflop = _factor_cost(self.K, self.M, sigma)
         except SingularMatrix:
             return False
-        return deflated.pays(n, self.rows.size, len(todo), nnz, mflop, its)
+        factored = self.factor is not None and self.factor[0] < float(np.min(self.lam))
+        return deflated.pays(n, self.rows.size, len(todo), nnz, mflop, its, factored=factored)
 
     def _deflated(self, todo: list[int]) -> list[int]:
         """Adjoints of ``todo`` by :func:`~skfem_update.linalg.deflated.deflated_adjoints`; returns
@@ -384,10 +383,12 @@ class ModalLinearization:
         from .deflated import deflated_adjoints
 
         res = deflated_adjoints(self.K, self.M, self.lam, self.Phi, todo, self._cluster, self.rows,
-                                solver=self.solver)
+                                solver=self.solver, factor=self.factor, keep=self.keep_factor)
         self._W.update(res.W)
         self.route = "deflated"
-        self.n_factorizations += 1 if res.W or res.iterations else 0
+        if res.factor is not None:
+            self.kept_factor = (res.sigma, res.factor, res.factor_seconds)
+        self.n_factorizations += 1 if res.factorized else 0
         self.n_krylov_iterations += res.iterations
         self.n_krylov_fallbacks += len(res.failed)
         self.krylov_backward_error = max([self.krylov_backward_error, *res.backward_error.values()])

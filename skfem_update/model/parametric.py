@@ -1020,13 +1020,16 @@ class ParametricModel:
         return float(r @ (self.M() @ r))
 
     # --------------------------------------------------------------- modes
-    def eigen_state(self) -> EigenState:
+    def eigen_state(self, create: bool = True) -> EigenState | None:
         """The :class:`~skfem_update.linalg.eigen.EigenState` of this model's family (shared with the
         models :meth:`with_parameters` makes): the kept shift-invert factorization and the last
-        modes, which the next eigen-solution of the family starts from. ``release()`` frees it."""
+        modes, which the next eigen-solution of the family starts from. ``release()`` frees it.
+        ``create=False``: None unless the family's eigen-solutions keep a factorization (``active``)."""
         from ..linalg.eigen import EigenState
 
         st = self._cache.get("eigen")
+        if not create and (st is None or st.n != self.ndofs or not st.active):
+            return None
         if st is None or st.n != self.ndofs:
             st = self._cache["eigen"] = EigenState(self.ndofs)
         return st
@@ -1039,7 +1042,8 @@ class ParametricModel:
         DOF): sparse shift-invert with a shift just below zero, never a Cholesky of M.
         ``v0`` (sparse path only): ARPACK's starting vector, e.g. the sum of a nearby model's
         modes (fewer Lanczos steps; the result does not depend on it beyond round-off).
-        With ``linalg.eigen.BLOCK_MIN_DOFS`` <= ndofs (off by default), the lowest modes
+        Where a factorization costs many solves (``linalg.eigen.pencil_route``: PARDISO's analysis of
+        the pencil, 3D meshes; or ``linalg.eigen.BLOCK_MIN_DOFS`` <= ndofs), the lowest modes
         (``sigma=None``) of a sparse model are solved by
         :func:`skfem_update.linalg.eigen.lowest_modes` with the family's :meth:`eigen_state`: from
         ``start`` (a block of nearby modes, ndofs x j) or the family's last modes, preconditioned by
@@ -1095,10 +1099,10 @@ class ParametricModel:
                 lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
             v0 = None if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float)
-            from ..linalg.eigen import block_route
+            from ..linalg.eigen import pencil_route
 
             state = None
-            if sigma is None and block_route(n):          # the lowest modes: the family's solver state
+            if sigma is None and pencil_route(K, M, shift, k):   # the lowest modes: the family's solver state
                 state = self.eigen_state()
                 shift = state.shift if state.shift < 0 and 0.1 < shift / state.shift < 10 else shift
             lam, V = _shift_invert_eigsh(K, M, k, shift, v0, state=state,
