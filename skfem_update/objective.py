@@ -352,15 +352,18 @@ class ModalPropertyResidual(Objective):
     def _linearize_sharing(self, state, model, lam_all, V, j, cols):
         """The linearization at ``model`` sharing one Cholesky of ``K - shift M`` with the family's
         eigen-solver state: its kept factorization when it is this model's (the deflated adjoints
-        then factorize nothing), else the one the deflated adjoints make, handed to the state (it
+        then factorize nothing), else, when the state's block iteration is on
+        (``linalg.eigen.REUSE_BLOCK``), the one the deflated adjoints make, handed to the state (it
         preconditions the next trial points' eigen-solutions). Held under the state's lock: an
         eigen-solution may not refactor it meanwhile."""
+        from .linalg import eigen
         from .linalg.sensitivity import ModalLinearization
 
         K, M = model.K(), model.M()
         with state.lock:
             kept = state.factor_for(K, M)
-            lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=kept is None)
+            adopt = kept is None and (eigen.REUSE_BLOCK or K.shape[0] >= eigen.BLOCK_MIN_DOFS)
+            lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=adopt)
             try:
                 dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
             except BaseException:

@@ -87,33 +87,56 @@ def _objective(model):
     return ModalPropertyResidual(ps, data, data.resolve(model), False, *modal_residual_weights(data))
 
 
-@pytest.mark.skipif(not have_pardiso(), reason="the shared Cholesky is PARDISO's")
-def test_jacobians_share_the_eigen_solvers_factorization(monkeypatch):
-    """Along iterate -> trial -> Jacobian at the trial: the first Jacobian uses the eigen-solver's
-    factorization (0 factorizations), the trial's eigen-solution is preconditioned by it, the
-    second Jacobian's Cholesky is handed to the state; residuals and Jacobians equal those of the
-    route that keeps nothing (1e-8 relative)."""
+def _path(monkeypatch, shared: bool, block: bool):
+    """Iterate p0, its Jacobian, a trial p1 near it, the Jacobian at p1; (residuals, Jacobians,
+    factorizations after each Jacobian, objective, state)."""
+    monkeypatch.setattr(eigen, "REUSE_MIN_DOFS", 0 if shared else 2 ** 62)
+    monkeypatch.setattr(eigen, "reuse_pays", lambda *a, shared=shared: shared)
+    monkeypatch.setattr(eigen, "REUSE_BLOCK", block)
+    model = _tet_block()
+    step = 0.05 * np.random.default_rng(2).standard_normal(model.nelements)
+    obj = _objective(model)
+    p0 = obj.at(np.zeros(obj.size))
+    J0 = obj.jacobian_at(p0)
+    n0 = obj.n_factorizations
+    p1 = obj.at(step, near=p0)
+    J1 = obj.jacobian_at(p1)
+    return (p0.r, J0, p1.r, J1), (n0, obj.n_factorizations), obj, obj.ps.model.eigen_state(create=False)
+
+
+@pytest.fixture
+def deflated_everywhere(monkeypatch):
     monkeypatch.setattr(deflated, "MIN_DOFS", 0)
     monkeypatch.setattr(deflated, "pays", lambda *a, **k: True)
     monkeypatch.setattr(eigen.EigenState, "budget", lambda self: 1e9)
-    step = 0.05 * np.random.default_rng(2).standard_normal(_tet_block().nelements)
-    out = {}
-    for shared in (False, True):
-        monkeypatch.setattr(eigen, "REUSE_MIN_DOFS", 0 if shared else 2 ** 62)
-        monkeypatch.setattr(eigen, "reuse_pays", lambda *a, shared=shared: shared)
-        obj = _objective(_tet_block())
-        p0 = obj.at(np.zeros(obj.size))
-        J0 = obj.jacobian_at(p0)
-        n0 = obj.n_factorizations
-        p1 = obj.at(step, near=p0)
-        J1 = obj.jacobian_at(p1)
-        out[shared] = (p0.r, J0, p1.r, J1, n0, obj.n_factorizations, obj.ps.model.eigen_state(create=False))
-    r0, J0, r1, J1, n0, n1, st = out[True]
-    q0, K0, q1, K1, m0, m1, none = out[False]
-    assert none is None and (m0, m1) == (1, 2)
-    assert (n0, n1) == (0, 1)
+
+
+@pytest.mark.skipif(not have_pardiso(), reason="the shared Cholesky is PARDISO's")
+def test_jacobians_use_the_eigen_solvers_factorization(deflated_everywhere, monkeypatch):
+    """The default sharing (ARPACK per solution, its factorization kept): both Jacobians, each at
+    the point solved last, make no factorization; residuals and Jacobians equal those of the route
+    that keeps nothing (1e-8 relative)."""
+    ref, nref, _, none = _path(monkeypatch, shared=False, block=False)
+    got, n, _, st = _path(monkeypatch, shared=True, block=False)
+    assert none is None and nref == (1, 2)
+    assert n == (0, 0) and st.counts["lent"] == 2 and st.counts["arpack"] == 2
+    assert "adopted" not in st.counts and "block_reused" not in st.counts
+    for a, b in zip(got, ref, strict=True):
+        assert np.abs(a - b).max() <= 1e-8 * np.abs(b).max()
+    st.release()
+
+
+@pytest.mark.skipif(not have_pardiso(), reason="the shared Cholesky is PARDISO's")
+def test_block_reuse_takes_the_jacobians_factorization(deflated_everywhere, monkeypatch):
+    """With the block iteration on (``REUSE_BLOCK``): the first Jacobian uses the eigen-solver's
+    factorization, the trial's eigen-solution is preconditioned by it (block Davidson), the second
+    Jacobian's Cholesky is handed to the state; the answers equal the route that keeps nothing."""
+    ref, nref, obj, _ = _path(monkeypatch, shared=False, block=False)
+    got, n, _, st = _path(monkeypatch, shared=True, block=True)
+    assert n == (0, 1)
     assert st.counts["lent"] == 1 and st.counts["adopted"] == 1 and st.counts["block_reused"] == 1
-    assert st.factor_for(p1.model.K(), p1.model.M()) is not None
+    r0, J0, r1, J1 = got
+    q0, K0, q1, K1 = ref
     for a, b in ((r0, q0), (J0, K0)):                            # same eigenpairs (ARPACK at p0)
         assert np.abs(a - b).max() <= 1e-8 * np.abs(b).max()
     # at p1 the block solver's eigenpairs agree with ARPACK's to its tolerance (shift-inverted

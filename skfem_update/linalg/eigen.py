@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     import scipy.sparse as sp
     from .factor import Factorization
 
-__all__ = ["BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "REUSE_ITERATIONS", "REUSE_MIN_DOFS", "TOLERANCE",
+__all__ = ["BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "REUSE_BLOCK", "REUSE_ITERATIONS", "REUSE_MIN_DOFS", "TOLERANCE",
            "EigenNotConverged", "EigenState", "block_davidson", "block_route", "guard", "lowest_modes", "pencil_route",
            "reuse_pays"]
 
@@ -68,6 +68,13 @@ FACTOR_S_PER_MFLOP = 5e-4
 SOLVE_S_PER_NNZ_COLUMN = 1.5e-9
 SOLVE_FIXED_COLUMNS = 4
 VECTOR_S_PER_ENTRY = 8e-9
+#: whether the block iteration preconditioned by the kept factorization is tried where
+#: :func:`block_route` holds (else the kept factorization serves the Jacobians only). Off: in the
+#: default update of the 2e4 and 5e4 tet blocks it made the eigen-solutions slower (26.2 s against
+#: 23.2 s, 121.5 s against 87.3 s; the regions method's trial points are often too far from the
+#: kept point, and the failed attempts cost more than the factorizations saved) and its eigenpairs,
+#: converged to :data:`TOLERANCE`, moved chi2 by 4e-8 relative (benchmarks/README.md)
+REUSE_BLOCK = False
 #: ARPACK's single solves and the block iterations from a nearby point's modes (measured: 40 and
 #: 9 for 12 modes on plates and tet blocks, 2e4-1e5 DOF)
 ARPACK_SOLVES = 40
@@ -369,7 +376,7 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
                  pencil: Callable[[], sp.spmatrix | sp.sparray],
                  new_factor: Callable[[sp.spmatrix | sp.sparray], Factorization],
                  arpack: Callable[[Factorization, int], tuple[np.ndarray, np.ndarray]],
-                 start: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                 start: np.ndarray | None = None, block: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` lowest eigenpairs (lam, V) of (K, M), reusing and updating ``state``.
 
     ``pencil()`` returns ``K - shift M`` (on the model's fixed pattern), ``new_factor(A)`` a
@@ -377,7 +384,8 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
     the factorization ``F`` (the cold route). ``start``: a start block (n, >= 1), e.g. a nearby
     point's modes; default the state's last modes. Order: (1) block Davidson preconditioned by the
     kept factorization (another point's), (2) the same with the factorization renewed here, (3)
-    ARPACK on it. The state keeps the factorization and the new modes."""
+    ARPACK on it. ``block=False``: (3) only (the factorization is still kept, for the Jacobian at
+    this point: :meth:`EigenState.factor_for`). The state keeps the factorization and the new modes."""
     from .threads import single_thread_blas
 
     n = K.shape[0]
@@ -385,7 +393,7 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
     # spin on them (several times slower on a shared machine); PARDISO keeps its own threads
     with state.lock, single_thread_blas():
         state.active = True
-        X0 = _start_block(state, k, start, n)
+        X0 = _start_block(state, k, start, n) if block else None
         if X0 is not None and state.factor is not None and state.shift == shift:
             try:
                 lam, V, _, nrhs = block_davidson(K, M, k, X0, state.factor.solve, shift, REUSE_ITERATIONS,
