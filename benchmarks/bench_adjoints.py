@@ -4,7 +4,9 @@ For each ``kind:ndofs`` case (``plate`` = ``examples/localize_plate.plate``, ``s
 ``examples/localize_bracket.block``, the sensors of ``bench_scale.py``: 38 / 42 rows), the 10
 lowest modes, and the sensor-shape derivatives of the 6 lowest with respect to E per element
 (``ModalLinearization.parameter_derivatives``, what one Jacobian of the default update computes),
-by the two routes alternately (direct, deflated, direct, deflated) in one process. Printed: what
+by the two routes alternately (direct, deflated, deflated on a given factorization, ...) in one
+process; "deflated+lent" is the deflated route on the Cholesky of K - sigma M that the eigen-solver
+keeps at this point (its factorization time printed once, not counted in the row). Printed: what
 PARDISO's analysis predicts (factor nonzeros, Mflop), the CG iterations the gap bound predicts,
 the route "auto" takes, per run the seconds, factorizations, CG iterations, fallbacks, the
 largest backward error, the load; and the largest difference of the two routes' derivatives
@@ -21,7 +23,9 @@ import time
 import numpy as np
 
 from skfem_update.linalg import deflated
+from skfem_update.linalg.pattern import combine
 from skfem_update.linalg.sensitivity import ModalLinearization, _factor_cost
+from skfem_update.model.parametric import _pencil_factor
 from skfem_update.updating import ParameterSpace
 
 
@@ -55,17 +59,24 @@ def run(kind: str, ndofs: int, repeats: int = 2) -> None:
     print(f"{kind}:{ndofs}: {model.ndofs} DOF, {model.nelements} elements, {rows.size} rows; build + modes "
           f"{time.perf_counter() - t0:.1f} s; analysis: factor nnz {nnz:.3g}, {mflop:.0f} Mflop; "
           f"iteration bound {its:.1f}; auto route: {'deflated' if auto else 'direct'}", flush=True)
+    t = time.perf_counter()
+    F = _pencil_factor(combine(K, M, 1.0, -sigma), sigma)
+    print(f"  the eigen-solver's Cholesky of K - sigma M: {time.perf_counter() - t:.2f} s", flush=True)
     out = {}
-    for route in ["direct", "deflated"] * repeats:
-        lin = ModalLinearization(K, M, lam, V, rows, modes=np.arange(6), adjoint_route=route)
+    for route in ["direct", "deflated", "deflated+lent"] * repeats:
+        lent = route == "deflated+lent"
+        lin = ModalLinearization(K, M, lam, V, rows, modes=np.arange(6), adjoint_route=route.split("+")[0],
+                                 factor=(sigma, F) if lent else None)
         t = time.perf_counter()
         _, out[route] = lin.parameter_derivatives(model, ps, False)
         dt = time.perf_counter() - t
-        print(f"  {route:9s} {dt:8.2f} s  factorizations {lin.n_factorizations}  CG iterations "
+        print(f"  {route:13s} {dt:8.2f} s  factorizations {lin.n_factorizations}  CG iterations "
               f"{lin.n_krylov_iterations}  fallbacks {lin.n_krylov_fallbacks}  backward error "
               f"{lin.krylov_backward_error:.1e}  load {os.getloadavg()[0]:.1f}", flush=True)
-    diff = np.abs(out["deflated"] - out["direct"]).max() / np.abs(out["direct"]).max()
-    print(f"  max |dphi deflated - dphi direct| / max |dphi direct| = {diff:.2e}", flush=True)
+    F.free()
+    for route in ("deflated", "deflated+lent"):
+        diff = np.abs(out[route] - out["direct"]).max() / np.abs(out["direct"]).max()
+        print(f"  max |dphi {route} - dphi direct| / max |dphi direct| = {diff:.2e}", flush=True)
 
 
 def main(argv=None):

@@ -152,6 +152,19 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     """
     problem, fweights = _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, elements, options,
                                  strict, progress, scheduler, max_seconds, truth_shapes)
+    try:
+        return _dispatch(problem, fweights, zoom)
+    finally:
+        # the factorization the eigen-solver kept for the Jacobians (3D meshes) is the update's:
+        # free it rather than leave it on the caller's model
+        kept = getattr(model, "eigen_state", None)
+        state = kept(create=False) if callable(kept) else None
+        if state is not None:
+            state.release()
+
+
+def _dispatch(problem, fweights, zoom):
+    """The chosen method's run."""
     if problem.method == "regions":
         return regions.run(problem)
     if problem.method in ("modal", "modal-greedy"):

@@ -161,3 +161,18 @@ def test_reuse_route_on_measured_analyses(case, n, nnz, mflop, pays):
     assert eigen.reuse_pays(n, 12, int(nnz), mflop) is pays
     assert eigen.block_route(n, (int(nnz), mflop), 12) is pays
     assert not eigen.block_route(n, None, 12)
+
+
+@pytest.mark.skipif(not have_pardiso(), reason="the shared Cholesky is PARDISO's")
+def test_update_frees_the_kept_factorization(deflated_everywhere, monkeypatch):
+    """The factorization kept for the Jacobians is the update's: after ``su.update`` the caller's
+    model holds none (the state's modes stay, as the next solution's start)."""
+    monkeypatch.setattr(eigen, "REUSE_MIN_DOFS", 0)
+    monkeypatch.setattr(eigen, "reuse_pays", lambda *a: True)
+    model = _tet_block()
+    obj = _objective(model)
+    res = su.update(model, obj.data, ["E"], max_iter=2)
+    st = model.eigen_state(create=False)
+    assert st is not None and st.counts.get("lent", 0) >= 1
+    assert st.factor is None and st.modes is not None
+    assert np.isfinite(res.summary()["max_frequency_error_after"])

@@ -21,15 +21,19 @@ When no earlier solution exists, or the iteration does not converge, ARPACK's sh
 Lanczos runs on the exact factorization (the previous behaviour): the block method is an
 acceleration, never the only route. From the previous point's modes the block iteration needs
 about 9 iterations (~110 right-hand sides for 12 modes) where ARPACK needs ~40-50 single solves,
-and its tall dense products cost about as much as its solves: it pays only where a factorization
-costs many solves, i.e. where the factor's fill is large against the model's size (3D meshes).
-:func:`reuse_pays` decides that from what PARDISO's analysis predicts (:func:`block_route`).
+and its tall dense products cost about as much as its solves: it can pay only where a
+factorization costs many solves, i.e. where the factor's fill is large against the model's size
+(3D meshes). :func:`reuse_pays` says where from what PARDISO's analysis predicts
+(:func:`block_route`, :func:`pencil_route`); there the family keeps a state. Whether the state's
+solutions try the block iteration is :data:`REUSE_BLOCK` (off by default: in the updates measured
+the trial points were often too far from the kept point for it to pay).
 
 The kept factorization is Cholesky of ``K - shift M`` with a shift below the lowest eigenvalue:
 the matrix the deflated Nelson adjoints (:mod:`skfem_update.linalg.deflated`) factorize. So a
-Jacobian at a point whose factorization the state holds (:meth:`EigenState.factor_for`) makes none,
-and a Jacobian that had to make one hands it to the state (:meth:`EigenState.adopt`), where it
-preconditions the next trial points' eigen-solutions (they are near that point).
+Jacobian at a point whose factorization the state holds (:meth:`EigenState.factor_for`; with the
+defaults: the point solved last) makes none. With :data:`REUSE_BLOCK` a Jacobian that had to make
+one hands it to the state (:meth:`EigenState.adopt`), where it preconditions the next trial
+points' eigen-solutions.
 
 The state is shared by the models of one family (``ParametricModel.with_parameters`` carries it)
 and is not pickled (a factorization is process-local).

@@ -1048,9 +1048,11 @@ class ParametricModel:
         Where a factorization costs many solves (``linalg.eigen.pencil_route``: PARDISO's analysis of
         the pencil, 3D meshes; or ``linalg.eigen.BLOCK_MIN_DOFS`` <= ndofs), the lowest modes
         (``sigma=None``) of a sparse model are solved by
-        :func:`skfem_update.linalg.eigen.lowest_modes` with the family's :meth:`eigen_state`: from
-        ``start`` (a block of nearby modes, ndofs x j) or the family's last modes, preconditioned by
-        its kept factorization (block Davidson), ARPACK when that does not converge.
+        :func:`skfem_update.linalg.eigen.lowest_modes` with the family's :meth:`eigen_state`, which
+        keeps the factorization (the Jacobian at this point uses it) and, with
+        ``linalg.eigen.REUSE_BLOCK`` or from ``BLOCK_MIN_DOFS``, starts from ``start`` (a block of
+        nearby modes, ndofs x j) or the family's last modes, preconditioned by the kept
+        factorization (block Davidson), ARPACK when that does not converge.
 
         Returns
         -------
