@@ -356,13 +356,13 @@ class ModalPropertyResidual(Objective):
         (``linalg.eigen.REUSE_BLOCK``), the one the deflated adjoints make, handed to the state (it
         preconditions the next trial points' eigen-solutions). Held under the state's lock: an
         eigen-solution may not refactor it meanwhile."""
-        from .linalg import eigen
+        from .linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK      # read per call (settable)
         from .linalg.sensitivity import ModalLinearization
 
         K, M = model.K(), model.M()
         with state.lock:
             kept = state.factor_for(K, M)
-            adopt = kept is None and (eigen.REUSE_BLOCK or K.shape[0] >= eigen.BLOCK_MIN_DOFS)
+            adopt = kept is None and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS)
             lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=adopt)
             try:
                 dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)

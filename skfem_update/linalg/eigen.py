@@ -171,7 +171,8 @@ class EigenState:
         run = self.seconds.get("exact", self.seconds.get("arpack", 0.0))
         return self.seconds.get("factorization", 0.0) + run
 
-    def factor_for(self, K, M) -> tuple[float, Factorization] | None:
+    def factor_for(self, K: sp.spmatrix | sp.sparray,
+                   M: sp.spmatrix | sp.sparray) -> tuple[float, Factorization] | None:
         """(shift, factorization) when the kept factorization is that of ``K - shift M`` for these
         very matrices (the same objects) and a Cholesky (shift < 0), else None."""
         if self.factor is None or self.factor_of is None or not self.shift < 0:
@@ -179,11 +180,12 @@ class EigenState:
         k, m = (r() for r in self.factor_of)
         return (self.shift, self.factor) if k is K and m is M else None
 
-    def mark(self, K, M) -> None:
+    def mark(self, K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray) -> None:
         """Record that the kept factorization is of ``K - shift M`` for these matrices."""
         self.factor_of = (weakref.ref(K), weakref.ref(M))
 
-    def adopt(self, K, M, shift: float, F: Factorization, seconds: float) -> None:
+    def adopt(self, K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, shift: float, F: Factorization,
+              seconds: float) -> None:
         """Keep ``F``, a Cholesky of ``K - shift M`` made elsewhere (a Jacobian's), in place of the
         kept factorization: the next eigen-solutions of nearby points are preconditioned by it."""
         if F is self.factor:

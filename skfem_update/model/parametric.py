@@ -158,12 +158,12 @@ def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None, state=None, start=N
     from ..linalg.eigen import lowest_modes
     from ..linalg.pattern import combine
 
-    from ..linalg import eigen
+    from ..linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK      # read per call (settable)
 
     return lowest_modes(K, M, k, shift, state, pencil=lambda: combine(K, M, 1.0, -shift),
                         new_factor=lambda A: _pencil_factor(A, shift),
                         arpack=lambda F, kk: _arpack(K, M, kk, shift, F, v0), start=start,
-                        block=eigen.REUSE_BLOCK or K.shape[0] >= eigen.BLOCK_MIN_DOFS)
+                        block=REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS)
 
 
 def _check_symmetric(X, what: str, rtol: float = 1e-10):
