@@ -1104,12 +1104,15 @@ class ParametricModel:
                 lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
             v0 = None if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float)
-            from ..linalg.eigen import pencil_route
+            from ..linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK, pencil_route
 
             state = None
             if sigma is None and pencil_route(K, M, shift, k):   # the lowest modes: the family's solver state
                 state = self.eigen_state()
-                shift = state.shift if state.shift < 0 and 0.1 < shift / state.shift < 10 else shift
+                # the block iteration reuses a factorization at the family's shift; without it each
+                # model keeps its own shift (the operator ARPACK sees is the one without a state)
+                if (REUSE_BLOCK or n >= BLOCK_MIN_DOFS) and state.shift < 0 and 0.1 < shift / state.shift < 10:
+                    shift = state.shift
             lam, V = _shift_invert_eigsh(K, M, k, shift, v0, state=state,
                                          start=None if start is None or np.ndim(start) != 2 else start)
         neg = np.flatnonzero(lam < -1e-8 * max(scale, float(np.max(np.abs(lam)))))
