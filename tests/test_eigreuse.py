@@ -150,6 +150,8 @@ def test_block_reuse_takes_the_jacobians_factorization(deflated_everywhere, monk
 
 @pytest.mark.parametrize("case, n, nnz, mflop, pays", [
     ("plate 1e5", 100_016, 8.21e6, 1_955, False),
+    ("plate 3e5", 300_024, 2.81e7, 10_197, False),
+    ("plate 1e6", 1_000_480, 1.09e8, 67_186, False),
     ("solid 2e4", 20_034, 6.55e6, 3_543, True),
     ("solid 5e4", 49_932, 2.40e7, 21_901, True),
     ("solid 2e5", 199_671, 1.74e8, 381_098, True),
@@ -157,7 +159,7 @@ def test_block_reuse_takes_the_jacobians_factorization(deflated_everywhere, monk
 def test_reuse_route_on_measured_analyses(case, n, nnz, mflop, pays):
     """Plates keep ARPACK on a new factorization per solution (the block iteration's dense work on n
     rows outweighs a 2D factorization); tet blocks reuse the kept one (PARDISO's analyses of the
-    benchmark models, docs/notes/scale.md)."""
+    benchmark models, docs/notes/scale.md and docs/notes/eigreuse.md)."""
     assert eigen.reuse_pays(n, 12, int(nnz), mflop) is pays
     assert eigen.block_route(n, (int(nnz), mflop), 12) is pays
     assert not eigen.block_route(n, None, 12)
