@@ -8,21 +8,12 @@ node 7 plus a second effect (``max_iter``, chi2 1.9e4 against a critical 99.6).
 """
 import warnings
 
-import numpy as np
 import pytest
 
 import skfem_update as su
 from skfem_update.model.skeletal import with_joint_release
 
-
-def portal(nb=3, ns=3, w=4.0, h=3.0):
-    x, y = np.meshgrid(np.arange(nb + 1) * w, np.arange(ns + 1) * h)
-    nodes = np.c_[x.ravel(), y.ravel()]
-    idx = np.arange((nb + 1) * (ns + 1)).reshape(ns + 1, nb + 1)
-    members = []
-    for j in range(1, ns + 1):
-        members += [[idx[j - 1, i], idx[j, i]] for i in range(nb + 1)] + [[idx[j, i], idx[j, i + 1]] for i in range(nb)]
-    return nodes, np.array(members), list(idx[0])
+from test_pairing_few_sensors import portal      # the 3 x 3 portal frame
 
 
 @pytest.mark.parametrize("noise", [0, 1])

@@ -65,21 +65,8 @@ def test_split_gives_each_patch_its_own_factor_and_keeps_specks_with_their_patch
 def test_relax_and_round_finishes_a_displaced_region_exactly():
     """From a region displaced from the truth patch, the boundary relaxation and rounding reach
     the floor with the truth's elements and factor, within the budget."""
-    cells, cen = _grid()
-    n = cells.shape[0]
-    truth = np.argsort(np.linalg.norm(cen - [0.55, 0.4], axis=1))[:14]
-    u_true = np.zeros(n)
-    u_true[truth] = np.log(0.6)
-    prob = LinearInLogStiffness(np.random.default_rng(3).standard_normal((80, n)), u_true)
-    start = np.argsort(np.linalg.norm(cen - [0.52, 0.41], axis=1))[:10]
-    labels = np.zeros(n, dtype=np.int64)
-    labels[start] = 1
-    part = Partition(labels=labels, factors=np.array([-0.3]))
-    rule = StopRule(n=80, whitened=False, cost0=prob.at(np.zeros(n)).cost)
-    counters = {}
-    fit, why = relax_and_round(prob, Fit(point=prob.at(part.x), partition=part), np.full(n, -1.0),
-                               np.full(n, np.inf), rule, MeshAdjacency(cells, cell_type="triangle"), counters,
-                               Budget(counters, 4, 30))
+    cells, n, truth, prob = _patch_problem()
+    fit, why, counters = _relax_from_displaced(prob, cells, n, (4, 30))
     assert why == "floor"
     np.testing.assert_array_equal(np.flatnonzero(fit.partition.labels), np.sort(truth))
     np.testing.assert_allclose(fit.partition.factors, [-0.4], atol=1e-5)
@@ -127,6 +114,22 @@ def _patch_problem(n_res=80, seed=3):
     return cells, n, truth, prob
 
 
+def _relax_from_displaced(prob, cells, n, budget):
+    """relax_and_round from a 10-element region displaced from the truth patch, factor -0.3:
+    (fit, stop reason, counters)."""
+    cen = _grid()[1]
+    start = np.argsort(np.linalg.norm(cen - [0.52, 0.41], axis=1))[:10]
+    labels = np.zeros(n, dtype=np.int64)
+    labels[start] = 1
+    part = Partition(labels=labels, factors=np.array([-0.3]))
+    rule = StopRule(n=80, whitened=False, cost0=prob.at(np.zeros(n)).cost)
+    counters = {}
+    fit, why = relax_and_round(prob, Fit(point=prob.at(part.x), partition=part), np.full(n, -1.0),
+                               np.full(n, np.inf), rule, MeshAdjacency(cells, cell_type="triangle"), counters,
+                               Budget(counters, *budget))
+    return fit, why, counters
+
+
 def test_factor_steps_on_a_chord_take_one_eigensolution_a_step():
     """The region factors refitted from the columns of a Jacobian taken at another point (the
     chord of the boundary passes) and their secant update: the floor in at most 3 eigen-solutions,
@@ -166,16 +169,7 @@ def test_relax_and_round_reuses_its_last_jacobian_across_passes():
         calls.append(None if cols is None else len(cols))
         return jac(point, cols)
     prob.jacobian_at = counted
-    cen = _grid()[1]
-    start = np.argsort(np.linalg.norm(cen - [0.52, 0.41], axis=1))[:10]
-    labels = np.zeros(n, dtype=np.int64)
-    labels[start] = 1
-    part = Partition(labels=labels, factors=np.array([-0.3]))
-    rule = StopRule(n=80, whitened=False, cost0=prob.at(np.zeros(n)).cost)
-    counters = {}
-    fit, why = relax_and_round(prob, Fit(point=prob.at(part.x), partition=part), np.full(n, -1.0),
-                               np.full(n, np.inf), rule, MeshAdjacency(cells, cell_type="triangle"), counters,
-                               Budget(counters, 10, 40))
+    fit, why, counters = _relax_from_displaced(prob, cells, n, (10, 40))
     assert why == "floor"
     np.testing.assert_array_equal(np.flatnonzero(fit.partition.labels), np.sort(truth))
     passes = counters["roundings"]
