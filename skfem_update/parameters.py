@@ -82,7 +82,23 @@ class ParameterSpace:
         return out
 
     def model_at(self, x: np.ndarray, mass: bool) -> ParametricModel:
+        """The model at ``x``; the analytical model itself (its assembled matrices and computed modes
+        with it) where ``x`` changes nothing, so the start point is not solved twice."""
+        if not np.any(x) and self._unchanged(mass):
+            return self.model
         return self.model.with_parameters(stiffness_only=not mass, **self.values(x))
+
+    def _unchanged(self, mass: bool) -> bool:
+        """Whether :meth:`model_at` at ``x = 0`` gives the analytical model's values for K and, with
+        ``mass``, for M (after a stiffness-only update the values used for M may differ)."""
+        if not mass:
+            return True
+        for nm, gi, _, _ in self.blocks:
+            g = self.model.groups[gi]
+            mp = getattr(g, "mass_params", {})
+            if nm in mp and not np.array_equal(mp[nm], g.params[nm]):
+                return False
+        return True
 
     def bounds(self, bounds: Sequence[ArrayLike | None] | Mapping[str, Sequence[float | None]] | None
                ) -> tuple[np.ndarray, np.ndarray]:

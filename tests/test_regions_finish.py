@@ -174,3 +174,59 @@ def test_relax_and_round_reuses_its_last_jacobian_across_passes():
     np.testing.assert_array_equal(np.flatnonzero(fit.partition.labels), np.sort(truth))
     passes = counters["roundings"]
     assert counters["jacobians"] == len(calls) <= passes + 1      # 2 steps a pass, one fresh Jacobian
+
+
+def _fine_mesh_problem(seed=0):
+    """A mesh much finer than the data resolve: 30 smooth responses, a truth disk of ~220 elements of
+    1,152 (one element's move is worth ~1/150 of the misfit, below the price of one decision), the
+    search's region the inner ~70 elements of the truth."""
+    cells, cen = _grid(24)
+    n = cells.shape[0]
+    d = np.linalg.norm(cen - [0.5, 0.5], axis=1)
+    truth, start = np.flatnonzero(d < 0.25), np.flatnonzero(d < 0.15)
+    u_true = np.zeros(n)
+    u_true[truth] = np.log(0.6)
+    # smooth responses (as a fine mesh's columns are: neighbours respond alike), 30 of them
+    rng = np.random.default_rng(seed)
+    k, phase = rng.uniform(-2.5 * np.pi, 2.5 * np.pi, (30, 2)), rng.uniform(0, 2 * np.pi, 30)
+    A = np.cos(k @ cen.T + phase[:, None])
+    prob = LinearInLogStiffness(A, u_true)
+    labels = np.zeros(n, dtype=np.int64)
+    labels[start] = 1
+    part = Partition(labels=labels, factors=np.array([-0.4]))
+    return cells, n, truth, prob, part
+
+
+def test_boundary_moves_in_groups_where_no_single_element_pays(monkeypatch):
+    """On a mesh finer than the data resolve no single element's move pays the price of a decision;
+    stretches of the boundary moved together (``refine.GROUP_SIZES``) do, and bring the region to the
+    truth disk. Without groups the search can only refit the factor."""
+    from skfem_update.methods import refine
+    from skfem_update.methods.refine import _candidates, _greedy_moves, _Linear, refine_partition
+
+    cells, n, truth, prob, part = _fine_mesh_problem()
+    adj = MeshAdjacency(cells, cell_type="triangle")
+    rule = StopRule(n=30, whitened=False, cost0=prob.at(np.zeros(n)).cost)
+    pt = prob.at(part.x)
+    lin = _Linear(prob.jacobian_at(pt), np.arange(n), pt.r, part)
+    cand_e, cand_k = _candidates(part, adj, np.ones(n, dtype=bool))
+    assert _greedy_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), 50) == []
+
+    def run(groups):
+        monkeypatch.setattr(refine, "GROUP_SIZES", groups)
+        counters = {}
+        fit, _ = refine_partition(prob, Fit(point=prob.at(part.x), partition=part), np.full(n, -1.0),
+                                  np.full(n, np.inf), rule, adj, counters, max_iter=8)
+        return fit, counters
+
+    fit0, c0 = run(())
+    fit1, c1 = run((4, 16, 64))
+    assert c0.get("moves", 0) == 0 and c1["moves"] > 0
+    assert fit1.point.cost < 1e-2 * fit0.point.cost
+    inside = np.zeros(n, dtype=bool)
+    inside[truth] = True
+    got = fit1.partition.labels > 0
+    # the region grew towards the truth disk: most of what was missing joined, little outside it
+    missing0 = np.count_nonzero(inside & (part.labels == 0))
+    assert np.count_nonzero(inside & ~got) < 0.6 * missing0
+    assert np.count_nonzero(got & ~inside) < 0.25 * np.count_nonzero(got & inside)

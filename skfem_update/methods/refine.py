@@ -136,6 +136,15 @@ class MeshAdjacency:
         ``facet_vertices`` vertices; default :data:`FACET_VERTICES` of the cell type, else that of a
         simplex). A thinner shell than :meth:`grow`: in a tet mesh a node ring holds ~10x the
         elements of a facet ring."""
+        G = self.facet_graph(facet_vertices)
+        sel = np.asarray(mask, dtype=bool).copy()
+        for _ in range(int(rings)):
+            sel |= np.asarray(G @ sel.astype(float)).ravel() > 0
+        return sel
+
+    def facet_graph(self, facet_vertices: int | None = None):
+        """Element adjacency (sparse CSR, n_elements x n_elements, the diagonal included) through
+        facets of at least ``facet_vertices`` vertices (default: :data:`FACET_VERTICES`); kept."""
         import scipy.sparse as sp
 
         nv = self.cells.shape[1]
@@ -147,11 +156,7 @@ class MeshAdjacency:
             G.data = (G.data >= fv).astype(float)
             G.eliminate_zeros()
             self._facet_graph = (fv, G)
-        G = self._facet_graph[1]
-        sel = np.asarray(mask, dtype=bool).copy()
-        for _ in range(int(rings)):
-            sel |= np.asarray(G @ sel.astype(float)).ravel() > 0
-        return sel
+        return self._facet_graph[1]
 
     def grow(self, mask: np.ndarray, rings: int = 1) -> np.ndarray:
         """Boolean mask of ``mask`` grown by ``rings`` layers of node-adjacent elements."""
@@ -322,6 +327,19 @@ class _MoveModel:
         delta[self.blocked | (coef == 0)] = np.inf
         return delta, float(rp @ rp)
 
+    def group_deltas(self, S):
+        """Decreases of moving whole groups of candidates at once (``S``: sparse (m, n_groups)
+        membership), every factor refitted; a group whose candidates are all blocked: inf."""
+        Q = _orth(self.F)
+        rp = self.rho - Q @ (Q.T @ self.rho)
+        coef = np.where(self.blocked, 0.0, self.tgt - self.xc)
+        Jg = np.asarray((S.T @ (self.Jc * coef[None, :]).T).T)            # (N, n_groups)
+        QJ = Q.T @ Jg
+        delta = 2.0 * (Jg.T @ rp) + np.einsum("ij,ij->j", Jg, Jg) - np.einsum("ij,ij->j", QJ, QJ)
+        active = np.asarray(S.T @ (coef != 0).astype(float)).ravel() > 0
+        delta[~active] = np.inf
+        return delta, float(rp @ rp)
+
     def best_pair(self, delta, n_best: int = 60):
         """The best pair of moves of two different elements among the ``n_best`` best single ones:
         (i, j, delta_pair) or None. A pair can pay where neither move alone does (a boundary
@@ -372,6 +390,66 @@ def _greedy_moves(lin, cand_e, cand_k, need, max_moves):
             mm.apply(q)
             seq.append(q)
     return seq
+
+
+#: sizes (elements) of the candidate groups moved together when no single element's move pays: on
+#: a mesh much finer than what the data resolve one element changes the misfit by less than the
+#: price of a decision, while a stretch of the boundary does not
+GROUP_SIZES = (4, 16, 64)
+
+
+def _candidate_groups(adj, cand_e, cand_k, size):
+    """Sparse (m, n_groups) membership: the candidates of each target label cut into facet-connected
+    groups of up to ``size`` (breadth first from the lowest-numbered free candidate; deterministic)."""
+    import collections
+
+    import scipy.sparse as sp
+
+    G = adj.facet_graph()
+    rows, cols, n_g = [], [], 0
+    for k in np.unique(cand_k):
+        idx = np.flatnonzero(cand_k == k)
+        sub = G[cand_e[idx]][:, cand_e[idx]].tocsr()
+        seen = np.zeros(idx.size, dtype=bool)
+        for s0 in range(idx.size):
+            if seen[s0]:
+                continue
+            grp, queue = [s0], collections.deque([s0])
+            seen[s0] = True
+            while queue and len(grp) < size:
+                a = queue.popleft()
+                for b in sub.indices[sub.indptr[a]:sub.indptr[a + 1]]:
+                    if not seen[b] and len(grp) < size:
+                        seen[b] = True
+                        grp.append(int(b))
+                        queue.append(int(b))
+            rows += idx[grp].tolist()
+            cols += [n_g] * len(grp)
+            n_g += 1
+    return sp.csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(cand_e.size, n_g))
+
+
+def _group_moves(lin, cand_e, cand_k, need, max_moves, adj):
+    """As :func:`_greedy_moves` with groups of :data:`GROUP_SIZES` candidates moved together, the
+    smallest size at which a group's move pays ``need``; the moves (candidate indices) of the
+    chosen groups, best group first ([] when none pays at any size)."""
+    mm = _MoveModel(lin, cand_e, cand_k)
+    for size in GROUP_SIZES:
+        S = _candidate_groups(adj, cand_e, cand_k, size)
+        Sc = S.tocsc()
+        seq = []
+        for _ in range(max(10, int(max_moves) // size)):
+            delta, cost = mm.group_deltas(S)
+            g = int(np.argmin(delta))
+            if not delta[g] < -need(cost):
+                break
+            for j in Sc.indices[Sc.indptr[g]:Sc.indptr[g + 1]]:
+                if not mm.blocked[j] and mm.tgt[j] != mm.xc[j]:
+                    mm.apply(int(j))
+                    seq.append(int(j))
+        if seq:
+            return seq
+    return []
 
 
 def _labels_after(part, cand_e, cand_k, seq):
@@ -492,8 +570,9 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
         U[fit.cols] = True
         cand_e, cand_k = _candidates(part, adj, U)
         n_sup = int(np.count_nonzero(part.labels))
-        seq = _greedy_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0),
-                            max(10, n_sup // 2) if max_moves is None else max_moves)
+        n_moves = max(10, n_sup // 2) if max_moves is None else max_moves
+        seq = _greedy_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves) or \
+            _group_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves, adj)
         got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget)
         if got is not None:
             new, t = got
