@@ -19,6 +19,7 @@ import time
 import warnings
 
 import numpy as np
+import scipy.sparse as sp
 
 import skfem_update as su
 from skfem_update.discovery.library import joint_sites
@@ -196,8 +197,345 @@ def space_frame_cases(seed):
     tally(rows)
 
 
+# --------------------------------------------------------------------------- more classes
+# Each case below is scored three ways: "right" (the truth changes found, nothing else moved),
+# "honest" (not right, and the status says the data could not do more: not_identifiable, stalled,
+# max_iter, time_limit), "wrong" (not right under any other status, or an exception other than a
+# ValueError naming the problem).
+HONEST = ("not_identifiable", "stalled", "max_iter", "time_limit")
+
+
+def verdict(res, truth, noise, truth_model=None, other_tol=0.05):
+    """'right' / 'honest' / 'noise' / 'wrong' of an UpdateResult against {name: truth relative changes}.
+
+    'noise': noisy data, status converged, not right, but the result's BIC (whitened chi2 + k ln n_obs,
+    k the changed parameters) is no worse than the truth model's: the data cannot prefer the truth."""
+    tol = 1e-3 if not noise else 0.12
+    ok = True
+    for name, t in truth.items():
+        c = np.asarray(res.changes[name], float)
+        t = np.asarray(t, float)
+        hit = np.abs(t) > 0
+        ok &= bool(np.all(np.abs(c[hit] - t[hit]) <= tol * np.abs(t[hit]) + 1e-6))
+        ok &= bool(np.all(np.abs(c[~hit]) <= other_tol))
+    for name, c in res.changes.items():
+        if name not in truth:
+            ok &= bool(np.all(np.abs(np.asarray(c, float)) <= other_tol))
+    if ok:
+        return "right"
+    if res.status in HONEST:
+        return "honest"
+    if noise and truth_model is not None and res.status == "converged":
+        from skfem_update.objective import WhitenedModalMisfit
+        mis = WhitenedModalMisfit(res.data, 1e-3, 1e-2)
+        k_res = sum(int(np.count_nonzero(np.abs(np.asarray(c, float)) > 1e-9)) for c in res.changes.values())
+        k_truth = sum(int(np.count_nonzero(np.asarray(t, float))) for t in truth.values())
+        if mis(res.model) + k_res * np.log(mis.n_obs) <= mis(truth_model) + k_truth * np.log(mis.n_obs):
+            return "noise"
+    return "wrong"
+
+
+def run_case(label, fn, *a, **kw):
+    """(verdict, CPU s) of ``fn(*a, **kw)`` -> (result, truth, noise), printed as one line."""
+    t = time.process_time()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res, truth, noise, *tm = fn(*a, **kw)
+        v = verdict(res, truth, noise, *tm)
+        dt = time.process_time() - t
+        moved = {k: np.round(np.asarray(c, float)[np.abs(np.asarray(c, float)) > 0.02], 3).tolist()
+                 for k, c in res.changes.items() if np.any(np.abs(np.asarray(c, float)) > 0.02)}
+        print(f"{label}: {res.method:13s} {res.status:16s} {v:6s} moved {moved} {dt:.1f} s", flush=True)
+    except ValueError as e:                                   # a clear error is not a crash, but not right
+        dt = time.process_time() - t
+        v = "honest"
+        print(f"{label}: ValueError {str(e)[:160]} {dt:.1f} s", flush=True)
+    except Exception as e:  # noqa: BLE001
+        dt = time.process_time() - t
+        v = "wrong"
+        print(f"{label}: CRASH {type(e).__name__} {str(e)[:200]} {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def tally3(title, rows):
+    n = len(rows)
+    c = {k: sum(r[0] == k for r in rows) for k in ("right", "honest", "noise", "wrong")}
+    t = [r[1] for r in rows]
+    print(f"{title}: n {n}, right {c['right']}, honest-not-right {c['honest']}, noise-limited {c['noise']}, "
+          f"wrong {c['wrong']}; "
+          f"CPU median {np.median(t):.2f} s, max {np.max(t):.1f} s", flush=True)
+
+
+def chain_parts(n, k):
+    """Story stiffness matrices of an n-floor shear building (floor j joined to j-1, floor -1 the ground)."""
+    parts = []
+    for j in range(n):
+        A = sp.lil_matrix((n, n))
+        A[j, j] = k[j]
+        if j > 0:
+            A[j - 1, j - 1] = k[j]
+            A[j - 1, j] = A[j, j - 1] = -k[j]
+        parts.append(A.tocsr())
+    return parts
+
+
+def _shear(seed, noise):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(10, 31))
+    k = 2e8 * np.linspace(1.0, 0.4, n) * rng.uniform(0.9, 1.1, n)     # stiffer at the base
+    m = 2.5e5 * rng.uniform(0.9, 1.1, n)
+    names = [f"story{j + 1}" for j in range(n)]
+    model = su.ParametricModel.from_matrices(chain_parts(n, k), mass=sp.diags(m), names=names)
+    f = np.ones(n)
+    bad = rng.choice(n, int(rng.integers(1, 3)), replace=False)
+    f[bad] *= rng.uniform(0.6, 0.85, bad.size)
+    truth = su.ParametricModel.from_matrices(chain_parts(n, k * f), mass=sp.diags(m), names=names)
+    floors = np.unique(np.r_[rng.choice(n, n // 2, replace=False), n - 1])
+    data = su.ModalData.from_model(truth, modes=range(6), dofs=[(int(i), "u") for i in floors], **noisy(noise, seed))
+    res = su.update(model, data, parameters=names)
+    return res, {nm: [f[j] - 1] for j, nm in enumerate(names)}, noise, truth
+
+
+def shear_building(seed):
+    rows = [run_case(f"shear building seed {s} noise {noise}", _shear, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("shear building 10-30 storeys (from_matrices)", rows)
+    return rows
+
+
+def seen_modes(truth, dofs, k, upto=24):
+    """The k lowest modes of ``truth`` that move at the sensors (a transverse test does not see axial modes)."""
+    out = []
+    for j in range(upto):
+        try:
+            su.ModalData.from_model(truth, [j], dofs)
+            out.append(j)
+        except ValueError:
+            pass
+        if len(out) == k:
+            break
+    return out
+
+
+def continuous_beam(rng, spans):
+    """A beam on pinned supports over spans of the given lengths, 3-5 members per span."""
+    xs, sup = [0.0], [0]
+    for L in spans:
+        ne = int(rng.integers(3, 6))
+        xs += list(xs[-1] + L * np.arange(1, ne + 1) / ne)
+        sup.append(len(xs) - 1)
+    X = np.c_[xs, np.zeros(len(xs))]
+    m = np.c_[np.arange(len(xs) - 1), np.arange(1, len(xs))]
+    fixed = [(0, "ux")] + [(s, "uy") for s in sup]
+    return X, m, fixed, sup
+
+
+def _beam(seed, noise):
+    rng = np.random.default_rng(seed)
+    spans = rng.choice([0.8, 2.0, 5.0, 9.0], int(rng.integers(3, 6)))       # very different lengths
+    X, m, fixed, sup = continuous_beam(rng, spans)
+    ne = len(m)
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    E = np.full(ne, E0)
+    bad = rng.choice(ne, 2, replace=False)
+    E[bad] *= rng.uniform(0.5, 0.8, 2)
+    free = [i for i in range(len(X)) if i not in sup]
+    dofs = [(int(i), "uy") for i in rng.choice(free, min(10, len(free)), replace=False)]
+    data = su.ModalData.from_model(mk(E), modes=seen_modes(mk(E), dofs, 6), dofs=dofs, **noisy(noise, seed))
+    res = su.update(mk(E0), data, parameters=["E"])
+    return res, {"E": E / E0 - 1}, noise, mk(E)
+
+
+def beams(seed):
+    rows = [run_case(f"continuous beam seed {s} noise {noise}", _beam, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("continuous beams over 3-5 spans of 0.8-9 m", rows)
+    return rows
+
+
+def _tip_mass(seed, noise):
+    rng = np.random.default_rng(seed)
+    ne = int(rng.integers(6, 13))
+    L = rng.uniform(2.0, 6.0)
+    X = np.c_[np.zeros(ne + 1), np.linspace(0, L, ne + 1)]                   # vertical cantilever
+    m = np.c_[np.arange(ne), np.arange(1, ne + 1)]
+    mt = RHO * A0 * L * rng.uniform(0.5, 5.0)                                # a heavy tip mass
+    def mk(E):
+        b = su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=[0])
+        return b.with_group(mass_group("tip", [[b.full_dof(ne, "ux"), b.full_dof(ne, "uy")]], [mt]))
+    E = np.full(ne, E0)
+    bad = rng.choice(ne, 1)
+    E[bad] *= rng.uniform(0.5, 0.8)
+    dofs = [(int(i), "ux") for i in range(2, ne + 1, 2)] + [(ne, "uy")]
+    data = su.ModalData.from_model(mk(E), modes=range(5), dofs=dofs, **noisy(noise, seed))
+    res = su.update(mk(E0), data, parameters=["E"])
+    return res, {"E": E / E0 - 1}, noise, mk(E)
+
+
+def tip_mass(seed):
+    rows = [run_case(f"cantilever with tip mass seed {s} noise {noise}", _tip_mass, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("cantilevers with a tip mass", rows)
+    return rows
+
+
+def _stiff_soft(seed, noise):
+    rng = np.random.default_rng(seed)
+    X, m, fixed = portal(3, 3)
+    ne = len(m)
+    E = E0 * 10.0 ** rng.uniform(-2, 3, ne)             # members from 1/100 to 1000 x nominal: ill-conditioned K
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    Et = E.copy()
+    mid = np.flatnonzero((E > E0 * 0.3) & (E < E0 * 30))     # members the modes can see
+    bad = rng.choice(mid if mid.size >= 2 else np.arange(ne), 2, replace=False)
+    Et[bad] *= rng.uniform(0.5, 0.8, 2)
+    free = [i for i in range(len(X)) if i not in fixed]
+    dofs = [(int(i), str(rng.choice(["ux", "uy"]))) for i in rng.choice(free, 10, replace=False)]
+    data = su.ModalData.from_model(mk(Et), modes=range(8), dofs=dofs, **noisy(noise, seed))
+    res = su.update(mk(E), data, parameters=["E"])
+    return res, {"E": Et / E - 1}, noise, mk(Et)
+
+
+def stiff_soft(seed):
+    rows = [run_case(f"stiff+soft portal seed {s} noise {noise}", _stiff_soft, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("portal frames with members of E 1e-2..1e3 x nominal", rows)
+    return rows
+
+
+def space_truss(nx=3, w=1.5, h=1.2):
+    """A 3D box truss of nx bays: two chords per side, posts, and face and plan diagonals."""
+    X = np.array([[i * w, y, z] for i in range(nx + 1) for y in (0.0, w) for z in (0.0, h)])
+    n = lambda i, y, z: 4 * i + 2 * y + z                                   # noqa: E731
+    m = []
+    for i in range(nx + 1):
+        m += [[n(i, 0, 0), n(i, 1, 0)], [n(i, 0, 1), n(i, 1, 1)], [n(i, 0, 0), n(i, 0, 1)], [n(i, 1, 0), n(i, 1, 1)],
+              [n(i, 0, 0), n(i, 1, 1)]]
+    for i in range(nx):
+        for y in (0, 1):
+            for z in (0, 1):
+                m.append([n(i, y, z), n(i + 1, y, z)])
+            m.append([n(i, y, 0), n(i + 1, y, 1)])
+        m += [[n(i, 0, 1), n(i + 1, 1, 1)], [n(i, 0, 0), n(i + 1, 1, 0)]]
+    return X, np.array(m)
+
+
+def truss3d_parts(X, m, EA):
+    """Per-member global stiffness matrices (3 DOF per node, full index 3 node + k) and a lumped mass."""
+    nd = 3 * len(X)
+    parts = []
+    for (a, b), ea in zip(m, EA, strict=True):
+        d = X[b] - X[a]
+        L = np.linalg.norm(d)
+        c = d / L
+        k = ea / L * np.outer(c, c)
+        idx = np.r_[3 * a:3 * a + 3, 3 * b:3 * b + 3]
+        blk = np.block([[k, -k], [-k, k]])
+        r, cc = np.meshgrid(idx, idx, indexing="ij")
+        parts.append(sp.csr_matrix((blk.ravel(), (r.ravel(), cc.ravel())), shape=(nd, nd)))
+    return parts
+
+
+def _space_truss(seed, noise):
+    rng = np.random.default_rng(seed)
+    X, m = space_truss(int(rng.integers(2, 5)))
+    ne = len(m)
+    Lm = np.linalg.norm(X[m[:, 1]] - X[m[:, 0]], axis=1)
+    ea = E0 * 1e-3 * rng.uniform(0.5, 2.0, ne)
+    mass = np.zeros(3 * len(X))
+    for (a, b), L in zip(m, Lm, strict=True):
+        mass[3 * a:3 * a + 3] += RHO * 1e-3 * L / 2
+        mass[3 * b:3 * b + 3] += RHO * 1e-3 * L / 2
+    fixed = np.r_[0:12]                                                     # the first frame's four nodes
+    names = [f"bar{j}" for j in range(ne)]
+    f = np.ones(ne)
+    bad = rng.choice(np.arange(5, ne), 2, replace=False)        # bars 0-4 join the fixed nodes: invisible
+    f[bad] *= rng.uniform(0.5, 0.8, 2)
+    mk = lambda g: su.ParametricModel.from_matrices(truss3d_parts(X, m, ea * g), mass=sp.diags(mass),   # noqa: E731
+                                                    names=names, fixed_dofs=fixed)
+    model = mk(np.ones(ne))
+    free = np.setdiff1d(np.arange(3 * len(X)), fixed)
+    dofs = [(int(i), "u") for i in rng.choice(free, min(14, free.size), replace=False)]
+    data = su.ModalData.from_model(mk(f), modes=range(8), dofs=dofs, **noisy(noise, seed))
+    res = su.update(model, data, parameters=names)
+    return res, {nm: [f[j] - 1] for j, nm in enumerate(names)}, noise, mk(f)
+
+
+def space_trusses(seed):
+    rows = [run_case(f"space truss seed {s} noise {noise}", _space_truss, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("3D box trusses as per-member matrices (from_matrices)", rows)
+    return rows
+
+
+def frame_substructures(model, groups):
+    """K of a frame model as one global matrix per member set (full DOF), from its element matrices."""
+    Ke = model.element_matrices("K")
+    dofs = model.groups[0].dofs
+    out = []
+    for members in groups:
+        r = np.concatenate([np.repeat(dofs[e], dofs.shape[1]) for e in members])
+        c = np.concatenate([np.tile(dofs[e], dofs.shape[1]) for e in members])
+        out.append(sp.csr_matrix((np.concatenate([Ke[e].ravel() for e in members]), (r, c)),
+                                 shape=(model.ndofs_full, model.ndofs_full)))
+    return out
+
+
+def _substructures(seed, noise, with_mass):
+    """SMU-bridge style: K a sum of substructure matrices, M singular (rotations massless), bounds."""
+    rng = np.random.default_rng(seed)
+    nb, ns = int(rng.integers(2, 4)), int(rng.integers(2, 5))
+    X, m, fixed = portal(nb, ns)
+    frame = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=fixed)
+    per = 2 * nb + 1
+    groups = ([list(range(j * per, j * per + nb + 1)) for j in range(ns)]                 # columns per storey
+              + [list(range(j * per + nb + 1, (j + 1) * per)) for j in range(ns)])        # beams per storey
+    names = [f"cols{j + 1}" for j in range(ns)] + [f"beams{j + 1}" for j in range(ns)]
+    parts = frame_substructures(frame, groups)
+    nd = frame.ndofs_full
+    mass = np.zeros(nd)
+    for i in range(len(X)):                                                 # translational masses only
+        mass[[frame.full_dof(i, "ux"), frame.full_dof(i, "uy")]] = 3e3
+    floors = [sp.diags(np.where(np.isin(np.arange(nd) // 3, np.arange((j + 1) * (nb + 1), (j + 2) * (nb + 1)))
+                                & (np.arange(nd) % 3 < 2), 2e3, 0.0)) for j in range(ns)]
+    fixed_dofs = [frame.full_dof(i, d) for i in fixed for d in ("ux", "uy", "rz")]
+    mnames = [f"floor{j + 1}" for j in range(ns)] if with_mass else None
+    def mk(g, h):
+        return su.ParametricModel.from_matrices([p * x for p, x in zip(parts, g, strict=True)], mass=sp.diags(mass),
+                                                mass_parts=[q * x for q, x in zip(floors, h, strict=True)]
+                                                if with_mass else None, names=names, mass_names=mnames,
+                                                fixed_dofs=fixed_dofs)
+    g, h = np.ones(len(names)), np.ones(ns)
+    bad = rng.choice(len(names), 2, replace=False)
+    g[bad] *= rng.uniform(0.6, 0.85, 2)
+    if with_mass:
+        h[rng.integers(ns)] *= rng.uniform(1.3, 1.8)
+    free = np.setdiff1d(np.arange(nd), fixed_dofs)
+    trans = free[free % 3 < 2]
+    dofs = [(int(i), "u") for i in rng.choice(trans, min(12, trans.size), replace=False)]
+    data = su.ModalData.from_model(mk(g, h), modes=range(8), dofs=dofs, **noisy(noise, seed))
+    params = names + (mnames or [])
+    res = su.update(mk(np.ones(len(names)), np.ones(ns)), data, parameters=params, mass=with_mass,
+                    bounds=(-0.5, 1.0))
+    truth = {nm: [g[j] - 1] for j, nm in enumerate(names)}
+    if with_mass:
+        truth.update({nm: [h[j] - 1] for j, nm in enumerate(mnames)})
+    return res, truth, noise, mk(g, h)
+
+
+def substructures(seed):
+    rows = [run_case(f"substructure matrices seed {s} noise {noise} mass {wm}", _substructures, s, noise, wm)
+            for wm in (False, True) for noise in (0, 1) for s in range(seed, seed + 4)]
+    tally3("portal frames as substructure matrices, singular M, bounds (from_matrices)", rows)
+    return rows
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joints"
     s = int(sys.argv[2]) if len(sys.argv) > 2 else 0
     {"joints": lambda: joints(s), "frame-mass": lambda: two_member("frame", s),
-     "truss-mass": lambda: two_member("truss", s), "space-frame": lambda: space_frame_cases(s)}[what]()
+     "truss-mass": lambda: two_member("truss", s), "space-frame": lambda: space_frame_cases(s),
+     "shear": lambda: shear_building(s), "beam": lambda: beams(s), "tip-mass": lambda: tip_mass(s),
+     "stiff-soft": lambda: stiff_soft(s), "space-truss": lambda: space_trusses(s),
+     "substructures": lambda: substructures(s)}[what]()

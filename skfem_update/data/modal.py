@@ -306,6 +306,7 @@ class ModalData:
         rows = probe.resolve(truth_model)
         f = np.where(np.abs(f) < 1e-6 * max(1.0, float(np.max(np.abs(f)))), 0.0, f)[modes]
         S = V[rows][:, modes]
+        _check_visible(S, V[:, modes], f, modes)
         rng = np.random.default_rng(seed)
         std = None
         if noise:
@@ -335,6 +336,22 @@ class ModalData:
     def from_csv(cls, path: str | os.PathLike, **kwargs: Any) -> "ModalData":
         """Read a CSV file; see :func:`skfem_update.data.io.read_csv`."""
         return _reader("csv")(path, **kwargs)
+
+
+#: a mode whose largest sensor entry is below this fraction of its largest DOF entry is not seen
+INVISIBLE = 1e-8
+
+
+def _check_visible(S: np.ndarray, V: np.ndarray, f: np.ndarray, modes: Sequence[int]) -> None:
+    """Modes that do not move at the sensors (e.g. axial modes of a beam measured transversally) are
+    a ValueError: their "measured" shapes would be round-off, which no updater can pair or fit."""
+    seen = np.max(np.abs(S), axis=0) if S.size else np.zeros(V.shape[1])
+    bad = np.flatnonzero(seen <= INVISIBLE * np.max(np.abs(V), axis=0))
+    if bad.size:
+        which = ", ".join(f"mode {modes[j] + 1} ({f[j]:.4g} Hz)" for j in bad[:6])
+        raise ValueError(f"{bad.size} requested modes do not move at the sensors: {which} (largest sensor entry "
+                         f"<= {INVISIBLE:g} of the mode's largest); no sensor can measure them: leave them out of "
+                         "modes or add sensors in the directions they move")
 
 
 def rigid_body_shapes(model: ParametricModel, dofs: Sequence[tuple[int, str]]) -> np.ndarray:
