@@ -14,6 +14,8 @@ Each probe draws its cases from a seed, builds a separate truth model, and gives
 Noise: every case runs noise-free and with 1 % shape / 0.1-0.2 % frequency noise (standard
 deviations given).
 """
+import dataclasses
+import os
 import sys
 import time
 import warnings
@@ -531,6 +533,202 @@ def substructures(seed):
     return rows
 
 
+# --------------------------------------------------------------------------- files
+def _pyuff_write(path, truth, data, scale=1000.0, frf=True):
+    """Datasets 15 (nodes, 1-based labels, coordinates x scale), 55 (3 translations per node, unmeasured
+    directions 0) and one 58 (an FRF) written with pyuff, independently of the project's writer."""
+    import pyuff
+    nodes = sorted({n for n, _ in data.dofs})
+    X = np.zeros((len(nodes), 3))
+    X[:, :truth.points.shape[1]] = truth.points[nodes] * scale
+    uf = pyuff.UFF(str(path))
+    uf.write_sets(pyuff.prepare_15(node_nums=[n + 1 for n in nodes], x=X[:, 0], y=X[:, 1], z=X[:, 2]), mode="overwrite")
+    comp = {"ux": 0, "uy": 1, "uz": 2}
+    for j, f in enumerate(data.frequencies_hz):
+        r = np.zeros((len(nodes), 3))
+        for (n, d), v in zip(data.dofs, data.shapes[:, j], strict=True):
+            r[nodes.index(n), comp[d]] = v
+        uf.write_sets(pyuff.prepare_55(model_type=1, id1="mode", analysis_type=2, data_ch=2, spec_data_type=8,
+                                       data_type=2, n_data_per_node=3, r1=r[:, 0], r2=r[:, 1], r3=r[:, 2],
+                                       load_case=1, mode_n=j + 1, freq=float(f), modal_m=1.0, modal_damp_vis=0.0,
+                                       modal_damp_his=0.0, node_nums=np.array([n + 1 for n in nodes])), mode="add")
+    if frf:
+        x = np.linspace(0, 100, 201)
+        d58 = pyuff.prepare_58(binary=0, id1="frf", func_type=4, rsp_node=nodes[0] + 1, rsp_dir=2,
+                               ref_node=nodes[0] + 1, ref_dir=2, abscissa_spacing=1, abscissa_spec_data_type=18,
+                               ordinate_spec_data_type=12, orddenom_spec_data_type=13, abscissa_min=0.0,
+                               abscissa_inc=0.5, num_pts=x.size, ord_data_type=5,
+                               data=(1.0 / (1 + 1j * x)).astype(complex), x=x, return_full_dict=True)
+        d58 = {k: (("NONE" if k.endswith(("_lab", "_name")) or k.startswith("id") else 0) if v is None else v)
+               for k, v in d58.items()}
+        uf.write_sets(d58, mode="add")
+
+
+def _file_cases(seed, noise, tmp):
+    """One 2D frame case; (label, data) from each reader."""
+    from pathlib import Path
+    from skfem_update.data.io import write_csv, write_uff
+    rng = np.random.default_rng(seed)
+    X, m, fixed = portal(int(rng.integers(2, 4)), int(rng.integers(2, 4)))
+    ne = len(m)
+    E = np.full(ne, E0)
+    bad = rng.choice(ne, 2, replace=False)
+    E[bad] *= rng.uniform(0.5, 0.8, 2)
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    truth, model = mk(E), mk(E0)
+    free = [i for i in range(len(X)) if i not in fixed]
+    dofs = [(int(n), str(rng.choice(["ux", "uy"]))) for n in rng.choice(free, min(10, len(free)), replace=False)]
+    data = su.ModalData.from_model(truth, modes=range(6), dofs=dofs, **noisy(noise, seed))
+    tmp = Path(tmp)
+    out = {"code": data}
+    _pyuff_write(tmp / "pyuff.uff", truth, data)
+    out["pyuff 15/55/58 (mm) -> from_uff(model, length_scale)"] = su.ModalData.from_uff(
+        tmp / "pyuff.uff", model=model, length_scale=1e-3)
+    write_uff(tmp / "own.uff", data, model)
+    out["write_uff -> from_uff"] = su.ModalData.from_uff(tmp / "own.uff")
+    write_csv(tmp / "d.csv", data)
+    out["write_csv -> from_csv"] = su.ModalData.from_csv(tmp / "d.csv")
+    return model, mk, E, out
+
+
+def files(seed):
+    """Readers: truth data written to files and read back, then the default update; the CLI on a case file."""
+    import tempfile
+    rows = []
+    for s in range(seed, seed + 3):
+        for noise in (0, 1):
+            with tempfile.TemporaryDirectory() as tmp:
+                model, mk, E, out = _file_cases(s, noise, tmp)
+                truth = mk(E)
+                for how, data in out.items():
+                    rows.append(run_case(f"files seed {s} noise {noise} {how}",
+                                         lambda d=data, mo=model, t=truth, c=E / E0 - 1, z=noise: (
+                                             su.update(mo, d, parameters=["E"]), {"E": c}, z, t)))
+    rows += mismatches(seed) + cli_cases(seed)
+    tally3("files: pyuff / own UFF / CSV readers, mismatches, CLI", rows)
+    return rows
+
+
+def expect_error(label, fn, words):
+    """'right' when ``fn()`` raises a ValueError whose message holds every one of ``words``."""
+    t = time.process_time()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out = fn()
+        v, say = "wrong", f"no error (got {type(out).__name__}" + (f", status {out.status})" if hasattr(out, "status")
+                                                                   else ")")
+    except ValueError as e:
+        ok = all(w.lower() in str(e).lower() for w in words)
+        v, say = ("right" if ok else "wrong"), f"ValueError: {str(e)[:220]}"
+    except Exception as e:  # noqa: BLE001
+        v, say = "wrong", f"CRASH {type(e).__name__}: {str(e)[:200]}"
+    dt = time.process_time() - t
+    print(f"{label}: {v:6s} {say} {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def mismatches(seed):
+    """Unit and DOF-label mismatches between data and model: clear errors naming the problem."""
+    import tempfile
+    from pathlib import Path
+    rows = []
+    X, m, fixed = portal(2, 2)
+    model = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=fixed)
+    dofs = [(3, "ux"), (4, "uy"), (5, "ux"), (7, "uy"), (8, "ux")]
+    data = su.ModalData.from_model(model, modes=range(4), dofs=dofs)
+    rep = lambda d: dataclasses.replace(data, dofs=tuple(d))   # noqa: E731
+    with tempfile.TemporaryDirectory() as tmp:
+        _pyuff_write(Path(tmp) / "mm.uff", model, data)
+        rows.append(expect_error("mismatch: UFF in mm read as m", lambda: su.ModalData.from_uff(
+            Path(tmp) / "mm.uff", model=model), ["length_scale=0.001"]))
+    rows.append(expect_error("mismatch: sensor uz on a 2D frame", lambda: su.update(
+        model, rep(dofs[:-1] + [(8, "uz")]), parameters=["E"]), ["uz"]))
+    rows.append(expect_error("mismatch: sensor on node 99 of a 9-node frame", lambda: su.update(
+        model, rep(dofs[:-1] + [(99, "ux")]), parameters=["E"]), ["99"]))
+    rows.append(expect_error("mismatch: labels (i, 'u') on a frame", lambda: su.update(
+        model, rep([(3 * n, "u") for n, _ in dofs]), parameters=["E"]), ["'u'"]))
+    K = [sum(chain_parts(6, np.full(6, 1e3)))]
+    mat = su.ParametricModel.from_matrices(K, mass=sp.identity(6), names=["k"])
+    mdata = su.ModalData.from_model(mat, modes=range(2), dofs=[(0, "u"), (3, "u")])
+    rows.append(expect_error("mismatch: labels (n, 'ux') on a from_matrices model", lambda: su.update(
+        mat, dataclasses.replace(mdata, dofs=((0, "ux"), (3, "ux"))), parameters=["k"]), ["ux"]))
+    rows.append(expect_error("mismatch: free-DOF index beyond a matrix model's size", lambda: su.update(
+        mat, dataclasses.replace(mdata, dofs=(0, 17)), parameters=["k"]), ["17"]))
+    rows.append(expect_error("mismatch: parameter 'E' of a from_matrices model", lambda: su.update(
+        mat, mdata), ["'E'"]))
+    return rows
+
+
+def _cli(args):
+    import subprocess
+    exe = os.path.join(os.path.dirname(sys.executable), "skfem-update")
+    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "skfem_update.cli"]
+    return subprocess.run(cmd + args + ["--quiet"], capture_output=True, text=True, timeout=600)
+
+
+def _cli_case(label, tmp, case, truth_changes, command="run"):
+    """Run the CLI on a case file; right when it exits 0 and summary.json has the truth changes.
+    The time is the child process's CPU time."""
+    import json
+    import resource
+    t = resource.getrusage(resource.RUSAGE_CHILDREN)
+    (tmp / "case.toml").write_text(case)
+    p = _cli([command, str(tmp / "case.toml"), "--out", str(tmp / "out")])
+    u = resource.getrusage(resource.RUSAGE_CHILDREN)
+    dt = u.ru_utime + u.ru_stime - t.ru_utime - t.ru_stime
+    if p.returncode != 0:
+        print(f"{label}: wrong  exit {p.returncode}: {p.stderr.strip()[-300:]}", flush=True)
+        return "wrong", dt
+    s = json.loads((tmp / "out" / "summary.json").read_text())
+    ch = s.get("changes") or {}
+    ok = all(np.allclose(np.asarray(ch.get(k, np.nan), float), v, atol=1e-3) for k, v in truth_changes.items())
+    v = "right" if ok else "honest" if s.get("status") in HONEST else "wrong"
+    print(f"{label}: {v:6s} exit 0, status {s.get('status')} {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def cli_cases(seed):
+    """``skfem-update run`` on a skeletal mesh + CSV case and on a matrices (.npz) + .mat data case."""
+    import tempfile
+    from pathlib import Path
+    from skfem_update.data.io import write_csv
+    rng, rows = np.random.default_rng(seed), []
+    X, m, fixed = portal(3, 2)
+    ne = len(m)
+    E = np.full(ne, E0)
+    bad = rng.choice(ne, 2, replace=False)
+    E[bad] *= rng.uniform(0.5, 0.8, 2)
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    dofs = [(int(n), str(rng.choice(["ux", "uy"]))) for n in rng.choice(range(4, len(X)), 8, replace=False)]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        su.write_skeletal(tmp / "frame.vtu", mk(E0))
+        write_csv(tmp / "data.csv", su.ModalData.from_model(mk(E), modes=range(6), dofs=dofs))
+        case = ('[model]\nmesh = "frame.vtu"\n[data]\ncsv = "data.csv"\n[update]\nparameters = ["E"]\n')
+        rows.append(_cli_case("cli run: frame2d mesh + CSV", tmp, case, {"E": E / E0 - 1}))
+    n = 12
+    k = 2e8 * np.linspace(1.0, 0.5, n)
+    f = np.ones(n)
+    f[rng.choice(n, 2, replace=False)] = rng.uniform(0.6, 0.85, 2)
+    names = [f"story{j + 1}" for j in range(n)]
+    truth = su.ParametricModel.from_matrices(chain_parts(n, k * f), mass=sp.identity(n) * 2e5, names=names)
+    data = su.ModalData.from_model(truth, modes=range(5), dofs=[(j, "u") for j in range(1, n, 2)])
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        np.savez(tmp / "bldg.npz", M=np.eye(n) * 2e5, **{nm: P.toarray() for nm, P in zip(
+            names, chain_parts(n, k), strict=True)})
+        from scipy.io import savemat
+        savemat(tmp / "data.mat", {"f": data.frequencies_hz, "psi": data.shapes,
+                                   "dofs": np.array([j + 1 for j, _ in data.dofs], float)})
+        case = (f'[model]\nmatrices = "bldg.npz"\nstiffness = {names!r}\nnames = {names!r}\nmass_matrix = "M"\n'
+                '[data]\nmat = "data.mat"\nfrequencies = "f"\nshapes = "psi"\ndofs = "dofs"\n'
+                f'[update]\nparameters = {names!r}\n').replace("'", '"')
+        rows.append(_cli_case("cli run: shear building .npz + .mat", tmp, case, {nm: f[j] - 1 for j, nm in
+                                                                               enumerate(names)}))
+    return rows
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joints"
     s = int(sys.argv[2]) if len(sys.argv) > 2 else 0
@@ -538,4 +736,4 @@ if __name__ == "__main__":
      "truss-mass": lambda: two_member("truss", s), "space-frame": lambda: space_frame_cases(s),
      "shear": lambda: shear_building(s), "beam": lambda: beams(s), "tip-mass": lambda: tip_mass(s),
      "stiff-soft": lambda: stiff_soft(s), "space-truss": lambda: space_trusses(s),
-     "substructures": lambda: substructures(s)}[what]()
+     "substructures": lambda: substructures(s), "files": lambda: files(s)}[what]()

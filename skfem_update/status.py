@@ -9,7 +9,9 @@ against what the data determine, the same way whatever the method:
     shape), the whitened misfit chi2 is at or below its critical value (the 99.9 % quantile of
     chi-square with n_obs - k degrees of freedom, k the changed parameters); without them, the paired
     frequency and shape residuals fell to ``FLOOR`` (1e-6) of the start (noise-free data fitted to
-    their floor). And the changed parameters are identifiable (:mod:`skfem_update.identifiability`).
+    their floor), or to what the data's own rounding leaves (:func:`rounding_floor`: data read from a
+    file that keeps 6 digits cannot be fitted closer than that). And the changed parameters are
+    identifiable (:mod:`skfem_update.identifiability`).
 ``not_identifiable``
     The fit reached that level but the data do not determine the answer: the Jacobian over the
     changed parameters has a direction the data cannot see, or a selected parameter cannot be told
@@ -120,8 +122,42 @@ def fit_level(res: UpdateResult, identifiability: dict | None = None) -> dict:
                     reached=False)
     n0 = float(np.linalg.norm(np.nan_to_num(r0)))
     n1 = float(np.linalg.norm(r1))
-    thr = max(FLOOR * n0, ROUNDOFF)
+    thr = max(FLOOR * n0, ROUNDOFF, rounding_floor(data))
     return dict(kind="floor", before=n0, after=n1, threshold=thr, reached=bool(n1 <= thr))
+
+
+def significant_digits(values: np.ndarray, sample: int = 2000) -> int:
+    """The significant digits the nonzero ``values`` are written to: the least d for which every one
+    equals itself rounded to d digits (17: full double precision). At most ``sample`` values (evenly
+    spaced) are looked at; a file's format gives all its numbers the same digits.
+
+    >>> significant_digits(np.array([0.123457, -4.56789e-3, 2.0]))
+    6
+    >>> significant_digits(np.array([1 / 3]))
+    17
+    """
+    v = np.abs(np.asarray(values, dtype=float).ravel())
+    v = v[(v > 0) & np.isfinite(v)]
+    v = v[::max(1, v.size // sample)]
+    for d in range(1, 16):
+        if v.size and all(float(f"{x:.{d - 1}e}") == x for x in v):
+            return d
+    return 17
+
+
+def rounding_floor(data) -> float:
+    """The norm of the paired residuals (:func:`_paired_residual`) that the data's own rounding can
+    leave at the truth: data read from files that keep few digits (a UFF dataset 55 keeps 6, E13.5)
+    cannot be fitted closer than that, however exact the model. Each relative frequency error and
+    relative shape residual is at most half a unit of the last digit, 0.5 * 10**(1 - d). Values
+    written to fewer than 3 digits (shapes typed as 0 / 1 / -1) or to 13 and more (doubles) are
+    taken as exact: 0."""
+    flex = data.frequencies_hz > 0
+    q2 = 0.0
+    for x in (data.frequencies_hz[flex], data.shapes[:, flex]):
+        d = significant_digits(x)
+        q2 += (0.5 * 10.0 ** (1 - d)) ** 2 if 3 <= d <= 12 else 0.0
+    return float(np.sqrt(np.count_nonzero(flex) * q2))
 
 
 def _worse(res: UpdateResult, obj0: float, obj1: float) -> str:
@@ -167,8 +203,10 @@ def _remaining(res: UpdateResult, level: dict) -> str:
     if level["kind"] == "chi2":
         return s + f"; chi2 {level['before']:.4g} -> {level['after']:.4g} (critical {level['threshold']:.4g})"
     if np.isfinite(level["after"]) and level["before"] > 0:
+        floor = (f"noise-free floor {FLOOR:g}" if level["threshold"] <= max(FLOOR * level["before"], ROUNDOFF)
+                 else f"floor {level['threshold'] / level['before']:.2g}: the data's own rounding (digits written)")
         return s + (f"; paired residuals at {level['after'] / level['before']:.2g} of the start "
-                    f"(noise-free floor {FLOOR:g}; no standard deviations given)")
+                    f"({floor}; no standard deviations given)")
     return s
 
 

@@ -248,7 +248,9 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.n
     ``point`` (the final :class:`~skfem_update.objective.Point`), ``x``, ``cost``, ``J`` (last
     Jacobian), ``cols``, ``converged``, ``message``. ``jacobian``: the Jacobian at ``start`` for
     ``cols`` when the caller has it already (the first iteration then takes no new one). ``expired``:
-    a callable, True when the caller's time budget is spent (the loop stops with "time limit")."""
+    a callable, True when the caller's time budget is spent (the loop stops with "time limit"). A point
+    at which the Jacobian cannot be computed (:class:`numpy.linalg.LinAlgError`) ends the loop there,
+    not converged, with the reason in ``message`` and ``J`` None."""
     p = start if start is not None else obj.at(x)
     mu, J = 1e-3, None
     converged, message = False, f"max_iter={max_iter} reached"
@@ -259,8 +261,12 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.n
             message = "time limit reached"
             break
         t0 = time.perf_counter()
-        J = np.asarray(jacobian) if it == 1 and jacobian is not None and start is not None else \
-            np.asarray(obj.jacobian_at(p, cols))
+        try:
+            J = np.asarray(jacobian) if it == 1 and jacobian is not None and start is not None else \
+                np.asarray(obj.jacobian_at(p, cols))
+        except np.linalg.LinAlgError as e:       # e.g. a mode of the iterate repeated by one not computed
+            J, message = None, f"stopped: no Jacobian at the current point ({e})"
+            break
         t1 = time.perf_counter()
         pn, k = _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials)
         accepted = pn is not None

@@ -217,6 +217,25 @@ def _rows_by_dof_map(path, order, pad, zero, dof_map, drop):
     return labels, keep, skipped, node_map
 
 
+#: length units a file and a model may be in: m, mm, cm, in, ft (factors between any two are tried)
+_UNITS = {"m": 1.0, "mm": 1e-3, "cm": 1e-2, "in": 0.0254, "ft": 0.3048}
+
+
+def _scale_hint(order, coords, P3, tol, length_scale) -> str:
+    """A hint when every UFF node matches a model node after another length scale (a unit mismatch)."""
+    X = np.array([coords[lab] for lab in dict.fromkeys(lab for lab, _ in order) if lab in coords], dtype=float)
+    for a, fa in _UNITS.items():
+        for b, fb in _UNITS.items():
+            scale = fa / fb
+            if a == b or np.isclose(scale, length_scale):
+                continue
+            d = np.linalg.norm(P3[None, :, :] - X[:, None, :] * scale, axis=2).min(axis=1)
+            if X.size and np.all(d <= tol):
+                return (f"; every node matches with length_scale={scale:.6g} instead: the file's length unit differs "
+                        f"from the model's (e.g. {a} in the file, {b} in the model)")
+    return ""
+
+
 def _match_nodes(path, order, coords, model, tol, length_scale):
     """UFF node label -> model node, by coordinates."""
     if model.points is None:
@@ -235,7 +254,7 @@ def _match_nodes(path, order, coords, model, tol, length_scale):
         if d[m] > tol:
             raise DataFileError(path, f"UFF node {lab}", f"at {tuple(np.round(x, 12).tolist())} (after length_scale "
                                 f"{length_scale}) matches no model node within tol={tol}; nearest is model node {m} "
-                                f"at distance {d[m]:.6g}")
+                                f"at distance {d[m]:.6g}" + _scale_hint(order, coords, P3, tol, length_scale))
         if m in taken:
             raise DataFileError(path, f"UFF nodes {taken[m]} and {lab}", f"both match model node {m} within tol={tol}")
         taken[m] = lab
