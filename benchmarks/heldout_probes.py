@@ -729,6 +729,114 @@ def cli_cases(seed):
     return rows
 
 
+# --------------------------------------------------------------------------- discover
+def equivalent(effect):
+    """A joint at a node of a chain (two members) is the same structure whichever member the spring is
+    put on: (node, e) and (node, e - 1) are one effect; named here by the node."""
+    kind, loc = effect
+    return (kind, (loc[0], "either member")) if kind == "joint_flexibility" and CHAIN_JOINTS else effect
+
+
+#: the discover probe's joints are on cantilevers (each interior node joins members node - 1 and node)
+CHAIN_JOINTS = True
+
+
+def _discover_case(label, model, truth, dofs, modes, expect, noise, seed):
+    """One discover run: right when the effects found are ``expect`` [(kind, location), ...] (in any
+    order; [] = no missing effect); honest when not right and the status says the data cannot tell."""
+    t = time.process_time()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data = su.ModalData.from_model(truth, modes=modes, dofs=dofs, **noisy(noise, seed, 0.002))
+            rep = su.discover(model, data)
+        got = [(e.kind, tuple(e.location)) for e in rep.effects]
+        ok = sorted(map(equivalent, got), key=str) == sorted(map(equivalent, expect), key=str)
+        v = "right" if ok else "honest" if rep.status in HONEST else "wrong"
+        say = f"{rep.status:16s} {v:6s} found {got}"
+    except ValueError as e:
+        v, say = "honest", f"ValueError {str(e)[:200]}"
+    except Exception as e:  # noqa: BLE001
+        v, say = "wrong", f"CRASH {type(e).__name__} {str(e)[:200]}"
+    dt = time.process_time() - t
+    print(f"{label} noise {noise}: {say} (truth {expect}) {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def _beam_effects(rng):
+    """A 3-span continuous beam and five hidden-effect truths: mass, support spring, E, none, two."""
+    X, m, fixed, sup = continuous_beam(rng, rng.choice([3.0, 4.0, 5.0, 6.0], 3))
+    beam = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=fixed)
+    inner = [i for i in range(1, len(X) - 1) if i not in sup]
+    node, s, e = int(rng.choice(inner)), int(sup[int(rng.integers(1, 3))]), int(rng.integers(len(m)))
+    span_mass = RHO * A0 * float(X[-1, 0]) / 3
+    mass = beam.with_group(mass_group("a", [[beam.full_dof(node, "ux"), beam.full_dof(node, "uy")]],
+                                      [0.3 * span_mass]))
+    k = 48 * E0 * I0 / float(X[-1, 0] / 3) ** 3 * rng.uniform(0.5, 3.0)
+    spring = beam.with_released([(s, "uy")]).with_group(spring_group("s", [beam.full_dof(s, "uy")], k=k))
+    E = np.full(len(m), E0)
+    E[e] *= 0.5
+    soft = su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)
+    e2 = int(rng.choice([j for j in range(len(m)) if node not in m[j]]))
+    E2 = np.full(len(m), E0)
+    E2[e2] *= 0.4
+    two = su.frame2d(X, m, E=E2, A=A0, I=I0, rho=RHO, fixed=fixed).with_group(mass.groups[-1])
+    cases = [("added mass", mass, [("added_mass", (node,))]),
+             ("support spring", spring, [("support_spring", (s, "uy"))]), ("member E x 0.5", soft, [("stiffness_change", (e,))]), ("nothing", beam, []),
+             ("mass + member E x 0.4", two, [("added_mass", (node,)), ("stiffness_change", (e2,))])]
+    return beam, cases
+
+
+def _cantilever_effects(rng):
+    """A cantilever with a tip mass: base rotational spring, a semi-rigid joint, nothing."""
+    ne = int(rng.integers(6, 10))
+    X = np.c_[np.zeros(ne + 1), np.linspace(0, 4.0, ne + 1)]
+    m = np.c_[np.arange(ne), np.arange(1, ne + 1)]
+    b = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=[0])
+    model = b.with_group(mass_group("tip", [[b.full_dof(ne, "ux"), b.full_dof(ne, "uy")]], [RHO * A0 * 4.0]))
+    kb = E0 * I0 / 4.0 * rng.uniform(2.0, 20.0)
+    base = model.with_released([(0, "rz")]).with_group(spring_group("s", [model.full_dof(0, "rz")], k=kb))
+    j = int(rng.integers(2, ne - 1))
+    joint = with_joint_release(model, j, j, k=4 * E0 * I0 / (4.0 / ne) * rng.uniform(0.05, 0.5))
+    cases = [("base rotational spring", base, [("support_spring", (0, "rz"))]),
+             ("semi-rigid joint", joint, [("joint_flexibility", (j, j))]), ("nothing", model, [])]
+    return model, cases
+
+
+def _building_effects(rng):
+    """A 12-storey shear building from matrices: an added floor mass, one storey softer, nothing."""
+    n = 12
+    k = 2e8 * np.linspace(1.0, 0.5, n)
+    names = [f"story{j + 1}" for j in range(n)]
+    mk = lambda f, M: su.ParametricModel.from_matrices(chain_parts(n, k * f), mass=sp.diags(M), names=names)  # noqa: E731
+    M = np.full(n, 2.5e5)
+    model = mk(np.ones(n), M)
+    j, s = int(rng.integers(1, n)), int(rng.integers(n))
+    Mj = M.copy()
+    Mj[j] *= 1.5
+    f = np.ones(n)
+    f[s] = 0.6
+    return model, [("floor mass x 1.5", mk(np.ones(n), Mj), [("added_mass", (j,))]),
+                   ("storey k x 0.6", mk(f, M), [("stiffness_change", (s,))]), ("nothing", model, [])]
+
+
+def discover_probes(seed):
+    rows = []
+    for s in range(seed, seed + 2):
+        rng = np.random.default_rng(s)
+        for what, build, nsens in (("beam", _beam_effects, 10), ("cantilever", _cantilever_effects, 8),
+                                   ("building", _building_effects, 6)):
+            model, cases = build(rng)
+            dofs = su.place_sensors(model, nsens, modes=range(6))
+            for name, truth, expect in cases:
+                modes = seen_modes(truth, dofs, 6)
+                for noise in (0, 1):
+                    rows.append(_discover_case(f"discover seed {s} {what}: {name}", model, truth, dofs, modes,
+                                               expect, noise, s))
+    tally3("discover on beams, cantilevers with tip mass, shear buildings (matrices)", rows)
+    return rows
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joints"
     s = int(sys.argv[2]) if len(sys.argv) > 2 else 0
@@ -736,4 +844,5 @@ if __name__ == "__main__":
      "truss-mass": lambda: two_member("truss", s), "space-frame": lambda: space_frame_cases(s),
      "shear": lambda: shear_building(s), "beam": lambda: beams(s), "tip-mass": lambda: tip_mass(s),
      "stiff-soft": lambda: stiff_soft(s), "space-truss": lambda: space_trusses(s),
-     "substructures": lambda: substructures(s), "files": lambda: files(s)}[what]()
+     "substructures": lambda: substructures(s), "files": lambda: files(s),
+     "discover": lambda: discover_probes(s)}[what]()
