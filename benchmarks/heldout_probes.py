@@ -782,7 +782,8 @@ def _beam_effects(rng):
     E2[e2] *= 0.4
     two = su.frame2d(X, m, E=E2, A=A0, I=I0, rho=RHO, fixed=fixed).with_group(mass.groups[-1])
     cases = [("added mass", mass, [("added_mass", (node,))]),
-             ("support spring", spring, [("support_spring", (s, "uy"))]), ("member E x 0.5", soft, [("stiffness_change", (e,))]), ("nothing", beam, []),
+             ("support spring", spring, [("support_spring", (s, "uy"))]),
+             ("member E x 0.5", soft, [("stiffness_change", (e,))]), ("nothing", beam, []),
              ("mass + member E x 0.4", two, [("added_mass", (node,)), ("stiffness_change", (e2,))])]
     return beam, cases
 
