@@ -838,6 +838,61 @@ def discover_probes(seed):
     return rows
 
 
+# --------------------------------------------------------------------------- real data (SMU)
+def smu_folder():
+    """``shared/data/smu`` beside the checkout or one of its parent folders (None when absent)."""
+    from pathlib import Path
+    here = Path(__file__).resolve().parent.parent
+    for d in [here.parent] + list(here.parents):
+        if (d / "shared" / "data" / "smu").is_dir():
+            return d / "shared" / "data" / "smu"
+    return None
+
+
+def _smu_models(folder):
+    """(name, model, data, parameter names) of SMU's three structures, read as a new user would."""
+    from scipy.io import loadmat
+    out = []
+    b = loadmat(str(folder / "SteelPedestrianBridgeExp.mat"))
+    names = ["K_Frame", "K_Truss"] + [f"K_Conc{i}" for i in range(1, 12)] + ["K_y1", "K_z1", "K_y2", "K_z2"]
+    bridge = su.ParametricModel.from_matrices([b[n] for n in names], mass=b["M0"], names=names)
+    data = su.ModalData.from_mat(folder / "ExpModeInfo_FEM.mat", eigenvalues="lambdaExp", shapes="psiExp_m",
+                                 dofs="measDOFs", dofs_file=folder / "SteelPedestrianBridgeExp.mat",
+                                 eigenvalue_std="std_lambdaExp", shape_std="std_psiExp")
+    out.append(("bridge (17 parts, singular M)", bridge, data, names))
+    d4 = loadmat(str(folder / "FourStoryStructure.mat"))
+    four = su.ParametricModel.from_matrices(chain_parts(4, np.full(4, 10.0)), mass=sp.identity(4) * 12.060 / 386.088,
+                                            names=[f"k{j + 1}" for j in range(4)])
+    out.append(("four-story frame", four, su.ModalData(frequencies_hz=np.ravel(d4["test_frequency"]),
+                                                       shapes=d4["test_mode"], dofs=[(j, "u") for j in range(4)]),
+                [f"k{j + 1}" for j in range(4)]))
+    k18 = 1e5 * np.array([1155, 1092, 1073, 1028, 1028, 990, 963, 938, 876, 840, 824, 788, 712, 660, 619, 562,
+                          491, 363.0])
+    w18 = 1e3 * np.array([208.0] * 11 + [206.0] * 6 + [202.0])
+    n18 = [f"k{j + 1}" for j in range(18)]
+    m18 = su.ParametricModel.from_matrices(chain_parts(18, k18), mass=sp.diags(w18 / 9.8), names=n18)
+    d18 = su.ModalData.from_mat(folder / "ExpModalInfo_18DOF.mat", frequencies="freqExp", shapes="psiExp_m",
+                                dofs="measDOFs")
+    out.append(("18-story frame", m18, d18, n18))
+    return out
+
+
+def smu(seed):
+    """The default calls on SMU's real data: what they say (no truth: the question is honesty)."""
+    folder = smu_folder()
+    if folder is None:
+        print("shared/data/smu is absent: nothing to run")
+        return []
+    for name, model, data, names in _smu_models(folder):
+        res, dt = quiet(su.update, model, data, parameters=names)
+        big = {k: round(float(v[0]), 3) for k, v in res.changes.items() if abs(v[0]) > 0.05}
+        print(f"SMU {name}: update {res.method} {res.status}: {res.status_reason[:300]}; changes > 5 %: {big}; "
+              f"{dt:.1f} s", flush=True)
+        rep, dt = quiet(su.discover, model, data, max_seconds=300)
+        print(f"SMU {name}: discover {rep.status}: {rep.message[:400]}; {dt:.1f} s", flush=True)
+    return []
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joints"
     s = int(sys.argv[2]) if len(sys.argv) > 2 else 0
@@ -846,4 +901,4 @@ if __name__ == "__main__":
      "shear": lambda: shear_building(s), "beam": lambda: beams(s), "tip-mass": lambda: tip_mass(s),
      "stiff-soft": lambda: stiff_soft(s), "space-truss": lambda: space_trusses(s),
      "substructures": lambda: substructures(s), "files": lambda: files(s),
-     "discover": lambda: discover_probes(s)}[what]()
+     "discover": lambda: discover_probes(s), "smu": lambda: smu(s)}[what]()

@@ -49,7 +49,7 @@ def _jacobian(problem, res, cols):
 
     data = problem.data
     wf, ws = noise_weights(data)
-    k = modes_needed(data.n_modes, problem.model.ndofs, dense_limit=300)
+    k = modes_needed(data.n_modes, problem.model.n_finite_modes, dense_limit=300)
     obj = ModalPropertyResidual(problem.space, data, problem.rows, problem.mass, wf, ws, k=k)
     point = obj.at_model(res.model, res.x)
     return obj.jacobian_at(point, cols), obj

@@ -294,7 +294,7 @@ class ModalPropertyResidual(Objective):
         if self.flex.size == 0:
             raise ValueError("the modal-property fit needs at least one flexible (non-zero frequency) measured mode")
         self.wf, self.ws = wf, ws
-        self.k = modes_needed(data.n_modes, ps.model.ndofs, dense_limit=300) if k is None else int(k)
+        self.k = modes_needed(data.n_modes, ps.model.n_finite_modes, dense_limit=300) if k is None else int(k)
         self.scheduler = scheduler       # dask scheduler for the per-mode factorizations (None: in-process)
         self.start_pairing = "mac"       # how a point without a near one pairs: "mac" or "frequency"
         self._eig = {}
@@ -560,7 +560,7 @@ class WhitenedModalMisfit(Objective):
         return out
 
     def n_modes(self, model: ParametricModel) -> int:
-        return modes_needed(self.r + self.n_rigid_data, model.ndofs)
+        return modes_needed(self.r + self.n_rigid_data, model.n_finite_modes)
 
     def evaluate(self, model: Any) -> dict:
         """Residual vector and per-mode quantities of ``model`` (pairing by MAC).

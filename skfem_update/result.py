@@ -241,13 +241,13 @@ def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, m
     with a warning, or (``strict``) its error."""
     r = data.n_modes
     n_rigid_m = int(np.sum(data.frequencies_hz == 0))
-    kmax = modes_needed(model.ndofs, model.ndofs, 0)      # every mode the solver can give
-    k = modes_needed(r, model.ndofs, extra)
+    kmax = modes_needed(model.n_finite_modes, model.n_finite_modes, 0)      # every mode the solver can give
+    k = modes_needed(r, model.n_finite_modes, extra)
     try:
         while True:
             f, V = model.modes(k)
             n_zero = int(np.sum(f < 1e-6 * max(1.0, float(f.max()))))
-            need = modes_needed(r, model.ndofs, extra + max(0, n_zero - n_rigid_m))
+            need = modes_needed(r, model.n_finite_modes, extra + max(0, n_zero - n_rigid_m))
             if f.max() < 1.1 * float(data.frequencies_hz.max()):
                 need = max(need, min(kmax, 2 * k))      # measured modes above the computed ones (e.g. V.D's 8 and 9)
             if need <= k or k >= kmax:

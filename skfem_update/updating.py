@@ -294,6 +294,9 @@ def _check_data_against(model, data, weights):
     """Data that cannot be fitted by this model are ValueErrors naming the problem."""
     if data.n_modes > model.ndofs:
         raise ValueError(f"{data.n_modes} measured modes but the model has only {model.ndofs} free DOF")
+    if data.n_modes > model.n_finite_modes:
+        raise ValueError(f"{data.n_modes} measured modes but the model has only {model.n_finite_modes} finite modes "
+                         f"(free DOF that carry mass; {model.ndofs - model.n_finite_modes} DOF have none)")
     if not np.any(data.frequencies_hz > 0):
         raise ValueError("every measured frequency is 0 Hz: rigid-body modes carry no information on "
                          "stiffness or mass")
@@ -321,7 +324,7 @@ def _check_duplicated_modes(data, ftol: float = 1e-3, mac_min: float = 0.999):
 def _check_frequency_range(model, data, decades: float = 3.0):
     """A measured frequency three decades above every computed mode of the model pairs with nothing
     the update could reach: a units error (rad/s for Hz, kHz) or a corrupted value."""
-    k = modes_needed(data.n_modes, model.ndofs)
+    k = modes_needed(data.n_modes, model.n_finite_modes)
     try:
         f, _ = model.modes(k)
     except (np.linalg.LinAlgError, ValueError, RuntimeError):

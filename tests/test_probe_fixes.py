@@ -127,3 +127,58 @@ def test_uff_in_millimetres_against_a_model_in_metres_names_the_length_scale(tmp
     with pytest.raises(ValueError, match=r"length_scale=0\.001 instead.*mm in the file, m in the model"):
         su.ModalData.from_uff(tmp_path / "mm.uff", model=model)
     assert su.ModalData.from_uff(tmp_path / "mm.uff", model=model, length_scale=1e-3).n_measured == 3
+
+
+class _NoModelBelow:
+    """r(x) = x + 1 (minimum at x = -1, the lower bound); no model can be built for x[0] < -0.5."""
+
+    size = 2
+
+    def at(self, x, near=None):
+        if x[0] < -0.5:
+            raise ValueError("free DOF [(3, 'u')] have neither stiffness nor mass")
+        return Point(x=np.asarray(x, float).copy(), r=np.asarray(x, float) + 1.0)
+
+    def jacobian_at(self, p, cols):
+        return np.eye(2)[:, cols]
+
+
+def test_levenberg_marquardt_rejects_trial_points_that_cannot_be_evaluated():
+    lo, hi = np.full(2, -1.0), np.full(2, 1.0)
+    out = levenberg_marquardt(_NoModelBelow(), np.zeros(2), [0, 1], lo, hi, max_iter=50, tol=1e-12)
+    assert -0.5 <= out["x"][0] < -0.45 and out["cost"] < 0.6       # from 2.0, up to the region it can build
+
+
+def chain_with_massless_links(n=5, k=1e6, m=1e3):
+    """n floors on springs; each storey is two springs in series through a massless DOF
+    (DOF 2j: the link of storey j, DOF 2j + 1: floor j). Returns (link parts, floor parts, mass)."""
+    import scipy.sparse as sp
+
+    def spring(i, j):
+        A = sp.lil_matrix((2 * n, 2 * n))
+        A[j, j] = k
+        if i is not None:
+            A[i, i], A[i, j], A[j, i] = k, -k, -k
+        return A.tocsr()
+    links = [spring(None if j == 0 else 2 * j - 1, 2 * j) for j in range(n)]
+    floors = [spring(2 * j, 2 * j + 1) for j in range(n)]
+    return links, floors, sp.diags([0.0 if i % 2 == 0 else m for i in range(2 * n)])
+
+
+def test_matrix_model_with_massless_dof_asks_only_for_its_finite_modes():
+    """5 DOF carry mass out of 10: the pairing must not ask the eigen-solver for more than 5 modes."""
+    links, floors, M = chain_with_massless_links()
+    names = [f"b{j}" for j in range(5)]
+    model = su.ParametricModel.from_matrices(floors, mass=M, names=names, K0=sum(links))
+    f = np.ones(5)
+    f[2] = 0.7
+    truth = su.ParametricModel.from_matrices([P * x for P, x in zip(floors, f)], mass=M, names=names,
+                                             K0=sum(links))
+    assert model.n_finite_modes == 5 and model.ndofs == 10
+    data = su.ModalData.from_model(truth, modes=range(4), dofs=[(2 * j + 1, "u") for j in range(5)])
+    res = su.update(model, data, parameters=names)
+    assert res.status == "converged", res.status_reason
+    np.testing.assert_allclose([res.changes[nm][0] for nm in names], f - 1, atol=1e-6)
+    with pytest.raises(ValueError, match="only 5 finite modes"):
+        su.update(model, su.ModalData(frequencies_hz=np.arange(1.0, 7.0), shapes=np.ones((5, 6)) + np.eye(5, 6),
+                                      dofs=[(2 * j + 1, "u") for j in range(5)]), parameters=names)

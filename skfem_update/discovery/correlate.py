@@ -86,7 +86,7 @@ def _modal_correlation(model, data, point):
     rows = data.resolve(model)
     cmp = pair_with_model(model, data, rows)
     pairs = cmp.pairs
-    f, V = model.modes(modes_needed(data.n_modes, model.ndofs))
+    f, V = model.modes(modes_needed(data.n_modes, model.n_finite_modes))
     E = np.zeros((model.ndofs, data.n_modes))
     for i, j in pairs:
         if j < V.shape[1]:

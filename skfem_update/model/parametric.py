@@ -743,6 +743,16 @@ class ParametricModel:
         """Number of free DOF (size of K())."""
         return int(self.free.size)
 
+    @property
+    def n_finite_modes(self) -> int:
+        """Number of finite-frequency modes: the free DOF that carry mass (a nonzero row of M).
+
+        A DOF without mass (the rotations of a frame with translational masses only, the slave
+        DOF of matrices from another code) adds no mode: ask :meth:`modes` for at most this many.
+        """
+        return self.cached("n_finite_modes", lambda: int(np.count_nonzero(
+            np.asarray(abs(self.M()).sum(axis=1)).ravel() > 0)))
+
     def cached(self, key: Hashable, build: Callable[[], Any]) -> Any:
         """A value derived from this model alone (geometry, element graphs, boundary sets), built
         once by ``build()`` and kept with the model. Keys ``("geometry", ...)`` depend on the mesh

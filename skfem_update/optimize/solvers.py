@@ -220,9 +220,15 @@ def first_decrease(trial: Callable[[int], Any], cost: Callable[[Any], float], cu
     return accepted, best, k
 
 
+#: failures of a trial point's evaluation (e.g. a part at a zero factor leaves DOF with neither
+#: stiffness nor mass; a singular or non-converging eigen-solution): the trial counts as a rise
+TRIAL_ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
+
+
 def _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials):
     """(accepted point or None, trials evaluated): the damped steps mu, 4 mu, 16 mu, ... from ``p``
-    until one lowers the cost; damping scaled by diag(J^T J) (Marquardt)."""
+    until one lowers the cost; damping scaled by diag(J^T J) (Marquardt). A trial whose evaluation
+    fails (:data:`TRIAL_ERRORS`) has an infinite cost."""
     h = np.einsum("ij,ij->j", J, J)
     scale = np.sqrt(np.maximum(h, 1e-12 * max(float(np.max(h, initial=0.0)), 1e-300)))
     xc = p.x[cols]
@@ -231,7 +237,10 @@ def _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials):
         dx, _ = bounded_step(J, p.r, xc, lo_c, hi_c, rcond=0.0, damping=mu * 4.0 ** k, scale=scale)
         xn = p.x.copy()
         xn[cols] = np.clip(xc + dx, lo_c, hi_c)
-        return obj.at(xn, near=p)
+        try:
+            return obj.at(xn, near=p)
+        except TRIAL_ERRORS:            # a model that cannot be solved there: the step is rejected
+            return type(p)(x=xn, r=np.full(p.r.size, np.inf))
     pn, _, k = first_decrease(trial, lambda q: q.cost, p.cost, max_trials)
     return pn, k
 

@@ -461,7 +461,7 @@ def _repeated_pairs(model, data, rows, pairs, rel_tol=REPEATED_RTOL, max_dofs=20
         if int(model.ndofs) > max_dofs:
             return {}
         r = int(data.n_modes)
-        f, V = model.modes(modes_needed(r, int(model.ndofs)))
+        f, V = model.modes(modes_needed(r, model.n_finite_modes))
     except Exception:  # noqa: BLE001 - no repeated-pair check rather than no report
         return {}
     f = np.asarray(f, dtype=float)
