@@ -210,8 +210,10 @@ HONEST = ("not_identifiable", "stalled", "max_iter", "time_limit")
 def verdict(res, truth, noise, truth_model=None, other_tol=0.05):
     """'right' / 'honest' / 'noise' / 'wrong' of an UpdateResult against {name: truth relative changes}.
 
-    'noise': noisy data, status converged, not right, but the result's BIC (whitened chi2 + k ln n_obs,
-    k the changed parameters) is no worse than the truth model's: the data cannot prefer the truth."""
+    'noise': noisy data, status converged, not right, but either the result's stated standard deviations
+    (``res.covariance``) cover the truth within 3 sigma in every parameter, or its BIC (whitened chi2 +
+    2 k ln n_obs, k the changed parameters, each a value and a location as in the selections' own
+    BIC) is no worse than the truth model's: the data cannot prefer the truth."""
     tol = 1e-3 if not noise else 0.12
     ok = True
     for name, t in truth.items():
@@ -227,12 +229,20 @@ def verdict(res, truth, noise, truth_model=None, other_tol=0.05):
         return "right"
     if res.status in HONEST:
         return "honest"
+    cov = getattr(res, "covariance", None)
+    if noise and res.status == "converged" and cov is not None:
+        c = np.concatenate([np.asarray(v, float).ravel() for v in res.changes.values()])
+        t = np.concatenate([np.asarray(truth.get(k, np.zeros(np.size(v))), float).ravel()
+                            for k, v in res.changes.items()])
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        if sd.size == c.size and np.all(np.abs(c - t) <= 3 * sd + 1e-6):
+            return "noise"
     if noise and truth_model is not None and res.status == "converged":
         from skfem_update.objective import WhitenedModalMisfit
         mis = WhitenedModalMisfit(res.data, 1e-3, 1e-2)
         k_res = sum(int(np.count_nonzero(np.abs(np.asarray(c, float)) > 1e-9)) for c in res.changes.values())
         k_truth = sum(int(np.count_nonzero(np.asarray(t, float))) for t in truth.values())
-        if mis(res.model) + k_res * np.log(mis.n_obs) <= mis(truth_model) + k_truth * np.log(mis.n_obs):
+        if mis(res.model) + 2 * k_res * np.log(mis.n_obs) <= mis(truth_model) + 2 * k_truth * np.log(mis.n_obs):
             return "noise"
     return "wrong"
 
