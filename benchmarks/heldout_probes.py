@@ -903,6 +903,28 @@ def smu(seed):
     return []
 
 
+def repeats(seed):
+    """The same case twice in one process (warm caches, advanced random states): the same result?"""
+    rows = []
+    for name, fn, extra in (("shear building", _shear, ()), ("continuous beam", _beam, ()),
+                            ("space truss", _space_truss, ()), ("substructures + mass", _substructures, (True,)),
+                            ("stiff+soft portal", _stiff_soft, ())):
+        for noise in (0, 1):
+            t = time.process_time()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                a, b = fn(seed, noise, *extra)[0], fn(seed, noise, *extra)[0]
+            diff = max(float(np.max(np.abs(np.asarray(a.changes[k], float) - np.asarray(b.changes[k], float))))
+                       for k in a.changes)
+            same = a.status == b.status and diff <= 1e-10
+            dt = time.process_time() - t
+            rows.append(("right" if same else "wrong", dt))
+            print(f"repeat {name} seed {seed} noise {noise}: {a.status} / {b.status}, largest difference {diff:.2g}: "
+                  f"{'same' if same else 'DIFFERENT'} {dt:.1f} s", flush=True)
+    tally3("the same case twice", rows)
+    return rows
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joints"
     s = int(sys.argv[2]) if len(sys.argv) > 2 else 0
@@ -911,4 +933,5 @@ if __name__ == "__main__":
      "shear": lambda: shear_building(s), "beam": lambda: beams(s), "tip-mass": lambda: tip_mass(s),
      "stiff-soft": lambda: stiff_soft(s), "space-truss": lambda: space_trusses(s),
      "substructures": lambda: substructures(s), "files": lambda: files(s),
-     "discover": lambda: discover_probes(s), "smu": lambda: smu(s)}[what]()
+     "discover": lambda: discover_probes(s), "smu": lambda: smu(s),
+     "repeat": lambda: repeats(s)}[what]()
