@@ -318,13 +318,16 @@ def shear_building(seed):
 
 def seen_modes(truth, dofs, k, upto=24):
     """The k lowest modes of ``truth`` that move at the sensors (a transverse test does not see axial modes)."""
+    from skfem_update.data.modal import InvisibleModeWarning
     out = []
     for j in range(upto):
-        try:
-            su.ModalData.from_model(truth, [j], dofs)
-            out.append(j)
-        except ValueError:
-            pass
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", InvisibleModeWarning)
+            try:
+                su.ModalData.from_model(truth, [j], dofs)
+                out.append(j)
+            except InvisibleModeWarning:
+                pass
         if len(out) == k:
             break
     return out

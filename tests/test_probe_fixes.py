@@ -1,17 +1,20 @@
 """What the held-out probes on skeletal models, matrices and files found (benchmarks/heldout_probes.py).
 
-* Modes that do not move at the sensors (the axial modes of a beam measured transversally) are a
-  ValueError of ``ModalData.from_model`` naming them, not round-off "shapes" the updaters chase.
+* Modes that do not move at the sensors (the axial modes of a beam measured transversally): a warning
+  of ``ModalData.from_model`` names them (their "shapes" are round-off that the updaters chase).
 * Levenberg-Marquardt stops, not converged, at an iterate where no Jacobian can be computed.
 * Data read from files that keep 6 digits (UFF dataset 55) are fitted to their own rounding:
   "converged", not "stalled", when the answer is exact.
 * UFF coordinates in another length unit than the model's: the error names the length_scale.
 """
+import warnings
+
 import numpy as np
 import pytest
 
 import skfem_update as su
 from skfem_update.data.io import write_uff
+from skfem_update.data.modal import InvisibleModeWarning
 from skfem_update.objective import Point
 from skfem_update.optimize.solvers import levenberg_marquardt
 from skfem_update.status import rounding_floor, significant_digits
@@ -30,7 +33,7 @@ def continuous_beam(spans=(5.0, 3.0, 4.0), per_span=4):
     return X, m, [(0, "ux")] + [(s, "uy") for s in sup], sup
 
 
-def test_from_model_names_the_modes_the_sensors_cannot_see():
+def test_from_model_warns_about_the_modes_the_sensors_cannot_see():
     X, m, fixed, sup = continuous_beam()
     truth = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=fixed)
     dofs = [(i, "uy") for i in range(len(X)) if i not in sup]
@@ -38,10 +41,12 @@ def test_from_model_names_the_modes_the_sensors_cannot_see():
     rows = [truth.dof(n, d) for n, d in dofs]
     axial = [j for j in range(8) if np.max(np.abs(V[rows, j])) < 1e-8 * np.max(np.abs(V[:, j]))]
     assert len(axial) == 1                             # the first axial mode is among the lowest eight
-    with pytest.raises(ValueError, match=rf"do not move at the sensors: mode {axial[0] + 1} \("):
+    with pytest.warns(InvisibleModeWarning, match=rf"do not move at the sensors: mode {axial[0] + 1} \("):
         su.ModalData.from_model(truth, modes=range(8), dofs=dofs)
     seen = [j for j in range(8) if j not in axial]
-    assert su.ModalData.from_model(truth, modes=seen, dofs=dofs).n_modes == 7
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", InvisibleModeWarning)
+        assert su.ModalData.from_model(truth, modes=seen, dofs=dofs).n_modes == 7
 
 
 def test_continuous_beam_updated_from_its_transverse_modes():
@@ -182,3 +187,22 @@ def test_matrix_model_with_massless_dof_asks_only_for_its_finite_modes():
     with pytest.raises(ValueError, match="only 5 finite modes"):
         su.update(model, su.ModalData(frequencies_hz=np.arange(1.0, 7.0), shapes=np.ones((5, 6)) + np.eye(5, 6),
                                       dofs=[(2 * j + 1, "u") for j in range(5)]), parameters=names)
+
+
+def test_discover_on_six_digit_uff_data_is_converged(tmp_path):
+    """An added mass on a continuous beam, the data through a UFF file: named, and converged."""
+    from skfem_update.model.skeletal import mass_group
+
+    X, m, fixed, sup = continuous_beam()
+    model = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=fixed)
+    truth = model.with_group(mass_group("a", [[model.full_dof(6, "ux"), model.full_dof(6, "uy")]], [150.0]))
+    dofs = [(i, "uy") for i in (1, 2, 3, 5, 6, 7, 9, 10, 11)]
+    f, V = truth.modes(8)
+    rows = [truth.dof(n, d) for n, d in dofs]
+    seen = [j for j in range(8) if np.max(np.abs(V[rows, j])) > 1e-8 * np.max(np.abs(V[:, j]))][:6]
+    write_uff(tmp_path / "d.uff", su.ModalData.from_model(truth, modes=seen, dofs=dofs), truth)
+    rep = su.discover(model, su.ModalData.from_uff(tmp_path / "d.uff"))
+    assert [(e.kind, tuple(e.location)) for e in rep.effects] == [("added_mass", (6,))]
+    assert rep.effects[0].magnitude == pytest.approx(150.0, rel=1e-3)
+    assert rep.status == "converged", rep.status_reason
+    assert "rounding" in rep.status_reason

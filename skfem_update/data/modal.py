@@ -9,6 +9,7 @@ analytical model with different support conditions can share one data set).
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
@@ -17,7 +18,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
 
-__all__ = ["ModalData", "DofLabel", "rigid_body_shapes", "register_reader"]
+__all__ = ["ModalData", "DofLabel", "InvisibleModeWarning", "rigid_body_shapes", "register_reader"]
 
 DofLabel = tuple  # (node: int, dof_name: str)
 
@@ -295,6 +296,12 @@ class ModalData:
             Relative standard deviation of Gaussian frequency noise.
         seed : int, optional
             Seed of the noise generator.
+
+        Warns
+        -----
+        InvisibleModeWarning
+            When a requested mode does not move at the sensors (its largest sensor entry is below
+            ``INVISIBLE`` of its largest DOF entry): its shapes would be round-off.
         """
         modes = [int(m) for m in modes]
         if not modes:
@@ -343,15 +350,21 @@ INVISIBLE = 1e-8
 
 
 def _check_visible(S: np.ndarray, V: np.ndarray, f: np.ndarray, modes: Sequence[int]) -> None:
-    """Modes that do not move at the sensors (e.g. axial modes of a beam measured transversally) are
-    a ValueError: their "measured" shapes would be round-off, which no updater can pair or fit."""
+    """Warn about modes that do not move at the sensors (e.g. the axial modes of a beam measured
+    transversally): their "measured" shapes are round-off, which no updater can pair or fit, and no
+    test would measure them."""
     seen = np.max(np.abs(S), axis=0) if S.size else np.zeros(V.shape[1])
     bad = np.flatnonzero(seen <= INVISIBLE * np.max(np.abs(V), axis=0))
     if bad.size:
         which = ", ".join(f"mode {modes[j] + 1} ({f[j]:.4g} Hz)" for j in bad[:6])
-        raise ValueError(f"{bad.size} requested modes do not move at the sensors: {which} (largest sensor entry "
-                         f"<= {INVISIBLE:g} of the mode's largest); no sensor can measure them: leave them out of "
-                         "modes or add sensors in the directions they move")
+        warnings.warn(f"{bad.size} requested modes do not move at the sensors: {which} (largest sensor entry "
+                      f"<= {INVISIBLE:g} of the mode's largest); their shapes are round-off that no update can fit: "
+                      "leave them out of modes or add sensors in the directions they move", InvisibleModeWarning,
+                      stacklevel=3)
+
+
+class InvisibleModeWarning(UserWarning):
+    """:meth:`ModalData.from_model` was asked for modes that do not move at the sensors."""
 
 
 def rigid_body_shapes(model: ParametricModel, dofs: Sequence[tuple[int, str]]) -> np.ndarray:

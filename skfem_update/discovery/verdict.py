@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ..status import FLOOR, STATUSES, critical_chi2
+from ..status import FLOOR, STATUSES, critical_chi2, significant_digits
 from .naming import short
 
 if TYPE_CHECKING:
@@ -26,9 +26,22 @@ if TYPE_CHECKING:
 __all__ = ["status", "share", "top_nodes", "above", "effect_words", "tie_words", "FLOOR"]
 
 
+def _floor(cx) -> float:
+    """The whitened residual of noise-free data at their floor: ``FLOOR`` of the start, or what the
+    data's own rounding leaves when they are written to few digits (a UFF file keeps 6): half a unit
+    of the last digit of every relative frequency and shape entry, whitened by the assumed noise."""
+    data = cx.data
+    flex = data.frequencies_hz > 0
+    q = [0.5 * 10.0 ** (1 - d) if 3 <= d <= 12 else 0.0
+         for d in (significant_digits(data.frequencies_hz[flex]), significant_digits(data.shapes[:, flex]))]
+    rounding = np.sqrt(np.count_nonzero(flex) * (q[0] / cx.ftol) ** 2
+                       + data.shapes[:, flex].size * (q[1] / cx.stol) ** 2)
+    return max(FLOOR * max(np.sqrt(cx.chi0), np.sqrt(cx.n_obs)), float(rounding))
+
+
 def _at_floor(cx, chi):
-    """Noise-free data fitted to their floor: the whitened residual at ``FLOOR`` of the start."""
-    return np.sqrt(max(chi, 0.0)) <= FLOOR * max(np.sqrt(cx.chi0), np.sqrt(cx.n_obs))
+    """Noise-free data fitted to their floor (:func:`_floor`)."""
+    return np.sqrt(max(chi, 0.0)) <= _floor(cx)
 
 
 def status(cx: Context, ev_after: dict, tie: bool = False, capped: bool = False, timed_out: bool = False,
@@ -56,8 +69,10 @@ def _status(cx, ev_after, tie, capped, timed_out, k):
         return "converged", (f"chi2 {chi:.3g} <= critical {crit:.3g} ({cx.n_obs} observations, {k} strength(s); "
                              "measured standard deviations)")
     if not cx.has_std and _at_floor(cx, chi):
+        rounded = _floor(cx) > FLOOR * max(np.sqrt(cx.chi0), np.sqrt(cx.n_obs))
         return "converged", (f"noise-free fit: whitened residual {np.sqrt(max(chi, 0)):.2g} at the floor "
-                             f"({FLOOR:g} of the start)")
+                             + (f"the data's own rounding leaves ({_floor(cx):.2g}: the digits written)" if rounded
+                                else f"({FLOOR:g} of the start)"))
     if ok:
         return "stalled", (f"chi2 {chi:.3g} is within the assumed noise ({100 * cx.ftol:g} % frequency, "
                            f"{100 * cx.stol:g} % shape: the data carry no standard deviations) but not at the "
