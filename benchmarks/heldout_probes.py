@@ -318,7 +318,10 @@ def shear_building(seed):
 
 def seen_modes(truth, dofs, k, upto=24):
     """The k lowest modes of ``truth`` that move at the sensors (a transverse test does not see axial modes)."""
-    from skfem_update.data.modal import InvisibleModeWarning
+    from skfem_update.data import modal
+    InvisibleModeWarning = getattr(modal, "InvisibleModeWarning", None)    # noqa: N806
+    if InvisibleModeWarning is None:                  # a tree from before the warning: every mode
+        return list(range(k))
     out = []
     for j in range(upto):
         with warnings.catch_warnings():
