@@ -14,11 +14,14 @@ Each probe draws its cases from a seed, builds a separate truth model, and gives
 Noise: every case runs noise-free and with 1 % shape / 0.1-0.2 % frequency noise (standard
 deviations given).
 """
+import dataclasses
+import os
 import sys
 import time
 import warnings
 
 import numpy as np
+import scipy.sparse as sp
 
 import skfem_update as su
 from skfem_update.discovery.library import joint_sites
@@ -196,8 +199,745 @@ def space_frame_cases(seed):
     tally(rows)
 
 
+# --------------------------------------------------------------------------- more classes
+# Each case below is scored three ways: "right" (the truth changes found, nothing else moved),
+# "honest" (not right, and the status says the data could not do more: not_identifiable, stalled,
+# max_iter, time_limit), "wrong" (not right under any other status, or an exception other than a
+# ValueError naming the problem).
+HONEST = ("not_identifiable", "stalled", "max_iter", "time_limit")
+
+
+def verdict(res, truth, noise, truth_model=None, other_tol=0.05):
+    """'right' / 'honest' / 'noise' / 'wrong' of an UpdateResult against {name: truth relative changes}.
+
+    'noise': noisy data, status converged, not right, but either the result's stated standard deviations
+    (``res.covariance``) cover the truth within 3 sigma in every parameter, or its BIC (whitened chi2 +
+    2 k ln n_obs, k the changed parameters, each a value and a location as in the selections' own
+    BIC) is no worse than the truth model's: the data cannot prefer the truth."""
+    tol = 1e-3 if not noise else 0.12
+    ok = True
+    for name, t in truth.items():
+        c = np.asarray(res.changes[name], float)
+        t = np.asarray(t, float)
+        hit = np.abs(t) > 0
+        ok &= bool(np.all(np.abs(c[hit] - t[hit]) <= tol * np.abs(t[hit]) + 1e-6))
+        ok &= bool(np.all(np.abs(c[~hit]) <= other_tol))
+    for name, c in res.changes.items():
+        if name not in truth:
+            ok &= bool(np.all(np.abs(np.asarray(c, float)) <= other_tol))
+    if ok:
+        return "right"
+    if res.status in HONEST:
+        return "honest"
+    cov = getattr(res, "covariance", None)
+    if noise and res.status == "converged" and cov is not None:
+        c = np.concatenate([np.asarray(v, float).ravel() for v in res.changes.values()])
+        t = np.concatenate([np.asarray(truth.get(k, np.zeros(np.size(v))), float).ravel()
+                            for k, v in res.changes.items()])
+        sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        if sd.size == c.size and np.all(np.abs(c - t) <= 3 * sd + 1e-6):
+            return "noise"
+    if noise and truth_model is not None and res.status == "converged":
+        from skfem_update.objective import WhitenedModalMisfit
+        mis = WhitenedModalMisfit(res.data, 1e-3, 1e-2)
+        k_res = sum(int(np.count_nonzero(np.abs(np.asarray(c, float)) > 1e-9)) for c in res.changes.values())
+        k_truth = sum(int(np.count_nonzero(np.asarray(t, float))) for t in truth.values())
+        if mis(res.model) + 2 * k_res * np.log(mis.n_obs) <= mis(truth_model) + 2 * k_truth * np.log(mis.n_obs):
+            return "noise"
+    return "wrong"
+
+
+def run_case(label, fn, *a, **kw):
+    """(verdict, CPU s) of ``fn(*a, **kw)`` -> (result, truth, noise), printed as one line."""
+    t = time.process_time()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res, truth, noise, *tm = fn(*a, **kw)
+        v = verdict(res, truth, noise, *tm)
+        dt = time.process_time() - t
+        moved = {k: np.round(np.asarray(c, float)[np.abs(np.asarray(c, float)) > 0.02], 3).tolist()
+                 for k, c in res.changes.items() if np.any(np.abs(np.asarray(c, float)) > 0.02)}
+        print(f"{label}: {res.method:13s} {res.status:16s} {v:6s} moved {moved} {dt:.1f} s", flush=True)
+    except ValueError as e:                                   # a clear error is not a crash, but not right
+        dt = time.process_time() - t
+        v = "honest"
+        print(f"{label}: ValueError {str(e)[:160]} {dt:.1f} s", flush=True)
+    except Exception as e:  # noqa: BLE001
+        dt = time.process_time() - t
+        v = "wrong"
+        print(f"{label}: CRASH {type(e).__name__} {str(e)[:200]} {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def tally3(title, rows):
+    n = len(rows)
+    c = {k: sum(r[0] == k for r in rows) for k in ("right", "honest", "noise", "wrong")}
+    t = [r[1] for r in rows]
+    print(f"{title}: n {n}, right {c['right']}, honest-not-right {c['honest']}, noise-limited {c['noise']}, "
+          f"wrong {c['wrong']}; "
+          f"CPU median {np.median(t):.2f} s, max {np.max(t):.1f} s", flush=True)
+
+
+def chain_parts(n, k):
+    """Story stiffness matrices of an n-floor shear building (floor j joined to j-1, floor -1 the ground)."""
+    parts = []
+    for j in range(n):
+        A = sp.lil_matrix((n, n))
+        A[j, j] = k[j]
+        if j > 0:
+            A[j - 1, j - 1] = k[j]
+            A[j - 1, j] = A[j, j - 1] = -k[j]
+        parts.append(A.tocsr())
+    return parts
+
+
+def _shear(seed, noise):
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(10, 31))
+    k = 2e8 * np.linspace(1.0, 0.4, n) * rng.uniform(0.9, 1.1, n)     # stiffer at the base
+    m = 2.5e5 * rng.uniform(0.9, 1.1, n)
+    names = [f"story{j + 1}" for j in range(n)]
+    model = su.ParametricModel.from_matrices(chain_parts(n, k), mass=sp.diags(m), names=names)
+    f = np.ones(n)
+    bad = rng.choice(n, int(rng.integers(1, 3)), replace=False)
+    f[bad] *= rng.uniform(0.6, 0.85, bad.size)
+    truth = su.ParametricModel.from_matrices(chain_parts(n, k * f), mass=sp.diags(m), names=names)
+    floors = np.unique(np.r_[rng.choice(n, n // 2, replace=False), n - 1])
+    data = su.ModalData.from_model(truth, modes=range(6), dofs=[(int(i), "u") for i in floors], **noisy(noise, seed))
+    res = su.update(model, data, parameters=names)
+    return res, {nm: [f[j] - 1] for j, nm in enumerate(names)}, noise, truth
+
+
+def shear_building(seed):
+    rows = [run_case(f"shear building seed {s} noise {noise}", _shear, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("shear building 10-30 storeys (from_matrices)", rows)
+    return rows
+
+
+def seen_modes(truth, dofs, k, upto=24):
+    """The k lowest modes of ``truth`` that move at the sensors (a transverse test does not see axial modes)."""
+    from skfem_update.data import modal
+    InvisibleModeWarning = getattr(modal, "InvisibleModeWarning", None)    # noqa: N806
+    if InvisibleModeWarning is None:                  # a tree from before the warning: every mode
+        return list(range(k))
+    out = []
+    for j in range(upto):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", InvisibleModeWarning)
+            try:
+                su.ModalData.from_model(truth, [j], dofs)
+                out.append(j)
+            except InvisibleModeWarning:
+                pass
+        if len(out) == k:
+            break
+    return out
+
+
+def continuous_beam(rng, spans):
+    """A beam on pinned supports over spans of the given lengths, 3-5 members per span."""
+    xs, sup = [0.0], [0]
+    for L in spans:
+        ne = int(rng.integers(3, 6))
+        xs += list(xs[-1] + L * np.arange(1, ne + 1) / ne)
+        sup.append(len(xs) - 1)
+    X = np.c_[xs, np.zeros(len(xs))]
+    m = np.c_[np.arange(len(xs) - 1), np.arange(1, len(xs))]
+    fixed = [(0, "ux")] + [(s, "uy") for s in sup]
+    return X, m, fixed, sup
+
+
+def _beam(seed, noise):
+    rng = np.random.default_rng(seed)
+    spans = rng.choice([0.8, 2.0, 5.0, 9.0], int(rng.integers(3, 6)))       # very different lengths
+    X, m, fixed, sup = continuous_beam(rng, spans)
+    ne = len(m)
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    E = np.full(ne, E0)
+    bad = rng.choice(ne, 2, replace=False)
+    E[bad] *= rng.uniform(0.5, 0.8, 2)
+    free = [i for i in range(len(X)) if i not in sup]
+    dofs = [(int(i), "uy") for i in rng.choice(free, min(10, len(free)), replace=False)]
+    data = su.ModalData.from_model(mk(E), modes=seen_modes(mk(E), dofs, 6), dofs=dofs, **noisy(noise, seed))
+    res = su.update(mk(E0), data, parameters=["E"])
+    return res, {"E": E / E0 - 1}, noise, mk(E)
+
+
+def beams(seed):
+    rows = [run_case(f"continuous beam seed {s} noise {noise}", _beam, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("continuous beams over 3-5 spans of 0.8-9 m", rows)
+    return rows
+
+
+def _tip_mass(seed, noise):
+    rng = np.random.default_rng(seed)
+    ne = int(rng.integers(6, 13))
+    L = rng.uniform(2.0, 6.0)
+    X = np.c_[np.zeros(ne + 1), np.linspace(0, L, ne + 1)]                   # vertical cantilever
+    m = np.c_[np.arange(ne), np.arange(1, ne + 1)]
+    mt = RHO * A0 * L * rng.uniform(0.5, 5.0)                                # a heavy tip mass
+    def mk(E):
+        b = su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=[0])
+        return b.with_group(mass_group("tip", [[b.full_dof(ne, "ux"), b.full_dof(ne, "uy")]], [mt]))
+    E = np.full(ne, E0)
+    bad = rng.choice(ne, 1)
+    E[bad] *= rng.uniform(0.5, 0.8)
+    dofs = [(int(i), "ux") for i in range(2, ne + 1, 2)] + [(ne, "uy")]
+    data = su.ModalData.from_model(mk(E), modes=range(5), dofs=dofs, **noisy(noise, seed))
+    res = su.update(mk(E0), data, parameters=["E"])
+    return res, {"E": E / E0 - 1}, noise, mk(E)
+
+
+def tip_mass(seed):
+    rows = [run_case(f"cantilever with tip mass seed {s} noise {noise}", _tip_mass, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("cantilevers with a tip mass", rows)
+    return rows
+
+
+def _stiff_soft(seed, noise):
+    rng = np.random.default_rng(seed)
+    X, m, fixed = portal(3, 3)
+    ne = len(m)
+    E = E0 * 10.0 ** rng.uniform(-2, 3, ne)             # members from 1/100 to 1000 x nominal: ill-conditioned K
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    Et = E.copy()
+    mid = np.flatnonzero((E > E0 * 0.3) & (E < E0 * 30))     # members the modes can see
+    bad = rng.choice(mid if mid.size >= 2 else np.arange(ne), 2, replace=False)
+    Et[bad] *= rng.uniform(0.5, 0.8, 2)
+    free = [i for i in range(len(X)) if i not in fixed]
+    dofs = [(int(i), str(rng.choice(["ux", "uy"]))) for i in rng.choice(free, 10, replace=False)]
+    data = su.ModalData.from_model(mk(Et), modes=range(8), dofs=dofs, **noisy(noise, seed))
+    res = su.update(mk(E), data, parameters=["E"])
+    return res, {"E": Et / E - 1}, noise, mk(Et)
+
+
+def stiff_soft(seed):
+    rows = [run_case(f"stiff+soft portal seed {s} noise {noise}", _stiff_soft, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("portal frames with members of E 1e-2..1e3 x nominal", rows)
+    return rows
+
+
+def space_truss(nx=3, w=1.5, h=1.2):
+    """A 3D box truss of nx bays: two chords per side, posts, and face and plan diagonals."""
+    X = np.array([[i * w, y, z] for i in range(nx + 1) for y in (0.0, w) for z in (0.0, h)])
+    n = lambda i, y, z: 4 * i + 2 * y + z                                   # noqa: E731
+    m = []
+    for i in range(nx + 1):
+        m += [[n(i, 0, 0), n(i, 1, 0)], [n(i, 0, 1), n(i, 1, 1)], [n(i, 0, 0), n(i, 0, 1)], [n(i, 1, 0), n(i, 1, 1)],
+              [n(i, 0, 0), n(i, 1, 1)]]
+    for i in range(nx):
+        for y in (0, 1):
+            for z in (0, 1):
+                m.append([n(i, y, z), n(i + 1, y, z)])
+            m.append([n(i, y, 0), n(i + 1, y, 1)])
+        m += [[n(i, 0, 1), n(i + 1, 1, 1)], [n(i, 0, 0), n(i + 1, 1, 0)]]
+    return X, np.array(m)
+
+
+def truss3d_parts(X, m, EA):
+    """Per-member global stiffness matrices (3 DOF per node, full index 3 node + k) and a lumped mass."""
+    nd = 3 * len(X)
+    parts = []
+    for (a, b), ea in zip(m, EA, strict=True):
+        d = X[b] - X[a]
+        L = np.linalg.norm(d)
+        c = d / L
+        k = ea / L * np.outer(c, c)
+        idx = np.r_[3 * a:3 * a + 3, 3 * b:3 * b + 3]
+        blk = np.block([[k, -k], [-k, k]])
+        r, cc = np.meshgrid(idx, idx, indexing="ij")
+        parts.append(sp.csr_matrix((blk.ravel(), (r.ravel(), cc.ravel())), shape=(nd, nd)))
+    return parts
+
+
+def _space_truss(seed, noise):
+    rng = np.random.default_rng(seed)
+    X, m = space_truss(int(rng.integers(2, 5)))
+    ne = len(m)
+    Lm = np.linalg.norm(X[m[:, 1]] - X[m[:, 0]], axis=1)
+    ea = E0 * 1e-3 * rng.uniform(0.5, 2.0, ne)
+    mass = np.zeros(3 * len(X))
+    for (a, b), L in zip(m, Lm, strict=True):
+        mass[3 * a:3 * a + 3] += RHO * 1e-3 * L / 2
+        mass[3 * b:3 * b + 3] += RHO * 1e-3 * L / 2
+    fixed = np.r_[0:12]                                                     # the first frame's four nodes
+    names = [f"bar{j}" for j in range(ne)]
+    f = np.ones(ne)
+    bad = rng.choice(np.arange(5, ne), 2, replace=False)        # bars 0-4 join the fixed nodes: invisible
+    f[bad] *= rng.uniform(0.5, 0.8, 2)
+    mk = lambda g: su.ParametricModel.from_matrices(truss3d_parts(X, m, ea * g), mass=sp.diags(mass),   # noqa: E731
+                                                    names=names, fixed_dofs=fixed)
+    model = mk(np.ones(ne))
+    free = np.setdiff1d(np.arange(3 * len(X)), fixed)
+    dofs = [(int(i), "u") for i in rng.choice(free, min(14, free.size), replace=False)]
+    data = su.ModalData.from_model(mk(f), modes=range(8), dofs=dofs, **noisy(noise, seed))
+    res = su.update(model, data, parameters=names)
+    return res, {nm: [f[j] - 1] for j, nm in enumerate(names)}, noise, mk(f)
+
+
+def space_trusses(seed):
+    rows = [run_case(f"space truss seed {s} noise {noise}", _space_truss, s, noise)
+            for noise in (0, 1) for s in range(seed, seed + 6)]
+    tally3("3D box trusses as per-member matrices (from_matrices)", rows)
+    return rows
+
+
+def frame_substructures(model, groups):
+    """K of a frame model as one global matrix per member set (full DOF), from its element matrices."""
+    Ke = model.element_matrices("K")
+    dofs = model.groups[0].dofs
+    out = []
+    for members in groups:
+        r = np.concatenate([np.repeat(dofs[e], dofs.shape[1]) for e in members])
+        c = np.concatenate([np.tile(dofs[e], dofs.shape[1]) for e in members])
+        out.append(sp.csr_matrix((np.concatenate([Ke[e].ravel() for e in members]), (r, c)),
+                                 shape=(model.ndofs_full, model.ndofs_full)))
+    return out
+
+
+def _substructures(seed, noise, with_mass):
+    """SMU-bridge style: K a sum of substructure matrices, M singular (rotations massless), bounds."""
+    rng = np.random.default_rng(seed)
+    nb, ns = int(rng.integers(2, 4)), int(rng.integers(2, 5))
+    X, m, fixed = portal(nb, ns)
+    frame = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=fixed)
+    per = 2 * nb + 1
+    groups = ([list(range(j * per, j * per + nb + 1)) for j in range(ns)]                 # columns per storey
+              + [list(range(j * per + nb + 1, (j + 1) * per)) for j in range(ns)])        # beams per storey
+    names = [f"cols{j + 1}" for j in range(ns)] + [f"beams{j + 1}" for j in range(ns)]
+    parts = frame_substructures(frame, groups)
+    nd = frame.ndofs_full
+    mass = np.zeros(nd)
+    for i in range(len(X)):                                                 # translational masses only
+        mass[[frame.full_dof(i, "ux"), frame.full_dof(i, "uy")]] = 3e3
+    floors = [sp.diags(np.where(np.isin(np.arange(nd) // 3, np.arange((j + 1) * (nb + 1), (j + 2) * (nb + 1)))
+                                & (np.arange(nd) % 3 < 2), 2e3, 0.0)) for j in range(ns)]
+    fixed_dofs = [frame.full_dof(i, d) for i in fixed for d in ("ux", "uy", "rz")]
+    mnames = [f"floor{j + 1}" for j in range(ns)] if with_mass else None
+    def mk(g, h):
+        return su.ParametricModel.from_matrices([p * x for p, x in zip(parts, g, strict=True)], mass=sp.diags(mass),
+                                                mass_parts=[q * x for q, x in zip(floors, h, strict=True)]
+                                                if with_mass else None, names=names, mass_names=mnames,
+                                                fixed_dofs=fixed_dofs)
+    g, h = np.ones(len(names)), np.ones(ns)
+    bad = rng.choice(len(names), 2, replace=False)
+    g[bad] *= rng.uniform(0.6, 0.85, 2)
+    if with_mass:
+        h[rng.integers(ns)] *= rng.uniform(1.3, 1.8)
+    free = np.setdiff1d(np.arange(nd), fixed_dofs)
+    trans = free[free % 3 < 2]
+    dofs = [(int(i), "u") for i in rng.choice(trans, min(12, trans.size), replace=False)]
+    data = su.ModalData.from_model(mk(g, h), modes=range(8), dofs=dofs, **noisy(noise, seed))
+    params = names + (mnames or [])
+    res = su.update(mk(np.ones(len(names)), np.ones(ns)), data, parameters=params, mass=with_mass,
+                    bounds=(-0.5, 1.0))
+    truth = {nm: [g[j] - 1] for j, nm in enumerate(names)}
+    if with_mass:
+        truth.update({nm: [h[j] - 1] for j, nm in enumerate(mnames)})
+    return res, truth, noise, mk(g, h)
+
+
+def substructures(seed):
+    rows = [run_case(f"substructure matrices seed {s} noise {noise} mass {wm}", _substructures, s, noise, wm)
+            for wm in (False, True) for noise in (0, 1) for s in range(seed, seed + 4)]
+    tally3("portal frames as substructure matrices, singular M, bounds (from_matrices)", rows)
+    return rows
+
+
+# --------------------------------------------------------------------------- files
+def _pyuff_write(path, truth, data, scale=1000.0, frf=True):
+    """Datasets 15 (nodes, 1-based labels, coordinates x scale), 55 (3 translations per node, unmeasured
+    directions 0) and one 58 (an FRF) written with pyuff, independently of the project's writer."""
+    import pyuff
+    nodes = sorted({n for n, _ in data.dofs})
+    X = np.zeros((len(nodes), 3))
+    X[:, :truth.points.shape[1]] = truth.points[nodes] * scale
+    uf = pyuff.UFF(str(path))
+    uf.write_sets(pyuff.prepare_15(node_nums=[n + 1 for n in nodes], x=X[:, 0], y=X[:, 1], z=X[:, 2]), mode="overwrite")
+    comp = {"ux": 0, "uy": 1, "uz": 2}
+    for j, f in enumerate(data.frequencies_hz):
+        r = np.zeros((len(nodes), 3))
+        for (n, d), v in zip(data.dofs, data.shapes[:, j], strict=True):
+            r[nodes.index(n), comp[d]] = v
+        uf.write_sets(pyuff.prepare_55(model_type=1, id1="mode", analysis_type=2, data_ch=2, spec_data_type=8,
+                                       data_type=2, n_data_per_node=3, r1=r[:, 0], r2=r[:, 1], r3=r[:, 2],
+                                       load_case=1, mode_n=j + 1, freq=float(f), modal_m=1.0, modal_damp_vis=0.0,
+                                       modal_damp_his=0.0, node_nums=np.array([n + 1 for n in nodes])), mode="add")
+    if frf:
+        x = np.linspace(0, 100, 201)
+        d58 = pyuff.prepare_58(binary=0, id1="frf", func_type=4, rsp_node=nodes[0] + 1, rsp_dir=2,
+                               ref_node=nodes[0] + 1, ref_dir=2, abscissa_spacing=1, abscissa_spec_data_type=18,
+                               ordinate_spec_data_type=12, orddenom_spec_data_type=13, abscissa_min=0.0,
+                               abscissa_inc=0.5, num_pts=x.size, ord_data_type=5,
+                               data=(1.0 / (1 + 1j * x)).astype(complex), x=x, return_full_dict=True)
+        d58 = {k: (("NONE" if k.endswith(("_lab", "_name")) or k.startswith("id") else 0) if v is None else v)
+               for k, v in d58.items()}
+        uf.write_sets(d58, mode="add")
+
+
+def _file_cases(seed, noise, tmp):
+    """One 2D frame case; (label, data) from each reader."""
+    from pathlib import Path
+    from skfem_update.data.io import write_csv, write_uff
+    rng = np.random.default_rng(seed)
+    X, m, fixed = portal(int(rng.integers(2, 4)), int(rng.integers(2, 4)))
+    ne = len(m)
+    E = np.full(ne, E0)
+    bad = rng.choice(ne, 2, replace=False)
+    E[bad] *= rng.uniform(0.5, 0.8, 2)
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    truth, model = mk(E), mk(E0)
+    free = [i for i in range(len(X)) if i not in fixed]
+    dofs = [(int(n), str(rng.choice(["ux", "uy"]))) for n in rng.choice(free, min(10, len(free)), replace=False)]
+    data = su.ModalData.from_model(truth, modes=range(6), dofs=dofs, **noisy(noise, seed))
+    tmp = Path(tmp)
+    out = {"code": data}
+    _pyuff_write(tmp / "pyuff.uff", truth, data)
+    out["pyuff 15/55/58 (mm) -> from_uff(model, length_scale)"] = su.ModalData.from_uff(
+        tmp / "pyuff.uff", model=model, length_scale=1e-3)
+    write_uff(tmp / "own.uff", data, model)
+    out["write_uff -> from_uff"] = su.ModalData.from_uff(tmp / "own.uff")
+    write_csv(tmp / "d.csv", data)
+    out["write_csv -> from_csv"] = su.ModalData.from_csv(tmp / "d.csv")
+    return model, mk, E, out
+
+
+def files(seed):
+    """Readers: truth data written to files and read back, then the default update; the CLI on a case file."""
+    import tempfile
+    rows = []
+    for s in range(seed, seed + 3):
+        for noise in (0, 1):
+            with tempfile.TemporaryDirectory() as tmp:
+                model, mk, E, out = _file_cases(s, noise, tmp)
+                truth = mk(E)
+                for how, data in out.items():
+                    rows.append(run_case(f"files seed {s} noise {noise} {how}",
+                                         lambda d=data, mo=model, t=truth, c=E / E0 - 1, z=noise: (
+                                             su.update(mo, d, parameters=["E"]), {"E": c}, z, t)))
+    rows += mismatches(seed) + cli_cases(seed)
+    tally3("files: pyuff / own UFF / CSV readers, mismatches, CLI", rows)
+    return rows
+
+
+def expect_error(label, fn, words):
+    """'right' when ``fn()`` raises a ValueError whose message holds every one of ``words``."""
+    t = time.process_time()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out = fn()
+        v, say = "wrong", f"no error (got {type(out).__name__}" + (f", status {out.status})" if hasattr(out, "status")
+                                                                   else ")")
+    except ValueError as e:
+        ok = all(w.lower() in str(e).lower() for w in words)
+        v, say = ("right" if ok else "wrong"), f"ValueError: {str(e)[:220]}"
+    except Exception as e:  # noqa: BLE001
+        v, say = "wrong", f"CRASH {type(e).__name__}: {str(e)[:200]}"
+    dt = time.process_time() - t
+    print(f"{label}: {v:6s} {say} {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def mismatches(seed):
+    """Unit and DOF-label mismatches between data and model: clear errors naming the problem."""
+    import tempfile
+    from pathlib import Path
+    rows = []
+    X, m, fixed = portal(2, 2)
+    model = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=fixed)
+    dofs = [(3, "ux"), (4, "uy"), (5, "ux"), (7, "uy"), (8, "ux")]
+    data = su.ModalData.from_model(model, modes=range(4), dofs=dofs)
+    rep = lambda d: dataclasses.replace(data, dofs=tuple(d))   # noqa: E731
+    with tempfile.TemporaryDirectory() as tmp:
+        _pyuff_write(Path(tmp) / "mm.uff", model, data)
+        rows.append(expect_error("mismatch: UFF in mm read as m", lambda: su.ModalData.from_uff(
+            Path(tmp) / "mm.uff", model=model), ["length_scale=0.001"]))
+    rows.append(expect_error("mismatch: sensor uz on a 2D frame", lambda: su.update(
+        model, rep(dofs[:-1] + [(8, "uz")]), parameters=["E"]), ["uz"]))
+    rows.append(expect_error("mismatch: sensor on node 99 of a 9-node frame", lambda: su.update(
+        model, rep(dofs[:-1] + [(99, "ux")]), parameters=["E"]), ["99"]))
+    rows.append(expect_error("mismatch: labels (i, 'u') on a frame", lambda: su.update(
+        model, rep([(3 * n, "u") for n, _ in dofs]), parameters=["E"]), ["'u'"]))
+    K = [sum(chain_parts(6, np.full(6, 1e3)))]
+    mat = su.ParametricModel.from_matrices(K, mass=sp.identity(6), names=["k"])
+    mdata = su.ModalData.from_model(mat, modes=range(2), dofs=[(0, "u"), (3, "u")])
+    rows.append(expect_error("mismatch: labels (n, 'ux') on a from_matrices model", lambda: su.update(
+        mat, dataclasses.replace(mdata, dofs=((0, "ux"), (3, "ux"))), parameters=["k"]), ["ux"]))
+    rows.append(expect_error("mismatch: free-DOF index beyond a matrix model's size", lambda: su.update(
+        mat, dataclasses.replace(mdata, dofs=(0, 17)), parameters=["k"]), ["17"]))
+    rows.append(expect_error("mismatch: parameter 'E' of a from_matrices model", lambda: su.update(
+        mat, mdata), ["'E'"]))
+    return rows
+
+
+def _cli(args):
+    import subprocess
+    exe = os.path.join(os.path.dirname(sys.executable), "skfem-update")
+    cmd = [exe] if os.path.exists(exe) else [sys.executable, "-m", "skfem_update.cli"]
+    return subprocess.run(cmd + args + ["--quiet"], capture_output=True, text=True, timeout=600)
+
+
+def _cli_case(label, tmp, case, truth_changes, command="run"):
+    """Run the CLI on a case file; right when it exits 0 and summary.json has the truth changes.
+    The time is the child process's CPU time."""
+    import json
+    import resource
+    t = resource.getrusage(resource.RUSAGE_CHILDREN)
+    (tmp / "case.toml").write_text(case)
+    p = _cli([command, str(tmp / "case.toml"), "--out", str(tmp / "out")])
+    u = resource.getrusage(resource.RUSAGE_CHILDREN)
+    dt = u.ru_utime + u.ru_stime - t.ru_utime - t.ru_stime
+    if p.returncode != 0:
+        print(f"{label}: wrong  exit {p.returncode}: {p.stderr.strip()[-300:]}", flush=True)
+        return "wrong", dt
+    s = json.loads((tmp / "out" / "summary.json").read_text())
+    ch = s.get("changes") or {}
+    ok = all(np.allclose(np.asarray(ch.get(k, np.nan), float), v, atol=1e-3) for k, v in truth_changes.items())
+    v = "right" if ok else "honest" if s.get("status") in HONEST else "wrong"
+    print(f"{label}: {v:6s} exit 0, status {s.get('status')} {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def cli_cases(seed):
+    """``skfem-update run`` on a skeletal mesh + CSV case and on a matrices (.npz) + .mat data case."""
+    import tempfile
+    from pathlib import Path
+    from skfem_update.data.io import write_csv
+    rng, rows = np.random.default_rng(seed), []
+    X, m, fixed = portal(3, 2)
+    ne = len(m)
+    E = np.full(ne, E0)
+    bad = rng.choice(ne, 2, replace=False)
+    E[bad] *= rng.uniform(0.5, 0.8, 2)
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    dofs = [(int(n), str(rng.choice(["ux", "uy"]))) for n in rng.choice(range(4, len(X)), 8, replace=False)]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        su.write_skeletal(tmp / "frame.vtu", mk(E0))
+        write_csv(tmp / "data.csv", su.ModalData.from_model(mk(E), modes=range(6), dofs=dofs))
+        case = ('[model]\nmesh = "frame.vtu"\n[data]\ncsv = "data.csv"\n[update]\nparameters = ["E"]\n')
+        rows.append(_cli_case("cli run: frame2d mesh + CSV", tmp, case, {"E": E / E0 - 1}))
+    n = 12
+    k = 2e8 * np.linspace(1.0, 0.5, n)
+    f = np.ones(n)
+    f[rng.choice(n, 2, replace=False)] = rng.uniform(0.6, 0.85, 2)
+    names = [f"story{j + 1}" for j in range(n)]
+    truth = su.ParametricModel.from_matrices(chain_parts(n, k * f), mass=sp.identity(n) * 2e5, names=names)
+    data = su.ModalData.from_model(truth, modes=range(5), dofs=[(j, "u") for j in range(1, n, 2)])
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        np.savez(tmp / "bldg.npz", M=np.eye(n) * 2e5, **{nm: P.toarray() for nm, P in zip(
+            names, chain_parts(n, k), strict=True)})
+        from scipy.io import savemat
+        savemat(tmp / "data.mat", {"f": data.frequencies_hz, "psi": data.shapes,
+                                   "dofs": np.array([j + 1 for j, _ in data.dofs], float)})
+        case = (f'[model]\nmatrices = "bldg.npz"\nstiffness = {names!r}\nnames = {names!r}\nmass_matrix = "M"\n'
+                '[data]\nmat = "data.mat"\nfrequencies = "f"\nshapes = "psi"\ndofs = "dofs"\n'
+                f'[update]\nparameters = {names!r}\n').replace("'", '"')
+        rows.append(_cli_case("cli run: shear building .npz + .mat", tmp, case, {nm: f[j] - 1 for j, nm in
+                                                                               enumerate(names)}))
+    return rows
+
+
+# --------------------------------------------------------------------------- discover
+def equivalent(effect):
+    """A joint at a node of a chain (two members) is the same structure whichever member the spring is
+    put on: (node, e) and (node, e - 1) are one effect; named here by the node."""
+    kind, loc = effect
+    return (kind, (loc[0], "either member")) if kind == "joint_flexibility" and CHAIN_JOINTS else effect
+
+
+#: the discover probe's joints are on cantilevers (each interior node joins members node - 1 and node)
+CHAIN_JOINTS = True
+
+
+def _discover_case(label, model, truth, dofs, modes, expect, noise, seed):
+    """One discover run: right when the effects found are ``expect`` [(kind, location), ...] (in any
+    order; [] = no missing effect); honest when not right and the status says the data cannot tell."""
+    t = time.process_time()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            data = su.ModalData.from_model(truth, modes=modes, dofs=dofs, **noisy(noise, seed, 0.002))
+            rep = su.discover(model, data)
+        got = [(e.kind, tuple(e.location)) for e in rep.effects]
+        ok = sorted(map(equivalent, got), key=str) == sorted(map(equivalent, expect), key=str)
+        v = "right" if ok else "honest" if rep.status in HONEST else "wrong"
+        say = f"{rep.status:16s} {v:6s} found {got}"
+    except ValueError as e:
+        v, say = "honest", f"ValueError {str(e)[:200]}"
+    except Exception as e:  # noqa: BLE001
+        v, say = "wrong", f"CRASH {type(e).__name__} {str(e)[:200]}"
+    dt = time.process_time() - t
+    print(f"{label} noise {noise}: {say} (truth {expect}) {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def _beam_effects(rng):
+    """A 3-span continuous beam and five hidden-effect truths: mass, support spring, E, none, two."""
+    X, m, fixed, sup = continuous_beam(rng, rng.choice([3.0, 4.0, 5.0, 6.0], 3))
+    beam = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=fixed)
+    inner = [i for i in range(1, len(X) - 1) if i not in sup]
+    node, s, e = int(rng.choice(inner)), int(sup[int(rng.integers(1, 3))]), int(rng.integers(len(m)))
+    span_mass = RHO * A0 * float(X[-1, 0]) / 3
+    mass = beam.with_group(mass_group("a", [[beam.full_dof(node, "ux"), beam.full_dof(node, "uy")]],
+                                      [0.3 * span_mass]))
+    k = 48 * E0 * I0 / float(X[-1, 0] / 3) ** 3 * rng.uniform(0.5, 3.0)
+    spring = beam.with_released([(s, "uy")]).with_group(spring_group("s", [beam.full_dof(s, "uy")], k=k))
+    E = np.full(len(m), E0)
+    E[e] *= 0.5
+    soft = su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)
+    e2 = int(rng.choice([j for j in range(len(m)) if node not in m[j]]))
+    E2 = np.full(len(m), E0)
+    E2[e2] *= 0.4
+    two = su.frame2d(X, m, E=E2, A=A0, I=I0, rho=RHO, fixed=fixed).with_group(mass.groups[-1])
+    cases = [("added mass", mass, [("added_mass", (node,))]),
+             ("support spring", spring, [("support_spring", (s, "uy"))]),
+             ("member E x 0.5", soft, [("stiffness_change", (e,))]), ("nothing", beam, []),
+             ("mass + member E x 0.4", two, [("added_mass", (node,)), ("stiffness_change", (e2,))])]
+    return beam, cases
+
+
+def _cantilever_effects(rng):
+    """A cantilever with a tip mass: base rotational spring, a semi-rigid joint, nothing."""
+    ne = int(rng.integers(6, 10))
+    X = np.c_[np.zeros(ne + 1), np.linspace(0, 4.0, ne + 1)]
+    m = np.c_[np.arange(ne), np.arange(1, ne + 1)]
+    b = su.frame2d(X, m, E=E0, A=A0, I=I0, rho=RHO, fixed=[0])
+    model = b.with_group(mass_group("tip", [[b.full_dof(ne, "ux"), b.full_dof(ne, "uy")]], [RHO * A0 * 4.0]))
+    kb = E0 * I0 / 4.0 * rng.uniform(2.0, 20.0)
+    base = model.with_released([(0, "rz")]).with_group(spring_group("s", [model.full_dof(0, "rz")], k=kb))
+    j = int(rng.integers(2, ne - 1))
+    joint = with_joint_release(model, j, j, k=4 * E0 * I0 / (4.0 / ne) * rng.uniform(0.05, 0.5))
+    cases = [("base rotational spring", base, [("support_spring", (0, "rz"))]),
+             ("semi-rigid joint", joint, [("joint_flexibility", (j, j))]), ("nothing", model, [])]
+    return model, cases
+
+
+def _building_effects(rng):
+    """A 12-storey shear building from matrices: an added floor mass, one storey softer, nothing."""
+    n = 12
+    k = 2e8 * np.linspace(1.0, 0.5, n)
+    names = [f"story{j + 1}" for j in range(n)]
+    mk = lambda f, M: su.ParametricModel.from_matrices(chain_parts(n, k * f), mass=sp.diags(M), names=names)  # noqa: E731
+    M = np.full(n, 2.5e5)
+    model = mk(np.ones(n), M)
+    j, s = int(rng.integers(1, n)), int(rng.integers(n))
+    Mj = M.copy()
+    Mj[j] *= 1.5
+    f = np.ones(n)
+    f[s] = 0.6
+    return model, [("floor mass x 1.5", mk(np.ones(n), Mj), [("added_mass", (j,))]),
+                   ("storey k x 0.6", mk(f, M), [("stiffness_change", (s,))]), ("nothing", model, [])]
+
+
+def discover_probes(seed):
+    rows = []
+    for s in range(seed, seed + 2):
+        rng = np.random.default_rng(s)
+        for what, build, nsens in (("beam", _beam_effects, 10), ("cantilever", _cantilever_effects, 8),
+                                   ("building", _building_effects, 6)):
+            model, cases = build(rng)
+            dofs = su.place_sensors(model, nsens, modes=range(6))
+            for name, truth, expect in cases:
+                modes = seen_modes(truth, dofs, 6)
+                for noise in (0, 1):
+                    rows.append(_discover_case(f"discover seed {s} {what}: {name}", model, truth, dofs, modes,
+                                               expect, noise, s))
+    tally3("discover on beams, cantilevers with tip mass, shear buildings (matrices)", rows)
+    return rows
+
+
+# --------------------------------------------------------------------------- real data (SMU)
+def smu_folder():
+    """``shared/data/smu`` beside the checkout or one of its parent folders (None when absent)."""
+    from pathlib import Path
+    here = Path(__file__).resolve().parent.parent
+    for d in [here.parent] + list(here.parents):
+        if (d / "shared" / "data" / "smu").is_dir():
+            return d / "shared" / "data" / "smu"
+    return None
+
+
+def _smu_models(folder):
+    """(name, model, data, parameter names) of SMU's three structures, read as a new user would."""
+    from scipy.io import loadmat
+    out = []
+    b = loadmat(str(folder / "SteelPedestrianBridgeExp.mat"))
+    names = ["K_Frame", "K_Truss"] + [f"K_Conc{i}" for i in range(1, 12)] + ["K_y1", "K_z1", "K_y2", "K_z2"]
+    bridge = su.ParametricModel.from_matrices([b[n] for n in names], mass=b["M0"], names=names)
+    data = su.ModalData.from_mat(folder / "ExpModeInfo_FEM.mat", eigenvalues="lambdaExp", shapes="psiExp_m",
+                                 dofs="measDOFs", dofs_file=folder / "SteelPedestrianBridgeExp.mat",
+                                 eigenvalue_std="std_lambdaExp", shape_std="std_psiExp")
+    out.append(("bridge (17 parts, singular M)", bridge, data, names))
+    d4 = loadmat(str(folder / "FourStoryStructure.mat"))
+    four = su.ParametricModel.from_matrices(chain_parts(4, np.full(4, 10.0)), mass=sp.identity(4) * 12.060 / 386.088,
+                                            names=[f"k{j + 1}" for j in range(4)])
+    out.append(("four-story frame", four, su.ModalData(frequencies_hz=np.ravel(d4["test_frequency"]),
+                                                       shapes=d4["test_mode"], dofs=[(j, "u") for j in range(4)]),
+                [f"k{j + 1}" for j in range(4)]))
+    k18 = 1e5 * np.array([1155, 1092, 1073, 1028, 1028, 990, 963, 938, 876, 840, 824, 788, 712, 660, 619, 562,
+                          491, 363.0])
+    w18 = 1e3 * np.array([208.0] * 11 + [206.0] * 6 + [202.0])
+    n18 = [f"k{j + 1}" for j in range(18)]
+    m18 = su.ParametricModel.from_matrices(chain_parts(18, k18), mass=sp.diags(w18 / 9.8), names=n18)
+    d18 = su.ModalData.from_mat(folder / "ExpModalInfo_18DOF.mat", frequencies="freqExp", shapes="psiExp_m",
+                                dofs="measDOFs")
+    out.append(("18-story frame", m18, d18, n18))
+    return out
+
+
+def smu(seed):
+    """The default calls on SMU's real data: what they say (no truth: the question is honesty)."""
+    folder = smu_folder()
+    if folder is None:
+        print("shared/data/smu is absent: nothing to run")
+        return []
+    for name, model, data, names in _smu_models(folder):
+        res, dt = quiet(su.update, model, data, parameters=names)
+        big = {k: round(float(v[0]), 3) for k, v in res.changes.items() if abs(v[0]) > 0.05}
+        print(f"SMU {name}: update {res.method} {res.status}: {res.status_reason[:300]}; changes > 5 %: {big}; "
+              f"{dt:.1f} s", flush=True)
+        rep, dt = quiet(su.discover, model, data, max_seconds=300)
+        print(f"SMU {name}: discover {rep.status}: {rep.message[:400]}; {dt:.1f} s", flush=True)
+    return []
+
+
+def repeats(seed):
+    """The same case twice in one process (warm caches, advanced random states): the same result?"""
+    rows = []
+    for name, fn, extra in (("shear building", _shear, ()), ("continuous beam", _beam, ()),
+                            ("space truss", _space_truss, ()), ("substructures + mass", _substructures, (True,)),
+                            ("stiff+soft portal", _stiff_soft, ())):
+        for noise in (0, 1):
+            t = time.process_time()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                a, b = fn(seed, noise, *extra)[0], fn(seed, noise, *extra)[0]
+            diff = max(float(np.max(np.abs(np.asarray(a.changes[k], float) - np.asarray(b.changes[k], float))))
+                       for k in a.changes)
+            same = a.status == b.status and diff <= 1e-10
+            dt = time.process_time() - t
+            rows.append(("right" if same else "wrong", dt))
+            print(f"repeat {name} seed {seed} noise {noise}: {a.status} / {b.status}, largest difference {diff:.2g}: "
+                  f"{'same' if same else 'DIFFERENT'} {dt:.1f} s", flush=True)
+    tally3("the same case twice", rows)
+    return rows
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joints"
     s = int(sys.argv[2]) if len(sys.argv) > 2 else 0
     {"joints": lambda: joints(s), "frame-mass": lambda: two_member("frame", s),
-     "truss-mass": lambda: two_member("truss", s), "space-frame": lambda: space_frame_cases(s)}[what]()
+     "truss-mass": lambda: two_member("truss", s), "space-frame": lambda: space_frame_cases(s),
+     "shear": lambda: shear_building(s), "beam": lambda: beams(s), "tip-mass": lambda: tip_mass(s),
+     "stiff-soft": lambda: stiff_soft(s), "space-truss": lambda: space_trusses(s),
+     "substructures": lambda: substructures(s), "files": lambda: files(s),
+     "discover": lambda: discover_probes(s), "smu": lambda: smu(s),
+     "repeat": lambda: repeats(s)}[what]()

@@ -220,9 +220,15 @@ def first_decrease(trial: Callable[[int], Any], cost: Callable[[Any], float], cu
     return accepted, best, k
 
 
+#: failures of a trial point's evaluation (e.g. a part at a zero factor leaves DOF with neither
+#: stiffness nor mass; a singular or non-converging eigen-solution): the trial counts as a rise
+TRIAL_ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
+
+
 def _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials):
     """(accepted point or None, trials evaluated): the damped steps mu, 4 mu, 16 mu, ... from ``p``
-    until one lowers the cost; damping scaled by diag(J^T J) (Marquardt)."""
+    until one lowers the cost; damping scaled by diag(J^T J) (Marquardt). A trial whose evaluation
+    fails (:data:`TRIAL_ERRORS`) has an infinite cost."""
     h = np.einsum("ij,ij->j", J, J)
     scale = np.sqrt(np.maximum(h, 1e-12 * max(float(np.max(h, initial=0.0)), 1e-300)))
     xc = p.x[cols]
@@ -231,7 +237,10 @@ def _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials):
         dx, _ = bounded_step(J, p.r, xc, lo_c, hi_c, rcond=0.0, damping=mu * 4.0 ** k, scale=scale)
         xn = p.x.copy()
         xn[cols] = np.clip(xc + dx, lo_c, hi_c)
-        return obj.at(xn, near=p)
+        try:
+            return obj.at(xn, near=p)
+        except TRIAL_ERRORS:            # a model that cannot be solved there: the step is rejected
+            return type(p)(x=xn, r=np.full(p.r.size, np.inf))
     pn, _, k = first_decrease(trial, lambda q: q.cost, p.cost, max_trials)
     return pn, k
 
@@ -248,7 +257,9 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.n
     ``point`` (the final :class:`~skfem_update.objective.Point`), ``x``, ``cost``, ``J`` (last
     Jacobian), ``cols``, ``converged``, ``message``. ``jacobian``: the Jacobian at ``start`` for
     ``cols`` when the caller has it already (the first iteration then takes no new one). ``expired``:
-    a callable, True when the caller's time budget is spent (the loop stops with "time limit")."""
+    a callable, True when the caller's time budget is spent (the loop stops with "time limit"). A point
+    at which the Jacobian cannot be computed (:class:`numpy.linalg.LinAlgError`) ends the loop there,
+    not converged, with the reason in ``message`` and ``J`` None."""
     p = start if start is not None else obj.at(x)
     mu, J = 1e-3, None
     converged, message = False, f"max_iter={max_iter} reached"
@@ -259,8 +270,12 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.n
             message = "time limit reached"
             break
         t0 = time.perf_counter()
-        J = np.asarray(jacobian) if it == 1 and jacobian is not None and start is not None else \
-            np.asarray(obj.jacobian_at(p, cols))
+        try:
+            J = np.asarray(jacobian) if it == 1 and jacobian is not None and start is not None else \
+                np.asarray(obj.jacobian_at(p, cols))
+        except np.linalg.LinAlgError as e:       # e.g. a mode of the iterate repeated by one not computed
+            J, message = None, f"stopped: no Jacobian at the current point ({e})"
+            break
         t1 = time.perf_counter()
         pn, k = _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials)
         accepted = pn is not None
