@@ -33,7 +33,7 @@ if TYPE_CHECKING:
 
 __all__ = ["mac", "clusters", "modes_needed", "DEGENERATE_RTOL", "REPEATED_RTOL", "CLOSE_RTOL", "RIGID_RTOL",
            "MODE_MARGIN", "FREQUENCY_TIEBREAK", "auto_mac", "comac", "frequency_errors", "pair_modes",
-           "pair_by_frequency", "tiebroken", "Pairing", "subspace_mac"]
+           "pair_by_frequency", "tiebroken", "Pairing", "subspace_mac", "align_degenerate"]
 
 
 def _columns(A, name: str, allow_zero: bool = False) -> np.ndarray:
@@ -232,6 +232,85 @@ def frequency_errors(f_analytical: ArrayLike, f_measured: ArrayLike, rigid_tol: 
     rel[el] = ab[el] / fm[el]
     rel[rigid_m & (fa > tol)] = np.nan
     return (rel, ab) if absolute else rel
+
+
+def align_degenerate(lam: ArrayLike, V: np.ndarray, j: ArrayLike, rows: ArrayLike, shapes: ArrayLike,
+                     rtol: float | None = None) -> np.ndarray:
+    """``V`` with the basis of every degenerate eigenspace rotated to the measured shapes it pairs with.
+
+    Inside a cluster of equal eigenvalues (within ``rtol``, default :data:`DEGENERATE_RTOL`) any
+    orthonormal basis is an eigenbasis, and the solver picks one freely (a square plate, a
+    symmetric solid). The data select one: the measured shapes of the modes paired with the
+    cluster. Each is projected on the cluster's sensor subspace (least squares), the projections
+    (unit length) are replaced by the nearest orthonormal set (polar factor) and completed to a
+    basis of the cluster. The model is unchanged (same eigenvalues, same eigenspaces, M-orthonormal
+    columns); only the shape residual against the data and the derivatives taken at this basis
+    change: Fox's and Nelson's formulas for a degenerate eigenvalue hold in the basis the
+    perturbation selects, which is the measured one to first order.
+
+    Parameters
+    ----------
+    lam : array_like (k,)
+        Eigenvalues (or frequencies) of the computed modes, ascending.
+    V : ndarray (n, k)
+        Their M-orthonormal shapes.
+    j : array_like of int (q,)
+        The computed mode paired with each measured mode (column of ``shapes``).
+    rows : array_like of int (n_s,)
+        Sensor rows of ``V``.
+    shapes : array_like (n_s, q)
+        The measured shapes, one column per entry of ``j``.
+    rtol : float, optional
+        Relative gap of a degenerate cluster.
+
+    Returns
+    -------
+    ndarray (n, k)
+        ``V`` itself when no cluster of two or more modes holds a paired one, else a copy.
+
+    Examples
+    --------
+    >>> V = np.eye(3)
+    >>> W = align_degenerate([1.0, 1.0, 4.0], V, [0], [0, 1, 2], np.array([[1.0], [1.0], [0.0]]))
+    >>> np.round(W[:, 0] * np.sqrt(2), 6).tolist(), np.round(W[:, 2], 6).tolist()
+    ([1.0, 1.0, 0.0], [0.0, 0.0, 1.0])
+    """
+    lam, j, rows = np.asarray(lam, dtype=float), np.asarray(j, dtype=np.int64), np.asarray(rows, dtype=np.int64)
+    shapes = np.asarray(shapes, dtype=float)
+    out = V
+    for c in clusters(lam, DEGENERATE_RTOL if rtol is None else rtol, rigid=np.zeros(lam.size, dtype=bool)):
+        at = [a for a in range(j.size) if j[a] in c]
+        if c.size < 2 or not at or len(at) > c.size:
+            continue
+        Q = _cluster_rotation(V[rows][:, c], shapes[:, at])
+        if Q is None:
+            continue
+        if out is V:
+            out = V.copy()
+        rot = V[:, c] @ Q                                    # paired columns first, then the complement
+        mine = [int(j[a]) for a in at]
+        rest = [int(i) for i in c if int(i) not in mine]
+        out[:, mine + rest] = rot
+    return out
+
+
+def _cluster_rotation(A: np.ndarray, B: np.ndarray) -> np.ndarray | None:
+    """Orthogonal (m, m) matrix whose first q columns are the nearest orthonormal set to the
+    sensor-space projections of the measured shapes ``B`` (n_s, q) on ``A`` (n_s, m); None when the
+    sensors see none of them."""
+    G = np.linalg.lstsq(A, B, rcond=None)[0]                 # (m, q)
+    norms = np.linalg.norm(G, axis=0)
+    if np.any(norms <= 1e-12 * max(1.0, float(np.max(norms)))):
+        return None
+    U, _, Wt = np.linalg.svd(G / norms, full_matrices=False)
+    Q1 = U @ Wt
+    m, q = Q1.shape
+    if q == m:
+        return Q1
+    # complete to an orthonormal basis of the cluster (the unpaired members)
+    P = np.eye(m) - Q1 @ Q1.T
+    Uc, _, _ = np.linalg.svd(P)
+    return np.hstack([Q1, Uc[:, :m - q]])
 
 
 def subspace_mac(V: ArrayLike, v: ArrayLike) -> np.ndarray:

@@ -51,7 +51,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
-from .correlation import CLOSE_RTOL, clusters, modes_needed, pair_modes
+from .correlation import CLOSE_RTOL, align_degenerate, clusters, modes_needed, pair_modes
 from .linalg.expansion import expand_mode
 from .data.modal import ModalData
 from .model.parametric import ParametricModel, normalized_modes
@@ -323,6 +323,9 @@ class ModalPropertyResidual(Objective):
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
         lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M, by=self.start_pairing)
+        # a degenerate eigenspace's basis is the solver's choice: take the one the data select
+        V = align_degenerate(lam_all, V, j, self.rows, self.data.shapes[:, self.flex])
+        Vsel = V[:, j]
         self._eig[id(m)] = (m, lam_all, V, j)          # a few recent models (LM trials, the accepted one)
         while len(self._eig) > 6:
             self._eig.pop(next(iter(self._eig)))

@@ -17,7 +17,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
 
-__all__ = ["ModalData", "DofLabel", "rigid_body_shapes", "register_reader"]
+__all__ = ["ModalData", "DofLabel", "rigid_body_shapes", "rigid_body_zero_modes", "register_reader"]
 
 DofLabel = tuple  # (node: int, dof_name: str)
 
@@ -351,7 +351,7 @@ def rigid_body_shapes(model: ParametricModel, dofs: Sequence[tuple[int, str]]) -
     for node, name in dofs:
         p = X[int(node)] - c
         if dim == 2:
-            t = {"ux": (1.0, 0.0, -p[1]), "uy": (0.0, 1.0, p[0])}
+            t = {"ux": (1.0, 0.0, -p[1]), "uy": (0.0, 1.0, p[0]), "rz": (0.0, 0.0, 1.0)}
         else:
             x, y, z = p
             t = {"ux": (1, 0, 0, 0, z, -y), "uy": (0, 1, 0, -z, 0, x), "uz": (0, 0, 1, y, -x, 0),
@@ -360,3 +360,42 @@ def rigid_body_shapes(model: ParametricModel, dofs: Sequence[tuple[int, str]]) -
             raise ValueError(f"no rigid-body motion defined for DOF {name!r}")
         out.append(t[name])
     return np.asarray(out, dtype=float)
+
+
+def rigid_body_zero_modes(model: ParametricModel, rtol: float = 1e-8) -> int:
+    """How many zero-frequency modes of ``model`` are rigid-body motions of the whole structure.
+
+    A free (or partly supported) structure has them whatever its stiffness: they are not a
+    mechanism, and data need not measure them (a free-free test rarely does). Counted as the
+    dimension of the rigid motions (:func:`rigid_body_shapes` on every free DOF) that the stiffness
+    maps to zero: the singular values of ``K R`` (R orthonormal) below ``rtol`` times the largest
+    row sum of ``|K|``. 0 when a DOF has no rigid motion defined (slopes of plate elements) or the
+    model has no node coordinates.
+
+    Examples
+    --------
+    >>> import numpy as np, skfem_update as su
+    >>> X, members = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8]]), [[0, 1], [1, 2], [2, 0]]
+    >>> rigid_body_zero_modes(su.truss2d(X, members, E=1.0, A=1.0, rho=1.0))             # free triangle
+    3
+    >>> rigid_body_zero_modes(su.truss2d(X, members, E=1.0, A=1.0, rho=1.0, fixed=[0]))  # pinned at a node
+    1
+    """
+    import scipy.sparse as sp
+
+    if model.points is None:
+        return 0
+    try:
+        R = rigid_body_shapes(model, model.dof_labels())
+    except (ValueError, IndexError):
+        return 0
+    if not R.size:
+        return 0
+    U, s, _ = np.linalg.svd(R, full_matrices=False)
+    Q = U[:, s > 1e-10 * max(float(s[0]), 1e-300)]
+    K = model.K()
+    scale = float(abs(K).sum(axis=1).max()) if sp.issparse(K) else float(np.abs(K).sum(axis=1).max())
+    if not Q.shape[1] or scale == 0.0:
+        return int(Q.shape[1])
+    sv = np.linalg.svd(np.asarray(K @ Q), compute_uv=False)
+    return int(np.sum(sv <= rtol * scale))

@@ -449,7 +449,8 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
             break
         fit = fit.jacobian(prob, adj, counters, full=True)
         got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution)
-        if got is None:
+        if got is None:           # no further region pays the stop rule: the search stopped, no cap hit
+            reason = "no region"
             break
         chosen.append(k)
         fit = got

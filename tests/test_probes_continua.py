@@ -1,0 +1,130 @@
+"""Held-out continuum cases that failed the default call (``benchmarks/heldout_probes.py``).
+
+Every case builds a separate truth model (the analytical model with a patch of changed elements)
+and gives ``su.update`` / ``su.discover`` only the analytical model and the data.
+"""
+import numpy as np
+import pytest
+import scipy.linalg as sla
+import skfem
+
+import skfem_update as su
+from skfem_update.correlation import align_degenerate
+from skfem_update.methods.regions import share_inside
+
+
+def square_plate(n=12):
+    """Plane-stress Q1 square clamped all round: its symmetry (D4) gives pairs of equal eigenvalues."""
+    x = np.linspace(0, 1, n + 1)
+    basis = skfem.Basis(skfem.MeshQuad.init_tensor(x, x), skfem.ElementVector(skfem.ElementQuad1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                         fixed_dofs=basis.get_dofs().all())
+
+
+def nearest(model, centre, n):
+    c = model.points[model.cells].mean(axis=1)
+    return np.sort(np.argsort(np.linalg.norm(c - centre, axis=1))[:n])
+
+
+def test_align_degenerate_keeps_the_eigenbasis_and_takes_the_measured_one():
+    """A rotated basis of a repeated eigenvalue is still an M-orthonormal eigenbasis, and the paired
+    column is the measured shape when the sensors see it; a simple mode is left alone."""
+    rng = np.random.default_rng(3)
+    n = 8
+    Q = np.linalg.qr(rng.standard_normal((n, n)))[0]
+    lam = np.array([1.0, 2.0, 2.0, 2.0, 5.0, 6.0, 7.0, 8.0])
+    Mh = np.diag(rng.uniform(1.0, 2.0, n))             # M = Mh^2
+    K = Mh @ Q @ np.diag(lam) @ Q.T @ Mh
+    M = Mh @ Mh
+    w, V = sla.eigh(K, M)
+    rows = np.arange(6)
+    truth = V[:, 1:4] @ np.linalg.qr(rng.standard_normal((3, 3)))[0]     # another basis of the triple
+    measured = np.c_[V[rows, 0], truth[rows, 0], truth[rows, 2]]
+    W = align_degenerate(w, V, [0, 2, 3], rows, measured)
+    assert np.allclose(W.T @ M @ W, np.eye(n), atol=1e-10)
+    assert np.allclose(K @ W, M @ W * w, atol=1e-9)
+    assert np.allclose(W[:, [0, 4, 5, 6, 7]], V[:, [0, 4, 5, 6, 7]])
+    for col, m in ((2, measured[:, 1]), (3, measured[:, 2])):
+        mac = (W[rows, col] @ m) ** 2 / ((W[rows, col] @ W[rows, col]) * (m @ m))
+        assert mac > 1 - 1e-10
+    # nothing degenerate paired: the same array back
+    assert align_degenerate(w, V, [0, 4], rows, measured[:, :2]) is V
+
+
+def test_square_plate_with_repeated_pairs_localized():
+    """The square's pairs of equal eigenvalues: the solver's basis of each pair is arbitrary, the
+    data's is the damaged truth's. Scored against the solver's basis, the region search's first
+    region raised the misfit and the update returned the model unchanged (status ``max_iter``,
+    frequency error 3.22 % -> 3.22 %); in the data's basis it finds the patch exactly."""
+    model = square_plate()
+    patch = nearest(model, np.array([0.362, 0.275]), 6)
+    E = model.parameters["E"].copy()
+    E[patch] *= 0.445
+    truth = model.with_parameters(E=E)
+    # the probe's sensor draw (square, seed 0, case 3): 24 DOF at random
+    dofs = [(19, "uy"), (24, "uy"), (40, "uy"), (41, "uy"), (43, "uy"), (55, "ux"), (68, "ux"), (71, "uy"),
+            (88, "uy"), (93, "uy"), (98, "uy"), (106, "uy"), (107, "uy"), (114, "ux"), (118, "ux"), (121, "ux"),
+            (124, "ux"), (128, "uy"), (137, "uy"), (138, "ux"), (138, "uy"), (141, "ux"), (147, "uy"), (148, "ux")]
+    f0, _ = model.modes(8)
+    assert np.sum(np.isclose(f0[:-1], f0[1:], rtol=1e-9)) >= 2          # the model has repeated pairs
+    data = su.ModalData.from_model(truth, modes=range(8), dofs=dofs)
+    res = su.update(model, data, parameters=["E"])
+    ch = res.changes["E"]
+    assert res.method == "regions" and res.status == "converged", res.status_reason
+    assert share_inside(model, ch, patch, rings=0) > 0.99
+    assert np.allclose(ch[patch], -0.555, atol=1e-3)
+
+
+def test_no_region_paying_is_stalled_not_the_iteration_limit():
+    """When not even the first region pays the stop rule the search stopped by itself: the status
+    says ``stalled`` with the reason, not "the iteration limit was reached"."""
+    model = square_plate(10)
+    rng = np.random.default_rng(1)
+    labels = model.dof_labels()
+    dofs = [labels[i] for i in sorted(rng.choice(len(labels), 20, replace=False))]
+    # noisy data of the model itself, no standard deviations: nothing to find
+    clean = su.ModalData.from_model(model, modes=range(6), dofs=dofs)
+    noisy = su.ModalData.from_model(model, modes=range(6), dofs=dofs, noise=0.01, frequency_noise=0.001, seed=2)
+    data = su.ModalData(frequencies_hz=noisy.frequencies_hz, shapes=noisy.shapes, dofs=clean.dofs)
+    res = su.update(model, data, parameters=["E"], method="regions")
+    assert res.regions == [] or np.max(np.abs(res.changes["E"])) == 0
+    assert res.status == "stalled" and "iteration limit" not in res.status_reason, res.status_reason
+
+
+def free_plate():
+    """Plane-stress P1 plate 2 x 1 with no support: three rigid-body modes at 0 Hz."""
+    basis = skfem.Basis(skfem.MeshTri.init_tensor(np.linspace(0, 2, 15), np.linspace(0, 1, 8)),
+                        skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0})
+
+
+@pytest.mark.parametrize("rigid_measured", [True, False])
+def test_free_free_plate_rigid_modes_measured_or_not(rigid_measured):
+    """A free-free test rarely measures the rigid-body modes. The model's three 0 Hz modes are then
+    no mechanism: no mechanism warning, and the status is never ``model_cannot_fit`` (it was, with
+    the patch found and the frequency error 2.03 % -> 0.063 %); with or without them the same fit."""
+    import warnings
+
+    from skfem_update.data.modal import rigid_body_zero_modes
+    model = free_plate()
+    assert rigid_body_zero_modes(model) == 3
+    patch = nearest(model, np.array([0.95, 0.55]), 6)
+    E = model.parameters["E"].copy()
+    E[patch] *= 0.412
+    rng = np.random.default_rng(4)
+    labels = model.dof_labels()
+    dofs = [labels[i] for i in sorted(rng.choice(len(labels), 24, replace=False))]
+    data = su.ModalData.from_model(model.with_parameters(E=E), modes=range(0 if rigid_measured else 3, 9), dofs=dofs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        res = su.update(model, data, parameters=["E"])
+    s = res.summary()
+    assert res.status != "model_cannot_fit" and "mechanism" not in res.status_reason, res.status_reason
+    assert share_inside(model, res.changes["E"], patch, rings=1) > 0.7
+    assert s["max_frequency_error_after"] < 0.05 * s["max_frequency_error_before"]
+
+
+if __name__ == "__main__":
+    pytest.main([__file__, "-q"])
