@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .data.modal import rigid_body_zero_modes
+from .data.modal import free_rigid_modes
 from .result import UpdateResult
 from .weights import has_std
 
@@ -153,8 +153,8 @@ def _cannot_fit(res: UpdateResult) -> str:
     f = res.after.model_frequencies
     if f is not None and f.size:
         n_zero = int(np.sum(f < 1e-6 * max(1.0, float(np.max(f)))))
-        # rigid-body modes of a free structure are no mechanism, measured or not
-        if n_zero > n_rigid and n_zero > rigid_body_zero_modes(res.model):
+        # the rigid-body modes of a free-free structure are no mechanism, measured or not
+        if n_zero > n_rigid and n_zero > free_rigid_modes(res.model):
             return (f"the model has {n_zero} zero-frequency mode{'s' if n_zero > 1 else ''} and the data {n_rigid}: "
                     "a mechanism (an unsupported part or missing connection) the parameters do not remove")
     return ""

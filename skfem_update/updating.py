@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .correlation import modes_needed
-from .data.modal import ModalData, rigid_body_zero_modes
+from .data.modal import ModalData, free_rigid_modes
 from .methods import greedy, modal, regions, sbebe
 from .weights import force_weights
 from .model.parametric import MatrixGroup, ParametricModel
@@ -285,7 +285,7 @@ def _warn_mechanism(model, data, before) -> None:
         return
     n_zero = int(np.sum(f < 1e-6 * max(1.0, float(np.max(f)))))
     n_rigid = int(np.sum(data.frequencies_hz == 0))
-    if n_zero > n_rigid and n_zero > rigid_body_zero_modes(model):
+    if n_zero > n_rigid and n_zero > free_rigid_modes(model):
         warnings.warn(f"the model has {n_zero} zero-frequency modes and the data {n_rigid} rigid-body modes: a "
                       "mechanism (an unsupported part or a missing connection)", stacklevel=4)
 

@@ -107,9 +107,9 @@ def test_free_free_plate_rigid_modes_measured_or_not(rigid_measured):
     the patch found and the frequency error 2.03 % -> 0.063 %); with or without them the same fit."""
     import warnings
 
-    from skfem_update.data.modal import rigid_body_zero_modes
+    from skfem_update.data.modal import free_rigid_modes
     model = free_plate()
-    assert rigid_body_zero_modes(model) == 3
+    assert free_rigid_modes(model) == 3
     patch = nearest(model, np.array([0.95, 0.55]), 6)
     E = model.parameters["E"].copy()
     E[patch] *= 0.412
@@ -124,6 +124,43 @@ def test_free_free_plate_rigid_modes_measured_or_not(rigid_measured):
     assert res.status != "model_cannot_fit" and "mechanism" not in res.status_reason, res.status_reason
     assert share_inside(model, res.changes["E"], patch, rings=1) > 0.7
     assert s["max_frequency_error_after"] < 0.05 * s["max_frequency_error_before"]
+
+
+def edge_on_springs(model, k):
+    """Truth: the clamped edge x = 0 released onto distributed springs of k per unit length in ux
+    and uy, consistent with the element's own shape functions (scikit-fem's facet assembly)."""
+    import scipy.sparse as sp
+    from skfem import BilinearForm
+    from skfem.helpers import dot
+
+    from skfem_update.model.parametric import Term, TermGroup
+    basis = model.groups[0].basis
+    fb = skfem.FacetBasis(basis.mesh, basis.elem, facets=basis.mesh.facets_satisfying(lambda x: np.isclose(x[0], 0)))
+    Ks = sp.csr_matrix(BilinearForm(lambda u, v, w: dot(u, v)).assemble(fb))
+    d = np.unique(Ks.nonzero()[0])
+    where = {int(model.dof_table[n, c]): (int(n), model.dof_names[c]) for n, c in np.argwhere(model.dof_table >= 0)}
+    group = TermGroup(name="edge", dofs=d[None, :], params={"k_edge": k},
+                      K_terms=(Term(coef=lambda p: p["k_edge"], dcoef={"k_edge": lambda p: np.ones_like(p["k_edge"])},
+                                    base=Ks[d][:, d].toarray()[None]),))
+    return model.with_released([where[int(i)] for i in d]).with_group(group)
+
+
+def test_elastic_edge_of_a_quadratic_plate_named():
+    """P2 triangles: the boundary sets held the vertices only, so releasing the clamped edge left its
+    mid-side nodes fixed and no candidate could fit an elastic edge (a soft region and a mass were
+    named instead, ``max_iter``). With every DOF node of the facets and the element's own
+    consistent matrix the edge is named, k to 0.1 %."""
+    basis = skfem.Basis(skfem.MeshTri.init_tensor(np.linspace(0, 2, 9), np.linspace(0, 0.5, 3)),
+                        skfem.ElementVector(skfem.ElementTriP2()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    data = su.ModalData.from_model(edge_on_springs(model, 8.0), modes=range(6),
+                                   dofs=su.place_sensors(model, 14, modes=range(6)))
+    rep = su.discover(model, data)
+    e = rep.effect
+    assert e is not None and (e.kind, e.location) == ("elastic_support", ("x = 0", "ux+uy", "consistent")), rep.message
+    assert abs(e.magnitude / 8.0 - 1) < 1e-3 and len(rep.effects) == 1 and rep.status == "converged"
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ import numpy as np
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
 
-__all__ = ["ModalData", "DofLabel", "rigid_body_shapes", "rigid_body_zero_modes", "register_reader"]
+__all__ = ["ModalData", "DofLabel", "rigid_body_shapes", "free_rigid_modes", "register_reader"]
 
 DofLabel = tuple  # (node: int, dof_name: str)
 
@@ -362,28 +362,30 @@ def rigid_body_shapes(model: ParametricModel, dofs: Sequence[tuple[int, str]]) -
     return np.asarray(out, dtype=float)
 
 
-def rigid_body_zero_modes(model: ParametricModel, rtol: float = 1e-8) -> int:
-    """How many zero-frequency modes of ``model`` are rigid-body motions of the whole structure.
+def free_rigid_modes(model: ParametricModel, rtol: float = 1e-8) -> int:
+    """How many rigid-body modes ``model`` has as a free-free structure (no DOF fixed): 0 when it is
+    supported.
 
-    A free (or partly supported) structure has them whatever its stiffness: they are not a
-    mechanism, and data need not measure them (a free-free test rarely does). Counted as the
-    dimension of the rigid motions (:func:`rigid_body_shapes` on every free DOF) that the stiffness
-    maps to zero: the singular values of ``K R`` (R orthonormal) below ``rtol`` times the largest
-    row sum of ``|K|``. 0 when a DOF has no rigid motion defined (slopes of plate elements) or the
-    model has no node coordinates.
+    A free-free structure has its rigid-body modes at 0 Hz whatever its stiffness: they are no
+    mechanism, and the data need not measure them (a free-free test rarely does). A supported model
+    whose supports leave a rigid motion free lacks a support the structure has (that stays a
+    mechanism for the status). Counted as the dimension of the rigid motions
+    (:func:`rigid_body_shapes` on every DOF) that the stiffness maps to zero: the singular values
+    of ``K R`` (R orthonormal) below ``rtol`` times the largest row sum of ``|K|``. 0 as well when a
+    DOF has no rigid motion defined (slopes of plate elements) or the model has no node coordinates.
 
     Examples
     --------
     >>> import numpy as np, skfem_update as su
     >>> X, members = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8]]), [[0, 1], [1, 2], [2, 0]]
-    >>> rigid_body_zero_modes(su.truss2d(X, members, E=1.0, A=1.0, rho=1.0))             # free triangle
+    >>> free_rigid_modes(su.truss2d(X, members, E=1.0, A=1.0, rho=1.0))             # free triangle
     3
-    >>> rigid_body_zero_modes(su.truss2d(X, members, E=1.0, A=1.0, rho=1.0, fixed=[0]))  # pinned at a node
-    1
+    >>> free_rigid_modes(su.truss2d(X, members, E=1.0, A=1.0, rho=1.0, fixed=[0]))  # pinned: supported
+    0
     """
     import scipy.sparse as sp
 
-    if model.points is None:
+    if model.points is None or np.any(model.full2free < 0):
         return 0
     try:
         R = rigid_body_shapes(model, model.dof_labels())

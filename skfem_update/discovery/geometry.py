@@ -135,9 +135,13 @@ def _boundary_sets(model):
     for k in range(bf.size):
         groups.setdefault((tuple(nrm[k]), int(offs[k])), []).append(k)
     out = []
+    higher = model.nnodes > P.shape[0]                     # DOF nodes beyond the vertices (P2, ...)
     for (n, _), ks in sorted(groups.items()):
         for c in _facet_components(F[:, ks]):
-            out.append(_facet_set(P, F[:, np.asarray(ks)[c]], size[np.asarray(ks)[c]], n))
+            b = _facet_set(P, F[:, np.asarray(ks)[c]], size[np.asarray(ks)[c]], n)
+            if higher:
+                b = _higher_order_set(model, b, bf[np.asarray(ks)[c]])
+            out.append(b)
     names = [b["where"] for b in out]
     for b in out:
         if names.count(b["where"]) > 1:                   # several sets on one plane: add the centre
@@ -166,6 +170,28 @@ def _facet_set(P, Fc, size, n):
                 centre=(w[nodes] @ P[nodes]) / w[nodes].sum(), facets=Fc, facet_sizes=size)
 
 
+def _higher_order_set(model, b, facets):
+    """The set ``b`` on a higher-order element: every DOF node on its facets (edge midpoints, facet
+    nodes), with the consistent matrix ``int N_i N_j`` of the basis's own shape functions on the
+    facets (scikit-fem's facet assembly; ``"consistent"`` in the set) and its row sums as the
+    weights. The vertices-only set would leave the other nodes of a released boundary fixed."""
+    import skfem
+    from skfem import BilinearForm
+    from skfem.helpers import dot
+
+    basis = model.groups[0].basis
+    fb = skfem.FacetBasis(basis.mesh, basis.elem, facets=np.asarray(facets, dtype=np.int64))
+    S = sp.csr_matrix(BilinearForm(lambda u, v, w: dot(u, v)).assemble(fb))
+    first = model.dof_names.index(next(d for d in model.dof_names if d.startswith("u")))
+    col = model.dof_table[:, first]                        # one translation: the scalar pattern
+    hit = np.flatnonzero(np.diff(S.indptr) > 0)
+    nodes = np.flatnonzero(np.isin(col, hit) & (col >= 0))
+    C = S[col[nodes]][:, col[nodes]].tocsr()
+    w = np.asarray(C.sum(axis=1)).ravel()
+    return dict(b, nodes=nodes, weights=w, consistent=C,
+                centre=(np.abs(w) @ model.points[nodes]) / np.abs(w).sum())
+
+
 def _facet_components(F):
     """Connected components (facets sharing a node) of the facets ``F`` (nvf, nf): list of index arrays."""
     from scipy.sparse.csgraph import connected_components
@@ -179,7 +205,10 @@ def _facet_components(F):
 def consistent_matrix(bs) -> sp.csr_matrix:
     """Consistent (``int N_i N_j``) matrix of a boundary set over its nodes, sparse (P1 facets:
     segment ``L/6 [[2, 1], [1, 2]]``, triangle ``A/12 (1 + delta_ij)``); its row sums are the
-    lumped weights."""
+    lumped weights. Higher-order elements: the basis's own (kept in the set by
+    :func:`boundary_sets`)."""
+    if "consistent" in bs:
+        return bs["consistent"]
     nodes, Fc, size = bs["nodes"], bs["facets"], bs["facet_sizes"]
     nv = Fc.shape[0]
     loc = (np.ones((nv, nv)) + np.eye(nv)) / (nv * (nv + 1))

@@ -570,7 +570,10 @@ def _elastic(ctx):
                     continue                               # mostly supported: not one kind of support
                 # a free face that touches a support (its edge on a clamped face): springs on its free DOF
                 dofs, S, fx = dofs[~fx], S[~fx][:, ~fx].tocsr(), fx[~fx]
-            for variant in ("lumped", "consistent", "per node"):
+            # row sums of a higher-order facet matrix can vanish (quadratic triangle facets: 0 at
+            # the vertices): no lumped springs there
+            lumpable = bool(np.all(np.asarray(S.sum(axis=1)).ravel() > 0))
+            for variant in ("lumped", "consistent", "per node") if lumpable else ("consistent", "per node"):
                 Sv = {"lumped": np.asarray(S.sum(axis=1)).ravel(), "consistent": S,
                       "per node": np.ones(dofs.size)}[variant]
                 lab = (bs["where"], "+".join(dset)) + (() if variant == "lumped" else (variant,))
