@@ -30,7 +30,10 @@ the share of sum |change| inside the truth patch grown by one ring and the patch
 
 Every continuum case is scored right (located; any status but one contradicting the numbers),
 honest (not located, status short of ``converged``) or WRONG (not located but ``converged``, a
-crash other than a ValueError on bad input).
+crash other than a ValueError on bad input); a discovery is right when it names the true effect
+alone (a patch: at least half of the named elements in the truth patch and half of the patch
+named; nothing: "no missing effect"), WRONG when a wrong answer says ``converged`` or an effect is
+named where there is none.
 
 Noise: every case runs noise-free and with 1 % shape / 0.1-0.2 % frequency noise (standard
 deviations given).
@@ -490,12 +493,23 @@ def _discover_case(label, model, truth, expect, modes, dofs, noise, seed, rows):
         return
     got = [(e.kind, e.location) for e in rep.effects]
     right = expect(rep)
-    named = bool(rep.effects)
-    kind = "right" if right else ("WRONG" if named or rep.status == "converged" else "honest")
+    # wrong: a wrong answer with status converged, or an effect named where there is none
+    false_alarm = truth is model and bool(rep.effects)
+    kind = "right" if right else ("WRONG" if rep.status == "converged" or false_alarm else "honest")
     rows.append((kind, dt))
     show = [(k, loc if len(loc) < 6 else f"{len(loc)} elements") for k, loc in got]
     print(f"{label}, noise {noise}: {rep.status:16s} {kind:6s} {show} chi2 {rep.chi2_before:.3g} -> "
           f"{rep.chi2_after:.3g} (crit {rep.chi2_critical:.3g}); {dt:.1f} s", flush=True)
+
+
+def _names_patch(rep, patch):
+    """Element stiffness effects only, their elements together at least half in ``patch`` and
+    covering at least half of it (a patch named as two pieces counts)."""
+    kinds = {"regional_stiffness_change", "stiffness_change"}
+    if not rep.effects or any(e.kind not in kinds for e in rep.effects):
+        return False
+    named = {int(i) for e in rep.effects for i in e.location}
+    return len(named & set(patch.tolist())) >= 0.5 * max(len(patch), len(named))
 
 
 def discover_cont(seed):
@@ -521,11 +535,8 @@ def discover_cont(seed):
                  ("elastic edge", edge_springs(model, 0, 0.0, k_edge),
                   lambda r: len(r.effects) == 1 and r.effects[0].kind == "elastic_support"
                   and r.effects[0].location[0] == "x = 0"),
-                 ("soft patch", changed(model, "E", patch, 0.5),
-                  lambda r, patch=patch: len(r.effects) == 1 and r.effects[0].kind in
-                  ("regional_stiffness_change", "stiffness_change")
-                  and len(set(r.effects[0].location) & set(patch.tolist())) >= 0.5 * max(len(patch),
-                                                                                        len(r.effects[0].location))),
+                 (f"soft patch {patch.tolist()}", changed(model, "E", patch, 0.5),
+                  lambda r, patch=patch: _names_patch(r, patch)),
                  ("nothing", model, lambda r: not r.effects and r.agrees)]
         for t, (what, truth, expect) in enumerate(cases):
             for noise in (0, 1):

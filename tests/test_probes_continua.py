@@ -163,5 +163,28 @@ def test_elastic_edge_of_a_quadratic_plate_named():
     assert abs(e.magnitude / 8.0 - 1) < 1e-3 and len(rep.effects) == 1 and rep.status == "converged"
 
 
+def test_one_direction_sensors_close_pair_found_from_the_frequency_pairing():
+    """8 sensors measuring ux only on a cantilever plate whose modes 2-3 are 0.6 % apart: the soft
+    patch mixes the pair, and MAC at the sensors paired the measured third mode with the model's
+    seventh (3.8 x its frequency). The region search from that start ended ``model_cannot_fit``
+    (a measured mode unpaired, frequency error 284 % -> 1,220 %); repeated from the frequency
+    pairing it finds the patch."""
+    basis = skfem.Basis(skfem.MeshTri.init_tensor(np.linspace(0, 2.5, 26), np.linspace(0, 1, 9)),
+                        skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    patch = np.array([107, 114, 115, 122, 123, 307, 314, 315, 316, 323])
+    E = model.parameters["E"].copy()
+    E[patch] *= 0.44
+    dofs = [(78, "ux"), (92, "ux"), (104, "ux"), (125, "ux"), (135, "ux"), (150, "ux"), (167, "ux"), (195, "ux")]
+    data = su.ModalData.from_model(model.with_parameters(E=E), modes=range(6), dofs=dofs)
+    res = su.update(model, data, parameters=["E"])
+    s = res.summary()
+    assert res.status != "model_cannot_fit", res.status_reason
+    assert share_inside(model, res.changes["E"], patch, rings=1) > 0.8
+    assert s["max_frequency_error_after"] < 0.01
+
+
 if __name__ == "__main__":
     pytest.main([__file__, "-q"])

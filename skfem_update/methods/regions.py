@@ -654,21 +654,14 @@ def run(problem: UpdateProblem) -> UpdateResult:
     the misfit is a chi-square (known variance); without them the weights of
     :func:`skfem_update.weights.noise_weights` only balance frequencies against shapes and the noise
     variance is estimated from the residual."""
-    from ..correlation import modes_needed
-    from ..objective import ModalPropertyResidual
     from ..result import make_result
     from ..status import Stop, finalize
-    from ..weights import noise_weights
 
     model, data, ps = problem.model, problem.data, problem.space
-    # k: the pairing's number of modes, so that its eigen-solutions are reused
-    prob = ModalPropertyResidual(ps, data, problem.rows, problem.mass, *noise_weights(data),
-                                 k=modes_needed(data.n_modes, model.ndofs, dense_limit=300),
-                                 scheduler=problem.scheduler)
-    history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
     whitened = data.shape_std is not None and data.frequency_std is not None
-    out = localize_regions(prob, problem.lo, problem.hi, max_terms=problem.options.max_terms, whitened=whitened,
-                           history=history)
+    prob, out, history = _search_from(problem, "mac", whitened)
+    if not out["rule"].explained(out["cost"]) and out["reason"] != "time_limit" and not problem.limit.expired():
+        prob, out, history = _retry_by_frequency(problem, whitened, prob, out, history)
     history[0]["residual"] = float(np.sqrt(out["cost0"]))
     for h in history:
         h.pop("_x", None)
@@ -697,3 +690,44 @@ def run(problem: UpdateProblem) -> UpdateResult:
               "time_limit" if out["reason"] == "time_limit" else
               "max_iter" if out["reason"] in ("max_iter", "budget", "max_terms") else "stalled")
     return finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
+
+
+def _search_from(problem: UpdateProblem, pairing: str, whitened: bool) -> tuple:
+    """(objective, search output, history) of one region search whose start pairs the measured modes
+    with the model's by ``pairing`` ("mac" or "frequency")."""
+    from ..correlation import modes_needed
+    from ..objective import ModalPropertyResidual
+    from ..weights import noise_weights
+
+    model, data = problem.model, problem.data
+    # k: the pairing's number of modes, so that its eigen-solutions are reused
+    prob = ModalPropertyResidual(problem.space, data, problem.rows, problem.mass, *noise_weights(data),
+                                 k=modes_needed(data.n_modes, model.ndofs, dense_limit=300),
+                                 scheduler=problem.scheduler)
+    prob.start_pairing = pairing
+    history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
+    out = localize_regions(prob, problem.lo, problem.hi, max_terms=problem.options.max_terms, whitened=whitened,
+                           history=history)
+    return prob, out, history
+
+
+def _retry_by_frequency(problem: UpdateProblem, whitened: bool, prob, out, history) -> tuple:
+    """When the search from the MAC pairing leaves the data unexplained and pairing the start model
+    by frequency differs, the search is repeated from the frequency pairing and the smaller final
+    misfit kept (both searches' cost counted). A few sensors that see one direction only cannot
+    tell close modes apart: MAC then pairs a measured mode of a close pair that the damage mixed
+    with a model mode at several times its frequency, and the search does not recover from that
+    start (as in the modal-property fit, :func:`skfem_update.methods.modal.fit_modal_properties`)."""
+    from .modal import _frequency_pairing_differs
+
+    if not _frequency_pairing_differs(prob, prob.at(np.zeros(prob.ps.size))):
+        return prob, out, history
+    try:
+        alt = _search_from(problem, "frequency", whitened)
+    except ValueError:                       # too few modes visible at the sensors to pair by frequency
+        return prob, out, history
+    for c in ("n_eigensolutions", "n_factorizations", "n_krylov_iterations", "n_krylov_fallbacks"):
+        total = getattr(alt[0], c, 0) + getattr(prob, c, 0)
+        setattr(alt[0], c, total)
+        setattr(prob, c, total)
+    return alt if alt[1]["cost"] < out["cost"] else (prob, out, history)
