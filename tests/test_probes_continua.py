@@ -11,6 +11,7 @@ import skfem
 import skfem_update as su
 from skfem_update.correlation import align_degenerate
 from skfem_update.methods.regions import share_inside
+from skfem_update.model.forms import solid_forms
 
 
 def square_plate(n=12):
@@ -127,8 +128,9 @@ def test_free_free_plate_rigid_modes_measured_or_not(rigid_measured):
 
 
 def edge_on_springs(model, k):
-    """Truth: the clamped edge x = 0 released onto distributed springs of k per unit length in ux
-    and uy, consistent with the element's own shape functions (scikit-fem's facet assembly)."""
+    """Truth: the clamped boundary x = 0 released onto distributed springs of k per unit length
+    (area) in every direction, consistent with the element's own shape functions (scikit-fem's
+    facet assembly)."""
     import scipy.sparse as sp
     from skfem import BilinearForm
     from skfem.helpers import dot
@@ -145,21 +147,28 @@ def edge_on_springs(model, k):
     return model.with_released([where[int(i)] for i in d]).with_group(group)
 
 
-def test_elastic_edge_of_a_quadratic_plate_named():
-    """P2 triangles: the boundary sets held the vertices only, so releasing the clamped edge left its
-    mid-side nodes fixed and no candidate could fit an elastic edge (a soft region and a mass were
-    named instead, ``max_iter``). With every DOF node of the facets and the element's own
-    consistent matrix the edge is named, k to 0.1 %."""
-    basis = skfem.Basis(skfem.MeshTri.init_tensor(np.linspace(0, 2, 9), np.linspace(0, 0.5, 3)),
-                        skfem.ElementVector(skfem.ElementTriP2()))
-    k, m = su.plane_stress_forms(nu=0.3)
-    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+@pytest.mark.parametrize("kind", ["tri P2", "hex"])
+def test_elastic_edge_of_higher_order_and_hexahedral_meshes_named(kind):
+    """P2 triangles and hexahedra: the boundary sets held the vertices of simplex facets only, so on
+    P2 releasing the clamped edge left its mid-side nodes fixed and on hexahedra there was no set at
+    all; no candidate could fit an elastic support (soft regions plus a mass or a ground spring
+    were named, ``max_iter``). With every DOF node of the facets and the element's own consistent
+    matrix the support is named, k to 0.1 %."""
+    if kind == "hex":
+        mesh = skfem.MeshHex.init_tensor(np.linspace(0, 2, 9), np.linspace(0, 0.4, 3), np.linspace(0, 0.3, 3))
+        elem, forms, n_s = skfem.ElementHex1(), solid_forms(nu=0.3), 18
+    else:
+        mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 9), np.linspace(0, 0.5, 3))
+        elem, forms, n_s = skfem.ElementTriP2(), su.plane_stress_forms(nu=0.3), 14
+    basis = skfem.Basis(mesh, skfem.ElementVector(elem))
+    model = su.ParametricModel.from_forms(basis, stiffness=forms[0], mass=forms[1], parameters={"E": 1.0, "rho": 1.0},
                                           fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
     data = su.ModalData.from_model(edge_on_springs(model, 8.0), modes=range(6),
-                                   dofs=su.place_sensors(model, 14, modes=range(6)))
+                                   dofs=su.place_sensors(model, n_s, modes=range(6)))
     rep = su.discover(model, data)
     e = rep.effect
-    assert e is not None and (e.kind, e.location) == ("elastic_support", ("x = 0", "ux+uy", "consistent")), rep.message
+    dirs = "+".join(model.dof_names)
+    assert e is not None and (e.kind, e.location) == ("elastic_support", ("x = 0", dirs, "consistent")), rep.message
     assert abs(e.magnitude / 8.0 - 1) < 1e-3 and len(rep.effects) == 1 and rep.status == "converged"
 
 

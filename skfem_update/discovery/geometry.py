@@ -123,8 +123,9 @@ def _boundary_sets(model):
     dim = P.shape[1]
     bf = np.asarray(mesh.boundary_facets())
     F = np.asarray(mesh.facets)[:, bf]                     # (nvf, nbf)
-    if bf.size == 0 or F.shape[0] != dim or dim not in (2, 3):
-        return []                                          # (quadrilateral / hexahedral facets: not handled)
+    quads = dim == 3 and F.shape[0] == 4                   # hexahedra: planar quadrilateral facets
+    if bf.size == 0 or not (F.shape[0] == dim or quads) or dim not in (2, 3):
+        return []
     nrm, size = _facet_normals(P, F)
     away = P[F].mean(axis=0) - P[np.asarray(mesh.t)[:, np.asarray(mesh.f2t)[0, bf]]].mean(axis=0)
     nrm = np.where((np.einsum("ij,ij->i", nrm, away) < 0)[:, None], -nrm, nrm)
@@ -135,7 +136,8 @@ def _boundary_sets(model):
     for k in range(bf.size):
         groups.setdefault((tuple(nrm[k]), int(offs[k])), []).append(k)
     out = []
-    higher = model.nnodes > P.shape[0]                     # DOF nodes beyond the vertices (P2, ...)
+    # DOF nodes beyond the vertices (P2, ...) or facets that are not simplices: the basis's own matrix
+    higher = model.nnodes > P.shape[0] or quads
     for (n, _), ks in sorted(groups.items()):
         for c in _facet_components(F[:, ks]):
             b = _facet_set(P, F[:, np.asarray(ks)[c]], size[np.asarray(ks)[c]], n)
@@ -171,10 +173,11 @@ def _facet_set(P, Fc, size, n):
 
 
 def _higher_order_set(model, b, facets):
-    """The set ``b`` on a higher-order element: every DOF node on its facets (edge midpoints, facet
-    nodes), with the consistent matrix ``int N_i N_j`` of the basis's own shape functions on the
-    facets (scikit-fem's facet assembly; ``"consistent"`` in the set) and its row sums as the
-    weights. The vertices-only set would leave the other nodes of a released boundary fixed."""
+    """The set ``b`` on a higher-order element or on quadrilateral facets: every DOF node on its
+    facets (edge midpoints, facet nodes), with the consistent matrix ``int N_i N_j`` of the basis's
+    own shape functions on the facets (scikit-fem's facet assembly; ``"consistent"`` in the set),
+    its row sums as the weights and its sum as the length (area). The vertices-only set would
+    leave the other nodes of a released boundary fixed."""
     import skfem
     from skfem import BilinearForm
     from skfem.helpers import dot
@@ -182,13 +185,16 @@ def _higher_order_set(model, b, facets):
     basis = model.groups[0].basis
     fb = skfem.FacetBasis(basis.mesh, basis.elem, facets=np.asarray(facets, dtype=np.int64))
     S = sp.csr_matrix(BilinearForm(lambda u, v, w: dot(u, v)).assemble(fb))
+    # the facet elements' other nodes enter the pattern with (rounding-level) zeros: drop them
+    S.data[np.abs(S.data) <= 1e-12 * float(np.max(np.abs(S.data), initial=0.0))] = 0.0
+    S.eliminate_zeros()
     first = model.dof_names.index(next(d for d in model.dof_names if d.startswith("u")))
     col = model.dof_table[:, first]                        # one translation: the scalar pattern
     hit = np.flatnonzero(np.diff(S.indptr) > 0)
     nodes = np.flatnonzero(np.isin(col, hit) & (col >= 0))
     C = S[col[nodes]][:, col[nodes]].tocsr()
     w = np.asarray(C.sum(axis=1)).ravel()
-    return dict(b, nodes=nodes, weights=w, consistent=C,
+    return dict(b, nodes=nodes, weights=w, consistent=C, length=float(C.sum()),
                 centre=(np.abs(w) @ model.points[nodes]) / np.abs(w).sum())
 
 
