@@ -297,6 +297,9 @@ class ModalPropertyResidual(Objective):
         self.k = modes_needed(data.n_modes, ps.model.ndofs, dense_limit=300) if k is None else int(k)
         self.scheduler = scheduler       # dask scheduler for the per-mode factorizations (None: in-process)
         self.start_pairing = "mac"       # how a point without a near one pairs: "mac" or "frequency"
+        #: rotate degenerate eigenspaces to the measured shapes (:func:`~skfem_update.correlation.align_degenerate`);
+        #: ``degenerate_start``: a point without a near one had such a paired eigenspace
+        self.align_degenerate, self.degenerate_start = True, False
         self._eig = {}
 
     @property
@@ -324,8 +327,10 @@ class ModalPropertyResidual(Objective):
         lam_all = (2 * np.pi * f) ** 2
         lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M, by=self.start_pairing)
         # a degenerate eigenspace's basis is the solver's choice: take the one the data select
-        V = align_degenerate(lam_all, V, j, self.rows, self.data.shapes[:, self.flex])
-        Vsel = V[:, j]
+        if self.align_degenerate:
+            W = align_degenerate(lam_all, V, j, self.rows, self.data.shapes[:, self.flex])
+            self.degenerate_start = self.degenerate_start or (near is None and W is not V)
+            V, Vsel = W, W[:, j]
         self._eig[id(m)] = (m, lam_all, V, j)          # a few recent models (LM trials, the accepted one)
         while len(self._eig) > 6:
             self._eig.pop(next(iter(self._eig)))

@@ -660,7 +660,9 @@ def run(problem: UpdateProblem) -> UpdateResult:
     model, data, ps = problem.model, problem.data, problem.space
     whitened = data.shape_std is not None and data.frequency_std is not None
     prob, out, history = _search_from(problem, "mac", whitened)
-    if not out["rule"].explained(out["cost"]) and out["reason"] != "time_limit" and not problem.limit.expired():
+    if _unexplained(problem, out) and prob.degenerate_start:
+        prob, out, history = _keep_better(prob, out, history, _search_from(problem, "mac", whitened, align=False))
+    if _unexplained(problem, out):
         prob, out, history = _retry_by_frequency(problem, whitened, prob, out, history)
     history[0]["residual"] = float(np.sqrt(out["cost0"]))
     for h in history:
@@ -692,9 +694,32 @@ def run(problem: UpdateProblem) -> UpdateResult:
     return finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
 
 
-def _search_from(problem: UpdateProblem, pairing: str, whitened: bool) -> tuple:
+def _unexplained(problem: UpdateProblem, out: dict) -> bool:
+    """The search left the data unexplained, with time left for another start."""
+    return not out["rule"].explained(out["cost"]) and out["reason"] != "time_limit" and not problem.limit.expired()
+
+
+def _keep_better(prob, out, history, alt) -> tuple:
+    """Of two searches (objective, output, history), the one with the smaller final misfit; the cost
+    counters of both are summed on each."""
+    for c in ("n_eigensolutions", "n_factorizations", "n_krylov_iterations", "n_krylov_fallbacks"):
+        total = getattr(alt[0], c, 0) + getattr(prob, c, 0)
+        setattr(alt[0], c, total)
+        setattr(prob, c, total)
+    return alt if alt[1]["cost"] < out["cost"] else (prob, out, history)
+
+
+def _search_from(problem: UpdateProblem, pairing: str, whitened: bool, align: bool = True) -> tuple:
     """(objective, search output, history) of one region search whose start pairs the measured modes
-    with the model's by ``pairing`` ("mac" or "frequency")."""
+    with the model's by ``pairing`` ("mac" or "frequency"); ``align``: a degenerate eigenspace of the
+    start in the basis the data select, else in the solver's.
+
+    Why both bases at a degenerate start (a symmetric model: a square plate's pairs of equal
+    eigenvalues): in the solver's basis the shape residual and its Jacobian describe a rotation
+    the data do not have, and the first region can raise the misfit (the update returned the model
+    unchanged); in the data's basis the start's misfit is the lowest over all bases, while any
+    region other than the truth's splits the pair into its own basis, so its first step can raise
+    the misfit as well. Neither start is reliable alone; the caller keeps the smaller final misfit."""
     from ..correlation import modes_needed
     from ..objective import ModalPropertyResidual
     from ..weights import noise_weights
@@ -704,7 +729,7 @@ def _search_from(problem: UpdateProblem, pairing: str, whitened: bool) -> tuple:
     prob = ModalPropertyResidual(problem.space, data, problem.rows, problem.mass, *noise_weights(data),
                                  k=modes_needed(data.n_modes, model.ndofs, dense_limit=300),
                                  scheduler=problem.scheduler)
-    prob.start_pairing = pairing
+    prob.start_pairing, prob.align_degenerate = pairing, align
     history = [dict(iteration=0, residual=None, corrected=[], seconds={}, step=0.0)]
     out = localize_regions(prob, problem.lo, problem.hi, max_terms=problem.options.max_terms, whitened=whitened,
                            history=history)
@@ -723,11 +748,7 @@ def _retry_by_frequency(problem: UpdateProblem, whitened: bool, prob, out, histo
     if not _frequency_pairing_differs(prob, prob.at(np.zeros(prob.ps.size))):
         return prob, out, history
     try:
-        alt = _search_from(problem, "frequency", whitened)
+        alt = _search_from(problem, "frequency", whitened, align=prob.align_degenerate)
     except ValueError:                       # too few modes visible at the sensors to pair by frequency
         return prob, out, history
-    for c in ("n_eigensolutions", "n_factorizations", "n_krylov_iterations", "n_krylov_fallbacks"):
-        total = getattr(alt[0], c, 0) + getattr(prob, c, 0)
-        setattr(alt[0], c, total)
-        setattr(prob, c, total)
-    return alt if alt[1]["cost"] < out["cost"] else (prob, out, history)
+    return _keep_better(prob, out, history, alt)
