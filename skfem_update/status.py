@@ -16,7 +16,8 @@ against what the data determine, the same way whatever the method:
     apart from another candidate. ``res.identifiability`` names them.
 ``model_cannot_fit``
     The fit stopped short and the model cannot reach the data: a measured mode pairs with no mode of
-    the updated model, or the model has a mechanism (more zero-frequency modes than the data).
+    the updated model, or the model has a mechanism (more zero-frequency modes than the data; the
+    rigid-body modes of a free-free model are none, measured or not).
 ``worse_than_start``
     The objective rose, the largest paired flexible frequency error grew (noise-free data: by more than
     0.1 %; with standard deviations: by more than 10 % plus 1e-4), or more measured modes are left
