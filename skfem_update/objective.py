@@ -51,7 +51,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
-from .correlation import CLOSE_RTOL, clusters, modes_needed, pair_modes
+from .correlation import CLOSE_RTOL, align_degenerate, clusters, modes_needed, pair_modes
 from .linalg.expansion import expand_mode
 from .data.modal import ModalData
 from .model.parametric import ParametricModel, normalized_modes
@@ -297,6 +297,9 @@ class ModalPropertyResidual(Objective):
         self.k = modes_needed(data.n_modes, ps.model.n_finite_modes, dense_limit=300) if k is None else int(k)
         self.scheduler = scheduler       # dask scheduler for the per-mode factorizations (None: in-process)
         self.start_pairing = "mac"       # how a point without a near one pairs: "mac" or "frequency"
+        #: rotate degenerate eigenspaces to the measured shapes (:func:`~skfem_update.correlation.align_degenerate`);
+        #: ``degenerate_start``: a point without a near one had such a paired eigenspace
+        self.align_degenerate, self.degenerate_start = True, False
         self._eig = {}
 
     @property
@@ -323,6 +326,11 @@ class ModalPropertyResidual(Objective):
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
         lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M, by=self.start_pairing)
+        # a degenerate eigenspace's basis is the solver's choice: take the one the data select
+        if self.align_degenerate:
+            W = align_degenerate(lam_all, V, j, self.rows, self.data.shapes[:, self.flex])
+            self.degenerate_start = self.degenerate_start or (near is None and W is not V)
+            V, Vsel = W, W[:, j]
         self._eig[id(m)] = (m, lam_all, V, j)          # a few recent models (LM trials, the accepted one)
         while len(self._eig) > 6:
             self._eig.pop(next(iter(self._eig)))

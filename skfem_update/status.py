@@ -18,7 +18,8 @@ against what the data determine, the same way whatever the method:
     apart from another candidate. ``res.identifiability`` names them.
 ``model_cannot_fit``
     The fit stopped short and the model cannot reach the data: a measured mode pairs with no mode of
-    the updated model, or the model has a mechanism (more zero-frequency modes than the data).
+    the updated model, or the model has a mechanism (more zero-frequency modes than the data; the
+    rigid-body modes of a free-free model are none, measured or not).
 ``worse_than_start``
     The objective rose, the largest paired flexible frequency error grew (noise-free data: by more than
     0.1 %; with standard deviations: by more than 10 % plus 1e-4), or more measured modes are left
@@ -36,6 +37,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .data.modal import free_rigid_modes
 from .result import UpdateResult
 from .weights import has_std
 
@@ -188,7 +190,8 @@ def _cannot_fit(res: UpdateResult) -> str:
     f = res.after.model_frequencies
     if f is not None and f.size:
         n_zero = int(np.sum(f < 1e-6 * max(1.0, float(np.max(f)))))
-        if n_zero > n_rigid:
+        # the rigid-body modes of a free-free structure are no mechanism, measured or not
+        if n_zero > n_rigid and n_zero > free_rigid_modes(res.model):
             return (f"the model has {n_zero} zero-frequency mode{'s' if n_zero > 1 else ''} and the data {n_rigid}: "
                     "a mechanism (an unsupported part or missing connection) the parameters do not remove")
     return ""

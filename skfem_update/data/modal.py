@@ -18,7 +18,8 @@ import numpy as np
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
 
-__all__ = ["ModalData", "DofLabel", "InvisibleModeWarning", "rigid_body_shapes", "register_reader"]
+__all__ = ["ModalData", "DofLabel", "InvisibleModeWarning", "rigid_body_shapes", "free_rigid_modes",
+           "register_reader"]
 
 DofLabel = tuple  # (node: int, dof_name: str)
 
@@ -381,7 +382,7 @@ def rigid_body_shapes(model: ParametricModel, dofs: Sequence[tuple[int, str]]) -
     for node, name in dofs:
         p = X[int(node)] - c
         if dim == 2:
-            t = {"ux": (1.0, 0.0, -p[1]), "uy": (0.0, 1.0, p[0])}
+            t = {"ux": (1.0, 0.0, -p[1]), "uy": (0.0, 1.0, p[0]), "rz": (0.0, 0.0, 1.0)}
         else:
             x, y, z = p
             t = {"ux": (1, 0, 0, 0, z, -y), "uy": (0, 1, 0, -z, 0, x), "uz": (0, 0, 1, y, -x, 0),
@@ -390,3 +391,44 @@ def rigid_body_shapes(model: ParametricModel, dofs: Sequence[tuple[int, str]]) -
             raise ValueError(f"no rigid-body motion defined for DOF {name!r}")
         out.append(t[name])
     return np.asarray(out, dtype=float)
+
+
+def free_rigid_modes(model: ParametricModel, rtol: float = 1e-8) -> int:
+    """How many rigid-body modes ``model`` has as a free-free structure (no DOF fixed): 0 when it is
+    supported.
+
+    A free-free structure has its rigid-body modes at 0 Hz whatever its stiffness: they are no
+    mechanism, and the data need not measure them (a free-free test rarely does). A supported model
+    whose supports leave a rigid motion free lacks a support the structure has (that stays a
+    mechanism for the status). Counted as the dimension of the rigid motions
+    (:func:`rigid_body_shapes` on every DOF) that the stiffness maps to zero: the singular values
+    of ``K R`` (R orthonormal) below ``rtol`` times the largest row sum of ``|K|``. 0 as well when a
+    DOF has no rigid motion defined (slopes of plate elements) or the model has no node coordinates.
+
+    Examples
+    --------
+    >>> import numpy as np, skfem_update as su
+    >>> X, members = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.8]]), [[0, 1], [1, 2], [2, 0]]
+    >>> free_rigid_modes(su.truss2d(X, members, E=1.0, A=1.0, rho=1.0))             # free triangle
+    3
+    >>> free_rigid_modes(su.truss2d(X, members, E=1.0, A=1.0, rho=1.0, fixed=[0]))  # pinned: supported
+    0
+    """
+    import scipy.sparse as sp
+
+    if model.points is None or np.any(model.full2free < 0):
+        return 0
+    try:
+        R = rigid_body_shapes(model, model.dof_labels())
+    except (ValueError, IndexError):
+        return 0
+    if not R.size:
+        return 0
+    U, s, _ = np.linalg.svd(R, full_matrices=False)
+    Q = U[:, s > 1e-10 * max(float(s[0]), 1e-300)]
+    K = model.K()
+    scale = float(abs(K).sum(axis=1).max()) if sp.issparse(K) else float(np.abs(K).sum(axis=1).max())
+    if not Q.shape[1] or scale == 0.0:
+        return int(Q.shape[1])
+    sv = np.linalg.svd(np.asarray(K @ Q), compute_uv=False)
+    return int(np.sum(sv <= rtol * scale))
