@@ -60,6 +60,8 @@ from ..optimize.solvers import bounded_step, first_decrease
 from ..status import FLOOR, critical_chi2
 
 if TYPE_CHECKING:
+    import scipy.sparse as sp
+
     from ..objective import Objective, Point
 
 __all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements", "relax_and_round"]
@@ -142,7 +144,7 @@ class MeshAdjacency:
             sel |= np.asarray(G @ sel.astype(float)).ravel() > 0
         return sel
 
-    def facet_graph(self, facet_vertices: int | None = None):
+    def facet_graph(self, facet_vertices: int | None = None) -> sp.csr_matrix:
         """Element adjacency (sparse CSR, n_elements x n_elements, the diagonal included) through
         facets of at least ``facet_vertices`` vertices (default: :data:`FACET_VERTICES`); kept."""
         import scipy.sparse as sp
