@@ -44,6 +44,7 @@ import abc
 import copy
 import time
 import warnings
+import weakref
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable, Sequence
 
@@ -297,7 +298,27 @@ class ModalPropertyResidual(Objective):
         self.k = modes_needed(data.n_modes, ps.model.ndofs, dense_limit=300) if k is None else int(k)
         self.scheduler = scheduler       # dask scheduler for the per-mode factorizations (None: in-process)
         self.start_pairing = "mac"       # how a point without a near one pairs: "mac" or "frequency"
-        self._eig = {}
+        self._eig = {}                   # id(model) -> (weak reference to the model, lam_all, V, j)
+
+    def __getstate__(self):
+        d = dict(self.__dict__)
+        d["_eig"] = {}                   # weak references do not pickle; the receiver solves again
+        return d
+
+    def kept(self, model: ParametricModel) -> tuple | None:
+        """(model, all eigenvalues, all computed modes, paired columns) of the last solution at
+        ``model`` (this very object, while it is alive and among the recent ones), else None."""
+        e = self._eig.get(id(model))
+        return None if e is None or e[0]() is not model else (model,) + e[1:]
+
+    def _keep_solution(self, m: ParametricModel, lam_all: np.ndarray, V: np.ndarray, j: np.ndarray) -> None:
+        """Keep the solution at ``m`` for its Jacobian and its neighbours' starts, referring to the
+        model weakly: a kept solution must not keep a trial model (its K, M and element matrices)
+        alive after the search dropped it."""
+        self._eig = {k: e for k, e in self._eig.items() if e[0]() is not None and k != id(m)}
+        self._eig[id(m)] = (weakref.ref(m), lam_all, V, j)     # a few recent models (LM trials, the accepted one)
+        while len(self._eig) > 6:
+            self._eig.pop(next(iter(self._eig)))
 
     @property
     def weights(self) -> np.ndarray:
@@ -317,15 +338,13 @@ class ModalPropertyResidual(Objective):
         v0 = np.random.default_rng(0).standard_normal(m.ndofs) if ref is None else np.sum(ref, axis=1)
         # the block solver (linalg.eigen) starts from the near point's computed modes when they are
         # at hand, else from the model family's last solution
-        kept = None if near is None else self._eig.get(id(near.model))
-        start = kept[2] if kept is not None and kept[0] is near.model else None
+        kept = None if near is None else self.kept(near.model)
+        start = kept[2] if kept is not None else None
         f, V = m.modes(self.k, dense_limit=300, v0=v0, start=start)
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
         lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M, by=self.start_pairing)
-        self._eig[id(m)] = (m, lam_all, V, j)          # a few recent models (LM trials, the accepted one)
-        while len(self._eig) > 6:
-            self._eig.pop(next(iter(self._eig)))
+        self._keep_solution(m, lam_all, V, j)
         r = modal_property_residual(lam, Vsel, self.data, self.rows, self.wf, self.ws)
         return Point(x=x, r=r, model=m, shapes=Vsel)
 
@@ -334,22 +353,25 @@ class ModalPropertyResidual(Objective):
 
         model = point.model
         cols = np.arange(self.size) if cols is None else np.asarray(cols, dtype=np.int64)
-        if id(model) not in self._eig:
+        if self.kept(model) is None:
             self.at_model(model, point.x)
-        _, lam_all, V, j = self._eig[id(model)]
+        _, lam_all, V, j = self.kept(model)
         K, M = model.K(), model.M()
+        # the derivatives are written into the Jacobian's own array and chained there in place:
+        # at 2e5 DOF each of the two arrays is ~0.75 GB
+        J = np.empty((self.flex.size * (1 + self.rows.size), cols.size)) if len(j) == self.flex.size else None
         state = model.eigen_state(create=False) if self.scheduler is None else None
         if state is None:
             lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, scheduler=self.scheduler)
-            dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
+            dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols, out=J)
         else:
-            lin, dlam, dphi = self._linearize_sharing(state, model, lam_all, V, j, cols)
+            lin, dlam, dphi = self._linearize_sharing(state, model, lam_all, V, j, cols, out=J)
         self.n_factorizations += lin.n_factorizations
         self.n_krylov_iterations += lin.n_krylov_iterations
         self.n_krylov_fallbacks += lin.n_krylov_fallbacks
-        return self._chain(dlam, dphi, V, j)
+        return self._chain(dlam, dphi, V, j, J)
 
-    def _linearize_sharing(self, state, model, lam_all, V, j, cols):
+    def _linearize_sharing(self, state, model, lam_all, V, j, cols, out=None):
         """The linearization at ``model`` sharing one Cholesky of ``K - shift M`` with the family's
         eigen-solver state: its kept factorization when it is this model's (the deflated adjoints
         then factorize nothing), else, when the state's block iteration is on
@@ -365,7 +387,7 @@ class ModalPropertyResidual(Objective):
             adopt = kept is None and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS)
             lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=adopt)
             try:
-                dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols)
+                dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols, out=out)
             except BaseException:
                 if lin.kept_factor is not None:
                     lin.kept_factor[1].free()
@@ -377,13 +399,15 @@ class ModalPropertyResidual(Objective):
                 state.adopt(K, M, sigma, F, seconds)
         return lin, dlam, dphi
 
-    def _chain(self, dlam, dphi, V, j):
+    def _chain(self, dlam, dphi, V, j, J=None):
         """Residual derivatives from eigenvalue and sensor-shape derivatives (chain rule through
         the relative eigenvalue error and the best-scale shape residual), written in place into
-        one preallocated array (at 1e5 DOF the stacked copies cost seconds)."""
+        one preallocated array (at 1e5 DOF the stacked copies cost seconds). ``J``: the array that
+        ``dlam`` and ``dphi`` are views of (``parameter_derivatives(..., out=J)``), chained in place
+        (each block of rows depends on its own mode's derivatives only)."""
         lam_m = self.data.eigenvalues[self.flex]
         r, n_s, n = self.flex.size, self.rows.size, dlam.shape[1]
-        J = np.empty((r + r * n_s, n))
+        J = np.empty((r + r * n_s, n)) if J is None else J
         np.multiply((self.wf[self.flex] / lam_m)[:, None], dlam, out=J[:r])
         for a, i in enumerate(self.flex):
             psi_m = self.data.shapes[:, i]

@@ -421,12 +421,17 @@ class ModalLinearization:
     # ------------------------------------------------------------------ parameters
     def parameter_derivatives(self, model: Any, space: Any, mass: bool,
                               subset: Sequence[int] | None = None, shapes: bool = True,
-                              chunk: int = 20000) -> tuple[np.ndarray, np.ndarray | None]:
+                              chunk: int = 20000,
+                              out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """Derivatives with respect to the relative parameters ``x`` of a
         :class:`~skfem_update.parameters.ParameterSpace` (``p = p0 (1 + x)``), from the element
         sensitivities of ``model`` (the :class:`~skfem_update.model.parametric.ParametricModel` whose
         free-DOF K, M this linearization was built from; typed ``Any`` here because linear algebra
         sits below the model layer and does not import it).
+
+        ``out``: an array of shape (len(modes) (1 + n_rows), n_x) to write into (with ``shapes``), so
+        that a caller that stacks the derivatives into one Jacobian holds them once: ``dlam`` is then
+        ``out[:len(modes)]`` and ``dphi[:, a]`` is ``out[len(modes) (1 + a):len(modes) + (a + 1) n_rows]``.
 
         Returns
         -------
@@ -436,8 +441,15 @@ class ModalLinearization:
 
         subset = np.arange(space.size) if subset is None else np.asarray(subset, dtype=np.int64)
         r = self.modes.size
-        dlam = np.zeros((r, subset.size))
-        dphi = np.zeros((self.rows.size, r, subset.size)) if shapes else None
+        if out is not None and shapes:
+            if out.shape != (r * (1 + self.rows.size), subset.size):
+                raise ValueError(f"out must have shape {(r * (1 + self.rows.size), subset.size)}, got {out.shape}")
+            out[...] = 0.0
+            dlam = out[:r]
+            dphi = out[r:].reshape(r, self.rows.size, subset.size).transpose(1, 0, 2)
+        else:
+            dlam = np.zeros((r, subset.size))
+            dphi = np.zeros((self.rows.size, r, subset.size)) if shapes else None
         Pall = model.to_full(self.Phi)                                  # (nfull, k)
         P = Pall[:, self.modes]
         lm = self.lam[self.modes]
@@ -464,14 +476,16 @@ class ModalLinearization:
                                  rows_full[None], pos, scale, Prow, use_M, Pall)
                 continue
             loc = els[ks - off]
-            dK_all = g.dlocal("K", nm) if "K" in enters else None
-            dM_all = g.dlocal("M", nm) if use_M else None
             for s0 in range(0, loc.size, chunk):
                 loc_e, pos_e, sc_e = loc[s0:s0 + chunk], pos[s0:s0 + chunk], scale[s0:s0 + chunk]
                 dofs = g.dofs[loc_e]                                    # (ne, nloc)
                 Pl = P[dofs]                                            # (ne, nloc, r)
-                PK = np.einsum("eab,ebr->ear", dK_all[loc_e], Pl) if dK_all is not None else np.zeros_like(Pl)
-                PM = np.einsum("eab,ebr->ear", dM_all[loc_e], Pl) if dM_all is not None else np.zeros_like(Pl)
+                # the element derivatives of this chunk only (an array of every element's is the
+                # size of the element matrices themselves)
+                PK = np.einsum("eab,ebr->ear", g.dlocal("K", nm, elements=loc_e), Pl) if "K" in enters \
+                    else np.zeros_like(Pl)
+                PM = np.einsum("eab,ebr->ear", g.dlocal("M", nm, elements=loc_e), Pl) if use_M \
+                    else np.zeros_like(Pl)
                 self._accumulate(dlam, dphi, Pl, PK, PM, lm, Ws, dofs, pos_e, sc_e, Prow, use_M, Pall)
         return dlam, dphi
 

@@ -157,7 +157,7 @@ def _frequency_pairing_differs(obj: ModalPropertyResidual, start) -> bool:
     """Whether pairing the start model's modes by frequency differs from its MAC pairing."""
     from ..objective import paired_modes
 
-    kept = obj._eig.get(id(start.model))
+    kept = obj.kept(start.model)
     if kept is None:
         return False
     m, lam_all, V, j = kept

@@ -231,7 +231,9 @@ class ElementGroup:
     def local(self, which: str) -> np.ndarray:
         raise NotImplementedError
 
-    def dlocal(self, which: str, name: str) -> np.ndarray:
+    def dlocal(self, which: str, name: str, elements: np.ndarray | None = None) -> np.ndarray:
+        """dX_e/dp (element, test, trial) of every element, or of ``elements`` only (an index array:
+        the caller's working set, so that no array of every element's derivative is made)."""
         raise NotImplementedError
 
     # generic implementations on top of local/dlocal -------------------------------
@@ -334,13 +336,14 @@ class TermGroup(ElementGroup):
             out += np.asarray(t.coef(vals))[:, None, None] * t.base
         return out
 
-    def dlocal(self, which: str, name: str) -> np.ndarray:
+    def dlocal(self, which: str, name: str, elements: np.ndarray | None = None) -> np.ndarray:
         vals = self._vals(which)
         ne, nloc = self.dofs.shape
-        out = np.zeros((ne, nloc, nloc))
+        idx = slice(None) if elements is None else np.asarray(elements, dtype=np.int64)
+        out = np.zeros((ne if elements is None else idx.size, nloc, nloc))
         for t in self._terms(which):
             if name in t.dcoef:
-                out += np.asarray(t.dcoef[name](vals))[:, None, None] * t.base
+                out += np.asarray(t.dcoef[name](vals))[idx][:, None, None] * t.base[idx]
         return out
 
 
@@ -484,6 +487,8 @@ class FormGroup(ElementGroup):
     def _native(self, which) -> np.ndarray:
         """The element matrices of K or M, (trial, test, element), evaluated once."""
         X = self._cache.get(which)
+        if isinstance(X, _Scaled):              # asked for as an array: kept from now on
+            X = self._cache[which] = X.full()
         if X is None:
             X = self._evaluate(which, self._vals(which))
             _check_finite(X, f"the {'stiffness' if which == 'K' else 'mass'} form")
@@ -524,16 +529,50 @@ class FormGroup(ElementGroup):
     def local(self, which: str) -> np.ndarray:
         return self._native(which).transpose(2, 1, 0)
 
-    def dlocal(self, which: str, name: str) -> np.ndarray:
+    def dlocal(self, which: str, name: str, elements: np.ndarray | None = None) -> np.ndarray:
+        if elements is not None:
+            return self._dlocal_at(which, name, np.asarray(elements, dtype=np.int64))
         if which not in self.enters(name):
             return np.zeros((self.nelements, self.nloc, self.nloc))
         return self._dnative(which, name).transpose(2, 1, 0)
+
+    def _dlocal_at(self, which, name, idx) -> np.ndarray:
+        """dX_e/dp (element, test, trial) of the elements ``idx``, each element's matrix contiguous
+        (the layout of ``dlocal(which, name)[idx]``, with the same values)."""
+        if which not in self.enters(name):
+            return np.zeros((idx.size, self.nloc, self.nloc))
+        vals = self._vals(which)
+        v = vals[name][idx]
+        if (which, name) in self.linear:
+            X = self._cache.get(which)
+            if isinstance(X, _Scaled):          # this chunk of the scaled matrices only, nothing kept
+                D = X.base.transpose(2, 1, 0)[idx]
+                D *= X.factor[idx][:, None, None]
+            else:
+                D = self._native(which).transpose(2, 1, 0)[idx]
+            zero = v == 0
+            D /= np.where(zero, 1.0, v)[:, None, None]
+            if zero.any():
+                z = idx[zero]
+                at = {k: a[z] for k, a in vals.items()}
+                at[name] = np.ones(z.size)
+                D[zero] = self._evaluate(which, at, z).transpose(2, 1, 0)
+            return D
+        D = np.empty((self.nloc, self.nloc, idx.size))
+        for s in range(0, idx.size, EVALUATION_CHUNK):
+            part = idx[s:s + EVALUATION_CHUNK]
+            D[:, :, s:s + part.size] = self._evaluate(which, {k: a[part] for k, a in vals.items()}, part,
+                                                      complex_name=name, h=_H).imag / _H
+        return D.transpose(2, 1, 0)[np.arange(idx.size)]
 
     def coo_index(self, which: str = "K") -> tuple[np.ndarray, np.ndarray]:
         d = self.dofs.T                                   # (nloc, ne); entry (j, i, e): row d[i, e], col d[j, e]
         return d[None, :, :], d[:, None, :]
 
     def coo_data(self, which: str) -> np.ndarray:
+        X = self._cache.get(which)
+        if isinstance(X, _Scaled):              # assembled once from a temporary: not kept
+            return X.full().reshape(-1)
         return self._native(which).reshape(-1)
 
     def products(self, which: str, name: str, V: np.ndarray) -> np.ndarray:
@@ -557,12 +596,17 @@ class FormGroup(ElementGroup):
         new = super().with_values(values, stiffness_only)
         for which in ("K", "M"):
             if which in self._cache:
-                X = self._carried(which, self._cache[which], new)
+                X = self._cache[which]
+                lazy = not isinstance(X, _Scaled)
+                X = self._carried(which, X if lazy else X.full(), new, lazy)
                 if X is not None:
                     new._cache[which] = X
         return new
 
-    def _carried(self, which, X, new):
+    def _carried(self, which, X, new, lazy=False):
+        """``X`` carried to the group ``new``: ``X`` itself, a rescaled or partly re-evaluated copy,
+        or None (re-evaluate all). ``lazy``: a pure rescaling of ``X`` is returned as :class:`_Scaled`
+        (the trial models of an update share their parent's array instead of one copy each)."""
         names = self.k_names if which == "K" else self.m_names
         old_v, new_v = self._vals(which), new._vals(which)
         factor, redo, scaled = np.ones(self.nelements), np.zeros(self.nelements, dtype=bool), False
@@ -581,12 +625,31 @@ class FormGroup(ElementGroup):
             return X
         if redo.mean() > 0.5:
             return None
+        if lazy and scaled and not redo.any():
+            return _Scaled(X, factor)
         out = X * factor if scaled else X.copy()
         if redo.any():
             idx = np.flatnonzero(redo)
             out[:, :, idx] = new._evaluate(which, {k: a[idx] for k, a in new_v.items()}, idx)
             _check_finite(out[:, :, idx], f"the {'stiffness' if which == 'K' else 'mass'} form", idx)
         return out
+
+
+class _Scaled:
+    """Element matrices ``base * factor`` (trial, test, element; one factor per element) of a group
+    whose linear parameters were rescaled from another group's (``FormGroup.with_values``): held as the
+    other group's array and the factors, made on request. Assembly and the Jacobian's chunks use it
+    without keeping the product; any other request makes the array and the group keeps it."""
+
+    def __init__(self, base: np.ndarray, factor: np.ndarray):
+        self.base, self.factor = base, factor
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self.base.dtype
+
+    def full(self) -> np.ndarray:
+        return self.base * self.factor
 
 
 def _check_finite(X: np.ndarray, what: str, elements: np.ndarray | None = None):
