@@ -455,7 +455,9 @@ class ModalLinearization:
         lm = self.lam[self.modes]
         if shapes:
             self.adjoints(scheduler=self.scheduler)
-        Ws = [model.to_full(self.adjoint(a)) for a in range(r)] if shapes else None
+        # the adjoints stay in free-DOF numbering (gathered per element chunk, zero at fixed DOF):
+        # full-DOF copies of all of them would be another len(modes) x n x n_rows floats
+        Ws = (model.full2free, [self.adjoint(a) for a in range(r)]) if shapes else None
         valid = self.rows >= 0
         Prow = np.zeros((self.rows.size, self.Phi.shape[1]))
         Prow[valid] = self.Phi[self.rows[valid]]
@@ -496,8 +498,14 @@ class ModalLinearization:
         if dphi is None:
             return
         dofs = np.asarray(dofs)
+        f2f, W_free = Ws
+        fdofs = f2f[dofs]
+        fixed = fdofs < 0
+        take = np.where(fixed, 0, fdofs)
         for a, i in enumerate(self.modes):
-            col = -np.einsum("eas,ea->se", Ws[a][dofs], F[:, :, a])
+            Wl = W_free[a][take]
+            Wl[fixed] = 0.0
+            col = -np.einsum("eas,ea->se", Wl, F[:, :, a])
             if use_M:
                 # normalization: -Phi_c[rows] (Phi_c^T dM_e phi_i) / 2 over the mode's cluster
                 C = self._cluster[int(i)]
