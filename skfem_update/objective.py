@@ -385,6 +385,11 @@ class ModalPropertyResidual(Objective):
         with state.lock:
             kept = state.factor_for(K, M)
             adopt = kept is None and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS)
+            if kept is None and not adopt:
+                # the kept factorization is another model's and, without the block iteration, serves
+                # nothing but that model's Jacobian: freed before this one factorizes, so that two
+                # Cholesky factors (5 GB each at 5e5 DOF) are never held at once
+                state.release()
             lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=adopt)
             try:
                 dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols, out=out)
