@@ -357,27 +357,32 @@ class ModalPropertyResidual(Objective):
             self.at_model(model, point.x)
         _, lam_all, V, j = self.kept(model)
         K, M = model.K(), model.M()
-        # the derivatives are written into the Jacobian's own array and chained there in place:
-        # at 2e5 DOF each of the two arrays is ~0.75 GB
-        J = np.empty((self.flex.size * (1 + self.rows.size), cols.size)) if len(j) == self.flex.size else None
+        # the derivatives are written into the Jacobian's own array and chained there in place (at
+        # 2e5 DOF each of the two arrays was ~0.75 GB), made once the adjoints are solved: the
+        # adjoint solver's blocks and the Jacobian are not held at once
+        shape = (self.flex.size * (1 + self.rows.size), cols.size)
+        make = (lambda: np.empty(shape)) if len(j) == self.flex.size else (lambda: None)
         state = model.eigen_state(create=False) if self.scheduler is None else None
         if state is None:
             lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, scheduler=self.scheduler)
+            lin.adjoints(scheduler=self.scheduler)
+            J = make()
             dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols, out=J)
         else:
-            lin, dlam, dphi = self._linearize_sharing(state, model, lam_all, V, j, cols, out=J)
+            lin, dlam, dphi, J = self._linearize_sharing(state, model, lam_all, V, j, cols, make)
         self.n_factorizations += lin.n_factorizations
         self.n_krylov_iterations += lin.n_krylov_iterations
         self.n_krylov_fallbacks += lin.n_krylov_fallbacks
         return self._chain(dlam, dphi, V, j, J)
 
-    def _linearize_sharing(self, state, model, lam_all, V, j, cols, out=None):
+    def _linearize_sharing(self, state, model, lam_all, V, j, cols, make_out=lambda: None):
         """The linearization at ``model`` sharing one Cholesky of ``K - shift M`` with the family's
         eigen-solver state: its kept factorization when it is this model's (the deflated adjoints
         then factorize nothing), else, when the state's block iteration is on
         (``linalg.eigen.REUSE_BLOCK``), the one the deflated adjoints make, handed to the state (it
         preconditions the next trial points' eigen-solutions). Held under the state's lock: an
-        eigen-solution may not refactor it meanwhile."""
+        eigen-solution may not refactor it meanwhile. ``make_out()``: the array the derivatives are
+        written into (``parameter_derivatives(out=)``), made after the adjoints; returned last."""
         from .linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK      # read per call (settable)
         from .linalg.sensitivity import ModalLinearization
 
@@ -392,6 +397,8 @@ class ModalPropertyResidual(Objective):
                 state.release()
             lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=adopt)
             try:
+                lin.adjoints(scheduler=lin.scheduler)
+                out = make_out()
                 dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols, out=out)
             except BaseException:
                 if lin.kept_factor is not None:
@@ -402,7 +409,7 @@ class ModalPropertyResidual(Objective):
             if lin.kept_factor is not None:
                 sigma, F, seconds = lin.kept_factor
                 state.adopt(K, M, sigma, F, seconds)
-        return lin, dlam, dphi
+        return lin, dlam, dphi, out
 
     def _chain(self, dlam, dphi, V, j, J=None):
         """Residual derivatives from eigenvalue and sensor-shape derivatives (chain rule through
