@@ -18,11 +18,13 @@ checkpoint:
   but not returned to the system, part of the resident set);
 * the number of live ``ParametricModel``, ``Point`` and ``Factorization`` objects;
 * the live numpy arrays by owner (each buffer counted once, under the first owner that reaches it,
-  owners in the order listed by :func:`census`); the three largest on the checkpoint's line.
+  owners in the order listed by :func:`census`): the three largest in the table, every owner of
+  >= 1 % of the resident set on the checkpoint's line written to stderr as it happens.
 
 At the end: the full owner table at the checkpoint after the largest interval peak and at the
 largest resident set, and (``--trace``) the numpy bytes alive at that checkpoint by the line of
-this package that allocated them. ``--no-census`` leaves out the owner walk (for timing).
+this package that allocated them. The run's peak is the largest ``peak``: ``/usr/bin/time``'s
+maximum resident set is not (the kernel's high-water mark is reset at every checkpoint). ``--no-census`` leaves out the owner walk (for timing).
 
 Run: ``PYTHONPATH=.:examples python benchmarks/bench_update_memory.py solid:20000 [plate:20000] [--trace]``.
 One case per process is advisable above 1e5 DOF (a case's peak is measured within its process).
@@ -227,7 +229,8 @@ def checkpoint(label: str) -> None:
 
 
 def _say(row: dict) -> None:
-    own = sorted(row.get("owners", {}).items(), key=lambda t: -t[1])[:3]
+    # every owner of >= 1 % of the resident set: a run stopped early still names what it held
+    own = [(k, v) for k, v in sorted(row.get("owners", {}).items(), key=lambda t: -t[1]) if v >= 0.01 * row["rss"]]
     cnt = row.get("counts", {})
     np_ = f" numpy {row['numpy'] / GB:.2f} (traced peak {row['traced_peak'] / GB:.2f})" if "numpy" in row else ""
     print(f"  {row['label']:<34s} rss {row['rss'] / GB:5.2f} peak {row['peak'] / GB:5.2f} GB{np_} "
