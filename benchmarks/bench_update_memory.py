@@ -24,7 +24,8 @@ checkpoint:
 At the end: the full owner table at the checkpoint after the largest interval peak and at the
 largest resident set, and (``--trace``) the numpy bytes alive at that checkpoint by the line of
 this package that allocated them. The run's peak is the largest ``peak``: ``/usr/bin/time``'s
-maximum resident set is not (the kernel's high-water mark is reset at every checkpoint). ``--no-census`` leaves out the owner walk (for timing).
+maximum resident set is not (the kernel's high-water mark is reset at every checkpoint).
+``--no-census`` leaves out the owner walk (for timing).
 
 Run: ``PYTHONPATH=.:examples python benchmarks/bench_update_memory.py solid:20000 [plate:20000] [--trace]``.
 One case per process is advisable above 1e5 DOF (a case's peak is measured within its process).
