@@ -421,12 +421,17 @@ class ModalLinearization:
     # ------------------------------------------------------------------ parameters
     def parameter_derivatives(self, model: Any, space: Any, mass: bool,
                               subset: Sequence[int] | None = None, shapes: bool = True,
-                              chunk: int = 20000) -> tuple[np.ndarray, np.ndarray | None]:
+                              chunk: int = 20000,
+                              out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
         """Derivatives with respect to the relative parameters ``x`` of a
         :class:`~skfem_update.parameters.ParameterSpace` (``p = p0 (1 + x)``), from the element
         sensitivities of ``model`` (the :class:`~skfem_update.model.parametric.ParametricModel` whose
         free-DOF K, M this linearization was built from; typed ``Any`` here because linear algebra
         sits below the model layer and does not import it).
+
+        ``out``: an array of shape (len(modes) (1 + n_rows), n_x) to write into (with ``shapes``), so
+        that a caller that stacks the derivatives into one Jacobian holds them once: ``dlam`` is then
+        ``out[:len(modes)]`` and ``dphi[:, a]`` is ``out[len(modes) (1 + a):len(modes) + (a + 1) n_rows]``.
 
         Returns
         -------
@@ -436,14 +441,23 @@ class ModalLinearization:
 
         subset = np.arange(space.size) if subset is None else np.asarray(subset, dtype=np.int64)
         r = self.modes.size
-        dlam = np.zeros((r, subset.size))
-        dphi = np.zeros((self.rows.size, r, subset.size)) if shapes else None
+        if out is not None and shapes:
+            if out.shape != (r * (1 + self.rows.size), subset.size):
+                raise ValueError(f"out must have shape {(r * (1 + self.rows.size), subset.size)}, got {out.shape}")
+            out[...] = 0.0
+            dlam = out[:r]
+            dphi = out[r:].reshape(r, self.rows.size, subset.size).transpose(1, 0, 2)
+        else:
+            dlam = np.zeros((r, subset.size))
+            dphi = np.zeros((self.rows.size, r, subset.size)) if shapes else None
         Pall = model.to_full(self.Phi)                                  # (nfull, k)
         P = Pall[:, self.modes]
         lm = self.lam[self.modes]
         if shapes:
             self.adjoints(scheduler=self.scheduler)
-        Ws = [model.to_full(self.adjoint(a)) for a in range(r)] if shapes else None
+        # the adjoints stay in free-DOF numbering (gathered per element chunk, zero at fixed DOF):
+        # full-DOF copies of all of them would be another len(modes) x n x n_rows floats
+        Ws = (model.full2free, [self.adjoint(a) for a in range(r)]) if shapes else None
         valid = self.rows >= 0
         Prow = np.zeros((self.rows.size, self.Phi.shape[1]))
         Prow[valid] = self.Phi[self.rows[valid]]
@@ -464,14 +478,16 @@ class ModalLinearization:
                                  rows_full[None], pos, scale, Prow, use_M, Pall)
                 continue
             loc = els[ks - off]
-            dK_all = g.dlocal("K", nm) if "K" in enters else None
-            dM_all = g.dlocal("M", nm) if use_M else None
             for s0 in range(0, loc.size, chunk):
                 loc_e, pos_e, sc_e = loc[s0:s0 + chunk], pos[s0:s0 + chunk], scale[s0:s0 + chunk]
                 dofs = g.dofs[loc_e]                                    # (ne, nloc)
                 Pl = P[dofs]                                            # (ne, nloc, r)
-                PK = np.einsum("eab,ebr->ear", dK_all[loc_e], Pl) if dK_all is not None else np.zeros_like(Pl)
-                PM = np.einsum("eab,ebr->ear", dM_all[loc_e], Pl) if dM_all is not None else np.zeros_like(Pl)
+                # the element derivatives of this chunk only (an array of every element's is the
+                # size of the element matrices themselves)
+                PK = np.einsum("eab,ebr->ear", g.dlocal("K", nm, elements=loc_e), Pl) if "K" in enters \
+                    else np.zeros_like(Pl)
+                PM = np.einsum("eab,ebr->ear", g.dlocal("M", nm, elements=loc_e), Pl) if use_M \
+                    else np.zeros_like(Pl)
                 self._accumulate(dlam, dphi, Pl, PK, PM, lm, Ws, dofs, pos_e, sc_e, Prow, use_M, Pall)
         return dlam, dphi
 
@@ -482,8 +498,14 @@ class ModalLinearization:
         if dphi is None:
             return
         dofs = np.asarray(dofs)
+        f2f, W_free = Ws
+        fdofs = f2f[dofs]
+        fixed = fdofs < 0
+        take = np.where(fixed, 0, fdofs)
         for a, i in enumerate(self.modes):
-            col = -np.einsum("eas,ea->se", Ws[a][dofs], F[:, :, a])
+            Wl = W_free[a][take]
+            Wl[fixed] = 0.0
+            col = -np.einsum("eas,ea->se", Wl, F[:, :, a])
             if use_M:
                 # normalization: -Phi_c[rows] (Phi_c^T dM_e phi_i) / 2 over the mode's cluster
                 C = self._cluster[int(i)]
