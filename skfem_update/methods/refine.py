@@ -576,6 +576,7 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
         seq = _greedy_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves) or \
             _group_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves, adj)
         got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget)
+        lin = None             # a refused chord's Jacobian is freed before the next one is taken
         if got is not None:
             new, t = got
             # chord: the next pass reuses this Jacobian at the new point (refreshed when it fails)
