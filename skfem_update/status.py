@@ -180,6 +180,16 @@ def _worse(res: UpdateResult, obj0: float, obj1: float) -> str:
     return ""
 
 
+def _chi2_rose(level: dict) -> str:
+    """With standard deviations the status judges the fit by chi2: a fit that ends above its critical
+    value with a chi2 larger than the start's is worse than the start, whatever the method's own
+    (weighted) objective did; "" otherwise."""
+    if level["kind"] != "chi2" or level["reached"] or not level["after"] > 1.01 * level["before"]:
+        return ""
+    return (f"chi2 rose from {level['before']:.4g} to {level['after']:.4g} (critical {level['threshold']:.4g}) "
+            "although the method's own objective fell (its weights differ from the standard deviations)")
+
+
 def _cannot_fit(res: UpdateResult) -> str:
     """A structural reason the model cannot reach the data, or ""."""
     data = res.data
@@ -228,7 +238,7 @@ def finalize(res: UpdateResult, problem: UpdateProblem, stop: Stop,
     level = fit_level(res, ident)
     res.cost = dict(res.cost, fit=level["kind"], fit_before=level["before"], fit_after=level["after"],
                     fit_threshold=level["threshold"])
-    worse = _worse(res, stop.objective_before, stop.objective_after)
+    worse = _worse(res, stop.objective_before, stop.objective_after) or _chi2_rose(level)
     cant = "" if level["reached"] else _cannot_fit(res)
     if cant:
         status, why = "model_cannot_fit", cant

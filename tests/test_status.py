@@ -234,3 +234,17 @@ def test_noisy_shapes_never_claim_convergence_when_worse(seed):
         if res.converged:
             assert s["max_frequency_error_after"] <= 1.1 * s["max_frequency_error_before"] + 1e-4, method
         assert res.status in STATUSES
+
+
+def test_chi2_rising_above_its_critical_value_is_worse_than_the_start():
+    """With standard deviations the status judges by chi2: a fit that ends unexplained with a larger
+    chi2 than the start is worse than the start even when the method's own weighted objective fell
+    (the SMU bridge through the default weighting: chi2 4.7e3 -> 7.1e3); within the noise, or falling,
+    it is not."""
+    from skfem_update.status import _chi2_rose
+
+    rose = _chi2_rose(dict(kind="chi2", before=4713.0, after=7072.0, threshold=354.3, reached=False))
+    assert "chi2 rose from 4713 to 7072" in rose
+    assert _chi2_rose(dict(kind="chi2", before=4713.0, after=400.0, threshold=354.3, reached=False)) == ""
+    assert _chi2_rose(dict(kind="chi2", before=300.0, after=320.0, threshold=354.3, reached=True)) == ""
+    assert _chi2_rose(dict(kind="floor", before=1.0, after=2.0, threshold=1e-6, reached=False)) == ""
