@@ -22,8 +22,8 @@ against what the data determine, the same way whatever the method:
     rigid-body modes of a free-free model are none, measured or not).
 ``worse_than_start``
     The objective rose, the largest paired flexible frequency error grew (noise-free data: by more than
-    0.1 %; with standard deviations: by more than 10 % plus 1e-4), or more measured modes are left
-    unpaired.
+    0.1 %; with standard deviations: by more than 10 % plus 1e-4), more measured modes are left
+    unpaired, or (with standard deviations) chi2 ended above its critical value and above the start's.
 ``stalled``, ``max_iter``, ``time_limit``
     The method stopped short of what the data determine: no further decrease, the iteration limit,
     the ``max_seconds`` budget. The remaining error is stated.
