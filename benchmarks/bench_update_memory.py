@@ -46,6 +46,7 @@ import numpy as np
 import scipy.sparse as sp
 
 import bench_scale as bs
+from bench_solid_memory import _status_kb
 import skfem_update as su
 from skfem_update import objective
 from skfem_update.linalg import eigen, factor
@@ -61,14 +62,6 @@ _depth = [0]
 
 
 # ------------------------------------------------------------------ process figures
-def _status_kb(key: str) -> float:
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith(key + ":"):
-                return float(line.split()[1])
-    return float("nan")
-
-
 class _Mallinfo2(ctypes.Structure):
     _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
                                                 "fsmblks", "uordblks", "fordblks", "keepcost")]

@@ -333,11 +333,16 @@ def _shear(seed, noise):
     return res, {nm: [f[j] - 1] for j, nm in enumerate(names)}, noise, truth
 
 
-def shear_building(seed):
-    rows = [run_case(f"shear building seed {s} noise {noise}", _shear, s, noise)
+def _series(label, case, seed, title):
+    """Six seeds from ``seed``, noise-free and noisy, of one probe class: the rows, tallied."""
+    rows = [run_case(f"{label} seed {s} noise {noise}", case, s, noise)
             for noise in (0, 1) for s in range(seed, seed + 6)]
-    tally3("shear building 10-30 storeys (from_matrices)", rows)
+    tally3(title, rows)
     return rows
+
+
+def shear_building(seed):
+    return _series("shear building", _shear, seed, "shear building 10-30 storeys (from_matrices)")
 
 
 def seen_modes(truth, dofs, k, upto=24):
@@ -390,10 +395,7 @@ def _beam(seed, noise):
 
 
 def beams(seed):
-    rows = [run_case(f"continuous beam seed {s} noise {noise}", _beam, s, noise)
-            for noise in (0, 1) for s in range(seed, seed + 6)]
-    tally3("continuous beams over 3-5 spans of 0.8-9 m", rows)
-    return rows
+    return _series("continuous beam", _beam, seed, "continuous beams over 3-5 spans of 0.8-9 m")
 
 
 def _tip_mass(seed, noise):
@@ -416,10 +418,7 @@ def _tip_mass(seed, noise):
 
 
 def tip_mass(seed):
-    rows = [run_case(f"cantilever with tip mass seed {s} noise {noise}", _tip_mass, s, noise)
-            for noise in (0, 1) for s in range(seed, seed + 6)]
-    tally3("cantilevers with a tip mass", rows)
-    return rows
+    return _series("cantilever with tip mass", _tip_mass, seed, "cantilevers with a tip mass")
 
 
 def _stiff_soft(seed, noise):
@@ -440,10 +439,7 @@ def _stiff_soft(seed, noise):
 
 
 def stiff_soft(seed):
-    rows = [run_case(f"stiff+soft portal seed {s} noise {noise}", _stiff_soft, s, noise)
-            for noise in (0, 1) for s in range(seed, seed + 6)]
-    tally3("portal frames with members of E 1e-2..1e3 x nominal", rows)
-    return rows
+    return _series("stiff+soft portal", _stiff_soft, seed, "portal frames with members of E 1e-2..1e3 x nominal")
 
 
 def space_truss(nx=3, w=1.5, h=1.2):
@@ -505,10 +501,7 @@ def _space_truss(seed, noise):
 
 
 def space_trusses(seed):
-    rows = [run_case(f"space truss seed {s} noise {noise}", _space_truss, s, noise)
-            for noise in (0, 1) for s in range(seed, seed + 6)]
-    tally3("3D box trusses as per-member matrices (from_matrices)", rows)
-    return rows
+    return _series("space truss", _space_truss, seed, "3D box trusses as per-member matrices (from_matrices)")
 
 
 def frame_substructures(model, groups):
