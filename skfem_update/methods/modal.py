@@ -107,7 +107,7 @@ def _fit_from_start(obj, lo, hi, max_iter, tol, bar, sparse, max_terms, use_std,
         out, selected = _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, use_std, expired)
     else:
         out = levenberg_marquardt(obj, x, np.arange(ps.size), lo, hi, max_iter, tol, history, bar, start,
-                                  expired=expired)
+                                  expired=expired, second_order=True, enough=_within_noise(obj))
     return dict(out=out, history=history, selected=selected, start=start, frequency_pairing_differs=differs)
 
 
@@ -133,12 +133,29 @@ def _repair(obj: ModalPropertyResidual, fit: dict, lo: np.ndarray, hi: np.ndarra
         if not fresh.cost < (1.0 - 1e-9) * out["cost"]:
             return
         again = levenberg_marquardt(obj, fresh.x.copy(), cols, lo, hi, max_iter, tol, None, start=fresh,
-                                    expired=expired)
+                                    expired=expired, second_order=True)
         fit["out"] = out = again if again["cost"] <= fresh.cost else dict(out, point=fresh, x=fresh.x,
                                                                         cost=fresh.cost, J=None)
         fit["history"].append(dict(iteration=len(fit["history"]), residual=float(np.sqrt(out["cost"])),
                                    corrected=[obj.ps.label(q) for q in cols], _x=out["x"].copy(), seconds={},
                                    step=0.0))
+
+
+def _within_noise(obj: ModalPropertyResidual) -> Callable | None:
+    """The discrepancy principle of a fit of all parameters to data with standard deviations: a
+    test, True once the chi2 of a point (its residual whitened by the measured std, whatever weights
+    the fit uses) is at most the number of observations, the chi2 the truth itself is expected to
+    leave. Iterating further fits the noise (Hanke's regularizing Levenberg-Marquardt); None
+    without both standard deviations."""
+    data = obj.data
+    if data.frequency_std is None or data.shape_std is None:
+        return None
+    flex = obj.flex
+    wf_s, ws_s = modal_residual_weights(data, use_std=True)
+    w_used = np.concatenate([obj.wf[flex]] + [obj.ws[:, i] for i in flex])
+    ratio = np.concatenate([wf_s[flex]] + [ws_s[:, i] for i in flex]) / np.where(w_used > 0, w_used, 1.0)
+    n_obs = flex.size * data.n_measured             # r frequencies + r (n_M - 1) shape numbers
+    return lambda p: float(np.sum((ratio * p.r) ** 2)) <= n_obs
 
 
 def _at_data_level(fit: dict, whitened: bool) -> bool:
@@ -224,7 +241,7 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
         k, trial = best
         if max_iter > TRIAL_ITER:     # the chosen candidate's fit, finished with exact Jacobians
             trial = levenberg_marquardt(obj, trial["x"].copy(), S + [k], lo, hi, max_iter - TRIAL_ITER, tol, None,
-                                        start=trial["point"], expired=expired)
+                                        start=trial["point"], expired=expired, second_order=True)
         drop = state["cost"] - trial["cost"]
         # a selected parameter pays for two numbers, its value and which candidate it is (BIC on chi2)
         # (whitened: chi2, unit variance; otherwise the variance is estimated from the residual)
@@ -260,7 +277,8 @@ def _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired):
         x0 = state["x"].copy()
         x0[k] = 0.0
         p0 = obj.at(x0, near=state["point"])
-        fit = levenberg_marquardt(obj, x0, rest, lo, hi, max_iter, tol, None, start=p0, expired=expired)
+        fit = levenberg_marquardt(obj, x0, rest, lo, hi, max_iter, tol, None, start=p0, expired=expired,
+                                  second_order=True)
         rise = fit["cost"] - state["cost"]
         need = bic_need(fit["cost"], N, 2.0, sigma2=1.0 if whitened else None)
         if not rise < need:
@@ -300,7 +318,7 @@ def _candidate_fit(k, obj=None, p=None, S=None, lo=None, hi=None, max_iter=None,
     before = [getattr(obj, c) for c in _COUNTERS]
     cols = S + [int(k)]
     out = levenberg_marquardt(_Chord(obj, J_all), p.x.copy(), cols, lo, hi, max_iter, tol, None, start=p,
-                              jacobian=J_all[:, cols], expired=expired)
+                              jacobian=J_all[:, cols], expired=expired, second_order=True)
     return out, [getattr(obj, c) - b for c, b in zip(_COUNTERS, before, strict=True)]
 
 

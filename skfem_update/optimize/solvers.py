@@ -225,22 +225,46 @@ def first_decrease(trial: Callable[[int], Any], cost: Callable[[Any], float], cu
 TRIAL_ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
 
-def _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials):
+#: second-order correction: tried only when it is at most this fraction of the step it corrects
+#: (in the Marquardt-scaled norm; Transtrum and Sethna's acceptance ratio of geodesic acceleration)
+SOC_RATIO = 0.75
+
+
+def _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials, second_order=False):
     """(accepted point or None, trials evaluated): the damped steps mu, 4 mu, 16 mu, ... from ``p``
     until one lowers the cost; damping scaled by diag(J^T J) (Marquardt). A trial whose evaluation
-    fails (:data:`TRIAL_ERRORS`) has an infinite cost."""
+    fails (:data:`TRIAL_ERRORS`) has an infinite cost.
+
+    ``second_order``: a rejected step ``dx`` is corrected once before the damping grows. Its
+    evaluation gives the residual's nonlinear part ``c = r(x + dx) - r - J dx`` for free; the
+    correction ``a`` is the damped bounded least-squares solution of ``J a = -c`` and ``x + dx + a``
+    is evaluated when ``|a| <= SOC_RATIO |dx|`` (the second-order correction of SQP methods, or
+    geodesic acceleration along the step: Transtrum and Sethna 2012). It bends the step along a
+    curved valley of the misfit, where a linear step leaves the valley by O(|dx|^2) and plain LM can
+    only take ever shorter steps along it (many sloppy parameters fitted to noise-free data)."""
     h = np.einsum("ij,ij->j", J, J)
     scale = np.sqrt(np.maximum(h, 1e-12 * max(float(np.max(h, initial=0.0)), 1e-300)))
     xc = p.x[cols]
 
-    def trial(k):
-        dx, _ = bounded_step(J, p.r, xc, lo_c, hi_c, rcond=0.0, damping=mu * 4.0 ** k, scale=scale)
+    def at(dx):
         xn = p.x.copy()
         xn[cols] = np.clip(xc + dx, lo_c, hi_c)
         try:
             return obj.at(xn, near=p)
         except TRIAL_ERRORS:            # a model that cannot be solved there: the step is rejected
             return type(p)(x=xn, r=np.full(p.r.size, np.inf))
+
+    def trial(k):
+        damping = mu * 4.0 ** k
+        dx, _ = bounded_step(J, p.r, xc, lo_c, hi_c, rcond=0.0, damping=damping, scale=scale)
+        q = at(dx)
+        if not second_order or q.cost < p.cost or not np.all(np.isfinite(q.r)):
+            return q
+        a, _ = bounded_step(J, q.r - p.r - J @ dx, xc + dx, lo_c, hi_c, rcond=0.0, damping=damping, scale=scale)
+        if not np.linalg.norm(scale * a) <= SOC_RATIO * np.linalg.norm(scale * dx):
+            return q
+        q2 = at(dx + a)
+        return q2 if q2.cost < q.cost else q
     pn, _, k = first_decrease(trial, lambda q: q.cost, p.cost, max_trials)
     return pn, k
 
@@ -248,7 +272,8 @@ def _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials):
 def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.ndarray, hi: np.ndarray, max_iter: int,
                         tol: float, history: list[dict] | None = None, bar: tqdm | None = None,
                         start: Point | None = None, max_trials: int = 10, jacobian: ArrayLike | None = None,
-                        expired: Callable[[], bool] | None = None) -> dict[str, Any]:
+                        expired: Callable[[], bool] | None = None, second_order: bool = False,
+                        enough: Callable[[Point], bool] | None = None) -> dict[str, Any]:
     """Bounded Levenberg-Marquardt on the parameters ``cols`` of the objective ``obj`` from ``x``.
 
     Each iteration takes the exact Jacobian at the current point and tries damped steps (damping
@@ -259,7 +284,11 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.n
     ``cols`` when the caller has it already (the first iteration then takes no new one). ``expired``:
     a callable, True when the caller's time budget is spent (the loop stops with "time limit"). A point
     at which the Jacobian cannot be computed (:class:`numpy.linalg.LinAlgError`) ends the loop there,
-    not converged, with the reason in ``message`` and ``J`` None."""
+    not converged, with the reason in ``message`` and ``J`` None. ``second_order``: a rejected trial
+    step is corrected once for the curvature of the residual before the damping grows (see
+    :func:`_lm_trials`; one more evaluation per corrected trial). ``enough``: a test of an accepted
+    point; when it passes the loop stops there, converged (a fit to noisy data stopped once it is
+    within the noise: the discrepancy principle)."""
     p = start if start is not None else obj.at(x)
     mu, J = 1e-3, None
     converged, message = False, f"max_iter={max_iter} reached"
@@ -277,7 +306,7 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.n
             J, message = None, f"stopped: no Jacobian at the current point ({e})"
             break
         t1 = time.perf_counter()
-        pn, k = _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials)
+        pn, k = _lm_trials(obj, p, J, cols, lo_c, hi_c, mu, max_trials, second_order)
         accepted = pn is not None
         mu *= 4.0 ** (k - 1 if accepted else k)
         step_size = float(np.max(np.abs(pn.x - p.x))) if accepted else 0.0
@@ -296,5 +325,8 @@ def levenberg_marquardt(obj: Objective, x: np.ndarray, cols: ArrayLike, lo: np.n
             break
         if improvement < tol or step_size < 1e-9:
             converged, message = True, "misfit decrease below tol"
+            break
+        if enough is not None and enough(p):
+            converged, message = True, "the misfit is within the noise (discrepancy principle)"
             break
     return dict(point=p, x=p.x, cost=p.cost, J=J, cols=cols, converged=converged, message=message)
