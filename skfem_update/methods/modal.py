@@ -38,7 +38,7 @@ import numpy as np
 
 from ..objective import ModalPropertyResidual
 from ..linalg.threads import limited_threads
-from ..optimize.selection import bic_need
+from ..optimize.selection import bic, bic_need
 from ..optimize.solvers import levenberg_marquardt, projected_gains
 from ..weights import default_modal_weighting, modal_residual_weights
 
@@ -214,14 +214,25 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
     it while the decrease is significant by the BIC (:func:`~skfem_update.optimize.selection.bic_need`,
     two numbers per selection: value and location; N residuals): with whitened residuals (measured
     std) a decrease must exceed 2 ln(N); otherwise the noise variance is estimated from the residual
-    (N ln(RSS/N) + k ln N)."""
-    ps = obj.ps
-    cost0 = start.cost
+    (N ln(RSS/N) + k ln N). Then exchanges (:func:`_exchange`) and backward elimination (:func:`_prune`)."""
     N = start.r.size
     max_terms = max_terms or max(1, N // 4)
-    S: list = []
     state = dict(point=start, x=start.x, cost=start.cost, J=None, cols=np.zeros(0, dtype=np.int64),
                  converged=True, message="no parameter lowers the misfit significantly")
+    args = (lo, hi, max_iter, tol, max_terms, whitened, expired)
+    S, state = _forward(obj, [], state, (), history, start.cost, *args)
+    S, state = _exchange(obj, S, state, history, start.cost, *args)
+    S, state = _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired)
+    state["converged"] = True
+    return state, S
+
+
+def _forward(obj, S, state, excluded, history, cost0, lo, hi, max_iter, tol, max_terms, whitened, expired):
+    """Forward selection from the set ``S`` fitted in ``state``, never choosing a parameter of
+    ``excluded``: each round screens the three largest linearized gains by chord LM fits, finishes
+    the best with exact Jacobians and keeps it while its decrease pays its BIC price. Returns (S, state)."""
+    ps = obj.ps
+    S, N = list(S), state["point"].r.size
     everything = np.arange(ps.size)
     while len(S) < max_terms:
         if expired is not None and expired():
@@ -230,23 +241,19 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
         p = state["point"]
         J_all = np.asarray(obj.jacobian_at(p, everything))
         gain = projected_gains(J_all, p.r, S)
-        best = None
+        gain[list(excluded)] = -1.0
         ks = [int(k) for k in np.argsort(gain)[::-1][:3] if gain[k] > 0]
-        trials = _candidate_fits(obj, p, S, ks, lo, hi, min(max_iter, TRIAL_ITER), tol, J_all, expired)
-        for k, trial in zip(ks, trials, strict=True):
-            if best is None or trial["cost"] < best[1]["cost"]:
-                best = (k, trial)
-        if best is None:
+        if not ks:
             break
-        k, trial = best
+        trials = _candidate_fits(obj, p, S, ks, lo, hi, min(max_iter, TRIAL_ITER), tol, J_all, expired)
+        k, trial = min(zip(ks, trials, strict=True), key=lambda kt: kt[1]["cost"])
         if max_iter > TRIAL_ITER:     # the chosen candidate's fit, finished with exact Jacobians
             trial = levenberg_marquardt(obj, trial["x"].copy(), S + [k], lo, hi, max_iter - TRIAL_ITER, tol, None,
                                         start=trial["point"], expired=expired, second_order=True)
         drop = state["cost"] - trial["cost"]
         # a selected parameter pays for two numbers, its value and which candidate it is (BIC on chi2)
         # (whitened: chi2, unit variance; otherwise the variance is estimated from the residual)
-        significant = drop > bic_need(state["cost"], N, 2.0, sigma2=1.0 if whitened else None)
-        if not significant:
+        if not drop > bic_need(state["cost"], N, 2.0, sigma2=1.0 if whitened else None):
             state["message"] = (f"adding {ps.label(k)} lowers the misfit by {drop:.3g} only "
                                 f"(BIC{'' if whitened else ', noise variance estimated from the residual'}): stop")
             break
@@ -257,9 +264,54 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
         if state["cost"] <= tol * cost0:
             state["message"] = "misfit below tol * initial"
             break
-    S, state = _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired)
-    state["converged"] = True
-    return state, S
+    return S, state
+
+
+#: at most this many exchanges are taken after a forward selection
+MAX_EXCHANGES = 6
+
+
+def _exchange(obj, S, state, history, cost0, lo, hi, max_iter, tol, max_terms, whitened, expired):
+    """Sequential replacement after the forward selection. The forward path is decided by the
+    linearization at each round: a first choice that explains the first-order effect of two
+    parameters (a member between two changed ones) makes each of them, added alone, too small to
+    pay, and forward selection cannot take it back. So each selected parameter (smallest |change|
+    first) is taken out, the others refitted, and the forward selection run again from there
+    without it; the new set replaces ``S`` when its BIC (the forward selection's price, two
+    numbers per parameter) is lower. Repeated until no exchange pays. Returns (S, state)."""
+    N = state["point"].r.size
+    sigma2 = 1.0 if whitened else None
+    score = lambda S_, st: float(bic(max(st["cost"], 0.0), N, 2 * len(S_), sigma2))    # noqa: E731
+    seen = {frozenset(S)}
+    for _ in range(MAX_EXCHANGES):
+        better = None
+        for s in sorted(S, key=lambda q: abs(state["x"][q])):
+            if expired is not None and expired():
+                return S, state
+            rest = [q for q in S if q != s]
+            x0 = state["x"].copy()
+            x0[s] = 0.0
+            base = obj.at(x0, near=state["point"])
+            base = (levenberg_marquardt(obj, x0, rest, lo, hi, max_iter, tol, None, start=base, expired=expired,
+                                        second_order=True) if rest else
+                    dict(state, point=base, x=base.x, cost=base.cost, J=None, cols=np.zeros(0, dtype=np.int64)))
+            S2, st2 = _forward(obj, rest, dict(base, message=""), (s,), [], cost0, lo, hi, max_iter, tol, max_terms,
+                               whitened, expired)
+            if frozenset(S2) not in seen and score(S2, st2) < score(S, state):
+                better = (s, S2, st2)
+                break
+            seen.add(frozenset(S2))
+        if better is None:
+            break
+        s, S2, st2 = better
+        seen.add(frozenset(S2))
+        gone, new = obj.ps.label(s), [obj.ps.label(q) for q in S2 if q not in S]
+        st2["message"] = (state["message"] + f"; exchanged {gone} for {', '.join(new) or 'nothing'} "
+                          "(lower BIC)")
+        S, state = S2, st2
+        history.append(dict(iteration=len(history), residual=np.sqrt(state["cost"]),
+                            corrected=[obj.ps.label(q) for q in S], _x=state["x"].copy(), seconds={}, step=0.0))
+    return S, state
 
 
 def _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired):
