@@ -214,14 +214,20 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
     it while the decrease is significant by the BIC (:func:`~skfem_update.optimize.selection.bic_need`,
     two numbers per selection: value and location; N residuals): with whitened residuals (measured
     std) a decrease must exceed 2 ln(N); otherwise the noise variance is estimated from the residual
-    (N ln(RSS/N) + k ln N). Then exchanges (:func:`_exchange`) and backward elimination (:func:`_prune`)."""
+    (N ln(RSS/N) + k ln N). Then exchanges (:func:`_exchange`), when the selection is within the
+    noise (whitened, chi2 at most its critical value: the exchanges decide between sets that fit
+    the data, one member short or one member misplaced; a selection far from the noise is short for
+    another reason and its exchanges cost many refits), and backward elimination (:func:`_prune`)."""
+    from ..status import critical_chi2
+
     N = start.r.size
     max_terms = max_terms or max(1, N // 4)
     state = dict(point=start, x=start.x, cost=start.cost, J=None, cols=np.zeros(0, dtype=np.int64),
                  converged=True, message="no parameter lowers the misfit significantly")
     args = (lo, hi, max_iter, tol, max_terms, whitened, expired)
     S, state = _forward(obj, [], state, (), history, start.cost, *args)
-    S, state = _exchange(obj, S, state, history, start.cost, *args)
+    if whitened and state["cost"] <= critical_chi2(N - start.r.size // (1 + obj.data.n_measured), 2 * len(S)):
+        S, state = _exchange(obj, S, state, history, start.cost, *args)
     S, state = _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired)
     state["converged"] = True
     return state, S
