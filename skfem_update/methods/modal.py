@@ -24,6 +24,13 @@ standard deviations). It ignores the bounds: a parameter resting on a bound repo
 the unconstrained linearization, and with "modal-greedy" the unselected parameters report 0
 (the covariance is conditional on the selection).
 
+Every LM fit here corrects a rejected step once for the curvature of the residual before the
+damping grows (``second_order``, :func:`~skfem_update.optimize.solvers.levenberg_marquardt`): many
+sloppy parameters (a storey factor per storey) fitted to few modes leave a curved valley along
+which plain LM only crawls. With both standard deviations the fit of all parameters stops at the
+discrepancy principle (:func:`_within_noise`): once chi2 is at most the number of observations,
+further iterations fit the noise.
+
 With a scheduler (``update(..., scheduler=client)``) the Nelson adjoint of each paired mode in
 every Jacobian is one task (:meth:`skfem_update.linalg.sensitivity.ModalLinearization.adjoints`),
 and "modal-greedy" fits its (up to 3) candidates of a round as one task each, the worker taking
