@@ -222,9 +222,11 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
     two numbers per selection: value and location; N residuals): with whitened residuals (measured
     std) a decrease must exceed 2 ln(N); otherwise the noise variance is estimated from the residual
     (N ln(RSS/N) + k ln N). Then exchanges (:func:`_exchange`), when the selection is within the
-    noise (whitened, chi2 at most its critical value: the exchanges decide between sets that fit
-    the data, one member short or one member misplaced; a selection far from the noise is short for
-    another reason and its exchanges cost many refits), and backward elimination (:func:`_prune`)."""
+    noise (whitened, chi2 at most its critical value) and the forward stop was a near miss (the best
+    rejected candidate lowered chi2 by at least ``NEAR_MISS`` of its price): the exchanges decide
+    between sets that fit the data, one member short or one misplaced, which shows as a further
+    member that almost pays; a selection far from the noise is short for another reason, and each
+    exchange costs a forward selection. Then backward elimination (:func:`_prune`)."""
     from ..status import critical_chi2
 
     N = start.r.size
@@ -233,7 +235,8 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
                  converged=True, message="no parameter lowers the misfit significantly")
     args = (lo, hi, max_iter, tol, max_terms, whitened, expired)
     S, state = _forward(obj, [], state, (), history, start.cost, *args)
-    if whitened and state["cost"] <= critical_chi2(N - start.r.size // (1 + obj.data.n_measured), 2 * len(S)):
+    n_obs = N - N // (1 + obj.data.n_measured)
+    if whitened and state["cost"] <= critical_chi2(n_obs, 2 * len(S)) and state.get("near_miss", 0.0) >= NEAR_MISS:
         S, state = _exchange(obj, S, state, history, start.cost, *args)
     S, state = _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired)
     state["converged"] = True
@@ -266,7 +269,9 @@ def _forward(obj, S, state, excluded, history, cost0, lo, hi, max_iter, tol, max
         drop = state["cost"] - trial["cost"]
         # a selected parameter pays for two numbers, its value and which candidate it is (BIC on chi2)
         # (whitened: chi2, unit variance; otherwise the variance is estimated from the residual)
-        if not drop > bic_need(state["cost"], N, 2.0, sigma2=1.0 if whitened else None):
+        need = bic_need(state["cost"], N, 2.0, sigma2=1.0 if whitened else None)
+        if not drop > need:
+            state["near_miss"] = float(drop / need) if need > 0 else 0.0
             state["message"] = (f"adding {ps.label(k)} lowers the misfit by {drop:.3g} only "
                                 f"(BIC{'' if whitened else ', noise variance estimated from the residual'}): stop")
             break
@@ -282,6 +287,9 @@ def _forward(obj, S, state, excluded, history, cost0, lo, hi, max_iter, tol, max
 
 #: at most this many exchanges are taken after a forward selection
 MAX_EXCHANGES = 6
+#: exchanges are tried when the forward selection's last rejected candidate lowered the misfit by
+#: at least this fraction of its BIC price (the probes' one-member-short cases: 0.90 and 0.95)
+NEAR_MISS = 0.5
 
 
 def _exchange(obj, S, state, history, cost0, lo, hi, max_iter, tol, max_terms, whitened, expired):
