@@ -24,7 +24,7 @@ standard deviations). It ignores the bounds: a parameter resting on a bound repo
 the unconstrained linearization, and with "modal-greedy" the unselected parameters report 0
 (the covariance is conditional on the selection).
 
-Every LM fit here corrects a rejected step once for the curvature of the residual before the
+Every LM fit here with exact Jacobians corrects a rejected step once for the curvature of the residual before the
 damping grows (``second_order``, :func:`~skfem_update.optimize.solvers.levenberg_marquardt`): many
 sloppy parameters (a storey factor per storey) fitted to few modes leave a curved valley along
 which plain LM only crawls. With both standard deviations the fit of all parameters stops at the
@@ -387,11 +387,13 @@ class _Chord:
 def _candidate_fit(k, obj=None, p=None, S=None, lo=None, hi=None, max_iter=None, tol=None, J_all=None,
                    expired=None):
     """Screening LM refit of ``S + [k]`` from ``p`` on the round's Jacobian ``J_all`` (chord steps,
-    :class:`_Chord`); returns (the fit, the counters it added to ``obj``)."""
+    :class:`_Chord`); returns (the fit, the counters it added to ``obj``). Plain LM: the
+    second-order correction reads the residual's change beyond ``J dx`` as curvature, which with a
+    frozen Jacobian it is not (it holds the Jacobian's change since the round's point)."""
     before = [getattr(obj, c) for c in _COUNTERS]
     cols = S + [int(k)]
     out = levenberg_marquardt(_Chord(obj, J_all), p.x.copy(), cols, lo, hi, max_iter, tol, None, start=p,
-                              jacobian=J_all[:, cols], expired=expired, second_order=True)
+                              jacobian=J_all[:, cols], expired=expired)
     return out, [getattr(obj, c) - b for c, b in zip(_COUNTERS, before, strict=True)]
 
 
