@@ -1273,6 +1273,368 @@ def discover_cont(seed):
     tally_cont(rows)
 
 
+# ------------------------------------------------------------------ round 3: mass, plates, meshes, API
+def _share_mean(model, ch, patch, change):
+    """(share of sum |change| in ``patch`` + one ring, area-weighted mean change in ``patch``)."""
+    from skfem_update.methods.regions import share_inside
+    from skfem_update.model.geometry import element_measures
+    w = element_measures(model)
+    return share_inside(model, ch, patch, rings=1), float(np.sum(ch[patch] * w[patch]) / np.sum(w[patch]))
+
+
+def multi_case(label, model, truth, wrong, params, modes, dofs, noise, seed, rows, **kw):
+    """One update with ``params`` of which ``wrong`` = {name: (patch, change)} are the truth's errors.
+
+    right: every wrong parameter located (as ``_located``) and every other parameter left alone (its
+    area-weighted sum |change| <= 5 % noise-free, 25 % with noise, of the wrong ones'); honest: not
+    right, status short of ``converged``; WRONG: not right but ``converged``, or a crash."""
+    from skfem_update.model.geometry import element_measures
+    data = su.ModalData.from_model(truth, modes=modes, dofs=dofs, **noisy(noise, seed))
+    try:
+        res, dt = quiet(su.update, model, data, parameters=params, mass="rho" in params, **kw)
+    except Exception as exc:                                   # noqa: BLE001 (a probe reports every failure)
+        kind = "honest" if isinstance(exc, ValueError) else "WRONG"
+        rows.append((kind, 0.0))
+        print(f"{label}, noise {noise}: {kind} raised {type(exc).__name__}: {str(exc)[:200]}", flush=True)
+        return None
+    w = element_measures(model)
+    ok, say = True, []
+    for p, (patch, change) in wrong.items():
+        located, share, mean = _located(model, res.changes[p], patch, change, noise)
+        ok &= located
+        say.append(f"{p}: share {share:.2f} mean {mean:+.3f} (truth {change:+.3f})")
+    ref = sum(float(np.sum(w * np.abs(res.changes[p]))) for p in wrong) or 1.0
+    for p in params:
+        if p not in wrong:
+            other = float(np.sum(w * np.abs(res.changes[p]))) / ref
+            ok &= other <= (0.25 if noise else 0.05)
+            say.append(f"{p} (right as it is): {other:.3f} of the wrong ones' sum |change|")
+    s = res.summary()
+    kind = classify(ok, res.status)
+    rows.append((kind, dt))
+    print(f"{label}, noise {noise}: {res.method:12s} {res.status:16s} {kind:6s} {'; '.join(say)}; max freq err "
+          f"{100 * s['max_frequency_error_before']:.3g} % -> {100 * s['max_frequency_error_after']:.3g} %; {dt:.1f} s",
+          flush=True)
+    return res
+
+
+def _plate_p1(nx=16, ny=8):
+    import skfem
+    return continuum(skfem.MeshTri.init_tensor(np.linspace(0, 2, nx + 1), np.linspace(0, 1, ny + 1)),
+                     skfem.ElementTriP1(), lambda b: on(b, 0, 0.0))
+
+
+def mass_errors(seed):
+    """P1 plate 2 x 1 clamped at x = 0 (256 triangles): rho +50 % in a patch with ["rho"]; ["E", "rho"]
+    when only E is wrong and when only rho is wrong (which one does the update name?)."""
+    rng, rows = np.random.default_rng(seed), []
+    model = _plate_p1()
+    for trial, (what, params) in enumerate([("rho", ["rho"]), ("E", ["E", "rho"]), ("rho", ["E", "rho"]),
+                                            ("rho", ["rho"])]):
+        patch = nearest(model, np.array([rng.uniform(0.5, 1.8), rng.uniform(0.2, 0.8)]), 10)
+        f = 1.5 if what == "rho" else rng.uniform(0.5, 0.7)
+        dofs = free_sensors(model, 30, rng)
+        for noise in (0, 1):
+            multi_case(f"mass {what} x {f:.2f} in {len(patch)} el., parameters {params}", model,
+                       changed(model, what, patch, f), {what: (patch, f - 1)}, params, range(8), dofs, noise, trial,
+                       rows)
+    tally_cont(rows)
+    return rows
+
+
+def two_types(seed):
+    """P1 plate 2 x 1 clamped at x = 0: E -30 % in one patch, rho +40 % in another, ["E", "rho"]."""
+    rng, rows = np.random.default_rng(seed), []
+    model = _plate_p1()
+    for trial in range(3):
+        pe = nearest(model, np.array([rng.uniform(0.3, 0.9), rng.uniform(0.2, 0.8)]), 10)
+        pr = nearest(model, np.array([rng.uniform(1.2, 1.8), rng.uniform(0.2, 0.8)]), 10)
+        truth = changed(changed(model, "E", pe, 0.7), "rho", pr, 1.4)
+        dofs = free_sensors(model, 30, rng)
+        for noise in (0, 1):
+            multi_case(f"two types: E x 0.70 in {len(pe)} el., rho x 1.40 in {len(pr)} el.", model, truth,
+                       {"E": (pe, -0.3), "rho": (pr, 0.4)}, ["E", "rho"], range(8), dofs, noise, trial, rows)
+    tally_cont(rows)
+    return rows
+
+
+def plate_model(mesh, elem, support, t=0.01):
+    """Kirchhoff plate (``su.model.forms.plate_forms``), E = 2.1e11, rho = 7850; ``support``
+    "clamped" (every DOF on the boundary) or "simply" (deflection only) on the edge x = 0 and x = 2."""
+    import skfem
+    from skfem_update.model.forms import plate_forms
+    basis = skfem.Basis(mesh, elem)
+    k, m = plate_forms(thickness=t)
+    edge = lambda x: np.isclose(x[0], 0.0) | np.isclose(x[0], 2.0)   # noqa: E731
+    d = basis.get_dofs(edge)
+    fixed = d.all() if support == "clamped" else d.all(["u"])
+    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2.1e11, "rho": 7850.0},
+                                         fixed_dofs=fixed)
+
+
+def plates(seed):
+    """Kirchhoff plates 2 x 1 (Morley triangles, 16 x 8 cells): soft patch, clamped and simply supported
+    on x = 0 and x = 2, sensors on the deflection only."""
+    import skfem
+    rng, rows = np.random.default_rng(seed), []
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 17), np.linspace(0, 1, 9))
+    for trial, support in enumerate(["clamped", "simply", "clamped"]):
+        model = plate_model(mesh, skfem.ElementTriMorley(), support)
+        patch = nearest(model, np.array([rng.uniform(0.3, 1.7), rng.uniform(0.2, 0.8)]), 10)
+        f = rng.uniform(0.4, 0.7)
+        dofs = free_sensors(model, 30, rng, [model.dof_names[0]])
+        for noise in (0, 1):
+            update_case(f"Morley plate {support}, {len(patch)} el. x {f:.2f}", model, changed(model, "E", patch, f),
+                        patch, f - 1, "E", range(6), dofs, noise, trial, rows)
+    tally_cont(rows)
+    return rows
+
+
+def _perturbed(nx, ny, rng, amp=0.3):
+    """A P1 tensor mesh of 2 x 1 graded towards x = 0 (x -> 2 (x / 2)^1.5) with its interior nodes moved
+    at random by up to ``amp`` of the local spacing."""
+    import skfem
+    x = 2 * (np.linspace(0, 1, nx + 1)) ** 1.5
+    mesh = skfem.MeshTri.init_tensor(x, np.linspace(0, 1, ny + 1))
+    p = mesh.p.copy()
+    inner = np.setdiff1d(np.arange(p.shape[1]), mesh.boundary_nodes())
+    hx = np.interp(p[0, inner], x[:-1], np.diff(x))
+    p[0, inner] += amp * hx * rng.uniform(-1, 1, inner.size)
+    p[1, inner] += amp * (1.0 / ny) * rng.uniform(-1, 1, inner.size)
+    return skfem.MeshTri(p, mesh.t)
+
+
+def irregular(seed):
+    """Unstructured and distorted meshes: a P1 disc (init_circle) clamped on its left quarter with a
+    patch at the curved edge, a P1 ball (init_ball) clamped at its bottom cap, a graded and randomly
+    perturbed P1 plate clamped at x = 0, a P2 disc."""
+    import skfem
+    rng, rows = np.random.default_rng(seed), []
+    disc = skfem.MeshTri.init_circle(4)
+    cases = [("disc P1", disc, skfem.ElementTriP1(), lambda b: b.get_dofs(lambda x: x[0] < -0.7).all()),
+             ("ball P1", skfem.MeshTet.init_ball(2), skfem.ElementTetP1(),
+              lambda b: b.get_dofs(lambda x: x[2] < -0.8).all()),
+             ("graded perturbed P1", _perturbed(20, 8, rng), skfem.ElementTriP1(), lambda b: on(b, 0, 0.0)),
+             ("disc P2", skfem.MeshTri.init_circle(3), skfem.ElementTriP2(),
+              lambda b: b.get_dofs(lambda x: x[0] < -0.7).all())]
+    for trial, (what, mesh, elem, fixed) in enumerate(cases):
+        model = continuum(mesh, elem, fixed)
+        c = centroids(model)
+        if what.startswith(("disc", "ball")):                  # at the curved boundary, away from the clamp
+            ang = rng.uniform(-np.pi / 2, np.pi / 2)
+            at = np.r_[np.cos(ang), np.sin(ang), np.zeros(c.shape[1] - 2)] * 0.95
+            if c.shape[1] == 3:
+                at = np.r_[0.6 * np.cos(ang), 0.6 * np.sin(ang), 0.6]
+        else:
+            at = np.array([rng.uniform(0.4, 1.6), rng.uniform(0.2, 0.8)])
+        n = 12 if c.shape[1] == 2 else 20
+        patch = nearest(model, at, n)
+        f = rng.uniform(0.4, 0.7)
+        dofs = free_sensors(model, 30, rng)
+        print(f"{what}: {model.ndofs} DOF, {model.nelements} elements", flush=True)
+        for noise in (0, 1):
+            update_case(f"{what}, {len(patch)} el. x {f:.2f} at {np.round(c[patch].mean(axis=0), 2).tolist()}", model,
+                        changed(model, "E", patch, f), patch, f - 1, "E", range(6), dofs, noise, trial, rows)
+    tally_cont(rows)
+    return rows
+
+
+def stiff_clamp(seed):
+    """P1 plate 2 x 1 clamped at x = 0 and a TetP1 beam clamped at x = 0: E +50 % in a patch (stiffening),
+    E -40 % in a patch touching the clamp."""
+    import skfem
+    rng, rows = np.random.default_rng(seed), []
+    plate = _plate_p1(20, 10)
+    beam = continuum(skfem.MeshTet.init_tensor(np.linspace(0, 2, 13), np.linspace(0, 0.3, 3), np.linspace(0, 0.3, 3)),
+                     skfem.ElementTetP1(), lambda b: on(b, 0, 0.0))
+    for trial, (model, what) in enumerate([(plate, "stiff"), (plate, "clamp"), (beam, "stiff"), (beam, "clamp")]):
+        c = centroids(model)
+        lo, hi = model.points.min(axis=0), model.points.max(axis=0)
+        if what == "clamp":
+            at = np.r_[0.0, lo[1:] + rng.uniform(0.2, 0.8, lo.size - 1) * (hi[1:] - lo[1:])]
+            f = 0.6
+        else:
+            at = lo + rng.uniform(0.2, 0.8, lo.size) * (hi - lo)
+            f = 1.5
+        patch = nearest(model, at, 10 if model.points.shape[1] == 2 else 24)
+        dofs = free_sensors(model, 30, rng)
+        for noise in (0, 1):
+            update_case(f"{model.cell_type} {what} {len(patch)} el. x {f:.2f} at "
+                        f"{np.round(c[patch].mean(axis=0), 2).tolist()}", model, changed(model, "E", patch, f), patch,
+                        f - 1, "E", range(6), dofs, noise, trial, rows)
+    tally_cont(rows)
+    return rows
+
+
+def _same(label, res, ref, tol=1e-5):
+    """'right' when ``res`` has the changes of ``ref`` (within ``tol``) and its status."""
+    d = max(float(np.max(np.abs(np.asarray(res.changes[k]) - np.asarray(ref.changes[k])))) for k in ref.changes)
+    v = "right" if d <= tol and res.status == ref.status else "WRONG"
+    print(f"{label}: {res.status:16s} {v:6s} largest difference to the plain call {d:.2g}", flush=True)
+    return v
+
+
+def _check(label, fn):
+    """Run ``fn()`` -> (ok, words); 'right' / 'WRONG' (a crash is WRONG), one line."""
+    t = time.process_time()
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ok, say = fn()
+        v = "right" if ok else "WRONG"
+    except Exception as e:  # noqa: BLE001
+        v, say = "WRONG", f"CRASH {type(e).__name__}: {str(e)[:240]}"
+    dt = time.process_time() - t
+    print(f"{label}: {v:6s} {say} {dt:.1f} s", flush=True)
+    return v, dt
+
+
+def _reported(res, tmp, name):
+    """summary() JSON-ready, su.report writes index.html and summary.json whose status is res.status."""
+    import json
+    out = su.report(res, os.path.join(tmp, name))
+    s = json.loads(open(os.path.join(out, "summary.json")).read())
+    json.dumps(res.summary())
+    ok = os.path.exists(os.path.join(out, "index.html")) and s.get("status") == res.status
+    return ok, f"report {'ok' if ok else 'BAD'} (summary.json status {s.get('status')})"
+
+
+def api_variants(seed):
+    """What a new user writes: hand-built ModalData (rows shuffled, modes unsorted, signs and scales
+    arbitrary), measured modes with gaps, sensors on 2 of 3 directions, every method by name with
+    summary() and su.report, discover's documented attributes."""
+    import tempfile
+
+    import skfem
+    rng, rows = np.random.default_rng(seed), []
+    model = _plate_p1()
+    patch = nearest(model, np.array([rng.uniform(0.5, 1.5), rng.uniform(0.3, 0.7)]), 10)
+    truth = changed(model, "E", patch, 0.6)
+    dofs = free_sensors(model, 24, rng)
+    data = su.ModalData.from_model(truth, modes=range(6), dofs=dofs)
+    ref, dt = quiet(su.update, model, data, parameters=["E"])
+    rows.append((classify(_located(model, ref.changes["E"], patch, -0.4, 0)[0], ref.status), dt))
+    print(f"api plain call: {ref.method} {ref.status} {rows[-1][0]}", flush=True)
+    perm, cols = rng.permutation(len(dofs)), rng.permutation(6)
+    scale = rng.choice([-1.0, 1.0], 6) * 10 ** rng.uniform(-2, 2, 6)
+    variants = [("rows shuffled", dict(shapes=data.shapes[perm], dofs=[dofs[i] for i in perm])),
+                ("modes unsorted", dict(frequencies_hz=data.frequencies_hz[cols], shapes=data.shapes[:, cols])),
+                ("signs and scales", dict(shapes=data.shapes * scale)),
+                ("free-DOF indices", dict(dofs=[model.dof(n, d) for n, d in dofs]))]
+    for what, kw in variants:
+        full = dict(frequencies_hz=data.frequencies_hz, shapes=data.shapes, dofs=dofs) | kw
+        res, dt = quiet(su.update, model, su.ModalData(**full), parameters=["E"])
+        rows.append((_same(f"api hand-built ModalData, {what}", res, ref), dt))
+    for what, modes in (("gaps: modes 0 2 3 5 6 7", [0, 2, 3, 5, 6, 7]), ("only modes 3-6", [3, 4, 5, 6])):
+        update_case(f"api {what}", model, truth, patch, -0.4, "E", modes, dofs, 0, 0, rows)
+    beam = continuum(skfem.MeshTet.init_tensor(np.linspace(0, 2, 13), np.linspace(0, 0.3, 3), np.linspace(0, 0.3, 3)),
+                     skfem.ElementTetP1(), lambda b: on(b, 0, 0.0))
+    bp = nearest(beam, np.array([rng.uniform(0.4, 1.6), 0.15, 0.15]), 24)
+    for noise in (0, 1):
+        update_case("api tet beam, sensors on ux and uz only", beam, changed(beam, "E", bp, 0.6), bp, -0.4, "E",
+                    range(6), free_sensors(beam, 30, rng, ["ux", "uz"]), noise, 1, rows)
+    small = _plate_p1(10, 5)
+    sp_ = nearest(small, np.array([1.0, 0.5]), 6)
+    st = changed(small, "E", sp_, 0.6)
+    sd = free_sensors(small, 20, rng)
+    with tempfile.TemporaryDirectory() as tmp:
+        for method in ("auto", "regions", "sbebe", "greedy", "modal", "modal-greedy"):
+            for noise in (0, 1):
+                res = multi_case(f"api method={method}", small, st, {"E": (sp_, -0.4)}, ["E"], range(6), sd, noise, 2,
+                                 rows, method=method)
+                if res is not None:
+                    rows.append(_check(f"api method={method} noise {noise} summary + report",
+                                       lambda r=res, m=method, z=noise: _reported(r, tmp, f"{m}{z}")))
+        rep, dt = quiet(su.discover, small, su.ModalData.from_model(st, modes=range(6), dofs=sd))
+        rows.append(_check("api discover attributes + report", lambda: _discover_api(rep, tmp)))
+    tally_cont(rows)
+    return rows
+
+
+def _discover_api(rep, tmp):
+    e = rep.effect
+    ok = e is not None and all(hasattr(e, a) for a in ("kind", "location", "magnitude", "description"))
+    s = rep.summary()
+    ok &= "effect" in s and rep.updated_model is not None and np.isfinite(rep.explained)
+    ok &= _reported(rep, tmp, "discover")[0]
+    return ok, f"{e.kind if e else None} at {len(e.location) if e else 0} elements, explained {rep.explained:.3f}"
+
+
+def _design_model_calls():
+    """DESIGN.md's model calls on a truss, a frame2d, a frame3d and a from_matrices model."""
+    tr = su.truss2d([[0, 0], [1, 0], [2, 0], [0, 1], [1, 1], [2, 1]],
+                    [[0, 1], [1, 2], [3, 4], [4, 5], [0, 3], [1, 4], [2, 5], [0, 4], [1, 5]],
+                    E=np.linspace(1e3, 2e3, 9), A=1.0, rho=1.0, mass="lumped", fixed=[0, (3, "ux")])
+    fr = su.frame2d([[0, 0], [0, 1], [1, 1]], [[0, 1], [1, 2]], E=E0, A=A0, I=[I0, 2 * I0], rho=RHO,
+                    mass="consistent", fixed=[0])
+    f3 = su.frame3d([[0, 0, 0], [0, 0, 1], [1, 0, 1]], [[0, 1], [1, 2]], E=E0, A=A0, Iy=I0, Iz=6e-5, nu=0.3,
+                    rho=RHO, fixed=[0])
+    mm = su.ParametricModel.from_matrices(stiffness_parts=chain_parts(4, np.full(4, 1e3)), mass=sp.identity(4))
+    ok, say = True, []
+    for m in (tr, fr, f3, mm):
+        K, M = m.K(), m.M()
+        f, V = m.modes(3)
+        ok &= K.shape == M.shape == (m.ndofs, m.ndofs) and bool(np.all(np.diff(f) >= 0)) and V.shape == (m.ndofs, 3)
+    ok &= isinstance(tr.dof(5, "uy"), int) and np.allclose(tr.parameters["E"], np.linspace(1e3, 2e3, 9))
+    ok &= np.allclose(fr.parameters["I"], [I0, 2 * I0]) and set(f3.parameters) >= {"E", "A", "Iy", "Iz", "nu", "rho"}
+    ok &= list(mm.parameters) == ["a0", "a1", "a2", "a3"]
+    say.append(f"from_matrices default names {list(mm.parameters)}")
+    t2 = tr.with_parameters(E=2e3)
+    ok &= bool(np.all(tr.parameters["E"] < 2e3 + 1) and np.all(t2.parameters["E"] == 2e3))
+    return ok, "; ".join(say)
+
+
+def _design_update_calls(tmp):
+    """update's documented arguments and result attributes; data files written and read back."""
+    from scipy.io import savemat
+    model = _plate_p1(10, 5)
+    patch = nearest(model, np.array([1.0, 0.5]), 6)
+    truth = changed(model, "E", patch, 0.6)
+    dofs = free_sensors(model, 20, np.random.default_rng(3))
+    data = su.ModalData.from_model(truth, modes=range(5), dofs=dofs)
+    idx = [model.dof(n, d) for n, d in dofs]
+    savemat(os.path.join(tmp, "d.mat"), {"freqExp": data.frequencies_hz, "psiExp_m": data.shapes,
+                                          "measDOFs": np.array(idx, float) + 1})
+    dm = su.ModalData.from_mat(os.path.join(tmp, "d.mat"))
+    from skfem_update.data.io import write_uff
+    write_uff(os.path.join(tmp, "d.uff"), data, model)
+    du = su.ModalData.from_uff(os.path.join(tmp, "d.uff"))
+    ok, say = True, []
+    res = su.update(model, data, parameters=["E"], bounds={"E": (-0.5, 0.5)}, scheduler=None, max_seconds=600)
+    for d in (dm, du):
+        r = su.update(model, d, parameters=["E"], bounds={"E": (-0.5, 0.5)})
+        ok &= np.allclose(r.changes["E"], res.changes["E"], atol=1e-6)
+    ok &= res.expanded_shapes.shape == (model.ndofs, 5) and len(res.history) >= 1 and res.model is not None
+    ok &= bool(res.regions) and isinstance(res.status_reason, str) and res.identifiability is not None
+    ok &= bool(np.all(res.changes["E"] >= -0.5 - 1e-9))
+    s = res.summary()
+    keys = ("frequency_error_before", "frequency_error_after", "mac_before", "mac_after", "iterations",
+            "converged", "seconds", "changes")
+    ok &= all(k in s for k in keys)
+    say.append(f"{res.method} {res.status}, from_mat / from_uff same changes, {len(res.regions)} region(s)")
+    out = os.path.join(tmp, "rep")
+    su.report(res, out)
+    open(os.path.join(out, "mine.txt"), "w").write("a file of the user's")
+    su.report(res, out)                                  # a re-run keeps the user's file
+    ok &= os.path.exists(os.path.join(out, "mine.txt"))
+    rep = su.discover(model, su.ModalData.from_model(model, modes=range(5), dofs=dofs), max_seconds=600)
+    ok &= rep.effect is None and rep.agrees
+    say.append(f"discover on agreeing data: effect {rep.effect}")
+    return ok, "; ".join(say)
+
+
+def design_calls(seed):
+    """Every call of DESIGN.md's public API exercised once (the models, data readers, update's arguments
+    and attributes, report, discover)."""
+    import tempfile
+    rows = [_check("design: model constructors and methods", _design_model_calls)]
+    with tempfile.TemporaryDirectory() as tmp:
+        rows.append(_check("design: update arguments, result, files, report, discover",
+                           lambda: _design_update_calls(tmp)))
+    tally_cont(rows)
+    return rows
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joints"
     s = int(sys.argv[2]) if len(sys.argv) > 2 else 0
@@ -1284,4 +1646,7 @@ if __name__ == "__main__":
      "discover": lambda: discover_probes(s), "smu": lambda: smu(s),
      "repeat": lambda: repeats(s),
      "tri2": lambda: tri2(s), "quad2": lambda: quad2(s), "free": lambda: free(s), "square": lambda: square(s),
-     "tet2": lambda: tet2(s), "sensors": lambda: sensors(s), "discover-cont": lambda: discover_cont(s)}[what]()
+     "tet2": lambda: tet2(s), "sensors": lambda: sensors(s), "discover-cont": lambda: discover_cont(s),
+     "mass-errors": lambda: mass_errors(s), "two-types": lambda: two_types(s), "plates": lambda: plates(s),
+     "irregular": lambda: irregular(s), "stiff-clamp": lambda: stiff_clamp(s),
+     "api": lambda: api_variants(s), "design": lambda: design_calls(s)}[what]()
