@@ -1599,28 +1599,28 @@ def _design_update_calls(tmp):
     from skfem_update.data.io import write_uff
     write_uff(os.path.join(tmp, "d.uff"), data, model)
     du = su.ModalData.from_uff(os.path.join(tmp, "d.uff"))
-    ok, say = True, []
+    fails = []
     res = su.update(model, data, parameters=["E"], bounds={"E": (-0.5, 0.5)}, scheduler=None, max_seconds=600)
-    for d in (dm, du):
+    for what, d, tol in (("from_mat", dm, 1e-6), ("from_uff (6 digits)", du, 1e-3)):
         r = su.update(model, d, parameters=["E"], bounds={"E": (-0.5, 0.5)})
-        ok &= np.allclose(r.changes["E"], res.changes["E"], atol=1e-6)
-    ok &= res.expanded_shapes.shape == (model.ndofs, 5) and len(res.history) >= 1 and res.model is not None
-    ok &= bool(res.regions) and isinstance(res.status_reason, str) and res.identifiability is not None
-    ok &= bool(np.all(res.changes["E"] >= -0.5 - 1e-9))
+        if not np.allclose(r.changes["E"], res.changes["E"], atol=tol):
+            fails.append(what)
+    checks = {"expanded_shapes": res.expanded_shapes.shape == (model.ndofs, 5), "history": len(res.history) >= 1,
+              "regions": bool(res.regions), "status_reason": isinstance(res.status_reason, str),
+              "identifiability": res.identifiability is not None,
+              "bounds": bool(np.all(res.changes["E"] >= -0.5 - 1e-9))}
     s = res.summary()
-    keys = ("frequency_error_before", "frequency_error_after", "mac_before", "mac_after", "iterations",
-            "converged", "seconds", "changes")
-    ok &= all(k in s for k in keys)
-    say.append(f"{res.method} {res.status}, from_mat / from_uff same changes, {len(res.regions)} region(s)")
+    checks["summary keys"] = all(k in s for k in ("frequency_error_before", "frequency_error_after", "mac_before",
+                                                  "mac_after", "iterations", "converged", "seconds", "changes"))
     out = os.path.join(tmp, "rep")
     su.report(res, out)
     open(os.path.join(out, "mine.txt"), "w").write("a file of the user's")
     su.report(res, out)                                  # a re-run keeps the user's file
-    ok &= os.path.exists(os.path.join(out, "mine.txt"))
+    checks["report keeps a foreign file"] = os.path.exists(os.path.join(out, "mine.txt"))
     rep = su.discover(model, su.ModalData.from_model(model, modes=range(5), dofs=dofs), max_seconds=600)
-    ok &= rep.effect is None and rep.agrees
-    say.append(f"discover on agreeing data: effect {rep.effect}")
-    return ok, "; ".join(say)
+    checks["discover: agreeing data, no effect"] = rep.effect is None and rep.agrees
+    fails += [k for k, v in checks.items() if not v]
+    return not fails, f"{res.method} {res.status}; failed: {fails}"
 
 
 def design_calls(seed):

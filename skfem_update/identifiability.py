@@ -149,6 +149,21 @@ def _short(labels: list, n: int = 6) -> str:
     return ", ".join(labels[:n]) + (f" and {len(labels) - n} more" if len(labels) > n else "")
 
 
+def _tie_words(data_words: str, ties: dict, groups: int = 3) -> list[str]:
+    """One sentence per set of parameters tied to the same candidates (a noisy fit of many parameters
+    ties dozens of them to one set: one sentence each would bury the status in repeats), the
+    ``groups`` largest sets named and the rest counted."""
+    by: dict[tuple, list] = {}
+    for k, v in ties.items():
+        by.setdefault(tuple(v), []).append(k)
+    order = sorted(by.items(), key=lambda kv: -len(kv[1]))
+    out = [f"{data_words}: {_short(ks)} cannot be told apart from {_short(list(v))}" for v, ks in order[:groups]]
+    rest = sum(len(ks) for _, ks in order[groups:])
+    if rest:
+        out.append(f"{rest} more changed parameters are tied to other candidates ({len(order) - groups} more sets)")
+    return out
+
+
 def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     """Rank, null directions and ties at the solution ``res`` of ``problem`` (see the module docstring).
 
@@ -197,8 +212,7 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     for k, v in merged.items():
         products[k] = sorted(set(products.get(k, [])) | set(v))
     out.update(ties=ties, products=products)
-    for k, v in ties.items():
-        words.append(f"{_data_words(data)}: {k} cannot be told apart from {_short(v)}")
+    words += _tie_words(_data_words(data), ties)
     for k, v in products.items():
         words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
     out["identifiable"] = rank == len(names) and not out["ties"]

@@ -18,12 +18,13 @@ against what the data determine, the same way whatever the method:
     apart from another candidate. ``res.identifiability`` names them.
 ``model_cannot_fit``
     The fit stopped short and the model cannot reach the data: a measured mode pairs with no mode of
-    the updated model, or the model has a mechanism (more zero-frequency modes than the data; the
-    rigid-body modes of a free-free model are none, measured or not).
+    the start model nor of the updated model, or the model has a mechanism that the update did not
+    remove (more zero-frequency modes than the data; the rigid-body modes of a free-free model are
+    none, measured or not). A pair or a mechanism lost by the update itself is ``worse_than_start``.
 ``worse_than_start``
     The objective rose, the largest paired flexible frequency error grew (noise-free data: by more than
-    0.1 %; with standard deviations: by more than 10 % plus 1e-4), more measured modes are left
-    unpaired, or (with standard deviations) chi2 ended above its critical value and above the start's.
+    0.1 %; with standard deviations: by more than 10 % plus 1e-4), a measured mode paired at the
+    start is unpaired after, or (with standard deviations) chi2 ended above its critical value and above the start's.
 ``stalled``, ``max_iter``, ``time_limit``
     The method stopped short of what the data determine: no further decrease, the iteration limit,
     the ``max_seconds`` budget. The remaining error is stated.
@@ -173,10 +174,12 @@ def _worse(res: UpdateResult, obj0: float, obj1: float) -> str:
         return "the objective rose"
     # with standard deviations the largest error may move within its noise; noise-free data may not
     grew = m1 > 1.1 * m0 + 1e-4 if has_std(res.data) else m1 > (1 + 1e-3) * m0 + 1e-9
+    lost = [i for i in res.unpaired_after if i not in set(res.unpaired_before)]
+    if lost:
+        return (f"measured modes {[res.data.names[i] for i in lost]} pair with no mode of the updated model "
+                "(MAC < 0.3 at the sensors) but did at the start")
     if (np.isnan(e1).sum() > np.isnan(e0).sum()) or grew:
         return f"the largest paired frequency error rose from {100 * m0:.3g} % to {100 * m1:.3g} %"
-    if len(res.unpaired_after) > len(res.unpaired_before):
-        return f"{len(res.unpaired_after)} measured modes are unpaired after, {len(res.unpaired_before)} before"
     return ""
 
 
@@ -191,20 +194,44 @@ def _chi2_rose(level: dict) -> str:
 
 
 def _cannot_fit(res: UpdateResult) -> str:
-    """A structural reason the model cannot reach the data, or ""."""
+    """A structural reason the model cannot reach the data, or "".
+
+    Only what held at the start as well: a measured mode that pairs with no mode of the start model
+    nor of the updated one, a mechanism the start model has and the update did not remove. A pairing
+    or a mechanism the update itself created says that the fit went wrong, not that the model cannot
+    fit (:func:`_worse` names it)."""
     data = res.data
-    if res.unpaired_after:
-        return (f"measured modes {[data.names[i] for i in res.unpaired_after]} pair with no mode of the updated model "
-                "(MAC < 0.3 at the sensors)")
+    lost = [i for i in res.unpaired_after if i in set(res.unpaired_before)]
+    if lost:
+        return (f"measured modes {[data.names[i] for i in lost]} pair with no mode of the start model nor of the "
+                "updated one (MAC < 0.3 at the sensors)")
     n_rigid = int(np.sum(data.frequencies_hz == 0))
-    f = res.after.model_frequencies
-    if f is not None and f.size:
-        n_zero = int(np.sum(f < 1e-6 * max(1.0, float(np.max(f)))))
-        # the rigid-body modes of a free-free structure are no mechanism, measured or not
-        if n_zero > n_rigid and n_zero > free_rigid_modes(res.model):
-            return (f"the model has {n_zero} zero-frequency mode{'s' if n_zero > 1 else ''} and the data {n_rigid}: "
-                    "a mechanism (an unsupported part or missing connection) the parameters do not remove")
+    n_free = free_rigid_modes(res.model)
+    n_zero = [_zero_modes(r.model_frequencies) for r in (res.before, res.after)]
+    # the rigid-body modes of a free-free structure are no mechanism, measured or not
+    if min(n_zero) > n_rigid and min(n_zero) > n_free:
+        return (f"the model has {n_zero[1]} zero-frequency mode{'s' if n_zero[1] > 1 else ''} and the data {n_rigid}: "
+                "a mechanism (an unsupported part or missing connection) the parameters do not remove")
     return ""
+
+
+def _created_mechanism(res: UpdateResult) -> str:
+    """A mechanism the updated model has and the start model had not (a parameter driven to zero
+    that frees a part), or ""."""
+    n_rigid = max(int(np.sum(res.data.frequencies_hz == 0)), free_rigid_modes(res.model))
+    n0, n1 = (_zero_modes(r.model_frequencies) for r in (res.before, res.after))
+    if n1 > n_rigid and n1 > n0:
+        return (f"the update created a mechanism ({n1} zero-frequency modes, {n0} at the start, {n_rigid} in the data "
+                "or the free-free model)")
+    return ""
+
+
+def _zero_modes(f) -> int:
+    """How many of the model frequencies ``f`` are zero (0 when they are not known)."""
+    if f is None or not np.size(f):
+        return 0
+    f = np.asarray(f, float)
+    return int(np.sum(f < 1e-6 * max(1.0, float(np.max(f)))))
 
 
 def _remaining(res: UpdateResult, level: dict) -> str:
@@ -238,8 +265,9 @@ def finalize(res: UpdateResult, problem: UpdateProblem, stop: Stop,
     level = fit_level(res, ident)
     res.cost = dict(res.cost, fit=level["kind"], fit_before=level["before"], fit_after=level["after"],
                     fit_threshold=level["threshold"])
-    worse = _worse(res, stop.objective_before, stop.objective_after) or _chi2_rose(level)
     cant = "" if level["reached"] else _cannot_fit(res)
+    worse = (_worse(res, stop.objective_before, stop.objective_after) or _chi2_rose(level)
+             or ("" if level["reached"] else _created_mechanism(res)))
     if cant:
         status, why = "model_cannot_fit", cant
     elif worse:

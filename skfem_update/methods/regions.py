@@ -155,6 +155,29 @@ def region_dictionary(centroids: np.ndarray, min_elements: int | None = None, ma
     return RegionDictionary(B=B, centres=np.array(centres), radii=np.array(radii), min_elements=min_elements)
 
 
+def with_whole_model(d: RegionDictionary) -> RegionDictionary:
+    """``d`` with one more candidate: every element. A change of the whole model (a wrong material
+    constant, a density off everywhere) is the plainest error a model has, and no ball of ``d``
+    (at most a quarter of the model) nor a sum of the few regions a search adds fits it.
+
+    Examples
+    --------
+    >>> c = np.stack(np.meshgrid(np.arange(20.0), np.arange(10.0)), -1).reshape(-1, 2)
+    >>> d = with_whole_model(region_dictionary(c))
+    >>> int(d.B[:, -1].sum()), d.size == region_dictionary(c).size + 1
+    (200, True)
+    """
+    n = d.B.shape[0]
+    B = sp.hstack([d.B, sp.csc_matrix(np.ones((n, 1)))], format="csc")
+    centre = d.centres.mean(axis=0, keepdims=True)
+    return RegionDictionary(B=B, centres=np.vstack([d.centres, centre]), radii=np.r_[d.radii, np.inf],
+                            min_elements=d.min_elements)
+
+
+def _region_label(d: RegionDictionary, k: int) -> str:
+    return f"region {k} (the whole model)" if np.isinf(d.radii[k]) else f"region {k} (radius {d.radii[k]:.3g})"
+
+
 def _measures(model: ParametricModel) -> np.ndarray:
     """Element measures (:func:`skfem_update.model.geometry.element_measures`), 1 where the mesh gives none."""
     m = element_measures(model)
@@ -375,7 +398,7 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
         raise ValueError("method='regions' needs every element of the main group as a parameter")
     t0 = time.perf_counter()
     if dictionary is None:
-        dictionary = region_dictionary(element_centroids(ps.model))
+        dictionary = with_whole_model(region_dictionary(element_centroids(ps.model)))
     counters = {"eigensolutions": 1, "jacobians": 0, "jacobian_seconds": 0.0,
                 "dictionary_seconds": time.perf_counter() - t0, "screen_seconds": 0.0, "moves": 0,
                 "refine_passes": 0}
@@ -680,7 +703,7 @@ def run(problem: UpdateProblem) -> UpdateResult:
     if whitened:
         cost["chi2_critical"] = rule.critical
     res = make_result(problem, upd, out["x"], history, V, "regions", out["message"], cost=cost,
-                      selected=[f"region {k} (radius {out['dictionary'].radii[k]:.3g})" for k in out["regions"]])
+                      selected=[_region_label(out["dictionary"], k) for k in out["regions"]])
     res.regions = connected_regions(model, res.changes[ps.names[0]])
     explained = rule.explained(out["cost"])
     if not explained:
