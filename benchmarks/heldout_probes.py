@@ -1014,17 +1014,38 @@ def update_case(label, model, truth, patch, change, param, modes, dofs, noise, s
     located, share, mean = _located(model, res.changes[param], patch, change, noise)
     s = res.summary()
     kind = classify(located, res.status)
-    rows.append((kind, dt))
+    met = item3(model, res.changes[param], patch, change, noise, s)
+    rows.append((kind, dt, met))
     print(f"{label}, noise {noise}: {res.method:12s} {res.status:16s} {kind:6s} share {share:.2f}, patch mean "
           f"{mean:+.3f} (truth {change:+.3f}), max freq err {100 * s['max_frequency_error_before']:.3g} % -> "
-          f"{100 * s['max_frequency_error_after']:.3g} %; {dt:.1f} s", flush=True)
+          f"{100 * s['max_frequency_error_after']:.3g} %; issue-20 item-3 targets {'met' if met else 'NOT met'}; "
+          f"{dt:.1f} s", flush=True)
+
+
+def item3(model, ch, patch, change, noise, s):
+    """Issue #20 item 3's targets: noise-free, share in patch + ring >= 0.9, patch mean within 5 % of the
+    truth, largest frequency error >= 100x down; noisy, share >= 0.8 and the mean (or the change
+    integrated over patch + ring, per patch area) within 25 %."""
+    from skfem_update.methods.regions import grow, share_inside
+    from skfem_update.model.geometry import element_measures
+    w = element_measures(model)
+    share = share_inside(model, ch, patch, rings=1)
+    mean = float(np.sum(ch[patch] * w[patch]) / np.sum(w[patch])) / change
+    near = grow(model, patch, 1)
+    spread = float(np.sum(ch[near] * w[near]) / (change * np.sum(w[patch])))
+    if not noise:
+        return bool(share >= 0.9 and abs(mean - 1) <= 0.05
+                    and s["max_frequency_error_after"] <= 0.01 * s["max_frequency_error_before"])
+    return bool(share >= 0.8 and min(abs(mean - 1), abs(spread - 1)) <= 0.25)
 
 
 def tally_cont(rows):
     kinds = [r[0] for r in rows]
     t = [r[1] for r in rows]
+    met = [r[2] for r in rows if len(r) > 2]
     print(f"n {len(rows)}: right {kinds.count('right')}, honest-not-right {kinds.count('honest')}, WRONG "
-          f"{kinds.count('WRONG')}; CPU median {np.median(t):.2f} s, max {np.max(t):.1f} s", flush=True)
+          f"{kinds.count('WRONG')}" + (f"; issue-20 item-3 targets met {sum(met)}/{len(met)}" if met else "")
+          + f"; CPU median {np.median(t):.2f} s, max {np.max(t):.1f} s", flush=True)
 
 
 def changed(model, param, patch, factor):
@@ -1635,6 +1656,24 @@ def design_calls(seed):
     return rows
 
 
+def global_changes(seed):
+    """A wrong material constant: E or rho off by one factor in every element of a P1 plate (2 x 1,
+    clamped at x = 0) and a TetP1 beam (clamped at x = 0), ["E"] / ["rho"]."""
+    import skfem
+    rng, rows = np.random.default_rng(seed), []
+    beam = continuum(skfem.MeshTet.init_tensor(np.linspace(0, 2, 13), np.linspace(0, 0.3, 3), np.linspace(0, 0.3, 3)),
+                     skfem.ElementTetP1(), lambda b: on(b, 0, 0.0))
+    for trial, (model, param) in enumerate([(_plate_p1(), "E"), (_plate_p1(), "rho"), (beam, "E"), (beam, "rho")]):
+        f = rng.uniform(0.7, 0.9) if param == "E" else rng.uniform(1.1, 1.3)
+        every = np.arange(model.nelements)
+        dofs = free_sensors(model, 30, rng)
+        for noise in (0, 1):
+            update_case(f"global {model.cell_type} {param} x {f:.2f}", model, changed(model, param, every, f), every,
+                        f - 1, param, range(6), dofs, noise, trial, rows)
+    tally_cont(rows)
+    return rows
+
+
 if __name__ == "__main__":
     what = sys.argv[1] if len(sys.argv) > 1 else "joints"
     s = int(sys.argv[2]) if len(sys.argv) > 2 else 0
@@ -1649,4 +1688,5 @@ if __name__ == "__main__":
      "tet2": lambda: tet2(s), "sensors": lambda: sensors(s), "discover-cont": lambda: discover_cont(s),
      "mass-errors": lambda: mass_errors(s), "two-types": lambda: two_types(s), "plates": lambda: plates(s),
      "irregular": lambda: irregular(s), "stiff-clamp": lambda: stiff_clamp(s),
-     "api": lambda: api_variants(s), "design": lambda: design_calls(s)}[what]()
+     "api": lambda: api_variants(s), "design": lambda: design_calls(s),
+     "global": lambda: global_changes(s)}[what]()
