@@ -8,7 +8,8 @@ modal force residuals; here the same idea works on *regions* of the mesh:
 1. **Dictionary** -- compact regions of every size: balls of element centroids, radii growing by
    sqrt(2) from a ball of max(6, n/2000) elements (n/20 on meshes under 120 elements) up to a
    quarter of the model, centres on a grid of spacing equal to the radius (every scale covers the
-   mesh with overlapping balls; about n_elements regions in all).
+   mesh with overlapping balls; about n_elements regions in all), plus the whole model (a wrong
+   material constant changes every element alike: :func:`with_whole_model`).
 2. **Screen** -- from *one* linearization of the modal-property residual ``r(x)`` (frequencies and
    sensor shapes, :mod:`skfem_update.methods.modal`) with the exact Jacobian of every element
    (:mod:`skfem_update.linalg.sensitivity`: one eigen-solution + one factorization per mode), the
