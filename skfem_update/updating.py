@@ -232,6 +232,21 @@ def _noisy_without_std(problem, res_greedy):
     return kept
 
 
+def _half_std(data: ModalData, weights: Any) -> str:
+    """Words for data with one kind of standard deviation only (shape or frequency), or "": the chi2
+    test of the status and the choice of a whitened method need both, so the given ones would
+    otherwise be dropped without a word."""
+    given = [k for k in ("shape_std", "frequency_std") if getattr(data, k) is not None]
+    if len(given) != 1:
+        return ""
+    other = "frequency_std" if given[0] == "shape_std" else "shape_std"
+    used = ("they weight the fit (weights='std')" if isinstance(weights, str) and weights == "std"
+            else "they are not used (weights='std' weights the fit by them)")
+    example = "0.1 % of each frequency" if other == "frequency_std" else "1 % of each mode's largest entry"
+    return (f"the data give {given[0]} without {other}: the chi2 test of the status and the whitened methods need "
+            f"both, so the fit is judged as unweighted data and {used}; give {other} too (e.g. {example})")
+
+
 def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, elements, options, strict, progress,
              scheduler, max_seconds, truth_shapes) -> tuple:
     """(the checked :class:`UpdateProblem`, the modal force weights): every input checked before any
@@ -250,6 +265,10 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     ps = ParameterSpace(model, [parameters] if isinstance(parameters, str) else list(parameters), elements)
     auto = method == "auto"
     method, why = choose_method(model, data, ps) if auto else (method, "chosen by the caller")
+    half = _half_std(data, weights)
+    if half:
+        warnings.warn(half, stacklevel=3)
+        why += f"; {half}"
     opts, unread = method_options(method, options)
     if unread:
         warnings.warn(f"options {unread} are not read by method {method!r}" + (" (chosen by auto)" if auto else ""),

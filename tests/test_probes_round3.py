@@ -82,3 +82,17 @@ def test_tied_parameters_are_one_sentence_per_tie_set():
     many = {f"E{k}": [f"E{k + 100}"] for k in range(10)}
     words = _tie_words("1 mode at 1 sensor", many)
     assert len(words) == 4 and "7 more changed parameters" in words[-1]
+
+
+@pytest.mark.parametrize("given", ["shape_std", "frequency_std"])
+def test_one_kind_of_standard_deviation_is_not_dropped_silently(given):
+    """Shape standard deviations without frequency ones (or the reverse): the default call ran as for
+    unweighted data and said "noise-free or unweighted data ... no standard deviations given"."""
+    model = _plate(4, 2)
+    d = su.ModalData.from_model(model, modes=range(3), dofs=_sensors(model, 6, 1), noise=0.01,
+                                frequency_noise=0.001, seed=0)
+    data = su.ModalData(frequencies_hz=d.frequencies_hz, shapes=d.shapes, dofs=d.dofs,
+                        **{given: getattr(d, given)})
+    with pytest.warns(UserWarning, match=f"give {given} without"):
+        res = su.update(model, data, parameters=["E"], method="greedy", max_iter=0)
+    assert f"without {'frequency_std' if given == 'shape_std' else 'shape_std'}" in res.method_reason
