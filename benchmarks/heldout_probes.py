@@ -1566,10 +1566,20 @@ def api_variants(seed):
                 if res is not None:
                     rows.append(_check(f"api method={method} noise {noise} summary + report",
                                        lambda r=res, m=method, z=noise: _reported(r, tmp, f"{m}{z}")))
+        dn = su.ModalData.from_model(st, modes=range(6), dofs=sd, **noisy(1, 3))
+        for given in ("shape_std", "frequency_std"):
+            half = su.ModalData(frequencies_hz=dn.frequencies_hz, shapes=dn.shapes, dofs=sd,
+                                **{given: getattr(dn, given)})
+            rows.append(_check(f"api only {given} given: said", lambda d=half, g=given: _half_said(small, d, g)))
         rep, dt = quiet(su.discover, small, su.ModalData.from_model(st, modes=range(6), dofs=sd))
         rows.append(_check("api discover attributes + report", lambda: _discover_api(rep, tmp)))
     tally_cont(rows)
     return rows
+
+
+def _half_said(model, data, given):
+    r = su.update(model, data, parameters=["E"], max_iter=0)
+    return "without" in r.method_reason and given in r.method_reason, r.method_reason[-160:]
 
 
 def _discover_api(rep, tmp):
