@@ -178,9 +178,9 @@ def _dispatch(problem, fweights, zoom):
 
 
 #: greedy statuses after which "auto" takes the data for noisy (they were fitted short of the floor).
-#: ``model_cannot_fit`` is among them: after a selection that lost its way (a measured mode left
-#: with no partner in the updated model) the modal-property fit may still reach the data, and
-#: where the model truly cannot fit them, it is not kept (its BIC is not smaller)
+#: A selection that lost its way (a measured mode left with no partner in the updated model) is
+#: ``worse_than_start``; after it, and after ``model_cannot_fit``, the modal-property fit may still
+#: reach the data, and where the model truly cannot fit them, it is not kept (its BIC is not smaller)
 NOT_AT_FLOOR = ("stalled", "max_iter", "worse_than_start", "model_cannot_fit")
 
 

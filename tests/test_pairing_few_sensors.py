@@ -75,8 +75,9 @@ def test_noisy_frame_with_few_sensors_is_located(frame_case):
 def test_noise_free_stiffness_and_mass_change_after_a_selection_that_lost_a_mode():
     """Noise-free data, E -49 % in one member and rho +31 % in another, 10 sensors: the sparse SB-EBE
     selection picks a wrong member first and ends with a measured mode paired with nothing
-    (``model_cannot_fit``); "auto" then runs the modal-property fit, which reaches the floor with
-    the two truth parameters. (Before, "auto" stopped at the greedy result: max error 44 % -> n/a.)"""
+    (``worse_than_start``: the mode paired at the start); "auto" then runs the modal-property fit,
+    which reaches the floor with the two truth parameters. (Before, "auto" stopped at the greedy
+    result: max error 44 % -> n/a.)"""
     X, m, fixed = portal()
     rng = np.random.default_rng(0)
     ne = len(m)
@@ -93,7 +94,7 @@ def test_noise_free_stiffness_and_mass_change_after_a_selection_that_lost_a_mode
     model = mk(E0, r0)
     res = su.update(model, data, parameters=["E", "rho"], mass=True)
     assert res.status == "converged"
-    assert "other_run_factorizations" in res.cost and "model_cannot_fit" in res.method_reason
+    assert "other_run_factorizations" in res.cost and "greedy ended 'worse_than_start'" in res.method_reason
     assert res.changes["E"][bad[0]] == pytest.approx(Et[bad[0]] / E0[bad[0]] - 1, abs=1e-6)
     assert res.changes["rho"][bad[1]] == pytest.approx(rt[bad[1]] / r0[bad[1]] - 1, abs=1e-6)
     assert np.count_nonzero(np.abs(res.changes["E"]) > 1e-6) == 1
