@@ -581,6 +581,8 @@ def _effect_report(cx, st, rows, how, n_screened):
     capped = len(st.keys) >= cx.opt["max_effects"]
     k = sum(1 for c in cands if c.n_params)
     code, why = status(cx, ev, capped=capped, timed_out=cx.out_of_time(), k=k)
+    if code == "stalled" and st.chosen[0].get("finish"):
+        why += "; " + st.chosen[0]["finish"]
     msg = (verdict + f". Chosen by {how} among {n_screened} screened candidates; chi2 {cx.chi0:.3g} -> "
            f"{st.chi1:.3g} (no-effect threshold {cx.crit:.3g}), {st.note}{_heldout_text(st)}; runner-up: "
            + (f"{short(rows[1]['kind'], rows[1]['location'])} (BIC {rows[1]['bic']:.3g} vs {rows[0]['bic']:.3g})"

@@ -360,7 +360,13 @@ def refine_patch(point: BasePoint, misfit: WhitenedModalMisfit, cand: Candidate,
                                                   bool(cand.meta.get("shape"))))
     score = score or (lambda chi, pen: chi + pen)
     best_c, best_f, n_tog = cand, fit, 0
-    best_bic = score(fit["chi2"], pen0)
+    if cand.meta.get("layers") != 1:               # (moves are compared on one-layer fits: so is the start)
+        c1 = regional_candidate(model, cand.kind, cand.elements, point=point)
+        c1.meta.update(cand.meta, layers=1)
+        f1 = fit1d(c1, misfit, fit["s"], quick=True)
+        if np.isfinite(f1["chi2"]) and f1.get("e") is not None:
+            best_c, best_f = c1, f1
+    best_bic = score(best_f["chi2"], pen0)
     cen = element_centroids(model)
     c0 = cen[list(cand.elements)].mean(axis=0)
     reach = 1.25 * max(float(np.max(np.linalg.norm(cen[list(cand.elements)] - c0, axis=1))), 1e-300)
@@ -385,6 +391,8 @@ def refine_patch(point: BasePoint, misfit: WhitenedModalMisfit, cand: Candidate,
             break
         best_c, best_f, best_bic = trial
         n_tog = best_c.meta["toggles"]
+    if best_c is not cand and set(best_c.elements) == set(cand.elements):
+        return cand, fit                                # (no move: the input, on its own basis)
     if best_c is not cand:                              # refit on the full basis
         c3 = regional_candidate(model, cand.kind, best_c.elements, point=point)
         c3.meta.update(compact=False, penalty=best_c.meta["penalty"])

@@ -85,20 +85,22 @@ def explain(cx: Context, point: BasePoint, ev: dict, suffix: str = "", exclude: 
         if rows and cx.out_of_time():               # max_seconds: the best fitted so far
             break
         _add_fit(rows, fits, r["cand"], misfit, cx.chi0, ln, r, k)
+    balls: dict = {}
     if not cx.out_of_time():
-        n_screened += _regional(cx, point, J_el, r0, rows, fits, ln, exclude)
+        n_screened += _regional(cx, point, J_el, r0, rows, fits, ln, exclude, balls)
     rows, fits = by_bic(rows, fits)
     if ("stiffness_change" in J_el or "mass_change" in J_el) and not cx.out_of_time():
-        _refine_leading_patches(cx, point, rows, fits, ln, J_el)
+        _refine_leading_patches(cx, point, rows, fits, ln, J_el, balls)
         rows, fits = by_bic(rows, fits)
     from .correlate import node_residuals
     Jk = J_el.get("stiffness_change", J_el.get("mass_change", (None,)))[0]
     return rows, fits, n_screened, node_residuals(model, J_el=Jk, r0=ev["res"])
 
 
-def _regional(cx, point, J_el, r0, rows, fits, ln, exclude, n_keep=2):
+def _regional(cx, point, J_el, r0, rows, fits, ln, exclude, balls, n_keep=2):
     """Patches of each regional kind (:func:`.regions.search_patches`): the best ``n_keep`` balls,
-    refitted on the full basis, join the rows. Returns the number of balls fitted."""
+    refitted on the full basis, join the rows; every fitted ball (one-layer fits, best first) is kept
+    in ``balls[kind]`` (the starts of the refinement). Returns the number of balls fitted."""
     from .library import regional_candidate
     from .regions import search_patches
     n = 0
@@ -109,6 +111,7 @@ def _regional(cx, point, J_el, r0, rows, fits, ln, exclude, n_keep=2):
                                cx.seed_elements if point is cx.point else (), stop=cx.out_of_time)
         n += len(found)
         found = [x for x in found if x[0].key not in exclude]
+        balls[kind] = found
         keep = found[:n_keep] + _elsewhere(cx, found, n_keep)
         for c1, f1, chi_lin in keep:
             c = regional_candidate(point.model, kind, c1.elements, point=point)
@@ -227,30 +230,110 @@ def _n_zero(model, k=8):
     return int(np.sum(f < 1e-6 * max(1.0, float(f.max()))))
 
 
-def _refine_leading_patches(cx, point, rows, fits, ln, J_el):
-    """The best two separate patches (one above 20,000 DOF) of each regional kind among the leading
-    four candidates are refined by moving their boundaries (:func:`.regions.refine_patch`, on the scale of
-    :func:`_evidence`); the refined patches are appended."""
-    misfit, chi0 = cx.misfit, cx.chi0
+def _refine_leading_patches(cx, point, rows, fits, ln, J_el, balls, n_lead=8):
+    """Finish the patches of each regional kind found among the leading four candidates: refine the
+    best few distinct patches of that kind (:func:`_patch_starts`) one pass each by moving their
+    boundaries (:func:`.regions.refine_patch`, on the scale of :func:`_evidence`), then keep refining
+    the best of them, the reach recentred on the patch at every pass, until the fit is finished
+    (:func:`_finished`), a pass changes nothing, or the pass cap is reached. The refined patches are
+    appended as rows; the finished one carries ``finish`` (how the refinement ended, in words)."""
+    big = point.n > 20000
+    n_starts0, max_passes0, probe = (2, 2, 3) if big else (4, 4, 4)
 
     def score(chi, pen):
         return _evidence(cx, dict(chi2=chi, bic=chi + pen, heldout=chi))[0]
-    done = {}
-    for i in range(min(4, len(rows))):
-        c, f = fits[i]
-        base = "stiffness_change" if c.kind == "regional_stiffness_change" else "mass_change"
-        if (c.kind.startswith("regional") and done.get(c.kind, 0) < (2 if point.n <= 20000 else 1)
-                and not rows[i]["null"] and base in J_el
-                and not any(set(c.elements) & set(fits[j][0].elements) for j in range(i)
-                            if fits[j][0].kind == c.kind)):
-            done[c.kind] = done.get(c.kind, 0) + 1
-            try:
-                c2, f2 = refine_patch(point, misfit, c, f, J_el[base], fit1d, ln, score, stop=cx.out_of_time)
-            except (ValueError, RuntimeError, np.linalg.LinAlgError):
-                continue
-            if c2 is not c:
-                rows.append(dict(row_of(c2, f2, chi0, ln), linear_rank=len(rows), refined=True))
-                fits.append((c2, f2))
+    lead_kinds = dict.fromkeys(fits[i][0].kind for i in range(min(4, len(rows)))
+                               if fits[i][0].kind.startswith("regional") and not rows[i]["null"])
+    ok = [i for i in range(len(rows)) if not rows[i]["null"]]
+    best = min((_evidence(cx, dict(rows[i], heldout=None))[0] for i in ok), default=np.inf)
+    for kind in lead_kinds:
+        base = "stiffness_change" if kind == "regional_stiffness_change" else "mass_change"
+        if base not in J_el:
+            continue
+        # a kind that leads (within tie_bic of the best candidate) is finished from several starts;
+        # one further behind gets one pass of its best patch
+        lead = min(_evidence(cx, dict(rows[i], heldout=None))[0] for i in ok
+                   if rows[i]["kind"] == kind) <= best + cx.opt["tie_bic"]
+        n_starts, max_passes = (n_starts0, max_passes0) if lead else (1, 0)
+        pool = [(fits[i][0], fits[i][1]) for i in range(len(rows)) if rows[i]["kind"] == kind
+                and not rows[i]["null"]][:2] + [(c, f) for c, f, _ in balls.get(kind, ())]
+        refined, starts = [], _patch_starts(pool, n_lead, n_starts)
+        for c, f in starts:
+            if cx.out_of_time():
+                break
+            out = _refine_once(cx, point, c, f, J_el[base], ln, score, rounds=probe if n_starts > 1 else 12)
+            refined.append(out or (c, f))
+        if not refined:
+            continue
+        c, f = min(refined, key=lambda x: score(x[1]["chi2"], penalty(x[0], ln)))
+        refined = [x for x in refined if x[0] not in [y[0] for y in starts]]
+        n_pass, why, line = 0, "pass cap", [c]
+        while n_pass < max_passes and not _finished(cx, f["chi2"]) and not cx.out_of_time():
+            out = _refine_once(cx, point, c, f, J_el[base], ln, score)
+            n_pass += 1
+            if out is None:
+                why = "local minimum"
+                break
+            c, f = out
+            refined.append(out)
+            line.append(c)
+        if _finished(cx, f["chi2"]):
+            why = "finished"
+        if all(c is not x[0] for x in refined):
+            refined.append((c, f))
+        for c2, f2 in refined:
+            row = dict(row_of(c2, f2, cx.chi0, ln), linear_rank=len(rows), refined=True)
+            if any(c2 is x for x in line):
+                row["finish"] = _finish_words(why, len(starts), n_pass, f2["chi2"])
+            rows.append(row)
+            fits.append((c2, f2))
+
+
+def _refine_once(cx, point, c, f, Jset, ln, score, rounds=12):
+    """One pass of :func:`.regions.refine_patch` (at most ``rounds`` rounds of moves): (candidate,
+    fit) when it moved the boundary, else None."""
+    try:
+        c2, f2 = refine_patch(point, cx.misfit, c, f, Jset, fit1d, ln, score, rounds=rounds, stop=cx.out_of_time)
+    except (ValueError, RuntimeError, np.linalg.LinAlgError):
+        return None
+    if c2 is c or not np.isfinite(f2["chi2"]) or set(c2.elements) == set(c.elements):
+        return None
+    return c2, f2
+
+
+def _patch_starts(pool, n_lead, n_starts, same=0.8):
+    """Up to ``n_starts`` of the first ``n_lead`` (candidate, fit) pairs of ``pool`` (the leading
+    rows, then the fitted balls best first) with the best chi2 first, each sharing less than ``same``
+    of the smaller patch's elements with those picked before (distinct starts: the misfit over element
+    sets has several valleys, and the best-fitting ball is not always in the truth's)."""
+    picked = []
+    for c, f in sorted(pool[:n_lead], key=lambda x: x[1]["chi2"]):
+        e = set(c.elements)
+        if all(len(e & set(d.elements)) < same * min(len(e), len(d.elements)) for d, _ in picked):
+            picked.append((c, f))
+        if len(picked) >= n_starts:
+            break
+    return picked
+
+
+def _finished(cx, chi2):
+    """A patch's fit needs no further refinement: within the noise when the data carry standard
+    deviations, at the noise-free floor otherwise (:func:`.verdict._at_floor`)."""
+    from .verdict import _at_floor
+    if cx.has_std:
+        return chi2 <= cx.crit
+    return _at_floor(cx, chi2)
+
+
+def _finish_words(why, n_starts, n_pass, chi2):
+    """How a patch's refinement ended, in words (for the status reason)."""
+    head = f"the patch's boundary was refined from {n_starts} start(s), the best over {n_pass} pass(es)"
+    if why == "finished":
+        return head + " until the fit was finished"
+    if why == "local minimum":
+        return (head + f" and ends at chi2 {chi2:.3g} (reduced fit) where no move of 1 to 16 boundary elements "
+                "lowers the misfit: a local minimum over element sets")
+    return head + f" (the pass cap) and ends at chi2 {chi2:.3g} (reduced fit)"
 
 
 # ------------------------------------------------------------------ choice and ties
