@@ -107,16 +107,17 @@ def gauss_newton(F: Callable[[np.ndarray], dict | None], x0: ArrayLike, lo: Arra
 
 
 def fit1d(cand: Candidate, misfit: WhitenedModalMisfit, s_lin: float | None = None, n_grid: int = 5,
-          quick: bool = False) -> dict:
+          quick: bool = False, max_iter: int = 6) -> dict:
     """Best strength of a candidate: dict(s, value, chi2, e, J, evaluations). ``quick``: Gauss-Newton
-    from the linear prediction only (no grid; to compare many similar candidates, e.g. patches)."""
+    from the linear prediction only (no grid; to compare many similar candidates, e.g. patches), at
+    most ``max_iter`` steps."""
     F = Evaluator(misfit, lambda x: cand.evaluand(cand.value(float(x[0])), misfit))
     if cand.n_params == 0:
         e = F([0.0])
         return dict(s=0.0, value=0.0, chi2=_chi(e), e=e, J=None, evaluations=F.n)
     lo, hi = cand.lo, cand.hi
     if quick and s_lin is not None and np.isfinite(s_lin):
-        x, e, J = gauss_newton(F, [float(np.clip(s_lin, lo, hi))], [lo], [hi], max_iter=6)
+        x, e, J = gauss_newton(F, [float(np.clip(s_lin, lo, hi))], [lo], [hi], max_iter=max_iter)
         if e is not None:
             return dict(s=float(x[0]), value=cand.value(float(x[0])), chi2=e["chi2"], e=e, J=J, evaluations=F.n)
     grid = list(np.linspace(lo, hi, n_grid))

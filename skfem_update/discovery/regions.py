@@ -383,7 +383,7 @@ def refine_patch(point: BasePoint, misfit: WhitenedModalMisfit, cand: Candidate,
             m = len(patch ^ P)
             c2 = regional_candidate(model, cand.kind, sorted(patch), point=point)
             c2.meta.update(compact=False, penalty=pen0 + 0.5 * ln * (n_tog + m), layers=1, toggles=n_tog + m)
-            f2 = fit1d(c2, misfit, c2.var(t), quick=True)
+            f2 = fit1d(c2, misfit, c2.var(t), quick=True, max_iter=3)   # (a toggle moves t little)
             sc = score(f2["chi2"], c2.meta["penalty"])
             if trial is None or sc < trial[2]:
                 trial = (c2, f2, sc)

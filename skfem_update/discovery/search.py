@@ -238,7 +238,7 @@ def _refine_leading_patches(cx, point, rows, fits, ln, J_el, balls, n_lead=8):
     (:func:`_finished`), a pass changes nothing, or the pass cap is reached. The refined patches are
     appended as rows; the finished one carries ``finish`` (how the refinement ended, in words)."""
     big = point.n > 20000
-    n_starts0, max_passes0, probe = (2, 2, 3) if big else (4, 4, 4)
+    n_starts0, max_passes0, probe = (2, 1, 3) if big else (4, 2, 3)
 
     def score(chi, pen):
         return _evidence(cx, dict(chi2=chi, bic=chi + pen, heldout=chi))[0]
