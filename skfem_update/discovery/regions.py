@@ -379,7 +379,7 @@ def refine_patch(point: BasePoint, misfit: WhitenedModalMisfit, cand: Candidate,
             break
         trial = None
         P = set(best_c.elements)
-        for patch in _proposals(model, A, P, t, J, best_f, n_try, near):
+        for patch in _proposals(model, A, P, t, J, best_f, n_try, near) + _peels(model, A, P, cen, near):
             m = len(patch ^ P)
             c2 = regional_candidate(model, cand.kind, sorted(patch), point=point)
             c2.meta.update(compact=False, penalty=pen0 + 0.5 * ln * (n_tog + m), layers=1, toggles=n_tog + m)
@@ -426,6 +426,28 @@ def _proposals(model, A, P, t, J, fit, n_try, near):
         if len(out) >= n_try:
             break
     return out + _batch_proposals(model, P, E, sign, order)
+
+
+def _peels(model, A, P, cen, near, shares=(0.05, 0.1, 0.2)):
+    """Geometric moves of patch ``P``: its boundary elements farthest from its centroid removed, or
+    the front elements (in ``near``) nearest to it added, a share ``shares`` of the patch at once. A
+    patch larger than the truth at a diluted strength (or smaller at an exaggerated one) is a
+    valley of the misfit along the patch's size that moves ranked by the linearization (single
+    elements, or the best-ranked few) do not leave; shrinking or growing it as a ball does."""
+    c = cen[sorted(P)].mean(axis=0)
+    inner = np.array([e for e in P if any(a not in P for a in _nbrs(A, e))], dtype=np.int64)
+    front = np.array([e for e in _front(A, P) if e in near], dtype=np.int64)
+    out = []
+    for share in shares:
+        m = max(2, int(round(share * len(P))))
+        if inner.size > m and len(P) - m >= 2:
+            far = inner[np.argsort(-np.linalg.norm(cen[inner] - c, axis=1), kind="stable")[:m]]
+            Q = P - set(far.tolist())
+            if len(components(model, Q)) == 1:
+                out.append(Q)
+        if front.size >= m:
+            out.append(P | set(front[np.argsort(np.linalg.norm(cen[front] - c, axis=1), kind="stable")[:m]].tolist()))
+    return out
 
 
 def _batch_proposals(model, P, E, sign, order, sizes=(2, 4, 8, 16)):
