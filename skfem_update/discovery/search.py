@@ -279,11 +279,11 @@ def _refine_leading_patches(cx, point, rows, fits, ln, J_el, balls, n_lead=8):
             line.append(c)
         if _finished(cx, f["chi2"]):
             why = "finished"
-        if all(c is not x[0] for x in refined):
-            refined.append((c, f))
+        if all(c is not x[0] for x in refined) and all(c is not x[0] for x in fits):
+            refined.append((c, f))                  # (a start no pass moved, not yet a row)
         for c2, f2 in refined:
             row = dict(row_of(c2, f2, cx.chi0, ln), linear_rank=len(rows), refined=True)
-            if any(c2 is x for x in line):
+            if max_passes and any(c2 is x for x in line):
                 row["finish"] = _finish_words(why, len(starts), n_pass, f2["chi2"])
             rows.append(row)
             fits.append((c2, f2))
