@@ -281,12 +281,18 @@ def _refine_leading_patches(cx, point, rows, fits, ln, J_el, balls, n_lead=8):
             why = "finished"
         if all(c is not x[0] for x in refined) and all(c is not x[0] for x in fits):
             refined.append((c, f))                  # (a start no pass moved, not yet a row)
-        for c2, f2 in refined:
-            row = dict(row_of(c2, f2, cx.chi0, ln), linear_rank=len(rows), refined=True)
-            if max_passes and any(c2 is x for x in line):
-                row["finish"] = _finish_words(why, len(starts), n_pass, f2["chi2"])
-            rows.append(row)
-            fits.append((c2, f2))
+        words = _finish_words(why, len(starts), n_pass) if max_passes else None
+        _append_refined(cx, rows, fits, refined, line, words, ln)
+
+
+def _append_refined(cx, rows, fits, refined, line, words, ln):
+    """The refined patches as rows; those of the finished line carry ``finish`` (``words`` + their chi2)."""
+    for c2, f2 in refined:
+        row = dict(row_of(c2, f2, cx.chi0, ln), linear_rank=len(rows), refined=True)
+        if words and any(c2 is x for x in line):
+            row["finish"] = words.format(chi2=f2["chi2"])
+        rows.append(row)
+        fits.append((c2, f2))
 
 
 def _refine_once(cx, point, c, f, Jset, ln, score, rounds=12):
@@ -325,15 +331,15 @@ def _finished(cx, chi2):
     return _at_floor(cx, chi2)
 
 
-def _finish_words(why, n_starts, n_pass, chi2):
-    """How a patch's refinement ended, in words (for the status reason)."""
+def _finish_words(why, n_starts, n_pass):
+    """How a patch's refinement ended, in words (for the status reason; ``{chi2}`` is filled per row)."""
     head = f"the patch's boundary was refined from {n_starts} start(s), the best over {n_pass} pass(es)"
     if why == "finished":
         return head + " until the fit was finished"
     if why == "local minimum":
-        return (head + f" and ends at chi2 {chi2:.3g} (reduced fit) where no move of 1 to 16 boundary elements "
+        return (head + " and ends at chi2 {chi2:.3g} (reduced fit) where no move of 1 to 16 boundary elements "
                 "lowers the misfit: a local minimum over element sets")
-    return head + f" (the pass cap) and ends at chi2 {chi2:.3g} (reduced fit)"
+    return head + " (the pass cap) and ends at chi2 {chi2:.3g} (reduced fit)"
 
 
 # ------------------------------------------------------------------ choice and ties
