@@ -176,11 +176,11 @@ def test_relax_and_round_reuses_its_last_jacobian_across_passes():
     assert counters["jacobians"] == len(calls) <= passes + 1      # 2 steps a pass, one fresh Jacobian
 
 
-def _fine_mesh_problem(seed=0):
-    """A mesh much finer than the data resolve: 30 smooth responses, a truth disk of ~220 elements of
-    1,152 (one element's move is worth ~1/150 of the misfit, below the price of one decision), the
-    search's region the inner ~70 elements of the truth."""
-    cells, cen = _grid(24)
+def _fine_mesh_problem(seed=0, n_grid=24):
+    """A mesh much finer than the data resolve: 30 smooth responses, a truth disk of radius 0.25 (~220
+    elements of 1,152 at ``n_grid`` 24: one element's move is worth ~1/150 of the misfit, below the
+    price of one decision), the search's region the inner disk of radius 0.15."""
+    cells, cen = _grid(n_grid)
     n = cells.shape[0]
     d = np.linalg.norm(cen - [0.5, 0.5], axis=1)
     truth, start = np.flatnonzero(d < 0.25), np.flatnonzero(d < 0.15)
@@ -199,8 +199,8 @@ def _fine_mesh_problem(seed=0):
 
 def test_boundary_moves_in_groups_where_no_single_element_pays(monkeypatch):
     """On a mesh finer than the data resolve no single element's move pays the price of a decision;
-    stretches of the boundary moved together (``refine.GROUP_SIZES``) do, and bring the region to the
-    truth disk. Without groups the search can only refit the factor."""
+    stretches of the boundary moved together (``refine.MAX_GROUP``: the largest group size) do, and
+    bring the region to the truth disk. Without groups the search can only refit the factor."""
     from skfem_update.methods import refine
     from skfem_update.methods.refine import _candidates, _greedy_moves, _Linear, refine_partition
 
@@ -212,15 +212,15 @@ def test_boundary_moves_in_groups_where_no_single_element_pays(monkeypatch):
     cand_e, cand_k = _candidates(part, adj, np.ones(n, dtype=bool))
     assert _greedy_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), 50) == []
 
-    def run(groups):
-        monkeypatch.setattr(refine, "GROUP_SIZES", groups)
+    def run(largest):
+        monkeypatch.setattr(refine, "MAX_GROUP", largest)
         counters = {}
         fit, _ = refine_partition(prob, Fit(point=prob.at(part.x), partition=part), np.full(n, -1.0),
                                   np.full(n, np.inf), rule, adj, counters, max_iter=8)
         return fit, counters
 
-    fit0, c0 = run(())
-    fit1, c1 = run((4, 16, 64))
+    fit0, c0 = run(0)
+    fit1, c1 = run(64)
     assert c0.get("moves", 0) == 0 and c1["moves"] > 0
     assert fit1.point.cost < 1e-2 * fit0.point.cost
     inside = np.zeros(n, dtype=bool)
@@ -230,3 +230,35 @@ def test_boundary_moves_in_groups_where_no_single_element_pays(monkeypatch):
     missing0 = np.count_nonzero(inside & (part.labels == 0))
     assert np.count_nonzero(inside & ~got) < 0.6 * missing0
     assert np.count_nonzero(got & ~inside) < 0.25 * np.count_nonzero(got & inside)
+
+
+def test_group_size_grows_until_a_stretch_of_the_boundary_pays(monkeypatch):
+    """16x finer than :func:`test_boundary_moves_in_groups_where_no_single_element_pays` (18,432
+    elements, the truth disk 3,620): no group of up to 64 elements pays the price of a decision, the
+    search with those sizes only refits the factor; the group sizes grow geometrically
+    (:func:`refine._group_sizes`, up to the candidate set) until a stretch of the boundary pays, and
+    the region takes about half of what it was missing, with little outside the truth."""
+    from skfem_update.methods import refine
+    from skfem_update.methods.refine import refine_partition
+
+    cells, n, truth, prob, part = _fine_mesh_problem(n_grid=96)
+    adj = MeshAdjacency(cells, cell_type="triangle")
+    rule = StopRule(n=30, whitened=False, cost0=prob.at(np.zeros(n)).cost)
+
+    def run():
+        counters = {}
+        fit, _ = refine_partition(prob, Fit(point=prob.at(part.x), partition=part), np.full(n, -1.0),
+                                  np.full(n, np.inf), rule, adj, counters, max_iter=8)
+        return fit, counters
+
+    fit1, c1 = run()
+    monkeypatch.setattr(refine, "MAX_GROUP", 64)
+    fit0, c0 = run()
+    assert c0.get("moves", 0) == 0 and c1["group_moves"] > 0
+    assert fit1.point.cost < 1e-2 * fit0.point.cost
+    inside = np.zeros(n, dtype=bool)
+    inside[truth] = True
+    got = fit1.partition.labels > 0
+    missing0 = np.count_nonzero(inside & (part.labels == 0))
+    assert np.count_nonzero(inside & ~got) < 0.6 * missing0
+    assert np.count_nonzero(got & ~inside) < 0.05 * np.count_nonzero(got & inside)

@@ -394,10 +394,28 @@ def _greedy_moves(lin, cand_e, cand_k, need, max_moves):
     return seq
 
 
-#: sizes (elements) of the candidate groups moved together when no single element's move pays: on
-#: a mesh much finer than what the data resolve one element changes the misfit by less than the
-#: price of a decision, while a stretch of the boundary does not
-GROUP_SIZES = (4, 16, 64)
+#: the smallest group of candidates moved together when no single element's move pays, and the
+#: factor by which the group size grows until a group pays: on a mesh much finer than what the data
+#: resolve one element changes the misfit by less than the price of a decision, while a stretch of
+#: the boundary does; how long a stretch must be depends on how much finer the mesh is than the data
+GROUP_MIN, GROUP_GROWTH = 4, 4
+
+#: the largest group size tried (None: up to the largest candidate set of one target label)
+MAX_GROUP: int | None = None
+
+
+def _group_sizes(cand_k: np.ndarray) -> list[int]:
+    """Group sizes ``GROUP_MIN * GROUP_GROWTH**i`` up to the largest candidate set of one target label
+    (the last size that set itself) and :data:`MAX_GROUP`: the data's resolution decides where a group
+    first pays, not a fixed list."""
+    top = int(np.bincount(cand_k).max(initial=0)) if cand_k.size else 0
+    if MAX_GROUP is not None:
+        top = min(top, int(MAX_GROUP))
+    sizes, s = [], GROUP_MIN
+    while s < top:
+        sizes.append(s)
+        s *= GROUP_GROWTH
+    return sizes + ([top] if top >= GROUP_MIN else [])
 
 
 def _candidate_groups(adj, cand_e, cand_k, size):
@@ -432,11 +450,11 @@ def _candidate_groups(adj, cand_e, cand_k, size):
 
 
 def _group_moves(lin, cand_e, cand_k, need, max_moves, adj):
-    """As :func:`_greedy_moves` with groups of :data:`GROUP_SIZES` candidates moved together, the
-    smallest size at which a group's move pays ``need``; the moves (candidate indices) of the
+    """As :func:`_greedy_moves` with groups of candidates moved together (sizes :func:`_group_sizes`),
+    the smallest size at which a group's move pays ``need``; the moves (candidate indices) of the
     chosen groups, best group first ([] when none pays at any size)."""
     mm = _MoveModel(lin, cand_e, cand_k)
-    for size in GROUP_SIZES:
+    for size in _group_sizes(cand_k):
         S = _candidate_groups(adj, cand_e, cand_k, size)
         Sc = S.tocsc()
         seq = []
@@ -573,8 +591,10 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
         cand_e, cand_k = _candidates(part, adj, U)
         n_sup = int(np.count_nonzero(part.labels))
         n_moves = max(10, n_sup // 2) if max_moves is None else max_moves
-        seq = _greedy_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves) or \
-            _group_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves, adj)
+        seq = _greedy_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves)
+        grouped = not seq
+        if grouped:
+            seq = _group_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves, adj)
         got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget)
         lin = None             # a refused chord's Jacobian is freed before the next one is taken
         if got is not None:
@@ -583,6 +603,8 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
             new.J, new.cols, new.pos = fit.J, fit.cols, fit.pos
             fit = new
             counters["moves"] = counters.get("moves", 0) + t
+            if grouped and t:
+                counters["group_moves"] = counters.get("group_moves", 0) + t
             counters["refine_passes"] = counters.get("refine_passes", 0) + 1
             if log is not None:
                 log(fit, t)
@@ -656,6 +678,9 @@ def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
             if not budget.allows(jacobians=1, eigensolutions=1):
                 return x, point, "budget"
             svd, fresh = _scaled_svd(prob.jacobian_at(point, cols=U), x[U], w), True
+            # the radius shrank for the errors of a Jacobian taken elsewhere (a chord); a Jacobian
+            # at the point starts from the whole trust region again
+            radius[0] = TRUST
             counters["jacobians"] = counters.get("jacobians", 0) + 1
         elif not budget.allows(eigensolutions=1):
             return x, point, "budget"

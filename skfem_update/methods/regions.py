@@ -394,17 +394,18 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
         from .refine import Budget
         out = _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log,
                               Budget(counters, max_jacobians - polish_budget[0], max_eigensolutions - polish_budget[1]))
-        # the relaxation spends up to relax_budget more; the finish keeps its own reserve on top
-        # of what the relaxation spent
+        # the relaxation spends up to relax_budget more
         used = (counters["jacobians"], counters["eigensolutions"])
+        cap = (max(used[0], max_jacobians - polish_budget[0]) + (relax_budget[0] if relax else 0),
+               max(used[1], max_eigensolutions - polish_budget[1]) + (relax_budget[1] if relax else 0))
         if relax and out["regions"] and not rule.explained(out["cost"]):
-            _relax(prob, out, lo, hi, rule, counters,
-                   Budget(counters, max(used[0], max_jacobians - polish_budget[0]) + relax_budget[0],
-                          max(used[1], max_eigensolutions - polish_budget[1]) + relax_budget[1]), log)
-        spent = (counters["jacobians"] - used[0], counters["eigensolutions"] - used[1])
+            _relax(prob, out, lo, hi, rule, counters, Budget(counters, *cap), log)
+        # the finish takes what the relaxation left of its budget, and its own reserve on top: it is
+        # the stage that reaches the floor where the rounded regions do not
         if polish_rings >= 0 and out["regions"] and not rule.explained(out["cost"]):
             _finish(prob, out, lo, hi, rule, counters,
-                    Budget(counters, max_jacobians + spent[0], max_eigensolutions + spent[1]), polish_rings, log)
+                    Budget(counters, cap[0] + polish_budget[0] + FINISH_RESERVE[0],
+                           cap[1] + polish_budget[1] + FINISH_RESERVE[1]), polish_rings, log, max_iter=FINISH_STEPS)
         return out
     st = _Search(prob, lo, hi, dictionary.B.tocsc(), counters, p0)
 
@@ -474,6 +475,15 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
 #: down; docs/notes/regions2.md)
 RING_SCALE = 0.4
 
+#: steps (checked trials and Jacobians) of the element finish, within its budget: on meshes finer
+#: than the data resolve the rounded regions stop short of the floor and the finish reaches it
+FINISH_STEPS = 24
+
+#: (Jacobians, eigen-solutions) the element finish may spend on top of the search's and the
+#: relaxation's caps: on the 2e4-DOF plates the relaxation ends on its budget or settles with the
+#: residual at 1e-4 ... 5e-3 of the start, and the finish gains 10-100x per Jacobian from there
+FINISH_RESERVE = (2, 8)
+
 
 def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
     """Relax-and-round of a refined search (:func:`skfem_update.methods.refine.relax_and_round`) written
@@ -488,6 +498,7 @@ def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
     if why == "underdetermined":
         out["message"] += ("; region boundaries not relaxed: they hold at least as many elements as the data "
                            f"have numbers ({rule.n})")
+        _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log)
         return
     if not got.point.cost < fit.point.cost:
         out["message"] += f"; region boundaries relaxed and rounded: no improvement ({why})"
@@ -503,7 +514,36 @@ def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
                        f"(changes {', '.join(f'{100 * a:+.1f} %' for a in part.factors)}), stopped by {words}")
 
 
-def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:
+#: passes of the continued boundary moves (each one eigen-solution, a Jacobian when the chord fails;
+#: within half of the relaxation's budget): on the 1e5-DOF plate every one of 12 passes still moved
+#: 50-70 elements in groups
+MORE_MOVE_PASSES = 24
+
+
+def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
+    """The boundary moves continued on the relaxation's budget, written into ``out``.
+
+    Why: where the boundary holds more elements than the data have numbers (a mesh much finer than
+    the data resolve) the relaxation is not tried, while the moves in groups were still paying when
+    the search's budget ended (1e5-DOF plate: the region half the patch at -59 % for -40 %)."""
+    from .refine import Budget, refine_partition
+
+    if not budget.allows(jacobians=1, eigensolutions=2):
+        return
+    # half of what is left: the element finish after the moves is the stage that reaches the floor
+    half = Budget(counters, (budget.jacobians + counters.get("jacobians", 0) + 1) // 2,
+                  (budget.eigensolutions + counters.get("eigensolutions", 0) + 1) // 2)
+    fit, why = refine_partition(prob, out["fit"], lo, hi, rule, adj, counters, MORE_MOVE_PASSES, budget=half,
+                                log=lambda f, t: log(f.partition.x, f.point.cost, [f"{t} elements moved"]))
+    if not fit.point.cost < out["fit"].point.cost:
+        return
+    pt, part = fit.point, fit.partition
+    out.update(x=part.x, cost=pt.cost, state=(pt.r, pt.model, pt.shapes, fit.J), partition=part, fit=fit,
+               reason={"floor": "floor", "budget": "budget", "max_iter": "max_iter"}.get(why, "no decrease"))
+    out["message"] += f"; boundary moves continued: {why}"
+
+
+def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int = 8) -> None:
     """The element-level finish of a refined search (:func:`skfem_update.methods.refine.polish_elements`)
     written into its output ``out``."""
     from .refine import Fit, MeshAdjacency, polish_elements
@@ -512,7 +552,8 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log) -> None:
     fit = out["fit"]
     x, pt, why = polish_elements(prob, fit, lo, hi, rule,
                                  MeshAdjacency(model.cells, model.points.shape[0], model.cell_type),
-                                 counters, budget, rings=rings, log=lambda x, c: log(x, c, ["element polish"]),
+                                 counters, budget, rings=rings, max_iter=max_iter,
+                                 log=lambda x, c: log(x, c, ["element polish"]),
                                  measure=_measures(model), ring_scale=RING_SCALE)
     words = {"floor": "the residual reached its floor", "explained": "the data are explained",
              "no significant step": "no further singular direction pays its BIC price",
