@@ -13,7 +13,10 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
   region leaves it) while every move lowers the linearized misfit with the factors refitted (the
   factor columns are projected off), and pairs of moves where no single one pays (a boundary
   element out, its neighbour in: the region slides). A move must pay the model-selection price of
-  one parameter (:class:`StopRule`), so noise is not fitted element by element. The
+  one parameter (:class:`StopRule`), so noise is not fitted element by element. When no single
+  move pays (a mesh much finer than what the data resolve), facet-connected stretches of the
+  candidates are moved together, the group size growing geometrically from 4 until a group pays
+  or the group is the whole candidate set of its label (:func:`_group_sizes`). The
   linearization is taken in the log-stiffness ``u = ln(1 + x)`` (see :class:`_Linear`);
 * the batch of moves and the refitted factors are checked on the updated model (one
   eigen-solution); a batch whose actual decrease falls short of a quarter of the predicted one is

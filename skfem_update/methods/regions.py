@@ -28,10 +28,14 @@ modal force residuals; here the same idea works on *regions* of the mesh:
    (:func:`skfem_update.methods.refine.relax_and_round`): the last boundary elements of a
    piecewise-constant region lie below what the linearized single-element moves resolve, and the
    rounded partition keeps the few parameters the data determine.
+   Where the boundary holds more elements than the data have numbers (the relaxation is not
+   tried), the boundary moves continue instead, on half of the relaxation's budget.
 6. **Finish** (fallback) -- when the rounded regions still leave the data unexplained, an
    element-level Gauss-Newton inside the regions and one facet ring around them, with the regions'
    values as the prior (:func:`skfem_update.methods.refine.polish_elements`: truncated-SVD steps
-   whose rank the BIC chooses, checked on the model).
+   whose rank the BIC chooses, checked on the model), on what the relaxation left of its budget
+   and a reserve of its own (:data:`FINISH_RESERVE`): on meshes finer than the data resolve it is
+   the stage that reaches the floor.
 7. **Stop** when a further region does not pay the model-selection price of two parameters (its
    factor and its place): with measured standard deviations ``2 ln N`` on chi2, without them the
    noise variance is estimated from the residual (``N ln(RSS/N) + k ln N``, nothing assumed), or
@@ -54,8 +58,9 @@ Jacobian with the region indicators (``O(n_residuals x nnz(B))``). The search is
 ``max_jacobians`` Jacobians and ``max_eigensolutions`` eigen-solutions (defaults measured at 2e4
 DOF to keep it within 10x one iteration, ``benchmarks/bench_regions.py``), whatever the number
 of elements; the relaxation may spend ``relax_budget`` more (one Jacobian and three
-eigen-solutions per pass: its first step runs on the previous pass's Jacobian) -- the price of
-reaching the floor (``docs/notes/regfin.md``, ``docs/notes/regcost.md``).
+eigen-solutions per pass: its first step runs on the previous pass's Jacobian) and the finish
+what the relaxation left plus :data:`FINISH_RESERVE` -- the price of reaching the floor
+(``docs/notes/regfin.md``, ``docs/notes/regcost.md``, ``docs/notes/regfloor.md``).
 
 ``refine=False`` keeps the balls alone (the search before the refinement existed: overlapping
 balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comparison.
