@@ -529,8 +529,9 @@ def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
     """The boundary moves continued on the relaxation's budget, written into ``out``.
 
     Why: where the boundary holds more elements than the data have numbers (a mesh much finer than
-    the data resolve) the relaxation is not tried, while the moves in groups were still paying when
-    the search's budget ended (1e5-DOF plate: the region half the patch at -59 % for -40 %)."""
+    the data resolve) the relaxation is not tried, while the moves in groups may still be paying when
+    the search's budget ends: a region inside the patch with its factor overshooting the truth
+    grows towards the patch only by these moves."""
     from .refine import Budget, refine_partition
 
     if not budget.allows(jacobians=1, eigensolutions=2):
