@@ -520,8 +520,8 @@ def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
 
 
 #: passes of the continued boundary moves (each one eigen-solution, a Jacobian when the chord fails;
-#: within half of the relaxation's budget): on the 1e5-DOF plate every one of 12 passes still moved
-#: 50-70 elements in groups
+#: within half of the relaxation's budget): on the 1e5-DOF plate 10 of 12 passes were accepted and
+#: the last still lowered the misfit (4x over the 12)
 MORE_MOVE_PASSES = 24
 
 
