@@ -524,6 +524,14 @@ def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
 #: the last still lowered the misfit (4x over the 12)
 MORE_MOVE_PASSES = 24
 
+#: the continued moves run in rounds of this many passes and stop when a round lowers the misfit by
+#: less than :data:`MORE_MOVE_GAIN` (a fraction of its value at the round's start): the moves have
+#: stalled, and the budget is left to the element finish. On the 1e6-DOF plate 24 passes lowered the
+#: misfit by 13 % in all (1.8e-2 -> 1.57e-2 of the start) at 18 eigen-solutions; on the 1e5 plate a
+#: round of 3 lowered it by ~30 %.
+MORE_MOVE_ROUND = 3
+MORE_MOVE_GAIN = 0.1
+
 
 def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
     """The boundary moves continued on the relaxation's budget, written into ``out``.
@@ -531,7 +539,8 @@ def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
     Why: where the boundary holds more elements than the data have numbers (a mesh much finer than
     the data resolve) the relaxation is not tried, while the moves in groups may still be paying when
     the search's budget ends: a region inside the patch with its factor overshooting the truth
-    grows towards the patch only by these moves."""
+    grows towards the patch only by these moves. They stop when a round of
+    :data:`MORE_MOVE_ROUND` passes gains less than :data:`MORE_MOVE_GAIN` of the misfit."""
     from .refine import Budget, refine_partition
 
     if not budget.allows(jacobians=1, eigensolutions=2):
@@ -539,8 +548,16 @@ def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
     # half of what is left: the element finish after the moves is the stage that reaches the floor
     half = Budget(counters, (budget.jacobians + counters.get("jacobians", 0) + 1) // 2,
                   (budget.eigensolutions + counters.get("eigensolutions", 0) + 1) // 2)
-    fit, why = refine_partition(prob, out["fit"], lo, hi, rule, adj, counters, MORE_MOVE_PASSES, budget=half,
-                                log=lambda f, t: log(f.partition.x, f.point.cost, [f"{t} elements moved"]))
+    fit, why = out["fit"], "no decrease"
+    for _ in range(0, MORE_MOVE_PASSES, MORE_MOVE_ROUND):
+        c0 = fit.point.cost
+        fit, why = refine_partition(prob, fit, lo, hi, rule, adj, counters, MORE_MOVE_ROUND, budget=half,
+                                    log=lambda f, t: log(f.partition.x, f.point.cost, [f"{t} elements moved"]))
+        if why != "max_iter":
+            break
+        if fit.point.cost > (1.0 - MORE_MOVE_GAIN) * c0:
+            why = "stalled"
+            break
     if not fit.point.cost < out["fit"].point.cost:
         return
     pt, part = fit.point, fit.partition
