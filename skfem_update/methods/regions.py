@@ -30,7 +30,8 @@ modal force residuals; here the same idea works on *regions* of the mesh:
    piecewise-constant region lie below what the linearized single-element moves resolve, and the
    rounded partition keeps the few parameters the data determine.
    Where the boundary holds more elements than the data have numbers (the relaxation is not
-   tried), the boundary moves continue instead, on half of the relaxation's budget.
+   tried), the boundary moves continue instead, on half of the relaxation's budget, until a round
+   of passes gains less than :data:`MORE_MOVE_GAIN` of the misfit.
 6. **Finish** (fallback) -- when the rounded regions still leave the data unexplained, an
    element-level Gauss-Newton inside the regions and one facet ring around them, with the regions'
    values as the prior (:func:`skfem_update.methods.refine.polish_elements`: truncated-SVD steps
