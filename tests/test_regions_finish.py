@@ -197,6 +197,18 @@ def _fine_mesh_problem(seed=0, n_grid=24):
     return cells, n, truth, prob, part
 
 
+def _assert_grew_towards(fit, part, truth, n, outside):
+    """The region of ``fit`` grew from ``part`` towards the truth disk: most of what was missing
+    joined (less than 60 % left out), and its elements outside the truth are fewer than ``outside``
+    times those inside."""
+    inside = np.zeros(n, dtype=bool)
+    inside[truth] = True
+    got = fit.partition.labels > 0
+    missing0 = np.count_nonzero(inside & (part.labels == 0))
+    assert np.count_nonzero(inside & ~got) < 0.6 * missing0
+    assert np.count_nonzero(got & ~inside) < outside * np.count_nonzero(got & inside)
+
+
 def test_boundary_moves_in_groups_where_no_single_element_pays(monkeypatch):
     """On a mesh finer than the data resolve no single element's move pays the price of a decision;
     stretches of the boundary moved together (``refine.MAX_GROUP``: the largest group size) do, and
@@ -223,13 +235,7 @@ def test_boundary_moves_in_groups_where_no_single_element_pays(monkeypatch):
     fit1, c1 = run(64)
     assert c0.get("moves", 0) == 0 and c1["moves"] > 0
     assert fit1.point.cost < 1e-2 * fit0.point.cost
-    inside = np.zeros(n, dtype=bool)
-    inside[truth] = True
-    got = fit1.partition.labels > 0
-    # the region grew towards the truth disk: most of what was missing joined, little outside it
-    missing0 = np.count_nonzero(inside & (part.labels == 0))
-    assert np.count_nonzero(inside & ~got) < 0.6 * missing0
-    assert np.count_nonzero(got & ~inside) < 0.25 * np.count_nonzero(got & inside)
+    _assert_grew_towards(fit1, part, truth, n, outside=0.25)
 
 
 def test_group_size_grows_until_a_stretch_of_the_boundary_pays(monkeypatch):
@@ -256,9 +262,4 @@ def test_group_size_grows_until_a_stretch_of_the_boundary_pays(monkeypatch):
     fit0, c0 = run()
     assert c0.get("moves", 0) == 0 and c1["group_moves"] > 0
     assert fit1.point.cost < 1e-2 * fit0.point.cost
-    inside = np.zeros(n, dtype=bool)
-    inside[truth] = True
-    got = fit1.partition.labels > 0
-    missing0 = np.count_nonzero(inside & (part.labels == 0))
-    assert np.count_nonzero(inside & ~got) < 0.6 * missing0
-    assert np.count_nonzero(got & ~inside) < 0.05 * np.count_nonzero(got & inside)
+    _assert_grew_towards(fit1, part, truth, n, outside=0.05)
