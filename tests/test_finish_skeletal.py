@@ -159,3 +159,32 @@ def test_modal_greedy_exchanges_a_blocking_first_choice():
     mis = WhitenedModalMisfit(data, 1e-3, 1e-2)
     assert mis(res.model) < mis(truth_model)
     assert res.status == "converged", res.status_reason
+
+
+def test_modal_greedy_leaves_a_wrong_basin_through_the_fit_of_all_members():
+    """3 x 3 portal (``benchmarks/heldout_skeletal.py frame``, seed 0): E13 and E17 at -49 %, 8
+    single-direction sensors that barely tell the modes at 40-58 Hz apart, 1 % / 0.1 % noise with
+    std. The forward selection, from the MAC pairing or the frequency pairing alike, chose members
+    on the shape-dominated whitened misfit and stopped at chi2 ~7e4 (critical ~60) with 12-13
+    members and changes up to +627 %. The fit of all 21 members, frequencies first, then whitened and
+    pruned by BIC, reaches the noise with the two truth members."""
+    rng = np.random.default_rng(0)
+    X, m, fixed = portal(3, 3)
+    mk = lambda E: su.frame2d(X, m, E=E, A=A0, I=I0, rho=RHO, fixed=fixed)   # noqa: E731
+    bad = rng.choice(len(m), 2, replace=False)
+    Et = np.full(len(m), E0)
+    Et[bad] *= rng.uniform(0.5, 0.8, 2)
+    free = [i for i in range(len(X)) if i not in fixed and i != 8]
+    dofs = [(int(n), str(rng.choice(["ux", "uy"]))) for n in rng.choice(free, 8, replace=False)]
+    data = su.ModalData.from_model(mk(Et), modes=range(6), dofs=dofs, noise=0.01, frequency_noise=0.001, seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = su.update(mk(np.full(len(m), E0)), data, parameters=["E"])
+    assert res.method == "modal (greedy)"
+    assert res.status == "converged", res.status_reason
+    assert "the fit of all 21 parameters" in res.message
+    ch = res.changes["E"]
+    assert set(np.argsort(-np.abs(ch))[:2].tolist()) == set(bad.tolist())
+    assert np.max(np.abs(ch[bad] - (Et[bad] / E0 - 1))) < 0.05
+    mis = WhitenedModalMisfit(data, 1e-3, 1e-2)
+    assert mis(res.model) <= mis(mk(Et))

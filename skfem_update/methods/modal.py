@@ -93,6 +93,11 @@ def fit_modal_properties(ps: ParameterSpace, data: ModalData, rows: np.ndarray, 
             if alt["out"]["cost"] < fit["out"]["cost"]:
                 fit, obj = alt, alt_obj
         _repair(obj, fit, lo, hi, max_iter, tol, expired)
+        n_obs = fit["start"].r.size - obj.flex.size          # less one shape scale per mode
+        if sparse and use_std and not _at_data_level(fit, True) and ps.size <= n_obs and \
+                not (expired is not None and expired()):
+            fit["selected"], fit["out"] = _from_full_fit(obj, fit["selected"], fit["out"], lo, hi, max_iter, tol,
+                                                         fit["history"], fit["start"], expired)
     out = fit["out"]
     p = out["point"]
     return dict(x=p.x, history=fit["history"], converged=out["converged"], message=out["message"],
@@ -243,6 +248,38 @@ def _greedy_modal(obj, lo, hi, max_iter, tol, history, max_terms, start, whitene
     return state, S
 
 
+def _from_full_fit(obj, S, state, lo, hi, max_iter, tol, history, start, expired):
+    """The selection from a fit of all parameters, when the forward selection (from either pairing
+    of the start, repaired) stopped far from the noise (chi2 above its critical value) on a model
+    with no more parameters than observations.
+
+    Forward selection decides each member on the linearization at the present point; far from the
+    data (large changes, a few sensors that barely tell the close modes apart) the whitened misfit,
+    dominated by the shapes, is multimodal, and the first choices can lead into a basin the later
+    ones cannot leave. The fit of all parameters together, weighted frequencies first
+    (:func:`~skfem_update.weights.default_modal_weighting`: the eigenvalues are smooth in the
+    parameters, the shapes at a few sensors are not), moves every member at once towards the data;
+    from there the whitened fit of all parameters is finished and pruned by the same BIC
+    (:func:`_prune`). The pruned set replaces ``S`` when its BIC is lower. Returns (S, state)."""
+    N = state["point"].r.size
+    score = lambda S_, st: float(bic(max(st["cost"], 0.0), N, 2 * len(S_), 1.0))    # noqa: E731
+    everything = np.arange(obj.ps.size)
+    p0 = _frequencies_first(obj, lo, hi, max_iter, tol, start, expired)
+    if p0 is None:
+        return S, state
+    full = levenberg_marquardt(obj, p0.x.copy(), everything, lo, hi, max_iter, tol, None, start=p0,
+                               expired=expired, second_order=True, enough=_within_noise(obj))
+    S2, st2 = _prune(obj, [int(q) for q in everything], full, lo, hi, max_iter, tol, True, [], expired)
+    if not score(S2, st2) < score(S, state):
+        return S, state
+    st2["message"] = (f"the forward selection stopped at chi2 {state['cost']:.4g} ({state['message']}); the fit of "
+                      f"all {obj.ps.size} parameters (frequencies first, then whitened), pruned by BIC to "
+                      f"{len(S2)}, reached chi2 {st2['cost']:.4g}")
+    history.append(dict(iteration=len(history), residual=np.sqrt(st2["cost"]),
+                        corrected=[obj.ps.label(q) for q in S2], _x=st2["x"].copy(), seconds={}, step=0.0))
+    return S2, st2
+
+
 def _forward(obj, S, state, excluded, history, cost0, lo, hi, max_iter, tol, max_terms, whitened, expired):
     """Forward selection from the set ``S`` fitted in ``state``, never choosing a parameter of
     ``excluded``: each round screens the three largest linearized gains by chord LM fits, finishes
@@ -283,6 +320,31 @@ def _forward(obj, S, state, excluded, history, cost0, lo, hi, max_iter, tol, max
             state["message"] = "misfit below tol * initial"
             break
     return S, state
+
+
+def _frequencies_first(obj, lo, hi, max_iter, tol, start, expired):
+    """The point of a fit of all parameters weighted frequencies first, from the MAC pairing of the
+    start and, when it differs, from the frequency pairing (the one of lower whitened misfit), each
+    stopped at the discrepancy principle; None when every such fit lost a measured mode's partner."""
+    wf, ws = modal_residual_weights(obj.data, default_modal_weighting(obj.data), use_std=False)
+    differs = obj.kept(start.model) is None or _frequency_pairing_differs(obj, start)
+    pairings = ("mac", "frequency") if differs else ("mac",)
+    best = None
+    for pairing in pairings:
+        first = ModalPropertyResidual(obj.ps, obj.data, obj.rows, obj.mass, wf, ws, scheduler=obj.scheduler)
+        first.start_pairing = pairing
+        try:
+            ff = levenberg_marquardt(first, np.zeros(obj.ps.size), np.arange(obj.ps.size), lo, hi, max_iter, tol,
+                                     None, expired=expired, second_order=True, enough=_within_noise(first))
+            p = obj.at(ff["x"].copy())
+        except ValueError:                   # the fit lost a measured mode's partner
+            p = None
+        finally:
+            for c in _COUNTERS:
+                setattr(obj, c, getattr(obj, c, 0) + getattr(first, c, 0))
+        if p is not None and (best is None or p.cost < best.cost):
+            best = p
+    return best
 
 
 #: at most this many exchanges are taken after a forward selection
