@@ -65,8 +65,9 @@ def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace
     """
     n = space.size
     if n >= REGIONS_MIN_PARAMETERS and _continuum_field(model, space):
-        return "regions", (f"{n} element parameters of a {model.cell_type} mesh (>= {REGIONS_MIN_PARAMETERS}): "
-                           "region localization from one linearization per step")
+        fields = f" ({len(space.names)} fields: {', '.join(space.names)})" if len(space.names) > 1 else ""
+        return "regions", (f"{n} element parameters of a {model.cell_type} mesh{fields} (>= "
+                           f"{REGIONS_MIN_PARAMETERS}): region localization from one linearization per step")
     n_eq = int(np.sum(data.frequencies_hz > 0)) * (1 + data.n_measured)
     global_only = all(isinstance(model.groups[gi], MatrixGroup) or model.groups[gi].nelements == 1
                       for _, gi, _, _ in space.blocks)
@@ -79,10 +80,10 @@ def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace
 
 
 def _continuum_field(model: ParametricModel, space: ParameterSpace) -> bool:
-    """One parameter per element of the main group of a mesh of continuum cells."""
-    return (len(space.blocks) == 1 and model.cells is not None and model.points is not None
-            and model.cell_type in CONTINUUM_CELLS and space.blocks[0][1] == 0
-            and space.blocks[0][3].size == model.nelements)
+    """Every block one parameter per element of the main group of a mesh of continuum cells (one
+    field, ``["E"]``, or several of the same mesh, ``["E", "rho"]``)."""
+    return (model.cells is not None and model.points is not None and model.cell_type in CONTINUUM_CELLS
+            and all(gi == 0 and np.array_equal(els, np.arange(model.nelements)) for _, gi, _, els in space.blocks))
 
 
 def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = ("E", "A"), mass: bool = False,

@@ -71,7 +71,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 import scipy.sparse as sp
@@ -97,6 +97,9 @@ class RegionDictionary:
     centres: np.ndarray
     radii: np.ndarray
     min_elements: int = 1
+    #: field (index into the parameter names) of each column; None: one field
+    fields: np.ndarray | None = None
+    names: tuple = ()
 
     @property
     def size(self) -> int:
@@ -182,7 +185,68 @@ def with_whole_model(d: RegionDictionary) -> RegionDictionary:
 
 
 def _region_label(d: RegionDictionary, k: int) -> str:
-    return f"region {k} (the whole model)" if np.isinf(d.radii[k]) else f"region {k} (radius {d.radii[k]:.3g})"
+    field = f"{d.names[int(d.fields[k])]} of " if d.fields is not None and d.names else ""
+    return (f"region {k} ({field}the whole model)" if np.isinf(d.radii[k]) else
+            f"region {k} ({field}radius {d.radii[k]:.3g})")
+
+
+@dataclass(frozen=True)
+class FieldMesh:
+    """Several fields (one parameter per element each: E, rho) of one continuum mesh as one mesh of
+    disjoint copies: parameter ``f n + e`` (field f, element e) is element ``e`` of copy ``f``.
+
+    Why: a region is a set of parameters that change by one factor, and its boundary moves between
+    neighbours; with the copies disjoint, a region never mixes fields, neighbours are neighbours in
+    one field, and every stage of the search (screening, moves, relaxation, element finish) works
+    on the parameter vector unchanged. The copies share the geometry, so the dictionary is the
+    one-field dictionary repeated per field (:func:`field_dictionary`)."""
+
+    names: tuple
+    n_elements: int
+    cells: np.ndarray
+    n_nodes: int
+    cell_type: str | None
+
+    @property
+    def n_fields(self) -> int:
+        return len(self.names)
+
+    def adjacency(self, typed: bool = True):
+        """Node and facet neighbourhoods of the parameters (:class:`~skfem_update.methods.refine.MeshAdjacency`)."""
+        from .refine import MeshAdjacency
+        return MeshAdjacency(self.cells, self.n_nodes, self.cell_type if typed else None)
+
+
+def field_mesh(ps) -> FieldMesh:
+    """The :class:`FieldMesh` of a parameter space whose every block is one parameter per element
+    of the main group, in element order (a ValueError otherwise)."""
+    model = ps.model
+    for _nm, gi, _off, els in ps.blocks:
+        if gi != 0 or els.size != model.nelements or not np.array_equal(els, np.arange(model.nelements)):
+            raise ValueError("method='regions' needs every element of the main group as a parameter of each name "
+                             "(e.g. parameters=['E'] or ['E', 'rho'])")
+    nf, npts = len(ps.blocks), model.points.shape[0]
+    cells = np.vstack([np.asarray(model.cells, dtype=np.int64) + f * npts for f in range(nf)])
+    return FieldMesh(names=tuple(ps.names), n_elements=model.nelements, cells=cells, n_nodes=nf * npts,
+                     cell_type=model.cell_type)
+
+
+def field_dictionary(d: RegionDictionary, names: Sequence[str]) -> RegionDictionary:
+    """The dictionary ``d`` of one field repeated for every field of ``names`` (block-diagonal ``B``):
+    each region of the mesh is a candidate in each field, and the screening picks the (region,
+    field) pair whose response is most parallel to the residual.
+
+    Examples
+    --------
+    >>> c = np.stack(np.meshgrid(np.arange(20.0), np.arange(10.0)), -1).reshape(-1, 2)
+    >>> d = field_dictionary(region_dictionary(c), ["E", "rho"])
+    >>> d.B.shape[0], d.size == 2 * region_dictionary(c).size, int(d.fields.max())
+    (400, True, 1)
+    """
+    nf = len(names)
+    return RegionDictionary(B=sp.block_diag([d.B] * nf, format="csc"), centres=np.vstack([d.centres] * nf),
+                            radii=np.tile(d.radii, nf), min_elements=d.min_elements,
+                            fields=np.repeat(np.arange(nf), d.size), names=tuple(names))
 
 
 def _measures(model: ParametricModel) -> np.ndarray:
@@ -191,14 +255,17 @@ def _measures(model: ParametricModel) -> np.ndarray:
     return np.ones(model.nelements) if m is None else m
 
 
-def connected_regions(model: ParametricModel, change: np.ndarray, rtol: float = 0.05, group: int = 0) -> list:
-    """Connected patches (through shared nodes) of elements whose |change| exceeds ``rtol`` x max.
+def connected_regions(model: ParametricModel, change: np.ndarray, rtol: float = 0.05, group: int = 0,
+                      scale: float | None = None) -> list:
+    """Connected patches (through shared nodes) of elements whose |change| exceeds ``rtol`` x max
+    (``scale``, when given, replaces max |change|: the largest change over several fields).
 
     Returns a list of dicts (largest total |change| x size first) with keys ``elements`` (0-based),
     ``mean_change``, ``size`` (area, volume or length: the measure of the cells), ``centroid``.
     """
     change = np.asarray(change, dtype=float)
-    big = np.abs(change) > rtol * max(float(np.max(np.abs(change))), 1e-300)
+    top = float(np.max(np.abs(change))) if scale is None else float(scale)
+    big = np.abs(change) > rtol * max(top, 1e-300)
     if not big.any() or model.cells is None:
         return []
     els = np.flatnonzero(big)
@@ -398,14 +465,14 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
     from .refine import StopRule
 
     ps = prob.ps
-    if len(ps.blocks) != 1:
-        raise ValueError("method='regions' needs one parameter name per element (e.g. parameters=['E'])")
-    _nm, gi, _off, els = ps.blocks[0]
-    if gi != 0 or els.size != ps.model.nelements:
-        raise ValueError("method='regions' needs every element of the main group as a parameter")
+    fm = field_mesh(ps)
     t0 = time.perf_counter()
     if dictionary is None:
         dictionary = with_whole_model(region_dictionary(element_centroids(ps.model)))
+    if fm.n_fields > 1 and dictionary.B.shape[0] != ps.size:
+        dictionary = field_dictionary(dictionary, fm.names)
+    # each field may hold its own region (a soft patch and a heavy one): the search's budget is per field
+    max_jacobians, max_eigensolutions = fm.n_fields * max_jacobians, fm.n_fields * max_eigensolutions
     counters = {"eigensolutions": 1, "jacobians": 0, "jacobian_seconds": 0.0,
                 "dictionary_seconds": time.perf_counter() - t0, "screen_seconds": 0.0, "moves": 0,
                 "refine_passes": 0}
@@ -461,12 +528,12 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
 def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log, budget) -> dict:
     """Regions one at a time from the dictionary, each followed by the boundary refinement, within
     ``budget`` (Jacobians, eigen-solutions)."""
-    from .refine import Fit, MeshAdjacency, Partition, refine_partition
+    from .refine import Fit, Partition, refine_partition
 
-    model = prob.ps.model
-    adj = MeshAdjacency(model.cells, model.points.shape[0])
+    adj = field_mesh(prob.ps).adjacency(typed=False)
+    n = adj.n_elements
     B = dictionary.B.tocsc()
-    fit = Fit(point=p0, partition=Partition(labels=np.zeros(model.nelements, dtype=np.int64), factors=np.zeros(0)))
+    fit = Fit(point=p0, partition=Partition(labels=np.zeros(n, dtype=np.int64), factors=np.zeros(0)))
     chosen, message, reason = [], f"max_terms={max_terms} regions selected", "max_terms"
     for _ in range(max_terms):
         # chi2 within its critical value stops the search once a region was found; before, the first
@@ -475,7 +542,7 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
         if rule.at_floor(fit.point.cost) or (chosen and rule.explained(fit.point.cost)):
             message = "the residual is at its floor" if rule.at_floor(fit.point.cost) else "the data are explained"
             break
-        if not budget.allows(jacobians=0 if fit.fresh and fit.cols.size == model.nelements else 1, eigensolutions=3):
+        if not budget.allows(jacobians=0 if fit.fresh and fit.cols.size == n else 1, eigensolutions=3):
             message, reason = "the budget of Jacobians and eigen-solutions is spent", "budget"
             break
         fit = fit.jacobian(prob, adj, counters, full=True)
@@ -518,11 +585,10 @@ FINISH_RESERVE = (2, 8)
 def _relax(prob, out, lo, hi, rule, counters, budget, log) -> None:
     """Relax-and-round of a refined search (:func:`skfem_update.methods.refine.relax_and_round`) written
     into its output ``out`` when it lowers the misfit."""
-    from .refine import MeshAdjacency, relax_and_round
+    from .refine import relax_and_round
 
-    model = prob.ps.model
     fit = out["fit"]
-    adj = MeshAdjacency(model.cells, model.points.shape[0], model.cell_type)
+    adj = field_mesh(prob.ps).adjacency()
     got, why = relax_and_round(prob, fit, lo, hi, rule, adj, counters, budget,
                                log=lambda f, t: log(f.partition.x, f.point.cost, [t]))
     if why == "underdetermined":
@@ -594,15 +660,13 @@ def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
 def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int = 8) -> None:
     """The element-level finish of a refined search (:func:`skfem_update.methods.refine.polish_elements`)
     written into its output ``out``."""
-    from .refine import Fit, MeshAdjacency, polish_elements
+    from .refine import Fit, polish_elements
 
-    model = prob.ps.model
+    fm = field_mesh(prob.ps)
     fit = out["fit"]
-    x, pt, why = polish_elements(prob, fit, lo, hi, rule,
-                                 MeshAdjacency(model.cells, model.points.shape[0], model.cell_type),
-                                 counters, budget, rings=rings, max_iter=max_iter,
-                                 log=lambda x, c: log(x, c, ["element polish"]),
-                                 measure=_measures(model), ring_scale=RING_SCALE)
+    x, pt, why = polish_elements(prob, fit, lo, hi, rule, fm.adjacency(), counters, budget, rings=rings,
+                                 max_iter=max_iter, log=lambda x, c: log(x, c, ["element polish"]),
+                                 measure=np.tile(_measures(prob.ps.model), fm.n_fields), ring_scale=RING_SCALE)
     words = {"floor": "the residual reached its floor", "explained": "the data are explained",
              "no significant step": "no further singular direction pays its BIC price",
              "no decrease": "no step lowers the misfit", "max_iter": "its step limit", "budget": "the budget",
@@ -770,7 +834,7 @@ def run(problem: UpdateProblem) -> UpdateResult:
         cost["chi2_critical"] = rule.critical
     res = make_result(problem, upd, out["x"], history, V, "regions", out["message"], cost=cost,
                       selected=[_region_label(out["dictionary"], k) for k in out["regions"]])
-    res.regions = connected_regions(model, res.changes[ps.names[0]])
+    res.regions = _field_regions(model, ps, res.changes)
     explained = rule.explained(out["cost"])
     if not explained:
         what = (f"chi2 = {out['cost']:.4g} stays above its critical value {rule.critical:.4g}" if whitened else
@@ -781,6 +845,17 @@ def run(problem: UpdateProblem) -> UpdateResult:
               "time_limit" if out["reason"] == "time_limit" else
               "max_iter" if out["reason"] in ("max_iter", "budget", "max_terms") else "stalled")
     return finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
+
+
+def _field_regions(model: ParametricModel, ps, changes: dict) -> list:
+    """The connected regions of every field's change (:func:`connected_regions`), each with its
+    ``parameter`` name (with several fields), largest total |change| x size first."""
+    if len(ps.names) == 1:
+        return connected_regions(model, changes[ps.names[0]])
+    top = max(float(np.max(np.abs(changes[nm]))) for nm in ps.names)
+    out = [dict(g, parameter=nm) for nm in ps.names for g in connected_regions(model, changes[nm], scale=top)]
+    out.sort(key=lambda d: -abs(d["mean_change"]) * d["size"])
+    return out
 
 
 def _unexplained(problem: UpdateProblem, out: dict) -> bool:
