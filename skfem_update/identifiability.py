@@ -55,21 +55,31 @@ def _jacobian(problem, res, cols):
     return obj.jacobian_at(point, cols), obj
 
 
+def _region_columns(ps, reg) -> np.ndarray:
+    """Parameter indices of a region of ``res.regions`` (its ``parameter``'s block; the first block
+    when the region names none)."""
+    _, _, off, els = next((b for b in ps.blocks if b[0] == reg.get("parameter", ps.names[0])), ps.blocks[0])
+    pos = np.full(int(els.max()) + 1 if els.size else 0, -1, dtype=np.int64)
+    pos[els] = off + np.arange(els.size)
+    e = np.asarray(reg["elements"], dtype=np.int64)
+    k = pos[e[e < pos.size]]
+    return k[k >= 0]
+
+
 def _directions(problem, res, changed):
     """(names, matrix D (n_changed_cols, n_dirs) mapping direction amplitudes to changed columns)."""
     ps = problem.space
     if res.regions and problem.method == "regions":
         pos = {int(k): a for a, k in enumerate(changed)}
         names, cols = [], []
-        el_to_k = {int(ps.element_of[k]): int(k) for k in changed}
         for g, reg in enumerate(res.regions):
             d = np.zeros(changed.size)
-            for e in reg["elements"]:
-                k = el_to_k.get(int(e))
-                if k is not None:
-                    d[pos[k]] = res.x[k]
+            for k in _region_columns(ps, reg):
+                if int(k) in pos:
+                    d[pos[int(k)]] = res.x[k]
             if np.any(d):
-                names.append(f"region {g + 1} ({len(reg['elements'])} elements)")
+                field = f"{reg['parameter']} " if "parameter" in reg else ""
+                names.append(f"{field}region {g + 1} ({len(reg['elements'])} elements)")
                 cols.append(d / np.linalg.norm(d))
         if cols:
             return names, np.column_stack(cols)
@@ -138,6 +148,82 @@ def _ties(problem, J, changed, cand, x, std: bool) -> tuple:
     return ties, products
 
 
+def _partners(problem, res) -> list:
+    """(region index, other field, parameter indices in that field, whole) for every region of a
+    several-field region search (``res.regions`` carry their ``parameter``): the region's own
+    elements in the other field, and the other field's whole model when the region is not it (a
+    region of nearly every element is, within the noise, a uniform scale)."""
+    ps = problem.space
+    if problem.method != "regions" or len(ps.names) < 2:
+        return []
+    out = []
+    for g, reg in enumerate(res.regions):
+        for nm in ps.names:
+            if nm != reg.get("parameter", nm):
+                ks = _region_columns(ps, dict(reg, parameter=nm))
+                out.append((g, nm, ks, len(reg["elements"]) == ps.model.nelements))
+                if len(reg["elements"]) != ps.model.nelements:
+                    every = dict(reg, parameter=nm, elements=np.arange(ps.model.nelements))
+                    out.append((g, nm, _region_columns(ps, every), True))
+    return out
+
+
+def _field_ties(problem, res, J, cand, names, D, changed, std: bool) -> list[str]:
+    """Words for every region whose change another field reproduces within the noise (E x c and
+    rho x c: with the whole model, a uniform scale of K and M changes the frequencies and the shapes
+    alike and only E/rho is seen). Each pair of columns is compared after the other regions'
+    directions are projected off, by the rule of :func:`_ties`; with standard deviations the swap
+    may raise chi2 by up to what is left below its critical value (at least 1): an alternative that
+    also passes the chi2 test is one the data cannot refuse."""
+    col = {int(k): a for a, k in enumerate(cand)}
+    slack = max(1.0, float(res.cost.get("chi2_critical", 0.0)) - float(res.cost.get("chi2_after", np.inf)))
+    Jc = J[:, np.searchsorted(cand, changed)] @ D
+    words, seen = [], set()
+    for g, nm, ks, whole in _partners(problem, res):
+        reg = res.regions[g]
+        own = reg.get("parameter", problem.space.names[0])
+        a = next((i for i, n in enumerate(names) if n.startswith(f"{own} region {g + 1} ")), None)
+        key = (frozenset((own, nm)), frozenset(map(int, reg["elements"])) if not whole else "whole")
+        if a is None or key in seen:
+            continue
+        partner = set(map(int, problem.space.element_of[ks]))
+        same = [i for i, n in enumerate(names) if n.startswith(f"{nm} region ")
+                and set(map(int, res.regions[int(n.split()[2]) - 1]["elements"])) == partner]
+        others = [i for i in range(len(names)) if i != a and i not in same]
+        A = np.column_stack([Jc[:, a], J[:, [col[int(k)] for k in ks]].sum(axis=1)])
+        if others:
+            Q, _ = np.linalg.qr(Jc[:, others])
+            A = A - Q @ (Q.T @ A)
+        na, nb, c = float(A[:, 0] @ A[:, 0]), float(A[:, 1] @ A[:, 1]), float(A[:, 0] @ A[:, 1])
+        if na <= 0 or nb <= 0:
+            continue
+        amp = float(np.linalg.norm(res.x[_region_columns(problem.space, reg)]))
+        miss = 1.0 - c * c / (na * nb)
+        if (miss * na * amp ** 2 < slack) if std else miss < TIE_TOL:
+            seen.add(key)
+            # D's column carries the sign of the change: the unit-change responses are compared
+            words.append(_tie_sentence(problem.space, res, reg, own, nm, ks, whole, ratio=c * reg["mean_change"] < 0))
+    return words
+
+
+def _tie_sentence(ps, res, reg, own, other, ks, whole: bool, ratio: bool) -> str:
+    """'a uniform E and a uniform rho scale cannot be told apart: only E/rho is determined (x 0.900)'."""
+    comb = f"{own}/{other}" if ratio else f"{own}*{other}"
+    n, ne = len(reg["elements"]), ps.model.nelements
+    xo = res.x[_region_columns(ps, reg)]
+    xp = res.x[ks][:xo.size]
+    val = float(np.mean((1.0 + xo) / (1.0 + xp) if ratio else (1.0 + xo) * (1.0 + xp)))
+    if n == ne:
+        return (f"a uniform {own} and a uniform {other} scale cannot be told apart: only {comb} is determined (here "
+                f"x {val:.4g}; how it splits into {own} and {other} the data do not say)")
+    if whole:
+        return (f"{own} x {1 + reg['mean_change']:.4g} in {n} of the {ne} elements cannot be told apart from a uniform "
+                f"{other} scale within the noise: the data see about a uniform {comb} only")
+    centre = ", ".join(f"{v:.3g}" for v in np.atleast_1d(reg["centroid"]))
+    return (f"{own} and {other} of the {n} elements of the {own} region at ({centre}) cannot be told apart: only "
+            f"{comb} there is determined (here x {val:.4g}; how it splits into {own} and {other} the data do not say)")
+
+
 def _data_words(data) -> str:
     r = int(np.sum(data.frequencies_hz > 0))
     n = r * data.n_measured
@@ -184,7 +270,9 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
         return out
     std = has_std(data)
     tie_test = ps.size <= MAX_TIE_CANDIDATES and problem.method != "regions"
-    cand = np.arange(ps.size) if tie_test else changed
+    partners = _partners(problem, res)
+    cand = (np.arange(ps.size) if tie_test else
+            np.union1d(changed, np.concatenate([changed] + [p[2] for p in partners]).astype(np.int64)))
     try:
         J, _ = _jacobian(problem, res, cand)
     except (ValueError, RuntimeError, np.linalg.LinAlgError) as e:
@@ -209,13 +297,16 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
                      f"{'regions' if names[0].startswith('region') else 'parameters'}"
                      + (f"; unseen: {'; '.join(null[:3])}" if null else ""))
     ties, products = _ties(problem, J, changed, cand, res.x, std) if tie_test else ({}, {})
+    fields = _field_ties(problem, res, J, cand, names, D, changed, std) if partners else []
+    words += fields
     for k, v in merged.items():
         products[k] = sorted(set(products.get(k, [])) | set(v))
     out.update(ties=ties, products=products)
     words += _tie_words(_data_words(data), ties)
     for k, v in products.items():
         words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
-    out["identifiable"] = rank == len(names) and not out["ties"]
+    out["field_ties"] = fields
+    out["identifiable"] = rank == len(names) and not out["ties"] and not fields
     out["words"] = "; ".join(words) if words else (f"{n_data} measured numbers determine the {len(names)} changed "
                                                    f"{'regions' if names[0].startswith('region') else 'parameters'}"
                                                    f" (rank {rank})")
