@@ -1,8 +1,9 @@
 """The flat vector of relative parameter changes that every update method works on.
 
 Parameters are corrected in relative terms, ``p = p0 (1 + x)``, so that no method is dominated by
-units; bounds are on ``x`` (default ``x >= -1``: an area may reach 0, a missing member). The
-sensitivity columns of the paper's Eq. 26 come from :meth:`ParameterSpace.columns`.
+units; bounds are on ``x`` (default ``-1 <= x``: an area may reach 0, a missing member; and for
+element properties ``x <= DEFAULT_UPPER``, see there). The sensitivity columns of the paper's Eq. 26
+come from :meth:`ParameterSpace.columns`.
 """
 from __future__ import annotations
 
@@ -14,7 +15,16 @@ from numpy.typing import ArrayLike
 
 from .model.parametric import MatrixGroup, ParametricModel
 
-__all__ = ["ParameterSpace"]
+__all__ = ["ParameterSpace", "DEFAULT_UPPER"]
+
+#: default upper bound on the relative change of an element property (E, rho, A, I, thickness):
+#: ``p <= 10 p0``. A modulus or density off by more than an order of magnitude is a modelling error
+#: (a wrong unit, a missing part, a mis-assigned material), not a property the data correct, and
+#: without a bound an element the data barely see can run to any value (an element subset that
+#: misses the damage ended at E x 2e6). Factors of foreign matrix parts (substructures, springs
+#: given as matrices) have no default upper bound. ``bounds=`` overrides it (None: open); the
+#: result says when a parameter ends on it (:meth:`ParameterSpace.at_default_upper`).
+DEFAULT_UPPER = 9.0
 
 
 class ParameterSpace:
@@ -103,7 +113,7 @@ class ParameterSpace:
     def bounds(self, bounds: Sequence[ArrayLike | None] | Mapping[str, Sequence[float | None]] | None
                ) -> tuple[np.ndarray, np.ndarray]:
         lo = np.full(self.size, -1.0)
-        hi = np.full(self.size, np.inf)
+        hi = np.where(self.default_upper(bounds), DEFAULT_UPPER, np.inf)
         if bounds is None:
             return lo, hi
         if isinstance(bounds, Mapping):
@@ -127,6 +137,22 @@ class ParameterSpace:
         if np.any(lo > 0) or np.any(hi < 0):
             raise ValueError("bounds must contain 0 (the initial model)")
         return lo, hi
+
+    def default_upper(self, bounds: object = None) -> np.ndarray:
+        """Mask of the parameters whose upper bound is :data:`DEFAULT_UPPER`: element properties
+        (not factors of matrix parts) for which ``bounds`` gives no upper bound (None, or a mapping
+        without their name; an explicit None in a given pair opens the side)."""
+        elem = np.array([not isinstance(self.model.groups[int(g)], MatrixGroup) for g in self.group_of])
+        if bounds is None:
+            return elem
+        if isinstance(bounds, Mapping):
+            return elem & ~np.isin(self.name_of, list(bounds))
+        return np.zeros(self.size, dtype=bool)
+
+    def at_default_upper(self, x: np.ndarray, bounds: object = None, rtol: float = 1e-6) -> list[str]:
+        """Labels of the parameters that end on the default upper bound (``x`` the relative changes)."""
+        on = self.default_upper(bounds) & (np.asarray(x, dtype=float) >= DEFAULT_UPPER * (1.0 - rtol))
+        return [self.label(int(k)) for k in np.flatnonzero(on)]
 
     def columns(self, model: ParametricModel, V: np.ndarray, w2: np.ndarray, mass: bool,
                 subset: np.ndarray | None = None) -> list:

@@ -110,7 +110,9 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     max_iter : int
         Iterations of the loop ("sbebe", "modal"), Gauss-Newton iterations per refit ("greedy").
     bounds : (lo, hi) or {name: (lo, hi)}
-        Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0).
+        Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0; hi = 9, p <= 10 p0,
+        for element properties, :data:`skfem_update.parameters.DEFAULT_UPPER`, said in
+        ``res.status_reason`` when a parameter ends on it; None opens a side).
     method : "auto" | "regions" | "sbebe" | "greedy" | "modal" | "modal-greedy"
         "auto" (default) picks by model size, parameter count and data noise (:func:`choose_method`;
         ``res.method`` says which ran and ``res.method_reason`` why). "regions": localization of
@@ -154,7 +156,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     problem, fweights = _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, elements, options,
                                  strict, progress, scheduler, max_seconds, truth_shapes)
     try:
-        return _dispatch(problem, fweights, zoom)
+        return _say_default_upper(_dispatch(problem, fweights, zoom), problem.space, bounds)
     finally:
         # the factorization the eigen-solver kept for the Jacobians (3D meshes) is the update's:
         # free it rather than leave it on the caller's model
@@ -162,6 +164,25 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         state = kept(create=False) if callable(kept) else None
         if state is not None:
             state.release()
+
+
+def _say_default_upper(res: UpdateResult, ps: ParameterSpace, bounds: Any) -> UpdateResult:
+    """The parameters that ended on the default upper bound, said in the status reason and the
+    message (the bound is active: the data would take them further, which no element property
+    should go; a modelling error or a parameter the data do not see)."""
+    from .parameters import DEFAULT_UPPER
+
+    x = getattr(res, "x", None)
+    at = ps.at_default_upper(x, bounds) if x is not None and np.size(x) == ps.size else []
+    if at:
+        labels = ", ".join(at[:6]) + (f" and {len(at) - 6} more" if len(at) > 6 else "")
+        words = (f"{labels} ended on the default upper bound (x {1 + DEFAULT_UPPER:g} the start value): the data "
+                 "would take them further, beyond what an element property should change (a modelling error, or "
+                 "parameters the data do not see); bounds= sets another bound")
+        res.status_reason = f"{res.status_reason}; {words}" if res.status_reason else words
+        res.message = f"{res.message}; {words}" if res.message else words
+        res.cost = dict(res.cost, at_default_upper_bound=len(at))
+    return res
 
 
 def _dispatch(problem, fweights, zoom):
