@@ -18,6 +18,12 @@ one scale). Two questions are answered, in numbers and in words:
   product enters K) are a property of the parameterization, reported as such; the result's
   ``effective_changes`` carries the product, so they do not make the answer unidentifiable. Ties
   between different elements do.
+* **ties between fields** (a region search over several fields, ``["E", "rho"]``): each region's
+  response against the other field's over the same elements, and against the other field's whole
+  model (``field_ties``). A uniform E and a uniform rho scale change the frequencies and the shapes
+  alike, so only E/rho is determined: said in words with the value the data fix. With standard
+  deviations an alternative counts as tied when swapping it in keeps chi2 within its critical value
+  (the data cannot refuse it).
 """
 from __future__ import annotations
 

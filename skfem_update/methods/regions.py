@@ -64,6 +64,17 @@ eigen-solutions per pass: its first step runs on the previous pass's Jacobian) a
 what the relaxation left plus :data:`FINISH_RESERVE` -- the price of reaching the floor
 (``docs/notes/regfin.md``, ``docs/notes/regcost.md``, ``docs/notes/regfloor.md``).
 
+**Several fields** (``parameters=["E", "rho"]``, every name one parameter per element of the mesh):
+the parameters are taken as one mesh of disjoint copies, one per field (:class:`FieldMesh`), and the
+dictionary holds every region once per field (:func:`field_dictionary`, the whole model included).
+The screening then picks the (region, field) pair whose response is most parallel to the residual,
+a region never mixes fields, and the boundary moves, the relaxation and the element finish move
+elements within a field: each stage works on the parameter vector unchanged. The search's budget
+of Jacobians and eigen-solutions is per field (each field may hold its own region). A uniform E
+and a uniform rho scale change the frequencies and shapes alike (only E/rho is seen): the
+dictionary's two whole-model columns are collinear, the search takes one of them, and
+:mod:`skfem_update.identifiability` names the tie.
+
 ``refine=False`` keeps the balls alone (the search before the refinement existed: overlapping
 balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comparison.
 """
@@ -440,13 +451,14 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
                      relax_budget: tuple = (16, 40)) -> dict:
     """Multi-resolution region search on the modal-property problem ``prob`` (see module doc).
 
-    ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one parameter
-    per element of the main group. With ``refine`` (default): per region, one screening of the
-    dictionary on the current Jacobian (the new region takes the chosen ball's elements that are in
-    no region yet), one bounded Gauss-Newton step on all factors, then the boundaries are moved
-    element by element (:func:`skfem_update.methods.refine.refine_partition`, at most ``refine_iter``
-    passes) until the residual reaches ``floor`` of the start or no move pays the stop rule.
-    Without ``refine``: the balls alone, with ``polish_iter`` chord Gauss-Newton steps on their factors.
+    ``prob`` is a :class:`skfem_update.objective.ModalPropertyResidual` whose parameter space holds one
+    parameter per element of the main group for each of its names (several names: see the module doc).
+    With ``refine`` (default): per region, one screening of the dictionary on the current Jacobian (the
+    new region takes the chosen ball's elements that are in no region yet), one bounded Gauss-Newton
+    step on all factors, then the boundaries are moved element by element
+    (:func:`skfem_update.methods.refine.refine_partition`, at most ``refine_iter`` passes) until the
+    residual reaches ``floor`` of the start or no move pays the stop rule. Without ``refine``: the balls
+    alone, with ``polish_iter`` chord Gauss-Newton steps on their factors.
 
     ``relax``: when the regions leave the data unexplained, relax them to one parameter per element
     on a band around them and round the relaxed field back to regions
