@@ -180,7 +180,8 @@ def _field_ties(problem, res, J, cand, names, D, changed, std: bool) -> list[str
     alike and only E/rho is seen). Each pair of columns is compared after the other regions'
     directions are projected off, by the rule of :func:`_ties`; with standard deviations the swap
     may raise chi2 by up to what is left below its critical value (at least 1): an alternative that
-    also passes the chi2 test is one the data cannot refuse."""
+    also passes the chi2 test is one the data cannot refuse. A region whose whole change is worth
+    less than that (a speck of one or two elements) is not seen at all, which is no tie of fields."""
     col = {int(k): a for a, k in enumerate(cand)}
     slack = max(1.0, float(res.cost.get("chi2_critical", 0.0)) - float(res.cost.get("chi2_after", np.inf)))
     Jc = J[:, np.searchsorted(cand, changed)] @ D
@@ -204,8 +205,9 @@ def _field_ties(problem, res, J, cand, names, D, changed, std: bool) -> list[str
         if na <= 0 or nb <= 0:
             continue
         amp = float(np.linalg.norm(res.x[_region_columns(problem.space, reg)]))
-        miss = 1.0 - c * c / (na * nb)
-        if (miss * na * amp ** 2 < slack) if std else miss < TIE_TOL:
+        miss, seen_by = 1.0 - c * c / (na * nb), na * amp ** 2
+        # with noise: the data see the region (its change is worth more than the slack) but not its field
+        if (seen_by > slack and miss * seen_by < slack) if std else miss < TIE_TOL:
             seen.add(key)
             # D's column carries the sign of the change: the unit-change responses are compared
             words.append(_tie_sentence(problem.space, res, reg, own, nm, ks, whole, ratio=c * reg["mean_change"] < 0))

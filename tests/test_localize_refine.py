@@ -203,9 +203,12 @@ def test_choose_method_continuum_threshold_and_skeletal_structures():
         m, why = choose_method(model, tip_data(model), ParameterSpace(model, ["E"]))
         assert m == expect, (model.nelements, m, why)
     assert big.nelements >= REGIONS_MIN_PARAMETERS > small.nelements
-    # two parameter names per element are not one continuum field: the selections stay
+    # two parameter names per element of the same mesh are two fields of it: the region search (issue
+    # #20 item 4); a name on a subset of the elements is no field of the mesh: the selections stay
     data = tip_data(big)
-    assert choose_method(big, data, ParameterSpace(big, ["E", "rho"]))[0] != "regions"
+    assert choose_method(big, data, ParameterSpace(big, ["E", "rho"]))[0] == "regions"
+    subset = ParameterSpace(big, ["E", "rho"], elements={"rho": np.arange(10)})
+    assert choose_method(big, data, subset)[0] != "regions"
     # a skeletal structure with many members keeps the selections (line cells are no continuum)
     n = 120
     nodes = np.column_stack([np.linspace(0, 12, n + 1), np.zeros(n + 1)])
