@@ -42,9 +42,10 @@ def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace
     """The method ``update(method="auto")`` runs, and why (a sentence for ``res.method_reason``).
 
     * one parameter per element of a continuum mesh (triangles, quadrilaterals, tetrahedra,
-      hexahedra; element coordinates known) with >= ``REGIONS_MIN_PARAMETERS`` elements:
-      ``"regions"``, whose cost is a few eigen-solutions and Jacobians whatever the count. Below
-      that count the candidate-by-candidate selections are affordable and exact.
+      hexahedra; element coordinates known) with >= ``REGIONS_MIN_PARAMETERS`` parameters, for one
+      name or several (``["E", "rho"]``: every name on every element of the mesh, each a field of
+      it): ``"regions"``, whose cost is a few eigen-solutions and Jacobians whatever the count.
+      Below that count the candidate-by-candidate selections are affordable and exact.
     * few global parameters (<= 30 substructure factors of matrices from another code, springs)
       or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
       a fit of frequencies and sensor shapes of all of them, weighted "frequencies first"
@@ -58,7 +59,13 @@ def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace
     (3 soft) the region search stops at 1.0e3x on the largest frequency error where greedy is exact
     (2.6e12x, 2.6 s against 0.6 s); from 126 elements on both reach the truth (-40.0 %, >= 2.5e6x) and
     the region search is 2.4-23x faster (126: 4.0 s / 9.7 s, 560: 1.0 s / 22.6 s); on the 576-tet
-    beam (15 soft) greedy took 177 s for 3.1x, the region search 4.4 s for 34x. Hence 100. A
+    beam (15 soft) greedy took 177 s for 3.1x, the region search 4.4 s for 34x. Hence 100. Several
+    fields (``benchmarks/heldout_probes.py mass-errors | two-types``, a 256-triangle P1 plate, 512
+    parameters, E and rho patches, load 10-17): the region search located the same errors (13 of
+    14 right against 14 of 14, the other one honest) at CPU median 2.0 s against 10.8 s (one wrong
+    field) and 21.5 s against 35.2 s (two); the selections refit one candidate of 2 x n at a time,
+    which at 2e4 triangles (4e4 candidates) is out of reach, where the region search located an E
+    and a rho patch in 151 s (``benchmarks/bench_fields.py``, docs/notes/fields.md). A
     skeletal structure has no regions of the mesh (members are lines), so its element parameters
     stay with the selections, which are exact there (V.A, V.D: 10/10 sensor draws). The "modal"
     thresholds: the SMU bridge (17 substructure factors, real data) and the shear frames.
