@@ -222,7 +222,8 @@ class UpdateResult:
             },
             "regions": [{"elements": [int(e) for e in g["elements"]], "n_elements": int(len(g["elements"])),
                          "mean_change": float(g["mean_change"]), "size": float(g["size"]),
-                         "centroid": fl(g["centroid"])} for g in self.regions],
+                         "centroid": fl(g["centroid"]), **({"parameter": str(g["parameter"])} if "parameter" in g
+                                                           else {})} for g in self.regions],
             "cost": {k: (v if isinstance(v, str) else float(v) if isinstance(v, float) else int(v))
                      for k, v in self.cost.items()},
         }

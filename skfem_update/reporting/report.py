@@ -827,6 +827,18 @@ def _write_pages(page: _Page, run: _Run, disc: _Discovery, t0: float) -> list:
 
 
 # ------------------------------------------------------------------ figures
+def _own_regions(regions: list, name: str) -> list:
+    """Element sets of the located regions of parameter ``name`` (regions that name none: all)."""
+    out = []
+    for rg in regions:
+        try:
+            if rg.get("parameter", name) == name:
+                out.append(np.asarray(rg["elements"], dtype=int).ravel())
+        except (AttributeError, KeyError, TypeError, ValueError):
+            continue
+    return out
+
+
 def _draw_maps(page: _Page, run: _Run, viz):
     """``map_<quantity>.png``: each updated parameter's and product's change on the structure (PyVista)."""
     run.sensors = _sensors(run.model, run.result) if run.geom else None
@@ -847,11 +859,14 @@ def _draw_maps(page: _Page, run: _Run, viz):
             continue
         t = run.ttable.get(name)
 
-        def draw(vals=vals, fname=fname, caption=caption, t=t, name=name):
+        # with several fields (E and rho) a map outlines the regions of its own parameter only
+        own = _own_regions(run.regions, name)
+
+        def draw(vals=vals, fname=fname, caption=caption, t=t, name=name, own=own):
             return viz.render_parameter_map(
                 run.model.points, run.model.cells, run.model.cell_type, vals, page.out / fname,
                 title=f"{page.title}: {caption}", truth=t, truth_label=f"true {name} change", sensors=run.sensors,
-                regions=run.region_sets or None)
+                regions=own or None)
         truth_words = "; true change dashed" if run.word == "member" else "; truly changed elements outlined in black"
         page.attempt(key, draw, caption + (truth_words if t is not None else "")
                      + (f"; {_regions_words(run)} (outlined)" if run.region_sets else ""))
@@ -961,7 +976,8 @@ def _regions_words(run: _Run, n: int = 3) -> str:
     for k, rg in enumerate(run.regions[:n]):
         try:
             els = np.asarray(rg.get("elements", []), dtype=int).ravel()
-            txt = (f"R{k + 1}: {els.size:,} {run.word}{'s' if els.size != 1 else ''}, "
+            field = f" ({rg['parameter']})" if rg.get("parameter") else ""
+            txt = (f"R{k + 1}{field}: {els.size:,} {run.word}{'s' if els.size != 1 else ''}, "
                    f"mean {_fmt(rg.get('mean_change'), pct=True)}")
             if total and run.sizes is not None and els.size and els.max() < run.sizes.size:
                 txt += f", {100 * float(np.sum(run.sizes[els])) / total:.2g} % of the {run.measure}"
