@@ -94,6 +94,8 @@ from ..optimize.solvers import bounded_step, first_decrease, projected_gains
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
     from ..objective import ModalPropertyResidual
+    from ..parameters import ParameterSpace
+    from .refine import MeshAdjacency
     from ..problem import UpdateProblem
     from ..result import UpdateResult
 
@@ -222,13 +224,13 @@ class FieldMesh:
     def n_fields(self) -> int:
         return len(self.names)
 
-    def adjacency(self, typed: bool = True):
+    def adjacency(self, typed: bool = True) -> MeshAdjacency:
         """Node and facet neighbourhoods of the parameters (:class:`~skfem_update.methods.refine.MeshAdjacency`)."""
         from .refine import MeshAdjacency
         return MeshAdjacency(self.cells, self.n_nodes, self.cell_type if typed else None)
 
 
-def field_mesh(ps) -> FieldMesh:
+def field_mesh(ps: ParameterSpace) -> FieldMesh:
     """The :class:`FieldMesh` of a parameter space whose every block is one parameter per element
     of the main group, in element order (a ValueError otherwise)."""
     model = ps.model
@@ -859,7 +861,7 @@ def run(problem: UpdateProblem) -> UpdateResult:
     return finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
 
 
-def _field_regions(model: ParametricModel, ps, changes: dict) -> list:
+def _field_regions(model: ParametricModel, ps: ParameterSpace, changes: dict) -> list:
     """The connected regions of every field's change (:func:`connected_regions`), each with its
     ``parameter`` name (with several fields), largest total |change| x size first."""
     if len(ps.names) == 1:
