@@ -42,9 +42,10 @@ def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace
     """The method ``update(method="auto")`` runs, and why (a sentence for ``res.method_reason``).
 
     * one parameter per element of a continuum mesh (triangles, quadrilaterals, tetrahedra,
-      hexahedra; element coordinates known) with >= ``REGIONS_MIN_PARAMETERS`` elements:
-      ``"regions"``, whose cost is a few eigen-solutions and Jacobians whatever the count. Below
-      that count the candidate-by-candidate selections are affordable and exact.
+      hexahedra; element coordinates known) with >= ``REGIONS_MIN_PARAMETERS`` parameters, for one
+      name or several (``["E", "rho"]``: every name on every element of the mesh, each a field of
+      it): ``"regions"``, whose cost is a few eigen-solutions and Jacobians whatever the count.
+      Below that count the candidate-by-candidate selections are affordable and exact.
     * few global parameters (<= 30 substructure factors of matrices from another code, springs)
       or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
       a fit of frequencies and sensor shapes of all of them, weighted "frequencies first"
@@ -58,15 +59,22 @@ def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace
     (3 soft) the region search stops at 1.0e3x on the largest frequency error where greedy is exact
     (2.6e12x, 2.6 s against 0.6 s); from 126 elements on both reach the truth (-40.0 %, >= 2.5e6x) and
     the region search is 2.4-23x faster (126: 4.0 s / 9.7 s, 560: 1.0 s / 22.6 s); on the 576-tet
-    beam (15 soft) greedy took 177 s for 3.1x, the region search 4.4 s for 34x. Hence 100. A
+    beam (15 soft) greedy took 177 s for 3.1x, the region search 4.4 s for 34x. Hence 100. Several
+    fields (``benchmarks/heldout_probes.py mass-errors | two-types``, a 256-triangle P1 plate, 512
+    parameters, E and rho patches, load 10-17): the region search located the same errors (13 of
+    14 right against 14 of 14, the other one honest) at CPU median 2.0 s against 10.8 s (one wrong
+    field) and 21.5 s against 35.2 s (two); the selections refit one candidate of 2 x n at a time,
+    which at 2e4 triangles (4e4 candidates) is out of reach, where the region search located an E
+    and a rho patch in 151 s (``benchmarks/bench_fields.py``, docs/notes/fields.md). A
     skeletal structure has no regions of the mesh (members are lines), so its element parameters
     stay with the selections, which are exact there (V.A, V.D: 10/10 sensor draws). The "modal"
     thresholds: the SMU bridge (17 substructure factors, real data) and the shear frames.
     """
     n = space.size
     if n >= REGIONS_MIN_PARAMETERS and _continuum_field(model, space):
-        return "regions", (f"{n} element parameters of a {model.cell_type} mesh (>= {REGIONS_MIN_PARAMETERS}): "
-                           "region localization from one linearization per step")
+        fields = f" ({len(space.names)} fields: {', '.join(space.names)})" if len(space.names) > 1 else ""
+        return "regions", (f"{n} element parameters of a {model.cell_type} mesh{fields} (>= "
+                           f"{REGIONS_MIN_PARAMETERS}): region localization from one linearization per step")
     n_eq = int(np.sum(data.frequencies_hz > 0)) * (1 + data.n_measured)
     global_only = all(isinstance(model.groups[gi], MatrixGroup) or model.groups[gi].nelements == 1
                       for _, gi, _, _ in space.blocks)
@@ -79,10 +87,10 @@ def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace
 
 
 def _continuum_field(model: ParametricModel, space: ParameterSpace) -> bool:
-    """One parameter per element of the main group of a mesh of continuum cells."""
-    return (len(space.blocks) == 1 and model.cells is not None and model.points is not None
-            and model.cell_type in CONTINUUM_CELLS and space.blocks[0][1] == 0
-            and space.blocks[0][3].size == model.nelements)
+    """Every block one parameter per element of the main group of a mesh of continuum cells (one
+    field, ``["E"]``, or several of the same mesh, ``["E", "rho"]``)."""
+    return (model.cells is not None and model.points is not None and model.cell_type in CONTINUUM_CELLS
+            and all(gi == 0 and np.array_equal(els, np.arange(model.nelements)) for _, gi, _, els in space.blocks))
 
 
 def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = ("E", "A"), mass: bool = False,
@@ -109,7 +117,9 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     max_iter : int
         Iterations of the loop ("sbebe", "modal"), Gauss-Newton iterations per refit ("greedy").
     bounds : (lo, hi) or {name: (lo, hi)}
-        Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0).
+        Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0; hi = 9, p <= 10 p0,
+        for element properties, :data:`skfem_update.parameters.DEFAULT_UPPER`, said in
+        ``res.status_reason`` when a parameter ends on it; None opens a side).
     method : "auto" | "regions" | "sbebe" | "greedy" | "modal" | "modal-greedy"
         "auto" (default) picks by model size, parameter count and data noise (:func:`choose_method`;
         ``res.method`` says which ran and ``res.method_reason`` why). "regions": localization of
@@ -153,7 +163,7 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
     problem, fweights = _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, elements, options,
                                  strict, progress, scheduler, max_seconds, truth_shapes)
     try:
-        return _dispatch(problem, fweights, zoom)
+        return _say_default_upper(_dispatch(problem, fweights, zoom), problem.space, bounds)
     finally:
         # the factorization the eigen-solver kept for the Jacobians (3D meshes) is the update's:
         # free it rather than leave it on the caller's model
@@ -161,6 +171,25 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         state = kept(create=False) if callable(kept) else None
         if state is not None:
             state.release()
+
+
+def _say_default_upper(res: UpdateResult, ps: ParameterSpace, bounds: Any) -> UpdateResult:
+    """The parameters that ended on the default upper bound, said in the status reason and the
+    message (the bound is active: the data would take them further, which no element property
+    should go; a modelling error or a parameter the data do not see)."""
+    from .parameters import DEFAULT_UPPER
+
+    x = getattr(res, "x", None)
+    at = ps.at_default_upper(x, bounds) if x is not None and np.size(x) == ps.size else []
+    if at:
+        labels = ", ".join(at[:6]) + (f" and {len(at) - 6} more" if len(at) > 6 else "")
+        words = (f"{labels} ended on the default upper bound (x {1 + DEFAULT_UPPER:g} the start value): the data "
+                 "would take them further, beyond what an element property should change (a modelling error, or "
+                 "parameters the data do not see); bounds= sets another bound")
+        res.status_reason = f"{res.status_reason}; {words}" if res.status_reason else words
+        res.message = f"{res.message}; {words}" if res.message else words
+        res.cost = dict(res.cost, at_default_upper_bound=len(at))
+    return res
 
 
 def _dispatch(problem, fweights, zoom):
