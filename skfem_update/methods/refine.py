@@ -634,13 +634,33 @@ def _tsvd_step(W, s, Zt, r, u, lo_u, hi_u, rule, k_paid, radius=TRUST):
         over = np.where(D < 0, (lo_u - u)[:, None] / D, np.where(D > 0, (hi_u - u)[:, None] / D, np.inf))
     t = np.minimum(1.0, np.minimum(radius / np.maximum(np.max(np.abs(D), axis=0), 1e-300),
                                    0.95 * np.min(np.where(over > 0, over, 0.0), axis=0)))
-    pred = cost - (2.0 * t - t ** 2) * np.cumsum(c ** 2)
-    pred = np.maximum(pred, rule.floor ** 2 * rule.cost0)
-    crit = bic(pred, rule.n, k_paid + np.arange(1, m + 1), rule.sigma2)
+    pred = np.maximum(cost - (2.0 * t - t ** 2) * np.cumsum(c ** 2), 0.0)
+    crit = _rank_criterion(pred, rule, k_paid + np.arange(1, m + 1))
     k = int(np.argmin(crit))
-    if not crit[k] < bic(cost, rule.n, k_paid, rule.sigma2) or t[k] <= 0:
+    if not crit[k] < _rank_criterion(cost, rule, k_paid) or t[k] <= 0:
         return None
     return t[k] * D[:, k], float(pred[k]), k + 1
+
+
+def _rank_criterion(rss, rule, k):
+    """The BIC of the element finish's rank choice. Known variance (whitened): chi2 + k ln N.
+    Unknown: ``-2 ln L`` with the noise variance estimated from the residual but not below the
+    floor's, ``sigma^2 = max(RSS, F) / N`` with ``F = floor^2 RSS_0``, plus ``k ln N``: above the
+    floor ``N ln(RSS / N) + N``, below it ``N ln(F / N) + N RSS / F`` (continuous at F).
+
+    Why not the estimated variance alone with the prediction clamped at the floor: then a step's
+    gain is at most ``N ln(RSS / F)``, which buys fewer directions the nearer the fit comes to the
+    floor (none at the floor), while the last factor of a few down to it needs as many as before
+    (the 2e4-DOF plates stalled at 1.6e-6 ... 3.4e-6 of the start with 40-80 directions needed and
+    20-40 paid for); residuals below the floor are worth what noise at the floor's level would be."""
+    if rule.whitened:
+        return bic(rss, rule.n, k, rule.sigma2)
+    n, F = rule.n, max(rule.floor ** 2 * rule.cost0, 1e-300)
+    rss = np.asarray(rss, dtype=float)
+    with np.errstate(divide="ignore"):
+        above = n * np.log(np.maximum(rss, F) / n) + n
+    below = n * np.log(F / n) + n * rss / F
+    return np.where(rss >= F, above, below) + np.asarray(k, dtype=float) * np.log(max(n, 2))
 
 
 def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
@@ -711,7 +731,8 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
     step", "no decrease", "budget"). ``radius`` (a one-element list, kept between steps) bounds
     max |dv|: a quarter of the tried step when the decrease falls short of a quarter of the
     prediction (the BIC then picks the rank that pays within it), doubled (up to :data:`TRUST`)
-    when the prediction held."""
+    when the prediction held. A trial that falls short first gets second-order corrections
+    (:func:`_second_order`)."""
     W, s, Zt = svd
     v = np.log1p(x[U]) * w
     for _ in range(tries):
@@ -720,18 +741,47 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
             return "no significant step"
         if not budget.allows(eigensolutions=1):
             return "budget"
-        dv, pred, _k = step
+        dv, pred, k = step
         xn = x.copy()
         xn[U] = np.expm1((v + dv) / w)
         pt = prob.at(xn, near=point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
         ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
+        if ratio < 0.25:
+            xn, pt = _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget,
+                                   point.cost - 0.25 * (point.cost - pred))
+            ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
         if ratio >= 0.25:
             if ratio >= 0.75:
                 radius[0] = min(TRUST, 2.0 * radius[0])
             return xn, pt
         radius[0] = 0.25 * min(radius[0], float(np.abs(dv).max()))
     return "no decrease"
+
+
+def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget, enough):
+    """The trial ``(xn, pt)`` of step ``dv`` (rank ``k``) corrected to second order, when it is above
+    ``enough``: the departure of the model's residual from the linear prediction,
+    ``e = r(v + dv) - (r + J dv)`` (the curvature along the step, measured by the trial itself), is
+    removed within the step's ``k`` singular directions, ``dv - J_k^+ e``, checked on the model (one
+    eigen-solution). Returns the better of the two (x, point).
+
+    Why: near the floor the residual left lies in directions the data see weakly, and a step along
+    them is long enough that its second-order error exceeds the residual; shortening the step gains
+    little per eigen-solution, the corrected step keeps its length (the second-order correction of
+    constrained optimization). One correction: a second, from a corrected trial that still fell
+    short, did not lower the misfit on the measured cases (``docs/notes/floor.md``)."""
+    if not pt.cost > enough or not budget.allows(eigensolutions=1):
+        return xn, pt
+    W, s, Zt = svd
+    e = pt.r - point.r - W @ (s * (Zt @ dv))
+    dc = np.clip(v + dv - Zt[:k].T @ ((W[:, :k].T @ e) / s[:k]), box[0], box[1]) - v
+    xc = x.copy()
+    xc[U] = np.expm1((v + dc) / w)
+    pc = prob.at(xc, near=point)
+    counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+    counters["second_order"] = counters.get("second_order", 0) + 1
+    return (xc, pc) if pc.cost < pt.cost else (xn, pt)
 
 
 # ------------------------------------------------------------------ relax and round
