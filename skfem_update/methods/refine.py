@@ -33,7 +33,10 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
 * finally (:func:`polish_elements`, the fallback), when the data are still unexplained, one parameter per element
   inside the regions and one facet ring around them, the regions' values the prior: truncated-SVD
   steps in the log-stiffness whose rank the BIC chooses (each singular direction one parameter,
-  so noise is not fitted element by element), within a trust region, checked on the model.
+  so noise is not fitted element by element; without standard deviations the noise variance is
+  estimated from the residual but not below the floor's, :func:`_rank_criterion`), within a trust
+  region, checked on the model; a trial that falls short of its prediction is corrected to second
+  order once (:func:`_second_order`) before the trust region shrinks.
 
 Each pass costs one Jacobian (one factorization per mode) or one eigen-solution; the moves are
 dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian.
@@ -650,9 +653,9 @@ def _rank_criterion(rss, rule, k):
 
     Why not the estimated variance alone with the prediction clamped at the floor: then a step's
     gain is at most ``N ln(RSS / F)``, which buys fewer directions the nearer the fit comes to the
-    floor (none at the floor), while the last factor of a few down to it needs as many as before
-    (the 2e4-DOF plates stalled at 1.6e-6 ... 3.4e-6 of the start with 40-80 directions needed and
-    20-40 paid for); residuals below the floor are worth what noise at the floor's level would be."""
+    floor (none at the floor), while the last factor of a few down to it may need as many
+    directions as the factors before it; residuals below the floor are worth what noise at the
+    floor's level would be (``docs/notes/floor.md``)."""
     if rule.whitened:
         return bic(rss, rule.n, k, rule.sigma2)
     n, F = rule.n, max(rule.floor ** 2 * rule.cost0, 1e-300)
