@@ -757,7 +757,12 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
         if ratio >= 0.25:
             if ratio >= 0.75:
                 radius[0] = min(TRUST, 2.0 * radius[0])
+            counters.pop("finish_shortfall", None)
+            counters.pop("finish_step", None)
             return xn, pt
+        # how far the model's misfit stayed above the linear prediction (the stall's words)
+        counters["finish_shortfall"] = float(pt.cost / max(pred, 1e-300))
+        counters["finish_step"] = float(np.abs(dv).max())
         radius[0] = 0.25 * min(radius[0], float(np.abs(dv).max()))
     return "no decrease"
 
