@@ -734,8 +734,9 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
     step", "no decrease", "budget"). ``radius`` (a one-element list, kept between steps) bounds
     max |dv|: a quarter of the tried step when the decrease falls short of a quarter of the
     prediction (the BIC then picks the rank that pays within it), doubled (up to :data:`TRUST`)
-    when the prediction held. A trial that falls short first gets second-order corrections
-    (:func:`_second_order`)."""
+    when the prediction held. A trial that falls short first gets a second-order correction
+    (:func:`_second_order`); the last shortfall is kept in ``counters`` (``finish_shortfall``: the
+    trial's misfit over its prediction, ``finish_step``: its largest change) for the stop's words."""
     W, s, Zt = svd
     v = np.log1p(x[U]) * w
     for _ in range(tries):

@@ -607,6 +607,11 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int
              "no significant step": "no further singular direction pays its BIC price",
              "no decrease": "no step lowers the misfit", "max_iter": "its step limit", "budget": "the budget",
              "no region": "no region"}.get(why, why)
+    short = counters.get("finish_shortfall")
+    if short is not None and why in ("no significant step", "no decrease"):
+        words += (f" (its last trial step, largest log-change {counters['finish_step']:.2g}, left a misfit "
+                  f"{short:.3g}x its linear prediction, and shorter steps did not pay: the model is nonlinear "
+                  "at the step length the residual left needs)")
     if pt is fit.point:
         out["message"] += f"; element finish: no step ({words})"
         return
@@ -614,11 +619,6 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int
                "max_iter" if why == "max_iter" else "floor" if why in ("floor", "explained") else "no decrease",
                fit=Fit(point=pt, partition=fit.partition))
     out["message"] += f"; element finish in the regions and {rings} facet ring(s), stopped by {words}"
-    short = counters.get("finish_shortfall")
-    if short is not None and why in ("no significant step", "no decrease"):
-        out["message"] += (f" (its last trial step, largest log-change {counters['finish_step']:.2g}, left a misfit "
-                           f"{short:.3g}x its linear prediction, and shorter steps did not pay: the model is "
-                           "nonlinear at the step length the residual left needs)")
 
 
 def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
