@@ -21,9 +21,8 @@ def _mesh():
 @pytest.mark.parametrize("above", [2.6, 5.0, 20.0])
 def test_the_finish_reaches_the_floor_from_a_few_times_above_it(seed, above):
     """Exact linearization, a 20-element region at -40 % whose true field departs from it by 1 % per
-    element, the start ``above`` times the floor's misfit: one step reaches the floor. (With the
-    prediction clamped at the floor and the variance estimated from the residual alone, 9 of these 18
-    stopped at 1.0-1.8 times the floor: "no significant step".)"""
+    element, the start ``above`` times the floor's misfit: one step reaches the floor (a rank
+    criterion whose gain saturates at the floor stops just above it, "no significant step")."""
     cells, cen = _mesh()
     n = cells.shape[0]
     rng = np.random.default_rng(seed)
