@@ -33,7 +33,10 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
 * finally (:func:`polish_elements`, the fallback), when the data are still unexplained, one parameter per element
   inside the regions and one facet ring around them, the regions' values the prior: truncated-SVD
   steps in the log-stiffness whose rank the BIC chooses (each singular direction one parameter,
-  so noise is not fitted element by element), within a trust region, checked on the model.
+  so noise is not fitted element by element; without standard deviations the noise variance is
+  estimated from the residual but not below the floor's, :func:`_rank_criterion`), within a trust
+  region, checked on the model; a trial that falls short of its prediction is corrected to second
+  order once (:func:`_second_order`) before the trust region shrinks.
 
 Each pass costs one Jacobian (one factorization per mode) or one eigen-solution; the moves are
 dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian.
@@ -634,13 +637,33 @@ def _tsvd_step(W, s, Zt, r, u, lo_u, hi_u, rule, k_paid, radius=TRUST):
         over = np.where(D < 0, (lo_u - u)[:, None] / D, np.where(D > 0, (hi_u - u)[:, None] / D, np.inf))
     t = np.minimum(1.0, np.minimum(radius / np.maximum(np.max(np.abs(D), axis=0), 1e-300),
                                    0.95 * np.min(np.where(over > 0, over, 0.0), axis=0)))
-    pred = cost - (2.0 * t - t ** 2) * np.cumsum(c ** 2)
-    pred = np.maximum(pred, rule.floor ** 2 * rule.cost0)
-    crit = bic(pred, rule.n, k_paid + np.arange(1, m + 1), rule.sigma2)
+    pred = np.maximum(cost - (2.0 * t - t ** 2) * np.cumsum(c ** 2), 0.0)
+    crit = _rank_criterion(pred, rule, k_paid + np.arange(1, m + 1))
     k = int(np.argmin(crit))
-    if not crit[k] < bic(cost, rule.n, k_paid, rule.sigma2) or t[k] <= 0:
+    if not crit[k] < _rank_criterion(cost, rule, k_paid) or t[k] <= 0:
         return None
     return t[k] * D[:, k], float(pred[k]), k + 1
+
+
+def _rank_criterion(rss, rule, k):
+    """The BIC of the element finish's rank choice. Known variance (whitened): chi2 + k ln N.
+    Unknown: ``-2 ln L`` with the noise variance estimated from the residual but not below the
+    floor's, ``sigma^2 = max(RSS, F) / N`` with ``F = floor^2 RSS_0``, plus ``k ln N``: above the
+    floor ``N ln(RSS / N) + N``, below it ``N ln(F / N) + N RSS / F`` (continuous at F).
+
+    Why not the estimated variance alone with the prediction clamped at the floor: then a step's
+    gain is at most ``N ln(RSS / F)``, which buys fewer directions the nearer the fit comes to the
+    floor (none at the floor), while the last factor of a few down to it may need as many
+    directions as the factors before it; residuals below the floor are worth what noise at the
+    floor's level would be (``docs/notes/floor.md``)."""
+    if rule.whitened:
+        return bic(rss, rule.n, k, rule.sigma2)
+    n, F = rule.n, max(rule.floor ** 2 * rule.cost0, 1e-300)
+    rss = np.asarray(rss, dtype=float)
+    with np.errstate(divide="ignore"):
+        above = n * np.log(np.maximum(rss, F) / n) + n
+    below = n * np.log(F / n) + n * rss / F
+    return np.where(rss >= F, above, below) + np.asarray(k, dtype=float) * np.log(max(n, 2))
 
 
 def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
@@ -711,7 +734,9 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
     step", "no decrease", "budget"). ``radius`` (a one-element list, kept between steps) bounds
     max |dv|: a quarter of the tried step when the decrease falls short of a quarter of the
     prediction (the BIC then picks the rank that pays within it), doubled (up to :data:`TRUST`)
-    when the prediction held."""
+    when the prediction held. A trial that falls short first gets a second-order correction
+    (:func:`_second_order`); the last shortfall is kept in ``counters`` (``finish_shortfall``: the
+    trial's misfit over its prediction, ``finish_step``: its largest change) for the stop's words."""
     W, s, Zt = svd
     v = np.log1p(x[U]) * w
     for _ in range(tries):
@@ -720,18 +745,52 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
             return "no significant step"
         if not budget.allows(eigensolutions=1):
             return "budget"
-        dv, pred, _k = step
+        dv, pred, k = step
         xn = x.copy()
         xn[U] = np.expm1((v + dv) / w)
         pt = prob.at(xn, near=point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
         ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
+        if ratio < 0.25:
+            xn, pt = _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget,
+                                   point.cost - 0.25 * (point.cost - pred))
+            ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
         if ratio >= 0.25:
             if ratio >= 0.75:
                 radius[0] = min(TRUST, 2.0 * radius[0])
+            counters.pop("finish_shortfall", None)
+            counters.pop("finish_step", None)
             return xn, pt
+        # how far the model's misfit stayed above the linear prediction (the stall's words)
+        counters["finish_shortfall"] = float(pt.cost / max(pred, 1e-300))
+        counters["finish_step"] = float(np.abs(dv).max())
         radius[0] = 0.25 * min(radius[0], float(np.abs(dv).max()))
     return "no decrease"
+
+
+def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget, enough):
+    """The trial ``(xn, pt)`` of step ``dv`` (rank ``k``) corrected to second order, when it is above
+    ``enough``: the departure of the model's residual from the linear prediction,
+    ``e = r(v + dv) - (r + J dv)`` (the curvature along the step, measured by the trial itself), is
+    removed within the step's ``k`` singular directions, ``dv - J_k^+ e``, checked on the model (one
+    eigen-solution). Returns the better of the two (x, point).
+
+    Why: near the floor the residual left lies in directions the data see weakly, and a step along
+    them is long enough that its second-order error exceeds the residual; shortening the step gains
+    little per eigen-solution, the corrected step keeps its length (the second-order correction of
+    constrained optimization). One correction: a second, from a corrected trial that still fell
+    short, did not lower the misfit on the measured cases (``docs/notes/floor.md``)."""
+    if not pt.cost > enough or not budget.allows(eigensolutions=1):
+        return xn, pt
+    W, s, Zt = svd
+    e = pt.r - point.r - W @ (s * (Zt @ dv))
+    dc = np.clip(v + dv - Zt[:k].T @ ((W[:, :k].T @ e) / s[:k]), box[0], box[1]) - v
+    xc = x.copy()
+    xc[U] = np.expm1((v + dc) / w)
+    pc = prob.at(xc, near=point)
+    counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+    counters["second_order"] = counters.get("second_order", 0) + 1
+    return (xc, pc) if pc.cost < pt.cost else (xn, pt)
 
 
 # ------------------------------------------------------------------ relax and round
