@@ -26,7 +26,12 @@ Jacobians (the previous behaviour), default: the library's choice (``linalg.eige
 tet solids reuse, plates do not).
 
 Run: ``PYTHONPATH=.:examples python benchmarks/bench_scale.py plate:100000 [plate:1000000 solid:200000]
-[--eigen block|arpack] [--adjoints direct|deflated] [--no-report]``.
+[--eigen block|arpack] [--adjoints direct|deflated] [--no-report] [--stages]``.
+
+``--stages`` also times the stages of the regions search (first regions and boundary moves,
+relaxation, continued moves, element finish) and inside each the eigen-solutions, Jacobians,
+factorizations, ARPACK runs and matrix assemblies, and prints every checked batch of boundary
+moves (misfit before / after, seconds) to stderr.
 """
 from __future__ import annotations
 
@@ -50,6 +55,7 @@ from skfem_update import objective
 T = defaultdict(float)          # seconds by key
 N = defaultdict(int)            # calls by key
 _where = []                     # "modes" / "jacobian" while inside one
+_stage = []                     # the search stage while inside one (``--stages``)
 
 
 def _timed(key):
@@ -65,11 +71,53 @@ def _timed(key):
                 dt = time.perf_counter() - t0
                 T[key] += dt
                 N[key] += 1
+                if _stage and key not in STAGES:
+                    T[_stage[-1] + " / " + key] += dt
+                    N[_stage[-1] + " / " + key] += 1
                 if key == "factorization":
                     T["factorization in " + outer] += dt
                     N["factorization in " + outer] += 1
         return wrapper
     return deco
+
+
+#: the stages of the regions search timed by ``--stages`` (module, function, label)
+STAGES = {"search": ("regions", "_refined_search"), "continued moves": ("regions", "_more_moves"),
+          "relaxation": ("refine", "relax_and_round"), "finish": ("regions", "_finish")}
+
+
+def _staged(key, fn):
+    timed = _timed(key)(fn)
+
+    def wrapper(*a, **k):
+        _stage.append(key)
+        try:
+            return timed(*a, **k)
+        finally:
+            _stage.pop()
+    return wrapper
+
+
+def instrument_stages():
+    """Seconds and calls per stage of the regions search, and inside each stage per timed kind
+    (eigen-solutions, Jacobians, factorizations, ARPACK, assembly of the trial models)."""
+    from skfem_update.methods import refine, regions
+
+    mods = {"regions": regions, "refine": refine}
+    for key, (mod, name) in STAGES.items():
+        setattr(mods[mod], name, _staged(key, getattr(mods[mod], name)))
+    parametric._arpack = _timed("arpack")(parametric._arpack)
+    try_moves = refine._try_moves
+
+    def traced(prob, fit, *a, **k):
+        t0, c0 = time.perf_counter(), fit.point.cost
+        got = try_moves(prob, fit, *a, **k)
+        print(f"    [{_stage[-1] if _stage else '-'}] moves tried: cost {c0:.3e} -> "
+              f"{'refused' if got is None else f'{got[0].point.cost:.3e} ({got[1]} moves)'}, "
+              f"{time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+        return got
+    refine._try_moves = traced
+    parametric.ParametricModel._assemble = _timed("assembly")(parametric.ParametricModel._assemble)
 
 
 def instrument():
@@ -147,6 +195,11 @@ def run(kind: str, ndofs: int, report: bool) -> dict:
     res = su.update(model, data, ["E"])
     out["update"] = (time.perf_counter() - t0, _peak_gb())
     _say("update", out["update"])
+    # one eigen-solution in the same process, of a separate family (nothing kept), as the unit of
+    # the update's time: the ratio survives the machine's load
+    t0 = time.perf_counter()
+    dataclasses.replace(model).with_parameters(E=model.parameters["E"]).modes(12)
+    out["one_eigen"] = time.perf_counter() - t0
     out["split"] = {k: T[k] - before.get(k, 0.0) for k in T}
     out["calls"] = dict(N)
     s = res.summary()
@@ -174,10 +227,15 @@ def _print(r: dict) -> None:
     phases = [("build", r["build"]), ("data", r["data"]), ("update", r["update"])] + \
         ([("report", r["report"])] if "report" in r else [])
     print("  wall / peak RSS: " + "; ".join(f"{k} {t:.1f} s / {g:.2f} GB" for k, (t, g) in phases))
+    print(f"  one eigen-solution (12 modes, a separate family) {r['one_eigen']:.1f} s: update = "
+          f"{r['update'][0] / r['one_eigen']:.1f} eigen-solutions")
     print(f"  update split: eigen-solutions {sp.get('modes', 0):.1f} s ({r['calls'].get('modes', 0)} calls, "
           f"of which factorizations {sp.get('factorization in modes', 0):.1f} s), Jacobians "
           f"{sp.get('jacobian', 0):.1f} s (of which factorizations {sp.get('factorization in jacobian', 0):.1f} s), "
           f"other factorizations {sp.get('factorization in other', 0):.1f} s")
+    staged = sorted(k for k in sp if " / " in k or k in STAGES or k in ("arpack", "assembly"))
+    if staged:
+        print("  stages: " + "; ".join(f"{k} {sp[k]:.1f} s ({r['calls'].get(k, 0)})" for k in staged))
     print(f"  eigen-solver counts {r['eigen_counts']}; cost {json.dumps(r['cost'])}; load {r['load_before']} -> "
           f"{r['load_after']}", flush=True)
 
@@ -188,12 +246,15 @@ def main(argv=None):
     ap.add_argument("--eigen", choices=["block", "arpack", "default"], default="default")
     ap.add_argument("--adjoints", choices=["auto", "direct", "deflated"], default="auto")
     ap.add_argument("--no-report", action="store_true")
+    ap.add_argument("--stages", action="store_true", help="time the stages of the regions search")
     a = ap.parse_args(argv)
     if a.eigen == "block":
         eigen.BLOCK_MIN_DOFS = 0
     elif a.eigen == "arpack":
         eigen.BLOCK_MIN_DOFS = eigen.REUSE_MIN_DOFS = sys.maxsize
     instrument()
+    if a.stages:
+        instrument_stages()
     if a.adjoints != "auto":
         init = sensitivity.ModalLinearization.__init__
 

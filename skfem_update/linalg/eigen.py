@@ -35,6 +35,15 @@ defaults: the point solved last) makes none. With :data:`REUSE_BLOCK` a Jacobian
 one hands it to the state (:meth:`EigenState.adopt`), where it preconditions the next trial
 points' eigen-solutions.
 
+Where :func:`pencil_route` says no (2D meshes: a factorization costs a few solves), the family
+still keeps PARDISO's ordering and symbolic analysis of the pencil (:func:`analysis_route`;
+``lowest_modes(keep=False)``): each solution renews the numeric factor only (phase 22: about half
+of a factorization on a plate) and frees it after ARPACK (:meth:`Factorization.release_numeric`),
+so no factor is held between solutions and nothing is lent to the Jacobians. That factorization
+is made on one MKL thread, as ARPACK's single right-hand sides are solved (on MKL's threads they
+cost several times more on a shared machine): a PARDISO numeric refactorization after solves on
+fewer threads than the factorization's crashes MKL 2025 (measured).
+
 The state is shared by the models of one family (``ParametricModel.with_parameters`` carries it)
 and is not pickled (a factorization is process-local).
 """
@@ -53,8 +62,8 @@ if TYPE_CHECKING:
     from .factor import Factorization
 
 __all__ = ["BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "REUSE_BLOCK", "REUSE_ITERATIONS", "REUSE_MIN_DOFS", "TOLERANCE",
-           "EigenNotConverged", "EigenState", "block_davidson", "block_route", "guard", "lowest_modes", "pencil_route",
-           "reuse_pays"]
+           "EigenNotConverged", "EigenState", "analysis_route", "block_davidson", "block_route", "guard",
+           "lowest_modes", "pencil_route", "reuse_pays"]
 
 #: models with at least this many free DOF always solve their lowest modes through
 #: :func:`lowest_modes` (set it to 0 to force the block route everywhere); below it the route is
@@ -116,6 +125,16 @@ def pencil_route(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, shift
         return block_route(n, pencil_cost(K, M, shift), k)
     except SingularMatrix:
         return False
+
+
+def analysis_route(n: int, shift: float) -> bool:
+    """Whether a family of models of ``n`` free DOF whose factorization is not kept
+    (:func:`pencil_route` false) keeps PARDISO's analysis of ``K - shift M`` between its
+    eigen-solutions (``lowest_modes(keep=False)``): a Cholesky (``shift`` < 0) by PARDISO, from
+    :data:`REUSE_MIN_DOFS` DOF up (below, a factorization costs milliseconds)."""
+    from .factor import resolve_solver
+
+    return n >= REUSE_MIN_DOFS and shift < 0 and resolve_solver("auto", n) == "pardiso"
 
 
 def reuse_pays(n: int, k: int, nnz_factor: int, mflop: float) -> bool:
@@ -382,7 +401,8 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
                  pencil: Callable[[], sp.spmatrix | sp.sparray],
                  new_factor: Callable[[sp.spmatrix | sp.sparray], Factorization],
                  arpack: Callable[[Factorization, int], tuple[np.ndarray, np.ndarray]],
-                 start: np.ndarray | None = None, block: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                 start: np.ndarray | None = None, block: bool = True,
+                 keep: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` lowest eigenpairs (lam, V) of (K, M), reusing and updating ``state``.
 
     ``pencil()`` returns ``K - shift M`` (on the model's fixed pattern), ``new_factor(A)`` a
@@ -391,15 +411,20 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
     point's modes; default the state's last modes. Order: (1) block Davidson preconditioned by the
     kept factorization (another point's), (2) the same with the factorization renewed here, (3)
     ARPACK on it. ``block=False``: (3) only (the factorization is still kept, for the Jacobian at
-    this point: :meth:`EigenState.factor_for`). The state keeps the factorization and the new modes."""
-    from .threads import single_thread_blas
+    this point: :meth:`EigenState.factor_for`). The state keeps the factorization and the new modes.
+    ``keep=False`` (implies ``block=False``): the factorization on one MKL thread, ARPACK on ``k``
+    pairs, then the numeric factor is freed and only its analysis kept for the next solution's
+    refactorization; no modes are kept. ``arpack`` solves on one MKL thread (see the module doc)."""
+    import contextlib
+
+    from .threads import single_thread_blas, single_thread_mkl
 
     n = K.shape[0]
     # the Rayleigh-Ritz and orthogonalization kernels are tall-skinny products: OpenBLAS's threads
     # spin on them (several times slower on a shared machine); PARDISO keeps its own threads
     with state.lock, single_thread_blas():
         state.active = True
-        X0 = _start_block(state, k, start, n) if block else None
+        X0 = _start_block(state, k, start, n) if block and keep else None
         if X0 is not None and state.factor is not None and state.shift == shift:
             try:
                 lam, V, _, nrhs = block_davidson(K, M, k, X0, state.factor.solve, shift, REUSE_ITERATIONS,
@@ -411,7 +436,8 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
                 if part is not None:
                     X0 = np.hstack([part[1], X0[:, k:]])
         t0 = time.perf_counter()
-        F = _factor(state, pencil(), new_factor)
+        with contextlib.nullcontext() if keep else single_thread_mkl():
+            F = _factor(state, pencil(), new_factor)
         state.shift = shift
         state.mark(K, M)
         t1 = time.perf_counter()
@@ -426,14 +452,20 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
             except (EigenNotConverged, np.linalg.LinAlgError):
                 pass
         t2 = time.perf_counter()
-        lam, V = arpack(F, max(k, min(k + guard(k), n - 2)))
+        try:
+            lam, V = arpack(F, max(k, min(k + guard(k), n - 2)) if keep else k)
+        finally:
+            if not keep:                  # the analysis only: no factor held between solutions
+                F.release_numeric()
+                state.factor_of = None
         state.seconds["arpack"] = time.perf_counter() - t2
         # ARPACK's single right-hand sides run on one MKL thread (MKL_Set_Num_Threads_Local); a
-        # PARDISO numeric refactorization (phase 22) after such solves crashes (MKL 2025, measured),
-        # so this factorization is later replaced by a fresh one, not refactored
-        state.refactorable = False
+        # PARDISO numeric refactorization (phase 22) after such solves crashes (MKL 2025, measured)
+        # unless the factorization was made on one thread too (keep=False): otherwise this
+        # factorization is later replaced by a fresh one, not refactored
+        state.refactorable = not keep
         state.count("arpack")
-        return _keep(state, lam, V, 0, k)
+        return _keep(state, lam, V, 0, k) if keep else (lam, V)
 
 
 def _keep(state: EigenState, lam, V, nrhs: int, k: int):

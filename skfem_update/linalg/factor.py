@@ -177,6 +177,7 @@ class Factorization:
         self.shape = A.shape
         self.route = route
         self.n_solves = 0
+        self.released = False
         if route == "pardiso":
             self._factor_pardiso(A if upper else upper_with_diagonal(sp.csc_matrix(A)), spd, refine)
         else:
@@ -223,6 +224,7 @@ class Factorization:
             import pypardiso
 
             U = A if upper else upper_with_diagonal(sp.csc_matrix(A))
+            self.released = False
             if np.array_equal(U.indptr, self._U.indptr) and np.array_equal(U.indices, self._U.indices):
                 self._U = U
                 try:
@@ -237,10 +239,26 @@ class Factorization:
             self._factor_pardiso(U, spd, refine)
             return False
         self.free()
+        self.released = False
         self._factor_splu(_full_from_upper(A) if upper else A)
         return False
 
+    def release_numeric(self) -> None:
+        """Free the numeric factor and keep what :meth:`refactor` reuses: with PARDISO the ordering and
+        symbolic analysis (phase 0 frees the factor only), about half of a factorization of a 2D
+        mesh's matrix; SuperLU keeps nothing (as :meth:`free`). No :meth:`solve` until the next
+        :meth:`refactor`. A handle that is refactored must have solved on the MKL threads it was
+        factorized on: a numeric refactorization after solves on fewer threads
+        (``threads.single_thread_mkl``) crashes MKL 2025."""
+        if self.route == "pardiso" and getattr(self, "_solver", None) is not None:
+            _pardiso_phase(self._solver, 0, self._U, self._ia, self._ja, np.zeros((self.shape[0], 1), order="F"))
+        else:
+            self.free()
+        self.released = True
+
     def solve(self, rhs: ArrayLike) -> np.ndarray:
+        if self.released:
+            raise RuntimeError("the numeric factor was released (release_numeric): refactor first")
         rhs = np.asarray(rhs, dtype=float)
         self.n_solves += 1 if rhs.ndim == 1 else rhs.shape[1]
         if self.route == "pardiso":

@@ -141,14 +141,15 @@ def _arpack(K, M, k: int, shift: float, F, v0=None):
                                 partial=(e.eigenvalues, e.eigenvectors)) from e
 
 
-def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None, state=None, start=None):
+def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None, state=None, start=None, keep: bool = True):
     """The ``k`` eigenpairs of (K, M) nearest ``shift`` by shift-invert.
 
     Without ``state``: ARPACK on a factorization of ``K - shift M`` made and freed here. With an
     :class:`~skfem_update.linalg.eigen.EigenState` (the lowest modes of a model of an updating
     family): :func:`skfem_update.linalg.eigen.lowest_modes`, which reuses the state's kept
     factorization and last modes (block Davidson) and falls back to ARPACK (``v0``) on a
-    factorization renewed at this point."""
+    factorization renewed at this point; ``keep=False``: ARPACK on the state's analysis renewed
+    here, the factor freed after (the state keeps only the analysis)."""
     if state is None:
         F = _shift_invert_factor(K, M, shift)
         try:
@@ -163,7 +164,7 @@ def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None, state=None, start=N
     return lowest_modes(K, M, k, shift, state, pencil=lambda: combine(K, M, 1.0, -shift),
                         new_factor=lambda A: _pencil_factor(A, shift),
                         arpack=lambda F, kk: _arpack(K, M, kk, shift, F, v0), start=start,
-                        block=REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS)
+                        block=keep and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS), keep=keep)
 
 
 def _check_symmetric(X, what: str, rtol: float = 1e-10):
@@ -1125,7 +1126,9 @@ class ParametricModel:
         keeps the factorization (the Jacobian at this point uses it) and, with
         ``linalg.eigen.REUSE_BLOCK`` or from ``BLOCK_MIN_DOFS``, starts from ``start`` (a block of
         nearby modes, ndofs x j) or the family's last modes, preconditioned by the kept
-        factorization (block Davidson), ARPACK when that does not converge.
+        factorization (block Davidson), ARPACK when that does not converge. Elsewhere (2D meshes),
+        from ``linalg.eigen.analysis_route`` on, the family keeps PARDISO's analysis of the pencil
+        and renews only the numeric factor per solution.
 
         Returns
         -------
@@ -1177,17 +1180,22 @@ class ParametricModel:
                 lam, V = sla.eigh(Kd, Md, subset_by_index=(0, k - 1))
         else:
             v0 = None if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float)
-            from ..linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK, pencil_route
+            from ..linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK, analysis_route, pencil_route
 
-            state = None
+            state, keep = None, True
             if sigma is None and pencil_route(K, M, shift, k):   # the lowest modes: the family's solver state
                 state = self.eigen_state()
                 # the block iteration reuses a factorization at the family's shift; without it each
                 # model keeps its own shift (the operator ARPACK sees is the one without a state)
                 if (REUSE_BLOCK or n >= BLOCK_MIN_DOFS) and state.shift < 0 and 0.1 < shift / state.shift < 10:
                     shift = state.shift
+            elif sigma is None and analysis_route(n, shift):
+                # the family keeps PARDISO's analysis of the pencil only; a solution running in
+                # another thread holds it: this one makes its own factorization
+                state, keep = self.eigen_state(), False
+                state = None if state.lock.locked() else state
             lam, V = _shift_invert_eigsh(K, M, k, shift, v0, state=state,
-                                         start=None if start is None or np.ndim(start) != 2 else start)
+                                         start=None if start is None or np.ndim(start) != 2 else start, keep=keep)
         neg = np.flatnonzero(lam < -1e-8 * max(scale, float(np.max(np.abs(lam)))))
         if neg.size:
             raise ValueError(f"the stiffness is not positive semi-definite: eigenvalue {float(lam[neg[0]]):.4g} < 0 "
