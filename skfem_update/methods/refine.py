@@ -568,14 +568,9 @@ class Budget:
 
 def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
                      counters: dict, max_iter: int = 12, log: Callable[[Fit, int], None] | None = None,
-                     max_moves: int | None = None, budget: Budget | None = None,
-                     chord_tries: int = 3) -> tuple[Fit, str]:
+                     max_moves: int | None = None, budget: Budget | None = None) -> tuple[Fit, str]:
     """Move region boundaries element by element from ``fit`` until the misfit reaches its floor,
     no move pays ``rule``, ``max_iter`` passes, or the ``budget`` is spent (see module doc).
-
-    ``chord_tries``: batch sizes (all, half, a quarter, ...) checked on the model when the pass
-    runs on a chord Jacobian (an earlier point's) before a fresh Jacobian is taken; on a Jacobian
-    at the point three are tried (the fresh linearization's last word before the search stops).
 
     ``prob``: an objective with ``at(x, near)`` and ``jacobian_at(point, cols)`` over one parameter
     per element; ``lo``, ``hi``: element bounds. Returns (Fit, reason) with reason one of
@@ -603,8 +598,7 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
         grouped = not seq
         if grouped:
             seq = _group_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves, adj)
-        got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget,
-                         tries=3 if fit.fresh else chord_tries)
+        got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget)
         lin = None             # a refused chord's Jacobian is freed before the next one is taken
         if got is not None:
             new, t = got

@@ -557,13 +557,6 @@ MORE_MOVE_PASSES = 24
 MORE_MOVE_ROUND = 3
 MORE_MOVE_GAIN = 0.1
 
-#: batch sizes a continued pass on a chord Jacobian checks on the model before a fresh Jacobian is
-#: taken (``refine_partition(chord_tries=)``): a refused chord batch says the earlier point's
-#: linearization no longer holds, and its halved batches rest on the same linearization (on the
-#: 1e5-DOF plate none of the three refused chord batches was accepted halved: each cost two more
-#: eigen-solutions, then the Jacobian anyway)
-MORE_MOVE_CHORD_TRIES = 1
-
 
 def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
     """The boundary moves continued on the relaxation's budget, written into ``out``.
@@ -584,8 +577,7 @@ def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
     for _ in range(0, MORE_MOVE_PASSES, MORE_MOVE_ROUND):
         c0 = fit.point.cost
         fit, why = refine_partition(prob, fit, lo, hi, rule, adj, counters, MORE_MOVE_ROUND, budget=half,
-                                    log=lambda f, t: log(f.partition.x, f.point.cost, [f"{t} elements moved"]),
-                                    chord_tries=MORE_MOVE_CHORD_TRIES)
+                                    log=lambda f, t: log(f.partition.x, f.point.cost, [f"{t} elements moved"]))
         if why != "max_iter":
             break
         if fit.point.cost > (1.0 - MORE_MOVE_GAIN) * c0:
