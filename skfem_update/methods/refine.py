@@ -725,8 +725,13 @@ def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
 
 
 def _scaled_svd(J, x, w):
-    """SVD of the columns d r / d v of ``v = w ln(1 + x)`` (``J``: d r / d x)."""
-    return np.linalg.svd(J * ((1.0 + x) / w)[None, :], full_matrices=False)
+    """SVD of the columns d r / d v of ``v = w ln(1 + x)`` (``J``: d r / d x), on one BLAS thread: a
+    few hundred rows gain nothing from threads, and threads beside the solver's oversubscribe the
+    cores (a 234 x 1,500 SVD: 0.06 s on one thread, 0.2-0.8 s on the default two at load 1, 25 s at load 17)."""
+    from ..linalg.threads import single_thread_blas
+
+    with single_thread_blas():
+        return np.linalg.svd(J * ((1.0 + x) / w)[None, :], full_matrices=False)
 
 
 def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries: int = 3):
