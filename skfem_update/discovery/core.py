@@ -511,8 +511,75 @@ def _final_check(cx, st):
                 st.note += f"; strengths polished on the model itself ({k} eigen-solutions)"
         except ERRORS:
             pass
+    if not cx.point.dense and not _done(cx, float(ev["chi2"])) and not cx.out_of_time():
+        try:
+            got = _finish_region(cx, st, float(ev["chi2"]))
+        except ERRORS:
+            got = None
+        if got is not None:
+            n_exact += got
+            point, ev = st.current(cx)
     st.chi1 = float(ev["chi2"])
     return point, ev, n_exact
+
+
+def _done(cx, chi):
+    """The fit is what the data determine: chi2 at its critical value (standard deviations), the
+    noise-free floor without them."""
+    return chi <= cx.crit if cx.has_std else _at_floor(cx, chi)
+
+
+def _finish_region(cx, st, chi):
+    """The element-level finish of the first regional effect on the built model
+    (:func:`.finish.finish_region`); kept when it lowers the misfit, the region then renamed to the
+    finished field's support (:func:`.finish.named_support`) at its mean change, the field kept in
+    the model. Returns the eigen-solutions spent, or None when it does not apply."""
+    from .finish import finish_region, named_support
+    i = next((k for k, key in enumerate(st.keys) if key[0].startswith("regional") and key[3]), None)
+    if i is None:
+        return None
+    kind, _, sfx, els = st.keys[i]
+    vals = list(st.values)
+    vals[i] = 0.0
+    base, _ = compose(cx.model, st.keys, vals)
+    got = finish_region(cx, base, kind, els, float(st.values[i]))
+    if got is None:
+        return None
+    n = int(got["eigensolutions"])
+    if not got["steps"]:
+        st.chosen[0]["finish"] = _finish_text(got, chi, None)
+        return n
+    p, ev = point_at(cx, got["model"])
+    n += 1
+    if not float(ev["chi2"]) < chi:
+        p.free_factorization()
+        st.chosen[0]["finish"] = _finish_text(got, chi, float(ev["chi2"]))
+        return n
+    support = named_support(got["model"], got["x"], got["band"], float(st.values[i]))
+    if support.size:
+        from .geometry import element_sizes
+        sz = element_sizes(cx.model)[support]
+        st.keys[i] = (kind, tuple(int(e) for e in support), sfx, tuple(int(e) for e in support))
+        st.values[i] = float(np.expm1(np.sum(sz * np.log1p(got["x"][support])) / sz.sum()))
+    st.cur = got["model"]
+    if st._point is not None:
+        st._point[1].free_factorization()
+    st._point = (st.cur, p, ev)
+    st.note += "; " + _finish_text(got, chi, float(ev["chi2"]))
+    st.chosen[0]["finish"] = _finish_text(got, chi, float(ev["chi2"]))
+    return n
+
+
+def _finish_text(got, chi, chi_after):
+    """The element finish in words (for the message and the status reason)."""
+    why = {"finished": "until the fit was finished", "no decrease": "until no damped step lowered the misfit",
+           "max_steps": "to its step cap", "time": "until max_seconds"}[got["reason"]]
+    head = (f"the region was finished element by element on the built model ({got['band'].size} elements: the "
+            f"region and its facet rings; {got['steps']} Levenberg-Marquardt step(s), {got['jacobians']} Jacobian(s)) "
+            + why)
+    if chi_after is None:
+        return head + ": no step lowered the misfit"
+    return head + f": chi2 {chi:.3g} -> {chi_after:.3g}" + ("" if chi_after < chi else " (not kept)")
 
 
 def _polish(cx, st, ev, n_steps=3):

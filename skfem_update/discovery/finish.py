@@ -1,0 +1,130 @@
+"""The element-level finish of a named region on the built model.
+
+Discovery names a regional effect as one strength over a set of elements, fitted on reduced
+families at the analytical base point. A ball or a refined patch of tets is not the truth's set of
+tets, so that fit stops well above what noise-free data determine (the residual at 1e-6 of the
+start) or, with standard deviations, possibly above the critical chi2. The finish frees the
+parameter of every element of the named region and of ``rings`` facet rings around it (the band
+in which the truth's boundary lies when the region overlaps it) and fits them on the *built*
+model: Levenberg-Marquardt steps in the log-parameter ``u = ln(1 + x)``, the minimum-norm
+correction from the current point (the region at its fitted strength is the prior: elements the
+data do not see stay where the region put them), exact Jacobians of the modal-property residual
+(:class:`skfem_update.objective.ModalPropertyResidual`: Fox eigenvalue and Nelson-adjoint
+sensor-shape derivatives, one factorization per mode), every step checked by an eigen-solution.
+
+It stops at the noise-free floor of the discovery's misfit (:func:`.verdict._at_floor`), at chi2 <= its critical
+value when the data carry standard deviations (the discrepancy principle: a band of free elements
+would otherwise fit the noise), when no damped step lowers the misfit, or at the step cap. The
+region named after it is the band's elements whose log-change passes half of the region's, its
+largest connected component; the model keeps the whole field.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from ..model.parametric import ParametricModel
+    from .context import Context
+
+__all__ = ["finish_region", "named_support"]
+
+#: facet rings around the named region freed by the finish: the truth's boundary must lie inside the
+#: band for the data to be fitted exactly. On the 3,024-DOF block (patch IoU 0.75) two rings left the
+#: fit at chi2 2e-8 after 24 steps, three reached the floor (3e-10) in 19 (docs/notes/discover8.md)
+RINGS = 3
+
+
+def finish_region(cx: Context, base: ParametricModel, kind: str, elements, value: float,
+                  max_steps: int = 30, rings: int = RINGS) -> dict | None:
+    """Fit the parameter of every element of ``elements`` and ``rings`` facet rings on ``base`` (the
+    model with every other effect, without this one) to the data, from the region at ``value``.
+
+    Returns None when the finish does not apply (no mesh, a parameter that is not per element);
+    else dict(model, x (per element), chi2_start, chi2 (the discovery's misfit of the model), steps,
+    jacobians, eigensolutions, reason, band (element indices freed)). ``reason``: "finished",
+    "no decrease", "max_steps", "time"."""
+    from ..methods.refine import MeshAdjacency
+    from ..objective import ModalPropertyResidual
+    from ..parameters import ParameterSpace
+    from ..weights import noise_weights
+    from .geometry import element_sizes
+
+    par, mass = ("E", False) if kind == "regional_stiffness_change" else ("rho", True)
+    if base.cells is None or par not in base.groups[0].params:
+        return None
+    data = cx.data
+    ps = ParameterSpace(base, [par])
+    prob = ModalPropertyResidual(ps, data, data.resolve(base), mass, *noise_weights(data, cx.ftol, cx.stol))
+    adj = MeshAdjacency(base.cells, base.points.shape[0], base.cell_type)
+    mask = np.zeros(ps.size, dtype=bool)
+    mask[np.asarray(elements, dtype=np.int64)] = True
+    band = np.flatnonzero(adj.grow_facets(mask, rings))
+    sz = element_sizes(base)[band]
+    w = np.sqrt(sz / sz.mean())                     # (the same answer on a finer mesh)
+    x = np.zeros(ps.size)
+    x[mask] = value
+    pt = prob.at(x)
+    out = dict(band=band, steps=0, jacobians=0, chi2_start=_chi2(cx, prob, pt))
+    pt, x, chi, why = _lm(cx, prob, pt, x, band, w, out["chi2_start"], max_steps, out)
+    out.update(model=pt.model, x=x, chi2=chi, reason=why, eigensolutions=prob.n_eigensolutions)
+    return out
+
+
+def _chi2(cx, prob, pt) -> float:
+    """The discovery's misfit of the model of ``pt``, from the modes its evaluation computed."""
+    kept = prob.kept(pt.model)
+    if kept is None:
+        return float(cx.misfit.evaluate(pt.model)["chi2"])
+    _, lam, V, _ = kept
+    f = np.sqrt(np.maximum(lam, 0.0)) / (2.0 * np.pi)
+    rows = cx.misfit.rows(pt.model)
+    Vs = np.where((rows >= 0)[:, None], V[np.maximum(rows, 0)], 0.0)
+    return float(cx.misfit.evaluate_modes(f, Vs)["chi2"])
+
+
+def _lm(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, tries=5):
+    """Levenberg-Marquardt on ``v = w ln(1 + x[band])``, a Jacobian at every accepted point (chord
+    steps on the previous one failed on every step tried: the misfit left lies in directions the
+    data see weakly, where the model is far from linear): (point, x, chi2, reason)."""
+    from .verdict import _at_floor
+
+    def done(c):
+        return c <= cx.crit if cx.has_std else _at_floor(cx, c)
+    lam = 1e-6
+    for _ in range(max_steps):
+        if done(chi):
+            return pt, x, chi, "finished"
+        if cx.out_of_time():
+            return pt, x, chi, "time"
+        J = prob.jacobian_at(pt, cols=band) * ((1.0 + x[band]) / w)[None, :]
+        out["jacobians"] += 1
+        U, s, Vt = np.linalg.svd(J, full_matrices=False)
+        g = U.T @ pt.r
+        for _ in range(tries):
+            du = -Vt.T @ (s / (s ** 2 + lam * s[0] ** 2) * g) / w
+            du *= min(1.0, cap / max(float(np.abs(du).max()), 1e-300))
+            xn = x.copy()
+            xn[band] = np.maximum(np.expm1(np.log1p(x[band]) + du), -0.98)
+            pn = prob.at(xn, near=pt)
+            if pn.cost < pt.cost:
+                x, pt, lam = xn, pn, max(lam / 100.0, 1e-15)
+                chi = _chi2(cx, prob, pt)
+                out["steps"] += 1
+                break
+            lam *= 10.0
+        else:
+            return pt, x, chi, "no decrease"
+    return pt, x, chi, "finished" if done(chi) else "max_steps"
+
+
+def named_support(model: ParametricModel, x: np.ndarray, band: np.ndarray, value: float) -> np.ndarray:
+    """The elements of ``band`` whose log-change passes half of the region's (``value``), their
+    largest connected component (sorted element indices; the region named after the finish)."""
+    from .geometry import components
+    u0 = np.log1p(value)
+    u = np.log1p(x[band])
+    sel = band[u / u0 >= 0.5] if u0 != 0 else band[:0]
+    parts = components(model, sel)
+    return max(parts, key=len) if parts else sel
