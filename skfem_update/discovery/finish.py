@@ -35,6 +35,11 @@ __all__ = ["finish_region", "named_support"]
 #: fit at chi2 2e-8 after 24 steps, three reached the floor (3e-10) in 19 (docs/notes/discover8.md)
 RINGS = 3
 
+#: smallest Levenberg-Marquardt damping (relative to the largest singular value squared): smaller
+#: ones were refused on every step tried near the floor (3,024- and 6,048-DOF blocks), each refusal
+#: an eigen-solution
+LAM_MIN = 1e-14
+
 
 def finish_region(cx: Context, base: ParametricModel, kind: str, elements, value: float,
                   max_steps: int = 30, rings: int = RINGS) -> dict | None:
@@ -109,7 +114,7 @@ def _lm(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, tries=5):
             xn[band] = np.maximum(np.expm1(np.log1p(x[band]) + du), -0.98)
             pn = prob.at(xn, near=pt)
             if pn.cost < pt.cost:
-                x, pt, lam = xn, pn, max(lam / 100.0, 1e-15)
+                x, pt, lam = xn, pn, max(lam / 10.0, LAM_MIN)
                 chi = _chi2(cx, prob, pt)
                 out["steps"] += 1
                 break

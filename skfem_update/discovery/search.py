@@ -236,9 +236,16 @@ def _refine_leading_patches(cx, point, rows, fits, ln, J_el, balls, n_lead=8):
     boundaries (:func:`.regions.refine_patch`, on the scale of :func:`_evidence`), then keep refining
     the best of them, the reach recentred on the patch at every pass, until the fit is finished
     (:func:`_finished`), a pass changes nothing, or the pass cap is reached. The refined patches are
-    appended as rows; the finished one carries ``finish`` (how the refinement ended, in words)."""
+    appended as rows; the finished one carries ``finish`` (how the refinement ended, in words).
+    On a continuum (a mesh, sparse solves) only the probes run: the element-level finish on the
+    built model takes the patch from there (:func:`.finish.finish_region`)."""
     big = point.n > 20000
     n_starts0, max_passes0, probe = (2, 1, 3) if big else (4, 2, 3)
+    if not point.dense and point.model.cells is not None:
+        # a continuum: the named region is finished element by element on the built model
+        # (core._finish_region), which needs the truth's boundary within a few rings of the patch, not
+        # the patch at the truth; the probes bring it there, the further passes of reduced fits are cut
+        max_passes0 = 0
 
     def score(chi, pen):
         return _evidence(cx, dict(chi2=chi, bic=chi + pen, heldout=chi))[0]
