@@ -6,15 +6,16 @@ tets, so that fit stops well above what noise-free data determine (the residual 
 start) or, with standard deviations, possibly above the critical chi2. The finish frees the
 parameter of every element of the named region and of ``rings`` facet rings around it (the band
 in which the truth's boundary lies when the region overlaps it) and fits them on the *built*
-model: Levenberg-Marquardt steps in the log-parameter ``u = ln(1 + x)``, the minimum-norm
-correction from the current point (the region at its fitted strength is the prior: elements the
-data do not see stay where the region put them), exact Jacobians of the modal-property residual
-(:class:`skfem_update.objective.ModalPropertyResidual`: Fox eigenvalue and Nelson-adjoint
-sensor-shape derivatives, one factorization per mode), every step checked by an eigen-solution.
+model: Gauss-Newton steps (damped where the undamped one fails) in the log-parameter
+``u = ln(1 + x)``, the minimum-norm correction from the current point (the region at its fitted
+strength is the prior: elements the data do not see stay where the region put them), exact
+Jacobians of the modal-property residual (:class:`skfem_update.objective.ModalPropertyResidual`:
+Fox eigenvalue and Nelson-adjoint sensor-shape derivatives, one factorization per mode), every
+step checked by an eigen-solution.
 
-It stops at the noise-free floor of the discovery's misfit (:func:`.verdict._at_floor`), at chi2 <= its critical
-value when the data carry standard deviations (the discrepancy principle: a band of free elements
-would otherwise fit the noise), when no damped step lowers the misfit, or at the step cap. The
+It stops at the noise-free floor of the discovery's misfit (:func:`.verdict._at_floor`), at chi2 <=
+its critical value when the data carry standard deviations (the discrepancy principle: a band of free elements
+would otherwise fit the noise), when no shortened step lowers the misfit, or at the step cap. The
 region named after it is the band's elements whose log-change passes half of the region's, its
 largest connected component; the model keeps the whole field.
 """
@@ -31,18 +32,16 @@ if TYPE_CHECKING:
 __all__ = ["finish_region", "named_support"]
 
 #: facet rings around the named region freed by the finish: the truth's boundary must lie inside the
-#: band for the data to be fitted exactly. On the 3,024-DOF block (patch IoU 0.75) two rings left the
-#: fit at chi2 2e-8 after 24 steps, three reached the floor (3e-10) in 19 (docs/notes/discover8.md)
+#: band for the data to be fitted exactly (docs/notes/discover8.md: two rings left the 3,024-DOF
+#: block's fit short of the floor where three reached it)
 RINGS = 3
 
-#: smallest Levenberg-Marquardt damping (relative to the largest singular value squared): smaller
-#: ones were refused on every step tried near the floor (3,024- and 6,048-DOF blocks), each refusal
-#: an eigen-solution
+#: smallest damping of the fallback steps (relative to the largest singular value squared)
 LAM_MIN = 1e-14
 
 
 def finish_region(cx: Context, base: ParametricModel, kind: str, elements, value: float,
-                  max_steps: int = 30, rings: int = RINGS) -> dict | None:
+                  max_steps: int = 24, rings: int = RINGS) -> dict | None:
     """Fit the parameter of every element of ``elements`` and ``rings`` facet rings on ``base`` (the
     model with every other effect, without this one) to the data, from the region at ``value``.
 
@@ -72,7 +71,7 @@ def finish_region(cx: Context, base: ParametricModel, kind: str, elements, value
     x[mask] = value
     pt = prob.at(x)
     out = dict(band=band, steps=0, jacobians=0, chi2_start=_chi2(cx, prob, pt))
-    pt, x, chi, why = _lm(cx, prob, pt, x, band, w, out["chi2_start"], max_steps, out)
+    pt, x, chi, why = _gn(cx, prob, pt, x, band, w, out["chi2_start"], max_steps, out)
     out.update(model=pt.model, x=x, chi2=chi, reason=why, eigensolutions=prob.n_eigensolutions)
     return out
 
@@ -89,14 +88,30 @@ def _chi2(cx, prob, pt) -> float:
     return float(cx.misfit.evaluate_modes(f, Vs)["chi2"])
 
 
-def _lm(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, tries=5):
-    """Levenberg-Marquardt on ``v = w ln(1 + x[band])``, a Jacobian at every accepted point (chord
-    steps on the previous one failed on every step tried: the misfit left lies in directions the
-    data see weakly, where the model is far from linear): (point, x, chi2, reason)."""
+def _gn(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, rconds=(1e-10, 1e-8, 1e-6), tries=5):
+    """Gauss-Newton on ``v = w ln(1 + x[band])`` with a Levenberg-Marquardt fallback: each step first
+    tries the minimum-norm steps of the SVD truncated at each of ``rconds`` (the shape residual's
+    scale directions are null; the weakest directions the data see are dropped next); when none
+    lowers the misfit, damped steps (``lam`` times the largest
+    singular value squared, adapted: / 10 on success, x 10 on failure, at most ``tries``). Every
+    step's largest change is capped at ``cap``; every try costs one eigen-solution. Returns (point,
+    x, chi2, reason).
+
+    Why both: far from the data the undamped step overshoots (it must be shortened 30x on the
+    648-DOF beam) and the damped one makes the progress; near them the misfit left lies along
+    singular directions 1e-5 ... 1e-9 of the largest, which a damping at the scale of the largest
+    filters out, and only the undamped step converges (a 1,710-DOF block: 1.8e-12 of the start after
+    30 damped steps, 5.6e-20 after 4 undamped ones; docs/notes/discover8.md)."""
     from .verdict import _at_floor
 
     def done(c):
         return c <= cx.crit if cx.has_std else _at_floor(cx, c)
+
+    def trial(du):
+        du = du * min(1.0, cap / max(float(np.abs(du).max()), 1e-300))
+        xn = x.copy()
+        xn[band] = np.maximum(np.expm1(np.log1p(x[band]) + du), -0.98)
+        return xn, prob.at(xn, near=pt)
     lam = 1e-6
     for _ in range(max_steps):
         if done(chi):
@@ -107,20 +122,21 @@ def _lm(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, tries=5):
         out["jacobians"] += 1
         U, s, Vt = np.linalg.svd(J, full_matrices=False)
         g = U.T @ pt.r
-        for _ in range(tries):
-            du = -Vt.T @ (s / (s ** 2 + lam * s[0] ** 2) * g) / w
-            du *= min(1.0, cap / max(float(np.abs(du).max()), 1e-300))
-            xn = x.copy()
-            xn[band] = np.maximum(np.expm1(np.log1p(x[band]) + du), -0.98)
-            pn = prob.at(xn, near=pt)
-            if pn.cost < pt.cost:
-                x, pt, lam = xn, pn, max(lam / 10.0, LAM_MIN)
-                chi = _chi2(cx, prob, pt)
-                out["steps"] += 1
+        for rc in rconds:
+            keep = s > rc * s[0]
+            got = trial(-(Vt[keep].T @ (g[keep] / s[keep])) / w)
+            if got[1].cost < pt.cost:
                 break
-            lam *= 10.0
-        else:
+        k = 0
+        while not got[1].cost < pt.cost and k < tries:
+            got = trial(-(Vt.T @ (s / (s ** 2 + lam * s[0] ** 2) * g)) / w)
+            lam = max(lam / 10.0, LAM_MIN) if got[1].cost < pt.cost else lam * 10.0
+            k += 1
+        if not got[1].cost < pt.cost:
             return pt, x, chi, "no decrease"
+        x, pt = got
+        chi = _chi2(cx, prob, pt)
+        out["steps"] += 1
     return pt, x, chi, "finished" if done(chi) else "max_steps"
 
 
