@@ -48,3 +48,30 @@ def test_soft_ball_patch_is_finished_to_its_size_and_strength(beam):
     if rep.status == "stalled":
         assert "the patch's boundary was refined from" in rep.status_reason
         assert "local minimum over element sets" in rep.status_reason or "pass cap" in rep.status_reason
+
+
+def test_named_region_is_finished_to_the_noise_free_floor(beam):
+    """Noise-free data of a soft ball on the beam: the region is finished element by element on the
+    built model (the patch and its facet rings free, the patch's strength the prior), so the
+    discovery ends ``converged`` at the noise-free floor; the region named is one piece with its
+    centre inside the truth, and 90 % of the model's change (in log E) lies in it and its facet ring."""
+    from skfem_update.methods.refine import MeshAdjacency
+    sensors = su.place_sensors(beam, 24, modes=range(6))
+    c = beam.points[beam.cells].mean(axis=1)
+    els = np.flatnonzero(np.linalg.norm(c - np.array([1.2, 0.125, 0.1]), axis=1) <= 0.15)
+    E = beam.parameters["E"].copy()
+    E[els] *= 0.5
+    rep = su.discover(beam, su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors))
+    e = rep.effect
+    assert e is not None and e.kind == "regional_stiffness_change"
+    assert rep.status == "converged" and rep.summary()["status"] == "converged"
+    assert rep.chi2_after <= 1e-12 * max(rep.chi2_before, rep.n_observations)
+    loc = np.asarray(e.location)
+    assert len(components(beam, loc)) == 1 and inside_patch(beam, els, patch_centre(beam, loc)[0])
+    assert overlap(beam, loc, els) >= 0.8 and abs(e.magnitude - (-0.5)) <= 0.05
+    du = np.abs(np.log(rep.updated_model.parameters["E"] / beam.parameters["E"]))
+    mask = np.zeros(beam.cells.shape[0], dtype=bool)
+    mask[loc] = True
+    ring = MeshAdjacency(beam.cells, beam.points.shape[0], beam.cell_type).grow_facets(mask, 1)
+    assert du[ring].sum() >= 0.9 * du.sum()
+    assert "element by element" in rep.message
