@@ -15,6 +15,7 @@ Sections (arguments; default ``solid 2000 5000``)::
     python benchmarks/bench_discover.py heldout 5000            # other faces, places, sizes
     python benchmarks/bench_discover.py places 5000 50000       # noisy soft balls: right place or a tie
     python benchmarks/bench_discover.py plate                   # soft patch + lumped mass on a plate
+    python benchmarks/bench_discover.py variants 2000 5000      # a box patch, a ball elsewhere, 1 % noise
     python benchmarks/bench_discover.py skeletal                # examples/discover_hidden_effects.py
                                                                 # cases and the seeded generator
 
@@ -158,7 +159,8 @@ def run(model, name, truth, hidden, noise, n_sensors=24, n_modes=6, sensors=None
     mag = "" if e is None else f"{e.magnitude:.3g}"
     c = rep.cost
     print(f"  {name:30s} {('OK ' if ok else 'MISS'):4s} {named:26s} {mag:>10s} {extra:38s} {rep.status:12s} "
-          f"{sec:7.1f} s wall {cpu:7.1f} s CPU  {c.get('base_points', 0)} fact.+eig., {c.get('solves', 0)} solves",
+          f"{sec:7.1f} s wall {cpu:7.1f} s CPU  {c.get('base_points', 0)} fact.+eig., {c.get('solves', 0)} solves, "
+          f"{c.get('exact_evaluations', 0)} eig. of built models; chi2 {rep.chi2_before:.3g} -> {rep.chi2_after:.3g}",
           flush=True)
     return dict(name=name, ok=ok, seconds=sec, cpu=cpu, status=rep.status)
 
@@ -238,6 +240,24 @@ def section_places(sizes):
               f" max {max(cpu):.1f} s", flush=True)
 
 
+def section_variants(sizes):
+    """Regions the other sections do not hold: a box-shaped patch, a small ball near a long edge, and a
+    large weak ball with 1 % shape / 0.2 % frequency noise (std given)."""
+    for n in sizes:
+        model = block(int(n))
+        sensors = su.place_sensors(model, 24, modes=range(6))
+        c = model.points[model.cells].mean(axis=1)
+        box = np.flatnonzero((np.abs(c[:, 0] - 1.3) <= 0.15) & (np.abs(c[:, 1] - 0.3) <= 0.1)
+                             & (np.abs(c[:, 2] - 0.2) <= 0.1))
+        print(f"\nsolid block, {model.ndofs} free DOF, {model.cells.shape[0]} tets: region variants", flush=True)
+        rows = [("box 0.3 x 0.2 x 0.2, E x0.6", box, 0.6, {}),
+                ("ball r 0.12 at (0.4, 0.15, 0.3), E x0.5", ball(model, (0.4, 0.15, 0.3), 0.12), 0.5, {}),
+                ("ball r 0.2 at (1.2, 0.25, 0.2), E x0.7, 1 %", ball(model, (1.2, 0.25, 0.2), 0.2), 0.7, NOISE)]
+        for name, els, factor, noise in rows:
+            run(model, name, soft(model, els, factor), dict(kind="regional_stiffness_change", elements=els), noise,
+                sensors=sensors)
+
+
 def section_plate():
     """A plane-stress plate (MeshTri 2 x 0.5 m, 60 x 15 squares, clamped at x = 0) with a soft patch
     (E -40 % in a disc of radius 0.12 m) and a lumped mass (3 % of the plate) at once."""
@@ -307,10 +327,12 @@ def main(argv):
         section_places(nums or [5000])
     elif sec == "plate":
         section_plate()
+    elif sec == "variants":
+        section_variants(nums or [2000, 5000])
     elif sec == "skeletal":
         section_skeletal()
     else:
-        raise SystemExit(f"unknown section {sec!r}: solid, heldout, places, plate or skeletal")
+        raise SystemExit(f"unknown section {sec!r}: solid, heldout, places, plate, variants or skeletal")
 
 
 if __name__ == "__main__":
