@@ -28,8 +28,9 @@
    stays beyond the noise, further effects are screened on the updated model (a new base point)
    and all strengths refitted jointly (:mod:`.effects`), 6. **check** the result on the model
    itself (a full eigen-solution; a Gauss-Newton polish on it when the reduced fit was not exact
-   enough) and report the gap before/after, the share of the gap explained (``rep.explained``)
-   and the status (:mod:`.verdict`).
+   enough; on a continuum, a named region not yet fitted to what the data determine is finished
+   element by element on the built model, :mod:`.finish`) and report the gap before/after, the
+   share of the gap explained (``rep.explained``) and the status (:mod:`.verdict`).
 
 Magnitudes carry unit names only when ``units`` is given (e.g. ``("lbf", "in")``) or the model
 states them (``model.meta["units"]``).
