@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 if TYPE_CHECKING:
     from ..model.parametric import ParametricModel
@@ -40,7 +41,7 @@ RINGS = 3
 LAM_MIN = 1e-14
 
 
-def finish_region(cx: Context, base: ParametricModel, kind: str, elements, value: float,
+def finish_region(cx: Context, base: ParametricModel, kind: str, elements: ArrayLike, value: float,
                   max_steps: int = 24, rings: int = RINGS) -> dict | None:
     """Fit the parameter of every element of ``elements`` and ``rings`` facet rings on ``base`` (the
     model with every other effect, without this one) to the data, from the region at ``value``.
