@@ -542,8 +542,9 @@ def _finish_region(cx, st, chi):
     kind, _, sfx, els = st.keys[i]
     vals = list(st.values)
     vals[i] = 0.0
-    base, _ = compose(cx.model, st.keys, vals)
-    got = finish_region(cx, base, kind, els, float(st.values[i]))
+    base, cands = compose(cx.model, st.keys, vals)
+    others = [c.param for k, c in enumerate(cands) if k != i and c.n_params and c.param in base.parameters]
+    got = finish_region(cx, base, kind, els, float(st.values[i]), others=others)
     if got is None:
         return None
     n = int(got["eigensolutions"])
@@ -562,6 +563,11 @@ def _finish_region(cx, st, chi):
         sz = element_sizes(cx.model)[support]
         st.keys[i] = (kind, tuple(int(e) for e in support), sfx, tuple(int(e) for e in support))
         st.values[i] = float(np.expm1(np.sum(sz * np.log1p(got["x"][support])) / sz.sum()))
+    for k, c in enumerate(cands):                  # (the other strengths refitted with the region)
+        rel = got["others"].get(c.param)
+        p0 = base.parameters.get(c.param) if c.param else None
+        if rel is not None and rel.size == 1 and p0 is not None and np.isclose(float(np.ravel(p0)[0]), st.values[k]):
+            st.values[k] = float(st.values[k] * (1.0 + rel[0]))
     st.cur = got["model"]
     if st._point is not None:
         st._point[1].free_factorization()

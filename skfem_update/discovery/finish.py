@@ -21,7 +21,7 @@ largest connected component; the model keeps the whole field.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -42,13 +42,16 @@ LAM_MIN = 1e-14
 
 
 def finish_region(cx: Context, base: ParametricModel, kind: str, elements: ArrayLike, value: float,
-                  max_steps: int = 24, rings: int = RINGS) -> dict | None:
+                  others: Sequence[str] = (), max_steps: int = 24, rings: int = RINGS) -> dict | None:
     """Fit the parameter of every element of ``elements`` and ``rings`` facet rings on ``base`` (the
-    model with every other effect, without this one) to the data, from the region at ``value``.
+    model with every other effect, without this one) to the data, from the region at ``value``; the
+    parameters ``others`` of ``base`` (the other effects' strengths) are refitted with them (a
+    region finished with a mass held at its reduced fit's value stops where the mass's error does).
 
     Returns None when the finish does not apply (no mesh, a parameter that is not per element);
-    else dict(model, x (per element), chi2_start, chi2 (the discovery's misfit of the model), steps,
-    jacobians, eigensolutions, reason, band (element indices freed)). ``reason``: "finished",
+    else dict(model, x (per element), others (name -> relative change), chi2_start, chi2 (the
+    discovery's misfit of the model), steps, jacobians, eigensolutions, reason, band (element indices
+    freed)). ``reason``: "finished",
     "no decrease", "max_steps", "time"."""
     from ..methods.refine import MeshAdjacency
     from ..objective import ModalPropertyResidual
@@ -60,20 +63,25 @@ def finish_region(cx: Context, base: ParametricModel, kind: str, elements: Array
     if base.cells is None or par not in base.groups[0].params:
         return None
     data = cx.data
-    ps = ParameterSpace(base, [par])
+    others = [nm for nm in dict.fromkeys(others) if nm != par]
+    ps = ParameterSpace(base, [par] + others)
+    mass = mass or any("M" in base.enters(nm) for nm in others)
     prob = ModalPropertyResidual(ps, data, data.resolve(base), mass, *noise_weights(data, cx.ftol, cx.stol))
     adj = MeshAdjacency(base.cells, base.points.shape[0], base.cell_type)
-    mask = np.zeros(ps.size, dtype=bool)
+    ne = ps.blocks[0][3].size
+    mask = np.zeros(ne, dtype=bool)
     mask[np.asarray(elements, dtype=np.int64)] = True
     band = np.flatnonzero(adj.grow_facets(mask, rings))
     sz = element_sizes(base)[band]
-    w = np.sqrt(sz / sz.mean())                     # (the same answer on a finer mesh)
+    cols = np.r_[band, np.arange(ne, ps.size)]       # (the other strengths after the elements)
+    w = np.r_[np.sqrt(sz / sz.mean()), np.ones(ps.size - ne)]    # (the same answer on a finer mesh)
     x = np.zeros(ps.size)
-    x[mask] = value
+    x[:ne][mask] = value
     pt = prob.at(x)
     out = dict(band=band, steps=0, jacobians=0, chi2_start=_chi2(cx, prob, pt))
-    pt, x, chi, why = _gn(cx, prob, pt, x, band, w, out["chi2_start"], max_steps, out)
-    out.update(model=pt.model, x=x, chi2=chi, reason=why, eigensolutions=prob.n_eigensolutions)
+    pt, x, chi, why = _gn(cx, prob, pt, x, cols, w, out["chi2_start"], max_steps, out)
+    out.update(model=pt.model, x=x[:ne], chi2=chi, reason=why, eigensolutions=prob.n_eigensolutions,
+               others={nm: x[off:off + e.size].copy() for nm, _, off, e in ps.blocks[1:]})
     return out
 
 
