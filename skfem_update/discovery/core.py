@@ -580,7 +580,8 @@ def _finish_region(cx, st, chi):
 def _finish_text(got, chi, chi_after):
     """The element finish in words (for the message and the status reason)."""
     why = {"finished": "until the fit was finished", "no decrease": "until no shortened step lowered the misfit",
-           "max_steps": "to its step cap", "time": "until max_seconds"}[got["reason"]]
+           "max_steps": "to its step cap", "time": "until max_seconds",
+           "slow": "until 4 steps together lowered the misfit less than 10x"}[got["reason"]]
     head = (f"the region was finished element by element on the built model ({got['band'].size} elements: the "
             f"region and its facet rings; {got['steps']} Gauss-Newton step(s), {got['jacobians']} Jacobian(s)) "
             + why)

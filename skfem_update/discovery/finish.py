@@ -14,8 +14,9 @@ Fox eigenvalue and Nelson-adjoint sensor-shape derivatives, one factorization pe
 step checked by an eigen-solution.
 
 It stops at the noise-free floor of the discovery's misfit (:func:`.verdict._at_floor`), at chi2 <=
-its critical value when the data carry standard deviations (the discrepancy principle: a band of free elements
-would otherwise fit the noise), when no shortened step lowers the misfit, or at the step cap. The
+its critical value when the data carry standard deviations (the discrepancy principle: a band of
+free elements would otherwise fit the noise), when no shortened step lowers the misfit, when it
+crawls (:data:`SLOW`), or at the step cap. The
 region named after it is the band's elements whose log-change passes half of the region's, its
 largest connected component; the model keeps the whole field.
 """
@@ -37,6 +38,11 @@ __all__ = ["finish_region", "named_support"]
 #: block's fit short of the floor where three reached it)
 RINGS = 3
 
+#: the finish stops when ``SLOW[0]`` steps together lowered chi2 by less than ``SLOW[1]``: it crawls
+#: towards a floor it will not reach within the step cap (a 6,048-DOF small ball near the root: 24
+#: steps, 122 eigen-solutions, 8.5e-9 of a floor 2.2e-10)
+SLOW = (4, 10.0)
+
 #: smallest damping of the fallback steps (relative to the largest singular value squared)
 LAM_MIN = 1e-14
 
@@ -52,7 +58,7 @@ def finish_region(cx: Context, base: ParametricModel, kind: str, elements: Array
     else dict(model, x (per element), others (name -> relative change), chi2_start, chi2 (the
     discovery's misfit of the model), steps, jacobians, eigensolutions, reason, band (element indices
     freed)). ``reason``: "finished",
-    "no decrease", "max_steps", "time"."""
+    "no decrease", "max_steps", "slow" (:data:`SLOW`), "time"."""
     from ..methods.refine import MeshAdjacency
     from ..objective import ModalPropertyResidual
     from ..parameters import ParameterSpace
@@ -121,7 +127,7 @@ def _gn(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, rconds=(1e-10, 1
         xn = x.copy()
         xn[band] = np.maximum(np.expm1(np.log1p(x[band]) + du), -0.98)
         return xn, prob.at(xn, near=pt)
-    lam = 1e-6
+    lam, hist = 1e-6, [chi]
     for _ in range(max_steps):
         if done(chi):
             return pt, x, chi, "finished"
@@ -146,6 +152,9 @@ def _gn(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, rconds=(1e-10, 1
         x, pt = got
         chi = _chi2(cx, prob, pt)
         out["steps"] += 1
+        hist.append(chi)
+        if len(hist) > SLOW[0] and hist[-1] > hist[-1 - SLOW[0]] / SLOW[1] and not done(chi):
+            return pt, x, chi, "slow"
     return pt, x, chi, "finished" if done(chi) else "max_steps"
 
 
