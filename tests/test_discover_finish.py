@@ -24,6 +24,16 @@ def beam():
                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
 
 
+def soft_ball_discovery(beam, centre, radius=0.15):
+    """The tets of a ball at E x 0.5 and the discovery of noise-free data of 6 modes at 24 sensors."""
+    sensors = su.place_sensors(beam, 24, modes=range(6))
+    c = beam.points[beam.cells].mean(axis=1)
+    els = np.flatnonzero(np.linalg.norm(c - np.asarray(centre), axis=1) <= radius)
+    E = beam.parameters["E"].copy()
+    E[els] *= 0.5
+    return els, su.discover(beam, su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors))
+
+
 def test_soft_ball_patch_is_finished_to_its_size_and_strength(beam):
     """A ball larger than the truth at a diluted strength (97 tets at E -40 %, chi2 12 of 3.1e4 before
     this finish) is a valley of the misfit along the patch's size: the finish leaves it (shrinking the
@@ -31,12 +41,7 @@ def test_soft_ball_patch_is_finished_to_its_size_and_strength(beam):
     (IoU >= 0.8) at its strength (E within 5 points of -50 %) and the misfit falls >= 1e4x. When the
     noise-free data are not fitted to their floor, the status is ``stalled`` and its reason says how
     the patch's refinement ended."""
-    sensors = su.place_sensors(beam, 24, modes=range(6))
-    c = beam.points[beam.cells].mean(axis=1)
-    els = np.flatnonzero(np.linalg.norm(c - np.array([0.5, 0.1, 0.1]), axis=1) <= 0.15)
-    E = beam.parameters["E"].copy()
-    E[els] *= 0.5
-    rep = su.discover(beam, su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors))
+    els, rep = soft_ball_discovery(beam, [0.5, 0.1, 0.1])
     e = rep.effect
     assert e is not None and e.kind == "regional_stiffness_change"
     loc = np.asarray(e.location)
@@ -56,12 +61,7 @@ def test_named_region_is_finished_to_the_noise_free_floor(beam):
     discovery ends ``converged`` at the noise-free floor; the region named is one piece with its
     centre inside the truth, and 90 % of the model's change (in log E) lies in it and its facet ring."""
     from skfem_update.methods.refine import MeshAdjacency
-    sensors = su.place_sensors(beam, 24, modes=range(6))
-    c = beam.points[beam.cells].mean(axis=1)
-    els = np.flatnonzero(np.linalg.norm(c - np.array([1.2, 0.125, 0.1]), axis=1) <= 0.15)
-    E = beam.parameters["E"].copy()
-    E[els] *= 0.5
-    rep = su.discover(beam, su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors))
+    els, rep = soft_ball_discovery(beam, [1.2, 0.125, 0.1])
     e = rep.effect
     assert e is not None and e.kind == "regional_stiffness_change"
     assert rep.status == "converged" and rep.summary()["status"] == "converged"
