@@ -8,6 +8,7 @@ the kept factorizations that the low-rank updates start from (:mod:`skfem_update
 from __future__ import annotations
 
 import contextlib
+import weakref
 from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
@@ -139,6 +140,17 @@ _PARDISO_IPARM = ((1, 1),      # use the iparm given here, not defaults
                   (21, 1))     # Bunch-Kaufman 1x1 / 2x2 pivoting
 
 
+def _free_pardiso(solver) -> None:
+    """Release a PARDISO handle's memory (phase -1). PARDISO's factor lives outside Python: a
+    handle dropped without this keeps its factor until the process ends (measured: 30 factorizations
+    of a 22,500-DOF Laplacian dropped unfreed held 0.38 GB). Called once per handle, by
+    :meth:`Factorization.free` or when the factorization is garbage-collected."""
+    try:
+        solver.free_memory(everything=True)
+    except (OSError, AttributeError, TypeError, ValueError):     # the library already unloaded at exit
+        pass
+
+
 def _configured_pardiso_solver():
     """A fresh symmetric-indefinite (mtype -2) PARDISO solver with :data:`_PARDISO_IPARM`."""
     solver = _new_pardiso_solver(-2)
@@ -226,6 +238,8 @@ class Factorization:
             s.set_iparm(8, int(refine))
         s.set_iparm(12, 0)                  # CSR input, no transpose
         self._solver = s
+        # freed with this object if no one calls free(): PARDISO's memory is not Python's
+        self._finalizer = weakref.finalize(self, _free_pardiso, s)
         z = np.zeros((U.shape[0], 1), order="F")
         try:
             # the analysis on one MKL thread: a handle analysed on more threads than a later solve
@@ -300,8 +314,13 @@ class Factorization:
         return out
 
     def free(self) -> None:
+        """Release the factor (PARDISO's memory at once; also done when the object is collected)."""
         if self.route == "pardiso" and getattr(self, "_solver", None) is not None:
-            self._solver.free_memory(everything=True)
+            fin = getattr(self, "_finalizer", None)
+            if fin is not None:
+                fin()
+            else:
+                _free_pardiso(self._solver)
             self._solver = None
         self._lu = None
 
