@@ -12,7 +12,8 @@ Commands
 
 ``skfem-update run CASE.toml --out DIR [--overwrite]``
     Update the model of a case file with its measured data and write the report
-    (:func:`skfem_update.report`) into ``DIR``. Files in ``DIR`` that no earlier report wrote
+    (:func:`skfem_update.report`) into ``DIR``. ``CASE.toml`` may be a folder holding exactly one
+    ``.toml`` file (none or several: exit 2, naming what it holds). Files in ``DIR`` that no earlier report wrote
     are not replaced without ``--overwrite``.
 
 ``skfem-update discover CASE.toml --out DIR [--overwrite]``
@@ -596,8 +597,24 @@ def _check_against(opts: dict, model, data):
         raise BadInput(f"[update] weights: {len(w)} weights for {data.n_modes} measured modes")
 
 
+def _case_file(case: Path) -> Path:
+    """The case file itself, or the one ``.toml`` file of a case folder (a folder holding none or
+    several is bad input naming what it holds)."""
+    if not case.is_dir():
+        return case
+    found = sorted(case.glob("*.toml"))
+    if len(found) == 1:
+        log.info("case folder %s: case file %s", case, found[0].name)
+        return found[0]
+    if not found:
+        raise BadInput(f"{case} is a folder, not a case file, and holds no .toml case file: give the case file "
+                       "(CASE.toml, see docs/case-files.md)")
+    raise BadInput(f"{case} is a folder holding {len(found)} case files ({', '.join(f.name for f in found)}): "
+                   "give one of them")
+
+
 def _load_case(case: Path, need_update: bool):
-    case = Path(case)
+    case = _case_file(Path(case))
     raw = _load_toml(case)
     checked = validate_case(raw, case.name, need_update)
     cfg = {k: v for k, v in (("title", checked["title"]),) if v is not None}
@@ -810,11 +827,11 @@ def _parser() -> argparse.ArgumentParser:
     pp.add_argument("--only", default=",".join(PAPER), help="comma-separated subset of va,vb,vc,vd")
     pp.add_argument("--studies", action="store_true", help="also run the sensor-draw / robustness studies")
     pr = sub.add_parser("run", parents=[common], help="run a TOML case file")
-    pr.add_argument("case", type=Path, help="case file (.toml)")
+    pr.add_argument("case", type=Path, help="case file (.toml), or a folder holding exactly one")
     pr.add_argument("--out", required=True, type=Path, help="report folder")
     pr.add_argument("--overwrite", action="store_true", help="replace files in --out that no earlier report wrote")
     pd = sub.add_parser("discover", parents=[common], help="find a missing effect for a TOML case file")
-    pd.add_argument("case", type=Path, help="case file (.toml), same format as for run")
+    pd.add_argument("case", type=Path, help="case file (.toml) or its folder, same format as for run")
     pd.add_argument("--out", required=True, type=Path, help="report folder")
     pd.add_argument("--overwrite", action="store_true", help="replace files in --out that no earlier report wrote")
     return p

@@ -404,8 +404,12 @@ def _check_data_against(model, data, weights):
 
 
 def _check_duplicated_modes(data, ftol: float = 1e-3, mac_min: float = 0.999):
-    """The same measured mode given twice (frequencies within ``ftol`` relative, shapes with MAC
-    above ``mac_min``) cannot be fitted by two model modes: a ValueError naming the pair."""
+    """The same measured mode given twice cannot be fitted by two model modes: a ValueError naming the
+    pair. Without standard deviations: frequencies within ``ftol`` relative and shapes with MAC above
+    ``mac_min``. With them, two takes of one mode differ by their noise, which can exceed those fixed
+    limits (0.1 % frequency noise puts two takes up to ~0.4 % apart): the pair is also the same mode when
+    the frequencies agree within 4 combined standard deviations and the shapes, one scaled onto the
+    other, within their noise (whitened chi2 below its 99.9 % point), at MAC >= 0.99."""
     from .correlation import mac
 
     f = data.frequencies_hz
@@ -416,9 +420,33 @@ def _check_duplicated_modes(data, ftol: float = 1e-3, mac_min: float = 0.999):
     for a in range(flex.size):
         for b in range(a + 1, flex.size):
             i, j = flex[a], flex[b]
-            if abs(f[i] - f[j]) <= ftol * max(f[i], f[j]) and M[a, b] >= mac_min:
+            close = abs(f[i] - f[j]) <= ftol * max(f[i], f[j]) and M[a, b] >= mac_min
+            if close or (M[a, b] >= 0.99 and _takes_within_noise(data, i, j)):
+                why = "" if close else ", equal within their standard deviations"
                 raise ValueError(f"measured modes {data.names[i]!r} and {data.names[j]!r} are the same mode "
-                                 f"({f[i]:.6g} Hz and {f[j]:.6g} Hz, MAC {M[a, b]:.4f}): give each mode once")
+                                 f"({f[i]:.6g} Hz and {f[j]:.6g} Hz, MAC {M[a, b]:.4f}{why}): give each mode once")
+
+
+def _takes_within_noise(data, i: int, j: int) -> bool:
+    """Modes ``i`` and ``j`` equal within the data's standard deviations (False without them)."""
+    from scipy.stats import chi2
+
+    fs, ss = data.frequency_std, data.shape_std
+    if fs is None or ss is None or not (fs[i] > 0 and fs[j] > 0):
+        return False
+    f = data.frequencies_hz
+    if abs(f[i] - f[j]) > 4.0 * np.hypot(fs[i], fs[j]):
+        return False
+    a, b = np.real(data.shapes[:, i]), np.real(data.shapes[:, j])
+    c = float(a @ b) / max(float(b @ b), 1e-300)
+    var = ss[:, i] ** 2 + c ** 2 * ss[:, j] ** 2
+    ok = var > 0
+    if np.count_nonzero(ok) < 2:
+        return False
+    x2 = float(np.sum((a - c * b)[ok] ** 2 / var[ok]))
+    return x2 <= float(chi2.ppf(0.999, np.count_nonzero(ok) - 1))
+
+
 def _check_frequency_range(model, data, decades: float = 3.0):
     """A measured frequency three decades above every computed mode of the model pairs with nothing
     the update could reach: a units error (rad/s for Hz, kHz) or a corrupted value."""
