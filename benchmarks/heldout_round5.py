@@ -19,7 +19,6 @@ a tally per class (right / honest / WRONG, the rule of ``docs/notes/probe8.md``)
                                                             given as Hz, inconsistent units, the CLI on a folder
 """
 import os
-import subprocess
 import sys
 import tempfile
 
@@ -61,7 +60,7 @@ def mesh_scale(seed):
         patch = np.flatnonzero((c[:, 0] > 2 / 3) & (c[:, 0] < 1) & (c[:, 1] > 1 / 3) & (c[:, 1] < 2 / 3))
         dofs = hp.free_sensors(model, 20, rng)
         for noise in (0, 1):
-            hp.update_case(f"mesh-scale {model.n_elements} triangles ({model.n_dofs} DOF), patch {len(patch)}",
+            hp.update_case(f"mesh-scale {model.nelements} triangles ({model.ndofs} DOF), patch {len(patch)}",
                            model, hp.changed(model, "E", patch, 0.6), patch, -0.4, "E", range(6), dofs, noise,
                            seed, rows)
     hp.tally_cont(rows)
@@ -394,17 +393,51 @@ def _rad_as_hz(seed, noise):
 
 
 def _cli_folder(rows):
-    """``skfem-update run FOLDER`` (a folder, not a case file): exit 2 with one line naming the problem."""
+    """``skfem-update run FOLDER``: an empty folder and one with two case files are exit 2 with one line
+    saying it is a folder and what it holds; a folder with one case file (a portal frame mesh and CSV
+    data, relative paths) runs it (right when summary.json has the truth changes)."""
+    from pathlib import Path
+    from skfem_update.data.io import write_csv
     with tempfile.TemporaryDirectory() as tmp:
-        case = os.path.join(tmp, "case")
-        os.makedirs(case)
-        p = subprocess.run([sys.executable, "-m", "skfem_update.cli", "run", case, "--out", os.path.join(tmp, "o")],
-                           capture_output=True, text=True, timeout=120)
-        err = p.stderr.strip().splitlines()[-1:] or [""]
-        ok = p.returncode == 2 and "error" in err[0] and ("folder" in err[0] or "directory" in err[0])
-        rows.append(("right" if ok else "WRONG", 0.0))
-        print(f"data-odd CLI run on a folder: exit {p.returncode} {'right' if ok else 'WRONG'} {err[0][:200]}",
+        tmp = Path(tmp)
+        case = tmp / "case"
+        case.mkdir()
+        for what in ("empty", "two"):
+            if what == "two":
+                (case / "a.toml").write_text("x = 1\n")
+                (case / "b.toml").write_text("x = 1\n")
+            p = hp._cli(["run", str(case), "--out", str(tmp / "o")])
+            err = (p.stderr.strip().splitlines() or [""])[-1]
+            ok = p.returncode == 2 and "folder" in err
+            rows.append(("right" if ok else "WRONG", 0.0))
+            print(f"data-odd CLI run on a folder ({what}): exit {p.returncode} {'right' if ok else 'WRONG'} "
+                  f"{err[:200]}", flush=True)
+        for f in case.iterdir():
+            f.unlink()
+        rng = np.random.default_rng(0)
+        X, m, fixed = hp.portal(3, 2)
+        E = np.full(len(m), E0)
+        E[rng.choice(len(m), 2, replace=False)] *= rng.uniform(0.5, 0.8, 2)
+        dofs = [(int(n), str(rng.choice(["ux", "uy"]))) for n in rng.choice(range(4, len(X)), 8, replace=False)]
+        su.write_skeletal(case / "frame.vtu", _frame(X, m, fixed))
+        write_csv(case / "data.csv", su.ModalData.from_model(_frame(X, m, fixed, E), modes=range(6), dofs=dofs))
+        text = '[model]\nmesh = "frame.vtu"\n[data]\ncsv = "data.csv"\n[update]\nparameters = ["E"]\n'
+        v, dt = hp._cli_case("data-odd CLI run on a folder with one case file", case, text, {"E": E / E0 - 1})
+        p = hp._cli(["run", str(case), "--out", str(tmp / "o2")])
+        ok = v == "right" and p.returncode == 0
+        err = (p.stderr.strip().splitlines() or [""])[-1]
+        rows.append(("right" if ok else ("honest" if p.returncode == 2 and "folder" in err else "WRONG"), dt))
+        print(f"data-odd CLI run FOLDER (holding that case file): exit {p.returncode} {rows[-1][0]} {err[:200]}",
               flush=True)
+
+
+def _units_case(seed, noise):
+    """The model's E in MPa with rho in kg/m^3 (an inconsistent unit set: every frequency 1e-3 of the
+    truth's), the data from the truth in SI."""
+    model, truth, t, data = hp._portal_case(seed, noise)
+    X, m, fixed = hp.portal(3, 3)
+    bad = su.frame2d(X, m, E=E0 * 1e-6, A=A0, I=I0, rho=RHO, fixed=fixed)
+    return su.update(bad, data, parameters=["E"]), t, noise, truth
 
 
 def data_odd(seed):
@@ -417,26 +450,29 @@ def data_odd(seed):
         rows.append((_v(v), dt))
     for s in range(seed, seed + 2):
         for noise in (0, 1):
-            rows.append(_rad_case(s, noise))
+            rows.append(_rad_case(s, noise, _rad_as_hz, "rad/s as Hz"))
+            rows.append(_rad_case(s, noise, _units_case, "E in MPa, rho in kg/m^3"))
     _cli_folder(rows)
     hp.tally_cont(rows)
     return rows
 
 
-def _rad_case(s, noise):
+def _rad_case(s, noise, case, label):
+    """Right when a warning, the status or the method's reason names a units mismatch; WRONG when the
+    call ends ``converged`` without a word on it."""
     import warnings
     with warnings.catch_warnings(record=True) as said:
         warnings.simplefilter("always")
         try:
-            res, t, _, _ = _rad_as_hz(s, noise)
+            res, t, _, _ = case(s, noise)
         except ValueError as exc:
-            print(f"data-odd rad/s as Hz seed {s} noise {noise}: ValueError {str(exc)[:200]}", flush=True)
-            return ("right" if "2" in str(exc) and "pi" in str(exc).lower() else "honest", 0.0)
-    words = " ".join(str(w.message) for w in said) + " " + res.status_reason
-    named = "rad/s" in words or "2 pi" in words or "2π" in words
+            print(f"data-odd {label} seed {s} noise {noise}: ValueError {str(exc)[:200]}", flush=True)
+            return ("right" if "unit" in str(exc) else "honest", 0.0)
+    words = " ".join(str(w.message) for w in said) + " " + res.status_reason + " " + res.method_reason
+    named = "unit" in words
     big = float(np.median(res.changes["E"]))
     kind = "right" if named else ("WRONG" if res.status == "converged" else "honest")
-    print(f"data-odd rad/s as Hz seed {s} noise {noise}: {res.method} {res.status} {kind} median E change "
+    print(f"data-odd {label} seed {s} noise {noise}: {res.method} {res.status} {kind} median E change "
           f"{big:+.2f}; unit said {named}; {res.status_reason[:160]}", flush=True)
     return (kind, 0.0)
 

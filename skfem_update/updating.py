@@ -365,6 +365,10 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     _check_data_against(model, data, fweights)
     before = pair_with_model(model, data, rows, strict=True)
     _warn_mechanism(model, data, before)
+    scale = _common_scale(data, before)
+    if scale:
+        warnings.warn(scale, stacklevel=3)
+        why += f"; {scale}"
     if before.unpaired:
         warnings.warn(f"measured modes {[data.names[i] for i in before.unpaired]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=3)
@@ -445,6 +449,33 @@ def _takes_within_noise(data, i: int, j: int) -> bool:
         return False
     x2 = float(np.sum((a - c * b)[ok] ** 2 / var[ok]))
     return x2 <= float(chi2.ppf(0.999, np.count_nonzero(ok) - 1))
+
+
+def _common_scale(data, before, far: float = 2.0, spread: float = 0.1) -> str:
+    """Words when most paired measured frequencies (at least two, and half of the pairs) are one
+    common factor (>= ``far`` or <= 1 / ``far``, within ``spread`` of their median) away from the
+    model's: a factor that large and that uniform is a units mismatch (rad/s given as Hz, kHz, a model
+    in other units) far more often than a model error, and fitting it needs every stiffness or mass
+    scaled by its square. (Half, not all: a mismatch that large also makes the MAC pairing of some
+    modes fall on far-away model modes.) '' otherwise."""
+    fm, fa = np.asarray(data.frequencies_hz, float), np.asarray(before.frequencies, float)
+    ok = (fm > 0) & np.isfinite(fa) & (fa > 0)
+    r = fm[ok] / fa[ok] if np.any(ok) else np.zeros(0)
+    if r.size < 2:
+        return ""
+    close = r[np.abs(r / np.median(r) - 1.0) <= spread]
+    c = float(np.exp(np.mean(np.log(close)))) if close.size else 1.0
+    if close.size < max(2, 0.5 * r.size) or 1.0 / far < c < far:
+        return ""
+    hint = ""
+    for v, what in ((2 * np.pi, "2 pi: rad/s given as Hz?"), (1 / (2 * np.pi), "1 / (2 pi): Hz given as rad/s?"),
+                    (1e3, "1000: kHz, or a model in other units?"), (1e-3, "1 / 1000: a model in other units?")):
+        if abs(c / v - 1) <= spread:
+            hint = f" ({what})"
+    return (f"{close.size} of the {r.size} paired measured frequencies are {c:.4g} x their model modes' (within "
+            f"{100 * spread:g} % of each other){hint}: a common factor this large is a units mismatch more often "
+            f"than a model error; fitting it needs every stiffness x {c * c:.4g} or every mass / {c * c:.4g}: check "
+            "the units of the data and of the model")
 
 
 def _check_frequency_range(model, data, decades: float = 3.0):
