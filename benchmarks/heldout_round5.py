@@ -17,7 +17,10 @@ a tally per class (right / honest / WRONG, the rule of ``docs/notes/probe8.md``)
                                                             between unconnected nodes, a moved node)
     python benchmarks/heldout_round5.py data-odd [seed]     a mode measured twice (two noisy takes), rad/s
                                                             given as Hz, inconsistent units, the CLI on a folder
+    python benchmarks/heldout_round5.py discover-few [seed] discover from 1-2 modes at 1-2 sensors
+    python benchmarks/heldout_round5.py mixed-units [seed]  rotations in degrees / translations in mm in one set
 """
+import dataclasses
 import os
 import sys
 import tempfile
@@ -386,7 +389,6 @@ def _twice(seed, noise):
 def _rad_as_hz(seed, noise):
     """Frequencies given in rad/s where Hz are meant (x 2 pi); no std."""
     model, truth, t, data = hp._portal_case(seed, noise)
-    import dataclasses
     d = dataclasses.replace(data, frequencies_hz=data.frequencies_hz * 2 * np.pi,
                             frequency_std=None if data.frequency_std is None else data.frequency_std * 2 * np.pi)
     return su.update(model, d, parameters=["E"]), t, noise, truth
@@ -477,8 +479,74 @@ def _rad_case(s, noise, case, label):
     return (kind, 0.0)
 
 
+# ------------------------------------------------------------------ few data for discover
+def discover_few(seed):
+    """su.discover on a 3 x 2 portal frame from 1-2 modes at 1-2 sensors: a lumped mass at a floor node,
+    a semi-rigid joint, nothing. Right: the true effect alone, or (the data too few to place it) a status
+    short of ``converged``; WRONG: ``converged`` on a wrong effect or an effect named where there is none."""
+    rows = []
+    X, m, fixed = hp.portal(3, 2)
+    model = _frame(X, m, fixed)
+    sites = list(hp.joint_sites(model))
+    for s in range(seed, seed + 2):
+        rng = np.random.default_rng(s)
+        node = int(rng.choice(range(4, len(X))))
+        at = [[model.full_dof(node, "ux"), model.full_dof(node, "uy")]]
+        jn, je = (int(v) for v in sites[rng.integers(len(sites))])
+        L = float(np.linalg.norm(np.diff(X[m[je]], axis=0)))
+        cases = [("mass", model.with_group(su.mass_group("a", at, [3000.0])), [("added_mass", (node,))]),
+                 ("joint", hp.with_joint_release(model, jn, je, k=0.1 * 4 * E0 * I0 / L), [("joint_flexibility",
+                                                                                           (jn, je))]),
+                 ("nothing", model, [])]
+        for nm, nsens in ((1, 1), (2, 2)):
+            dofs = [(int(n), str(rng.choice(["ux", "uy"]))) for n in rng.choice(range(4, len(X)), nsens, replace=False)]
+            for what, truth, expect in cases:
+                for noise in (0, 1):
+                    label = f"discover-few {what} seed {s} {nm} mode(s) at {nsens} sensor(s)"
+                    v, dt = hp._discover_case(label, model, truth, dofs, range(nm), expect, noise, s)
+                    rows.append((_v(v), dt))
+    hp.tally_cont(rows)
+    return rows
+
+
+# ------------------------------------------------------------------ mixed units in one data set
+def _mixed(seed, noise, how):
+    """A portal frame, two members x 0.5-0.8, 10 sensors of which some are rotations (rz): ``how`` =
+    "deg" (rotations in degrees, translations in m) or "mm" (translations in mm, rotations in rad)."""
+    rng = np.random.default_rng(seed)
+    X, m, fixed = hp.portal(3, 3)
+    E = np.full(len(m), E0)
+    E[rng.choice(len(m), 2, replace=False)] *= rng.uniform(0.5, 0.8, 2)
+    free = [i for i in range(len(X)) if i not in fixed]
+    dofs = [(int(n), str(rng.choice(["ux", "uy", "rz"]))) for n in rng.choice(free, 10, replace=False)]
+    truth = _frame(X, m, fixed, E)
+    d = su.ModalData.from_model(truth, modes=range(6), dofs=dofs, **hp.noisy(noise, seed))
+    rot = np.array([lab[1] == "rz" for lab in d.dofs])
+    c = {"deg": np.where(rot, 180 / np.pi, 1.0), "mm": np.where(rot, 1.0, 1e3), "si": np.ones(rot.size)}[how]
+    d = dataclasses.replace(d, shapes=d.shapes * c[:, None],
+                            shape_std=None if d.shape_std is None else d.shape_std * c[:, None])
+    return su.update(_frame(X, m, fixed), d, parameters=["E"]), {"E": E / E0 - 1}, noise, truth
+
+
+def mixed_units(seed):
+    """Rotations in degrees beside translations in m, translations in mm beside rotations in rad (std
+    scaled with them): the shapes mix units row by row, which no single scale undoes. Right: a warning
+    or the status names the units (``_rad_case``); WRONG: ``converged`` without a word. The control
+    (every row in m and rad) is scored by ``heldout_probes.verdict``."""
+    rows = []
+    for how, label in (("deg", "mixed-units rz in degrees"), ("mm", "mixed-units ux/uy in mm")):
+        for s in range(seed, seed + 2):
+            for noise in (0, 1):
+                rows.append(_rad_case(s, noise, lambda s_, n_, h=how: _mixed(s_, n_, h), label))
+    _series("mixed-units control: every row in m and rad", lambda s, n: _mixed(s, n, "si"), range(seed, seed + 2),
+            rows)
+    hp.tally_cont(rows)
+    return rows
+
+
 CLASSES = {"mesh-scale": mesh_scale, "signs": signs, "support": support, "parts": parts,
-           "bad-sensors": bad_sensors, "few-modes": few_modes, "unknown": unknown, "data-odd": data_odd}
+           "bad-sensors": bad_sensors, "few-modes": few_modes, "unknown": unknown, "data-odd": data_odd,
+           "discover-few": discover_few, "mixed-units": mixed_units}
 
 if __name__ == "__main__":
     CLASSES[sys.argv[1]](int(sys.argv[2]) if len(sys.argv) > 2 else 0)

@@ -365,10 +365,10 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     _check_data_against(model, data, fweights)
     before = pair_with_model(model, data, rows, strict=True)
     _warn_mechanism(model, data, before)
-    scale = _common_scale(data, before)
-    if scale:
-        warnings.warn(scale, stacklevel=3)
-        why += f"; {scale}"
+    for said in (_common_scale(data, before), _mixed_row_units(model, data, rows, before)):
+        if said:
+            warnings.warn(said, stacklevel=3)
+            why += f"; {said}"
     if before.unpaired:
         warnings.warn(f"measured modes {[data.names[i] for i in before.unpaired]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=3)
@@ -476,6 +476,65 @@ def _common_scale(data, before, far: float = 2.0, spread: float = 0.1) -> str:
             f"{100 * spread:g} % of each other){hint}: a common factor this large is a units mismatch more often "
             f"than a model error; fitting it needs every stiffness x {c * c:.4g} or every mass / {c * c:.4g}: check "
             "the units of the data and of the model")
+
+
+ROTATIONS = frozenset({"rx", "ry", "rz"})
+
+
+def _mixed_row_units(model, data, rows, before, far: float = 3.0, agree: float = 0.2) -> str:
+    """Words when the measured shapes' rotation rows carry another unit than their translation rows
+    (degrees for radians, translations in mm beside rotations in rad): for each measured mode the model
+    mode that fits it best with one scale per kind of row gives the ratio of the two scales; when at
+    least two modes (and half of them) agree on one ratio >= ``far`` or <= 1 / ``far`` within ``agree``
+    and that common ratio fits the shapes better than 1, say so. No single scale per mode undoes such a
+    mismatch, so the update cannot fit the shapes. '' otherwise (also without both kinds of row)."""
+    rot = np.array([str(d[1]) in ROTATIONS for d in data.dofs])
+    ok = rows >= 0
+    if np.count_nonzero(rot & ok) < 1 or np.count_nonzero(~rot & ok) < 2 or before.model_frequencies.size == 0:
+        return ""
+    try:
+        _, V = model.modes(before.model_frequencies.size)
+    except (np.linalg.LinAlgError, ValueError, RuntimeError):
+        return ""
+    A = np.where(ok[:, None], V[np.maximum(rows, 0)], 0.0)
+    B = np.real(np.asarray(data.shapes, float))
+    q, gain = [], []
+    for i in np.flatnonzero(data.frequencies_hz > 0):
+        best = min((_two_scale_fit(A[:, j], B[:, i], rot) for j in range(A.shape[1])), key=lambda t: t[0])
+        if np.isfinite(best[1]):
+            q.append(best[1])
+            gain.append(best[2])
+    if len(q) < 2:
+        return ""
+    q = np.asarray(q)
+    med = float(np.median(np.abs(q)))
+    close = np.abs(np.abs(q) / max(med, 1e-300) - 1.0) <= agree
+    if close.sum() < max(2, 0.5 * q.size) or 1.0 / far < med < far or np.median(np.asarray(gain)[close]) < 2.0:
+        return ""
+    hint = ""
+    for v, what in ((180 / np.pi, "rotations in degrees?"), (1e-3, "translations in mm?"),
+                    (np.pi / 180, "translations in degrees of rotation units?"), (1e3, "rotations in mrad?")):
+        if abs(med / v - 1.0) <= agree:
+            hint = f" ({what})"
+    return (f"the rotation rows of the measured shapes are {med:.4g} x the model's relative to the translation "
+            f"rows in {int(close.sum())} of {q.size} modes{hint}: the rows mix units, which no scale per mode "
+            "undoes; give every row in one unit system (m and rad)")
+
+
+def _two_scale_fit(a, b, rot):
+    """(relative residual of ``b`` ~ c_t a on translation rows and c_r a on rotation rows, c_r / c_t,
+    residual with c_r = c_t over that with two scales) for one model mode ``a``."""
+    nb = max(float(np.linalg.norm(b)), 1e-300)
+    c = []
+    for g in (~rot, rot):
+        den = float(a[g] @ a[g])
+        c.append(float(a[g] @ b[g]) / den if den > 1e-300 else np.nan)
+    if not (np.isfinite(c[0]) and np.isfinite(c[1])) or abs(c[0]) < 1e-300:
+        return np.inf, np.nan, 0.0
+    r2 = np.linalg.norm(b - np.where(rot, c[1], c[0]) * a) / nb
+    c1 = float(a @ b) / max(float(a @ a), 1e-300)
+    r1 = np.linalg.norm(b - c1 * a) / nb
+    return float(r2), c[1] / c[0], float(r1 / max(r2, 1e-12))
 
 
 def _check_frequency_range(model, data, decades: float = 3.0):
