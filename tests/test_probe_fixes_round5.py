@@ -111,3 +111,46 @@ def test_the_cli_takes_a_case_folder(tmp_path):
     with pytest.raises(BadInput, match=r"holding 2 case files \(a\.toml, b\.toml\)"):
         _case_file(case)
     assert _case_file(Path(case / "a.toml")) == case / "a.toml"
+
+
+@pytest.mark.parametrize("how, words", [("deg", "rotations in degrees"), ("mm", "translations in mm")])
+def test_shapes_whose_rows_mix_units_are_said(how, words):
+    """Sensors ux / uy / rz on the frame, the rz rows in degrees (or the ux / uy rows in mm): the warning
+    and ``method_reason`` say the rows mix units; the same data in m and rad say nothing."""
+    truth = frame(E=np.r_[np.full(5, E0), 0.7 * E0, np.full(4, E0)])
+    dofs = [(3, "ux"), (4, "rz"), (5, "uy"), (6, "ux"), (7, "rz"), (8, "ux"), (8, "rz")]
+    d = su.ModalData.from_model(truth, modes=range(5), dofs=dofs)
+    rot = np.array([lab[1] == "rz" for lab in d.dofs])
+    c = np.where(rot, 180 / np.pi, 1.0) if how == "deg" else np.where(rot, 1.0, 1e3)
+    for data, expect in ((dataclasses.replace(d, shapes=d.shapes * c[:, None]), True), (d, False)):
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            res = su.update(frame(), data, parameters=["E"])
+        msgs = [str(w.message) for w in said if "mix units" in str(w.message)]
+        assert bool(msgs) == expect and ("mix units" in res.method_reason) == expect
+        if expect:
+            assert words in msgs[0]
+
+
+def test_discover_sees_a_point_mass_tie_at_the_mirror_site():
+    """A 3-bay 2-storey portal, 3,000 kg at node 7 (the right end of the first floor), 2 modes at
+    2 sensors: noise-free, the mass is named at node 7 (the mirror node 4 fits almost as well: both
+    are fitted); with 0.2 % frequency noise the two tie and none is named (not_identifiable)."""
+    x, y = np.meshgrid(np.arange(4) * 4.0, np.arange(3) * 3.0)
+    X = np.c_[x.ravel(), y.ravel()]
+    idx = np.arange(12).reshape(3, 4)
+    m = []
+    for j in (1, 2):
+        m += [[idx[j - 1, i], idx[j, i]] for i in range(4)] + [[idx[j, i], idx[j, i + 1]] for i in range(3)]
+    model = su.frame2d(X, np.array(m), E=E0, A=A0, I=I0, rho=RHO, fixed=[0, 1, 2, 3])
+    truth = model.with_group(su.mass_group("a", [[model.full_dof(7, "ux"), model.full_dof(7, "uy")]], [3000.0]))
+    dofs = [(4, "uy"), (5, "ux")]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rep = su.discover(model, su.ModalData.from_model(truth, modes=range(2), dofs=dofs))
+        assert [(e.kind, tuple(e.location)) for e in rep.effects] == [("added_mass", (7,))]
+        assert rep.status == "converged"
+        noisy = su.ModalData.from_model(truth, modes=range(2), dofs=dofs, noise=0.01, frequency_noise=0.002, seed=1)
+        rep = su.discover(model, noisy)
+    assert rep.status == "not_identifiable" and not rep.effects
+    assert {tuple(t["location"]) for t in rep.ties} >= {(4,), (7,)}

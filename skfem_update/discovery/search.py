@@ -171,7 +171,8 @@ def _must_fit(ranked, n_fit, max_regional):
     kinds unevenly: a support release is linear in the compliance only near the clamp), every
     released boundary set, the best two point releases (16 on models up to 500 DOF, where a fit is
     cheap) and every joint release on those models (16 on larger ones: a strong release is far
-    outside the compliance linearization, which then ranks it low). Patches are searched
+    outside the compliance linearization, which then ranks it low), the best 16 added masses on
+    those models (2 on larger ones). Patches are searched
     separately (:func:`_regional`)."""
     head = ranked[:n_fit]
     best_of_kind = {}
@@ -186,6 +187,9 @@ def _must_fit(ranked, n_fit, max_regional):
     small = ranked[0]["cand"].base is None or ranked[0]["cand"].base.ndofs <= 500
     more(lambda c: c.kind == "support_spring", 16 if small else 2)     # (small models: dense solves, cheap)
     more(lambda c: c.kind == "joint_flexibility", None if small else 16)   # (releases far from linear)
+    # a large point mass is far from linear too, and its mirror site (the other end of a symmetric
+    # floor) may fit as well: fitted, the places check of ``choose`` can see that tie
+    more(lambda c: c.kind == "added_mass", 16 if small else 2)
     return extra
 
 
