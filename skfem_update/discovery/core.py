@@ -306,6 +306,13 @@ def _model_units(model, units):
 
 
 # ------------------------------------------------------------------ main
+#: Places tie ("the data cannot tell where the effect is") only when the leader explains at least this
+#: share of the gap: candidates that leave most of it (a library restricted to added masses on data of
+#: an elastic clamp: 65 % each) are not explanations whose place is uncertain, the data are not
+#: explained, and the report says so (the leader, the residual's place, the next candidates).
+TIE_EXPLAINED = 0.9
+
+
 def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] | None = None,
               n_locations: int = 6, frequency_tol: float = 1e-3, shape_tol: float = 1e-2,
               confidence: float = 0.999, min_evidence: float = 10.0, max_iter: int = 30,
@@ -405,7 +412,7 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
         return _none_report(cx, f"not explained: the best candidate ({short(b['kind'], b['location'])}) lowers "
                                 f"chi2 from {cx.chi0:.3g} to {b['chi2']:.3g} only"
                                 f"{' (with no change of the model)' if b['null'] else ''}.", rows)
-    if ties and not local:
+    if ties and not local and rows[w]["explained"] >= TIE_EXPLAINED:
         return _tie_report(cx, rows, fits, w, ties)
     rows.insert(0, rows.pop(w))
     fits.insert(0, fits.pop(w))
