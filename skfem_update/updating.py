@@ -365,6 +365,10 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     _check_data_against(model, data, fweights)
     before = pair_with_model(model, data, rows, strict=True)
     _warn_mechanism(model, data, before)
+    for said in (_common_scale(data, before), _mixed_row_units(model, data, rows, before)):
+        if said:
+            warnings.warn(said, stacklevel=3)
+            why += f"; {said}"
     if before.unpaired:
         warnings.warn(f"measured modes {[data.names[i] for i in before.unpaired]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=3)
@@ -404,8 +408,12 @@ def _check_data_against(model, data, weights):
 
 
 def _check_duplicated_modes(data, ftol: float = 1e-3, mac_min: float = 0.999):
-    """The same measured mode given twice (frequencies within ``ftol`` relative, shapes with MAC
-    above ``mac_min``) cannot be fitted by two model modes: a ValueError naming the pair."""
+    """The same measured mode given twice cannot be fitted by two model modes: a ValueError naming the
+    pair. Without standard deviations: frequencies within ``ftol`` relative and shapes with MAC above
+    ``mac_min``. With them, two takes of one mode differ by their noise, which can exceed those fixed
+    limits (0.1 % frequency noise puts two takes up to ~0.4 % apart): the pair is also the same mode when
+    the frequencies agree within 4 combined standard deviations and the shapes, one scaled onto the
+    other, within their noise (whitened chi2 below its 99.9 % point), at MAC >= 0.99."""
     from .correlation import mac
 
     f = data.frequencies_hz
@@ -416,9 +424,119 @@ def _check_duplicated_modes(data, ftol: float = 1e-3, mac_min: float = 0.999):
     for a in range(flex.size):
         for b in range(a + 1, flex.size):
             i, j = flex[a], flex[b]
-            if abs(f[i] - f[j]) <= ftol * max(f[i], f[j]) and M[a, b] >= mac_min:
+            close = abs(f[i] - f[j]) <= ftol * max(f[i], f[j]) and M[a, b] >= mac_min
+            if close or (M[a, b] >= 0.99 and _takes_within_noise(data, i, j)):
+                why = "" if close else ", equal within their standard deviations"
                 raise ValueError(f"measured modes {data.names[i]!r} and {data.names[j]!r} are the same mode "
-                                 f"({f[i]:.6g} Hz and {f[j]:.6g} Hz, MAC {M[a, b]:.4f}): give each mode once")
+                                 f"({f[i]:.6g} Hz and {f[j]:.6g} Hz, MAC {M[a, b]:.4f}{why}): give each mode once")
+
+
+def _takes_within_noise(data, i: int, j: int) -> bool:
+    """Modes ``i`` and ``j`` equal within the data's standard deviations (False without them)."""
+    from scipy.stats import chi2
+
+    fs, ss = data.frequency_std, data.shape_std
+    if fs is None or ss is None or not (fs[i] > 0 and fs[j] > 0):
+        return False
+    f = data.frequencies_hz
+    if abs(f[i] - f[j]) > 4.0 * np.hypot(fs[i], fs[j]):
+        return False
+    a, b = np.real(data.shapes[:, i]), np.real(data.shapes[:, j])
+    c = float(a @ b) / max(float(b @ b), 1e-300)
+    var = ss[:, i] ** 2 + c ** 2 * ss[:, j] ** 2
+    ok = var > 0
+    if np.count_nonzero(ok) < 2:
+        return False
+    x2 = float(np.sum((a - c * b)[ok] ** 2 / var[ok]))
+    return x2 <= float(chi2.ppf(0.999, np.count_nonzero(ok) - 1))
+
+
+def _common_scale(data, before, far: float = 2.0, spread: float = 0.1) -> str:
+    """Words when most paired measured frequencies (at least two, and half of the pairs) are one
+    common factor (>= ``far`` or <= 1 / ``far``, within ``spread`` of their median) away from the
+    model's: a factor that large and that uniform is a units mismatch (rad/s given as Hz, kHz, a model
+    in other units) far more often than a model error, and fitting it needs every stiffness or mass
+    scaled by its square. (Half, not all: a mismatch that large also makes the MAC pairing of some
+    modes fall on far-away model modes.) '' otherwise."""
+    fm, fa = np.asarray(data.frequencies_hz, float), np.asarray(before.frequencies, float)
+    ok = (fm > 0) & np.isfinite(fa) & (fa > 0)
+    r = fm[ok] / fa[ok] if np.any(ok) else np.zeros(0)
+    if r.size < 2:
+        return ""
+    close = r[np.abs(r / np.median(r) - 1.0) <= spread]
+    c = float(np.exp(np.mean(np.log(close)))) if close.size else 1.0
+    if close.size < max(2, 0.5 * r.size) or 1.0 / far < c < far:
+        return ""
+    hint = ""
+    for v, what in ((2 * np.pi, "2 pi: rad/s given as Hz?"), (1 / (2 * np.pi), "1 / (2 pi): Hz given as rad/s?"),
+                    (1e3, "1000: kHz, or a model in other units?"), (1e-3, "1 / 1000: a model in other units?")):
+        if abs(c / v - 1) <= spread:
+            hint = f" ({what})"
+    return (f"{close.size} of the {r.size} paired measured frequencies are {c:.4g} x their model modes' (within "
+            f"{100 * spread:g} % of each other){hint}: a common factor this large is a units mismatch more often "
+            f"than a model error; fitting it needs every stiffness x {c * c:.4g} or every mass / {c * c:.4g}: check "
+            "the units of the data and of the model")
+
+
+ROTATIONS = frozenset({"rx", "ry", "rz"})
+
+
+def _mixed_row_units(model, data, rows, before, far: float = 3.0, agree: float = 0.2) -> str:
+    """Words when the measured shapes' rotation rows carry another unit than their translation rows
+    (degrees for radians, translations in mm beside rotations in rad): for each measured mode the model
+    mode that fits it best with one scale per kind of row gives the ratio of the two scales; when at
+    least two modes (and half of them) agree on one ratio >= ``far`` or <= 1 / ``far`` within ``agree``
+    and that common ratio fits the shapes better than 1, say so. No single scale per mode undoes such a
+    mismatch, so the update cannot fit the shapes. '' otherwise (also without both kinds of row)."""
+    rot = np.array([str(d[1]) in ROTATIONS for d in data.dofs])
+    ok = rows >= 0
+    if np.count_nonzero(rot & ok) < 1 or np.count_nonzero(~rot & ok) < 2 or before.model_frequencies.size == 0:
+        return ""
+    try:
+        _, V = model.modes(before.model_frequencies.size)
+    except (np.linalg.LinAlgError, ValueError, RuntimeError):
+        return ""
+    A = np.where(ok[:, None], V[np.maximum(rows, 0)], 0.0)
+    B = np.real(np.asarray(data.shapes, float))
+    q, gain = [], []
+    for i in np.flatnonzero(data.frequencies_hz > 0):
+        best = min((_two_scale_fit(A[:, j], B[:, i], rot) for j in range(A.shape[1])), key=lambda t: t[0])
+        if np.isfinite(best[1]):
+            q.append(best[1])
+            gain.append(best[2])
+    if len(q) < 2:
+        return ""
+    q = np.asarray(q)
+    med = float(np.median(np.abs(q)))
+    close = np.abs(np.abs(q) / max(med, 1e-300) - 1.0) <= agree
+    if close.sum() < max(2, 0.5 * q.size) or 1.0 / far < med < far or np.median(np.asarray(gain)[close]) < 2.0:
+        return ""
+    hint = ""
+    for v, what in ((180 / np.pi, "rotations in degrees?"), (1e-3, "translations in mm?"),
+                    (np.pi / 180, "translations in degrees of rotation units?"), (1e3, "rotations in mrad?")):
+        if abs(med / v - 1.0) <= agree:
+            hint = f" ({what})"
+    return (f"the rotation rows of the measured shapes are {med:.4g} x the model's relative to the translation "
+            f"rows in {int(close.sum())} of {q.size} modes{hint}: the rows mix units, which no scale per mode "
+            "undoes; give every row in one unit system (m and rad)")
+
+
+def _two_scale_fit(a, b, rot):
+    """(relative residual of ``b`` ~ c_t a on translation rows and c_r a on rotation rows, c_r / c_t,
+    residual with c_r = c_t over that with two scales) for one model mode ``a``."""
+    nb = max(float(np.linalg.norm(b)), 1e-300)
+    c = []
+    for g in (~rot, rot):
+        den = float(a[g] @ a[g])
+        c.append(float(a[g] @ b[g]) / den if den > 1e-300 else np.nan)
+    if not (np.isfinite(c[0]) and np.isfinite(c[1])) or abs(c[0]) < 1e-300:
+        return np.inf, np.nan, 0.0
+    r2 = np.linalg.norm(b - np.where(rot, c[1], c[0]) * a) / nb
+    c1 = float(a @ b) / max(float(a @ a), 1e-300)
+    r1 = np.linalg.norm(b - c1 * a) / nb
+    return float(r2), c[1] / c[0], float(r1 / max(r2, 1e-12))
+
+
 def _check_frequency_range(model, data, decades: float = 3.0):
     """A measured frequency three decades above every computed mode of the model pairs with nothing
     the update could reach: a units error (rad/s for Hz, kHz) or a corrupted value."""
