@@ -34,7 +34,8 @@ For each case, in one fresh subprocess (peak memory and timings of that case alo
    = update seconds / reference seconds (splu and PARDISO references).
 
 Run: ``python benchmarks/bench_regions.py [--cases plate:20400:edge,...] [--json PATH] [--no-finish]
-[--no-relax]``
+[--no-relax] [--no-reduced | --ab]`` (``--no-reduced``: every relaxation trial checked by a full
+eigen-solution; ``--ab``: each case run without (A) and with (B) the reduced trials, back to back)
 (``uptime`` is printed before and after: the ratios are measured side by side, the seconds depend
 on the load).
 """
@@ -245,6 +246,8 @@ def one(spec: str) -> dict:
            "ratio": {rt: wall / float(np.mean(v)) for rt, v in ref.items()},
            "jacobians": int(res.cost.get("jacobians", 0)), "eigensolutions": int(res.cost.get("eigensolutions", 0)),
            "factorizations": int(res.cost.get("factorizations", 0)),
+           "reduced_trials": int(res.cost.get("reduced_trials", 0)),
+           "reduced_misses": int(res.cost.get("reduced_misses", 0)),
            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
     row.update(score(case, mod, res))
     return row
@@ -265,7 +268,9 @@ def fmt(rows) -> str:
                    f"{w['err_factor']:8.0f}"
                    f"{w['residual_ratio']:9.1e}{w['wall']:7.1f}{w['ratio'].get('splu', np.nan):7.1f}"
                    f"{w['ratio'].get('pardiso', np.nan):7.1f}{w['jacobians']:5d}{w['eigensolutions']:5d} "
-                   f"{w['status']} / {w['stop']}")
+                   f"{w['status']} / {w['stop']}"
+                   + (f" [reduced {w['reduced_trials']}, misses {w.get('reduced_misses', 0)}]"
+                      if w.get("reduced_trials") else ""))
     out.append("share: sum |dE| in the truth patch + 1 ring / sum |dE|; p.mean: mean change over the truth patch "
                "(truth -40 %); region: elements@mean change of the largest reported region; err0: max relative "
                "frequency error of the analytical model; err x: max frequency error before / after; resid: "
@@ -285,6 +290,10 @@ def main(argv=None):
                    help="regions and boundary moves without the element-level finish (the whole budget for the moves)")
     p.add_argument("--no-relax", action="store_true",
                    help="regions, boundary moves and the element finish without the boundary relaxation")
+    p.add_argument("--no-reduced", action="store_true",
+                   help="every trial of the relaxation checked by a full eigen-solution (no reduced model)")
+    p.add_argument("--ab", action="store_true",
+                   help="each case twice back to back: --no-reduced (A), then the default (B)")
     p.add_argument("--one", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     UPDATE_KW.update(method=a.method)
@@ -303,6 +312,9 @@ def main(argv=None):
 
         import skfem_update.methods.regions as loc
         loc.localize_regions = functools.partial(loc.localize_regions, relax=False)
+    if a.no_reduced:
+        import skfem_update.methods.refine as rf
+        rf.RELAX_REDUCED = False
     if a.one:
         print("ROW " + json.dumps(one(a.one), default=float))
         return
@@ -312,11 +324,15 @@ def main(argv=None):
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     extra = (["--method", a.method] + (["--balls-only"] if a.balls_only else [])
              + (["--no-finish"] if a.no_finish else []) + (["--no-relax"] if a.no_relax else []))
-    for spec in a.cases.split(","):
-        pr = subprocess.run([sys.executable, __file__, "--one", spec] + extra, capture_output=True, text=True,
+    runs = [(spec, ab) for spec in a.cases.split(",") for ab in ((["--no-reduced"], ["A"]), ([], ["B"]))] \
+        if a.ab else [(spec, ((["--no-reduced"] if a.no_reduced else []), [])) for spec in a.cases.split(",")]
+    for spec, (flag, tag) in runs:
+        pr = subprocess.run([sys.executable, __file__, "--one", spec] + extra + flag, capture_output=True, text=True,
                             env=env, check=False)
         line = [x for x in pr.stdout.splitlines() if x.startswith("ROW ")]
         row = json.loads(line[-1][4:]) if line else {"case": spec, "error": pr.stderr}
+        if tag:
+            row["case"] = f"{tag[0]} {row['case']}"
         rows.append(row)
         print(fmt([row]).splitlines()[-2] if "error" not in row else row["error"][-300:], flush=True)
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)

@@ -63,7 +63,8 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from ..optimize.selection import bic, bic_need
-from ..optimize.solvers import bounded_step, first_decrease
+from ..optimize.solvers import bounded_step
+from .ritz import REDUCED, HeldFactor, screened_first
 from ..status import FLOOR, critical_chi2
 
 if TYPE_CHECKING:
@@ -881,7 +882,19 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     linearization whose errors exceed the differences between them; relaxed, the boundary
     elements take intermediate values whose size says which side of the boundary they belong to,
     while the core keeps the few parameters the data determine.
+
+    The damping ladders of the steps are screened on a reduced model (:func:`_relax_ladder`), its
+    factorization held for the stage and freed on return.
     """
+    held = HeldFactor(counters)
+    try:
+        return _relax_passes(prob, fit, lo, hi, rule, adj, counters, budget, max_outer, steps, log, held)
+    finally:
+        held.close()
+
+
+def _relax_passes(prob, fit, lo, hi, rule, adj, counters, budget, max_outer, steps, log, held):
+    """The passes of :func:`relax_and_round`."""
     best, part, point = fit, _split_components(fit.partition, adj), fit.point
     if part.n_regions == 0 or not np.any(part.labels):
         return best, "no region"
@@ -899,7 +912,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
             return best, "underdetermined"
         v, point, chord, cut = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0], chord=chord,
                                                wide=adj.grow_facets(part.labels > 0, 2),
-                                               damping=lm_level)
+                                               damping=lm_level, held=held)
         capped = capped or cut
         new = _round_boundary(part, B, tgt, v)
         pt = prob.at(new.x, near=point)
@@ -992,7 +1005,8 @@ def _boundary(part, adj):
     return B[tgt > 0], tgt[tgt > 0], inside & ~edge
 
 
-def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=None, wide=None, damping=None):
+def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=None, wide=None, damping=None,
+                    held=None):
     """``steps`` Levenberg-Marquardt steps on [one log-factor per region core, the log-change of
     each boundary element], max |dv| <= ``cap``: (v = [b, u_B], point at the last accepted step,
     chord, whether an accepted step was cut to ``cap``). ``damping``: a one-element list holding
@@ -1003,7 +1017,9 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
     last one is returned as ``chord`` = (d r / d x, element -> column): the next pass's first step
     reuses it when it covers that pass's band (a pass moves the boundary by a ring at most), and
     takes a fresh Jacobian only when the chord step fails. Each Jacobian costs one factorization per
-    mode whatever its columns; the chord saves one of the two per pass."""
+    mode whatever its columns; the chord saves one of the two per pass. ``held``: the stage's
+    :class:`~skfem_update.methods.ritz.HeldFactor`, with which the damping ladder is screened on a
+    reduced model (:func:`_relax_ladder`; None: every rung in full)."""
     K = part.n_regions
     b = np.log1p(part.factors)
     u = np.log1p(part.x)
@@ -1040,25 +1056,52 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
             for j, c in enumerate(coreK):
                 u2[c] = b[j] + dv[j]
             u2[B] = u[B] + dv[K:]
-            counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-            return u2, prob.at(np.expm1(u2), near=point), dv, big > cap
+            return u2, dv, big > cap
 
         # the ladder starts one rung below the last accepted damping (Levenberg-Marquardt's update)
         L0 = damping[0] if damping is not None else 0
-        accepted, _, k_acc = first_decrease(lambda k, L0=L0: trial(L0 + k), lambda t: t[1].cost, point.cost,
-                                            len(RELAX_DAMPING) - L0)
-        if damping is not None:
-            damping[0] = max(0, L0 + k_acc - 2) if accepted is not None else 0
+        accepted, k_acc = _relax_ladder(prob, point, trial, L0, counters, held, last=step == int(steps) - 1)
         if accepted is None and step == 0 and use_chord:
             use_chord = False                      # the chord failed: the same step on a fresh Jacobian
             continue
         step += 1
         if accepted is None:
             break
-        u, point, dv, cut = accepted
+        u, pt, dv, cut = accepted
+        point = point if pt.state == REDUCED else pt          # a reduced point is never a base point
         capped = capped or cut
         b = b + dv[:K]
     return np.r_[b, u[B]], point, chord, capped
+
+
+def _relax_ladder(prob, point, trial, L0, counters, held, last):
+    """The first rung from ``L0`` of :data:`RELAX_DAMPING` whose step ``trial(rung)`` = (u, dv, cut)
+    lowers the misfit: (accepted (u, point, dv, cut) or None, rungs up to the accepted one).
+
+    With ``held`` (:data:`RELAX_REDUCED`), the rungs are tested on the reduced model around ``point``
+    (:func:`skfem_update.methods.ritz.screened_first`): the first it accepts is checked by one
+    eigen-solution, except on the ``last`` step of a pass, whose point is neither the next step's
+    base nor reported (only its field is rounded, and the rounded partition is checked); a
+    rejected check, or no rung the reduced model accepts, evaluates the rungs in full as without it."""
+    n = len(RELAX_DAMPING) - L0
+    steps = {}
+
+    def make(k):
+        if k not in steps:
+            steps[k] = trial(L0 + k)
+        return np.expm1(steps[k][0])
+
+    got, k, n_full = screened_first(prob, point, make, n, lambda p, _k: p.cost < point.cost, counters,
+                                    held if RELAX_REDUCED else None, check=not last)
+    counters["eigensolutions"] = counters.get("eigensolutions", 0) + n_full
+    if got is None:
+        return None, n
+    u2, dv, cut = steps[k]
+    return (u2, got, dv, cut), k + 1
+
+
+#: screen the relaxation's damping ladder on the reduced model of :mod:`skfem_update.methods.ritz`
+RELAX_REDUCED = True
 
 
 #: the damping ladder of a relaxed boundary step (times the mean of diag(G^T G)): near Gauss-Newton

@@ -1,0 +1,204 @@
+"""Trial points without an eigen-solution: a Rayleigh-Ritz model around one evaluated point.
+
+The stages of the region search (:mod:`skfem_update.methods.refine`) test trial steps -- a
+Levenberg-Marquardt damping ladder, halved batches of boundary moves -- and each test has been a
+full eigen-solution of the trial model (a third of one iteration's factorizations at 2e4 DOF).
+Most trials only decide *which* of a few steps to take. Around an evaluated point with modes
+``Phi`` (eigenvalues ``Lam``) the modes of a nearby trial model ``(K, M)`` lie, to high accuracy,
+in the span of ``Phi`` and one combined-approximations layer (Kirsch): ``A^-1 (K Phi - M Phi Lam)``,
+the residual of the base modes in the trial model, solved with a factorization ``A`` of a nearby
+``K - s M`` (:class:`HeldFactor`: the model family's kept shift-invert factorization when one is
+held, as on 3D meshes, else one made once per stage and reused by all its trials; it only
+preconditions the basis, the projection is exact). A Rayleigh-Ritz projection of the trial
+model on that basis gives its modes; the residual follows from them exactly as
+:meth:`ModalPropertyResidual.at_model <skfem_update.objective.ModalPropertyResidual.at_model>`
+computes it (the same pairing by tracking, the same degenerate-space alignment).
+
+Cost per trial: the assembly of the trial's K and M (as the full evaluation), one block solve of
+``k`` right-hand sides with the held factorization, and dense algebra on ``2 k`` columns; no
+factorization (beyond the stage's one, where the family holds none), no Lanczos iteration. The
+reduced points are marked ``state=REDUCED``; they are never a Jacobian's base point and never
+reported: a trial the reduced model accepts is checked by a full eigen-solution before it becomes
+the search's point (:func:`screened_first`), and when the full solution rejects it, every trial
+is evaluated in full as before.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+import scipy.linalg as sla
+
+from ..correlation import align_degenerate
+from ..objective import Point, modal_property_residual, paired_modes
+
+if TYPE_CHECKING:
+    from ..objective import ModalPropertyResidual
+
+__all__ = ["REDUCED", "HeldFactor", "RitzTrials", "screened_first"]
+
+#: ``Point.state`` of a point evaluated on the reduced model (never a base point)
+REDUCED = "reduced"
+
+
+#: combined-approximation layers of the reduced basis: the first carries the base modes' residual
+#: in the trial model, each further one a term of the Neumann series of the shift (the sensor
+#: shapes' first-order change weights the higher modes by ``1 / (lam_j - lam_i)``, one layer by
+#: ``1 / (lam_j - s)``)
+LAYERS = 2
+
+
+class HeldFactor:
+    """The factorization the reduced models of one stage solve with: the model family's kept
+    shift-invert factorization of the base point when it is held and not released, else one of
+    ``K - s M`` made at the first base point that needs it (``s`` below its lowest eigenvalue) and
+    kept for the stage's later base points (``close()`` frees it); ``counters["reduced_factorizations"]``
+    counts the ones made."""
+
+    def __init__(self, counters: dict):
+        self.counters, self.own = counters, None
+
+    def solve_for(self, point: Point, lam: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """A solve with a factorization of a ``K - s M`` near ``point``'s model."""
+        state = point.model.eigen_state(create=False) if hasattr(point.model, "eigen_state") else None
+        F = None if state is None else state.factor
+        if F is not None and not getattr(F, "released", False) and state.factor_for(point.model.K(),
+                                                                                   point.model.M()) is not None:
+            return F.solve
+        if self.own is None:
+            from ..linalg.factor import Factorization, SingularMatrix, resolve_solver
+            from ..linalg.pattern import combine
+
+            K, M = point.model.K(), point.model.M()
+            shift = -0.1 * float(max(np.min(lam), 0.0)) - 1e-9 * float(np.mean(np.abs(K.diagonal())))
+            A = combine(K, M, 1.0, -shift).tocsc()
+            route = resolve_solver("auto", A.shape[0])
+            try:
+                self.own = Factorization(A, route, spd=route == "pardiso")
+            except SingularMatrix:
+                self.own = Factorization(A, route)
+            self.counters["reduced_factorizations"] = self.counters.get("reduced_factorizations", 0) + 1
+        return self.own.solve
+
+    def close(self) -> None:
+        """Free the factorization made here (a family's kept one is not touched)."""
+        if self.own is not None:
+            self.own.free()
+        self.own = None
+
+
+class RitzTrials:
+    """Reduced evaluations ``at(x)`` of trial points near the evaluated ``point`` of ``prob``.
+
+    ``solve``: the solves with a factorization of a nearby ``K - s M`` (see the module doc); use
+    :meth:`build`."""
+
+    def __init__(self, prob: ModalPropertyResidual, point: Point, lam: np.ndarray, V: np.ndarray,
+                 solve: Callable[[np.ndarray], np.ndarray]):
+        self.prob, self.point, self.lam, self.V, self._solve = prob, point, lam, V, solve
+        self.n_trials = 0
+
+    @classmethod
+    def build(cls, prob: Any, point: Point, held: HeldFactor) -> RitzTrials | None:
+        """The reduced model around ``point`` (its kept modes, a solve from ``held``), or None: not a
+        modal-property objective, a reduced point, or no kept solution at the point."""
+        kept = getattr(prob, "kept", None)
+        if kept is None or point is None or point.model is None or getattr(point, "state", None) == REDUCED:
+            return None
+        got = kept(point.model)
+        if got is None:
+            return None
+        _, lam_all, V, _ = got
+        lam = np.asarray(lam_all[:V.shape[1]], dtype=float)
+        return cls(prob, point, lam, V, held.solve_for(point, lam))
+
+    def basis(self, K, M) -> np.ndarray:
+        """M-orthonormal basis of [Phi, W_1, ..., W_L] for the trial ``(K, M)``: ``W_1 = A^-1 (K Phi -
+        M Phi Lam)``, ``W_{l+1} = A^-1 M W_l`` (:data:`LAYERS`)."""
+        MV = M @ self.V
+        n, k = self.V.shape
+        W = np.asarray(self._solve(K @ self.V - MV * self.lam[None, :])).reshape(n, k)
+        blocks = [self.V, W]
+        for _ in range(LAYERS - 1):
+            W = np.asarray(self._solve(M @ W)).reshape(n, k)
+            blocks.append(W)
+        T = np.hstack(blocks)
+        G = T.T @ (M @ T)
+        G = 0.5 * (G + G.T)
+        mu, Q = np.linalg.eigh(G)
+        keep = mu > 1e-12 * mu.max()
+        return T @ (Q[:, keep] / np.sqrt(mu[keep])[None, :])
+
+    def at(self, x: np.ndarray) -> Point:
+        """The trial point at ``x`` from the Rayleigh-Ritz modes (``state=REDUCED``)."""
+        from ..linalg.threads import single_thread_blas
+
+        # tall-skinny products: BLAS threads spin on them on a shared machine (linalg.eigen)
+        with single_thread_blas():
+            return self._at(x)
+
+    def _at(self, x):
+        prob, near = self.prob, self.point
+        x = np.asarray(x, dtype=float)
+        m = prob.ps.model_at(x, prob.mass)
+        K, M = m.K(), m.M()
+        T = self.basis(K, M)
+        Kr = T.T @ (K @ T)
+        k = self.V.shape[1]
+        mu, Y = sla.eigh(0.5 * (Kr + Kr.T), subset_by_index=(0, min(k, Kr.shape[0]) - 1))
+        Vr = T @ Y
+        f = np.sqrt(np.maximum(mu, 0.0)) / (2 * np.pi)
+        lam, Vsel, j = paired_modes(f, Vr, prob.data, prob.rows, near.shapes, near.model.M(), by=prob.start_pairing)
+        if prob.align_degenerate:
+            Vr = align_degenerate((2 * np.pi * f) ** 2, Vr, j, prob.rows, prob.data.shapes[:, prob.flex])
+            Vsel = Vr[:, j]
+        self.n_trials += 1
+        r = modal_property_residual(lam, Vsel, prob.data, prob.rows, prob.wf, prob.ws)
+        return Point(x=x, r=r, model=None, shapes=None, state=REDUCED)
+
+
+def screened_first(prob: Any, point: Point, make_x: Callable[[int], np.ndarray], n: int,
+                   accept: Callable[[Point, int], bool], counters: dict, held: HeldFactor | None,
+                   allow_full: Callable[[], bool] = lambda: True, check: bool = True) -> tuple[Point | None, int, int]:
+    """The first of the trials ``make_x(0) ... make_x(n - 1)`` that ``accept`` takes, each tested on
+    the reduced model around ``point`` first and only the first the reduced model accepts checked
+    by a full eigen-solution; when the full check rejects it (or no reduced model is at hand), every
+    trial is evaluated in full in order, as without the reduced model (the checked one not twice).
+
+    ``accept(pt, k)``: whether trial ``k``'s evaluated point is taken; ``allow_full()``: whether one
+    more full eigen-solution is within the budget. Returns (the accepted full point or None, its
+    index or -1, full eigen-solutions spent); ``counters["reduced_trials"]`` counts the reduced
+    evaluations, ``counters["reduced_misses"]`` the full checks that rejected a reduced acceptance.
+    ``held``: the stage's :class:`HeldFactor` (None: every trial in full). ``check=False``: the
+    reduced model's acceptance is returned unchecked (a ``REDUCED`` point), for a trial whose point
+    is neither a base point nor reported (the last relaxed step, whose field is only rounded)."""
+    rz = None if held is None else RitzTrials.build(prob, point, held)
+    full: dict[int, Point] = {}
+    spent = 0
+    if rz is not None:
+        for k in range(n):
+            try:
+                rp = rz.at(make_x(k))
+            except (ValueError, np.linalg.LinAlgError):
+                break                            # the reduced pairing failed: the full path decides
+            counters["reduced_trials"] = counters.get("reduced_trials", 0) + 1
+            if accept(rp, k):
+                if not check:
+                    return rp, k, spent
+                if not allow_full():
+                    return None, -1, spent
+                full[k] = prob.at(make_x(k), near=point)
+                spent += 1
+                if accept(full[k], k):
+                    return full[k], k, spent
+                counters["reduced_misses"] = counters.get("reduced_misses", 0) + 1
+                break
+    for k in range(n):
+        if k not in full:
+            if not allow_full():
+                return None, -1, spent
+            full[k] = prob.at(make_x(k), near=point)
+            spent += 1
+        if accept(full[k], k):
+            return full[k], k, spent
+    return None, -1, spent
