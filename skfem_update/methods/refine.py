@@ -536,26 +536,31 @@ class Fit:
         return self
 
 
-def _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, tries=3):
+def _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, tries=3, held=None):
     """Apply the first t moves of ``seq`` (t = all, half, a quarter; none: a factor step) with the
     factors refitted; accept the first whose actual decrease reaches a quarter of the predicted
-    one. Returns (Fit, n_moves) or None."""
+    one. Returns (Fit, n_moves) or None. ``held`` (:data:`RELAX_REDUCED`): the trials are screened
+    on the reduced model around the point (:func:`skfem_update.methods.ritz.screened_first`), the
+    first it accepts checked by one eigen-solution."""
     part, point = lin.part, fit.point
     ts = [0] if not seq else sorted({max(1, len(seq) >> s) for s in range(tries)}, reverse=True)
-    for t in ts:
-        labels = _labels_after(part, cand_e, cand_k, seq[:t])
-        lo_f, hi_f = _factor_range(labels, part.n_regions, lo, hi)
-        a, pred = lin.refit(labels, lo_f, hi_f)
-        if point.cost - pred <= (0.0 if t else 1e-3 * point.cost):
-            continue
-        if not budget.allows(eigensolutions=1):
-            return None
-        new = Partition(labels=labels, factors=a).compact()
-        pt = prob.at(new.x, near=point)
-        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-        if pt.cost < point.cost and point.cost - pt.cost >= 0.25 * (point.cost - pred):
-            return Fit(point=pt, partition=new), t
-    return None
+    trials = {}
+
+    def make(i):                    # the refit of trial i (None: it predicts no decrease)
+        if i not in trials:
+            labels = _labels_after(part, cand_e, cand_k, seq[:ts[i]])
+            lo_f, hi_f = _factor_range(labels, part.n_regions, lo, hi)
+            a, pred = lin.refit(labels, lo_f, hi_f)
+            ok = point.cost - pred > (0.0 if ts[i] else 1e-3 * point.cost)
+            trials[i] = (Partition(labels=labels, factors=a).compact(), pred) if ok else None
+        return None if trials[i] is None else trials[i][0].x
+
+    def accept(pt, i):
+        return pt.cost < point.cost and point.cost - pt.cost >= 0.25 * (point.cost - trials[i][1])
+
+    got, i, _ = screened_first(prob, point, make, len(ts), accept, counters,
+                                   held if RELAX_REDUCED else None, allow_full=lambda: budget.allows(eigensolutions=1))
+    return None if got is None else (Fit(point=got, partition=trials[i][0]), ts[i])
 
 
 class Budget:
@@ -580,10 +585,20 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
     ``prob``: an objective with ``at(x, near)`` and ``jacobian_at(point, cols)`` over one parameter
     per element; ``lo``, ``hi``: element bounds. Returns (Fit, reason) with reason one of
     "floor", "no significant move", "no decrease", "max_iter", "budget"; the returned Fit keeps
-    its Jacobian when that was taken at its point.
+    its Jacobian when that was taken at its point. The halved batches of a pass are screened on a
+    reduced model (:func:`_try_moves`), its factorization held for the call.
     """
-    full = adj.n_elements <= FULL_JACOBIAN_ELEMENTS
     budget = Budget(counters, 10 ** 9, 10 ** 9) if budget is None else budget
+    held = HeldFactor(counters)
+    try:
+        return _refine_passes(prob, fit, lo, hi, rule, adj, counters, max_iter, log, max_moves, budget, held)
+    finally:
+        held.close()
+
+
+def _refine_passes(prob, fit, lo, hi, rule, adj, counters, max_iter, log, max_moves, budget, held):
+    """The passes of :func:`refine_partition`."""
+    full = adj.n_elements <= FULL_JACOBIAN_ELEMENTS
     for _ in range(int(max_iter)):
         if rule.at_floor(fit.point.cost):
             return fit, "floor"
@@ -603,7 +618,7 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
         grouped = not seq
         if grouped:
             seq = _group_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves, adj)
-        got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget)
+        got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, held=held)
         lin = None             # a refused chord's Jacobian is freed before the next one is taken
         if got is not None:
             new, t = got
@@ -1061,6 +1076,8 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
         # the ladder starts one rung below the last accepted damping (Levenberg-Marquardt's update)
         L0 = damping[0] if damping is not None else 0
         accepted, k_acc = _relax_ladder(prob, point, trial, L0, counters, held, last=step == int(steps) - 1)
+        if damping is not None:
+            damping[0] = max(0, L0 + k_acc - 2) if accepted is not None else 0
         if accepted is None and step == 0 and use_chord:
             use_chord = False                      # the chord failed: the same step on a fresh Jacobian
             continue
@@ -1091,9 +1108,8 @@ def _relax_ladder(prob, point, trial, L0, counters, held, last):
             steps[k] = trial(L0 + k)
         return np.expm1(steps[k][0])
 
-    got, k, n_full = screened_first(prob, point, make, n, lambda p, _k: p.cost < point.cost, counters,
+    got, k, _ = screened_first(prob, point, make, n, lambda p, _k: p.cost < point.cost, counters,
                                     held if RELAX_REDUCED else None, check=not last)
-    counters["eigensolutions"] = counters.get("eigensolutions", 0) + n_full
     if got is None:
         return None, n
     u2, dv, cut = steps[k]

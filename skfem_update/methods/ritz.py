@@ -74,9 +74,9 @@ class HeldFactor:
             A = combine(K, M, 1.0, -shift).tocsc()
             route = resolve_solver("auto", A.shape[0])
             try:
-                self.own = Factorization(A, route, spd=route == "pardiso")
+                self.own = Factorization(A, route, spd=route == "pardiso", refine=0)
             except SingularMatrix:
-                self.own = Factorization(A, route)
+                self.own = Factorization(A, route, refine=0)
             self.counters["reduced_factorizations"] = self.counters.get("reduced_factorizations", 0) + 1
         return self.own.solve
 
@@ -165,9 +165,11 @@ def screened_first(prob: Any, point: Point, make_x: Callable[[int], np.ndarray],
     by a full eigen-solution; when the full check rejects it (or no reduced model is at hand), every
     trial is evaluated in full in order, as without the reduced model (the checked one not twice).
 
-    ``accept(pt, k)``: whether trial ``k``'s evaluated point is taken; ``allow_full()``: whether one
+    ``make_x(k)`` may return None: trial ``k`` is skipped. ``accept(pt, k)``: whether trial ``k``'s
+    evaluated point is taken; ``allow_full()``: whether one
     more full eigen-solution is within the budget. Returns (the accepted full point or None, its
-    index or -1, full eigen-solutions spent); ``counters["reduced_trials"]`` counts the reduced
+    index or -1, full eigen-solutions spent, each also counted in ``counters["eigensolutions"]`` as
+    it is spent, so that ``allow_full`` sees it); ``counters["reduced_trials"]`` counts the reduced
     evaluations, ``counters["reduced_misses"]`` the full checks that rejected a reduced acceptance.
     ``held``: the stage's :class:`HeldFactor` (None: every trial in full). ``check=False``: the
     reduced model's acceptance is returned unchecked (a ``REDUCED`` point), for a trial whose point
@@ -177,8 +179,11 @@ def screened_first(prob: Any, point: Point, make_x: Callable[[int], np.ndarray],
     spent = 0
     if rz is not None:
         for k in range(n):
+            x = make_x(k)
+            if x is None:
+                continue
             try:
-                rp = rz.at(make_x(k))
+                rp = rz.at(x)
             except (ValueError, np.linalg.LinAlgError):
                 break                            # the reduced pairing failed: the full path decides
             counters["reduced_trials"] = counters.get("reduced_trials", 0) + 1
@@ -187,18 +192,23 @@ def screened_first(prob: Any, point: Point, make_x: Callable[[int], np.ndarray],
                     return rp, k, spent
                 if not allow_full():
                     return None, -1, spent
-                full[k] = prob.at(make_x(k), near=point)
+                full[k] = prob.at(x, near=point)
                 spent += 1
+                counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
                 if accept(full[k], k):
                     return full[k], k, spent
                 counters["reduced_misses"] = counters.get("reduced_misses", 0) + 1
                 break
     for k in range(n):
         if k not in full:
+            x = make_x(k)
+            if x is None:
+                continue
             if not allow_full():
                 return None, -1, spent
-            full[k] = prob.at(make_x(k), near=point)
+            full[k] = prob.at(x, near=point)
             spent += 1
+            counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
         if accept(full[k], k):
             return full[k], k, spent
     return None, -1, spent
