@@ -34,8 +34,9 @@ For each case, in one fresh subprocess (peak memory and timings of that case alo
    = update seconds / reference seconds (splu and PARDISO references).
 
 Run: ``python benchmarks/bench_regions.py [--cases plate:20400:edge,...] [--json PATH] [--no-finish]
-[--no-relax] [--no-reduced | --ab]`` (``--no-reduced``: every relaxation trial checked by a full
-eigen-solution; ``--ab``: each case run without (A) and with (B) the reduced trials, back to back)
+[--no-relax] [--no-reduced | --ab]`` (``--no-reduced``: every trial of the relaxation and the
+boundary moves evaluated by a full eigen-solution; ``--ab``: each case run without (A) and with (B)
+the reduced trials, back to back)
 (``uptime`` is printed before and after: the ratios are measured side by side, the seconds depend
 on the load).
 """
@@ -248,6 +249,7 @@ def one(spec: str) -> dict:
            "factorizations": int(res.cost.get("factorizations", 0)),
            "reduced_trials": int(res.cost.get("reduced_trials", 0)),
            "reduced_misses": int(res.cost.get("reduced_misses", 0)),
+           "reduced_skips": int(res.cost.get("reduced_skips", 0)),
            "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
     row.update(score(case, mod, res))
     return row
@@ -269,7 +271,8 @@ def fmt(rows) -> str:
                    f"{w['residual_ratio']:9.1e}{w['wall']:7.1f}{w['ratio'].get('splu', np.nan):7.1f}"
                    f"{w['ratio'].get('pardiso', np.nan):7.1f}{w['jacobians']:5d}{w['eigensolutions']:5d} "
                    f"{w['status']} / {w['stop']}"
-                   + (f" [reduced {w['reduced_trials']}, misses {w.get('reduced_misses', 0)}]"
+                   + (f" [reduced {w['reduced_trials']}, skipped {w.get('reduced_skips', 0)}, "
+                      f"misses {w.get('reduced_misses', 0)}]"
                       if w.get("reduced_trials") else ""))
     out.append("share: sum |dE| in the truth patch + 1 ring / sum |dE|; p.mean: mean change over the truth patch "
                "(truth -40 %); region: elements@mean change of the largest reported region; err0: max relative "
@@ -291,7 +294,7 @@ def main(argv=None):
     p.add_argument("--no-relax", action="store_true",
                    help="regions, boundary moves and the element finish without the boundary relaxation")
     p.add_argument("--no-reduced", action="store_true",
-                   help="every trial of the relaxation checked by a full eigen-solution (no reduced model)")
+                   help="every trial of the relaxation and the boundary moves evaluated in full (no reduced model)")
     p.add_argument("--ab", action="store_true",
                    help="each case twice back to back: --no-reduced (A), then the default (B)")
     p.add_argument("--one", help=argparse.SUPPRESS)
@@ -314,7 +317,7 @@ def main(argv=None):
         loc.localize_regions = functools.partial(loc.localize_regions, relax=False)
     if a.no_reduced:
         import skfem_update.methods.refine as rf
-        rf.RELAX_REDUCED = False
+        rf.REDUCED_TRIALS = False
     if a.one:
         print("ROW " + json.dumps(one(a.one), default=float))
         return

@@ -46,29 +46,49 @@ def test_reduced_residual_matches_the_full_one_near_the_point(plate):
         held.close()
 
 
+def _trials(case, prob):
+    return [np.where(np.isin(np.arange(prob.size), case.patch), -s, 0.0) for s in (0.1, 0.2, 0.3)]
+
+
 def test_a_reduced_acceptance_the_full_check_rejects_falls_back_to_the_full_path(plate):
     case, prob = plate
     p0 = prob.at(np.zeros(prob.size))
-    xs = [np.where(np.isin(np.arange(prob.size), case.patch), -s, 0.0) for s in (0.1, 0.2, 0.3)]
+    xs = _trials(case, prob)
 
-    def accept(p, k):          # the reduced model accepts the first trial, the full check only the last
+    def accept(p, k):          # the reduced model accepts every trial, the full evaluation only the last
         return p.state == REDUCED or k == 2
 
     held, counters = HeldFactor({}), {}
     try:
-        got, k, spent = screened_first(prob, p0, lambda i: xs[i], 3, accept, counters, held)
+        got, k, spent = screened_first(prob, p0, lambda i: xs[i], 3, accept, lambda i: p0.cost, counters, held)
     finally:
         held.close()
-    ref, k_ref, spent_ref = screened_first(prob, p0, lambda i: xs[i], 3, accept, {}, None)
+    ref, k_ref, spent_ref = screened_first(prob, p0, lambda i: xs[i], 3, accept, lambda i: p0.cost, {}, None)
     assert counters["reduced_misses"] == 1 and counters["reduced_trials"] == 1
     assert k == k_ref == 2 and spent == spent_ref == 3 and got.state is None
+    assert counters["eigensolutions"] == 3
     np.testing.assert_allclose(got.r, ref.r, rtol=1e-8, atol=1e-12)
-    # a reduced acceptance the full check confirms costs one eigen-solution, whatever its index
-    counters = {}
-    held = HeldFactor({})
+
+
+def test_clear_reduced_rejections_cost_no_eigen_solution(plate):
+    """Trials the reduced model rejects by a clear margin are skipped; the one accepted is decided
+    in full, and it is the one the full path accepts."""
+    case, prob = plate
+    p0 = prob.at(np.zeros(prob.size))
+    xs = _trials(case, prob)
+    costs = [prob.at(x, near=p0).cost for x in xs]
+    # a limit only the last trial passes, clearly above the costs of the others
+    lim = costs[2] * 1.01
+    assert min(costs[:2]) > 1.5 * lim
+
+    def accept(p, k):
+        return p.cost < lim
+
+    held, counters = HeldFactor({}), {}
     try:
-        got, k, spent = screened_first(prob, p0, lambda i: xs[i], 3, lambda p, i: i == 1 and p.cost < p0.cost,
-                                       counters, held)
+        got, k, spent = screened_first(prob, p0, lambda i: xs[i], 3, accept, lambda i: lim, counters, held)
     finally:
         held.close()
-    assert (k, spent, counters["reduced_trials"]) == (1, 1, 2) and got.state is None
+    assert (k, spent) == (2, 1) and got.state is None and abs(got.cost - costs[2]) <= 1e-10 * costs[2]
+    assert counters["reduced_skips"] == 2 and "reduced_misses" not in counters
+    assert counters["eigensolutions"] == 3            # the budget's ledger charges the skipped trials

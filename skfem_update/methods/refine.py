@@ -64,7 +64,7 @@ import numpy as np
 
 from ..optimize.selection import bic, bic_need
 from ..optimize.solvers import bounded_step
-from .ritz import REDUCED, HeldFactor, screened_first
+from .ritz import HeldFactor, screened_first
 from ..status import FLOOR, critical_chi2
 
 if TYPE_CHECKING:
@@ -539,9 +539,9 @@ class Fit:
 def _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, tries=3, held=None):
     """Apply the first t moves of ``seq`` (t = all, half, a quarter; none: a factor step) with the
     factors refitted; accept the first whose actual decrease reaches a quarter of the predicted
-    one. Returns (Fit, n_moves) or None. ``held`` (:data:`RELAX_REDUCED`): the trials are screened
-    on the reduced model around the point (:func:`skfem_update.methods.ritz.screened_first`), the
-    first it accepts checked by one eigen-solution."""
+    one. Returns (Fit, n_moves) or None. ``held`` (:data:`REDUCED_TRIALS`): the trials are screened
+    on the reduced model around the point first (:func:`skfem_update.methods.ritz.screened_first`):
+    a batch it rejects by a clear margin costs no eigen-solution."""
     part, point = lin.part, fit.point
     ts = [0] if not seq else sorted({max(1, len(seq) >> s) for s in range(tries)}, reverse=True)
     trials = {}
@@ -558,8 +558,9 @@ def _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, tr
     def accept(pt, i):
         return pt.cost < point.cost and point.cost - pt.cost >= 0.25 * (point.cost - trials[i][1])
 
-    got, i, _ = screened_first(prob, point, make, len(ts), accept, counters,
-                                   held if RELAX_REDUCED else None, allow_full=lambda: budget.allows(eigensolutions=1))
+    got, i, _ = screened_first(prob, point, make, len(ts), accept,
+                               lambda i: point.cost - 0.25 * (point.cost - trials[i][1]), counters,
+                               held if REDUCED_TRIALS else None, allow_full=lambda: budget.allows(eigensolutions=1))
     return None if got is None else (Fit(point=got, partition=trials[i][0]), ts[i])
 
 
@@ -1075,7 +1076,7 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
 
         # the ladder starts one rung below the last accepted damping (Levenberg-Marquardt's update)
         L0 = damping[0] if damping is not None else 0
-        accepted, k_acc = _relax_ladder(prob, point, trial, L0, counters, held, last=step == int(steps) - 1)
+        accepted, k_acc = _relax_ladder(prob, point, trial, L0, counters, held)
         if damping is not None:
             damping[0] = max(0, L0 + k_acc - 2) if accepted is not None else 0
         if accepted is None and step == 0 and use_chord:
@@ -1084,22 +1085,19 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
         step += 1
         if accepted is None:
             break
-        u, pt, dv, cut = accepted
-        point = point if pt.state == REDUCED else pt          # a reduced point is never a base point
+        u, point, dv, cut = accepted
         capped = capped or cut
         b = b + dv[:K]
     return np.r_[b, u[B]], point, chord, capped
 
 
-def _relax_ladder(prob, point, trial, L0, counters, held, last):
+def _relax_ladder(prob, point, trial, L0, counters, held):
     """The first rung from ``L0`` of :data:`RELAX_DAMPING` whose step ``trial(rung)`` = (u, dv, cut)
     lowers the misfit: (accepted (u, point, dv, cut) or None, rungs up to the accepted one).
 
-    With ``held`` (:data:`RELAX_REDUCED`), the rungs are tested on the reduced model around ``point``
-    (:func:`skfem_update.methods.ritz.screened_first`): the first it accepts is checked by one
-    eigen-solution, except on the ``last`` step of a pass, whose point is neither the next step's
-    base nor reported (only its field is rounded, and the rounded partition is checked); a
-    rejected check, or no rung the reduced model accepts, evaluates the rungs in full as without it."""
+    With ``held`` (:data:`REDUCED_TRIALS`), the rungs are tested on the reduced model around
+    ``point`` first (:func:`skfem_update.methods.ritz.screened_first`): a rung it rejects by a clear
+    margin costs no eigen-solution, every other rung is decided by one."""
     n = len(RELAX_DAMPING) - L0
     steps = {}
 
@@ -1108,16 +1106,17 @@ def _relax_ladder(prob, point, trial, L0, counters, held, last):
             steps[k] = trial(L0 + k)
         return np.expm1(steps[k][0])
 
-    got, k, _ = screened_first(prob, point, make, n, lambda p, _k: p.cost < point.cost, counters,
-                                    held if RELAX_REDUCED else None, check=not last)
+    got, k, _ = screened_first(prob, point, make, n, lambda p, _k: p.cost < point.cost, lambda _k: point.cost,
+                               counters, held if REDUCED_TRIALS else None)
     if got is None:
         return None, n
     u2, dv, cut = steps[k]
     return (u2, got, dv, cut), k + 1
 
 
-#: screen the relaxation's damping ladder on the reduced model of :mod:`skfem_update.methods.ritz`
-RELAX_REDUCED = True
+#: screen the trials of the relaxation's damping ladders and of the boundary moves' halved batches
+#: on the reduced model of :mod:`skfem_update.methods.ritz` (False: every trial in full)
+REDUCED_TRIALS = True
 
 
 #: the damping ladder of a relaxed boundary step (times the mean of diag(G^T G)): near Gauss-Newton

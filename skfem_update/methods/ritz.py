@@ -17,10 +17,12 @@ computes it (the same pairing by tracking, the same degenerate-space alignment).
 Cost per trial: the assembly of the trial's K and M (as the full evaluation), one block solve of
 ``k`` right-hand sides with the held factorization, and dense algebra on ``2 k`` columns; no
 factorization (beyond the stage's one, where the family holds none), no Lanczos iteration. The
-reduced points are marked ``state=REDUCED``; they are never a Jacobian's base point and never
-reported: a trial the reduced model accepts is checked by a full eigen-solution before it becomes
-the search's point (:func:`screened_first`), and when the full solution rejects it, every trial
-is evaluated in full as before.
+reduced points are marked ``state=REDUCED``; they are never a Jacobian's base point, never
+reported and never accepted: a trial the reduced model rejects by a clear margin is not evaluated
+further, every other trial is decided by a full eigen-solution (:func:`screened_first`), and when
+the full solution rejects a trial the reduced model accepted, the skipped trials are evaluated in
+full as before. The search's path is then the one without the reduced model wherever the clear
+rejections are right; what changes is the eigen-solutions spent on trials that fail.
 """
 from __future__ import annotations
 
@@ -50,7 +52,8 @@ LAYERS = 2
 
 class HeldFactor:
     """The factorization the reduced models of one stage solve with: the model family's kept
-    shift-invert factorization of the base point when it is held and not released, else one of
+    shift-invert factorization (of whichever of the family's points it was last renewed at: it
+    only preconditions the basis) when it is held and not released, else one of
     ``K - s M`` made at the first base point that needs it (``s`` below its lowest eigenvalue) and
     kept for the stage's later base points (``close()`` frees it); ``counters["reduced_factorizations"]``
     counts the ones made."""
@@ -62,9 +65,8 @@ class HeldFactor:
         """A solve with a factorization of a ``K - s M`` near ``point``'s model."""
         state = point.model.eigen_state(create=False) if hasattr(point.model, "eigen_state") else None
         F = None if state is None else state.factor
-        if F is not None and not getattr(F, "released", False) and state.factor_for(point.model.K(),
-                                                                                   point.model.M()) is not None:
-            return F.solve
+        if F is not None and not getattr(F, "released", False):
+            return F.solve          # the family's, at whichever of its points it was last renewed
         if self.own is None:
             from ..linalg.factor import Factorization, SingularMatrix, resolve_solver
             from ..linalg.pattern import combine
@@ -90,13 +92,16 @@ class HeldFactor:
 class RitzTrials:
     """Reduced evaluations ``at(x)`` of trial points near the evaluated ``point`` of ``prob``.
 
-    ``solve``: the solves with a factorization of a nearby ``K - s M`` (see the module doc); use
-    :meth:`build`."""
+    ``held``: the :class:`HeldFactor` whose factorization of a nearby ``K - s M`` the basis is
+    solved with (see the module doc); use :meth:`build`."""
 
-    def __init__(self, prob: ModalPropertyResidual, point: Point, lam: np.ndarray, V: np.ndarray,
-                 solve: Callable[[np.ndarray], np.ndarray]):
-        self.prob, self.point, self.lam, self.V, self._solve = prob, point, lam, V, solve
+    def __init__(self, prob: ModalPropertyResidual, point: Point, lam: np.ndarray, V: np.ndarray, held: HeldFactor):
+        self.prob, self.point, self.lam, self.V, self.held = prob, point, lam, V, held
         self.n_trials = 0
+
+    def _solve(self, B):
+        # taken per call: the family's kept factorization may be renewed or freed between trials
+        return self.held.solve_for(self.point, self.lam)(B)
 
     @classmethod
     def build(cls, prob: Any, point: Point, held: HeldFactor) -> RitzTrials | None:
@@ -110,7 +115,7 @@ class RitzTrials:
             return None
         _, lam_all, V, _ = got
         lam = np.asarray(lam_all[:V.shape[1]], dtype=float)
-        return cls(prob, point, lam, V, held.solve_for(point, lam))
+        return cls(prob, point, lam, V, held)
 
     def basis(self, K, M) -> np.ndarray:
         """M-orthonormal basis of [Phi, W_1, ..., W_L] for the trial ``(K, M)``: ``W_1 = A^-1 (K Phi -
@@ -157,58 +162,84 @@ class RitzTrials:
         return Point(x=x, r=r, model=None, shapes=None, state=REDUCED)
 
 
-def screened_first(prob: Any, point: Point, make_x: Callable[[int], np.ndarray], n: int,
-                   accept: Callable[[Point, int], bool], counters: dict, held: HeldFactor | None,
-                   allow_full: Callable[[], bool] = lambda: True, check: bool = True) -> tuple[Point | None, int, int]:
-    """The first of the trials ``make_x(0) ... make_x(n - 1)`` that ``accept`` takes, each tested on
-    the reduced model around ``point`` first and only the first the reduced model accepts checked
-    by a full eigen-solution; when the full check rejects it (or no reduced model is at hand), every
-    trial is evaluated in full in order, as without the reduced model (the checked one not twice).
+#: a reduced trial counts as clearly rejected, and is not checked, when its residual norm exceeds
+#: the acceptance limit's by more than this fraction of its own change from the base point (the
+#: reduced residual's error measured along the relaxation and the boundary moves at 2e3-2e4 DOF:
+#: 0.1-2 % of that change at two layers; ``docs/notes/relax11.md``)
+CLEAR_MARGIN = 0.25
+
+
+def screened_first(prob: Any, point: Point, make_x: Callable[[int], np.ndarray | None], n: int,
+                   accept: Callable[[Point, int], bool], limit: Callable[[int], float], counters: dict,
+                   held: HeldFactor | None,
+                   allow_full: Callable[[], bool] = lambda: True) -> tuple[Point | None, int, int]:
+    """The first of the trials ``make_x(0) ... make_x(n - 1)`` that ``accept`` takes, with fewer
+    eigen-solutions: each trial is evaluated on the reduced model around ``point`` first; one the
+    reduced model clearly rejects (its residual norm above ``sqrt(limit(k))`` by more than
+    :data:`CLEAR_MARGIN` of its change) is skipped, every other one is evaluated in full and decided
+    there. When the full evaluation rejects a trial the reduced model accepted, the trials
+    skipped so far are evaluated in full after all, in order (the path without the reduced model).
+    Without a reduced model (``held`` None, or none at hand) every trial is evaluated in full.
 
     ``make_x(k)`` may return None: trial ``k`` is skipped. ``accept(pt, k)``: whether trial ``k``'s
-    evaluated point is taken; ``allow_full()``: whether one
-    more full eigen-solution is within the budget. Returns (the accepted full point or None, its
-    index or -1, full eigen-solutions spent, each also counted in ``counters["eigensolutions"]`` as
-    it is spent, so that ``allow_full`` sees it); ``counters["reduced_trials"]`` counts the reduced
-    evaluations, ``counters["reduced_misses"]`` the full checks that rejected a reduced acceptance.
-    ``held``: the stage's :class:`HeldFactor` (None: every trial in full). ``check=False``: the
-    reduced model's acceptance is returned unchecked (a ``REDUCED`` point), for a trial whose point
-    is neither a base point nor reported (the last relaxed step, whose field is only rounded)."""
+    evaluated point is taken; ``limit(k)``: the cost below which it is (for the margin);
+    ``allow_full()``: whether one more full eigen-solution is within the budget. Returns (the
+    accepted full point or None, its index or -1, full eigen-solutions spent). Every trial decided,
+    in full or skipped, is charged as one eigen-solution to ``counters["eigensolutions"]`` (the
+    budget's ledger, which ``allow_full`` reads) as it is decided: the budget then ends each
+    stage where it ends without the reduced model, and the saving shows in the objective's own
+    count of eigen-solutions;
+    ``counters["reduced_trials"]`` counts the reduced evaluations, ``counters["reduced_skips"]``
+    the trials skipped, ``counters["reduced_misses"]`` the reduced acceptances the full
+    evaluation rejected."""
     rz = None if held is None else RitzTrials.build(prob, point, held)
     full: dict[int, Point] = {}
-    spent = 0
-    if rz is not None:
-        for k in range(n):
-            x = make_x(k)
-            if x is None:
-                continue
-            try:
-                rp = rz.at(x)
-            except (ValueError, np.linalg.LinAlgError):
-                break                            # the reduced pairing failed: the full path decides
-            counters["reduced_trials"] = counters.get("reduced_trials", 0) + 1
-            if accept(rp, k):
-                if not check:
-                    return rp, k, spent
-                if not allow_full():
-                    return None, -1, spent
-                full[k] = prob.at(x, near=point)
-                spent += 1
-                counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-                if accept(full[k], k):
-                    return full[k], k, spent
-                counters["reduced_misses"] = counters.get("reduced_misses", 0) + 1
-                break
+    spent = [0]
+
+    def evaluate(k, x):
+        if not allow_full():
+            return False
+        full[k] = prob.at(x, near=point)
+        spent[0] += 1
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        return True
+
+    for k in range(n if rz is not None else 0):
+        x = make_x(k)
+        if x is None:
+            continue
+        try:
+            rp = rz.at(x)
+        except (ValueError, np.linalg.LinAlgError):
+            break                                # the reduced pairing failed: the full path decides
+        counters["reduced_trials"] = counters.get("reduced_trials", 0) + 1
+        said = accept(rp, k)
+        gap = np.sqrt(rp.cost) - np.sqrt(max(limit(k), 0.0))
+        if not said and gap > CLEAR_MARGIN * float(np.linalg.norm(rp.r - point.r)):
+            if not allow_full():
+                return None, -1, spent[0]
+            # charged to the budget as the eigen-solution it replaces: the stages stop where they
+            # would without the reduced model (the objective counts what was computed)
+            counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+            counters["reduced_skips"] = counters.get("reduced_skips", 0) + 1
+            continue
+        if not evaluate(k, x):
+            return None, -1, spent[0]
+        if accept(full[k], k):
+            return full[k], k, spent[0]
+        if said:
+            counters["reduced_misses"] = counters.get("reduced_misses", 0) + 1
+            break
+    else:
+        if rz is not None:
+            return None, -1, spent[0]            # every trial decided
     for k in range(n):
         if k not in full:
             x = make_x(k)
             if x is None:
                 continue
-            if not allow_full():
-                return None, -1, spent
-            full[k] = prob.at(x, near=point)
-            spent += 1
-            counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+            if not evaluate(k, x):
+                return None, -1, spent[0]
         if accept(full[k], k):
-            return full[k], k, spent
-    return None, -1, spent
+            return full[k], k, spent[0]
+    return None, -1, spent[0]
