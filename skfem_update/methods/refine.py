@@ -698,13 +698,25 @@ def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     max |du| and the bounds, and checked on the model (one eigen-solution): the radius shrinks when
     the decrease falls short of a quarter of the prediction. Steps reuse one Jacobian (a chord; the
     first one the boundary moves' last Jacobian when it covers the elements), updated along each
-    accepted step by Broyden's secant (:data:`FINISH_SECANT`), until one fails.
+    accepted step by Broyden's secant (:data:`FINISH_SECANT`), until one fails. A trial's
+    second-order correction is screened on a reduced model (:func:`_second_order`), its
+    factorization held for the call.
 
     Why: the partition fixes the place and the amount of the change, but its size/change split and
     its last boundary elements lie below what single-element moves resolve. Returns (x, point,
     reason), reason one of "floor", "explained", "no significant step", "no decrease", "max_iter",
     "budget", "no region".
     """
+    held = HeldFactor(counters)
+    try:
+        return _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_iter, log, measure,
+                             ring_scale, held)
+    finally:
+        held.close()
+
+
+def _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_iter, log, measure, ring_scale, held):
+    """The steps of :func:`polish_elements`."""
     support = fit.partition.labels > 0
     x, point = fit.partition.x.copy(), fit.point
     if not support.any():
@@ -729,7 +741,8 @@ def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
             counters["jacobians"] = counters.get("jacobians", 0) + 1
         elif not budget.allows(eigensolutions=1):
             return x, point, "budget"
-        got = _polish_trial(prob, point, x, U, w, svd, box, rule, fit.partition.n_regions, counters, budget, radius)
+        got = _polish_trial(prob, point, x, U, w, svd, box, rule, fit.partition.n_regions, counters, budget, radius,
+                            held=held)
         if isinstance(got, tuple):
             if FINISH_SECANT:
                 svd = _secant_svd(svd, (np.log1p(got[0][U]) - np.log1p(x[U])) * w, got[1].r - point.r)
@@ -793,7 +806,8 @@ def _scaled_svd(J, x, w):
         return np.linalg.svd(J * ((1.0 + x) / w)[None, :], full_matrices=False)
 
 
-def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries: int = 3):
+def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries: int = 3,
+                  held=None):
     """One checked truncated-SVD step: (x, point), or the reason there is none ("no significant
     step", "no decrease", "budget"). ``radius`` (a one-element list, kept between steps) bounds
     max |dv|: a quarter of the tried step when the decrease falls short of a quarter of the
@@ -817,7 +831,7 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
         ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
         if ratio < 0.25:
             xn, pt = _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget,
-                                   point.cost - 0.25 * (point.cost - pred))
+                                   point.cost - 0.25 * (point.cost - pred), held=held)
             ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
         if ratio >= 0.25:
             if ratio >= 0.75:
@@ -832,7 +846,7 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
     return "no decrease"
 
 
-def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget, enough):
+def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget, enough, held=None):
     """The trial ``(xn, pt)`` of step ``dv`` (rank ``k``) corrected to second order, when it is above
     ``enough``: the departure of the model's residual from the linear prediction,
     ``e = r(v + dv) - (r + J dv)`` (the curvature along the step, measured by the trial itself), is
@@ -843,7 +857,9 @@ def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, bu
     them is long enough that its second-order error exceeds the residual; shortening the step gains
     little per eigen-solution, the corrected step keeps its length (the second-order correction of
     constrained optimization). One correction: a second, from a corrected trial that still fell
-    short, did not lower the misfit on the measured cases (``docs/notes/floor.md``)."""
+    short, did not lower the misfit on the measured cases (``docs/notes/floor.md``). ``held``
+    (:data:`REDUCED_TRIALS`): the corrected trial is screened on the reduced model around
+    ``point`` first (:func:`skfem_update.methods.ritz.screened_first`)."""
     if not pt.cost > enough or not budget.allows(eigensolutions=1):
         return xn, pt
     W, s, Zt = svd
@@ -851,10 +867,12 @@ def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, bu
     dc = np.clip(v + dv - Zt[:k].T @ ((W[:, :k].T @ e) / s[:k]), box[0], box[1]) - v
     xc = x.copy()
     xc[U] = np.expm1((v + dc) / w)
-    pc = prob.at(xc, near=point)
-    counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
     counters["second_order"] = counters.get("second_order", 0) + 1
-    return (xc, pc) if pc.cost < pt.cost else (xn, pt)
+    # screened on the reduced model: a correction it clearly finds no better than the trial costs no
+    # eigen-solution (the trial is kept, as when the correction is evaluated and found no better)
+    pc, _, _ = screened_first(prob, point, lambda _k: xc, 1, lambda p, _k: p.cost < pt.cost, lambda _k: pt.cost,
+                              counters, held if REDUCED_TRIALS else None)
+    return (xc, pc) if pc is not None else (xn, pt)
 
 
 # ------------------------------------------------------------------ relax and round
