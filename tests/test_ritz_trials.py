@@ -40,7 +40,7 @@ def test_reduced_residual_matches_the_full_one_near_the_point(plate):
             assert rp.state == REDUCED and pf.state is None
             # the reduced residual carries the change of the full one to a small fraction of it
             err = np.linalg.norm(rp.r - pf.r) / np.linalg.norm(pf.r - p0.r)
-            assert err < 0.05, (size, err)
+            assert err < 0.01, (size, err)           # measured 0.15-0.23 %
             assert (rp.cost < p0.cost) == (pf.cost < p0.cost)
     finally:
         held.close()

@@ -40,7 +40,12 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
   corrected to second order once (:func:`_second_order`) before the trust region shrinks.
 
 Each pass costs one Jacobian (one factorization per mode) or one eigen-solution; the moves are
-dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian.
+dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian. The trials that
+mostly fail -- the halved batches of moves, the relaxation's damping ladders, the finish's
+second-order corrections -- are screened on a Rayleigh-Ritz model around the point
+(:mod:`skfem_update.methods.ritz`, :data:`REDUCED_TRIALS`): one the reduced model rejects by a clear
+margin costs no eigen-solution (it is charged to the budget all the same, so each stage ends where
+it would without it), every other trial is decided by a full eigen-solution.
 
 Stop rules (:class:`StopRule`): with measured standard deviations the residual is whitened, and a
 further parameter must lower chi2 by ``ln N`` (BIC); without them the noise variance is not

@@ -35,6 +35,8 @@ from ..correlation import align_degenerate
 from ..objective import Point, modal_property_residual, paired_modes
 
 if TYPE_CHECKING:
+    import scipy.sparse as sp
+
     from ..objective import ModalPropertyResidual
 
 __all__ = ["REDUCED", "HeldFactor", "RitzTrials", "screened_first"]
@@ -117,7 +119,7 @@ class RitzTrials:
         lam = np.asarray(lam_all[:V.shape[1]], dtype=float)
         return cls(prob, point, lam, V, held)
 
-    def basis(self, K, M) -> np.ndarray:
+    def basis(self, K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray) -> np.ndarray:
         """M-orthonormal basis of [Phi, W_1, ..., W_L] for the trial ``(K, M)``: ``W_1 = A^-1 (K Phi -
         M Phi Lam)``, ``W_{l+1} = A^-1 M W_l`` (:data:`LAYERS`)."""
         MV = M @ self.V
