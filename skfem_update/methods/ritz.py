@@ -166,8 +166,8 @@ class RitzTrials:
 
 #: a reduced trial counts as clearly rejected, and is not checked, when its residual norm exceeds
 #: the acceptance limit's by more than this fraction of its own change from the base point (the
-#: reduced residual's error measured along the relaxation and the boundary moves at 2e3-2e4 DOF:
-#: 0.1-2 % of that change at two layers; ``docs/notes/relax11.md``)
+#: reduced residual's error along real trials of the 2e3 edge plate at two layers: 3-5 % of that
+#: change on the boundary moves, 5-18 % on the relaxation's steps; ``docs/notes/relax11.md``)
 CLEAR_MARGIN = 0.25
 
 
