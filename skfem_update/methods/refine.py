@@ -40,7 +40,12 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
   corrected to second order once (:func:`_second_order`) before the trust region shrinks.
 
 Each pass costs one Jacobian (one factorization per mode) or one eigen-solution; the moves are
-dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian.
+dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian. The trials that
+mostly fail -- the halved batches of moves, the relaxation's damping ladders, the finish's
+second-order corrections -- are screened on a Rayleigh-Ritz model around the point
+(:mod:`skfem_update.methods.ritz`, :data:`REDUCED_TRIALS`): one the reduced model rejects by a clear
+margin costs no eigen-solution (it is charged to the budget all the same, so each stage ends where
+it would without it), every other trial is decided by a full eigen-solution.
 
 Stop rules (:class:`StopRule`): with measured standard deviations the residual is whitened, and a
 further parameter must lower chi2 by ``ln N`` (BIC); without them the noise variance is not
@@ -63,7 +68,8 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from ..optimize.selection import bic, bic_need
-from ..optimize.solvers import bounded_step, first_decrease
+from ..optimize.solvers import bounded_step
+from .ritz import HeldFactor, screened_first
 from ..status import FLOOR, critical_chi2
 
 if TYPE_CHECKING:
@@ -535,26 +541,32 @@ class Fit:
         return self
 
 
-def _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, tries=3):
+def _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, tries=3, held=None):
     """Apply the first t moves of ``seq`` (t = all, half, a quarter; none: a factor step) with the
     factors refitted; accept the first whose actual decrease reaches a quarter of the predicted
-    one. Returns (Fit, n_moves) or None."""
+    one. Returns (Fit, n_moves) or None. ``held`` (:data:`REDUCED_TRIALS`): the trials are screened
+    on the reduced model around the point first (:func:`skfem_update.methods.ritz.screened_first`):
+    a batch it rejects by a clear margin costs no eigen-solution."""
     part, point = lin.part, fit.point
     ts = [0] if not seq else sorted({max(1, len(seq) >> s) for s in range(tries)}, reverse=True)
-    for t in ts:
-        labels = _labels_after(part, cand_e, cand_k, seq[:t])
-        lo_f, hi_f = _factor_range(labels, part.n_regions, lo, hi)
-        a, pred = lin.refit(labels, lo_f, hi_f)
-        if point.cost - pred <= (0.0 if t else 1e-3 * point.cost):
-            continue
-        if not budget.allows(eigensolutions=1):
-            return None
-        new = Partition(labels=labels, factors=a).compact()
-        pt = prob.at(new.x, near=point)
-        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-        if pt.cost < point.cost and point.cost - pt.cost >= 0.25 * (point.cost - pred):
-            return Fit(point=pt, partition=new), t
-    return None
+    trials = {}
+
+    def make(i):                    # the refit of trial i (None: it predicts no decrease)
+        if i not in trials:
+            labels = _labels_after(part, cand_e, cand_k, seq[:ts[i]])
+            lo_f, hi_f = _factor_range(labels, part.n_regions, lo, hi)
+            a, pred = lin.refit(labels, lo_f, hi_f)
+            ok = point.cost - pred > (0.0 if ts[i] else 1e-3 * point.cost)
+            trials[i] = (Partition(labels=labels, factors=a).compact(), pred) if ok else None
+        return None if trials[i] is None else trials[i][0].x
+
+    def accept(pt, i):
+        return pt.cost < point.cost and point.cost - pt.cost >= 0.25 * (point.cost - trials[i][1])
+
+    got, i, _ = screened_first(prob, point, make, len(ts), accept,
+                               lambda i: point.cost - 0.25 * (point.cost - trials[i][1]), counters,
+                               held if REDUCED_TRIALS else None, allow_full=lambda: budget.allows(eigensolutions=1))
+    return None if got is None else (Fit(point=got, partition=trials[i][0]), ts[i])
 
 
 class Budget:
@@ -579,10 +591,20 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
     ``prob``: an objective with ``at(x, near)`` and ``jacobian_at(point, cols)`` over one parameter
     per element; ``lo``, ``hi``: element bounds. Returns (Fit, reason) with reason one of
     "floor", "no significant move", "no decrease", "max_iter", "budget"; the returned Fit keeps
-    its Jacobian when that was taken at its point.
+    its Jacobian when that was taken at its point. The halved batches of a pass are screened on a
+    reduced model (:func:`_try_moves`), its factorization held for the call.
     """
-    full = adj.n_elements <= FULL_JACOBIAN_ELEMENTS
     budget = Budget(counters, 10 ** 9, 10 ** 9) if budget is None else budget
+    held = HeldFactor(counters)
+    try:
+        return _refine_passes(prob, fit, lo, hi, rule, adj, counters, max_iter, log, max_moves, budget, held)
+    finally:
+        held.close()
+
+
+def _refine_passes(prob, fit, lo, hi, rule, adj, counters, max_iter, log, max_moves, budget, held):
+    """The passes of :func:`refine_partition`."""
+    full = adj.n_elements <= FULL_JACOBIAN_ELEMENTS
     for _ in range(int(max_iter)):
         if rule.at_floor(fit.point.cost):
             return fit, "floor"
@@ -602,7 +624,7 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
         grouped = not seq
         if grouped:
             seq = _group_moves(lin, cand_e, cand_k, lambda c: rule.need(c, 1.0), n_moves, adj)
-        got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget)
+        got = _try_moves(prob, fit, lin, cand_e, cand_k, seq, lo, hi, counters, budget, held=held)
         lin = None             # a refused chord's Jacobian is freed before the next one is taken
         if got is not None:
             new, t = got
@@ -681,13 +703,25 @@ def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     max |du| and the bounds, and checked on the model (one eigen-solution): the radius shrinks when
     the decrease falls short of a quarter of the prediction. Steps reuse one Jacobian (a chord; the
     first one the boundary moves' last Jacobian when it covers the elements), updated along each
-    accepted step by Broyden's secant (:data:`FINISH_SECANT`), until one fails.
+    accepted step by Broyden's secant (:data:`FINISH_SECANT`), until one fails. A trial's
+    second-order correction is screened on a reduced model (:func:`_second_order`), its
+    factorization held for the call.
 
     Why: the partition fixes the place and the amount of the change, but its size/change split and
     its last boundary elements lie below what single-element moves resolve. Returns (x, point,
     reason), reason one of "floor", "explained", "no significant step", "no decrease", "max_iter",
     "budget", "no region".
     """
+    held = HeldFactor(counters)
+    try:
+        return _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_iter, log, measure,
+                             ring_scale, held)
+    finally:
+        held.close()
+
+
+def _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_iter, log, measure, ring_scale, held):
+    """The steps of :func:`polish_elements`."""
     support = fit.partition.labels > 0
     x, point = fit.partition.x.copy(), fit.point
     if not support.any():
@@ -712,7 +746,8 @@ def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
             counters["jacobians"] = counters.get("jacobians", 0) + 1
         elif not budget.allows(eigensolutions=1):
             return x, point, "budget"
-        got = _polish_trial(prob, point, x, U, w, svd, box, rule, fit.partition.n_regions, counters, budget, radius)
+        got = _polish_trial(prob, point, x, U, w, svd, box, rule, fit.partition.n_regions, counters, budget, radius,
+                            held=held)
         if isinstance(got, tuple):
             if FINISH_SECANT:
                 svd = _secant_svd(svd, (np.log1p(got[0][U]) - np.log1p(x[U])) * w, got[1].r - point.r)
@@ -776,7 +811,8 @@ def _scaled_svd(J, x, w):
         return np.linalg.svd(J * ((1.0 + x) / w)[None, :], full_matrices=False)
 
 
-def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries: int = 3):
+def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries: int = 3,
+                  held=None):
     """One checked truncated-SVD step: (x, point), or the reason there is none ("no significant
     step", "no decrease", "budget"). ``radius`` (a one-element list, kept between steps) bounds
     max |dv|: a quarter of the tried step when the decrease falls short of a quarter of the
@@ -800,7 +836,7 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
         ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
         if ratio < 0.25:
             xn, pt = _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget,
-                                   point.cost - 0.25 * (point.cost - pred))
+                                   point.cost - 0.25 * (point.cost - pred), held=held)
             ratio = (point.cost - pt.cost) / max(point.cost - pred, 1e-300)
         if ratio >= 0.25:
             if ratio >= 0.75:
@@ -815,7 +851,7 @@ def _polish_trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget
     return "no decrease"
 
 
-def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget, enough):
+def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, budget, enough, held=None):
     """The trial ``(xn, pt)`` of step ``dv`` (rank ``k``) corrected to second order, when it is above
     ``enough``: the departure of the model's residual from the linear prediction,
     ``e = r(v + dv) - (r + J dv)`` (the curvature along the step, measured by the trial itself), is
@@ -826,7 +862,9 @@ def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, bu
     them is long enough that its second-order error exceeds the residual; shortening the step gains
     little per eigen-solution, the corrected step keeps its length (the second-order correction of
     constrained optimization). One correction: a second, from a corrected trial that still fell
-    short, did not lower the misfit on the measured cases (``docs/notes/floor.md``)."""
+    short, did not lower the misfit on the measured cases (``docs/notes/floor.md``). ``held``
+    (:data:`REDUCED_TRIALS`): the corrected trial is screened on the reduced model around
+    ``point`` first (:func:`skfem_update.methods.ritz.screened_first`)."""
     if not pt.cost > enough or not budget.allows(eigensolutions=1):
         return xn, pt
     W, s, Zt = svd
@@ -834,10 +872,12 @@ def _second_order(prob, point, x, U, w, svd, box, v, dv, k, xn, pt, counters, bu
     dc = np.clip(v + dv - Zt[:k].T @ ((W[:, :k].T @ e) / s[:k]), box[0], box[1]) - v
     xc = x.copy()
     xc[U] = np.expm1((v + dc) / w)
-    pc = prob.at(xc, near=point)
-    counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
     counters["second_order"] = counters.get("second_order", 0) + 1
-    return (xc, pc) if pc.cost < pt.cost else (xn, pt)
+    # screened on the reduced model: a correction it clearly finds no better than the trial costs no
+    # eigen-solution (the trial is kept, as when the correction is evaluated and found no better)
+    pc, _, _ = screened_first(prob, point, lambda _k: xc, 1, lambda p, _k: p.cost < pt.cost, lambda _k: pt.cost,
+                              counters, held if REDUCED_TRIALS else None)
+    return (xc, pc) if pc is not None else (xn, pt)
 
 
 # ------------------------------------------------------------------ relax and round
@@ -881,7 +921,19 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     linearization whose errors exceed the differences between them; relaxed, the boundary
     elements take intermediate values whose size says which side of the boundary they belong to,
     while the core keeps the few parameters the data determine.
+
+    The damping ladders of the steps are screened on a reduced model (:func:`_relax_ladder`), its
+    factorization held for the stage and freed on return.
     """
+    held = HeldFactor(counters)
+    try:
+        return _relax_passes(prob, fit, lo, hi, rule, adj, counters, budget, max_outer, steps, log, held)
+    finally:
+        held.close()
+
+
+def _relax_passes(prob, fit, lo, hi, rule, adj, counters, budget, max_outer, steps, log, held):
+    """The passes of :func:`relax_and_round`."""
     best, part, point = fit, _split_components(fit.partition, adj), fit.point
     if part.n_regions == 0 or not np.any(part.labels):
         return best, "no region"
@@ -899,7 +951,7 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
             return best, "underdetermined"
         v, point, chord, cut = _relax_boundary(prob, part, point, B, core, counters, steps, caps[0], chord=chord,
                                                wide=adj.grow_facets(part.labels > 0, 2),
-                                               damping=lm_level)
+                                               damping=lm_level, held=held)
         capped = capped or cut
         new = _round_boundary(part, B, tgt, v)
         pt = prob.at(new.x, near=point)
@@ -992,7 +1044,8 @@ def _boundary(part, adj):
     return B[tgt > 0], tgt[tgt > 0], inside & ~edge
 
 
-def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=None, wide=None, damping=None):
+def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=None, wide=None, damping=None,
+                    held=None):
     """``steps`` Levenberg-Marquardt steps on [one log-factor per region core, the log-change of
     each boundary element], max |dv| <= ``cap``: (v = [b, u_B], point at the last accepted step,
     chord, whether an accepted step was cut to ``cap``). ``damping``: a one-element list holding
@@ -1003,7 +1056,9 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
     last one is returned as ``chord`` = (d r / d x, element -> column): the next pass's first step
     reuses it when it covers that pass's band (a pass moves the boundary by a ring at most), and
     takes a fresh Jacobian only when the chord step fails. Each Jacobian costs one factorization per
-    mode whatever its columns; the chord saves one of the two per pass."""
+    mode whatever its columns; the chord saves one of the two per pass. ``held``: the stage's
+    :class:`~skfem_update.methods.ritz.HeldFactor`, with which the damping ladder is screened on a
+    reduced model (:func:`_relax_ladder`; None: every rung in full)."""
     K = part.n_regions
     b = np.log1p(part.factors)
     u = np.log1p(part.x)
@@ -1040,13 +1095,11 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
             for j, c in enumerate(coreK):
                 u2[c] = b[j] + dv[j]
             u2[B] = u[B] + dv[K:]
-            counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-            return u2, prob.at(np.expm1(u2), near=point), dv, big > cap
+            return u2, dv, big > cap
 
         # the ladder starts one rung below the last accepted damping (Levenberg-Marquardt's update)
         L0 = damping[0] if damping is not None else 0
-        accepted, _, k_acc = first_decrease(lambda k, L0=L0: trial(L0 + k), lambda t: t[1].cost, point.cost,
-                                            len(RELAX_DAMPING) - L0)
+        accepted, k_acc = _relax_ladder(prob, point, trial, L0, counters, held)
         if damping is not None:
             damping[0] = max(0, L0 + k_acc - 2) if accepted is not None else 0
         if accepted is None and step == 0 and use_chord:
@@ -1059,6 +1112,34 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
         capped = capped or cut
         b = b + dv[:K]
     return np.r_[b, u[B]], point, chord, capped
+
+
+def _relax_ladder(prob, point, trial, L0, counters, held):
+    """The first rung from ``L0`` of :data:`RELAX_DAMPING` whose step ``trial(rung)`` = (u, dv, cut)
+    lowers the misfit: (accepted (u, point, dv, cut) or None, rungs up to the accepted one).
+
+    With ``held`` (:data:`REDUCED_TRIALS`), the rungs are tested on the reduced model around
+    ``point`` first (:func:`skfem_update.methods.ritz.screened_first`): a rung it rejects by a clear
+    margin costs no eigen-solution, every other rung is decided by one."""
+    n = len(RELAX_DAMPING) - L0
+    steps = {}
+
+    def make(k):
+        if k not in steps:
+            steps[k] = trial(L0 + k)
+        return np.expm1(steps[k][0])
+
+    got, k, _ = screened_first(prob, point, make, n, lambda p, _k: p.cost < point.cost, lambda _k: point.cost,
+                               counters, held if REDUCED_TRIALS else None)
+    if got is None:
+        return None, n
+    u2, dv, cut = steps[k]
+    return (u2, got, dv, cut), k + 1
+
+
+#: screen the trials of the relaxation's damping ladders and of the boundary moves' halved batches
+#: on the reduced model of :mod:`skfem_update.methods.ritz` (False: every trial in full)
+REDUCED_TRIALS = True
 
 
 #: the damping ladder of a relaxed boundary step (times the mean of diag(G^T G)): near Gauss-Newton
