@@ -34,9 +34,9 @@ For each case, in one fresh subprocess (peak memory and timings of that case alo
    = update seconds / reference seconds (splu and PARDISO references).
 
 Run: ``python benchmarks/bench_regions.py [--cases plate:20400:edge,...] [--json PATH] [--no-finish]
-[--no-relax] [--no-reduced | --ab]`` (``--no-reduced``: every trial of the relaxation and the
-boundary moves evaluated by a full eigen-solution; ``--ab``: each case run without (A) and with (B)
-the reduced trials, back to back)
+[--no-relax] [--reduced | --ab]`` (``--reduced``: the trials of the relaxation and the boundary
+moves screened on the reduced model first, ``refine.REDUCED_TRIALS``, off by default; ``--ab``: each
+case run without (A) and with (B) the reduced trials, back to back)
 (``uptime`` is printed before and after: the ratios are measured side by side, the seconds depend
 on the load).
 """
@@ -293,10 +293,12 @@ def main(argv=None):
                    help="regions and boundary moves without the element-level finish (the whole budget for the moves)")
     p.add_argument("--no-relax", action="store_true",
                    help="regions, boundary moves and the element finish without the boundary relaxation")
+    p.add_argument("--reduced", action="store_true",
+                   help="screen the trials of the relaxation and the boundary moves on the reduced model first")
     p.add_argument("--no-reduced", action="store_true",
                    help="every trial of the relaxation and the boundary moves evaluated in full (no reduced model)")
     p.add_argument("--ab", action="store_true",
-                   help="each case twice back to back: --no-reduced (A), then the default (B)")
+                   help="each case twice back to back: --no-reduced (A), then --reduced (B)")
     p.add_argument("--one", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     UPDATE_KW.update(method=a.method)
@@ -315,9 +317,9 @@ def main(argv=None):
 
         import skfem_update.methods.regions as loc
         loc.localize_regions = functools.partial(loc.localize_regions, relax=False)
-    if a.no_reduced:
+    if a.reduced or a.no_reduced:
         import skfem_update.methods.refine as rf
-        rf.REDUCED_TRIALS = False
+        rf.REDUCED_TRIALS = bool(a.reduced and not a.no_reduced)
     if a.one:
         print("ROW " + json.dumps(one(a.one), default=float))
         return
@@ -327,8 +329,8 @@ def main(argv=None):
     env = dict(os.environ, OPENBLAS_NUM_THREADS=os.environ.get("OPENBLAS_NUM_THREADS", "1"))
     extra = (["--method", a.method] + (["--balls-only"] if a.balls_only else [])
              + (["--no-finish"] if a.no_finish else []) + (["--no-relax"] if a.no_relax else []))
-    runs = [(spec, ab) for spec in a.cases.split(",") for ab in ((["--no-reduced"], ["A"]), ([], ["B"]))] \
-        if a.ab else [(spec, ((["--no-reduced"] if a.no_reduced else []), [])) for spec in a.cases.split(",")]
+    runs = [(spec, ab) for spec in a.cases.split(",") for ab in ((["--no-reduced"], ["A"]), (["--reduced"], ["B"]))] \
+        if a.ab else [(spec, ((["--reduced"] if a.reduced else []), [])) for spec in a.cases.split(",")]
     for spec, (flag, tag) in runs:
         pr = subprocess.run([sys.executable, __file__, "--one", spec] + extra + flag, capture_output=True, text=True,
                             env=env, check=False)

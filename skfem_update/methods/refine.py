@@ -42,10 +42,11 @@ factor of a ball larger than the damage is diluted (the 20,400-DOF plate of issu
 Each pass costs one Jacobian (one factorization per mode) or one eigen-solution; the moves are
 dense linear algebra on the (n_residuals x n_candidates) block of the Jacobian. The trials that
 mostly fail -- the halved batches of moves, the relaxation's damping ladders, the finish's
-second-order corrections -- are screened on a Rayleigh-Ritz model around the point
-(:mod:`skfem_update.methods.ritz`, :data:`REDUCED_TRIALS`): one the reduced model rejects by a clear
-margin costs no eigen-solution (it is charged to the budget all the same, so each stage ends where
-it would without it), every other trial is decided by a full eigen-solution.
+second-order corrections -- can be screened on a Rayleigh-Ritz model around the point
+(:mod:`skfem_update.methods.ritz`, when :data:`REDUCED_TRIALS` is set; off by default, as it saved no
+wall time where measured): one the reduced model rejects by a clear margin costs no eigen-solution
+(it is charged to the budget all the same, so each stage ends where it would without it), every
+other trial is decided by a full eigen-solution.
 
 Stop rules (:class:`StopRule`): with measured standard deviations the residual is whitened, and a
 further parameter must lower chi2 by ``ln N`` (BIC); without them the noise variance is not
@@ -1138,8 +1139,11 @@ def _relax_ladder(prob, point, trial, L0, counters, held):
 
 
 #: screen the trials of the relaxation's damping ladders and of the boundary moves' halved batches
-#: on the reduced model of :mod:`skfem_update.methods.ritz` (False: every trial in full)
-REDUCED_TRIALS = True
+#: on the reduced model of :mod:`skfem_update.methods.ritz` (False: every trial in full). Off by
+#: default: it skips 8 % (2e4 plates) to 19 % (2e3 set) of the eigen-solutions with identical answers,
+#: but each screened trial costs a third of a full one at 2e4 and it skipped none on the 2e4 tet
+#: solid, so no wall time was gained (``docs/notes/relax11.md``); larger models not measured
+REDUCED_TRIALS = False
 
 
 #: the damping ladder of a relaxed boundary step (times the mean of diag(G^T G)): near Gauss-Newton
