@@ -306,8 +306,9 @@ def _model_units(model, units):
 
 
 # ------------------------------------------------------------------ main
-#: Places tie ("the data cannot tell where the effect is") only when the leader explains at least this
-#: share of the gap: candidates that leave most of it (a library restricted to added masses on data of
+#: Places tie ("the data cannot tell where the effect is") only when the leader fits the data (chi2 at
+#: its critical value; with noise the share of the gap explained stays below 1) or explains at least
+#: this share of the gap: candidates that leave most of it (a library restricted to added masses on data of
 #: an elastic clamp: 65 % each) are not explanations whose place is uncertain, the data are not
 #: explained, and the report says so (the leader, the residual's place, the next candidates).
 TIE_EXPLAINED = 0.9
@@ -412,7 +413,9 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
         return _none_report(cx, f"not explained: the best candidate ({short(b['kind'], b['location'])}) lowers "
                                 f"chi2 from {cx.chi0:.3g} to {b['chi2']:.3g} only"
                                 f"{' (with no change of the model)' if b['null'] else ''}.", rows)
-    if ties and not local and rows[w]["explained"] >= TIE_EXPLAINED:
+    # a tie of places when the leader is an explanation: it fits the data (chi2 at its critical value
+    # with standard deviations, the floor without), or it explains most of the gap
+    if ties and not local and (_done(cx, rows[w]["chi2"]) or rows[w]["explained"] >= TIE_EXPLAINED):
         return _tie_report(cx, rows, fits, w, ties)
     rows.insert(0, rows.pop(w))
     fits.insert(0, fits.pop(w))
