@@ -9,7 +9,8 @@ process; "deflated+lent" is the deflated route on the Cholesky of K - sigma M th
 keeps at this point (its factorization time printed once, not counted in the row). Printed: what
 PARDISO's analysis predicts (factor nonzeros, Mflop), the CG iterations the gap bound predicts,
 the route "auto" takes, per run the seconds, factorizations, CG iterations, fallbacks, the
-largest backward error, the load; and the largest difference of the two routes' derivatives
+largest backward error, the load, the seconds the route choice's cost model predicts
+(``deflated.route_costs``); and the largest difference of the two routes' derivatives
 relative to their largest entry.
 
 Run: ``PYTHONPATH=.:examples python benchmarks/bench_adjoints.py plate:100000 solid:50000``.
@@ -43,7 +44,7 @@ def case(kind: str, ndofs: int):
     raise ValueError(f"case kind must be 'plate' or 'solid', got {kind!r}")
 
 
-def run(kind: str, ndofs: int, repeats: int = 2) -> None:
+def run(kind: str, ndofs: int, repeats: int = 2, rtol: float = deflated.RTOL) -> None:
     t0 = time.perf_counter()
     model, sensors = case(kind, ndofs)
     f, V = model.modes(10)
@@ -54,11 +55,14 @@ def run(kind: str, ndofs: int, repeats: int = 2) -> None:
     todo = list(range(6))
     sigma = deflated.shift_below(K, M, lam)
     nnz, mflop = _factor_cost(K, M, sigma)
-    its = deflated.estimated_iterations(lam, todo, sigma)
-    auto = ModalLinearization(K, M, lam, V, rows, modes=np.arange(6))._deflated_pays(todo)
+    its = deflated.estimated_iterations(lam, todo, sigma, rtol)
+    auto = ModalLinearization(K, M, lam, V, rows, modes=np.arange(6), adjoint_rtol=rtol)._deflated_pays(todo)
+    cost = {lent: deflated.route_costs(model.ndofs, rows.size, 6, nnz, mflop, its, factored=lent) for lent in (0, 1)}
     print(f"{kind}:{ndofs}: {model.ndofs} DOF, {model.nelements} elements, {rows.size} rows; build + modes "
           f"{time.perf_counter() - t0:.1f} s; analysis: factor nnz {nnz:.3g}, {mflop:.0f} Mflop; "
-          f"iteration bound {its:.1f}; auto route: {'deflated' if auto else 'direct'}", flush=True)
+          f"CG rtol {rtol:.0e}, iteration bound {its:.1f}; auto route: {'deflated' if auto else 'direct'}; "
+          f"predicted s: direct {cost[0][1]:.2f}, deflated {cost[0][0]:.2f}, deflated+lent {cost[1][0]:.2f}",
+          flush=True)
     t = time.perf_counter()
     F = _pencil_factor(combine(K, M, 1.0, -sigma), sigma)
     print(f"  the eigen-solver's Cholesky of K - sigma M: {time.perf_counter() - t:.2f} s", flush=True)
@@ -66,7 +70,7 @@ def run(kind: str, ndofs: int, repeats: int = 2) -> None:
     for route in ["direct", "deflated", "deflated+lent"] * repeats:
         lent = route == "deflated+lent"
         lin = ModalLinearization(K, M, lam, V, rows, modes=np.arange(6), adjoint_route=route.split("+")[0],
-                                 factor=(sigma, F) if lent else None)
+                                 factor=(sigma, F) if lent else None, adjoint_rtol=rtol)
         t = time.perf_counter()
         _, out[route] = lin.parameter_derivatives(model, ps, False)
         dt = time.perf_counter() - t
@@ -83,10 +87,11 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("cases", nargs="*", default=["plate:20000", "solid:20000"])
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--rtol", type=float, default=deflated.RTOL, help="the deflated route's CG tolerance")
     a = ap.parse_args(argv)
     for c in a.cases:
         kind, n = c.split(":")
-        run(kind, int(float(n)), a.repeats)
+        run(kind, int(float(n)), a.repeats, a.rtol)
 
 
 if __name__ == "__main__":

@@ -357,6 +357,7 @@ class ModalPropertyResidual(Objective):
         return Point(x=x, r=r, model=m, shapes=Vsel)
 
     def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> np.ndarray:
+        from .linalg.deflated import JACOBIAN_RTOL
         from .linalg.sensitivity import ModalLinearization
 
         model = point.model
@@ -372,7 +373,8 @@ class ModalPropertyResidual(Objective):
         make = (lambda: np.empty(shape)) if len(j) == self.flex.size else (lambda: None)
         state = model.eigen_state(create=False) if self.scheduler is None else None
         if state is None:
-            lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, scheduler=self.scheduler)
+            lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, scheduler=self.scheduler,
+                                     adjoint_rtol=JACOBIAN_RTOL)
             lin.adjoints(scheduler=self.scheduler)
             J = make()
             dlam, dphi = lin.parameter_derivatives(model, self.ps, self.mass, subset=cols, out=J)
@@ -385,12 +387,14 @@ class ModalPropertyResidual(Objective):
 
     def _linearize_sharing(self, state, model, lam_all, V, j, cols, make_out=lambda: None):
         """The linearization at ``model`` sharing one Cholesky of ``K - shift M`` with the family's
-        eigen-solver state: its kept factorization when it is this model's (the deflated adjoints
-        then factorize nothing), else, when the state's block iteration is on
+        eigen-solver state: its kept factorization when it is this model's (tet solids, and plates
+        with ``linalg.eigen.LEND_FACTOR``: the deflated adjoints then factorize nothing, where the
+        route choice prices them cheaper), else, when the state's block iteration is on
         (``linalg.eigen.REUSE_BLOCK``), the one the deflated adjoints make, handed to the state (it
         preconditions the next trial points' eigen-solutions). Held under the state's lock: an
         eigen-solution may not refactor it meanwhile. ``make_out()``: the array the derivatives are
         written into (``parameter_derivatives(out=)``), made after the adjoints; returned last."""
+        from .linalg.deflated import JACOBIAN_RTOL
         from .linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK      # read per call (settable)
         from .linalg.sensitivity import ModalLinearization
 
@@ -403,7 +407,8 @@ class ModalPropertyResidual(Objective):
                 # nothing but that model's Jacobian: freed before this one factorizes, so that two
                 # Cholesky factors (5 GB each at 5e5 DOF) are never held at once
                 state.release()
-            lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=adopt)
+            lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=adopt,
+                                     adjoint_rtol=JACOBIAN_RTOL)
             try:
                 lin.adjoints(scheduler=lin.scheduler)
                 out = make_out()

@@ -35,8 +35,8 @@ import scipy.sparse as sp
 from .factor import Factorization, SingularMatrix, resolve_solver
 from .threads import single_thread_blas
 
-__all__ = ["DeflatedAdjoints", "deflated_adjoints", "estimated_iterations", "pays", "shift_below", "RTOL",
-           "BACKWARD_TOL", "MAXITER", "MIN_DOFS"]
+__all__ = ["DeflatedAdjoints", "deflated_adjoints", "estimated_iterations", "pays", "route_costs", "shift_below",
+           "RTOL", "JACOBIAN_RTOL", "BACKWARD_TOL", "MAXITER", "MIN_DOFS"]
 
 #: Relative residual (A^-1 norm) at which the multi-shift CG stops.
 RTOL = 1e-10
@@ -48,10 +48,22 @@ MAXITER = 200
 MIN_DOFS = 5000
 #: Cost model of :func:`pays` (seconds, measured on the reference machine with MKL PARDISO; only
 #: their ratios decide): numeric factorization per Mflop PARDISO's analysis predicts, triangular
-#: solve per factor nonzero and right-hand side, vector work per n x column x block operation.
-FACTOR_S_PER_MFLOP = 5e-4
-SOLVE_S_PER_NNZ_COLUMN = 1.5e-9
-VECTOR_S_PER_ENTRY = 8e-9
+#: solve per factor nonzero and right-hand side, vector work per n x column x block operation
+#: (plate 1e5: a numeric factorization ~0.25 s, a 38-column solve ~0.25 s, a multi-shift CG
+#: iteration's dense work ~0.8 of its solve; plate 1e6: a numeric factorization ~8 s).
+FACTOR_S_PER_MFLOP = 1.2e-4
+SOLVE_S_PER_NNZ_COLUMN = 7e-10
+VECTOR_S_PER_ENTRY = 4e-9
+#: the multi-shift CG's dense work per iteration besides the shifts' coefficients (n x columns
+#: blocks: the mass product, the projection, the recurrences, the kept residual, the final sums)
+CG_VECTOR_BLOCKS = 10
+#: the direct route's dense work per mode (its right-hand sides, the projection of W off the mode's
+#: cluster) in n x columns blocks
+DIRECT_VECTOR_BLOCKS = 4
+#: CG tolerance of a Gauss-Newton Jacobian's adjoints (``ModalLinearization(adjoint_rtol=)``):
+#: the adjoints to ~1e-7 relative, a Jacobian error that does not change the updates' steps
+#: measurably (the residual itself is exact) for about 2/3 of the block solves of :data:`RTOL`
+JACOBIAN_RTOL = 1e-6
 #: A block solve of c columns costs as c + SOLVE_FIXED_COLUMNS single-column sweeps (measured at
 #: 1e5 DOF: 1, 8 and 38 columns in 0.04, 0.2 and 0.5 s).
 SOLVE_FIXED_COLUMNS = 4
@@ -96,29 +108,41 @@ def _multishift_cg(A, F, M, MPhi, Phi, c, mus, rtol, maxiter):
 
     Returns (y per shift (n, m) or None if that shift did not converge, iterations, block solves,
     breakdown flag). Base system: the largest ``mu`` (smallest ``1/mu``), ``(1/mu_0 - T) x = c``;
-    the others are shifted by ``s = 1/mu_s - 1/mu_0 >= 0`` and scaled back by ``1/mu_s``."""
+    the others are shifted by ``s = 1/mu_s - 1/mu_0 >= 0`` and scaled back by ``1/mu_s``.
+
+    One block solve with ``A`` per iteration and no product with ``A``: ``A T p`` is the projected
+    ``M p`` the solve was given, so ``A q`` and ``A r`` follow by recurrence (the true residual of
+    every result is checked afterwards, :func:`_backward_errors`). The shifted systems' search
+    directions and solutions are combinations of the base residuals (the Krylov basis): the
+    iteration keeps those residuals and per shift only the combination's coefficients (scalars per
+    column), and forms each shift's solution once at the end. A shifted system updated as vectors
+    costs four passes over an n x columns block per shift and iteration, on 2D meshes more than the
+    block solve itself. At most ``maxiter`` residual blocks are kept (:func:`_chunk` sizes the
+    columns so that they fit)."""
     mus = np.asarray(mus, dtype=float)
     s0 = 1.0 / mus.max()
     shifts = 1.0 / mus - s0
     ns, m = shifts.size, c.shape[1]
-
-    def T(v):
-        Mv = M @ v
-        return F.solve(Mv - MPhi @ (Phi.T @ Mv))
-
     r, p = c.copy(), c.copy()
     Ar = np.asarray(A @ r)
     Ap = Ar.copy()
     rr = np.einsum("ij,ij->j", r, Ar)
     c_norm = np.sqrt(np.maximum(rr, 1e-300))
-    x = np.zeros((ns,) + c.shape)
-    ps = np.repeat(c[None], ns, axis=0)
+    R = [c]                                              # the base residuals: the Krylov basis
+    cp = np.zeros((ns, m, maxiter + 1))                  # shifted search directions in that basis
+    cp[:, :, 0] = 1.0
+    cx = np.zeros_like(cp)                               # shifted solutions in that basis
     z_old, z = np.ones((ns, m)), np.ones((ns, m))
     a_old, b_old = np.ones(m), np.zeros(m)
     done = np.zeros(ns, dtype=bool)
     solves = 0
     for it in range(1, maxiter + 1):
-        q = s0 * p - T(p)
+        Mp = np.asarray(M @ p)
+        Mp -= MPhi @ (Phi.T @ Mp)                       # A T p
+        q = np.asarray(F.solve(Mp)).reshape(p.shape)    # T p
+        np.subtract(s0 * p, q, out=q)                   # q = (s0 - T) p
+        Aq = s0 * Ap
+        Aq -= Mp
         solves += m
         pq = np.einsum("ij,ij->j", Ap, q)
         if np.any(pq <= 0):
@@ -127,34 +151,61 @@ def _multishift_cg(A, F, M, MPhi, Phi, c, mus, rtol, maxiter):
         denom = a * b_old * (z_old - z) + z_old * a_old * (1.0 + shifts[:, None] * a)
         z_new = np.where(denom != 0, z * z_old * a_old / np.where(denom != 0, denom, 1.0), 0.0)
         ratio = np.where(z != 0, z_new / np.where(z != 0, z, 1.0), 0.0)
-        a_s = a * ratio
-        for k in range(ns):
-            x[k] += a_s[k] * ps[k]
-        r -= a * q
-        Ar = np.asarray(A @ r)
+        cx[:, :, :it] += (a * ratio)[:, :, None] * cp[:, :, :it]
+        np.multiply(q, a, out=q)
+        r = r - q
+        np.multiply(Aq, a, out=Aq)
+        Ar -= Aq
         rr_new = np.einsum("ij,ij->j", r, Ar)
         b = rr_new / rr
-        b_s = b * ratio ** 2
         rel = np.abs(z_new) * np.sqrt(np.maximum(rr_new, 0.0)) / c_norm        # (ns, m)
         done = np.all(rel <= rtol, axis=1)
-        if done.all():
+        if done.all() or it == maxiter:
             break
-        for k in range(ns):
-            ps[k] *= b_s[k]
-            ps[k] += z_new[k] * r
+        R.append(r)
+        cp[:, :, :it] *= (b * ratio ** 2)[:, :, None]
+        cp[:, :, it] = z_new
         p *= b
         p += r
         Ap *= b
         Ap += Ar
         z_old, z, a_old, b_old, rr = z, z_new, a, b, rr_new
-    out = [x[s] / mus[s] if done[s] else None for s in range(ns)]
+    out = []
+    for s in range(ns):
+        if not done[s]:
+            out.append(None)
+            continue
+        y = R[0] * (cx[s, :, 0] / mus[s])
+        for k in range(1, len(R)):
+            y += R[k] * (cx[s, :, k] / mus[s])
+        out.append(y)
     return out, it, solves, False
 
 
-def _chunk(n, n_rows, n_modes):
-    """Sensor columns per multi-shift CG (its 2 n_modes + 6 blocks of n x columns within
-    :data:`MEMORY_FLOATS`)."""
-    return max(1, min(n_rows, int(MEMORY_FLOATS // (n * (2 * n_modes + 6)))))
+def _chunk(n, n_rows, blocks):
+    """Sensor columns per multi-shift CG: its ``blocks`` blocks of n x columns (the kept residuals
+    and its working blocks) within :data:`MEMORY_FLOATS`."""
+    return max(1, min(n_rows, int(MEMORY_FLOATS // (n * blocks))))
+
+
+def _basis_blocks(lam, todo, sigma, rtol, maxiter):
+    """Residual blocks the multi-shift CG keeps at most (its iteration cap): twice the gap bound
+    (:func:`estimated_iterations`) and 10 more, within ``maxiter``; a mode not converged by then
+    goes to the direct route."""
+    its = estimated_iterations(lam, todo, sigma, rtol)
+    return int(min(maxiter, 2 * its + 10)) if np.isfinite(its) else int(maxiter)
+
+
+def _expected_blocks(lam, todo, sigma, rtol, cap):
+    """Blocks of n x columns one multi-shift CG holds when it stops at the gap bound: its kept
+    residuals and :data:`CG_WORK_BLOCKS` (more, up to ``cap`` residuals, when it runs longer)."""
+    its = estimated_iterations(lam, todo, sigma, rtol)
+    return int(min(cap, its if np.isfinite(its) else cap)) + 1 + CG_WORK_BLOCKS
+
+
+#: working blocks of the multi-shift CG besides its kept residuals (p, A p, A r, q, A q, M p, the
+#: result being formed)
+CG_WORK_BLOCKS = 8
 
 
 def _backward_errors(K, M, lam_i, y, b, knorm, mnorm):
@@ -217,7 +268,8 @@ def _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_to
     mnorm = float(abs(M).sum(axis=0).max())
     Y = {i: np.zeros((n, nr)) for i in todo}
     ok = {i: True for i in todo}
-    chunk = _chunk(n, nr, len(todo))
+    cap = _basis_blocks(lam, todo, sigma, rtol, maxiter)
+    chunk = _chunk(n, nr, _expected_blocks(lam, todo, sigma, rtol, cap))
     try:
         for c0 in range(0, nr, chunk):
             cols = np.arange(c0, min(nr, c0 + chunk))
@@ -228,7 +280,7 @@ def _deflated_adjoints(K, M, lam, Phi, todo, cluster_of, rows, rtol, backward_to
             b[rows[cols], np.arange(cols.size)] += 1.0
             c = F.solve(b)
             out.block_solves += cols.size
-            ys, it, solves, broke = _multishift_cg(A, F, M, MPhi, Phi, np.asarray(c), mus, rtol, maxiter)
+            ys, it, solves, broke = _multishift_cg(A, F, M, MPhi, Phi, np.asarray(c), mus, rtol, cap)
             out.iterations = max(out.iterations, it)
             out.block_solves += solves
             if broke:
@@ -276,21 +328,33 @@ def estimated_iterations(lam: np.ndarray, todo: list[int], sigma: float, rtol: f
     return float(np.log(2.0 / rtol) / -np.log(max(rho, 1e-16)))
 
 
+def route_costs(n: int, n_rows: int, n_modes: int, nnz_factor: int, mflop: float, iterations: float,
+                factored: bool = False) -> tuple[float, float]:
+    """Predicted seconds (deflated, direct) of one Jacobian's adjoints by the cost model
+    :data:`FACTOR_S_PER_MFLOP`, :data:`SOLVE_S_PER_NNZ_COLUMN`, :data:`VECTOR_S_PER_ENTRY` from what
+    PARDISO's analysis of ``K - sigma M`` predicts (``nnz_factor``, ``mflop``): the deflated route
+    is one factorization (none when ``factored``: the eigen-solver's Cholesky is at hand) and
+    ``iterations + 2`` block solves of the sensor columns with the multi-shift CG's vector work; the
+    direct route ``n_modes`` factorizations, block solves and the per-mode right-hand sides and
+    projections. A 2D mesh's factorization costs about one block solve (the direct route can win);
+    a 3D mesh's fill makes it many (the deflated route wins)."""
+    if not np.isfinite(iterations) or iterations > MAXITER:
+        return float("inf"), 0.0
+    factor = FACTOR_S_PER_MFLOP * mflop
+    chunk = _chunk(n, n_rows, int(iterations) + 1 + CG_WORK_BLOCKS)
+    n_chunks = -(-n_rows // chunk)
+    direct = n_modes * (factor + SOLVE_S_PER_NNZ_COLUMN * nnz_factor * (n_rows + SOLVE_FIXED_COLUMNS)
+                        + VECTOR_S_PER_ENTRY * n * n_rows * DIRECT_VECTOR_BLOCKS)
+    solves = SOLVE_S_PER_NNZ_COLUMN * nnz_factor * (n_rows + n_chunks * SOLVE_FIXED_COLUMNS)
+    vector = VECTOR_S_PER_ENTRY * n * n_rows * (CG_VECTOR_BLOCKS + n_modes / 2)
+    krylov = (0.0 if factored else factor) + (iterations + 2) * (solves + vector)
+    return krylov, direct
+
+
 def pays(n: int, n_rows: int, n_modes: int, nnz_factor: int, mflop: float, iterations: float,
          factored: bool = False) -> bool:
-    """True when one factorization + ``iterations`` block solves (:func:`deflated_adjoints`) cost
-    less than ``n_modes`` factorizations + block solves (the direct Nelson route), by the cost
-    model :data:`FACTOR_S_PER_MFLOP`, :data:`SOLVE_S_PER_NNZ_COLUMN`, :data:`VECTOR_S_PER_ENTRY`:
-    on 2D meshes a factorization costs about as much as one 38-column solve and the direct route
-    wins; on 3D meshes the factorization's fill makes it several solves' worth. ``factored``: the
-    Cholesky of ``K - sigma M`` is at hand (the eigen-solver's), the deflated route makes none."""
-    if not np.isfinite(iterations) or iterations > MAXITER:
-        return False
-    factor = FACTOR_S_PER_MFLOP * mflop
-    chunk = _chunk(n, n_rows, n_modes)
-    n_chunks = -(-n_rows // chunk)
-    direct = n_modes * (factor + SOLVE_S_PER_NNZ_COLUMN * nnz_factor * (n_rows + SOLVE_FIXED_COLUMNS))
-    solves = SOLVE_S_PER_NNZ_COLUMN * nnz_factor * (n_rows + n_chunks * SOLVE_FIXED_COLUMNS)
-    vector = VECTOR_S_PER_ENTRY * n * n_rows * (2 * n_modes + 10)
-    krylov = (0.0 if factored else factor) + (iterations + 2) * (solves + vector)
+    """True when :func:`route_costs` predicts the deflated route (one factorization, or none when
+    ``factored``, + ``iterations`` block solves, :func:`deflated_adjoints`) cheaper than
+    ``n_modes`` factorizations + block solves (the direct Nelson route)."""
+    krylov, direct = route_costs(n, n_rows, n_modes, nnz_factor, mflop, iterations, factored)
     return krylov < direct

@@ -38,9 +38,10 @@ points' eigen-solutions.
 Where :func:`pencil_route` says no (2D meshes: a factorization costs a few solves), the family
 still keeps PARDISO's ordering and symbolic analysis of the pencil (:func:`analysis_route`;
 ``lowest_modes(keep=False)``): each solution renews the numeric factor only (phase 22: about half
-of a factorization on a plate) and frees it after ARPACK (:meth:`Factorization.release_numeric`),
-so no factor is held between solutions and nothing is lent to the Jacobians; that factorization is
-made on one MKL thread, as ARPACK's single right-hand sides are solved. Where the factorization is
+of a factorization on a plate); with :data:`LEND_FACTOR` the factor is kept until the next
+solution renews it, and lent to the Jacobian at the point solved last as on the tet solids (else
+freed after ARPACK, :meth:`Factorization.release_numeric`); that factorization is made on one MKL
+thread, as ARPACK's single right-hand sides are solved. Where the factorization is
 kept (tet solids), :data:`KEEP_ANALYSIS` renews it in place the same way. Both are possible because
 PARDISO's analysis runs on one MKL thread (:class:`~skfem_update.linalg.factor.Factorization`): a
 numeric refactorization after solves on fewer threads than the analysis's crashed MKL (measured).
@@ -62,7 +63,8 @@ if TYPE_CHECKING:
     import scipy.sparse as sp
     from .factor import Factorization
 
-__all__ = ["ARPACK_GUARDS", "ARPACK_TOL", "BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "KEEP_ANALYSIS", "REUSE_BLOCK",
+__all__ = ["ARPACK_GUARDS", "ARPACK_TOL", "BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "KEEP_ANALYSIS", "LEND_FACTOR",
+           "REUSE_BLOCK",
            "REUSE_ITERATIONS", "REUSE_MIN_DOFS", "TOLERANCE", "EigenNotConverged", "EigenState", "analysis_route",
            "block_davidson", "block_route", "guard", "lowest_modes", "pencil_route", "reuse_pays"]
 
@@ -77,7 +79,8 @@ REUSE_MIN_DOFS = 5000
 #: numeric factorization per Mflop PARDISO's analysis predicts, a triangular sweep per factor
 #: nonzero and right-hand side (a solve of c columns costs c + :data:`SOLVE_FIXED_COLUMNS` sweeps),
 #: the block iteration's dense work per DOF, basis column and wanted pair. The first three are the
-#: constants of :func:`skfem_update.linalg.deflated.pays`
+#: calibration :func:`skfem_update.linalg.deflated.pays` had before its own was remeasured, kept
+#: here so that the eigen-solver's route choice stays as measured
 FACTOR_S_PER_MFLOP = 5e-4
 SOLVE_S_PER_NNZ_COLUMN = 1.5e-9
 SOLVE_FIXED_COLUMNS = 4
@@ -94,6 +97,12 @@ REUSE_BLOCK = False
 #: than making a new one: the same factor (the ordering does not depend on the values), without the
 #: analysis (5e4 tets: ~0.8 s of ~4.7 s)
 KEEP_ANALYSIS = True
+#: whether a family on the analysis route (``lowest_modes(keep=False)``: 2D meshes) keeps the
+#: numeric factor after ARPACK until its next solution renews it in place, so that the Jacobian at
+#: the point solved last (:meth:`EigenState.factor_for`) is served by it: the deflated adjoints then
+#: make no factorization. It holds one factor between solutions (plate 1e6: ~0.9 GB), the one each
+#: solution and each direct-route Jacobian holds anyway
+LEND_FACTOR = True
 #: whether ARPACK also computes the guard pairs (:func:`guard`) when no block iteration follows
 #: (they are only the next block start: 16 pairs instead of 12 cost ~30 % more solves)
 ARPACK_GUARDS = False
@@ -470,7 +479,7 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
             # the guard pairs are the next block iteration's start: computed only where one may follow
             lam, V = arpack(F, max(k, min(k + guard(k), n - 2)) if keep and (block or ARPACK_GUARDS) else k)
         finally:
-            if not keep:                  # the analysis only: no factor held between solutions
+            if not keep and not LEND_FACTOR:      # the analysis only: no factor held between solutions
                 F.release_numeric()
                 state.factor_of = None
         state.seconds["arpack"] = time.perf_counter() - t2

@@ -239,6 +239,12 @@ class ModalLinearization:
     keep_factor : bool
         Keep the Cholesky the deflated route makes in ``kept_factor`` ((sigma, Factorization,
         seconds), the caller frees it) instead of freeing it.
+    adjoint_rtol : float, optional
+        Relative residual at which the deflated route's CG stops (default
+        :data:`~skfem_update.linalg.deflated.RTOL`, adjoints to ~1e-10); a looser one (e.g.
+        :data:`~skfem_update.linalg.deflated.JACOBIAN_RTOL` for a Gauss-Newton Jacobian) takes fewer
+        block solves, and "auto" prices the route with the iterations it needs. Each mode's
+        backward error is then accepted up to ``max(BACKWARD_TOL, 10 adjoint_rtol)``.
     cluster_rtol : float
         Relative eigenvalue gap below which modes count as repeated.
 
@@ -260,7 +266,7 @@ class ModalLinearization:
                  rows: ArrayLike | None = None, modes: ArrayLike | None = None, *, solver: str = "auto",
                  cluster_rtol: float = DEGENERATE_RTOL, scheduler: str | Client | None = None,
                  adjoint_route: str = "auto", factor: tuple[float, Factorization] | None = None,
-                 keep_factor: bool = False):
+                 keep_factor: bool = False, adjoint_rtol: float | None = None):
         self.K = sp.csc_matrix(K)
         self.M = sp.csc_matrix(M)
         n = self.K.shape[0]
@@ -295,6 +301,9 @@ class ModalLinearization:
         self.factor = factor
         self.keep_factor = keep_factor
         self.kept_factor = None
+        from . import deflated
+
+        self.adjoint_rtol = deflated.RTOL if adjoint_rtol is None else float(adjoint_rtol)
 
     # ------------------------------------------------------------------ eigenvalues
     def eigenvalue_derivatives(self, dK: _Directions, dM: _Directions | None = None) -> np.ndarray:
@@ -367,7 +376,7 @@ class ModalLinearization:
         if n < deflated.MIN_DOFS or len(todo) < 2 or resolve_solver(self.solver, n) != "pardiso":
             return False
         sigma = deflated.shift_below(self.K, self.M, self.lam)
-        its = deflated.estimated_iterations(self.lam, todo, sigma)
+        its = deflated.estimated_iterations(self.lam, todo, sigma, self.adjoint_rtol)
         if not np.isfinite(its):
             return False
         try:
@@ -380,9 +389,10 @@ class ModalLinearization:
     def _deflated(self, todo: list[int]) -> list[int]:
         """Adjoints of ``todo`` by :func:`~skfem_update.linalg.deflated.deflated_adjoints`; returns
         the modes left to the direct route."""
-        from .deflated import deflated_adjoints
+        from .deflated import BACKWARD_TOL, deflated_adjoints
 
         res = deflated_adjoints(self.K, self.M, self.lam, self.Phi, todo, self._cluster, self.rows,
+                                rtol=self.adjoint_rtol, backward_tol=max(BACKWARD_TOL, 10.0 * self.adjoint_rtol),
                                 solver=self.solver, factor=self.factor, keep=self.keep_factor)
         self._W.update(res.W)
         self.route = "deflated"
