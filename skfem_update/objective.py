@@ -409,6 +409,12 @@ class ModalPropertyResidual(Objective):
                 state.release()
             lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, factor=kept, keep_factor=adopt,
                                      adjoint_rtol=JACOBIAN_RTOL)
+            if kept is not None and not adopt and not lin.takes_deflated():
+                # priced direct even with the lent factorization (plates: a factorization costs
+                # about one block solve): freed before the direct route factorizes, as above
+                state.release()
+                lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, adjoint_rtol=JACOBIAN_RTOL)
+                kept = None
             try:
                 lin.adjoints(scheduler=lin.scheduler)
                 out = make_out()

@@ -47,8 +47,9 @@ def test_release_numeric_keeps_the_analysis_for_a_refactorization():
 
 
 def test_a_plate_family_refactors_and_matches_fresh_factorizations():
-    """Three models of one plate family: one factorization, then refactorizations; no factor is
-    kept (nothing to lend); the frequencies equal those of the route that keeps nothing."""
+    """Three models of one plate family: one factorization, then refactorizations; the last one's
+    factor is kept to be lent (``LEND_FACTOR``), no earlier one's; the frequencies equal those of
+    the route that keeps nothing."""
     model = _plate()
     K, M = model.K(), model.M()
     s = -1e-6 * float(np.mean(K.diagonal())) / float(np.mean(M.diagonal()))
@@ -59,7 +60,8 @@ def test_a_plate_family_refactors_and_matches_fresh_factorizations():
     got = [m.modes(12)[0] for m in family]
     st = model.eigen_state(create=False)
     assert st.counts.get("factorizations") == 1 and st.counts.get("refactorizations") == 2
-    assert st.factor_for(family[-1].K(), family[-1].M()) is None and st.modes is None
+    assert (st.factor_for(family[-1].K(), family[-1].M()) is not None) == eigen.LEND_FACTOR
+    assert st.factor_for(family[0].K(), family[0].M()) is None and st.modes is None
     old = eigen.REUSE_MIN_DOFS
     try:
         eigen.REUSE_MIN_DOFS = 10 ** 12               # the route without any state

@@ -366,6 +366,10 @@ class ModalLinearization:
             self._W[i] = W
         self.n_factorizations += sum(1 for W in results if W is not None and (self.rows >= 0).any())
 
+    def takes_deflated(self) -> bool:
+        """Whether :meth:`adjoints` of every mode (in-process) takes the one-factorization route."""
+        return bool((self.rows >= 0).any()) and self._deflated_pays([int(i) for i in self.modes])
+
     def _deflated_pays(self, todo: list[int]) -> bool:
         """Whether :meth:`adjoints` takes the one-factorization route for ``todo`` (see the class doc)."""
         from . import deflated
