@@ -411,8 +411,9 @@ class ModalPropertyResidual(Objective):
                                      adjoint_rtol=JACOBIAN_RTOL)
             if kept is not None and not adopt and not lin.takes_deflated():
                 # priced direct even with the lent factorization (plates: a factorization costs
-                # about one block solve): freed before the direct route factorizes, as above
-                state.release()
+                # about one block solve): its numeric factor freed before the direct route
+                # factorizes, its analysis kept for the next eigen-solution's refactorization
+                state.release_numeric()
                 lin = ModalLinearization(K, M, lam_all, V, self.rows, modes=j, adjoint_rtol=JACOBIAN_RTOL)
                 kept = None
             try:

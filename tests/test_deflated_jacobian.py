@@ -138,3 +138,24 @@ def test_a_plate_family_lends_its_factorization(monkeypatch):
     assert state.factor_for(other.K(), other.M()) is not None
     assert state.factor_for(K, M) is None
     state.release()
+
+
+def test_release_numeric_keeps_the_plate_familys_analysis(monkeypatch):
+    """A Jacobian priced direct frees the lent numeric factor only: the next eigen-solution still
+    refactors on the kept analysis, and its frequencies equal a fresh solution's."""
+    monkeypatch.setattr(eigen, "LEND_FACTOR", True)
+    model = _plate(nx=90, ny=30, seed=4)
+    model.modes(12)
+    state = model.eigen_state(create=False)
+    n_fact = state.counts.get("factorizations", 0)
+    state.release_numeric()
+    assert state.factor is not None and state.factor_for(model.K(), model.M()) is None
+    other = model.with_parameters(E=0.9 * model.parameters["E"])
+    f = other.modes(12)[0]
+    assert state.counts.get("factorizations", 0) == n_fact and state.counts.get("refactorizations", 0) >= 1
+    fresh = other.with_parameters(E=other.parameters["E"])
+    fresh._cache.pop("eigen", None)
+    monkeypatch.setattr(eigen, "REUSE_MIN_DOFS", 10 ** 12)          # the route without any state
+    ref = fresh.modes(12)[0]
+    assert np.max(np.abs(f - ref)) <= 1e-10 * ref[-1]
+    state.release()

@@ -241,6 +241,17 @@ class EigenState:
     def count(self, key: str, by: int = 1) -> None:
         self.counts[key] = self.counts.get(key, 0) + by
 
+    def release_numeric(self) -> None:
+        """Free the kept numeric factor, keep PARDISO's analysis for the next solution's in-place
+        refactorization (:meth:`Factorization.release_numeric`; without PARDISO: :meth:`release`)."""
+        F = self.factor
+        if F is None or getattr(F, "route", None) != "pardiso" or not self.refactorable:
+            self.release()
+            return
+        if not getattr(F, "released", False):
+            F.release_numeric()
+        self.factor_of = None
+
     def release(self) -> None:
         """Free the kept factorization (its memory is the state's largest item)."""
         if self.factor is not None:
