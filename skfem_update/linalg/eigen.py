@@ -38,9 +38,9 @@ points' eigen-solutions.
 Where :func:`pencil_route` says no (2D meshes: a factorization costs a few solves), the family
 still keeps PARDISO's ordering and symbolic analysis of the pencil (:func:`analysis_route`;
 ``lowest_modes(keep=False)``): each solution renews the numeric factor only (phase 22: about half
-of a factorization on a plate); with :data:`LEND_FACTOR` the factor is kept until the next
-solution renews it, and lent to the Jacobian at the point solved last as on the tet solids (else
-freed after ARPACK, :meth:`Factorization.release_numeric`); that factorization is made on one MKL
+of a factorization on a plate) and frees it after ARPACK (:meth:`Factorization.release_numeric`),
+or with :data:`LEND_FACTOR` keeps it until the next solution renews it, lent to the Jacobian at
+the point solved last as on the tet solids; that factorization is made on one MKL
 thread, as ARPACK's single right-hand sides are solved. Where the factorization is
 kept (tet solids), :data:`KEEP_ANALYSIS` renews it in place the same way. Both are possible because
 PARDISO's analysis runs on one MKL thread (:class:`~skfem_update.linalg.factor.Factorization`): a
@@ -100,9 +100,10 @@ KEEP_ANALYSIS = True
 #: whether a family on the analysis route (``lowest_modes(keep=False)``: 2D meshes) keeps the
 #: numeric factor after ARPACK until its next solution renews it in place, so that the Jacobian at
 #: the point solved last (:meth:`EigenState.factor_for`) is served by it: the deflated adjoints then
-#: make no factorization. It holds one factor between solutions (plate 1e6: ~0.9 GB), the one each
-#: solution and each direct-route Jacobian holds anyway
-LEND_FACTOR = True
+#: make no factorization. It holds one factor between solutions (plate 1e6: ~0.9 GB more peak RSS).
+#: Off: on plates the lent deflated route was measured no cheaper than the direct one (2e4-3e5),
+#: and the 1e6 update with it on was not resolved against the direct route (docs/notes/jac11.md)
+LEND_FACTOR = False
 #: whether ARPACK also computes the guard pairs (:func:`guard`) when no block iteration follows
 #: (they are only the next block start: 16 pairs instead of 12 cost ~30 % more solves)
 ARPACK_GUARDS = False
