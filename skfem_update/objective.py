@@ -264,17 +264,28 @@ def paired_modes(f: np.ndarray, V: np.ndarray, data: ModalData, rows: np.ndarray
 
 
 def modal_property_residual(lam_a: np.ndarray, Vsel: np.ndarray, data: ModalData, rows: np.ndarray, wf: np.ndarray,
-                            ws: np.ndarray) -> np.ndarray:
+                            ws: np.ndarray, groups: Sequence[Sequence[int]] = ()) -> np.ndarray:
     """``[w_f (lam_a - lam_m) / lam_m, w_s (c psi_a - psi_m) / ||psi_m||]`` over the flexible modes
-    (``c``: the best scale of the analytical sensor shape onto the measured one)."""
+    (``c``: the best scale of the analytical sensor shape onto the measured one).
+
+    ``groups``: clusters of close measured modes (positions among the flexible ones, see
+    :meth:`ModalPropertyResidual.close_groups`). A measured shape of a cluster is compared with its
+    least-squares fit by all the cluster's analytical sensor shapes, ``A c - psi_m`` with
+    ``c = argmin ||A c - psi_m||``: the residual depends on the cluster's subspace only, not on
+    the basis in which the eigen-solver returns it (which rotates fast as a close pair splits)."""
     flex = np.flatnonzero(data.frequencies_hz > 0)
     lam_m = data.eigenvalues[flex]
     out = [wf[flex] * (lam_a - lam_m) / lam_m]
+    group_of = {a: list(G) for G in groups if len(G) > 1 for a in G}
     for a, i in enumerate(flex):
         psi_m = data.shapes[:, i]
-        psi_a = Vsel[rows, a]
-        c = (psi_a @ psi_m) / (psi_a @ psi_a)
-        out.append(ws[:, i] * (c * psi_a - psi_m) / np.linalg.norm(psi_m))
+        if a in group_of:
+            A = Vsel[rows][:, group_of[a]]
+            fit = A @ np.linalg.lstsq(A, psi_m, rcond=None)[0]
+        else:
+            psi_a = Vsel[rows, a]
+            fit = ((psi_a @ psi_m) / (psi_a @ psi_a)) * psi_a
+        out.append(ws[:, i] * (fit - psi_m) / np.linalg.norm(psi_m))
     return np.concatenate(out)
 
 
@@ -285,7 +296,21 @@ class ModalPropertyResidual(Objective):
     The Jacobian comes from the element sensitivities
     (:class:`~skfem_update.linalg.sensitivity.ModalLinearization`): Fox's eigenvalue derivatives and
     Nelson-adjoint sensor-shape derivatives, one factorization per paired mode for all parameters
-    at once (finite differences cost an eigen-solution per parameter)."""
+    at once (finite differences cost an eigen-solution per parameter).
+
+    Close measured modes (:meth:`close_groups`: measured frequencies within :attr:`close_rtol` of
+    each other, e.g. the bending pairs of a square section, split a little by the structure's
+    asymmetry) are one cluster: their analytical partners are paired in ascending frequency order
+    and each measured shape is compared with the cluster's sensor subspace
+    (:func:`modal_property_residual`). Near a pair's split the individual vectors rotate within the
+    pair at a rate of order 1 / gap (veering), so a per-vector residual and its Nelson derivatives
+    hold only within a step of order the gap; the subspace and its derivative do not depend on the
+    gap. The clusters are fixed by the data, so the residual's definition is the same at every
+    parameter point."""
+
+    #: relative gap of the measured frequencies below which measured modes form one close cluster
+    #: (0: none, the per-mode residual throughout)
+    close_rtol: float = CLOSE_RTOL
 
     def __init__(self, ps: ParameterSpace, data: ModalData, rows: np.ndarray, mass: bool, wf: np.ndarray,
                  ws: np.ndarray, k: int | None = None, scheduler: str | Client | None = None):
@@ -307,6 +332,27 @@ class ModalPropertyResidual(Objective):
         d = dict(self.__dict__)
         d["_eig"] = {}                   # weak references do not pickle; the receiver solves again
         return d
+
+    def close_groups(self) -> list[list[int]]:
+        """Clusters (two or more) of close flexible measured modes, as positions among the flexible
+        ones (:func:`~skfem_update.correlation.clusters` of the measured frequencies at
+        :attr:`close_rtol`)."""
+        fm = self.data.frequencies_hz[self.flex]
+        groups = clusters(fm, self.close_rtol, rigid=np.zeros(fm.size, dtype=bool))
+        return [g.tolist() for g in groups if g.size > 1]
+
+    def _sorted_in_groups(self, lam_all: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """``j`` with the analytical partners of every close cluster given to its measured modes in
+        ascending frequency order (the measured by frequency, then position)."""
+        groups = self.close_groups()
+        if not groups:
+            return j
+        j = j.copy()
+        fm = self.data.frequencies_hz[self.flex]
+        for G in groups:
+            js = sorted(j[G].tolist(), key=lambda i: (lam_all[i], i))
+            j[sorted(G, key=lambda a: (fm[a], a))] = js
+        return j
 
     def kept(self, model: ParametricModel) -> tuple | None:
         """(model, all eigenvalues, all computed modes, paired columns) of the last solution at
@@ -347,13 +393,16 @@ class ModalPropertyResidual(Objective):
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
         lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M, by=self.start_pairing)
+        j2 = self._sorted_in_groups(lam_all, j)
+        if j2 is not j:
+            lam, Vsel, j = lam_all[j2], V[:, j2], j2
         # a degenerate eigenspace's basis is the solver's choice: take the one the data select
         if self.align_degenerate:
             W = align_degenerate(lam_all, V, j, self.rows, self.data.shapes[:, self.flex])
             self.degenerate_start = self.degenerate_start or (near is None and W is not V)
             V, Vsel = W, W[:, j]
         self._keep_solution(m, lam_all, V, j)
-        r = modal_property_residual(lam, Vsel, self.data, self.rows, self.wf, self.ws)
+        r = modal_property_residual(lam, Vsel, self.data, self.rows, self.wf, self.ws, self.close_groups())
         return Point(x=x, r=r, model=m, shapes=Vsel)
 
     def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> np.ndarray:
@@ -429,7 +478,13 @@ class ModalPropertyResidual(Objective):
         r, n_s, n = self.flex.size, self.rows.size, dlam.shape[1]
         J = np.empty((r + r * n_s, n)) if J is None else J
         np.multiply((self.wf[self.flex] / lam_m)[:, None], dlam, out=J[:r])
+        groups = self.close_groups()
+        for G in groups:
+            self._chain_group(G, dphi[:, G, :].copy(), V, j, J)   # (a copy: J's blocks are dphi's)
+        done = {a for G in groups for a in G}
         for a, i in enumerate(self.flex):
+            if a in done:
+                continue
             psi_m = self.data.shapes[:, i]
             psi_a = V[self.rows, j[a]]
             d = dphi[:, a, :]                                    # (n_rows, n_cols)
@@ -441,6 +496,26 @@ class ModalPropertyResidual(Objective):
             blk += np.outer(psi_a, dc)
             blk *= (self.ws[:, i] / np.linalg.norm(psi_m))[:, None]
         return J
+
+    def _chain_group(self, G: list, dA: np.ndarray, V: np.ndarray, j: np.ndarray, J: np.ndarray) -> None:
+        """Rows of the close cluster ``G`` in ``J``: the derivative of the subspace fit ``A c`` of each
+        measured shape, ``dA c + A dc`` with ``dc = (A^T A)^-1 (dA^T rho - A^T dA c)``, ``rho = psi_m - A c``
+        (``dA``: the members' sensor-shape derivatives (n_s, m, n)). A rotation within the cluster,
+        ``dA = A X``, gives 0 (``A^T rho = 0``): the ill-conditioned within-pair parts of the
+        individual derivatives cancel."""
+        r, n_s = self.flex.size, self.rows.size
+        A = V[self.rows][:, j[G]]
+        G_inv = np.linalg.pinv(A.T @ A)
+        for a in G:
+            i = self.flex[a]
+            psi_m = self.data.shapes[:, i]
+            c = np.linalg.lstsq(A, psi_m, rcond=None)[0]
+            rho = psi_m - A @ c
+            dAc = np.einsum("skd,k->sd", dA, c)
+            dc = G_inv @ (np.einsum("skd,s->kd", dA, rho) - A.T @ dAc)
+            blk = J[r + a * n_s:r + (a + 1) * n_s]
+            np.add(dAc, A @ dc, out=blk)
+            blk *= (self.ws[:, i] / np.linalg.norm(psi_m))[:, None]
 
 
 # ------------------------------------------------------------------ discovery
