@@ -298,15 +298,18 @@ class ModalPropertyResidual(Objective):
     Nelson-adjoint sensor-shape derivatives, one factorization per paired mode for all parameters
     at once (finite differences cost an eigen-solution per parameter).
 
-    Close measured modes (:meth:`close_groups`: measured frequencies within :attr:`close_rtol` of
-    each other, e.g. the bending pairs of a square section, split a little by the structure's
-    asymmetry) are one cluster: their analytical partners are paired in ascending frequency order
-    and each measured shape is compared with the cluster's sensor subspace
-    (:func:`modal_property_residual`). Near a pair's split the individual vectors rotate within the
-    pair at a rate of order 1 / gap (veering), so a per-vector residual and its Nelson derivatives
-    hold only within a step of order the gap; the subspace and its derivative do not depend on the
-    gap. The clusters are fixed by the data, so the residual's definition is the same at every
-    parameter point."""
+    Close modes are one cluster (:meth:`close_groups`): measured modes whose measured frequencies,
+    or whose partners' frequencies in the first model evaluated (the start), lie within
+    :attr:`close_rtol` of each other -- e.g. the bending pairs of a square section, repeated in the
+    symmetric model and split a little by the structure's asymmetry. Their analytical partners are
+    paired in ascending frequency order and each measured shape is compared with the cluster's
+    sensor subspace (:func:`modal_property_residual`). As a pair splits, its individual vectors
+    rotate within the pair at a rate of order 1 / gap (veering), by an angle that depends on where
+    the stiffness changed: a per-vector residual and its Nelson derivatives hold only within a step
+    of order the gap, and a trial change at the wrong place rotates the pair against the measured
+    shapes; the subspace and its derivative do not depend on the gap. The clusters are fixed once
+    (by the data and the start), so the residual's definition is the same at every later point.
+    What the subspace gives up is the angle of each pair within its plane."""
 
     #: relative gap of the measured frequencies below which measured modes form one close cluster
     #: (0: none, the per-mode residual throughout)
@@ -326,6 +329,8 @@ class ModalPropertyResidual(Objective):
         #: rotate degenerate eigenspaces to the measured shapes (:func:`~skfem_update.correlation.align_degenerate`);
         #: ``degenerate_start``: a point without a near one had such a paired eigenspace
         self.align_degenerate, self.degenerate_start = True, False
+        #: close partners (positions among the flexible measured modes) in the first model evaluated
+        self._start_close: list | None = None
         self._eig = {}                   # id(model) -> (weak reference to the model, lam_all, V, j)
 
     def __getstate__(self):
@@ -336,10 +341,16 @@ class ModalPropertyResidual(Objective):
     def close_groups(self) -> list[list[int]]:
         """Clusters (two or more) of close flexible measured modes, as positions among the flexible
         ones (:func:`~skfem_update.correlation.clusters` of the measured frequencies at
-        :attr:`close_rtol`)."""
+        :attr:`close_rtol`), merged with those whose analytical partners were that close in the first
+        model evaluated (the start: a symmetric model's repeated pairs, whatever the measured split)."""
         fm = self.data.frequencies_hz[self.flex]
-        groups = clusters(fm, self.close_rtol, rigid=np.zeros(fm.size, dtype=bool))
-        return [g.tolist() for g in groups if g.size > 1]
+        none = np.zeros(fm.size, dtype=bool)
+        label = np.arange(fm.size)
+        sets = [g for g in clusters(fm, self.close_rtol, rigid=none) if g.size > 1]
+        sets += [np.asarray(g) for g in self._start_close or ()]
+        for g in sets:                                   # union of overlapping clusters
+            label[np.isin(label, label[g])] = label[g].min()
+        return [np.flatnonzero(label == v).tolist() for v in np.unique(label) if np.sum(label == v) > 1]
 
     def _sorted_in_groups(self, lam_all: np.ndarray, j: np.ndarray) -> np.ndarray:
         """``j`` with the analytical partners of every close cluster given to its measured modes in
@@ -393,6 +404,9 @@ class ModalPropertyResidual(Objective):
         self.n_eigensolutions += 1
         lam_all = (2 * np.pi * f) ** 2
         lam, Vsel, j = paired_modes(f, V, self.data, self.rows, ref, M, by=self.start_pairing)
+        if self._start_close is None:               # the first model evaluated fixes its close partners
+            self._start_close = [g.tolist() for g in clusters(f[j], self.close_rtol, rigid=np.zeros(j.size, dtype=bool))
+                                 if g.size > 1]
         j2 = self._sorted_in_groups(lam_all, j)
         if j2 is not j:
             lam, Vsel, j = lam_all[j2], V[:, j2], j2

@@ -23,8 +23,9 @@ from numpy.typing import ArrayLike
 
 from .data.modal import ModalData
 
-__all__ = ["force_weights", "modal_residual_weights", "noise_weights", "default_modal_weighting",
-           "FREQUENCIES_FIRST_SHAPE_WEIGHT", "has_std", "mode_weights", "ModeWeights"]
+__all__ = ["force_weights", "modal_residual_weights", "shape_std_floored", "SHAPE_STD_FLOOR",
+           "noise_weights", "default_modal_weighting", "FREQUENCIES_FIRST_SHAPE_WEIGHT",
+           "has_std", "mode_weights", "ModeWeights"]
 
 
 def has_std(data: ModalData) -> bool:
@@ -86,10 +87,46 @@ def default_modal_weighting(data: ModalData) -> float:
     return FREQUENCIES_FIRST_SHAPE_WEIGHT
 
 
+#: a shape standard deviation below this fraction of the median of its mode's positive ones is raised to it
+SHAPE_STD_FLOOR = 0.1
+
+
+def shape_std_floored(data: ModalData, floor: float = SHAPE_STD_FLOOR) -> np.ndarray:
+    """``data.shape_std`` (n_M, r) with each entry raised to at least ``floor`` x the median of the
+    positive std **of its own mode**.
+
+    A zero entry (a normalization reference measured "exactly", as in SMU's data) would get an
+    infinite weight; the floor bounds it. Taken per mode, the floor is scale-free: a mode's shape
+    may come at any scale with its std scaled alike, and a mode measured much better than the
+    others keeps its own weights. Rigid-body (0 Hz) modes, whose shape residuals are not fitted,
+    get 1.
+
+    Raises
+    ------
+    ValueError
+        A flexible mode whose shape std is 0 at every sensor (no standard deviation to floor from;
+        :class:`~skfem_update.data.modal.ModalData` refuses such data too).
+    """
+    S = np.asarray(data.shape_std, dtype=float)
+    out = np.ones_like(S)
+    flexible = np.asarray(data.frequencies_hz) > 0
+    zero = [int(i) for i in np.flatnonzero(flexible & ~np.any(S > 0, axis=0))]
+    if zero:
+        raise ValueError(f"shape_std is 0 at every sensor for the flexible modes {[i + 1 for i in zero]}: a "
+                         "standard deviation must be > 0 (leave shape_std out when unknown)")
+    for i in np.flatnonzero(flexible):
+        s = S[:, i]
+        out[:, i] = np.maximum(s, floor * float(np.median(s[s > 0])))
+    return out
+
+
 def modal_residual_weights(data: ModalData, shape_weight: float = 1.0,
                            use_std: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(w_f (r,), w_s (n_M, r)) as described in the module docstring (``use_std=False``: unit
-    frequency weights and ``shape_weight`` on the shapes, whatever the data's std)."""
+    frequency weights and ``shape_weight`` on the shapes, whatever the data's std).
+
+    With standard deviations, ``w_f = f / (2 s_f)`` (each ``s_f`` floored at 0.1 x the median over
+    the modes) and ``w_s = ||psi_m|| / s`` with ``s`` floored per mode (:func:`shape_std_floored`)."""
     f = data.frequencies_hz
     if use_std and data.frequency_std is not None:
         s = np.asarray(data.frequency_std, dtype=float)
@@ -99,9 +136,7 @@ def modal_residual_weights(data: ModalData, shape_weight: float = 1.0,
         wf = np.where(f > 0, 1.0, 0.0)
     norms = np.linalg.norm(data.shapes, axis=0)
     if use_std and data.shape_std is not None:
-        S = np.asarray(data.shape_std, dtype=float)
-        floor = 0.1 * np.median(S[S > 0]) if np.any(S > 0) else 1.0
-        ws = norms[None, :] / np.maximum(S, floor)
+        ws = norms[None, :] / shape_std_floored(data)
     else:
         ws = np.full(data.shapes.shape, float(shape_weight))
     ws = ws * (f > 0)[None, :]
