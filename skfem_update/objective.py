@@ -52,7 +52,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
-from .correlation import CLOSE_RTOL, align_degenerate, clusters, modes_needed, pair_modes
+from .correlation import CLOSE_RTOL, REPEATED_RTOL, align_degenerate, clusters, modes_needed, pair_modes
 from .linalg.expansion import expand_mode
 from .data.modal import ModalData
 from .model.parametric import ParametricModel, normalized_modes
@@ -311,9 +311,10 @@ class ModalPropertyResidual(Objective):
     (by the data and the start), so the residual's definition is the same at every later point.
     What the subspace gives up is the angle of each pair within its plane."""
 
-    #: relative gap of the measured frequencies below which measured modes form one close cluster
-    #: (0: none, the per-mode residual throughout)
-    close_rtol: float = CLOSE_RTOL
+    #: relative frequency gap below which measured modes (or their partners at the start) form one
+    #: close cluster (0: none, the per-mode residual throughout); see docs/notes/close11.md for why
+    #: REPEATED_RTOL and not CLOSE_RTOL
+    close_rtol: float = REPEATED_RTOL
 
     def __init__(self, ps: ParameterSpace, data: ModalData, rows: np.ndarray, mass: bool, wf: np.ndarray,
                  ws: np.ndarray, k: int | None = None, scheduler: str | Client | None = None):
@@ -343,6 +344,8 @@ class ModalPropertyResidual(Objective):
         ones (:func:`~skfem_update.correlation.clusters` of the measured frequencies at
         :attr:`close_rtol`), merged with those whose analytical partners were that close in the first
         model evaluated (the start: a symmetric model's repeated pairs, whatever the measured split)."""
+        if self.close_rtol <= 0:
+            return []
         fm = self.data.frequencies_hz[self.flex]
         none = np.zeros(fm.size, dtype=bool)
         label = np.arange(fm.size)

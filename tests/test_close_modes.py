@@ -42,14 +42,22 @@ def _small_data():
 
 
 def _small_case():
+    """The objective, evaluated once at the symmetric start (its repeated pairs fix the clusters)."""
     model, data, xt, patch = _small_data()
     ps = ParameterSpace(model, ["E"])
     obj = ModalPropertyResidual(ps, data, data.resolve(model), False, *modal_residual_weights(data))
+    obj.at(np.zeros(ps.size))
     return obj, xt, patch
 
 
-def test_close_measured_modes_form_clusters():
-    obj, _, _ = _small_case()
+def test_close_clusters_come_from_the_data_and_the_start():
+    model, data, _, _ = _small_data()
+    ps = ParameterSpace(model, ["E"])
+    obj = ModalPropertyResidual(ps, data, data.resolve(model), False, *modal_residual_weights(data))
+    fm = data.frequencies_hz
+    assert 1e-3 < (fm[1] - fm[0]) / fm[1] < 5e-3 and (fm[4] - fm[3]) / fm[4] < 1e-3
+    assert obj.close_groups() == [[3, 4]]               # measured within REPEATED_RTOL
+    obj.at(np.zeros(ps.size))                           # the start: both bending pairs repeated
     assert obj.close_groups() == [[0, 1], [3, 4]]
     obj.close_rtol = 0.0
     assert obj.close_groups() == []
