@@ -264,7 +264,8 @@ def paired_modes(f: np.ndarray, V: np.ndarray, data: ModalData, rows: np.ndarray
 
 
 def modal_property_residual(lam_a: np.ndarray, Vsel: np.ndarray, data: ModalData, rows: np.ndarray, wf: np.ndarray,
-                            ws: np.ndarray, groups: Sequence[Sequence[int]] = ()) -> np.ndarray:
+                            ws: np.ndarray, groups: Sequence[Sequence[int]] = (),
+                            mix: Sequence[float] = ()) -> np.ndarray:
     """``[w_f (lam_a - lam_m) / lam_m, w_s (c psi_a - psi_m) / ||psi_m||]`` over the flexible modes
     (``c``: the best scale of the analytical sensor shape onto the measured one).
 
@@ -272,19 +273,26 @@ def modal_property_residual(lam_a: np.ndarray, Vsel: np.ndarray, data: ModalData
     :meth:`ModalPropertyResidual.close_groups`). A measured shape of a cluster is compared with its
     least-squares fit by all the cluster's analytical sensor shapes, ``A c - psi_m`` with
     ``c = argmin ||A c - psi_m||``: the residual depends on the cluster's subspace only, not on
-    the basis in which the eigen-solver returns it (which rotates fast as a close pair splits)."""
+    the basis in which the eigen-solver returns it (which rotates fast as a close pair splits).
+    ``mix``: per cluster, the weight ``w`` in [0, 1] of the per-vector fit ``c psi_a`` blended
+    into the subspace fit, ``(1 - w) A c + w c psi_a`` (0 when not given; see
+    :meth:`ModalPropertyResidual.handover_weight`)."""
     flex = np.flatnonzero(data.frequencies_hz > 0)
     lam_m = data.eigenvalues[flex]
     out = [wf[flex] * (lam_a - lam_m) / lam_m]
     group_of = {a: list(G) for G in groups if len(G) > 1 for a in G}
+    w_of = {a: float(w) for G, w in zip(groups, mix) for a in G}
     for a, i in enumerate(flex):
         psi_m = data.shapes[:, i]
+        psi_a = Vsel[rows, a]
+        vector = ((psi_a @ psi_m) / (psi_a @ psi_a)) * psi_a
         if a in group_of:
             A = Vsel[rows][:, group_of[a]]
+            w = w_of.get(a, 0.0)
             fit = A @ np.linalg.lstsq(A, psi_m, rcond=None)[0]
+            fit = fit if w == 0.0 else (1.0 - w) * fit + w * vector
         else:
-            psi_a = Vsel[rows, a]
-            fit = ((psi_a @ psi_m) / (psi_a @ psi_a)) * psi_a
+            fit = vector
         out.append(ws[:, i] * (fit - psi_m) / np.linalg.norm(psi_m))
     return np.concatenate(out)
 
@@ -309,12 +317,21 @@ class ModalPropertyResidual(Objective):
     of order the gap, and a trial change at the wrong place rotates the pair against the measured
     shapes; the subspace and its derivative do not depend on the gap. The clusters are fixed once
     (by the data and the start), so the residual's definition is the same at every later point.
-    What the subspace gives up is the angle of each pair within its plane."""
+    What the subspace gives up is the angle of each pair within its plane, and with it which
+    measured frequency goes with which shape: a model whose pair is split the other way round (its
+    lower mode bending the way the measured upper one does) fits the subspace and the sorted
+    frequencies as well, a basin of its own. So a cluster the data resolve (measured split at
+    least :attr:`close_rtol`) hands over smoothly to the per-vector residual as the model's own
+    pair splits (:meth:`handover_weight`): rotation-invariant while the model's pair is close,
+    per-vector once it is split as far as the measured one."""
 
     #: relative frequency gap below which measured modes (or their partners at the start) form one
     #: close cluster (0: none, the per-mode residual throughout); see docs/notes/close11.md for why
     #: REPEATED_RTOL and not CLOSE_RTOL
     close_rtol: float = REPEATED_RTOL
+    #: blend a resolved cluster into the per-vector residual as the model's pair splits
+    #: (:meth:`handover_weight`; False: the subspace residual at every split)
+    handover: bool = True
 
     def __init__(self, ps: ParameterSpace, data: ModalData, rows: np.ndarray, mass: bool, wf: np.ndarray,
                  ws: np.ndarray, k: int | None = None, scheduler: str | Client | None = None):
@@ -354,6 +371,33 @@ class ModalPropertyResidual(Objective):
         for g in sets:                                   # union of overlapping clusters
             label[np.isin(label, label[g])] = label[g].min()
         return [np.flatnonzero(label == v).tolist() for v in np.unique(label) if np.sum(label == v) > 1]
+
+    def handover_weight(self, G: Sequence[int], lam: np.ndarray) -> tuple[float, dict]:
+        """(w, coef): the weight of the per-vector residual in the close cluster ``G`` at the
+        partners' eigenvalues ``lam`` (per flexible position, sorted within the cluster), and the
+        derivative of ``w`` as coefficients of the partners' eigenvalue derivatives
+        (``dw = sum_a coef[a] dlam_a``).
+
+        ``w = 3 rho^2 - 2 rho^3`` (1 beyond ``rho = 1``) of ``rho = g_a / g_m``, the model's
+        relative eigenvalue gap over the measured one, at the adjacent pair of the cluster where
+        that ratio is least. 0 when the data do not resolve the cluster (a measured frequency gap
+        below :attr:`close_rtol`: no measured order to keep). The per-vector shape derivatives
+        grow as 1 / gap; ``w`` vanishes as gap^2, so their product stays bounded."""
+        if not self.handover or self.close_rtol <= 0:
+            return 0.0, {}
+        fm = self.data.frequencies_hz[self.flex]
+        order = sorted(G, key=lambda a: (fm[a], a))
+        if np.min(1.0 - fm[order][:-1] / fm[order][1:]) < self.close_rtol:
+            return 0.0, {}
+        lm, la = self.data.eigenvalues[self.flex][order], lam[order]
+        gm = 1.0 - lm[:-1] / lm[1:]
+        ratio = (1.0 - la[:-1] / la[1:]) / gm
+        k = int(np.argmin(ratio))
+        rho = float(ratio[k])
+        if rho >= 1.0 or rho <= 0.0:
+            return (1.0 if rho >= 1.0 else 0.0), {}
+        ds = 6.0 * rho * (1.0 - rho) / gm[k]                     # dw / dg_a
+        return 3.0 * rho ** 2 - 2.0 * rho ** 3, {order[k]: -ds / la[k + 1], order[k + 1]: ds * la[k] / la[k + 1] ** 2}
 
     def _sorted_in_groups(self, lam_all: np.ndarray, j: np.ndarray) -> np.ndarray:
         """``j`` with the analytical partners of every close cluster given to its measured modes in
@@ -419,7 +463,9 @@ class ModalPropertyResidual(Objective):
             self.degenerate_start = self.degenerate_start or (near is None and W is not V)
             V, Vsel = W, W[:, j]
         self._keep_solution(m, lam_all, V, j)
-        r = modal_property_residual(lam, Vsel, self.data, self.rows, self.wf, self.ws, self.close_groups())
+        groups = self.close_groups()
+        mix = [self.handover_weight(G, lam)[0] for G in groups]
+        r = modal_property_residual(lam, Vsel, self.data, self.rows, self.wf, self.ws, groups, mix)
         return Point(x=x, r=r, model=m, shapes=Vsel)
 
     def jacobian_at(self, point: Point, cols: ArrayLike | None = None) -> np.ndarray:
@@ -449,7 +495,7 @@ class ModalPropertyResidual(Objective):
         self.n_factorizations += lin.n_factorizations
         self.n_krylov_iterations += lin.n_krylov_iterations
         self.n_krylov_fallbacks += lin.n_krylov_fallbacks
-        return self._chain(dlam, dphi, V, j, J)
+        return self._chain(dlam, dphi, V, j, J, lam=lam_all[j])
 
     def _linearize_sharing(self, state, model, lam_all, V, j, cols, make_out=lambda: None):
         """The linearization at ``model`` sharing one Cholesky of ``K - shift M`` with the family's
@@ -497,34 +543,62 @@ class ModalPropertyResidual(Objective):
                 state.adopt(K, M, sigma, F, seconds)
         return lin, dlam, dphi, out
 
-    def _chain(self, dlam, dphi, V, j, J=None):
+    def _chain(self, dlam, dphi, V, j, J=None, lam=None):
         """Residual derivatives from eigenvalue and sensor-shape derivatives (chain rule through
         the relative eigenvalue error and the best-scale shape residual), written in place into
         one preallocated array (at 1e5 DOF the stacked copies cost seconds). ``J``: the array that
         ``dlam`` and ``dphi`` are views of (``parameter_derivatives(..., out=J)``), chained in place
-        (each block of rows depends on its own mode's derivatives only)."""
+        (each block of rows depends on its own mode's derivatives only). ``lam``: the partners'
+        eigenvalues (per flexible position), for the clusters' hand-over (:meth:`handover_weight`)."""
         lam_m = self.data.eigenvalues[self.flex]
         r, n_s, n = self.flex.size, self.rows.size, dlam.shape[1]
         J = np.empty((r + r * n_s, n)) if J is None else J
-        np.multiply((self.wf[self.flex] / lam_m)[:, None], dlam, out=J[:r])
         groups = self.close_groups()
-        for G in groups:
-            self._chain_group(G, dphi[:, G, :].copy(), V, j, J)   # (a copy: J's blocks are dphi's)
+        mixes = [self.handover_weight(G, lam) if lam is not None else (0.0, {}) for G in groups]
+        dl = {a: np.array(dlam[a]) for G, (w, _) in zip(groups, mixes) if w > 0 for a in G}   # before J[:r] is
+        np.multiply((self.wf[self.flex] / lam_m)[:, None], dlam, out=J[:r])                    # written over
+        for G, (w, coef) in zip(groups, mixes):
+            dA = dphi[:, G, :].copy()                            # (a copy: J's blocks are dphi's)
+            self._chain_group(G, dA, V, j, J)
+            if w > 0:
+                dw = sum((c * dl[a] for a, c in coef.items()), np.zeros(n))
+                self._blend_group(G, w, dw, dA, V, j, J)
         done = {a for G in groups for a in G}
-        for a, i in enumerate(self.flex):
-            if a in done:
-                continue
-            psi_m = self.data.shapes[:, i]
-            psi_a = V[self.rows, j[a]]
-            d = dphi[:, a, :]                                    # (n_rows, n_cols)
-            aa = psi_a @ psi_a
-            c = (psi_a @ psi_m) / aa
-            dc = (psi_m @ d) / aa - 2.0 * c * (psi_a @ d) / aa
-            blk = J[r + a * n_s:r + (a + 1) * n_s]
-            np.multiply(d, c, out=blk)
-            blk += np.outer(psi_a, dc)
-            blk *= (self.ws[:, i] / np.linalg.norm(psi_m))[:, None]
+        for a in range(r):
+            if a not in done:
+                self._vector_rows(a, dphi[:, a, :], V[self.rows, j[a]], J[r + a * n_s:r + (a + 1) * n_s])
         return J
+
+    def _vector_rows(self, a: int, d: np.ndarray, psi_a: np.ndarray, blk: np.ndarray) -> None:
+        """The per-vector shape rows of flexible position ``a`` into ``blk`` (n_s, n): the derivative of
+        ``c psi_a`` (best scale ``c``) from the sensor-shape derivatives ``d`` (n_s, n), weighted."""
+        i = self.flex[a]
+        psi_m = self.data.shapes[:, i]
+        aa = psi_a @ psi_a
+        c = (psi_a @ psi_m) / aa
+        dc = (psi_m @ d) / aa - 2.0 * c * (psi_a @ d) / aa
+        np.multiply(d, c, out=blk)
+        blk += np.outer(psi_a, dc)
+        blk *= (self.ws[:, i] / np.linalg.norm(psi_m))[:, None]
+
+    def _blend_group(self, G: list, w: float, dw: np.ndarray, dA: np.ndarray, V: np.ndarray, j: np.ndarray,
+                     J: np.ndarray) -> None:
+        """Rows of the cluster ``G`` handed over by ``w`` (:meth:`handover_weight`; ``dw`` its
+        derivative, (n,)): ``(1 - w) J_sub + w J_vec + (r_vec - r_sub) dw``, over the subspace rows
+        ``J_sub`` already in ``J`` (:meth:`_chain_group`) and the per-vector ones (:meth:`_vector_rows`)."""
+        r, n_s = self.flex.size, self.rows.size
+        A = V[self.rows][:, j[G]]
+        for q, a in enumerate(G):
+            i = self.flex[a]
+            psi_m, psi_a = self.data.shapes[:, i], A[:, q]
+            scale = self.ws[:, i] / np.linalg.norm(psi_m)
+            r_sub = scale * (A @ np.linalg.lstsq(A, psi_m, rcond=None)[0] - psi_m)
+            r_vec = scale * (((psi_a @ psi_m) / (psi_a @ psi_a)) * psi_a - psi_m)
+            blk = J[r + a * n_s:r + (a + 1) * n_s]
+            vec = np.empty_like(blk)
+            self._vector_rows(a, dA[:, q, :], psi_a, vec)
+            blk *= 1.0 - w
+            blk += w * vec + np.outer(r_vec - r_sub, dw)
 
     def _chain_group(self, G: list, dA: np.ndarray, V: np.ndarray, j: np.ndarray, J: np.ndarray) -> None:
         """Rows of the close cluster ``G`` in ``J``: the derivative of the subspace fit ``A c`` of each

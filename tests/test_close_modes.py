@@ -73,23 +73,32 @@ def test_subspace_residual_is_rotation_invariant_within_a_cluster():
     W = p.shapes.copy()
     W[:, [3, 4]] = W[:, [3, 4]] @ Q                       # another basis of the second pair
     args = (obj.data, obj.rows, obj.wf, obj.ws)
-    r0 = modal_property_residual(lam, p.shapes, *args, groups)
+    mix = [obj.handover_weight(G, lam)[0] for G in groups]
+    assert mix[0] > 0 and mix[1] == 0                     # the resolved first pair is partly handed over
+    r0 = modal_property_residual(lam, p.shapes, *args, groups, mix)
     np.testing.assert_allclose(r0, p.r, rtol=1e-10, atol=1e-14)
-    np.testing.assert_allclose(modal_property_residual(lam, W, *args, groups), r0, rtol=1e-9, atol=1e-13)
+    np.testing.assert_allclose(modal_property_residual(lam, W, *args, groups, mix), r0, rtol=1e-9, atol=1e-13)
     # the per-mode residual depends on the basis
     single = modal_property_residual(lam, W, *args)
     assert np.linalg.norm(single - r0) > 0.1 * np.linalg.norm(r0)
 
 
-@pytest.mark.parametrize("t", [1e-4, 1e-2, 1.0])
+@pytest.mark.parametrize("t", [1e-4, 1e-2, 0.5, 1.0])
 def test_subspace_jacobian_matches_central_differences_across_a_pair_split(t):
     """Along the path x = t x_truth the pairs split from gap 3e-7 (t = 1e-4) to 3e-3 (t = 1); the
-    per-mode residual's Jacobian is off by 100 % at gap 3e-6 (FD step 1e-8); the subspace's is not."""
+    per-mode residual's Jacobian is off by 100 % at gap 3e-6 (FD step 1e-8); the subspace's is not.
+    The first pair (measured split 3e-3, resolved) is handed over to the per-vector residual as
+    the model's pair splits: at t = 0.5 halfway (0 < w < 1, the weight's derivative in the rows)."""
     obj, xt, patch = _small_case()
     x = t * xt
     p = obj.at(x)
     f = np.sort(np.sqrt(obj.kept(p.model)[1][:5]))
     assert (f[1] - f[0]) / f[1] < 5e-3
+    lam = obj.kept(p.model)[1][obj.kept(p.model)[3]]
+    w = [obj.handover_weight(G, lam)[0] for G in obj.close_groups()]
+    assert w[1] == 0.0                                  # [3, 4]: measured within close_rtol
+    if t == 0.5:
+        assert 0.2 < w[0] < 0.8
     cols = np.r_[patch[:2], 20]
     J = obj.jacobian_at(p, cols)
     h = 1e-6
