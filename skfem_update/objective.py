@@ -320,18 +320,19 @@ class ModalPropertyResidual(Objective):
     What the subspace gives up is the angle of each pair within its plane, and with it which
     measured frequency goes with which shape: a model whose pair is split the other way round (its
     lower mode bending the way the measured upper one does) fits the subspace and the sorted
-    frequencies as well, a basin of its own. So a cluster the data resolve (measured split at
-    least :attr:`close_rtol`) hands over smoothly to the per-vector residual as the model's own
-    pair splits (:meth:`handover_weight`): rotation-invariant while the model's pair is close,
-    per-vector once it is split as far as the measured one."""
+    frequencies as well, a basin of its own. With :attr:`handover` a cluster the data resolve
+    (measured split at least :attr:`close_rtol`) hands over smoothly to the per-vector residual as
+    the model's own pair splits (:meth:`handover_weight`); off by default: the region search's
+    trial steps split a pair at once, and the per-vector residual then rejects them again (see
+    docs/notes/close11.md, "hex2reg")."""
 
     #: relative frequency gap below which measured modes (or their partners at the start) form one
     #: close cluster (0: none, the per-mode residual throughout); see docs/notes/close11.md for why
     #: REPEATED_RTOL and not CLOSE_RTOL
     close_rtol: float = REPEATED_RTOL
     #: blend a resolved cluster into the per-vector residual as the model's pair splits
-    #: (:meth:`handover_weight`; False: the subspace residual at every split)
-    handover: bool = True
+    #: (:meth:`handover_weight`); False (default): the subspace residual at every split
+    handover: bool = False
 
     def __init__(self, ps: ParameterSpace, data: ModalData, rows: np.ndarray, mass: bool, wf: np.ndarray,
                  ws: np.ndarray, k: int | None = None, scheduler: str | Client | None = None):

@@ -65,6 +65,7 @@ def test_close_clusters_come_from_the_data_and_the_start():
 
 def test_subspace_residual_is_rotation_invariant_within_a_cluster():
     obj, xt, _ = _small_case()
+    obj.handover = True
     p = obj.at(0.3 * xt)
     lam = obj.data.eigenvalues[obj.flex] * (1 + p.r[:obj.flex.size] / obj.wf[obj.flex])
     groups = obj.close_groups()
@@ -78,6 +79,8 @@ def test_subspace_residual_is_rotation_invariant_within_a_cluster():
     r0 = modal_property_residual(lam, p.shapes, *args, groups, mix)
     np.testing.assert_allclose(r0, p.r, rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(modal_property_residual(lam, W, *args, groups, mix), r0, rtol=1e-9, atol=1e-13)
+    obj.handover = False                                  # the default: the subspace at every split
+    assert obj.handover_weight(groups[0], lam) == (0.0, {})
     # the per-mode residual depends on the basis
     single = modal_property_residual(lam, W, *args)
     assert np.linalg.norm(single - r0) > 0.1 * np.linalg.norm(r0)
@@ -87,9 +90,10 @@ def test_subspace_residual_is_rotation_invariant_within_a_cluster():
 def test_subspace_jacobian_matches_central_differences_across_a_pair_split(t):
     """Along the path x = t x_truth the pairs split from gap 3e-7 (t = 1e-4) to 3e-3 (t = 1); the
     per-mode residual's Jacobian is off by 100 % at gap 3e-6 (FD step 1e-8); the subspace's is not.
-    The first pair (measured split 3e-3, resolved) is handed over to the per-vector residual as
-    the model's pair splits: at t = 0.5 halfway (0 < w < 1, the weight's derivative in the rows)."""
+    With ``handover`` (t = 0.5 here) the first pair (measured split 3e-3, resolved) is blended
+    halfway into the per-vector residual (0 < w < 1: the weight's derivative in the rows)."""
     obj, xt, patch = _small_case()
+    obj.handover = t == 0.5
     x = t * xt
     p = obj.at(x)
     f = np.sort(np.sqrt(obj.kept(p.model)[1][:5]))
