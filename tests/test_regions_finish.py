@@ -263,3 +263,19 @@ def test_group_size_grows_until_a_stretch_of_the_boundary_pays(monkeypatch):
     assert c0.get("moves", 0) == 0 and c1["group_moves"] > 0
     assert fit1.point.cost < 1e-2 * fit0.point.cost
     _assert_grew_towards(fit1, part, truth, n, outside=0.05)
+
+
+def test_relaxing_an_empty_band_takes_no_step_and_no_jacobian():
+    """No region and no boundary element (a partition with nothing changed): the relaxation has no
+    parameter, returns at once (it divided by the band's zero width before)."""
+    from skfem_update.methods.refine import Partition, _relax_boundary
+
+    class NoJacobian:
+        def jacobian_at(self, point, cols=None):
+            raise AssertionError("no Jacobian for an empty band")
+
+    part = Partition(labels=np.zeros(5, dtype=np.int64), factors=np.zeros(0))
+    counters = {}
+    v, point, chord, capped = _relax_boundary(NoJacobian(), part, "point", np.zeros(0, dtype=np.int64),
+                                              np.zeros(5, dtype=bool), counters, steps=2)
+    assert v.size == 0 and point == "point" and chord is None and capped is False and counters == {}

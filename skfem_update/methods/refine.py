@@ -1071,6 +1071,8 @@ def _relax_boundary(prob, part, point, B, core, counters, steps, cap=1.0, chord=
     coreK = [np.flatnonzero(core & (part.labels == k)) for k in range(1, K + 1)]
     use_chord = chord is not None and bool(np.all(chord[1][sel] >= 0))
     step, capped = 0, False
+    if not any(c.size for c in coreK) and not np.size(B):
+        return np.r_[np.log1p(part.factors), u[B]], point, chord, capped    # nothing to relax: no step
     while step < int(steps):
         if step == 0 and use_chord:
             Jx, pJ = chord
