@@ -12,6 +12,7 @@ from skfem_update.linalg.factor import Factorization, have_pardiso
 from skfem_update.linalg.pattern import combine
 from skfem_update.model import parametric
 from skfem_update.model.forms import plane_stress_forms
+from test_eigreuse import _tet_block     # the clamped 2,160-DOF tet block
 
 pytestmark = pytest.mark.skipif(not have_pardiso(), reason="the analysis is PARDISO's")
 
@@ -73,18 +74,6 @@ def test_a_plate_family_refactors_and_matches_fresh_factorizations():
     finally:
         eigen.REUSE_MIN_DOFS = old
     st.release()
-
-
-def _tet_block(nx=20, ny=5, nz=5):
-    """A clamped tet block of 2,160 free DOF (PARDISO's size in the "auto" solver)."""
-    from skfem_update.model.forms import solid_forms
-
-    mesh = skfem.MeshTet.init_tensor(np.linspace(0, 4, nx + 1), np.linspace(0, 1, ny + 1), np.linspace(0, 0.6, nz + 1))
-    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))
-    k, m = solid_forms(nu=0.3)
-    E = 1.0 + 0.2 * np.random.default_rng(3).random(mesh.nelements)
-    return su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": E, "rho": 1.0},
-                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
 
 
 def test_a_factorization_refactors_after_one_thread_solves():

@@ -596,11 +596,8 @@ def refine_partition(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, 
     reduced model (:func:`_try_moves`), its factorization held for the call.
     """
     budget = Budget(counters, 10 ** 9, 10 ** 9) if budget is None else budget
-    held = HeldFactor(counters)
-    try:
+    with HeldFactor(counters) as held:
         return _refine_passes(prob, fit, lo, hi, rule, adj, counters, max_iter, log, max_moves, budget, held)
-    finally:
-        held.close()
 
 
 def _refine_passes(prob, fit, lo, hi, rule, adj, counters, max_iter, log, max_moves, budget, held):
@@ -713,12 +710,9 @@ def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     reason), reason one of "floor", "explained", "no significant step", "no decrease", "max_iter",
     "budget", "no region".
     """
-    held = HeldFactor(counters)
-    try:
+    with HeldFactor(counters) as held:
         return _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_iter, log, measure,
                              ring_scale, held)
-    finally:
-        held.close()
 
 
 def _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_iter, log, measure, ring_scale, held):
@@ -926,11 +920,8 @@ def relax_and_round(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     The damping ladders of the steps are screened on a reduced model (:func:`_relax_ladder`), its
     factorization held for the stage and freed on return.
     """
-    held = HeldFactor(counters)
-    try:
+    with HeldFactor(counters) as held:
         return _relax_passes(prob, fit, lo, hi, rule, adj, counters, budget, max_outer, steps, log, held)
-    finally:
-        held.close()
 
 
 def _relax_passes(prob, fit, lo, hi, rule, adj, counters, budget, max_outer, steps, log, held):

@@ -90,6 +90,12 @@ class HeldFactor:
             self.own.free()
         self.own = None
 
+    def __enter__(self) -> HeldFactor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
 
 class RitzTrials:
     """Reduced evaluations ``at(x)`` of trial points near the evaluated ``point`` of ``prob``.
