@@ -27,10 +27,10 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 def _trace_trials(F, rows):
     orig = F._polish_trial
 
-    def trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries=3):
+    def trial(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries=3, held=None):
         c0, rad0 = point.cost, radius[0]
         st = F._tsvd_step(*svd, point.r, np.log1p(x[U]) * w, box[0], box[1], rule, k_paid, radius[0])
-        got = orig(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries)
+        got = orig(prob, point, x, U, w, svd, box, rule, k_paid, counters, budget, radius, tries, held=held)
         rows.append((c0 / rule.cost0, st[1] / rule.cost0 if st else np.nan, st[2] if st else 0, rad0, radius[0],
                      got[1].cost / rule.cost0 if isinstance(got, tuple) else got))
         r = rows[-1]

@@ -753,9 +753,44 @@ def _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_ite
                 log(x, point.cost)
             continue
         if fresh or got == "budget":
+            if got != "budget":
+                counters["finish_weak"] = _weak_share(svd, point.r, w)
             return x, point, got
         svd = None
     return x, point, "max_iter"
+
+
+#: a singular direction of the finish's Jacobian is "seen" by the data when its singular value is at
+#: least this fraction of the largest (the stall's words, :func:`_weak_share`)
+SEEN = 1e-3
+
+
+def _weak_share(svd, r, w=None, seen: float = SEEN):
+    """Where the misfit a linear step could remove lies in the spectrum of the Jacobian ``svd``
+    (``W, s, Zt``, over ``v = w ln(1 + x)``) at residual ``r``: (the directions seen, ``s >= seen
+    s[0]``; the parameters; the share of the removable misfit ``sum (W^T r)^2`` in the directions not
+    seen; the largest log-change ``|ln(1 + x)|`` of the Gauss-Newton step over the directions seen).
+
+    Why: the element finish stalls where the misfit left is removed only by a long step -- along
+    directions the data see weakly, or far along the ones they see -- and such a step meets the
+    model's curvature (``docs/notes/floor12.md``); the stop's words give both numbers.
+
+    Examples
+    --------
+    >>> W, s, Zt = np.eye(3), np.array([1.0, 1e-2, 1e-5]), np.eye(3)
+    >>> k, m, share, step = _weak_share((W, s, Zt), np.array([0.0, 1e-2, 3e-2]))
+    >>> (k, m, round(share, 3), round(step, 3))
+    (2, 3, 0.9, 1.0)
+    """
+    W, s, Zt = svd
+    if not s.size or not s[0] > 0:
+        return 0, int(Zt.shape[1]), 0.0, 0.0
+    c = W.T @ r
+    k = int(np.count_nonzero(s >= seen * s[0]))
+    tot = float(c @ c)
+    dv = Zt[:k].T @ (c[:k] / s[:k])
+    du = dv if w is None else dv / w
+    return k, int(Zt.shape[1]), (float(c[k:] @ c[k:]) / tot if tot > 0 else 0.0), float(np.abs(du).max(initial=0.0))
 
 
 #: the element finish's chord (the SVD of its Jacobian) is updated along every accepted step by

@@ -674,7 +674,7 @@ def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
 def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int = 8) -> None:
     """The element-level finish of a refined search (:func:`skfem_update.methods.refine.polish_elements`)
     written into its output ``out``."""
-    from .refine import Fit, polish_elements
+    from .refine import SEEN, Fit, polish_elements
 
     fm = field_mesh(prob.ps)
     fit = out["fit"]
@@ -690,6 +690,13 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int
         words += (f" (its last trial step, largest log-change {counters['finish_step']:.2g}, left a misfit "
                   f"{short:.3g}x its linear prediction, and shorter steps did not pay: the model is nonlinear "
                   "at the step length the residual left needs)")
+    weak = counters.pop("finish_weak", None)           # a tuple: not one of the reported counts
+    if weak is not None and why in ("no significant step", "no decrease"):
+        k, m, share, step = weak
+        words += (f"; at the stop the data see {k} of the {m} directions of the element changes (singular values of "
+                  f"the Jacobian at least {SEEN:g} of the largest), {100 * share:.3g} % of the misfit a linear step "
+                  f"could remove lies beyond them, and the Gauss-Newton step along those {k} needs log-changes up "
+                  f"to {step:.2g}")
     if pt is fit.point:
         out["message"] += f"; element finish: no step ({words})"
         return
