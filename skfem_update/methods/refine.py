@@ -78,7 +78,8 @@ if TYPE_CHECKING:
 
     from ..objective import Objective, Point
 
-__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements", "relax_and_round"]
+__all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements", "relax_and_round",
+           "regrow_finish"]
 
 
 class StopRule:
@@ -758,6 +759,54 @@ def _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_ite
             return x, point, got
         svd = None
     return x, point, "max_iter"
+
+
+#: passes of the boundary moves in :func:`regrow_finish` (within its budget)
+REGROW_PASSES = 12
+
+#: :func:`regrow_finish` runs the element finish only when its refined regions' misfit is at most this
+#: multiple of the first regions' (a cost gate: where the grown regions refined to 1.9-2.1x the first
+#: misfit the finish from them still ended 8-80x lower; at 4.4x and 10.6x it ended no lower;
+#: ``docs/notes/floor12.md``)
+REGROW_GATE = 3.0
+
+
+def regrow_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
+                  counters: dict, budget: Budget, measure: np.ndarray | None = None, ring_scale: float = 1.0,
+                  max_iter: int = 24) -> tuple[np.ndarray, Point, str, Partition]:
+    """A second start of the element finish from the regions of ``fit`` grown by one facet ring: each
+    element next to a region joins it, the region's log-factor scaled to keep its integral
+    (``sum measure ln(1 + a)``), the factors refitted (:func:`_factor_steps`), the boundaries moved
+    (:func:`refine_partition`, which can drop elements again) and the element finish run from there
+    (:func:`polish_elements`) when the refined regions' misfit is within :data:`REGROW_GATE` of the
+    first regions'. Returns (x, point, reason, the partition it started from).
+
+    Why: a region smaller and stronger than the damage (a 30-element region at -61 % for a 50-element
+    patch at -40 %) can be a local minimum of the region-level misfit -- no single element move,
+    evaluated on the model with the factor refitted, lowers it -- and the element finish from it, a
+    local descent, stays in its basin while the straight path to the truth rises above it
+    (``docs/notes/floor12.md``). The grown region holds the patch; the moves then take the extra
+    elements out at a factor nearer the truth's."""
+    part = fit.partition
+    labels = part.labels.copy()
+    G = adj.facet_graph()
+    for k in range(1, part.n_regions + 1):
+        near = np.asarray(G @ (part.labels == k).astype(float)).ravel() > 0
+        labels[near & (labels == 0)] = k
+    meas = np.ones(labels.size) if measure is None else np.asarray(measure, dtype=float)
+    old = np.bincount(part.labels, weights=meas, minlength=part.n_regions + 1)[1:]
+    grown = np.bincount(labels, weights=meas, minlength=part.n_regions + 1)[1:]
+    b = np.log1p(part.factors) * old / np.maximum(grown, 1e-300)
+    start = Partition(labels=labels, factors=np.expm1(b))
+    pt = prob.at(start.x, near=fit.point)
+    counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+    f1, _ = _factor_steps(prob, Fit(point=pt, partition=start), lo, hi, rule, counters, budget)
+    f2, _ = refine_partition(prob, f1, lo, hi, rule, adj, counters, REGROW_PASSES, budget=budget)
+    if f2.point.cost > REGROW_GATE * fit.point.cost:
+        return f2.partition.x, f2.point, "no decrease", f2.partition
+    x, p, why = polish_elements(prob, f2, lo, hi, rule, adj, counters, budget, max_iter=max_iter, measure=measure,
+                                ring_scale=ring_scale)
+    return x, p, why, f2.partition
 
 
 #: a singular direction of the finish's Jacobian is "seen" by the data when its singular value is at

@@ -673,37 +673,77 @@ def _more_moves(prob, out, lo, hi, rule, adj, counters, budget, log) -> None:
 
 def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int = 8) -> None:
     """The element-level finish of a refined search (:func:`skfem_update.methods.refine.polish_elements`)
-    written into its output ``out``."""
-    from .refine import SEEN, Fit, polish_elements
+    written into its output ``out``; when it stalls, a second start (:func:`_second_start`)."""
+    from .refine import Fit, polish_elements
 
     fm = field_mesh(prob.ps)
     fit = out["fit"]
+    measure = np.tile(_measures(prob.ps.model), fm.n_fields)
     x, pt, why = polish_elements(prob, fit, lo, hi, rule, fm.adjacency(), counters, budget, rings=rings,
                                  max_iter=max_iter, log=lambda x, c: log(x, c, ["element polish"]),
-                                 measure=np.tile(_measures(prob.ps.model), fm.n_fields), ring_scale=RING_SCALE)
-    words = {"floor": "the residual reached its floor", "explained": "the data are explained",
-             "no significant step": "no further singular direction pays its BIC price",
-             "no decrease": "no step lowers the misfit", "max_iter": "its step limit", "budget": "the budget",
-             "no region": "no region"}.get(why, why)
-    short = counters.get("finish_shortfall")
-    if short is not None and why in ("no significant step", "no decrease"):
-        words += (f" (its last trial step, largest log-change {counters['finish_step']:.2g}, left a misfit "
-                  f"{short:.3g}x its linear prediction, and shorter steps did not pay: the model is nonlinear "
-                  "at the step length the residual left needs)")
-    weak = counters.pop("finish_weak", None)           # a tuple: not one of the reported counts
-    if weak is not None and why in ("no significant step", "no decrease"):
-        k, m, share, step = weak
-        words += (f"; at the stop the data see {k} of the {m} directions of the element changes (singular values of "
-                  f"the Jacobian at least {SEEN:g} of the largest), {100 * share:.3g} % of the misfit a linear step "
-                  f"could remove lies beyond them, and the Gauss-Newton step along those {k} needs log-changes up "
-                  f"to {step:.2g}")
+                                 measure=measure, ring_scale=RING_SCALE)
+    words, part = _stop_words(why, counters), fit.partition
+    second = _second_start(prob, fit, lo, hi, rule, counters, why, pt, measure, max_iter, fm)
+    if second is not None:
+        x, pt, why, part = second
+        words += (f"; a second start from the regions grown by a facet ring, refined to {int(np.sum(part.labels > 0))} "
+                  f"elements (changes {', '.join(f'{100 * a:+.1f} %' for a in part.factors)}), finished lower, "
+                  f"stopped by {_stop_words(why, counters)}")
+    counters.pop("finish_weak", None)                  # a tuple: not one of the reported counts
     if pt is fit.point:
         out["message"] += f"; element finish: no step ({words})"
         return
     out.update(x=x, cost=pt.cost, state=(pt.r, pt.model, pt.shapes, None), reason="budget" if why == "budget" else
                "max_iter" if why == "max_iter" else "floor" if why in ("floor", "explained") else "no decrease",
-               fit=Fit(point=pt, partition=fit.partition))
+               fit=Fit(point=pt, partition=part))
     out["message"] += f"; element finish in the regions and {rings} facet ring(s), stopped by {words}"
+
+
+def _stop_words(why: str, counters: dict) -> str:
+    """The element finish's stop in words, with the stall's numbers (``refine._weak_share``)."""
+    from .refine import SEEN
+
+    words = {"floor": "the residual reached its floor", "explained": "the data are explained",
+             "no significant step": "no further singular direction pays its BIC price",
+             "no decrease": "no step lowers the misfit", "max_iter": "its step limit", "budget": "the budget",
+             "no region": "no region"}.get(why, why)
+    if why not in ("no significant step", "no decrease"):
+        return words
+    short = counters.get("finish_shortfall")
+    if short is not None:
+        words += (f" (its last trial step, largest log-change {counters['finish_step']:.2g}, left a misfit "
+                  f"{short:.3g}x its linear prediction, and shorter steps did not pay: the model is nonlinear "
+                  "at the step length the residual left needs)")
+    weak = counters.get("finish_weak")
+    if weak is not None:
+        k, m, share, step = weak
+        words += (f"; at the stop the data see {k} of the {m} directions of the element changes (singular values of "
+                  f"the Jacobian at least {SEEN:g} of the largest), {100 * share:.3g} % of the misfit a linear step "
+                  f"could remove lies beyond them, and the Gauss-Newton step along those {k} needs log-changes up "
+                  f"to {step:.2g}")
+    return words
+
+
+#: (Jacobians, eigen-solutions) of :func:`_second_start` on top of what the finish spent: measured on the
+#: 900-triangle and 2e3-DOF plates, its factor steps, moves and finish took 4-7 Jacobians and 25-40
+#: eigen-solutions (docs/notes/floor12.md)
+SECOND_START_BUDGET = (6, 40)
+
+
+def _second_start(prob, fit, lo, hi, rule, counters, why, pt, measure, max_iter, fm):
+    """The element finish from the regions grown by a facet ring
+    (:func:`skfem_update.methods.refine.regrow_finish`) when the first finish stalled short of the floor
+    without standard deviations; (x, point, reason, partition) when it ends lower, else None."""
+    from .refine import Budget, regrow_finish
+
+    if rule.whitened or why not in ("no significant step", "no decrease") or rule.at_floor(pt.cost):
+        return None
+    budget = Budget(counters, counters.get("jacobians", 0) + SECOND_START_BUDGET[0],
+                    counters.get("eigensolutions", 0) + SECOND_START_BUDGET[1])
+    counters["second_starts"] = counters.get("second_starts", 0) + 1
+    x, p, why2, part = regrow_finish(prob, fit, lo, hi, rule, fm.adjacency(typed=False), counters, budget,
+                                     measure=measure, ring_scale=RING_SCALE, max_iter=max_iter)
+    return (x, p, why2, part) if p.cost < pt.cost else None
 
 
 def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
