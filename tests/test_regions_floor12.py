@@ -94,3 +94,19 @@ def test_the_finish_reaches_the_floor_from_inside_the_truths_basin(monkeypatch):
     assert why == "floor" and rule.at_floor(p.cost)
     assert counters["jacobians"] <= 2 and counters["eigensolutions"] <= 4
     assert abs(float(np.sum(x[patch] * w[patch]) / np.sum(w[patch])) + 0.4) <= 0.004
+
+
+def test_the_second_start_leaves_the_small_strong_basin():
+    """The default call on the 900-triangle plate: the search's region (30 elements at -61 % for the
+    50-element patch at -40 %) is a local minimum of the region-level misfit; the second start from it
+    grown by a facet ring ends in the truth's basin: patch mean within 5 % of the truth, share >= 0.9,
+    the frequency error >= 100x down (before the second start: mean -31 %)."""
+    model, data, patch = _plate()
+    res = su.update(model, data, parameters=["E"])
+    s = res.summary()
+    w = element_measures(model)
+    ch = res.changes["E"]
+    assert "a second start from the regions grown by a facet ring" in res.message or res.status == "converged"
+    assert abs(float(np.sum(ch[patch] * w[patch]) / np.sum(w[patch])) + 0.4) <= 0.05 * 0.4
+    assert R.share_inside(model, ch, patch, rings=1) >= 0.9
+    assert s["max_frequency_error_before"] >= 100 * s["max_frequency_error_after"]
