@@ -761,6 +761,12 @@ def _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_ite
     return x, point, "max_iter"
 
 
+#: the region search's element finish makes a second start (:func:`regrow_finish`) when it stalls without
+#: standard deviations (``skfem_update.methods.regions._second_start``): on the 2e3-DOF plates it lowered
+#: the residual 8-11x where the search's region was smaller and stronger than the patch, and cost 3-6
+#: Jacobians and 10-40 eigen-solutions on every stalled case (``docs/notes/floor12.md``)
+REGROW = True
+
 #: passes of the boundary moves in :func:`regrow_finish` (within its budget)
 REGROW_PASSES = 12
 

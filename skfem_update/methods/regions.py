@@ -734,9 +734,9 @@ def _second_start(prob, fit, lo, hi, rule, counters, why, pt, measure, max_iter,
     """The element finish from the regions grown by a facet ring
     (:func:`skfem_update.methods.refine.regrow_finish`) when the first finish stalled short of the floor
     without standard deviations; (x, point, reason, partition) when it ends lower, else None."""
-    from .refine import Budget, regrow_finish
+    from .refine import REGROW, Budget, regrow_finish
 
-    if rule.whitened or why not in ("no significant step", "no decrease") or rule.at_floor(pt.cost):
+    if not REGROW or rule.whitened or why not in ("no significant step", "no decrease") or rule.at_floor(pt.cost):
         return None
     budget = Budget(counters, counters.get("jacobians", 0) + SECOND_START_BUDGET[0],
                     counters.get("eigensolutions", 0) + SECOND_START_BUDGET[1])
