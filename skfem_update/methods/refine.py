@@ -779,13 +779,16 @@ REGROW_GATE = 3.0
 
 def regrow_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
                   counters: dict, budget: Budget, measure: np.ndarray | None = None, ring_scale: float = 1.0,
-                  max_iter: int = 24) -> tuple[np.ndarray, Point, str, Partition]:
+                  max_iter: int = 24) -> tuple[np.ndarray, Point, str, Partition] | None:
     """A second start of the element finish from the regions of ``fit`` grown by one facet ring: each
     element next to a region joins it, the region's log-factor scaled to keep its integral
     (``sum measure ln(1 + a)``), the factors refitted (:func:`_factor_steps`), the boundaries moved
     (:func:`refine_partition`, which can drop elements again) and the element finish run from there
     (:func:`polish_elements`) when the refined regions' misfit is within :data:`REGROW_GATE` of the
-    first regions'. Returns (x, point, reason, the partition it started from).
+    first regions'. Returns (x, point, reason, the partition it started from), or None when the grown
+    regions and their facet ring hold at least as many elements as the data have numbers (``rule.n``):
+    a finish there is not determined by the data (the 3,600-triangle plate, the 2e4-DOF plates and
+    solid: no gain for 4 Jacobians and 29-40 eigen-solutions).
 
     Why: a region smaller and stronger than the damage (a 30-element region at -61 % for a 50-element
     patch at -40 %) can be a local minimum of the region-level misfit -- no single element move,
@@ -799,6 +802,8 @@ def regrow_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
     for k in range(1, part.n_regions + 1):
         near = np.asarray(G @ (part.labels == k).astype(float)).ravel() > 0
         labels[near & (labels == 0)] = k
+    if np.count_nonzero(adj.grow_facets(labels > 0, 1)) >= rule.n:
+        return None
     meas = np.ones(labels.size) if measure is None else np.asarray(measure, dtype=float)
     old = np.bincount(part.labels, weights=meas, minlength=part.n_regions + 1)[1:]
     grown = np.bincount(labels, weights=meas, minlength=part.n_regions + 1)[1:]

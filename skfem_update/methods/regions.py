@@ -740,10 +740,9 @@ def _second_start(prob, fit, lo, hi, rule, counters, why, pt, measure, max_iter,
         return None
     budget = Budget(counters, counters.get("jacobians", 0) + SECOND_START_BUDGET[0],
                     counters.get("eigensolutions", 0) + SECOND_START_BUDGET[1])
-    counters["second_starts"] = counters.get("second_starts", 0) + 1
-    x, p, why2, part = regrow_finish(prob, fit, lo, hi, rule, fm.adjacency(typed=False), counters, budget,
-                                     measure=measure, ring_scale=RING_SCALE, max_iter=max_iter)
-    return (x, p, why2, part) if p.cost < pt.cost else None
+    got = regrow_finish(prob, fit, lo, hi, rule, fm.adjacency(), counters, budget, measure=measure,
+                        ring_scale=RING_SCALE, max_iter=max_iter)
+    return got if got is not None and got[1].cost < pt.cost else None
 
 
 def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
