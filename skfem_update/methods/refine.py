@@ -771,8 +771,8 @@ REGROW = True
 REGROW_PASSES = 12
 
 #: :func:`regrow_finish` runs the element finish only when its refined regions' misfit is at most this
-#: multiple of the first regions' (a cost gate: where the grown regions refined to 1.9-2.1x the first
-#: misfit the finish from them still ended 8-80x lower; at 4.4x and 10.6x it ended no lower;
+#: multiple of the first regions' (a cost gate: where the grown regions refined to 0.2-2.1x the first
+#: misfit the finish from them ended 19-76x below the first finish; at 4.4x and 10.6x no lower;
 #: ``docs/notes/floor12.md``)
 REGROW_GATE = 3.0
 
@@ -787,8 +787,8 @@ def regrow_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
     (:func:`polish_elements`) when the refined regions' misfit is within :data:`REGROW_GATE` of the
     first regions'. Returns (x, point, reason, the partition it started from), or None when the grown
     regions and their facet ring hold at least as many elements as the data have numbers (``rule.n``):
-    a finish there is not determined by the data (the 3,600-triangle plate, the 2e4-DOF plates and
-    solid: no gain for 4 Jacobians and 29-40 eigen-solutions).
+    a finish there is not determined by the data, and on large meshes the second start would spend its
+    Jacobians and eigen-solutions on every stalled run.
 
     Why: a region smaller and stronger than the damage (a 30-element region at -61 % for a 50-element
     patch at -40 %) can be a local minimum of the region-level misfit -- no single element move,
