@@ -38,9 +38,10 @@ __all__ = ["finish_region", "named_support"]
 #: block's fit short of the floor where three reached it)
 RINGS = 3
 
-#: the finish stops when ``SLOW[0]`` steps together lowered chi2 by less than ``SLOW[1]``: it crawls
-#: towards a floor it will not reach within the step cap (a 6,048-DOF small ball near the root: 24
-#: steps, 122 eigen-solutions, 8.5e-9 of a floor 2.2e-10)
+#: the finish stops when ``SLOW[0]`` steps together lowered chi2 by less than ``SLOW[1]`` and none of
+#: them was an undamped step shortened by the cap (:func:`_gn`): it crawls towards a floor it will
+#: not reach within the step cap (a 6,048-DOF small ball near the root: 24 damped steps, 122
+#: eigen-solutions, 8.5e-9 of a floor 2.2e-10)
 SLOW = (4, 10.0)
 
 #: smallest damping of the fallback steps (relative to the largest singular value squared)
@@ -104,58 +105,87 @@ def _chi2(cx, prob, pt) -> float:
 
 
 def _gn(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, rconds=(1e-10, 1e-8, 1e-6), tries=5):
-    """Gauss-Newton on ``v = w ln(1 + x[band])`` with a Levenberg-Marquardt fallback: each step first
-    tries the minimum-norm steps of the SVD truncated at each of ``rconds`` (the shape residual's
-    scale directions are null; the weakest directions the data see are dropped next); when none
-    lowers the misfit, damped steps (``lam`` times the largest
-    singular value squared, adapted: / 10 on success, x 10 on failure, at most ``tries``). Every
-    step's largest change is capped at ``cap``; every try costs one eigen-solution. Returns (point,
-    x, chi2, reason).
+    """Gauss-Newton on ``v = w ln(1 + x[band])`` with a Levenberg-Marquardt fallback (one step:
+    :func:`_step`). Returns (point, x, chi2, reason); ``out["history"]`` gets one dict per accepted
+    step (chi2, damped, capped, nonlinear: :func:`_step`).
+
+    Stops at the data's floor / critical chi2, when no step lowers the misfit, at ``max_steps``, or
+    when it crawls (:data:`SLOW`): ``SLOW[0]`` steps together lowering chi2 less than ``SLOW[1]``
+    times *and none of them an undamped step shortened by the cap*. A capped undamped step that
+    is accepted is Gauss-Newton still far from the data and limited by the cap, not a crawl: on the
+    17,940-DOF block's soft ball the first four such steps lowered chi2 2.31 -> 0.38 only (6x) and
+    the next six reached 2.8e-12 (the floor 3.1e-10), quadratically at the end. A crawl is the
+    damped fallback's: the undamped steps fail because the misfit left lies along directions the
+    data barely see, where the modal properties are far from linear in the element parameters."""
+    from .verdict import _at_floor
+
+    def done(c):
+        return c <= cx.crit if cx.has_std else _at_floor(cx, c)
+    lam, hist = [1e-6], [chi]
+    out.setdefault("history", [])
+    for _ in range(max_steps):
+        if done(chi):
+            return pt, x, chi, "finished"
+        if cx.out_of_time():
+            return pt, x, chi, "time"
+        got, info = _step(prob, pt, x, band, w, lam, cap, rconds, tries)
+        out["jacobians"] += 1
+        if got is None:
+            return pt, x, chi, "no decrease"
+        x, pt = got
+        chi = _chi2(cx, prob, pt)
+        out["steps"] += 1
+        out["history"].append(dict(info, chi2=chi))
+        hist.append(chi)
+        recent = out["history"][-SLOW[0]:]
+        if (len(hist) > SLOW[0] and hist[-1] > hist[-1 - SLOW[0]] / SLOW[1] and not done(chi)
+                and not any(h["capped"] and not h["damped"] for h in recent)):
+            return pt, x, chi, "slow"
+    return pt, x, chi, "finished" if done(chi) else "max_steps"
+
+
+def _step(prob, pt, x, band, w, lam, cap, rconds, tries):
+    """One accepted step from ``pt`` or None: first the minimum-norm steps of the SVD truncated at each
+    of ``rconds`` (the shape residual's scale directions are null; the weakest directions the data
+    see are dropped next); when none lowers the misfit, damped steps (``lam[0]`` times the largest
+    singular value squared, adapted in place: / 10 on success, x 10 on failure, at most ``tries``).
+    Every step's largest change is capped at ``cap``; every try costs one eigen-solution. Returns
+    ((x, point) or None, info: damped, capped, nonlinear = how far the first undamped try's residual
+    lies from its linear prediction, relative to the residual it was to remove).
 
     Why both: far from the data the undamped step overshoots (it must be shortened 30x on the
     648-DOF beam) and the damped one makes the progress; near them the misfit left lies along
     singular directions 1e-5 ... 1e-9 of the largest, which a damping at the scale of the largest
     filters out, and only the undamped step converges (a 1,710-DOF block: 1.8e-12 of the start after
     30 damped steps, 5.6e-20 after 4 undamped ones; docs/notes/discover8.md)."""
-    from .verdict import _at_floor
+    J = prob.jacobian_at(pt, cols=band) * ((1.0 + x[band]) / w)[None, :]
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    g = U.T @ pt.r
+    info = dict(damped=False, capped=False, nonlinear=np.nan)
 
-    def done(c):
-        return c <= cx.crit if cx.has_std else _at_floor(cx, c)
-
-    def trial(du):
-        du = du * min(1.0, cap / max(float(np.abs(du).max()), 1e-300))
+    def trial(dv):
+        f = min(1.0, cap / max(float(np.abs(dv / w).max()), 1e-300))
+        info["capped"] = f < 1.0
         xn = x.copy()
-        xn[band] = np.maximum(np.expm1(np.log1p(x[band]) + du), -0.98)
-        return xn, prob.at(xn, near=pt)
-    lam, hist = 1e-6, [chi]
-    for _ in range(max_steps):
-        if done(chi):
-            return pt, x, chi, "finished"
-        if cx.out_of_time():
-            return pt, x, chi, "time"
-        J = prob.jacobian_at(pt, cols=band) * ((1.0 + x[band]) / w)[None, :]
-        out["jacobians"] += 1
-        U, s, Vt = np.linalg.svd(J, full_matrices=False)
-        g = U.T @ pt.r
-        for rc in rconds:
-            keep = s > rc * s[0]
-            got = trial(-(Vt[keep].T @ (g[keep] / s[keep])) / w)
-            if got[1].cost < pt.cost:
-                break
-        k = 0
-        while not got[1].cost < pt.cost and k < tries:
-            got = trial(-(Vt.T @ (s / (s ** 2 + lam * s[0] ** 2) * g)) / w)
-            lam = max(lam / 10.0, LAM_MIN) if got[1].cost < pt.cost else lam * 10.0
-            k += 1
-        if not got[1].cost < pt.cost:
-            return pt, x, chi, "no decrease"
-        x, pt = got
-        chi = _chi2(cx, prob, pt)
-        out["steps"] += 1
-        hist.append(chi)
-        if len(hist) > SLOW[0] and hist[-1] > hist[-1 - SLOW[0]] / SLOW[1] and not done(chi):
-            return pt, x, chi, "slow"
-    return pt, x, chi, "finished" if done(chi) else "max_steps"
+        xn[band] = np.maximum(np.expm1(np.log1p(x[band]) + f * dv / w), -0.98)
+        p = prob.at(xn, near=pt)
+        if np.isnan(info["nonlinear"]):
+            miss = np.linalg.norm(p.r - pt.r - f * (J @ dv))
+            info["nonlinear"] = float(miss / max(np.linalg.norm(pt.r), 1e-300))
+        return xn, p
+    for rc in rconds:
+        keep = s > rc * s[0]
+        got = trial(-(Vt[keep].T @ (g[keep] / s[keep])))
+        if got[1].cost < pt.cost:
+            return got, info
+    info["damped"] = True
+    for _ in range(tries):
+        got = trial(-(Vt.T @ (s / (s ** 2 + lam[0] * s[0] ** 2) * g)))
+        ok = got[1].cost < pt.cost
+        lam[0] = max(lam[0] / 10.0, LAM_MIN) if ok else lam[0] * 10.0
+        if ok:
+            return got, info
+    return None, info
 
 
 def named_support(model: ParametricModel, x: np.ndarray, band: np.ndarray, value: float) -> np.ndarray:
