@@ -1,0 +1,117 @@
+"""The element finish of a discovered region runs to what the data determine (issue 20 item 6).
+
+The finish (:mod:`skfem_update.discovery.finish`) stops a Gauss-Newton that crawls; it must not take
+for a crawl the first steps of a fit still far from the data, whose length the step cap sets. On the
+17,940-DOF tet block of ``benchmarks/bench_discover.py`` (soft ball r 0.15, E x 0.5, noise-free) the
+rule did: four capped steps lowered chi2 2.31 -> 0.38 and the finish stopped ``stalled`` where six
+more steps reach 2e-12 (the floor 3.1e-10; docs/notes/disc12.md).
+
+The fast tests drive the finish's loop (:func:`skfem_update.discovery.finish._gn`) on a residual
+that is linear in the log-parameters (so the exact answer is known) through a stand-in of the
+modal-property problem; the slow test runs the block itself.
+"""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from skfem_update.discovery import finish
+
+
+class _Point:
+    def __init__(self, r):
+        self.r = r
+        self.cost = 0.5 * float(r @ r)
+        self.model = self
+
+
+class _Problem:
+    """``r(x) = A (ln(1 + x) - u_true)`` with the Jacobian scaled by ``jac_scale`` (1: exact)."""
+
+    def __init__(self, A, u_true, jac_scale=1.0):
+        self.A, self.u_true, self.jac_scale = A, u_true, jac_scale
+        self.n_eigensolutions = 0
+
+    def at(self, x, near=None):
+        self.n_eigensolutions += 1
+        return _Point(self.A @ (np.log1p(x) - self.u_true))
+
+    def jacobian_at(self, pt, cols=None):
+        return self.jac_scale * self.A / (1.0 + self._x)[None, :]
+
+    def kept(self, model):
+        return None
+
+
+def _run(A, u_true, jac_scale=1.0, max_steps=24):
+    prob = _Problem(A, u_true, jac_scale)
+    cx = SimpleNamespace(has_std=True, crit=1e-20, out_of_time=lambda: False,
+                         misfit=SimpleNamespace(evaluate=lambda pt: {"chi2": 2.0 * pt.cost}))
+    x = np.zeros(A.shape[1])
+    band = np.arange(x.size)
+    at, jac = prob.at, prob.jacobian_at
+
+    def tracked_at(xn, near=None):                      # the Jacobian is taken at the last point
+        prob._x = xn
+        return at(xn, near)
+    prob.at = tracked_at
+    prob._x = x
+    pt = prob.at(x)
+    prob.jacobian_at = lambda p, cols=None: jac(p, cols)
+    out = dict(steps=0, jacobians=0)
+    chi0 = 2.0 * pt.cost
+    pt, x, chi, why = finish._gn(cx, prob, pt, x, band, np.ones(x.size), chi0, max_steps, out)
+    return chi, why, out, x, chi0
+
+
+def test_capped_gauss_newton_steps_are_not_a_crawl():
+    """The answer lies 5 (in ln E) from the start and the cap allows 0.7 per step: the first four
+    steps lower chi2 only 5x (below the crawl rule's 10x), yet every one is a full Gauss-Newton step
+    shortened by the cap. The finish goes on and reaches the answer (chi2 at the critical value)
+    in 8 steps; before this change it stopped "slow" after 4."""
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((12, 6))
+    u_true = np.array([5.0, 3.0, -1.0, 2.0, 0.5, 4.0])
+    chi, why, out, x, chi0 = _run(A, u_true)
+    assert why == "finished" and chi <= 1e-20
+    assert np.allclose(np.log1p(x), u_true, atol=1e-9)
+    hist = out["history"]
+    assert hist[3]["chi2"] > chi0 / finish.SLOW[1]          # a slow start: 4 steps lower chi2 less than 10x
+    assert all(h["capped"] and not h["damped"] for h in hist[:4])
+    assert out["steps"] == 8
+
+
+def test_a_crawl_still_stops():
+    """An inexact derivative (the Jacobian 10x too large, so every step is a tenth of what it should
+    be: chi2 falls 0.81x per step) is a crawl: the finish stops after SLOW[0] steps, ``slow``, within
+    a small budget, not at its step cap."""
+    rng = np.random.default_rng(1)
+    A = rng.standard_normal((12, 6))
+    u_true = 0.05 * rng.standard_normal(6)
+    chi, why, out, _, _ = _run(A, u_true, jac_scale=10.0)
+    assert why == "slow"
+    assert out["steps"] == finish.SLOW[0]
+    assert not any(h["capped"] for h in out["history"])
+
+
+@pytest.mark.slow
+def test_soft_ball_on_the_18k_block_reaches_the_floor():
+    """The noise-free soft ball of ``bench_discover.py`` on its 17,940-DOF block (29,808 tets): named
+    regional, one piece with its centre inside the truth, ``converged`` at the noise-free floor
+    (before: ``stalled`` at chi2 0.33-0.38 of 309 after the finish's four capped steps)."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_discover as B
+    import skfem_update as su
+    model = B.block(15000)
+    sensors = su.place_sensors(model, 24, modes=range(6))
+    L, W, H = np.asarray(model.points).max(axis=0)
+    els = B.ball(model, (0.45 * L, W / 2, H / 2), 0.15)
+    rep = su.discover(model, su.ModalData.from_model(B.soft(model, els, 0.5), modes=range(6), dofs=sensors))
+    e = rep.effect
+    assert e is not None and e.kind == "regional_stiffness_change"
+    iou, one, inside = B.region_scores(model, e.location, els)
+    assert one and inside and iou >= 0.5
+    assert rep.status == "converged", rep.status_reason
+    assert rep.chi2_after <= 1e-12 * max(rep.chi2_before, rep.n_observations)
