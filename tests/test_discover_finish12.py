@@ -115,3 +115,30 @@ def test_soft_ball_on_the_18k_block_reaches_the_floor():
     assert one and inside and iou >= 0.5
     assert rep.status == "converged", rep.status_reason
     assert rep.chi2_after <= 1e-12 * max(rep.chi2_before, rep.n_observations)
+
+
+@pytest.mark.parametrize("cell", ["quad", "hex"])
+def test_centre_inside_a_patch_of_quads_or_hexes(cell):
+    """A region's stated centre is checked (and stated as a centroid) on quadrilateral and hexahedral
+    meshes too: the test of a point in a cell took simplices only, so on these meshes no point was
+    ever inside a patch, and a patch's centroid was always replaced by its nearest element's."""
+    import skfem
+    import skfem_update as su
+    from skfem_update.discovery.geometry import inside_patch, patch_centre
+    from skfem_update.model.forms import solid_forms
+    axes = [np.linspace(0, 2.0, 9), np.linspace(0, 0.5, 3)] + ([np.linspace(0, 0.4, 3)] if cell == "hex" else [])
+    mesh = (skfem.MeshHex if cell == "hex" else skfem.MeshQuad).init_tensor(*axes)
+    elem = skfem.ElementHex1() if cell == "hex" else skfem.ElementQuad1()
+    basis = skfem.Basis(mesh, skfem.ElementVector(elem))
+    k, m = solid_forms() if cell == "hex" else su.plane_stress_forms(nu=0.3)
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2.1e11, "rho": 7850.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    c = model.points[model.cells].mean(axis=1)
+    far = int(np.argmax(c[:, 0]))
+    for e in range(len(c)):
+        assert inside_patch(model, [e], c[e]) and not inside_patch(model, [e], c[far] if e != far else c[0])
+    corner = model.points[model.cells[0]].min(axis=0)
+    assert inside_patch(model, [0], corner) and not inside_patch(model, [0], corner - 1e-3)
+    patch = np.flatnonzero(c[:, 0] < 0.8)                   # a block of cells: its centroid is inside
+    centre, is_centroid = patch_centre(model, patch)
+    assert is_centroid and np.allclose(centre, c[patch].mean(axis=0)) and inside_patch(model, patch, centre)

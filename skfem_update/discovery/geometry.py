@@ -78,7 +78,7 @@ def inside_patch(model: ParametricModel, elements: ArrayLike, point: ArrayLike, 
         dist = np.linalg.norm(a + s[:, None] * d - x, axis=1)
         return bool(np.any((s >= -tol) & (s <= 1 + tol) & (dist <= tol * (1 + np.linalg.norm(d, axis=1)))))
     if C.shape[1] != P.shape[1] + 1:
-        return False                                        # (simplices only)
+        return _inside_hulls(P, C, x, tol)
     T = np.transpose(P[C[:, 1:]] - P[C[:, :1]], (0, 2, 1))  # (ne, dim, dim): columns are edges
     try:
         lam = np.linalg.solve(T, (x - P[C[:, 0]])[:, :, None])[:, :, 0]
@@ -86,6 +86,25 @@ def inside_patch(model: ParametricModel, elements: ArrayLike, point: ArrayLike, 
         return False
     bary = np.c_[1.0 - lam.sum(axis=1), lam]
     return bool(np.any(np.all(bary >= -tol, axis=1)))
+
+
+def _inside_hulls(P, C, x, tol):
+    """Whether ``x`` lies in the convex hull of the nodes of one of the cells ``C`` (quadrilaterals,
+    hexahedra, quadratic simplices: cells with straight edges and plane faces are their nodes'
+    hull). Only the cells whose bounding box holds ``x`` are tested, each by a triangulation of its
+    nodes (no node order assumed)."""
+    from scipy.spatial import Delaunay, QhullError
+    X = P[C]                                                # (ne, nv, dim)
+    lo, hi = X.min(axis=1), X.max(axis=1)
+    pad = tol * (1.0 + np.abs(hi - lo).max(axis=1, keepdims=True))
+    for e in np.flatnonzero(np.all((x >= lo - pad) & (x <= hi + pad), axis=1)):
+        try:
+            tri = Delaunay(X[e])
+        except (QhullError, ValueError):
+            continue
+        if tri.find_simplex(x, tol=tol) >= 0:
+            return True
+    return False
 
 
 def patch_centre(model: ParametricModel, elements: Iterable[int]) -> tuple[np.ndarray, bool]:
