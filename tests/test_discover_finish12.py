@@ -64,11 +64,12 @@ def _run(A, u_true, jac_scale=1.0, max_steps=24):
     return chi, why, out, x, chi0
 
 
-def test_capped_gauss_newton_steps_are_not_a_crawl():
-    """The answer lies 5 (in ln E) from the start and the cap allows 0.7 per step: the first four
-    steps lower chi2 only 5x (below the crawl rule's 10x), yet every one is a full Gauss-Newton step
-    shortened by the cap. The finish goes on and reaches the answer (chi2 at the critical value)
-    in 8 steps; before this change it stopped "slow" after 4."""
+def test_capped_gauss_newton_steps_are_not_a_crawl(monkeypatch):
+    """The answer lies 5 (in ln E) from the start and the cap allows 0.7 per step (its growth switched
+    off here): the first four steps lower chi2 only 5x (below the crawl rule's 10x), yet every one is
+    a full Gauss-Newton step shortened by the cap. The finish goes on and reaches the answer (chi2 at
+    the critical value) in 8 steps; before this change it stopped "slow" after 4."""
+    monkeypatch.setattr(finish, "GROW", (np.inf, 1.0))
     rng = np.random.default_rng(0)
     A = rng.standard_normal((12, 6))
     u_true = np.array([5.0, 3.0, -1.0, 2.0, 0.5, 4.0])
@@ -79,6 +80,19 @@ def test_capped_gauss_newton_steps_are_not_a_crawl():
     assert hist[3]["chi2"] > chi0 / finish.SLOW[1]          # a slow start: 4 steps lower chi2 less than 10x
     assert all(h["capped"] and not h["damped"] for h in hist[:4])
     assert out["steps"] == 8
+
+
+def test_the_cap_grows_while_capped_steps_follow_the_linear_model():
+    """The same problem with the cap's growth: capped steps that lower the misfit as the linear model
+    predicts double the cap (0.7, 1.4, 2.8), so the answer is reached in 4 steps instead of 8, with
+    one evaluation per step."""
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((12, 6))
+    u_true = np.array([5.0, 3.0, -1.0, 2.0, 0.5, 4.0])
+    chi, why, out, x, _ = _run(A, u_true)
+    assert why == "finished" and np.allclose(np.log1p(x), u_true, atol=1e-9)
+    assert [h["radius"] for h in out["history"]] == pytest.approx([0.7, 1.4, 2.8, 2.8])
+    assert out["steps"] == 4
 
 
 def test_a_crawl_still_stops():

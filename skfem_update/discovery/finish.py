@@ -44,6 +44,10 @@ RINGS = 3
 #: eigen-solutions, 8.5e-9 of a floor 2.2e-10)
 SLOW = (4, 10.0)
 
+#: the step cap grows (x2, to at most ``GROW[1]`` times the first) after capped undamped steps whose
+#: misfit fell by at least ``GROW[0]`` of the linear model's prediction (:func:`_radius`)
+GROW = (0.5, 4.0)
+
 #: smallest damping of the fallback steps (relative to the largest singular value squared)
 LAM_MIN = 1e-14
 
@@ -121,27 +125,37 @@ def _gn(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, rconds=(1e-10, 1
 
     def done(c):
         return c <= cx.crit if cx.has_std else _at_floor(cx, c)
-    lam, hist = [1e-6], [chi]
+    lam, hist, radius = [1e-6], [chi], cap
     out.setdefault("history", [])
     for _ in range(max_steps):
         if done(chi):
             return pt, x, chi, "finished"
         if cx.out_of_time():
             return pt, x, chi, "time"
-        got, info = _step(prob, pt, x, band, w, lam, cap, rconds, tries)
+        got, info = _step(prob, pt, x, band, w, lam, radius, rconds, tries)
         out["jacobians"] += 1
         if got is None:
             return pt, x, chi, "no decrease"
         x, pt = got
         chi = _chi2(cx, prob, pt)
         out["steps"] += 1
-        out["history"].append(dict(info, chi2=chi))
+        out["history"].append(dict(info, chi2=chi, radius=radius))
+        radius = _radius(radius, info, cap)
         hist.append(chi)
         recent = out["history"][-SLOW[0]:]
         if (len(hist) > SLOW[0] and hist[-1] > hist[-1 - SLOW[0]] / SLOW[1] and not done(chi)
                 and not any(h["capped"] and not h["damped"] for h in recent)):
             return pt, x, chi, "slow"
     return pt, x, chi, "finished" if done(chi) else "max_steps"
+
+
+def _radius(radius, info, cap):
+    """The next step's cap: doubled (up to ``GROW[1]`` times ``cap``) after an undamped step that the
+    cap shortened and whose misfit fell by at least ``GROW[0]`` of the linear prediction (the cap,
+    not the model, limited it), halved back towards ``cap`` after a damped one."""
+    if info["capped"] and not info["damped"] and info["gain"] >= GROW[0]:
+        return min(2.0 * radius, GROW[1] * cap)
+    return max(radius / 2.0, cap) if info["damped"] else radius
 
 
 def _step(prob, pt, x, band, w, lam, cap, rconds, tries):
@@ -169,6 +183,8 @@ def _step(prob, pt, x, band, w, lam, cap, rconds, tries):
         xn = x.copy()
         xn[band] = np.maximum(np.expm1(np.log1p(x[band]) + f * dv / w), -0.98)
         p = prob.at(xn, near=pt)
+        lin = pt.r + f * (J @ dv)
+        info["gain"] = float((pt.r @ pt.r - p.r @ p.r) / max(pt.r @ pt.r - lin @ lin, 1e-300))
         if np.isnan(info["nonlinear"]):
             miss = np.linalg.norm(p.r - pt.r - f * (J @ dv))
             info["nonlinear"] = float(miss / max(np.linalg.norm(pt.r), 1e-300))
