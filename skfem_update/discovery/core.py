@@ -591,7 +591,9 @@ def _finish_text(got, chi, chi_after):
     """The element finish in words (for the message and the status reason)."""
     why = {"finished": "until the fit was finished", "no decrease": "until no shortened step lowered the misfit",
            "max_steps": "to its step cap", "time": "until max_seconds",
-           "slow": "until 4 damped steps together lowered the misfit less than 10x" + _crawl_words(got)}[got["reason"]]
+           "slow": "until 4 {}steps together lowered the misfit less than 10x".format(
+               "damped " if all(h.get("damped") for h in got.get("history", [])[-4:]) else "")
+           + _crawl_words(got)}[got["reason"]]
     head = (f"the region was finished element by element on the built model ({got['band'].size} elements: the "
             f"region and its facet rings; {got['steps']} Gauss-Newton step(s), {got['jacobians']} Jacobian(s)) "
             + why)
@@ -602,9 +604,12 @@ def _finish_text(got, chi, chi_after):
 
 def _crawl_words(got):
     """Why the finish crawled, in words: how far from linear its undamped steps were."""
-    ratio = [h["nonlinear"] for h in got.get("history", [])[-4:] if np.isfinite(h.get("nonlinear", np.nan))]
+    last = got.get("history", [])[-4:]
+    ratio = [h["nonlinear"] for h in last if np.isfinite(h.get("nonlinear", np.nan))]
     if not ratio:
         return ""
+    if not all(h.get("damped") for h in last):
+        return " (its Gauss-Newton steps were accepted but each lowered the misfit little)"
     return (f" (the undamped Gauss-Newton steps missed their linear prediction by {np.median(ratio):.3g}x the "
             "residual they were to remove: the misfit left lies along directions the data barely see, where the "
             "modes are far from linear in the elements' parameters)")

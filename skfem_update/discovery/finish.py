@@ -111,7 +111,7 @@ def _chi2(cx, prob, pt) -> float:
 def _gn(cx, prob, pt, x, band, w, chi, max_steps, out, cap=0.7, rconds=(1e-10, 1e-8, 1e-6), tries=5):
     """Gauss-Newton on ``v = w ln(1 + x[band])`` with a Levenberg-Marquardt fallback (one step:
     :func:`_step`). Returns (point, x, chi2, reason); ``out["history"]`` gets one dict per accepted
-    step (chi2, damped, capped, nonlinear: :func:`_step`).
+    step (chi2, the cap it had as ``radius``, and damped, capped, gain, nonlinear of :func:`_step`).
 
     Stops at the data's floor / critical chi2, when no step lowers the misfit, at ``max_steps``, or
     when it crawls (:data:`SLOW`): ``SLOW[0]`` steps together lowering chi2 less than ``SLOW[1]``
@@ -164,8 +164,9 @@ def _step(prob, pt, x, band, w, lam, cap, rconds, tries):
     see are dropped next); when none lowers the misfit, damped steps (``lam[0]`` times the largest
     singular value squared, adapted in place: / 10 on success, x 10 on failure, at most ``tries``).
     Every step's largest change is capped at ``cap``; every try costs one eigen-solution. Returns
-    ((x, point) or None, info: damped, capped, nonlinear = how far the first undamped try's residual
-    lies from its linear prediction, relative to the residual it was to remove).
+    ((x, point) or None, info: damped, capped, gain = the last try's decrease of the misfit over its
+    linear prediction's, nonlinear = how far the first undamped try's residual lies from its linear
+    prediction, relative to the residual it was to remove).
 
     Why both: far from the data the undamped step overshoots (it must be shortened 30x on the
     648-DOF beam) and the damped one makes the progress; near them the misfit left lies along
