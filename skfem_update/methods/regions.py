@@ -509,6 +509,8 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
         used = (counters["jacobians"], counters["eigensolutions"])
         cap = (max(used[0], max_jacobians - polish_budget[0]) + (relax_budget[0] if relax else 0),
                max(used[1], max_eigensolutions - polish_budget[1]) + (relax_budget[1] if relax else 0))
+        if out["regions"]:
+            _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log, Budget(counters, *cap))
         if relax and out["regions"] and not rule.explained(out["cost"]):
             _relax(prob, out, lo, hi, rule, counters, Budget(counters, *cap), log)
         # the finish takes what the relaxation left of its budget, and its own reserve on top: it is
@@ -539,17 +541,22 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
             "partition": Partition.from_x(st.x), "reason": "balls only", "rule": rule}
 
 
-def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log, budget) -> dict:
+def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log, budget,
+                    start: tuple | None = None) -> dict:
     """Regions one at a time from the dictionary, each followed by the boundary refinement, within
-    ``budget`` (Jacobians, eigen-solutions)."""
+    ``budget`` (Jacobians, eigen-solutions). ``start``: (Fit, chosen balls) of an earlier search to
+    continue, each further region then held to :func:`_add_region`'s ``dominant`` test."""
     from .refine import Fit, Partition, refine_partition
 
     adj = field_mesh(prob.ps).adjacency(typed=False)
     n = adj.n_elements
     B = dictionary.B.tocsc()
     fit = Fit(point=p0, partition=Partition(labels=np.zeros(n, dtype=np.int64), factors=np.zeros(0)))
-    chosen, message, reason = [], f"max_terms={max_terms} regions selected", "max_terms"
-    for _ in range(max_terms):
+    chosen = []
+    if start is not None:
+        fit, chosen = start[0], list(start[1])
+    message, reason = f"max_terms={max_terms} regions selected", "max_terms"
+    for _ in range(max_terms - len(chosen)):
         # chi2 within its critical value stops the search once a region was found; before, the first
         # region must still be screened: a change that shows clearly in a few residuals (the
         # frequencies) can hide in the chi2 of many (the shapes), and it must pay its BIC price anyway
@@ -560,7 +567,8 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
             message, reason = "the budget of Jacobians and eigen-solutions is spent", "budget"
             break
         fit = fit.jacobian(prob, adj, counters, full=True)
-        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution)
+        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution,
+                                      dominant=start is not None)
         if got is None:           # no further region pays the stop rule: the search stopped, no cap hit
             reason = "no region"
             break
@@ -577,6 +585,35 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
             "counters": counters, "message": message + f" ({counters['moves']} element moves in all)",
             "cost": pt.cost, "cost0": p0.cost, "dictionary": dictionary, "partition": part, "reason": reason,
             "rule": rule, "fit": fit}
+
+
+#: a further region searched beyond the search's budget must be predicted to remove at least this
+#: share of the misfit above its explained level (chi2's critical value, or 0 without standard
+#: deviations): a region the data still miss, not a refinement of the ones found
+DOMINANT_SHARE = 0.5
+
+
+def _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log, budget) -> None:
+    """The region search continued on ``budget`` (the relaxation's) when its own budget ended with
+    the data unexplained and fewer regions than ``max_terms``, written into ``out``.
+
+    Why: the boundary moves of the first region may spend the search's budget before a second,
+    distinct error is screened (a softer and a stiffer patch: the stiffer one found, its moves
+    taking every Jacobian, the softer one never looked at, and the largest frequency error grows).
+    Relaxing the boundaries of the regions found cannot explain a region that is missing, so a
+    further region that is predicted to remove most of what is left (:data:`DOMINANT_SHARE`) is
+    searched first; otherwise the screening's Jacobian serves the relaxation."""
+    if (out["reason"] != "budget" or len(out["regions"]) >= max_terms or rule.explained(out["cost"])
+            or not budget.allows(jacobians=1, eigensolutions=3)):
+        return
+    more = _refined_search(prob, p0, lo, hi, out["dictionary"], rule, counters, max_terms, refine_iter, log,
+                           budget, start=(out["fit"], out["regions"]))
+    if len(more["regions"]) == len(out["regions"]):
+        if more["fit"].point is out["fit"].point:
+            out["fit"] = more["fit"]
+        return
+    more["message"] = f"{out['message']}; beyond the search's budget: {more['message']}"
+    out.update(more)
 
 
 #: prior standard deviation of a ring element's log-change in the element finish, relative to a
@@ -699,10 +736,12 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int
     out["message"] += f"; element finish in the regions and {rings} facet ring(s), stopped by {words}"
 
 
-def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
+def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1, dominant: bool = False):
     """The best ball of the dictionary as a new region over the elements in no region yet (screened
     on ``fit``'s Jacobian with the present factors refitted), one bounded Gauss-Newton step on all
-    factors (halved up to twice when it fails). Returns (Fit or None, ball, message)."""
+    factors (halved up to twice when it fails). ``dominant``: the region must also be predicted to
+    remove at least :data:`DOMINANT_SHARE` of the misfit above its explained level (a further region
+    searched beyond the search's budget, :func:`_more_regions`). Returns (Fit or None, ball, message)."""
     from .refine import Fit, Partition, _factor_range, _Linear, bounded_factors
 
     t0 = time.perf_counter()
@@ -725,6 +764,10 @@ def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
     if gain[k] <= need:
         return None, k, (f"the best further region is predicted to lower the misfit by {max(gain[k], 0):.3g} <= "
                          f"{need:.3g} ({rule.describe()}): stop")
+    excess = point.cost - (rule.critical if rule.whitened else 0.0)
+    if dominant and gain[k] < DOMINANT_SHARE * excess:
+        return None, k, (f"the best further region is predicted to lower the misfit by {gain[k]:.3g}, less than "
+                         f"{DOMINANT_SHARE:g} of its excess {excess:.3g} over the explained level: no further region")
     labels = part.labels.copy()
     labels[Bf[:, k].nonzero()[0]] = K + 1
     b0 = np.log1p(np.r_[part.factors, 0.0])                   # log-stiffness factors (see refine._Linear)
