@@ -232,6 +232,102 @@ def _tie_sentence(ps, res, reg, own, other, ks, whole: bool, ratio: bool) -> str
             f"{comb} there is determined (here x {val:.4g}; how it splits into {own} and {other} the data do not say)")
 
 
+#: with standard deviations: a region and the same region a ring larger (or its inner part), each at
+#: the factor that best reproduces its effect, are not told apart when their chi2 (linearized at the
+#: solution) differ by less than this, the 95 % point of chi-square with one degree of freedom
+TRADE_CHI2 = 3.84
+#: the regions (largest first) whose inside is analysed
+MAX_INSIDE_REGIONS = 3
+
+
+#: vertices of a facet (an edge in 2D, a face in 3D) of each cell type
+FACET_VERTICES = {"triangle": 2, "quad": 2, "tetra": 3, "hexahedron": 4}
+
+
+def _facet_graph(model):
+    """Element adjacency through shared facets (0/1 CSR, no self loops): the ring a region grows by
+    when its boundary moves one element outwards."""
+    C = np.asarray(model.cells)
+    nv = C.shape[1]
+    nf = FACET_VERTICES.get(getattr(model, "cell_type", None), nv - 1 if nv <= 4 else nv // 2)
+    import scipy.sparse as sp
+
+    inc = sp.csr_matrix((np.ones(C.size), (np.repeat(np.arange(C.shape[0]), nv), C.ravel())))
+    A = (inc @ inc.T).tocsr()
+    A.setdiag(0)
+    A.data = (A.data >= nf).astype(float)
+    A.eliminate_zeros()
+    return A
+
+
+def _ring_columns(ps, reg, A) -> np.ndarray:
+    """Parameter indices (the region's field) of the elements sharing a facet with the region ``reg``
+    but not in it (``A``: :func:`_facet_graph`)."""
+    e = np.asarray(reg["elements"], dtype=np.int64)
+    return _region_columns(ps, dict(reg, elements=np.setdiff1d(np.unique(A[e].indices), e)))
+
+
+def _inner_columns(ps, reg, A) -> np.ndarray:
+    """Parameter indices of the region's elements whose every facet neighbour is in the region."""
+    e = np.asarray(reg["elements"], dtype=np.int64)
+    Ae = A[e]
+    inside = np.r_[np.isin(Ae.indices, e).astype(np.int64), 0]
+    counts = np.diff(Ae.indptr)
+    full = np.add.reduceat(inside, np.minimum(Ae.indptr[:-1], inside.size - 1)) * (counts > 0) == counts
+    return _region_columns(ps, dict(reg, elements=e[full]))
+
+
+def _inside_regions(problem, res, J, cand) -> list[dict]:
+    """What the data (with standard deviations) say inside each region of a region search: the rank of
+    the whitened Jacobian over its elements (one column per element, a 100 % change of one element
+    against one standard deviation), and whether the region one facet ring larger, or its inner part,
+    at the factor that reproduces the region's effect best, fits within :data:`TRADE_CHI2` of it
+    (linearized at the solution): then its size and its strength are not told apart, only their
+    product (the region's overall effect) is determined."""
+    ps, col = problem.space, {int(k): a for a, k in enumerate(cand)}
+    A = _facet_graph(ps.model)
+    out = []
+    for g, reg in enumerate(res.regions[:MAX_INSIDE_REGIONS]):
+        own = _region_columns(ps, reg)
+        if own.size == 0 or not all(int(k) in col for k in own):
+            continue
+        Jr = J[:, [col[int(k)] for k in own]]
+        y = Jr @ res.x[own]                                   # the region's effect on the whitened data
+        s = np.linalg.svd(Jr, compute_uv=False)
+        item = dict(region=g + 1, n_elements=int(own.size), rank=int(np.sum(s > 1.0)),
+                    mean_change=float(reg["mean_change"]))
+        alternatives = (("larger", _ring_columns(ps, reg, A), True), ("inner", _inner_columns(ps, reg, A), False))
+        for key, ks, union in alternatives:
+            ks = np.union1d(own, ks) if union else ks
+            if ks.size == 0 or ks.size == own.size or not all(int(k) in col for k in ks):
+                continue
+            a = J[:, [col[int(k)] for k in ks]].sum(axis=1)
+            b = float(a @ y) / max(float(a @ a), 1e-300)
+            item[key] = dict(n_elements=int(ks.size), change=b, dchi2=float(np.sum((y - b * a) ** 2)))
+        out.append(item)
+    return out
+
+
+def _inside_words(data_words: str, inside: list[dict]) -> list[str]:
+    """Sentences for :func:`_inside_regions`: the elements of a region the data cannot tell apart, and
+    the size / strength trade-off where it holds."""
+    words = []
+    for it in inside:
+        head = f"region {it['region']} ({it['n_elements']} elements, {100 * it['mean_change']:+.1f} %)"
+        alike = [f"{alt['n_elements']} elements at {100 * alt['change']:+.1f} % ({key}, chi2 "
+                 f"{'+' if alt['dchi2'] >= 0 else ''}{alt['dchi2']:.2g})"
+                 for key, alt in ((k, it[k]) for k in ("larger", "inner") if k in it) if alt["dchi2"] < TRADE_CHI2]
+        if it["rank"] < it["n_elements"]:
+            words.append(f"{data_words} fix {it['rank']} combination{'s' if it['rank'] != 1 else ''} of the "
+                         f"{it['n_elements']} element changes of {head}: "
+                         + ("its elements cannot be told apart, only their common change" if it["rank"] <= 1
+                            else "its elements cannot all be told apart"))
+        if alike:
+            words.append(f"{head} fits the data as well as {' or '.join(alike)}, linearized: its size and its "
+                         "strength are not told apart, only its overall effect")
+    return words
+
+
 def _data_words(data) -> str:
     r = int(np.sum(data.frequencies_hz > 0))
     n = r * data.n_measured
@@ -281,6 +377,12 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     partners = _partners(problem, res)
     cand = (np.arange(ps.size) if tie_test else
             np.union1d(changed, np.concatenate([changed] + [p[2] for p in partners]).astype(np.int64)))
+    inside_test = (std and problem.method == "regions" and bool(res.regions)
+                   and getattr(ps.model, "cells", None) is not None)
+    if inside_test:
+        A = _facet_graph(ps.model)
+        cand = np.union1d(cand, np.concatenate([_ring_columns(ps, reg, A) for reg in res.regions[:MAX_INSIDE_REGIONS]]
+                                               + [changed]).astype(np.int64))
     try:
         J, _ = _jacobian(problem, res, cand)
     except (ValueError, RuntimeError, np.linalg.LinAlgError) as e:
@@ -311,6 +413,9 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
         products[k] = sorted(set(products.get(k, [])) | set(v))
     out.update(ties=ties, products=products)
     words += _tie_words(_data_words(data), ties)
+    if inside_test:
+        out["inside_regions"] = _inside_regions(problem, res, J, cand)
+        out["inside_words"] = _inside_words(_data_words(data), out["inside_regions"])
     for k, v in products.items():
         words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
     out["field_ties"] = fields
@@ -318,4 +423,6 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     out["words"] = "; ".join(words) if words else (f"{n_data} measured numbers determine the {len(names)} changed "
                                                    f"{'regions' if names[0].startswith('region') else 'parameters'}"
                                                    f" (rank {rank})")
+    if out.get("inside_words"):
+        out["words"] += "; " + "; ".join(out["inside_words"])
     return out

@@ -879,6 +879,8 @@ def run(problem: UpdateProblem) -> UpdateResult:
         prob, out, history = _keep_better(prob, out, history, _search_from(problem, "mac", whitened, align=False))
     if _unexplained(problem, out):
         prob, out, history = _retry_by_frequency(problem, whitened, prob, out, history)
+    if not out["cost"] <= out["cost0"]:
+        out = _start_kept(prob, out)
     history[0]["residual"] = float(np.sqrt(out["cost0"]))
     for h in history:
         h.pop("_x", None)
@@ -906,7 +908,26 @@ def run(problem: UpdateProblem) -> UpdateResult:
     reason = ("converged" if out["regions"] and explained else
               "time_limit" if out["reason"] == "time_limit" else
               "max_iter" if out["reason"] in ("max_iter", "budget", "max_terms") else "stalled")
-    return finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
+    res = finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
+    inside = res.identifiability.get("inside_words") if res.identifiability else None
+    if inside:
+        res.status_reason += "; " + "; ".join(inside)
+    return res
+
+
+def _start_kept(prob, out) -> dict:
+    """The search's output with the start model in place of a final point whose misfit exceeds the
+    start's: no stage should accept such a point, and an answer worse than the model it began from
+    is none (the message says so)."""
+    from .refine import Fit, Partition
+
+    p0 = prob.at(np.zeros(prob.ps.size))
+    n = prob.ps.size
+    part = Partition(labels=np.zeros(n, dtype=np.int64), factors=np.zeros(0))
+    msg = (f"{out['message']}; its final misfit {out['cost']:.4g} exceeds the start's {out['cost0']:.4g}: "
+           "the start model is returned")
+    return dict(out, x=np.zeros(n), regions=[], factors=np.zeros(0), state=(p0.r, p0.model, p0.shapes, None),
+                cost=p0.cost, partition=part, fit=Fit(point=p0, partition=part), reason="no region", message=msg)
 
 
 def _field_regions(model: ParametricModel, ps: ParameterSpace, changes: dict) -> list:
