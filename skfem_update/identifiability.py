@@ -310,13 +310,15 @@ def _inside_regions(problem, res, J, cand) -> list[dict]:
 
 def _inside_words(data_words: str, inside: list[dict]) -> list[str]:
     """Sentences for :func:`_inside_regions`: the elements of a region the data cannot tell apart, and
-    the size / strength trade-off where it holds."""
+    the size / strength trade-off where it holds (an alternative whose change would remove more than
+    the whole material is no alternative)."""
     words = []
     for it in inside:
         head = f"region {it['region']} ({it['n_elements']} elements, {100 * it['mean_change']:+.1f} %)"
         alike = [f"{alt['n_elements']} elements at {100 * alt['change']:+.1f} % ({key}, chi2 "
                  f"{'+' if alt['dchi2'] >= 0 else ''}{alt['dchi2']:.2g})"
-                 for key, alt in ((k, it[k]) for k in ("larger", "inner") if k in it) if alt["dchi2"] < TRADE_CHI2]
+                 for key, alt in ((k, it[k]) for k in ("larger", "inner") if k in it)
+                 if alt["dchi2"] < TRADE_CHI2 and alt["change"] > -1.0]
         if it["rank"] < it["n_elements"]:
             words.append(f"{data_words} fix {it['rank']} combination{'s' if it['rank'] != 1 else ''} of the "
                          f"{it['n_elements']} element changes of {head}: "

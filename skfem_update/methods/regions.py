@@ -557,10 +557,10 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
         fit, chosen = start[0], list(start[1])
     message, reason = f"max_terms={max_terms} regions selected", "max_terms"
     for _ in range(max_terms - len(chosen)):
-        # chi2 within its critical value stops the search once a region was found; before, the first
-        # region must still be screened: a change that shows clearly in a few residuals (the
-        # frequencies) can hide in the chi2 of many (the shapes), and it must pay its BIC price anyway
-        if rule.at_floor(fit.point.cost) or (chosen and rule.explained(fit.point.cost)):
+        # the first region is screened even with chi2 within its critical value: a change that shows
+        # clearly in a few residuals (the frequencies) can hide in the chi2 of many (the shapes), and it
+        # must pay its BIC price anyway; further ones too (SEARCH_PAST_EXPLAINED)
+        if rule.at_floor(fit.point.cost) or (chosen and rule.explained(fit.point.cost) and not SEARCH_PAST_EXPLAINED):
             message = "the residual is at its floor" if rule.at_floor(fit.point.cost) else "the data are explained"
             break
         if not budget.allows(jacobians=0 if fit.fresh and fit.cols.size == n else 1, eigensolutions=3):
@@ -586,6 +586,17 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
             "cost": pt.cost, "cost0": p0.cost, "dictionary": dictionary, "partition": part, "reason": reason,
             "rule": rule, "fit": fit}
 
+
+#: with standard deviations, further regions are searched while each pays its BIC price (2 ln N on
+#: chi2), also once chi2 is within its critical value: that value (the 99.9 % quantile) lies far
+#: above the chi2 the truth leaves (about N), and a wrong region can reach it first. Measured on tet
+#: blocks with a softer and a stiffer patch at 0.5-2 % noise (360 tets, 24 sensors, seeds 0-3):
+#: stopping there ended 4 of 12 ``worse_than_start`` (chi2 within its critical value, the largest
+#: frequency error grown) with the truth's chi2 up to 75 lower; searching on, 12 of 12 end
+#: ``converged`` with the truth's chi2 at most 31 lower. On the 2e3-DOF plate with two patches the
+#: second one is found (chi2 243.5 -> 218.8, the truth's 219.9); single patches are unchanged
+#: (docs/notes/noisy12.md)
+SEARCH_PAST_EXPLAINED = True
 
 #: a further region searched beyond the search's budget must be predicted to remove at least this
 #: share of the misfit above its explained level (chi2's critical value, or 0 without standard
