@@ -80,6 +80,7 @@ balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comp
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
@@ -510,7 +511,10 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
         cap = (max(used[0], max_jacobians - polish_budget[0]) + (relax_budget[0] if relax else 0),
                max(used[1], max_eigensolutions - polish_budget[1]) + (relax_budget[1] if relax else 0))
         if out["regions"]:
-            _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log, Budget(counters, *cap))
+            # a screening that adds no region is not charged to the relaxation and the finish
+            spent = _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log,
+                                  Budget(counters, *cap))
+            cap = (cap[0] + spent[0], cap[1] + spent[1])
         if relax and out["regions"] and not rule.explained(out["cost"]):
             _relax(prob, out, lo, hi, rule, counters, Budget(counters, *cap), log)
         # the finish takes what the relaxation left of its budget, and its own reserve on top: it is
@@ -545,7 +549,8 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
                     start: tuple | None = None) -> dict:
     """Regions one at a time from the dictionary, each followed by the boundary refinement, within
     ``budget`` (Jacobians, eigen-solutions). ``start``: (Fit, chosen balls) of an earlier search to
-    continue, each further region then held to :func:`_add_region`'s ``dominant`` test."""
+    continue, each further region then held to :func:`_add_region`'s ``dominant`` test (apart from the
+    regions and their node ring)."""
     from .refine import Fit, Partition, refine_partition
 
     adj = field_mesh(prob.ps).adjacency(typed=False)
@@ -567,8 +572,8 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
             message, reason = "the budget of Jacobians and eigen-solutions is spent", "budget"
             break
         fit = fit.jacobian(prob, adj, counters, full=True)
-        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution,
-                                      dominant=start is not None)
+        apart = adj.grow(fit.partition.labels > 0, 1) if start is not None else None
+        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution, dominant=apart)
         if got is None:           # no further region pays the stop rule: the search stopped, no cap hit
             reason = "no region"
             break
@@ -604,27 +609,31 @@ SEARCH_PAST_EXPLAINED = True
 DOMINANT_SHARE = 0.5
 
 
-def _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log, budget) -> None:
+def _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log, budget) -> tuple:
     """The region search continued on ``budget`` (the relaxation's) when its own budget ended with
-    the data unexplained and fewer regions than ``max_terms``, written into ``out``.
+    the data unexplained and fewer regions than ``max_terms``, written into ``out``. Returns the
+    (Jacobians, eigen-solutions) a screening that added no region spent, (0, 0) otherwise.
 
     Why: the boundary moves of the first region may spend the search's budget before a second,
     distinct error is screened (a softer and a stiffer patch: the stiffer one found, its moves
     taking every Jacobian, the softer one never looked at, and the largest frequency error grows).
     Relaxing the boundaries of the regions found cannot explain a region that is missing, so a
-    further region that is predicted to remove most of what is left (:data:`DOMINANT_SHARE`) is
-    searched first; otherwise the screening's Jacobian serves the relaxation."""
+    further region apart from them (not touching them or their ring: next to a region, a ball only
+    completes its shape, the relaxation's work) that is predicted to remove most of what is left
+    (:data:`DOMINANT_SHARE`) is searched first; otherwise the search's output is left as it was
+    (the relaxation and the finish then run as without this screening, their budgets raised by what
+    it spent)."""
     if (out["reason"] != "budget" or len(out["regions"]) >= max_terms or rule.explained(out["cost"])
             or not budget.allows(jacobians=1, eigensolutions=3)):
-        return
+        return 0, 0
+    used = (counters["jacobians"], counters["eigensolutions"])
     more = _refined_search(prob, p0, lo, hi, out["dictionary"], rule, counters, max_terms, refine_iter, log,
-                           budget, start=(out["fit"], out["regions"]))
-    if len(more["regions"]) == len(out["regions"]):
-        if more["fit"].point is out["fit"].point:
-            out["fit"] = more["fit"]
-        return
+                           budget, start=(dataclasses.replace(out["fit"]), out["regions"]))
+    if len(more["regions"]) == len(out["regions"]):       # out and its fit unchanged
+        return counters["jacobians"] - used[0], counters["eigensolutions"] - used[1]
     more["message"] = f"{out['message']}; beyond the search's budget: {more['message']}"
     out.update(more)
+    return 0, 0
 
 
 #: prior standard deviation of a ring element's log-change in the element finish, relative to a
@@ -747,12 +756,14 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int
     out["message"] += f"; element finish in the regions and {rings} facet ring(s), stopped by {words}"
 
 
-def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1, dominant: bool = False):
+def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1, dominant: np.ndarray | None = None):
     """The best ball of the dictionary as a new region over the elements in no region yet (screened
     on ``fit``'s Jacobian with the present factors refitted), one bounded Gauss-Newton step on all
-    factors (halved up to twice when it fails). ``dominant``: the region must also be predicted to
-    remove at least :data:`DOMINANT_SHARE` of the misfit above its explained level (a further region
-    searched beyond the search's budget, :func:`_more_regions`). Returns (Fit or None, ball, message)."""
+    factors (halved up to twice when it fails). ``dominant`` (a further region searched beyond the
+    search's budget, :func:`_more_regions`): a mask of the elements the new region must not touch
+    (the regions found and their ring: a ball there refines a region's shape, which the relaxation
+    does), and the region must be predicted to remove at least :data:`DOMINANT_SHARE` of the misfit
+    above its explained level. Returns (Fit or None, ball, message)."""
     from .refine import Fit, Partition, _factor_range, _Linear, bounded_factors
 
     t0 = time.perf_counter()
@@ -769,6 +780,8 @@ def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1, domin
     # a new region needs at least the dictionary's resolution of elements in no region yet: a ball
     # that mostly overlaps a region would add a speck whose factor only fits what is left over
     gain[np.diff(Bf.indptr) < resolution] = -1.0
+    if dominant is not None:
+        gain[np.asarray(Bf.T @ dominant.astype(float)).ravel() > 0] = -1.0
     counters["screen_seconds"] += time.perf_counter() - t0
     k = int(np.argmax(gain))
     need = rule.need(point.cost, 2.0)
@@ -776,7 +789,7 @@ def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1, domin
         return None, k, (f"the best further region is predicted to lower the misfit by {max(gain[k], 0):.3g} <= "
                          f"{need:.3g} ({rule.describe()}): stop")
     excess = point.cost - (rule.critical if rule.whitened else 0.0)
-    if dominant and gain[k] < DOMINANT_SHARE * excess:
+    if dominant is not None and gain[k] < DOMINANT_SHARE * excess:
         return None, k, (f"the best further region is predicted to lower the misfit by {gain[k]:.3g}, less than "
                          f"{DOMINANT_SHARE:g} of its excess {excess:.3g} over the explained level: no further region")
     labels = part.labels.copy()
