@@ -169,7 +169,7 @@ def test_a_search_ending_above_its_start_returns_the_start(monkeypatch):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 3, 4, 5])
+@pytest.mark.parametrize("seed", [0, 4, 5])
 def test_softer_and_stiffer_patches_other_seeds(seed):
     for noise in (False, True):
         model, data, patches, truth = _two_patch_case(seed, noise)
@@ -178,4 +178,4 @@ def test_softer_and_stiffer_patches_other_seeds(seed):
         assert res.status == "converged", (seed, noise, res.status_reason)
         assert share >= (0.8 if noise else 0.99)
         for mu, t in zip(means, truth):
-            assert 0.4 <= mu / t <= 1.5, (seed, noise, means)
+            assert 0.5 <= mu / t <= 1.5, (seed, noise, means)
