@@ -608,6 +608,12 @@ SEARCH_PAST_EXPLAINED = True
 #: deviations): a region the data still miss, not a refinement of the ones found
 DOMINANT_SHARE = 0.5
 
+#: ... and only when the regions found leave at least this share of the start's misfit above the
+#: explained level: a missing error of the size of the one found leaves a large part of it (a softer
+#: and a stiffer patch: 22-29 %), a region found but not yet shaped a small one (sensors all on one
+#: side of the patch: 0.13 %, where a further region apart fitted the rest at the wrong place)
+MISSING_SHARE = 0.05
+
 
 def _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log, budget) -> tuple:
     """The region search continued on ``budget`` (the relaxation's) when its own budget ended with
@@ -623,7 +629,9 @@ def _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter,
     (:data:`DOMINANT_SHARE`) is searched first; otherwise the search's output is left as it was
     (the relaxation and the finish then run as without this screening, their budgets raised by what
     it spent)."""
+    target = rule.critical if rule.whitened else 0.0
     if (out["reason"] != "budget" or len(out["regions"]) >= max_terms or rule.explained(out["cost"])
+            or out["cost"] - target < MISSING_SHARE * (out["cost0"] - target)
             or not budget.allows(jacobians=1, eigensolutions=3)):
         return 0, 0
     used = (counters["jacobians"], counters["eigensolutions"])
