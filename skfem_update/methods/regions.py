@@ -80,6 +80,7 @@ balls, a chord Gauss-Newton polish of their factors, an exchange pass), for comp
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
@@ -509,6 +510,11 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
         used = (counters["jacobians"], counters["eigensolutions"])
         cap = (max(used[0], max_jacobians - polish_budget[0]) + (relax_budget[0] if relax else 0),
                max(used[1], max_eigensolutions - polish_budget[1]) + (relax_budget[1] if relax else 0))
+        if out["regions"]:
+            # a screening that adds no region is not charged to the relaxation and the finish
+            spent = _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log,
+                                  Budget(counters, *cap))
+            cap = (cap[0] + spent[0], cap[1] + spent[1])
         if relax and out["regions"] and not rule.explained(out["cost"]):
             _relax(prob, out, lo, hi, rule, counters, Budget(counters, *cap), log)
         # the finish takes what the relaxation left of its budget, and its own reserve on top: it is
@@ -539,28 +545,35 @@ def localize_regions(prob: ModalPropertyResidual, lo: np.ndarray, hi: np.ndarray
             "partition": Partition.from_x(st.x), "reason": "balls only", "rule": rule}
 
 
-def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log, budget) -> dict:
+def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, refine_iter, log, budget,
+                    start: tuple | None = None) -> dict:
     """Regions one at a time from the dictionary, each followed by the boundary refinement, within
-    ``budget`` (Jacobians, eigen-solutions)."""
+    ``budget`` (Jacobians, eigen-solutions). ``start``: (Fit, chosen balls) of an earlier search to
+    continue, each further region then held to :func:`_add_region`'s ``dominant`` test (apart from the
+    regions and their node ring)."""
     from .refine import Fit, Partition, refine_partition
 
     adj = field_mesh(prob.ps).adjacency(typed=False)
     n = adj.n_elements
     B = dictionary.B.tocsc()
     fit = Fit(point=p0, partition=Partition(labels=np.zeros(n, dtype=np.int64), factors=np.zeros(0)))
-    chosen, message, reason = [], f"max_terms={max_terms} regions selected", "max_terms"
-    for _ in range(max_terms):
-        # chi2 within its critical value stops the search once a region was found; before, the first
-        # region must still be screened: a change that shows clearly in a few residuals (the
-        # frequencies) can hide in the chi2 of many (the shapes), and it must pay its BIC price anyway
-        if rule.at_floor(fit.point.cost) or (chosen and rule.explained(fit.point.cost)):
+    chosen = []
+    if start is not None:
+        fit, chosen = start[0], list(start[1])
+    message, reason = f"max_terms={max_terms} regions selected", "max_terms"
+    for _ in range(max_terms - len(chosen)):
+        # the first region is screened even with chi2 within its critical value: a change that shows
+        # clearly in a few residuals (the frequencies) can hide in the chi2 of many (the shapes), and it
+        # must pay its BIC price anyway; further ones too (SEARCH_PAST_EXPLAINED)
+        if rule.at_floor(fit.point.cost) or (chosen and rule.explained(fit.point.cost) and not SEARCH_PAST_EXPLAINED):
             message = "the residual is at its floor" if rule.at_floor(fit.point.cost) else "the data are explained"
             break
         if not budget.allows(jacobians=0 if fit.fresh and fit.cols.size == n else 1, eigensolutions=3):
             message, reason = "the budget of Jacobians and eigen-solutions is spent", "budget"
             break
         fit = fit.jacobian(prob, adj, counters, full=True)
-        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution)
+        apart = adj.grow(fit.partition.labels > 0, 1) if start is not None else None
+        got, k, message = _add_region(prob, fit, B, lo, hi, rule, counters, dictionary.resolution, dominant=apart)
         if got is None:           # no further region pays the stop rule: the search stopped, no cap hit
             reason = "no region"
             break
@@ -577,6 +590,58 @@ def _refined_search(prob, p0, lo, hi, dictionary, rule, counters, max_terms, ref
             "counters": counters, "message": message + f" ({counters['moves']} element moves in all)",
             "cost": pt.cost, "cost0": p0.cost, "dictionary": dictionary, "partition": part, "reason": reason,
             "rule": rule, "fit": fit}
+
+
+#: with standard deviations, further regions are searched while each pays its BIC price (2 ln N on
+#: chi2), also once chi2 is within its critical value: that value (the 99.9 % quantile) lies far
+#: above the chi2 the truth leaves (about N), and a wrong region can reach it first. Measured on tet
+#: blocks with a softer and a stiffer patch at 0.5-2 % noise (360 tets, 24 sensors, seeds 0-3):
+#: stopping there ended 4 of 12 ``worse_than_start`` (chi2 within its critical value, the largest
+#: frequency error grown) with the truth's chi2 up to 75 lower; searching on, 12 of 12 end
+#: ``converged`` with the truth's chi2 at most 31 lower. On the 2e3-DOF plate with two patches the
+#: second one is found (chi2 243.5 -> 218.8, the truth's 219.9); single patches are unchanged
+#: (docs/notes/noisy12.md)
+SEARCH_PAST_EXPLAINED = True
+
+#: a further region searched beyond the search's budget must be predicted to remove at least this
+#: share of the misfit above its explained level (chi2's critical value, or 0 without standard
+#: deviations): a region the data still miss, not a refinement of the ones found
+DOMINANT_SHARE = 0.5
+
+#: ... and only when the regions found leave at least this share of the start's misfit above the
+#: explained level: a missing error of the size of the one found leaves a large part of it (a softer
+#: and a stiffer patch: 22-29 %), a region found but not yet shaped a small one (sensors all on one
+#: side of the patch: 0.13 %, where a further region apart fitted the rest at the wrong place)
+MISSING_SHARE = 0.05
+
+
+def _more_regions(prob, p0, out, lo, hi, rule, counters, max_terms, refine_iter, log, budget) -> tuple:
+    """The region search continued on ``budget`` (the relaxation's) when its own budget ended with
+    the data unexplained and fewer regions than ``max_terms``, written into ``out``. Returns the
+    (Jacobians, eigen-solutions) a screening that added no region spent, (0, 0) otherwise.
+
+    Why: the boundary moves of the first region may spend the search's budget before a second,
+    distinct error is screened (a softer and a stiffer patch: the stiffer one found, its moves
+    taking every Jacobian, the softer one never looked at, and the largest frequency error grows).
+    Relaxing the boundaries of the regions found cannot explain a region that is missing, so a
+    further region apart from them (not touching them or their ring: next to a region, a ball only
+    completes its shape, the relaxation's work) that is predicted to remove most of what is left
+    (:data:`DOMINANT_SHARE`) is searched first; otherwise the search's output is left as it was
+    (the relaxation and the finish then run as without this screening, their budgets raised by what
+    it spent)."""
+    target = rule.critical if rule.whitened else 0.0
+    if (out["reason"] != "budget" or len(out["regions"]) >= max_terms or rule.explained(out["cost"])
+            or out["cost"] - target < MISSING_SHARE * (out["cost0"] - target)
+            or not budget.allows(jacobians=1, eigensolutions=3)):
+        return 0, 0
+    used = (counters["jacobians"], counters["eigensolutions"])
+    more = _refined_search(prob, p0, lo, hi, out["dictionary"], rule, counters, max_terms, refine_iter, log,
+                           budget, start=(dataclasses.replace(out["fit"]), out["regions"]))
+    if len(more["regions"]) == len(out["regions"]):       # out and its fit unchanged
+        return counters["jacobians"] - used[0], counters["eigensolutions"] - used[1]
+    more["message"] = f"{out['message']}; beyond the search's budget: {more['message']}"
+    out.update(more)
+    return 0, 0
 
 
 #: prior standard deviation of a ring element's log-change in the element finish, relative to a
@@ -745,10 +810,14 @@ def _second_start(prob, fit, lo, hi, rule, counters, why, pt, measure, max_iter,
     return got if got is not None and got[1].cost < pt.cost else None
 
 
-def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
+def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1, dominant: np.ndarray | None = None):
     """The best ball of the dictionary as a new region over the elements in no region yet (screened
     on ``fit``'s Jacobian with the present factors refitted), one bounded Gauss-Newton step on all
-    factors (halved up to twice when it fails). Returns (Fit or None, ball, message)."""
+    factors (halved up to twice when it fails). ``dominant`` (a further region searched beyond the
+    search's budget, :func:`_more_regions`): a mask of the elements the new region must not touch
+    (the regions found and their ring: a ball there refines a region's shape, which the relaxation
+    does), and the region must be predicted to remove at least :data:`DOMINANT_SHARE` of the misfit
+    above its explained level. Returns (Fit or None, ball, message)."""
     from .refine import Fit, Partition, _factor_range, _Linear, bounded_factors
 
     t0 = time.perf_counter()
@@ -765,12 +834,18 @@ def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1):
     # a new region needs at least the dictionary's resolution of elements in no region yet: a ball
     # that mostly overlaps a region would add a speck whose factor only fits what is left over
     gain[np.diff(Bf.indptr) < resolution] = -1.0
+    if dominant is not None:
+        gain[np.asarray(Bf.T @ dominant.astype(float)).ravel() > 0] = -1.0
     counters["screen_seconds"] += time.perf_counter() - t0
     k = int(np.argmax(gain))
     need = rule.need(point.cost, 2.0)
     if gain[k] <= need:
         return None, k, (f"the best further region is predicted to lower the misfit by {max(gain[k], 0):.3g} <= "
                          f"{need:.3g} ({rule.describe()}): stop")
+    excess = point.cost - (rule.critical if rule.whitened else 0.0)
+    if dominant is not None and gain[k] < DOMINANT_SHARE * excess:
+        return None, k, (f"the best further region is predicted to lower the misfit by {gain[k]:.3g}, less than "
+                         f"{DOMINANT_SHARE:g} of its excess {excess:.3g} over the explained level: no further region")
     labels = part.labels.copy()
     labels[Bf[:, k].nonzero()[0]] = K + 1
     b0 = np.log1p(np.r_[part.factors, 0.0])                   # log-stiffness factors (see refine._Linear)
@@ -882,6 +957,8 @@ def run(problem: UpdateProblem) -> UpdateResult:
         prob, out, history = _keep_better(prob, out, history, _search_from(problem, "mac", whitened, align=False))
     if _unexplained(problem, out):
         prob, out, history = _retry_by_frequency(problem, whitened, prob, out, history)
+    if not out["cost"] <= out["cost0"]:
+        out = _start_kept(prob, out)
     history[0]["residual"] = float(np.sqrt(out["cost0"]))
     for h in history:
         h.pop("_x", None)
@@ -909,7 +986,26 @@ def run(problem: UpdateProblem) -> UpdateResult:
     reason = ("converged" if out["regions"] and explained else
               "time_limit" if out["reason"] == "time_limit" else
               "max_iter" if out["reason"] in ("max_iter", "budget", "max_terms") else "stalled")
-    return finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
+    res = finalize(res, problem, Stop(reason, out["cost0"], out["cost"], out["message"]))
+    inside = res.identifiability.get("inside_words") if res.identifiability else None
+    if inside:
+        res.status_reason += "; " + "; ".join(inside)
+    return res
+
+
+def _start_kept(prob, out) -> dict:
+    """The search's output with the start model in place of a final point whose misfit exceeds the
+    start's: no stage should accept such a point, and an answer worse than the model it began from
+    is none (the message says so)."""
+    from .refine import Fit, Partition
+
+    p0 = prob.at(np.zeros(prob.ps.size))
+    n = prob.ps.size
+    part = Partition(labels=np.zeros(n, dtype=np.int64), factors=np.zeros(0))
+    msg = (f"{out['message']}; its final misfit {out['cost']:.4g} exceeds the start's {out['cost0']:.4g}: "
+           "the start model is returned")
+    return dict(out, x=np.zeros(n), regions=[], factors=np.zeros(0), state=(p0.r, p0.model, p0.shapes, None),
+                cost=p0.cost, partition=part, fit=Fit(point=p0, partition=part), reason="no region", message=msg)
 
 
 def _field_regions(model: ParametricModel, ps: ParameterSpace, changes: dict) -> list:
