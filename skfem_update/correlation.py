@@ -354,8 +354,9 @@ DEGENERATE_RTOL = 1e-6
 #: Relative gap under which analytical modes count as repeated for pairing and for the report's
 #: MAC (a measured mode is then compared with their subspace, whose basis the solver picks freely).
 REPEATED_RTOL = 1e-3
-#: Relative gap under which paired modes of a misfit are close enough to swap order between
-#: parameter points (:class:`skfem_update.objective.WhitenedModalMisfit` re-pairs them by frequency).
+#: Relative gap under which paired modes are close enough to swap order between parameter points
+#: (``methods/regions.py`` retries from the frequency pairing; the misfits' subspace clusters use
+#: :data:`REPEATED_RTOL`, see docs/notes/close11.md and probe10.md).
 CLOSE_RTOL = 0.02
 #: Eigenvalues below this fraction of the largest one are rigid-body (zero) modes.
 RIGID_RTOL = 1e-9

@@ -52,7 +52,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
-from .correlation import CLOSE_RTOL, REPEATED_RTOL, align_degenerate, clusters, modes_needed, pair_modes
+from .correlation import REPEATED_RTOL, align_degenerate, clusters, modes_needed, pair_modes
 from .linalg.expansion import expand_mode
 from .data.modal import ModalData
 from .model.parametric import ParametricModel, normalized_modes
@@ -631,9 +631,11 @@ class ModalPropertyResidual(Objective):
 # best scale ``c_i``). The residual vector is laid out mode by mode: ``[frequency_i, shape_i (n_s)]``.
 #
 # Close modes: analytical modes paired with measured ones whose frequencies lie within
-# ``cluster_tol`` (relative) of each other form a cluster. A small change of the model rotates the
-# shapes of a cluster into each other (the shape derivatives grow as 1 / frequency gap), so the
-# MAC pairing and a one-shape residual jump and the linearization fails. Within a cluster the
+# ``cluster_tol`` (relative; default REPEATED_RTOL, the update residual's threshold: at 2 % a pair
+# 0.1-2 % apart with distinct shapes lost its in-plane angle, see docs/notes/probe10.md) of each
+# other form a cluster. A small change of the model rotates the shapes of a cluster into each
+# other (the shape derivatives grow as 1 / frequency gap), so the MAC pairing and a one-shape
+# residual jump and the linearization fails. Within a cluster the
 # modes are therefore paired by frequency order, and each measured shape is compared with the
 # cluster's *subspace* (least-squares fit by all its shapes, ``s_i - V_C c_i``), which changes
 # smoothly with the model.
@@ -683,7 +685,7 @@ class WhitenedModalMisfit(Objective):
     #: point gets an infinite cost, so a solver rejects it instead of stopping
     ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
-    def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float, cluster_tol: float = CLOSE_RTOL):
+    def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float, cluster_tol: float = REPEATED_RTOL):
         super().__init__(None)
         self.build: Callable | None = None
         self.n, self.derivatives, self.h = 0, None, np.zeros(0)

@@ -197,6 +197,9 @@ class UpdateProblem:
     scheduler: Any = None
     truth_shapes: np.ndarray | None = None
     limit: TimeLimit = field(default_factory=lambda: TimeLimit(None))
+    #: what the up-front checks found in the data that no fit repairs (a units factor on every
+    #: frequency, shape rows in mixed units), in words; the status repeats them
+    findings: tuple = ()
 
     @property
     def t_start(self) -> float:

@@ -299,6 +299,8 @@ def finalize(res: UpdateResult, problem: UpdateProblem, stop: Stop,
     res.status_reason = f"{why}; {_remaining(res, level)}"
     if ident and ident.get("words") and status != "not_identifiable" and not ident.get("identifiable", True):
         res.status_reason += f"; {ident['words']}"
+    for said in getattr(problem, "findings", ()):
+        res.status_reason += f"; but the data need a look first: {said}"
     res.converged = status == "converged"
     if problem.strict and not res.converged:
         raise UpdateNotConverged(f"update did not converge ({status}): {res.status_reason}", result=res)

@@ -365,17 +365,18 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     _check_data_against(model, data, fweights)
     before = pair_with_model(model, data, rows, strict=True)
     _warn_mechanism(model, data, before)
-    for said in (_common_scale(data, before), _mixed_row_units(model, data, rows, before)):
-        if said:
-            warnings.warn(said, stacklevel=3)
-            why += f"; {said}"
+    findings = tuple(said for said in (_common_scale(data, before), _mixed_row_units(model, data, rows, before))
+                     if said)
+    for said in findings:
+        warnings.warn(said, stacklevel=3)
+        why += f"; {said}"
     if before.unpaired:
         warnings.warn(f"measured modes {[data.names[i] for i in before.unpaired]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=3)
     problem = UpdateProblem(model=model, data=data, space=ps, rows=rows, lo=lo, hi=hi, mass=mass, before=before,
                             method=method, why=why, auto=auto, weights_arg=weights, options=opts, max_iter=max_iter,
                             strict=strict, progress=progress, scheduler=scheduler, truth_shapes=truth_shapes,
-                            limit=limit)
+                            limit=limit, findings=findings)
     return problem, fweights
 
 

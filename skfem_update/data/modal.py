@@ -143,10 +143,7 @@ class ModalData:
         if len(dofs) != s.shape[0]:
             raise ValueError(f"shapes has {s.shape[0]} rows but {len(dofs)} measured DOF were given")
         if len(set(dofs)) != len(dofs):
-            seen, dup = set(), []
-            for d in dofs:
-                (dup.append(d) if d in seen else seen.add(d))
-            raise ValueError(f"duplicate measured DOF: {dup}")
+            raise ValueError(_duplicate_words(dofs))
         zero = np.flatnonzero(np.all(s == 0.0, axis=0))
         if zero.size:
             raise ValueError(f"measured shapes of modes {zero.tolist()} are identically zero")
@@ -348,6 +345,19 @@ class ModalData:
 
 #: a mode whose largest sensor entry is below this fraction of its largest DOF entry is not seen
 INVISIBLE = 1e-8
+
+
+def _duplicate_words(dofs: Sequence) -> str:
+    """The error for measured DOF listed more than once: which, at which rows, and what to do (one
+    row per DOF: two sensors on one DOF, or a roving reference measured in every setup, are one
+    measurement of that DOF)."""
+    at: dict = {}
+    for i, d in enumerate(dofs):
+        at.setdefault(d, []).append(i)
+    dup = {d: rows for d, rows in at.items() if len(rows) > 1}
+    where = "; ".join(f"{d} at rows {rows}" for d, rows in list(dup.items())[:5])
+    return (f"duplicate measured DOF: {list(dup)} ({where}): the update takes one row per DOF; average the "
+            "rows of a DOF measured twice (their std divided by sqrt(n)), or keep one")
 
 
 def _check_visible(S: np.ndarray, V: np.ndarray, f: np.ndarray, modes: Sequence[int]) -> None:
