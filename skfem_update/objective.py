@@ -669,6 +669,24 @@ def modes_of(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: int,
     return normalized_modes(lam, V, M)
 
 
+def _merged(paired: np.ndarray, sets: list) -> list[list[int]]:
+    """The positions ``paired`` grouped by the union of the overlapping ``sets`` (each a list of
+    positions; positions not in ``paired`` are dropped), every position in one group."""
+    label = {int(i): int(i) for i in paired}
+    for g in sets:
+        g = [int(i) for i in g if int(i) in label]
+        if len(g) > 1:
+            old = {label[i] for i in g}
+            new = min(old)
+            for i in label:
+                if label[i] in old:
+                    label[i] = new
+    out: dict = {}
+    for i in paired:
+        out.setdefault(label[int(i)], []).append(int(i))
+    return list(out.values())
+
+
 class WhitenedModalMisfit(Objective):
     """Discovery's noise-whitened frequency + shape misfit against the flexible measured modes
     (sensors labelled; see the section comment above for the formula and the close-mode rule).
@@ -685,12 +703,19 @@ class WhitenedModalMisfit(Objective):
     #: point gets an infinite cost, so a solver rejects it instead of stopping
     ERRORS = (ValueError, RuntimeError, np.linalg.LinAlgError, ArithmeticError)
 
-    def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float, cluster_tol: float = REPEATED_RTOL):
+    def __init__(self, data: ModalData, frequency_tol: float, shape_tol: float, cluster_tol: float = REPEATED_RTOL,
+                 start_clusters: bool = False):
         super().__init__(None)
         self.build: Callable | None = None
         self.n, self.derivatives, self.h = 0, None, np.zeros(0)
         self.data = data
         self.cluster_tol = float(cluster_tol)
+        #: clusters as :class:`ModalPropertyResidual` forms them (the update's residual): measured modes
+        #: within ``cluster_tol`` merged with those whose partners were that close in the first model
+        #: evaluated, fixed from then on (the status judges an update by the misfit it fitted);
+        #: False: re-clustered at every model by its partners (discovery)
+        self.start_clusters = bool(start_clusters)
+        self._start_groups: list | None = None
         fm = data.frequencies_hz
         self.flex = np.flatnonzero(fm > 1e-6 * max(1.0, float(fm.max())))
         if self.flex.size == 0:
@@ -873,13 +898,19 @@ class WhitenedModalMisfit(Objective):
 
     def _clusters(self, fel, pair):
         """Measured modes grouped by close paired analytical frequencies (:func:`~skfem_update.correlation.clusters`
-        at ``cluster_tol``); within a group the pairs are re-assigned by frequency order (``pair`` is changed
-        in place)."""
+        at ``cluster_tol``; with ``start_clusters`` the groups of the first model evaluated, merged with the
+        measured close modes); within a group the pairs are re-assigned by frequency order (``pair`` is
+        changed in place)."""
         paired = np.array([i for i in range(pair.size) if pair[i] >= 0], dtype=int)
         if paired.size == 0:
             return []
-        groups = [paired[g].tolist() for g in clusters(fel[pair[paired]], self.cluster_tol,
-                                                        np.zeros(paired.size, dtype=bool))]
+        none = np.zeros(paired.size, dtype=bool)
+        groups = [paired[g].tolist() for g in clusters(fel[pair[paired]], self.cluster_tol, none)]
+        if self.start_clusters:
+            if self._start_groups is None:
+                self._start_groups = [G for G in groups if len(G) > 1]
+            groups = _merged(paired, [paired[g].tolist() for g in clusters(self.fm[paired], self.cluster_tol, none)]
+                             + self._start_groups)
         for G in groups:
             if len(G) > 1:
                 js = sorted(pair[G], key=lambda j: fel[j])

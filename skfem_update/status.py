@@ -113,7 +113,8 @@ def fit_level(res: UpdateResult, identifiability: dict | None = None) -> dict:
     if has_std(data):
         from .objective import WhitenedModalMisfit
 
-        mis = WhitenedModalMisfit(data, 1e-3, 1e-2)
+        # close modes clustered as the update's residual clusters them (fixed at the start model)
+        mis = WhitenedModalMisfit(data, 1e-3, 1e-2, start_clusters=True)
         c0, c1 = mis(res.initial_model), mis(res.model)
         k = int(identifiability["rank"]) if identifiability else int(np.count_nonzero(np.abs(res.x) > 1e-9))
         crit = critical_chi2(mis.n_obs, k)
