@@ -229,8 +229,16 @@ def curved(seed):
 
 
 # ------------------------------------------------------------------ data kinds
-def _same(label, res, ref, rows, tol=1e-4):
+def _same(label, res, ref, rows, tol=1e-4, inexact=False):
+    """``heldout_probes._same_as``; with ``inexact`` (data that are no longer exact normal modes, e.g.
+    complex shapes rotated to real) the same changes under a status short of ``converged`` count
+    honest, not WRONG: such data cannot reach the noise-free floor."""
     hp._same_as(label, res, ref, rows, tol)
+    if inexact and rows[-1][0] == "WRONG" and res.status in hp.HONEST:
+        d = max(float(np.max(np.abs(np.asarray(res.changes[k]) - np.asarray(ref.changes[k])))) for k in ref.changes)
+        if d <= tol:
+            rows[-1] = ("honest", rows[-1][1])
+            print("   (counted honest: the changes agree, the status says the data stop short of the floor)")
 
 
 def _refused(label, fn, words, rows):
@@ -335,7 +343,8 @@ def data_kinds(seed):
                                                                      frequency_std=data.frequency_std)
                         res, _ = hp.quiet(su.update, model, dataclasses.replace(rd, **std), ["E"])
                         _same(f"data-kinds .mat {'rad/s said' if unit == 'rad/s' else 'complex, small phases'} seed "
-                              f"{s} noise {noise}", res, ref, rows, tol=1e-4 if phase is None else 2e-3)
+                              f"{s} noise {noise}", res, ref, rows, tol=1e-4 if phase is None else 2e-3,
+                              inexact=phase is not None)
                     except Exception as exc:  # noqa: BLE001
                         rows.append(("WRONG", 0.0))
                         print(f"data-kinds .mat {unit} seed {s} noise {noise}: WRONG {type(exc).__name__}: "

@@ -292,6 +292,25 @@ def _half_std(data: ModalData, weights: Any) -> str:
             f"both, so the fit is judged as unweighted data and {used}; give {other} too (e.g. {example})")
 
 
+def _zero_std_entries(data: ModalData) -> str:
+    """Words when some (not all) shape standard deviations of a flexible mode are 0, or "": a 0 is read
+    as "exact" and floored (``weights.shape_std_floored``, 0.1 x the mode's median std), which gives
+    that entry 100 x the chi2 weight of a typical one. Right for a normalization reference (exact
+    by construction), wrong for a measured value whose std is unknown: said, not changed."""
+    if data.shape_std is None:
+        return ""
+    flex = np.asarray(data.frequencies_hz) > 0
+    z = (np.asarray(data.shape_std) == 0) & flex[None, :]
+    if not z.any():
+        return ""
+    rows, modes = np.nonzero(z)
+    where = ", ".join(f"{data.dofs[i]} in {data.names[j]}" for i, j in list(zip(rows, modes))[:4])
+    more = f" and {rows.size - 4} more" if rows.size > 4 else ""
+    return (f"shape_std is 0 at {rows.size} entries ({where}{more}): each is weighted as exact up to 0.1 x its "
+            "mode's median std (100 x a typical entry's chi2 weight); right for a normalization reference, "
+            "not for a measured value: give its std")
+
+
 def _check_std_weights(data: ModalData, weights: Any, method: str, auto: bool) -> None:
     """``weights="std"`` that nothing can honour is a ValueError saying why: data without standard
     deviations, or a method that fits modal force residuals (which the std do not weight)."""
@@ -344,6 +363,10 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     if half:
         warnings.warn(half, stacklevel=3)
         why += f"; {half}"
+    zero = _zero_std_entries(data)
+    if zero:
+        warnings.warn(zero, stacklevel=3)
+        why += f"; {zero}"
     unread = _weights_not_read(weights, method, auto)
     if unread:
         warnings.warn(unread, stacklevel=3)

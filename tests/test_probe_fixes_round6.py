@@ -129,3 +129,17 @@ def test_discovery_compares_close_modes_with_the_update_residual_rule():
         warnings.simplefilter("ignore")
         rep = su.discover(model, data)
     assert [(e.kind, tuple(e.location)) for e in rep.effects] == [("stiffness_change", (j,))]
+
+
+def test_shape_std_zero_in_some_entries_is_said():
+    """Shape std 0 at one entry per mode (the rest 1 %): the entries are floored and weigh as nearly exact,
+    which is said up front (a warning and ``method_reason``) instead of silently."""
+    model, data = _portal_data(noise=True)
+    z = data.shape_std.copy()
+    z[3, :] = 0.0
+    with pytest.warns(UserWarning, match="shape_std is 0 at 6 entries"):
+        res = su.update(model, dataclasses.replace(data, shape_std=z), parameters=["E"])
+    assert "shape_std is 0" in res.method_reason
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        su.update(model, data, parameters=["E"], max_iter=0)       # no such words on ordinary std
