@@ -128,7 +128,9 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         With ``method="sbebe"``: correct only the parameters picked by the modal force
         residuals (Eq. 28-31, Appendix B thresholds). Read by "sbebe" only.
     max_iter : int
-        Iterations of the loop ("sbebe", "modal"), Gauss-Newton iterations per refit ("greedy").
+        Iterations of the loop ("sbebe", "modal"), Gauss-Newton iterations per refit ("greedy",
+        "modal-greedy": a selection of several terms runs several refits); not read by "regions"
+        (said when given: its search is bounded by ``max_terms`` and its budget).
     bounds : (lo, hi) or {name: (lo, hi)}
         Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0; hi = 9, p <= 10 p0,
         for element properties, :data:`skfem_update.parameters.DEFAULT_UPPER`, said in
@@ -340,6 +342,17 @@ def _weights_not_read(weights: Any, method: str, auto: bool) -> str:
             "data.select([...]) without it")
 
 
+def _max_iter_not_read(max_iter: int, method: str, auto: bool) -> str:
+    """Words for a ``max_iter`` other than the default given to "regions", or "": the region search
+    counts regions and a budget of eigen-solutions and Jacobians, not iterations, so the limit would
+    otherwise be dropped without a word."""
+    if method != "regions" or max_iter == 50:
+        return ""
+    return (f"max_iter={max_iter} is not read by method 'regions'{' (chosen by auto)' if auto else ''}: the region "
+            "search is bounded by its number of regions (options={'max_terms': ...}) and its budget of "
+            "eigen-solutions and Jacobians; max_seconds= caps its time")
+
+
 def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, elements, options, strict, progress,
              scheduler, max_seconds, truth_shapes) -> tuple:
     """(the checked :class:`UpdateProblem`, the modal force weights): every input checked before any
@@ -367,7 +380,7 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     if zero:
         warnings.warn(zero, stacklevel=3)
         why += f"; {zero}"
-    unread = _weights_not_read(weights, method, auto)
+    unread = _weights_not_read(weights, method, auto) or _max_iter_not_read(max_iter, method, auto)
     if unread:
         warnings.warn(unread, stacklevel=3)
         why += f"; {unread}"

@@ -143,3 +143,23 @@ def test_shape_std_zero_in_some_entries_is_said():
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         su.update(model, data, parameters=["E"], max_iter=0)       # no such words on ordinary std
+
+
+def test_max_iter_that_regions_does_not_read_is_said():
+    """``max_iter=1`` to the region search (which counts regions and a budget, not iterations) is said,
+    not dropped; the default says nothing."""
+    import skfem
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 9), np.linspace(0, 1, 5))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    E = np.ones(model.nelements)
+    E[[40, 41, 48, 49]] = 0.6
+    labels = model.dof_labels()
+    data = su.ModalData.from_model(model.with_parameters(E=E), modes=range(4), dofs=labels[::4])
+    with pytest.warns(UserWarning, match="max_iter=1 is not read by method 'regions'"):
+        res = su.update(model, data, parameters=["E"], method="regions", max_iter=1)
+    assert "max_iter=1 is not read" in res.method_reason
+    from skfem_update.updating import _max_iter_not_read
+    assert _max_iter_not_read(50, "regions", True) == "" and _max_iter_not_read(1, "greedy", True) == ""
