@@ -405,22 +405,24 @@ def _deterministic(label, fn, rows):
 
 
 def _max_iter_one(label, model, data, rows, answer):
-    """``max_iter=1``: WRONG when more than one iteration ran or the status claims what the numbers do
-    not show; right when the status is ``max_iter``, or ``converged`` with the right answer
-    (``answer(res)``: True when right) after that one iteration."""
+    """``max_iter=1``: "greedy" / "modal-greedy" read it per refit (documented), "sbebe" / "modal" as
+    the loop limit; right when the status is ``max_iter``, or ``converged`` on the right answer
+    (``answer(res)``); a method that does not read it ("regions") must say so (else WRONG: a silent
+    drop); WRONG too when the status claims what the numbers do not show."""
     res, dt = hp.quiet(su.update, model, data, ["E"], max_iter=1)
     s = res.summary()
     ok = answer(res)
-    if res.iterations > 1:
+    said = "max_iter=1 is not read" in res.method_reason
+    if res.method == "regions" and not said:
         v = "WRONG"
     elif res.status == "max_iter" or (res.status == "converged" and ok):
         v = "right"
     else:
         v = "honest" if res.status in hp.HONEST else "WRONG"
     rows.append((v, dt))
-    print(f"{label}: {res.method} {res.status} {v} iterations {res.iterations}, answer right {ok}, max freq err "
-          f"{100 * s['max_frequency_error_before']:.3g} % -> {100 * s['max_frequency_error_after']:.3g} %; "
-          f"{res.status_reason[:120]}", flush=True)
+    print(f"{label}: {res.method} {res.status} {v} iterations {res.iterations}, answer right {ok}, not-read said "
+          f"{said}, max freq err {100 * s['max_frequency_error_before']:.3g} % -> "
+          f"{100 * s['max_frequency_error_after']:.3g} %; {res.status_reason[:100]}", flush=True)
 
 
 def _healthy(label, model, dofs, modes, noise, seed, rows):
