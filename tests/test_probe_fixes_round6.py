@@ -111,7 +111,8 @@ def test_discovery_compares_close_modes_with_the_update_residual_rule():
     """Discovery's misfit clusters close modes at the update residual's threshold (REPEATED_RTOL), not
     at 2 %: on the near-symmetric tower (pairs 0.13-0.16 % apart) a column 12 % softer, 1 % noise, was
     named a mass change of another member with "converged" under the 2 % rule; now the column."""
-    assert WhitenedModalMisfit.__init__.__defaults__[-1] == REPEATED_RTOL
+    import inspect
+    assert inspect.signature(WhitenedModalMisfit).parameters["cluster_tol"].default == REPEATED_RTOL
     model, X, m = _tower(E0)
     rng = np.random.default_rng(0)
     col = [k for k, (a, b) in enumerate(m) if np.allclose(X[a, :2], X[b, :2])]
