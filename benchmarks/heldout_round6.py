@@ -27,6 +27,8 @@ every class. One line per case and a tally per class (right / honest / WRONG, th
                                                            building on rotational base springs)
     python benchmarks/heldout_round6.py discover3d [seed] discover on the 3D building (a floor mass, a flexible
                                                            column base) and on the arch (a lumped mass)
+    python benchmarks/heldout_round6.py close-tower [seed] discover on a square-plan tower with bending pairs
+                                                           0.13-0.6 % apart: a column softer (seeds seed..seed+3)
 """
 import dataclasses
 import os
@@ -586,8 +588,36 @@ def discover3d(seed):
     return rows
 
 
+# ------------------------------------------------------------------ close modes (discover)
+def close_tower(seed):
+    """``su.discover`` on a 1 x 1 bay, 4-storey square-plan frame3d tower whose two bending pairs lie
+    0.13-0.16 % apart (Iz 0.6 % above Iy) or 0.5-0.6 % apart (Iz 2.5 % above): a column's E x 0.85-0.95,
+    10 sensors, 6 modes. Close modes with distinct shapes: the pairs' in-plane angle carries where the
+    column is. Right: the column named alone (``heldout_probes._discover_case``)."""
+    rows = []
+    X, m, fixed = hp.space_frame(1, 1, 4, 4.0, 3.0)
+    col = [k for k, (a, b) in enumerate(m) if np.allclose(X[a, :2], X[b, :2])]
+    for iz in (8.05e-5, 8.2e-5):
+        mk = lambda E, iz=iz: su.frame3d(X, m, E=E, A=A0, Iy=I0, Iz=iz, nu=0.3, rho=RHO, fixed=fixed)   # noqa: E731
+        for s in range(seed, seed + 4):
+            rng = np.random.default_rng(s)
+            E = np.full(len(m), E0)
+            j = int(rng.choice(col[:8]))
+            E[j] *= rng.uniform(0.85, 0.95)
+            free = [i for i in range(len(X)) if i not in fixed]
+            dofs = [(int(n), str(d)) for n in free for d in ("ux", "uy")]
+            dofs = [dofs[i] for i in sorted(rng.choice(len(dofs), 10, replace=False))]
+            for noise in (0, 1):
+                v, dt = hp._discover_case(f"close-tower Iz/Iy {iz / I0:.4f} seed {s} column {j} x {E[j] / E0:.2f}",
+                                          mk(E0), mk(E), dofs, range(6), [("stiffness_change", (j,))], noise, s)
+                rows.append((_v(v), dt))
+    hp.tally_cont(rows)
+    return rows
+
+
 CLASSES = {"building": building_class, "tower": tower_class, "curved": curved, "data-kinds": data_kinds,
-           "calls": calls, "mixed": mixed, "discover3d": discover3d}
+           "calls": calls, "mixed": mixed, "discover3d": discover3d,
+           "close-tower": close_tower}
 
 if __name__ == "__main__":
     print(os.popen("uptime").read().strip(), flush=True)
