@@ -308,7 +308,8 @@ def _zero_std_entries(data: ModalData) -> str:
     rows, modes = np.nonzero(z)
     where = ", ".join(f"{data.dofs[i]} in {data.names[j]}" for i, j in list(zip(rows, modes))[:4])
     more = f" and {rows.size - 4} more" if rows.size > 4 else ""
-    return (f"shape_std is 0 at {rows.size} entries ({where}{more}): each is weighted as exact up to 0.1 x its "
+    n = f"{rows.size} entr{'y' if rows.size == 1 else 'ies'}"
+    return (f"shape_std is 0 at {n} ({where}{more}): each is weighted as exact up to 0.1 x its "
             "mode's median std (100 x a typical entry's chi2 weight); right for a normalization reference, "
             "not for a measured value: give its std")
 
