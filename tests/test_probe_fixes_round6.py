@@ -164,3 +164,28 @@ def test_max_iter_that_regions_does_not_read_is_said():
     assert "max_iter=1 is not read" in res.method_reason
     from skfem_update.updating import _max_iter_not_read
     assert _max_iter_not_read(50, "regions", True) == "" and _max_iter_not_read(1, "greedy", True) == ""
+
+
+@pytest.mark.slow
+def test_an_effect_made_unnecessary_by_the_exchange_is_dropped():
+    """3D frame building (2 x 1 bays, 4 storeys), a 4 t mass at node 26, 18 floor sensors, 1 % noise:
+    the first effect picked was another, a second was searched, and the exchange pass then replaced
+    the first by the mass, which alone explains the data (chi2 92 against a critical 158); the flexible
+    joint kept beside it (BIC 7.6 better, chi2 87) was noise. Backward elimination now drops an effect
+    when the others explain the data without it."""
+    import os
+    import sys
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
+    import heldout_round6 as r6
+    model = r6.building()
+    X, _, fixed = r6.building_geometry()
+    rng = np.random.default_rng(0)
+    node = int(rng.choice([i for i in range(len(X)) if i not in fixed]))
+    truth = model.with_group(su.mass_group("a", [[model.full_dof(node, d) for d in ("ux", "uy", "uz")]], [4000.0]))
+    dofs = r6._floor_sensors(rng, 18)
+    data = su.ModalData.from_model(truth, modes=range(6), dofs=dofs, noise=0.01, frequency_noise=0.002, seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rep = su.discover(model, data)
+    assert [(e.kind, tuple(e.location)) for e in rep.effects] == [("added_mass", (node,))]
+    assert rep.status == "converged" and rep.chi2_after <= rep.chi2_critical

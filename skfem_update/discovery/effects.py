@@ -274,12 +274,14 @@ def _best_replacement(cx, keys, values, i, sfx, pairs, pen_old, pen_i):
 
 
 def eliminate(cx: Context, st: State) -> str:
-    """Backward elimination: drop an effect when the others, refitted without it, have a lower BIC."""
+    """Backward elimination: drop an effect when the others, refitted without it, have a lower BIC, or
+    explain the data without it (chi2 at or below its critical value: a further effect is searched
+    only when the ones found leave the chi2 above it, so one that an exchange made unnecessary goes)."""
     note = []
     keys, values, chi1, rows = st.keys, st.values, st.chi1, st.chosen
     while len(keys) > 1:
         pen = [penalty(rebuild(cx.model, *k), cx.ln) for k in keys]
-        best = None
+        best, fewest = None, None
         for i in range(len(keys)):
             kk, vv = keys[:i] + keys[i + 1:], values[:i] + values[i + 1:]
             kk = [(k, l, "" if j == 0 else f"_{j + 1}", e) for j, (k, l, _, e) in enumerate(kk)]
@@ -290,7 +292,13 @@ def eliminate(cx: Context, st: State) -> str:
             tot = J + sum(pen) - pen[i]
             if best is None or tot < best[0]:
                 best = (tot, J, i, kk, v2)
-        if best is None or best[0] >= chi1 + sum(pen):
+            if fewest is None or J < fewest[1]:
+                fewest = (tot, J, i, kk, v2)
+        if best is not None and best[0] < chi1 + sum(pen):
+            pass
+        elif fewest is not None and fewest[1] <= cx.crit:
+            best = fewest
+        else:
             break
         _, chi1, i, keys, values = best
         note.append(f"effect {i + 1} ({short(rows[i]['kind'], rows[i]['location'])}) dropped")
