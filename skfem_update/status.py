@@ -113,7 +113,8 @@ def fit_level(res: UpdateResult, identifiability: dict | None = None) -> dict:
     if has_std(data):
         from .objective import WhitenedModalMisfit
 
-        mis = WhitenedModalMisfit(data, 1e-3, 1e-2)
+        # close modes clustered as the update's residual clusters them (fixed at the start model)
+        mis = WhitenedModalMisfit(data, 1e-3, 1e-2, start_clusters=True)
         c0, c1 = mis(res.initial_model), mis(res.model)
         k = int(identifiability["rank"]) if identifiability else int(np.count_nonzero(np.abs(res.x) > 1e-9))
         crit = critical_chi2(mis.n_obs, k)
@@ -299,6 +300,8 @@ def finalize(res: UpdateResult, problem: UpdateProblem, stop: Stop,
     res.status_reason = f"{why}; {_remaining(res, level)}"
     if ident and ident.get("words") and status != "not_identifiable" and not ident.get("identifiable", True):
         res.status_reason += f"; {ident['words']}"
+    for said in getattr(problem, "findings", ()):
+        res.status_reason += f"; but the data need a look first: {said}"
     res.converged = status == "converged"
     if problem.strict and not res.converged:
         raise UpdateNotConverged(f"update did not converge ({status}): {res.status_reason}", result=res)

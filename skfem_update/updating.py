@@ -128,7 +128,9 @@ def update(model: ParametricModel, data: ModalData, parameters: Sequence[str] = 
         With ``method="sbebe"``: correct only the parameters picked by the modal force
         residuals (Eq. 28-31, Appendix B thresholds). Read by "sbebe" only.
     max_iter : int
-        Iterations of the loop ("sbebe", "modal"), Gauss-Newton iterations per refit ("greedy").
+        Iterations of the loop ("sbebe", "modal"), Gauss-Newton iterations per refit ("greedy",
+        "modal-greedy": a selection of several terms runs several refits); not read by "regions"
+        (said when given: its search is bounded by ``max_terms`` and its budget).
     bounds : (lo, hi) or {name: (lo, hi)}
         Bounds on the relative change x = p / p0 - 1 (default lo = -1: p >= 0; hi = 9, p <= 10 p0,
         for element properties, :data:`skfem_update.parameters.DEFAULT_UPPER`, said in
@@ -292,6 +294,26 @@ def _half_std(data: ModalData, weights: Any) -> str:
             f"both, so the fit is judged as unweighted data and {used}; give {other} too (e.g. {example})")
 
 
+def _zero_std_entries(data: ModalData) -> str:
+    """Words when some (not all) shape standard deviations of a flexible mode are 0, or "": a 0 is read
+    as "exact" and floored (``weights.shape_std_floored``, 0.1 x the mode's median std), which gives
+    that entry 100 x the chi2 weight of a typical one. Right for a normalization reference (exact
+    by construction), wrong for a measured value whose std is unknown: said, not changed."""
+    if data.shape_std is None:
+        return ""
+    flex = np.asarray(data.frequencies_hz) > 0
+    z = (np.asarray(data.shape_std) == 0) & flex[None, :]
+    if not z.any():
+        return ""
+    rows, modes = np.nonzero(z)
+    where = ", ".join(f"{data.dofs[i]} in {data.names[j]}" for i, j in list(zip(rows, modes))[:4])
+    more = f" and {rows.size - 4} more" if rows.size > 4 else ""
+    n = f"{rows.size} entr{'y' if rows.size == 1 else 'ies'}"
+    return (f"shape_std is 0 at {n} ({where}{more}): each is weighted as exact up to 0.1 x its "
+            "mode's median std (100 x a typical entry's chi2 weight); right for a normalization reference, "
+            "not for a measured value: give its std")
+
+
 def _check_std_weights(data: ModalData, weights: Any, method: str, auto: bool) -> None:
     """``weights="std"`` that nothing can honour is a ValueError saying why: data without standard
     deviations, or a method that fits modal force residuals (which the std do not weight)."""
@@ -321,6 +343,17 @@ def _weights_not_read(weights: Any, method: str, auto: bool) -> str:
             "data.select([...]) without it")
 
 
+def _max_iter_not_read(max_iter: int, method: str, auto: bool) -> str:
+    """Words for a ``max_iter`` other than the default given to "regions", or "": the region search
+    counts regions and a budget of eigen-solutions and Jacobians, not iterations, so the limit would
+    otherwise be dropped without a word."""
+    if method != "regions" or max_iter == 50:
+        return ""
+    return (f"max_iter={max_iter} is not read by method 'regions'{' (chosen by auto)' if auto else ''}: the region "
+            "search is bounded by its number of regions (options={'max_terms': ...}) and its budget of "
+            "eigen-solutions and Jacobians; max_seconds= caps its time")
+
+
 def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, elements, options, strict, progress,
              scheduler, max_seconds, truth_shapes) -> tuple:
     """(the checked :class:`UpdateProblem`, the modal force weights): every input checked before any
@@ -344,7 +377,11 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     if half:
         warnings.warn(half, stacklevel=3)
         why += f"; {half}"
-    unread = _weights_not_read(weights, method, auto)
+    zero = _zero_std_entries(data)
+    if zero:
+        warnings.warn(zero, stacklevel=3)
+        why += f"; {zero}"
+    unread = _weights_not_read(weights, method, auto) or _max_iter_not_read(max_iter, method, auto)
     if unread:
         warnings.warn(unread, stacklevel=3)
         why += f"; {unread}"
@@ -365,17 +402,18 @@ def _prepare(model, data, parameters, mass, max_iter, bounds, method, weights, e
     _check_data_against(model, data, fweights)
     before = pair_with_model(model, data, rows, strict=True)
     _warn_mechanism(model, data, before)
-    for said in (_common_scale(data, before), _mixed_row_units(model, data, rows, before)):
-        if said:
-            warnings.warn(said, stacklevel=3)
-            why += f"; {said}"
+    findings = tuple(said for said in (_common_scale(data, before), _mixed_row_units(model, data, rows, before))
+                     if said)
+    for said in findings:
+        warnings.warn(said, stacklevel=3)
+        why += f"; {said}"
     if before.unpaired:
         warnings.warn(f"measured modes {[data.names[i] for i in before.unpaired]} pair with no analytical mode "
                       f"(MAC < 0.3 at the sensors); they are still used for updating", stacklevel=3)
     problem = UpdateProblem(model=model, data=data, space=ps, rows=rows, lo=lo, hi=hi, mass=mass, before=before,
                             method=method, why=why, auto=auto, weights_arg=weights, options=opts, max_iter=max_iter,
                             strict=strict, progress=progress, scheduler=scheduler, truth_shapes=truth_shapes,
-                            limit=limit)
+                            limit=limit, findings=findings)
     return problem, fweights
 
 
