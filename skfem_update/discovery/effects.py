@@ -294,12 +294,10 @@ def eliminate(cx: Context, st: State) -> str:
                 best = (tot, J, i, kk, v2)
             if fewest is None or J < fewest[1]:
                 fewest = (tot, J, i, kk, v2)
-        if best is not None and best[0] < chi1 + sum(pen):
-            pass
-        elif fewest is not None and fewest[1] <= cx.crit:
+        if best is None or best[0] >= chi1 + sum(pen):
+            if fewest is None or fewest[1] > cx.crit:
+                break
             best = fewest
-        else:
-            break
         _, chi1, i, keys, values = best
         note.append(f"effect {i + 1} ({short(rows[i]['kind'], rows[i]['location'])}) dropped")
         rows = rows[:i] + rows[i + 1:]
