@@ -139,8 +139,8 @@ def test_shape_std_zero_in_some_entries_is_said():
     z = data.shape_std.copy()
     z[3, :] = 0.0
     with pytest.warns(UserWarning, match="shape_std is 0 at 6 entries"):
-        res = su.update(model, dataclasses.replace(data, shape_std=z), parameters=["E"])
-    assert "shape_std is 0" in res.method_reason
+        res = su.update(model, dataclasses.replace(data, shape_std=z), parameters=["E"], max_iter=0)
+    assert "shape_std is 0" in res.method_reason                   # said before any fit (max_iter=0)
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         su.update(model, data, parameters=["E"], max_iter=0)       # no such words on ordinary std
