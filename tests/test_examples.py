@@ -65,6 +65,7 @@ def test_va_sensor_draw_study(va):
     assert sum(ok) >= 8, ok                     # measured: 10/10
 
 
+@pytest.mark.slow
 def test_va_sensor_draw_study_with_noise(va):
     """1 % shape and 0.1 % frequency noise, modal-greedy: both members located with the right signs
     and the estimates within 3 std of the truth (measured: 10/10; |z| <= 2.4)."""

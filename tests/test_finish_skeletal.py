@@ -11,6 +11,8 @@
 """
 import warnings
 
+import pytest
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -161,6 +163,7 @@ def test_modal_greedy_exchanges_a_blocking_first_choice():
     assert res.status == "converged", res.status_reason
 
 
+@pytest.mark.slow
 def test_modal_greedy_leaves_a_wrong_basin_through_the_fit_of_all_members():
     """3 x 3 portal (``benchmarks/heldout_skeletal.py frame``, seed 0): E13 and E17 at -49 %, 8
     single-direction sensors that barely tell the modes at 40-58 Hz apart, 1 % / 0.1 % noise with

@@ -14,6 +14,7 @@ def _case():
     return lp, lp.build_case(1200, patch_elements=40, seed=2)
 
 
+@pytest.mark.slow
 def test_same_result_in_process_threads_and_local_cluster():
     pytest.importorskip("dask")
     distributed = pytest.importorskip("distributed")
