@@ -270,22 +270,20 @@ def _ring_columns(ps, reg, A) -> np.ndarray:
 def _inner_columns(ps, reg, A) -> np.ndarray:
     """Parameter indices of the region's elements whose every facet neighbour is in the region."""
     e = np.asarray(reg["elements"], dtype=np.int64)
-    Ae = A[e]
-    inside = np.r_[np.isin(Ae.indices, e).astype(np.int64), 0]
-    counts = np.diff(Ae.indptr)
-    full = np.add.reduceat(inside, np.minimum(Ae.indptr[:-1], inside.size - 1)) * (counts > 0) == counts
-    return _region_columns(ps, dict(reg, elements=e[full]))
+    outer = np.ones(A.shape[0], dtype=bool)
+    outer[e] = False
+    n_out = np.asarray(A[e][:, outer].sum(axis=1)).ravel()     # facet neighbours outside the region
+    return _region_columns(ps, dict(reg, elements=e[n_out == 0]))
 
 
-def _inside_regions(problem, res, J, cand) -> list[dict]:
+def _inside_regions(problem, res, J, cand, A) -> list[dict]:
     """What the data (with standard deviations) say inside each region of a region search: the rank of
     the whitened Jacobian over its elements (one column per element, a 100 % change of one element
     against one standard deviation), and whether the region one facet ring larger, or its inner part,
     at the factor that reproduces the region's effect best, fits within :data:`TRADE_CHI2` of it
     (linearized at the solution): then its size and its strength are not told apart, only their
-    product (the region's overall effect) is determined."""
+    product (the region's overall effect) is determined. ``A``: :func:`_facet_graph` of the model."""
     ps, col = problem.space, {int(k): a for a, k in enumerate(cand)}
-    A = _facet_graph(ps.model)
     out = []
     for g, reg in enumerate(res.regions[:MAX_INSIDE_REGIONS]):
         own = _region_columns(ps, reg)
@@ -416,7 +414,7 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     out.update(ties=ties, products=products)
     words += _tie_words(_data_words(data), ties)
     if inside_test:
-        out["inside_regions"] = _inside_regions(problem, res, J, cand)
+        out["inside_regions"] = _inside_regions(problem, res, J, cand, A)
         out["inside_words"] = _inside_words(_data_words(data), out["inside_regions"])
     for k, v in products.items():
         words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
