@@ -3,7 +3,9 @@
 Without standard deviations, discover assumes 0.1 % frequency / 1 % shape noise. A stiff root spring
 that moves the cantilever's frequencies by a few hundredths of a percent is within that, and discover
 used to answer "no missing effect" without a search, also on noise-free data that the spring fits
-exactly. It now searches and names an effect only when it fits the data to the noise-free floor.
+exactly. It now searches and names an effect when it fits the data to the noise-free floor, or
+explains at least half of their misfit with the evidence of a BIC whose noise is estimated from the
+residual (a 29-tet soft ball on a tet beam, chi2 24.5 within the assumed noise, was left unnamed).
 """
 import dataclasses
 import warnings
@@ -40,4 +42,50 @@ def test_a_small_effect_in_noise_free_data_is_named():
 def test_the_same_effect_in_noisy_data_without_std_is_not_named():
     _, _, rep = _case(noise=True)
     assert rep.effect is None and "no missing effect" in rep.message
-    assert "candidates were fitted as well: none fits them to the noise-free floor" in rep.message
+    assert "candidates were fitted as well: none has the evidence" in rep.message
+
+
+def _beam_ball(noise):
+    """The 648-DOF tet beam of the discovery tests with a soft ball (r 0.12 at (1.8, 0.2, 0.05), E x 0.6:
+    29 tets) far out on the span, 6 modes at 24 sensors, data without standard deviations."""
+    import skfem
+    from skfem_update.model.forms import solid_forms
+    mesh = skfem.MeshTet.init_tensor(np.linspace(0, 2.0, 25), np.linspace(0, 0.25, 3), np.linspace(0, 0.2, 3))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))
+    k, m = solid_forms()
+    beam = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2.1e11, "rho": 7850.0},
+                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    c = beam.points[beam.cells].mean(axis=1)
+    els = np.flatnonzero(np.linalg.norm(c - np.array([1.8, 0.2, 0.05]), axis=1) <= 0.12)
+    E = beam.parameters["E"].copy()
+    E[els] *= 0.6
+    sensors = su.place_sensors(beam, 24, modes=range(6))
+    kw = dict(noise=0.01, frequency_noise=0.001, seed=0) if noise else {}
+    data = su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors, **kw)
+    data = dataclasses.replace(data, shape_std=None, frequency_std=None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return beam, els, su.discover(beam, data)
+
+
+def test_a_soft_ball_within_the_assumed_noise_is_named_on_noise_free_data():
+    """chi2 24.5 of the start is below its critical value under the assumed noise; the region fit
+    removes nearly all of it, which is the evidence: named, one piece, its centre inside the truth,
+    at the truth's strength; the status says where the fit ended."""
+    from skfem_update.discovery.geometry import components, inside_patch, patch_centre
+    beam, els, rep = _beam_ball(noise=False)
+    assert rep.chi2_before <= rep.chi2_critical
+    e = rep.effect
+    assert e is not None and e.kind == "regional_stiffness_change"
+    loc = np.asarray(e.location)
+    assert len(components(beam, loc)) == 1 and inside_patch(beam, els, patch_centre(beam, loc)[0])
+    assert len(set(loc) & set(els)) / len(set(loc) | set(els)) >= 0.8
+    assert rep.chi2_after <= 1e-6 * rep.chi2_before
+    assert rep.status in ("converged", "stalled") and (rep.status == "converged") == rep.converged
+
+
+def test_the_ball_in_one_percent_noise_without_std_is_not_named():
+    """The same ball under 1 % shape noise (no std given): the effect is below the noise; a patch that
+    fits a quarter of the noise's misfit somewhere else is not named."""
+    _, _, rep = _beam_ball(noise=True)
+    assert rep.effect is None and "no missing effect" in rep.message

@@ -9,8 +9,9 @@
    modes. Within the ``confidence`` quantile of chi-square (and no frequency beyond the Bonferroni
    normal quantile): "no missing effect" -- with measured standard deviations, or when the misfit
    is at the noise-free floor. Data without them are within an *assumed* noise only: the candidates
-   are still fitted, and one that fits the data to the noise-free floor is named (noise-free data of
-   a small effect); otherwise "no missing effect" stands.
+   are still fitted, and one is named when the data, with their noise estimated from the residual,
+   give it the evidence (:func:`_strong`: noise-free data of a small effect); otherwise "no missing
+   effect" stands.
 2. **screen** -- at a *base point* (the current model: one factorization of ``K - sigma M`` and
    its lowest modes, :mod:`.reanalysis`) every candidate of the library (:mod:`.library`: every
    support, free node, element, plane boundary set, compact ball of elements, global factor) is
@@ -399,7 +400,7 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
     if quiet and (cx.has_std or _at_floor(cx, cx.chi0)):
         return _agree_report(cx)
     rows, fits, n_screened, scores = explain(cx, cx.point, cx.ev0)
-    if quiet and not any(_at_floor(cx, r["chi2"]) for r in rows):
+    if quiet and not any(_strong(cx, r) for r in rows):
         return _agree_report(cx, searched=len(rows))
     if model.ndofs > 500:
         cx.node_res = scores
@@ -407,7 +408,7 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
         return _none_report(cx, f"not explained: no candidate effect of kinds {list(kinds)} applies to this model "
                                 f"or could be evaluated.")
     w, ties, local = choose(cx, rows, fits)
-    exact = quiet and w is not None and _at_floor(cx, rows[w]["chi2"])    # noise-free: evidence without bound
+    exact = quiet and w is not None and _strong(cx, rows[w])    # no std: evidence with the noise estimated
     if w is None or (rows[w]["bic"] > cx.chi0 - min_evidence and not exact):
         b = rows[0]
         return _none_report(cx, f"not explained: the best candidate ({short(b['kind'], b['location'])}) lowers "
@@ -428,6 +429,31 @@ def _discover(model: ParametricModel, data: ModalData, *, kinds: Sequence[str] |
     st.group = [rows[i] for i in ties]
     _more_effects(cx, st)
     return _effect_report(cx, st, rows, how, n_screened)
+
+
+#: share of the misfit a candidate must explain to be named on data without standard deviations
+#: that agree with the model within the assumed noise (:func:`_strong`)
+QUIET_EXPLAINED = 0.5
+
+
+def _strong(cx, row) -> bool:
+    """A candidate fitted to data without standard deviations that agree with the model within the
+    *assumed* noise has the evidence to be named: it fits them to the noise-free floor, or it explains
+    at least :data:`QUIET_EXPLAINED` of their misfit and lowers the BIC with the noise estimated from
+    the residual (``n ln(chi2 / n)`` + its penalty, :func:`.search._evidence`) by ``min_evidence``
+    below the model's. The assumed noise cannot decide there: noise-free data of a small effect sit
+    far inside it. The share guards against naming noise: a one-strength candidate, even a patch
+    chosen among hundreds, does not remove half of a misfit that is noise."""
+    from .search import _evidence
+    if row["null"]:
+        return False
+    if _at_floor(cx, row["chi2"]):
+        return True
+    if row["explained"] < QUIET_EXPLAINED:
+        return False
+    n = cx.n_obs
+    start = n * math.log(max(float(cx.chi0), 1e-12 * max(cx.chi0, n)) / n)
+    return _evidence(cx, dict(row, heldout=None))[0] <= start - cx.opt["min_evidence"]
 
 
 def _more_effects(cx, st):
@@ -471,7 +497,7 @@ def _agree_report(cx, searched=None):
            f"the noise explains the gap")
     if searched is not None:
         msg += (f"; the data carry no standard deviations, so {searched} candidates were fitted as well: none "
-                "fits them to the noise-free floor")
+                "has the evidence with the noise estimated from the residual")
     st, why = status(cx, cx.ev0)
     return _report(cx, effect=None, updated_model=cx.model, update_result=cx.base, candidates=(),
                    chi2_after=cx.chi0, message=msg + cx.fixed_note, verdict="no missing effect", agrees=True,
