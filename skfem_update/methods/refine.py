@@ -79,7 +79,7 @@ if TYPE_CHECKING:
     from ..objective import Objective, Point
 
 __all__ = ["MeshAdjacency", "Partition", "StopRule", "refine_partition", "polish_elements", "relax_and_round",
-           "regrow_finish"]
+           "regrow_finish", "smooth_finish"]
 
 
 class StopRule:
@@ -823,6 +823,110 @@ def regrow_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
 #: a singular direction of the finish's Jacobian is "seen" by the data when its singular value is at
 #: least this fraction of the largest (the stall's words, :func:`_weak_share`)
 SEEN = 1e-3
+
+
+#: the region search makes a third start of the element finish, a continuation under a roughness prior
+#: (:func:`smooth_finish`), when the finish and its second start stall without standard deviations
+#: (``skfem_update.methods.regions._smooth_start``; ``docs/notes/floor13.md``)
+SMOOTH = True
+
+#: the first weight of :func:`smooth_finish`'s roughness prior, relative to the largest squared singular
+#: value of the Jacobian: the prior governs the directions the data see below :data:`SEEN` of the
+#: strongest (``sqrt(alpha) = SEEN``) and is lowered tenfold after every accepted step
+SMOOTH_ALPHA = SEEN ** 2
+
+
+def _facet_differences(adj: MeshAdjacency, U: np.ndarray) -> np.ndarray:
+    """Rows ``v_i - v_j`` over the facets between two elements of ``U`` and rows ``v_i`` over the
+    facets between an element ``i`` of ``U`` and one outside it (held unchanged): the roughness of a
+    field on ``U`` that is zero outside it, one unit row per facet."""
+    G = adj.facet_graph().tocoo()
+    pos = np.full(adj.n_elements, -1, dtype=np.int64)
+    pos[U] = np.arange(U.size)
+    a, b = pos[G.row], pos[G.col]
+    inner = (a >= 0) & (b >= 0) & (G.row < G.col)
+    edge = (a >= 0) & (b < 0)
+    n_in, n_edge = int(np.count_nonzero(inner)), int(np.count_nonzero(edge))
+    D = np.zeros((n_in + n_edge, U.size))
+    D[np.arange(n_in), a[inner]] = 1.0
+    D[np.arange(n_in), b[inner]] = -1.0
+    D[n_in + np.arange(n_edge), a[edge]] = 1.0
+    return D
+
+
+def _smooth_step(A, r, D, v, alpha, mu, box):
+    """The step ``dv`` minimizing ``|A dv + r|^2 + alpha s0^2 |D (v + dv)|^2 + mu s0^2 |dv|^2``
+    (``s0``: the largest singular value of ``A``), clipped into ``box``; (dv, predicted misfit)."""
+    from ..linalg.threads import single_thread_blas
+
+    s0 = np.linalg.norm(A, 2)
+    rows, rhs = [A], [-r]
+    if alpha > 0:
+        rows.append(np.sqrt(alpha) * s0 * D)
+        rhs.append(-np.sqrt(alpha) * s0 * (D @ v))
+    if mu > 0:
+        rows.append(np.sqrt(mu) * s0 * np.eye(v.size))
+        rhs.append(np.zeros(v.size))
+    with single_thread_blas():
+        dv = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=1e-12)[0]
+    dv = np.clip(v + dv, box[0], box[1]) - v
+    lin = r + A @ dv
+    return dv, float(lin @ lin)
+
+
+def smooth_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
+                  counters: dict, budget: Budget, rings: int = 1, alpha: float = SMOOTH_ALPHA,
+                  tries: int = 5) -> tuple[np.ndarray, Point, str] | None:
+    """The element finish as a continuation under a roughness prior, from the regions of ``fit``:
+    Gauss-Newton steps in the log-stiffness ``v = ln(1 + x)`` over the regions and ``rings`` facet rings,
+    each on a Jacobian taken at its point, minimizing ``|r + A dv|^2 + alpha s0^2 |D (v + dv)|^2`` (``D``:
+    the facet differences of the field, zero outside, :func:`_facet_differences`), checked on the model
+    and accepted when the misfit falls; ``alpha`` is lowered tenfold after each accepted step (towards the
+    exact fit) and a Levenberg-Marquardt damping raised after each rejected one (``tries`` in a row end it).
+    Returns (x, point, reason) at the lowest misfit reached, reason one of "floor", "no decrease",
+    "budget"; None when the support holds at least as many elements as the data have numbers.
+
+    Why: where the finish stalls, the misfit left lies in directions the data see weakly -- patterns of
+    neighbouring elements that trade against each other -- and the finish's minimum-norm steps wander
+    along that valley (the patch's elements spread from -65 % to 0 for a -40 % truth, the straight path
+    to the truth rising 2e4x above the stall). A rough field costs the prior, so the weak directions
+    move towards the smooth fit of the data first, and the prior fades as the misfit falls; a fresh
+    Jacobian per step follows the valley's curvature (``docs/notes/floor13.md``)."""
+    support = fit.partition.labels > 0
+    U = np.flatnonzero(adj.grow_facets(support, rings))
+    if not support.any() or U.size >= rule.n:
+        return None
+    D = _facet_differences(adj, U)
+    box = (np.log1p(np.maximum(lo[U], -0.98)), np.log1p(np.minimum(hi[U], 1e30)))
+    x, point, mu, fails, why = fit.partition.x.copy(), fit.point, 0.0, 0, "no decrease"
+    A = None
+    while not rule.at_floor(point.cost):
+        if A is None:
+            if not budget.allows(jacobians=1, eigensolutions=1):
+                why = "budget"
+                break
+            A = prob.jacobian_at(point, cols=U) * (1.0 + x[U])[None, :]
+            counters["jacobians"] = counters.get("jacobians", 0) + 1
+        elif not budget.allows(eigensolutions=1):
+            why = "budget"
+            break
+        v = np.log1p(x[U])
+        dv, pred = _smooth_step(A, point.r, D, v, alpha, mu, box)
+        xn = x.copy()
+        xn[U] = np.expm1(v + dv)
+        pt = prob.at(xn, near=point)
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        counters["smooth_last"] = (float(np.abs(dv).max(initial=0.0)), pred, float(pt.cost), float(point.cost))
+        if pt.cost < point.cost:
+            x, point, A, fails = xn, pt, None, 0
+            alpha, mu = alpha / 10.0, mu / 10.0
+            counters["smooth_steps"] = counters.get("smooth_steps", 0) + 1
+            continue
+        fails += 1
+        if fails >= tries:
+            break
+        mu = max(10.0 * mu, 1e-8)
+    return x, point, ("floor" if rule.at_floor(point.cost) else why)
 
 
 def _weak_share(svd, r, w=None, seen: float = SEEN):

@@ -754,7 +754,13 @@ def _finish(prob, out, lo, hi, rule, counters, budget, rings, log, max_iter: int
         words += (f"; a second start from the regions grown by a facet ring, refined to {int(np.sum(part.labels > 0))} "
                   f"elements (changes {', '.join(f'{100 * a:+.1f} %' for a in part.factors)}), finished lower, "
                   f"stopped by {_stop_words(why, counters)}")
-    counters.pop("finish_weak", None)                  # a tuple: not one of the reported counts
+    third = _smooth_start(prob, fit, part, lo, hi, rule, counters, why, pt, fm, rings)
+    if third is not None:
+        x, pt, why = third
+        words += ("; a continuation under a roughness prior from those regions ended lower, stopped by "
+                  f"{_smooth_words(why, counters)}")
+    counters.pop("finish_weak", None)                  # tuples: not among the reported counts
+    counters.pop("smooth_last", None)
     if pt is fit.point:
         out["message"] += f"; element finish: no step ({words})"
         return
@@ -808,6 +814,43 @@ def _second_start(prob, fit, lo, hi, rule, counters, why, pt, measure, max_iter,
     got = regrow_finish(prob, fit, lo, hi, rule, fm.adjacency(), counters, budget, measure=measure,
                         ring_scale=RING_SCALE, max_iter=max_iter)
     return got if got is not None and got[1].cost < pt.cost else None
+
+
+#: (Jacobians, eigen-solutions) of :func:`_smooth_start` on top of what the finishes spent: on the 2e3-DOF
+#: plates and the 576-tet beam its continuation took 5-10 Jacobians and 6-21 eigen-solutions
+#: (``docs/notes/floor13.md``)
+SMOOTH_BUDGET = (10, 24)
+
+
+def _smooth_start(prob, fit, part, lo, hi, rule, counters, why, pt, fm, rings):
+    """The element finish as a continuation under a roughness prior
+    (:func:`skfem_update.methods.refine.smooth_finish`) from the regions ``part`` the last finish started
+    from (``fit``'s, or the second start's), when the finishes stalled short of the floor without
+    standard deviations; (x, point, reason) when it ends lower than ``pt``, else None."""
+    from .refine import SMOOTH, Budget, Fit, smooth_finish
+
+    if not SMOOTH or rule.whitened or why not in ("no significant step", "no decrease") or rule.at_floor(pt.cost):
+        return None
+    budget = Budget(counters, counters.get("jacobians", 0) + SMOOTH_BUDGET[0],
+                    counters.get("eigensolutions", 0) + SMOOTH_BUDGET[1])
+    if part is not fit.partition:
+        fit = Fit(point=prob.at(part.x, near=fit.point), partition=part)
+        counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+    got = smooth_finish(prob, fit, lo, hi, rule, fm.adjacency(), counters, budget, rings=max(rings, 1))
+    return got if got is not None and got[1].cost < pt.cost else None
+
+
+def _smooth_words(why: str, counters: dict) -> str:
+    """The continuation's stop in words: at a stall, its last step's length and the misfit the linear
+    model predicted for it against the one the eigen-solution gave (the model's curvature)."""
+    last = counters.pop("smooth_last", None)
+    words = {"floor": "the residual reached its floor", "budget": "the budget",
+             "no decrease": "no step lowers the misfit"}.get(why, why)
+    if why != "floor" and last is not None:
+        step, pred, got, cost = last
+        words += (f" (its last step, largest log-change {step:.2g}, was predicted to take the misfit from {cost:.3g} "
+                  f"to {pred:.3g}; the eigen-solution gave {got:.3g}: the model's curvature along the step)")
+    return words
 
 
 def _add_region(prob, fit, B, lo, hi, rule, counters, resolution: int = 1, dominant: np.ndarray | None = None):
