@@ -916,7 +916,8 @@ def smooth_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
         xn[U] = np.expm1(v + dv)
         pt = prob.at(xn, near=point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
-        counters["smooth_last"] = (float(np.abs(dv).max(initial=0.0)), pred, float(pt.cost), float(point.cost))
+        c0 = max(rule.cost0, 1e-300)        # the stop's words: misfits relative to the start's
+        counters["smooth_last"] = (float(np.abs(dv).max(initial=0.0)), pred / c0, pt.cost / c0, point.cost / c0)
         if pt.cost < point.cost:
             x, point, A, fails = xn, pt, None, 0
             alpha, mu = alpha / 10.0, mu / 10.0

@@ -848,8 +848,8 @@ def _smooth_words(why: str, counters: dict) -> str:
              "no decrease": "no step lowers the misfit"}.get(why, why)
     if why != "floor" and last is not None:
         step, pred, got, cost = last
-        words += (f" (its last step, largest log-change {step:.2g}, was predicted to take the misfit from {cost:.3g} "
-                  f"to {pred:.3g}; the eigen-solution gave {got:.3g}: the model's curvature along the step)")
+        words += (f" (its last step, largest log-change {step:.2g}, was predicted by the linear model to take the "
+                  f"misfit from {cost:.3g} to {pred:.3g} of the start's; the eigen-solution gave {got:.3g})")
     return words
 
 
