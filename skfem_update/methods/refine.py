@@ -854,24 +854,50 @@ def _facet_differences(adj: MeshAdjacency, U: np.ndarray) -> np.ndarray:
     return D
 
 
-def _smooth_step(A, r, D, v, alpha, mu, box):
+def _smooth_step(A, r, D, v, alpha, mu, box, rpp=None):
     """The step ``dv`` minimizing ``|A dv + r|^2 + alpha s0^2 |D (v + dv)|^2 + mu s0^2 |dv|^2``
-    (``s0``: the largest singular value of ``A``), clipped into ``box``; (dv, predicted misfit)."""
+    (``s0``: the largest singular value of ``A``), clipped into ``box``; (dv, predicted misfit). With
+    ``rpp`` (the residual's second derivative along a step): that step's geodesic acceleration, the
+    same system's solution for the right-hand side ``-rpp`` (no prior term), returned as dv."""
     from ..linalg.threads import single_thread_blas
 
     s0 = np.linalg.norm(A, 2)
-    rows, rhs = [A], [-r]
+    rows, rhs = [A], [-r if rpp is None else -rpp]
     if alpha > 0:
         rows.append(np.sqrt(alpha) * s0 * D)
-        rhs.append(-np.sqrt(alpha) * s0 * (D @ v))
+        rhs.append(-np.sqrt(alpha) * s0 * (D @ v) if rpp is None else np.zeros(D.shape[0]))
     if mu > 0:
         rows.append(np.sqrt(mu) * s0 * np.eye(v.size))
         rhs.append(np.zeros(v.size))
     with single_thread_blas():
         dv = np.linalg.lstsq(np.vstack(rows), np.concatenate(rhs), rcond=1e-12)[0]
+    if rpp is not None:
+        return dv, 0.0
     dv = np.clip(v + dv, box[0], box[1]) - v
     lin = r + A @ dv
     return dv, float(lin @ lin)
+
+
+#: the probe of :func:`smooth_finish`'s geodesic acceleration: the residual at this fraction of the step
+#: gives its second derivative along the step (one eigen-solution)
+SMOOTH_PROBE = 0.1
+
+
+def _accelerated(prob, point, x, U, A, D, v, dv, alpha, mu, box, counters):
+    """``dv`` plus half its geodesic acceleration (the correction for the residual's curvature along
+    ``dv``, from one probe at :data:`SMOOTH_PROBE` of the step), clipped into ``box``; ``dv`` itself
+    when the acceleration is not small beside it (at least 0.75 of its length: the second-order
+    model does not hold that far)."""
+    h = SMOOTH_PROBE
+    xh = x.copy()
+    xh[U] = np.expm1(v + h * dv)
+    ph = prob.at(xh, near=point)
+    counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+    rpp = 2.0 / h * ((ph.r - point.r) / h - A @ dv)
+    a, _ = _smooth_step(A, point.r, D, v, alpha, mu, box, rpp=rpp)
+    if not np.linalg.norm(a) < 0.75 * np.linalg.norm(dv):
+        return dv
+    return np.clip(v + dv + 0.5 * a, box[0], box[1]) - v
 
 
 def smooth_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rule: StopRule, adj: MeshAdjacency,
@@ -882,16 +908,17 @@ def smooth_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
     each on a Jacobian taken at its point, minimizing ``|r + A dv|^2 + alpha s0^2 |D (v + dv)|^2`` (``D``:
     the facet differences of the field, zero outside, :func:`_facet_differences`), checked on the model
     and accepted when the misfit falls; ``alpha`` is lowered tenfold after each accepted step (towards the
-    exact fit) and a Levenberg-Marquardt damping raised after each rejected one (``tries`` in a row end it).
-    Returns (x, point, reason) at the lowest misfit reached, reason one of "floor", "no decrease",
-    "budget"; None when the support holds at least as many elements as the data have numbers.
+    exact fit) and a Levenberg-Marquardt damping raised after each rejected one (``tries`` in a row end it);
+    each step carries its geodesic acceleration (:func:`_accelerated`, one probe eigen-solution). Returns
+    (x, point, reason) at the lowest misfit reached, reason one of "floor", "no decrease", "budget"; None
+    when the support holds at least as many elements as the data have numbers.
 
     Why: where the finish stalls, the misfit left lies in directions the data see weakly -- patterns of
     neighbouring elements that trade against each other -- and the finish's minimum-norm steps wander
     along that valley (the patch's elements spread from -65 % to 0 for a -40 % truth, the straight path
     to the truth rising 2e4x above the stall). A rough field costs the prior, so the weak directions
     move towards the smooth fit of the data first, and the prior fades as the misfit falls; a fresh
-    Jacobian per step follows the valley's curvature (``docs/notes/floor13.md``)."""
+    Jacobian per step and the acceleration follow the valley's curvature (``docs/notes/floor13.md``)."""
     support = fit.partition.labels > 0
     U = np.flatnonzero(adj.grow_facets(support, rings))
     if not support.any() or U.size >= rule.n:
@@ -912,6 +939,8 @@ def smooth_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
             break
         v = np.log1p(x[U])
         dv, pred = _smooth_step(A, point.r, D, v, alpha, mu, box)
+        if budget.allows(eigensolutions=2):
+            dv = _accelerated(prob, point, x, U, A, D, v, dv, alpha, mu, box, counters)
         xn = x.copy()
         xn[U] = np.expm1(v + dv)
         pt = prob.at(xn, near=point)
