@@ -819,7 +819,7 @@ def _second_start(prob, fit, lo, hi, rule, counters, why, pt, measure, max_iter,
 #: (Jacobians, eigen-solutions) of :func:`_smooth_start` on top of what the finishes spent: on the 2e3-DOF
 #: plates and the 576-tet beam its continuation took 5-10 Jacobians and 6-21 eigen-solutions
 #: (``docs/notes/floor13.md``)
-SMOOTH_BUDGET = (10, 24)
+SMOOTH_BUDGET = (14, 48)
 
 
 def _smooth_start(prob, fit, part, lo, hi, rule, counters, why, pt, fm, rings):
