@@ -909,7 +909,8 @@ def smooth_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
     the facet differences of the field, zero outside, :func:`_facet_differences`), checked on the model
     and accepted when the misfit falls; ``alpha`` is lowered tenfold after each accepted step (towards the
     exact fit) and a Levenberg-Marquardt damping raised after each rejected one (``tries`` in a row end it);
-    each step carries its geodesic acceleration (:func:`_accelerated`, one probe eigen-solution). Returns
+    a step that does not lower the misfit is retried once with its geodesic acceleration (:func:`_accelerated`:
+    one probe eigen-solution and one for the trial). Returns
     (x, point, reason) at the lowest misfit reached, reason one of "floor", "no decrease", "budget"; None
     when the support holds at least as many elements as the data have numbers.
 
@@ -918,7 +919,9 @@ def smooth_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
     along that valley (the patch's elements spread from -65 % to 0 for a -40 % truth, the straight path
     to the truth rising 2e4x above the stall). A rough field costs the prior, so the weak directions
     move towards the smooth fit of the data first, and the prior fades as the misfit falls; a fresh
-    Jacobian per step and the acceleration follow the valley's curvature (``docs/notes/floor13.md``)."""
+    Jacobian per step and the acceleration follow the valley's curvature (``docs/notes/floor13.md``: with
+    the acceleration on every step instead, 2 eigen-solutions a step, two of the four measured cases ended
+    on the budget)."""
     support = fit.partition.labels > 0
     U = np.flatnonzero(adj.grow_facets(support, rings))
     if not support.any() or U.size >= rule.n:
@@ -939,12 +942,19 @@ def smooth_finish(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, rul
             break
         v = np.log1p(x[U])
         dv, pred = _smooth_step(A, point.r, D, v, alpha, mu, box)
-        if budget.allows(eigensolutions=2):
-            dv = _accelerated(prob, point, x, U, A, D, v, dv, alpha, mu, box, counters)
         xn = x.copy()
         xn[U] = np.expm1(v + dv)
         pt = prob.at(xn, near=point)
         counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+        if not pt.cost < point.cost and budget.allows(eigensolutions=2):
+            da = _accelerated(prob, point, x, U, A, D, v, dv, alpha, mu, box, counters)
+            if da is not dv:
+                xa = x.copy()
+                xa[U] = np.expm1(v + da)
+                pa = prob.at(xa, near=point)
+                counters["eigensolutions"] = counters.get("eigensolutions", 0) + 1
+                if pa.cost < pt.cost:
+                    xn, pt, dv = xa, pa, da
         c0 = max(rule.cost0, 1e-300)        # the stop's words: misfits relative to the start's
         counters["smooth_last"] = (float(np.abs(dv).max(initial=0.0)), pred / c0, pt.cost / c0, point.cost / c0)
         if pt.cost < point.cost:
