@@ -816,9 +816,9 @@ def _second_start(prob, fit, lo, hi, rule, counters, why, pt, measure, max_iter,
     return got if got is not None and got[1].cost < pt.cost else None
 
 
-#: (Jacobians, eigen-solutions) of :func:`_smooth_start` on top of what the finishes spent: on the 2e3-DOF
-#: plates and the 576-tet beam its continuation took 5-10 Jacobians and 6-21 eigen-solutions
-#: (``docs/notes/floor13.md``)
+#: (Jacobians, eigen-solutions) of :func:`_smooth_start` on top of what the finishes spent: where it reached
+#: the floor (2e3-DOF triangle and quad plates, the 576-tet beam) its continuation took 7-9 Jacobians and
+#: 11-17 eigen-solutions; with (10, 40) two plates ended 1.2-1.5x above the floor (``docs/notes/floor13.md``)
 SMOOTH_BUDGET = (14, 48)
 
 
