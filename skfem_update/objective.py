@@ -263,6 +263,14 @@ def paired_modes(f: np.ndarray, V: np.ndarray, data: ModalData, rows: np.ndarray
     return lam[j], V[:, j], j
 
 
+def _best_scale(psi_a: np.ndarray, psi_m: np.ndarray) -> float:
+    """The scale ``c`` that brings ``c psi_a`` closest to ``psi_m`` (least squares); 0 when ``psi_a``
+    is zero at every sensor: no multiple of it matches any of the measured shape, and the residual
+    is then the whole measured shape (a relative shape residual of 1), not NaN."""
+    aa = float(psi_a @ psi_a)
+    return float(psi_a @ psi_m) / aa if aa > 0.0 else 0.0
+
+
 def modal_property_residual(lam_a: np.ndarray, Vsel: np.ndarray, data: ModalData, rows: np.ndarray, wf: np.ndarray,
                             ws: np.ndarray, groups: Sequence[Sequence[int]] = (),
                             mix: Sequence[float] = ()) -> np.ndarray:
@@ -285,7 +293,7 @@ def modal_property_residual(lam_a: np.ndarray, Vsel: np.ndarray, data: ModalData
     for a, i in enumerate(flex):
         psi_m = data.shapes[:, i]
         psi_a = Vsel[rows, a]
-        vector = ((psi_a @ psi_m) / (psi_a @ psi_a)) * psi_a
+        vector = _best_scale(psi_a, psi_m) * psi_a
         if a in group_of:
             A = Vsel[rows][:, group_of[a]]
             w = w_of.get(a, 0.0)
@@ -575,7 +583,10 @@ class ModalPropertyResidual(Objective):
         ``c psi_a`` (best scale ``c``) from the sensor-shape derivatives ``d`` (n_s, n), weighted."""
         i = self.flex[a]
         psi_m = self.data.shapes[:, i]
-        aa = psi_a @ psi_a
+        aa = float(psi_a @ psi_a)
+        if aa == 0.0:          # a mode zero at every sensor: its best-scale fit has no derivative
+            blk[:] = 0.0
+            return
         c = (psi_a @ psi_m) / aa
         dc = (psi_m @ d) / aa - 2.0 * c * (psi_a @ d) / aa
         np.multiply(d, c, out=blk)
@@ -594,7 +605,7 @@ class ModalPropertyResidual(Objective):
             psi_m, psi_a = self.data.shapes[:, i], A[:, q]
             scale = self.ws[:, i] / np.linalg.norm(psi_m)
             r_sub = scale * (A @ np.linalg.lstsq(A, psi_m, rcond=None)[0] - psi_m)
-            r_vec = scale * (((psi_a @ psi_m) / (psi_a @ psi_a)) * psi_a - psi_m)
+            r_vec = scale * (_best_scale(psi_a, psi_m) * psi_a - psi_m)
             blk = J[r + a * n_s:r + (a + 1) * n_s]
             vec = np.empty_like(blk)
             self._vector_rows(a, dA[:, q, :], psi_a, vec)

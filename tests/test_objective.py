@@ -157,3 +157,28 @@ def test_tsvd_and_gains_agree_with_least_squares():
     for k in range(4):
         a = np.clip(-(A[:, k] @ g) / (A[:, k] @ A[:, k]), -0.01, 0.01)
         assert clipped[k] == pytest.approx(g @ g - np.sum((g + a * A[:, k]) ** 2), rel=1e-10)
+
+
+def test_a_mode_zero_at_every_sensor_has_the_whole_measured_shape_as_residual(cantilever):
+    """An analytical partner that is zero at every sensor (no multiple of it matches the measured
+    shape) leaves the whole measured shape as its residual -- a relative shape residual of 1 -- not
+    NaN (a RuntimeWarning, an error under pytest), and its Jacobian rows are zero, not NaN."""
+    from skfem_update.objective import modal_property_residual
+
+    model, _, data = cantilever
+    rows = data.resolve(model)
+    V = np.array(model.modes(data.n_modes)[1], dtype=float)
+    V[rows, 1] = 0.0                                     # the second partner unseen at the sensors
+    lam_a = data.eigenvalues * 1.01
+    wf, ws = np.ones(data.n_modes), np.ones((rows.size, data.n_modes))
+    r = modal_property_residual(lam_a, V, data, rows, wf, ws)
+    assert np.all(np.isfinite(r))
+    shape = r[data.n_modes:].reshape(data.n_modes, rows.size)
+    np.testing.assert_allclose(shape[1], -data.shapes[:, 1] / np.linalg.norm(data.shapes[:, 1]))
+    assert np.linalg.norm(shape[1]) == pytest.approx(1.0)
+    assert np.linalg.norm(shape[0]) < 1.0                # a seen partner is matched in part
+    ps = ParameterSpace(model, ["E"])
+    prop = ModalPropertyResidual(ps, data, rows, False, wf, ws)
+    blk = np.full((rows.size, ps.size), np.nan)
+    prop._vector_rows(1, np.ones((rows.size, ps.size)), V[rows, 1], blk)
+    np.testing.assert_array_equal(blk, 0.0)
