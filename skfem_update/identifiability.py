@@ -240,29 +240,10 @@ TRADE_CHI2 = 3.84
 MAX_INSIDE_REGIONS = 3
 
 
-#: vertices of a facet (an edge in 2D, a face in 3D) of each cell type
-FACET_VERTICES = {"triangle": 2, "quad": 2, "tetra": 3, "hexahedron": 4}
-
-
-def _facet_graph(model):
-    """Element adjacency through shared facets (0/1 CSR, no self loops): the ring a region grows by
-    when its boundary moves one element outwards."""
-    C = np.asarray(model.cells)
-    nv = C.shape[1]
-    nf = FACET_VERTICES.get(getattr(model, "cell_type", None), nv - 1 if nv <= 4 else nv // 2)
-    import scipy.sparse as sp
-
-    inc = sp.csr_matrix((np.ones(C.size), (np.repeat(np.arange(C.shape[0]), nv), C.ravel())))
-    A = (inc @ inc.T).tocsr()
-    A.setdiag(0)
-    A.data = (A.data >= nf).astype(float)
-    A.eliminate_zeros()
-    return A
-
-
 def _ring_columns(ps, reg, A) -> np.ndarray:
     """Parameter indices (the region's field) of the elements sharing a facet with the region ``reg``
-    but not in it (``A``: :func:`_facet_graph`)."""
+    but not in it (``A``: the model's facet graph, :meth:`MeshAdjacency.facet_graph
+    <skfem_update.model.geometry.MeshAdjacency.facet_graph>`)."""
     e = np.asarray(reg["elements"], dtype=np.int64)
     return _region_columns(ps, dict(reg, elements=np.setdiff1d(np.unique(A[e].indices), e)))
 
@@ -282,7 +263,7 @@ def _inside_regions(problem, res, J, cand, A) -> list[dict]:
     against one standard deviation), and whether the region one facet ring larger, or its inner part,
     at the factor that reproduces the region's effect best, fits within :data:`TRADE_CHI2` of it
     (linearized at the solution): then its size and its strength are not told apart, only their
-    product (the region's overall effect) is determined. ``A``: :func:`_facet_graph` of the model."""
+    product (the region's overall effect) is determined. ``A``: the model's facet graph."""
     ps, col = problem.space, {int(k): a for a, k in enumerate(cand)}
     out = []
     for g, reg in enumerate(res.regions[:MAX_INSIDE_REGIONS]):
@@ -360,6 +341,7 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     Returns a JSON-ready dict: ``n_data`` (independent measured numbers), ``n_changed``, ``rank``,
     ``singular_values``, ``null_directions`` (words), ``ties``, ``products``, ``identifiable``,
     ``words``."""
+    from .model.geometry import MeshAdjacency
     from .weights import has_std
 
     data = problem.data
@@ -380,7 +362,7 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     inside_test = (std and problem.method == "regions" and bool(res.regions)
                    and getattr(ps.model, "cells", None) is not None)
     if inside_test:
-        A = _facet_graph(ps.model)
+        A = MeshAdjacency(ps.model.cells, cell_type=getattr(ps.model, "cell_type", None)).facet_graph()
         cand = np.union1d(cand, np.concatenate([_ring_columns(ps, reg, A) for reg in res.regions[:MAX_INSIDE_REGIONS]]
                                                + [changed]).astype(np.int64))
     try:

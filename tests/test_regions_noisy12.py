@@ -128,16 +128,17 @@ def test_a_noisy_region_says_what_the_data_cannot_tell_apart_inside_it():
             assert (alt["n_elements"] - it["n_elements"]) * (abs(alt["change"]) - abs(it["mean_change"])) < 0
     # the claim checked on the model itself: a region one facet ring larger at the reported change
     # (the rest of the answer kept) fits the data within the critical chi2 as well
-    from skfem_update.identifiability import _facet_graph
+    from skfem_update.model.geometry import MeshAdjacency
     from skfem_update.objective import WhitenedModalMisfit
 
+    G = MeshAdjacency(model.cells, cell_type=model.cell_type).facet_graph()
     checked = 0
     for it in inside:
         alt = it.get("larger")
         if alt is None or alt["dchi2"] >= TRADE_CHI2:
             continue
         e = np.asarray(res.regions[it["region"] - 1]["elements"])
-        ring = np.setdiff1d(np.unique(_facet_graph(model)[e].indices), e)
+        ring = np.setdiff1d(np.unique(G[e].indices), e)
         x = res.changes["E"].copy()
         x[np.r_[e, ring]] = alt["change"]
         chi2 = WhitenedModalMisfit(data, 1e-3, 1e-2)(model.with_parameters(E=model.parameters["E"] * (1.0 + x)))

@@ -15,7 +15,7 @@ import scipy.sparse as sp
 if TYPE_CHECKING:
     from .parametric import ParametricModel
 
-__all__ = ["cell_measures", "element_centroids", "element_measures", "element_graph"]
+__all__ = ["cell_measures", "element_centroids", "element_measures", "element_graph", "MeshAdjacency"]
 
 
 def cell_measures(points: np.ndarray, cells: np.ndarray, cell_type: str | None) -> np.ndarray | None:
@@ -88,3 +88,56 @@ def element_graph(model: ParametricModel) -> sp.csr_matrix:
         A.data[:] = 1.0
         return A
     return model.cached(("geometry", "element_graph"), build)
+
+
+class MeshAdjacency:
+    """Node- and facet-sharing neighbourhoods of the elements of a mesh (``cells``: (n_elements,
+    n_vertices)): the rings the region search grows and moves its regions by, and the rings the
+    identifiability analysis compares a region with (one graph for both)."""
+
+    #: vertices of a facet (an edge in 2D, a face in 3D) of each cell type
+    FACET_VERTICES = {"triangle": 2, "quad": 2, "tetra": 3, "hexahedron": 4}
+
+    def __init__(self, cells: np.ndarray, n_nodes: int | None = None, cell_type: str | None = None):
+        self.cells = np.asarray(cells, dtype=np.int64)
+        self.n_nodes = int(self.cells.max()) + 1 if n_nodes is None else int(n_nodes)
+        nv = self.cells.shape[1]
+        self.facet_vertices = self.FACET_VERTICES.get(cell_type, nv - 1 if nv <= 4 else nv // 2)
+
+    @property
+    def n_elements(self) -> int:
+        return int(self.cells.shape[0])
+
+    def grow_facets(self, mask: np.ndarray, rings: int = 1, facet_vertices: int | None = None) -> np.ndarray:
+        """Boolean mask of ``mask`` grown by ``rings`` layers of elements sharing a facet (at least
+        ``facet_vertices`` vertices; default :data:`FACET_VERTICES` of the cell type, else that of a
+        simplex). A thinner shell than :meth:`grow`: in a tet mesh a node ring holds ~10x the
+        elements of a facet ring."""
+        G = self.facet_graph(facet_vertices)
+        sel = np.asarray(mask, dtype=bool).copy()
+        for _ in range(int(rings)):
+            sel |= np.asarray(G @ sel.astype(float)).ravel() > 0
+        return sel
+
+    def facet_graph(self, facet_vertices: int | None = None) -> sp.csr_matrix:
+        """Element adjacency (sparse CSR, n_elements x n_elements, the diagonal included) through
+        facets of at least ``facet_vertices`` vertices (default: :data:`FACET_VERTICES`); kept."""
+        nv = self.cells.shape[1]
+        fv = self.facet_vertices if facet_vertices is None else int(facet_vertices)
+        if not hasattr(self, "_facet_graph") or self._facet_graph[0] != fv:
+            rows = np.repeat(np.arange(self.n_elements), nv)
+            E2N = sp.csr_matrix((np.ones(rows.size), (rows, self.cells.ravel())), shape=(self.n_elements, self.n_nodes))
+            G = (E2N @ E2N.T).tocsr()
+            G.data = (G.data >= fv).astype(float)
+            G.eliminate_zeros()
+            self._facet_graph = (fv, G)
+        return self._facet_graph[1]
+
+    def grow(self, mask: np.ndarray, rings: int = 1) -> np.ndarray:
+        """Boolean mask of ``mask`` grown by ``rings`` layers of node-adjacent elements."""
+        sel = np.asarray(mask, dtype=bool).copy()
+        for _ in range(int(rings)):
+            node = np.zeros(self.n_nodes, dtype=bool)
+            node[self.cells[sel].ravel()] = True
+            sel |= node[self.cells].any(axis=1)
+        return sel
