@@ -10,7 +10,10 @@ one scale). Two questions are answered, in numbers and in words:
   parameter; for ``method="regions"`` one per connected region, whose inside the data resolve as one
   number). A singular value below the threshold -- 1 with standard deviations (one standard deviation
   of the data for a 100 % change), ``RANK_RTOL`` of the largest without -- is a direction the data
-  cannot see; it is named by its largest components.
+  cannot see; it is named by its largest components. More changed parameters (or regions) than
+  independent measured numbers (r frequencies and r (n_M - 1) shape ratios) are not identifiable
+  whatever the rank: short of a fit the shape residuals' derivatives add directions that a fit
+  removes.
 * **ties** (at most ``MAX_TIE_CANDIDATES`` candidates): a changed parameter whose effect another
   candidate reproduces -- the other candidate's column, after projecting out the other changes, is
   parallel to it within the noise (with standard deviations: the swap would raise chi2 by less than
@@ -384,10 +387,14 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
         null.append(f"{len(names) - Vt.shape[0]} more directions than measured numbers")
     out["null_directions"] = null
     words = []
+    what = "regions" if names[0].startswith("region") else "parameters"
     if rank < len(names):
-        words.append(f"{n_data} measured numbers fix {rank} of the {len(names)} changed "
-                     f"{'regions' if names[0].startswith('region') else 'parameters'}"
+        words.append(f"{n_data} measured numbers fix {rank} of the {len(names)} changed {what}"
                      + (f"; unseen: {'; '.join(null[:3])}" if null else ""))
+    elif len(names) > n_data:
+        # short of a fit the shape residuals add directions of their own; at a fit they cannot
+        words.append(f"{n_data} measured numbers cannot fix {len(names)} changed {what} (more unknowns than "
+                     "independent measured numbers)")
     ties, products = _ties(problem, J, changed, cand, res.x, std) if tie_test else ({}, {})
     fields = _field_ties(problem, res, J, cand, names, D, changed, std) if partners else []
     words += fields
@@ -401,10 +408,9 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     for k, v in products.items():
         words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
     out["field_ties"] = fields
-    out["identifiable"] = rank == len(names) and not out["ties"] and not fields
+    out["identifiable"] = rank == len(names) <= n_data and not out["ties"] and not fields
     out["words"] = "; ".join(words) if words else (f"{n_data} measured numbers determine the {len(names)} changed "
-                                                   f"{'regions' if names[0].startswith('region') else 'parameters'}"
-                                                   f" (rank {rank})")
+                                                   f"{what} (rank {rank})")
     if out.get("inside_words"):
         out["words"] += "; " + "; ".join(out["inside_words"])
     return out

@@ -13,9 +13,14 @@ against what the data determine, the same way whatever the method:
     file that keeps 6 digits cannot be fitted closer than that). And the changed parameters are
     identifiable (:mod:`skfem_update.identifiability`).
 ``not_identifiable``
-    The fit reached that level but the data do not determine the answer: the Jacobian over the
-    changed parameters has a direction the data cannot see, or a selected parameter cannot be told
-    apart from another candidate. ``res.identifiability`` names them.
+    The data do not determine the answer: the Jacobian over the changed parameters has a direction
+    the data cannot see (or there are more changed parameters than independent measured numbers),
+    or a selected parameter cannot be told apart from another candidate. ``res.identifiability``
+    names them. Said whether or not the fit reached that level: a fit that stopped short (stalled,
+    out of iterations or time) over parameters the data cannot fix would not be fixed by further
+    iterations, so that comes first; how the method stopped and the remaining error follow in
+    ``res.status_reason``. For ``method="regions"`` the rank is taken over the regions (one
+    direction each), not over the element field inside them.
 ``model_cannot_fit``
     The fit stopped short and the model cannot reach the data: a measured mode pairs with no mode of
     the start model nor of the updated model, or the model has a mechanism that the update did not
@@ -26,8 +31,8 @@ against what the data determine, the same way whatever the method:
     0.1 %; with standard deviations: by more than 10 % plus 1e-4), a measured mode paired at the
     start is unpaired after, or (with standard deviations) chi2 ended above its critical value and above the start's.
 ``stalled``, ``max_iter``, ``time_limit``
-    The method stopped short of what the data determine: no further decrease, the iteration limit,
-    the ``max_seconds`` budget. The remaining error is stated.
+    The method stopped short of what the data determine, over identifiable changes: no further
+    decrease, the iteration limit, the ``max_seconds`` budget. The remaining error is stated.
 
 ``res.status_reason`` says it in words; ``res.converged`` is True only for "converged".
 """
@@ -257,6 +262,15 @@ def _remaining(res: UpdateResult, level: dict) -> str:
     return s
 
 
+def _short_stop(stop: Stop, short_of: str = " short of what the data determine") -> str:
+    """How a method stopped short of what the data determine, in words (``short_of`` follows "its own
+    stopping test passed")."""
+    why = {"stalled": "no further decrease", "max_iter": "the iteration limit was reached",
+           "time_limit": "the time limit (max_seconds) was reached",
+           "converged": f"the method's own stopping test passed{short_of}"}[stop.reason]
+    return why + (f" ({stop.message})" if stop.message else "")
+
+
 def finalize(res: UpdateResult, problem: UpdateProblem, stop: Stop,
              identifiability: dict | None = None) -> UpdateResult:
     """Set ``res.status``, ``res.status_reason``, ``res.identifiability`` and ``res.converged`` of the
@@ -275,30 +289,27 @@ def finalize(res: UpdateResult, problem: UpdateProblem, stop: Stop,
     cant = "" if level["reached"] else _cannot_fit(res)
     worse = (_worse(res, stop.objective_before, stop.objective_after) or _chi2_rose(level)
              or ("" if level["reached"] else _created_mechanism(res)))
+    unidentifiable = bool(ident) and not ident.get("identifiable", True)
     if cant:
         status, why = "model_cannot_fit", cant
     elif worse:
         status, why = "worse_than_start", f"worse than the start: {worse}"
+    elif unidentifiable:
+        status, why = "not_identifiable", ident.get("words", "the data do not determine the changes")
+        if not level["reached"]:
+            why += f"; the fit stopped short of what the data determine: {_short_stop(stop, '')}"
     elif level["reached"]:
-        if ident and not ident.get("identifiable", True):
-            status, why = "not_identifiable", ident.get("words", "the data do not determine the changes")
-        else:
-            status = "converged"
-            why = ("the misfit is within the measurement noise" if level["kind"] == "chi2"
-                   else "the paired residuals reached the noise-free floor"
-                   if level["threshold"] <= max(FLOOR * level["before"], rounding_floor(res.data))
-                   else "the paired residuals are at round-off")
+        status = "converged"
+        why = ("the misfit is within the measurement noise" if level["kind"] == "chi2"
+               else "the paired residuals reached the noise-free floor"
+               if level["threshold"] <= max(FLOOR * level["before"], rounding_floor(res.data))
+               else "the paired residuals are at round-off")
     else:
         status = stop.reason if stop.reason != "converged" else "stalled"
-        why = {"stalled": "no further decrease", "max_iter": "the iteration limit was reached",
-               "time_limit": "the time limit (max_seconds) was reached"}[status]
-        if stop.reason == "converged":
-            why = "the method's own stopping test passed short of what the data determine"
-        if stop.message:
-            why += f" ({stop.message})"
+        why = _short_stop(stop)
     res.status = status
     res.status_reason = f"{why}; {_remaining(res, level)}"
-    if ident and ident.get("words") and status != "not_identifiable" and not ident.get("identifiable", True):
+    if unidentifiable and ident.get("words") and status != "not_identifiable":
         res.status_reason += f"; {ident['words']}"
     for said in getattr(problem, "findings", ()):
         res.status_reason += f"; but the data need a look first: {said}"

@@ -219,7 +219,7 @@ def _dispatch(problem, fweights, zoom):
     if problem.method == "sbebe":
         return sbebe.run(problem, fweights, zoom)
     res = greedy.run(problem, fweights)
-    if problem.auto and res.status in NOT_AT_FLOOR and not problem.limit.expired():
+    if problem.auto and _not_at_floor(res) and not problem.limit.expired():
         res = _noisy_without_std(problem, res)
     return res
 
@@ -229,6 +229,14 @@ def _dispatch(problem, fweights, zoom):
 #: ``worse_than_start``; after it, and after ``model_cannot_fit``, the modal-property fit may still
 #: reach the data, and where the model truly cannot fit them, it is not kept (its BIC is not smaller)
 NOT_AT_FLOOR = ("stalled", "max_iter", "worse_than_start", "model_cannot_fit")
+
+
+def _not_at_floor(res) -> bool:
+    """A status of :data:`NOT_AT_FLOOR`, or ``not_identifiable`` short of the fit level (a stop short of
+    it over changes the data cannot fix is named ``not_identifiable`` first)."""
+    c = res.cost if isinstance(res.cost, dict) else {}
+    reached = bool(c.get("fit_after", np.nan) <= c.get("fit_threshold", np.nan))
+    return res.status in NOT_AT_FLOOR or (res.status == "not_identifiable" and not reached)
 
 
 def _noisy_without_std(problem, res_greedy):

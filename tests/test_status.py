@@ -89,6 +89,74 @@ def test_not_identifiable_one_mode_one_sensor(cantilever):
     assert len(next(iter(res.identifiability["ties"].values()))) == 19
 
 
+def test_not_identifiable_comes_before_how_far_a_short_fit_got(cantilever):
+    """A fit that stops short over changes the data cannot fix is ``not_identifiable`` first (no
+    further iteration would fix them), with how it stopped and the remaining error after: the 12
+    elements of the free half of the cantilever from 2 modes at 4 sensors (8 numbers) stall on
+    their bounds (the error is at the root); a plate's element field of 50 triangles from 3 modes
+    at 5 sensors (15 numbers) runs out of iterations. A short stop over identifiable changes stays
+    ``stalled`` (:func:`test_stalled_states_the_remaining_error`)."""
+    model, _ = cantilever
+    truth = model.with_parameters(E=np.where(np.arange(20) == 3, 0.7, 1.0) * model.parameters["E"])
+    data = su.ModalData.from_model(truth, modes=range(2), dofs=[(i, "uy") for i in (8, 12, 16, 20)])
+    res = su.update(model, data, parameters=["E"], elements={"E": list(range(8, 20))}, method="modal")
+    ident = res.identifiability
+    assert res.status == "not_identifiable" and not res.converged
+    assert res.cost["fit_after"] > 1e3 * res.cost["fit_threshold"]            # far short of the floor
+    assert ident["n_changed"] == 12 and ident["rank"] < 12 and ident["n_data"] == 8
+    why = res.status_reason
+    assert why.startswith("8 measured numbers fix ") and "unseen:" in why
+    assert "stopped short" in why and "stopping test passed (" in why and "max paired frequency error" in why
+
+    import skfem
+
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 11), np.linspace(0, 1, 6))
+    k, m = su.plane_stress_forms(nu=0.3)
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    plate = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    c = plate.points[plate.cells].mean(axis=1)
+    near_root = np.argsort(np.linalg.norm(c - [0.2, 0.5], axis=1))[:6]
+    E = plate.parameters["E"].copy()
+    E[near_root] *= 0.6
+    dofs = [(8, "ux"), (33, "ux"), (35, "uy"), (50, "uy"), (62, "uy")]
+    data = su.ModalData.from_model(plate.with_parameters(E=E), modes=range(3), dofs=dofs)
+    res = su.update(plate, data, parameters=["E"], elements={"E": np.flatnonzero(c[:, 0] > 1.0)}, method="modal",
+                    max_iter=3)
+    ident = res.identifiability
+    assert res.status == "not_identifiable" and ident["n_changed"] == 50 and ident["rank"] <= 15
+    assert res.cost["fit_after"] > 1e3 * res.cost["fit_threshold"]
+    assert res.status_reason.startswith("15 measured numbers fix ")
+    assert "stopped short of what the data determine: the iteration limit was reached" in res.status_reason
+
+
+def test_a_region_answer_the_data_fix_is_not_made_unidentifiable_by_its_element_field():
+    """For ``method="regions"`` the rank is taken over the regions: 2 regions that 2 modes at 10
+    sensors (20 numbers) fix, finished element by element over 37 elements (more than the data's
+    numbers), stay ``stalled`` (just short of the floor), not ``not_identifiable``."""
+    import skfem
+
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 11), np.linspace(0, 1, 11))
+    k, m = su.plane_stress_forms(nu=0.3)
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    plate = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    rng = np.random.default_rng(0)
+    c = plate.points[plate.cells].mean(axis=1)
+    patch = np.argsort(np.linalg.norm(c - [rng.uniform(0.3, 1.2), rng.uniform(0.3, 0.7)], axis=1))[:8]
+    E = plate.parameters["E"].copy()
+    E[patch] *= 0.6
+    labels = [lab for lab in plate.dof_labels() if lab[1] in plate.dof_names]
+    dofs = [labels[i] for i in sorted(rng.choice(len(labels), 10, replace=False))]
+    data = su.ModalData.from_model(plate.with_parameters(E=E), modes=range(2), dofs=dofs)
+    res = su.update(plate, data, parameters=["E"])
+    ident = res.identifiability
+    assert res.method == "regions" and res.status == "stalled"
+    assert ident["n_changed"] > ident["n_data"] == 20
+    assert ident["identifiable"] and ident["rank"] == len(res.regions)
+    assert f"determine the {len(res.regions)} changed regions" in ident["words"]
+
+
 def test_model_cannot_fit_a_mechanism():
     """The model lacks the truth's roller at node 10: a mechanism no modulus can remove."""
     nodes, members = su.gallery.paper_truss_geometry()
