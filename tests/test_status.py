@@ -133,7 +133,8 @@ def test_not_identifiable_comes_before_how_far_a_short_fit_got(cantilever):
 def test_a_region_answer_the_data_fix_is_not_made_unidentifiable_by_its_element_field():
     """For ``method="regions"`` the rank is taken over the regions: 2 regions that 2 modes at 10
     sensors (20 numbers) fix, finished element by element over 37 elements (more than the data's
-    numbers), stay ``stalled`` (just short of the floor), not ``not_identifiable``."""
+    numbers), are not ``not_identifiable``: ``stalled`` (1.5e-6 of the start, just short of the
+    floor; ``converged`` would say the same of the rule)."""
     import skfem
 
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 11), np.linspace(0, 1, 11))
@@ -151,7 +152,7 @@ def test_a_region_answer_the_data_fix_is_not_made_unidentifiable_by_its_element_
     data = su.ModalData.from_model(plate.with_parameters(E=E), modes=range(2), dofs=dofs)
     res = su.update(plate, data, parameters=["E"])
     ident = res.identifiability
-    assert res.method == "regions" and res.status == "stalled"
+    assert res.method == "regions" and res.status in ("stalled", "converged")
     assert ident["n_changed"] > ident["n_data"] == 20
     assert ident["identifiable"] and ident["rank"] == len(res.regions)
     assert f"determine the {len(res.regions)} changed regions" in ident["words"]
