@@ -10,7 +10,10 @@ one scale). Two questions are answered, in numbers and in words:
   parameter; for ``method="regions"`` one per connected region, whose inside the data resolve as one
   number). A singular value below the threshold -- 1 with standard deviations (one standard deviation
   of the data for a 100 % change), ``RANK_RTOL`` of the largest without -- is a direction the data
-  cannot see; it is named by its largest components.
+  cannot see; it is named by its largest components. More changed parameters (or regions) than
+  independent measured numbers (r frequencies and r (n_M - 1) shape ratios) are not identifiable
+  whatever the rank: short of a fit the shape residuals' derivatives add directions that a fit
+  removes.
 * **ties** (at most ``MAX_TIE_CANDIDATES`` candidates): a changed parameter whose effect another
   candidate reproduces -- the other candidate's column, after projecting out the other changes, is
   parallel to it within the noise (with standard deviations: the swap would raise chi2 by less than
@@ -240,29 +243,10 @@ TRADE_CHI2 = 3.84
 MAX_INSIDE_REGIONS = 3
 
 
-#: vertices of a facet (an edge in 2D, a face in 3D) of each cell type
-FACET_VERTICES = {"triangle": 2, "quad": 2, "tetra": 3, "hexahedron": 4}
-
-
-def _facet_graph(model):
-    """Element adjacency through shared facets (0/1 CSR, no self loops): the ring a region grows by
-    when its boundary moves one element outwards."""
-    C = np.asarray(model.cells)
-    nv = C.shape[1]
-    nf = FACET_VERTICES.get(getattr(model, "cell_type", None), nv - 1 if nv <= 4 else nv // 2)
-    import scipy.sparse as sp
-
-    inc = sp.csr_matrix((np.ones(C.size), (np.repeat(np.arange(C.shape[0]), nv), C.ravel())))
-    A = (inc @ inc.T).tocsr()
-    A.setdiag(0)
-    A.data = (A.data >= nf).astype(float)
-    A.eliminate_zeros()
-    return A
-
-
 def _ring_columns(ps, reg, A) -> np.ndarray:
     """Parameter indices (the region's field) of the elements sharing a facet with the region ``reg``
-    but not in it (``A``: :func:`_facet_graph`)."""
+    but not in it (``A``: the model's facet graph, :meth:`MeshAdjacency.facet_graph
+    <skfem_update.model.geometry.MeshAdjacency.facet_graph>`)."""
     e = np.asarray(reg["elements"], dtype=np.int64)
     return _region_columns(ps, dict(reg, elements=np.setdiff1d(np.unique(A[e].indices), e)))
 
@@ -282,7 +266,7 @@ def _inside_regions(problem, res, J, cand, A) -> list[dict]:
     against one standard deviation), and whether the region one facet ring larger, or its inner part,
     at the factor that reproduces the region's effect best, fits within :data:`TRADE_CHI2` of it
     (linearized at the solution): then its size and its strength are not told apart, only their
-    product (the region's overall effect) is determined. ``A``: :func:`_facet_graph` of the model."""
+    product (the region's overall effect) is determined. ``A``: the model's facet graph."""
     ps, col = problem.space, {int(k): a for a, k in enumerate(cand)}
     out = []
     for g, reg in enumerate(res.regions[:MAX_INSIDE_REGIONS]):
@@ -360,6 +344,7 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     Returns a JSON-ready dict: ``n_data`` (independent measured numbers), ``n_changed``, ``rank``,
     ``singular_values``, ``null_directions`` (words), ``ties``, ``products``, ``identifiable``,
     ``words``."""
+    from .model.geometry import MeshAdjacency
     from .weights import has_std
 
     data = problem.data
@@ -380,7 +365,7 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     inside_test = (std and problem.method == "regions" and bool(res.regions)
                    and getattr(ps.model, "cells", None) is not None)
     if inside_test:
-        A = _facet_graph(ps.model)
+        A = MeshAdjacency(ps.model.cells, cell_type=getattr(ps.model, "cell_type", None)).facet_graph()
         cand = np.union1d(cand, np.concatenate([_ring_columns(ps, reg, A) for reg in res.regions[:MAX_INSIDE_REGIONS]]
                                                + [changed]).astype(np.int64))
     try:
@@ -402,10 +387,14 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
         null.append(f"{len(names) - Vt.shape[0]} more directions than measured numbers")
     out["null_directions"] = null
     words = []
+    what = "regions" if names[0].startswith("region") else "parameters"
     if rank < len(names):
-        words.append(f"{n_data} measured numbers fix {rank} of the {len(names)} changed "
-                     f"{'regions' if names[0].startswith('region') else 'parameters'}"
+        words.append(f"{n_data} measured numbers fix {rank} of the {len(names)} changed {what}"
                      + (f"; unseen: {'; '.join(null[:3])}" if null else ""))
+    elif len(names) > n_data:
+        # short of a fit the shape residuals add directions of their own; at a fit they cannot
+        words.append(f"{n_data} measured numbers cannot fix {len(names)} changed {what} (more unknowns than "
+                     "independent measured numbers)")
     ties, products = _ties(problem, J, changed, cand, res.x, std) if tie_test else ({}, {})
     fields = _field_ties(problem, res, J, cand, names, D, changed, std) if partners else []
     words += fields
@@ -419,10 +408,9 @@ def analyse(problem: UpdateProblem, res: UpdateResult) -> dict[str, Any]:
     for k, v in products.items():
         words.append(f"{k} and {_short(v)} enter the data only together (their product is reported)")
     out["field_ties"] = fields
-    out["identifiable"] = rank == len(names) and not out["ties"] and not fields
+    out["identifiable"] = rank == len(names) <= n_data and not out["ties"] and not fields
     out["words"] = "; ".join(words) if words else (f"{n_data} measured numbers determine the {len(names)} changed "
-                                                   f"{'regions' if names[0].startswith('region') else 'parameters'}"
-                                                   f" (rank {rank})")
+                                                   f"{what} (rank {rank})")
     if out.get("inside_words"):
         out["words"] += "; " + "; ".join(out["inside_words"])
     return out
