@@ -474,10 +474,15 @@ class ModalPropertyResidual(Objective):
         from .linalg.sensitivity import ModalLinearization
 
         model = point.model
+        restricted = cols is not None
         cols = np.arange(self.size) if cols is None else np.asarray(cols, dtype=np.int64)
         if self.kept(model) is None:
             self.at_model(model, point.x)
         _, lam_all, V, j = self.kept(model)
+        key = self._jacobian_key(lam_all, V, j)
+        hit = _kept_jacobian(model, key, cols)
+        if hit is not None:
+            return hit
         K, M = model.K(), model.M()
         # the derivatives are written into the Jacobian's own array and chained there in place (at
         # 2e5 DOF each of the two arrays was ~0.75 GB), made once the adjoints are solved: the
@@ -496,7 +501,18 @@ class ModalPropertyResidual(Objective):
         self.n_factorizations += lin.n_factorizations
         self.n_krylov_iterations += lin.n_krylov_iterations
         self.n_krylov_fallbacks += lin.n_krylov_fallbacks
-        return self._chain(dlam, dphi, V, j, J, lam=lam_all[j])
+        J = self._chain(dlam, dphi, V, j, J, lam=lam_all[j])
+        if restricted:
+            model._cache["jacobian"] = (key, cols.copy(), J)
+        return J
+
+    def _jacobian_key(self, lam_all: np.ndarray, V: np.ndarray, j: np.ndarray) -> tuple:
+        """What a Jacobian at one model depends on besides the model and its columns: the parameter
+        space, data, sensor rows, mass flag, weights, the paired modes (their eigenvalues and sensor
+        shapes: a rotated degenerate basis is another residual) and the close clusters."""
+        parts = (self.rows, self.wf, self.ws, j, lam_all[j], V[self.rows][:, j])
+        return (id(self.ps), id(self.data), bool(self.mass), tuple(tuple(G) for G in self.close_groups()),
+                self.handover, float(self.close_rtol)) + tuple(np.ascontiguousarray(a).tobytes() for a in parts)
 
     def _linearize_sharing(self, state, model, lam_all, V, j, cols, make_out=lambda: None):
         """The linearization at ``model`` sharing one Cholesky of ``K - shift M`` with the family's
@@ -620,6 +636,27 @@ class ModalPropertyResidual(Objective):
             blk = J[r + a * n_s:r + (a + 1) * n_s]
             np.add(dAc, A @ dc, out=blk)
             blk *= (self.ws[:, i] / np.linalg.norm(psi_m))[:, None]
+
+
+def _kept_jacobian(model: ParametricModel, key: tuple, cols: np.ndarray) -> np.ndarray | None:
+    """A copy of the Jacobian over ``cols`` from the one last taken at this very ``model`` over
+    explicit columns (``model._cache["jacobian"]``: key, columns, J) when its ``key``
+    (:meth:`ModalPropertyResidual._jacobian_key`) is the same and its columns hold ``cols``, else None.
+
+    Why: the element finish ends on a Jacobian at its final point, and the identifiability analysis
+    at the updated model asks for the same derivatives over the changed elements (a subset); at 1e6
+    DOF that second linearization is a minute. Only restricted Jacobians are kept: a whole-mesh one
+    (1e6 columns: ~2 GB) would outlive the search's use of it."""
+    kept = model._cache.get("jacobian")
+    if kept is None or kept[0] != key:
+        return None
+    kc, J = kept[1], kept[2]
+    if kc.size == cols.size and np.array_equal(kc, cols):
+        return J.copy()
+    pos = np.full(int(max(kc.max(initial=-1), cols.max(initial=-1))) + 1, -1, dtype=np.int64)
+    pos[kc] = np.arange(kc.size)
+    idx = pos[cols]
+    return None if np.any(idx < 0) else J[:, idx]
 
 
 # ------------------------------------------------------------------ discovery
