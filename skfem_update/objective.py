@@ -519,18 +519,22 @@ class ModalPropertyResidual(Objective):
         eigen-solver state: its kept factorization when it is this model's (tet solids, and plates
         with ``linalg.eigen.LEND_FACTOR``: the deflated adjoints then factorize nothing, where the
         route choice prices them cheaper), else, when the state's block iteration is on
-        (``linalg.eigen.REUSE_BLOCK``), the one the deflated adjoints make, handed to the state (it
+        (``linalg.eigen.REUSE_BLOCK``, or ``near_trials`` with a state that keeps modes), the one the
+        deflated adjoints make, handed to the state (it
         preconditions the next trial points' eigen-solutions). Held under the state's lock: an
         eigen-solution may not refactor it meanwhile. ``make_out()``: the array the derivatives are
         written into (``parameter_derivatives(out=)``), made after the adjoints; returned last."""
         from .linalg.deflated import JACOBIAN_RTOL
-        from .linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK      # read per call (settable)
+        from .linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK, block_first      # read per call (settable)
         from .linalg.sensitivity import ModalLinearization
 
         K, M = model.K(), model.M()
         with state.lock:
             kept = state.factor_for(K, M)
-            adopt = kept is None and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS)
+            # inside linalg.eigen.near_trials: only a state that keeps modes (the kept-factorization
+            # route) starts block iterations, the plates' analysis-only state does not
+            adopt = kept is None and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS
+                                      or (block_first() and state.modes is not None))
             if kept is None and not adopt:
                 # the kept factorization is another model's and, without the block iteration, serves
                 # nothing but that model's Jacobian: freed before this one factorizes, so that two

@@ -51,11 +51,12 @@ and is not pickled (a factorization is process-local).
 """
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 import weakref
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
 
@@ -66,7 +67,8 @@ if TYPE_CHECKING:
 __all__ = ["ARPACK_GUARDS", "ARPACK_TOL", "BLOCK_MIN_DOFS", "EXACT_ITERATIONS", "KEEP_ANALYSIS", "LEND_FACTOR",
            "REUSE_BLOCK",
            "REUSE_ITERATIONS", "REUSE_MIN_DOFS", "TOLERANCE", "EigenNotConverged", "EigenState", "analysis_route",
-           "block_davidson", "block_route", "guard", "lowest_modes", "pencil_route", "reuse_pays"]
+           "block_davidson", "block_first", "block_route", "guard", "lowest_modes", "near_trials", "pencil_route",
+           "reuse_pays"]
 
 #: models with at least this many free DOF always solve their lowest modes through
 #: :func:`lowest_modes` (set it to 0 to force the block route everywhere); below it the route is
@@ -92,6 +94,35 @@ VECTOR_S_PER_ENTRY = 8e-9
 #: kept point, and the failed attempts cost more than the factorizations saved) and its eigenpairs,
 #: converged to :data:`TOLERANCE`, moved chi2 by 4e-8 relative (benchmarks/README.md)
 REUSE_BLOCK = False
+_NEAR = [0]          # depth of :func:`near_trials` contexts (the calls inside try the block iteration first)
+
+
+def block_first() -> bool:
+    """Whether an eigen-solution of a family whose factorization is kept (:func:`pencil_route`) tries
+    the block iteration preconditioned by it before renewing it: :data:`REUSE_BLOCK`, or inside
+    :func:`near_trials`."""
+    return REUSE_BLOCK or _NEAR[0] > 0
+
+
+@contextlib.contextmanager
+def near_trials() -> Iterator[None]:
+    """Within: the eigen-solutions of the kept-factorization route (:func:`pencil_route`) try the block
+    iteration preconditioned by the kept factorization first (:func:`block_first`), and a Jacobian
+    that factorizes hands its factorization to the family (:meth:`EigenState.adopt`).
+
+    Why a context and not :data:`REUSE_BLOCK`: a stage whose trial points are trust-region steps from
+    the point whose modes start the iteration (the element finish) converges in a few block solves
+    from the kept factorization, where the region search's trials (whole regions added or moved) are
+    often too far for it to pay. Where the block iteration does not converge within the seconds a
+    renewal would take (:meth:`EigenState.budget`) the solution renews the factorization as without
+    the context: the decision is the measured rate against measured seconds, not the model's size."""
+    _NEAR[0] += 1
+    try:
+        yield
+    finally:
+        _NEAR[0] -= 1
+
+
 #: whether a family whose factorization is kept (:func:`pencil_route`: tet solids) renews it in place
 #: at the next solution (PARDISO's numeric phase on the kept ordering and symbolic analysis) rather
 #: than making a new one: the same factor (the ordering does not depend on the values), without the
@@ -450,8 +481,6 @@ def lowest_modes(K: sp.spmatrix | sp.sparray, M: sp.spmatrix | sp.sparray, k: in
     ``keep=False`` (implies ``block=False``): the factorization on one MKL thread, ARPACK on ``k``
     pairs, then the numeric factor is freed and only its analysis kept for the next solution's
     refactorization; no modes are kept. ``arpack`` solves on one MKL thread (see the module doc)."""
-    import contextlib
-
     from .threads import single_thread_blas, single_thread_mkl
 
     n = K.shape[0]

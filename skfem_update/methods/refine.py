@@ -704,14 +704,19 @@ def polish_elements(prob: Objective, fit: Fit, lo: np.ndarray, hi: np.ndarray, r
     first one the boundary moves' last Jacobian when it covers the elements), updated along each
     accepted step by Broyden's secant (:data:`FINISH_SECANT`), until one fails. A trial's
     second-order correction is screened on a reduced model (:func:`_second_order`), its
-    factorization held for the call.
+    factorization held for the call. Where the family keeps a factorization (3D meshes), the trials'
+    eigen-solutions first try the block iteration preconditioned by it
+    (:func:`skfem_update.linalg.eigen.near_trials`).
 
     Why: the partition fixes the place and the amount of the change, but its size/change split and
     its last boundary elements lie below what single-element moves resolve. Returns (x, point,
     reason), reason one of "floor", "explained", "no significant step", "no decrease", "max_iter",
     "budget", "no region".
     """
-    with HeldFactor(counters) as held:
+    from ..linalg.eigen import near_trials
+
+    # the trials are trust-region steps from the point whose modes start the block iteration
+    with HeldFactor(counters) as held, near_trials():
         return _polish_steps(prob, fit, lo, hi, rule, adj, counters, budget, rings, max_iter, log, measure,
                              ring_scale, held)
 

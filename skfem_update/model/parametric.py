@@ -167,12 +167,12 @@ def _shift_invert_eigsh(K, M, k: int, shift: float, v0=None, state=None, start=N
     from ..linalg.eigen import lowest_modes
     from ..linalg.pattern import combine
 
-    from ..linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK      # read per call (settable)
+    from ..linalg.eigen import BLOCK_MIN_DOFS, block_first      # read per call (settable)
 
     return lowest_modes(K, M, k, shift, state, pencil=lambda: combine(K, M, 1.0, -shift),
                         new_factor=lambda A: _pencil_factor(A, shift),
                         arpack=lambda F, kk: _arpack(K, M, kk, shift, F, v0), start=start,
-                        block=keep and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS), keep=keep)
+                        block=keep and (block_first() or K.shape[0] >= BLOCK_MIN_DOFS), keep=keep)
 
 
 def _check_symmetric(X, what: str, rtol: float = 1e-10):
@@ -1141,7 +1141,7 @@ class ParametricModel:
         (``sigma=None``) of a sparse model are solved by
         :func:`skfem_update.linalg.eigen.lowest_modes` with the family's :meth:`eigen_state`, which
         keeps the factorization (the Jacobian at this point uses it) and, with
-        ``linalg.eigen.REUSE_BLOCK`` or from ``BLOCK_MIN_DOFS``, starts from ``start`` (a block of
+        ``linalg.eigen.block_first()`` or from ``BLOCK_MIN_DOFS``, starts from ``start`` (a block of
         nearby modes, ndofs x j) or the family's last modes, preconditioned by the kept
         factorization (block Davidson), ARPACK when that does not converge. Elsewhere (2D meshes),
         from ``linalg.eigen.analysis_route`` on, the family keeps PARDISO's analysis of the pencil
@@ -1200,14 +1200,14 @@ class ParametricModel:
             # before in the process, and within (nearly) repeated eigenvalues so does the basis
             # returned, so the same input would not give the same output
             v0 = _fixed_start(n) if v0 is None or np.shape(v0) != (n,) else np.asarray(v0, float)
-            from ..linalg.eigen import BLOCK_MIN_DOFS, REUSE_BLOCK, analysis_route, pencil_route
+            from ..linalg.eigen import BLOCK_MIN_DOFS, analysis_route, block_first, pencil_route
 
             state, keep = None, True
             if sigma is None and pencil_route(K, M, shift, k):   # the lowest modes: the family's solver state
                 state = self.eigen_state()
                 # the block iteration reuses a factorization at the family's shift; without it each
                 # model keeps its own shift (the operator ARPACK sees is the one without a state)
-                if (REUSE_BLOCK or n >= BLOCK_MIN_DOFS) and state.shift < 0 and 0.1 < shift / state.shift < 10:
+                if (block_first() or n >= BLOCK_MIN_DOFS) and state.shift < 0 and 0.1 < shift / state.shift < 10:
                     shift = state.shift
             elif sigma is None and analysis_route(n, shift):
                 # the family keeps PARDISO's analysis of the pencil only; a solution running in
