@@ -26,7 +26,8 @@ factorization costs many solves, i.e. where the factor's fill is large against t
 (3D meshes). :func:`reuse_pays` says where from what PARDISO's analysis predicts
 (:func:`block_route`, :func:`pencil_route`); there the family keeps a state. Whether the state's
 solutions try the block iteration is :data:`REUSE_BLOCK` (off by default: in the updates measured
-the trial points were often too far from the kept point for it to pay).
+the trial points were often too far from the kept point for it to pay), or, for the calls inside it,
+:func:`near_trials` (the element finish's trust-region trials: near enough).
 
 The kept factorization is Cholesky of ``K - shift M`` with a shift below the lowest eigenvalue:
 the matrix the deflated Nelson adjoints (:mod:`skfem_update.linalg.deflated`) factorize. So a
