@@ -532,10 +532,11 @@ class ModalPropertyResidual(Objective):
         with state.lock:
             kept = state.factor_for(K, M)
             # inside linalg.eigen.near_trials: only a state that keeps modes (the kept-factorization
-            # route) starts block iterations, the plates' analysis-only state does not
-            adopt = kept is None and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS
-                                      or (block_first() and state.modes is not None))
-            if kept is None and not adopt:
+            # route) starts block iterations, the plates' analysis-only state does not; its kept
+            # factorization is freed before this one is made (adopted after), so one is held at a time
+            near = kept is None and block_first() and state.modes is not None
+            adopt = kept is None and (REUSE_BLOCK or K.shape[0] >= BLOCK_MIN_DOFS or near)
+            if kept is None and (not adopt or (near and not REUSE_BLOCK and K.shape[0] < BLOCK_MIN_DOFS)):
                 # the kept factorization is another model's and, without the block iteration, serves
                 # nothing but that model's Jacobian: freed before this one factorizes, so that two
                 # Cholesky factors (5 GB each at 5e5 DOF) are never held at once
