@@ -180,6 +180,13 @@ def _at_data_level(fit: dict, whitened: bool) -> bool:
     return cost <= FLOOR ** 2 * cost0
 
 
+def _pairings_differ(obj: ModalPropertyResidual, start) -> bool:
+    """Whether the start pairs differently by MAC and by frequency: true for an objective started
+    from the frequency pairing (it exists because they differ), and when the start's solution is no
+    longer kept (it cannot be compared)."""
+    return obj.start_pairing != "mac" or obj.kept(start.model) is None or _frequency_pairing_differs(obj, start)
+
+
 def _frequency_pairing_differs(obj: ModalPropertyResidual, start) -> bool:
     """Whether pairing the start model's modes by frequency differs from its MAC pairing."""
     from ..objective import paired_modes
@@ -287,7 +294,7 @@ def _from_frequency_selection(obj, S, state, lo, hi, max_iter, tol, history, sta
     N = state["point"].r.size
     score = lambda S_, st: float(bic(max(st["cost"], 0.0), N, 2 * len(S_), 1.0))    # noqa: E731
     wf, ws = modal_residual_weights(obj.data, default_modal_weighting(obj.data), use_std=False)
-    differs = obj.kept(start.model) is None or _frequency_pairing_differs(obj, start)
+    differs = _pairings_differ(obj, start)
     best = (S, state)
     for pairing in ("mac", "frequency") if differs else ("mac",):
         first = ModalPropertyResidual(obj.ps, obj.data, obj.rows, obj.mass, wf, ws, scheduler=obj.scheduler)
@@ -393,7 +400,7 @@ def _frequencies_first(obj, lo, hi, max_iter, tol, start, expired):
     start and, when it differs, from the frequency pairing (the one of lower whitened misfit), each
     stopped at the discrepancy principle; None when every such fit lost a measured mode's partner."""
     wf, ws = modal_residual_weights(obj.data, default_modal_weighting(obj.data), use_std=False)
-    differs = obj.kept(start.model) is None or _frequency_pairing_differs(obj, start)
+    differs = _pairings_differ(obj, start)
     pairings = ("mac", "frequency") if differs else ("mac",)
     best = None
     for pairing in pairings:
@@ -463,6 +470,54 @@ def _exchange(obj, S, state, history, cost0, lo, hi, max_iter, tol, max_terms, w
     return S, state
 
 
+#: backward elimination first tries the largest changes alone when the selection has at most this
+#: many parameters (:func:`_largest_alone`)
+PRUNE_LARGEST_MAX = 8
+
+
+def _largest_alone(obj, S, state, lo, hi, max_iter, tol, whitened, expired):
+    """The selection cut to its ``m`` largest |changes| (m = 1, 2, ...), each refitted from their
+    present values with the rest at 0: the first cut whose BIC (two numbers per parameter) is lower
+    than the selection's, or the selection itself. Returns (S, state, dropped labels).
+
+    Small members that compensate a misfit of the large ones form a local minimum: removing one of
+    them and refitting the others from where they are stays in its basin (a 3D frame seen by 12 ux
+    sensors: a member at -0.41 and four at 0.1-0.19, chi2 83, where that member with one other
+    reaches chi2 65), and a fit from the start model goes elsewhere (the sensors do not tell the
+    close modes apart there). Cutting all the small ones at once leaves the large ones near their values."""
+    N = state["point"].r.size
+    sigma2 = 1.0 if whitened else None
+    score = lambda S_, st: float(bic(max(st["cost"], 0.0), N, 2 * len(S_), sigma2))    # noqa: E731
+    order = sorted(S, key=lambda q: -abs(state["x"][q]))
+    for m in range(1, len(S) - 1):
+        if expired is not None and expired():
+            break
+        top = order[:m]
+        x0 = np.zeros_like(state["x"])
+        x0[top] = state["x"][top]
+        fit = None
+        for near in (state["point"], None):        # modes tracked from the selection, and paired afresh
+            kept, obj.start_pairing = obj.start_pairing, ("mac" if near is None else obj.start_pairing)
+            try:
+                p0 = obj.at(x0, near=near)
+            except ValueError:                   # the fit lost a measured mode's partner
+                continue
+            finally:
+                obj.start_pairing = kept
+            try:
+                f = levenberg_marquardt(obj, x0.copy(), top, lo, hi, max_iter, tol, None, start=p0, expired=expired,
+                                        second_order=True)
+            except ValueError:
+                continue
+            if fit is None or f["cost"] < fit["cost"]:
+                fit = f
+        if fit is None:
+            continue
+        if score(top, fit) < score(S, state):
+            return top, fit, [obj.ps.label(q) for q in order[m:]]
+    return S, state, []
+
+
 def _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired):
     """Backward elimination after the forward selection: a parameter chosen early (on the
     linearization at the start) can be made redundant by later ones. The selected parameters are
@@ -472,6 +527,8 @@ def _prune(obj, S, state, lo, hi, max_iter, tol, whitened, history, expired):
     N = state["point"].r.size
     message = state["message"]
     dropped = []
+    if 2 < len(S) <= PRUNE_LARGEST_MAX:
+        S, state, dropped = _largest_alone(obj, S, state, lo, hi, max_iter, tol, whitened, expired)
     while len(S) > 1 and not (expired is not None and expired()):
         k = min(S, key=lambda q: abs(state["x"][q]))
         rest = [q for q in S if q != k]
