@@ -286,6 +286,11 @@ def _freq_only(label, seed, rows):
         say = f"ValueError {words[:220]}"
     rows.append((v, 0.0))
     print(f"{label} seed {seed}: {v:6s} {say}", flush=True)
+    one = su.ModalData(frequencies_hz=fr, shapes=np.ones((1, n)), dofs=[(n - 1, "u")])    # the way the words give
+    t = {nm: [f[j] - 1] for j, nm in enumerate(names)}
+    v, dt = hp.run_case(f"{label}, as the words say (1.0 at the roof) seed {seed}",
+                        lambda: (su.update(model, one, parameters=names), t, 0, truth))
+    rows.append((_v(v), dt))
 
 
 def _upd(build):
@@ -301,7 +306,8 @@ def data_forms(seed):
     10 DOF of a 3 x 3 portal; verdict); one direction only (ux at 12 nodes of a 3D frame; verdict);
     the modes given out of order (the columns of the plain data permuted; the plain answer); 8 modes at
     4 sensors (verdict); frequencies only, no shapes (a shear building; right when solved, honest when
-    refused with words saying shapes are missing, WRONG when refused with words that misname the data)."""
+    refused with words saying shapes are missing, WRONG when refused with words that misname the data;
+    then the way the words give, verdict)."""
     rows = []
     _series("data-forms ux+uy+rz sensors", _upd(lambda s, n: _portal(s, n, ("ux", "uy", "rz"))), range(seed, seed + 2),
             rows)

@@ -73,6 +73,14 @@ def _as_dof_list(dofs) -> tuple:
     return tuple(out)
 
 
+#: what a ModalData without shapes (frequencies only) is told
+_NO_SHAPES_WORDS = (
+    "no measured shapes (shapes has 0 rows): frequencies alone are not enough to build ModalData; with "
+    "frequencies only, give each mode's shape at one DOF that moves in every mode (e.g. the roof or tip "
+    "sensor, any value of the right sign or simply 1.0): a single row carries no shape information (its "
+    "scale is free), so the update then fits the frequencies alone")
+
+
 @dataclass(frozen=True)
 class ModalData:
     """Measured natural frequencies and mode shapes at measured DOF.
@@ -139,6 +147,8 @@ class ModalData:
         if not np.all(np.isfinite(s)):
             bad = np.argwhere(~np.isfinite(s))
             raise ValueError(f"shapes contains NaN or inf at (row, mode) {bad[:5].tolist()}")
+        if s.shape[0] == 0:
+            raise ValueError(_NO_SHAPES_WORDS)
         dofs = _as_dof_list(self.dofs)
         if len(dofs) != s.shape[0]:
             raise ValueError(f"shapes has {s.shape[0]} rows but {len(dofs)} measured DOF were given")

@@ -1,0 +1,119 @@
+"""Fixes found by the round-7 held-out probes (``benchmarks/heldout_round7.py``, docs/notes/probe11.md).
+
+Every truth model is built here, apart from the analytical model the update receives.
+"""
+import warnings
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+import skfem_update as su
+from skfem_update.methods import modal
+from skfem_update.objective import ModalPropertyResidual
+from skfem_update.parameters import ParameterSpace
+from skfem_update.weights import modal_residual_weights
+
+E0, A0, I0, RHO = 2.1e11, 0.01, 8e-5, 7850.0
+
+
+def _shear(n, f):
+    """An n-storey shear building from matrices (one stiffness part per storey x f)."""
+    k = 2e8 * np.linspace(1, 0.5, n) * f
+    parts = []
+    for j in range(n):
+        A = sp.lil_matrix((n, n))
+        A[j, j] = k[j]
+        if j > 0:
+            A[j - 1, j - 1] = k[j]
+            A[j - 1, j] = A[j, j - 1] = -k[j]
+        parts.append(A.tocsr())
+    names = [f"story{j + 1}" for j in range(n)]
+    return su.ParametricModel.from_matrices(parts, mass=sp.diags(np.full(n, 2e5)), names=names), names
+
+
+def test_frequencies_only_are_refused_with_what_to_give_and_that_way_works():
+    n = 6
+    f = np.ones(n)
+    f[2] = 0.7
+    model, names = _shear(n, np.ones(n))
+    truth, _ = _shear(n, f)
+    fr = su.ModalData.from_model(truth, modes=range(n), dofs=[(n - 1, "u")]).frequencies_hz
+    with pytest.raises(ValueError, match="no measured shapes") as err:
+        su.ModalData(frequencies_hz=fr, shapes=np.zeros((0, n)), dofs=())
+    assert "identically zero" not in str(err.value) and "one DOF" in str(err.value)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = su.update(model, su.ModalData(frequencies_hz=fr, shapes=np.ones((1, n)), dofs=[(n - 1, "u")]), names)
+    assert res.status == "converged"
+    np.testing.assert_allclose([res.changes[nm][0] for nm in names], f - 1, atol=1e-4)
+
+
+def _frame3d(E):
+    idx, nodes = {}, []
+    for k in range(4):
+        for j in range(2):
+            for i in range(3):
+                idx[i, j, k] = len(nodes)
+                nodes.append([i * 4.0, j * 4.0, k * 3.0])
+    m = []
+    for k in range(1, 4):
+        for j in range(2):
+            for i in range(3):
+                m.append([idx[i, j, k - 1], idx[i, j, k]])
+                if i < 2:
+                    m.append([idx[i, j, k], idx[i + 1, j, k]])
+                if j < 1:
+                    m.append([idx[i, j, k], idx[i, j + 1, k]])
+    m = np.array(m)
+    fixed = [idx[i, j, 0] for i in range(3) for j in range(2)]
+    E = np.full(len(m), E0) if np.isscalar(E) else E
+    return su.frame3d(np.array(nodes, float), m, E=E, A=A0, Iy=I0, Iz=6e-5, nu=0.3, rho=RHO, fixed=fixed), fixed
+
+
+def test_an_objective_started_from_the_frequency_pairing_counts_as_differing():
+    """The frequency-first retries of modal-greedy try both pairings when the start pairs differently
+    by MAC and by frequency; an objective started from the frequency pairing exists because they do."""
+    model, fixed = _frame3d(E0)
+    data = su.ModalData.from_model(model, modes=range(4), dofs=[(n, "ux") for n in range(6, 12)])
+    ps = ParameterSpace(model, ["E"])
+    obj = ModalPropertyResidual(ps, data, data.resolve(model), False, *modal_residual_weights(data))
+    start = obj.at(np.zeros(ps.size))
+    assert modal._pairings_differ(obj, start) is False          # one model, its own modes: the pairings agree
+    obj.start_pairing = "frequency"
+    assert modal._pairings_differ(obj, start) is True
+
+
+@pytest.mark.slow
+def test_modal_greedy_cuts_compensating_members_to_the_largest_change():
+    """A 3D frame (2 x 1 bays, 3 storeys) seen by 12 ux sensors, one member x 0.58, 1 % shape / 0.1 %
+    frequency noise: the selection of five members (one at -0.41, four compensating at 0.1-0.19) was
+    `converged` at chi2 72; that member alone fits the data better (the truth's chi2 65)."""
+    rng = np.random.default_rng(0)
+    model, fixed = _frame3d(E0)
+    ne = model.nelements
+    E = np.full(ne, E0)
+    j = int(rng.integers(ne))
+    E[j] *= rng.uniform(0.5, 0.8)
+    truth, _ = _frame3d(E)
+    free = [i for i in range(24) if i not in fixed]
+    dofs = [(int(n), "ux") for n in rng.choice(free, 12, replace=False)]
+    seen = []
+    for k in range(24):                                   # the six lowest modes the ux sensors see
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            try:
+                su.ModalData.from_model(truth, [k], dofs)
+                seen.append(k)
+            except Warning:
+                pass
+        if len(seen) == 6:
+            break
+    data = su.ModalData.from_model(truth, modes=seen, dofs=dofs, noise=0.01, frequency_noise=0.001, seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = su.update(model, data, ["E"])
+    ch = res.changes["E"]
+    assert res.status == "converged"
+    assert np.flatnonzero(np.abs(ch) > 0.05).tolist() == [j]
+    assert abs(ch[j] - (E[j] / E0 - 1)) < 0.12 * abs(E[j] / E0 - 1)
