@@ -198,10 +198,8 @@ class UpdateResult:
             "frequencies_after_hz": fl(self.frequencies_after),
             "frequency_error_before": fl(self.frequency_error_before),
             "frequency_error_after": fl(self.frequency_error_after),
-            "max_frequency_error_before": (float(np.max(np.abs(self.frequency_error_before[flex])))
-                                           if flex.any() else 0.0),
-            "max_frequency_error_after": (float(np.max(np.abs(self.frequency_error_after[flex])))
-                                          if flex.any() else 0.0),
+            "max_frequency_error_before": _max_paired(self.frequency_error_before, flex),
+            "max_frequency_error_after": _max_paired(self.frequency_error_after, flex),
             "mac_before": fl(np.diag(self.mac_before)),
             "mac_after": fl(np.diag(self.mac_after)),
             "pairs_before": [list(map(int, p)) for p in self.pairs_before],
@@ -227,6 +225,16 @@ class UpdateResult:
             "cost": {k: (v if isinstance(v, str) else float(v) if isinstance(v, float) else int(v))
                      for k, v in self.cost.items()},
         }
+
+
+def _max_paired(errors: np.ndarray, flex: np.ndarray) -> float | None:
+    """The largest |error| of the paired flexible measured modes (an unpaired mode's error is NaN and
+    is listed in ``unpaired_measured_*``); 0.0 without flexible modes, None when none is paired."""
+    e = np.abs(np.asarray(errors, dtype=float)[flex])
+    if e.size == 0:
+        return 0.0
+    e = e[np.isfinite(e)]
+    return float(np.max(e)) if e.size else None
 
 
 def pair_with_model(model: ParametricModel, data: ModalData, rows: np.ndarray, mac_min: float = 0.3,

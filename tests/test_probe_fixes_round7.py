@@ -117,3 +117,35 @@ def test_modal_greedy_cuts_compensating_members_to_the_largest_change():
     assert res.status == "converged"
     assert np.flatnonzero(np.abs(ch) > 0.05).tolist() == [j]
     assert abs(ch[j] - (E[j] / E0 - 1)) < 0.12 * abs(E[j] / E0 - 1)
+
+
+def test_the_summary_max_error_is_over_the_paired_modes_when_one_is_unpaired_at_the_start():
+    """A two-material P2 plate, rho x 1.5 in a patch: measured mode 5 pairs with no start mode (the
+    start's mode 5 pairs with measured mode 6). The summary's largest frequency error before was NaN;
+    it is the largest over the paired modes, as the status words say, the unpaired one listed."""
+    import skfem
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 13), np.linspace(0, 1, 7))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP2()))
+    c = mesh.p[:, mesh.t].mean(axis=1)
+    f = np.where(c[0] > 1.0, 0.35, 1.0)
+    k, m = su.plane_stress_forms(nu=0.3)
+    model = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2e11 * f, "rho": 7.7e3 * f},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    rng = np.random.default_rng(0)
+    at = np.array([rng.uniform(0.3, 0.9), rng.uniform(0.2, 0.8)])
+    patch = np.sort(np.argsort(np.linalg.norm(model.points[model.cells].mean(axis=1) - at, axis=1))[:8])
+    rng.uniform(0.5, 0.7)
+    labels = model.dof_labels()
+    dofs = [labels[i] for i in sorted(rng.choice(len(labels), 24, replace=False))]
+    rho = model.parameters["rho"].copy()
+    rho[patch] *= 1.5
+    data = su.ModalData.from_model(model.with_parameters(rho=rho), modes=range(6), dofs=dofs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = su.update(model, data, parameters=["rho"], mass=True)
+    s = res.summary()
+    assert s["unpaired_measured_before"] == [4]
+    err = np.abs(np.asarray(s["frequency_error_before"]))
+    assert np.isfinite(s["max_frequency_error_before"])
+    assert s["max_frequency_error_before"] == pytest.approx(np.nanmax(err))
+    assert f"{100 * s['max_frequency_error_before']:.3g} %" in res.status_reason
