@@ -12,11 +12,12 @@ The verdict rule, the same for every class (``RULE`` below, printed by the scrip
   (noise-free) or 12 % (noisy) of its truth and nothing else above 0.05 (``heldout_probes.verdict``).
   Continua: the share of sum |change| in the truth patch + one ring >= 0.7 (0.5 noisy) and the
   patch's mean change 0.5-1.5 x the truth (``heldout_probes.update_case`` / ``multi_case``).
-  Discover: the true effect named alone. Data given in another form (out of order, via a file):
-  the same answer as the plain call (changes within 1e-4).
+  Discover: the true effect named alone. Data given in another form (out of order): the same answer
+  as the plain call (changes within 1e-4); through a file (6 digits): every row read and right as above.
 * *honest*: not right, and the status says so (``not_identifiable``, ``stalled``, ``max_iter``,
   ``time_limit``), or a ValueError that names the problem; noisy, ``converged`` with a BIC no worse
-  than the truth's (the data cannot prefer the truth) counts here too.
+  than the truth's (the data cannot prefer the truth) counts here too: BIC = chi2 + 2 k ln n_obs,
+  chi2 the status's (close modes clustered at the start model), k the distinct nonzero changes.
 * *WRONG*: ``converged`` (or an effect named) on a wrong answer, a crash other than a ValueError,
   a NaN, a silent drop of given data, or words that contradict the numbers.
 
@@ -60,7 +61,7 @@ def _v(v):
 def _series(label, case, seeds, rows, noises=(0, 1)):
     for noise in noises:
         for s in seeds:
-            v, dt = hp.run_case(f"{label} seed {s} noise {noise}", case, s, noise)
+            v, dt = run_case(f"{label} seed {s} noise {noise}", case, s, noise)
             rows.append((_v(v), dt))
 
 
@@ -74,10 +75,25 @@ def noise_limited(res, truth_model, truth_changes):
     """Noisy, ``converged``: the result's BIC (chi2 + 2 k ln n_obs, k its distinct change values) no
     worse than the truth model's (k the truth's distinct change values): the data cannot prefer the truth."""
     from skfem_update.objective import WhitenedModalMisfit
-    mis = WhitenedModalMisfit(res.data, 1e-3, 1e-2)
+    mis = WhitenedModalMisfit(res.data, 1e-3, 1e-2, start_clusters=True)     # the status's chi2
+    mis(res.initial_model)                                                    # close clusters fixed at the start
     pen = 2 * np.log(mis.n_obs)
     return bool(mis(res.model) + pen * _regions_count(res.changes)
                 <= mis(truth_model) + pen * _regions_count(truth_changes))
+
+
+def run_case(label, fn, *a):
+    """``heldout_probes.run_case`` with the rule's noise-limited clause (:func:`noise_limited`) for a
+    WRONG on noisy data; the case is run once more to score it (the same seeded data)."""
+    v, dt = hp.run_case(label, fn, *a)
+    if v == "wrong" and a and a[-1]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res, t, noise, truth = fn(*a)
+        if res.status == "converged" and noise_limited(res, truth, t):
+            print("   (counted honest: noise-limited, the result's BIC no worse than the truth's)", flush=True)
+            return "honest", dt
+    return v, dt
 
 
 def update_case(label, model, truth, patch, change, param, modes, dofs, noise, seed, rows):
@@ -207,32 +223,60 @@ def sprung_block(kf=1.0, E=None):
     return model.with_group(grp)
 
 
-def _face_case(seed, noise, kind):
+def _face_case(seed, noise, kind, rows):
+    """One case; scored by the rule for a continuum field and a part factor: the face factor within
+    1e-3 (12 % noisy) of its truth, or within 0.05 of 0 when right; the E field located
+    (``heldout_probes._located``) when it is wrong, else left alone (its volume-weighted mean |change|
+    <= 0.01, 0.05 noisy)."""
+    from skfem_update.model.geometry import element_measures
     rng = np.random.default_rng(seed)
     model = sprung_block()
     E = np.ones(model.nelements)
-    if kind == "springs":
-        truth = sprung_block(kf=0.4)
-        t = {"kface": [-0.6], "E": np.zeros(model.nelements)}
-    else:
+    patch, kf = None, 0.4 if kind == "springs" else 1.0
+    if kind == "patch":
         c = hp.centroids(model)
         patch = hp.nearest(model, c[rng.integers(len(c))], 4)
         E[patch] = rng.uniform(0.5, 0.7)
-        truth = sprung_block(E=E)
-        t = {"kface": [0.0], "E": E - 1}
+    truth = sprung_block(kf=kf, E=E)
     dofs = hp.free_sensors(model, 24, rng)
     data = su.ModalData.from_model(truth, modes=range(6), dofs=dofs, **hp.noisy(noise, seed))
-    return su.update(model, data, parameters=["E", "kface"]), t, noise, truth
+    try:
+        res, dt = hp.quiet(su.update, model, data, parameters=["E", "kface"])
+    except Exception as exc:  # noqa: BLE001
+        rows.append(("honest" if isinstance(exc, ValueError) else "WRONG", 0.0))
+        print(f"face-spring {kind} seed {seed} noise {noise}: {rows[-1][0]} {type(exc).__name__}: {exc}", flush=True)
+        return
+    k = float(res.changes["kface"][0])
+    ok = abs(k - (kf - 1)) <= (1e-3 if not noise else 0.12) * abs(kf - 1) + 1e-6 if kf != 1.0 else abs(k) <= 0.05
+    ch = res.changes["E"]
+    if patch is None:
+        w = element_measures(model)
+        spread = float(np.sum(w * np.abs(ch)) / np.sum(w))
+        ok &= spread <= (0.05 if noise else 0.01)
+        say = f"E mean |change| {spread:.4f}"
+    else:
+        located, share, mean = hp._located(model, ch, patch, float(E[patch][0] - 1), noise)
+        ok &= located
+        say = f"E share {share:.2f} mean {mean:+.3f} (truth {E[patch][0] - 1:+.3f})"
+    v = "right" if ok else ("honest" if res.status in hp.HONEST else "WRONG")
+    if v == "WRONG" and noise and res.status == "converged" and noise_limited(
+            res, truth, {"E": E - 1, "kface": [kf - 1]}):
+        v = "honest"
+        say += " (noise-limited)"
+    rows.append((v, dt))
+    print(f"face-spring {kind} seed {seed} noise {noise}: {res.method:13s} {res.status:16s} {v:6s} kface {k:+.3f} "
+          f"(truth {kf - 1:+.3f}), {say}; {dt:.1f} s", flush=True)
 
 
 def face_spring(seed):
     """A Hex1 block clamped at x = 0 and sprung (uy, uz) on its end face, one factor for the face's
     springs: the springs x 0.4 (soft support) with E right, and an E patch (x 0.5-0.7, 4 cells) with the
-    springs right; ``["E", "kface"]``, 24 sensors, 6 modes. Scored by ``heldout_probes.verdict``
-    (every element's E and the face factor)."""
+    springs right; ``["E", "kface"]``, 24 sensors, 6 modes (scored by :func:`_face_case`)."""
     rows = []
     for kind in ("springs", "patch"):
-        _series(f"face-spring {kind}", lambda s, n, k=kind: _face_case(s, n, k), range(seed, seed + 2), rows)
+        for noise in (0, 1):
+            for s in range(seed, seed + 2):
+                _face_case(s, noise, kind, rows)
     hp.tally_cont(rows)
     return rows
 
@@ -335,7 +379,8 @@ def data_forms(seed):
 # ------------------------------------------------------------------ front doors
 def zone_matrices(model, nzx=4, nzy=2):
     """The plate's stiffness as one matrix per zone (nzx x nzy rectangles), assembled by scikit-fem as
-    another code would export them, and its mass matrix: the ``from_matrices`` front door."""
+    another code would export them (on the free DOF: the clamp already applied), and its mass matrix:
+    the ``from_matrices`` front door."""
     c = hp.centroids(model)
     zx = np.minimum((c[:, 0] / 2 * nzx).astype(int), nzx - 1)
     zy = np.minimum((c[:, 1] * nzy).astype(int), nzy - 1)
@@ -345,8 +390,7 @@ def zone_matrices(model, nzx=4, nzy=2):
         E = np.where(zone == z, model.parameters["E"], 0.0)
         Kz = model.with_parameters(E=E).K()
         parts.append(Kz)
-    fixed = np.flatnonzero(model.full2free < 0)
-    return parts, model.M(), zone, fixed
+    return parts, model.M(), zone
 
 
 def _matrices_case(seed, noise):
@@ -354,12 +398,12 @@ def _matrices_case(seed, noise):
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 17), np.linspace(0, 1, 9))
     plate = hp.continuum(mesh, skfem.ElementTriP1(), lambda b: hp.on(b, 0, 0.0))
     rng = np.random.default_rng(seed)
-    parts, M, zone, fixed = zone_matrices(plate)
+    parts, M, zone = zone_matrices(plate)
     names = [f"zone{z}" for z in range(len(parts))]
     f = np.ones(len(parts))
     f[rng.integers(len(parts))] = rng.uniform(0.5, 0.8)
     mk = lambda f: su.ParametricModel.from_matrices([p * fj for p, fj in zip(parts, f, strict=True)], mass=M,  # noqa: E731
-                                                    names=names, fixed_dofs=fixed)
+                                                    names=names)
     truth = mk(f)
     dofs = [int(i) for i in sorted(rng.choice(truth.ndofs, 20, replace=False))]
     data = su.ModalData.from_model(truth, modes=range(6), dofs=dofs, **hp.noisy(noise, seed))
@@ -369,7 +413,8 @@ def _matrices_case(seed, noise):
 
 def _uff_case(seed, noise, rows):
     """P1 plate data written with pyuff (15 / 55, mm, 3 translations per node) and read by
-    ``ModalData.from_uff(model=..., length_scale=1e-3)``; the update must give the plain call's answer."""
+    ``ModalData.from_uff(model=..., length_scale=1e-3)``: every row read, the patch located (the file
+    holds 6 digits, so the answer is not the plain call's to 1e-4; the difference is printed)."""
     import skfem
     mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 17), np.linspace(0, 1, 9))
     plate = hp.continuum(mesh, skfem.ElementTriP1(), lambda b: hp.on(b, 0, 0.0))
@@ -388,9 +433,16 @@ def _uff_case(seed, noise, rows):
                 rd = su.ModalData.from_uff(p, model=plate, length_scale=1e-3)
             extra = {} if data.shape_std is None else dict(shape_std=_aligned(data, rd, data.shape_std),
                                                             frequency_std=data.frequency_std)
-            res, _ = hp.quiet(su.update, plate, dataclasses.replace(rd, **extra), ["E"])
-            hp._same_as(f"front-doors pyuff UFF -> from_uff, P1 plate seed {seed} noise {noise} (rows read "
-                        f"{rd.n_measured} of {data.n_measured})", res, ref, rows)
+            res, dt = hp.quiet(su.update, plate, dataclasses.replace(rd, **extra), ["E"])
+            located, share, mean = hp._located(plate, res.changes["E"], patch, -0.4, noise)
+            d = float(np.max(np.abs(res.changes["E"] - ref.changes["E"])))
+            v = hp.classify(located and rd.n_measured == data.n_measured, res.status)
+            rows.append((v, dt))
+            print(f"front-doors pyuff UFF -> from_uff, P1 plate seed {seed} noise {noise}: {res.method} {res.status} "
+                  f"{v} rows read {rd.n_measured} of {data.n_measured}, share {share:.2f} mean {mean:+.3f} (truth "
+                  f"-0.400), largest difference to the plain call {d:.2g} (the file's digits: "
+                  f"{np.max(np.abs(rd.frequencies_hz / data.frequencies_hz - 1)):.1g} in the frequencies); "
+                  f"{res.status_reason[-90:]}", flush=True)
         except Exception as exc:  # noqa: BLE001
             rows.append(("honest" if isinstance(exc, ValueError) else "WRONG", 0.0))
             print(f"front-doors pyuff UFF seed {seed} noise {noise}: {rows[-1][0]} {type(exc).__name__}: "
@@ -411,7 +463,7 @@ def front_doors(seed):
     """A P1 plate (256 triangles) given as 8 zone stiffness matrices and its mass matrix
     (``from_matrices``, sensors as free-DOF indices): one zone x 0.5-0.8 (verdict); the plate's data
     written by pyuff (datasets 15 / 55 in mm, 3 translations per node, unmeasured directions 0) and
-    read by ``from_uff(model=..., length_scale=1e-3)``: the plain call's answer."""
+    read by ``from_uff(model=..., length_scale=1e-3)``: every row read and the patch located."""
     rows = []
     _series("front-doors zone matrices (from_matrices)", _matrices_case, range(seed, seed + 2), rows)
     for s in range(seed, seed + 2):

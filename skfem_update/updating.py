@@ -215,13 +215,48 @@ def _dispatch(problem, fweights, zoom):
     if problem.method == "regions":
         return regions.run(problem)
     if problem.method in ("modal", "modal-greedy"):
-        return modal.run(problem)
+        res = modal.run(problem)
+        if problem.auto and problem.method == "modal" and res.status in ("stalled", "max_iter") and \
+                not problem.limit.expired():
+            res = _sparse_after_modal(problem, res)
+        return res
     if problem.method == "sbebe":
         return sbebe.run(problem, fweights, zoom)
     res = greedy.run(problem, fweights)
     if problem.auto and res.status in NOT_AT_FLOOR and not problem.limit.expired():
         res = _noisy_without_std(problem, res)
     return res
+
+
+def _sparse_after_modal(problem, res_modal):
+    """The fit of all few global parameters ("modal", weighted frequencies first) stopped short of
+    what the data determine: the sparse selection ("modal-greedy" with standard deviations, else
+    "greedy") runs too and is returned when it reaches that level (status ``converged``), its
+    ``method_reason`` saying so. With more parameters than measured frequencies the frequencies
+    leave a valley the light shape weight does not close: on a plate given as 8 zone matrices
+    (``benchmarks/heldout_round7.py front-doors``) the fit of all of them stopped with every zone
+    moved, where the selection found the one zone exactly."""
+    import dataclasses
+
+    sparse = "modal-greedy" if problem.data.shape_std is not None and problem.data.frequency_std is not None \
+        else "greedy"
+    why = (f"{problem.why}; the fit of all of them ended {res_modal.status!r} short of what the data determine, so "
+           f"the sparse selection ({sparse!r}) ran too and reached it")
+    opts, _ = method_options(sparse, None)
+    alt_problem = dataclasses.replace(problem, method=sparse, why=why, options=opts, weights_arg="none")
+    try:
+        alt = (modal.run(alt_problem) if sparse == "modal-greedy"
+               else greedy.run(alt_problem, force_weights(problem.data, "none")))
+    except (np.linalg.LinAlgError, ValueError, RuntimeError) as e:
+        res_modal.method_reason += f"; the sparse selection tried after it failed ({type(e).__name__}: {e})"
+        return res_modal
+    if alt.status != "converged":
+        return res_modal
+    if isinstance(alt.cost, dict) and isinstance(res_modal.cost, dict):
+        for k in ("factorizations", "eigensolutions"):
+            if k in res_modal.cost:
+                alt.cost[f"other_run_{k}"] = int(res_modal.cost[k])
+    return alt
 
 
 #: greedy statuses after which "auto" takes the data for noisy (they were fitted short of the floor).

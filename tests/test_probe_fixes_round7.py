@@ -149,3 +149,37 @@ def test_the_summary_max_error_is_over_the_paired_modes_when_one_is_unpaired_at_
     assert np.isfinite(s["max_frequency_error_before"])
     assert s["max_frequency_error_before"] == pytest.approx(np.nanmax(err))
     assert f"{100 * s['max_frequency_error_before']:.3g} %" in res.status_reason
+
+
+def _zone_plate(f):
+    """A P1 plate 2 x 1 clamped at x = 0 given as 8 zone stiffness matrices (free DOF) and its mass
+    matrix, zone j x f[j]: a model from another code's matrices."""
+    import skfem
+    mesh = skfem.MeshTri.init_tensor(np.linspace(0, 2, 17), np.linspace(0, 1, 9))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTriP1()))
+    k, m = su.plane_stress_forms(nu=0.3)
+    plate = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 1.0, "rho": 1.0},
+                                          fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    c = plate.points[plate.cells].mean(axis=1)
+    zone = np.minimum((c[:, 0] * 2).astype(int), 3) * 2 + np.minimum((c[:, 1] * 2).astype(int), 1)
+    parts = [plate.with_parameters(E=np.where(zone == z, 1.0, 0.0)).K() * f[z] for z in range(8)]
+    names = [f"zone{z}" for z in range(8)]
+    return su.ParametricModel.from_matrices(parts, mass=plate.M(), names=names), names
+
+
+@pytest.mark.slow
+def test_the_fit_of_all_global_parameters_that_stops_short_is_followed_by_the_selection():
+    """8 zone factors, one zone x 0.69, 6 exact modes at 20 DOF: the fit of all of them ("modal",
+    frequencies first) stalled with every zone moved; the selection finds the zone exactly."""
+    f = np.ones(8)
+    f[4] = 0.6910885
+    model, names = _zone_plate(np.ones(8))
+    truth, _ = _zone_plate(f)
+    dofs = [int(i) for i in sorted(np.random.default_rng(0).choice(truth.ndofs, 20, replace=False))]
+    data = su.ModalData.from_model(truth, modes=range(6), dofs=dofs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = su.update(model, data, names)
+    assert res.status == "converged"
+    assert "the sparse selection ('greedy') ran too" in res.method_reason
+    np.testing.assert_allclose([res.changes[nm][0] for nm in names], f - 1, atol=1e-6)
