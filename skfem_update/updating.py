@@ -53,7 +53,8 @@ def choose_method(model: ParametricModel, data: ModalData, space: ParameterSpace
     * few global parameters (<= 30 substructure factors of matrices from another code, springs)
       or very few element parameters (<= 6 and <= a quarter of the measured numbers): ``"modal"``,
       a fit of frequencies and sensor shapes of all of them, weighted "frequencies first"
-      (:func:`skfem_update.weights.default_modal_weighting`) unless weights are given;
+      (:func:`skfem_update.weights.default_modal_weighting`) unless weights are given; when it stops
+      short of what the data determine the sparse selection runs too (:func:`_sparse_after_modal`);
     * otherwise (skeletal structures, matrix parts, small meshes): ``"modal-greedy"`` when the
       data carry standard deviations (noisy shapes: the modal-property misfit is whitened, BIC
       stop), else ``"greedy"`` (sparse SB-EBE selection with refits; exact for noise-free data).
