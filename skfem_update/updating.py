@@ -217,7 +217,7 @@ def _dispatch(problem, fweights, zoom):
         return regions.run(problem)
     if problem.method in ("modal", "modal-greedy"):
         res = modal.run(problem)
-        if problem.auto and problem.method == "modal" and res.status in ("stalled", "max_iter") and \
+        if problem.auto and problem.method == "modal" and _short_of_fit(res, ("stalled", "max_iter")) and \
                 not problem.limit.expired():
             res = _sparse_after_modal(problem, res)
         return res
@@ -267,12 +267,17 @@ def _sparse_after_modal(problem, res_modal):
 NOT_AT_FLOOR = ("stalled", "max_iter", "worse_than_start", "model_cannot_fit")
 
 
-def _not_at_floor(res) -> bool:
-    """A status of :data:`NOT_AT_FLOOR`, or ``not_identifiable`` short of the fit level (a stop short of
-    it over changes the data cannot fix is named ``not_identifiable`` first)."""
+def _short_of_fit(res, statuses: tuple) -> bool:
+    """A status of ``statuses``, or ``not_identifiable`` short of the fit level (a stop short of it over
+    changes the data cannot fix is named ``not_identifiable`` first, :func:`skfem_update.status.finalize`)."""
     c = res.cost if isinstance(res.cost, dict) else {}
     reached = bool(c.get("fit_after", np.nan) <= c.get("fit_threshold", np.nan))
-    return res.status in NOT_AT_FLOOR or (res.status == "not_identifiable" and not reached)
+    return res.status in statuses or (res.status == "not_identifiable" and not reached)
+
+
+def _not_at_floor(res) -> bool:
+    """A status of :data:`NOT_AT_FLOOR`, or ``not_identifiable`` short of the fit level."""
+    return _short_of_fit(res, NOT_AT_FLOOR)
 
 
 def _noisy_without_std(problem, res_greedy):
