@@ -62,3 +62,23 @@ class LinearInLogStiffness:
     def jacobian_at(self, point, cols=None):
         cols = np.arange(self.A.shape[1]) if cols is None else np.asarray(cols)
         return self.A[:, cols] / (1.0 + point.x[cols])[None, :]
+
+
+def tet_beam_ball(centre, radius, factor):
+    """The 648-DOF tet beam of the discovery tests (2 x 0.25 x 0.2, clamped at x = 0, steel) and a soft
+    ball: (beam, the ball's element indices, the truth's E field with E x ``factor`` in the ball,
+    24 sensors placed for 6 modes)."""
+    import skfem
+
+    import skfem_update as su
+    from skfem_update.model.forms import solid_forms
+    mesh = skfem.MeshTet.init_tensor(np.linspace(0, 2.0, 25), np.linspace(0, 0.25, 3), np.linspace(0, 0.2, 3))
+    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))
+    k, m = solid_forms()
+    beam = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2.1e11, "rho": 7850.0},
+                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
+    c = beam.points[beam.cells].mean(axis=1)
+    els = np.flatnonzero(np.linalg.norm(c - np.asarray(centre), axis=1) <= radius)
+    E = beam.parameters["E"].copy()
+    E[els] *= factor
+    return beam, els, E, su.place_sensors(beam, 24, modes=range(6))

@@ -163,20 +163,10 @@ def test_a_crawl_on_a_tet_beam_says_why():
     discovery tests, noise-free: the finish's undamped steps fail far from their linear prediction and
     damped steps crawl short of the floor. The region is named (one piece, centre inside the truth),
     the status is ``stalled`` and its reason says that the steps were damped and why."""
-    import skfem
     import skfem_update as su
+    from conftest import tet_beam_ball
     from skfem_update.discovery.geometry import components, inside_patch, patch_centre
-    from skfem_update.model.forms import solid_forms
-    mesh = skfem.MeshTet.init_tensor(np.linspace(0, 2.0, 25), np.linspace(0, 0.25, 3), np.linspace(0, 0.2, 3))
-    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))
-    k, m = solid_forms()
-    beam = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2.1e11, "rho": 7850.0},
-                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
-    c = beam.points[beam.cells].mean(axis=1)
-    els = np.flatnonzero(np.linalg.norm(c - np.array([1.0, 0.06, 0.15]), axis=1) <= 0.1)
-    E = beam.parameters["E"].copy()
-    E[els] *= 0.5
-    sensors = su.place_sensors(beam, 24, modes=range(6))
+    beam, els, E, sensors = tet_beam_ball([1.0, 0.06, 0.15], 0.1, 0.5)
     rep = su.discover(beam, su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors))
     e = rep.effect
     assert e is not None and e.kind == "regional_stiffness_change"

@@ -48,18 +48,8 @@ def test_the_same_effect_in_noisy_data_without_std_is_not_named():
 def _beam_ball(noise):
     """The 648-DOF tet beam of the discovery tests with a soft ball (r 0.12 at (1.8, 0.2, 0.05), E x 0.6:
     29 tets) far out on the span, 6 modes at 24 sensors, data without standard deviations."""
-    import skfem
-    from skfem_update.model.forms import solid_forms
-    mesh = skfem.MeshTet.init_tensor(np.linspace(0, 2.0, 25), np.linspace(0, 0.25, 3), np.linspace(0, 0.2, 3))
-    basis = skfem.Basis(mesh, skfem.ElementVector(skfem.ElementTetP1()))
-    k, m = solid_forms()
-    beam = su.ParametricModel.from_forms(basis, stiffness=k, mass=m, parameters={"E": 2.1e11, "rho": 7850.0},
-                                         fixed_dofs=basis.get_dofs(lambda x: np.isclose(x[0], 0.0)).all())
-    c = beam.points[beam.cells].mean(axis=1)
-    els = np.flatnonzero(np.linalg.norm(c - np.array([1.8, 0.2, 0.05]), axis=1) <= 0.12)
-    E = beam.parameters["E"].copy()
-    E[els] *= 0.6
-    sensors = su.place_sensors(beam, 24, modes=range(6))
+    from conftest import tet_beam_ball
+    beam, els, E, sensors = tet_beam_ball([1.8, 0.2, 0.05], 0.12, 0.6)
     kw = dict(noise=0.01, frequency_noise=0.001, seed=0) if noise else {}
     data = su.ModalData.from_model(beam.with_parameters(E=E), modes=range(6), dofs=sensors, **kw)
     data = dataclasses.replace(data, shape_std=None, frequency_std=None)
